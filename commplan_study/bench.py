@@ -106,6 +106,59 @@ def _quality_trial(name: str, k: int, seed: int, settings: dict):
 _policy_cache: dict = {}
 
 
+class _Parked:
+    """A robot that never leaves home: with it, the trial measures the participant's own pace."""
+
+    name = "parked"
+
+    def reset(self, obs, rng):
+        pass
+
+    def update(self, obs):
+        pass
+
+    def act(self, obs):
+        from planner.policies import Decision
+
+        return Decision(0)
+
+
+class _Steps:
+    """The trial loop's log writer, kept in memory: the step records, nothing written."""
+
+    def __init__(self):
+        self.records = []
+
+    def write_step(self, rec, flush=False):
+        self.records.append(rec)
+
+    def write_utterance(self, *args):
+        pass
+
+    def finish(self, *args):
+        pass
+
+    def abort(self):
+        pass
+
+
+def her_own_pace(k: int, seed: int) -> int:
+    """Steps participant k (trial seed seed*1000+k) takes to make her four sandwiches with the
+    robot parked at home: her own pace, which no robot can beat (it can only get in her way;
+    common random numbers give her the same dwell times and choices as in the paired trials)."""
+    from commplan_study import models
+    from commplan_study.participants import DEFAULT_POPULATION, SimulatedHuman
+    from commplan_study.trial import run_trial
+
+    task, cm = models.default_task(), models.default_comm()
+    h = SimulatedHuman(task, DEFAULT_POPULATION.participant(seed, k), cm)
+    steps = _Steps()
+    run_trial(task, cm, _Parked(), h, seed * 1000 + k, writer=steps)
+    done = task.human_progress.max()
+    return next((r["step"] + 1 for r in steps.records
+                 if task.human_progress[r["next_state"]] == done), len(steps.records))
+
+
 def bench_planner(*, trials: int, time_budget: float, effort: int | None, seed: int,
                   latency_steps: int | None, scenarios: int | None = None,
                   workers: int = 2, skip_latency: bool = False, pomdp_py_trials: int = 3) -> dict:
@@ -181,6 +234,14 @@ def bench_planner(*, trials: int, time_budget: float, effort: int | None, seed: 
         gaps[f"{a} - {b}"] = {"mean": float(d.mean()),
                               "se": float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0}
     out["paired_differences"] = gaps
+    # the room that communication has: how far Silent's team time is above her own pace
+    pace = np.array([her_own_pace(k, seed) for k in range(1, trials + 1)], dtype=float)
+    silent_steps = np.array([results["Silent", k][0]["steps"] for k in range(1, trials + 1)], float)
+    d = silent_steps - pace
+    out["her_own_pace"] = {"mean_steps": float(pace.mean()),
+                           "silent_minus_pace_steps": float(d.mean()),
+                           "se": float(d.std(ddof=1) / np.sqrt(trials)) if trials > 1 else 0.0,
+                           "silent_within_2_steps": int((d <= 2).sum())}
     out["pomdp_py"] = (_pomdp_py_side_by_side(task, cm, time_budget, pomdp_py_trials, seed)
                        if pomdp_py_trials else None)
     return out
@@ -215,6 +276,11 @@ def _print_planner(r: dict) -> None:
               f"{p['mean_robot_comm']:>9.1f}")
     for k, g in r["paired_differences"].items():
         print(f"  {k}: {g['mean']:+.1f} ± {g['se']:.1f}")
+    p = r["her_own_pace"]
+    print(f"  her own pace (robot parked at home): {p['mean_steps']:.1f} steps; Silent takes "
+          f"{p['silent_minus_pace_steps']:+.1f} ± {p['se']:.1f} more, and is within 2 steps of it "
+          f"in {p['silent_within_2_steps']} of {r['policies']['Silent']['n']} trials: the most "
+          f"any robot could save")
     if r["pomdp_py"] is None:
         print("pomdp_py: skipped, or not installed (pip install 'commplan-study[bench]')")
     else:

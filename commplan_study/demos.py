@@ -376,6 +376,8 @@ def build_default_model(workdir: Path, out: Path = DEFAULT_MODEL_PATH) -> dict:
     """Regenerate the embedded default: record DEFAULT_DEMOS into workdir, learn, write `out`."""
     record_demonstrations(workdir, **DEFAULT_DEMOS)
     amm, report = learn(workdir)
+    # the embedded file is shipped: record the directory by name, not by this machine's path
+    report["data"] = {**report["data"], "directory": Path(workdir).name}
     save_model(out, amm, _provenance(report, demos=DEFAULT_DEMOS))
     return report
 

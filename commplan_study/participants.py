@@ -30,7 +30,7 @@ from dataclasses import asdict, dataclass, fields
 import numpy as np
 
 from planner import comm
-from planner.task import (COOKED_AT_L1, COOKED_AT_L2, HAVE_INGREDIENTS, HUMAN_MOVES,
+from planner.task import (COOKED_AT_L1, COOKED_AT_L2, HAVE_INGREDIENTS, HUMAN_MOVES, N_MEALS,
                           NEED_INGREDIENTS, KitchenTask)
 
 SUBGOAL_INDEX = {name: i for i, name in enumerate(comm.SUBGOALS)}  # L1..L5 -> 0..4
@@ -146,8 +146,21 @@ class SimulatedHuman:
         self._lm_xy = {k: np.array(v) for k, v in task.landmarks.items()}
         self._grid = (nx, ny)
 
+    # visits per landmark kind and draws per sandwich held in advance (more wrap around)
+    _N_VISITS = 64
+    _N_CHOICES = 4  # per sandwich: preference, command compliance, inform compliance, hold back
+    _ACTIVITY = {"L5": 0, "L1": 1, "L2": 1, "L3": 2, "L4": 2}  # collect, cook, wrap
+
     def reset(self, rng: np.random.Generator) -> None:
-        self.rng = rng
+        # Common random numbers: what she does at the n-th visit of a landmark (dwell) and at the
+        # k-th sandwich (station choice, compliance) is drawn in advance, indexed by n and k, not
+        # from one stream in the order things happen. Two conditions run with one seed then give
+        # her the same dwell times and preferences, so a paired comparison measures the robot,
+        # not a reshuffled participant. Step-level draws (walking, talking) have their own streams.
+        dwell_rng, choice_rng, self._talk_rng, self.rng = rng.spawn(4)
+        self._dwell_z = dwell_rng.standard_normal((3, self._N_VISITS))
+        self._choice_u = choice_rng.random((N_MEALS + 1, self._N_CHOICES))
+        self._visits = [0] * 3
         self.subgoal = "L5"       # the landmark she is heading to or working at (true x_H)
         self.dwell_left = -1      # steps still to stay at the current landmark (-1: not arrived)
         self.station = None       # L1/L2 chosen at the pantry for the current sandwich
@@ -158,23 +171,30 @@ class SimulatedHuman:
     def _draw_dwell(self, subgoal: str) -> int:
         mean = {"L5": self.p.dwell_pantry, "L1": self.p.dwell_cook, "L2": self.p.dwell_cook,
                 "L3": self.p.dwell_wrap, "L4": self.p.dwell_wrap}[subgoal]
-        return max(1, int(round(self.rng.normal(mean, self.p.dwell_sd))))
+        kind = self._ACTIVITY[subgoal]  # by activity, so that a changed station keeps her pace
+        z = self._dwell_z[kind, self._visits[kind] % self._N_VISITS]
+        self._visits[kind] += 1
+        return max(1, int(round(mean + self.p.dwell_sd * z)))
 
-    def _choose_station(self, pending: int, intent: int) -> str:
+    def _choice(self, s: int, which: int) -> float:
+        """The uniform draw `which` for the sandwich under way in state s."""
+        return float(self._choice_u[int(self.task.sandwiches_done(s)), which])
+
+    def _choose_station(self, s: int, pending: int, intent: int) -> str:
         """At the pantry: command compliance (p_c1), else inform compliance (p_c2), else preference."""
-        own = "L1" if self.rng.random() < self.p.pref_l1 else "L2"
-        if pending > 0 and self.rng.random() < self.p.p_c1:
+        own = "L1" if self._choice(s, 0) < self.p.pref_l1 else "L2"
+        if pending > 0 and self._choice(s, 1) < self.p.p_c1:
             return comm.PENDING[pending]
         avoid = {1: "L1", 2: "L2"}.get(intent)  # robot going to L3 (after L1) or L4 (after L2)
-        if avoid is not None and own == avoid and self.rng.random() < self.p.p_c2:
+        if avoid is not None and own == avoid and self._choice(s, 2) < self.p.p_c2:
             return "L2" if avoid == "L1" else "L1"
         return own
 
-    def _next_subgoal(self, stage: int, pending: int, intent: int) -> str | None:
+    def _next_subgoal(self, s: int, stage: int, pending: int, intent: int) -> str | None:
         if stage == NEED_INGREDIENTS:
             return "L5"
         if stage == HAVE_INGREDIENTS:
-            return self._choose_station(pending, intent)
+            return self._choose_station(s, pending, intent)
         if stage == COOKED_AT_L1:
             return "L3"
         if stage == COOKED_AT_L2:
@@ -233,8 +253,8 @@ class SimulatedHuman:
                     self.dwell_left = self._draw_dwell(self.subgoal)
                 self.dwell_left -= 1
             if done_here and (not at_goal or self.dwell_left <= 0):
-                nxt = self._next_subgoal(stage, pending, intent)
-                if not (at_goal and nxt is not None and self._avoids(nxt, intent)):
+                nxt = self._next_subgoal(s, stage, pending, intent)
+                if not (at_goal and nxt is not None and self._avoids(s, nxt, intent)):
                     self.subgoal, self.dwell_left = nxt, -1  # else she waits while the robot works there
             if self.subgoal is not None and not at_goal and rng.random() < self.p.speed:
                 a_h = self._step_toward(here, self._lm_xy[self.subgoal], robot_xy)
@@ -255,13 +275,13 @@ class SimulatedHuman:
     # people give way, they do not wait forever (15 steps = 4.5 s, past the interruption interval)
     AVOID_PATIENCE_STEPS = 15
 
-    def _avoids(self, nxt: str, intent: int) -> bool:
+    def _avoids(self, s: int, nxt: str, intent: int) -> bool:
         """Inform compliance for a subgoal that is the robot's announced one (L3 or L4)."""
         announced = {1: "L3", 2: "L4"}.get(intent)
         if nxt != announced:
             self._held_back = 0
             return False
-        if self._held_back == 0 and self.rng.random() >= self.p.p_c2:
+        if self._held_back == 0 and self._choice(s, 3) >= self.p.p_c2:
             return False
         self._held_back += 1
         return self._held_back <= self.AVOID_PATIENCE_STEPS
@@ -270,14 +290,15 @@ class SimulatedHuman:
         if self.subgoal is None:
             return comm.NO_UTTERANCE
         truth = SUBGOAL_INDEX[self.subgoal]
+        rng = self._talk_rng
         if message == comm.ASK:
-            if self.rng.random() >= self.p.p_r:
+            if rng.random() >= self.p.p_r:
                 return comm.NO_UTTERANCE
-            if self.rng.random() < self.p.p_t:
+            if rng.random() < self.p.p_t:
                 return truth
             others = [k for k in range(len(comm.SUBGOALS)) if k != truth]
-            return int(self.rng.choice(others))
-        if self.rng.random() < self.p.p_a:
+            return int(rng.choice(others))
+        if rng.random() < self.p.p_a:
             return truth
         return comm.NO_UTTERANCE
 

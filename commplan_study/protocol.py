@@ -146,6 +146,7 @@ class PlannerSection(_Section):
     target_gap: float = Field(default=0.95, gt=0, le=1)  # DESPOT's xi
     hand_crafted_ask_below: _Probability = 0.35  # ask when max Pr(x_H) is below this
     prefer_default: float = Field(default=0.5, ge=0)  # keep the default action within this margin
+    message_margin: float = Field(default=0.5, ge=0)  # CommPlan: a message must beat it by this
 
 
 # --- the simulated population: one distribution per participants.ParticipantParams field ---------
@@ -269,6 +270,7 @@ class Protocol:
                 "xi": p.target_gap, "discount": p.discount,
                 "budget": p.budget.model_dump(exclude_none=True),
                 "ambiguity": p.hand_crafted_ask_below, "prefer_default": p.prefer_default,
+                "message_margin": p.message_margin,
                 "human_model": self.settings.human_model.model_dump()}
 
 

@@ -37,7 +37,8 @@ def available_conditions() -> list[str]:
 
 # planner settings a protocol can set (DESPOT, Sec. 7); the effort budget keeps trials reproducible
 DEFAULT_PLANNER = {"scenarios": 100, "depth": 30, "lam": 0.0, "xi": 0.95, "discount": 1.0,
-                   "budget": {"trials": 20}, "ambiguity": 0.35, "prefer_default": 0.5}
+                   "budget": {"trials": 20}, "ambiguity": 0.35, "prefer_default": 0.5,
+                   "message_margin": 0.5}
 
 
 def make_policy(condition: str, task: KitchenTask, comm_model: comm.CommModel,
@@ -60,8 +61,12 @@ def make_policy(condition: str, task: KitchenTask, comm_model: comm.CommModel,
         human_model = models.default_human_model(tuple(sorted(cfg.get("human_model", {}).items())))
     messages = tuple(range(len(comm.ROBOT_MESSAGES))) if condition == "CommPlan" else ()
     pomdp = KitchenPOMDP(task, comm_model, human_model, discount=cfg["discount"], messages=messages)
+    # a message must beat the default (silent) action by `message_margin`, a task action by
+    # `prefer_default`: a message's cost is certain, its gain a K-scenario estimate
+    margin = [cfg["prefer_default"]] * len(ROBOT_ACTIONS) + [cfg["message_margin"]] * len(messages)
     solver = Despot(pomdp, n_scenarios=cfg["scenarios"], depth=cfg["depth"], lam=cfg["lam"],
-                    xi=cfg["xi"], rollout_depth=0, prefer_default=cfg["prefer_default"])
+                    xi=cfg["xi"], rollout_depth=0, prefer_default=cfg["prefer_default"],
+                    action_margin=margin)
     kw = dict(budget=cfg["budget"], n_scenarios=cfg["scenarios"])
     if condition == "Hand-crafted":
         return HandCrafted(condition, pomdp, solver, ambiguity=cfg["ambiguity"], **kw)

@@ -154,7 +154,8 @@ class Despot:
 
     def __init__(self, model: GenerativePOMDP, n_scenarios: int = 500, depth: int = 90,
                  lam: float = 0.0, xi: float = 0.95, rollout_depth: int = 90,
-                 numba: bool | None = None, prefer_default: float = 0.0):
+                 numba: bool | None = None, prefer_default: float = 0.0,
+                 action_margin=None):
         if depth < 1 or n_scenarios < 1 or rollout_depth < 0:
             raise ValueError("depth and n_scenarios must be >= 1, rollout_depth >= 0")
         self.model = model
@@ -164,6 +165,9 @@ class Despot:
         self.xi = float(xi)
         self.rollout_depth = int(rollout_depth)
         self.prefer_default = float(prefer_default)  # 0: the reference's root action rule
+        # per action, how much better than the default policy's action its value must be for the
+        # root to pick it (None: `prefer_default` for every action)
+        self.action_margin = None if action_margin is None else np.asarray(action_margin, float)
         self._gamma = float(model.discount)
         self._gpow = self._gamma ** np.arange(self.depth + 1)
         self._has_lb = callable(getattr(model, "lower_bound", None))
@@ -506,9 +510,14 @@ class Despot:
             return int(root.default_action)
         # keep the default policy's action unless the search found one better by a margin: where
         # the sampled values tie (an action whose effect lies beyond the tree), acting by the
-        # default beats acting on scenario noise
-        if self.prefer_default > 0 and root.children:
+        # default beats acting on scenario noise. Each other action is ranked by its value less
+        # its margin; the default action by its value.
+        if (self.prefer_default > 0 or self.action_margin is not None) and root.children:
+            margin = (self.action_margin if self.action_margin is not None
+                      else np.full(max(q.action for q in root.children) + 1, self.prefer_default))
+            best_a, best_v = -1, -np.inf
             for q in root.children:
-                if q.action == root.default_action and q.lower >= best_v - self.prefer_default:
-                    return int(root.default_action)
+                v = q.lower if q.action == root.default_action else q.lower - margin[q.action]
+                if v > best_v or (v == best_v and q.action == root.default_action):
+                    best_a, best_v = q.action, v
         return int(best_a)

@@ -152,9 +152,10 @@ class PlannedPolicy:
 class HandCrafted(PlannedPolicy):
     """Silent's action selection plus the four rules of Sec. 8:
 
-    - ask when the human's intent is ambiguous (max Pr(x_H) < ambiguity, 0.35 in the paper);
+    - ask when the human's intent is ambiguous (max Pr(x_H) < ambiguity, 0.35 in the paper),
+      once per activity of hers;
     - inform when the robot has selected its next activity (for the activities that have a
-      message: the cups at L3, L4 and the refill at L6);
+      message: the cups at L3, L4 and the refill at L6), once per activity;
     - command if the robot anticipates interference and the human is at the pantry: her likeliest
       station is on the side (L1/L3 or L2/L4) where the robot is going, so ask for the other one;
     - stay silent inside the interruption interval.
@@ -168,7 +169,9 @@ class HandCrafted(PlannedPolicy):
 
     def reset(self, observation, rng):
         super().reset(observation, rng)
-        self._announced = {}  # inform message -> robot activities finished when it was said
+        self._announced = set()  # (robot target, refills done when it is the refill) said so far
+        self._refills, self._pitcher = 0, int(self.pomdp.task.pitcher[observation.state])
+        self._asked_at = None    # her task progress when the robot last asked
 
     def act(self, observation: Observation) -> Decision:
         a_r, _, stats = self._plan(observation)
@@ -177,6 +180,9 @@ class HandCrafted(PlannedPolicy):
     def _rule(self, observation, a_r) -> int:
         task, cm = self.pomdp.task, self.pomdp.comm
         s, s_rc = observation.state, observation.comm_state
+        pitcher = int(task.pitcher[s])
+        self._refills += pitcher > self._pitcher
+        self._pitcher = pitcher
         if cm.in_interruption_interval(s_rc):
             return comm.NO_MESSAGE
         target = task.robot_pos_target[task.robot_pos[s]]
@@ -194,13 +200,16 @@ class HandCrafted(PlannedPolicy):
             pending = int(cm.decode(s_rc)[3])
             if robot_side is not None and robot_side == likely and pending == 0:
                 return comm.COMMAND_L2 if robot_side == "left" else comm.COMMAND_L1
-        # announce each next activity once: again only after some activity has been finished
-        # (the arm may switch targets back and forth while it waits; that is not a new plan)
-        cups = bin(int(task.cups_mask[s])).count("1")
-        finished = cups + int(cups + task.pitcher[s] > task.params.pitcher_capacity)  # + refill
-        if going is not None and self._announced.get(going) != finished:
-            self._announced[going] = finished
+        # announce each activity once: a cup once per trial, a refill once per refill (the arm
+        # may switch targets back and forth while it waits; that is not a new plan)
+        key = (going, self._refills if going == 5 else 0)
+        if going is not None and key not in self._announced:
+            self._announced.add(key)
             return self.INFORM_FOR_TARGET[going]
-        if self.belief.max() < self.ambiguity:
+        # ask once per activity of hers: if her answer left her intent ambiguous, asking again
+        # before she has moved on to her next activity would only repeat the question
+        progress = int(task.human_progress[s])
+        if self.belief.max() < self.ambiguity and self._asked_at != progress:
+            self._asked_at = progress
             return comm.ASK
         return comm.NO_MESSAGE

@@ -38,6 +38,25 @@ N_SUBGOALS = len(comm.SUBGOALS)
 N_UTTER = N_SUBGOALS + 1  # index N_SUBGOALS = no utterance
 
 
+def message_legality(task: KitchenTask) -> np.ndarray:
+    """(n_states, 6) bool: may the robot say message m in task state s?
+
+    The robot informs only about an activity it still has to do (the cup at L3 or L4 unfilled; a
+    refill still needed, i.e. more cups unfilled than the pitcher holds), and commands or asks
+    only while she has sandwiches left. Without this rule "I am going to L3" after the L3 cup is
+    full is a free lie that steers her away from L1, and the planner found and used it.
+    """
+    unfilled = np.array([bin(int(m) ^ 15).count("1") for m in range(16)])[task.cups_mask]
+    cup_open = [(task.cups_mask >> k) & 1 == 0 for k in range(4)]
+    busy = task.human_progress < task.human_progress.max()
+    legal = np.empty((task.n_states, len(comm.ROBOT_MESSAGES)), dtype=bool)
+    legal[:, comm.COMMAND_L1] = legal[:, comm.COMMAND_L2] = legal[:, comm.ASK] = busy
+    legal[:, comm.INFORM_L3] = cup_open[2]
+    legal[:, comm.INFORM_L4] = cup_open[3]
+    legal[:, comm.INFORM_L6] = unfilled > task.pitcher
+    return legal
+
+
 def _inverse_cdf(probs: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Batched categorical draw: row k of `probs` with uniform u[k]."""
     c = np.cumsum(probs, axis=-1)
@@ -63,6 +82,7 @@ class KitchenPOMDP:
         self.n_actions = N_TASK_ACTIONS + len(self.messages)
         self._bounds = BoundTables.load_or_build(task, comm_model, human, self.discount, cache_dir)
         self._tables = self._kernel_tables()
+        self.message_legal = message_legality(task)[:, list(self.messages)]
 
     def _kernel_tables(self):
         """The arrays the compiled step reads. The human's feature is separable, f = A[s] + B[s_RC]
@@ -101,6 +121,7 @@ class KitchenPOMDP:
         s = states[:, 0]
         legal = np.ones((len(s), self.n_actions), dtype=bool)
         legal[:, :N_TASK_ACTIONS] = self.task.legal_robot[s]
+        legal[:, N_TASK_ACTIONS:] = self.message_legal[s]
         return legal
 
     # --- the generative model ------------------------------------------------------------------

@@ -21,6 +21,9 @@ def test_bench_planner_json_contract(tmp_path):
         assert p["mean_shared_reward"] < 0
     assert out["policies"]["Silent"]["mean_robot_comm"] == 0
     assert "pomdp_py" in out
+    # her own pace bounds every robot's team time from below (the robot can only slow her)
+    pace = out["her_own_pace"]
+    assert 100 < pace["mean_steps"] < 1500 and pace["silent_minus_pace_steps"] >= -2
 
 
 def test_bench_rejects_a_bad_budget():

@@ -248,3 +248,28 @@ def test_rocksample_particle_belief_matches_exact_before_resampling():
         particle.update(a, z)
     p = np.bincount(particle.states, weights=particle.weights, minlength=model.n_states)
     np.testing.assert_allclose(p, exact.probs, atol=1e-12)
+
+
+def test_root_keeps_the_default_action_unless_another_beats_it_by_its_margin():
+    """Per-action margins: an action is ranked by its value less its margin, the default by its
+    value; with no margins the rule is the reference's (the best lower bound)."""
+    from planner.despot import Despot, _QNode, _VNode
+
+    root = _VNode(0, np.arange(1), np.zeros((1, 1)), 1.0)
+    root.default_action, root.default_value = 0, -10.0
+    root.children = []
+    for a, v in ((0, -10.0), (1, -9.0), (2, -7.0)):
+        q = _QNode(a)
+        q.lower = v
+        root.children.append(q)
+    solver = Despot.__new__(Despot)
+    solver.prefer_default, solver.action_margin = 0.0, None
+    assert solver._optimal_action(root) == 2
+    solver.action_margin = np.array([0.5, 0.5, 3.5])
+    assert solver._optimal_action(root) == 1   # 2 is 3 better than the default: not by 3.5
+    solver.action_margin = np.array([0.5, 0.5, 1.0])
+    assert solver._optimal_action(root) == 2
+    solver.action_margin = np.array([0.5, 1.5, 3.5])
+    assert solver._optimal_action(root) == 0   # neither clears its margin
+    solver.prefer_default, solver.action_margin = 3.5, None
+    assert solver._optimal_action(root) == 0

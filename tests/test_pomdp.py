@@ -171,3 +171,44 @@ def test_commplan_does_not_repeat_a_message_inside_the_interruption_interval(tas
         d = pol.act(obs)
         repeats += d.message == comm.ASK
     assert repeats == 0
+
+
+def test_messages_are_legal_only_about_what_is_still_to_do(task, comm_model, human):
+    """Inform names an activity the robot still has to do; command and ask need her to be busy."""
+    from planner.pomdp import message_legality
+
+    legal = message_legality(task)
+    filled = [(task.cups_mask >> k) & 1 == 1 for k in range(4)]
+    assert not legal[filled[2], comm.INFORM_L3].any() and legal[~filled[2], comm.INFORM_L3].all()
+    assert not legal[filled[3], comm.INFORM_L4].any() and legal[~filled[3], comm.INFORM_L4].all()
+    all_full = task.cups_mask == 15
+    assert not legal[all_full, comm.INFORM_L6].any()   # no refill once every cup is full
+    assert legal[task.start, comm.INFORM_L6] == (4 > task.pitcher[task.start])
+    she_done = task.human_progress == task.human_progress.max()
+    for m in (comm.COMMAND_L1, comm.COMMAND_L2, comm.ASK):
+        assert not legal[she_done, m].any() and legal[~she_done, m].all()
+    # the POMDP offers exactly those messages (Silent: none)
+    pomdp = KitchenPOMDP(task, comm_model, human, discount=1.0)
+    rows = np.flatnonzero(filled[2])[:50]
+    parts = np.stack([rows, np.full(rows.size, comm_model.initial), np.zeros(rows.size, int)], 1)
+    mask = pomdp.legal_actions(parts)
+    assert not mask[:, N_TASK_ACTIONS + comm.INFORM_L3].any()
+    assert (mask[:, :N_TASK_ACTIONS] == task.legal_robot[rows]).all()
+    silent = KitchenPOMDP(task, comm_model, human, discount=1.0, messages=())
+    assert silent.legal_actions(parts).shape == (rows.size, N_TASK_ACTIONS)
+
+
+def test_simulated_person_keeps_her_pace_and_choices_across_conditions(task, comm_model):
+    """Common random numbers: with one seed, her n-th cook and wrap take the same time whatever
+    station she is sent to, and her own preference for a sandwich does not depend on how many
+    steps or messages came before."""
+    params = DEFAULT_POPULATION.participant(0, 3)
+    a, b = SimulatedHuman(task, params, comm_model), SimulatedHuman(task, params, comm_model)
+    a.reset(np.random.default_rng(11))
+    b.reset(np.random.default_rng(11))
+    b._talk_rng.random(57)  # b has been asked and has answered many times: another stream
+    b.rng.random(101)       # and has walked differently
+    assert [a._draw_dwell(g) for g in ("L5", "L1", "L3", "L5", "L2")] == \
+           [b._draw_dwell(g) for g in ("L5", "L2", "L4", "L5", "L1")]
+    s = int(task.start)
+    assert a._choose_station(s, 0, 0) == b._choose_station(s, 0, 0)
