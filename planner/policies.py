@@ -98,7 +98,9 @@ class PlannedPolicy:
         if solver is not None:
             self._warm_up()
 
-    SEARCH_SHARE = 0.7
+    # 0.7 let one decision of a 280-step trial take 0.367 s (p99 0.285); 0.6 gave max 0.296 s,
+    # p99 0.236 s at p50 30 DESPOT trials per decision (`bench planner`, one trial each)
+    SEARCH_SHARE = 0.6
 
     def _warm_up(self) -> None:
         """Compile the solver's and the model's kernels now, not in the first decision of a trial."""
