@@ -162,7 +162,7 @@ class SimulatedHuman:
         self._choice_u = choice_rng.random((N_MEALS + 1, self._N_CHOICES))
         self._visits = [0] * 3
         self.subgoal = "L5"       # the landmark she is heading to or working at (true x_H)
-        self.dwell_left = -1      # steps still to stay at the current landmark (-1: not arrived)
+        self.dwell_left = None    # steps still to stay at the current landmark (None: not arrived)
         self.station = None       # L1/L2 chosen at the pantry for the current sandwich
         self._held_back = 0       # steps she has given way to the robot's announced subgoal
 
@@ -249,13 +249,16 @@ class SimulatedHuman:
             # wait at the goal; motion noise can also complete it elsewhere)
             done_here = not self._stage_needs(self.subgoal, stage)
             if at_goal:
-                if self.dwell_left < 0:
+                if self.dwell_left is None:
                     self.dwell_left = self._draw_dwell(self.subgoal)
-                self.dwell_left -= 1
-            if done_here and (not at_goal or self.dwell_left <= 0):
+                self.dwell_left = max(0, self.dwell_left - 1)
+            # she moves on once the activity is done and she has stayed her time there: a random
+            # step off the landmark does not end her stay (she walks back), and holding back
+            # does not start a new one. Done without her having arrived: she moves on at once.
+            if done_here and not self.dwell_left:
                 nxt = self._next_subgoal(s, stage, pending, intent)
                 if not (at_goal and nxt is not None and self._avoids(s, nxt, intent)):
-                    self.subgoal, self.dwell_left = nxt, -1  # else she waits while the robot works there
+                    self.subgoal, self.dwell_left = nxt, None  # else she waits while the robot works there
             if self.subgoal is not None and not at_goal and rng.random() < self.p.speed:
                 a_h = self._step_toward(here, self._lm_xy[self.subgoal], robot_xy)
             if rng.random() < self.p.motion_noise:
