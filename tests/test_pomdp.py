@@ -212,3 +212,34 @@ def test_simulated_person_keeps_her_pace_and_choices_across_conditions(task, com
            [b._draw_dwell(g) for g in ("L5", "L2", "L4", "L5", "L1")]
     s = int(task.start)
     assert a._choose_station(s, 0, 0) == b._choose_station(s, 0, 0)
+
+
+def test_commplan_speaks_inside_the_interruption_interval_only_as_far_as_the_gain_pays(task,
+                                                                                       comm_model):
+    """The paper's video situation: the arm is at the L2 cup, she is at the pantry with her
+    ingredients and may choose L2. "Make the next sandwich at L1" then pays outside the
+    interruption interval (cost 1). Just after another message (t_RC = 0.3 s, cost 11.4) it no
+    longer does; late in the interval (2.7 s, cost 1.3) it pays less often than outside it."""
+    at_l2 = np.flatnonzero(
+        (task.human_cell == task.landmark_cell["L5"]) & (task.human_progress == 1)
+        & (task.robot_at_landmark(np.arange(task.n_states)) == 1) & (task.cups_mask == 0b0101)
+        & (task.pitcher == 2) & task.legal_robot[:, 6])
+    assert at_l2.size == 1
+    s = int(at_l2[0])
+    pol = make_policy("CommPlan", task, comm_model,
+                      settings={"budget": {"trials": 60}, "scenarios": 100, "depth": 20})
+    commands = {}
+    for t in (comm_model.t_cap, comm_model.t_cap - 1, 1):
+        s_rc = int(comm_model.encode(comm.ASK if t < comm_model.t_cap else -1, t, 0, 0))
+        said = []
+        for seed in range(8):
+            obs = Observation(3, s, s_rc)
+            pol.reset(obs, np.random.default_rng(seed))
+            pol.belief = np.eye(5)[4] * 0.96 + 0.01   # she is still at the pantry
+            said.append(pol.act(obs).message)
+        commands[t] = sum(m == comm.COMMAND_L1 for m in said)
+        assert set(said) <= {comm.NO_MESSAGE, comm.COMMAND_L1}
+    print("command L1 in 8 seeds, by steps since the last message:", commands)
+    assert commands[comm_model.t_cap] >= 5          # outside the interval: it pays
+    assert commands[1] == 0                          # at cost 11.4: it does not
+    assert commands[comm_model.t_cap] > commands[comm_model.t_cap - 1] > commands[1]
