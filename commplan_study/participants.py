@@ -206,7 +206,8 @@ class SimulatedHuman:
 
         She may walk into the safety radius (the robot then holds, as in the lab); when the robot
         blocks her way she waits, or, if she is inside its safety radius and so holds it up, backs
-        off half the time so that it can move on.
+        off half the time so that it can move on. When the arm is at her own landmark she keeps
+        outside its safety radius (backing off if she is inside) until it has gone.
         """
         d = goal - here
         options = []
@@ -215,11 +216,19 @@ class SimulatedHuman:
         if d[1]:
             options.append(1 if d[1] > 0 else 2)
         self.rng.shuffle(options)
-        for a in options:
-            if not np.array_equal(here + HUMAN_MOVES[a], robot_xy):
-                return a
+        radius = self.task.params.safety_radius
         gap = np.abs(here - robot_xy).sum()
-        if gap <= self.task.params.safety_radius and self.rng.random() < 0.5:
+        # the arm is working at her landmark: she waits outside its safety radius until it leaves
+        # (stepping in would only stop it there)
+        arm_at_goal = np.array_equal(goal, robot_xy)
+        for a in options:
+            nxt = here + HUMAN_MOVES[a]
+            if np.array_equal(nxt, robot_xy):
+                continue
+            if arm_at_goal and np.abs(nxt - robot_xy).sum() <= radius:
+                continue
+            return a
+        if gap <= radius and (arm_at_goal or self.rng.random() < 0.5):
             away = [a for a in range(1, 5) if self._on_grid(here + HUMAN_MOVES[a])
                     and np.abs(here + HUMAN_MOVES[a] - robot_xy).sum() > gap]
             if away:
