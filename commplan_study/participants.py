@@ -144,6 +144,14 @@ class SimulatedHuman:
         self.comm = comm_model
         nx, ny = task.nx, task.ny
         self._lm_xy = {k: np.array(v) for k, v in task.landmarks.items()}
+        # where she keeps clear while the arm works at a landmark: within the safety radius of
+        # the end effector there or of any waypoint of the arm's path to it (its way out)
+        r = task.params.safety_radius
+        self._keep_clear = {
+            tuple(task.landmarks[name]): {
+                (x, y) for x in range(nx) for y in range(ny)
+                if any(abs(x - wx) + abs(y - wy) <= r for wx, wy in path)}
+            for name, path in task.robot_paths.items()}
         self._grid = (nx, ny)
 
     # visits per landmark kind and draws per sandwich held in advance (more wrap around)
@@ -207,7 +215,7 @@ class SimulatedHuman:
         She may walk into the safety radius (the robot then holds, as in the lab); when the robot
         blocks her way she waits, or, if she is inside its safety radius and so holds it up, backs
         off half the time so that it can move on. When the arm is at her own landmark she keeps
-        outside its safety radius (backing off if she is inside) until it has gone.
+        clear of it and of its way out (stepping out if she is in the way) until it has gone.
         """
         d = goal - here
         options = []
@@ -218,17 +226,22 @@ class SimulatedHuman:
         self.rng.shuffle(options)
         radius = self.task.params.safety_radius
         gap = np.abs(here - robot_xy).sum()
-        # the arm is working at her landmark: she waits outside its safety radius until it leaves
-        # (stepping in would only stop it there)
-        arm_at_goal = np.array_equal(goal, robot_xy)
+        # the arm is working at her landmark: she waits clear of it and of its way out until it
+        # leaves (stepping in would only stop it there)
+        clear = self._keep_clear.get(tuple(goal)) if np.array_equal(goal, robot_xy) else None
+        if clear is not None and tuple(here) in clear:
+            steps = [a for a in range(1, 5) if self._on_grid(here + HUMAN_MOVES[a])
+                     and not np.array_equal(here + HUMAN_MOVES[a], robot_xy)]
+            out = [a for a in steps if tuple(here + HUMAN_MOVES[a]) not in clear] or [
+                a for a in steps if np.abs(here + HUMAN_MOVES[a] - robot_xy).sum() > gap]
+            if out:
+                return int(self.rng.choice(out))
         for a in options:
             nxt = here + HUMAN_MOVES[a]
-            if np.array_equal(nxt, robot_xy):
-                continue
-            if arm_at_goal and np.abs(nxt - robot_xy).sum() <= radius:
+            if np.array_equal(nxt, robot_xy) or (clear is not None and tuple(nxt) in clear):
                 continue
             return a
-        if gap <= radius and (arm_at_goal or self.rng.random() < 0.5):
+        if gap <= radius and (clear is not None or self.rng.random() < 0.5):
             away = [a for a in range(1, 5) if self._on_grid(here + HUMAN_MOVES[a])
                     and np.abs(here + HUMAN_MOVES[a] - robot_xy).sum() > gap]
             if away:

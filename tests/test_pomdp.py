@@ -243,3 +243,30 @@ def test_commplan_speaks_inside_the_interruption_interval_only_as_far_as_the_gai
     assert commands[comm_model.t_cap] >= 5          # outside the interval: it pays
     assert commands[1] == 0                          # at cost 11.4: it does not
     assert commands[comm_model.t_cap] > commands[comm_model.t_cap - 1] > commands[1]
+
+
+def test_simulated_person_keeps_clear_of_the_arm_working_at_her_station(task, comm_model):
+    """The arm is at L1, her station; she stands on its way out (1, 2). She steps out of its way
+    and does not come back within its safety radius or onto its path while it is there."""
+    from planner.task import HUMAN_MOVES
+
+    at_l1 = task.robot_at_landmark(np.arange(task.n_states)) == 0
+    cell = task._cell(1, 2)
+    rows = np.flatnonzero(at_l1 & (task.human_cell == cell) & (task.human_progress == 1))
+    assert rows.size
+    h = SimulatedHuman(task, DEFAULT_POPULATION.participant(0, 1), comm_model)
+    keep = h._keep_clear[(0, 1)]
+    assert {(0, 1), (0, 2), (1, 1), (1, 2), (0, 0), (2, 2)} == keep
+    for seed in range(20):
+        h.reset(np.random.default_rng(seed))
+        h.subgoal, h.dwell_left = "L1", None
+        # from (1, 2) every step stays in the arm's way: she takes the one away from it, (2, 2),
+        # and from there steps out
+        a = h._step_toward(np.array([1, 2]), np.array([0, 1]), np.array([0, 1]))
+        assert tuple(np.array([1, 2]) + HUMAN_MOVES[a]) == (2, 2)
+        a = h._step_toward(np.array([2, 2]), np.array([0, 1]), np.array([0, 1]))
+        assert tuple(np.array([2, 2]) + HUMAN_MOVES[a]) not in keep
+        # outside it, she waits rather than step back in
+        for here in ((1, 0), (2, 1)):
+            a = h._step_toward(np.array(here), np.array([0, 1]), np.array([0, 1]))
+            assert tuple(np.array(here) + HUMAN_MOVES[a]) not in keep
