@@ -7,8 +7,9 @@ study measure the planner against model mismatch, as a study with people does (D
 Behaviour is landmark driven, as in the paper: pantry L5 -> L1 or L2 -> L3 (after L1) or L4 (after
 L2) -> pantry, four times. She walks cell by cell along a shortest path (moving on a given step with
 probability `speed`, with a small chance `motion_noise` of a random step), dwells at each landmark
-for a per-visit number of steps around her own means, keeps clear of the robot's end effector, and
-reacts to the robot's messages:
+for a per-visit number of steps around her own means (a random step off the landmark does not end
+her stay), keeps clear of the robot's end effector (and, while the arm works at her own landmark,
+of its way out), and reacts to the robot's messages:
 
 - command "make the next sandwich at L_k": obeyed with probability p_c1, and only when she chooses
   her station, which she does at the pantry (Sec. 6.2: a command acts only at the pantry);
