@@ -157,7 +157,7 @@ class HandCrafted(PlannedPolicy):
     - ask when the human's intent is ambiguous (max Pr(x_H) < ambiguity, 0.35 in the paper),
       once per activity of hers;
     - inform when the robot has selected its next activity (for the activities that have a
-      message: the cups at L3, L4 and the refill at L6), once per activity;
+      message: the cups at L3, L4 and the refill at L6), each once per trial;
     - command if the robot anticipates interference and the human is at the pantry: her likeliest
       station is on the side (L1/L3 or L2/L4) where the robot is going, so ask for the other one;
     - stay silent inside the interruption interval.
@@ -171,8 +171,7 @@ class HandCrafted(PlannedPolicy):
 
     def reset(self, observation, rng):
         super().reset(observation, rng)
-        self._announced = set()  # (robot target, refills done when it is the refill) said so far
-        self._refills, self._pitcher = 0, int(self.pomdp.task.pitcher[observation.state])
+        self._announced = set()  # the robot targets announced so far
         self._asked_at = None    # her task progress when the robot last asked
 
     def act(self, observation: Observation) -> Decision:
@@ -182,9 +181,6 @@ class HandCrafted(PlannedPolicy):
     def _rule(self, observation, a_r) -> int:
         task, cm = self.pomdp.task, self.pomdp.comm
         s, s_rc = observation.state, observation.comm_state
-        pitcher = int(task.pitcher[s])
-        self._refills += pitcher > self._pitcher
-        self._pitcher = pitcher
         if cm.in_interruption_interval(s_rc):
             return comm.NO_MESSAGE
         target = task.robot_pos_target[task.robot_pos[s]]
@@ -202,11 +198,12 @@ class HandCrafted(PlannedPolicy):
             pending = int(cm.decode(s_rc)[3])
             if robot_side is not None and robot_side == likely and pending == 0:
                 return comm.COMMAND_L2 if robot_side == "left" else comm.COMMAND_L1
-        # announce each activity once: a cup once per trial, a refill once per refill (the arm
-        # may switch targets back and forth while it waits; that is not a new plan)
-        key = (going, self._refills if going == 5 else 0)
-        if going is not None and key not in self._announced:
-            self._announced.add(key)
+        # announce each activity once per trial: the arm may switch targets back and forth while
+        # it waits, which is not a new plan, and Silent's planner tops the pitcher up whenever the
+        # cups are blocked, so "once per refill" announced a second refill in most trials (6.4
+        # messages a trial against the paper's 4.4); the paper's robot has one refill message
+        if going is not None and going not in self._announced:
+            self._announced.add(going)
             return self.INFORM_FOR_TARGET[going]
         # ask once per activity of hers: if her answer left her intent ambiguous, asking again
         # before she has moved on to her next activity would only repeat the question

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from planner import comm
-from planner.task import HAVE_INGREDIENTS, KitchenTask, ROBOT_ACTIONS
+from planner.task import HAVE_INGREDIENTS, POUR, KitchenTask, ROBOT_ACTIONS
 
 N_TASK_ACTIONS = len(ROBOT_ACTIONS)
 N_SUBGOALS = len(comm.SUBGOALS)
@@ -45,6 +45,9 @@ def message_legality(task: KitchenTask) -> np.ndarray:
     refill still needed, i.e. more cups unfilled than the pitcher holds), and commands or asks
     only while she has sandwiches left. Without this rule "I am going to L3" after the L3 cup is
     full is a free lie that steers her away from L1, and the planner found and used it.
+    While the arm is at a target whose pour (or refill) it has still to do, it informs only about
+    that one: "I am going to L3" said mid-pour at L2 breaks itself when the L2 pour ends
+    (commitment penalty), and a planner with 20 trials per decision did say it.
     """
     unfilled = np.array([bin(int(m) ^ 15).count("1") for m in range(16)])[task.cups_mask]
     cup_open = [(task.cups_mask >> k) & 1 == 0 for k in range(4)]
@@ -54,6 +57,10 @@ def message_legality(task: KitchenTask) -> np.ndarray:
     legal[:, comm.INFORM_L3] = cup_open[2]
     legal[:, comm.INFORM_L4] = cup_open[3]
     legal[:, comm.INFORM_L6] = unfilled > task.pitcher
+    at = task.robot_at_landmark(np.arange(task.n_states))
+    mid_activity = task.legal_robot[:, POUR]
+    for m, landmark in ((comm.INFORM_L3, 2), (comm.INFORM_L4, 3), (comm.INFORM_L6, 5)):
+        legal[:, m] &= ~mid_activity | (at == landmark)
     return legal
 
 

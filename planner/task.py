@@ -64,8 +64,12 @@ class TaskParams:
         ("L3", ((1, 3), (0, 2))), ("L4", ((3, 3), (4, 2))),
         ("L6", ((2, 2),)),
     )
-    pour_mean_steps: float = 8.0
-    refill_mean_steps: float = 8.0
+    # A UR10 pouring a cup takes seconds, not a step: 24 steps = 7.2 s. With a pour of 8 steps the
+    # arm finished its work long before the human and no message could save a step (the Silent
+    # robot came within 2.3 steps of her own pace); at 24 the arm's work and hers overlap, as in
+    # the paper, whose Silent trials took 95 s.
+    pour_mean_steps: float = 24.0
+    refill_mean_steps: float = 24.0
     pitcher_capacity: int = 2  # cups per fill: with four cups the pitcher is refilled at least once
     safety_radius: int = 1
     collision_penalty: float = -10.0

@@ -9,6 +9,7 @@ from commplan_study.trial import make_policy, run_trial
 from planner import comm
 from planner.policies import Observation
 from planner.pomdp import N_TASK_ACTIONS, KitchenPOMDP, activity_finished, cooked
+from planner.task import POUR
 
 FAST = {"budget": {"trials": 4}, "scenarios": 30, "depth": 10}
 
@@ -149,6 +150,10 @@ def test_hand_crafted_rules(task, comm_model):
     obs = Observation(5, away, comm_model.initial)
     assert hc._rule(obs, 3) == comm.INFORM_L3  # selected its next activity: the cup at L3
     assert hc._rule(obs, 3) == comm.NO_MESSAGE  # announced once
+    assert hc._rule(obs, 5) == comm.INFORM_L6   # going to refill
+    refilled = int(np.flatnonzero((task.human_cell == task.landmark_cell["L2"]) & (task.robot_pos == 0)
+                                  & (task.human_progress == 1) & (task.pitcher != task.pitcher[away]))[0])
+    assert hc._rule(Observation(40, refilled, comm_model.initial), 5) == comm.NO_MESSAGE  # once a trial
     # at the pantry, heading for L1 while the robot goes to the L1/L3 side: command L2
     at_pantry = int(np.flatnonzero((task.human_cell == task.landmark_cell["L5"]) & (task.robot_pos == 0)
                                    & (task.human_progress == 1))[0])
@@ -179,8 +184,15 @@ def test_messages_are_legal_only_about_what_is_still_to_do(task, comm_model, hum
 
     legal = message_legality(task)
     filled = [(task.cups_mask >> k) & 1 == 1 for k in range(4)]
-    assert not legal[filled[2], comm.INFORM_L3].any() and legal[~filled[2], comm.INFORM_L3].all()
-    assert not legal[filled[3], comm.INFORM_L4].any() and legal[~filled[3], comm.INFORM_L4].all()
+    at = task.robot_at_landmark(np.arange(task.n_states))
+    mid = task.legal_robot[:, POUR]  # the arm is at a target whose pour or refill is still to do
+    assert not legal[filled[2], comm.INFORM_L3].any() and legal[~filled[2] & ~mid, comm.INFORM_L3].all()
+    assert not legal[filled[3], comm.INFORM_L4].any() and legal[~filled[3] & ~mid, comm.INFORM_L4].all()
+    # mid-pour at L2 it may say only what it is doing: "I am going to L3" would break itself
+    pouring_l2 = mid & (at == 1) & ~filled[2] & ~filled[3]
+    assert pouring_l2.any() and not legal[pouring_l2][:, [comm.INFORM_L3, comm.INFORM_L4]].any()
+    pouring_l3 = mid & (at == 2)
+    assert legal[pouring_l3, comm.INFORM_L3].all() and not legal[pouring_l3, comm.INFORM_L4].any()
     all_full = task.cups_mask == 15
     assert not legal[all_full, comm.INFORM_L6].any()   # no refill once every cup is full
     assert legal[task.start, comm.INFORM_L6] == (4 > task.pitcher[task.start])
@@ -219,7 +231,7 @@ def test_commplan_speaks_inside_the_interruption_interval_only_as_far_as_the_gai
     """The paper's video situation: the arm is at the L2 cup, she is at the pantry with her
     ingredients and may choose L2. "Make the next sandwich at L1" then pays outside the
     interruption interval (cost 1). Just after another message (t_RC = 0.3 s, cost 11.4) it no
-    longer does; late in the interval (2.7 s, cost 1.3) it pays less often than outside it."""
+    longer does; halfway through the interval (1.5 s, cost 3.9) it pays less often than outside."""
     at_l2 = np.flatnonzero(
         (task.human_cell == task.landmark_cell["L5"]) & (task.human_progress == 1)
         & (task.robot_at_landmark(np.arange(task.n_states)) == 1) & (task.cups_mask == 0b0101)
@@ -229,7 +241,8 @@ def test_commplan_speaks_inside_the_interruption_interval_only_as_far_as_the_gai
     pol = make_policy("CommPlan", task, comm_model,
                       settings={"budget": {"trials": 60}, "scenarios": 100, "depth": 20})
     commands = {}
-    for t in (comm_model.t_cap, comm_model.t_cap - 1, 1):
+    half = comm_model.t_cap // 2
+    for t in (comm_model.t_cap, half, 1):
         s_rc = int(comm_model.encode(comm.ASK if t < comm_model.t_cap else -1, t, 0, 0))
         said = []
         for seed in range(8):
@@ -242,7 +255,7 @@ def test_commplan_speaks_inside_the_interruption_interval_only_as_far_as_the_gai
     print("command L1 in 8 seeds, by steps since the last message:", commands)
     assert commands[comm_model.t_cap] >= 5          # outside the interval: it pays
     assert commands[1] == 0                          # at cost 11.4: it does not
-    assert commands[comm_model.t_cap] > commands[comm_model.t_cap - 1] > commands[1]
+    assert commands[comm_model.t_cap] > commands[half] > commands[1]
 
 
 def test_simulated_person_keeps_clear_of_the_arm_working_at_her_station(task, comm_model):
