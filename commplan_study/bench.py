@@ -23,6 +23,7 @@ from multiprocessing import get_context
 import numpy as np
 
 from commplan_study.errors import BadInput
+from planner import comm
 
 CONDITIONS = ("Silent", "Hand-crafted", "CommPlan", "Oracle")
 
@@ -98,9 +99,14 @@ def _quality_trial(name: str, k: int, seed: int, settings: dict):
     pol = _policy_cache.get(name) or _policy_cache.setdefault(
         name, make_policy(name, task, cm, settings=settings))
     h = SimulatedHuman(task, DEFAULT_POPULATION.participant(seed, k), cm)
+    steps = _Steps()
     t0 = time.perf_counter()
-    s = run_trial(task, cm, pol, h, seed * 1000 + k)
-    return s, time.perf_counter() - t0
+    s = run_trial(task, cm, pol, h, seed * 1000 + k, writer=steps)
+    wall = time.perf_counter() - t0
+    said = [r["robot"]["message"] for r in steps.records if r["robot"]["message"] is not None]
+    by_type = {kind: sum(comm.MESSAGE_TYPE[comm.ROBOT_MESSAGES.index(m)] == kind for m in said)
+               for kind in ("command", "inform", "ask")}
+    return s, wall, by_type
 
 
 _policy_cache: dict = {}
@@ -213,19 +219,22 @@ def bench_planner(*, trials: int, time_budget: float, effort: int | None, seed: 
                    for name, k in jobs}
         for fut in as_completed(futures):
             name, k = futures[fut]
-            s, wall = results[name, k] = fut.result()
+            s, wall, _ = results[name, k] = fut.result()
             _log(f"quality: {name:<12} trial {k}/{trials}: reward {s['shared_reward']:.1f}, "
                  f"{s['steps']} steps, {s['n_robot_comm']} messages ({wall:.1f} s)")
     policies = {}
     for name in CONDITIONS:
         runs = [results[name, k] for k in range(1, trials + 1)]
-        rewards = [s["shared_reward"] for s, _ in runs]
-        comms = [s["n_robot_comm"] for s, _ in runs]
-        wall = [w for _, w in runs]
+        rewards = [s["shared_reward"] for s, _, _ in runs]
+        comms = [s["n_robot_comm"] for s, _, _ in runs]
+        wall = [w for _, w, _ in runs]
         r = np.asarray(rewards)
         policies[name] = {"n": trials, "mean_shared_reward": float(r.mean()),
                           "se": float(r.std(ddof=1) / np.sqrt(trials)) if trials > 1 else 0.0,
                           "mean_robot_comm": float(np.mean(comms)), "rewards": rewards,
+                          "mean_robot_comm_by_type": {
+                              kind: float(np.mean([b[kind] for _, _, b in runs]))
+                              for kind in ("command", "inform", "ask")},
                           "mean_trial_wall_s": float(np.mean(wall))}
     out["policies"] = policies
     gaps = {}
@@ -270,10 +279,12 @@ def _print_planner(r: dict) -> None:
     print(f"model: {r['steps_per_s']:,.0f} simulated POMDP steps/s "
           f"({r['step_call_us']:.0f} us per batched call of 100)")
     print(f"paired trials with planner settings {r['quality_settings']}:")
-    print(f"  {'policy':<13} {'n':>3} {'shared reward':>15} {'SE':>6} {'messages':>9}")
+    print(f"  {'policy':<13} {'n':>3} {'shared reward':>15} {'SE':>6} {'messages':>9}"
+          f"  (command / inform / ask)")
     for name, p in r["policies"].items():
+        b = p["mean_robot_comm_by_type"]
         print(f"  {name:<13} {p['n']:>3} {p['mean_shared_reward']:>15.1f} {p['se']:>6.1f} "
-              f"{p['mean_robot_comm']:>9.1f}")
+              f"{p['mean_robot_comm']:>9.1f}  ({b['command']:.1f} / {b['inform']:.1f} / {b['ask']:.1f})")
     for k, g in r["paired_differences"].items():
         print(f"  {k}: {g['mean']:+.1f} ± {g['se']:.1f}")
     p = r["her_own_pace"]

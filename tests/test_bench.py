@@ -4,6 +4,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 
 def test_bench_planner_json_contract(tmp_path):
     result = subprocess.run(
@@ -19,6 +21,8 @@ def test_bench_planner_json_contract(tmp_path):
     for p in out["policies"].values():
         assert set(p) >= {"n", "mean_shared_reward", "se", "mean_robot_comm"} and p["n"] == 2
         assert p["mean_shared_reward"] < 0
+        # the messages by type add up to the messages per trial
+        assert sum(p["mean_robot_comm_by_type"].values()) == pytest.approx(p["mean_robot_comm"])
     assert out["policies"]["Silent"]["mean_robot_comm"] == 0
     assert "pomdp_py" in out
     # her own pace bounds every robot's team time from below (the robot can only slow her)
