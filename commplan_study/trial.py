@@ -115,6 +115,13 @@ def run_trial(task: KitchenTask, comm_model: comm.CommModel, policy: Policy, hum
     if seed < 0:
         raise BadInput(f"--seed: must be a non-negative integer, got {seed}")
     task_rng, human_rng, policy_rng = np.random.default_rng(seed).spawn(3)
+    # Common random numbers for the arm, as for the participant: the n-th pour or refill of a
+    # trial draws its per-step finishing uniforms from its own stream (task_rng's n-th child), so
+    # in every condition it lasts as long for as many steps as it is worked on. With one shared
+    # stream a pour's geometric duration (mean 24, sd 23.5 steps) was drawn afresh per condition
+    # and swamped the paired differences.
+    arm_streams: list[np.random.Generator] = []
+    n_finished = 0
     dt = task.params.timestep_s
     s, s_rc = task.start, comm_model.initial
     human.reset(human_rng)
@@ -131,9 +138,15 @@ def run_trial(task: KitchenTask, comm_model: comm.CommModel, policy: Policy, hum
             a_r, msg = int(decision.robot_action), int(decision.message)
             subgoal = truth()
             a_h, utter = human.act(s, s_rc, msg)
+            u = 1.0  # not working on a pour or refill: nothing can finish
+            if task.p_finish[s, a_r] > 0:
+                while len(arm_streams) <= n_finished:
+                    arm_streams.extend(task_rng.spawn(1))
+                u = arm_streams[n_finished].random()
             s2 = int(task.sample_next(np.array([s]), np.array([a_h]), np.array([a_r]),
-                                      np.array([task_rng.random()]))[0])
+                                      np.array([u]))[0])
             finished = _finished_activity(task, s, s2)
+            n_finished += finished >= 0
             cost = float(comm_model.cost(s_rc, msg))
             s_rc2, bonus = comm_model.step(s_rc, msg, finished, _cooked(task, s, s2))
             s_rc2 = int(s_rc2)

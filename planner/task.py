@@ -284,21 +284,30 @@ class KitchenTask:
     def greedy_action(self) -> np.ndarray:
         """Per state, the robot action of a no-communication greedy rule: pour when it can,
         refill when the pitcher is empty, else head for the nearest open cup whose landmark the
-        human is not at or next to; wait when every open cup is blocked. The planner's default
+        human is not at or next to; when every open cup is blocked, wait, except at a landmark
+        whose work is done: there head for the nearest open cup anyway, whose path retracts
+        through home and frees the landmark (waiting there, the arm kept her from the landmark she
+        needed while she blocked its last cup: a deadlock of 1300 steps). The planner's default
         (rollout) policy and the placeholder baseline."""
         n = self.n_states
         act = np.full(n, WAIT, dtype=np.int64)
         hx, hy = self.human_xy(np.arange(n))
         rxy = self.robot_pos_xy[self.robot_pos]
+        parked = self.robot_at_landmark(np.arange(n)) >= 0  # at a target (its work is done
+        # there unless it can pour, which overrides below)
         best_d = np.full(n, np.inf)
+        best_blocked_d = np.full(n, np.inf)
         for k in range(4):
             cx, cy = self.landmarks[f"L{k + 1}"]
             blocked = np.abs(hx - cx) + np.abs(hy - cy) <= self.params.safety_radius + 1
-            ok = self.legal_robot[:, GO_CUP + k] & ~blocked
             d = np.abs(rxy[:, 0] - cx) + np.abs(rxy[:, 1] - cy)
-            better = ok & (d < best_d)
+            better = self.legal_robot[:, GO_CUP + k] & ~blocked & (d < best_d)
             act = np.where(better, GO_CUP + k, act)
             best_d = np.where(better, d, best_d)
+            leave = (self.legal_robot[:, GO_CUP + k] & parked & np.isinf(best_d)
+                     & (d < best_blocked_d))
+            act = np.where(leave, GO_CUP + k, act)
+            best_blocked_d = np.where(leave, d, best_blocked_d)
         act = np.where(self.pitcher == 0, GO_REFILL, act)
         act = np.where(self.legal_robot[:, POUR], POUR, act)
         act[self.done] = WAIT

@@ -191,3 +191,35 @@ def test_killed_before_the_first_flush_is_an_incomplete_log_of_zero_steps(tmp_pa
     w.abort()  # as if killed before any step reached the disk
     log = read_trial(path)
     assert not log.complete and log.records == [] and log.summary is None
+
+
+class LateGreedy(GreedyNoComm):
+    """Test policy: the greedy robot that first stays home for 15 steps."""
+
+    name = "late"
+
+    def act(self, observation):
+        return Decision(0) if observation.step < 15 else super().act(observation)
+
+
+def test_the_nth_pour_lasts_as_many_worked_steps_whatever_the_policy(task, comm_model, tmp_path):
+    """Common random numbers for the arm: a robot that starts late meets other situations, yet its
+    n-th pour or refill takes as many steps of work as the prompt robot's, so a paired comparison
+    measures the policies, not the luck of the pours."""
+    from planner.task import ROBOT_ACTIONS
+
+    def work_per_activity(path):
+        out, n = [], 0
+        for r in read_trial(path).records:
+            s, s2 = r["state"]["index"], r["next_state"]
+            n += task.p_finish[s, ROBOT_ACTIONS.index(r["robot"]["action"])] > 0
+            if task.cups_mask[s2] != task.cups_mask[s] or task.pitcher[s2] > task.pitcher[s]:
+                out.append(n)
+                n = 0
+        return out
+
+    logged_trial(task, comm_model, tmp_path / "a.mcap", seed=5)
+    logged_trial(task, comm_model, tmp_path / "b.mcap", seed=5, policy=LateGreedy(task))
+    a, b = work_per_activity(tmp_path / "a.mcap"), work_per_activity(tmp_path / "b.mcap")
+    assert len(a) >= 5 and a == b
+    assert len(set(a)) > 1  # and they are random: geometric durations, not one constant
