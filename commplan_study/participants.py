@@ -230,11 +230,11 @@ class SimulatedHuman:
         # the arm is working at her landmark: she waits clear of it and of its way out until it
         # leaves (stepping in would only stop it there)
         clear = self._keep_clear.get(tuple(goal)) if np.array_equal(goal, robot_xy) else None
+        moves = [a for a in range(1, 5) if self._on_grid(here + HUMAN_MOVES[a])]
+        away = [a for a in moves if np.abs(here + HUMAN_MOVES[a] - robot_xy).sum() > gap]
         if clear is not None and tuple(here) in clear:
-            steps = [a for a in range(1, 5) if self._on_grid(here + HUMAN_MOVES[a])
-                     and not np.array_equal(here + HUMAN_MOVES[a], robot_xy)]
-            out = [a for a in steps if tuple(here + HUMAN_MOVES[a]) not in clear] or [
-                a for a in steps if np.abs(here + HUMAN_MOVES[a] - robot_xy).sum() > gap]
+            # out of the keep-clear cells (the robot's cell is one of them), else farther away
+            out = [a for a in moves if tuple(here + HUMAN_MOVES[a]) not in clear] or away
             if out:
                 return int(self.rng.choice(out))
         for a in options:
@@ -243,8 +243,6 @@ class SimulatedHuman:
                 continue
             return a
         if gap <= radius and (clear is not None or self.rng.random() < 0.5):
-            away = [a for a in range(1, 5) if self._on_grid(here + HUMAN_MOVES[a])
-                    and np.abs(here + HUMAN_MOVES[a] - robot_xy).sum() > gap]
             if away:
                 return int(self.rng.choice(away))
         return 0
