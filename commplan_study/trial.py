@@ -117,7 +117,7 @@ def run_trial(task: KitchenTask, comm_model: comm.CommModel, policy: Policy, hum
     task_rng, human_rng, policy_rng = np.random.default_rng(seed).spawn(3)
     # Common random numbers for the arm, as for the participant: the n-th pour or refill of a
     # trial draws its per-step finishing uniforms from its own stream (task_rng's n-th child), so
-    # in every condition it lasts as long for as many steps as it is worked on. With one shared
+    # in every condition it finishes after the same number of steps of work. With one shared
     # stream a pour's geometric duration (mean 24, sd 23.5 steps) was drawn afresh per condition
     # and swamped the paired differences.
     arm_streams: list[np.random.Generator] = []
