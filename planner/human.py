@@ -450,15 +450,17 @@ class KitchenFeatures:
         return out
 
     def specify_finished(self, amm: AMM) -> AMM:
-        """The specified rows of the finished features: she walks back to the pantry (x first,
-        then y, as a shortest path) and waits there; her subgoal stays."""
+        """The specified rows of the finished features: she walks back to the pantry along a
+        shortest path (an x step or a y step, evenly, where both shorten it) and waits there; her
+        subgoal stays. Not x first: from (3,2) that walks into the arm refilling at L6 (2,2) for
+        ever, and the bounds then valued the last refill at -16,500."""
         pi, T = amm.pi_H.copy(), amm.T_X.copy()
         px, py = self.pantry_cell % self.task.nx, self.pantry_cell // self.task.nx
         for cell in range(self.n_cells):
             x, y = cell % self.task.nx, cell // self.task.nx
             # HUMAN_ACTIONS: wait, up (y+1), down (y-1), left (x-1), right (x+1)
-            a = 4 if x < px else 3 if x > px else 1 if y < py else 2 if y > py else WAIT
-            pi[self.finished + cell] = np.eye(N_ACTIONS)[a]
+            moves = [a for a, go in ((4, x < px), (3, x > px), (1, y < py), (2, y > py)) if go]
+            pi[self.finished + cell] = np.eye(N_ACTIONS)[moves or [WAIT]].mean(axis=0)
             T[self.finished + cell] = np.eye(N_SUBGOALS)[:, None, :]
         return AMM(amm.b_x.copy(), pi, T)
 

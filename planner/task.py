@@ -21,6 +21,7 @@ Modelling choices the paper leaves open (DESIGN.md asks us to say them):
   the human then stays there is her behaviour (the human model), not the task's.
 - The robot's joint-space path to each target runs through a fixed sequence of waypoints from its
   home; its motion progress is the waypoint index. Moving between two targets retracts through home.
+- Once every cup is full the arm's work is done and `wait` retracts it home, out of her way.
 - Safety: the robot holds (safety stop) while the human's hand is within `safety_radius` (Manhattan,
   in cells) of the end effector's current or next cell. A human stepping into the end effector's
   cell is a collision: penalty, and the hand stays where it was. So two agents never occupy one
@@ -182,8 +183,10 @@ class KitchenTask:
         return int(np.ravel_multi_index(
             (self.landmark_cell["L5"], 0, 0, 0, self.params.pitcher_capacity), sizes))
 
-    def _robot_step(self, rpos, a_r):
-        """Next robot position if it moves: one waypoint toward the target of a_r, through home."""
+    def _robot_step(self, rpos, a_r, work_done=None):
+        """Next robot position if it moves: one waypoint toward the target of a_r, through home.
+        Where `work_done` (every cup full), `wait` retracts it one waypoint toward home: parked at
+        its last cup it would block that landmark for good (a wrap at L4 could never happen)."""
         target = np.where((a_r >= GO_CUP) & (a_r < GO_CUP + 4), a_r - GO_CUP,
                           np.where(a_r == GO_REFILL, 4, -1))
         cur_t = self.robot_pos_target[rpos]
@@ -195,7 +198,10 @@ class KitchenTask:
         forward = np.where(on_target_path, np.minimum(rpos + 1, last), first)
         backward = np.where(cur_i == 0, 0, rpos - 1)  # retract toward home
         moved = np.where(at_home, first, np.where(on_target_path, forward, backward))
-        return np.where(target < 0, rpos, moved)
+        out = np.where(target < 0, rpos, moved)
+        if work_done is not None:
+            out = np.where(work_done & (a_r == WAIT) & ~at_home, backward, out)
+        return out
 
     def _dynamics(self, cell, prog, rpos, mask, level):
         """Vectorised T and collision/safety flags over the whole product space."""
@@ -222,7 +228,7 @@ class KitchenTask:
         can_pour = (at_cup >= 0) & cup_empty & (level > 0)
         can_refill = at_refill & (level == 0) & (mask != 15)
         for a_r in range(nar):
-            moved = self._robot_step(rpos, np.full(n, a_r))
+            moved = self._robot_step(rpos, np.full(n, a_r), work_done=mask == 15)
             ee_next = self.robot_pos_xy[moved]
             safety = (dist(hx, hy, ee) <= p.safety_radius) | (dist(hx, hy, ee_next) <= p.safety_radius)
             stop[:, a_r] = safety

@@ -90,6 +90,11 @@ def test_bounds_bracket_and_terminal_values(task, pomdp):
     assert np.all(b.upper[task.done] == 0) and np.all(b.lower[task.done] == 0)
     # from the start the task takes at least the jointly controlled shortest path
     assert b.upper[task.start].max() <= -task.min_steps_to_go[task.start]
+    # and from no state is the model stuck: the whole task takes a few hundred steps, so a value
+    # of -1000 is a state in which the model's human and robot block each other for good (it
+    # happened twice: the arm parked at its last cup on her wrap station, and the finished
+    # person walking x first into the arm at the refill; values fell to -16,500)
+    assert b.upper.min() > -1000 and b.lower.min() > -1000
 
 
 def test_effort_budget_is_deterministic(task, comm_model):

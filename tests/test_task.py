@@ -154,3 +154,18 @@ def test_bad_task_params_are_refused():
     with pytest.raises(ValueError):
         KitchenTask(TaskParams(landmarks=(("L1", (9, 9)), ("L2", (4, 1)), ("L3", (0, 2)),
                                           ("L4", (4, 2)), ("L5", (2, 0)), ("L6", (2, 2)))))
+
+
+def test_the_arm_goes_home_once_every_cup_is_full(task):
+    """Its work done, `wait` retracts the arm toward home; parked at its last cup it would keep her
+    from wrapping there for ever."""
+    from planner.task import WAIT
+
+    rp = task.robot_pos
+    at_l4 = rp == task.target_first_pos[3] + task.path_len[3] - 1
+    clear = ~task.safety_stop[:, WAIT] & ~task.done  # she is not in its way; not the end
+    for full, moves in ((task.cups_mask == 15, True), (task.cups_mask == 0b0111, False)):
+        s = np.flatnonzero(full & at_l4 & clear)
+        assert s.size
+        s2 = task.next_state[s, 0, WAIT, 0]
+        assert np.all((task.robot_pos[s2] != rp[s]) == moves)
