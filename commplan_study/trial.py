@@ -36,7 +36,7 @@ def available_conditions() -> list[str]:
 
 
 # planner settings a protocol can set (DESPOT, Sec. 7); the effort budget keeps trials reproducible
-DEFAULT_PLANNER = {"scenarios": 100, "depth": 30, "lam": 0.3, "xi": 0.95, "discount": 1.0,
+DEFAULT_PLANNER = {"scenarios": 100, "depth": 30, "lam": 0.1, "xi": 0.95, "discount": 1.0,
                    "budget": {"trials": 20}, "ambiguity": 0.35, "prefer_default": 0.5,
                    "message_margin": 0.5}
 

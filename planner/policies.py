@@ -155,7 +155,7 @@ class HandCrafted(PlannedPolicy):
     """Silent's action selection plus the four rules of Sec. 8:
 
     - ask when the human's intent is ambiguous (max Pr(x_H) < ambiguity, 0.35 in the paper),
-      once per activity of hers;
+      once per trial;
     - inform when the robot has selected its next activity (for the activities that have a
       message: the cups at L3, L4 and the refill at L6), each once per trial;
     - command if the robot anticipates interference and the human is at the pantry: her likeliest
@@ -172,7 +172,7 @@ class HandCrafted(PlannedPolicy):
     def reset(self, observation, rng):
         super().reset(observation, rng)
         self._announced = set()  # the robot targets announced so far
-        self._asked_at = None    # her task progress when the robot last asked
+        self._asked = False      # the robot has asked this trial
 
     def act(self, observation: Observation) -> Decision:
         a_r, _, stats = self._plan(observation)
@@ -205,10 +205,11 @@ class HandCrafted(PlannedPolicy):
         if going is not None and going not in self._announced:
             self._announced.add(going)
             return self.INFORM_FOR_TARGET[going]
-        # ask once per activity of hers: if her answer left her intent ambiguous, asking again
-        # before she has moved on to her next activity would only repeat the question
-        progress = int(task.human_progress[s])
-        if self.belief.max() < self.ambiguity and self._asked_at != progress:
-            self._asked_at = progress
+        # ask once per trial, as each inform is said once: the belief blurs at her hand-overs
+        # (pantry to station, station to wrapping) where the learned model has seen few people,
+        # and asking at each of them gave 1.6 asks and 5.4 messages a trial (once per sandwich:
+        # 1.4 and 5.2) against the paper's 4.4 (30 paired trials, `bench planner`)
+        if self.belief.max() < self.ambiguity and not self._asked:
+            self._asked = True
             return comm.ASK
         return comm.NO_MESSAGE

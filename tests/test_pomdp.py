@@ -149,6 +149,14 @@ def test_hand_crafted_rules(task, comm_model):
     assert hc._rule(obs, 0) == comm.ASK
     inside, _ = comm_model.step(comm_model.initial, comm.ASK, -1, False)
     assert hc._rule(Observation(6, task.start, int(inside)), 0) == comm.NO_MESSAGE
+    # once per trial: still ambiguous later, on this sandwich or the next, it does not ask again;
+    # after a reset (a new trial) it does
+    for progress in (1, 4):
+        later = int(np.flatnonzero((task.human_progress == progress) & (task.robot_pos == 0))[0])
+        assert hc._rule(Observation(90, later, comm_model.initial), 0) == comm.NO_MESSAGE
+    hc.reset(obs, np.random.default_rng(0))
+    hc.belief = np.full(5, 0.2)
+    assert hc._rule(Observation(90, later, comm_model.initial), 0) == comm.ASK
     hc.belief = np.eye(5)[0]  # she is going to L1, away from the pantry
     away = int(np.flatnonzero((task.human_cell == task.landmark_cell["L2"]) & (task.robot_pos == 0)
                               & (task.human_progress == 1))[0])
@@ -290,3 +298,31 @@ def test_simulated_person_keeps_clear_of_the_arm_working_at_her_station(task, co
         for here in ((1, 0), (2, 1)):
             a = h._step_toward(np.array(here), np.array([0, 1]), np.array([0, 1]))
             assert tuple(np.array(here) + HUMAN_MOVES[a]) not in keep
+
+
+@pytest.mark.slow
+def test_commplan_uses_all_three_message_types(task, comm_model):
+    """One full trial at the protocol's budget (`bench planner`'s second paired trial): CommPlan
+    commands, informs and asks. Asks are its rarest message (0.4 a trial over 30 paired trials):
+    her motion soon shows where she is going, so knowing it a step or two sooner seldom pays."""
+    pol = make_policy("CommPlan", task, comm_model)
+    human = SimulatedHuman(task, DEFAULT_POPULATION.participant(0, 2), comm_model)
+    said = []
+
+    class Rec:
+        name = pol.name
+
+        def reset(self, o, rng):
+            pol.reset(o, rng)
+
+        def act(self, o):
+            d = pol.act(o)
+            if d.message != comm.NO_MESSAGE:
+                said.append(comm.MESSAGE_TYPE[d.message])
+            return d
+
+        def update(self, o):
+            pol.update(o)
+
+    run_trial(task, comm_model, Rec(), human, 2)
+    assert {"command", "inform", "ask"} <= set(said), said
