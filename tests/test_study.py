@@ -301,9 +301,10 @@ def _completed(out: Path) -> int:
         return 0
 
 
-def kill_and_resume(tmp_path: Path, kills: int, seed: int) -> None:
+def kill_and_resume(tmp_path: Path, kills: int, seed: int, participants: int = 8) -> None:
     rng = np.random.default_rng(seed)
-    proto = write_protocol(tmp_path, participants=8, repetitions=2)  # 24 greedy trials
+    proto = write_protocol(tmp_path, participants=participants, repetitions=2)
+    n = 3 * participants  # greedy trials: a training trial and two repetitions each
     out = tmp_path / "S"
     seen: dict = {}
     killed = 0
@@ -327,14 +328,14 @@ def kill_and_resume(tmp_path: Path, kills: int, seed: int) -> None:
         now = check_completed_logs(out) if (out / "study.sqlite").exists() else {}
         assert {k: now[k] for k in seen} == seen  # nothing completed was lost or rewritten
         seen = now
-    assert killed >= kills - 1 and len(seen) < 24, "the kills must land before the end"
+    assert killed >= kills - 1 and len(seen) < n, "the kills must land before the end"
     done = cli_run(proto, "--out", out, "--workers", "1", "--json")
     assert done.returncode == 0, done.stderr
     doc = json.loads(done.stdout)
-    assert (doc["planned"], doc["completed"], doc["failed"]) == (24, 24, 0)
-    assert doc["skipped"] == len(seen) and doc["ran_now"] == 24 - len(seen)
+    assert (doc["planned"], doc["completed"], doc["failed"]) == (n, n, 0)
+    assert doc["skipped"] == len(seen) and doc["ran_now"] == n - len(seen)
     final = check_completed_logs(out)
-    assert len(final) == 24 and {k: final[k] for k in seen} == seen
+    assert len(final) == n and {k: final[k] for k in seen} == seen
     assert {r["completions"] for r in rows(out)} == {1}  # each completed exactly once
     assert not list(out.glob("logs/*/.*.tmp"))
 
@@ -345,4 +346,6 @@ def test_sigkill_twice_then_resume(tmp_path):
 
 @pytest.mark.slow
 def test_sigkill_six_times_then_resume(tmp_path):
-    kill_and_resume(tmp_path, kills=6, seed=2)
+    # greedy trials are quick: with 24 of them, all had completed before the sixth kill (seen)
+    # so the kills must have more trials to land in
+    kill_and_resume(tmp_path, kills=6, seed=2, participants=24)
