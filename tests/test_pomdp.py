@@ -97,28 +97,30 @@ def test_bounds_bracket_and_terminal_values(task, pomdp):
     assert b.upper.min() > -1000 and b.lower.min() > -1000
 
 
+class Recorder:
+    """A policy's decisions (a_R, a_RC) over a trial, the policy itself unchanged."""
+
+    def __init__(self, pol):
+        self.pol, self.name, self.decisions = pol, pol.name, []
+
+    def reset(self, o, rng):
+        self.pol.reset(o, rng)
+
+    def act(self, o):
+        d = self.pol.act(o)
+        self.decisions.append((d.robot_action, d.message))
+        return d
+
+    def update(self, o):
+        self.pol.update(o)
+
+
 def test_effort_budget_is_deterministic(task, comm_model):
     def actions():
-        pol = make_policy("CommPlan", task, comm_model, settings=FAST)
+        rec = Recorder(make_policy("CommPlan", task, comm_model, settings=FAST))
         human = SimulatedHuman(task, DEFAULT_POPULATION.participant(0, 2), comm_model)
-        out = []
-
-        class Rec:
-            name = pol.name
-
-            def reset(self, o, rng):
-                pol.reset(o, rng)
-
-            def act(self, o):
-                d = pol.act(o)
-                out.append((d.robot_action, d.message))
-                return d
-
-            def update(self, o):
-                pol.update(o)
-
-        run_trial(task, comm_model, Rec(), human, 11, max_steps=40)
-        return out
+        run_trial(task, comm_model, rec, human, 11, max_steps=40)
+        return rec.decisions
     assert actions() == actions()
 
 
@@ -305,24 +307,8 @@ def test_commplan_uses_all_three_message_types(task, comm_model):
     """One full trial at the protocol's budget (`bench planner`'s second paired trial): CommPlan
     commands, informs and asks. Asks are its rarest message (0.4 a trial over 30 paired trials):
     her motion soon shows where she is going, so knowing it a step or two sooner seldom pays."""
-    pol = make_policy("CommPlan", task, comm_model)
+    rec = Recorder(make_policy("CommPlan", task, comm_model))
     human = SimulatedHuman(task, DEFAULT_POPULATION.participant(0, 2), comm_model)
-    said = []
-
-    class Rec:
-        name = pol.name
-
-        def reset(self, o, rng):
-            pol.reset(o, rng)
-
-        def act(self, o):
-            d = pol.act(o)
-            if d.message != comm.NO_MESSAGE:
-                said.append(comm.MESSAGE_TYPE[d.message])
-            return d
-
-        def update(self, o):
-            pol.update(o)
-
-    run_trial(task, comm_model, Rec(), human, 2)
+    run_trial(task, comm_model, rec, human, 2)
+    said = [comm.MESSAGE_TYPE[m] for _, m in rec.decisions if m != comm.NO_MESSAGE]
     assert {"command", "inform", "ask"} <= set(said), said
