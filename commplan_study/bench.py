@@ -105,7 +105,7 @@ def _quality_trial(name: str, k: int, seed: int, settings: dict):
     wall = time.perf_counter() - t0
     said = [r["robot"]["message"] for r in steps.records if r["robot"]["message"] is not None]
     by_type = {kind: sum(comm.MESSAGE_TYPE[comm.ROBOT_MESSAGES.index(m)] == kind for m in said)
-               for kind in ("command", "inform", "ask")}
+               for kind in comm.MESSAGE_KINDS}
     return s, wall, by_type
 
 
@@ -234,7 +234,7 @@ def bench_planner(*, trials: int, time_budget: float, effort: int | None, seed: 
                           "mean_robot_comm": float(np.mean(comms)), "rewards": rewards,
                           "mean_robot_comm_by_type": {
                               kind: float(np.mean([b[kind] for _, _, b in runs]))
-                              for kind in ("command", "inform", "ask")},
+                              for kind in comm.MESSAGE_KINDS},
                           "mean_trial_wall_s": float(np.mean(wall))}
     out["policies"] = policies
     gaps = {}

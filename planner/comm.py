@@ -50,6 +50,7 @@ COMMAND_L1, COMMAND_L2, INFORM_L3, INFORM_L4, INFORM_L6, ASK = range(6)
 COMMANDS = (COMMAND_L1, COMMAND_L2)
 INFORMS = (INFORM_L3, INFORM_L4, INFORM_L6)
 MESSAGE_TYPE = ("command", "command", "inform", "inform", "inform", "ask")
+MESSAGE_KINDS = tuple(dict.fromkeys(MESSAGE_TYPE))  # ("command", "inform", "ask")
 
 SUBGOALS = ("L1", "L2", "L3", "L4", "L5")  # X_H, and the human's utterances "I am going to L_k"
 NO_UTTERANCE = -1
