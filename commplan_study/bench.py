@@ -14,6 +14,7 @@ bench study
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import sys
 import time
@@ -22,7 +23,7 @@ from multiprocessing import get_context
 
 import numpy as np
 
-from commplan_study.errors import BadInput
+from commplan_study.errors import BadInput, require_extra
 from planner import comm
 
 CONDITIONS = ("Silent", "Hand-crafted", "CommPlan", "Oracle")
@@ -46,8 +47,9 @@ def add_parser(sub) -> None:
     p.add_argument("--workers", type=positive_int, default=2,
                    help="processes for the quality run (default 2)")
     p.add_argument("--skip-latency", action="store_true", help="no latency run")
-    p.add_argument("--pomdp-py-trials", type=nonneg_int, default=3,
-                   help="paired trials of the pomdp_py side-by-side (default 3; 0 skips it)")
+    p.add_argument("--pomdp-py-trials", type=nonneg_int, default=None,
+                   help="paired trials of the pomdp_py side-by-side (needs the `bench` extra; "
+                        "default 3 when it is installed, else skipped; 0 skips it)")
     p.add_argument("--protocol", default="quick", help="protocol for `bench study` (default quick)")
     p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--json", action="store_true")
@@ -258,10 +260,6 @@ def bench_planner(*, trials: int, time_budget: float, effort: int | None, seed: 
 
 def _pomdp_py_side_by_side(task, cm, time_budget, trials, seed) -> dict | None:
     """pomdp_py's POMCP on the same derived POMDP and budget, when the extra is installed."""
-    import importlib.util
-
-    if importlib.util.find_spec("pomdp_py") is None:  # the optional `bench` extra
-        return None
     from commplan_study import pomdp_py_bridge
 
     return pomdp_py_bridge.compare(task, cm, time_budget=time_budget, trials=trials, seed=seed,
@@ -311,10 +309,17 @@ def run(args) -> int:
             json.dump(result, sys.stdout, indent=2)
             sys.stdout.write("\n")
         return 0
+    pomdp_py_trials = args.pomdp_py_trials
+    if pomdp_py_trials:    # asked for: the extra must be there, checked before the long run
+        require_extra("pomdp_py", "bench", "--pomdp-py-trials")
+    elif pomdp_py_trials is None:
+        pomdp_py_trials = 3 if importlib.util.find_spec("pomdp_py") else 0
+        if not pomdp_py_trials:
+            _log("pomdp_py side-by-side skipped (pip install 'commplan-study[bench]' to run it)")
     result = bench_planner(trials=args.trials, time_budget=args.time_budget, effort=args.effort,
                            seed=args.seed, latency_steps=args.latency_steps,
                            scenarios=args.scenarios, workers=args.workers,
-                           skip_latency=args.skip_latency, pomdp_py_trials=args.pomdp_py_trials)
+                           skip_latency=args.skip_latency, pomdp_py_trials=pomdp_py_trials)
     if args.json:
         json.dump(result, sys.stdout, indent=2)
         sys.stdout.write("\n")

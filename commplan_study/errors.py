@@ -21,3 +21,15 @@ def read_input(path, expected: str, n: int = -1) -> bytes:
         raise BadInput(f"{path}: is a directory, expected {expected}") from None
     except OSError as exc:
         raise BadInput(f"{path}: cannot read ({exc.strerror})") from None
+
+
+def require_extra(module: str, extra: str, what: str):
+    """Import `module`, which only the optional `extra` installs, or BadInput saying which extra
+    to install for `what` (checked before any work starts, so nothing is left half-done)."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise BadInput(f"{what} needs the optional '{extra}' extra: "
+                       f"pip install 'commplan-study[{extra}]'") from None

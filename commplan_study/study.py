@@ -38,7 +38,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from commplan_study import __version__
-from commplan_study.errors import BadInput
+from commplan_study.errors import BadInput, require_extra
 from commplan_study.protocol import Protocol, load_protocol, parse_protocol
 from commplan_study.schedule import PlannedTrial, make_schedule, participant_id
 
@@ -445,10 +445,7 @@ class _InlineExecutor(cf.Executor):
 def _executor(workers: int, dask: str | None):
     """(executor, how many trials to keep in flight)."""
     if dask:
-        try:
-            from distributed import Client
-        except ImportError:
-            raise BadInput("--dask: Dask is not installed; pip install 'commplan-study[dask]'") from None
+        Client = require_extra("distributed", "dask", "--dask").Client
         try:
             client = Client(dask, timeout=5, set_as_default=False)
         except (OSError, TimeoutError, ValueError) as exc:
@@ -573,6 +570,8 @@ def run_study(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, *,
     if not isinstance(protocol, Protocol):
         protocol = load_protocol(protocol)
     workers = workers or _default_workers()
+    if dask:
+        require_extra("distributed", "dask", "--dask")   # before the study directory is made
     with open_study(protocol, out, participants=participants) as study:
         pending = _pending(study, study.trials)
         skipped = len(study.trials) - len(pending)
