@@ -1,7 +1,7 @@
 """A trial table -> everything ``analyze`` reports: descriptives, tests, order check, exclusions.
 
 :func:`analyze` is the one place where the statistics are computed; tables, figures and the
-Analysis JSON (DESIGN.md) only render its result.
+Analysis JSON (ARCHITECTURE.md) only render its result.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ class Analysis:
     table1: dict[str, MeasureResult]  # descriptives of the Table 1 columns
 
     def to_json(self) -> dict:
-        """The Analysis JSON of DESIGN.md (plus ``excluded_trials`` and ``order_effect``)."""
+        """The Analysis JSON of ARCHITECTURE.md (plus ``excluded_trials`` and ``order_effect``)."""
         measures = {}
         for name, res in self.measures.items():
             summary = {row["condition"]: {k: row[k] for k in ("n", "mean", "se", "sd", "median")}

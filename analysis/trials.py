@@ -36,12 +36,11 @@ import numpy as np
 import pandas as pd
 
 from commplan_study.errors import BadInput
-
-from analysis._atomic import write_text
+from commplan_study.files import write_text
+from commplan_study.log import SUMMARY_MEASURES
 
 #: the conditions of the CommPlan study, in the paper's order (Table 1)
 PAPER_CONDITIONS = ("Silent", "Hand-crafted", "CommPlan")
-SUMMARY_FIELDS = ("shared_reward", "task_time_s", "n_robot_comm", "collisions")
 FLUENCY_FIELDS = ("human_idle", "robot_idle", "concurrent_activity", "functional_delay")
 #: CSV columns that describe a trial rather than measure it
 ID_COLUMNS = ("participant", "condition", "repetition", "position", "training", "completed")
@@ -208,7 +207,7 @@ def from_study(path: str | os.PathLike, fluency: bool = False) -> Trials:
         if row.status == "completed":
             summary = _stored_summary(row, manifest, path)
         rec["completed"] = bool(summary.get("completed", False)) if summary else False
-        for name in SUMMARY_FIELDS:
+        for name in SUMMARY_MEASURES:
             value = summary.get(name) if summary else None
             rec[name] = float(value) if value is not None else np.nan
         records.append(rec)
@@ -283,7 +282,7 @@ def fluency(steps: pd.DataFrame) -> dict[str, float]:
 
 
 def check_summary(summary: dict, steps: pd.DataFrame, log: Path) -> None:
-    """Refuse a log whose stored summary disagrees with its steps (DESIGN: log schema v1)."""
+    """Refuse a log whose stored summary disagrees with its steps (log schema v1)."""
     recomputed = {"steps": len(steps)}
     if "reward.total" in steps:
         recomputed["shared_reward"] = float(steps["reward.total"].sum())

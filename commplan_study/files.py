@@ -1,13 +1,45 @@
-"""Atomic file writes: temp files in the target directory, then renames.
+"""Files that are never half-written, and their hashes.
 
-A reader (or a user after a crash) sees the old file or the new one, never half of one.
+A write goes to a temporary file in the target directory, is fsynced and then renamed over the
+target, so a reader (or a user after a crash) sees the old file or the new one, never half of one.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import tempfile
 from pathlib import Path
+
+from commplan_study.errors import BadInput
+
+
+def check_output_file(out: Path, suffix: str, *, field: str) -> None:
+    """An output file the user named (as `field`): not a directory, in a directory that exists
+    and is writable; BadInput otherwise, before any work starts."""
+    out = Path(out)
+    parent = out.parent if str(out.parent) else Path(".")
+    if out.is_dir():
+        raise BadInput(f"is a directory, expected a file name ending in {suffix}", field=field,
+                       value=out)
+    if not parent.is_dir():
+        raise BadInput(f"directory {parent} does not exist", field=field, value=out)
+    if not os.access(parent, os.W_OK):
+        raise BadInput(f"directory {parent} is not writable", field=field, value=out)
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def fsync_dir(path: str | os.PathLike) -> None:
+    """Make a rename in directory `path` durable."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def _temp(path: Path, data: bytes) -> Path:
@@ -17,6 +49,7 @@ def _temp(path: Path, data: bytes) -> Path:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes it private; these are ordinary data files
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
@@ -35,11 +68,16 @@ def write_all(directory: str | os.PathLike, files: dict[str, bytes]) -> None:
             temps[target] = _temp(target, data)
         for target, tmp in temps.items():
             os.replace(tmp, target)
+        fsync_dir(directory)
     finally:
         for tmp in temps.values():
             tmp.unlink(missing_ok=True)  # left over only when a step failed
 
 
-def write_text(path: str | os.PathLike, text: str) -> None:
+def write_atomic(path: str | os.PathLike, data: bytes) -> None:
     path = Path(path)
-    write_all(path.parent, {path.name: text.encode("utf-8")})
+    write_all(path.parent, {path.name: data})
+
+
+def write_text(path: str | os.PathLike, text: str) -> None:
+    write_atomic(path, text.encode("utf-8"))

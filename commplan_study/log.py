@@ -1,4 +1,4 @@
-"""Trial logs: schema v1 of DESIGN.md, one MCAP file per trial.
+"""Trial logs: schema v1 (ARCHITECTURE.md), one MCAP file per trial.
 
 Writer: JSON messages with jsonschema schemas in zstd chunks; the chunk in progress is flushed to
 disk at least every `flush_every_s` of wall time (and at every step when pacing a live trial), so a
@@ -32,7 +32,9 @@ from commplan_study.errors import BadInput, read_input
 SCHEMA_VERSION = "1"
 STEP_TOPIC, COMM_TOPIC, SUMMARY_TOPIC = "/commplan/step", "/commplan/comm", "/commplan/summary"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
-SUMMARY_FIELDS = ("completed", "steps", "shared_reward", "task_time_s", "n_robot_comm", "collisions")
+# the summary's measures (what the analysis compares across conditions), and all its fields
+SUMMARY_MEASURES = ("shared_reward", "task_time_s", "n_robot_comm", "collisions")
+SUMMARY_FIELDS = ("completed", "steps") + SUMMARY_MEASURES
 
 _NUM = {"type": "number"}
 _STR_OR_NULL = {"type": ["string", "null"]}
@@ -57,7 +59,8 @@ STEP_SCHEMA = {
         "reward": {"type": "object", "properties": {"task": _NUM, "comm": _NUM, "total": _NUM}},
         "collision": {"type": "boolean"},
         "safety_stop": {"type": "boolean"},
-        "terminated": {"type": "boolean"},
+        "terminated": {"type": "boolean", "description": "all four meals done"},
+        "truncated": {"type": "boolean", "description": "the step limit ended the trial"},
         "planner": {"type": "object", "properties": {"time_s": _NUM, "effort": _NUM}},
     },
 }

@@ -1,4 +1,4 @@
-"""The default models a study runs with, built once per process."""
+"""The default task and communication models of a process, built once, and their sizes."""
 
 from __future__ import annotations
 
@@ -16,16 +16,6 @@ def default_task(params: TaskParams | None = None) -> KitchenTask:
 @functools.lru_cache(maxsize=4)
 def default_comm(params: comm.CommParams | None = None) -> comm.CommModel:
     return comm.CommModel(params or comm.CommParams())
-
-
-@functools.lru_cache(maxsize=8)
-def default_human_model(params: tuple = ()):
-    """The robot's complete human model: the embedded interim model with compliance and response
-    parameters `params` ((name, value) pairs of planner.human.HumanModelParams; () = defaults)."""
-    from commplan_study.demos import load_default_model
-    from planner.human import HumanModelParams
-
-    return load_default_model(HumanModelParams(**dict(params)))
 
 
 def model_info() -> dict:

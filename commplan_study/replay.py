@@ -32,7 +32,6 @@ file (two `FileSink`s on one path clobber each other, and concatenated .rrd file
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import subprocess
@@ -46,6 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from commplan_study.errors import BadInput
+from commplan_study.files import check_output_file
 from commplan_study.log import TrialLog, read_trial, summaries_agree, summarize_steps
 
 APPLICATION_ID = "commplan-study"
@@ -340,7 +340,7 @@ def _send_states(recs, columns) -> None:
 
 
 def _send_belief(recs, columns, rec) -> None:
-    """Pr(x_H) per subgoal, where the policy keeps a belief (the greedy placeholder does not), and
+    """Pr(x_H) per subgoal, where the policy keeps a belief (the greedy robot does not), and
     the true x_H drawn as a marker on the line of its subgoal, at the height the robot gives it."""
     import rerun as rr
 
@@ -463,19 +463,18 @@ def _rerun_cli() -> str:
     return os.environ.get("RERUN_CLI_PATH", str(exe))
 
 
-def _check_save_path(out: Path) -> None:
-    from commplan_study.commands import check_output_file
-
+def check_save_path(out: Path) -> None:
+    """`out` can take an .rrd recording (BadInput naming the field `save` if not)."""
     if out.suffix != ".rrd" and not out.is_dir():
-        raise BadInput(f"--save {out}: expected a file name ending in .rrd")
-    check_output_file(out, "--save", ".rrd")
+        raise BadInput("expected a file name ending in .rrd", field="save", value=out)
+    check_output_file(out, ".rrd", field="save")
 
 
 def save_rrd(logs: list[TrialLog], out: str | os.PathLike) -> Path:
     """Write all trials to one .rrd (one recording each, one default blueprint), atomically: the
     file appears complete or not at all."""
     out = Path(out)
-    _check_save_path(out)
+    check_save_path(out)
     blueprint = make_blueprint()
     with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.") as tmp:
         parts = []
@@ -558,57 +557,3 @@ def serve(logs: list[TrialLog], *, grpc_port: int, web_port: int, open_browser: 
         pass
     finally:
         host.disconnect()
-
-
-# --- command -----------------------------------------------------------------------------------
-
-
-def _port(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
-    if not 0 < v < 65536:
-        raise argparse.ArgumentTypeError(f"expected a port number 1-65535, got {v}")
-    return v
-
-
-def add_parser(sub) -> None:
-    p = sub.add_parser("replay", help="replay logged trials in the Rerun viewer (or save a .rrd)",
-                       description="Replay trial logs (MCAP) in Rerun: one recording per log, "
-                                   "with the kitchen, the dialogue, the belief over x_H, reward, "
-                                   "safety and planner statistics on `step` and `time` timelines.")
-    p.add_argument("logs", nargs="+", metavar="LOG.mcap", help="trial log(s); several open side by side")
-    where = p.add_mutually_exclusive_group()
-    where.add_argument("--save", metavar="OUT.rrd",
-                       help="write the recording(s) to one .rrd file instead of opening a viewer "
-                            "(several logs: one file with one recording per log)")
-    where.add_argument("--serve", action="store_true",
-                       help="serve to a web browser (gRPC proxy + web viewer) until Ctrl-C")
-    where.add_argument("--connect", metavar="URL",
-                       help="stream to a viewer or proxy already running, e.g. "
-                            "rerun+http://127.0.0.1:9876/proxy")
-    p.add_argument("--port", type=_port, default=9876,
-                   help="viewer / gRPC port for the spawned viewer and --serve (default 9876)")
-    p.add_argument("--web-port", type=_port, default=9090, help="web viewer port of --serve (default 9090)")
-    p.add_argument("--no-browser", action="store_true", help="with --serve: do not open a browser")
-    p.set_defaults(func=run)
-
-
-def run(args) -> int:
-    if args.save:
-        _check_save_path(Path(args.save))  # before the (possibly long) reading
-    t0 = time.perf_counter()
-    logs = load_logs(args.logs)
-    if args.save:
-        out = save_rrd(logs, args.save)
-        n = sum(len(log.records) for log in logs)
-        print(f"wrote {out}: {len(logs)} recording(s), {n} steps in {time.perf_counter() - t0:.2f} s",
-              file=sys.stderr)
-    elif args.serve:
-        serve(logs, grpc_port=args.port, web_port=args.web_port, open_browser=not args.no_browser)
-    elif args.connect:
-        stream_to(logs, args.connect)
-    else:
-        spawn_viewer(logs, args.port)
-    return 0

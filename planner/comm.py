@@ -29,6 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.task import L3, L4, L6, LANDMARKS
+
 NO_MESSAGE = -1
 ROBOT_MESSAGES = (
     "command-sandwich-L1",
@@ -52,9 +54,12 @@ INFORMS = (INFORM_L3, INFORM_L4, INFORM_L6)
 MESSAGE_TYPE = ("command", "command", "inform", "inform", "inform", "ask")
 MESSAGE_KINDS = tuple(dict.fromkeys(MESSAGE_TYPE))  # ("command", "inform", "ask")
 
-SUBGOALS = ("L1", "L2", "L3", "L4", "L5")  # X_H, and the human's utterances "I am going to L_k"
+SUBGOALS = LANDMARKS[:5]  # X_H (L1..L5), and the human's utterances "I am going to L_k"
 NO_UTTERANCE = -1
+# an utterance as a slot of the response model and of the observation: L1..L5, then silence
+N_UTTERANCE_SLOTS = len(SUBGOALS) + 1
 INTENTS = ("none", "L3", "L4", "L6")  # s_RI
+INTENT_LANDMARK = (-1, L3, L4, L6)   # the landmark of each intent (LANDMARKS index)
 N_INTENTS = len(INTENTS)
 PENDING = ("none", "L1", "L2")  # station of a command not yet acted on
 N_PENDING = len(PENDING)
@@ -62,6 +67,12 @@ N_PENDING = len(PENDING)
 
 def utterance_text(k: int) -> str:
     return f"I am going to location {k + 1}."
+
+
+def utterance_slot(utterance):
+    """The slot of an utterance (a SUBGOALS index, or NO_UTTERANCE) in N_UTTERANCE_SLOTS."""
+    u = np.asarray(utterance)
+    return np.where(u == NO_UTTERANCE, len(SUBGOALS), u)
 
 
 @dataclass(frozen=True)
@@ -149,8 +160,7 @@ class CommModel:
         intent_of_msg = np.select([message == INFORM_L3, message == INFORM_L4, message == INFORM_L6],
                                   [1, 2, 3], 0)
         intent2 = np.where(intent_of_msg > 0, intent_of_msg, intent)
-        # the landmark of each intent, in LANDMARKS order (L3 = 2, L4 = 3, L6 = 5)
-        intent_lm = np.array([-1, 2, 3, 5])[intent2]
+        intent_lm = np.array(INTENT_LANDMARK)[intent2]
         finished = (activity_finished >= 0) & (intent2 > 0)
         kept = finished & (activity_finished == intent_lm)
         reward = np.where(kept, self.params.commitment_bonus,

@@ -30,11 +30,12 @@ from __future__ import annotations
 import functools
 import time
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["GenerativePOMDP", "Despot", "PlanStats"]
+__all__ = ["GenerativePOMDP", "WithLowerBound", "WithLegalActions", "StepResult", "Despot",
+           "PlanStats"]
 
 
 @functools.lru_cache(maxsize=None)   # compile once per process, not per solver
@@ -83,21 +84,43 @@ def _numba_kernels():
     return majority, split
 
 
+class StepResult(NamedTuple):
+    """One generative step for a batch of K states."""
+
+    states: np.ndarray        # (K, ...) next states
+    observations: np.ndarray  # (K,) int observation codes
+    rewards: np.ndarray       # (K,) float
+    terminated: np.ndarray    # (K,) bool: the episode ended in the next state
+
+
 @runtime_checkable
 class GenerativePOMDP(Protocol):
-    """What the solver needs of a problem. Optional extras: ``lower_bound(states)`` (used at new
-    nodes instead of the default-policy rollout) and ``legal_actions(states)`` -> (K, A) bool."""
+    """What the solver needs of a problem. A problem may also have the methods of
+    :class:`WithLowerBound` and :class:`WithLegalActions`."""
 
     n_actions: int
     discount: float
     n_random: int
 
-    def step(self, states: np.ndarray, action: int, u: np.ndarray
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]: ...
+    def step(self, states: np.ndarray, action: int, u: np.ndarray) -> StepResult: ...
 
     def default_action(self, states: np.ndarray) -> np.ndarray: ...
 
     def upper_bound(self, states: np.ndarray) -> np.ndarray: ...
+
+
+@runtime_checkable
+class WithLowerBound(Protocol):
+    """Optional: a lower bound per state, used at new nodes instead of the default-policy rollout."""
+
+    def lower_bound(self, states: np.ndarray) -> np.ndarray: ...
+
+
+@runtime_checkable
+class WithLegalActions(Protocol):
+    """Optional: (K, A) bool, the actions legal in each state (default: every action)."""
+
+    def legal_actions(self, states: np.ndarray) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)

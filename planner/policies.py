@@ -20,7 +20,8 @@ from typing import Protocol
 import numpy as np
 
 from planner import comm
-from planner.task import KitchenTask
+from planner.task import (GO_CUP, GO_REFILL, HAVE_INGREDIENTS, L1, L2, L5, NEED_INGREDIENTS,
+                          KitchenTask)
 
 
 @dataclass(frozen=True)
@@ -54,7 +55,8 @@ class Policy(Protocol):
 
 
 class GreedyNoComm:
-    """PLACEHOLDER baseline until the planner lands: not one of the paper's conditions.
+    """The `greedy` robot: the planner's default policy (`KitchenTask.greedy_action`) on its own,
+    not one of the paper's conditions; it records the demonstrations the human model learns from.
 
     Fills the nearest unfilled cup whose landmark the human is not near, refills when the pitcher
     is empty, waits when every open cup is blocked. It never communicates and keeps no belief.
@@ -66,7 +68,7 @@ class GreedyNoComm:
         self.task = task
 
     def reset(self, observation: Observation, rng: np.random.Generator) -> None:
-        self.target = None
+        pass
 
     def update(self, observation: Observation) -> None:
         pass
@@ -89,7 +91,7 @@ class PlannedPolicy:
         if set(budget) not in ({"trials"}, {"time_s"}):
             raise ValueError(f"budget must be {{'trials': N}} or {{'time_s': S}}, got {budget}")
         self.name, self.pomdp, self.solver = name, pomdp, solver
-        self.human = pomdp.human
+        self.human_model = pomdp.human_model
         self.budget, self.n_scenarios, self.oracle = dict(budget), int(n_scenarios), oracle
         if "time_s" in self.budget:
             # the step's wall-clock budget covers the search, freeing its tree (thousands of
@@ -106,12 +108,12 @@ class PlannedPolicy:
         """Compile the solver's and the model's kernels now, not in the first decision of a trial."""
         task = self.pomdp.task
         rng = np.random.default_rng(0)
-        particles = self.pomdp.particles(task.start, self.pomdp.comm.initial, self.human.b_x0, 4, rng)
+        particles = self.pomdp.particles(task.start, self.pomdp.comm.initial, self.human_model.b_x0, 4, rng)
         self.solver.plan(particles, rng, trials=1)
 
     def reset(self, observation: Observation, rng: np.random.Generator) -> None:
         self.rng = rng
-        self.belief = np.asarray(self.human.b_x0, dtype=float).copy()
+        self.belief = np.asarray(self.human_model.b_x0, dtype=float).copy()
         self._last = None
 
     def _plan(self, observation: Observation):
@@ -146,7 +148,7 @@ class PlannedPolicy:
             return
         s, s_rc, msg = self._last
         s_rc_heard = self.pomdp.comm.apply_message(np.array([s_rc]), np.array([msg]))
-        self.belief = self.human.belief_update(
+        self.belief = self.human_model.belief_update(
             self.belief[None, :], np.array([s]), s_rc_heard, np.array([observation.human_action]),
             np.array([observation.utterance]), np.array([msg]))[0]
 
@@ -163,7 +165,8 @@ class HandCrafted(PlannedPolicy):
     - stay silent inside the interruption interval.
     """
 
-    INFORM_FOR_TARGET = {3: comm.INFORM_L3, 4: comm.INFORM_L4, 5: comm.INFORM_L6}  # go-cup-L3/L4, refill
+    INFORM_FOR_TARGET = {GO_CUP + 2: comm.INFORM_L3, GO_CUP + 3: comm.INFORM_L4,
+                         GO_REFILL: comm.INFORM_L6}  # go-cup-L3, go-cup-L4, go-refill-L6
 
     def __init__(self, *args, ambiguity: float = 0.35, **kwargs):
         super().__init__(*args, **kwargs)
@@ -184,16 +187,17 @@ class HandCrafted(PlannedPolicy):
         if cm.in_interruption_interval(s_rc):
             return comm.NO_MESSAGE
         target = task.robot_pos_target[task.robot_pos[s]]
-        side_of = {0: "left", 2: "left", 1: "right", 3: "right"}  # robot target index -> side
+        side_of = {0: "left", 2: "left", 1: "right", 3: "right"}  # robot target (cup) -> side
         going = a_r if a_r in self.INFORM_FOR_TARGET else None
         at_pantry = task.human_cell[s] == task.landmark_cell["L5"]
-        if at_pantry and int(task.stage(s)) in (0, 1):
-            robot_side = side_of.get(a_r - 1 if 1 <= a_r <= 4 else int(target))
+        if at_pantry and int(task.stage(s)) in (NEED_INGREDIENTS, HAVE_INGREDIENTS):
+            robot_side = side_of.get(a_r - GO_CUP if GO_CUP <= a_r < GO_CUP + 4 else int(target))
             # her likely station: the belief over L1/L2, or, while she is still at the pantry
             # (x_H = L5), where the model says she goes from there
-            f = self.human.features(np.array([s]), np.array([s_rc]))[0]
-            p_l1 = self.belief[0] + self.belief[4] * self.human.T_px[f, 4, 0]
-            p_l2 = self.belief[1] + self.belief[4] * self.human.T_px[f, 4, 1]
+            f = self.human_model.features(np.array([s]), np.array([s_rc]))[0]
+            T_px = self.human_model.T_px
+            p_l1 = self.belief[L1] + self.belief[L5] * T_px[f, L5, L1]
+            p_l2 = self.belief[L2] + self.belief[L5] * T_px[f, L5, L2]
             likely = "left" if p_l1 > p_l2 else "right" if p_l2 > p_l1 else None
             pending = int(cm.decode(s_rc)[3])
             if robot_side is not None and robot_side == likely and pending == 0:

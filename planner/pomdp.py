@@ -31,11 +31,24 @@ from pathlib import Path
 import numpy as np
 
 from planner import comm
-from planner.task import HAVE_INGREDIENTS, POUR, KitchenTask, ROBOT_ACTIONS
+from planner.despot import StepResult
+from planner.task import HUMAN_ACTIONS, L3, L4, L6, POUR, ROBOT_ACTIONS, KitchenTask
 
 N_TASK_ACTIONS = len(ROBOT_ACTIONS)
 N_SUBGOALS = len(comm.SUBGOALS)
-N_UTTER = N_SUBGOALS + 1  # index N_SUBGOALS = no utterance
+N_HUMAN_ACTIONS = len(HUMAN_ACTIONS)
+N_UTTER = comm.N_UTTERANCE_SLOTS
+
+
+def encode_observation(next_state, human_action, utterance_slot):
+    """The observation (s', a_H, utterance) as one integer (utterance as comm.utterance_slot).
+    Plain arithmetic, so that the compiled step uses this very function."""
+    return (next_state * N_HUMAN_ACTIONS + human_action) * N_UTTER + utterance_slot
+
+
+def observed_task_state(observation):
+    """s' of an encoded observation."""
+    return observation // (N_HUMAN_ACTIONS * N_UTTER)
 
 
 def message_legality(task: KitchenTask) -> np.ndarray:
@@ -59,7 +72,7 @@ def message_legality(task: KitchenTask) -> np.ndarray:
     legal[:, comm.INFORM_L6] = unfilled > task.pitcher
     at = task.robot_at_landmark(np.arange(task.n_states))
     mid_activity = task.legal_robot[:, POUR]
-    for m, landmark in ((comm.INFORM_L3, 2), (comm.INFORM_L4, 3), (comm.INFORM_L6, 5)):
+    for m, landmark in ((comm.INFORM_L3, L3), (comm.INFORM_L4, L4), (comm.INFORM_L6, L6)):
         legal[:, m] &= ~mid_activity | (at == landmark)
     return legal
 
@@ -80,35 +93,37 @@ class KitchenPOMDP:
 
     n_random = 4
 
-    def __init__(self, task: KitchenTask, comm_model: comm.CommModel, human, *,
+    def __init__(self, task: KitchenTask, comm_model: comm.CommModel, human_model, *,
                  discount: float = 0.95, messages: tuple[int, ...] = tuple(range(6)),
                  cache_dir: str | os.PathLike | None = None):
-        self.task, self.comm, self.human = task, comm_model, human
+        self.task, self.comm, self.human_model = task, comm_model, human_model
         self.discount = float(discount)
         self.messages = tuple(int(m) for m in messages)
         self.n_actions = N_TASK_ACTIONS + len(self.messages)
-        self._bounds = BoundTables.load_or_build(task, comm_model, human, self.discount, cache_dir)
+        self._bounds = BoundTables.load_or_build(task, comm_model, human_model, self.discount,
+                                                 cache_dir)
         self._tables = self._kernel_tables()
         self.message_legal = message_legality(task)[:, list(self.messages)]
 
     def _kernel_tables(self):
         """The arrays the compiled step reads. The human's feature is separable, f = A[s] + B[s_RC]
         (interim feature times context), which is checked here rather than assumed."""
-        task, cm, human = self.task, self.comm, self.human
+        task, cm, hm = self.task, self.comm, self.human_model
         n, n_rc = task.n_states, cm.n_states
-        fs = np.asarray(human.features(np.arange(n), np.full(n, cm.initial)), dtype=np.int64)
-        base = int(human.features(np.array([task.start]), np.array([cm.initial]))[0])
-        fr = np.asarray(human.features(np.full(n_rc, task.start), np.arange(n_rc)), np.int64) - base
+        fs = np.asarray(hm.features(np.arange(n), np.full(n, cm.initial)), dtype=np.int64)
+        base = int(hm.features(np.array([task.start]), np.array([cm.initial]))[0])
+        fr = np.asarray(hm.features(np.full(n_rc, task.start), np.arange(n_rc)), np.int64) - base
         rng = np.random.default_rng(0)
         s, r = rng.integers(0, n, 2000), rng.integers(0, n_rc, 2000)
-        if not np.array_equal(human.features(s, r), fs[s] + fr[r]):
+        if not np.array_equal(hm.features(s, r), fs[s] + fr[r]):
             raise ValueError("the human model's features are not separable in (s, s_RC)")
-        response = np.stack([human.response(np.array([m]))[0] for m in range(-1, 6)])
+        response = np.stack([hm.response(np.array([m]))[0] for m in range(-1, 6)])
+        finished, cooked = task.step_events
         return (np.asarray(self.messages, dtype=np.int64), task.next_state, task.p_finish,
-                task.reward, task.continue_action, task.cups_mask, task.pitcher, task.stage_of,
-                task.done, cm.heard_table, cm.next_table, cm.bonus_table, cm.cost_table, fs, fr,
-                np.ascontiguousarray(human.pi_H, dtype=np.float64),
-                np.ascontiguousarray(human.T_X, dtype=np.float64),
+                task.reward, task.continue_action, finished, cooked, task.done, cm.heard_table,
+                cm.next_table, cm.bonus_table, cm.cost_table, fs, fr,
+                np.ascontiguousarray(hm.pi_H, dtype=np.float64),
+                np.ascontiguousarray(hm.T_X, dtype=np.float64),
                 np.ascontiguousarray(response, dtype=np.float64))
 
     # --- actions -----------------------------------------------------------------------------
@@ -139,8 +154,8 @@ class KitchenPOMDP:
         Numba, not numpy: a step is ~25 dependent table lookups per particle, so with the ~100
         particles of a DESPOT node numpy spends its time in call overhead (measured 0.72 ms per
         call with numpy, see `commplan-study bench planner` for the compiled figure)."""
-        return _step_kernel()(np.ascontiguousarray(states, dtype=np.int64), int(action),
-                              np.ascontiguousarray(u, dtype=np.float64), *self._tables)
+        return StepResult(*_step_kernel()(np.ascontiguousarray(states, dtype=np.int64), int(action),
+                                          np.ascontiguousarray(u, dtype=np.float64), *self._tables))
 
     def default_action(self, states: np.ndarray) -> np.ndarray:
         return self.task.greedy_action[states[:, 0]]
@@ -176,10 +191,11 @@ def _step_kernel():
                 return i
         return p.shape[0] - 1
 
+    encode = njit(encode_observation)
+
     @njit(cache=True)
     def step(states, action, u, messages, next_state, p_finish, reward, continue_action,
-             cups_mask, pitcher, stage, done, heard, next_rc, bonus, cost, fs, fr, pi_H, T_X,
-             response):
+             finished, cooked, done, heard, next_rc, bonus, cost, fs, fr, pi_H, T_X, response):
         K = states.shape[0]
         out = np.empty_like(states)
         obs = np.empty(K, np.int64)
@@ -195,40 +211,17 @@ def _step_kernel():
             x2 = draw(T_X[f, x, a_h], u[k, 1])
             o = 1 if u[k, 2] < p_finish[s, a_r] else 0
             s2 = next_state[s, a_h, a_r, o]
-            new = cups_mask[s2] & ~cups_mask[s]
-            fin = -1
-            if pitcher[s2] > pitcher[s]:
-                fin = 5
-            elif new == 1:
-                fin = 0
-            elif new == 2:
-                fin = 1
-            elif new == 4:
-                fin = 2
-            elif new == 8:
-                fin = 3
-            ck = 1 if stage[s] == 1 and (stage[s2] == 2 or stage[s2] == 3) else 0
+            fin = finished[s, a_h, a_r, o]
+            ck = 1 if cooked[s, a_h, a_r, o] else 0
             rc2 = next_rc[rc, msg + 1, fin + 1, ck]
             rew[k] = reward[s, a_h, a_r] + cost[rc, msg + 1] + bonus[rc, msg + 1, fin + 1, ck]
             utter = draw(response[msg + 1, x2], u[k, 3])
-            obs[k] = (np.int64(s2) * 5 + a_h) * 6 + utter
+            obs[k] = encode(np.int64(s2), a_h, utter)
             out[k, 0], out[k, 1], out[k, 2] = s2, rc2, x2
             term[k] = done[s2]
         return out, obs, rew, term
 
     return step
-
-
-def activity_finished(task: KitchenTask, s, s2) -> np.ndarray:
-    """LANDMARKS index where the robot finished a pour (cups L1-L4) or a refill (L6), else -1."""
-    new = task.cups_mask[s2] & ~task.cups_mask[s]
-    cup = np.select([new == 1, new == 2, new == 4, new == 8], [0, 1, 2, 3], -1)
-    return np.where(task.pitcher[s2] > task.pitcher[s], 5, cup)
-
-
-def cooked(task: KitchenTask, s, s2) -> np.ndarray:
-    """The human cooked a sandwich in s -> s2 (consumes a pending command)."""
-    return (task.stage(s) == HAVE_INGREDIENTS) & np.isin(task.stage(s2), (2, 3))
 
 
 class BoundTables:
@@ -246,22 +239,22 @@ class BoundTables:
         self.from_cache = False
 
     @staticmethod
-    def key(task: KitchenTask, human, discount: float) -> str:
+    def key(task: KitchenTask, human_model, discount: float) -> str:
         h = hashlib.sha256()
         for arr in (task.next_state, task.p_finish, task.reward, task.greedy_action,
-                    np.asarray(human.pi_H), np.asarray(human.T_X),
-                    np.asarray(human.features(np.arange(task.n_states),
+                    np.asarray(human_model.pi_H), np.asarray(human_model.T_X),
+                    np.asarray(human_model.features(np.arange(task.n_states),
                                               np.zeros(task.n_states, dtype=np.int64)))):
             h.update(np.ascontiguousarray(arr).tobytes())
         h.update(repr(float(discount)).encode())
         return h.hexdigest()[:20]
 
     @classmethod
-    def load_or_build(cls, task, comm_model, human, discount, cache_dir=None) -> "BoundTables":
+    def load_or_build(cls, task, comm_model, human_model, discount, cache_dir=None) -> "BoundTables":
         cache = Path(cache_dir or os.environ.get("COMMPLAN_CACHE")
                      or Path.home() / ".cache" / "commplan-study")
         silent = comm_model.initial
-        key = cls.key(task, human, discount)
+        key = cls.key(task, human_model, discount)
         path = cache / f"bounds-{key}.npz"
         # the tables hold no comm reward: at most 5 commitments (4 pours + a refill) can be kept
         max_bonus = 5 * max(comm_model.params.commitment_bonus, 0.0)
@@ -274,7 +267,7 @@ class BoundTables:
             except (OSError, KeyError, ValueError):
                 pass  # a damaged cache entry is rebuilt
         t0 = time.perf_counter()
-        upper, lower = _solve_bounds(task, human, silent, discount)
+        upper, lower = _solve_bounds(task, human_model, silent, discount)
         out = cls(upper, lower, max_bonus)
         out.build_s = time.perf_counter() - t0
         try:
@@ -287,10 +280,10 @@ class BoundTables:
         return out
 
 
-def _solve_bounds(task: KitchenTask, human, silent_rc: int, gamma: float, *, tol: float = 1e-2,
+def _solve_bounds(task: KitchenTask, human_model, silent_rc: int, gamma: float, *, tol: float = 1e-2,
                   horizon: float = 1500.0, upper_sweeps: int = 150):
     n = task.n_states
-    f = human.features(np.arange(n), np.full(n, silent_rc, dtype=np.int64)).astype(np.int64)
+    f = human_model.features(np.arange(n), np.full(n, silent_rc, dtype=np.int64)).astype(np.int64)
     # progress never goes back (the recipe, the cups, the refill), so sweeping from the most
     # advanced states down carries the value from "done" back in few sweeps
     n_cups = np.array([bin(m).count("1") for m in range(16)])[task.cups_mask]
@@ -298,8 +291,8 @@ def _solve_bounds(task: KitchenTask, human, silent_rc: int, gamma: float, *, tol
     key = task.human_progress + 17 * (n_cups + 5 * refilled)
     order = np.argsort(-key, kind="stable").astype(np.int64)
     args = (task.next_state, task.p_finish, task.reward,
-            np.ascontiguousarray(human.pi_H, dtype=np.float64),
-            np.ascontiguousarray(human.T_X, dtype=np.float64), f, task.legal_robot, task.done,
+            np.ascontiguousarray(human_model.pi_H, dtype=np.float64),
+            np.ascontiguousarray(human_model.T_X, dtype=np.float64), f, task.legal_robot, task.done,
             order, float(gamma), float(tol), float(horizon))
     # From V = 0 value iteration only falls toward V* (every reward is <= 0), so each sweep is an
     # upper bound: stop it early. The greedy policy's value must converge to be a lower bound.

@@ -13,7 +13,7 @@ path indexes:
     reward[s, a_H, a_R]          -1 per step until done, plus the collision penalty
     collision[s, a_H, a_R], safety_stop[s, a_R], legal_robot[s, a_R]
 
-Modelling choices the paper leaves open (DESIGN.md asks us to say them):
+Modelling choices the paper leaves open (said here, since the paper does not):
 - A pour (and a refill) is a macro-action whose duration is geometric: each step of `pour` at an
   unfilled cup finishes it with probability 1/pour_mean_steps. This is the MMDP's stochasticity
   and keeps the robot factor small (no progress counter).
@@ -39,10 +39,14 @@ import numpy as np
 # --- names -------------------------------------------------------------------------------------
 
 LANDMARKS = ("L1", "L2", "L3", "L4", "L5", "L6")
+L1, L2, L3, L4, L5, L6 = range(len(LANDMARKS))  # landmark indices, everywhere in the package
 HUMAN_ACTIONS = ("wait", "up", "down", "left", "right")
+HUMAN_WAIT, HUMAN_UP, HUMAN_DOWN, HUMAN_LEFT, HUMAN_RIGHT = range(len(HUMAN_ACTIONS))
 HUMAN_MOVES = np.array([(0, 0), (0, 1), (0, -1), (-1, 0), (1, 0)], dtype=np.int64)
 ROBOT_ACTIONS = ("wait", "go-cup-L1", "go-cup-L2", "go-cup-L3", "go-cup-L4", "go-refill-L6", "pour")
-WAIT, GO_CUP, GO_REFILL, POUR = 0, 1, 5, 6  # GO_CUP + k for cup k in 0..3
+WAIT, GO_CUP, GO_REFILL, POUR = 0, 1, 5, 6  # GO_CUP + k for the cup at landmark k in L1..L4
+# the landmark of each robot target (KitchenTask.robot_targets: the four cups, then the refill)
+ROBOT_TARGET_LANDMARK = (L1, L2, L3, L4, L6)
 N_MEALS = 4
 # human stage within one sandwich
 NEED_INGREDIENTS, HAVE_INGREDIENTS, COOKED_AT_L1, COOKED_AT_L2 = 0, 1, 2, 3
@@ -281,7 +285,7 @@ class KitchenTask:
         at = self.robot_at_landmark(np.arange(self.n_states))
         cup = np.clip(at, 0, 3)
         at_empty_cup = (at >= 0) & (at <= 3) & (((self.cups_mask >> cup) & 1) == 0) & has_juice
-        legal[:, POUR] = at_empty_cup | ((at == 5) & (self.pitcher == 0))
+        legal[:, POUR] = at_empty_cup | ((at == L6) & (self.pitcher == 0))
         return legal
 
     # --- derived robot policies and bounds (static per model, computed once) -----------------
@@ -294,7 +298,7 @@ class KitchenTask:
         whose work is done: there head for the nearest open cup anyway, whose path retracts
         through home and frees the landmark (waiting there, the arm kept her from the landmark she
         needed while she blocked its last cup: a deadlock of 1300 steps). The planner's default
-        (rollout) policy and the placeholder baseline."""
+        (rollout) policy, and the `greedy` robot."""
         n = self.n_states
         act = np.full(n, WAIT, dtype=np.int64)
         hx, hy = self.human_xy(np.arange(n))
@@ -304,7 +308,7 @@ class KitchenTask:
         best_d = np.full(n, np.inf)
         best_blocked_d = np.full(n, np.inf)
         for k in range(4):
-            cx, cy = self.landmarks[f"L{k + 1}"]
+            cx, cy = self.landmarks[LANDMARKS[L1 + k]]
             blocked = np.abs(hx - cx) + np.abs(hy - cy) <= self.params.safety_radius + 1
             d = np.abs(rxy[:, 0] - cx) + np.abs(rxy[:, 1] - cy)
             better = self.legal_robot[:, GO_CUP + k] & ~blocked & (d < best_d)
@@ -375,8 +379,32 @@ class KitchenTask:
         rp = self.robot_pos[s]
         t = self.robot_pos_target[rp]
         at_end = (t >= 0) & (self.robot_pos_index[rp] == self.path_len[np.maximum(t, 0)] - 1)
-        lm = np.array([0, 1, 2, 3, 5])[np.maximum(t, 0)]
+        lm = np.array(ROBOT_TARGET_LANDMARK)[np.maximum(t, 0)]
         return np.where(at_end, lm, -1)
+
+    def activity_finished(self, s, s2) -> np.ndarray:
+        """LANDMARKS index where the robot finished a pour (the cups at L1-L4) or a refill (L6)
+        in the step s -> s2, else -1 (a step finishes at most one)."""
+        new = self.cups_mask[s2] & ~self.cups_mask[s]
+        cup = np.select([new == 1 << L1, new == 1 << L2, new == 1 << L3, new == 1 << L4],
+                        [L1, L2, L3, L4], -1)
+        return np.where(self.pitcher[s2] > self.pitcher[s], L6, cup)
+
+    def cooked(self, s, s2) -> np.ndarray:
+        """The human cooked a sandwich in the step s -> s2 (which consumes a pending command)."""
+        return (self.stage(s) == HAVE_INGREDIENTS) & np.isin(self.stage(s2),
+                                                             (COOKED_AT_L1, COOKED_AT_L2))
+
+    @functools.cached_property
+    def step_events(self) -> tuple[np.ndarray, np.ndarray]:
+        """`activity_finished` and `cooked` over every transition, shaped like `next_state`
+        (s, a_H, a_R, o): what a compiled step reads instead of recomputing them."""
+        s = np.arange(self.n_states)[:, None, None, None]
+        finished = self.activity_finished(s, self.next_state).astype(np.int8)
+        cooked = self.cooked(s, self.next_state)
+        for arr in (finished, cooked):
+            arr.setflags(write=False)
+        return finished, cooked
 
     def sandwiches_done(self, s):
         return self.human_progress[s] // 4

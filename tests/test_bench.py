@@ -1,4 +1,4 @@
-"""`commplan-study bench planner --json` keeps the keys scripts rely on (DESIGN.md)."""
+"""`commplan-study bench planner --json` keeps the keys scripts rely on (ARCHITECTURE.md)."""
 
 import json
 import subprocess

@@ -12,11 +12,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from commplan_study import demos as D
+from commplan_study.errors import BadInput
+from commplan_study.learning import demonstrations as Dm
+from commplan_study.learning import fitting as Ft
+from commplan_study.learning import model_file as Mf
 from commplan_study import models
 from commplan_study.cli import main
 from commplan_study.log import read_trial
-from planner import human as H
+from planner import amm as A
+from planner import comm
+from planner import human_model as H
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -53,7 +58,7 @@ def test_demos_are_ordinary_no_communication_trial_logs(demo_dirs):
     assert log.complete and log.summary["n_robot_comm"] == 0
     assert log.metadata["participant"] == "P01" and log.metadata["demonstration"]["label_fraction"] == 1.0
     working = [r for r in log.records if r["state"]["human_stage"] != "all-done"]
-    assert all(r["human"]["subgoal"] in H.comm.SUBGOALS for r in working)
+    assert all(r["human"]["subgoal"] in comm.SUBGOALS for r in working)
     assert all(r["robot"]["message"] is None for r in log.records)
     # five different trials per participant
     seeds = {read_trial(p).metadata["seed"] for p in logs}
@@ -92,9 +97,9 @@ def test_learned_model_beats_the_baselines_on_held_out_demonstrations(demo_dirs,
     assert report["training"]["sequences"] == 12 and len(report["data"]["test"]) == 3
     assert report["model"] == str(out)
     # the file records its data and settings
-    amm, meta = D.load_model(out)
-    assert meta["settings"]["feature_map"] == D.DEFAULT_FEATURE_MAP
-    assert meta["settings"]["prior_alpha"] == D.DEFAULT_PRIOR.alpha
+    amm, meta = Mf.load_model(out)
+    assert meta["settings"]["feature_map"] == H.DEFAULT_FEATURE_MAP
+    assert meta["settings"]["prior_alpha"] == Ft.DEFAULT_PRIOR.alpha
     assert len(meta["data"]["train"]) == 12 and all(len(d["sha256"]) == 64 for d in meta["data"]["train"])
     # the text form prints the same figures
     status, stdout, _ = _run(capsys, ["learn", str(full), "--out", str(out)])
@@ -105,29 +110,29 @@ def test_both_feature_maps_beat_the_baselines(demo_dirs):
     full, _ = demo_dirs
     figures = {}
     for kind in H.FEATURE_MAPS:
-        _, report = D.learn(full, feature_map=kind)
+        _, report = Ft.learn(full, feature_map=kind)
         figures[kind] = {k: report["heldout"][k]["model"]
                          for k in ("log_likelihood_per_step", "next_subgoal_accuracy")}
         assert figures[kind]["log_likelihood_per_step"] > report["heldout"]["log_likelihood_per_step"]["marginal"]
     print("held-out figures by feature map:", figures)
     # the default is the better of the two
     best = max(figures, key=lambda k: figures[k]["next_subgoal_accuracy"])
-    assert D.DEFAULT_FEATURE_MAP == best
+    assert H.DEFAULT_FEATURE_MAP == best
 
 
 def test_em_on_partly_labelled_demos_is_close_to_the_labelled_fit(demo_dirs):
     full, part = demo_dirs
-    labelled, rep_full = D.learn(full)
+    labelled, rep_full = Ft.learn(full)
     t0 = time.perf_counter()
-    em, rep_part = D.learn(part)
+    em, rep_part = Ft.learn(part)
     wall = time.perf_counter() - t0
     assert rep_part["training"]["method"] == "em" and rep_part["training"]["em_converged"]
     assert 0.5 < rep_part["training"]["labelled_fraction"] < 0.7
-    features = H.KitchenFeatures(models.default_task(), D.DEFAULT_FEATURE_MAP)
-    train, _ = D.split_heldout(D.load_demonstrations(full, features), 1)
-    c = H.labelled_counts([d.sequence for d in train], features.n_features)
-    gap = (H.total_variation(em.pi_H, labelled.pi_H, c.pi.sum(-1)),
-           H.total_variation(em.T_X, labelled.T_X, c.T.sum(-1)))
+    features = H.KitchenFeatures(models.default_task(), H.DEFAULT_FEATURE_MAP)
+    train, _ = Dm.split_heldout(Dm.load_demonstrations(full, features), 1)
+    c = A.labelled_counts([d.sequence for d in train], features.n_features, **H.SIZES)
+    gap = (A.total_variation(em.pi_H, labelled.pi_H, c.pi.sum(-1)),
+           A.total_variation(em.T_X, labelled.T_X, c.T.sum(-1)))
     print(f"EM (60 % labels) vs labelled fit, visit-weighted TV: pi_H {gap[0]:.4f}, T_X {gap[1]:.4f}; "
           f"held-out ll {rep_part['heldout']['log_likelihood_per_step']['model']:.4f} vs "
           f"{rep_full['heldout']['log_likelihood_per_step']['model']:.4f}; learn wall {wall:.2f} s")
@@ -138,11 +143,11 @@ def test_em_on_partly_labelled_demos_is_close_to_the_labelled_fit(demo_dirs):
 
 def test_learning_from_15_sequences_takes_seconds(demo_dirs):
     _, part = demo_dirs
-    features = H.KitchenFeatures(models.default_task(), D.DEFAULT_FEATURE_MAP)
-    seqs = [d.sequence for d in D.load_demonstrations(part, features)]
+    features = H.KitchenFeatures(models.default_task(), H.DEFAULT_FEATURE_MAP)
+    seqs = [d.sequence for d in Dm.load_demonstrations(part, features)]
     assert len(seqs) == 15
     t0 = time.perf_counter()
-    _, info = D.fit(seqs, features, D.DEFAULT_PRIOR, "em")
+    _, info = Ft.fit(seqs, features, Ft.DEFAULT_PRIOR, "em")
     wall = time.perf_counter() - t0
     print(f"EM on 15 sequences ({sum(map(len, seqs))} steps, 40 % unlabelled): {wall:.2f} s, "
           f"{info['em_iterations']} iterations")
@@ -151,17 +156,17 @@ def test_learning_from_15_sequences_takes_seconds(demo_dirs):
 
 def test_embedded_default_model_is_rebuilt_identically(tmp_path):
     out = tmp_path / "default.npz"
-    D.build_default_model(tmp_path / "demos", out)
-    rebuilt, meta = D.load_model(out)
-    shipped, shipped_meta = D.load_model(D.DEFAULT_MODEL_PATH)
+    Ft.build_default_model(tmp_path / "demos", out)
+    rebuilt, meta = Mf.load_model(out)
+    shipped, shipped_meta = Mf.load_model(Mf.DEFAULT_MODEL_PATH)
     for name in ("b_x", "pi_H", "T_X"):
         np.testing.assert_array_equal(getattr(rebuilt, name), getattr(shipped, name))
     assert meta["data"]["train_data_sha256"] == shipped_meta["data"]["train_data_sha256"]
-    assert shipped_meta["demonstrations"] == D.DEFAULT_DEMOS
+    assert shipped_meta["demonstrations"] == Dm.DEFAULT_DEMOS
 
 
 def test_load_default_model_is_a_complete_model():
-    m = D.load_default_model()
+    m = Mf.load_default_model(models.default_task(), models.default_comm())
     assert isinstance(m, H.CompleteHumanModel)
     assert m.params == H.HumanModelParams()
     np.testing.assert_allclose(m.T_X.sum(-1), 1.0, atol=1e-12)
@@ -170,7 +175,8 @@ def test_load_default_model_is_a_complete_model():
     b = m.belief_update(np.tile(m.b_x0, (2, 1)), np.full(2, task.start), np.full(2, cm.initial),
                         np.zeros(2, int), np.full(2, -1), np.full(2, -1))
     assert b.shape == (2, 5) and np.allclose(b.sum(-1), 1)
-    stricter = D.load_default_model(H.HumanModelParams(p_c1=1.0))
+    stricter = Mf.load_default_model(models.default_task(), models.default_comm(),
+                                     H.HumanModelParams(p_c1=1.0))
     assert stricter.params.p_c1 == 1.0
 
 
@@ -236,8 +242,8 @@ def test_demos_rejects_bad_arguments(tmp_path, capsys):
 def test_load_model_rejects_a_file_that_is_not_a_model(tmp_path):
     bad = tmp_path / "bad.npz"
     bad.write_bytes(b"nope")
-    with pytest.raises(D.BadInput, match="not a model file"):
-        D.load_model(bad)
+    with pytest.raises(BadInput, match="not a model file"):
+        Mf.load_model(bad)
 
 
 def test_bad_input_through_the_console_script(tmp_path):

@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 from planner import comm
-from planner import human as H
+from planner import amm as A
+from planner import human_model as H
 from planner.task import KitchenTask
 
-PRIOR = H.DirichletPrior(alpha=0.5, stickiness=0.0)
+PRIOR = A.DirichletPrior(alpha=0.5, stickiness=0.0)
 
 
 # --- learning -------------------------------------------------------------------------------------
@@ -23,21 +24,21 @@ def synthetic():
     """A known AMM with 8 features and random feature dynamics T_F[f, a, f'], and weights: how
     often each row is visited (rows nobody visits cannot be learned, so TV is weighted by use)."""
     F = 8
-    truth = H.random_amm(np.random.default_rng(1), F)
+    truth = A.random_amm(np.random.default_rng(1), F, **H.SIZES)
     T_F = np.random.default_rng(2).dirichlet(np.ones(F), size=(F, H.N_ACTIONS))
-    big, _ = H.sample_sequences(truth, T_F, 400, 50, np.random.default_rng(3))
-    c = H.labelled_counts(big, F)
+    big, _ = A.sample_sequences(truth, T_F, 400, 50, np.random.default_rng(3))
+    c = A.labelled_counts(big, F, **H.SIZES)
     return truth, T_F, c.pi.sum(-1), c.T.sum(-1)
 
 
 def _tv(model, truth, w_pi, w_T):
-    return (H.total_variation(model.pi_H, truth.pi_H, w_pi),
-            H.total_variation(model.T_X, truth.T_X, w_T))
+    return (A.total_variation(model.pi_H, truth.pi_H, w_pi),
+            A.total_variation(model.T_X, truth.T_X, w_T))
 
 
 def _drop_labels(seqs, fraction, seed):
     rng = np.random.default_rng(seed)
-    return [H.Sequence(q.features, q.actions, np.where(rng.random(len(q)) < fraction, -1, q.labels))
+    return [A.Sequence(q.features, q.actions, np.where(rng.random(len(q)) < fraction, -1, q.labels))
             for q in seqs]
 
 
@@ -45,8 +46,8 @@ def test_parameter_recovery_tv_falls_with_data(synthetic):
     truth, T_F, w_pi, w_T = synthetic
     tv = []
     for n in (10, 40, 160):
-        seqs, _ = H.sample_sequences(truth, T_F, n, 50, np.random.default_rng(100 + n))
-        tv.append(_tv(H.fit_labelled(seqs, 8, PRIOR), truth, w_pi, w_T))
+        seqs, _ = A.sample_sequences(truth, T_F, n, 50, np.random.default_rng(100 + n))
+        tv.append(_tv(A.fit_labelled(seqs, 8, PRIOR, **H.SIZES), truth, w_pi, w_T))
     tv = np.array(tv)
     print("TV(pi_H), TV(T_X) for 10, 40, 160 sequences of 50 steps:", tv.round(4).tolist())
     assert np.all(np.diff(tv, axis=0) < 0), tv
@@ -57,12 +58,12 @@ def test_parameter_recovery_tv_falls_with_data(synthetic):
 
 def test_em_with_40_percent_of_labels_removed_is_close_to_the_labelled_fit(synthetic):
     truth, T_F, w_pi, w_T = synthetic
-    seqs, _ = H.sample_sequences(truth, T_F, 80, 50, np.random.default_rng(7))
-    full = H.fit_labelled(seqs, 8, PRIOR)
+    seqs, _ = A.sample_sequences(truth, T_F, 80, 50, np.random.default_rng(7))
+    full = A.fit_labelled(seqs, 8, PRIOR, **H.SIZES)
     part = _drop_labels(seqs, 0.4, seed=8)
-    res = H.fit_em(part, 8, PRIOR)
+    res = A.fit_em(part, 8, PRIOR, **H.SIZES)
     assert res.converged
-    labelled_part_only = H.posterior_mean(H.labelled_counts(part, 8), PRIOR)
+    labelled_part_only = A.posterior_mean(A.labelled_counts(part, 8, **H.SIZES), PRIOR)
     gap = _tv(res.model, full, w_pi, w_T)
     print("EM vs labelled fit: TV(pi_H) %.4f, TV(T_X) %.4f; to truth: EM %s, labelled %s, "
           "labelled steps only %s" % (*gap, np.round(_tv(res.model, truth, w_pi, w_T), 4),
@@ -76,44 +77,44 @@ def test_em_with_40_percent_of_labels_removed_is_close_to_the_labelled_fit(synth
 
 def test_em_objective_never_decreases(synthetic):
     truth, T_F, _, _ = synthetic
-    seqs, _ = H.sample_sequences(truth, T_F, 20, 40, np.random.default_rng(11))
-    res = H.fit_em(_drop_labels(seqs, 0.7, seed=12), 8, PRIOR, tol=0.0, max_iter=25)
+    seqs, _ = A.sample_sequences(truth, T_F, 20, 40, np.random.default_rng(11))
+    res = A.fit_em(_drop_labels(seqs, 0.7, seed=12), 8, PRIOR, tol=0.0, max_iter=25, **H.SIZES)
     assert np.all(np.diff(res.objective) >= -1e-8 * abs(res.objective[-1]))
 
 
 def test_em_on_fully_labelled_data_is_the_conjugate_posterior(synthetic):
     truth, T_F, _, _ = synthetic
-    seqs, _ = H.sample_sequences(truth, T_F, 15, 30, np.random.default_rng(5))
-    prior = H.DirichletPrior(alpha=0.7, stickiness=2.0)
-    full = H.fit_labelled(seqs, 8, prior)
-    em = H.fit_em(seqs, 8, prior).model
+    seqs, _ = A.sample_sequences(truth, T_F, 15, 30, np.random.default_rng(5))
+    prior = A.DirichletPrior(alpha=0.7, stickiness=2.0)
+    full = A.fit_labelled(seqs, 8, prior, **H.SIZES)
+    em = A.fit_em(seqs, 8, prior, **H.SIZES).model
     for name in ("b_x", "pi_H", "T_X"):
         np.testing.assert_allclose(getattr(em, name), getattr(full, name), rtol=0, atol=1e-12)
 
 
 def test_labelled_fit_refuses_missing_labels(synthetic):
     truth, T_F, _, _ = synthetic
-    seqs, _ = H.sample_sequences(truth, T_F, 2, 10, np.random.default_rng(0))
+    seqs, _ = A.sample_sequences(truth, T_F, 2, 10, np.random.default_rng(0))
     with pytest.raises(ValueError, match="every step labelled"):
-        H.fit_labelled(_drop_labels(seqs, 0.5, seed=0), 8)
+        A.fit_labelled(_drop_labels(seqs, 0.5, seed=0), 8, **H.SIZES)
     with pytest.raises(ValueError, match="initial model"):
-        H.fit_em(_drop_labels(seqs, 1.0, seed=0), 8)
+        A.fit_em(_drop_labels(seqs, 1.0, seed=0), 8, **H.SIZES)
 
 
 def test_prior_hyperparameters_are_checked():
     for bad in (0.0, -1.0, float("nan"), float("inf")):
         with pytest.raises(ValueError):
-            H.DirichletPrior(alpha=bad)
+            A.DirichletPrior(alpha=bad)
     with pytest.raises(ValueError):
-        H.DirichletPrior(stickiness=-0.1)
+        A.DirichletPrior(stickiness=-0.1)
 
 
 def _tiny():
     """A 3-feature, 3-subgoal, 2-action AMM and sequences of unequal length, for brute force."""
     rng = np.random.default_rng(21)
-    amm = H.random_amm(rng, 3, n_subgoals=3, n_actions=2, concentration=1.0, stickiness=1.0)
-    seqs = [H.Sequence(np.array([0, 2, 1, 1]), np.array([1, 0, 0, 1]), np.array([-1, 2, -1, -1])),
-            H.Sequence(np.array([1, 0, 2]), np.array([0, 0, 1]), np.array([-1, -1, -1]))]
+    amm = A.random_amm(rng, 3, n_subgoals=3, n_actions=2, concentration=1.0, stickiness=1.0)
+    seqs = [A.Sequence(np.array([0, 2, 1, 1]), np.array([1, 0, 0, 1]), np.array([-1, 2, -1, -1])),
+            A.Sequence(np.array([1, 0, 2]), np.array([0, 0, 1]), np.array([-1, -1, -1]))]
     return amm, seqs
 
 
@@ -134,13 +135,13 @@ def _paths(amm, q, clamp):
 def test_forward_backward_matches_brute_force_enumeration():
     amm, seqs = _tiny()
     # the predictive log-likelihood is log P(a_0..T | f) summed over sequences
-    total, n = H.action_log_likelihood(amm, seqs)
+    total, n = A.action_log_likelihood(amm, seqs)
     brute = sum(np.log(sum(p for _, p in _paths(amm, q, clamp=False))) for q in seqs)
     assert n == 7 and total == pytest.approx(brute, rel=1e-12)
     # the E-step's expected counts, labels clamped
-    bt = H._Batch.of(seqs, 3, 3, 2)
-    counts, _ = H._e_step(amm, bt)
-    want = H.Counts.zeros(3, 3, 2)
+    bt = A._Batch.of(seqs, 3, 3, 2)
+    counts, _ = A._e_step(amm, bt)
+    want = A.Counts.zeros(3, 3, 2)
     for q in seqs:
         paths = list(_paths(amm, q, clamp=True))
         z = sum(p for _, p in paths)
@@ -156,16 +157,16 @@ def test_forward_backward_matches_brute_force_enumeration():
 
 def test_next_subgoal_prediction_is_the_filter_pushed_through_T_X():
     amm, seqs = _tiny()
-    q = H.Sequence(seqs[0].features, seqs[0].actions, np.array([0, 2, 1, -1]))
-    pred, truth = H.next_subgoal_predictions(amm, [q])
+    q = A.Sequence(seqs[0].features, seqs[0].actions, np.array([0, 2, 1, -1]))
+    pred, truth = A.next_subgoal_predictions(amm, [q])
     np.testing.assert_array_equal(truth, [2, 1])  # labels at t+1 = 1, 2 (t+1 = 3 is unknown)
     for row, t in zip(pred, (0, 1)):
-        prefix = H.Sequence(q.features[:t + 1], q.actions[:t + 1], np.full(t + 1, -1))
+        prefix = A.Sequence(q.features[:t + 1], q.actions[:t + 1], np.full(t + 1, -1))
         joint = np.zeros(3)
         for xs, p in _paths(amm, prefix, clamp=False):
             joint += p * amm.T_X[q.features[t], xs[-1], q.actions[t]]
         np.testing.assert_allclose(row, joint / joint.sum(), atol=1e-12)
-    assert H.argmax_accuracy(np.array([[0.5, 0.5, 0.0], [0.1, 0.8, 0.1]]), np.array([0, 1])) == 0.75
+    assert A.argmax_accuracy(np.array([[0.5, 0.5, 0.0], [0.1, 0.8, 0.1]]), np.array([0, 1])) == 0.75
 
 
 # --- the complete model ----------------------------------------------------------------------------
@@ -179,7 +180,7 @@ def kitchen():
     for kind in H.FEATURE_MAPS:
         feats = H.KitchenFeatures(task, kind)
         # a random interim model, so that nothing here depends on a learned one
-        amm = feats.specify_finished(H.random_amm(np.random.default_rng(4), feats.n_features))
+        amm = feats.specify_finished(A.random_amm(np.random.default_rng(4), feats.n_features, **H.SIZES))
         out[kind] = (feats, amm, H.CompleteHumanModel(amm, feats, cm, H.HumanModelParams()))
     return task, cm, out
 
@@ -200,7 +201,7 @@ def test_every_conditional_distribution_sums_to_one(kitchen, kind):
     R = m.response(np.arange(-1, len(comm.ROBOT_MESSAGES)))
     assert R.shape == (7, 5, 6)
     np.testing.assert_allclose(R.sum(-1), 1.0, atol=1e-12)
-    np.testing.assert_allclose(m.T_px, H.t_px(m.pi_H, m.T_X))
+    np.testing.assert_allclose(m.T_px, A.t_px(m.pi_H, m.T_X))
 
 
 @pytest.mark.parametrize("kind", H.FEATURE_MAPS)

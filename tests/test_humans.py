@@ -11,11 +11,15 @@ import pytest
 
 from commplan_study import models
 from commplan_study.errors import BadInput
-from commplan_study.humans import (RecordedHuman, load_recording, make_human, parse_human_spec)
+from commplan_study.cli.args import human_spec
+from commplan_study.humans.recorded import RecordedHuman, load_recording
+from commplan_study.runner.executors import make_human
 from commplan_study.log import TrialLogWriter, read_trial
-from commplan_study.participants import DEFAULT_POPULATION, SimulatedHuman
-from commplan_study.study import run_session, run_study
-from commplan_study.trial import make_policy, run_trial, trial_metadata
+from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
+from commplan_study.runner.session import run_session
+from commplan_study.runner.study import run_study
+from commplan_study.conditions import make_policy
+from commplan_study.trial.loop import run_trial, trial_metadata
 from planner.task import HUMAN_ACTIONS
 from test_protocol import tiny_text
 
@@ -125,11 +129,11 @@ def test_csv_equals_the_log_it_was_exported_from(simulated_log, tmp_path):
 
 
 def test_human_specs(tmp_path):
-    assert parse_human_spec("simulated") == ("simulated", None)
+    assert human_spec("simulated") == ("simulated", None)
     with pytest.raises(BadInput, match="not available yet"):
-        parse_human_spec("keyboard")
+        human_spec("keyboard")
     with pytest.raises(BadInput, match="no such file or directory"):
-        parse_human_spec(f"recorded:{tmp_path / 'nope.mcap'}")
+        human_spec(f"recorded:{tmp_path / 'nope.mcap'}")
     with pytest.raises(BadInput, match="no recording 02-x.mcap in that directory"):
         make_human("recorded", str(tmp_path), task=models.default_task(), comm_model=None,
                    population=None, study_seed=0, k=1, log_name="02-x.mcap")
@@ -140,7 +144,7 @@ def test_session_with_recorded_humans_of_another_study(tmp_path):
     proto = tmp_path / "p.toml"
     proto.write_text(tiny_text(participants=1, repetitions=1))
     run_study(proto, tmp_path / "A", workers=1, progress=False)
-    kind, path = parse_human_spec(f"recorded:{tmp_path / 'A' / 'logs' / 'P01'}")
+    kind, path = human_spec(f"recorded:{tmp_path / 'A' / 'logs' / 'P01'}")
     r = run_session(proto, tmp_path / "B", "P01", (kind, path), wait=False, stderr=io.StringIO())
     assert r["completed"] == 2
     for name in ("01-training.mcap", "02-greedy-r1.mcap"):

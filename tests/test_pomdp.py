@@ -4,11 +4,13 @@ import numpy as np
 import pytest
 
 from commplan_study import models
-from commplan_study.participants import DEFAULT_POPULATION, SimulatedHuman
-from commplan_study.trial import make_policy, run_trial
+from commplan_study.learning.model_file import default_human_model
+from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
+from commplan_study.conditions import make_policy
+from commplan_study.trial.loop import run_trial
 from planner import comm
 from planner.policies import Observation
-from planner.pomdp import N_TASK_ACTIONS, KitchenPOMDP, activity_finished, cooked
+from planner.pomdp import N_TASK_ACTIONS, KitchenPOMDP
 from planner.task import POUR
 
 FAST = {"budget": {"trials": 4}, "scenarios": 30, "depth": 10}
@@ -16,7 +18,7 @@ FAST = {"budget": {"trials": 4}, "scenarios": 30, "depth": 10}
 
 @pytest.fixture(scope="module")
 def human():
-    return models.default_human_model()
+    return default_human_model()
 
 
 @pytest.fixture(scope="module")
@@ -50,8 +52,8 @@ def test_compiled_step_agrees_with_the_trial_loops_models(task, comm_model, huma
             x2 = _draw(human.T_X[f, x[k], a_h], u[k, 1])
             s2 = int(task.sample_next(np.array([s[k]]), np.array([a_h]), np.array([a_r]),
                                       np.array([u[k, 2]]))[0])
-            fin = int(activity_finished(task, np.array([s[k]]), np.array([s2]))[0])
-            rc2, bonus = comm_model.step(s_rc[k], msg, fin, bool(cooked(task, s[k], s2)))
+            fin = int(task.activity_finished(np.array([s[k]]), np.array([s2]))[0])
+            rc2, bonus = comm_model.step(s_rc[k], msg, fin, bool(task.cooked(s[k], s2)))
             r = task.reward[s[k], a_h, a_r] + comm_model.cost(s_rc[k], msg) + bonus
             utter = _draw(human.response(np.array([msg]))[0, x2], u[k, 3])
             assert tuple(nxt[k]) == (s2, int(rc2), x2)

@@ -7,11 +7,12 @@ import pytest
 
 pomdp_py = pytest.importorskip("pomdp_py")
 
-from commplan_study.participants import DEFAULT_POPULATION, SimulatedHuman  # noqa: E402
-from commplan_study.pomdp_py_bridge import (GreedyRollout, KitchenAction,  # noqa: E402
+from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman  # noqa: E402
+from commplan_study.benchmarks.pomdp_py import (GreedyRollout, KitchenAction,  # noqa: E402
                                             KitchenBlackbox, KitchenObservation, KitchenState,
                                             POMCPPolicy, compare, observation_code)
-from commplan_study.trial import make_policy, run_trial  # noqa: E402
+from commplan_study.conditions import make_policy  # noqa: E402
+from commplan_study.trial.loop import run_trial  # noqa: E402
 
 
 @pytest.fixture(scope="module")

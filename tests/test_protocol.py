@@ -7,27 +7,19 @@ from pathlib import Path
 
 import pytest
 
-from commplan_study import cli, protocol
+from commplan_study import cli
+from commplan_study.design import protocol
 from commplan_study.errors import BadInput
-from commplan_study.participants import Distribution, Population
-from commplan_study.trial import available_conditions
+from commplan_study.humans.simulated import Distribution, Population
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER_CONDITIONS = ["Silent", "Hand-crafted", "CommPlan"]
 
 
-@pytest.fixture
-def paper_conditions(monkeypatch):
-    """The paper's conditions may not be registered yet; the protocol must name them anyway."""
-    have = available_conditions()
-    monkeypatch.setattr(protocol, "_conditions_available",
-                        lambda: have + [c for c in PAPER_CONDITIONS if c not in have])
-
-
 def tiny_text(**study) -> str:
-    """quick.toml with the fast placeholder condition, [study] keys overridden."""
-    cond = "greedy" if "greedy" in available_conditions() else available_conditions()[0]
-    text = (protocol.PACKAGED_DIR / "quick.toml").read_text()
+    """quick.toml with the fast greedy condition, [study] keys overridden."""
+    cond = "greedy"
+    text = (protocol.builtin_path("quick")).read_text()
     values = {"conditions": [cond], "training_condition": cond} | study
     for key, v in values.items():
         toml = ("[" + ", ".join(f'"{x}"' for x in v) + "]" if isinstance(v, list)
@@ -37,7 +29,7 @@ def tiny_text(**study) -> str:
     return text
 
 
-def test_hri2020_is_the_papers_design(paper_conditions):
+def test_hri2020_is_the_papers_design():
     p = protocol.load_protocol(REPO / "protocols" / "hri2020.toml")
     s = p.settings
     assert s.study.participants == 15 and s.study.repetitions == 2 and s.study.training
@@ -60,16 +52,22 @@ def test_hri2020_is_the_papers_design(paper_conditions):
     assert re.fullmatch(r"[0-9a-f]{64}", p.sha256)
 
 
-def test_quick_is_small(paper_conditions):
+def test_quick_is_small():
     s = protocol.load_protocol("quick").settings  # built-in name -> packaged copy
     assert s.study.participants <= 3 and s.study.repetitions == 1
     assert s.planner.budget.trials is not None and s.planner.budget.trials <= 20
 
 
 @pytest.mark.parametrize("name", protocol.BUILTIN)
-def test_packaged_copies_are_identical(name):
-    assert (REPO / "protocols" / f"{name}.toml").read_bytes() == \
-        (protocol.PACKAGED_DIR / f"{name}.toml").read_bytes()
+def test_builtin_protocols_are_the_one_protocols_folder(name):
+    """A built-in name reads the repository's protocols/ itself: there is no second copy."""
+    import commplan_study
+
+    if not Path(commplan_study.__file__).resolve().is_relative_to(REPO):
+        pytest.skip("the package is not this checkout (a wheel): test_readonly_install covers it")
+    assert protocol.builtin_path(name).resolve() == (REPO / "protocols" / f"{name}.toml").resolve()
+    assert protocol.resolve(name) == protocol.builtin_path(name)
+    assert sorted(p.name for p in (REPO / "commplan_study").rglob("*.toml")) == []
 
 
 def test_sha256_is_of_the_file_bytes(tmp_path):

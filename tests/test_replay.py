@@ -24,10 +24,10 @@ import pyarrow as pa
 import pytest
 
 from commplan_study import cli, models, replay
-from commplan_study.commands import one_trial
+from commplan_study.cli.trial import one_trial
 from commplan_study.log import TrialLogWriter, read_trial
-from commplan_study.participants import DEFAULT_POPULATION, SimulatedHuman
-from commplan_study.trial import run_trial, trial_metadata
+from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
+from commplan_study.trial.loop import run_trial, trial_metadata
 from planner import comm
 from planner.policies import Decision, GreedyNoComm
 from planner.task import WAIT
@@ -47,7 +47,7 @@ def strict_rerun():
 
 
 class TalkingPolicy:
-    """The greedy placeholder plus what the CommPlan policy will add: a message every 12 steps
+    """The greedy robot plus what the CommPlan policy will add: a message every 12 steps
     (cycling through all six of Appendix D) and a belief over x_H every step. It idles for the
     first `idle` steps so that, with a step limit, the trial is truncated (not completed)."""
 

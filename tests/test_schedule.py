@@ -10,10 +10,10 @@ from types import SimpleNamespace
 
 import pytest
 
-from commplan_study import cli, protocol
-from commplan_study.schedule import (condition_order, make_schedule, participant_trials,
+from commplan_study import cli
+from commplan_study.design import protocol
+from commplan_study.design.schedule import (condition_order, make_schedule, participant_trials,
                                      trial_seed, williams_rows)
-from commplan_study.trial import available_conditions
 
 
 def study(**kw):
@@ -48,13 +48,9 @@ def _cli_schedule(tmp_path, capsys, participants: int, conditions: list[str]) ->
 
 
 @pytest.fixture
-def three_conditions(monkeypatch):
-    """The paper's three, registered or not: the schedule does not run them."""
-    have = available_conditions()
-    names = ["Silent", "Hand-crafted", "CommPlan"]
-    monkeypatch.setattr(protocol, "_conditions_available",
-                        lambda: have + [c for c in names if c not in have])
-    return names
+def three_conditions():
+    """The paper's three."""
+    return ["Silent", "Hand-crafted", "CommPlan"]
 
 
 def test_schedule_json_for_six_participants_is_a_williams_design(tmp_path, capsys, three_conditions):

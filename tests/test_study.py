@@ -17,8 +17,10 @@ import pytest
 from commplan_study import cli
 from commplan_study.errors import BadInput
 from commplan_study.log import read_trial
-from commplan_study.protocol import load_protocol
-from commplan_study.study import run_session, run_study, sha256_file
+from commplan_study.design.protocol import load_protocol
+from commplan_study.files import sha256_file
+from commplan_study.runner.session import run_session
+from commplan_study.runner.study import run_study
 from test_protocol import tiny_text
 
 MANIFEST_COLUMNS = {"participant": "TEXT", "position": "INTEGER", "condition": "TEXT",
@@ -221,7 +223,7 @@ def test_unreachable_dask_is_one_line(tmp_path, capsys):
 
 
 def test_a_second_driver_is_refused(tmp_path):
-    from commplan_study.study import open_study
+    from commplan_study.runner.directory import open_study
 
     proto, out = load_protocol(write_protocol(tmp_path)), tmp_path / "S"
     with open_study(proto, out):
@@ -257,7 +259,7 @@ def test_session_cli_errors(tmp_path, capsys):
     out = str(tmp_path / "S")
     base = ["session", proto, "--study", out, "--no-wait"]
     assert cli.main(base + ["--participant", "P09"]) == 2
-    assert "--participants 9" in capsys.readouterr().err
+    assert "extend the study to 9 participants" in capsys.readouterr().err
     assert cli.main(base + ["--participant", "P01", "--human", "keyboard"]) == 2
     assert "not available yet" in capsys.readouterr().err
     assert cli.main(base + ["--participant", "P01", "--human", "robot"]) == 2
@@ -282,7 +284,7 @@ def test_runner_overhead_is_under_five_percent(tmp_path):
 
 
 def test_bench_study_reports_figures(tmp_path, capsys):
-    from commplan_study.study import bench_study
+    from commplan_study.benchmarks.study import bench_study
 
     doc = bench_study(write_protocol(tmp_path, participants=2, repetitions=1), workers_list=(1,),
                       json=True)

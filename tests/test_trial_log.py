@@ -13,8 +13,9 @@ from mcap.reader import make_reader
 
 from commplan_study.errors import BadInput
 from commplan_study.log import TrialLogWriter, read_summary, read_trial, summarize_steps
-from commplan_study.participants import DEFAULT_POPULATION, SimulatedHuman
-from commplan_study.trial import make_policy, run_trial, trial_metadata
+from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
+from commplan_study.conditions import make_policy
+from commplan_study.trial.loop import run_trial, trial_metadata
 from planner import comm
 from planner.policies import Decision, GreedyNoComm
 

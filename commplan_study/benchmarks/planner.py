@@ -1,6 +1,5 @@
-"""`commplan-study bench planner|study`: benchmarks that print figures.
+"""`bench planner`: the planner's figures.
 
-bench planner
   latency   one full CommPlan trial with the wall-clock budget (default 0.3 s, the paper's step):
             per-decision time of search plus belief update (p50, p99, max), search effort;
   quality   paired simulated trials (same participants, same seeds) of Silent, Hand-crafted,
@@ -8,14 +7,12 @@ bench planner
             messages per trial; and the simulated steps per second of the planner's model;
   pomdp_py  (if the `bench` extra is installed) pomdp_py's POMCP on the same derived POMDP with the
             same time budget: mean shared reward and simulations per second, as ratios.
-bench study
-  trials per minute of the study runner with 1 and 2 workers, and its overhead.
+
+The paired trials of participant k run with seed `seeds.benchmark_seed(seed, k)`.
 """
 
 from __future__ import annotations
 
-import importlib.util
-import json
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -23,37 +20,16 @@ from multiprocessing import get_context
 
 import numpy as np
 
-from commplan_study.errors import BadInput, require_extra
+from commplan_study import models, seeds
+from commplan_study.conditions import DEFAULT_PLANNER, make_policy
+from commplan_study.errors import BadInput
+from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
+from commplan_study.trial.env import DEFAULT_MAX_STEPS
+from commplan_study.trial.loop import run_trial
 from planner import comm
+from planner.policies import Decision
 
 CONDITIONS = ("Silent", "Hand-crafted", "CommPlan", "Oracle")
-
-
-def add_parser(sub) -> None:
-    from commplan_study.commands import nonneg_int, positive_int
-
-    p = sub.add_parser("bench", help="benchmarks of the planner or the study runner")
-    p.add_argument("what", choices=["planner", "study"])
-    p.add_argument("--trials", type=positive_int, default=6,
-                   help="paired trials per policy for the quality figures (default 6)")
-    p.add_argument("--time-budget", type=float, default=0.3,
-                   help="seconds per decision for the latency run and pomdp_py (default 0.3)")
-    p.add_argument("--effort", type=positive_int, default=None,
-                   help="DESPOT trials per decision for the quality run (default: the planner's)")
-    p.add_argument("--latency-steps", type=nonneg_int, default=None,
-                   help="cap the latency trial at this many steps (default: the whole trial)")
-    p.add_argument("--scenarios", type=positive_int, default=None,
-                   help="DESPOT scenarios K (default: the planner's)")
-    p.add_argument("--workers", type=positive_int, default=2,
-                   help="processes for the quality run (default 2)")
-    p.add_argument("--skip-latency", action="store_true", help="no latency run")
-    p.add_argument("--pomdp-py-trials", type=nonneg_int, default=None,
-                   help="paired trials of the pomdp_py side-by-side (needs the `bench` extra; "
-                        "default 3 when it is installed, else skipped; 0 skips it)")
-    p.add_argument("--protocol", default="quick", help="protocol for `bench study` (default quick)")
-    p.add_argument("--seed", type=nonneg_int, default=0)
-    p.add_argument("--json", action="store_true")
-    p.set_defaults(func=run)
 
 
 def _log(msg: str) -> None:
@@ -92,18 +68,14 @@ class _Timed:
 
 
 def _quality_trial(name: str, k: int, seed: int, settings: dict):
-    """One paired trial (worker side): policy `name` against participant k, seed seed*1000+k."""
-    from commplan_study import models
-    from commplan_study.participants import DEFAULT_POPULATION, SimulatedHuman
-    from commplan_study.trial import make_policy, run_trial
-
+    """One paired trial (worker side): policy `name` against participant k."""
     task, cm = models.default_task(), models.default_comm()
     pol = _policy_cache.get(name) or _policy_cache.setdefault(
         name, make_policy(name, task, cm, settings=settings))
     h = SimulatedHuman(task, DEFAULT_POPULATION.participant(seed, k), cm)
     steps = _Steps()
     t0 = time.perf_counter()
-    s = run_trial(task, cm, pol, h, seed * 1000 + k, writer=steps)
+    s = run_trial(task, cm, pol, h, seeds.benchmark_seed(seed, k), writer=steps)
     wall = time.perf_counter() - t0
     said = [r["robot"]["message"] for r in steps.records if r["robot"]["message"] is not None]
     by_type = {kind: sum(comm.MESSAGE_TYPE[comm.ROBOT_MESSAGES.index(m)] == kind for m in said)
@@ -126,8 +98,6 @@ class _Parked:
         pass
 
     def act(self, obs):
-        from planner.policies import Decision
-
         return Decision(0)
 
 
@@ -151,17 +121,13 @@ class _Steps:
 
 
 def her_own_pace(k: int, seed: int) -> int:
-    """Steps participant k (trial seed seed*1000+k) takes to make her four sandwiches with the
+    """Steps participant k (her paired trials' seed) takes to make her four sandwiches with the
     robot parked at home: her own pace, which no robot can beat (it can only get in her way;
     common random numbers give her the same dwell times and choices as in the paired trials)."""
-    from commplan_study import models
-    from commplan_study.participants import DEFAULT_POPULATION, SimulatedHuman
-    from commplan_study.trial import run_trial
-
     task, cm = models.default_task(), models.default_comm()
     h = SimulatedHuman(task, DEFAULT_POPULATION.participant(seed, k), cm)
     steps = _Steps()
-    run_trial(task, cm, _Parked(), h, seed * 1000 + k, writer=steps)
+    run_trial(task, cm, _Parked(), h, seeds.benchmark_seed(seed, k), writer=steps)
     done = task.human_progress.max()
     return next((r["step"] + 1 for r in steps.records
                  if task.human_progress[r["next_state"]] == done), len(steps.records))
@@ -170,12 +136,8 @@ def her_own_pace(k: int, seed: int) -> int:
 def bench_planner(*, trials: int, time_budget: float, effort: int | None, seed: int,
                   latency_steps: int | None, scenarios: int | None = None,
                   workers: int = 2, skip_latency: bool = False, pomdp_py_trials: int = 3) -> dict:
-    from commplan_study import models
-    from commplan_study.participants import DEFAULT_POPULATION, SimulatedHuman
-    from commplan_study.trial import DEFAULT_MAX_STEPS, DEFAULT_PLANNER, make_policy, run_trial
-
     if time_budget <= 0:
-        raise BadInput(f"--time-budget: expected seconds > 0, got {time_budget}")
+        raise BadInput(f"expected seconds > 0, got {time_budget}", field="time_budget")
     task, cm = models.default_task(), models.default_comm()
     out: dict = {"time_budget_s": time_budget}
 
@@ -198,7 +160,7 @@ def bench_planner(*, trials: int, time_budget: float, effort: int | None, seed: 
     # model speed: simulated POMDP steps per second on batches of particles
     pomdp = live.pomdp
     rng = np.random.default_rng(seed)
-    particles = pomdp.particles(task.start, cm.initial, live.human.b_x0, 100, rng)
+    particles = pomdp.particles(task.start, cm.initial, live.human_model.b_x0, 100, rng)
     u = rng.random((100, pomdp.n_random))
     pomdp.step(particles, 0, u)
     n_calls, t0 = 0, time.perf_counter()
@@ -259,70 +221,10 @@ def bench_planner(*, trials: int, time_budget: float, effort: int | None, seed: 
 
 
 def _pomdp_py_side_by_side(task, cm, time_budget, trials, seed) -> dict | None:
-    """pomdp_py's POMCP on the same derived POMDP and budget, when the extra is installed."""
-    from commplan_study import pomdp_py_bridge
+    """pomdp_py's POMCP on the same derived POMDP and budget (the `bench` extra)."""
+    from commplan_study.benchmarks import pomdp_py  # the optional extra: imported when asked for
 
-    return pomdp_py_bridge.compare(task, cm, time_budget=time_budget, trials=trials, seed=seed,
+    return pomdp_py.compare(task, cm, time_budget=time_budget, trials=trials, seed=seed,
                                    log=_log)
 
 
-def _print_planner(r: dict) -> None:
-    lat = r.get("latency_s", {"n": 0, "p50": float("nan"), "p99": float("nan"), "max": float("nan")})
-    print(f"decision latency (search + belief update, budget {r['time_budget_s']} s, "
-          f"{lat['n']} decisions): p50 {lat['p50']:.3f} s  p99 {lat['p99']:.3f} s  "
-          f"max {lat['max']:.3f} s")
-    if "latency_trial" in r:
-        e = r["latency_trial"]["effort_per_decision"]
-        print(f"search effort per decision: p50 {e['p50']:.0f} trials, max {e['max']:.0f}")
-    print(f"model: {r['steps_per_s']:,.0f} simulated POMDP steps/s "
-          f"({r['step_call_us']:.0f} us per batched call of 100)")
-    print(f"paired trials with planner settings {r['quality_settings']}:")
-    print(f"  {'policy':<13} {'n':>3} {'shared reward':>15} {'SE':>6} {'messages':>9}"
-          f"  (command / inform / ask)")
-    for name, p in r["policies"].items():
-        b = p["mean_robot_comm_by_type"]
-        print(f"  {name:<13} {p['n']:>3} {p['mean_shared_reward']:>15.1f} {p['se']:>6.1f} "
-              f"{p['mean_robot_comm']:>9.1f}  ({b['command']:.1f} / {b['inform']:.1f} / {b['ask']:.1f})")
-    for k, g in r["paired_differences"].items():
-        print(f"  {k}: {g['mean']:+.1f} ± {g['se']:.1f}")
-    p = r["her_own_pace"]
-    print(f"  her own pace (robot parked at home): {p['mean_steps']:.1f} steps; Silent takes "
-          f"{p['silent_minus_pace_steps']:+.1f} ± {p['se']:.1f} more, and is within 2 steps of it "
-          f"in {p['silent_within_2_steps']} of {r['policies']['Silent']['n']} trials: the most "
-          f"any robot could save")
-    if r["pomdp_py"] is None:
-        print("pomdp_py: skipped, or not installed (pip install 'commplan-study[bench]')")
-    else:
-        q = r["pomdp_py"]
-        print(f"pomdp_py POMCP: mean shared reward {q['mean_shared_reward']:.1f} "
-              f"(ours {q['ours_mean_shared_reward']:.1f}); simulations/s {q['sims_per_s']:,.0f} "
-              f"(ours {q['ours_sims_per_s']:,.0f}); ratios reward {q['reward_ratio']:.2f}, "
-              f"speed {q['speed_ratio']:.1f}x")
-
-
-def run(args) -> int:
-    if args.what == "study":
-        from commplan_study.study import bench_study
-
-        result = bench_study(args.protocol, workers_list=(1, 2), json=args.json)
-        if args.json:
-            json.dump(result, sys.stdout, indent=2)
-            sys.stdout.write("\n")
-        return 0
-    pomdp_py_trials = args.pomdp_py_trials
-    if pomdp_py_trials:    # asked for: the extra must be there, checked before the long run
-        require_extra("pomdp_py", "bench", "--pomdp-py-trials")
-    elif pomdp_py_trials is None:
-        pomdp_py_trials = 3 if importlib.util.find_spec("pomdp_py") else 0
-        if not pomdp_py_trials:
-            _log("pomdp_py side-by-side skipped (pip install 'commplan-study[bench]' to run it)")
-    result = bench_planner(trials=args.trials, time_budget=args.time_budget, effort=args.effort,
-                           seed=args.seed, latency_steps=args.latency_steps,
-                           scenarios=args.scenarios, workers=args.workers,
-                           skip_latency=args.skip_latency, pomdp_py_trials=pomdp_py_trials)
-    if args.json:
-        json.dump(result, sys.stdout, indent=2)
-        sys.stdout.write("\n")
-    else:
-        _print_planner(result)
-    return 0

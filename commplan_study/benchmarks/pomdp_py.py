@@ -1,12 +1,12 @@
-"""pomdp_py's POMCP on CommPlan's derived POMDP, side by side with our DESPOT (issue 4).
+"""pomdp_py's POMCP on CommPlan's derived POMDP, side by side with our DESPOT.
 
 The POMDP is the *same object*: `make_policy("CommPlan", ...).pomdp`, a `KitchenPOMDP`.
 It is wrapped for pomdp_py (1.3.5) as
 
     KitchenState(s, s_rc, x)   hashable pomdp_py.State (the particle row of ours)
     KitchenAction(a)           POMDP action id 0..12 (0..6 task actions, 7..12 messages)
-    KitchenObservation(code)   the int observation code of `KitchenPOMDP.step`,
-                               (s' * 5 + a_H) * 6 + utterance (5 = no utterance)
+    KitchenObservation(code)   the int observation code of `KitchenPOMDP.step`
+                               (`planner.pomdp.encode_observation`)
     KitchenBlackbox            pomdp_py.BlackboxModel: `sample(state, action)` calls `pomdp.step` on
                                a 1-particle batch with uniforms from a seeded numpy Generator
     GreedyRollout              the rollout policy and policy model: our greedy `default_action`,
@@ -14,7 +14,7 @@ It is wrapped for pomdp_py (1.3.5) as
 
 and `POMCPPolicy` puts `pomdp_py.POMCP` behind the trial loop's Policy interface (reset/act/update).
 Its belief is rebuilt at every decision from the same exact belief over x_H that our CommPlan
-keeps (`human.belief_update`, inherited from `PlannedPolicy`), so both planners start each search
+keeps (`human_model.belief_update`, inherited from `PlannedPolicy`), so both planners start each search
 from the same belief and only the search differs.
 
 `compare(task, cm, time_budget=..., trials=..., seed=..., log=...)` runs paired simulated trials
@@ -50,8 +50,13 @@ from dataclasses import dataclass
 import numpy as np
 import pomdp_py
 
+from commplan_study import seeds
+from commplan_study.conditions import make_policy
+from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
+from commplan_study.trial.loop import run_trial
+from planner import comm
 from planner.policies import PlannedPolicy
-from planner.pomdp import N_SUBGOALS, N_UTTER
+from planner.pomdp import encode_observation, observed_task_state
 
 DEFAULT_MAX_STEPS = 400
 TERMINAL_OBSERVATION = -1   # what a finished task "observes" when POMCP keeps simulating past it
@@ -134,9 +139,9 @@ class KitchenObservation(pomdp_py.Observation):
 
 def observation_code(state: int, human_action: int, utterance: int) -> int:
     """The code `KitchenPOMDP.step` gives for what the trial loop shows the robot
-    (utterance -1 = none is index N_SUBGOALS in the model's response table)."""
-    u = N_SUBGOALS if utterance is None or utterance < 0 else int(utterance)
-    return (int(state) * 5 + int(human_action)) * N_UTTER + u
+    (utterance None or comm.NO_UTTERANCE: none)."""
+    u = comm.NO_UTTERANCE if utterance is None else int(utterance)
+    return int(encode_observation(int(state), int(human_action), int(comm.utterance_slot(u))))
 
 
 class _Uniforms:
@@ -186,7 +191,7 @@ class GreedyRollout(pomdp_py.RolloutPolicy):
     """Policy model and rollout policy: legal actions and our greedy default action.
 
     Legality depends on the task state s only, which is observed: inside the tree it is read off
-    the last observation of the history (s' = code // 30), at the root from the real state - so
+    the last observation of the history (`observed_task_state`), at the root from the real state - so
     every node is offered the same actions our DESPOT offers there."""
 
     def __init__(self, pomdp):
@@ -214,7 +219,7 @@ class GreedyRollout(pomdp_py.RolloutPolicy):
         if history:
             code = history[-1][1].code
             if code >= 0:
-                return code // (5 * N_UTTER)
+                return int(observed_task_state(code))
             # past the end of the task: any legal set will do (the blackbox ignores the action)
         return self.root_s
 
@@ -358,7 +363,7 @@ def calibrate_exploration(pomdp, depth: int, rng: np.random.Generator, n: int = 
     make UCB explore uniformly at every node. pomdp_py's default sqrt(2) is for returns in [0, 1];
     with returns of about -31 it makes UCB greedy after one visit."""
     task, cm = pomdp.task, pomdp.comm
-    states = pomdp.particles(task.start, cm.initial, np.asarray(pomdp.human.b_x0, float), n, rng)
+    states = pomdp.particles(task.start, cm.initial, np.asarray(pomdp.human_model.b_x0, float), n, rng)
     total = np.zeros(n)
     alive = np.ones(n, dtype=bool)
     for _ in range(depth + 1):    # POUCT simulates depths 0..max_depth
@@ -428,7 +433,7 @@ def compare(task, cm, *, time_budget: float, trials: int, seed: int, log=None,
     """Paired trials of our CommPlan (DESPOT) and pomdp_py's POMCP on the same derived POMDP.
 
     Participant k = 1..trials is `DEFAULT_POPULATION.participant(seed, k)` with trial seed
-    `seed * 1000 + k` for both planners (as `bench planner`), so the human and the task draw the
+    `seeds.benchmark_seed(seed, k)` for both planners (as `bench planner`), so the human and the task draw the
     same numbers; each decision gets `time_budget` seconds of search. Trials stop at `max_steps`
     (then the shared reward is that of the first max_steps steps, for both).
 
@@ -439,9 +444,6 @@ def compare(task, cm, *, time_budget: float, trials: int, seed: int, log=None,
         reward_ratio = mean(-R_ours) / mean(-R_pomcp)   the cost ratio: < 1 = ours costs less
         speed_ratio  = ours_sims_per_s / sims_per_s
     """
-    from commplan_study.participants import DEFAULT_POPULATION, SimulatedHuman
-    from commplan_study.trial import make_policy, run_trial
-
     if time_budget <= 0:
         raise ValueError(f"time_budget must be > 0 s, got {time_budget}")
     say = log or (lambda msg: None)
@@ -457,7 +459,7 @@ def compare(task, cm, *, time_budget: float, trials: int, seed: int, log=None,
         f"at most {max_steps} steps per trial")
     for k in range(1, trials + 1):
         params = DEFAULT_POPULATION.participant(seed, k)
-        trial_seed = seed * 1000 + k
+        trial_seed = seeds.benchmark_seed(seed, k)
         for key, pol in (("ours", ours_timed), ("pomcp", pomcp)):
             human = SimulatedHuman(task, params, cm)
             t0 = time.perf_counter()

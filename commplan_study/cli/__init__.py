@@ -1,8 +1,10 @@
-"""`commplan-study`: the command-line interface.
+"""`commplan-study`: the command-line interface, on top of the library.
 
-Every subcommand lives in the module that owns the capability and registers itself here through
-an `add_parser(subparsers)` function that sets `func=run` (run(args) -> exit status). Errors the user
-can fix are `BadInput`: one line on stderr, exit status 2.
+Each module of this package registers its commands with an `add_parser(subparsers)` that sets
+`func` (run(args) -> exit status); argument types are in `cli.args`. Nothing outside `cli/`
+imports it. Errors the user can fix are `BadInput`: one line on stderr, exit status 2. A library
+function names the argument at fault as a field ("seed"); `main` names it by its flag ("--seed"),
+through the `flags` a command sets where the two differ.
 """
 
 from __future__ import annotations
@@ -10,17 +12,19 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from pathlib import Path
 
+from commplan_study import __version__
 from commplan_study.errors import BadInput
 
-# module that registers each command; imported lazily so a command does not pay for the others
+# the modules that register the commands; imported lazily so a command does not pay for the others
 _COMMAND_MODULES = [
-    "commplan_study.commands",
-    "commplan_study.study_commands",  # schedule, run, session, bench study
-    "commplan_study.demos",           # demos, learn
-    "commplan_study.replay",          # replay
-    "commplan_study.bench",           # bench
-    "analysis.cli",                   # analyze
+    "commplan_study.cli.trial",     # model-info, trial, inspect
+    "commplan_study.cli.study",     # schedule, run, session
+    "commplan_study.cli.learning",  # demos, learn
+    "commplan_study.cli.replay",    # replay
+    "commplan_study.cli.bench",     # bench planner|study
+    "commplan_study.cli.analyze",   # analyze
 ]
 
 
@@ -31,19 +35,20 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="commplan-study", description=__doc__.splitlines()[0])
-    from commplan_study import __version__
-
     parser.add_argument("--version", action="version", version=__version__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name in _COMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name != name:
-                raise
-            continue
-        module.add_parser(sub)
+        importlib.import_module(name).add_parser(sub)
+    p = sub.add_parser("demo", help="the embedded default: a small simulated study, its analysis "
+                                    "and a replay file")
+    p.add_argument("--out", default="demo-out", help="output directory (default ./demo-out)")
+    p.set_defaults(func=run_demo)
     return parser
+
+
+def flag(args: argparse.Namespace, field: str) -> str:
+    """The command-line flag that sets a library field."""
+    return getattr(args, "flags", {}).get(field, "--" + field.replace("_", "-"))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -52,7 +57,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         status = args.func(args)
     except BadInput as exc:
-        print(f"commplan-study {args.command}: error: {exc}", file=sys.stderr)
+        where = exc.describe(flag(args, exc.field)) if exc.field else str(exc)
+        print(f"commplan-study {args.command}: error: {where}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"commplan-study {args.command}: interrupted", file=sys.stderr)
@@ -60,5 +66,30 @@ def main(argv: list[str] | None = None) -> int:
     return int(status or 0)
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+def run_demo(args) -> int:
+    """The embedded default: the `quick` protocol's simulated study (Silent, Hand-crafted and
+    CommPlan against simulated participants), its analysis, and a Rerun file of one CommPlan trial.
+    Each step is the command a user would run; rerunning the demo resumes the same study."""
+    out = Path(args.out)
+    study = out / "study"
+    steps = [
+        ["run", "quick", "--out", str(study)],
+        ["analyze", str(study)],
+    ]
+    for argv in steps:
+        print(f"\n$ commplan-study {' '.join(argv)}", file=sys.stderr)
+        status = main(argv)
+        if status != 0:
+            return status
+    logs = sorted((study / "logs").glob("P01/*CommPlan*.mcap"))
+    if logs:
+        rrd = out / "P01-CommPlan.rrd"
+        argv = ["replay", str(logs[0]), "--save", str(rrd)]
+        print(f"\n$ commplan-study {' '.join(argv)}", file=sys.stderr)
+        status = main(argv)
+        if status != 0:
+            return status
+    print(f"\ndemo written to {out}/: the study (logs, manifest) in {study}/, Table 1 and the "
+          f"statistics in {study}/results/, a replay in {out}/P01-CommPlan.rrd (open it with "
+          f"`rerun {out}/P01-CommPlan.rrd`)")
+    return 0

@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from commplan_study.errors import BadInput
+
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
@@ -35,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from analysis import figures, tables
-    from analysis._atomic import write_all
+    from commplan_study.files import write_all
     from analysis.report import analyze
     from analysis.trials import FLUENCY_FIELDS, load
 
@@ -63,8 +65,6 @@ def run(args: argparse.Namespace) -> int:
     try:
         write_all(out, files)
     except OSError as exc:
-        from commplan_study.errors import BadInput
-
         raise BadInput(f"{out}: cannot write results ({exc.strerror or exc})") from None
 
     if args.json:

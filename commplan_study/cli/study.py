@@ -1,10 +1,15 @@
-"""The study commands: schedule, run, session (the `bench study` figures: study.bench_study)."""
+"""The study commands: schedule, run, session."""
 
 from __future__ import annotations
 
 import sys
 
-from commplan_study.commands import emit, positive_int
+from commplan_study.cli.args import human_spec, positive_int
+from commplan_study.cli.output import emit
+from commplan_study.design.protocol import load_protocol
+from commplan_study.design.schedule import make_schedule, schedule_contract
+from commplan_study.runner.session import run_session
+from commplan_study.runner.study import run_study
 
 
 def add_parser(sub) -> None:
@@ -41,13 +46,10 @@ def add_parser(sub) -> None:
     p.add_argument("--participants", type=positive_int, default=None,
                    help="extend the study to this many participants first")
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
-    p.set_defaults(func=run_session_command)
+    p.set_defaults(func=run_session_command, flags={"out": "--study"})
 
 
 def run_schedule(args) -> int:
-    from commplan_study.protocol import load_protocol
-    from commplan_study.schedule import make_schedule, schedule_contract
-
     protocol = load_protocol(args.protocol)
     sessions = make_schedule(protocol.study, args.participants)
     lines = [f"{protocol.study.name}: {len(sessions)} participants, "
@@ -61,9 +63,6 @@ def run_schedule(args) -> int:
 
 
 def run_run(args) -> int:
-    from commplan_study.protocol import load_protocol
-    from commplan_study.study import run_study
-
     protocol = load_protocol(args.protocol)  # before anything is created: bad input leaves no STUDY
     r = run_study(protocol, args.out, workers=args.workers, dask=args.dask,
                   participants=args.participants, progress=True)
@@ -81,12 +80,8 @@ def run_run(args) -> int:
 
 
 def run_session_command(args) -> int:
-    from commplan_study.humans import parse_human_spec
-    from commplan_study.protocol import load_protocol
-    from commplan_study.study import run_session
-
     protocol = load_protocol(args.protocol)
-    human = parse_human_spec(args.human)
+    human = human_spec(args.human)
     r = run_session(protocol, args.study, args.participant, human, wait=not args.no_wait,
                     participants=args.participants)
     keys = ("participant", "planned", "completed", "ran_now", "skipped", "failed", "study")

@@ -4,23 +4,25 @@ A protocol says everything a study needs to be rerun: the design (participants, 
 repetitions, training trial, counterbalancing, seed), the parameters of the task and of the
 communication cost (Sec. 3, Eq. 1), the robot's model of the human (compliance, responsivity:
 Sec. 6.2-6.3), the planner's settings (DESPOT K, D, lambda and its budget, Sec. 7) and the
-simulated population the participants are drawn from (DESIGN.md: two humans, never one).
+simulated population the participants are drawn from (the robot's model of the human and the
+simulated person are two separate things, never one).
 
     proto = load_protocol("protocols/hri2020.toml")
     proto.settings.study.conditions      # ['Silent', 'Hand-crafted', 'CommPlan']
-    proto.population()                   # participants.Population
+    proto.population()                   # humans.simulated.Population
     proto.comm_params(), proto.task_params(), proto.planner_settings(), proto.sha256
 
 Every problem in a file is reported on one line that names the file, the field and what was
-expected (`BadInput`), never as a pydantic dump. The canonical protocols are in the repository's
-`protocols/`; identical copies ship in the package (`commplan_study/protocols/`) so that an
-installed package can run `hri2020` and `quick` by name.
+expected (`BadInput`), never as a pydantic dump. The built-in protocols are the repository's
+`protocols/` folder, which ships with the package as `commplan_study.protocols` (pyproject.toml
+maps it), so an installed package runs `hri2020` and `quick` by name.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
+import importlib.resources
 import math
 import os
 import tomllib
@@ -33,10 +35,10 @@ from typing import Annotated, Literal, Union
 from pydantic import (BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator,
                       model_validator)
 
-from commplan_study import participants as _participants
+from commplan_study.conditions import CONDITIONS
 from commplan_study.errors import BadInput, read_input
+from commplan_study.humans import simulated  # the population of simulated participants
 
-PACKAGED_DIR = Path(__file__).with_name("protocols")
 BUILTIN = ("hri2020", "quick")
 # the study name is written into every log's metadata and the manifest: a plain name
 _NAME_RE = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
@@ -47,16 +49,9 @@ class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
-def _conditions_available() -> list[str]:
-    from commplan_study.trial import available_conditions  # late: the registry grows at runtime
-
-    return available_conditions()
-
-
 def _check_condition(name: str) -> str:
-    available = _conditions_available()
-    if name not in available:
-        raise ValueError(f"unknown condition {name!r}; expected one of {', '.join(available)}")
+    if name not in CONDITIONS:
+        raise ValueError(f"unknown condition {name!r}; expected one of {', '.join(CONDITIONS)}")
     return name
 
 
@@ -201,7 +196,7 @@ def _check_distribution(cls, d, info):
     return d
 
 
-_POPULATION_FIELDS = [f.name for f in dataclasses.fields(_participants.Population)]
+_POPULATION_FIELDS = [f.name for f in dataclasses.fields(simulated.Population)]
 # generated from participants.Population so that a new participant parameter is asked for in
 # every protocol at once, with no second list to keep in step
 PopulationSection = create_model(
@@ -239,11 +234,11 @@ class Protocol:
     def study(self) -> StudySection:
         return self.settings.study
 
-    def population(self) -> _participants.Population:
-        def dist(d) -> _participants.Distribution:
-            return _participants.Distribution(**d.model_dump())
+    def population(self) -> simulated.Population:
+        def dist(d) -> simulated.Distribution:
+            return simulated.Distribution(**d.model_dump())
 
-        return _participants.Population(**{name: dist(getattr(self.settings.population, name))
+        return simulated.Population(**{name: dist(getattr(self.settings.population, name))
                                            for name in _POPULATION_FIELDS})
 
     def task_params(self):
@@ -261,7 +256,7 @@ class Protocol:
                           timestep_s=self.settings.task.timestep_s)
 
     def planner_settings(self) -> dict:
-        """The `settings` handed to trial.make_policy (its DEFAULT_PLANNER keys) and written to
+        """The `settings` handed to conditions.make_policy (its DEFAULT_PLANNER keys) and written to
         each log's metadata: DESPOT's K, D, lambda, xi, the discount, the budget (exactly one of
         `trials`, `time_s`), the Hand-crafted ambiguity threshold, and the robot's human model
         parameters (p_c1, p_c2, p_r, p_t, p_a)."""
@@ -274,12 +269,17 @@ class Protocol:
                 "human_model": self.settings.human_model.model_dump()}
 
 
+def builtin_path(name: str) -> Path:
+    """The file of a built-in protocol, from an editable install or from a wheel alike."""
+    return Path(str(importlib.resources.files("commplan_study.protocols") / f"{name}.toml"))
+
+
 def resolve(path: str | os.PathLike) -> Path:
     """A protocol file path, or the name of a protocol shipped with the package."""
     p = Path(path)
     if p.exists() or str(path) not in BUILTIN:
         return p
-    return PACKAGED_DIR / f"{path}.toml"
+    return builtin_path(str(path))
 
 
 def load_protocol(path: str | os.PathLike) -> Protocol:
@@ -359,7 +359,7 @@ def _describe(e: dict) -> str:
         return f"{where}: missing (required)"
     if kind in ("union_tag_invalid", "union_tag_not_found"):
         return (f"{where}: distribution kind {e.get('ctx', {}).get('tag', value)!r} unknown; "
-                f"expected one of {', '.join(_participants.Distribution.KINDS)}")
+                f"expected one of {', '.join(simulated.Distribution.KINDS)}")
     if kind == "literal_error":
         return f"{where}: got {value!r}; expected {e['ctx']['expected']}"
     if kind in _TYPE_WORDS:

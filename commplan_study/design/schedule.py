@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from commplan_study.seeds import trial_seed
+
 _ORDER_STREAM = 0x0DE4  # separates the order draw of `random` from the trial seeds of (seed, k, .)
 
 
@@ -81,11 +83,6 @@ def williams_rows(n: int) -> list[tuple[int, ...]]:
     return rows
 
 
-def trial_seed(study_seed: int, k: int, position: int) -> int:
-    """The seed of participant k's trial at `position`: a function of these three alone."""
-    return int(np.random.SeedSequence([int(study_seed), int(k), int(position)]).generate_state(1)[0])
-
-
 def condition_order(conditions: list[str], counterbalancing: str, study_seed: int, k: int) -> list[str]:
     if counterbalancing == "fixed":
         return list(conditions)
@@ -117,6 +114,6 @@ def make_schedule(study, n_participants: int | None = None) -> list[list[Planned
 
 
 def schedule_contract(sessions: list[list[PlannedTrial]]) -> dict:
-    """`schedule --json` (DESIGN.md)."""
+    """`schedule --json` (ARCHITECTURE.md)."""
     return {"participants": [{"participant": s[0].participant if s else "",
                               "trials": [t.contract() for t in s]} for s in sessions]}

@@ -1,13 +1,4 @@
-"""Human sources for the trial loop besides the simulated participant.
-
-Every source has the interface of `participants.SimulatedHuman`:
-
-    source: str                 written to the log as `human_source`
-    can_be_influenced: bool     can the robot's messages change what she does?
-    reset(rng)                  at the start of a trial
-    act(s, s_rc, message) -> (a_H, a_HC)
-    true_subgoal() -> int | None
-    describe() -> dict
+"""A recorded human: the `HumanSource` (`humans.base`) of an earlier trial, replayed.
 
 `RecordedHuman` replays the human of a recorded trial open-loop: whatever the robot does or says,
 she goes where the recording went and says what it said. So communication cannot influence her
@@ -21,9 +12,8 @@ is replayed as is (so a replay against the same robot, seed and policy reproduce
 for step); if the robot made her lose a step (a collision keeps the hand in place), she steps
 towards where the recording goes next and so catches up. When the recording runs out she waits.
 
-`make_human(spec, ...)` turns a `--human` argument into a source: `simulated`,
-`recorded:PATH` (a file, or a directory holding logs named like the study's, e.g. a previous
-study's `logs/P03/`), and `keyboard` (a live person; not available yet).
+A trial of a study replays `recording_for(PATH, log name)`: the file PATH, or the log of the same
+name in the directory PATH (e.g. a previous study's `logs/P03/`).
 """
 
 from __future__ import annotations
@@ -37,11 +27,10 @@ import numpy as np
 
 from commplan_study.errors import BadInput
 from planner import comm
-from planner.task import HUMAN_ACTIONS, HUMAN_MOVES, KitchenTask
+from planner.task import HUMAN_ACTIONS, HUMAN_MOVES, HUMAN_WAIT, KitchenTask
 
 _ACTION_INDEX = {name: i for i, name in enumerate(HUMAN_ACTIONS)}
 _SUBGOAL_INDEX = {name: i for i, name in enumerate(comm.SUBGOALS)}
-WAIT = _ACTION_INDEX["wait"]
 
 
 @dataclass(frozen=True)
@@ -151,7 +140,7 @@ class RecordedHuman:
         rec, k = self.recording, self._k
         self._k += 1
         if k >= len(rec):
-            return WAIT, comm.NO_UTTERANCE  # the recording ran out: she waits, silent
+            return HUMAN_WAIT, comm.NO_UTTERANCE  # the recording ran out: she waits, silent
         here = np.array(self.task.human_xy(s)).reshape(2)
         if np.array_equal(here, rec.cells[k]):
             a_h = int(rec.actions[k])
@@ -171,43 +160,12 @@ class RecordedHuman:
                 "steps": len(self.recording)}
 
 
-# --- --human ----------------------------------------------------------------------------------
-
-HUMAN_KINDS = ("simulated", "recorded:PATH", "keyboard")
-
-
-def parse_human_spec(spec: str) -> tuple[str, str | None]:
-    """('simulated', None) or ('recorded', PATH); BadInput for anything else."""
-    if spec == "simulated":
-        return "simulated", None
-    if spec.startswith("recorded:") and len(spec) > len("recorded:"):
-        path = spec[len("recorded:"):]
-        if not Path(path).exists():
-            raise BadInput(f"--human {spec}: no such file or directory {path}")
-        return "recorded", str(Path(path).resolve())
-    if spec == "keyboard":
-        raise BadInput("--human keyboard: a live human is not available yet; use simulated or "
-                       "recorded:PATH")
-    raise BadInput(f"--human {spec!r}: expected one of {', '.join(HUMAN_KINDS)}")
-
-
 def recording_for(path: str, log_name: str) -> Path:
     """The recording a trial replays: the file itself, or the same-named log in a directory."""
     p = Path(path)
     if p.is_dir():
         p = p / log_name
         if not p.is_file():
-            raise BadInput(f"--human recorded:{path}: no recording {log_name} in that directory")
+            raise BadInput(f"no recording {log_name} in that directory", field="human",
+                           value=f"recorded:{path}")
     return p
-
-
-def make_human(kind: str, path: str | None, *, task: KitchenTask, comm_model, population,
-               study_seed: int, k: int, log_name: str):
-    """The human of participant k's trial `log_name`, from a parsed `--human` spec."""
-    if kind == "simulated":
-        from commplan_study.participants import SimulatedHuman
-
-        return SimulatedHuman(task, population.participant(study_seed, k), comm_model)
-    if kind == "recorded":
-        return RecordedHuman(task, load_recording(recording_for(path, log_name)))
-    raise BadInput(f"--human {kind!r}: expected one of {', '.join(HUMAN_KINDS)}")

@@ -1,8 +1,9 @@
 """Simulated participants: the ground-truth human of a simulated study.
 
-This is *not* the robot's model of the human (planner.human): it is the person the robot works with,
-drawn from a population written in the protocol. Keeping the two apart is what lets a simulated
-study measure the planner against model mismatch, as a study with people does (DESIGN.md).
+This is *not* the robot's model of the human (planner.human_model): it is the person the robot
+works with, drawn from a population written in the protocol. Keeping the two apart is what lets a
+simulated study measure the planner against model mismatch, as a study with people does. She is a
+`HumanSource` (humans.base).
 
 Behaviour is landmark driven, as in the paper: pantry L5 -> L1 or L2 -> L3 (after L1) or L4 (after
 L2) -> pantry, four times. She walks cell by cell along a shortest path (moving on a given step with
@@ -31,7 +32,8 @@ from dataclasses import asdict, dataclass, fields
 import numpy as np
 
 from planner import comm
-from planner.task import (COOKED_AT_L1, COOKED_AT_L2, HAVE_INGREDIENTS, HUMAN_MOVES, N_MEALS,
+from planner.task import (COOKED_AT_L1, COOKED_AT_L2, HAVE_INGREDIENTS, HUMAN_DOWN, HUMAN_LEFT,
+                          HUMAN_MOVES, HUMAN_RIGHT, HUMAN_UP, HUMAN_WAIT, N_MEALS,
                           NEED_INGREDIENTS, KitchenTask)
 
 SUBGOAL_INDEX = {name: i for i, name in enumerate(comm.SUBGOALS)}  # L1..L5 -> 0..4
@@ -134,7 +136,7 @@ class Population:
 
 
 class SimulatedHuman:
-    """The `human.act(state, s_rc, a_RC) -> (a_H, a_HC)` of the trial loop, for one participant."""
+    """One simulated participant, as a `HumanSource`."""
 
     source = "simulated"
     can_be_influenced = True
@@ -221,16 +223,17 @@ class SimulatedHuman:
         d = goal - here
         options = []
         if d[0]:
-            options.append(4 if d[0] > 0 else 3)
+            options.append(HUMAN_RIGHT if d[0] > 0 else HUMAN_LEFT)
         if d[1]:
-            options.append(1 if d[1] > 0 else 2)
+            options.append(HUMAN_UP if d[1] > 0 else HUMAN_DOWN)
         self.rng.shuffle(options)
         radius = self.task.params.safety_radius
         gap = np.abs(here - robot_xy).sum()
         # the arm is working at her landmark: she waits clear of it and of its way out until it
         # leaves (stepping in would only stop it there)
         clear = self._keep_clear.get(tuple(goal)) if np.array_equal(goal, robot_xy) else None
-        moves = [a for a in range(1, 5) if self._on_grid(here + HUMAN_MOVES[a])]
+        moves = [a for a in (HUMAN_UP, HUMAN_DOWN, HUMAN_LEFT, HUMAN_RIGHT)
+                 if self._on_grid(here + HUMAN_MOVES[a])]
         away = [a for a in moves if np.abs(here + HUMAN_MOVES[a] - robot_xy).sum() > gap]
         if clear is not None and tuple(here) in clear:
             # out of the keep-clear cells (the robot's cell is one of them), else farther away
@@ -245,7 +248,7 @@ class SimulatedHuman:
         if gap <= radius and (clear is not None or self.rng.random() < 0.5):
             if away:
                 return int(self.rng.choice(away))
-        return 0
+        return HUMAN_WAIT
 
     def _on_grid(self, xy) -> bool:
         return 0 <= xy[0] < self._grid[0] and 0 <= xy[1] < self._grid[1]
@@ -262,7 +265,7 @@ class SimulatedHuman:
         here = np.array(task.human_xy(s)).reshape(2)
         robot_xy = task.robot_xy(s)
 
-        a_h = 0
+        a_h = HUMAN_WAIT
         if self.subgoal is not None:
             goal = self._lm_xy[self.subgoal]
             at_goal = np.array_equal(here, goal)
@@ -283,7 +286,7 @@ class SimulatedHuman:
             if self.subgoal is not None and not at_goal and rng.random() < self.p.speed:
                 a_h = self._step_toward(here, self._lm_xy[self.subgoal], robot_xy)
             if rng.random() < self.p.motion_noise:
-                a_h = int(rng.integers(0, 5))
+                a_h = int(rng.integers(0, len(HUMAN_MOVES)))
         utterance = self._utter(message)
         return a_h, utterance
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from planner.despot import StepResult
 from planner.problems._mdp import COMPASS, value_iteration
 from planner.problems.belief import ExactBelief, ParticleBelief
 
@@ -95,7 +96,7 @@ class RockSample:
             obs = np.where(right, good, 1 - good)
         else:
             obs = np.full(len(s), NONE, dtype=np.int64)
-        return nxt, obs, r, term
+        return StepResult(nxt, obs, r, term)
 
     def default_action(self, states):
         return np.full(len(states), 1, dtype=np.int64)   # east

@@ -19,6 +19,7 @@ from collections import deque
 import numpy as np
 import scipy.sparse as sp
 
+from planner.despot import StepResult
 from planner.problems._mdp import COMPASS, value_iteration
 from planner.problems.belief import ExactBelief
 
@@ -146,7 +147,7 @@ class Tag:
         s = np.asarray(states, dtype=np.int64)
         fifth = np.minimum((u[:, 0] * 5).astype(np.int64), 4)
         nxt = self._next_table[s, action, fifth]
-        return nxt, self.obs_of[nxt], self._reward[s, action], self._term[s, action]
+        return StepResult(nxt, self.obs_of[nxt], self._reward[s, action], self._term[s, action])
 
     def default_action(self, states):
         return self._mdp_policy[np.asarray(states, dtype=np.int64)]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from planner.despot import StepResult
 from planner.problems.belief import ExactBelief
 
 LISTEN, OPEN_LEFT, OPEN_RIGHT = 0, 1, 2
@@ -38,7 +39,7 @@ class Tiger:
         r = np.where(s == tiger_side, -100.0, 10.0)
         nxt = (u[:, 1] < 0.5).astype(np.int64)
         obs = (u[:, 0] < 0.5).astype(np.int64)
-        return nxt, obs, r, np.zeros(len(s), dtype=bool)
+        return StepResult(nxt, obs, r, np.zeros(len(s), dtype=bool))
 
     def default_action(self, states):
         return np.zeros(len(states), dtype=np.int64)  # listen: needs no hidden information

@@ -1,0 +1,86 @@
+"""The argument types of the commands: each turns a command-line string into a value or says,
+in one line, what was expected (argparse then exits with status 2)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from commplan_study.errors import BadInput
+
+
+def int_at_least(low: int):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {text!r}") from None
+        if v < low:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {v}")
+        return v
+    return parse
+
+
+def nonneg_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {v}")
+    return v
+
+
+def positive_int(text: str) -> int:
+    v = nonneg_int(text)
+    if v == 0:
+        raise argparse.ArgumentTypeError("expected a positive integer, got 0")
+    return v
+
+
+def number(expected: str, ok):
+    """A finite float that satisfies `ok`; the error says what was `expected`."""
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number {expected}, got {text!r}") from None
+        if not (math.isfinite(v) and ok(v)):
+            raise argparse.ArgumentTypeError(f"expected a number {expected}, got {text}")
+        return v
+    return parse
+
+
+fraction = number("in [0, 1]", lambda v: 0.0 <= v <= 1.0)
+positive = number("> 0", lambda v: v > 0)
+nonneg = number(">= 0", lambda v: v >= 0)
+
+
+def port(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
+    if not 0 < v < 65536:
+        raise argparse.ArgumentTypeError(f"expected a port number 1-65535, got {v}")
+    return v
+
+
+HUMAN_KINDS = ("simulated", "recorded:PATH", "keyboard")
+
+
+def human_spec(spec: str) -> tuple[str, str | None]:
+    """`--human`: ('simulated', None) or ('recorded', absolute PATH); BadInput (field `human`)
+    for anything else, raised by the command (after its other checks), not by argparse."""
+    if spec == "simulated":
+        return "simulated", None
+    if spec.startswith("recorded:") and len(spec) > len("recorded:"):
+        path = spec[len("recorded:"):]
+        if not Path(path).exists():
+            raise BadInput(f"no such file or directory {path}", field="human", value=spec)
+        return "recorded", str(Path(path).resolve())
+    if spec == "keyboard":
+        raise BadInput("a live human is not available yet; use simulated or recorded:PATH",
+                       field="human", value=spec)
+    raise BadInput(f"expected one of {', '.join(HUMAN_KINDS)}", field="human", value=repr(spec))

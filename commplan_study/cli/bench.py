@@ -1,0 +1,103 @@
+"""`bench planner|study`: the benchmarks that print figures (commplan_study.benchmarks)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+
+from commplan_study.benchmarks.planner import bench_planner
+from commplan_study.benchmarks.study import bench_study
+from commplan_study.cli.args import nonneg_int, positive_int
+from commplan_study.errors import require_extra
+
+
+def _log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("bench", help="benchmarks of the planner or the study runner")
+    p.add_argument("what", choices=["planner", "study"])
+    p.add_argument("--trials", type=positive_int, default=6,
+                   help="paired trials per policy for the quality figures (default 6)")
+    p.add_argument("--time-budget", type=float, default=0.3,
+                   help="seconds per decision for the latency run and pomdp_py (default 0.3)")
+    p.add_argument("--effort", type=positive_int, default=None,
+                   help="DESPOT trials per decision for the quality run (default: the planner's)")
+    p.add_argument("--latency-steps", type=nonneg_int, default=None,
+                   help="cap the latency trial at this many steps (default: the whole trial)")
+    p.add_argument("--scenarios", type=positive_int, default=None,
+                   help="DESPOT scenarios K (default: the planner's)")
+    p.add_argument("--workers", type=positive_int, default=2,
+                   help="processes for the quality run (default 2)")
+    p.add_argument("--skip-latency", action="store_true", help="no latency run")
+    p.add_argument("--pomdp-py-trials", type=nonneg_int, default=None,
+                   help="paired trials of the pomdp_py side-by-side (needs the `bench` extra; "
+                        "default 3 when it is installed, else skipped; 0 skips it)")
+    p.add_argument("--protocol", default="quick", help="protocol for `bench study` (default quick)")
+    p.add_argument("--seed", type=nonneg_int, default=0)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run)
+
+
+
+
+def _print_planner(r: dict) -> None:
+    lat = r.get("latency_s", {"n": 0, "p50": float("nan"), "p99": float("nan"), "max": float("nan")})
+    print(f"decision latency (search + belief update, budget {r['time_budget_s']} s, "
+          f"{lat['n']} decisions): p50 {lat['p50']:.3f} s  p99 {lat['p99']:.3f} s  "
+          f"max {lat['max']:.3f} s")
+    if "latency_trial" in r:
+        e = r["latency_trial"]["effort_per_decision"]
+        print(f"search effort per decision: p50 {e['p50']:.0f} trials, max {e['max']:.0f}")
+    print(f"model: {r['steps_per_s']:,.0f} simulated POMDP steps/s "
+          f"({r['step_call_us']:.0f} us per batched call of 100)")
+    print(f"paired trials with planner settings {r['quality_settings']}:")
+    print(f"  {'policy':<13} {'n':>3} {'shared reward':>15} {'SE':>6} {'messages':>9}"
+          f"  (command / inform / ask)")
+    for name, p in r["policies"].items():
+        b = p["mean_robot_comm_by_type"]
+        print(f"  {name:<13} {p['n']:>3} {p['mean_shared_reward']:>15.1f} {p['se']:>6.1f} "
+              f"{p['mean_robot_comm']:>9.1f}  ({b['command']:.1f} / {b['inform']:.1f} / {b['ask']:.1f})")
+    for k, g in r["paired_differences"].items():
+        print(f"  {k}: {g['mean']:+.1f} ± {g['se']:.1f}")
+    p = r["her_own_pace"]
+    print(f"  her own pace (robot parked at home): {p['mean_steps']:.1f} steps; Silent takes "
+          f"{p['silent_minus_pace_steps']:+.1f} ± {p['se']:.1f} more, and is within 2 steps of it "
+          f"in {p['silent_within_2_steps']} of {r['policies']['Silent']['n']} trials: the most "
+          f"any robot could save")
+    if r["pomdp_py"] is None:
+        print("pomdp_py: skipped, or not installed (pip install 'commplan-study[bench]')")
+    else:
+        q = r["pomdp_py"]
+        print(f"pomdp_py POMCP: mean shared reward {q['mean_shared_reward']:.1f} "
+              f"(ours {q['ours_mean_shared_reward']:.1f}); simulations/s {q['sims_per_s']:,.0f} "
+              f"(ours {q['ours_sims_per_s']:,.0f}); ratios reward {q['reward_ratio']:.2f}, "
+              f"speed {q['speed_ratio']:.1f}x")
+
+
+def run(args) -> int:
+    if args.what == "study":
+        result = bench_study(args.protocol, workers_list=(1, 2), json=args.json)
+        if args.json:
+            json.dump(result, sys.stdout, indent=2)
+            sys.stdout.write("\n")
+        return 0
+    pomdp_py_trials = args.pomdp_py_trials
+    if pomdp_py_trials:    # asked for: the extra must be there, checked before the long run
+        require_extra("pomdp_py", "bench", "--pomdp-py-trials")
+    elif pomdp_py_trials is None:
+        pomdp_py_trials = 3 if importlib.util.find_spec("pomdp_py") else 0
+        if not pomdp_py_trials:
+            _log("pomdp_py side-by-side skipped (pip install 'commplan-study[bench]' to run it)")
+    result = bench_planner(trials=args.trials, time_budget=args.time_budget, effort=args.effort,
+                           seed=args.seed, latency_steps=args.latency_steps,
+                           scenarios=args.scenarios, workers=args.workers,
+                           skip_latency=args.skip_latency, pomdp_py_trials=pomdp_py_trials)
+    if args.json:
+        json.dump(result, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        _print_planner(result)
+    return 0

@@ -1,0 +1,101 @@
+"""The learning commands: demos (record demonstrations) and learn (fit the interim model)."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from commplan_study.cli.args import fraction, int_at_least, nonneg, positive
+from commplan_study.cli.output import emit
+from commplan_study.errors import BadInput
+from commplan_study.learning.demonstrations import (DEFAULT_DEMOS, DEMO_CONDITION,
+                                                   record_demonstrations)
+from commplan_study.learning.fitting import DEFAULT_HELDOUT, DEFAULT_PRIOR, learn, provenance
+from commplan_study.learning.model_file import save_model
+from planner.amm import DirichletPrior
+from planner.human_model import DEFAULT_FEATURE_MAP, FEATURE_MAPS
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("demos", help="record no-communication demonstrations of simulated participants")
+    p.add_argument("--participants", type=int_at_least(1), default=DEFAULT_DEMOS["participants"],
+                   help=f"simulated demonstrators (default {DEFAULT_DEMOS['participants']})")
+    p.add_argument("--trials", type=int_at_least(1), default=DEFAULT_DEMOS["trials"],
+                   help=f"trials per demonstrator (default {DEFAULT_DEMOS['trials']})")
+    p.add_argument("--seed", type=int_at_least(0), default=DEFAULT_DEMOS["seed"],
+                   help=f"draws the demonstrators and every trial (default {DEFAULT_DEMOS['seed']})")
+    p.add_argument("--label-fraction", type=fraction, default=1.0,
+                   help="fraction of steps that keep their subgoal label; the rest are null (default 1)")
+    p.add_argument("--max-steps", type=int_at_least(1), default=None, help="step limit per trial")
+    p.add_argument("--out", required=True, help="directory to write DIR/P01/trial-01.mcap ... into")
+    p.add_argument("--json", action="store_true", help="one JSON document on stdout")
+    p.set_defaults(func=run_demos)
+
+    p = sub.add_parser("learn", help="learn the interim human model (AMM) from demonstration logs")
+    p.add_argument("directory", help="directory of no-communication trial logs (searched recursively)")
+    p.add_argument("--out", required=True, help="the model file to write (.npz)")
+    p.add_argument("--prior", type=positive, default=DEFAULT_PRIOR.alpha,
+                   help=f"Dirichlet concentration alpha on every row, > 0 (default {DEFAULT_PRIOR.alpha})")
+    p.add_argument("--stickiness", type=nonneg, default=DEFAULT_PRIOR.stickiness,
+                   help="extra prior mass on keeping the subgoal in T_X, >= 0 "
+                        f"(default {DEFAULT_PRIOR.stickiness})")
+    p.add_argument("--features", choices=FEATURE_MAPS, default=DEFAULT_FEATURE_MAP,
+                   help=f"interim feature map s_F (default {DEFAULT_FEATURE_MAP})")
+    p.add_argument("--method", choices=("auto", "labelled", "em"), default="auto",
+                   help="labelled: conjugate posterior (every step labelled); em: MAP-EM with "
+                        "labelled steps clamped; auto: labelled if every step is (default)")
+    p.add_argument("--heldout", type=int_at_least(0), default=DEFAULT_HELDOUT,
+                   help=f"last N trials of each participant held out for the figures (default {DEFAULT_HELDOUT})")
+    p.add_argument("--json", action="store_true", help="one JSON document on stdout")
+    p.set_defaults(func=run_learn)
+
+
+def run_demos(args) -> int:
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise BadInput("exists and is not a directory", field="out", value=out)
+    t0 = time.perf_counter()
+    paths = record_demonstrations(
+        out, participants=args.participants, trials=args.trials, seed=args.seed,
+        label_fraction=args.label_fraction, max_steps=args.max_steps,
+        progress=lambda p: print(f"wrote {p}", file=sys.stderr))
+    payload = {"out": str(out), "logs": [str(p) for p in paths], "participants": args.participants,
+               "trials": args.trials, "seed": args.seed, "label_fraction": args.label_fraction,
+               "condition": DEMO_CONDITION, "wall_s": time.perf_counter() - t0}
+    emit(args, payload, [f"{len(paths)} demonstration logs in {out}/ "
+                          f"({args.participants} participants x {args.trials} trials, "
+                          f"labels on {args.label_fraction:.0%} of steps)"])
+    return 0
+
+
+def run_learn(args) -> int:
+    directory, out = Path(args.directory), Path(args.out)
+    try:
+        prior = DirichletPrior(alpha=args.prior, stickiness=args.stickiness)
+    except ValueError as exc:
+        raise BadInput(str(exc), field="prior") from None
+    amm, report = learn(directory, feature_map=args.features, prior=prior, method=args.method,
+                        heldout=args.heldout)
+    save_model(out, amm, provenance(report))
+    payload = {**report, "model": str(out)}
+    tr, st = report["training"], report["settings"]
+    lines = [f"interim model ({st['feature_map']} features, {tr['method']}, prior alpha "
+             f"{st['prior_alpha']:g}, stickiness {st['prior_stickiness']:g}) written to {out}",
+             f"trained on {tr['sequences']} sequences, {tr['steps']} steps, "
+             f"{tr['labelled_fraction']:.0%} labelled, in {report['timing_s']['fit']:.2f} s"
+             + (f" ({tr['em_iterations']} EM iterations)" if "em_iterations" in tr else "")]
+    ho = report["heldout"]
+    if ho is None:
+        lines.append("no held-out trials (--heldout 0): no figures")
+    else:
+        lines.append(f"held out: {len(report['data']['test'])} sequences, {ho['steps']} steps")
+        lines.append(f"{'':<30}{'model':>9}{'uniform':>9}{'prior':>9}{'marginal':>9}")
+        for key, label in (("log_likelihood_per_step", "action log-likelihood / step"),
+                           ("next_subgoal_accuracy", "next-subgoal accuracy")):
+            row = ho[key]
+            lines.append(f"{label:<30}" + "".join(
+                f"{'n/a' if row[k] is None else format(row[k], '.3f'):>9}"
+                for k in ("model", "uniform", "prior", "marginal")))
+    emit(args, payload, lines)
+    return 0

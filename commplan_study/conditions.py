@@ -1,0 +1,51 @@
+"""The robot of each condition: the study conditions of Sec. 8, the Oracle, and the greedy robot.
+
+    policy = make_policy("CommPlan", task, comm_model, settings)
+
+`settings` are the planner settings a protocol can set (DESPOT, Sec. 7); the effort budget keeps
+trials reproducible. Silent and Hand-crafted plan with A_RC empty, CommPlan plans actions and
+messages jointly, the Oracle is told x_H (a reference, not a condition), and `greedy` is the
+planner's default policy on its own (it records the demonstrations).
+"""
+
+from __future__ import annotations
+
+from commplan_study.errors import BadInput
+from commplan_study.learning.model_file import default_human_model
+from planner import comm
+from planner.despot import Despot
+from planner.policies import GreedyNoComm, HandCrafted, PlannedPolicy, Policy
+from planner.pomdp import KitchenPOMDP
+from planner.task import ROBOT_ACTIONS, KitchenTask
+
+CONDITIONS = ("Silent", "Hand-crafted", "CommPlan", "Oracle", "greedy")
+
+DEFAULT_PLANNER = {"scenarios": 100, "depth": 30, "lam": 0.1, "xi": 0.95, "discount": 1.0,
+                   "budget": {"trials": 20}, "ambiguity": 0.35, "prefer_default": 0.5,
+                   "message_margin": 0.5}
+
+
+def make_policy(condition: str, task: KitchenTask, comm_model: comm.CommModel,
+                settings: dict | None = None, human_model=None) -> Policy:
+    """The robot of `condition`. `settings` overrides DEFAULT_PLANNER; `human_model` is the robot's
+    model of the human (default: the embedded default interim model + compliance + response)."""
+    if condition == "greedy":
+        return GreedyNoComm(task)
+    if condition not in CONDITIONS:
+        raise BadInput(f"unknown condition {condition!r}; expected one of {', '.join(CONDITIONS)}",
+                       field="condition")
+    cfg = {**DEFAULT_PLANNER, **(settings or {})}
+    if human_model is None:
+        human_model = default_human_model(tuple(sorted(cfg.get("human_model", {}).items())))
+    messages = tuple(range(len(comm.ROBOT_MESSAGES))) if condition == "CommPlan" else ()
+    pomdp = KitchenPOMDP(task, comm_model, human_model, discount=cfg["discount"], messages=messages)
+    # a message must beat the default (silent) action by `message_margin`, a task action by
+    # `prefer_default`: a message's cost is certain, its gain a K-scenario estimate
+    margin = [cfg["prefer_default"]] * len(ROBOT_ACTIONS) + [cfg["message_margin"]] * len(messages)
+    solver = Despot(pomdp, n_scenarios=cfg["scenarios"], depth=cfg["depth"], lam=cfg["lam"],
+                    xi=cfg["xi"], rollout_depth=0, prefer_default=cfg["prefer_default"],
+                    action_margin=margin)
+    kw = dict(budget=cfg["budget"], n_scenarios=cfg["scenarios"])
+    if condition == "Hand-crafted":
+        return HandCrafted(condition, pomdp, solver, ambiguity=cfg["ambiguity"], **kw)
+    return PlannedPolicy(condition, pomdp, solver, oracle=condition == "Oracle", **kw)

@@ -1,0 +1,1 @@
+"""The study design: the protocol file (`protocol`) and the counterbalanced schedule (`schedule`)."""

@@ -1,0 +1,75 @@
+"""Model files: the interim AMM as an .npz that records what data and settings made it.
+
+The package ships one, `commplan_study/data/default_interim_model.npz`, made by
+`learning.fitting.build_default_model` from demonstrations it regenerates from a fixed seed; with
+hand-set compliance and response it is the robot's default human model (`default_human_model`).
+"""
+
+from __future__ import annotations
+
+import functools
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from commplan_study import models
+from commplan_study.errors import BadInput
+from commplan_study.files import write_atomic
+from planner import amm as A
+from planner.human_model import CompleteHumanModel, HumanModelParams, KitchenFeatures
+
+MODEL_FORMAT = "commplan-study/interim-amm/1"
+DEFAULT_MODEL_PATH = Path(__file__).parents[1] / "data" / "default_interim_model.npz"
+
+
+def save_model(path: Path, amm: A.AMM, provenance: dict) -> None:
+    """Write the model atomically (a temporary file renamed into place: nothing half-written)."""
+    parent = path.parent if str(path.parent) else Path(".")
+    if path.is_dir():
+        raise BadInput("is a directory, expected a model file path (.npz)", field="out", value=path)
+    if not parent.is_dir():
+        raise BadInput(f"directory {parent} does not exist", field="out", value=path)
+    meta = {"format": MODEL_FORMAT, **provenance}
+    buf = io.BytesIO()
+    np.savez(buf, b_x=amm.b_x, pi_H=amm.pi_H, T_X=amm.T_X, meta=np.array(json.dumps(meta, sort_keys=True)))
+    try:
+        write_atomic(path, buf.getvalue())
+    except OSError as exc:
+        raise BadInput(f"cannot write the model ({exc.strerror})", field="out", value=path) from None
+
+
+def load_model(path: Path) -> tuple[A.AMM, dict]:
+    """(interim AMM, its provenance) from a file that `learn` wrote."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            arrays = {k: z[k] for k in ("b_x", "pi_H", "T_X")}
+    except FileNotFoundError:
+        raise BadInput(f"{path}: no such model file") from None
+    except (OSError, ValueError, KeyError) as exc:
+        raise BadInput(f"{path}: not a model file of `learn` ({type(exc).__name__})") from None
+    if meta.get("format") != MODEL_FORMAT:
+        raise BadInput(f"{path}: field format is {meta.get('format')!r}, expected {MODEL_FORMAT!r}")
+    try:
+        return A.AMM(**arrays), meta
+    except ValueError as exc:
+        raise BadInput(f"{path}: {exc}") from None
+
+
+def load_default_model(task, comm_model, params: HumanModelParams | None = None,
+                       path: Path = DEFAULT_MODEL_PATH) -> CompleteHumanModel:
+    """The complete human model of the embedded default interim model, with `params`
+    (default HumanModelParams(): the paper's p_r, p_t, p_a)."""
+    amm, meta = load_model(path)
+    features = KitchenFeatures(task, meta["settings"]["feature_map"])
+    return CompleteHumanModel(amm, features, comm_model, params or HumanModelParams())
+
+
+@functools.lru_cache(maxsize=8)
+def default_human_model(params: tuple = ()) -> CompleteHumanModel:
+    """The robot's complete human model: the embedded interim model with compliance and response
+    parameters `params` ((name, value) pairs of planner.human_model.HumanModelParams; () = defaults)."""
+    return load_default_model(models.default_task(), models.default_comm(),
+                              HumanModelParams(**dict(params)))

@@ -1,0 +1,124 @@
+"""Where a trial runs: `execute_trial` (the worker side: one planned trial into its log, touching
+no manifest) and the executors the driver submits it to, in-process, a process pool or Dask.
+
+Trials are independent and deterministic (seed from the schedule), so they run in any order on
+any executor and give the same summaries. A Dask `Client.get_executor()` is a
+`concurrent.futures` executor like the others.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import contextlib
+import hashlib
+import time
+from dataclasses import dataclass
+
+from commplan_study import models
+from commplan_study.conditions import make_policy
+from commplan_study.design.protocol import Protocol, parse_protocol
+from commplan_study.design.schedule import PlannedTrial
+from commplan_study.errors import BadInput, require_extra
+from commplan_study.humans.base import HumanSource
+from commplan_study.humans.recorded import RecordedHuman, load_recording, recording_for
+from commplan_study.humans.simulated import SimulatedHuman
+from commplan_study.log import TrialLogWriter
+from commplan_study.trial.loop import run_trial, trial_metadata
+
+HUMAN_KINDS = ("simulated", "recorded")
+
+
+@dataclass(frozen=True)
+class TrialJob:
+    """Everything a worker needs, picklable: the protocol travels as its bytes."""
+
+    protocol_raw: bytes
+    protocol_file: str
+    trial: PlannedTrial
+    tmp_path: str
+    human_kind: str = "simulated"
+    human_path: str | None = None
+
+
+_PROTOCOL_CACHE: dict[str, Protocol] = {}
+
+
+def make_human(kind: str, path: str | None, *, task, comm_model, population, study_seed: int,
+               k: int, log_name: str) -> HumanSource:
+    """The human of participant k's trial `log_name`: simulated (drawn from `population`) or the
+    recording at `path` (a file, or the same-named log in a directory)."""
+    if kind == "simulated":
+        return SimulatedHuman(task, population.participant(study_seed, k), comm_model)
+    if kind == "recorded":
+        return RecordedHuman(task, load_recording(recording_for(path, log_name)))
+    raise BadInput(f"expected one of {', '.join(HUMAN_KINDS)}", field="human", value=repr(kind))
+
+
+def execute_trial(job: TrialJob) -> dict:
+    """Run one planned trial into `job.tmp_path` (worker side; touches no manifest)."""
+    t0 = time.perf_counter()
+    key = hashlib.sha256(job.protocol_raw).hexdigest()
+    proto = _PROTOCOL_CACHE.get(key)
+    if proto is None:
+        proto = _PROTOCOL_CACHE[key] = parse_protocol(job.protocol_raw, job.protocol_file)
+    t = job.trial
+    task = models.default_task(proto.task_params())
+    comm_model = models.default_comm(proto.comm_params())
+    settings = proto.planner_settings()
+    policy = make_policy(t.condition, task, comm_model, settings)
+    human = make_human(job.human_kind, job.human_path, task=task, comm_model=comm_model,
+                       population=proto.population(), study_seed=proto.study.seed,
+                       k=t.participant_index, log_name=t.log_name)
+    meta = trial_metadata(condition=t.condition, seed=t.seed, task=task, comm_model=comm_model,
+                          human=human, study=proto.study.name, participant=t.participant,
+                          repetition=t.repetition, position=t.position, training=t.training,
+                          protocol_sha256=proto.sha256, planner_settings=settings)
+    writer = TrialLogWriter(job.tmp_path, meta)
+    t1 = time.perf_counter()
+    summary = run_trial(task, comm_model, policy, human, t.seed, writer=writer,
+                        max_steps=proto.study.max_steps)
+    return {"summary": summary, "setup_s": t1 - t0, "trial_s": time.perf_counter() - t1,
+            "human_source": human.source}
+
+
+class InlineExecutor(cf.Executor):
+    """Runs each trial in the driver's process at submit: one worker without process overhead."""
+
+    def submit(self, fn, /, *args, **kwargs):
+        fut = cf.Future()
+        try:
+            fut.set_result(fn(*args, **kwargs))
+        except (KeyboardInterrupt, SystemExit):
+            raise
+        except BaseException as exc:
+            fut.set_exception(exc)
+        return fut
+
+
+@contextlib.contextmanager
+def executor(workers: int, dask: str | None):
+    """(executor, how many trials to keep in flight)."""
+    if dask:
+        Client = require_extra("distributed", "dask", "a Dask scheduler").Client
+        try:
+            client = Client(dask, timeout=5, set_as_default=False)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise BadInput(f"cannot reach the scheduler ({exc})", field="dask", value=dask) from None
+        try:
+            n = max(1, sum(w.get("nthreads", 1) for w in
+                           client.scheduler_info().get("workers", {}).values()))
+            with client.get_executor(pure=False) as ex:
+                yield ex, 2 * n
+        finally:
+            client.close()
+    elif workers == 1:
+        yield InlineExecutor(), 1
+    else:
+        import multiprocessing
+
+        # spawn, not fork: the driver holds a sqlite connection and progress threads, neither of
+        # which may cross a fork; each worker builds the task tables once, on its first trial
+        with cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as ex:
+            yield ex, 2 * workers
+
+

@@ -1,0 +1,68 @@
+"""One participant's session, trial by trial, the way an experimenter runs a person."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+from commplan_study.design.protocol import Protocol, load_protocol
+from commplan_study.design.schedule import PlannedTrial, participant_id, participant_index
+from commplan_study.errors import BadInput
+from commplan_study.runner.directory import open_study
+from commplan_study.runner.executors import InlineExecutor
+from commplan_study.runner.study import pending, run_trials
+
+
+def run_session(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, participant: str,
+                human: tuple[str, str | None] = ("simulated", None), *, wait: bool = True,
+                participants: int | None = None, stdin=None, stderr=None) -> dict:
+    """One participant's session, in order, the way an experimenter runs a person: each trial
+    starts on Enter (unless `wait` is False). Completed trials are skipped; stopping (EOF,
+    Ctrl-C) loses nothing, the same command continues where it stopped."""
+    stdin, stderr = stdin or sys.stdin, stderr or sys.stderr
+    if not isinstance(protocol, Protocol):
+        protocol = load_protocol(protocol)
+    k = participant_index(participant)
+    if k is None:
+        raise BadInput("expected an id like P03 (or 3)", field="participant", value=repr(participant))
+    pid = participant_id(k)
+    with open_study(protocol, out, participants=participants) as study:
+        if k > len(study.schedule):
+            raise BadInput(f"{study.root} plans P01..P{len(study.schedule):02d}; extend the study "
+                           f"to {k} participants first", field="participant", value=pid)
+        session = study.schedule[k - 1]
+        todo = pending(study, session)
+        n = len(session)
+
+        def before(t: PlannedTrial) -> bool:
+            what = f"{t.condition}" + (" (training)" if t.training else f", repetition {t.repetition}")
+            print(f"{pid} trial {t.position}/{n}: {what}", file=stderr)
+            if not wait:
+                return True
+            print("  press Enter to start (Ctrl-D to stop here) ", end="", file=stderr, flush=True)
+            if not stdin.readline():
+                print(f"\n{pid}: session stopped before trial {t.position}; the same command "
+                      "continues it", file=stderr)
+                return False
+            return True
+
+        def after(t: PlannedTrial, result: dict | None) -> None:
+            if result is not None:
+                s = result["summary"]
+                print(f"  done: {'completed' if s['completed'] else 'NOT completed'}, shared reward "
+                      f"{s['shared_reward']:.1f}, {s['task_time_s']:.1f} s, {s['n_robot_comm']} "
+                      f"robot messages -> {t.log_path}", file=stderr)
+
+        if not todo:
+            print(f"{pid}: every trial of the session is completed already", file=stderr)
+            stats = {"ran_now": 0}
+        else:
+            stats = run_trials(study, todo, InlineExecutor(), 1, human=human,
+                               before=before, after=after)
+        status = study.status()
+        mine = [status[(t.participant, t.position)] for t in session]
+    return {"participant": pid, "planned": n, "completed": mine.count("completed"),
+            "ran_now": stats["ran_now"], "skipped": n - len(todo),
+            "failed": mine.count("failed"), "study": str(study.root)}
+
+

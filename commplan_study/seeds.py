@@ -1,0 +1,24 @@
+"""Trial seeds: a trial's seed is a function of the numbers that name it, and of nothing else.
+
+The study schedule names a trial by (study seed, participant k, position), the demonstrations by
+(seed, participant k, trial j, DEMONSTRATIONS) and the benchmarks by (seed, participant k,
+BENCHMARKS): adding participants or trials never changes the seeds of the others, and the
+streams of the three never meet.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+DEMONSTRATIONS = 0xDE05   # the stream of `demos`
+BENCHMARKS = 0xBE7C       # the stream of `bench planner`'s paired trials
+
+
+def trial_seed(*key: int) -> int:
+    """A 32-bit seed drawn from numpy's SeedSequence of `key`."""
+    return int(np.random.SeedSequence([int(k) for k in key]).generate_state(1)[0])
+
+
+def benchmark_seed(seed: int, k: int) -> int:
+    """The seed of participant k's paired benchmark trials (the same for every robot)."""
+    return trial_seed(seed, k, BENCHMARKS)

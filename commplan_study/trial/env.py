@@ -1,0 +1,147 @@
+"""The kitchen as an environment, in the manner of Gymnasium:
+
+    env = KitchenEnv(task, comm_model, human, max_steps=1500)
+    observation, info = env.reset(seed)
+    observation, reward, terminated, truncated, info = env.step(robot_action, message)
+
+The human source (`humans.base.HumanSource`) is inside the environment: the robot acts, she acts,
+the task moves on. One step (Sec. 3-6):
+
+    human.act(s, s_RC, a_RC) -> (a_H, a_HC)
+    task: s' ~ T(.|s, a_H, a_R); task reward, collision, safety stop
+    comm: the cost of a_RC (Eq. 1), the commitment reward, s_RC' = T_pc(s_RC, a_RC, ...)
+
+`observation` is what the robot senses (`planner.policies.Observation`); `reward` is the shared
+reward of the step (task + communication); `terminated`: all four meals are done; `truncated`: the
+step limit was reached first (then the trial is not completed). `info["record"]` is the step as
+the log records it (schema v1, ARCHITECTURE.md).
+
+Randomness: one generator from the trial seed, split into independent streams for the task, the
+human and the policy (`trial_streams`), so a policy that draws more or fewer numbers cannot change
+what the human or the task do. Common random numbers for the arm, as for the participant: the
+n-th pour or refill of a trial draws its per-step finishing uniforms from its own stream (the task
+stream's n-th child), so in every condition it finishes after the same number of steps of work.
+With one shared stream a pour's geometric duration (mean 24, sd 23.5 steps) was drawn afresh per
+condition and swamped the paired differences.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from commplan_study.errors import BadInput
+from commplan_study.humans.base import HumanSource
+from planner import comm
+from planner.policies import Observation
+from planner.task import HUMAN_ACTIONS, HUMAN_WAIT, L5, L6, LANDMARKS, POUR, ROBOT_ACTIONS, KitchenTask
+
+DEFAULT_MAX_STEPS = 1500  # 450 s: three times the paper's slowest mean task time
+
+
+def check_seed(seed: int) -> None:
+    if not (isinstance(seed, (int, np.integer)) and seed >= 0):
+        raise BadInput(f"must be a non-negative integer, got {seed}", field="seed")
+
+
+def trial_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
+    """The task's, the human's and the policy's generators of trial `seed`."""
+    check_seed(seed)
+    task_rng, human_rng, policy_rng = np.random.default_rng(seed).spawn(3)
+    return task_rng, human_rng, policy_rng
+
+
+class KitchenEnv:
+    """The kitchen task with its communication and a human in it (module doc)."""
+
+    def __init__(self, task: KitchenTask, comm_model: comm.CommModel, human: HumanSource, *,
+                 max_steps: int = DEFAULT_MAX_STEPS):
+        if max_steps < 1:
+            raise BadInput(f"must be a positive integer, got {max_steps}", field="max_steps")
+        self.task, self.comm_model, self.human = task, comm_model, human
+        self.max_steps = int(max_steps)
+        self.timestep_s = task.params.timestep_s
+        self._working_cells = {task.landmark_cell[k] for k in LANDMARKS[:L5 + 1]}
+
+    def reset(self, seed: int) -> tuple[Observation, dict]:
+        task_rng, human_rng, _ = trial_streams(seed)
+        self._task_rng = task_rng
+        self._arm_streams: list[np.random.Generator] = []
+        self._n_finished = 0
+        self.k = 0
+        self.state, self.comm_state = self.task.start, self.comm_model.initial
+        self.human.reset(human_rng)
+        return Observation(step=0, state=self.state, comm_state=self.comm_state,
+                           true_subgoal=self.human.true_subgoal()), {}
+
+    def _arm_uniform(self, s: int, a_r: int) -> float:
+        """The uniform that decides whether the arm's pour or refill finishes on this step."""
+        if self.task.p_finish[s, a_r] <= 0:
+            return 1.0  # not working on a pour or refill: nothing can finish
+        while len(self._arm_streams) <= self._n_finished:
+            self._arm_streams.extend(self._task_rng.spawn(1))
+        return self._arm_streams[self._n_finished].random()
+
+    def step(self, robot_action: int, message: int, robot: dict | None = None):
+        """One step. `robot` is what the robot adds to the step's record: its `belief` (a
+        distribution over SUBGOALS, or None) and its `planner` statistics."""
+        task, cm, k = self.task, self.comm_model, self.k
+        s, s_rc = self.state, self.comm_state
+        a_r, msg = int(robot_action), int(message)
+        subgoal = self.human.true_subgoal()
+        a_h, utter = self.human.act(s, s_rc, msg)
+        u = self._arm_uniform(s, a_r)
+        s2 = int(task.sample_next(np.array([s]), np.array([a_h]), np.array([a_r]), np.array([u]))[0])
+        finished = int(task.activity_finished(s, s2))
+        self._n_finished += finished >= 0
+        cost = float(cm.cost(s_rc, msg))
+        s_rc2, bonus = cm.step(s_rc, msg, finished, bool(task.cooked(s, s2)))
+        s_rc2 = int(s_rc2)
+        r_task = float(task.reward[s, a_h, a_r])
+        r_comm = cost + float(bonus)
+        terminated = bool(task.done[s2])
+        truncated = not terminated and k + 1 >= self.max_steps
+        robot = robot or {}
+        belief = robot.get("belief")
+        record = {
+            "step": k,
+            "t_s": round(k * self.timestep_s, 9),
+            "state": task.describe(s),
+            "next_state": s2,
+            "human": {"action": HUMAN_ACTIONS[a_h],
+                      "utterance": None if utter == comm.NO_UTTERANCE else comm.SUBGOALS[utter],
+                      "subgoal": None if subgoal is None else comm.SUBGOALS[subgoal],
+                      "activity": self._human_activity(s, s2, a_h)},
+            "robot": {"action": ROBOT_ACTIONS[a_r],
+                      "message": None if msg == comm.NO_MESSAGE else comm.ROBOT_MESSAGES[msg],
+                      "activity": self._robot_activity(s, s2, a_r)},
+            "comm_state": cm.describe(s_rc),
+            "belief": None if belief is None else {
+                g: float(p) for g, p in zip(comm.SUBGOALS, belief)},
+            "reward": {"task": r_task, "comm": r_comm, "total": r_task + r_comm},
+            "collision": bool(task.collision[s, a_h, a_r]),
+            "safety_stop": bool(task.safety_stop[s, a_r]),
+            "terminated": terminated,
+            "truncated": truncated,
+            "planner": robot.get("planner", {}),
+        }
+        self.k, self.state, self.comm_state = k + 1, s2, s_rc2
+        observation = Observation(step=k + 1, state=s2, comm_state=s_rc2, human_action=a_h,
+                                  utterance=utter, robot_action=a_r, message=msg,
+                                  true_subgoal=self.human.true_subgoal())
+        info = {"record": record, "message": msg, "utterance": utter}
+        return observation, r_task + r_comm, terminated, truncated, info
+
+    def close(self) -> None:
+        pass
+
+    def _human_activity(self, s: int, s2: int, a_h: int) -> str:
+        task = self.task
+        if task.human_cell[s2] != task.human_cell[s]:
+            return "moving"
+        return "working" if a_h == HUMAN_WAIT and int(task.human_cell[s]) in self._working_cells else "idle"
+
+    def _robot_activity(self, s: int, s2: int, a_r: int) -> str:
+        task = self.task
+        if a_r == POUR and task.p_finish[s, a_r] > 0:
+            return "refilling" if task.robot_at_landmark(s) == L6 else "pouring"
+        return "moving" if task.robot_pos[s2] != task.robot_pos[s] else "idle"

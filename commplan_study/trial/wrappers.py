@@ -1,0 +1,79 @@
+"""Wrappers of `KitchenEnv`, in the manner of Gymnasium's: each adds one thing to `step`.
+
+- `TrialLogging`: writes every step record (and the dialogue) to the trial's MCAP log as the
+  trial runs; `finish(summary)` closes the log, `close()` without it leaves a log that reads as
+  incomplete (the trial was interrupted).
+- `RealTimePacing`: holds each step to `pace_s` of wall time, as in a live session (absolute
+  ticks, so a slow step is caught up on the next ones).
+"""
+
+from __future__ import annotations
+
+import time
+
+from commplan_study.log import TrialLogWriter
+from planner import comm
+
+
+class Wrapper:
+    """Forwards everything to the wrapped environment."""
+
+    def __init__(self, env):
+        self.env = env
+
+    def reset(self, seed: int):
+        return self.env.reset(seed)
+
+    def step(self, robot_action: int, message: int, robot: dict | None = None):
+        return self.env.step(robot_action, message, robot)
+
+    def close(self) -> None:
+        self.env.close()
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+
+class TrialLogging(Wrapper):
+    def __init__(self, env, writer: TrialLogWriter, *, flush_every_step: bool = False):
+        super().__init__(env)
+        self.writer, self.flush_every_step = writer, flush_every_step
+        self.n_steps = 0
+
+    def step(self, robot_action: int, message: int, robot: dict | None = None):
+        out = self.env.step(robot_action, message, robot)
+        info = out[4]
+        record, msg, utter = info["record"], info["message"], info["utterance"]
+        t_s = record["step"] * self.env.timestep_s
+        if msg != comm.NO_MESSAGE:
+            self.writer.write_utterance(t_s, "robot", comm.MESSAGE_TEXT[msg])
+        if utter != comm.NO_UTTERANCE:
+            self.writer.write_utterance(t_s, "human", comm.utterance_text(utter))
+        self.writer.write_step(record, flush=self.flush_every_step)
+        self.n_steps += 1
+        return out
+
+    def finish(self, summary: dict) -> None:
+        self.writer.finish(summary, self.n_steps * self.env.timestep_s)
+
+    def close(self) -> None:
+        self.writer.abort()  # a no-op once finished
+        self.env.close()
+
+
+class RealTimePacing(Wrapper):
+    def __init__(self, env, pace_s: float):
+        super().__init__(env)
+        self.pace_s = float(pace_s)
+
+    def reset(self, seed: int):
+        out = self.env.reset(seed)
+        self._next_tick = time.monotonic()
+        return out
+
+    def step(self, robot_action: int, message: int, robot: dict | None = None):
+        out = self.env.step(robot_action, message, robot)
+        if not out[2]:  # no wait after the step that ends the task
+            self._next_tick += self.pace_s
+            time.sleep(max(0.0, self._next_tick - time.monotonic()))
+        return out

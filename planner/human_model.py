@@ -1,0 +1,278 @@
+"""The robot's model of the human in the kitchen (Sec. 6.2, 6.3): the interim features s_F of the
+kitchen, and the complete model with compliance and response that the POMDP of Sec. 7 uses.
+
+This is what the robot *believes* about people, learned from demonstration logs plus hand-set
+compliance; it never looks at `commplan_study.humans` (the simulated ground truth). The
+subgoals X_H are `comm.SUBGOALS` (L1..L5), the actions A_H the task's `HUMAN_ACTIONS`; the AMM
+itself and its learning are domain-free, in `planner.amm`.
+
+Interim features s_F = g(s) (Sec. 6.2, no communication), `KitchenFeatures`:
+  "position"        the human's cell (the paper's s_H);
+  "position-stage"  (cell, stage of the current sandwich);
+plus, in both, a feature per cell for "all four sandwiches made": the AMM describes her while she
+works; once she has finished she steps back to the pantry, out of the robot's way, and waits there.
+Those features are specified (walk to L5, keep x) rather than learned. Demonstration sequences
+stop where she finishes.
+
+Complete model (`CompleteHumanModel`): the interim model in every communication context
+c = (pending command, announced human subgoal) of s_RC, with compliance q_c (Sec. 6.2) acting on
+the subgoal dynamics, and the response model P(utterance | x', a_RC) of Sec. 6.3.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner import comm
+from planner.amm import AMM, normalize, t_px
+from planner.task import (HUMAN_ACTIONS, HUMAN_DOWN, HUMAN_LEFT, HUMAN_MOVES, HUMAN_RIGHT, HUMAN_UP,
+                         HUMAN_WAIT, L1, L2, L3, L4, L5, KitchenTask)
+
+N_SUBGOALS = len(comm.SUBGOALS)
+N_ACTIONS = len(HUMAN_ACTIONS)
+SIZES = {"n_subgoals": N_SUBGOALS, "n_actions": N_ACTIONS}  # the kitchen AMM's X_H and A_H
+# the task's landmark cycle (Sec. 3): pantry -> a station -> its wrapping station -> pantry
+TASK_SUCCESSORS = {L5: (L1, L2), L1: (L3,), L2: (L4,), L3: (L5,), L4: (L5,)}
+WRAP_OF_STATION = {L1: L3, L2: L4}
+
+
+# --- kitchen features ----------------------------------------------------------------------------
+
+FEATURE_MAPS = ("position", "position-stage")
+DEFAULT_FEATURE_MAP = "position-stage"  # predicts held-out demonstrations better (commplan_study.learning)
+N_STAGES = 4  # need-ingredients, have-ingredients, cooked-at-L1, cooked-at-L2 (planner.task)
+
+
+class KitchenFeatures:
+    """The interim feature map g(s) of the kitchen: "position" or "position-stage" (module doc)."""
+
+    def __init__(self, task: KitchenTask, kind: str = DEFAULT_FEATURE_MAP):
+        if kind not in FEATURE_MAPS:
+            raise ValueError(f"feature map must be one of {', '.join(FEATURE_MAPS)}, got {kind!r}")
+        self.task, self.kind = task, kind
+        self.n_cells = task.n_cells
+        self.n_working = self.n_cells * (N_STAGES if kind == "position-stage" else 1)
+        self.finished = self.n_working  # features >= this: "all sandwiches made", one per cell
+        self.n_features = self.n_working + self.n_cells
+        f = np.arange(self.n_working)
+        self.cell_of_feature = f // N_STAGES if kind == "position-stage" else f
+        self.of_task_state = self.index(task.human_cell, task.stage(np.arange(task.n_states)))
+        self.of_task_state.setflags(write=False)
+        self.pantry_cell = task.landmark_cell["L5"]
+
+    def index(self, cell, stage) -> np.ndarray:
+        """Feature of (human cell, stage); stage -1 = all sandwiches made."""
+        cell, stage = np.asarray(cell), np.asarray(stage)
+        f = cell * N_STAGES + stage if self.kind == "position-stage" else cell
+        return np.where(stage < 0, self.finished + cell, f).astype(np.int64)
+
+    def at_pantry(self) -> np.ndarray:
+        """(n_features,) bool: the feature puts the human at the pantry L5."""
+        out = np.zeros(self.n_features, bool)
+        out[:self.n_working] = self.cell_of_feature == self.pantry_cell
+        return out
+
+    def specify_finished(self, amm: AMM) -> AMM:
+        """The specified rows of the finished features: she walks back to the pantry along a
+        shortest path (an x step or a y step, evenly, where both shorten it) and waits there; her
+        subgoal stays. Not x first: from (3,2) that walks into the arm refilling at L6 (2,2) for
+        ever, and the bounds then valued the last refill at -16,500."""
+        pi, T = amm.pi_H.copy(), amm.T_X.copy()
+        px, py = self.pantry_cell % self.task.nx, self.pantry_cell // self.task.nx
+        for cell in range(self.n_cells):
+            x, y = cell % self.task.nx, cell // self.task.nx
+            moves = [a for a, go in ((HUMAN_RIGHT, x < px), (HUMAN_LEFT, x > px),
+                                            (HUMAN_UP, y < py), (HUMAN_DOWN, y > py)) if go]
+            pi[self.finished + cell] = np.eye(N_ACTIONS)[moves or [HUMAN_WAIT]].mean(axis=0)
+            T[self.finished + cell] = np.eye(N_SUBGOALS)[:, None, :]
+        return AMM(amm.b_x.copy(), pi, T)
+
+    def landmark_guided_model(self, sharpness: float = 2.0, switch: float = 0.05) -> AMM:
+        """A hand-made AMM that gives the subgoals their meaning, as EM's start on unlabelled data:
+        pi_H moves the hand toward landmark x (softmax of -sharpness * distance after the move,
+        waiting at it), and T_X keeps x, or with probability `switch` moves along the task's cycle."""
+        task = self.task
+        X, A = N_SUBGOALS, N_ACTIONS
+        cells = np.arange(self.n_working)
+        hx, hy = self.cell_of_feature % task.nx, self.cell_of_feature // task.nx
+        nx_ = np.clip(hx[:, None] + HUMAN_MOVES[:, 0], 0, task.nx - 1)  # (F, A)
+        ny_ = np.clip(hy[:, None] + HUMAN_MOVES[:, 1], 0, task.ny - 1)
+        goals = np.array([task.landmarks[g] for g in comm.SUBGOALS])  # (X, 2)
+        d = np.abs(nx_[:, None] - goals[None, :, 0, None]) + np.abs(ny_[:, None] - goals[None, :, 1, None])
+        pi = np.empty((self.n_features, X, A))
+        pi[cells] = normalize(np.exp(-sharpness * d))[0]
+        T1 = np.zeros((X, X))
+        for x, nexts in TASK_SUCCESSORS.items():
+            T1[x, x] = 1.0 - switch
+            T1[x, list(nexts)] = switch / len(nexts)
+        T = np.broadcast_to(T1[None, :, None, :], (self.n_features, X, A, X)).copy()
+        pi[self.finished:] = 1.0 / A  # no data reaches them: specify_finished sets them after learning
+        return AMM(np.full(X, 1.0 / X), pi, T)
+
+
+# --- the complete model ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class HumanModelParams:
+    """Compliance and response of the robot's model (Sec. 6.2, 6.3). p_r, p_t, p_a are the
+    paper's values; it gives no figures for p_c1, p_c2 and these defaults are ours. A protocol
+    sets them all."""
+
+    p_c1: float = 0.9   # command obeyed (only at the pantry)
+    p_c2: float = 0.8   # after inform: avoid the robot's announced subgoal
+    p_r: float = 0.9    # responsivity: answers an ask
+    p_t: float = 0.9    # the sensed answer is truthful
+    p_a: float = 0.01   # volunteers her subgoal unasked, per step
+
+    def __post_init__(self):
+        for name in ("p_c1", "p_c2", "p_r", "p_t", "p_a"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
+                raise ValueError(f"{name} must be a probability in [0, 1], got {v!r}")
+
+
+# s_RC's committed intent (comm.INTENTS: none, L3, L4, L6) as the human subgoal it announces;
+# L6 (the refill) is not a subgoal of hers, so it changes nothing
+_ANNOUNCED_VALUES = (-1, L3, L4)
+_ANNOUNCED_SLOT = np.array([{"L3": 1, "L4": 2}.get(name, 0) for name in comm.INTENTS])  # -> slot
+N_CONTEXTS = comm.N_PENDING * len(_ANNOUNCED_VALUES)  # (pending command, announced subgoal)
+
+
+def comply(M: np.ndarray, pending: int, announced: int, at_pantry: np.ndarray,
+           params: HumanModelParams) -> np.ndarray:
+    """q_c: the subgoal dynamics M[f, x, x'] = P(x' | x, f) under a communication context.
+
+    - Command (pending station L1/L2, comm.PENDING index 1/2): where she chooses a station, i.e.
+      from x = L5, and only at the pantry, she takes the commanded one with p_c1, else her own
+      choice. The command lasts in s_RC until she cooks, so one sent early acts when she chooses.
+    - Inform (announced L3 or L4): she avoids the robot's subgoal with p_c2: choosing a station
+      from L5 she drops, with p_c2, the one whose wrapping station is announced, and from any
+      other x she keeps x instead of heading for the announced landmark, with p_c2.
+    A command leaves the mass of staying at L5 (her dwell) alone: it changes her choice, not her
+    pace. Inform L6 (the refill) is not about her subgoals and changes nothing.
+    """
+    M = M.copy()
+    choice = M[:, L5, [L1, L2]]                       # (F, 2) moves from the pantry to a station
+    mass = choice.sum(-1, keepdims=True)
+    own = normalize(choice)[0]                       # her preference
+    if announced >= 0:
+        avoid = [k for k, wrap in WRAP_OF_STATION.items() if wrap == announced][0]
+        moved = params.p_c2 * own[:, avoid]
+        own[:, avoid] -= moved
+        own[:, 1 - avoid] += moved
+    if pending > 0:
+        told = np.eye(2)[comm.SUBGOALS.index(comm.PENDING[pending])]  # PENDING: none, L1, L2
+        own = np.where(at_pantry[:, None], params.p_c1 * told + (1 - params.p_c1) * own, own)
+    # rewrite only the rows a message acts on, so that every other row stays bit-identical
+    acts = np.full(len(M), announced >= 0) | (at_pantry if pending > 0 else False)
+    M[acts, L5, L1], M[acts, L5, L2] = (mass * own)[acts].T
+    if announced >= 0:
+        X = M.shape[1]
+        others = np.array([x for x in range(X) if x != announced])
+        moved = params.p_c2 * M[:, others, announced]
+        M[:, others, announced] -= moved
+        M[:, others, others] += moved
+    return M
+
+
+class CompleteHumanModel:
+    """The human model the POMDP uses: pi_H and T_X for every (s_F, a_RC, s_RC) context, and the
+    response model. Feature f = interim feature * N_CONTEXTS + communication context; all queries
+    are array lookups over batches.
+
+    A communication context acts on the joint P(a, x' | x, f) = pi_H T_X of the interim model: q_c
+    replaces the subgoal marginal P(x' | x, f) and keeps P(a | x, f, x'), so an obeyed command
+    also moves her hand toward the commanded station (Sec. 6.2: the indirect influence)."""
+
+    def __init__(self, interim: AMM, features: KitchenFeatures, comm_model: comm.CommModel,
+                 params: HumanModelParams = HumanModelParams()):
+        if interim.n_features != features.n_features:
+            raise ValueError(f"interim model has {interim.n_features} features, the "
+                             f"{features.kind!r} map has {features.n_features}")
+        self.interim, self.feature_map, self.comm_model, self.params = interim, features, comm_model, params
+        F0, X, A = interim.pi_H.shape
+        self.n_features = F0 * N_CONTEXTS
+        self.b_x0 = interim.b_x.copy()
+        J = interim.pi_H[..., None] * interim.T_X                      # (F0, X, A, X')
+        marg = J.sum(2)                                                 # (F0, X, X')
+        act_given = np.where(marg[:, :, None, :] > 0, J / np.where(marg > 0, marg, 1)[:, :, None, :],
+                             interim.pi_H[..., None])                  # P(a | x, f, x')
+        pi = np.empty((F0, N_CONTEXTS, X, A))
+        T = np.empty((F0, N_CONTEXTS, X, A, X))
+        at_pantry = features.at_pantry()
+        for pending in range(comm.N_PENDING):
+            for j, announced in enumerate(_ANNOUNCED_VALUES):
+                c = pending * len(_ANNOUNCED_VALUES) + j
+                if pending == 0 and announced < 0:  # silent: the interim model itself
+                    pi[:, c], T[:, c] = interim.pi_H, interim.T_X
+                    continue
+                Mc = comply(marg, pending, announced, at_pantry, params)
+                Jc = Mc[:, :, None, :] * act_given
+                same = np.all(Mc == marg, axis=-1)[..., None]  # (F0, X, 1): q_c left it alone
+                pi[:, c] = np.where(same, interim.pi_H, Jc.sum(-1))
+                T[:, c] = np.where(same[..., None], interim.T_X, normalize(Jc)[0])
+        self.pi_H = pi.reshape(self.n_features, X, A)
+        self.T_X = T.reshape(self.n_features, X, A, X)
+        self.T_px = t_px(self.pi_H, self.T_X)
+        _, _, intent, pending = comm_model.decode(np.arange(comm_model.n_states))
+        self._context_of_comm_state = (pending * len(_ANNOUNCED_VALUES)
+                                       + _ANNOUNCED_SLOT[intent]).astype(np.int64)
+        self._feature_of_state = features.of_task_state * N_CONTEXTS
+        self._response = self._response_table(params)
+        for arr in (self.pi_H, self.T_X, self.T_px, self._response, self.b_x0):
+            arr.setflags(write=False)
+
+    @staticmethod
+    def _response_table(p: HumanModelParams) -> np.ndarray:
+        """R[message + 1, x', u]: P(utterance slot u | x', a_RC) (comm.utterance_slot: the last
+        slot is silence) (Sec. 6.3)."""
+        X = N_SUBGOALS
+        eye = np.eye(X)
+        unasked = np.concatenate([p.p_a * eye, np.full((X, 1), 1 - p.p_a)], axis=1)
+        wrong = (1 - eye) * (1 - p.p_t) / (X - 1)
+        asked = np.concatenate([p.p_r * (p.p_t * eye + wrong), np.full((X, 1), 1 - p.p_r)], axis=1)
+        R = np.repeat(unasked[None], len(comm.ROBOT_MESSAGES) + 1, axis=0)
+        R[comm.ASK + 1] = asked
+        return R
+
+    def features(self, s, s_rc_after_message) -> np.ndarray:
+        """s_F for task states s (K,) and comm states after this step's message is applied (K,)."""
+        return self._feature_of_state[s] + self._context_of_comm_state[s_rc_after_message]
+
+    def context(self, s_rc) -> np.ndarray:
+        """The communication context (pending command * 3 + announced subgoal slot) of s_RC."""
+        return self._context_of_comm_state[s_rc]
+
+    def response(self, message) -> np.ndarray:
+        """P(utterance u | x', a_RC) (K, 5, 6) for messages (K,) (-1 = silence)."""
+        return self._response[np.asarray(message) + 1]
+
+    def belief_update(self, b, s, s_rc_after, a_h, utterance, message) -> np.ndarray:
+        """Exact Bayes over the subgoals for one step: the belief over x_t (K, 5), the task state s
+        and comm state s_rc_after (after the message) at t, the observed a_H and utterance (0..4,
+        or 5 / -1 for none) -> the belief over x_{t+1} (K, 5).
+
+        b'(x') ∝ P(u | x', a_RC) sum_x b(x) pi_H(a_H | f, x) T_X(x' | x, f, a_H). Where the model
+        gives the observation probability 0 it falls back: first it drops the utterance, then the
+        action too (b' = T_px-predicted belief), then the prior b_x0; it never returns NaN."""
+        b = np.asarray(b, dtype=float)
+        a_h = np.asarray(a_h)
+        u = comm.utterance_slot(utterance)
+        f = self.features(s, s_rc_after)
+        X = N_SUBGOALS
+        w = b * self.pi_H[f, :, a_h]                                   # (K, X)
+        Tk = self.T_X[f, :, a_h]                                       # (K, X, X')
+        with_action = np.einsum("kx,kxy->ky", w, Tk)
+        lik_u = self.response(message)[np.arange(len(f)), :, u]        # (K, X')
+        post = with_action * lik_u
+        ok = post.sum(-1) > 0
+        if not ok.all():
+            no_u = with_action
+            no_a = np.einsum("kx,kxy->ky", b, self.T_px[f])
+            fallback = np.where((no_u.sum(-1) > 0)[:, None], no_u,
+                                np.where((no_a.sum(-1) > 0)[:, None], no_a, self.b_x0))
+            post = np.where(ok[:, None], post, fallback)
+        return normalize(post)[0]
