@@ -217,8 +217,9 @@ def test_belief_messages_and_planner_stats_of_a_talking_policy(logs, tmp_path, c
     assert guess == [max(r["belief"], key=r["belief"].get) for r in log.records]
     truth = rec["/belief/true_x_H"]
     want = [(r["step"], r["belief"][r["human"]["subgoal"]]) for r in log.records if r["human"]["subgoal"]]
-    assert list(zip(truth.column("step").to_pylist(),
-                    [v[0] for v in col(truth, "Scalars:scalars")])) == pytest.approx(want)
+    # (pytest >= 9.2's approx compares flat sequences only: steps exactly, values approximately)
+    assert truth.column("step").to_pylist() == [k for k, _ in want]
+    assert [v[0] for v in col(truth, "Scalars:scalars")] == pytest.approx([p for _, p in want])
     # dialogue: every robot message at its step, with the text the person saw
     sent = [(r["step"], r["robot"]["message"]) for r in log.records if r["robot"]["message"]]
     robot = rec["/dialogue/robot"]
