@@ -12,8 +12,12 @@ reviewers re-run:
 * Friedman: ranks within each participant (average ranks for ties), R's tie-corrected statistic,
   chi-squared with ``k - 1`` degrees of freedom; works for ``k = 2`` too.
 
-SciPy's ``wilcoxon`` defaults differ from R with ties (it stays exact and ignores them) and with
-zeros, so the exact null distribution of ``V`` is computed here by a small dynamic programme.
+Where R is exact (no ties, no zeros, n < 50) the p-value is SciPy's exact signed-rank
+distribution (``scipy.stats.wilcoxon(method="exact")``), which is R's ``psignrank``. With ties or
+zeros R switches to the normal approximation with continuity correction and a tie-corrected
+variance, which SciPy's defaults do not do the same way (SciPy stays exact where R does not, and
+treats zeros by its own rules), so that branch, and V, z, r and rbc, are computed here. Holm's
+adjustment is statsmodels' ``multipletests(method="holm")``, R's ``p.adjust(p, "holm")``.
 
 Example -- the depression data of R's ``?wilcox.test`` (Hollander & Wolfe 1973, p. 29); R prints
 ``V = 40, p-value = 0.03906`` (R sources, tests/Examples/stats-Ex.Rout.save):
@@ -27,8 +31,6 @@ Example -- the depression data of R's ``?wilcox.test`` (Hollander & Wolfe 1973, 
 
 from __future__ import annotations
 
-from functools import lru_cache
-
 import numpy as np
 import pandas as pd
 from scipy import stats as _sps
@@ -36,36 +38,6 @@ from scipy import stats as _sps
 ALTERNATIVES = ("two-sided", "greater", "less")
 # R switches to the normal approximation at n >= 50 non-zero differences
 EXACT_LIMIT = 50
-
-
-# --------------------------------------------------------------------------- signed-rank null
-
-
-@lru_cache(maxsize=64)
-def _signrank_counts(n: int) -> tuple[int, ...]:
-    """Number of sign assignments of ranks 1..n whose positive-rank sum is s, s = 0..n(n+1)/2."""
-    counts = [1]
-    for k in range(1, n + 1):
-        # adding rank k: each old sum s stays (k negative) or becomes s + k (k positive)
-        new = counts + [0] * k
-        for s, c in enumerate(counts):
-            new[s + k] += c
-        counts = new
-    return tuple(counts)
-
-
-def psignrank(q: float, n: int) -> float:
-    """P(V <= q) under H0 for n untied, non-zero differences (R's ``psignrank``).
-
-    >>> psignrank(5, 9)  # 2 * this is R's exact two-sided p for the depression data
-    0.01953125
-    """
-    counts = _signrank_counts(n)
-    q = int(np.floor(q + 1e-7))
-    if q < 0:
-        return 0.0
-    # Python ints: exact counts, one division at the end
-    return min(1.0, sum(counts[: q + 1]) / 2**n)
 
 
 # --------------------------------------------------------------------------- Wilcoxon
@@ -131,13 +103,7 @@ def wilcoxon(x, y, alternative: str = "two-sided", exact: bool | None = None,
 
     if exact and not ties and not zeros:
         method = "exact"
-        if alternative == "two-sided":
-            tail = 1 - psignrank(v_plus - 1, n) if v_plus > mean else psignrank(v_plus, n)
-            p = min(1.0, 2 * tail)
-        elif alternative == "greater":
-            p = 1 - psignrank(v_plus - 1, n)
-        else:
-            p = psignrank(v_plus, n)
+        p = float(_sps.wilcoxon(d, alternative=alternative, method="exact").pvalue)
     else:
         method = "normal-cc" if correct else "normal"
         if not np.isfinite(z):
@@ -223,15 +189,13 @@ def holm(p) -> np.ndarray:
     >>> holm([0.01, 0.04, 0.03]).tolist()
     [0.03, 0.06, 0.06]
     """
+    from statsmodels.stats.multitest import multipletests
+
     p = np.asarray(p, dtype=float)
     out = np.full(p.shape, np.nan)
-    ok = np.flatnonzero(np.isfinite(p))
-    m = ok.size
-    if m == 0:
-        return out
-    order = ok[np.argsort(p[ok], kind="stable")]
-    adjusted = np.maximum.accumulate((m - np.arange(m)) * p[order])
-    out[order] = np.minimum(adjusted, 1.0)
+    ok = np.isfinite(p)  # statsmodels has no NaN rule; R's p.adjust leaves NaN out of the count
+    if ok.any():
+        out[ok] = multipletests(p[ok], method="holm")[1]
     return out
 
 
@@ -355,5 +319,5 @@ def order_effect(trials: pd.DataFrame, dv: str) -> pd.DataFrame:
     return pd.DataFrame([row])
 
 
-__all__ = ["psignrank", "wilcoxon", "friedman", "chi2_p", "holm", "pairwise_wilcoxon", "describe",
+__all__ = ["wilcoxon", "friedman", "chi2_p", "holm", "pairwise_wilcoxon", "describe",
            "participant_means", "order_effect"]

@@ -100,8 +100,8 @@ class PlannedPolicy:
         if solver is not None:
             self._warm_up()
 
-    # 0.7 let one decision of a 280-step trial take 0.367 s (p99 0.285); 0.6 gave max 0.296 s,
-    # p99 0.236 s at p50 30 DESPOT trials per decision (`bench planner`, one trial each)
+    # the share of a step's wall-clock budget the search gets: the rest frees the tree and updates
+    # the belief, so that the slowest decision of a trial still fits in the step (`bench planner`)
     SEARCH_SHARE = 0.6
 
     def _warm_up(self) -> None:
@@ -121,8 +121,8 @@ class PlannedPolicy:
         if self.oracle and observation.true_subgoal is not None:
             self.belief = np.eye(len(self.belief))[observation.true_subgoal]
         particles = self.pomdp.particles(s, s_rc, self.belief, self.n_scenarios, self.rng)
-        # the cyclic collector would walk the growing tree mid-search (seen: 0.24 s searches
-        # taking 0.43 s); the tree holds no cycles, so reference counting frees it
+        # the cyclic collector would walk the growing tree mid-search and nearly double a
+        # search's time; the tree holds no cycles, so reference counting frees it
         gc_was_enabled = gc.isenabled()
         gc.disable()
         try:
@@ -204,15 +204,14 @@ class HandCrafted(PlannedPolicy):
                 return comm.COMMAND_L2 if robot_side == "left" else comm.COMMAND_L1
         # announce each activity once per trial: the arm may switch targets back and forth while
         # it waits, which is not a new plan, and Silent's planner tops the pitcher up whenever the
-        # cups are blocked, so "once per refill" announced a second refill in most trials (6.4
-        # messages a trial against the paper's 4.4); the paper's robot has one refill message
+        # cups are blocked, which is not a second refill to announce; the paper's robot has one
+        # refill message
         if going is not None and going not in self._announced:
             self._announced.add(going)
             return self.INFORM_FOR_TARGET[going]
-        # ask once per trial, as each inform is said once: the belief blurs at her hand-overs
+        # ask once per trial, as each inform is said once: the belief blurs at every hand-over
         # (pantry to station, station to wrapping) where the learned model has seen few people,
-        # and asking at each of them gave 1.6 asks and 5.4 messages a trial (once per sandwich:
-        # 1.4 and 5.2) against the paper's 4.4 (30 paired trials, `bench planner`)
+        # and asking at each of them talks far more than the paper's robot (4.4 messages a trial)
         if self.belief.max() < self.ambiguity and not self._asked:
             self._asked = True
             return comm.ASK

@@ -17,7 +17,7 @@ model: the upper bound is (an early iterate of) the value of the MDP in which th
 same MDP. Both are dynamic programmes over the 5 * |S| pairs. Planning is undiscounted by default
 (discount 1, the task ends): the reward is -1 per step until done, so with discounting a delay near
 the end is worth almost nothing now and a robot that is not yet on the critical path procrastinates
-(seen with 0.95: Silent never poured in 120 steps).
+(with 0.95, Silent did not pour at all).
 """
 
 from __future__ import annotations
@@ -152,8 +152,8 @@ class KitchenPOMDP:
         """T_p, R_p and the observation for a batch of particles, in one compiled pass.
 
         Numba, not numpy: a step is ~25 dependent table lookups per particle, so with the ~100
-        particles of a DESPOT node numpy spends its time in call overhead (measured 0.72 ms per
-        call with numpy, see `commplan-study bench planner` for the compiled figure)."""
+        particles of a DESPOT node numpy spends its time in call overhead (`commplan-study bench
+        planner` prints the compiled figure)."""
         return StepResult(*_step_kernel()(np.ascontiguousarray(states, dtype=np.int64), int(action),
                                           np.ascontiguousarray(u, dtype=np.float64), *self._tables))
 

@@ -31,7 +31,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from analysis import stats
-from analysis.stats import chi2_p, friedman, holm, pairwise_wilcoxon, psignrank, wilcoxon
+from analysis.stats import chi2_p, friedman, holm, pairwise_wilcoxon, wilcoxon
 
 DATA = Path(__file__).parent / "data" / "analysis"
 
@@ -141,14 +141,6 @@ def test_exact_p_equals_enumeration(values):
     res = one(wilcoxon(d, np.zeros_like(d)))
     assert res["method"] == "exact"
     assert res["p"] == pytest.approx(brute_force_p(d), abs=1e-12)
-
-
-def test_signrank_distribution_is_a_distribution_and_symmetric():
-    for n in (1, 5, 20, 49):
-        top = n * (n + 1) // 2
-        pmf = np.diff([0.0] + [psignrank(q, n) for q in range(top + 1)])
-        assert pmf.sum() == pytest.approx(1.0)
-        assert np.allclose(pmf, pmf[::-1])
 
 
 # --------------------------------------------------------------------------- Friedman vs R
