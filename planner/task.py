@@ -318,7 +318,8 @@ class KitchenTask:
                      & (d < best_blocked_d))
             act = np.where(leave, GO_CUP + k, act)
             best_blocked_d = np.where(leave, d, best_blocked_d)
-        act = np.where(self.pitcher == 0, GO_REFILL, act)
+        # refill only where a refill is legal: with every cup full there is nothing to refill for
+        act = np.where((self.pitcher == 0) & self.legal_robot[:, GO_REFILL], GO_REFILL, act)
         act = np.where(self.legal_robot[:, POUR], POUR, act)
         act[self.done] = WAIT
         return act

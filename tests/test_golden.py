@@ -3,7 +3,8 @@
 `tests/data/golden/trials.jsonl.gz` holds every record of a few short trials of each condition
 (Silent, Hand-crafted, CommPlan, the Oracle, the greedy robot) and of a recorded human, run at a
 small effort budget and read back from their MCAP logs. A fresh run must give the same records,
-serialised byte for byte, apart from the planner's wall-clock times (which no run repeats).
+serialised byte for byte, apart from the planner's wall-clock times (which no run repeats) and
+`truncated` (not logged when the first golden records were made, before the restructuring).
 
 Regenerate (only when a change of behaviour is intended, and say so in the commit):
 
@@ -93,6 +94,11 @@ def test_golden_trials_are_reproduced_record_for_record(tmp_path):
     assert len(fresh) == len(golden)
     for i, (a, b) in enumerate(zip(fresh, golden)):
         assert _without_truncated(a) == _without_truncated(b), f"line {i}: {b[:120]}"
+    # `truncated` is logged: true at the step limit of a trial that did not complete, else false
+    steps = [json.loads(line)["value"] for line in fresh if '"kind":"step"' in line]
+    assert [r["truncated"] for r in steps] == [
+        r["step"] == MAX_STEPS - 1 and not r["terminated"] for r in steps]
+    assert sum(r["truncated"] for r in steps) == len(CASES) + 1
     # the recording really did cover every condition, with messages and a belief
     kinds = [json.loads(line) for line in golden]
     said = {x["trial"] for x in kinds if x["kind"] == "step" and x["value"]["robot"]["message"]}

@@ -169,3 +169,11 @@ def test_the_arm_goes_home_once_every_cup_is_full(task):
         assert s.size
         s2 = task.next_state[s, 0, WAIT, 0]
         assert np.all((task.robot_pos[s2] != rp[s]) == moves)
+
+
+def test_greedy_action_is_legal_in_every_state(task):
+    """The default policy of the planner (and the greedy robot) only takes legal actions: it
+    once sent the arm to the refill with every cup full and the pitcher empty."""
+    states = np.arange(task.n_states)
+    illegal = ~task.legal_robot[states, task.greedy_action]
+    assert int(illegal.sum()) == 0, f"{int(illegal.sum())} states, e.g. {task.describe(int(np.flatnonzero(illegal)[0]))}"
