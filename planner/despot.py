@@ -529,6 +529,11 @@ class Despot:
         for q in root.children or ():
             if q.lower > best_v:
                 best_a, best_v = q.action, q.lower
+        # the default policy's action is a candidate only where it is legal at the root
+        legal = ({q.action for q in root.children} if root.children is not None
+                 else set(self._legal(root.states).tolist()))
+        if root.default_action not in legal:
+            return int(best_a) if best_a >= 0 else int(min(legal))
         if root.default_value > best_v:
             return int(root.default_action)
         # keep the default policy's action unless the search found one better by a margin: where

@@ -273,3 +273,23 @@ def test_root_keeps_the_default_action_unless_another_beats_it_by_its_margin():
     assert solver._optimal_action(root) == 0   # neither clears its margin
     solver.prefer_default, solver.action_margin = 3.5, None
     assert solver._optimal_action(root) == 0
+
+
+class _IllegalDefault(_IllegalBest):
+    """As _IllegalBest, but the default policy takes the illegal action 2, and the lower bound is
+    the true value 1 (stopping): with the regularisation charged on every searched node, the
+    default policy's value beats every searched action's."""
+
+    def default_action(self, states):
+        return np.full(len(states), 2, np.int64)
+
+    def lower_bound(self, states):
+        return np.ones(len(states))
+
+
+@pytest.mark.parametrize("prefer_default", [0.0, 0.5])
+def test_root_never_returns_an_illegal_default_action(prefer_default):
+    solver = Despot(_IllegalDefault(), n_scenarios=5, depth=4, lam=0.1,
+                    prefer_default=prefer_default)
+    action, _ = solver.plan(np.zeros(5, np.int64), np.random.default_rng(0), trials=50)
+    assert action == 0  # the best legal action, not the default policy's illegal one
