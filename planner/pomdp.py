@@ -94,7 +94,7 @@ class KitchenPOMDP:
     n_random = 4
 
     def __init__(self, task: KitchenTask, comm_model: comm.CommModel, human_model, *,
-                 discount: float = 0.95, messages: tuple[int, ...] = tuple(range(6)),
+                 discount: float = 1.0, messages: tuple[int, ...] = tuple(range(6)),
                  cache_dir: str | os.PathLike | None = None):
         self.task, self.comm, self.human_model = task, comm_model, human_model
         self.discount = float(discount)
@@ -224,12 +224,16 @@ def _step_kernel():
     return step
 
 
+# the settings of the bound solver (`_solve_bounds`), part of the cache key of its tables
+BOUND_SOLVER = {"tol": 1e-2, "horizon": 1500.0, "upper_sweeps": 150}
+
+
 class BoundTables:
     """V(s, x_H) of the x_H-observed MDP: optimal robot (upper) and greedy robot (lower).
 
     The human acts by the complete model in the silent context. Cached as .npz under
     `cache_dir` (default: $COMMPLAN_CACHE or ~/.cache/commplan-study) keyed by a hash of the task
-    tables, the human model arrays and the discount.
+    tables, the human model arrays, the discount and the solver's settings (BOUND_SOLVER).
     """
 
     def __init__(self, upper, lower, max_bonus):
@@ -239,7 +243,7 @@ class BoundTables:
         self.from_cache = False
 
     @staticmethod
-    def key(task: KitchenTask, human_model, discount: float) -> str:
+    def key(task: KitchenTask, human_model, discount: float, solver: dict) -> str:
         h = hashlib.sha256()
         for arr in (task.next_state, task.p_finish, task.reward, task.greedy_action,
                     np.asarray(human_model.pi_H), np.asarray(human_model.T_X),
@@ -247,6 +251,7 @@ class BoundTables:
                                               np.zeros(task.n_states, dtype=np.int64)))):
             h.update(np.ascontiguousarray(arr).tobytes())
         h.update(repr(float(discount)).encode())
+        h.update(repr(sorted((k, float(v)) for k, v in solver.items())).encode())
         return h.hexdigest()[:20]
 
     @classmethod
@@ -254,7 +259,7 @@ class BoundTables:
         cache = Path(cache_dir or os.environ.get("COMMPLAN_CACHE")
                      or Path.home() / ".cache" / "commplan-study")
         silent = comm_model.initial
-        key = cls.key(task, human_model, discount)
+        key = cls.key(task, human_model, discount, BOUND_SOLVER)
         path = cache / f"bounds-{key}.npz"
         # the tables hold no comm reward: at most 5 commitments (4 pours + a refill) can be kept
         max_bonus = 5 * max(comm_model.params.commitment_bonus, 0.0)
@@ -267,7 +272,8 @@ class BoundTables:
             except (OSError, KeyError, ValueError):
                 pass  # a damaged cache entry is rebuilt
         t0 = time.perf_counter()
-        upper, lower = _solve_bounds(task, human_model, silent, discount)
+        upper, lower = _solve_bounds(task, human_model, silent, discount, **BOUND_SOLVER)
+        lower = np.minimum(lower, upper)  # within the evaluation's tolerance: never cross
         out = cls(upper, lower, max_bonus)
         out.build_s = time.perf_counter() - t0
         try:
@@ -280,8 +286,9 @@ class BoundTables:
         return out
 
 
-def _solve_bounds(task: KitchenTask, human_model, silent_rc: int, gamma: float, *, tol: float = 1e-2,
-                  horizon: float = 1500.0, upper_sweeps: int = 150):
+def _solve_bounds(task: KitchenTask, human_model, silent_rc: int, gamma: float, *, tol: float,
+                  horizon: float, upper_sweeps: int):
+    """(upper, lower) tables over (s, x_H), as solved (see BoundTables)."""
     n = task.n_states
     f = human_model.features(np.arange(n), np.full(n, silent_rc, dtype=np.int64)).astype(np.int64)
     # progress never goes back (the recipe, the cups, the refill), so sweeping from the most
@@ -300,7 +307,7 @@ def _solve_bounds(task: KitchenTask, human_model, silent_rc: int, gamma: float, 
     lower, sweeps, delta = _value_iteration()(*args, task.greedy_action.astype(np.int64), 5000)
     if delta >= tol:
         raise RuntimeError(f"greedy policy evaluation did not converge ({sweeps} sweeps, {delta})")
-    return upper, np.minimum(lower, upper)
+    return upper, lower
 
 
 @functools.lru_cache(maxsize=None)

@@ -17,13 +17,13 @@ FAST = {"budget": {"trials": 4}, "scenarios": 30, "depth": 10}
 
 
 @pytest.fixture(scope="module")
-def human():
+def human_model():
     return default_human_model()
 
 
 @pytest.fixture(scope="module")
-def pomdp(task, comm_model, human):
-    return KitchenPOMDP(task, comm_model, human, discount=1.0)
+def pomdp(task, comm_model, human_model):
+    return KitchenPOMDP(task, comm_model, human_model, discount=1.0)
 
 
 def _draw(p, u):
@@ -31,7 +31,7 @@ def _draw(p, u):
     return int(min(np.searchsorted(c, u * c[-1], side="right"), len(p) - 1))
 
 
-def test_compiled_step_agrees_with_the_trial_loops_models(task, comm_model, human, pomdp):
+def test_compiled_step_agrees_with_the_trial_loops_models(task, comm_model, human_model, pomdp):
     """A second reader of the same specification: the task table, the comm model and the human
     model applied one particle at a time in Python give what the compiled batch step gives."""
     rng = np.random.default_rng(1)
@@ -47,34 +47,34 @@ def test_compiled_step_agrees_with_the_trial_loops_models(task, comm_model, huma
             a_r = action if action < N_TASK_ACTIONS else int(task.continue_action[s[k]])
             msg = -1 if action < N_TASK_ACTIONS else action - N_TASK_ACTIONS
             heard = comm_model.apply_message(s_rc[k], msg)
-            f = int(human.features(np.array([s[k]]), np.array([heard]))[0])
-            a_h = _draw(human.pi_H[f, x[k]], u[k, 0])
-            x2 = _draw(human.T_X[f, x[k], a_h], u[k, 1])
+            f = int(human_model.features(np.array([s[k]]), np.array([heard]))[0])
+            a_h = _draw(human_model.pi_H[f, x[k]], u[k, 0])
+            x2 = _draw(human_model.T_X[f, x[k], a_h], u[k, 1])
             s2 = int(task.sample_next(np.array([s[k]]), np.array([a_h]), np.array([a_r]),
                                       np.array([u[k, 2]]))[0])
             fin = int(task.activity_finished(np.array([s[k]]), np.array([s2]))[0])
             rc2, bonus = comm_model.step(s_rc[k], msg, fin, bool(task.cooked(s[k], s2)))
             r = task.reward[s[k], a_h, a_r] + comm_model.cost(s_rc[k], msg) + bonus
-            utter = _draw(human.response(np.array([msg]))[0, x2], u[k, 3])
+            utter = _draw(human_model.response(np.array([msg]))[0, x2], u[k, 3])
             assert tuple(nxt[k]) == (s2, int(rc2), x2)
             assert rew[k] == pytest.approx(float(r))
             assert obs[k] == (s2 * 5 + a_h) * 6 + utter and term[k] == task.done[s2]
 
 
-def test_equations_3_and_4_are_distributions_and_the_sampler_follows_them(task, human, pomdp,
+def test_equations_3_and_4_are_distributions_and_the_sampler_follows_them(task, human_model, pomdp,
                                                                            comm_model):
     rng = np.random.default_rng(2)
     for s in rng.choice(np.flatnonzero(~task.done), 5):
         x, a_r = int(rng.integers(0, 5)), int(rng.integers(0, 7))
-        f = int(human.features(np.array([s]), np.array([comm_model.initial]))[0])
+        f = int(human_model.features(np.array([s]), np.array([comm_model.initial]))[0])
         # Eq. (3): T_ps(s'|s_p, a_p) = sum_aH T(s'|s, a_R, a_H) pi_H(a_H|s_A, x_H)
         t_ps = {}
         for a_h in range(5):
             for s2, p in task.transition(int(s), a_h, a_r).items():
-                t_ps[s2] = t_ps.get(s2, 0.0) + p * human.pi_H[f, x, a_h]
+                t_ps[s2] = t_ps.get(s2, 0.0) + p * human_model.pi_H[f, x, a_h]
         assert sum(t_ps.values()) == pytest.approx(1.0)
         # Eq. (4): T_px(x'|x, s_A) = sum_aH T_X pi_H
-        t_px = np.einsum("a,ay->y", human.pi_H[f, x], human.T_X[f, x])
+        t_px = np.einsum("a,ay->y", human_model.pi_H[f, x], human_model.T_X[f, x])
         assert t_px.sum() == pytest.approx(1.0)
         # the sampler's frequencies follow both
         n = 20000
@@ -88,7 +88,6 @@ def test_equations_3_and_4_are_distributions_and_the_sampler_follows_them(task, 
 
 def test_bounds_bracket_and_terminal_values(task, pomdp):
     b = pomdp._bounds
-    assert np.all(b.upper >= b.lower - 1e-9)
     assert np.all(b.upper[task.done] == 0) and np.all(b.lower[task.done] == 0)
     # from the start the task takes at least the jointly controlled shortest path
     assert b.upper[task.start].max() <= -task.min_steps_to_go[task.start]
@@ -195,7 +194,7 @@ def test_commplan_does_not_repeat_a_message_inside_the_interruption_interval(tas
     assert repeats == 0
 
 
-def test_messages_are_legal_only_about_what_is_still_to_do(task, comm_model, human):
+def test_messages_are_legal_only_about_what_is_still_to_do(task, comm_model, human_model):
     """Inform names an activity the robot still has to do; command and ask need her to be busy."""
     from planner.pomdp import message_legality
 
@@ -217,13 +216,13 @@ def test_messages_are_legal_only_about_what_is_still_to_do(task, comm_model, hum
     for m in (comm.COMMAND_L1, comm.COMMAND_L2, comm.ASK):
         assert not legal[she_done, m].any() and legal[~she_done, m].all()
     # the POMDP offers exactly those messages (Silent: none)
-    pomdp = KitchenPOMDP(task, comm_model, human, discount=1.0)
+    pomdp = KitchenPOMDP(task, comm_model, human_model, discount=1.0)
     rows = np.flatnonzero(filled[2])[:50]
     parts = np.stack([rows, np.full(rows.size, comm_model.initial), np.zeros(rows.size, int)], 1)
     mask = pomdp.legal_actions(parts)
     assert not mask[:, N_TASK_ACTIONS + comm.INFORM_L3].any()
     assert (mask[:, :N_TASK_ACTIONS] == task.legal_robot[rows]).all()
-    silent = KitchenPOMDP(task, comm_model, human, discount=1.0, messages=())
+    silent = KitchenPOMDP(task, comm_model, human_model, discount=1.0, messages=())
     assert silent.legal_actions(parts).shape == (rows.size, N_TASK_ACTIONS)
 
 
@@ -314,3 +313,26 @@ def test_commplan_uses_all_three_message_types(task, comm_model):
     run_trial(task, comm_model, rec, human, 2)
     said = [comm.MESSAGE_TYPE[m] for _, m in rec.decisions if m != comm.NO_MESSAGE]
     assert {"command", "inform", "ask"} <= set(said), said
+
+
+def test_the_solved_bounds_bracket_without_clipping(task, human_model):
+    """The greedy robot's value (the lower bound) is at most the value-iteration iterate from
+    zero (the upper bound), up to the evaluation's tolerance, as solved: nothing forces it."""
+    from planner.pomdp import BOUND_SOLVER, _solve_bounds
+
+    upper, lower = _solve_bounds(task, human_model, models.default_comm().initial, 1.0,
+                                 **BOUND_SOLVER)
+    assert np.all(lower <= upper + BOUND_SOLVER["tol"])
+    assert np.any(lower < upper - 1.0)  # and they are not one table twice
+
+
+def test_planning_is_undiscounted_by_default(task, comm_model, human_model):
+    assert KitchenPOMDP(task, comm_model, human_model, messages=()).discount == 1.0
+
+
+def test_the_bound_cache_key_holds_the_solver_settings(task, human_model):
+    from planner.pomdp import BOUND_SOLVER, BoundTables
+
+    key = BoundTables.key(task, human_model, 1.0, BOUND_SOLVER)
+    for name, value in BOUND_SOLVER.items():
+        assert BoundTables.key(task, human_model, 1.0, {**BOUND_SOLVER, name: value * 2}) != key
