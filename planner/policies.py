@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import gc
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -42,6 +42,37 @@ class Decision:
     message: int = comm.NO_MESSAGE
     belief: np.ndarray | None = None   # Pr(x_H) over SUBGOALS after this step's update, if kept
     stats: dict = field(default_factory=dict)  # planner statistics: time_s, effort, ...
+
+
+class KitchenBelief(NamedTuple):
+    """The robot's belief in the kitchen: s and s_RC are observed, x_H is not."""
+
+    state: int
+    comm_state: int
+    subgoal: np.ndarray   # Pr(x_H) over SUBGOALS
+
+
+class SubgoalUpdater:
+    """The kitchen's `planner.belief.BeliefUpdater`: exact Bayes over x_H with the robot's model
+    of the human (`human_model.belief_update`), in the communication context its message made.
+    `action` is the robot's (a_R, a_RC) of the step, `observation` the next `Observation`."""
+
+    def __init__(self, human_model, comm_model: comm.CommModel):
+        self.human_model, self.comm_model = human_model, comm_model
+
+    def initial(self, observation: Observation) -> KitchenBelief:
+        return KitchenBelief(observation.state, observation.comm_state,
+                             np.asarray(self.human_model.b_x0, dtype=float).copy())
+
+    def update(self, belief: KitchenBelief, action: tuple[int, int],
+               observation: Observation) -> KitchenBelief:
+        _, message = action
+        s = np.array([belief.state])
+        heard = self.comm_model.apply_message(np.array([belief.comm_state]), np.array([message]))
+        subgoal = self.human_model.belief_update(
+            belief.subgoal[None, :], s, heard, np.array([observation.human_action]),
+            np.array([observation.utterance]), np.array([message]))[0]
+        return KitchenBelief(observation.state, observation.comm_state, subgoal)
 
 
 class Policy(Protocol):
@@ -92,6 +123,7 @@ class PlannedPolicy:
             raise ValueError(f"budget must be {{'trials': N}} or {{'time_s': S}}, got {budget}")
         self.name, self.pomdp, self.solver = name, pomdp, solver
         self.human_model = pomdp.human_model
+        self.updater = SubgoalUpdater(pomdp.human_model, pomdp.comm)
         self.budget, self.n_scenarios, self.oracle = dict(budget), int(n_scenarios), oracle
         if "time_s" in self.budget:
             # the step's wall-clock budget covers the search, freeing its tree (thousands of
@@ -113,7 +145,7 @@ class PlannedPolicy:
 
     def reset(self, observation: Observation, rng: np.random.Generator) -> None:
         self.rng = rng
-        self.belief = np.asarray(self.human_model.b_x0, dtype=float).copy()
+        self.belief = self.updater.initial(observation).subgoal
         self._last = None
 
     def _plan(self, observation: Observation):
@@ -138,7 +170,7 @@ class PlannedPolicy:
         return self._decide(observation, a_r, msg, stats)
 
     def _decide(self, observation, a_r, msg, stats) -> Decision:
-        self._last = (observation.state, observation.comm_state, msg)
+        self._last = (observation.state, observation.comm_state, a_r, msg)
         return Decision(a_r, msg, belief=self.belief.copy(), stats={
             "effort": stats.trials, "nodes": stats.nodes_expanded, "search_s": stats.wall_s,
             "root_lower": stats.root_lower, "root_upper": stats.root_upper})
@@ -146,11 +178,9 @@ class PlannedPolicy:
     def update(self, observation: Observation) -> None:
         if self._last is None or observation.human_action is None:
             return
-        s, s_rc, msg = self._last
-        s_rc_heard = self.pomdp.comm.apply_message(np.array([s_rc]), np.array([msg]))
-        self.belief = self.human_model.belief_update(
-            self.belief[None, :], np.array([s]), s_rc_heard, np.array([observation.human_action]),
-            np.array([observation.utterance]), np.array([msg]))[0]
+        s, s_rc, a_r, msg = self._last
+        self.belief = self.updater.update(KitchenBelief(s, s_rc, self.belief), (a_r, msg),
+                                          observation).subgoal
 
 
 class HandCrafted(PlannedPolicy):

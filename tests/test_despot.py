@@ -83,7 +83,7 @@ def test_bounds_bracket_and_converge_to_exact_despot_value(analytic_lb):
 def test_upper_at_least_lower_at_root_on_benchmarks():
     rng = np.random.default_rng(0)
     for model, budget in [(RockSample(), 30), (Tag(), 3)]:
-        particles = model.initial_belief().sample(200, rng)
+        particles = model.initial_belief()[0].sample(200, rng)
         _, st = Despot(model, n_scenarios=200).plan(particles, np.random.default_rng(1),
                                                     trials=budget)
         assert st.root_upper >= st.root_lower
@@ -93,7 +93,7 @@ def test_upper_at_least_lower_at_root_on_benchmarks():
 @pytest.mark.parametrize("lam", [0.0, 0.01])
 def test_anytime_more_trials_never_worsen_root_bounds(lam):
     model = RockSample()
-    particles = model.initial_belief().sample(300, np.random.default_rng(5))
+    particles = model.initial_belief()[0].sample(300, np.random.default_rng(5))
     solver = Despot(model, n_scenarios=300, lam=lam)
     lowers, uppers = [], []
     for n in [1, 2, 4, 8, 16, 32, 64]:
@@ -107,8 +107,8 @@ def test_anytime_more_trials_never_worsen_root_bounds(lam):
 
 def test_effort_budget_is_deterministic():
     model = Tag()
-    belief = model.initial_belief()
-    belief.update(0, 20)
+    belief, updater = model.initial_belief()
+    belief = updater.update(belief, 0, 20)
     particles = belief.sample(500, np.random.default_rng(2))
     solver = Despot(model, lam=0.01)
     a1, s1 = solver.plan(particles, np.random.default_rng(42), trials=6)
@@ -227,8 +227,8 @@ def test_states_with_trailing_axes_give_the_same_search():
 
 def test_numba_and_numpy_paths_agree():
     model = Tag()
-    belief = model.initial_belief()
-    belief.update(1, 12)
+    belief, updater = model.initial_belief()
+    belief = updater.update(belief, 1, 12)
     particles = belief.sample(300, np.random.default_rng(8))
     runs = [Despot(model, n_scenarios=300, lam=0.01, numba=nb).plan(
         particles, np.random.default_rng(3), trials=4) for nb in (False, True)]
@@ -240,12 +240,12 @@ def test_numba_and_numpy_paths_agree():
 
 def test_rocksample_particle_belief_matches_exact_before_resampling():
     model = RockSample()
-    exact = model.initial_belief()
-    particle = model.initial_belief("particle", np.random.default_rng(0))
+    exact, exact_updater = model.initial_belief()
+    particle, particle_updater = model.initial_belief("particle", np.random.default_rng(0))
     assert particle.n_particles == 4096          # 256 split to >= 2500, as the reference
     for a, z in [(5, 1), (1, 2)]:                # one check (ESS stays above half), a move
-        exact.update(a, z)
-        particle.update(a, z)
+        exact = exact_updater.update(exact, a, z)
+        particle = particle_updater.update(particle, a, z)
     p = np.bincount(particle.states, weights=particle.weights, minlength=model.n_states)
     np.testing.assert_allclose(p, exact.probs, atol=1e-12)
 

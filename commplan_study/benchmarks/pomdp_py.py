@@ -14,7 +14,7 @@ It is wrapped for pomdp_py (1.3.5) as
 
 and `POMCPPolicy` puts `pomdp_py.POMCP` behind the trial loop's Policy interface (reset/act/update).
 Its belief is rebuilt at every decision from the same exact belief over x_H that our CommPlan
-keeps (`human_model.belief_update`, inherited from `PlannedPolicy`), so both planners start each search
+keeps (`SubgoalUpdater`, inherited from `PlannedPolicy`), so both planners start each search
 from the same belief and only the search differs.
 
 `compare(task, cm, time_budget=..., trials=..., seed=..., log=...)` runs paired simulated trials

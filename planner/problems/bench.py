@@ -39,8 +39,8 @@ def run_episode(model, solver: Despot, seed: int, run: int, *, time_s: float | N
     world_rng, belief_rng, plan_rng = (np.random.default_rng(s) for s in
                                        np.random.SeedSequence([seed, run]).spawn(3))
     state = np.array([model.start_state(world_rng)], dtype=np.int64)
-    belief = (model.initial_belief() if belief_kind == "exact"
-              else model.initial_belief(belief_kind, belief_rng))
+    belief, updater = (model.initial_belief() if belief_kind == "exact"
+                       else model.initial_belief(belief_kind, belief_rng))
     total, disc = 0.0, 1.0
     trials_used, expanded, move_s, steps = [], [], [], 0
     for _ in range(sim_len):
@@ -56,7 +56,7 @@ def run_episode(model, solver: Despot, seed: int, run: int, *, time_s: float | N
         steps += 1
         if term[0]:
             break
-        belief.update(action, int(obs[0]))
+        belief = updater.update(belief, action, int(obs[0]))
     return dict(discounted_return=total, steps=steps, trials=trials_used, expanded=expanded,
                 move_s=move_s)
 

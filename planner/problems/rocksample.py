@@ -17,7 +17,7 @@ import scipy.sparse as sp
 
 from planner.despot import StepResult
 from planner.problems._mdp import COMPASS, value_iteration
-from planner.problems.belief import ExactBelief, ParticleBelief
+from planner.problems.belief import ExactUpdater, ParticleUpdater
 
 SAMPLE = 4
 BAD, GOOD, NONE = 0, 1, 2
@@ -110,21 +110,21 @@ class RockSample:
 
     # -- belief (kept out of the solver) --------------------------------------------------
     def initial_belief(self, kind: str = "exact", rng: np.random.Generator | None = None):
-        """``"exact"``: Bayes filter over all states (position known, rocks hidden).
-        ``"particle"``: the reference's default ParticleBelief over the 256 start states,
-        with ``rng`` driving its resampling."""
-        exact = self._exact_belief()
+        """(belief, updater). ``"exact"``: Bayes filter over all states (position known, rocks
+        hidden). ``"particle"``: the reference's default particle belief over the 256 start
+        states, with ``rng`` driving its steps and resampling."""
+        exact, prior = self._exact_updater()
         if kind == "exact":
-            return exact
+            return exact.initial(prior), exact
         if kind != "particle":
             raise ValueError(f"unknown belief kind {kind!r}")
         if rng is None:
             raise ValueError("a particle belief needs an rng")
         start = (self.start_pos[1] * self.size + self.start_pos[0]) << self.k
-        return ParticleBelief(self, np.arange(start, start + (1 << self.k)), exact._likelihood,
-                              rng)
+        particles = ParticleUpdater(self, exact.likelihood, rng)
+        return particles.initial(np.arange(start, start + (1 << self.k))), particles
 
-    def _exact_belief(self) -> ExactBelief:
+    def _exact_updater(self) -> tuple[ExactUpdater, np.ndarray]:
         S, k = self.n_states, self.k
         s = np.arange(S)
         mats = []
@@ -144,7 +144,7 @@ class RockSample:
         start = (self.start_pos[1] * self.size + self.start_pos[0]) << k
         prior = np.zeros(S)
         prior[start:start + (1 << k)] = 1.0
-        return ExactBelief(prior, lambda a: mats[a], likelihood)
+        return ExactUpdater(lambda a: mats[a], likelihood), prior
 
     def start_state(self, rng: np.random.Generator) -> int:
         start = (self.start_pos[1] * self.size + self.start_pos[0]) << self.k

@@ -21,7 +21,7 @@ import scipy.sparse as sp
 
 from planner.despot import StepResult
 from planner.problems._mdp import COMPASS, value_iteration
-from planner.problems.belief import ExactBelief
+from planner.problems.belief import ExactBelief, ExactUpdater
 
 _MAP = ["#####...##", "#####...##", "#####...##", "..........", ".........."]
 TAG = 4
@@ -156,7 +156,8 @@ class Tag:
         return self._ub[np.asarray(states, dtype=np.int64)]
 
     # -- belief (kept out of the solver) --------------------------------------------------
-    def initial_belief(self) -> ExactBelief:
+    def initial_belief(self) -> tuple[ExactBelief, ExactUpdater]:
+        """The uniform prior and its exact updater."""
         S = self.n_states
         mats = []
         s = np.arange(S)
@@ -168,8 +169,8 @@ class Tag:
                 vals[np.repeat(self.rob == self.opp, 5)] = 0.0   # the episode ended
             mats.append(sp.csr_matrix((vals, (rows, ids.ravel())), shape=(S, S)))
         obs_of = self.obs_of
-        return ExactBelief(np.full(S, 1.0 / S), lambda a: mats[a],
-                           lambda a, z: (obs_of == z).astype(float))
+        updater = ExactUpdater(lambda a: mats[a], lambda a, z: (obs_of == z).astype(float))
+        return updater.initial(np.full(S, 1.0 / S)), updater
 
     def start_state(self, rng: np.random.Generator) -> int:
         return int(rng.integers(self.n_states))

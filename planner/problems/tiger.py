@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from planner.despot import StepResult
-from planner.problems.belief import ExactBelief
+from planner.problems.belief import ExactBelief, ExactUpdater
 
 LISTEN, OPEN_LEFT, OPEN_RIGHT = 0, 1, 2
 
@@ -53,7 +53,8 @@ class Tiger:
         return np.full(len(states), -1.0 / (1 - self.discount))
 
     # -- belief (kept out of the solver) ------------------------------------------------
-    def initial_belief(self) -> ExactBelief:
+    def initial_belief(self) -> tuple[ExactBelief, ExactUpdater]:
+        """The uniform prior and its exact updater."""
         T_listen = np.eye(2)
         T_open = np.full((2, 2), 0.5)
         acc = self.accuracy
@@ -63,8 +64,8 @@ class Tiger:
                 return np.where(np.arange(2) == z, acc, 1 - acc)
             return np.full(2, 0.5)
 
-        return ExactBelief(np.array([0.5, 0.5]), lambda a: T_listen if a == LISTEN else T_open,
-                           likelihood)
+        updater = ExactUpdater(lambda a: T_listen if a == LISTEN else T_open, likelihood)
+        return updater.initial(np.array([0.5, 0.5])), updater
 
     def start_state(self, rng: np.random.Generator) -> int:
         return int(rng.random() < 0.5)

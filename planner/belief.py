@@ -1,0 +1,18 @@
+"""The belief-updater interface, as POMDPs.jl's `Updater`: a belief is a value, and
+
+    belief = updater.update(belief, action, observation)
+
+gives the belief after taking `action` and seeing `observation`. The solver (`planner.despot`)
+never updates a belief; the callers do, with one of these: the kitchen's exact belief over x_H
+(`planner.policies.SubgoalUpdater`), and the benchmark problems' exact and particle beliefs
+(`planner.problems.belief`).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+
+@runtime_checkable
+class BeliefUpdater(Protocol):
+    def update(self, belief: Any, action: Any, observation: Any) -> Any: ...
