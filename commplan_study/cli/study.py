@@ -12,16 +12,22 @@ from commplan_study.runner.session import run_session
 from commplan_study.runner.study import run_study
 
 
-def add_parser(sub) -> None:
-    p = sub.add_parser("schedule", help="every participant's planned trials, in counterbalanced order")
+def _command(sub, name: str, help_: str, func, participants_help: str, **defaults):
+    """A study command: the protocol, --participants and --json, and its own arguments after."""
+    p = sub.add_parser(name, help=help_)
     p.add_argument("protocol", help="protocol TOML file (or a built-in name: hri2020, quick)")
-    p.add_argument("--participants", type=positive_int, default=None,
-                   help="number of participants (default: the protocol's)")
+    p.add_argument("--participants", type=positive_int, default=None, help=participants_help)
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
-    p.set_defaults(func=run_schedule)
+    p.set_defaults(func=func, **defaults)
+    return p
 
-    p = sub.add_parser("run", help="run or resume every trial of a study, with progress")
-    p.add_argument("protocol", help="protocol TOML file (or a built-in name: hri2020, quick)")
+
+def add_parser(sub) -> None:
+    _command(sub, "schedule", "every participant's planned trials, in counterbalanced order",
+             run_schedule, "number of participants (default: the protocol's)")
+
+    p = _command(sub, "run", "run or resume every trial of a study, with progress", run_run,
+                 "number of participants (default: the protocol's; more extends a study)")
     p.add_argument("--out", required=True, help="the study directory (created, or resumed)")
     p.add_argument("--workers", type=positive_int, default=None,
                    help="trials in parallel on a process pool (default: the number of cores; "
@@ -29,13 +35,9 @@ def add_parser(sub) -> None:
     p.add_argument("--dask", metavar="ADDRESS", default=None,
                    help="run the trials on this Dask scheduler (needs the study directory at the "
                         "same path on every worker)")
-    p.add_argument("--participants", type=positive_int, default=None,
-                   help="number of participants (default: the protocol's; more extends a study)")
-    p.add_argument("--json", action="store_true", help="one JSON document on stdout")
-    p.set_defaults(func=run_run)
 
-    p = sub.add_parser("session", help="one participant's session, trial by trial")
-    p.add_argument("protocol", help="protocol TOML file (or a built-in name: hri2020, quick)")
+    p = _command(sub, "session", "one participant's session, trial by trial", run_session_command,
+                 "extend the study to this many participants first", flags={"out": "--study"})
     p.add_argument("--study", required=True, help="the study directory (created if new)")
     p.add_argument("--participant", required=True, help="participant id, e.g. P03")
     p.add_argument("--human", default="simulated",
@@ -43,10 +45,6 @@ def add_parser(sub) -> None:
                         "of logs named like the session's), or keyboard (not available yet)")
     p.add_argument("--no-wait", action="store_true",
                    help="start each trial at once instead of waiting for Enter")
-    p.add_argument("--participants", type=positive_int, default=None,
-                   help="extend the study to this many participants first")
-    p.add_argument("--json", action="store_true", help="one JSON document on stdout")
-    p.set_defaults(func=run_session_command, flags={"out": "--study"})
 
 
 def run_schedule(args) -> int:

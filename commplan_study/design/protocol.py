@@ -38,6 +38,8 @@ from pydantic import (BaseModel, ConfigDict, Field, ValidationError, create_mode
 from commplan_study.conditions import CONDITIONS
 from commplan_study.errors import BadInput, read_input
 from commplan_study.humans import simulated  # the population of simulated participants
+from planner.comm import CommParams
+from planner.task import TaskParams
 
 BUILTIN = ("hri2020", "quick")
 # the study name is written into every log's metadata and the manifest: a plain name
@@ -241,14 +243,10 @@ class Protocol:
         return simulated.Population(**{name: dist(getattr(self.settings.population, name))
                                            for name in _POPULATION_FIELDS})
 
-    def task_params(self):
-        from planner.task import TaskParams
-
+    def task_params(self) -> TaskParams:
         return TaskParams(timestep_s=self.settings.task.timestep_s)
 
-    def comm_params(self):
-        from planner.comm import CommParams
-
+    def comm_params(self) -> CommParams:
         c = self.settings.communication
         return CommParams(rho_a=c.rho_a, rho_b=c.rho_b, h_rc_s=c.h_rc_s,
                           commitment_bonus=c.commitment_bonus,

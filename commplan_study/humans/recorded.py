@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from commplan_study.errors import BadInput
+from commplan_study.log import read_trial
 from planner import comm
 from planner.task import HUMAN_ACTIONS, HUMAN_MOVES, HUMAN_WAIT, KitchenTask
 
@@ -66,8 +67,6 @@ def load_recording(path: str | os.PathLike) -> Recording:
 
 
 def _from_log(path: Path) -> Recording:
-    from commplan_study.log import read_trial
-
     log = read_trial(path)
     if not log.records:
         raise BadInput(f"{path}: the trial log has no steps to replay")
