@@ -117,3 +117,41 @@ def test_no_file_names_the_old_design_notes():
             and "DESIGN" + ".md" in p.read_text(encoding="utf-8", errors="replace")]
     assert hits == []
     assert (ROOT / "ARCHITECTURE.md").is_file()
+
+
+def _rooms_of_the_map() -> list[list[str]]:
+    """The rooms of ARCHITECTURE.md's table, in its order, each as its module path prefixes."""
+    import re
+
+    text = (ROOT / "ARCHITECTURE.md").read_text(encoding="utf-8")
+    section = text.split("## Rooms", 1)[1].split("\n## ", 1)[0]
+    rooms = []
+    for line in section.splitlines():
+        if not line.startswith("| `"):
+            continue
+        names = re.findall(r"`([^`]+)`", line.split("|")[1])
+        base = names[0].rpartition("/")[0]
+        paths = [n if "/" in n else f"{base}/{n}" for n in names]
+        rooms.append([p.removesuffix(".py").rstrip("/").replace("/", ".") for p in paths])
+    return rooms
+
+
+def test_each_room_imports_only_rooms_above_it_in_the_map():
+    rooms = _rooms_of_the_map()
+
+    def rank(module: str) -> int | None:
+        best = None
+        for i, prefixes in enumerate(rooms):
+            for p in prefixes:
+                if module == p or module.startswith(p + "."):
+                    if best is None or len(p) > len(best[1]):
+                        best = (i, p)
+        return None if best is None else best[0]
+
+    graph = import_graph()
+    unmapped = sorted(m for m in graph if rank(m) is None and m.count(".") > 0
+                      and not m.endswith("__main__"))
+    assert unmapped == [], "modules in no room of ARCHITECTURE.md"
+    upward = sorted((m, t) for m, ts in graph.items() for t in ts
+                    if rank(m) is not None and rank(t) is not None and rank(t) > rank(m))
+    assert upward == []
