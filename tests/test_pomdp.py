@@ -305,7 +305,7 @@ def test_simulated_person_keeps_clear_of_the_arm_working_at_her_station(task, co
 
 @pytest.mark.slow
 def test_commplan_uses_all_three_message_types(task, comm_model):
-    """One full trial at the protocol's budget (`bench planner`'s second paired trial): CommPlan
+    """One full trial at the protocol's budget (participant 2, trial seed 2): CommPlan
     commands, informs and asks. Asks are its rarest message (0.4 a trial over 30 paired trials):
     her motion soon shows where she is going, so knowing it a step or two sooner seldom pays."""
     rec = Recorder(make_policy("CommPlan", task, comm_model))

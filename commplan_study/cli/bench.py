@@ -6,8 +6,6 @@ import importlib.util
 import json
 import sys
 
-from commplan_study.benchmarks.planner import bench_planner
-from commplan_study.benchmarks.study import bench_study
 from commplan_study.cli.args import nonneg_int, positive_int
 from commplan_study.errors import require_extra
 
@@ -78,6 +76,9 @@ def _print_planner(r: dict) -> None:
 
 
 def run(args) -> int:
+    from commplan_study.benchmarks.planner import bench_planner  # imported when the command runs
+    from commplan_study.benchmarks.study import bench_study
+
     if args.what == "study":
         result = bench_study(args.protocol, workers_list=(1, 2), json=args.json)
         if args.json:

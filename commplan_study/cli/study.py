@@ -6,10 +6,8 @@ import sys
 
 from commplan_study.cli.args import human_spec, positive_int
 from commplan_study.cli.output import emit
-from commplan_study.design.protocol import load_protocol
-from commplan_study.design.schedule import make_schedule, schedule_contract
-from commplan_study.runner.session import run_session
-from commplan_study.runner.study import run_study
+
+# the library is imported by each command when it runs, so that a command pays only for its own
 
 
 def _command(sub, name: str, help_: str, func, participants_help: str, **defaults):
@@ -48,6 +46,9 @@ def add_parser(sub) -> None:
 
 
 def run_schedule(args) -> int:
+    from commplan_study.design.protocol import load_protocol
+    from commplan_study.design.schedule import make_schedule, schedule_contract
+
     protocol = load_protocol(args.protocol)
     sessions = make_schedule(protocol.study, args.participants)
     lines = [f"{protocol.study.name}: {len(sessions)} participants, "
@@ -61,6 +62,9 @@ def run_schedule(args) -> int:
 
 
 def run_run(args) -> int:
+    from commplan_study.design.protocol import load_protocol
+    from commplan_study.runner.study import run_study
+
     protocol = load_protocol(args.protocol)  # before anything is created: bad input leaves no STUDY
     r = run_study(protocol, args.out, workers=args.workers, dask=args.dask,
                   participants=args.participants, progress=True)
@@ -78,6 +82,9 @@ def run_run(args) -> int:
 
 
 def run_session_command(args) -> int:
+    from commplan_study.design.protocol import load_protocol
+    from commplan_study.runner.session import run_session
+
     protocol = load_protocol(args.protocol)
     human = human_spec(args.human)
     r = run_session(protocol, args.study, args.participant, human, wait=not args.no_wait,

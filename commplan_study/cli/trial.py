@@ -5,15 +5,10 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from commplan_study import models
 from commplan_study.cli.args import nonneg_int, positive_int
 from commplan_study.cli.output import emit
-from commplan_study.conditions import CONDITIONS, make_policy
-from commplan_study.files import check_output_file
-from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
-from commplan_study.log import TrialLogWriter, read_trial
-from commplan_study.trial.env import DEFAULT_MAX_STEPS, check_seed
-from commplan_study.trial.loop import run_trial, trial_metadata
+
+# the library is imported by each command when it runs, so that a command pays only for its own
 
 
 def add_parser(sub) -> None:
@@ -23,7 +18,7 @@ def add_parser(sub) -> None:
 
     p = sub.add_parser("trial", help="one trial against a simulated participant, logged to MCAP")
     p.add_argument("--condition", default=None,
-                   help=f"{', '.join(CONDITIONS)} (default CommPlan)")
+                   help="Silent, Hand-crafted, CommPlan (default), Oracle, or greedy")
     p.add_argument("--seed", type=nonneg_int, default=0, help="trial seed (default 0)")
     p.add_argument("--out", required=True, help="the MCAP log to write")
     p.add_argument("--participant", type=positive_int, default=1,
@@ -31,7 +26,7 @@ def add_parser(sub) -> None:
     p.add_argument("--study-seed", type=nonneg_int, default=0,
                    help="seed of the population draw (default 0)")
     p.add_argument("--max-steps", type=positive_int, default=None,
-                   help=f"step limit (default {DEFAULT_MAX_STEPS})")
+                   help="step limit (default: the trial's, 1500)")
     p.add_argument("--realtime", action="store_true",
                    help="pace the trial at the task timestep (0.3 s per step), as a live session")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON document")
@@ -44,6 +39,8 @@ def add_parser(sub) -> None:
 
 
 def run_model_info(args) -> int:
+    from commplan_study import models
+
     info = models.model_info()
     emit(args, info, [f"{k:>16}: {v}" for k, v in info.items()])
     return 0
@@ -52,6 +49,14 @@ def run_model_info(args) -> int:
 def one_trial(condition: str | None, seed: int, out: Path, *, participant: int = 1,
               study_seed: int = 0, max_steps: int | None = None, realtime: bool = False) -> dict:
     """Run one logged trial of `condition` against simulated participant k; returns the summary."""
+    from commplan_study import models
+    from commplan_study.conditions import make_policy
+    from commplan_study.files import check_output_file
+    from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
+    from commplan_study.log import TrialLogWriter
+    from commplan_study.trial.env import DEFAULT_MAX_STEPS, check_seed
+    from commplan_study.trial.loop import run_trial, trial_metadata
+
     condition = condition or "CommPlan"
     check_seed(seed)
     task, comm_model = models.default_task(), models.default_comm()
@@ -81,6 +86,8 @@ def run_trial_command(args) -> int:
 
 
 def run_inspect(args) -> int:
+    from commplan_study.log import read_trial
+
     log = read_trial(args.log)
     payload = {"log": str(log.path), "complete": log.complete, "steps_read": len(log.records),
                "utterances": len(log.utterances), "summary": log.summary,
