@@ -14,14 +14,18 @@ from pathlib import Path
 from commplan_study.errors import BadInput
 
 
-def check_output_file(out: Path, suffix: str, *, field: str) -> None:
+def check_output_file(out: Path, suffix: str, *, field: str, overwrite: bool = True) -> None:
     """An output file the user named (as `field`): not a directory, in a directory that exists
-    and is writable; BadInput otherwise, before any work starts."""
+    and is writable, and (unless `overwrite`) not an existing file; BadInput otherwise, before any
+    work starts."""
     out = Path(out)
     parent = out.parent if str(out.parent) else Path(".")
     if out.is_dir():
         raise BadInput(f"is a directory, expected a file name ending in {suffix}", field=field,
                        value=out)
+    if out.exists() and not overwrite:
+        raise BadInput("already exists; not overwritten (the overwrite option replaces it)",
+                       field=field, value=out)
     if not parent.is_dir():
         raise BadInput(f"directory {parent} does not exist", field=field, value=out)
     if not os.access(parent, os.W_OK):

@@ -96,6 +96,8 @@ class TrialLogWriter:
     """Writes one trial as it runs. Use as a context manager or call `finish`."""
 
     def __init__(self, path: str | os.PathLike, metadata: dict, *, flush_every_s: float = 0.5):
+        from datetime import datetime, timezone
+
         from mcap.writer import CompressionType, Writer
 
         self.path = Path(path)
@@ -105,7 +107,12 @@ class TrialLogWriter:
             raise BadInput(f"{self.path}: cannot write the trial log ({exc.strerror})") from None
         self._writer = Writer(self._file, compression=CompressionType.ZSTD, chunk_size=256 * 1024)
         self._writer.start(profile="", library="commplan-study")
-        meta = {"schema_version": SCHEMA_VERSION, **metadata}
+        # Message times are wall-clock (the trial's start + its task time), so an MCAP viewer such
+        # as Foxglove shows when the trial ran; the step records themselves carry only task time.
+        start = datetime.now(timezone.utc)
+        self._start_ns = time.time_ns()
+        meta = {"schema_version": SCHEMA_VERSION, **metadata,
+                "started_at": start.isoformat(timespec="milliseconds")}
         self._writer.add_metadata("trial", {k: json.dumps(v, sort_keys=True) for k, v in meta.items()})
         enc = "jsonschema"
         ids = {}
@@ -121,7 +128,8 @@ class TrialLogWriter:
         self._writer.flush()
 
     def _add(self, topic: str, t_s: float, payload: dict) -> None:
-        self._writer.add_message(self._channels[topic], log_time=_ns(t_s), publish_time=_ns(t_s),
+        t_ns = self._start_ns + _ns(t_s)
+        self._writer.add_message(self._channels[topic], log_time=t_ns, publish_time=t_ns,
                                  data=json.dumps(payload, separators=(",", ":")).encode(),
                                  sequence=self._seq)
         self._seq += 1

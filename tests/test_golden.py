@@ -45,7 +45,8 @@ def _run(task, comm_model, condition, human, seed, path, participant):
 def _lines(name: str, log) -> list[str]:
     """The log as JSON lines: its metadata, each step (wall-clock times dropped), each utterance
     and the summary."""
-    meta = {k: v for k, v in log.metadata.items() if k not in ("package_version", "human")}
+    meta = {k: v for k, v in log.metadata.items()
+            if k not in ("package_version", "human", "started_at")}   # started_at: wall clock
     if log.metadata.get("human_source") == "recorded":  # the recording's path is a temporary one
         meta["human"] = {k: v for k, v in log.metadata["human"].items() if k != "recording"}
     else:

@@ -163,7 +163,7 @@ def test_inspect_reports_a_truncated_log(task, comm_model, tmp_path):
     data = path.read_bytes()
     (tmp_path / "cut.mcap").write_bytes(data[: int(len(data) * 0.7)])
     result = run_cli("inspect", str(tmp_path / "cut.mcap"), "--json")
-    assert result.returncode == 0
+    assert result.returncode == 1   # incomplete: neither complete (0) nor bad input (2)
     payload = json.loads(result.stdout)
     assert payload["complete"] is False and payload["summary"] is None
 

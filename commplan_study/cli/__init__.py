@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import signal
 import sys
 from pathlib import Path
 
@@ -56,12 +58,18 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         status = args.func(args)
+        sys.stdout.flush()   # inside the try: a closed pipe must fail here, not at exit
+    except BrokenPipeError:
+        # the reader went away (`... | head -1`): stop quietly, as a program killed by SIGPIPE
+        # would; stdout is pointed at /dev/null so the interpreter's final flush cannot fail too
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 128 + signal.SIGPIPE
     except BadInput as exc:
         where = exc.describe(flag(args, exc.field)) if exc.field else str(exc)
         print(f"commplan-study {args.command}: error: {where}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"commplan-study {args.command}: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:   # a runner says what it kept and how to resume
+        print(f"commplan-study {args.command}: {exc or 'interrupted'}", file=sys.stderr)
         return 130
     return int(status or 0)
 

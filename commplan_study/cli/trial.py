@@ -20,7 +20,8 @@ def add_parser(sub) -> None:
     p.add_argument("--condition", default=None,
                    help="Silent, Hand-crafted, CommPlan (default), Oracle, or greedy")
     p.add_argument("--seed", type=nonneg_int, default=0, help="trial seed (default 0)")
-    p.add_argument("--out", required=True, help="the MCAP log to write")
+    p.add_argument("--out", required=True, help="the MCAP log to write (a new file)")
+    p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     p.add_argument("--participant", type=positive_int, default=1,
                    help="index k of the simulated participant in the default population (default 1)")
     p.add_argument("--study-seed", type=nonneg_int, default=0,
@@ -32,9 +33,10 @@ def add_parser(sub) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as one JSON document")
     p.set_defaults(func=run_trial_command)
 
-    p = sub.add_parser("inspect", help="read a trial log: metadata, summary, completeness")
+    p = sub.add_parser("inspect", help="read a trial log: metadata, summary, completeness "
+                                       "(exit status 0 complete, 1 incomplete, 2 not a trial log)")
     p.add_argument("log", help="an MCAP trial log")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(func=run_inspect)
 
 
@@ -47,10 +49,11 @@ def run_model_info(args) -> int:
 
 
 def one_trial(condition: str | None, seed: int, out: Path, *, participant: int = 1,
-              study_seed: int = 0, max_steps: int | None = None, realtime: bool = False) -> dict:
+              study_seed: int = 0, max_steps: int | None = None, realtime: bool = False,
+              overwrite: bool = False) -> dict:
     """Run one logged trial of `condition` against simulated participant k; returns the summary."""
     from commplan_study import models
-    from commplan_study.conditions import make_policy
+    from commplan_study.conditions import DEFAULT_PLANNER, make_policy
     from commplan_study.files import check_output_file
     from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
     from commplan_study.log import TrialLogWriter
@@ -61,10 +64,11 @@ def one_trial(condition: str | None, seed: int, out: Path, *, participant: int =
     check_seed(seed)
     task, comm_model = models.default_task(), models.default_comm()
     policy = make_policy(condition, task, comm_model)
-    check_output_file(out, ".mcap", field="out")
+    check_output_file(out, ".mcap", field="out", overwrite=overwrite)
     human = SimulatedHuman(task, DEFAULT_POPULATION.participant(study_seed, participant), comm_model)
     meta = trial_metadata(condition=condition, seed=seed, task=task, comm_model=comm_model,
-                          human=human, participant=f"P{participant:02d}")
+                          human=human, participant=f"P{participant:02d}",
+                          planner_settings=DEFAULT_PLANNER)   # no protocol: the package defaults
     writer = TrialLogWriter(out, meta)
     return run_trial(task, comm_model, policy, human, seed, writer=writer,
                      max_steps=max_steps or DEFAULT_MAX_STEPS,
@@ -76,7 +80,7 @@ def run_trial_command(args) -> int:
     t0 = time.perf_counter()
     summary = one_trial(args.condition, args.seed, out, participant=args.participant,
                         study_seed=args.study_seed, max_steps=args.max_steps,
-                        realtime=args.realtime)
+                        realtime=args.realtime, overwrite=args.overwrite)
     wall = time.perf_counter() - t0
     payload = {**summary, "log": str(out)}
     lines = [f"trial written to {out} ({wall:.2f} s wall)"] + [
@@ -100,4 +104,4 @@ def run_inspect(args) -> int:
     for k in ("study", "participant", "condition", "repetition", "seed", "human_source"):
         lines.append(f"{k:>16}: {log.metadata.get(k)}")
     emit(args, payload, lines)
-    return 0
+    return 0 if log.complete else 1   # scripts can tell a complete log from a partial one

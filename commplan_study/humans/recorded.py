@@ -124,9 +124,11 @@ class RecordedHuman:
         self.task = task
         self.recording = recording
         self._k = 0
+        self.ran_out_at: int | None = None   # the step at which the recording ran out, if it did
 
     def reset(self, rng: np.random.Generator) -> None:
         self._k = 0  # replay draws nothing: the recording is the randomness
+        self.ran_out_at = None
 
     @staticmethod
     def _toward(here: np.ndarray, goal: np.ndarray) -> int:
@@ -139,6 +141,8 @@ class RecordedHuman:
         rec, k = self.recording, self._k
         self._k += 1
         if k >= len(rec):
+            if self.ran_out_at is None:
+                self.ran_out_at = k
             return HUMAN_WAIT, comm.NO_UTTERANCE  # the recording ran out: she waits, silent
         here = np.array(self.task.human_xy(s)).reshape(2)
         if np.array_equal(here, rec.cells[k]):

@@ -11,6 +11,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import contextlib
 import hashlib
+import signal
 import time
 from dataclasses import dataclass
 
@@ -77,8 +78,12 @@ def execute_trial(job: TrialJob) -> dict:
     t1 = time.perf_counter()
     summary = run_trial(task, comm_model, policy, human, t.seed, writer=writer,
                         max_steps=proto.study.max_steps)
-    return {"summary": summary, "setup_s": t1 - t0, "trial_s": time.perf_counter() - t1,
-            "human_source": human.source}
+    out = {"summary": summary, "setup_s": t1 - t0, "trial_s": time.perf_counter() - t1,
+           "human_source": human.source}
+    if isinstance(human, RecordedHuman) and human.ran_out_at is not None:
+        out["warning"] = (f"the recording ({len(human.recording)} steps) ran out at step "
+                          f"{human.ran_out_at} of {summary['steps']}; the human waited from then on")
+    return out
 
 
 class InlineExecutor(cf.Executor):
@@ -117,8 +122,29 @@ def executor(workers: int, dask: str | None):
         import multiprocessing
 
         # spawn, not fork: the driver holds a sqlite connection and progress threads, neither of
-        # which may cross a fork; each worker builds the task tables once, on its first trial
-        with cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as ex:
+        # which may cross a fork; each worker builds the task tables once, on its first trial.
+        # Workers ignore SIGINT: Ctrl-C in a terminal reaches the whole process group, and the
+        # driver alone decides what an interrupted trial becomes (`stop_workers`).
+        with cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                    initializer=_ignore_sigint) as ex:
             yield ex, 2 * workers
+
+
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def stop_workers(ex: cf.Executor) -> None:
+    """Stop an executor's trials now, without waiting for them: a process pool's workers are
+    terminated (their unfinished logs stay on disk for the driver to set aside); queued trials
+    are cancelled. An in-process executor has nothing running; a Dask cluster's workers are
+    not ours to kill, so only the trials not yet started are cancelled there."""
+    if isinstance(ex, cf.ProcessPoolExecutor):
+        # ProcessPoolExecutor has no public terminate before Python 3.14 (terminate_workers)
+        for proc in list(getattr(ex, "_processes", {}).values()):
+            proc.terminate()
+        for proc in list(getattr(ex, "_processes", {}).values()):
+            proc.join(timeout=1.0)
+    ex.shutdown(wait=False, cancel_futures=True)
 
 

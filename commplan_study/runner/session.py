@@ -49,7 +49,8 @@ def run_session(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, 
         def after(t: PlannedTrial, result: dict | None) -> None:
             if result is not None:
                 s = result["summary"]
-                print(f"  done: {'completed' if s['completed'] else 'NOT completed'}, shared reward "
+                task = "task done" if s["completed"] else "task NOT done (step limit)"
+                print(f"  trial logged: {task}, shared reward "
                       f"{s['shared_reward']:.1f}, {s['task_time_s']:.1f} s, {s['n_robot_comm']} "
                       f"robot messages -> {t.log_path}", file=stderr)
 

@@ -31,7 +31,8 @@ from commplan_study.design.schedule import PlannedTrial
 from commplan_study.errors import require_extra
 from commplan_study.files import sha256_file
 from commplan_study.runner.directory import Study, open_study
-from commplan_study.runner.executors import InlineExecutor, TrialJob, execute_trial, executor
+from commplan_study.runner.executors import (InlineExecutor, TrialJob, execute_trial, executor,
+                                              stop_workers)
 
 
 def _progress(enabled: bool, total: int, done: int):
@@ -81,39 +82,90 @@ def run_trials(study: Study, trials: list[PlannedTrial], executor, capacity: int
         stats["driver_s"] += time.perf_counter() - d0
         inflight[executor.submit(execute_trial, job)] = (t, tmp)
 
-    while len(inflight) < capacity and not stopped:
-        submit_next()
-    while inflight:
-        done, _ = cf.wait(inflight, return_when=cf.FIRST_COMPLETED)
-        for fut in done:
-            t, tmp = inflight.pop(fut)
-            d0 = time.perf_counter()
-            exc = fut.exception()
-            if exc is None:
-                result = fut.result()
-                sha = sha256_file(tmp)  # the writer fsynced the file; the rename needs no
-                final = study.log_path(t)  # directory fsync: if a power loss undid it, the row
-                os.replace(tmp, final)     # is not completed either, and the trial reruns
-                m.complete(t, sha, result["summary"], result["trial_s"], result["human_source"])
-                stats["ran_now"] += 1
-                stats["trial_s"] += result["trial_s"]
-                stats["setup_s"] += result["setup_s"]
-            else:
-                if isinstance(exc, cf.process.BrokenProcessPool):
-                    broken = True  # the pool is gone: stop; the next run resumes
-                m.fail(t, _one_line(exc))
-                if tmp.exists():
-                    study.keep_aside(t, tmp)
-                stats["failed"] += 1
-                print(f"{t.participant} {t.log_name}: failed: {_one_line(exc)}", file=sys.stderr)
-                result = None
-            stats["driver_s"] += time.perf_counter() - d0
-            if progress is not None:
-                progress.advance(progress.task_ids[0])
-            if after is not None:
-                after(t, result)
+    def complete(t: PlannedTrial, tmp: Path, result: dict) -> None:
+        sha = sha256_file(tmp)  # the writer fsynced the file; the rename needs no
+        final = study.log_path(t)  # directory fsync: if a power loss undid it, the row
+        os.replace(tmp, final)     # is not completed either, and the trial reruns
+        m.complete(t, sha, result["summary"], result["trial_s"], result["human_source"])
+        stats["ran_now"] += 1
+        stats["trial_s"] += result["trial_s"] or 0.0   # None: adopted after an interrupt
+        stats["setup_s"] += result["setup_s"]
+        if result.get("warning"):
+            print(f"warning: {t.participant} {t.log_name}: {result['warning']}", file=sys.stderr)
+
+    try:
+        while len(inflight) < capacity and not stopped:
             submit_next()
+        while inflight:
+            done, _ = cf.wait(inflight, return_when=cf.FIRST_COMPLETED)
+            for fut in done:
+                t, tmp = inflight.pop(fut)
+                d0 = time.perf_counter()
+                exc = fut.exception()
+                if exc is None:
+                    result = fut.result()
+                    complete(t, tmp, result)
+                else:
+                    if isinstance(exc, cf.process.BrokenProcessPool):
+                        broken = True  # the pool is gone: stop; the next run resumes
+                    m.fail(t, _one_line(exc))
+                    if tmp.exists():
+                        study.keep_aside(t, tmp)
+                    stats["failed"] += 1
+                    print(f"{t.participant} {t.log_name}: failed: {_one_line(exc)}",
+                          file=sys.stderr)
+                    result = None
+                stats["driver_s"] += time.perf_counter() - d0
+                if progress is not None:
+                    progress.advance(progress.task_ids[0])
+                if after is not None:
+                    after(t, result)
+                submit_next()
+    except KeyboardInterrupt:
+        raise KeyboardInterrupt(_interrupted(study, inflight, executor, complete)) from None
     return stats
+
+
+def _interrupted(study: Study, inflight: dict, executor, complete) -> str:
+    """Ctrl-C: stop the workers at once and leave the study as a resume expects it. A trial whose
+    result arrived, or whose log was finished before its worker stopped, is completed (never
+    rerun); the remains of the others go to .partial/ and their rows back to planned."""
+    stop_workers(executor)
+    kept, aside = 0, []
+    for fut, (t, tmp) in inflight.items():
+        result = None
+        if fut.done() and not fut.cancelled() and fut.exception() is None:
+            result = fut.result()
+        elif tmp.exists():
+            result = _finished_log(tmp, t)
+        if result is not None:
+            complete(t, tmp, result)
+            kept += 1
+            continue
+        if tmp.exists():
+            aside.append(str(study.keep_aside(t, tmp).relative_to(study.root)))
+        study.manifest.reset([(t.participant, t.position)], note="interrupted")
+    parts = [f"interrupted; {kept} finishing trial(s) kept"] if kept else ["interrupted"]
+    if aside:
+        parts.append(f"{len(aside)} unfinished set aside in {study.root}/logs/*/.partial/")
+    return ", ".join(parts) + "; run the same command again to resume"
+
+
+def _finished_log(path: Path, t: PlannedTrial) -> dict | None:
+    """The result of a trial whose worker was stopped after its log was complete, or None."""
+    from commplan_study.errors import BadInput
+    from commplan_study.log import read_trial
+
+    try:
+        log = read_trial(path)
+    except BadInput:
+        return None
+    meta = log.metadata
+    if not (log.complete and log.summary and meta.get("participant") == t.participant
+            and meta.get("position") == t.position and meta.get("seed") == t.seed):
+        return None
+    return {"summary": log.summary, "trial_s": None, "setup_s": 0.0,
+            "human_source": meta.get("human_source")}
 
 
 def pending(study: Study, trials: list[PlannedTrial]) -> list[PlannedTrial]:

@@ -55,9 +55,10 @@ def run_trial(task: KitchenTask, comm_model: comm.CommModel, policy: Policy, hum
 
 def trial_metadata(*, condition: str, seed: int, task: KitchenTask, comm_model: comm.CommModel,
                    human: HumanSource, study: str = "", participant: str = "", repetition: int = 1,
-                   position: int = 1, training: bool = False, protocol_sha256: str = "",
+                   position: int = 1, training: bool = False, protocol_sha256: str | None = None,
                    planner_settings: dict | None = None) -> dict:
-    """The `trial` metadata record of log schema v1."""
+    """The `trial` metadata record of log schema v1. `protocol_sha256` is None for a trial run
+    with the package's defaults rather than a protocol; `planner_settings` are those its planner ran with (None: no planner)."""
     return {
         "study": study,
         "participant": participant,
@@ -69,7 +70,7 @@ def trial_metadata(*, condition: str, seed: int, task: KitchenTask, comm_model: 
         "human_source": human.source,
         "human": human.describe(),
         "protocol_sha256": protocol_sha256,
-        "planner_settings": planner_settings or {},
+        "planner_settings": planner_settings,
         "package_version": __version__,
         "timestep_s": task.params.timestep_s,
         "task": task.info(),

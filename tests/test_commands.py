@@ -1,0 +1,140 @@
+"""What the commands do at their edges (issue 15, "Commands"): Ctrl-C during `run`, a closed
+pipe, an existing output file, an incomplete log, a recording that runs out, a standalone log's
+metadata."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from commplan_study.log import read_trial
+from test_study import check_completed_logs, rows, write_protocol
+
+CLI = [sys.executable, "-m", "commplan_study.cli"]
+
+
+def cli(*args, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True,
+                          timeout=kw.pop("timeout", 300), **kw)
+
+
+# --- Ctrl-C on `run` with two workers ---------------------------------------------------------
+
+def test_ctrl_c_with_two_workers_keeps_every_finished_trial(tmp_path):
+    proto, out = write_protocol(tmp_path, participants=4, repetitions=2), tmp_path / "S"
+    # its own session = its own process group, so the signal reaches driver and workers alike,
+    # as Ctrl-C in a terminal does
+    p = subprocess.Popen([*CLI, "run", str(proto), "--out", str(out), "--workers", "2"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline:
+        time.sleep(0.2)
+        if (out / "study.sqlite").exists():
+            st = [r["status"] for r in rows(out)]
+            if st.count("completed") >= 2 and "running" in st:
+                break
+    else:
+        p.kill()
+        pytest.fail("the run never had a completed and a running trial at once")
+    t0 = time.monotonic()
+    os.killpg(p.pid, signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    waited = time.monotonic() - t0
+    assert p.returncode == 130, err
+    assert "Traceback" not in err and "Error" not in err, err
+    said = [line for line in err.splitlines() if "interrupted" in line]
+    assert len(said) == 1 and "run the same command again to resume" in said[0], err
+    assert waited < 10, f"took {waited:.1f} s to stop"   # the issue's bar is 2 s; CI is loaded
+    # nothing is left running, every completed trial has its log, and the leftovers are aside
+    kept = check_completed_logs(out)
+    assert kept and all(r["status"] in ("completed", "planned") for r in rows(out))
+    assert not list((out / "logs").glob("P*/.*.tmp"))
+    # resuming reruns none of the completed trials (same inode, mtime and sha256)
+    again = cli("run", proto, "--out", out, "--workers", "2", "--json")
+    assert again.returncode == 0, again.stderr
+    doc = json.loads(again.stdout)
+    assert doc["skipped"] == len(kept) and doc["completed"] == doc["planned"]
+    after = check_completed_logs(out)
+    assert all(after[k] == v for k, v in kept.items())
+
+
+# --- a closed pipe ----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("argv", [["schedule", "hri2020", "--participants", "300", "--json"]])
+def test_a_closed_pipe_is_not_a_traceback(argv):
+    p = subprocess.Popen([*CLI, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.readline()   # `| head -1`: read a line, then go away
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    p.wait(timeout=60)
+    assert "Traceback" not in err and "BrokenPipeError" not in err, err
+    assert p.returncode == 128 + signal.SIGPIPE
+
+
+# --- trial: an existing --out, the standalone log's metadata; inspect's exit status ------------
+
+@pytest.fixture(scope="module")
+def standalone(tmp_path_factory):
+    d = tmp_path_factory.mktemp("standalone")
+    r = cli("trial", "--condition", "greedy", "--seed", "3", "--max-steps", "12",
+            "--out", d / "t.mcap", "--json")
+    assert r.returncode == 0, r.stderr
+    return d / "t.mcap"
+
+
+def test_trial_does_not_overwrite_an_existing_log(standalone):
+    before = standalone.read_bytes()
+    r = cli("trial", "--condition", "greedy", "--seed", "4", "--max-steps", "5", "--out", standalone)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+    assert "--out" in r.stderr and "already exists" in r.stderr
+    assert standalone.read_bytes() == before
+    r = cli("trial", "--condition", "greedy", "--seed", "4", "--max-steps", "5", "--out", standalone,
+            "--overwrite", "--json")
+    assert r.returncode == 0 and read_trial(standalone).metadata["seed"] == 4
+
+
+def test_standalone_log_records_its_settings_and_start(tmp_path):
+    from mcap.reader import make_reader
+
+    out = tmp_path / "t.mcap"
+    t0 = time.time_ns()
+    assert cli("trial", "--condition", "Silent", "--seed", "1", "--max-steps", "3", "--out", out
+               ).returncode == 0
+    meta = read_trial(out).metadata
+    assert meta["planner_settings"]["scenarios"] > 0 and "budget" in meta["planner_settings"]
+    assert meta["protocol_sha256"] is None          # no protocol: the package's defaults
+    assert meta["started_at"].endswith("+00:00")
+    with open(out, "rb") as f:
+        times = [m.log_time for _, _, m in make_reader(f).iter_messages()]
+    assert times and all(t >= t0 for t in times)    # wall clock, not 1970
+
+
+def test_inspect_exit_status_says_whether_the_log_is_complete(standalone, tmp_path):
+    assert cli("inspect", standalone).returncode == 0
+    cut = tmp_path / "cut.mcap"
+    data = standalone.read_bytes()
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    r = cli("inspect", cut)
+    assert r.returncode == 1 and "INCOMPLETE" in r.stdout
+
+
+# --- a recorded human whose recording runs out ------------------------------------------------
+
+def test_a_recording_that_runs_out_is_warned_about(tmp_path):
+    csv = tmp_path / "short.csv"
+    csv.write_text("human_x,human_y,action\n2,0,wait\n2,0,wait\n")
+    proto = write_protocol(tmp_path, participants=1, repetitions=1, training=False, max_steps=20)
+    r = cli("session", proto, "--study", tmp_path / "S", "--participant", "P01",
+            "--human", f"recorded:{csv}", "--no-wait")
+    assert r.returncode == 0, r.stderr
+    warned = [line for line in r.stderr.splitlines() if line.startswith("warning:")]
+    assert warned and "ran out" in warned[0] and "2 steps" in warned[0], r.stderr
+    assert "NOT completed" not in r.stderr   # "completed" means one thing: the trial's log
