@@ -138,3 +138,60 @@ def test_a_recording_that_runs_out_is_warned_about(tmp_path):
     warned = [line for line in r.stderr.splitlines() if line.startswith("warning:")]
     assert warned and "ran out" in warned[0] and "2 steps" in warned[0], r.stderr
     assert "NOT completed" not in r.stderr   # "completed" means one thing: the trial's log
+
+
+# --- the parser: every option explained, the protocol's types, the design's balance -----------
+
+def test_every_option_has_help_and_the_program_says_what_it_is():
+    import argparse
+
+    from commplan_study.cli import build_parser
+
+    parser = build_parser()
+    assert "CommPlan" in parser.description and "command-line interface" not in parser.description
+    missing = []
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                missing += [f"{name} {a.option_strings or a.dest}" for a in sub._actions
+                            if not a.help and not isinstance(a, argparse._HelpAction)]
+    assert not missing, missing
+
+
+def test_a_string_where_a_protocol_wants_an_integer_is_refused(tmp_path):
+    from test_protocol import tiny_text
+
+    f = tmp_path / "p.toml"
+    f.write_text(tiny_text(participants="3"))
+    r = cli("schedule", f)
+    assert r.returncode == 2 and "study.participants" in r.stderr and "integer" in r.stderr
+
+
+def test_integer_arguments_say_the_same_thing():
+    said = {cli("schedule", "quick", "--participants", bad).stderr.split("error: ")[-1].strip()
+            for bad in ("x", "0")}
+    said |= {cli("trial", "--out", "x.mcap", "--seed", bad).stderr.split("error: ")[-1].strip()
+             for bad in ("x", "-1")}
+    assert all("expected an integer >= " in s for s in said), said
+
+
+def test_an_unbalanced_williams_design_is_warned_about():
+    r = cli("schedule", "quick", "--participants", "5")
+    assert "warning: 5 participants do not fill whole Williams blocks of 6 orders" in r.stderr
+    assert "warning" not in cli("schedule", "quick", "--participants", "6").stderr
+
+
+def test_a_protocol_that_differs_says_how_and_a_comment_is_no_difference(tmp_path):
+    from test_protocol import tiny_text
+
+    first, out = tmp_path / "a.toml", tmp_path / "S"
+    first.write_text(tiny_text(participants=1, repetitions=1, training=False, max_steps=5))
+    assert cli("run", first, "--out", out, "--workers", "1").returncode == 0
+    commented = tmp_path / "b.toml"
+    commented.write_text(first.read_text() + "\n# a note for the lab book\n")
+    r = cli("run", commented, "--out", out, "--workers", "1")
+    assert r.returncode == 0 and "only in comments" in r.stderr, r.stderr
+    changed = tmp_path / "c.toml"
+    changed.write_text(first.read_text().replace("max_steps = 5", "max_steps = 6"))
+    r = cli("run", changed, "--out", out, "--workers", "1")
+    assert r.returncode == 2 and "study.max_steps = 5 there, 6 here" in r.stderr, r.stderr

@@ -142,7 +142,7 @@ def run_cli(*args):
 
 @pytest.mark.parametrize("args, needle", [
     (["trial", "--condition", "nonsense", "--out", "{tmp}/x.mcap"], "unknown condition"),
-    (["trial", "--seed", "-3", "--out", "{tmp}/x.mcap"], "non-negative integer"),
+    (["trial", "--seed", "-3", "--out", "{tmp}/x.mcap"], "expected an integer >= 0"),
     (["trial", "--condition", "greedy", "--out", "/proc/no/such/dir/x.mcap"], "does not exist"),
     (["trial", "--condition", "greedy", "--out", "{tmp}"], "is a directory"),
     (["inspect", "{tmp}/missing.mcap"], "no such file"),

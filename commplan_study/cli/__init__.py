@@ -1,5 +1,7 @@
 """`commplan-study`: the command-line interface, on top of the library.
 
+(The parser's description is DESCRIPTION below; this docstring is for readers of the code.)
+
 Each module of this package registers its commands with an `add_parser(subparsers)` that sets
 `func` (run(args) -> exit status); argument types are in `cli.args`. Nothing outside `cli/`
 imports it. Errors the user can fix are `BadInput`: one line on stderr, exit status 2. A library
@@ -30,13 +32,18 @@ _COMMAND_MODULES = [
 ]
 
 
+DESCRIPTION = ("CommPlan (Unhelkar, Li, Shah, HRI 2020) and its within-subject study: run trials "
+               "and studies against simulated, recorded or live humans, log them to MCAP, replay "
+               "them in Rerun, and analyse them as the paper's Table 1.")
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str):  # argparse's own errors: one line, status 2
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="commplan-study", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="commplan-study", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=__version__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name in _COMMAND_MODULES:

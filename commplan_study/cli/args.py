@@ -22,21 +22,9 @@ def int_at_least(low: int):
     return parse
 
 
-def nonneg_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {v}")
-    return v
-
-
-def positive_int(text: str) -> int:
-    v = nonneg_int(text)
-    if v == 0:
-        raise argparse.ArgumentTypeError("expected a positive integer, got 0")
-    return v
+# one wording for every integer rule: "expected an integer >= N, got X"
+nonneg_int = int_at_least(0)
+positive_int = int_at_least(1)
 
 
 def number(expected: str, ok):

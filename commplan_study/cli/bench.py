@@ -16,7 +16,7 @@ def _log(msg: str) -> None:
 
 def add_parser(sub) -> None:
     p = sub.add_parser("bench", help="benchmarks of the planner or the study runner")
-    p.add_argument("what", choices=["planner", "study"])
+    p.add_argument("what", choices=["planner", "study"], help="which benchmark to run")
     p.add_argument("--trials", type=positive_int, default=6,
                    help="paired trials per policy for the quality figures (default 6)")
     p.add_argument("--time-budget", type=float, default=0.3,
@@ -34,8 +34,9 @@ def add_parser(sub) -> None:
                    help="paired trials of the pomdp_py side-by-side (needs the `bench` extra; "
                         "default 3 when it is installed, else skipped; 0 skips it)")
     p.add_argument("--protocol", default="quick", help="protocol for `bench study` (default quick)")
-    p.add_argument("--seed", type=nonneg_int, default=0)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--seed", type=nonneg_int, default=0,
+                   help="seed of the benchmark's participants and trials (default 0)")
+    p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(func=run)
 
 

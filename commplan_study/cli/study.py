@@ -45,11 +45,22 @@ def add_parser(sub) -> None:
                    help="start each trial at once instead of waiting for Enter")
 
 
-def run_schedule(args) -> int:
+def _load(args):
+    """The protocol, with a warning on stderr when its participants leave the design unbalanced."""
     from commplan_study.design.protocol import load_protocol
+    from commplan_study.design.schedule import balance_warning
+
+    protocol = load_protocol(args.protocol)  # before anything is created: bad input leaves no STUDY
+    warning = balance_warning(protocol.study, args.participants or protocol.study.participants)
+    if warning:
+        print(f"warning: {warning}", file=sys.stderr)
+    return protocol
+
+
+def run_schedule(args) -> int:
     from commplan_study.design.schedule import make_schedule, schedule_contract
 
-    protocol = load_protocol(args.protocol)
+    protocol = _load(args)
     sessions = make_schedule(protocol.study, args.participants)
     lines = [f"{protocol.study.name}: {len(sessions)} participants, "
              f"{protocol.study.counterbalancing} counterbalancing, study seed {protocol.study.seed}"]
@@ -62,10 +73,9 @@ def run_schedule(args) -> int:
 
 
 def run_run(args) -> int:
-    from commplan_study.design.protocol import load_protocol
     from commplan_study.runner.study import run_study
 
-    protocol = load_protocol(args.protocol)  # before anything is created: bad input leaves no STUDY
+    protocol = _load(args)
     r = run_study(protocol, args.out, workers=args.workers, dask=args.dask,
                   participants=args.participants, progress=True)
     if r["ran_now"] == 0 and r["failed"] == 0 and r["completed"] == r["planned"]:

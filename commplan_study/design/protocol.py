@@ -280,6 +280,21 @@ def resolve(path: str | os.PathLike) -> Path:
     return builtin_path(str(path))
 
 
+def setting_differences(a: Protocol, b: Protocol) -> list[tuple[str, object, object]]:
+    """(dotted field, value in a, value in b) for every setting in which two protocols differ."""
+    def flat(d, prefix=""):
+        out = {}
+        for k, v in d.items():
+            if isinstance(v, dict):
+                out.update(flat(v, f"{prefix}{k}."))
+            else:
+                out[f"{prefix}{k}"] = v
+        return out
+
+    fa, fb = flat(a.settings.model_dump()), flat(b.settings.model_dump())
+    return [(k, fa.get(k), fb.get(k)) for k in sorted(fa.keys() | fb.keys()) if fa.get(k) != fb.get(k)]
+
+
 def load_protocol(path: str | os.PathLike) -> Protocol:
     """Read and validate a protocol; BadInput (one line naming file and field) if it is wrong."""
     p = resolve(path)

@@ -107,6 +107,20 @@ def participant_trials(study, k: int) -> list[PlannedTrial]:
             for pos, (cond, rep, training) in enumerate(plan, start=1)]
 
 
+def balance_warning(study, n: int) -> str | None:
+    """Why `n` participants leave a Williams design unbalanced (some orders have one participant
+    more than others, so order and carry-over are not balanced), or None."""
+    if study.counterbalancing != "williams":
+        return None
+    rows = len(williams_rows(len(study.conditions)))
+    if n % rows == 0:
+        return None
+    more, fewer = n % rows, rows - n % rows
+    return (f"{n} participants do not fill whole Williams blocks of {rows} orders: {more} "
+            f"order(s) have {n // rows + 1} participants and {fewer} have {n // rows}; a multiple "
+            f"of {rows} balances order and carry-over")
+
+
 def make_schedule(study, n_participants: int | None = None) -> list[list[PlannedTrial]]:
     """Every participant's session; `n_participants` overrides the protocol's count."""
     n = study.participants if n_participants is None else n_participants

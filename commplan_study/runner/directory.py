@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from commplan_study import __version__
-from commplan_study.design.protocol import Protocol
+from commplan_study.design.protocol import Protocol, parse_protocol, setting_differences
 from commplan_study.design.schedule import PlannedTrial, make_schedule
 from commplan_study.errors import BadInput
 from commplan_study.files import sha256_file, write_atomic
@@ -118,6 +118,26 @@ class Study:
         self.recovered, self.damaged = len(reset), len(damaged)
 
 
+def _same_settings_or_refuse(root: Path, protocol: Protocol) -> Protocol:
+    """`protocol`'s bytes differ from the study's copy. If only comments or layout differ, the
+    study goes on with its own copy (its sha256 is what the logs record); if a setting differs,
+    BadInput says which."""
+    copy = root / PROTOCOL_COPY
+    try:
+        theirs = parse_protocol(copy.read_bytes(), copy)
+    except (OSError, BadInput) as exc:
+        raise BadInput(f"{copy}: the study's copy of its protocol cannot be read ({exc})") from None
+    changed = setting_differences(theirs, protocol)
+    if not changed:
+        print(f"note: {protocol.path} differs from {copy} only in comments or layout; "
+              f"the study goes on with its own copy", file=sys.stderr)
+        return theirs
+    shown = "; ".join(f"{k} = {a!r} there, {b!r} here" for k, a, b in changed[:3])
+    more = f" (and {len(changed) - 3} more)" if len(changed) > 3 else ""
+    raise BadInput(f"{protocol.path}: differs from the protocol {root} was run with ({copy}): "
+                   f"{shown}{more}; use that protocol or a new study directory")
+
+
 def _is_study(root: Path) -> bool:
     return (root / MANIFEST).is_file()
 
@@ -171,9 +191,7 @@ def open_study(protocol: Protocol, out: str | os.PathLike, *, participants: int 
         manifest = Manifest(root / MANIFEST)
         stored = manifest.meta.get("protocol_sha256")
         if stored != protocol.sha256:
-            raise BadInput(f"{protocol.path}: differs from the protocol {root} was run with "
-                           f"(sha256 {str(stored)[:12]}... of {root / PROTOCOL_COPY}, this file "
-                           f"{protocol.sha256[:12]}...); use that protocol or a new study directory")
+            protocol = _same_settings_or_refuse(root, protocol)
         n_stored = int(manifest.meta["participants"])
         if participants is not None and participants < n_stored:
             raise BadInput(f"{root} already has {n_stored} participants planned; a study can "

@@ -40,7 +40,7 @@ DEFAULT_MAX_STEPS = 1500  # 450 s: three times the paper's slowest mean task tim
 
 def check_seed(seed: int) -> None:
     if not (isinstance(seed, (int, np.integer)) and seed >= 0):
-        raise BadInput(f"must be a non-negative integer, got {seed}", field="seed")
+        raise BadInput(f"expected an integer >= 0, got {seed}", field="seed")
 
 
 def trial_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
@@ -56,7 +56,7 @@ class KitchenEnv:
     def __init__(self, task: KitchenTask, comm_model: comm.CommModel, human: HumanSource, *,
                  max_steps: int = DEFAULT_MAX_STEPS):
         if max_steps < 1:
-            raise BadInput(f"must be a positive integer, got {max_steps}", field="max_steps")
+            raise BadInput(f"expected an integer >= 1, got {max_steps}", field="max_steps")
         self.task, self.comm_model, self.human = task, comm_model, human
         self.max_steps = int(max_steps)
         self.timestep_s = task.params.timestep_s
