@@ -23,7 +23,7 @@ towards where the recording goes next and so catches up. When the recording runs
 
 `make_human(spec, ...)` turns a `--human` argument into a source: `simulated`,
 `recorded:PATH` (a file, or a directory holding logs named like the study's, e.g. a previous
-study's `logs/P03/`), and `keyboard` (a live person; not available yet).
+study's `logs/P03/`), and `browser` (a live person at a web page: `commplan_study.web`).
 """
 
 from __future__ import annotations
@@ -173,21 +173,18 @@ class RecordedHuman:
 
 # --- --human ----------------------------------------------------------------------------------
 
-HUMAN_KINDS = ("simulated", "recorded:PATH", "keyboard")
+HUMAN_KINDS = ("simulated", "recorded:PATH", "browser")
 
 
 def parse_human_spec(spec: str) -> tuple[str, str | None]:
-    """('simulated', None) or ('recorded', PATH); BadInput for anything else."""
-    if spec == "simulated":
-        return "simulated", None
+    """('simulated', None), ('recorded', PATH) or ('browser', None); BadInput for anything else."""
+    if spec in ("simulated", "browser"):
+        return spec, None
     if spec.startswith("recorded:") and len(spec) > len("recorded:"):
         path = spec[len("recorded:"):]
         if not Path(path).exists():
             raise BadInput(f"--human {spec}: no such file or directory {path}")
         return "recorded", str(Path(path).resolve())
-    if spec == "keyboard":
-        raise BadInput("--human keyboard: a live human is not available yet; use simulated or "
-                       "recorded:PATH")
     raise BadInput(f"--human {spec!r}: expected one of {', '.join(HUMAN_KINDS)}")
 
 

@@ -4,7 +4,9 @@ A protocol says everything a study needs to be rerun: the design (participants, 
 repetitions, training trial, counterbalancing, seed), the parameters of the task and of the
 communication cost (Sec. 3, Eq. 1), the robot's model of the human (compliance, responsivity:
 Sec. 6.2-6.3), the planner's settings (DESPOT K, D, lambda and its budget, Sec. 7) and the
-simulated population the participants are drawn from (DESIGN.md: two humans, never one).
+simulated population the participants are drawn from (two humans, never one); for sessions
+with people, the activity durations of the browser kitchen (`[live]`) and the forms
+(`[questionnaire]`, defaults in `commplan_study.questionnaire`).
 
     proto = load_protocol("protocols/hri2020.toml")
     proto.settings.study.conditions      # ['Silent', 'Hand-crafted', 'CommPlan']
@@ -35,6 +37,7 @@ from pydantic import (BaseModel, ConfigDict, Field, ValidationError, create_mode
 
 from commplan_study import participants as _participants
 from commplan_study.errors import BadInput, read_input
+from commplan_study.questionnaire import QuestionnaireSection
 
 PACKAGED_DIR = Path(__file__).with_name("protocols")
 BUILTIN = ("hri2020", "quick")
@@ -212,6 +215,17 @@ PopulationSection = create_model(
 )
 
 
+class LiveSection(_Section):
+    """A session with a person in a browser (`session --human browser`): how many steps of
+    holding the work key each activity takes (the defaults are the middles of the simulated
+    population's dwell times), and whether the robot's messages are spoken by default."""
+
+    collect_steps: int = Field(default=16, ge=1)   # at the pantry L5
+    cook_steps: int = Field(default=25, ge=1)      # at L1 or L2
+    wrap_steps: int = Field(default=20, ge=1)      # at L3 or L4
+    speech: bool = True
+
+
 class ProtocolSettings(_Section):
     study: StudySection
     task: TaskSection
@@ -219,6 +233,8 @@ class ProtocolSettings(_Section):
     human_model: HumanModelSection
     planner: PlannerSection
     population: PopulationSection  # type: ignore[valid-type]
+    live: LiveSection = Field(default_factory=LiveSection)
+    questionnaire: QuestionnaireSection = Field(default_factory=QuestionnaireSection)
 
 
 # --- loading ----------------------------------------------------------------------------------
@@ -238,6 +254,10 @@ class Protocol:
     @property
     def study(self) -> StudySection:
         return self.settings.study
+
+    @property
+    def questionnaire(self) -> QuestionnaireSection:
+        return self.settings.questionnaire
 
     def population(self) -> _participants.Population:
         def dist(d) -> _participants.Distribution:

@@ -64,7 +64,7 @@ CREATE TABLE trials (
     sha256            TEXT,                        -- of the log file, once completed
     summary_json      TEXT,                        -- the trial summary, once completed
     participant_index INTEGER NOT NULL,            -- k: population draw, counterbalancing row
-    human_source      TEXT,                        -- simulated | recorded
+    human_source      TEXT,                        -- simulated | recorded | live
     attempts          INTEGER NOT NULL DEFAULT 0,  -- times the trial was started
     completions       INTEGER NOT NULL DEFAULT 0,  -- times it completed: 1 at most, by design
     trial_s           REAL,                        -- in-trial wall time of the completed attempt
@@ -393,10 +393,14 @@ class TrialJob:
 
 
 _PROTOCOL_CACHE: dict[str, Protocol] = {}
+# the log's `human_source` of each --human kind
+HUMAN_SOURCE = {"simulated": "simulated", "recorded": "recorded", "browser": "live"}
 
 
-def execute_trial(job: TrialJob) -> dict:
-    """Run one planned trial into `job.tmp_path` (worker side; touches no manifest)."""
+def execute_trial(job: TrialJob, live=None) -> dict:
+    """Run one planned trial into `job.tmp_path` (worker side; touches no manifest). `live`
+    (a `web.session.LiveTrials`, in the driver's process) supplies the human and the robot of a
+    session with a person and paces the trial in real time."""
     from commplan_study import models
     from commplan_study.humans import make_human
     from commplan_study.log import TrialLogWriter
@@ -411,10 +415,13 @@ def execute_trial(job: TrialJob) -> dict:
     task = models.default_task(proto.task_params())
     comm_model = models.default_comm(proto.comm_params())
     settings = proto.planner_settings()
-    policy = make_policy(t.condition, task, comm_model, settings)
-    human = make_human(job.human_kind, job.human_path, task=task, comm_model=comm_model,
-                       population=proto.population(), study_seed=proto.study.seed,
-                       k=t.participant_index, log_name=t.log_name)
+    if live is None:
+        policy = make_policy(t.condition, task, comm_model, settings)
+        human = make_human(job.human_kind, job.human_path, task=task, comm_model=comm_model,
+                           population=proto.population(), study_seed=proto.study.seed,
+                           k=t.participant_index, log_name=t.log_name)
+    else:
+        policy, human = live.policy(t, task), live.human(t, task)
     meta = trial_metadata(condition=t.condition, seed=t.seed, task=task, comm_model=comm_model,
                           human=human, study=proto.study.name, participant=t.participant,
                           repetition=t.repetition, position=t.position, training=t.training,
@@ -422,7 +429,9 @@ def execute_trial(job: TrialJob) -> dict:
     writer = TrialLogWriter(job.tmp_path, meta)
     t1 = time.perf_counter()
     summary = run_trial(task, comm_model, policy, human, t.seed, writer=writer,
-                        max_steps=proto.study.max_steps)
+                        max_steps=proto.study.max_steps,
+                        pace_s=None if live is None else task.params.timestep_s,
+                        on_step=None if live is None else live.on_step)
     return {"summary": summary, "setup_s": t1 - t0, "trial_s": time.perf_counter() - t1,
             "human_source": human.source}
 
@@ -489,11 +498,11 @@ def _one_line(exc: BaseException) -> str:
 
 def _run_trials(study: Study, trials: list[PlannedTrial], executor, capacity: int, *,
                 human: tuple[str, str | None] = ("simulated", None), before=None, after=None,
-                progress=None) -> dict:
+                progress=None, execute=execute_trial) -> dict:
     """Run `trials` (none completed) on `executor`, keeping `capacity` in flight; the driver
     alone writes the manifest and moves files. `before(t)` may return False to stop."""
     m = study.manifest
-    source = "recorded" if human[0] == "recorded" else human[0]
+    source = HUMAN_SOURCE.get(human[0], human[0])
     stats = {"ran_now": 0, "failed": 0, "trial_s": 0.0, "setup_s": 0.0, "driver_s": 0.0}
     todo = iter(trials)
     inflight: dict[cf.Future, tuple[PlannedTrial, Path]] = {}
@@ -513,7 +522,7 @@ def _run_trials(study: Study, trials: list[PlannedTrial], executor, capacity: in
         tmp.parent.mkdir(parents=True, exist_ok=True)
         job = TrialJob(study.protocol.raw, str(study.protocol.path), t, str(tmp.resolve()), *human)
         stats["driver_s"] += time.perf_counter() - d0
-        inflight[executor.submit(execute_trial, job)] = (t, tmp)
+        inflight[executor.submit(execute, job)] = (t, tmp)
 
     while len(inflight) < capacity and not stopped:
         submit_next()
@@ -588,26 +597,37 @@ def run_study(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, *,
             **{k: stats[k] for k in ("trial_s", "setup_s", "driver_s")}}
 
 
+def parse_participant(participant: str) -> int:
+    """k of a participant id like P03 (or 3); BadInput otherwise."""
+    from commplan_study.schedule import participant_index
+
+    k = participant_index(participant)
+    if k is None:
+        raise BadInput(f"--participant {participant!r}: expected an id like P03 (or 3)")
+    return k
+
+
+def participant_session(study: Study, k: int) -> list[PlannedTrial]:
+    """Participant k's planned trials, in order; BadInput if the study does not plan k."""
+    if k > len(study.schedule):
+        raise BadInput(f"--participant {participant_id(k)}: {study.root} plans "
+                       f"P01..P{len(study.schedule):02d}; add participants with --participants {k}")
+    return study.schedule[k - 1]
+
+
 def run_session(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, participant: str,
                 human: tuple[str, str | None] = ("simulated", None), *, wait: bool = True,
                 participants: int | None = None, stdin=None, stderr=None) -> dict:
     """One participant's session, in order, the way an experimenter runs a person: each trial
     starts on Enter (unless `wait` is False). Completed trials are skipped; stopping (EOF,
     Ctrl-C) loses nothing, the same command continues where it stopped."""
-    from commplan_study.schedule import participant_index
-
     stdin, stderr = stdin or sys.stdin, stderr or sys.stderr
     if not isinstance(protocol, Protocol):
         protocol = load_protocol(protocol)
-    k = participant_index(participant)
-    if k is None:
-        raise BadInput(f"--participant {participant!r}: expected an id like P03 (or 3)")
+    k = parse_participant(participant)
     pid = participant_id(k)
     with open_study(protocol, out, participants=participants) as study:
-        if k > len(study.schedule):
-            raise BadInput(f"--participant {pid}: {study.root} plans P01..P{len(study.schedule):02d}; "
-                           f"add participants with --participants {k}")
-        session = study.schedule[k - 1]
+        session = participant_session(study, k)
         pending = _pending(study, session)
         n = len(session)
 

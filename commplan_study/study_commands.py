@@ -7,6 +7,18 @@ import sys
 from commplan_study.commands import emit, positive_int
 
 
+def port_number(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 65535:
+        import argparse
+
+        raise argparse.ArgumentTypeError(f"expected a port number 0..65535, got {text!r}")
+    return value
+
+
 def add_parser(sub) -> None:
     p = sub.add_parser("schedule", help="every participant's planned trials, in counterbalanced order")
     p.add_argument("protocol", help="protocol TOML file (or a built-in name: hri2020, quick)")
@@ -35,7 +47,13 @@ def add_parser(sub) -> None:
     p.add_argument("--participant", required=True, help="participant id, e.g. P03")
     p.add_argument("--human", default="simulated",
                    help="simulated (default), recorded:PATH (a trial log, a CSV, or a directory "
-                        "of logs named like the session's), or keyboard (not available yet)")
+                        "of logs named like the session's), or browser (a person at a web page: "
+                        "prints the participant's and the experimenter's addresses)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="--human browser: the address to listen on (default 127.0.0.1, this "
+                        "machine only)")
+    p.add_argument("--port", type=port_number, default=8765,
+                   help="--human browser: the port (default 8765; 0 picks a free one)")
     p.add_argument("--no-wait", action="store_true",
                    help="start each trial at once instead of waiting for Enter")
     p.add_argument("--participants", type=positive_int, default=None,
@@ -87,6 +105,15 @@ def run_session_command(args) -> int:
 
     protocol = load_protocol(args.protocol)
     human = parse_human_spec(args.human)
+    if human[0] == "browser":
+        from commplan_study.web.session import serve_session
+
+        r = serve_session(protocol, args.study, args.participant, host=args.host, port=args.port,
+                          participants=args.participants)
+        keys = ("participant", "planned", "completed", "ran_now", "skipped", "failed", "study")
+        emit(args, {k: r[k] for k in keys} | {"trials": r["trials"]},
+             [f"{k:>11}: {r[k]}" for k in keys])
+        return 1 if r["failed"] else 0
     r = run_session(protocol, args.study, args.participant, human, wait=not args.no_wait,
                     participants=args.participants)
     keys = ("participant", "planned", "completed", "ran_now", "skipped", "failed", "study")

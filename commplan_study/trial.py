@@ -110,8 +110,9 @@ def _cooked(task: KitchenTask, s: int, s2: int) -> bool:
 
 def run_trial(task: KitchenTask, comm_model: comm.CommModel, policy: Policy, human, seed: int, *,
               writer: TrialLogWriter | None = None, max_steps: int = DEFAULT_MAX_STEPS,
-              pace_s: float | None = None, progress=None) -> dict:
-    """Run one trial and return its summary. `pace_s` paces steps in wall time (live sessions)."""
+              pace_s: float | None = None, progress=None, on_step=None) -> dict:
+    """Run one trial and return its summary. `pace_s` paces steps in wall time (live sessions);
+    `on_step(record)` is called with each step's record once it is logged (a live page)."""
     if seed < 0:
         raise BadInput(f"--seed: must be a non-negative integer, got {seed}")
     task_rng, human_rng, policy_rng = np.random.default_rng(seed).spawn(3)
@@ -184,6 +185,8 @@ def run_trial(task: KitchenTask, comm_model: comm.CommModel, policy: Policy, hum
                 writer.write_step(rec, flush=pace_s is not None)
             if progress is not None:
                 progress(k + 1)
+            if on_step is not None:
+                on_step(rec)
             s, s_rc = s2, s_rc2
             obs = Observation(step=k + 1, state=s, comm_state=s_rc, human_action=a_h,
                               utterance=utter, robot_action=a_r, message=msg, true_subgoal=truth())
@@ -191,7 +194,9 @@ def run_trial(task: KitchenTask, comm_model: comm.CommModel, policy: Policy, hum
             if terminated:
                 break
             if pace_s is not None:
-                next_tick += pace_s
+                # a step that overran (a pause, a late decision) delays the next one; later
+                # steps do not hurry to catch up
+                next_tick = max(next_tick + pace_s, time.monotonic())
                 time.sleep(max(0.0, next_tick - time.monotonic()))
     except BaseException:
         if writer is not None:

@@ -144,7 +144,10 @@ class PlannedPolicy:
     def update(self, observation: Observation) -> None:
         if self._last is None or observation.human_action is None:
             return
-        s, s_rc, msg = self._last
+        # the message the robot said, which is not the planned one when a live step's decision
+        # missed its deadline (web.planner_process)
+        s, s_rc, _ = self._last
+        msg = observation.message
         s_rc_heard = self.pomdp.comm.apply_message(np.array([s_rc]), np.array([msg]))
         self.belief = self.human.belief_update(
             self.belief[None, :], np.array([s]), s_rc_heard, np.array([observation.human_action]),

@@ -1,0 +1,321 @@
+"""The forms of a session with a person (Sec. 8): consent, a demographic form, one questionnaire
+on the collaboration after each condition, an open-ended survey at the end, and where their
+answers are kept.
+
+The items and their Likert scale are protocol settings (`[questionnaire]`); the defaults are the
+subjective fluency measures of Hoffman (IEEE THMS 2019), re-worded here, each item with the scale
+it belongs to. Only the fields a protocol defines are stored: an answer with any other field is
+refused, so nothing identifying (a name, an e-mail) is kept unless the protocol asks for it.
+
+Answers live in the study manifest (`study.sqlite`, table `answers`), one row per participant,
+form and condition, written in one transaction: a form is stored whole or not at all, and never
+only in the browser. The experimenter's notes on a trial go to table `annotations`.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from commplan_study.errors import BadInput
+
+FORMS = ("consent", "demographics", "questionnaire", "open-ended")
+MAX_TEXT = 4000  # characters of one free-text answer
+
+_DDL = (
+    """CREATE TABLE IF NOT EXISTS answers (
+        participant   TEXT NOT NULL,
+        form          TEXT NOT NULL,
+        condition     TEXT NOT NULL DEFAULT '',   -- the condition a questionnaire is about
+        answers_json  TEXT NOT NULL,
+        submitted_utc TEXT NOT NULL,
+        PRIMARY KEY (participant, form, condition))""",
+    """CREATE TABLE IF NOT EXISTS annotations (
+        participant TEXT    NOT NULL,
+        position    INTEGER,                      -- the trial, if one was current
+        step        INTEGER,                      -- its step when the note was taken
+        utc         TEXT    NOT NULL,
+        text        TEXT    NOT NULL)""",
+)
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+
+_ID = Field(pattern=r"^[a-z][a-z0-9_]*$")
+
+
+class Item(_Model):
+    """One Likert item; `reverse` items are scored points + 1 - answer."""
+
+    id: str = _ID
+    scale: str = _ID
+    text: str = Field(min_length=1)
+    reverse: bool = False
+
+
+class FormField(_Model):
+    """A question of the demographic form or of the open-ended survey."""
+
+    id: str = _ID
+    text: str = Field(min_length=1)
+    kind: Literal["choice", "number", "text"] = "text"
+    choices: list[str] = []
+    low: float | None = None
+    high: float | None = None
+    required: bool = False
+
+    @model_validator(mode="after")
+    def _choices(self):
+        if (self.kind == "choice") != bool(self.choices):
+            raise ValueError(f"field {self.id!r}: 'choices' belong to (and are needed by) "
+                             "kind = \"choice\" only")
+        return self
+
+
+def _fluency_items() -> list[Item]:
+    # Hoffman (2019), "Evaluating fluency in human-robot collaboration", subjective measures:
+    # human-robot fluency, robot contribution, trust, positive teammate traits; in our words
+    text = {
+        "fluency": ["The robot and I worked together fluently.",
+                    "The robot contributed to the fluency of our work.",
+                    "We coordinated our actions well.",
+                    "Working with the robot felt awkward.",   # reverse
+                    ],
+        "contribution": ["The robot did its share of the work.",
+                         "I had to carry the weight to make the team better.",  # reverse
+                         "The robot contributed equally to the team's performance."],
+        "trust": ["I trusted the robot to do the right thing at the right time.",
+                  "The robot was trustworthy."],
+        "teammate": ["The robot was intelligent.",
+                     "The robot was committed to the task.",
+                     "The robot understood what I was trying to do."],
+    }
+    reverse = {("fluency", 3), ("contribution", 1)}
+    return [Item(id=f"{scale}_{i + 1}", scale=scale, text=t, reverse=(scale, i) in reverse)
+            for scale, items in text.items() for i, t in enumerate(items)]
+
+
+def _demographics() -> list[FormField]:
+    return [
+        FormField(id="age_group", text="Your age", kind="choice",
+                  choices=["18-24", "25-34", "35-44", "45-54", "55-64", "65 or older",
+                           "Prefer not to say"], required=True),
+        FormField(id="gender", text="Your gender", kind="choice",
+                  choices=["Woman", "Man", "Non-binary", "Prefer to self-describe",
+                           "Prefer not to say"]),
+        FormField(id="robot_experience", text="How much have you worked with robots before?",
+                  kind="choice", choices=["Never", "A few times", "Regularly"], required=True),
+        FormField(id="game_experience", text="How often do you play video games?",
+                  kind="choice", choices=["Never", "Less than once a month", "Monthly",
+                                          "Weekly", "Daily"]),
+    ]
+
+
+def _open_ended() -> list[FormField]:
+    return [
+        FormField(id="communication", text="What did you think of how the robot communicated "
+                  "with you? What would you have liked it to say or ask?"),
+        FormField(id="differences", text="Did the robot behave differently between the parts "
+                  "of the session? How?"),
+        FormField(id="other", text="Anything else you would like to tell us?"),
+    ]
+
+
+class QuestionnaireSection(_Model):
+    """The session's forms: what the participant consents to, the demographic form, the
+    questionnaire given once after each condition (Likert items, 1..points) and the open-ended
+    survey at the end."""
+
+    consent: str = Field(default=(
+        "I have read the briefing above. I take part voluntarily and may stop at any time "
+        "without giving a reason. I agree that my key presses, my answers and the robot's "
+        "actions are recorded for research, without my name."), min_length=1)
+    points: int = Field(default=7, ge=2, le=11)
+    low_label: str = "Strongly disagree"
+    high_label: str = "Strongly agree"
+    items: list[Item] = Field(default_factory=_fluency_items, min_length=1)
+    demographics: list[FormField] = Field(default_factory=_demographics)
+    open_ended: list[FormField] = Field(default_factory=_open_ended)
+
+    @model_validator(mode="after")
+    def _unique(self):
+        for name, fields in (("items", self.items), ("demographics", self.demographics),
+                             ("open_ended", self.open_ended)):
+            ids = [f.id for f in fields]
+            dup = sorted({i for i in ids if ids.count(i) > 1})
+            if dup:
+                raise ValueError(f"{name}: id(s) {', '.join(dup)} used twice")
+        return self
+
+    def scales(self) -> dict[str, list[Item]]:
+        """Scale name -> its items, in protocol order."""
+        out: dict[str, list[Item]] = {}
+        for item in self.items:
+            out.setdefault(item.scale, []).append(item)
+        return out
+
+    def as_page(self) -> dict:
+        """What the participant's page needs to show the forms."""
+        return self.model_dump()
+
+
+# --- checking an answer -------------------------------------------------------------------------
+
+def validate(section: QuestionnaireSection, form: str, answers) -> dict:
+    """The answers of `form` as stored; BadInput naming the field for anything else."""
+    if form not in FORMS:
+        raise BadInput(f"form {form!r}: expected one of {', '.join(FORMS)}")
+    if not isinstance(answers, dict):
+        raise BadInput(f"form {form}: answers must be an object of field: value")
+    if form == "consent":
+        if answers != {"agree": True}:
+            raise BadInput("form consent: field 'agree' must be true (and nothing else given)")
+        return {"agree": True}
+    if form == "questionnaire":
+        fields = {i.id: i for i in section.items}
+    else:
+        fields = {f.id: f for f in (section.demographics if form == "demographics"
+                                    else section.open_ended)}
+    unknown = sorted(set(answers) - set(fields))
+    if unknown:
+        raise BadInput(f"form {form}: unknown field(s) {', '.join(unknown)}; the protocol asks "
+                       f"for {', '.join(fields) or 'nothing'}")
+    out = {}
+    for fid, spec in fields.items():
+        value = answers.get(fid)
+        if value is None or value == "":
+            if form == "questionnaire" or spec.required:
+                raise BadInput(f"form {form}: field {fid!r} is required")
+            continue
+        out[fid] = _check(section, form, fid, spec, value)
+    return out
+
+
+def _check(section, form, fid, spec, value):
+    where = f"form {form}: field {fid!r}"
+    if isinstance(spec, Item):
+        if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= section.points:
+            raise BadInput(f"{where}: expected an integer 1..{section.points}, got {value!r}")
+        return value
+    if spec.kind == "choice":
+        if value not in spec.choices:
+            raise BadInput(f"{where}: expected one of {', '.join(spec.choices)}, got {value!r}")
+        return value
+    if spec.kind == "number":
+        if not isinstance(value, (int, float)) or isinstance(value, bool):
+            raise BadInput(f"{where}: expected a number, got {value!r}")
+        if (spec.low is not None and value < spec.low) or (spec.high is not None and value > spec.high):
+            raise BadInput(f"{where}: expected a number in [{spec.low}, {spec.high}], got {value}")
+        return value
+    if not isinstance(value, str) or len(value) > MAX_TEXT:
+        raise BadInput(f"{where}: expected text of at most {MAX_TEXT} characters")
+    return value
+
+
+# --- the store ----------------------------------------------------------------------------------
+
+def ensure_tables(conn: sqlite3.Connection) -> None:
+    """Add the tables to a manifest (one made before sessions with people had them)."""
+    for ddl in _DDL:
+        conn.execute(ddl)
+
+
+def _connect(manifest: Path) -> sqlite3.Connection:
+    conn = sqlite3.connect(manifest, isolation_level=None, timeout=30)
+    conn.execute("PRAGMA journal_mode=WAL")
+    conn.execute("PRAGMA synchronous=NORMAL")
+    ensure_tables(conn)
+    return conn
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+class AnswerStore:
+    """The `answers` and `annotations` tables of one study's manifest (its own connection, so
+    the web server's thread never shares the study driver's)."""
+
+    def __init__(self, manifest: str | Path):
+        self.conn = _connect(Path(manifest))
+
+    def store(self, participant: str, form: str, condition: str, answers: dict) -> bool:
+        """Store one form in one transaction; False if that form was stored already (a page
+        sent twice keeps the first answers)."""
+        self.conn.execute("BEGIN IMMEDIATE")
+        try:
+            cur = self.conn.execute(
+                "INSERT OR IGNORE INTO answers VALUES (?, ?, ?, ?, ?)",
+                (participant, form, condition, json.dumps(answers, sort_keys=True), _now()))
+        except BaseException:
+            self.conn.execute("ROLLBACK")
+            raise
+        self.conn.execute("COMMIT")
+        return cur.rowcount == 1
+
+    def answered(self, participant: str) -> set[tuple[str, str]]:
+        """(form, condition) pairs stored for `participant`."""
+        return {(f, c) for f, c in self.conn.execute(
+            "SELECT form, condition FROM answers WHERE participant=?", (participant,))}
+
+    def annotate(self, participant: str, position: int | None, step: int | None, text: str) -> None:
+        with self.conn:
+            self.conn.execute("INSERT INTO annotations VALUES (?, ?, ?, ?, ?)",
+                              (participant, position, step, _now(), text[:MAX_TEXT]))
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+def read_answers(manifest: str | Path) -> list[dict]:
+    """Every stored form of a study (read-only; [] for a study without answers)."""
+    manifest = Path(manifest)
+    try:
+        with sqlite3.connect(f"file:{manifest}?mode=ro", uri=True) as conn:
+            rows = conn.execute("SELECT participant, form, condition, answers_json FROM answers "
+                                "ORDER BY participant, form, condition").fetchall()
+    except sqlite3.OperationalError as exc:
+        if "no such table" in str(exc):
+            return []
+        raise BadInput(f"{manifest}: cannot read table 'answers' ({exc})") from None
+    out = []
+    for participant, form, condition, text in rows:
+        try:
+            answers = json.loads(text)
+        except json.JSONDecodeError:
+            raise BadInput(f"{manifest}: field 'answers_json' of {participant} {form} "
+                           f"{condition} is not JSON") from None
+        out.append({"participant": participant, "form": form, "condition": condition,
+                    "answers": answers})
+    return out
+
+
+def scale_scores(section: QuestionnaireSection, rows: list[dict]):
+    """Per-participant, per-condition score of each scale: the mean of its items, reverse items
+    scored points + 1 - answer. Returns (scores: participant, condition, one column per scale;
+    items: participant, condition, one column per item, reverse-scored)."""
+    import pandas as pd
+
+    records = []
+    for r in rows:
+        if r["form"] != "questionnaire":
+            continue
+        rec = {"participant": r["participant"], "condition": r["condition"]}
+        for item in section.items:
+            v = r["answers"].get(item.id)
+            rec[item.id] = (float("nan") if v is None else
+                            float(section.points + 1 - v if item.reverse else v))
+        records.append(rec)
+    items = pd.DataFrame.from_records(
+        records, columns=["participant", "condition"] + [i.id for i in section.items])
+    scores = items[["participant", "condition"]].copy()
+    for scale, its in section.scales().items():
+        scores[scale] = items[[i.id for i in its]].mean(axis=1, skipna=False)
+    return scores, items

@@ -1,0 +1,9 @@
+"""A session with a person in a browser (`commplan-study session ... --human browser`).
+
+- `server`: the ASGI app (Starlette on uvicorn, websockets): the participant's page and the
+  experimenter's, token-checked, one participant connection at a time;
+- `channel`: what the page and the trial loop share (keys, pause, abort, start);
+- `live_human`: the human source that turns her keys into a_H and a_HC each step;
+- `planner_process`: the robot's planner in its own process, under the step's deadline;
+- `session`: the session as the paper ran it, driven from the study manifest.
+"""

@@ -1,0 +1,123 @@
+"""The robot's planner in its own process, so that the search never holds up the trial loop or
+the web server: the loop sends the observation, and takes the decision if it arrives within the
+step's deadline (the protocol's wall-clock budget plus `GRACE_S`). A decision that misses it is
+dropped: the arm does what the default (greedy, silent) policy does for that step, and the step's
+planner record says `deadline_missed`. The process builds and warms up one policy per condition
+of the session before the first trial.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import time
+
+from planner.policies import Decision, Observation
+
+GRACE_S = 0.01  # a decision may take the budget plus this (the issue's bar: p99 <= 0.31 s)
+
+
+def _serve(conn, protocol_raw: bytes, protocol_file: str, conditions: list[str]) -> None:
+    from commplan_study import models
+    from commplan_study.protocol import parse_protocol
+    from commplan_study.trial import make_policy
+
+    proto = parse_protocol(protocol_raw, protocol_file)
+    task = models.default_task(proto.task_params())
+    comm_model = models.default_comm(proto.comm_params())
+    policies = {c: make_policy(c, task, comm_model, proto.planner_settings()) for c in conditions}
+    conn.send(("ready", None))
+    policy = None
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return  # the session is gone
+        kind = msg[0]
+        if kind == "reset":
+            policy = policies[msg[1]]
+            policy.reset(msg[2], msg[3])
+        elif kind == "act":
+            t0 = time.perf_counter()
+            decision = policy.act(msg[2])
+            conn.send(("decision", msg[1], decision, time.perf_counter() - t0))
+        elif kind == "update":
+            policy.update(msg[1])
+        elif kind == "stop":
+            return
+
+
+class PlannerProcess:
+    """The planner process of one session; `policy(condition)` is its stand-in in the loop."""
+
+    def __init__(self, protocol, conditions: list[str]):
+        ctx = multiprocessing.get_context("spawn")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_serve, name="commplan-planner", daemon=True,
+                                args=(child, protocol.raw, str(protocol.path), list(conditions)))
+        self.proc.start()
+        child.close()
+        self.ready = False
+        self.deadline_s = protocol.settings.planner.budget.time_s + GRACE_S
+
+    def wait_ready(self, timeout: float) -> bool:
+        if not self.ready and self.conn.poll(timeout):
+            self._recv()
+        return self.ready
+
+    def _recv(self):
+        try:
+            msg = self.conn.recv()
+        except (EOFError, OSError):
+            raise RuntimeError(f"the planner process died (exit code {self.proc.exitcode})") from None
+        if msg[0] == "ready":
+            self.ready = True
+        return msg
+
+    def policy(self, condition: str, fallback) -> "RemotePolicy":
+        return RemotePolicy(self, condition, fallback)
+
+    def close(self) -> None:
+        try:
+            self.conn.send(("stop",))
+        except (OSError, BrokenPipeError):
+            pass
+        self.proc.join(5)
+        if self.proc.is_alive():
+            self.proc.kill()
+            self.proc.join()
+
+
+class RemotePolicy:
+    """A `planner.policies.Policy` whose decisions come from the planner process. `fallback(s)`
+    is the robot action of a step whose decision missed the deadline."""
+
+    def __init__(self, process: PlannerProcess, condition: str, fallback):
+        self.process, self.name, self.fallback = process, condition, fallback
+        self.missed = 0
+        self.decision_s: list[float] = []   # in the planner process, per decision that arrived
+
+    def reset(self, observation: Observation, rng) -> None:
+        self.process.conn.send(("reset", self.name, observation, rng))
+
+    def act(self, observation: Observation) -> Decision:
+        p = self.process
+        t0 = time.perf_counter()
+        p.conn.send(("act", observation.step, observation))
+        deadline = t0 + p.deadline_s
+        while True:
+            left = deadline - time.perf_counter()
+            if left <= 0 or not p.conn.poll(left):
+                break
+            msg = p._recv()
+            if msg[0] == "decision" and msg[1] == observation.step:
+                self.decision_s.append(msg[3])
+                d = msg[2]
+                return Decision(d.robot_action, d.message, d.belief,
+                                {**d.stats, "decision_s": msg[3], "deadline_missed": False})
+            # a late decision of an earlier step: dropped
+        self.missed += 1
+        return Decision(int(self.fallback(observation.state)),
+                        stats={"deadline_missed": True, "waited_s": time.perf_counter() - t0})
+
+    def update(self, observation: Observation) -> None:
+        self.process.conn.send(("update", observation))

@@ -1,0 +1,133 @@
+"""Helpers for the browser tests: Debian's chromium driven by Selenium, and a session command
+run as a separate process (so that it can be killed like a real one)."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
+FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync",
+         "--window-size=1100,900")
+
+
+def have_browser() -> bool:
+    return os.path.exists(CHROMIUM) and os.path.exists(CHROMEDRIVER)
+
+
+def chromium():
+    """A headless chromium with a new, empty profile (removed when the driver quits)."""
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = CHROMIUM
+    for f in FLAGS:
+        opts.add_argument(f)
+    profile = tempfile.mkdtemp(prefix="commplan-chromium-")
+    opts.add_argument(f"--user-data-dir={profile}")
+    driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
+    quit_ = driver.quit
+
+    def quit_and_clean():
+        try:
+            quit_()
+        finally:
+            shutil.rmtree(profile, ignore_errors=True)
+
+    driver.quit = quit_and_clean
+    return driver
+
+
+class SessionProcess:
+    """`commplan-study session PROTOCOL --study S --participant P --human browser --port 0`."""
+
+    def __init__(self, protocol, study, participant="P01", extra=(), env=None):
+        self.err_path = Path(study).with_name(Path(study).name + f".{time.monotonic_ns()}.err")
+        self.err = open(self.err_path, "w")
+        cmd = [sys.executable, "-m", "commplan_study.cli", "session", str(protocol), "--study",
+               str(study), "--participant", participant, "--human", "browser", "--port", "0",
+               "--json", *extra]
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self.err, text=True,
+                                     env={**os.environ, **(env or {})})
+
+    def stderr(self) -> str:
+        self.err.flush()
+        return self.err_path.read_text()
+
+    def wait_for(self, pattern: str, timeout: float = 120.0) -> re.Match:
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            m = re.search(pattern, self.stderr())
+            if m:
+                return m
+            if self.proc.poll() is not None:
+                raise AssertionError(f"session exited ({self.proc.returncode}):\n{self.stderr()}")
+            time.sleep(0.1)
+        raise AssertionError(f"no {pattern!r} in the session's output:\n{self.stderr()}")
+
+    def urls(self) -> tuple[str, str]:
+        p = self.wait_for(r"participant page:\s+(\S+)").group(1)
+        e = self.wait_for(r"experimenter page:\s+(\S+)").group(1)
+        return p, e
+
+    def finish(self, timeout: float = 60.0) -> tuple[int, str]:
+        out, _ = self.proc.communicate(timeout=timeout)
+        return self.proc.returncode, out
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        self.err.close()
+
+
+class Experimenter:
+    """The experimenter's socket, as the experimenter's page uses it."""
+
+    def __init__(self, url: str):
+        from websockets.sync.client import connect
+
+        ws_url = url.replace("http://", "ws://").replace("/experimenter?", "/ws/experimenter?")
+        self.ws = connect(ws_url, open_timeout=10)
+        self.status: dict = {}
+        self.phase: dict = {}
+
+    def command(self, name: str, **kw) -> None:
+        import json
+
+        self.ws.send(json.dumps({"type": "command", "command": name, **kw}))
+
+    def poll(self, timeout: float = 0.1) -> None:
+        import json
+
+        try:
+            while True:
+                msg = json.loads(self.ws.recv(timeout=timeout))
+                if msg["type"] == "status":
+                    self.status = msg
+                elif msg["type"] == "phase":
+                    self.phase = msg
+                timeout = 0.0
+        except TimeoutError:
+            pass
+
+    def wait_until(self, predicate, timeout: float = 120.0) -> None:
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            self.poll(0.2)
+            if predicate(self):
+                return
+        raise AssertionError(f"experimenter: condition not met; status {self.status}, "
+                             f"phase {self.phase}")
+
+    def close(self) -> None:
+        self.ws.close()
