@@ -228,7 +228,8 @@ def ensure_tables(conn: sqlite3.Connection) -> None:
 
 
 def _connect(manifest: Path) -> sqlite3.Connection:
-    conn = sqlite3.connect(manifest, isolation_level=None, timeout=30)
+    # used by one thread at a time (the web server's, then the closing one after it stopped)
+    conn = sqlite3.connect(manifest, isolation_level=None, timeout=30, check_same_thread=False)
     conn.execute("PRAGMA journal_mode=WAL")
     conn.execute("PRAGMA synchronous=NORMAL")
     ensure_tables(conn)

@@ -100,6 +100,7 @@ class Experimenter:
         self.ws = connect(ws_url, open_timeout=10)
         self.status: dict = {}
         self.phase: dict = {}
+        self.step = 0  # of the latest state the participant's page was sent
 
     def command(self, name: str, **kw) -> None:
         import json
@@ -116,6 +117,8 @@ class Experimenter:
                     self.status = msg
                 elif msg["type"] == "phase":
                     self.phase = msg
+                elif msg["type"] == "state":
+                    self.step = msg["step"]
                 timeout = 0.0
         except TimeoutError:
             pass

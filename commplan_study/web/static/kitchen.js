@@ -98,15 +98,16 @@ function drawKitchen(canvas, config, state) {
   // her hand
   const [ux, uy] = k.human_cell;
   ctx.fillStyle = state.collision ? "#c62828" : "#e0a36f";
-  ctx.beginPath(); ctx.arc(cx(ux), cy(uy) + cell * 0.08, cell * 0.22, 0, 2 * Math.PI); ctx.fill();
+  const hy0 = cy(uy) + cell * 0.14;  // below the station's name
+  ctx.beginPath(); ctx.arc(cx(ux), hy0, cell * 0.2, 0, 2 * Math.PI); ctx.fill();
   ctx.strokeStyle = "#5d4037"; ctx.lineWidth = 3; ctx.stroke();
   ctx.fillStyle = "#3e2723"; ctx.font = `bold ${Math.round(cell * 0.15)}px sans-serif`;
-  ctx.fillText("You", cx(ux), cy(uy) + cell * 0.13);
+  ctx.fillText("You", cx(ux), hy0 + cell * 0.05);
   if (state.work) {  // progress of the activity she is holding Space for
     const f = Math.min(1, state.work.held / state.work.needed);
     ctx.strokeStyle = "#2e7d32"; ctx.lineWidth = 6;
     ctx.beginPath();
-    ctx.arc(cx(ux), cy(uy) + cell * 0.08, cell * 0.3, -Math.PI / 2, -Math.PI / 2 + 2 * Math.PI * f);
+    ctx.arc(cx(ux), hy0, cell * 0.27, -Math.PI / 2, -Math.PI / 2 + 2 * Math.PI * f);
     ctx.stroke();
   }
 }
