@@ -46,6 +46,10 @@ def run(args: argparse.Namespace) -> int:
     trials = load(source, fluency=fluency)
     err.print(f"{len(trials.table)} trials analysed, {len(trials.excluded)} excluded")
     result = analyze(trials, args.measure, order_check=args.order_check)
+    if source.is_dir():
+        from analysis.questionnaire import analyze_study
+
+        result.questionnaire = analyze_study(source, result.conditions)
     doc = result.to_json()
 
     if args.out:
@@ -58,6 +62,8 @@ def run(args: argparse.Namespace) -> int:
     files = {"table1.md": tables.markdown(result).encode(),
              "table1.tex": tables.latex(result).encode(),
              "table1.csv": tables.csv(result).encode(),
+             **({"questionnaire_scores.csv": tables.scores_csv(result).encode()}
+                if result.questionnaire is not None else {}),
              "stats.json": (json.dumps(doc, indent=2, allow_nan=False) + "\n").encode()}
     files.update(figures.render(result))
     try:

@@ -41,6 +41,7 @@ class Analysis:
     excluded_trials: pd.DataFrame
     measures: dict[str, MeasureResult]  # tested measures
     table1: dict[str, MeasureResult]  # descriptives of the Table 1 columns
+    questionnaire: object | None = None  # analysis.questionnaire.QuestionnaireResult
 
     def to_json(self) -> dict:
         """The Analysis JSON of DESIGN.md (plus ``excluded_trials`` and ``order_effect``)."""
@@ -63,6 +64,8 @@ class Analysis:
                "n_participants": self.n_participants, "excluded": self.excluded,
                "excluded_trials": self.excluded_trials.to_dict("records"),
                "measures": measures}
+        if self.questionnaire is not None:
+            doc["questionnaire"] = self.questionnaire.to_json()
         return _plain(doc)
 
 

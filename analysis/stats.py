@@ -319,6 +319,32 @@ def participant_means(trials: pd.DataFrame, dv: str, conditions: list[str]
     return long.reset_index(drop=True), excluded
 
 
+# --------------------------------------------------------------------------- reliability
+
+
+def cronbach_alpha(items) -> float:
+    """Cronbach's alpha of a scale: rows = responses, columns = its items (already reverse-
+    scored); alpha = k / (k - 1) * (1 - sum of item variances / variance of the sum), with
+    sample variances (n - 1), on the rows that answered every item. NaN with fewer than two
+    items or two complete rows, or when the sum does not vary.
+
+    >>> # item variances 5/3 and 19/12, variance of the sums 6.25: 2 * (1 - 3.25 / 6.25)
+    >>> round(cronbach_alpha([[1, 2], [2, 3], [3, 3], [4, 5]]), 4)
+    0.96
+    """
+    x = np.asarray(items, dtype=float)
+    if x.ndim != 2:
+        raise ValueError("items: expected a 2-d array (responses x items)")
+    x = x[~np.isnan(x).any(axis=1)]
+    n, k = x.shape
+    if k < 2 or n < 2:
+        return float("nan")
+    total = float(np.var(x.sum(axis=1), ddof=1))
+    if total == 0:
+        return float("nan")
+    return float(k / (k - 1) * (1 - np.var(x, axis=0, ddof=1).sum() / total))
+
+
 # --------------------------------------------------------------------------- order effect
 
 

@@ -126,7 +126,8 @@ def test_csv_equals_the_log_it_was_exported_from(simulated_log, tmp_path):
 
 def test_human_specs(tmp_path):
     assert parse_human_spec("simulated") == ("simulated", None)
-    with pytest.raises(BadInput, match="not available yet"):
+    assert parse_human_spec("browser") == ("browser", None)
+    with pytest.raises(BadInput, match="expected one of simulated, recorded:PATH, browser"):
         parse_human_spec("keyboard")
     with pytest.raises(BadInput, match="no such file or directory"):
         parse_human_spec(f"recorded:{tmp_path / 'nope.mcap'}")

@@ -258,10 +258,8 @@ def test_session_cli_errors(tmp_path, capsys):
     base = ["session", proto, "--study", out, "--no-wait"]
     assert cli.main(base + ["--participant", "P09"]) == 2
     assert "--participants 9" in capsys.readouterr().err
-    assert cli.main(base + ["--participant", "P01", "--human", "keyboard"]) == 2
-    assert "not available yet" in capsys.readouterr().err
     assert cli.main(base + ["--participant", "P01", "--human", "robot"]) == 2
-    assert "expected one of simulated, recorded:PATH, keyboard" in capsys.readouterr().err
+    assert "expected one of simulated, recorded:PATH, browser" in capsys.readouterr().err
     assert cli.main(base + ["--participant", "P01", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["ran_now"] == 3
 
