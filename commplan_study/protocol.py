@@ -40,7 +40,7 @@ from commplan_study.errors import BadInput, read_input
 from commplan_study.questionnaire import QuestionnaireSection
 
 PACKAGED_DIR = Path(__file__).with_name("protocols")
-BUILTIN = ("hri2020", "quick")
+BUILTIN = ("hri2020", "hri2020-live", "quick")
 # the study name is written into every log's metadata and the manifest: a plain name
 _NAME_RE = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
 

@@ -134,3 +134,42 @@ class Experimenter:
 
     def close(self) -> None:
         self.ws.close()
+
+
+def play(d, until, on_ask=None, hold_s=0.35) -> None:
+    """A scripted participant at the page in driver `d`: she reads the page's state, holds Space
+    while an activity is due or under way, else walks to her next station (x first); when the
+    robot asks, `on_ask(banner text)` gives the digit she answers. Until `until()` holds."""
+    import numpy as np
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.common.keys import Keys
+
+    goal = {"need-ingredients": (2, 0), "have-ingredients": (0, 1), "cooked-at-L1": (0, 2),
+            "cooked-at-L2": (4, 2)}
+    arrows = {(1, 0): Keys.ARROW_RIGHT, (-1, 0): Keys.ARROW_LEFT, (0, 1): Keys.ARROW_UP,
+              (0, -1): Keys.ARROW_DOWN}
+
+    def key(k, hold):
+        ActionChains(d).key_down(k).perform()
+        time.sleep(hold)
+        ActionChains(d).key_up(k).perform()
+
+    answered = False
+    while not until():
+        st = d.execute_script("return phase && phase.phase === 'trial' ? state : null")
+        banner = d.find_element(By.ID, "banner")
+        if st is None:
+            time.sleep(0.05)
+        elif (on_ask is not None and not answered and banner.is_displayed()
+              and banner.get_attribute("data-message") == "ask-where"):
+            key(on_ask(banner.text), 0.1)
+            answered = True
+        elif st["work"] or st["due"]:
+            key(Keys.SPACE, hold_s)
+        elif st["kitchen"]["human_stage"] in goal:
+            (x, y), (gx, gy) = st["kitchen"]["human_cell"], goal[st["kitchen"]["human_stage"]]
+            dx, dy = (np.sign(gx - x), 0) if gx != x else (0, np.sign(gy - y))
+            key(arrows[(int(dx), int(dy))], hold_s)
+        else:
+            time.sleep(0.05)

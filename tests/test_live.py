@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from browser import Experimenter, SessionProcess, chromium, have_browser
+from browser import Experimenter, SessionProcess, chromium, have_browser, play
 from commplan_study import models
 from commplan_study.errors import BadInput
 from commplan_study.log import read_trial
@@ -80,6 +80,17 @@ def answer_forms(ws, *forms) -> None:
         assert recv_until(ws, lambda m: m["type"] in ("form_ok", "form_error")) == {"type": "form_ok"}
 
 
+def start_first_trial(s: SessionProcess):
+    """Consent and demographics from a participant socket, then the experimenter's Start."""
+    p_url, e_url = s.urls()
+    ws = participant_socket(p_url)
+    answer_forms(ws, "consent", "demographics")
+    ex = Experimenter(e_url)
+    ex.wait_until(lambda x: x.status.get("planner_ready"), timeout=240)
+    ex.command("start")
+    return p_url, ws, ex
+
+
 def manifest_rows(study: Path) -> list[dict]:
     with sqlite3.connect(f"file:{study / 'study.sqlite'}?mode=ro", uri=True) as c:
         c.row_factory = sqlite3.Row
@@ -105,9 +116,7 @@ def test_a_trial_and_its_questionnaire_played_in_chromium(tmp_path):
     at the stations, answering the robot's ask with a number key), the questionnaire and the
     open-ended survey; then the trial log and the stored answers."""
     _need_browser()
-    from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.by import By
-    from selenium.webdriver.common.keys import Keys
 
     study = tmp_path / "S"
     s = SessionProcess(write_live(tmp_path), study, env=env())
@@ -144,36 +153,15 @@ def test_a_trial_and_its_questionnaire_played_in_chromium(tmp_path):
         ex.command("start")
         shown("trial")
 
-        def key(k, hold_s=0.35):
-            ActionChains(d).key_down(k).perform()
-            time.sleep(hold_s)
-            ActionChains(d).key_up(k).perform()
+        asked = []
 
-        # a scripted participant: she reads the page's state and heads for her next station
-        goal = {"need-ingredients": (2, 0), "have-ingredients": (0, 1), "cooked-at-L1": (0, 2),
-                "cooked-at-L2": (4, 2)}
-        arrows = {(1, 0): Keys.ARROW_RIGHT, (-1, 0): Keys.ARROW_LEFT, (0, 1): Keys.ARROW_UP,
-                  (0, -1): Keys.ARROW_DOWN}
-        while d.execute_script("return state") is None:  # the first step
-            time.sleep(0.05)
-        asked = None
-        while not d.find_element(By.ID, "questionnaire").is_displayed():
-            banner = d.find_element(By.ID, "banner")
-            st = d.execute_script("return phase.phase === 'trial' ? state : null")
-            if st is None:
-                time.sleep(0.05)
-            elif asked is None and banner.is_displayed() and banner.get_attribute("data-message") == "ask-where":
-                asked = banner.text
-                d.save_screenshot(str(tmp_path / "trial-ask.png"))
-                key("3", 0.1)  # "I am going to L3"
-            elif st["work"] or st["due"]:
-                key(Keys.SPACE, 0.35)
-            elif st["kitchen"]["human_stage"] in goal:
-                (x, y), (gx, gy) = st["kitchen"]["human_cell"], goal[st["kitchen"]["human_stage"]]
-                dx, dy = (np.sign(gx - x), 0) if gx != x else (0, np.sign(gy - y))
-                key(arrows[(int(dx), int(dy))], 0.35)
-            else:
-                time.sleep(0.05)
+        def on_ask(banner_text):
+            asked.append(banner_text)
+            d.save_screenshot(str(tmp_path / "trial-ask.png"))
+            return "3"  # "I am going to L3"
+
+        play(d, until=lambda: d.find_element(By.ID, "questionnaire").is_displayed(), on_ask=on_ask)
+        asked = asked[0] if asked else None
         assert asked is not None and "Where are you going?" in asked
 
         # the questionnaire: every item on the protocol's scale; one answer per item
@@ -275,6 +263,17 @@ def test_token_required_and_one_participant(tmp_path):
     assert [a["form"] for a in stored] == ["consent"]
 
 
+def test_hri2020_live_is_hri2020_with_the_wall_clock_budget():
+    from commplan_study.protocol import load_protocol
+
+    live, sim = load_protocol("hri2020-live").settings, load_protocol("hri2020").settings
+    assert live.planner.budget.time_s == 0.3 and sim.planner.budget.trials is not None
+    same = lambda s: s.model_dump(exclude={"study": {"name", "description"},  # noqa: E731
+                                           "planner": {"budget"}, "live": True})
+    assert same(live) == same(sim)
+    check_live_protocol(load_protocol("hri2020-live"))
+
+
 def test_browser_session_refuses_an_effort_budget(tmp_path, capsys):
     from commplan_study import cli
 
@@ -297,12 +296,7 @@ def test_killed_server_resumes_at_the_right_trial(tmp_path):
                        max_steps=12)
     s = SessionProcess(proto, study, env=env())
     try:
-        p_url, e_url = s.urls()
-        ws = participant_socket(p_url)
-        answer_forms(ws, "consent", "demographics")
-        ex = Experimenter(e_url)
-        ex.wait_until(lambda x: x.status.get("planner_ready"), timeout=240)
-        ex.command("start")
+        p_url, ws, ex = start_first_trial(s)
         recv_until(ws, lambda m: m.get("phase") == "wait" and m["round"] == 2)
         first = manifest_rows(study)[0]
         assert first["status"] == "completed"
@@ -345,12 +339,7 @@ def test_disconnect_pauses_the_trial_and_reconnect_continues(tmp_path):
     study = tmp_path / "S"
     s = SessionProcess(write_live(tmp_path, max_steps=30), study, env=env())
     try:
-        p_url, e_url = s.urls()
-        ws = participant_socket(p_url)
-        answer_forms(ws, "consent", "demographics")
-        ex = Experimenter(e_url)
-        ex.wait_until(lambda x: x.status.get("planner_ready"), timeout=240)
-        ex.command("start")
+        p_url, ws, ex = start_first_trial(s)
         recv_until(ws, lambda m: m["type"] == "state" and m["step"] >= 3)
         ws.close()
         ex.wait_until(lambda x: not x.status.get("connected"))

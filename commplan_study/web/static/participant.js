@@ -161,7 +161,7 @@ function setPhase(msg) {
   }
   if (msg.phase === "wait") {
     const justPlayed = previous && previous.phase === "trial";
-    $("wait-title").textContent = justPlayed ? "Round finished &mdash; well done!".replace("&mdash;", "\u2014")
+    $("wait-title").textContent = justPlayed ? "Round finished \u2014 well done!"
       : msg.training ? "Practice round" : `Round ${msg.round} of ${msg.rounds}`;
     $("wait-text").textContent = (msg.training ? "The next round is a practice round, to learn the keys. " : "")
       + "The next round starts when the experimenter is ready.";
@@ -170,7 +170,9 @@ function setPhase(msg) {
   }
   if (msg.phase === "countdown") {
     show("trial");
-    if (!state) drawKitchen($("kitchen"), config, null);
+    state = null;  // the last round's kitchen is not this one's
+    $("banner").hidden = true;
+    drawKitchen($("kitchen"), config, null);
     overlay(`${msg.training ? "Practice round" : "Round " + msg.round} starts in ${msg.seconds}&hellip;`);
     return;
   }
