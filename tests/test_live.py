@@ -210,6 +210,9 @@ def test_a_trial_and_its_questionnaire_played_in_chromium(tmp_path):
     assert doc["trials"][0]["deadline_missed"] == sum(r["planner"]["deadline_missed"]
                                                        for r in log.records)
     assert latency and all(0 < v < 2000 for v in latency)
+    from commplan_study import cli  # replayable like any other log
+
+    assert cli.main(["replay", str(study / row["log_path"]), "--save", str(tmp_path / "t.rrd")]) == 0
 
     stored = {(a["form"], a["condition"]): a["answers"] for a in read_answers(study / "study.sqlite")}
     assert stored[("consent", "")] == {"agree": True}
