@@ -44,6 +44,7 @@ def run(max_steps: int = 400, screenshots: Path | None = None) -> dict:
     from selenium.webdriver.common.by import By
 
     with tempfile.TemporaryDirectory(prefix="commplan-bench-live-") as tmp:
+        tmp = os.environ.get("COMMPLAN_BENCH_LIVE_DIR") or tmp  # to look at the log afterwards
         proto = Path(tmp) / "live.toml"
         proto.write_text(protocol_text(max_steps))
         s = SessionProcess(proto, Path(tmp) / "S")

@@ -145,8 +145,9 @@ def play(d, until, on_ask=None, hold_s=0.35) -> None:
     from selenium.webdriver.common.by import By
     from selenium.webdriver.common.keys import Keys
 
+    # her next station by stage; once done, the pantry: out of the arm's way, as the page asks
     goal = {"need-ingredients": (2, 0), "have-ingredients": (0, 1), "cooked-at-L1": (0, 2),
-            "cooked-at-L2": (4, 2)}
+            "cooked-at-L2": (4, 2), "all-done": (2, 0)}
     arrows = {(1, 0): Keys.ARROW_RIGHT, (-1, 0): Keys.ARROW_LEFT, (0, 1): Keys.ARROW_UP,
               (0, -1): Keys.ARROW_DOWN}
 
@@ -167,7 +168,8 @@ def play(d, until, on_ask=None, hold_s=0.35) -> None:
             answered = True
         elif st["work"] or st["due"]:
             key(Keys.SPACE, hold_s)
-        elif st["kitchen"]["human_stage"] in goal:
+        elif st["kitchen"]["human_stage"] in goal and \
+                tuple(st["kitchen"]["human_cell"]) != goal[st["kitchen"]["human_stage"]]:
             (x, y), (gx, gy) = st["kitchen"]["human_cell"], goal[st["kitchen"]["human_stage"]]
             dx, dy = (np.sign(gx - x), 0) if gx != x else (0, np.sign(gy - y))
             key(arrows[(int(dx), int(dy))], hold_s)

@@ -41,6 +41,7 @@ def live_text(**study) -> str:
               "participants": 1, "max_steps": 50} | study
     for key, v in values.items():
         toml = ("[" + ", ".join(f'"{x}"' for x in v) + "]" if isinstance(v, list)
+                else f'"{v}"' if isinstance(v, str)
                 else str(v).lower() if isinstance(v, bool) else str(v))
         text, n = re.subn(rf"(?m)^{key} = [^#\n]*", f"{key} = {toml}  ", text, count=1)
         assert n == 1, key
@@ -295,8 +296,9 @@ def test_killed_server_resumes_at_the_right_trial(tmp_path):
     continues: the forms and the first trial are not asked for or run again, the second trial
     reruns from its start with its partial log kept aside."""
     study = tmp_path / "S"
-    proto = write_live(tmp_path, conditions=["Silent", "Hand-crafted"], training=True,
-                       max_steps=12)
+    # the placeholder greedy robot: no planner to warm up, the session's flow is what is tested
+    proto = write_live(tmp_path, conditions=["greedy"], training=True, training_condition="greedy",
+                       repetitions=2, max_steps=12)
     s = SessionProcess(proto, study, env=env())
     try:
         p_url, ws, ex = start_first_trial(s)
@@ -322,7 +324,7 @@ def test_killed_server_resumes_at_the_right_trial(tmp_path):
         ex = Experimenter(e_url)
         ex.wait_until(lambda x: x.status.get("planner_ready"), timeout=240)
         ex.command("start")
-        recv_until(ws, lambda m: m.get("phase") == "questionnaire", timeout=120)
+        recv_until(ws, lambda m: m.get("phase") == "wait" and m["round"] == 3, timeout=120)
         rows = manifest_rows(study)
         assert rows[1]["status"] == "completed" and rows[2]["status"] == "planned"
         s.kill()
@@ -340,7 +342,7 @@ def test_killed_server_resumes_at_the_right_trial(tmp_path):
 
 def test_disconnect_pauses_the_trial_and_reconnect_continues(tmp_path):
     study = tmp_path / "S"
-    s = SessionProcess(write_live(tmp_path, max_steps=30), study, env=env())
+    s = SessionProcess(write_live(tmp_path, conditions=["greedy"], max_steps=30), study, env=env())
     try:
         p_url, ws, ex = start_first_trial(s)
         recv_until(ws, lambda m: m["type"] == "state" and m["step"] >= 3)

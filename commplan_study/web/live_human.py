@@ -44,7 +44,7 @@ class LiveHuman:
         self.work = None  # a person draws nothing: her keys are the randomness
         self.channel.clear_keys()
 
-    def _due(self, s: int) -> tuple[str, str] | None:
+    def due(self, s: int) -> tuple[str, str] | None:
         """(landmark, activity) if her hand is where her next activity is done."""
         name = self._cell_landmark.get(int(self.task.human_cell[s]))
         if name not in ACTIVITIES:
@@ -59,7 +59,7 @@ class LiveHuman:
             raise TrialAborted("aborted by the experimenter")
         move, work, utter = ch.take_keys()
         if self.work is None:
-            due = self._due(s)
+            due = self.due(s)
             if due is not None and (work or move is None):
                 self.work = {"landmark": due[0], "activity": due[1], "held": 0,
                              "needed": self.steps[due[1]]}

@@ -98,7 +98,7 @@ class LiveTrials:
         task, h = self.task, self.human_source
         s2 = rec["next_state"]
         msg = rec["robot"]["message"]
-        due = h._due(s2)
+        due = h.due(s2)
         self.s.server.publish_state({
             "step": self.step, "max_steps": self.s.protocol.study.max_steps,
             "kitchen": task.describe(s2),

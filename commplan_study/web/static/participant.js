@@ -199,7 +199,7 @@ function nextStep(k, s) {
     case "have-ingredients": return "Go to L1 or L2 to cook.";
     case "cooked-at-L1": return "Go to L3 to wrap the sandwich.";
     case "cooked-at-L2": return "Go to L4 to wrap the sandwich.";
-    default: return "All four sandwiches are done. The robot is finishing the juice.";
+    default: return "All four sandwiches are done! Move your hand to the pantry (L5), out of the robot's way, while it finishes the juice.";
   }
 }
 
