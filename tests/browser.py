@@ -97,7 +97,7 @@ class Experimenter:
         from websockets.sync.client import connect
 
         ws_url = url.replace("http://", "ws://").replace("/experimenter?", "/ws/experimenter?")
-        self.ws = connect(ws_url, open_timeout=10)
+        self.ws = connect(ws_url, open_timeout=10, max_queue=None)  # read it when you like
         self.status: dict = {}
         self.phase: dict = {}
         self.step = 0  # of the latest state the participant's page was sent
@@ -138,7 +138,8 @@ class Experimenter:
 
 def play(d, until, on_ask=None, hold_s=0.35) -> None:
     """A scripted participant at the page in driver `d`: she reads the page's state, holds Space
-    while an activity is due or under way, else walks to her next station (x first); when the
+    while an activity is due or under way, else walks to her next station (on her side of the
+    table: down first, then across, then up); when the
     robot asks, `on_ask(banner text)` gives the digit she answers. Until `until()` holds."""
     import numpy as np
     from selenium.webdriver.common.action_chains import ActionChains
@@ -171,7 +172,11 @@ def play(d, until, on_ask=None, hold_s=0.35) -> None:
         elif st["kitchen"]["human_stage"] in goal and \
                 tuple(st["kitchen"]["human_cell"]) != goal[st["kitchen"]["human_stage"]]:
             (x, y), (gx, gy) = st["kitchen"]["human_cell"], goal[st["kitchen"]["human_stage"]]
-            dx, dy = (np.sign(gx - x), 0) if gx != x else (0, np.sign(gy - y))
+            # along the row nearest her (y = 0), away from the arm: down first, up last
+            if gy < y:
+                dx, dy = 0, -1
+            else:
+                dx, dy = (np.sign(gx - x), 0) if gx != x else (0, np.sign(gy - y))
             key(arrows[(int(dx), int(dy))], hold_s)
         else:
             time.sleep(0.05)
