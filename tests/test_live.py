@@ -504,3 +504,24 @@ def test_a_late_decision_is_dropped_and_counted(task):
     finally:
         p.close()
     assert not p.proc.is_alive()
+
+
+def test_the_pages_ship_as_package_data():
+    """Every file the server serves is in the package (pyproject's package-data patterns), so an
+    installed package has its pages: no CDN, no build step."""
+    import fnmatch
+    import tomllib
+
+    from commplan_study.web import server
+
+    root = Path(__file__).resolve().parents[1]
+    setup = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
+    assert "commplan_study.web" in setup["packages"]
+    patterns = setup["package-data"]["commplan_study.web"]
+    static = root / "commplan_study" / "web" / "static"
+    served = set(server.STATIC_FILES) | {"participant.html", "experimenter.html"}
+    assert served == {p.name for p in static.iterdir()}
+    for name in served:
+        assert any(fnmatch.fnmatch(f"static/{name}", pat) for pat in patterns), name
+        text = server._static(name).decode()
+        assert "http://" not in text and "https://" not in text, name  # nothing from outside

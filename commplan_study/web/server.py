@@ -59,16 +59,16 @@ class LiveServer:
     # --- thread-safe, from the driver ----------------------------------------------------------
     def publish_phase(self, phase: dict) -> None:
         self.phase = {"type": "phase", **phase}
-        self._post(self.phase, participant=True, experimenter=True)
+        self.post(self.phase, participant=True, experimenter=True)
 
     def publish_state(self, state: dict) -> None:
         self.state = {"type": "state", **state}
-        self._post(self.state, participant=True, experimenter=True)
+        self.post(self.state, participant=True, experimenter=True)
 
     def publish_status(self) -> None:
-        self._post({"type": "status", **self.status()}, participant=False, experimenter=True)
+        self.post({"type": "status", **self.status()}, participant=False, experimenter=True)
 
-    def _post(self, msg: dict, *, participant: bool, experimenter: bool) -> None:
+    def post(self, msg: dict, *, participant: bool, experimenter: bool) -> None:
         if self.loop is not None:
             self.loop.call_soon_threadsafe(self._fan_out, msg, participant, experimenter)
 

@@ -200,11 +200,11 @@ class BrowserSession:
             self.channel.notify(start=True)
         elif cmd == "pause":
             self.channel.notify(paused_by_experimenter=True)
-            self.server._post({"type": "paused", "by": "experimenter"}, participant=True,
+            self.server.post({"type": "paused", "by": "experimenter"}, participant=True,
                               experimenter=False)
         elif cmd == "resume":
             self.channel.notify(paused_by_experimenter=False)
-            self.server._post({"type": "resumed"}, participant=True, experimenter=False)
+            self.server.post({"type": "resumed"}, participant=True, experimenter=False)
         elif cmd == "abort" and trial is not None:
             self.channel.notify(abort=True)
         elif cmd == "annotate" and isinstance(msg.get("text"), str) and msg["text"].strip():
@@ -294,7 +294,7 @@ class BrowserSession:
             if result is None:
                 self.say(f"trial {t.position} stopped after {fig['steps']} steps; its partial log "
                          "is kept aside, and it waits to be started again")
-                self.server._post({"type": "aborted"}, participant=True, experimenter=False)
+                self.server.post({"type": "aborted"}, participant=True, experimenter=False)
                 return
             s = result["summary"]
             self.results.append({"position": t.position, "condition": t.condition,
