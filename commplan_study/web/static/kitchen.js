@@ -84,7 +84,9 @@ function drawKitchen(canvas, config, state) {
   const [ex, ey] = r.end_effector;
   const bx = cx(hx), by = Math.round(top * 0.35);
   const px = cx(ex), py = cy(ey);
-  const mx = (bx + px) / 2 + (px >= bx ? cell * 0.35 : -cell * 0.35), my = (by + py) / 2 - cell * 0.2;
+  const home = r.config === "home";  // parked beyond the table: folded, no elbow
+  const mx = home ? bx : (bx + px) / 2 + (px >= bx ? cell * 0.35 : -cell * 0.35);
+  const my = home ? (by + py) / 2 : (by + py) / 2 - cell * 0.2;
   ctx.strokeStyle = state.safety_stop ? "#c62828" : "#546e7a";
   ctx.lineCap = "round"; ctx.lineWidth = Math.round(cell * 0.16);
   ctx.beginPath(); ctx.moveTo(bx, by); ctx.lineTo(mx, my); ctx.lineTo(px, py); ctx.stroke();
