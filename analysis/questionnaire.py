@@ -1,5 +1,5 @@
 """The questionnaire scales of a study with people: each scale's per-participant score (the mean
-of its items, reverse items reversed; `commplan_study.questionnaire.scale_scores`), its
+of its items, reverse items reversed; `commplan_study.design.questionnaire.scale_scores`), its
 Cronbach's alpha over every questionnaire given, and the same tests as the task measures
 (Friedman, pairwise Wilcoxon with Holm; `analysis.report.analyze`), one per scale.
 
@@ -15,7 +15,7 @@ from pathlib import Path
 import pandas as pd
 
 from commplan_study.errors import BadInput
-from commplan_study.questionnaire import QuestionnaireSection, read_answers, scale_scores
+from commplan_study.design.questionnaire import QuestionnaireSection, read_answers, scale_scores
 
 from analysis import stats
 from analysis.trials import Trials
@@ -46,8 +46,8 @@ class QuestionnaireResult:
 
 
 def _section(study: Path) -> QuestionnaireSection:
-    from commplan_study.protocol import load_protocol
-    from commplan_study.study import PROTOCOL_COPY
+    from commplan_study.design.protocol import load_protocol
+    from commplan_study.runner.directory import PROTOCOL_COPY
 
     path = study / PROTOCOL_COPY
     return load_protocol(path).questionnaire if path.is_file() else QuestionnaireSection()
@@ -58,7 +58,7 @@ def analyze_study(study: str | Path, conditions: list[str]) -> QuestionnaireResu
     from analysis.report import analyze
 
     study = Path(study)
-    from commplan_study.study import MANIFEST
+    from commplan_study.runner.manifest import MANIFEST
 
     rows = [r for r in read_answers(study / MANIFEST) if r["form"] == "questionnaire"]
     if not rows:

@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import gc
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
 from planner import comm
-from planner.task import KitchenTask
+from planner.task import (GO_CUP, GO_REFILL, HAVE_INGREDIENTS, L1, L2, L5, NEED_INGREDIENTS,
+                          KitchenTask)
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,37 @@ class Decision:
     stats: dict = field(default_factory=dict)  # planner statistics: time_s, effort, ...
 
 
+class KitchenBelief(NamedTuple):
+    """The robot's belief in the kitchen: s and s_RC are observed, x_H is not."""
+
+    state: int
+    comm_state: int
+    subgoal: np.ndarray   # Pr(x_H) over SUBGOALS
+
+
+class SubgoalUpdater:
+    """The kitchen's `planner.belief.BeliefUpdater`: exact Bayes over x_H with the robot's model
+    of the human (`human_model.belief_update`), in the communication context its message made.
+    `action` is the robot's (a_R, a_RC) of the step, `observation` the next `Observation`."""
+
+    def __init__(self, human_model, comm_model: comm.CommModel):
+        self.human_model, self.comm_model = human_model, comm_model
+
+    def initial(self, observation: Observation) -> KitchenBelief:
+        return KitchenBelief(observation.state, observation.comm_state,
+                             np.asarray(self.human_model.b_x0, dtype=float).copy())
+
+    def update(self, belief: KitchenBelief, action: tuple[int, int],
+               observation: Observation) -> KitchenBelief:
+        _, message = action
+        s = np.array([belief.state])
+        heard = self.comm_model.apply_message(np.array([belief.comm_state]), np.array([message]))
+        subgoal = self.human_model.belief_update(
+            belief.subgoal[None, :], s, heard, np.array([observation.human_action]),
+            np.array([observation.utterance]), np.array([message]))[0]
+        return KitchenBelief(observation.state, observation.comm_state, subgoal)
+
+
 class Policy(Protocol):
     name: str
 
@@ -54,7 +86,8 @@ class Policy(Protocol):
 
 
 class GreedyNoComm:
-    """PLACEHOLDER baseline until the planner lands: not one of the paper's conditions.
+    """The `greedy` robot: the planner's default policy (`KitchenTask.greedy_action`) on its own,
+    not one of the paper's conditions; it records the demonstrations the human model learns from.
 
     Fills the nearest unfilled cup whose landmark the human is not near, refills when the pitcher
     is empty, waits when every open cup is blocked. It never communicates and keeps no belief.
@@ -66,7 +99,7 @@ class GreedyNoComm:
         self.task = task
 
     def reset(self, observation: Observation, rng: np.random.Generator) -> None:
-        self.target = None
+        pass
 
     def update(self, observation: Observation) -> None:
         pass
@@ -89,7 +122,8 @@ class PlannedPolicy:
         if set(budget) not in ({"trials"}, {"time_s"}):
             raise ValueError(f"budget must be {{'trials': N}} or {{'time_s': S}}, got {budget}")
         self.name, self.pomdp, self.solver = name, pomdp, solver
-        self.human = pomdp.human
+        self.human_model = pomdp.human_model
+        self.updater = SubgoalUpdater(pomdp.human_model, pomdp.comm)
         self.budget, self.n_scenarios, self.oracle = dict(budget), int(n_scenarios), oracle
         if "time_s" in self.budget:
             # the step's wall-clock budget covers the search, freeing its tree (thousands of
@@ -98,20 +132,20 @@ class PlannedPolicy:
         if solver is not None:
             self._warm_up()
 
-    # 0.7 let one decision of a 280-step trial take 0.367 s (p99 0.285); 0.6 gave max 0.296 s,
-    # p99 0.236 s at p50 30 DESPOT trials per decision (`bench planner`, one trial each)
+    # the share of a step's wall-clock budget the search gets: the rest frees the tree and updates
+    # the belief, so that the slowest decision of a trial still fits in the step (`bench planner`)
     SEARCH_SHARE = 0.6
 
     def _warm_up(self) -> None:
         """Compile the solver's and the model's kernels now, not in the first decision of a trial."""
         task = self.pomdp.task
         rng = np.random.default_rng(0)
-        particles = self.pomdp.particles(task.start, self.pomdp.comm.initial, self.human.b_x0, 4, rng)
+        particles = self.pomdp.particles(task.start, self.pomdp.comm.initial, self.human_model.b_x0, 4, rng)
         self.solver.plan(particles, rng, trials=1)
 
     def reset(self, observation: Observation, rng: np.random.Generator) -> None:
         self.rng = rng
-        self.belief = np.asarray(self.human.b_x0, dtype=float).copy()
+        self.belief = self.updater.initial(observation).subgoal
         self._last = None
 
     def _plan(self, observation: Observation):
@@ -119,8 +153,8 @@ class PlannedPolicy:
         if self.oracle and observation.true_subgoal is not None:
             self.belief = np.eye(len(self.belief))[observation.true_subgoal]
         particles = self.pomdp.particles(s, s_rc, self.belief, self.n_scenarios, self.rng)
-        # the cyclic collector would walk the growing tree mid-search (seen: 0.24 s searches
-        # taking 0.43 s); the tree holds no cycles, so reference counting frees it
+        # the cyclic collector would walk the growing tree mid-search and nearly double a
+        # search's time; the tree holds no cycles, so reference counting frees it
         gc_was_enabled = gc.isenabled()
         gc.disable()
         try:
@@ -136,7 +170,7 @@ class PlannedPolicy:
         return self._decide(observation, a_r, msg, stats)
 
     def _decide(self, observation, a_r, msg, stats) -> Decision:
-        self._last = (observation.state, observation.comm_state, msg)
+        self._last = (observation.state, observation.comm_state, a_r, msg)
         return Decision(a_r, msg, belief=self.belief.copy(), stats={
             "effort": stats.trials, "nodes": stats.nodes_expanded, "search_s": stats.wall_s,
             "root_lower": stats.root_lower, "root_upper": stats.root_upper})
@@ -144,14 +178,12 @@ class PlannedPolicy:
     def update(self, observation: Observation) -> None:
         if self._last is None or observation.human_action is None:
             return
-        # the message the robot said, which is not the planned one when a live step's decision
+        # what the robot did and said, which is not what it planned when a live step's decision
         # missed its deadline (web.planner_process)
-        s, s_rc, _ = self._last
-        msg = observation.message
-        s_rc_heard = self.pomdp.comm.apply_message(np.array([s_rc]), np.array([msg]))
-        self.belief = self.human.belief_update(
-            self.belief[None, :], np.array([s]), s_rc_heard, np.array([observation.human_action]),
-            np.array([observation.utterance]), np.array([msg]))[0]
+        s, s_rc, _, _ = self._last
+        done = (observation.robot_action, observation.message)
+        self.belief = self.updater.update(KitchenBelief(s, s_rc, self.belief), done,
+                                          observation).subgoal
 
 
 class HandCrafted(PlannedPolicy):
@@ -166,7 +198,8 @@ class HandCrafted(PlannedPolicy):
     - stay silent inside the interruption interval.
     """
 
-    INFORM_FOR_TARGET = {3: comm.INFORM_L3, 4: comm.INFORM_L4, 5: comm.INFORM_L6}  # go-cup-L3/L4, refill
+    INFORM_FOR_TARGET = {GO_CUP + 2: comm.INFORM_L3, GO_CUP + 3: comm.INFORM_L4,
+                         GO_REFILL: comm.INFORM_L6}  # go-cup-L3, go-cup-L4, go-refill-L6
 
     def __init__(self, *args, ambiguity: float = 0.35, **kwargs):
         super().__init__(*args, **kwargs)
@@ -187,31 +220,31 @@ class HandCrafted(PlannedPolicy):
         if cm.in_interruption_interval(s_rc):
             return comm.NO_MESSAGE
         target = task.robot_pos_target[task.robot_pos[s]]
-        side_of = {0: "left", 2: "left", 1: "right", 3: "right"}  # robot target index -> side
+        side_of = {0: "left", 2: "left", 1: "right", 3: "right"}  # robot target (cup) -> side
         going = a_r if a_r in self.INFORM_FOR_TARGET else None
         at_pantry = task.human_cell[s] == task.landmark_cell["L5"]
-        if at_pantry and int(task.stage(s)) in (0, 1):
-            robot_side = side_of.get(a_r - 1 if 1 <= a_r <= 4 else int(target))
+        if at_pantry and int(task.stage(s)) in (NEED_INGREDIENTS, HAVE_INGREDIENTS):
+            robot_side = side_of.get(a_r - GO_CUP if GO_CUP <= a_r < GO_CUP + 4 else int(target))
             # her likely station: the belief over L1/L2, or, while she is still at the pantry
             # (x_H = L5), where the model says she goes from there
-            f = self.human.features(np.array([s]), np.array([s_rc]))[0]
-            p_l1 = self.belief[0] + self.belief[4] * self.human.T_px[f, 4, 0]
-            p_l2 = self.belief[1] + self.belief[4] * self.human.T_px[f, 4, 1]
+            f = self.human_model.features(np.array([s]), np.array([s_rc]))[0]
+            T_px = self.human_model.T_px
+            p_l1 = self.belief[L1] + self.belief[L5] * T_px[f, L5, L1]
+            p_l2 = self.belief[L2] + self.belief[L5] * T_px[f, L5, L2]
             likely = "left" if p_l1 > p_l2 else "right" if p_l2 > p_l1 else None
             pending = int(cm.decode(s_rc)[3])
             if robot_side is not None and robot_side == likely and pending == 0:
                 return comm.COMMAND_L2 if robot_side == "left" else comm.COMMAND_L1
         # announce each activity once per trial: the arm may switch targets back and forth while
         # it waits, which is not a new plan, and Silent's planner tops the pitcher up whenever the
-        # cups are blocked, so "once per refill" announced a second refill in most trials (6.4
-        # messages a trial against the paper's 4.4); the paper's robot has one refill message
+        # cups are blocked, which is not a second refill to announce; the paper's robot has one
+        # refill message
         if going is not None and going not in self._announced:
             self._announced.add(going)
             return self.INFORM_FOR_TARGET[going]
-        # ask once per trial, as each inform is said once: the belief blurs at her hand-overs
+        # ask once per trial, as each inform is said once: the belief blurs at every hand-over
         # (pantry to station, station to wrapping) where the learned model has seen few people,
-        # and asking at each of them gave 1.6 asks and 5.4 messages a trial (once per sandwich:
-        # 1.4 and 5.2) against the paper's 4.4 (30 paired trials, `bench planner`)
+        # and asking at each of them talks far more than the paper's robot (4.4 messages a trial)
         if self.belief.max() < self.ambiguity and not self._asked:
             self._asked = True
             return comm.ASK

@@ -26,11 +26,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from browser import Experimenter, SessionProcess, chromium, play  # noqa: E402
 
-from commplan_study.protocol import PACKAGED_DIR  # noqa: E402
+from commplan_study.design.protocol import builtin_path  # noqa: E402
 
 
 def protocol_text(max_steps: int) -> str:
-    text = (PACKAGED_DIR / "hri2020-live.toml").read_text()
+    text = builtin_path("hri2020-live").read_text()
     for key, value in (("conditions", '["CommPlan"]'), ("training", "false"),
                        ("repetitions", "1"), ("participants", "1"), ("max_steps", str(max_steps))):
         text, n = re.subn(rf"(?m)^{key} = [^#\n]*", f"{key} = {value}  ", text, count=1)

@@ -12,8 +12,8 @@ import pytest
 
 from analysis.stats import cronbach_alpha
 from commplan_study.cli import main
-from commplan_study.protocol import PACKAGED_DIR
-from commplan_study.questionnaire import AnswerStore, QuestionnaireSection
+from commplan_study.design.protocol import builtin_path
+from commplan_study.design.questionnaire import AnswerStore, QuestionnaireSection
 from test_analysis_trials import CONDITIONS, study_rows, write_study
 
 
@@ -58,7 +58,7 @@ def simulated_answers(study, n_participants, seed=0) -> dict:
 def test_analyze_prints_the_scales_alpha_and_tests(tmp_path, capsys):
     n = 8
     study = write_study(tmp_path / "S", study_rows(n))
-    shutil.copy(PACKAGED_DIR / "quick.toml", study / "protocol.toml")  # the default forms
+    shutil.copy(builtin_path("quick"), study / "protocol.toml")  # the default forms
     given = simulated_answers(study, n)
 
     assert main(["analyze", str(study)]) == 0

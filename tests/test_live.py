@@ -20,11 +20,10 @@ from browser import Experimenter, SessionProcess, chromium, have_browser, play
 from commplan_study import models
 from commplan_study.errors import BadInput
 from commplan_study.log import read_trial
-from commplan_study.protocol import PACKAGED_DIR, parse_protocol
-from commplan_study.questionnaire import (AnswerStore, QuestionnaireSection, read_answers,
+from commplan_study.design.protocol import builtin_path, parse_protocol
+from commplan_study.design.questionnaire import (AnswerStore, QuestionnaireSection, read_answers,
                                           scale_scores, validate)
-from commplan_study.web.channel import Channel, TrialAborted
-from commplan_study.web.live_human import LiveHuman
+from commplan_study.humans.live import Channel, LiveHuman, TrialAborted
 from commplan_study.web.session import check_live_protocol, session_phases
 from planner import comm
 from planner.task import HUMAN_ACTIONS
@@ -36,7 +35,7 @@ pytestmark = pytest.mark.filterwarnings("ignore:connect\\(\\) must be used as a 
 def live_text(**study) -> str:
     """quick.toml as a live protocol: the wall-clock budget, [study] keys overridden, short
     activities, and a Hand-crafted robot that asks as soon as its rules let it."""
-    text = (PACKAGED_DIR / "quick.toml").read_text()
+    text = builtin_path("quick").read_text()
     values = {"conditions": ["Hand-crafted"], "training": False, "repetitions": 1,
               "participants": 1, "max_steps": 50} | study
     for key, v in values.items():
@@ -268,7 +267,7 @@ def test_token_required_and_one_participant(tmp_path):
 
 
 def test_hri2020_live_is_hri2020_with_the_wall_clock_budget():
-    from commplan_study.protocol import load_protocol
+    from commplan_study.design.protocol import load_protocol
 
     live, sim = load_protocol("hri2020-live").settings, load_protocol("hri2020").settings
     assert live.planner.budget.time_s == 0.3 and sim.planner.budget.trials is not None
@@ -430,7 +429,7 @@ def test_the_experimenters_abort_ends_the_step(task):
 def test_session_phases_follow_the_paper():
     proto = parse_protocol(live_text(conditions=["Silent", "CommPlan"], repetitions=2,
                                      training=True).encode())
-    from commplan_study.schedule import make_schedule
+    from commplan_study.design.schedule import make_schedule
 
     session = make_schedule(proto.study, 1)[0]
     kinds = [(p.kind, p.trial.condition if p.trial else p.condition) for p in session_phases(session)]

@@ -18,8 +18,8 @@ GRACE_S = 0.01  # a decision may take the budget plus this (the issue's bar: p99
 
 def _serve(conn, protocol_raw: bytes, protocol_file: str, conditions: list[str]) -> None:
     from commplan_study import models
-    from commplan_study.protocol import parse_protocol
-    from commplan_study.trial import make_policy
+    from commplan_study.conditions import make_policy
+    from commplan_study.design.protocol import parse_protocol
 
     proto = parse_protocol(protocol_raw, protocol_file)
     task = models.default_task(proto.task_params())

@@ -25,7 +25,7 @@ from importlib import resources
 from urllib.parse import parse_qs
 
 from commplan_study.errors import BadInput
-from commplan_study.web.channel import Channel
+from commplan_study.humans.live import Channel
 
 RESUME_DELAY_S = 2.0   # after a reconnect: time to find the keys again
 STATIC_FILES = ("participant.js", "kitchen.js", "experimenter.js", "style.css")
@@ -191,8 +191,8 @@ class LiveServer:
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             sock.bind((host, port))
         except OSError as exc:
-            raise BadInput(f"--host {host} --port {port}: cannot listen there "
-                           f"({exc.strerror or exc})") from None
+            raise BadInput(f"cannot listen on {host} there ({exc.strerror or exc})",
+                           field="port", value=port) from None
         bound = sock.getsockname()[:2]
         config = uvicorn.Config(self.app, log_level="warning", lifespan="off",
                                 ws_ping_interval=5, ws_ping_timeout=5)

@@ -21,13 +21,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from commplan_study.errors import BadInput
-from commplan_study.protocol import Protocol, load_protocol
-from commplan_study.questionnaire import AnswerStore, ensure_tables, validate
-from commplan_study.schedule import PlannedTrial, participant_id
-from commplan_study.study import (MANIFEST, _InlineExecutor, _pending, _run_trials, execute_trial,
-                                  open_study, parse_participant, participant_session)
-from commplan_study.web.channel import Channel
-from commplan_study.web.live_human import LiveHuman
+from commplan_study.design.protocol import Protocol, load_protocol
+from commplan_study.design.questionnaire import AnswerStore, ensure_tables, validate
+from commplan_study.design.schedule import PlannedTrial, participant_id
+from commplan_study.humans.live import Channel, LiveHuman
+from commplan_study.runner.directory import open_study
+from commplan_study.runner.executors import InlineExecutor, execute_trial
+from commplan_study.runner.manifest import MANIFEST
+from commplan_study.runner.session import parse_participant, participant_session
+from commplan_study.runner.study import pending, run_trials
 from commplan_study.web.planner_process import PlannerProcess
 from commplan_study.web.server import LiveServer
 from planner import comm
@@ -59,7 +61,8 @@ def check_live_protocol(protocol: Protocol) -> None:
     budget = protocol.settings.planner.budget
     if budget.time_s is None:
         raise BadInput(f"{protocol.path}: field planner.budget: a session with a person plans "
-                       "in wall-clock time; set time_s = 0.3 instead of trials")
+                       "in wall-clock time; set time_s = 0.3 instead of trials (or use the "
+                       "built-in hri2020-live)")
     if "Oracle" in protocol.study.conditions + [protocol.study.training_condition]:
         raise BadInput(f"{protocol.path}: field study.conditions: the Oracle is told the "
                        "human's subgoal, which a person does not report; not in a live session")
@@ -305,8 +308,8 @@ class BrowserSession:
                      f"{fig['deadline_missed']} missed planner deadlines -> {t.log_path}")
 
         self.server.latency = []
-        _run_trials(self.study, [t], _InlineExecutor(), 1, human=("browser", None), after=after,
-                    execute=functools.partial(execute_trial, live=self.live))
+        run_trials(self.study, [t], InlineExecutor(), 1, human=("browser", None), after=after,
+                   execute=functools.partial(execute_trial, live=self.live))
         if not self.planner.proc.is_alive():
             raise RuntimeError(f"the planner process died (exit code {self.planner.proc.exitcode})")
 
@@ -322,7 +325,7 @@ def serve_session(protocol: Protocol | str, out, participant: str, *, host: str 
     k = parse_participant(participant)
     with open_study(protocol, out, participants=participants) as study:
         s = BrowserSession(protocol, study, k, stderr)
-        skipped = len(s.session) - len(_pending(study, s.session))
+        skipped = len(s.session) - len(pending(study, s.session))
         results = s.run(host, port)
         status = study.status()
         mine = [status[(t.participant, t.position)] for t in s.session]

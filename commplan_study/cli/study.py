@@ -1,0 +1,109 @@
+"""The study commands: schedule, run, session."""
+
+from __future__ import annotations
+
+import sys
+
+from commplan_study.cli.args import human_spec, listen_port, positive_int
+from commplan_study.cli.output import emit
+
+# the library is imported by each command when it runs, so that a command pays only for its own
+
+
+def _command(sub, name: str, help_: str, func, participants_help: str, **defaults):
+    """A study command: the protocol, --participants and --json, and its own arguments after."""
+    p = sub.add_parser(name, help=help_)
+    p.add_argument("protocol", help="protocol TOML file (or a built-in name: hri2020, quick)")
+    p.add_argument("--participants", type=positive_int, default=None, help=participants_help)
+    p.add_argument("--json", action="store_true", help="one JSON document on stdout")
+    p.set_defaults(func=func, **defaults)
+    return p
+
+
+def add_parser(sub) -> None:
+    _command(sub, "schedule", "every participant's planned trials, in counterbalanced order",
+             run_schedule, "number of participants (default: the protocol's)")
+
+    p = _command(sub, "run", "run or resume every trial of a study, with progress", run_run,
+                 "number of participants (default: the protocol's; more extends a study)")
+    p.add_argument("--out", required=True, help="the study directory (created, or resumed)")
+    p.add_argument("--workers", type=positive_int, default=None,
+                   help="trials in parallel on a process pool (default: the number of cores; "
+                        "1 runs in this process)")
+    p.add_argument("--dask", metavar="ADDRESS", default=None,
+                   help="run the trials on this Dask scheduler (needs the study directory at the "
+                        "same path on every worker)")
+
+    p = _command(sub, "session", "one participant's session, trial by trial", run_session_command,
+                 "extend the study to this many participants first", flags={"out": "--study"})
+    p.add_argument("--study", required=True, help="the study directory (created if new)")
+    p.add_argument("--participant", required=True, help="participant id, e.g. P03")
+    p.add_argument("--human", default="simulated",
+                   help="simulated (default), recorded:PATH (a trial log, a CSV, or a directory "
+                        "of logs named like the session's), or browser (a person at a web page: "
+                        "prints the participant's and the experimenter's addresses)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="--human browser: the address to listen on (default 127.0.0.1, this "
+                        "machine only)")
+    p.add_argument("--port", type=listen_port, default=8765,
+                   help="--human browser: the port (default 8765; 0 picks a free one)")
+    p.add_argument("--no-wait", action="store_true",
+                   help="start each trial at once instead of waiting for Enter")
+
+
+def run_schedule(args) -> int:
+    from commplan_study.design.protocol import load_protocol
+    from commplan_study.design.schedule import make_schedule, schedule_contract
+
+    protocol = load_protocol(args.protocol)
+    sessions = make_schedule(protocol.study, args.participants)
+    lines = [f"{protocol.study.name}: {len(sessions)} participants, "
+             f"{protocol.study.counterbalancing} counterbalancing, study seed {protocol.study.seed}"]
+    for s in sessions:
+        order = "  ".join(f"{t.position}:{'training' if t.training else t.condition + '-r' + str(t.repetition)}"
+                          f"(seed {t.seed})" for t in s)
+        lines.append(f"{s[0].participant}  {order}")
+    emit(args, schedule_contract(sessions), lines)
+    return 0
+
+
+def run_run(args) -> int:
+    from commplan_study.design.protocol import load_protocol
+    from commplan_study.runner.study import run_study
+
+    protocol = load_protocol(args.protocol)  # before anything is created: bad input leaves no STUDY
+    r = run_study(protocol, args.out, workers=args.workers, dask=args.dask,
+                  participants=args.participants, progress=True)
+    if r["ran_now"] == 0 and r["failed"] == 0 and r["completed"] == r["planned"]:
+        print(f"nothing to do: all {r['planned']} planned trials of {r['study']} are completed",
+              file=sys.stderr)
+    keys = ("planned", "completed", "ran_now", "skipped", "failed", "study")
+    lines = [f"{k:>10}: {r[k]}" for k in keys]
+    if r["recovered"] or r["damaged"]:
+        lines.append(f"{'recovered':>10}: {r['recovered']} interrupted trial(s) rerun, "
+                     f"{r['damaged']} damaged log(s) rerun (old files in logs/*/.partial/)")
+    emit(args, {k: r[k] for k in keys} | {"recovered": r["recovered"], "damaged": r["damaged"]},
+          lines)
+    return 1 if r["failed"] else 0
+
+
+def run_session_command(args) -> int:
+    from commplan_study.design.protocol import load_protocol
+    from commplan_study.runner.session import run_session
+
+    protocol = load_protocol(args.protocol)
+    human = human_spec(args.human)
+    if human[0] == "browser":
+        from commplan_study.web.session import serve_session
+
+        r = serve_session(protocol, args.study, args.participant, host=args.host, port=args.port,
+                          participants=args.participants)
+        keys = ("participant", "planned", "completed", "ran_now", "skipped", "failed", "study")
+        emit(args, {k: r[k] for k in keys} | {"trials": r["trials"]},
+             [f"{k:>11}: {r[k]}" for k in keys])
+        return 1 if r["failed"] else 0
+    r = run_session(protocol, args.study, args.participant, human, wait=not args.no_wait,
+                    participants=args.participants)
+    keys = ("participant", "planned", "completed", "ran_now", "skipped", "failed", "study")
+    emit(args, {k: r[k] for k in keys}, [f"{k:>11}: {r[k]}" for k in keys])
+    return 1 if r["failed"] else 0

@@ -1,0 +1,160 @@
+"""Running and resuming a study: every planned trial of a study directory, on an executor.
+
+The study directory is `runner.directory`'s, the manifest `runner.manifest`'s.
+
+No data loss (PsychoPy's lesson). Only the driver writes the manifest; workers only
+write their trial's log, under a temporary name unique to the attempt. When a trial has finished
+(the log writer fsyncs it), the driver hashes the file, renames it into place and then records
+completion, sha256 and summary in one transaction. So at every instant
+
+- a row `completed` has its log in place with that sha256: it is never rerun or overwritten;
+- anything else on disk for a trial is the remains of an attempt that did not complete: on the
+  next `run` or `session` (after the process died at any point) it is moved to `.partial/` and the
+  trial is rerun from scratch.
+
+Trials are independent and deterministic (seed from the schedule), so they run in any order on
+any executor: in-process (1 worker), a process pool, or a Dask cluster (`Client.get_executor()` is
+a `concurrent.futures` executor), and give the same summaries.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import concurrent.futures.process  # cf.process is there only once something imported it
+import contextlib
+import os
+import sys
+import time
+from pathlib import Path
+
+from commplan_study.design.protocol import Protocol, load_protocol
+from commplan_study.design.schedule import PlannedTrial
+from commplan_study.errors import require_extra
+from commplan_study.files import sha256_file
+from commplan_study.runner.directory import Study, open_study
+from commplan_study.runner.executors import (HUMAN_SOURCE, InlineExecutor, TrialJob, execute_trial,
+                                             executor)
+
+
+def _progress(enabled: bool, total: int, done: int):
+    if not enabled:
+        return contextlib.nullcontext(None)
+    from rich.console import Console
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                               TimeElapsedColumn, TimeRemainingColumn)
+
+    bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                   TextColumn("trials"), TimeElapsedColumn(), TextColumn("ETA"),
+                   TimeRemainingColumn(), console=Console(stderr=True), transient=False)
+    bar.add_task("running", total=total, completed=done)
+    return bar
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def run_trials(study: Study, trials: list[PlannedTrial], executor, capacity: int, *,
+                human: tuple[str, str | None] = ("simulated", None), before=None, after=None,
+                progress=None, execute=execute_trial) -> dict:
+    """Run `trials` (none completed) on `executor`, keeping `capacity` in flight; the driver
+    alone writes the manifest and moves files. `before(t)` may return False to stop;
+    `execute(job)` runs a trial (a live session's runs it with its person, `web.session`)."""
+    m = study.manifest
+    source = HUMAN_SOURCE[human[0]]
+    stats = {"ran_now": 0, "failed": 0, "trial_s": 0.0, "setup_s": 0.0, "driver_s": 0.0}
+    todo = iter(trials)
+    inflight: dict[cf.Future, tuple[PlannedTrial, Path]] = {}
+    stopped = broken = False
+
+    def submit_next() -> None:
+        nonlocal stopped
+        if stopped or broken:
+            return
+        t = next(todo, None)
+        if t is None or (before is not None and before(t) is False):
+            stopped = True
+            return
+        d0 = time.perf_counter()
+        attempt = m.start(t, source)
+        tmp = study.tmp_path(t, attempt)
+        tmp.parent.mkdir(parents=True, exist_ok=True)
+        job = TrialJob(study.protocol.raw, str(study.protocol.path), t, str(tmp.resolve()), *human)
+        stats["driver_s"] += time.perf_counter() - d0
+        inflight[executor.submit(execute, job)] = (t, tmp)
+
+    while len(inflight) < capacity and not stopped:
+        submit_next()
+    while inflight:
+        done, _ = cf.wait(inflight, return_when=cf.FIRST_COMPLETED)
+        for fut in done:
+            t, tmp = inflight.pop(fut)
+            d0 = time.perf_counter()
+            exc = fut.exception()
+            if exc is None:
+                result = fut.result()
+                sha = sha256_file(tmp)  # the writer fsynced the file; the rename needs no
+                final = study.log_path(t)  # directory fsync: if a power loss undid it, the row
+                os.replace(tmp, final)     # is not completed either, and the trial reruns
+                m.complete(t, sha, result["summary"], result["trial_s"], result["human_source"])
+                stats["ran_now"] += 1
+                stats["trial_s"] += result["trial_s"]
+                stats["setup_s"] += result["setup_s"]
+            else:
+                if isinstance(exc, cf.process.BrokenProcessPool):
+                    broken = True  # the pool is gone: stop; the next run resumes
+                m.fail(t, _one_line(exc))
+                if tmp.exists():
+                    study.keep_aside(t, tmp)
+                stats["failed"] += 1
+                print(f"{t.participant} {t.log_name}: failed: {_one_line(exc)}", file=sys.stderr)
+                result = None
+            stats["driver_s"] += time.perf_counter() - d0
+            if progress is not None:
+                progress.advance(progress.task_ids[0])
+            if after is not None:
+                after(t, result)
+            submit_next()
+    return stats
+
+
+def pending(study: Study, trials: list[PlannedTrial]) -> list[PlannedTrial]:
+    status = study.status()
+    return [t for t in trials if status[(t.participant, t.position)] != "completed"]
+
+
+def _default_workers() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:
+        return max(1, os.cpu_count() or 1)
+
+
+def run_study(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, *,
+              workers: int | None = None, dask: str | None = None,
+              participants: int | None = None, progress: bool = True) -> dict:
+    """Run or resume every planned trial of STUDY; returns the `run --json` document."""
+    t_start = time.perf_counter()
+    if not isinstance(protocol, Protocol):
+        protocol = load_protocol(protocol)
+    workers = workers or _default_workers()
+    if dask:
+        # before the study directory is made
+        require_extra("distributed", "dask", "a Dask scheduler")
+    with open_study(protocol, out, participants=participants) as study:
+        todo = pending(study, study.trials)
+        skipped = len(study.trials) - len(todo)
+        stats = {"ran_now": 0, "failed": 0, "trial_s": 0.0, "setup_s": 0.0, "driver_s": 0.0}
+        if todo:
+            with executor(workers, dask) as (ex, capacity), \
+                    _progress(progress, len(study.trials), skipped) as bar:
+                stats = run_trials(study, todo, ex, capacity, progress=bar)
+        counts = study.counts()
+    return {"planned": len(study.trials), "completed": counts["completed"],
+            "ran_now": stats["ran_now"], "skipped": skipped, "failed": counts["failed"],
+            "recovered": study.recovered, "damaged": study.damaged, "study": str(study.root),
+            "workers": "dask" if dask else workers, "wall_s": time.perf_counter() - t_start,
+            **{k: stats[k] for k in ("trial_s", "setup_s", "driver_s")}}
+
+
