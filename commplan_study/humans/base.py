@@ -8,9 +8,10 @@ task moves on. A source is
 - simulated (`humans.simulated`): the ground-truth person of a simulated study, drawn from a
   population; she reacts to the robot's messages;
 - recorded (`humans.recorded`): the human of an earlier trial, replayed open-loop;
-- live (a person whose key presses arrive from outside, one per 0.3 s step): `act` returns the
-  latest action that arrived during the step (wait if none) and her utterance, if she made one;
-  `true_subgoal` returns None when nobody knows it.
+- live (`humans.live`: a person at a browser page, her key presses arriving from the web
+  server, one step per 0.3 s): `act` returns the move key she held or last pressed during the
+  step (wait if none; wait, too, while she holds Space through an activity) and her latest
+  "I am going to L_k", if she said one; `true_subgoal` is None, as nobody knows it.
 
 The robot never sees the source: it sees the task state and her actions and utterances, as with
 a person. `true_subgoal` is for the log (and the Oracle reference), never for the study conditions.
