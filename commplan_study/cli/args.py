@@ -55,20 +55,29 @@ def port(text: str) -> int:
     return v
 
 
-HUMAN_KINDS = ("simulated", "recorded:PATH", "keyboard")
+def listen_port(text: str) -> int:
+    """A port to listen on: 1-65535, or 0 for any free one."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
+    if not 0 <= v < 65536:
+        raise argparse.ArgumentTypeError(f"expected a port number 0-65535 (0: any free one), got {v}")
+    return v
+
+
+HUMAN_KINDS = ("simulated", "recorded:PATH", "browser")
 
 
 def human_spec(spec: str) -> tuple[str, str | None]:
-    """`--human`: ('simulated', None) or ('recorded', absolute PATH); BadInput (field `human`)
-    for anything else, raised by the command (after its other checks), not by argparse."""
-    if spec == "simulated":
-        return "simulated", None
+    """`--human`: ('simulated', None), ('recorded', absolute PATH) or ('browser', None); BadInput
+    (field `human`) for anything else, raised by the command (after its other checks), not by
+    argparse."""
+    if spec in ("simulated", "browser"):
+        return spec, None
     if spec.startswith("recorded:") and len(spec) > len("recorded:"):
         path = spec[len("recorded:"):]
         if not Path(path).exists():
             raise BadInput(f"no such file or directory {path}", field="human", value=spec)
         return "recorded", str(Path(path).resolve())
-    if spec == "keyboard":
-        raise BadInput("a live human is not available yet; use simulated or recorded:PATH",
-                       field="human", value=spec)
     raise BadInput(f"expected one of {', '.join(HUMAN_KINDS)}", field="human", value=repr(spec))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from commplan_study.cli.args import human_spec, positive_int
+from commplan_study.cli.args import human_spec, listen_port, positive_int
 from commplan_study.cli.output import emit
 
 # the library is imported by each command when it runs, so that a command pays only for its own
@@ -40,7 +40,13 @@ def add_parser(sub) -> None:
     p.add_argument("--participant", required=True, help="participant id, e.g. P03")
     p.add_argument("--human", default="simulated",
                    help="simulated (default), recorded:PATH (a trial log, a CSV, or a directory "
-                        "of logs named like the session's), or keyboard (not available yet)")
+                        "of logs named like the session's), or browser (a person at a web page: "
+                        "prints the participant's and the experimenter's addresses)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="--human browser: the address to listen on (default 127.0.0.1, this "
+                        "machine only)")
+    p.add_argument("--port", type=listen_port, default=8765,
+                   help="--human browser: the port (default 8765; 0 picks a free one)")
     p.add_argument("--no-wait", action="store_true",
                    help="start each trial at once instead of waiting for Enter")
 
@@ -97,6 +103,15 @@ def run_session_command(args) -> int:
 
     protocol = load_protocol(args.protocol)
     human = human_spec(args.human)
+    if human[0] == "browser":
+        from commplan_study.web.session import serve_session
+
+        r = serve_session(protocol, args.study, args.participant, host=args.host, port=args.port,
+                          participants=args.participants)
+        keys = ("participant", "planned", "completed", "ran_now", "skipped", "failed", "study")
+        emit(args, {k: r[k] for k in keys} | {"trials": r["trials"]},
+             [f"{k:>11}: {r[k]}" for k in keys])
+        return 1 if r["failed"] else 0
     r = run_session(protocol, args.study, args.participant, human, wait=not args.no_wait,
                     participants=args.participants)
     keys = ("participant", "planned", "completed", "ran_now", "skipped", "failed", "study")

@@ -33,7 +33,7 @@ CREATE TABLE trials (
     sha256            TEXT,                        -- of the log file, once completed
     summary_json      TEXT,                        -- the trial summary, once completed
     participant_index INTEGER NOT NULL,            -- k: population draw, counterbalancing row
-    human_source      TEXT,                        -- simulated | recorded
+    human_source      TEXT,                        -- simulated | recorded | live
     attempts          INTEGER NOT NULL DEFAULT 0,  -- times the trial was started
     completions       INTEGER NOT NULL DEFAULT 0,  -- times it completed: 1 at most, by design
     trial_s           REAL,                        -- in-trial wall time of the completed attempt

@@ -20,6 +20,7 @@ a `concurrent.futures` executor), and give the same summaries.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import concurrent.futures.process  # cf.process is there only once something imported it
 import contextlib
 import os
 import sys
@@ -31,8 +32,8 @@ from commplan_study.design.schedule import PlannedTrial
 from commplan_study.errors import require_extra
 from commplan_study.files import sha256_file
 from commplan_study.runner.directory import Study, open_study
-from commplan_study.runner.executors import (InlineExecutor, TrialJob, execute_trial, executor,
-                                              stop_workers)
+from commplan_study.runner.executors import (HUMAN_SOURCE, InlineExecutor, TrialJob, execute_trial,
+                                              executor, stop_workers)
 
 
 def _progress(enabled: bool, total: int, done: int):
@@ -56,11 +57,12 @@ def _one_line(exc: BaseException) -> str:
 
 def run_trials(study: Study, trials: list[PlannedTrial], executor, capacity: int, *,
                 human: tuple[str, str | None] = ("simulated", None), before=None, after=None,
-                progress=None) -> dict:
+                progress=None, execute=execute_trial) -> dict:
     """Run `trials` (none completed) on `executor`, keeping `capacity` in flight; the driver
-    alone writes the manifest and moves files. `before(t)` may return False to stop."""
+    alone writes the manifest and moves files. `before(t)` may return False to stop;
+    `execute(job)` runs a trial (a live session's runs it with its person, `web.session`)."""
     m = study.manifest
-    source = "recorded" if human[0] == "recorded" else human[0]
+    source = HUMAN_SOURCE[human[0]]
     stats = {"ran_now": 0, "failed": 0, "trial_s": 0.0, "setup_s": 0.0, "driver_s": 0.0}
     todo = iter(trials)
     inflight: dict[cf.Future, tuple[PlannedTrial, Path]] = {}
@@ -80,7 +82,7 @@ def run_trials(study: Study, trials: list[PlannedTrial], executor, capacity: int
         tmp.parent.mkdir(parents=True, exist_ok=True)
         job = TrialJob(study.protocol.raw, str(study.protocol.path), t, str(tmp.resolve()), *human)
         stats["driver_s"] += time.perf_counter() - d0
-        inflight[executor.submit(execute_trial, job)] = (t, tmp)
+        inflight[executor.submit(execute, job)] = (t, tmp)
 
     def complete(t: PlannedTrial, tmp: Path, result: dict) -> None:
         sha = sha256_file(tmp)  # the writer fsynced the file; the rename needs no

@@ -17,9 +17,10 @@ from planner.task import KitchenTask
 def run_trial(task: KitchenTask, comm_model: comm.CommModel, policy: Policy, human: HumanSource,
               seed: int, *, writer: TrialLogWriter | None = None,
               max_steps: int = DEFAULT_MAX_STEPS, pace_s: float | None = None,
-              progress=None) -> dict:
+              progress=None, on_step=None) -> dict:
     """Run one trial and return its summary. `writer` logs it as it runs; `pace_s` paces steps in
-    wall time (live sessions); `progress(n)` is called after each of the n steps."""
+    wall time (live sessions); `progress(n)` is called after each of the n steps, `on_step(record)`
+    with each step's record once it is logged (a live participant's page)."""
     env = KitchenEnv(task, comm_model, human, max_steps=max_steps)
     if writer is not None:
         env = TrialLogging(env, writer, flush_every_step=pace_s is not None)
@@ -42,6 +43,8 @@ def run_trial(task: KitchenTask, comm_model: comm.CommModel, policy: Policy, hum
             records.append(info["record"])
             if progress is not None:
                 progress(len(records))
+            if on_step is not None:
+                on_step(info["record"])
             policy.update(observation)
             ended = terminated or truncated
     except BaseException:

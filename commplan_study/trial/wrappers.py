@@ -3,8 +3,9 @@
 - `TrialLogging`: writes every step record (and the dialogue) to the trial's MCAP log as the
   trial runs; `finish(summary)` closes the log, `close()` without it leaves a log that reads as
   incomplete (the trial was interrupted).
-- `RealTimePacing`: holds each step to `pace_s` of wall time, as in a live session (absolute
-  ticks, so a slow step is caught up on the next ones).
+- `RealTimePacing`: holds each step to `pace_s` of wall time, as in a live session. A step
+  that overran (a pause while her page reconnects, a late decision) delays the next one; the
+  steps after it are not hurried to catch up, which after a pause would run them at full speed.
 """
 
 from __future__ import annotations
@@ -74,6 +75,6 @@ class RealTimePacing(Wrapper):
     def step(self, robot_action: int, message: int, robot: dict | None = None):
         out = self.env.step(robot_action, message, robot)
         if not out[2]:  # no wait after the step that ends the task
-            self._next_tick += self.pace_s
+            self._next_tick = max(self._next_tick + self.pace_s, time.monotonic())
             time.sleep(max(0.0, self._next_tick - time.monotonic()))
         return out
