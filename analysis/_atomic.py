@@ -10,9 +10,18 @@ import tempfile
 from pathlib import Path
 
 
-def _temp(path: Path, data: bytes) -> Path:
+def _umask() -> int:
+    # the only portable way to read the umask is to set it; set it straight back
+    mask = os.umask(0o077)
+    os.umask(mask)
+    return mask
+
+
+def _temp(path: Path, data: bytes, mode: int) -> Path:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        # mkstemp creates 0600; the renamed file should have the mode open() would give it
+        os.fchmod(fd, mode)
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
@@ -29,10 +38,11 @@ def write_all(directory: str | os.PathLike, files: dict[str, bytes]) -> None:
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     temps: dict[Path, Path] = {}
+    mode = 0o666 & ~_umask()
     try:
         for name, data in files.items():
             target = directory / name
-            temps[target] = _temp(target, data)
+            temps[target] = _temp(target, data, mode)
         for target, tmp in temps.items():
             os.replace(tmp, target)
     finally:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -11,10 +12,12 @@ from pathlib import Path
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
         "analyze", help="statistics, tables and figures of a study or a tidy CSV",
-        description="Friedman and pairwise Wilcoxon signed-rank tests (R's conventions, Holm), "
-                    "the paper's Table 1 (mean ± SE per condition) and paired figures. Writes "
-                    "table1.md, table1.tex, table1.csv, stats.json and MEASURE.png/.pdf under "
-                    "STUDY/results/ (a CSV: results/ beside it) or --out.")
+        description="Friedman and pairwise Wilcoxon signed-rank tests (R's conventions, Holm) "
+                    "with effect sizes and bootstrap intervals, the paper's Table 1 (mean ± SE "
+                    "per condition) and paired figures. Writes table1.md/.tex/.csv, "
+                    "statistics.md/.tex/.csv, descriptives.csv, apa.txt, stats.json and "
+                    "MEASURE.png/.pdf under STUDY/results/ (a CSV: results-NAME/ beside it) or "
+                    "--out.")
     p.add_argument("source", metavar="STUDY|CSV",
                    help="a study directory (study.sqlite + logs) or a tidy CSV (participant, "
                         "condition, optional repetition, numeric measures)")
@@ -24,42 +27,37 @@ def add_parser(subparsers) -> None:
     p.add_argument("--measure", metavar="NAME", nargs="+", action="extend",
                    help="measures to test (default: shared_reward task_time_s)")
     p.add_argument("--fluency", action="store_true",
-                   help="read every log's steps for Hoffman's fluency measures (cached); implied "
-                        "by --measure human_idle|robot_idle|concurrent_activity|functional_delay")
+                   help="also test Hoffman's fluency measures (human_idle, robot_idle, "
+                        "concurrent_activity, functional_delay), read from every log's steps "
+                        "(cached); implied for the ones named by --measure")
+    p.add_argument("--keep-censored", action="store_true",
+                   help="keep trials that reached max_steps as censored results (task time at "
+                        "the limit) instead of excluding them; they are counted either way")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the bootstrap intervals of the effect sizes (default: 0)")
     p.add_argument("--no-order-check", dest="order_check", action="store_false",
                    help="skip the MixedLM order-effect check")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from rich.console import Console
-
-    from analysis import figures, tables
+    from analysis import figures, tables, text
     from analysis._atomic import write_all
-    from analysis.report import analyze
+    from analysis.report import analyze, measures_to_test
     from analysis.trials import FLUENCY_FIELDS, load
 
-    err = Console(stderr=True)
     source = Path(args.source)
     fluency = args.fluency or any(m in FLUENCY_FIELDS for m in (args.measure or []))
-    err.print(f"reading {source}" + (" (with fluency from the steps)" if fluency else ""))
-    trials = load(source, fluency=fluency)
-    err.print(f"{len(trials.table)} trials analysed, {len(trials.excluded)} excluded")
-    result = analyze(trials, args.measure, order_check=args.order_check)
-    doc = result.to_json()
+    print(f"reading {source}" + (" (with fluency from the steps)" if fluency else ""),
+          file=sys.stderr)
+    trials = load(source, fluency=fluency, keep_censored=args.keep_censored)
+    measures = measures_to_test(trials, args.measure, args.fluency)
+    result = analyze(trials, measures, order_check=args.order_check, seed=args.seed)
+    print(text.accounting(result), file=sys.stderr)
 
-    if args.out:
-        out = Path(args.out)
-    elif source.is_dir():
-        out = source / "results"
-    else:
-        out = source.parent / "results"
+    out = Path(args.out) if args.out else tables.results_dir(source)
     # everything rendered first, written after: an error leaves no half-written result set
-    files = {"table1.md": tables.markdown(result).encode(),
-             "table1.tex": tables.latex(result).encode(),
-             "table1.csv": tables.csv(result).encode(),
-             "stats.json": (json.dumps(doc, indent=2, allow_nan=False) + "\n").encode()}
-    files.update(figures.render(result))
+    files = {**tables.files(result), **figures.render(result)}
     try:
         write_all(out, files)
     except OSError as exc:
@@ -68,15 +66,8 @@ def run(args: argparse.Namespace) -> int:
         raise BadInput(f"{out}: cannot write results ({exc.strerror or exc})") from None
 
     if args.json:
-        sys.stdout.write(json.dumps(doc, allow_nan=False) + "\n")
+        sys.stdout.write(json.dumps(result.to_json(), allow_nan=False) + "\n")
     else:
-        console = Console()
-        if not console.is_terminal:  # a pipe or file: do not wrap the tables at 80 columns
-            console = Console(width=160)
-        for table in tables.rich_tables(result):
-            console.print(table)
-        if result.excluded:
-            console.print("Excluded: " + "; ".join(
-                f"{e['participant']}: {e['reason']}" for e in result.excluded))
-    err.print(f"wrote {', '.join(files)} to {out}")
+        sys.stdout.write(text.report(result, shutil.get_terminal_size().columns))
+    print(f"wrote {', '.join(files)} to {out}", file=sys.stderr)
     return 0

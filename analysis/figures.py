@@ -11,13 +11,15 @@ import io
 import numpy as np
 
 from analysis.report import Analysis
-from analysis.tables import label
+from analysis.text import axis_label, friedman_apa, label
+from analysis.trials import FLUENCY_FIELDS
 
 
 def paired_figure(analysis: Analysis, measure: str):
     """Box plot per condition, every participant's per-condition mean as a dot, a participant's
     dots joined by a line (the pairing is what the within-subject tests use)."""
     from matplotlib.figure import Figure  # no pyplot: no global state, Agg by default
+    from matplotlib.ticker import PercentFormatter
 
     res = analysis.measures.get(measure) or analysis.table1[measure]
     conditions = analysis.conditions
@@ -25,7 +27,7 @@ def paired_figure(analysis: Analysis, measure: str):
     wide = wide.reindex(columns=conditions)
     x = np.arange(len(conditions))
 
-    fig = Figure(figsize=(1.6 + 1.3 * len(conditions), 3.6), layout="constrained")
+    fig = Figure(figsize=(1.6 + 1.3 * len(conditions), 3.8), layout="constrained")
     ax = fig.add_subplot()
     ax.boxplot([wide[c].dropna().to_numpy() for c in conditions], positions=x, widths=0.45,
                showfliers=False, medianprops={"color": "black"},
@@ -38,11 +40,14 @@ def paired_figure(analysis: Analysis, measure: str):
                 linewidth=0.9, marker="o", markersize=3.5)
     ax.set_xticks(x, conditions)
     ax.set_xlim(-0.6, len(conditions) - 0.4)
-    ax.set_ylabel(label(measure))
-    title = label(measure)
+    ax.set_ylabel(axis_label(measure))
+    if measure in FLUENCY_FIELDS:  # shares of task time, shown as percentages
+        low, high = ax.get_ylim()
+        ax.yaxis.set_major_formatter(PercentFormatter(xmax=1.0,
+                                                      decimals=0 if high - low >= 0.1 else 1))
+    title = f"{label(measure)}, N = {res.n}"
     if res.friedman is not None:
-        f = res.friedman.to_dict("records")[0]
-        title += f"  (Friedman chi2({f['df']}) = {f['chi2']:.2f}, p = {f['p']:.3g}, n = {f['n']})"
+        title += f"\nFriedman {friedman_apa(res.friedman.to_dict('records')[0])}"
     ax.set_title(title, fontsize=9)
     ax.grid(axis="y", alpha=0.3)
     return fig

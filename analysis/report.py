@@ -14,8 +14,8 @@ import pandas as pd
 
 from commplan_study.errors import BadInput
 
-from analysis import stats
-from analysis.trials import Trials
+from analysis import bootstrap, stats
+from analysis.trials import FLUENCY_FIELDS, Trials
 
 #: tested by default (the paper's Sec. 8); Table 1 adds the number of robot communications
 DEFAULT_MEASURES = ("shared_reward", "task_time_s")
@@ -31,29 +31,59 @@ class MeasureResult:
     order_effect: pd.DataFrame | None = None
     excluded: list[dict] = field(default_factory=list)
 
+    @property
+    def n(self) -> int:
+        """Participants with a value in every condition (those the tests and Table 1 use)."""
+        return int(self.means["participant"].nunique())
+
+
+#: the columns an effect size's interval adds to ``friedman`` and ``pairwise``
+CI_COLUMNS = {"kendall_w": ("kendall_w_ci_low", "kendall_w_ci_high"),
+              "r": ("r_ci_low", "r_ci_high"), "rbc": ("rbc_ci_low", "rbc_ci_high")}
+
 
 @dataclass
 class Analysis:
     source: str
     conditions: list[str]
     n_participants: int
-    excluded: list[dict]
-    excluded_trials: pd.DataFrame
+    excluded: list[dict]  # participants, with the reason (and the measure, if only one)
+    excluded_trials: pd.DataFrame  # every trial of the source not analysed, with the reason
     measures: dict[str, MeasureResult]  # tested measures
     table1: dict[str, MeasureResult]  # descriptives of the Table 1 columns
+    n_trials: int = 0  # in the source
+    n_trials_analysed: int = 0
+    censored: pd.DataFrame = field(default_factory=pd.DataFrame)  # trials that hit max_steps
+    keep_censored: bool = False
+    completion_known: bool = False
+    seed: int = 0
+
+    @property
+    def n_everybody(self) -> int:
+        """Participants in the source, analysed or excluded."""
+        return self.n_participants + len({e["participant"] for e in self.excluded
+                                          if "measure" not in e})
 
     def to_json(self) -> dict:
-        """The Analysis JSON of DESIGN.md (plus ``excluded_trials`` and ``order_effect``)."""
+        """The Analysis JSON of DESIGN.md, plus ``excluded_trials``, ``censored``, quartiles,
+        effect-size intervals, R's warnings and ``order_effect``."""
         measures = {}
         for name, res in self.measures.items():
-            summary = {row["condition"]: {k: row[k] for k in ("n", "mean", "se", "sd", "median")}
+            summary = {row["condition"]: {k: row[k] for k in ("n", "mean", "se", "sd", "median",
+                                                              "q1", "q3")}
                        for row in res.summary.to_dict("records")}
             f = res.friedman.to_dict("records")[0]
+            pairwise = []
+            for row in res.pairwise.to_dict("records"):
+                entry = {k: row[k] for k in ("a", "b", "n", "n_nonzero", "V", "p", "p_holm",
+                                             "method", "z", "r", "rbc", "warnings")}
+                entry.update({f"{k}_ci": _ci(row, k) for k in ("r", "rbc")})
+                pairwise.append(entry)
             entry = {
                 "summary": summary,
-                "friedman": {k: f[k] for k in ("n", "chi2", "df", "p", "kendall_w")},
-                "pairwise": res.pairwise[["a", "b", "n", "n_nonzero", "V", "p", "p_holm",
-                                          "method", "z", "r", "rbc"]].to_dict("records"),
+                "friedman": {**{k: f[k] for k in ("n", "chi2", "df", "p", "kendall_w")},
+                             "kendall_w_ci": _ci(f, "kendall_w")},
+                "pairwise": pairwise,
                 "excluded": res.excluded,
             }
             if res.order_effect is not None:
@@ -61,9 +91,18 @@ class Analysis:
             measures[name] = entry
         doc = {"source": self.source, "conditions": self.conditions,
                "n_participants": self.n_participants, "excluded": self.excluded,
+               "n_trials": self.n_trials, "n_trials_analysed": self.n_trials_analysed,
                "excluded_trials": self.excluded_trials.to_dict("records"),
+               "censored": {"kept": self.keep_censored,
+                            "trials": self.censored.to_dict("records")},
+               "bootstrap": {"method": bootstrap.METHOD, "seed": self.seed},
                "measures": measures}
         return _plain(doc)
+
+
+def _ci(row: dict, effect: str) -> dict:
+    low, high = CI_COLUMNS[effect]
+    return {"low": row[low], "high": row[high]}
 
 
 def _plain(obj):
@@ -90,9 +129,17 @@ def default_measures(trials: Trials) -> list[str]:
     return chosen or available
 
 
+def measures_to_test(trials: Trials, requested: list[str] | None, fluency: bool) -> list[str]:
+    """The measures asked for (default: :func:`default_measures`), plus Hoffman's fluency
+    measures when ``fluency``."""
+    chosen = list(requested or default_measures(trials))
+    return list(dict.fromkeys(chosen + (list(FLUENCY_FIELDS) if fluency else [])))
+
+
 def analyze(trials: Trials, measures: list[str] | None = None,
-            order_check: bool = True) -> Analysis:
-    """Per-participant means, Friedman, pairwise Wilcoxon (Holm) and the order check.
+            order_check: bool = True, seed: int = 0) -> Analysis:
+    """Per-participant means, Friedman, pairwise Wilcoxon (Holm), bootstrap intervals of the
+    effect sizes (``seed`` seeds them) and the order check.
 
     Raises ``BadInput`` when there is nothing to test: fewer than two conditions, fewer than two
     participants with every condition, or an unknown measure.
@@ -111,21 +158,24 @@ def analyze(trials: Trials, measures: list[str] | None = None,
         raise BadInput(f"{source}: field 'condition': need at least 2 conditions, found "
                        f"{len(conditions)} ({', '.join(conditions) or 'none'})")
 
-    excluded, table = _complete_participants(table, trials.excluded, conditions)
+    excluded, table, excluded_trials = _complete_participants(table, trials.excluded, conditions)
     n_participants = table["participant"].nunique()
     if n_participants < 2:
         raise BadInput(f"{source}: field 'participant': need at least 2 participants with every "
                        f"condition ({', '.join(conditions)}), found {n_participants}")
 
     results = {}
-    for m in measures:
+    # one stream per tested measure, in order: a measure's intervals do not depend on the others
+    streams = np.random.SeedSequence(seed).spawn(len(measures))
+    for m, stream in zip(measures, streams):
         res = _describe(table, m, conditions)
-        if res.means["participant"].nunique() < 2:
+        if res.n < 2:
             raise BadInput(f"{source}: field '{m}': need values for at least 2 participants in "
                            "every condition")
         res.friedman = stats.friedman(res.means, dv=m, within="condition", subject="participant")
         res.pairwise = stats.pairwise_wilcoxon(res.means, dv=m, within="condition",
                                                subject="participant", order=conditions)
+        _effect_intervals(res, m, conditions, np.random.default_rng(stream))
         if order_check and "position" in table and table["position"].notna().any():
             res.order_effect = stats.order_effect(table, m)
         results[m] = res
@@ -135,8 +185,26 @@ def analyze(trials: Trials, measures: list[str] | None = None,
     table1 = {m: results[m] if m in results else _describe(table, m, conditions)
               for m in table1_names}
     return Analysis(source=source, conditions=conditions, n_participants=n_participants,
-                    excluded=excluded, excluded_trials=trials.excluded, measures=results,
-                    table1=table1)
+                    excluded=excluded, excluded_trials=excluded_trials, measures=results,
+                    table1=table1, n_trials=trials.n_trials, n_trials_analysed=len(table),
+                    censored=trials.censored, keep_censored=trials.keep_censored,
+                    completion_known=trials.completion_known, seed=seed)
+
+
+def _effect_intervals(res: MeasureResult, measure: str, conditions: list[str],
+                      rng: np.random.Generator) -> None:
+    """Add the bootstrap intervals of W, r and rbc (columns :data:`CI_COLUMNS`)."""
+    wide = res.means.pivot(index="participant", columns="condition", values=measure)
+    wide = wide.reindex(columns=conditions)
+    idx = bootstrap.resample_indices(len(wide), rng)
+    w = bootstrap.interval(bootstrap.kendall_w(wide.to_numpy(dtype=float), idx))
+    res.friedman[list(CI_COLUMNS["kendall_w"])] = [[w["low"], w["high"]]]
+    for i, row in res.pairwise.iterrows():
+        d = (wide[row["a"]] - wide[row["b"]]).to_numpy(dtype=float)
+        for effect, samples in zip(("r", "rbc"), bootstrap.signed_rank_effects(d, idx)):
+            ci = bootstrap.interval(samples)
+            low, high = CI_COLUMNS[effect]
+            res.pairwise.loc[i, low], res.pairwise.loc[i, high] = ci["low"], ci["high"]
 
 
 def _describe(table: pd.DataFrame, measure: str, conditions: list[str]) -> MeasureResult:
@@ -145,9 +213,14 @@ def _describe(table: pd.DataFrame, measure: str, conditions: list[str]) -> Measu
     return MeasureResult(means=means, summary=summary, excluded=excluded)
 
 
+PARTICIPANT_EXCLUDED = "participant excluded"
+
+
 def _complete_participants(table: pd.DataFrame, excluded_trials: pd.DataFrame,
-                           conditions: list[str]) -> tuple[list[dict], pd.DataFrame]:
-    """Drop participants without a usable trial of every condition, saying why."""
+                           conditions: list[str]
+                           ) -> tuple[list[dict], pd.DataFrame, pd.DataFrame]:
+    """Drop participants without a usable trial of every condition, saying why; their usable
+    trials join the excluded trials, so that every trial is analysed or listed with a reason."""
     excluded = []
     have = table.groupby("participant", sort=False)["condition"].agg(set)
     participants = list(pd.unique(pd.concat([table["participant"],
@@ -165,5 +238,9 @@ def _complete_participants(table: pd.DataFrame, excluded_trials: pd.DataFrame,
             if len(mine):
                 reason += f" ({', '.join(sorted(set(mine['reason'])))})"
         excluded.append({"participant": participant, "reason": reason})
-    dropped = {e["participant"] for e in excluded}
-    return excluded, table[~table["participant"].isin(dropped)].reset_index(drop=True)
+    dropped = table["participant"].isin({e["participant"] for e in excluded})
+    others = table.loc[dropped, [c for c in excluded_trials.columns if c in table.columns]]
+    others = others.assign(reason=PARTICIPANT_EXCLUDED)
+    all_excluded = pd.concat([excluded_trials, others], ignore_index=True) if len(others) \
+        else excluded_trials.reset_index(drop=True)
+    return excluded, table[~dropped].reset_index(drop=True), all_excluded

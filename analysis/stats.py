@@ -86,7 +86,9 @@ def wilcoxon(x, y, alternative: str = "two-sided", exact: bool | None = None,
       ``(V - V_minus) / (V + V_minus)`` over the non-zero differences, in [-1, 1], positive when
       x tends to exceed y.
 
-    Pairs with a missing value are dropped (R's ``complete.cases``).
+    Pairs with a missing value are dropped (R's ``complete.cases``). ``warnings`` lists what R
+    warns when it wanted an exact p-value (``exact`` given or fewer than 50 non-zero differences)
+    and could not compute one: "cannot compute exact p-value with ties" / "... with zeroes".
 
     >>> # R's ?wilcox.test: ties, so R uses the normal approximation: V = 6, p-value = 0.1489
     >>> res = wilcoxon([4, 3, 2], [3, 2, 1])
@@ -109,7 +111,8 @@ def wilcoxon(x, y, alternative: str = "two-sided", exact: bool | None = None,
     nan = float("nan")
     if n == 0:
         # R: no non-zero difference leaves nothing to rank; the test is undefined
-        return _wilcoxon_row(n_pairs, 0, 0.0, nan, "undefined", nan, nan, nan, alternative)
+        return _wilcoxon_row(n_pairs, 0, 0.0, nan, "undefined", nan, nan, nan, alternative,
+                             _r_warnings(exact is not False, False, zeros))
 
     ranks = _sps.rankdata(np.abs(d), method="average")
     v_plus = float(ranks[d > 0].sum())
@@ -151,12 +154,20 @@ def wilcoxon(x, y, alternative: str = "two-sided", exact: bool | None = None,
     r = abs(z) / np.sqrt(n_pairs) if np.isfinite(z) else nan
     rbc = (v_plus - v_minus) / (v_plus + v_minus)
     return _wilcoxon_row(n_pairs, n, v_plus, float(p), method, z, float(r), float(rbc),
-                         alternative)
+                         alternative, _r_warnings(exact, ties, zeros))
 
 
-def _wilcoxon_row(n, n_nonzero, v, p, method, z, r, rbc, alternative) -> pd.DataFrame:
+def _r_warnings(exact: bool, ties: bool, zeros: bool) -> list[str]:
+    """R's ``wilcox.test`` warnings: ``if(exact && TIES)``, ``if(exact && ZEROES)``."""
+    return ([w for w, why in (("cannot compute exact p-value with ties", ties),
+                              ("cannot compute exact p-value with zeroes", zeros)) if why]
+            if exact else [])
+
+
+def _wilcoxon_row(n, n_nonzero, v, p, method, z, r, rbc, alternative, warnings) -> pd.DataFrame:
     return pd.DataFrame([{"n": n, "n_nonzero": n_nonzero, "V": v, "p": p, "method": method,
-                          "z": z, "r": r, "rbc": rbc, "alternative": alternative}])
+                          "z": z, "r": r, "rbc": rbc, "alternative": alternative,
+                          "warnings": warnings}])
 
 
 # --------------------------------------------------------------------------- Friedman
@@ -187,21 +198,33 @@ def friedman(data: pd.DataFrame, dv: str, within: str, subject: str) -> pd.DataF
     if n == 0 or k < 2:
         return pd.DataFrame([{"n": n, "k": k, "chi2": nan, "df": max(k - 1, 0), "p": nan,
                               "kendall_w": nan}])
-    ranks = np.apply_along_axis(_sps.rankdata, 1, values)
-    tie_sum = 0.0
-    for row in ranks:
-        _, t = np.unique(row, return_counts=True)
-        tie_sum += float(np.sum(t**3 - t))
-    rank_sums = ranks.sum(axis=0)
-    denominator = n * k * (k + 1) - tie_sum / (k - 1)
-    if denominator <= 0:  # every participant tied on every condition: nothing to test
-        chi2 = nan
-    else:
-        chi2 = float(12 * np.sum((rank_sums - n * (k + 1) / 2) ** 2) / denominator)
+    ranks, ties = within_ranks(values)
+    chi2 = float(friedman_statistic(ranks.sum(axis=0), n, k, ties.sum()))
     df = k - 1
     p = float(_sps.chi2.sf(chi2, df)) if np.isfinite(chi2) else nan
     w = chi2 / (n * (k - 1)) if np.isfinite(chi2) else nan
     return pd.DataFrame([{"n": n, "k": k, "chi2": chi2, "df": df, "p": p, "kendall_w": w}])
+
+
+def within_ranks(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ranks within each row of an (n subjects, k conditions) array (average ranks for ties)
+    and each row's tie term sum(t^3 - t) over its groups of t tied values."""
+    ranks = _sps.rankdata(values, axis=1)
+    # a value tied with t - 1 others contributes t^2 - 1; a group of t contributes t^3 - t
+    t = _sps.rankdata(values, method="max", axis=1) - _sps.rankdata(values, method="min",
+                                                                     axis=1) + 1
+    return ranks, (t**2 - 1).sum(axis=1)
+
+
+def friedman_statistic(rank_sums, n: int, k: int, tie_sum):
+    """R's tie-corrected Friedman chi-squared from the k column rank sums of n subjects (last
+    axis) and the summed tie term; NaN when every subject ties every condition. Vectorised over
+    leading axes, so that a bootstrap evaluates it for all resamples at once."""
+    rank_sums = np.asarray(rank_sums, dtype=float)
+    denominator = n * k * (k + 1) - np.asarray(tie_sum, dtype=float) / (k - 1)
+    spread = 12 * np.sum((rank_sums - n * (k + 1) / 2) ** 2, axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(denominator > 0, spread / denominator, np.nan)
 
 
 def chi2_p(chi2: float, df: int) -> float:
@@ -259,7 +282,7 @@ def pairwise_wilcoxon(data: pd.DataFrame, dv: str, within: str, subject: str,
             res = wilcoxon(pair[a].to_numpy(), pair[b].to_numpy()).iloc[0].to_dict()
             rows.append({"a": a, "b": b, **res})
     out = pd.DataFrame(rows, columns=["a", "b", "n", "n_nonzero", "V", "p", "method", "z", "r",
-                                      "rbc", "alternative"])
+                                      "rbc", "alternative", "warnings"])
     out["p_holm"] = holm(out["p"].to_numpy(dtype=float)) if len(out) else []
     return out
 
@@ -269,11 +292,12 @@ def pairwise_wilcoxon(data: pd.DataFrame, dv: str, within: str, subject: str,
 
 def describe(data: pd.DataFrame, dv: str, within: str, order: list[str] | None = None
              ) -> pd.DataFrame:
-    """Per-condition n, mean, SE (sd / sqrt(n)), sd (n - 1) and median of ``dv``.
+    """Per-condition n, mean, SE (sd / sqrt(n)), sd (n - 1), median and quartiles ``q1``, ``q3``
+    of ``dv`` (the IQR is q1 to q3; R's default ``quantile(type = 7)``, numpy's ``linear``).
 
     >>> d = pd.DataFrame({"c": list("AABB"), "v": [1.0, 3.0, 2.0, 2.0]})
     >>> describe(d, "v", "c").to_dict("records")[0]
-    {'condition': 'A', 'n': 2, 'mean': 2.0, 'se': 1.0, 'sd': 1.4142135623730951, 'median': 2.0}
+    {'condition': 'A', 'n': 2, 'mean': 2.0, 'se': 1.0, 'sd': 1.4142135623730951, 'median': 2.0, 'q1': 1.5, 'q3': 2.5}
     """
     levels = list(order) if order is not None else list(pd.unique(data[within]))
     rows = []
@@ -284,8 +308,11 @@ def describe(data: pd.DataFrame, dv: str, within: str, order: list[str] | None =
         rows.append({"condition": level, "n": n,
                      "mean": float(np.mean(v)) if n else float("nan"),
                      "se": sd / np.sqrt(n) if n > 1 else float("nan"), "sd": sd,
-                     "median": float(np.median(v)) if n else float("nan")})
-    return pd.DataFrame(rows, columns=["condition", "n", "mean", "se", "sd", "median"])
+                     "median": float(np.median(v)) if n else float("nan"),
+                     "q1": float(np.percentile(v, 25)) if n else float("nan"),
+                     "q3": float(np.percentile(v, 75)) if n else float("nan")})
+    return pd.DataFrame(rows, columns=["condition", "n", "mean", "se", "sd", "median", "q1",
+                                       "q3"])
 
 
 def participant_means(trials: pd.DataFrame, dv: str, conditions: list[str]
@@ -355,5 +382,5 @@ def order_effect(trials: pd.DataFrame, dv: str) -> pd.DataFrame:
     return pd.DataFrame([row])
 
 
-__all__ = ["psignrank", "wilcoxon", "friedman", "chi2_p", "holm", "pairwise_wilcoxon", "describe",
+__all__ = ["psignrank", "wilcoxon", "friedman", "within_ranks", "friedman_statistic", "chi2_p", "holm", "pairwise_wilcoxon", "describe",
            "participant_means", "order_effect"]

@@ -1,89 +1,73 @@
-"""Table 1 of the paper (rows = conditions, cells "mean ± SE") as Markdown, LaTeX and CSV, and
-the statistics table for the terminal.
+"""The files of an analysis, rendered to bytes: Table 1 of the paper (rows = conditions, cells
+"mean ± SE") and the statistics (descriptives with median and IQR, every test with its effect
+size and interval) as Markdown, LaTeX (booktabs) and CSV, and one APA-style sentence per test.
 
-Every number comes from :class:`analysis.report.Analysis`; this module only formats.
+Every number comes from :class:`analysis.report.Analysis`, every format from
+:mod:`analysis.text`.
 """
 
 from __future__ import annotations
 
 import io
-import math
+import json
+from pathlib import Path
 
 import pandas as pd
 
+from analysis import text
 from analysis.report import Analysis
-
-#: the paper's column headings (Table 1); other measures are shown by their column name
-LABELS = {"shared_reward": "Shared Reward", "task_time_s": "Task Time (s)",
-          "n_robot_comm": "Number of Robot Comm.", "collisions": "Collisions",
-          "human_idle": "Human Idle", "robot_idle": "Robot Idle",
-          "concurrent_activity": "Concurrent Activity", "functional_delay": "Functional Delay"}
-
-
-def label(measure: str) -> str:
-    return LABELS.get(measure, measure)
-
-
-def _decimals(summary: pd.DataFrame) -> int:
-    """One decimal as in the paper; three for measures that live in [0, 1) (shares)."""
-    means = summary["mean"].dropna().abs()
-    return 3 if len(means) and (means < 1).all() and (means > 0).any() else 1
-
-
-def _number(x: float, decimals: int) -> str:
-    if x is None or not math.isfinite(x):
-        return "NA"
-    text = f"{x:.{decimals}f}"
-    return "0" + text[2:] if text.startswith("-0") and float(text) == 0 else text  # no "-0.0"
-
-
-def cells(analysis: Analysis) -> pd.DataFrame:
-    """Table 1 as strings: index = conditions, columns = measure labels, cells (mean, se)."""
-    data = {}
-    for measure, res in analysis.table1.items():
-        d = _decimals(res.summary)
-        s = res.summary.set_index("condition")
-        data[label(measure)] = [(_number(s.at[c, "mean"], d), _number(s.at[c, "se"], d))
-                                for c in analysis.conditions]
-    return pd.DataFrame(data, index=analysis.conditions)
-
-
-def _caption(analysis: Analysis, pm: str) -> str:
-    return (f"Summary statistics (mean {pm} SE over per-participant means, "
-            f"N = {analysis.n_participants}).")
+from analysis.text import escape, label, number
 
 
 def markdown(analysis: Analysis) -> str:
-    table = cells(analysis)
-    lines = ["| | " + " | ".join(table.columns) + " |",
-             "|---|" + "---|" * len(table.columns)]
-    for condition, row in table.iterrows():
-        lines.append(f"| {condition} | " + " | ".join(f"{m} ± {se}" for m, se in row) + " |")
-    return "\n".join(lines) + f"\n\nTable 1: {_caption(analysis, '±')}\n"
+    headers, rows = text.table1_cells(analysis)
+    lines = ["| | " + " | ".join(headers) + " |", "|---|" + "---|" * len(headers)]
+    for condition, row in zip(analysis.conditions, rows):
+        lines.append(f"| {condition} | " + " | ".join(row) + " |")
+    out = "\n".join(lines) + f"\n\nTable 1: {text.caption(analysis)}\n"
+    note = text.censored_note(analysis)
+    return out + (f"\n{note}\n" if note else "")
 
 
-_LATEX_SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#",
-                  "_": r"\_", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}",
-                  "^": r"\textasciicircum{}"}
-
-
-def latex_escape(text: str) -> str:
-    return "".join(_LATEX_SPECIAL.get(ch, ch) for ch in str(text))
+def _booktabs(spec: str, header: list[str], body: list[list[str]], caption: str, label_: str,
+              rules_before: set[int] = frozenset(), size: str = "", float_: str = "table"
+              ) -> str:
+    out = ["% needs \\usepackage{booktabs}", r"\begin{" + float_ + "}[t]", r"\centering",
+           *([size] if size else []),
+           r"\caption{" + caption + "}", r"\label{" + label_ + "}",
+           r"\begin{tabular}{" + spec + "}", r"\toprule", " & ".join(header) + r" \\",
+           r"\midrule"]
+    for i, row in enumerate(body):
+        if i in rules_before:
+            out.append(r"\midrule")
+        out.append(" & ".join(row) + r" \\")
+    out += [r"\bottomrule", r"\end{tabular}", r"\end{" + float_ + "}"]
+    return "\n".join(out) + "\n"
 
 
 def latex(analysis: Analysis) -> str:
-    """A ``table`` float with a plain ``tabular`` (no packages needed)."""
-    table = cells(analysis)
-    spec = "l" + "c" * len(table.columns)
-    out = [r"\begin{table}[t]", r"\centering",
-           r"\caption{" + latex_escape(_caption(analysis, "PM")).replace("PM", r"$\pm$") + "}",
-           r"\label{tab:summary}", r"\begin{tabular}{" + spec + "}", r"\hline",
-           " & " + " & ".join(latex_escape(c) for c in table.columns) + r" \\", r"\hline"]
-    for condition, row in table.iterrows():
-        out.append(latex_escape(condition) + " & "
-                   + " & ".join(f"${m} \\pm {se}$" for m, se in row) + r" \\")
-    out += [r"\hline", r"\end{tabular}", r"\end{table}"]
-    return "\n".join(out) + "\n"
+    """Table 1 as a ``table`` float with a booktabs ``tabular``."""
+    headers, rows = text.table1_cells(analysis)
+    pm = r" \pm "
+    body = [[escape(c)] + ["$" + cell.replace(" ± ", pm) + "$" for cell in row]
+            for c, row in zip(analysis.conditions, rows)]
+    caption = text.caption(analysis, latex=True)
+    note = text.censored_note(analysis)
+    if note:
+        caption += " " + escape(note)
+    return _booktabs("l" + "c" * len(headers), [""] + [_stacked(h) for h in headers], body,
+                     caption, "tab:summary", size=r"\small\setlength{\tabcolsep}{3pt}")
+
+
+def _stacked(heading: str) -> str:
+    """A heading on two lines, split at the space nearest its middle: Table 1 fits a column."""
+    words = heading.split(" ")
+    if len(words) < 2:
+        return escape(heading)
+    cut = min(range(1, len(words)),
+              key=lambda i: abs(len(" ".join(words[:i])) - len(" ".join(words[i:]))))
+    return (r"\shortstack{" + escape(" ".join(words[:cut])) + r" \\ "
+            + escape(" ".join(words[cut:])) + "}")
 
 
 def csv(analysis: Analysis) -> str:
@@ -97,50 +81,132 @@ def csv(analysis: Analysis) -> str:
             row.update({f"{measure}_mean": s.at[c, "mean"], f"{measure}_se": s.at[c, "se"],
                         f"{measure}_n": s.at[c, "n"]})
         rows.append(row)
+    return _csv(rows)
+
+
+def _csv(rows: list[dict], integers: tuple[str, ...] = ()) -> str:
     buf = io.StringIO()
-    pd.DataFrame(rows).to_csv(buf, index=False, lineterminator="\n")
+    # counts stay integers where a column also has empty cells
+    frame = pd.DataFrame(rows).astype({c: "Int64" for c in integers})
+    frame.to_csv(buf, index=False, lineterminator="\n")
     return buf.getvalue()
 
 
-def _p(p: float) -> str:
-    if p is None or not math.isfinite(p):
-        return "NA"
-    return "< 0.001" if p < 0.001 else f"{p:.4f}"
+# --------------------------------------------------------------------------- statistics
 
 
-def _f(x: float, d: int = 2) -> str:
-    return "NA" if x is None or not math.isfinite(x) else f"{x:.{d}f}"
-
-
-def rich_tables(analysis: Analysis):
-    """Table 1 and the statistics table as ``rich`` renderables."""
-    from rich.table import Table
-
-    t1 = Table(title=f"Table 1: {_caption(analysis, '±')}", title_justify="left")
-    table = cells(analysis)
-    t1.add_column("")
-    for c in table.columns:
-        t1.add_column(c, justify="right")
-    for condition, row in table.iterrows():
-        t1.add_row(condition, *(f"{m} ± {se}" for m, se in row))
-
-    st = Table(title="Friedman test and pairwise Wilcoxon signed-rank tests (Holm)",
-               title_justify="left")
-    for name in ("measure", "test", "method", "n", "statistic", "p", "p (Holm)", "effect"):
-        st.add_column(name, justify="left" if name in ("measure", "test", "method") else "right",
-                      no_wrap=name != "measure")
+def statistics_csv(analysis: Analysis) -> str:
+    """One row per test, full precision: the Friedman test (effect: Kendall's W) and each
+    pairwise Wilcoxon test (effect: r, and the rank-biserial rbc), with 95% intervals."""
+    rows = []
     for measure, res in analysis.measures.items():
         f = res.friedman.to_dict("records")[0]
-        st.add_row(label(measure), "Friedman", "chi-squared", str(f["n"]),
-                   f"chi2({f['df']}) = {_f(f['chi2'])}", _p(f["p"]), "",
-                   f"W = {_f(f['kendall_w'])}")
-        for row in res.pairwise.to_dict("records"):
-            st.add_row("", f"{row['a']} vs {row['b']}", row["method"], str(row["n"]),
-                       f"V = {_f(row['V'], 1)}", _p(row["p"]), _p(row["p_holm"]),
-                       f"r = {_f(row['r'])}, rbc = {_f(row['rbc'])}")
-        if res.order_effect is not None:
-            o = res.order_effect.to_dict("records")[0]
-            st.add_row("", "order effect", "MixedLM position", str(o["n_trials"]),
-                       f"b = {_f(o['position_coef'], 3)}", _p(o["p"]), "",
-                       "" if o["converged"] else "not converged")
-    return t1, st
+        rows.append({"measure": measure, "test": "Friedman", "a": "", "b": "", "n": f["n"],
+                     "n_nonzero": None, "statistic_name": "chi2", "statistic": f["chi2"],
+                     "df": f["df"], "z": None, "p": f["p"], "p_holm": None,
+                     "method": "chi-squared", "effect": "kendall_w",
+                     "effect_size": f["kendall_w"], "ci_low": f["kendall_w_ci_low"],
+                     "ci_high": f["kendall_w_ci_high"], "rbc": None, "rbc_ci_low": None,
+                     "rbc_ci_high": None, "warnings": ""})
+        for p in res.pairwise.to_dict("records"):
+            rows.append({"measure": measure, "test": "Wilcoxon", "a": p["a"], "b": p["b"],
+                         "n": p["n"], "n_nonzero": p["n_nonzero"], "statistic_name": "V",
+                         "statistic": p["V"], "df": None, "z": p["z"], "p": p["p"],
+                         "p_holm": p["p_holm"], "method": p["method"], "effect": "r",
+                         "effect_size": p["r"], "ci_low": p["r_ci_low"],
+                         "ci_high": p["r_ci_high"], "rbc": p["rbc"],
+                         "rbc_ci_low": p["rbc_ci_low"], "rbc_ci_high": p["rbc_ci_high"],
+                         "warnings": "; ".join(p["warnings"])})
+    return _csv(rows, integers=("n", "n_nonzero", "df"))
+
+
+def descriptives_csv(analysis: Analysis) -> str:
+    """Per measure and condition: n, mean, SE, SD, median, q1, q3 (of per-participant means)."""
+    rows = [{"measure": measure, **row} for measure, res in analysis.measures.items()
+            for row in res.summary.to_dict("records")]
+    return _csv(rows)
+
+
+def _md_table(headers: list[str], rows: list[list[str]]) -> list[str]:
+    return (["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+            + ["| " + " | ".join(r) + " |" for r in rows])
+
+
+def statistics_markdown(analysis: Analysis) -> str:
+    out = ["# Statistics", "", text.legend(analysis), ""]
+    for measure, res in analysis.measures.items():
+        out += [f"## {label(measure)} (N = {res.n})", ""]
+        headers = ["condition", "n", "mean ± SE", "SD", "median [IQR]"]
+        rows = [[r[0], r[1], f"{r[2]} ± {r[3]}", r[4], f"{r[5]} {r[6]}"]
+                for r in text.descriptive_rows(res)]
+        out += _md_table(headers, rows) + [""]
+        tests = text.test_rows(res)
+        effects = text.effect_rows(res)
+        rows = [t[:6] + [t[6], f"{e[1]} {e[2]}", f"{e[3]} {e[4]}".strip()]
+                for t, e in zip(tests, effects)]
+        out += _md_table(text.TEST_HEADERS + ["effect [95% CI]", "rbc [95% CI]"], rows) + [""]
+        warnings = text.r_warnings(res)
+        if warnings:
+            out += [f"- {w}" for w in warnings] + [""]
+    out += ["## Sentences", ""] + [f"- {s}" for s in text.sentences(analysis)] + [""]
+    return "\n".join(out)
+
+
+def statistics_latex(analysis: Analysis) -> str:
+    """Every test of every measure in one booktabs ``table*`` (a measure's name on a row of its
+    own), statistics in math mode."""
+    body, rules = [], set()
+    for measure, res in analysis.measures.items():
+        if body:
+            rules.add(len(body))
+        f = res.friedman.to_dict("records")[0]
+        body.append([r"\multicolumn{8}{l}{\emph{" + escape(label(measure)) + "}}"])
+        body.append(["Friedman", str(f["n"]),
+                     f"$\\chi^2({f['df']}) = {number(f['chi2'])}$", "",
+                     f"${_p(f['p'])}$", "",
+                     f"$W = {number(f['kendall_w'])}$ "
+                     f"${_ci(f['kendall_w_ci_low'], f['kendall_w_ci_high'])}$", ""])
+        for p in res.pairwise.to_dict("records"):
+            body.append([f"{escape(p['a'])} vs {escape(p['b'])}", str(p["n"]),
+                         f"$V = {text.statistic_v(p['V'])}$", f"${number(p['z'])}$",
+                         f"${_p(p['p'])}$", f"${_p(p['p_holm'])}$",
+                         f"$r = {number(p['r'])}$ ${_ci(p['r_ci_low'], p['r_ci_high'])}$",
+                         f"${number(p['rbc'])}$ ${_ci(p['rbc_ci_low'], p['rbc_ci_high'])}$"])
+    header = ["Test", "$n$", "Statistic", "$z$", "$p$", r"$p_{\mathrm{Holm}}$",
+              r"Effect [95\% CI]", r"$r_{\mathrm{rb}}$ [95\% CI]"]
+    caption = (r"Friedman tests and pairwise Wilcoxon signed-rank tests (two-sided; "
+               r"$p_{\mathrm{Holm}}$: Holm-adjusted over a measure's pairs). $z$: normal "
+               r"approximation, also beside exact $p$; $r = |z|/\sqrt{n}$; $r_{\mathrm{rb}}$: "
+               r"matched-pairs rank-biserial correlation; $W$: Kendall's $W$. Intervals: "
+               + escape(text.ci_method(analysis)) + ".")
+    # eight columns: the width of a two-column paper's page (table*), not of one column
+    return _booktabs("lrlrrrll", header, body, caption, "tab:tests", rules,
+                     size=r"\footnotesize", float_="table*")
+
+
+def _p(p) -> str:
+    """APA p in math mode: ``.002`` or ``< .001``."""
+    s = text.p_apa(p)
+    return s[2:] if s.startswith("= ") else s
+
+
+def _ci(low, high) -> str:
+    return f"[{number(low)}, {number(high)}]"
+
+
+def files(analysis: Analysis) -> dict[str, bytes]:
+    """Every table file of an analysis: ``{file name: bytes}``."""
+    texts = {"table1.md": markdown(analysis), "table1.tex": latex(analysis),
+             "table1.csv": csv(analysis), "statistics.md": statistics_markdown(analysis),
+             "statistics.tex": statistics_latex(analysis),
+             "statistics.csv": statistics_csv(analysis),
+             "descriptives.csv": descriptives_csv(analysis),
+             "apa.txt": "\n".join(text.sentences(analysis)) + "\n",
+             "stats.json": json.dumps(analysis.to_json(), indent=2, allow_nan=False) + "\n"}
+    return {name: body.encode("utf-8") for name, body in texts.items()}
+
+
+def results_dir(source: Path) -> Path:
+    """Where results go by default: ``STUDY/results``, or ``results-NAME/`` beside a CSV, so that
+    two CSVs in one folder keep their own results."""
+    return source / "results" if source.is_dir() else source.parent / f"results-{source.stem}"

@@ -15,13 +15,17 @@ the objective fluency measures of Hoffman (IEEE THMS 2019), each a share of task
 
 Timesteps have a fixed duration in this package (0.3 s), so shares of steps are shares of time.
 
-Training trials and incomplete trials (manifest status other than ``completed``, or a summary
-with ``completed`` false) are not in the table that the tests use; they are returned in
-``Trials.excluded`` with the reason.
+Training trials and trials that did not run to the end (manifest status other than
+``completed``) are not in the table that the tests use; they are returned in ``Trials.excluded``
+with the reason. A trial that ran to the end without finishing the task (summary ``completed``
+false) reached the protocol's ``max_steps``: its task time is censored at the limit. Such trials
+are listed in ``Trials.censored`` and, by default, excluded with the reason "reached max_steps";
+with ``keep_censored`` they stay in the table (column ``censored``) with the values they have.
 
 A tidy CSV is accepted instead of a study, so data from any within-subject study can be analysed:
 ``participant``, ``condition``, optionally ``repetition``, ``position``, ``training`` and
-``completed``, and any number of numeric measure columns.
+``completed`` (false: the trial stopped at a step or time limit before the task was done), and
+any number of numeric measure columns.
 """
 
 from __future__ import annotations
@@ -44,7 +48,8 @@ PAPER_CONDITIONS = ("Silent", "Hand-crafted", "CommPlan")
 SUMMARY_FIELDS = ("shared_reward", "task_time_s", "n_robot_comm", "collisions")
 FLUENCY_FIELDS = ("human_idle", "robot_idle", "concurrent_activity", "functional_delay")
 #: CSV columns that describe a trial rather than measure it
-ID_COLUMNS = ("participant", "condition", "repetition", "position", "training", "completed")
+ID_COLUMNS = ("participant", "condition", "repetition", "position", "training", "completed",
+              "censored")
 #: extra manifest-like columns a CSV exported from a study may carry; not measures
 _BOOKKEEPING = ("seed", "log_path", "status", "sha256", "study", "steps", "excluded")
 FLUENCY_CACHE = ".fluency-cache.json"
@@ -58,6 +63,12 @@ class Trials:
     excluded: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(
         columns=["participant", "condition", "repetition", "position", "reason"]))
     source: str = ""
+    #: trials that reached max_steps (kept in ``table`` or in ``excluded``, as asked)
+    censored: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(
+        columns=["participant", "condition", "repetition", "position", "steps"]))
+    keep_censored: bool = False
+    #: whether the source says which trials finished the task (a study does; a CSV may not)
+    completion_known: bool = False
 
     @property
     def conditions(self) -> list[str]:
@@ -74,21 +85,26 @@ class Trials:
         return [c for c in self.table.columns
                 if c not in skip and pd.api.types.is_numeric_dtype(self.table[c])]
 
+    @property
+    def n_trials(self) -> int:
+        """Every trial of the source, analysed or not."""
+        return len(self.table) + len(self.excluded)
 
-def load(path: str | os.PathLike, fluency: bool = False) -> Trials:
+
+def load(path: str | os.PathLike, fluency: bool = False, keep_censored: bool = False) -> Trials:
     """A study directory or a tidy CSV file, whichever ``path`` is."""
     path = Path(path)
     if path.is_dir():
-        return from_study(path, fluency=fluency)
+        return from_study(path, fluency=fluency, keep_censored=keep_censored)
     if path.is_file():
-        return from_csv(path)
+        return from_csv(path, keep_censored=keep_censored)
     raise BadInput(f"{path}: no such study directory or CSV file")
 
 
 # --------------------------------------------------------------------------- CSV
 
 
-def from_csv(path: str | os.PathLike) -> Trials:
+def from_csv(path: str | os.PathLike, keep_censored: bool = False) -> Trials:
     """A tidy CSV: one row per trial (or per participant and condition).
 
     Every column other than participant, condition, repetition, position, training, completed
@@ -121,7 +137,7 @@ def from_csv(path: str | os.PathLike) -> Trials:
                        "participant and condition)")
     for column in measures:
         df[column] = _numeric(df[column], path, column)
-    return _split(df, str(path))
+    return _split(df, str(path), keep_censored)
 
 
 def _numeric(series: pd.Series, path: Path, column: str) -> pd.Series:
@@ -151,28 +167,40 @@ def _boolean(series: pd.Series, path: Path, column: str) -> pd.Series:
     return text.isin(_TRUE)
 
 
-def _split(df: pd.DataFrame, source: str) -> Trials:
-    """Separate training and incomplete trials from those the tests use."""
+MAX_STEPS_REASON = "reached max_steps"
+
+
+def _split(df: pd.DataFrame, source: str, keep_censored: bool = False) -> Trials:
+    """Separate training, unfinished and (unless kept) censored trials from those the tests
+    use."""
     reason = pd.Series("", index=df.index, dtype=object)
     if "training" in df.columns:
         reason[df["training"].astype(bool)] = "training"
     if "status" in df.columns:  # a manifest row that never completed says why
         bad_status = (reason == "") & (df["status"] != "completed")
         reason[bad_status] = "status " + df.loc[bad_status, "status"].astype(str)
+    censored = pd.Series(False, index=df.index)
     if "completed" in df.columns:
-        reason[(reason == "") & ~df["completed"].astype(bool)] = "incomplete"
+        censored = (reason == "") & ~df["completed"].astype(bool)
+        if not keep_censored:
+            reason[censored] = MAX_STEPS_REASON
     keep = reason == ""
-    excluded = df.loc[~keep, [c for c in ("participant", "condition", "repetition", "position")
-                              if c in df.columns]].copy()
+    ids = [c for c in ("participant", "condition", "repetition", "position") if c in df.columns]
+    excluded = df.loc[~keep, ids].copy()
     excluded["reason"] = reason[~keep]
-    return Trials(table=df.loc[keep].reset_index(drop=True),
-                  excluded=excluded.reset_index(drop=True), source=source)
+    table = df.loc[keep].copy()
+    table["censored"] = censored[keep]
+    listed = df.loc[censored, ids + [c for c in ("steps",) if c in df.columns]]
+    return Trials(table=table.reset_index(drop=True), excluded=excluded.reset_index(drop=True),
+                  source=source, censored=listed.reset_index(drop=True),
+                  keep_censored=keep_censored, completion_known="completed" in df.columns)
 
 
 # --------------------------------------------------------------------------- study directory
 
 
-def from_study(path: str | os.PathLike, fluency: bool = False) -> Trials:
+def from_study(path: str | os.PathLike, fluency: bool = False,
+               keep_censored: bool = False) -> Trials:
     """A study directory: the manifest ``study.sqlite`` (table ``trials``) and its logs.
 
     Summaries come from the manifest (``summary_json``), so reading the summaries of 10,000 trials
@@ -208,6 +236,7 @@ def from_study(path: str | os.PathLike, fluency: bool = False) -> Trials:
         if row.status == "completed":
             summary = _stored_summary(row, manifest, path)
         rec["completed"] = bool(summary.get("completed", False)) if summary else False
+        rec["steps"] = summary.get("steps") if summary else None
         for name in SUMMARY_FIELDS:
             value = summary.get(name) if summary else None
             rec[name] = float(value) if value is not None else np.nan
@@ -218,7 +247,7 @@ def from_study(path: str | os.PathLike, fluency: bool = False) -> Trials:
     for column in ("repetition", "position"):
         df[column] = pd.to_numeric(df[column], errors="coerce")
 
-    trials = _split(df, str(path))
+    trials = _split(df, str(path), keep_censored)
     if trials.table.empty:
         counts = df["status"].value_counts().to_dict()
         described = ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))

@@ -55,7 +55,7 @@ def test_json_has_every_field_of_the_contract(tmp_path, capsys):
         assert set(m["summary"]) == set(CONDITIONS)
         for s in m["summary"].values():
             assert set(s) >= {"n", "mean", "se", "sd", "median"} and s["n"] == 15
-        assert set(m["friedman"]) == {"n", "chi2", "df", "p", "kendall_w"}
+        assert set(m["friedman"]) == {"n", "chi2", "df", "p", "kendall_w", "kendall_w_ci"}
         assert m["friedman"]["df"] == 2 and isinstance(m["friedman"]["n"], int)
         assert [(p["a"], p["b"]) for p in m["pairwise"]] == [
             ("CommPlan", "Silent"), ("CommPlan", "Hand-crafted"), ("Hand-crafted", "Silent")]
@@ -84,7 +84,8 @@ def test_rounding_times_csv_end_to_end_matches_r(tmp_path, capsys):
     doc = run_json(capsys, tmp_path / "rounding_times.csv")
     f = doc["measures"]["time_s"]["friedman"]
     assert round(f["chi2"], 3) == 11.143 and f["df"] == 2 and round(f["p"], 6) == 0.003805
-    assert (tmp_path / "results" / "stats.json").is_file()  # results/ beside the CSV
+    # results-NAME/ beside the CSV
+    assert (tmp_path / "results-rounding_times" / "stats.json").is_file()
 
 
 def test_two_conditions_depression_csv_matches_r(tmp_path, capsys):
@@ -156,8 +157,9 @@ def test_latex_compiles(tmp_path, capsys):
     csv = paper_like_csv(tmp_path / "study.csv")
     main(["analyze", str(csv), "--out", str(tmp_path)])
     capsys.readouterr()
-    (tmp_path / "doc.tex").write_text("\\documentclass{article}\\begin{document}\n"
-                                      "\\input{table1.tex}\n\\end{document}\n")
+    (tmp_path / "doc.tex").write_text("\\documentclass{article}\\usepackage{booktabs}\n"
+                                      "\\begin{document}\n\\input{table1.tex}\n"
+                                      "\\input{statistics.tex}\n\\end{document}\n")
     subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "doc.tex"],
                    cwd=tmp_path, check=True, capture_output=True, timeout=120)
 
@@ -280,7 +282,8 @@ def test_study_directory_end_to_end_with_fluency_and_exclusion(tmp_path, capsys,
     assert doc["n_participants"] == 3
     assert doc["excluded"] == [{"participant": "P03",
                                 "reason": "no usable trial of condition CommPlan (status failed)"}]
-    assert {e["reason"] for e in doc["excluded_trials"]} == {"training", "status failed"}
+    assert {e["reason"] for e in doc["excluded_trials"]} == {"training", "status failed",
+                                                             "participant excluded"}
     assert (study / "results" / "table1.tex").is_file()  # default: STUDY/results
 
     # fluency measures: stored summaries must agree with the steps, so use the fake's summary

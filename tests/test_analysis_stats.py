@@ -251,3 +251,58 @@ def test_docstring_examples_hold():  # the runnable examples cite R's outputs
     for module in (stats,):
         failures, tried = doctest.testmod(module, optionflags=doctest.NORMALIZE_WHITESPACE)
         assert tried > 5 and failures == 0
+
+
+# --------------------------------------------------------------------------- R's warnings
+
+
+def test_r_warnings_where_r_gives_them():
+    # [Accord] R prints both "cannot compute exact p-value with ties" and "... with zeroes"
+    a = np.array(ACCORD_A, dtype=float)
+    assert one(wilcoxon(a, np.full_like(a, 100.0), alternative="less"))["warnings"] == [
+        "cannot compute exact p-value with ties", "cannot compute exact p-value with zeroes"]
+    # [R-wilcox] wilcox.test(4:2, 3:1, paired = TRUE): ties, normal approximation
+    assert one(wilcoxon([4, 3, 2], [3, 2, 1]))["warnings"] == [
+        "cannot compute exact p-value with ties"]
+    # exact, no warning; and none with exact = FALSE (R warns only when it wanted exact)
+    assert one(wilcoxon(DEPRESSION_X, DEPRESSION_Y))["warnings"] == []
+    assert one(wilcoxon([4, 3, 2], [3, 2, 1], exact=False))["warnings"] == []
+
+
+# --------------------------------------------------------------------------- bootstrap CIs
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.tuples(st.integers(-3, 3), st.integers(-3, 3), st.integers(-3, 3)),
+                min_size=2, max_size=9), st.integers(0, 2**32 - 1))
+def test_bootstrap_effects_equal_the_tests_on_each_resample(rows, seed):
+    """The vectorised effect sizes of a resample equal friedman() / wilcoxon() on that resample
+    (small integers: many ties and zero differences)."""
+    from analysis import bootstrap
+
+    values = np.array(rows, dtype=float)
+    n = len(values)
+    idx = bootstrap.resample_indices(n, np.random.default_rng(seed), resamples=5)
+    w = bootstrap.kendall_w(values, idx)
+    r, rbc = bootstrap.signed_rank_effects(values[:, 2] - values[:, 0], idx)
+    for b, rows_b in enumerate(idx):
+        sample = values[rows_b]
+        long = pd.DataFrame([{"s": i, "c": c, "v": sample[i, c]} for i in range(n)
+                             for c in range(3)])
+        ref = one(friedman(long, "v", "c", "s"))["kendall_w"]
+        assert w[b] == pytest.approx(ref, nan_ok=True)
+        res = one(wilcoxon(sample[:, 2], sample[:, 0]))
+        assert r[b] == pytest.approx(res["r"], nan_ok=True)
+        assert rbc[b] == pytest.approx(res["rbc"], nan_ok=True)
+
+
+def test_bootstrap_interval_covers_a_known_correlation():
+    from analysis import bootstrap
+
+    rng = np.random.default_rng(11)
+    d = rng.normal(0.5, 1.0, size=30)
+    idx = bootstrap.resample_indices(30, np.random.default_rng(0))
+    _, rbc = bootstrap.signed_rank_effects(d, idx)
+    ci = bootstrap.interval(rbc)
+    point = one(wilcoxon(d, np.zeros_like(d)))["rbc"]
+    assert ci["low"] < point < ci["high"] and ci["high"] - ci["low"] < 0.8

@@ -78,7 +78,7 @@ def test_from_study_reads_manifest_summaries_and_lists_exclusions(tmp_path):
     reasons = t.excluded["reason"].tolist()
     assert reasons.count("training") == 4
     # the failed row and the row whose summary says not completed
-    assert sorted(reasons) == sorted(["training"] * 4 + ["status failed", "incomplete"])
+    assert sorted(reasons) == sorted(["training"] * 4 + ["status failed", "reached max_steps"])
     stored = {(r["participant"], r["position"]): json.loads(r["summary_json"])
               for r in rows[3:] if r["summary_json"]}
     for r in t.table.itertuples():
@@ -177,12 +177,18 @@ def touch_logs(study: Path, rows: list[dict]) -> None:
         path.write_bytes(b"")
 
 
-def test_fluency_from_steps_is_cached_by_sha256(tmp_path, fake_log):
-    rows = study_rows(2)
+def logged_study(root: Path, fake_log, n_participants: int = 2) -> Path:
+    """A study whose every log is the fake's, its stored summary agreeing with the steps."""
+    rows = study_rows(n_participants)
     for r in rows:
         r["summary_json"] = json.dumps(fake_log.stored)
-    study = write_study(tmp_path / "S", rows)
+    study = write_study(root, rows)
     touch_logs(study, rows)
+    return study
+
+
+def test_fluency_from_steps_is_cached_by_sha256(tmp_path, fake_log):
+    study = logged_study(tmp_path / "S", fake_log)
     t = trials.from_study(study, fluency=True)
     expected = trials.fluency(fake_log.steps)
     # the fake steps by hand: human idle 5/10, robot idle 6/10, both active 3/10 (steps 2, 3, 7),
@@ -228,7 +234,7 @@ def test_from_csv_excludes_training_and_incomplete_and_numbers_repetitions(tmp_p
                    "A,x,1,1,5\nA,x,0,1,1\nA,x,0,1,3\nA,y,0,0,9\nA,y,false,true,4\nB,x,0,1,2\n")
     t = trials.from_csv(csv)
     assert t.table["score"].tolist() == [1.0, 3.0, 4.0, 2.0]
-    assert t.excluded["reason"].tolist() == ["training", "incomplete"]
+    assert t.excluded["reason"].tolist() == ["training", "reached max_steps"]
     assert t.measures == ["score"]
     assert t.table["repetition"].tolist() == [2, 3, 2, 1]  # in order of appearance per cell
 
