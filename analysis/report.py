@@ -1,7 +1,7 @@
 """A trial table -> everything ``analyze`` reports: descriptives, tests, order check, exclusions.
 
 :func:`analyze` is the one place where the statistics are computed; tables, figures and the
-Analysis JSON (DESIGN.md) only render its result.
+Analysis JSON only render its result.
 """
 
 from __future__ import annotations
@@ -65,8 +65,9 @@ class Analysis:
                                           if "measure" not in e})
 
     def to_json(self) -> dict:
-        """The Analysis JSON of DESIGN.md, plus ``excluded_trials``, ``censored``, quartiles,
-        effect-size intervals, R's warnings and ``order_effect``."""
+        """The Analysis JSON (``stats.json``, ``analyze --json``): per measure the summary with
+        quartiles, the Friedman and pairwise tests with effect-size intervals and R's warnings,
+        the order effect; the exclusions, ``excluded_trials`` and ``censored``."""
         measures = {}
         for name, res in self.measures.items():
             summary = {row["condition"]: {k: row[k] for k in ("n", "mean", "se", "sd", "median",
@@ -184,6 +185,9 @@ def analyze(trials: Trials, measures: list[str] | None = None,
     table1_names = [m for m in TABLE1_MEASURES if m in available] or measures
     table1 = {m: results[m] if m in results else _describe(table, m, conditions)
               for m in table1_names}
+    for m, res in table1.items():  # a Table 1 column that lost a participant says whom
+        if m not in results:
+            excluded.extend({**e, "measure": m} for e in res.excluded)
     return Analysis(source=source, conditions=conditions, n_participants=n_participants,
                     excluded=excluded, excluded_trials=excluded_trials, measures=results,
                     table1=table1, n_trials=trials.n_trials, n_trials_analysed=len(table),

@@ -382,5 +382,5 @@ def order_effect(trials: pd.DataFrame, dv: str) -> pd.DataFrame:
     return pd.DataFrame([row])
 
 
-__all__ = ["psignrank", "wilcoxon", "friedman", "within_ranks", "friedman_statistic", "chi2_p", "holm", "pairwise_wilcoxon", "describe",
-           "participant_means", "order_effect"]
+__all__ = ["psignrank", "wilcoxon", "friedman", "within_ranks", "friedman_statistic", "chi2_p",
+           "holm", "pairwise_wilcoxon", "describe", "participant_means", "order_effect"]

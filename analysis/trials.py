@@ -312,7 +312,7 @@ def fluency(steps: pd.DataFrame) -> dict[str, float]:
 
 
 def check_summary(summary: dict, steps: pd.DataFrame, log: Path) -> None:
-    """Refuse a log whose stored summary disagrees with its steps (DESIGN: log schema v1)."""
+    """Refuse a log whose stored summary disagrees with its steps (log schema v1)."""
     recomputed = {"steps": len(steps)}
     if "reward.total" in steps:
         recomputed["shared_reward"] = float(steps["reward.total"].sum())
