@@ -8,6 +8,8 @@ import shutil
 import sys
 from pathlib import Path
 
+from commplan_study.commands import nonneg_int
+
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
@@ -33,7 +35,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--keep-censored", action="store_true",
                    help="keep trials that reached max_steps as censored results (task time at "
                         "the limit) instead of excluding them; they are counted either way")
-    p.add_argument("--seed", type=int, default=0,
+    p.add_argument("--seed", type=nonneg_int, default=0,
                    help="seed of the bootstrap intervals of the effect sizes (default: 0)")
     p.add_argument("--no-order-check", dest="order_check", action="store_false",
                    help="skip the MixedLM order-effect check")

@@ -332,3 +332,12 @@ def test_no_max_steps_trial_is_said_for_a_study(tmp_path, capsys):
     assert main(["analyze", str(study)]) == 0
     out = capsys.readouterr().out
     assert "No trial reached max_steps." in out[:out.index("\n\n")]  # beside Table 1
+
+
+def test_negative_seed_is_one_line_exit_2(tmp_path, capsys):
+    csv = paper_like_csv(tmp_path / "study.csv", n=3)
+    with pytest.raises(SystemExit) as exit_:
+        main(["analyze", str(csv), "--seed", "-1"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exit_.value.code == 2 and "--seed: expected a non-negative integer, got -1" in err[-1]
+    assert not (tmp_path / "results-study").exists()
