@@ -38,6 +38,17 @@ def paired_figure(analysis: Analysis, measure: str):
     for offset, (_, values) in zip(jitter, wide.iterrows()):
         ax.plot(x + offset, values.to_numpy(dtype=float), color="tab:blue", alpha=0.35,
                 linewidth=0.9, marker="o", markersize=3.5)
+    if analysis.keep_censored and len(analysis.censored):
+        # a mean that includes a trial stopped at max_steps is a bound, not a value: ring it
+        offsets = dict(zip(wide.index, jitter))
+        censored = analysis.censored
+        cells = dict.fromkeys(zip(censored["participant"], censored["condition"]))
+        rings = [(conditions.index(c) + offsets[p], wide.at[p, c]) for p, c in cells
+                 if p in offsets]
+        if rings:
+            ax.scatter(*zip(*rings), s=55, facecolors="none", edgecolors="tab:red",
+                       linewidths=1.1, zorder=3, label="includes a trial stopped at max_steps")
+            fig.legend(loc="outside lower center", fontsize=7, frameon=False)
     ax.set_xticks(x, conditions)
     ax.set_xlim(-0.6, len(conditions) - 0.4)
     ax.set_ylabel(axis_label(measure))

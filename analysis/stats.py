@@ -297,7 +297,8 @@ def describe(data: pd.DataFrame, dv: str, within: str, order: list[str] | None =
 
     >>> d = pd.DataFrame({"c": list("AABB"), "v": [1.0, 3.0, 2.0, 2.0]})
     >>> describe(d, "v", "c").to_dict("records")[0]
-    {'condition': 'A', 'n': 2, 'mean': 2.0, 'se': 1.0, 'sd': 1.4142135623730951, 'median': 2.0, 'q1': 1.5, 'q3': 2.5}
+    {'condition': 'A', 'n': 2, 'mean': 2.0, 'se': 1.0, 'sd': 1.4142135623730951, 'median': 2.0,
+     'q1': 1.5, 'q3': 2.5}
     """
     levels = list(order) if order is not None else list(pd.unique(data[within]))
     rows = []

@@ -248,8 +248,8 @@ def test_statistics_tables_in_markdown_latex_csv_and_apa(tmp_path, capsys):
         fr = doc["measures"][m]["friedman"]
         p = f"{fr['p']:.3f}".lstrip("0")
         assert f"χ²(2) = {fr['chi2']:.2f}, p = {p}, W = {fr['kendall_w']:.2f}" in sentence
-    assert len([s for s in apa if re.search(r"V = \d+(\.\d)?, z = -?\d\.\d\d, p [=<] \.\d{3}", s)]) \
-        == 6
+    wilcoxon = r"V = \d+(\.\d)?, z = -?\d\.\d\d, p [=<] \.\d{3}"
+    assert len([s for s in apa if re.search(wilcoxon, s)]) == 6
 
     tex = (out / "statistics.tex").read_text()
     assert r"\toprule" in tex and r"\midrule" in tex and r"\bottomrule" in tex
@@ -341,3 +341,16 @@ def test_negative_seed_is_one_line_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert exit_.value.code == 2 and "--seed: expected a non-negative integer, got -1" in err[-1]
     assert not (tmp_path / "results-study").exists()
+
+
+def test_figure_rings_means_that_include_a_censored_trial(tmp_path):
+    from analysis import figures, report, trials
+
+    analysis = report.analyze(trials.load(censored_study(tmp_path), keep_censored=True),
+                              ["task_time_s"], order_check=False)
+    fig = figures.paired_figure(analysis, "task_time_s")
+    (legend,) = fig.legends
+    assert [t.get_text() for t in legend.get_texts()] == ["includes a trial stopped at max_steps"]
+    (rings,) = fig.axes[0].collections
+    # P03's CommPlan mean (both its trials censored at 99 s) is the ringed point
+    assert rings.get_offsets().tolist() == [[2 + np.linspace(-0.08, 0.08, 4)[2], 99.0]]
