@@ -97,7 +97,7 @@ def _csv(rows: list[dict], integers: tuple[str, ...] = ()) -> str:
 
 def statistics_csv(analysis: Analysis) -> str:
     """One row per test, full precision: the Friedman test (effect: Kendall's W) and each
-    pairwise Wilcoxon test (effect: r, and the rank-biserial rbc), with 95% intervals."""
+    pairwise Wilcoxon test (effect: r, and the rank-biserial rbc), with their intervals."""
     rows = []
     for measure, res in analysis.measures.items():
         f = res.friedman.to_dict("records")[0]
@@ -144,7 +144,8 @@ def statistics_markdown(analysis: Analysis) -> str:
         effects = text.effect_rows(res)
         rows = [t[:6] + [t[6], f"{e[1]} {e[2]}", f"{e[3]} {e[4]}".strip()]
                 for t, e in zip(tests, effects)]
-        out += _md_table(text.TEST_HEADERS + ["effect [95% CI]", "rbc [95% CI]"], rows) + [""]
+        out += _md_table(text.TEST_HEADERS + [f"effect [{text.CI}]", f"rbc [{text.CI}]"],
+                         rows) + [""]
         warnings = text.r_warnings(res)
         if warnings:
             out += [f"- {w}" for w in warnings] + [""]
@@ -173,7 +174,7 @@ def statistics_latex(analysis: Analysis) -> str:
                          f"$r = {number(p['r'])}$ ${_ci(p['r_ci_low'], p['r_ci_high'])}$",
                          f"${number(p['rbc'])}$ ${_ci(p['rbc_ci_low'], p['rbc_ci_high'])}$"])
     header = ["Test", "$n$", "Statistic", "$z$", "$p$", r"$p_{\mathrm{Holm}}$",
-              r"Effect [95\% CI]", r"$r_{\mathrm{rb}}$ [95\% CI]"]
+              f"Effect [{escape(text.CI)}]", r"$r_{\mathrm{rb}}$ [" + escape(text.CI) + "]"]
     caption = (r"Friedman tests and pairwise Wilcoxon signed-rank tests (two-sided; "
                r"$p_{\mathrm{Holm}}$: Holm-adjusted over a measure's pairs). $z$: normal "
                r"approximation, also beside exact $p$; $r = |z|/\sqrt{n}$; $r_{\mathrm{rb}}$: "

@@ -28,6 +28,7 @@ LABELS = {"shared_reward": "Shared Reward", "task_time_s": "Task Time (s)",
 #: prose is wrapped at most this wide, however wide the terminal: lines stay readable
 PROSE_WIDTH = 80
 GAP = "  "
+CI = f"{bootstrap.LEVEL:.0%} CI"
 METHODS = {"exact": "exact", "normal-cc": "normal approximation with continuity correction",
            "normal": "normal approximation", "undefined": "undefined: all differences zero"}
 
@@ -97,7 +98,7 @@ def sentences(analysis: Analysis) -> list[str]:
     out = []
     for measure, res in analysis.measures.items():
         f = res.friedman.to_dict("records")[0]
-        out.append(f"{label(measure)}: Friedman test, {friedman_apa(f)}, 95% CI "
+        out.append(f"{label(measure)}: Friedman test, {friedman_apa(f)}, {CI} "
                    f"{interval(f['kendall_w_ci_low'], f['kendall_w_ci_high'])}, "
                    f"N = {f['n']}.")
         for row in res.pairwise.to_dict("records"):
@@ -105,9 +106,9 @@ def sentences(analysis: Analysis) -> list[str]:
                 f"{label(measure)}, {row['a']} vs {row['b']}: Wilcoxon signed-rank test, "
                 f"V = {statistic_v(row['V'])}, z = {number(row['z'])}, p {p_apa(row['p'])} "
                 f"({METHODS.get(row['method'], row['method'])}), Holm-adjusted "
-                f"p {p_apa(row['p_holm'])}, r = {number(row['r'])}, 95% CI "
+                f"p {p_apa(row['p_holm'])}, r = {number(row['r'])}, {CI} "
                 f"{interval(row['r_ci_low'], row['r_ci_high'])}, rank-biserial "
-                f"r = {number(row['rbc'])}, 95% CI "
+                f"r = {number(row['rbc'])}, {CI} "
                 f"{interval(row['rbc_ci_low'], row['rbc_ci_high'])}, n = {row['n']}.")
     return out
 
@@ -281,7 +282,7 @@ def effect_rows(res: MeasureResult) -> list[list[str]]:
     return rows
 
 
-EFFECT_HEADERS = ["test", "effect", "95% CI", "rbc", "95% CI"]
+EFFECT_HEADERS = ["test", "effect", CI, "rbc", CI]
 
 
 def r_warnings(res: MeasureResult) -> list[str]:
