@@ -1,7 +1,7 @@
 """A trial table -> everything ``analyze`` reports: descriptives, tests, order check, exclusions.
 
 :func:`analyze` is the one place where the statistics are computed; tables, figures and the
-Analysis JSON only render its result.
+Analysis JSON (ARCHITECTURE.md) only render its result.
 """
 
 from __future__ import annotations

@@ -8,7 +8,8 @@ import shutil
 import sys
 from pathlib import Path
 
-from commplan_study.commands import nonneg_int
+from commplan_study.cli.args import nonneg_int
+from commplan_study.errors import BadInput
 
 
 def add_parser(subparsers) -> None:
@@ -44,9 +45,9 @@ def add_parser(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from analysis import figures, tables, text
-    from analysis._atomic import write_all
     from analysis.report import analyze, measures_to_test
     from analysis.trials import FLUENCY_FIELDS, load
+    from commplan_study.files import write_all
 
     source = Path(args.source)
     fluency = args.fluency or any(m in FLUENCY_FIELDS for m in (args.measure or []))
@@ -63,8 +64,6 @@ def run(args: argparse.Namespace) -> int:
     try:
         write_all(out, files)
     except OSError as exc:
-        from commplan_study.errors import BadInput
-
         raise BadInput(f"{out}: cannot write results ({exc.strerror or exc})") from None
 
     if args.json:

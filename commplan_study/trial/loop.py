@@ -1,0 +1,77 @@
+"""`run_trial`: a robot policy in the kitchen, for one trial, and the log's `trial` metadata."""
+
+from __future__ import annotations
+
+import time
+
+from commplan_study import __version__
+from commplan_study.humans.base import HumanSource
+from commplan_study.log import TrialLogWriter, summarize_steps
+from commplan_study.trial.env import DEFAULT_MAX_STEPS, KitchenEnv, trial_streams
+from commplan_study.trial.wrappers import RealTimePacing, TrialLogging
+from planner import comm
+from planner.policies import Decision, Policy
+from planner.task import KitchenTask
+
+
+def run_trial(task: KitchenTask, comm_model: comm.CommModel, policy: Policy, human: HumanSource,
+              seed: int, *, writer: TrialLogWriter | None = None,
+              max_steps: int = DEFAULT_MAX_STEPS, pace_s: float | None = None,
+              progress=None) -> dict:
+    """Run one trial and return its summary. `writer` logs it as it runs; `pace_s` paces steps in
+    wall time (live sessions); `progress(n)` is called after each of the n steps."""
+    env = KitchenEnv(task, comm_model, human, max_steps=max_steps)
+    if writer is not None:
+        env = TrialLogging(env, writer, flush_every_step=pace_s is not None)
+    if pace_s is not None:
+        env = RealTimePacing(env, pace_s)
+    records: list[dict] = []
+    try:
+        observation, _ = env.reset(seed)
+        policy.reset(observation, trial_streams(seed)[2])
+        ended = False
+        while not ended:
+            t0 = time.perf_counter()
+            decision: Decision = policy.act(observation)
+            planner = {"time_s": time.perf_counter() - t0,
+                       "effort": int(decision.stats.get("effort", 0)),
+                       **{k: v for k, v in decision.stats.items() if k != "effort"}}
+            observation, _, terminated, truncated, info = env.step(
+                decision.robot_action, decision.message,
+                {"belief": decision.belief, "planner": planner})
+            records.append(info["record"])
+            if progress is not None:
+                progress(len(records))
+            policy.update(observation)
+            ended = terminated or truncated
+    except BaseException:
+        env.close()
+        raise
+    summary = summarize_steps(records, task.params.timestep_s)
+    if writer is not None:
+        env.finish(summary)
+    return summary
+
+
+def trial_metadata(*, condition: str, seed: int, task: KitchenTask, comm_model: comm.CommModel,
+                   human: HumanSource, study: str = "", participant: str = "", repetition: int = 1,
+                   position: int = 1, training: bool = False, protocol_sha256: str = "",
+                   planner_settings: dict | None = None) -> dict:
+    """The `trial` metadata record of log schema v1."""
+    return {
+        "study": study,
+        "participant": participant,
+        "condition": condition,
+        "repetition": repetition,
+        "position": position,
+        "training": training,
+        "seed": seed,
+        "human_source": human.source,
+        "human": human.describe(),
+        "protocol_sha256": protocol_sha256,
+        "planner_settings": planner_settings or {},
+        "package_version": __version__,
+        "timestep_s": task.params.timestep_s,
+        "task": task.info(),
+        "comm": {k: getattr(comm_model.params, k) for k in comm_model.params.__dataclass_fields__},
+    }
