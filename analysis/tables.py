@@ -1,129 +1,97 @@
-"""Table 1 of the paper (rows = conditions, cells "mean ± SE") as Markdown, LaTeX and CSV, and
-the statistics table for the terminal.
+"""The files of an analysis, rendered to bytes: Table 1 of the paper (rows = conditions, cells
+"mean ± SE") and the statistics (descriptives with median and IQR, every test with its effect
+size and interval) as Markdown, LaTeX (booktabs) and CSV, and one APA-style sentence per test.
 
-Every number comes from :class:`analysis.report.Analysis`; this module only formats.
+Every number comes from :class:`analysis.report.Analysis`, every format from
+:mod:`analysis.text`.
 """
 
 from __future__ import annotations
 
 import io
-import math
+import json
+from pathlib import Path
 
 import pandas as pd
 
+from analysis import text
 from analysis.report import Analysis
-
-#: the paper's column headings (Table 1); other measures are shown by their column name
-LABELS = {"shared_reward": "Shared Reward", "task_time_s": "Task Time (s)",
-          "n_robot_comm": "Number of Robot Comm.", "collisions": "Collisions",
-          "human_idle": "Human Idle", "robot_idle": "Robot Idle",
-          "concurrent_activity": "Concurrent Activity", "functional_delay": "Functional Delay"}
-
-
-def label(measure: str) -> str:
-    return LABELS.get(measure, measure)
-
-
-def _decimals(summary: pd.DataFrame) -> int:
-    """One decimal as in the paper; three for measures that live in [0, 1) (shares)."""
-    means = summary["mean"].dropna().abs()
-    return 3 if len(means) and (means < 1).all() and (means > 0).any() else 1
-
-
-def _number(x: float, decimals: int) -> str:
-    if x is None or not math.isfinite(x):
-        return "NA"
-    text = f"{x:.{decimals}f}"
-    return "0" + text[2:] if text.startswith("-0") and float(text) == 0 else text  # no "-0.0"
-
-
-def cells(analysis: Analysis) -> pd.DataFrame:
-    """Table 1 as strings: index = conditions, columns = measure labels, cells (mean, se)."""
-    data = {}
-    for measure, res in analysis.table1.items():
-        d = _decimals(res.summary)
-        s = res.summary.set_index("condition")
-        data[label(measure)] = [(_number(s.at[c, "mean"], d), _number(s.at[c, "se"], d))
-                                for c in analysis.conditions]
-    return pd.DataFrame(data, index=analysis.conditions)
-
-
-def _caption(analysis: Analysis, pm: str) -> str:
-    return (f"Summary statistics (mean {pm} SE over per-participant means, "
-            f"N = {analysis.n_participants}).")
-
-
-def _scales(analysis: Analysis) -> Analysis | None:
-    """The tested questionnaire scales (an Analysis of their scores), if the study has them."""
-    q = analysis.questionnaire
-    return q.analysis if q is not None and q.analysis is not None else None
-
-
-def _scale_cells(analysis: Analysis) -> pd.DataFrame:
-    """Table 1b: the questionnaire scales, columns named with their alpha."""
-    q, scales = analysis.questionnaire, _scales(analysis)
-    table = cells(scales)
-    table.columns = [f"{s} (α = {_f(q.alpha[s])})" for s in scales.table1]
-    return table
-
-
-def _scale_caption(analysis: Analysis, pm: str, alpha: str = "α") -> str:
-    q, scales = analysis.questionnaire, _scales(analysis)
-    return (f"Questionnaire scales (1-{q.points}; mean {pm} SE over participants, "
-            f"N = {scales.n_participants}; Cronbach's {alpha} over the {q.n_responses} "
-            "questionnaires given).")
+from analysis.text import escape, label, number
 
 
 def markdown(analysis: Analysis) -> str:
-    out = []
-    for table, caption in _tables(analysis, "±"):
-        lines = ["| | " + " | ".join(table.columns) + " |",
-                 "|---|" + "---|" * len(table.columns)]
-        for condition, row in table.iterrows():
-            lines.append(f"| {condition} | " + " | ".join(f"{m} ± {se}" for m, se in row) + " |")
-        out.append("\n".join(lines) + f"\n\n{caption}\n")
-    return "\n".join(out)
+    headers, rows = text.table1_cells(analysis)
+    lines = ["| | " + " | ".join(headers) + " |", "|---|" + "---|" * len(headers)]
+    for condition, row in zip(analysis.conditions, rows):
+        lines.append(f"| {condition} | " + " | ".join(row) + " |")
+    out = "\n".join(lines) + f"\n\nTable 1: {text.caption(analysis)}\n"
+    note = text.censored_note(analysis)
+    out += f"\n{note}\n" if note else ""
+    scales = text.questionnaire_scales(analysis)
+    if scales is not None:
+        headers, rows = text.scale_cells(analysis)
+        lines = ["| | " + " | ".join(headers) + " |", "|---|" + "---|" * len(headers)]
+        lines += [f"| {c} | " + " | ".join(row) + " |" for c, row in zip(scales.conditions, rows)]
+        out += "\n" + "\n".join(lines) + f"\n\nTable 1b: {text.scale_caption(analysis)}\n"
+    return out
 
 
-def _tables(analysis: Analysis, pm: str, alpha: str = "α") -> list[tuple[pd.DataFrame, str]]:
-    tables = [(cells(analysis), f"Table 1: {_caption(analysis, pm)}")]
-    if _scales(analysis) is not None:
-        tables.append((_scale_cells(analysis), f"Table 1b: {_scale_caption(analysis, pm, alpha)}"))
-    return tables
-
-
-_LATEX_SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#",
-                  "_": r"\_", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}",
-                  "^": r"\textasciicircum{}"}
-
-
-def latex_escape(text: str) -> str:
-    return "".join(_LATEX_SPECIAL.get(ch, ch) for ch in str(text))
-
-
-def latex(analysis: Analysis) -> str:
-    """A ``table`` float with a plain ``tabular`` (no packages needed) per table."""
-    out = []
-    for (table, caption), label_ in zip(_tables(analysis, "PM", "ALPHA"),
-                                        ("tab:summary", "tab:questionnaire")):
-        spec = "l" + "c" * len(table.columns)
-        caption = latex_escape(caption).replace("PM", r"$\pm$").replace("ALPHA", r"$\alpha$")
-        out += [r"\begin{table}[t]", r"\centering", r"\caption{" + caption + "}",
-                r"\label{" + label_ + "}", r"\begin{tabular}{" + spec + "}", r"\hline",
-                " & " + " & ".join(latex_escape(c).replace("α", r"$\alpha$")
-                                   for c in table.columns) + r" \\", r"\hline"]
-        for condition, row in table.iterrows():
-            out.append(latex_escape(condition) + " & "
-                       + " & ".join(f"${m} \\pm {se}$" for m, se in row) + r" \\")
-        out += [r"\hline", r"\end{tabular}", r"\end{table}"]
+def _booktabs(spec: str, header: list[str], body: list[list[str]], caption: str, label_: str,
+              rules_before: set[int] = frozenset(), size: str = "", float_: str = "table"
+              ) -> str:
+    out = ["% needs \\usepackage{booktabs}", r"\begin{" + float_ + "}[t]", r"\centering",
+           *([size] if size else []),
+           r"\caption{" + caption + "}", r"\label{" + label_ + "}",
+           r"\begin{tabular}{" + spec + "}", r"\toprule", " & ".join(header) + r" \\",
+           r"\midrule"]
+    for i, row in enumerate(body):
+        if i in rules_before:
+            out.append(r"\midrule")
+        out.append(" & ".join(row) + r" \\")
+    out += [r"\bottomrule", r"\end{tabular}", r"\end{" + float_ + "}"]
     return "\n".join(out) + "\n"
 
 
+def latex(analysis: Analysis) -> str:
+    """Table 1 as a ``table`` float with a booktabs ``tabular``."""
+    headers, rows = text.table1_cells(analysis)
+    pm = r" \pm "
+    body = [[escape(c)] + ["$" + cell.replace(" ± ", pm) + "$" for cell in row]
+            for c, row in zip(analysis.conditions, rows)]
+    caption = text.caption(analysis, latex=True)
+    note = text.censored_note(analysis)
+    if note:
+        caption += " " + escape(note)
+    out = _booktabs("l" + "c" * len(headers), [""] + [_stacked(h) for h in headers], body,
+                    caption, "tab:summary", size=r"\small\setlength{\tabcolsep}{3pt}")
+    scales = text.questionnaire_scales(analysis)
+    if scales is not None:
+        headers, rows = text.scale_cells(analysis)
+        body = [[escape(c)] + ["$" + cell.replace(" ± ", pm) + "$" for cell in row]
+                for c, row in zip(scales.conditions, rows)]
+        out += "\n" + _booktabs("l" + "c" * len(headers),
+                                [""] + [escape(h).replace("α", r"$\alpha$") for h in headers],
+                                body, text.scale_caption(analysis, latex=True), "tab:questionnaire",
+                                size=r"\small\setlength{\tabcolsep}{3pt}")
+    return out
+
+
+def _stacked(heading: str) -> str:
+    """A heading on two lines, split at the space nearest its middle: Table 1 fits a column."""
+    words = heading.split(" ")
+    if len(words) < 2:
+        return escape(heading)
+    cut = min(range(1, len(words)),
+              key=lambda i: abs(len(" ".join(words[:i])) - len(" ".join(words[i:]))))
+    return (r"\shortstack{" + escape(" ".join(words[:cut])) + r" \\ "
+            + escape(" ".join(words[cut:])) + "}")
+
+
 def csv(analysis: Analysis) -> str:
-    """One row per condition, like the tables: ``{measure}_mean``, ``{measure}_se`` (full
-    precision) and ``{measure}_n``, for the task measures and then the questionnaire scales."""
+    """One row per condition, like the table: ``{measure}_mean``, ``{measure}_se`` (full
+    precision) and ``{measure}_n``."""
     rows = []
-    scales = _scales(analysis)
+    scales = text.questionnaire_scales(analysis)
     columns = dict(analysis.table1) | (scales.table1 if scales is not None else {})
     for c in analysis.conditions:
         row = {"condition": c}
@@ -132,64 +100,137 @@ def csv(analysis: Analysis) -> str:
             row.update({f"{measure}_mean": s.at[c, "mean"], f"{measure}_se": s.at[c, "se"],
                         f"{measure}_n": s.at[c, "n"]})
         rows.append(row)
+    return _csv(rows)
+
+
+def _csv(rows: list[dict], integers: tuple[str, ...] = ()) -> str:
     buf = io.StringIO()
-    pd.DataFrame(rows).to_csv(buf, index=False, lineterminator="\n")
+    # counts stay integers where a column also has empty cells
+    frame = pd.DataFrame(rows).astype({c: "Int64" for c in integers})
+    frame.to_csv(buf, index=False, lineterminator="\n")
     return buf.getvalue()
 
 
-def scores_csv(analysis: Analysis) -> str:
-    """Each participant's score on each questionnaire scale, per condition."""
-    buf = io.StringIO()
-    analysis.questionnaire.scores.to_csv(buf, index=False, lineterminator="\n")
-    return buf.getvalue()
+# --------------------------------------------------------------------------- statistics
 
 
-def _p(p: float) -> str:
-    if p is None or not math.isfinite(p):
-        return "NA"
-    return "< 0.001" if p < 0.001 else f"{p:.4f}"
-
-
-def _f(x: float, d: int = 2) -> str:
-    return "NA" if x is None or not math.isfinite(x) else f"{x:.{d}f}"
-
-
-def rich_tables(analysis: Analysis):
-    """Table 1 and the statistics table as ``rich`` renderables."""
-    from rich.table import Table
-
-    out = []
-    for table, caption in _tables(analysis, "±"):
-        t1 = Table(title=caption, title_justify="left")
-        t1.add_column("")
-        for c in table.columns:
-            t1.add_column(c, justify="right")
-        for condition, row in table.iterrows():
-            t1.add_row(condition, *(f"{m} ± {se}" for m, se in row))
-        out.append(t1)
-
-    st = Table(title="Friedman test and pairwise Wilcoxon signed-rank tests (Holm)",
-               title_justify="left")
-    for name in ("measure", "test", "method", "n", "statistic", "p", "p (Holm)", "effect"):
-        st.add_column(name, justify="left" if name in ("measure", "test", "method") else "right",
-                      no_wrap=name != "measure")
-    scales = _scales(analysis)
-    tested = list(analysis.measures.items()) + (list(scales.measures.items()) if scales else [])
-    for measure, res in tested:
+def statistics_csv(analysis: Analysis) -> str:
+    """One row per test, full precision: the Friedman test (effect: Kendall's W) and each
+    pairwise Wilcoxon test (effect: r, and the rank-biserial rbc), with their intervals."""
+    rows = []
+    for measure, res in analysis.measures.items():
         f = res.friedman.to_dict("records")[0]
-        st.add_row(label(measure), "Friedman", "chi-squared", str(f["n"]),
-                   f"chi2({f['df']}) = {_f(f['chi2'])}", _p(f["p"]), "",
-                   f"W = {_f(f['kendall_w'])}")
-        for row in res.pairwise.to_dict("records"):
-            st.add_row("", f"{row['a']} vs {row['b']}", row["method"], str(row["n"]),
-                       f"V = {_f(row['V'], 1)}", _p(row["p"]), _p(row["p_holm"]),
-                       f"r = {_f(row['r'])}, rbc = {_f(row['rbc'])}")
-        if res.order_effect is not None:
-            o = res.order_effect.to_dict("records")[0]
-            st.add_row("", "order effect", "MixedLM position", str(o["n_trials"]),
-                       f"b = {_f(o['position_coef'], 3)}", _p(o["p"]), "",
-                       "" if o["converged"] else "not converged")
-    q = analysis.questionnaire
-    if q is not None and scales is None:
-        st.caption = f"questionnaire scales not tested: {q.not_tested}"
-    return (*out, st)
+        rows.append({"measure": measure, "test": "Friedman", "a": "", "b": "", "n": f["n"],
+                     "n_nonzero": None, "statistic_name": "chi2", "statistic": f["chi2"],
+                     "df": f["df"], "z": None, "p": f["p"], "p_holm": None,
+                     "method": "chi-squared", "effect": "kendall_w",
+                     "effect_size": f["kendall_w"], "ci_low": f["kendall_w_ci_low"],
+                     "ci_high": f["kendall_w_ci_high"], "rbc": None, "rbc_ci_low": None,
+                     "rbc_ci_high": None, "warnings": ""})
+        for p in res.pairwise.to_dict("records"):
+            rows.append({"measure": measure, "test": "Wilcoxon", "a": p["a"], "b": p["b"],
+                         "n": p["n"], "n_nonzero": p["n_nonzero"], "statistic_name": "V",
+                         "statistic": p["V"], "df": None, "z": p["z"], "p": p["p"],
+                         "p_holm": p["p_holm"], "method": p["method"], "effect": "r",
+                         "effect_size": p["r"], "ci_low": p["r_ci_low"],
+                         "ci_high": p["r_ci_high"], "rbc": p["rbc"],
+                         "rbc_ci_low": p["rbc_ci_low"], "rbc_ci_high": p["rbc_ci_high"],
+                         "warnings": "; ".join(p["warnings"])})
+    return _csv(rows, integers=("n", "n_nonzero", "df"))
+
+
+def descriptives_csv(analysis: Analysis) -> str:
+    """Per measure and condition: n, mean, SE, SD, median, q1, q3 (of per-participant means)."""
+    rows = [{"measure": measure, **row} for measure, res in analysis.measures.items()
+            for row in res.summary.to_dict("records")]
+    return _csv(rows)
+
+
+def _md_table(headers: list[str], rows: list[list[str]]) -> list[str]:
+    return (["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+            + ["| " + " | ".join(r) + " |" for r in rows])
+
+
+def statistics_markdown(analysis: Analysis) -> str:
+    out = ["# Statistics", "", text.legend(analysis), ""]
+    for measure, res in analysis.measures.items():
+        out += [f"## {label(measure)} (N = {res.n})", ""]
+        headers = ["condition", "n", "mean ± SE", "SD", "median [IQR]"]
+        rows = [[r[0], r[1], f"{r[2]} ± {r[3]}", r[4], f"{r[5]} {r[6]}"]
+                for r in text.descriptive_rows(res)]
+        out += _md_table(headers, rows) + [""]
+        tests = text.test_rows(res)
+        effects = text.effect_rows(res)
+        rows = [t[:6] + [t[6], f"{e[1]} {e[2]}", f"{e[3]} {e[4]}".strip()]
+                for t, e in zip(tests, effects)]
+        out += _md_table(text.TEST_HEADERS + [f"effect [{text.CI}]", f"rbc [{text.CI}]"],
+                         rows) + [""]
+        warnings = text.r_warnings(res)
+        if warnings:
+            out += [f"- {w}" for w in warnings] + [""]
+    out += ["## Sentences", ""] + [f"- {s}" for s in text.sentences(analysis)] + [""]
+    return "\n".join(out)
+
+
+def statistics_latex(analysis: Analysis) -> str:
+    """Every test of every measure in one booktabs ``table*`` (a measure's name on a row of its
+    own), statistics in math mode."""
+    body, rules = [], set()
+    for measure, res in analysis.measures.items():
+        if body:
+            rules.add(len(body))
+        f = res.friedman.to_dict("records")[0]
+        body.append([r"\multicolumn{8}{l}{\emph{" + escape(label(measure)) + "}}"])
+        body.append(["Friedman", str(f["n"]),
+                     f"$\\chi^2({f['df']}) = {number(f['chi2'])}$", "",
+                     f"${_p(f['p'])}$", "",
+                     f"$W = {number(f['kendall_w'])}$ "
+                     f"${_ci(f['kendall_w_ci_low'], f['kendall_w_ci_high'])}$", ""])
+        for p in res.pairwise.to_dict("records"):
+            body.append([f"{escape(p['a'])} vs {escape(p['b'])}", str(p["n"]),
+                         f"$V = {text.statistic_v(p['V'])}$", f"${number(p['z'])}$",
+                         f"${_p(p['p'])}$", f"${_p(p['p_holm'])}$",
+                         f"$r = {number(p['r'])}$ ${_ci(p['r_ci_low'], p['r_ci_high'])}$",
+                         f"${number(p['rbc'])}$ ${_ci(p['rbc_ci_low'], p['rbc_ci_high'])}$"])
+    header = ["Test", "$n$", "Statistic", "$z$", "$p$", r"$p_{\mathrm{Holm}}$",
+              f"Effect [{escape(text.CI)}]", r"$r_{\mathrm{rb}}$ [" + escape(text.CI) + "]"]
+    caption = (r"Friedman tests and pairwise Wilcoxon signed-rank tests (two-sided; "
+               r"$p_{\mathrm{Holm}}$: Holm-adjusted over a measure's pairs). $z$: normal "
+               r"approximation, also beside exact $p$; $r = |z|/\sqrt{n}$; $r_{\mathrm{rb}}$: "
+               r"matched-pairs rank-biserial correlation; $W$: Kendall's $W$. Intervals: "
+               + escape(text.ci_method(analysis)) + ".")
+    # eight columns: the width of a two-column paper's page (table*), not of one column
+    return _booktabs("lrlrrrll", header, body, caption, "tab:tests", rules,
+                     size=r"\footnotesize", float_="table*")
+
+
+def _p(p) -> str:
+    """APA p in math mode: ``.002`` or ``< .001``."""
+    s = text.p_apa(p)
+    return s[2:] if s.startswith("= ") else s
+
+
+def _ci(low, high) -> str:
+    return f"[{number(low)}, {number(high)}]"
+
+
+def files(analysis: Analysis) -> dict[str, bytes]:
+    """Every table file of an analysis: ``{file name: bytes}``."""
+    texts = {"table1.md": markdown(analysis), "table1.tex": latex(analysis),
+             "table1.csv": csv(analysis), "statistics.md": statistics_markdown(analysis),
+             "statistics.tex": statistics_latex(analysis),
+             "statistics.csv": statistics_csv(analysis),
+             "descriptives.csv": descriptives_csv(analysis),
+             "apa.txt": "\n".join(text.sentences(analysis)) + "\n",
+             "stats.json": json.dumps(analysis.to_json(), indent=2, allow_nan=False) + "\n"}
+    if analysis.questionnaire is not None:
+        buf = io.StringIO()
+        analysis.questionnaire.scores.to_csv(buf, index=False, lineterminator="\n")
+        texts["questionnaire_scores.csv"] = buf.getvalue()
+    return {name: body.encode("utf-8") for name, body in texts.items()}
+
+
+def results_dir(source: Path) -> Path:
+    """Where results go by default: ``STUDY/results``, or ``results-NAME/`` beside a CSV, so that
+    two CSVs in one folder keep their own results."""
+    return source / "results" if source.is_dir() else source.parent / f"results-{source.stem}"

@@ -66,7 +66,7 @@ def test_analyze_prints_the_scales_alpha_and_tests(tmp_path, capsys):
     for scale in ("fluency", "contribution", "trust", "teammate"):
         assert re.search(rf"{scale} \(α = 0\.\d\d\)", out), out
     assert "Table 1b: Questionnaire scales" in out
-    assert sum("Friedman" in line and "chi2(2)" in line for line in out.splitlines()) == 2 + 4
+    assert sum("Friedman" in line and "χ²(2)" in line for line in out.splitlines()) == 2 + 4
 
     doc = json.loads((study / "results" / "stats.json").read_text())
     q = doc["questionnaire"]
