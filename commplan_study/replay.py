@@ -9,13 +9,15 @@ call per entity, so a trial converts in milliseconds.
 Entities (ENTITIES lists the per-step ones; the tests check one row per step for each):
 
     /kitchen/grid, /kitchen/landmarks, /kitchen/robot/base          static: the workspace
+    /kitchen/trial                                                    static: which trial, and if complete
     /kitchen/human/hand, /kitchen/human/subgoal                       the hand; arrow to true x_H
     /kitchen/robot/arm, /kitchen/robot/end_effector, /kitchen/robot/target
     /kitchen/cups, /kitchen/pitcher                                   cups filled/empty, juice level
     /dialogue/robot, /dialogue/human                                  TextLog, rows only when spoken
     /events                                                           collisions, safety stops, end
     /belief/L1../belief/L5, /belief/true_x_H, /state/x_H_most_likely  Pr(x_H), only if a belief is kept
-    /reward/step/{task,comm,total}, /reward/cumulative, /comm/cost   reward parts, R_c of Eq. (1)
+    /reward/step/{task,comm,total}, /reward/cumulative               reward parts (comm: R_c of Eq. (1)
+                                                                      plus the commitment reward)
     /safety/collisions, /safety/safety_stops                          cumulative counts
     /planner/time_ms, /planner/effort
     /state/{x_H,human_stage,human_activity,robot_activity,robot_target,committed_intent}   lanes
@@ -24,21 +26,29 @@ Display coordinates: a cell (x, y) of planner.task is drawn at (x, -y), because 
 the human and Rerun's 2-D views point y down: the human's side is at the bottom, the robot's base
 (y = 3, off the grid) at the top.
 
-With several logs, `--save OUT.rrd` writes ONE .rrd holding one recording per trial (and one
-blueprint): each trial is first saved to its own file, then the rerun CLI shipped in the wheel
-(`rerun rrd merge`) joins them, because the SDK has no sink that writes several recordings to one
-file (two `FileSink`s on one path clobber each other, and concatenated .rrd files fail their CRC).
+With several logs, `--save DIR` writes one .rrd per trial into DIR, named by recording id: the
+Rerun 0.41 viewer loads a local .rrd through its "Viewer catalog" as ONE segment, so a file holding
+several recordings opens on one of them (a different one each time) with no way to pick another,
+while `rerun DIR/*.rrd` lists every trial in its Sources panel, in name order.
+
+Servers (`--serve`, and the viewer spawned by default) are the `rerun` executable of the wheel run
+with `--bind`, 127.0.0.1 unless `--host` says otherwise: the SDK's `serve_grpc`, `serve_web_viewer`
+and `spawn` take no bind address and listen on 0.0.0.0.
 """
 
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import math
 import os
+import signal
+import socket
 import subprocess
 import sys
 import tempfile
 import time
+import urllib.parse
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,7 +66,7 @@ ENTITIES = (
     "/kitchen/human/hand", "/kitchen/robot/arm", "/kitchen/robot/end_effector",
     "/kitchen/robot/target", "/kitchen/cups", "/kitchen/pitcher",
     "/reward/step/task", "/reward/step/comm", "/reward/step/total", "/reward/cumulative",
-    "/comm/cost", "/safety/collisions", "/safety/safety_stops", "/planner/time_ms", "/planner/effort",
+    "/safety/collisions", "/safety/safety_stops", "/planner/time_ms", "/planner/effort",
     "/state/human_stage", "/state/human_activity", "/state/robot_activity", "/state/robot_target",
     "/state/committed_intent",
 )
@@ -66,12 +76,33 @@ TRUTH_ENTITIES = ("/kitchen/human/subgoal", "/state/x_H", "/belief/true_x_H")
 # one colour per landmark, shared by the kitchen and the belief series so L3 is the same green everywhere
 LANDMARK_COLORS = {"L1": (228, 26, 28), "L2": (55, 126, 184), "L3": (77, 175, 74),
                    "L4": (152, 78, 163), "L5": (255, 127, 0), "L6": (166, 86, 40)}
-LANDMARK_ROLES = {"L1": "cup 1 / cook", "L2": "cup 2 / cook", "L3": "cup 3 / wrap",
-                  "L4": "cup 4 / wrap", "L5": "pantry", "L6": "juice refill"}
-HAND_COLOR, ROBOT_COLOR = (30, 144, 255), (220, 20, 60)
-JUICE, EMPTY_CUP = (255, 165, 0), (200, 200, 200)
-CUP_OFFSET = np.array([0.3, -0.3])    # cups sit in the corner of their landmark cell, under the label
-PITCHER_OFFSET = np.array([0.35, 0.0])
+LANDMARK_ROLES = {"L1": "cook", "L2": "cook", "L3": "wrap", "L4": "wrap", "L5": "pantry", "L6": "refill"}
+# hand and robot in colours no landmark has (a red robot on the red L1 cell could not be seen)
+HAND_COLOR, ROBOT_COLOR = (0, 215, 215), (240, 240, 240)
+JUICE, EMPTY_CUP = (255, 165, 0), (120, 120, 120)
+# the viewer's dark background (Rerun 0.41's default theme, measured on a screenshot): every series
+# and marker is drawn at WCAG non-text contrast >= 3 against it
+VIEWER_BACKGROUND = (13, 13, 13)
+SERIES_STYLE = {  # entity: (colour, legend name)
+    "/reward/step/task": ((150, 150, 150), "task"),
+    "/reward/step/comm": ((0, 170, 155), "communication (R_c + commitment)"),
+    "/reward/step/total": ((245, 245, 245), "total"),
+    "/reward/cumulative": ((245, 245, 245), "shared reward"),
+    "/safety/collisions": ((240, 70, 70), "collisions"),
+    "/safety/safety_stops": ((255, 160, 0), "safety stops"),
+    "/planner/time_ms": ((130, 150, 255), "planning time (ms)"),
+    "/planner/effort": ((210, 160, 120), "search effort"),
+}
+TRUE_XH_COLOR = (245, 245, 245)
+TRUE_XH_EVERY = 10  # steps between the Pr(true x_H) markers (3 s): one per step would hide the lines
+INCOMPLETE_MARK = "\u26a0"  # leads the name of an incomplete trial, so a cut-off name still shows it
+STATES_ROW_SHARES = [4, 3]  # kitchen : state lanes, so all seven lanes show at 1600 x 900
+# in a landmark cell: its name at the top, the cup in the lower right corner, the pitcher (L6) on
+# the right edge, the hand and the end effector in the middle (Rerun draws a box's label under the
+# box, over the cell below, so the names are labels of points)
+NAME_OFFSET = np.array([0.0, -0.34])
+CUP_OFFSET = np.array([0.3, 0.3])
+PITCHER_OFFSET = np.array([0.38, 0.0])
 
 
 # --- geometry ----------------------------------------------------------------------------------
@@ -132,13 +163,21 @@ def _warn(text: str) -> None:
 
 
 def recording_name(log: TrialLog) -> str:
-    """'P03 02-CommPlan-r1': the participant and the trial as the study directory names it."""
+    """'P03 02-CommPlan-r1': the participant and the trial as the study directory names it;
+    '\u26a0 P03 02-CommPlan-r1 (incomplete)' for a log whose writer did not finish."""
     m = log.metadata
     label = "training" if m.get("training") else f"{m.get('condition', '?')}-r{m.get('repetition', 1)}"
     name = f"{int(m.get('position', 1)):02d}-{label}"
     if m.get("participant"):
         name = f"{m['participant']} {name}"
-    return name if log.complete else f"{name} (incomplete)"
+    return name if log.complete else f"{INCOMPLETE_MARK} {name} (incomplete)"
+
+
+def recording_id(name: str) -> str:
+    """The name as an id: the viewer lists a not-yet-loaded .rrd by its recording id, and sorts
+    the trials by it ('P03-02-CommPlan-r1', 'P03-02-CommPlan-r1-incomplete')."""
+    kept = "".join(c if c.isalnum() or c in "-_." else "-" for c in name.replace(INCOMPLETE_MARK, ""))
+    return "-".join(part for part in kept.split("-") if part)
 
 
 def _unique_names(logs: list[TrialLog]) -> list[str]:
@@ -146,6 +185,11 @@ def _unique_names(logs: list[TrialLog]) -> list[str]:
     names = [recording_name(log) for log in logs]
     counts = Counter(names)
     return [f"{n} [{log.path.name}]" if counts[n] > 1 else n for n, log in zip(names, logs)]
+
+
+def _describe(logs: list[TrialLog], names: list[str]) -> list[dict]:
+    return [{"name": n, "recording_id": recording_id(n), "log": str(log.path), "steps": len(log.records),
+             "complete": log.complete} for log, n in zip(logs, names)]
 
 
 # --- the recording -----------------------------------------------------------------------------
@@ -158,9 +202,10 @@ def send_trial(log: TrialLog, rec, name: str | None = None) -> None:
     recs = log.records
     n = len(recs)
     geo = KitchenGeometry.from_metadata(log.metadata)
-    rec.send_recording_name(name or recording_name(log))
+    name = name or recording_name(log)
+    rec.send_recording_name(name)
     _send_properties(log, rec)
-    _send_static(geo, rec)
+    _send_static(geo, rec, _title(log, name))
     if n == 0:
         return
     steps = np.fromiter((r["step"] for r in recs), dtype=np.int64, count=n)
@@ -201,7 +246,17 @@ def _send_properties(log: TrialLog, rec) -> None:
     rec.send_property("trial", rr.AnyValues(**values))
 
 
-def _send_static(geo: KitchenGeometry, rec) -> None:
+def _title(log: TrialLog, name: str) -> str:
+    """What the kitchen view says above the grid: the full trial name, and how the log ends (the
+    viewer's recording list has room for a dozen characters)."""
+    if not log.complete:
+        return f"{name}: the log ends after {len(log.records)} steps"
+    s = log.summary or {}
+    end = "task completed" if s.get("completed") else "step limit reached, task not completed"
+    return f"{name}: {end}, {s.get('steps', len(log.records))} steps"
+
+
+def _send_static(geo: KitchenGeometry, rec, title: str) -> None:
     import rerun as rr
 
     nx, ny = geo.grid
@@ -209,24 +264,23 @@ def _send_static(geo: KitchenGeometry, rec) -> None:
     strips = [[(x, ys[0]), (x, ys[-1])] for x in xs] + [[(xs[0], y), (xs[-1], y)] for y in ys]
     rec.log("/kitchen/grid", rr.LineStrips2D(strips, colors=(90, 90, 90), radii=0.01, draw_order=0),
             static=True)
+    # under the human's side of the grid, centred
+    rec.log("/kitchen/trial", rr.Points2D(positions=[((xs[0] + xs[-1]) / 2, ys[0] + 0.3)], radii=0.001,
+                                          labels=title,
+                                          colors=(245, 245, 245), show_labels=True), static=True)
     names = sorted(geo.landmarks)
-    rec.log("/kitchen/landmarks",
-            rr.Boxes2D(centers=display_xy([geo.landmarks[k] for k in names]), half_sizes=(0.45, 0.45),
-                       colors=[LANDMARK_COLORS.get(k, (128, 128, 128)) for k in names],
-                       labels=[f"{k} {LANDMARK_ROLES.get(k, '')}".strip() for k in names],
-                       show_labels=True, radii=0.02, draw_order=1), static=True)
+    centers = display_xy([geo.landmarks[k] for k in names])
+    colors = [LANDMARK_COLORS.get(k, (128, 128, 128)) for k in names]
+    # one half-size per box: Rerun 0.41 draws as many boxes as it has half-sizes, not centres
+    rec.log("/kitchen/landmarks", rr.Boxes2D(centers=centers, half_sizes=np.full((len(names), 2), 0.45),
+                                             colors=colors, radii=0.02, draw_order=1), static=True)
+    rec.log("/kitchen/landmark_names",
+            rr.Points2D(positions=centers + NAME_OFFSET, radii=0.001, colors=colors, show_labels=True,
+                        labels=[f"{k} {LANDMARK_ROLES.get(k, '')}".strip() for k in names]), static=True)
     rec.log("/kitchen/robot/base", rr.Boxes2D(centers=display_xy(geo.robot_home), half_sizes=(0.45, 0.3),
                                               colors=ROBOT_COLOR, labels="robot base", show_labels=True,
                                               radii=0.02, draw_order=1), static=True)
-    for path, color, name in (("/reward/step/task", (120, 120, 120), "task"),
-                              ("/reward/step/comm", (0, 150, 136), "communication"),
-                              ("/reward/step/total", (0, 0, 0), "total"),
-                              ("/reward/cumulative", (0, 0, 0), "shared reward"),
-                              ("/comm/cost", (0, 150, 136), "R_c + commitment"),
-                              ("/safety/collisions", (200, 0, 0), "collisions"),
-                              ("/safety/safety_stops", (255, 160, 0), "safety stops"),
-                              ("/planner/time_ms", (63, 81, 181), "planning time (ms)"),
-                              ("/planner/effort", (121, 85, 72), "search effort")):
+    for path, (color, name) in SERIES_STYLE.items():
         rec.log(path, rr.SeriesLines(colors=color, names=name), static=True)
 
 
@@ -236,13 +290,14 @@ def _send_kitchen(recs, geo: KitchenGeometry, columns, rec) -> None:
     # what does not change over a trial (colour, size, label, draw order) is logged once, static;
     # only what moves goes into the per-step columns (a third of the bytes and of the time)
     for path, arch in (
-        ("/kitchen/human/hand", rr.Points2D.from_fields(colors=HAND_COLOR, radii=0.28, labels="hand",
+        # labels only where nothing else is drawn: the end effector hangs off the labelled robot
+        # base, the target box and the x_H arrow speak for themselves (and have state lanes)
+        ("/kitchen/human/hand", rr.Points2D.from_fields(colors=HAND_COLOR, radii=0.24, labels="hand",
                                                         draw_order=5.0)),
         ("/kitchen/robot/end_effector", rr.Points2D.from_fields(colors=ROBOT_COLOR, radii=0.22,
-                                                                labels="robot", draw_order=6.0)),
+                                                                draw_order=6.0)),
         ("/kitchen/robot/arm", rr.LineStrips2D.from_fields(colors=ROBOT_COLOR, radii=0.06, draw_order=4.0)),
-        ("/kitchen/robot/target", rr.Boxes2D.from_fields(half_sizes=(0.49, 0.49), colors=ROBOT_COLOR,
-                                                         radii=0.05, draw_order=3.0)),
+        ("/kitchen/robot/target", rr.Boxes2D.from_fields(colors=ROBOT_COLOR, radii=0.05, draw_order=3.0)),
         ("/kitchen/cups", rr.Points2D.from_fields(radii=0.14, draw_order=2.0)),
         ("/kitchen/pitcher", rr.Boxes2D.from_fields(colors=JUICE, draw_order=2.0)),
         ("/kitchen/human/subgoal", rr.Arrows2D.from_fields(colors=(*HAND_COLOR, 110), radii=0.03)),
@@ -271,34 +326,33 @@ def _send_kitchen(recs, geo: KitchenGeometry, columns, rec) -> None:
 
     arms = np.stack([arm(s["robot"]["target"], int(s["robot"]["progress"])) for s in states])
     columns("/kitchen/robot/arm", rr.LineStrips2D.columns(strips=arms))
-    # the target: a box around its landmark cell, or an empty row while the robot has none
+    # the target: a box around its landmark cell, or an empty row while the robot has none. The
+    # half-sizes go with the centres: a static half-size alone is drawn as a box at (0, 0)
     targets = [s["robot"]["target"] for s in states]
     aimed = [t for t in targets if t is not None]
     columns("/kitchen/robot/target", rr.Boxes2D.columns(
         centers=display_xy([geo.landmarks[t] for t in aimed]),
-        labels=[f"robot target {t}" for t in aimed]).partition([int(t is not None) for t in targets]))
+        half_sizes=np.full((len(aimed), 2), 0.49)).partition([int(t is not None) for t in targets]))
     cups = display_xy([geo.landmarks[f"L{i + 1}"] for i in range(4)]) + CUP_OFFSET
     filled = np.array([s["cups_filled"] for s in states], dtype=bool).reshape(n, 4)
     colors = np.where(filled[..., None], np.array(JUICE, np.uint8), np.array(EMPTY_CUP, np.uint8))
     columns("/kitchen/cups", rr.Points2D.columns(
-        positions=np.tile(cups, (n, 1)), colors=colors.reshape(-1, 3),
-        labels=np.where(filled, "full", "empty").ravel()).partition([4] * n))
+        positions=np.tile(cups, (n, 1)), colors=colors.reshape(-1, 3)).partition([4] * n))
     # the pitcher as a bar beside L6 whose height is the juice level (0..capacity)
     level = np.array([s["pitcher"] for s in states], dtype=np.float32)
     half_h = 0.4 * level / max(geo.pitcher_capacity, 1)
     bottom = display_xy(geo.landmarks["L6"])[0] + PITCHER_OFFSET + np.array([0.0, 0.4])
     columns("/kitchen/pitcher", rr.Boxes2D.columns(
         centers=np.column_stack([np.full(n, bottom[0]), bottom[1] - half_h]),
-        half_sizes=np.column_stack([np.full(n, 0.08), np.maximum(half_h, 0.01)]),
+        half_sizes=np.column_stack([np.full(n, 0.06), np.maximum(half_h, 0.01)]),
         labels=[f"pitcher {int(v)}/{geo.pitcher_capacity}" for v in level]))
     # the human's true subgoal x_H, as an arrow from the hand, where the log knows it
     truth = [r["human"]["subgoal"] for r in recs]
     known = np.array([g in geo.landmarks for g in truth])
     if known.any():
         goal = display_xy([geo.landmarks[g] for g, ok in zip(truth, known) if ok])
-        columns("/kitchen/human/subgoal", rr.Arrows2D.columns(
-            origins=hand[known], vectors=goal - hand[known],
-            labels=[f"x_H = {g}" for g, ok in zip(truth, known) if ok]), rows=known)
+        columns("/kitchen/human/subgoal", rr.Arrows2D.columns(origins=hand[known], vectors=goal - hand[known]),
+                rows=known)
 
 
 def _send_series(recs, columns) -> None:
@@ -311,7 +365,6 @@ def _send_series(recs, columns) -> None:
     r_total = series(lambda r: r["reward"]["total"])
     for path, values in (("/reward/step/task", r_task), ("/reward/step/comm", r_comm),
                          ("/reward/step/total", r_total), ("/reward/cumulative", np.cumsum(r_total)),
-                         ("/comm/cost", r_comm),
                          ("/safety/collisions", np.cumsum(series(lambda r: bool(r["collision"])))),
                          ("/safety/safety_stops", np.cumsum(series(lambda r: bool(r["safety_stop"])))),
                          ("/planner/time_ms", 1e3 * series(lambda r: r["planner"].get("time_s", 0.0))),
@@ -350,7 +403,7 @@ def _send_belief(recs, columns, rec) -> None:
     for g in SUBGOALS:
         rec.log(f"/belief/{g}", rr.SeriesLines(colors=LANDMARK_COLORS[g], names=f"Pr(x_H = {g})",
                                                widths=2.0), static=True)
-    rec.log("/belief/true_x_H", rr.SeriesPoints(names="Pr(true x_H)", colors=(0, 0, 0),
+    rec.log("/belief/true_x_H", rr.SeriesPoints(names="Pr(true x_H)", colors=TRUE_XH_COLOR,
                                                 markers="diamond", marker_sizes=3.0), static=True)
     b = np.array([[float(r["belief"].get(g, math.nan)) for g in SUBGOALS] for r in recs if r["belief"]
                   is not None])
@@ -360,13 +413,23 @@ def _send_belief(recs, columns, rec) -> None:
     # (No bar chart of the current belief: the SDK cannot send tensors, hence BarChart, in bulk.)
     columns("/state/x_H_most_likely", rr.StateChange.columns(state=[SUBGOALS[j] for j in b.argmax(1)]),
             rows=has)
+    # a marker every TRUE_XH_EVERY steps and wherever x_H changes: on every step they would merge
+    # into a bar over the lines
     truth = [r["human"]["subgoal"] for r, h in zip(recs, has) if h]
-    known = np.array([g in SUBGOALS for g in truth])
-    if known.any():
-        p_true = np.array([b[i, SUBGOALS.index(g)] for i, g in enumerate(truth) if g in SUBGOALS])
+    marked = true_xh_marked(truth, [r["step"] for r, h in zip(recs, has) if h])
+    if marked.any():
+        p_true = np.array([b[i, SUBGOALS.index(g)] for i, g in enumerate(truth) if marked[i]])
         rows = has.copy()
-        rows[has] = known
+        rows[has] = marked
         columns("/belief/true_x_H", rr.Scalars.columns(scalars=p_true), rows=rows)
+
+
+def true_xh_marked(truth: list, steps: list) -> np.ndarray:
+    """Which steps get a Pr(true x_H) marker: x_H known, and a multiple of TRUE_XH_EVERY or a change."""
+    out = np.zeros(len(truth), dtype=bool)
+    for i, (g, k) in enumerate(zip(truth, steps)):
+        out[i] = g in SUBGOALS and (k % TRUE_XH_EVERY == 0 or i == 0 or truth[i - 1] != g)
+    return out
 
 
 def _send_dialogue(log: TrialLog, steps, t_ns, rec) -> None:
@@ -386,7 +449,7 @@ def _send_dialogue(log: TrialLog, steps, t_ns, rec) -> None:
         ks = np.array([k for k, _ in rows], dtype=np.int64)
         rr.send_columns(f"/dialogue/{speaker}",
                         indexes=[rr.TimeColumn("step", sequence=ks), rr.TimeColumn("time", duration=_duration(ks * dt))],
-                        columns=rr.TextLog.columns(text=[f"{speaker}: {m}" for _, m in rows],
+                        columns=rr.TextLog.columns(text=[f"{dialogue_time(k * dt)}  {speaker}: {m}" for k, m in rows],
                                                    level=["INFO"] * len(rows)),
                         recording=rec)
     events = []
@@ -395,7 +458,7 @@ def _send_dialogue(log: TrialLog, steps, t_ns, rec) -> None:
             events.append((i, f"collision: hand at {r['state']['human_cell']}, robot at "
                               f"{r['state']['robot']['end_effector']}", "ERROR"))
         if r["safety_stop"]:
-            events.append((i, "safety stop: hand within the safety radius of the arm", "WARN"))
+            events.append((i, "safety stop: the hand is near the arm", "WARN"))
     end = len(log.records) - 1
     if not log.complete:
         events.append((end, "log ends here: the writer did not finish (" + "; ".join(log.problems) + ")",
@@ -406,50 +469,69 @@ def _send_dialogue(log: TrialLog, steps, t_ns, rec) -> None:
         events.append((end, "step limit reached: task not completed", "WARN"))
     if events:
         rows = np.array([e[0] for e in events])
+        t_s = [log.records[i]["t_s"] for i, _, _ in events]
         rr.send_columns("/events", indexes=[rr.TimeColumn("step", sequence=steps[rows]),
                                             rr.TimeColumn("time", duration=t_ns[rows])],
-                        columns=rr.TextLog.columns(text=[e[1] for e in events],
+                        columns=rr.TextLog.columns(text=[f"{dialogue_time(t)}  {e[1]}" for t, e in zip(t_s, events)],
                                                    level=[e[2] for e in events]),
                         recording=rec)
 
 
+def dialogue_time(t_s: float) -> str:
+    """The task time that leads a dialogue or event text: '  7.8 s', '112.5 s'."""
+    return f"{t_s:5.1f} s"
+
+
 def make_blueprint():
-    """Kitchen large on the left with the state lanes under it; dialogue and belief in the middle;
-    reward, safety and planner plots on the right; time panel open, side panels collapsed."""
+    """Kitchen on the left with the state lanes under it; dialogue and belief in the middle;
+    reward, safety and planner plots on the right. The left panel is open: its Sources list is
+    where a trial is picked. Every plot's time axis runs from the trial's start (0) to its end."""
     import rerun.blueprint as rrb
 
+    whole_trial = rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.absolute(0),
+                                                        end=rrb.TimeRangeBoundary.infinite()))
+
+    def plot(origin, name, **kw):
+        return rrb.TimeSeriesView(origin=origin, name=name, axis_x=whole_trial, **kw)
+
     kitchen = rrb.Spatial2DView(origin="/kitchen", name="Kitchen",
-                                visual_bounds=rrb.VisualBounds2D(x_range=[-0.9, 4.9], y_range=[-3.7, 0.9]))
-    states = rrb.StateTimelineView(origin="/state", name="States")
-    dialogue = rrb.TextLogView(origin="/", contents=["/dialogue/**", "/events"], name="Dialogue and events")
-    belief = rrb.TimeSeriesView(origin="/belief", contents=[f"/belief/{g}" for g in SUBGOALS] + ["/belief/true_x_H"],
-                                name="Belief over x_H", axis_y=rrb.ScalarAxis(range=(0.0, 1.0)))
+                                visual_bounds=rrb.VisualBounds2D(x_range=[-0.9, 4.9], y_range=[-3.7, 1.1]))
+    states = rrb.StateTimelineView(origin="/state", name="States", time_view=whole_trial)
+    # the text alone, which starts with its time: the viewer sizes a column to its header, so a
+    # `time` column shows "+4…"; the entity path and level columns took a third of the width (the
+    # level shows as the row's colour, and every text says who spoke)
+    dialogue = rrb.TextLogView(
+        origin="/", contents=["/dialogue/**", "/events"], name="Dialogue and events",
+        columns=rrb.TextLogColumns(
+            timeline_columns=[rrb.encodings.TimelineColumn(visible=False, timeline=t) for t in ("step", "time")],
+            text_log_columns=[rrb.encodings.TextLogColumn(kind=k, visible=k == "Body")
+                              for k in ("Body", "EntityPath", "LogLevel")]))
+    belief = plot("/belief", "Belief over x_H", contents=[f"/belief/{g}" for g in SUBGOALS] + ["/belief/true_x_H"],
+                  axis_y=rrb.ScalarAxis(range=(0.0, 1.0)))
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Vertical(kitchen, states, row_shares=[3, 1]),
+            rrb.Vertical(kitchen, states, row_shares=STATES_ROW_SHARES),
             rrb.Vertical(dialogue, belief, row_shares=[1, 1]),
             rrb.Vertical(
-                rrb.TimeSeriesView(origin="/reward/cumulative", name="Shared reward (cumulative)"),
-                rrb.TimeSeriesView(origin="/", contents=["/reward/step/**", "/comm/cost"],
-                                   name="Reward per step"),
-                rrb.TimeSeriesView(origin="/safety", name="Collisions and safety stops"),
-                rrb.Tabs(rrb.TimeSeriesView(origin="/planner/time_ms", name="Planning time (ms)"),
-                         rrb.TimeSeriesView(origin="/planner/effort", name="Search effort")),
+                plot("/reward/cumulative", "Shared reward (cumulative)"),
+                plot("/reward/step", "Reward per step"),
+                plot("/safety", "Collisions and safety stops"),
+                rrb.Tabs(plot("/planner/time_ms", "Planning time (ms)"), plot("/planner/effort", "Search effort")),
             ),
-            column_shares=[5, 3, 3],
+            column_shares=[4, 4, 3],
         ),
-        rrb.TimePanel(state="expanded"),
+        rrb.TimePanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.BlueprintPanel(state="collapsed"),
+        rrb.BlueprintPanel(state="expanded"),
         collapse_panels=False,
     )
 
 
-def _new_recording():
+def _new_recording(name: str):
     import rerun as rr
 
     # send_properties=False: the SDK's own properties (start time) are not the trial's; ours are
-    return rr.RecordingStream(APPLICATION_ID, send_properties=False)
+    return rr.RecordingStream(APPLICATION_ID, recording_id=recording_id(name), send_properties=False)
 
 
 # --- sinks ---------------------------------------------------------------------------------------
@@ -463,101 +545,178 @@ def _rerun_cli() -> str:
     return os.environ.get("RERUN_CLI_PATH", str(exe))
 
 
-def _check_save_path(out: Path) -> None:
+def _check_save_path(out: Path, n_logs: int) -> None:
     from commplan_study.commands import check_output_file
 
-    if out.suffix != ".rrd" and not out.is_dir():
-        raise BadInput(f"--save {out}: expected a file name ending in .rrd")
-    check_output_file(out, "--save", ".rrd")
+    if n_logs == 1:
+        if out.suffix != ".rrd":
+            raise BadInput(f"--save {out}: expected a file name ending in .rrd")
+        check_output_file(out, "--save", ".rrd")
+        return
+    if out.suffix == ".rrd":
+        raise BadInput(f"--save {out}: {n_logs} logs are saved one .rrd per trial, so --save takes a "
+                       "directory (the Rerun viewer opens one recording of each .rrd file)")
+    if out.exists() and not out.is_dir():
+        raise BadInput(f"--save {out}: exists and is not a directory")
+    parent = out if out.is_dir() else out.parent
+    if not parent.is_dir():
+        raise BadInput(f"--save {out}: directory {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise BadInput(f"--save {out}: directory {parent} is not writable")
 
 
-def save_rrd(logs: list[TrialLog], out: str | os.PathLike) -> Path:
-    """Write all trials to one .rrd (one recording each, one default blueprint), atomically: the
-    file appears complete or not at all."""
+def save_rrd(logs: list[TrialLog], out: str | os.PathLike) -> list[Path]:
+    """One log: the .rrd `out`. Several: `out`/<recording id>.rrd, one per trial, each with the
+    default blueprint. Written atomically: every file appears complete, or none does."""
     out = Path(out)
-    _check_save_path(out)
+    _check_save_path(out, len(logs))
+    names = _unique_names(logs)
+    targets = [out] if len(logs) == 1 else [out / f"{recording_id(n)}.rrd" for n in names]
+    taken = [t for t in targets if t.exists()] if len(logs) > 1 else []
+    if taken:
+        raise BadInput(f"--save {out}: {taken[0].name} exists already (and {len(taken) - 1} more)"
+                       if len(taken) > 1 else f"--save {out}: {taken[0].name} exists already")
     blueprint = make_blueprint()
-    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.") as tmp:
-        parts = []
-        for i, (log, name) in enumerate(zip(logs, _unique_names(logs))):
+    staging = out.parent if len(logs) == 1 or not out.is_dir() else out
+    with tempfile.TemporaryDirectory(dir=staging, prefix=f".{out.name}.") as tmp:
+        staged = []
+        for i, (log, name) in enumerate(zip(logs, names)):
             part = Path(tmp) / f"{i:04d}.rrd"
-            rec = _new_recording()
-            # the blueprint belongs to the application, so the first recording carries it for all
-            rec.save(part, default_blueprint=blueprint if i == 0 else None)
+            rec = _new_recording(name)
+            rec.save(part, default_blueprint=blueprint)
             send_trial(log, rec, name)
             rec.flush()
             rec.disconnect()  # closes the file sink: writes the footer
-            parts.append(part)
-        if len(parts) == 1:
-            staged = parts[0]
-        else:
-            staged = Path(tmp) / "merged.rrd"
-            done = subprocess.run([_rerun_cli(), "rrd", "merge", "-o", str(staged), *map(str, parts)],
-                                  capture_output=True, text=True)
-            if done.returncode != 0:
-                raise RuntimeError(f"rerun rrd merge failed: {done.stderr.strip()[-500:]}")
-        os.replace(staged, out)
-    return out
+            staged.append(part)
+        if len(logs) > 1:
+            out.mkdir(exist_ok=True)
+        for part, target in zip(staged, targets):
+            os.replace(part, target)
+    return targets
 
 
-def _stream(logs: list[TrialLog], attach_first, where: str):
-    """Send every trial as its own recording over gRPC. The first trial's stream attaches (spawns
-    a viewer, hosts a server or connects: `attach_first(rec, blueprint) -> url`); the others
-    connect to that URL. Returns the first stream: a stream that hosts the server must live on."""
+def _stream(logs: list[TrialLog], url: str, where: str) -> None:
+    """Send every trial as its own recording over gRPC to the viewer or proxy at `url`."""
     blueprint = make_blueprint()
-    first, url = None, None
     for log, name in zip(logs, _unique_names(logs)):
-        rec = _new_recording()
-        if first is None:
-            first, url = rec, attach_first(rec, blueprint)
-        else:
-            rec.connect_grpc(url, default_blueprint=blueprint)
+        rec = _new_recording(name)
+        rec.connect_grpc(url, default_blueprint=blueprint)
         send_trial(log, rec, name)
         try:
             rec.flush()
         except RuntimeError as exc:  # the SDK's only signal that nobody is listening at `url`
             raise BadInput(f"{where}: no Rerun viewer or server answered at {url} ({exc})") from None
-        if rec is not first:
-            rec.disconnect()
-    return first, url
+        rec.disconnect()
 
 
-def stream_to(logs: list[TrialLog], url: str) -> None:
-    """Stream every trial to a running viewer or gRPC proxy at `url`."""
-    def connect(rec, blueprint):
-        rec.connect_grpc(url, default_blueprint=blueprint)
-        return url
-
-    first, _ = _stream(logs, connect, f"--connect {url}")
-    first.disconnect()
+# --- servers: the rerun executable, bound to one address ----------------------------------------
 
 
-def spawn_viewer(logs: list[TrialLog], port: int) -> None:
-    """Start a native viewer (or reuse the one listening on `port`) and stream every trial to it."""
-    def spawn(rec, blueprint):
-        rec.spawn(port=port, default_blueprint=blueprint)
-        return f"rerun+http://127.0.0.1:{port}/proxy"
-
-    first, _ = _stream(logs, spawn, f"viewer on port {port}")
-    first.disconnect()
-
-
-def serve(logs: list[TrialLog], *, grpc_port: int, web_port: int, open_browser: bool) -> None:
-    """Host a gRPC proxy holding the trials and a web viewer connected to it; run until Ctrl-C."""
-    import rerun as rr
-
-    host, url = _stream(logs, lambda rec, bp: rec.serve_grpc(grpc_port=grpc_port, default_blueprint=bp),
-                        f"--serve on port {grpc_port}")
-    rr.serve_web_viewer(web_port=web_port, open_browser=open_browser, connect_to=url)
-    print(f"serving {len(logs)} recording(s): web viewer http://localhost:{web_port}/?url={url} , "
-          f"gRPC {url} (a native viewer: rerun {url}); Ctrl-C stops", file=sys.stderr, flush=True)
+def _host(text: str) -> str:
     try:
-        while True:
-            time.sleep(3600)
+        return str(ipaddress.ip_address(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an IP address (e.g. 127.0.0.1, 0.0.0.0, ::1), "
+                                         f"got {text!r}") from None
+
+
+def _url_host(host: str, *, local: bool) -> str:
+    """The host part of a URL for a server bound to `host`: this machine's loopback (`local`) or
+    the name other machines reach it by. A wildcard address has no one address, so others get the
+    host name."""
+    ip = ipaddress.ip_address(host)
+    if ip.is_unspecified:
+        h = ("::1" if ip.version == 6 else "127.0.0.1") if local else socket.gethostname()
+    else:
+        h = host
+    return f"[{h}]" if ":" in h else h
+
+
+def grpc_url(host: str, port: int, *, local: bool = False) -> str:
+    return f"rerun+http://{_url_host(host, local=local)}:{port}/proxy"
+
+
+def web_url(host: str, web_port: int, grpc_port: int) -> str:
+    query = urllib.parse.quote(grpc_url(host, grpc_port), safe="")
+    return f"http://{_url_host(host, local=False)}:{web_port}/?url={query}"
+
+
+def _warn_if_exposed(host: str) -> None:
+    if not ipaddress.ip_address(host).is_loopback:
+        _warn(f"--host {host}: listening beyond this machine, without a password: anyone who can "
+              "reach it can watch these trials and add to them")
+
+
+def _accepting(host: str, port: int) -> bool:
+    try:
+        with socket.create_connection((_url_host(host, local=True).strip("[]"), port), timeout=0.5):
+            return True
+    except OSError:
+        return False
+
+
+def _start_rerun(args: list[str], host: str, ports: list[int], *, detach: bool):
+    """Run `rerun --bind host ARGS` and wait until it accepts connections on every port."""
+    for port in ports:
+        if _accepting(host, port):
+            raise BadInput(f"port {port} on {host}: in use already (choose another with --port / --web-port)")
+    log = tempfile.TemporaryFile()
+    proc = subprocess.Popen([_rerun_cli(), "--bind", host, *args], stdin=subprocess.DEVNULL,
+                            stdout=log, stderr=log, start_new_session=detach,
+                            env={**os.environ, "RERUN_APP_ONLY": "true"})
+    deadline = time.monotonic() + 60
+    while not all(_accepting(host, p) for p in ports):
+        if proc.poll() is not None or time.monotonic() > deadline:
+            _stop(proc)
+            log.seek(0)
+            last = (log.read().decode(errors="replace").strip().splitlines() or ["no output"])[-1]
+            raise BadInput(f"the Rerun viewer/server did not start on {host}, port(s) "
+                           f"{', '.join(map(str, ports))}: {last[-300:]}")
+        time.sleep(0.1)
+    return proc
+
+
+def _stop(proc) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def spawn_viewer(logs: list[TrialLog], host: str, port: int) -> str:
+    """Start a native viewer listening on host:port (or reuse the one there) and stream every
+    trial to it; the viewer outlives the command. Returns its gRPC URL."""
+    if not _accepting(host, port):
+        _start_rerun(["--port", str(port), "--expect-data-soon"], host, [port], detach=True)
+    url = grpc_url(host, port, local=True)
+    _stream(logs, url, f"viewer on port {port}")
+    return url
+
+
+def serve(logs: list[TrialLog], args, names: list[str]) -> None:
+    """Host a gRPC proxy holding the trials and a web viewer connected to it; run until Ctrl-C."""
+    host, grpc_port, web_port = args.host, args.port, args.web_port
+    proc = _start_rerun(["--serve-web", "--port", str(grpc_port), "--web-viewer-port", str(web_port)],
+                        host, [grpc_port, web_port], detach=False)
+    try:
+        _stream(logs, grpc_url(host, grpc_port, local=True), f"--serve on port {grpc_port}")
+        viewer, grpc = web_url(host, web_port, grpc_port), grpc_url(host, grpc_port)
+        _emit(args, {"served": {"host": host, "web_viewer": viewer, "grpc": grpc},
+                     "recordings": _describe(logs, names)},
+              [f"serving {len(logs)} recording(s) on {host}: web viewer {viewer}",
+               f"gRPC {grpc} (a native viewer: rerun {grpc}); Ctrl-C stops"])
+        if args.open_browser:
+            import webbrowser
+
+            webbrowser.open(viewer)
+        proc.wait()
     except KeyboardInterrupt:
         pass
     finally:
-        host.disconnect()
+        _stop(proc)
 
 
 # --- command -----------------------------------------------------------------------------------
@@ -574,41 +733,66 @@ def _port(text: str) -> int:
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("replay", help="replay logged trials in the Rerun viewer (or save a .rrd)",
+    p = sub.add_parser("replay", help="replay logged trials in the Rerun viewer (or save .rrd files)",
                        description="Replay trial logs (MCAP) in Rerun: one recording per log, "
                                    "with the kitchen, the dialogue, the belief over x_H, reward, "
                                    "safety and planner statistics on `step` and `time` timelines.")
     p.add_argument("logs", nargs="+", metavar="LOG.mcap", help="trial log(s); several open side by side")
     where = p.add_mutually_exclusive_group()
-    where.add_argument("--save", metavar="OUT.rrd",
-                       help="write the recording(s) to one .rrd file instead of opening a viewer "
-                            "(several logs: one file with one recording per log)")
+    where.add_argument("--save", metavar="OUT",
+                       help="write the recording to OUT.rrd instead of opening a viewer; with several "
+                            "logs OUT is a directory that gets one .rrd per trial (open them all with "
+                            "rerun OUT/*.rrd)")
     where.add_argument("--serve", action="store_true",
                        help="serve to a web browser (gRPC proxy + web viewer) until Ctrl-C")
     where.add_argument("--connect", metavar="URL",
                        help="stream to a viewer or proxy already running, e.g. "
                             "rerun+http://127.0.0.1:9876/proxy")
+    p.add_argument("--host", type=_host, default="127.0.0.1",
+                   help="address the spawned viewer and --serve listen on (default 127.0.0.1: this "
+                        "machine only; 0.0.0.0 or :: exposes the trials, unprotected, to every "
+                        "network this machine is on)")
     p.add_argument("--port", type=_port, default=9876,
                    help="viewer / gRPC port for the spawned viewer and --serve (default 9876)")
     p.add_argument("--web-port", type=_port, default=9090, help="web viewer port of --serve (default 9090)")
-    p.add_argument("--no-browser", action="store_true", help="with --serve: do not open a browser")
+    p.add_argument("--no-browser", dest="open_browser", action="store_false",
+                   help="with --serve: do not open a browser")
+    p.add_argument("--json", action="store_true",
+                   help="print what was written or served as one JSON document on stdout")
     p.set_defaults(func=run)
+
+
+def _emit(args, payload: dict, lines: list[str]) -> None:
+    from commplan_study.commands import emit
+
+    emit(args, payload, lines)
+    sys.stdout.flush()  # --serve keeps running: a pipe must see the URLs now
 
 
 def run(args) -> int:
     if args.save:
-        _check_save_path(Path(args.save))  # before the (possibly long) reading
+        _check_save_path(Path(args.save), len(args.logs))  # before the (possibly long) reading
+    if args.serve or not (args.save or args.connect):
+        _warn_if_exposed(args.host)
     t0 = time.perf_counter()
     logs = load_logs(args.logs)
+    names = _unique_names(logs)
+    recordings = _describe(logs, names)
     if args.save:
-        out = save_rrd(logs, args.save)
+        files = save_rrd(logs, args.save)
         n = sum(len(log.records) for log in logs)
-        print(f"wrote {out}: {len(logs)} recording(s), {n} steps in {time.perf_counter() - t0:.2f} s",
-              file=sys.stderr)
+        _emit(args, {"saved": [str(f) for f in files], "recordings": recordings},
+              [f"wrote {f}" for f in files]
+              + [f"{len(logs)} recording(s), {n} steps in {time.perf_counter() - t0:.2f} s; open with: "
+                 f"rerun {files[0] if len(files) == 1 else Path(args.save) / '*.rrd'}"])
     elif args.serve:
-        serve(logs, grpc_port=args.port, web_port=args.web_port, open_browser=not args.no_browser)
+        serve(logs, args, names)
     elif args.connect:
-        stream_to(logs, args.connect)
+        _stream(logs, args.connect, f"--connect {args.connect}")
+        _emit(args, {"connected": args.connect, "recordings": recordings},
+              [f"sent {len(logs)} recording(s) to {args.connect}"])
     else:
-        spawn_viewer(logs, args.port)
+        url = spawn_viewer(logs, args.host, args.port)
+        _emit(args, {"viewer": url, "recordings": recordings},
+              [f"sent {len(logs)} recording(s) to the viewer at {url}"])
     return 0

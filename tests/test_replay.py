@@ -8,8 +8,11 @@ so the tests gather each entity's chunks into one Arrow table with its `step` co
 
 from __future__ import annotations
 
+import ipaddress
 import json
+import math
 import os
+import select
 import signal
 import socket
 import subprocess
@@ -133,9 +136,11 @@ def only(recordings: dict) -> dict:
     return next(iter(recordings.values()))
 
 
-def replay_save(capsys, *args) -> tuple[int, str]:
+def replay_save(capsys, *args) -> tuple[int, str, str]:
+    """`commplan-study replay ARGS` in this process: (exit status, stdout, stderr)."""
     status = cli.main(["replay", *map(str, args)])
-    return status, capsys.readouterr().err
+    captured = capsys.readouterr()
+    return status, captured.out, captured.err
 
 
 def display(cells) -> list[list[float]]:
@@ -147,9 +152,9 @@ def display(cells) -> list[list[float]]:
 
 def test_trial_log_saves_an_rrd_that_rerun_verifies(logs, tmp_path, capsys):
     out = tmp_path / "T.rrd"
-    status, err = replay_save(capsys, logs["greedy"], "--save", out)
+    status, said, err = replay_save(capsys, logs["greedy"], "--save", out)
     assert status == 0, err
-    assert out.is_file() and "1 recording" in err
+    assert out.is_file() and f"wrote {out}" in said and "1 recording" in said
     cli_exe = replay._rerun_cli()
     done = subprocess.run([cli_exe, "rrd", "verify", str(out)], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
@@ -173,8 +178,11 @@ def test_every_entity_has_one_row_per_step_and_the_logged_values(logs, tmp_path,
     assert display([r["state"]["robot"]["end_effector"] for r in log.records]) == [
         p[0] for p in col(rec["/kitchen/robot/end_effector"], "Points2D:positions")]
     # the target: one box while the robot has one, an empty row while it has none
+    # (and as many half-sizes as centres: a half-size alone is drawn, as a box at (0, 0))
     targets = [len(b or []) for b in col(rec["/kitchen/robot/target"], "Boxes2D:centers")]
     assert targets == [int(r["state"]["robot"]["target"] is not None) for r in log.records]
+    assert [len(b or []) for b in col(rec["/kitchen/robot/target"], "Boxes2D:half_sizes")] == targets
+    assert "Boxes2D:half_sizes" not in static_components(rec, "/kitchen/robot/target")
     # cups: four per step, juice-coloured exactly where the log says filled
     colors = col(rec["/kitchen/cups"], "Points2D:colors")
     juice = (replay.JUICE[0] << 24) | (replay.JUICE[1] << 16) | (replay.JUICE[2] << 8) | 0xFF
@@ -188,17 +196,85 @@ def test_every_entity_has_one_row_per_step_and_the_logged_values(logs, tmp_path,
     assert [s[0] for s in col(rec["/state/x_H"], "StateChange:state")] == [
         r["human"]["subgoal"] for r in log.records]
     # the kitchen itself: grid and the six labelled landmarks, at the task's cells
+    # Rerun 0.41 draws one box per half-size: six centres need six half-sizes, or it draws L1 alone
     static = rec["__static__"]
-    labels = col(static["/kitchen/landmarks"][0], "Boxes2D:labels")[0]
+    cells = display([c for _, c in sorted(models.default_task().params.landmarks)])
+    assert col(static["/kitchen/landmarks"][0], "Boxes2D:centers")[0] == cells
+    assert len(col(static["/kitchen/landmarks"][0], "Boxes2D:half_sizes")[0]) == 6
+    labels = col(static["/kitchen/landmark_names"][0], "Points2D:labels")[0]
     assert [lbl.split()[0] for lbl in labels] == ["L1", "L2", "L3", "L4", "L5", "L6"]
-    centers = col(static["/kitchen/landmarks"][0], "Boxes2D:centers")[0]
-    assert centers == display([c for _, c in sorted(models.default_task().params.landmarks)])
+    names_at = col(static["/kitchen/landmark_names"][0], "Points2D:positions")[0]
+    assert all(x == cx and cy - 0.5 < y < cy for (x, y), (cx, cy) in zip(names_at, cells))  # in the cell
     assert "/kitchen/grid" in static
+    title = col(static["/kitchen/trial"][0], "Points2D:labels")[0][0]
+    assert title == f"P01 01-greedy-r1: task completed, {n} steps"
     # a greedy robot keeps no belief and never talks: no belief entities, no robot dialogue
     assert not any(e.startswith("/belief") for e in rec)
     assert "/dialogue/robot" not in rec
     events = [t[0] for t in col(rec["/events"], "TextLog:text")]
-    assert events[-1] == "task complete: all four meals done"
+    assert events[-1] == f"{log.records[-1]['t_s']:5.1f} s  task complete: all four meals done"
+
+
+def unpack_rgba(packed: int) -> tuple[int, int, int]:
+    return (packed >> 24) & 0xFF, (packed >> 16) & 0xFF, (packed >> 8) & 0xFF
+
+
+def contrast(a, b) -> float:
+    """WCAG 2 contrast ratio of two sRGB colours (relative luminance, Rec. 709 weights)."""
+    def luminance(c):
+        lin = [(v / 255) / 12.92 if v / 255 <= 0.04045 else ((v / 255 + 0.055) / 1.055) ** 2.4 for v in c]
+        return 0.2126 * lin[0] + 0.7152 * lin[1] + 0.0722 * lin[2]
+    hi, lo = sorted((luminance(a), luminance(b)), reverse=True)
+    return (hi + 0.05) / (lo + 0.05)
+
+
+def test_contrast_reference_values():
+    assert contrast((0, 0, 0), (255, 255, 255)) == pytest.approx(21.0)
+    assert contrast((118, 118, 118), (255, 255, 255)) == pytest.approx(4.54, abs=0.01)  # WCAG's grey
+
+
+def test_every_series_reads_on_the_dark_background(logs, tmp_path, capsys):
+    """WCAG's non-text contrast (>= 3:1) against the viewer's background, for every line and marker
+    (black ones were all but invisible) and for what the kitchen draws."""
+    out = tmp_path / "talk.rrd"
+    assert replay_save(capsys, logs["talking"], "--save", out)[0] == 0
+    static = only(read_rrd(out))["__static__"]
+    colours = {}
+    for entity, tables in static.items():
+        for t in tables:
+            for name in t.schema.names:
+                if name.endswith(":colors") and not entity.startswith("/kitchen/grid"):
+                    colours[entity] = [unpack_rgba(c) for row in col(t, name) for c in row]
+    assert {"/reward/step/total", "/reward/cumulative", "/belief/true_x_H", "/belief/L1"} <= set(colours)
+    for entity, cs in colours.items():
+        for c in cs:
+            assert contrast(c, replay.VIEWER_BACKGROUND) >= 3.0, (entity, c)
+    # the hand and the robot stand out from every landmark (the red robot on red L1 did not)
+    landmarks = colours["/kitchen/landmarks"]
+    for entity in ("/kitchen/human/hand", "/kitchen/robot/end_effector", "/kitchen/robot/arm"):
+        (c,) = set(colours[entity])
+        assert min(math.dist(c, lm) for lm in landmarks) >= 100, entity
+
+
+def test_labels_only_where_they_do_not_cover_each_other(logs, tmp_path, capsys):
+    """Which entities carry labels: the target box, the x_H arrow, the cups and the end effector
+    labelled the cells their labels covered (target over the pitcher, x_H under a cup, 'robot' on L1)."""
+    out = tmp_path / "talk.rrd"
+    assert replay_save(capsys, logs["talking"], "--save", out)[0] == 0
+    rec = only(read_rrd(out))
+    labelled = {e for e, t in rec.items() if e != "__static__" and any(n.endswith(":labels") for n in t.schema.names)}
+    labelled |= {e for e in rec["__static__"] if any(n.endswith(":labels") for n in static_components(rec, e))}
+    assert labelled == {"/kitchen/landmark_names", "/kitchen/robot/base", "/kitchen/pitcher",
+                        "/kitchen/human/hand", "/kitchen/trial"}
+    # in a landmark cell the name is at the top, the cup at the bottom right: no cup (radius 0.14)
+    # within a line of label text (about 0.2 of a cell in the default view) of a name
+    names_at = col(rec["__static__"]["/kitchen/landmark_names"][0], "Points2D:positions")[0]
+    cups_at = col(rec["/kitchen/cups"], "Points2D:positions")[0]
+    assert min(math.dist(a, b) for a in names_at for b in cups_at) > 0.14 + 0.2
+
+
+def static_components(rec: dict, entity: str) -> set[str]:
+    return {name for t in rec["__static__"].get(entity, []) for name in t.schema.names}
 
 
 def test_belief_messages_and_planner_stats_of_a_talking_policy(logs, tmp_path, capsys):
@@ -215,8 +291,12 @@ def test_belief_messages_and_planner_stats_of_a_talking_policy(logs, tmp_path, c
             [r["belief"][g] for r in log.records])
     guess = [s[0] for s in col(rec["/state/x_H_most_likely"], "StateChange:state")]
     assert guess == [max(r["belief"], key=r["belief"].get) for r in log.records]
+    # markers every 10 steps and where x_H changes: on every step they merge into one bar
     truth = rec["/belief/true_x_H"]
-    want = [(r["step"], r["belief"][r["human"]["subgoal"]]) for r in log.records if r["human"]["subgoal"]]
+    subgoal = [r["human"]["subgoal"] for r in log.records]
+    want = [(r["step"], r["belief"][g]) for i, (r, g) in enumerate(zip(log.records, subgoal))
+            if g and (r["step"] % 10 == 0 or i == 0 or subgoal[i - 1] != g)]
+    assert len(want) < n / 5 and any(k % 10 for k, _ in want)
     # (pytest >= 9.2's approx compares flat sequences only: steps exactly, values approximately)
     assert truth.column("step").to_pylist() == [k for k, _ in want]
     assert [v[0] for v in col(truth, "Scalars:scalars")] == pytest.approx([p for _, p in want])
@@ -224,39 +304,70 @@ def test_belief_messages_and_planner_stats_of_a_talking_policy(logs, tmp_path, c
     sent = [(r["step"], r["robot"]["message"]) for r in log.records if r["robot"]["message"]]
     robot = rec["/dialogue/robot"]
     assert robot.column("step").to_pylist() == [k for k, _ in sent]
+    t_s = {r["step"]: r["t_s"] for r in log.records}
     assert [t[0] for t in col(robot, "TextLog:text")] == [
-        "robot: " + comm.MESSAGE_TEXT[comm.ROBOT_MESSAGES.index(m)] for _, m in sent]
+        f"{t_s[k]:5.1f} s  robot: " + comm.MESSAGE_TEXT[comm.ROBOT_MESSAGES.index(m)] for k, m in sent]
     assert len({m for _, m in sent}) == len(comm.ROBOT_MESSAGES)
     said = [(r["step"], r["human"]["utterance"]) for r in log.records if r["human"]["utterance"]]
     if said:   # the simulated human answers "ask" with p_r = 0.9: seed 3 does answer
         human = rec["/dialogue/human"]
         assert human.column("step").to_pylist() == [k for k, _ in said]
     assert [v[0] for v in col(rec["/planner/effort"], "Scalars:scalars")] == [10 * k + 1 for k in range(n)]
-    assert [v[0] for v in col(rec["/comm/cost"], "Scalars:scalars")] == [r["reward"]["comm"] for r in log.records]
+    assert [v[0] for v in col(rec["/reward/step/comm"], "Scalars:scalars")] == [
+        r["reward"]["comm"] for r in log.records]
     assert any(v < 0 for v in (r["reward"]["comm"] for r in log.records))  # messages cost
+    # no plotted series is another one again (/comm/cost was /reward/step/comm, in its colour)
+    series = {e: tuple(v[0] for v in col(t, "Scalars:scalars")) for e, t in rec.items()
+              if e.startswith(("/reward", "/comm"))}
+    assert len(set(series.values())) == len(series), sorted(series)
     events = [t[0] for t in col(rec["/events"], "TextLog:text")]
-    assert events[-1] == "step limit reached: task not completed"
+    assert events[-1].endswith("  step limit reached: task not completed")
 
 
-def test_several_logs_become_one_recording_each_in_one_rrd(logs, tmp_path, capsys):
-    out = tmp_path / "P03.rrd"
-    status, err = replay_save(capsys, logs["talking"], logs["greedy"], "--save", out)
+def test_several_logs_become_one_rrd_each_named_by_trial(logs, tmp_path, capsys):
+    """Rerun 0.41 opens ONE recording of a multi-recording .rrd (a different one each time), so
+    several logs are saved one file per trial: `rerun DIR/*.rrd` lists them all, by recording id."""
+    out = tmp_path / "P03"
+    status, said, err = replay_save(capsys, logs["talking"], logs["greedy"], "--save", out, "--json")
     assert status == 0, err
-    recs = read_rrd(out)
-    assert set(recs) == {"P03 06-CommPlan-r1", "P01 01-greedy-r1"}
-    assert len(recs["P03 06-CommPlan-r1"]["/belief/L1"]) == 300
-    assert len(recs["P01 01-greedy-r1"]["/kitchen/human/hand"]) == len(read_trial(logs["greedy"]).records)
-    assert len(rr.chunk.RrdReader(out).blueprints()) == 1   # one layout, for the application
-    done = subprocess.run([replay._rerun_cli(), "rrd", "verify", str(out)], capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
+    doc = json.loads(said)
+    files = sorted(out.iterdir())
+    assert [f.name for f in files] == ["P01-01-greedy-r1.rrd", "P03-06-CommPlan-r1.rrd"]
+    assert sorted(doc["saved"]) == [str(f) for f in files]
+    assert [(r["name"], r["recording_id"], r["complete"], r["steps"]) for r in doc["recordings"]] == [
+        ("P03 06-CommPlan-r1", "P03-06-CommPlan-r1", True, 300),
+        ("P01 01-greedy-r1", "P01-01-greedy-r1", True, len(read_trial(logs["greedy"]).records))]
+    for f in files:
+        reader = rr.chunk.RrdReader(f)
+        assert [s.recording_id for s in reader.recordings()] == [f.stem]   # one recording each
+        assert len(reader.blueprints()) == 1                                # and the layout
+        done = subprocess.run([replay._rerun_cli(), "rrd", "verify", str(f)], capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr
+    assert len(only(read_rrd(out / "P03-06-CommPlan-r1.rrd"))["/belief/L1"]) == 300
+
+
+def test_several_logs_to_one_rrd_file_is_refused(logs, tmp_path, capsys):
+    status, said, err = replay_save(capsys, logs["talking"], logs["greedy"], "--save", tmp_path / "P03.rrd")
+    assert status == 2 and said == "" and err.count("\n") == 1
+    assert "--save takes a directory" in err and not list(tmp_path.iterdir())
+
+
+def test_saving_over_an_existing_trial_file_is_refused(logs, tmp_path, capsys):
+    out = tmp_path / "P03"
+    assert replay_save(capsys, logs["talking"], logs["greedy"], "--save", out)[0] == 0
+    before = {f: f.read_bytes() for f in out.iterdir()}
+    status, _, err = replay_save(capsys, logs["talking"], logs["greedy"], "--save", out)
+    assert status == 2 and "exists already" in err and err.count("\n") == 1
+    assert {f: f.read_bytes() for f in out.iterdir()} == before
 
 
 def test_same_trial_twice_gets_distinct_names(logs, tmp_path, capsys):
     copy = tmp_path / "again.mcap"
     copy.write_bytes(logs["greedy"].read_bytes())
-    out = tmp_path / "twice.rrd"
+    out = tmp_path / "twice"
     assert replay_save(capsys, logs["greedy"], copy, "--save", out)[0] == 0
-    assert set(read_rrd(out)) == {"P01 01-greedy-r1 [greedy.mcap]", "P01 01-greedy-r1 [again.mcap]"}
+    names = {next(iter(read_rrd(f))) for f in out.iterdir()}
+    assert names == {"P01 01-greedy-r1 [greedy.mcap]", "P01 01-greedy-r1 [again.mcap]"}
 
 
 def test_blueprint_lays_out_kitchen_dialogue_belief_and_plots():
@@ -275,7 +386,58 @@ def test_blueprint_lays_out_kitchen_dialogue_belief_and_plots():
     assert "StateTimelineView" in kinds and kinds.count("TimeSeriesView") >= 5
     origins = {v[1] for v in views}
     assert {"/kitchen", "/belief", "/safety", "/reward/cumulative", "/planner/time_ms"} <= origins
-    assert bp.root_container.column_shares[0] > bp.root_container.column_shares[1]  # kitchen large
+    shares = bp.root_container.column_shares
+    assert shares[0] >= max(shares[1:])  # the kitchen column is the widest
+
+
+def blueprint_views(bp) -> list:
+    out = []
+
+    def walk(part):
+        for child in getattr(part, "contents", []) or []:
+            if not isinstance(child, str):
+                walk(child)
+        if hasattr(part, "origin"):
+            out.append(part)
+
+    walk(bp.root_container)
+    return out
+
+
+def test_plot_time_axes_run_from_the_trial_start():
+    """Without a view range the plots open on -20 s .. +30 s around the cursor at 0."""
+    views = [v for v in blueprint_views(replay.make_blueprint())
+             if type(v).__name__ in ("TimeSeriesView", "StateTimelineView")]
+    assert len(views) == 7
+    for v in views:
+        axis = v.properties["TimeAxis"].view_range.as_arrow_array().to_pylist()[0]
+        assert axis["start"] == 0 and axis["end"] is None, (v.name, axis)  # absolute 0, open end
+
+
+def test_dialogue_shows_the_text_with_its_time_and_nothing_else():
+    """The viewer sizes a column to its header ('time' shows '+4…'), so the text carries its time
+    and is the only column."""
+    (view,) = [v for v in blueprint_views(replay.make_blueprint()) if type(v).__name__ == "TextLogView"]
+    cols = view.properties["TextLogColumns"]
+    shown = [c["kind"] for c in cols.text_log_columns.as_arrow_array().to_pylist() if c["visible"]]
+    assert shown == [3]   # TextLogColumnKind.Body
+    assert not any(c["visible"] for c in cols.timeline_columns.as_arrow_array().to_pylist())
+    assert replay.dialogue_time(7.8) == "  7.8 s" and replay.dialogue_time(112.5) == "112.5 s"
+
+
+def test_the_trial_picker_is_open_and_the_state_lanes_fit():
+    """Layout figures measured on a 1600 x 900 screenshot (Rerun 0.41, default font): a state
+    lane takes 40 points, a view's title bar 30, the top bar and the collapsed time panel 32 each.
+    Today's six lanes plus x_H and the robot's guess must fit the States view without scrolling."""
+    bp = replay.make_blueprint()
+    assert bp.blueprint_panel.state == "expanded"  # its Sources list is where a trial is picked
+    assert bp.time_panel.state == "collapsed"
+    lanes = len([e for e in replay.ENTITIES + replay.BELIEF_ENTITIES + replay.TRUTH_ENTITIES
+                 if e.startswith("/state/")])
+    assert lanes == 7
+    kitchen_share, states_share = replay.STATES_ROW_SHARES
+    states_height = (900 - 2 * 32) * states_share / (kitchen_share + states_share)
+    assert states_height >= 30 + 40 * lanes + 20, states_height
 
 
 # --- Must show: a log whose writer was killed --------------------------------------------------
@@ -288,15 +450,19 @@ def test_truncated_log_replays_its_complete_steps_and_says_incomplete(logs, tmp_
     partial = read_trial(cut, verify=False)
     assert not partial.complete and 0 < len(partial.records) < len(read_trial(logs["live"]).records)
     out = tmp_path / "cut.rrd"
-    status, err = replay_save(capsys, cut, "--save", out)
+    status, _, err = replay_save(capsys, cut, "--save", out)
     assert status == 0
     assert f"{cut}: incomplete log" in err and f"{len(partial.records)} complete steps" in err
     name, rec = next(iter(read_rrd(out).items()))
-    assert name == "P02 03-Silent-r2 (incomplete)"
+    # the mark leads: the viewer's recording list cuts a name after a dozen characters
+    assert name == "\u26a0 P02 03-Silent-r2 (incomplete)"
+    assert [s.recording_id for s in rr.chunk.RrdReader(out).recordings()] == ["P02-03-Silent-r2-incomplete"]
+    title = col(rec["__static__"]["/kitchen/trial"][0], "Points2D:labels")[0][0]
+    assert title == f"{name}: the log ends after {len(partial.records)} steps"
     for entity in replay.ENTITIES:
         assert rec[entity].column("step").to_pylist() == list(range(len(partial.records))), entity
     events = [t[0] for t in col(rec["/events"], "TextLog:text")]
-    assert events[-1].startswith("log ends here: the writer did not finish")
+    assert events[-1].split("  ", 1)[1].startswith("log ends here: the writer did not finish")
 
 
 def test_sigkilled_realtime_trial_replays_up_to_its_last_step(tmp_path, capsys):
@@ -321,7 +487,7 @@ def test_sigkilled_realtime_trial_replays_up_to_its_last_step(tmp_path, capsys):
     partial = read_trial(log, verify=False)
     assert not partial.complete and len(partial.records) >= 1   # <= 5: 0.3 s per step, if planning keeps up
     out = tmp_path / "killed.rrd"
-    status, err = replay_save(capsys, log, "--save", out)
+    status, _, err = replay_save(capsys, log, "--save", out)
     assert status == 0
     assert "incomplete log" in err
     rec = only(read_rrd(out))
@@ -346,8 +512,8 @@ def bad_logs(logs):
 @pytest.mark.parametrize("case", ["not-mcap", "schema", "missing"])
 def test_bad_log_is_one_line_exit_2_and_nothing_written(bad_logs, logs, tmp_path, capsys, case):
     path, expect = bad_logs[case]
-    out = tmp_path / "x.rrd"
-    status, err = replay_save(capsys, logs["greedy"], path, "--save", out)   # a good log first
+    out = tmp_path / "x"
+    status, _, err = replay_save(capsys, logs["greedy"], path, "--save", out)   # a good log first
     assert status == 2
     assert err.count("\n") == 1 and str(path) in err and expect in err
     assert err.startswith("commplan-study replay: error: ")
@@ -365,9 +531,9 @@ def test_bad_log_in_a_subprocess(bad_logs, tmp_path, case):
 
 
 def test_bad_save_path(logs, tmp_path, capsys):
-    status, err = replay_save(capsys, logs["greedy"], "--save", tmp_path / "no" / "x.rrd")
+    status, _, err = replay_save(capsys, logs["greedy"], "--save", tmp_path / "no" / "x.rrd")
     assert status == 2 and "does not exist" in err and err.count("\n") == 1
-    status, err = replay_save(capsys, logs["greedy"], "--save", tmp_path / "x.txt")
+    status, _, err = replay_save(capsys, logs["greedy"], "--save", tmp_path / "x.txt")
     assert status == 2 and "ending in .rrd" in err
 
 
@@ -380,11 +546,114 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def process_tree(root: int) -> set[int]:
+    """`root` and its descendants (from /proc/*/stat: the parent pid follows the command name)."""
+    parent = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        parent[int(stat.parent.name)] = int(fields[1])
+    tree, grew = {root}, True
+    while grew:
+        kids = {p for p, pp in parent.items() if pp in tree} - tree
+        tree |= kids
+        grew = bool(kids)
+    return tree
+
+
+def listening_sockets(root: int) -> set[tuple[str, int]]:
+    """(address, port) of every TCP socket in LISTEN state held by `root` or a descendant, read
+    from the kernel's socket tables /proc/net/tcp and tcp6 (addresses as little-endian words)."""
+    inodes = set()
+    for pid in process_tree(root):
+        for fd in Path(f"/proc/{pid}/fd").glob("*"):
+            try:
+                target = os.readlink(fd)
+            except OSError:
+                continue
+            if target.startswith("socket:["):
+                inodes.add(target[8:-1])
+    found = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in Path(table).read_text().splitlines()[1:]:
+            fields = line.split()
+            (hex_ip, hex_port), state, inode = fields[1].split(":"), fields[3], fields[9]
+            if state != "0A" or inode not in inodes:
+                continue
+            raw = bytes.fromhex(hex_ip)
+            words = b"".join(raw[k:k + 4][::-1] for k in range(0, len(raw), 4))
+            found.add((str(ipaddress.ip_address(words)), int(hex_port, 16)))
+    return found
+
+
+def start_serve(log, *extra):
+    """`replay LOG --serve` on free ports, once it says it is serving: (process, gRPC port, web
+    port, what it printed)."""
+    grpc_port, web_port = free_port(), free_port()
+    proc = subprocess.Popen(["commplan-study", "replay", str(log), "--serve", "--port", str(grpc_port),
+                             "--web-port", str(web_port), "--no-browser", *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    said, deadline = "", time.monotonic() + 90
+    while "Ctrl-C stops" not in said:
+        left = deadline - time.monotonic()
+        if left <= 0 or not select.select([proc.stdout], [], [], left)[0]:
+            proc.kill()
+            raise AssertionError(f"replay --serve said nothing in 90 s: {proc.communicate()}")
+        line = proc.stdout.readline()
+        if not line and proc.poll() is not None:
+            raise AssertionError(f"replay --serve exited early: {proc.stderr.read()}")
+        said += line
+    return proc, grpc_port, web_port, said
+
+
+def stop_serve(proc) -> tuple[int, str]:
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    return proc.returncode, err
+
+
+def test_serve_listens_on_loopback_only_by_default(logs):
+    proc, grpc_port, web_port, said = start_serve(logs["greedy"])
+    try:
+        sockets = listening_sockets(proc.pid)
+    finally:
+        status, err = stop_serve(proc)
+    assert {grpc_port, web_port} <= {port for _, port in sockets}, sockets
+    assert all(ipaddress.ip_address(ip).is_loopback for ip, _ in sockets), sockets
+    assert f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy" in said
+    assert f"rerun+http://127.0.0.1:{grpc_port}/proxy" in said
+    assert status == 0 and "warning" not in err, err
+
+
+def test_serve_on_all_interfaces_when_told_and_warns(logs):
+    proc, grpc_port, web_port, said = start_serve(logs["greedy"], "--host", "0.0.0.0")
+    try:
+        sockets = listening_sockets(proc.pid)
+    finally:
+        status, err = stop_serve(proc)
+    assert {("0.0.0.0", grpc_port), ("0.0.0.0", web_port)} <= sockets, sockets
+    warnings = [line for line in err.splitlines() if "warning" in line]
+    assert len(warnings) == 1 and "--host 0.0.0.0: listening beyond this machine" in warnings[0]
+    # the URLs name this machine, as another one reaches it
+    assert f"http://{socket.gethostname()}:{web_port}/" in said
+    assert f"rerun+http://{socket.gethostname()}:{grpc_port}/proxy" in said
+    assert status == 0
+
+
+def test_host_must_be_an_ip_address(logs):
+    done = subprocess.run(["commplan-study", "replay", str(logs["greedy"]), "--serve", "--host", "lab-pc"],
+                          capture_output=True, text=True)
+    assert done.returncode == 2 and "--host: expected an IP address" in done.stderr
+    assert "Traceback" not in done.stderr
+
+
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")  # `rerun --save` writes none
-def test_default_spawns_a_viewer_and_streams_every_trial(logs, tmp_path):
-    """`replay LOG` calls rr.spawn, which runs `rerun` from PATH. The stand-in on PATH is the real
-    rerun binary as a headless server that saves what it receives, so the test sees what a viewer
-    would have been sent."""
+def test_default_spawns_a_viewer_on_loopback_and_streams_every_trial(logs, tmp_path):
+    """`replay LOG` starts the wheel's `rerun` (RERUN_CLI_PATH overrides it) as a native viewer.
+    The stand-in is the real rerun binary as a headless server that saves what it receives, so the
+    test sees what a viewer would have been sent, and where it listens."""
     received, pidfile = tmp_path / "received.rrd", tmp_path / "viewer.pid"
     fake = tmp_path / "bin" / "rerun"
     fake.parent.mkdir()
@@ -392,14 +661,19 @@ def test_default_spawns_a_viewer_and_streams_every_trial(logs, tmp_path):
                     f"exec {replay._rerun_cli()} \"$@\" --serve-grpc --save {received}\n")
     fake.chmod(0o755)
     port = free_port()
-    env = {**os.environ, "PATH": f"{fake.parent}{os.pathsep}{os.environ['PATH']}"}
+    env = {**os.environ, "RERUN_CLI_PATH": str(fake)}
     try:
         # output to a file, not a pipe: the spawned viewer inherits it and outlives the command
-        with open(tmp_path / "replay.err", "w+") as err:
+        with open(tmp_path / "replay.out", "w+") as out:
             done = subprocess.run(["commplan-study", "replay", str(logs["greedy"]), str(logs["talking"]),
-                                   "--port", str(port)], stdout=err, stderr=err, env=env, timeout=120)
-            err.seek(0)
-            assert done.returncode == 0, err.read()
+                                   "--port", str(port), "--json"], stdout=out, stderr=out, env=env, timeout=120)
+            out.seek(0)
+            said = out.read()
+            assert done.returncode == 0, said
+        assert json.loads(said)["viewer"] == f"rerun+http://127.0.0.1:{port}/proxy"
+        sockets = listening_sockets(int(pidfile.read_text()))
+        assert port in {p for _, p in sockets} and all(ipaddress.ip_address(ip).is_loopback
+                                                       for ip, _ in sockets), sockets
         time.sleep(1.0)
     finally:
         if pidfile.exists():
@@ -410,26 +684,16 @@ def test_default_spawns_a_viewer_and_streams_every_trial(logs, tmp_path):
     assert len(recs["P03 06-CommPlan-r1"]["/belief/L2"]) == 300
 
 
-@pytest.mark.slow  # a timed figure or a live server: a benchmark, not CI
+@pytest.mark.slow  # a live server and a viewer under Xvfb: a demonstration, not CI
 def test_serve_hosts_grpc_and_a_web_viewer_until_interrupted(logs):
-    grpc_port, web_port = free_port(), free_port()
-    proc = subprocess.Popen(["commplan-study", "replay", str(logs["greedy"]), "--serve", "--port",
-                             str(grpc_port), "--web-port", str(web_port), "--no-browser"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc, grpc_port, web_port, said = start_serve(logs["greedy"])
     try:
-        line = ""
-        deadline = time.monotonic() + 60
-        while "serving" not in line and time.monotonic() < deadline:
-            line = proc.stderr.readline()
-            assert line or proc.poll() is None, "replay --serve exited early"
-        assert f"http://localhost:{web_port}/" in line and f":{grpc_port}/proxy" in line
         with urllib.request.urlopen(f"http://127.0.0.1:{web_port}/", timeout=10) as page:
             assert page.status == 200 and b"rerun" in page.read().lower()
         with socket.create_connection(("127.0.0.1", grpc_port), timeout=5):
             pass
     finally:
-        proc.send_signal(signal.SIGINT)
-        status = proc.wait(timeout=30)
+        status, _ = stop_serve(proc)
     assert status == 0
 
 
