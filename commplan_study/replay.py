@@ -29,7 +29,7 @@ the human and Rerun's 2-D views point y down: the human's side is at the bottom,
 With several logs, `--save DIR` writes one .rrd per trial into DIR, named by recording id: the
 Rerun 0.41 viewer loads a local .rrd through its "Viewer catalog" as ONE segment, so a file holding
 several recordings opens on one of them (a different one each time) with no way to pick another,
-while `rerun DIR/*.rrd` lists every trial in its Sources panel, in name order.
+while `rerun DIR/*.rrd` lists every trial in its Sources panel.
 
 Servers (`--serve`, and the viewer spawned by default) are the `rerun` executable of the wheel run
 with `--bind`, 127.0.0.1 unless `--host` says otherwise: the SDK's `serve_grpc`, `serve_web_viewer`
@@ -100,7 +100,7 @@ STATES_ROW_SHARES = [4, 3]  # kitchen : state lanes, so all seven lanes show at 
 # in a landmark cell: its name at the top, the cup in the lower right corner, the pitcher (L6) on
 # the right edge, the hand and the end effector in the middle (Rerun draws a box's label under the
 # box, over the cell below, so the names are labels of points)
-NAME_OFFSET = np.array([0.0, -0.34])
+NAME_OFFSET = np.array([0.0, -0.36])
 CUP_OFFSET = np.array([0.3, 0.3])
 PITCHER_OFFSET = np.array([0.38, 0.0])
 
@@ -174,8 +174,8 @@ def recording_name(log: TrialLog) -> str:
 
 
 def recording_id(name: str) -> str:
-    """The name as an id: the viewer lists a not-yet-loaded .rrd by its recording id, and sorts
-    the trials by it ('P03-02-CommPlan-r1', 'P03-02-CommPlan-r1-incomplete')."""
+    """The name as an id ('P03-02-CommPlan-r1', 'P03-02-CommPlan-r1-incomplete'): the viewer lists
+    an .rrd it has not loaded yet by its recording id."""
     kept = "".join(c if c.isalnum() or c in "-_." else "-" for c in name.replace(INCOMPLETE_MARK, ""))
     return "-".join(part for part in kept.split("-") if part)
 
@@ -292,9 +292,9 @@ def _send_kitchen(recs, geo: KitchenGeometry, columns, rec) -> None:
     for path, arch in (
         # labels only where nothing else is drawn: the end effector hangs off the labelled robot
         # base, the target box and the x_H arrow speak for themselves (and have state lanes)
-        ("/kitchen/human/hand", rr.Points2D.from_fields(colors=HAND_COLOR, radii=0.24, labels="hand",
+        ("/kitchen/human/hand", rr.Points2D.from_fields(colors=HAND_COLOR, radii=0.2, labels="hand",
                                                         draw_order=5.0)),
-        ("/kitchen/robot/end_effector", rr.Points2D.from_fields(colors=ROBOT_COLOR, radii=0.22,
+        ("/kitchen/robot/end_effector", rr.Points2D.from_fields(colors=ROBOT_COLOR, radii=0.16,
                                                                 draw_order=6.0)),
         ("/kitchen/robot/arm", rr.LineStrips2D.from_fields(colors=ROBOT_COLOR, radii=0.06, draw_order=4.0)),
         ("/kitchen/robot/target", rr.Boxes2D.from_fields(colors=ROBOT_COLOR, radii=0.05, draw_order=3.0)),
@@ -696,9 +696,14 @@ def spawn_viewer(logs: list[TrialLog], host: str, port: int) -> str:
     return url
 
 
+def _interrupted(signum, frame):
+    raise KeyboardInterrupt
+
+
 def serve(logs: list[TrialLog], args, names: list[str]) -> None:
     """Host a gRPC proxy holding the trials and a web viewer connected to it; run until Ctrl-C."""
     host, grpc_port, web_port = args.host, args.port, args.web_port
+    signal.signal(signal.SIGTERM, _interrupted)  # `kill` stops the server as Ctrl-C does
     proc = _start_rerun(["--serve-web", "--port", str(grpc_port), "--web-viewer-port", str(web_port)],
                         host, [grpc_port, web_port], detach=False)
     try:

@@ -13,6 +13,7 @@ import json
 import math
 import os
 import select
+import shutil
 import signal
 import socket
 import subprocess
@@ -22,6 +23,7 @@ import urllib.request
 from collections import defaultdict
 from pathlib import Path
 
+import matplotlib.pyplot as plt
 import numpy as np
 import pyarrow as pa
 import pytest
@@ -271,6 +273,12 @@ def test_labels_only_where_they_do_not_cover_each_other(logs, tmp_path, capsys):
     names_at = col(rec["__static__"]["/kitchen/landmark_names"][0], "Points2D:positions")[0]
     cups_at = col(rec["/kitchen/cups"], "Points2D:positions")[0]
     assert min(math.dist(a, b) for a in names_at for b in cups_at) > 0.14 + 0.2
+    # ... and the hand or the end effector in the middle of the cell leaves half a line above it
+    static = rec["__static__"]
+    radius = max(col(static[e][0], "Points2D:radii")[0][0] for e in ("/kitchen/human/hand",
+                                                                     "/kitchen/robot/end_effector"))
+    cells = display([c for _, c in sorted(models.default_task().params.landmarks)])
+    assert all(cy - y - radius >= 0.1 for (_, y), (_, cy) in zip(names_at, cells))
 
 
 def static_components(rec: dict, entity: str) -> set[str]:
@@ -594,24 +602,28 @@ def start_serve(log, *extra):
     grpc_port, web_port = free_port(), free_port()
     proc = subprocess.Popen(["commplan-study", "replay", str(log), "--serve", "--port", str(grpc_port),
                              "--web-port", str(web_port), "--no-browser", *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    said, deadline = "", time.monotonic() + 90
-    while "Ctrl-C stops" not in said:
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    said, deadline = b"", time.monotonic() + 90
+    while b"Ctrl-C stops" not in said:   # unbuffered reads: a readline could sit on a buffered line
         left = deadline - time.monotonic()
         if left <= 0 or not select.select([proc.stdout], [], [], left)[0]:
             proc.kill()
             raise AssertionError(f"replay --serve said nothing in 90 s: {proc.communicate()}")
-        line = proc.stdout.readline()
-        if not line and proc.poll() is not None:
-            raise AssertionError(f"replay --serve exited early: {proc.stderr.read()}")
-        said += line
-    return proc, grpc_port, web_port, said
+        chunk = os.read(proc.stdout.fileno(), 65536)
+        if not chunk:
+            raise AssertionError(f"replay --serve exited early: {proc.communicate()}")
+        said += chunk
+    return proc, grpc_port, web_port, said.decode()
 
 
-def stop_serve(proc) -> tuple[int, str]:
-    proc.send_signal(signal.SIGINT)
+def stop_serve(proc, sig=signal.SIGINT) -> tuple[int, str]:
+    """Stop `replay --serve` as a user would (Ctrl-C, or `kill`); nothing it started may be left."""
+    tree = process_tree(proc.pid) - {proc.pid}
+    assert tree, "replay --serve runs its server as a child process"
+    proc.send_signal(sig)
     _, err = proc.communicate(timeout=30)
-    return proc.returncode, err
+    assert not tree & process_tree(1), "replay --serve left its server running"
+    return proc.returncode, err.decode()
 
 
 def test_serve_listens_on_loopback_only_by_default(logs):
@@ -632,7 +644,7 @@ def test_serve_on_all_interfaces_when_told_and_warns(logs):
     try:
         sockets = listening_sockets(proc.pid)
     finally:
-        status, err = stop_serve(proc)
+        status, err = stop_serve(proc, signal.SIGTERM)
     assert {("0.0.0.0", grpc_port), ("0.0.0.0", web_port)} <= sockets, sockets
     warnings = [line for line in err.splitlines() if "warning" in line]
     assert len(warnings) == 1 and "--host 0.0.0.0: listening beyond this machine" in warnings[0]
@@ -695,6 +707,26 @@ def test_serve_hosts_grpc_and_a_web_viewer_until_interrupted(logs):
     finally:
         status, _ = stop_serve(proc)
     assert status == 0
+
+
+@pytest.mark.slow  # a viewer under Xvfb with a software renderer: half a minute
+@pytest.mark.skipif(not shutil.which("xvfb-run"), reason="needs xvfb-run (apt-get install xvfb mesa-vulkan-drivers)")
+def test_a_screenshot_of_the_viewer_shows_all_six_landmarks(logs, tmp_path, capsys):
+    """The viewer itself, rendering the saved file: each landmark's colour covers the outline of a
+    box (a few hundred pixels at 1600 x 900), not just its name (Rerun drew L1's box alone)."""
+    out, png = tmp_path / "T.rrd", tmp_path / "shot.png"
+    assert replay_save(capsys, logs["talking"], "--save", out)[0] == 0
+    done = subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 3400x2000x24", replay._rerun_cli(), "--bind",
+                           "127.0.0.1", "--port", str(free_port()), "--renderer", "vulkan", "--window-size",
+                           "1600x900", "--screenshot-to", str(png), str(out)], capture_output=True, timeout=240)
+    assert done.returncode == 0 and png.is_file(), done.stderr[-2000:]
+    image = plt.imread(png)[..., :3] * 255
+    h, w = image.shape[:2]
+    kitchen = image[int(0.05 * h):int(0.52 * h), int(0.11 * w):int(0.45 * w)]   # where the layout puts it
+    per_point = (w / 1600) ** 2   # the screenshot is in pixels, the window size in points
+    for name, colour in replay.LANDMARK_COLORS.items():
+        n = (np.linalg.norm(kitchen - np.array(colour), axis=-1) < 30).sum() / per_point
+        assert n > 200, (name, n)
 
 
 def test_the_cli_does_not_import_rerun_until_replay_runs():
