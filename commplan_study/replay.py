@@ -83,17 +83,17 @@ JUICE, EMPTY_CUP = (255, 165, 0), (120, 120, 120)
 # the viewer's dark background (Rerun 0.41's default theme, measured on a screenshot): every series
 # and marker is drawn at WCAG non-text contrast >= 3 against it
 VIEWER_BACKGROUND = (13, 13, 13)
+LIGHT = (245, 245, 245)  # white lines and text
 SERIES_STYLE = {  # entity: (colour, legend name)
     "/reward/step/task": ((150, 150, 150), "task"),
     "/reward/step/comm": ((0, 170, 155), "communication (R_c + commitment)"),
-    "/reward/step/total": ((245, 245, 245), "total"),
-    "/reward/cumulative": ((245, 245, 245), "shared reward"),
+    "/reward/step/total": (LIGHT, "total"),
+    "/reward/cumulative": (LIGHT, "shared reward"),
     "/safety/collisions": ((240, 70, 70), "collisions"),
     "/safety/safety_stops": ((255, 160, 0), "safety stops"),
     "/planner/time_ms": ((130, 150, 255), "planning time (ms)"),
     "/planner/effort": ((210, 160, 120), "search effort"),
 }
-TRUE_XH_COLOR = (245, 245, 245)
 TRUE_XH_EVERY = 10  # steps between the Pr(true x_H) markers (3 s): one per step would hide the lines
 INCOMPLETE_MARK = "\u26a0"  # leads the name of an incomplete trial, so a cut-off name still shows it
 STATES_ROW_SHARES = [4, 3]  # kitchen : state lanes, so all seven lanes show at 1600 x 900
@@ -247,7 +247,7 @@ def _send_properties(log: TrialLog, rec) -> None:
 
 
 def _title(log: TrialLog, name: str) -> str:
-    """What the kitchen view says above the grid: the full trial name, and how the log ends (the
+    """What the kitchen view says under the grid: the full trial name, and how the log ends (the
     viewer's recording list has room for a dozen characters)."""
     if not log.complete:
         return f"{name}: the log ends after {len(log.records)} steps"
@@ -267,7 +267,7 @@ def _send_static(geo: KitchenGeometry, rec, title: str) -> None:
     # under the human's side of the grid, centred
     rec.log("/kitchen/trial", rr.Points2D(positions=[((xs[0] + xs[-1]) / 2, ys[0] + 0.3)], radii=0.001,
                                           labels=title,
-                                          colors=(245, 245, 245), show_labels=True), static=True)
+                                          colors=LIGHT, show_labels=True), static=True)
     names = sorted(geo.landmarks)
     centers = display_xy([geo.landmarks[k] for k in names])
     colors = [LANDMARK_COLORS.get(k, (128, 128, 128)) for k in names]
@@ -403,7 +403,7 @@ def _send_belief(recs, columns, rec) -> None:
     for g in SUBGOALS:
         rec.log(f"/belief/{g}", rr.SeriesLines(colors=LANDMARK_COLORS[g], names=f"Pr(x_H = {g})",
                                                widths=2.0), static=True)
-    rec.log("/belief/true_x_H", rr.SeriesPoints(names="Pr(true x_H)", colors=TRUE_XH_COLOR,
+    rec.log("/belief/true_x_H", rr.SeriesPoints(names="Pr(true x_H)", colors=LIGHT,
                                                 markers="diamond", marker_sizes=3.0), static=True)
     b = np.array([[float(r["belief"].get(g, math.nan)) for g in SUBGOALS] for r in recs if r["belief"]
                   is not None])
@@ -680,7 +680,7 @@ def _stop(proc) -> None:
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
         try:
-            proc.wait(timeout=10)
+            proc.wait(timeout=5)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()

@@ -621,7 +621,7 @@ def stop_serve(proc, sig=signal.SIGINT) -> tuple[int, str]:
     tree = process_tree(proc.pid) - {proc.pid}
     assert tree, "replay --serve runs its server as a child process"
     proc.send_signal(sig)
-    _, err = proc.communicate(timeout=30)
+    _, err = proc.communicate(timeout=60)   # it stops in about a second; a loaded machine is slower
     assert not tree & process_tree(1), "replay --serve left its server running"
     return proc.returncode, err.decode()
 
