@@ -742,7 +742,7 @@ def add_parser(sub) -> None:
                        description="Replay trial logs (MCAP) in Rerun: one recording per log, "
                                    "with the kitchen, the dialogue, the belief over x_H, reward, "
                                    "safety and planner statistics on `step` and `time` timelines.")
-    p.add_argument("logs", nargs="+", metavar="LOG.mcap", help="trial log(s); several open side by side")
+    p.add_argument("logs", nargs="+", metavar="LOG.mcap", help="trial log(s), one recording each")
     where = p.add_mutually_exclusive_group()
     where.add_argument("--save", metavar="OUT",
                        help="write the recording to OUT.rrd instead of opening a viewer; with several "
@@ -753,7 +753,7 @@ def add_parser(sub) -> None:
     where.add_argument("--connect", metavar="URL",
                        help="stream to a viewer or proxy already running, e.g. "
                             "rerun+http://127.0.0.1:9876/proxy")
-    p.add_argument("--host", type=_host, default="127.0.0.1",
+    p.add_argument("--host", type=_host, default="127.0.0.1", metavar="ADDR",
                    help="address the spawned viewer and --serve listen on (default 127.0.0.1: this "
                         "machine only; 0.0.0.0 or :: exposes the trials, unprotected, to every "
                         "network this machine is on)")
