@@ -600,9 +600,12 @@ def start_serve(log, *extra):
     """`replay LOG --serve` on free ports, once it says it is serving: (process, gRPC port, web
     port, what it printed)."""
     grpc_port, web_port = free_port(), free_port()
+    # Ctrl-C as in a terminal: a test run started in the background (`pytest &`) ignores SIGINT,
+    # and its children would inherit that
     proc = subprocess.Popen(["commplan-study", "replay", str(log), "--serve", "--port", str(grpc_port),
                              "--web-port", str(web_port), "--no-browser", *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     said, deadline = b"", time.monotonic() + 90
     while b"Ctrl-C stops" not in said:   # unbuffered reads: a readline could sit on a buffered line
         left = deadline - time.monotonic()
@@ -621,7 +624,7 @@ def stop_serve(proc, sig=signal.SIGINT) -> tuple[int, str]:
     tree = process_tree(proc.pid) - {proc.pid}
     assert tree, "replay --serve runs its server as a child process"
     proc.send_signal(sig)
-    _, err = proc.communicate(timeout=60)   # it stops in about a second; a loaded machine is slower
+    _, err = proc.communicate(timeout=30)   # it stops in about a second
     assert not tree & process_tree(1), "replay --serve left its server running"
     return proc.returncode, err.decode()
 
