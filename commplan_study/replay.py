@@ -38,7 +38,6 @@ and `spawn` take no bind address and listen on 0.0.0.0.
 
 from __future__ import annotations
 
-import argparse
 import ipaddress
 import math
 import os
@@ -56,6 +55,7 @@ from pathlib import Path
 import numpy as np
 
 from commplan_study.errors import BadInput
+from commplan_study.files import check_output_file
 from commplan_study.log import TrialLog, read_trial, summaries_agree, summarize_steps
 
 APPLICATION_ID = "commplan-study"
@@ -180,14 +180,14 @@ def recording_id(name: str) -> str:
     return "-".join(part for part in kept.split("-") if part)
 
 
-def _unique_names(logs: list[TrialLog]) -> list[str]:
+def unique_names(logs: list[TrialLog]) -> list[str]:
     """Recording names; two logs of the same trial (e.g. reruns) get their file names appended."""
     names = [recording_name(log) for log in logs]
     counts = Counter(names)
     return [f"{n} [{log.path.name}]" if counts[n] > 1 else n for n, log in zip(names, logs)]
 
 
-def _describe(logs: list[TrialLog], names: list[str]) -> list[dict]:
+def describe(logs: list[TrialLog], names: list[str]) -> list[dict]:
     return [{"name": n, "recording_id": recording_id(n), "log": str(log.path), "steps": len(log.records),
              "complete": log.complete} for log, n in zip(logs, names)]
 
@@ -545,37 +545,37 @@ def _rerun_cli() -> str:
     return os.environ.get("RERUN_CLI_PATH", str(exe))
 
 
-def _check_save_path(out: Path, n_logs: int) -> None:
-    from commplan_study.commands import check_output_file
-
+def check_save_path(out: Path, n_logs: int) -> None:
+    """`out` can take the recordings of `n_logs` logs: an .rrd file for one, a directory for
+    several (BadInput naming the field `save` if not)."""
     if n_logs == 1:
         if out.suffix != ".rrd":
-            raise BadInput(f"--save {out}: expected a file name ending in .rrd")
-        check_output_file(out, "--save", ".rrd")
+            raise BadInput("expected a file name ending in .rrd", field="save", value=out)
+        check_output_file(out, ".rrd", field="save")
         return
     if out.suffix == ".rrd":
-        raise BadInput(f"--save {out}: {n_logs} logs are saved one .rrd per trial, so --save takes a "
-                       "directory (the Rerun viewer opens one recording of each .rrd file)")
+        raise BadInput(f"{n_logs} logs are saved one .rrd per trial, so --save takes a directory "
+                       "(the Rerun viewer opens one recording of each .rrd file)", field="save", value=out)
     if out.exists() and not out.is_dir():
-        raise BadInput(f"--save {out}: exists and is not a directory")
+        raise BadInput("exists and is not a directory", field="save", value=out)
     parent = out if out.is_dir() else out.parent
     if not parent.is_dir():
-        raise BadInput(f"--save {out}: directory {parent} does not exist")
+        raise BadInput(f"directory {parent} does not exist", field="save", value=out)
     if not os.access(parent, os.W_OK):
-        raise BadInput(f"--save {out}: directory {parent} is not writable")
+        raise BadInput(f"directory {parent} is not writable", field="save", value=out)
 
 
 def save_rrd(logs: list[TrialLog], out: str | os.PathLike) -> list[Path]:
     """One log: the .rrd `out`. Several: `out`/<recording id>.rrd, one per trial, each with the
     default blueprint. Written atomically: every file appears complete, or none does."""
     out = Path(out)
-    _check_save_path(out, len(logs))
-    names = _unique_names(logs)
+    check_save_path(out, len(logs))
+    names = unique_names(logs)
     targets = [out] if len(logs) == 1 else [out / f"{recording_id(n)}.rrd" for n in names]
     taken = [t for t in targets if t.exists()] if len(logs) > 1 else []
     if taken:
-        raise BadInput(f"--save {out}: {taken[0].name} exists already (and {len(taken) - 1} more)"
-                       if len(taken) > 1 else f"--save {out}: {taken[0].name} exists already")
+        raise BadInput(f"{taken[0].name} exists already" + (f" (and {len(taken) - 1} more)" if len(taken) > 1 else ""),
+                       field="save", value=out)
     blueprint = make_blueprint()
     staging = out.parent if len(logs) == 1 or not out.is_dir() else out
     with tempfile.TemporaryDirectory(dir=staging, prefix=f".{out.name}.") as tmp:
@@ -595,10 +595,10 @@ def save_rrd(logs: list[TrialLog], out: str | os.PathLike) -> list[Path]:
     return targets
 
 
-def _stream(logs: list[TrialLog], url: str, where: str) -> None:
+def stream(logs: list[TrialLog], url: str, where: str) -> None:
     """Send every trial as its own recording over gRPC to the viewer or proxy at `url`."""
     blueprint = make_blueprint()
-    for log, name in zip(logs, _unique_names(logs)):
+    for log, name in zip(logs, unique_names(logs)):
         rec = _new_recording(name)
         rec.connect_grpc(url, default_blueprint=blueprint)
         send_trial(log, rec, name)
@@ -610,14 +610,6 @@ def _stream(logs: list[TrialLog], url: str, where: str) -> None:
 
 
 # --- servers: the rerun executable, bound to one address ----------------------------------------
-
-
-def _host(text: str) -> str:
-    try:
-        return str(ipaddress.ip_address(text))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an IP address (e.g. 127.0.0.1, 0.0.0.0, ::1), "
-                                         f"got {text!r}") from None
 
 
 def _url_host(host: str, *, local: bool) -> str:
@@ -641,7 +633,7 @@ def web_url(host: str, web_port: int, grpc_port: int) -> str:
     return f"http://{_url_host(host, local=False)}:{web_port}/?url={query}"
 
 
-def _warn_if_exposed(host: str) -> None:
+def warn_if_exposed(host: str) -> None:
     if not ipaddress.ip_address(host).is_loopback:
         _warn(f"--host {host}: listening beyond this machine, without a password: anyone who can "
               "reach it can watch these trials and add to them")
@@ -692,7 +684,7 @@ def spawn_viewer(logs: list[TrialLog], host: str, port: int) -> str:
     if not _accepting(host, port):
         _start_rerun(["--port", str(port), "--expect-data-soon"], host, [port], detach=True)
     url = grpc_url(host, port, local=True)
-    _stream(logs, url, f"viewer on port {port}")
+    stream(logs, url, f"viewer on port {port}")
     return url
 
 
@@ -700,20 +692,18 @@ def _interrupted(signum, frame):
     raise KeyboardInterrupt
 
 
-def serve(logs: list[TrialLog], args, names: list[str]) -> None:
-    """Host a gRPC proxy holding the trials and a web viewer connected to it; run until Ctrl-C."""
-    host, grpc_port, web_port = args.host, args.port, args.web_port
+def serve(logs: list[TrialLog], *, host: str, grpc_port: int, web_port: int, open_browser: bool,
+          ready) -> None:
+    """Host a gRPC proxy holding the trials and a web viewer connected to it; run until Ctrl-C.
+    `ready(web_viewer_url, grpc_url)` is called once both are up and hold every trial."""
     signal.signal(signal.SIGTERM, _interrupted)  # `kill` stops the server as Ctrl-C does
     proc = _start_rerun(["--serve-web", "--port", str(grpc_port), "--web-viewer-port", str(web_port)],
                         host, [grpc_port, web_port], detach=False)
     try:
-        _stream(logs, grpc_url(host, grpc_port, local=True), f"--serve on port {grpc_port}")
+        stream(logs, grpc_url(host, grpc_port, local=True), f"--serve on port {grpc_port}")
         viewer, grpc = web_url(host, web_port, grpc_port), grpc_url(host, grpc_port)
-        _emit(args, {"served": {"host": host, "web_viewer": viewer, "grpc": grpc},
-                     "recordings": _describe(logs, names)},
-              [f"serving {len(logs)} recording(s) on {host}: web viewer {viewer}",
-               f"gRPC {grpc} (a native viewer: rerun {grpc}); Ctrl-C stops"])
-        if args.open_browser:
+        ready(viewer, grpc)
+        if open_browser:
             import webbrowser
 
             webbrowser.open(viewer)
@@ -722,82 +712,3 @@ def serve(logs: list[TrialLog], args, names: list[str]) -> None:
         pass
     finally:
         _stop(proc)
-
-
-# --- command -----------------------------------------------------------------------------------
-
-
-def _port(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
-    if not 0 < v < 65536:
-        raise argparse.ArgumentTypeError(f"expected a port number 1-65535, got {v}")
-    return v
-
-
-def add_parser(sub) -> None:
-    p = sub.add_parser("replay", help="replay logged trials in the Rerun viewer (or save .rrd files)",
-                       description="Replay trial logs (MCAP) in Rerun: one recording per log, "
-                                   "with the kitchen, the dialogue, the belief over x_H, reward, "
-                                   "safety and planner statistics on `step` and `time` timelines.")
-    p.add_argument("logs", nargs="+", metavar="LOG.mcap", help="trial log(s), one recording each")
-    where = p.add_mutually_exclusive_group()
-    where.add_argument("--save", metavar="OUT",
-                       help="write the recording to OUT.rrd instead of opening a viewer; with several "
-                            "logs OUT is a directory that gets one .rrd per trial (open them all with "
-                            "rerun OUT/*.rrd)")
-    where.add_argument("--serve", action="store_true",
-                       help="serve to a web browser (gRPC proxy + web viewer) until Ctrl-C")
-    where.add_argument("--connect", metavar="URL",
-                       help="stream to a viewer or proxy already running, e.g. "
-                            "rerun+http://127.0.0.1:9876/proxy")
-    p.add_argument("--host", type=_host, default="127.0.0.1", metavar="ADDR",
-                   help="address the spawned viewer and --serve listen on (default 127.0.0.1: this "
-                        "machine only; 0.0.0.0 or :: exposes the trials, unprotected, to every "
-                        "network this machine is on)")
-    p.add_argument("--port", type=_port, default=9876,
-                   help="viewer / gRPC port for the spawned viewer and --serve (default 9876)")
-    p.add_argument("--web-port", type=_port, default=9090, help="web viewer port of --serve (default 9090)")
-    p.add_argument("--no-browser", dest="open_browser", action="store_false",
-                   help="with --serve: do not open a browser")
-    p.add_argument("--json", action="store_true",
-                   help="print what was written or served as one JSON document on stdout")
-    p.set_defaults(func=run)
-
-
-def _emit(args, payload: dict, lines: list[str]) -> None:
-    from commplan_study.commands import emit
-
-    emit(args, payload, lines)
-    sys.stdout.flush()  # --serve keeps running: a pipe must see the URLs now
-
-
-def run(args) -> int:
-    if args.save:
-        _check_save_path(Path(args.save), len(args.logs))  # before the (possibly long) reading
-    if args.serve or not (args.save or args.connect):
-        _warn_if_exposed(args.host)
-    t0 = time.perf_counter()
-    logs = load_logs(args.logs)
-    names = _unique_names(logs)
-    recordings = _describe(logs, names)
-    if args.save:
-        files = save_rrd(logs, args.save)
-        n = sum(len(log.records) for log in logs)
-        _emit(args, {"saved": [str(f) for f in files], "recordings": recordings},
-              [f"wrote {f}" for f in files]
-              + [f"{len(logs)} recording(s), {n} steps in {time.perf_counter() - t0:.2f} s; open with: "
-                 f"rerun {files[0] if len(files) == 1 else Path(args.save) / '*.rrd'}"])
-    elif args.serve:
-        serve(logs, args, names)
-    elif args.connect:
-        _stream(logs, args.connect, f"--connect {args.connect}")
-        _emit(args, {"connected": args.connect, "recordings": recordings},
-              [f"sent {len(logs)} recording(s) to {args.connect}"])
-    else:
-        url = spawn_viewer(logs, args.host, args.port)
-        _emit(args, {"viewer": url, "recordings": recordings},
-              [f"sent {len(logs)} recording(s) to the viewer at {url}"])
-    return 0
