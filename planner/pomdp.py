@@ -11,10 +11,11 @@ action plus Eq. (1)'s cost and the commitment reward. The observation is (s', a_
 the task state and the human's motion are seen (Sec. 3), her subgoal only through her utterances,
 drawn from the response model (Sec. 6.3).
 
-Bounds are tables over (s, x_H) computed once per model and cached on disk by a hash of the
-model: the upper bound is (an early iterate of) the value of the MDP in which the robot sees x_H
-(the human in the silent context), the lower bound the value of the greedy default policy in the
-same MDP. Both are dynamic programmes over the 5 * |S| pairs. Planning is undiscounted by default
+Bounds hold for the whole state s_p = (s, s_RC, x_H) (`BoundTables`): the upper bound is value
+iteration over (s, x_H) in which the robot sees x_H and may put her in any communication context at
+no cost, plus the commitment bonus still to be had from (s, s_RC); the lower bound is the exact
+value of the silent default policy over (s, committed intent, pending command, x_H). Both are
+computed once per model and solver setting and cached on disk. Planning is undiscounted by default
 (discount 1, the task ends): the reward is -1 per step until done, so with discounting a delay near
 the end is worth almost nothing now and a robot that is not yet on the critical path procrastinates
 (seen with 0.95: Silent never poured in 120 steps).
@@ -29,6 +30,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from planner import comm
 from planner.task import HAVE_INGREDIENTS, POUR, KitchenTask, ROBOT_ACTIONS
@@ -146,10 +148,14 @@ class KitchenPOMDP:
         return self.task.greedy_action[states[:, 0]]
 
     def upper_bound(self, states: np.ndarray) -> np.ndarray:
-        return self._bounds.upper[states[:, 0], states[:, 2]] + self._bounds.max_bonus
+        """An upper bound on the value of s_p under any policy (`BoundTables`), per row."""
+        return _bounds_of_rows(self._bounds.data, np.ascontiguousarray(states, dtype=np.int64),
+                               True)
 
     def lower_bound(self, states: np.ndarray) -> np.ndarray:
-        return self._bounds.lower[states[:, 0], states[:, 2]]
+        """The default policy's value of s_p (`BoundTables`), per row."""
+        return _bounds_of_rows(self._bounds.data, np.ascontiguousarray(states, dtype=np.int64),
+                               False)
 
     # --- particles ---------------------------------------------------------------------------
 
@@ -231,52 +237,93 @@ def cooked(task: KitchenTask, s, s2) -> np.ndarray:
     return (task.stage(s) == HAVE_INGREDIENTS) & np.isin(task.stage(s2), (2, 3))
 
 
-class BoundTables:
-    """V(s, x_H) of the x_H-observed MDP: optimal robot (upper) and greedy robot (lower).
+# --- bounds over the whole state s_p = (s, s_RC, x_H) --------------------------------------------
+#
+# Under silence, the part of s_RC that matters to the future is the committed intent and the
+# pending command: the human's context depends on them only, they change only when an activity is
+# finished or she cooks, and silence costs nothing. `ip` = intent * N_PENDING + pending indexes it.
+N_IP = comm.N_INTENTS * comm.N_PENDING
 
-    The human acts by the complete model in the silent context. Cached as .npz under
-    `cache_dir` (default: $COMMPLAN_CACHE or ~/.cache/commplan-study) keyed by a hash of the task
-    tables, the human model arrays and the discount.
+# How the tables are solved; every setting is part of the cache key.
+BOUND_SOLVER = {"tol": 1e-2, "lower_tol": 1e-3, "horizon": 1500.0, "upper_sweeps": 150,
+                "lower_sweeps": 5000}
+_BOUND_FORMAT = "steer-upper+default-lower/1"  # bumped when the tables' meaning changes
+
+
+class BoundTables:
+    """DESPOT's bounds for the kitchen POMDP, valid for every s_p = (s, s_RC, x_H).
+
+    Upper: U(s, s_RC, x) = W(s, x) + C(s, intent). W is value iteration over (s, x_H) in an MDP
+    that relaxes the POMDP three ways: x_H is seen; at every step the robot picks, besides its
+    task action, any communication context the human model has (pending command x announced
+    subgoal), as if a message had put her there; and messages are free. Every policy of the
+    POMDP (history-dependent, with any message sequence) is a policy of this MDP, which earns at
+    least the same task reward on every sample path, so W is at least the task-reward part of
+    any policy's value. C bounds the communication reward: costs are <= 0 and penalties < 0;
+    each kept commitment earns `commitment_bonus`, and a commitment other than the one already in
+    s_RC needs an inform first, which costs at least the cheapest message (rho_a). So C is the
+    bonus of the current intent if its activity is still to do, plus max(0, bonus - rho_a) for
+    each other open activity with a message (the cups at L3, L4, the refills still needed).
+    Value iteration starts from 0 >= V* (every task reward is <= 0), and the backup is monotone,
+    so every sweep is an upper bound: it is stopped after `upper_sweeps`.
+
+    Lower: L(s, ip, x) is the value of the default policy (the greedy task action, silent) in the
+    POMDP itself, from each task state, intent, pending command and x_H: policy evaluation over
+    the exact (s, intent, pending, x_H) chain, so it includes the commitment penalty of an intent
+    the greedy robot breaks and the human's reaction to a pending command. The default policy
+    acts on the observed s only, so the robot can execute it: its value is a lower bound.
+
+    Cached as .npz under `cache_dir` (default: $COMMPLAN_CACHE or ~/.cache/commplan-study) keyed
+    by every table the solution reads, the discount and `BOUND_SOLVER`.
     """
 
-    def __init__(self, upper, lower, max_bonus):
+    def __init__(self, upper, lower, bonus_left, intent_of_rc, ip_of_rc):
         self.upper, self.lower = upper, lower
-        self.max_bonus = max_bonus
+        self.bonus_left = bonus_left
+        # the compiled bound kernels' argument (see `upper_bound_row`)
+        self.data = (upper, lower, bonus_left, intent_of_rc, ip_of_rc)
         self.build_s = 0.0
         self.from_cache = False
+        self.lower_sweeps = 0
 
     @staticmethod
-    def key(task: KitchenTask, human, discount: float) -> str:
-        h = hashlib.sha256()
+    def key(task: KitchenTask, comm_model: comm.CommModel, human, discount: float,
+            solver: dict) -> str:
+        h = hashlib.sha256(_BOUND_FORMAT.encode())
+        n = task.n_states
         for arr in (task.next_state, task.p_finish, task.reward, task.greedy_action,
-                    np.asarray(human.pi_H), np.asarray(human.T_X),
-                    np.asarray(human.features(np.arange(task.n_states),
-                                              np.zeros(task.n_states, dtype=np.int64)))):
+                    task.legal_robot, task.continue_action, task.cups_mask, task.pitcher,
+                    task.stage_of, task.done, comm_model.next_table, comm_model.bonus_table,
+                    comm_model.cost_table, np.asarray(human.pi_H), np.asarray(human.T_X),
+                    np.asarray(human.features(np.arange(n), np.full(n, comm_model.initial))),
+                    np.asarray(human.context(np.arange(comm_model.n_states)))):
             h.update(np.ascontiguousarray(arr).tobytes())
-        h.update(repr(float(discount)).encode())
+        h.update(repr((float(discount), sorted(solver.items()))).encode())
         return h.hexdigest()[:20]
 
     @classmethod
-    def load_or_build(cls, task, comm_model, human, discount, cache_dir=None) -> "BoundTables":
+    def load_or_build(cls, task, comm_model, human, discount, cache_dir=None,
+                      solver: dict | None = None) -> "BoundTables":
+        solver = {**BOUND_SOLVER, **(solver or {})}
         cache = Path(cache_dir or os.environ.get("COMMPLAN_CACHE")
                      or Path.home() / ".cache" / "commplan-study")
-        silent = comm_model.initial
-        key = cls.key(task, human, discount)
-        path = cache / f"bounds-{key}.npz"
-        # the tables hold no comm reward: at most 5 commitments (4 pours + a refill) can be kept
-        max_bonus = 5 * max(comm_model.params.commitment_bonus, 0.0)
+        path = cache / f"bounds-{cls.key(task, comm_model, human, discount, solver)}.npz"
+        _, _, intent, pending = comm_model.decode(np.arange(comm_model.n_states))
+        extras = (commitment_bonus_left(task, comm_model), intent.astype(np.int64),
+                  (intent * comm.N_PENDING + pending).astype(np.int64))
         if path.exists():
             try:
                 with np.load(path) as z:
-                    out = cls(z["upper"], z["lower"], max_bonus)
+                    out = cls(z["upper"], z["lower"], *extras)
                 out.from_cache = True
                 return out
             except (OSError, KeyError, ValueError):
                 pass  # a damaged cache entry is rebuilt
         t0 = time.perf_counter()
-        upper, lower = _solve_bounds(task, human, silent, discount)
-        out = cls(upper, lower, max_bonus)
+        upper, lower, sweeps = _solve_bounds(task, comm_model, human, float(discount), **solver)
+        out = cls(upper, lower, *extras)
         out.build_s = time.perf_counter() - t0
+        out.lower_sweeps = sweeps
         try:
             cache.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
@@ -287,64 +334,146 @@ class BoundTables:
         return out
 
 
-def _solve_bounds(task: KitchenTask, human, silent_rc: int, gamma: float, *, tol: float = 1e-2,
-                  horizon: float = 1500.0, upper_sweeps: int = 150):
-    n = task.n_states
-    f = human.features(np.arange(n), np.full(n, silent_rc, dtype=np.int64)).astype(np.int64)
-    # progress never goes back (the recipe, the cups, the refill), so sweeping from the most
-    # advanced states down carries the value from "done" back in few sweeps
+def commitment_bonus_left(task: KitchenTask, comm_model: comm.CommModel) -> np.ndarray:
+    """(n_states, N_INTENTS): the most communication reward still to earn from task state s with
+    committed intent i (see `BoundTables`). A refill happens only with the pitcher empty and a cup
+    open, so at most ceil((open cups - pitcher) / capacity) refills remain."""
+    bonus = max(comm_model.params.commitment_bonus, 0.0)
+    cheapest = -float(comm_model.cost_table[:, 1:].max())  # the least any message costs
+    unfilled = 4 - np.array([bin(m).count("1") for m in range(16)])[task.cups_mask]
+    cap = task.params.pitcher_capacity
+    refills = -(-np.maximum(unfilled - task.pitcher, 0) // cap)
+    cup_open = [((task.cups_mask >> k) & 1) == 0 for k in range(4)]
+    # per comm.INTENTS (none, L3, L4, L6): is the intent's activity still to do
+    intent_open = np.stack([np.zeros(task.n_states, bool), cup_open[2], cup_open[3], refills > 0],
+                           axis=1)
+    n_open = cup_open[2].astype(int) + cup_open[3] + refills
+    return (bonus * intent_open + max(0.0, bonus - cheapest) * (n_open[:, None] - intent_open)
+            ).astype(np.float64)
+
+
+@njit(cache=True)
+def upper_bound_row(bounds, s):
+    """U(s_p) of one state row (s, s_RC, x_H); `bounds` is `BoundTables.data`."""
+    upper, lower, bonus_left, intent_of_rc, ip_of_rc = bounds
+    return upper[s[0], s[2]] + bonus_left[s[0], intent_of_rc[s[1]]]
+
+
+@njit(cache=True)
+def lower_bound_row(bounds, s):
+    """L(s_p) of one state row (s, s_RC, x_H); `bounds` is `BoundTables.data`."""
+    upper, lower, bonus_left, intent_of_rc, ip_of_rc = bounds
+    return lower[s[0], ip_of_rc[s[1]], s[2]]
+
+
+@njit(cache=True)
+def _bounds_of_rows(bounds, states, upper):
+    out = np.empty(states.shape[0])
+    for k in range(states.shape[0]):
+        out[k] = upper_bound_row(bounds, states[k]) if upper else lower_bound_row(bounds, states[k])
+    return out
+
+
+def _progress_order(task: KitchenTask) -> np.ndarray:
+    """Task states from the most advanced down: progress never goes back (the recipe, the cups,
+    the refill), so Gauss-Seidel sweeps in this order carry the value from "done" back fast."""
     n_cups = np.array([bin(m).count("1") for m in range(16)])[task.cups_mask]
     refilled = (n_cups + task.pitcher > task.params.pitcher_capacity).astype(np.int64)
     key = task.human_progress + 17 * (n_cups + 5 * refilled)
-    order = np.argsort(-key, kind="stable").astype(np.int64)
-    args = (task.next_state, task.p_finish, task.reward,
-            np.ascontiguousarray(human.pi_H, dtype=np.float64),
-            np.ascontiguousarray(human.T_X, dtype=np.float64), f, task.legal_robot, task.done,
-            order, float(gamma), float(tol), float(horizon))
-    # From V = 0 value iteration only falls toward V* (every reward is <= 0), so each sweep is an
-    # upper bound: stop it early. The greedy policy's value must converge to be a lower bound.
-    upper, _, _ = _value_iteration()(*args, np.full(n, -1, dtype=np.int64), upper_sweeps)
-    lower, sweeps, delta = _value_iteration()(*args, task.greedy_action.astype(np.int64), 5000)
-    if delta >= tol:
-        raise RuntimeError(f"greedy policy evaluation did not converge ({sweeps} sweeps, {delta})")
-    return upper, np.minimum(lower, upper)
+    return np.argsort(-key, kind="stable").astype(np.int64)
 
 
-@functools.lru_cache(maxsize=None)
-def _value_iteration():
+def _solve_bounds(task: KitchenTask, comm_model: comm.CommModel, human, gamma: float, *,
+                  tol: float, lower_tol: float, horizon: float, upper_sweeps: int,
+                  lower_sweeps: int):
+    """(W (n, X), L (n, N_IP, X), lower sweeps) of `BoundTables`."""
+    n, cm = task.n_states, comm_model
+    order = _progress_order(task)
+    pi_H = np.ascontiguousarray(human.pi_H, dtype=np.float64)
+    T_X = np.ascontiguousarray(human.T_X, dtype=np.float64)
+    # the contexts a message could put her in, as feature offsets (f = A[s] + B[s_RC], checked by
+    # KitchenPOMDP), and which of them change nothing at a feature and subgoal (skipped)
+    fs = np.asarray(human.features(np.arange(n), np.full(n, cm.initial)), dtype=np.int64)
+    base = int(human.features(np.array([task.start]), np.array([cm.initial]))[0])
+    offsets = np.unique(np.asarray(human.features(np.full(cm.n_states, task.start),
+                                                  np.arange(cm.n_states)), np.int64) - base)
+    same = np.zeros((pi_H.shape[0], pi_H.shape[1]), dtype=bool)
+    for f0 in np.unique(fs):
+        for j, c in enumerate(offsets):
+            for c0 in offsets[:j]:
+                same[f0 + c] |= (np.all(pi_H[f0 + c] == pi_H[f0 + c0], axis=-1)
+                                 & np.all(T_X[f0 + c] == T_X[f0 + c0], axis=(-2, -1)))
+    upper, _, _ = _steered_value_iteration(
+        task.next_state, task.p_finish, task.reward, pi_H, T_X, fs, offsets, same,
+        task.legal_robot, task.continue_action.astype(np.int64), task.done, order, gamma, tol,
+        horizon, upper_sweeps)
+
+    # the default policy over (s, intent, pending, x_H)
+    intent, pending = np.divmod(np.arange(N_IP), comm.N_PENDING)
+    rc = cm.encode(comm.NO_MESSAGE, cm.t_cap, intent, pending)
+    f_ip = np.stack([human.features(np.arange(n), np.full(n, r)) for r in rc], axis=1
+                    ).astype(np.int64)
+    _, _, i2, p2 = cm.decode(cm.next_table[rc, 0])       # (N_IP, finished + 1, cooked), silent
+    ip_next = (i2 * comm.N_PENDING + p2).reshape(N_IP, -1).astype(np.int64)
+    ip_reward = cm.bonus_table[rc, 0].reshape(N_IP, -1).astype(np.float64)
+    a = task.greedy_action.astype(np.int64)
+    s = np.arange(n)[:, None, None]
+    s2 = task.next_state[s, np.arange(task.next_state.shape[1])[None, :, None], a[:, None, None],
+                         np.arange(2)[None, None, :]]
+    event = ((activity_finished(task, s, s2) + 1) * 2 + cooked(task, s, s2)).astype(np.int64)
+    lower, sweeps, delta, rho, stuck = _evaluate_default(
+        task.next_state, task.p_finish, task.reward, pi_H, T_X, f_ip, a, event, ip_next,
+        ip_reward, task.done, order, gamma, lower_tol, lower_sweeps)
+    if delta >= lower_tol or rho >= 0.5:
+        raise RuntimeError(f"default policy evaluation did not converge ({sweeps} sweeps, "
+                           f"last change {delta}, residual {rho})")
+    if stuck:
+        raise RuntimeError(f"the default policy never leaves {stuck} (s, intent, pending, x_H) "
+                           "states: its value there is unbounded below")
+    # the silent robot earns at most the bonus of the intent already in s_RC; the correction's
+    # step count needs a cost of at least 1 per step until done
+    bonus_total = max(cm.params.commitment_bonus, 0.0)
+    if task.reward[~task.done].max() > -1.0:
+        raise RuntimeError("a task step before done costs less than 1: the lower table's "
+                           "convergence correction does not hold")
+    lower = np.where(task.done[:, None, None], 0.0, lower - rho * (bonus_total - lower) / (1 - rho))
+    return upper, lower, sweeps
+
+
+@njit(cache=True)
+def _steered_value_iteration(nxt, p1, R, pi_H, T_X, fs, offsets, same, legal, cont, done, order,
+                             gamma, tol, horizon, max_sweeps):
     """Gauss-Seidel value iteration over (s, x_H) for the stochastic shortest path (gamma may be
-    1: the task ends), compiled. Each backup solves the action's self-loop exactly,
-    V = (r + gamma * sum_{other} p V') / (1 - gamma * p_self), so a human dwelling at a landmark
-    costs one sweep, not hundreds; states are swept in decreasing task progress. Compiled because
-    a sweep is ~10^8 multiply-adds (numpy gathers + einsum took 186 s for the discounted tables)."""
-    from numba import njit
-
-    @njit(cache=True)
-    def solve(nxt, p1, R, pi_H, T_X, f, legal, done, order, gamma, tol, horizon, policy, max_sweeps):
-        n = nxt.shape[0]
-        X = pi_H.shape[1]
-        V = np.zeros((n, X))
-        for sweep in range(max_sweeps):
-            delta = 0.0
-            for i in range(n):
-                s = order[i]
-                if done[s]:
-                    continue
-                fs = f[s]
-                for x in range(X):
-                    best = -1e300
+    1: the task ends), the robot choosing its task action and her context. Each backup solves the
+    action's self-loop exactly, V = (r + gamma * sum_{other} p V') / (1 - gamma * p_self), so a
+    human dwelling at a landmark costs one sweep, not hundreds. A state the model can stay in
+    forever is charged `horizon` steps, which only raises the value (this is the upper bound)."""
+    n = nxt.shape[0]
+    X = pi_H.shape[1]
+    V = np.zeros((n, X))
+    delta = 0.0
+    sweep = 0
+    for sweep in range(max_sweeps):
+        delta = 0.0
+        for i in range(n):
+            s = order[i]
+            if done[s]:
+                continue
+            for x in range(X):
+                best = -1e300
+                for c in offsets:
+                    f = fs[s] + c
+                    if same[f, x]:
+                        continue
                     for a_r in range(nxt.shape[2]):
-                        if policy[s] >= 0:
-                            if a_r != policy[s]:
-                                continue
-                        elif not legal[s, a_r]:
+                        if not legal[s, a_r] and a_r != cont[s]:  # talking, the arm continues
                             continue
                         p = p1[s, a_r]
                         r = 0.0
                         ev = 0.0
                         p_self = 0.0
                         for a_h in range(nxt.shape[1]):
-                            w = pi_H[fs, x, a_h]
+                            w = pi_H[f, x, a_h]
                             if w == 0.0:
                                 continue
                             r += w * R[s, a_h, a_r]
@@ -354,25 +483,109 @@ def _value_iteration():
                                     continue
                                 s2 = nxt[s, a_h, a_r, o]
                                 for x2 in range(X):
-                                    t = w * po * T_X[fs, x, a_h, x2]
+                                    t = w * po * T_X[f, x, a_h, x2]
                                     if t == 0.0:
                                         continue
                                     if s2 == s and x2 == x:
                                         p_self += t
                                     else:
                                         ev += t * V[s2, x2]
-                        # a state the model can stay in forever (e.g. a human model that never
-                        # leaves a cell) is charged at most `horizon` steps, not infinitely many
-                        denom = max(1.0 - gamma * p_self, 1.0 / horizon)
-                        q = (r + gamma * ev) / denom
+                        q = (r + gamma * ev) / max(1.0 - gamma * p_self, 1.0 / horizon)
                         if q > best:
                             best = q
-                    d = abs(best - V[s, x])
+                d = abs(best - V[s, x])
+                if d > delta:
+                    delta = d
+                V[s, x] = best
+        if delta < tol:
+            break
+    return V, sweep + 1, delta
+
+
+@njit(cache=True)
+def _default_backup(V, s, ip, x, nxt, p1, R, pi_H, T_X, f_ip, a_r, event, ip_next, ip_reward,
+                    gamma):
+    """One exact backup of the silent policy's value at (s, ip, x_H), the self-loop solved (see
+    `_steered_value_iteration`); NaN where the chain never leaves (s, ip, x_H)."""
+    f = f_ip[s, ip]
+    p = p1[s, a_r]
+    r = 0.0
+    ev = 0.0
+    p_self = 0.0
+    for a_h in range(nxt.shape[1]):
+        w = pi_H[f, x, a_h]
+        if w == 0.0:
+            continue
+        r += w * R[s, a_h, a_r]
+        for o in range(2):
+            po = p if o == 1 else 1.0 - p
+            if po == 0.0:
+                continue
+            s2 = nxt[s, a_h, a_r, o]
+            e = event[s, a_h, o]
+            ip2 = ip_next[ip, e]
+            r += w * po * ip_reward[ip, e]
+            for x2 in range(pi_H.shape[1]):
+                t = w * po * T_X[f, x, a_h, x2]
+                if t == 0.0:
+                    continue
+                if s2 == s and x2 == x and ip2 == ip:
+                    p_self += t
+                else:
+                    ev += t * V[s2, ip2, x2]
+    denom = 1.0 - gamma * p_self
+    if denom <= 1e-12:
+        return np.nan
+    return (r + gamma * ev) / denom
+
+
+@njit(cache=True)
+def _evaluate_default(nxt, p1, R, pi_H, T_X, f_ip, policy, event, ip_next, ip_reward, done,
+                      order, gamma, tol, max_sweeps):
+    """Gauss-Seidel evaluation of the silent `policy` over (s, ip, x_H). `event[s, a_h, o]` =
+    (finished activity + 1) * 2 + cooked of the transition, which moves ip by `ip_next` and pays
+    `ip_reward` (the commitment bonus or penalty).
+
+    From V = 0 the iterates fall toward the value V_pi from above, so the last one is too high by
+    e = V - V_pi = sum_t P^t (V - T V) <= rho * E[steps to go], rho = max(V - T V)+ (one exact
+    Jacobi pass). Every step costs at least 1 until the task is done and at most
+    `bonus_total` is earned back, so E[(discounted) steps to go] <= -V_pi + bonus_total =
+    -V + e + bonus_total, whence e <= rho * (bonus_total - V) / (1 - rho): that is subtracted, and the table is below
+    V_pi. Returns (V, sweeps, last change, rho, states the chain never leaves)."""
+    n = nxt.shape[0]
+    X = pi_H.shape[1]
+    V = np.zeros((n, f_ip.shape[1], X))
+    delta = 0.0
+    sweep = 0
+    for sweep in range(max_sweeps):
+        delta = 0.0
+        for i in range(n):
+            s = order[i]
+            if done[s]:
+                continue
+            for ip in range(f_ip.shape[1]):
+                for x in range(X):
+                    v = _default_backup(V, s, ip, x, nxt, p1, R, pi_H, T_X, f_ip, policy[s],
+                                        event, ip_next, ip_reward, gamma)
+                    if np.isnan(v):
+                        continue
+                    d = abs(v - V[s, ip, x])
                     if d > delta:
                         delta = d
-                    V[s, x] = best
-            if delta < tol:
-                break
-        return V, sweep + 1, delta
-
-    return solve
+                    V[s, ip, x] = v
+        if delta < tol:
+            break
+    rho = 0.0
+    stuck = 0
+    for s in range(n):
+        if done[s]:
+            continue
+        for ip in range(f_ip.shape[1]):
+            for x in range(X):
+                v = _default_backup(V, s, ip, x, nxt, p1, R, pi_H, T_X, f_ip, policy[s], event,
+                                    ip_next, ip_reward, gamma)
+                if np.isnan(v):
+                    stuck += 1
+                elif V[s, ip, x] - v > rho:
+                    rho = V[s, ip, x] - v
+    return V, sweep + 1, delta, rho, stuck

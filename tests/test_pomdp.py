@@ -8,7 +8,8 @@ from commplan_study.participants import DEFAULT_POPULATION, SimulatedHuman
 from commplan_study.trial import make_policy, run_trial
 from planner import comm
 from planner.policies import Observation
-from planner.pomdp import N_TASK_ACTIONS, KitchenPOMDP, activity_finished, cooked
+from planner.pomdp import (N_TASK_ACTIONS, KitchenPOMDP, activity_finished,
+                           commitment_bonus_left, cooked)
 from planner.task import POUR
 
 FAST = {"budget": {"trials": 4}, "scenarios": 30, "depth": 10}
@@ -84,10 +85,19 @@ def test_equations_3_and_4_are_distributions_and_the_sampler_follows_them(task, 
         assert np.allclose(freq, t_px, atol=0.02)
 
 
-def test_bounds_bracket_and_terminal_values(task, pomdp):
+def test_bounds_bracket_and_terminal_values(task, comm_model, pomdp):
+    """Without any clamp, upper >= lower at every (s, intent, pending, x_H) of the tables."""
     b = pomdp._bounds
-    assert np.all(b.upper >= b.lower - 1e-9)
-    assert np.all(b.upper[task.done] == 0) and np.all(b.lower[task.done] == 0)
+    ip = np.arange(b.lower.shape[1])
+    rc = comm_model.encode(comm.NO_MESSAGE, comm_model.t_cap, ip // comm.N_PENDING,
+                           ip % comm.N_PENDING)
+    s, r, x = np.meshgrid(np.arange(task.n_states), rc, np.arange(5), indexing="ij")
+    states = np.stack([s.ravel(), r.ravel(), x.ravel()], axis=1)
+    upper, lower = pomdp.upper_bound(states), pomdp.lower_bound(states)
+    assert np.all(upper >= lower - 1e-9)
+    assert np.array_equal(lower, b.lower.ravel())
+    done = task.done[states[:, 0]]
+    assert np.all(upper[done] == 0) and np.all(lower[done] == 0)
     # from the start the task takes at least the jointly controlled shortest path
     assert b.upper[task.start].max() <= -task.min_steps_to_go[task.start]
     # and from no state is the model stuck: the whole task takes a few hundred steps, so a value
@@ -95,6 +105,24 @@ def test_bounds_bracket_and_terminal_values(task, pomdp):
     # happened twice: the arm parked at its last cup on her wrap station, and the finished
     # person walking x first into the arm at the refill; values fell to -16,500)
     assert b.upper.min() > -1000 and b.lower.min() > -1000
+
+
+def test_commitment_bonus_left_counts_open_activities(task, comm_model):
+    """The upper bound's communication part: the bonus of the intent in s_RC while its activity
+    is open, and bonus - rho_a (<= 0 with the paper's values: nothing) for every other one."""
+    left = commitment_bonus_left(task, comm_model)
+    bonus = comm_model.params.commitment_bonus
+    start = task.start
+    assert left[start, 0] == 0.0                      # no intent: every bonus needs an inform
+    assert np.all(left[start, 1:] == bonus)           # L3, L4 open; a refill is still needed
+    full = np.flatnonzero(task.cups_mask == 15)
+    assert np.all(left[full] == 0.0)
+    # the cup at L3 filled: an L3 intent has nothing left to earn
+    l3_filled = np.flatnonzero(((task.cups_mask >> 2) & 1) == 1)
+    assert np.all(left[l3_filled, 1] == 0.0)
+    richer = comm.CommModel(comm.CommParams(commitment_bonus=3.0, rho_a=1.0))
+    left3 = commitment_bonus_left(task, richer)
+    assert left3[start, 0] == pytest.approx(3 * (3.0 - 1.0))   # L3, L4 and one refill
 
 
 class Recorder:
