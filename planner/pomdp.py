@@ -441,73 +441,14 @@ def _solve_bounds(task: KitchenTask, comm_model: comm.CommModel, human, gamma: f
 
 
 @njit(cache=True)
-def _steered_value_iteration(nxt, p1, R, pi_H, T_X, fs, offsets, same, legal, cont, done, order,
-                             gamma, tol, horizon, max_sweeps):
-    """Gauss-Seidel value iteration over (s, x_H) for the stochastic shortest path (gamma may be
-    1: the task ends), the robot choosing its task action and her context. Each backup solves the
-    action's self-loop exactly, V = (r + gamma * sum_{other} p V') / (1 - gamma * p_self), so a
-    human dwelling at a landmark costs one sweep, not hundreds. A state the model can stay in
-    forever is charged `horizon` steps, which only raises the value (this is the upper bound)."""
-    n = nxt.shape[0]
-    X = pi_H.shape[1]
-    V = np.zeros((n, X))
-    delta = 0.0
-    sweep = 0
-    for sweep in range(max_sweeps):
-        delta = 0.0
-        for i in range(n):
-            s = order[i]
-            if done[s]:
-                continue
-            for x in range(X):
-                best = -1e300
-                for c in offsets:
-                    f = fs[s] + c
-                    if same[f, x]:
-                        continue
-                    for a_r in range(nxt.shape[2]):
-                        if not legal[s, a_r] and a_r != cont[s]:  # talking, the arm continues
-                            continue
-                        p = p1[s, a_r]
-                        r = 0.0
-                        ev = 0.0
-                        p_self = 0.0
-                        for a_h in range(nxt.shape[1]):
-                            w = pi_H[f, x, a_h]
-                            if w == 0.0:
-                                continue
-                            r += w * R[s, a_h, a_r]
-                            for o in range(2):
-                                po = p if o == 1 else 1.0 - p
-                                if po == 0.0:
-                                    continue
-                                s2 = nxt[s, a_h, a_r, o]
-                                for x2 in range(X):
-                                    t = w * po * T_X[f, x, a_h, x2]
-                                    if t == 0.0:
-                                        continue
-                                    if s2 == s and x2 == x:
-                                        p_self += t
-                                    else:
-                                        ev += t * V[s2, x2]
-                        q = (r + gamma * ev) / max(1.0 - gamma * p_self, 1.0 / horizon)
-                        if q > best:
-                            best = q
-                d = abs(best - V[s, x])
-                if d > delta:
-                    delta = d
-                V[s, x] = best
-        if delta < tol:
-            break
-    return V, sweep + 1, delta
-
-
-@njit(cache=True)
-def _default_backup(V, s, ip, x, nxt, p1, R, pi_H, T_X, f_ip, a_r, event, ip_next, ip_reward,
-                    gamma):
-    """One exact backup of the silent policy's value at (s, ip, x_H), the self-loop solved (see
-    `_steered_value_iteration`); NaN where the chain never leaves (s, ip, x_H)."""
-    f = f_ip[s, ip]
+def _backup(V, s, ip, x, f, a_r, nxt, p1, R, pi_H, T_X, event, ip_next, ip_reward, gamma,
+            min_denom):
+    """One backup of robot action a_r at (s, ip, x_H) with the human at feature f, the
+    action's self-loop solved exactly: V = (r + gamma * sum_{other} p V') / (1 - gamma * p_self),
+    so a human dwelling at a landmark costs one sweep, not hundreds. `event[s, a_h, o]` =
+    (finished activity + 1) * 2 + cooked of the transition moves ip by `ip_next` and pays
+    `ip_reward`. Where the self-loop's probability is 1 (up to `min_denom`) the denominator is
+    `min_denom`, or the result NaN if that is 0."""
     p = p1[s, a_r]
     r = 0.0
     ev = 0.0
@@ -534,17 +475,60 @@ def _default_backup(V, s, ip, x, nxt, p1, R, pi_H, T_X, f_ip, a_r, event, ip_nex
                 else:
                     ev += t * V[s2, ip2, x2]
     denom = 1.0 - gamma * p_self
-    if denom <= 1e-12:
-        return np.nan
+    if denom <= max(min_denom, 1e-12):
+        if min_denom == 0.0:
+            return np.nan
+        denom = min_denom
     return (r + gamma * ev) / denom
+
+
+@njit(cache=True)
+def _steered_value_iteration(nxt, p1, R, pi_H, T_X, fs, offsets, same, legal, cont, done, order,
+                             gamma, tol, horizon, max_sweeps):
+    """Gauss-Seidel value iteration over (s, x_H) for the stochastic shortest path (gamma may be
+    1: the task ends), the robot choosing its task action and her context (see `_backup`). A
+    state the model can stay in forever is charged `horizon` steps, which only raises the value
+    (this is the upper bound)."""
+    n = nxt.shape[0]
+    X = pi_H.shape[1]
+    V = np.zeros((n, 1, X))
+    no_event = np.zeros((n, nxt.shape[1], 2), np.int64)   # W has no comm part
+    ip_next = np.zeros((1, 1), np.int64)
+    ip_reward = np.zeros((1, 1))
+    delta = 0.0
+    sweep = 0
+    for sweep in range(max_sweeps):
+        delta = 0.0
+        for i in range(n):
+            s = order[i]
+            if done[s]:
+                continue
+            for x in range(X):
+                best = -1e300
+                for c in offsets:
+                    f = fs[s] + c
+                    if same[f, x]:
+                        continue
+                    for a_r in range(nxt.shape[2]):
+                        if not legal[s, a_r] and a_r != cont[s]:  # talking, the arm continues
+                            continue
+                        q = _backup(V, s, 0, x, f, a_r, nxt, p1, R, pi_H, T_X, no_event,
+                                    ip_next, ip_reward, gamma, 1.0 / horizon)
+                        if q > best:
+                            best = q
+                d = abs(best - V[s, 0, x])
+                if d > delta:
+                    delta = d
+                V[s, 0, x] = best
+        if delta < tol:
+            break
+    return V[:, 0, :].copy(), sweep + 1, delta
 
 
 @njit(cache=True)
 def _evaluate_default(nxt, p1, R, pi_H, T_X, f_ip, policy, event, ip_next, ip_reward, done,
                       order, gamma, tol, max_sweeps):
-    """Gauss-Seidel evaluation of the silent `policy` over (s, ip, x_H). `event[s, a_h, o]` =
-    (finished activity + 1) * 2 + cooked of the transition, which moves ip by `ip_next` and pays
-    `ip_reward` (the commitment bonus or penalty).
+    """Gauss-Seidel evaluation of the silent `policy` over (s, ip, x_H) (see `_backup`).
 
     From V = 0 the iterates fall toward the value V_pi from above, so the last one is too high by
     e = V - V_pi = sum_t P^t (V - T V) <= rho * E[steps to go], rho = max(V - T V)+ (one exact
@@ -565,8 +549,8 @@ def _evaluate_default(nxt, p1, R, pi_H, T_X, f_ip, policy, event, ip_next, ip_re
                 continue
             for ip in range(f_ip.shape[1]):
                 for x in range(X):
-                    v = _default_backup(V, s, ip, x, nxt, p1, R, pi_H, T_X, f_ip, policy[s],
-                                        event, ip_next, ip_reward, gamma)
+                    v = _backup(V, s, ip, x, f_ip[s, ip], policy[s], nxt, p1, R, pi_H, T_X,
+                                event, ip_next, ip_reward, gamma, 0.0)
                     if np.isnan(v):
                         continue
                     d = abs(v - V[s, ip, x])
@@ -582,8 +566,8 @@ def _evaluate_default(nxt, p1, R, pi_H, T_X, f_ip, policy, event, ip_next, ip_re
             continue
         for ip in range(f_ip.shape[1]):
             for x in range(X):
-                v = _default_backup(V, s, ip, x, nxt, p1, R, pi_H, T_X, f_ip, policy[s], event,
-                                    ip_next, ip_reward, gamma)
+                v = _backup(V, s, ip, x, f_ip[s, ip], policy[s], nxt, p1, R, pi_H, T_X, event,
+                            ip_next, ip_reward, gamma, 0.0)
                 if np.isnan(v):
                     stuck += 1
                 elif V[s, ip, x] - v > rho:
