@@ -352,25 +352,26 @@ def commitment_bonus_left(task: KitchenTask, comm_model: comm.CommModel) -> np.n
             ).astype(np.float64)
 
 
+# The bound kernels take (tables, state array, row), as a compiled search's kernels do.
 @njit(cache=True)
-def upper_bound_row(bounds, s):
-    """U(s_p) of one state row (s, s_RC, x_H); `bounds` is `BoundTables.data`."""
+def upper_bound_row(bounds, S, i):
+    """U(s_p) of row i of S (rows (s, s_RC, x_H)); `bounds` is `BoundTables.data`."""
     upper, lower, bonus_left, intent_of_rc, ip_of_rc = bounds
-    return upper[s[0], s[2]] + bonus_left[s[0], intent_of_rc[s[1]]]
+    return upper[S[i, 0], S[i, 2]] + bonus_left[S[i, 0], intent_of_rc[S[i, 1]]]
 
 
 @njit(cache=True)
-def lower_bound_row(bounds, s):
-    """L(s_p) of one state row (s, s_RC, x_H); `bounds` is `BoundTables.data`."""
+def lower_bound_row(bounds, S, i):
+    """L(s_p) of row i of S (rows (s, s_RC, x_H)); `bounds` is `BoundTables.data`."""
     upper, lower, bonus_left, intent_of_rc, ip_of_rc = bounds
-    return lower[s[0], ip_of_rc[s[1]], s[2]]
+    return lower[S[i, 0], ip_of_rc[S[i, 1]], S[i, 2]]
 
 
 @njit(cache=True)
-def _bounds_of_rows(bounds, states, upper):
-    out = np.empty(states.shape[0])
-    for k in range(states.shape[0]):
-        out[k] = upper_bound_row(bounds, states[k]) if upper else lower_bound_row(bounds, states[k])
+def _bounds_of_rows(bounds, S, upper):
+    out = np.empty(S.shape[0])
+    for i in range(S.shape[0]):
+        out[i] = upper_bound_row(bounds, S, i) if upper else lower_bound_row(bounds, S, i)
     return out
 
 
