@@ -18,7 +18,7 @@ value of the silent default policy over (s, committed intent, pending command, x
 computed once per model and solver setting and cached on disk. Planning is undiscounted by default
 (discount 1, the task ends): the reward is -1 per step until done, so with discounting a delay near
 the end is worth almost nothing now and a robot that is not yet on the critical path procrastinates
-(seen with 0.95: Silent never poured in 120 steps).
+(with 0.95, Silent did not pour at all).
 """
 
 from __future__ import annotations
@@ -33,11 +33,24 @@ import numpy as np
 from numba import njit
 
 from planner import comm
-from planner.task import HAVE_INGREDIENTS, POUR, KitchenTask, ROBOT_ACTIONS
+from planner.despot import StepResult
+from planner.task import HUMAN_ACTIONS, L3, L4, L6, POUR, ROBOT_ACTIONS, KitchenTask
 
 N_TASK_ACTIONS = len(ROBOT_ACTIONS)
 N_SUBGOALS = len(comm.SUBGOALS)
-N_UTTER = N_SUBGOALS + 1  # index N_SUBGOALS = no utterance
+N_HUMAN_ACTIONS = len(HUMAN_ACTIONS)
+N_UTTER = comm.N_UTTERANCE_SLOTS
+
+
+def encode_observation(next_state, human_action, utterance_slot):
+    """The observation (s', a_H, utterance) as one integer (utterance as comm.utterance_slot).
+    Plain arithmetic, so that the compiled step uses this very function."""
+    return (next_state * N_HUMAN_ACTIONS + human_action) * N_UTTER + utterance_slot
+
+
+def observed_task_state(observation):
+    """s' of an encoded observation."""
+    return observation // (N_HUMAN_ACTIONS * N_UTTER)
 
 
 def message_legality(task: KitchenTask) -> np.ndarray:
@@ -61,7 +74,7 @@ def message_legality(task: KitchenTask) -> np.ndarray:
     legal[:, comm.INFORM_L6] = unfilled > task.pitcher
     at = task.robot_at_landmark(np.arange(task.n_states))
     mid_activity = task.legal_robot[:, POUR]
-    for m, landmark in ((comm.INFORM_L3, 2), (comm.INFORM_L4, 3), (comm.INFORM_L6, 5)):
+    for m, landmark in ((comm.INFORM_L3, L3), (comm.INFORM_L4, L4), (comm.INFORM_L6, L6)):
         legal[:, m] &= ~mid_activity | (at == landmark)
     return legal
 
@@ -82,35 +95,37 @@ class KitchenPOMDP:
 
     n_random = 4
 
-    def __init__(self, task: KitchenTask, comm_model: comm.CommModel, human, *,
-                 discount: float = 0.95, messages: tuple[int, ...] = tuple(range(6)),
+    def __init__(self, task: KitchenTask, comm_model: comm.CommModel, human_model, *,
+                 discount: float = 1.0, messages: tuple[int, ...] = tuple(range(6)),
                  cache_dir: str | os.PathLike | None = None):
-        self.task, self.comm, self.human = task, comm_model, human
+        self.task, self.comm, self.human_model = task, comm_model, human_model
         self.discount = float(discount)
         self.messages = tuple(int(m) for m in messages)
         self.n_actions = N_TASK_ACTIONS + len(self.messages)
-        self._bounds = BoundTables.load_or_build(task, comm_model, human, self.discount, cache_dir)
+        self._bounds = BoundTables.load_or_build(task, comm_model, human_model, self.discount,
+                                                 cache_dir)
         self._tables = self._kernel_tables()
         self.message_legal = message_legality(task)[:, list(self.messages)]
 
     def _kernel_tables(self):
         """The arrays the compiled step reads. The human's feature is separable, f = A[s] + B[s_RC]
         (interim feature times context), which is checked here rather than assumed."""
-        task, cm, human = self.task, self.comm, self.human
+        task, cm, hm = self.task, self.comm, self.human_model
         n, n_rc = task.n_states, cm.n_states
-        fs = np.asarray(human.features(np.arange(n), np.full(n, cm.initial)), dtype=np.int64)
-        base = int(human.features(np.array([task.start]), np.array([cm.initial]))[0])
-        fr = np.asarray(human.features(np.full(n_rc, task.start), np.arange(n_rc)), np.int64) - base
+        fs = np.asarray(hm.features(np.arange(n), np.full(n, cm.initial)), dtype=np.int64)
+        base = int(hm.features(np.array([task.start]), np.array([cm.initial]))[0])
+        fr = np.asarray(hm.features(np.full(n_rc, task.start), np.arange(n_rc)), np.int64) - base
         rng = np.random.default_rng(0)
         s, r = rng.integers(0, n, 2000), rng.integers(0, n_rc, 2000)
-        if not np.array_equal(human.features(s, r), fs[s] + fr[r]):
+        if not np.array_equal(hm.features(s, r), fs[s] + fr[r]):
             raise ValueError("the human model's features are not separable in (s, s_RC)")
-        response = np.stack([human.response(np.array([m]))[0] for m in range(-1, 6)])
+        response = np.stack([hm.response(np.array([m]))[0] for m in range(-1, 6)])
+        finished, cooked = task.step_events
         return (np.asarray(self.messages, dtype=np.int64), task.next_state, task.p_finish,
-                task.reward, task.continue_action, task.cups_mask, task.pitcher, task.stage_of,
-                task.done, cm.heard_table, cm.next_table, cm.bonus_table, cm.cost_table, fs, fr,
-                np.ascontiguousarray(human.pi_H, dtype=np.float64),
-                np.ascontiguousarray(human.T_X, dtype=np.float64),
+                task.reward, task.continue_action, finished, cooked, task.done, cm.heard_table,
+                cm.next_table, cm.bonus_table, cm.cost_table, fs, fr,
+                np.ascontiguousarray(hm.pi_H, dtype=np.float64),
+                np.ascontiguousarray(hm.T_X, dtype=np.float64),
                 np.ascontiguousarray(response, dtype=np.float64))
 
     # --- actions -----------------------------------------------------------------------------
@@ -139,10 +154,10 @@ class KitchenPOMDP:
         """T_p, R_p and the observation for a batch of particles, in one compiled pass.
 
         Numba, not numpy: a step is ~25 dependent table lookups per particle, so with the ~100
-        particles of a DESPOT node numpy spends its time in call overhead (measured 0.72 ms per
-        call with numpy, see `commplan-study bench planner` for the compiled figure)."""
-        return _step_kernel()(np.ascontiguousarray(states, dtype=np.int64), int(action),
-                              np.ascontiguousarray(u, dtype=np.float64), *self._tables)
+        particles of a DESPOT node numpy spends its time in call overhead (`commplan-study bench
+        planner` prints the compiled figure)."""
+        return StepResult(*_step_kernel()(np.ascontiguousarray(states, dtype=np.int64), int(action),
+                                          np.ascontiguousarray(u, dtype=np.float64), *self._tables))
 
     def default_action(self, states: np.ndarray) -> np.ndarray:
         return self.task.greedy_action[states[:, 0]]
@@ -182,10 +197,11 @@ def _step_kernel():
                 return i
         return p.shape[0] - 1
 
+    encode = njit(encode_observation)
+
     @njit(cache=True)
     def step(states, action, u, messages, next_state, p_finish, reward, continue_action,
-             cups_mask, pitcher, stage, done, heard, next_rc, bonus, cost, fs, fr, pi_H, T_X,
-             response):
+             finished, cooked, done, heard, next_rc, bonus, cost, fs, fr, pi_H, T_X, response):
         K = states.shape[0]
         out = np.empty_like(states)
         obs = np.empty(K, np.int64)
@@ -201,40 +217,17 @@ def _step_kernel():
             x2 = draw(T_X[f, x, a_h], u[k, 1])
             o = 1 if u[k, 2] < p_finish[s, a_r] else 0
             s2 = next_state[s, a_h, a_r, o]
-            new = cups_mask[s2] & ~cups_mask[s]
-            fin = -1
-            if pitcher[s2] > pitcher[s]:
-                fin = 5
-            elif new == 1:
-                fin = 0
-            elif new == 2:
-                fin = 1
-            elif new == 4:
-                fin = 2
-            elif new == 8:
-                fin = 3
-            ck = 1 if stage[s] == 1 and (stage[s2] == 2 or stage[s2] == 3) else 0
+            fin = finished[s, a_h, a_r, o]
+            ck = 1 if cooked[s, a_h, a_r, o] else 0
             rc2 = next_rc[rc, msg + 1, fin + 1, ck]
             rew[k] = reward[s, a_h, a_r] + cost[rc, msg + 1] + bonus[rc, msg + 1, fin + 1, ck]
             utter = draw(response[msg + 1, x2], u[k, 3])
-            obs[k] = (np.int64(s2) * 5 + a_h) * 6 + utter
+            obs[k] = encode(np.int64(s2), a_h, utter)
             out[k, 0], out[k, 1], out[k, 2] = s2, rc2, x2
             term[k] = done[s2]
         return out, obs, rew, term
 
     return step
-
-
-def activity_finished(task: KitchenTask, s, s2) -> np.ndarray:
-    """LANDMARKS index where the robot finished a pour (cups L1-L4) or a refill (L6), else -1."""
-    new = task.cups_mask[s2] & ~task.cups_mask[s]
-    cup = np.select([new == 1, new == 2, new == 4, new == 8], [0, 1, 2, 3], -1)
-    return np.where(task.pitcher[s2] > task.pitcher[s], 5, cup)
-
-
-def cooked(task: KitchenTask, s, s2) -> np.ndarray:
-    """The human cooked a sandwich in s -> s2 (consumes a pending command)."""
-    return (task.stage(s) == HAVE_INGREDIENTS) & np.isin(task.stage(s2), (2, 3))
 
 
 # --- bounds over the whole state s_p = (s, s_RC, x_H) --------------------------------------------
@@ -287,27 +280,29 @@ class BoundTables:
         self.lower_sweeps = 0
 
     @staticmethod
-    def key(task: KitchenTask, comm_model: comm.CommModel, human, discount: float,
+    def key(task: KitchenTask, comm_model: comm.CommModel, human_model, discount: float,
             solver: dict) -> str:
         h = hashlib.sha256(_BOUND_FORMAT.encode())
         n = task.n_states
         for arr in (task.next_state, task.p_finish, task.reward, task.greedy_action,
                     task.legal_robot, task.continue_action, task.cups_mask, task.pitcher,
                     task.stage_of, task.done, comm_model.next_table, comm_model.bonus_table,
-                    comm_model.cost_table, np.asarray(human.pi_H), np.asarray(human.T_X),
-                    np.asarray(human.features(np.arange(n), np.full(n, comm_model.initial))),
-                    np.asarray(human.context(np.arange(comm_model.n_states)))):
+                    comm_model.cost_table, np.asarray(human_model.pi_H),
+                    np.asarray(human_model.T_X),
+                    np.asarray(human_model.features(np.arange(n),
+                                                    np.full(n, comm_model.initial))),
+                    np.asarray(human_model.context(np.arange(comm_model.n_states)))):
             h.update(np.ascontiguousarray(arr).tobytes())
         h.update(repr((float(discount), sorted(solver.items()))).encode())
         return h.hexdigest()[:20]
 
     @classmethod
-    def load_or_build(cls, task, comm_model, human, discount, cache_dir=None,
+    def load_or_build(cls, task, comm_model, human_model, discount, cache_dir=None,
                       solver: dict | None = None) -> "BoundTables":
         solver = {**BOUND_SOLVER, **(solver or {})}
         cache = Path(cache_dir or os.environ.get("COMMPLAN_CACHE")
                      or Path.home() / ".cache" / "commplan-study")
-        path = cache / f"bounds-{cls.key(task, comm_model, human, discount, solver)}.npz"
+        path = cache / f"bounds-{cls.key(task, comm_model, human_model, discount, solver)}.npz"
         _, _, intent, pending = comm_model.decode(np.arange(comm_model.n_states))
         extras = (commitment_bonus_left(task, comm_model), intent.astype(np.int64),
                   (intent * comm.N_PENDING + pending).astype(np.int64))
@@ -320,7 +315,8 @@ class BoundTables:
             except (OSError, KeyError, ValueError):
                 pass  # a damaged cache entry is rebuilt
         t0 = time.perf_counter()
-        upper, lower, sweeps = _solve_bounds(task, comm_model, human, float(discount), **solver)
+        upper, lower, sweeps = _solve_bounds(task, comm_model, human_model, float(discount),
+                                             **solver)
         out = cls(upper, lower, *extras)
         out.build_s = time.perf_counter() - t0
         out.lower_sweeps = sweeps
@@ -384,19 +380,19 @@ def _progress_order(task: KitchenTask) -> np.ndarray:
     return np.argsort(-key, kind="stable").astype(np.int64)
 
 
-def _solve_bounds(task: KitchenTask, comm_model: comm.CommModel, human, gamma: float, *,
+def _solve_bounds(task: KitchenTask, comm_model: comm.CommModel, human_model, gamma: float, *,
                   tol: float, lower_tol: float, horizon: float, upper_sweeps: int,
                   lower_sweeps: int):
     """(W (n, X), L (n, N_IP, X), lower sweeps) of `BoundTables`."""
     n, cm = task.n_states, comm_model
     order = _progress_order(task)
-    pi_H = np.ascontiguousarray(human.pi_H, dtype=np.float64)
-    T_X = np.ascontiguousarray(human.T_X, dtype=np.float64)
+    pi_H = np.ascontiguousarray(human_model.pi_H, dtype=np.float64)
+    T_X = np.ascontiguousarray(human_model.T_X, dtype=np.float64)
     # the contexts a message could put her in, as feature offsets (f = A[s] + B[s_RC], checked by
     # KitchenPOMDP), and which of them change nothing at a feature and subgoal (skipped)
-    fs = np.asarray(human.features(np.arange(n), np.full(n, cm.initial)), dtype=np.int64)
-    base = int(human.features(np.array([task.start]), np.array([cm.initial]))[0])
-    offsets = np.unique(np.asarray(human.features(np.full(cm.n_states, task.start),
+    fs = np.asarray(human_model.features(np.arange(n), np.full(n, cm.initial)), dtype=np.int64)
+    base = int(human_model.features(np.array([task.start]), np.array([cm.initial]))[0])
+    offsets = np.unique(np.asarray(human_model.features(np.full(cm.n_states, task.start),
                                                   np.arange(cm.n_states)), np.int64) - base)
     same = np.zeros((pi_H.shape[0], pi_H.shape[1]), dtype=bool)
     for f0 in np.unique(fs):
@@ -412,16 +408,16 @@ def _solve_bounds(task: KitchenTask, comm_model: comm.CommModel, human, gamma: f
     # the default policy over (s, intent, pending, x_H)
     intent, pending = np.divmod(np.arange(N_IP), comm.N_PENDING)
     rc = cm.encode(comm.NO_MESSAGE, cm.t_cap, intent, pending)
-    f_ip = np.stack([human.features(np.arange(n), np.full(n, r)) for r in rc], axis=1
+    f_ip = np.stack([human_model.features(np.arange(n), np.full(n, r)) for r in rc], axis=1
                     ).astype(np.int64)
     _, _, i2, p2 = cm.decode(cm.next_table[rc, 0])       # (N_IP, finished + 1, cooked), silent
     ip_next = (i2 * comm.N_PENDING + p2).reshape(N_IP, -1).astype(np.int64)
     ip_reward = cm.bonus_table[rc, 0].reshape(N_IP, -1).astype(np.float64)
     a = task.greedy_action.astype(np.int64)
-    s = np.arange(n)[:, None, None]
-    s2 = task.next_state[s, np.arange(task.next_state.shape[1])[None, :, None], a[:, None, None],
-                         np.arange(2)[None, None, :]]
-    event = ((activity_finished(task, s, s2) + 1) * 2 + cooked(task, s, s2)).astype(np.int64)
+    finished, cooked = task.step_events
+    at = (np.arange(n)[:, None, None], np.arange(finished.shape[1])[None, :, None],
+          a[:, None, None], np.arange(2)[None, None, :])
+    event = ((finished[at].astype(np.int64) + 1) * 2 + cooked[at]).astype(np.int64)
     lower, sweeps, delta, rho, stuck = _evaluate_default(
         task.next_state, task.p_finish, task.reward, pi_H, T_X, f_ip, a, event, ip_next,
         ip_reward, task.done, order, gamma, lower_tol, lower_sweeps)
@@ -535,8 +531,8 @@ def _evaluate_default(nxt, p1, R, pi_H, T_X, f_ip, policy, event, ip_next, ip_re
     e = V - V_pi = sum_t P^t (V - T V) <= rho * E[steps to go], rho = max(V - T V)+ (one exact
     Jacobi pass). Every step costs at least 1 until the task is done and at most
     `bonus_total` is earned back, so E[(discounted) steps to go] <= -V_pi + bonus_total =
-    -V + e + bonus_total, whence e <= rho * (bonus_total - V) / (1 - rho): that is subtracted, and the table is below
-    V_pi. Returns (V, sweeps, last change, rho, states the chain never leaves)."""
+    -V + e + bonus_total, whence e <= rho * (bonus_total - V) / (1 - rho): that is subtracted,
+    and the table is below V_pi. Returns (V, sweeps, last change, rho, states the chain never leaves)."""
     n = nxt.shape[0]
     X = pi_H.shape[1]
     V = np.zeros((n, f_ip.shape[1], X))

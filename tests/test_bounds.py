@@ -14,8 +14,8 @@ middle link is a paired comparison. Each link is allowed `Z` standard errors.
 import numpy as np
 import pytest
 
-from commplan_study import models
-from commplan_study.trial import DEFAULT_MAX_STEPS, make_policy
+from commplan_study.conditions import make_policy
+from commplan_study.trial.env import DEFAULT_MAX_STEPS
 from planner import comm
 from planner.policies import Observation
 from planner.pomdp import N_TASK_ACTIONS, N_UTTER
@@ -39,7 +39,7 @@ def sample_states(pomdp, rng, n_task_states: int) -> np.ndarray:
     picked = []
     while len(picked) < n_task_states:
         s = np.array([task.start])
-        x = np.array([rng.choice(5, p=pomdp.human.b_x0)])
+        x = np.array([rng.choice(5, p=pomdp.human_model.b_x0)])
         for _ in range(int(rng.integers(0, 250))):
             st = np.stack([s, np.array([cm.initial]), x], axis=1)
             nxt, _, _, term = pomdp.step(st, int(task.greedy_action[s[0]]), rng.random((1, 4)))

@@ -1,22 +1,31 @@
-"""The study commands: schedule, run, session (the `bench study` figures: study.bench_study)."""
+"""The study commands: schedule, run, session."""
 
 from __future__ import annotations
 
 import sys
 
-from commplan_study.commands import emit, positive_int
+from commplan_study.cli.args import human_spec, positive_int
+from commplan_study.cli.output import emit
+
+# the library is imported by each command when it runs, so that a command pays only for its own
+
+
+def _command(sub, name: str, help_: str, func, participants_help: str, **defaults):
+    """A study command: the protocol, --participants and --json, and its own arguments after."""
+    p = sub.add_parser(name, help=help_)
+    p.add_argument("protocol", help="protocol TOML file (or a built-in name: hri2020, quick)")
+    p.add_argument("--participants", type=positive_int, default=None, help=participants_help)
+    p.add_argument("--json", action="store_true", help="one JSON document on stdout")
+    p.set_defaults(func=func, **defaults)
+    return p
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("schedule", help="every participant's planned trials, in counterbalanced order")
-    p.add_argument("protocol", help="protocol TOML file (or a built-in name: hri2020, quick)")
-    p.add_argument("--participants", type=positive_int, default=None,
-                   help="number of participants (default: the protocol's)")
-    p.add_argument("--json", action="store_true", help="one JSON document on stdout")
-    p.set_defaults(func=run_schedule)
+    _command(sub, "schedule", "every participant's planned trials, in counterbalanced order",
+             run_schedule, "number of participants (default: the protocol's)")
 
-    p = sub.add_parser("run", help="run or resume every trial of a study, with progress")
-    p.add_argument("protocol", help="protocol TOML file (or a built-in name: hri2020, quick)")
+    p = _command(sub, "run", "run or resume every trial of a study, with progress", run_run,
+                 "number of participants (default: the protocol's; more extends a study)")
     p.add_argument("--out", required=True, help="the study directory (created, or resumed)")
     p.add_argument("--workers", type=positive_int, default=None,
                    help="trials in parallel on a process pool (default: the number of cores; "
@@ -24,13 +33,9 @@ def add_parser(sub) -> None:
     p.add_argument("--dask", metavar="ADDRESS", default=None,
                    help="run the trials on this Dask scheduler (needs the study directory at the "
                         "same path on every worker)")
-    p.add_argument("--participants", type=positive_int, default=None,
-                   help="number of participants (default: the protocol's; more extends a study)")
-    p.add_argument("--json", action="store_true", help="one JSON document on stdout")
-    p.set_defaults(func=run_run)
 
-    p = sub.add_parser("session", help="one participant's session, trial by trial")
-    p.add_argument("protocol", help="protocol TOML file (or a built-in name: hri2020, quick)")
+    p = _command(sub, "session", "one participant's session, trial by trial", run_session_command,
+                 "extend the study to this many participants first", flags={"out": "--study"})
     p.add_argument("--study", required=True, help="the study directory (created if new)")
     p.add_argument("--participant", required=True, help="participant id, e.g. P03")
     p.add_argument("--human", default="simulated",
@@ -38,15 +43,11 @@ def add_parser(sub) -> None:
                         "of logs named like the session's), or keyboard (not available yet)")
     p.add_argument("--no-wait", action="store_true",
                    help="start each trial at once instead of waiting for Enter")
-    p.add_argument("--participants", type=positive_int, default=None,
-                   help="extend the study to this many participants first")
-    p.add_argument("--json", action="store_true", help="one JSON document on stdout")
-    p.set_defaults(func=run_session_command)
 
 
 def run_schedule(args) -> int:
-    from commplan_study.protocol import load_protocol
-    from commplan_study.schedule import make_schedule, schedule_contract
+    from commplan_study.design.protocol import load_protocol
+    from commplan_study.design.schedule import make_schedule, schedule_contract
 
     protocol = load_protocol(args.protocol)
     sessions = make_schedule(protocol.study, args.participants)
@@ -61,8 +62,8 @@ def run_schedule(args) -> int:
 
 
 def run_run(args) -> int:
-    from commplan_study.protocol import load_protocol
-    from commplan_study.study import run_study
+    from commplan_study.design.protocol import load_protocol
+    from commplan_study.runner.study import run_study
 
     protocol = load_protocol(args.protocol)  # before anything is created: bad input leaves no STUDY
     r = run_study(protocol, args.out, workers=args.workers, dask=args.dask,
@@ -81,12 +82,11 @@ def run_run(args) -> int:
 
 
 def run_session_command(args) -> int:
-    from commplan_study.humans import parse_human_spec
-    from commplan_study.protocol import load_protocol
-    from commplan_study.study import run_session
+    from commplan_study.design.protocol import load_protocol
+    from commplan_study.runner.session import run_session
 
     protocol = load_protocol(args.protocol)
-    human = parse_human_spec(args.human)
+    human = human_spec(args.human)
     r = run_session(protocol, args.study, args.participant, human, wait=not args.no_wait,
                     participants=args.participants)
     keys = ("participant", "planned", "completed", "ran_now", "skipped", "failed", "study")
