@@ -79,8 +79,11 @@ def run_schedule(args) -> int:
 
 
 def run_run(args) -> int:
+    from commplan_study.errors import require_extra
     from commplan_study.runner.study import run_study
 
+    if args.dask:   # the missing extra is the one thing to say, before any other line
+        require_extra("distributed", "dask", "a Dask scheduler")
     protocol = _load(args)
     r = run_study(protocol, args.out, workers=args.workers, dask=args.dask,
                   participants=args.participants, progress=True)
