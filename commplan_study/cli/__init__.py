@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-from pathlib import Path
 
 from commplan_study import __version__
 from commplan_study.errors import BadInput
@@ -25,6 +24,7 @@ _COMMAND_MODULES = [
     "commplan_study.cli.replay",    # replay
     "commplan_study.cli.bench",     # bench planner|study
     "commplan_study.cli.analyze",   # analyze
+    "commplan_study.cli.replicate", # replicate, demo, power
 ]
 
 
@@ -39,10 +39,6 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name in _COMMAND_MODULES:
         importlib.import_module(name).add_parser(sub)
-    p = sub.add_parser("demo", help="the embedded default: a small simulated study, its analysis "
-                                    "and a replay file")
-    p.add_argument("--out", default="demo-out", help="output directory (default ./demo-out)")
-    p.set_defaults(func=run_demo)
     return parser
 
 
@@ -64,32 +60,3 @@ def main(argv: list[str] | None = None) -> int:
         print(f"commplan-study {args.command}: interrupted", file=sys.stderr)
         return 130
     return int(status or 0)
-
-
-def run_demo(args) -> int:
-    """The embedded default: the `quick` protocol's simulated study (Silent, Hand-crafted and
-    CommPlan against simulated participants), its analysis, and a Rerun file of one CommPlan trial.
-    Each step is the command a user would run; rerunning the demo resumes the same study."""
-    out = Path(args.out)
-    study = out / "study"
-    steps = [
-        ["run", "quick", "--out", str(study)],
-        ["analyze", str(study)],
-    ]
-    for argv in steps:
-        print(f"\n$ commplan-study {' '.join(argv)}", file=sys.stderr)
-        status = main(argv)
-        if status != 0:
-            return status
-    logs = sorted((study / "logs").glob("P01/*CommPlan*.mcap"))
-    if logs:
-        rrd = out / "P01-CommPlan.rrd"
-        argv = ["replay", str(logs[0]), "--save", str(rrd)]
-        print(f"\n$ commplan-study {' '.join(argv)}", file=sys.stderr)
-        status = main(argv)
-        if status != 0:
-            return status
-    print(f"\ndemo written to {out}/: the study (logs, manifest) in {study}/, Table 1 and the "
-          f"statistics in {study}/results/, a replay in {out}/P01-CommPlan.rrd (open it with "
-          f"`rerun {out}/P01-CommPlan.rrd`)")
-    return 0

@@ -41,7 +41,7 @@ from commplan_study.humans import simulated  # the population of simulated parti
 from planner.comm import CommParams
 from planner.task import TaskParams
 
-BUILTIN = ("hri2020", "quick")
+BUILTIN = ("hri2020", "quick", "demo")
 # the study name is written into every log's metadata and the manifest: a plain name
 _NAME_RE = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
 

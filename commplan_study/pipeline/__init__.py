@@ -1,0 +1,1 @@
+"""The study end to end: stages that resume (`stages`), the replication (`replicate`), its results page (`results`)."""

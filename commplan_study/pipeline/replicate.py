@@ -1,0 +1,147 @@
+"""The paper's study end to end (`replicate`, and `demo` on a smaller protocol).
+
+Stages, each recorded when done and skipped when its inputs are unchanged (`pipeline.stages`):
+
+1. demonstrations: no-communication trials of separate people (their own population seed,
+   which no protocol uses for participants), as the paper learned its model from people who were
+   not its study's participants;
+2. model: the interim human model learned from them, with its held-out figures;
+3. study: the protocol's within-subject study through the study runner (which itself resumes
+   trial by trial);
+4. analysis: Friedman and pairwise Wilcoxon (Holm), Table 1 and figures (`analysis.report`);
+5. replay: a Rerun recording of every trial of one participant;
+6. results: the results page (`pipeline.results`).
+
+OUT/demonstrations, OUT/model, OUT/study, OUT/analysis, OUT/replay, OUT/results, OUT/stages.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sqlite3
+from pathlib import Path
+
+from commplan_study.design.protocol import Protocol, load_protocol
+from commplan_study.errors import BadInput
+from commplan_study.pipeline import results as R
+from commplan_study.pipeline.stages import Pipeline, replace_dir
+
+# Until the demonstrator seed of the honest-simulation issue lands: a population seed that no
+# protocol draws participants from (hri2020, quick and demo use 2020), so the demonstrators are
+# never study participants.
+DEMONSTRATOR_SEED = 1618
+DEMONSTRATIONS = {"participants": 3, "trials": 5, "seed": DEMONSTRATOR_SEED, "label_fraction": 1.0}
+REPLAY_PARTICIPANT = "P01"
+STAGE_NAMES = ["demonstrations", "model", "study", "analysis", "replay", "results"]
+
+
+def _demonstrations(out: Path, demos: dict):
+    from commplan_study.learning.demonstrations import record_demonstrations
+
+    final = out / "demonstrations"
+    for stale in out.glob(".demonstrations.*"):  # the remains of a killed attempt
+        shutil.rmtree(stale)
+    staged = out / f".demonstrations.{os.getpid()}"
+    paths = record_demonstrations(staged, **demos)
+    replace_dir(staged, final)
+    return [final / p.relative_to(staged) for p in paths], {"logs": len(paths), **demos}
+
+
+def _model(out: Path, demos: dict):
+    from commplan_study.learning.fitting import learn, provenance
+    from commplan_study.learning.model_file import save_model
+
+    amm, report = learn(out / "demonstrations")
+    report["data"] = {**report["data"], "directory": "demonstrations"}
+    path = out / "model" / "interim_model.npz"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_model(path, amm, provenance(report, demos=demos))
+    return [path], {"heldout": report["heldout"], "training": {
+        k: v for k, v in report["training"].items() if k != "fit_time_s"}}
+
+
+def completed_logs(study: Path) -> list[Path]:
+    with sqlite3.connect(f"file:{study / 'study.sqlite'}?mode=ro", uri=True) as conn:
+        rows = conn.execute("SELECT log_path FROM trials WHERE status = 'completed' "
+                            "ORDER BY participant, position").fetchall()
+    return [study / r[0] for r in rows]
+
+
+def _study(out: Path, protocol: Protocol, workers, dask, progress: bool):
+    from commplan_study.runner.study import run_study
+
+    r = run_study(protocol, out / "study", workers=workers, dask=dask, progress=progress)
+    if r["failed"] or r["completed"] != r["planned"]:
+        raise BadInput(f"{r['failed']} trial(s) failed, {r['completed']} of {r['planned']} "
+                       f"completed; run replicate again to retry them", field="out", value=out)
+    return completed_logs(out / "study"), {
+        k: r[k] for k in ("planned", "completed", "ran_now", "skipped", "recovered", "workers")}
+
+
+def _analysis(out: Path):
+    from analysis import figures, tables
+    from analysis.report import analyze
+    from analysis.trials import load
+    from commplan_study.files import write_all
+
+    result = analyze(load(out / "study"))
+    doc = result.to_json()
+    doc["source"] = "study"  # the directory is the pipeline's: do not record this machine's path
+    files = {"table1.md": tables.markdown(result).encode(),
+             "table1.csv": tables.csv(result).encode(),
+             "stats.json": (json.dumps(doc, indent=2, allow_nan=False) + "\n").encode()}
+    # Table 1's columns (robot communications too, which are not tested) for the results page
+    table1 = {c: {m: [float(res.summary.set_index("condition").at[c, k]) for k in ("mean", "se")]
+                  for m, res in result.table1.items()} for c in result.conditions}
+    files["table1.json"] = (json.dumps(table1, indent=2) + "\n").encode()
+    files.update(figures.render(result))
+    write_all(out / "analysis", files)
+    return [out / "analysis" / name for name in files], {}
+
+
+def _replay(out: Path):
+    from commplan_study.replay import load_logs, save_rrd
+
+    logs = [p for p in completed_logs(out / "study") if p.parent.name == REPLAY_PARTICIPANT]
+    path = out / "replay" / f"{REPLAY_PARTICIPANT}.rrd"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_rrd(load_logs(logs), path)
+    return [path], {"participant": REPLAY_PARTICIPANT, "trials": len(logs)}
+
+
+def replicate(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, *,
+              workers: int | None = None, dask: str | None = None,
+              demonstrations: dict | None = None, progress: bool = True) -> dict:
+    """Run (or resume) every stage under `out`; returns the results document and where things are."""
+    if not isinstance(protocol, Protocol):
+        protocol = load_protocol(protocol)
+    demos = dict(demonstrations or DEMONSTRATIONS)
+    if demos["seed"] == protocol.study.seed:
+        raise BadInput(f"is the study's participant seed: the demonstrators would be its "
+                       f"participants", field="demonstrator_seed", value=demos["seed"])
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BadInput(f"cannot create the directory ({exc.strerror})", field="out",
+                       value=out) from None
+    p = Pipeline(out, STAGE_NAMES, progress=progress)
+    d = p.stage("demonstrations", {"demonstrations": demos}, lambda: _demonstrations(out, demos))
+    m = p.stage("model", {"upstream": d.outputs}, lambda: _model(out, demos))
+    # the study's robot uses the protocol's human model (today the embedded default), not m
+    s = p.stage("study", {"protocol_sha256": protocol.sha256},
+                lambda: _study(out, protocol, workers, dask, progress))
+    a = p.stage("analysis", {"upstream": s.outputs}, lambda: _analysis(out))
+    rp = p.stage("replay", {"upstream": s.outputs}, lambda: _replay(out))
+    inputs = {"analysis": a.outputs, "model": m.outputs, "protocol_sha256": protocol.sha256}
+    p.stage("results", inputs, lambda: R.write_results(out, protocol, m.info, s.info,
+                                             completed_logs(out / "study")))
+    doc = json.loads((out / R.RESULTS_JSON).read_text())
+    return {"out": str(out), "ran": p.ran, "skipped": p.skipped,
+            "stage_wall_s": {n: r.wall_s for n, r in p.records.items()},
+            "files": {"results": str(out / R.RESULTS_MD), "figure": str(out / R.FIGURE),
+                      "analysis": str(out / "analysis"), "replay": str(out / next(iter(rp.outputs))),
+                      "model": str(out / next(iter(m.outputs))), "study": str(out / "study")},
+            "results": doc}

@@ -1,0 +1,230 @@
+"""The results page of a replication: our Table 1 and tests beside the paper's, H1 and H2.
+
+`results_document` gathers every number from the pipeline's outputs (the analysis's stats.json,
+the trial logs, the model's held-out figures) into OUT/results/results.json; `render` turns that
+document, and nothing else, into Markdown. The README's "Results" block is `render` of the
+document in docs/ (`publish`), so no number on the page is typed by hand, and a test re-renders
+the committed document and compares.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+from commplan_study import __version__
+from commplan_study.design.protocol import Protocol
+from commplan_study.errors import BadInput
+from commplan_study.files import write_all
+from planner.comm import MESSAGE_KINDS, MESSAGE_TYPE, ROBOT_MESSAGES
+
+RESULTS_JSON = "results/results.json"
+RESULTS_MD = "results/results.md"
+FIGURE = "results/shared_reward.png"
+ALPHA = 0.05
+MEASURES = ("shared_reward", "task_time_s")
+LABELS = {"shared_reward": "shared reward", "task_time_s": "task time (s)",
+          "n_robot_comm": "robot communications / trial"}
+
+# Unhelkar, Li & Shah (HRI 2020), Table 1 (mean ± SE, N = 15) and Sec. 8's tests
+PAPER_TABLE1 = {
+    "Silent": {"shared_reward": (-292.2, 24.4), "task_time_s": (95.4, 4.0), "n_robot_comm": (0.0, 0.0)},
+    "Hand-crafted": {"shared_reward": (-312.2, 19.5), "task_time_s": (98.7, 3.8),
+                     "n_robot_comm": (4.4, 0.1)},
+    "CommPlan": {"shared_reward": (-236.4, 11.2), "task_time_s": (88.4, 2.8),
+                 "n_robot_comm": (5.4, 0.3)},
+}
+PAPER_TESTS = {"shared_reward": "Friedman chi-squared = 9.09, p = 0.01; Wilcoxon CommPlan vs "
+                                "Silent p < 0.05, CommPlan vs Hand-crafted p < 0.01",
+               "task_time_s": "Friedman p = 0.11"}
+HYPOTHESES = {"H1": ("CommPlan", "Silent"), "H2": ("CommPlan", "Hand-crafted")}
+
+BEGIN, END = "<!-- results: begin (written by `commplan-study replicate --update-readme`) -->", \
+    "<!-- results: end -->"
+
+
+def message_counts(study: Path, logs: list[Path]) -> dict:
+    """Robot messages by kind (command, inform, ask), per condition, over the non-training trials."""
+    from commplan_study.log import read_trial
+
+    kind_of = dict(zip(ROBOT_MESSAGES, MESSAGE_TYPE))
+    out: dict[str, dict] = {}
+    for path in logs:
+        log = read_trial(path)
+        meta = log.metadata
+        if meta.get("training") or meta.get("condition") == "Silent":
+            continue
+        c = out.setdefault(meta["condition"], {"trials": 0, **{k: 0 for k in MESSAGE_KINDS}})
+        c["trials"] += 1
+        for rec in log.records:
+            if rec["robot"]["message"] is not None:
+                c[kind_of[rec["robot"]["message"]]] += 1
+    return out
+
+
+def hypothesis(measure: dict, better: str, than: str) -> dict:
+    """H: `better`'s shared reward is higher than `than`'s, tested as the paper did: Friedman,
+    then the pairwise Wilcoxon test, Holm-adjusted."""
+    diff = measure["summary"][better]["mean"] - measure["summary"][than]["mean"]
+    row = next(r for r in measure["pairwise"] if {r["a"], r["b"]} == {better, than})
+    f_p, p_holm = measure["friedman"]["p"], row["p_holm"]
+    if f_p is None or f_p >= ALPHA:
+        verdict = "not supported"
+        why = f"Friedman p = {_p(f_p)} >= {ALPHA}"
+    elif p_holm < ALPHA and diff > 0:
+        verdict = "supported"
+        why = f"Friedman p = {_p(f_p)}, Wilcoxon p (Holm) = {_p(p_holm)}"
+    elif p_holm < ALPHA:
+        verdict = "contradicted"
+        why = f"{better} is significantly lower (Wilcoxon p (Holm) = {_p(p_holm)})"
+    else:
+        verdict = "not supported"
+        why = f"Friedman p = {_p(f_p)}, but Wilcoxon p (Holm) = {_p(p_holm)} >= {ALPHA}"
+    return {"better": better, "than": than, "difference": diff, "verdict": verdict, "why": why}
+
+
+def results_document(out: Path, protocol: Protocol, model_info: dict, study_info: dict,
+                     logs: list[Path]) -> dict:
+    stats = json.loads((out / "analysis" / "stats.json").read_text())
+    comm = message_counts(out / "study", logs)
+    s = protocol.study
+    return {
+        "package_version": __version__,
+        "protocol": {"name": s.name, "sha256": protocol.sha256, "participants": s.participants,
+                     "repetitions": s.repetitions, "training": s.training, "seed": s.seed,
+                     "counterbalancing": s.counterbalancing,
+                     "planner": protocol.planner_settings()},
+        "n_participants": stats["n_participants"],
+        "excluded": stats["excluded"],
+        "measures": {m: stats["measures"][m] for m in MEASURES},
+        "table1": json.loads((out / "analysis" / "table1.json").read_text()),
+        "messages": comm,
+        "hypotheses": {h: hypothesis(stats["measures"]["shared_reward"], a, b)
+                       for h, (a, b) in HYPOTHESES.items()
+                       if {a, b} <= set(stats["conditions"])},
+        "model": model_info,
+        "study": {k: study_info[k] for k in ("planned", "completed")},
+        "paper": {"table1": PAPER_TABLE1, "tests": PAPER_TESTS},
+    }
+
+
+def write_results(out: Path, protocol: Protocol, model_info: dict, study_info: dict,
+                  logs: list[Path]):
+    doc = results_document(out, protocol, model_info, study_info, logs)
+    text = render(doc, Path(FIGURE).name)
+    figure = (out / "analysis" / "shared_reward.png").read_bytes()
+    write_all(out / "results", {"results.json": (json.dumps(doc, indent=2) + "\n").encode(),
+                                "results.md": text.encode(), Path(FIGURE).name: figure})
+    return [out / RESULTS_JSON, out / RESULTS_MD, out / FIGURE], {
+        h: v["verdict"] for h, v in doc["hypotheses"].items()}
+
+
+# --- the page -----------------------------------------------------------------------------------
+
+
+def _p(p) -> str:
+    if p is None:
+        return "n/a"
+    return "< 0.001" if p < 0.001 else f"{p:.3f}"
+
+
+def _ms(pair) -> str:
+    return f"{pair[0]:.1f} ± {pair[1]:.1f}"
+
+
+def render(doc: dict, figure_href: str) -> str:
+    """The results page (Markdown) of a results document; the figure linked as `figure_href`."""
+    pr = doc["protocol"]
+    conds = list(doc["table1"])
+    plan = pr["planner"]
+    budget = ", ".join(f"{k} = {v}" for k, v in plan["budget"].items())
+    lines = [
+        f"Simulated replication of the paper's study by `commplan-study replicate`: protocol "
+        f"`{pr['name']}` (sha256 `{pr['sha256'][:12]}`), {doc['n_participants']} simulated "
+        f"participants ({pr['counterbalancing']} order, "
+        f"{'a training trial, ' if pr['training'] else ''}{pr['repetitions']} repetition(s) of "
+        f"each condition), DESPOT K = {plan['scenarios']}, D = {plan['depth']}, budget {budget}, "
+        f"package {doc['package_version']}. Every number below is computed by the pipeline.",
+        "",
+        "| condition | shared reward | (paper) | task time (s) | (paper) | robot comm. / trial "
+        "| (paper) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for c in conds:
+        ours, paper = doc["table1"][c], doc["paper"]["table1"].get(c, {})
+        cells = []
+        for m in ("shared_reward", "task_time_s", "n_robot_comm"):
+            cells += [_ms(ours[m]), _ms(paper[m]) if m in paper else "n/a"]
+        lines.append(f"| {c} | " + " | ".join(cells) + " |")
+    lines += ["", f"Table 1: mean ± SE over per-participant means, N = {doc['n_participants']} "
+                  f"(paper: N = 15 people).", ""]
+    for m in MEASURES:
+        res = doc["measures"][m]
+        f = res["friedman"]
+        chi2 = "n/a" if f["chi2"] is None else f"{f['chi2']:.2f}"
+        lines.append(f"**{LABELS[m]}**: Friedman chi-squared({f['df']}) = {chi2}, "
+                     f"p = {_p(f['p'])}, Kendall's W = "
+                     f"{'n/a' if f['kendall_w'] is None else format(f['kendall_w'], '.3f')} "
+                     f"(paper: {doc['paper']['tests'][m]}).")
+        lines.append("")
+        lines.append("| pair | V | p | p (Holm) | method |")
+        lines.append("|---|---|---|---|---|")
+        for r in res["pairwise"]:
+            lines.append(f"| {r['a']} vs {r['b']} | {r['V']:g} | {_p(r['p'])} | "
+                         f"{_p(r['p_holm'])} | {r['method']} |")
+        lines.append("")
+    lines.append("Robot communications per trial (paper: Hand-crafted 4.4, CommPlan 5.4):")
+    lines.append("")
+    for c, counts in doc["messages"].items():
+        total = sum(counts[k] for k in MESSAGE_KINDS)
+        kinds = ", ".join(f"{counts[k]} {k}s" for k in MESSAGE_KINDS)
+        lines.append(f"- {c}: {doc['table1'][c]['n_robot_comm'][0]:.1f} per trial "
+                     f"({total} messages in {counts['trials']} trials: {kinds})")
+    lines.append("")
+    for h, v in doc["hypotheses"].items():
+        lines.append(f"- **{h}** ({v['better']}'s shared reward higher than {v['than']}'s): "
+                     f"**{v['verdict']}** by these numbers; difference of means "
+                     f"{v['difference']:+.1f}; {v['why']}.")
+    ho = (doc.get("model") or {}).get("heldout")
+    if ho:
+        ll, acc = ho["log_likelihood_per_step"], ho["next_subgoal_accuracy"]
+        lines += ["", f"Interim model learned from {doc['model']['training']['sequences']} "
+                      f"demonstrations of separate simulated people; held out: action "
+                      f"log-likelihood per step {ll['model']:.3f} (uniform {ll['uniform']:.3f}), "
+                      f"next-subgoal accuracy "
+                      f"{'n/a' if acc['model'] is None else format(acc['model'], '.3f')}."]
+    lines += ["", f"![Shared reward per participant and condition]({figure_href})", ""]
+    return "\n".join(lines)
+
+
+def publish(out: Path, readme: Path) -> list[Path]:
+    """Copy a replication's results beside `readme` (docs/results.json, .md, figure) and replace
+    the README's results block with the rendered page."""
+    src = json.loads((out / RESULTS_JSON).read_text())
+    try:
+        text = readme.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise BadInput(f"cannot read ({exc.strerror})", field="update_readme", value=readme) from None
+    if text.count(BEGIN) != 1 or text.count(END) != 1:
+        raise BadInput(f"expected one results block, the lines {BEGIN!r} and {END!r}",
+                       field="update_readme", value=readme)
+    docs = readme.parent / "docs"
+    figure = Path(FIGURE).name
+    write_all(docs, {"results.json": (json.dumps(src, indent=2) + "\n").encode(),
+                     "results.md": render(src, figure).encode(),
+                     figure: (out / FIGURE).read_bytes()})
+    new = re.sub(re.escape(BEGIN) + ".*?" + re.escape(END),
+                 lambda _: readme_block(src), text, flags=re.S)
+    write_all(readme.parent, {readme.name: new.encode("utf-8")})
+    return [docs / "results.json", docs / "results.md", docs / figure, readme]
+
+
+def readme_block(doc: dict) -> str:
+    return f"{BEGIN}\n{render(doc, 'docs/' + Path(FIGURE).name)}{END}"
+
+
+def readme_results(readme_text: str) -> str:
+    """The README's results block as it stands."""
+    start, end = readme_text.index(BEGIN), readme_text.index(END) + len(END)
+    return readme_text[start:end]

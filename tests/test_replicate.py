@@ -1,0 +1,159 @@
+"""`replicate`: the study end to end on a cut-down protocol. Same seed, same numbers; killed twice
+and resumed, the same numbers; stages skipped when done; the README's block is the pipeline's."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from commplan_study.pipeline import results as R
+from commplan_study.pipeline.replicate import DEMONSTRATOR_SEED, STAGE_NAMES, replicate
+from test_protocol import tiny_text
+
+REPO = Path(__file__).resolve().parents[1]
+DEMOS = {"participants": 2, "trials": 2, "seed": DEMONSTRATOR_SEED, "label_fraction": 1.0}
+
+
+def cut_down(tmp: Path) -> Path:
+    """quick.toml with 2 participants, one repetition, no training, a 1-trial planner."""
+    text = tiny_text(participants=2, repetitions=1, training=False,
+                     conditions=["greedy", "Hand-crafted", "CommPlan"])
+    for key, value in (("scenarios", 2), ("depth", 3), ("trials", 1)):
+        text, n = re.subn(rf"(?m)^{key} = \d+", f"{key} = {value}", text, count=1)
+        assert n == 1
+    path = tmp / "cut.toml"
+    path.write_text(text)
+    return path
+
+
+def numbers(out: Path) -> dict:
+    """What must not change: the results document (Table 1, every test statistic, messages)."""
+    return json.loads((out / R.RESULTS_JSON).read_text())
+
+
+@pytest.fixture(scope="module")
+def first(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("rep")
+    proto = cut_down(tmp)
+    r = replicate(proto, tmp / "A", workers=1, demonstrations=DEMOS, progress=False)
+    return proto, tmp / "A", r
+
+
+def test_every_stage_ran_and_wrote_its_outputs(first):
+    _, out, r = first
+    assert r["ran"] == STAGE_NAMES and r["skipped"] == []
+    doc = numbers(out)
+    assert set(doc["table1"]) == {"greedy", "Hand-crafted", "CommPlan"}
+    assert doc["n_participants"] == 2 and doc["study"] == {"planned": 6, "completed": 6}
+    assert (out / "replay" / "P01.rrd").stat().st_size > 0
+    assert (out / R.FIGURE).read_bytes()[:4] == b"\x89PNG"
+    page = (out / R.RESULTS_MD).read_text()
+    assert "| CommPlan |" in page and "-236.4 ± 11.2" in page  # ours beside the paper's
+    ho = doc["model"]["heldout"]
+    assert ho["log_likelihood_per_step"]["model"] > ho["log_likelihood_per_step"]["uniform"]
+    # messages by kind are counted from the logs and agree with Table 1's mean per trial
+    for c in ("Hand-crafted", "CommPlan"):
+        m = doc["messages"][c]
+        total = sum(m[k] for k in ("command", "inform", "ask"))
+        assert total / m["trials"] == pytest.approx(doc["table1"][c]["n_robot_comm"][0])
+
+
+def test_same_seed_into_a_new_directory_gives_the_same_numbers(first, tmp_path):
+    proto, out, _ = first
+    replicate(proto, tmp_path / "B", workers=2, demonstrations=DEMOS, progress=False)
+    assert numbers(tmp_path / "B") == numbers(out)  # every digit, 1 worker or 2
+    assert (tmp_path / "B" / R.RESULTS_MD).read_text() == (out / R.RESULTS_MD).read_text()
+
+
+def test_a_finished_run_skips_every_stage_and_a_damaged_output_reruns_its_stage(first):
+    proto, out, _ = first
+    again = replicate(proto, out, workers=1, demonstrations=DEMOS, progress=False)
+    assert again["ran"] == [] and again["skipped"] == STAGE_NAMES
+    (out / "analysis" / "table1.md").write_text("edited by hand\n")
+    again = replicate(proto, out, workers=1, demonstrations=DEMOS, progress=False)
+    # analysis reruns and writes the same bytes, so the results stage downstream stays done
+    assert again["ran"] == ["analysis"]
+    assert (out / "analysis" / "table1.md").read_text() != "edited by hand\n"
+
+
+def test_changed_inputs_rerun_the_stages_that_depend_on_them(first, tmp_path):
+    proto, out, _ = first
+    import shutil
+
+    copy = tmp_path / "C"
+    shutil.copytree(out, copy)
+    demos = DEMOS | {"trials": 3}
+    r = replicate(proto, copy, workers=1, demonstrations=demos, progress=False)
+    assert r["ran"] == ["demonstrations", "model", "results"]  # the study did not need them
+
+
+def test_demonstrators_are_not_the_studys_participants(first, tmp_path):
+    from commplan_study.errors import BadInput
+
+    proto, _, _ = first
+    with pytest.raises(BadInput, match="demonstrators would be its participants"):
+        replicate(proto, tmp_path / "D", demonstrations=DEMOS | {"seed": 2020}, progress=False)
+    assert not (tmp_path / "D").exists()
+
+
+def _stage_count(out: Path) -> int:
+    return len(list((out / "stages").glob("*.json"))) if (out / "stages").is_dir() else 0
+
+
+def test_killed_twice_at_random_moments_then_resumed_gives_the_same_numbers(first, tmp_path):
+    proto, out, _ = first
+    rng = np.random.default_rng(18)
+    target = tmp_path / "K"
+    code = (f"from commplan_study.pipeline.replicate import replicate; "
+            f"replicate({str(proto)!r}, {str(target)!r}, workers=2, demonstrations={DEMOS!r}, "
+            f"progress=False)")
+    env = os.environ | {"PYTHONPATH": str(REPO / "tests")}
+    kills = 0
+    for i in range(2):
+        base = _stage_count(target)
+        proc = subprocess.Popen([sys.executable, "-c", code], start_new_session=True, env=env,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        if i == 0:  # somewhere in start-up or the demonstrations
+            time.sleep(rng.uniform(0.5, 3.0))
+        else:  # after some stage has finished, at a random moment of the next
+            deadline = time.monotonic() + 300
+            while proc.poll() is None and _stage_count(target) <= base and time.monotonic() < deadline:
+                time.sleep(0.02)
+            time.sleep(rng.uniform(0.0, 2.0))
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            kills += 1
+        proc.wait()
+    assert kills == 2 and _stage_count(target) < len(STAGE_NAMES), "the kills must land before the end"
+    r = replicate(proto, target, workers=1, demonstrations=DEMOS, progress=False)
+    assert r["ran"], "the resumed run had work left"
+    assert numbers(target) == numbers(out)
+
+
+def test_publish_writes_the_readme_block_from_the_results(first, tmp_path):
+    _, out, _ = first
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# x\n\n## Results\n\n{R.BEGIN}\nold\n{R.END}\n\n## After\n")
+    R.publish(out, readme)
+    text = readme.read_text()
+    assert R.readme_results(text) == R.readme_block(numbers(out))
+    assert text.startswith("# x\n\n## Results\n\n") and text.endswith("\n\n## After\n")
+    assert (tmp_path / "docs" / "results.md").read_text() == (out / R.RESULTS_MD).read_text()
+    assert json.loads((tmp_path / "docs" / "results.json").read_text()) == numbers(out)
+
+
+def test_the_committed_readme_block_is_the_committed_results_rendered():
+    doc = json.loads((REPO / "docs" / "results.json").read_text())
+    readme = (REPO / "README.md").read_text(encoding="utf-8")
+    assert R.readme_results(readme) == R.readme_block(doc)
+    assert (REPO / "docs" / "results.md").read_text() == R.render(doc, Path(R.FIGURE).name)
+    assert (REPO / "docs" / Path(R.FIGURE).name).is_file()
