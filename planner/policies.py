@@ -178,8 +178,11 @@ class PlannedPolicy:
     def update(self, observation: Observation) -> None:
         if self._last is None or observation.human_action is None:
             return
-        s, s_rc, a_r, msg = self._last
-        self.belief = self.updater.update(KitchenBelief(s, s_rc, self.belief), (a_r, msg),
+        # what the robot did and said, which is not what it planned when a live step's decision
+        # missed its deadline (web.planner_process)
+        s, s_rc, _, _ = self._last
+        done = (observation.robot_action, observation.message)
+        self.belief = self.updater.update(KitchenBelief(s, s_rc, self.belief), done,
                                           observation).subgoal
 
 

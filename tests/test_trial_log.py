@@ -142,7 +142,7 @@ def run_cli(*args):
 
 @pytest.mark.parametrize("args, needle", [
     (["trial", "--condition", "nonsense", "--out", "{tmp}/x.mcap"], "unknown condition"),
-    (["trial", "--seed", "-3", "--out", "{tmp}/x.mcap"], "non-negative integer"),
+    (["trial", "--seed", "-3", "--out", "{tmp}/x.mcap"], "expected an integer >= 0"),
     (["trial", "--condition", "greedy", "--out", "/proc/no/such/dir/x.mcap"], "does not exist"),
     (["trial", "--condition", "greedy", "--out", "{tmp}"], "is a directory"),
     (["inspect", "{tmp}/missing.mcap"], "no such file"),
@@ -163,7 +163,7 @@ def test_inspect_reports_a_truncated_log(task, comm_model, tmp_path):
     data = path.read_bytes()
     (tmp_path / "cut.mcap").write_bytes(data[: int(len(data) * 0.7)])
     result = run_cli("inspect", str(tmp_path / "cut.mcap"), "--json")
-    assert result.returncode == 0
+    assert result.returncode == 1   # incomplete: neither complete (0) nor bad input (2)
     payload = json.loads(result.stdout)
     assert payload["complete"] is False and payload["summary"] is None
 

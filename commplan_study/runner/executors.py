@@ -11,6 +11,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import contextlib
 import hashlib
+import signal
 import time
 from dataclasses import dataclass
 
@@ -26,6 +27,8 @@ from commplan_study.log import TrialLogWriter
 from commplan_study.trial.loop import run_trial, trial_metadata
 
 HUMAN_KINDS = ("simulated", "recorded")
+# the log's `human_source` of each --human kind; a browser's person is run by `web.session`
+HUMAN_SOURCE = {"simulated": "simulated", "recorded": "recorded", "browser": "live"}
 
 
 @dataclass(frozen=True)
@@ -54,8 +57,10 @@ def make_human(kind: str, path: str | None, *, task, comm_model, population, stu
     raise BadInput(f"expected one of {', '.join(HUMAN_KINDS)}", field="human", value=repr(kind))
 
 
-def execute_trial(job: TrialJob) -> dict:
-    """Run one planned trial into `job.tmp_path` (worker side; touches no manifest)."""
+def execute_trial(job: TrialJob, live=None) -> dict:
+    """Run one planned trial into `job.tmp_path` (worker side; touches no manifest). `live`
+    (a `web.session.LiveTrials`, in the driver's process) supplies the human and the robot of a
+    session with a person and paces the trial in real time."""
     t0 = time.perf_counter()
     key = hashlib.sha256(job.protocol_raw).hexdigest()
     proto = _PROTOCOL_CACHE.get(key)
@@ -65,10 +70,13 @@ def execute_trial(job: TrialJob) -> dict:
     task = models.default_task(proto.task_params())
     comm_model = models.default_comm(proto.comm_params())
     settings = proto.planner_settings()
-    policy = make_policy(t.condition, task, comm_model, settings)
-    human = make_human(job.human_kind, job.human_path, task=task, comm_model=comm_model,
-                       population=proto.population(), study_seed=proto.study.seed,
-                       k=t.participant_index, log_name=t.log_name)
+    if live is None:
+        policy = make_policy(t.condition, task, comm_model, settings)
+        human = make_human(job.human_kind, job.human_path, task=task, comm_model=comm_model,
+                           population=proto.population(), study_seed=proto.study.seed,
+                           k=t.participant_index, log_name=t.log_name)
+    else:
+        policy, human = live.policy(t, task), live.human(t, task)
     meta = trial_metadata(condition=t.condition, seed=t.seed, task=task, comm_model=comm_model,
                           human=human, study=proto.study.name, participant=t.participant,
                           repetition=t.repetition, position=t.position, training=t.training,
@@ -76,9 +84,15 @@ def execute_trial(job: TrialJob) -> dict:
     writer = TrialLogWriter(job.tmp_path, meta)
     t1 = time.perf_counter()
     summary = run_trial(task, comm_model, policy, human, t.seed, writer=writer,
-                        max_steps=proto.study.max_steps)
-    return {"summary": summary, "setup_s": t1 - t0, "trial_s": time.perf_counter() - t1,
-            "human_source": human.source}
+                        max_steps=proto.study.max_steps,
+                        pace_s=None if live is None else task.params.timestep_s,
+                        on_step=None if live is None else live.on_step)
+    out = {"summary": summary, "setup_s": t1 - t0, "trial_s": time.perf_counter() - t1,
+           "human_source": human.source}
+    if isinstance(human, RecordedHuman) and human.ran_out_at is not None:
+        out["warning"] = (f"the recording ({len(human.recording)} steps) ran out at step "
+                          f"{human.ran_out_at} of {summary['steps']}; the human waited from then on")
+    return out
 
 
 class InlineExecutor(cf.Executor):
@@ -117,8 +131,29 @@ def executor(workers: int, dask: str | None):
         import multiprocessing
 
         # spawn, not fork: the driver holds a sqlite connection and progress threads, neither of
-        # which may cross a fork; each worker builds the task tables once, on its first trial
-        with cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as ex:
+        # which may cross a fork; each worker builds the task tables once, on its first trial.
+        # Workers ignore SIGINT: Ctrl-C in a terminal reaches the whole process group, and the
+        # driver alone decides what an interrupted trial becomes (`stop_workers`).
+        with cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                    initializer=_ignore_sigint) as ex:
             yield ex, 2 * workers
+
+
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def stop_workers(ex: cf.Executor) -> None:
+    """Stop an executor's trials now, without waiting for them: a process pool's workers are
+    terminated (their unfinished logs stay on disk for the driver to set aside); queued trials
+    are cancelled. An in-process executor has nothing running; a Dask cluster's workers are
+    not ours to kill, so only the trials not yet started are cancelled there."""
+    if isinstance(ex, cf.ProcessPoolExecutor):
+        # ProcessPoolExecutor has no public terminate before Python 3.14 (terminate_workers)
+        for proc in list(getattr(ex, "_processes", {}).values()):
+            proc.terminate()
+        for proc in list(getattr(ex, "_processes", {}).values()):
+            proc.join(timeout=1.0)
+    ex.shutdown(wait=False, cancel_futures=True)
 
 

@@ -17,9 +17,10 @@ from planner.task import KitchenTask
 def run_trial(task: KitchenTask, comm_model: comm.CommModel, policy: Policy, human: HumanSource,
               seed: int, *, writer: TrialLogWriter | None = None,
               max_steps: int = DEFAULT_MAX_STEPS, pace_s: float | None = None,
-              progress=None) -> dict:
+              progress=None, on_step=None) -> dict:
     """Run one trial and return its summary. `writer` logs it as it runs; `pace_s` paces steps in
-    wall time (live sessions); `progress(n)` is called after each of the n steps."""
+    wall time (live sessions); `progress(n)` is called after each of the n steps, `on_step(record)`
+    with each step's record once it is logged (a live participant's page)."""
     env = KitchenEnv(task, comm_model, human, max_steps=max_steps)
     if writer is not None:
         env = TrialLogging(env, writer, flush_every_step=pace_s is not None)
@@ -42,6 +43,8 @@ def run_trial(task: KitchenTask, comm_model: comm.CommModel, policy: Policy, hum
             records.append(info["record"])
             if progress is not None:
                 progress(len(records))
+            if on_step is not None:
+                on_step(info["record"])
             policy.update(observation)
             ended = terminated or truncated
     except BaseException:
@@ -55,9 +58,10 @@ def run_trial(task: KitchenTask, comm_model: comm.CommModel, policy: Policy, hum
 
 def trial_metadata(*, condition: str, seed: int, task: KitchenTask, comm_model: comm.CommModel,
                    human: HumanSource, study: str = "", participant: str = "", repetition: int = 1,
-                   position: int = 1, training: bool = False, protocol_sha256: str = "",
+                   position: int = 1, training: bool = False, protocol_sha256: str | None = None,
                    planner_settings: dict | None = None) -> dict:
-    """The `trial` metadata record of log schema v1."""
+    """The `trial` metadata record of log schema v1. `protocol_sha256` is None for a trial run
+    with the package's defaults rather than a protocol; `planner_settings` are those its planner ran with (None: no planner)."""
     return {
         "study": study,
         "participant": participant,
@@ -69,7 +73,7 @@ def trial_metadata(*, condition: str, seed: int, task: KitchenTask, comm_model: 
         "human_source": human.source,
         "human": human.describe(),
         "protocol_sha256": protocol_sha256,
-        "planner_settings": planner_settings or {},
+        "planner_settings": planner_settings,
         "package_version": __version__,
         "timestep_s": task.params.timestep_s,
         "task": task.info(),
