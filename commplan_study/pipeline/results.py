@@ -178,7 +178,7 @@ def render(doc: dict, figure_href: str) -> str:
     lines.append("")
     for c, counts in doc["messages"].items():
         total = sum(counts[k] for k in MESSAGE_KINDS)
-        kinds = ", ".join(f"{counts[k]} {k}s" for k in MESSAGE_KINDS)
+        kinds = ", ".join(f"{k} {counts[k]}" for k in MESSAGE_KINDS)
         lines.append(f"- {c}: {doc['table1'][c]['n_robot_comm'][0]:.1f} per trial "
                      f"({total} messages in {counts['trials']} trials: {kinds})")
     lines.append("")
@@ -193,7 +193,9 @@ def render(doc: dict, figure_href: str) -> str:
                       f"demonstrations of separate simulated people; held out: action "
                       f"log-likelihood per step {ll['model']:.3f} (uniform {ll['uniform']:.3f}), "
                       f"next-subgoal accuracy "
-                      f"{'n/a' if acc['model'] is None else format(acc['model'], '.3f')}."]
+                      f"{'n/a' if acc['model'] is None else format(acc['model'], '.3f')}. "
+                      f"The study's robot plans with the package's embedded interim model; "
+                      f"a protocol cannot yet name another, so this one is measured, not used."]
     lines += ["", f"![Shared reward per participant and condition]({figure_href})", ""]
     return "\n".join(lines)
 
