@@ -22,13 +22,14 @@ CONDITIONS = ("Silent", "Hand-crafted", "CommPlan", "Oracle", "greedy")
 
 DEFAULT_PLANNER = {"scenarios": 100, "depth": 30, "lam": 0.1, "xi": 0.95, "discount": 1.0,
                    "budget": {"trials": 20}, "ambiguity": 0.35, "prefer_default": 0.5,
-                   "message_margin": 0.5}
+                   "message_margin": 0.5, "ask_once": False, "inform_once": False}
 
 
 def make_policy(condition: str, task: KitchenTask, comm_model: comm.CommModel,
-                settings: dict | None = None, human_model=None) -> Policy:
+                settings: dict | None = None, human_model=None, model_path=None) -> Policy:
     """The robot of `condition`. `settings` overrides DEFAULT_PLANNER; `human_model` is the robot's
-    model of the human (default: the embedded default interim model + compliance + response)."""
+    model of the human (default: the interim model at `model_path`, or the embedded default, with
+    the compliance and response of `settings["human_model"]`)."""
     if condition == "greedy":
         return GreedyNoComm(task)
     if condition not in CONDITIONS:
@@ -36,7 +37,8 @@ def make_policy(condition: str, task: KitchenTask, comm_model: comm.CommModel,
                        field="condition")
     cfg = {**DEFAULT_PLANNER, **(settings or {})}
     if human_model is None:
-        human_model = default_human_model(tuple(sorted(cfg.get("human_model", {}).items())))
+        human_model = default_human_model(tuple(sorted(cfg.get("human_model", {}).items())),
+                                          None if model_path is None else str(model_path))
     messages = tuple(range(len(comm.ROBOT_MESSAGES))) if condition == "CommPlan" else ()
     pomdp = KitchenPOMDP(task, comm_model, human_model, discount=cfg["discount"], messages=messages)
     # a message must beat the default (silent) action by `message_margin`, a task action by
@@ -47,5 +49,6 @@ def make_policy(condition: str, task: KitchenTask, comm_model: comm.CommModel,
                     action_margin=margin)
     kw = dict(budget=cfg["budget"], n_scenarios=cfg["scenarios"])
     if condition == "Hand-crafted":
-        return HandCrafted(condition, pomdp, solver, ambiguity=cfg["ambiguity"], **kw)
+        return HandCrafted(condition, pomdp, solver, ambiguity=cfg["ambiguity"],
+                           ask_once=cfg["ask_once"], inform_once=cfg["inform_once"], **kw)
     return PlannedPolicy(condition, pomdp, solver, oracle=condition == "Oracle", **kw)

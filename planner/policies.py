@@ -186,26 +186,35 @@ class PlannedPolicy:
 class HandCrafted(PlannedPolicy):
     """Silent's action selection plus the four rules of Sec. 8:
 
-    - ask when the human's intent is ambiguous (max Pr(x_H) < ambiguity, 0.35 in the paper),
-      once per trial;
+    - ask when the human's intent is ambiguous (max Pr(x_H) < ambiguity, 0.35 in the paper);
     - inform when the robot has selected its next activity (for the activities that have a
-      message: the cups at L3, L4 and the refill at L6), each once per trial;
+      message: the cups at L3, L4 and the refill at L6);
     - command if the robot anticipates interference and the human is at the pantry: her likeliest
       station is on the side (L1/L3 or L2/L4) where the robot is going, so ask for the other one;
     - stay silent inside the interruption interval.
+
+    Two limits the paper does not state are switches (off: the four rules alone): `ask_once`, ask
+    at most once a trial (the belief blurs at every hand-over, pantry to station, station to
+    wrapping, where the learned model has seen few people, and the rule asks at each of them);
+    `inform_once`, announce each activity once a trial (the arm may switch targets back and forth
+    while it waits, which is not a new plan, and Silent's planner tops the pitcher up whenever the
+    cups are blocked, which is not a second refill to announce).
     """
 
     INFORM_FOR_TARGET = {GO_CUP + 2: comm.INFORM_L3, GO_CUP + 3: comm.INFORM_L4,
                          GO_REFILL: comm.INFORM_L6}  # go-cup-L3, go-cup-L4, go-refill-L6
 
-    def __init__(self, *args, ambiguity: float = 0.35, **kwargs):
+    def __init__(self, *args, ambiguity: float = 0.35, ask_once: bool = False,
+                 inform_once: bool = False, **kwargs):
         super().__init__(*args, **kwargs)
         self.ambiguity = float(ambiguity)
+        self.ask_once, self.inform_once = bool(ask_once), bool(inform_once)
 
     def reset(self, observation, rng):
         super().reset(observation, rng)
         self._announced = set()  # the robot targets announced so far
         self._asked = False      # the robot has asked this trial
+        self._last_going = None  # the messaged target the robot was last heading for
 
     def act(self, observation: Observation) -> Decision:
         a_r, _, stats = self._plan(observation)
@@ -232,17 +241,14 @@ class HandCrafted(PlannedPolicy):
             pending = int(cm.decode(s_rc)[3])
             if robot_side is not None and robot_side == likely and pending == 0:
                 return comm.COMMAND_L2 if robot_side == "left" else comm.COMMAND_L1
-        # announce each activity once per trial: the arm may switch targets back and forth while
-        # it waits, which is not a new plan, and Silent's planner tops the pitcher up whenever the
-        # cups are blocked, which is not a second refill to announce; the paper's robot has one
-        # refill message
-        if going is not None and going not in self._announced:
+        # the robot has selected a new activity: a target other than the one it pursued last step
+        if going is not None and going != self._last_going and not (
+                self.inform_once and going in self._announced):
             self._announced.add(going)
+            self._last_going = going
             return self.INFORM_FOR_TARGET[going]
-        # ask once per trial, as each inform is said once: the belief blurs at every hand-over
-        # (pantry to station, station to wrapping) where the learned model has seen few people,
-        # and asking at each of them talks far more than the paper's robot (4.4 messages a trial)
-        if self.belief.max() < self.ambiguity and not self._asked:
+        self._last_going = going if going is not None else self._last_going
+        if self.belief.max() < self.ambiguity and not (self.ask_once and self._asked):
             self._asked = True
             return comm.ASK
         return comm.NO_MESSAGE

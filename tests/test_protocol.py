@@ -44,7 +44,7 @@ def test_hri2020_is_the_papers_design():
     assert ps["ambiguity"] == 0.35
     assert {"scenarios", "depth", "lam", "xi", "discount"} <= set(ps)
     assert len(ps["budget"]) == 1 and set(ps["budget"]) <= {"trials", "time_s"}
-    assert ps["human_model"] == s.human_model.model_dump()
+    assert ps["human_model"] == s.human_model.model_dump(exclude={"model"})
     pop = p.population()
     assert isinstance(pop, Population) and all(isinstance(getattr(pop, f), Distribution)
                                                for f in protocol._POPULATION_FIELDS)

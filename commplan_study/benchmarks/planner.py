@@ -73,9 +73,14 @@ def _quality_trial(name: str, k: int, seed: int, settings: dict):
     pol = _policy_cache.get(name) or _policy_cache.setdefault(
         name, make_policy(name, task, cm, settings=settings))
     h = SimulatedHuman(task, DEFAULT_POPULATION.participant(seed, k), cm)
+    return counted_trial(task, cm, pol, h, seeds.benchmark_seed(seed, k))
+
+
+def counted_trial(task, cm, policy, human, trial_seed: int, max_steps: int = DEFAULT_MAX_STEPS):
+    """One unlogged trial: (summary, wall seconds, robot messages by type)."""
     steps = _Steps()
     t0 = time.perf_counter()
-    s = run_trial(task, cm, pol, h, seeds.benchmark_seed(seed, k), writer=steps)
+    s = run_trial(task, cm, policy, human, trial_seed, writer=steps, max_steps=max_steps)
     wall = time.perf_counter() - t0
     said = [r["robot"]["message"] for r in steps.records if r["robot"]["message"] is not None]
     by_type = {kind: sum(comm.MESSAGE_TYPE[comm.ROBOT_MESSAGES.index(m)] == kind for m in said)

@@ -24,6 +24,7 @@ _COMMAND_MODULES = [
     "commplan_study.cli.learning",  # demos, learn
     "commplan_study.cli.replay",    # replay
     "commplan_study.cli.bench",     # bench planner|study
+    "commplan_study.cli.sweep",     # sweep
     "commplan_study.cli.analyze",   # analyze
 ]
 

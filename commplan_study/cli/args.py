@@ -84,3 +84,27 @@ def human_spec(spec: str) -> tuple[str, str | None]:
         raise BadInput("a live human is not available yet; use simulated or recorded:PATH",
                        field="human", value=spec)
     raise BadInput(f"expected one of {', '.join(HUMAN_KINDS)}", field="human", value=repr(spec))
+
+
+def _scalar(text: str):
+    """A TOML-like scalar: true/false, an integer, a number, else the text itself."""
+    if text in ("true", "false"):
+        return text == "true"
+    for kind in (int, float):
+        try:
+            v = kind(text)
+        except ValueError:
+            continue
+        if kind is float and not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+        return v
+    return text
+
+
+def setting_values(text: str) -> tuple[str, list]:
+    """`SECTION.FIELD=a,b,c` -> ("SECTION.FIELD", [a, b, c]) (values as in _scalar)."""
+    key, sep, values = text.partition("=")
+    items = [v.strip() for v in values.split(",")]
+    if not sep or not key.strip() or "." not in key or not all(items):
+        raise argparse.ArgumentTypeError(f"expected SECTION.FIELD=a,b,c, got {text!r}")
+    return key.strip(), [_scalar(v) for v in items]

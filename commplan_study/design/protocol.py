@@ -38,6 +38,7 @@ from pydantic import (BaseModel, ConfigDict, Field, ValidationError, create_mode
 from commplan_study.conditions import CONDITIONS
 from commplan_study.errors import BadInput, read_input
 from commplan_study.humans import simulated  # the population of simulated participants
+from commplan_study.seeds import DEMONSTRATOR_SEED
 from planner.comm import CommParams
 from planner.task import TaskParams
 
@@ -116,6 +117,16 @@ class HumanModelSection(_Section):
     p_r: _Probability
     p_t: _Probability
     p_a: _Probability
+    # the interim model file (from `learn`), relative to the protocol's folder; none: the embedded one
+    model: str | None = None
+
+
+class PilotSection(_Section):
+    """The pilot population every setting chosen by trying values is tuned on (`sweep`): its own
+    seed, never the study's participants nor the model's demonstrators."""
+
+    seed: int = Field(ge=0)
+    participants: int = Field(default=30, ge=1, le=9999)
 
 
 class BudgetSection(_Section):
@@ -144,6 +155,9 @@ class PlannerSection(_Section):
     hand_crafted_ask_below: _Probability = 0.35  # ask when max Pr(x_H) is below this
     prefer_default: float = Field(default=0.5, ge=0)  # keep the default action within this margin
     message_margin: float = Field(default=0.5, ge=0)  # CommPlan: a message must beat it by this
+    # Hand-crafted's limits beyond the paper's four rules
+    hand_crafted_ask_once: bool = False     # ask at most once a trial
+    hand_crafted_inform_once: bool = False  # announce each activity once a trial
 
 
 # --- the simulated population: one distribution per participants.ParticipantParams field ---------
@@ -189,9 +203,9 @@ def _check_distribution(cls, d, info):
         raise ValueError("bounds must be finite")
     if lo > hi:
         raise ValueError(f"need low <= high, got low={lo} high={hi}")
-    if info.field_name.startswith("dwell"):  # mean steps at a landmark
+    if info.field_name in simulated.ParticipantParams.NON_NEGATIVE:  # steps, seconds, cells
         if lo < 0:
-            raise ValueError(f"a dwell time in steps must be >= 0, the distribution reaches {lo}")
+            raise ValueError(f"must be >= 0, the distribution reaches {lo}")
     elif lo < 0 or hi > 1:
         raise ValueError(f"a probability: values must lie in [0, 1], the distribution covers "
                          f"[{lo}, {hi}]")
@@ -200,11 +214,13 @@ def _check_distribution(cls, d, info):
 
 _POPULATION_FIELDS = [f.name for f in dataclasses.fields(simulated.Population)]
 # generated from participants.Population so that a new participant parameter is asked for in
-# every protocol at once, with no second list to keep in step
+# every protocol at once, with no second list to keep in step. `preset = "mirror"` makes her the
+# robot's model (simulated.Population.mirror) whatever the distributions say.
 PopulationSection = create_model(
     "PopulationSection",
     __base__=_Section,
     __validators__={"_distribution": field_validator(*_POPULATION_FIELDS)(classmethod(_check_distribution))},
+    preset=(Literal["none", "mirror"], "none"),
     **{name: (DistributionSection, ...) for name in _POPULATION_FIELDS},
 )
 
@@ -215,7 +231,17 @@ class ProtocolSettings(_Section):
     communication: CommunicationSection
     human_model: HumanModelSection
     planner: PlannerSection
+    pilot: PilotSection
     population: PopulationSection  # type: ignore[valid-type]
+
+    @model_validator(mode="after")
+    def _own_seeds(self):
+        if self.pilot.seed == self.study.seed:
+            raise ValueError("pilot.seed equals study.seed; the pilot must be other people")
+        if DEMONSTRATOR_SEED in (self.pilot.seed, self.study.seed):
+            raise ValueError(f"seed {DEMONSTRATOR_SEED} is the demonstrators' (seeds.DEMONSTRATOR_SEED); "
+                             "use another for study.seed and pilot.seed")
+        return self
 
 
 # --- loading ----------------------------------------------------------------------------------
@@ -240,8 +266,17 @@ class Protocol:
         def dist(d) -> simulated.Distribution:
             return simulated.Distribution(**d.model_dump())
 
-        return simulated.Population(**{name: dist(getattr(self.settings.population, name))
-                                           for name in _POPULATION_FIELDS})
+        pop = simulated.Population(**{name: dist(getattr(self.settings.population, name))
+                                          for name in _POPULATION_FIELDS})
+        if self.settings.population.preset == "mirror":
+            return pop.mirror(self.settings.human_model.model_dump())
+        return pop
+
+    def model_path(self) -> Path | None:
+        """The interim model file the robot uses (relative to the protocol's folder), or None for
+        the embedded default."""
+        m = self.settings.human_model.model
+        return None if m is None else (self.path.parent / m)
 
     def task_params(self) -> TaskParams:
         return TaskParams(timestep_s=self.settings.task.timestep_s)
@@ -264,7 +299,40 @@ class Protocol:
                 "budget": p.budget.model_dump(exclude_none=True),
                 "ambiguity": p.hand_crafted_ask_below, "prefer_default": p.prefer_default,
                 "message_margin": p.message_margin,
-                "human_model": self.settings.human_model.model_dump()}
+                "ask_once": p.hand_crafted_ask_once, "inform_once": p.hand_crafted_inform_once,
+                "human_model": self.settings.human_model.model_dump(exclude={"model"})}
+
+
+# the sections whose fields `sweep --set` may vary: the simulated person, and the planner's
+# settings (tuned on the pilot population)
+OVERRIDABLE = ("population", "planner")
+
+
+def with_overrides(proto: Protocol, overrides: dict) -> Protocol:
+    """`proto` with fields set, {"population.p_c1": 0.5, "planner.regularization": 0.3, ...}: a
+    population parameter becomes that fixed value (`population.preset` is the preset's name).
+    Validated like the file; BadInput names the field. Its `raw` is the file's bytes and a comment
+    line of the overrides, so its sha256 differs from the file's."""
+    data = tomllib.loads(proto.raw.decode("utf-8"))
+    for key, value in overrides.items():
+        section, _, name = key.partition(".")
+        if section not in OVERRIDABLE or not name or "." in name:
+            raise BadInput(f"{key!r}: expected SECTION.FIELD with SECTION one of "
+                           f"{', '.join(OVERRIDABLE)}", field="set")
+        if section == "population" and name != "preset":
+            if name not in _POPULATION_FIELDS:
+                raise BadInput(f"{key!r}: unknown population parameter; expected one of preset, "
+                               f"{', '.join(_POPULATION_FIELDS)}", field="set")
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise BadInput(f"{key}={value!r}: expected a number", field="set")
+            value = {"kind": "fixed", "value": float(value)}
+        data.setdefault(section, {})[name] = value
+    try:
+        settings = ProtocolSettings.model_validate(data)
+    except ValidationError as exc:
+        raise BadInput("; ".join(_describe(e) for e in exc.errors()), field="set") from None
+    note = "\n# overrides: " + ", ".join(f"{k}={v}" for k, v in overrides.items()) + "\n"
+    return Protocol(path=proto.path, raw=proto.raw + note.encode(), settings=settings)
 
 
 def builtin_path(name: str) -> Path:

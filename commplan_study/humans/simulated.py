@@ -18,7 +18,24 @@ of its way out), and reacts to the robot's messages:
   choose the station whose wrapping station is L_k, and does not head for L_k while the robot is
   committed to it;
 - ask "where are you going?": answered with probability p_r, truthfully with probability p_t (else a
-  uniformly drawn other landmark); unasked, she volunteers her subgoal with probability p_a per step.
+  uniformly drawn other landmark), `answer_delay_s` after the question (0: in the same step, as the
+  robot's model assumes); unasked, she volunteers her subgoal with probability p_a per step.
+
+Where she departs from the robot's model (planner.human_model assumes none of this; each is a
+participant parameter, 0 = as the model):
+
+- listening costs time: while a message is being spoken (its word count at SPEAKING_RATE_WPS) she
+  moves with probability speed * (1 - listen_slowdown) and her stay at a landmark runs at
+  (1 - listen_slowdown) of its pace;
+- interruptions cost more: a message that starts within h_RC of the previous one slows her by a
+  further `interrupt_slowdown` while it is spoken, and each such message multiplies her compliance
+  (p_c1, p_c2) for the rest of the trial by (1 - annoyance): annoyance that builds;
+- she keeps her own margin from the arm: she does not step into a cell within `arm_margin` cells
+  (Manhattan, rounded) of the end effector, beyond the task's safety radius (0: she may walk into
+  the radius and the robot holds, as in the lab).
+
+The preset `mirror` (design.protocol) sets all of these to 0 and her compliance and response to the
+robot's model's values: the sanity end of the scale.
 
 A population is a set of distributions, one per parameter; participant k's parameters are drawn from
 a generator seeded by (study seed, k) alone, so adding participants never changes earlier ones.
@@ -27,6 +44,7 @@ a generator seeded by (study seed, k) alone, so adding participants never change
 from __future__ import annotations
 
 import math
+import dataclasses
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
@@ -37,6 +55,15 @@ from planner.task import (COOKED_AT_L1, COOKED_AT_L2, HAVE_INGREDIENTS, HUMAN_DO
                           NEED_INGREDIENTS, KitchenTask)
 
 SUBGOAL_INDEX = {name: i for i, name in enumerate(comm.SUBGOALS)}  # L1..L5 -> 0..4
+# words per second of the robot's speech: conversational English runs at about 150 words a minute
+# (Yuan, Liberman & Cieri 2006, "Towards an integrated understanding of speaking rate in conversation")
+SPEAKING_RATE_WPS = 2.5
+
+
+def speech_steps(message: int, timestep_s: float) -> int:
+    """Timesteps that saying `message` takes (its word count at SPEAKING_RATE_WPS), at least 1."""
+    words = len(comm.MESSAGE_TEXT[message].split())
+    return max(1, math.ceil(words / SPEAKING_RATE_WPS / timestep_s - 1e-9))
 
 
 @dataclass(frozen=True)
@@ -99,17 +126,32 @@ class ParticipantParams:
     p_r: float = 0.9              # responsivity
     p_t: float = 0.9              # truthfulness of the sensed answer
     p_a: float = 0.01             # anticipatory sharing of intent, per step
+    listen_slowdown: float = 0.0  # fraction of her pace lost while a message is spoken
+    interrupt_slowdown: float = 0.0  # further fraction lost while an interrupting one is spoken
+    annoyance: float = 0.0        # compliance lost (multiplicatively) per interrupting message
+    answer_delay_s: float = 0.0   # seconds from "Where are you going?" to her answer
+    arm_margin: float = 0.0       # cells she keeps from the end effector (rounded)
+
+    # the parameters that are not probabilities: steps, seconds, cells (>= 0)
+    NON_NEGATIVE = ("dwell_pantry", "dwell_cook", "dwell_wrap", "dwell_sd", "answer_delay_s",
+                    "arm_margin")
 
     def __post_init__(self):
         for f in fields(self):
             v = getattr(self, f.name)
             if not math.isfinite(v):
                 raise ValueError(f"{f.name} must be finite")
-            if f.name.startswith("dwell"):
+            if f.name in self.NON_NEGATIVE:
                 if v < 0:
                     raise ValueError(f"{f.name} must be >= 0, got {v}")
             elif not 0.0 <= v <= 1.0:
                 raise ValueError(f"{f.name} must be a probability in [0, 1], got {v}")
+
+
+# the parameters the robot's model also has (planner.human_model.HumanModelParams), and those it
+# has not: how she departs from it
+MODEL_RESPONSE = ("p_c1", "p_c2", "p_r", "p_t", "p_a")
+DEPARTURES = ("listen_slowdown", "interrupt_slowdown", "annoyance", "answer_delay_s", "arm_margin")
 
 
 @dataclass(frozen=True)
@@ -128,6 +170,18 @@ class Population:
     p_r: Distribution = uniform(0.8, 1.0)
     p_t: Distribution = uniform(0.85, 1.0)
     p_a: Distribution = uniform(0.0, 0.02)
+    # departures from the robot's model: off here (the old participant); protocols set them
+    listen_slowdown: Distribution = fixed(0.0)
+    interrupt_slowdown: Distribution = fixed(0.0)
+    annoyance: Distribution = fixed(0.0)
+    answer_delay_s: Distribution = fixed(0.0)
+    arm_margin: Distribution = fixed(0.0)
+
+    def mirror(self, human_model: dict) -> "Population":
+        """The `mirror` preset: her compliance and response are the robot's model's values
+        (`human_model`: p_c1, p_c2, p_r, p_t, p_a) and every departure from the model is off."""
+        return dataclasses.replace(self, **{k: fixed(float(human_model[k])) for k in MODEL_RESPONSE},
+                                   **{k: fixed(0.0) for k in DEPARTURES})
 
     def participant(self, study_seed: int, k: int) -> ParticipantParams:
         """Participant k's parameters: a function of (study_seed, k) alone."""
@@ -156,6 +210,11 @@ class SimulatedHuman:
                 if any(abs(x - wx) + abs(y - wy) <= r for wx, wy in path)}
             for name, path in task.robot_paths.items()}
         self._grid = (nx, ny)
+        dt = comm_model.params.timestep_s
+        self._speech = [speech_steps(m, dt) for m in range(len(comm.ROBOT_MESSAGES))]
+        self._h_rc_steps = comm_model.params.h_rc_s / dt
+        self._answer_delay = int(round(params.answer_delay_s / dt))
+        self._margin = int(round(params.arm_margin))
 
     # visits per landmark kind and draws per sandwich held in advance (more wrap around)
     _N_VISITS = 64
@@ -176,6 +235,34 @@ class SimulatedHuman:
         self.dwell_left = None    # steps still to stay at the current landmark (None: not arrived)
         self.station = None       # L1/L2 chosen at the pantry for the current sandwich
         self._held_back = 0       # steps she has given way to the robot's announced subgoal
+        self._t = 0               # steps of this trial so far
+        self._last_message_t = None   # the step the robot's previous message began
+        self._speaking_left = 0   # steps of the current message still being spoken
+        self._interrupted = False  # the current message began within h_RC of the previous one
+        self._interruptions = 0   # interrupting messages so far (her annoyance)
+        self._answer = None       # (step due, utterance): her answer to an ask, not yet given
+
+    def _hear(self, message: int) -> None:
+        """The robot starts saying `message` at this step."""
+        t = self._t
+        self._interrupted = (self._last_message_t is not None
+                             and t - self._last_message_t < self._h_rc_steps)
+        self._interruptions += self._interrupted
+        self._last_message_t = t
+        self._speaking_left = self._speech[message]
+
+    def pace(self) -> float:
+        """Her pace this step, 1 when no message is being spoken."""
+        if self._speaking_left <= 0:
+            return 1.0
+        slow = 1.0 - self.p.listen_slowdown
+        if self._interrupted:
+            slow *= 1.0 - self.p.interrupt_slowdown
+        return slow
+
+    def compliance(self, p: float) -> float:
+        """A compliance probability after the interruptions so far."""
+        return p * (1.0 - self.p.annoyance) ** self._interruptions
 
     # --- decisions ------------------------------------------------------------------------
 
@@ -194,10 +281,10 @@ class SimulatedHuman:
     def _choose_station(self, s: int, pending: int, intent: int) -> str:
         """At the pantry: command compliance (p_c1), else inform compliance (p_c2), else preference."""
         own = "L1" if self._choice(s, 0) < self.p.pref_l1 else "L2"
-        if pending > 0 and self._choice(s, 1) < self.p.p_c1:
+        if pending > 0 and self._choice(s, 1) < self.compliance(self.p.p_c1):
             return comm.PENDING[pending]
         avoid = {1: "L1", 2: "L2"}.get(intent)  # robot going to L3 (after L1) or L4 (after L2)
-        if avoid is not None and own == avoid and self._choice(s, 2) < self.p.p_c2:
+        if avoid is not None and own == avoid and self._choice(s, 2) < self.compliance(self.p.p_c2):
             return "L2" if avoid == "L1" else "L1"
         return own
 
@@ -244,7 +331,11 @@ class SimulatedHuman:
             nxt = here + HUMAN_MOVES[a]
             if np.array_equal(nxt, robot_xy) or (clear is not None and tuple(nxt) in clear):
                 continue
+            if self._margin and np.abs(nxt - robot_xy).sum() <= self._margin:
+                continue  # her own margin from the arm
             return a
+        if gap <= self._margin and away:
+            return int(self.rng.choice(away))
         if gap <= radius and (clear is not None or self.rng.random() < 0.5):
             if away:
                 return int(self.rng.choice(away))
@@ -265,6 +356,9 @@ class SimulatedHuman:
         here = np.array(task.human_xy(s)).reshape(2)
         robot_xy = task.robot_xy(s)
 
+        if message != comm.NO_MESSAGE:
+            self._hear(message)
+        pace = self.pace()
         a_h = HUMAN_WAIT
         if self.subgoal is not None:
             goal = self._lm_xy[self.subgoal]
@@ -275,7 +369,7 @@ class SimulatedHuman:
             if at_goal:
                 if self.dwell_left is None:
                     self.dwell_left = self._draw_dwell(self.subgoal)
-                self.dwell_left = max(0, self.dwell_left - 1)
+                self.dwell_left = max(0.0, self.dwell_left - pace)
             # she moves on once the activity is done and she has stayed her time there: a random
             # step off the landmark does not end her stay (she walks back), and holding back
             # does not start a new one. Done without her having arrived: she moves on at once.
@@ -283,11 +377,13 @@ class SimulatedHuman:
                 nxt = self._next_subgoal(s, stage, pending, intent)
                 if not (at_goal and nxt is not None and self._avoids(s, nxt, intent)):
                     self.subgoal, self.dwell_left = nxt, None  # else she waits while the robot works there
-            if self.subgoal is not None and not at_goal and rng.random() < self.p.speed:
+            if self.subgoal is not None and not at_goal and rng.random() < self.p.speed * pace:
                 a_h = self._step_toward(here, self._lm_xy[self.subgoal], robot_xy)
             if rng.random() < self.p.motion_noise:
                 a_h = int(rng.integers(0, len(HUMAN_MOVES)))
         utterance = self._utter(message)
+        self._speaking_left -= 1
+        self._t += 1
         return a_h, utterance
 
     @staticmethod
@@ -308,7 +404,7 @@ class SimulatedHuman:
         if nxt != announced:
             self._held_back = 0
             return False
-        if self._held_back == 0 and self._choice(s, 3) >= self.p.p_c2:
+        if self._held_back == 0 and self._choice(s, 3) >= self.compliance(self.p.p_c2):
             return False
         self._held_back += 1
         return self._held_back <= self.AVOID_PATIENCE_STEPS
@@ -319,15 +415,27 @@ class SimulatedHuman:
         truth = SUBGOAL_INDEX[self.subgoal]
         rng = self._talk_rng
         if message == comm.ASK:
-            if rng.random() >= self.p.p_r:
-                return comm.NO_UTTERANCE
-            if rng.random() < self.p.p_t:
-                return truth
-            others = [k for k in range(len(comm.SUBGOALS)) if k != truth]
-            return int(rng.choice(others))
+            answer = self._answer_to_ask(truth)
+            if self._answer_delay == 0 or answer == comm.NO_UTTERANCE:
+                return answer
+            # she answers what she meant when asked, a moment later (by then it may be stale)
+            self._answer = (self._t + self._answer_delay, answer)
+            return comm.NO_UTTERANCE
+        if self._answer is not None and self._t >= self._answer[0]:
+            answer, self._answer = self._answer[1], None
+            return answer
         if rng.random() < self.p.p_a:
             return truth
         return comm.NO_UTTERANCE
+
+    def _answer_to_ask(self, truth: int) -> int:
+        rng = self._talk_rng
+        if rng.random() >= self.p.p_r:
+            return comm.NO_UTTERANCE
+        if rng.random() < self.p.p_t:
+            return truth
+        others = [k for k in range(len(comm.SUBGOALS)) if k != truth]
+        return int(rng.choice(others))
 
     def true_subgoal(self) -> int | None:
         """x_H as an index into SUBGOALS, or None when she has finished."""

@@ -27,9 +27,11 @@ from planner.policies import GreedyNoComm
 from planner.task import HUMAN_ACTIONS, STAGE_NAMES
 
 # The embedded default: the paper's data size (3 people, 12 training and 3 test sequences). The
-# demonstrators are drawn with their own seed, so they are not the participants of a study run
-# with the protocols' seeds: the model is tested against people it has not seen.
-DEFAULT_DEMOS = {"participants": 3, "trials": 5, "seed": 2020, "label_fraction": 1.0}
+# demonstrators are drawn from their own population seed (seeds.DEMONSTRATOR_SEED), which no
+# protocol uses, so the model is tested against people it has not seen; the model file records
+# them and `run` refuses a study that would include them.
+DEFAULT_DEMOS = {"participants": 3, "trials": 5, "seed": seeds.DEMONSTRATOR_SEED,
+                 "label_fraction": 1.0}
 # the demonstrations' robot: the planner's default policy (GreedyNoComm), which never talks; the
 # shipped model was learned from its trials
 DEMO_CONDITION = "greedy"
@@ -79,7 +81,8 @@ def record_demonstrations(out: Path, *, participants: int, trials: int, seed: in
             meta = trial_metadata(condition=DEMO_CONDITION, seed=ts, task=task, comm_model=comm_model,
                                   human=human, study="demonstrations", participant=pid,
                                   repetition=j, position=j)
-            meta["demonstration"] = {"seed": seed, "label_fraction": label_fraction}
+            meta["demonstration"] = {"seed": seed, "participant_index": k,
+                                     "label_fraction": label_fraction}
             label_rng = np.random.default_rng([ts, 0x1ABE1])
             writer = LabelBlankingWriter(path, meta, label_fraction=label_fraction, rng=label_rng)
             run_trial(task, comm_model, GreedyNoComm(task), human, ts,
@@ -101,6 +104,7 @@ class Demonstration:
     order: int
     sha256: str
     sequence: A.Sequence
+    demonstrator: tuple[int, int] | None = None  # (population seed, k) of a simulated demonstrator
 
 
 def find_logs(directory: Path) -> list[Path]:
@@ -160,11 +164,25 @@ def load_demonstrations(directory: Path, features: KitchenFeatures) -> list[Demo
             continue
         participant = str(log.metadata.get("participant") or path.parent.name)
         order = log.metadata.get("position")
+        demo = log.metadata.get("demonstration") or {}
+        who = ((int(demo["seed"]), int(demo["participant_index"]))
+               if isinstance(demo.get("seed"), int) and isinstance(demo.get("participant_index"), int)
+               else None)
         demos.append(Demonstration(path, participant, int(order) if isinstance(order, int) else 0,
-                                   sha256_file(path), seq))
+                                   sha256_file(path), seq, who))
     if not demos:
         raise BadInput(f"{directory}: field human.action: no steps of a human with meals to make")
     return demos
+
+
+def demonstrators(demos: list[Demonstration]) -> dict | None:
+    """{"population_seed": s, "participants": [k, ...]} of simulated demonstrators of one
+    population; None when a log does not say who demonstrated (a recorded person) or they come
+    from several populations."""
+    who = {d.demonstrator for d in demos}
+    if None in who or len({s for s, _ in who}) != 1:
+        return None
+    return {"population_seed": next(iter(who))[0], "participants": sorted(k for _, k in who)}
 
 
 def split_heldout(demos: list[Demonstration], n_heldout: int) -> tuple[list, list]:

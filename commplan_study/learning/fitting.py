@@ -16,8 +16,9 @@ import numpy as np
 
 from commplan_study import __version__, models
 from commplan_study.errors import BadInput
-from commplan_study.learning.demonstrations import (DEFAULT_DEMOS, load_demonstrations,
-                                                   record_demonstrations, split_heldout)
+from commplan_study.learning.demonstrations import (DEFAULT_DEMOS, demonstrators,
+                                                   load_demonstrations, record_demonstrations,
+                                                   split_heldout)
 from commplan_study.learning.model_file import DEFAULT_MODEL_PATH, save_model
 from planner import amm as A
 from planner.human_model import DEFAULT_FEATURE_MAP, N_ACTIONS, N_SUBGOALS, SIZES, KitchenFeatures
@@ -131,6 +132,7 @@ def learn(directory: Path, *, feature_map: str = DEFAULT_FEATURE_MAP,
                  "train": [{"path": str(d.path.relative_to(directory)), "sha256": d.sha256} for d in train],
                  "test": [{"path": str(d.path.relative_to(directory)), "sha256": d.sha256} for d in test],
                  "train_data_sha256": _data_sha256(seqs)},
+        "demonstrators": demonstrators(demos),
         "timing_s": {"load": t_load, "fit": info["fit_time_s"], "total": time.perf_counter() - t0},
     }
     return amm, report
@@ -150,7 +152,7 @@ def build_default_model(workdir: Path, out: Path = DEFAULT_MODEL_PATH) -> dict:
 
 
 def provenance(report: dict, demos: dict | None = None) -> dict:
-    prov = {k: report[k] for k in ("settings", "data", "training", "heldout")}
+    prov = {k: report[k] for k in ("settings", "data", "training", "heldout", "demonstrators")}
     prov["training"] = {k: v for k, v in prov["training"].items() if k != "fit_time_s"}
     prov["package_version"] = __version__
     if demos is not None:

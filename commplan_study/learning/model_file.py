@@ -16,7 +16,7 @@ import numpy as np
 
 from commplan_study import models
 from commplan_study.errors import BadInput
-from commplan_study.files import write_atomic
+from commplan_study.files import sha256_file, write_atomic
 from planner import amm as A
 from planner.human_model import CompleteHumanModel, HumanModelParams, KitchenFeatures
 
@@ -68,8 +68,36 @@ def load_default_model(task, comm_model, params: HumanModelParams | None = None,
 
 
 @functools.lru_cache(maxsize=8)
-def default_human_model(params: tuple = ()) -> CompleteHumanModel:
-    """The robot's complete human model: the embedded interim model with compliance and response
-    parameters `params` ((name, value) pairs of planner.human_model.HumanModelParams; () = defaults)."""
+def default_human_model(params: tuple = (), path: str | None = None) -> CompleteHumanModel:
+    """The robot's complete human model: the interim model at `path` (None: the embedded one) with
+    compliance and response parameters `params` ((name, value) pairs of
+    planner.human_model.HumanModelParams; () = defaults)."""
     return load_default_model(models.default_task(), models.default_comm(),
-                              HumanModelParams(**dict(params)))
+                              HumanModelParams(**dict(params)),
+                              DEFAULT_MODEL_PATH if path is None else Path(path))
+
+
+def model_sha256(path: Path | None = None) -> str:
+    """The sha256 of the model file at `path` (None: the embedded one)."""
+    return sha256_file(DEFAULT_MODEL_PATH if path is None else Path(path))
+
+
+def model_demonstrators(path: Path | None = None) -> dict | None:
+    """Who the model at `path` (None: the embedded one) learned from: {"population_seed": s,
+    "participants": [k, ...]}, or None if its file does not say."""
+    _, meta = load_model(DEFAULT_MODEL_PATH if path is None else Path(path))
+    return meta.get("demonstrators")
+
+
+def check_not_demonstrators(path: Path | None, study_seed: int, participants, what: str) -> None:
+    """BadInput if participants k (of population `study_seed`) include the model's demonstrators:
+    the robot would be tested on the people it learned from."""
+    demo = model_demonstrators(path)
+    if not demo or int(demo["population_seed"]) != int(study_seed):
+        return
+    shared = sorted(set(int(k) for k in participants) & set(int(k) for k in demo["participants"]))
+    if shared:
+        name = "the embedded model" if path is None else str(path)
+        raise BadInput(f"{what}: field study.seed: participants {', '.join(f'P{k:02d}' for k in shared)} "
+                       f"of population seed {study_seed} are the demonstrators {name} learned from; "
+                       f"expected a study seed other than {study_seed}")

@@ -19,6 +19,7 @@ from commplan_study.design.protocol import Protocol
 from commplan_study.design.schedule import PlannedTrial, make_schedule
 from commplan_study.errors import BadInput
 from commplan_study.files import sha256_file, write_atomic
+from commplan_study.learning.model_file import check_not_demonstrators, model_sha256
 from commplan_study.runner.manifest import MANIFEST, MANIFEST_SCHEMA_VERSION, Manifest, now_utc
 
 PROTOCOL_COPY = "protocol.toml"
@@ -139,6 +140,8 @@ def _create(root: Path, protocol: Protocol, participants: int) -> None:
             "schema_version": MANIFEST_SCHEMA_VERSION, "protocol_sha256": protocol.sha256,
             "protocol_name": protocol.study.name, "protocol_file": str(protocol.path),
             "study_seed": protocol.study.seed, "participants": participants,
+            "model_file": str(protocol.model_path() or "embedded"),
+            "model_sha256": model_sha256(protocol.model_path()),
             "package_version": __version__, "created_utc": now_utc()})
     except OSError as exc:
         raise BadInput(f"cannot create the study directory ({exc.strerror})", field="out",
@@ -162,6 +165,11 @@ def open_study(protocol: Protocol, out: str | os.PathLike, *, participants: int 
     previous driver's death. A different protocol is refused; `participants` above the study's
     count extends it (earlier participants' rows unchanged)."""
     root = Path(out)
+    model = protocol.model_path()
+    # before anything is created: the model must exist, and must not have learned from these people
+    check_not_demonstrators(model, protocol.study.seed,
+                            range(1, (participants or protocol.study.participants) + 1),
+                            str(protocol.path))
     if not _is_study(root):
         if not create:
             raise BadInput(f"{root}: not a study directory (no {MANIFEST})")
@@ -179,6 +187,12 @@ def open_study(protocol: Protocol, out: str | os.PathLike, *, participants: int 
             raise BadInput(f"{root} already has {n_stored} participants planned; a study can "
                            "grow, not shrink", field="participants", value=participants)
         n = participants or n_stored
+        check_not_demonstrators(model, protocol.study.seed, range(1, n + 1), str(protocol.path))
+        stored_model = manifest.meta.get("model_sha256")
+        if stored_model is not None and stored_model != model_sha256(model):
+            raise BadInput(f"{protocol.path}: field human_model.model: the model file differs from "
+                           f"the one {root} was run with (sha256 {stored_model[:12]}...); use that "
+                           "model or a new study directory")
         schedule = make_schedule(protocol.study, n)
         manifest.plan([t for s in schedule for t in s])
         if n != n_stored:

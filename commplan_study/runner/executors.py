@@ -65,7 +65,7 @@ def execute_trial(job: TrialJob) -> dict:
     task = models.default_task(proto.task_params())
     comm_model = models.default_comm(proto.comm_params())
     settings = proto.planner_settings()
-    policy = make_policy(t.condition, task, comm_model, settings)
+    policy = make_policy(t.condition, task, comm_model, settings, model_path=proto.model_path())
     human = make_human(job.human_kind, job.human_path, task=task, comm_model=comm_model,
                        population=proto.population(), study_seed=proto.study.seed,
                        k=t.participant_index, log_name=t.log_name)

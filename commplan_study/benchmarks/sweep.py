@@ -1,0 +1,169 @@
+"""`sweep`: where CommPlan's advantage holds, and where it vanishes, as settings change.
+
+    result = run_sweep(load_protocol("hri2020"), [("population.listen_slowdown", [0, 0.3, 0.6])],
+                       trials=30, workers=2)
+
+At every point of the grid over the `--set` lists (protocol.with_overrides: a population parameter
+becomes a fixed value, `population.preset` a preset, `planner.X` a planner setting), the pilot
+population's people k = 1..trials (the protocol's `[pilot]` seed, never the study's participants:
+settings are tuned here) each do one trial of Silent, Hand-crafted and CommPlan with one seed
+(`seeds.benchmark_seed(pilot seed, k)`): paired trials with common random numbers. Per point:
+each condition's mean shared reward, SE and messages per trial by type, and the paired differences
+CommPlan - Silent and CommPlan - Hand-crafted with 95 % t confidence intervals. `figure` draws the
+differences against the first swept setting, one line per combination of the others.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import sys
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+from commplan_study import models, seeds
+from commplan_study.benchmarks.planner import counted_trial
+from commplan_study.conditions import make_policy
+from commplan_study.design.protocol import Protocol, parse_protocol, with_overrides
+from commplan_study.errors import BadInput
+from commplan_study.humans.simulated import SimulatedHuman
+from planner import comm
+
+CONDITIONS = ("Silent", "Hand-crafted", "CommPlan")
+CONTRASTS = (("CommPlan", "Silent"), ("CommPlan", "Hand-crafted"))
+
+
+def grid(sets: list[tuple[str, list]]) -> list[dict]:
+    """Every combination of the swept values, the first setting varying slowest."""
+    keys = [k for k, _ in sets]
+    dup = sorted({k for k in keys if keys.count(k) > 1})
+    if dup:
+        raise BadInput(f"{', '.join(dup)} set twice; give each setting once", field="set")
+    return [dict(zip(keys, combo)) for combo in itertools.product(*(v for _, v in sets))]
+
+
+def mean_ci(x, level: float = 0.95) -> dict:
+    """Mean, SE and the t confidence interval of a sample (paired differences)."""
+    x = np.asarray(x, dtype=float)
+    n = x.size
+    m = float(x.mean())
+    se = float(x.std(ddof=1) / math.sqrt(n)) if n > 1 else float("nan")
+    h = float(stats.t.ppf(0.5 + level / 2, n - 1) * se) if n > 1 else float("nan")
+    return {"n": int(n), "mean": m, "se": se, "ci95": [m - h, m + h]}
+
+
+_CACHE: dict = {}
+
+
+def _trial(raw: bytes, path: str, overrides: dict, condition: str, k: int) -> dict:
+    """One paired trial (worker side): pilot person k at one grid point."""
+    key = (raw, tuple(sorted(overrides.items())))
+    proto = _CACHE.get(key)
+    if proto is None:
+        proto = _CACHE[key] = with_overrides(parse_protocol(raw, path), overrides)
+    task = models.default_task(proto.task_params())
+    cm = models.default_comm(proto.comm_params())
+    pkey = (key, condition)
+    policy = _CACHE.get(pkey)
+    if policy is None:
+        policy = _CACHE[pkey] = make_policy(condition, task, cm, proto.planner_settings(),
+                                            model_path=proto.model_path())
+    pilot = proto.settings.pilot.seed
+    human = SimulatedHuman(task, proto.population().participant(pilot, k), cm)
+    summary, wall, by_type = counted_trial(task, cm, policy, human, seeds.benchmark_seed(pilot, k),
+                                           proto.study.max_steps)
+    return {"summary": summary, "wall_s": wall, "by_type": by_type}
+
+
+def _point_figures(rows: dict) -> dict:
+    """rows[condition][k] -> the point's per-condition figures and paired contrasts."""
+    people = sorted(set.intersection(*(set(rows[c]) for c in CONDITIONS)))
+    reward = {c: np.array([rows[c][k]["summary"]["shared_reward"] for k in people]) for c in CONDITIONS}
+    out = {"conditions": {}, "contrasts": {}}
+    for c in CONDITIONS:
+        r = [rows[c][k] for k in people]
+        out["conditions"][c] = {
+            **{k: v for k, v in mean_ci(reward[c]).items() if k != "ci95"},
+            "completed": int(sum(x["summary"]["completed"] for x in r)),
+            "messages_per_trial": float(np.mean([x["summary"]["n_robot_comm"] for x in r])),
+            "messages_by_type": {t: float(np.mean([x["by_type"][t] for x in r]))
+                                 for t in comm.MESSAGE_KINDS}}
+    for a, b in CONTRASTS:
+        out["contrasts"][f"{a} - {b}"] = mean_ci(reward[a] - reward[b])
+    return out
+
+
+def run_sweep(protocol: Protocol, sets: list[tuple[str, list]], *, trials: int | None = None,
+              workers: int = 1, progress: bool = True) -> dict:
+    """The `sweep --json` document (module doc)."""
+    points = grid(sets)
+    for p in points:  # every point validated before any trial runs
+        with_overrides(protocol, p)
+    n = trials or protocol.settings.pilot.participants
+    jobs = [(i, c, k) for i, _ in enumerate(points) for k in range(1, n + 1) for c in CONDITIONS]
+    rows = [{c: {} for c in CONDITIONS} for _ in points]
+    args = (protocol.raw, str(protocol.path))
+
+    def record(i, c, k, res, done):
+        rows[i][c][k] = res
+        if progress:
+            print(f"\rsweep: {done}/{len(jobs)} trials", end="", file=sys.stderr, flush=True)
+
+    if workers == 1:
+        for done, (i, c, k) in enumerate(jobs, 1):
+            record(i, c, k, _trial(*args, points[i], c, k), done)
+    else:
+        # spawn, not fork: each worker builds the task tables once, on its first trial
+        with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as ex:
+            futs = {ex.submit(_trial, *args, points[i], c, k): (i, c, k) for i, c, k in jobs}
+            for done, f in enumerate(as_completed(futs), 1):
+                record(*futs[f], f.result(), done)
+    if progress:
+        print(file=sys.stderr)
+    return {"protocol": protocol.study.name, "pilot_seed": protocol.settings.pilot.seed,
+            "trials": n, "settings": [k for k, _ in sets],
+            "points": [{"set": p, **_point_figures(r)} for p, r in zip(points, rows)]}
+
+
+def figure(result: dict, out: Path) -> None:
+    """CommPlan - Silent and CommPlan - Hand-crafted (95 % CI) against the first swept setting."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    first, rest = result["settings"][0], result["settings"][1:]
+    groups: dict = {}
+    for p in result["points"]:
+        groups.setdefault(tuple(p["set"][k] for k in rest), []).append(p)
+    fig, axes = plt.subplots(1, len(CONTRASTS), figsize=(5.5 * len(CONTRASTS), 4), sharey=True,
+                             squeeze=False)
+    for ax, (a, b) in zip(axes[0], CONTRASTS):
+        name = f"{a} - {b}"
+        for j, (others, pts) in enumerate(sorted(groups.items(), key=lambda g: str(g[0]))):
+            xs = [p["set"][first] for p in pts]
+            numeric = all(isinstance(x, (int, float)) for x in xs)
+            pos = np.array(xs, float) if numeric else np.arange(len(xs))
+            pos = pos + (j - (len(groups) - 1) / 2) * 0.01 * (np.ptp(pos) or 1)  # no overlap
+            c = [p["contrasts"][name] for p in pts]
+            m = np.array([x["mean"] for x in c])
+            err = np.array([[x["mean"] - x["ci95"][0] for x in c], [x["ci95"][1] - x["mean"] for x in c]])
+            label = ", ".join(f"{k.split('.')[-1]}={v}" for k, v in zip(rest, others)) or None
+            ax.errorbar(pos, m, yerr=err, marker="o", capsize=3, label=label)
+            if not numeric:
+                ax.set_xticks(pos, [str(x) for x in xs])
+        ax.axhline(0, color="grey", lw=0.8)
+        ax.set_title(f"{name} (shared reward, 95 % CI)")
+        ax.set_xlabel(first)
+        if label:
+            ax.legend(fontsize=8)
+    axes[0][0].set_ylabel("paired difference in shared reward")
+    fig.suptitle(f"{result['protocol']}: pilot population (seed {result['pilot_seed']}), "
+                 f"{result['trials']} paired trials per point: above 0, CommPlan does better")
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
