@@ -25,6 +25,8 @@ def add_parser(sub) -> None:
                    help="index k of the simulated participant in the default population (default 1)")
     p.add_argument("--study-seed", type=nonneg_int, default=0,
                    help="seed of the population draw (default 0)")
+    p.add_argument("--model", default=None,
+                   help="the interim model file (from `learn`) the robot uses (default: the embedded one)")
     p.add_argument("--max-steps", type=positive_int, default=None,
                    help="step limit (default: the trial's, 1500)")
     p.add_argument("--realtime", action="store_true",
@@ -47,12 +49,14 @@ def run_model_info(args) -> int:
 
 
 def one_trial(condition: str | None, seed: int, out: Path, *, participant: int = 1,
-              study_seed: int = 0, max_steps: int | None = None, realtime: bool = False) -> dict:
+              study_seed: int = 0, max_steps: int | None = None, realtime: bool = False,
+              model: Path | None = None) -> dict:
     """Run one logged trial of `condition` against simulated participant k; returns the summary."""
     from commplan_study import models
     from commplan_study.conditions import make_policy
     from commplan_study.files import check_output_file
     from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
+    from commplan_study.learning.model_file import check_not_demonstrators
     from commplan_study.log import TrialLogWriter
     from commplan_study.trial.env import DEFAULT_MAX_STEPS, check_seed
     from commplan_study.trial.loop import run_trial, trial_metadata
@@ -60,7 +64,8 @@ def one_trial(condition: str | None, seed: int, out: Path, *, participant: int =
     condition = condition or "CommPlan"
     check_seed(seed)
     task, comm_model = models.default_task(), models.default_comm()
-    policy = make_policy(condition, task, comm_model)
+    check_not_demonstrators(model, study_seed, [participant], "--study-seed/--participant")
+    policy = make_policy(condition, task, comm_model, model_path=model)
     check_output_file(out, ".mcap", field="out")
     human = SimulatedHuman(task, DEFAULT_POPULATION.participant(study_seed, participant), comm_model)
     meta = trial_metadata(condition=condition, seed=seed, task=task, comm_model=comm_model,
@@ -76,7 +81,7 @@ def run_trial_command(args) -> int:
     t0 = time.perf_counter()
     summary = one_trial(args.condition, args.seed, out, participant=args.participant,
                         study_seed=args.study_seed, max_steps=args.max_steps,
-                        realtime=args.realtime)
+                        realtime=args.realtime, model=Path(args.model) if args.model else None)
     wall = time.perf_counter() - t0
     payload = {**summary, "log": str(out)}
     lines = [f"trial written to {out} ({wall:.2f} s wall)"] + [
