@@ -144,19 +144,23 @@ def test_silent_and_hand_crafted_never_plan_messages(task, comm_model):
     assert cp.pomdp.n_actions == 13  # A_p = A_R u A_RC, the paper's 13
 
 
-def test_hand_crafted_rules(task, comm_model):
-    hc = make_policy("Hand-crafted", task, comm_model, settings=FAST)
+@pytest.mark.parametrize("once", [False, True])
+def test_hand_crafted_rules(task, comm_model, once):
+    """The paper's four rules (once=False), and with the two extra limits switched on."""
+    hc = make_policy("Hand-crafted", task, comm_model,
+                     settings={**FAST, "ask_once": once, "inform_once": once})
     obs = Observation(5, task.start, comm_model.initial)
     hc.reset(obs, np.random.default_rng(0))
     hc.belief = np.full(5, 0.2)  # ambiguous: max Pr(x_H) < 0.35
     assert hc._rule(obs, 0) == comm.ASK
     inside, _ = comm_model.step(comm_model.initial, comm.ASK, -1, False)
     assert hc._rule(Observation(6, task.start, int(inside)), 0) == comm.NO_MESSAGE
-    # once per trial: still ambiguous later, on this sandwich or the next, it does not ask again;
-    # after a reset (a new trial) it does
+    # still ambiguous later, on this sandwich or the next: the rule asks again, unless ask_once;
+    # after a reset (a new trial) it asks in either case
     for progress in (1, 4):
         later = int(np.flatnonzero((task.human_progress == progress) & (task.robot_pos == 0))[0])
-        assert hc._rule(Observation(90, later, comm_model.initial), 0) == comm.NO_MESSAGE
+        assert hc._rule(Observation(90, later, comm_model.initial), 0) == (
+            comm.NO_MESSAGE if once else comm.ASK)
     hc.reset(obs, np.random.default_rng(0))
     hc.belief = np.full(5, 0.2)
     assert hc._rule(Observation(90, later, comm_model.initial), 0) == comm.ASK
@@ -165,11 +169,14 @@ def test_hand_crafted_rules(task, comm_model):
                               & (task.human_progress == 1))[0])
     obs = Observation(5, away, comm_model.initial)
     assert hc._rule(obs, 3) == comm.INFORM_L3  # selected its next activity: the cup at L3
-    assert hc._rule(obs, 3) == comm.NO_MESSAGE  # announced once
+    assert hc._rule(obs, 3) == comm.NO_MESSAGE  # still the same activity: nothing new to say
     assert hc._rule(obs, 5) == comm.INFORM_L6   # going to refill
     refilled = int(np.flatnonzero((task.human_cell == task.landmark_cell["L2"]) & (task.robot_pos == 0)
                                   & (task.human_progress == 1) & (task.pitcher != task.pitcher[away]))[0])
-    assert hc._rule(Observation(40, refilled, comm_model.initial), 5) == comm.NO_MESSAGE  # once a trial
+    hc._rule(Observation(40, refilled, comm_model.initial), 3)  # back to the cup at L3 (once: silent)
+    # a second refill selected later: announced again by the paper's rule, not with inform_once
+    assert hc._rule(Observation(40, refilled, comm_model.initial), 5) == (
+        comm.NO_MESSAGE if once else comm.INFORM_L6)
     # at the pantry, heading for L1 while the robot goes to the L1/L3 side: command L2
     at_pantry = int(np.flatnonzero((task.human_cell == task.landmark_cell["L5"]) & (task.robot_pos == 0)
                                    & (task.human_progress == 1))[0])
