@@ -46,14 +46,23 @@ def fsync_dir(path: str | os.PathLike) -> None:
         os.close(fd)
 
 
-def _temp(path: Path, data: bytes) -> Path:
+def _umask() -> int:
+    # the only portable way to read the umask is to set it; set it straight back
+    mask = os.umask(0o077)
+    os.umask(mask)
+    return mask
+
+
+def _temp(path: Path, data: bytes, mode: int) -> Path:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        # mkstemp makes it 0600; an ordinary data file gets the mode open() would give it
+        # (0644 under umask 022, private under umask 077)
+        os.fchmod(fd, mode)
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; these are ordinary data files
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
@@ -66,10 +75,11 @@ def write_all(directory: str | os.PathLike, files: dict[str, bytes]) -> None:
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     temps: dict[Path, Path] = {}
+    mode = 0o666 & ~_umask()
     try:
         for name, data in files.items():
             target = directory / name
-            temps[target] = _temp(target, data)
+            temps[target] = _temp(target, data, mode)
         for target, tmp in temps.items():
             os.replace(tmp, target)
         fsync_dir(directory)

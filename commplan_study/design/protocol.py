@@ -5,7 +5,9 @@ repetitions, training trial, counterbalancing, seed), the parameters of the task
 communication cost (Sec. 3, Eq. 1), the robot's model of the human (compliance, responsivity:
 Sec. 6.2-6.3), the planner's settings (DESPOT K, D, lambda and its budget, Sec. 7) and the
 simulated population the participants are drawn from (the robot's model of the human and the
-simulated person are two separate things, never one).
+simulated person are two separate things, never one); for sessions with people, the activity
+durations of the browser kitchen (`[live]`) and the forms (`[questionnaire]`, defaults in
+`commplan_study.design.questionnaire`).
 
     proto = load_protocol("protocols/hri2020.toml")
     proto.settings.study.conditions      # ['Silent', 'Hand-crafted', 'CommPlan']
@@ -15,7 +17,7 @@ simulated person are two separate things, never one).
 Every problem in a file is reported on one line that names the file, the field and what was
 expected (`BadInput`), never as a pydantic dump. The built-in protocols are the repository's
 `protocols/` folder, which ships with the package as `commplan_study.protocols` (pyproject.toml
-maps it), so an installed package runs `hri2020` and `quick` by name.
+maps it), so an installed package runs `hri2020`, `hri2020-live` and `quick` by name.
 """
 
 from __future__ import annotations
@@ -36,13 +38,14 @@ from pydantic import (BaseModel, ConfigDict, Field, ValidationError, create_mode
                       model_validator)
 
 from commplan_study.conditions import CONDITIONS
+from commplan_study.design.questionnaire import QuestionnaireSection
 from commplan_study.errors import BadInput, read_input
 from commplan_study.humans import simulated  # the population of simulated participants
 from commplan_study.seeds import DEMONSTRATOR_SEED
 from planner.comm import CommParams
 from planner.task import TaskParams
 
-BUILTIN = ("hri2020", "quick")
+BUILTIN = ("hri2020", "hri2020-live", "quick")
 # the study name is written into every log's metadata and the manifest: a plain name
 _NAME_RE = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
 
@@ -225,6 +228,17 @@ PopulationSection = create_model(
 )
 
 
+class LiveSection(_Section):
+    """A session with a person in a browser (`session --human browser`): how many steps of
+    holding the work key each activity takes (the defaults are the middles of the simulated
+    population's dwell times), and whether the robot's messages are spoken by default."""
+
+    collect_steps: int = Field(default=16, ge=1)   # at the pantry L5
+    cook_steps: int = Field(default=25, ge=1)      # at L1 or L2
+    wrap_steps: int = Field(default=20, ge=1)      # at L3 or L4
+    speech: bool = True
+
+
 class ProtocolSettings(_Section):
     study: StudySection
     task: TaskSection
@@ -233,6 +247,8 @@ class ProtocolSettings(_Section):
     planner: PlannerSection
     pilot: PilotSection
     population: PopulationSection  # type: ignore[valid-type]
+    live: LiveSection = Field(default_factory=LiveSection)
+    questionnaire: QuestionnaireSection = Field(default_factory=QuestionnaireSection)
 
     @model_validator(mode="after")
     def _own_seeds(self):
@@ -261,6 +277,10 @@ class Protocol:
     @property
     def study(self) -> StudySection:
         return self.settings.study
+
+    @property
+    def questionnaire(self) -> QuestionnaireSection:
+        return self.settings.questionnaire
 
     def population(self) -> simulated.Population:
         def dist(d) -> simulated.Distribution:
@@ -346,6 +366,21 @@ def resolve(path: str | os.PathLike) -> Path:
     if p.exists() or str(path) not in BUILTIN:
         return p
     return builtin_path(str(path))
+
+
+def setting_differences(a: Protocol, b: Protocol) -> list[tuple[str, object, object]]:
+    """(dotted field, value in a, value in b) for every setting in which two protocols differ."""
+    def flat(d, prefix=""):
+        out = {}
+        for k, v in d.items():
+            if isinstance(v, dict):
+                out.update(flat(v, f"{prefix}{k}."))
+            else:
+                out[f"{prefix}{k}"] = v
+        return out
+
+    fa, fb = flat(a.settings.model_dump()), flat(b.settings.model_dump())
+    return [(k, fa.get(k), fb.get(k)) for k in sorted(fa.keys() | fb.keys()) if fa.get(k) != fb.get(k)]
 
 
 def load_protocol(path: str | os.PathLike) -> Protocol:

@@ -13,6 +13,22 @@ from commplan_study.runner.executors import InlineExecutor
 from commplan_study.runner.study import pending, run_trials
 
 
+def parse_participant(participant: str) -> int:
+    """k of a participant id like P03 (or 3); BadInput (field `participant`) otherwise."""
+    k = participant_index(participant)
+    if k is None:
+        raise BadInput("expected an id like P03 (or 3)", field="participant", value=repr(participant))
+    return k
+
+
+def participant_session(study, k: int) -> list[PlannedTrial]:
+    """Participant k's planned trials, in order; BadInput if the study does not plan k."""
+    if k > len(study.schedule):
+        raise BadInput(f"{study.root} plans P01..P{len(study.schedule):02d}; extend the study "
+                       f"to {k} participants first", field="participant", value=participant_id(k))
+    return study.schedule[k - 1]
+
+
 def run_session(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, participant: str,
                 human: tuple[str, str | None] = ("simulated", None), *, wait: bool = True,
                 participants: int | None = None, stdin=None, stderr=None) -> dict:
@@ -22,15 +38,10 @@ def run_session(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, 
     stdin, stderr = stdin or sys.stdin, stderr or sys.stderr
     if not isinstance(protocol, Protocol):
         protocol = load_protocol(protocol)
-    k = participant_index(participant)
-    if k is None:
-        raise BadInput("expected an id like P03 (or 3)", field="participant", value=repr(participant))
+    k = parse_participant(participant)
     pid = participant_id(k)
     with open_study(protocol, out, participants=participants) as study:
-        if k > len(study.schedule):
-            raise BadInput(f"{study.root} plans P01..P{len(study.schedule):02d}; extend the study "
-                           f"to {k} participants first", field="participant", value=pid)
-        session = study.schedule[k - 1]
+        session = participant_session(study, k)
         todo = pending(study, session)
         n = len(session)
 

@@ -1,0 +1,182 @@
+"""Helpers for the browser tests: Debian's chromium driven by Selenium, and a session command
+run as a separate process (so that it can be killed like a real one)."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
+FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync",
+         "--window-size=1100,900")
+
+
+def have_browser() -> bool:
+    return os.path.exists(CHROMIUM) and os.path.exists(CHROMEDRIVER)
+
+
+def chromium():
+    """A headless chromium with a new, empty profile (removed when the driver quits)."""
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = CHROMIUM
+    for f in FLAGS:
+        opts.add_argument(f)
+    profile = tempfile.mkdtemp(prefix="commplan-chromium-")
+    opts.add_argument(f"--user-data-dir={profile}")
+    driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
+    quit_ = driver.quit
+
+    def quit_and_clean():
+        try:
+            quit_()
+        finally:
+            shutil.rmtree(profile, ignore_errors=True)
+
+    driver.quit = quit_and_clean
+    return driver
+
+
+class SessionProcess:
+    """`commplan-study session PROTOCOL --study S --participant P --human browser --port 0`."""
+
+    def __init__(self, protocol, study, participant="P01", extra=(), env=None):
+        self.err_path = Path(study).with_name(Path(study).name + f".{time.monotonic_ns()}.err")
+        self.err = open(self.err_path, "w")
+        cmd = [sys.executable, "-m", "commplan_study.cli", "session", str(protocol), "--study",
+               str(study), "--participant", participant, "--human", "browser", "--port", "0",
+               "--json", *extra]
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self.err, text=True,
+                                     env={**os.environ, **(env or {})})
+
+    def stderr(self) -> str:
+        self.err.flush()
+        return self.err_path.read_text()
+
+    def wait_for(self, pattern: str, timeout: float = 120.0) -> re.Match:
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            m = re.search(pattern, self.stderr())
+            if m:
+                return m
+            if self.proc.poll() is not None:
+                raise AssertionError(f"session exited ({self.proc.returncode}):\n{self.stderr()}")
+            time.sleep(0.1)
+        raise AssertionError(f"no {pattern!r} in the session's output:\n{self.stderr()}")
+
+    def urls(self) -> tuple[str, str]:
+        p = self.wait_for(r"participant page:\s+(\S+)").group(1)
+        e = self.wait_for(r"experimenter page:\s+(\S+)").group(1)
+        return p, e
+
+    def finish(self, timeout: float = 60.0) -> tuple[int, str]:
+        out, _ = self.proc.communicate(timeout=timeout)
+        return self.proc.returncode, out
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        self.err.close()
+
+
+class Experimenter:
+    """The experimenter's socket, as the experimenter's page uses it."""
+
+    def __init__(self, url: str):
+        from websockets.sync.client import connect
+
+        ws_url = url.replace("http://", "ws://").replace("/experimenter?", "/ws/experimenter?")
+        self.ws = connect(ws_url, open_timeout=10, max_queue=None)  # read it when you like
+        self.status: dict = {}
+        self.phase: dict = {}
+        self.step = 0  # of the latest state the participant's page was sent
+
+    def command(self, name: str, **kw) -> None:
+        import json
+
+        self.ws.send(json.dumps({"type": "command", "command": name, **kw}))
+
+    def poll(self, timeout: float = 0.1) -> None:
+        import json
+
+        try:
+            while True:
+                msg = json.loads(self.ws.recv(timeout=timeout))
+                if msg["type"] == "status":
+                    self.status = msg
+                elif msg["type"] == "phase":
+                    self.phase = msg
+                elif msg["type"] == "state":
+                    self.step = msg["step"]
+                timeout = 0.0
+        except TimeoutError:
+            pass
+
+    def wait_until(self, predicate, timeout: float = 120.0) -> None:
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            self.poll(0.2)
+            if predicate(self):
+                return
+        raise AssertionError(f"experimenter: condition not met; status {self.status}, "
+                             f"phase {self.phase}")
+
+    def close(self) -> None:
+        self.ws.close()
+
+
+def play(d, until, on_ask=None, hold_s=0.35) -> None:
+    """A scripted participant at the page in driver `d`: she reads the page's state, holds Space
+    while an activity is due or under way, else walks to her next station (on her side of the
+    table: down first, then across, then up); when the
+    robot asks, `on_ask(banner text)` gives the digit she answers. Until `until()` holds."""
+    import numpy as np
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.common.keys import Keys
+
+    # her next station by stage; once done, the pantry: out of the arm's way, as the page asks
+    goal = {"need-ingredients": (2, 0), "have-ingredients": (0, 1), "cooked-at-L1": (0, 2),
+            "cooked-at-L2": (4, 2), "all-done": (2, 0)}
+    arrows = {(1, 0): Keys.ARROW_RIGHT, (-1, 0): Keys.ARROW_LEFT, (0, 1): Keys.ARROW_UP,
+              (0, -1): Keys.ARROW_DOWN}
+
+    def key(k, hold):
+        ActionChains(d).key_down(k).perform()
+        time.sleep(hold)
+        ActionChains(d).key_up(k).perform()
+
+    answered = False
+    while not until():
+        st = d.execute_script("return phase && phase.phase === 'trial' ? state : null")
+        banner = d.find_element(By.ID, "banner")
+        if st is None:
+            time.sleep(0.05)
+        elif (on_ask is not None and not answered and banner.is_displayed()
+              and banner.get_attribute("data-message") == "ask-where"):
+            key(on_ask(banner.text), 0.1)
+            answered = True
+        elif st["work"] or st["due"]:
+            key(Keys.SPACE, hold_s)
+        elif st["kitchen"]["human_stage"] in goal and \
+                tuple(st["kitchen"]["human_cell"]) != goal[st["kitchen"]["human_stage"]]:
+            (x, y), (gx, gy) = st["kitchen"]["human_cell"], goal[st["kitchen"]["human_stage"]]
+            # along the row nearest her (y = 0), away from the arm: down first, up last
+            if gy < y:
+                dx, dy = 0, -1
+            else:
+                dx, dy = (np.sign(gx - x), 0) if gx != x else (0, np.sign(gy - y))
+            key(arrows[(int(dx), int(dy))], hold_s)
+        else:
+            time.sleep(0.05)
