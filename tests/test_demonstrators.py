@@ -58,8 +58,9 @@ def _protocol_with(tmp_path, model, seed: int):
 def test_run_refuses_a_study_of_the_models_demonstrators(own_model, tmp_path, capsys):
     path = _protocol_with(tmp_path, own_model, seed=5)
     assert main(["run", str(path), "--out", str(tmp_path / "study"), "--workers", "1"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1
+    lines = [x for x in capsys.readouterr().err.strip().splitlines() if not x.startswith("warning:")]
+    assert len(lines) == 1  # the refusal, on one line (a design warning may precede it)
+    err = lines[0]
     assert re.search(r"study\.seed.*P01, P02.*demonstrators", err), err
     assert not (tmp_path / "study").exists()  # nothing half-written
     assert main(["session", str(path), "--study", str(tmp_path / "study"), "--participant", "1",
