@@ -1,8 +1,9 @@
-"""Generic online DESPOT (Somani, Ye, Hsu, Lee, NIPS 2013; Ye et al., JAIR 2017).
+"""Generic online DESPOT (Somani, Ye, Hsu, Lee, NIPS 2013; Ye et al., JAIR 2017), compiled.
 
-A problem is a small generative interface (:class:`GenerativePOMDP`); :class:`Despot` turns one
-into a decision for a set of K sampled start states. Belief tracking is the caller's business:
-this module never updates a belief and knows nothing about any particular domain.
+A problem is a small generative interface (:class:`GenerativePOMDP`) whose dynamics are numba
+kernels over one scenario's state row (:class:`Kernels`); :class:`Despot` turns a set of K
+sampled start states into a decision. Belief tracking is the caller's business: this module
+never updates a belief and knows nothing about any particular domain.
 
 Semantics follow the C++ reference (AdaCompNUS/despot, ``src/solver/despot.cpp``):
 
@@ -18,86 +19,73 @@ Semantics follow the C++ reference (AdaCompNUS/despot, ``src/solver/despot.cpp``
   reference's "blocker" pruning is applied.
 * The root action is chosen by the lower bound (the reference's ``OptimalAction``).
 
-Speed: a trial touches a handful of nodes; the expensive part is expanding a node (one
-``model.step`` per legal action over all scenarios at that node) and bounding its new
-children. Both are numpy-batched: all children of one expansion, across every action and
-observation, get their bounds from one ``upper_bound`` call and one (grouped) rollout.
-There is no Python loop over scenarios anywhere.
+Speed: the whole trial loop - descent, expansion of every legal action over all scenarios at a
+node, bounds, rollouts, backup, pruning - is compiled code over array-backed trees
+(:mod:`planner.despot_search`), one copy per problem with the problem's kernels bound in
+(:func:`bind`). Python only keeps the clock between chunks of trials (numba code that reads a
+clock cannot be cached) and grows the node arrays when a chunk reports that the next trial
+might not fit.
 """
 
 from __future__ import annotations
 
-import functools
+import hashlib
+import importlib.util
+import os
+import sys
 import time
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from pathlib import Path
+from typing import Callable, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
+from numba import njit
 
-__all__ = ["GenerativePOMDP", "Despot", "PlanStats"]
+from planner import despot_search
+from planner.despot_search import DV, EXPANDED, LO, MAXDEPTH, NP, NQ, NV, QA, RUN_BUDGET, \
+    RUN_FULL, TRIALS, UP, VA, VNQ, VQ
+
+__all__ = ["GenerativePOMDP", "Kernels", "Despot", "PlanStats", "batch_step", "bind"]
 
 
-@functools.lru_cache(maxsize=None)   # compile once per process, not per solver
-def _numba_kernels():
-    """Fused versions of the rollout's per-step bookkeeping (group majority vote and the
-    split of groups by observation): one compiled call instead of ~10 small numpy calls.
-    Compiled on first use. Results are identical to the numpy path (same group numbering)."""
-    from numba import njit
+class Kernels(NamedTuple):
+    """A problem's dynamics for the compiled search: numba ``@njit`` functions of one scenario.
 
-    @njit(cache=False)
-    def majority(group, acts, n_groups, n_actions):
-        counts = np.zeros((n_groups, n_actions), np.int64)
-        for i in range(group.shape[0]):
-            counts[group[i], acts[i]] += 1
-        out = np.empty(n_groups, np.int64)
-        for g in range(n_groups):
-            best = 0
-            for a in range(1, n_actions):
-                if counts[g, a] > counts[g, best]:
-                    best = a
-            out[g] = best
-        return out
+    ``s`` is one state row (``int64[:]``; problems with scalar states use rows of width 1),
+    ``data`` the problem's own tuple of arrays/scalars, passed through untouched:
 
-    @njit(cache=False)
-    def split(group, obs, n_groups):
-        # Same numbering as the numpy path: new ids in (group, obs) order.
-        omin, omax = obs.min(), obs.max()
-        span = omax - omin + 1
-        mark = np.zeros(n_groups * span, np.int64)
-        for i in range(group.shape[0]):
-            mark[group[i] * span + obs[i] - omin] = 1
-        rank = 0
-        for j in range(mark.shape[0]):
-            if mark[j]:
-                mark[j] = rank
-                rank += 1
-        out = np.empty(group.shape[0], np.int64)
-        for i in range(group.shape[0]):
-            out[i] = mark[group[i] * span + obs[i] - omin]
-        return out, rank
+    * ``step(data, s, a, u, out) -> (obs: int64, reward: float64, terminal: bool)`` writes the
+      next state into ``out`` (same width as ``s``) using the uniforms ``u`` (``float64[:]``,
+      ``n_random`` of them);
+    * ``default_action(data, s) -> int64``: the default policy's action in state s;
+    * ``upper_bound(data, s) -> float64`` and optionally ``lower_bound(data, s) -> float64``
+      (without it new nodes get the default policy's rollout);
+    * optionally ``legal(data, s, a) -> bool`` (without it every action is legal).
 
-    # Compile now (a few hundred ms to 2 s), not inside the first timed plan() call.
-    g = np.zeros(3, np.int64)
-    majority(g, g, 1, 2)
-    split(g, g, 1)
-    return majority, split
+    Kernels must be module-level functions (the search imports them by name, see :func:`bind`).
+    """
+
+    data: tuple
+    step: Callable
+    default_action: Callable
+    upper_bound: Callable
+    lower_bound: Callable | None = None
+    legal: Callable | None = None
 
 
 @runtime_checkable
 class GenerativePOMDP(Protocol):
-    """What the solver needs of a problem. Optional extras: ``lower_bound(states)`` (used at new
-    nodes instead of the default-policy rollout) and ``legal_actions(states)`` -> (K, A) bool."""
+    """What the solver needs of a problem: sizes, the discount and its compiled kernels.
+    ``step(states, action, u)`` (batched, numpy in and out) is what a world simulator or a
+    particle filter uses; problems build it with :func:`batch_step` from the same kernel."""
 
     n_actions: int
     discount: float
     n_random: int
+    kernels: Kernels
 
     def step(self, states: np.ndarray, action: int, u: np.ndarray
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]: ...
-
-    def default_action(self, states: np.ndarray) -> np.ndarray: ...
-
-    def upper_bound(self, states: np.ndarray) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
@@ -110,33 +98,93 @@ class PlanStats:
     depth_reached: int
 
 
-class _VNode:
-    """Belief node: the scenarios (ids + current states) that share one action-observation
-    history. Bounds are discounted to the root and weighted by 1/K."""
-
-    # No parent pointers: a trial carries its path instead, so the tree has no reference
-    # cycles and is freed by refcounting. (With cycles, CPython's full GC scans of large trees
-    # took up to ~0.8 s and broke the per-move time budget.)
-    __slots__ = ("depth", "sids", "states", "weight", "lower", "upper", "uub",
-                 "default_value", "default_action", "children")
-
-    def __init__(self, depth, sids, states, weight):
-        self.depth = depth
-        self.sids = sids
-        self.states = states
-        self.weight = weight          # fraction of the K scenarios at this node
-        self.children = None          # list of _QNode once expanded
-        self.lower = self.upper = self.uub = self.default_value = 0.0
-        self.default_action = 0
+@njit(cache=True)
+def no_lower_bound(data, s):
+    return 0.0
 
 
-class _QNode:
-    __slots__ = ("action", "step_reward", "lower", "upper", "uub", "children")
+@njit(cache=True)
+def always_legal(data, s, a):
+    return True
 
-    def __init__(self, action):
-        self.action = action
-        self.children: list[_VNode] = []
-        self.step_reward = self.lower = self.upper = self.uub = 0.0
+
+def _kernel_import(f, alias: str) -> str:
+    """The import line that gives the generated search kernel ``f`` as ``alias``."""
+    py = getattr(f, "py_func", None)
+    mod, name = getattr(py, "__module__", None), getattr(py, "__name__", None)
+    if mod is None or getattr(sys.modules.get(mod), name, None) is not f:
+        raise ValueError(f"kernel {f!r} must be an @njit function at module level (importable "
+                         "by its name)")
+    return f"from {mod} import {name} as {alias}"
+
+
+_bound: dict = {}
+
+
+def bind(kernels: Kernels):
+    """The compiled search for one problem's kernels: a copy of :mod:`planner.despot_search`
+    with its kernel globals bound by imports, written once under the cache directory
+    ($COMMPLAN_CACHE or ~/.cache/commplan-study) and imported, so numba caches it like any
+    module (recompiling only when the template or the binding changes)."""
+    key = (kernels.step, kernels.default_action, kernels.upper_bound,
+           kernels.lower_bound or no_lower_bound, kernels.legal or always_legal)
+    if key in _bound:
+        return _bound[key]
+    lines = [_kernel_import(f, alias) for f, alias in
+             zip(key, ("step", "default_action", "upper_bound", "lower_bound", "legal"))]
+    template = Path(despot_search.__file__).read_text()
+    marker = next(ln for ln in template.splitlines() if ln.endswith("# BIND: the problem's kernels"))
+    source = template.replace(marker, "\n".join(lines))
+    digest = hashlib.sha256(source.encode()).hexdigest()[:16]
+    cache = Path(os.environ.get("COMMPLAN_CACHE") or Path.home() / ".cache" / "commplan-study")
+    path = cache / "despot" / f"despot_search_{digest}.py"
+    if not path.exists() or path.read_text() != source:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(source)
+        os.replace(tmp, path)       # concurrent writers write the same text
+    name = f"_despot_search_{digest}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    _bound[key] = module
+    return module
+
+
+def batch_step(kernels: Kernels, states: np.ndarray, action: int, u: np.ndarray):
+    """``kernels.step`` over a batch: (next states, observations, rewards, terminal flags).
+    ``states`` is (n,) for problems with scalar states (returned the same shape) or (n, W)."""
+    s = np.asarray(states, dtype=np.int64)
+    rows = np.ascontiguousarray(s.reshape(len(s), -1))
+    out, obs, rew, term = bind(kernels).batch_step(kernels.data, rows, int(action),
+                                                   np.ascontiguousarray(u, dtype=np.float64))
+    return out.reshape(s.shape), obs, rew, term
+
+
+def root_action(default_action: int, default_value: float, actions, lowers,
+                prefer_default: float = 0.0, action_margin=None) -> int:
+    """The root's decision from its action nodes' lower bounds (the reference's
+    ``OptimalAction``), with optional margins in favour of the default policy's action."""
+    best_a, best_v = -1, -np.inf
+    for a, v in zip(actions, lowers):
+        if v > best_v:
+            best_a, best_v = int(a), float(v)
+    if default_value > best_v:
+        return int(default_action)
+    # keep the default policy's action unless the search found one better by a margin: where
+    # the sampled values tie (an action whose effect lies beyond the tree), acting by the
+    # default beats acting on scenario noise. Each other action is ranked by its value less
+    # its margin; the default action by its value.
+    if (prefer_default > 0 or action_margin is not None) and len(actions):
+        margin = (np.asarray(action_margin, float) if action_margin is not None
+                  else np.full(int(max(actions)) + 1, prefer_default))
+        best_a, best_v = -1, -np.inf
+        for a, lo in zip(actions, lowers):
+            v = lo if a == default_action else lo - margin[a]
+            if v > best_v or (v == best_v and a == default_action):
+                best_a, best_v = int(a), v
+    return int(best_a)
 
 
 class Despot:
@@ -146,16 +194,14 @@ class Despot:
     is given); ``depth`` is D; ``lam`` the regularisation constant (the reference's
     ``pruning_constant``, default 0 there, 0.01 for Tag); ``xi`` the target gap fraction;
     ``rollout_depth`` caps the default-policy rollout length (the reference's
-    ``max_policy_sim_len``; rollouts also stop at depth D). ``numba`` (default: if installed)
-    fuses the rollout's group bookkeeping into compiled kernels - same results, ~1.8x faster
-    rollouts on Tag; the model's own ``step`` stays numpy. The solver holds no random state:
-    all randomness comes from the ``rng`` given to :meth:`plan`.
+    ``max_policy_sim_len``; rollouts also stop at depth D). The solver holds no random state:
+    all randomness comes from the ``rng`` given to :meth:`plan`. Its node arrays are kept
+    between decisions (the tree is not: every plan starts from a new root).
     """
 
     def __init__(self, model: GenerativePOMDP, n_scenarios: int = 500, depth: int = 90,
                  lam: float = 0.0, xi: float = 0.95, rollout_depth: int = 90,
-                 numba: bool | None = None, prefer_default: float = 0.0,
-                 action_margin=None):
+                 prefer_default: float = 0.0, action_margin=None):
         if depth < 1 or n_scenarios < 1 or rollout_depth < 0:
             raise ValueError("depth and n_scenarios must be >= 1, rollout_depth >= 0")
         self.model = model
@@ -168,17 +214,12 @@ class Despot:
         # per action, how much better than the default policy's action its value must be for the
         # root to pick it (None: `prefer_default` for every action)
         self.action_margin = None if action_margin is None else np.asarray(action_margin, float)
-        self._gamma = float(model.discount)
-        self._gpow = self._gamma ** np.arange(self.depth + 1)
-        self._has_lb = callable(getattr(model, "lower_bound", None))
-        self._has_legal = callable(getattr(model, "legal_actions", None))
-        if numba is None:   # default: use the compiled kernels when numba is installed
-            try:
-                import numba as _  # noqa: F401
-                numba = True
-            except ImportError:
-                numba = False
-        self._nb = _numba_kernels() if numba else None
+        self._gpow = float(model.discount) ** np.arange(self.depth + 1)
+        k = model.kernels
+        self._has_lb = k.lower_bound is not None
+        self._run = bind(k).run
+        self._data = k.data
+        self._tree = None
 
     # ------------------------------------------------------------------ public
     def plan(self, particles: np.ndarray, rng: np.random.Generator, *,
@@ -189,335 +230,89 @@ class Despot:
         if (time_s is None) == (trials is None):
             raise ValueError("give exactly one of time_s or trials")
         t0 = time.perf_counter()
-        particles = np.asarray(particles)
+        particles = np.asarray(particles, dtype=np.int64)
         K = particles.shape[0]
         if K == 0:
             raise ValueError("no particles")
-        self._K = K
-        self._u = rng.random((K, self.depth, int(self.model.n_random)))
-        self._expanded = 0
-        root = _VNode(0, np.arange(K), particles, 1.0)
-        self._init_bounds([root], particles, np.zeros(K, dtype=np.int64), np.arange(K), 0)
+        A, D = int(self.model.n_actions), self.depth
+        u = rng.random((K, D, int(self.model.n_random)))
+        rows = particles.reshape(K, -1)
+        W = rows.shape[1]
+        tree, scratch = self._buffers(K, W, A, 2 * D * A * K + K)
+        vi, vf, qi, qf, pool_sid, pool_state, counters = tree
+        pool_sid[:K] = np.arange(K)
+        pool_state[:K] = rows
+        params = (u, self._gpow, K, D, self.lam, self.xi, self.rollout_depth, A, self._has_lb)
+        self._run(True, self._data, tree, scratch, params, 0, 0)
 
-        n_trials = 0
-        max_depth = 0
         # A wall-clock budget is also enforced inside a trial (no new expansion past the
-        # deadline), so one deep trial cannot overrun the move; an effort budget never looks
-        # at the clock, which keeps it reproducible.
-        deadline = t0 + time_s if time_s is not None else np.inf
-        while root.upper - root.lower > 1e-6:
+        # deadline, estimated from the expansions so far), so one deep trial cannot overrun the
+        # move; an effort budget never looks at the clock, which keeps it reproducible.
+        no_cap = np.iinfo(np.int64).max
+        while True:
+            n = int(counters[TRIALS])
+            cap = no_cap
             if trials is not None:
-                if n_trials >= trials:
-                    break
+                target = trials
             else:
                 used = time.perf_counter() - t0
                 # Same rule as the reference: stop if one more average trial would overrun.
-                if n_trials > 0 and used * (n_trials + 1) / n_trials >= time_s:
+                if used >= time_s or (n > 0 and used * (n + 1) / n >= time_s):
                     break
-                if used >= time_s:
-                    break
-            vpath, qpath = self._trial(root, deadline)
-            max_depth = max(max_depth, vpath[-1].depth)
-            self._backup(vpath, qpath, len(vpath) - 1)
-            n_trials += 1
+                left = time_s - used
+                # run about half the trials that fit in what is left, then look at the clock
+                target = n + 1 if n == 0 else n + max(1, int(0.5 * left * n / used))
+                e = int(counters[EXPANDED])
+                if e > 0:
+                    cap = e + max(1, int(left * e / used))
+            why = self._run(False, self._data, tree, scratch, params, target, cap)
+            if why == RUN_FULL:
+                tree = self._grow()
+                vi, vf, qi, qf, pool_sid, pool_state, counters = tree
+                continue
+            if why != RUN_BUDGET or trials is not None:
+                break
 
-        action = self._optimal_action(root)
-        stats = PlanStats(trials=n_trials, nodes_expanded=self._expanded,
-                          wall_s=time.perf_counter() - t0, root_lower=float(root.lower),
-                          root_upper=float(root.upper), depth_reached=int(max_depth))
-        self._u = None  # the tree is not reused between decisions; free the streams
+        q0, nq = int(vi[0, VQ]), int(vi[0, VNQ])
+        qs = range(q0, q0 + nq) if q0 >= 0 else range(0)
+        action = root_action(int(vi[0, VA]), float(vf[0, DV]), [int(qi[q, QA]) for q in qs],
+                             [float(qf[q, LO]) for q in qs], self.prefer_default,
+                             self.action_margin)
+        stats = PlanStats(trials=int(counters[TRIALS]), nodes_expanded=int(counters[EXPANDED]),
+                          wall_s=time.perf_counter() - t0, root_lower=float(vf[0, LO]),
+                          root_upper=float(vf[0, UP]), depth_reached=int(counters[MAXDEPTH]))
         return action, stats
 
-    # ------------------------------------------------------------------ search
-    def _trial(self, root: _VNode, deadline: float = np.inf):
-        """One trial; returns its path (belief nodes, and the action nodes between them) for
-        the backup. Stopping early (deadline) is safe: backing up a partial path still only
-        tightens valid bounds."""
-        cur = root
-        D = self.depth
-        vpath, qpath = [root], []
-        while True:
-            if self.lam > 0:
-                self._exploit_blockers(vpath, qpath)
-            if cur.upper - cur.lower <= 0:
-                break
-            if cur.children is None:
-                if cur is not root and time.perf_counter() >= deadline:
-                    break
-                self._expand(cur)
-            if not cur.children:     # no legal action anywhere: nothing to search
-                break
-            qstar = max(cur.children, key=lambda q: q.upper)  # first max, as the reference
-            nxt = None
-            weu_star = -np.inf
-            root_gap = root.upper - root.lower
-            for v in qstar.children:
-                weu = (v.upper - v.lower) - self.xi * v.weight * root_gap
-                if weu >= weu_star:
-                    weu_star, nxt = weu, v
-            if nxt is None:          # every scenario terminated under qstar
-                break
-            cur = nxt
-            qpath.append(qstar)
-            vpath.append(cur)
-            if not (cur.depth < D and
-                    (cur.upper - cur.lower) - self.xi * cur.weight * root_gap > 0):
-                break
-        return vpath, qpath
+    # ------------------------------------------------------------------ storage
+    def _buffers(self, K, W, A, n_nodes):
+        """Node arrays for searches with K scenarios of width W, kept between decisions (numpy's
+        np.empty leaves untouched pages uncommitted, so a generous size costs little)."""
+        if self._tree is not None:
+            tree, scratch = self._tree
+            if tree[5].shape[1] == W and tree[0].shape[0] >= n_nodes and scratch[0].shape[0] >= K:
+                return self._tree
+        n_q = max(4 * self.depth * A, n_nodes // 8)
+        tree = (np.empty((n_nodes, 6), np.int64), np.empty((n_nodes, 4)),
+                np.empty((n_q, 3), np.int64), np.empty((n_q, 4)),
+                np.empty(n_nodes, np.int64), np.empty((n_nodes, W), np.int64),
+                np.zeros(6, np.int64))
+        scratch = (np.empty((K, W), np.int64), np.empty(K, np.int64), np.empty(K),
+                   np.empty(K, np.bool_), np.empty(K, np.int64),
+                   np.empty(self.depth + 2, np.int64), np.empty(self.depth + 2, np.int64))
+        self._tree = tree, scratch
+        return self._tree
 
-    def _legal(self, states: np.ndarray) -> np.ndarray:
-        A = self.model.n_actions
-        if not self._has_legal:
-            return np.arange(A)
-        mask = np.asarray(self.model.legal_actions(states), dtype=bool)
-        # An action is offered at a node only if it is legal in every scenario there (the
-        # model's step is undefined otherwise); models whose legality depends only on
-        # observable state make this the same as "legal here".
-        ok = mask.all(axis=0)
-        if not ok.any():
-            ok = mask.any(axis=0)
-        return np.flatnonzero(ok)
+    def _grow(self):
+        """Double the node arrays, keeping the tree built so far."""
+        (vi, vf, qi, qf, pool_sid, pool_state, counters), scratch = self._tree
 
-    def _expand(self, v: _VNode) -> None:
-        """Create a Q-node per legal action and a belief node per observation under it."""
-        self._expanded += 1
-        d = v.depth
-        K = self._K
-        u_d = self._u[v.sids, d]
-        disc_d = self._gpow[d]
-        v.children = []
-        new_nodes: list[_VNode] = []
-        parts_states, parts_sids = [], []
-        for a in self._legal(v.states):
-            q = _QNode(int(a))
-            v.children.append(q)
-            ns, obs, r, term = self.model.step(v.states, int(a), u_d)
-            q.step_reward = disc_d * float(np.sum(r)) / K - self.lam
-            keep = ~np.asarray(term, dtype=bool)
-            if not keep.any():
-                continue
-            ns, obs, sids = ns[keep], np.asarray(obs)[keep], v.sids[keep]
-            # Partition by observation: stable sort so scenario order inside a child is fixed.
-            order = np.argsort(obs, kind="stable")
-            obs_sorted = obs[order]
-            cuts = np.flatnonzero(obs_sorted[1:] != obs_sorted[:-1]) + 1
-            ns, sids = ns[order], sids[order]
-            bounds = np.concatenate(([0], cuts, [len(order)]))
-            for j in range(len(bounds) - 1):
-                lo, hi = bounds[j], bounds[j + 1]
-                child = _VNode(d + 1, sids[lo:hi], ns[lo:hi], (hi - lo) / K)
-                q.children.append(child)
-                new_nodes.append(child)
-            parts_states.append(ns)
-            parts_sids.append(sids)
-        if new_nodes:
-            states = np.concatenate(parts_states, axis=0)
-            sids = np.concatenate(parts_sids)
-            sizes = np.fromiter((len(c.sids) for c in new_nodes), dtype=np.int64,
-                                count=len(new_nodes))
-            origin = np.repeat(np.arange(len(new_nodes)), sizes)
-            self._init_bounds(new_nodes, states, origin, sids, d + 1)
-        for q in v.children:
-            q.lower = q.step_reward + sum(c.lower for c in q.children)
-            q.upper = q.step_reward + sum(c.upper for c in q.children)
-            q.uub = q.step_reward + self.lam + sum(c.uub for c in q.children)
+        def bigger(a, used):
+            out = np.empty((2 * a.shape[0],) + a.shape[1:], a.dtype)
+            out[:used] = a[:used]
+            return out
 
-    def _init_bounds(self, nodes: list[_VNode], states: np.ndarray, origin: np.ndarray,
-                     sids: np.ndarray, depth: int) -> None:
-        """Bounds of new belief nodes at one depth, batched: ``origin[i]`` is the node of row i."""
-        n = len(nodes)
-        scale = self._gpow[depth] / self._K
-        ub = np.bincount(origin, weights=np.asarray(self.model.upper_bound(states), float),
-                         minlength=n) * scale
-        if self._has_lb:
-            lb = np.bincount(origin, weights=np.asarray(self.model.lower_bound(states), float),
-                             minlength=n) * scale
-            first = self._group_majority(self.model.default_action(states), origin, n)
-        else:
-            lbsum, first = self._rollout(states, sids, origin, n, depth)
-            lb = lbsum * scale
-        closed = depth >= self.depth - 1
-        for i, node in enumerate(nodes):
-            node.default_value = node.lower = float(lb[i])
-            node.default_action = int(first[i])
-            node.uub = float(ub[i])
-            node.upper = float(ub[i]) - self.lam
-            # As the reference: no search below the last level, and a bound pair that crossed
-            # (inadmissible heuristic or the -lam charge) is closed at the lower bound.
-            if closed or node.upper < node.lower:
-                node.upper = node.lower
-
-    def _group_majority(self, actions, group, n_groups) -> np.ndarray:
-        """Most frequent action per group (ties -> lowest action id: deterministic)."""
-        A = self.model.n_actions
-        acts = np.asarray(actions, dtype=np.int64)
-        if self._nb is not None:
-            return self._nb[0](np.ascontiguousarray(group, dtype=np.int64), acts, n_groups, A)
-        counts = np.bincount(group * A + acts, minlength=n_groups * A).reshape(n_groups, A)
-        return counts.argmax(axis=1)
-
-    def _rollout(self, states, sids, origin, n_origin, d0):
-        """Default-policy value of many new nodes at once (sum over each node's scenarios,
-        discounted to depth d0).
-
-        The policy is history-based, like the reference's DefaultPolicy: the scenarios that
-        share a rollout history act together, taking the majority of the model's per-state
-        ``default_action`` (the reference's MajorityActionPolicy), and split by observation
-        after each step. A per-scenario rollout would let each scenario act on its own hidden
-        state - not a policy the robot could execute, so not a valid lower bound. Groups
-        start as the nodes (``origin``) and only split, so nodes never mix.
-        """
-        model = self.model
-        value = np.zeros(n_origin)
-        end = min(self.depth, d0 + self.rollout_depth)
-        group = origin
-        n_groups = n_origin
-        first = np.zeros(n_origin, dtype=np.int64)
-        if end <= d0:
-            first = self._group_majority(model.default_action(states), origin, n_origin)
-            return value, first
-        disc = 1.0
-        for t in range(d0, end):
-            choice = self._group_majority(model.default_action(states), group, n_groups)
-            if t == d0:
-                first = choice  # groups == origins at the first step
-            act = choice[group]
-            u_t = self._u[sids, t]
-            # Actions actually taken (groups emptied by termination may linger with an id).
-            present = np.flatnonzero(np.bincount(act, minlength=model.n_actions))
-            if len(present) == 1:
-                ns, obs, r, term = model.step(states, int(present[0]), u_t)
-                obs = np.asarray(obs)
-                r = np.asarray(r, dtype=float)
-                term = np.asarray(term, dtype=bool)
-            else:
-                # One step call per distinct action (at most n_actions), never per scenario.
-                ns = np.empty_like(states)
-                obs = np.empty(len(sids), dtype=np.int64)
-                r = np.empty(len(sids))
-                term = np.empty(len(sids), dtype=bool)
-                for a in present:
-                    idx = np.flatnonzero(act == a)
-                    ns_a, obs_a, r_a, term_a = model.step(states[idx], int(a), u_t[idx])
-                    ns[idx], obs[idx], r[idx], term[idx] = ns_a, obs_a, r_a, term_a
-            value += disc * np.bincount(origin, weights=r, minlength=n_origin)
-            disc *= self._gamma
-            if t + 1 >= end:
-                break
-            if term.any():
-                alive = ~term
-                if not alive.any():
-                    break
-                ns, obs, sids, origin, group = (ns[alive], obs[alive], sids[alive],
-                                                origin[alive], group[alive])
-            states = ns
-            # Split each group by its new observation.
-            omin = int(obs.min())
-            span = int(obs.max()) - omin + 1
-            if span == 1:
-                pass                        # nothing splits: keep the groups as they are
-            elif self._nb is not None and n_groups * span <= 1 << 22:
-                group, n_groups = self._nb[1](group, obs.astype(np.int64), n_groups)
-                continue
-            elif n_groups * span <= 65536:
-                # Small key space: a dense mark-and-rank is cheaper than hashing/sorting.
-                key = group * span + (obs - omin)
-                mark = np.zeros(n_groups * span, dtype=np.int64)
-                mark[key] = 1
-                group = np.cumsum(mark)[key] - 1
-            elif n_groups * span < 2 ** 62:
-                _, group = np.unique(group * span + (obs - omin), return_inverse=True)
-            else:
-                _, group = np.unique(np.stack([group, obs], axis=1), axis=0,
-                                     return_inverse=True)
-            group = group.reshape(-1)
-            n_groups = int(group.max()) + 1
-        return value, first
-
-    # ------------------------------------------------------------------ backup
-    @staticmethod
-    def _update_v(v: _VNode) -> None:
-        if v.children is None:
-            return
-        lower = upper = v.default_value
-        uub = -np.inf
-        for q in v.children:
-            if q.lower > lower:
-                lower = q.lower
-            if q.upper > upper:
-                upper = q.upper
-            if q.uub > uub:
-                uub = q.uub
-        # Bounds only tighten: this is what makes the search anytime.
-        if lower > v.lower:
-            v.lower = lower
-        if upper < v.upper:
-            v.upper = upper
-        if uub < v.uub:
-            v.uub = uub
-
-    def _update_q(self, q: _QNode) -> None:
-        lower = upper = q.step_reward
-        uub = q.step_reward + self.lam
-        for c in q.children:
-            lower += c.lower
-            upper += c.upper
-            uub += c.uub
-        if lower > q.lower:
-            q.lower = lower
-        if upper < q.upper:
-            q.upper = upper
-        if uub < q.uub:
-            q.uub = uub
-
-    def _backup(self, vpath, qpath, i: int) -> None:
-        """Update bounds from ``vpath[i]`` up to the root."""
-        for j in range(i, -1, -1):
-            self._update_v(vpath[j])
-            if j > 0:
-                self._update_q(qpath[j - 1])
-
-    # ------------------------------------------------------------------ regularisation
-    def _find_blocker(self, vpath, i: int):
-        count = 1
-        for j in range(i, -1, -1):
-            v = vpath[j]
-            if v.uub - count * self.lam <= v.default_value:
-                return j
-            count += 1
-        return None
-
-    def _exploit_blockers(self, vpath, qpath) -> None:
-        """Reference ``ExploitBlockers``: where the subtree cannot beat the default policy by
-        more than its size penalty, collapse it to the default policy's value."""
-        i = len(vpath) - 1
-        while i >= 0:
-            j = self._find_blocker(vpath, i)
-            if j is None:
-                return
-            nodes = [vpath[i]] if (i == 0 or j == i) else qpath[i - 1].children
-            for n in nodes:
-                n.lower = n.upper = n.uub = n.default_value
-            self._backup(vpath, qpath, i)
-            i -= 1
-
-    def _optimal_action(self, root: _VNode) -> int:
-        best_a, best_v = -1, -np.inf
-        for q in root.children or ():
-            if q.lower > best_v:
-                best_a, best_v = q.action, q.lower
-        if root.default_value > best_v:
-            return int(root.default_action)
-        # keep the default policy's action unless the search found one better by a margin: where
-        # the sampled values tie (an action whose effect lies beyond the tree), acting by the
-        # default beats acting on scenario noise. Each other action is ranked by its value less
-        # its margin; the default action by its value.
-        if (self.prefer_default > 0 or self.action_margin is not None) and root.children:
-            margin = (self.action_margin if self.action_margin is not None
-                      else np.full(max(q.action for q in root.children) + 1, self.prefer_default))
-            best_a, best_v = -1, -np.inf
-            for q in root.children:
-                v = q.lower if q.action == root.default_action else q.lower - margin[q.action]
-                if v > best_v or (v == best_v and q.action == root.default_action):
-                    best_a, best_v = q.action, v
-        return int(best_a)
+        nv, nq, npool = int(counters[NV]), int(counters[NQ]), int(counters[NP])
+        tree = (bigger(vi, nv), bigger(vf, nv), bigger(qi, nq), bigger(qf, nq),
+                bigger(pool_sid, npool), bigger(pool_state, npool), counters)
+        self._tree = tree, scratch
+        return tree

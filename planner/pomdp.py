@@ -29,8 +29,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from planner import comm
+from planner.despot import Kernels, batch_step
 from planner.task import HAVE_INGREDIENTS, POUR, KitchenTask, ROBOT_ACTIONS
 
 N_TASK_ACTIONS = len(ROBOT_ACTIONS)
@@ -88,11 +90,12 @@ class KitchenPOMDP:
         self.messages = tuple(int(m) for m in messages)
         self.n_actions = N_TASK_ACTIONS + len(self.messages)
         self._bounds = BoundTables.load_or_build(task, comm_model, human, self.discount, cache_dir)
-        self._tables = self._kernel_tables()
         self.message_legal = message_legality(task)[:, list(self.messages)]
+        self.kernels = Kernels(self._kernel_tables(), _step, _greedy, _upper_bound, _lower_bound,
+                               _legal)
 
     def _kernel_tables(self):
-        """The arrays the compiled step reads. The human's feature is separable, f = A[s] + B[s_RC]
+        """The arrays the compiled kernels read. The human's feature is separable, f = A[s] + B[s_RC]
         (interim feature times context), which is checked here rather than assumed."""
         task, cm, human = self.task, self.comm, self.human
         n, n_rc = task.n_states, cm.n_states
@@ -109,7 +112,10 @@ class KitchenPOMDP:
                 task.done, cm.heard_table, cm.next_table, cm.bonus_table, cm.cost_table, fs, fr,
                 np.ascontiguousarray(human.pi_H, dtype=np.float64),
                 np.ascontiguousarray(human.T_X, dtype=np.float64),
-                np.ascontiguousarray(response, dtype=np.float64))
+                np.ascontiguousarray(response, dtype=np.float64),
+                np.ascontiguousarray(task.greedy_action, dtype=np.int64),
+                self._bounds.upper, self._bounds.lower, float(self._bounds.max_bonus),
+                np.ascontiguousarray(task.legal_robot), np.ascontiguousarray(self.message_legal))
 
     # --- actions -----------------------------------------------------------------------------
 
@@ -139,8 +145,7 @@ class KitchenPOMDP:
         Numba, not numpy: a step is ~25 dependent table lookups per particle, so with the ~100
         particles of a DESPOT node numpy spends its time in call overhead (measured 0.72 ms per
         call with numpy, see `commplan-study bench planner` for the compiled figure)."""
-        return _step_kernel()(np.ascontiguousarray(states, dtype=np.int64), int(action),
-                              np.ascontiguousarray(u, dtype=np.float64), *self._tables)
+        return batch_step(self.kernels, states, action, u)
 
     def default_action(self, states: np.ndarray) -> np.ndarray:
         return self.task.greedy_action[states[:, 0]]
@@ -160,63 +165,75 @@ class KitchenPOMDP:
         return np.stack([np.full(n, s), np.full(n, s_rc), x], axis=1).astype(np.int64)
 
 
-@functools.lru_cache(maxsize=None)
-def _step_kernel():
-    from numba import njit
+@njit(cache=True)
+def _draw(p, u):  # inverse CDF of one categorical row
+    total = 0.0
+    for i in range(p.shape[0]):
+        total += p[i]
+    acc, target = 0.0, u * total
+    for i in range(p.shape[0] - 1):
+        acc += p[i]
+        if target < acc:
+            return i
+    return p.shape[0] - 1
 
-    @njit(cache=True)
-    def draw(p, u):  # inverse CDF of one categorical row
-        total = 0.0
-        for i in range(p.shape[0]):
-            total += p[i]
-        acc, target = 0.0, u * total
-        for i in range(p.shape[0] - 1):
-            acc += p[i]
-            if target < acc:
-                return i
-        return p.shape[0] - 1
 
-    @njit(cache=True)
-    def step(states, action, u, messages, next_state, p_finish, reward, continue_action,
-             cups_mask, pitcher, stage, done, heard, next_rc, bonus, cost, fs, fr, pi_H, T_X,
-             response):
-        K = states.shape[0]
-        out = np.empty_like(states)
-        obs = np.empty(K, np.int64)
-        rew = np.empty(K)
-        term = np.empty(K, np.bool_)
-        n_task = p_finish.shape[1]
-        msg = -1 if action < n_task else messages[action - n_task]
-        for k in range(K):
-            s, rc, x = states[k, 0], states[k, 1], states[k, 2]
-            a_r = action if action < n_task else continue_action[s]
-            f = fs[s] + fr[heard[rc, msg + 1]]
-            a_h = draw(pi_H[f, x], u[k, 0])
-            x2 = draw(T_X[f, x, a_h], u[k, 1])
-            o = 1 if u[k, 2] < p_finish[s, a_r] else 0
-            s2 = next_state[s, a_h, a_r, o]
-            new = cups_mask[s2] & ~cups_mask[s]
-            fin = -1
-            if pitcher[s2] > pitcher[s]:
-                fin = 5
-            elif new == 1:
-                fin = 0
-            elif new == 2:
-                fin = 1
-            elif new == 4:
-                fin = 2
-            elif new == 8:
-                fin = 3
-            ck = 1 if stage[s] == 1 and (stage[s2] == 2 or stage[s2] == 3) else 0
-            rc2 = next_rc[rc, msg + 1, fin + 1, ck]
-            rew[k] = reward[s, a_h, a_r] + cost[rc, msg + 1] + bonus[rc, msg + 1, fin + 1, ck]
-            utter = draw(response[msg + 1, x2], u[k, 3])
-            obs[k] = (np.int64(s2) * 5 + a_h) * 6 + utter
-            out[k, 0], out[k, 1], out[k, 2] = s2, rc2, x2
-            term[k] = done[s2]
-        return out, obs, rew, term
+# data: KitchenPOMDP._kernel_tables() - the step's tables, then the bounds and legality
+@njit(cache=True)
+def _step(data, state, action, u, out):
+    (messages, next_state, p_finish, reward, continue_action, cups_mask, pitcher, stage, done,
+     heard, next_rc, bonus, cost, fs, fr, pi_H, T_X, response) = data[:18]
+    n_task = p_finish.shape[1]
+    msg = -1 if action < n_task else messages[action - n_task]
+    s, rc, x = state[0], state[1], state[2]
+    a_r = action if action < n_task else continue_action[s]
+    f = fs[s] + fr[heard[rc, msg + 1]]
+    a_h = _draw(pi_H[f, x], u[0])
+    x2 = _draw(T_X[f, x, a_h], u[1])
+    o = 1 if u[2] < p_finish[s, a_r] else 0
+    s2 = next_state[s, a_h, a_r, o]
+    new = cups_mask[s2] & ~cups_mask[s]
+    fin = -1
+    if pitcher[s2] > pitcher[s]:
+        fin = 5
+    elif new == 1:
+        fin = 0
+    elif new == 2:
+        fin = 1
+    elif new == 4:
+        fin = 2
+    elif new == 8:
+        fin = 3
+    ck = 1 if stage[s] == 1 and (stage[s2] == 2 or stage[s2] == 3) else 0
+    rc2 = next_rc[rc, msg + 1, fin + 1, ck]
+    rew = reward[s, a_h, a_r] + cost[rc, msg + 1] + bonus[rc, msg + 1, fin + 1, ck]
+    utter = _draw(response[msg + 1, x2], u[3])
+    out[0], out[1], out[2] = s2, rc2, x2
+    return (np.int64(s2) * 5 + a_h) * 6 + utter, rew, done[s2]
 
-    return step
+
+@njit(cache=True)
+def _greedy(data, state):
+    return data[18][state[0]]
+
+
+@njit(cache=True)
+def _upper_bound(data, state):
+    return data[19][state[0], state[2]] + data[21]
+
+
+@njit(cache=True)
+def _lower_bound(data, state):
+    return data[20][state[0], state[2]]
+
+
+@njit(cache=True)
+def _legal(data, state, action):
+    legal_robot, message_legal = data[22], data[23]
+    n_task = legal_robot.shape[1]
+    if action < n_task:
+        return legal_robot[state[0], action]
+    return message_legal[state[0], action - n_task]
 
 
 def activity_finished(task: KitchenTask, s, s2) -> np.ndarray:

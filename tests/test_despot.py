@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from numba import njit
 
-from planner.despot import Despot, PlanStats
+from planner.despot import Despot, Kernels, PlanStats, batch_step, root_action
+from planner.problems import tiger
 from planner.problems.rocksample import RockSample
 from planner.problems.tag import Tag
 from planner.problems.tiger import LISTEN, OPEN_LEFT, OPEN_RIGHT, Tiger, optimal_values
@@ -23,18 +25,19 @@ def _despot_value(model, solver: Despot, particles, u) -> float:
     vectorised solver must agree with. Leaf/default values follow the solver's definition:
     the model's lower bound if it has one, else the constant default action's rollout."""
     K, D, g = len(particles), solver.depth, model.discount
-    has_lb = callable(getattr(model, "lower_bound", None))
+    k = model.kernels
+    has_lb = k.lower_bound is not None
 
     def default_value(states, sids, d):
         if has_lb:
-            return g ** d * float(np.sum(model.lower_bound(states))) / K
+            return g ** d * sum(k.lower_bound(k.data, np.array([s])) for s in states) / K
         total = 0.0
-        for s, k in zip(states, sids):       # Tiger's default (listen) is state-independent
+        for s, sid in zip(states, sids):     # Tiger's default (listen) is state-independent
             st = np.array([s])
             disc = 1.0
             for t in range(d, min(D, d + solver.rollout_depth)):
-                a = int(model.default_action(st)[0])
-                st, _, r, term = model.step(st, a, u[[k], t])
+                a = int(k.default_action(k.data, st))
+                st, _, r, term = model.step(st, a, u[[sid], t])
                 total += g ** d * disc * float(r[0])
                 disc *= g
                 if term[0]:
@@ -120,22 +123,39 @@ def test_effort_budget_is_deterministic():
     assert s1.trials == 6
 
 
+@njit(cache=True)
+def _stop_or_wait_step(data, s, a, u, out):
+    out[0] = s[0]
+    if a == 0:
+        return 0, 1.0, True
+    if a == 2:                  # _IllegalBest's action: pays 50 - if it were ever stepped
+        return 0, 50.0, False
+    return 0, 0.0, False
+
+
+@njit(cache=True)
+def _wait(data, s):
+    return 1                    # waiting: value 0
+
+
+@njit(cache=True)
+def _loose_bound(data, s):
+    return 100.0
+
+
+@njit(cache=True)
+def _never_action_2(data, s, a):
+    return a != 2
+
+
 class _StopOrWait:
     """Action 0 stops (+1, terminal); action 1 waits (0, stay). Optimal value 1. The upper
     bound is loose (100): only terminal handling (zero future value) closes the gap."""
     n_actions, discount, n_random = 2, 0.9, 1
+    kernels = Kernels((0,), _stop_or_wait_step, _wait, _loose_bound)
 
     def step(self, states, action, u):
-        n = len(states)
-        if action == 0:
-            return states.copy(), np.zeros(n, np.int64), np.ones(n), np.ones(n, bool)
-        return states.copy(), np.zeros(n, np.int64), np.zeros(n), np.zeros(n, bool)
-
-    def default_action(self, states):
-        return np.ones(len(states), np.int64)          # waiting: value 0
-
-    def upper_bound(self, states):
-        return np.full(len(states), 100.0)
+        return batch_step(self.kernels, states, action, u)
 
 
 def test_terminal_states_have_zero_future_value():
@@ -149,16 +169,7 @@ def test_terminal_states_have_zero_future_value():
 class _IllegalBest(_StopOrWait):
     """As _StopOrWait plus action 2 paying 50 - but action 2 is never legal."""
     n_actions = 3
-
-    def step(self, states, action, u):
-        if action == 2:
-            raise AssertionError("illegal action stepped")
-        return super().step(states, action, u)
-
-    def legal_actions(self, states):
-        mask = np.ones((len(states), 3), bool)
-        mask[:, 2] = False
-        return mask
+    kernels = Kernels((0,), _stop_or_wait_step, _wait, _loose_bound, legal=_never_action_2)
 
 
 def test_illegal_actions_are_never_searched_or_chosen():
@@ -193,24 +204,36 @@ def test_tiger_root_action_matches_exact_optimal_policy(p_right, expected):
     assert action == expected
 
 
+@njit(cache=True)
+def _wide_step(data, s, a, u, out):
+    o, r, term = tiger._step(data, s[:1], a, u, out[:1])
+    out[1], out[2] = s[1], s[2]
+    return o, r, term
+
+
+@njit(cache=True)
+def _wide_listen(data, s):
+    return tiger._listen(data, s[:1])
+
+
+@njit(cache=True)
+def _wide_upper(data, s):
+    return tiger._upper_bound(data, s[:1])
+
+
+@njit(cache=True)
+def _wide_lower(data, s):
+    return tiger._lower_bound(data, s[:1])
+
+
 class _WideTiger(Tiger):
     """Tiger with (K, 3) int64 states [tiger, 7, scenario tag]: trailing state axes must pass
     through the solver untouched (the kitchen model's states are (K, 3))."""
 
-    def step(self, states, action, u):
-        ns, o, r, t = super().step(states[:, 0], action, u)
-        out = states.copy()
-        out[:, 0] = ns
-        return out, o, r, t
-
-    def default_action(self, states):
-        return super().default_action(states[:, 0])
-
-    def upper_bound(self, states):
-        return super().upper_bound(states[:, 0])
-
-    def lower_bound(self, states):
-        return super().lower_bound(states[:, 0])
+    def __init__(self):
+        super().__init__()
+        self.kernels = Kernels(self.kernels.data, _wide_step, _wide_listen, _wide_upper,
+                               _wide_lower)
 
 
 def test_states_with_trailing_axes_give_the_same_search():
@@ -220,19 +243,6 @@ def test_states_with_trailing_axes_give_the_same_search():
                                                               trials=40)
     a2, s2 = Despot(_WideTiger(), n_scenarios=200, depth=20).plan(wide, np.random.default_rng(4),
                                                                   trials=40)
-    assert a1 == a2
-    assert (s1.root_lower, s1.root_upper, s1.nodes_expanded) == (s2.root_lower, s2.root_upper,
-                                                                 s2.nodes_expanded)
-
-
-def test_numba_and_numpy_paths_agree():
-    model = Tag()
-    belief = model.initial_belief()
-    belief.update(1, 12)
-    particles = belief.sample(300, np.random.default_rng(8))
-    runs = [Despot(model, n_scenarios=300, lam=0.01, numba=nb).plan(
-        particles, np.random.default_rng(3), trials=4) for nb in (False, True)]
-    (a1, s1), (a2, s2) = runs
     assert a1 == a2
     assert (s1.root_lower, s1.root_upper, s1.nodes_expanded) == (s2.root_lower, s2.root_upper,
                                                                  s2.nodes_expanded)
@@ -253,23 +263,13 @@ def test_rocksample_particle_belief_matches_exact_before_resampling():
 def test_root_keeps_the_default_action_unless_another_beats_it_by_its_margin():
     """Per-action margins: an action is ranked by its value less its margin, the default by its
     value; with no margins the rule is the reference's (the best lower bound)."""
-    from planner.despot import Despot, _QNode, _VNode
+    actions, lowers = [0, 1, 2], [-10.0, -9.0, -7.0]
 
-    root = _VNode(0, np.arange(1), np.zeros((1, 1)), 1.0)
-    root.default_action, root.default_value = 0, -10.0
-    root.children = []
-    for a, v in ((0, -10.0), (1, -9.0), (2, -7.0)):
-        q = _QNode(a)
-        q.lower = v
-        root.children.append(q)
-    solver = Despot.__new__(Despot)
-    solver.prefer_default, solver.action_margin = 0.0, None
-    assert solver._optimal_action(root) == 2
-    solver.action_margin = np.array([0.5, 0.5, 3.5])
-    assert solver._optimal_action(root) == 1   # 2 is 3 better than the default: not by 3.5
-    solver.action_margin = np.array([0.5, 0.5, 1.0])
-    assert solver._optimal_action(root) == 2
-    solver.action_margin = np.array([0.5, 1.5, 3.5])
-    assert solver._optimal_action(root) == 0   # neither clears its margin
-    solver.prefer_default, solver.action_margin = 3.5, None
-    assert solver._optimal_action(root) == 0
+    def pick(prefer_default=0.0, margin=None):
+        return root_action(0, -10.0, actions, lowers, prefer_default, margin)
+
+    assert pick() == 2
+    assert pick(margin=[0.5, 0.5, 3.5]) == 1   # 2 is 3 better than the default: not by 3.5
+    assert pick(margin=[0.5, 0.5, 1.0]) == 2
+    assert pick(margin=[0.5, 1.5, 3.5]) == 0   # neither clears its margin
+    assert pick(prefer_default=3.5) == 0

@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
+from numba import njit
 
+from planner.despot import Kernels, batch_step
 from planner.problems._mdp import COMPASS, value_iteration
 from planner.problems.belief import ExactBelief, ParticleBelief
 
@@ -30,6 +32,37 @@ LAYOUTS = {
     (11, 11): ([(0, 3), (0, 7), (1, 8), (2, 4), (3, 3), (3, 8), (4, 3), (5, 8), (6, 1),
                 (9, 3), (9, 9)], (0, 5)),
 }
+
+
+# data = (next state [s, a], reward [s, a], exit [s, a], check efficiency [cell, rock],
+#         number of rocks, MDP value, value of walking east)
+@njit(cache=True)
+def _step(data, s, a, u, out):
+    nxt, rew, ext, eff, k = data[0], data[1], data[2], data[3], data[4]
+    s0 = s[0]
+    out[0] = nxt[s0, a]
+    obs = NONE
+    if a > SAMPLE:
+        i = a - SAMPLE - 1
+        good = (s0 >> i) & 1
+        obs = good if u[0] < eff[s0 >> k, i] else 1 - good
+    return obs, rew[s0, a], ext[s0, a]
+
+
+@njit(cache=True)
+def _east(data, s):
+    return 1
+
+
+@njit(cache=True)
+def _mdp_bound(data, s):
+    return data[5][s[0]]
+
+
+@njit(cache=True)
+def _east_bound(data, s):
+    # Reference RockSampleEastScenarioLowerBound: walk east and exit.
+    return data[6][s[0]]
 
 
 class RockSample:
@@ -59,6 +92,8 @@ class RockSample:
         self._mdp_v = V
         x_all = (np.arange(self.n_states) >> n_rocks) % size
         self._east_v = 10.0 * discount ** (size - x_all - 1)   # table: a float pow per call is slow
+        self.kernels = Kernels((self._next, self._reward, self._exit, self.efficiency, self.k,
+                                self._mdp_v, self._east_v), _step, _east, _mdp_bound, _east_bound)
 
     def _tables(self):
         """Deterministic successor, reward and exit flag for every (state, action)."""
@@ -84,28 +119,7 @@ class RockSample:
 
     # -- generative interface -------------------------------------------------------------
     def step(self, states, action, u):
-        s = np.asarray(states, dtype=np.int64)
-        r = self._reward[s, action]
-        term = self._exit[s, action]
-        nxt = self._next[s, action]
-        if action > SAMPLE:
-            i = action - SAMPLE - 1
-            good = (s >> i) & 1
-            right = u[:, 0] < self.efficiency[s >> self.k, i]
-            obs = np.where(right, good, 1 - good)
-        else:
-            obs = np.full(len(s), NONE, dtype=np.int64)
-        return nxt, obs, r, term
-
-    def default_action(self, states):
-        return np.full(len(states), 1, dtype=np.int64)   # east
-
-    def upper_bound(self, states):
-        return self._mdp_v[np.asarray(states, dtype=np.int64)]
-
-    def lower_bound(self, states):
-        # Reference RockSampleEastScenarioLowerBound: walk east and exit.
-        return self._east_v[np.asarray(states, dtype=np.int64)]
+        return batch_step(self.kernels, states, action, u)
 
     # -- belief (kept out of the solver) --------------------------------------------------
     def initial_belief(self, kind: str = "exact", rng: np.random.Generator | None = None):

@@ -18,12 +18,33 @@ from collections import deque
 
 import numpy as np
 import scipy.sparse as sp
+from numba import njit
 
+from planner.despot import Kernels, batch_step
 from planner.problems._mdp import COMPASS, value_iteration
 from planner.problems.belief import ExactBelief
 
 _MAP = ["#####...##", "#####...##", "#####...##", "..........", ".........."]
 TAG = 4
+
+
+# data = (next state [s, a, fifth of u], observation of a state, reward [s, a], terminal [s, a],
+#         MDP policy, upper bound)
+@njit(cache=True)
+def _step(data, s, a, u, out):
+    nxt = data[0][s[0], a, min(int(u[0] * 5), 4)]
+    out[0] = nxt
+    return data[1][nxt], data[2][s[0], a], data[3][s[0], a]
+
+
+@njit(cache=True)
+def _mdp_action(data, s):
+    return data[4][s[0]]
+
+
+@njit(cache=True)
+def _shortest_path_bound(data, s):
+    return data[5][s[0]]
 
 
 class Tag:
@@ -83,6 +104,9 @@ class Tag:
         self._reward[:, TAG] = np.where(same, self.tag_reward, -self.tag_reward)
         self._term = np.zeros((S, 5), dtype=bool)
         self._term[:, TAG] = same
+        self.kernels = Kernels((self._next_table, self.obs_of, self._reward, self._term,
+                                self._mdp_policy.astype(np.int64), self._ub),
+                               _step, _mdp_action, _shortest_path_bound)
 
     # -- construction helpers -------------------------------------------------------------
     def _opp_distribution(self, rob, opp, index):
@@ -143,16 +167,7 @@ class Tag:
 
     # -- generative interface -------------------------------------------------------------
     def step(self, states, action, u):
-        s = np.asarray(states, dtype=np.int64)
-        fifth = np.minimum((u[:, 0] * 5).astype(np.int64), 4)
-        nxt = self._next_table[s, action, fifth]
-        return nxt, self.obs_of[nxt], self._reward[s, action], self._term[s, action]
-
-    def default_action(self, states):
-        return self._mdp_policy[np.asarray(states, dtype=np.int64)]
-
-    def upper_bound(self, states):
-        return self._ub[np.asarray(states, dtype=np.int64)]
+        return batch_step(self.kernels, states, action, u)
 
     # -- belief (kept out of the solver) --------------------------------------------------
     def initial_belief(self) -> ExactBelief:

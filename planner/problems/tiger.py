@@ -10,10 +10,39 @@ placed again uniformly at random and the observation is uninformative (as in the
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
+from planner.despot import Kernels, batch_step
 from planner.problems.belief import ExactBelief
 
 LISTEN, OPEN_LEFT, OPEN_RIGHT = 0, 1, 2
+
+
+# data = (accuracy, discount)
+@njit(cache=True)
+def _step(data, s, a, u, out):
+    tiger = s[0]
+    if a == LISTEN:
+        out[0] = tiger
+        return (tiger if u[0] < data[0] else 1 - tiger), -1.0, False
+    tiger_side = 0 if a == OPEN_LEFT else 1
+    out[0] = 1 if u[1] < 0.5 else 0
+    return (1 if u[0] < 0.5 else 0), (-100.0 if tiger == tiger_side else 10.0), False
+
+
+@njit(cache=True)
+def _listen(data, s):
+    return 0                # listen: needs no hidden information
+
+
+@njit(cache=True)
+def _upper_bound(data, s):
+    return 10.0 / (1 - data[1])     # knowing the tiger, open the other door every step
+
+
+@njit(cache=True)
+def _lower_bound(data, s):
+    return -1.0 / (1 - data[1])     # listening forever: a policy, hence a lower bound
 
 
 class Tiger:
@@ -24,32 +53,12 @@ class Tiger:
                  analytic_lower_bound: bool = True):
         self.discount = discount
         self.accuracy = accuracy
-        if not analytic_lower_bound:
-            # Exercise the solver's default-policy rollout instead of the closed form.
-            self.lower_bound = None
+        # without the closed form the solver's default-policy rollout is exercised instead
+        self.kernels = Kernels((float(accuracy), float(discount)), _step, _listen, _upper_bound,
+                               _lower_bound if analytic_lower_bound else None)
 
     def step(self, states, action, u):
-        s = np.asarray(states, dtype=np.int64)
-        if action == LISTEN:
-            heard_right = np.where(u[:, 0] < self.accuracy, s, 1 - s)
-            return s.copy(), heard_right.astype(np.int64), np.full(len(s), -1.0), \
-                np.zeros(len(s), dtype=bool)
-        tiger_side = 0 if action == OPEN_LEFT else 1
-        r = np.where(s == tiger_side, -100.0, 10.0)
-        nxt = (u[:, 1] < 0.5).astype(np.int64)
-        obs = (u[:, 0] < 0.5).astype(np.int64)
-        return nxt, obs, r, np.zeros(len(s), dtype=bool)
-
-    def default_action(self, states):
-        return np.zeros(len(states), dtype=np.int64)  # listen: needs no hidden information
-
-    def upper_bound(self, states):
-        # Knowing the tiger, open the other door every step.
-        return np.full(len(states), 10.0 / (1 - self.discount))
-
-    def lower_bound(self, states):
-        # Listening forever: a policy, hence a lower bound at any horizon.
-        return np.full(len(states), -1.0 / (1 - self.discount))
+        return batch_step(self.kernels, states, action, u)
 
     # -- belief (kept out of the solver) ------------------------------------------------
     def initial_belief(self) -> ExactBelief:

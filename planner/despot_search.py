@@ -1,0 +1,493 @@
+"""The compiled DESPOT search (see :mod:`planner.despot` for its semantics), as a template.
+
+The search calls the problem's kernels as the five module globals below. Numba cannot cache a
+function that takes functions as arguments (nor one that calls an argument in a loop), and
+compiling the search takes ~10 s, so :func:`planner.despot.bind` writes a copy of this file per
+problem with that line replaced by imports of the problem's kernels and imports the copy: each
+problem gets its own search, compiled once per machine and cached, with its kernels inlined.
+"""
+
+import numpy as np
+from numba import njit
+
+step = default_action = upper_bound = lower_bound = legal = None  # BIND: the problem's kernels
+
+# ------------------------------------------------------------------------------------------
+# Array-backed tree. Belief nodes: vi[node] = (depth, n scenarios, first pool row, default
+# action, first action child or -1 while a leaf, number of action children); vf[node] = (lower,
+# upper, uub, default value). Action nodes: qi = (action, first belief child, number of them);
+# qf = (lower, upper, uub, step reward). A node's scenarios are the pool rows
+# [start, start + n): scenario id `pool_sid` and current state `pool_state`. Children of one
+# expansion are created together, so they are contiguous in every array.
+VD, VN, VS, VA, VQ, VNQ = range(6)
+QA, QV, QNV = range(3)
+LO, UP, UUB, DV = range(4)
+RW = 3                       # qf column of the step reward
+NV, NQ, NP, TRIALS, EXPANDED, MAXDEPTH = range(6)   # counters
+RUN_BUDGET, RUN_CLOSED, RUN_FULL, RUN_CAP = range(4)  # why a chunk of trials returned
+
+
+@njit(cache=True)
+def _block_sum(a, lo, n):
+    """numpy's pairwise summation below its block size (128): 8 accumulators."""
+    if n < 8:
+        res = 0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - (n % 8):
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit(cache=True)
+def _pairwise_sum(a, lo, n):
+    """numpy's pairwise summation (``np.sum`` of a float64 vector), so the compiled search's
+    bounds are bit for bit those of the numpy solver it replaced. numpy recurses on halves cut
+    at multiples of 8; this walks the same tree with a stack (numba's cache cannot reload a
+    recursive function)."""
+    if n <= 128:
+        return _block_sum(a, lo, n)
+    s_lo = np.empty(64, np.int64)
+    s_n = np.empty(64, np.int64)
+    s_left = np.empty(64)
+    s_stage = np.empty(64, np.int64)        # 0 fresh, 1 left half pending, 2 right half pending
+    s_lo[0], s_n[0], s_stage[0] = lo, n, 0
+    sp = 1
+    val = 0.0
+    have = False                            # `val` holds a finished half's sum
+    while True:
+        top = sp - 1
+        if have:
+            if s_stage[top] == 1:
+                s_left[top] = val
+                s_stage[top] = 2
+                have = False
+                n2 = s_n[top] // 2
+                n2 -= n2 % 8
+                s_lo[sp], s_n[sp], s_stage[sp] = s_lo[top] + n2, s_n[top] - n2, 0
+                sp += 1
+            else:
+                val = s_left[top] + val
+                sp -= 1
+                if sp == 0:
+                    return val
+            continue
+        if s_n[top] <= 128:
+            val = _block_sum(a, s_lo[top], s_n[top])
+            have = True
+            sp -= 1
+            continue
+        n2 = s_n[top] // 2
+        n2 -= n2 % 8
+        s_stage[top] = 1
+        s_lo[sp], s_n[sp], s_stage[sp] = s_lo[top], n2, 0
+        sp += 1
+
+
+@njit(cache=True)
+def _majority(counts):
+    """Most frequent action (ties -> lowest action id: deterministic)."""
+    best = 0
+    for a in range(1, counts.shape[0]):
+        if counts[a] > counts[best]:
+            best = a
+    return best
+
+
+@njit(cache=True)
+def _rollout(data, states, sids, u, d0, end, gamma, n_actions):
+    """Default-policy value of one new node (sum over its scenarios, discounted to depth d0).
+
+    The policy is history-based, like the reference's DefaultPolicy: the scenarios that share a
+    rollout history act together, taking the majority of the per-state ``default_action`` (the
+    reference's MajorityActionPolicy), and split by observation after each step. A per-scenario
+    rollout would let each scenario act on its own hidden state - not a policy the robot could
+    execute, so not a valid lower bound. Scenarios keep their order (sums are taken in it)."""
+    n, W = states.shape
+    cur = states.copy()
+    nxt = np.empty_like(cur)
+    sid = sids.copy()
+    group = np.zeros(n, np.int64)
+    n_groups = 1
+    obs = np.empty(n, np.int64)
+    rew = np.empty(n)
+    term = np.empty(n, np.bool_)
+    counts = np.zeros((n, n_actions), np.int64)
+    choice = np.empty(n, np.int64)
+    # splitting: the new groups made from old group g form a chain head[g] -> link[...]
+    head = np.empty(n, np.int64)
+    link = np.empty(n, np.int64)
+    new_obs = np.empty(n, np.int64)
+    value = 0.0
+    disc = 1.0
+    for t in range(d0, end):
+        counts[:n_groups] = 0
+        for i in range(n):
+            counts[group[i], default_action(data, cur[i])] += 1
+        for g in range(n_groups):
+            choice[g] = _majority(counts[g])
+        step_sum = 0.0
+        for i in range(n):
+            o, r, te = step(data, cur[i], choice[group[i]], u[sid[i], t], nxt[i])
+            obs[i], rew[i], term[i] = o, r, te
+            step_sum += r
+        value += disc * step_sum
+        disc *= gamma
+        if t + 1 >= end:
+            break
+        m = 0                                   # drop the scenarios that terminated
+        for i in range(n):
+            if not term[i]:
+                cur[m] = nxt[i]
+                sid[m], group[m], obs[m] = sid[i], group[i], obs[i]
+                m += 1
+        n = m
+        if n == 0:
+            break
+        # split each group by its new observation (the numbering of groups does not matter)
+        head[:n_groups] = -1
+        n_new = 0
+        for i in range(n):
+            g = group[i]
+            c = head[g]
+            while c >= 0 and new_obs[c] != obs[i]:
+                c = link[c]
+            if c < 0:
+                c = n_new
+                n_new += 1
+                new_obs[c] = obs[i]
+                link[c] = head[g]
+                head[g] = c
+            group[i] = c
+        n_groups = n_new
+    return value
+
+
+@njit(cache=True)
+def _init_node(has_lb, data, v, vi, vf,
+               pool_sid, pool_state, u, gpow, K, D, lam, rollout_depth, n_actions):
+    """Bounds and default action of a new belief node."""
+    d, n, st = vi[v, VD], vi[v, VN], vi[v, VS]
+    counts = np.zeros(n_actions, np.int64)
+    ub_sum = 0.0
+    for i in range(st, st + n):
+        ub_sum += upper_bound(data, pool_state[i])
+        counts[default_action(data, pool_state[i])] += 1
+    scale = gpow[d] / K
+    first = _majority(counts)
+    if has_lb:
+        lb_sum = 0.0
+        for i in range(st, st + n):
+            lb_sum += lower_bound(data, pool_state[i])
+    else:
+        end = min(D, d + rollout_depth)
+        lb_sum = 0.0
+        if end > d:
+            lb_sum = _rollout(data, pool_state[st:st + n],
+                              pool_sid[st:st + n], u, d, end, gpow[1], n_actions)
+    lb = lb_sum * scale
+    ub = ub_sum * scale
+    vf[v, DV] = lb
+    vf[v, LO] = lb
+    vi[v, VA] = first
+    vf[v, UUB] = ub
+    vf[v, UP] = ub - lam
+    # As the reference: no search below the last level, and a bound pair that crossed
+    # (inadmissible heuristic or the -lam charge) is closed at the lower bound.
+    if d >= D - 1 or vf[v, UP] < vf[v, LO]:
+        vf[v, UP] = vf[v, LO]
+    vi[v, VQ] = -1
+    vi[v, VNQ] = 0
+
+
+@njit(cache=True)
+def _expand(has_lb, data, v, vi, vf,
+            qi, qf, pool_sid, pool_state, counters, u, gpow, K, D, lam, rollout_depth,
+            n_actions, ns, obs, rew, term, kept):
+    """Create an action node per legal action and a belief node per observation under it."""
+    counters[EXPANDED] += 1
+    d, n, st = vi[v, VD], vi[v, VN], vi[v, VS]
+    # An action is offered at a node only if it is legal in every scenario there (the model's
+    # step is undefined otherwise); models whose legality depends only on observable state make
+    # this the same as "legal here". If none is, those legal in any scenario.
+    ok = np.ones(n_actions, np.bool_)
+    anyok = np.zeros(n_actions, np.bool_)
+    for a in range(n_actions):
+        for i in range(st, st + n):
+            if legal(data, pool_state[i], a):
+                anyok[a] = True
+            else:
+                ok[a] = False
+    if not ok.any():
+        ok = anyok
+    disc_d = gpow[d]
+    q0 = counters[NQ]
+    vi[v, VQ] = q0
+    nq = 0
+    v_first = counters[NV]
+    for a in range(n_actions):
+        if not ok[a]:
+            continue
+        q = q0 + nq
+        nq += 1
+        qi[q, QA] = a
+        for i in range(n):
+            o, r, te = step(data, pool_state[st + i], a, u[pool_sid[st + i], d], ns[i])
+            obs[i], rew[i], term[i] = o, r, te
+        qf[q, RW] = disc_d * _pairwise_sum(rew, 0, n) / K - lam
+        m = 0
+        for i in range(n):
+            if not term[i]:
+                kept[m] = i                 # kept scenario, in order
+                m += 1
+        qi[q, QV] = counters[NV]
+        qi[q, QNV] = 0
+        if m == 0:
+            continue
+        keys = np.empty(m, np.int64)
+        for j in range(m):
+            keys[j] = obs[kept[j]]
+        order = np.argsort(keys, kind="mergesort")  # stable: scenario order inside a child
+        p = counters[NP]
+        j = 0
+        while j < m:
+            child = counters[NV]
+            counters[NV] += 1
+            qi[q, QNV] += 1
+            vi[child, VD] = d + 1
+            vi[child, VS] = p
+            cnt = 0
+            o = keys[order[j]]
+            while j < m and keys[order[j]] == o:
+                i = kept[order[j]]
+                pool_sid[p] = pool_sid[st + i]
+                pool_state[p] = ns[i]
+                p += 1
+                cnt += 1
+                j += 1
+            vi[child, VN] = cnt
+        counters[NP] = p
+    counters[NQ] = q0 + nq
+    vi[v, VNQ] = nq
+    for c in range(v_first, counters[NV]):
+        _init_node(has_lb, data, c, vi, vf,
+                   pool_sid, pool_state, u, gpow, K, D, lam, rollout_depth, n_actions)
+    for q in range(q0, q0 + nq):
+        lo_sum = 0.0
+        up_sum = 0.0
+        uub_sum = 0.0
+        for c in range(qi[q, QV], qi[q, QV] + qi[q, QNV]):
+            lo_sum += vf[c, LO]
+            up_sum += vf[c, UP]
+            uub_sum += vf[c, UUB]
+        qf[q, LO] = qf[q, RW] + lo_sum
+        qf[q, UP] = qf[q, RW] + up_sum
+        qf[q, UUB] = qf[q, RW] + lam + uub_sum
+
+
+@njit(cache=True)
+def _update_v(v, vi, vf, qf):
+    q0 = vi[v, VQ]
+    if q0 < 0:
+        return
+    lower = vf[v, DV]
+    upper = vf[v, DV]
+    uub = -np.inf
+    for q in range(q0, q0 + vi[v, VNQ]):
+        if qf[q, LO] > lower:
+            lower = qf[q, LO]
+        if qf[q, UP] > upper:
+            upper = qf[q, UP]
+        if qf[q, UUB] > uub:
+            uub = qf[q, UUB]
+    # Bounds only tighten: this is what makes the search anytime.
+    if lower > vf[v, LO]:
+        vf[v, LO] = lower
+    if upper < vf[v, UP]:
+        vf[v, UP] = upper
+    if uub < vf[v, UUB]:
+        vf[v, UUB] = uub
+
+
+@njit(cache=True)
+def _update_q(q, qi, qf, vf, lam):
+    lower = qf[q, RW]
+    upper = qf[q, RW]
+    uub = qf[q, RW] + lam
+    for c in range(qi[q, QV], qi[q, QV] + qi[q, QNV]):
+        lower += vf[c, LO]
+        upper += vf[c, UP]
+        uub += vf[c, UUB]
+    if lower > qf[q, LO]:
+        qf[q, LO] = lower
+    if upper < qf[q, UP]:
+        qf[q, UP] = upper
+    if uub < qf[q, UUB]:
+        qf[q, UUB] = uub
+
+
+@njit(cache=True)
+def _backup(vpath, qpath, i, vi, vf, qi, qf, lam):
+    """Update bounds from ``vpath[i]`` up to the root."""
+    for j in range(i, -1, -1):
+        _update_v(vpath[j], vi, vf, qf)
+        if j > 0:
+            _update_q(qpath[j - 1], qi, qf, vf, lam)
+
+
+@njit(cache=True)
+def _exploit_blockers(vpath, qpath, n_path, vi, vf, qi, qf, lam):
+    """Reference ``ExploitBlockers``: where the subtree cannot beat the default policy by more
+    than its size penalty, collapse it to the default policy's value."""
+    i = n_path - 1
+    while i >= 0:
+        j = -1                              # the reference's FindBlocker
+        count = 1
+        for jj in range(i, -1, -1):
+            v = vpath[jj]
+            if vf[v, UUB] - count * lam <= vf[v, DV]:
+                j = jj
+                break
+            count += 1
+        if j < 0:
+            return
+        if i == 0 or j == i:
+            lo, hi = vpath[i], vpath[i] + 1
+        else:
+            q = qpath[i - 1]
+            lo, hi = qi[q, QV], qi[q, QV] + qi[q, QNV]
+        for c in range(lo, hi):
+            vf[c, LO] = vf[c, DV]
+            vf[c, UP] = vf[c, DV]
+            vf[c, UUB] = vf[c, DV]
+        _backup(vpath, qpath, i, vi, vf, qi, qf, lam)
+        i -= 1
+
+
+@njit(cache=True)
+def _search(has_lb, data, vi, vf, qi,
+            qf, pool_sid, pool_state, counters, u, gpow, K, D, lam, xi, rollout_depth,
+            n_actions, max_trials, max_expansions, ns, obs, rew, term, kept, vpath, qpath):
+    """Run trials from the root (node 0) until ``max_trials`` have run, the root gap closes, the
+    node arrays might not hold one more trial, or ``max_expansions`` is reached (a wall-clock
+    budget: no new expansion past it). Returns why it stopped (RUN_*)."""
+    root = 0
+    worst = D * n_actions * K             # most belief nodes (and pool rows) one trial can add
+    while counters[TRIALS] < max_trials:
+        if vf[root, UP] - vf[root, LO] <= 1e-6:
+            return RUN_CLOSED
+        if (counters[NV] + worst > vi.shape[0] or counters[NP] + worst > pool_sid.shape[0]
+                or counters[NQ] + D * n_actions > qi.shape[0]):
+            return RUN_FULL
+        # one trial
+        cur = root
+        n_path = 1
+        vpath[0] = root
+        capped = False
+        while True:
+            if lam > 0:
+                _exploit_blockers(vpath, qpath, n_path, vi, vf, qi, qf, lam)
+            if vf[cur, UP] - vf[cur, LO] <= 0:
+                break
+            if vi[cur, VQ] < 0:
+                if cur != root and counters[EXPANDED] >= max_expansions:
+                    capped = True
+                    break
+                _expand(has_lb, data, cur, vi, vf, qi, qf, pool_sid, pool_state, counters, u, gpow, K, D,
+                        lam, rollout_depth, n_actions, ns, obs, rew, term, kept)
+            nq = vi[cur, VNQ]
+            if nq == 0:                     # no legal action anywhere: nothing to search
+                break
+            q0 = vi[cur, VQ]
+            qstar = q0                      # first max, as the reference
+            for q in range(q0 + 1, q0 + nq):
+                if qf[q, UP] > qf[qstar, UP]:
+                    qstar = q
+            nxt = -1
+            weu_star = -np.inf
+            root_gap = vf[root, UP] - vf[root, LO]
+            for c in range(qi[qstar, QV], qi[qstar, QV] + qi[qstar, QNV]):
+                weu = (vf[c, UP] - vf[c, LO]) - xi * (vi[c, VN] / K) * root_gap
+                if weu >= weu_star:
+                    weu_star = weu
+                    nxt = c
+            if nxt < 0:                     # every scenario terminated under qstar
+                break
+            cur = nxt
+            qpath[n_path - 1] = qstar
+            vpath[n_path] = cur
+            n_path += 1
+            if not (vi[cur, VD] < D and
+                    (vf[cur, UP] - vf[cur, LO]) - xi * (vi[cur, VN] / K) * root_gap > 0):
+                break
+        if vi[cur, VD] > counters[MAXDEPTH]:
+            counters[MAXDEPTH] = vi[cur, VD]
+        # stopping early (the cap) is safe: backing up a partial path only tightens bounds
+        _backup(vpath, qpath, n_path - 1, vi, vf, qi, qf, lam)
+        counters[TRIALS] += 1
+        if capped:
+            return RUN_CAP
+    return RUN_BUDGET
+
+
+@njit(cache=True)
+def _init_root(has_lb, data, vi, vf, pool_sid,
+               pool_state, counters, u, gpow, K, D, lam, rollout_depth, n_actions):
+    vi[0, VD] = 0
+    vi[0, VN] = K
+    vi[0, VS] = 0
+    counters[:] = 0
+    counters[NV] = 1
+    counters[NP] = K
+    _init_node(has_lb, data, 0, vi, vf,
+               pool_sid, pool_state, u, gpow, K, D, lam, rollout_depth, n_actions)
+
+
+@njit(cache=True)
+def run(init, data, tree, scratch, params,
+        max_trials, max_expansions):
+    """The compiled search's one entry: with ``init`` bound the root (pool rows [0, K) hold the
+    scenarios), else run trials (see ``_search``). A problem passes its kernels; its cached
+    wrapper (``Kernels.search``) is this call with the kernels bound as globals."""
+    vi, vf, qi, qf, pool_sid, pool_state, counters = tree
+    ns, obs, rew, term, kept, vpath, qpath = scratch
+    u, gpow, K, D, lam, xi, rollout_depth, n_actions, has_lb = params
+    if init:
+        _init_root(has_lb, data, vi, vf,
+                   pool_sid, pool_state, counters, u, gpow, K, D, lam, rollout_depth, n_actions)
+        return RUN_BUDGET
+    return _search(has_lb, data, vi, vf,
+                   qi, qf, pool_sid, pool_state, counters, u, gpow, K, D, lam, xi,
+                   rollout_depth, n_actions, max_trials, max_expansions, ns, obs, rew, term,
+                   kept, vpath, qpath)
+
+
+@njit(cache=True)
+def batch_step(data, states, action, u):
+    n = states.shape[0]
+    out = np.empty_like(states)
+    obs = np.empty(n, np.int64)
+    rew = np.empty(n)
+    term = np.empty(n, np.bool_)
+    for k in range(n):
+        o, r, te = step(data, states[k], action, u[k], out[k])
+        obs[k], rew[k], term[k] = o, r, te
+    return out, obs, rew, term
+
+
