@@ -10,6 +10,10 @@ bench planner
             same time budget: mean shared reward and simulations per second, as ratios.
 bench study
   trials per minute of the study runner with 1 and 2 workers, and its overhead.
+bench solver
+  our DESPOT and the C++ reference side by side on Tag and RockSample(7,8) (K 500, D 90,
+  gamma 0.95, --time-budget per move): discounted return +- SE of each, and the ratios of
+  trials/s, node expansions/s and reward (planner.problems.bench.side_by_side).
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ def add_parser(sub) -> None:
     from commplan_study.commands import nonneg_int, positive_int
 
     p = sub.add_parser("bench", help="benchmarks of the planner or the study runner")
-    p.add_argument("what", choices=["planner", "study"])
+    p.add_argument("what", choices=["planner", "study", "solver"])
     p.add_argument("--trials", type=positive_int, default=6,
                    help="paired trials per policy for the quality figures (default 6)")
     p.add_argument("--time-budget", type=float, default=0.3,
@@ -49,6 +53,13 @@ def add_parser(sub) -> None:
     p.add_argument("--pomdp-py-trials", type=nonneg_int, default=3,
                    help="paired trials of the pomdp_py side-by-side (default 3; 0 skips it)")
     p.add_argument("--protocol", default="quick", help="protocol for `bench study` (default quick)")
+    p.add_argument("--runs-tag", type=nonneg_int, default=120,
+                   help="`bench solver`: runs of Tag (default 120)")
+    p.add_argument("--runs-rocksample", type=nonneg_int, default=50,
+                   help="`bench solver`: runs of RockSample(7,8) (default 50)")
+    p.add_argument("--reference", default=None,
+                   help="`bench solver`: the C++ reference's run.sh (default: $COMMPLAN_DESPOT_REF, "
+                        "else ../shared/tools/despot-ref/run.sh beside the project)")
     p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
@@ -302,7 +313,50 @@ def _print_planner(r: dict) -> None:
               f"speed {q['speed_ratio']:.1f}x")
 
 
+def _solver(args) -> dict:
+    from planner.problems.bench import find_reference, side_by_side
+
+    if args.time_budget <= 0:
+        raise BadInput(f"--time-budget: expected seconds > 0, got {args.time_budget}")
+    ref = find_reference(args.reference)
+    if args.reference and ref is None:
+        raise BadInput(f"--reference: no such file {args.reference}")
+    if ref is None:
+        _log("bench solver: the C++ reference was not found (../shared/tools/despot-ref/run.sh or "
+             "$COMMPLAN_DESPOT_REF): running ours only")
+    runs = {p: n for p, n in (("tag", args.runs_tag), ("rocksample", args.runs_rocksample)) if n}
+    return side_by_side(runs, time_s=args.time_budget, seed=args.seed, reference=ref, log=_log)
+
+
+def _print_solver(r: dict) -> None:
+    print(f"DESPOT at {r['time_s']} s per move, K {r['n_scenarios']}, D {r['depth']}, "
+          f"gamma {r['discount']}; reference: {r['reference'] or 'not found (ours only)'}")
+    for problem, e in r["problems"].items():
+        o, ref = e["ours"], e["reference"]
+        print(f"{problem}:")
+        print(f"  ours       {o['mean']:8.2f} ± {o['se']:.2f} over {o['runs']} runs; "
+              f"{o['mean_trials_per_move']:.0f} trials/move, {o['trials_per_s']:,.0f} trials/s, "
+              f"{o['expansions_per_s']:,.0f} expansions/s, move max {o['max_move_s']:.3f} s")
+        if ref is None:
+            continue
+        print(f"  reference  {ref['mean']:8.2f} ± {ref['se']:.2f}; "
+              f"{ref['mean_trials_per_move']:.0f} trials/move, {ref['trials_per_s']:,.0f} trials/s, "
+              f"{ref['expansions_per_s']:,.0f} expansions/s, move max {ref['max_move_s']:.3f} s")
+        q, d = e["ratios"], e["reward_difference"]
+        print(f"  ratios ours/reference: trials/s {q['trials_per_s']:.2f}, expansions/s "
+              f"{q['expansions_per_s']:.2f}, reward {q['reward']:.2f}; ours - reference "
+              f"{d['ours_minus_reference']:+.2f} (combined SE {d['combined_se']:.2f})")
+
+
 def run(args) -> int:
+    if args.what == "solver":
+        result = _solver(args)
+        if args.json:
+            json.dump(result, sys.stdout, indent=2)
+            sys.stdout.write("\n")
+        else:
+            _print_solver(result)
+        return 0
     if args.what == "study":
         from commplan_study.study import bench_study
 

@@ -219,10 +219,14 @@ def _init_node(has_lb, data, v, vi, vf,
 @njit(cache=True)
 def _expand(has_lb, data, v, vi, vf,
             qi, qf, pool_sid, pool_state, counters, u, gpow, K, D, lam, rollout_depth,
-            n_actions, ns, obs, rew, term, kept):
+            n_actions, ns, obs, rew, term, d_obs):
     """Create an action node per legal action and a belief node per observation under it."""
     counters[EXPANDED] += 1
     d, n, st = vi[v, VD], vi[v, VN], vi[v, VS]
+    W = pool_state.shape[1]
+    # scratch: the distinct observations (d_obs, K entries), their counts and where each
+    d_cnt = np.empty(n, np.int64)   # child's next scenario goes
+    d_fill = np.empty(n, np.int64)
     # An action is offered at a node only if it is legal in every scenario there (the model's
     # step is undefined otherwise); models whose legality depends only on observable state make
     # this the same as "legal here". If none is, those legal in any scenario.
@@ -251,37 +255,58 @@ def _expand(has_lb, data, v, vi, vf,
             o, r, te = step(data, pool_state[st + i], a, u[pool_sid[st + i], d], ns[i])
             obs[i], rew[i], term[i] = o, r, te
         qf[q, RW] = disc_d * _pairwise_sum(rew, 0, n) / K - lam
-        m = 0
-        for i in range(n):
-            if not term[i]:
-                kept[m] = i                 # kept scenario, in order
-                m += 1
         qi[q, QV] = counters[NV]
         qi[q, QNV] = 0
-        if m == 0:
+        # the surviving scenarios by observation, children in increasing observation, scenario
+        # order d_obs inside a child (a counting sort over the sorted distinct observations)
+        nd = 0
+        for i in range(n):
+            if term[i]:
+                continue
+            o = obs[i]
+            lo, hi = 0, nd
+            while lo < hi:
+                mid = (lo + hi) // 2
+                if d_obs[mid] < o:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            if lo == nd or d_obs[lo] != o:
+                for j in range(nd, lo, -1):
+                    d_obs[j] = d_obs[j - 1]
+                    d_cnt[j] = d_cnt[j - 1]
+                d_obs[lo] = o
+                d_cnt[lo] = 0
+                nd += 1
+            d_cnt[lo] += 1
+        if nd == 0:
             continue
-        keys = np.empty(m, np.int64)
-        for j in range(m):
-            keys[j] = obs[kept[j]]
-        order = np.argsort(keys, kind="mergesort")  # stable: scenario order inside a child
         p = counters[NP]
-        j = 0
-        while j < m:
-            child = counters[NV]
-            counters[NV] += 1
-            qi[q, QNV] += 1
+        for j in range(nd):
+            child = counters[NV] + j
             vi[child, VD] = d + 1
             vi[child, VS] = p
-            cnt = 0
-            o = keys[order[j]]
-            while j < m and keys[order[j]] == o:
-                i = kept[order[j]]
-                pool_sid[p] = pool_sid[st + i]
-                pool_state[p] = ns[i]
-                p += 1
-                cnt += 1
-                j += 1
-            vi[child, VN] = cnt
+            vi[child, VN] = d_cnt[j]
+            d_fill[j] = p
+            p += d_cnt[j]
+        for i in range(n):
+            if term[i]:
+                continue
+            o = obs[i]
+            lo, hi = 0, nd
+            while lo < hi:
+                mid = (lo + hi) // 2
+                if d_obs[mid] < o:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            r = d_fill[lo]
+            d_fill[lo] += 1
+            pool_sid[r] = pool_sid[st + i]
+            for w in range(W):
+                pool_state[r, w] = ns[i, w]
+        counters[NV] += nd
+        qi[q, QNV] = nd
         counters[NP] = p
     counters[NQ] = q0 + nq
     vi[v, VNQ] = nq
@@ -383,7 +408,7 @@ def _exploit_blockers(vpath, qpath, n_path, vi, vf, qi, qf, lam):
 @njit(cache=True)
 def _search(has_lb, data, vi, vf, qi,
             qf, pool_sid, pool_state, counters, u, gpow, K, D, lam, xi, rollout_depth,
-            n_actions, max_trials, max_expansions, ns, obs, rew, term, kept, vpath, qpath):
+            n_actions, max_trials, max_expansions, ns, obs, rew, term, d_obs, vpath, qpath):
     """Run trials from the root (node 0) until ``max_trials`` have run, the root gap closes, the
     node arrays might not hold one more trial, or ``max_expansions`` is reached (a wall-clock
     budget: no new expansion past it). Returns why it stopped (RUN_*)."""
@@ -410,7 +435,7 @@ def _search(has_lb, data, vi, vf, qi,
                     capped = True
                     break
                 _expand(has_lb, data, cur, vi, vf, qi, qf, pool_sid, pool_state, counters, u, gpow, K, D,
-                        lam, rollout_depth, n_actions, ns, obs, rew, term, kept)
+                        lam, rollout_depth, n_actions, ns, obs, rew, term, d_obs)
             nq = vi[cur, VNQ]
             if nq == 0:                     # no legal action anywhere: nothing to search
                 break
@@ -466,7 +491,7 @@ def run(init, data, tree, scratch, params,
     scenarios), else run trials (see ``_search``). A problem passes its kernels; its cached
     wrapper (``Kernels.search``) is this call with the kernels bound as globals."""
     vi, vf, qi, qf, pool_sid, pool_state, counters = tree
-    ns, obs, rew, term, kept, vpath, qpath = scratch
+    ns, obs, rew, term, d_obs, vpath, qpath = scratch
     u, gpow, K, D, lam, xi, rollout_depth, n_actions, has_lb = params
     if init:
         _init_root(has_lb, data, vi, vf,
@@ -475,7 +500,7 @@ def run(init, data, tree, scratch, params,
     return _search(has_lb, data, vi, vf,
                    qi, qf, pool_sid, pool_state, counters, u, gpow, K, D, lam, xi,
                    rollout_depth, n_actions, max_trials, max_expansions, ns, obs, rew, term,
-                   kept, vpath, qpath)
+                   d_obs, vpath, qpath)
 
 
 @njit(cache=True)

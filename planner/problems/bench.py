@@ -6,14 +6,22 @@ belief, plans, executes in the true world, and updates the belief with the real 
 A run's score is its total discounted reward; we report the mean and its standard error.
 
 Usage: ``python -m planner.problems.bench tag --runs 120 --time 1.0`` (prints JSON).
+
+:func:`side_by_side` runs ours and the C++ reference (AdaCompNUS/despot, through a ``run.sh``
+wrapper of its binaries) on the same problems with the same settings and returns both, with
+the ratios of search speed and reward (``commplan-study bench solver``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import re
+import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -62,15 +70,19 @@ def run_episode(model, solver: Despot, seed: int, run: int, *, time_s: float | N
 
 
 def run_benchmark(problem: str, runs: int, time_s: float | None, seed: int = 0, *,
-                  trials: int | None = None, belief: str = "exact", progress=None) -> dict:
+                  trials: int | None = None, belief: str = "exact", progress=None,
+                  n_scenarios: int = 500, depth: int = 90, discount: float = 0.95) -> dict:
     """Mean total discounted reward over ``runs`` episodes with a per-move budget of
     ``time_s`` seconds (or ``trials`` trials). ``belief`` is "exact" or, for RockSample,
     "particle" (the reference's default belief). ``progress(i, episode)`` is called per run."""
     if problem not in PROBLEMS:
         raise ValueError(f"unknown problem {problem!r}; choose from {sorted(PROBLEMS)}")
     cls, opts = PROBLEMS[problem]
-    model = cls()
-    solver = Despot(model, n_scenarios=500, depth=90, xi=0.95, **opts)
+    model = cls(discount=discount)
+    solver = Despot(model, n_scenarios=n_scenarios, depth=depth, xi=0.95, **opts)
+    # load the compiled search now, not inside the first timed move
+    solver.plan(model.initial_belief().sample(4, np.random.default_rng(0)),
+                np.random.default_rng(0), trials=1)
     returns, all_trials, all_expanded, all_move_s = [], [], [], []
     for i in range(runs):
         ep = run_episode(model, solver, seed, i, time_s=time_s, trials=trials,
@@ -91,6 +103,95 @@ def run_benchmark(problem: str, runs: int, time_s: float | None, seed: int = 0, 
                 expansions_per_s=float(np.sum(all_expanded) / np.sum(all_move_s)),
                 max_move_s=float(np.max(all_move_s)),
                 returns=[float(x) for x in r])
+
+
+#: The reference's command line per problem (its own defaults otherwise: xi 0.95, Tag's
+#: pruning constant 0.01 set in its main, RockSample's particle belief).
+REFERENCE_ARGS = {"tag": ["tag"], "rocksample": ["rocksample", "--size", "7", "--number", "8"]}
+#: Our belief tracker matching the reference's: exact for Tag (its Tau), particles for RockSample.
+REFERENCE_BELIEF = {"tag": "exact", "rocksample": "particle"}
+REFERENCE_ENV = "COMMPLAN_DESPOT_REF"
+
+
+def find_reference(explicit: str | None = None) -> Path | None:
+    """The reference's ``run.sh``: ``explicit``, else $COMMPLAN_DESPOT_REF, else
+    ``../shared/tools/despot-ref/run.sh`` beside the project root. None if absent."""
+    if explicit or os.environ.get(REFERENCE_ENV):
+        path = Path(explicit or os.environ[REFERENCE_ENV])
+        return path if path.is_file() else None
+    root = Path(__file__).resolve().parents[2]
+    path = root.parent / "shared" / "tools" / "despot-ref" / "run.sh"
+    return path if path.is_file() else None
+
+
+def parse_reference_log(text: str) -> dict:
+    """Figures of one reference run from its ``-v 3`` output: per move the trials, the nodes
+    expanded and the wall time of ``Search()``; the summary's mean and SE of the total
+    discounted reward."""
+    trials = [int(m) for m in re.findall(r"Trials: no\. / max length = (\d+) /", text)]
+    expanded = [int(m) for m in re.findall(r"# nodes: expanded / total / policy = (\d+) /", text)]
+    search_s = [float(m) for m in re.findall(r"Time spent in \S*Search\(\): ([0-9.eE+-]+)", text)]
+    m = re.search(r"Average total discounted reward \(stderr\) = (\S+) \((\S+)\)", text)
+    if m is None or not trials or len(trials) != len(expanded) or len(trials) != len(search_s):
+        raise RuntimeError("could not read the reference's output (expected its -v 3 log)")
+    return dict(mean=float(m.group(1)), se=float(m.group(2)), moves=len(trials),
+                mean_trials_per_move=float(np.mean(trials)),
+                trials_per_s=float(np.sum(trials) / np.sum(search_s)),
+                expansions_per_s=float(np.sum(expanded) / np.sum(search_s)),
+                mean_move_s=float(np.mean(search_s)), max_move_s=float(np.max(search_s)))
+
+
+def _reference_command(script: Path, problem: str, runs: int, time_s: float, seed: int,
+                       n_scenarios: int, depth: int, discount: float) -> list[str]:
+    return [str(script), *REFERENCE_ARGS[problem], "-t", str(time_s), "-n", str(n_scenarios),
+            "-d", str(depth), "-g", str(discount), "--runs", str(runs), "-r", str(seed),
+            "--silence", "-v", "3"]
+
+
+def side_by_side(runs: dict[str, int], *, time_s: float = 0.3, n_scenarios: int = 500,
+                 depth: int = 90, discount: float = 0.95, seed: int = 1,
+                 reference: Path | None = None, log=None) -> dict:
+    """Ours and the reference on each problem of ``runs`` (problem -> number of runs). The
+    reference runs in a subprocess at the same time as ours on the same problem (the machine
+    has two cores), so both see the same load. Returns per problem both results and the
+    ratios ours / reference of trials per second, expansions per second and reward."""
+    log = log or (lambda msg: None)
+    out = {"time_s": time_s, "n_scenarios": n_scenarios, "depth": depth, "discount": discount,
+           "reference": str(reference) if reference else None, "problems": {}}
+    for problem, n_runs in runs.items():
+        proc = None
+        if reference is not None:
+            cmd = _reference_command(reference, problem, n_runs, time_s, seed, n_scenarios,
+                                     depth, discount)
+            log(f"{problem}: reference running ({' '.join(cmd[1:])})")
+            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                    text=True)
+
+        def progress(i, ep, problem=problem, n_runs=n_runs):
+            log(f"{problem}: ours run {i + 1}/{n_runs}: return {ep['discounted_return']:.2f}, "
+                f"{ep['steps']} steps, {np.mean(ep['trials']):.0f} trials/move")
+
+        ours = run_benchmark(problem, n_runs, time_s, seed, belief=REFERENCE_BELIEF[problem],
+                             progress=progress, n_scenarios=n_scenarios, depth=depth,
+                             discount=discount)
+        ours.pop("returns")
+        entry = {"ours": ours, "reference": None}
+        if proc is not None:
+            text, _ = proc.communicate()
+            if proc.returncode != 0:
+                raise RuntimeError(f"the reference exited with {proc.returncode}: "
+                                   f"{text.strip().splitlines()[-1:]}")
+            ref = entry["reference"] = parse_reference_log(text)
+            entry["ratios"] = {
+                "trials_per_s": ours["trials_per_s"] / ref["trials_per_s"],
+                "expansions_per_s": ours["expansions_per_s"] / ref["expansions_per_s"],
+                "reward": ours["mean"] / ref["mean"],
+            }
+            combined = float(np.hypot(ours["se"], ref["se"]))
+            entry["reward_difference"] = {"ours_minus_reference": ours["mean"] - ref["mean"],
+                                          "combined_se": combined}
+        out["problems"][problem] = entry
+    return out
 
 
 def main(argv=None) -> int:
