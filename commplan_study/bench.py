@@ -329,19 +329,21 @@ def _solver(args) -> dict:
 
 
 def _print_solver(r: dict) -> None:
-    print(f"DESPOT at {r['time_s']} s per move, K {r['n_scenarios']}, D {r['depth']}, "
-          f"gamma {r['discount']}; reference: {r['reference'] or 'not found (ours only)'}")
+    print(f"DESPOT at {r['time_s']} s of CPU per move (the reference's budget), "
+          f"K {r['n_scenarios']}, D {r['depth']}, gamma {r['discount']}; "
+          f"reference: {r['reference'] or 'not found (ours only)'}")
+    print("  (speeds are per CPU second of search; `max` is the longest move in CPU s)")
     for problem, e in r["problems"].items():
         o, ref = e["ours"], e["reference"]
         print(f"{problem}:")
         print(f"  ours       {o['mean']:8.2f} ± {o['se']:.2f} over {o['runs']} runs; "
               f"{o['mean_trials_per_move']:.0f} trials/move, {o['trials_per_s']:,.0f} trials/s, "
-              f"{o['expansions_per_s']:,.0f} expansions/s, move max {o['max_move_s']:.3f} s")
+              f"{o['expansions_per_s']:,.0f} expansions/s, max {o['max_move_s']:.3f} s")
         if ref is None:
             continue
         print(f"  reference  {ref['mean']:8.2f} ± {ref['se']:.2f}; "
               f"{ref['mean_trials_per_move']:.0f} trials/move, {ref['trials_per_s']:,.0f} trials/s, "
-              f"{ref['expansions_per_s']:,.0f} expansions/s, move max {ref['max_move_s']:.3f} s")
+              f"{ref['expansions_per_s']:,.0f} expansions/s, max {ref['max_move_s']:.3f} s")
         q, d = e["ratios"], e["reward_difference"]
         print(f"  ratios ours/reference: trials/s {q['trials_per_s']:.2f}, expansions/s "
               f"{q['expansions_per_s']:.2f}, reward {q['reward']:.2f}; ours - reference "

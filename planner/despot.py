@@ -51,16 +51,18 @@ __all__ = ["GenerativePOMDP", "Kernels", "Despot", "PlanStats", "batch_step", "b
 class Kernels(NamedTuple):
     """A problem's dynamics for the compiled search: numba ``@njit`` functions of one scenario.
 
-    ``s`` is one state row (``int64[:]``; problems with scalar states use rows of width 1),
-    ``data`` the problem's own tuple of arrays/scalars, passed through untouched:
+    A scenario's state is row ``i`` of an int64 array ``S`` (problems with scalar states use
+    rows of width 1): kernels take the array and the row, not a row view (a view costs two
+    atomic reference-count updates, which were 40 % of the search's time). ``data`` is the
+    problem's own tuple of arrays/scalars, passed through untouched:
 
-    * ``step(data, s, a, u, out) -> (obs: int64, reward: float64, terminal: bool)`` writes the
-      next state into ``out`` (same width as ``s``) using the uniforms ``u`` (``float64[:]``,
-      ``n_random`` of them);
-    * ``default_action(data, s) -> int64``: the default policy's action in state s;
-    * ``upper_bound(data, s) -> float64`` and optionally ``lower_bound(data, s) -> float64``
+    * ``step(data, S, i, a, U, k, d, out, j) -> (obs: int64, reward: float64, terminal: bool)``
+      steps state ``S[i]`` by action ``a`` with the uniforms ``U[k, d, :]`` (``n_random`` of
+      them) and writes the next state into row ``j`` of ``out``;
+    * ``default_action(data, S, i) -> int64``: the default policy's action;
+    * ``upper_bound(data, S, i) -> float64`` and optionally ``lower_bound(data, S, i)``
       (without it new nodes get the default policy's rollout);
-    * optionally ``legal(data, s, a) -> bool`` (without it every action is legal).
+    * optionally ``legal(data, S, i, a) -> bool`` (without it every action is legal).
 
     Kernels must be module-level functions (the search imports them by name, see :func:`bind`).
     """
@@ -99,23 +101,27 @@ class PlanStats:
 
 
 @njit(cache=True)
-def no_lower_bound(data, s):
+def no_lower_bound(data, S, i):
     return 0.0
 
 
 @njit(cache=True)
-def always_legal(data, s, a):
+def always_legal(data, S, i, a):
     return True
 
 
-def _kernel_import(f, alias: str) -> str:
-    """The import line that gives the generated search kernel ``f`` as ``alias``."""
+def _kernel_import(f, alias: str) -> tuple[str, str]:
+    """The lines that give the generated search kernel ``f`` as ``alias``, and the source file of
+    its module. The search gets its own copy of the kernel compiled with ``inline="always"``:
+    a call to a separately compiled kernel with array views costs ~80 ns (reference counting
+    of the views), inlined ~2 ns, and a search makes a few calls per scenario per node."""
     py = getattr(f, "py_func", None)
     mod, name = getattr(py, "__module__", None), getattr(py, "__name__", None)
     if mod is None or getattr(sys.modules.get(mod), name, None) is not f:
         raise ValueError(f"kernel {f!r} must be an @njit function at module level (importable "
                          "by its name)")
-    return f"from {mod} import {name} as {alias}"
+    return (f"from {mod} import {name} as _{alias}\n"
+            f"{alias} = njit(inline=\"always\")(_{alias}.py_func)"), sys.modules[mod].__file__
 
 
 _bound: dict = {}
@@ -125,17 +131,21 @@ def bind(kernels: Kernels):
     """The compiled search for one problem's kernels: a copy of :mod:`planner.despot_search`
     with its kernel globals bound by imports, written once under the cache directory
     ($COMMPLAN_CACHE or ~/.cache/commplan-study) and imported, so numba caches it like any
-    module (recompiling only when the template or the binding changes)."""
+    module. The copy's name hashes the template and the kernels' module sources, so editing
+    either compiles a new one (numba alone would not see a kernel's change)."""
     key = (kernels.step, kernels.default_action, kernels.upper_bound,
            kernels.lower_bound or no_lower_bound, kernels.legal or always_legal)
     if key in _bound:
         return _bound[key]
-    lines = [_kernel_import(f, alias) for f, alias in
+    bound = [_kernel_import(f, alias) for f, alias in
              zip(key, ("step", "default_action", "upper_bound", "lower_bound", "legal"))]
     template = Path(despot_search.__file__).read_text()
     marker = next(ln for ln in template.splitlines() if ln.endswith("# BIND: the problem's kernels"))
-    source = template.replace(marker, "\n".join(lines))
-    digest = hashlib.sha256(source.encode()).hexdigest()[:16]
+    source = template.replace(marker, "\n".join(line for line, _ in bound))
+    h = hashlib.sha256(source.encode())
+    for src in sorted({file for _, file in bound}):
+        h.update(Path(src).read_bytes())
+    digest = h.hexdigest()[:16]
     cache = Path(os.environ.get("COMMPLAN_CACHE") or Path.home() / ".cache" / "commplan-study")
     path = cache / "despot" / f"despot_search_{digest}.py"
     if not path.exists() or path.read_text() != source:
@@ -157,8 +167,8 @@ def batch_step(kernels: Kernels, states: np.ndarray, action: int, u: np.ndarray)
     ``states`` is (n,) for problems with scalar states (returned the same shape) or (n, W)."""
     s = np.asarray(states, dtype=np.int64)
     rows = np.ascontiguousarray(s.reshape(len(s), -1))
-    out, obs, rew, term = bind(kernels).batch_step(kernels.data, rows, int(action),
-                                                   np.ascontiguousarray(u, dtype=np.float64))
+    u3 = np.ascontiguousarray(np.asarray(u, dtype=np.float64).reshape(len(s), 1, -1))
+    out, obs, rew, term = bind(kernels).batch_step(kernels.data, rows, int(action), u3)
     return out.reshape(s.shape), obs, rew, term
 
 
@@ -217,19 +227,23 @@ class Despot:
         self._gpow = float(model.discount) ** np.arange(self.depth + 1)
         k = model.kernels
         self._has_lb = k.lower_bound is not None
+        self._has_legal = k.legal is not None
         self._run = bind(k).run
         self._data = k.data
         self._tree = None
 
     # ------------------------------------------------------------------ public
     def plan(self, particles: np.ndarray, rng: np.random.Generator, *,
-             time_s: float | None = None, trials: int | None = None) -> tuple[int, PlanStats]:
+             time_s: float | None = None, trials: int | None = None,
+             clock=time.perf_counter) -> tuple[int, PlanStats]:
         """Search from K start states; return (action, stats). Exactly one budget: ``time_s``
-        (wall clock, live use) or ``trials`` (effort; same particles + same rng state give the
-        same decision on any machine)."""
+        seconds of ``clock`` (wall clock by default, for live use; ``time.process_time`` is the
+        reference's CPU-time budget) or ``trials`` (effort; same particles + same rng state give
+        the same decision on any machine)."""
         if (time_s is None) == (trials is None):
             raise ValueError("give exactly one of time_s or trials")
         t0 = time.perf_counter()
+        c0 = clock()
         particles = np.asarray(particles, dtype=np.int64)
         K = particles.shape[0]
         if K == 0:
@@ -242,7 +256,8 @@ class Despot:
         vi, vf, qi, qf, pool_sid, pool_state, counters = tree
         pool_sid[:K] = np.arange(K)
         pool_state[:K] = rows
-        params = (u, self._gpow, K, D, self.lam, self.xi, self.rollout_depth, A, self._has_lb)
+        params = (u, self._gpow, K, D, self.lam, self.xi, self.rollout_depth, A, self._has_lb,
+                  self._has_legal)
         self._run(True, self._data, tree, scratch, params, 0, 0)
 
         # A wall-clock budget is also enforced inside a trial (no new expansion past the
@@ -255,13 +270,13 @@ class Despot:
             if trials is not None:
                 target = trials
             else:
-                used = time.perf_counter() - t0
+                used = clock() - c0
                 # Same rule as the reference: stop if one more average trial would overrun.
                 if used >= time_s or (n > 0 and used * (n + 1) / n >= time_s):
                     break
                 left = time_s - used
-                # run about half the trials that fit in what is left, then look at the clock
-                target = n + 1 if n == 0 else n + max(1, int(0.5 * left * n / used))
+                # run a third of the trials that fit in what is left, then look at the clock
+                target = n + 1 if n == 0 else n + max(1, int(0.3 * left * n / used))
                 e = int(counters[EXPANDED])
                 if e > 0:
                     cap = e + max(1, int(left * e / used))

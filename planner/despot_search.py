@@ -100,12 +100,12 @@ def _pairwise_sum(a, lo, n):
         sp += 1
 
 
-@njit(cache=True)
-def _majority(counts):
-    """Most frequent action (ties -> lowest action id: deterministic)."""
+@njit(inline="always")
+def _majority(counts, g):
+    """Most frequent action of row g (ties -> lowest action id: deterministic)."""
     best = 0
-    for a in range(1, counts.shape[0]):
-        if counts[a] > counts[best]:
+    for a in range(1, counts.shape[1]):
+        if counts[g, a] > counts[g, best]:
             best = a
     return best
 
@@ -126,8 +126,6 @@ def _rollout(data, states, sids, u, d0, end, gamma, n_actions):
     group = np.zeros(n, np.int64)
     n_groups = 1
     obs = np.empty(n, np.int64)
-    rew = np.empty(n)
-    term = np.empty(n, np.bool_)
     counts = np.zeros((n, n_actions), np.int64)
     choice = np.empty(n, np.int64)
     # splitting: the new groups made from old group g form a chain head[g] -> link[...]
@@ -139,27 +137,24 @@ def _rollout(data, states, sids, u, d0, end, gamma, n_actions):
     for t in range(d0, end):
         counts[:n_groups] = 0
         for i in range(n):
-            counts[group[i], default_action(data, cur[i])] += 1
+            counts[group[i], default_action(data, cur, i)] += 1
         for g in range(n_groups):
-            choice[g] = _majority(counts[g])
+            choice[g] = _majority(counts, g)
+        # step, keeping the scenarios that did not terminate packed at the front of `nxt`
         step_sum = 0.0
+        m = 0
         for i in range(n):
-            o, r, te = step(data, cur[i], choice[group[i]], u[sid[i], t], nxt[i])
-            obs[i], rew[i], term[i] = o, r, te
+            o, r, te = step(data, cur, i, choice[group[i]], u, sid[i], t, nxt, m)
             step_sum += r
+            if not te:
+                sid[m], group[m], obs[m] = sid[i], group[i], o
+                m += 1
         value += disc * step_sum
         disc *= gamma
-        if t + 1 >= end:
+        if t + 1 >= end or m == 0:
             break
-        m = 0                                   # drop the scenarios that terminated
-        for i in range(n):
-            if not term[i]:
-                cur[m] = nxt[i]
-                sid[m], group[m], obs[m] = sid[i], group[i], obs[i]
-                m += 1
         n = m
-        if n == 0:
-            break
+        cur, nxt = nxt, cur
         # split each group by its new observation (the numbering of groups does not matter)
         head[:n_groups] = -1
         n_new = 0
@@ -184,17 +179,17 @@ def _init_node(has_lb, data, v, vi, vf,
                pool_sid, pool_state, u, gpow, K, D, lam, rollout_depth, n_actions):
     """Bounds and default action of a new belief node."""
     d, n, st = vi[v, VD], vi[v, VN], vi[v, VS]
-    counts = np.zeros(n_actions, np.int64)
+    counts = np.zeros((1, n_actions), np.int64)
     ub_sum = 0.0
     for i in range(st, st + n):
-        ub_sum += upper_bound(data, pool_state[i])
-        counts[default_action(data, pool_state[i])] += 1
+        ub_sum += upper_bound(data, pool_state, i)
+        counts[0, default_action(data, pool_state, i)] += 1
     scale = gpow[d] / K
-    first = _majority(counts)
+    first = _majority(counts, 0)
     if has_lb:
         lb_sum = 0.0
         for i in range(st, st + n):
-            lb_sum += lower_bound(data, pool_state[i])
+            lb_sum += lower_bound(data, pool_state, i)
     else:
         end = min(D, d + rollout_depth)
         lb_sum = 0.0
@@ -217,7 +212,7 @@ def _init_node(has_lb, data, v, vi, vf,
 
 
 @njit(cache=True)
-def _expand(has_lb, data, v, vi, vf,
+def _expand(has_lb, has_legal, data, v, vi, vf,
             qi, qf, pool_sid, pool_state, counters, u, gpow, K, D, lam, rollout_depth,
             n_actions, ns, obs, rew, term, d_obs):
     """Create an action node per legal action and a belief node per observation under it."""
@@ -231,15 +226,16 @@ def _expand(has_lb, data, v, vi, vf,
     # step is undefined otherwise); models whose legality depends only on observable state make
     # this the same as "legal here". If none is, those legal in any scenario.
     ok = np.ones(n_actions, np.bool_)
-    anyok = np.zeros(n_actions, np.bool_)
-    for a in range(n_actions):
-        for i in range(st, st + n):
-            if legal(data, pool_state[i], a):
-                anyok[a] = True
-            else:
-                ok[a] = False
-    if not ok.any():
-        ok = anyok
+    if has_legal:
+        anyok = np.zeros(n_actions, np.bool_)
+        for a in range(n_actions):
+            for i in range(st, st + n):
+                if legal(data, pool_state, i, a):
+                    anyok[a] = True
+                else:
+                    ok[a] = False
+        if not ok.any():
+            ok = anyok
     disc_d = gpow[d]
     q0 = counters[NQ]
     vi[v, VQ] = q0
@@ -252,7 +248,7 @@ def _expand(has_lb, data, v, vi, vf,
         nq += 1
         qi[q, QA] = a
         for i in range(n):
-            o, r, te = step(data, pool_state[st + i], a, u[pool_sid[st + i], d], ns[i])
+            o, r, te = step(data, pool_state, st + i, a, u, pool_sid[st + i], d, ns, i)
             obs[i], rew[i], term[i] = o, r, te
         qf[q, RW] = disc_d * _pairwise_sum(rew, 0, n) / K - lam
         qi[q, QV] = counters[NV]
@@ -406,7 +402,7 @@ def _exploit_blockers(vpath, qpath, n_path, vi, vf, qi, qf, lam):
 
 
 @njit(cache=True)
-def _search(has_lb, data, vi, vf, qi,
+def _search(has_lb, has_legal, data, vi, vf, qi,
             qf, pool_sid, pool_state, counters, u, gpow, K, D, lam, xi, rollout_depth,
             n_actions, max_trials, max_expansions, ns, obs, rew, term, d_obs, vpath, qpath):
     """Run trials from the root (node 0) until ``max_trials`` have run, the root gap closes, the
@@ -434,7 +430,7 @@ def _search(has_lb, data, vi, vf, qi,
                 if cur != root and counters[EXPANDED] >= max_expansions:
                     capped = True
                     break
-                _expand(has_lb, data, cur, vi, vf, qi, qf, pool_sid, pool_state, counters, u, gpow, K, D,
+                _expand(has_lb, has_legal, data, cur, vi, vf, qi, qf, pool_sid, pool_state, counters, u, gpow, K, D,
                         lam, rollout_depth, n_actions, ns, obs, rew, term, d_obs)
             nq = vi[cur, VNQ]
             if nq == 0:                     # no legal action anywhere: nothing to search
@@ -492,12 +488,12 @@ def run(init, data, tree, scratch, params,
     wrapper (``Kernels.search``) is this call with the kernels bound as globals."""
     vi, vf, qi, qf, pool_sid, pool_state, counters = tree
     ns, obs, rew, term, d_obs, vpath, qpath = scratch
-    u, gpow, K, D, lam, xi, rollout_depth, n_actions, has_lb = params
+    u, gpow, K, D, lam, xi, rollout_depth, n_actions, has_lb, has_legal = params
     if init:
         _init_root(has_lb, data, vi, vf,
                    pool_sid, pool_state, counters, u, gpow, K, D, lam, rollout_depth, n_actions)
         return RUN_BUDGET
-    return _search(has_lb, data, vi, vf,
+    return _search(has_lb, has_legal, data, vi, vf,
                    qi, qf, pool_sid, pool_state, counters, u, gpow, K, D, lam, xi,
                    rollout_depth, n_actions, max_trials, max_expansions, ns, obs, rew, term,
                    d_obs, vpath, qpath)
@@ -511,7 +507,7 @@ def batch_step(data, states, action, u):
     rew = np.empty(n)
     term = np.empty(n, np.bool_)
     for k in range(n):
-        o, r, te = step(data, states[k], action, u[k], out[k])
+        o, r, te = step(data, states, k, action, u, k, 0, out, k)
         obs[k], rew[k], term[k] = o, r, te
     return out, obs, rew, term
 

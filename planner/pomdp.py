@@ -165,8 +165,8 @@ class KitchenPOMDP:
         return np.stack([np.full(n, s), np.full(n, s_rc), x], axis=1).astype(np.int64)
 
 
-@njit(cache=True)
-def _draw(p, u):  # inverse CDF of one categorical row
+@njit(inline="always")
+def _draw(p, u):  # inverse CDF of one categorical row (inlined: no view is made)
     total = 0.0
     for i in range(p.shape[0]):
         total += p[i]
@@ -180,17 +180,17 @@ def _draw(p, u):  # inverse CDF of one categorical row
 
 # data: KitchenPOMDP._kernel_tables() - the step's tables, then the bounds and legality
 @njit(cache=True)
-def _step(data, state, action, u, out):
+def _step(data, S, i, action, U, k, d, out, j):
     (messages, next_state, p_finish, reward, continue_action, cups_mask, pitcher, stage, done,
      heard, next_rc, bonus, cost, fs, fr, pi_H, T_X, response) = data[:18]
     n_task = p_finish.shape[1]
     msg = -1 if action < n_task else messages[action - n_task]
-    s, rc, x = state[0], state[1], state[2]
+    s, rc, x = S[i, 0], S[i, 1], S[i, 2]
     a_r = action if action < n_task else continue_action[s]
     f = fs[s] + fr[heard[rc, msg + 1]]
-    a_h = _draw(pi_H[f, x], u[0])
-    x2 = _draw(T_X[f, x, a_h], u[1])
-    o = 1 if u[2] < p_finish[s, a_r] else 0
+    a_h = _draw(pi_H[f, x], U[k, d, 0])
+    x2 = _draw(T_X[f, x, a_h], U[k, d, 1])
+    o = 1 if U[k, d, 2] < p_finish[s, a_r] else 0
     s2 = next_state[s, a_h, a_r, o]
     new = cups_mask[s2] & ~cups_mask[s]
     fin = -1
@@ -207,33 +207,33 @@ def _step(data, state, action, u, out):
     ck = 1 if stage[s] == 1 and (stage[s2] == 2 or stage[s2] == 3) else 0
     rc2 = next_rc[rc, msg + 1, fin + 1, ck]
     rew = reward[s, a_h, a_r] + cost[rc, msg + 1] + bonus[rc, msg + 1, fin + 1, ck]
-    utter = _draw(response[msg + 1, x2], u[3])
-    out[0], out[1], out[2] = s2, rc2, x2
+    utter = _draw(response[msg + 1, x2], U[k, d, 3])
+    out[j, 0], out[j, 1], out[j, 2] = s2, rc2, x2
     return (np.int64(s2) * 5 + a_h) * 6 + utter, rew, done[s2]
 
 
 @njit(cache=True)
-def _greedy(data, state):
-    return data[18][state[0]]
+def _greedy(data, S, i):
+    return data[18][S[i, 0]]
 
 
 @njit(cache=True)
-def _upper_bound(data, state):
-    return data[19][state[0], state[2]] + data[21]
+def _upper_bound(data, S, i):
+    return data[19][S[i, 0], S[i, 2]] + data[21]
 
 
 @njit(cache=True)
-def _lower_bound(data, state):
-    return data[20][state[0], state[2]]
+def _lower_bound(data, S, i):
+    return data[20][S[i, 0], S[i, 2]]
 
 
 @njit(cache=True)
-def _legal(data, state, action):
+def _legal(data, S, i, action):
     legal_robot, message_legal = data[22], data[23]
     n_task = legal_robot.shape[1]
     if action < n_task:
-        return legal_robot[state[0], action]
-    return message_legal[state[0], action - n_task]
+        return legal_robot[S[i, 0], action]
+    return message_legal[S[i, 0], action - n_task]
 
 
 def activity_finished(task: KitchenTask, s, s2) -> np.ndarray:

@@ -30,13 +30,13 @@ def _despot_value(model, solver: Despot, particles, u) -> float:
 
     def default_value(states, sids, d):
         if has_lb:
-            return g ** d * sum(k.lower_bound(k.data, np.array([s])) for s in states) / K
+            return g ** d * sum(k.lower_bound(k.data, np.array([[s]]), 0) for s in states) / K
         total = 0.0
         for s, sid in zip(states, sids):     # Tiger's default (listen) is state-independent
             st = np.array([s])
             disc = 1.0
             for t in range(d, min(D, d + solver.rollout_depth)):
-                a = int(k.default_action(k.data, st))
+                a = int(k.default_action(k.data, st.reshape(1, 1), 0))
                 st, _, r, term = model.step(st, a, u[[sid], t])
                 total += g ** d * disc * float(r[0])
                 disc *= g
@@ -124,8 +124,8 @@ def test_effort_budget_is_deterministic():
 
 
 @njit(cache=True)
-def _stop_or_wait_step(data, s, a, u, out):
-    out[0] = s[0]
+def _stop_or_wait_step(data, S, i, a, U, k, d, out, j):
+    out[j, 0] = S[i, 0]
     if a == 0:
         return 0, 1.0, True
     if a == 2:                  # _IllegalBest's action: pays 50 - if it were ever stepped
@@ -134,17 +134,17 @@ def _stop_or_wait_step(data, s, a, u, out):
 
 
 @njit(cache=True)
-def _wait(data, s):
+def _wait(data, S, i):
     return 1                    # waiting: value 0
 
 
 @njit(cache=True)
-def _loose_bound(data, s):
+def _loose_bound(data, S, i):
     return 100.0
 
 
 @njit(cache=True)
-def _never_action_2(data, s, a):
+def _never_action_2(data, S, i, a):
     return a != 2
 
 
@@ -205,25 +205,25 @@ def test_tiger_root_action_matches_exact_optimal_policy(p_right, expected):
 
 
 @njit(cache=True)
-def _wide_step(data, s, a, u, out):
-    o, r, term = tiger._step(data, s[:1], a, u, out[:1])
-    out[1], out[2] = s[1], s[2]
+def _wide_step(data, S, i, a, U, k, d, out, j):
+    o, r, term = tiger._step(data, S, i, a, U, k, d, out, j)   # reads and writes column 0
+    out[j, 1], out[j, 2] = S[i, 1], S[i, 2]
     return o, r, term
 
 
 @njit(cache=True)
-def _wide_listen(data, s):
-    return tiger._listen(data, s[:1])
+def _wide_listen(data, S, i):
+    return tiger._listen(data, S, i)
 
 
 @njit(cache=True)
-def _wide_upper(data, s):
-    return tiger._upper_bound(data, s[:1])
+def _wide_upper(data, S, i):
+    return tiger._upper_bound(data, S, i)
 
 
 @njit(cache=True)
-def _wide_lower(data, s):
-    return tiger._lower_bound(data, s[:1])
+def _wide_lower(data, S, i):
+    return tiger._lower_bound(data, S, i)
 
 
 class _WideTiger(Tiger):

@@ -43,19 +43,24 @@ def run_episode(model, solver: Despot, seed: int, run: int, *, time_s: float | N
                 trials: int | None = None, sim_len: int = 90,
                 belief_kind: str = "exact") -> dict:
     """One closed-loop episode. World, particle sampling and planning draw from separate
-    generators spawned from (seed, run), so a run is reproducible under an effort budget."""
+    generators spawned from (seed, run), so a run is reproducible under an effort budget. A
+    time budget is CPU time of this process, as the reference's (``clock()``): on a shared
+    machine a wall-clock budget would measure the other processes' load. ``move_s`` is the CPU
+    time of each search, ``move_wall_s`` its wall time."""
     world_rng, belief_rng, plan_rng = (np.random.default_rng(s) for s in
                                        np.random.SeedSequence([seed, run]).spawn(3))
     state = np.array([model.start_state(world_rng)], dtype=np.int64)
     belief = (model.initial_belief() if belief_kind == "exact"
               else model.initial_belief(belief_kind, belief_rng))
     total, disc = 0.0, 1.0
-    trials_used, expanded, move_s, steps = [], [], [], 0
+    trials_used, expanded, move_s, move_wall_s, steps = [], [], [], [], 0
     for _ in range(sim_len):
         particles = belief.sample(solver.n_scenarios, belief_rng)
-        t0 = time.perf_counter()
-        action, stats = solver.plan(particles, plan_rng, time_s=time_s, trials=trials)
-        move_s.append(time.perf_counter() - t0)
+        t0, c0 = time.perf_counter(), time.process_time()
+        action, stats = solver.plan(particles, plan_rng, time_s=time_s, trials=trials,
+                                    clock=time.process_time)
+        move_s.append(time.process_time() - c0)
+        move_wall_s.append(time.perf_counter() - t0)
         trials_used.append(stats.trials)
         expanded.append(stats.nodes_expanded)
         state, obs, r, term = model.step(state, action, world_rng.random((1, model.n_random)))
@@ -66,7 +71,7 @@ def run_episode(model, solver: Despot, seed: int, run: int, *, time_s: float | N
             break
         belief.update(action, int(obs[0]))
     return dict(discounted_return=total, steps=steps, trials=trials_used, expanded=expanded,
-                move_s=move_s)
+                move_s=move_s, move_wall_s=move_wall_s)
 
 
 def run_benchmark(problem: str, runs: int, time_s: float | None, seed: int = 0, *,
@@ -83,7 +88,7 @@ def run_benchmark(problem: str, runs: int, time_s: float | None, seed: int = 0, 
     # load the compiled search now, not inside the first timed move
     solver.plan(model.initial_belief().sample(4, np.random.default_rng(0)),
                 np.random.default_rng(0), trials=1)
-    returns, all_trials, all_expanded, all_move_s = [], [], [], []
+    returns, all_trials, all_expanded, all_move_s, all_wall = [], [], [], [], []
     for i in range(runs):
         ep = run_episode(model, solver, seed, i, time_s=time_s, trials=trials,
                          belief_kind=belief)
@@ -91,6 +96,7 @@ def run_benchmark(problem: str, runs: int, time_s: float | None, seed: int = 0, 
         all_trials += ep["trials"]
         all_expanded += ep["expanded"]
         all_move_s += ep["move_s"]
+        all_wall += ep["move_wall_s"]
         if progress is not None:
             progress(i, ep)
     r = np.asarray(returns)
@@ -98,10 +104,10 @@ def run_benchmark(problem: str, runs: int, time_s: float | None, seed: int = 0, 
                 se=float(r.std(ddof=1) / np.sqrt(runs)) if runs > 1 else float("nan"),
                 mean_trials_per_move=float(np.mean(all_trials)),
                 mean_move_s=float(np.mean(all_move_s)),
-                # Search speed over all moves: effort per second of planning wall time.
+                # Search speed over all moves: effort per CPU second of planning.
                 trials_per_s=float(np.sum(all_trials) / np.sum(all_move_s)),
                 expansions_per_s=float(np.sum(all_expanded) / np.sum(all_move_s)),
-                max_move_s=float(np.max(all_move_s)),
+                max_move_s=float(np.max(all_move_s)), max_move_wall_s=float(np.max(all_wall)),
                 returns=[float(x) for x in r])
 
 
@@ -126,11 +132,13 @@ def find_reference(explicit: str | None = None) -> Path | None:
 
 def parse_reference_log(text: str) -> dict:
     """Figures of one reference run from its ``-v 3`` output: per move the trials, the nodes
-    expanded and the wall time of ``Search()``; the summary's mean and SE of the total
-    discounted reward."""
+    expanded, the CPU time of the search (its budget is CPU time) and the wall time of
+    ``Search()``; the summary's mean and SE of the total discounted reward."""
     trials = [int(m) for m in re.findall(r"Trials: no\. / max length = (\d+) /", text)]
     expanded = [int(m) for m in re.findall(r"# nodes: expanded / total / policy = (\d+) /", text)]
-    search_s = [float(m) for m in re.findall(r"Time spent in \S*Search\(\): ([0-9.eE+-]+)", text)]
+    search_s = [float(m) for m in re.findall(
+        r"Time \(CPU s\): path / expansion / backup / total = \S+ / \S+ / \S+ / (\S+)", text)]
+    wall_s = [float(m) for m in re.findall(r"Time spent in \S*Search\(\): ([0-9.eE+-]+)", text)]
     m = re.search(r"Average total discounted reward \(stderr\) = (\S+) \((\S+)\)", text)
     if m is None or not trials or len(trials) != len(expanded) or len(trials) != len(search_s):
         raise RuntimeError("could not read the reference's output (expected its -v 3 log)")
@@ -138,7 +146,8 @@ def parse_reference_log(text: str) -> dict:
                 mean_trials_per_move=float(np.mean(trials)),
                 trials_per_s=float(np.sum(trials) / np.sum(search_s)),
                 expansions_per_s=float(np.sum(expanded) / np.sum(search_s)),
-                mean_move_s=float(np.mean(search_s)), max_move_s=float(np.max(search_s)))
+                mean_move_s=float(np.mean(search_s)), max_move_s=float(np.max(search_s)),
+                max_move_wall_s=float(np.max(wall_s)))
 
 
 def _reference_command(script: Path, problem: str, runs: int, time_s: float, seed: int,

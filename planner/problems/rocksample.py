@@ -37,32 +37,32 @@ LAYOUTS = {
 # data = (next state [s, a], reward [s, a], exit [s, a], check efficiency [cell, rock],
 #         number of rocks, MDP value, value of walking east)
 @njit(cache=True)
-def _step(data, s, a, u, out):
-    nxt, rew, ext, eff, k = data[0], data[1], data[2], data[3], data[4]
-    s0 = s[0]
-    out[0] = nxt[s0, a]
+def _step(data, S, i, a, U, k, d, out, j):
+    nxt, rew, ext, eff, n_rocks = data[0], data[1], data[2], data[3], data[4]
+    s = S[i, 0]
+    out[j, 0] = nxt[s, a]
     obs = NONE
     if a > SAMPLE:
-        i = a - SAMPLE - 1
-        good = (s0 >> i) & 1
-        obs = good if u[0] < eff[s0 >> k, i] else 1 - good
-    return obs, rew[s0, a], ext[s0, a]
+        rock = a - SAMPLE - 1
+        good = (s >> rock) & 1
+        obs = good if U[k, d, 0] < eff[s >> n_rocks, rock] else 1 - good
+    return obs, rew[s, a], ext[s, a]
 
 
 @njit(cache=True)
-def _east(data, s):
+def _east(data, S, i):
     return 1
 
 
 @njit(cache=True)
-def _mdp_bound(data, s):
-    return data[5][s[0]]
+def _mdp_bound(data, S, i):
+    return data[5][S[i, 0]]
 
 
 @njit(cache=True)
-def _east_bound(data, s):
+def _east_bound(data, S, i):
     # Reference RockSampleEastScenarioLowerBound: walk east and exit.
-    return data[6][s[0]]
+    return data[6][S[i, 0]]
 
 
 class RockSample:

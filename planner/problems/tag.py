@@ -31,20 +31,21 @@ TAG = 4
 # data = (next state [s, a, fifth of u], observation of a state, reward [s, a], terminal [s, a],
 #         MDP policy, upper bound)
 @njit(cache=True)
-def _step(data, s, a, u, out):
-    nxt = data[0][s[0], a, min(int(u[0] * 5), 4)]
-    out[0] = nxt
-    return data[1][nxt], data[2][s[0], a], data[3][s[0], a]
+def _step(data, S, i, a, U, k, d, out, j):
+    s = S[i, 0]
+    nxt = data[0][s, a, min(int(U[k, d, 0] * 5), 4)]
+    out[j, 0] = nxt
+    return data[1][nxt], data[2][s, a], data[3][s, a]
 
 
 @njit(cache=True)
-def _mdp_action(data, s):
-    return data[4][s[0]]
+def _mdp_action(data, S, i):
+    return data[4][S[i, 0]]
 
 
 @njit(cache=True)
-def _shortest_path_bound(data, s):
-    return data[5][s[0]]
+def _shortest_path_bound(data, S, i):
+    return data[5][S[i, 0]]
 
 
 class Tag:

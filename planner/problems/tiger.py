@@ -20,28 +20,28 @@ LISTEN, OPEN_LEFT, OPEN_RIGHT = 0, 1, 2
 
 # data = (accuracy, discount)
 @njit(cache=True)
-def _step(data, s, a, u, out):
-    tiger = s[0]
+def _step(data, S, i, a, U, k, d, out, j):
+    tiger = S[i, 0]
     if a == LISTEN:
-        out[0] = tiger
-        return (tiger if u[0] < data[0] else 1 - tiger), -1.0, False
+        out[j, 0] = tiger
+        return (tiger if U[k, d, 0] < data[0] else 1 - tiger), -1.0, False
     tiger_side = 0 if a == OPEN_LEFT else 1
-    out[0] = 1 if u[1] < 0.5 else 0
-    return (1 if u[0] < 0.5 else 0), (-100.0 if tiger == tiger_side else 10.0), False
+    out[j, 0] = 1 if U[k, d, 1] < 0.5 else 0
+    return (1 if U[k, d, 0] < 0.5 else 0), (-100.0 if tiger == tiger_side else 10.0), False
 
 
 @njit(cache=True)
-def _listen(data, s):
+def _listen(data, S, i):
     return 0                # listen: needs no hidden information
 
 
 @njit(cache=True)
-def _upper_bound(data, s):
+def _upper_bound(data, S, i):
     return 10.0 / (1 - data[1])     # knowing the tiger, open the other door every step
 
 
 @njit(cache=True)
-def _lower_bound(data, s):
+def _lower_bound(data, S, i):
     return -1.0 / (1 - data[1])     # listening forever: a policy, hence a lower bound
 
 
