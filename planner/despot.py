@@ -133,15 +133,25 @@ def bind(kernels: Kernels):
     ($COMMPLAN_CACHE or ~/.cache/commplan-study) and imported, so numba caches it like any
     module. The copy's name hashes the template and the kernels' module sources, so editing
     either compiles a new one (numba alone would not see a kernel's change)."""
-    key = (kernels.step, kernels.default_action, kernels.upper_bound,
+    fns = (kernels.step, kernels.default_action, kernels.upper_bound,
            kernels.lower_bound or no_lower_bound, kernels.legal or always_legal)
+    items = []                          # the data's layout: a view per array
+    for i, x in enumerate(kernels.data):
+        if isinstance(x, np.ndarray):
+            items.append(f"unowned_view(data[{i}])")
+        else:
+            items.append(f"data[{i}]")
+    key = fns + tuple(items)
     if key in _bound:
         return _bound[key]
     bound = [_kernel_import(f, alias) for f, alias in
-             zip(key, ("step", "default_action", "upper_bound", "lower_bound", "legal"))]
+             zip(fns, ("step", "default_action", "upper_bound", "lower_bound", "legal"))]
     template = Path(despot_search.__file__).read_text()
-    marker = next(ln for ln in template.splitlines() if ln.endswith("# BIND: the problem's kernels"))
-    source = template.replace(marker, "\n".join(line for line, _ in bound))
+    lines = template.splitlines()
+    marker = next(ln for ln in lines if ln.endswith("# BIND: the problem's kernels"))
+    data_marker = next(ln for ln in lines if "# BIND-DATA" in ln)
+    source = template.replace(marker, "\n".join(line for line, _ in bound)).replace(
+        data_marker, "    return (" + "".join(f"{it}, " for it in items) + ")")
     h = hashlib.sha256(source.encode())
     for src in sorted({file for _, file in bound}):
         h.update(Path(src).read_bytes())
@@ -318,16 +328,22 @@ class Despot:
         return self._tree
 
     def _grow(self):
-        """Double the node arrays, keeping the tree built so far."""
+        """Double the arrays that might not hold one more trial (belief nodes, action nodes or
+        scenario rows: the search's test), keeping the tree built so far."""
         (vi, vf, qi, qf, pool_sid, pool_state, counters), scratch = self._tree
+        worst = self.depth * int(self.model.n_actions) * int(scratch[0].shape[0])
 
-        def bigger(a, used):
-            out = np.empty((2 * a.shape[0],) + a.shape[1:], a.dtype)
+        def bigger(a, used, need):
+            if used + need <= a.shape[0]:
+                return a
+            out = np.empty((max(2 * a.shape[0], used + need),) + a.shape[1:], a.dtype)
             out[:used] = a[:used]
             return out
 
         nv, nq, npool = int(counters[NV]), int(counters[NQ]), int(counters[NP])
-        tree = (bigger(vi, nv), bigger(vf, nv), bigger(qi, nq), bigger(qf, nq),
-                bigger(pool_sid, npool), bigger(pool_state, npool), counters)
+        n_q = self.depth * int(self.model.n_actions)
+        tree = (bigger(vi, nv, worst), bigger(vf, nv, worst), bigger(qi, nq, n_q),
+                bigger(qf, nq, n_q), bigger(pool_sid, npool, worst),
+                bigger(pool_state, npool, worst), counters)
         self._tree = tree, scratch
         return tree

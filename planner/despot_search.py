@@ -5,12 +5,37 @@ function that takes functions as arguments (nor one that calls an argument in a 
 compiling the search takes ~10 s, so :func:`planner.despot.bind` writes a copy of this file per
 problem with that line replaced by imports of the problem's kernels and imports the copy: each
 problem gets its own search, compiled once per machine and cached, with its kernels inlined.
+``unowned`` is bound too: it rebuilds the problem's data tuple with each array as a view that
+numba does not reference-count (``unowned_view``: no meminfo). Every access to an array held in a
+tuple otherwise costs an atomic increment and decrement (~8 ns per table per kernel call,
+measured: RockSample's step read 4 tables, and took 69 ns per scenario against 27 without).
+The views live only inside one call of the search; the problem's Kernels keep the arrays.
 """
 
 import numpy as np
 from numba import njit
+from numba.extending import intrinsic
+from numba.np.arrayobj import populate_array
 
 step = default_action = upper_bound = lower_bound = legal = None  # BIND: the problem's kernels
+
+
+@intrinsic
+def unowned_view(typingctx, arr):
+    """The same array without its meminfo: numba neither counts references to it nor frees it."""
+    def codegen(context, builder, sig, args):
+        src = context.make_array(sig.args[0])(context, builder, value=args[0])
+        out = context.make_array(sig.return_type)(context, builder)
+        populate_array(out, data=src.data, shape=src.shape, strides=src.strides,
+                       itemsize=src.itemsize, meminfo=None)
+        return out._getvalue()
+
+    return arr(arr), codegen
+
+
+@njit(inline="always")
+def unowned(data):
+    return data  # BIND-DATA: the data's arrays as views without reference counting
 
 # ------------------------------------------------------------------------------------------
 # Array-backed tree. Belief nodes: vi[node] = (depth, n scenarios, first pool row, default
@@ -484,8 +509,8 @@ def _init_root(has_lb, data, vi, vf, pool_sid,
 def run(init, data, tree, scratch, params,
         max_trials, max_expansions):
     """The compiled search's one entry: with ``init`` bound the root (pool rows [0, K) hold the
-    scenarios), else run trials (see ``_search``). A problem passes its kernels; its cached
-    wrapper (``Kernels.search``) is this call with the kernels bound as globals."""
+    scenarios), else run trials (see ``_search``)."""
+    data = unowned(data)
     vi, vf, qi, qf, pool_sid, pool_state, counters = tree
     ns, obs, rew, term, d_obs, vpath, qpath = scratch
     u, gpow, K, D, lam, xi, rollout_depth, n_actions, has_lb, has_legal = params
@@ -501,6 +526,7 @@ def run(init, data, tree, scratch, params,
 
 @njit(cache=True)
 def batch_step(data, states, action, u):
+    data = unowned(data)
     n = states.shape[0]
     out = np.empty_like(states)
     obs = np.empty(n, np.int64)
