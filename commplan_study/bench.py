@@ -284,7 +284,9 @@ def _print_planner(r: dict) -> None:
           f"max {lat['max']:.3f} s")
     if "latency_trial" in r:
         e = r["latency_trial"]["effort_per_decision"]
-        print(f"search effort per decision: p50 {e['p50']:.0f} trials, max {e['max']:.0f}")
+        print(f"search effort per decision: p50 {e['p50']:.0f} trials, max {e['max']:.0f} "
+              f"(the calibration of the effort budget; simulated studies use "
+              f"{r['quality_settings']['budget']['trials']} trials per decision)")
     print(f"model: {r['steps_per_s']:,.0f} simulated POMDP steps/s "
           f"({r['step_call_us']:.0f} us per batched call of 100)")
     print(f"paired trials with planner settings {r['quality_settings']}:")

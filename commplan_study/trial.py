@@ -35,9 +35,10 @@ def available_conditions() -> list[str]:
     return ["Silent", "Hand-crafted", "CommPlan", "Oracle", "greedy"]
 
 
-# planner settings a protocol can set (DESPOT, Sec. 7); the effort budget keeps trials reproducible
-DEFAULT_PLANNER = {"scenarios": 100, "depth": 30, "lam": 0.1, "xi": 0.95, "discount": 1.0,
-                   "budget": {"trials": 20}, "ambiguity": 0.35, "prefer_default": 0.5,
+# planner settings a protocol can set (DESPOT, Sec. 7): the reference's K, D, lambda and xi; the
+# effort budget keeps trials reproducible and is what a 0.3 s search achieves (`bench planner`)
+DEFAULT_PLANNER = {"scenarios": 500, "depth": 90, "lam": 0.0, "xi": 0.95, "discount": 1.0,
+                   "budget": {"trials": 60}, "ambiguity": 0.35, "prefer_default": 0.5,
                    "message_margin": 0.5}
 
 

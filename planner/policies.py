@@ -13,7 +13,6 @@ loop for reference policies that are told x_H (the Oracle); the study conditions
 
 from __future__ import annotations
 
-import gc
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -92,15 +91,15 @@ class PlannedPolicy:
         self.human = pomdp.human
         self.budget, self.n_scenarios, self.oracle = dict(budget), int(n_scenarios), oracle
         if "time_s" in self.budget:
-            # the step's wall-clock budget covers the search, freeing its tree (thousands of
-            # nodes: up to ~40 % of the search time, measured) and the belief update
+            # the step's wall-clock budget covers the search, the particle draw and the belief
+            # update that follows the decision
             self.budget["time_s"] = max(0.005, self.budget["time_s"] * self.SEARCH_SHARE)
         if solver is not None:
             self._warm_up()
 
-    # 0.7 let one decision of a 280-step trial take 0.367 s (p99 0.285); 0.6 gave max 0.296 s,
-    # p99 0.236 s at p50 30 DESPOT trials per decision (`bench planner`, one trial each)
-    SEARCH_SHARE = 0.6
+    # the compiled search's tree is arrays kept between decisions (nothing to free); what the
+    # search leaves of the step is for drawing K particles and the exact belief update
+    SEARCH_SHARE = 0.9
 
     def _warm_up(self) -> None:
         """Compile the solver's and the model's kernels now, not in the first decision of a trial."""
@@ -119,15 +118,7 @@ class PlannedPolicy:
         if self.oracle and observation.true_subgoal is not None:
             self.belief = np.eye(len(self.belief))[observation.true_subgoal]
         particles = self.pomdp.particles(s, s_rc, self.belief, self.n_scenarios, self.rng)
-        # the cyclic collector would walk the growing tree mid-search (seen: 0.24 s searches
-        # taking 0.43 s); the tree holds no cycles, so reference counting frees it
-        gc_was_enabled = gc.isenabled()
-        gc.disable()
-        try:
-            action, stats = self.solver.plan(particles, self.rng, **self.budget)
-        finally:
-            if gc_was_enabled:
-                gc.enable()
+        action, stats = self.solver.plan(particles, self.rng, **self.budget)
         a_r, msg = self.pomdp.split_action(action, np.array([s]))
         return int(a_r[0]), int(msg), stats
 
