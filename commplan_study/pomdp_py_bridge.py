@@ -377,22 +377,6 @@ def calibrate_exploration(pomdp, depth: int, rng: np.random.Generator, n: int = 
 
 # --- our DESPOT, counted --------------------------------------------------------------------------
 
-class _CountingModel:
-    """Our POMDP as the DESPOT solver sees it, counting the particle rows it steps (a batched call
-    of K rows is K simulations). Everything else is the model itself."""
-
-    def __init__(self, model):
-        self._model = model
-        self.rows = 0
-
-    def step(self, states, action, u):
-        self.rows += len(states)
-        return self._model.step(states, action, u)
-
-    def __getattr__(self, name):
-        return getattr(self._model, name)
-
-
 class _SearchTimer:
     """Policy wrapper summing our search time (DESPOT's PlanStats.wall_s) per decision."""
 
@@ -400,6 +384,7 @@ class _SearchTimer:
         self.policy, self.name = policy, policy.name
         self.search_s = 0.0
         self.trials = 0
+        self.simulations = 0        # scenario steps the compiled search simulated
         self.decisions = 0
 
     def reset(self, obs, rng):
@@ -409,6 +394,7 @@ class _SearchTimer:
         d = self.policy.act(obs)
         self.search_s += float(d.stats.get("search_s", 0.0))
         self.trials += int(d.stats.get("effort", 0))
+        self.simulations += int(d.stats.get("simulations", 0))
         self.decisions += 1
         return d
 
@@ -446,8 +432,6 @@ def compare(task, cm, *, time_budget: float, trials: int, seed: int, log=None,
         raise ValueError(f"time_budget must be > 0 s, got {time_budget}")
     say = log or (lambda msg: None)
     ours = make_policy("CommPlan", task, cm, settings={"budget": {"time_s": float(time_budget)}})
-    counter = _CountingModel(ours.pomdp)
-    ours.solver.model = counter          # the solver reads the model only through this attribute
     ours_timed = _SearchTimer(ours)
     opts = {"max_depth": ours.solver.depth, **(pomcp_options or {})}
     pomcp = POMCPPolicy(ours.pomdp, time_s=time_budget, **opts)   # the same KitchenPOMDP object
@@ -473,7 +457,7 @@ def compare(task, cm, *, time_budget: float, trials: int, seed: int, log=None,
     m_p, se_p = _mean_se(r_p)
     m_o, se_o = _mean_se(r_o)
     sp = pomcp.speed()
-    ours_sims = counter.rows / max(ours_timed.search_s, 1e-12)
+    ours_sims = ours_timed.simulations / max(ours_timed.search_s, 1e-12)
     d_mean, d_se = _mean_se(np.asarray(r_o) - np.asarray(r_p))
     out = {
         "n": trials,

@@ -43,7 +43,7 @@ from numba import njit
 
 from planner import despot_search
 from planner.despot_search import DV, EXPANDED, LO, MAXDEPTH, NP, NQ, NV, QA, RUN_BUDGET, \
-    RUN_FULL, TRIALS, UP, VA, VNQ, VQ
+    RUN_FULL, SIMS, TRIALS, UP, VA, VNQ, VQ
 
 __all__ = ["GenerativePOMDP", "Kernels", "Despot", "PlanStats", "batch_step", "bind"]
 
@@ -98,6 +98,7 @@ class PlanStats:
     root_lower: float
     root_upper: float
     depth_reached: int
+    simulations: int = 0        # scenario steps simulated (expansions and rollouts)
 
 
 @njit(cache=True)
@@ -305,7 +306,8 @@ class Despot:
                              self.action_margin)
         stats = PlanStats(trials=int(counters[TRIALS]), nodes_expanded=int(counters[EXPANDED]),
                           wall_s=time.perf_counter() - t0, root_lower=float(vf[0, LO]),
-                          root_upper=float(vf[0, UP]), depth_reached=int(counters[MAXDEPTH]))
+                          root_upper=float(vf[0, UP]), depth_reached=int(counters[MAXDEPTH]),
+                          simulations=int(counters[SIMS]))
         return action, stats
 
     # ------------------------------------------------------------------ storage
@@ -320,7 +322,7 @@ class Despot:
         tree = (np.empty((n_nodes, 6), np.int64), np.empty((n_nodes, 4)),
                 np.empty((n_q, 3), np.int64), np.empty((n_q, 4)),
                 np.empty(n_nodes, np.int64), np.empty((n_nodes, W), np.int64),
-                np.zeros(6, np.int64))
+                np.zeros(7, np.int64))
         scratch = (np.empty((K, W), np.int64), np.empty(K, np.int64), np.empty(K),
                    np.empty(K, np.bool_), np.empty(K, np.int64),
                    np.empty(self.depth + 2, np.int64), np.empty(self.depth + 2, np.int64))

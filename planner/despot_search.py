@@ -48,7 +48,7 @@ VD, VN, VS, VA, VQ, VNQ = range(6)
 QA, QV, QNV = range(3)
 LO, UP, UUB, DV = range(4)
 RW = 3                       # qf column of the step reward
-NV, NQ, NP, TRIALS, EXPANDED, MAXDEPTH = range(6)   # counters
+NV, NQ, NP, TRIALS, EXPANDED, MAXDEPTH, SIMS = range(7)   # counters (SIMS: kernel steps)
 RUN_BUDGET, RUN_CLOSED, RUN_FULL, RUN_CAP = range(4)  # why a chunk of trials returned
 
 
@@ -158,8 +158,10 @@ def _rollout(data, states, sids, u, d0, end, gamma, n_actions):
     link = np.empty(n, np.int64)
     new_obs = np.empty(n, np.int64)
     value = 0.0
+    sims = 0
     disc = 1.0
     for t in range(d0, end):
+        sims += n
         counts[:n_groups] = 0
         for i in range(n):
             counts[group[i], default_action(data, cur, i)] += 1
@@ -196,13 +198,13 @@ def _rollout(data, states, sids, u, d0, end, gamma, n_actions):
                 head[g] = c
             group[i] = c
         n_groups = n_new
-    return value
+    return value, sims
 
 
 @njit(cache=True)
 def _init_node(has_lb, data, v, vi, vf,
                pool_sid, pool_state, u, gpow, K, D, lam, rollout_depth, n_actions):
-    """Bounds and default action of a new belief node."""
+    """Bounds and default action of a new belief node; returns the steps its rollout took."""
     d, n, st = vi[v, VD], vi[v, VN], vi[v, VS]
     counts = np.zeros((1, n_actions), np.int64)
     ub_sum = 0.0
@@ -211,16 +213,16 @@ def _init_node(has_lb, data, v, vi, vf,
         counts[0, default_action(data, pool_state, i)] += 1
     scale = gpow[d] / K
     first = _majority(counts, 0)
+    lb_sum = 0.0
+    sims = 0
     if has_lb:
-        lb_sum = 0.0
         for i in range(st, st + n):
             lb_sum += lower_bound(data, pool_state, i)
     else:
         end = min(D, d + rollout_depth)
-        lb_sum = 0.0
         if end > d:
-            lb_sum = _rollout(data, pool_state[st:st + n],
-                              pool_sid[st:st + n], u, d, end, gpow[1], n_actions)
+            lb_sum, sims = _rollout(data, pool_state[st:st + n], pool_sid[st:st + n], u, d, end,
+                                    gpow[1], n_actions)
     lb = lb_sum * scale
     ub = ub_sum * scale
     vf[v, DV] = lb
@@ -234,6 +236,7 @@ def _init_node(has_lb, data, v, vi, vf,
         vf[v, UP] = vf[v, LO]
     vi[v, VQ] = -1
     vi[v, VNQ] = 0
+    return sims
 
 
 @njit(cache=True)
@@ -275,6 +278,7 @@ def _expand(has_lb, has_legal, data, v, vi, vf,
         for i in range(n):
             o, r, te = step(data, pool_state, st + i, a, u, pool_sid[st + i], d, ns, i)
             obs[i], rew[i], term[i] = o, r, te
+        counters[SIMS] += n
         qf[q, RW] = disc_d * _pairwise_sum(rew, 0, n) / K - lam
         qi[q, QV] = counters[NV]
         qi[q, QNV] = 0
@@ -332,8 +336,8 @@ def _expand(has_lb, has_legal, data, v, vi, vf,
     counters[NQ] = q0 + nq
     vi[v, VNQ] = nq
     for c in range(v_first, counters[NV]):
-        _init_node(has_lb, data, c, vi, vf,
-                   pool_sid, pool_state, u, gpow, K, D, lam, rollout_depth, n_actions)
+        counters[SIMS] += _init_node(has_lb, data, c, vi, vf, pool_sid, pool_state, u, gpow, K, D,
+                                     lam, rollout_depth, n_actions)
     for q in range(q0, q0 + nq):
         lo_sum = 0.0
         up_sum = 0.0
@@ -501,8 +505,8 @@ def _init_root(has_lb, data, vi, vf, pool_sid,
     counters[:] = 0
     counters[NV] = 1
     counters[NP] = K
-    _init_node(has_lb, data, 0, vi, vf,
-               pool_sid, pool_state, u, gpow, K, D, lam, rollout_depth, n_actions)
+    counters[SIMS] += _init_node(has_lb, data, 0, vi, vf, pool_sid, pool_state, u, gpow, K, D,
+                                 lam, rollout_depth, n_actions)
 
 
 @njit(cache=True)

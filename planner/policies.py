@@ -130,6 +130,7 @@ class PlannedPolicy:
         self._last = (observation.state, observation.comm_state, msg)
         return Decision(a_r, msg, belief=self.belief.copy(), stats={
             "effort": stats.trials, "nodes": stats.nodes_expanded, "search_s": stats.wall_s,
+            "simulations": stats.simulations,
             "root_lower": stats.root_lower, "root_upper": stats.root_upper})
 
     def update(self, observation: Observation) -> None:
