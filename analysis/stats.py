@@ -12,8 +12,12 @@ reviewers re-run:
 * Friedman: ranks within each participant (average ranks for ties), R's tie-corrected statistic,
   chi-squared with ``k - 1`` degrees of freedom; works for ``k = 2`` too.
 
-SciPy's ``wilcoxon`` defaults differ from R with ties (it stays exact and ignores them) and with
-zeros, so the exact null distribution of ``V`` is computed here by a small dynamic programme.
+Where R is exact (no ties, no zeros, n < 50) the p-value is SciPy's exact signed-rank
+distribution (``scipy.stats.wilcoxon(method="exact")``), which is R's ``psignrank``. With ties or
+zeros R switches to the normal approximation with continuity correction and a tie-corrected
+variance, which SciPy's defaults do not do the same way (SciPy stays exact where R does not, and
+treats zeros by its own rules), so that branch, and V, z, r and rbc, are computed here. Holm's
+adjustment is statsmodels' ``multipletests(method="holm")``, R's ``p.adjust(p, "holm")``.
 
 Example -- the depression data of R's ``?wilcox.test`` (Hollander & Wolfe 1973, p. 29); R prints
 ``V = 40, p-value = 0.03906`` (R sources, tests/Examples/stats-Ex.Rout.save):
@@ -27,8 +31,6 @@ Example -- the depression data of R's ``?wilcox.test`` (Hollander & Wolfe 1973, 
 
 from __future__ import annotations
 
-from functools import lru_cache
-
 import numpy as np
 import pandas as pd
 from scipy import stats as _sps
@@ -36,36 +38,6 @@ from scipy import stats as _sps
 ALTERNATIVES = ("two-sided", "greater", "less")
 # R switches to the normal approximation at n >= 50 non-zero differences
 EXACT_LIMIT = 50
-
-
-# --------------------------------------------------------------------------- signed-rank null
-
-
-@lru_cache(maxsize=64)
-def _signrank_counts(n: int) -> tuple[int, ...]:
-    """Number of sign assignments of ranks 1..n whose positive-rank sum is s, s = 0..n(n+1)/2."""
-    counts = [1]
-    for k in range(1, n + 1):
-        # adding rank k: each old sum s stays (k negative) or becomes s + k (k positive)
-        new = counts + [0] * k
-        for s, c in enumerate(counts):
-            new[s + k] += c
-        counts = new
-    return tuple(counts)
-
-
-def psignrank(q: float, n: int) -> float:
-    """P(V <= q) under H0 for n untied, non-zero differences (R's ``psignrank``).
-
-    >>> psignrank(5, 9)  # 2 * this is R's exact two-sided p for the depression data
-    0.01953125
-    """
-    counts = _signrank_counts(n)
-    q = int(np.floor(q + 1e-7))
-    if q < 0:
-        return 0.0
-    # Python ints: exact counts, one division at the end
-    return min(1.0, sum(counts[: q + 1]) / 2**n)
 
 
 # --------------------------------------------------------------------------- Wilcoxon
@@ -86,7 +58,9 @@ def wilcoxon(x, y, alternative: str = "two-sided", exact: bool | None = None,
       ``(V - V_minus) / (V + V_minus)`` over the non-zero differences, in [-1, 1], positive when
       x tends to exceed y.
 
-    Pairs with a missing value are dropped (R's ``complete.cases``).
+    Pairs with a missing value are dropped (R's ``complete.cases``). ``warnings`` lists what R
+    warns when it wanted an exact p-value (``exact`` given or fewer than 50 non-zero differences)
+    and could not compute one: "cannot compute exact p-value with ties" / "... with zeroes".
 
     >>> # R's ?wilcox.test: ties, so R uses the normal approximation: V = 6, p-value = 0.1489
     >>> res = wilcoxon([4, 3, 2], [3, 2, 1])
@@ -109,7 +83,8 @@ def wilcoxon(x, y, alternative: str = "two-sided", exact: bool | None = None,
     nan = float("nan")
     if n == 0:
         # R: no non-zero difference leaves nothing to rank; the test is undefined
-        return _wilcoxon_row(n_pairs, 0, 0.0, nan, "undefined", nan, nan, nan, alternative)
+        return _wilcoxon_row(n_pairs, 0, 0.0, nan, "undefined", nan, nan, nan, alternative,
+                             _r_warnings(exact is not False, False, zeros))
 
     ranks = _sps.rankdata(np.abs(d), method="average")
     v_plus = float(ranks[d > 0].sum())
@@ -131,13 +106,7 @@ def wilcoxon(x, y, alternative: str = "two-sided", exact: bool | None = None,
 
     if exact and not ties and not zeros:
         method = "exact"
-        if alternative == "two-sided":
-            tail = 1 - psignrank(v_plus - 1, n) if v_plus > mean else psignrank(v_plus, n)
-            p = min(1.0, 2 * tail)
-        elif alternative == "greater":
-            p = 1 - psignrank(v_plus - 1, n)
-        else:
-            p = psignrank(v_plus, n)
+        p = float(_sps.wilcoxon(d, alternative=alternative, method="exact").pvalue)
     else:
         method = "normal-cc" if correct else "normal"
         if not np.isfinite(z):
@@ -151,12 +120,20 @@ def wilcoxon(x, y, alternative: str = "two-sided", exact: bool | None = None,
     r = abs(z) / np.sqrt(n_pairs) if np.isfinite(z) else nan
     rbc = (v_plus - v_minus) / (v_plus + v_minus)
     return _wilcoxon_row(n_pairs, n, v_plus, float(p), method, z, float(r), float(rbc),
-                         alternative)
+                         alternative, _r_warnings(exact, ties, zeros))
 
 
-def _wilcoxon_row(n, n_nonzero, v, p, method, z, r, rbc, alternative) -> pd.DataFrame:
+def _r_warnings(exact: bool, ties: bool, zeros: bool) -> list[str]:
+    """R's ``wilcox.test`` warnings: ``if(exact && TIES)``, ``if(exact && ZEROES)``."""
+    return ([w for w, why in (("cannot compute exact p-value with ties", ties),
+                              ("cannot compute exact p-value with zeroes", zeros)) if why]
+            if exact else [])
+
+
+def _wilcoxon_row(n, n_nonzero, v, p, method, z, r, rbc, alternative, warnings) -> pd.DataFrame:
     return pd.DataFrame([{"n": n, "n_nonzero": n_nonzero, "V": v, "p": p, "method": method,
-                          "z": z, "r": r, "rbc": rbc, "alternative": alternative}])
+                          "z": z, "r": r, "rbc": rbc, "alternative": alternative,
+                          "warnings": warnings}])
 
 
 # --------------------------------------------------------------------------- Friedman
@@ -187,21 +164,33 @@ def friedman(data: pd.DataFrame, dv: str, within: str, subject: str) -> pd.DataF
     if n == 0 or k < 2:
         return pd.DataFrame([{"n": n, "k": k, "chi2": nan, "df": max(k - 1, 0), "p": nan,
                               "kendall_w": nan}])
-    ranks = np.apply_along_axis(_sps.rankdata, 1, values)
-    tie_sum = 0.0
-    for row in ranks:
-        _, t = np.unique(row, return_counts=True)
-        tie_sum += float(np.sum(t**3 - t))
-    rank_sums = ranks.sum(axis=0)
-    denominator = n * k * (k + 1) - tie_sum / (k - 1)
-    if denominator <= 0:  # every participant tied on every condition: nothing to test
-        chi2 = nan
-    else:
-        chi2 = float(12 * np.sum((rank_sums - n * (k + 1) / 2) ** 2) / denominator)
+    ranks, ties = within_ranks(values)
+    chi2 = float(friedman_statistic(ranks.sum(axis=0), n, k, ties.sum()))
     df = k - 1
     p = float(_sps.chi2.sf(chi2, df)) if np.isfinite(chi2) else nan
     w = chi2 / (n * (k - 1)) if np.isfinite(chi2) else nan
     return pd.DataFrame([{"n": n, "k": k, "chi2": chi2, "df": df, "p": p, "kendall_w": w}])
+
+
+def within_ranks(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ranks within each row of an (n subjects, k conditions) array (average ranks for ties)
+    and each row's tie term sum(t^3 - t) over its groups of t tied values."""
+    ranks = _sps.rankdata(values, axis=1)
+    # a value tied with t - 1 others contributes t^2 - 1; a group of t contributes t^3 - t
+    t = _sps.rankdata(values, method="max", axis=1) - _sps.rankdata(values, method="min",
+                                                                     axis=1) + 1
+    return ranks, (t**2 - 1).sum(axis=1)
+
+
+def friedman_statistic(rank_sums, n: int, k: int, tie_sum):
+    """R's tie-corrected Friedman chi-squared from the k column rank sums of n subjects (last
+    axis) and the summed tie term; NaN when every subject ties every condition. Vectorised over
+    leading axes, so that a bootstrap evaluates it for all resamples at once."""
+    rank_sums = np.asarray(rank_sums, dtype=float)
+    denominator = n * k * (k + 1) - np.asarray(tie_sum, dtype=float) / (k - 1)
+    spread = 12 * np.sum((rank_sums - n * (k + 1) / 2) ** 2, axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(denominator > 0, spread / denominator, np.nan)
 
 
 def chi2_p(chi2: float, df: int) -> float:
@@ -223,15 +212,13 @@ def holm(p) -> np.ndarray:
     >>> holm([0.01, 0.04, 0.03]).tolist()
     [0.03, 0.06, 0.06]
     """
+    from statsmodels.stats.multitest import multipletests
+
     p = np.asarray(p, dtype=float)
     out = np.full(p.shape, np.nan)
-    ok = np.flatnonzero(np.isfinite(p))
-    m = ok.size
-    if m == 0:
-        return out
-    order = ok[np.argsort(p[ok], kind="stable")]
-    adjusted = np.maximum.accumulate((m - np.arange(m)) * p[order])
-    out[order] = np.minimum(adjusted, 1.0)
+    ok = np.isfinite(p)  # statsmodels has no NaN rule; R's p.adjust leaves NaN out of the count
+    if ok.any():
+        out[ok] = multipletests(p[ok], method="holm")[1]
     return out
 
 
@@ -259,7 +246,7 @@ def pairwise_wilcoxon(data: pd.DataFrame, dv: str, within: str, subject: str,
             res = wilcoxon(pair[a].to_numpy(), pair[b].to_numpy()).iloc[0].to_dict()
             rows.append({"a": a, "b": b, **res})
     out = pd.DataFrame(rows, columns=["a", "b", "n", "n_nonzero", "V", "p", "method", "z", "r",
-                                      "rbc", "alternative"])
+                                      "rbc", "alternative", "warnings"])
     out["p_holm"] = holm(out["p"].to_numpy(dtype=float)) if len(out) else []
     return out
 
@@ -269,11 +256,13 @@ def pairwise_wilcoxon(data: pd.DataFrame, dv: str, within: str, subject: str,
 
 def describe(data: pd.DataFrame, dv: str, within: str, order: list[str] | None = None
              ) -> pd.DataFrame:
-    """Per-condition n, mean, SE (sd / sqrt(n)), sd (n - 1) and median of ``dv``.
+    """Per-condition n, mean, SE (sd / sqrt(n)), sd (n - 1), median and quartiles ``q1``, ``q3``
+    of ``dv`` (the IQR is q1 to q3; R's default ``quantile(type = 7)``, numpy's ``linear``).
 
     >>> d = pd.DataFrame({"c": list("AABB"), "v": [1.0, 3.0, 2.0, 2.0]})
     >>> describe(d, "v", "c").to_dict("records")[0]
-    {'condition': 'A', 'n': 2, 'mean': 2.0, 'se': 1.0, 'sd': 1.4142135623730951, 'median': 2.0}
+    {'condition': 'A', 'n': 2, 'mean': 2.0, 'se': 1.0, 'sd': 1.4142135623730951, 'median': 2.0,
+     'q1': 1.5, 'q3': 2.5}
     """
     levels = list(order) if order is not None else list(pd.unique(data[within]))
     rows = []
@@ -284,8 +273,11 @@ def describe(data: pd.DataFrame, dv: str, within: str, order: list[str] | None =
         rows.append({"condition": level, "n": n,
                      "mean": float(np.mean(v)) if n else float("nan"),
                      "se": sd / np.sqrt(n) if n > 1 else float("nan"), "sd": sd,
-                     "median": float(np.median(v)) if n else float("nan")})
-    return pd.DataFrame(rows, columns=["condition", "n", "mean", "se", "sd", "median"])
+                     "median": float(np.median(v)) if n else float("nan"),
+                     "q1": float(np.percentile(v, 25)) if n else float("nan"),
+                     "q3": float(np.percentile(v, 75)) if n else float("nan")})
+    return pd.DataFrame(rows, columns=["condition", "n", "mean", "se", "sd", "median", "q1",
+                                       "q3"])
 
 
 def participant_means(trials: pd.DataFrame, dv: str, conditions: list[str]
@@ -317,6 +309,32 @@ def participant_means(trials: pd.DataFrame, dv: str, conditions: list[str]
     long["_order"] = long["condition"].map({c: i for i, c in enumerate(conditions)})
     long = long.sort_values(["participant", "_order"], kind="stable").drop(columns="_order")
     return long.reset_index(drop=True), excluded
+
+
+# --------------------------------------------------------------------------- reliability
+
+
+def cronbach_alpha(items) -> float:
+    """Cronbach's alpha of a scale: rows = responses, columns = its items (already reverse-
+    scored); alpha = k / (k - 1) * (1 - sum of item variances / variance of the sum), with
+    sample variances (n - 1), on the rows that answered every item. NaN with fewer than two
+    items or two complete rows, or when the sum does not vary.
+
+    >>> # item variances 5/3 and 19/12, variance of the sums 6.25: 2 * (1 - 3.25 / 6.25)
+    >>> round(cronbach_alpha([[1, 2], [2, 3], [3, 3], [4, 5]]), 4)
+    0.96
+    """
+    x = np.asarray(items, dtype=float)
+    if x.ndim != 2:
+        raise ValueError("items: expected a 2-d array (responses x items)")
+    x = x[~np.isnan(x).any(axis=1)]
+    n, k = x.shape
+    if k < 2 or n < 2:
+        return float("nan")
+    total = float(np.var(x.sum(axis=1), ddof=1))
+    if total == 0:
+        return float("nan")
+    return float(k / (k - 1) * (1 - np.var(x, axis=0, ddof=1).sum() / total))
 
 
 # --------------------------------------------------------------------------- order effect
@@ -355,5 +373,5 @@ def order_effect(trials: pd.DataFrame, dv: str) -> pd.DataFrame:
     return pd.DataFrame([row])
 
 
-__all__ = ["psignrank", "wilcoxon", "friedman", "chi2_p", "holm", "pairwise_wilcoxon", "describe",
-           "participant_means", "order_effect"]
+__all__ = ["wilcoxon", "friedman", "within_ranks", "friedman_statistic", "chi2_p", "holm",
+           "pairwise_wilcoxon", "describe", "participant_means", "order_effect"]

@@ -45,7 +45,8 @@ from planner import despot_search
 from planner.despot_search import DV, EXPANDED, LO, MAXDEPTH, NP, NQ, NV, QA, RUN_BUDGET, \
     RUN_FULL, SIMS, TRIALS, UP, VA, VNQ, VQ
 
-__all__ = ["GenerativePOMDP", "Kernels", "Despot", "PlanStats", "batch_step", "bind"]
+__all__ = ["GenerativePOMDP", "WithLowerBound", "WithLegalActions", "StepResult", "Kernels",
+           "Despot", "PlanStats", "batch_step", "bind"]
 
 
 class Kernels(NamedTuple):
@@ -75,19 +76,43 @@ class Kernels(NamedTuple):
     legal: Callable | None = None
 
 
+class StepResult(NamedTuple):
+    """One generative step for a batch of K states."""
+
+    states: np.ndarray        # (K, ...) next states
+    observations: np.ndarray  # (K,) int observation codes
+    rewards: np.ndarray       # (K,) float
+    terminated: np.ndarray    # (K,) bool: the episode ended in the next state
+
+
 @runtime_checkable
 class GenerativePOMDP(Protocol):
     """What the solver needs of a problem: sizes, the discount and its compiled kernels.
     ``step(states, action, u)`` (batched, numpy in and out) is what a world simulator or a
-    particle filter uses; problems build it with :func:`batch_step` from the same kernel."""
+    particle filter uses; problems build it with :func:`batch_step` from the same kernel. A
+    problem may also have the methods of :class:`WithLowerBound` and :class:`WithLegalActions`
+    (batched counterparts of its ``lower_bound`` and ``legal`` kernels)."""
 
     n_actions: int
     discount: float
     n_random: int
     kernels: Kernels
 
-    def step(self, states: np.ndarray, action: int, u: np.ndarray
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]: ...
+    def step(self, states: np.ndarray, action: int, u: np.ndarray) -> StepResult: ...
+
+
+@runtime_checkable
+class WithLowerBound(Protocol):
+    """Optional: a lower bound per state, used at new nodes instead of the default-policy rollout."""
+
+    def lower_bound(self, states: np.ndarray) -> np.ndarray: ...
+
+
+@runtime_checkable
+class WithLegalActions(Protocol):
+    """Optional: (K, A) bool, the actions legal in each state (default: every action)."""
+
+    def legal_actions(self, states: np.ndarray) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
@@ -173,24 +198,28 @@ def bind(kernels: Kernels):
     return module
 
 
-def batch_step(kernels: Kernels, states: np.ndarray, action: int, u: np.ndarray):
-    """``kernels.step`` over a batch: (next states, observations, rewards, terminal flags).
+def batch_step(kernels: Kernels, states: np.ndarray, action: int, u: np.ndarray) -> StepResult:
+    """``kernels.step`` over a batch.
     ``states`` is (n,) for problems with scalar states (returned the same shape) or (n, W)."""
     s = np.asarray(states, dtype=np.int64)
     rows = np.ascontiguousarray(s.reshape(len(s), -1))
     u3 = np.ascontiguousarray(np.asarray(u, dtype=np.float64).reshape(len(s), 1, -1))
     out, obs, rew, term = bind(kernels).batch_step(kernels.data, rows, int(action), u3)
-    return out.reshape(s.shape), obs, rew, term
+    return StepResult(out.reshape(s.shape), obs, rew, term)
 
 
-def root_action(default_action: int, default_value: float, actions, lowers,
+def root_action(default_action: int, default_value: float, actions, lowers, offered,
                 prefer_default: float = 0.0, action_margin=None) -> int:
     """The root's decision from its action nodes' lower bounds (the reference's
-    ``OptimalAction``), with optional margins in favour of the default policy's action."""
+    ``OptimalAction``), with optional margins in favour of the default policy's action.
+    ``offered`` is the actions legal at the root (the actions of its children once expanded)."""
     best_a, best_v = -1, -np.inf
     for a, v in zip(actions, lowers):
         if v > best_v:
             best_a, best_v = int(a), float(v)
+    # the default policy's action is a candidate only where it is legal at the root
+    if default_action not in offered and len(offered):
+        return best_a if best_a >= 0 else int(min(offered))
     if default_value > best_v:
         return int(default_action)
     # keep the default policy's action unless the search found one better by a margin: where
@@ -239,7 +268,8 @@ class Despot:
         k = model.kernels
         self._has_lb = k.lower_bound is not None
         self._has_legal = k.legal is not None
-        self._run = bind(k).run
+        search = bind(k)
+        self._run, self._root_offered = search.run, search.root_offered
         self._data = k.data
         self._tree = None
 
@@ -301,8 +331,11 @@ class Despot:
 
         q0, nq = int(vi[0, VQ]), int(vi[0, VNQ])
         qs = range(q0, q0 + nq) if q0 >= 0 else range(0)
-        action = root_action(int(vi[0, VA]), float(vf[0, DV]), [int(qi[q, QA]) for q in qs],
-                             [float(qf[q, LO]) for q in qs], self.prefer_default,
+        actions = [int(qi[q, QA]) for q in qs]
+        offered = (set(actions) if q0 >= 0 else set(np.flatnonzero(
+            self._root_offered(self._data, tree, A, self._has_legal)).tolist()))
+        action = root_action(int(vi[0, VA]), float(vf[0, DV]), actions,
+                             [float(qf[q, LO]) for q in qs], offered, self.prefer_default,
                              self.action_margin)
         stats = PlanStats(trials=int(counters[TRIALS]), nodes_expanded=int(counters[EXPANDED]),
                           wall_s=time.perf_counter() - t0, root_lower=float(vf[0, LO]),

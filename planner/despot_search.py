@@ -240,19 +240,10 @@ def _init_node(has_lb, data, v, vi, vf,
 
 
 @njit(cache=True)
-def _expand(has_lb, has_legal, data, v, vi, vf,
-            qi, qf, pool_sid, pool_state, counters, u, gpow, K, D, lam, rollout_depth,
-            n_actions, ns, obs, rew, term, d_obs):
-    """Create an action node per legal action and a belief node per observation under it."""
-    counters[EXPANDED] += 1
-    d, n, st = vi[v, VD], vi[v, VN], vi[v, VS]
-    W = pool_state.shape[1]
-    # scratch: the distinct observations (d_obs, K entries), their counts and where each
-    d_cnt = np.empty(n, np.int64)   # child's next scenario goes
-    d_fill = np.empty(n, np.int64)
-    # An action is offered at a node only if it is legal in every scenario there (the model's
-    # step is undefined otherwise); models whose legality depends only on observable state make
-    # this the same as "legal here". If none is, those legal in any scenario.
+def _offered(has_legal, data, pool_state, st, n, n_actions):
+    """The actions offered at a node of pool rows [st, st + n): those legal in every scenario
+    there (the model's step is undefined otherwise; models whose legality depends only on
+    observable state make this the same as "legal here"), or if none is, those legal in any."""
     ok = np.ones(n_actions, np.bool_)
     if has_legal:
         anyok = np.zeros(n_actions, np.bool_)
@@ -264,6 +255,21 @@ def _expand(has_lb, has_legal, data, v, vi, vf,
                     ok[a] = False
         if not ok.any():
             ok = anyok
+    return ok
+
+
+@njit(cache=True)
+def _expand(has_lb, has_legal, data, v, vi, vf,
+            qi, qf, pool_sid, pool_state, counters, u, gpow, K, D, lam, rollout_depth,
+            n_actions, ns, obs, rew, term, d_obs):
+    """Create an action node per legal action and a belief node per observation under it."""
+    counters[EXPANDED] += 1
+    d, n, st = vi[v, VD], vi[v, VN], vi[v, VS]
+    W = pool_state.shape[1]
+    # scratch: the distinct observations (d_obs, K entries), their counts and where each
+    d_cnt = np.empty(n, np.int64)   # child's next scenario goes
+    d_fill = np.empty(n, np.int64)
+    ok = _offered(has_legal, data, pool_state, st, n, n_actions)
     disc_d = gpow[d]
     q0 = counters[NQ]
     vi[v, VQ] = q0
@@ -526,6 +532,14 @@ def run(init, data, tree, scratch, params,
                    qi, qf, pool_sid, pool_state, counters, u, gpow, K, D, lam, xi,
                    rollout_depth, n_actions, max_trials, max_expansions, ns, obs, rew, term,
                    d_obs, vpath, qpath)
+
+
+@njit(cache=True)
+def root_offered(data, tree, n_actions, has_legal):
+    """The actions offered at the root (its action children once it is expanded)."""
+    data = unowned(data)
+    vi, vf, qi, qf, pool_sid, pool_state, counters = tree
+    return _offered(has_legal, data, pool_state, vi[0, VS], vi[0, VN], n_actions)
 
 
 @njit(cache=True)

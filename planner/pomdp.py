@@ -11,18 +11,18 @@ action plus Eq. (1)'s cost and the commitment reward. The observation is (s', a_
 the task state and the human's motion are seen (Sec. 3), her subgoal only through her utterances,
 drawn from the response model (Sec. 6.3).
 
-Bounds are tables over (s, x_H) computed once per model and cached on disk by a hash of the
-model: the upper bound is (an early iterate of) the value of the MDP in which the robot sees x_H
-(the human in the silent context), the lower bound the value of the greedy default policy in the
-same MDP. Both are dynamic programmes over the 5 * |S| pairs. Planning is undiscounted by default
+Bounds hold for the whole state s_p = (s, s_RC, x_H) (`BoundTables`): the upper bound is value
+iteration over (s, x_H) in which the robot sees x_H and may put her in any communication context at
+no cost, plus the commitment bonus still to be had from (s, s_RC); the lower bound is the exact
+value of the silent default policy over (s, committed intent, pending command, x_H). Both are
+computed once per model and solver setting and cached on disk. Planning is undiscounted by default
 (discount 1, the task ends): the reward is -1 per step until done, so with discounting a delay near
 the end is worth almost nothing now and a robot that is not yet on the critical path procrastinates
-(seen with 0.95: Silent never poured in 120 steps).
+(with 0.95, Silent did not pour at all).
 """
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import os
 import time
@@ -33,11 +33,23 @@ from numba import njit
 
 from planner import comm
 from planner.despot import Kernels, batch_step
-from planner.task import HAVE_INGREDIENTS, POUR, KitchenTask, ROBOT_ACTIONS
+from planner.task import HUMAN_ACTIONS, L3, L4, L6, POUR, ROBOT_ACTIONS, KitchenTask
 
 N_TASK_ACTIONS = len(ROBOT_ACTIONS)
 N_SUBGOALS = len(comm.SUBGOALS)
-N_UTTER = N_SUBGOALS + 1  # index N_SUBGOALS = no utterance
+N_HUMAN_ACTIONS = len(HUMAN_ACTIONS)
+N_UTTER = comm.N_UTTERANCE_SLOTS
+
+
+def encode_observation(next_state, human_action, utterance_slot):
+    """The observation (s', a_H, utterance) as one integer (utterance as comm.utterance_slot).
+    Plain arithmetic, so that the compiled step uses this very function."""
+    return (next_state * N_HUMAN_ACTIONS + human_action) * N_UTTER + utterance_slot
+
+
+def observed_task_state(observation):
+    """s' of an encoded observation."""
+    return observation // (N_HUMAN_ACTIONS * N_UTTER)
 
 
 def message_legality(task: KitchenTask) -> np.ndarray:
@@ -61,7 +73,7 @@ def message_legality(task: KitchenTask) -> np.ndarray:
     legal[:, comm.INFORM_L6] = unfilled > task.pitcher
     at = task.robot_at_landmark(np.arange(task.n_states))
     mid_activity = task.legal_robot[:, POUR]
-    for m, landmark in ((comm.INFORM_L3, 2), (comm.INFORM_L4, 3), (comm.INFORM_L6, 5)):
+    for m, landmark in ((comm.INFORM_L3, L3), (comm.INFORM_L4, L4), (comm.INFORM_L6, L6)):
         legal[:, m] &= ~mid_activity | (at == landmark)
     return legal
 
@@ -82,14 +94,15 @@ class KitchenPOMDP:
 
     n_random = 4
 
-    def __init__(self, task: KitchenTask, comm_model: comm.CommModel, human, *,
-                 discount: float = 0.95, messages: tuple[int, ...] = tuple(range(6)),
+    def __init__(self, task: KitchenTask, comm_model: comm.CommModel, human_model, *,
+                 discount: float = 1.0, messages: tuple[int, ...] = tuple(range(6)),
                  cache_dir: str | os.PathLike | None = None):
-        self.task, self.comm, self.human = task, comm_model, human
+        self.task, self.comm, self.human_model = task, comm_model, human_model
         self.discount = float(discount)
         self.messages = tuple(int(m) for m in messages)
         self.n_actions = N_TASK_ACTIONS + len(self.messages)
-        self._bounds = BoundTables.load_or_build(task, comm_model, human, self.discount, cache_dir)
+        self._bounds = BoundTables.load_or_build(task, comm_model, human_model, self.discount,
+                                                 cache_dir)
         self.message_legal = message_legality(task)[:, list(self.messages)]
         self.kernels = Kernels(self._kernel_tables(), _step, _greedy, _upper_bound, _lower_bound,
                                _legal)
@@ -97,24 +110,25 @@ class KitchenPOMDP:
     def _kernel_tables(self):
         """The arrays the compiled kernels read. The human's feature is separable, f = A[s] + B[s_RC]
         (interim feature times context), which is checked here rather than assumed."""
-        task, cm, human = self.task, self.comm, self.human
+        task, cm, hm = self.task, self.comm, self.human_model
         n, n_rc = task.n_states, cm.n_states
-        fs = np.asarray(human.features(np.arange(n), np.full(n, cm.initial)), dtype=np.int64)
-        base = int(human.features(np.array([task.start]), np.array([cm.initial]))[0])
-        fr = np.asarray(human.features(np.full(n_rc, task.start), np.arange(n_rc)), np.int64) - base
+        fs = np.asarray(hm.features(np.arange(n), np.full(n, cm.initial)), dtype=np.int64)
+        base = int(hm.features(np.array([task.start]), np.array([cm.initial]))[0])
+        fr = np.asarray(hm.features(np.full(n_rc, task.start), np.arange(n_rc)), np.int64) - base
         rng = np.random.default_rng(0)
         s, r = rng.integers(0, n, 2000), rng.integers(0, n_rc, 2000)
-        if not np.array_equal(human.features(s, r), fs[s] + fr[r]):
+        if not np.array_equal(hm.features(s, r), fs[s] + fr[r]):
             raise ValueError("the human model's features are not separable in (s, s_RC)")
-        response = np.stack([human.response(np.array([m]))[0] for m in range(-1, 6)])
+        response = np.stack([hm.response(np.array([m]))[0] for m in range(-1, 6)])
+        finished, cooked = task.step_events
         return (np.asarray(self.messages, dtype=np.int64), task.next_state, task.p_finish,
-                task.reward, task.continue_action, task.cups_mask, task.pitcher, task.stage_of,
-                task.done, cm.heard_table, cm.next_table, cm.bonus_table, cm.cost_table, fs, fr,
-                np.ascontiguousarray(human.pi_H, dtype=np.float64),
-                np.ascontiguousarray(human.T_X, dtype=np.float64),
+                task.reward, task.continue_action, finished, cooked, task.done, cm.heard_table,
+                cm.next_table, cm.bonus_table, cm.cost_table, fs, fr,
+                np.ascontiguousarray(hm.pi_H, dtype=np.float64),
+                np.ascontiguousarray(hm.T_X, dtype=np.float64),
                 np.ascontiguousarray(response, dtype=np.float64),
                 np.ascontiguousarray(task.greedy_action, dtype=np.int64),
-                self._bounds.upper, self._bounds.lower, float(self._bounds.max_bonus),
+                *self._bounds.data,
                 np.ascontiguousarray(task.legal_robot), np.ascontiguousarray(self.message_legal))
 
     # --- actions -----------------------------------------------------------------------------
@@ -143,18 +157,22 @@ class KitchenPOMDP:
         """T_p, R_p and the observation for a batch of particles, in one compiled pass.
 
         Numba, not numpy: a step is ~25 dependent table lookups per particle, so with the ~100
-        particles of a DESPOT node numpy spends its time in call overhead (measured 0.72 ms per
-        call with numpy, see `commplan-study bench planner` for the compiled figure)."""
+        particles of a DESPOT node numpy spends its time in call overhead (`commplan-study bench
+        planner` prints the compiled figure)."""
         return batch_step(self.kernels, states, action, u)
 
     def default_action(self, states: np.ndarray) -> np.ndarray:
         return self.task.greedy_action[states[:, 0]]
 
     def upper_bound(self, states: np.ndarray) -> np.ndarray:
-        return self._bounds.upper[states[:, 0], states[:, 2]] + self._bounds.max_bonus
+        """An upper bound on the value of s_p under any policy (`BoundTables`), per row."""
+        return _bounds_of_rows(self._bounds.data, np.ascontiguousarray(states, dtype=np.int64),
+                               True)
 
     def lower_bound(self, states: np.ndarray) -> np.ndarray:
-        return self._bounds.lower[states[:, 0], states[:, 2]]
+        """The default policy's value of s_p (`BoundTables`), per row."""
+        return _bounds_of_rows(self._bounds.data, np.ascontiguousarray(states, dtype=np.int64),
+                               False)
 
     # --- particles ---------------------------------------------------------------------------
 
@@ -178,11 +196,15 @@ def _draw(p, u):  # inverse CDF of one categorical row (inlined: no view is made
     return p.shape[0] - 1
 
 
-# data: KitchenPOMDP._kernel_tables() - the step's tables, then the bounds and legality
+_encode = njit(inline="always")(encode_observation)
+
+
+# data: KitchenPOMDP._kernel_tables() - the step's tables (0-16), the greedy action (17), the
+# bound tables (18-22, `BoundTables.data`) and legality (23, 24)
 @njit(cache=True)
 def _step(data, S, i, action, U, k, d, out, j):
-    (messages, next_state, p_finish, reward, continue_action, cups_mask, pitcher, stage, done,
-     heard, next_rc, bonus, cost, fs, fr, pi_H, T_X, response) = data[:18]
+    (messages, next_state, p_finish, reward, continue_action, finished, cooked, done, heard,
+     next_rc, bonus, cost, fs, fr, pi_H, T_X, response) = data[:17]
     n_task = p_finish.shape[1]
     msg = -1 if action < n_task else messages[action - n_task]
     s, rc, x = S[i, 0], S[i, 1], S[i, 2]
@@ -192,108 +214,129 @@ def _step(data, S, i, action, U, k, d, out, j):
     x2 = _draw(T_X[f, x, a_h], U[k, d, 1])
     o = 1 if U[k, d, 2] < p_finish[s, a_r] else 0
     s2 = next_state[s, a_h, a_r, o]
-    new = cups_mask[s2] & ~cups_mask[s]
-    fin = -1
-    if pitcher[s2] > pitcher[s]:
-        fin = 5
-    elif new == 1:
-        fin = 0
-    elif new == 2:
-        fin = 1
-    elif new == 4:
-        fin = 2
-    elif new == 8:
-        fin = 3
-    ck = 1 if stage[s] == 1 and (stage[s2] == 2 or stage[s2] == 3) else 0
+    fin = finished[s, a_h, a_r, o]
+    ck = 1 if cooked[s, a_h, a_r, o] else 0
     rc2 = next_rc[rc, msg + 1, fin + 1, ck]
     rew = reward[s, a_h, a_r] + cost[rc, msg + 1] + bonus[rc, msg + 1, fin + 1, ck]
     utter = _draw(response[msg + 1, x2], U[k, d, 3])
     out[j, 0], out[j, 1], out[j, 2] = s2, rc2, x2
-    return (np.int64(s2) * 5 + a_h) * 6 + utter, rew, done[s2]
+    return _encode(np.int64(s2), a_h, utter), rew, done[s2]
 
 
 @njit(cache=True)
 def _greedy(data, S, i):
-    return data[18][S[i, 0]]
+    return data[17][S[i, 0]]
 
 
 @njit(cache=True)
 def _upper_bound(data, S, i):
-    return data[19][S[i, 0], S[i, 2]] + data[21]
+    return upper_bound_row(data[18:23], S, i)
 
 
 @njit(cache=True)
 def _lower_bound(data, S, i):
-    return data[20][S[i, 0], S[i, 2]]
+    return lower_bound_row(data[18:23], S, i)
 
 
 @njit(cache=True)
 def _legal(data, S, i, action):
-    legal_robot, message_legal = data[22], data[23]
+    legal_robot, message_legal = data[23], data[24]
     n_task = legal_robot.shape[1]
     if action < n_task:
         return legal_robot[S[i, 0], action]
     return message_legal[S[i, 0], action - n_task]
 
 
-def activity_finished(task: KitchenTask, s, s2) -> np.ndarray:
-    """LANDMARKS index where the robot finished a pour (cups L1-L4) or a refill (L6), else -1."""
-    new = task.cups_mask[s2] & ~task.cups_mask[s]
-    cup = np.select([new == 1, new == 2, new == 4, new == 8], [0, 1, 2, 3], -1)
-    return np.where(task.pitcher[s2] > task.pitcher[s], 5, cup)
+# --- bounds over the whole state s_p = (s, s_RC, x_H) --------------------------------------------
+#
+# Under silence, the part of s_RC that matters to the future is the committed intent and the
+# pending command: the human's context depends on them only, they change only when an activity is
+# finished or she cooks, and silence costs nothing. `ip` = intent * N_PENDING + pending indexes it.
+N_IP = comm.N_INTENTS * comm.N_PENDING
 
-
-def cooked(task: KitchenTask, s, s2) -> np.ndarray:
-    """The human cooked a sandwich in s -> s2 (consumes a pending command)."""
-    return (task.stage(s) == HAVE_INGREDIENTS) & np.isin(task.stage(s2), (2, 3))
+# How the tables are solved; every setting is part of the cache key.
+BOUND_SOLVER = {"tol": 1e-2, "lower_tol": 1e-3, "horizon": 1500.0, "upper_sweeps": 150,
+                "lower_sweeps": 5000}
+_BOUND_FORMAT = "steer-upper+default-lower/1"  # bumped when the tables' meaning changes
 
 
 class BoundTables:
-    """V(s, x_H) of the x_H-observed MDP: optimal robot (upper) and greedy robot (lower).
+    """DESPOT's bounds for the kitchen POMDP, valid for every s_p = (s, s_RC, x_H).
 
-    The human acts by the complete model in the silent context. Cached as .npz under
-    `cache_dir` (default: $COMMPLAN_CACHE or ~/.cache/commplan-study) keyed by a hash of the task
-    tables, the human model arrays and the discount.
+    Upper: U(s, s_RC, x) = W(s, x) + C(s, intent). W is value iteration over (s, x_H) in an MDP
+    that relaxes the POMDP three ways: x_H is seen; at every step the robot picks, besides its
+    task action, any communication context the human model has (pending command x announced
+    subgoal), as if a message had put her there; and messages are free. Every policy of the
+    POMDP (history-dependent, with any message sequence) is a policy of this MDP, which earns at
+    least the same task reward on every sample path, so W is at least the task-reward part of
+    any policy's value. C bounds the communication reward: costs are <= 0 and penalties < 0;
+    each kept commitment earns `commitment_bonus`, and a commitment other than the one already in
+    s_RC needs an inform first, which costs at least the cheapest message (rho_a). So C is the
+    bonus of the current intent if its activity is still to do, plus max(0, bonus - rho_a) for
+    each other open activity with a message (the cups at L3, L4, the refills still needed).
+    Value iteration starts from 0 >= V* (every task reward is <= 0), and the backup is monotone,
+    so every sweep is an upper bound: it is stopped after `upper_sweeps`.
+
+    Lower: L(s, ip, x) is the value of the default policy (the greedy task action, silent) in the
+    POMDP itself, from each task state, intent, pending command and x_H: policy evaluation over
+    the exact (s, intent, pending, x_H) chain, so it includes the commitment penalty of an intent
+    the greedy robot breaks and the human's reaction to a pending command. The default policy
+    acts on the observed s only, so the robot can execute it: its value is a lower bound.
+
+    Cached as .npz under `cache_dir` (default: $COMMPLAN_CACHE or ~/.cache/commplan-study) keyed
+    by every table the solution reads, the discount and `BOUND_SOLVER`.
     """
 
-    def __init__(self, upper, lower, max_bonus):
+    def __init__(self, upper, lower, bonus_left, intent_of_rc, ip_of_rc):
         self.upper, self.lower = upper, lower
-        self.max_bonus = max_bonus
+        self.bonus_left = bonus_left
+        # the compiled bound kernels' argument (see `upper_bound_row`)
+        self.data = (upper, lower, bonus_left, intent_of_rc, ip_of_rc)
         self.build_s = 0.0
         self.from_cache = False
+        self.lower_sweeps = 0
 
     @staticmethod
-    def key(task: KitchenTask, human, discount: float) -> str:
-        h = hashlib.sha256()
+    def key(task: KitchenTask, comm_model: comm.CommModel, human_model, discount: float,
+            solver: dict) -> str:
+        h = hashlib.sha256(_BOUND_FORMAT.encode())
+        n = task.n_states
         for arr in (task.next_state, task.p_finish, task.reward, task.greedy_action,
-                    np.asarray(human.pi_H), np.asarray(human.T_X),
-                    np.asarray(human.features(np.arange(task.n_states),
-                                              np.zeros(task.n_states, dtype=np.int64)))):
+                    task.legal_robot, task.continue_action, task.cups_mask, task.pitcher,
+                    task.stage_of, task.done, comm_model.next_table, comm_model.bonus_table,
+                    comm_model.cost_table, np.asarray(human_model.pi_H),
+                    np.asarray(human_model.T_X),
+                    np.asarray(human_model.features(np.arange(n),
+                                                    np.full(n, comm_model.initial))),
+                    np.asarray(human_model.context(np.arange(comm_model.n_states)))):
             h.update(np.ascontiguousarray(arr).tobytes())
-        h.update(repr(float(discount)).encode())
+        h.update(repr((float(discount), sorted(solver.items()))).encode())
         return h.hexdigest()[:20]
 
     @classmethod
-    def load_or_build(cls, task, comm_model, human, discount, cache_dir=None) -> "BoundTables":
+    def load_or_build(cls, task, comm_model, human_model, discount, cache_dir=None,
+                      solver: dict | None = None) -> "BoundTables":
+        solver = {**BOUND_SOLVER, **(solver or {})}
         cache = Path(cache_dir or os.environ.get("COMMPLAN_CACHE")
                      or Path.home() / ".cache" / "commplan-study")
-        silent = comm_model.initial
-        key = cls.key(task, human, discount)
-        path = cache / f"bounds-{key}.npz"
-        # the tables hold no comm reward: at most 5 commitments (4 pours + a refill) can be kept
-        max_bonus = 5 * max(comm_model.params.commitment_bonus, 0.0)
+        path = cache / f"bounds-{cls.key(task, comm_model, human_model, discount, solver)}.npz"
+        _, _, intent, pending = comm_model.decode(np.arange(comm_model.n_states))
+        extras = (commitment_bonus_left(task, comm_model), intent.astype(np.int64),
+                  (intent * comm.N_PENDING + pending).astype(np.int64))
         if path.exists():
             try:
                 with np.load(path) as z:
-                    out = cls(z["upper"], z["lower"], max_bonus)
+                    out = cls(z["upper"], z["lower"], *extras)
                 out.from_cache = True
                 return out
             except (OSError, KeyError, ValueError):
                 pass  # a damaged cache entry is rebuilt
         t0 = time.perf_counter()
-        upper, lower = _solve_bounds(task, human, silent, discount)
-        out = cls(upper, lower, max_bonus)
+        upper, lower, sweeps = _solve_bounds(task, comm_model, human_model, float(discount),
+                                             **solver)
+        out = cls(upper, lower, *extras)
         out.build_s = time.perf_counter() - t0
+        out.lower_sweeps = sweeps
         try:
             cache.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
@@ -304,92 +347,243 @@ class BoundTables:
         return out
 
 
-def _solve_bounds(task: KitchenTask, human, silent_rc: int, gamma: float, *, tol: float = 1e-2,
-                  horizon: float = 1500.0, upper_sweeps: int = 150):
-    n = task.n_states
-    f = human.features(np.arange(n), np.full(n, silent_rc, dtype=np.int64)).astype(np.int64)
-    # progress never goes back (the recipe, the cups, the refill), so sweeping from the most
-    # advanced states down carries the value from "done" back in few sweeps
+def commitment_bonus_left(task: KitchenTask, comm_model: comm.CommModel) -> np.ndarray:
+    """(n_states, N_INTENTS): the most communication reward still to earn from task state s with
+    committed intent i (see `BoundTables`). A refill happens only with the pitcher empty and a cup
+    open, so at most ceil((open cups - pitcher) / capacity) refills remain."""
+    bonus = max(comm_model.params.commitment_bonus, 0.0)
+    cheapest = -float(comm_model.cost_table[:, 1:].max())  # the least any message costs
+    unfilled = 4 - np.array([bin(m).count("1") for m in range(16)])[task.cups_mask]
+    cap = task.params.pitcher_capacity
+    refills = -(-np.maximum(unfilled - task.pitcher, 0) // cap)
+    cup_open = [((task.cups_mask >> k) & 1) == 0 for k in range(4)]
+    # per comm.INTENTS (none, L3, L4, L6): is the intent's activity still to do
+    intent_open = np.stack([np.zeros(task.n_states, bool), cup_open[2], cup_open[3], refills > 0],
+                           axis=1)
+    n_open = cup_open[2].astype(int) + cup_open[3] + refills
+    return (bonus * intent_open + max(0.0, bonus - cheapest) * (n_open[:, None] - intent_open)
+            ).astype(np.float64)
+
+
+# The bound kernels take (tables, state array, row), as a compiled search's kernels do.
+@njit(cache=True)
+def upper_bound_row(bounds, S, i):
+    """U(s_p) of row i of S (rows (s, s_RC, x_H)); `bounds` is `BoundTables.data`."""
+    upper, lower, bonus_left, intent_of_rc, ip_of_rc = bounds
+    return upper[S[i, 0], S[i, 2]] + bonus_left[S[i, 0], intent_of_rc[S[i, 1]]]
+
+
+@njit(cache=True)
+def lower_bound_row(bounds, S, i):
+    """L(s_p) of row i of S (rows (s, s_RC, x_H)); `bounds` is `BoundTables.data`."""
+    upper, lower, bonus_left, intent_of_rc, ip_of_rc = bounds
+    return lower[S[i, 0], ip_of_rc[S[i, 1]], S[i, 2]]
+
+
+@njit(cache=True)
+def _bounds_of_rows(bounds, S, upper):
+    out = np.empty(S.shape[0])
+    for i in range(S.shape[0]):
+        out[i] = upper_bound_row(bounds, S, i) if upper else lower_bound_row(bounds, S, i)
+    return out
+
+
+def _progress_order(task: KitchenTask) -> np.ndarray:
+    """Task states from the most advanced down: progress never goes back (the recipe, the cups,
+    the refill), so Gauss-Seidel sweeps in this order carry the value from "done" back fast."""
     n_cups = np.array([bin(m).count("1") for m in range(16)])[task.cups_mask]
     refilled = (n_cups + task.pitcher > task.params.pitcher_capacity).astype(np.int64)
     key = task.human_progress + 17 * (n_cups + 5 * refilled)
-    order = np.argsort(-key, kind="stable").astype(np.int64)
-    args = (task.next_state, task.p_finish, task.reward,
-            np.ascontiguousarray(human.pi_H, dtype=np.float64),
-            np.ascontiguousarray(human.T_X, dtype=np.float64), f, task.legal_robot, task.done,
-            order, float(gamma), float(tol), float(horizon))
-    # From V = 0 value iteration only falls toward V* (every reward is <= 0), so each sweep is an
-    # upper bound: stop it early. The greedy policy's value must converge to be a lower bound.
-    upper, _, _ = _value_iteration()(*args, np.full(n, -1, dtype=np.int64), upper_sweeps)
-    lower, sweeps, delta = _value_iteration()(*args, task.greedy_action.astype(np.int64), 5000)
-    if delta >= tol:
-        raise RuntimeError(f"greedy policy evaluation did not converge ({sweeps} sweeps, {delta})")
-    return upper, np.minimum(lower, upper)
+    return np.argsort(-key, kind="stable").astype(np.int64)
 
 
-@functools.lru_cache(maxsize=None)
-def _value_iteration():
-    """Gauss-Seidel value iteration over (s, x_H) for the stochastic shortest path (gamma may be
-    1: the task ends), compiled. Each backup solves the action's self-loop exactly,
-    V = (r + gamma * sum_{other} p V') / (1 - gamma * p_self), so a human dwelling at a landmark
-    costs one sweep, not hundreds; states are swept in decreasing task progress. Compiled because
-    a sweep is ~10^8 multiply-adds (numpy gathers + einsum took 186 s for the discounted tables)."""
-    from numba import njit
+def _solve_bounds(task: KitchenTask, comm_model: comm.CommModel, human_model, gamma: float, *,
+                  tol: float, lower_tol: float, horizon: float, upper_sweeps: int,
+                  lower_sweeps: int):
+    """(W (n, X), L (n, N_IP, X), lower sweeps) of `BoundTables`."""
+    n, cm = task.n_states, comm_model
+    order = _progress_order(task)
+    pi_H = np.ascontiguousarray(human_model.pi_H, dtype=np.float64)
+    T_X = np.ascontiguousarray(human_model.T_X, dtype=np.float64)
+    # the contexts a message could put her in, as feature offsets (f = A[s] + B[s_RC], checked by
+    # KitchenPOMDP), and which of them change nothing at a feature and subgoal (skipped)
+    fs = np.asarray(human_model.features(np.arange(n), np.full(n, cm.initial)), dtype=np.int64)
+    base = int(human_model.features(np.array([task.start]), np.array([cm.initial]))[0])
+    offsets = np.unique(np.asarray(human_model.features(np.full(cm.n_states, task.start),
+                                                  np.arange(cm.n_states)), np.int64) - base)
+    same = np.zeros((pi_H.shape[0], pi_H.shape[1]), dtype=bool)
+    for f0 in np.unique(fs):
+        for j, c in enumerate(offsets):
+            for c0 in offsets[:j]:
+                same[f0 + c] |= (np.all(pi_H[f0 + c] == pi_H[f0 + c0], axis=-1)
+                                 & np.all(T_X[f0 + c] == T_X[f0 + c0], axis=(-2, -1)))
+    upper, _, _ = _steered_value_iteration(
+        task.next_state, task.p_finish, task.reward, pi_H, T_X, fs, offsets, same,
+        task.legal_robot, task.continue_action.astype(np.int64), task.done, order, gamma, tol,
+        horizon, upper_sweeps)
 
-    @njit(cache=True)
-    def solve(nxt, p1, R, pi_H, T_X, f, legal, done, order, gamma, tol, horizon, policy, max_sweeps):
-        n = nxt.shape[0]
-        X = pi_H.shape[1]
-        V = np.zeros((n, X))
-        for sweep in range(max_sweeps):
-            delta = 0.0
-            for i in range(n):
-                s = order[i]
-                if done[s]:
+    # the default policy over (s, intent, pending, x_H)
+    intent, pending = np.divmod(np.arange(N_IP), comm.N_PENDING)
+    rc = cm.encode(comm.NO_MESSAGE, cm.t_cap, intent, pending)
+    f_ip = np.stack([human_model.features(np.arange(n), np.full(n, r)) for r in rc], axis=1
+                    ).astype(np.int64)
+    _, _, i2, p2 = cm.decode(cm.next_table[rc, 0])       # (N_IP, finished + 1, cooked), silent
+    ip_next = (i2 * comm.N_PENDING + p2).reshape(N_IP, -1).astype(np.int64)
+    ip_reward = cm.bonus_table[rc, 0].reshape(N_IP, -1).astype(np.float64)
+    a = task.greedy_action.astype(np.int64)
+    finished, cooked = task.step_events
+    at = (np.arange(n)[:, None, None], np.arange(finished.shape[1])[None, :, None],
+          a[:, None, None], np.arange(2)[None, None, :])
+    event = ((finished[at].astype(np.int64) + 1) * 2 + cooked[at]).astype(np.int64)
+    lower, sweeps, delta, rho, stuck = _evaluate_default(
+        task.next_state, task.p_finish, task.reward, pi_H, T_X, f_ip, a, event, ip_next,
+        ip_reward, task.done, order, gamma, lower_tol, lower_sweeps)
+    if delta >= lower_tol or rho >= 0.5:
+        raise RuntimeError(f"default policy evaluation did not converge ({sweeps} sweeps, "
+                           f"last change {delta}, residual {rho})")
+    if stuck:
+        raise RuntimeError(f"the default policy never leaves {stuck} (s, intent, pending, x_H) "
+                           "states: its value there is unbounded below")
+    # the silent robot earns at most the bonus of the intent already in s_RC; the correction's
+    # step count needs a cost of at least 1 per step until done
+    bonus_total = max(cm.params.commitment_bonus, 0.0)
+    if task.reward[~task.done].max() > -1.0:
+        raise RuntimeError("a task step before done costs less than 1: the lower table's "
+                           "convergence correction does not hold")
+    lower = np.where(task.done[:, None, None], 0.0, lower - rho * (bonus_total - lower) / (1 - rho))
+    return upper, lower, sweeps
+
+
+@njit(cache=True)
+def _backup(V, s, ip, x, f, a_r, nxt, p1, R, pi_H, T_X, event, ip_next, ip_reward, gamma,
+            min_denom):
+    """One backup of robot action a_r at (s, ip, x_H) with the human at feature f, the
+    action's self-loop solved exactly: V = (r + gamma * sum_{other} p V') / (1 - gamma * p_self),
+    so a human dwelling at a landmark costs one sweep, not hundreds. `event[s, a_h, o]` =
+    (finished activity + 1) * 2 + cooked of the transition moves ip by `ip_next` and pays
+    `ip_reward`. Where the self-loop's probability is 1 (up to `min_denom`) the denominator is
+    `min_denom`, or the result NaN if that is 0."""
+    p = p1[s, a_r]
+    r = 0.0
+    ev = 0.0
+    p_self = 0.0
+    for a_h in range(nxt.shape[1]):
+        w = pi_H[f, x, a_h]
+        if w == 0.0:
+            continue
+        r += w * R[s, a_h, a_r]
+        for o in range(2):
+            po = p if o == 1 else 1.0 - p
+            if po == 0.0:
+                continue
+            s2 = nxt[s, a_h, a_r, o]
+            e = event[s, a_h, o]
+            ip2 = ip_next[ip, e]
+            r += w * po * ip_reward[ip, e]
+            for x2 in range(pi_H.shape[1]):
+                t = w * po * T_X[f, x, a_h, x2]
+                if t == 0.0:
                     continue
-                fs = f[s]
-                for x in range(X):
-                    best = -1e300
+                if s2 == s and x2 == x and ip2 == ip:
+                    p_self += t
+                else:
+                    ev += t * V[s2, ip2, x2]
+    denom = 1.0 - gamma * p_self
+    if denom <= max(min_denom, 1e-12):
+        if min_denom == 0.0:
+            return np.nan
+        denom = min_denom
+    return (r + gamma * ev) / denom
+
+
+@njit(cache=True)
+def _steered_value_iteration(nxt, p1, R, pi_H, T_X, fs, offsets, same, legal, cont, done, order,
+                             gamma, tol, horizon, max_sweeps):
+    """Gauss-Seidel value iteration over (s, x_H) for the stochastic shortest path (gamma may be
+    1: the task ends), the robot choosing its task action and her context (see `_backup`). A
+    state the model can stay in forever is charged `horizon` steps, which only raises the value
+    (this is the upper bound)."""
+    n = nxt.shape[0]
+    X = pi_H.shape[1]
+    V = np.zeros((n, 1, X))
+    no_event = np.zeros((n, nxt.shape[1], 2), np.int64)   # W has no comm part
+    ip_next = np.zeros((1, 1), np.int64)
+    ip_reward = np.zeros((1, 1))
+    delta = 0.0
+    sweep = 0
+    for sweep in range(max_sweeps):
+        delta = 0.0
+        for i in range(n):
+            s = order[i]
+            if done[s]:
+                continue
+            for x in range(X):
+                best = -1e300
+                for c in offsets:
+                    f = fs[s] + c
+                    if same[f, x]:
+                        continue
                     for a_r in range(nxt.shape[2]):
-                        if policy[s] >= 0:
-                            if a_r != policy[s]:
-                                continue
-                        elif not legal[s, a_r]:
+                        if not legal[s, a_r] and a_r != cont[s]:  # talking, the arm continues
                             continue
-                        p = p1[s, a_r]
-                        r = 0.0
-                        ev = 0.0
-                        p_self = 0.0
-                        for a_h in range(nxt.shape[1]):
-                            w = pi_H[fs, x, a_h]
-                            if w == 0.0:
-                                continue
-                            r += w * R[s, a_h, a_r]
-                            for o in range(2):
-                                po = p if o == 1 else 1.0 - p
-                                if po == 0.0:
-                                    continue
-                                s2 = nxt[s, a_h, a_r, o]
-                                for x2 in range(X):
-                                    t = w * po * T_X[fs, x, a_h, x2]
-                                    if t == 0.0:
-                                        continue
-                                    if s2 == s and x2 == x:
-                                        p_self += t
-                                    else:
-                                        ev += t * V[s2, x2]
-                        # a state the model can stay in forever (e.g. a human model that never
-                        # leaves a cell) is charged at most `horizon` steps, not infinitely many
-                        denom = max(1.0 - gamma * p_self, 1.0 / horizon)
-                        q = (r + gamma * ev) / denom
+                        q = _backup(V, s, 0, x, f, a_r, nxt, p1, R, pi_H, T_X, no_event,
+                                    ip_next, ip_reward, gamma, 1.0 / horizon)
                         if q > best:
                             best = q
-                    d = abs(best - V[s, x])
+                d = abs(best - V[s, 0, x])
+                if d > delta:
+                    delta = d
+                V[s, 0, x] = best
+        if delta < tol:
+            break
+    return V[:, 0, :].copy(), sweep + 1, delta
+
+
+@njit(cache=True)
+def _evaluate_default(nxt, p1, R, pi_H, T_X, f_ip, policy, event, ip_next, ip_reward, done,
+                      order, gamma, tol, max_sweeps):
+    """Gauss-Seidel evaluation of the silent `policy` over (s, ip, x_H) (see `_backup`).
+
+    From V = 0 the iterates fall toward the value V_pi from above, so the last one is too high by
+    e = V - V_pi = sum_t P^t (V - T V) <= rho * E[steps to go], rho = max(V - T V)+ (one exact
+    Jacobi pass). Every step costs at least 1 until the task is done and at most
+    `bonus_total` is earned back, so E[(discounted) steps to go] <= -V_pi + bonus_total =
+    -V + e + bonus_total, whence e <= rho * (bonus_total - V) / (1 - rho): that is subtracted,
+    and the table is below V_pi. Returns (V, sweeps, last change, rho, states the chain never leaves)."""
+    n = nxt.shape[0]
+    X = pi_H.shape[1]
+    V = np.zeros((n, f_ip.shape[1], X))
+    delta = 0.0
+    sweep = 0
+    for sweep in range(max_sweeps):
+        delta = 0.0
+        for i in range(n):
+            s = order[i]
+            if done[s]:
+                continue
+            for ip in range(f_ip.shape[1]):
+                for x in range(X):
+                    v = _backup(V, s, ip, x, f_ip[s, ip], policy[s], nxt, p1, R, pi_H, T_X,
+                                event, ip_next, ip_reward, gamma, 0.0)
+                    if np.isnan(v):
+                        continue
+                    d = abs(v - V[s, ip, x])
                     if d > delta:
                         delta = d
-                    V[s, x] = best
-            if delta < tol:
-                break
-        return V, sweep + 1, delta
-
-    return solve
+                    V[s, ip, x] = v
+        if delta < tol:
+            break
+    rho = 0.0
+    stuck = 0
+    for s in range(n):
+        if done[s]:
+            continue
+        for ip in range(f_ip.shape[1]):
+            for x in range(X):
+                v = _backup(V, s, ip, x, f_ip[s, ip], policy[s], nxt, p1, R, pi_H, T_X, event,
+                            ip_next, ip_reward, gamma, 0.0)
+                if np.isnan(v):
+                    stuck += 1
+                elif V[s, ip, x] - v > rho:
+                    rho = V[s, ip, x] - v
+    return V, sweep + 1, delta, rho, stuck

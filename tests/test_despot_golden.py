@@ -4,7 +4,8 @@
 decided on 54 fixed particle sets: Tiger (closed-form lower bound and default-policy rollout),
 Tag (lambda 0.01, beliefs along a fixed path), RockSample(7,8) (beliefs after checks and moves)
 and the kitchen's CommPlan POMDP (beliefs along one simulated trial, K 100 / D 30 and K 500 /
-D 90). It was recorded with that search before it was replaced and is never regenerated. The
+D 90). It was recorded with that search before it was replaced and is never regenerated from the
+new one (the kitchen cases were recorded again with it when the kitchen's bounds changed). The
 compiled search keeps the reference's semantics and sums in the same order (numpy's pairwise
 sum for a node's step reward), so every decision, node count and root bound is equal exactly.
 """
@@ -26,7 +27,7 @@ CASES = json.loads((Path(__file__).parent / "data" / "despot_python_decisions.js
 @pytest.fixture(scope="module")
 def models():
     from commplan_study import models as m
-    from commplan_study.trial import make_policy
+    from commplan_study.conditions import make_policy
     from planner.problems.rocksample import RockSample
     from planner.problems.tag import Tag
     from planner.problems.tiger import Tiger

@@ -1,0 +1,230 @@
+"""`bench planner`: the planner's figures.
+
+  latency   one full CommPlan trial with the wall-clock budget (default 0.3 s, the paper's step):
+            per-decision time of search plus belief update (p50, p99, max), search effort;
+  quality   paired simulated trials (same participants, same seeds) of Silent, Hand-crafted,
+            CommPlan and the Oracle with the reproducible effort budget: mean shared reward, SE,
+            messages per trial; and the simulated steps per second of the planner's model;
+  pomdp_py  (if the `bench` extra is installed) pomdp_py's POMCP on the same derived POMDP with the
+            same time budget: mean shared reward and simulations per second, as ratios.
+
+The paired trials of participant k run with seed `seeds.benchmark_seed(seed, k)`.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
+
+import numpy as np
+
+from commplan_study import models, seeds
+from commplan_study.conditions import DEFAULT_PLANNER, make_policy
+from commplan_study.errors import BadInput
+from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
+from commplan_study.trial.env import DEFAULT_MAX_STEPS
+from commplan_study.trial.loop import run_trial
+from planner import comm
+from planner.policies import Decision
+
+CONDITIONS = ("Silent", "Hand-crafted", "CommPlan", "Oracle")
+
+
+def _log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _percentiles(xs) -> dict:
+    a = np.asarray(xs, dtype=float)
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
+            "max": float(a.max()), "mean": float(a.mean()), "n": int(a.size)}
+
+
+class _Timed:
+    """Wraps a policy to time each decision as the robot pays for it: act + the belief update
+    that follows it (the update for step t happens before the decision of step t + 1)."""
+
+    def __init__(self, policy):
+        self.policy, self.name = policy, policy.name
+        self.decision_s, self.effort = [], []
+        self._pending = 0.0
+
+    def reset(self, obs, rng):
+        self.policy.reset(obs, rng)
+
+    def act(self, obs):
+        t0 = time.perf_counter()
+        d = self.policy.act(obs)
+        self._pending = time.perf_counter() - t0
+        self.effort.append(d.stats.get("effort", 0))
+        return d
+
+    def update(self, obs):
+        t0 = time.perf_counter()
+        self.policy.update(obs)
+        self.decision_s.append(self._pending + time.perf_counter() - t0)
+
+
+def _quality_trial(name: str, k: int, seed: int, settings: dict):
+    """One paired trial (worker side): policy `name` against participant k."""
+    task, cm = models.default_task(), models.default_comm()
+    pol = _policy_cache.get(name) or _policy_cache.setdefault(
+        name, make_policy(name, task, cm, settings=settings))
+    h = SimulatedHuman(task, DEFAULT_POPULATION.participant(seed, k), cm)
+    steps = _Steps()
+    t0 = time.perf_counter()
+    s = run_trial(task, cm, pol, h, seeds.benchmark_seed(seed, k), writer=steps)
+    wall = time.perf_counter() - t0
+    said = [r["robot"]["message"] for r in steps.records if r["robot"]["message"] is not None]
+    by_type = {kind: sum(comm.MESSAGE_TYPE[comm.ROBOT_MESSAGES.index(m)] == kind for m in said)
+               for kind in comm.MESSAGE_KINDS}
+    return s, wall, by_type
+
+
+_policy_cache: dict = {}
+
+
+class _Parked:
+    """A robot that never leaves home: with it, the trial measures the participant's own pace."""
+
+    name = "parked"
+
+    def reset(self, obs, rng):
+        pass
+
+    def update(self, obs):
+        pass
+
+    def act(self, obs):
+        return Decision(0)
+
+
+class _Steps:
+    """The trial loop's log writer, kept in memory: the step records, nothing written."""
+
+    def __init__(self):
+        self.records = []
+
+    def write_step(self, rec, flush=False):
+        self.records.append(rec)
+
+    def write_utterance(self, *args):
+        pass
+
+    def finish(self, *args):
+        pass
+
+    def abort(self):
+        pass
+
+
+def her_own_pace(k: int, seed: int) -> int:
+    """Steps participant k (her paired trials' seed) takes to make her four sandwiches with the
+    robot parked at home: her own pace, which no robot can beat (it can only get in her way;
+    common random numbers give her the same dwell times and choices as in the paired trials)."""
+    task, cm = models.default_task(), models.default_comm()
+    h = SimulatedHuman(task, DEFAULT_POPULATION.participant(seed, k), cm)
+    steps = _Steps()
+    run_trial(task, cm, _Parked(), h, seeds.benchmark_seed(seed, k), writer=steps)
+    done = task.human_progress.max()
+    return next((r["step"] + 1 for r in steps.records
+                 if task.human_progress[r["next_state"]] == done), len(steps.records))
+
+
+def bench_planner(*, trials: int, time_budget: float, effort: int | None, seed: int,
+                  latency_steps: int | None, scenarios: int | None = None,
+                  workers: int = 2, skip_latency: bool = False, pomdp_py_trials: int = 3) -> dict:
+    if time_budget <= 0:
+        raise BadInput(f"expected seconds > 0, got {time_budget}", field="time_budget")
+    task, cm = models.default_task(), models.default_comm()
+    out: dict = {"time_budget_s": time_budget}
+
+    # latency: one full CommPlan trial with the wall-clock budget
+    live_settings = {"budget": {"time_s": time_budget}}
+    if scenarios:
+        live_settings["scenarios"] = scenarios
+    live = make_policy("CommPlan", task, cm, settings=live_settings)
+    if not skip_latency:
+        timed = _Timed(live)
+        human = SimulatedHuman(task, DEFAULT_POPULATION.participant(seed, 1), cm)
+        _log(f"latency: one CommPlan trial at {time_budget} s per decision ...")
+        t0 = time.perf_counter()
+        summary = run_trial(task, cm, timed, human, seed,
+                            max_steps=latency_steps or DEFAULT_MAX_STEPS)
+        out["latency_s"] = _percentiles(timed.decision_s)
+        out["latency_trial"] = {**summary, "wall_s": time.perf_counter() - t0,
+                                "effort_per_decision": _percentiles(timed.effort)}
+
+    # model speed: simulated POMDP steps per second on batches of particles
+    pomdp = live.pomdp
+    rng = np.random.default_rng(seed)
+    particles = pomdp.particles(task.start, cm.initial, live.human_model.b_x0, 100, rng)
+    u = rng.random((100, pomdp.n_random))
+    pomdp.step(particles, 0, u)
+    n_calls, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < 1.0:
+        pomdp.step(particles, n_calls % pomdp.n_actions, u)
+        n_calls += 1
+    out["steps_per_s"] = n_calls * len(particles) / (time.perf_counter() - t0)
+    out["step_call_us"] = 1e6 * (time.perf_counter() - t0) / n_calls
+
+    # quality: paired trials, same participants and seeds for every policy, on a process pool
+    settings = {"budget": {"trials": effort or DEFAULT_PLANNER["budget"]["trials"]}}
+    if scenarios:
+        settings["scenarios"] = scenarios
+    out["quality_settings"] = settings
+    # participant-major order: whatever has finished is a set of complete pairs
+    jobs = [(name, k) for k in range(1, trials + 1) for name in CONDITIONS]
+    results = {}
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+        futures = {pool.submit(_quality_trial, name, k, seed, settings): (name, k)
+                   for name, k in jobs}
+        for fut in as_completed(futures):
+            name, k = futures[fut]
+            s, wall, _ = results[name, k] = fut.result()
+            _log(f"quality: {name:<12} trial {k}/{trials}: reward {s['shared_reward']:.1f}, "
+                 f"{s['steps']} steps, {s['n_robot_comm']} messages ({wall:.1f} s)")
+    policies = {}
+    for name in CONDITIONS:
+        runs = [results[name, k] for k in range(1, trials + 1)]
+        rewards = [s["shared_reward"] for s, _, _ in runs]
+        comms = [s["n_robot_comm"] for s, _, _ in runs]
+        wall = [w for _, w, _ in runs]
+        r = np.asarray(rewards)
+        policies[name] = {"n": trials, "mean_shared_reward": float(r.mean()),
+                          "se": float(r.std(ddof=1) / np.sqrt(trials)) if trials > 1 else 0.0,
+                          "mean_robot_comm": float(np.mean(comms)), "rewards": rewards,
+                          "mean_robot_comm_by_type": {
+                              kind: float(np.mean([b[kind] for _, _, b in runs]))
+                              for kind in comm.MESSAGE_KINDS},
+                          "mean_trial_wall_s": float(np.mean(wall))}
+    out["policies"] = policies
+    gaps = {}
+    for a, b in (("CommPlan", "Silent"), ("CommPlan", "Hand-crafted"), ("Oracle", "CommPlan")):
+        d = np.asarray(policies[a]["rewards"]) - np.asarray(policies[b]["rewards"])
+        gaps[f"{a} - {b}"] = {"mean": float(d.mean()),
+                              "se": float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0}
+    out["paired_differences"] = gaps
+    # the room that communication has: how far Silent's team time is above her own pace
+    pace = np.array([her_own_pace(k, seed) for k in range(1, trials + 1)], dtype=float)
+    silent_steps = np.array([results["Silent", k][0]["steps"] for k in range(1, trials + 1)], float)
+    d = silent_steps - pace
+    out["her_own_pace"] = {"mean_steps": float(pace.mean()),
+                           "silent_minus_pace_steps": float(d.mean()),
+                           "se": float(d.std(ddof=1) / np.sqrt(trials)) if trials > 1 else 0.0,
+                           "silent_within_2_steps": int((d <= 2).sum())}
+    out["pomdp_py"] = (_pomdp_py_side_by_side(task, cm, time_budget, pomdp_py_trials, seed)
+                       if pomdp_py_trials else None)
+    return out
+
+
+def _pomdp_py_side_by_side(task, cm, time_budget, trials, seed) -> dict | None:
+    """pomdp_py's POMCP on the same derived POMDP and budget (the `bench` extra)."""
+    from commplan_study.benchmarks import pomdp_py  # the optional extra: imported when asked for
+
+    return pomdp_py.compare(task, cm, time_budget=time_budget, trials=trials, seed=seed,
+                                   log=_log)
+
+
