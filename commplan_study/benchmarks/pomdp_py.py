@@ -244,6 +244,7 @@ class _POMCPStats:
     wall_s: float
     root_lower: float
     root_upper: float
+    simulations: int          # model steps the search simulated
 
 
 class POMCPPolicy(PlannedPolicy):
@@ -327,7 +328,7 @@ class POMCPPolicy(PlannedPolicy):
         root = self.agent.tree
         value = float(root[action].value) if root is not None and root[action] is not None else 0.0
         stats = _POMCPStats(trials=int(self.planner.last_num_sims), nodes_expanded=0,
-                            wall_s=wall, root_lower=value, root_upper=value)
+                            wall_s=wall, root_lower=value, root_upper=value, simulations=steps)
         a_r, msg = self.pomdp.split_action(action.id, np.array([s]))
         return int(a_r[0]), int(msg), stats
 
