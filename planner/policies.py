@@ -13,7 +13,6 @@ loop for reference policies that are told x_H (the Oracle); the study conditions
 
 from __future__ import annotations
 
-import gc
 from dataclasses import dataclass, field
 from typing import NamedTuple, Protocol
 
@@ -126,15 +125,15 @@ class PlannedPolicy:
         self.updater = SubgoalUpdater(pomdp.human_model, pomdp.comm)
         self.budget, self.n_scenarios, self.oracle = dict(budget), int(n_scenarios), oracle
         if "time_s" in self.budget:
-            # the step's wall-clock budget covers the search, freeing its tree (thousands of
-            # nodes: up to ~40 % of the search time, measured) and the belief update
+            # the step's wall-clock budget covers the search, the particle draw and the belief
+            # update that follows the decision
             self.budget["time_s"] = max(0.005, self.budget["time_s"] * self.SEARCH_SHARE)
         if solver is not None:
             self._warm_up()
 
-    # the share of a step's wall-clock budget the search gets: the rest frees the tree and updates
-    # the belief, so that the slowest decision of a trial still fits in the step (`bench planner`)
-    SEARCH_SHARE = 0.6
+    # the compiled search's tree is arrays kept between decisions (nothing to free); what the
+    # search leaves of the step is for drawing K particles and the exact belief update
+    SEARCH_SHARE = 0.9
 
     def _warm_up(self) -> None:
         """Compile the solver's and the model's kernels now, not in the first decision of a trial."""
@@ -153,15 +152,7 @@ class PlannedPolicy:
         if self.oracle and observation.true_subgoal is not None:
             self.belief = np.eye(len(self.belief))[observation.true_subgoal]
         particles = self.pomdp.particles(s, s_rc, self.belief, self.n_scenarios, self.rng)
-        # the cyclic collector would walk the growing tree mid-search and nearly double a
-        # search's time; the tree holds no cycles, so reference counting frees it
-        gc_was_enabled = gc.isenabled()
-        gc.disable()
-        try:
-            action, stats = self.solver.plan(particles, self.rng, **self.budget)
-        finally:
-            if gc_was_enabled:
-                gc.enable()
+        action, stats = self.solver.plan(particles, self.rng, **self.budget)
         a_r, msg = self.pomdp.split_action(action, np.array([s]))
         return int(a_r[0]), int(msg), stats
 
@@ -173,6 +164,7 @@ class PlannedPolicy:
         self._last = (observation.state, observation.comm_state, a_r, msg)
         return Decision(a_r, msg, belief=self.belief.copy(), stats={
             "effort": stats.trials, "nodes": stats.nodes_expanded, "search_s": stats.wall_s,
+            "simulations": stats.simulations,
             "root_lower": stats.root_lower, "root_upper": stats.root_upper})
 
     def update(self, observation: Observation) -> None:

@@ -23,7 +23,6 @@ the end is worth almost nothing now and a robot that is not yet on the critical 
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import os
 import time
@@ -33,7 +32,7 @@ import numpy as np
 from numba import njit
 
 from planner import comm
-from planner.despot import StepResult
+from planner.despot import Kernels, batch_step
 from planner.task import HUMAN_ACTIONS, L3, L4, L6, POUR, ROBOT_ACTIONS, KitchenTask
 
 N_TASK_ACTIONS = len(ROBOT_ACTIONS)
@@ -104,11 +103,12 @@ class KitchenPOMDP:
         self.n_actions = N_TASK_ACTIONS + len(self.messages)
         self._bounds = BoundTables.load_or_build(task, comm_model, human_model, self.discount,
                                                  cache_dir)
-        self._tables = self._kernel_tables()
         self.message_legal = message_legality(task)[:, list(self.messages)]
+        self.kernels = Kernels(self._kernel_tables(), _step, _greedy, _upper_bound, _lower_bound,
+                               _legal)
 
     def _kernel_tables(self):
-        """The arrays the compiled step reads. The human's feature is separable, f = A[s] + B[s_RC]
+        """The arrays the compiled kernels read. The human's feature is separable, f = A[s] + B[s_RC]
         (interim feature times context), which is checked here rather than assumed."""
         task, cm, hm = self.task, self.comm, self.human_model
         n, n_rc = task.n_states, cm.n_states
@@ -126,7 +126,10 @@ class KitchenPOMDP:
                 cm.next_table, cm.bonus_table, cm.cost_table, fs, fr,
                 np.ascontiguousarray(hm.pi_H, dtype=np.float64),
                 np.ascontiguousarray(hm.T_X, dtype=np.float64),
-                np.ascontiguousarray(response, dtype=np.float64))
+                np.ascontiguousarray(response, dtype=np.float64),
+                np.ascontiguousarray(task.greedy_action, dtype=np.int64),
+                *self._bounds.data,
+                np.ascontiguousarray(task.legal_robot), np.ascontiguousarray(self.message_legal))
 
     # --- actions -----------------------------------------------------------------------------
 
@@ -156,8 +159,7 @@ class KitchenPOMDP:
         Numba, not numpy: a step is ~25 dependent table lookups per particle, so with the ~100
         particles of a DESPOT node numpy spends its time in call overhead (`commplan-study bench
         planner` prints the compiled figure)."""
-        return StepResult(*_step_kernel()(np.ascontiguousarray(states, dtype=np.int64), int(action),
-                                          np.ascontiguousarray(u, dtype=np.float64), *self._tables))
+        return batch_step(self.kernels, states, action, u)
 
     def default_action(self, states: np.ndarray) -> np.ndarray:
         return self.task.greedy_action[states[:, 0]]
@@ -181,53 +183,68 @@ class KitchenPOMDP:
         return np.stack([np.full(n, s), np.full(n, s_rc), x], axis=1).astype(np.int64)
 
 
-@functools.lru_cache(maxsize=None)
-def _step_kernel():
-    from numba import njit
+@njit(inline="always")
+def _draw(p, u):  # inverse CDF of one categorical row (inlined: no view is made)
+    total = 0.0
+    for i in range(p.shape[0]):
+        total += p[i]
+    acc, target = 0.0, u * total
+    for i in range(p.shape[0] - 1):
+        acc += p[i]
+        if target < acc:
+            return i
+    return p.shape[0] - 1
 
-    @njit(cache=True)
-    def draw(p, u):  # inverse CDF of one categorical row
-        total = 0.0
-        for i in range(p.shape[0]):
-            total += p[i]
-        acc, target = 0.0, u * total
-        for i in range(p.shape[0] - 1):
-            acc += p[i]
-            if target < acc:
-                return i
-        return p.shape[0] - 1
 
-    encode = njit(encode_observation)
+_encode = njit(inline="always")(encode_observation)
 
-    @njit(cache=True)
-    def step(states, action, u, messages, next_state, p_finish, reward, continue_action,
-             finished, cooked, done, heard, next_rc, bonus, cost, fs, fr, pi_H, T_X, response):
-        K = states.shape[0]
-        out = np.empty_like(states)
-        obs = np.empty(K, np.int64)
-        rew = np.empty(K)
-        term = np.empty(K, np.bool_)
-        n_task = p_finish.shape[1]
-        msg = -1 if action < n_task else messages[action - n_task]
-        for k in range(K):
-            s, rc, x = states[k, 0], states[k, 1], states[k, 2]
-            a_r = action if action < n_task else continue_action[s]
-            f = fs[s] + fr[heard[rc, msg + 1]]
-            a_h = draw(pi_H[f, x], u[k, 0])
-            x2 = draw(T_X[f, x, a_h], u[k, 1])
-            o = 1 if u[k, 2] < p_finish[s, a_r] else 0
-            s2 = next_state[s, a_h, a_r, o]
-            fin = finished[s, a_h, a_r, o]
-            ck = 1 if cooked[s, a_h, a_r, o] else 0
-            rc2 = next_rc[rc, msg + 1, fin + 1, ck]
-            rew[k] = reward[s, a_h, a_r] + cost[rc, msg + 1] + bonus[rc, msg + 1, fin + 1, ck]
-            utter = draw(response[msg + 1, x2], u[k, 3])
-            obs[k] = encode(np.int64(s2), a_h, utter)
-            out[k, 0], out[k, 1], out[k, 2] = s2, rc2, x2
-            term[k] = done[s2]
-        return out, obs, rew, term
 
-    return step
+# data: KitchenPOMDP._kernel_tables() - the step's tables (0-16), the greedy action (17), the
+# bound tables (18-22, `BoundTables.data`) and legality (23, 24)
+@njit(cache=True)
+def _step(data, S, i, action, U, k, d, out, j):
+    (messages, next_state, p_finish, reward, continue_action, finished, cooked, done, heard,
+     next_rc, bonus, cost, fs, fr, pi_H, T_X, response) = data[:17]
+    n_task = p_finish.shape[1]
+    msg = -1 if action < n_task else messages[action - n_task]
+    s, rc, x = S[i, 0], S[i, 1], S[i, 2]
+    a_r = action if action < n_task else continue_action[s]
+    f = fs[s] + fr[heard[rc, msg + 1]]
+    a_h = _draw(pi_H[f, x], U[k, d, 0])
+    x2 = _draw(T_X[f, x, a_h], U[k, d, 1])
+    o = 1 if U[k, d, 2] < p_finish[s, a_r] else 0
+    s2 = next_state[s, a_h, a_r, o]
+    fin = finished[s, a_h, a_r, o]
+    ck = 1 if cooked[s, a_h, a_r, o] else 0
+    rc2 = next_rc[rc, msg + 1, fin + 1, ck]
+    rew = reward[s, a_h, a_r] + cost[rc, msg + 1] + bonus[rc, msg + 1, fin + 1, ck]
+    utter = _draw(response[msg + 1, x2], U[k, d, 3])
+    out[j, 0], out[j, 1], out[j, 2] = s2, rc2, x2
+    return _encode(np.int64(s2), a_h, utter), rew, done[s2]
+
+
+@njit(cache=True)
+def _greedy(data, S, i):
+    return data[17][S[i, 0]]
+
+
+@njit(cache=True)
+def _upper_bound(data, S, i):
+    return upper_bound_row(data[18:23], S, i)
+
+
+@njit(cache=True)
+def _lower_bound(data, S, i):
+    return lower_bound_row(data[18:23], S, i)
+
+
+@njit(cache=True)
+def _legal(data, S, i, action):
+    legal_robot, message_legal = data[23], data[24]
+    n_task = legal_robot.shape[1]
+    if action < n_task:
+        return legal_robot[S[i, 0], action]
+    return message_legal[S[i, 0], action - n_task]
 
 
 # --- bounds over the whole state s_p = (s, s_RC, x_H) --------------------------------------------
