@@ -47,6 +47,9 @@ def live_text(**study) -> str:
     text, n = re.subn(r"(?m)^trials = \d+", "time_s = 0.3", text)
     assert n == 1
     text = text.replace("hand_crafted_ask_below = 0.35", "hand_crafted_ask_below = 1.0")
+    # ask once a trial (the protocol switch; the paper's rules alone ask whenever ambiguous)
+    text, n = re.subn(r"(?m)^hand_crafted_ask_once = false", "hand_crafted_ask_once = true", text)
+    assert n == 1
     return text + "\n[live]\ncollect_steps = 2\ncook_steps = 2\nwrap_steps = 2\nspeech = false\n"
 
 
