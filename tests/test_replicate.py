@@ -54,7 +54,8 @@ def test_every_stage_ran_and_wrote_its_outputs(first):
     doc = numbers(out)
     assert set(doc["table1"]) == {"greedy", "Hand-crafted", "CommPlan"}
     assert doc["n_participants"] == 2 and doc["study"] == {"planned": 6, "completed": 6}
-    assert (out / "replay" / "P01.rrd").stat().st_size > 0
+    replays = sorted((out / "replay" / "P01").glob("*.rrd"))   # one file per trial of P01
+    assert len(replays) == 3 and all(f.stat().st_size > 0 for f in replays)
     assert (out / R.FIGURE).read_bytes()[:4] == b"\x89PNG"
     page = (out / R.RESULTS_MD).read_text()
     assert "| CommPlan |" in page and "-236.4 ± 11.2" in page  # ours beside the paper's

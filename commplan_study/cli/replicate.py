@@ -101,7 +101,8 @@ def run_replicate(args) -> int:
 def run_demo(args) -> int:
     status = run_replicate(args)
     if status == 0 and not args.json:
-        print(f"\nopen the replay with `rerun {Path(args.out) / 'replay' / 'P01.rrd'}`; the page "
+        print(f"\nopen a replay with `rerun {Path(args.out) / 'replay' / 'P01'}/<trial>.rrd` (one "
+              f"file per trial of P01); the page "
               f"is {Path(args.out) / 'results' / 'results.md'}")
     return status
 

@@ -105,10 +105,15 @@ def _replay(out: Path):
     from commplan_study.replay import load_logs, save_rrd
 
     logs = [p for p in completed_logs(out / "study") if p.parent.name == REPLAY_PARTICIPANT]
-    path = out / "replay" / f"{REPLAY_PARTICIPANT}.rrd"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    save_rrd(load_logs(logs), path)
-    return [path], {"participant": REPLAY_PARTICIPANT, "trials": len(logs)}
+    # one .rrd per trial (the viewer opens one recording of each file), in the participant's folder
+    target = out / "replay" / REPLAY_PARTICIPANT
+    if len(logs) == 1:
+        target = target.with_suffix(".rrd")
+    if target.is_dir():
+        shutil.rmtree(target)   # this stage is rerunning: its old outputs are replaced
+    target.parent.mkdir(parents=True, exist_ok=True)
+    paths = save_rrd(load_logs(logs), target)
+    return paths, {"participant": REPLAY_PARTICIPANT, "trials": len(logs)}
 
 
 def replicate(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, *,
