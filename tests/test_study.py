@@ -172,6 +172,53 @@ def test_in_flight_trial_is_rerun_and_its_partial_log_kept(tmp_path):
     assert {(x["participant"], x["position"]): x["attempts"] for x in rows(out)}[("P02", 2)] == 2
 
 
+def test_a_run_killed_while_creating_the_directory_is_resumed(tmp_path):
+    """What a SIGKILL during creation leaves (CI once hit it: the manifest's temporary with its
+    SQLite journal, an empty logs/) is not somebody else's directory; a logs/ with files is."""
+    proto, out = write_protocol(tmp_path, participants=1, repetitions=1), tmp_path / "S"
+    (out / "logs").mkdir(parents=True)
+    (out / "protocol.toml").write_bytes(b"half")
+    (out / ".lock").touch()
+    (out / "study.sqlite.tmp").write_bytes(b"SQLite format 3\x00 half-written")
+    (out / "study.sqlite.tmp-journal").write_bytes(b"\xd9\xd5\x05\xf9\x20\xa1\x63\xd7 stale")
+    r = run_study(proto, out, workers=1, progress=False)
+    assert (r["planned"], r["completed"]) == (2, 2)   # the training trial and one repetition
+    assert not (out / "study.sqlite.tmp-journal").exists() and len(check_completed_logs(out)) == 2
+    other = tmp_path / "T"
+    (other / "logs" / "P01").mkdir(parents=True)
+    with pytest.raises(BadInput, match="not a study directory .*contains logs"):
+        run_study(proto, other, workers=1, progress=False)
+
+
+@pytest.mark.parametrize("during", ["start", "complete"])
+def test_ctrl_c_during_the_drivers_bookkeeping_waits_for_it(tmp_path, monkeypatch, during):
+    """Ctrl-C arriving while the driver records a trial's start or completion is held until the
+    record and its file move are both done (CI once caught the window between them: a row left
+    'running')."""
+    from commplan_study.runner.manifest import Manifest
+
+    proto, out = write_protocol(tmp_path, participants=2, repetitions=1), tmp_path / "S"
+    real = getattr(Manifest, during)
+    calls = []
+
+    def interrupted_inside(self, *a, **kw):
+        calls.append(1)
+        if len(calls) == 2:  # the second trial's start, or the second completion
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)  # the signal is handled here, in the middle of the bookkeeping
+        return real(self, *a, **kw)
+
+    monkeypatch.setattr(Manifest, during, interrupted_inside)
+    with pytest.raises(KeyboardInterrupt, match="run the same command again to resume"):
+        run_study(proto, out, workers=1, progress=False)
+    status = [r["status"] for r in rows(out)]
+    assert "running" not in status and status.count("completed") == 2 - (during == "start"), status
+    check_completed_logs(out)
+    assert not list(out.glob("logs/*/.*.tmp"))
+    monkeypatch.undo()
+    assert run_study(proto, out, workers=1, progress=False)["completed"] == 4
+
+
 def test_altered_completed_log_is_kept_aside_and_rerun(tmp_path, capsys):
     proto, out = write_protocol(tmp_path), tmp_path / "S"
     run_study(proto, out, workers=1, progress=False)

@@ -27,10 +27,12 @@ PARTIAL_DIR = ".partial"
 _LOCK = ".lock"
 
 
-def _creation_leftover(name: str) -> bool:
-    """What a `run` killed while creating the directory can leave behind."""
-    return (name in {PROTOCOL_COPY, f"{MANIFEST}.tmp", _LOCK}
-            or (name.startswith(f".{PROTOCOL_COPY}.") and name.endswith(".tmp")))
+def _creation_leftover(root: Path, name: str) -> bool:
+    """What a `run` killed while creating the directory can leave behind: the protocol copy (or
+    its temporary), the manifest's temporary and its SQLite journal, the lock, an empty logs/."""
+    return (name in {PROTOCOL_COPY, f"{MANIFEST}.tmp", f"{MANIFEST}.tmp-journal", _LOCK}
+            or (name.startswith(f".{PROTOCOL_COPY}.") and name.endswith(".tmp"))
+            or (name == "logs" and (root / name).is_dir() and not any((root / name).iterdir())))
 
 
 class Study:
@@ -147,7 +149,7 @@ def _create(root: Path, protocol: Protocol, participants: int) -> None:
     if root.exists() and not root.is_dir():
         raise BadInput("exists and is not a directory", field="out", value=root)
     if root.is_dir():
-        other = sorted(p.name for p in root.iterdir() if not _creation_leftover(p.name))
+        other = sorted(p.name for p in root.iterdir() if not _creation_leftover(root, p.name))
         if other:
             raise BadInput(f"exists and is not a study directory (no {MANIFEST}; "
                            f"contains {', '.join(other[:3])}{' ...' if len(other) > 3 else ''})",

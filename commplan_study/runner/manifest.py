@@ -74,7 +74,10 @@ class Manifest:
     def create(path: Path, meta: dict) -> None:
         """A new manifest, built under a temporary name and renamed: never half-created."""
         tmp = path.with_name(f"{path.name}.tmp")
-        tmp.unlink(missing_ok=True)
+        # a killed earlier attempt's file and journal: SQLite would roll a stale journal back
+        # into the new file
+        for stale in (tmp, tmp.with_name(f"{tmp.name}-journal")):
+            stale.unlink(missing_ok=True)
         conn = sqlite3.connect(tmp)
         with conn:
             conn.execute(_STUDY_DDL)

@@ -23,7 +23,9 @@ import concurrent.futures as cf
 import concurrent.futures.process  # cf.process is there only once something imported it
 import contextlib
 import os
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -55,6 +57,26 @@ def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
+@contextlib.contextmanager
+def _ctrl_c_deferred(*, drop: bool = False):
+    """Hold a Ctrl-C that arrives during the driver's bookkeeping (starting a trial, recording its
+    completion) until that bookkeeping is done, so an interrupt never lands between a manifest
+    write and the file move it goes with; `drop`: forget it instead (the cleanup after a first
+    Ctrl-C). Only the main thread can handle signals; elsewhere (a web session's runner thread)
+    there is no Ctrl-C to defer."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if held and not drop:
+        raise KeyboardInterrupt
+
+
 def run_trials(study: Study, trials: list[PlannedTrial], executor, capacity: int, *,
                 human: tuple[str, str | None] = ("simulated", None), before=None, after=None,
                 progress=None, execute=execute_trial) -> dict:
@@ -66,6 +88,7 @@ def run_trials(study: Study, trials: list[PlannedTrial], executor, capacity: int
     stats = {"ran_now": 0, "failed": 0, "trial_s": 0.0, "setup_s": 0.0, "driver_s": 0.0}
     todo = iter(trials)
     inflight: dict[cf.Future, tuple[PlannedTrial, Path]] = {}
+    starting: list[tuple[PlannedTrial, Path]] = []   # started in the manifest, not yet in flight
     stopped = broken = False
 
     def submit_next() -> None:
@@ -77,12 +100,18 @@ def run_trials(study: Study, trials: list[PlannedTrial], executor, capacity: int
             stopped = True
             return
         d0 = time.perf_counter()
-        attempt = m.start(t, source)
-        tmp = study.tmp_path(t, attempt)
-        tmp.parent.mkdir(parents=True, exist_ok=True)
-        job = TrialJob(study.protocol.raw, str(study.protocol.path), t, str(tmp.resolve()), *human)
+        with _ctrl_c_deferred():
+            attempt = m.start(t, source)
+            tmp = study.tmp_path(t, attempt)
+            tmp.parent.mkdir(parents=True, exist_ok=True)
+            job = TrialJob(study.protocol.raw, str(study.protocol.path), t, str(tmp.resolve()),
+                           *human)
+            starting[:] = [(t, tmp)]
         stats["driver_s"] += time.perf_counter() - d0
-        inflight[executor.submit(execute, job)] = (t, tmp)
+        fut = executor.submit(execute, job)  # in-process, the trial runs here and Ctrl-C stops it
+        with _ctrl_c_deferred():
+            inflight[fut] = (t, tmp)
+            starting.clear()
 
     def complete(t: PlannedTrial, tmp: Path, result: dict) -> None:
         sha = sha256_file(tmp)  # the writer fsynced the file; the rename needs no
@@ -101,22 +130,23 @@ def run_trials(study: Study, trials: list[PlannedTrial], executor, capacity: int
         while inflight:
             done, _ = cf.wait(inflight, return_when=cf.FIRST_COMPLETED)
             for fut in done:
-                t, tmp = inflight.pop(fut)
                 d0 = time.perf_counter()
-                exc = fut.exception()
-                if exc is None:
-                    result = fut.result()
-                    complete(t, tmp, result)
-                else:
-                    if isinstance(exc, cf.process.BrokenProcessPool):
-                        broken = True  # the pool is gone: stop; the next run resumes
-                    m.fail(t, _one_line(exc))
-                    if tmp.exists():
-                        study.keep_aside(t, tmp)
-                    stats["failed"] += 1
-                    print(f"{t.participant} {t.log_name}: failed: {_one_line(exc)}",
-                          file=sys.stderr)
-                    result = None
+                with _ctrl_c_deferred():
+                    t, tmp = inflight.pop(fut)
+                    exc = fut.exception()
+                    if exc is None:
+                        result = fut.result()
+                        complete(t, tmp, result)
+                    else:
+                        if isinstance(exc, cf.process.BrokenProcessPool):
+                            broken = True  # the pool is gone: stop; the next run resumes
+                        m.fail(t, _one_line(exc))
+                        if tmp.exists():
+                            study.keep_aside(t, tmp)
+                        stats["failed"] += 1
+                        print(f"{t.participant} {t.log_name}: failed: {_one_line(exc)}",
+                              file=sys.stderr)
+                        result = None
                 stats["driver_s"] += time.perf_counter() - d0
                 if progress is not None:
                     progress.advance(progress.task_ids[0])
@@ -124,19 +154,25 @@ def run_trials(study: Study, trials: list[PlannedTrial], executor, capacity: int
                     after(t, result)
                 submit_next()
     except KeyboardInterrupt:
-        raise KeyboardInterrupt(_interrupted(study, inflight, executor, complete)) from None
+        with _ctrl_c_deferred(drop=True):   # a second Ctrl-C does not cut the cleanup short
+            said = _interrupted(study, [*inflight.items(), *((None, ts) for ts in starting)],
+                                executor, complete)
+        raise KeyboardInterrupt(said) from None
     return stats
 
 
-def _interrupted(study: Study, inflight: dict, executor, complete) -> str:
-    """Ctrl-C: stop the workers at once and leave the study as a resume expects it. A trial whose
-    result arrived, or whose log was finished before its worker stopped, is completed (never
-    rerun); the remains of the others go to .partial/ and their rows back to planned."""
+def _interrupted(study: Study, inflight: list, executor, complete) -> str:
+    """Ctrl-C: stop the workers at once and leave the study as a resume expects it. `inflight`:
+    (future or None, (trial, tmp path)) of every trial started in the manifest and not yet
+    recorded. A trial whose result arrived, or whose log was finished before its worker stopped,
+    is completed (never rerun); the remains of the others go to .partial/ and their rows back
+    to planned."""
     stop_workers(executor)
     kept, aside = 0, []
-    for fut, (t, tmp) in inflight.items():
+    for fut, (t, tmp) in inflight:
         result = None
-        if fut.done() and not fut.cancelled() and fut.exception() is None:
+        if (fut is not None and fut.done() and not fut.cancelled()
+                and fut.exception() is None):
             result = fut.result()
         elif tmp.exists():
             result = _finished_log(tmp, t)
