@@ -81,6 +81,8 @@ class Policy(Protocol):
 
     def act(self, observation: Observation) -> Decision: ...
 
+    def skip(self, observation: Observation) -> None: ...   # a step decided without it
+
     def update(self, observation: Observation) -> None: ...
 
 
@@ -101,6 +103,9 @@ class GreedyNoComm:
         pass
 
     def update(self, observation: Observation) -> None:
+        pass
+
+    def skip(self, observation: Observation) -> None:
         pass
 
     def act(self, observation: Observation) -> Decision:
@@ -161,18 +166,23 @@ class PlannedPolicy:
         return self._decide(observation, a_r, msg, stats)
 
     def _decide(self, observation, a_r, msg, stats) -> Decision:
-        self._last = (observation.state, observation.comm_state, a_r, msg)
+        self.skip(observation)
         return Decision(a_r, msg, belief=self.belief.copy(), stats={
             "effort": stats.trials, "nodes": stats.nodes_expanded, "search_s": stats.wall_s,
             "simulations": stats.simulations,
             "root_lower": stats.root_lower, "root_upper": stats.root_upper})
+
+    def skip(self, observation: Observation) -> None:
+        """A step this policy does not decide (a live step whose request came too late to plan,
+        `web.planner_process`): keep its s and s_RC for the belief update that follows."""
+        self._last = (observation.state, observation.comm_state)
 
     def update(self, observation: Observation) -> None:
         if self._last is None or observation.human_action is None:
             return
         # what the robot did and said, which is not what it planned when a live step's decision
         # missed its deadline (web.planner_process)
-        s, s_rc, _, _ = self._last
+        s, s_rc = self._last
         done = (observation.robot_action, observation.message)
         self.belief = self.updater.update(KitchenBelief(s, s_rc, self.belief), done,
                                           observation).subgoal
@@ -198,6 +208,7 @@ class HandCrafted(PlannedPolicy):
 
     INFORM_FOR_TARGET = {GO_CUP + 2: comm.INFORM_L3, GO_CUP + 3: comm.INFORM_L4,
                          GO_REFILL: comm.INFORM_L6}  # go-cup-L3, go-cup-L4, go-refill-L6
+    TARGET_OF_INFORM = {m: a for a, m in INFORM_FOR_TARGET.items()}
 
     def __init__(self, *args, ambiguity: float = 0.35, ask_once: bool = False,
                  inform_once: bool = False, **kwargs):
@@ -210,12 +221,19 @@ class HandCrafted(PlannedPolicy):
         self._announced = set()  # the robot targets announced so far
         self._asked = False      # the robot has asked this trial
         self._last_going = None  # the messaged target the robot was last heading for
+        self._watching = False   # this step's rule looked for a new activity (not silenced first)
+        self._decided = comm.NO_MESSAGE  # the message this step's rule chose
 
     def act(self, observation: Observation) -> Decision:
         a_r, _, stats = self._plan(observation)
         return self._decide(observation, a_r, self._rule(observation, a_r), stats)
 
     def _rule(self, observation, a_r) -> int:
+        self._watching = False
+        self._decided = self._rule_message(observation, a_r)
+        return self._decided
+
+    def _rule_message(self, observation, a_r) -> int:
         task, cm = self.pomdp.task, self.pomdp.comm
         s, s_rc = observation.state, observation.comm_state
         if cm.in_interruption_interval(s_rc):
@@ -237,13 +255,25 @@ class HandCrafted(PlannedPolicy):
             if robot_side is not None and robot_side == likely and pending == 0:
                 return comm.COMMAND_L2 if robot_side == "left" else comm.COMMAND_L1
         # the robot has selected a new activity: a target other than the one it pursued last step
+        self._watching = True
         if going is not None and going != self._last_going and not (
                 self.inform_once and going in self._announced):
-            self._announced.add(going)
-            self._last_going = going
             return self.INFORM_FOR_TARGET[going]
-        self._last_going = going if going is not None else self._last_going
         if self.belief.max() < self.ambiguity and not (self.ask_once and self._asked):
-            self._asked = True
             return comm.ASK
         return comm.NO_MESSAGE
+
+    def update(self, observation: Observation) -> None:
+        # the rules' memory follows what the robot did and said, not what it decided: a live
+        # step's decision that missed its deadline was never said (web.planner_process)
+        super().update(observation)
+        a_r, said = observation.robot_action, observation.message
+        if said == comm.ASK:
+            self._asked = True
+        if said in self.TARGET_OF_INFORM:
+            self._announced.add(self.TARGET_OF_INFORM[said])
+        # a new activity is seen once the rule's decision for it was carried out (an inform that
+        # was dropped is still owed)
+        if self._watching and said == self._decided and a_r in self.INFORM_FOR_TARGET:
+            self._last_going = a_r
+        self._watching = False

@@ -114,9 +114,6 @@ def _need_browser():
         pytest.skip("needs Debian's chromium and chromium-driver")
 
 
-@pytest.mark.xfail(reason="on the final merged tree (compiled search + new person) the robot's ask "
-                          "never reaches the page within the 50 steps; passed before that merge. "
-                          "Open: issue 19", strict=False)
 def test_a_trial_and_its_questionnaire_played_in_chromium(tmp_path):
     """Consent, demographics, a Hand-crafted trial played with the keys (walking, holding Space
     at the stations, answering the robot's ask with a number key), the questionnaire and the
@@ -503,7 +500,7 @@ def test_a_late_decision_is_dropped_and_counted(task):
             d = robot.act(Observation(step=k, state=task.start, comm_state=0))
             assert d.robot_action == 0 and d.stats["deadline_missed"] is True
         assert robot.missed == 3
-        p.deadline_s = 5.0  # the late replies of steps 1-3 are not taken for step 4's
+        p.deadline_s = 5.0  # steps 1-3 were not planned (no reply could meet them): step 4 is
         d = robot.act(Observation(step=4, state=task.start, comm_state=0))
         assert d.stats["deadline_missed"] is False and len(robot.decision_s) == 2
     finally:

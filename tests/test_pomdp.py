@@ -172,6 +172,15 @@ def test_silent_and_hand_crafted_never_plan_messages(task, comm_model):
     assert cp.pomdp.n_actions == 13  # A_p = A_R u A_RC, the paper's 13
 
 
+def _said(hc, obs: Observation, a_r: int, *, carried_out: bool = True) -> int:
+    """The rule's message for `obs`, then the step's outcome told to the policy: the decision was
+    carried out, or (a live step that missed its deadline) the arm did a_r and said nothing."""
+    msg = hc._rule(obs, a_r)
+    hc.update(Observation(obs.step + 1, obs.state, obs.comm_state, robot_action=a_r,
+                          message=msg if carried_out else comm.NO_MESSAGE))
+    return msg
+
+
 @pytest.mark.parametrize("once", [False, True])
 def test_hand_crafted_rules(task, comm_model, once):
     """The paper's four rules (once=False), and with the two extra limits switched on."""
@@ -180,30 +189,30 @@ def test_hand_crafted_rules(task, comm_model, once):
     obs = Observation(5, task.start, comm_model.initial)
     hc.reset(obs, np.random.default_rng(0))
     hc.belief = np.full(5, 0.2)  # ambiguous: max Pr(x_H) < 0.35
-    assert hc._rule(obs, 0) == comm.ASK
+    assert _said(hc, obs, 0) == comm.ASK
     inside, _ = comm_model.step(comm_model.initial, comm.ASK, -1, False)
     assert hc._rule(Observation(6, task.start, int(inside)), 0) == comm.NO_MESSAGE
     # still ambiguous later, on this sandwich or the next: the rule asks again, unless ask_once;
     # after a reset (a new trial) it asks in either case
     for progress in (1, 4):
         later = int(np.flatnonzero((task.human_progress == progress) & (task.robot_pos == 0))[0])
-        assert hc._rule(Observation(90, later, comm_model.initial), 0) == (
+        assert _said(hc, Observation(90, later, comm_model.initial), 0) == (
             comm.NO_MESSAGE if once else comm.ASK)
     hc.reset(obs, np.random.default_rng(0))
     hc.belief = np.full(5, 0.2)
-    assert hc._rule(Observation(90, later, comm_model.initial), 0) == comm.ASK
+    assert _said(hc, Observation(90, later, comm_model.initial), 0) == comm.ASK
     hc.belief = np.eye(5)[0]  # she is going to L1, away from the pantry
     away = int(np.flatnonzero((task.human_cell == task.landmark_cell["L2"]) & (task.robot_pos == 0)
                               & (task.human_progress == 1))[0])
     obs = Observation(5, away, comm_model.initial)
-    assert hc._rule(obs, 3) == comm.INFORM_L3  # selected its next activity: the cup at L3
-    assert hc._rule(obs, 3) == comm.NO_MESSAGE  # still the same activity: nothing new to say
-    assert hc._rule(obs, 5) == comm.INFORM_L6   # going to refill
+    assert _said(hc, obs, 3) == comm.INFORM_L3  # selected its next activity: the cup at L3
+    assert _said(hc, obs, 3) == comm.NO_MESSAGE  # still the same activity: nothing new to say
+    assert _said(hc, obs, 5) == comm.INFORM_L6   # going to refill
     refilled = int(np.flatnonzero((task.human_cell == task.landmark_cell["L2"]) & (task.robot_pos == 0)
                                   & (task.human_progress == 1) & (task.pitcher != task.pitcher[away]))[0])
-    hc._rule(Observation(40, refilled, comm_model.initial), 3)  # back to the cup at L3 (once: silent)
+    _said(hc, Observation(40, refilled, comm_model.initial), 3)  # back to the cup at L3 (once: silent)
     # a second refill selected later: announced again by the paper's rule, not with inform_once
-    assert hc._rule(Observation(40, refilled, comm_model.initial), 5) == (
+    assert _said(hc, Observation(40, refilled, comm_model.initial), 5) == (
         comm.NO_MESSAGE if once else comm.INFORM_L6)
     # at the pantry, heading for L1 while the robot goes to the L1/L3 side: command L2
     at_pantry = int(np.flatnonzero((task.human_cell == task.landmark_cell["L5"]) & (task.robot_pos == 0)
@@ -211,6 +220,27 @@ def test_hand_crafted_rules(task, comm_model, once):
     hc.reset(obs, np.random.default_rng(0))
     hc.belief = np.eye(5)[0]
     assert hc._rule(Observation(5, at_pantry, comm_model.initial), 3) == comm.COMMAND_L2
+
+
+def test_hand_crafted_remembers_what_was_said_not_what_it_decided(task, comm_model):
+    """A live step whose decision missed its deadline says nothing (web.planner_process): the
+    once-a-trial ask and a new activity's inform are then still owed. CI's browser test once
+    waited 50 steps for an ask the planner had 'made' in a dropped decision."""
+    hc = make_policy("Hand-crafted", task, comm_model,
+                     settings={**FAST, "ask_once": True, "inform_once": True})
+    obs = Observation(5, task.start, comm_model.initial)
+    hc.reset(obs, np.random.default_rng(0))
+    hc.belief = np.full(5, 0.2)
+    assert _said(hc, obs, 0, carried_out=False) == comm.ASK   # decided, dropped
+    assert _said(hc, obs, 0) == comm.ASK                      # still owed; now said
+    assert _said(hc, obs, 0) == comm.NO_MESSAGE               # asked once
+    hc.belief = np.eye(5)[0]
+    away = int(np.flatnonzero((task.human_cell == task.landmark_cell["L2"]) & (task.robot_pos == 0)
+                              & (task.human_progress == 1))[0])
+    obs = Observation(5, away, comm_model.initial)
+    assert _said(hc, obs, 3, carried_out=False) == comm.INFORM_L3
+    assert _said(hc, obs, 3) == comm.INFORM_L3
+    assert _said(hc, obs, 3) == comm.NO_MESSAGE
 
 
 def test_commplan_does_not_repeat_a_message_inside_the_interruption_interval(task, comm_model):

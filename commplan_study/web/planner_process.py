@@ -2,16 +2,18 @@
 the web server: the loop sends the observation, and takes the decision if it arrives within the
 step's deadline (the protocol's wall-clock budget plus `GRACE_S`). A decision that misses it is
 dropped: the arm does what the default (greedy, silent) policy does for that step, and the step's
-planner record says `deadline_missed`. The process builds and warms up one policy per condition
+planner record says `deadline_missed`. The process does not plan a request it can no longer
+answer in time, so one slow decision does not make the following ones late. The process builds and warms up one policy per condition
 of the session before the first trial.
 """
 
 from __future__ import annotations
 
+import collections
 import multiprocessing
 import time
 
-from planner.policies import Decision, Observation
+from planner.policies import Decision, Observation, PlannedPolicy
 
 GRACE_S = 0.01  # a decision may take the budget plus this (the issue's bar: p99 <= 0.31 s)
 
@@ -26,21 +28,35 @@ def _serve(conn, protocol_raw: bytes, protocol_file: str, conditions: list[str])
     comm_model = models.default_comm(proto.comm_params())
     policies = {c: make_policy(c, task, comm_model, proto.planner_settings(),
                                model_path=proto.model_path()) for c in conditions}
+    policy_budget_s = proto.settings.planner.budget.time_s * PlannedPolicy.SEARCH_SHARE
     conn.send(("ready", None))
     policy = None
+    queue: collections.deque = collections.deque()
     while True:
         try:
-            msg = conn.recv()
+            if not queue:
+                queue.append(conn.recv())
+            while conn.poll(0):   # everything the loop has sent so far, in order
+                queue.append(conn.recv())
         except (EOFError, OSError):
             return  # the session is gone
+        msg = queue.popleft()
         kind = msg[0]
         if kind == "reset":
             policy = policies[msg[1]]
             policy.reset(msg[2], msg[3])
         elif kind == "act":
+            # a request that a newer one has overtaken, or whose deadline a search at the full
+            # budget cannot meet, is not planned: its step has been (or will be) done without it,
+            # and planning it would only make the next request late as well
+            step, observation, deadline = msg[1], msg[2], msg[3]
+            overtaken = any(m[0] == "act" for m in queue)
+            if overtaken or deadline - time.monotonic() < policy_budget_s:
+                policy.skip(observation)
+                continue
             t0 = time.perf_counter()
-            decision = policy.act(msg[2])
-            conn.send(("decision", msg[1], decision, time.perf_counter() - t0))
+            decision = policy.act(observation)
+            conn.send(("decision", step, decision, time.perf_counter() - t0))
         elif kind == "update":
             policy.update(msg[1])
         elif kind == "stop":
@@ -103,10 +119,10 @@ class RemotePolicy:
     def act(self, observation: Observation) -> Decision:
         p = self.process
         t0 = time.perf_counter()
-        p.conn.send(("act", observation.step, observation))
-        deadline = t0 + p.deadline_s
+        deadline = time.monotonic() + p.deadline_s   # one clock for both processes
+        p.conn.send(("act", observation.step, observation, deadline))
         while True:
-            left = deadline - time.perf_counter()
+            left = deadline - time.monotonic()
             if left <= 0 or not p.conn.poll(left):
                 break
             msg = p._recv()
