@@ -173,6 +173,22 @@ def recording_name(log: TrialLog) -> str:
     return name if log.complete else f"{INCOMPLETE_MARK} {name} (incomplete)"
 
 
+# the viewer's recording list shows about 12 characters of a name (Rerun 0.41 cannot widen the
+# panel from a blueprint): the list shows the conditions abbreviated, the title under the kitchen
+# the full name
+PICKER_ABBREVIATIONS = {"-Hand-crafted-": "-HC-", "-CommPlan-": "-CP-", "-Silent-": "-S-",
+                        "-Oracle-": "-O-", "-greedy-": "-G-", "-training": "-train",
+                        " (incomplete)": ""}
+
+
+def picker_label(name: str) -> str:
+    """'P03 02-CP-r1' for 'P03 02-CommPlan-r1': the name in the viewer's recording list, whose
+    first 12 characters tell the trials of a participant apart ('⚠' leads an incomplete one)."""
+    for long, short in PICKER_ABBREVIATIONS.items():
+        name = name.replace(long, short)
+    return name
+
+
 def recording_id(name: str) -> str:
     """The name as an id ('P03-02-CommPlan-r1', 'P03-02-CommPlan-r1-incomplete'): the viewer lists
     an .rrd it has not loaded yet by its recording id."""
@@ -203,7 +219,7 @@ def send_trial(log: TrialLog, rec, name: str | None = None) -> None:
     n = len(recs)
     geo = KitchenGeometry.from_metadata(log.metadata)
     name = name or recording_name(log)
-    rec.send_recording_name(name)
+    rec.send_recording_name(picker_label(name))
     _send_properties(log, rec)
     _send_static(geo, rec, _title(log, name))
     if n == 0:

@@ -52,6 +52,7 @@ def test_ctrl_c_with_two_workers_keeps_every_finished_trial(tmp_path):
     assert "Traceback" not in err and "Error" not in err, err
     said = [line for line in err.splitlines() if "interrupted" in line]
     assert len(said) == 1 and "run the same command again to resume" in said[0], err
+    print(f"stopped {waited:.2f} s after Ctrl-C")
     assert waited < 10, f"took {waited:.1f} s to stop"   # the bar is 2 s; CI is loaded
     # nothing is left running, every completed trial has its log, and the leftovers are aside
     kept = check_completed_logs(out)

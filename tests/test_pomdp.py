@@ -307,12 +307,6 @@ def test_simulated_person_keeps_her_pace_and_choices_across_conditions(task, com
     assert a._choose_station(s, 0, 0) == b._choose_station(s, 0, 0)
 
 
-@pytest.mark.xfail(reason="issue 16 item 2: with bounds that count a pending command, the leaf "
-                   "values give the command its effect on the whole rest of the task under the "
-                   "greedy default policy (+38 at x_H = L5 here) and the search commands at "
-                   "t_RC = 0.3 s (cost 11.4) in 6 of 8 seeds; the expectation below was met with "
-                   "bounds that ignored the command. Open for the lead: planner or test.",
-                   strict=False)
 def test_commplan_speaks_inside_the_interruption_interval_only_as_far_as_the_gain_pays(task,
                                                                                        comm_model):
     """The paper's video situation: the arm is at the L2 cup, she is at the pantry with her

@@ -695,8 +695,8 @@ def test_default_spawns_a_viewer_on_loopback_and_streams_every_trial(logs, tmp_p
             os.kill(int(pidfile.read_text()), signal.SIGINT)
             time.sleep(1.0)
     recs = read_rrd(received)
-    assert set(recs) == {"P03 06-CommPlan-r1", "P01 01-greedy-r1"}
-    assert len(recs["P03 06-CommPlan-r1"]["/belief/L2"]) == 300
+    assert set(recs) == {"P03 06-CP-r1", "P01 01-G-r1"}   # the recording list's labels
+    assert len(recs["P03 06-CP-r1"]["/belief/L2"]) == 300
 
 
 @pytest.mark.slow  # a live server and a viewer under Xvfb: a demonstration, not CI
@@ -749,3 +749,21 @@ def test_a_300_step_trial_converts_in_well_under_a_second(logs, tmp_path):
     replay.save_rrd([log], tmp_path / "timed.rrd")
     elapsed = time.perf_counter() - t0
     assert elapsed < 0.5, f"{elapsed:.3f} s for 300 steps"
+
+
+def test_the_recording_list_tells_every_trial_of_a_participant_apart_in_12_characters():
+    """The viewer's recording list shows about 12 characters of a name (Rerun 0.41 cannot widen
+    it): the labels of all 13 trials of an hri2020 participant fit and differ; an incomplete
+    trial's label starts with the warning sign."""
+    from commplan_study.design.protocol import load_protocol
+    from commplan_study.design.schedule import make_schedule
+    from commplan_study.replay import INCOMPLETE_MARK, picker_label
+
+    study = load_protocol("hri2020").study
+    for session in make_schedule(study, 6):
+        names = [f"{t.participant} {t.log_name.removesuffix('.mcap')}" for t in session]
+        labels = [picker_label(n) for n in names]
+        assert all(len(x) <= 12 for x in labels), labels
+        assert len(set(labels)) == len(labels) == 1 + 3 * study.repetitions
+    assert picker_label(f"{INCOMPLETE_MARK} P03 02-CommPlan-r1 (incomplete)") == \
+        f"{INCOMPLETE_MARK} P03 02-CP-r1"
