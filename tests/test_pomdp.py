@@ -370,14 +370,19 @@ def test_simulated_person_keeps_clear_of_the_arm_working_at_her_station(task, co
 
 @pytest.mark.slow
 def test_commplan_uses_all_three_message_types(task, comm_model):
-    """One full trial at the protocol's budget (participant 2, trial seed 2): CommPlan
-    commands, informs and asks. Asks are its rarest message (0.4 a trial over 30 paired trials):
-    her motion soon shows where she is going, so knowing it a step or two sooner seldom pays."""
-    rec = Recorder(make_policy("CommPlan", task, comm_model))
-    human = SimulatedHuman(task, DEFAULT_POPULATION.participant(0, 2), comm_model)
-    run_trial(task, comm_model, rec, human, 2)
-    said = [comm.MESSAGE_TYPE[m] for _, m in rec.decisions if m != comm.NO_MESSAGE]
-    assert {"command", "inform", "ask"} <= set(said), said
+    """Full trials at the protocol's budget (participants 1-8 of the default population, trial
+    seed = k): CommPlan commands, informs and asks. Asks are its rarest message (about one
+    trial in ten): her motion soon shows where she is going, so knowing it a step or two sooner
+    seldom pays; hence several trials, not one."""
+    said = []
+    for k in range(1, 9):
+        rec = Recorder(make_policy("CommPlan", task, comm_model))
+        human = SimulatedHuman(task, DEFAULT_POPULATION.participant(0, k), comm_model)
+        run_trial(task, comm_model, rec, human, k)
+        said += [comm.MESSAGE_TYPE[m] for _, m in rec.decisions if m != comm.NO_MESSAGE]
+        if {"command", "inform", "ask"} <= set(said):
+            break
+    assert {"command", "inform", "ask"} <= set(said), sorted(set(said))
 
 
 def test_planning_is_undiscounted_by_default(task, comm_model, human_model):

@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from commplan_study.pipeline import results as R
-from commplan_study.pipeline.replicate import DEMONSTRATOR_SEED, STAGE_NAMES, replicate
+from commplan_study.pipeline.replicate import STAGE_NAMES, replicate
+from commplan_study.seeds import DEMONSTRATOR_SEED
 from test_protocol import tiny_text
 
 REPO = Path(__file__).resolve().parents[1]
@@ -57,6 +58,15 @@ def test_every_stage_ran_and_wrote_its_outputs(first):
     replays = sorted((out / "replay" / "P01").glob("*.rrd"))   # one file per trial of P01
     assert len(replays) == 3 and all(f.stat().st_size > 0 for f in replays)
     assert (out / R.FIGURE).read_bytes()[:4] == b"\x89PNG"
+    # the study's robot used the model the pipeline learned, and its manifest says which
+    import hashlib
+    import sqlite3
+
+    with sqlite3.connect(f"file:{out / 'study' / 'study.sqlite'}?mode=ro", uri=True) as c:
+        meta = dict(c.execute("SELECT key, value FROM study").fetchall())
+    learned = hashlib.sha256((out / "model" / "interim_model.npz").read_bytes()).hexdigest()
+    assert meta["model_sha256"] == learned
+    assert 'model = "../model/interim_model.npz"' in (out / "study" / "protocol.toml").read_text()
     page = (out / R.RESULTS_MD).read_text()
     assert "| CommPlan |" in page and "-236.4 ± 11.2" in page  # ours beside the paper's
     ho = doc["model"]["heldout"]
@@ -94,7 +104,11 @@ def test_changed_inputs_rerun_the_stages_that_depend_on_them(first, tmp_path):
     shutil.copytree(out, copy)
     demos = DEMOS | {"trials": 3}
     r = replicate(proto, copy, workers=1, demonstrations=demos, progress=False)
-    assert r["ran"] == ["demonstrations", "model", "results"]  # the study did not need them
+    # a new model: the study's robot uses it, so the study runs again, in a fresh directory
+    assert r["ran"] == STAGE_NAMES
+    assert (copy / "study.previous-1" / "study.sqlite").is_file()
+    again = replicate(proto, copy, workers=1, demonstrations=demos, progress=False)
+    assert again["ran"] == [] and not (copy / "study.previous-2").exists()
 
 
 def test_demonstrators_are_not_the_studys_participants(first, tmp_path):

@@ -296,7 +296,8 @@ class Protocol:
         """The interim model file the robot uses (relative to the protocol's folder), or None for
         the embedded default."""
         m = self.settings.human_model.model
-        return None if m is None else (self.path.parent / m)
+        # normalised: "../model/x.npz" from a study folder not created yet still names the file
+        return None if m is None else Path(os.path.normpath(self.path.parent / m))
 
     def task_params(self) -> TaskParams:
         return TaskParams(timestep_s=self.settings.task.timestep_s)

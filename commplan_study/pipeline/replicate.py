@@ -17,22 +17,27 @@ OUT/demonstrations, OUT/model, OUT/study, OUT/analysis, OUT/replay, OUT/results,
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import re
 import shutil
 import sqlite3
+import sys
 from pathlib import Path
 
 from commplan_study.design.protocol import Protocol, load_protocol
+from commplan_study.design.protocol import parse_protocol
 from commplan_study.errors import BadInput
+from commplan_study.learning.demonstrations import DEFAULT_DEMOS
 from commplan_study.pipeline import results as R
 from commplan_study.pipeline.stages import Pipeline, replace_dir
 
-# Until the demonstrator seed of the honest-simulation issue lands: a population seed that no
-# protocol draws participants from (hri2020, quick and demo use 2020), so the demonstrators are
-# never study participants.
-DEMONSTRATOR_SEED = 1618
-DEMONSTRATIONS = {"participants": 3, "trials": 5, "seed": DEMONSTRATOR_SEED, "label_fraction": 1.0}
+# the embedded model's demonstrations (the paper's data size, their own population seed): the
+# pipeline records them again and learns the model its study's robot uses
+DEMONSTRATIONS = DEFAULT_DEMOS
+# where the study's protocol copy finds the learned model (OUT/study/protocol.toml -> OUT/model/)
+LEARNED_MODEL = "../model/interim_model.npz"
 REPLAY_PARTICIPANT = "P01"
 STAGE_NAMES = ["demonstrations", "model", "study", "analysis", "replay", "results"]
 
@@ -69,9 +74,47 @@ def completed_logs(study: Path) -> list[Path]:
     return [study / r[0] for r in rows]
 
 
-def _study(out: Path, protocol: Protocol, workers, dask, progress: bool):
+def study_protocol(protocol: Protocol) -> bytes:
+    """The protocol as the pipeline's study runs it: its robot uses the model the pipeline learned
+    (a protocol that names its own model keeps it). The study directory's copy records the
+    model's path relative to itself, and its manifest the model's sha256."""
+    if protocol.settings.human_model.model is not None:
+        return protocol.raw
+    text, n = re.subn(r"(?m)^\[human_model\][^\n]*\n",
+                      lambda m: f'{m.group(0)}model = "{LEARNED_MODEL}"   # learned by replicate\n',
+                      protocol.raw.decode("utf-8"), count=1)
+    if n != 1:
+        raise BadInput(f"{protocol.path}: has no [human_model] section line to add the learned "
+                       "model to", field="human_model")
+    return text.encode("utf-8")
+
+
+def _set_aside_if_superseded(study: Path, protocol: Protocol) -> None:
+    """A study run with another model or protocol (its inputs changed) is not resumed, and not
+    deleted either: it is moved to STUDY.previous-N and the study starts afresh."""
+    from commplan_study.learning.model_file import model_sha256
+
+    manifest = study / "study.sqlite"
+    if not manifest.is_file():
+        return
+    with sqlite3.connect(f"file:{manifest}?mode=ro", uri=True) as conn:
+        meta = dict(conn.execute("SELECT key, value FROM study").fetchall())
+    if (meta.get("model_sha256") == model_sha256(protocol.model_path())
+            and meta.get("protocol_sha256") == protocol.sha256):
+        return
+    n = 1 + sum(1 for _ in study.parent.glob(f"{study.name}.previous-*"))
+    aside = study.with_name(f"{study.name}.previous-{n}")
+    os.replace(study, aside)
+    print(f"replicate: the study's model or protocol changed; the previous study is kept as "
+          f"{aside}", file=sys.stderr)
+
+
+def _study(out: Path, raw: bytes, workers, dask, progress: bool):
     from commplan_study.runner.study import run_study
 
+    # parsed here, once the model stage has written the model it names
+    protocol = parse_protocol(raw, out / "study" / "protocol.toml")
+    _set_aside_if_superseded(out / "study", protocol)
     r = run_study(protocol, out / "study", workers=workers, dask=dask, progress=progress)
     if r["failed"] or r["completed"] != r["planned"]:
         raise BadInput(f"{r['failed']} trial(s) failed, {r['completed']} of {r['planned']} "
@@ -135,9 +178,10 @@ def replicate(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, *,
     p = Pipeline(out, STAGE_NAMES, progress=progress)
     d = p.stage("demonstrations", {"demonstrations": demos}, lambda: _demonstrations(out, demos))
     m = p.stage("model", {"upstream": d.outputs}, lambda: _model(out, demos))
-    # the study's robot uses the protocol's human model (today the embedded default), not m
-    s = p.stage("study", {"protocol_sha256": protocol.sha256},
-                lambda: _study(out, protocol, workers, dask, progress))
+    studied = study_protocol(protocol)
+    s = p.stage("study", {"protocol_sha256": hashlib.sha256(studied).hexdigest(),
+                          "model": m.outputs},
+                lambda: _study(out, studied, workers, dask, progress))
     a = p.stage("analysis", {"upstream": s.outputs}, lambda: _analysis(out))
     rp = p.stage("replay", {"upstream": s.outputs}, lambda: _replay(out))
     inputs = {"analysis": a.outputs, "model": m.outputs, "protocol_sha256": protocol.sha256}
