@@ -293,7 +293,7 @@ class Despot:
         u = rng.random((K, D, int(self.model.n_random)))
         rows = particles.reshape(K, -1)
         W = rows.shape[1]
-        tree, scratch = self._buffers(K, W, A, 2 * D * A * K + K)
+        tree, scratch = self._buffers(K, W, A)
         vi, vf, qi, qf, pool_sid, pool_state, counters = tree
         pool_sid[:K] = np.arange(K)
         pool_state[:K] = rows
@@ -305,6 +305,7 @@ class Despot:
         # deadline, estimated from the expansions so far), so one deep trial cannot overrun the
         # move; an effort budget never looks at the clock, which keeps it reproducible.
         no_cap = np.iinfo(np.int64).max
+        rate = None   # simulated steps per second in the latest chunk of trials
         while True:
             n = int(counters[TRIALS])
             cap = no_cap
@@ -318,10 +319,18 @@ class Despot:
                 left = time_s - used
                 # run a third of the trials that fit in what is left, then look at the clock
                 target = n + 1 if n == 0 else n + max(1, int(0.3 * left * n / used))
-                e = int(counters[EXPANDED])
-                if e > 0:
-                    cap = e + max(1, int(left * e / used))
+                # and no simulated step past the deadline, at the latest chunk's pace (a step
+                # costs more as the tree deepens)
+                sims = int(counters[SIMS])
+                if rate is not None:
+                    cap = sims + max(1, int(left * rate))
+            sims0, t_chunk = int(counters[SIMS]), clock()
             why = self._run(False, self._data, tree, scratch, params, target, cap)
+            dt = clock() - t_chunk
+            if dt > 1e-3:
+                rate = (int(counters[SIMS]) - sims0) / dt
+            if why == RUN_FULL and trials is None:
+                break   # growing copies the arrays: more than a step's deadline can afford
             if why == RUN_FULL:
                 tree = self._grow()
                 vi, vf, qi, qf, pool_sid, pool_state, counters = tree
@@ -344,23 +353,49 @@ class Despot:
         return action, stats
 
     # ------------------------------------------------------------------ storage
-    def _buffers(self, K, W, A, n_nodes):
+    # Initial node arrays, in units of one trial's worst case (D * A * K rows: every action of
+    # every depth expanded over all K scenarios). A 0.3 s kitchen search at K = 500, D = 90 used
+    # up to 1.0 of them in belief and action nodes and 6.8 in scenario rows (`bench planner`).
+    # Growing an array copies it, which took up to 2.4 s at those sizes, so the arrays start
+    # large (np.empty commits pages only when touched) and a wall-clock search that fills them
+    # stops rather than grow. `prefault` touches what such a search uses, ahead of time.
+    NODE_TRIALS, POOL_TRIALS = 4, 16
+    PREFAULT_NODE_TRIALS, PREFAULT_POOL_TRIALS = 1.5, 8
+
+    def _buffers(self, K, W, A):
         """Node arrays for searches with K scenarios of width W, kept between decisions (numpy's
         np.empty leaves untouched pages uncommitted, so a generous size costs little)."""
+        worst = self.depth * A * K
+        n_nodes, n_pool = self.NODE_TRIALS * worst + K, self.POOL_TRIALS * worst + K
         if self._tree is not None:
             tree, scratch = self._tree
-            if tree[5].shape[1] == W and tree[0].shape[0] >= n_nodes and scratch[0].shape[0] >= K:
+            if (tree[5].shape[1] == W and tree[0].shape[0] >= n_nodes and tree[2].shape[0] >= n_nodes
+                    and tree[5].shape[0] >= n_pool and scratch[0].shape[0] >= K):
                 return self._tree
-        n_q = max(4 * self.depth * A, n_nodes // 8)
         tree = (np.empty((n_nodes, 6), np.int64), np.empty((n_nodes, 4)),
-                np.empty((n_q, 3), np.int64), np.empty((n_q, 4)),
-                np.empty(n_nodes, np.int64), np.empty((n_nodes, W), np.int64),
+                np.empty((n_nodes, 3), np.int64), np.empty((n_nodes, 4)),
+                np.empty(n_pool, np.int64), np.empty((n_pool, W), np.int64),
                 np.zeros(7, np.int64))
         scratch = (np.empty((K, W), np.int64), np.empty(K, np.int64), np.empty(K),
                    np.empty(K, np.bool_), np.empty(K, np.int64),
                    np.empty(self.depth + 2, np.int64), np.empty(self.depth + 2, np.int64))
         self._tree = tree, scratch
         return self._tree
+
+    def prefault(self, K: int, W: int) -> float:
+        """Allocate the node arrays of K-scenario searches and touch as much of them as a 0.3 s
+        search uses; returns the seconds it took. A page's first touch costs the search time
+        (about 16 us a page on this project's 2-core VM, where the host backs memory lazily:
+        decisions that reached new memory took up to 0.5 s of a 0.3 s budget), so a wall-clock
+        planner pays it before the first step instead."""
+        t0 = time.perf_counter()
+        A = int(self.model.n_actions)
+        tree, _ = self._buffers(K, W, A)
+        worst = self.depth * A * K
+        nodes, pool = int(self.PREFAULT_NODE_TRIALS * worst), int(self.PREFAULT_POOL_TRIALS * worst)
+        for a, n in zip(tree[:6], (nodes, nodes, nodes, nodes, pool, pool)):
+            a[:n] = 0
+        return time.perf_counter() - t0
 
     def _grow(self):
         """Double the arrays that might not hold one more trial (belief nodes, action nodes or

@@ -439,10 +439,11 @@ def _exploit_blockers(vpath, qpath, n_path, vi, vf, qi, qf, lam):
 @njit(cache=True)
 def _search(has_lb, has_legal, data, vi, vf, qi,
             qf, pool_sid, pool_state, counters, u, gpow, K, D, lam, xi, rollout_depth,
-            n_actions, max_trials, max_expansions, ns, obs, rew, term, d_obs, vpath, qpath):
+            n_actions, max_trials, max_sims, ns, obs, rew, term, d_obs, vpath, qpath):
     """Run trials from the root (node 0) until ``max_trials`` have run, the root gap closes, the
-    node arrays might not hold one more trial, or ``max_expansions`` is reached (a wall-clock
-    budget: no new expansion past it). Returns why it stopped (RUN_*)."""
+    node arrays might not hold one more trial, or ``max_sims`` simulated steps are reached (a
+    wall-clock budget: no new expansion past it; simulated steps are the search's cost, far more
+    uniform than expansions, whose scenario counts vary). Returns why it stopped (RUN_*)."""
     root = 0
     worst = D * n_actions * K             # most belief nodes (and pool rows) one trial can add
     while counters[TRIALS] < max_trials:
@@ -462,7 +463,7 @@ def _search(has_lb, has_legal, data, vi, vf, qi,
             if vf[cur, UP] - vf[cur, LO] <= 0:
                 break
             if vi[cur, VQ] < 0:
-                if cur != root and counters[EXPANDED] >= max_expansions:
+                if cur != root and counters[SIMS] >= max_sims:
                     capped = True
                     break
                 _expand(has_lb, has_legal, data, cur, vi, vf, qi, qf, pool_sid, pool_state, counters, u, gpow, K, D,
@@ -517,7 +518,7 @@ def _init_root(has_lb, data, vi, vf, pool_sid,
 
 @njit(cache=True)
 def run(init, data, tree, scratch, params,
-        max_trials, max_expansions):
+        max_trials, max_sims):
     """The compiled search's one entry: with ``init`` bound the root (pool rows [0, K) hold the
     scenarios), else run trials (see ``_search``)."""
     data = unowned(data)
@@ -530,7 +531,7 @@ def run(init, data, tree, scratch, params,
         return RUN_BUDGET
     return _search(has_lb, has_legal, data, vi, vf,
                    qi, qf, pool_sid, pool_state, counters, u, gpow, K, D, lam, xi,
-                   rollout_depth, n_actions, max_trials, max_expansions, ns, obs, rew, term,
+                   rollout_depth, n_actions, max_trials, max_sims, ns, obs, rew, term,
                    d_obs, vpath, qpath)
 
 

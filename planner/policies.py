@@ -146,6 +146,8 @@ class PlannedPolicy:
         rng = np.random.default_rng(0)
         particles = self.pomdp.particles(task.start, self.pomdp.comm.initial, self.human_model.b_x0, 4, rng)
         self.solver.plan(particles, rng, trials=1)
+        if "time_s" in self.budget:   # a wall-clock planner: no page's first touch in a step
+            self.solver.prefault(self.n_scenarios, particles.reshape(len(particles), -1).shape[1])
 
     def reset(self, observation: Observation, rng: np.random.Generator) -> None:
         self.rng = rng

@@ -300,3 +300,35 @@ def test_root_never_returns_an_illegal_default_action(prefer_default, trials):
                     prefer_default=prefer_default)
     action, _ = solver.plan(np.zeros(5, np.int64), np.random.default_rng(0), trials=trials)
     assert action == 0  # the best legal action, not the default policy's illegal one
+
+
+def test_full_node_arrays_grow_under_an_effort_budget_and_stop_a_wall_clock_search(monkeypatch):
+    """Growing copies the arrays (it once took 2.4 s of a 0.3 s step): an effort budget grows
+    them and runs every trial it was given; a wall-clock search stops where they are full."""
+    monkeypatch.setattr(Despot, "NODE_TRIALS", 1)
+    monkeypatch.setattr(Despot, "POOL_TRIALS", 1)
+    model = RockSample()
+    particles = model.initial_belief()[0].sample(50, np.random.default_rng(5))
+    grown = Despot(model, n_scenarios=50, depth=10)
+    grown.plan(particles, np.random.default_rng(1), trials=1)
+    size = grown._tree[0][0].shape[0]
+    _, st = grown.plan(particles, np.random.default_rng(1), trials=400)
+    assert st.trials == 400 and grown._tree[0][0].shape[0] > size
+    timed = Despot(model, n_scenarios=50, depth=10)
+    _, st = timed.plan(particles, np.random.default_rng(1), time_s=30.0)
+    # stopped by the full arrays (the effort run shows 400 trials do not close the root's gap)
+    assert timed._tree[0][0].shape[0] == size and st.wall_s < 30.0 and st.trials < 400
+
+
+def test_prefault_allocates_the_searchs_arrays_and_touches_their_head():
+    model = RockSample()
+    solver = Despot(model, n_scenarios=40, depth=6)
+    assert solver.prefault(40, 1) >= 0.0
+    vi, *_, pool_state, _ = solver._tree[0]
+    worst = 6 * model.n_actions * 40
+    assert vi.shape[0] >= Despot.NODE_TRIALS * worst and pool_state.shape[0] >= Despot.POOL_TRIALS * worst
+    assert not vi[: int(Despot.PREFAULT_NODE_TRIALS * worst)].any()   # written (zeros), not garbage
+    particles = model.initial_belief()[0].sample(40, np.random.default_rng(5))
+    before = solver._tree[0][0]
+    solver.plan(particles, np.random.default_rng(1), trials=5)
+    assert solver._tree[0][0] is before   # the search used the prefaulted arrays
