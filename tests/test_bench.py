@@ -34,3 +34,17 @@ def test_bench_rejects_a_bad_budget():
     result = subprocess.run([sys.executable, "-m", "commplan_study.cli", "bench", "planner",
                              "--time-budget", "-1"], capture_output=True, text=True)
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
+
+
+def test_the_reference_is_found_only_where_it_is_given(tmp_path, monkeypatch):
+    """No default path outside the project: `--reference` or $COMMPLAN_DESPOT_REF, else none."""
+    from planner.problems.bench import REFERENCE_ENV, find_reference
+
+    monkeypatch.delenv(REFERENCE_ENV, raising=False)
+    assert find_reference() is None
+    run_sh = tmp_path / "run.sh"
+    run_sh.write_text("#!/bin/sh\n")
+    assert find_reference(str(run_sh)) == run_sh
+    monkeypatch.setenv(REFERENCE_ENV, str(run_sh))
+    assert find_reference() == run_sh
+    assert find_reference(str(tmp_path / "missing.sh")) is None

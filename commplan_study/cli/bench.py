@@ -42,8 +42,8 @@ def add_parser(sub) -> None:
     p.add_argument("--runs-rocksample", type=nonneg_int, default=50,
                    help="`bench solver`: runs of RockSample(7,8) (default 50)")
     p.add_argument("--reference", default=None,
-                   help="`bench solver`: the C++ reference's run.sh (default: $COMMPLAN_DESPOT_REF, "
-                        "else ../shared/tools/despot-ref/run.sh beside the project)")
+                   help="`bench solver`: the run script of a local build of the C++ reference "
+                        "DESPOT (AdaCompNUS/despot; default: $COMMPLAN_DESPOT_REF)")
     p.add_argument("--seed", type=nonneg_int, default=0,
                    help="seed of the benchmark's participants and trials (default 0)")
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
@@ -97,8 +97,8 @@ def _solver(args) -> dict:
     if args.reference and ref is None:
         raise BadInput(f"--reference: no such file {args.reference}")
     if ref is None:
-        _log("bench solver: the C++ reference was not found (../shared/tools/despot-ref/run.sh or "
-             "$COMMPLAN_DESPOT_REF): running ours only")
+        _log("bench solver: no C++ reference given (--reference or $COMMPLAN_DESPOT_REF): "
+             "running ours only")
     runs = {p: n for p, n in (("tag", args.runs_tag), ("rocksample", args.runs_rocksample)) if n}
     return side_by_side(runs, time_s=args.time_budget, seed=args.seed, reference=ref, log=_log)
 

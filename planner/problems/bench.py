@@ -120,13 +120,13 @@ REFERENCE_ENV = "COMMPLAN_DESPOT_REF"
 
 
 def find_reference(explicit: str | None = None) -> Path | None:
-    """The reference's ``run.sh``: ``explicit``, else $COMMPLAN_DESPOT_REF, else
-    ``../shared/tools/despot-ref/run.sh`` beside the project root. None if absent."""
-    if explicit or os.environ.get(REFERENCE_ENV):
-        path = Path(explicit or os.environ[REFERENCE_ENV])
-        return path if path.is_file() else None
-    root = Path(__file__).resolve().parents[2]
-    path = root.parent / "shared" / "tools" / "despot-ref" / "run.sh"
+    """The reference's run script (a local build of AdaCompNUS/despot that runs its Tag and
+    RockSample with the arguments above): ``explicit``, else $COMMPLAN_DESPOT_REF; None if
+    neither is given or the file is absent."""
+    given = explicit or os.environ.get(REFERENCE_ENV)
+    if not given:
+        return None
+    path = Path(given)
     return path if path.is_file() else None
 
 
