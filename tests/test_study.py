@@ -396,3 +396,12 @@ def test_sigkill_six_times_then_resume(tmp_path):
     # greedy trials are quick: with 24 of them, all had completed before the sixth kill (seen)
     # so the kills must have more trials to land in
     kill_and_resume(tmp_path, kills=6, seed=2, participants=24)
+
+
+def test_progress_in_a_log_file_is_a_line_with_an_eta(tmp_path):
+    """rich draws its bar only on a terminal; in a log file or pipe `run` writes plain lines."""
+    proto, out = write_protocol(tmp_path, participants=1, repetitions=1), tmp_path / "S"
+    done = cli_run(proto, "--out", out, "--workers", "1")
+    assert done.returncode == 0, done.stderr
+    lines = [x for x in done.stderr.splitlines() if x.startswith("running: ")]
+    assert lines and lines[-1].startswith("running: 2/2 trials,"), done.stderr

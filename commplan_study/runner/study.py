@@ -38,9 +38,36 @@ from commplan_study.runner.executors import (HUMAN_SOURCE, InlineExecutor, Trial
                                               executor, stop_workers)
 
 
+class _LineProgress(contextlib.AbstractContextManager):
+    """Progress for a log file or a pipe (rich draws its bar only on a terminal): a line every
+    `every_s` seconds and at the end, with the trials done and an ETA from this run's pace."""
+
+    task_ids = [0]
+
+    def __init__(self, total: int, done: int, every_s: float = 30.0):
+        self.total, self.done, self.start_done = total, done, done
+        self.t0 = self.last = time.monotonic()
+        self.every_s = every_s
+
+    def advance(self, _task) -> None:
+        self.done += 1
+        now = time.monotonic()
+        if now - self.last >= self.every_s or self.done == self.total:
+            self.last = now
+            ran, left = self.done - self.start_done, self.total - self.done
+            eta = f", ETA {(now - self.t0) / ran * left / 60:.1f} min" if ran and left else ""
+            print(f"running: {self.done}/{self.total} trials, {(now - self.t0) / 60:.1f} min "
+                  f"elapsed{eta}", file=sys.stderr, flush=True)
+
+    def __exit__(self, *exc):
+        return None
+
+
 def _progress(enabled: bool, total: int, done: int):
     if not enabled:
         return contextlib.nullcontext(None)
+    if not sys.stderr.isatty():
+        return _LineProgress(total, done)
     from rich.console import Console
     from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
                                TimeElapsedColumn, TimeRemainingColumn)
