@@ -67,6 +67,8 @@ def test_every_stage_ran_and_wrote_its_outputs(first):
     learned = hashlib.sha256((out / "model" / "interim_model.npz").read_bytes()).hexdigest()
     assert meta["model_sha256"] == learned
     assert 'model = "../model/interim_model.npz"' in (out / "study" / "protocol.toml").read_text()
+    assert doc["model"]["used_by_study"] is True
+    assert "The study's robot planned with this model" in (out / R.RESULTS_MD).read_text()
     page = (out / R.RESULTS_MD).read_text()
     assert "| CommPlan |" in page and "-236.4 ± 11.2" in page  # ours beside the paper's
     ho = doc["model"]["heldout"]

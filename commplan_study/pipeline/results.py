@@ -84,6 +84,20 @@ def hypothesis(measure: dict, better: str, than: str) -> dict:
     return {"better": better, "than": than, "difference": diff, "verdict": verdict, "why": why}
 
 
+def _study_used_learned_model(out: Path) -> bool:
+    """Whether the study's manifest records the sha256 of the model this pipeline learned."""
+    import sqlite3
+
+    from commplan_study.files import sha256_file
+
+    learned, manifest = out / "model" / "interim_model.npz", out / "study" / "study.sqlite"
+    if not (learned.is_file() and manifest.is_file()):
+        return False
+    with sqlite3.connect(f"file:{manifest}?mode=ro", uri=True) as conn:
+        row = conn.execute("SELECT value FROM study WHERE key = 'model_sha256'").fetchone()
+    return row is not None and row[0] == sha256_file(learned)
+
+
 def results_document(out: Path, protocol: Protocol, model_info: dict, study_info: dict,
                      logs: list[Path]) -> dict:
     stats = json.loads((out / "analysis" / "stats.json").read_text())
@@ -103,7 +117,7 @@ def results_document(out: Path, protocol: Protocol, model_info: dict, study_info
         "hypotheses": {h: hypothesis(stats["measures"]["shared_reward"], a, b)
                        for h, (a, b) in HYPOTHESES.items()
                        if {a, b} <= set(stats["conditions"])},
-        "model": model_info,
+        "model": {**model_info, "used_by_study": _study_used_learned_model(out)},
         "study": {k: study_info[k] for k in ("planned", "completed")},
         "paper": {"table1": PAPER_TABLE1, "tests": PAPER_TESTS},
     }
@@ -194,8 +208,10 @@ def render(doc: dict, figure_href: str) -> str:
                       f"log-likelihood per step {ll['model']:.3f} (uniform {ll['uniform']:.3f}), "
                       f"next-subgoal accuracy "
                       f"{'n/a' if acc['model'] is None else format(acc['model'], '.3f')}. "
-                      f"The study's robot plans with the package's embedded interim model; "
-                      f"a protocol cannot yet name another, so this one is measured, not used."]
+                      + ("The study's robot planned with this model (its sha256 is in the "
+                         "study's manifest)." if doc["model"].get("used_by_study") else
+                         "The study's robot planned with the model its protocol names, not this "
+                         "one.")]
     lines += ["", f"![Shared reward per participant and condition]({figure_href})", ""]
     return "\n".join(lines)
 
