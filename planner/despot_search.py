@@ -259,6 +259,19 @@ def _offered(has_legal, data, pool_state, st, n, n_actions):
 
 
 @njit(cache=True)
+def _first_not_below(sorted_obs, n, o):
+    """The first index of sorted_obs[:n] whose value is not below o (n if none): bisection."""
+    lo, hi = 0, n
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if sorted_obs[mid] < o:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True)
 def _expand(has_lb, has_legal, data, v, vi, vf,
             qi, qf, pool_sid, pool_state, counters, u, gpow, K, D, lam, rollout_depth,
             n_actions, ns, obs, rew, term, d_obs):
@@ -295,13 +308,7 @@ def _expand(has_lb, has_legal, data, v, vi, vf,
             if term[i]:
                 continue
             o = obs[i]
-            lo, hi = 0, nd
-            while lo < hi:
-                mid = (lo + hi) // 2
-                if d_obs[mid] < o:
-                    lo = mid + 1
-                else:
-                    hi = mid
+            lo = _first_not_below(d_obs, nd, o)
             if lo == nd or d_obs[lo] != o:
                 for j in range(nd, lo, -1):
                     d_obs[j] = d_obs[j - 1]
@@ -323,14 +330,7 @@ def _expand(has_lb, has_legal, data, v, vi, vf,
         for i in range(n):
             if term[i]:
                 continue
-            o = obs[i]
-            lo, hi = 0, nd
-            while lo < hi:
-                mid = (lo + hi) // 2
-                if d_obs[mid] < o:
-                    lo = mid + 1
-                else:
-                    hi = mid
+            lo = _first_not_below(d_obs, nd, obs[i])
             r = d_fill[lo]
             d_fill[lo] += 1
             pool_sid[r] = pool_sid[st + i]
