@@ -59,6 +59,14 @@ def test_quick_is_small():
 
 
 @pytest.mark.parametrize("name", protocol.BUILTIN)
+def test_every_builtin_protocol_loads(name):
+    """demo.toml once lacked the sections the honest-simulation change added, and `demo` failed
+    on its first line: every built-in protocol must validate."""
+    p = protocol.load_protocol(name)
+    assert p.study.participants >= 1 and p.settings.pilot.seed != p.study.seed
+
+
+@pytest.mark.parametrize("name", protocol.BUILTIN)
 def test_builtin_protocols_are_the_one_protocols_folder(name):
     """A built-in name reads the repository's protocols/ itself: there is no second copy."""
     import commplan_study
