@@ -86,7 +86,8 @@ def run_replicate(args) -> int:
         lines.append(f"interim model, held out: action log-likelihood / step "
                      f"{ho['log_likelihood_per_step']['model']:.3f} (uniform "
                      f"{ho['log_likelihood_per_step']['uniform']:.3f}), next-subgoal accuracy "
-                     f"{ho['next_subgoal_accuracy']['model']}")
+                     + ("n/a" if ho['next_subgoal_accuracy']['model'] is None
+                        else f"{ho['next_subgoal_accuracy']['model']:.3f}"))
     lines += [f"{k:>9}: {v}" for k, v in r["files"].items()]
     lines.append("stages: " + ", ".join(f"{n} {s:.1f} s" for n, s in r["stage_wall_s"].items())
                  + (f" (skipped: {', '.join(r['skipped'])})" if r["skipped"] else ""))
