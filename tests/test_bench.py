@@ -1,6 +1,7 @@
 """`commplan-study bench planner --json` keeps the keys scripts rely on (ARCHITECTURE.md)."""
 
 import json
+import math
 import subprocess
 import sys
 
@@ -48,3 +49,14 @@ def test_the_reference_is_found_only_where_it_is_given(tmp_path, monkeypatch):
     monkeypatch.setenv(REFERENCE_ENV, str(run_sh))
     assert find_reference() == run_sh
     assert find_reference(str(tmp_path / "missing.sh")) is None
+
+
+def test_bench_solver_runs_ours_without_the_reference():
+    """`bench solver`'s path through our side (it once failed at its first line: the problems'
+    initial_belief() became (belief, updater))."""
+    from planner.problems.bench import side_by_side
+
+    out = side_by_side({"tag": 1, "rocksample": 1}, time_s=0.02, n_scenarios=20, depth=10)
+    for problem in ("tag", "rocksample"):
+        ours = out["problems"][problem]["ours"]
+        assert ours["runs"] == 1 and math.isfinite(ours["mean"])

@@ -86,7 +86,7 @@ def run_benchmark(problem: str, runs: int, time_s: float | None, seed: int = 0, 
     model = cls(discount=discount)
     solver = Despot(model, n_scenarios=n_scenarios, depth=depth, xi=0.95, **opts)
     # load the compiled search now, not inside the first timed move
-    solver.plan(model.initial_belief().sample(4, np.random.default_rng(0)),
+    solver.plan(model.initial_belief()[0].sample(4, np.random.default_rng(0)),
                 np.random.default_rng(0), trials=1)
     returns, all_trials, all_expanded, all_move_s, all_wall = [], [], [], [], []
     for i in range(runs):
