@@ -78,6 +78,9 @@ def test_every_stage_ran_and_wrote_its_outputs(first):
         m = doc["messages"][c]
         total = sum(m[k] for k in ("command", "inform", "ask"))
         assert total / m["trials"] == pytest.approx(doc["table1"][c]["n_robot_comm"][0])
+    # the shared reward's two parts add up to Table 1's (every participant has one trial of each)
+    for c, v in doc["reward_parts"].items():
+        assert v["task"] + v["comm"] == pytest.approx(doc["table1"][c]["shared_reward"][0])
 
 
 def test_same_seed_into_a_new_directory_gives_the_same_numbers(first, tmp_path):

@@ -63,6 +63,26 @@ def message_counts(study: Path, logs: list[Path]) -> dict:
     return out
 
 
+def reward_parts(logs: list[Path]) -> dict:
+    """Where each condition's shared reward goes, per non-training trial on average: the task part
+    (-1 a step, collisions), the communication part (Eq. 1 costs, commitment bonus and penalty)
+    and the steps."""
+    from commplan_study.log import read_trial
+
+    sums: dict[str, list[float]] = {}
+    for path in logs:
+        log = read_trial(path)
+        if log.metadata.get("training"):
+            continue
+        c = sums.setdefault(log.metadata["condition"], [0, 0.0, 0.0, 0])
+        c[0] += 1
+        c[1] += sum(r["reward"]["task"] for r in log.records)
+        c[2] += sum(r["reward"]["comm"] for r in log.records)
+        c[3] += len(log.records)
+    return {c: {"trials": n, "task": t / n, "comm": m / n, "steps": k / n}
+            for c, (n, t, m, k) in sums.items()}
+
+
 def hypothesis(measure: dict, better: str, than: str) -> dict:
     """H: `better`'s shared reward is higher than `than`'s, tested as the paper did: Friedman,
     then the pairwise Wilcoxon test, Holm-adjusted."""
@@ -114,6 +134,7 @@ def results_document(out: Path, protocol: Protocol, model_info: dict, study_info
         "measures": {m: stats["measures"][m] for m in MEASURES},
         "table1": json.loads((out / "analysis" / "table1.json").read_text()),
         "messages": comm,
+        "reward_parts": reward_parts(logs),
         "hypotheses": {h: hypothesis(stats["measures"]["shared_reward"], a, b)
                        for h, (a, b) in HYPOTHESES.items()
                        if {a, b} <= set(stats["conditions"])},
@@ -196,6 +217,22 @@ def render(doc: dict, figure_href: str) -> str:
         lines.append(f"- {c}: {doc['table1'][c]['n_robot_comm'][0]:.1f} per trial "
                      f"({total} messages in {counts['trials']} trials: {kinds})")
     lines.append("")
+    parts = doc.get("reward_parts")
+    if parts:
+        lines.append("Where the shared reward goes, per trial (task: -1 a step and collisions; "
+                     "communication: Eq. 1's costs, commitment bonus and penalty):")
+        lines.append("")
+        for c, v in parts.items():
+            lines.append(f"- {c}: task {v['task']:.1f} ({v['steps']:.1f} steps), communication "
+                         f"{v['comm']:.1f}")
+        base = parts.get("Silent")
+        for c in ("CommPlan", "Hand-crafted"):
+            if base and c in parts:
+                v = parts[c]
+                lines.append(f"- {c} - Silent: task {v['task'] - base['task']:+.1f} "
+                             f"({v['steps'] - base['steps']:+.1f} steps), communication "
+                             f"{v['comm'] - base['comm']:+.1f}")
+        lines.append("")
     for h, v in doc["hypotheses"].items():
         lines.append(f"- **{h}** ({v['better']}'s shared reward higher than {v['than']}'s): "
                      f"**{v['verdict']}** by these numbers; difference of means "
