@@ -190,10 +190,13 @@ def picker_label(name: str) -> str:
 
 
 def recording_id(name: str) -> str:
-    """The name as an id ('P03-02-CommPlan-r1', 'P03-02-CommPlan-r1-incomplete'): the viewer lists
-    an .rrd it has not loaded yet by its recording id."""
-    kept = "".join(c if c.isalnum() or c in "-_." else "-" for c in name.replace(INCOMPLETE_MARK, ""))
-    return "-".join(part for part in kept.split("-") if part)
+    """The name as an id, in the recording list's short form ('P03-02-CP-r1',
+    'P03-02-CP-r1-incomplete'; also the .rrd's file name): the viewer lists an .rrd it has not
+    loaded yet by its recording id, and shows about ten characters of it."""
+    incomplete = INCOMPLETE_MARK in name
+    label = picker_label(name).replace(INCOMPLETE_MARK, "")
+    kept = "".join(c if c.isalnum() or c in "-_." else "-" for c in label)
+    return "-".join([part for part in kept.split("-") if part] + (["incomplete"] if incomplete else []))
 
 
 def unique_names(logs: list[TrialLog]) -> list[str]:

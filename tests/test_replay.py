@@ -340,18 +340,18 @@ def test_several_logs_become_one_rrd_each_named_by_trial(logs, tmp_path, capsys)
     assert status == 0, err
     doc = json.loads(said)
     files = sorted(out.iterdir())
-    assert [f.name for f in files] == ["P01-01-greedy-r1.rrd", "P03-06-CommPlan-r1.rrd"]
+    assert [f.name for f in files] == ["P01-01-G-r1.rrd", "P03-06-CP-r1.rrd"]
     assert sorted(doc["saved"]) == [str(f) for f in files]
     assert [(r["name"], r["recording_id"], r["complete"], r["steps"]) for r in doc["recordings"]] == [
-        ("P03 06-CommPlan-r1", "P03-06-CommPlan-r1", True, 300),
-        ("P01 01-greedy-r1", "P01-01-greedy-r1", True, len(read_trial(logs["greedy"]).records))]
+        ("P03 06-CommPlan-r1", "P03-06-CP-r1", True, 300),
+        ("P01 01-greedy-r1", "P01-01-G-r1", True, len(read_trial(logs["greedy"]).records))]
     for f in files:
         reader = rr.chunk.RrdReader(f)
         assert [s.recording_id for s in reader.recordings()] == [f.stem]   # one recording each
         assert len(reader.blueprints()) == 1                                # and the layout
         done = subprocess.run([replay._rerun_cli(), "rrd", "verify", str(f)], capture_output=True, text=True)
         assert done.returncode == 0, done.stderr
-    assert len(only(read_rrd(out / "P03-06-CommPlan-r1.rrd"))["/belief/L1"]) == 300
+    assert len(only(read_rrd(out / "P03-06-CP-r1.rrd"))["/belief/L1"]) == 300
 
 
 def test_several_logs_to_one_rrd_file_is_refused(logs, tmp_path, capsys):
@@ -375,7 +375,7 @@ def test_same_trial_twice_gets_distinct_names(logs, tmp_path, capsys):
     out = tmp_path / "twice"
     assert replay_save(capsys, logs["greedy"], copy, "--save", out)[0] == 0
     names = {next(iter(read_rrd(f))) for f in out.iterdir()}
-    assert names == {"P01 01-greedy-r1 [greedy.mcap]", "P01 01-greedy-r1 [again.mcap]"}
+    assert names == {"P01 01-G-r1 [greedy.mcap]", "P01 01-G-r1 [again.mcap]"}   # the list's labels
 
 
 def test_blueprint_lays_out_kitchen_dialogue_belief_and_plots():
@@ -462,11 +462,12 @@ def test_truncated_log_replays_its_complete_steps_and_says_incomplete(logs, tmp_
     assert status == 0
     assert f"{cut}: incomplete log" in err and f"{len(partial.records)} complete steps" in err
     name, rec = next(iter(read_rrd(out).items()))
-    # the mark leads: the viewer's recording list cuts a name after a dozen characters
-    assert name == "\u26a0 P02 03-Silent-r2 (incomplete)"
-    assert [s.recording_id for s in rr.chunk.RrdReader(out).recordings()] == ["P02-03-Silent-r2-incomplete"]
+    # the mark leads: the viewer's recording list cuts a name after about ten characters
+    assert name == "\u26a0 P02 03-S-r2"
+    assert [s.recording_id for s in rr.chunk.RrdReader(out).recordings()] == ["P02-03-S-r2-incomplete"]
     title = col(rec["__static__"]["/kitchen/trial"][0], "Points2D:labels")[0][0]
-    assert title == f"{name}: the log ends after {len(partial.records)} steps"
+    # the title under the kitchen has the full name
+    assert title == f"\u26a0 P02 03-Silent-r2 (incomplete): the log ends after {len(partial.records)} steps"
     for entity in replay.ENTITIES:
         assert rec[entity].column("step").to_pylist() == list(range(len(partial.records))), entity
     events = [t[0] for t in col(rec["/events"], "TextLog:text")]
@@ -757,7 +758,7 @@ def test_the_recording_list_tells_every_trial_of_a_participant_apart_in_12_chara
     trial's label starts with the warning sign."""
     from commplan_study.design.protocol import load_protocol
     from commplan_study.design.schedule import make_schedule
-    from commplan_study.replay import INCOMPLETE_MARK, picker_label
+    from commplan_study.replay import INCOMPLETE_MARK, picker_label, recording_id
 
     study = load_protocol("hri2020").study
     for session in make_schedule(study, 6):
@@ -767,3 +768,5 @@ def test_the_recording_list_tells_every_trial_of_a_participant_apart_in_12_chara
         assert len(set(labels)) == len(labels) == 1 + 3 * study.repetitions
     assert picker_label(f"{INCOMPLETE_MARK} P03 02-CommPlan-r1 (incomplete)") == \
         f"{INCOMPLETE_MARK} P03 02-CP-r1"
+    # an .rrd not loaded yet is listed by its recording id (about ten characters show)
+    assert recording_id("P03 02-CommPlan-r1")[:10] == "P03-02-CP-"
