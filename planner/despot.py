@@ -319,12 +319,12 @@ class Despot:
                 left = time_s - used
                 # run a third of the trials that fit in what is left, then look at the clock
                 target = n + 1 if n == 0 else n + max(1, int(0.3 * left * n / used))
+            sims0 = int(counters[SIMS])
+            if trials is None and rate is not None:
                 # and no simulated step past the deadline, at the latest chunk's pace (a step
                 # costs more as the tree deepens)
-                sims = int(counters[SIMS])
-                if rate is not None:
-                    cap = sims + max(1, int(left * rate))
-            sims0, t_chunk = int(counters[SIMS]), clock()
+                cap = sims0 + max(1, int(left * rate))
+            t_chunk = clock()
             why = self._run(False, self._data, tree, scratch, params, target, cap)
             dt = clock() - t_chunk
             if dt > 1e-3:

@@ -94,11 +94,9 @@ def _set_aside_if_superseded(study: Path, protocol: Protocol) -> None:
     deleted either: it is moved to STUDY.previous-N and the study starts afresh."""
     from commplan_study.learning.model_file import model_sha256
 
-    manifest = study / "study.sqlite"
-    if not manifest.is_file():
+    meta = R.study_meta(study)
+    if not meta:
         return
-    with sqlite3.connect(f"file:{manifest}?mode=ro", uri=True) as conn:
-        meta = dict(conn.execute("SELECT key, value FROM study").fetchall())
     if (meta.get("model_sha256") == model_sha256(protocol.model_path())
             and meta.get("protocol_sha256") == protocol.sha256):
         return

@@ -104,18 +104,23 @@ def hypothesis(measure: dict, better: str, than: str) -> dict:
     return {"better": better, "than": than, "difference": diff, "verdict": verdict, "why": why}
 
 
-def _study_used_learned_model(out: Path) -> bool:
-    """Whether the study's manifest records the sha256 of the model this pipeline learned."""
+def study_meta(study: Path) -> dict[str, str]:
+    """The `study` table of STUDY's manifest (read-only), {} if it has none yet."""
     import sqlite3
 
+    manifest = study / "study.sqlite"
+    if not manifest.is_file():
+        return {}
+    with sqlite3.connect(f"file:{manifest}?mode=ro", uri=True) as conn:
+        return dict(conn.execute("SELECT key, value FROM study").fetchall())
+
+
+def _study_used_learned_model(out: Path) -> bool:
+    """Whether the study's manifest records the sha256 of the model this pipeline learned."""
     from commplan_study.files import sha256_file
 
-    learned, manifest = out / "model" / "interim_model.npz", out / "study" / "study.sqlite"
-    if not (learned.is_file() and manifest.is_file()):
-        return False
-    with sqlite3.connect(f"file:{manifest}?mode=ro", uri=True) as conn:
-        row = conn.execute("SELECT value FROM study WHERE key = 'model_sha256'").fetchone()
-    return row is not None and row[0] == sha256_file(learned)
+    learned = out / "model" / "interim_model.npz"
+    return learned.is_file() and study_meta(out / "study").get("model_sha256") == sha256_file(learned)
 
 
 def results_document(out: Path, protocol: Protocol, model_info: dict, study_info: dict,
