@@ -95,3 +95,35 @@ def write_atomic(path: str | os.PathLike, data: bytes) -> None:
 
 def write_text(path: str | os.PathLike, text: str) -> None:
     write_atomic(path, text.encode("utf-8"))
+
+
+def replace_block(text: str, begin: str, end: str, block: str, *, field: str, value) -> str:
+    """`text` with the part from the line `begin` to the line `end` (both kept) replaced by
+    `begin`, `block`, `end`: how a generated page goes into a hand-written README. BadInput
+    (naming `field` = `value`) unless each marker occurs exactly once, `begin` first."""
+    i, j = text.find(begin), text.find(end)
+    if text.count(begin) != 1 or text.count(end) != 1 or j < i:
+        raise BadInput(f"expected one generated block, the lines {begin!r} and {end!r}",
+                       field=field, value=value)
+    return text[:i] + marked_block(begin, end, block) + text[j + len(end):]
+
+
+def marked_block(begin: str, end: str, block: str) -> str:
+    return begin + "\n" + block.rstrip("\n") + "\n" + end
+
+
+def publish_block(readme: Path, begin: str, end: str, block: str, docs: dict[str, bytes], *,
+                  field: str) -> list[Path]:
+    """Write `docs` (name -> bytes) into `docs/` beside `readme` and replace the README's block
+    between the lines `begin` and `end` by `block` (replace_block); the README is read first, so
+    a bad README (BadInput naming `field`) leaves everything as it was. Returns what was written."""
+    readme = Path(readme)
+    try:
+        text = readme.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise BadInput(f"cannot read ({exc.strerror})", field=field, value=readme) from None
+    new = replace_block(text, begin, end, block, field=field, value=readme)
+    folder = readme.parent / "docs"
+    write_all(folder, docs)
+    write_all(readme.parent, {readme.name: new.encode("utf-8")})
+    return [folder / name for name in docs] + [readme]

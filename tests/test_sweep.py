@@ -32,6 +32,12 @@ def test_mean_ci_is_the_t_interval():
     (["--set", "study.seed=1,2"], "SECTION one of population, planner"),
     (["--set", "population.annoyance"], "expected SECTION.FIELD=a,b,c"),
     (["--set", "population.annoyance=0", "--set", "population.annoyance=1"], "set twice"),
+    (["--set", "planner.budget.trials=0,4"], "planner.budget.trials"),
+    (["--set", "planner.budget.time_s=0.3"], "exactly one of 'trials'"),
+    (["--set", "population.speed.low=0.3"], "expected SECTION.FIELD"),
+    (["--set", "planner.depth=4", "--conditions", "Silent,Hand-crafted"], "CommPlan and at least"),
+    (["--set", "planner.depth=4", "--conditions", "CommPlan,Oracle"], "--conditions"),
+    (["--set", "planner.depth=4", "--update-readme", "nowhere.md"], "--update-readme"),
 ])
 def test_bad_settings_get_one_line_and_status_2(argv, needle, capsys, tmp_path):
     fig = tmp_path / "f.png"
@@ -39,6 +45,23 @@ def test_bad_settings_get_one_line_and_status_2(argv, needle, capsys, tmp_path):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and needle in err, err
     assert not fig.exists()
+
+
+def test_a_readme_without_the_block_is_refused_before_any_trial(tmp_path, capsys):
+    readme = tmp_path / "README.md"
+    readme.write_text("# no block here\n")
+    assert main_exit(["sweep", "quick", "--set", "planner.depth=4", "--figure",
+                      str(tmp_path / "effort.png"), "--update-readme", str(readme)]) == 2
+    err = capsys.readouterr().err
+    assert "sweep effort: begin" in err and "trials," not in err  # no trial ran
+    assert readme.read_text() == "# no block here\n" and not (tmp_path / "docs").exists()
+
+
+def test_nested_planner_settings_can_be_swept():
+    from commplan_study.design.protocol import load_protocol, with_overrides
+
+    p = with_overrides(load_protocol("quick"), {"planner.budget.trials": 7})
+    assert p.settings.planner.budget.trials == 7
 
 
 def main_exit(argv) -> int:
@@ -62,3 +85,25 @@ def test_sweep_runs_paired_trials_and_draws_the_figure(tmp_path, capsys):
         assert d["mean"] == pytest.approx(c["CommPlan"]["mean"] - c["Silent"]["mean"])
         assert c["Silent"]["messages_per_trial"] == 0
     assert fig.stat().st_size > 1000
+
+
+def test_a_sweep_of_two_conditions_writes_its_table_into_the_readme(tmp_path, capsys):
+    from commplan_study.benchmarks.sweep import readme_markers
+
+    begin, end = readme_markers("effort")
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# top\n{begin}\nold\n{end}\nbottom\n")
+    fig = tmp_path / "effort.png"
+    assert main(["sweep", "quick", "--set", "planner.budget.trials=1,2", "--trials", "2",
+                 "--conditions", "Silent,CommPlan", "--figure", str(fig), "--update-readme",
+                 str(readme), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["conditions"] == ["Silent", "CommPlan"]
+    assert all(list(p["contrasts"]) == ["CommPlan - Silent"] for p in out["points"])
+    text = readme.read_text()
+    assert text.startswith("# top\n" + begin) and text.endswith(end + "\nbottom\n")
+    assert "old" not in text and "| budget.trials = 2 |" in text and "Hand-crafted" not in text
+    assert "--conditions Silent,CommPlan" in text
+    assert json.loads((tmp_path / "docs" / "effort.json").read_text())["points"] == out["points"]
+    assert json.loads(fig.with_suffix(".json").read_text())["points"] == out["points"]
+    assert (tmp_path / "docs" / "effort.png").read_bytes() == fig.read_bytes()

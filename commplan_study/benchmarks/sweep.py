@@ -18,6 +18,7 @@ from __future__ import annotations
 import itertools
 import math
 import sys
+import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 from pathlib import Path
@@ -79,39 +80,55 @@ def _trial(raw: bytes, path: str, overrides: dict, condition: str, k: int) -> di
     return {"summary": summary, "wall_s": wall, "by_type": by_type}
 
 
+def contrasts(conditions) -> list[tuple[str, str]]:
+    """The paired differences a sweep of these conditions reports (CONTRASTS whose both sides ran)."""
+    return [(a, b) for a, b in CONTRASTS if a in conditions and b in conditions]
+
+
 def _point_figures(rows: dict) -> dict:
     """rows[condition][k] -> the point's per-condition figures and paired contrasts."""
-    people = sorted(set.intersection(*(set(rows[c]) for c in CONDITIONS)))
-    reward = {c: np.array([rows[c][k]["summary"]["shared_reward"] for k in people]) for c in CONDITIONS}
+    people = sorted(set.intersection(*(set(r) for r in rows.values())))
+    reward = {c: np.array([rows[c][k]["summary"]["shared_reward"] for k in people]) for c in rows}
     out = {"conditions": {}, "contrasts": {}}
-    for c in CONDITIONS:
+    for c in rows:
         r = [rows[c][k] for k in people]
         out["conditions"][c] = {
             **{k: v for k, v in mean_ci(reward[c]).items() if k != "ci95"},
             "completed": int(sum(x["summary"]["completed"] for x in r)),
+            "task_time_s": float(np.mean([x["summary"]["task_time_s"] for x in r])),
             "messages_per_trial": float(np.mean([x["summary"]["n_robot_comm"] for x in r])),
             "messages_by_type": {t: float(np.mean([x["by_type"][t] for x in r]))
                                  for t in comm.MESSAGE_KINDS}}
-    for a, b in CONTRASTS:
+    for a, b in contrasts(rows):
         out["contrasts"][f"{a} - {b}"] = mean_ci(reward[a] - reward[b])
     return out
 
 
 def run_sweep(protocol: Protocol, sets: list[tuple[str, list]], *, trials: int | None = None,
-              workers: int = 1, progress: bool = True) -> dict:
-    """The `sweep --json` document (module doc)."""
+              workers: int = 1, conditions=CONDITIONS, progress: bool = True) -> dict:
+    """The `sweep --json` document (module doc). `conditions`: CommPlan and at least one of the
+    others (a sweep of the search effort needs only CommPlan and Silent)."""
+    conditions = [c for c in CONDITIONS if c in conditions]
+    if "CommPlan" not in conditions or len(conditions) < 2:
+        raise BadInput("expected CommPlan and at least one of Silent, Hand-crafted",
+                       field="conditions")
     points = grid(sets)
     for p in points:  # every point validated before any trial runs
         with_overrides(protocol, p)
     n = trials or protocol.settings.pilot.participants
-    jobs = [(i, c, k) for i, _ in enumerate(points) for k in range(1, n + 1) for c in CONDITIONS]
-    rows = [{c: {} for c in CONDITIONS} for _ in points]
+    jobs = [(i, c, k) for i, _ in enumerate(points) for k in range(1, n + 1) for c in conditions]
+    rows = [{c: {} for c in conditions} for _ in points]
     args = (protocol.raw, str(protocol.path))
+
+    t0 = time.monotonic()
 
     def record(i, c, k, res, done):
         rows[i][c][k] = res
         if progress:
-            print(f"\rsweep: {done}/{len(jobs)} trials", end="", file=sys.stderr, flush=True)
+            spent = time.monotonic() - t0
+            eta = spent / done * (len(jobs) - done)
+            print(f"\rsweep: {done}/{len(jobs)} trials, {spent / 60:.1f} min, "
+                  f"about {eta / 60:.0f} min left", end="", file=sys.stderr, flush=True)
 
     if workers == 1:
         for done, (i, c, k) in enumerate(jobs, 1):
@@ -125,7 +142,7 @@ def run_sweep(protocol: Protocol, sets: list[tuple[str, list]], *, trials: int |
     if progress:
         print(file=sys.stderr)
     return {"protocol": protocol.study.name, "pilot_seed": protocol.settings.pilot.seed,
-            "trials": n, "settings": [k for k, _ in sets],
+            "trials": n, "settings": [k for k, _ in sets], "conditions": conditions,
             "points": [{"set": p, **_point_figures(r)} for p, r in zip(points, rows)]}
 
 
@@ -140,15 +157,23 @@ def figure(result: dict, out: Path) -> None:
     groups: dict = {}
     for p in result["points"]:
         groups.setdefault(tuple(p["set"][k] for k in rest), []).append(p)
-    fig, axes = plt.subplots(1, len(CONTRASTS), figsize=(5.5 * len(CONTRASTS), 4), sharey=True,
+    pairs = contrasts(result["conditions"])
+    fig, axes = plt.subplots(1, len(pairs), figsize=(5.5 * len(pairs), 4), sharey=True,
                              squeeze=False)
-    for ax, (a, b) in zip(axes[0], CONTRASTS):
+    for ax, (a, b) in zip(axes[0], pairs):
         name = f"{a} - {b}"
         for j, (others, pts) in enumerate(sorted(groups.items(), key=lambda g: str(g[0]))):
             xs = [p["set"][first] for p in pts]
             numeric = all(isinstance(x, (int, float)) for x in xs)
             pos = np.array(xs, float) if numeric else np.arange(len(xs))
-            pos = pos + (j - (len(groups) - 1) / 2) * 0.01 * (np.ptp(pos) or 1)  # no overlap
+            log = numeric and pos.min() > 0 and pos.max() >= 10 * pos.min()  # e.g. search effort
+            shift = (j - (len(groups) - 1) / 2) * 0.01  # side by side, not on top of each other
+            pos = pos * np.exp(shift * np.log(pos.max() / pos.min())) if log \
+                else pos + shift * (np.ptp(pos) or 1)
+            if log:
+                ax.set_xscale("log")
+                ax.set_xticks(xs, [str(x) for x in xs])
+                ax.minorticks_off()
             c = [p["contrasts"][name] for p in pts]
             m = np.array([x["mean"] for x in c])
             err = np.array([[x["mean"] - x["ci95"][0] for x in c], [x["ci95"][1] - x["mean"] for x in c]])
@@ -167,3 +192,37 @@ def figure(result: dict, out: Path) -> None:
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     plt.close(fig)
+
+
+def format_ci(c: dict) -> str:
+    return f"{c['mean']:+.1f} [{c['ci95'][0]:+.1f}, {c['ci95'][1]:+.1f}]"
+
+
+def format_condition(c: dict) -> str:
+    kinds = "/".join(f"{v:.1f}" for v in c["messages_by_type"].values())
+    return f"{c['mean']:.1f} ± {c['se']:.1f}; {c['messages_per_trial']:.1f} msg ({kinds})"
+
+
+def render(result: dict, figure_href: str) -> str:
+    """A sweep's result as Markdown: one row per point, the figure below (`sweep --update-readme`)."""
+    cs = result["conditions"]
+    pairs = [f"{a} - {b}" for a, b in contrasts(cs)]
+    lines = [f"Generated by `{result['command']}`: protocol {result['protocol']}, pilot population "
+             f"(seed {result['pilot_seed']}, not the study's participants), {result['trials']} "
+             f"paired trials per point (one person, one seed, every condition). Shared reward mean "
+             f"± SE and robot messages per trial (command/inform/ask); paired differences with "
+             f"95 % t confidence intervals (above 0: CommPlan does better).", "",
+             "| " + " | ".join(["setting", *cs, *pairs]) + " |",
+             "|" + "---|" * (1 + len(cs) + len(pairs))]
+    for p in result["points"]:
+        where = ", ".join(f"{k.split('.', 1)[1]} = {v}" for k, v in p["set"].items())
+        lines.append("| " + " | ".join([where, *(format_condition(p["conditions"][c]) for c in cs),
+                                        *(format_ci(p["contrasts"][n]) for n in pairs)]) + " |")
+    lines += ["", f"![{', '.join(result['settings'])}: paired differences]({figure_href})", ""]
+    return "\n".join(lines)
+
+
+def readme_markers(name: str) -> tuple[str, str]:
+    """The README lines between which `sweep --figure NAME.png --update-readme` writes its table."""
+    return (f"<!-- sweep {name}: begin (written by `commplan-study sweep --update-readme`) -->",
+            f"<!-- sweep {name}: end -->")

@@ -3,6 +3,9 @@ pilot population (commplan_study.benchmarks.sweep)."""
 
 from __future__ import annotations
 
+import argparse
+import json
+import shlex
 from pathlib import Path
 
 from commplan_study.cli.args import positive_int, setting_values
@@ -20,39 +23,72 @@ def add_parser(sub) -> None:
     p.add_argument("--trials", type=positive_int, default=None,
                    help="paired trials per point, one per pilot person (default: pilot.participants)")
     p.add_argument("--workers", type=positive_int, default=1, help="processes (default 1)")
-    p.add_argument("--figure", default="sweep.png", help="the PNG to write (default sweep.png)")
+    p.add_argument("--conditions", type=condition_list, default=None, metavar="C,C",
+                   help="CommPlan and one or both of Silent, Hand-crafted (default all three)")
+    p.add_argument("--figure", default="sweep.png",
+                   help="the PNG to write, and beside it the result as .json (default sweep.png)")
+    p.add_argument("--update-readme", metavar="README", nargs="?", const="README.md", default=None,
+                   help="also write the table and figure into docs/ and into README's block "
+                        "'sweep NAME' (NAME: the figure's file name without .png)")
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(func=run_sweep_command)
 
 
-def _ci(c: dict) -> str:
-    return f"{c['mean']:+7.1f} [{c['ci95'][0]:+7.1f}, {c['ci95'][1]:+7.1f}]"
+def condition_list(text: str) -> list[str]:
+    from commplan_study.benchmarks.sweep import CONDITIONS
+
+    names = [c.strip() for c in text.split(",")]
+    bad = [c for c in names if c not in CONDITIONS]
+    if bad or len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"expected distinct names among {', '.join(CONDITIONS)}, "
+                                         f"got {text!r}")
+    return names
 
 
 def run_sweep_command(args) -> int:
-    from commplan_study.benchmarks.sweep import CONDITIONS, figure, run_sweep
+    from commplan_study.benchmarks import sweep
     from commplan_study.design.protocol import load_protocol
-    from commplan_study.files import check_output_file
+    from commplan_study.errors import BadInput
+    from commplan_study.files import check_output_file, publish_block, replace_block, write_text
 
     proto = load_protocol(args.protocol)
     out = Path(args.figure)
     check_output_file(out, ".png", field="figure")
-    result = run_sweep(proto, args.sets, trials=args.trials, workers=args.workers)
-    figure(result, out)
+    readme = Path(args.update_readme) if args.update_readme else None
+    if readme is not None:  # checked before hours of trials, not after
+        if not readme.is_file():
+            raise BadInput("no such file", field="update_readme", value=readme)
+        replace_block(readme.read_text(encoding="utf-8"), *sweep.readme_markers(out.stem), "",
+                      field="update_readme", value=readme)
+    result = sweep.run_sweep(proto, args.sets, trials=args.trials, workers=args.workers,
+                             conditions=args.conditions or sweep.CONDITIONS)
+    result["command"] = shlex.join(
+        ["commplan-study", "sweep", args.protocol,
+         *(a for k, v in args.sets for a in ("--set", f"{k}={','.join(map(str, v))}")),
+         *(["--trials", str(result["trials"])]),
+         *(["--conditions", ",".join(args.conditions)] if args.conditions else [])])
+    sweep.figure(result, out)
     result["figure"] = str(out)
+    write_text(out.with_suffix(".json"), json.dumps(result, indent=2) + "\n")
+    if readme is not None:
+        name = out.stem
+        result["published"] = [str(p) for p in publish_block(
+            readme, *sweep.readme_markers(name), sweep.render(result, f"docs/{name}.png"),
+            {f"{name}.md": sweep.render(result, f"{name}.png").encode(),
+             f"{name}.json": (json.dumps(result, indent=2) + "\n").encode(),
+             f"{name}.png": out.read_bytes()}, field="update_readme")]
+    conds = result["conditions"]
     lines = [f"{result['protocol']}: pilot population seed {result['pilot_seed']}, "
              f"{result['trials']} paired trials per point; shared reward, paired difference "
              f"[95 % CI]; messages per trial (command/inform/ask)"]
     for p in result["points"]:
         where = ", ".join(f"{k}={v}" for k, v in p["set"].items())
-        cs = p["contrasts"]
-        lines.append(f"  {where}:  CommPlan - Silent {_ci(cs['CommPlan - Silent'])}   "
-                     f"CommPlan - Hand-crafted {_ci(cs['CommPlan - Hand-crafted'])}")
+        lines.append(f"  {where}:  " + "   ".join(
+            f"{n} {sweep.format_ci(c)}" for n, c in p["contrasts"].items()))
         lines.append("      " + "   ".join(
-            f"{c} {p['conditions'][c]['mean']:.1f} ± {p['conditions'][c]['se']:.1f}, "
-            f"{p['conditions'][c]['messages_per_trial']:.1f} msg ("
-            + "/".join(f"{v:.1f}" for v in p['conditions'][c]['messages_by_type'].values()) + ")"
-            for c in CONDITIONS))
-    lines.append(f"figure: {out}")
+            f"{c} {sweep.format_condition(p['conditions'][c])}" for c in conds))
+    lines.append(f"figure: {out} (result: {out.with_suffix('.json')})")
+    if readme is not None:
+        lines.append(f"README block 'sweep {out.stem}' and docs/{out.stem}.* written")
     emit(args, result, lines)
     return 0

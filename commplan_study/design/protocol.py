@@ -336,9 +336,12 @@ def with_overrides(proto: Protocol, overrides: dict) -> Protocol:
     line of the overrides, so its sha256 differs from the file's."""
     data = tomllib.loads(proto.raw.decode("utf-8"))
     for key, value in overrides.items():
-        section, _, name = key.partition(".")
-        if section not in OVERRIDABLE or not name or "." in name:
-            raise BadInput(f"{key!r}: expected SECTION.FIELD with SECTION one of "
+        section, *path = key.split(".")
+        name = path[-1] if path else ""
+        if section not in OVERRIDABLE or not all(path) or not path \
+                or (section == "population" and len(path) > 1):
+            raise BadInput(f"{key!r}: expected SECTION.FIELD (planner's tables too: "
+                           f"planner.budget.trials) with SECTION one of "
                            f"{', '.join(OVERRIDABLE)}", field="set")
         if section == "population" and name != "preset":
             if name not in _POPULATION_FIELDS:
@@ -347,7 +350,12 @@ def with_overrides(proto: Protocol, overrides: dict) -> Protocol:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise BadInput(f"{key}={value!r}: expected a number", field="set")
             value = {"kind": "fixed", "value": float(value)}
-        data.setdefault(section, {})[name] = value
+        table = data.setdefault(section, {})
+        for part in path[:-1]:
+            table = table.setdefault(part, {})
+            if not isinstance(table, dict):
+                raise BadInput(f"{key!r}: {part} is not a table of [{section}]", field="set")
+        table[name] = value
     try:
         settings = ProtocolSettings.model_validate(data)
     except ValidationError as exc:

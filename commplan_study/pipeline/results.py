@@ -10,13 +10,11 @@ the committed document and compares.
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 
 from commplan_study import __version__
 from commplan_study.design.protocol import Protocol
-from commplan_study.errors import BadInput
-from commplan_study.files import write_all
+from commplan_study.files import marked_block, publish_block, write_all
 from planner.comm import MESSAGE_KINDS, MESSAGE_TYPE, ROBOT_MESSAGES
 
 RESULTS_JSON = "results/results.json"
@@ -262,26 +260,15 @@ def publish(out: Path, readme: Path) -> list[Path]:
     """Copy a replication's results beside `readme` (docs/results.json, .md, figure) and replace
     the README's results block with the rendered page."""
     src = json.loads((out / RESULTS_JSON).read_text())
-    try:
-        text = readme.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise BadInput(f"cannot read ({exc.strerror})", field="update_readme", value=readme) from None
-    if text.count(BEGIN) != 1 or text.count(END) != 1:
-        raise BadInput(f"expected one results block, the lines {BEGIN!r} and {END!r}",
-                       field="update_readme", value=readme)
-    docs = readme.parent / "docs"
     figure = Path(FIGURE).name
-    write_all(docs, {"results.json": (json.dumps(src, indent=2) + "\n").encode(),
-                     "results.md": render(src, figure).encode(),
-                     figure: (out / FIGURE).read_bytes()})
-    new = re.sub(re.escape(BEGIN) + ".*?" + re.escape(END),
-                 lambda _: readme_block(src), text, flags=re.S)
-    write_all(readme.parent, {readme.name: new.encode("utf-8")})
-    return [docs / "results.json", docs / "results.md", docs / figure, readme]
+    return publish_block(readme, BEGIN, END, render(src, "docs/" + figure),
+                         {"results.json": (json.dumps(src, indent=2) + "\n").encode(),
+                          "results.md": render(src, figure).encode(),
+                          figure: (out / FIGURE).read_bytes()}, field="update_readme")
 
 
 def readme_block(doc: dict) -> str:
-    return f"{BEGIN}\n{render(doc, 'docs/' + Path(FIGURE).name)}{END}"
+    return marked_block(BEGIN, END, render(doc, "docs/" + Path(FIGURE).name))
 
 
 def readme_results(readme_text: str) -> str:
