@@ -118,8 +118,12 @@ def resampled_tests(values: np.ndarray, idx: np.ndarray, conditions: list[str]) 
     chi2, fp = friedman_p(x)
     rows, ps = [], []
     for a, b in pairs(conditions):
-        v, p = wilcoxon_p(x[..., a] - x[..., b])
-        rows.append({"a": conditions[a], "b": conditions[b], "V": v, "p": p})
+        d = x[..., a] - x[..., b]
+        v, p = wilcoxon_p(d)
+        nz = (d != 0).sum(-1)
+        # V (the sum of the positive differences' ranks) above its null mean: a came out higher
+        rows.append({"a": conditions[a], "b": conditions[b], "V": v, "p": p,
+                     "a_higher": v > nz * (nz + 1) / 4})
         ps.append(p)
     adj = holm_rows(np.stack(ps, -1))
     for j, row in enumerate(rows):
@@ -136,15 +140,20 @@ def _power(p: np.ndarray, alpha: float) -> dict:
 def power_table(values: np.ndarray, conditions: list[str], ns: list[int], resamples: int,
                 rng: np.random.Generator, alpha: float = ALPHA) -> list[dict]:
     """For each N: the power of the Friedman test and of each pairwise Wilcoxon (Holm-adjusted,
-    as the paper's post-hoc tests), with Monte-Carlo SEs, over `resamples` studies of N people
+    as the paper's post-hoc tests, split by which condition came out higher), with Monte-Carlo
+    SEs, over `resamples` studies of N people
     drawn with replacement from the rows of `values` (pool x conditions)."""
     out = []
     for n in ns:
         idx = rng.integers(0, values.shape[0], size=(resamples, n))
         t = resampled_tests(values, idx, conditions)
         tests = [{"test": "Friedman", **_power(t["friedman"]["p"], alpha)}]
-        tests += [{"test": f"{r['a']} vs {r['b']}", **_power(r["p_holm"], alpha)}
-                  for r in t["pairwise"]]
+        for r in t["pairwise"]:
+            sig = np.nan_to_num(r["p_holm"], nan=1.0) < alpha
+            tests.append({"test": f"{r['a']} vs {r['b']}", **_power(r["p_holm"], alpha),
+                          # which way the significant results went: H1 and H2 are one-sided
+                          "first_higher": float((sig & r["a_higher"]).mean()),
+                          "second_higher": float((sig & ~r["a_higher"]).mean())})
         out.append({"n": n, "tests": tests})
     return out
 

@@ -70,6 +70,19 @@ def test_power_is_seeded_near_one_for_a_large_effect_and_small_for_none():
         assert t["power"] < 0.35 and t["se"] == pytest.approx(np.sqrt(t["power"] * (1 - t["power"]) / 2000))
 
 
+def test_the_direction_of_a_significant_pairwise_test_is_counted():
+    rng = np.random.default_rng(4)
+    pool = rng.normal(size=(60, 3)) + [0.0, 0.0, 2.0]  # the third condition is far higher
+    row = power.power_table(pool, CONDITIONS, [20], 500, np.random.default_rng(1))[0]
+    for t in row["tests"][1:]:
+        assert t["first_higher"] + t["second_higher"] == pytest.approx(t["power"])
+        a, b = t["test"].split(" vs ")
+        third = CONDITIONS[2]
+        if third in (a, b):  # every significant result goes the third condition's way
+            assert t["power"] > 0.9
+            assert (t["first_higher"] if a == third else t["second_higher"]) == t["power"]
+
+
 def _pool_csv(tmp_path, n=60):
     rng = np.random.default_rng(5)
     rows = [{"participant": f"P{i:02d}", "condition": c, "shared_reward": -280 + 10 * j + rng.normal(0, 15)}

@@ -159,6 +159,14 @@ def run_power(args) -> int:
     for row in table:
         lines.append(f"{row['n']:>4}" + "".join(
             f"{t['power']:>20.3f} ± {t['se']:.3f}" for t in row["tests"]))
+    lines.append("of which the first condition higher / the second higher:")
+    for row in table:
+        lines.append(f"{row['n']:>4}" + " " * 28 + "".join(
+            f"{t['first_higher']:>20.3f} / {t['second_higher']:.3f}" for t in row["tests"][1:]))
+    if len(values) < 60:
+        lines.append(f"note: a pool of {len(values)}; every resampled study repeats these "
+                     f"{len(values)} people, so the table describes them more than a population "
+                     f"(60 or more is sensible: run the protocol with --participants 60)")
     lines.append(f"wrote {out / 'power.json'} and {out / 'power.png'}")
     emit(args, doc, lines)
     return 0
