@@ -49,6 +49,16 @@ MESSAGE_TEXT = (
     "Where are you going?",
 )
 COMMAND_L1, COMMAND_L2, INFORM_L3, INFORM_L4, INFORM_L6, ASK = range(6)
+# words per second of the robot's speech: conversational English runs at about 150 words a minute
+# (Yuan, Liberman & Cieri 2006, "Towards an integrated understanding of speaking rate in conversation")
+SPEAKING_RATE_WPS = 2.5
+
+
+def speech_steps(message: int, timestep_s: float) -> int:
+    """Timesteps that saying `message` takes (its word count at SPEAKING_RATE_WPS), at least 1: a
+    fact of the robot's own speech, which the simulated person hears and its model can price."""
+    words = len(MESSAGE_TEXT[message].split())
+    return max(1, math.ceil(words / SPEAKING_RATE_WPS / timestep_s - 1e-9))
 COMMANDS = (COMMAND_L1, COMMAND_L2)
 INFORMS = (INFORM_L3, INFORM_L4, INFORM_L6)
 MESSAGE_TYPE = ("command", "command", "inform", "inform", "inform", "ask")

@@ -126,9 +126,14 @@ class HumanModelParams:
     p_r: float = 0.9    # responsivity: answers an ask
     p_t: float = 0.9    # the sensed answer is truthful
     p_a: float = 0.01   # volunteers her subgoal unasked, per step
+    # the pace she is believed to lose while a message is spoken (not in the paper's model: 0).
+    # KitchenPOMDP prices it as a cost of listen_slowdown x the message's speech steps, the steps
+    # of her work a message is expected to take; it overstates the loss when the arm, not she, is
+    # what the task waits for
+    listen_slowdown: float = 0.0
 
     def __post_init__(self):
-        for name in ("p_c1", "p_c2", "p_r", "p_t", "p_a"):
+        for name in ("p_c1", "p_c2", "p_r", "p_t", "p_a", "listen_slowdown"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
                 raise ValueError(f"{name} must be a probability in [0, 1], got {v!r}")

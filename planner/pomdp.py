@@ -121,9 +121,16 @@ class KitchenPOMDP:
             raise ValueError("the human model's features are not separable in (s, s_RC)")
         response = np.stack([hm.response(np.array([m]))[0] for m in range(-1, 6)])
         finished, cooked = task.step_events
+        # Eq. 1's cost, and (the model's belief) the work she loses while listening: a cost of
+        # listen_slowdown x speech steps on each message; messages' costs are <= 0 either way,
+        # so the bound tables (BoundTables) still hold
+        slowdown = getattr(hm.params, "listen_slowdown", 0.0)
+        listening = np.array([0.0] + [-slowdown * comm.speech_steps(m, cm.params.timestep_s)
+                                      for m in range(len(comm.ROBOT_MESSAGES))])
+        cost = np.ascontiguousarray(cm.cost_table + listening[None, :])
         return (np.asarray(self.messages, dtype=np.int64), task.next_state, task.p_finish,
                 task.reward, task.continue_action, finished, cooked, task.done, cm.heard_table,
-                cm.next_table, cm.bonus_table, cm.cost_table, fs, fr,
+                cm.next_table, cm.bonus_table, cost, fs, fr,
                 np.ascontiguousarray(hm.pi_H, dtype=np.float64),
                 np.ascontiguousarray(hm.T_X, dtype=np.float64),
                 np.ascontiguousarray(response, dtype=np.float64),

@@ -14,7 +14,7 @@ from commplan_study import models
 from commplan_study.design.protocol import load_protocol, with_overrides
 from commplan_study.errors import BadInput
 from commplan_study.humans.simulated import (DEPARTURES, MODEL_RESPONSE, ParticipantParams,
-                                             SimulatedHuman, speech_steps)
+                                             SimulatedHuman)
 from planner import comm
 from planner.task import HUMAN_MOVES, HUMAN_WAIT
 
@@ -29,9 +29,9 @@ def _human(**kw) -> SimulatedHuman:
 
 def test_speech_takes_its_word_count_at_two_and_a_half_words_a_second():
     # "Please make the next sandwich at location 1." is 8 words: 3.2 s, 11 steps of 0.3 s
-    assert speech_steps(comm.COMMAND_L1, 0.3) == 11
-    assert speech_steps(comm.ASK, 0.3) == 6        # "Where are you going?": 4 words, 1.6 s
-    assert speech_steps(comm.INFORM_L3, 0.3) == 8   # "I am going to location 3.": 6 words, 2.4 s
+    assert comm.speech_steps(comm.COMMAND_L1, 0.3) == 11
+    assert comm.speech_steps(comm.ASK, 0.3) == 6        # "Where are you going?": 4 words, 1.6 s
+    assert comm.speech_steps(comm.INFORM_L3, 0.3) == 8   # "I am going to location 3.": 6 words, 2.4 s
 
 
 def test_a_message_slows_her_by_listen_slowdown_while_it_is_spoken():
@@ -45,7 +45,7 @@ def test_a_message_slows_her_by_listen_slowdown_while_it_is_spoken():
         paces.append(h.pace())
         h._speaking_left -= 1
         h._t += 1
-    n = speech_steps(comm.INFORM_L3, CM.params.timestep_s)
+    n = comm.speech_steps(comm.INFORM_L3, CM.params.timestep_s)
     assert paces[:n] == [pytest.approx(0.7)] * n and paces[n:] == [1.0] * (30 - n)
 
 

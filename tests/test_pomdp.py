@@ -61,6 +61,28 @@ def test_compiled_step_agrees_with_the_trial_loops_models(task, comm_model, huma
             assert obs[k] == (s2 * 5 + a_h) * 6 + utter and term[k] == task.done[s2]
 
 
+def test_a_believed_listening_slowdown_prices_each_message_by_its_speech(task, comm_model,
+                                                                         human_model, pomdp):
+    """human_model.listen_slowdown b adds -b x speech steps to a message's reward in the model,
+    and changes nothing else: same successors and observations, same reward for task actions."""
+    slow = default_human_model((("listen_slowdown", 0.25),))
+    priced = KitchenPOMDP(task, comm_model, slow, discount=1.0)
+    rng = np.random.default_rng(5)
+    n = 200
+    states = np.stack([rng.choice(np.flatnonzero(~task.done), n),
+                       rng.integers(0, comm_model.n_states, n), rng.integers(0, 5, n)], axis=1)
+    for action in range(pomdp.n_actions):
+        u = rng.random((n, 4))
+        a, b = pomdp.step(states, action, u), priced.step(states, action, u)
+        for got, want in zip(b[:2], a[:2]):
+            np.testing.assert_array_equal(got, want)
+        msg = action - N_TASK_ACTIONS
+        extra = 0.0 if msg < 0 else -0.25 * comm.speech_steps(msg, comm_model.params.timestep_s)
+        np.testing.assert_allclose(b[2] - a[2], extra, atol=1e-12)
+    # an inform of 6 words, 2.4 s, 8 steps: 2 steps of her work
+    assert comm.speech_steps(comm.INFORM_L3, 0.3) * 0.25 == 2.0
+
+
 def test_equations_3_and_4_are_distributions_and_the_sampler_follows_them(task, human_model, pomdp,
                                                                            comm_model):
     rng = np.random.default_rng(2)

@@ -120,6 +120,9 @@ class HumanModelSection(_Section):
     p_r: _Probability
     p_t: _Probability
     p_a: _Probability
+    # the pace she is believed to lose while a message is spoken, priced as a cost of the message
+    # (planner.human_model.HumanModelParams); 0: the paper's model, which has no such loss
+    listen_slowdown: float = Field(default=0.0, ge=0, le=1)
     # the interim model file (from `learn`), relative to the protocol's folder; none: the embedded one
     model: str | None = None
 
@@ -325,8 +328,8 @@ class Protocol:
 
 
 # the sections whose fields `sweep --set` may vary: the simulated person, and the planner's
-# settings (tuned on the pilot population)
-OVERRIDABLE = ("population", "planner")
+# settings and the robot's model of her (tuned on the pilot population)
+OVERRIDABLE = ("population", "planner", "human_model")
 
 
 def with_overrides(proto: Protocol, overrides: dict) -> Protocol:

@@ -24,7 +24,7 @@ of its way out), and reacts to the robot's messages:
 Where she departs from the robot's model (planner.human_model assumes none of this; each is a
 participant parameter, 0 = as the model):
 
-- listening costs time: while a message is being spoken (its word count at SPEAKING_RATE_WPS) she
+- listening costs time: while a message is being spoken (comm.speech_steps) she
   moves with probability speed * (1 - listen_slowdown) and her stay at a landmark runs at
   (1 - listen_slowdown) of its pace;
 - interruptions cost more: a message that starts within h_RC of the previous one slows her by a
@@ -55,17 +55,6 @@ from planner.task import (COOKED_AT_L1, COOKED_AT_L2, HAVE_INGREDIENTS, HUMAN_DO
                           NEED_INGREDIENTS, KitchenTask)
 
 SUBGOAL_INDEX = {name: i for i, name in enumerate(comm.SUBGOALS)}  # L1..L5 -> 0..4
-# words per second of the robot's speech: conversational English runs at about 150 words a minute
-# (Yuan, Liberman & Cieri 2006, "Towards an integrated understanding of speaking rate in conversation")
-SPEAKING_RATE_WPS = 2.5
-
-
-def speech_steps(message: int, timestep_s: float) -> int:
-    """Timesteps that saying `message` takes (its word count at SPEAKING_RATE_WPS), at least 1."""
-    words = len(comm.MESSAGE_TEXT[message].split())
-    return max(1, math.ceil(words / SPEAKING_RATE_WPS / timestep_s - 1e-9))
-
-
 @dataclass(frozen=True)
 class Distribution:
     """One population parameter: `fixed` value, `uniform` [low, high], `beta` (a, b) scaled to
@@ -211,7 +200,7 @@ class SimulatedHuman:
             for name, path in task.robot_paths.items()}
         self._grid = (nx, ny)
         dt = comm_model.params.timestep_s
-        self._speech = [speech_steps(m, dt) for m in range(len(comm.ROBOT_MESSAGES))]
+        self._speech = [comm.speech_steps(m, dt) for m in range(len(comm.ROBOT_MESSAGES))]
         self._h_rc_steps = comm_model.params.h_rc_s / dt
         self._answer_delay = int(round(params.answer_delay_s / dt))
         self._margin = int(round(params.arm_margin))
