@@ -28,21 +28,22 @@ def cli(*args, **kw) -> subprocess.CompletedProcess:
 # --- Ctrl-C on `run` with two workers ---------------------------------------------------------
 
 def test_ctrl_c_with_two_workers_keeps_every_finished_trial(tmp_path):
-    # enough trials that some are still to run when the signal lands: on a loaded machine the
-    # poll below can see the state a second or more before the signal is sent (CI once saw the
-    # run finish all 12 trials of a smaller study in between, and rightly exit 0)
-    proto, out = write_protocol(tmp_path, participants=8, repetitions=2), tmp_path / "S"
+    proto, out = write_protocol(tmp_path, participants=4, repetitions=2), tmp_path / "S"
     # its own session = its own process group, so the signal reaches driver and workers alike,
     # as Ctrl-C in a terminal does
     p = subprocess.Popen([*CLI, "run", str(proto), "--out", str(out), "--workers", "2"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         start_new_session=True)
+                         start_new_session=True,
+                         # Ctrl-C as in a terminal: a test run started in the background
+                         # (`pytest &`, `.ci/run &`) ignores SIGINT, and its children inherit
+                         # that; the run then rightly finished all its trials and exited 0
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 240
     while time.monotonic() < deadline:
         time.sleep(0.2)
         if (out / "study.sqlite").exists():
             st = [r["status"] for r in rows(out)]
-            if st.count("completed") >= 2 and "running" in st and st.count("planned") >= 8:
+            if st.count("completed") >= 2 and "running" in st:
                 break
     else:
         p.kill()
