@@ -188,7 +188,8 @@ def figure(result: dict, out: Path) -> None:
             ax.legend(fontsize=8)
     axes[0][0].set_ylabel("paired difference in shared reward")
     fig.suptitle(f"{result['protocol']}: pilot population (seed {result['pilot_seed']}), "
-                 f"{result['trials']} paired trials per point: above 0, CommPlan does better")
+                 f"{result['trials']} paired trials per point\nabove 0, CommPlan does better",
+                 fontsize=10)
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     plt.close(fig)
