@@ -104,6 +104,7 @@ def test_a_sweep_of_two_conditions_writes_its_table_into_the_readme(tmp_path, ca
     assert text.startswith("# top\n" + begin) and text.endswith(end + "\nbottom\n")
     assert "old" not in text and "| budget.trials = 2 |" in text and "Hand-crafted" not in text
     assert "--conditions Silent,CommPlan" in text
-    assert json.loads((tmp_path / "docs" / "effort.json").read_text())["points"] == out["points"]
+    published = json.loads((tmp_path / "docs" / "effort.json").read_text())
+    assert published["points"] == out["points"] and published["figure"] == "effort.png"
     assert json.loads(fig.with_suffix(".json").read_text())["points"] == out["points"]
     assert (tmp_path / "docs" / "effort.png").read_bytes() == fig.read_bytes()

@@ -75,7 +75,9 @@ def run_sweep_command(args) -> int:
         result["published"] = [str(p) for p in publish_block(
             readme, *sweep.readme_markers(name), sweep.render(result, f"docs/{name}.png"),
             {f"{name}.md": sweep.render(result, f"{name}.png").encode(),
-             f"{name}.json": (json.dumps(result, indent=2) + "\n").encode(),
+             # the copy names its figure beside it, not where this machine wrote the run's
+             f"{name}.json": (json.dumps({**result, "figure": f"{name}.png"}, indent=2)
+                              + "\n").encode(),
              f"{name}.png": out.read_bytes()}, field="update_readme")]
     conds = result["conditions"]
     lines = [f"{result['protocol']}: pilot population seed {result['pilot_seed']}, "
