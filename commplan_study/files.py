@@ -118,12 +118,21 @@ def publish_block(readme: Path, begin: str, end: str, block: str, docs: dict[str
     between the lines `begin` and `end` by `block` (replace_block); the README is read first, so
     a bad README (BadInput naming `field`) leaves everything as it was. Returns what was written."""
     readme = Path(readme)
-    try:
-        text = readme.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise BadInput(f"cannot read ({exc.strerror})", field=field, value=readme) from None
-    new = replace_block(text, begin, end, block, field=field, value=readme)
+    new = replace_block(read_with_block(readme, begin, end, field=field), begin, end, block,
+                        field=field, value=readme)
     folder = readme.parent / "docs"
     write_all(folder, docs)
     write_all(readme.parent, {readme.name: new.encode("utf-8")})
     return [folder / name for name in docs] + [readme]
+
+
+def read_with_block(readme: Path, begin: str, end: str, *, field: str) -> str:
+    """The text of `readme`, which must hold one block between the lines `begin` and `end`;
+    BadInput (naming `field`) if it cannot be read or does not: checked before long work starts
+    and again when its result is written."""
+    try:
+        text = Path(readme).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise BadInput(f"cannot read ({exc.strerror})", field=field, value=readme) from None
+    replace_block(text, begin, end, "", field=field, value=readme)
+    return text

@@ -49,7 +49,7 @@ def run_sweep_command(args) -> int:
     from commplan_study.benchmarks import sweep
     from commplan_study.design.protocol import load_protocol
     from commplan_study.errors import BadInput
-    from commplan_study.files import check_output_file, publish_block, replace_block, write_text
+    from commplan_study.files import check_output_file, publish_block, read_with_block, write_text
 
     proto = load_protocol(args.protocol)
     out = Path(args.figure)
@@ -58,8 +58,7 @@ def run_sweep_command(args) -> int:
     if readme is not None:  # checked before hours of trials, not after
         if not readme.is_file():
             raise BadInput("no such file", field="update_readme", value=readme)
-        replace_block(readme.read_text(encoding="utf-8"), *sweep.readme_markers(out.stem), "",
-                      field="update_readme", value=readme)
+        read_with_block(readme, *sweep.readme_markers(out.stem), field="update_readme")
     result = sweep.run_sweep(proto, args.sets, trials=args.trials, workers=args.workers,
                              conditions=args.conditions or sweep.CONDITIONS)
     result["command"] = shlex.join(
