@@ -63,7 +63,11 @@ class Kernels(NamedTuple):
     * ``default_action(data, S, i) -> int64``: the default policy's action;
     * ``upper_bound(data, S, i) -> float64`` and optionally ``lower_bound(data, S, i)``
       (without it new nodes get the default policy's rollout);
-    * optionally ``legal(data, S, i, a) -> bool`` (without it every action is legal).
+    * optionally ``legal(data, S, i, a) -> bool`` (without it every action is legal);
+    * optionally ``state_index(data, S, i) -> int64`` in ``[0, n_states)``: with it the rollout's
+      default policy is the reference's ModeStatePolicy (a group of scenarios acts by the
+      ``default_action`` of its most frequent state), without it MajorityActionPolicy (by the
+      most frequent ``default_action``).
 
     Kernels must be module-level functions (the search imports them by name, see :func:`bind`).
     """
@@ -74,6 +78,8 @@ class Kernels(NamedTuple):
     upper_bound: Callable
     lower_bound: Callable | None = None
     legal: Callable | None = None
+    state_index: Callable | None = None
+    n_states: int = 0
 
 
 class StepResult(NamedTuple):
@@ -136,6 +142,11 @@ def always_legal(data, S, i, a):
     return True
 
 
+@njit(cache=True)
+def no_state_index(data, S, i):
+    return 0
+
+
 def _kernel_import(f, alias: str) -> tuple[str, str]:
     """The lines that give the generated search kernel ``f`` as ``alias``, and the source file of
     its module. The search gets its own copy of the kernel compiled with ``inline="always"``:
@@ -159,8 +170,11 @@ def bind(kernels: Kernels):
     ($COMMPLAN_CACHE or ~/.cache/commplan-study) and imported, so numba caches it like any
     module. The copy's name hashes the template and the kernels' module sources, so editing
     either compiles a new one (numba alone would not see a kernel's change)."""
+    if (kernels.state_index is None) != (kernels.n_states < 1):
+        raise ValueError("a state_index kernel needs n_states >= 1, and n_states a state_index")
     fns = (kernels.step, kernels.default_action, kernels.upper_bound,
-           kernels.lower_bound or no_lower_bound, kernels.legal or always_legal)
+           kernels.lower_bound or no_lower_bound, kernels.legal or always_legal,
+           kernels.state_index or no_state_index)
     items = []                          # the data's layout: a view per array
     for i, x in enumerate(kernels.data):
         if isinstance(x, np.ndarray):
@@ -171,13 +185,16 @@ def bind(kernels: Kernels):
     if key in _bound:
         return _bound[key]
     bound = [_kernel_import(f, alias) for f, alias in
-             zip(fns, ("step", "default_action", "upper_bound", "lower_bound", "legal"))]
+             zip(fns, ("step", "default_action", "upper_bound", "lower_bound", "legal",
+                       "state_index"))]
     template = Path(despot_search.__file__).read_text()
     lines = template.splitlines()
     marker = next(ln for ln in lines if ln.endswith("# BIND: the problem's kernels"))
     data_marker = next(ln for ln in lines if "# BIND-DATA" in ln)
+    mode_marker = next(ln for ln in lines if "# BIND-MODE" in ln)
     source = template.replace(marker, "\n".join(line for line, _ in bound)).replace(
-        data_marker, "    return (" + "".join(f"{it}, " for it in items) + ")")
+        data_marker, "    return (" + "".join(f"{it}, " for it in items) + ")").replace(
+        mode_marker, f"MODE_POLICY = {kernels.state_index is not None}")
     h = hashlib.sha256(source.encode())
     for src in sorted({file for _, file in bound}):
         h.update(Path(src).read_bytes())
@@ -320,14 +337,17 @@ class Despot:
                 # run a third of the trials that fit in what is left, then look at the clock
                 target = n + 1 if n == 0 else n + max(1, int(0.3 * left * n / used))
             sims0 = int(counters[SIMS])
-            if trials is None and rate is not None:
+            if trials is None and n > 0:
                 # and no simulated step past the deadline, at the latest chunk's pace (a step
-                # costs more as the tree deepens)
-                cap = sims0 + max(1, int(left * rate))
+                # costs more as the tree deepens), or the whole search's while no chunk has
+                # been long enough to time: a first trial of under a millisecond said nothing
+                # of the next hundred (Tag: uncapped chunks of 110 trials took 1.6 s of 0.3)
+                pace = rate if rate is not None else sims0 / max(used, 1e-6)
+                cap = sims0 + max(1, int(left * pace))
             t_chunk = clock()
             why = self._run(False, self._data, tree, scratch, params, target, cap)
             dt = clock() - t_chunk
-            if dt > 1e-3:
+            if dt > 5e-5:   # a chunk of one trial is enough: steps cost about the same
                 rate = (int(counters[SIMS]) - sims0) / dt
             if why == RUN_FULL and trials is None:
                 break   # growing copies the arrays: more than a step's deadline can afford
@@ -378,7 +398,9 @@ class Despot:
                 np.zeros(7, np.int64))
         scratch = (np.empty((K, W), np.int64), np.empty(K, np.int64), np.empty(K),
                    np.empty(K, np.bool_), np.empty(K, np.int64),
-                   np.empty(self.depth + 2, np.int64), np.empty(self.depth + 2, np.int64))
+                   np.empty(self.depth + 2, np.int64), np.empty(self.depth + 2, np.int64),
+                   # the mode-state policy's count per state (kept zero between uses)
+                   np.zeros(max(1, self.model.kernels.n_states), np.int64))
         self._tree = tree, scratch
         return self._tree
 

@@ -17,7 +17,8 @@ from numba import njit
 from numba.extending import intrinsic
 from numba.np.arrayobj import populate_array
 
-step = default_action = upper_bound = lower_bound = legal = None  # BIND: the problem's kernels
+step = default_action = upper_bound = lower_bound = legal = state_index = None  # BIND: the problem's kernels
+MODE_POLICY = False  # BIND-MODE: True when the problem gives `state_index` (see `_group_actions`)
 
 
 @intrinsic
@@ -126,24 +127,61 @@ def _pairwise_sum(a, lo, n):
 
 
 @njit(inline="always")
-def _majority(counts, g):
-    """Most frequent action of row g (ties -> lowest action id: deterministic)."""
-    best = 0
-    for a in range(1, counts.shape[1]):
-        if counts[g, a] > counts[g, best]:
-            best = a
-    return best
+def _group_actions(data, S, lo, n, group, n_groups, n_actions, mode_count, choice):
+    """The default policy's action of each group of scenarios (rows lo + i of S, i < n, in
+    group[i]) into choice[g]. The policy acts on what the scenarios of a group share (their
+    history), as the reference's default policies do:
+
+    * with the problem's ``state_index`` (MODE_POLICY), the reference's ModeStatePolicy: the
+      per-state ``default_action`` of the group's most frequent state, the first scenario (in
+      order) whose state's count exceeds every count before it, as the reference picks it;
+      ``mode_count`` (one zero per indexed state) is left zero again;
+    * else its MajorityActionPolicy: the most frequent per-state ``default_action`` (ties ->
+      lowest action id)."""
+    if MODE_POLICY:
+        # the rows of each group in scenario order: a list per group, pushed from the back
+        head = np.full(n_groups, -1, np.int64)
+        link = np.empty(n, np.int64)
+        for i in range(n - 1, -1, -1):
+            link[i] = head[group[i]]
+            head[group[i]] = i
+        for g in range(n_groups):
+            best = 0
+            mode = head[g]
+            i = head[g]
+            while i >= 0:
+                k = state_index(data, S, lo + i)
+                mode_count[k] += 1
+                if mode_count[k] > best:
+                    best = mode_count[k]
+                    mode = i
+                i = link[i]
+            i = head[g]
+            while i >= 0:
+                mode_count[state_index(data, S, lo + i)] = 0
+                i = link[i]
+            choice[g] = default_action(data, S, lo + mode)
+    else:
+        counts = np.zeros((n_groups, n_actions), np.int64)
+        for i in range(n):
+            counts[group[i], default_action(data, S, lo + i)] += 1
+        for g in range(n_groups):
+            best = 0
+            for a in range(1, n_actions):
+                if counts[g, a] > counts[g, best]:
+                    best = a
+            choice[g] = best
 
 
 @njit(cache=True)
-def _rollout(data, states, sids, u, d0, end, gamma, n_actions):
+def _rollout(data, states, sids, u, d0, end, gamma, n_actions, mode_count):
     """Default-policy value of one new node (sum over its scenarios, discounted to depth d0).
 
     The policy is history-based, like the reference's DefaultPolicy: the scenarios that share a
-    rollout history act together, taking the majority of the per-state ``default_action`` (the
-    reference's MajorityActionPolicy), and split by observation after each step. A per-scenario
-    rollout would let each scenario act on its own hidden state - not a policy the robot could
-    execute, so not a valid lower bound. Scenarios keep their order (sums are taken in it)."""
+    rollout history act together, by one action (`_group_actions`), and split by observation
+    after each step. A per-scenario rollout would let each scenario act on its own hidden state -
+    not a policy the robot could execute, so not a valid lower bound. Scenarios keep their order
+    (sums are taken in it)."""
     n, W = states.shape
     cur = states.copy()
     nxt = np.empty_like(cur)
@@ -151,7 +189,6 @@ def _rollout(data, states, sids, u, d0, end, gamma, n_actions):
     group = np.zeros(n, np.int64)
     n_groups = 1
     obs = np.empty(n, np.int64)
-    counts = np.zeros((n, n_actions), np.int64)
     choice = np.empty(n, np.int64)
     # splitting: the new groups made from old group g form a chain head[g] -> link[...]
     head = np.empty(n, np.int64)
@@ -162,11 +199,7 @@ def _rollout(data, states, sids, u, d0, end, gamma, n_actions):
     disc = 1.0
     for t in range(d0, end):
         sims += n
-        counts[:n_groups] = 0
-        for i in range(n):
-            counts[group[i], default_action(data, cur, i)] += 1
-        for g in range(n_groups):
-            choice[g] = _majority(counts, g)
+        _group_actions(data, cur, 0, n, group, n_groups, n_actions, mode_count, choice)
         # step, keeping the scenarios that did not terminate packed at the front of `nxt`
         step_sum = 0.0
         m = 0
@@ -203,16 +236,16 @@ def _rollout(data, states, sids, u, d0, end, gamma, n_actions):
 
 @njit(cache=True)
 def _init_node(has_lb, data, v, vi, vf,
-               pool_sid, pool_state, u, gpow, K, D, lam, rollout_depth, n_actions):
+               pool_sid, pool_state, u, gpow, K, D, lam, rollout_depth, n_actions, mode_count):
     """Bounds and default action of a new belief node; returns the steps its rollout took."""
     d, n, st = vi[v, VD], vi[v, VN], vi[v, VS]
-    counts = np.zeros((1, n_actions), np.int64)
     ub_sum = 0.0
     for i in range(st, st + n):
         ub_sum += upper_bound(data, pool_state, i)
-        counts[0, default_action(data, pool_state, i)] += 1
     scale = gpow[d] / K
-    first = _majority(counts, 0)
+    first = np.empty(1, np.int64)
+    _group_actions(data, pool_state, st, n, np.zeros(n, np.int64), 1, n_actions, mode_count,
+                   first)
     lb_sum = 0.0
     sims = 0
     if has_lb:
@@ -222,12 +255,12 @@ def _init_node(has_lb, data, v, vi, vf,
         end = min(D, d + rollout_depth)
         if end > d:
             lb_sum, sims = _rollout(data, pool_state[st:st + n], pool_sid[st:st + n], u, d, end,
-                                    gpow[1], n_actions)
+                                    gpow[1], n_actions, mode_count)
     lb = lb_sum * scale
     ub = ub_sum * scale
     vf[v, DV] = lb
     vf[v, LO] = lb
-    vi[v, VA] = first
+    vi[v, VA] = first[0]
     vf[v, UUB] = ub
     vf[v, UP] = ub - lam
     # As the reference: no search below the last level, and a bound pair that crossed
@@ -274,7 +307,7 @@ def _first_not_below(sorted_obs, n, o):
 @njit(cache=True)
 def _expand(has_lb, has_legal, data, v, vi, vf,
             qi, qf, pool_sid, pool_state, counters, u, gpow, K, D, lam, rollout_depth,
-            n_actions, ns, obs, rew, term, d_obs):
+            n_actions, ns, obs, rew, term, d_obs, mode_count):
     """Create an action node per legal action and a belief node per observation under it."""
     counters[EXPANDED] += 1
     d, n, st = vi[v, VD], vi[v, VN], vi[v, VS]
@@ -343,7 +376,7 @@ def _expand(has_lb, has_legal, data, v, vi, vf,
     vi[v, VNQ] = nq
     for c in range(v_first, counters[NV]):
         counters[SIMS] += _init_node(has_lb, data, c, vi, vf, pool_sid, pool_state, u, gpow, K, D,
-                                     lam, rollout_depth, n_actions)
+                                     lam, rollout_depth, n_actions, mode_count)
     for q in range(q0, q0 + nq):
         lo_sum = 0.0
         up_sum = 0.0
@@ -439,7 +472,7 @@ def _exploit_blockers(vpath, qpath, n_path, vi, vf, qi, qf, lam):
 @njit(cache=True)
 def _search(has_lb, has_legal, data, vi, vf, qi,
             qf, pool_sid, pool_state, counters, u, gpow, K, D, lam, xi, rollout_depth,
-            n_actions, max_trials, max_sims, ns, obs, rew, term, d_obs, vpath, qpath):
+            n_actions, max_trials, max_sims, ns, obs, rew, term, d_obs, vpath, qpath, mode_count):
     """Run trials from the root (node 0) until ``max_trials`` have run, the root gap closes, the
     node arrays might not hold one more trial, or ``max_sims`` simulated steps are reached (a
     wall-clock budget: no new expansion past it; simulated steps are the search's cost, far more
@@ -467,7 +500,7 @@ def _search(has_lb, has_legal, data, vi, vf, qi,
                     capped = True
                     break
                 _expand(has_lb, has_legal, data, cur, vi, vf, qi, qf, pool_sid, pool_state, counters, u, gpow, K, D,
-                        lam, rollout_depth, n_actions, ns, obs, rew, term, d_obs)
+                        lam, rollout_depth, n_actions, ns, obs, rew, term, d_obs, mode_count)
             nq = vi[cur, VNQ]
             if nq == 0:                     # no legal action anywhere: nothing to search
                 break
@@ -505,7 +538,7 @@ def _search(has_lb, has_legal, data, vi, vf, qi,
 
 @njit(cache=True)
 def _init_root(has_lb, data, vi, vf, pool_sid,
-               pool_state, counters, u, gpow, K, D, lam, rollout_depth, n_actions):
+               pool_state, counters, u, gpow, K, D, lam, rollout_depth, n_actions, mode_count):
     vi[0, VD] = 0
     vi[0, VN] = K
     vi[0, VS] = 0
@@ -513,7 +546,7 @@ def _init_root(has_lb, data, vi, vf, pool_sid,
     counters[NV] = 1
     counters[NP] = K
     counters[SIMS] += _init_node(has_lb, data, 0, vi, vf, pool_sid, pool_state, u, gpow, K, D,
-                                 lam, rollout_depth, n_actions)
+                                 lam, rollout_depth, n_actions, mode_count)
 
 
 @njit(cache=True)
@@ -523,16 +556,17 @@ def run(init, data, tree, scratch, params,
     scenarios), else run trials (see ``_search``)."""
     data = unowned(data)
     vi, vf, qi, qf, pool_sid, pool_state, counters = tree
-    ns, obs, rew, term, d_obs, vpath, qpath = scratch
+    ns, obs, rew, term, d_obs, vpath, qpath, mode_count = scratch
     u, gpow, K, D, lam, xi, rollout_depth, n_actions, has_lb, has_legal = params
     if init:
         _init_root(has_lb, data, vi, vf,
-                   pool_sid, pool_state, counters, u, gpow, K, D, lam, rollout_depth, n_actions)
+                   pool_sid, pool_state, counters, u, gpow, K, D, lam, rollout_depth, n_actions,
+                   mode_count)
         return RUN_BUDGET
     return _search(has_lb, has_legal, data, vi, vf,
                    qi, qf, pool_sid, pool_state, counters, u, gpow, K, D, lam, xi,
                    rollout_depth, n_actions, max_trials, max_sims, ns, obs, rew, term,
-                   d_obs, vpath, qpath)
+                   d_obs, vpath, qpath, mode_count)
 
 
 @njit(cache=True)

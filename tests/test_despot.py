@@ -332,3 +332,70 @@ def test_prefault_allocates_the_searchs_arrays_and_touches_their_head():
     before = solver._tree[0][0]
     solver.plan(particles, np.random.default_rng(1), trials=5)
     assert solver._tree[0][0] is before   # the search used the prefaulted arrays
+
+
+# --------------------------------------------------------------------------- default policies
+def _reference_rollout(model, states, u, d, end, mode: bool) -> float:
+    """The reference's DefaultPolicy::RecursiveValue over equally weighted scenarios, written
+    as it reads: the group's action (ModeStatePolicy: the MDP action of the first scenario whose
+    state's count exceeds every count before it; MajorityActionPolicy: the most frequent MDP
+    action, lowest on ties), every scenario stepped with its own stream, the non-terminal ones
+    partitioned by observation and each partition valued on at the next depth. Returns the sum
+    over scenarios (weight 1)."""
+    if d >= end or not states:
+        return 0.0
+    policy = model.kernels.data[4]
+    if mode:
+        counts: dict[int, int] = {}
+        best, pick = 0, None
+        for s, _ in states:
+            counts[s] = counts.get(s, 0) + 1
+            if counts[s] > best:
+                best, pick = counts[s], s
+        action = int(policy[pick])
+    else:
+        freq = np.bincount([policy[s] for s, _ in states], minlength=model.n_actions)
+        action = int(np.argmax(freq))
+    value, parts = 0.0, {}
+    for s, k in states:
+        nxt, obs, r, term = model.step(np.array([s]), action, u[k, d][None, :])
+        value += float(r[0])
+        if not term[0]:
+            parts.setdefault(int(obs[0]), []).append((int(nxt[0]), k))
+    return value + model.discount * sum(_reference_rollout(model, p, u, d + 1, end, mode)
+                                        for p in parts.values())
+
+
+@pytest.mark.parametrize("policy", ["mode", "majority"])
+def test_tag_rollout_is_the_references_default_policy(policy):
+    """The root's lower bound (no trial run) is the default policy's rollout value over the K
+    scenarios: equal to the recursive reading of the reference, for both of its policies, on
+    beliefs where the two policies act differently."""
+    model = Tag(default_policy=policy)
+    other = Tag(default_policy="majority" if policy == "mode" else "mode")
+    belief, updater = model.initial_belief()
+    rng = np.random.default_rng(3)
+    differ = 0
+    for start in (100, 400, 700):
+        _, o, _, _ = model.step(np.array([start]), 0, np.array([[0.5]]))
+        obs = int(o[0])
+        b = updater.update(belief, 0, obs)
+        particles = b.sample(40, rng)
+        solver = Despot(model, n_scenarios=40, depth=25, rollout_depth=25, lam=0.01)
+        _, st = solver.plan(particles, np.random.default_rng(obs), trials=0)
+        u = np.random.default_rng(obs).random((40, 25, model.n_random))
+        ref = _reference_rollout(model, [(int(s), k) for k, s in enumerate(particles)], u, 0, 25,
+                                 policy == "mode")
+        assert st.trials == 0
+        assert st.root_lower == pytest.approx(ref / 40, abs=1e-9)
+        _, st_other = Despot(other, n_scenarios=40, depth=25, rollout_depth=25,
+                             lam=0.01).plan(particles, np.random.default_rng(obs), trials=0)
+        differ += st_other.root_lower != st.root_lower
+    assert differ >= 1     # the two policies are told apart by these beliefs
+
+
+def test_state_index_needs_its_number_of_states():
+    from planner.despot import bind
+    tag = Tag()
+    with pytest.raises(ValueError, match="n_states"):
+        bind(tag.kernels._replace(n_states=0))

@@ -38,7 +38,8 @@ def models():
         if name not in built:
             built[name] = {
                 "tiger": Tiger, "tiger-rollout": lambda: Tiger(analytic_lower_bound=False),
-                "tag": Tag, "rocksample": RockSample,
+                # recorded with the majority-action rollout, the only one that search had
+                "tag": lambda: Tag(default_policy="majority"), "rocksample": RockSample,
                 "kitchen-commplan": lambda: make_policy("CommPlan", m.default_task(),
                                                         m.default_comm()).pomdp}[name]()
         return built[name]

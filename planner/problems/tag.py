@@ -8,8 +8,9 @@ opponent's cell, -10 elsewhere. The opponent moves away from the robot's *curren
 0.4 along each axis where they differ (0.2 each way when aligned), 0.2 stays; blocked moves
 stay. Observation: the robot's cell, or 29 when robot and opponent share a cell.
 Bounds as the reference's defaults: upper "SP" (shortest path to the opponent, as if it
-stood still), lower "MODE-MDP" rollout of the MDP policy - here its history-based majority
-form (the solver's grouped rollout; the reference's MAJORITY-MDP option).
+stood still), lower "MODE-MDP": the rollout's scenarios that share a history act by the MDP
+policy's action at their most frequent state (``Kernels.state_index``). ``default_policy=
+"majority"`` gives the reference's MAJORITY-MDP instead (the most frequent MDP action).
 """
 
 from __future__ import annotations
@@ -48,12 +49,19 @@ def _shortest_path_bound(data, S, i):
     return data[5][S[i, 0]]
 
 
+@njit(cache=True)
+def _state_id(data, S, i):
+    return S[i, 0]
+
+
 class Tag:
     n_actions = 5
     n_random = 1
     tag_reward = 10.0
 
-    def __init__(self, discount: float = 0.95):
+    def __init__(self, discount: float = 0.95, default_policy: str = "mode"):
+        if default_policy not in ("mode", "majority"):
+            raise ValueError(f"default_policy must be 'mode' or 'majority', not {default_policy!r}")
         self.discount = discount
         cells = [(x, y) for y, row in enumerate(_MAP) for x, ch in enumerate(row) if ch != "#"]
         self.cells = np.array(cells, dtype=np.int64)
@@ -105,9 +113,12 @@ class Tag:
         self._reward[:, TAG] = np.where(same, self.tag_reward, -self.tag_reward)
         self._term = np.zeros((S, 5), dtype=bool)
         self._term[:, TAG] = same
+        mode = default_policy == "mode"
         self.kernels = Kernels((self._next_table, self.obs_of, self._reward, self._term,
                                 self._mdp_policy.astype(np.int64), self._ub),
-                               _step, _mdp_action, _shortest_path_bound)
+                               _step, _mdp_action, _shortest_path_bound,
+                               state_index=_state_id if mode else None,
+                               n_states=self.n_states if mode else 0)
 
     # -- construction helpers -------------------------------------------------------------
     def _opp_distribution(self, rob, opp, index):
