@@ -4,6 +4,7 @@ import json
 import math
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -60,3 +61,40 @@ def test_bench_solver_runs_ours_without_the_reference():
     for problem in ("tag", "rocksample"):
         ours = out["problems"][problem]["ours"]
         assert ours["runs"] == 1 and math.isfinite(ours["mean"])
+
+
+def test_the_reference_runs_beside_ours_however_much_it_prints(tmp_path):
+    """The reference runs while ours does, as the side-by-side says: its -v 3 log (here a fake
+    reference printing 700 kB, far more than a pipe holds) must not stall it until ours is done.
+    It once went to a pipe that nothing read before ours finished: the reference slept in
+    write() at 20 % of a core, and the two ran one after the other."""
+    from planner.problems.bench import side_by_side
+
+    marker = tmp_path / "reference-finished"
+    fake = tmp_path / "run.sh"
+    fake.write_text(
+        "#!/bin/bash\n"
+        "for i in $(seq 3000); do\n"
+        "  echo 'INFO: Trials: no. / max length = 10 / 3'\n"
+        "  echo 'INFO: # nodes: expanded / total / policy = 20 / 40 / 1'\n"
+        "  echo 'INFO: Time (CPU s): path / expansion / backup / total = 0.1 / 0.1 / 0.1 / 0.25'\n"
+        "  echo 'INFO: [RunStep] Time spent in N6despot6DESPOTE::Search(): 0.26'\n"
+        "done\n"
+        "echo 'Average total discounted reward (stderr) = -6.5 (0.5)'\n"
+        f"touch '{marker}'\n")
+    fake.chmod(0o755)
+    seen = []
+
+    def log(msg):
+        if "ours run" in msg:          # ours has finished a run: the reference must be done
+            for _ in range(200):
+                if marker.exists():
+                    break
+                time.sleep(0.05)
+            seen.append(marker.exists())
+
+    out = side_by_side({"tag": 1}, time_s=0.02, n_scenarios=20, depth=10, reference=fake, log=log)
+    assert seen == [True]
+    ref = out["problems"]["tag"]["reference"]
+    assert ref["moves"] == 3000 and ref["trials_per_s"] == pytest.approx(40.0)
+    assert out["problems"]["tag"]["ratios"]["trials_per_s"] > 0

@@ -20,6 +20,7 @@ import os
 import re
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -173,8 +174,10 @@ def side_by_side(runs: dict[str, int], *, time_s: float = 0.3, n_scenarios: int 
             cmd = _reference_command(reference, problem, n_runs, time_s, seed, n_scenarios,
                                      depth, discount)
             log(f"{problem}: reference running ({' '.join(cmd[1:])})")
-            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                    text=True)
+            # into a file, not a pipe: nothing reads a pipe while ours runs, and the reference's
+            # -v 3 log fills one in a few hundred moves, after which it sleeps in write()
+            ref_log = tempfile.TemporaryFile(mode="w+")
+            proc = subprocess.Popen(cmd, stdout=ref_log, stderr=subprocess.STDOUT, text=True)
 
         def progress(i, ep, problem=problem, n_runs=n_runs):
             log(f"{problem}: ours run {i + 1}/{n_runs}: return {ep['discounted_return']:.2f}, "
@@ -186,7 +189,10 @@ def side_by_side(runs: dict[str, int], *, time_s: float = 0.3, n_scenarios: int 
         ours.pop("returns")
         entry = {"ours": ours, "reference": None}
         if proc is not None:
-            text, _ = proc.communicate()
+            proc.wait()
+            ref_log.seek(0)
+            text = ref_log.read()
+            ref_log.close()
             if proc.returncode != 0:
                 raise RuntimeError(f"the reference exited with {proc.returncode}: "
                                    f"{text.strip().splitlines()[-1:]}")
