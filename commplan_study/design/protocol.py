@@ -17,7 +17,7 @@ durations of the browser kitchen (`[live]`) and the forms (`[questionnaire]`, de
 Every problem in a file is reported on one line that names the file, the field and what was
 expected (`BadInput`), never as a pydantic dump. The built-in protocols are the repository's
 `protocols/` folder, which ships with the package as `commplan_study.protocols` (pyproject.toml
-maps it), so an installed package runs `hri2020`, `hri2020-live` and `quick` by name.
+maps it), so an installed package runs each of `BUILTIN` by name.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ from commplan_study.seeds import DEMONSTRATOR_SEED
 from planner.comm import CommParams
 from planner.task import TaskParams
 
-BUILTIN = ("hri2020", "hri2020-live", "quick", "demo")
+BUILTIN = ("hri2020", "hri2020-live", "hri2020-pool", "quick", "demo")
 # the study name is written into every log's metadata and the manifest: a plain name
 _NAME_RE = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
 
