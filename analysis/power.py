@@ -178,3 +178,32 @@ def power_figure(table: list[dict], title: str):
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     return fig
+
+
+#: the README lines between which `power --update-readme` writes its table
+README_MARKERS = ("<!-- power: begin (written by `commplan-study power --update-readme`) -->",
+                  "<!-- power: end -->")
+
+
+def render(doc: dict, figure: str) -> str:
+    """The power table of `doc` (what `power --json` prints) as Markdown, with its figure."""
+    table = doc["power"]
+    tests = [t["test"] for t in table[0]["tests"]]
+    lines = [f"Power of the paper's tests on {doc['measure']}, by resampling the {doc['pool']} "
+             f"participants of the simulated study `{doc['study_name']}` into studies of N "
+             f"people ({doc['resamples']} per N, seed {doc['seed']}): P(p < {doc['alpha']}) ± "
+             f"Monte-Carlo SE, the pairwise Wilcoxon tests Holm-adjusted, and for each pairwise "
+             f"test (first condition higher / second higher). Written by `{doc['command']}`.",
+             "",
+             "| N | " + " | ".join(tests) + " |",
+             "|---|" + "---|" * len(tests)]
+    for row in table:
+        cells = []
+        for t in row["tests"]:
+            cell = f"{t['power']:.3f} ± {t['se']:.3f}"
+            if "first_higher" in t:
+                cell += f" ({t['first_higher']:.3f} / {t['second_higher']:.3f})"
+            cells.append(cell)
+        lines.append(f"| {row['n']} | " + " | ".join(cells) + " |")
+    lines += ["", f"![Power against the number of participants]({figure})"]
+    return "\n".join(lines) + "\n"

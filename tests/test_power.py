@@ -114,3 +114,41 @@ def test_power_bad_n_is_one_line(tmp_path):
     done = subprocess.run([sys.executable, "-m", "commplan_study.cli", "power", str(csv), "--n", "6,x"],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and done.stderr.count("\n") == 1 and "--n" in done.stderr
+
+
+def test_power_update_readme_writes_its_block_and_docs(tmp_path):
+    """`power --update-readme` replaces the README's power block with the table it printed and
+    writes docs/power.{md,json,png}; the copies name the study by its folder, not this machine's
+    path. A README without the block is one line, exit 2, before anything is written."""
+    from analysis.power import README_MARKERS
+
+    csv = _pool_csv(tmp_path)
+    readme = tmp_path / "site" / "README.md"
+    readme.parent.mkdir()
+    readme.write_text("# t\n\nbefore\n" + README_MARKERS[0] + "\nold\n" + README_MARKERS[1]
+                      + "\nafter\n")
+    cmd = [sys.executable, "-m", "commplan_study.cli", "power", str(csv), "--n", "6,12",
+           "--resamples", "200", "--seed", "4", "--out", str(tmp_path / "o"),
+           "--update-readme", str(readme), "--json"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    doc = json.loads(done.stdout)
+    text = readme.read_text()
+    assert "old" not in text and text.startswith("# t\n\nbefore\n") and text.endswith("after\n")
+    block = text.split(README_MARKERS[0])[1].split(README_MARKERS[1])[0]
+    friedman6 = doc["power"][0]["tests"][0]
+    assert f"| 6 | {friedman6['power']:.3f} ± {friedman6['se']:.3f} |" in block
+    assert "(docs/power.png)" in block and "commplan-study power pool.csv --n 6,12" in block
+    docs = readme.parent / "docs"
+    shared = json.loads((docs / "power.json").read_text())
+    assert shared["power"] == doc["power"] and str(tmp_path) not in (docs / "power.json").read_text()
+    assert (docs / "power.png").read_bytes()[:4] == b"\x89PNG"
+    assert "(power.png)" in (docs / "power.md").read_text()
+
+    bare = tmp_path / "bare" / "README.md"
+    bare.parent.mkdir()
+    bare.write_text("# no block\n")
+    bad = subprocess.run(cmd[:-3] + ["--update-readme", str(bare)], capture_output=True,
+                         text=True, timeout=120)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "--update-readme" in bad.stderr
+    assert not (bare.parent / "docs").exists() and bare.read_text() == "# no block\n"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import shlex
 from pathlib import Path
 
 from commplan_study.cli.args import int_at_least, positive_int
@@ -42,6 +43,9 @@ def add_parser(sub) -> None:
     p.add_argument("--measure", default="shared_reward", help="the measure tested (default shared_reward)")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="where to write power.json and power.png (default STUDY/results/)")
+    p.add_argument("--update-readme", metavar="README", nargs="?", const="README.md", default=None,
+                   help="also write the table and figure into docs/ and into README's block "
+                        "'power'")
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(func=run_power)
 
@@ -122,12 +126,17 @@ def _ns(text: str) -> list[int]:
 def run_power(args) -> int:
     import numpy as np
 
-    from analysis.power import power_figure, power_table
+    from analysis.power import README_MARKERS, power_figure, power_table, render
     from analysis.stats import participant_means
     from analysis.trials import load
-    from commplan_study.files import write_all
+    from commplan_study.files import publish_block, read_with_block, write_all
 
     ns = _ns(args.n)
+    readme = Path(args.update_readme) if args.update_readme else None
+    if readme is not None:
+        if not readme.is_file():
+            raise BadInput("no such file", field="update_readme", value=readme)
+        read_with_block(readme, *README_MARKERS, field="update_readme")
     trials = load(args.study)
     if args.measure not in trials.measures:
         raise BadInput(f"expected one of {', '.join(trials.measures)}", field="measure",
@@ -141,9 +150,14 @@ def run_power(args) -> int:
                        f"pool needs at least 2")
     rng = np.random.default_rng(args.seed)
     table = power_table(values, conditions, ns, args.resamples, rng)
-    doc = {"study": str(args.study), "measure": args.measure, "pool": len(values),
-           "excluded": excluded, "resamples": args.resamples, "seed": args.seed,
-           "alpha": 0.05, "adjustment": "Holm over the pairwise Wilcoxon tests", "power": table}
+    study_name = Path(args.study).resolve().name
+    doc = {"study": str(args.study), "study_name": study_name, "measure": args.measure,
+           "pool": len(values), "excluded": excluded, "resamples": args.resamples,
+           "seed": args.seed, "alpha": 0.05, "adjustment": "Holm over the pairwise Wilcoxon tests",
+           "command": shlex.join(["commplan-study", "power", study_name, "--n",
+                                  ",".join(map(str, ns)), "--resamples", str(args.resamples),
+                                  "--seed", str(args.seed), "--measure", args.measure]),
+           "power": table}
     out = Path(args.out) if args.out else Path(args.study) / "results"
     fig = power_figure(table, f"{args.measure}: resampling {len(values)} simulated participants "
                               f"({args.resamples} studies per N)")
@@ -151,6 +165,14 @@ def run_power(args) -> int:
     fig.savefig(buf, format="png", dpi=150, metadata={"Software": None})
     write_all(out, {"power.json": (json.dumps(doc, indent=2) + "\n").encode(),
                     "power.png": buf.getvalue()})
+    if readme is not None:
+        # the copy names the study by its folder, not where this machine keeps it
+        shared = {**doc, "study": study_name}
+        doc["published"] = [str(p) for p in publish_block(
+            readme, *README_MARKERS, render(shared, "docs/power.png"),
+            {"power.md": render(shared, "power.png").encode(),
+             "power.json": (json.dumps(shared, indent=2) + "\n").encode(),
+             "power.png": buf.getvalue()}, field="update_readme")]
     tests = [t["test"] for t in table[0]["tests"]]
     lines = [f"power of the tests on {args.measure}, P(p < 0.05) ± Monte-Carlo SE; pool of "
              f"{len(values)} participants, {args.resamples} resampled studies per N (Wilcoxon: "
@@ -166,7 +188,9 @@ def run_power(args) -> int:
     if len(values) < 60:
         lines.append(f"note: a pool of {len(values)}; every resampled study repeats these "
                      f"{len(values)} people, so the table describes them more than a population "
-                     f"(60 or more is sensible: run the protocol with --participants 60)")
+                     f"(60 or more is sensible: `run hri2020-pool`, or the protocol with --participants 60)")
     lines.append(f"wrote {out / 'power.json'} and {out / 'power.png'}")
+    if readme is not None:
+        lines.append(f"updated {readme} and {readme.parent / 'docs'}/power.{{md,json,png}}")
     emit(args, doc, lines)
     return 0
