@@ -296,7 +296,7 @@ class BoundTables:
     1.3e-9, at most 1e-6 off).
 
     `_solve_bounds` solves both over the strongly connected components of the chains in reverse
-    topological order (task progress never goes back, so they are small): about 10 s for the
+    topological order (task progress never goes back, so they are small): about 11 s for the
     hri2020 models on the reference machine, where 150 value-iteration sweeps of W and 420
     Gauss-Seidel sweeps of L took about 2 minutes (and W had not converged: it was up to 59
     above the optimum).
