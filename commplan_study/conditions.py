@@ -24,7 +24,7 @@ CONDITIONS = ("Silent", "Hand-crafted", "CommPlan", "Oracle", "greedy")
 # effort budget keeps trials reproducible and is what a 0.3 s search achieves on this project's
 # 2-core machine (the median over a trial's decisions, `bench planner`; hri2020.toml gives the runs)
 DEFAULT_PLANNER = {"scenarios": 500, "depth": 90, "lam": 0.0, "xi": 0.95, "discount": 1.0,
-                   "budget": {"trials": 200}, "ambiguity": 0.35, "prefer_default": 0.5,
+                   "budget": {"trials": 300}, "ambiguity": 0.35, "prefer_default": 0.5,
                    "message_margin": 0.5, "ask_once": False, "inform_once": False}
 
 
