@@ -127,7 +127,8 @@ def _pairwise_sum(a, lo, n):
 
 
 @njit(inline="always")
-def _group_actions(data, S, lo, n, group, n_groups, n_actions, mode_count, choice):
+def _group_actions(data, S, lo, n, group, n_groups, n_actions, mode_count, choice, counts,
+                   rows_head, rows_link):
     """The default policy's action of each group of scenarios (rows lo + i of S, i < n, in
     group[i]) into choice[g]. The policy acts on what the scenarios of a group share (their
     history), as the reference's default policies do:
@@ -137,11 +138,13 @@ def _group_actions(data, S, lo, n, group, n_groups, n_actions, mode_count, choic
       order) whose state's count exceeds every count before it, as the reference picks it;
       ``mode_count`` (one zero per indexed state) is left zero again;
     * else its MajorityActionPolicy: the most frequent per-state ``default_action`` (ties ->
-      lowest action id)."""
+      lowest action id).
+    ``counts`` (>= n_groups x n_actions), ``rows_head`` (>= n_groups) and ``rows_link`` (>= n)
+    are the caller's scratch, allocated once per rollout rather than once per step."""
     if MODE_POLICY:
         # the rows of each group in scenario order: a list per group, pushed from the back
-        head = np.full(n_groups, -1, np.int64)
-        link = np.empty(n, np.int64)
+        head, link = rows_head, rows_link
+        head[:n_groups] = -1
         for i in range(n - 1, -1, -1):
             link[i] = head[group[i]]
             head[group[i]] = i
@@ -162,7 +165,7 @@ def _group_actions(data, S, lo, n, group, n_groups, n_actions, mode_count, choic
                 i = link[i]
             choice[g] = default_action(data, S, lo + mode)
     else:
-        counts = np.zeros((n_groups, n_actions), np.int64)
+        counts[:n_groups] = 0
         for i in range(n):
             counts[group[i], default_action(data, S, lo + i)] += 1
         for g in range(n_groups):
@@ -190,6 +193,9 @@ def _rollout(data, states, sids, u, d0, end, gamma, n_actions, mode_count):
     n_groups = 1
     obs = np.empty(n, np.int64)
     choice = np.empty(n, np.int64)
+    counts = np.empty((n, n_actions), np.int64)   # `_group_actions`' scratch
+    rows_head = np.empty(n, np.int64)
+    rows_link = np.empty(n, np.int64)
     # splitting: the new groups made from old group g form a chain head[g] -> link[...]
     head = np.empty(n, np.int64)
     link = np.empty(n, np.int64)
@@ -199,7 +205,8 @@ def _rollout(data, states, sids, u, d0, end, gamma, n_actions, mode_count):
     disc = 1.0
     for t in range(d0, end):
         sims += n
-        _group_actions(data, cur, 0, n, group, n_groups, n_actions, mode_count, choice)
+        _group_actions(data, cur, 0, n, group, n_groups, n_actions, mode_count, choice, counts,
+                       rows_head, rows_link)
         # step, keeping the scenarios that did not terminate packed at the front of `nxt`
         step_sum = 0.0
         m = 0
@@ -245,7 +252,8 @@ def _init_node(has_lb, data, v, vi, vf,
     scale = gpow[d] / K
     first = np.empty(1, np.int64)
     _group_actions(data, pool_state, st, n, np.zeros(n, np.int64), 1, n_actions, mode_count,
-                   first)
+                   first, np.empty((1, n_actions), np.int64), np.empty(1, np.int64),
+                   np.empty(n, np.int64))
     lb_sum = 0.0
     sims = 0
     if has_lb:
