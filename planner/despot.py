@@ -33,6 +33,7 @@ import hashlib
 import importlib.util
 import os
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -254,6 +255,20 @@ def root_action(default_action: int, default_value: float, actions, lowers, offe
     return int(best_a)
 
 
+# The search's node arrays, per thread and scenario width, shared by the thread's solvers (its
+# searches never overlap). A study worker makes a new solver for every trial, and a new solver's
+# arrays were new memory: the first touch of their pages cost about 10 s of system time in a
+# 150-step kitchen trial of 65 s on this project's VM, and growing them copied gigabytes.
+_NODE_ARRAYS = threading.local()
+
+
+def _node_arrays() -> dict:
+    trees = getattr(_NODE_ARRAYS, "trees", None)
+    if trees is None:
+        trees = _NODE_ARRAYS.trees = {}
+    return trees
+
+
 class Despot:
     """Online DESPOT for any :class:`GenerativePOMDP`.
 
@@ -263,7 +278,8 @@ class Despot:
     ``rollout_depth`` caps the default-policy rollout length (the reference's
     ``max_policy_sim_len``; rollouts also stop at depth D). The solver holds no random state:
     all randomness comes from the ``rng`` given to :meth:`plan`. Its node arrays are kept
-    between decisions (the tree is not: every plan starts from a new root).
+    between decisions and shared by the solvers of a thread (the tree is not: every plan starts
+    from a new root).
     """
 
     def __init__(self, model: GenerativePOMDP, n_scenarios: int = 500, depth: int = 90,
@@ -383,24 +399,28 @@ class Despot:
     PREFAULT_NODE_TRIALS, PREFAULT_POOL_TRIALS = 1.5, 8
 
     def _buffers(self, K, W, A):
-        """Node arrays for searches with K scenarios of width W, kept between decisions (numpy's
-        np.empty leaves untouched pages uncommitted, so a generous size costs little)."""
+        """Node arrays for searches with K scenarios of width W (numpy's np.empty leaves
+        untouched pages uncommitted, so a generous size costs little), and this solver's scratch."""
         worst = self.depth * A * K
         n_nodes, n_pool = self.NODE_TRIALS * worst + K, self.POOL_TRIALS * worst + K
-        if self._tree is not None:
-            tree, scratch = self._tree
-            if (tree[5].shape[1] == W and tree[0].shape[0] >= n_nodes and tree[2].shape[0] >= n_nodes
-                    and tree[5].shape[0] >= n_pool and scratch[0].shape[0] >= K):
-                return self._tree
-        tree = (np.empty((n_nodes, 6), np.int64), np.empty((n_nodes, 4)),
-                np.empty((n_nodes, 3), np.int64), np.empty((n_nodes, 4)),
-                np.empty(n_pool, np.int64), np.empty((n_pool, W), np.int64),
-                np.zeros(7, np.int64))
-        scratch = (np.empty((K, W), np.int64), np.empty(K, np.int64), np.empty(K),
-                   np.empty(K, np.bool_), np.empty(K, np.int64),
-                   np.empty(self.depth + 2, np.int64), np.empty(self.depth + 2, np.int64),
-                   # the mode-state policy's count per state (kept zero between uses)
-                   np.zeros(max(1, self.model.kernels.n_states), np.int64))
+        trees = _node_arrays()
+        tree = trees.get(W)
+        if tree is None or tree[0].shape[0] < n_nodes or tree[2].shape[0] < n_nodes \
+                or tree[5].shape[0] < n_pool:
+            if tree is not None:   # never smaller than what another solver of the thread grew
+                n_nodes = max(n_nodes, tree[0].shape[0], tree[2].shape[0])
+                n_pool = max(n_pool, tree[5].shape[0])
+            tree = trees[W] = (np.empty((n_nodes, 6), np.int64), np.empty((n_nodes, 4)),
+                               np.empty((n_nodes, 3), np.int64), np.empty((n_nodes, 4)),
+                               np.empty(n_pool, np.int64), np.empty((n_pool, W), np.int64),
+                               np.zeros(7, np.int64))
+        scratch = self._tree[1] if self._tree is not None else None
+        if scratch is None or scratch[0].shape[0] < K or scratch[0].shape[1] != W:
+            scratch = (np.empty((K, W), np.int64), np.empty(K, np.int64), np.empty(K),
+                       np.empty(K, np.bool_), np.empty(K, np.int64),
+                       np.empty(self.depth + 2, np.int64), np.empty(self.depth + 2, np.int64),
+                       # the mode-state policy's count per state (kept zero between uses)
+                       np.zeros(max(1, self.model.kernels.n_states), np.int64))
         self._tree = tree, scratch
         return self._tree
 
@@ -438,4 +458,5 @@ class Despot:
                 bigger(qf, nq, n_q), bigger(pool_sid, npool, worst),
                 bigger(pool_state, npool, worst), counters)
         self._tree = tree, scratch
+        _node_arrays()[pool_state.shape[1]] = tree
         return tree

@@ -3,10 +3,13 @@ and legality handling, and Tiger decisions against the exact optimum."""
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 from numba import njit
 
+from planner import despot
 from planner.despot import Despot, Kernels, PlanStats, batch_step, root_action
 from planner.problems import tiger
 from planner.problems.rocksample import RockSample
@@ -307,6 +310,7 @@ def test_full_node_arrays_grow_under_an_effort_budget_and_stop_a_wall_clock_sear
     them and runs every trial it was given; a wall-clock search stops where they are full."""
     monkeypatch.setattr(Despot, "NODE_TRIALS", 1)
     monkeypatch.setattr(Despot, "POOL_TRIALS", 1)
+    monkeypatch.setattr(despot, "_NODE_ARRAYS", threading.local())   # no other test's arrays
     model = RockSample()
     particles = model.initial_belief()[0].sample(50, np.random.default_rng(5))
     grown = Despot(model, n_scenarios=50, depth=10)
@@ -314,6 +318,7 @@ def test_full_node_arrays_grow_under_an_effort_budget_and_stop_a_wall_clock_sear
     size = grown._tree[0][0].shape[0]
     _, st = grown.plan(particles, np.random.default_rng(1), trials=400)
     assert st.trials == 400 and grown._tree[0][0].shape[0] > size
+    monkeypatch.setattr(despot, "_NODE_ARRAYS", threading.local())   # not the grown arrays
     timed = Despot(model, n_scenarios=50, depth=10)
     _, st = timed.plan(particles, np.random.default_rng(1), time_s=30.0)
     # stopped by the full arrays (the effort run shows 400 trials do not close the root's gap)
@@ -332,6 +337,35 @@ def test_prefault_allocates_the_searchs_arrays_and_touches_their_head():
     before = solver._tree[0][0]
     solver.plan(particles, np.random.default_rng(1), trials=5)
     assert solver._tree[0][0] is before   # the search used the prefaulted arrays
+
+
+def test_the_solvers_of_a_thread_share_node_arrays_and_decide_as_with_new_ones(monkeypatch):
+    """A study worker makes a solver per trial: the next one reuses the arrays (new memory cost
+    seconds of page faults a trial), and what an earlier search left in them changes nothing."""
+    model = RockSample()
+    particles = model.initial_belief()[0].sample(60, np.random.default_rng(5))
+
+    def fresh_decision():
+        monkeypatch.setattr(despot, "_NODE_ARRAYS", threading.local())
+        return Despot(model, n_scenarios=60, depth=20).plan(particles, np.random.default_rng(2),
+                                                          trials=80)
+    expected = fresh_decision()
+    first = Despot(model, n_scenarios=60, depth=20)
+    first.plan(model.initial_belief()[0].sample(60, np.random.default_rng(9)),
+               np.random.default_rng(3), trials=300)   # leaves another tree in the arrays
+    for a in first._tree[0][:6]:
+        a[first._tree[0][6][despot.NV] + 1:] = 7   # and what is past it is garbage
+    second = Despot(model, n_scenarios=60, depth=20)
+    action, st = second.plan(particles, np.random.default_rng(2), trials=80)
+    assert second._tree[0][0] is first._tree[0][0]
+    assert (action, st.trials, st.nodes_expanded, st.simulations, st.root_lower, st.root_upper) == (
+        expected[0], expected[1].trials, expected[1].nodes_expanded, expected[1].simulations,
+        expected[1].root_lower, expected[1].root_upper)
+    other = []   # another thread has arrays of its own
+    t = threading.Thread(target=lambda: other.append(Despot(model, n_scenarios=60, depth=20)
+                                                     ._buffers(60, 1, model.n_actions)))
+    t.start(), t.join()
+    assert other[0][0][0] is not first._tree[0][0]
 
 
 # --------------------------------------------------------------------------- default policies
