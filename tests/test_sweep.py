@@ -38,6 +38,7 @@ def test_mean_ci_is_the_t_interval():
     (["--set", "planner.depth=4", "--conditions", "Silent,Hand-crafted"], "CommPlan and at least"),
     (["--set", "planner.depth=4", "--conditions", "CommPlan,Oracle"], "--conditions"),
     (["--set", "planner.depth=4", "--update-readme", "nowhere.md"], "--update-readme"),
+    (["--set", "planner.depth=4", "--trials", "1"], "--trials 1: expected at least 2"),
 ])
 def test_bad_settings_get_one_line_and_status_2(argv, needle, capsys, tmp_path):
     fig = tmp_path / "f.png"

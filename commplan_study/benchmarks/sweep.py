@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import sys
-import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 from pathlib import Path
@@ -32,6 +30,7 @@ from commplan_study.conditions import make_policy
 from commplan_study.design.protocol import Protocol, parse_protocol, with_overrides
 from commplan_study.errors import BadInput
 from commplan_study.humans.simulated import SimulatedHuman
+from commplan_study.runner.study import trial_progress
 from planner import comm
 
 CONDITIONS = ("Silent", "Hand-crafted", "CommPlan")
@@ -116,31 +115,30 @@ def run_sweep(protocol: Protocol, sets: list[tuple[str, list]], *, trials: int |
     for p in points:  # every point validated before any trial runs
         with_overrides(protocol, p)
     n = trials or protocol.settings.pilot.participants
+    if n < 2:   # a paired difference's SE and confidence interval need two people
+        raise BadInput("expected at least 2 paired trials per point", field="trials", value=n)
     jobs = [(i, c, k) for i, _ in enumerate(points) for k in range(1, n + 1) for c in conditions]
     rows = [{c: {} for c in conditions} for _ in points]
     args = (protocol.raw, str(protocol.path))
 
-    t0 = time.monotonic()
+    def run(bar) -> None:
+        def record(i, c, k, res):
+            rows[i][c][k] = res
+            if bar is not None:
+                bar.advance(bar.task_ids[0])
 
-    def record(i, c, k, res, done):
-        rows[i][c][k] = res
-        if progress:
-            spent = time.monotonic() - t0
-            eta = spent / done * (len(jobs) - done)
-            print(f"\rsweep: {done}/{len(jobs)} trials, {spent / 60:.1f} min, "
-                  f"about {eta / 60:.0f} min left", end="", file=sys.stderr, flush=True)
-
-    if workers == 1:
-        for done, (i, c, k) in enumerate(jobs, 1):
-            record(i, c, k, _trial(*args, points[i], c, k), done)
-    else:
+        if workers == 1:
+            for i, c, k in jobs:
+                record(i, c, k, _trial(*args, points[i], c, k))
+            return
         # spawn, not fork: each worker builds the task tables once, on its first trial
         with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as ex:
             futs = {ex.submit(_trial, *args, points[i], c, k): (i, c, k) for i, c, k in jobs}
-            for done, f in enumerate(as_completed(futs), 1):
-                record(*futs[f], f.result(), done)
-    if progress:
-        print(file=sys.stderr)
+            for f in as_completed(futs):
+                record(*futs[f], f.result())
+
+    with trial_progress(progress, len(jobs), 0) as bar:
+        run(bar)
     return {"protocol": protocol.study.name, "pilot_seed": protocol.settings.pilot.seed,
             "trials": n, "settings": [k for k, _ in sets], "conditions": conditions,
             "points": [{"set": p, **_point_figures(r)} for p, r in zip(points, rows)]}

@@ -63,7 +63,9 @@ class _LineProgress(contextlib.AbstractContextManager):
         return None
 
 
-def _progress(enabled: bool, total: int, done: int):
+def trial_progress(enabled: bool, total: int, done: int):
+    """The progress of a run of trials on stderr: rich's bar on a terminal, else a line every 30 s
+    (`with trial_progress(...) as bar`, then `bar.advance(bar.task_ids[0])`; None if disabled)."""
     if not enabled:
         return contextlib.nullcontext(None)
     if not sys.stderr.isatty():
@@ -262,7 +264,7 @@ def run_study(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, *,
         stats = {"ran_now": 0, "failed": 0, "trial_s": 0.0, "setup_s": 0.0, "driver_s": 0.0}
         if todo:
             with executor(workers, dask) as (ex, capacity), \
-                    _progress(progress, len(study.trials), skipped) as bar:
+                    trial_progress(progress, len(study.trials), skipped) as bar:
                 stats = run_trials(study, todo, ex, capacity, progress=bar)
         counts = study.counts()
     return {"planned": len(study.trials), "completed": counts["completed"],
