@@ -104,7 +104,8 @@ def holm_rows(p: np.ndarray) -> np.ndarray:
     order = np.argsort(np.where(finite, p, np.inf), axis=-1, kind="stable")
     ps = np.take_along_axis(np.where(finite, p, np.inf), order, -1)
     step = np.arange(p.shape[-1])
-    adj = np.minimum(np.maximum.accumulate((m - step) * ps, axis=-1), 1.0)
+    with np.errstate(invalid="ignore"):   # 0 * inf past the row's last test: NaN there anyway
+        adj = np.minimum(np.maximum.accumulate((m - step) * ps, axis=-1), 1.0)
     out = np.empty_like(adj)
     np.put_along_axis(out, order, adj, -1)
     return np.where(finite, out, np.nan)
