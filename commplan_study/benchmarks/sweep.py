@@ -121,7 +121,7 @@ def run_sweep(protocol: Protocol, sets: list[tuple[str, list]], *, trials: int |
     rows = [{c: {} for c in conditions} for _ in points]
     args = (protocol.raw, str(protocol.path))
 
-    def run(bar) -> None:
+    with trial_progress(progress, len(jobs), 0) as bar:
         def record(i, c, k, res):
             rows[i][c][k] = res
             if bar is not None:
@@ -130,15 +130,12 @@ def run_sweep(protocol: Protocol, sets: list[tuple[str, list]], *, trials: int |
         if workers == 1:
             for i, c, k in jobs:
                 record(i, c, k, _trial(*args, points[i], c, k))
-            return
-        # spawn, not fork: each worker builds the task tables once, on its first trial
-        with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as ex:
-            futs = {ex.submit(_trial, *args, points[i], c, k): (i, c, k) for i, c, k in jobs}
-            for f in as_completed(futs):
-                record(*futs[f], f.result())
-
-    with trial_progress(progress, len(jobs), 0) as bar:
-        run(bar)
+        else:
+            # spawn, not fork: each worker builds the task tables once, on its first trial
+            with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as ex:
+                futs = {ex.submit(_trial, *args, points[i], c, k): (i, c, k) for i, c, k in jobs}
+                for f in as_completed(futs):
+                    record(*futs[f], f.result())
     return {"protocol": protocol.study.name, "pilot_seed": protocol.settings.pilot.seed,
             "trials": n, "settings": [k for k, _ in sets], "conditions": conditions,
             "points": [{"set": p, **_point_figures(r)} for p, r in zip(points, rows)]}
