@@ -36,6 +36,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 from typing import Callable, NamedTuple, Protocol, runtime_checkable
 
@@ -160,6 +161,18 @@ def _kernel_import(f, alias: str) -> tuple[str, str]:
                          "by its name)")
     return (f"from {mod} import {name} as _{alias}\n"
             f"{alias} = njit(inline=\"always\")(_{alias}.py_func)"), sys.modules[mod].__file__
+
+
+def discount_powers(discount: float, depth: int) -> np.ndarray:
+    """gamma**0 .. gamma**depth, each the double nearest the exact power of the double gamma.
+
+    The search's node counts are sensitive to the last bit of these (a one-ulp change in a third
+    of them moves RockSample(7,8)'s node count by -28 to +4), and ``gamma ** np.arange(...)``
+    leaves that bit to the CPU: NumPy computes float64 ``power`` with Intel's SVML on AVX-512
+    machines and with the C library's ``pow`` elsewhere, which differ in the last bit for some
+    exponents. Exact rational powers rounded once are the same on every machine."""
+    g = Fraction(float(discount))
+    return np.array([float(g ** k) for k in range(int(depth) + 1)], dtype=np.float64)
 
 
 _bound: dict = {}
@@ -297,7 +310,7 @@ class Despot:
         # per action, how much better than the default policy's action its value must be for the
         # root to pick it (None: `prefer_default` for every action)
         self.action_margin = None if action_margin is None else np.asarray(action_margin, float)
-        self._gpow = float(model.discount) ** np.arange(self.depth + 1)
+        self._gpow = discount_powers(model.discount, self.depth)
         k = model.kernels
         self._has_lb = k.lower_bound is not None
         self._has_legal = k.legal is not None

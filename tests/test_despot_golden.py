@@ -8,6 +8,13 @@ D 90). It was recorded with that search before it was replaced and is never rege
 new one (the kitchen cases were recorded again with it when the kitchen's bounds changed). The
 compiled search keeps the reference's semantics and sums in the same order (numpy's pairwise
 sum for a node's step reward), so every decision, node count and root bound is equal exactly.
+
+Exact equality is sound because every number under the search is our own IEEE arithmetic in a
+fixed order: the discount powers are exactly rounded (`discount_powers`), the benchmark MDPs'
+expectations are summed in a fixed order (not by `np.einsum`, whose kernel depends on the CPU),
+and the scenarios' random numbers are `Generator.random`, whose stream NumPy keeps. Node counts
+are sensitive to the last bit of the discount powers; case 31 was once recorded on a machine
+whose `gamma ** np.arange(91)` differed there (see the data file's note).
 """
 
 from __future__ import annotations
@@ -71,3 +78,44 @@ def test_same_decisions_as_the_python_search(i, models):
 @pytest.mark.parametrize("i", [i for i, c in enumerate(CASES) if not _fast(c)])
 def test_same_decisions_as_the_python_search_big_trees(i, models):
     _check(CASES[i], models(CASES[i]["problem"]))
+
+
+def _matches(case, model) -> bool:
+    try:
+        _check(case, model)
+    except AssertionError:
+        return False
+    return True
+
+
+def test_a_changed_tie_rule_fails_the_comparison(tmp_path, monkeypatch, models):
+    """The comparison is not blind to the search's semantics: the same cases searched with one
+    tie rule changed (the descent's action choice, "first max" as the reference, made "last
+    max") must no longer all match. The changed template is bound into a cache of its own."""
+    from planner import despot, despot_search
+
+    source = Path(despot_search.__file__).read_text()
+    first_max = "if qf[q, UP] > qf[qstar, UP]:"
+    assert source.count(first_max) == 1
+    changed = tmp_path / "despot_search.py"
+    changed.write_text(source.replace(first_max, "if qf[q, UP] >= qf[qstar, UP]:"))
+    monkeypatch.setattr(despot_search, "__file__", str(changed))
+    monkeypatch.setattr(despot, "_bound", {})
+    monkeypatch.setenv("COMMPLAN_CACHE", str(tmp_path / "cache"))
+    cases = [c for c in CASES if c["problem"] == "rocksample"]
+    failed = [c for c in cases if not _matches(c, models("rocksample"))]
+    # measured: 11 of the 12 RockSample cases change (node counts by -215 to +73)
+    assert len(failed) >= len(cases) // 2, f"a changed tie rule changed only {len(failed)} cases"
+
+
+def test_discount_powers_are_exactly_rounded():
+    """Against an independent computation: 60-digit decimal powers rounded to the nearest double."""
+    from decimal import Decimal, getcontext
+
+    from planner.despot import discount_powers
+
+    getcontext().prec = 60
+    for gamma in (0.95, 0.99, 1.0, 0.5):
+        got = discount_powers(gamma, 120)
+        want = [float(Decimal(gamma) ** k) for k in range(121)]
+        assert got.tolist() == want

@@ -22,11 +22,21 @@ def value_iteration(next_ids: np.ndarray, probs: np.ndarray, rewards: np.ndarray
     V = np.zeros(S)
     live = ~ends
     for _ in range(max_iter):
-        Q = rewards + discount * live * np.einsum("sam,sam->sa", probs, V[next_ids])
+        Q = rewards + discount * live * _expected(probs, V[next_ids])
         V_new = Q.max(axis=1)
         diff = np.abs(V_new - V).sum()
         V = V_new
         if diff < tol:
             break
-    Q = rewards + discount * live * np.einsum("sam,sam->sa", probs, V[next_ids])
+    Q = rewards + discount * live * _expected(probs, V[next_ids])
     return V, Q.argmax(axis=1)
+
+
+def _expected(probs: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """sum_m probs[..., m] * values[..., m], added in the order m = 0, 1, ...: elementwise
+    IEEE operations in a fixed order, so the tables are the same on every CPU (``np.einsum``
+    picks its summation kernel, and with it the order of the additions, by instruction set)."""
+    out = probs[..., 0] * values[..., 0]
+    for m in range(1, probs.shape[-1]):
+        out = out + probs[..., m] * values[..., m]
+    return out

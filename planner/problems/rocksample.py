@@ -16,7 +16,7 @@ import numpy as np
 import scipy.sparse as sp
 from numba import njit
 
-from planner.despot import Kernels, batch_step
+from planner.despot import Kernels, batch_step, discount_powers
 from planner.problems._mdp import COMPASS, value_iteration
 from planner.problems.belief import ExactUpdater, ParticleUpdater
 
@@ -91,7 +91,7 @@ class RockSample:
                                discount)
         self._mdp_v = V
         x_all = (np.arange(self.n_states) >> n_rocks) % size
-        self._east_v = 10.0 * discount ** (size - x_all - 1)   # table: a float pow per call is slow
+        self._east_v = 10.0 * discount_powers(discount, size - 1)[size - x_all - 1]
         self.kernels = Kernels((self._next, self._reward, self._exit, self.efficiency, self.k,
                                 self._mdp_v, self._east_v), _step, _east, _mdp_bound, _east_bound)
 

@@ -21,7 +21,7 @@ import numpy as np
 import scipy.sparse as sp
 from numba import njit
 
-from planner.despot import Kernels, batch_step
+from planner.despot import Kernels, batch_step, discount_powers
 from planner.problems._mdp import COMPASS, value_iteration
 from planner.problems.belief import ExactBelief, ExactUpdater
 
@@ -92,9 +92,9 @@ class Tag:
         self.obs_of = np.where(self.rob == self.opp, N, self.rob)
         self.dist = self._shortest_paths(index)
         d = self.dist[self.rob, self.opp]
-        g = discount
+        g, g_d = discount, discount_powers(discount, int(d.max()))[d]
         # Reference TagSPParticleUpperBound.
-        self._ub = -(1 - g ** d) / (1 - g) + self.tag_reward * g ** d
+        self._ub = -(1 - g_d) / (1 - g) + self.tag_reward * g_d
         self._mdp_v, self._mdp_policy = self._mdp()
         # Every opponent probability is a multiple of 0.2, so the reference's inverse-CDF pick
         # ("first outcome with cumulative >= u") is a lookup on floor(5u): one gather per step.
