@@ -12,11 +12,11 @@ from __future__ import annotations
 
 from commplan_study.errors import BadInput
 from commplan_study.learning.model_file import default_human_model
-from planner import comm
-from planner.despot import Despot
-from planner.policies import GreedyNoComm, HandCrafted, PlannedPolicy, Policy
-from planner.pomdp import KitchenPOMDP
-from planner.task import ROBOT_ACTIONS, KitchenTask
+from planner.kitchen import comm
+from planner.solver.despot import Despot
+from planner.kitchen.policies import GreedyNoComm, HandCrafted, PlannedPolicy, Policy
+from planner.kitchen.pomdp import KitchenPOMDP
+from planner.kitchen.task import ROBOT_ACTIONS, KitchenTask
 
 CONDITIONS = ("Silent", "Hand-crafted", "CommPlan", "Oracle", "greedy")
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import functools
 
-from planner import comm
-from planner.task import HUMAN_ACTIONS, ROBOT_ACTIONS, KitchenTask, TaskParams
+from planner.kitchen import comm
+from planner.kitchen.task import HUMAN_ACTIONS, ROBOT_ACTIONS, KitchenTask, TaskParams
 
 
 @functools.lru_cache(maxsize=4)

@@ -22,7 +22,7 @@ Entities (ENTITIES lists the per-step ones; the tests check one row per step for
     /planner/time_ms, /planner/effort
     /state/{x_H,human_stage,human_activity,robot_activity,robot_target,committed_intent}   lanes
 
-Display coordinates: a cell (x, y) of planner.task is drawn at (x, -y), because y grows away from
+Display coordinates: a cell (x, y) of planner.kitchen.task is drawn at (x, -y), because y grows away from
 the human and Rerun's 2-D views point y down: the human's side is at the bottom, the robot's base
 (y = 3, off the grid) at the top.
 
@@ -59,7 +59,7 @@ from commplan_study.files import check_output_file
 from commplan_study.log import TrialLog, read_trial, summaries_agree, summarize_steps
 
 APPLICATION_ID = "commplan-study"
-SUBGOALS = ("L1", "L2", "L3", "L4", "L5")  # x_H: the belief's keys in the log (planner.comm.SUBGOALS)
+SUBGOALS = ("L1", "L2", "L3", "L4", "L5")  # x_H: the belief's keys in the log (planner.kitchen.comm.SUBGOALS)
 
 # what every trial logs once per step (the dialogue, events and belief only when they exist)
 ENTITIES = (
@@ -121,7 +121,7 @@ class KitchenGeometry:
 
     @classmethod
     def from_metadata(cls, metadata: dict) -> "KitchenGeometry":
-        from planner.task import TaskParams  # a dataclass of defaults: building the MMDP is not needed
+        from planner.kitchen.task import TaskParams  # a dataclass of defaults: building the MMDP is not needed
 
         p, task = TaskParams(), metadata.get("task") or {}
         landmarks = {k: tuple(v) for k, v in dict(task.get("landmarks", p.landmarks)).items()}
@@ -329,7 +329,7 @@ def _send_kitchen(recs, geo: KitchenGeometry, columns, rec) -> None:
     columns("/kitchen/robot/end_effector",
             rr.Points2D.columns(positions=display_xy([s["robot"]["end_effector"] for s in states])))
     # the arm: base, then the waypoints of its current target up to its progress (the joint-space
-    # path of planner.task, which the end effector alone does not show). Strips are padded to one
+    # path of planner.kitchen.task, which the end effector alone does not show). Strips are padded to one
     # length by repeating their last point, so they go to Rerun as one (n, k, 2) array: per-strip
     # conversion is the slowest thing the SDK does here
     home = display_xy(geo.robot_home)[0]

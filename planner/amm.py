@@ -20,7 +20,7 @@ is vectorised over sequences (one Python loop over time). With every label prese
 exact and EM returns the conjugate posterior mean.
 
 This module knows no domain: the sizes (features, subgoals, actions) are the caller's. The
-kitchen's features and the complete model with communication are `planner.human_model`.
+kitchen's features and the complete model with communication are `planner.kitchen.human_model`.
 """
 
 from __future__ import annotations
@@ -286,7 +286,7 @@ def fit_em(seqs: list[Sequence], n_features: int, prior: DirichletPrior = Dirich
     """Bayesian AMM learning from partly labelled or unlabelled sequences (MAP-EM).
 
     Starts from `init`, else from the posterior mean of the labelled part; fully unlabelled data
-    needs an `init` that says what the subgoals mean (see planner.human_model.KitchenFeatures.landmark_guided_model),
+    needs an `init` that says what the subgoals mean (see planner.kitchen.human_model.KitchenFeatures.landmark_guided_model),
     otherwise the subgoals are only defined up to a permutation. Stops when the objective gains
     less than `tol` per step.
     """

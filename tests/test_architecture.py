@@ -150,7 +150,7 @@ def test_each_room_imports_only_rooms_above_it_in_the_map():
 
     graph = import_graph()
     unmapped = sorted(m for m in graph if rank(m) is None and m.count(".") > 0
-                      and not m.endswith("__main__"))
+                      and not m.endswith("__main__") and graph[m])  # an empty __init__ is no room
     assert unmapped == [], "modules in no room of ARCHITECTURE.md"
     upward = sorted((m, t) for m, ts in graph.items() for t in ts
                     if rank(m) is not None and rank(t) is not None and rank(t) > rank(m))

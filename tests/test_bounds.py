@@ -16,9 +16,9 @@ import pytest
 
 from commplan_study.conditions import make_policy
 from commplan_study.trial.env import DEFAULT_MAX_STEPS
-from planner import comm
-from planner.policies import Observation
-from planner.pomdp import N_TASK_ACTIONS, N_UTTER
+from planner.kitchen import comm
+from planner.kitchen.policies import Observation
+from planner.kitchen.pomdp import N_TASK_ACTIONS, N_UTTER
 
 Z = 3.5  # standard errors each link may be off: deterministic seeds, ~100 states per run
 

@@ -20,8 +20,8 @@ from commplan_study import models
 from commplan_study.cli import main
 from commplan_study.log import read_trial
 from planner import amm as A
-from planner import comm
-from planner import human_model as H
+from planner.kitchen import comm
+from planner.kitchen import human_model as H
 
 REPO = Path(__file__).resolve().parents[1]
 

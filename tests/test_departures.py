@@ -15,8 +15,8 @@ from commplan_study.design.protocol import load_protocol, with_overrides
 from commplan_study.errors import BadInput
 from commplan_study.humans.simulated import (DEPARTURES, MODEL_RESPONSE, ParticipantParams,
                                              SimulatedHuman)
-from planner import comm
-from planner.task import HUMAN_MOVES, HUMAN_WAIT
+from planner.kitchen import comm
+from planner.kitchen.task import HUMAN_MOVES, HUMAN_WAIT
 
 TASK, CM = models.default_task(), models.default_comm()
 

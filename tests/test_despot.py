@@ -1,4 +1,4 @@
-"""Fast tests of planner.despot: exactness on tiny trees, bounds, anytime, determinism, terminal
+"""Fast tests of planner.solver.despot: exactness on tiny trees, bounds, anytime, determinism, terminal
 and legality handling, and Tiger decisions against the exact optimum."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from numba import njit
 
-from planner import despot
-from planner.despot import Despot, Kernels, PlanStats, batch_step, root_action
+from planner.solver import despot
+from planner.solver.despot import Despot, Kernels, PlanStats, batch_step, root_action
 from planner.problems import tiger
 from planner.problems.rocksample import RockSample
 from planner.problems.tag import Tag
@@ -429,7 +429,7 @@ def test_tag_rollout_is_the_references_default_policy(policy):
 
 
 def test_state_index_needs_its_number_of_states():
-    from planner.despot import bind
+    from planner.solver.despot import bind
     tag = Tag()
     with pytest.raises(ValueError, match="n_states"):
         bind(tag.kernels._replace(n_states=0))

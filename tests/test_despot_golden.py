@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner.despot import Despot
+from planner.solver.despot import Despot
 
 CASES = json.loads((Path(__file__).parent / "data" / "despot_python_decisions.json")
                    .read_text())["cases"]

@@ -1,4 +1,4 @@
-"""Slow closed-loop checks of planner.despot against exact and published figures.
+"""Slow closed-loop checks of planner.solver.despot against exact and published figures.
 
 Run with ``python -m pytest tests/test_despot_slow.py -m slow -p no:cacheprovider``. The Tag and
 RockSample tests take tens of minutes each on one core.

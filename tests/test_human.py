@@ -8,10 +8,10 @@ import itertools
 import numpy as np
 import pytest
 
-from planner import comm
+from planner.kitchen import comm
 from planner import amm as A
-from planner import human_model as H
-from planner.task import KitchenTask
+from planner.kitchen import human_model as H
+from planner.kitchen.task import KitchenTask
 
 PRIOR = A.DirichletPrior(alpha=0.5, stickiness=0.0)
 

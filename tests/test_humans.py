@@ -20,7 +20,7 @@ from commplan_study.runner.session import run_session
 from commplan_study.runner.study import run_study
 from commplan_study.conditions import make_policy
 from commplan_study.trial.loop import run_trial, trial_metadata
-from planner.task import HUMAN_ACTIONS
+from planner.kitchen.task import HUMAN_ACTIONS
 from test_protocol import tiny_text
 
 SEED = 11

@@ -25,8 +25,8 @@ from commplan_study.design.questionnaire import (AnswerStore, QuestionnaireSecti
                                           scale_scores, validate)
 from commplan_study.humans.live import Channel, LiveHuman, TrialAborted
 from commplan_study.web.session import check_live_protocol, session_phases
-from planner import comm
-from planner.task import HUMAN_ACTIONS
+from planner.kitchen import comm
+from planner.kitchen.task import HUMAN_ACTIONS
 
 # the sync websockets client warns unless used as a context manager; these tests close it themselves
 pytestmark = pytest.mark.filterwarnings("ignore:connect\\(\\) must be used as a context manager")
@@ -482,7 +482,7 @@ def test_a_late_decision_is_dropped_and_counted(task):
     deadline its decisions are used; with a deadline no reply can meet, every step falls back to
     the default action and is counted."""
     from commplan_study.web.planner_process import PlannerProcess
-    from planner.policies import Observation
+    from planner.kitchen.policies import Observation
 
     proto = parse_protocol(live_text(conditions=["greedy"]).encode())
     p = PlannerProcess(proto, ["greedy"])

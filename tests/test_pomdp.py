@@ -8,10 +8,10 @@ from commplan_study.learning.model_file import default_human_model
 from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
 from commplan_study.conditions import make_policy
 from commplan_study.trial.loop import run_trial
-from planner import comm
-from planner.policies import Observation
-from planner.pomdp import N_TASK_ACTIONS, KitchenPOMDP, commitment_bonus_left
-from planner.task import POUR
+from planner.kitchen import comm
+from planner.kitchen.policies import Observation
+from planner.kitchen.pomdp import N_TASK_ACTIONS, KitchenPOMDP, commitment_bonus_left
+from planner.kitchen.task import POUR
 
 FAST = {"budget": {"trials": 4}, "scenarios": 30, "depth": 10}
 
@@ -283,7 +283,7 @@ def test_commplan_does_not_repeat_a_message_inside_the_interruption_interval(tas
 
 def test_messages_are_legal_only_about_what_is_still_to_do(task, comm_model, human_model):
     """Inform names an activity the robot still has to do; command and ask need her to be busy."""
-    from planner.pomdp import message_legality
+    from planner.kitchen.pomdp import message_legality
 
     legal = message_legality(task)
     filled = [(task.cups_mask >> k) & 1 == 1 for k in range(4)]
@@ -366,7 +366,7 @@ def test_commplan_speaks_inside_the_interruption_interval_only_as_far_as_the_gai
 def test_simulated_person_keeps_clear_of_the_arm_working_at_her_station(task, comm_model):
     """The arm is at L1, her station; she stands on its way out (1, 2). She steps out of its way
     and does not come back within its safety radius or onto its path while it is there."""
-    from planner.task import HUMAN_MOVES
+    from planner.kitchen.task import HUMAN_MOVES
 
     at_l1 = task.robot_at_landmark(np.arange(task.n_states)) == 0
     cell = task._cell(1, 2)
@@ -412,7 +412,7 @@ def test_planning_is_undiscounted_by_default(task, comm_model, human_model):
 
 
 def test_the_bound_cache_key_holds_the_solver_settings(task, comm_model, human_model):
-    from planner.pomdp import BOUND_SOLVER, BoundTables
+    from planner.kitchen.pomdp import BOUND_SOLVER, BoundTables
 
     key = BoundTables.key(task, comm_model, human_model, 1.0, BOUND_SOLVER)
     for name, value in BOUND_SOLVER.items():

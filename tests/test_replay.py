@@ -33,9 +33,9 @@ from commplan_study.cli.trial import one_trial
 from commplan_study.log import TrialLogWriter, read_trial
 from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
 from commplan_study.trial.loop import run_trial, trial_metadata
-from planner import comm
-from planner.policies import Decision, GreedyNoComm
-from planner.task import WAIT
+from planner.kitchen import comm
+from planner.kitchen.policies import Decision, GreedyNoComm
+from planner.kitchen.task import WAIT
 
 rr = pytest.importorskip("rerun")
 

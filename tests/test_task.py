@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.task import (COOKED_AT_L1, COOKED_AT_L2, GO_CUP, GO_REFILL, HAVE_INGREDIENTS,
+from planner.kitchen.task import (COOKED_AT_L1, COOKED_AT_L2, GO_CUP, GO_REFILL, HAVE_INGREDIENTS,
                           HUMAN_ACTIONS, NEED_INGREDIENTS, POUR, ROBOT_ACTIONS, WAIT, KitchenTask,
                           TaskParams)
 
@@ -159,7 +159,7 @@ def test_bad_task_params_are_refused():
 def test_the_arm_goes_home_once_every_cup_is_full(task):
     """Its work done, `wait` retracts the arm toward home; parked at its last cup it would keep her
     from wrapping there for ever."""
-    from planner.task import WAIT
+    from planner.kitchen.task import WAIT
 
     rp = task.robot_pos
     at_l4 = rp == task.target_first_pos[3] + task.path_len[3] - 1

@@ -16,8 +16,8 @@ from commplan_study.log import TrialLogWriter, read_summary, read_trial, summari
 from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
 from commplan_study.conditions import make_policy
 from commplan_study.trial.loop import run_trial, trial_metadata
-from planner import comm
-from planner.policies import Decision, GreedyNoComm
+from planner.kitchen import comm
+from planner.kitchen.policies import Decision, GreedyNoComm
 
 
 class AskingGreedy(GreedyNoComm):
@@ -207,7 +207,7 @@ def test_the_nth_pour_lasts_as_many_worked_steps_whatever_the_policy(task, comm_
     """Common random numbers for the arm: a robot that starts late meets other situations, yet its
     n-th pour or refill takes as many steps of work as the prompt robot's, so a paired comparison
     measures the policies, not the luck of the pours."""
-    from planner.task import ROBOT_ACTIONS
+    from planner.kitchen.task import ROBOT_ACTIONS
 
     def work_per_activity(path):
         out, n = [], 0

@@ -26,8 +26,8 @@ from commplan_study.errors import BadInput
 from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
 from commplan_study.trial.env import DEFAULT_MAX_STEPS
 from commplan_study.trial.loop import run_trial
-from planner import comm
-from planner.policies import Decision
+from planner.kitchen import comm
+from planner.kitchen.policies import Decision
 
 CONDITIONS = ("Silent", "Hand-crafted", "CommPlan", "Oracle")
 

@@ -6,7 +6,7 @@ It is wrapped for pomdp_py (1.3.5) as
     KitchenState(s, s_rc, x)   hashable pomdp_py.State (the particle row of ours)
     KitchenAction(a)           POMDP action id 0..12 (0..6 task actions, 7..12 messages)
     KitchenObservation(code)   the int observation code of `KitchenPOMDP.step`
-                               (`planner.pomdp.encode_observation`)
+                               (`planner.kitchen.pomdp.encode_observation`)
     KitchenBlackbox            pomdp_py.BlackboxModel: `sample(state, action)` calls `pomdp.step` on
                                a 1-particle batch with uniforms from a seeded numpy Generator
     GreedyRollout              the rollout policy and policy model: our greedy `default_action`,
@@ -54,9 +54,9 @@ from commplan_study import seeds
 from commplan_study.conditions import make_policy
 from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
 from commplan_study.trial.loop import run_trial
-from planner import comm
-from planner.policies import PlannedPolicy
-from planner.pomdp import encode_observation, observed_task_state
+from planner.kitchen import comm
+from planner.kitchen.policies import PlannedPolicy
+from planner.kitchen.pomdp import encode_observation, observed_task_state
 
 DEFAULT_MAX_STEPS = 400
 TERMINAL_OBSERVATION = -1   # what a finished task "observes" when POMCP keeps simulating past it

@@ -31,7 +31,7 @@ from commplan_study.design.protocol import Protocol, parse_protocol, with_overri
 from commplan_study.errors import BadInput
 from commplan_study.humans.simulated import SimulatedHuman
 from commplan_study.runner.study import trial_progress
-from planner import comm
+from planner.kitchen import comm
 
 CONDITIONS = ("Silent", "Hand-crafted", "CommPlan")
 CONTRASTS = (("CommPlan", "Silent"), ("CommPlan", "Hand-crafted"))

@@ -14,7 +14,7 @@ from commplan_study.learning.demonstrations import (DEFAULT_DEMOS, DEMO_CONDITIO
 from commplan_study.learning.fitting import DEFAULT_HELDOUT, DEFAULT_PRIOR, learn, provenance
 from commplan_study.learning.model_file import save_model
 from planner.amm import DirichletPrior
-from planner.human_model import DEFAULT_FEATURE_MAP, FEATURE_MAPS
+from planner.kitchen.human_model import DEFAULT_FEATURE_MAP, FEATURE_MAPS
 
 
 def add_parser(sub) -> None:

@@ -42,8 +42,8 @@ from commplan_study.design.questionnaire import QuestionnaireSection
 from commplan_study.errors import BadInput, read_input
 from commplan_study.humans import simulated  # the population of simulated participants
 from commplan_study.seeds import DEMONSTRATOR_SEED
-from planner.comm import CommParams
-from planner.task import TaskParams
+from planner.kitchen.comm import CommParams
+from planner.kitchen.task import TaskParams
 
 BUILTIN = ("hri2020", "hri2020-live", "hri2020-pool", "quick", "demo")
 # the study name is written into every log's metadata and the manifest: a plain name
@@ -92,13 +92,13 @@ class StudySection(_Section):
 
 
 class TaskSection(_Section):
-    """Task MMDP parameters a protocol may set (planner.task.TaskParams)."""
+    """Task MMDP parameters a protocol may set (planner.kitchen.task.TaskParams)."""
 
     timestep_s: float = Field(gt=0)
 
 
 class CommunicationSection(_Section):
-    """Communication cost, Eq. (1) and the commitment reward (planner.comm.CommParams)."""
+    """Communication cost, Eq. (1) and the commitment reward (planner.kitchen.comm.CommParams)."""
 
     h_rc_s: float = Field(gt=0)
     rho_a: float = Field(gt=0)
@@ -121,7 +121,7 @@ class HumanModelSection(_Section):
     p_t: _Probability
     p_a: _Probability
     # the pace she is believed to lose while a message is spoken, priced as a cost of the message
-    # (planner.human_model.HumanModelParams); 0: the paper's model, which has no such loss
+    # (planner.kitchen.human_model.HumanModelParams); 0: the paper's model, which has no such loss
     listen_slowdown: float = Field(default=0.0, ge=0, le=1)
     # the interim model file (from `learn`), relative to the protocol's folder; none: the embedded one
     model: str | None = None

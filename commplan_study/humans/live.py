@@ -2,7 +2,7 @@
 
 Each step the trial loop asks her for (a_H, a_HC): the move key she held (or last tapped) during
 the step, and the latest "I am going to L_k" key. The task completes an activity with one `wait`
-at its landmark (planner.task); a person's activity takes time and attention, so here it starts
+at its landmark (planner.kitchen.task); a person's activity takes time and attention, so here it starts
 with that `wait` and then takes `LiveSection.*_steps` steps of holding the work key (Space), while
 her moves are refused: she cannot watch the robot for free. The page shows the progress.
 
@@ -22,8 +22,8 @@ import time
 
 import numpy as np
 
-from planner import comm
-from planner.task import (COOKED_AT_L1, COOKED_AT_L2, HAVE_INGREDIENTS, HUMAN_ACTIONS,
+from planner.kitchen import comm
+from planner.kitchen.task import (COOKED_AT_L1, COOKED_AT_L2, HAVE_INGREDIENTS, HUMAN_ACTIONS,
                           NEED_INGREDIENTS, KitchenTask)
 
 MOVES = ("up", "down", "left", "right")

@@ -27,8 +27,8 @@ import numpy as np
 
 from commplan_study.errors import BadInput
 from commplan_study.log import read_trial
-from planner import comm
-from planner.task import HUMAN_ACTIONS, HUMAN_MOVES, HUMAN_WAIT, KitchenTask
+from planner.kitchen import comm
+from planner.kitchen.task import HUMAN_ACTIONS, HUMAN_MOVES, HUMAN_WAIT, KitchenTask
 
 _ACTION_INDEX = {name: i for i, name in enumerate(HUMAN_ACTIONS)}
 _SUBGOAL_INDEX = {name: i for i, name in enumerate(comm.SUBGOALS)}

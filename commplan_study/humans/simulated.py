@@ -1,6 +1,6 @@
 """Simulated participants: the ground-truth human of a simulated study.
 
-This is *not* the robot's model of the human (planner.human_model): it is the person the robot
+This is *not* the robot's model of the human (planner.kitchen.human_model): it is the person the robot
 works with, drawn from a population written in the protocol. Keeping the two apart is what lets a
 simulated study measure the planner against model mismatch, as a study with people does. She is a
 `HumanSource` (humans.base).
@@ -21,7 +21,7 @@ of its way out), and reacts to the robot's messages:
   uniformly drawn other landmark), `answer_delay_s` after the question (0: in the same step, as the
   robot's model assumes); unasked, she volunteers her subgoal with probability p_a per step.
 
-Where she departs from the robot's model (planner.human_model assumes none of this; each is a
+Where she departs from the robot's model (planner.kitchen.human_model assumes none of this; each is a
 participant parameter, 0 = as the model):
 
 - listening costs time: while a message is being spoken (comm.speech_steps) she
@@ -49,8 +49,8 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
-from planner import comm
-from planner.task import (COOKED_AT_L1, COOKED_AT_L2, HAVE_INGREDIENTS, HUMAN_DOWN, HUMAN_LEFT,
+from planner.kitchen import comm
+from planner.kitchen.task import (COOKED_AT_L1, COOKED_AT_L2, HAVE_INGREDIENTS, HUMAN_DOWN, HUMAN_LEFT,
                           HUMAN_MOVES, HUMAN_RIGHT, HUMAN_UP, HUMAN_WAIT, N_MEALS,
                           NEED_INGREDIENTS, KitchenTask)
 
@@ -137,7 +137,7 @@ class ParticipantParams:
                 raise ValueError(f"{f.name} must be a probability in [0, 1], got {v}")
 
 
-# the parameters the robot's model also has (planner.human_model.HumanModelParams), and those it
+# the parameters the robot's model also has (planner.kitchen.human_model.HumanModelParams), and those it
 # has not: how she departs from it
 MODEL_RESPONSE = ("p_c1", "p_c2", "p_r", "p_t", "p_a")
 DEPARTURES = ("listen_slowdown", "interrupt_slowdown", "annoyance", "answer_delay_s", "arm_margin")

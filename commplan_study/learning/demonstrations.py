@@ -21,10 +21,10 @@ from commplan_study.log import TrialLogWriter, read_trial
 from commplan_study.trial.env import DEFAULT_MAX_STEPS
 from commplan_study.trial.loop import run_trial, trial_metadata
 from planner import amm as A
-from planner import comm
-from planner.human_model import KitchenFeatures
-from planner.policies import GreedyNoComm
-from planner.task import HUMAN_ACTIONS, STAGE_NAMES
+from planner.kitchen import comm
+from planner.kitchen.human_model import KitchenFeatures
+from planner.kitchen.policies import GreedyNoComm
+from planner.kitchen.task import HUMAN_ACTIONS, STAGE_NAMES
 
 # The embedded default: the paper's data size (3 people, 12 training and 3 test sequences). The
 # demonstrators are drawn from their own population seed (seeds.DEMONSTRATOR_SEED), which no
@@ -128,7 +128,7 @@ def sequence_of_records(path: Path, records: list[dict], features: KitchenFeatur
         try:
             stage = _STAGE_INDEX[rec["state"]["human_stage"]]
             if stage < 0:
-                break  # all sandwiches made: the AMM ends here (planner.human_model)
+                break  # all sandwiches made: the AMM ends here (planner.kitchen.human_model)
             field = "state.human_cell"
             x, y = rec["state"]["human_cell"]
             if not (0 <= x < task.nx and 0 <= y < task.ny):

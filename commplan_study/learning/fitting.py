@@ -21,7 +21,7 @@ from commplan_study.learning.demonstrations import (DEFAULT_DEMOS, demonstrators
                                                    split_heldout)
 from commplan_study.learning.model_file import DEFAULT_MODEL_PATH, save_model
 from planner import amm as A
-from planner.human_model import DEFAULT_FEATURE_MAP, N_ACTIONS, N_SUBGOALS, SIZES, KitchenFeatures
+from planner.kitchen.human_model import DEFAULT_FEATURE_MAP, N_ACTIONS, N_SUBGOALS, SIZES, KitchenFeatures
 
 DEFAULT_PRIOR = A.DirichletPrior(alpha=0.5, stickiness=1.0)
 DEFAULT_HELDOUT = 1

@@ -1,6 +1,6 @@
 """Model files: the interim AMM as an .npz that records what data and settings made it.
 
-The package ships one, `commplan_study/data/default_interim_model.npz`, made by
+The package ships one, `planner/kitchen/data/default_interim_model.npz`, made by
 `learning.fitting.build_default_model` from demonstrations it regenerates from a fixed seed; with
 hand-set compliance and response it is the robot's default human model (`default_human_model`).
 """
@@ -18,10 +18,11 @@ from commplan_study import models
 from commplan_study.errors import BadInput
 from commplan_study.files import sha256_file, write_atomic
 from planner import amm as A
-from planner.human_model import CompleteHumanModel, HumanModelParams, KitchenFeatures
+from planner import kitchen
+from planner.kitchen.human_model import CompleteHumanModel, HumanModelParams, KitchenFeatures
 
 MODEL_FORMAT = "commplan-study/interim-amm/1"
-DEFAULT_MODEL_PATH = Path(__file__).parents[1] / "data" / "default_interim_model.npz"
+DEFAULT_MODEL_PATH = Path(kitchen.__file__).parent / "data" / "default_interim_model.npz"
 
 
 def save_model(path: Path, amm: A.AMM, provenance: dict) -> None:
@@ -71,7 +72,7 @@ def load_default_model(task, comm_model, params: HumanModelParams | None = None,
 def default_human_model(params: tuple = (), path: str | None = None) -> CompleteHumanModel:
     """The robot's complete human model: the interim model at `path` (None: the embedded one) with
     compliance and response parameters `params` ((name, value) pairs of
-    planner.human_model.HumanModelParams; () = defaults)."""
+    planner.kitchen.human_model.HumanModelParams; () = defaults)."""
     return load_default_model(models.default_task(), models.default_comm(),
                               HumanModelParams(**dict(params)),
                               DEFAULT_MODEL_PATH if path is None else Path(path))

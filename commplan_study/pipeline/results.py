@@ -15,7 +15,7 @@ from pathlib import Path
 from commplan_study import __version__
 from commplan_study.design.protocol import Protocol
 from commplan_study.files import marked_block, publish_block, write_all
-from planner.comm import MESSAGE_KINDS, MESSAGE_TYPE, ROBOT_MESSAGES
+from planner.kitchen.comm import MESSAGE_KINDS, MESSAGE_TYPE, ROBOT_MESSAGES
 
 RESULTS_JSON = "results/results.json"
 RESULTS_MD = "results/results.md"

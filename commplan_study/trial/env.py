@@ -11,7 +11,7 @@ the task moves on. One step (Sec. 3-6):
     task: s' ~ T(.|s, a_H, a_R); task reward, collision, safety stop
     comm: the cost of a_RC (Eq. 1), the commitment reward, s_RC' = T_pc(s_RC, a_RC, ...)
 
-`observation` is what the robot senses (`planner.policies.Observation`); `reward` is the shared
+`observation` is what the robot senses (`planner.kitchen.policies.Observation`); `reward` is the shared
 reward of the step (task + communication); `terminated`: all four meals are done; `truncated`: the
 step limit was reached first (then the trial is not completed). `info["record"]` is the step as
 the log records it (schema v1, ARCHITECTURE.md).
@@ -31,9 +31,9 @@ import numpy as np
 
 from commplan_study.errors import BadInput
 from commplan_study.humans.base import HumanSource
-from planner import comm
-from planner.policies import Observation
-from planner.task import HUMAN_ACTIONS, HUMAN_WAIT, L5, L6, LANDMARKS, POUR, ROBOT_ACTIONS, KitchenTask
+from planner.kitchen import comm
+from planner.kitchen.policies import Observation
+from planner.kitchen.task import HUMAN_ACTIONS, HUMAN_WAIT, L5, L6, LANDMARKS, POUR, ROBOT_ACTIONS, KitchenTask
 
 DEFAULT_MAX_STEPS = 1500  # 450 s: three times the paper's slowest mean task time
 

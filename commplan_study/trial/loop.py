@@ -9,9 +9,9 @@ from commplan_study.humans.base import HumanSource
 from commplan_study.log import TrialLogWriter, summarize_steps
 from commplan_study.trial.env import DEFAULT_MAX_STEPS, KitchenEnv, trial_streams
 from commplan_study.trial.wrappers import RealTimePacing, TrialLogging
-from planner import comm
-from planner.policies import Decision, Policy
-from planner.task import KitchenTask
+from planner.kitchen import comm
+from planner.kitchen.policies import Decision, Policy
+from planner.kitchen.task import KitchenTask
 
 
 def run_trial(task: KitchenTask, comm_model: comm.CommModel, policy: Policy, human: HumanSource,

@@ -13,7 +13,7 @@ from __future__ import annotations
 import time
 
 from commplan_study.log import TrialLogWriter
-from planner import comm
+from planner.kitchen import comm
 
 
 class Wrapper:

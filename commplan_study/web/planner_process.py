@@ -13,7 +13,7 @@ import collections
 import multiprocessing
 import time
 
-from planner.policies import Decision, Observation, PlannedPolicy
+from planner.kitchen.policies import Decision, Observation, PlannedPolicy
 
 GRACE_S = 0.01  # a decision may take the budget plus this (the issue's bar: p99 <= 0.31 s)
 
@@ -105,7 +105,7 @@ class PlannerProcess:
 
 
 class RemotePolicy:
-    """A `planner.policies.Policy` whose decisions come from the planner process. `fallback(s)`
+    """A `planner.kitchen.policies.Policy` whose decisions come from the planner process. `fallback(s)`
     is the robot action of a step whose decision missed the deadline."""
 
     def __init__(self, process: PlannerProcess, condition: str, fallback):

@@ -32,7 +32,7 @@ from commplan_study.runner.session import parse_participant, participant_session
 from commplan_study.runner.study import pending, run_trials
 from commplan_study.web.planner_process import PlannerProcess
 from commplan_study.web.server import LiveServer
-from planner import comm
+from planner.kitchen import comm
 
 COUNTDOWN_S = 3
 DEFAULT_PORT = 8765

@@ -1,8 +1,8 @@
 """Belief tracking over an enumerated state set, for the benchmark problems: beliefs are values
-(`ExactBelief`, `ParticleBelief`, each with `sample`), updated by a `planner.belief.BeliefUpdater`
+(`ExactBelief`, `ParticleBelief`, each with `sample`), updated by a `planner.solver.belief.BeliefUpdater`
 (`ExactUpdater`, `ParticleUpdater`).
 
-Kept apart from the solver on purpose: ``planner.despot`` only ever sees sampled particles.
+Kept apart from the solver on purpose: ``planner.solver.despot`` only ever sees sampled particles.
 The reference DESPOT tracks the benchmark beliefs exactly too (``Tau`` in its Tag and
 RockSample models: a particle set holding every reachable state with its exact weight).
 """

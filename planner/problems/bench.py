@@ -1,4 +1,4 @@
-"""Closed-loop benchmark of :class:`planner.despot.Despot` on Tiger, Tag and RockSample(7,8).
+"""Closed-loop benchmark of :class:`planner.solver.despot.Despot` on Tiger, Tag and RockSample(7,8).
 
 Protocol of the reference evaluator (AdaCompNUS/despot, ``Evaluator``): each run draws a
 true start state, then for at most ``sim_len`` = 90 steps samples K particles from the exact
@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.despot import Despot
+from planner.solver.despot import Despot
 from planner.problems.rocksample import RockSample
 from planner.problems.tag import Tag
 from planner.problems.tiger import Tiger

@@ -16,7 +16,7 @@ import numpy as np
 import scipy.sparse as sp
 from numba import njit
 
-from planner.despot import Kernels, batch_step
+from planner.solver.despot import Kernels, batch_step
 from planner.problems._mdp import COMPASS, value_iteration
 from planner.problems.belief import ExactUpdater, ParticleUpdater
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from planner.despot import Kernels, batch_step
+from planner.solver.despot import Kernels, batch_step
 from planner.problems.belief import ExactBelief, ExactUpdater
 
 LISTEN, OPEN_LEFT, OPEN_RIGHT = 0, 1, 2

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.task import L3, L4, L6, LANDMARKS
+from planner.kitchen.task import L3, L4, L6, LANDMARKS
 
 NO_MESSAGE = -1
 ROBOT_MESSAGES = (

@@ -2,9 +2,9 @@
 
     belief = updater.update(belief, action, observation)
 
-gives the belief after taking `action` and seeing `observation`. The solver (`planner.despot`)
+gives the belief after taking `action` and seeing `observation`. The solver (`planner.solver.despot`)
 never updates a belief; the callers do, with one of these: the kitchen's exact belief over x_H
-(`planner.policies.SubgoalUpdater`), and the benchmark problems' exact and particle beliefs
+(`planner.kitchen.policies.SubgoalUpdater`), and the benchmark problems' exact and particle beliefs
 (`planner.problems.belief`).
 """
 

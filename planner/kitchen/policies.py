@@ -18,8 +18,8 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
-from planner import comm
-from planner.task import (GO_CUP, GO_REFILL, HAVE_INGREDIENTS, L1, L2, L5, NEED_INGREDIENTS,
+from planner.kitchen import comm
+from planner.kitchen.task import (GO_CUP, GO_REFILL, HAVE_INGREDIENTS, L1, L2, L5, NEED_INGREDIENTS,
                           KitchenTask)
 
 
@@ -52,7 +52,7 @@ class KitchenBelief(NamedTuple):
 
 
 class SubgoalUpdater:
-    """The kitchen's `planner.belief.BeliefUpdater`: exact Bayes over x_H with the robot's model
+    """The kitchen's `planner.solver.belief.BeliefUpdater`: exact Bayes over x_H with the robot's model
     of the human (`human_model.belief_update`), in the communication context its message made.
     `action` is the robot's (a_R, a_RC) of the step, `observation` the next `Observation`."""
 

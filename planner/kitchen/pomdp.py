@@ -31,9 +31,9 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from planner import comm
-from planner.despot import Kernels, batch_step
-from planner.task import HUMAN_ACTIONS, L3, L4, L6, POUR, ROBOT_ACTIONS, KitchenTask
+from planner.kitchen import comm
+from planner.solver.despot import Kernels, batch_step
+from planner.kitchen.task import HUMAN_ACTIONS, L3, L4, L6, POUR, ROBOT_ACTIONS, KitchenTask
 
 N_TASK_ACTIONS = len(ROBOT_ACTIONS)
 N_SUBGOALS = len(comm.SUBGOALS)
@@ -86,7 +86,7 @@ def _inverse_cdf(probs: np.ndarray, u: np.ndarray) -> np.ndarray:
 
 
 class KitchenPOMDP:
-    """Implements `planner.despot.GenerativePOMDP` for the kitchen.
+    """Implements `planner.solver.despot.GenerativePOMDP` for the kitchen.
 
     `messages`: the subset of A_RC the robot may use (empty for Silent and Hand-crafted, whose
     actions are chosen with A_RC empty; all six for CommPlan).

@@ -25,9 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner import comm
+from planner.kitchen import comm
 from planner.amm import AMM, normalize, t_px
-from planner.task import (HUMAN_ACTIONS, HUMAN_DOWN, HUMAN_LEFT, HUMAN_MOVES, HUMAN_RIGHT, HUMAN_UP,
+from planner.kitchen.task import (HUMAN_ACTIONS, HUMAN_DOWN, HUMAN_LEFT, HUMAN_MOVES, HUMAN_RIGHT, HUMAN_UP,
                          HUMAN_WAIT, L1, L2, L3, L4, L5, KitchenTask)
 
 N_SUBGOALS = len(comm.SUBGOALS)
@@ -42,7 +42,7 @@ WRAP_OF_STATION = {L1: L3, L2: L4}
 
 FEATURE_MAPS = ("position", "position-stage")
 DEFAULT_FEATURE_MAP = "position-stage"  # predicts held-out demonstrations better (commplan_study.learning)
-N_STAGES = 4  # need-ingredients, have-ingredients, cooked-at-L1, cooked-at-L2 (planner.task)
+N_STAGES = 4  # need-ingredients, have-ingredients, cooked-at-L1, cooked-at-L2 (planner.kitchen.task)
 
 
 class KitchenFeatures:

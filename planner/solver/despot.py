@@ -21,7 +21,7 @@ Semantics follow the C++ reference (AdaCompNUS/despot, ``src/solver/despot.cpp``
 
 Speed: the whole trial loop - descent, expansion of every legal action over all scenarios at a
 node, bounds, rollouts, backup, pruning - is compiled code over array-backed trees
-(:mod:`planner.despot_search`), one copy per problem with the problem's kernels bound in
+(:mod:`planner.solver.despot_search`), one copy per problem with the problem's kernels bound in
 (:func:`bind`). Python only keeps the clock between chunks of trials (numba code that reads a
 clock cannot be cached) and grows the node arrays when a chunk reports that the next trial
 might not fit.
@@ -42,8 +42,8 @@ from typing import Callable, NamedTuple, Protocol, runtime_checkable
 import numpy as np
 from numba import njit
 
-from planner import despot_search
-from planner.despot_search import DV, EXPANDED, LO, MAXDEPTH, NP, NQ, NV, QA, RUN_BUDGET, \
+from planner.solver import despot_search
+from planner.solver.despot_search import DV, EXPANDED, LO, MAXDEPTH, NP, NQ, NV, QA, RUN_BUDGET, \
     RUN_FULL, SIMS, TRIALS, UP, VA, VNQ, VQ
 
 __all__ = ["GenerativePOMDP", "WithLowerBound", "WithLegalActions", "StepResult", "Kernels",
@@ -166,7 +166,7 @@ _bound: dict = {}
 
 
 def bind(kernels: Kernels):
-    """The compiled search for one problem's kernels: a copy of :mod:`planner.despot_search`
+    """The compiled search for one problem's kernels: a copy of :mod:`planner.solver.despot_search`
     with its kernel globals bound by imports, written once under the cache directory
     ($COMMPLAN_CACHE or ~/.cache/commplan-study) and imported, so numba caches it like any
     module. The copy's name hashes the template and the kernels' module sources, so editing

@@ -1,0 +1,1 @@
+"""The generic online solver: DESPOT, its compiled search, the belief-updater interface."""
