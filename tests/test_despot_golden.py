@@ -92,7 +92,7 @@ def test_a_changed_tie_rule_fails_the_comparison(tmp_path, monkeypatch, models):
     """The comparison is not blind to the search's semantics: the same cases searched with one
     tie rule changed (the descent's action choice, "first max" as the reference, made "last
     max") must no longer all match. The changed template is bound into a cache of its own."""
-    from planner import despot, despot_search
+    from planner.solver import despot, despot_search
 
     source = Path(despot_search.__file__).read_text()
     first_max = "if qf[q, UP] > qf[qstar, UP]:"
@@ -112,7 +112,7 @@ def test_discount_powers_are_exactly_rounded():
     """Against an independent computation: 60-digit decimal powers rounded to the nearest double."""
     from decimal import Decimal, getcontext
 
-    from planner.despot import discount_powers
+    from planner.solver.despot import discount_powers
 
     getcontext().prec = 60
     for gamma in (0.95, 0.99, 1.0, 0.5):
