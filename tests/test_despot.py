@@ -27,7 +27,7 @@ def _despot_value(model, solver: Despot, particles, u) -> float:
     streams, by exhaustive recursion with a per-scenario loop: the independent reference the
     vectorised solver must agree with. Leaf/default values follow the solver's definition:
     the model's lower bound if it has one, else the constant default action's rollout."""
-    K, D, g = len(particles), solver.depth, model.discount
+    K, D, g = len(particles), solver.D, model.discount
     k = model.kernels
     has_lb = k.lower_bound is not None
 
@@ -73,7 +73,7 @@ def _despot_value(model, solver: Despot, particles, u) -> float:
 @pytest.mark.parametrize("analytic_lb", [True, False])
 def test_bounds_bracket_and_converge_to_exact_despot_value(analytic_lb):
     model = Tiger(analytic_lower_bound=analytic_lb)
-    solver = Despot(model, n_scenarios=12, depth=4, lam=0.0, xi=0.95, rollout_depth=3)
+    solver = Despot(model, K=12, D=4, lam=0.0, xi=0.95, rollout_depth=3)
     particles = _tiger_particles(0.5, 12, seed=3)
     u = np.random.default_rng(7).random((12, 4, model.n_random))
     exact = _despot_value(model, solver, particles, u)
@@ -90,7 +90,7 @@ def test_upper_at_least_lower_at_root_on_benchmarks():
     rng = np.random.default_rng(0)
     for model, budget in [(RockSample(), 30), (Tag(), 3)]:
         particles = model.initial_belief()[0].sample(200, rng)
-        _, st = Despot(model, n_scenarios=200).plan(particles, np.random.default_rng(1),
+        _, st = Despot(model, K=200).plan(particles, np.random.default_rng(1),
                                                     trials=budget)
         assert st.root_upper >= st.root_lower
         assert st.trials == budget and st.nodes_expanded >= 1
@@ -100,7 +100,7 @@ def test_upper_at_least_lower_at_root_on_benchmarks():
 def test_anytime_more_trials_never_worsen_root_bounds(lam):
     model = RockSample()
     particles = model.initial_belief()[0].sample(300, np.random.default_rng(5))
-    solver = Despot(model, n_scenarios=300, lam=lam)
+    solver = Despot(model, K=300, lam=lam)
     lowers, uppers = [], []
     for n in [1, 2, 4, 8, 16, 32, 64]:
         _, st = solver.plan(particles, np.random.default_rng(11), trials=n)
@@ -162,7 +162,7 @@ class _StopOrWait:
 
 
 def test_terminal_states_have_zero_future_value():
-    solver = Despot(_StopOrWait(), n_scenarios=10, depth=5)
+    solver = Despot(_StopOrWait(), K=10, D=5)
     action, st = solver.plan(np.zeros(10, np.int64), np.random.default_rng(0), trials=1000)
     assert action == 0
     assert st.root_lower == pytest.approx(1.0)
@@ -176,13 +176,13 @@ class _IllegalBest(_StopOrWait):
 
 
 def test_illegal_actions_are_never_searched_or_chosen():
-    action, _ = Despot(_IllegalBest(), n_scenarios=5, depth=4).plan(
+    action, _ = Despot(_IllegalBest(), K=5, D=4).plan(
         np.zeros(5, np.int64), np.random.default_rng(0), trials=200)
     assert action == 0
 
 
 def test_budget_validation_and_stats_type():
-    solver = Despot(Tiger(), n_scenarios=10, depth=5)
+    solver = Despot(Tiger(), K=10, D=5)
     p = np.zeros(10, np.int64)
     with pytest.raises(ValueError):
         solver.plan(p, np.random.default_rng(0))
@@ -202,7 +202,7 @@ def test_tiger_root_action_matches_exact_optimal_policy(p_right, expected):
     assert q.argmax() == expected and np.sort(q)[-1] - np.sort(q)[-2] > 1.0
     model = Tiger()
     particles = _tiger_particles(p_right, 500, seed=int(p_right * 1000))
-    action, _ = Despot(model, n_scenarios=500, depth=90).plan(
+    action, _ = Despot(model, K=500, D=90).plan(
         particles, np.random.default_rng(0), trials=300)
     assert action == expected
 
@@ -242,9 +242,9 @@ class _WideTiger(Tiger):
 def test_states_with_trailing_axes_give_the_same_search():
     flat = _tiger_particles(0.6, 200, seed=9)
     wide = np.stack([flat, np.full(200, 7), np.arange(200)], axis=1).astype(np.int64)
-    a1, s1 = Despot(Tiger(), n_scenarios=200, depth=20).plan(flat, np.random.default_rng(4),
+    a1, s1 = Despot(Tiger(), K=200, D=20).plan(flat, np.random.default_rng(4),
                                                               trials=40)
-    a2, s2 = Despot(_WideTiger(), n_scenarios=200, depth=20).plan(wide, np.random.default_rng(4),
+    a2, s2 = Despot(_WideTiger(), K=200, D=20).plan(wide, np.random.default_rng(4),
                                                                   trials=40)
     assert a1 == a2
     assert (s1.root_lower, s1.root_upper, s1.nodes_expanded) == (s2.root_lower, s2.root_upper,
@@ -299,7 +299,7 @@ class _IllegalDefault(_IllegalBest):
 @pytest.mark.parametrize("trials", [0, 50])   # 0: the root is never expanded
 @pytest.mark.parametrize("prefer_default", [0.0, 0.5])
 def test_root_never_returns_an_illegal_default_action(prefer_default, trials):
-    solver = Despot(_IllegalDefault(), n_scenarios=5, depth=4, lam=0.1,
+    solver = Despot(_IllegalDefault(), K=5, D=4, lam=0.1,
                     prefer_default=prefer_default)
     action, _ = solver.plan(np.zeros(5, np.int64), np.random.default_rng(0), trials=trials)
     assert action == 0  # the best legal action, not the default policy's illegal one
@@ -313,13 +313,13 @@ def test_full_node_arrays_grow_under_an_effort_budget_and_stop_a_wall_clock_sear
     monkeypatch.setattr(despot, "_NODE_ARRAYS", threading.local())   # no other test's arrays
     model = RockSample()
     particles = model.initial_belief()[0].sample(50, np.random.default_rng(5))
-    grown = Despot(model, n_scenarios=50, depth=10)
+    grown = Despot(model, K=50, D=10)
     grown.plan(particles, np.random.default_rng(1), trials=1)
     size = grown._tree[0][0].shape[0]
     _, st = grown.plan(particles, np.random.default_rng(1), trials=400)
     assert st.trials == 400 and grown._tree[0][0].shape[0] > size
     monkeypatch.setattr(despot, "_NODE_ARRAYS", threading.local())   # not the grown arrays
-    timed = Despot(model, n_scenarios=50, depth=10)
+    timed = Despot(model, K=50, D=10)
     _, st = timed.plan(particles, np.random.default_rng(1), time_s=30.0)
     # stopped by the full arrays (the effort run shows 400 trials do not close the root's gap)
     assert timed._tree[0][0].shape[0] == size and st.wall_s < 30.0 and st.trials < 400
@@ -327,7 +327,7 @@ def test_full_node_arrays_grow_under_an_effort_budget_and_stop_a_wall_clock_sear
 
 def test_prefault_allocates_the_searchs_arrays_and_touches_their_head():
     model = RockSample()
-    solver = Despot(model, n_scenarios=40, depth=6)
+    solver = Despot(model, K=40, D=6)
     assert solver.prefault(40, 1) >= 0.0
     vi, *_, pool_state, _ = solver._tree[0]
     worst = 6 * model.n_actions * 40
@@ -347,22 +347,22 @@ def test_the_solvers_of_a_thread_share_node_arrays_and_decide_as_with_new_ones(m
 
     def fresh_decision():
         monkeypatch.setattr(despot, "_NODE_ARRAYS", threading.local())
-        return Despot(model, n_scenarios=60, depth=20).plan(particles, np.random.default_rng(2),
+        return Despot(model, K=60, D=20).plan(particles, np.random.default_rng(2),
                                                           trials=80)
     expected = fresh_decision()
-    first = Despot(model, n_scenarios=60, depth=20)
+    first = Despot(model, K=60, D=20)
     first.plan(model.initial_belief()[0].sample(60, np.random.default_rng(9)),
                np.random.default_rng(3), trials=300)   # leaves another tree in the arrays
     for a in first._tree[0][:6]:
         a[first._tree[0][6][despot.NV] + 1:] = 7   # and what is past it is garbage
-    second = Despot(model, n_scenarios=60, depth=20)
+    second = Despot(model, K=60, D=20)
     action, st = second.plan(particles, np.random.default_rng(2), trials=80)
     assert second._tree[0][0] is first._tree[0][0]
     assert (action, st.trials, st.nodes_expanded, st.simulations, st.root_lower, st.root_upper) == (
         expected[0], expected[1].trials, expected[1].nodes_expanded, expected[1].simulations,
         expected[1].root_lower, expected[1].root_upper)
     other = []   # another thread has arrays of its own
-    t = threading.Thread(target=lambda: other.append(Despot(model, n_scenarios=60, depth=20)
+    t = threading.Thread(target=lambda: other.append(Despot(model, K=60, D=20)
                                                      ._buffers(60, 1, model.n_actions)))
     t.start(), t.join()
     assert other[0][0][0] is not first._tree[0][0]
@@ -415,14 +415,14 @@ def test_tag_rollout_is_the_references_default_policy(policy):
         obs = int(o[0])
         b = updater.update(belief, 0, obs)
         particles = b.sample(40, rng)
-        solver = Despot(model, n_scenarios=40, depth=25, rollout_depth=25, lam=0.01)
+        solver = Despot(model, K=40, D=25, rollout_depth=25, lam=0.01)
         _, st = solver.plan(particles, np.random.default_rng(obs), trials=0)
         u = np.random.default_rng(obs).random((40, 25, model.n_random))
         ref = _reference_rollout(model, [(int(s), k) for k, s in enumerate(particles)], u, 0, 25,
                                  policy == "mode")
         assert st.trials == 0
         assert st.root_lower == pytest.approx(ref / 40, abs=1e-9)
-        _, st_other = Despot(other, n_scenarios=40, depth=25, rollout_depth=25,
+        _, st_other = Despot(other, K=40, D=25, rollout_depth=25,
                              lam=0.01).plan(particles, np.random.default_rng(obs), trials=0)
         differ += st_other.root_lower != st.root_lower
     assert differ >= 1     # the two policies are told apart by these beliefs

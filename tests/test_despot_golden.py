@@ -20,6 +20,8 @@ import pytest
 
 from planner.solver.despot import Despot
 
+# the recorded cases name K and D as the Python search did
+_PAPER = {"n_scenarios": "K", "depth": "D"}
 CASES = json.loads((Path(__file__).parent / "data" / "despot_python_decisions.json")
                    .read_text())["cases"]
 
@@ -48,7 +50,7 @@ def models():
 
 
 def _check(case, model):
-    solver = Despot(model, **case["solver"])
+    solver = Despot(model, **{_PAPER.get(k, k): v for k, v in case["solver"].items()})
     action, st = solver.plan(np.array(case["particles"]), np.random.default_rng(case["seed"]),
                              trials=case["trials"])
     assert (action, st.trials, st.nodes_expanded, st.depth_reached) == (

@@ -9,6 +9,7 @@ from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
 from commplan_study.conditions import make_policy
 from commplan_study.trial.loop import run_trial
 from planner.kitchen import comm
+from planner.kitchen.human_model import HumanModelParams
 from planner.kitchen.policies import Observation
 from planner.kitchen.pomdp import N_TASK_ACTIONS, KitchenPOMDP, commitment_bonus_left
 from planner.kitchen.task import POUR
@@ -65,7 +66,7 @@ def test_a_believed_listening_slowdown_prices_each_message_by_its_speech(task, c
                                                                          human_model, pomdp):
     """human_model.listen_slowdown b adds -b x speech steps to a message's reward in the model,
     and changes nothing else: same successors and observations, same reward for task actions."""
-    slow = default_human_model((("listen_slowdown", 0.25),))
+    slow = default_human_model(HumanModelParams(listen_slowdown=0.25))
     priced = KitchenPOMDP(task, comm_model, slow, discount=1.0)
     rng = np.random.default_rng(5)
     n = 200

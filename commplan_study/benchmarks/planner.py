@@ -21,13 +21,14 @@ from multiprocessing import get_context
 import numpy as np
 
 from commplan_study import models, seeds
-from commplan_study.conditions import DEFAULT_PLANNER, make_policy
+from commplan_study.conditions import make_policy
 from commplan_study.errors import BadInput
 from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
 from commplan_study.trial.env import DEFAULT_MAX_STEPS
 from commplan_study.trial.loop import run_trial
 from planner.kitchen import comm
 from planner.kitchen.policies import Decision
+from planner.solver.settings import DespotSettings
 
 CONDITIONS = ("Silent", "Hand-crafted", "CommPlan", "Oracle")
 
@@ -176,7 +177,7 @@ def bench_planner(*, trials: int, time_budget: float, effort: int | None, seed: 
     out["step_call_us"] = 1e6 * (time.perf_counter() - t0) / n_calls
 
     # quality: paired trials, same participants and seeds for every policy, on a process pool
-    settings = {"budget": {"trials": effort or DEFAULT_PLANNER["budget"]["trials"]}}
+    settings = {"budget": {"trials": effort or DespotSettings().trials}}
     if scenarios:
         settings["scenarios"] = scenarios
     out["quality_settings"] = settings

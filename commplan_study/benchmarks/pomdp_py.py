@@ -57,6 +57,7 @@ from commplan_study.trial.loop import run_trial
 from planner.kitchen import comm
 from planner.kitchen.policies import PlannedPolicy
 from planner.kitchen.pomdp import encode_observation, observed_task_state
+from planner.solver.settings import DespotSettings
 
 DEFAULT_MAX_STEPS = 400
 TERMINAL_OBSERVATION = -1   # what a finished task "observes" when POMCP keeps simulating past it
@@ -262,8 +263,8 @@ class POMCPPolicy(PlannedPolicy):
     def __init__(self, pomdp, *, time_s: float, max_depth: int = 30, discount: float = 1.0,
                  exploration_const: float | None = None, n_particles: int = 500,
                  reuse_tree: bool = False, name: str = "POMCP"):
-        super().__init__(name, pomdp, solver=None, budget={"time_s": float(time_s)},
-                         n_scenarios=n_particles)
+        super().__init__(name, pomdp, solver=None,
+                         settings=DespotSettings(K=n_particles, trials=None, T_max=float(time_s)))
         # the search budget is whatever PlannedPolicy makes of {"time_s": ...} for our DESPOT (it
         # may keep a reserve for the belief update), so both searches get the same time
         self.time_s = float(self.budget["time_s"])
@@ -295,7 +296,7 @@ class POMCPPolicy(PlannedPolicy):
         self._action = None
 
     def _belief_particles(self, s, s_rc):
-        rows = self.pomdp.particles(s, s_rc, self.belief, self.n_scenarios, self.rng)
+        rows = self.pomdp.particles(s, s_rc, self.belief, self.K, self.rng)
         by_x = {x: KitchenState(s, s_rc, x) for x in np.unique(rows[:, 2])}
         return pomdp_py.Particles([by_x[x] for x in rows[:, 2]])
 
@@ -436,7 +437,7 @@ def compare(task, cm, *, time_budget: float, trials: int, seed: int, log=None,
     say = log or (lambda msg: None)
     ours = make_policy("CommPlan", task, cm, settings={"budget": {"time_s": float(time_budget)}})
     ours_timed = _SearchTimer(ours)
-    opts = {"max_depth": ours.solver.depth, **(pomcp_options or {})}
+    opts = {"max_depth": ours.solver.D, **(pomcp_options or {})}
     pomcp = POMCPPolicy(ours.pomdp, time_s=time_budget, **opts)   # the same KitchenPOMDP object
 
     rows = {"ours": [], "pomcp": []}
@@ -477,7 +478,7 @@ def compare(task, cm, *, time_budget: float, trials: int, seed: int, log=None,
         "pomcp_illegal_actions": sp["illegal_actions"],
         "pomcp_settings": {"max_depth": pomcp.max_depth, "discount": pomcp.discount,
                            "exploration_const": pomcp.exploration_const,
-                           "n_particles": pomcp.n_scenarios, "reuse_tree": pomcp.reuse_tree},
+                           "n_particles": pomcp.K, "reuse_tree": pomcp.reuse_tree},
         # ours
         "ours_mean_shared_reward": m_o, "ours_se": se_o, "ours_rewards": r_o,
         "ours_completed": sum(r["completed"] for r in rows["ours"]),

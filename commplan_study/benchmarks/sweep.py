@@ -70,7 +70,7 @@ def _trial(raw: bytes, path: str, overrides: dict, condition: str, k: int) -> di
     pkey = (key, condition)
     policy = _CACHE.get(pkey)
     if policy is None:
-        policy = _CACHE[pkey] = make_policy(condition, task, cm, proto.planner_settings(),
+        policy = _CACHE[pkey] = make_policy(condition, task, cm, proto.robot_settings(),
                                             model_path=proto.model_path())
     pilot = proto.settings.pilot.seed
     human = SimulatedHuman(task, proto.population().participant(pilot, k), cm)

@@ -55,13 +55,14 @@ def one_trial(condition: str | None, seed: int, out: Path, *, participant: int =
               overwrite: bool = False, model: Path | None = None) -> dict:
     """Run one logged trial of `condition` against simulated participant k; returns the summary."""
     from commplan_study import models
-    from commplan_study.conditions import DEFAULT_PLANNER, make_policy
+    from commplan_study.conditions import make_policy
     from commplan_study.files import check_output_file
     from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
     from commplan_study.learning.model_file import check_not_demonstrators
     from commplan_study.log import TrialLogWriter
     from commplan_study.trial.env import DEFAULT_MAX_STEPS, check_seed
     from commplan_study.trial.loop import run_trial, trial_metadata
+    from planner.kitchen.settings import RobotSettings
 
     condition = condition or "CommPlan"
     check_seed(seed)
@@ -72,7 +73,7 @@ def one_trial(condition: str | None, seed: int, out: Path, *, participant: int =
     human = SimulatedHuman(task, DEFAULT_POPULATION.participant(study_seed, participant), comm_model)
     meta = trial_metadata(condition=condition, seed=seed, task=task, comm_model=comm_model,
                           human=human, participant=f"P{participant:02d}",
-                          planner_settings=DEFAULT_PLANNER)   # no protocol: the package defaults
+                          planner_settings=RobotSettings().record())  # no protocol: the defaults
     writer = TrialLogWriter(out, meta)
     return run_trial(task, comm_model, policy, human, seed, writer=writer,
                      max_steps=max_steps or DEFAULT_MAX_STEPS,

@@ -12,7 +12,7 @@ durations of the browser kitchen (`[live]`) and the forms (`[questionnaire]`, de
     proto = load_protocol("protocols/hri2020.toml")
     proto.settings.study.conditions      # ['Silent', 'Hand-crafted', 'CommPlan']
     proto.population()                   # humans.simulated.Population
-    proto.comm_params(), proto.task_params(), proto.planner_settings(), proto.sha256
+    proto.comm_params(), proto.task_params(), proto.robot_settings(), proto.sha256
 
 Every problem in a file is reported on one line that names the file, the field and what was
 expected (`BadInput`), never as a pydantic dump. The built-in protocols are the repository's
@@ -43,7 +43,10 @@ from commplan_study.errors import BadInput, read_input
 from commplan_study.humans import simulated  # the population of simulated participants
 from commplan_study.seeds import DEMONSTRATOR_SEED
 from planner.kitchen.comm import CommParams
+from planner.kitchen.human_model import HumanModelParams
+from planner.kitchen.settings import RobotSettings
 from planner.kitchen.task import TaskParams
+from planner.solver.settings import DespotSettings
 
 BUILTIN = ("hri2020", "hri2020-live", "hri2020-pool", "quick", "demo")
 # the study name is written into every log's metadata and the manifest: a plain name
@@ -260,6 +263,11 @@ class ProtocolSettings(_Section):
         if DEMONSTRATOR_SEED in (self.pilot.seed, self.study.seed):
             raise ValueError(f"seed {DEMONSTRATOR_SEED} is the demonstrators' (seeds.DEMONSTRATOR_SEED); "
                              "use another for study.seed and pilot.seed")
+        # a live step is paced at task.timestep_s and its decision must come within it
+        t_max, step = self.planner.budget.time_s, self.task.timestep_s
+        if t_max is not None and t_max > step:
+            raise ValueError(f"planner.budget.time_s ({t_max} s) is longer than a step "
+                             f"(task.timestep_s = {step} s); a decision must fit in its step")
         return self
 
 
@@ -312,19 +320,24 @@ class Protocol:
                           commitment_penalty=c.commitment_penalty,
                           timestep_s=self.settings.task.timestep_s)
 
-    def planner_settings(self) -> dict:
-        """The `settings` handed to conditions.make_policy (its DEFAULT_PLANNER keys) and written to
-        each log's metadata: DESPOT's K, D, lambda, xi, the discount, the budget (exactly one of
-        `trials`, `time_s`), the Hand-crafted ambiguity threshold, and the robot's human model
-        parameters (p_c1, p_c2, p_r, p_t, p_a)."""
+    def robot_settings(self) -> RobotSettings:
+        """The robot's settings (`planner.kitchen.settings.RobotSettings`, what
+        conditions.make_policy takes): DESPOT's K, D, lambda, xi and budget (exactly one of
+        `trials`, `time_s`), the discount, the root's margins, the Hand-crafted rules' threshold
+        and switches, and the robot's human model parameters (p_c1, p_c2, p_r, p_t, p_a,
+        listen_slowdown)."""
         p = self.settings.planner
-        return {"scenarios": p.scenarios, "depth": p.depth, "lam": p.regularization,
-                "xi": p.target_gap, "discount": p.discount,
-                "budget": p.budget.model_dump(exclude_none=True),
-                "ambiguity": p.hand_crafted_ask_below, "prefer_default": p.prefer_default,
-                "message_margin": p.message_margin,
-                "ask_once": p.hand_crafted_ask_once, "inform_once": p.hand_crafted_inform_once,
-                "human_model": self.settings.human_model.model_dump(exclude={"model"})}
+        return RobotSettings(
+            despot=DespotSettings(K=p.scenarios, D=p.depth, lam=p.regularization, xi=p.target_gap,
+                                  trials=p.budget.trials, T_max=p.budget.time_s),
+            discount=p.discount, prefer_default=p.prefer_default,
+            message_margin=p.message_margin, ambiguity=p.hand_crafted_ask_below,
+            ask_once=p.hand_crafted_ask_once, inform_once=p.hand_crafted_inform_once,
+            human_model=HumanModelParams(**self.settings.human_model.model_dump(exclude={"model"})))
+
+    def planner_settings(self) -> dict:
+        """The robot's settings as each log's metadata records them (`RobotSettings.record`)."""
+        return self.robot_settings().record()
 
 
 # the sections whose fields `sweep --set` may vary: the simulated person, and the planner's

@@ -69,7 +69,7 @@ def execute_trial(job: TrialJob, live=None) -> dict:
     t = job.trial
     task = models.default_task(proto.task_params())
     comm_model = models.default_comm(proto.comm_params())
-    settings = proto.planner_settings()
+    settings = proto.robot_settings()
     if live is None:
         policy = make_policy(t.condition, task, comm_model, settings, model_path=proto.model_path())
         human = make_human(job.human_kind, job.human_path, task=task, comm_model=comm_model,
@@ -80,7 +80,7 @@ def execute_trial(job: TrialJob, live=None) -> dict:
     meta = trial_metadata(condition=t.condition, seed=t.seed, task=task, comm_model=comm_model,
                           human=human, study=proto.study.name, participant=t.participant,
                           repetition=t.repetition, position=t.position, training=t.training,
-                          protocol_sha256=proto.sha256, planner_settings=settings)
+                          protocol_sha256=proto.sha256, planner_settings=settings.record())
     writer = TrialLogWriter(job.tmp_path, meta)
     t1 = time.perf_counter()
     summary = run_trial(task, comm_model, policy, human, t.seed, writer=writer,

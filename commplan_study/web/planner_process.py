@@ -13,7 +13,7 @@ import collections
 import multiprocessing
 import time
 
-from planner.kitchen.policies import Decision, Observation, PlannedPolicy
+from planner.kitchen.policies import Decision, Observation
 
 GRACE_S = 0.01  # a decision may take the budget plus this (the bar: p99 <= 0.31 s)
 
@@ -26,9 +26,8 @@ def _serve(conn, protocol_raw: bytes, protocol_file: str, conditions: list[str])
     proto = parse_protocol(protocol_raw, protocol_file)
     task = models.default_task(proto.task_params())
     comm_model = models.default_comm(proto.comm_params())
-    policies = {c: make_policy(c, task, comm_model, proto.planner_settings(),
+    policies = {c: make_policy(c, task, comm_model, proto.robot_settings(),
                                model_path=proto.model_path()) for c in conditions}
-    policy_budget_s = proto.settings.planner.budget.time_s * PlannedPolicy.SEARCH_SHARE
     conn.send(("ready", None))
     policy = None
     queue: collections.deque = collections.deque()
@@ -51,7 +50,7 @@ def _serve(conn, protocol_raw: bytes, protocol_file: str, conditions: list[str])
             # and planning it would only make the next request late as well
             step, observation, deadline = msg[1], msg[2], msg[3]
             overtaken = any(m[0] == "act" for m in queue)
-            if overtaken or deadline - time.monotonic() < policy_budget_s:
+            if overtaken or deadline - time.monotonic() < policy.search_budget_s:
                 policy.skip(observation)
                 continue
             t0 = time.perf_counter()
@@ -74,7 +73,7 @@ class PlannerProcess:
         self.proc.start()
         child.close()
         self.ready = False
-        self.deadline_s = protocol.settings.planner.budget.time_s + GRACE_S
+        self.deadline_s = protocol.robot_settings().despot.T_max + GRACE_S
 
     def wait_ready(self, timeout: float) -> bool:
         if not self.ready and self.conn.poll(timeout):

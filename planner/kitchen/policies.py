@@ -19,6 +19,7 @@ from typing import NamedTuple, Protocol
 import numpy as np
 
 from planner.kitchen import comm
+from planner.solver.settings import DespotSettings
 from planner.kitchen.task import (GO_CUP, GO_REFILL, HAVE_INGREDIENTS, L1, L2, L5, NEED_INGREDIENTS,
                           KitchenTask)
 
@@ -117,18 +118,18 @@ class PlannedPolicy:
 
     Silent plans with A_RC empty and never talks; CommPlan plans actions and messages jointly;
     an Oracle is told x_H each step (a reference for what partial observability costs, not a
-    condition). `budget` is {"trials": N} (search effort: the same seed gives the same decision
-    on any machine) or {"time_s": S} (wall clock, live sessions).
+    condition). `settings` (default: the solver's) give K and the budget: trials (search
+    effort: the same seed gives the same decision on any machine) or T_max (wall clock, live
+    sessions).
     """
 
-    def __init__(self, name: str, pomdp, solver, *, budget: dict, n_scenarios: int,
+    def __init__(self, name: str, pomdp, solver, *, settings: DespotSettings | None = None,
                  oracle: bool = False):
-        if set(budget) not in ({"trials"}, {"time_s"}):
-            raise ValueError(f"budget must be {{'trials': N}} or {{'time_s': S}}, got {budget}")
+        settings = settings or solver.settings
         self.name, self.pomdp, self.solver = name, pomdp, solver
         self.human_model = pomdp.human_model
         self.updater = SubgoalUpdater(pomdp.human_model, pomdp.comm)
-        self.budget, self.n_scenarios, self.oracle = dict(budget), int(n_scenarios), oracle
+        self.budget, self.K, self.oracle = settings.budget, int(settings.K), oracle
         if "time_s" in self.budget:
             # the step's wall-clock budget covers the search, the particle draw and the belief
             # update that follows the decision
@@ -140,6 +141,11 @@ class PlannedPolicy:
     # search leaves of the step is for drawing K particles and the exact belief update
     SEARCH_SHARE = 0.9
 
+    @property
+    def search_budget_s(self) -> float | None:
+        """The seconds a decision's search may take (None: an effort budget)."""
+        return self.budget.get("time_s")
+
     def _warm_up(self) -> None:
         """Compile the solver's and the model's kernels now, not in the first decision of a trial."""
         task = self.pomdp.task
@@ -147,7 +153,7 @@ class PlannedPolicy:
         particles = self.pomdp.particles(task.start, self.pomdp.comm.initial, self.human_model.b_x0, 4, rng)
         self.solver.plan(particles, rng, trials=1)
         if "time_s" in self.budget:   # a wall-clock planner: no page's first touch in a step
-            self.solver.prefault(self.n_scenarios, particles.reshape(len(particles), -1).shape[1])
+            self.solver.prefault(self.K, particles.reshape(len(particles), -1).shape[1])
 
     def reset(self, observation: Observation, rng: np.random.Generator) -> None:
         self.rng = rng
@@ -158,7 +164,7 @@ class PlannedPolicy:
         s, s_rc = observation.state, observation.comm_state
         if self.oracle and observation.true_subgoal is not None:
             self.belief = np.eye(len(self.belief))[observation.true_subgoal]
-        particles = self.pomdp.particles(s, s_rc, self.belief, self.n_scenarios, self.rng)
+        particles = self.pomdp.particles(s, s_rc, self.belief, self.K, self.rng)
         action, stats = self.solver.plan(particles, self.rng, **self.budget)
         a_r, msg = self.pomdp.split_action(action, np.array([s]))
         return int(a_r[0]), int(msg), stats

@@ -124,7 +124,7 @@ class KitchenPOMDP:
         # Eq. 1's cost, and (the model's belief) the work she loses while listening: a cost of
         # listen_slowdown x speech steps on each message; messages' costs are <= 0 either way,
         # so the bound tables (BoundTables) still hold
-        slowdown = getattr(hm.params, "listen_slowdown", 0.0)
+        slowdown = hm.params.listen_slowdown
         listening = np.array([0.0] + [-slowdown * comm.speech_steps(m, cm.params.timestep_s)
                                       for m in range(len(comm.ROBOT_MESSAGES))])
         cost = np.ascontiguousarray(cm.cost_table + listening[None, :])

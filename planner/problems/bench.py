@@ -56,7 +56,7 @@ def run_episode(model, solver: Despot, seed: int, run: int, *, time_s: float | N
     total, disc = 0.0, 1.0
     trials_used, expanded, move_s, move_wall_s, steps = [], [], [], [], 0
     for _ in range(sim_len):
-        particles = belief.sample(solver.n_scenarios, belief_rng)
+        particles = belief.sample(solver.K, belief_rng)
         t0, c0 = time.perf_counter(), time.process_time()
         action, stats = solver.plan(particles, plan_rng, time_s=time_s, trials=trials,
                                     clock=time.process_time)
@@ -85,7 +85,7 @@ def run_benchmark(problem: str, runs: int, time_s: float | None, seed: int = 0, 
         raise ValueError(f"unknown problem {problem!r}; choose from {sorted(PROBLEMS)}")
     cls, opts = PROBLEMS[problem]
     model = cls(discount=discount)
-    solver = Despot(model, n_scenarios=n_scenarios, depth=depth, xi=0.95, **opts)
+    solver = Despot(model, K=n_scenarios, D=depth, xi=0.95, **opts)
     # load the compiled search now, not inside the first timed move
     solver.plan(model.initial_belief()[0].sample(4, np.random.default_rng(0)),
                 np.random.default_rng(0), trials=1)

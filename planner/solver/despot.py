@@ -29,6 +29,7 @@ might not fit.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import importlib.util
 import os
@@ -43,11 +44,12 @@ import numpy as np
 from numba import njit
 
 from planner.solver import despot_search
+from planner.solver.settings import DespotSettings
 from planner.solver.despot_search import DV, EXPANDED, LO, MAXDEPTH, NP, NQ, NV, QA, RUN_BUDGET, \
     RUN_FULL, SIMS, TRIALS, UP, VA, VNQ, VQ
 
 __all__ = ["GenerativePOMDP", "WithLowerBound", "WithLegalActions", "StepResult", "Kernels",
-           "Despot", "PlanStats", "batch_step", "bind"]
+           "Despot", "DespotSettings", "PlanStats", "batch_step", "bind"]
 
 
 class Kernels(NamedTuple):
@@ -272,32 +274,35 @@ def _node_arrays() -> dict:
 class Despot:
     """Online DESPOT for any :class:`GenerativePOMDP`.
 
-    ``n_scenarios`` is the K the caller should sample (``plan`` uses however many particles it
-    is given); ``depth`` is D; ``lam`` the regularisation constant (the reference's
-    ``pruning_constant``, default 0 there, 0.01 for Tag); ``xi`` the target gap fraction;
-    ``rollout_depth`` caps the default-policy rollout length (the reference's
-    ``max_policy_sim_len``; rollouts also stop at depth D). The solver holds no random state:
-    all randomness comes from the ``rng`` given to :meth:`plan`. Its node arrays are kept
-    between decisions and shared by the solvers of a thread (the tree is not: every plan starts
-    from a new root).
+    ``settings`` (:class:`DespotSettings`, or its fields as keywords: ``Despot(model, K=200,
+    D=20)``) gives K, the scenarios the caller should sample (``plan`` uses however many
+    particles it is given), the depth D, the regularisation ``lam`` (the reference's
+    ``pruning_constant``, default 0 there, 0.01 for Tag) and the target gap fraction ``xi``;
+    its budget is the caller's to pass to :meth:`plan`. ``rollout_depth`` caps the
+    default-policy rollout length (the reference's ``max_policy_sim_len``; rollouts also stop at
+    depth D). The solver holds no random state: all randomness comes from the ``rng`` given to
+    :meth:`plan`. Its node arrays are kept between decisions and shared by the solvers of a
+    thread (the tree is not: every plan starts from a new root).
     """
 
-    def __init__(self, model: GenerativePOMDP, n_scenarios: int = 500, depth: int = 90,
-                 lam: float = 0.0, xi: float = 0.95, rollout_depth: int = 90,
-                 prefer_default: float = 0.0, action_margin=None):
-        if depth < 1 or n_scenarios < 1 or rollout_depth < 0:
-            raise ValueError("depth and n_scenarios must be >= 1, rollout_depth >= 0")
+    def __init__(self, model: GenerativePOMDP, settings: DespotSettings | None = None, *,
+                 rollout_depth: int = 90, prefer_default: float = 0.0, action_margin=None,
+                 **fields):
+        settings = dataclasses.replace(settings or DespotSettings(), **fields)
+        if rollout_depth < 0:
+            raise ValueError("rollout_depth must be >= 0")
         self.model = model
-        self.n_scenarios = int(n_scenarios)
-        self.depth = int(depth)
-        self.lam = float(lam)
-        self.xi = float(xi)
+        self.settings = settings
+        self.K = int(settings.K)
+        self.D = int(settings.D)
+        self.lam = float(settings.lam)
+        self.xi = float(settings.xi)
         self.rollout_depth = int(rollout_depth)
         self.prefer_default = float(prefer_default)  # 0: the reference's root action rule
         # per action, how much better than the default policy's action its value must be for the
         # root to pick it (None: `prefer_default` for every action)
         self.action_margin = None if action_margin is None else np.asarray(action_margin, float)
-        self._gpow = float(model.discount) ** np.arange(self.depth + 1)
+        self._gpow = float(model.discount) ** np.arange(self.D + 1)
         k = model.kernels
         self._has_lb = k.lower_bound is not None
         self._has_legal = k.legal is not None
@@ -322,7 +327,7 @@ class Despot:
         K = particles.shape[0]
         if K == 0:
             raise ValueError("no particles")
-        A, D = int(self.model.n_actions), self.depth
+        A, D = int(self.model.n_actions), self.D
         u = rng.random((K, D, int(self.model.n_random)))
         rows = particles.reshape(K, -1)
         W = rows.shape[1]
@@ -401,7 +406,7 @@ class Despot:
     def _buffers(self, K, W, A):
         """Node arrays for searches with K scenarios of width W (numpy's np.empty leaves
         untouched pages uncommitted, so a generous size costs little), and this solver's scratch."""
-        worst = self.depth * A * K
+        worst = self.D * A * K
         n_nodes, n_pool = self.NODE_TRIALS * worst + K, self.POOL_TRIALS * worst + K
         trees = _node_arrays()
         tree = trees.get(W)
@@ -418,7 +423,7 @@ class Despot:
         if scratch is None or scratch[0].shape[0] < K or scratch[0].shape[1] != W:
             scratch = (np.empty((K, W), np.int64), np.empty(K, np.int64), np.empty(K),
                        np.empty(K, np.bool_), np.empty(K, np.int64),
-                       np.empty(self.depth + 2, np.int64), np.empty(self.depth + 2, np.int64),
+                       np.empty(self.D + 2, np.int64), np.empty(self.D + 2, np.int64),
                        # the mode-state policy's count per state (kept zero between uses)
                        np.zeros(max(1, self.model.kernels.n_states), np.int64))
         self._tree = tree, scratch
@@ -433,7 +438,7 @@ class Despot:
         t0 = time.perf_counter()
         A = int(self.model.n_actions)
         tree, _ = self._buffers(K, W, A)
-        worst = self.depth * A * K
+        worst = self.D * A * K
         nodes, pool = int(self.PREFAULT_NODE_TRIALS * worst), int(self.PREFAULT_POOL_TRIALS * worst)
         for a, n in zip(tree[:6], (nodes, nodes, nodes, nodes, pool, pool)):
             a[:n] = 0
@@ -443,7 +448,7 @@ class Despot:
         """Double the arrays that might not hold one more trial (belief nodes, action nodes or
         scenario rows: the search's test), keeping the tree built so far."""
         (vi, vf, qi, qf, pool_sid, pool_state, counters), scratch = self._tree
-        worst = self.depth * int(self.model.n_actions) * int(scratch[0].shape[0])
+        worst = self.D * int(self.model.n_actions) * int(scratch[0].shape[0])
 
         def bigger(a, used, need):
             if used + need <= a.shape[0]:
@@ -453,7 +458,7 @@ class Despot:
             return out
 
         nv, nq, npool = int(counters[NV]), int(counters[NQ]), int(counters[NP])
-        n_q = self.depth * int(self.model.n_actions)
+        n_q = self.D * int(self.model.n_actions)
         tree = (bigger(vi, nv, worst), bigger(vf, nv, worst), bigger(qi, nq, n_q),
                 bigger(qf, nq, n_q), bigger(pool_sid, npool, worst),
                 bigger(pool_state, npool, worst), counters)
