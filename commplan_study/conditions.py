@@ -14,6 +14,7 @@ from __future__ import annotations
 from typing import Mapping
 
 from commplan_study.errors import BadInput
+from commplan_study.vocabulary import CONDITIONS
 from commplan_study.learning.model_file import default_human_model
 from planner.kitchen import comm
 from planner.kitchen.human_model import HumanModelParams
@@ -23,7 +24,6 @@ from planner.kitchen.settings import RobotSettings
 from planner.kitchen.task import ROBOT_ACTIONS, KitchenTask
 from planner.solver.despot import Despot
 
-CONDITIONS = ("Silent", "Hand-crafted", "CommPlan", "Oracle", "greedy")
 
 
 def make_policy(condition: str, task: KitchenTask, comm_model: comm.CommModel,

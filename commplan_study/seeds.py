@@ -10,12 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-DEMONSTRATIONS = 0xDE05   # the stream of `demos`
-# The population seed of the embedded model's demonstrators. No protocol draws its participants
-# (study.seed) or its pilot (pilot.seed) from it, so the robot is never tested on, nor tuned on,
-# the people it learned from (`run` refuses a study that would be).
-DEMONSTRATOR_SEED = 1616
-BENCHMARKS = 0xBE7C       # the stream of `bench planner`'s paired trials
+from commplan_study.vocabulary import BENCHMARKS
 
 
 def trial_seed(*key: int) -> int:

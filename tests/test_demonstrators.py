@@ -7,7 +7,7 @@ import re
 
 import pytest
 
-from commplan_study import seeds
+from commplan_study import vocabulary
 from commplan_study.cli import main
 from commplan_study.design.protocol import load_protocol, parse_protocol
 from commplan_study.errors import BadInput
@@ -29,7 +29,7 @@ def own_model(tmp_path_factory):
 
 
 def test_the_embedded_model_names_its_demonstrators():
-    assert model_demonstrators() == {"population_seed": seeds.DEMONSTRATOR_SEED,
+    assert model_demonstrators() == {"population_seed": vocabulary.DEMONSTRATOR_SEED,
                                      "participants": [1, 2, 3]}
 
 
@@ -41,7 +41,7 @@ def test_a_learned_model_records_its_demonstrators(own_model):
 def test_the_default_protocols_do_not_use_the_demonstrators(name, tmp_path):
     proto = load_protocol(name)
     check_not_demonstrators(proto.model_path(), proto.study.seed, range(1, 10000), name)
-    assert seeds.DEMONSTRATOR_SEED not in (proto.study.seed, proto.settings.pilot.seed)
+    assert vocabulary.DEMONSTRATOR_SEED not in (proto.study.seed, proto.settings.pilot.seed)
     with open_study(proto, tmp_path / "s") as study:
         assert study.manifest.meta["model_sha256"] == model_sha256(None)
 
@@ -78,7 +78,7 @@ def test_a_study_of_other_people_runs_with_the_named_model(own_model, tmp_path):
 
 
 def test_a_protocol_may_not_draw_from_the_demonstrator_seed():
-    text = tiny_text(seed=seeds.DEMONSTRATOR_SEED)
+    text = tiny_text(seed=vocabulary.DEMONSTRATOR_SEED)
     with pytest.raises(BadInput, match="demonstrators"):
         parse_protocol(text.encode())
     with pytest.raises(BadInput, match="pilot.seed equals study.seed"):

@@ -146,3 +146,34 @@ def test_wrong_type_names_value(tmp_path):
     with pytest.raises(BadInput, match=r"field task\.timestep_s: expected a number, got '0.3'"):
         protocol.parse_protocol(tiny_text().replace("timestep_s = 0.3", 'timestep_s = "0.3"').encode(),
                                 "x.toml")
+
+
+def test_a_protocol_loads_in_a_process_without_numba():
+    """Loading and validating a protocol needs no solver: with numba's import refused,
+    `design.protocol` imports and reads hri2020 (the names it checks against are in
+    `commplan_study.vocabulary`)."""
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent("""
+        import importlib.abc, sys
+
+        class NoNumba(importlib.abc.MetaPathFinder):
+            def find_spec(self, name, path=None, target=None):
+                if name == "numba" or name.startswith("numba."):
+                    raise ImportError("numba is not installed here")
+
+        sys.meta_path.insert(0, NoNumba())
+        from commplan_study.design.protocol import load_protocol
+        p = load_protocol("hri2020")
+        assert p.robot_settings().despot.K == p.settings.planner.scenarios
+        assert "numba" not in sys.modules
+        try:
+            import planner.solver.despot  # noqa: F401
+        except ImportError:
+            print("blocked")
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "blocked"   # the finder does refuse numba

@@ -17,7 +17,7 @@ import pytest
 
 from commplan_study.pipeline import results as R
 from commplan_study.pipeline.replicate import STAGE_NAMES, replicate
-from commplan_study.seeds import DEMONSTRATOR_SEED
+from commplan_study.vocabulary import DEMONSTRATOR_SEED
 from test_protocol import tiny_text
 
 REPO = Path(__file__).resolve().parents[1]

@@ -37,11 +37,10 @@ from typing import Annotated, Literal, Union
 from pydantic import (BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator,
                       model_validator)
 
-from commplan_study.conditions import CONDITIONS
 from commplan_study.design.questionnaire import QuestionnaireSection
 from commplan_study.errors import BadInput, read_input
 from commplan_study.humans import simulated  # the population of simulated participants
-from commplan_study.seeds import DEMONSTRATOR_SEED
+from commplan_study.vocabulary import CONDITIONS, DEMONSTRATOR_SEED
 from planner.kitchen.comm import CommParams
 from planner.kitchen.human_model import HumanModelParams
 from planner.kitchen.settings import RobotSettings
@@ -261,7 +260,7 @@ class ProtocolSettings(_Section):
         if self.pilot.seed == self.study.seed:
             raise ValueError("pilot.seed equals study.seed; the pilot must be other people")
         if DEMONSTRATOR_SEED in (self.pilot.seed, self.study.seed):
-            raise ValueError(f"seed {DEMONSTRATOR_SEED} is the demonstrators' (seeds.DEMONSTRATOR_SEED); "
+            raise ValueError(f"seed {DEMONSTRATOR_SEED} is the demonstrators' (vocabulary.DEMONSTRATOR_SEED); "
                              "use another for study.seed and pilot.seed")
         # a live step is paced at task.timestep_s and its decision must come within it
         t_max, step = self.planner.budget.time_s, self.task.timestep_s

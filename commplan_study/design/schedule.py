@@ -22,9 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from commplan_study import vocabulary
 from commplan_study.seeds import trial_seed
 
-_ORDER_STREAM = 0x0DE4  # separates the order draw of `random` from the trial seeds of (seed, k, .)
 
 
 @dataclass(frozen=True)
@@ -90,7 +90,7 @@ def condition_order(conditions: list[str], counterbalancing: str, study_seed: in
         rows = williams_rows(len(conditions))
         return [conditions[i] for i in rows[(k - 1) % len(rows)]]
     if counterbalancing == "random":
-        rng = np.random.default_rng([int(study_seed), int(k), _ORDER_STREAM])
+        rng = np.random.default_rng([int(study_seed), int(k), vocabulary.ORDER])
         return [conditions[i] for i in rng.permutation(len(conditions))]
     raise ValueError(f"unknown counterbalancing {counterbalancing!r}")
 

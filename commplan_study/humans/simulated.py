@@ -49,6 +49,7 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
+from commplan_study import vocabulary
 from planner.kitchen import comm
 from planner.kitchen.task import (COOKED_AT_L1, COOKED_AT_L2, HAVE_INGREDIENTS, HUMAN_DOWN, HUMAN_LEFT,
                           HUMAN_MOVES, HUMAN_RIGHT, HUMAN_UP, HUMAN_WAIT, N_MEALS,
@@ -174,7 +175,7 @@ class Population:
 
     def participant(self, study_seed: int, k: int) -> ParticipantParams:
         """Participant k's parameters: a function of (study_seed, k) alone."""
-        rng = np.random.default_rng([int(study_seed), int(k), 0x5EED])
+        rng = np.random.default_rng([int(study_seed), int(k), vocabulary.PARTICIPANT])
         return ParticipantParams(**{f.name: getattr(self, f.name).draw(rng) for f in fields(self)})
 
 

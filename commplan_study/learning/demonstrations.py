@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from commplan_study import models, seeds
+from commplan_study import models, seeds, vocabulary
 from commplan_study.errors import BadInput
 from commplan_study.files import sha256_file
 from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
@@ -27,10 +27,10 @@ from planner.kitchen.policies import GreedyNoComm
 from planner.kitchen.task import HUMAN_ACTIONS, STAGE_NAMES
 
 # The embedded default: the paper's data size (3 people, 12 training and 3 test sequences). The
-# demonstrators are drawn from their own population seed (seeds.DEMONSTRATOR_SEED), which no
+# demonstrators are drawn from their own population seed (vocabulary.DEMONSTRATOR_SEED), which no
 # protocol uses, so the model is tested against people it has not seen; the model file records
 # them and `run` refuses a study that would include them.
-DEFAULT_DEMOS = {"participants": 3, "trials": 5, "seed": seeds.DEMONSTRATOR_SEED,
+DEFAULT_DEMOS = {"participants": 3, "trials": 5, "seed": vocabulary.DEMONSTRATOR_SEED,
                  "label_fraction": 1.0}
 # the demonstrations' robot: the planner's default policy (GreedyNoComm), which never talks; the
 # shipped model was learned from its trials
@@ -42,7 +42,7 @@ _SUBGOAL_INDEX = {name: i for i, name in enumerate(comm.SUBGOALS)}
 
 def demonstration_seed(seed: int, participant: int, trial: int) -> int:
     """The seed of trial j of participant k: a function of (seed, k, j) alone."""
-    return seeds.trial_seed(seed, participant, trial, seeds.DEMONSTRATIONS)
+    return seeds.trial_seed(seed, participant, trial, vocabulary.DEMONSTRATIONS)
 
 
 class LabelBlankingWriter(TrialLogWriter):
@@ -83,7 +83,7 @@ def record_demonstrations(out: Path, *, participants: int, trials: int, seed: in
                                   repetition=j, position=j)
             meta["demonstration"] = {"seed": seed, "participant_index": k,
                                      "label_fraction": label_fraction}
-            label_rng = np.random.default_rng([ts, 0x1ABE1])
+            label_rng = np.random.default_rng([ts, vocabulary.LABELS])
             writer = LabelBlankingWriter(path, meta, label_fraction=label_fraction, rng=label_rng)
             run_trial(task, comm_model, GreedyNoComm(task), human, ts,
                       writer=writer, max_steps=max_steps or DEFAULT_MAX_STEPS)

@@ -25,10 +25,7 @@ from commplan_study.humans.recorded import RecordedHuman, load_recording, record
 from commplan_study.humans.simulated import SimulatedHuman
 from commplan_study.log import TrialLogWriter
 from commplan_study.trial.loop import run_trial, trial_metadata
-
-HUMAN_KINDS = ("simulated", "recorded")
-# the log's `human_source` of each --human kind; a browser's person is run by `web.session`
-HUMAN_SOURCE = {"simulated": "simulated", "recorded": "recorded", "browser": "live"}
+from commplan_study.vocabulary import HUMAN_KINDS
 
 
 @dataclass(frozen=True)

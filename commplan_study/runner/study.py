@@ -34,8 +34,9 @@ from commplan_study.design.schedule import PlannedTrial
 from commplan_study.errors import require_extra
 from commplan_study.files import sha256_file
 from commplan_study.runner.directory import Study, open_study
-from commplan_study.runner.executors import (HUMAN_SOURCE, InlineExecutor, TrialJob, execute_trial,
+from commplan_study.runner.executors import (InlineExecutor, TrialJob, execute_trial,
                                               executor, stop_workers)
+from commplan_study.vocabulary import HUMAN_SOURCE
 
 
 class _LineProgress(contextlib.AbstractContextManager):
