@@ -298,7 +298,7 @@ def fit_em(seqs: list[Sequence], n_features: int, prior: DirichletPrior = Dirich
     model, trace = init, []
     n_steps = int(bt.valid.sum())
     converged = False
-    for it in range(1, max_iter + 1):
+    for it in range(1, max_iter + 1):  # noqa: B007 (the count of iterations is returned)
         counts, loglik = _e_step(model, bt)
         trace.append(loglik + _log_prior(model, prior))
         if len(trace) > 1 and trace[-1] - trace[-2] < tol * n_steps:
@@ -306,13 +306,6 @@ def fit_em(seqs: list[Sequence], n_features: int, prior: DirichletPrior = Dirich
             break
         model = posterior_mean(counts, prior)
     return EMResult(model, it, converged, trace)
-
-
-def filter_beliefs(amm: AMM, seqs: list[Sequence]) -> list[np.ndarray]:
-    """P(x_t | f_0..t, a_0..t) per sequence, labels unused: what the robot can know."""
-    bt = _Batch.of(seqs, amm.n_features, amm.n_subgoals, amm.n_actions)
-    alpha, _ = _forward(amm, _emissions(amm, bt, clamp=False), _transitions(amm, bt))
-    return [alpha[n, :len(q)] for n, q in enumerate(seqs)]
 
 
 def action_log_likelihood(amm: AMM, seqs: list[Sequence]) -> tuple[float, int]:
@@ -341,49 +334,3 @@ def argmax_accuracy(pred: np.ndarray, truth: np.ndarray) -> float:
         return float("nan")
     top = pred >= pred.max(-1, keepdims=True) - 1e-12
     return float((top[np.arange(len(truth)), truth] / top.sum(-1)).mean())
-
-
-# --- synthetic AMMs, for recovery checks ---------------------------------------------------------
-
-
-def random_amm(rng: np.random.Generator, n_features: int, *, n_subgoals: int, n_actions: int,
-               concentration: float = 0.5, stickiness: float = 8.0) -> AMM:
-    """An AMM with Dirichlet-drawn rows; `stickiness` makes subgoals persist, as people's do."""
-    X = n_subgoals
-    b = rng.dirichlet(np.ones(X))
-    pi = rng.dirichlet(np.full(n_actions, concentration), size=(n_features, X))
-    base = np.full(X, concentration)
-    T = np.stack([rng.dirichlet(base + stickiness * (np.arange(X) == x), size=(n_features, n_actions))
-                  for x in range(X)], axis=1)
-    return AMM(b, pi, T)
-
-
-def sample_sequences(amm: AMM, T_F: np.ndarray, n_sequences: int, length: int,
-                     rng: np.random.Generator, *, f0: int = 0) -> tuple[list[Sequence], np.ndarray]:
-    """Draw fully labelled sequences from an AMM with feature dynamics T_F[f, a, f'].
-    Returns (sequences, the subgoal following each sequence's last step)."""
-    F, X, A = amm.pi_H.shape
-    N = n_sequences
-    f = np.full(N, f0)
-    x = (rng.random(N)[:, None] < np.cumsum(amm.b_x)).argmax(1)
-    fs, xs, as_ = (np.empty((N, length), np.int64) for _ in range(3))
-
-    def draw(p):  # one categorical per row
-        return (rng.random(len(p))[:, None] < np.cumsum(p, -1)).argmax(1)
-
-    for t in range(length):
-        a = draw(amm.pi_H[f, x])
-        fs[:, t], xs[:, t], as_[:, t] = f, x, a
-        x, f = draw(amm.T_X[f, x, a]), draw(T_F[f, a])
-    return [Sequence(fs[n], as_[n], xs[n]) for n in range(N)], x
-
-
-def total_variation(p: np.ndarray, q: np.ndarray, weights: np.ndarray | None = None) -> float:
-    """Mean over rows of TV(p_row, q_row) = 0.5 * sum |p - q|, weighted by `weights` (row shape)."""
-    tv = 0.5 * np.abs(p - q).sum(-1)
-    if weights is None:
-        return float(tv.mean())
-    w = np.broadcast_to(weights, tv.shape)
-    return float((tv * w).sum() / w.sum())
-
-

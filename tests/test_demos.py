@@ -19,6 +19,7 @@ from commplan_study.learning import model_file as Mf
 from commplan_study import models
 from commplan_study.cli import main
 from commplan_study.log import read_trial
+import amm_synthetic
 from planner import amm as A
 from planner.kitchen import comm
 from planner.kitchen import human_model as H
@@ -131,8 +132,8 @@ def test_em_on_partly_labelled_demos_is_close_to_the_labelled_fit(demo_dirs):
     features = H.KitchenFeatures(models.default_task(), H.DEFAULT_FEATURE_MAP)
     train, _ = Dm.split_heldout(Dm.load_demonstrations(full, features), 1)
     c = A.labelled_counts([d.sequence for d in train], features.n_features, **H.SIZES)
-    gap = (A.total_variation(em.pi_H, labelled.pi_H, c.pi.sum(-1)),
-           A.total_variation(em.T_X, labelled.T_X, c.T.sum(-1)))
+    gap = (amm_synthetic.total_variation(em.pi_H, labelled.pi_H, c.pi.sum(-1)),
+           amm_synthetic.total_variation(em.T_X, labelled.T_X, c.T.sum(-1)))
     print(f"EM (60 % labels) vs labelled fit, visit-weighted TV: pi_H {gap[0]:.4f}, T_X {gap[1]:.4f}; "
           f"held-out ll {rep_part['heldout']['log_likelihood_per_step']['model']:.4f} vs "
           f"{rep_full['heldout']['log_likelihood_per_step']['model']:.4f}; learn wall {wall:.2f} s")

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from planner.kitchen import comm
+import amm_synthetic
 from planner import amm as A
 from planner.kitchen import human_model as H
 from planner.kitchen.task import KitchenTask
@@ -24,16 +25,16 @@ def synthetic():
     """A known AMM with 8 features and random feature dynamics T_F[f, a, f'], and weights: how
     often each row is visited (rows nobody visits cannot be learned, so TV is weighted by use)."""
     F = 8
-    truth = A.random_amm(np.random.default_rng(1), F, **H.SIZES)
+    truth = amm_synthetic.random_amm(np.random.default_rng(1), F, **H.SIZES)
     T_F = np.random.default_rng(2).dirichlet(np.ones(F), size=(F, H.N_ACTIONS))
-    big, _ = A.sample_sequences(truth, T_F, 400, 50, np.random.default_rng(3))
+    big, _ = amm_synthetic.sample_sequences(truth, T_F, 400, 50, np.random.default_rng(3))
     c = A.labelled_counts(big, F, **H.SIZES)
     return truth, T_F, c.pi.sum(-1), c.T.sum(-1)
 
 
 def _tv(model, truth, w_pi, w_T):
-    return (A.total_variation(model.pi_H, truth.pi_H, w_pi),
-            A.total_variation(model.T_X, truth.T_X, w_T))
+    return (amm_synthetic.total_variation(model.pi_H, truth.pi_H, w_pi),
+            amm_synthetic.total_variation(model.T_X, truth.T_X, w_T))
 
 
 def _drop_labels(seqs, fraction, seed):
@@ -46,7 +47,7 @@ def test_parameter_recovery_tv_falls_with_data(synthetic):
     truth, T_F, w_pi, w_T = synthetic
     tv = []
     for n in (10, 40, 160):
-        seqs, _ = A.sample_sequences(truth, T_F, n, 50, np.random.default_rng(100 + n))
+        seqs, _ = amm_synthetic.sample_sequences(truth, T_F, n, 50, np.random.default_rng(100 + n))
         tv.append(_tv(A.fit_labelled(seqs, 8, PRIOR, **H.SIZES), truth, w_pi, w_T))
     tv = np.array(tv)
     print("TV(pi_H), TV(T_X) for 10, 40, 160 sequences of 50 steps:", tv.round(4).tolist())
@@ -58,15 +59,15 @@ def test_parameter_recovery_tv_falls_with_data(synthetic):
 
 def test_em_with_40_percent_of_labels_removed_is_close_to_the_labelled_fit(synthetic):
     truth, T_F, w_pi, w_T = synthetic
-    seqs, _ = A.sample_sequences(truth, T_F, 80, 50, np.random.default_rng(7))
+    seqs, _ = amm_synthetic.sample_sequences(truth, T_F, 80, 50, np.random.default_rng(7))
     full = A.fit_labelled(seqs, 8, PRIOR, **H.SIZES)
     part = _drop_labels(seqs, 0.4, seed=8)
     res = A.fit_em(part, 8, PRIOR, **H.SIZES)
     assert res.converged
     labelled_part_only = A.posterior_mean(A.labelled_counts(part, 8, **H.SIZES), PRIOR)
     gap = _tv(res.model, full, w_pi, w_T)
-    print("EM vs labelled fit: TV(pi_H) %.4f, TV(T_X) %.4f; to truth: EM %s, labelled %s, "
-          "labelled steps only %s" % (*gap, np.round(_tv(res.model, truth, w_pi, w_T), 4),
+    print("EM vs labelled fit: TV(pi_H) {:.4f}, TV(T_X) {:.4f}; to truth: EM {}, labelled {}, "
+          "labelled steps only {}".format(*gap, np.round(_tv(res.model, truth, w_pi, w_T), 4),
                                       np.round(_tv(full, truth, w_pi, w_T), 4),
                                       np.round(_tv(labelled_part_only, truth, w_pi, w_T), 4)))
     assert gap[0] < 0.03 and gap[1] < 0.06
@@ -77,14 +78,14 @@ def test_em_with_40_percent_of_labels_removed_is_close_to_the_labelled_fit(synth
 
 def test_em_objective_never_decreases(synthetic):
     truth, T_F, _, _ = synthetic
-    seqs, _ = A.sample_sequences(truth, T_F, 20, 40, np.random.default_rng(11))
+    seqs, _ = amm_synthetic.sample_sequences(truth, T_F, 20, 40, np.random.default_rng(11))
     res = A.fit_em(_drop_labels(seqs, 0.7, seed=12), 8, PRIOR, tol=0.0, max_iter=25, **H.SIZES)
     assert np.all(np.diff(res.objective) >= -1e-8 * abs(res.objective[-1]))
 
 
 def test_em_on_fully_labelled_data_is_the_conjugate_posterior(synthetic):
     truth, T_F, _, _ = synthetic
-    seqs, _ = A.sample_sequences(truth, T_F, 15, 30, np.random.default_rng(5))
+    seqs, _ = amm_synthetic.sample_sequences(truth, T_F, 15, 30, np.random.default_rng(5))
     prior = A.DirichletPrior(alpha=0.7, stickiness=2.0)
     full = A.fit_labelled(seqs, 8, prior, **H.SIZES)
     em = A.fit_em(seqs, 8, prior, **H.SIZES).model
@@ -94,7 +95,7 @@ def test_em_on_fully_labelled_data_is_the_conjugate_posterior(synthetic):
 
 def test_labelled_fit_refuses_missing_labels(synthetic):
     truth, T_F, _, _ = synthetic
-    seqs, _ = A.sample_sequences(truth, T_F, 2, 10, np.random.default_rng(0))
+    seqs, _ = amm_synthetic.sample_sequences(truth, T_F, 2, 10, np.random.default_rng(0))
     with pytest.raises(ValueError, match="every step labelled"):
         A.fit_labelled(_drop_labels(seqs, 0.5, seed=0), 8, **H.SIZES)
     with pytest.raises(ValueError, match="initial model"):
@@ -112,7 +113,7 @@ def test_prior_hyperparameters_are_checked():
 def _tiny():
     """A 3-feature, 3-subgoal, 2-action AMM and sequences of unequal length, for brute force."""
     rng = np.random.default_rng(21)
-    amm = A.random_amm(rng, 3, n_subgoals=3, n_actions=2, concentration=1.0, stickiness=1.0)
+    amm = amm_synthetic.random_amm(rng, 3, n_subgoals=3, n_actions=2, concentration=1.0, stickiness=1.0)
     seqs = [A.Sequence(np.array([0, 2, 1, 1]), np.array([1, 0, 0, 1]), np.array([-1, 2, -1, -1])),
             A.Sequence(np.array([1, 0, 2]), np.array([0, 0, 1]), np.array([-1, -1, -1]))]
     return amm, seqs
@@ -180,7 +181,7 @@ def kitchen():
     for kind in H.FEATURE_MAPS:
         feats = H.KitchenFeatures(task, kind)
         # a random interim model, so that nothing here depends on a learned one
-        amm = feats.specify_finished(A.random_amm(np.random.default_rng(4), feats.n_features, **H.SIZES))
+        amm = feats.specify_finished(amm_synthetic.random_amm(np.random.default_rng(4), feats.n_features, **H.SIZES))
         out[kind] = (feats, amm, H.CompleteHumanModel(amm, feats, cm, H.HumanModelParams()))
     return task, cm, out
 

@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 
-from commplan_study import models
 from commplan_study.learning.model_file import default_human_model
 from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
 from commplan_study.conditions import make_policy
@@ -11,7 +10,8 @@ from commplan_study.trial.loop import run_trial
 from planner.kitchen import comm
 from planner.kitchen.human_model import HumanModelParams
 from planner.kitchen.policies import Observation
-from planner.kitchen.pomdp import N_TASK_ACTIONS, KitchenPOMDP, commitment_bonus_left
+from planner.kitchen.bounds import commitment_bonus_left
+from planner.kitchen.pomdp import N_TASK_ACTIONS, KitchenPOMDP
 from planner.kitchen.task import POUR
 
 FAST = {"budget": {"trials": 4}, "scenarios": 30, "depth": 10}
@@ -413,7 +413,7 @@ def test_planning_is_undiscounted_by_default(task, comm_model, human_model):
 
 
 def test_the_bound_cache_key_holds_the_solver_settings(task, comm_model, human_model):
-    from planner.kitchen.pomdp import BOUND_SOLVER, BoundTables
+    from planner.kitchen.bounds import BOUND_SOLVER, BoundTables
 
     key = BoundTables.key(task, comm_model, human_model, 1.0, BOUND_SOLVER)
     for name, value in BOUND_SOLVER.items():

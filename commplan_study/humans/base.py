@@ -19,12 +19,11 @@ a person. `true_subgoal` is for the log (and the Oracle reference), never for th
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from typing import Protocol
 
 import numpy as np
 
 
-@runtime_checkable
 class HumanSource(Protocol):
     source: str              # written to the log as `human_source`: simulated | recorded | live
     can_be_influenced: bool  # can the robot's messages change what she does?

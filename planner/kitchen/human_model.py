@@ -267,7 +267,6 @@ class CompleteHumanModel:
         a_h = np.asarray(a_h)
         u = comm.utterance_slot(utterance)
         f = self.features(s, s_rc_after)
-        X = N_SUBGOALS
         w = b * self.pi_H[f, :, a_h]                                   # (K, X)
         Tk = self.T_X[f, :, a_h]                                       # (K, X, X')
         with_action = np.einsum("kx,kxy->ky", w, Tk)

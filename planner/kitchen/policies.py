@@ -217,6 +217,8 @@ class HandCrafted(PlannedPolicy):
     INFORM_FOR_TARGET = {GO_CUP + 2: comm.INFORM_L3, GO_CUP + 3: comm.INFORM_L4,
                          GO_REFILL: comm.INFORM_L6}  # go-cup-L3, go-cup-L4, go-refill-L6
     TARGET_OF_INFORM = {m: a for a, m in INFORM_FOR_TARGET.items()}
+    # the side of the kitchen of each cup (the robot's targets L1..L4): L1 and L3 are on the left
+    SIDE_OF_CUP = {0: "left", 2: "left", 1: "right", 3: "right"}
 
     def __init__(self, *args, ambiguity: float = 0.35, ask_once: bool = False,
                  inform_once: bool = False, **kwargs):
@@ -247,11 +249,11 @@ class HandCrafted(PlannedPolicy):
         if cm.in_interruption_interval(s_rc):
             return comm.NO_MESSAGE
         target = task.robot_pos_target[task.robot_pos[s]]
-        side_of = {0: "left", 2: "left", 1: "right", 3: "right"}  # robot target (cup) -> side
         going = a_r if a_r in self.INFORM_FOR_TARGET else None
         at_pantry = task.human_cell[s] == task.landmark_cell["L5"]
         if at_pantry and int(task.stage(s)) in (NEED_INGREDIENTS, HAVE_INGREDIENTS):
-            robot_side = side_of.get(a_r - GO_CUP if GO_CUP <= a_r < GO_CUP + 4 else int(target))
+            robot_side = self.SIDE_OF_CUP.get(a_r - GO_CUP if GO_CUP <= a_r < GO_CUP + 4
+                                              else int(target))
             # her likely station: the belief over L1/L2, or, while she is still at the pantry
             # (x_H = L5), where the model says she goes from there
             f = self.human_model.features(np.array([s]), np.array([s_rc]))[0]
@@ -259,8 +261,8 @@ class HandCrafted(PlannedPolicy):
             p_l1 = self.belief[L1] + self.belief[L5] * T_px[f, L5, L1]
             p_l2 = self.belief[L2] + self.belief[L5] * T_px[f, L5, L2]
             likely = "left" if p_l1 > p_l2 else "right" if p_l2 > p_l1 else None
-            pending = int(cm.decode(s_rc)[3])
-            if robot_side is not None and robot_side == likely and pending == 0:
+            _, _, _, pending = cm.decode(s_rc)
+            if robot_side is not None and robot_side == likely and int(pending) == 0:
                 return comm.COMMAND_L2 if robot_side == "left" else comm.COMMAND_L1
         # the robot has selected a new activity: a target other than the one it pursued last step
         self._watching = True

@@ -10,9 +10,8 @@ never updates a belief; the callers do, with one of these: the kitchen's exact b
 
 from __future__ import annotations
 
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol
 
 
-@runtime_checkable
 class BeliefUpdater(Protocol):
     def update(self, belief: Any, action: Any, observation: Any) -> Any: ...

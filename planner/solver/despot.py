@@ -38,7 +38,8 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, NamedTuple, Protocol, runtime_checkable
+from collections.abc import Callable
+from typing import NamedTuple, Protocol
 
 import numpy as np
 from numba import njit
@@ -94,7 +95,6 @@ class StepResult(NamedTuple):
     terminated: np.ndarray    # (K,) bool: the episode ended in the next state
 
 
-@runtime_checkable
 class GenerativePOMDP(Protocol):
     """What the solver needs of a problem: sizes, the discount and its compiled kernels.
     ``step(states, action, u)`` (batched, numpy in and out) is what a world simulator or a
@@ -110,14 +110,12 @@ class GenerativePOMDP(Protocol):
     def step(self, states: np.ndarray, action: int, u: np.ndarray) -> StepResult: ...
 
 
-@runtime_checkable
 class WithLowerBound(Protocol):
     """Optional: a lower bound per state, used at new nodes instead of the default-policy rollout."""
 
     def lower_bound(self, states: np.ndarray) -> np.ndarray: ...
 
 
-@runtime_checkable
 class WithLegalActions(Protocol):
     """Optional: (K, A) bool, the actions legal in each state (default: every action)."""
 
@@ -410,11 +408,13 @@ class Despot:
         n_nodes, n_pool = self.NODE_TRIALS * worst + K, self.POOL_TRIALS * worst + K
         trees = _node_arrays()
         tree = trees.get(W)
-        if tree is None or tree[0].shape[0] < n_nodes or tree[2].shape[0] < n_nodes \
-                or tree[5].shape[0] < n_pool:
+        if tree is not None:   # the arrays of `despot_search`'s tree
+            vi, _vf, qi, _qf, _pool_sid, pool_state, _counters = tree
+        if tree is None or vi.shape[0] < n_nodes or qi.shape[0] < n_nodes \
+                or pool_state.shape[0] < n_pool:
             if tree is not None:   # never smaller than what another solver of the thread grew
-                n_nodes = max(n_nodes, tree[0].shape[0], tree[2].shape[0])
-                n_pool = max(n_pool, tree[5].shape[0])
+                n_nodes = max(n_nodes, vi.shape[0], qi.shape[0])
+                n_pool = max(n_pool, pool_state.shape[0])
             tree = trees[W] = (np.empty((n_nodes, 6), np.int64), np.empty((n_nodes, 4)),
                                np.empty((n_nodes, 3), np.int64), np.empty((n_nodes, 4)),
                                np.empty(n_pool, np.int64), np.empty((n_pool, W), np.int64),
