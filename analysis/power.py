@@ -55,7 +55,7 @@ def friedman_p(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return chi2, _sps.chi2.sf(chi2, k - 1)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _signrank_cdf(n: int) -> np.ndarray:
     """P(V <= v) for v = 0..n(n+1)/2 under the null, no ties (R's psignrank), by counting."""
     counts = np.zeros(n * (n + 1) // 2 + 1)

@@ -1,21 +1,17 @@
 """The questionnaire scales of a study with people: each scale's per-participant score (the mean
-of its items, reverse items reversed; `commplan_study.design.questionnaire.scale_scores`), its
-Cronbach's alpha over every questionnaire given, and the same tests as the task measures
-(Friedman, pairwise Wilcoxon with Holm; `analysis.report.analyze`), one per scale.
-
-The items and scales are those of the study's own protocol (`STUDY/protocol.toml`); answers come
-from the manifest's table `answers`. A study without answers has no questionnaire result.
+of its items, reverse items reversed), its Cronbach's alpha over every questionnaire given, and
+the same tests as the task measures (Friedman, pairwise Wilcoxon with Holm;
+`analysis.report.analyze`), one per scale. The scores are given: a study's come from its
+manifest's answers and its own protocol's items (`commplan_study.runner.tables.questionnaire`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import pandas as pd
 
-from commplan_study.errors import BadInput
-from commplan_study.design.questionnaire import QuestionnaireSection, read_answers, scale_scores
+from analysis.errors import BadInput
 
 from analysis import stats
 from analysis.trials import Trials
@@ -45,34 +41,20 @@ class QuestionnaireResult:
         return doc
 
 
-def _section(study: Path) -> QuestionnaireSection:
-    from commplan_study.design.protocol import load_protocol
-    from commplan_study.runner.directory import PROTOCOL_COPY
-
-    path = study / PROTOCOL_COPY
-    return load_protocol(path).questionnaire if path.is_file() else QuestionnaireSection()
-
-
-def analyze_study(study: str | Path, conditions: list[str]) -> QuestionnaireResult | None:
-    """The questionnaire result of a study directory, or None if it stored no questionnaire."""
+def analyze_scores(scores: pd.DataFrame, items: pd.DataFrame, scales: dict[str, list[str]],
+                   conditions: list[str], *, points: int = 7,
+                   source: str = "questionnaires") -> QuestionnaireResult:
+    """The questionnaire result of per-participant scale `scores` (participant, condition, one
+    column per scale) and the reverse-scored `items` they are the means of (one column per item;
+    `scales` maps a scale to its item columns)."""
     from analysis.report import analyze
 
-    study = Path(study)
-    from commplan_study.runner.manifest import MANIFEST
-
-    rows = [r for r in read_answers(study / MANIFEST) if r["form"] == "questionnaire"]
-    if not rows:
-        return None
-    section = _section(study)
-    scores, items = scale_scores(section, rows)
-    scales = {s: [i.id for i in its] for s, its in section.scales().items()}
     alpha = {s: stats.cronbach_alpha(items[ids].to_numpy()) for s, ids in scales.items()}
     result = QuestionnaireResult(scales=scales, alpha=alpha, n_responses=len(items),
-                                 scores=scores, points=section.points)
+                                 scores=scores, points=points)
     known = scores[scores["condition"].isin(conditions)]
     try:
-        result.analysis = analyze(Trials(table=known.reset_index(drop=True),
-                                         source=f"{study} (questionnaires)"),
+        result.analysis = analyze(Trials(table=known.reset_index(drop=True), source=source),
                                   list(scales), order_check=False)
     except BadInput as exc:  # e.g. one participant so far: the scores, no test yet
         result.not_tested = str(exc)

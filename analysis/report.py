@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from commplan_study.errors import BadInput
+from analysis.errors import BadInput
 
 from analysis import bootstrap, stats
 from analysis.trials import FLUENCY_FIELDS, Trials

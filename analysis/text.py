@@ -18,7 +18,7 @@ import pandas as pd
 
 from analysis import bootstrap
 from analysis.report import Analysis, MeasureResult
-from analysis.trials import FLUENCY_FIELDS, MAX_STEPS_REASON
+from analysis.trials import FLUENCY_FIELDS
 
 #: the paper's column headings (Table 1); other measures are shown by their column name
 LABELS = {"shared_reward": "Shared Reward", "task_time_s": "Task Time (s)",

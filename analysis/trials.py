@@ -1,4 +1,6 @@
-"""The trial table: a study directory (manifest + logs) or a tidy CSV -> one row per trial.
+"""The trial table: one row per trial, from a tidy CSV or from the rows a study's manifest and
+logs give (`commplan_study.runner.tables` reads a study directory; this package imports nothing of
+the study).
 
 Columns: participant, condition, repetition, position, training, completed, shared_reward,
 task_time_s, n_robot_comm, collisions, and, when asked for (they need every step of every log),
@@ -30,18 +32,14 @@ any number of numeric measure columns.
 
 from __future__ import annotations
 
-import json
 import os
-import sqlite3
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from commplan_study.errors import BadInput
-from commplan_study.files import write_text
-from commplan_study.log import SUMMARY_MEASURES
+from analysis.errors import BadInput
 
 #: the conditions of the CommPlan study, in the paper's order (Table 1)
 PAPER_CONDITIONS = ("Silent", "Hand-crafted", "CommPlan")
@@ -51,7 +49,6 @@ ID_COLUMNS = ("participant", "condition", "repetition", "position", "training", 
               "censored")
 #: extra manifest-like columns a CSV exported from a study may carry; not measures
 _BOOKKEEPING = ("seed", "log_path", "status", "sha256", "study", "steps", "excluded")
-FLUENCY_CACHE = ".fluency-cache.json"
 
 
 @dataclass
@@ -90,16 +87,6 @@ class Trials:
         return len(self.table) + len(self.excluded)
 
 
-def load(path: str | os.PathLike, fluency: bool = False, keep_censored: bool = False) -> Trials:
-    """A study directory or a tidy CSV file, whichever ``path`` is."""
-    path = Path(path)
-    if path.is_dir():
-        return from_study(path, fluency=fluency, keep_censored=keep_censored)
-    if path.is_file():
-        return from_csv(path, keep_censored=keep_censored)
-    raise BadInput(f"{path}: no such study directory or CSV file")
-
-
 # --------------------------------------------------------------------------- CSV
 
 
@@ -136,7 +123,7 @@ def from_csv(path: str | os.PathLike, keep_censored: bool = False) -> Trials:
                        "participant and condition)")
     for column in measures:
         df[column] = _numeric(df[column], path, column)
-    return _split(df, str(path), keep_censored)
+    return split(df, str(path), keep_censored)
 
 
 def _numeric(series: pd.Series, path: Path, column: str) -> pd.Series:
@@ -169,7 +156,7 @@ def _boolean(series: pd.Series, path: Path, column: str) -> pd.Series:
 MAX_STEPS_REASON = "reached max_steps"
 
 
-def _split(df: pd.DataFrame, source: str, keep_censored: bool = False) -> Trials:
+def split(df: pd.DataFrame, source: str, keep_censored: bool = False) -> Trials:
     """Separate training, unfinished and (unless kept) censored trials from those the tests
     use."""
     reason = pd.Series("", index=df.index, dtype=object)
@@ -193,95 +180,6 @@ def _split(df: pd.DataFrame, source: str, keep_censored: bool = False) -> Trials
     return Trials(table=table.reset_index(drop=True), excluded=excluded.reset_index(drop=True),
                   source=source, censored=listed.reset_index(drop=True),
                   keep_censored=keep_censored, completion_known="completed" in df.columns)
-
-
-# --------------------------------------------------------------------------- study directory
-
-
-def from_study(path: str | os.PathLike, fluency: bool = False,
-               keep_censored: bool = False) -> Trials:
-    """A study directory: the manifest ``study.sqlite`` (table ``trials``) and its logs.
-
-    Summaries come from the manifest (``summary_json``), so reading the summaries of 10,000 trials
-    takes seconds; a completed row without a stored summary falls back to
-    ``commplan_study.log.read_summary`` on its log. With ``fluency=True`` every log's steps are
-    read (``commplan_study.log.read_trial``), the stored summary is checked against the steps, and
-    the fluency measures are cached by log sha256 in ``STUDY/results/.fluency-cache.json`` so that
-    a second analysis reads no steps.
-    """
-    path = Path(path)
-    manifest = path / "study.sqlite"
-    if not manifest.is_file():
-        raise BadInput(f"{path}: not a study directory (no study.sqlite) and not a CSV file")
-    try:
-        with sqlite3.connect(f"file:{manifest}?mode=ro", uri=True) as conn:
-            rows = pd.read_sql_query("SELECT * FROM trials", conn)
-    except (sqlite3.DatabaseError, pd.errors.DatabaseError) as exc:
-        raise BadInput(f"{manifest}: cannot read table 'trials' ({exc})") from None
-    required = {"participant", "position", "condition", "repetition", "training", "log_path",
-                "status", "summary_json"}
-    missing = sorted(required - set(rows.columns))
-    if missing:
-        raise BadInput(f"{manifest}: table 'trials' lacks column(s) {', '.join(missing)}")
-
-    rows["training"] = rows["training"].fillna(0).astype(int).astype(bool)
-    records = []
-    for row in rows.itertuples(index=False):
-        rec = {"participant": str(row.participant), "condition": str(row.condition),
-               "repetition": row.repetition, "position": row.position,
-               "training": bool(row.training), "status": row.status,
-               "log_path": row.log_path, "sha256": getattr(row, "sha256", None)}
-        summary = None
-        if row.status == "completed":
-            summary = _stored_summary(row, manifest, path)
-        rec["completed"] = bool(summary.get("completed", False)) if summary else False
-        rec["steps"] = summary.get("steps") if summary else None
-        for name in SUMMARY_MEASURES:
-            value = summary.get(name) if summary else None
-            rec[name] = float(value) if value is not None else np.nan
-        records.append(rec)
-    df = pd.DataFrame.from_records(records)
-    if df.empty:
-        raise BadInput(f"{manifest}: field 'trials': the manifest lists no trials")
-    for column in ("repetition", "position"):
-        df[column] = pd.to_numeric(df[column], errors="coerce")
-
-    trials = _split(df, str(path), keep_censored)
-    if trials.table.empty:
-        counts = df["status"].value_counts().to_dict()
-        described = ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))
-        raise BadInput(f"{manifest}: field 'status': no completed non-training trial "
-                       f"({described})")
-    if fluency:
-        _add_fluency(trials.table, path)
-    return trials
-
-
-def _stored_summary(row, manifest: Path, study: Path) -> dict:
-    if isinstance(row.summary_json, str) and row.summary_json.strip():  # NULL reads as NaN
-        try:
-            summary = json.loads(row.summary_json)
-        except json.JSONDecodeError:
-            raise BadInput(f"{manifest}: field 'summary_json' of {row.participant} position "
-                           f"{row.position} is not JSON") from None
-        if not isinstance(summary, dict):
-            raise BadInput(f"{manifest}: field 'summary_json' of {row.participant} position "
-                           f"{row.position} is not an object")
-        return summary
-    log = study / str(row.log_path)
-    _, summary = _log_module(log).read_summary(log)
-    return summary or {}
-
-
-def _log_module(log: Path):
-    try:
-        from commplan_study import log as log_module
-    except ImportError:
-        raise BadInput(f"{log}: reading logs needs commplan_study.log, which is not "
-                       "installed") from None
-    if not log.is_file():
-        raise BadInput(f"{log}: log file listed in the manifest is missing")
-    return log_module
 
 
 # --------------------------------------------------------------------------- fluency
@@ -324,32 +222,3 @@ def check_summary(summary: dict, steps: pd.DataFrame, log: Path) -> None:
         stored = summary.get(name)
         if stored is not None and not np.isclose(float(stored), value, rtol=1e-9, atol=1e-6):
             raise BadInput(f"{log}: field 'summary.{name}' is {stored} but the steps give {value}")
-
-
-def _add_fluency(table: pd.DataFrame, study: Path) -> None:
-    cache_path = study / "results" / FLUENCY_CACHE
-    try:
-        cache = json.loads(cache_path.read_text()) if cache_path.is_file() else {}
-    except (OSError, json.JSONDecodeError):
-        cache = {}  # a damaged cache is only lost time: recompute
-    changed = False
-    values = []
-    for row in table.itertuples(index=False):
-        # keyed by content only: a log without sha256 may change under the same name
-        key = row.sha256 if isinstance(row.sha256, str) and row.sha256 else None
-        if key is None or key not in cache:
-            log = study / str(row.log_path)
-            trial = _log_module(log).read_trial(log)
-            if trial.summary:
-                check_summary(trial.summary, trial.steps, log)
-            measures = fluency(trial.steps)
-            if key is not None:
-                cache[key] = measures
-                changed = True
-        else:
-            measures = cache[key]
-        values.append(measures)
-    for name in FLUENCY_FIELDS:
-        table[name] = [float(v[name]) if v.get(name) is not None else np.nan for v in values]
-    if changed:
-        write_text(cache_path, json.dumps(cache, sort_keys=True))

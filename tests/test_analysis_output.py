@@ -10,19 +10,17 @@ import json
 import os
 import pty
 import re
-import shutil
 import struct
 import subprocess
 import sys
 import termios
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
 from commplan_study.cli import main
-from test_analysis_cli import CONDITIONS, DATA, REPO, paper_like_csv, run_json
+from test_analysis_cli import CONDITIONS, REPO, paper_like_csv, run_json
 from test_analysis_trials import fake_log  # noqa: F401  (fixture: the fake log reader)
 from test_analysis_trials import logged_study, study_rows, summary, write_study
 
@@ -315,10 +313,11 @@ def test_table1_latex_uses_booktabs_and_math_mode(tmp_path, capsys):
 
 
 def test_figure_titles_and_units(tmp_path, capsys, fake_log):
-    from analysis import figures, report, trials
+    from analysis import figures, report
+    from commplan_study.runner import tables as study_tables
 
     study = logged_study(tmp_path / "S", fake_log, 4)
-    t = trials.load(study, fluency=True)
+    t = study_tables.load(study, fluency=True)
     analysis = report.analyze(t, ["task_time_s", "human_idle"], order_check=False)
     title = figures.paired_figure(analysis, "task_time_s").axes[0].get_title()
     assert "χ²(2) = " in title and "chi2" not in title
@@ -344,9 +343,10 @@ def test_negative_seed_is_one_line_exit_2(tmp_path, capsys):
 
 
 def test_figure_rings_means_that_include_a_censored_trial(tmp_path):
-    from analysis import figures, report, trials
+    from analysis import figures, report
+    from commplan_study.runner import tables as study_tables
 
-    analysis = report.analyze(trials.load(censored_study(tmp_path), keep_censored=True),
+    analysis = report.analyze(study_tables.load(censored_study(tmp_path), keep_censored=True),
                               ["task_time_s"], order_check=False)
     fig = figures.paired_figure(analysis, "task_time_s")
     (legend,) = fig.legends

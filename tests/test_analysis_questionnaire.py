@@ -13,7 +13,8 @@ import pytest
 from analysis.stats import cronbach_alpha
 from commplan_study.cli import main
 from commplan_study.design.protocol import builtin_path
-from commplan_study.design.questionnaire import AnswerStore, QuestionnaireSection
+from commplan_study.design.questionnaire import QuestionnaireSection
+from commplan_study.runner.manifest import AnswerStore
 from test_analysis_trials import CONDITIONS, study_rows, write_study
 
 

@@ -19,6 +19,7 @@ import pytest
 
 import commplan_study
 from analysis import report, trials
+from commplan_study.runner import tables as study_tables
 from commplan_study.errors import BadInput
 
 CONDITIONS = ["Silent", "Hand-crafted", "CommPlan"]
@@ -70,7 +71,7 @@ def test_from_study_reads_manifest_summaries_and_lists_exclusions(tmp_path):
     rows[1]["status"] = "failed"
     rows[1]["summary_json"] = None
     rows[2]["summary_json"] = json.dumps(summary(-500, 200.0, completed=False))
-    t = trials.from_study(write_study(tmp_path / "S", rows))
+    t = study_tables.from_study(write_study(tmp_path / "S", rows))
     assert len(t.table) == 4 * 6 - 2
     assert {"participant", "condition", "repetition", "position", "training", "completed",
             "shared_reward", "task_time_s", "n_robot_comm", "collisions"} <= set(t.table.columns)
@@ -91,7 +92,7 @@ def test_participant_missing_a_condition_is_excluded_with_reason(tmp_path):
     for r in rows:
         if r["participant"] == "P02" and r["condition"] == "Silent":
             r["status"] = "failed"
-    analysis = report.analyze(trials.from_study(write_study(tmp_path / "S", rows)))
+    analysis = report.analyze(study_tables.from_study(write_study(tmp_path / "S", rows)))
     assert analysis.n_participants == 3
     assert analysis.excluded == [{"participant": "P02",
                                   "reason": "no usable trial of condition Silent (status failed)"}]
@@ -104,13 +105,13 @@ def test_study_without_completed_trials_is_bad_input(tmp_path):
         r["status"] = "planned"
         r["summary_json"] = None
     with pytest.raises(BadInput, match=r"study\.sqlite: field 'status': no completed"):
-        trials.from_study(write_study(tmp_path / "S", rows))
+        study_tables.from_study(write_study(tmp_path / "S", rows))
 
 
 def test_missing_manifest_is_bad_input(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(BadInput, match="no study.sqlite"):
-        trials.load(tmp_path / "empty")
+        study_tables.load(tmp_path / "empty")
 
 
 @pytest.mark.slow  # a timed figure or a live server: a benchmark, not CI
@@ -124,7 +125,7 @@ def test_reading_10000_summaries_is_fast(tmp_path):
                      "summary_json": json.dumps(summary(-300.0 + i % 50, 90.0))})
     study = write_study(tmp_path / "big", rows)
     start = time.perf_counter()
-    t = trials.from_study(study)
+    t = study_tables.from_study(study)
     elapsed = time.perf_counter() - start
     assert len(t.table) + len(t.excluded) == 10_000
     assert elapsed < 60, elapsed  # the bar; in practice well under a second
@@ -189,7 +190,7 @@ def logged_study(root: Path, fake_log, n_participants: int = 2) -> Path:
 
 def test_fluency_from_steps_is_cached_by_sha256(tmp_path, fake_log):
     study = logged_study(tmp_path / "S", fake_log)
-    t = trials.from_study(study, fluency=True)
+    t = study_tables.from_study(study, fluency=True)
     expected = trials.fluency(fake_log.steps)
     # the fake steps by hand: human idle 5/10, robot idle 6/10, both active 3/10 (steps 2, 3, 7),
     # both idle between first and last activity 1/10 (step 5)
@@ -199,8 +200,8 @@ def test_fluency_from_steps_is_cached_by_sha256(tmp_path, fake_log):
         assert (t.table[name] == value).all()
     read = fake_log.calls["read_trial"]
     assert read == len(t.table)  # training trials are not read
-    assert (study / "results" / trials.FLUENCY_CACHE).is_file()
-    trials.from_study(study, fluency=True)
+    assert (study / "results" / study_tables.FLUENCY_CACHE).is_file()
+    study_tables.from_study(study, fluency=True)
     assert fake_log.calls["read_trial"] == read  # second time: all from the cache
 
 
@@ -210,7 +211,7 @@ def test_summary_that_disagrees_with_steps_is_refused(tmp_path, fake_log):
     study = write_study(tmp_path / "S", rows)
     touch_logs(study, rows)
     with pytest.raises(BadInput, match=r"\.mcap: field 'summary\.shared_reward' is -11\.0"):
-        trials.from_study(study, fluency=True)
+        study_tables.from_study(study, fluency=True)
 
 
 def test_completed_row_without_stored_summary_reads_the_log_summary(tmp_path, fake_log):
@@ -218,7 +219,7 @@ def test_completed_row_without_stored_summary_reads_the_log_summary(tmp_path, fa
     rows[3]["summary_json"] = None
     study = write_study(tmp_path / "S", rows)
     touch_logs(study, rows)
-    t = trials.from_study(study)
+    t = study_tables.from_study(study)
     assert fake_log.calls["read_summary"] == 1 and fake_log.calls["read_trial"] == 0
     row = t.table[(t.table["participant"] == rows[3]["participant"])
                   & (t.table["position"] == rows[3]["position"])]

@@ -1,6 +1,9 @@
-"""The house plan of ARCHITECTURE.md, checked on the source: the import graph of the package has no
-cycle (counting imports at module level and inside functions), nothing outside `cli/` imports
-`cli/`, and the planner knows nothing of the study around it."""
+"""The house plan of ARCHITECTURE.md, checked on the source: the import graph has no cycle, neither
+of modules (counting imports at module level and inside functions) nor of packages (each package
+taken as one node), nothing outside `cli/` imports `cli/`, the planner knows nothing of the study
+around it and the analysis nothing of either, and each room of the map imports only rooms above
+it. `python tests/test_architecture.py` prints the counts (modules, packages, rooms, floors,
+arrows between rooms, arrows up, cycles)."""
 
 from __future__ import annotations
 
@@ -77,8 +80,60 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return out
 
 
+def collapse(graph: dict[str, set[str]], depth: int,
+             packages: set[str] | None = None) -> dict[str, set[str]]:
+    """The graph with every package of `depth` dotted parts taken as one node (its modules and
+    subpackages inside it): a cycle here that is none among modules runs through packages."""
+    packages = _packages() if packages is None else packages
+
+    def node(m: str) -> str:
+        head = ".".join(m.split(".")[:depth])
+        return head if head in packages and (m == head or m.startswith(head + ".")) else m
+
+    out: dict[str, set[str]] = {}
+    for m, ts in graph.items():
+        out.setdefault(node(m), set()).update(node(t) for t in ts)
+    for v, ts in out.items():
+        ts.discard(v)
+    for ts in list(out.values()):
+        for t in ts:
+            out.setdefault(t, set())
+    return out
+
+
+def _packages() -> set[str]:
+    return {name for name, path in _modules().items() if path.name == "__init__.py"}
+
+
+def package_cycles(graph: dict[str, set[str]], packages: set[str]) -> list[list[str]]:
+    """The cycles of `collapse` at every depth of package."""
+    depths = sorted({p.count(".") + 1 for p in packages})
+    return [c for d in depths for c in cycles(collapse(graph, d, packages))]
+
+
 def test_the_import_graph_has_no_cycle():
     assert cycles(import_graph()) == []
+
+
+def test_the_package_graph_has_no_cycle():
+    assert package_cycles(import_graph(), _packages()) == []
+
+
+def test_a_package_cycle_fails_the_check(tmp_path):
+    """p.a.x imports p.b.y and p.b.z imports p.a.w: no module cycle, a cycle of p.a and p.b."""
+    files = {"p/__init__.py": "", "p/a/__init__.py": "", "p/b/__init__.py": "",
+             "p/a/x.py": "import p.b.y\n", "p/a/w.py": "", "p/b/y.py": "",
+             "p/b/z.py": "from p.a import w\n"}
+    modules = {}
+    for rel, text in files.items():
+        path = tmp_path / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+        parts = rel.removesuffix(".py").split("/")
+        modules[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    graph = import_graph(modules)
+    assert cycles(graph) == []
+    assert package_cycles(graph, {"p", "p.a", "p.b"}) == [["p.a", "p.b"]]
 
 
 def test_the_cycle_finder_finds_a_cycle():
@@ -102,8 +157,9 @@ def test_nothing_outside_cli_imports_cli():
     assert offenders == {}
 
 
-@pytest.mark.parametrize("layer, above", [("planner", ("commplan_study", "analysis"))])
-def test_the_planner_imports_nothing_above_it(layer, above):
+@pytest.mark.parametrize("layer, above", [("planner", ("commplan_study", "analysis")),
+                                          ("analysis", ("commplan_study", "planner"))])
+def test_the_planner_and_the_analysis_import_nothing_of_the_study(layer, above):
     graph = import_graph()
     bad = {m: sorted(t for t in graph[m] if t.split(".")[0] in above)
            for m in graph if m.split(".")[0] == layer}
@@ -139,15 +195,7 @@ def _rooms_of_the_map() -> list[list[str]]:
 def test_each_room_imports_only_rooms_above_it_in_the_map():
     rooms = _rooms_of_the_map()
 
-    def rank(module: str) -> int | None:
-        best = None
-        for i, prefixes in enumerate(rooms):
-            for p in prefixes:
-                if module == p or module.startswith(p + "."):
-                    if best is None or len(p) > len(best[1]):
-                        best = (i, p)
-        return None if best is None else best[0]
-
+    rank = _rank_of(rooms)
     graph = import_graph()
     unmapped = sorted(m for m in graph if rank(m) is None and m.count(".") > 0
                       and not m.endswith("__main__") and graph[m])  # an empty __init__ is no room
@@ -155,3 +203,46 @@ def test_each_room_imports_only_rooms_above_it_in_the_map():
     upward = sorted((m, t) for m, ts in graph.items() for t in ts
                     if rank(m) is not None and rank(t) is not None and rank(t) > rank(m))
     assert upward == []
+
+
+def _rank_of(rooms: list[list[str]]):
+    def rank(module: str) -> int | None:
+        best = None
+        for i, prefixes in enumerate(rooms):
+            for p in prefixes:
+                if (module == p or module.startswith(p + ".")) and (best is None
+                                                                    or len(p) > len(best[1])):
+                    best = (i, p)
+        return None if best is None else best[0]
+
+    return rank
+
+
+def counts() -> dict[str, int]:
+    """The house in numbers: modules, packages, the map's rooms, the floors they stand on (a room
+    is one floor above the highest room it imports), arrows between rooms, arrows to a room
+    lower in the map (up), and module and package cycles."""
+    graph, packages, rooms = import_graph(), _packages(), _rooms_of_the_map()
+    rank = _rank_of(rooms)
+    arrows = {(rank(m), rank(t)) for m, ts in graph.items() for t in ts
+              if rank(m) is not None and rank(t) is not None and rank(m) != rank(t)}
+    floor: dict[int, int] = {}
+
+    def level(r: int, seen=()) -> int:
+        if r not in floor:
+            below = [b for a, b in arrows if a == r and b not in seen]
+            floor[r] = 1 + max((level(b, seen + (r,)) for b in below), default=-1)
+        return floor[r]
+
+    for r in range(len(rooms)):
+        level(r)
+    return {"modules": len(graph), "packages": len(packages), "rooms": len(rooms),
+            "floors": 1 + max(floor.values(), default=-1), "arrows": len(arrows),
+            "arrows up": sum(1 for a, b in arrows if b > a),
+            "module cycles": len(cycles(graph)),
+            "package cycles": len(package_cycles(graph, packages))}
+
+
+if __name__ == "__main__":
+    for key, value in counts().items():
+        print(f"{key}: {value}")

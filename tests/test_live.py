@@ -17,13 +17,12 @@ import numpy as np
 import pytest
 
 from browser import Experimenter, SessionProcess, chromium, have_browser, play
-from commplan_study import models
 from commplan_study.errors import BadInput
 from commplan_study.log import read_trial
 from commplan_study.design.protocol import builtin_path, parse_protocol
-from commplan_study.design.questionnaire import (AnswerStore, QuestionnaireSection, read_answers,
-                                          scale_scores, validate)
+from commplan_study.design.questionnaire import QuestionnaireSection, scale_scores, validate
 from commplan_study.humans.live import Channel, LiveHuman, TrialAborted
+from commplan_study.runner.manifest import AnswerStore, read_answers
 from commplan_study.web.session import check_live_protocol, session_phases
 from planner.kitchen import comm
 from planner.kitchen.task import HUMAN_ACTIONS
@@ -78,7 +77,7 @@ def answer_forms(ws, *forms) -> None:
     answers = {"consent": {"agree": True},
                "demographics": {"age_group": "25-34", "robot_experience": "Never"}}
     for form in forms:
-        recv_until(ws, lambda m: m.get("phase") == form)
+        recv_until(ws, lambda m, form=form: m.get("phase") == form)
         ws.send(json.dumps({"type": "form", "form": form, "answers": answers[form]}))
         assert recv_until(ws, lambda m: m["type"] in ("form_ok", "form_error")) == {"type": "form_ok"}
 

@@ -105,7 +105,7 @@ def test_study_directory_layout_and_manifest_schema(tmp_path):
 
 
 def test_analysis_reads_the_manifest(tmp_path):
-    from analysis.trials import from_study
+    from commplan_study.runner.tables import from_study
 
     out = tmp_path / "S"
     run_study(write_protocol(tmp_path), out, workers=1, progress=False)

@@ -46,7 +46,8 @@ def add_parser(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     from analysis import figures, tables, text
     from analysis.report import analyze, measures_to_test
-    from analysis.trials import FLUENCY_FIELDS, load
+    from analysis.trials import FLUENCY_FIELDS
+    from commplan_study.runner.tables import load, questionnaire
     from commplan_study.files import write_all
 
     source = Path(args.source)
@@ -57,9 +58,7 @@ def run(args: argparse.Namespace) -> int:
     measures = measures_to_test(trials, args.measure, args.fluency)
     result = analyze(trials, measures, order_check=args.order_check, seed=args.seed)
     if source.is_dir():   # a study's questionnaires, if its participants answered any
-        from analysis.questionnaire import analyze_study
-
-        result.questionnaire = analyze_study(source, result.conditions)
+        result.questionnaire = questionnaire(source, result.conditions)
     print(text.accounting(result), file=sys.stderr)
 
     out = Path(args.out) if args.out else tables.results_dir(source)

@@ -128,7 +128,7 @@ def run_power(args) -> int:
 
     from analysis.power import README_MARKERS, power_figure, power_table, render
     from analysis.stats import participant_means
-    from analysis.trials import load
+    from commplan_study.runner.tables import load
     from commplan_study.files import publish_block, read_with_block, write_all
 
     ns = _ns(args.n)

@@ -7,17 +7,13 @@ subjective fluency measures of Hoffman (IEEE THMS 2019), re-worded here, each it
 it belongs to. Only the fields a protocol defines are stored: an answer with any other field is
 refused, so nothing identifying (a name, an e-mail) is kept unless the protocol asks for it.
 
-Answers live in the study manifest (`study.sqlite`, table `answers`), one row per participant,
+Answers live in the study manifest (`runner.manifest`: table `answers`, one row per participant,
 form and condition, written in one transaction: a form is stored whole or not at all, and never
-only in the browser. The experimenter's notes on a trial go to table `annotations`.
+only in the browser); the experimenter's notes on a trial go to its table `annotations`.
 """
 
 from __future__ import annotations
 
-import json
-import sqlite3
-from datetime import datetime, timezone
-from pathlib import Path
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -26,23 +22,6 @@ from commplan_study.errors import BadInput
 
 FORMS = ("consent", "demographics", "questionnaire", "open-ended")
 MAX_TEXT = 4000  # characters of one free-text answer
-
-_DDL = (
-    """CREATE TABLE IF NOT EXISTS answers (
-        participant   TEXT NOT NULL,
-        form          TEXT NOT NULL,
-        condition     TEXT NOT NULL DEFAULT '',   -- the condition a questionnaire is about
-        answers_json  TEXT NOT NULL,
-        submitted_utc TEXT NOT NULL,
-        PRIMARY KEY (participant, form, condition))""",
-    """CREATE TABLE IF NOT EXISTS annotations (
-        participant TEXT    NOT NULL,
-        position    INTEGER,                      -- the trial, if one was current
-        step        INTEGER,                      -- its step when the note was taken
-        utc         TEXT    NOT NULL,
-        text        TEXT    NOT NULL)""",
-)
-
 
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
@@ -217,85 +196,6 @@ def _check(section, form, fid, spec, value):
     if not isinstance(value, str) or len(value) > MAX_TEXT:
         raise BadInput(f"{where}: expected text of at most {MAX_TEXT} characters")
     return value
-
-
-# --- the store ----------------------------------------------------------------------------------
-
-def ensure_tables(conn: sqlite3.Connection) -> None:
-    """Add the tables to a manifest (one made before sessions with people had them)."""
-    for ddl in _DDL:
-        conn.execute(ddl)
-
-
-def _connect(manifest: Path) -> sqlite3.Connection:
-    # used by one thread at a time (the web server's, then the closing one after it stopped)
-    conn = sqlite3.connect(manifest, isolation_level=None, timeout=30, check_same_thread=False)
-    conn.execute("PRAGMA journal_mode=WAL")
-    conn.execute("PRAGMA synchronous=NORMAL")
-    ensure_tables(conn)
-    return conn
-
-
-def _now() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="seconds")
-
-
-class AnswerStore:
-    """The `answers` and `annotations` tables of one study's manifest (its own connection, so
-    the web server's thread never shares the study driver's)."""
-
-    def __init__(self, manifest: str | Path):
-        self.conn = _connect(Path(manifest))
-
-    def store(self, participant: str, form: str, condition: str, answers: dict) -> bool:
-        """Store one form in one transaction; False if that form was stored already (a page
-        sent twice keeps the first answers)."""
-        self.conn.execute("BEGIN IMMEDIATE")
-        try:
-            cur = self.conn.execute(
-                "INSERT OR IGNORE INTO answers VALUES (?, ?, ?, ?, ?)",
-                (participant, form, condition, json.dumps(answers, sort_keys=True), _now()))
-        except BaseException:
-            self.conn.execute("ROLLBACK")
-            raise
-        self.conn.execute("COMMIT")
-        return cur.rowcount == 1
-
-    def answered(self, participant: str) -> set[tuple[str, str]]:
-        """(form, condition) pairs stored for `participant`."""
-        return {(f, c) for f, c in self.conn.execute(
-            "SELECT form, condition FROM answers WHERE participant=?", (participant,))}
-
-    def annotate(self, participant: str, position: int | None, step: int | None, text: str) -> None:
-        with self.conn:
-            self.conn.execute("INSERT INTO annotations VALUES (?, ?, ?, ?, ?)",
-                              (participant, position, step, _now(), text[:MAX_TEXT]))
-
-    def close(self) -> None:
-        self.conn.close()
-
-
-def read_answers(manifest: str | Path) -> list[dict]:
-    """Every stored form of a study (read-only; [] for a study without answers)."""
-    manifest = Path(manifest)
-    try:
-        with sqlite3.connect(f"file:{manifest}?mode=ro", uri=True) as conn:
-            rows = conn.execute("SELECT participant, form, condition, answers_json FROM answers "
-                                "ORDER BY participant, form, condition").fetchall()
-    except sqlite3.OperationalError as exc:
-        if "no such table" in str(exc):
-            return []
-        raise BadInput(f"{manifest}: cannot read table 'answers' ({exc})") from None
-    out = []
-    for participant, form, condition, text in rows:
-        try:
-            answers = json.loads(text)
-        except json.JSONDecodeError:
-            raise BadInput(f"{manifest}: field 'answers_json' of {participant} {form} "
-                           f"{condition} is not JSON") from None
-        out.append({"participant": participant, "form": form, "condition": condition,
-                    "answers": answers})
-    return out
 
 
 def scale_scores(section: QuestionnaireSection, rows: list[dict]):

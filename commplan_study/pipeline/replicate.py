@@ -124,7 +124,7 @@ def _study(out: Path, raw: bytes, workers, dask, progress: bool):
 def _analysis(out: Path):
     from analysis import figures, tables
     from analysis.report import analyze
-    from analysis.trials import load
+    from commplan_study.runner.tables import load
     from commplan_study.files import write_all
 
     result = analyze(load(out / "study"))
@@ -165,8 +165,8 @@ def replicate(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, *,
         protocol = load_protocol(protocol)
     demos = dict(demonstrations or DEMONSTRATIONS)
     if demos["seed"] == protocol.study.seed:
-        raise BadInput(f"is the study's participant seed: the demonstrators would be its "
-                       f"participants", field="demonstrator_seed", value=demos["seed"])
+        raise BadInput("is the study's participant seed: the demonstrators would be its "
+                       "participants", field="demonstrator_seed", value=demos["seed"])
     out = Path(out)
     try:
         out.mkdir(parents=True, exist_ok=True)

@@ -12,6 +12,7 @@ import sqlite3
 from datetime import datetime, timezone
 from pathlib import Path
 
+from commplan_study.design.questionnaire import MAX_TEXT
 from commplan_study.design.schedule import PlannedTrial
 from commplan_study.errors import BadInput
 from commplan_study.files import fsync_dir
@@ -43,6 +44,22 @@ CREATE TABLE trials (
     PRIMARY KEY (participant, position)
 )"""
 _STUDY_DDL = "CREATE TABLE study (key TEXT PRIMARY KEY, value TEXT NOT NULL)"
+# the tables of a session with people (design.questionnaire's forms, the experimenter's notes)
+_PEOPLE_DDL = (
+    """CREATE TABLE IF NOT EXISTS answers (
+        participant   TEXT NOT NULL,
+        form          TEXT NOT NULL,
+        condition     TEXT NOT NULL DEFAULT '',   -- the condition a questionnaire is about
+        answers_json  TEXT NOT NULL,
+        submitted_utc TEXT NOT NULL,
+        PRIMARY KEY (participant, form, condition))""",
+    """CREATE TABLE IF NOT EXISTS annotations (
+        participant TEXT    NOT NULL,
+        position    INTEGER,                      -- the trial, if one was current
+        step        INTEGER,                      -- its step when the note was taken
+        utc         TEXT    NOT NULL,
+        text        TEXT    NOT NULL)""",
+)
 _PLAN_FIELDS = ("condition", "repetition", "training", "seed", "log_path", "participant_index")
 
 def now_utc() -> str:
@@ -162,5 +179,101 @@ class Manifest:
                               "error=? WHERE participant=? AND position=?",
                               [(note, p, pos) for p, pos in keys])
 
+    def answered(self, participant: str) -> set[tuple[str, str]]:
+        """(form, condition) pairs stored for `participant` (the tables of `ensure_tables`)."""
+        return _answered(self.conn, participant)
+
     def close(self) -> None:
         self.conn.close()
+
+
+# --- answers and annotations: the tables of a session with people -----------------------------
+
+def ensure_tables(conn: sqlite3.Connection) -> None:
+    """Add the tables to a manifest (one made before sessions with people had them)."""
+    for ddl in _PEOPLE_DDL:
+        conn.execute(ddl)
+
+
+def _connect(manifest: Path) -> sqlite3.Connection:
+    # used by one thread at a time (the web server's, then the closing one after it stopped)
+    conn = sqlite3.connect(manifest, isolation_level=None, timeout=30, check_same_thread=False)
+    conn.execute("PRAGMA journal_mode=WAL")
+    conn.execute("PRAGMA synchronous=NORMAL")
+    ensure_tables(conn)
+    return conn
+
+
+def _answered(conn: sqlite3.Connection, participant: str) -> set[tuple[str, str]]:
+    return {(f, c) for f, c in conn.execute(
+        "SELECT form, condition FROM answers WHERE participant=?", (participant,))}
+
+
+class AnswerStore:
+    """The `answers` and `annotations` tables of one study's manifest (its own connection, so
+    the web server's thread never shares the study driver's)."""
+
+    def __init__(self, manifest: str | Path):
+        self.conn = _connect(Path(manifest))
+
+    def store(self, participant: str, form: str, condition: str, answers: dict) -> bool:
+        """Store one form in one transaction; False if that form was stored already (a page
+        sent twice keeps the first answers)."""
+        self.conn.execute("BEGIN IMMEDIATE")
+        try:
+            cur = self.conn.execute(
+                "INSERT OR IGNORE INTO answers VALUES (?, ?, ?, ?, ?)",
+                (participant, form, condition, json.dumps(answers, sort_keys=True), now_utc()))
+        except BaseException:
+            self.conn.execute("ROLLBACK")
+            raise
+        self.conn.execute("COMMIT")
+        return cur.rowcount == 1
+
+    def answered(self, participant: str) -> set[tuple[str, str]]:
+        """(form, condition) pairs stored for `participant`."""
+        return _answered(self.conn, participant)
+
+    def annotate(self, participant: str, position: int | None, step: int | None, text: str) -> None:
+        with self.conn:
+            self.conn.execute("INSERT INTO annotations VALUES (?, ?, ?, ?, ?)",
+                              (participant, position, step, now_utc(), text[:MAX_TEXT]))
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+def read_answers(manifest: str | Path) -> list[dict]:
+    """Every stored form of a study (read-only; [] for a study without answers)."""
+    manifest = Path(manifest)
+    try:
+        with sqlite3.connect(f"file:{manifest}?mode=ro", uri=True) as conn:
+            rows = conn.execute("SELECT participant, form, condition, answers_json FROM answers "
+                                "ORDER BY participant, form, condition").fetchall()
+    except sqlite3.OperationalError as exc:
+        if "no such table" in str(exc):
+            return []
+        raise BadInput(f"{manifest}: cannot read table 'answers' ({exc})") from None
+    out = []
+    for participant, form, condition, text in rows:
+        try:
+            answers = json.loads(text)
+        except json.JSONDecodeError:
+            raise BadInput(f"{manifest}: field 'answers_json' of {participant} {form} "
+                           f"{condition} is not JSON") from None
+        out.append({"participant": participant, "form": form, "condition": condition,
+                    "answers": answers})
+    return out
+
+
+def read_trials(manifest: str | Path):
+    """Table `trials` of a manifest, read-only, as a pandas DataFrame (what the analysis reads;
+    a study may be running)."""
+    import pandas as pd
+
+    manifest = Path(manifest)
+    try:
+        with sqlite3.connect(f"file:{manifest}?mode=ro", uri=True) as conn:
+            return pd.read_sql_query("SELECT * FROM trials", conn)
+    except (sqlite3.DatabaseError, pd.errors.DatabaseError) as exc:
+        raise BadInput(f"{manifest}: cannot read table 'trials' ({exc})") from None

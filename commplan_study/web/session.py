@@ -22,12 +22,12 @@ import numpy as np
 
 from commplan_study.errors import BadInput
 from commplan_study.design.protocol import Protocol, load_protocol
-from commplan_study.design.questionnaire import AnswerStore, ensure_tables, validate
+from commplan_study.design.questionnaire import validate
 from commplan_study.design.schedule import PlannedTrial, participant_id
 from commplan_study.humans.live import Channel, LiveHuman
 from commplan_study.runner.directory import open_study
 from commplan_study.runner.executors import InlineExecutor, execute_trial
-from commplan_study.runner.manifest import MANIFEST
+from commplan_study.runner.manifest import MANIFEST, AnswerStore, ensure_tables
 from commplan_study.runner.session import parse_participant, participant_session
 from commplan_study.runner.study import pending, run_trials
 from commplan_study.web.planner_process import PlannerProcess
@@ -163,8 +163,7 @@ class BrowserSession:
                       "repetition": t.repetition, "training": t.training,
                       "status": status[(t.participant, t.position)], "log": t.log_path}
                      for t in self.session]
-        self.answered = {(f, c) for f, c in self.study.manifest.conn.execute(
-            "SELECT form, condition FROM answers WHERE participant=?", (self.pid,))}
+        self.answered = self.study.manifest.answered(self.pid)
 
     def next_phase(self) -> Phase | None:
         self._refresh()

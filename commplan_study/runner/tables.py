@@ -1,0 +1,163 @@
+"""A study directory's tables for the analysis (which imports nothing of the study): the trial
+table from the manifest's rows and the logs (`analysis.trials.Trials`), and the questionnaire
+scores from its answers and its protocol (`analysis.questionnaire`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from analysis.questionnaire import QuestionnaireResult, analyze_scores
+from analysis.trials import FLUENCY_FIELDS, Trials, check_summary, fluency, from_csv, split
+from commplan_study.design.protocol import load_protocol
+from commplan_study.design.questionnaire import QuestionnaireSection, scale_scores
+from commplan_study.errors import BadInput
+from commplan_study.files import write_text
+from commplan_study.log import SUMMARY_MEASURES
+from commplan_study.runner.directory import PROTOCOL_COPY
+from commplan_study.runner.manifest import MANIFEST, read_answers, read_trials
+
+FLUENCY_CACHE = ".fluency-cache.json"
+
+
+def load(path: str | os.PathLike, fluency: bool = False, keep_censored: bool = False) -> Trials:
+    """A study directory or a tidy CSV file, whichever ``path`` is."""
+    path = Path(path)
+    if path.is_dir():
+        return from_study(path, fluency=fluency, keep_censored=keep_censored)
+    if path.is_file():
+        return from_csv(path, keep_censored=keep_censored)
+    raise BadInput(f"{path}: no such study directory or CSV file")
+
+
+def from_study(path: str | os.PathLike, fluency: bool = False,
+               keep_censored: bool = False) -> Trials:
+    """A study directory: the manifest ``study.sqlite`` (table ``trials``) and its logs.
+
+    Summaries come from the manifest (``summary_json``), so reading the summaries of 10,000 trials
+    takes seconds; a completed row without a stored summary falls back to
+    ``commplan_study.log.read_summary`` on its log. With ``fluency=True`` every log's steps are
+    read (``commplan_study.log.read_trial``), the stored summary is checked against the steps, and
+    the fluency measures are cached by log sha256 in ``STUDY/results/.fluency-cache.json`` so that
+    a second analysis reads no steps.
+    """
+    path = Path(path)
+    manifest = path / MANIFEST
+    if not manifest.is_file():
+        raise BadInput(f"{path}: not a study directory (no {MANIFEST}) and not a CSV file")
+    rows = read_trials(manifest)
+    required = {"participant", "position", "condition", "repetition", "training", "log_path",
+                "status", "summary_json"}
+    missing = sorted(required - set(rows.columns))
+    if missing:
+        raise BadInput(f"{manifest}: table 'trials' lacks column(s) {', '.join(missing)}")
+
+    rows["training"] = rows["training"].fillna(0).astype(int).astype(bool)
+    records = []
+    for row in rows.itertuples(index=False):
+        rec = {"participant": str(row.participant), "condition": str(row.condition),
+               "repetition": row.repetition, "position": row.position,
+               "training": bool(row.training), "status": row.status,
+               "log_path": row.log_path, "sha256": getattr(row, "sha256", None)}
+        summary = None
+        if row.status == "completed":
+            summary = _stored_summary(row, manifest, path)
+        rec["completed"] = bool(summary.get("completed", False)) if summary else False
+        rec["steps"] = summary.get("steps") if summary else None
+        for name in SUMMARY_MEASURES:
+            value = summary.get(name) if summary else None
+            rec[name] = float(value) if value is not None else np.nan
+        records.append(rec)
+    df = pd.DataFrame.from_records(records)
+    if df.empty:
+        raise BadInput(f"{manifest}: field 'trials': the manifest lists no trials")
+    for column in ("repetition", "position"):
+        df[column] = pd.to_numeric(df[column], errors="coerce")
+
+    trials = split(df, str(path), keep_censored)
+    if trials.table.empty:
+        counts = df["status"].value_counts().to_dict()
+        described = ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))
+        raise BadInput(f"{manifest}: field 'status': no completed non-training trial "
+                       f"({described})")
+    if fluency:
+        _add_fluency(trials.table, path)
+    return trials
+
+
+def _stored_summary(row, manifest: Path, study: Path) -> dict:
+    if isinstance(row.summary_json, str) and row.summary_json.strip():  # NULL reads as NaN
+        try:
+            summary = json.loads(row.summary_json)
+        except json.JSONDecodeError:
+            raise BadInput(f"{manifest}: field 'summary_json' of {row.participant} position "
+                           f"{row.position} is not JSON") from None
+        if not isinstance(summary, dict):
+            raise BadInput(f"{manifest}: field 'summary_json' of {row.participant} position "
+                           f"{row.position} is not an object")
+        return summary
+    log = study / str(row.log_path)
+    _, summary = _log_reader().read_summary(_listed_log(log))
+    return summary or {}
+
+
+def _log_reader():
+    """`commplan_study.log`, looked up when a log is read (the tests read fake logs)."""
+    from commplan_study import log
+
+    return log
+
+
+def _listed_log(log: Path) -> Path:
+    if not log.is_file():
+        raise BadInput(f"{log}: log file listed in the manifest is missing")
+    return log
+
+
+def _add_fluency(table: pd.DataFrame, study: Path) -> None:
+    cache_path = study / "results" / FLUENCY_CACHE
+    try:
+        cache = json.loads(cache_path.read_text()) if cache_path.is_file() else {}
+    except (OSError, json.JSONDecodeError):
+        cache = {}  # a damaged cache is only lost time: recompute
+    changed = False
+    values = []
+    for row in table.itertuples(index=False):
+        # keyed by content only: a log without sha256 may change under the same name
+        key = row.sha256 if isinstance(row.sha256, str) and row.sha256 else None
+        if key is None or key not in cache:
+            log = study / str(row.log_path)
+            trial = _log_reader().read_trial(_listed_log(log))
+            if trial.summary:
+                check_summary(trial.summary, trial.steps, log)
+            measures = fluency(trial.steps)
+            if key is not None:
+                cache[key] = measures
+                changed = True
+        else:
+            measures = cache[key]
+        values.append(measures)
+    for name in FLUENCY_FIELDS:
+        table[name] = [float(v[name]) if v.get(name) is not None else np.nan for v in values]
+    if changed:
+        write_text(cache_path, json.dumps(cache, sort_keys=True))
+
+
+def questionnaire(study: str | Path, conditions: list[str]) -> QuestionnaireResult | None:
+    """The questionnaire result of a study directory, or None if it stored no questionnaire: its
+    answers scored with the items and scales of its own protocol (`STUDY/protocol.toml`)."""
+    study = Path(study)
+    rows = [r for r in read_answers(study / MANIFEST) if r["form"] == "questionnaire"]
+    if not rows:
+        return None
+    path = study / PROTOCOL_COPY
+    section = load_protocol(path).questionnaire if path.is_file() else QuestionnaireSection()
+    scores, items = scale_scores(section, rows)
+    scales = {s: [i.id for i in its] for s, its in section.scales().items()}
+    return analyze_scores(scores, items, scales, conditions, points=section.points,
+                          source=f"{study} (questionnaires)")
