@@ -11,13 +11,12 @@ on its own (it records the demonstrations).
 
 from __future__ import annotations
 
-from typing import Mapping
+from collections.abc import Mapping
 
 from commplan_study.errors import BadInput
 from commplan_study.vocabulary import CONDITIONS
 from commplan_study.learning.model_file import default_human_model
 from planner.kitchen import comm
-from planner.kitchen.human_model import HumanModelParams
 from planner.kitchen.policies import GreedyNoComm, HandCrafted, PlannedPolicy, Policy
 from planner.kitchen.pomdp import KitchenPOMDP
 from planner.kitchen.settings import RobotSettings
@@ -40,7 +39,7 @@ def make_policy(condition: str, task: KitchenTask, comm_model: comm.CommModel,
                        field="condition")
     cfg = settings if isinstance(settings, RobotSettings) else RobotSettings.from_record(settings or {})
     if human_model is None:
-        human_model = default_human_model(cfg.human_model or HumanModelParams(),
+        human_model = default_human_model(cfg.human_model,
                                           None if model_path is None else str(model_path))
     messages = tuple(range(len(comm.ROBOT_MESSAGES))) if condition == "CommPlan" else ()
     pomdp = KitchenPOMDP(task, comm_model, human_model, discount=cfg.discount, messages=messages)

@@ -14,15 +14,15 @@ CONDITIONS = ("Silent", "Hand-crafted", "CommPlan", "Oracle", "greedy")
 # Where a trial's human comes from, as each log's `human_source` says; `session --human` names
 # the live one `browser` (the person is at a browser page).
 HUMAN_SOURCES = ("simulated", "recorded", "live")
-HUMAN_KINDS = ("simulated", "recorded")           # the sources a study's worker can make
+HUMAN_KINDS = ("simulated", "recorded")  # the sources a study's worker can make
 HUMAN_SOURCE = {"simulated": "simulated", "recorded": "recorded", "browser": "live"}
 
 # Seed stream tags.
-DEMONSTRATIONS = 0xDE05    # the trials of `demos`
-BENCHMARKS = 0xBE7C        # `bench planner`'s and `sweep`'s paired trials
-ORDER = 0x0DE4             # the condition order of `counterbalancing = "random"` (schedule)
-PARTICIPANT = 0x5EED       # a simulated participant's parameters, drawn from her population
-LABELS = 0x1ABE1           # the subgoal labels of a demonstration (learning.demonstrations)
+DEMONSTRATIONS = 0xDE05  # the trials of `demos`
+BENCHMARKS = 0xBE7C  # `bench planner`'s and `sweep`'s paired trials
+ORDER = 0x0DE4  # the condition order of `counterbalancing = "random"` (schedule)
+PARTICIPANT = 0x5EED  # a simulated participant's parameters, drawn from her population
+LABELS = 0x1ABE1  # the subgoal labels of a demonstration (learning.demonstrations)
 
 # The population seed of the embedded model's demonstrators. No protocol draws its participants
 # (study.seed) or its pilot (pilot.seed) from it, so the robot is never tested on, nor tuned on,

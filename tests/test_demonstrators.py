@@ -14,7 +14,6 @@ from commplan_study.errors import BadInput
 from commplan_study.learning.model_file import (check_not_demonstrators, model_demonstrators,
                                                 model_sha256)
 from commplan_study.runner.directory import open_study
-from commplan_study.runner.manifest import Manifest
 from test_protocol import tiny_text
 
 

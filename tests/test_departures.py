@@ -3,7 +3,6 @@ and the `mirror` preset that makes her the robot's model."""
 
 from __future__ import annotations
 
-import dataclasses
 
 import numpy as np
 import pytest
@@ -36,7 +35,6 @@ def test_speech_takes_its_word_count_at_two_and_a_half_words_a_second():
 
 def test_a_message_slows_her_by_listen_slowdown_while_it_is_spoken():
     h = _human(listen_slowdown=0.3, interrupt_slowdown=0.5)
-    s, rc = TASK.start, CM.initial
     paces = []
     for t in range(30):
         msg = comm.INFORM_L3 if t == 0 else comm.NO_MESSAGE

@@ -11,7 +11,6 @@ from types import SimpleNamespace
 import pytest
 
 from commplan_study import cli
-from commplan_study.design import protocol
 from commplan_study.design.schedule import (condition_order, make_schedule, participant_trials,
                                      trial_seed, williams_rows)
 

@@ -52,7 +52,7 @@ def test_same_seed_same_steps_one_message_per_step(task, comm_model, tmp_path):
     a, b, c = tmp_path / "a.mcap", tmp_path / "b.mcap", tmp_path / "c.mcap"
     sa = logged_trial(task, comm_model, a, seed=3)
     sb = logged_trial(task, comm_model, b, seed=3)
-    sc = logged_trial(task, comm_model, c, seed=4)
+    logged_trial(task, comm_model, c, seed=4)
     la, lb, lc = read_trial(a), read_trial(b), read_trial(c)
     assert la.complete and la.summary == sa and sa == sb
     assert len(la.records) == sa["steps"] and [r["step"] for r in la.records] == list(range(sa["steps"]))

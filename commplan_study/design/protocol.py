@@ -32,7 +32,7 @@ import typing
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal
 
 from pydantic import (BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator,
                       model_validator)
@@ -197,7 +197,7 @@ class NormalDist(_Section):
     high: float
 
 
-DistributionSection = Annotated[Union[FixedDist, UniformDist, BetaDist, NormalDist],
+DistributionSection = Annotated[FixedDist | UniformDist | BetaDist | NormalDist,
                                 Field(discriminator="kind")]
 
 

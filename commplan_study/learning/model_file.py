@@ -69,10 +69,10 @@ def load_default_model(task, comm_model, params: HumanModelParams | None = None,
 
 
 @functools.lru_cache(maxsize=8)
-def default_human_model(params: HumanModelParams = HumanModelParams(),
+def default_human_model(params: HumanModelParams | None = None,
                         path: str | None = None) -> CompleteHumanModel:
     """The robot's complete human model: the interim model at `path` (None: the embedded one) with
-    compliance and response parameters `params`."""
+    compliance and response parameters `params` (None: HumanModelParams())."""
     return load_default_model(models.default_task(), models.default_comm(), params,
                               DEFAULT_MODEL_PATH if path is None else Path(path))
 

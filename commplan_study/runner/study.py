@@ -20,7 +20,7 @@ a `concurrent.futures` executor), and give the same summaries.
 from __future__ import annotations
 
 import concurrent.futures as cf
-import concurrent.futures.process  # cf.process is there only once something imported it
+import concurrent.futures.process  # noqa: F401 (cf.process is there only once imported)
 import contextlib
 import os
 import signal
@@ -34,8 +34,7 @@ from commplan_study.design.schedule import PlannedTrial
 from commplan_study.errors import require_extra
 from commplan_study.files import sha256_file
 from commplan_study.runner.directory import Study, open_study
-from commplan_study.runner.executors import (InlineExecutor, TrialJob, execute_trial,
-                                              executor, stop_workers)
+from commplan_study.runner.executors import TrialJob, execute_trial, executor, stop_workers
 from commplan_study.vocabulary import HUMAN_SOURCE
 
 

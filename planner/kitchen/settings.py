@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Mapping
+from collections.abc import Mapping
 
 from planner.kitchen.human_model import HumanModelParams
 from planner.solver.settings import DespotSettings
@@ -22,12 +22,12 @@ class RobotSettings:
     # K = 500, D = 90 and the effort of 300 trials per decision (what a 0.3 s search reaches on
     # the project's 2-core machine: the median over a trial's decisions, `bench planner`)
     despot: DespotSettings = field(default_factory=DespotSettings)
-    discount: float = 1.0          # gamma, the task MMDP's (Sec. 7)
-    prefer_default: float = 0.5    # a task action must beat the default (silent) action by this
-    message_margin: float = 0.5    # CommPlan: a message must beat the default action by this
-    ambiguity: float = 0.35        # Hand-crafted: ask when max Pr(x_H) is below this (Sec. 8)
-    ask_once: bool = False         # Hand-crafted: ask at most once a trial
-    inform_once: bool = False      # Hand-crafted: announce each activity once a trial
+    discount: float = 1.0  # gamma, the task MMDP's (Sec. 7)
+    prefer_default: float = 0.5  # a task action must beat the default (silent) action by this
+    message_margin: float = 0.5  # CommPlan: a message must beat the default action by this
+    ambiguity: float = 0.35  # Hand-crafted: ask when max Pr(x_H) is below this (Sec. 8)
+    ask_once: bool = False  # Hand-crafted: ask at most once a trial
+    inform_once: bool = False  # Hand-crafted: announce each activity once a trial
     # the robot's model of the human's compliance and response (None: HumanModelParams(), and
     # the record does not name them, as a trial run without a protocol never did)
     human_model: HumanModelParams | None = None
@@ -40,10 +40,19 @@ class RobotSettings:
     def record(self) -> dict:
         """The log's `planner_settings`."""
         d = self.despot
-        out = {"scenarios": d.K, "depth": d.D, "lam": d.lam, "xi": d.xi,
-               "discount": self.discount, "budget": d.budget, "ambiguity": self.ambiguity,
-               "prefer_default": self.prefer_default, "message_margin": self.message_margin,
-               "ask_once": self.ask_once, "inform_once": self.inform_once}
+        out = {
+            "scenarios": d.K,
+            "depth": d.D,
+            "lam": d.lam,
+            "xi": d.xi,
+            "discount": self.discount,
+            "budget": d.budget,
+            "ambiguity": self.ambiguity,
+            "prefer_default": self.prefer_default,
+            "message_margin": self.message_margin,
+            "ask_once": self.ask_once,
+            "inform_once": self.inform_once,
+        }
         if self.human_model is not None:
             out["human_model"] = dataclasses.asdict(self.human_model)
         return out
@@ -56,12 +65,18 @@ class RobotSettings:
         if unknown:
             raise ValueError(f"unknown planner setting(s) {', '.join(sorted(unknown))}")
         budget = r.pop("budget", None)
-        despot = {k: r.pop(v) for k, v in (("K", "scenarios"), ("D", "depth"), ("lam", "lam"),
-                                           ("xi", "xi")) if v in r}
+        despot = {
+            k: r.pop(v)
+            for k, v in (("K", "scenarios"), ("D", "depth"), ("lam", "lam"), ("xi", "xi"))
+            if v in r
+        }
         if budget is not None:
             if set(budget) not in ({"trials"}, {"time_s"}):
                 raise ValueError(f"budget must be {{'trials': N}} or {{'time_s': S}}, got {budget}")
             despot.update(trials=budget.get("trials"), T_max=budget.get("time_s"))
         hm = r.pop("human_model", None)
-        return cls(despot=DespotSettings(**despot),
-                   human_model=None if hm is None else HumanModelParams(**hm), **r)
+        return cls(
+            despot=DespotSettings(**despot),
+            human_model=None if hm is None else HumanModelParams(**hm),
+            **r,
+        )

@@ -12,11 +12,11 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class DespotSettings:
-    K: int = 500          # scenarios sampled from the belief
-    D: int = 90           # the search's depth
-    lam: float = 0.0      # lambda: the regularisation charged per policy node (0: the reference's)
-    xi: float = 0.95      # xi: the target gap fraction of the weighted excess uncertainty
-    trials: int | None = 300   # effort budget per decision (exactly one of trials, T_max)
+    K: int = 500  # scenarios sampled from the belief
+    D: int = 90  # the search's depth
+    lam: float = 0.0  # lambda: the regularisation charged per policy node (0: the reference's)
+    xi: float = 0.95  # xi: the target gap fraction of the weighted excess uncertainty
+    trials: int | None = 300  # effort budget per decision (exactly one of trials, T_max)
     T_max: float | None = None  # wall-clock budget per decision, seconds
 
     def __post_init__(self):
