@@ -25,11 +25,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from browser import Experimenter, SessionProcess, chromium, play  # noqa: E402
 
-from commplan_study.design.protocol import builtin_path  # noqa: E402
+from commplan_study.design.protocol import load_protocol  # noqa: E402
 
 
 def protocol_text(max_steps: int) -> str:
-    text = builtin_path("hri2020-live").read_text()
+    text = load_protocol("hri2020-live").raw.decode()   # resolved: every setting written out
     for key, value in (("conditions", '["CommPlan"]'), ("training", "false"),
                        ("repetitions", "1"), ("participants", "1"), ("max_steps", str(max_steps))):
         text, n = re.subn(rf"(?m)^{key} = [^#\n]*", f"{key} = {value}  ", text, count=1)

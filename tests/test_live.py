@@ -19,7 +19,7 @@ import pytest
 from browser import Experimenter, SessionProcess, chromium, have_browser, play
 from commplan_study.errors import BadInput
 from commplan_study.log import read_trial
-from commplan_study.design.protocol import builtin_path, parse_protocol
+from commplan_study.design.protocol import load_protocol, parse_protocol
 from commplan_study.design.questionnaire import QuestionnaireSection, scale_scores, validate
 from commplan_study.humans.live import Channel, LiveHuman, TrialAborted
 from commplan_study.runner.manifest import AnswerStore, read_answers
@@ -34,7 +34,7 @@ pytestmark = pytest.mark.filterwarnings("ignore:connect\\(\\) must be used as a 
 def live_text(**study) -> str:
     """quick.toml as a live protocol: the wall-clock budget, [study] keys overridden, short
     activities, and a Hand-crafted robot that asks as soon as its rules let it."""
-    text = builtin_path("quick").read_text()
+    text = load_protocol("quick").raw.decode()   # resolved: every setting written out
     values = {"conditions": ["Hand-crafted"], "training": False, "repetitions": 1,
               "participants": 1, "max_steps": 50} | study
     for key, v in values.items():

@@ -17,9 +17,10 @@ PAPER_CONDITIONS = ["Silent", "Hand-crafted", "CommPlan"]
 
 
 def tiny_text(**study) -> str:
-    """quick.toml with the fast greedy condition, [study] keys overridden."""
+    """quick (resolved: every setting written out) with the fast greedy condition, [study] keys
+    overridden."""
     cond = "greedy"
-    text = (protocol.builtin_path("quick")).read_text()
+    text = protocol.load_protocol("quick").raw.decode()
     values = {"conditions": [cond], "training_condition": cond} | study
     for key, v in values.items():
         toml = ("[" + ", ".join(f'"{x}"' for x in v) + "]" if isinstance(v, list)
@@ -87,10 +88,10 @@ def test_sha256_is_of_the_file_bytes(tmp_path):
 
 
 def test_population_maps_each_kind(tmp_path):
-    text = tiny_text().replace('[population.speed]              # P(move on a step while walking)\n'
-                               'kind = "uniform"\nlow = 0.8\nhigh = 0.95',
-                               '[population.speed]\nkind = "normal"\nmean = 0.9\nsd = 0.05\n'
-                               'low = 0.7\nhigh = 1.0')
+    uniform = '[population.speed]\nkind = "uniform"\nlow = 0.8\nhigh = 0.95'
+    assert uniform in tiny_text()
+    text = tiny_text().replace(uniform, '[population.speed]\nkind = "normal"\nmean = 0.9\n'
+                                        'sd = 0.05\nlow = 0.7\nhigh = 1.0')
     p = protocol.parse_protocol(text.encode())
     pop = p.population()
     assert pop.speed == Distribution("normal", mean=0.9, sd=0.05, low=0.7, high=1.0)
@@ -177,3 +178,41 @@ def test_a_protocol_loads_in_a_process_without_numba():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "blocked"   # the finder does refuse numba
+
+
+def test_a_protocol_extends_another_and_is_stored_resolved(tmp_path):
+    """`extends` takes the other protocol's settings and this file's over them: tables merge by
+    field, a distribution and the budget are replaced whole. `raw` is the resolved protocol,
+    which reads alone (a study directory stores it) and gives the same settings."""
+    base = protocol.load_protocol("hri2020")
+    (tmp_path / "x.toml").write_text(
+        'extends = "hri2020"\n[study]\nname = "x"\nparticipants = 4\n'
+        '[planner.budget]\ntime_s = 0.2\n'
+        '[population.p_c1]\nkind = "fixed"\nvalue = 0.5\n')
+    p = protocol.load_protocol(tmp_path / "x.toml")
+    diff = {k: (a, b) for k, a, b in protocol.setting_differences(base, p)}
+    assert {"study.name", "study.participants", "planner.budget.trials", "planner.budget.time_s",
+            "population.p_c1.kind", "population.p_c1.value"} <= set(diff)
+    assert all(k.split(".")[0] == "study" or k.startswith(("planner.budget.", "population.p_c1."))
+               for k in diff)
+    assert p.settings.population.p_c1.kind == "fixed" and p.settings.planner.budget.trials is None
+    assert b"extends" not in p.raw
+    alone = protocol.parse_protocol(p.raw, tmp_path / "elsewhere" / "protocol.toml")
+    assert alone.settings == p.settings and alone.sha256 == p.sha256
+    # a protocol file that extends nothing keeps its bytes (and so its sha256)
+    assert base.raw == protocol.builtin_path("hri2020").read_bytes()
+
+
+def test_an_extends_cycle_is_refused(tmp_path):
+    (tmp_path / "a.toml").write_text('extends = "b.toml"\n')
+    (tmp_path / "b.toml").write_text('extends = "a.toml"\n')
+    with pytest.raises(BadInput, match="cycle"):
+        protocol.load_protocol(tmp_path / "a.toml")
+
+
+@pytest.mark.parametrize("name", ["quick", "demo", "hri2020-live", "hri2020-pool"])
+def test_the_builtin_variants_state_only_what_differs_from_hri2020(name):
+    text = protocol.builtin_path(name).read_text()
+    assert 'extends = "hri2020"' in text
+    settings = [ln for ln in text.splitlines() if "=" in ln.split("#")[0]]
+    assert len(settings) <= 12    # hri2020.toml states about 95

@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import importlib.resources
+import json
 import math
 import os
 import tomllib
@@ -414,14 +415,87 @@ def load_protocol(path: str | os.PathLike) -> Protocol:
     return parse_protocol(raw, p)
 
 
-def parse_protocol(raw: bytes, path: str | os.PathLike = "<protocol>") -> Protocol:
-    path = Path(path)
+def _toml_data(raw: bytes, path: Path) -> dict:
     try:
-        data = tomllib.loads(raw.decode("utf-8"))
+        return tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError:
         raise BadInput(f"{path}: not UTF-8 text, expected a protocol TOML file") from None
     except tomllib.TOMLDecodeError as exc:
         raise BadInput(f"{path}: not valid TOML ({exc})") from None
+
+
+# tables that an extending protocol states whole: a distribution (`kind` and its parameters) and
+# the planner's budget (exactly one of trials, time_s)
+_WHOLE_TABLES = (("planner", "budget"),)
+
+
+def _merged(base: dict, over: dict, at: tuple = ()) -> dict:
+    """`base` with the settings of `over`: tables merge field by field, except those stated whole
+    (a distribution, the budget), which replace the base's; any other value replaces it."""
+    out = dict(base)
+    for key, value in over.items():
+        whole = at + (key,) in _WHOLE_TABLES or (isinstance(value, dict) and "kind" in value)
+        if isinstance(value, dict) and isinstance(base.get(key), dict) and not whole:
+            out[key] = _merged(base[key], value, at + (key,))
+        else:
+            out[key] = value
+    return out
+
+
+def _resolved(data: dict, path: Path, seen: tuple = ()) -> dict:
+    """The settings of a protocol whose top-level `extends` names another (a built-in name, or a
+    file relative to this one): the other's settings, resolved in turn, with this file's over
+    them."""
+    base_name = data.pop("extends")
+    if not isinstance(base_name, str):
+        raise BadInput(f"{path}: field extends: expected a protocol name or file, got "
+                       f"{_show(base_name)}")
+    base_path = Path(base_name) if str(base_name) in BUILTIN else path.parent / base_name
+    base_path = resolve(base_path if base_path.exists() else base_name)
+    if base_path.resolve() in seen:
+        raise BadInput(f"{path}: field extends: {base_name} extends {path.name} in turn (a cycle)")
+    base = _toml_data(read_input(base_path, "the protocol it extends"), base_path)
+    if "extends" in base:
+        base = _resolved(base, base_path, seen + (path.resolve(), base_path.resolve()))
+    return _merged(base, data)
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v, ensure_ascii=False)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):   # an inline table (an item of a list of tables)
+        return "{" + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + "}"
+    raise TypeError(f"no TOML for {v!r}")
+
+
+def _toml_text(data: dict, prefix: str = "") -> str:
+    """`data` as TOML (the values of a protocol: strings, numbers, booleans, lists of them,
+    tables), tables after the values of their parent."""
+    lines = [f"{k} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    for k, v in data.items():
+        if isinstance(v, dict):
+            lines.append(f"\n[{prefix}{k}]")
+            lines.append(_toml_text(v, f"{prefix}{k}.").rstrip("\n"))
+    return "\n".join(x for x in lines if x) + "\n"
+
+
+def parse_protocol(raw: bytes, path: str | os.PathLike = "<protocol>") -> Protocol:
+    """A protocol from its bytes. One that `extends` another is resolved, and its `raw` is the
+    resolved protocol written out whole (what a study directory stores, and its sha256 is of
+    those bytes), so that it reads alone, without the file it extended."""
+    path = Path(path)
+    data = _toml_data(raw, path)
+    if "extends" in data:
+        base = data["extends"]
+        data = _resolved(data, path)
+        raw = (f"# {path.name}: protocol {base} with this file's settings over it, resolved\n"
+               + _toml_text(data)).encode("utf-8")
     try:
         settings = ProtocolSettings.model_validate(data)
     except ValidationError as exc:
