@@ -10,6 +10,7 @@ import pytest
 from commplan_study import cli
 from commplan_study.design import protocol
 from commplan_study.errors import BadInput
+from commplan_study.humans import distributions
 from commplan_study.humans.simulated import Distribution, Population
 
 REPO = Path(__file__).resolve().parents[1]
@@ -94,8 +95,8 @@ def test_population_maps_each_kind(tmp_path):
                                         'sd = 0.05\nlow = 0.7\nhigh = 1.0')
     p = protocol.parse_protocol(text.encode())
     pop = p.population()
-    assert pop.speed == Distribution("normal", mean=0.9, sd=0.05, low=0.7, high=1.0)
-    assert pop.dwell_sd == Distribution("fixed", value=3.0)
+    assert pop.speed == distributions.normal(0.9, 0.05, low=0.7, high=1.0)
+    assert pop.dwell_sd == distributions.fixed(3.0)
     assert pop.pref_l1.kind == "beta" and (pop.pref_l1.a, pop.pref_l1.b) == (2.0, 2.0)
 
 

@@ -41,6 +41,7 @@ from pydantic import (BaseModel, ConfigDict, Field, ValidationError, create_mode
 from commplan_study.design.questionnaire import QuestionnaireSection
 from commplan_study.errors import BadInput, read_input
 from commplan_study.humans import simulated  # the population of simulated participants
+from commplan_study.humans.distributions import BY_KIND, KINDS, AnyDistribution
 from commplan_study.vocabulary import CONDITIONS, DEMONSTRATOR_SEED
 from planner.kitchen.comm import CommParams
 from planner.kitchen.human_model import HumanModelParams
@@ -171,43 +172,8 @@ class PlannerSection(_Section):
 
 # --- the simulated population: one distribution per participants.ParticipantParams field ---------
 
-class FixedDist(_Section):
-    kind: Literal["fixed"]
-    value: float
-
-
-class UniformDist(_Section):
-    kind: Literal["uniform"]
-    low: float
-    high: float
-
-
-class BetaDist(_Section):
-    kind: Literal["beta"]
-    a: float = Field(gt=0)
-    b: float = Field(gt=0)
-    low: float = 0.0
-    high: float = 1.0
-
-
-class NormalDist(_Section):
-    kind: Literal["normal"]
-    mean: float
-    sd: float = Field(ge=0)
-    low: float
-    high: float
-
-
-DistributionSection = Annotated[FixedDist | UniformDist | BetaDist | NormalDist,
-                                Field(discriminator="kind")]
-
-
-def _support(d) -> tuple[float, float]:
-    return (d.value, d.value) if d.kind == "fixed" else (d.low, d.high)
-
-
 def _check_distribution(cls, d, info):
-    lo, hi = _support(d)
+    lo, hi = d.support()
     if not (math.isfinite(lo) and math.isfinite(hi)):
         raise ValueError("bounds must be finite")
     if lo > hi:
@@ -230,7 +196,7 @@ PopulationSection = create_model(
     __base__=_Section,
     __validators__={"_distribution": field_validator(*_POPULATION_FIELDS)(classmethod(_check_distribution))},
     preset=(Literal["none", "mirror"], "none"),
-    **{name: (DistributionSection, ...) for name in _POPULATION_FIELDS},
+    **{name: (AnyDistribution, ...) for name in _POPULATION_FIELDS},
 )
 
 
@@ -294,10 +260,7 @@ class Protocol:
         return self.settings.questionnaire
 
     def population(self) -> simulated.Population:
-        def dist(d) -> simulated.Distribution:
-            return simulated.Distribution(**d.model_dump())
-
-        pop = simulated.Population(**{name: dist(getattr(self.settings.population, name))
+        pop = simulated.Population(**{name: getattr(self.settings.population, name)
                                           for name in _POPULATION_FIELDS})
         if self.settings.population.preset == "mirror":
             return pop.mirror(self.settings.human_model.model_dump())
@@ -505,7 +468,7 @@ def parse_protocol(raw: bytes, path: str | os.PathLike = "<protocol>") -> Protoc
 
 # --- one line per problem ---------------------------------------------------------------------
 
-_TAGS = {"fixed", "uniform", "beta", "normal"}
+_TAGS = set(KINDS)
 _TYPE_WORDS = {"int_type": "an integer", "float_type": "a number", "bool_type": "true or false",
                "string_type": "a string", "list_type": "a list", "model_type": "a table",
                "dict_type": "a table", "int_from_float": "an integer"}
@@ -518,8 +481,7 @@ def _section_at(loc: tuple) -> type[BaseModel] | None:
         if model is None or not isinstance(part, str):
             return None
         if part in _TAGS and part not in model.model_fields:
-            model = {"fixed": FixedDist, "uniform": UniformDist, "beta": BetaDist,
-                     "normal": NormalDist}[part]
+            model = BY_KIND[part]
             continue
         field = model.model_fields.get(part)
         if field is None:
@@ -558,7 +520,7 @@ def _describe(e: dict) -> str:
         return f"{where}: missing (required)"
     if kind in ("union_tag_invalid", "union_tag_not_found"):
         return (f"{where}: distribution kind {e.get('ctx', {}).get('tag', value)!r} unknown; "
-                f"expected one of {', '.join(simulated.Distribution.KINDS)}")
+                f"expected one of {', '.join(KINDS)}")
     if kind == "literal_error":
         return f"{where}: got {value!r}; expected {e['ctx']['expected']}"
     if kind in _TYPE_WORDS:

@@ -50,56 +50,13 @@ from dataclasses import asdict, dataclass, fields
 import numpy as np
 
 from commplan_study import vocabulary
+from commplan_study.humans.distributions import Distribution, beta, fixed, uniform
 from planner.kitchen import comm
 from planner.kitchen.task import (COOKED_AT_L1, COOKED_AT_L2, HAVE_INGREDIENTS, HUMAN_DOWN, HUMAN_LEFT,
                           HUMAN_MOVES, HUMAN_RIGHT, HUMAN_UP, HUMAN_WAIT, N_MEALS,
                           NEED_INGREDIENTS, KitchenTask)
 
 SUBGOAL_INDEX = {name: i for i, name in enumerate(comm.SUBGOALS)}  # L1..L5 -> 0..4
-@dataclass(frozen=True)
-class Distribution:
-    """One population parameter: `fixed` value, `uniform` [low, high], `beta` (a, b) scaled to
-    [low, high], or `normal` (mean, sd) clipped to [low, high]."""
-
-    kind: str
-    low: float = 0.0
-    high: float = 1.0
-    a: float = 1.0
-    b: float = 1.0
-    mean: float = 0.0
-    sd: float = 0.0
-    value: float = 0.0
-
-    KINDS = ("fixed", "uniform", "beta", "normal")
-
-    def __post_init__(self):
-        if self.kind not in self.KINDS:
-            raise ValueError(f"distribution kind must be one of {', '.join(self.KINDS)}, got {self.kind!r}")
-        if self.kind != "fixed" and not self.low <= self.high:
-            raise ValueError(f"need low <= high, got low={self.low} high={self.high}")
-        if self.kind == "beta" and not (self.a > 0 and self.b > 0):
-            raise ValueError("beta needs a > 0 and b > 0")
-        if self.kind == "normal" and not self.sd >= 0:
-            raise ValueError("normal needs sd >= 0")
-
-    def draw(self, rng: np.random.Generator) -> float:
-        if self.kind == "fixed":
-            return float(self.value)
-        if self.kind == "uniform":
-            return float(rng.uniform(self.low, self.high))
-        if self.kind == "beta":
-            return float(self.low + (self.high - self.low) * rng.beta(self.a, self.b))
-        return float(np.clip(rng.normal(self.mean, self.sd), self.low, self.high))
-
-
-def fixed(v):
-    return Distribution("fixed", value=v)
-
-
-def uniform(lo, hi):
-    return Distribution("uniform", low=lo, high=hi)
-
-
 @dataclass(frozen=True)
 class ParticipantParams:
     """One simulated person. Dwell means are in timesteps; probabilities per step or per event."""
@@ -149,7 +106,7 @@ class Population:
     """Distributions of every ParticipantParams field."""
 
     speed: Distribution = uniform(0.8, 0.95)
-    pref_l1: Distribution = Distribution("beta", low=0.0, high=1.0, a=2.0, b=2.0)
+    pref_l1: Distribution = beta(2.0, 2.0, low=0.0, high=1.0)
     dwell_pantry: Distribution = uniform(12.0, 20.0)
     dwell_cook: Distribution = uniform(20.0, 30.0)
     dwell_wrap: Distribution = uniform(16.0, 24.0)
