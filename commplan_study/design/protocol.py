@@ -170,7 +170,7 @@ class PlannerSection(_Section):
     hand_crafted_inform_once: bool = False  # announce each activity once a trial
 
 
-# --- the simulated population: one distribution per participants.ParticipantParams field ---------
+# --- the simulated population: one distribution per simulated.ParticipantParams field ------------
 
 def _check_distribution(cls, d, info):
     lo, hi = d.support()
@@ -188,7 +188,7 @@ def _check_distribution(cls, d, info):
 
 
 _POPULATION_FIELDS = [f.name for f in dataclasses.fields(simulated.Population)]
-# generated from participants.Population so that a new participant parameter is asked for in
+# generated from simulated.Population so that a new participant parameter is asked for in
 # every protocol at once, with no second list to keep in step. `preset = "mirror"` makes her the
 # robot's model (simulated.Population.mirror) whatever the distributions say.
 PopulationSection = create_model(

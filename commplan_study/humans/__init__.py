@@ -1,2 +1,3 @@
-"""The human of a trial: the interface (`base.HumanSource`), the simulated participant, a recorded
-human replayed open-loop, and (later) a person at a browser."""
+"""The human of a trial: the interface (`base.HumanSource`), the simulated participant and the
+distributions of her population, a recorded human replayed open-loop, and a person at a browser
+(`live`)."""

@@ -15,7 +15,7 @@ import time
 
 from planner.kitchen.policies import Decision, Observation
 
-GRACE_S = 0.01  # a decision may take the budget plus this (the bar: p99 <= 0.31 s)
+GRACE_S = 0.01  # a decision may take the budget plus this (a live step's p99 is to stay <= 0.31 s)
 
 
 def _serve(conn, protocol_raw: bytes, protocol_file: str, conditions: list[str]) -> None:

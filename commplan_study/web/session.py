@@ -73,7 +73,7 @@ def _percentile(values, q):
 
 
 class LiveTrials:
-    """What `study.execute_trial` needs for a trial with a person: her source, the remote
+    """What `executors.execute_trial` needs for a trial with a person: her source, the remote
     robot, and the per-step hook that draws her page. Keeps the trial's timing figures."""
 
     def __init__(self, session: "BrowserSession"):

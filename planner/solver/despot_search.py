@@ -1,6 +1,6 @@
 """The compiled DESPOT search (see :mod:`planner.solver.despot` for its semantics), as a template.
 
-The search calls the problem's kernels as the five module globals below. Numba cannot cache a
+The search calls the problem's kernels as the six module globals below. Numba cannot cache a
 function that takes functions as arguments (nor one that calls an argument in a loop), and
 compiling the search takes ~10 s, so :func:`planner.solver.despot.bind` writes a copy of this file per
 problem with that line replaced by imports of the problem's kernels and imports the copy: each
