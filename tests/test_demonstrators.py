@@ -46,7 +46,9 @@ def test_the_default_protocols_do_not_use_the_demonstrators(name, tmp_path):
 
 
 def _protocol_with(tmp_path, model, seed: int):
-    text = tiny_text(seed=seed).replace("p_a = 0.01 ", f'model = "{model.name}"\np_a = 0.01 ', 1)
+    text = tiny_text(seed=seed)
+    assert "\np_a = 0.01\n" in text
+    text = text.replace("\np_a = 0.01\n", f'\nmodel = "{model.name}"\np_a = 0.01\n', 1)
     path = tmp_path / "p.toml"
     path.write_text(text)
     # the model file is named relative to the protocol's folder

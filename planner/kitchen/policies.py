@@ -96,6 +96,7 @@ class GreedyNoComm:
     """
 
     name = "greedy"
+    search_budget_s = 0.0   # it decides at once: no search to leave time for
 
     def __init__(self, task: KitchenTask):
         self.task = task
