@@ -3,14 +3,15 @@
 import numpy as np
 import pytest
 
-from commplan_study import models
 from commplan_study.learning.model_file import default_human_model
 from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
 from commplan_study.conditions import make_policy
 from commplan_study.trial.loop import run_trial
 from planner.kitchen import comm
+from planner.kitchen.human_model import HumanModelParams
 from planner.kitchen.policies import Observation
-from planner.kitchen.pomdp import N_TASK_ACTIONS, KitchenPOMDP, commitment_bonus_left
+from planner.kitchen.bounds import commitment_bonus_left
+from planner.kitchen.pomdp import N_TASK_ACTIONS, KitchenPOMDP
 from planner.kitchen.task import POUR
 
 FAST = {"budget": {"trials": 4}, "scenarios": 30, "depth": 10}
@@ -65,7 +66,7 @@ def test_a_believed_listening_slowdown_prices_each_message_by_its_speech(task, c
                                                                          human_model, pomdp):
     """human_model.listen_slowdown b adds -b x speech steps to a message's reward in the model,
     and changes nothing else: same successors and observations, same reward for task actions."""
-    slow = default_human_model((("listen_slowdown", 0.25),))
+    slow = default_human_model(HumanModelParams(listen_slowdown=0.25))
     priced = KitchenPOMDP(task, comm_model, slow, discount=1.0)
     rng = np.random.default_rng(5)
     n = 200
@@ -412,7 +413,7 @@ def test_planning_is_undiscounted_by_default(task, comm_model, human_model):
 
 
 def test_the_bound_cache_key_holds_the_solver_settings(task, comm_model, human_model):
-    from planner.kitchen.pomdp import BOUND_SOLVER, BoundTables
+    from planner.kitchen.bounds import BOUND_SOLVER, BoundTables
 
     key = BoundTables.key(task, comm_model, human_model, 1.0, BOUND_SOLVER)
     for name, value in BOUND_SOLVER.items():

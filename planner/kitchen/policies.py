@@ -19,6 +19,7 @@ from typing import NamedTuple, Protocol
 import numpy as np
 
 from planner.kitchen import comm
+from planner.solver.settings import DespotSettings
 from planner.kitchen.task import (GO_CUP, GO_REFILL, HAVE_INGREDIENTS, L1, L2, L5, NEED_INGREDIENTS,
                           KitchenTask)
 
@@ -95,6 +96,7 @@ class GreedyNoComm:
     """
 
     name = "greedy"
+    search_budget_s = 0.0   # it decides at once: no search to leave time for
 
     def __init__(self, task: KitchenTask):
         self.task = task
@@ -117,18 +119,18 @@ class PlannedPolicy:
 
     Silent plans with A_RC empty and never talks; CommPlan plans actions and messages jointly;
     an Oracle is told x_H each step (a reference for what partial observability costs, not a
-    condition). `budget` is {"trials": N} (search effort: the same seed gives the same decision
-    on any machine) or {"time_s": S} (wall clock, live sessions).
+    condition). `settings` (default: the solver's) give K and the budget: trials (search
+    effort: the same seed gives the same decision on any machine) or T_max (wall clock, live
+    sessions).
     """
 
-    def __init__(self, name: str, pomdp, solver, *, budget: dict, n_scenarios: int,
+    def __init__(self, name: str, pomdp, solver, *, settings: DespotSettings | None = None,
                  oracle: bool = False):
-        if set(budget) not in ({"trials"}, {"time_s"}):
-            raise ValueError(f"budget must be {{'trials': N}} or {{'time_s': S}}, got {budget}")
+        settings = settings or solver.settings
         self.name, self.pomdp, self.solver = name, pomdp, solver
         self.human_model = pomdp.human_model
         self.updater = SubgoalUpdater(pomdp.human_model, pomdp.comm)
-        self.budget, self.n_scenarios, self.oracle = dict(budget), int(n_scenarios), oracle
+        self.budget, self.K, self.oracle = settings.budget, int(settings.K), oracle
         if "time_s" in self.budget:
             # the step's wall-clock budget covers the search, the particle draw and the belief
             # update that follows the decision
@@ -140,6 +142,11 @@ class PlannedPolicy:
     # search leaves of the step is for drawing K particles and the exact belief update
     SEARCH_SHARE = 0.9
 
+    @property
+    def search_budget_s(self) -> float | None:
+        """The seconds a decision's search may take (None: an effort budget)."""
+        return self.budget.get("time_s")
+
     def _warm_up(self) -> None:
         """Compile the solver's and the model's kernels now, not in the first decision of a trial."""
         task = self.pomdp.task
@@ -147,7 +154,7 @@ class PlannedPolicy:
         particles = self.pomdp.particles(task.start, self.pomdp.comm.initial, self.human_model.b_x0, 4, rng)
         self.solver.plan(particles, rng, trials=1)
         if "time_s" in self.budget:   # a wall-clock planner: no page's first touch in a step
-            self.solver.prefault(self.n_scenarios, particles.reshape(len(particles), -1).shape[1])
+            self.solver.prefault(self.K, particles.reshape(len(particles), -1).shape[1])
 
     def reset(self, observation: Observation, rng: np.random.Generator) -> None:
         self.rng = rng
@@ -158,7 +165,7 @@ class PlannedPolicy:
         s, s_rc = observation.state, observation.comm_state
         if self.oracle and observation.true_subgoal is not None:
             self.belief = np.eye(len(self.belief))[observation.true_subgoal]
-        particles = self.pomdp.particles(s, s_rc, self.belief, self.n_scenarios, self.rng)
+        particles = self.pomdp.particles(s, s_rc, self.belief, self.K, self.rng)
         action, stats = self.solver.plan(particles, self.rng, **self.budget)
         a_r, msg = self.pomdp.split_action(action, np.array([s]))
         return int(a_r[0]), int(msg), stats
@@ -211,6 +218,8 @@ class HandCrafted(PlannedPolicy):
     INFORM_FOR_TARGET = {GO_CUP + 2: comm.INFORM_L3, GO_CUP + 3: comm.INFORM_L4,
                          GO_REFILL: comm.INFORM_L6}  # go-cup-L3, go-cup-L4, go-refill-L6
     TARGET_OF_INFORM = {m: a for a, m in INFORM_FOR_TARGET.items()}
+    # the side of the kitchen of each cup (the robot's targets L1..L4): L1 and L3 are on the left
+    SIDE_OF_CUP = {0: "left", 2: "left", 1: "right", 3: "right"}
 
     def __init__(self, *args, ambiguity: float = 0.35, ask_once: bool = False,
                  inform_once: bool = False, **kwargs):
@@ -241,11 +250,11 @@ class HandCrafted(PlannedPolicy):
         if cm.in_interruption_interval(s_rc):
             return comm.NO_MESSAGE
         target = task.robot_pos_target[task.robot_pos[s]]
-        side_of = {0: "left", 2: "left", 1: "right", 3: "right"}  # robot target (cup) -> side
         going = a_r if a_r in self.INFORM_FOR_TARGET else None
         at_pantry = task.human_cell[s] == task.landmark_cell["L5"]
         if at_pantry and int(task.stage(s)) in (NEED_INGREDIENTS, HAVE_INGREDIENTS):
-            robot_side = side_of.get(a_r - GO_CUP if GO_CUP <= a_r < GO_CUP + 4 else int(target))
+            robot_side = self.SIDE_OF_CUP.get(a_r - GO_CUP if GO_CUP <= a_r < GO_CUP + 4
+                                              else int(target))
             # her likely station: the belief over L1/L2, or, while she is still at the pantry
             # (x_H = L5), where the model says she goes from there
             f = self.human_model.features(np.array([s]), np.array([s_rc]))[0]
@@ -253,8 +262,8 @@ class HandCrafted(PlannedPolicy):
             p_l1 = self.belief[L1] + self.belief[L5] * T_px[f, L5, L1]
             p_l2 = self.belief[L2] + self.belief[L5] * T_px[f, L5, L2]
             likely = "left" if p_l1 > p_l2 else "right" if p_l2 > p_l1 else None
-            pending = int(cm.decode(s_rc)[3])
-            if robot_side is not None and robot_side == likely and pending == 0:
+            _, _, _, pending = cm.decode(s_rc)
+            if robot_side is not None and robot_side == likely and int(pending) == 0:
                 return comm.COMMAND_L2 if robot_side == "left" else comm.COMMAND_L1
         # the robot has selected a new activity: a target other than the one it pursued last step
         self._watching = True

@@ -29,26 +29,29 @@ might not fit.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import importlib.util
 import os
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
-from typing import Callable, NamedTuple, Protocol, runtime_checkable
+from typing import NamedTuple, Protocol
 
 import numpy as np
 from numba import njit
 
 from planner.solver import despot_search
+from planner.solver.settings import DespotSettings
 from planner.solver.despot_search import DV, EXPANDED, LO, MAXDEPTH, NP, NQ, NV, QA, RUN_BUDGET, \
     RUN_FULL, SIMS, TRIALS, UP, VA, VNQ, VQ
 
 __all__ = ["GenerativePOMDP", "WithLowerBound", "WithLegalActions", "StepResult", "Kernels",
-           "Despot", "PlanStats", "batch_step", "bind"]
+           "Despot", "DespotSettings", "PlanStats", "batch_step", "bind"]
 
 
 class Kernels(NamedTuple):
@@ -93,7 +96,6 @@ class StepResult(NamedTuple):
     terminated: np.ndarray    # (K,) bool: the episode ended in the next state
 
 
-@runtime_checkable
 class GenerativePOMDP(Protocol):
     """What the solver needs of a problem: sizes, the discount and its compiled kernels.
     ``step(states, action, u)`` (batched, numpy in and out) is what a world simulator or a
@@ -109,14 +111,12 @@ class GenerativePOMDP(Protocol):
     def step(self, states: np.ndarray, action: int, u: np.ndarray) -> StepResult: ...
 
 
-@runtime_checkable
 class WithLowerBound(Protocol):
     """Optional: a lower bound per state, used at new nodes instead of the default-policy rollout."""
 
     def lower_bound(self, states: np.ndarray) -> np.ndarray: ...
 
 
-@runtime_checkable
 class WithLegalActions(Protocol):
     """Optional: (K, A) bool, the actions legal in each state (default: every action)."""
 
@@ -285,32 +285,35 @@ def _node_arrays() -> dict:
 class Despot:
     """Online DESPOT for any :class:`GenerativePOMDP`.
 
-    ``n_scenarios`` is the K the caller should sample (``plan`` uses however many particles it
-    is given); ``depth`` is D; ``lam`` the regularisation constant (the reference's
-    ``pruning_constant``, default 0 there, 0.01 for Tag); ``xi`` the target gap fraction;
-    ``rollout_depth`` caps the default-policy rollout length (the reference's
-    ``max_policy_sim_len``; rollouts also stop at depth D). The solver holds no random state:
-    all randomness comes from the ``rng`` given to :meth:`plan`. Its node arrays are kept
-    between decisions and shared by the solvers of a thread (the tree is not: every plan starts
-    from a new root).
+    ``settings`` (:class:`DespotSettings`, or its fields as keywords: ``Despot(model, K=200,
+    D=20)``) gives K, the scenarios the caller should sample (``plan`` uses however many
+    particles it is given), the depth D, the regularisation ``lam`` (the reference's
+    ``pruning_constant``, default 0 there, 0.01 for Tag) and the target gap fraction ``xi``;
+    its budget is the caller's to pass to :meth:`plan`. ``rollout_depth`` caps the
+    default-policy rollout length (the reference's ``max_policy_sim_len``; rollouts also stop at
+    depth D). The solver holds no random state: all randomness comes from the ``rng`` given to
+    :meth:`plan`. Its node arrays are kept between decisions and shared by the solvers of a
+    thread (the tree is not: every plan starts from a new root).
     """
 
-    def __init__(self, model: GenerativePOMDP, n_scenarios: int = 500, depth: int = 90,
-                 lam: float = 0.0, xi: float = 0.95, rollout_depth: int = 90,
-                 prefer_default: float = 0.0, action_margin=None):
-        if depth < 1 or n_scenarios < 1 or rollout_depth < 0:
-            raise ValueError("depth and n_scenarios must be >= 1, rollout_depth >= 0")
+    def __init__(self, model: GenerativePOMDP, settings: DespotSettings | None = None, *,
+                 rollout_depth: int = 90, prefer_default: float = 0.0, action_margin=None,
+                 **fields):
+        settings = dataclasses.replace(settings or DespotSettings(), **fields)
+        if rollout_depth < 0:
+            raise ValueError("rollout_depth must be >= 0")
         self.model = model
-        self.n_scenarios = int(n_scenarios)
-        self.depth = int(depth)
-        self.lam = float(lam)
-        self.xi = float(xi)
+        self.settings = settings
+        self.K = int(settings.K)
+        self.D = int(settings.D)
+        self.lam = float(settings.lam)
+        self.xi = float(settings.xi)
         self.rollout_depth = int(rollout_depth)
         self.prefer_default = float(prefer_default)  # 0: the reference's root action rule
         # per action, how much better than the default policy's action its value must be for the
         # root to pick it (None: `prefer_default` for every action)
         self.action_margin = None if action_margin is None else np.asarray(action_margin, float)
-        self._gpow = discount_powers(model.discount, self.depth)
+        self._gpow = discount_powers(model.discount, self.D)
         k = model.kernels
         self._has_lb = k.lower_bound is not None
         self._has_legal = k.legal is not None
@@ -335,7 +338,7 @@ class Despot:
         K = particles.shape[0]
         if K == 0:
             raise ValueError("no particles")
-        A, D = int(self.model.n_actions), self.depth
+        A, D = int(self.model.n_actions), self.D
         u = rng.random((K, D, int(self.model.n_random)))
         rows = particles.reshape(K, -1)
         W = rows.shape[1]
@@ -414,15 +417,17 @@ class Despot:
     def _buffers(self, K, W, A):
         """Node arrays for searches with K scenarios of width W (numpy's np.empty leaves
         untouched pages uncommitted, so a generous size costs little), and this solver's scratch."""
-        worst = self.depth * A * K
+        worst = self.D * A * K
         n_nodes, n_pool = self.NODE_TRIALS * worst + K, self.POOL_TRIALS * worst + K
         trees = _node_arrays()
         tree = trees.get(W)
-        if tree is None or tree[0].shape[0] < n_nodes or tree[2].shape[0] < n_nodes \
-                or tree[5].shape[0] < n_pool:
+        if tree is not None:   # the arrays of `despot_search`'s tree
+            vi, _vf, qi, _qf, _pool_sid, pool_state, _counters = tree
+        if tree is None or vi.shape[0] < n_nodes or qi.shape[0] < n_nodes \
+                or pool_state.shape[0] < n_pool:
             if tree is not None:   # never smaller than what another solver of the thread grew
-                n_nodes = max(n_nodes, tree[0].shape[0], tree[2].shape[0])
-                n_pool = max(n_pool, tree[5].shape[0])
+                n_nodes = max(n_nodes, vi.shape[0], qi.shape[0])
+                n_pool = max(n_pool, pool_state.shape[0])
             tree = trees[W] = (np.empty((n_nodes, 6), np.int64), np.empty((n_nodes, 4)),
                                np.empty((n_nodes, 3), np.int64), np.empty((n_nodes, 4)),
                                np.empty(n_pool, np.int64), np.empty((n_pool, W), np.int64),
@@ -431,7 +436,7 @@ class Despot:
         if scratch is None or scratch[0].shape[0] < K or scratch[0].shape[1] != W:
             scratch = (np.empty((K, W), np.int64), np.empty(K, np.int64), np.empty(K),
                        np.empty(K, np.bool_), np.empty(K, np.int64),
-                       np.empty(self.depth + 2, np.int64), np.empty(self.depth + 2, np.int64),
+                       np.empty(self.D + 2, np.int64), np.empty(self.D + 2, np.int64),
                        # the mode-state policy's count per state (kept zero between uses)
                        np.zeros(max(1, self.model.kernels.n_states), np.int64))
         self._tree = tree, scratch
@@ -446,7 +451,7 @@ class Despot:
         t0 = time.perf_counter()
         A = int(self.model.n_actions)
         tree, _ = self._buffers(K, W, A)
-        worst = self.depth * A * K
+        worst = self.D * A * K
         nodes, pool = int(self.PREFAULT_NODE_TRIALS * worst), int(self.PREFAULT_POOL_TRIALS * worst)
         for a, n in zip(tree[:6], (nodes, nodes, nodes, nodes, pool, pool)):
             a[:n] = 0
@@ -456,7 +461,7 @@ class Despot:
         """Double the arrays that might not hold one more trial (belief nodes, action nodes or
         scenario rows: the search's test), keeping the tree built so far."""
         (vi, vf, qi, qf, pool_sid, pool_state, counters), scratch = self._tree
-        worst = self.depth * int(self.model.n_actions) * int(scratch[0].shape[0])
+        worst = self.D * int(self.model.n_actions) * int(scratch[0].shape[0])
 
         def bigger(a, used, need):
             if used + need <= a.shape[0]:
@@ -466,7 +471,7 @@ class Despot:
             return out
 
         nv, nq, npool = int(counters[NV]), int(counters[NQ]), int(counters[NP])
-        n_q = self.depth * int(self.model.n_actions)
+        n_q = self.D * int(self.model.n_actions)
         tree = (bigger(vi, nv, worst), bigger(vf, nv, worst), bigger(qi, nq, n_q),
                 bigger(qf, nq, n_q), bigger(pool_sid, npool, worst),
                 bigger(pool_state, npool, worst), counters)
