@@ -1,0 +1,150 @@
+"""The linear mixed model (analysis/mixed.py) against lme4 and against a closed form.
+
+1. lme4: tests/data/lme4/lme0{1,2,4}.csv and lme4_reml.json are copied from statsmodels'
+   test data (statsmodels/regression/tests/results/, BSD-3-Clause; the reference values were
+   produced by lme4's ``lmer(..., REML = TRUE)`` through that directory's lme_results.R, and
+   are statsmodels' lme_r_results.py, ``*_reml_drf_*``). Random intercept, 1-4 observations a
+   group (unbalanced), one fit at the boundary (lme01). Checked to the digits lme4 printed
+   (7 significant; the log-likelihood to its 4 decimals).
+2. Closed form: in the study's design every participant has every condition, both repetitions
+   and the same positions, so no fixed covariate varies between participants; then the REML
+   fixed effects are OLS with participant dummies, their covariance is the REML residual
+   variance times that regression's (X_w' X_w)^-1, and REML's variances are the ANOVA
+   estimators (residual mean square; (between mean square - residual) / trials a participant).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from analysis import mixed
+
+DATA = Path(__file__).parent / "data" / "lme4"
+REFERENCE = json.loads((DATA / "lme4_reml.json").read_text())
+
+
+def _sig(x, digits=7):
+    """x rounded to ``digits`` significant digits, as R prints."""
+    x = np.asarray(x, dtype=float)
+    with np.errstate(divide="ignore"):
+        mag = np.where(x == 0, 0, np.floor(np.log10(np.abs(x))))
+    return np.round(x / 10**mag, digits - 1) * 10**mag
+
+
+def _printed(ours, printed, digits=7):
+    """Ours rounded to R's 7 significant digits is what lme4 printed, give or take one unit in
+    the last digit (R's optimiser stops at its own tolerance)."""
+    ours, printed = np.atleast_1d(ours).astype(float), np.atleast_1d(printed).astype(float)
+    unit = 10.0 ** (np.floor(np.log10(np.abs(printed))) - (digits - 1))
+    assert np.all(np.abs(_sig(ours, digits) - printed) <= unit * 1.0001), (ours, printed)
+
+
+@pytest.mark.parametrize("name", ["lme02", "lme04"])
+def test_reml_equals_lme4(name):
+    d = pd.read_csv(DATA / f"{name}.csv")
+    ref = REFERENCE[name]
+    x = d.filter(like="exog_fe").to_numpy()
+    fit = mixed.fit_reml(d["endog"], x, d["groups"], [f"x{i}" for i in range(x.shape[1])])
+    assert fit.converged and not fit.boundary
+    _printed(fit.params, ref["coef"])
+    _printed(fit.cov.ravel(order="F"), ref["vcov"])
+    _printed(fit.var_group, ref["cov_re"])
+    _printed(fit.scale, ref["scale"])
+    assert round(fit.llf, 3) == ref["loglike"][0]
+
+
+def test_boundary_fit_equals_lme4():
+    """lme01: lme4's participant variance is 2.8e-14, i.e. 0; the fit says boundary."""
+    d = pd.read_csv(DATA / "lme01.csv")
+    ref = REFERENCE["lme01"]
+    fit = mixed.fit_reml(d["endog"], d[["exog_fe_0"]], d["groups"], ["x0"])
+    assert fit.boundary and fit.converged
+    _printed(fit.params, ref["coef"])
+    _printed(fit.cov[0, 0], ref["vcov"])
+    _printed(fit.scale, ref["scale"])
+    assert fit.var_group < 1e-8 * fit.scale
+    assert round(fit.llf, 4) == ref["loglike"][0]
+
+
+WILLIAMS = [("Silent", "Hand-crafted", "CommPlan"), ("Hand-crafted", "CommPlan", "Silent"),
+            ("CommPlan", "Silent", "Hand-crafted"), ("Silent", "CommPlan", "Hand-crafted"),
+            ("Hand-crafted", "Silent", "CommPlan"), ("CommPlan", "Hand-crafted", "Silent")]
+
+
+def synthetic_study(n=12, seed=3) -> pd.DataFrame:
+    """The paper's design: Williams orders, training first (position 1, not analysed), each
+    condition twice in a row; reward with condition, repetition and position effects."""
+    rng = np.random.default_rng(seed)
+    effect = {"Silent": -290.0, "Hand-crafted": -300.0, "CommPlan": -240.0}
+    rows = []
+    for i in range(n):
+        u = rng.normal(0, 15)
+        position = 2
+        for c in WILLIAMS[i % 6]:
+            for rep in (1, 2):
+                y = effect[c] + 6 * (rep - 1) + 2.5 * position + u + rng.normal(0, 20)
+                rows.append({"participant": f"P{i + 1:02d}", "condition": c,
+                             "repetition": rep, "position": position, "shared_reward": y})
+                position += 1
+    return pd.DataFrame(rows)
+
+
+def test_balanced_design_closed_form():
+    t = synthetic_study()
+    conditions = ["Silent", "Hand-crafted", "CommPlan"]
+    res = mixed.lmm(t, "shared_reward", conditions)
+    assert res.fit.converged and not res.fit.boundary
+    assert res.formula == ("shared_reward ~ condition + repetition + position"
+                           " + (1 | participant)")
+
+    # OLS with participant dummies (within estimator) for the slopes
+    d, x, names, _, _ = mixed.design(t, "shared_reward", conditions)
+    y = d["shared_reward"].to_numpy()
+    g = pd.get_dummies(d["participant"]).to_numpy(float)
+    xw = np.column_stack([x[:, 1:], g])
+    coef, *_ = np.linalg.lstsq(xw, y, rcond=None)
+    resid = y - xw @ coef
+    n_obs, n_groups, m = len(y), g.shape[1], len(y) // g.shape[1]
+    sigma2 = resid @ resid / (n_obs - xw.shape[1])
+    np.testing.assert_allclose(res.fit.params[1:], coef[:x.shape[1] - 1], rtol=1e-6)
+    np.testing.assert_allclose(res.fit.scale, sigma2, rtol=1e-6)
+    # the slopes' covariance: sigma2 (X_w' X_w)^-1 of the dummy regression
+    cov = sigma2 * np.linalg.inv(xw.T @ xw)[:x.shape[1] - 1, :x.shape[1] - 1]
+    np.testing.assert_allclose(res.fit.cov[1:, 1:], cov, rtol=1e-5, atol=1e-9)
+    # ANOVA estimator of the participant variance: between mean square of the participant
+    # means about the grand mean (covariates equal across participants), less sigma2, over m
+    pm = d.groupby("participant")["shared_reward"].mean().to_numpy()
+    ms_between = m * np.var(pm, ddof=1)
+    np.testing.assert_allclose(res.fit.var_group, (ms_between - sigma2) / m, rtol=1e-5)
+    # H1 and H2 contrasts, from the dummy regression
+    h1 = res.contrasts.set_index("hypothesis").loc["H1"]
+    assert h1["a"] == "CommPlan" and h1["b"] == "Silent"
+    np.testing.assert_allclose(h1["estimate"], coef[names.index("condition[CommPlan]") - 1],
+                               rtol=1e-6)
+    h2 = res.contrasts.set_index("hypothesis").loc["H2"]
+    i, j = names.index("condition[CommPlan]") - 1, names.index("condition[Hand-crafted]") - 1
+    w = np.zeros(cov.shape[0])
+    w[i], w[j] = 1, -1
+    np.testing.assert_allclose(h2["se"], np.sqrt(w @ cov @ w), rtol=1e-5)
+    # model-based means: in the balanced design, the raw condition means (position and
+    # repetition are balanced within each condition across the Williams block)
+    raw = d.groupby("condition")["shared_reward"].mean()
+    means = res.means.set_index("condition")["estimate"]
+    np.testing.assert_allclose(means[conditions], raw[conditions], rtol=1e-6)
+
+
+def test_dropped_terms_and_other_conditions():
+    t = synthetic_study(n=6)
+    t = t[t["repetition"] == 1].drop(columns="position")
+    t["condition"] = t["condition"].map({"Silent": "A", "Hand-crafted": "B", "CommPlan": "C"})
+    res = mixed.lmm(t, "shared_reward", ["A", "B", "C"])
+    assert res.formula == "shared_reward ~ condition + (1 | participant)"
+    assert res.dropped == ["repetition (one repetition)", "position (no column)"] or \
+        res.dropped[0].startswith("repetition")
+    assert list(res.contrasts["hypothesis"]) == ["C - A", "C - B"]
+    assert "converged" in res.convergence()
