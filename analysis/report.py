@@ -14,7 +14,7 @@ import pandas as pd
 
 from analysis.errors import BadInput
 
-from analysis import bootstrap, stats
+from analysis import bootstrap, mixed, stats
 from analysis.trials import FLUENCY_FIELDS, Trials
 
 #: tested by default (the paper's Sec. 8); Table 1 adds the number of robot communications
@@ -30,6 +30,7 @@ class MeasureResult:
     pairwise: pd.DataFrame | None = None
     order_effect: pd.DataFrame | None = None
     excluded: list[dict] = field(default_factory=list)
+    lmm: mixed.LmmResult | None = None  # the trial-level mixed model (``analyze --model lmm``)
 
     @property
     def n(self) -> int:
@@ -90,6 +91,8 @@ class Analysis:
             }
             if res.order_effect is not None:
                 entry["order_effect"] = res.order_effect.to_dict("records")[0]
+            if res.lmm is not None:
+                entry["lmm"] = res.lmm.to_json()
             measures[name] = entry
         doc = {"source": self.source, "conditions": self.conditions,
                "n_participants": self.n_participants, "excluded": self.excluded,
@@ -140,10 +143,15 @@ def measures_to_test(trials: Trials, requested: list[str] | None, fluency: bool)
     return list(dict.fromkeys(chosen + (list(FLUENCY_FIELDS) if fluency else [])))
 
 
+#: the models ``analyze --model`` fits beside the rank tests
+MODELS = ("lmm",)
+
+
 def analyze(trials: Trials, measures: list[str] | None = None,
-            order_check: bool = True, seed: int = 0) -> Analysis:
+            order_check: bool = True, seed: int = 0, model: str | None = None) -> Analysis:
     """Per-participant means, Friedman, pairwise Wilcoxon (Holm), bootstrap intervals of the
-    effect sizes (``seed`` seeds them) and the order check.
+    effect sizes (``seed`` seeds them) and the order check; with ``model="lmm"`` also the
+    trial-level linear mixed model of each tested measure (:func:`analysis.mixed.lmm`).
 
     Raises ``BadInput`` when there is nothing to test: fewer than two conditions, fewer than two
     participants with every condition, or an unknown measure.
@@ -157,6 +165,8 @@ def analyze(trials: Trials, measures: list[str] | None = None,
             raise BadInput(f"{source}: no measure '{m}' (available: {', '.join(available)})")
         if m not in available:
             raise BadInput(f"{source}: field '{m}' is not a numeric measure")
+    if model is not None and model not in MODELS:
+        raise BadInput(f"model: expected one of {', '.join(MODELS)}, not {model!r}")
     conditions = trials.conditions
     if len(conditions) < 2:
         raise BadInput(f"{source}: field 'condition': need at least 2 conditions, found "
@@ -182,6 +192,12 @@ def analyze(trials: Trials, measures: list[str] | None = None,
         _effect_intervals(res, m, conditions, np.random.default_rng(stream))
         if order_check and "position" in table and table["position"].notna().any():
             res.order_effect = stats.order_effect(table, m)
+        if model == "lmm":
+            try:
+                res.lmm = mixed.lmm(table, m, conditions)
+            except np.linalg.LinAlgError as exc:
+                raise BadInput(f"{source}: field '{m}': the mixed model cannot be fitted "
+                               f"({exc})") from None
         results[m] = res
         excluded.extend({**e, "measure": m} for e in res.excluded)
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from analysis import text
+from analysis import mixed_tables, text
 from analysis.report import Analysis
 from analysis.text import escape, label, number
 
@@ -221,8 +221,10 @@ def files(analysis: Analysis) -> dict[str, bytes]:
              "statistics.tex": statistics_latex(analysis),
              "statistics.csv": statistics_csv(analysis),
              "descriptives.csv": descriptives_csv(analysis),
-             "apa.txt": "\n".join(text.sentences(analysis)) + "\n",
+             "apa.txt": "\n".join(text.sentences(analysis)
+                                  + mixed_tables.sentences(analysis)) + "\n",
              "stats.json": json.dumps(analysis.to_json(), indent=2, allow_nan=False) + "\n"}
+    texts.update(mixed_tables.files(analysis))  # analyze --model lmm
     if analysis.questionnaire is not None:
         buf = io.StringIO()
         analysis.questionnaire.scores.to_csv(buf, index=False, lineterminator="\n")

@@ -109,7 +109,7 @@ def test_balanced_design_closed_form():
     xw = np.column_stack([x[:, 1:], g])
     coef, *_ = np.linalg.lstsq(xw, y, rcond=None)
     resid = y - xw @ coef
-    n_obs, n_groups, m = len(y), g.shape[1], len(y) // g.shape[1]
+    n_obs, m = len(y), len(y) // g.shape[1]
     sigma2 = resid @ resid / (n_obs - xw.shape[1])
     np.testing.assert_allclose(res.fit.params[1:], coef[:x.shape[1] - 1], rtol=1e-6)
     np.testing.assert_allclose(res.fit.scale, sigma2, rtol=1e-6)
@@ -144,7 +144,34 @@ def test_dropped_terms_and_other_conditions():
     t["condition"] = t["condition"].map({"Silent": "A", "Hand-crafted": "B", "CommPlan": "C"})
     res = mixed.lmm(t, "shared_reward", ["A", "B", "C"])
     assert res.formula == "shared_reward ~ condition + (1 | participant)"
-    assert res.dropped == ["repetition (one repetition)", "position (no column)"] or \
-        res.dropped[0].startswith("repetition")
+    assert res.dropped == ["repetition (one repetition)", "position (missing or constant)"]
     assert list(res.contrasts["hypothesis"]) == ["C - A", "C - B"]
     assert "converged" in res.convergence()
+
+
+def test_analyze_model_lmm_writes_its_tables(tmp_path, capsys):
+    """`analyze CSV --model lmm`: the JSON's lmm entry is the module's fit, the four files and
+    the APA sentence are written, and --model without a known name exits 2."""
+    from commplan_study.cli import main
+
+    t = synthetic_study()
+    t.to_csv(tmp_path / "study.csv", index=False)
+    out = tmp_path / "out"
+    assert main(["analyze", str(tmp_path / "study.csv"), "--model", "lmm", "--out", str(out),
+                 "--json", "--no-order-check"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    entry = doc["measures"]["shared_reward"]["lmm"]
+    direct = mixed.lmm(t, "shared_reward", ["Silent", "Hand-crafted", "CommPlan"])
+    h1 = direct.contrasts.set_index("hypothesis").loc["H1"]
+    assert entry["contrasts"][0]["hypothesis"] == "H1"
+    assert entry["contrasts"][0]["estimate"] == pytest.approx(h1["estimate"], rel=1e-12)
+    assert entry["converged"] is True and entry["n_trials"] == 72
+    for name in ("lmm.md", "lmm.tex", "lmm.csv", "lmm.json"):
+        assert (out / name).stat().st_size > 0
+    rows = pd.read_csv(out / "lmm.csv")
+    assert set(rows["kind"]) == {"fixed", "contrast", "mean"}
+    apa = (out / "apa.txt").read_text()
+    assert "linear mixed model (REML" in apa and f"b = {h1['estimate']:.2f}" in apa
+    with pytest.raises(SystemExit) as exc:
+        main(["analyze", str(tmp_path / "study.csv"), "--model", "glmm"])
+    assert exc.value.code == 2

@@ -40,11 +40,17 @@ def add_parser(subparsers) -> None:
                    help="seed of the bootstrap intervals of the effect sizes (default: 0)")
     p.add_argument("--no-order-check", dest="order_check", action="store_false",
                    help="skip the MixedLM order-effect check")
+    p.add_argument("--model", choices=["lmm"],
+                   help="also fit a model on the trial level: lmm = the linear mixed model "
+                        "(REML; condition, repetition and position fixed, a random intercept "
+                        "per participant) of each tested measure, with Wald tests of H1 "
+                        "(CommPlan - Silent) and H2 (CommPlan - Hand-crafted) and model-based "
+                        "means; writes lmm.md/.tex/.csv/.json")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from analysis import figures, tables, text
+    from analysis import figures, mixed_tables, tables, text
     from analysis.report import analyze, measures_to_test
     from analysis.trials import FLUENCY_FIELDS
     from commplan_study.runner.tables import load, questionnaire
@@ -56,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
           file=sys.stderr)
     trials = load(source, fluency=fluency, keep_censored=args.keep_censored)
     measures = measures_to_test(trials, args.measure, args.fluency)
-    result = analyze(trials, measures, order_check=args.order_check, seed=args.seed)
+    result = analyze(trials, measures, order_check=args.order_check, seed=args.seed,
+                     model=args.model)
     if source.is_dir():   # a study's questionnaires, if its participants answered any
         result.questionnaire = questionnaire(source, result.conditions)
     print(text.accounting(result), file=sys.stderr)
@@ -72,6 +79,12 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         sys.stdout.write(json.dumps(result.to_json(), allow_nan=False) + "\n")
     else:
-        sys.stdout.write(text.report(result, shutil.get_terminal_size().columns))
+        width = shutil.get_terminal_size().columns
+        sys.stdout.write(text.report(result, width))
+        for res in mixed_tables.fitted(result).values():   # --model lmm
+            lines = [f"{text.label(res.measure)}. " + mixed_tables.report_lines(res)[0]]
+            lines += mixed_tables.report_lines(res)[1:]
+            sys.stdout.write("".join(w + "\n" for line in lines
+                                     for w in text.wrap(line, width)))
     print(f"wrote {', '.join(files)} to {out}", file=sys.stderr)
     return 0
