@@ -1,7 +1,8 @@
 """The questionnaire scales of a study with people: each scale's per-participant score (the mean
 of its items, reverse items reversed), its Cronbach's alpha over every questionnaire given, and
 the same tests as the task measures (Friedman, pairwise Wilcoxon with Holm;
-`analysis.report.analyze`), one per scale. The scores are given: a study's come from its
+`analysis.report.analyze`), one per scale; beside them, every item and scale as ordinal answers
+(cumulative logit, participant-clustered: `analysis.ordinal`). The scores are given: a study's come from its
 manifest's answers and its own protocol's items (`commplan_study.runner.tables.questionnaire`).
 """
 
@@ -13,7 +14,7 @@ import pandas as pd
 
 from analysis.errors import BadInput
 
-from analysis import stats
+from analysis import ordinal, stats
 from analysis.trials import Trials
 
 
@@ -27,6 +28,7 @@ class QuestionnaireResult:
     not_tested: str = ""              # why not, otherwise
     points: int = 7
     excluded: list[dict] = field(default_factory=list)
+    ordinal: ordinal.OrdinalResult | None = None  # cumulative logit of every item and scale
 
     def to_json(self) -> dict:
         doc = {"points": self.points, "n_responses": self.n_responses,
@@ -38,6 +40,8 @@ class QuestionnaireResult:
                 doc["scales"][s].update(tested["measures"][s])
             doc["n_participants"] = tested["n_participants"]
             doc["excluded"] = tested["excluded"]
+        if self.ordinal is not None:
+            doc["ordinal"] = self.ordinal.to_json()
         return doc
 
 
@@ -58,4 +62,6 @@ def analyze_scores(scores: pd.DataFrame, items: pd.DataFrame, scales: dict[str, 
                                   list(scales), order_check=False)
     except BadInput as exc:  # e.g. one participant so far: the scores, no test yet
         result.not_tested = str(exc)
+    if known["participant"].nunique() >= 2:  # clusters: at least two participants
+        result.ordinal = ordinal.analyze(items, scales, conditions)
     return result

@@ -229,7 +229,32 @@ def files(analysis: Analysis) -> dict[str, bytes]:
         buf = io.StringIO()
         analysis.questionnaire.scores.to_csv(buf, index=False, lineterminator="\n")
         texts["questionnaire_scores.csv"] = buf.getvalue()
+        if analysis.questionnaire.ordinal is not None:
+            texts.update(ordinal_files(analysis.questionnaire.ordinal))
     return {name: body.encode("utf-8") for name, body in texts.items()}
+
+
+def ordinal_files(result) -> dict[str, str]:
+    """``questionnaire_ordinal.csv`` (full precision) and ``.md`` of
+    :class:`analysis.ordinal.OrdinalResult`: per item and scale the log odds ratios of the
+    hypotheses' contrasts and of each condition against the first."""
+    buf = io.StringIO()
+    result.rows.to_csv(buf, index=False, lineterminator="\n")
+    lines = ["# Questionnaire: ordinal models", "",
+             "Cumulative logit (proportional odds, MASS::polr) per item and per scale (its items "
+             "stacked, one fixed effect per item); SE cluster-robust by participant; OR: odds "
+             "ratio of a higher answer under a than b, with its 95% Wald interval.", ""]
+    lines += _md_table(["target", "kind", "contrast", "n", "log OR", "SE", "z", "p",
+                        "p (Holm)", "OR [95% CI]"],
+                       [[r["target"], r["kind"], r["contrast"], str(r["n_answers"]),
+                         number(r["log_or"]), number(r["se"]), number(r["z"]),
+                         text.p_full(r["p"]), text.p_full(r["p_holm"]),
+                         f"{number(r['odds_ratio'])} {text.interval(r['ci_low'], r['ci_high'])}"]
+                        for r in result.rows.to_dict("records")])
+    lines += [""] + [f"- {f['kind']} {f['target']}: not fitted ({f['reason']})"
+                     for f in result.failed]
+    return {"questionnaire_ordinal.csv": buf.getvalue(),
+            "questionnaire_ordinal.md": "\n".join(lines) + "\n"}
 
 
 def results_dir(source: Path) -> Path:
