@@ -46,6 +46,11 @@ def add_parser(subparsers) -> None:
                         "per participant) of each tested measure, with Wald tests of H1 "
                         "(CommPlan - Silent) and H2 (CommPlan - Hand-crafted) and model-based "
                         "means; writes lmm.md/.tex/.csv/.json")
+    p.add_argument("--prereg", metavar="PREREG.md",
+                   help="the study's preregistration (`commplan-study prereg`): deviations.md "
+                        "then also lists the settings that differ from it and the planned N "
+                        "(a study directory always gets deviations.md: exclusions, reruns, "
+                        "aborted trials)")
     p.set_defaults(func=run)
 
 
@@ -57,6 +62,13 @@ def run(args: argparse.Namespace) -> int:
     from commplan_study.files import write_all
 
     source = Path(args.source)
+    if args.prereg:   # checked before any work: a wrong file fails at once
+        from commplan_study.runner.deviations import load_prereg
+
+        if not source.is_dir():
+            raise BadInput(f"{source}: --prereg needs a study directory (the deviations are of "
+                           "its manifest and protocol), not a CSV")
+        load_prereg(args.prereg)
     fluency = args.fluency or any(m in FLUENCY_FIELDS for m in (args.measure or []))
     print(f"reading {source}" + (" (with fluency from the steps)" if fluency else ""),
           file=sys.stderr)
@@ -71,6 +83,10 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else tables.results_dir(source)
     # everything rendered first, written after: an error leaves no half-written result set
     files = {**tables.files(result), **figures.render(result)}
+    if source.is_dir():
+        from commplan_study.runner.deviations import report as deviations
+
+        files["deviations.md"] = deviations(source, result, args.prereg).encode("utf-8")
     try:
         write_all(out, files)
     except OSError as exc:

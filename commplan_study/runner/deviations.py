@@ -1,0 +1,105 @@
+"""The deviations report of a study (``analyze STUDY`` writes ``deviations.md``): what the run
+did that the plan did not say. Against a preregistration written by `commplan-study prereg`
+(``analyze --prereg FILE``) it also lists every setting of the study's protocol that differs
+from the preregistered one, and the planned against the enrolled N.
+
+Read from the study directory (the manifest's trials: attempts, status, error; the
+``.partial/`` logs of attempts that did not finish) and from the analysis (exclusions).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from commplan_study.design.prereg import BLOCK, read_block
+from commplan_study.errors import BadInput, read_input
+from commplan_study.runner.directory import PROTOCOL_COPY
+from commplan_study.runner.manifest import MANIFEST, read_trials
+
+
+def _error(row) -> str:
+    """`` (why)`` when the manifest recorded an error (a NULL reads as NaN)."""
+    e = row.get("error")
+    return f" ({e})" if isinstance(e, str) and e else ""
+
+
+def _trial(row) -> str:
+    return f"{row['participant']} #{int(row['position'])} {row['condition']}"
+
+
+def load_prereg(prereg: str | Path) -> dict:
+    """The machine-readable block of a preregistration file (BadInput naming the file if it is
+    not one), read before any work starts."""
+    text = read_input(prereg, "a preregistration written by `commplan-study prereg`")
+    block = read_block(text.decode("utf-8", "replace"), str(prereg))
+    if not {"participants", "protocol_sha256", "protocol_toml"} <= set(block):
+        raise BadInput(f"{prereg}: the '{BLOCK}' block lacks participants, protocol_sha256 or "
+                       "protocol_toml")
+    return block
+
+
+def report(study: str | Path, analysis, prereg: str | Path | None = None) -> str:
+    """Markdown. ``analysis``: the `analysis.report.Analysis` of the study's trials."""
+    from commplan_study.design.protocol import load_protocol, parse_protocol, setting_differences
+
+    study = Path(study)
+    trials = read_trials(study / MANIFEST)
+    attempts = trials["attempts"] if "attempts" in trials else None
+    out = ["# Deviations from the plan", "", f"Study `{study.name}`.", ""]
+
+    out += ["## Sample", ""]
+    enrolled = trials["participant"].nunique()
+    planned = None
+    block = None
+    if prereg is not None:
+        prereg = Path(prereg)
+        block = load_prereg(prereg)
+        planned = block["participants"]
+    out.append(f"- planned N: {planned if planned is not None else 'no preregistration given'}"
+               f"; enrolled: {enrolled}; analysed: {analysis.n_participants}.")
+    out.append("")
+
+    out += ["## Exclusions", ""]
+    people = [e for e in analysis.excluded if "measure" not in e]
+    out += [f"- participant {e['participant']}: {e['reason']}" for e in people]
+    ex = analysis.excluded_trials
+    unplanned = ex[ex["reason"] != "training"] if len(ex) else ex
+    out += [f"- trial {_trial(r)}: {r['reason']}" for r in unplanned.to_dict("records")]
+    if not people and not len(unplanned):
+        out.append("- none (training trials are not analysed, as planned)")
+    out.append("")
+
+    out += ["## Reruns and aborted trials", ""]
+    lines = []
+    if attempts is not None:
+        for r in trials[trials["attempts"] > 1].to_dict("records"):
+            lines.append(f"- rerun: trial {_trial(r)} started {int(r['attempts'])} times, "
+                         f"now {r['status']}" + _error(r))
+    for r in trials[trials["status"] != "completed"].to_dict("records"):
+        lines.append(f"- not completed: trial {_trial(r)} is {r['status']}" + _error(r))
+    partial = sorted(p.relative_to(study).as_posix()
+                     for p in (study / "logs").glob("*/.partial/*") if p.is_file())
+    lines += [f"- log of an attempt that did not finish, kept: `{p}`" for p in partial]
+    out += lines or ["- none"]
+    out.append("")
+
+    out += ["## Settings", ""]
+    if block is None:
+        out.append("- no preregistration given (`analyze STUDY --prereg FILE`): settings not "
+                   "compared")
+    else:
+        ran = load_protocol(study / PROTOCOL_COPY)
+        if ran.sha256 == block["protocol_sha256"]:
+            out.append(f"- the study ran the preregistered protocol (sha256 "
+                       f"`{ran.sha256[:12]}`)")
+        else:
+            planned_protocol = parse_protocol(block["protocol_toml"].encode("utf-8"),
+                                              f"{prereg} (its protocol)")
+            changed = setting_differences(planned_protocol, ran)
+            out.append(f"- protocol sha256 `{ran.sha256[:12]}`, preregistered "
+                       f"`{block['protocol_sha256'][:12]}`: "
+                       + (f"{len(changed)} setting(s) changed" if changed else
+                          "the same settings (the file differs in comments or layout)"))
+            out += [f"  - `{k}`: preregistered {then!r}, ran {now!r}"
+                    for k, then, now in changed]
+    return "\n".join(out) + "\n"
