@@ -86,7 +86,10 @@ def run(args: argparse.Namespace) -> int:
     if source.is_dir():
         from commplan_study.runner.deviations import report as deviations
 
+        from commplan_study.runner.appendix import report as appendix
+
         files["deviations.md"] = deviations(source, result, args.prereg).encode("utf-8")
+        files["appendix.md"] = appendix(source, result).encode("utf-8")
     try:
         write_all(out, files)
     except OSError as exc:

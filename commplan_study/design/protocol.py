@@ -211,6 +211,14 @@ class LiveSection(_Section):
     speech: bool = True
 
 
+class ReportingSection(_Section):
+    """What a paper's participants section reports and no trial records: how people were
+    recruited and what they were paid (the reporting appendix of `analyze` prints them)."""
+
+    recruitment: str = ""     # e.g. "university mailing lists and flyers"
+    compensation: str = ""    # e.g. "a $15 gift card for a 60-minute session"
+
+
 class ProtocolSettings(_Section):
     study: StudySection
     task: TaskSection
@@ -221,6 +229,7 @@ class ProtocolSettings(_Section):
     population: PopulationSection  # type: ignore[valid-type]
     live: LiveSection = Field(default_factory=LiveSection)
     questionnaire: QuestionnaireSection = Field(default_factory=QuestionnaireSection)
+    reporting: ReportingSection = Field(default_factory=ReportingSection)
 
     @model_validator(mode="after")
     def _own_seeds(self):

@@ -38,13 +38,41 @@ def load_prereg(prereg: str | Path) -> dict:
     return block
 
 
+def history(study: Path, trials=None) -> list[str]:
+    """Markdown list items: trials started more than once (reruns), trials not completed, the
+    kept logs of attempts that did not finish; ``- none`` when there are none."""
+    if trials is None:
+        trials = read_trials(study / MANIFEST)
+    lines = []
+    if "attempts" in trials:
+        for r in trials[trials["attempts"] > 1].to_dict("records"):
+            lines.append(f"- rerun: trial {_trial(r)} started {int(r['attempts'])} times, "
+                         f"now {r['status']}" + _error(r))
+    for r in trials[trials["status"] != "completed"].to_dict("records"):
+        lines.append(f"- not completed: trial {_trial(r)} is {r['status']}" + _error(r))
+    partial = sorted(p.relative_to(study).as_posix()
+                     for p in (study / "logs").glob("*/.partial/*") if p.is_file())
+    lines += [f"- log of an attempt that did not finish, kept: `{p}`" for p in partial]
+    return lines or ["- none"]
+
+
+def exclusions(analysis) -> list[str]:
+    """Markdown list items: excluded participants and trials, with the reasons (training
+    trials, excluded by design, are not listed)."""
+    people = [e for e in analysis.excluded if "measure" not in e]
+    out = [f"- participant {e['participant']}: {e['reason']}" for e in people]
+    ex = analysis.excluded_trials
+    unplanned = ex[ex["reason"] != "training"] if len(ex) else ex
+    out += [f"- trial {_trial(r)}: {r['reason']}" for r in unplanned.to_dict("records")]
+    return out or ["- none (training trials are not analysed, as planned)"]
+
+
 def report(study: str | Path, analysis, prereg: str | Path | None = None) -> str:
     """Markdown. ``analysis``: the `analysis.report.Analysis` of the study's trials."""
     from commplan_study.design.protocol import load_protocol, parse_protocol, setting_differences
 
     study = Path(study)
     trials = read_trials(study / MANIFEST)
-    attempts = trials["attempts"] if "attempts" in trials else None
     out = ["# Deviations from the plan", "", f"Study `{study.name}`.", ""]
 
     out += ["## Sample", ""]
@@ -59,29 +87,9 @@ def report(study: str | Path, analysis, prereg: str | Path | None = None) -> str
                f"; enrolled: {enrolled}; analysed: {analysis.n_participants}.")
     out.append("")
 
-    out += ["## Exclusions", ""]
-    people = [e for e in analysis.excluded if "measure" not in e]
-    out += [f"- participant {e['participant']}: {e['reason']}" for e in people]
-    ex = analysis.excluded_trials
-    unplanned = ex[ex["reason"] != "training"] if len(ex) else ex
-    out += [f"- trial {_trial(r)}: {r['reason']}" for r in unplanned.to_dict("records")]
-    if not people and not len(unplanned):
-        out.append("- none (training trials are not analysed, as planned)")
-    out.append("")
+    out += ["## Exclusions", ""] + exclusions(analysis) + [""]
 
-    out += ["## Reruns and aborted trials", ""]
-    lines = []
-    if attempts is not None:
-        for r in trials[trials["attempts"] > 1].to_dict("records"):
-            lines.append(f"- rerun: trial {_trial(r)} started {int(r['attempts'])} times, "
-                         f"now {r['status']}" + _error(r))
-    for r in trials[trials["status"] != "completed"].to_dict("records"):
-        lines.append(f"- not completed: trial {_trial(r)} is {r['status']}" + _error(r))
-    partial = sorted(p.relative_to(study).as_posix()
-                     for p in (study / "logs").glob("*/.partial/*") if p.is_file())
-    lines += [f"- log of an attempt that did not finish, kept: `{p}`" for p in partial]
-    out += lines or ["- none"]
-    out.append("")
+    out += ["## Reruns and aborted trials", ""] + history(study, trials) + [""]
 
     out += ["## Settings", ""]
     if block is None:
