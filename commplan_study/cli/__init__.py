@@ -30,6 +30,7 @@ _COMMAND_MODULES = [
     "commplan_study.cli.sweep",     # sweep
     "commplan_study.cli.analyze",   # analyze
     "commplan_study.cli.prereg",    # prereg
+    "commplan_study.cli.export",    # export --psych-ds
     "commplan_study.cli.replicate", # replicate, demo, power
 ]
 
