@@ -17,7 +17,9 @@ Reported per item and scale: the answers and participants, the log odds ratio of
 against the first (Silent) and of the hypotheses' contrasts (H1: CommPlan - Silent, H2:
 CommPlan - Hand-crafted), each with its cluster-robust SE, Wald z, p, Holm over the contrasts,
 odds ratio and 95% interval. A positive log odds ratio: answers higher under ``a`` than ``b``.
-Only the categories that were used are the model's categories (polr, too, needs every level it
+A model with no more participants than parameters (a pilot) or that did not converge
+(separation) gets its estimates and a ``note`` instead of tests. Only the categories that were
+used are the model's categories (polr, too, needs every level it
 is given to occur); a model that cannot be fitted (one category used, separation) says why.
 """
 
@@ -64,6 +66,9 @@ def fit_polr(answers, exog, names: list[str], clusters=None) -> PolrFit:
         raise ValueError(f"every answer is {categories[0]:g}: one category, nothing to model")
     codes = pd.Categorical(y, categories=categories, ordered=True)
     x = np.asarray(exog, dtype=float)
+    n_params = x.shape[1] + len(categories) - 1
+    if len(y) <= n_params:
+        raise ValueError(f"{len(y)} answers for {n_params} parameters: too few to fit")
     model = OrderedModel(pd.Series(codes), x, distr=LINK)
     kwargs = {}
     if clusters is not None:
@@ -103,12 +108,13 @@ class OrdinalResult:
 
 ROW_COLUMNS = ["target", "kind", "contrast", "a", "b", "n_answers", "n_participants",
                "log_or", "se", "z", "p", "p_holm", "odds_ratio", "ci_low", "ci_high",
-               "converged"]
+               "converged", "note"]
 
 
 def _row(base: dict, contrast: str, a: str, b: str, log_or: float, se: float) -> dict:
-    """A log odds ratio's Wald test; the interval on the odds-ratio scale."""
-    w = mixed.wald(log_or, se)
+    """A log odds ratio's Wald test; the interval on the odds-ratio scale. A fit whose
+    ``note`` says why its covariance cannot be trusted gets the estimate and no test."""
+    w = mixed.wald(log_or, se if not base["note"] else float("nan"))
     return {**base, "contrast": contrast, "a": a, "b": b, "log_or": w["estimate"],
             "se": w["se"], "z": w["z"], "p": w["p"], "p_holm": float("nan"),
             "odds_ratio": float(np.exp(log_or)), "ci_low": float(np.exp(w["ci_low"])),
@@ -129,8 +135,17 @@ def _model_rows(target: str, kind: str, long: pd.DataFrame, conditions: list[str
         names.append(f"item[{item}]")
         cols.append((long["item"] == item).to_numpy(float))
     fit = fit_polr(long["value"], np.column_stack(cols), names, clusters=long["participant"])
+    n_params = len(fit.params) + len(fit.thresholds)
+    note = ""
+    if fit.n_clusters <= n_params:
+        # the participant sandwich sums n_clusters outer products: its rank is at most that,
+        # too few for the covariance of n_params parameters (a pilot's answers)
+        note = (f"no test: {fit.n_clusters} participants for {n_params} parameters, too few "
+                "for a participant-clustered covariance")
+    elif not fit.converged:
+        note = "no test: the fit did not converge (separation: an odds ratio running off)"
     base = {"target": target, "kind": kind, "n_answers": fit.n_obs,
-            "n_participants": fit.n_clusters, "converged": fit.converged}
+            "n_participants": fit.n_clusters, "converged": fit.converged, "note": note}
     out = []
     for name, (a, b) in mixed.hypotheses(conditions).items():
         w = np.zeros(len(names))
@@ -161,7 +176,8 @@ def analyze(items: pd.DataFrame, scales: dict[str, list[str]], conditions: list[
                           var_name="item", value_name="value")
         try:
             rows += _model_rows(target, kind, long, conditions)
-        except (ValueError, np.linalg.LinAlgError) as exc:
+        except (ValueError, ZeroDivisionError, np.linalg.LinAlgError) as exc:
+            # e.g. a pilot's few answers: the model is not estimable; say so, no traceback
             failed.append({"target": target, "kind": kind, "reason": str(exc)})
     return OrdinalResult(rows=pd.DataFrame(rows, columns=ROW_COLUMNS), failed=failed)
 

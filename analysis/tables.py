@@ -245,11 +245,12 @@ def ordinal_files(result) -> dict[str, str]:
              "stacked, one fixed effect per item); SE cluster-robust by participant; OR: odds "
              "ratio of a higher answer under a than b, with its 95% Wald interval.", ""]
     lines += _md_table(["target", "kind", "contrast", "n", "log OR", "SE", "z", "p",
-                        "p (Holm)", "OR [95% CI]"],
+                        "p (Holm)", "OR [95% CI]", "note"],
                        [[r["target"], r["kind"], r["contrast"], str(r["n_answers"]),
                          number(r["log_or"]), number(r["se"]), number(r["z"]),
                          text.p_full(r["p"]), text.p_full(r["p_holm"]),
-                         f"{number(r['odds_ratio'])} {text.interval(r['ci_low'], r['ci_high'])}"]
+                         f"{number(r['odds_ratio'])} {text.interval(r['ci_low'], r['ci_high'])}",
+                         r["note"]]
                         for r in result.rows.to_dict("records")])
     lines += [""] + [f"- {f['kind']} {f['target']}: not fitted ({f['reason']})"
                      for f in result.failed]

@@ -103,6 +103,7 @@ def test_every_item_and_scale_with_hypotheses():
     # b1: every answer 4, nothing to model; said so
     assert res.failed == [{"target": "b1", "kind": "item",
                            "reason": "every answer is 4: one category, nothing to model"}]
+    assert (rows["note"] == "").all()   # 12 participants: every model tested
     a = rows[(rows["target"] == "A")].set_index("contrast")
     assert list(a.index) == ["H1", "H2", "Hand-crafted - Silent", "CommPlan - Silent"]
     assert a.at["H1", "n_answers"] == 12 * 3 * 3 and a.at["H1", "n_participants"] == 12
@@ -121,6 +122,15 @@ def test_every_item_and_scale_with_hypotheses():
     fit = ordinal.fit_polr(long["value"], x, ["h", "c", "i1", "i2"], long["participant"])
     assert a.at["CommPlan - Silent", "log_or"] == pytest.approx(fit.params[1], rel=1e-9)
     assert a.at["CommPlan - Silent", "se"] == pytest.approx(np.sqrt(fit.cov[1, 1]), rel=1e-9)
+
+
+def test_a_two_person_pilot_gets_estimates_and_no_tests():
+    """Two participants: every model has more parameters than participants; no p-value and
+    no traceback, whether the answers separate or not."""
+    items = simulated_items(n=2)
+    res = ordinal.analyze(items, {"A": ["a0", "a1", "a2"]}, CONDITIONS)
+    assert len(res.rows) + len(res.failed) > 0
+    assert res.rows["p"].isna().all() and res.rows["note"].str.startswith("no test: 2 ").all()
 
 
 def test_analyze_writes_the_ordinal_models_beside_the_scale_means(tmp_path, capsys):
@@ -146,6 +156,8 @@ def test_analyze_writes_the_ordinal_models_beside_the_scale_means(tmp_path, caps
     assert fitted == scales | items
     fluency = est[(est["target"] == "fluency") & (est["contrast"] == "H1")].iloc[0]
     assert fluency["n_participants"] == 6 and fluency["log_or"] > 0
+    # 6 participants, 2 condition + 3 item effects and up to 6 thresholds: no test, said why
+    assert fluency["p"] is None and fluency["note"].startswith("no test: 6 participants for")
     table = pd.read_csv(study / "results" / "questionnaire_ordinal.csv")
     assert len(table) == len(est)
     assert "| fluency | scale | H1 |" in (study / "results" / "questionnaire_ordinal.md").read_text()
