@@ -31,11 +31,11 @@ import numpy as np
 import pandas as pd
 from scipy import stats as _sps
 
-from analysis import stats
+from analysis import bootstrap, stats
 from analysis.trials import PAPER_CONDITIONS
 
-#: level of the Wald intervals
-LEVEL = 0.95
+#: level of the Wald intervals: that of every interval of the analysis
+LEVEL = bootstrap.LEVEL
 #: the paper's hypotheses (Sec. 8): CommPlan's shared reward higher than Silent's (H1) and than
 #: Hand-crafted's (H2)
 HYPOTHESES = {"H1": ("CommPlan", "Silent"), "H2": ("CommPlan", "Hand-crafted")}
