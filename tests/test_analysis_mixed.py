@@ -94,17 +94,16 @@ def synthetic_study(n=12, seed=3) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def test_balanced_design_closed_form():
-    t = synthetic_study()
+def closed_form_check(t: pd.DataFrame, measure: str) -> mixed.LmmResult:
+    """The mixed model of ``t`` equals the balanced design's closed form (module docstring)."""
     conditions = ["Silent", "Hand-crafted", "CommPlan"]
-    res = mixed.lmm(t, "shared_reward", conditions)
+    res = mixed.lmm(t, measure, conditions)
     assert res.fit.converged and not res.fit.boundary
-    assert res.formula == ("shared_reward ~ condition + repetition + position"
-                           " + (1 | participant)")
+    assert res.formula == f"{measure} ~ condition + repetition + position + (1 | participant)"
 
     # OLS with participant dummies (within estimator) for the slopes
-    d, x, names, _, _ = mixed.design(t, "shared_reward", conditions)
-    y = d["shared_reward"].to_numpy()
+    d, x, names, _, _ = mixed.design(t, measure, conditions)
+    y = d[measure].to_numpy()
     g = pd.get_dummies(d["participant"]).to_numpy(float)
     xw = np.column_stack([x[:, 1:], g])
     coef, *_ = np.linalg.lstsq(xw, y, rcond=None)
@@ -115,10 +114,10 @@ def test_balanced_design_closed_form():
     np.testing.assert_allclose(res.fit.scale, sigma2, rtol=1e-6)
     # the slopes' covariance: sigma2 (X_w' X_w)^-1 of the dummy regression
     cov = sigma2 * np.linalg.inv(xw.T @ xw)[:x.shape[1] - 1, :x.shape[1] - 1]
-    np.testing.assert_allclose(res.fit.cov[1:, 1:], cov, rtol=1e-5, atol=1e-9)
+    np.testing.assert_allclose(res.fit.cov[1:, 1:], cov, rtol=1e-5, atol=1e-9 * sigma2)
     # ANOVA estimator of the participant variance: between mean square of the participant
     # means about the grand mean (covariates equal across participants), less sigma2, over m
-    pm = d.groupby("participant")["shared_reward"].mean().to_numpy()
+    pm = d.groupby("participant")[measure].mean().to_numpy()
     ms_between = m * np.var(pm, ddof=1)
     np.testing.assert_allclose(res.fit.var_group, (ms_between - sigma2) / m, rtol=1e-5)
     # H1 and H2 contrasts, from the dummy regression
@@ -131,11 +130,29 @@ def test_balanced_design_closed_form():
     w = np.zeros(cov.shape[0])
     w[i], w[j] = 1, -1
     np.testing.assert_allclose(h2["se"], np.sqrt(w @ cov @ w), rtol=1e-5)
-    # model-based means: in the balanced design, the raw condition means (position and
-    # repetition are balanced within each condition across the Williams block)
-    raw = d.groupby("condition")["shared_reward"].mean()
+    # model-based means: in a whole Williams block the raw condition means (position and
+    # repetition are balanced within each condition)
+    raw = d.groupby("condition")[measure].mean()
     means = res.means.set_index("condition")["estimate"]
     np.testing.assert_allclose(means[conditions], raw[conditions], rtol=1e-6)
+    return res
+
+
+def test_balanced_design_closed_form():
+    closed_form_check(synthetic_study(), "shared_reward")
+
+
+@pytest.mark.parametrize("measure", ["shared_reward", "task_time_s"])
+def test_closed_form_on_a_study(measure):
+    """The trials of a study run by `commplan-study run` on the quick protocol with the paper's
+    design (6 participants = one Williams block, a training trial, 2 repetitions; every trial
+    completed; tests/data/analysis/quick6_trials.csv, training left out): the same checks."""
+    t = pd.read_csv(Path(__file__).parent / "data" / "analysis" / "quick6_trials.csv")
+    assert len(t) == 36
+    res = closed_form_check(t, measure)
+    if measure == "shared_reward":   # the figures of the study's lmm.md, from the closed form
+        h1 = res.contrasts.set_index("hypothesis").loc["H1"]
+        assert round(h1["estimate"], 2) == 28.06 and round(h1["se"], 2) == 19.84
 
 
 def test_dropped_terms_and_other_conditions():
