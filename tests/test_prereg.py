@@ -102,3 +102,11 @@ def test_deviations_without_prereg_and_bad_prereg(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"commplan-study analyze: error: {wrong}: no 'commplan-prereg' block: "
                    "expected a file written by `commplan-study prereg`"]
+
+
+def test_prereg_with_a_csv_is_one_line(tmp_path, capsys):
+    csv = tmp_path / "t.csv"
+    csv.write_text("participant,condition,shared_reward\nP1,Silent,1\n")
+    assert main(["analyze", str(csv), "--prereg", str(tmp_path / "p.md")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--prereg needs a study directory" in err[0]
