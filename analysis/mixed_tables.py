@@ -14,7 +14,7 @@ import pandas as pd
 
 from analysis import mixed, text
 from analysis.report import Analysis, _plain
-from analysis.text import escape, label, number
+from analysis.text import escape, label, number, p_cell
 
 CI = f"{mixed.LEVEL:.0%} CI"
 
@@ -90,7 +90,7 @@ def latex(analysis: Analysis) -> str:
         body.append(r"\multicolumn{6}{l}{\emph{" + escape(label(measure)) + r"}: \texttt{"
                     + escape(res.formula) + "}}")
         for kind, name, r in _rows(res):
-            z, p = (f"${number(r['z'])}$", f"${_p(r['p'])}$") if kind != "mean" else ("", "")
+            z, p = (f"${number(r['z'])}$", f"${p_cell(r['p'])}$") if kind != "mean" else ("", "")
             body.append(f"{escape(name)} & ${number(r['estimate'])}$ & ${number(r['se'])}$ & "
                         f"{z} & {p} & ${text.interval(r['ci_low'], r['ci_high'])}$")
     lines = ["% needs \\usepackage{booktabs}", r"\begin{table}[t]", r"\centering",
@@ -105,11 +105,6 @@ def latex(analysis: Analysis) -> str:
         lines.append(row + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
     return "\n".join(lines) + "\n"
-
-
-def _p(p) -> str:
-    s = text.p_apa(p)
-    return s[2:] if s.startswith("= ") else s
 
 
 def csv(analysis: Analysis) -> str:

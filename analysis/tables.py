@@ -16,7 +16,7 @@ import pandas as pd
 
 from analysis import mixed_tables, text
 from analysis.report import Analysis
-from analysis.text import escape, label, number
+from analysis.text import escape, interval, label, number, p_cell
 
 
 def markdown(analysis: Analysis) -> str:
@@ -183,15 +183,15 @@ def statistics_latex(analysis: Analysis) -> str:
         body.append([r"\multicolumn{8}{l}{\emph{" + escape(label(measure)) + "}}"])
         body.append(["Friedman", str(f["n"]),
                      f"$\\chi^2({f['df']}) = {number(f['chi2'])}$", "",
-                     f"${_p(f['p'])}$", "",
+                     f"${p_cell(f['p'])}$", "",
                      f"$W = {number(f['kendall_w'])}$ "
-                     f"${_ci(f['kendall_w_ci_low'], f['kendall_w_ci_high'])}$", ""])
+                     f"${interval(f['kendall_w_ci_low'], f['kendall_w_ci_high'])}$", ""])
         for p in res.pairwise.to_dict("records"):
             body.append([f"{escape(p['a'])} vs {escape(p['b'])}", str(p["n"]),
                          f"$V = {text.statistic_v(p['V'])}$", f"${number(p['z'])}$",
-                         f"${_p(p['p'])}$", f"${_p(p['p_holm'])}$",
-                         f"$r = {number(p['r'])}$ ${_ci(p['r_ci_low'], p['r_ci_high'])}$",
-                         f"${number(p['rbc'])}$ ${_ci(p['rbc_ci_low'], p['rbc_ci_high'])}$"])
+                         f"${p_cell(p['p'])}$", f"${p_cell(p['p_holm'])}$",
+                         f"$r = {number(p['r'])}$ ${interval(p['r_ci_low'], p['r_ci_high'])}$",
+                         f"${number(p['rbc'])}$ ${interval(p['rbc_ci_low'], p['rbc_ci_high'])}$"])
     header = ["Test", "$n$", "Statistic", "$z$", "$p$", r"$p_{\mathrm{Holm}}$",
               f"Effect [{escape(text.CI)}]", r"$r_{\mathrm{rb}}$ [" + escape(text.CI) + "]"]
     caption = (r"Friedman tests and pairwise Wilcoxon signed-rank tests (two-sided; "
@@ -202,16 +202,6 @@ def statistics_latex(analysis: Analysis) -> str:
     # eight columns: the width of a two-column paper's page (table*), not of one column
     return _booktabs("lrlrrrll", header, body, caption, "tab:tests", rules,
                      size=r"\footnotesize", float_="table*")
-
-
-def _p(p) -> str:
-    """APA p in math mode: ``.002`` or ``< .001``."""
-    s = text.p_apa(p)
-    return s[2:] if s.startswith("= ") else s
-
-
-def _ci(low, high) -> str:
-    return f"[{number(low)}, {number(high)}]"
 
 
 def files(analysis: Analysis) -> dict[str, bytes]:

@@ -76,6 +76,12 @@ def p_apa(p) -> str:
     return "< .001" if p < 0.001 else "= " + f"{p:.3f}".replace("0.", ".", 1)
 
 
+def p_cell(p) -> str:
+    """The p of a table cell: ``.002`` or ``< .001``."""
+    s = p_apa(p)
+    return s[2:] if s.startswith("= ") else s
+
+
 def statistic_v(v) -> str:
     return "NA" if not finite(v) else f"{float(v):g}"  # V is a sum of ranks: 36 or 35.5
 
