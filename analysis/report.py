@@ -20,6 +20,9 @@ from analysis.trials import FLUENCY_FIELDS, Trials
 #: tested by default (the paper's Sec. 8); Table 1 adds the number of robot communications
 DEFAULT_MEASURES = ("shared_reward", "task_time_s")
 TABLE1_MEASURES = ("shared_reward", "task_time_s", "n_robot_comm")
+#: the fewest participants (with every condition) the Friedman and Wilcoxon tests are defined
+#: for; a pilot with fewer gets its descriptives, and each measure says why it was not tested
+MIN_TESTED = 2
 
 
 @dataclass
@@ -30,6 +33,11 @@ class MeasureResult:
     pairwise: pd.DataFrame | None = None
     order_effect: pd.DataFrame | None = None
     excluded: list[dict] = field(default_factory=list)
+    not_tested: str = ""  # why there are no tests (too few participants), if there are none
+
+    @property
+    def tested(self) -> bool:
+        return self.friedman is not None
 
     @property
     def n(self) -> int:
@@ -58,6 +66,7 @@ class Analysis:
     completion_known: bool = False
     seed: int = 0
     questionnaire: object | None = None  # analysis.questionnaire.QuestionnaireResult, if any
+    warnings: list[str] = field(default_factory=list)  # e.g. simulated and live people pooled
 
     @property
     def n_everybody(self) -> int:
@@ -74,6 +83,10 @@ class Analysis:
             summary = {row["condition"]: {k: row[k] for k in ("n", "mean", "se", "sd", "median",
                                                               "q1", "q3")}
                        for row in res.summary.to_dict("records")}
+            if not res.tested:
+                measures[name] = {"summary": summary, "friedman": None, "pairwise": [],
+                                  "excluded": res.excluded, "not_tested": res.not_tested}
+                continue
             f = res.friedman.to_dict("records")[0]
             pairwise = []
             for row in res.pairwise.to_dict("records"):
@@ -98,7 +111,7 @@ class Analysis:
                "censored": {"kept": self.keep_censored,
                             "trials": self.censored.to_dict("records")},
                "bootstrap": {"method": bootstrap.METHOD, "seed": self.seed},
-               "measures": measures}
+               "measures": measures, "warnings": list(self.warnings)}
         if self.questionnaire is not None:
             doc["questionnaire"] = self.questionnaire.to_json()
         return _plain(doc)
@@ -145,8 +158,13 @@ def analyze(trials: Trials, measures: list[str] | None = None,
     """Per-participant means, Friedman, pairwise Wilcoxon (Holm), bootstrap intervals of the
     effect sizes (``seed`` seeds them) and the order check.
 
-    Raises ``BadInput`` when there is nothing to test: fewer than two conditions, fewer than two
-    participants with every condition, or an unknown measure.
+    With fewer than ``MIN_TESTED`` participants with every condition (a pilot of one), the
+    measures get their descriptives and no tests, each saying why (``not_tested``). Trials of
+    different human sources (simulated, recorded, live) pooled in one analysis are warned about
+    (``warnings``), naming each source's participants.
+
+    Raises ``BadInput`` when there is nothing to describe: fewer than two conditions, no
+    participant with every condition, or an unknown measure.
     """
     source = trials.source
     table = trials.table
@@ -164,18 +182,22 @@ def analyze(trials: Trials, measures: list[str] | None = None,
 
     excluded, table, excluded_trials = _complete_participants(table, trials.excluded, conditions)
     n_participants = table["participant"].nunique()
-    if n_participants < 2:
-        raise BadInput(f"{source}: field 'participant': need at least 2 participants with every "
-                       f"condition ({', '.join(conditions)}), found {n_participants}")
+    if n_participants < 1:
+        raise BadInput(f"{source}: field 'participant': need a participant with every "
+                       f"condition ({', '.join(conditions)}), found none")
 
     results = {}
     # one stream per tested measure, in order: a measure's intervals do not depend on the others
     streams = np.random.SeedSequence(seed).spawn(len(measures))
     for m, stream in zip(measures, streams):
         res = _describe(table, m, conditions)
-        if res.n < 2:
-            raise BadInput(f"{source}: field '{m}': need values for at least 2 participants in "
-                           "every condition")
+        if res.n < MIN_TESTED:
+            res.not_tested = (f"not tested: {res.n} participant{'' if res.n == 1 else 's'} "
+                              f"{'has' if res.n == 1 else 'have'} values in every condition, "
+                              f"and the Friedman and Wilcoxon tests need at least {MIN_TESTED}")
+            results[m] = res
+            excluded.extend({**e, "measure": m} for e in res.excluded)
+            continue
         res.friedman = stats.friedman(res.means, dv=m, within="condition", subject="participant")
         res.pairwise = stats.pairwise_wilcoxon(res.means, dv=m, within="condition",
                                                subject="participant", order=conditions)
@@ -195,7 +217,23 @@ def analyze(trials: Trials, measures: list[str] | None = None,
                     excluded=excluded, excluded_trials=excluded_trials, measures=results,
                     table1=table1, n_trials=trials.n_trials, n_trials_analysed=len(table),
                     censored=trials.censored, keep_censored=trials.keep_censored,
-                    completion_known=trials.completion_known, seed=seed)
+                    completion_known=trials.completion_known, seed=seed,
+                    warnings=source_warnings(table))
+
+
+def source_warnings(table: pd.DataFrame) -> list[str]:
+    """A warning when the analysed trials come from more than one human source (simulated,
+    recorded, live: the manifest's `human_source`), naming each source's participants."""
+    if "human_source" not in table.columns:
+        return []
+    sources = table["human_source"].fillna("unknown").astype(str)
+    if sources.nunique() < 2:
+        return []
+    who = {src: sorted(pd.unique(table.loc[sources == src, "participant"]))
+           for src in sorted(sources.unique())}
+    named = "; ".join(f"{src}: {', '.join(ps)}" for src, ps in who.items())
+    return [f"the analysed trials pool human sources ({named}); simulated and live people are "
+            "different populations, so analyse them apart unless pooling is meant"]
 
 
 def _effect_intervals(res: MeasureResult, measure: str, conditions: list[str],

@@ -119,6 +119,8 @@ def statistics_csv(analysis: Analysis) -> str:
     pairwise Wilcoxon test (effect: r, and the rank-biserial rbc), with their intervals."""
     rows = []
     for measure, res in analysis.measures.items():
+        if not res.tested:   # a pilot too small for the tests: its descriptives say it all
+            continue
         f = res.friedman.to_dict("records")[0]
         rows.append({"measure": measure, "test": "Friedman", "a": "", "b": "", "n": f["n"],
                      "n_nonzero": None, "statistic_name": "chi2", "statistic": f["chi2"],
@@ -136,6 +138,9 @@ def statistics_csv(analysis: Analysis) -> str:
                          "ci_high": p["r_ci_high"], "rbc": p["rbc"],
                          "rbc_ci_low": p["rbc_ci_low"], "rbc_ci_high": p["rbc_ci_high"],
                          "warnings": "; ".join(p["warnings"])})
+    if not rows:
+        return "measure,test,note\n" + "".join(
+            f"{m},none,{res.not_tested}\n" for m, res in analysis.measures.items())
     return _csv(rows, integers=("n", "n_nonzero", "df"))
 
 
@@ -159,6 +164,9 @@ def statistics_markdown(analysis: Analysis) -> str:
         rows = [[r[0], r[1], f"{r[2]} ± {r[3]}", r[4], f"{r[5]} {r[6]}"]
                 for r in text.descriptive_rows(res)]
         out += _md_table(headers, rows) + [""]
+        if not res.tested:
+            out += [res.not_tested[0].upper() + res.not_tested[1:] + ".", ""]
+            continue
         tests = text.test_rows(res)
         effects = text.effect_rows(res)
         rows = [t[:6] + [t[6], f"{e[1]} {e[2]}", f"{e[3]} {e[4]}".strip()]
@@ -179,8 +187,11 @@ def statistics_latex(analysis: Analysis) -> str:
     for measure, res in analysis.measures.items():
         if body:
             rules.add(len(body))
-        f = res.friedman.to_dict("records")[0]
         body.append([r"\multicolumn{8}{l}{\emph{" + escape(label(measure)) + "}}"])
+        if not res.tested:
+            body.append([r"\multicolumn{8}{l}{" + escape(res.not_tested) + "}"])
+            continue
+        f = res.friedman.to_dict("records")[0]
         body.append(["Friedman", str(f["n"]),
                      f"$\\chi^2({f['df']}) = {number(f['chi2'])}$", "",
                      f"${_p(f['p'])}$", "",

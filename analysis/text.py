@@ -97,6 +97,9 @@ def sentences(analysis: Analysis) -> list[str]:
     """One APA-style sentence per test."""
     out = []
     for measure, res in analysis.measures.items():
+        if not res.tested:
+            out.append(f"{label(measure)}: {res.not_tested}.")
+            continue
         f = res.friedman.to_dict("records")[0]
         out.append(f"{label(measure)}: Friedman test, {friedman_apa(f)}, {CI} "
                    f"{interval(f['kendall_w_ci_low'], f['kendall_w_ci_high'])}, "
@@ -307,6 +310,9 @@ def _measure_blocks(analysis: Analysis, width: int) -> list[str]:
     for measure, res in analysis.measures.items():
         lines += ["", *wrap(f"{label(measure)} (N = {res.n} participants)", width)]
         lines += render(DESCRIPTIVE_HEADERS, descriptive_rows(res), {1, 2, 3, 4, 5}, width)
+        if not res.tested:
+            lines += wrap(res.not_tested[0].upper() + res.not_tested[1:] + ".", width)
+            continue
         lines += [""] + render(TEST_HEADERS, test_rows(res), {1, 3, 4, 5}, width)
         lines += [""] + render(EFFECT_HEADERS, effect_rows(res), {3}, width)
         for text in r_warnings(res) + [order_line(res) or ""]:
@@ -339,7 +345,8 @@ def scale_caption(analysis: Analysis, latex: bool = False) -> str:
 def report(analysis: Analysis, width: int) -> str:
     """The printed report: Table 1 with its notes, then per measure the descriptives, the tests,
     the effect sizes and R's warnings, then the legend and the exclusions."""
-    lines = wrap(f"Table 1: {caption(analysis)}", width)
+    lines = [w for text in analysis.warnings for w in wrap(f"Warning: {text}.", width)]
+    lines += wrap(f"Table 1: {caption(analysis)}", width)
     headers, rows = table1_cells(analysis)
     lines += render([""] + headers, [[c] + r for c, r in zip(analysis.conditions, rows)],
                     set(range(1, len(headers) + 1)), width)
@@ -354,7 +361,9 @@ def report(analysis: Analysis, width: int) -> str:
         lines += render([""] + headers, [[c] + r for c, r in zip(scales.conditions, rows)],
                         set(range(1, len(headers) + 1)), width)
         lines += _measure_blocks(scales, width)
-    lines += ["", *wrap(legend(analysis), width), ""]
+    if any(res.tested for res in analysis.measures.values()):
+        lines += ["", *wrap(legend(analysis), width)]
+    lines += [""]
     for line in exclusion_lines(analysis):
         indent = line[:len(line) - len(line.lstrip())]
         lines += wrap(line.strip(), width, indent)

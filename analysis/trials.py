@@ -50,7 +50,8 @@ FLUENCY_FIELDS = ("human_idle", "robot_idle", "concurrent_activity", "functional
 ID_COLUMNS = ("participant", "condition", "repetition", "position", "training", "completed",
               "censored")
 #: extra manifest-like columns a CSV exported from a study may carry; not measures
-_BOOKKEEPING = ("seed", "log_path", "status", "sha256", "study", "steps", "excluded")
+_BOOKKEEPING = ("seed", "log_path", "status", "sha256", "study", "steps", "excluded",
+                "human_source")
 FLUENCY_CACHE = ".fluency-cache.json"
 
 
@@ -230,7 +231,8 @@ def from_study(path: str | os.PathLike, fluency: bool = False,
         rec = {"participant": str(row.participant), "condition": str(row.condition),
                "repetition": row.repetition, "position": row.position,
                "training": bool(row.training), "status": row.status,
-               "log_path": row.log_path, "sha256": getattr(row, "sha256", None)}
+               "log_path": row.log_path, "sha256": getattr(row, "sha256", None),
+               "human_source": getattr(row, "human_source", None)}
         summary = None
         if row.status == "completed":
             summary = _stored_summary(row, manifest, path)

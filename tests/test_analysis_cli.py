@@ -167,10 +167,10 @@ def test_latex_compiles(tmp_path, capsys):
 # --------------------------------------------------------------------------- bad input
 
 
-def one_participant(tmp_path):
-    p = tmp_path / "one.csv"
-    p.write_text("participant,condition,score\nA,x,1\nA,y,2\n")
-    return p, r"one\.csv: field 'participant': need at least 2 participants"
+def no_complete_participant(tmp_path):
+    p = tmp_path / "gap.csv"
+    p.write_text("participant,condition,score\nA,x,1\nB,y,2\n")
+    return p, r"gap\.csv: field 'participant': need a participant with every condition \(x, y\)"
 
 
 def no_participant_column(tmp_path):
@@ -213,7 +213,7 @@ def unknown_measure(tmp_path):
     return p, r"m\.csv: no measure 'fluency' \(available: shared_reward"
 
 
-@pytest.mark.parametrize("case", [one_participant, no_participant_column, no_condition_column,
+@pytest.mark.parametrize("case", [no_complete_participant, no_participant_column, no_condition_column,
                                   non_numeric, study_without_completed, unknown_measure])
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, case):
     path, pattern = case(tmp_path)
@@ -226,6 +226,56 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, case)
     assert err[-1].startswith("commplan-study analyze: error: ")
     assert not any("Traceback" in line for line in err)
     assert not out.exists()
+
+
+def test_a_pilot_of_one_gets_descriptives_and_no_tests(tmp_path, capsys):
+    """One person (a lab's pilot): every measure's descriptives, no test (they need two), and
+    each measure says so, in the JSON, the report and the files; nothing is refused."""
+    csv = paper_like_csv(tmp_path / "pilot.csv", n=1)
+    out = tmp_path / "out"
+    doc = run_json(capsys, csv, "--out", out, "--measure", "shared_reward", "task_time_s",
+                   "collisions")
+    assert doc["n_participants"] == 1
+    for name, m in doc["measures"].items():
+        assert m["friedman"] is None and m["pairwise"] == [], name
+        assert "need at least 2" in m["not_tested"]
+        assert set(m["summary"]) == set(CONDITIONS)
+        assert all(s["n"] == 1 and s["mean"] is not None and s["se"] is None
+                   for s in m["summary"].values())
+    rows = pd.read_csv(csv)
+    assert doc["measures"]["shared_reward"]["summary"]["Silent"]["mean"] == pytest.approx(
+        rows.loc[rows["condition"] == "Silent", "shared_reward"].mean())
+    assert main(["analyze", str(csv), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert printed.count("Not tested: 1 participant has values in every condition") == 2
+    assert "Friedman test" not in printed and "chi-squared" not in printed
+    assert (out / "table1.md").is_file() and "N = 1" in (out / "table1.md").read_text()
+    assert "not tested" in (out / "statistics.csv").read_text()
+
+
+def test_pooled_human_sources_are_warned_about(tmp_path, capsys):
+    """Simulated and live people in one study: analysed together, with a warning naming each
+    source's participants (stderr, the report and the JSON)."""
+    import sqlite3
+
+    from test_analysis_trials import study_rows, write_study
+
+    study = write_study(tmp_path / "S", study_rows(3))
+    with sqlite3.connect(study / "study.sqlite") as c:
+        c.execute("ALTER TABLE trials ADD COLUMN human_source TEXT")
+        c.execute("UPDATE trials SET human_source = CASE participant WHEN 'P03' THEN 'live' "
+                  "ELSE 'simulated' END")
+    doc = run_json(capsys, study)
+    assert len(doc["warnings"]) == 1
+    assert "live: P03; simulated: P01, P02" in doc["warnings"][0]
+    assert main(["analyze", str(study)]) == 0
+    captured = capsys.readouterr()
+    assert "warning: the analysed trials pool human sources (live: P03; simulated: P01, P02)" \
+        in captured.err
+    assert captured.out.startswith("Warning: the analysed trials pool human sources")
+    with sqlite3.connect(study / "study.sqlite") as c:   # one source: nothing to say
+        c.execute("UPDATE trials SET human_source = 'live'")
+    assert run_json(capsys, study)["warnings"] == []
 
 
 def test_failed_write_keeps_previous_results_whole(tmp_path, capsys, monkeypatch):

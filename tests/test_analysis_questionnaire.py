@@ -94,11 +94,18 @@ def test_analyze_prints_the_scales_alpha_and_tests(tmp_path, capsys):
 
 def test_one_participant_so_far_gives_scores_not_tests(tmp_path, capsys):
     study = write_study(tmp_path / "S", study_rows(3))
-    simulated_answers(study, 1)  # no protocol copy: the default forms
+    given = simulated_answers(study, 1)  # no protocol copy: the default forms
     assert main(["analyze", str(study), "--json"]) == 0
     q = json.loads(capsys.readouterr().out)["questionnaire"]
-    assert len(q["scores"]) == 3 and "need at least 2 participants" in q["not_tested"]
-    assert "friedman" not in q["scales"]["trust"]
+    assert len(q["scores"]) == 3 and q["n_participants"] == 1
+    for scale in ("fluency", "contribution", "trust", "teammate"):   # each scale described
+        s = q["scales"][scale]
+        assert s["friedman"] is None and s["pairwise"] == [] and "need at least 2" in s["not_tested"]
+        assert set(s["summary"]) == set(CONDITIONS) and s["summary"]["Silent"]["n"] == 1
+    trust = [given[("P01", "CommPlan")][f"trust_{i}"] for i in (1, 2)]
+    assert q["scales"]["trust"]["summary"]["CommPlan"]["mean"] == pytest.approx(np.mean(trust))
+    assert main(["analyze", str(study)]) == 0
+    assert "Table 1b" in capsys.readouterr().out
 
 
 def test_a_study_without_answers_has_no_questionnaire(tmp_path, capsys):

@@ -61,6 +61,8 @@ def run(args: argparse.Namespace) -> int:
 
         result.questionnaire = analyze_study(source, result.conditions)
     print(text.accounting(result), file=sys.stderr)
+    for warning in result.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
 
     out = Path(args.out) if args.out else tables.results_dir(source)
     # everything rendered first, written after: an error leaves no half-written result set
