@@ -8,7 +8,15 @@ killed writer loses at most that much. Layout:
 - `/commplan/step` (schema `commplan.Step`): one message per timestep;
 - `/commplan/comm` (schema `foxglove.Log`): every utterance of robot or human, so Foxglove's log
   panel shows the dialogue;
+- `/commplan/event` (schema `commplan.Event`): what happened to a paced (live) trial besides
+  its steps: pauses and resumes, her page lost and back; written as it happens, and only by a
+  trial that has such events (a simulated trial's log has no such channel);
 - `/commplan/summary` (schema `commplan.TrialSummary`): once at the end.
+
+Wall clock: the step records' `t_s` is the ideal task time (step x timestep). A paced trial also
+measures the wall clock: each step's `wall` (`t_s`, seconds since the trial began when the step
+was taken; `period_s`, since the step before), each event's `wall_s`, and the summary's `timing`
+(`timing_summary`). An unpaced trial has none of these, so simulated logs are what they were.
 
 Reader: reads any file of this schema, including one whose writer was killed (no summary, no
 footer): it keeps every complete message before the damage and flags the trial incomplete. It
@@ -25,12 +33,14 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from commplan_study.errors import BadInput, read_input
 
 SCHEMA_VERSION = "1"
 STEP_TOPIC, COMM_TOPIC, SUMMARY_TOPIC = "/commplan/step", "/commplan/comm", "/commplan/summary"
+EVENT_TOPIC = "/commplan/event"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 # the summary's measures (what the analysis compares across conditions), and all its fields
 SUMMARY_MEASURES = ("shared_reward", "task_time_s", "n_robot_comm", "collisions")
@@ -62,6 +72,23 @@ STEP_SCHEMA = {
         "terminated": {"type": "boolean", "description": "all four meals done"},
         "truncated": {"type": "boolean", "description": "the step limit ended the trial"},
         "planner": {"type": "object", "properties": {"time_s": _NUM, "effort": _NUM}},
+        "wall": {"type": "object", "description": "measured wall clock (paced trials only)",
+                 "properties": {"t_s": _NUM, "period_s": _NUM}},
+    },
+}
+# the kinds of `/commplan/event`: the trial stood still (pause: `reason` experimenter | page,
+# resume: `paused_s`), her page's connection went (page_lost) or came back (page_back)
+EVENT_KINDS = ("pause", "resume", "page_lost", "page_back")
+EVENT_SCHEMA = {
+    "title": "commplan.Event",
+    "type": "object",
+    "required": ["kind", "step", "t_s", "wall_s"],
+    "properties": {
+        "kind": {"enum": list(EVENT_KINDS)},
+        "step": {"type": "integer", "description": "the step in progress"},
+        "t_s": {**_NUM, "description": "its ideal task time (step x timestep)"},
+        "wall_s": {**_NUM, "description": "measured: seconds since the trial began"},
+        "reason": {"type": "string"}, "paused_s": _NUM,
     },
 }
 SUMMARY_SCHEMA = {
@@ -70,7 +97,9 @@ SUMMARY_SCHEMA = {
     "required": list(SUMMARY_FIELDS),
     "properties": {"completed": {"type": "boolean"}, "steps": {"type": "integer"},
                    "shared_reward": _NUM, "task_time_s": _NUM, "n_robot_comm": {"type": "integer"},
-                   "collisions": {"type": "integer"}},
+                   "collisions": {"type": "integer"},
+                   "timing": {"type": "object", "description": "measured (paced trials only): "
+                              "timing_summary, and key-to-screen latency of a live page"}},
 }
 # Foxglove's well-known schema, so Foxglove Studio's log panel shows the dialogue
 FOXGLOVE_LOG_SCHEMA = {
@@ -141,6 +170,17 @@ class TrialLogWriter:
             self._writer.flush()
             self._last_flush = now
 
+    def write_event(self, event: dict) -> None:
+        """One `/commplan/event` record, flushed at once (a pause may be followed by a kill). Its
+        channel is registered with the first event, so a log without events has none."""
+        if EVENT_TOPIC not in self._channels:
+            sid = self._writer.register_schema(EVENT_SCHEMA["title"], "jsonschema",
+                                               json.dumps(EVENT_SCHEMA).encode())
+            self._channels[EVENT_TOPIC] = self._writer.register_channel(EVENT_TOPIC, "json", sid)
+        self._add(EVENT_TOPIC, event["t_s"], event)
+        self._writer.flush()
+        self._last_flush = time.monotonic()
+
     def write_utterance(self, t_s: float, speaker: str, text: str) -> None:
         sec, nsec = divmod(_ns(t_s), 1_000_000_000)
         self._add(COMM_TOPIC, t_s, {"timestamp": {"sec": sec, "nsec": nsec}, "level": 2,
@@ -175,6 +215,42 @@ def summarize_steps(records: list[dict], timestep_s: float) -> dict:
     }
 
 
+def quantiles(values, scale: float = 1.0, ndigits: int = 4) -> dict:
+    """n, p50, p99 and max of `values` x `scale` (None each when there are none)."""
+    v = np.asarray(values, dtype=float) * scale
+    if not v.size:
+        return {"n": 0, "p50": None, "p99": None, "max": None}
+    return {"n": int(v.size), "p50": round(float(np.percentile(v, 50)), ndigits),
+            "p99": round(float(np.percentile(v, 99)), ndigits), "max": round(float(v.max()), ndigits)}
+
+
+def timing_summary(records: list[dict], events: list[dict]) -> dict:
+    """What a paced trial's wall clock says, from its log alone: the step period over the steps
+    in which it was not paused (`step_period_s`: n, p50, p99, max), the pauses (n, total_s, and
+    each one's step, reason and seconds), her page's reconnections (`page_reloads`), missed
+    planner deadlines and the planner's decision times (a live robot's `decision_s`)."""
+    paused_steps = {e["step"] for e in events if e["kind"] == "pause"}
+    periods = [r["wall"]["period_s"] for r in records
+               if "wall" in r and r["step"] > 0 and r["step"] not in paused_steps]
+    pauses, open_ = [], {}
+    for e in events:
+        if e["kind"] == "pause":
+            open_ = {"step": e["step"], "reason": e.get("reason", ""), "wall_s": e["wall_s"]}
+        elif e["kind"] == "resume" and open_:
+            pauses.append({**open_, "paused_s": e.get("paused_s")})
+            open_ = {}
+    if open_:   # the log ends inside a pause
+        pauses.append({**open_, "paused_s": None})
+    decisions = [r["planner"]["decision_s"] for r in records if "decision_s" in r["planner"]]
+    return {"step_period_s": quantiles(periods),
+            "pauses": {"n": len(pauses),
+                       "total_s": round(math.fsum(p["paused_s"] or 0.0 for p in pauses), 4),
+                       "each": pauses},
+            "page_reloads": sum(e["kind"] == "page_back" for e in events),
+            "deadline_missed": sum(bool(r["planner"].get("deadline_missed")) for r in records),
+            "decision_s": quantiles(decisions)}
+
+
 def summaries_agree(a: dict, b: dict) -> list[str]:
     """Fields where two summaries disagree."""
     bad = []
@@ -197,6 +273,7 @@ class TrialLog:
     summary: dict | None
     complete: bool                  # the writer finished: summary and footer present
     problems: list[str] = field(default_factory=list)
+    events: list[dict] = field(default_factory=list)   # /commplan/event (paced trials)
 
     @property
     def steps(self) -> pd.DataFrame:
@@ -243,7 +320,7 @@ def read_trial(path: str | os.PathLike, *, verify: bool = True) -> TrialLog:
     _check_magic(path)
     schemas, channels = {}, {}
     raw_meta = None
-    records, utterances, summary = [], [], None
+    records, utterances, events, summary = [], [], [], None
     footer = False
     problems = []
     with open(path, "rb") as f:
@@ -263,6 +340,8 @@ def read_trial(path: str | os.PathLike, *, verify: bool = True) -> TrialLog:
                         records.append(payload)
                     elif topic == COMM_TOPIC:
                         utterances.append(payload)
+                    elif topic == EVENT_TOPIC:
+                        events.append(payload)
                     elif topic == SUMMARY_TOPIC:
                         summary = payload
                 elif isinstance(rec, Footer):
@@ -284,7 +363,7 @@ def read_trial(path: str | os.PathLike, *, verify: bool = True) -> TrialLog:
     complete = footer and summary is not None and not problems
     if summary is None:
         problems.append("no summary: the writer did not finish (killed or crashed)")
-    log = TrialLog(path, meta, records, utterances, summary, complete, problems)
+    log = TrialLog(path, meta, records, utterances, summary, complete, problems, events)
     if verify and summary is not None:
         recomputed = summarize_steps(records, log.timestep_s)
         bad = summaries_agree(summary, recomputed)

@@ -14,7 +14,8 @@ Entities (ENTITIES lists the per-step ones; the tests check one row per step for
     /kitchen/robot/arm, /kitchen/robot/end_effector, /kitchen/robot/target
     /kitchen/cups, /kitchen/pitcher                                   cups filled/empty, juice level
     /dialogue/robot, /dialogue/human                                  TextLog, rows only when spoken
-    /events                                                           collisions, safety stops, end
+    /events                                                           collisions, safety stops, end;
+                                                                      a live trial's pauses and reloads
     /belief/L1../belief/L5, /belief/true_x_H, /state/x_H_most_likely  Pr(x_H), only if a belief is kept
     /reward/step/{task,comm,total}, /reward/cumulative               reward parts (comm: R_c of Eq. (1)
                                                                       plus the commitment reward)
@@ -479,6 +480,9 @@ def _send_dialogue(log: TrialLog, steps, t_ns, rec) -> None:
         if r["safety_stop"]:
             events.append((i, "safety stop: the hand is near the arm", "WARN"))
     end = len(log.records) - 1
+    for e in log.events:   # a live trial's: it stood still here (its steps' times do not show it)
+        events.append((min(int(e["step"]), end), _event_text(e), "WARN"))
+    events.sort(key=lambda e: e[0])
     if not log.complete:
         events.append((end, "log ends here: the writer did not finish (" + "; ".join(log.problems) + ")",
                        "WARN"))
@@ -494,6 +498,19 @@ def _send_dialogue(log: TrialLog, steps, t_ns, rec) -> None:
                         columns=rr.TextLog.columns(text=[f"{dialogue_time(t)}  {e[1]}" for t, e in zip(t_s, events)],
                                                    level=[e[2] for e in events]),
                         recording=rec)
+
+
+def _event_text(e: dict) -> str:
+    """A `/commplan/event` record as the events panel says it, with its wall-clock time."""
+    at = f"(wall clock {e['wall_s']:.1f} s)"
+    if e["kind"] == "pause":
+        who = "by the experimenter" if e.get("reason") == "experimenter" else "her page was away"
+        return f"paused: {who} {at}"
+    if e["kind"] == "resume":
+        paused = e.get("paused_s")
+        return f"resumed after {paused:.1f} s {at}" if paused is not None else f"resumed {at}"
+    return {"page_lost": "her page lost its connection", "page_back": "her page is back"}.get(
+        e["kind"], e["kind"]) + f" {at}"
 
 
 def dialogue_time(t_s: float) -> str:

@@ -474,6 +474,34 @@ def test_truncated_log_replays_its_complete_steps_and_says_incomplete(logs, tmp_
     assert events[-1].split("  ", 1)[1].startswith("log ends here: the writer did not finish")
 
 
+def test_a_live_trials_pauses_show_among_its_events(tmp_path, capsys):
+    """A paced trial that stood still (her page reconnecting): the replay's events say where,
+    why and for how long, though the step times (ideal, 0.3 s apart) cannot show it."""
+    from test_trial_log import PausingHuman
+
+    task, comm_model = models.default_task(), models.default_comm()
+    human = PausingHuman(task, DEFAULT_POPULATION.participant(0, 1), comm_model, pause_at=5,
+                         pause_s=0.3)
+    meta = trial_metadata(condition="greedy", seed=2, task=task, comm_model=comm_model,
+                          human=human, participant="P01")
+    path = tmp_path / "paused.mcap"
+
+    def hook(log_event):
+        human.log_event = log_event
+
+    run_trial(task, comm_model, GreedyNoComm(task), human, 2, writer=TrialLogWriter(path, meta),
+              max_steps=12, pace_s=0.02, on_log_open=hook)
+    out = tmp_path / "paused.rrd"
+    assert replay_save(capsys, path, "--save", out)[0] == 0
+    rec = only(read_rrd(out))
+    rows = list(zip(rec["/events"].column("step").to_pylist(),
+                    [t[0] for t in col(rec["/events"], "TextLog:text")]))
+    said = [text.strip().split("  ", 1)[1] for step, text in rows if step == 5]
+    assert said[0].startswith("paused: her page was away (wall clock ")
+    assert said[1].startswith("her page lost its connection") and said[2].startswith("her page is back")
+    assert said[3].startswith("resumed after 0.3 s (wall clock ")
+
+
 def test_sigkilled_realtime_trial_replays_up_to_its_last_step(tmp_path, capsys):
     log = tmp_path / "killed.mcap"
     proc = subprocess.Popen([sys.executable, "-m", "commplan_study.cli", "trial", "--realtime",

@@ -224,3 +224,72 @@ def test_the_nth_pour_lasts_as_many_worked_steps_whatever_the_policy(task, comm_
     a, b = work_per_activity(tmp_path / "a.mcap"), work_per_activity(tmp_path / "b.mcap")
     assert len(a) >= 5 and a == b
     assert len(set(a)) > 1  # and they are random: geometric durations, not one constant
+
+
+class PausingHuman(SimulatedHuman):
+    """A simulated person whose session stands still once, as a live one's does while her page
+    reconnects: the source logs the pause and the resume through the trial's log hook."""
+
+    def __init__(self, *args, pause_at: int, pause_s: float, **kw):
+        super().__init__(*args, **kw)
+        self.pause_at, self.pause_s, self.k, self.log_event = pause_at, pause_s, 0, None
+
+    def act(self, s, s_rc, message):
+        if self.k == self.pause_at:
+            self.log_event("pause", reason="page")
+            self.log_event("page_lost")
+            time.sleep(self.pause_s)
+            self.log_event("page_back")
+            self.log_event("resume", paused_s=self.pause_s)
+        self.k += 1
+        return super().act(s, s_rc, message)
+
+
+def test_a_paced_trial_logs_its_wall_clock_and_pauses_and_an_unpaced_one_does_not(
+        task, comm_model, tmp_path):
+    """Beside each step's ideal time, a paced trial logs the measured one (`wall`), its pauses as
+    events, and `timing` in its summary; the rest of the log is what an unpaced trial of the same
+    seed logs, and an unpaced log has no wall clock, no event channel and no timing at all."""
+    pace_s, pause_at, pause_s, seed = 0.03, 10, 0.4, 3
+
+    def run(path, paced):
+        human = PausingHuman(task, DEFAULT_POPULATION.participant(0, 1), comm_model,
+                             pause_at=pause_at if paced else -1, pause_s=pause_s)
+        meta = trial_metadata(condition="greedy", seed=seed, task=task, comm_model=comm_model,
+                              human=human, participant="P01")
+
+        def hook(log_event):
+            human.log_event = log_event
+
+        return run_trial(task, comm_model, make_policy("greedy", task, comm_model), human, seed,
+                         writer=TrialLogWriter(path, meta), max_steps=40,
+                         pace_s=pace_s if paced else None, on_log_open=hook if paced else None,
+                         timing=(lambda: {"key_to_screen_ms": {"n": 0}}) if paced else None)
+
+    paced, plain = run(tmp_path / "paced.mcap", True), run(tmp_path / "plain.mcap", False)
+    lp, lu = read_trial(tmp_path / "paced.mcap"), read_trial(tmp_path / "plain.mcap")
+    assert lp.complete and lu.complete
+    # the deterministic content is the same: only `wall` and the planner's clock differ
+    no_wall = [{k: v for k, v in r.items() if k != "wall"} for r in lp.records]
+    assert strip_timing(no_wall) == strip_timing(lu.records)
+    assert {k: v for k, v in paced.items() if k != "timing"} == plain and "timing" not in plain
+    assert all("wall" not in r for r in lu.records) and lu.events == []
+    with open(tmp_path / "plain.mcap", "rb") as f:
+        assert "/commplan/event" not in {c.topic for c in make_reader(f).get_summary().channels.values()}
+
+    walls = [r["wall"] for r in lp.records]
+    assert all(b["t_s"] > a["t_s"] for a, b in zip(walls, walls[1:]))
+    assert walls[pause_at]["period_s"] >= pause_s   # the pause is in the step's measured time
+    steady = [w["period_s"] for k, w in enumerate(walls) if k not in (0, pause_at)]
+    assert np.median(steady) == pytest.approx(pace_s, abs=0.01)
+    assert [e["kind"] for e in lp.events] == ["pause", "page_lost", "page_back", "resume"]
+    assert {e["step"] for e in lp.events} == {pause_at}
+    assert lp.events[0]["t_s"] == pytest.approx(pause_at * task.params.timestep_s)
+    assert lp.events[-1]["wall_s"] - lp.events[0]["wall_s"] >= pause_s
+    t = lp.summary["timing"]
+    assert t == paced["timing"]
+    assert t["pauses"]["n"] == 1 and t["pauses"]["total_s"] == pytest.approx(pause_s)
+    assert t["pauses"]["each"][0]["step"] == pause_at and t["page_reloads"] == 1
+    assert t["step_period_s"]["n"] == len(lp.records) - 2   # neither step 0 nor the paused one
+    assert t["step_period_s"]["p50"] == pytest.approx(pace_s, abs=0.01)
+    assert t["step_period_s"]["max"] < pause_s and t["key_to_screen_ms"] == {"n": 0}

@@ -6,7 +6,7 @@ import time
 
 from commplan_study import __version__
 from commplan_study.humans.base import HumanSource
-from commplan_study.log import TrialLogWriter, summarize_steps
+from commplan_study.log import TrialLogWriter, summarize_steps, timing_summary
 from commplan_study.trial.env import DEFAULT_MAX_STEPS, KitchenEnv, trial_streams
 from commplan_study.trial.wrappers import RealTimePacing, TrialLogging
 from planner import comm
@@ -17,18 +17,24 @@ from planner.task import KitchenTask
 def run_trial(task: KitchenTask, comm_model: comm.CommModel, policy: Policy, human: HumanSource,
               seed: int, *, writer: TrialLogWriter | None = None,
               max_steps: int = DEFAULT_MAX_STEPS, pace_s: float | None = None,
-              progress=None, on_step=None) -> dict:
+              progress=None, on_step=None, on_log_open=None, timing=None) -> dict:
     """Run one trial and return its summary. `writer` logs it as it runs; `pace_s` paces steps in
-    wall time (live sessions); `progress(n)` is called after each of the n steps, `on_step(record)`
-    with each step's record once it is logged (a live participant's page)."""
-    env = KitchenEnv(task, comm_model, human, max_steps=max_steps)
+    wall time (live sessions), and then the log and the summary also get the measured wall clock
+    (`log.timing_summary`); `progress(n)` is called after each of the n steps, `on_step(record)`
+    with each step's record once it is logged (a live participant's page). A live session's
+    hooks: `on_log_open(log_event)` gets the function that writes an event into the log (her
+    pauses and reloads), `timing()` what the summary's `timing` adds (her page's latency)."""
+    env = logging = KitchenEnv(task, comm_model, human, max_steps=max_steps)
     if writer is not None:
-        env = TrialLogging(env, writer, flush_every_step=pace_s is not None)
+        env = logging = TrialLogging(env, writer, flush_every_step=pace_s is not None,
+                                     wall_clock=pace_s is not None)
     if pace_s is not None:
         env = RealTimePacing(env, pace_s)
     records: list[dict] = []
     try:
         observation, _ = env.reset(seed)
+        if on_log_open is not None and writer is not None:
+            on_log_open(logging.log_event)
         policy.reset(observation, trial_streams(seed)[2])
         ended = False
         while not ended:
@@ -51,6 +57,9 @@ def run_trial(task: KitchenTask, comm_model: comm.CommModel, policy: Policy, hum
         env.close()
         raise
     summary = summarize_steps(records, task.params.timestep_s)
+    if writer is not None and pace_s is not None:
+        summary["timing"] = {**timing_summary(records, logging.events),
+                             **(timing() if timing is not None else {})}
     if writer is not None:
         env.finish(summary)
     return summary

@@ -2,7 +2,10 @@
 
 - `TrialLogging`: writes every step record (and the dialogue) to the trial's MCAP log as the
   trial runs; `finish(summary)` closes the log, `close()` without it leaves a log that reads as
-  incomplete (the trial was interrupted).
+  incomplete (the trial was interrupted). With `wall_clock` (a paced trial) it also stamps each
+  step with the measured wall clock (`record["wall"]`) and writes the events a live source
+  reports (`log_event`: pauses, her page lost and back) with the same clock; unpaced trials get
+  neither, so a simulated log stays what it was.
 - `RealTimePacing`: holds each step to `pace_s` of wall time, as in a live session. A step
   that overran (a pause while her page reconnects, a late decision) delays the next one; the
   steps after it are not hurried to catch up, which after a pause would run them at full speed.
@@ -36,15 +39,35 @@ class Wrapper:
 
 
 class TrialLogging(Wrapper):
-    def __init__(self, env, writer: TrialLogWriter, *, flush_every_step: bool = False):
+    def __init__(self, env, writer: TrialLogWriter, *, flush_every_step: bool = False,
+                 wall_clock: bool = False):
         super().__init__(env)
-        self.writer, self.flush_every_step = writer, flush_every_step
+        self.writer, self.flush_every_step, self.wall_clock = writer, flush_every_step, wall_clock
         self.n_steps = 0
+        self.events: list[dict] = []
+        self._t0 = self._last = time.monotonic()
+
+    def reset(self, seed: int):
+        out = self.env.reset(seed)
+        self._t0 = self._last = time.monotonic()  # the wall clock of the trial starts here
+        return out
+
+    def log_event(self, kind: str, at: float | None = None, **fields) -> None:
+        """Write an event of the step in progress; `at`: its time.monotonic() (default now)."""
+        at = time.monotonic() if at is None else at
+        event = {"kind": kind, "step": self.n_steps, "t_s": self.n_steps * self.env.timestep_s,
+                 "wall_s": round(at - self._t0, 6), **fields}
+        self.events.append(event)
+        self.writer.write_event(event)
 
     def step(self, robot_action: int, message: int, robot: dict | None = None):
         out = self.env.step(robot_action, message, robot)
         info = out[4]
         record, msg, utter = info["record"], info["message"], info["utterance"]
+        if self.wall_clock:
+            now = time.monotonic()
+            record["wall"] = {"t_s": round(now - self._t0, 6), "period_s": round(now - self._last, 6)}
+            self._last = now
         t_s = record["step"] * self.env.timestep_s
         if msg != comm.NO_MESSAGE:
             self.writer.write_utterance(t_s, "robot", comm.MESSAGE_TEXT[msg])
