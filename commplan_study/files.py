@@ -69,13 +69,15 @@ def _temp(path: Path, data: bytes, mode: int) -> Path:
     return Path(tmp)
 
 
-def write_all(directory: str | os.PathLike, files: dict[str, bytes]) -> None:
+def write_all(directory: str | os.PathLike, files: dict[str, bytes], *,
+              mode: int | None = None) -> None:
     """Write every file to a temp file first and rename only when all are written, so that an
-    error (disk full, permission) leaves the previous result set, not a mix of half-files."""
+    error (disk full, permission) leaves the previous result set, not a mix of half-files. The
+    files get `mode` (default: what open() would give them under the umask)."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     temps: dict[Path, Path] = {}
-    mode = 0o666 & ~_umask()
+    mode = 0o666 & ~_umask() if mode is None else mode
     try:
         for name, data in files.items():
             target = directory / name
@@ -88,9 +90,9 @@ def write_all(directory: str | os.PathLike, files: dict[str, bytes]) -> None:
             tmp.unlink(missing_ok=True)  # left over only when a step failed
 
 
-def write_atomic(path: str | os.PathLike, data: bytes) -> None:
+def write_atomic(path: str | os.PathLike, data: bytes, *, mode: int | None = None) -> None:
     path = Path(path)
-    write_all(path.parent, {path.name: data})
+    write_all(path.parent, {path.name: data}, mode=mode)
 
 
 def write_text(path: str | os.PathLike, text: str) -> None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -14,9 +15,11 @@ from pathlib import Path
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
+# a laptop's screen, as the lab's (and the issue's: 1280 x 800, about 657 px of page in view)
+WINDOW = (1280, 800)
 FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         "--window-size=1100,900")
+         f"--window-size={WINDOW[0]},{WINDOW[1]}")
 
 
 def have_browser() -> bool:
@@ -47,20 +50,42 @@ def chromium():
     return driver
 
 
+def free_port() -> int:
+    """A port free now, for a session that must listen on the same one after a restart (as
+    the default 8765 does), where port 0 would give each run another."""
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
 class SessionProcess:
     """`commplan-study session PROTOCOL --study S --participant P --human browser --port 0`."""
 
-    def __init__(self, protocol, study, participant="P01", extra=(), env=None):
+    def __init__(self, protocol, study, participant="P01", extra=(), env=None, port="0"):
         self.err_path = Path(study).with_name(Path(study).name + f".{time.monotonic_ns()}.err")
         self.err = open(self.err_path, "w")
         cmd = [sys.executable, "-m", "commplan_study.cli", "session", str(protocol), "--study",
-               str(study), "--participant", participant, "--human", "browser", "--port", "0",
+               str(study), "--participant", participant, "--human", "browser", "--port", str(port),
                "--json", *extra]
+        # a process group of its own, as a terminal gives a command: Ctrl-C (`interrupt`) reaches
+        # the session and its planner process, and not the tests
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self.err, text=True,
-                                     env={**os.environ, **(env or {})})
+                                     env={**os.environ, **(env or {})}, start_new_session=True)
+
+    def interrupt(self) -> None:
+        """Ctrl-C in the session's terminal: SIGINT to its whole process group."""
+        os.killpg(self.proc.pid, signal.SIGINT)
+
+    def cpu_s(self) -> float:
+        """CPU seconds (user + system) the session's main process has used so far."""
+        fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
     def stderr(self) -> str:
-        self.err.flush()
+        if not self.err.closed:
+            self.err.flush()
         return self.err_path.read_text()
 
     def wait_for(self, pattern: str, timeout: float = 120.0) -> re.Match:
@@ -84,6 +109,8 @@ class SessionProcess:
         return self.proc.returncode, out
 
     def kill(self) -> None:
+        """SIGKILL, as a crash: the session's main process only (its planner process, a daemon
+        child, then finds its pipe closed and ends)."""
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait()

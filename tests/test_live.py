@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from browser import Experimenter, SessionProcess, chromium, have_browser, play
+from browser import Experimenter, SessionProcess, chromium, free_port, have_browser, play
 from commplan_study import models
 from commplan_study.errors import BadInput
 from commplan_study.log import read_trial
@@ -114,114 +114,289 @@ def _need_browser():
         pytest.skip("needs Debian's chromium and chromium-driver")
 
 
-def test_a_trial_and_its_questionnaire_played_in_chromium(tmp_path):
-    """Consent, demographics, a Hand-crafted trial played with the keys (walking, holding Space
-    at the stations, answering the robot's ask with a number key), the questionnaire and the
-    open-ended survey; then the trial log and the stored answers."""
+def shown(d, section, timeout=60):
+    from selenium.webdriver.common.by import By
+
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if d.find_element(By.ID, section).is_displayed():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"section {section} not shown")
+
+
+def wait_js(d, script, timeout=60, what=""):
+    """Poll `return <script>` in the page until it is truthy; returns the value."""
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        v = d.execute_script(f"return {script}")
+        if v:
+            return v
+        time.sleep(0.1)
+    raise AssertionError(f"{what or script}: not so after {timeout} s")
+
+
+def rect(d, element_id) -> dict:
+    return d.execute_script(f"const r = document.getElementById('{element_id}')"
+                            ".getBoundingClientRect(); return {top: r.top, bottom: r.bottom, "
+                            "vh: window.innerHeight};")
+
+
+def in_view(d, element) -> bool:
+    return d.execute_script("const r = arguments[0].getBoundingClientRect(); "
+                            "return r.top >= 0 && r.bottom <= window.innerHeight && r.height > 0;",
+                            element)
+
+
+def test_a_whole_session_in_chromium_both_pages_open_without_reload(tmp_path):
+    """A lab's session as it is run: the participant's page and the experimenter's page in two
+    chromiums, opened once and never reloaded. Consent, demographics (with her own words for her
+    gender), two Hand-crafted trials played with the keys (the robot asks; she answers with a
+    number key), each started with the experimenter's Start button, the questionnaire (with a
+    statement missed first) and the open-ended survey; then the logs and the stored answers."""
     _need_browser()
     from selenium.webdriver.common.by import By
 
     study = tmp_path / "S"
-    s = SessionProcess(write_live(tmp_path), study, env=env())
-    d = None
+    s = SessionProcess(write_live(tmp_path, repetitions=2), study, env=env())
+    d = e = None
     try:
         p_url, e_url = s.urls()
-        d = chromium()
+        d, e = chromium(), chromium()
         d.get(p_url)
+        e.get(e_url)
 
-        def shown(section, timeout=60):
-            t_end = time.monotonic() + timeout
-            while time.monotonic() < t_end:
-                if d.find_element(By.ID, section).is_displayed():
-                    return
-                time.sleep(0.05)
-            raise AssertionError(f"section {section} not shown")
-
-        shown("consent")
+        shown(d, "consent")
         button = d.find_element(By.ID, "consent-submit")
         assert not button.is_enabled()  # no consent, no study
         d.find_element(By.ID, "agree").click()
         button.click()
-        shown("demographics")
+        shown(d, "demographics")
         d.find_element(By.CSS_SELECTOR, "#demographics-form button").click()  # required unanswered
-        assert "Please answer" in d.find_element(By.ID, "form-error").text
-        for name, value in (("age_group", "25-34"), ("robot_experience", "A few times")):
+        error = d.find_element(By.ID, "form-error")
+        assert "Please answer" in error.text and in_view(d, error)
+        missing = d.find_elements(By.CSS_SELECTOR, "#demographics-form fieldset.missing")
+        assert [m.find_element(By.TAG_NAME, "legend").text for m in missing] == [
+            "Your age *", "How much have you worked with robots before? *"]
+        for name, value in (("age_group", "25-34"), ("robot_experience", "A few times"),
+                            ("gender", "Prefer to self-describe")):
             d.find_element(By.CSS_SELECTOR, f'input[name="{name}"][value="{value}"]').click()
+        words = d.find_element(By.CSS_SELECTOR, 'input[name="gender_text"]')
+        assert words.is_displayed()   # "Prefer to self-describe" opens a box for her words
+        words.send_keys("agender")
         d.find_element(By.CSS_SELECTOR, "#demographics-form button").click()
-        shown("wait")
+        shown(d, "wait")
 
-        ex = Experimenter(e_url)
-        ex.wait_until(lambda x: x.status.get("planner_ready") and x.status.get("phase") == "trial",
-                      timeout=240)
-        ex.command("start")
-        shown("trial")
+        # the experimenter's page, as it was opened: Start once the robot is ready
+        wait_js(e, "!document.getElementById('start').disabled", timeout=300,
+                what="Start enabled for trial 1")
+        abort, pause = e.find_element(By.ID, "abort"), e.find_element(By.ID, "pause")
+        assert not abort.is_enabled() and not pause.is_enabled()
+        # a disabled Abort is grey like any disabled button, not red
+        assert abort.value_of_css_property("background-color") == \
+            pause.value_of_css_property("background-color")
+        r = rect(e, "kitchen")
+        assert r["bottom"] <= r["vh"], r   # her live view is above the fold
+        asked, geometry = [], {}
+        for trial in (1, 2):
+            if trial == 2:   # the Start of the next trial, on the same page, without a reload
+                wait_js(e, "!document.getElementById('start').disabled", timeout=20,
+                        what="Start enabled for trial 2 without a reload")
+            e.find_element(By.ID, "start").click()
+            shown(d, "trial")
+            wait_js(d, "state && state.step >= 1", timeout=20)
+            geometry.setdefault("quiet", rect(d, "kitchen"))
+            # the running trial is `running` in the schedule, not `planned`
+            wait_js(e, "[...document.querySelectorAll('#schedule tr.current td')]"
+                       ".some((c) => c.textContent === 'running')", timeout=10)
 
-        asked = []
+            def on_ask(banner_text):
+                asked.append(banner_text)
+                geometry["banner"] = rect(d, "kitchen")
+                d.save_screenshot(str(tmp_path / "trial-ask.png"))
+                return "3"  # "I am going to L3"
 
-        def on_ask(banner_text):
-            asked.append(banner_text)
-            d.save_screenshot(str(tmp_path / "trial-ask.png"))
-            return "3"  # "I am going to L3"
+            after = "wait" if trial == 1 else "questionnaire"
+            play(d, until=lambda: d.find_element(By.ID, after).is_displayed(), on_ask=on_ask)
+            if trial == 1:
+                assert d.find_element(By.ID, "wait-title").text == "Round finished \u2014 well done!"
+                wait_js(e, "document.querySelectorAll('#results tr').length === 2", timeout=10,
+                        what="trial 1 among the finished trials")
+                e.save_screenshot(str(tmp_path / "experimenter-after-trial-1.png"))
+        assert asked and "Where are you going?" in asked[0]
+        # a banner does not move the kitchen, and the whole board is in view
+        assert geometry["banner"]["top"] == geometry["quiet"]["top"]
+        assert geometry["banner"]["bottom"] <= geometry["banner"]["vh"], geometry
 
-        play(d, until=lambda: d.find_element(By.ID, "questionnaire").is_displayed(), on_ask=on_ask)
-        asked = asked[0] if asked else None
-        assert asked is not None and "Where are you going?" in asked
-
-        # the questionnaire: every item on the protocol's scale; one answer per item
+        # the questionnaire: a statement missed is marked, in view, and said beside the button
         q = QuestionnaireSection()
-        d.find_element(By.CSS_SELECTOR, "#questionnaire-form button").click()
-        assert f"{len(q.items)} left" in d.find_element(By.ID, "form-error").text
         chosen = {item.id: 1 + (j % q.points) for j, item in enumerate(q.items)}
+        skipped = q.items[len(q.items) // 2].id
         for item_id, v in chosen.items():
-            d.find_element(By.CSS_SELECTOR, f'input[name="{item_id}"][value="{v}"]').click()
-        d.save_screenshot(str(tmp_path / "questionnaire.png"))
+            if item_id != skipped:
+                d.find_element(By.CSS_SELECTOR, f'input[name="{item_id}"][value="{v}"]').click()
         d.find_element(By.CSS_SELECTOR, "#questionnaire-form button").click()
-        shown("open-ended")
+        error = d.find_element(By.ID, "form-error")
+        assert "(1 left)" in error.text and in_view(d, error)
+        marked = d.find_elements(By.CSS_SELECTOR, "#questionnaire-form tr.missing")
+        assert [m.get_attribute("data-item") for m in marked] == [skipped]
+        assert in_view(d, marked[0])
+        d.save_screenshot(str(tmp_path / "questionnaire-missing.png"))
+        d.find_element(By.CSS_SELECTOR,
+                       f'input[name="{skipped}"][value="{chosen[skipped]}"]').click()
+        assert not d.find_elements(By.CSS_SELECTOR, "#questionnaire-form tr.missing")
+        d.find_element(By.CSS_SELECTOR, "#questionnaire-form button").click()
+        shown(d, "open-ended")
         d.find_element(By.CSS_SELECTOR, 'textarea[name="communication"]').send_keys("It asked once.")
         d.find_element(By.CSS_SELECTOR, "#open-ended-form button").click()
-        shown("done")
+        shown(d, "done")
         latency = d.execute_script("return window.commplanLatency")
         code, out = s.finish()
         assert code == 0, s.stderr()
-        ex.close()
+        # the experimenter's page says the session is over, not that her page is connected
+        wait_js(e, "document.getElementById('now').textContent.startsWith('Session complete')",
+                timeout=10)
+        people = e.find_element(By.ID, "people").text
+        assert "connected" not in people and "thank-you page" in people
+        assert len(e.find_elements(By.CSS_SELECTOR, "#results tr")) == 3  # a header, 2 trials
     finally:
-        if d is not None:
-            d.quit()
+        for driver in (d, e):
+            if driver is not None:
+                driver.quit()
         s.kill()
 
     doc = json.loads(out)
-    assert doc["completed"] == doc["planned"] == 1 and doc["failed"] == 0
-    row = manifest_rows(study)[0]
-    assert row["status"] == "completed" and row["human_source"] == "live"
-    log = read_trial(study / row["log_path"])
-    assert log.complete and log.metadata["human_source"] == "live"
-    steps = [r["step"] for r in log.records]
-    assert steps == list(range(len(steps))) and len(steps) == log.summary["steps"]
-    assert len(steps) == 50 or log.summary["completed"]
-    # her keys are the log's actions: she walked, and she worked at the stations
-    actions = [r["human"]["action"] for r in log.records]
-    assert {"left", "up"} <= set(actions)
-    assert sum(r["human"]["activity"] == "working" for r in log.records) >= 4
-    assert log.records[-1]["state"]["human_stage"] != "need-ingredients" or \
-        log.records[-1]["state"]["sandwiches_done"] > 0  # she got on with her sandwiches
-    # the ask at the step it was said, her answer at a later step
-    ask = [r["step"] for r in log.records if r["robot"]["message"] == "ask-where"]
-    said = [(r["step"], r["human"]["utterance"]) for r in log.records if r["human"]["utterance"]]
-    assert len(ask) == 1 and said and said[0][1] == "L3" and said[0][0] > ask[0]
-    # every step's planner record: a decision in time or a counted miss
-    assert all("deadline_missed" in r["planner"] for r in log.records)
-    assert doc["trials"][0]["deadline_missed"] == sum(r["planner"]["deadline_missed"]
-                                                       for r in log.records)
+    assert doc["completed"] == doc["planned"] == 2 and doc["failed"] == 0
+    rows = manifest_rows(study)
+    assert all(r["status"] == "completed" and r["human_source"] == "live" for r in rows)
+    logs = [read_trial(study / r["log_path"]) for r in rows]
+    for log in logs:
+        assert log.complete and log.metadata["human_source"] == "live"
+        steps = [r["step"] for r in log.records]
+        assert steps == list(range(len(steps))) and len(steps) == log.summary["steps"]
+        assert len(steps) == 50 or log.summary["completed"]
+        # her keys are the log's actions: she walked, and she worked at the stations
+        actions = [r["human"]["action"] for r in log.records]
+        assert {"left", "up"} <= set(actions)
+        assert sum(r["human"]["activity"] == "working" for r in log.records) >= 4
+        # every step's planner record: a decision in time or a counted miss
+        assert all("deadline_missed" in r["planner"] for r in log.records)
+        # the measured wall clock beside the ideal one, and the trial's timing in its summary
+        assert all(r["wall"]["t_s"] >= r["t_s"] - 1e-6 for r in log.records[1:])
+        timing = log.summary["timing"]
+        assert 0.25 < timing["step_period_s"]["p50"] < 0.35
+        assert timing["pauses"]["n"] == 0 and log.events == []
+        assert timing["deadline_missed"] == sum(r["planner"]["deadline_missed"]
+                                                for r in log.records)
+        assert timing["key_to_screen_ms"]["n"] > 0 and timing["key_to_screen_ms"]["p50"] < 2000
+    # the ask at the step it was said (ask_once: once a trial), her answer at a later step
+    for log in logs:
+        ask = [r["step"] for r in log.records if r["robot"]["message"] == "ask-where"]
+        said = [(r["step"], r["human"]["utterance"]) for r in log.records if r["human"]["utterance"]]
+        assert len(ask) <= 1 and all(u == "L3" and k > ask[0] for k, u in said[:1])
+    # the page's measurements reach the summaries (but those still in flight as a trial ends)
+    in_summaries = sum(g.summary["timing"]["key_to_screen_ms"]["n"] for g in logs)
+    assert 0.8 * len(latency) <= in_summaries <= len(latency)
     assert latency and all(0 < v < 2000 for v in latency)
+    assert doc["trials"][0]["deadline_missed"] == logs[0].summary["timing"]["deadline_missed"]
     from commplan_study import cli  # replayable like any other log
 
-    assert cli.main(["replay", str(study / row["log_path"]), "--save", str(tmp_path / "t.rrd")]) == 0
+    assert cli.main(["replay", str(study / rows[0]["log_path"]), "--save",
+                     str(tmp_path / "t.rrd")]) == 0
 
     stored = {(a["form"], a["condition"]): a["answers"] for a in read_answers(study / "study.sqlite")}
     assert stored[("consent", "")] == {"agree": True}
-    assert stored[("demographics", "")] == {"age_group": "25-34", "robot_experience": "A few times"}
+    assert stored[("demographics", "")] == {"age_group": "25-34", "robot_experience": "A few times",
+                                            "gender": "Prefer to self-describe",
+                                            "gender_text": "agender"}
     assert stored[("questionnaire", "Hand-crafted")] == chosen
     assert stored[("open-ended", "")] == {"communication": "It asked once."}
+
+
+def test_a_reload_and_a_crash_with_both_pages_left_open(tmp_path):
+    """In chromium, as a lab meets them: her page reloaded mid-trial says "Welcome back" and the
+    round goes on; the server killed (SIGKILL) mid-trial and started again with the same
+    command: both pages, never reloaded, reconnect by themselves; hers says welcome back and that
+    the round starts again, the experimenter's names the interrupted trial and its partial log and
+    still lists the trial finished before the crash; Start works there at once."""
+    _need_browser()
+    from selenium.webdriver.common.by import By
+
+    study = tmp_path / "S"
+    proto = write_live(tmp_path, conditions=["greedy"], training=True, training_condition="greedy",
+                       max_steps=40)
+    port = free_port()
+    s = SessionProcess(proto, study, env=env(), port=port)
+    d = e = None
+    try:
+        p_url, e_url = s.urls()
+        d, e = chromium(), chromium()
+        d.get(p_url)
+        e.get(e_url)
+        shown(d, "consent")
+        d.find_element(By.ID, "agree").click()
+        d.find_element(By.ID, "consent-submit").click()
+        shown(d, "demographics")
+        for name, value in (("age_group", "25-34"), ("robot_experience", "Never")):
+            d.find_element(By.CSS_SELECTOR, f'input[name="{name}"][value="{value}"]').click()
+        d.find_element(By.CSS_SELECTOR, "#demographics-form button").click()
+        start = "!document.getElementById('start').disabled"
+        wait_js(e, start, timeout=240, what="Start enabled")
+        e.find_element(By.ID, "start").click()
+        step = wait_js(d, "state && state.step >= 5 && state.step", timeout=30)
+        d.refresh()   # she reloads her page mid-trial
+        text = wait_js(d, "!document.getElementById('overlay').hidden && "
+                          "document.getElementById('overlay').textContent", timeout=5)
+        assert text.startswith("Welcome back \u2014 the round goes on in ")
+        d.save_screenshot(str(tmp_path / "participant-after-reload.png"))
+        wait_js(d, f"state && state.step > {step} + 2 && document.getElementById('overlay').hidden",
+                timeout=10, what="the round goes on after the reload")
+        play(d, until=lambda: d.find_element(By.ID, "wait").is_displayed())
+        wait_js(e, start, timeout=20, what="Start for trial 2")
+        e.find_element(By.ID, "start").click()
+        wait_js(d, "state && state.step >= 4", timeout=30)
+        time.sleep(0.6)   # a flush of the partial log
+        s.kill()          # the crash
+        wait_js(d, "document.getElementById('overlay').textContent.includes('Connection lost')",
+                timeout=10)
+
+        s = SessionProcess(proto, study, env=env(), port=port)   # the same command again
+        assert s.urls() == (p_url, e_url)
+        wait_js(d, "document.getElementById('wait-title').textContent === 'Welcome back' && "
+                   "!document.getElementById('wait').hidden", timeout=30,
+                what="her page, reconnected by itself, says welcome back")
+        assert d.find_element(By.ID, "wait-text").text.startswith(
+            "Round 2 was interrupted. It starts again from its beginning")
+        d.save_screenshot(str(tmp_path / "participant-after-restart.png"))
+        notice = wait_js(e, "document.querySelector('#notices .notice') && "
+                            "document.querySelector('#notices .notice').textContent", timeout=30)
+        assert notice.startswith("Trial 2 (greedy, repetition 1) was interrupted when the "
+                                 "session stopped; its partial log (")
+        assert "is kept as logs/P01/.partial/02-greedy-r1.1.mcap" in notice
+        rows = [r.text for r in e.find_elements(By.CSS_SELECTOR, "#results tr")][1:]
+        assert len(rows) == 1 and rows[0].startswith("1 training no (step limit) 40 ")  # from the first run
+        e.save_screenshot(str(tmp_path / "experimenter-after-restart.png"))
+        wait_js(e, start, timeout=240, what="Start after the restart")
+        e.find_element(By.ID, "start").click()
+        shown(d, "trial", timeout=20)
+        wait_js(d, "state && state.step >= 2", timeout=30)
+    finally:
+        for driver in (d, e):
+            if driver is not None:
+                driver.quit()
+        s.kill()
+    rows = manifest_rows(study)
+    assert rows[0]["status"] == "completed" and rows[0]["attempts"] == 1
+    assert rows[1]["attempts"] == 2
+    reloaded = read_trial(study / rows[0]["log_path"])
+    assert reloaded.summary["timing"]["page_reloads"] == 1
+    # a reload is quick: her page may be back before the next step finds it gone
+    kinds = [e["kind"] for e in reloaded.events]
+    assert sorted(kinds) == ["page_back", "page_lost", "pause", "resume"], kinds
+    assert kinds[-1] == "resume" and kinds.index("page_lost") < kinds.index("page_back")
+    pause = next(e for e in reloaded.events if e["kind"] == "pause")
+    # (counted from the step that found her page gone, to 2 s after it was back)
+    assert pause["reason"] == "page" and reloaded.events[-1]["paused_s"] >= 1.5
 
 
 # --- the server's safety ----------------------------------------------------------------------
@@ -245,6 +420,9 @@ def test_token_required_and_one_participant(tmp_path):
             assert r.status == 200 and b"Cooking with a robot" in r.read()
         with urllib.request.urlopen(f"{base}/static/kitchen.js?token={token}", timeout=10) as r:
             assert b"drawKitchen" in r.read()
+        # what a browser asks for on its own, without the token: nothing there, and no 403
+        with urllib.request.urlopen(f"{base}/favicon.ico", timeout=10) as r:
+            assert r.status == 204 and r.read() == b""
         with pytest.raises(InvalidStatus) as err:
             participant_socket(base + "/?token=wrong")
         assert err.value.response.status_code == 403
@@ -293,17 +471,21 @@ def test_browser_session_refuses_an_effort_budget(tmp_path, capsys):
 
 # --- killed, restarted; paused on disconnect ---------------------------------------------------
 
-def test_killed_server_resumes_at_the_right_trial(tmp_path):
+def test_killed_server_resumes_at_the_right_trial_at_the_same_addresses(tmp_path):
     """Three trials; the server is killed (SIGKILL) while the second runs. The same command
-    continues: the forms and the first trial are not asked for or run again, the second trial
-    reruns from its start with its partial log kept aside."""
+    continues at the same addresses (the tokens are kept in the study directory, mode 0600, and
+    nowhere else): the forms and the first trial are not asked for or run again; the terminal,
+    the experimenter's page and hers say the second trial was interrupted and where its partial
+    log went, and it reruns from its start; the first trial is still among the finished ones."""
     study = tmp_path / "S"
     # the placeholder greedy robot: no planner to warm up, the session's flow is what is tested
     proto = write_live(tmp_path, conditions=["greedy"], training=True, training_condition="greedy",
                        repetitions=2, max_steps=12)
-    s = SessionProcess(proto, study, env=env())
+    port = free_port()   # a restart listens where the pages left open look for it
+    s = SessionProcess(proto, study, env=env(), port=port)
     try:
         p_url, ws, ex = start_first_trial(s)
+        e_url = s.urls()[1]
         recv_until(ws, lambda m: m.get("phase") == "wait" and m["round"] == 2)
         first = manifest_rows(study)[0]
         assert first["status"] == "completed"
@@ -315,20 +497,32 @@ def test_killed_server_resumes_at_the_right_trial(tmp_path):
         s.kill()
     rows = manifest_rows(study)
     assert [r["status"] for r in rows] == ["completed", "running", "planned"]
+    token_file = study / ".session-tokens" / "P01.json"
+    assert token_file.stat().st_mode & 0o777 == 0o600
+    assert (study / ".session-tokens").stat().st_mode & 0o777 == 0o700
+    tokens = json.loads(token_file.read_text())
+    assert p_url.endswith(tokens["participant"]) and e_url.endswith(tokens["experimenter"])
 
-    s = SessionProcess(proto, study, env=env())
+    s = SessionProcess(proto, study, env=env(), port=port)
     try:
-        p_url, e_url = s.urls()
+        assert s.urls() == (p_url, e_url)   # the pages left open find the session again
         ws = participant_socket(p_url)
-        # no consent or demographics again: straight to the interrupted trial
+        # no consent or demographics again: straight to the interrupted trial, said so
         msg = recv_until(ws, lambda m: m["type"] == "phase" and m["phase"] != "starting")
-        assert msg["phase"] == "wait" and msg["round"] == 2
+        assert msg["phase"] == "wait" and msg["round"] == 2 and msg["interrupted"] is True
+        said = s.wait_for(r"trial 2/3 \(greedy, repetition 1\) was interrupted[^\n]*").group(0)
+        assert ("its partial log (" in said and "steps) is kept as logs/P01/.partial/"
+                "02-greedy-r1.1.mcap; it starts again from its beginning" in said)
         ex = Experimenter(e_url)
         ex.wait_until(lambda x: x.status.get("planner_ready"), timeout=240)
+        assert [n for n in ex.status["notices"] if "Trial 2 (greedy, repetition 1) was interrupted"]
+        # the finished trials are the session's, not only this run's
+        assert [(r["position"], r["steps"]) for r in ex.status["results"]] == [(1, 12)]
         ex.command("start")
         recv_until(ws, lambda m: m.get("phase") == "wait" and m["round"] == 3, timeout=120)
         rows = manifest_rows(study)
         assert rows[1]["status"] == "completed" and rows[2]["status"] == "planned"
+        ex.wait_until(lambda x: len(x.status.get("results", [])) == 2)
         s.kill()
     finally:
         s.kill()
@@ -339,12 +533,23 @@ def test_killed_server_resumes_at_the_right_trial(tmp_path):
     assert len(partial) == 1
     kept = read_trial(partial[0], verify=False)
     assert not kept.complete and len(kept.records) >= 3
+    assert f"its partial log ({len(kept.records)} steps)" in said
     assert read_trial(study / rows[1]["log_path"]).complete
+    # the tokens are in their file and nowhere else: not in a log, the manifest or the protocol
+    for f in study.rglob("*"):
+        if f.is_file() and f != token_file:
+            data = f.read_bytes()
+            assert tokens["participant"].encode() not in data, f
+            assert tokens["experimenter"].encode() not in data, f
 
 
 def test_disconnect_pauses_the_trial_and_reconnect_continues(tmp_path):
+    """Her page goes (a reload) mid-trial: the trial stands still; the page that comes back is
+    told when it goes on (`resuming`, so it can say "Welcome back"), and it does. An
+    experimenter's pause likewise. The trial's log has each pause, its reason and its length, and
+    her page lost and back, as events beside the steps' measured wall clock."""
     study = tmp_path / "S"
-    s = SessionProcess(write_live(tmp_path, conditions=["greedy"], max_steps=30), study, env=env())
+    s = SessionProcess(write_live(tmp_path, conditions=["greedy"], max_steps=60), study, env=env())
     try:
         p_url, ws, ex = start_first_trial(s)
         recv_until(ws, lambda m: m["type"] == "state" and m["step"] >= 3)
@@ -359,8 +564,16 @@ def test_disconnect_pauses_the_trial_and_reconnect_continues(tmp_path):
         ws = participant_socket(p_url)
         state = recv_until(ws, lambda m: m["type"] == "state")  # where she left off
         assert state["step"] == held
+        resuming = recv_until(ws, lambda m: m["type"] == "resuming")
+        assert resuming == {"type": "resuming", "in_s": 2.0, "step": held}
         later = recv_until(ws, lambda m: m["type"] == "state" and m["step"] > held + 2)
         assert later["step"] > held
+        ex.command("pause")
+        recv_until(ws, lambda m: m["type"] == "paused")
+        time.sleep(1.0)
+        ex.command("resume")
+        recv_until(ws, lambda m: m["type"] == "resumed")
+        recv_until(ws, lambda m: m["type"] == "state")
         ex.command("annotate", text="reloaded the page")
         ex.command("abort")
         recv_until(ws, lambda m: m.get("type") == "aborted")
@@ -371,11 +584,162 @@ def test_disconnect_pauses_the_trial_and_reconnect_continues(tmp_path):
         s.kill()
     row = manifest_rows(study)[0]
     assert row["status"] == "failed" and "aborted by the experimenter" in row["error"]
-    assert len(list((study / "logs" / "P01" / ".partial").glob("01-*.mcap"))) == 1
+    partial = list((study / "logs" / "P01" / ".partial").glob("01-*.mcap"))
+    assert len(partial) == 1
     with sqlite3.connect(study / "study.sqlite") as c:
         notes = c.execute("SELECT participant, position, step, text FROM annotations").fetchall()
     assert len(notes) == 1 and notes[0][:2] == ("P01", 1) and notes[0][3] == "reloaded the page"
     assert notes[0][2] > held
+
+    log = read_trial(partial[0], verify=False)
+    kinds = [(e["kind"], e.get("reason")) for e in log.events]
+    assert kinds == [("page_lost", None), ("pause", "page"), ("page_back", None),
+                     ("resume", None), ("pause", "experimenter"), ("resume", None)], kinds
+    lost, page_pause, back, page_resume, ex_pause, ex_resume = log.events
+    assert page_pause["step"] == held and lost["wall_s"] <= page_pause["wall_s"] + 0.35
+    # away 2.3 s and more, then the 2 s the page gets to find its keys
+    assert page_resume["paused_s"] >= 2.0 + 2.0 and back["wall_s"] < page_resume["wall_s"]
+    # it takes hold at the next step (within 0.3 s of the command) and lasts until Resume
+    assert 0.6 <= ex_resume["paused_s"] < 2.0 and ex_pause["step"] > held
+    walls = [r["wall"] for r in log.records]
+    assert walls[held]["period_s"] >= page_resume["paused_s"]   # the step it stood still in
+    assert all(e["t_s"] == pytest.approx(e["step"] * 0.3) for e in log.events)
+
+
+def test_waiting_for_start_sleeps_and_a_loopback_address_is_not_called_reachable(tmp_path):
+    """While the experimenter has not pressed Start (the planner ready), the session's main
+    process sleeps: it used 40-67 % of a core polling. And 127.0.0.2 is this machine too."""
+    study = tmp_path / "S"
+    s = SessionProcess(write_live(tmp_path, conditions=["greedy"]), study, env=env(),
+                       extra=("--host", "127.0.0.2"))
+    try:
+        p_url, e_url = s.urls()
+        assert p_url.startswith("http://127.0.0.2:")
+        ws = participant_socket(p_url)
+        answer_forms(ws, "consent", "demographics")
+        ex = Experimenter(e_url)
+        ex.wait_until(lambda x: x.status.get("planner_ready") and x.status.get("phase") == "trial",
+                      timeout=240)
+        s.wait_for(r"press Start")
+        time.sleep(1.0)
+        c0, t0 = s.cpu_s(), time.monotonic()
+        time.sleep(4.0)
+        share = (s.cpu_s() - c0) / (time.monotonic() - t0)
+        assert share < 0.1, f"{share:.0%} of a core while waiting for Start"
+        assert "reachable from other machines" not in s.stderr()
+        assert "warning" not in s.stderr()
+        ws.close()
+        ex.close()
+    finally:
+        s.kill()
+
+
+def test_ctrl_c_says_what_was_kept_and_how_to_go_on(tmp_path):
+    """Ctrl-C in the session's terminal (SIGINT to its process group, the planner's process
+    too) mid-trial: no traceback, one line naming the interrupted trial and its partial log and
+    the command that continues, exit status 130; the partial log is where it says."""
+    study = tmp_path / "S"
+    proto = write_live(tmp_path, conditions=["greedy"], max_steps=60)
+    s = SessionProcess(proto, study, env=env())
+    try:
+        p_url, ws, ex = start_first_trial(s)
+        recv_until(ws, lambda m: m["type"] == "state" and m["step"] >= 4)
+        s.interrupt()
+        code, _ = s.finish(timeout=30)
+    finally:
+        s.kill()
+    err = s.stderr()
+    assert code == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("commplan-study session: stopped; trial 1 (greedy, repetition 1) "
+                           "was running: its partial log is kept as logs/P01/.partial/"
+                           "01-greedy-r1.1.mcap, and it starts again from its beginning; every "
+                           "finished trial and stored form is kept; the same command continues "
+                           f"the session: commplan-study session {proto} --study {study} "
+                           "--participant P01 --human browser --port 0"), last
+    assert read_trial(study / "logs" / "P01" / ".partial" / "01-greedy-r1.1.mcap",
+                      verify=False).records
+    assert [r["status"] for r in manifest_rows(study)] == ["planned"]
+
+
+@pytest.mark.parametrize("args, flag, expected", [
+    (["--host", "999.1.2.3"], "--host 999.1.2.3", "not an address or host name"),
+    (["--host", "192.0.2.1"], "--host 192.0.2.1", "not an address of this machine"),
+    (["--participant", "P09"], "--participant P09", "a new study of quick plans P01..P01"),
+    (["--port", "{busy}"], "--port {busy}", "cannot listen on it at 127.0.0.1"),
+])
+def test_a_failed_start_names_its_flag_and_makes_no_study(tmp_path, capsys, args, flag, expected):
+    import socket
+
+    from commplan_study import cli
+
+    with socket.socket() as busy:   # a port something else listens on
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = str(busy.getsockname()[1])
+        args = [a.replace("{busy}", port) for a in args]
+        argv = ["session", str(write_live(tmp_path)), "--study", str(tmp_path / "S"),
+                "--participant", "P01", "--human", "browser", "--port", "0"]
+        for k in range(0, len(args), 2):
+            if args[k] in argv:
+                argv[argv.index(args[k]) + 1] = args[k + 1]
+            else:
+                argv += args[k:k + 2]
+        assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(
+        f"commplan-study session: error: {flag.replace('{busy}', port)}: {expected}"), err
+    assert not (tmp_path / "S").exists()
+
+
+def test_session_help_names_every_built_in_protocol(capsys):
+    from commplan_study import cli
+    from commplan_study.design.protocol import BUILTIN
+
+    with pytest.raises(SystemExit):
+        cli.main(["session", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert all(name in text for name in BUILTIN) and "hri2020-live" in text
+
+
+def test_the_session_keeps_its_tokens_private_in_the_study(tmp_path):
+    from commplan_study.web.server import session_tokens
+
+    first = session_tokens(tmp_path, "P01")
+    assert session_tokens(tmp_path, "P01") == first and session_tokens(tmp_path, "P02") != first
+    assert len(set(first)) == 2 and all(len(t) == 24 for t in first)
+    path = tmp_path / ".session-tokens" / "P01.json"
+    assert path.stat().st_mode & 0o777 == 0o600
+    path.chmod(0o644)   # loosened by someone: tightened again when read
+    session_tokens(tmp_path, "P01")
+    assert path.stat().st_mode & 0o777 == 0o600
+    path.write_text("{}")
+    with pytest.raises(BadInput, match=r"P01\.json: expected the session's two tokens"):
+        session_tokens(tmp_path, "P01")
+
+
+def test_the_robot_names_the_boards_labels_and_which_sandwich_is_next(task):
+    from commplan_study.web.session import command_note, page_text
+
+    assert page_text("inform-L3") == "I am going to location 3 (L3)."
+    assert page_text("inform-L6") == "I am going back to refill juice (location 6, L6)."
+    assert page_text("command-sandwich-L2") == "Please make the next sandwich at location 2 (L2)."
+    assert page_text("ask-where") == "Where are you going?"
+    kitchen = {"human_stage": "need-ingredients", "sandwiches_done": 1}
+    assert command_note("command-sandwich-L1", kitchen) == \
+        "That is sandwich 2 of 4: the next one you cook."
+    assert command_note("command-sandwich-L1", {**kitchen, "human_stage": "have-ingredients"}) == \
+        "That is sandwich 2 of 4: the one whose ingredients you are carrying."
+    assert command_note("command-sandwich-L2", {**kitchen, "human_stage": "cooked-at-L1"}) == \
+        "That is sandwich 3 of 4: the next one you cook."
+    assert command_note("command-sandwich-L2", {"human_stage": "cooked-at-L2",
+                                                "sandwiches_done": 3}) is None
+    assert command_note("inform-L3", kitchen) is None
+    from commplan_study.web.server import is_loopback
+
+    assert is_loopback("127.0.0.2") and is_loopback("::1") and is_loopback("localhost")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.0.2.1")
 
 
 # --- the parts on their own -------------------------------------------------------------------
@@ -460,6 +824,16 @@ def test_answers_are_checked_against_the_protocol(tmp_path):
         validate(q, "demographics", {"age_group": "12", "robot_experience": "Never"})
     with pytest.raises(BadInput, match="'agree' must be true"):
         validate(q, "consent", {"agree": False})
+    # "Prefer to self-describe" comes with her own words, and only that choice does
+    base = {"age_group": "25-34", "robot_experience": "Never"}
+    described = {**base, "gender": "Prefer to self-describe", "gender_text": "agender"}
+    assert validate(q, "demographics", described) == described
+    with pytest.raises(BadInput, match="'gender_text' goes with 'gender' = 'Prefer to self-describe'"):
+        validate(q, "demographics", {**base, "gender": "Woman", "gender_text": "agender"})
+    with pytest.raises(BadInput, match="at most 200 characters"):
+        validate(q, "demographics", {**described, "gender_text": "x" * 201})
+    with pytest.raises(BadInput, match="unknown field"):
+        validate(q, "demographics", {**base, "age_group_text": "old"})
     # stored once, atomically; a second submission of the same form keeps the first
     (tmp_path / "study.sqlite").touch()
     store = AnswerStore(tmp_path / "study.sqlite")

@@ -73,6 +73,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"commplan-study {args.command}: error: {where}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as exc:   # a runner says what it kept and how to resume
-        print(f"commplan-study {args.command}: {exc or 'interrupted'}", file=sys.stderr)
+        print(f"commplan-study {args.command}: {str(exc) or 'interrupted'}", file=sys.stderr)
         return 130
     return int(status or 0)

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import shlex
 import sys
 
 from commplan_study.cli.args import human_spec, listen_port, positive_int
 from commplan_study.cli.output import emit
+from commplan_study.design import BUILTIN
+from commplan_study.web import DEFAULT_HOST, DEFAULT_PORT
 
 # the library is imported by each command when it runs, so that a command pays only for its own
 
@@ -13,7 +16,7 @@ from commplan_study.cli.output import emit
 def _command(sub, name: str, help_: str, func, participants_help: str, **defaults):
     """A study command: the protocol, --participants and --json, and its own arguments after."""
     p = sub.add_parser(name, help=help_)
-    p.add_argument("protocol", help="protocol TOML file (or a built-in name: hri2020, quick)")
+    p.add_argument("protocol", help=f"protocol TOML file (or a built-in name: {', '.join(BUILTIN)})")
     p.add_argument("--participants", type=positive_int, default=None, help=participants_help)
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(func=func, **defaults)
@@ -42,11 +45,11 @@ def add_parser(sub) -> None:
                    help="simulated (default), recorded:PATH (a trial log, a CSV, or a directory "
                         "of logs named like the session's), or browser (a person at a web page: "
                         "prints the participant's and the experimenter's addresses)")
-    p.add_argument("--host", default="127.0.0.1",
+    p.add_argument("--host", default=DEFAULT_HOST,
                    help="--human browser: the address to listen on (default 127.0.0.1, this "
                         "machine only)")
-    p.add_argument("--port", type=listen_port, default=8765,
-                   help="--human browser: the port (default 8765; 0 picks a free one)")
+    p.add_argument("--port", type=listen_port, default=DEFAULT_PORT,
+                   help=f"--human browser: the port (default {DEFAULT_PORT}; 0 picks a free one)")
     p.add_argument("--no-wait", action="store_true",
                    help="start each trial at once instead of waiting for Enter")
 
@@ -109,8 +112,14 @@ def run_session_command(args) -> int:
     if human[0] == "browser":
         from commplan_study.web.session import serve_session
 
+        again = ["commplan-study", "session", args.protocol, "--study", args.study,
+                 "--participant", args.participant, "--human", "browser"]
+        if args.host != DEFAULT_HOST:
+            again += ["--host", args.host]
+        if args.port != DEFAULT_PORT:
+            again += ["--port", str(args.port)]
         r = serve_session(protocol, args.study, args.participant, host=args.host, port=args.port,
-                          participants=args.participants)
+                          participants=args.participants, command=shlex.join(again))
         keys = ("participant", "planned", "completed", "ran_now", "skipped", "failed", "study")
         emit(args, {k: r[k] for k in keys} | {"trials": r["trials"]},
              [f"{k:>11}: {r[k]}" for k in keys])

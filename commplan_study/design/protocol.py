@@ -38,6 +38,7 @@ from pydantic import (BaseModel, ConfigDict, Field, ValidationError, create_mode
                       model_validator)
 
 from commplan_study.conditions import CONDITIONS
+from commplan_study.design import BUILTIN  # noqa: F401 - also read as protocol.BUILTIN
 from commplan_study.design.questionnaire import QuestionnaireSection
 from commplan_study.errors import BadInput, read_input
 from commplan_study.humans import simulated  # the population of simulated participants
@@ -45,7 +46,6 @@ from commplan_study.seeds import DEMONSTRATOR_SEED
 from planner.comm import CommParams
 from planner.task import TaskParams
 
-BUILTIN = ("hri2020", "hri2020-live", "hri2020-pool", "quick", "demo")
 # the study name is written into every log's metadata and the manifest: a plain name
 _NAME_RE = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
 

@@ -26,6 +26,7 @@ from commplan_study.errors import BadInput
 
 FORMS = ("consent", "demographics", "questionnaire", "open-ended")
 MAX_TEXT = 4000  # characters of one free-text answer
+MAX_DESCRIBE = 200  # characters of a self-description beside a choice (the page's box too)
 
 _DDL = (
     """CREATE TABLE IF NOT EXISTS answers (
@@ -61,12 +62,14 @@ class Item(_Model):
 
 
 class FormField(_Model):
-    """A question of the demographic form or of the open-ended survey."""
+    """A question of the demographic form or of the open-ended survey. A choice in `describe`
+    ("Prefer to self-describe") comes with a text box; its text is stored as `<id>_text`."""
 
     id: str = _ID
     text: str = Field(min_length=1)
     kind: Literal["choice", "number", "text"] = "text"
     choices: list[str] = []
+    describe: list[str] = []
     low: float | None = None
     high: float | None = None
     required: bool = False
@@ -76,6 +79,10 @@ class FormField(_Model):
         if (self.kind == "choice") != bool(self.choices):
             raise ValueError(f"field {self.id!r}: 'choices' belong to (and are needed by) "
                              "kind = \"choice\" only")
+        stray = [c for c in self.describe if c not in self.choices]
+        if stray:
+            raise ValueError(f"field {self.id!r}: 'describe' names choice(s) it does not have: "
+                             f"{', '.join(stray)}")
         return self
 
 
@@ -109,7 +116,7 @@ def _demographics() -> list[FormField]:
                            "Prefer not to say"], required=True),
         FormField(id="gender", text="Your gender", kind="choice",
                   choices=["Woman", "Man", "Non-binary", "Prefer to self-describe",
-                           "Prefer not to say"]),
+                           "Prefer not to say"], describe=["Prefer to self-describe"]),
         FormField(id="robot_experience", text="How much have you worked with robots before?",
                   kind="choice", choices=["Never", "A few times", "Regularly"], required=True),
         FormField(id="game_experience", text="How often do you play video games?",
@@ -162,8 +169,8 @@ class QuestionnaireSection(_Model):
         return out
 
     def as_page(self) -> dict:
-        """What the participant's page needs to show the forms."""
-        return self.model_dump()
+        """What the participant's page needs to show the forms (and the lengths it allows)."""
+        return {**self.model_dump(), "max_text": MAX_TEXT, "max_describe": MAX_DESCRIBE}
 
 
 # --- checking an answer -------------------------------------------------------------------------
@@ -183,7 +190,10 @@ def validate(section: QuestionnaireSection, form: str, answers) -> dict:
     else:
         fields = {f.id: f for f in (section.demographics if form == "demographics"
                                     else section.open_ended)}
-    unknown = sorted(set(answers) - set(fields))
+    # a choice's own words ("Prefer to self-describe": `gender_text`), only beside that choice
+    described = {f"{f.id}_text": f for f in fields.values()
+                 if isinstance(f, FormField) and f.describe}
+    unknown = sorted(set(answers) - set(fields) - set(described))
     if unknown:
         raise BadInput(f"form {form}: unknown field(s) {', '.join(unknown)}; the protocol asks "
                        f"for {', '.join(fields) or 'nothing'}")
@@ -195,6 +205,17 @@ def validate(section: QuestionnaireSection, form: str, answers) -> dict:
                 raise BadInput(f"form {form}: field {fid!r} is required")
             continue
         out[fid] = _check(section, form, fid, spec, value)
+    for tid, spec in described.items():
+        text = answers.get(tid)
+        if text is None or text == "":
+            continue
+        if out.get(spec.id) not in spec.describe:
+            raise BadInput(f"form {form}: field {tid!r} goes with {spec.id!r} = "
+                           f"{' or '.join(repr(c) for c in spec.describe)} only")
+        if not isinstance(text, str) or len(text) > MAX_DESCRIBE:
+            raise BadInput(f"form {form}: field {tid!r}: expected text of at most "
+                           f"{MAX_DESCRIBE} characters")
+        out[tid] = text
     return out
 
 

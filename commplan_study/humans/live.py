@@ -7,7 +7,9 @@ with that `wait` and then takes `LiveSection.*_steps` steps of holding the work 
 her moves are refused: she cannot watch the robot for free. The page shows the progress.
 
 While the session is paused (her page disconnected or reloading, or the experimenter pressed
-pause) `act` blocks: the trial's state does not change until she is back.
+pause) `act` blocks: the trial's state does not change until she is back. What happened meanwhile
+goes into the trial's log as events, when it happens (`log_event`, set by the trial: the pause
+with its reason, her page lost and back, the resume with the seconds paused).
 
 `Channel` is what the web server (its event-loop thread, `web.server`) and the trial loop (the
 main thread) share: the server writes her keys, her page's connection and the experimenter's
@@ -53,6 +55,7 @@ class Channel:
         self.start = False                   # the experimenter started the next trial
         self.stopping = False
         self.form_version = 0                # bumped when a form is stored
+        self._events: list[tuple[str, float]] = []  # (page_lost | page_back, monotonic time)
 
     # --- server side ---------------------------------------------------------------------------
     def key(self, key: str, down: bool) -> None:
@@ -72,6 +75,9 @@ class Channel:
 
     def notify(self, **fields) -> None:
         with self.changed:
+            if "connected" in fields and fields["connected"] != self.connected:
+                self._events.append(("page_back" if fields["connected"] else "page_lost",
+                                     time.monotonic()))
             for name, value in fields.items():
                 setattr(self, name, value)
             if fields.get("connected") is False:  # a page that is gone holds no key
@@ -100,6 +106,26 @@ class Channel:
             self.work_held = self.work_tapped = False
             self.utterance = comm.NO_UTTERANCE
 
+    def take_events(self) -> list[tuple[str, float]]:
+        with self._lock:
+            out, self._events = self._events, []
+            return out
+
+    def has_events(self) -> bool:
+        """(Under the lock, as a `wait_for` predicate.)"""
+        return bool(self._events)
+
+    def wait(self, predicate, timeout: float) -> bool:
+        """Wait at most `timeout` seconds for predicate() (under the lock); whether it holds."""
+        t_end = time.monotonic() + timeout
+        with self.changed:
+            while not predicate():
+                left = t_end - time.monotonic()
+                if left <= 0 or self.stopping:
+                    return False
+                self.changed.wait(min(left, 0.5))
+            return True
+
     def wait_for(self, predicate, timeout: float = 0.1) -> bool:
         """Wait (in short slices) until predicate() holds under the lock; raises SessionStopped
         when the session stops."""
@@ -112,6 +138,11 @@ class Channel:
 
     def paused(self, now: float) -> bool:
         return self.paused_by_experimenter or not self.connected or now < self.resume_at
+
+    def pause_reason(self) -> str:
+        """experimenter (she pressed Pause), or page (her page is gone, or back less than the
+        resume delay ago)."""
+        return "experimenter" if self.paused_by_experimenter else "page"
 
 
 _ACTION = {name: i for i, name in enumerate(HUMAN_ACTIONS)}
@@ -132,10 +163,38 @@ class LiveHuman:
                       "wrap": live.wrap_steps}
         self._cell_landmark = {int(c): name for name, c in task.landmark_cell.items()}
         self.work: dict | None = None
+        self.log_event = None   # (kind, at=monotonic, **fields): the trial log's, once it is open
 
     def reset(self, rng: np.random.Generator) -> None:
         self.work = None  # a person draws nothing: her keys are the randomness
         self.channel.clear_keys()
+        self.channel.take_events()  # her page's comings and goings before the trial: not its own
+
+    def _log(self, kind: str, at: float | None = None, **fields) -> None:
+        if self.log_event is not None:
+            self.log_event(kind, at=at, **fields)
+
+    def _report(self) -> None:
+        for kind, at in self.channel.take_events():
+            self._log(kind, at=at)
+
+    def _wait_while_paused(self) -> None:
+        """Block while the session is paused, logging the pause and what happens in it."""
+        ch = self.channel
+        now = time.monotonic
+        self._report()
+        if ch.abort or not ch.paused(now()):
+            return
+        t0 = now()
+        self._log("pause", at=t0, reason=ch.pause_reason())
+        while True:
+            ch.wait_for(lambda: ch.abort or not ch.paused(now()) or ch.has_events())
+            self._report()
+            if ch.abort:
+                return
+            if not ch.paused(now()):
+                break
+        self._log("resume", paused_s=round(now() - t0, 3))
 
     def due(self, s: int) -> tuple[str, str] | None:
         """(landmark, activity) if her hand is where her next activity is done."""
@@ -147,7 +206,7 @@ class LiveHuman:
 
     def act(self, s: int, s_rc: int, message: int) -> tuple[int, int]:
         ch = self.channel
-        ch.wait_for(lambda: ch.abort or not ch.paused(time.monotonic()))
+        self._wait_while_paused()
         if ch.abort:
             raise TrialAborted("aborted by the experimenter")
         move, work, utter = ch.take_keys()

@@ -49,6 +49,9 @@ class Study:
         self.trials = [t for session in schedule for t in session]
         self.recovered = 0   # in-flight trials of a run that died, reset to planned
         self.damaged = 0     # completed trials whose log was missing or altered, reset
+        # the in-flight trials of a run that died, each with where its partial log went (None:
+        # it had written none), so that a session can say which trial was interrupted
+        self.interrupted: list[tuple[PlannedTrial, Path | None]] = []
 
     def close(self) -> None:
         self.manifest.close()
@@ -98,8 +101,9 @@ class Study:
         for t in self.trials:
             row = rows[(t.participant, t.position)]
             final = self.log_path(t)
-            for p in leftovers.get(f"{t.participant}/{t.log_name}", []):
-                self.keep_aside(t, p)
+            kept = [self.keep_aside(t, p)   # in attempt order: the last is the latest
+                    for p in sorted(leftovers.get(f"{t.participant}/{t.log_name}", []),
+                                    key=_attempt)]
             if row["status"] == "completed":
                 if not final.is_file() or sha256_file(final) != row["sha256"]:
                     if final.exists():
@@ -115,10 +119,17 @@ class Study:
                 self.keep_aside(t, final)
             if row["status"] == "running":
                 reset.append((t.participant, t.position))
+                self.interrupted.append((t, kept[-1] if kept else None))
         self.manifest.reset(reset)
         for key, why in damaged:
             self.manifest.reset([key], note=why)
         self.recovered, self.damaged = len(reset), len(damaged)
+
+
+def _attempt(tmp: Path) -> int:
+    """The attempt number of a trial's temporary log, `.<log name>.a<attempt>.tmp`."""
+    n = tmp.name.removesuffix(".tmp").rsplit(".a", 1)[-1]
+    return int(n) if n.isdigit() else 0
 
 
 def _same_settings_or_refuse(root: Path, protocol: Protocol) -> Protocol:

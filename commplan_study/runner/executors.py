@@ -86,7 +86,9 @@ def execute_trial(job: TrialJob, live=None) -> dict:
     summary = run_trial(task, comm_model, policy, human, t.seed, writer=writer,
                         max_steps=proto.study.max_steps,
                         pace_s=None if live is None else task.params.timestep_s,
-                        on_step=None if live is None else live.on_step)
+                        on_step=None if live is None else live.on_step,
+                        on_log_open=None if live is None else live.on_log_open,
+                        timing=None if live is None else live.timing)
     out = {"summary": summary, "setup_s": t1 - t0, "trial_s": time.perf_counter() - t1,
            "human_source": human.source}
     if isinstance(human, RecordedHuman) and human.ran_out_at is not None:

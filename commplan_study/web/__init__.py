@@ -8,3 +8,6 @@
 The human source that turns her keys into a_H and a_HC each step is `humans.live.LiveHuman`;
 `humans.live.Channel` is what her page and the trial loop share (keys, pause, abort, start).
 """
+
+# where a session listens unless told otherwise: this machine only (`--host`, `--port`)
+DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 8765

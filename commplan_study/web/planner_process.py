@@ -5,12 +5,18 @@ dropped: the arm does what the default (greedy, silent) policy does for that ste
 planner record says `deadline_missed`. The process does not plan a request it can no longer
 answer in time, so one slow decision does not make the following ones late. The process builds and warms up one policy per condition
 of the session before the first trial.
+
+The process ignores SIGINT from its start: a Ctrl-C in the terminal reaches the whole process
+group, and the session (which then closes the process) alone says what was kept and how to go
+on; the planner's own KeyboardInterrupt would only print a traceback.
 """
 
 from __future__ import annotations
 
 import collections
 import multiprocessing
+import signal
+import threading
 import time
 
 from planner.policies import Decision, Observation, PlannedPolicy
@@ -19,6 +25,7 @@ GRACE_S = 0.01  # a decision may take the budget plus this (the issue's bar: p99
 
 
 def _serve(conn, protocol_raw: bytes, protocol_file: str, conditions: list[str]) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # (inherited already; see the module doc)
     from commplan_study import models
     from commplan_study.conditions import make_policy
     from commplan_study.design.protocol import parse_protocol
@@ -71,7 +78,15 @@ class PlannerProcess:
         self.conn, child = ctx.Pipe()
         self.proc = ctx.Process(target=_serve, name="commplan-planner", daemon=True,
                                 args=(child, protocol.raw, str(protocol.path), list(conditions)))
-        self.proc.start()
+        # started with SIGINT ignored, which the new interpreter keeps: no Ctrl-C can reach it
+        # while it imports, before _serve runs
+        main = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+        try:
+            self.proc.start()
+        finally:
+            if main:
+                signal.signal(signal.SIGINT, previous)
         child.close()
         self.ready = False
         self.deadline_s = protocol.settings.planner.budget.time_s + GRACE_S

@@ -4,10 +4,14 @@
     /experimenter?token=E     the experimenter's page     /ws/experimenter?token=E
     /static/...?token=P|E     the pages' scripts and style (package data, no CDN)
 
-Every request must carry its page's token (random per session run); anything else gets 403.
-Only one participant socket is served at a time: a second one is told the session is in use and
-closed. Losing the participant's socket pauses the trial (`Channel.connected`); a new one resumes
-it after `RESUME_DELAY_S`.
+Every request must carry its page's token; anything else gets 403 (but /favicon.ico, which a
+browser asks for on its own and which holds nothing: 204). The tokens are random, one pair per
+participant of a study, kept in the study directory (`session_tokens`: `.session-tokens/P04.json`,
+mode 0600), so the same session started again after a crash has the same addresses and the
+pages that were open reconnect by themselves; they are printed only as the two addresses on the
+terminal, never into a log. Only one participant socket is served at a time: a second one is
+told the session is in use and closed. Losing the participant's socket pauses the trial
+(`Channel.connected`); a new one resumes it after `RESUME_DELAY_S`, and her page is told so.
 
 The server runs its event loop in a thread of its own; the session driver (main thread) sends
 through `publish*` (thread-safe) and reads the participant's keys from the `Channel`.
@@ -16,18 +20,25 @@ through `publish*` (thread-safe) and reads the participant's keys from the `Chan
 from __future__ import annotations
 
 import asyncio
+import errno
+import ipaddress
 import json
+import os
 import secrets
 import socket
 import threading
 import time
 from importlib import resources
+from pathlib import Path
 from urllib.parse import parse_qs
 
 from commplan_study.errors import BadInput
+from commplan_study.files import write_atomic
 from commplan_study.humans.live import Channel
 
 RESUME_DELAY_S = 2.0   # after a reconnect: time to find the keys again
+TOKEN_DIR = ".session-tokens"   # in the study directory: one file of tokens per participant
+TOKEN_BYTES = 18                # 24 URL-safe characters
 STATIC_FILES = ("participant.js", "kitchen.js", "experimenter.js", "style.css")
 _TYPES = {".js": "text/javascript; charset=utf-8", ".css": "text/css; charset=utf-8",
           ".html": "text/html; charset=utf-8"}
@@ -37,13 +48,77 @@ def _static(name: str) -> bytes:
     return resources.files("commplan_study.web").joinpath("static", name).read_bytes()
 
 
+def session_tokens(study_root: str | os.PathLike, participant: str) -> tuple[str, str]:
+    """(participant's token, experimenter's token) of `participant`'s session in this study:
+    read from `STUDY/.session-tokens/<participant>.json`, made (random, mode 0600 in a 0700
+    folder) the first time, so that a restarted session keeps its addresses."""
+    folder = Path(study_root) / TOKEN_DIR
+    path = folder / f"{participant}.json"
+    if path.is_file():
+        try:
+            doc = json.loads(path.read_text())
+            tokens = (doc["participant"], doc["experimenter"])
+        except (OSError, ValueError, KeyError, TypeError):
+            tokens = ()
+        if len(tokens) != 2 or not all(isinstance(t, str) and len(t) >= 16 for t in tokens) \
+                or tokens[0] == tokens[1]:
+            raise BadInput(f"{path}: expected the session's two tokens (participant, "
+                           "experimenter); delete the file to give the session new addresses")
+        if path.stat().st_mode & 0o077:
+            os.chmod(path, 0o600)   # whoever loosened it: the tokens are the session's keys
+        return tokens
+    folder.mkdir(mode=0o700, exist_ok=True)
+    tokens = (secrets.token_urlsafe(TOKEN_BYTES), secrets.token_urlsafe(TOKEN_BYTES))
+    write_atomic(path, json.dumps({"participant": tokens[0], "experimenter": tokens[1]}).encode(),
+                 mode=0o600)
+    return tokens
+
+
+def is_loopback(host: str) -> bool:
+    """Whether `host` is an address (or a name) of this machine only, as 127.0.0.0/8 and ::1."""
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        pass
+    try:
+        infos = socket.getaddrinfo(host, None)
+    except socket.gaierror:
+        return False
+    return bool(infos) and all(ipaddress.ip_address(i[4][0].split("%")[0]).is_loopback
+                               for i in infos)
+
+
+def listen_socket(host: str, port: int) -> socket.socket:
+    """A socket bound to (host, port), before anything else of the session is made; BadInput
+    naming `host` (not an address of this machine) or `port` (in use, or not allowed)."""
+    try:
+        infos = socket.getaddrinfo(host.strip("[]"), port, type=socket.SOCK_STREAM,
+                                   flags=socket.AI_PASSIVE)
+    except (socket.gaierror, UnicodeError) as exc:
+        raise BadInput(f"not an address or host name this machine can listen on "
+                       f"({getattr(exc, 'strerror', None) or exc})", field="host",
+                       value=host) from None
+    family, _, _, _, address = infos[0]
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind(address)
+    except OSError as exc:
+        sock.close()
+        if exc.errno in (errno.EADDRINUSE, errno.EACCES):
+            raise BadInput(f"cannot listen on it at {host} ({exc.strerror}); another port, or "
+                           "0 for any free one", field="port", value=port) from None
+        raise BadInput(f"not an address of this machine ({exc.strerror or exc})", field="host",
+                       value=host) from None
+    return sock
+
+
 class LiveServer:
     """State shared by the pages: the latest phase, state and status, and their sockets."""
 
-    def __init__(self, channel: Channel, *, on_form, on_command, status):
+    def __init__(self, channel: Channel, tokens: tuple[str, str], *, on_form, on_command, status):
         self.channel = channel
-        self.participant_token = secrets.token_urlsafe(18)
-        self.experimenter_token = secrets.token_urlsafe(18)
+        self.participant_token, self.experimenter_token = tokens
         self.on_form = on_form          # (form, condition, answers) -> error text or None
         self.on_command = on_command    # (command dict) from the experimenter
         self.status = status            # () -> dict for the experimenter's page
@@ -98,7 +173,11 @@ class LiveServer:
             return Response(_static(name), media_type=_TYPES["." + name.rsplit(".", 1)[1]],
                             headers={"Cache-Control": "no-store"})
 
+        async def favicon(request):
+            return Response(status_code=204)
+
         app = Starlette(routes=[
+            Route("/favicon.ico", favicon),
             Route("/", page("participant.html", "participant_token")),
             Route("/experimenter", page("experimenter.html", "experimenter_token")),
             Route("/static/{name}", static),
@@ -142,6 +221,11 @@ class LiveServer:
         q_init = [{"type": "config", **self.config}, self.phase]
         if self.state is not None:
             q_init.append(self.state)
+        if self.phase.get("phase") == "trial":   # back in a running trial: say when it goes on
+            q_init.append({"type": "resuming", "in_s": RESUME_DELAY_S,
+                           "step": None if self.state is None else self.state.get("step")})
+            if self.channel.paused_by_experimenter:
+                q_init.append({"type": "paused", "by": "experimenter"})
         for msg in q_init:
             await ws.send_text(json.dumps(msg, separators=(",", ":")))
         self.publish_status()
@@ -182,17 +266,10 @@ class LiveServer:
         await self._serve_socket(ws, handle)
 
     # --- running -------------------------------------------------------------------------------
-    def start(self, host: str, port: int) -> tuple[str, int]:
-        """Serve in a background thread; returns the bound (host, port)."""
+    def start(self, sock: socket.socket) -> tuple[str, int]:
+        """Serve on `sock` (`listen_socket`) in a background thread; returns its (host, port)."""
         import uvicorn
 
-        try:
-            sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET)
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            sock.bind((host, port))
-        except OSError as exc:
-            raise BadInput(f"cannot listen on {host} there ({exc.strerror or exc})",
-                           field="port", value=port) from None
         bound = sock.getsockname()[:2]
         config = uvicorn.Config(self.app, log_level="warning", lifespan="off",
                                 ws_ping_interval=5, ws_ping_timeout=5)
@@ -232,6 +309,8 @@ class _TokenGate:
         if scope["type"] not in ("http", "websocket"):
             return await self.app(scope, receive, send)
         path = scope["path"]
+        if path == "/favicon.ico":   # asked for by the browser itself, without the query
+            return await self.app(scope, receive, send)
         token = parse_qs(scope.get("query_string", b"").decode("latin-1")).get("token", [""])[0]
         p, e = self.server.participant_token, self.server.experimenter_token
         if path in ("/", "/ws"):

@@ -6,36 +6,69 @@
 The next step is always read from the study manifest (completed trials, stored forms), never
 kept in memory, so a session whose server was killed continues, with the same command, at the
 first trial or form not done; a trial that was running is rerun from its start and its partial
-log kept in `logs/Pxx/.partial/` (the study runner's recovery, `study.open_study`). Each trial
-starts when the experimenter presses Start on the experimenter's page; an aborted trial keeps its
-partial log aside and waits to be started again.
+log kept in `logs/Pxx/.partial/` (the study runner's recovery, `study.open_study`); the terminal
+and both pages say which trial that was and where its partial log went. The session's addresses
+(`web.server.session_tokens`) are the same after a restart, so pages left open reconnect by
+themselves. Each trial starts when the experimenter presses Start on the experimenter's page; an
+aborted trial keeps its partial log aside and waits to be started again. The experimenter's
+"Finished trials" are read from the manifest (every trial of the session, whichever run did it),
+with the timing each live trial's summary records (`log.timing_summary`, and her page's
+key-to-screen latency).
 """
 
 from __future__ import annotations
 
 import functools
+import json
+import re
 import sys
 import time
 from dataclasses import dataclass
-
-import numpy as np
+from pathlib import Path
 
 from commplan_study.errors import BadInput
 from commplan_study.design.protocol import Protocol, load_protocol
 from commplan_study.design.questionnaire import AnswerStore, ensure_tables, validate
 from commplan_study.design.schedule import PlannedTrial, participant_id
 from commplan_study.humans.live import Channel, LiveHuman
-from commplan_study.runner.directory import open_study
+from commplan_study.log import quantiles, read_trial
+from commplan_study.runner.directory import PARTIAL_DIR, open_study
 from commplan_study.runner.executors import InlineExecutor, execute_trial
 from commplan_study.runner.manifest import MANIFEST
 from commplan_study.runner.session import parse_participant, participant_session
 from commplan_study.runner.study import pending, run_trials
+from commplan_study.web import DEFAULT_HOST, DEFAULT_PORT
 from commplan_study.web.planner_process import PlannerProcess
-from commplan_study.web.server import LiveServer
+from commplan_study.web.server import LiveServer, is_loopback, listen_socket, session_tokens
 from planner import comm
 
 COUNTDOWN_S = 3
-DEFAULT_PORT = 8765
+WAIT_SLICE_S = 1.0   # the wait for Start sleeps on the channel; it wakes this often to check
+                     # that the planner process is alive (a poll of 0.2 s cost 40-67 % of a core)
+N_SANDWICHES = 4
+
+
+def page_text(message: str) -> str:
+    """The robot's sentence as her page shows it: the paper's words (Appendix D, spoken as they
+    are and priced as they are), with the board's label beside each location's number, since the
+    board says "L3" where the robot says "location 3"."""
+    text = comm.MESSAGE_TEXT[comm.ROBOT_MESSAGES.index(message)]
+    text = re.sub(r"\(location (\d)\)", r"(location \1, L\1)", text)
+    return re.sub(r"location (\d)(?!, L)", r"location \1 (L\1)", text)
+
+
+def command_note(message: str, kitchen: dict) -> str | None:
+    """Which sandwich a command's "the next sandwich" is, for her page: the one whose
+    ingredients she carries, else the next she fetches (None: not a command, or none left)."""
+    if comm.MESSAGE_TYPE[comm.ROBOT_MESSAGES.index(message)] != "command":
+        return None
+    stage = kitchen["human_stage"]
+    n = kitchen["sandwiches_done"] + (1 if stage in ("need-ingredients", "have-ingredients") else 2)
+    if n > N_SANDWICHES:
+        return None
+    which = ("the one whose ingredients you are carrying" if stage == "have-ingredients"
+             else "the next one you cook")
+    return f"That is sandwich {n} of {N_SANDWICHES}: {which}."
 
 
 @dataclass(frozen=True)
@@ -68,45 +101,51 @@ def check_live_protocol(protocol: Protocol) -> None:
                        "human's subgoal, which a person does not report; not in a live session")
 
 
-def _percentile(values, q):
-    return float(np.percentile(values, q)) if len(values) else None
-
-
 class LiveTrials:
     """What `study.execute_trial` needs for a trial with a person: her source, the remote
-    robot, and the per-step hook that draws her page. Keeps the trial's timing figures."""
+    robot, the per-step hook that draws her page, and the hooks that put her pauses and her
+    page's latency into the trial's log."""
 
     def __init__(self, session: "BrowserSession"):
         self.s = session
         self.human_source: LiveHuman | None = None
         self.robot = None
         self.task = None
-        self.tick: list[float] = []
         self.step = 0
+        self._resuming = False
 
     def policy(self, t: PlannedTrial, task):
         self.task = task
-        self.tick, self.step = [], 0
+        self.step = 0
         self.robot = self.s.planner.policy(t.condition,
                                            fallback=lambda s: int(task.greedy_action[s]))
+        self.s.trial_started(t)   # the manifest says `running` now: so does the schedule
         return self.robot
 
     def human(self, t: PlannedTrial, task):
         self.human_source = LiveHuman(task, self.s.channel, self.s.protocol.settings.live)
         return self.human_source
 
+    def on_log_open(self, log_event) -> None:
+        self.human_source.log_event = log_event
+
+    def timing(self) -> dict:
+        """The summary's share of her page: key press -> hand drawn, ms (`participant.js`)."""
+        return {"key_to_screen_ms": quantiles(self.s.server.latency, ndigits=1)}
+
     def on_step(self, rec: dict) -> None:
-        self.tick.append(time.perf_counter())
         self.step = rec["step"] + 1
         task, h = self.task, self.human_source
         s2 = rec["next_state"]
         msg = rec["robot"]["message"]
         due = h.due(s2)
+        kitchen = task.describe(s2)
         self.s.server.publish_state({
             "step": self.step, "max_steps": self.s.protocol.study.max_steps,
-            "kitchen": task.describe(s2),
+            "kitchen": kitchen,
             "message": msg,
-            "message_text": None if msg is None else comm.MESSAGE_TEXT[comm.ROBOT_MESSAGES.index(msg)],
+            "message_text": None if msg is None else page_text(msg),
+            "message_note": None if msg is None else command_note(msg, kitchen),
             "utterance": rec["human"]["utterance"],
             "safety_stop": rec["safety_stop"],
             "collision": rec["collision"],
@@ -114,32 +153,89 @@ class LiveTrials:
             "due": None if due is None else {"landmark": due[0], "activity": due[1]},
             "missed": self.robot.missed,
         })
+        ch = self.s.channel
+        resuming = ch.connected and time.monotonic() < ch.resume_at
+        if resuming != self._resuming:   # the experimenter's "page back, goes on in a moment"
+            self._resuming = resuming
+            self.s.server.publish_status()
 
-    def figures(self) -> dict:
-        periods = np.diff(self.tick) if len(self.tick) > 1 else []
-        d = self.robot.decision_s if self.robot else []
-        return {"steps": self.step, "deadline_missed": self.robot.missed if self.robot else 0,
-                "decision_p50_s": _percentile(d, 50), "decision_p99_s": _percentile(d, 99),
-                "decision_max_s": float(max(d)) if len(d) else None,
-                "step_period_p50_s": _percentile(periods, 50),
-                "step_period_p99_s": _percentile(periods, 99)}
+
+def _what(t: PlannedTrial) -> str:
+    return "training" if t.training else f"{t.condition}, repetition {t.repetition}"
+
+
+def latest_partial(study, t: PlannedTrial) -> Path | None:
+    """The newest of a trial's partial logs (`logs/Pxx/.partial/<name>.<n>.mcap`), if any."""
+    stem = t.log_name.removesuffix(".mcap")
+    found = []
+    for p in (study.root / "logs" / t.participant / PARTIAL_DIR).glob(f"{stem}.*.mcap"):
+        n = p.name[len(stem) + 1:].split(".")[0]
+        if n.isdigit():
+            found.append((int(n), p))
+    return max(found)[1] if found else None
+
+
+def _steps_in(path: Path | None) -> int | None:
+    if path is None:
+        return None
+    try:
+        return len(read_trial(path, verify=False).records)
+    except BadInput:
+        return None
+
+
+def finished_trials(conn, participant: str) -> list[dict]:
+    """Every completed trial of `participant` in the manifest, with the figures of its summary
+    (a live trial's `timing`; blank for others)."""
+    out = []
+    for position, condition, repetition, training, text in conn.execute(
+            "SELECT position, condition, repetition, training, summary_json FROM trials "
+            "WHERE participant=? AND status='completed' ORDER BY position", (participant,)):
+        try:
+            s = json.loads(text) if text else {}
+        except json.JSONDecodeError:
+            s = {}
+        tm = s.get("timing") or {}
+        out.append({"position": position, "condition": condition, "repetition": repetition,
+                    "training": bool(training), "completed": s.get("completed"),
+                    "steps": s.get("steps"), "n_robot_comm": s.get("n_robot_comm"),
+                    "shared_reward": s.get("shared_reward"),
+                    "deadline_missed": tm.get("deadline_missed"),
+                    "decision_p99_s": (tm.get("decision_s") or {}).get("p99"),
+                    "step_period_p50_s": (tm.get("step_period_s") or {}).get("p50"),
+                    "step_period_p99_s": (tm.get("step_period_s") or {}).get("p99"),
+                    "pauses": (tm.get("pauses") or {}).get("n"),
+                    "key_to_screen_p50_ms": (tm.get("key_to_screen_ms") or {}).get("p50")})
+    return out
+
+
+def _fmt(v, unit: str = "s", digits: int = 3) -> str:
+    return "n/a" if v is None else f"{v:.{digits}f} {unit}"
 
 
 class BrowserSession:
-    def __init__(self, protocol: Protocol, study, k: int, stderr):
+    def __init__(self, protocol: Protocol, study, k: int, stderr, command: str = ""):
         self.protocol, self.study, self.k, self.pid = protocol, study, k, participant_id(k)
         self.session = participant_session(study, k)
         self.phases = session_phases(self.session)
         self.stderr = stderr
+        self.command = command   # how it was started: the same command continues it
         self.channel = Channel()
-        self.server = LiveServer(self.channel, on_form=self._on_form,
-                                 on_command=self._on_command, status=self._status)
+        self.server = LiveServer(self.channel, session_tokens(study.root, self.pid),
+                                 on_form=self._on_form, on_command=self._on_command,
+                                 status=self._status)
         self.live = LiveTrials(self)
         self.planner: PlannerProcess | None = None
         self.phase: Phase | None = None
         self.rows: list[dict] = []
+        self.finished: list[dict] = []
         self.answered: set = set()
-        self.results: list[dict] = []
+        self.results: list[dict] = []        # the trials this run did (`session --json`)
+        self.running: PlannedTrial | None = None
+        self.done = False
+        # the trials a previous run was killed in: (trial, its partial log), and what was said
+        self.interrupted = {t.position: p for t, p in study.interrupted if t.participant == self.pid}
+        self.notices: list[str] = []
         self._store: AnswerStore | None = None  # the server thread's connection
         ensure_tables(study.manifest.conn)
         q = protocol.questionnaire
@@ -150,7 +246,7 @@ class BrowserSession:
             "participant": self.pid, "questionnaire": q.as_page(),
             "live": protocol.settings.live.model_dump(),
             "timestep_s": protocol.settings.task.timestep_s,
-            "messages": dict(zip(comm.ROBOT_MESSAGES, comm.MESSAGE_TEXT)),
+            "messages": {m: page_text(m) for m in comm.ROBOT_MESSAGES},
             "rounds": len(self.session)}
 
     def say(self, text: str) -> None:
@@ -165,6 +261,7 @@ class BrowserSession:
                      for t in self.session]
         self.answered = {(f, c) for f, c in self.study.manifest.conn.execute(
             "SELECT form, condition FROM answers WHERE participant=?", (self.pid,))}
+        self.finished = finished_trials(self.study.manifest.conn, self.pid)
 
     def next_phase(self) -> Phase | None:
         self._refresh()
@@ -179,6 +276,12 @@ class BrowserSession:
 
     def _round(self, t: PlannedTrial) -> dict:
         return {"round": t.position, "rounds": len(self.session), "training": t.training}
+
+    def trial_started(self, t: PlannedTrial) -> None:
+        """(Main thread, once the manifest has recorded the start.)"""
+        self.running = t
+        self._refresh()
+        self.server.publish_status()
 
     # --- server callbacks (event-loop thread) ---------------------------------------------------
     def _on_form(self, form, _condition, answers) -> str | None:
@@ -218,33 +321,41 @@ class BrowserSession:
 
     def _status(self) -> dict:
         ph = self.phase
+        ch = self.channel
         return {"participant": self.pid, "schedule": self.rows,
                 "forms": sorted(f"{f}{' ' + c if c else ''}" for f, c in self.answered),
                 "phase": None if ph is None else ph.kind,
+                "done": self.done,
                 "trial": None if ph is None or ph.trial is None else ph.trial.position,
                 "questionnaire_condition": ph.condition if ph is not None else "",
-                "connected": self.channel.connected,
-                "paused": self.channel.paused_by_experimenter,
-                "started": self.channel.start,
+                "connected": ch.connected,
+                "resuming": (self.running is not None and ch.connected
+                             and time.monotonic() < ch.resume_at),
+                "paused": ch.paused_by_experimenter,
+                "started": ch.start,
+                "running": self.running is not None,
                 "planner_ready": bool(self.planner and self.planner.ready),
                 "step": self.live.step, "max_steps": self.protocol.study.max_steps,
                 "missed": self.live.robot.missed if self.live.robot else 0,
-                "results": self.results}
+                "notices": list(self.notices),
+                "results": self.finished}
 
     # --- the driver (main thread) ---------------------------------------------------------------
-    def run(self, host: str, port: int) -> dict:
+    def run(self, sock) -> dict:
         conditions = sorted({t.condition for t in self.session})
         self.planner = PlannerProcess(self.protocol, conditions)
         try:
-            host, port = self.server.start(host, port)
+            host, port = self.server.start(sock)
             shown = f"[{host}]" if ":" in host else host
             base = f"http://{shown}:{port}"
             print(f"participant page:  {base}/?token={self.server.participant_token}",
                   file=self.stderr)
             print(f"experimenter page: {base}/experimenter?token={self.server.experimenter_token}",
                   file=self.stderr, flush=True)
-            if host not in ("127.0.0.1", "::1", "localhost"):
-                self.say(f"warning: listening on {host}, reachable from other machines")
+            if not is_loopback(host):
+                self.say(f"warning: listening on {host}: other machines that reach it can open "
+                         "the pages (each needs its address with the token)")
+            self._tell_interrupted()
             while True:
                 self.phase = ph = self.next_phase()
                 self.server.publish_status()
@@ -254,15 +365,50 @@ class BrowserSession:
                     self._trial(ph.trial)
                 else:
                     self._form(ph)
+            self.done = True
+            self.server.publish_status()
             self.server.publish_phase({"phase": "done"})
             self.say("session complete")
-            time.sleep(1.0)  # let the page receive its last message
+            time.sleep(1.0)  # let the pages receive their last messages
+        except KeyboardInterrupt as exc:
+            raise KeyboardInterrupt(self._stopped(str(exc))) from None
         finally:
             self.server.stop()
             self.planner.close()
             if self._store is not None:
                 self._store.close()
         return self.results
+
+    def _tell_interrupted(self) -> None:
+        """Say which trial the last run was killed in, and where its partial log went."""
+        for t in self.session:
+            if t.position not in self.interrupted:
+                continue
+            partial = self.interrupted[t.position]
+            steps = _steps_in(partial)
+            where = ("it had written no log" if partial is None else
+                     f"its partial log ({'?' if steps is None else steps} steps) is kept as "
+                     f"{partial.relative_to(self.study.root)}")
+            text = (f"trial {t.position}/{len(self.session)} ({_what(t)}) was interrupted when "
+                    f"the session stopped; {where}; it starts again from its beginning")
+            self.say(text)
+            self.notices.append(f"Trial {t.position} ({_what(t)}) was interrupted when the "
+                                f"session stopped; {where}. It starts again from its beginning.")
+
+    def _stopped(self, why: str) -> str:
+        """What Ctrl-C leaves, and how to go on (the CLI prints it on one line)."""
+        parts = ["stopped"]
+        t = self.running
+        if t is not None:
+            partial = latest_partial(self.study, t)
+            kept = (f"its partial log is kept as {partial.relative_to(self.study.root)}"
+                    if partial is not None else "it had written no log")
+            parts.append(f"trial {t.position} ({_what(t)}) was running: {kept}, and it starts "
+                         "again from its beginning")
+        parts.append("every finished trial and stored form is kept")
+        parts.append("the same command continues the session"
+                     + (f": {self.command}" if self.command else ""))
+        return "; ".join(parts)
 
     def _form(self, ph: Phase) -> None:
         version = self.channel.form_version
@@ -271,21 +417,22 @@ class BrowserSession:
         self.channel.wait_for(lambda: self.channel.form_version != version, timeout=0.5)
 
     def _trial(self, t: PlannedTrial) -> None:
-        what = "training" if t.training else f"{t.condition}, repetition {t.repetition}"
         self.channel.notify(start=False, abort=False)
-        self.server.publish_phase({"phase": "wait", **self._round(t)})
-        self.say(f"trial {t.position}/{len(self.session)} ({what}): press Start on the "
+        self.server.publish_phase({"phase": "wait", **self._round(t),
+                                   "interrupted": t.position in self.interrupted})
+        self.server.publish_status()   # Start is enabled by this status (started: false)
+        self.say(f"trial {t.position}/{len(self.session)} ({_what(t)}): press Start on the "
                  "experimenter's page")
-        ready = self.planner.ready
-        while not (self.channel.start and self.planner.ready):
-            self.planner.wait_ready(0.2)
-            if self.planner.ready != ready:
-                ready = True
+        while not self.planner.ready:   # wait_ready sleeps in the pipe's poll
+            if self.planner.wait_ready(WAIT_SLICE_S):
                 self.say("robot planner ready")
                 self.server.publish_status()
-            if not self.planner.proc.is_alive() and not self.planner.ready:
+            elif not self.planner.proc.is_alive():
                 raise RuntimeError("the planner process died while starting "
                                    f"(exit code {self.planner.proc.exitcode})")
+        while not self.channel.wait(lambda: self.channel.start, WAIT_SLICE_S):
+            if not self.planner.proc.is_alive():
+                raise RuntimeError(f"the planner process died (exit code {self.planner.proc.exitcode})")
         for left in range(COUNTDOWN_S, 0, -1):
             self.server.publish_phase({"phase": "countdown", "seconds": left, **self._round(t)})
             time.sleep(1.0)
@@ -293,19 +440,36 @@ class BrowserSession:
         self.server.state = None
 
         def after(t, result):
-            fig = self.live.figures()
+            self.running = None
+            self.channel.notify(start=False)   # the next trial waits for its own Start
+            self._refresh()
             if result is None:
-                self.say(f"trial {t.position} stopped after {fig['steps']} steps; its partial log "
-                         "is kept aside, and it waits to be started again")
+                self.say(f"trial {t.position} stopped after {self.live.step} steps; its partial "
+                         "log is kept aside, and it waits to be started again")
                 self.server.post({"type": "aborted"}, participant=True, experimenter=False)
+                self.server.publish_status()
                 return
             s = result["summary"]
+            tm = s.get("timing", {})
+            self.interrupted.pop(t.position, None)
+            period, pauses = tm.get("step_period_s", {}), tm.get("pauses", {})
+            decision = tm.get("decision_s", {})
             self.results.append({"position": t.position, "condition": t.condition,
-                                 "repetition": t.repetition, **s, **fig,
+                                 "repetition": t.repetition, **s,
+                                 "deadline_missed": tm.get("deadline_missed"),
+                                 "decision_p50_s": decision.get("p50"),
+                                 "decision_p99_s": decision.get("p99"),
+                                 "decision_max_s": decision.get("max"),
+                                 "step_period_p50_s": period.get("p50"),
+                                 "step_period_p99_s": period.get("p99"),
                                  "key_to_screen_ms": list(self.server.latency)})
             self.say(f"trial {t.position} done: {'completed' if s['completed'] else 'NOT completed'}, "
                      f"{s['steps']} steps, {s['n_robot_comm']} robot messages, "
-                     f"{fig['deadline_missed']} missed planner deadlines -> {t.log_path}")
+                     f"{tm.get('deadline_missed', 0)} missed planner deadlines, step period p50 "
+                     f"{_fmt(period.get('p50'))} p99 {_fmt(period.get('p99'))}, "
+                     f"{pauses.get('n', 0)} pause(s) ({_fmt(pauses.get('total_s'), digits=1)}) "
+                     f"-> {t.log_path}")
+            self.server.publish_status()
 
         self.server.latency = []
         run_trials(self.study, [t], InlineExecutor(), 1, human=("browser", None), after=after,
@@ -314,21 +478,33 @@ class BrowserSession:
             raise RuntimeError(f"the planner process died (exit code {self.planner.proc.exitcode})")
 
 
-def serve_session(protocol: Protocol | str, out, participant: str, *, host: str = "127.0.0.1",
-                  port: int = DEFAULT_PORT, participants: int | None = None, stderr=None) -> dict:
+def serve_session(protocol: Protocol | str, out, participant: str, *, host: str = DEFAULT_HOST,
+                  port: int = DEFAULT_PORT, participants: int | None = None, stderr=None,
+                  command: str = "") -> dict:
     """Serve participant `participant`'s session to a browser until it is complete (or the
-    process is stopped: the same call continues it). Returns the `session --json` document."""
+    process is stopped: the same call continues it). Returns the `session --json` document.
+    Everything that can be refused is checked before the study directory is made."""
     stderr = stderr or sys.stderr
     if not isinstance(protocol, Protocol):
         protocol = load_protocol(protocol)
     check_live_protocol(protocol)
     k = parse_participant(participant)
-    with open_study(protocol, out, participants=participants) as study:
-        s = BrowserSession(protocol, study, k, stderr)
-        skipped = len(s.session) - len(pending(study, s.session))
-        results = s.run(host, port)
-        status = study.status()
-        mine = [status[(t.participant, t.position)] for t in s.session]
+    if not (Path(out) / MANIFEST).is_file():   # a new study: would it plan this participant?
+        n = participants or protocol.study.participants
+        if k > n:
+            raise BadInput(f"a new study of {protocol.study.name} plans P01..P{n:02d} "
+                           f"(--participants extends it)", field="participant",
+                           value=participant_id(k))
+    sock = listen_socket(host, port)
+    try:
+        with open_study(protocol, out, participants=participants) as study:
+            s = BrowserSession(protocol, study, k, stderr, command=command)
+            skipped = len(s.session) - len(pending(study, s.session))
+            results = s.run(sock)
+            status = study.status()
+            mine = [status[(t.participant, t.position)] for t in s.session]
+    finally:
+        sock.close()
     return {"participant": s.pid, "planned": len(s.session), "completed": mine.count("completed"),
             "ran_now": len(results), "skipped": skipped, "failed": mine.count("failed"),
             "study": str(study.root), "trials": results}

@@ -7,7 +7,15 @@ function send(msg) { if (ws && ws.readyState === 1) ws.send(JSON.stringify(msg))
 function connect() {
   ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws/experimenter?token=${encodeURIComponent(token)}`);
   ws.onopen = () => { $("conn").textContent = "connected to the session"; };
-  ws.onclose = () => { $("conn").textContent = "session server not reachable (stopped?) \u2014 retrying"; setTimeout(connect, 2000); };
+  ws.onclose = () => {
+    if (status && status.done) {   // the session is over: the server has stopped for good
+      $("conn").textContent = "session ended (server stopped)";
+      for (const c of ["start", "pause", "resume", "abort"]) $(c).disabled = true;
+      return;
+    }
+    $("conn").textContent = "session server not reachable (stopped?) \u2014 retrying; the same command restarts it";
+    setTimeout(connect, 2000);
+  };
   ws.onmessage = (ev) => {
     const m = JSON.parse(ev.data);
     if (m.type === "config") { config = m; $("pid").textContent = m.participant; }
@@ -26,7 +34,7 @@ function render() {
   if (!status) return;
   const s = status;
   let now;
-  if (s.phase === null) now = "Session complete.";
+  if (s.phase === null) now = s.done ? "Session complete: every trial and form is stored." : "Nothing left to do.";
   else if (s.phase === "trial") {
     const row = s.schedule.find((r) => r.position === s.trial);
     const what = row.training ? "training" : `${row.condition}, repetition ${row.repetition}`;
@@ -35,10 +43,19 @@ function render() {
          : phase && phase.phase === "countdown" ? "starting" : s.planner_ready ? "ready: press Start" : "robot planner warming up\u2026");
   } else now = `Waiting for the participant's ${s.phase} form` + (s.questionnaire_condition ? ` (on ${s.questionnaire_condition})` : "");
   $("now").textContent = now;
-  $("people").textContent = (s.connected ? "Participant's page connected." : "Participant's page NOT connected (a running trial is paused).")
-    + (s.paused ? " Paused by you." : "");
+  $("notices").innerHTML = "";
+  for (const n of s.notices || []) {
+    const p = document.createElement("p");
+    p.className = "notice";
+    p.textContent = n;
+    $("notices").appendChild(p);
+  }
+  $("people").textContent = s.done ? "The participant's page shows the thank-you page."
+    : (s.connected ? (s.resuming ? "Participant's page back: the trial goes on in a moment." : "Participant's page connected.")
+       : "Participant's page NOT connected (a running trial is paused).")
+      + (s.paused ? " Paused by you." : "");
   const running = s.phase === "trial" && phase && phase.phase === "trial";
-  $("start").disabled = !(s.phase === "trial" && s.planner_ready && !s.started);
+  $("start").disabled = !(s.phase === "trial" && s.planner_ready && !s.started && !s.running);
   $("pause").disabled = !running || s.paused;
   $("resume").disabled = !s.paused;
   $("abort").disabled = !running;
@@ -46,8 +63,10 @@ function render() {
   $("schedule").innerHTML = "<tr><th>#</th><th>condition</th><th>rep.</th><th>status</th><th>log</th></tr>" + rows.join("");
   $("forms").textContent = "Forms stored: " + (s.forms.length ? s.forms.join(", ") : "none yet");
   const f = (v, d = 3) => (v === null || v === undefined ? "" : Number(v).toFixed(d));
-  $("results").innerHTML = "<tr><th>#</th><th>condition</th><th>completed</th><th>steps</th><th>messages</th><th>missed</th><th>decision p99 (s)</th><th>step p99 (s)</th></tr>"
-    + s.results.map((r) => `<tr><td>${r.position}</td><td>${r.condition}</td><td>${r.completed}</td><td>${r.steps}</td><td>${r.n_robot_comm}</td><td>${r.deadline_missed}</td><td>${f(r.decision_p99_s)}</td><td>${f(r.step_period_p99_s)}</td></tr>`).join("");
+  const blank = (v) => (v === null || v === undefined ? "" : v);
+  $("results").innerHTML = "<tr><th>#</th><th>condition</th><th>completed</th><th>steps</th><th>messages</th><th>missed deadlines</th><th>decision p99 (s)</th><th>step p50 (s)</th><th>step p99 (s)</th><th>pauses</th><th>key&rarr;screen p50 (ms)</th></tr>"
+    + s.results.map((r) => `<tr><td>${r.position}</td><td>${r.training ? "training" : r.condition}</td><td>${r.completed ? "yes" : "no (step limit)"}</td><td>${r.steps}</td><td>${r.n_robot_comm}</td><td>${blank(r.deadline_missed)}</td><td>${f(r.decision_p99_s)}</td><td>${f(r.step_period_p50_s)}</td><td>${f(r.step_period_p99_s)}</td><td>${blank(r.pauses)}</td><td>${f(r.key_to_screen_p50_ms, 0)}</td></tr>`).join("");
+  if (!s.results.length) $("results").innerHTML += "<tr><td colspan=11 class=muted>none yet</td></tr>";
 }
 
 for (const c of ["start", "pause", "resume", "abort"]) {

@@ -3,16 +3,17 @@
 
 const token = new URLSearchParams(location.search).get("token") || "";
 const $ = (id) => document.getElementById(id);
-const SECTIONS = ["connecting", "in-use", "consent", "demographics", "wait", "trial",
+const SECTIONS = ["connecting", "in-use", "gone", "consent", "demographics", "wait", "trial",
                   "questionnaire", "open-ended", "done"];
 const KEYS = {ArrowUp: "up", ArrowDown: "down", ArrowLeft: "left", ArrowRight: "right",
               w: "up", s: "down", a: "left", d: "right", W: "up", S: "down", A: "left", D: "right",
               " ": "work"};
 const ACTIVITY = {collect: "Collecting ingredients", cook: "Cooking", wrap: "Wrapping"};
 let ws = null, config = null, phase = null, state = null, inUse = false, finished = false;
-let bannerTimer = null, saidTimer = null, lastPhase = null, held = new Set();
+let bannerTimer = null, saidTimer = null, held = new Set();
 let pendingPress = null;          // {dir, t}: a move key press waiting to show on screen
-const latencyBuffer = [];
+let lost = false;                 // the connection went; the next one is a "welcome back"
+let resumeAfter = null;           // back in a running round: the step it goes on after
 window.commplanLatency = [];      // key press -> hand drawn on screen, ms (read by tests too)
 
 function show(id) { for (const s of SECTIONS) $(s).hidden = s !== id; }
@@ -23,8 +24,13 @@ function connect() {
   ws.onmessage = (ev) => handle(JSON.parse(ev.data));
   ws.onclose = () => {
     if (inUse || finished) return;
-    overlay("Connection lost &mdash; reconnecting&hellip; The round is paused.");
-    setTimeout(connect, 1000);
+    lost = true;
+    overlay("Connection lost &mdash; reconnecting&hellip; The round is paused.", 0, "lost");
+    // a server that is up but refuses this address (403) will not take it back: say so, once
+    fetch(location.href, {cache: "no-store"}).then((r) => {
+      if (r.status === 403) { show("gone"); finished = true; }
+      else setTimeout(connect, 1000);
+    }, () => setTimeout(connect, 1000));
   };
 }
 
@@ -33,11 +39,26 @@ function handle(msg) {
   if (msg.type === "config") { config = msg; setupOnce(); return; }
   if (msg.type === "phase") { setPhase(msg); return; }
   if (msg.type === "state") { onState(msg); return; }
-  if (msg.type === "paused") { overlay("Paused by the experimenter. Please wait."); return; }
+  if (msg.type === "resuming") { resuming(msg); return; }
+  if (msg.type === "paused") { overlay("Paused by the experimenter. Please wait.", 0, "paused"); return; }
   if (msg.type === "resumed") { overlay(null); return; }
-  if (msg.type === "aborted") { overlay("The experimenter stopped this round."); return; }
+  if (msg.type === "aborted") { overlay("The experimenter stopped this round.", 0, "aborted"); return; }
   if (msg.type === "form_ok") { $("form-error").hidden = true; return; }
-  if (msg.type === "form_error") { $("form-error").textContent = msg.error; $("form-error").hidden = false; }
+  if (msg.type === "form_error") formError(msg.error);
+}
+
+// back in a running round (a reload, a lost connection): it stands still for a moment
+function resuming(msg) {
+  resumeAfter = msg.step === null ? -1 : msg.step;
+  lost = false;
+  let left = Math.ceil(msg.in_s);
+  const text = () => `Welcome back &mdash; the round goes on in ${left} s&hellip;`;
+  overlay(text(), 0, "welcome");
+  const tick = setInterval(() => {
+    left -= 1;
+    if (overlayKind !== "welcome" || left <= 0) { clearInterval(tick); return; }
+    overlay(text(), 0, "welcome");
+  }, 1000);
 }
 
 let setUp = false;
@@ -71,6 +92,18 @@ function buildFields(formId, fields, form, label) {
         l.appendChild(document.createTextNode(c));
         box.appendChild(l);
       }
+      if (q.describe && q.describe.length) {   // "Prefer to self-describe": her own words
+        const t = document.createElement("input");
+        t.type = "text"; t.name = `${q.id}_text`; t.maxLength = config.questionnaire.max_describe; t.hidden = true;
+        t.className = "describe"; t.placeholder = "In your own words (optional)";
+        t.setAttribute("aria-label", `${q.text}: in your own words`);
+        box.appendChild(t);
+        box.addEventListener("change", () => {
+          const c = box.querySelector(`input[name="${q.id}"]:checked`);
+          t.hidden = !(c && q.describe.includes(c.value));
+          if (!t.hidden) t.focus();
+        });
+      }
     } else if (q.kind === "number") {
       const i = document.createElement("input");
       i.type = "number"; i.name = q.id;
@@ -79,7 +112,7 @@ function buildFields(formId, fields, form, label) {
       box.appendChild(i);
     } else {
       const t = document.createElement("textarea");
-      t.name = q.id; t.rows = 3; t.maxLength = 4000;
+      t.name = q.id; t.rows = 3; t.maxLength = config.questionnaire.max_text;
       box.appendChild(t);
     }
     f.appendChild(box);
@@ -94,13 +127,17 @@ function buildFields(formId, fields, form, label) {
       if (q.kind === "choice") {
         const c = f.querySelector(`input[name="${q.id}"]:checked`);
         if (c) answers[q.id] = c.value;
+        const t = f.elements[`${q.id}_text`];
+        if (c && t && q.describe.includes(c.value) && t.value.trim() !== "") answers[`${q.id}_text`] = t.value.trim();
       } else {
         const v = f.elements[q.id].value.trim();
         if (v !== "") answers[q.id] = q.kind === "number" ? Number(v) : v;
       }
     }
     const missing = fields.filter((q) => q.required && !(q.id in answers));
-    if (missing.length) { formError("Please answer: " + missing.map((q) => q.text).join("; ")); return; }
+    const boxes = [...f.querySelectorAll("fieldset")];
+    markMissing(fields.map((q, i) => [boxes[i], missing.includes(q)]));
+    if (missing.length) { formError("Please answer: " + missing.map((q) => q.text).join("; "), f); return; }
     send({type: "form", form, answers});
   };
 }
@@ -134,37 +171,85 @@ function buildLikert() {
   f.onsubmit = (e) => {
     e.preventDefault();
     const answers = {}, missing = [];
-    for (const item of q.items) {
+    const rows = [...table.querySelectorAll("tr")].slice(1);
+    q.items.forEach((item, i) => {
       const c = f.querySelector(`input[name="${item.id}"]:checked`);
       if (c) answers[item.id] = Number(c.value); else missing.push(item);
+      rows[i].dataset.item = item.id;
+    });
+    markMissing(q.items.map((item, i) => [rows[i], missing.includes(item)]));
+    if (missing.length) {
+      const which = missing.length === 1 ? "1 statement is" : `${missing.length} statements are`;
+      formError(`Please answer every statement (${missing.length} left): ${which} marked in red.`, f);
+      return;
     }
-    if (missing.length) { formError(`Please answer every statement (${missing.length} left).`); return; }
     send({type: "form", form: "questionnaire", answers});
   };
+  // a row answered at last is no longer marked
+  f.addEventListener("change", (e) => { const tr = e.target.closest("tr"); if (tr) tr.classList.remove("missing"); });
 }
 
-function formError(text) { $("form-error").textContent = text; $("form-error").hidden = false; }
+// mark (or unmark) each [element, missing] pair; the first missing one is scrolled into view
+function markMissing(pairs) {
+  let first = null;
+  for (const [el, miss] of pairs) {
+    if (!el) continue;
+    el.classList.toggle("missing", miss);
+    if (miss && !first) first = el;
+  }
+  if (first) {
+    first.scrollIntoView({block: "center"});
+    const input = first.querySelector("input");
+    if (input) input.focus({preventScroll: true});
+  }
+}
 
-function resetForm(id) { const f = $(id); if (f) f.reset(); $("form-error").hidden = true; }
+// the error goes just above the form's button, where she is looking, and stays in view
+function formError(text, form) {
+  const e = $("form-error");
+  e.textContent = text;
+  e.hidden = false;
+  const f = form || document.querySelector("section:not([hidden]) form");
+  if (f) {
+    const button = f.querySelector("button[type=submit]");
+    f.insertBefore(e, button);
+    if (!f.querySelector(".missing")) e.scrollIntoView({block: "nearest"});
+  }
+}
+
+function resetForm(id) {
+  const f = $(id);
+  if (f) { f.reset(); for (const el of f.querySelectorAll(".missing")) el.classList.remove("missing"); }
+  for (const t of document.querySelectorAll("input.describe")) t.hidden = true;
+  $("form-error").hidden = true;
+}
 
 function setPhase(msg) {
   const previous = phase;
   phase = msg;
+  const back = lost && msg.phase !== "starting";   // the first phase after a lost connection
+  if (back) lost = false;
+  $("welcome").hidden = true;
   $("round").textContent = msg.rounds ? `Round ${msg.round} of ${msg.rounds}` : "";
   if (msg.phase === "starting") { show("connecting"); return; }
   if (msg.phase === "done") { finished = true; show("done"); return; }
   if (["consent", "demographics", "questionnaire", "open-ended"].includes(msg.phase)) {
     if (!previous || previous.phase !== msg.phase) resetForm(`${msg.phase}-form`);
+    if (back) welcome("Welcome back \u2014 you are connected again. Please carry on where you were.");
     show(msg.phase);
     window.scrollTo(0, 0);
     return;
   }
   if (msg.phase === "wait") {
-    const justPlayed = previous && previous.phase === "trial";
-    $("wait-title").textContent = justPlayed ? "Round finished \u2014 well done!"
+    const justPlayed = previous && previous.phase === "trial" && !back;
+    $("wait-title").textContent = msg.interrupted ? "Welcome back"
+      : justPlayed ? "Round finished \u2014 well done!"
       : msg.training ? "Practice round" : `Round ${msg.round} of ${msg.rounds}`;
-    $("wait-text").textContent = (msg.training ? "The next round is a practice round, to learn the keys. " : "")
-      + "The next round starts when the experimenter is ready.";
+    $("wait-text").textContent = (msg.interrupted
+      ? `Round ${msg.round} was interrupted. It starts again from its beginning when the experimenter is ready. `
+      : (back ? "Welcome back \u2014 you are connected again. " : "")
+        + (msg.training ? "The next round is a practice round, to learn the keys. " : "")
+        + "The next round starts when the experimenter is ready.");
     show("wait");
     return;
   }
@@ -173,22 +258,24 @@ function setPhase(msg) {
     state = null;  // the last round's kitchen is not this one's
     $("banner").hidden = true;
     drawKitchen($("kitchen"), config, null);
-    overlay(`${msg.training ? "Practice round" : "Round " + msg.round} starts in ${msg.seconds}&hellip;`);
+    overlay(`${msg.training ? "Practice round" : "Round " + msg.round} starts in ${msg.seconds}&hellip;`, 0, "countdown");
     return;
   }
   if (msg.phase === "trial") {
     show("trial");
-    if (!previous || previous.phase !== "trial") overlay(null);
-    else overlay("Welcome back &mdash; continuing in a moment&hellip;", 2000);
+    if (!previous || previous.phase !== "trial") { if (overlayKind !== "welcome") overlay(null); }
   }
 }
 
-let overlayTimer = null;
-function overlay(html, ms) {
+function welcome(text) { const w = $("welcome"); w.textContent = text; w.hidden = false; }
+
+let overlayTimer = null, overlayKind = null;
+function overlay(html, ms, kind) {
   clearTimeout(overlayTimer);
+  overlayKind = html ? (kind || "note") : null;
   $("overlay").hidden = !html;
   if (html) $("overlay").innerHTML = html;
-  if (html && ms) overlayTimer = setTimeout(() => { $("overlay").hidden = true; }, ms);
+  if (html && ms) overlayTimer = setTimeout(() => { overlay(null); }, ms);
 }
 
 function nextStep(k, s) {
@@ -207,7 +294,9 @@ function onState(s) {
   const prev = state;
   state = s;
   if (!config) return;
-  if (phase && phase.phase === "trial" && !$("overlay").innerHTML.includes("Welcome")) overlay(null);
+  if (resumeAfter !== null) {          // back in the round: it goes on with the next step
+    if (s.step > resumeAfter) { resumeAfter = null; overlay(null); }
+  } else if (phase && phase.phase === "trial" && ["countdown", "lost"].includes(overlayKind)) overlay(null);
   const k = s.kitchen;
   drawKitchen($("kitchen"), config, s);
   const wrapping = s.work && s.work.activity === "wrap";
@@ -217,16 +306,15 @@ function onState(s) {
   $("work").hidden = !s.work;
   if (s.work) $("work-bar").style.width = `${Math.round(100 * s.work.held / s.work.needed)}%`;
   $("safety").hidden = !s.safety_stop;
-  if (s.message_text) robotSays(s.message, s.message_text);
+  if (s.message_text) robotSays(s.message, s.message_text, s.message_note);
   // key press -> screen: the hand moved in the pressed direction, now on screen
   if (pendingPress && prev && moved(prev.kitchen.human_cell, k.human_cell) === pendingPress.dir) {
     const t = pendingPress.t;
     pendingPress = null;
-    requestAnimationFrame(() => {
+    requestAnimationFrame(() => {   // sent at once: the trial's summary counts every one
       const ms = performance.now() - t;
       window.commplanLatency.push(ms);
-      latencyBuffer.push(ms);
-      if (latencyBuffer.length >= 10) send({type: "latency", ms: latencyBuffer.splice(0)});
+      send({type: "latency", ms: [ms]});
     });
   } else if (pendingPress && performance.now() - pendingPress.t > 1500) {
     pendingPress = null;  // the move was refused (a wall, the arm, working): nothing to time
@@ -241,7 +329,7 @@ function moved(a, b) {
   return null;
 }
 
-function robotSays(id, text) {
+function robotSays(id, text, note) {
   const asking = id === "ask-where";
   const b = $("banner");
   b.innerHTML = "";
@@ -249,10 +337,11 @@ function robotSays(id, text) {
   who.textContent = asking ? "Robot asks: " : "Robot: ";
   b.appendChild(who);
   b.appendChild(document.createTextNode(text));
-  if (asking) {
+  const hintText = asking ? " Press 1\u20135 to answer (\u201cI am going to L1\u201d \u2026 \u201cL5\u201d)." : note;
+  if (hintText) {
     const hint = document.createElement("span");
     hint.className = "hint";
-    hint.textContent = " Press 1\u20135 to answer (\u201cI am going to L1\u201d \u2026 \u201cL5\u201d).";
+    hint.textContent = hintText;
     b.appendChild(hint);
   }
   b.className = "banner" + (asking ? " ask" : "");
@@ -262,7 +351,8 @@ function robotSays(id, text) {
   bannerTimer = setTimeout(() => { b.hidden = true; }, asking ? 10000 : 6000);
   if ($("voice").checked && window.speechSynthesis) {
     speechSynthesis.cancel();
-    speechSynthesis.speak(new SpeechSynthesisUtterance(text));
+    // the robot's own words (Appendix D), without the board's labels in brackets
+    speechSynthesis.speak(new SpeechSynthesisUtterance(text.replace(/ \((L\d)\)|, (L\d)\)/g, (m, a, b) => (b ? ")" : ""))));
   }
 }
 
