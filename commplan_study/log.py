@@ -251,6 +251,21 @@ def timing_summary(records: list[dict], events: list[dict]) -> dict:
             "decision_s": quantiles(decisions)}
 
 
+def timing_text(timing: dict) -> str:
+    """A summary's `timing` on one line, as the commands print it."""
+    def s(v):
+        return "n/a" if v is None else f"{v:.3f} s"
+
+    period, pauses = timing["step_period_s"], timing["pauses"]
+    text = (f"step period p50 {s(period['p50'])}, p99 {s(period['p99'])}, max {s(period['max'])}; "
+            f"{pauses['n']} pause(s), {pauses['total_s']:.1f} s; {timing['page_reloads']} "
+            f"reload(s); {timing['deadline_missed']} missed deadline(s)")
+    key = timing.get("key_to_screen_ms")
+    if key and key.get("n"):
+        text += f"; key to screen p50 {key['p50']:.0f} ms, p99 {key['p99']:.0f} ms"
+    return text
+
+
 def summaries_agree(a: dict, b: dict) -> list[str]:
     """Fields where two summaries disagree."""
     bad = []

@@ -167,7 +167,9 @@ def play(d, until, on_ask=None, hold_s=0.35) -> None:
     """A scripted participant at the page in driver `d`: she reads the page's state, holds Space
     while an activity is due or under way, else walks to her next station (on her side of the
     table: down first, then across, then up); when the
-    robot asks, `on_ask(banner text)` gives the digit she answers. Until `until()` holds."""
+    robot asks, `on_ask(banner text)` gives the digit she answers. Until `until()` holds.
+    Blocked (the arm in her way, and it waiting for her hand to leave) for `patience` presses,
+    she steps back towards her side of the table, as a person lets the arm pass."""
     import numpy as np
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.by import By
@@ -185,6 +187,7 @@ def play(d, until, on_ask=None, hold_s=0.35) -> None:
         ActionChains(d).key_up(k).perform()
 
     answered = False
+    patience, blocked, last_cell = 6, 0, None
     while not until():
         st = d.execute_script("return phase && phase.phase === 'trial' ? state : null")
         banner = d.find_element(By.ID, "banner")
@@ -199,8 +202,13 @@ def play(d, until, on_ask=None, hold_s=0.35) -> None:
         elif st["kitchen"]["human_stage"] in goal and \
                 tuple(st["kitchen"]["human_cell"]) != goal[st["kitchen"]["human_stage"]]:
             (x, y), (gx, gy) = st["kitchen"]["human_cell"], goal[st["kitchen"]["human_stage"]]
+            blocked = blocked + 1 if (x, y) == last_cell else 0
+            last_cell = (x, y)
+            if blocked >= patience:   # let the arm pass: a step back to her side, then on
+                dx, dy = (0, -1) if y > 0 else (1 if x < 2 else -1, 0)
+                blocked = 0
             # along the row nearest her (y = 0), away from the arm: down first, up last
-            if gy < y:
+            elif gy < y:
                 dx, dy = 0, -1
             else:
                 dx, dy = (np.sign(gx - x), 0) if gx != x else (0, np.sign(gy - y))

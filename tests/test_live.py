@@ -523,6 +523,7 @@ def test_killed_server_resumes_at_the_right_trial_at_the_same_addresses(tmp_path
         rows = manifest_rows(study)
         assert rows[1]["status"] == "completed" and rows[2]["status"] == "planned"
         ex.wait_until(lambda x: len(x.status.get("results", [])) == 2)
+        assert ex.status["notices"][0].endswith("Its rerun is completed.")
         s.kill()
     finally:
         s.kill()
@@ -604,6 +605,37 @@ def test_disconnect_pauses_the_trial_and_reconnect_continues(tmp_path):
     walls = [r["wall"] for r in log.records]
     assert walls[held]["period_s"] >= page_resume["paused_s"]   # the step it stood still in
     assert all(e["t_s"] == pytest.approx(e["step"] * 0.3) for e in log.events)
+
+
+def test_the_experimenter_is_told_of_each_trial_on_one_connection(tmp_path):
+    """One experimenter connection, never renewed (a page not reloaded): Start is offered for
+    the second trial as for the first (`started` false once the first has ended: it stayed true
+    until a reload), a running trial is `running` in the schedule, and the end of the session is
+    said (`done`)."""
+    study = tmp_path / "S"
+    s = SessionProcess(write_live(tmp_path, conditions=["greedy"], repetitions=2, max_steps=10),
+                       study, env=env())
+    try:
+        p_url, ws, ex = start_first_trial(s)
+        for trial in (1, 2):
+            if trial == 2:
+                ex.wait_until(lambda x: x.status.get("trial") == 2 and x.status["phase"] == "trial"
+                              and not x.status["started"] and not x.status["running"], timeout=30)
+                ex.command("start")
+            ex.wait_until(lambda x: x.status["schedule"][trial - 1]["status"] == "running",
+                          timeout=30)
+            ex.wait_until(lambda x: x.status["schedule"][trial - 1]["status"] == "completed",
+                          timeout=60)
+        assert [r["position"] for r in ex.status["results"]] == [1, 2]
+        recv_until(ws, lambda m: m.get("phase") == "questionnaire")
+        answers = {item.id: 4 for item in QuestionnaireSection().items}
+        ws.send(json.dumps({"type": "form", "form": "questionnaire", "answers": answers}))
+        recv_until(ws, lambda m: m.get("phase") == "open-ended")
+        ws.send(json.dumps({"type": "form", "form": "open-ended", "answers": {}}))
+        ex.wait_until(lambda x: x.status.get("done") is True and x.status["phase"] is None)
+        assert s.finish()[0] == 0
+    finally:
+        s.kill()
 
 
 def test_waiting_for_start_sleeps_and_a_loopback_address_is_not_called_reachable(tmp_path):
@@ -880,6 +912,44 @@ def test_a_late_decision_is_dropped_and_counted(task):
     finally:
         p.close()
     assert not p.proc.is_alive()
+
+
+def test_a_planner_whose_session_was_killed_ends_quietly(task):
+    """The session killed (SIGKILL) while its planner process plans: the decision it sends back
+    finds the pipe broken, and the process ends without a traceback on the lab's terminal."""
+    import signal
+
+    from commplan_study.web.planner_process import _serve
+    from planner.policies import Observation
+
+    class PipeOfADeadSession:
+        def __init__(self):
+            obs = Observation(step=0, state=task.start, comm_state=0)
+            self.inbox = [("reset", "greedy", obs, np.random.default_rng(0)),
+                          ("act", 0, obs, time.monotonic() + 60)]
+            self.sent = []
+
+        def recv(self):
+            if not self.inbox:
+                raise EOFError
+            return self.inbox.pop(0)
+
+        def poll(self, timeout=0):
+            return bool(self.inbox)
+
+        def send(self, msg):
+            if msg[0] == "decision":
+                raise BrokenPipeError(32, "Broken pipe")
+            self.sent.append(msg)
+
+    proto = parse_protocol(live_text(conditions=["greedy"]).encode())
+    pipe = PipeOfADeadSession()
+    previous = signal.getsignal(signal.SIGINT)
+    try:
+        _serve(pipe, proto.raw, "live.toml", ["greedy"])   # returns: no exception escapes
+    finally:
+        signal.signal(signal.SIGINT, previous)   # _serve ignores Ctrl-C, as its process should
+    assert pipe.sent == [("ready", None)] and pipe.inbox == []
 
 
 def test_the_pages_ship_as_package_data():

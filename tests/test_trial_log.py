@@ -293,3 +293,6 @@ def test_a_paced_trial_logs_its_wall_clock_and_pauses_and_an_unpaced_one_does_no
     assert t["step_period_s"]["n"] == len(lp.records) - 2   # neither step 0 nor the paused one
     assert t["step_period_s"]["p50"] == pytest.approx(pace_s, abs=0.01)
     assert t["step_period_s"]["max"] < pause_s and t["key_to_screen_ms"] == {"n": 0}
+    from commplan_study.log import timing_text   # as `trial` and `inspect` print it
+
+    assert "; 1 pause(s), 0.4 s; 1 reload(s); 0 missed deadline(s)" in timing_text(t)

@@ -88,14 +88,16 @@ def run_trial_command(args) -> int:
                         model=Path(args.model) if args.model else None)
     wall = time.perf_counter() - t0
     payload = {**summary, "log": str(out)}
+    from commplan_study.log import timing_text
+
     lines = [f"trial written to {out} ({wall:.2f} s wall)"] + [
-        f"{k:>14}: {v}" for k, v in summary.items()]
+        f"{k:>14}: {timing_text(v) if k == 'timing' else v}" for k, v in summary.items()]
     emit(args, payload, lines)
     return 0
 
 
 def run_inspect(args) -> int:
-    from commplan_study.log import read_trial
+    from commplan_study.log import read_trial, timing_text
 
     log = read_trial(args.log)
     payload = {"log": str(log.path), "complete": log.complete, "steps_read": len(log.records),
@@ -105,7 +107,11 @@ def run_inspect(args) -> int:
     lines = [f"{log.path}: {state}, {len(log.records)} steps, {len(log.utterances)} utterances"]
     lines += [f"  problem: {p}" for p in log.problems]
     if log.summary:
-        lines += [f"{k:>16}: {v}" for k, v in log.summary.items()]
+        lines += [f"{k:>16}: {timing_text(v) if k == 'timing' else v}"
+                  for k, v in log.summary.items()]
+    if log.events:   # a live trial's pauses and reloads
+        lines.append(f"{'events':>16}: " + ", ".join(
+            f"{e['kind']} at step {e['step']}" for e in log.events))
     for k in ("study", "participant", "condition", "repetition", "seed", "human_source"):
         lines.append(f"{k:>16}: {log.metadata.get(k)}")
     emit(args, payload, lines)

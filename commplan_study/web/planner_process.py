@@ -36,7 +36,10 @@ def _serve(conn, protocol_raw: bytes, protocol_file: str, conditions: list[str])
     policies = {c: make_policy(c, task, comm_model, proto.planner_settings(),
                                model_path=proto.model_path()) for c in conditions}
     policy_budget_s = proto.settings.planner.budget.time_s * PlannedPolicy.SEARCH_SHARE
-    conn.send(("ready", None))
+    try:
+        conn.send(("ready", None))
+    except OSError:   # the session died while this one warmed up
+        return
     policy = None
     queue: collections.deque = collections.deque()
     while True:
@@ -63,7 +66,10 @@ def _serve(conn, protocol_raw: bytes, protocol_file: str, conditions: list[str])
                 continue
             t0 = time.perf_counter()
             decision = policy.act(observation)
-            conn.send(("decision", step, decision, time.perf_counter() - t0))
+            try:
+                conn.send(("decision", step, decision, time.perf_counter() - t0))
+            except OSError:   # BrokenPipeError: the session died (killed); nothing to say
+                return
         elif kind == "update":
             policy.update(msg[1])
         elif kind == "stop":

@@ -41,11 +41,11 @@ from commplan_study.web import DEFAULT_HOST, DEFAULT_PORT
 from commplan_study.web.planner_process import PlannerProcess
 from commplan_study.web.server import LiveServer, is_loopback, listen_socket, session_tokens
 from planner import comm
+from planner.task import N_MEALS as N_SANDWICHES  # her four sandwiches (Sec. 3)
 
 COUNTDOWN_S = 3
 WAIT_SLICE_S = 1.0   # the wait for Start sleeps on the channel; it wakes this often to check
                      # that the planner process is alive (a poll of 0.2 s cost 40-67 % of a core)
-N_SANDWICHES = 4
 
 
 def page_text(message: str) -> str:
@@ -235,7 +235,7 @@ class BrowserSession:
         self.done = False
         # the trials a previous run was killed in: (trial, its partial log), and what was said
         self.interrupted = {t.position: p for t, p in study.interrupted if t.participant == self.pid}
-        self.notices: list[str] = []
+        self.notices: dict[int, str] = {}    # by trial: what the experimenter is told of it
         self._store: AnswerStore | None = None  # the server thread's connection
         ensure_tables(study.manifest.conn)
         q = protocol.questionnaire
@@ -337,7 +337,7 @@ class BrowserSession:
                 "planner_ready": bool(self.planner and self.planner.ready),
                 "step": self.live.step, "max_steps": self.protocol.study.max_steps,
                 "missed": self.live.robot.missed if self.live.robot else 0,
-                "notices": list(self.notices),
+                "notices": [self.notices[k] for k in sorted(self.notices)],
                 "results": self.finished}
 
     # --- the driver (main thread) ---------------------------------------------------------------
@@ -392,8 +392,9 @@ class BrowserSession:
             text = (f"trial {t.position}/{len(self.session)} ({_what(t)}) was interrupted when "
                     f"the session stopped; {where}; it starts again from its beginning")
             self.say(text)
-            self.notices.append(f"Trial {t.position} ({_what(t)}) was interrupted when the "
-                                f"session stopped; {where}. It starts again from its beginning.")
+            self.notices[t.position] = (f"Trial {t.position} ({_what(t)}) was interrupted when "
+                                        f"the session stopped; {where}. It starts again from "
+                                        "its beginning.")
 
     def _stopped(self, why: str) -> str:
         """What Ctrl-C leaves, and how to go on (the CLI prints it on one line)."""
@@ -451,7 +452,10 @@ class BrowserSession:
                 return
             s = result["summary"]
             tm = s.get("timing", {})
-            self.interrupted.pop(t.position, None)
+            if t.position in self.interrupted:   # its rerun is done: the notice says so
+                del self.interrupted[t.position]
+                self.notices[t.position] = self.notices[t.position].replace(
+                    "It starts again from its beginning.", "Its rerun is completed.")
             period, pauses = tm.get("step_period_s", {}), tm.get("pauses", {})
             decision = tm.get("decision_s", {})
             self.results.append({"position": t.position, "condition": t.condition,

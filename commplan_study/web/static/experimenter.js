@@ -19,7 +19,14 @@ function connect() {
   ws.onmessage = (ev) => {
     const m = JSON.parse(ev.data);
     if (m.type === "config") { config = m; $("pid").textContent = m.participant; }
-    else if (m.type === "phase") { phase = m; render(); }
+    else if (m.type === "phase") {
+      phase = m;
+      if (config && !["trial", "countdown"].includes(m.phase)) {   // no trial: no stale board
+        drawKitchen($("kitchen"), config, null);
+        $("robot-said").textContent = "";
+      }
+      render();
+    }
     else if (m.type === "status") { status = m; render(); }
     else if (m.type === "state" && config) {
       drawKitchen($("kitchen"), config, m);
