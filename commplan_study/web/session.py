@@ -418,7 +418,9 @@ class BrowserSession:
         self.channel.wait_for(lambda: self.channel.form_version != version, timeout=0.5)
 
     def _trial(self, t: PlannedTrial) -> None:
-        self.channel.notify(start=False, abort=False)
+        # `start` was reset when the last trial ended (`after`): resetting it here too would
+        # lose a Start pressed as soon as the status after `next_phase` enabled the button
+        self.channel.notify(abort=False)
         self.server.publish_phase({"phase": "wait", **self._round(t),
                                    "interrupted": t.position in self.interrupted})
         self.server.publish_status()   # Start is enabled by this status (started: false)
