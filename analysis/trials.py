@@ -48,7 +48,8 @@ FLUENCY_FIELDS = ("human_idle", "robot_idle", "concurrent_activity", "functional
 ID_COLUMNS = ("participant", "condition", "repetition", "position", "training", "completed",
               "censored")
 #: extra manifest-like columns a CSV exported from a study may carry; not measures
-_BOOKKEEPING = ("seed", "log_path", "status", "sha256", "study", "steps", "excluded")
+_BOOKKEEPING = ("seed", "log_path", "status", "sha256", "study", "steps", "excluded",
+                "human_source")
 
 
 @dataclass

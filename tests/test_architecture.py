@@ -166,6 +166,21 @@ def test_the_planner_and_the_analysis_import_nothing_of_the_study(layer, above):
     assert {m: t for m, t in bad.items() if t} == {}
 
 
+def test_only_the_manifest_speaks_sql():
+    """`runner/manifest.py` owns every table and query of study.sqlite: no other module of the
+    package imports sqlite3 (a query written elsewhere would have to)."""
+    import ast
+
+    users = set()
+    for name, path in _modules().items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            if any(n.split(".")[0] == "sqlite3" for n in names):
+                users.add(name)
+    assert users == {"commplan_study.runner.manifest"}
+
+
 def test_no_file_names_the_old_design_notes():
     hits = [str(p.relative_to(ROOT)) for p in ROOT.rglob("*")
             if p.is_file() and p.suffix in (".py", ".md", ".toml", ".txt", ".cfg")

@@ -79,6 +79,8 @@ def run(args: argparse.Namespace) -> int:
     if source.is_dir():   # a study's questionnaires, if its participants answered any
         result.questionnaire = questionnaire(source, result.conditions)
     print(text.accounting(result), file=sys.stderr)
+    for warning in result.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
 
     out = Path(args.out) if args.out else tables.results_dir(source)
     # everything rendered first, written after: an error leaves no half-written result set

@@ -38,6 +38,7 @@ from typing import Annotated, Literal
 from pydantic import (BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator,
                       model_validator)
 
+from commplan_study.design import BUILTIN  # noqa: F401 - also read as protocol.BUILTIN
 from commplan_study.design.questionnaire import QuestionnaireSection
 from commplan_study.errors import BadInput, read_input
 from commplan_study.humans import simulated  # the population of simulated participants
@@ -49,7 +50,6 @@ from planner.kitchen.settings import RobotSettings
 from planner.kitchen.task import TaskParams
 from planner.solver.settings import DespotSettings
 
-BUILTIN = ("hri2020", "hri2020-live", "hri2020-pool", "quick", "demo")
 # the study name is written into every log's metadata and the manifest: a plain name
 _NAME_RE = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
 

@@ -15,6 +15,7 @@ from pathlib import Path
 from commplan_study import __version__
 from commplan_study.design.protocol import Protocol
 from commplan_study.files import marked_block, publish_block, write_all
+from commplan_study.runner.manifest import read_meta
 from planner.kitchen.comm import MESSAGE_KINDS, MESSAGE_TYPE, ROBOT_MESSAGES
 
 RESULTS_JSON = "results/results.json"
@@ -102,23 +103,12 @@ def hypothesis(measure: dict, better: str, than: str) -> dict:
     return {"better": better, "than": than, "difference": diff, "verdict": verdict, "why": why}
 
 
-def study_meta(study: Path) -> dict[str, str]:
-    """The `study` table of STUDY's manifest (read-only), {} if it has none yet."""
-    import sqlite3
-
-    manifest = study / "study.sqlite"
-    if not manifest.is_file():
-        return {}
-    with sqlite3.connect(f"file:{manifest}?mode=ro", uri=True) as conn:
-        return dict(conn.execute("SELECT key, value FROM study").fetchall())
-
-
 def _study_used_learned_model(out: Path) -> bool:
     """Whether the study's manifest records the sha256 of the model this pipeline learned."""
     from commplan_study.files import sha256_file
 
     learned = out / "model" / "interim_model.npz"
-    return learned.is_file() and study_meta(out / "study").get("model_sha256") == sha256_file(learned)
+    return learned.is_file() and read_meta(out / "study").get("model_sha256") == sha256_file(learned)
 
 
 def results_document(out: Path, protocol: Protocol, model_info: dict, study_info: dict,

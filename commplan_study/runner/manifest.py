@@ -277,3 +277,38 @@ def read_trials(manifest: str | Path):
             return pd.read_sql_query("SELECT * FROM trials", conn)
     except (sqlite3.DatabaseError, pd.errors.DatabaseError) as exc:
         raise BadInput(f"{manifest}: cannot read table 'trials' ({exc})") from None
+
+
+def completed_trials(conn: sqlite3.Connection, participant: str | None = None) -> list[dict]:
+    """The completed trials of a manifest (of one participant, if given), in the order of
+    participant and position: position, participant, condition, repetition, training, log_path
+    and the stored summary (a dict; {} where none or unreadable)."""
+    where, args = ("AND participant=? ", (participant,)) if participant is not None else ("", ())
+    out = []
+    for row in conn.execute(
+            "SELECT participant, position, condition, repetition, training, log_path, "
+            f"summary_json FROM trials WHERE status='completed' {where}"
+            "ORDER BY participant, position", args):
+        try:
+            summary = json.loads(row[6]) if row[6] else {}
+        except json.JSONDecodeError:
+            summary = {}
+        out.append({"participant": row[0], "position": row[1], "condition": row[2],
+                    "repetition": row[3], "training": bool(row[4]), "log_path": row[5],
+                    "summary": summary})
+    return out
+
+
+def read_completed(study: Path) -> list[dict]:
+    """`completed_trials` of a study directory's manifest, read-only."""
+    with sqlite3.connect(f"file:{Path(study) / MANIFEST}?mode=ro", uri=True) as conn:
+        return completed_trials(conn)
+
+
+def read_meta(study: Path) -> dict[str, str]:
+    """The `study` table of a study directory's manifest (read-only), {} if it has none yet."""
+    manifest = Path(study) / MANIFEST
+    if not manifest.is_file():
+        return {}
+    with sqlite3.connect(f"file:{manifest}?mode=ro", uri=True) as conn:
+        return dict(conn.execute("SELECT key, value FROM study").fetchall())

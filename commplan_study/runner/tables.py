@@ -63,7 +63,8 @@ def from_study(path: str | os.PathLike, fluency: bool = False,
         rec = {"participant": str(row.participant), "condition": str(row.condition),
                "repetition": row.repetition, "position": row.position,
                "training": bool(row.training), "status": row.status,
-               "log_path": row.log_path, "sha256": getattr(row, "sha256", None)}
+               "log_path": row.log_path, "sha256": getattr(row, "sha256", None),
+               "human_source": getattr(row, "human_source", None)}
         summary = None
         if row.status == "completed":
             summary = _stored_summary(row, manifest, path)
