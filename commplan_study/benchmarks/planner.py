@@ -77,7 +77,7 @@ def _quality_trial(name: str, k: int, seed: int, settings: dict):
 
 
 def counted_trial(task, cm, policy, human, trial_seed: int, max_steps: int = DEFAULT_MAX_STEPS):
-    """One unlogged trial: (summary, wall seconds, robot messages by type)."""
+    """One unlogged trial: (summary, wall seconds, robot messages by type, conflicts)."""
     steps = _Steps()
     t0 = time.perf_counter()
     s = run_trial(task, cm, policy, human, trial_seed, writer=steps, max_steps=max_steps)
@@ -85,7 +85,20 @@ def counted_trial(task, cm, policy, human, trial_seed: int, max_steps: int = DEF
     said = [r["robot"]["message"] for r in steps.records if r["robot"]["message"] is not None]
     by_type = {kind: sum(comm.MESSAGE_TYPE[comm.ROBOT_MESSAGES.index(m)] == kind for m in said)
                for kind in comm.MESSAGE_KINDS}
-    return s, wall, by_type
+    return s, wall, by_type, conflict_counts(steps.records)
+
+
+CONFLICTS = ("collisions", "safety_stops", "occlusion_stops", "commitment_penalties")
+
+
+def conflict_counts(records) -> dict:
+    """A trial's conflicts, counted over its step records: collisions, safety-stop steps,
+    occlusion-stop steps (the arm held because the sensing lost her hand) and broken commitments
+    (an informed intent the robot did not keep: Eq. 1's commitment penalty)."""
+    return {"collisions": sum(bool(r["collision"]) for r in records),
+            "safety_stops": sum(bool(r["safety_stop"]) for r in records),
+            "occlusion_stops": sum(bool(r.get("occlusion_stop", False)) for r in records),
+            "commitment_penalties": sum(r["reward"].get("commitment", 0.0) < 0 for r in records)}
 
 
 _policy_cache: dict = {}
@@ -125,14 +138,14 @@ class _Steps:
         pass
 
 
-def her_own_pace(k: int, seed: int) -> int:
-    """Steps participant k (her paired trials' seed) takes to make her four sandwiches with the
-    robot parked at home: her own pace, which no robot can beat (it can only get in her way;
-    common random numbers give her the same dwell times and choices as in the paired trials)."""
-    task, cm = models.default_task(), models.default_comm()
-    h = SimulatedHuman(task, DEFAULT_POPULATION.participant(seed, k), cm)
+def her_own_pace(task, cm, params, trial_seed: int, max_steps: int = DEFAULT_MAX_STEPS) -> int:
+    """Steps the participant with `params` (her paired trials' seed) takes to make her four
+    sandwiches with the robot parked at home: her own pace, which no robot can beat (it can only
+    get in her way; common random numbers give her the same dwell times and choices as in the
+    paired trials)."""
+    h = SimulatedHuman(task, params, cm)
     steps = _Steps()
-    run_trial(task, cm, _Parked(), h, seeds.benchmark_seed(seed, k), writer=steps)
+    run_trial(task, cm, _Parked(), h, trial_seed, writer=steps, max_steps=max_steps)
     done = task.human_progress.max()
     return next((r["step"] + 1 for r in steps.records
                  if task.human_progress[r["next_state"]] == done), len(steps.records))
@@ -188,21 +201,21 @@ def bench_planner(*, trials: int, time_budget: float, effort: int | None, seed: 
                    for name, k in jobs}
         for fut in as_completed(futures):
             name, k = futures[fut]
-            s, wall, _ = results[name, k] = fut.result()
+            s, wall, _, _ = results[name, k] = fut.result()
             _log(f"quality: {name:<12} trial {k}/{trials}: reward {s['shared_reward']:.1f}, "
                  f"{s['steps']} steps, {s['n_robot_comm']} messages ({wall:.1f} s)")
     policies = {}
     for name in CONDITIONS:
         runs = [results[name, k] for k in range(1, trials + 1)]
-        rewards = [s["shared_reward"] for s, _, _ in runs]
-        comms = [s["n_robot_comm"] for s, _, _ in runs]
-        wall = [w for _, w, _ in runs]
+        rewards = [s["shared_reward"] for s, _, _, _ in runs]
+        comms = [s["n_robot_comm"] for s, _, _, _ in runs]
+        wall = [w for _, w, _, _ in runs]
         r = np.asarray(rewards)
         policies[name] = {"n": trials, "mean_shared_reward": float(r.mean()),
                           "se": float(r.std(ddof=1) / np.sqrt(trials)) if trials > 1 else 0.0,
                           "mean_robot_comm": float(np.mean(comms)), "rewards": rewards,
                           "mean_robot_comm_by_type": {
-                              kind: float(np.mean([b[kind] for _, _, b in runs]))
+                              kind: float(np.mean([b[kind] for _, _, b, _ in runs]))
                               for kind in comm.MESSAGE_KINDS},
                           "mean_trial_wall_s": float(np.mean(wall))}
     out["policies"] = policies
@@ -213,7 +226,9 @@ def bench_planner(*, trials: int, time_budget: float, effort: int | None, seed: 
                               "se": float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0}
     out["paired_differences"] = gaps
     # the room that communication has: how far Silent's team time is above her own pace
-    pace = np.array([her_own_pace(k, seed) for k in range(1, trials + 1)], dtype=float)
+    pace = np.array([her_own_pace(task, cm, DEFAULT_POPULATION.participant(seed, k),
+                                  seeds.benchmark_seed(seed, k)) for k in range(1, trials + 1)],
+                    dtype=float)
     silent_steps = np.array([results["Silent", k][0]["steps"] for k in range(1, trials + 1)], float)
     d = silent_steps - pace
     out["her_own_pace"] = {"mean_steps": float(pace.mean()),

@@ -25,7 +25,7 @@ import numpy as np
 from scipy import stats
 
 from commplan_study import models, seeds
-from commplan_study.benchmarks.planner import counted_trial
+from commplan_study.benchmarks.planner import CONFLICTS, counted_trial, her_own_pace
 from commplan_study.conditions import make_policy
 from commplan_study.design.protocol import Protocol, parse_protocol, with_overrides
 from commplan_study.errors import BadInput
@@ -60,23 +60,48 @@ _CACHE: dict = {}
 
 
 def _trial(raw: bytes, path: str, overrides: dict, condition: str, k: int) -> dict:
-    """One paired trial (worker side): pilot person k at one grid point."""
+    """One paired trial (worker side): pilot person k at one grid point. Condition `pace`: her
+    own pace, the robot parked at home (benchmarks.planner.her_own_pace)."""
     key = (raw, tuple(sorted(overrides.items())))
     proto = _CACHE.get(key)
     if proto is None:
         proto = _CACHE[key] = with_overrides(parse_protocol(raw, path), overrides)
     task = models.default_task(proto.task_params())
     cm = models.default_comm(proto.comm_params())
+    pilot = proto.settings.pilot.seed
+    params = proto.population().participant(pilot, k)
+    if condition == PACE:
+        return {"steps": her_own_pace(task, cm, params, seeds.benchmark_seed(pilot, k),
+                                      proto.study.max_steps)}
     pkey = (key, condition)
     policy = _CACHE.get(pkey)
     if policy is None:
         policy = _CACHE[pkey] = make_policy(condition, task, cm, proto.planner_settings(),
                                             model_path=proto.model_path())
-    pilot = proto.settings.pilot.seed
-    human = SimulatedHuman(task, proto.population().participant(pilot, k), cm)
-    summary, wall, by_type = counted_trial(task, cm, policy, human, seeds.benchmark_seed(pilot, k),
-                                           proto.study.max_steps)
-    return {"summary": summary, "wall_s": wall, "by_type": by_type}
+    human = SimulatedHuman(task, params, cm)
+    summary, wall, by_type, conflicts = counted_trial(
+        task, cm, policy, human, seeds.benchmark_seed(pilot, k), proto.study.max_steps)
+    return {"summary": summary, "wall_s": wall, "by_type": by_type, "conflicts": conflicts}
+
+
+PACE = "pace"  # the parked robot: her own pace, the floor of every condition's task time
+
+
+def headroom(rows: dict, pace: dict) -> dict:
+    """What is left for a robot to win: her own pace (steps, the robot parked), each condition's
+    steps above it (mean, 95 % CI over the paired people) and its conflicts per trial."""
+    people = sorted(set(pace).intersection(*(set(r) for r in rows.values())))
+    floor = np.array([pace[k]["steps"] for k in people], float)
+    out = {"n": len(people), "pace_steps": float(floor.mean()) if people else float("nan"),
+           "conditions": {}}
+    for c, r in rows.items():
+        steps = np.array([r[k]["summary"]["steps"] for k in people], float)
+        out["conditions"][c] = {
+            "steps": float(steps.mean()),
+            "above_pace": mean_ci(steps - floor),
+            **{name: float(np.mean([r[k]["conflicts"][name] for k in people]))
+               for name in CONFLICTS}}
+    return out
 
 
 def contrasts(conditions) -> list[tuple[str, str]]:
@@ -85,7 +110,9 @@ def contrasts(conditions) -> list[tuple[str, str]]:
 
 
 def _point_figures(rows: dict) -> dict:
-    """rows[condition][k] -> the point's per-condition figures and paired contrasts."""
+    """rows[condition][k] -> the point's per-condition figures, paired contrasts and headroom
+    (rows[PACE]: her own pace)."""
+    pace = rows.pop(PACE, None)
     people = sorted(set.intersection(*(set(r) for r in rows.values())))
     reward = {c: np.array([rows[c][k]["summary"]["shared_reward"] for k in people]) for c in rows}
     out = {"conditions": {}, "contrasts": {}}
@@ -100,25 +127,32 @@ def _point_figures(rows: dict) -> dict:
                                  for t in comm.MESSAGE_KINDS}}
     for a, b in contrasts(rows):
         out["contrasts"][f"{a} - {b}"] = mean_ci(reward[a] - reward[b])
+    if pace is not None:
+        out["headroom"] = headroom(rows, pace)
     return out
 
 
 def run_sweep(protocol: Protocol, sets: list[tuple[str, list]], *, trials: int | None = None,
-              workers: int = 1, conditions=CONDITIONS, progress: bool = True) -> dict:
+              workers: int = 1, conditions=CONDITIONS, progress: bool = True,
+              pace: bool = True, need_contrast: bool = True) -> dict:
     """The `sweep --json` document (module doc). `conditions`: CommPlan and at least one of the
-    others (a sweep of the search effort needs only CommPlan and Silent)."""
+    others (a sweep of the search effort needs only CommPlan and Silent), or, for `headroom`,
+    any of them. `pace`: also her own pace, for every point's headroom."""
     conditions = [c for c in CONDITIONS if c in conditions]
-    if "CommPlan" not in conditions or len(conditions) < 2:
+    if need_contrast and ("CommPlan" not in conditions or len(conditions) < 2):
         raise BadInput("expected CommPlan and at least one of Silent, Hand-crafted",
                        field="conditions")
+    if not conditions:
+        raise BadInput(f"expected some of {', '.join(CONDITIONS)}", field="conditions")
     points = grid(sets)
     for p in points:  # every point validated before any trial runs
         with_overrides(protocol, p)
     n = trials or protocol.settings.pilot.participants
     if n < 2:   # a paired difference's SE and confidence interval need two people
         raise BadInput("expected at least 2 paired trials per point", field="trials", value=n)
-    jobs = [(i, c, k) for i, _ in enumerate(points) for k in range(1, n + 1) for c in conditions]
-    rows = [{c: {} for c in conditions} for _ in points]
+    run = conditions + [PACE] * pace
+    jobs = [(i, c, k) for i, _ in enumerate(points) for k in range(1, n + 1) for c in run]
+    rows = [{c: {} for c in run} for _ in points]
     args = (protocol.raw, str(protocol.path))
 
     with trial_progress(progress, len(jobs), 0) as bar:
@@ -214,8 +248,28 @@ def render(result: dict, figure_href: str) -> str:
         where = ", ".join(f"{k.split('.', 1)[1]} = {v}" for k, v in p["set"].items())
         lines.append("| " + " | ".join([where, *(format_condition(p["conditions"][c]) for c in cs),
                                         *(format_ci(p["contrasts"][n]) for n in pairs)]) + " |")
+    for p in result["points"]:
+        if "headroom" in p:
+            where = ", ".join(f"{k.split('.', 1)[1]} = {v}" for k, v in p["set"].items())
+            lines += ["", f"**{where or 'the protocol as written'}**: "
+                      + render_headroom(p["headroom"])[0], *render_headroom(p["headroom"])[1:]]
     lines += ["", f"![{', '.join(result['settings'])}: paired differences]({figure_href})", ""]
     return "\n".join(lines)
+
+
+def render_headroom(h: dict) -> list[str]:
+    """The headroom table (sweep.headroom) as Markdown lines."""
+    lines = [f"Headroom on {h['n']} paired people: her own pace (the robot parked at home) "
+             f"{h['pace_steps']:.1f} steps ({h['pace_steps'] * 0.3:.1f} s at 0.3 s a step); each "
+             f"condition's steps above it (mean [95 % t CI]) and conflicts per trial.", "",
+             "| condition | steps | above her pace | collisions | safety stops | occlusion stops "
+             "| commitment penalties |", "|---|---|---|---|---|---|---|"]
+    for c, r in h["conditions"].items():
+        a = r["above_pace"]
+        lines.append(f"| {c} | {r['steps']:.1f} | {a['mean']:+.1f} [{a['ci95'][0]:+.1f}, "
+                     f"{a['ci95'][1]:+.1f}] | {r['collisions']:.2f} | {r['safety_stops']:.1f} | "
+                     f"{r['occlusion_stops']:.1f} | {r['commitment_penalties']:.2f} |")
+    return lines
 
 
 def readme_markers(name: str) -> tuple[str, str]:

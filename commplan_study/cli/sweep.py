@@ -33,6 +33,20 @@ def add_parser(sub) -> None:
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(func=run_sweep_command)
 
+    p = sub.add_parser("headroom", help="her own pace, each condition's steps above it and its "
+                                        "conflicts, on the protocol's pilot population")
+    p.add_argument("protocol", help="a protocol file or a built-in protocol (hri2020, quick)")
+    p.add_argument("--set", dest="sets", action="append", type=setting_values, default=[],
+                   metavar="SECTION.FIELD=a,b",
+                   help="as sweep's --set (e.g. planner.budget.trials=40); a table per point")
+    p.add_argument("--trials", type=positive_int, default=None,
+                   help="pilot people (default: pilot.participants)")
+    p.add_argument("--workers", type=positive_int, default=1, help="processes (default 1)")
+    p.add_argument("--conditions", type=condition_list, default=None, metavar="C,C",
+                   help="any of Silent, Hand-crafted, CommPlan (default all three)")
+    p.add_argument("--json", action="store_true", help="one JSON document on stdout")
+    p.set_defaults(func=run_headroom_command)
+
 
 def condition_list(text: str) -> list[str]:
     from commplan_study.benchmarks.sweep import CONDITIONS
@@ -91,5 +105,23 @@ def run_sweep_command(args) -> int:
     lines.append(f"figure: {out} (result: {out.with_suffix('.json')})")
     if readme is not None:
         lines.append(f"README block 'sweep {out.stem}' and docs/{out.stem}.* written")
+    emit(args, result, lines)
+    return 0
+
+
+def run_headroom_command(args) -> int:
+    from commplan_study.benchmarks import sweep
+    from commplan_study.design.protocol import load_protocol
+
+    proto = load_protocol(args.protocol)
+    result = sweep.run_sweep(proto, args.sets, trials=args.trials, workers=args.workers,
+                             conditions=args.conditions or sweep.CONDITIONS, need_contrast=False)
+    lines = [f"{result['protocol']}: pilot population seed {result['pilot_seed']}"]
+    for p in result["points"]:
+        where = ", ".join(f"{k}={v}" for k, v in p["set"].items())
+        if where:
+            lines.append(f"{where}:")
+        lines += sweep.render_headroom(p["headroom"])
+        lines.append("")
     emit(args, result, lines)
     return 0

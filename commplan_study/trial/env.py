@@ -117,7 +117,8 @@ class KitchenEnv:
             "comm_state": cm.describe(s_rc),
             "belief": None if belief is None else {
                 g: float(p) for g, p in zip(comm.SUBGOALS, belief)},
-            "reward": {"task": r_task, "comm": r_comm, "total": r_task + r_comm},
+            "reward": {"task": r_task, "comm": r_comm, "total": r_task + r_comm,
+                       "commitment": float(bonus)},
             "collision": bool(task.collision[s, a_h, a_r]),
             "safety_stop": bool(task.safety_stop[s, a_r]),
             "terminated": terminated,
