@@ -19,6 +19,7 @@ from typing import NamedTuple, Protocol
 import numpy as np
 
 from planner import comm
+from planner.pomdp import message_legality
 from planner.task import (GO_CUP, GO_REFILL, HAVE_INGREDIENTS, L1, L2, L5, NEED_INGREDIENTS,
                           KitchenTask)
 
@@ -217,6 +218,10 @@ class HandCrafted(PlannedPolicy):
         super().__init__(*args, **kwargs)
         self.ambiguity = float(ambiguity)
         self.ask_once, self.inform_once = bool(ask_once), bool(inform_once)
+        # the rule CommPlan's messages obey (pomdp.message_legality): no inform about an activity
+        # already done or not needed (a refill with the pitcher holding what the cups need),
+        # which could only be broken and paid for with the commitment penalty
+        self.legal = message_legality(self.pomdp.task)
 
     def reset(self, observation, rng):
         super().reset(observation, rng)
@@ -254,14 +259,18 @@ class HandCrafted(PlannedPolicy):
             p_l2 = self.belief[L2] + self.belief[L5] * T_px[f, L5, L2]
             likely = "left" if p_l1 > p_l2 else "right" if p_l2 > p_l1 else None
             pending = int(cm.decode(s_rc)[3])
-            if robot_side is not None and robot_side == likely and pending == 0:
-                return comm.COMMAND_L2 if robot_side == "left" else comm.COMMAND_L1
+            command = comm.COMMAND_L2 if robot_side == "left" else comm.COMMAND_L1
+            if robot_side is not None and robot_side == likely and pending == 0 \
+                    and self.legal[s, command]:
+                return command
         # the robot has selected a new activity: a target other than the one it pursued last step
         self._watching = True
         if going is not None and going != self._last_going and not (
-                self.inform_once and going in self._announced):
+                self.inform_once and going in self._announced) \
+                and self.legal[s, self.INFORM_FOR_TARGET[going]]:
             return self.INFORM_FOR_TARGET[going]
-        if self.belief.max() < self.ambiguity and not (self.ask_once and self._asked):
+        if self.belief.max() < self.ambiguity and not (self.ask_once and self._asked) \
+                and self.legal[s, comm.ASK]:
             return comm.ASK
         return comm.NO_MESSAGE
 

@@ -22,6 +22,7 @@ import numpy as np
 
 from commplan_study import models, seeds
 from commplan_study.conditions import DEFAULT_PLANNER, make_policy
+from commplan_study.design.protocol import parse_protocol
 from commplan_study.errors import BadInput
 from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
 from commplan_study.trial.env import DEFAULT_MAX_STEPS
@@ -67,12 +68,23 @@ class _Timed:
         self.decision_s.append(self._pending + time.perf_counter() - t0)
 
 
-def _quality_trial(name: str, k: int, seed: int, settings: dict):
-    """One paired trial (worker side): policy `name` against participant k."""
-    task, cm = models.default_task(), models.default_comm()
+def _models(protocol: tuple | None):
+    """(task, comm model, population) of a protocol given as (raw bytes, path), or the package's
+    defaults for None."""
+    if protocol is None:
+        return models.default_task(), models.default_comm(), DEFAULT_POPULATION
+    proto = parse_protocol(*protocol)
+    return (models.default_task(proto.task_params()), models.default_comm(proto.comm_params()),
+            proto.population())
+
+
+def _quality_trial(name: str, k: int, seed: int, settings: dict, protocol: tuple | None = None):
+    """One paired trial (worker side): policy `name` against participant k of the protocol's
+    population."""
+    task, cm, population = _models(protocol)
     pol = _policy_cache.get(name) or _policy_cache.setdefault(
         name, make_policy(name, task, cm, settings=settings))
-    h = SimulatedHuman(task, DEFAULT_POPULATION.participant(seed, k), cm)
+    h = SimulatedHuman(task, population.participant(seed, k), cm)
     return counted_trial(task, cm, pol, h, seeds.benchmark_seed(seed, k))
 
 
@@ -153,11 +165,16 @@ def her_own_pace(task, cm, params, trial_seed: int, max_steps: int = DEFAULT_MAX
 
 def bench_planner(*, trials: int, time_budget: float, effort: int | None, seed: int,
                   latency_steps: int | None, scenarios: int | None = None,
-                  workers: int = 2, skip_latency: bool = False, pomdp_py_trials: int = 3) -> dict:
+                  workers: int = 2, skip_latency: bool = False, pomdp_py_trials: int = 3,
+                  protocol=None) -> dict:
+    """The figures (module doc). `protocol`: whose task, communication and population the trials
+    use (a design.protocol.Protocol; None: the package's defaults)."""
     if time_budget <= 0:
         raise BadInput(f"expected seconds > 0, got {time_budget}", field="time_budget")
-    task, cm = models.default_task(), models.default_comm()
-    out: dict = {"time_budget_s": time_budget}
+    spec = None if protocol is None else (protocol.raw, str(protocol.path))
+    task, cm, population = _models(spec)
+    out: dict = {"time_budget_s": time_budget,
+                 "protocol": None if protocol is None else protocol.study.name}
 
     # latency: one full CommPlan trial with the wall-clock budget
     live_settings = {"budget": {"time_s": time_budget}}
@@ -166,7 +183,7 @@ def bench_planner(*, trials: int, time_budget: float, effort: int | None, seed: 
     live = make_policy("CommPlan", task, cm, settings=live_settings)
     if not skip_latency:
         timed = _Timed(live)
-        human = SimulatedHuman(task, DEFAULT_POPULATION.participant(seed, 1), cm)
+        human = SimulatedHuman(task, population.participant(seed, 1), cm)
         _log(f"latency: one CommPlan trial at {time_budget} s per decision ...")
         t0 = time.perf_counter()
         summary = run_trial(task, cm, timed, human, seed,
@@ -197,7 +214,7 @@ def bench_planner(*, trials: int, time_budget: float, effort: int | None, seed: 
     jobs = [(name, k) for k in range(1, trials + 1) for name in CONDITIONS]
     results = {}
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-        futures = {pool.submit(_quality_trial, name, k, seed, settings): (name, k)
+        futures = {pool.submit(_quality_trial, name, k, seed, settings, spec): (name, k)
                    for name, k in jobs}
         for fut in as_completed(futures):
             name, k = futures[fut]
@@ -226,7 +243,7 @@ def bench_planner(*, trials: int, time_budget: float, effort: int | None, seed: 
                               "se": float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0}
     out["paired_differences"] = gaps
     # the room that communication has: how far Silent's team time is above her own pace
-    pace = np.array([her_own_pace(task, cm, DEFAULT_POPULATION.participant(seed, k),
+    pace = np.array([her_own_pace(task, cm, population.participant(seed, k),
                                   seeds.benchmark_seed(seed, k)) for k in range(1, trials + 1)],
                     dtype=float)
     silent_steps = np.array([results["Silent", k][0]["steps"] for k in range(1, trials + 1)], float)

@@ -36,7 +36,9 @@ def add_parser(sub) -> None:
     p.add_argument("--pomdp-py-trials", type=nonneg_int, default=None,
                    help="paired trials of the pomdp_py side-by-side (needs the `bench` extra; "
                         "default 3 when it is installed, else skipped; 0 skips it)")
-    p.add_argument("--protocol", default="quick", help="protocol for `bench study` (default quick)")
+    p.add_argument("--protocol", default=None,
+                   help="protocol: `bench study` runs it (default quick); `bench planner` takes "
+                        "its task, communication and population (default hri2020)")
     p.add_argument("--runs-tag", type=nonneg_int, default=120,
                    help="`bench solver`: runs of Tag (default 120)")
     p.add_argument("--runs-rocksample", type=nonneg_int, default=50,
@@ -128,6 +130,7 @@ def _print_solver(r: dict) -> None:
 def run(args) -> int:
     from commplan_study.benchmarks.planner import bench_planner  # imported when the command runs
     from commplan_study.benchmarks.study import bench_study
+    from commplan_study.design.protocol import load_protocol
 
     if args.what == "solver":
         result = _solver(args)
@@ -138,7 +141,7 @@ def run(args) -> int:
             _print_solver(result)
         return 0
     if args.what == "study":
-        result = bench_study(args.protocol, workers_list=(1, 2), json=args.json)
+        result = bench_study(args.protocol or "quick", workers_list=(1, 2), json=args.json)
         if args.json:
             json.dump(result, sys.stdout, indent=2)
             sys.stdout.write("\n")
@@ -153,7 +156,8 @@ def run(args) -> int:
     result = bench_planner(trials=args.trials, time_budget=args.time_budget, effort=args.effort,
                            seed=args.seed, latency_steps=args.latency_steps,
                            scenarios=args.scenarios, workers=args.workers,
-                           skip_latency=args.skip_latency, pomdp_py_trials=pomdp_py_trials)
+                           skip_latency=args.skip_latency, pomdp_py_trials=pomdp_py_trials,
+                           protocol=load_protocol(args.protocol or "hri2020"))
     if args.json:
         json.dump(result, sys.stdout, indent=2)
         sys.stdout.write("\n")

@@ -22,8 +22,10 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=nonneg_int, default=0, help="trial seed (default 0)")
     p.add_argument("--out", required=True, help="the MCAP log to write (a new file)")
     p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    p.add_argument("--protocol", default="hri2020",
+                   help="whose population, task, communication and planner settings (default hri2020)")
     p.add_argument("--participant", type=positive_int, default=1,
-                   help="index k of the simulated participant in the default population (default 1)")
+                   help="index k of the simulated participant in the protocol's population (default 1)")
     p.add_argument("--study-seed", type=nonneg_int, default=0,
                    help="seed of the population draw (default 0)")
     p.add_argument("--model", default=None,
@@ -52,12 +54,15 @@ def run_model_info(args) -> int:
 
 def one_trial(condition: str | None, seed: int, out: Path, *, participant: int = 1,
               study_seed: int = 0, max_steps: int | None = None, realtime: bool = False,
-              overwrite: bool = False, model: Path | None = None) -> dict:
-    """Run one logged trial of `condition` against simulated participant k; returns the summary."""
+              overwrite: bool = False, model: Path | None = None,
+              protocol: str = "hri2020") -> dict:
+    """Run one logged trial of `condition` against simulated participant k of the protocol's
+    population (with its task, communication and planner settings); returns the summary."""
     from commplan_study import models
-    from commplan_study.conditions import DEFAULT_PLANNER, make_policy
+    from commplan_study.conditions import make_policy
+    from commplan_study.design.protocol import load_protocol
     from commplan_study.files import check_output_file
-    from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
+    from commplan_study.humans.simulated import SimulatedHuman
     from commplan_study.learning.model_file import check_not_demonstrators
     from commplan_study.log import TrialLogWriter
     from commplan_study.trial.env import DEFAULT_MAX_STEPS, check_seed
@@ -65,14 +70,19 @@ def one_trial(condition: str | None, seed: int, out: Path, *, participant: int =
 
     condition = condition or "CommPlan"
     check_seed(seed)
-    task, comm_model = models.default_task(), models.default_comm()
+    proto = load_protocol(protocol)
+    task = models.default_task(proto.task_params())
+    comm_model = models.default_comm(proto.comm_params())
+    model = model if model is not None else proto.model_path()
     check_not_demonstrators(model, study_seed, [participant], "--study-seed/--participant")
-    policy = make_policy(condition, task, comm_model, model_path=model)
+    settings = proto.planner_settings()
+    policy = make_policy(condition, task, comm_model, settings, model_path=model)
     check_output_file(out, ".mcap", field="out", overwrite=overwrite)
-    human = SimulatedHuman(task, DEFAULT_POPULATION.participant(study_seed, participant), comm_model)
+    human = SimulatedHuman(task, proto.population().participant(study_seed, participant),
+                           comm_model)
     meta = trial_metadata(condition=condition, seed=seed, task=task, comm_model=comm_model,
                           human=human, participant=f"P{participant:02d}",
-                          planner_settings=DEFAULT_PLANNER)   # no protocol: the package defaults
+                          protocol_sha256=proto.sha256, planner_settings=settings)
     writer = TrialLogWriter(out, meta)
     return run_trial(task, comm_model, policy, human, seed, writer=writer,
                      max_steps=max_steps or DEFAULT_MAX_STEPS,
@@ -85,7 +95,8 @@ def run_trial_command(args) -> int:
     summary = one_trial(args.condition, args.seed, out, participant=args.participant,
                         study_seed=args.study_seed, max_steps=args.max_steps,
                         realtime=args.realtime, overwrite=args.overwrite,
-                        model=Path(args.model) if args.model else None)
+                        model=Path(args.model) if args.model else None,
+                        protocol=args.protocol)
     wall = time.perf_counter() - t0
     payload = {**summary, "log": str(out)}
     lines = [f"trial written to {out} ({wall:.2f} s wall)"] + [

@@ -190,6 +190,7 @@ class SimulatedHuman:
         self.comm = comm_model
         nx, ny = task.nx, task.ny
         self._lm_xy = {k: np.array(v) for k, v in task.landmarks.items()}
+        self._landmark_at = {tuple(v): k for k, v in task.landmarks.items()}
         # where she keeps clear while the arm works at a landmark: within the safety radius of
         # the end effector there or of any waypoint of the arm's path to it (its way out)
         r = task.params.safety_radius
@@ -370,10 +371,29 @@ class SimulatedHuman:
                 a_h = self._step_toward(here, self._lm_xy[self.subgoal], robot_xy)
             if rng.random() < self.p.motion_noise:
                 a_h = int(rng.integers(0, len(HUMAN_MOVES)))
+            if a_h == HUMAN_WAIT:
+                a_h = self._no_unmeant_work(here, stage, robot_xy)
         utterance = self._utter(message)
         self._speaking_left -= 1
         self._t += 1
         return a_h, utterance
+
+    def _no_unmeant_work(self, here: np.ndarray, stage: int, robot_xy: np.ndarray) -> int:
+        """A wait on a landmark whose activity the stage needs finishes that activity (the task's
+        rule). Unless it is the landmark she is working at, she did not mean it (a random step
+        took her there, or the arm blocks her way back): she steps on instead, toward her
+        subgoal, else anywhere but into the arm, so that no activity is done without her dwell."""
+        name = self._landmark_at.get(tuple(here))
+        if stage < 0 or name is None or name == self.subgoal or not self._stage_needs(name, stage):
+            return HUMAN_WAIT
+        if self.subgoal is not None:
+            a = self._step_toward(here, self._lm_xy[self.subgoal], robot_xy)
+            if a != HUMAN_WAIT:
+                return a
+        moves = [a for a in (HUMAN_UP, HUMAN_DOWN, HUMAN_LEFT, HUMAN_RIGHT)
+                 if self._on_grid(here + HUMAN_MOVES[a])
+                 and not np.array_equal(here + HUMAN_MOVES[a], robot_xy)]
+        return int(self.rng.choice(moves)) if moves else HUMAN_WAIT
 
     @staticmethod
     def _stage_needs(subgoal: str, stage: int) -> bool:
