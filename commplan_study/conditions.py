@@ -16,7 +16,7 @@ from planner import comm
 from planner.despot import Despot
 from planner.policies import GreedyNoComm, HandCrafted, PlannedPolicy, Policy
 from planner.pomdp import KitchenPOMDP
-from planner.task import ROBOT_ACTIONS, KitchenTask
+from planner.task import ROBOT_ACTIONS, KitchenTask, TaskParams
 
 CONDITIONS = ("Silent", "Hand-crafted", "CommPlan", "Oracle", "greedy")
 
@@ -41,7 +41,8 @@ def make_policy(condition: str, task: KitchenTask, comm_model: comm.CommModel,
     cfg = {**DEFAULT_PLANNER, **(settings or {})}
     if human_model is None:
         human_model = default_human_model(tuple(sorted(cfg.get("human_model", {}).items())),
-                                          None if model_path is None else str(model_path))
+                                          None if model_path is None else str(model_path),
+                                          None if task.params == TaskParams() else task.params)
     messages = tuple(range(len(comm.ROBOT_MESSAGES))) if condition == "CommPlan" else ()
     pomdp = KitchenPOMDP(task, comm_model, human_model, discount=cfg["discount"], messages=messages)
     # a message must beat the default (silent) action by `message_margin`, a task action by

@@ -77,6 +77,12 @@ class TaskParams:
     refill_mean_steps: float = 24.0
     pitcher_capacity: int = 2  # cups per fill: with four cups the pitcher is refilled at least once
     safety_radius: int = 1
+    # The arm's speed: steps it takes per waypoint of its path (each waypoint is held that many
+    # steps, so that home to a cup, two waypoints, takes 2 * steps_per_waypoint steps). 1: the
+    # arm reaches a cup in 0.6 s. The paper gives no distances or speeds (a UR10's joints reach
+    # 120-180 deg/s, a collaborative setting runs far below that), so a protocol's value is an
+    # assumption it must say.
+    steps_per_waypoint: int = 1
     collision_penalty: float = -10.0
     step_reward: float = -1.0
     timestep_s: float = 0.3
@@ -98,7 +104,11 @@ class KitchenTask:
         self.nx, self.ny = p.grid
         self.n_cells = self.nx * self.ny
         self.landmarks = dict(p.landmarks)
-        self.robot_paths = dict(p.robot_paths)
+        if not (isinstance(p.steps_per_waypoint, int) and p.steps_per_waypoint >= 1):
+            raise ValueError(f"steps_per_waypoint must be an integer >= 1, got {p.steps_per_waypoint}")
+        # the arm's slower motion: each waypoint repeated, one step per repetition
+        self.robot_paths = {name: tuple(xy for xy in path for _ in range(p.steps_per_waypoint))
+                            for name, path in dict(p.robot_paths).items()}
         if set(self.landmarks) != set(LANDMARKS) or set(self.robot_paths) != {"L1", "L2", "L3", "L4", "L6"}:
             raise ValueError("need landmarks L1-L6 and robot paths to L1-L4 and L6")
         self.landmark_cell = {k: self._cell(*v) for k, v in self.landmarks.items()}

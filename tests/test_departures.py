@@ -136,11 +136,19 @@ def test_mirror_is_the_robots_model():
         assert (p.speed, p.dwell_cook, p.pref_l1) == (q.speed, q.dwell_cook, q.pref_l1)
 
 
-def test_the_default_person_departs_from_the_model_in_every_way():
+UNSOURCED = ("listen_slowdown", "interrupt_slowdown", "annoyance", "arm_margin")
+
+
+def test_the_default_person_departs_only_where_a_source_or_the_calibration_says():
+    """hri2020 (issue 28): the unsourced departures are 0 (sensitivity settings, swept); the
+    answer delay (cited) and the conflict channel (fitted, or assumptions that are swept) are not."""
     pop = load_protocol("hri2020").population()
     people = [pop.participant(2020, k) for k in range(1, 16)]
     for f in DEPARTURES:
-        assert any(getattr(p, f) > 0 for p in people), f
+        if f in UNSOURCED:
+            assert all(getattr(p, f) == 0 for p in people), f
+        else:
+            assert any(getattr(p, f) > 0 for p in people), f
     assert min(p.p_c1 for p in people) < 0.5  # some mostly ignore commands
 
 

@@ -8,7 +8,7 @@ import json
 import shlex
 from pathlib import Path
 
-from commplan_study.cli.args import positive_int, setting_values
+from commplan_study.cli.args import nonneg_int, positive_int, setting_values
 from commplan_study.cli.output import emit
 
 
@@ -46,6 +46,22 @@ def add_parser(sub) -> None:
                    help="any of Silent, Hand-crafted, CommPlan (default all three)")
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(func=run_headroom_command)
+
+    p = sub.add_parser("calibrate", help="fit the protocol's conflict parameter on the paper's "
+                                         "Silent row, on the pilot population")
+    p.add_argument("protocol", help="a protocol file or a built-in protocol with a [calibration] table")
+    p.add_argument("--out", default=None,
+                   help="the calibrated protocol to write (default: the protocol file itself)")
+    p.add_argument("--pilot-seed", type=nonneg_int, default=None,
+                   help="population seed of the pilot people (default: the protocol's pilot.seed; "
+                        "the study's seed is refused)")
+    p.add_argument("--participants", type=positive_int, default=None,
+                   help="pilot people per candidate (default: calibration.participants)")
+    p.add_argument("--trials", type=positive_int, default=None,
+                   help="DESPOT trials per decision (default: calibration.trials)")
+    p.add_argument("--workers", type=positive_int, default=1, help="processes (default 1)")
+    p.add_argument("--json", action="store_true", help="one JSON document on stdout")
+    p.set_defaults(func=run_calibrate_command)
 
 
 def condition_list(text: str) -> list[str]:
@@ -123,5 +139,33 @@ def run_headroom_command(args) -> int:
             lines.append(f"{where}:")
         lines += sweep.render_headroom(p["headroom"])
         lines.append("")
+    emit(args, result, lines)
+    return 0
+
+
+def run_calibrate_command(args) -> int:
+    from commplan_study.benchmarks import calibrate
+    from commplan_study.design.protocol import load_protocol, parse_protocol
+    from commplan_study.files import write_text
+
+    proto = load_protocol(args.protocol)
+    out = Path(args.out) if args.out else proto.path
+    result = calibrate.calibrate(proto, workers=args.workers, pilot_seed=args.pilot_seed,
+                                 participants=args.participants, trials=args.trials)
+    text = calibrate.calibrated_text(proto, result)
+    parse_protocol(text.encode(), out)   # the written protocol is a valid one
+    write_text(out, text)
+    result["written"] = str(out)
+    b, t = result["best"], result["targets"]
+    lines = [f"{result['protocol']}: {result['parameter']} fitted on {result['participants']} "
+             f"pilot people (seed {result['pilot_seed']}), {result['trials']} DESPOT trials a "
+             f"decision, {len(result['evaluations'])} evaluations ({result['wall_s'] / 60:.1f} min)",
+             f"  fitted mean {result['fitted']:.4f}: {result['distribution']}",
+             f"  Silent task time {b['task_time_s']:.1f} ± {b['task_time_se']:.1f} s (paper "
+             f"{t['task_time_s']} ± {t['task_time_se']}; z {b['z_task_time']:+.2f}); shared reward "
+             f"{b['shared_reward']:.1f} ± {b['shared_reward_se']:.1f} (paper {t['shared_reward']} "
+             f"± {t['shared_reward_se']}; z {b['z_shared_reward']:+.2f}); objective "
+             f"{result['objective']:.3f}",
+             f"written: {out}"]
     emit(args, result, lines)
     return 0

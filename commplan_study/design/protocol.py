@@ -95,6 +95,8 @@ class TaskSection(_Section):
     """Task MMDP parameters a protocol may set (planner.task.TaskParams)."""
 
     timestep_s: float = Field(gt=0)
+    # the arm's speed: steps per waypoint of its path (planner.task.TaskParams); 1: the old arm
+    steps_per_waypoint: int = Field(default=1, ge=1, le=10)
 
 
 class CommunicationSection(_Section):
@@ -219,6 +221,7 @@ def _check_distribution(cls, d, info):
 
 
 _POPULATION_FIELDS = [f.name for f in dataclasses.fields(simulated.Population)]
+_OPTIONAL_FIELDS = ("hesitation", "misjudge", "occlusion", "intent_share")
 # generated from participants.Population so that a new participant parameter is asked for in
 # every protocol at once, with no second list to keep in step. `preset = "mirror"` makes her the
 # robot's model (simulated.Population.mirror) whatever the distributions say.
@@ -227,7 +230,11 @@ PopulationSection = create_model(
     __base__=_Section,
     __validators__={"_distribution": field_validator(*_POPULATION_FIELDS)(classmethod(_check_distribution))},
     preset=(Literal["none", "mirror"], "none"),
-    **{name: (DistributionSection, ...) for name in _POPULATION_FIELDS},
+    **{name: (DistributionSection, ...) for name in _POPULATION_FIELDS
+       if name not in _OPTIONAL_FIELDS},
+    # the conflict parameters (issue 28): absent, 0 (the participant before them)
+    **{name: (DistributionSection, FixedDist(kind="fixed", value=0.0))
+       for name in _OPTIONAL_FIELDS},
 )
 
 
@@ -242,6 +249,49 @@ class LiveSection(_Section):
     speech: bool = True
 
 
+class CalibrationResult(_Section):
+    """What `calibrate` found (written by it): the fitted mean, the objective there, the pilot
+    people it ran on and their Silent figures."""
+
+    fitted: float
+    objective: float
+    pilot_seed: int
+    participants: int
+    trials: int
+    evaluations: int
+    silent_task_time_s: float
+    silent_task_time_se: float
+    silent_shared_reward: float
+    silent_shared_reward_se: float
+    z_task_time: float
+    z_shared_reward: float
+    package_version: str = ""
+
+
+class CalibrationSection(_Section):
+    """`calibrate`: which population parameter is fitted (the mean of its distribution, spread
+    uniform over [0.5 m, 1.5 m]) to which Table 1 row, on how many pilot people at what effort."""
+
+    parameter: Literal["hesitation", "misjudge", "occlusion"] = "hesitation"
+    bounds: list[float] = [0.0, 1.0]
+    condition: Literal["Silent"] = "Silent"
+    task_time_s: float = Field(gt=0)
+    task_time_se: float = Field(gt=0)
+    shared_reward: float
+    shared_reward_se: float = Field(gt=0)
+    participants: int = Field(default=12, ge=2)
+    trials: int = Field(default=40, ge=1)
+    xatol: float = Field(default=0.02, gt=0)
+    maxiter: int = Field(default=10, ge=1)
+    result: CalibrationResult | None = None
+
+    @model_validator(mode="after")
+    def _bounds(self):
+        if len(self.bounds) != 2 or not 0 <= self.bounds[0] < self.bounds[1] <= 1:
+            raise ValueError(f"bounds: expected 0 <= low < high <= 1, got {list(self.bounds)}")
+        return self
+
+
 class ProtocolSettings(_Section):
     study: StudySection
     task: TaskSection
@@ -252,6 +302,7 @@ class ProtocolSettings(_Section):
     population: PopulationSection  # type: ignore[valid-type]
     live: LiveSection = Field(default_factory=LiveSection)
     questionnaire: QuestionnaireSection = Field(default_factory=QuestionnaireSection)
+    calibration: CalibrationSection | None = None
 
     @model_validator(mode="after")
     def _own_seeds(self):
@@ -303,7 +354,8 @@ class Protocol:
         return None if m is None else Path(os.path.normpath(self.path.parent / m))
 
     def task_params(self) -> TaskParams:
-        return TaskParams(timestep_s=self.settings.task.timestep_s)
+        t = self.settings.task
+        return TaskParams(timestep_s=t.timestep_s, steps_per_waypoint=t.steps_per_waypoint)
 
     def comm_params(self) -> CommParams:
         c = self.settings.communication
@@ -350,9 +402,12 @@ def with_overrides(proto: Protocol, overrides: dict) -> Protocol:
             if name not in _POPULATION_FIELDS:
                 raise BadInput(f"{key!r}: unknown population parameter; expected one of preset, "
                                f"{', '.join(_POPULATION_FIELDS)}", field="set")
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
+            if isinstance(value, dict):   # a whole distribution (calibrate's candidates)
+                value = dict(value)
+            elif isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise BadInput(f"{key}={value!r}: expected a number", field="set")
-            value = {"kind": "fixed", "value": float(value)}
+            else:
+                value = {"kind": "fixed", "value": float(value)}
         table = data.setdefault(section, {})
         for part in path[:-1]:
             table = table.setdefault(part, {})

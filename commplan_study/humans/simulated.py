@@ -120,6 +120,12 @@ class ParticipantParams:
     annoyance: float = 0.0        # compliance lost (multiplicatively) per interrupting message
     answer_delay_s: float = 0.0   # seconds from "Where are you going?" to her answer
     arm_margin: float = 0.0       # cells she keeps from the end effector (rounded)
+    # conflicts with the arm (issue 28), none in the robot's model; 0: the old participant
+    hesitation: float = 0.0       # fraction of her pace lost while the arm moves near her
+    misjudge: float = 0.0         # P(a step near the arm ignores it: into its cell, a collision)
+    occlusion: float = 0.0        # P(per step near the arm) the sensing loses her hand
+    intent_share: float = 0.0     # share of her hesitation that knowing the arm's destination
+                                  # from a message removes (the rest: not knowing is not the cause)
 
     # the parameters that are not probabilities: steps, seconds, cells (>= 0)
     NON_NEGATIVE = ("dwell_pantry", "dwell_cook", "dwell_wrap", "dwell_sd", "answer_delay_s",
@@ -140,7 +146,11 @@ class ParticipantParams:
 # the parameters the robot's model also has (planner.human_model.HumanModelParams), and those it
 # has not: how she departs from it
 MODEL_RESPONSE = ("p_c1", "p_c2", "p_r", "p_t", "p_a")
-DEPARTURES = ("listen_slowdown", "interrupt_slowdown", "annoyance", "answer_delay_s", "arm_margin")
+DEPARTURES = ("listen_slowdown", "interrupt_slowdown", "annoyance", "answer_delay_s", "arm_margin",
+              "hesitation", "misjudge", "occlusion", "intent_share")
+# within this many cells (Manhattan) of the end effector the arm is near her: she hesitates while
+# it moves, may misjudge a step, and the sensing may lose her hand (the task's safety radius + 1)
+NEAR_CELLS = 2
 
 
 @dataclass(frozen=True)
@@ -165,6 +175,10 @@ class Population:
     annoyance: Distribution = fixed(0.0)
     answer_delay_s: Distribution = fixed(0.0)
     arm_margin: Distribution = fixed(0.0)
+    hesitation: Distribution = fixed(0.0)
+    misjudge: Distribution = fixed(0.0)
+    occlusion: Distribution = fixed(0.0)
+    intent_share: Distribution = fixed(0.0)
 
     def mirror(self, human_model: dict) -> "Population":
         """The `mirror` preset: her compliance and response are the robot's model's values
@@ -217,7 +231,7 @@ class SimulatedHuman:
         # from one stream in the order things happen. Two conditions run with one seed then give
         # her the same dwell times and preferences, so a paired comparison measures the robot,
         # not a reshuffled participant. Step-level draws (walking, talking) have their own streams.
-        dwell_rng, choice_rng, self._talk_rng, self.rng = rng.spawn(4)
+        dwell_rng, choice_rng, self._talk_rng, self.rng, self._conflict_rng = rng.spawn(5)
         self._dwell_z = dwell_rng.standard_normal((3, self._N_VISITS))
         self._choice_u = choice_rng.random((N_MEALS + 1, self._N_CHOICES))
         self._visits = [0] * 3
@@ -231,6 +245,9 @@ class SimulatedHuman:
         self._interrupted = False  # the current message began within h_RC of the previous one
         self._interruptions = 0   # interrupting messages so far (her annoyance)
         self._answer = None       # (step due, utterance): her answer to an ask, not yet given
+        self._last_rpos = None    # the arm's configuration she saw last step (is it moving?)
+        self._hand_lost = False   # the robot's sensing has lost her hand: the arm holds
+        self._misjudged = False   # this step she misjudges the arm
 
     def _hear(self, message: int) -> None:
         """The robot starts saying `message` at this step."""
@@ -304,6 +321,8 @@ class SimulatedHuman:
         if d[1]:
             options.append(HUMAN_UP if d[1] > 0 else HUMAN_DOWN)
         self.rng.shuffle(options)
+        if options and self._misjudged:
+            return options[0]  # she misjudges the arm: the step may be into it (a collision)
         radius = self.task.params.safety_radius
         gap = np.abs(here - robot_xy).sum()
         # the arm is working at her landmark: she waits clear of it and of its way out until it
@@ -349,6 +368,22 @@ class SimulatedHuman:
         if message != comm.NO_MESSAGE:
             self._hear(message)
         pace = self.pace()
+        # the arm near her: what she sees is where it is and whether it moves; where it is going
+        # she knows only from a message (the open commitment of an inform)
+        rpos = int(task.robot_pos[s])
+        gap = int(np.abs(here - robot_xy).sum())
+        near = gap <= NEAR_CELLS
+        moving = self._last_rpos is not None and rpos != self._last_rpos
+        self._last_rpos = rpos
+        u_misjudge, u_lost = self._conflict_rng.random(2)  # every step: common random numbers
+        if near and moving:
+            told = intent != 0
+            pace *= 1.0 - self.p.hesitation * (1.0 - self.p.intent_share * told)
+        if self._hand_lost and not near:
+            self._hand_lost = False       # she has left: the arm may move again
+        elif near and u_lost < self.p.occlusion:
+            self._hand_lost = True
+        self._misjudged = near and u_misjudge < self.p.misjudge
         a_h = HUMAN_WAIT
         if self.subgoal is not None:
             goal = self._lm_xy[self.subgoal]
@@ -371,6 +406,13 @@ class SimulatedHuman:
                 a_h = self._step_toward(here, self._lm_xy[self.subgoal], robot_xy)
             if rng.random() < self.p.motion_noise:
                 a_h = int(rng.integers(0, len(HUMAN_MOVES)))
+            if a_h == HUMAN_WAIT and self._hand_lost and not at_goal:
+                # the arm holds for her and she is only waiting: she steps back so that it can go
+                away = [a for a in (HUMAN_UP, HUMAN_DOWN, HUMAN_LEFT, HUMAN_RIGHT)
+                        if self._on_grid(here + HUMAN_MOVES[a])
+                        and np.abs(here + HUMAN_MOVES[a] - robot_xy).sum() > gap]
+                if away:
+                    a_h = int(self._conflict_rng.choice(away))
             if a_h == HUMAN_WAIT:
                 a_h = self._no_unmeant_work(here, stage, robot_xy)
         utterance = self._utter(message)
@@ -445,6 +487,11 @@ class SimulatedHuman:
             return truth
         others = [k for k in range(len(comm.SUBGOALS)) if k != truth]
         return int(rng.choice(others))
+
+    def hand_lost(self) -> bool:
+        """Has the robot's sensing lost her hand this step (an occlusion, Appendix D: the arm is
+        stopped and stays static until she leaves)? The environment holds the arm."""
+        return self._hand_lost
 
     def true_subgoal(self) -> int | None:
         """x_H as an index into SUBGOALS, or None when she has finished."""

@@ -68,11 +68,13 @@ def load_default_model(task, comm_model, params: HumanModelParams | None = None,
 
 
 @functools.lru_cache(maxsize=8)
-def default_human_model(params: tuple = (), path: str | None = None) -> CompleteHumanModel:
+def default_human_model(params: tuple = (), path: str | None = None,
+                        task_params=None) -> CompleteHumanModel:
     """The robot's complete human model: the interim model at `path` (None: the embedded one) with
     compliance and response parameters `params` ((name, value) pairs of
-    planner.human_model.HumanModelParams; () = defaults)."""
-    return load_default_model(models.default_task(), models.default_comm(),
+    planner.human_model.HumanModelParams; () = defaults), over the states of the task with
+    `task_params` (None: the default task; the model's features are the task state's)."""
+    return load_default_model(models.default_task(task_params), models.default_comm(),
                               HumanModelParams(**dict(params)),
                               DEFAULT_MODEL_PATH if path is None else Path(path))
 

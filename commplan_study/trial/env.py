@@ -33,9 +33,14 @@ from commplan_study.errors import BadInput
 from commplan_study.humans.base import HumanSource
 from planner import comm
 from planner.policies import Observation
-from planner.task import HUMAN_ACTIONS, HUMAN_WAIT, L5, L6, LANDMARKS, POUR, ROBOT_ACTIONS, KitchenTask
+from planner.task import (HUMAN_ACTIONS, HUMAN_WAIT, L5, L6, LANDMARKS, POUR, ROBOT_ACTIONS, WAIT,
+                         KitchenTask)
 
 DEFAULT_MAX_STEPS = 1500  # 450 s: three times the paper's slowest mean task time
+
+
+def _never() -> bool:
+    return False
 
 
 def check_seed(seed: int) -> None:
@@ -89,14 +94,19 @@ class KitchenEnv:
         a_r, msg = int(robot_action), int(message)
         subgoal = self.human.true_subgoal()
         a_h, utter = self.human.act(s, s_rc, msg)
-        u = self._arm_uniform(s, a_r)
-        s2 = int(task.sample_next(np.array([s]), np.array([a_h]), np.array([a_r]), np.array([u]))[0])
+        # an occlusion stop (a simulated person's `hand_lost`): the arm stays static, as `pour`
+        # that cannot finish leaves it (no motion, no pour progress), whatever the robot chose
+        lost = bool(getattr(self.human, "hand_lost", _never)())
+        a_move = POUR if lost else a_r
+        u = 1.0 if lost else self._arm_uniform(s, a_r)
+        s2 = int(task.sample_next(np.array([s]), np.array([a_h]), np.array([a_move]),
+                                  np.array([u]))[0])
         finished = int(task.activity_finished(s, s2))
         self._n_finished += finished >= 0
         cost = float(cm.cost(s_rc, msg))
         s_rc2, bonus = cm.step(s_rc, msg, finished, bool(task.cooked(s, s2)))
         s_rc2 = int(s_rc2)
-        r_task = float(task.reward[s, a_h, a_r])
+        r_task = float(task.reward[s, a_h, a_move])
         r_comm = cost + float(bonus)
         terminated = bool(task.done[s2])
         truncated = not terminated and k + 1 >= self.max_steps
@@ -113,14 +123,15 @@ class KitchenEnv:
                       "activity": self._human_activity(s, s2, a_h)},
             "robot": {"action": ROBOT_ACTIONS[a_r],
                       "message": None if msg == comm.NO_MESSAGE else comm.ROBOT_MESSAGES[msg],
-                      "activity": self._robot_activity(s, s2, a_r)},
+                      "activity": self._robot_activity(s, s2, WAIT if lost else a_r)},
             "comm_state": cm.describe(s_rc),
             "belief": None if belief is None else {
                 g: float(p) for g, p in zip(comm.SUBGOALS, belief)},
             "reward": {"task": r_task, "comm": r_comm, "total": r_task + r_comm,
                        "commitment": float(bonus)},
-            "collision": bool(task.collision[s, a_h, a_r]),
-            "safety_stop": bool(task.safety_stop[s, a_r]),
+            "collision": bool(task.collision[s, a_h, a_move]),
+            "safety_stop": bool(task.safety_stop[s, a_r]) and not lost,
+            "occlusion_stop": lost,
             "terminated": terminated,
             "truncated": truncated,
             "planner": robot.get("planner", {}),

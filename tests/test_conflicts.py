@@ -1,0 +1,123 @@
+"""The conflict channel of the simulated participant (issue 28): hesitation near a moving arm
+(less when a message told her where it goes, by `intent_share`), misjudged steps into the arm,
+and occlusion stops that hold the arm until she leaves."""
+
+import numpy as np
+import pytest
+
+from commplan_study.humans.simulated import ParticipantParams, SimulatedHuman
+from commplan_study.trial.env import KitchenEnv
+from planner import comm
+from planner.task import GO_CUP, HUMAN_WAIT, KitchenTask, TaskParams
+
+
+def _state(task, **want):
+    ok = np.ones(task.n_states, bool)
+    for name, v in want.items():
+        ok &= getattr(task, name) == v
+    return int(np.flatnonzero(ok)[0])
+
+
+def _moving_near(task):
+    """Two states: the arm at home, then one waypoint toward the cup at L1 (cell (1, 2)); she
+    walks at (1, 1), on her way from the pantry to L1 (2 cells from the end effector)."""
+    cell = 1 * task.nx + 1
+    a = _state(task, human_cell=cell, human_progress=1, robot_pos=0, cups_mask=0)
+    b = _state(task, human_cell=cell, human_progress=1, robot_pos=task.target_first_pos[0],
+               cups_mask=0)
+    return a, b
+
+
+def _moves(task, cm, params, told: bool, n=400):
+    a, b = _moving_near(task)
+    rc = cm.initial
+    if told:   # an open inform: "I am going to location 3"
+        rc = int(cm.apply_message(np.array([rc]), np.array([comm.INFORM_L3]))[0])
+    moved = 0
+    for i in range(n):
+        h = SimulatedHuman(task, params, cm)
+        h.reset(np.random.default_rng(i))
+        h.subgoal = "L1"
+        h.act(a, rc, comm.NO_MESSAGE)          # she sees the arm at home
+        a_h, _ = h.act(b, rc, comm.NO_MESSAGE)  # it has moved: near her
+        moved += a_h != HUMAN_WAIT
+    return moved / n
+
+
+def test_hesitation_slows_her_near_a_moving_arm_and_a_message_helps_by_intent_share(task,
+                                                                                    comm_model):
+    base = dict(speed=1.0, motion_noise=0.0)
+    free = _moves(task, comm_model, ParticipantParams(**base), told=False)
+    hes = _moves(task, comm_model, ParticipantParams(**base, hesitation=0.6), told=False)
+    told0 = _moves(task, comm_model, ParticipantParams(**base, hesitation=0.6, intent_share=0.0),
+                   told=True)
+    told1 = _moves(task, comm_model, ParticipantParams(**base, hesitation=0.6, intent_share=1.0),
+                   told=True)
+    assert free == 1.0
+    assert hes == pytest.approx(0.4, abs=0.07)
+    assert told0 == pytest.approx(0.4, abs=0.07)   # a message that does not help
+    assert told1 == 1.0                            # a message that removes all hesitation
+
+
+class _Lost:
+    """A human source whose hand the sensing has lost (and who waits)."""
+
+    source, can_be_influenced = "test", False
+
+    def reset(self, rng):
+        pass
+
+    def act(self, s, s_rc, m):
+        return HUMAN_WAIT, comm.NO_UTTERANCE
+
+    def hand_lost(self):
+        return True
+
+    def true_subgoal(self):
+        return 4
+
+    def describe(self):
+        return {}
+
+
+def test_an_occlusion_stop_holds_the_arm(task, comm_model):
+    env = KitchenEnv(task, comm_model, _Lost())
+    obs, _ = env.reset(0)
+    for _ in range(5):
+        obs, _, _, _, info = env.step(GO_CUP + 0, comm.NO_MESSAGE)
+        assert info["record"]["occlusion_stop"] and not info["record"]["safety_stop"]
+    assert task.robot_pos[obs.state] == 0   # never left home
+
+
+def test_misjudged_steps_collide(task, comm_model):
+    """She is one cell from the end effector, her way runs through it: with misjudge 1 she steps
+    into it (a collision), with 0 never."""
+    # the arm at the cup of L1 (0, 1); she at (1, 1) heading for L1's neighbour L3 via (0, 1)?
+    # simpler: she heads to L1 itself while the arm is there
+    cell = 1 * task.nx + 1
+    at_l1 = task.target_first_pos[0] + task.path_len[0] - 1
+    s = _state(task, human_cell=cell, human_progress=1, robot_pos=at_l1, cups_mask=0)
+    hits = {}
+    for m in (0.0, 1.0):
+        n = 0
+        for i in range(100):
+            h = SimulatedHuman(task, ParticipantParams(speed=1.0, motion_noise=0.0, misjudge=m),
+                               comm_model)
+            h.reset(np.random.default_rng(i))
+            h.subgoal = "L1"
+            h.act(s, comm_model.initial, comm.NO_MESSAGE)
+            a_h, _ = h.act(s, comm_model.initial, comm.NO_MESSAGE)
+            n += bool(task.collision[s, a_h, 0])
+        hits[m] = n
+    assert hits[0.0] == 0 and hits[1.0] == 100
+
+
+def test_the_arm_speed_is_steps_per_waypoint():
+    slow = KitchenTask.build(TaskParams(steps_per_waypoint=3))
+    assert list(slow.path_len) == [6, 6, 6, 6, 3]
+    s = slow.start
+    for _ in range(5):   # five steps of go-cup-L1 from home: not there yet
+        s = int(slow.next_state[s, HUMAN_WAIT, GO_CUP, 0])
+    assert slow.robot_at_landmark(s) == -1
+    s = int(slow.next_state[s, HUMAN_WAIT, GO_CUP, 0])
+    assert slow.robot_at_landmark(s) == 0
