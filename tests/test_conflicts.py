@@ -121,3 +121,47 @@ def test_the_arm_speed_is_steps_per_waypoint():
     assert slow.robot_at_landmark(s) == -1
     s = int(slow.next_state[s, HUMAN_WAIT, GO_CUP, 0])
     assert slow.robot_at_landmark(s) == 0
+
+
+def test_the_true_mirror_draws_what_the_robots_model_says(task, comm_model):
+    """`mirror`: her action, next subgoal and utterance are draws from the robot's complete model
+    (the POMDP's own order), so her action frequencies in one state match pi_H."""
+    from commplan_study.humans.model_sampled import ModelSampledHuman
+    from commplan_study.learning.model_file import default_human_model
+
+    model = default_human_model()
+    s = task.start
+    f = int(model.features(np.array([s]), np.array([comm_model.initial]))[0])
+    counts = np.zeros(5)
+    n = 3000
+    h = ModelSampledHuman(task, model, comm_model)
+    h.reset(np.random.default_rng(0))
+    for _ in range(n):
+        h.x = 4   # heading for the pantry
+        a, u = h.act(s, comm_model.initial, comm.NO_MESSAGE)
+        counts[a] += 1
+    assert np.allclose(counts / n, model.pi_H[f, 4], atol=0.03)
+
+
+def test_mirror_presets_are_named_for_what_they_copy():
+    from commplan_study.design.protocol import load_protocol, with_overrides
+
+    proto = load_protocol("hri2020")
+    assert with_overrides(proto, {"population.preset": "mirror"}).true_mirror
+    copy = with_overrides(proto, {"population.preset": "model-response"})
+    assert not copy.true_mirror and copy.population().p_c1.value == proto.settings.human_model.p_c1
+
+
+def test_headroom_counts_her_pace_and_the_conflicts(tmp_path, capsys):
+    """`headroom quick`: her own pace on the protocol's people, each condition's steps above it,
+    and its conflicts (one JSON point)."""
+    import json
+
+    from commplan_study.cli import main
+
+    assert main(["headroom", "quick", "--trials", "2", "--conditions", "Silent", "--json"]) == 0
+    h = json.loads(capsys.readouterr().out)["points"][0]["headroom"]
+    silent = h["conditions"]["Silent"]
+    assert h["n"] == 2 and 100 < h["pace_steps"] < silent["steps"] + 5
+    assert silent["above_pace"]["mean"] == pytest.approx(silent["steps"] - h["pace_steps"])
+    assert set(silent) >= {"collisions", "safety_stops", "occlusion_stops", "commitment_penalties"}

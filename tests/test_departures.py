@@ -123,9 +123,9 @@ def test_she_never_steps_within_her_margin_of_the_arm(hx, hy, rx, ry, margin, se
         assert np.abs(nxt - robot).sum() > gap         # inside it, she only steps away
 
 
-def test_mirror_is_the_robots_model():
+def test_model_response_copies_the_robots_compliance_and_response():
     proto = load_protocol("hri2020")
-    mirror = with_overrides(proto, {"population.preset": "mirror"}).population()
+    mirror = with_overrides(proto, {"population.preset": "model-response"}).population()
     model = proto.settings.human_model.model_dump()
     for k in range(1, 6):
         p = mirror.participant(2020, k)

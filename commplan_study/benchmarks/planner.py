@@ -24,7 +24,7 @@ from commplan_study import models, seeds
 from commplan_study.conditions import DEFAULT_PLANNER, make_policy
 from commplan_study.design.protocol import parse_protocol
 from commplan_study.errors import BadInput
-from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
+from commplan_study.humans.simulated import DEFAULT_POPULATION, ParticipantParams, SimulatedHuman
 from commplan_study.trial.env import DEFAULT_MAX_STEPS
 from commplan_study.trial.loop import run_trial
 from planner import comm
@@ -154,8 +154,8 @@ def her_own_pace(task, cm, params, trial_seed: int, max_steps: int = DEFAULT_MAX
     """Steps the participant with `params` (her paired trials' seed) takes to make her four
     sandwiches with the robot parked at home: her own pace, which no robot can beat (it can only
     get in her way; common random numbers give her the same dwell times and choices as in the
-    paired trials)."""
-    h = SimulatedHuman(task, params, cm)
+    paired trials). `params` may also be a HumanSource (the true mirror)."""
+    h = SimulatedHuman(task, params, cm) if isinstance(params, ParticipantParams) else params
     steps = _Steps()
     run_trial(task, cm, _Parked(), h, trial_seed, writer=steps, max_steps=max_steps)
     done = task.human_progress.max()

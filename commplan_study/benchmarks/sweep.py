@@ -16,6 +16,7 @@ differences against the first swept setting, one line per combination of the oth
 from __future__ import annotations
 
 import itertools
+import json
 import math
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
@@ -29,9 +30,12 @@ from commplan_study.benchmarks.planner import CONFLICTS, counted_trial, her_own_
 from commplan_study.conditions import make_policy
 from commplan_study.design.protocol import Protocol, parse_protocol, with_overrides
 from commplan_study.errors import BadInput
+from commplan_study.humans.model_sampled import ModelSampledHuman
 from commplan_study.humans.simulated import SimulatedHuman
+from commplan_study.learning.model_file import default_human_model
 from commplan_study.runner.study import trial_progress
 from planner import comm
+from planner.task import TaskParams
 
 CONDITIONS = ("Silent", "Hand-crafted", "CommPlan")
 CONTRASTS = (("CommPlan", "Silent"), ("CommPlan", "Hand-crafted"))
@@ -62,23 +66,29 @@ _CACHE: dict = {}
 def _trial(raw: bytes, path: str, overrides: dict, condition: str, k: int) -> dict:
     """One paired trial (worker side): pilot person k at one grid point. Condition `pace`: her
     own pace, the robot parked at home (benchmarks.planner.her_own_pace)."""
-    key = (raw, tuple(sorted(overrides.items())))
+    key = (raw, json.dumps(overrides, sort_keys=True))
     proto = _CACHE.get(key)
     if proto is None:
         proto = _CACHE[key] = with_overrides(parse_protocol(raw, path), overrides)
     task = models.default_task(proto.task_params())
     cm = models.default_comm(proto.comm_params())
     pilot = proto.settings.pilot.seed
-    params = proto.population().participant(pilot, k)
+    if proto.true_mirror:   # she is the robot's complete model (humans.model_sampled)
+        settings = proto.planner_settings()
+        model = default_human_model(tuple(sorted(settings["human_model"].items())),
+                                    None if proto.model_path() is None else str(proto.model_path()),
+                                    None if task.params == TaskParams() else task.params)
+        human = ModelSampledHuman(task, model, cm)
+    else:
+        human = SimulatedHuman(task, proto.population().participant(pilot, k), cm)
     if condition == PACE:
-        return {"steps": her_own_pace(task, cm, params, seeds.benchmark_seed(pilot, k),
+        return {"steps": her_own_pace(task, cm, human, seeds.benchmark_seed(pilot, k),
                                       proto.study.max_steps)}
     pkey = (key, condition)
     policy = _CACHE.get(pkey)
     if policy is None:
         policy = _CACHE[pkey] = make_policy(condition, task, cm, proto.planner_settings(),
                                             model_path=proto.model_path())
-    human = SimulatedHuman(task, params, cm)
     summary, wall, by_type, conflicts = counted_trial(
         task, cm, policy, human, seeds.benchmark_seed(pilot, k), proto.study.max_steps)
     return {"summary": summary, "wall_s": wall, "by_type": by_type, "conflicts": conflicts}

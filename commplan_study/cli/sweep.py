@@ -19,7 +19,7 @@ def add_parser(sub) -> None:
     p.add_argument("--set", dest="sets", action="append", type=setting_values, required=True,
                    metavar="SECTION.FIELD=a,b,c",
                    help="values of a population parameter (a fixed value each), population.preset "
-                        "(none, mirror) or a planner setting; repeat for a grid")
+                        "(none, model-response, mirror) or a planner setting; repeat for a grid")
     p.add_argument("--trials", type=positive_int, default=None,
                    help="paired trials per point, one per pilot person (default: pilot.participants)")
     p.add_argument("--workers", type=positive_int, default=1, help="processes (default 1)")

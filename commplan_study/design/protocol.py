@@ -223,13 +223,15 @@ def _check_distribution(cls, d, info):
 _POPULATION_FIELDS = [f.name for f in dataclasses.fields(simulated.Population)]
 _OPTIONAL_FIELDS = ("hesitation", "misjudge", "occlusion", "intent_share")
 # generated from participants.Population so that a new participant parameter is asked for in
-# every protocol at once, with no second list to keep in step. `preset = "mirror"` makes her the
-# robot's model (simulated.Population.mirror) whatever the distributions say.
+# every protocol at once, with no second list to keep in step. `preset = "model-response"` gives
+# her the robot's model's compliance and response and no departures
+# (simulated.Population.model_response); `preset = "mirror"` replaces her by the robot's complete
+# model (humans.model_sampled; `sweep` and `headroom`), whatever the distributions say.
 PopulationSection = create_model(
     "PopulationSection",
     __base__=_Section,
     __validators__={"_distribution": field_validator(*_POPULATION_FIELDS)(classmethod(_check_distribution))},
-    preset=(Literal["none", "mirror"], "none"),
+    preset=(Literal["none", "model-response", "mirror"], "none"),
     **{name: (DistributionSection, ...) for name in _POPULATION_FIELDS
        if name not in _OPTIONAL_FIELDS},
     # the conflict parameters (issue 28): absent, 0 (the participant before them)
@@ -342,9 +344,14 @@ class Protocol:
 
         pop = simulated.Population(**{name: dist(getattr(self.settings.population, name))
                                           for name in _POPULATION_FIELDS})
-        if self.settings.population.preset == "mirror":
-            return pop.mirror(self.settings.human_model.model_dump())
+        if self.settings.population.preset in ("model-response", "mirror"):
+            return pop.model_response(self.settings.human_model.model_dump())
         return pop
+
+    @property
+    def true_mirror(self) -> bool:
+        """`population.preset = "mirror"`: the participants are the robot's complete model."""
+        return self.settings.population.preset == "mirror"
 
     def model_path(self) -> Path | None:
         """The interim model file the robot uses (relative to the protocol's folder), or None for

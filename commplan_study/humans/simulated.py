@@ -34,8 +34,9 @@ participant parameter, 0 = as the model):
   (Manhattan, rounded) of the end effector, beyond the task's safety radius (0: she may walk into
   the radius and the robot holds, as in the lab).
 
-The preset `mirror` (design.protocol) sets all of these to 0 and her compliance and response to the
-robot's model's values: the sanity end of the scale.
+The preset `model-response` (design.protocol) sets all of these to 0 and her compliance and response
+to the robot's model's values; the preset `mirror` replaces her with the robot's complete model
+itself (humans.model_sampled): the sanity end of the scale.
 
 A population is a set of distributions, one per parameter; participant k's parameters are drawn from
 a generator seeded by (study seed, k) alone, so adding participants never changes earlier ones.
@@ -180,9 +181,11 @@ class Population:
     occlusion: Distribution = fixed(0.0)
     intent_share: Distribution = fixed(0.0)
 
-    def mirror(self, human_model: dict) -> "Population":
-        """The `mirror` preset: her compliance and response are the robot's model's values
-        (`human_model`: p_c1, p_c2, p_r, p_t, p_a) and every departure from the model is off."""
+    def model_response(self, human_model: dict) -> "Population":
+        """The `model-response` preset: her compliance and response are the robot's model's
+        values (`human_model`: p_c1, p_c2, p_r, p_t, p_a) and every departure from the model is
+        off; she is still this simulated participant (the `mirror` preset is the robot's model
+        itself: humans.model_sampled)."""
         return dataclasses.replace(self, **{k: fixed(float(human_model[k])) for k in MODEL_RESPONSE},
                                    **{k: fixed(0.0) for k in DEPARTURES})
 
