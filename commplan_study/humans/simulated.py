@@ -52,7 +52,7 @@ import numpy as np
 
 from planner import comm
 from planner.task import (COOKED_AT_L1, COOKED_AT_L2, HAVE_INGREDIENTS, HUMAN_DOWN, HUMAN_LEFT,
-                          HUMAN_MOVES, HUMAN_RIGHT, HUMAN_UP, HUMAN_WAIT, N_MEALS,
+                          HUMAN_MOVES, HUMAN_RIGHT, HUMAN_UP, HUMAN_WAIT, N_MEALS, POUR,
                           NEED_INGREDIENTS, KitchenTask)
 
 SUBGOAL_INDEX = {name: i for i, name in enumerate(comm.SUBGOALS)}  # L1..L5 -> 0..4
@@ -122,7 +122,7 @@ class ParticipantParams:
     answer_delay_s: float = 0.0   # seconds from "Where are you going?" to her answer
     arm_margin: float = 0.0       # cells she keeps from the end effector (rounded)
     # conflicts with the arm (issue 28), none in the robot's model; 0: the old participant
-    hesitation: float = 0.0       # fraction of her pace lost while the arm moves near her
+    hesitation: float = 0.0       # fraction of her pace lost while the arm moves or pours near her
     misjudge: float = 0.0         # P(a step near the arm ignores it: into its cell, a collision)
     occlusion: float = 0.0        # P(per step near the arm) the sensing loses her hand
     intent_share: float = 0.0     # share of her hesitation that knowing the arm's destination
@@ -378,8 +378,12 @@ class SimulatedHuman:
         near = gap <= NEAR_CELLS
         moving = self._last_rpos is not None and rpos != self._last_rpos
         self._last_rpos = rpos
+        # pouring: at a cup (or the refill) whose work is not done, and not held for her (the
+        # safety radius, an occlusion stop): it moves its wrist next to her
+        pouring = (bool(task.legal_robot[s, POUR]) and gap > task.params.safety_radius
+                   and not self._hand_lost)
         u_misjudge, u_lost = self._conflict_rng.random(2)  # every step: common random numbers
-        if near and moving:
+        if near and (moving or pouring):
             told = intent != 0
             pace *= 1.0 - self.p.hesitation * (1.0 - self.p.intent_share * told)
         if self._hand_lost and not near:

@@ -81,6 +81,43 @@ def reward_parts(logs: list[Path]) -> dict:
             for c, (n, t, m, k) in sums.items()}
 
 
+def headroom(protocol: Protocol, logs: list[Path]) -> dict:
+    """Her own pace (the robot parked at home: benchmarks.planner.her_own_pace, with each trial's
+    participant and seed) and, per condition, the steps above it (mean [95 % t CI] over the
+    non-training trials) and the conflicts per trial (collisions, safety stops, occlusion stops,
+    commitment penalties)."""
+    from commplan_study import models
+    from commplan_study.benchmarks.planner import conflict_counts, her_own_pace
+    from commplan_study.benchmarks.sweep import mean_ci
+    from commplan_study.log import read_trial
+
+    task = models.default_task(protocol.task_params())
+    cm = models.default_comm(protocol.comm_params())
+    population = protocol.population()
+    rows: dict[str, list] = {}
+    paces = []
+    for path in logs:
+        log = read_trial(path)
+        meta = log.metadata
+        if meta.get("training"):
+            continue
+        k = int(str(meta["participant"]).lstrip("P"))
+        pace = her_own_pace(task, cm, population.participant(protocol.study.seed, k),
+                            int(meta["seed"]), protocol.study.max_steps)
+        paces.append(pace)
+        rows.setdefault(meta["condition"], []).append(
+            (len(log.records), pace, conflict_counts(log.records)))
+    out = {"n_trials": len(paces), "pace_steps": float(sum(paces) / len(paces)) if paces else None,
+           "conditions": {}}
+    for c, r in rows.items():
+        out["conditions"][c] = {
+            "steps": sum(x[0] for x in r) / len(r),
+            "pace_steps": sum(x[1] for x in r) / len(r),
+            "above_pace": mean_ci([x[0] - x[1] for x in r]) if len(r) > 1 else None,
+            **{name: sum(x[2][name] for x in r) / len(r) for name in r[0][2]}}
+    return out
+
+
 def hypothesis(measure: dict, better: str, than: str) -> dict:
     """H: `better`'s shared reward is higher than `than`'s, tested as the paper did: Friedman,
     then the pairwise Wilcoxon test, Holm-adjusted."""
@@ -138,6 +175,10 @@ def results_document(out: Path, protocol: Protocol, model_info: dict, study_info
         "table1": json.loads((out / "analysis" / "table1.json").read_text()),
         "messages": comm,
         "reward_parts": reward_parts(logs),
+        "headroom": headroom(protocol, logs),
+        "calibration": (None if protocol.settings.calibration is None
+                        or protocol.settings.calibration.result is None
+                        else protocol.settings.calibration.result.model_dump()),
         "hypotheses": {h: hypothesis(stats["measures"]["shared_reward"], a, b)
                        for h, (a, b) in HYPOTHESES.items()
                        if {a, b} <= set(stats["conditions"])},
@@ -197,6 +238,44 @@ def render(doc: dict, figure_href: str) -> str:
         lines.append(f"| {c} | " + " | ".join(cells) + " |")
     lines += ["", f"Table 1: mean ± SE over per-participant means, N = {doc['n_participants']} "
                   f"(paper: N = 15 people).", ""]
+    cal = doc.get("calibration")
+    if cal:
+        lines += [f"Calibrated on the paper's Silent row only (`commplan-study calibrate`: the "
+                  f"conflict parameter's mean {cal['fitted']:.4f}, on {cal['participants']} pilot "
+                  f"people of seed {cal['pilot_seed']}; pilot Silent {cal['silent_task_time_s']:.1f}"
+                  f" s, reward {cal['silent_shared_reward']:.1f}). Hand-crafted's and CommPlan's "
+                  f"rows are predictions; 95 % t intervals over participants beside the paper's "
+                  f"means:", "",
+                  "| condition | shared reward (95 % CI) | paper | task time, s (95 % CI) | paper |",
+                  "|---|---|---|---|---|"]
+        from scipy import stats as _st
+
+        t = float(_st.t.ppf(0.975, max(doc["n_participants"] - 1, 1)))
+        for c in conds:
+            ours, paper = doc["table1"][c], doc["paper"]["table1"].get(c, {})
+            cells = []
+            for m in ("shared_reward", "task_time_s"):
+                mu, se = ours[m]
+                cells += [f"{mu:.1f} [{mu - t * se:.1f}, {mu + t * se:.1f}]",
+                          f"{paper[m][0]:.1f}" if m in paper else "n/a"]
+            role = "calibrated" if c == "Silent" else "predicted"
+            lines.append(f"| {c} ({role}) | " + " | ".join(cells) + " |")
+        lines.append("")
+    hr = doc.get("headroom")
+    if hr and hr.get("pace_steps") is not None:
+        lines += [f"Headroom: her own pace (the robot parked at home, each trial's person and "
+                  f"seed) {hr['pace_steps']:.1f} steps; each condition's steps above it (mean "
+                  f"[95 % t CI] over trials) and conflicts per trial:", "",
+                  "| condition | steps | above her pace | collisions | safety stops | "
+                  "occlusion stops | commitment penalties |", "|---|---|---|---|---|---|---|"]
+        for c, r in hr["conditions"].items():
+            a = r["above_pace"]
+            above = "n/a" if a is None else (f"{a['mean']:+.1f} [{a['ci95'][0]:+.1f}, "
+                                             f"{a['ci95'][1]:+.1f}]")
+            lines.append(f"| {c} | {r['steps']:.1f} | {above} | {r['collisions']:.2f} | "
+                         f"{r['safety_stops']:.1f} | {r['occlusion_stops']:.1f} | "
+                         f"{r['commitment_penalties']:.2f} |")
+        lines.append("")
     for m in MEASURES:
         res = doc["measures"][m]
         f = res["friedman"]
