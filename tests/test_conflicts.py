@@ -7,8 +7,8 @@ import pytest
 
 from commplan_study.humans.simulated import ParticipantParams, SimulatedHuman
 from commplan_study.trial.env import KitchenEnv
-from planner import comm
-from planner.task import GO_CUP, HUMAN_WAIT, KitchenTask, TaskParams
+from planner.kitchen import comm
+from planner.kitchen.task import GO_CUP, HUMAN_WAIT, KitchenTask, TaskParams
 
 
 def _state(task, **want):

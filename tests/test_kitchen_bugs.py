@@ -7,10 +7,10 @@ import pytest
 
 from commplan_study.conditions import make_policy
 from commplan_study.humans.simulated import DEFAULT_POPULATION, ParticipantParams, SimulatedHuman
-from planner import comm
-from planner.policies import Observation
-from planner.pomdp import message_legality
-from planner.task import COOKED_AT_L1, GO_REFILL, HUMAN_WAIT, L6
+from planner.kitchen import comm
+from planner.kitchen.policies import Observation
+from planner.kitchen.pomdp import message_legality
+from planner.kitchen.task import COOKED_AT_L1, GO_REFILL, HUMAN_WAIT, L6
 
 FAST = {"budget": {"trials": 2}, "scenarios": 10, "depth": 5}
 

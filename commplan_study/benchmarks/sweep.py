@@ -34,8 +34,8 @@ from commplan_study.humans.model_sampled import ModelSampledHuman
 from commplan_study.humans.simulated import SimulatedHuman
 from commplan_study.learning.model_file import default_human_model
 from commplan_study.runner.study import trial_progress
-from planner import comm
-from planner.task import TaskParams
+from planner.kitchen import comm
+from planner.kitchen.task import TaskParams
 
 CONDITIONS = ("Silent", "Hand-crafted", "CommPlan")
 CONTRASTS = (("CommPlan", "Silent"), ("CommPlan", "Hand-crafted"))

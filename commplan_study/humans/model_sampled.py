@@ -1,8 +1,8 @@
 """The true mirror: a participant who *is* the robot's complete model of the human.
 
-At each step she draws what the robot's model (planner.human_model.CompleteHumanModel: the
+At each step she draws what the robot's model (planner.kitchen.human_model.CompleteHumanModel: the
 interim AMM, compliance and response) says a person does, in the order the POMDP's step does
-(planner.pomdp): features of (s, s_RC after the message), a_H ~ pi_H[f, x_H],
+(planner.kitchen.pomdp): features of (s, s_RC after the message), a_H ~ pi_H[f, x_H],
 x_H' ~ T_X[f, x_H, a_H], her utterance ~ response(message)[x_H']. So a planner meets exactly the
 person it plans for: the sanity end of the scale of model mismatch (`population.preset =
 "mirror"`). The preset `model-response` keeps the simulated participant (humans.simulated) and
@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner import comm
+from planner.kitchen import comm
 
 
 def _draw(p: np.ndarray, u: float) -> int:

@@ -21,7 +21,7 @@ Semantics follow the C++ reference (AdaCompNUS/despot, ``src/solver/despot.cpp``
 
 Speed: the whole trial loop - descent, expansion of every legal action over all scenarios at a
 node, bounds, rollouts, backup, pruning - is compiled code over array-backed trees
-(:mod:`planner.despot_search`), one copy per problem with the problem's kernels bound in
+(:mod:`planner.solver.despot_search`), one copy per problem with the problem's kernels bound in
 (:func:`bind`). Python only keeps the clock between chunks of trials (numba code that reads a
 clock cannot be cached) and grows the node arrays when a chunk reports that the next trial
 might not fit.
@@ -36,14 +36,15 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 from typing import Callable, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 from numba import njit
 
-from planner import despot_search
-from planner.despot_search import DV, EXPANDED, LO, MAXDEPTH, NP, NQ, NV, QA, RUN_BUDGET, \
+from planner.solver import despot_search
+from planner.solver.despot_search import DV, EXPANDED, LO, MAXDEPTH, NP, NQ, NV, QA, RUN_BUDGET, \
     RUN_FULL, SIMS, TRIALS, UP, VA, VNQ, VQ
 
 __all__ = ["GenerativePOMDP", "WithLowerBound", "WithLegalActions", "StepResult", "Kernels",
@@ -162,11 +163,23 @@ def _kernel_import(f, alias: str) -> tuple[str, str]:
             f"{alias} = njit(inline=\"always\")(_{alias}.py_func)"), sys.modules[mod].__file__
 
 
+def discount_powers(discount: float, depth: int) -> np.ndarray:
+    """gamma**0 .. gamma**depth, each the double nearest the exact power of the double gamma.
+
+    The search's node counts are sensitive to the last bit of these (a one-ulp change in a third
+    of them moves RockSample(7,8)'s node count by -28 to +4), and ``gamma ** np.arange(...)``
+    leaves that bit to the CPU: NumPy computes float64 ``power`` with Intel's SVML on AVX-512
+    machines and with the C library's ``pow`` elsewhere, which differ in the last bit for some
+    exponents. Exact rational powers rounded once are the same on every machine."""
+    g = Fraction(float(discount))
+    return np.array([float(g ** k) for k in range(int(depth) + 1)], dtype=np.float64)
+
+
 _bound: dict = {}
 
 
 def bind(kernels: Kernels):
-    """The compiled search for one problem's kernels: a copy of :mod:`planner.despot_search`
+    """The compiled search for one problem's kernels: a copy of :mod:`planner.solver.despot_search`
     with its kernel globals bound by imports, written once under the cache directory
     ($COMMPLAN_CACHE or ~/.cache/commplan-study) and imported, so numba caches it like any
     module. The copy's name hashes the template and the kernels' module sources, so editing
@@ -297,7 +310,7 @@ class Despot:
         # per action, how much better than the default policy's action its value must be for the
         # root to pick it (None: `prefer_default` for every action)
         self.action_margin = None if action_margin is None else np.asarray(action_margin, float)
-        self._gpow = float(model.discount) ** np.arange(self.depth + 1)
+        self._gpow = discount_powers(model.discount, self.depth)
         k = model.kernels
         self._has_lb = k.lower_bound is not None
         self._has_legal = k.legal is not None
