@@ -41,8 +41,8 @@ def test_the_fit_is_written_into_a_valid_protocol():
               "evaluations": [best] * 7, "best": best, "package_version": "x"}
     text = calibrate.calibrated_text(proto, result)
     again = parse_protocol(text.encode(), proto.path)
-    assert again.population().hesitation.low == pytest.approx(0.15)
-    assert again.population().hesitation.high == pytest.approx(0.45)
+    assert again.population().hesitation == again.population().hesitation.__class__(
+        "fixed", value=0.3)
     assert again.settings.calibration.result.fitted == pytest.approx(0.3)
     assert again.settings.calibration.result.pilot_seed == 7117
     # written twice: one result table, the new one
@@ -55,5 +55,5 @@ def test_the_fit_is_written_into_a_valid_protocol():
         "[population.hesitation]")[0]
 
 
-def test_candidate_spread_stays_a_probability():
-    assert calibrate.candidate(0.9) == {"kind": "uniform", "low": 0.45, "high": 1.0}
+def test_a_candidate_is_one_value_for_everyone():
+    assert calibrate.candidate(0.9) == {"kind": "fixed", "value": 0.9}

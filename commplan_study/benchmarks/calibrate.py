@@ -4,7 +4,7 @@
     text = calibrated_text(protocol, result)     # the protocol with the fit written into it
 
 The protocol's `[calibration]` names one population parameter (hri2020: `hesitation`); a
-candidate mean m gives it the distribution uniform [0.5 m, 1.5 m] (clipped to [0, 1]). At each
+candidate m gives everyone that value (one row of means cannot tell a spread from a mean). At each
 candidate the pilot people k = 1..n (`[pilot]` seed, never the study's participants nor the model's
 demonstrators) each do one Silent trial with seed `seeds.benchmark_seed(pilot seed, k)`: the same
 people, seeds and draws at every candidate (common random numbers), so the objective is a smooth
@@ -47,9 +47,9 @@ def _log(msg: str) -> None:
 
 
 def candidate(m: float) -> dict:
-    """The population distribution of a candidate mean m: uniform [0.5 m, 1.5 m] within [0, 1]."""
-    m = float(m)
-    return {"kind": "uniform", "low": round(0.5 * m, 6), "high": round(min(1.0, 1.5 * m), 6)}
+    """The population distribution of a candidate value m: m for everyone (Table 1 gives one
+    mean and its SE, which cannot tell a spread of the parameter from its mean)."""
+    return {"kind": "fixed", "value": round(float(m), 6)}
 
 
 def _pilot_protocol(protocol: Protocol, pilot_seed: int) -> Protocol:
@@ -157,7 +157,7 @@ def calibrated_text(protocol: Protocol, result: dict) -> str:
     end = len(text) if end < 0 else end + 1
     block = text[start:end].splitlines()
     # keep each line's comment; set kind, low and high
-    values = [f'kind = "uniform"', f"low = {d['low']}", f"high = {d['high']}"]
+    values = [f'kind = "{d["kind"]}"'] + [f"{k} = {v}" for k, v in d.items() if k != "kind"]
     out, i = [block[0]], 0
     for line in block[1:]:
         body, sep, comment = line.partition("#")

@@ -271,8 +271,8 @@ class CalibrationResult(_Section):
 
 
 class CalibrationSection(_Section):
-    """`calibrate`: which population parameter is fitted (the mean of its distribution, spread
-    uniform over [0.5 m, 1.5 m]) to which Table 1 row, on how many pilot people at what effort."""
+    """`calibrate`: which population parameter is fitted (one value for everyone) to which
+    Table 1 row, on how many pilot people at what effort (benchmarks.calibrate)."""
 
     parameter: Literal["hesitation", "misjudge", "occlusion"] = "hesitation"
     bounds: list[float] = [0.0, 1.0]
