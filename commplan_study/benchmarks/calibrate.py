@@ -39,6 +39,7 @@ from commplan_study import __version__
 from commplan_study.benchmarks.sweep import _trial as sweep_trial
 from commplan_study.design.protocol import Protocol, with_overrides
 from commplan_study.errors import BadInput
+from commplan_study.runner.study import trial_progress
 from commplan_study.seeds import DEMONSTRATOR_SEED
 
 
@@ -69,7 +70,7 @@ def _silent_trial(raw: bytes, path: str, overrides: dict, k: int) -> dict:
 
 def calibrate(protocol: Protocol, *, workers: int = 1, pilot_seed: int | None = None,
               participants: int | None = None, trials: int | None = None,
-              log=_log) -> dict:
+              log=_log, progress: bool = True) -> dict:
     """The fit (module doc): `fitted`, `objective`, `evaluations` (every candidate's figures),
     the targets and the pilot people. `participants`, `trials` override the protocol's."""
     cal = protocol.settings.calibration
@@ -91,7 +92,9 @@ def calibrate(protocol: Protocol, *, workers: int = 1, pilot_seed: int | None = 
     cache: dict[float, float] = {}
     t_start = time.perf_counter()
 
-    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+    # at most maxiter + 1 candidates (scipy's bounded Brent), n trials each: the bar's total
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool, \
+            trial_progress(progress, (cal.maxiter + 1) * n, 0) as bar:
         def objective(m: float) -> float:
             m = float(m)
             if m in cache:
@@ -101,8 +104,10 @@ def calibrate(protocol: Protocol, *, workers: int = 1, pilot_seed: int | None = 
             futs = [pool.submit(_silent_trial, raw, str(protocol.path), over, k)
                     for k in range(1, n + 1)]
             rows = []
-            for i, f in enumerate(futs, 1):
+            for f in futs:
                 rows.append(f.result())
+                if bar is not None:
+                    bar.advance(bar.task_ids[0])
             time_s = np.array([r["summary"]["task_time_s"] for r in rows])
             reward = np.array([r["summary"]["shared_reward"] for r in rows])
             se = (lambda x: float(x.std(ddof=1) / math.sqrt(x.size)))
@@ -119,7 +124,7 @@ def calibrate(protocol: Protocol, *, workers: int = 1, pilot_seed: int | None = 
                 "occlusion_stops": float(np.mean([r["conflicts"]["occlusion_stops"] for r in rows])),
                 "wall_s": time.perf_counter() - t0})
             log(f"calibrate: evaluation {len(evaluations)} (<= {cal.maxiter + 1}): {cal.parameter} "
-                f"mean {m:.4f} -> Silent {time_s.mean():.1f} s ± {se(time_s):.1f}, reward "
+                f"{m:.4f} -> Silent {time_s.mean():.1f} s ± {se(time_s):.1f}, reward "
                 f"{reward.mean():.1f} ± {se(reward):.1f}; objective {j:.3f} "
                 f"({time.perf_counter() - t0:.0f} s; {(time.perf_counter() - t_start) / 60:.1f} "
                 f"min in all)")
@@ -163,7 +168,8 @@ def calibrated_text(protocol: Protocol, result: dict) -> str:
         body, sep, comment = line.partition("#")
         if re.match(r"\s*(kind|low|high|value|a|b|mean|sd)\s*=", body):
             if i < len(values):
-                pad = max(len(values[i]) + 1, len(body.rstrip()) + 1 if sep else 0)
+                # the comment stays in its column (or one space after a longer value)
+                pad = max(len(values[i]) + 1, len(body)) if sep else 0
                 out.append(values[i].ljust(pad) + (sep + comment if sep else ""))
                 i += 1
             elif sep:
@@ -174,7 +180,7 @@ def calibrated_text(protocol: Protocol, result: dict) -> str:
     text = text[:start] + "\n".join(out) + "\n" + text[end:]
     b = result["best"]
     table = ("[calibration.result]           # written by `commplan-study calibrate`\n"
-             f"fitted = {result['fitted']:.6f}        # the mean of population.{name}\n"
+             f"fitted = {result['fitted']:.6f}        # population.{name}\n"
              f"objective = {result['objective']:.4f}\n"
              f"pilot_seed = {result['pilot_seed']}\n"
              f"participants = {result['participants']}\n"
