@@ -20,7 +20,7 @@ from planner.kitchen import comm
 from planner.kitchen.policies import GreedyNoComm, HandCrafted, PlannedPolicy, Policy
 from planner.kitchen.pomdp import KitchenPOMDP
 from planner.kitchen.settings import RobotSettings
-from planner.kitchen.task import ROBOT_ACTIONS, KitchenTask
+from planner.kitchen.task import ROBOT_ACTIONS, KitchenTask, TaskParams
 from planner.solver.despot import Despot
 
 
@@ -40,7 +40,8 @@ def make_policy(condition: str, task: KitchenTask, comm_model: comm.CommModel,
     cfg = settings if isinstance(settings, RobotSettings) else RobotSettings.from_record(settings or {})
     if human_model is None:
         human_model = default_human_model(cfg.human_model,
-                                          None if model_path is None else str(model_path))
+                                          None if model_path is None else str(model_path),
+                                          None if task.params == TaskParams() else task.params)
     messages = tuple(range(len(comm.ROBOT_MESSAGES))) if condition == "CommPlan" else ()
     pomdp = KitchenPOMDP(task, comm_model, human_model, discount=cfg.discount, messages=messages)
     # a message must beat the default (silent) action by `message_margin`, a task action by

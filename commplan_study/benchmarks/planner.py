@@ -22,8 +22,9 @@ import numpy as np
 
 from commplan_study import models, seeds
 from commplan_study.conditions import make_policy
+from commplan_study.design.protocol import parse_protocol
 from commplan_study.errors import BadInput
-from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
+from commplan_study.humans.simulated import DEFAULT_POPULATION, ParticipantParams, SimulatedHuman
 from commplan_study.trial.env import DEFAULT_MAX_STEPS
 from commplan_study.trial.loop import run_trial
 from planner.kitchen import comm
@@ -68,17 +69,28 @@ class _Timed:
         self.decision_s.append(self._pending + time.perf_counter() - t0)
 
 
-def _quality_trial(name: str, k: int, seed: int, settings: dict):
-    """One paired trial (worker side): policy `name` against participant k."""
-    task, cm = models.default_task(), models.default_comm()
+def _models(protocol: tuple | None):
+    """(task, comm model, population) of a protocol given as (raw bytes, path), or the package's
+    defaults for None."""
+    if protocol is None:
+        return models.default_task(), models.default_comm(), DEFAULT_POPULATION
+    proto = parse_protocol(*protocol)
+    return (models.default_task(proto.task_params()), models.default_comm(proto.comm_params()),
+            proto.population())
+
+
+def _quality_trial(name: str, k: int, seed: int, settings: dict, protocol: tuple | None = None):
+    """One paired trial (worker side): policy `name` against participant k of the protocol's
+    population."""
+    task, cm, population = _models(protocol)
     pol = _policy_cache.get(name) or _policy_cache.setdefault(
         name, make_policy(name, task, cm, settings=settings))
-    h = SimulatedHuman(task, DEFAULT_POPULATION.participant(seed, k), cm)
+    h = SimulatedHuman(task, population.participant(seed, k), cm)
     return counted_trial(task, cm, pol, h, seeds.benchmark_seed(seed, k))
 
 
 def counted_trial(task, cm, policy, human, trial_seed: int, max_steps: int = DEFAULT_MAX_STEPS):
-    """One unlogged trial: (summary, wall seconds, robot messages by type)."""
+    """One unlogged trial: (summary, wall seconds, robot messages by type, conflicts)."""
     steps = _Steps()
     t0 = time.perf_counter()
     s = run_trial(task, cm, policy, human, trial_seed, writer=steps, max_steps=max_steps)
@@ -86,7 +98,20 @@ def counted_trial(task, cm, policy, human, trial_seed: int, max_steps: int = DEF
     said = [r["robot"]["message"] for r in steps.records if r["robot"]["message"] is not None]
     by_type = {kind: sum(comm.MESSAGE_TYPE[comm.ROBOT_MESSAGES.index(m)] == kind for m in said)
                for kind in comm.MESSAGE_KINDS}
-    return s, wall, by_type
+    return s, wall, by_type, conflict_counts(steps.records)
+
+
+CONFLICTS = ("collisions", "safety_stops", "occlusion_stops", "commitment_penalties")
+
+
+def conflict_counts(records) -> dict:
+    """A trial's conflicts, counted over its step records: collisions, safety-stop steps,
+    occlusion-stop steps (the arm held because the sensing lost her hand) and broken commitments
+    (an informed intent the robot did not keep: Eq. 1's commitment penalty)."""
+    return {"collisions": sum(bool(r["collision"]) for r in records),
+            "safety_stops": sum(bool(r["safety_stop"]) for r in records),
+            "occlusion_stops": sum(bool(r.get("occlusion_stop", False)) for r in records),
+            "commitment_penalties": sum(r["reward"].get("commitment", 0.0) < 0 for r in records)}
 
 
 _policy_cache: dict = {}
@@ -126,14 +151,14 @@ class _Steps:
         pass
 
 
-def her_own_pace(k: int, seed: int) -> int:
-    """Steps participant k (her paired trials' seed) takes to make her four sandwiches with the
-    robot parked at home: her own pace, which no robot can beat (it can only get in her way;
-    common random numbers give her the same dwell times and choices as in the paired trials)."""
-    task, cm = models.default_task(), models.default_comm()
-    h = SimulatedHuman(task, DEFAULT_POPULATION.participant(seed, k), cm)
+def her_own_pace(task, cm, params, trial_seed: int, max_steps: int = DEFAULT_MAX_STEPS) -> int:
+    """Steps the participant with `params` (her paired trials' seed) takes to make her four
+    sandwiches with the robot parked at home: her own pace, which no robot can beat (it can only
+    get in her way; common random numbers give her the same dwell times and choices as in the
+    paired trials). `params` may also be a HumanSource (the true mirror)."""
+    h = SimulatedHuman(task, params, cm) if isinstance(params, ParticipantParams) else params
     steps = _Steps()
-    run_trial(task, cm, _Parked(), h, seeds.benchmark_seed(seed, k), writer=steps)
+    run_trial(task, cm, _Parked(), h, trial_seed, writer=steps, max_steps=max_steps)
     done = task.human_progress.max()
     return next((r["step"] + 1 for r in steps.records
                  if task.human_progress[r["next_state"]] == done), len(steps.records))
@@ -141,11 +166,16 @@ def her_own_pace(k: int, seed: int) -> int:
 
 def bench_planner(*, trials: int, time_budget: float, effort: int | None, seed: int,
                   latency_steps: int | None, scenarios: int | None = None,
-                  workers: int = 2, skip_latency: bool = False, pomdp_py_trials: int = 3) -> dict:
+                  workers: int = 2, skip_latency: bool = False, pomdp_py_trials: int = 3,
+                  protocol=None) -> dict:
+    """The figures (module doc). `protocol`: whose task, communication and population the trials
+    use (a design.protocol.Protocol; None: the package's defaults)."""
     if time_budget <= 0:
         raise BadInput(f"expected seconds > 0, got {time_budget}", field="time_budget")
-    task, cm = models.default_task(), models.default_comm()
-    out: dict = {"time_budget_s": time_budget}
+    spec = None if protocol is None else (protocol.raw, str(protocol.path))
+    task, cm, population = _models(spec)
+    out: dict = {"time_budget_s": time_budget,
+                 "protocol": None if protocol is None else protocol.study.name}
 
     # latency: one full CommPlan trial with the wall-clock budget
     live_settings = {"budget": {"time_s": time_budget}}
@@ -154,7 +184,7 @@ def bench_planner(*, trials: int, time_budget: float, effort: int | None, seed: 
     live = make_policy("CommPlan", task, cm, settings=live_settings)
     if not skip_latency:
         timed = _Timed(live)
-        human = SimulatedHuman(task, DEFAULT_POPULATION.participant(seed, 1), cm)
+        human = SimulatedHuman(task, population.participant(seed, 1), cm)
         _log(f"latency: one CommPlan trial at {time_budget} s per decision ...")
         t0 = time.perf_counter()
         summary = run_trial(task, cm, timed, human, seed,
@@ -185,25 +215,25 @@ def bench_planner(*, trials: int, time_budget: float, effort: int | None, seed: 
     jobs = [(name, k) for k in range(1, trials + 1) for name in CONDITIONS]
     results = {}
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-        futures = {pool.submit(_quality_trial, name, k, seed, settings): (name, k)
+        futures = {pool.submit(_quality_trial, name, k, seed, settings, spec): (name, k)
                    for name, k in jobs}
         for fut in as_completed(futures):
             name, k = futures[fut]
-            s, wall, _ = results[name, k] = fut.result()
+            s, wall, _, _ = results[name, k] = fut.result()
             _log(f"quality: {name:<12} trial {k}/{trials}: reward {s['shared_reward']:.1f}, "
                  f"{s['steps']} steps, {s['n_robot_comm']} messages ({wall:.1f} s)")
     policies = {}
     for name in CONDITIONS:
         runs = [results[name, k] for k in range(1, trials + 1)]
-        rewards = [s["shared_reward"] for s, _, _ in runs]
-        comms = [s["n_robot_comm"] for s, _, _ in runs]
-        wall = [w for _, w, _ in runs]
+        rewards = [s["shared_reward"] for s, _, _, _ in runs]
+        comms = [s["n_robot_comm"] for s, _, _, _ in runs]
+        wall = [w for _, w, _, _ in runs]
         r = np.asarray(rewards)
         policies[name] = {"n": trials, "mean_shared_reward": float(r.mean()),
                           "se": float(r.std(ddof=1) / np.sqrt(trials)) if trials > 1 else 0.0,
                           "mean_robot_comm": float(np.mean(comms)), "rewards": rewards,
                           "mean_robot_comm_by_type": {
-                              kind: float(np.mean([b[kind] for _, _, b in runs]))
+                              kind: float(np.mean([b[kind] for _, _, b, _ in runs]))
                               for kind in comm.MESSAGE_KINDS},
                           "mean_trial_wall_s": float(np.mean(wall))}
     out["policies"] = policies
@@ -214,7 +244,9 @@ def bench_planner(*, trials: int, time_budget: float, effort: int | None, seed: 
                               "se": float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0}
     out["paired_differences"] = gaps
     # the room that communication has: how far Silent's team time is above her own pace
-    pace = np.array([her_own_pace(k, seed) for k in range(1, trials + 1)], dtype=float)
+    pace = np.array([her_own_pace(task, cm, population.participant(seed, k),
+                                  seeds.benchmark_seed(seed, k)) for k in range(1, trials + 1)],
+                    dtype=float)
     silent_steps = np.array([results["Silent", k][0]["steps"] for k in range(1, trials + 1)], float)
     d = silent_steps - pace
     out["her_own_pace"] = {"mean_steps": float(pace.mean()),
