@@ -373,7 +373,9 @@ def test_a_reload_and_a_crash_with_both_pages_left_open(tmp_path):
         assert notice.startswith("Trial 2 (greedy, repetition 1) was interrupted when the "
                                  "session stopped; its partial log (")
         assert "is kept as logs/P01/.partial/02-greedy-r1.1.mcap" in notice
-        rows = [r.text for r in e.find_elements(By.CSS_SELECTOR, "#results tr")][1:]
+        # read in one go: each status re-draws the table (its old rows go stale)
+        rows = e.execute_script("return [...document.querySelectorAll('#results tr')]"
+                                ".map((r) => r.innerText.replace(/\\s+/g, ' ').trim())")[1:]
         assert len(rows) == 1 and rows[0].startswith("1 training no (step limit) 40 ")  # from the first run
         e.save_screenshot(str(tmp_path / "experimenter-after-restart.png"))
         wait_js(e, start, timeout=240, what="Start after the restart")
