@@ -115,7 +115,10 @@ def test_standalone_log_records_its_settings_and_start(tmp_path):
                ).returncode == 0
     meta = read_trial(out).metadata
     assert meta["planner_settings"]["scenarios"] > 0 and "budget" in meta["planner_settings"]
-    assert meta["protocol_sha256"] is None          # no protocol: the package's defaults
+    from commplan_study.design.protocol import load_protocol
+
+    # its protocol (default hri2020): its population, task and planner settings (issue 28)
+    assert meta["protocol_sha256"] == load_protocol("hri2020").sha256
     assert meta["started_at"].endswith("+00:00")
     with open(out, "rb") as f:
         times = [m.log_time for _, _, m in make_reader(f).iter_messages()]

@@ -476,8 +476,10 @@ def test_truncated_log_replays_its_complete_steps_and_says_incomplete(logs, tmp_
 
 def test_sigkilled_realtime_trial_replays_up_to_its_last_step(tmp_path, capsys):
     log = tmp_path / "killed.mcap"
+    # quick's planner keeps up with 0.3 s a step on a busy machine (hri2020's, 300 trials a
+    # decision on its slower arm's larger model, need not)
     proc = subprocess.Popen([sys.executable, "-m", "commplan_study.cli", "trial", "--realtime",
-                             "--seed", "3", "--out", str(log)],
+                             "--protocol", "quick", "--seed", "3", "--out", str(log)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         # start-up (imports, the MMDP, the simulated human's first decision: seconds on a busy
