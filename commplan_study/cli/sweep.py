@@ -160,7 +160,7 @@ def run_calibrate_command(args) -> int:
     lines = [f"{result['protocol']}: {result['parameter']} fitted on {result['participants']} "
              f"pilot people (seed {result['pilot_seed']}), {result['trials']} DESPOT trials a "
              f"decision, {len(result['evaluations'])} evaluations ({result['wall_s'] / 60:.1f} min)",
-             f"  fitted mean {result['fitted']:.4f}: {result['distribution']}",
+             f"  fitted {result['fitted']:.4f}: {result['distribution']}",
              f"  Silent task time {b['task_time_s']:.1f} ± {b['task_time_se']:.1f} s (paper "
              f"{t['task_time_s']} ± {t['task_time_se']}; z {b['z_task_time']:+.2f}); shared reward "
              f"{b['shared_reward']:.1f} ± {b['shared_reward_se']:.1f} (paper {t['shared_reward']} "
