@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from analysis import text
+from analysis import mixed_tables, text
 from analysis.report import Analysis
-from analysis.text import escape, label, number
+from analysis.text import escape, interval, label, number, p_cell
 
 
 def markdown(analysis: Analysis) -> str:
@@ -119,6 +119,8 @@ def statistics_csv(analysis: Analysis) -> str:
     pairwise Wilcoxon test (effect: r, and the rank-biserial rbc), with their intervals."""
     rows = []
     for measure, res in analysis.measures.items():
+        if not res.tested:   # a pilot too small for the tests: its descriptives say it all
+            continue
         f = res.friedman.to_dict("records")[0]
         rows.append({"measure": measure, "test": "Friedman", "a": "", "b": "", "n": f["n"],
                      "n_nonzero": None, "statistic_name": "chi2", "statistic": f["chi2"],
@@ -136,6 +138,9 @@ def statistics_csv(analysis: Analysis) -> str:
                          "ci_high": p["r_ci_high"], "rbc": p["rbc"],
                          "rbc_ci_low": p["rbc_ci_low"], "rbc_ci_high": p["rbc_ci_high"],
                          "warnings": "; ".join(p["warnings"])})
+    if not rows:
+        return "measure,test,note\n" + "".join(
+            f"{m},none,{res.not_tested}\n" for m, res in analysis.measures.items())
     return _csv(rows, integers=("n", "n_nonzero", "df"))
 
 
@@ -159,6 +164,9 @@ def statistics_markdown(analysis: Analysis) -> str:
         rows = [[r[0], r[1], f"{r[2]} ± {r[3]}", r[4], f"{r[5]} {r[6]}"]
                 for r in text.descriptive_rows(res)]
         out += _md_table(headers, rows) + [""]
+        if not res.tested:
+            out += [res.not_tested[0].upper() + res.not_tested[1:] + ".", ""]
+            continue
         tests = text.test_rows(res)
         effects = text.effect_rows(res)
         rows = [t[:6] + [t[6], f"{e[1]} {e[2]}", f"{e[3]} {e[4]}".strip()]
@@ -179,19 +187,22 @@ def statistics_latex(analysis: Analysis) -> str:
     for measure, res in analysis.measures.items():
         if body:
             rules.add(len(body))
-        f = res.friedman.to_dict("records")[0]
         body.append([r"\multicolumn{8}{l}{\emph{" + escape(label(measure)) + "}}"])
+        if not res.tested:
+            body.append([r"\multicolumn{8}{l}{" + escape(res.not_tested) + "}"])
+            continue
+        f = res.friedman.to_dict("records")[0]
         body.append(["Friedman", str(f["n"]),
                      f"$\\chi^2({f['df']}) = {number(f['chi2'])}$", "",
-                     f"${_p(f['p'])}$", "",
+                     f"${p_cell(f['p'])}$", "",
                      f"$W = {number(f['kendall_w'])}$ "
-                     f"${_ci(f['kendall_w_ci_low'], f['kendall_w_ci_high'])}$", ""])
+                     f"${interval(f['kendall_w_ci_low'], f['kendall_w_ci_high'])}$", ""])
         for p in res.pairwise.to_dict("records"):
             body.append([f"{escape(p['a'])} vs {escape(p['b'])}", str(p["n"]),
                          f"$V = {text.statistic_v(p['V'])}$", f"${number(p['z'])}$",
-                         f"${_p(p['p'])}$", f"${_p(p['p_holm'])}$",
-                         f"$r = {number(p['r'])}$ ${_ci(p['r_ci_low'], p['r_ci_high'])}$",
-                         f"${number(p['rbc'])}$ ${_ci(p['rbc_ci_low'], p['rbc_ci_high'])}$"])
+                         f"${p_cell(p['p'])}$", f"${p_cell(p['p_holm'])}$",
+                         f"$r = {number(p['r'])}$ ${interval(p['r_ci_low'], p['r_ci_high'])}$",
+                         f"${number(p['rbc'])}$ ${interval(p['rbc_ci_low'], p['rbc_ci_high'])}$"])
     header = ["Test", "$n$", "Statistic", "$z$", "$p$", r"$p_{\mathrm{Holm}}$",
               f"Effect [{escape(text.CI)}]", r"$r_{\mathrm{rb}}$ [" + escape(text.CI) + "]"]
     caption = (r"Friedman tests and pairwise Wilcoxon signed-rank tests (two-sided; "
@@ -204,16 +215,6 @@ def statistics_latex(analysis: Analysis) -> str:
                      size=r"\footnotesize", float_="table*")
 
 
-def _p(p) -> str:
-    """APA p in math mode: ``.002`` or ``< .001``."""
-    s = text.p_apa(p)
-    return s[2:] if s.startswith("= ") else s
-
-
-def _ci(low, high) -> str:
-    return f"[{number(low)}, {number(high)}]"
-
-
 def files(analysis: Analysis) -> dict[str, bytes]:
     """Every table file of an analysis: ``{file name: bytes}``."""
     texts = {"table1.md": markdown(analysis), "table1.tex": latex(analysis),
@@ -221,13 +222,41 @@ def files(analysis: Analysis) -> dict[str, bytes]:
              "statistics.tex": statistics_latex(analysis),
              "statistics.csv": statistics_csv(analysis),
              "descriptives.csv": descriptives_csv(analysis),
-             "apa.txt": "\n".join(text.sentences(analysis)) + "\n",
+             "apa.txt": "\n".join(text.sentences(analysis)
+                                  + mixed_tables.sentences(analysis)) + "\n",
              "stats.json": json.dumps(analysis.to_json(), indent=2, allow_nan=False) + "\n"}
+    texts.update(mixed_tables.files(analysis))  # analyze --model lmm
     if analysis.questionnaire is not None:
         buf = io.StringIO()
         analysis.questionnaire.scores.to_csv(buf, index=False, lineterminator="\n")
         texts["questionnaire_scores.csv"] = buf.getvalue()
+        if analysis.questionnaire.ordinal is not None:
+            texts.update(ordinal_files(analysis.questionnaire.ordinal))
     return {name: body.encode("utf-8") for name, body in texts.items()}
+
+
+def ordinal_files(result) -> dict[str, str]:
+    """``questionnaire_ordinal.csv`` (full precision) and ``.md`` of
+    :class:`analysis.ordinal.OrdinalResult`: per item and scale the log odds ratios of the
+    hypotheses' contrasts and of each condition against the first."""
+    buf = io.StringIO()
+    result.rows.to_csv(buf, index=False, lineterminator="\n")
+    lines = ["# Questionnaire: ordinal models", "",
+             "Cumulative logit (proportional odds, MASS::polr) per item and per scale (its items "
+             "stacked, one fixed effect per item); SE cluster-robust by participant; OR: odds "
+             "ratio of a higher answer under a than b, with its 95% Wald interval.", ""]
+    lines += _md_table(["target", "kind", "contrast", "n", "log OR", "SE", "z", "p",
+                        "p (Holm)", "OR [95% CI]", "note"],
+                       [[r["target"], r["kind"], r["contrast"], str(r["n_answers"]),
+                         number(r["log_or"]), number(r["se"]), number(r["z"]),
+                         text.p_full(r["p"]), text.p_full(r["p_holm"]),
+                         f"{number(r['odds_ratio'])} {text.interval(r['ci_low'], r['ci_high'])}",
+                         r["note"]]
+                        for r in result.rows.to_dict("records")])
+    lines += [""] + [f"- {f['kind']} {f['target']}: not fitted ({f['reason']})"
+                     for f in result.failed]
+    return {"questionnaire_ordinal.csv": buf.getvalue(),
+            "questionnaire_ordinal.md": "\n".join(lines) + "\n"}
 
 
 def results_dir(source: Path) -> Path:

@@ -4,7 +4,6 @@ channel is off (the old participant) at 0."""
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 
 from commplan_study.benchmarks import calibrate
@@ -27,9 +26,12 @@ def test_calibrate_cli_refuses_the_study_seed_in_one_line():
     assert "--pilot-seed" in r.stderr and "study" in r.stderr
 
 
-def test_calibrate_needs_a_calibration_table():
+def test_calibrate_needs_a_calibration_table(tmp_path):
+    text = load_protocol("hri2020").raw.decode()
+    bare = tmp_path / "bare.toml"
+    bare.write_text(text[:text.index("[calibration]")])
     with pytest.raises(BadInput, match=r"\[calibration\]"):
-        calibrate.calibrate(load_protocol("quick"))
+        calibrate.calibrate(load_protocol(bare))
 
 
 def test_the_fit_is_written_into_a_valid_protocol():
@@ -41,8 +43,8 @@ def test_the_fit_is_written_into_a_valid_protocol():
               "evaluations": [best] * 7, "best": best, "package_version": "x"}
     text = calibrate.calibrated_text(proto, result)
     again = parse_protocol(text.encode(), proto.path)
-    assert again.population().hesitation == again.population().hesitation.__class__(
-        "fixed", value=0.3)
+    h = again.population().hesitation
+    assert (h.kind, h.value) == ("fixed", 0.3)
     assert again.settings.calibration.result.fitted == pytest.approx(0.3)
     assert again.settings.calibration.result.pilot_seed == 7117
     # written twice: one result table, the new one

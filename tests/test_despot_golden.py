@@ -27,6 +27,8 @@ import pytest
 
 from planner.solver.despot import Despot
 
+# the recorded cases name K and D as the Python search did
+_PAPER = {"n_scenarios": "K", "depth": "D"}
 CASES = json.loads((Path(__file__).parent / "data" / "despot_python_decisions.json")
                    .read_text())["cases"]
 
@@ -55,7 +57,7 @@ def models():
 
 
 def _check(case, model):
-    solver = Despot(model, **case["solver"])
+    solver = Despot(model, **{_PAPER.get(k, k): v for k, v in case["solver"].items()})
     action, st = solver.plan(np.array(case["particles"]), np.random.default_rng(case["seed"]),
                              trials=case["trials"])
     assert (action, st.trials, st.nodes_expanded, st.depth_reached) == (
@@ -92,7 +94,7 @@ def test_a_changed_tie_rule_fails_the_comparison(tmp_path, monkeypatch, models):
     """The comparison is not blind to the search's semantics: the same cases searched with one
     tie rule changed (the descent's action choice, "first max" as the reference, made "last
     max") must no longer all match. The changed template is bound into a cache of its own."""
-    from planner import despot, despot_search
+    from planner.solver import despot, despot_search
 
     source = Path(despot_search.__file__).read_text()
     first_max = "if qf[q, UP] > qf[qstar, UP]:"
@@ -112,7 +114,7 @@ def test_discount_powers_are_exactly_rounded():
     """Against an independent computation: 60-digit decimal powers rounded to the nearest double."""
     from decimal import Decimal, getcontext
 
-    from planner.despot import discount_powers
+    from planner.solver.despot import discount_powers
 
     getcontext().prec = 60
     for gamma in (0.95, 0.99, 1.0, 0.5):

@@ -3,14 +3,13 @@ the legality rule CommPlan obeys; an activity is not finished by a step she did 
 on a landmark she is not working at); `trial` and `bench` use the protocol's population."""
 
 import numpy as np
-import pytest
 
 from commplan_study.conditions import make_policy
 from commplan_study.humans.simulated import DEFAULT_POPULATION, ParticipantParams, SimulatedHuman
 from planner.kitchen import comm
 from planner.kitchen.policies import Observation
 from planner.kitchen.pomdp import message_legality
-from planner.kitchen.task import COOKED_AT_L1, GO_REFILL, HUMAN_WAIT, L6
+from planner.kitchen.task import COOKED_AT_L1, GO_REFILL, HUMAN_WAIT
 
 FAST = {"budget": {"trials": 2}, "scenarios": 10, "depth": 5}
 

@@ -40,7 +40,11 @@ from commplan_study.benchmarks.sweep import _trial as sweep_trial
 from commplan_study.design.protocol import Protocol, with_overrides
 from commplan_study.errors import BadInput
 from commplan_study.runner.study import trial_progress
-from commplan_study.seeds import DEMONSTRATOR_SEED
+from commplan_study.vocabulary import DEMONSTRATOR_SEED
+
+
+def _se(x) -> float:
+    return float(x.std(ddof=1) / math.sqrt(x.size))
 
 
 def _log(msg: str) -> None:
@@ -110,22 +114,21 @@ def calibrate(protocol: Protocol, *, workers: int = 1, pilot_seed: int | None = 
                     bar.advance(bar.task_ids[0])
             time_s = np.array([r["summary"]["task_time_s"] for r in rows])
             reward = np.array([r["summary"]["shared_reward"] for r in rows])
-            se = (lambda x: float(x.std(ddof=1) / math.sqrt(x.size)))
             z_t = (time_s.mean() - cal.task_time_s) / cal.task_time_se
             z_r = (reward.mean() - cal.shared_reward) / cal.shared_reward_se
             j = float(z_t ** 2 + z_r ** 2)
             evaluations.append({
                 "mean": m, "distribution": candidate(m), "objective": j,
-                "task_time_s": float(time_s.mean()), "task_time_se": se(time_s),
-                "shared_reward": float(reward.mean()), "shared_reward_se": se(reward),
+                "task_time_s": float(time_s.mean()), "task_time_se": _se(time_s),
+                "shared_reward": float(reward.mean()), "shared_reward_se": _se(reward),
                 "z_task_time": float(z_t), "z_shared_reward": float(z_r),
                 "completed": int(sum(r["summary"]["completed"] for r in rows)),
                 "collisions": float(np.mean([r["conflicts"]["collisions"] for r in rows])),
                 "occlusion_stops": float(np.mean([r["conflicts"]["occlusion_stops"] for r in rows])),
                 "wall_s": time.perf_counter() - t0})
             log(f"calibrate: evaluation {len(evaluations)} (<= {cal.maxiter + 1}): {cal.parameter} "
-                f"{m:.4f} -> Silent {time_s.mean():.1f} s ± {se(time_s):.1f}, reward "
-                f"{reward.mean():.1f} ± {se(reward):.1f}; objective {j:.3f} "
+                f"{m:.4f} -> Silent {time_s.mean():.1f} s ± {_se(time_s):.1f}, reward "
+                f"{reward.mean():.1f} ± {_se(reward):.1f}; objective {j:.3f} "
                 f"({time.perf_counter() - t0:.0f} s; {(time.perf_counter() - t_start) / 60:.1f} "
                 f"min in all)")
             cache[m] = j

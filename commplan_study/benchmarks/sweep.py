@@ -87,7 +87,7 @@ def _trial(raw: bytes, path: str, overrides: dict, condition: str, k: int) -> di
     pkey = (key, condition)
     policy = _CACHE.get(pkey)
     if policy is None:
-        policy = _CACHE[pkey] = make_policy(condition, task, cm, proto.planner_settings(),
+        policy = _CACHE[pkey] = make_policy(condition, task, cm, proto.robot_settings(),
                                             model_path=proto.model_path())
     summary, wall, by_type, conflicts = counted_trial(
         task, cm, policy, human, seeds.benchmark_seed(pilot, k), proto.study.max_steps)

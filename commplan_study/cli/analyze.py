@@ -40,31 +40,58 @@ def add_parser(subparsers) -> None:
                    help="seed of the bootstrap intervals of the effect sizes (default: 0)")
     p.add_argument("--no-order-check", dest="order_check", action="store_false",
                    help="skip the MixedLM order-effect check")
+    p.add_argument("--model", choices=["lmm"],
+                   help="also fit a model on the trial level: lmm = the linear mixed model "
+                        "(REML; condition, repetition and position fixed, a random intercept "
+                        "per participant) of each tested measure, with Wald tests of H1 "
+                        "(CommPlan - Silent) and H2 (CommPlan - Hand-crafted) and model-based "
+                        "means; writes lmm.md/.tex/.csv/.json")
+    p.add_argument("--prereg", metavar="PREREG.md",
+                   help="the study's preregistration (`commplan-study prereg`): deviations.md "
+                        "then also lists the settings that differ from it and the planned N "
+                        "(a study directory always gets deviations.md: exclusions, reruns, "
+                        "aborted trials)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from analysis import figures, tables, text
+    from analysis import figures, mixed_tables, tables, text
     from analysis.report import analyze, measures_to_test
-    from analysis.trials import FLUENCY_FIELDS, load
+    from analysis.trials import FLUENCY_FIELDS
+    from commplan_study.runner.tables import load, questionnaire
     from commplan_study.files import write_all
 
     source = Path(args.source)
+    if args.prereg:   # checked before any work: a wrong file fails at once
+        from commplan_study.runner.deviations import load_prereg
+
+        if not source.is_dir():
+            raise BadInput(f"{source}: --prereg needs a study directory (the deviations are of "
+                           "its manifest and protocol), not a CSV")
+        load_prereg(args.prereg)
     fluency = args.fluency or any(m in FLUENCY_FIELDS for m in (args.measure or []))
     print(f"reading {source}" + (" (with fluency from the steps)" if fluency else ""),
           file=sys.stderr)
     trials = load(source, fluency=fluency, keep_censored=args.keep_censored)
     measures = measures_to_test(trials, args.measure, args.fluency)
-    result = analyze(trials, measures, order_check=args.order_check, seed=args.seed)
+    result = analyze(trials, measures, order_check=args.order_check, seed=args.seed,
+                     model=args.model)
     if source.is_dir():   # a study's questionnaires, if its participants answered any
-        from analysis.questionnaire import analyze_study
-
-        result.questionnaire = analyze_study(source, result.conditions)
+        result.questionnaire = questionnaire(source, result.conditions)
     print(text.accounting(result), file=sys.stderr)
+    for warning in result.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
 
     out = Path(args.out) if args.out else tables.results_dir(source)
     # everything rendered first, written after: an error leaves no half-written result set
     files = {**tables.files(result), **figures.render(result)}
+    if source.is_dir():
+        from commplan_study.runner.deviations import report as deviations
+
+        from commplan_study.runner.appendix import report as appendix
+
+        files["deviations.md"] = deviations(source, result, args.prereg).encode("utf-8")
+        files["appendix.md"] = appendix(source, result).encode("utf-8")
     try:
         write_all(out, files)
     except OSError as exc:
@@ -73,6 +100,12 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         sys.stdout.write(json.dumps(result.to_json(), allow_nan=False) + "\n")
     else:
-        sys.stdout.write(text.report(result, shutil.get_terminal_size().columns))
+        width = shutil.get_terminal_size().columns
+        sys.stdout.write(text.report(result, width))
+        for res in mixed_tables.fitted(result).values():   # --model lmm
+            lines = [f"{text.label(res.measure)}. " + mixed_tables.report_lines(res)[0]]
+            lines += mixed_tables.report_lines(res)[1:]
+            sys.stdout.write("".join(w + "\n" for line in lines
+                                     for w in text.wrap(line, width)))
     print(f"wrote {', '.join(files)} to {out}", file=sys.stderr)
     return 0

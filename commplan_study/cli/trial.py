@@ -75,14 +75,14 @@ def one_trial(condition: str | None, seed: int, out: Path, *, participant: int =
     comm_model = models.default_comm(proto.comm_params())
     model = model if model is not None else proto.model_path()
     check_not_demonstrators(model, study_seed, [participant], "--study-seed/--participant")
-    settings = proto.planner_settings()
+    settings = proto.robot_settings()
     policy = make_policy(condition, task, comm_model, settings, model_path=model)
     check_output_file(out, ".mcap", field="out", overwrite=overwrite)
     human = SimulatedHuman(task, proto.population().participant(study_seed, participant),
                            comm_model)
     meta = trial_metadata(condition=condition, seed=seed, task=task, comm_model=comm_model,
                           human=human, participant=f"P{participant:02d}",
-                          protocol_sha256=proto.sha256, planner_settings=settings)
+                          protocol_sha256=proto.sha256, planner_settings=settings.record())
     writer = TrialLogWriter(out, meta)
     return run_trial(task, comm_model, policy, human, seed, writer=writer,
                      max_steps=max_steps or DEFAULT_MAX_STEPS,
@@ -99,14 +99,16 @@ def run_trial_command(args) -> int:
                         protocol=args.protocol)
     wall = time.perf_counter() - t0
     payload = {**summary, "log": str(out)}
+    from commplan_study.log import timing_text
+
     lines = [f"trial written to {out} ({wall:.2f} s wall)"] + [
-        f"{k:>14}: {v}" for k, v in summary.items()]
+        f"{k:>14}: {timing_text(v) if k == 'timing' else v}" for k, v in summary.items()]
     emit(args, payload, lines)
     return 0
 
 
 def run_inspect(args) -> int:
-    from commplan_study.log import read_trial
+    from commplan_study.log import read_trial, timing_text
 
     log = read_trial(args.log)
     payload = {"log": str(log.path), "complete": log.complete, "steps_read": len(log.records),
@@ -116,7 +118,11 @@ def run_inspect(args) -> int:
     lines = [f"{log.path}: {state}, {len(log.records)} steps, {len(log.utterances)} utterances"]
     lines += [f"  problem: {p}" for p in log.problems]
     if log.summary:
-        lines += [f"{k:>16}: {v}" for k, v in log.summary.items()]
+        lines += [f"{k:>16}: {timing_text(v) if k == 'timing' else v}"
+                  for k, v in log.summary.items()]
+    if log.events:   # a live trial's pauses and reloads
+        lines.append(f"{'events':>16}: " + ", ".join(
+            f"{e['kind']} at step {e['step']}" for e in log.events))
     for k in ("study", "participant", "condition", "repetition", "seed", "human_source"):
         lines.append(f"{k:>16}: {log.metadata.get(k)}")
     emit(args, payload, lines)

@@ -12,7 +12,7 @@ durations of the browser kitchen (`[live]`) and the forms (`[questionnaire]`, de
     proto = load_protocol("protocols/hri2020.toml")
     proto.settings.study.conditions      # ['Silent', 'Hand-crafted', 'CommPlan']
     proto.population()                   # humans.simulated.Population
-    proto.comm_params(), proto.task_params(), proto.planner_settings(), proto.sha256
+    proto.comm_params(), proto.task_params(), proto.robot_settings(), proto.sha256
 
 Every problem in a file is reported on one line that names the file, the field and what was
 expected (`BadInput`), never as a pydantic dump. The built-in protocols are the repository's
@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import importlib.resources
+import json
 import math
 import os
 import tomllib
@@ -32,20 +33,23 @@ import typing
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal
 
 from pydantic import (BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator,
                       model_validator)
 
-from commplan_study.conditions import CONDITIONS
+from commplan_study.design import BUILTIN  # noqa: F401 - also read as protocol.BUILTIN
 from commplan_study.design.questionnaire import QuestionnaireSection
 from commplan_study.errors import BadInput, read_input
 from commplan_study.humans import simulated  # the population of simulated participants
-from commplan_study.seeds import DEMONSTRATOR_SEED
+from commplan_study.humans.distributions import BY_KIND, KINDS, AnyDistribution, FixedDist
+from commplan_study.vocabulary import CONDITIONS, DEMONSTRATOR_SEED
 from planner.kitchen.comm import CommParams
+from planner.kitchen.human_model import HumanModelParams
+from planner.kitchen.settings import RobotSettings
 from planner.kitchen.task import TaskParams
+from planner.solver.settings import DespotSettings
 
-BUILTIN = ("hri2020", "hri2020-live", "hri2020-pool", "quick", "demo")
 # the study name is written into every log's metadata and the manifest: a plain name
 _NAME_RE = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
 
@@ -168,45 +172,10 @@ class PlannerSection(_Section):
     hand_crafted_inform_once: bool = False  # announce each activity once a trial
 
 
-# --- the simulated population: one distribution per participants.ParticipantParams field ---------
-
-class FixedDist(_Section):
-    kind: Literal["fixed"]
-    value: float
-
-
-class UniformDist(_Section):
-    kind: Literal["uniform"]
-    low: float
-    high: float
-
-
-class BetaDist(_Section):
-    kind: Literal["beta"]
-    a: float = Field(gt=0)
-    b: float = Field(gt=0)
-    low: float = 0.0
-    high: float = 1.0
-
-
-class NormalDist(_Section):
-    kind: Literal["normal"]
-    mean: float
-    sd: float = Field(ge=0)
-    low: float
-    high: float
-
-
-DistributionSection = Annotated[Union[FixedDist, UniformDist, BetaDist, NormalDist],
-                                Field(discriminator="kind")]
-
-
-def _support(d) -> tuple[float, float]:
-    return (d.value, d.value) if d.kind == "fixed" else (d.low, d.high)
-
+# --- the simulated population: one distribution per simulated.ParticipantParams field ------------
 
 def _check_distribution(cls, d, info):
-    lo, hi = _support(d)
+    lo, hi = d.support()
     if not (math.isfinite(lo) and math.isfinite(hi)):
         raise ValueError("bounds must be finite")
     if lo > hi:
@@ -222,7 +191,7 @@ def _check_distribution(cls, d, info):
 
 _POPULATION_FIELDS = [f.name for f in dataclasses.fields(simulated.Population)]
 _OPTIONAL_FIELDS = ("hesitation", "misjudge", "occlusion", "intent_share")
-# generated from participants.Population so that a new participant parameter is asked for in
+# generated from simulated.Population so that a new participant parameter is asked for in
 # every protocol at once, with no second list to keep in step. `preset = "model-response"` gives
 # her the robot's model's compliance and response and no departures
 # (simulated.Population.model_response); `preset = "mirror"` replaces her by the robot's complete
@@ -232,10 +201,10 @@ PopulationSection = create_model(
     __base__=_Section,
     __validators__={"_distribution": field_validator(*_POPULATION_FIELDS)(classmethod(_check_distribution))},
     preset=(Literal["none", "model-response", "mirror"], "none"),
-    **{name: (DistributionSection, ...) for name in _POPULATION_FIELDS
+    **{name: (AnyDistribution, ...) for name in _POPULATION_FIELDS
        if name not in _OPTIONAL_FIELDS},
     # the conflict parameters (issue 28): absent, 0 (the participant before them)
-    **{name: (DistributionSection, FixedDist(kind="fixed", value=0.0))
+    **{name: (AnyDistribution, FixedDist(kind="fixed", value=0.0))
        for name in _OPTIONAL_FIELDS},
 )
 
@@ -249,6 +218,14 @@ class LiveSection(_Section):
     cook_steps: int = Field(default=25, ge=1)      # at L1 or L2
     wrap_steps: int = Field(default=20, ge=1)      # at L3 or L4
     speech: bool = True
+
+
+class ReportingSection(_Section):
+    """What a paper's participants section reports and no trial records: how people were
+    recruited and what they were paid (the reporting appendix of `analyze` prints them)."""
+
+    recruitment: str = ""     # e.g. "university mailing lists and flyers"
+    compensation: str = ""    # e.g. "a $15 gift card for a 60-minute session"
 
 
 class CalibrationResult(_Section):
@@ -304,6 +281,7 @@ class ProtocolSettings(_Section):
     population: PopulationSection  # type: ignore[valid-type]
     live: LiveSection = Field(default_factory=LiveSection)
     questionnaire: QuestionnaireSection = Field(default_factory=QuestionnaireSection)
+    reporting: ReportingSection = Field(default_factory=ReportingSection)
     calibration: CalibrationSection | None = None
 
     @model_validator(mode="after")
@@ -311,8 +289,13 @@ class ProtocolSettings(_Section):
         if self.pilot.seed == self.study.seed:
             raise ValueError("pilot.seed equals study.seed; the pilot must be other people")
         if DEMONSTRATOR_SEED in (self.pilot.seed, self.study.seed):
-            raise ValueError(f"seed {DEMONSTRATOR_SEED} is the demonstrators' (seeds.DEMONSTRATOR_SEED); "
+            raise ValueError(f"seed {DEMONSTRATOR_SEED} is the demonstrators' (vocabulary.DEMONSTRATOR_SEED); "
                              "use another for study.seed and pilot.seed")
+        # a live step is paced at task.timestep_s and its decision must come within it
+        t_max, step = self.planner.budget.time_s, self.task.timestep_s
+        if t_max is not None and t_max > step:
+            raise ValueError(f"planner.budget.time_s ({t_max} s) is longer than a step "
+                             f"(task.timestep_s = {step} s); a decision must fit in its step")
         return self
 
 
@@ -339,10 +322,7 @@ class Protocol:
         return self.settings.questionnaire
 
     def population(self) -> simulated.Population:
-        def dist(d) -> simulated.Distribution:
-            return simulated.Distribution(**d.model_dump())
-
-        pop = simulated.Population(**{name: dist(getattr(self.settings.population, name))
+        pop = simulated.Population(**{name: getattr(self.settings.population, name)
                                           for name in _POPULATION_FIELDS})
         if self.settings.population.preset in ("model-response", "mirror"):
             return pop.model_response(self.settings.human_model.model_dump())
@@ -371,19 +351,24 @@ class Protocol:
                           commitment_penalty=c.commitment_penalty,
                           timestep_s=self.settings.task.timestep_s)
 
-    def planner_settings(self) -> dict:
-        """The `settings` handed to conditions.make_policy (its DEFAULT_PLANNER keys) and written to
-        each log's metadata: DESPOT's K, D, lambda, xi, the discount, the budget (exactly one of
-        `trials`, `time_s`), the Hand-crafted ambiguity threshold, and the robot's human model
-        parameters (p_c1, p_c2, p_r, p_t, p_a)."""
+    def robot_settings(self) -> RobotSettings:
+        """The robot's settings (`planner.kitchen.settings.RobotSettings`, what
+        conditions.make_policy takes): DESPOT's K, D, lambda, xi and budget (exactly one of
+        `trials`, `time_s`), the discount, the root's margins, the Hand-crafted rules' threshold
+        and switches, and the robot's human model parameters (p_c1, p_c2, p_r, p_t, p_a,
+        listen_slowdown)."""
         p = self.settings.planner
-        return {"scenarios": p.scenarios, "depth": p.depth, "lam": p.regularization,
-                "xi": p.target_gap, "discount": p.discount,
-                "budget": p.budget.model_dump(exclude_none=True),
-                "ambiguity": p.hand_crafted_ask_below, "prefer_default": p.prefer_default,
-                "message_margin": p.message_margin,
-                "ask_once": p.hand_crafted_ask_once, "inform_once": p.hand_crafted_inform_once,
-                "human_model": self.settings.human_model.model_dump(exclude={"model"})}
+        return RobotSettings(
+            despot=DespotSettings(K=p.scenarios, D=p.depth, lam=p.regularization, xi=p.target_gap,
+                                  trials=p.budget.trials, T_max=p.budget.time_s),
+            discount=p.discount, prefer_default=p.prefer_default,
+            message_margin=p.message_margin, ambiguity=p.hand_crafted_ask_below,
+            ask_once=p.hand_crafted_ask_once, inform_once=p.hand_crafted_inform_once,
+            human_model=HumanModelParams(**self.settings.human_model.model_dump(exclude={"model"})))
+
+    def planner_settings(self) -> dict:
+        """The robot's settings as each log's metadata records them (`RobotSettings.record`)."""
+        return self.robot_settings().record()
 
 
 # the sections whose fields `sweep --set` may vary: the simulated person, and the planner's
@@ -464,14 +449,87 @@ def load_protocol(path: str | os.PathLike) -> Protocol:
     return parse_protocol(raw, p)
 
 
-def parse_protocol(raw: bytes, path: str | os.PathLike = "<protocol>") -> Protocol:
-    path = Path(path)
+def _toml_data(raw: bytes, path: Path) -> dict:
     try:
-        data = tomllib.loads(raw.decode("utf-8"))
+        return tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError:
         raise BadInput(f"{path}: not UTF-8 text, expected a protocol TOML file") from None
     except tomllib.TOMLDecodeError as exc:
         raise BadInput(f"{path}: not valid TOML ({exc})") from None
+
+
+# tables that an extending protocol states whole: a distribution (`kind` and its parameters) and
+# the planner's budget (exactly one of trials, time_s)
+_WHOLE_TABLES = (("planner", "budget"),)
+
+
+def _merged(base: dict, over: dict, at: tuple = ()) -> dict:
+    """`base` with the settings of `over`: tables merge field by field, except those stated whole
+    (a distribution, the budget), which replace the base's; any other value replaces it."""
+    out = dict(base)
+    for key, value in over.items():
+        whole = at + (key,) in _WHOLE_TABLES or (isinstance(value, dict) and "kind" in value)
+        if isinstance(value, dict) and isinstance(base.get(key), dict) and not whole:
+            out[key] = _merged(base[key], value, at + (key,))
+        else:
+            out[key] = value
+    return out
+
+
+def _resolved(data: dict, path: Path, seen: tuple = ()) -> dict:
+    """The settings of a protocol whose top-level `extends` names another (a built-in name, or a
+    file relative to this one): the other's settings, resolved in turn, with this file's over
+    them."""
+    base_name = data.pop("extends")
+    if not isinstance(base_name, str):
+        raise BadInput(f"{path}: field extends: expected a protocol name or file, got "
+                       f"{_show(base_name)}")
+    base_path = Path(base_name) if str(base_name) in BUILTIN else path.parent / base_name
+    base_path = resolve(base_path if base_path.exists() else base_name)
+    if base_path.resolve() in seen:
+        raise BadInput(f"{path}: field extends: {base_name} extends {path.name} in turn (a cycle)")
+    base = _toml_data(read_input(base_path, "the protocol it extends"), base_path)
+    if "extends" in base:
+        base = _resolved(base, base_path, seen + (path.resolve(), base_path.resolve()))
+    return _merged(base, data)
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v, ensure_ascii=False)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):   # an inline table (an item of a list of tables)
+        return "{" + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + "}"
+    raise TypeError(f"no TOML for {v!r}")
+
+
+def _toml_text(data: dict, prefix: str = "") -> str:
+    """`data` as TOML (the values of a protocol: strings, numbers, booleans, lists of them,
+    tables), tables after the values of their parent."""
+    lines = [f"{k} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    for k, v in data.items():
+        if isinstance(v, dict):
+            lines.append(f"\n[{prefix}{k}]")
+            lines.append(_toml_text(v, f"{prefix}{k}.").rstrip("\n"))
+    return "\n".join(x for x in lines if x) + "\n"
+
+
+def parse_protocol(raw: bytes, path: str | os.PathLike = "<protocol>") -> Protocol:
+    """A protocol from its bytes. One that `extends` another is resolved, and its `raw` is the
+    resolved protocol written out whole (what a study directory stores, and its sha256 is of
+    those bytes), so that it reads alone, without the file it extended."""
+    path = Path(path)
+    data = _toml_data(raw, path)
+    if "extends" in data:
+        base = data["extends"]
+        data = _resolved(data, path)
+        raw = (f"# {path.name}: protocol {base} with this file's settings over it, resolved\n"
+               + _toml_text(data)).encode("utf-8")
     try:
         settings = ProtocolSettings.model_validate(data)
     except ValidationError as exc:
@@ -481,7 +539,7 @@ def parse_protocol(raw: bytes, path: str | os.PathLike = "<protocol>") -> Protoc
 
 # --- one line per problem ---------------------------------------------------------------------
 
-_TAGS = {"fixed", "uniform", "beta", "normal"}
+_TAGS = set(KINDS)
 _TYPE_WORDS = {"int_type": "an integer", "float_type": "a number", "bool_type": "true or false",
                "string_type": "a string", "list_type": "a list", "model_type": "a table",
                "dict_type": "a table", "int_from_float": "an integer"}
@@ -494,8 +552,7 @@ def _section_at(loc: tuple) -> type[BaseModel] | None:
         if model is None or not isinstance(part, str):
             return None
         if part in _TAGS and part not in model.model_fields:
-            model = {"fixed": FixedDist, "uniform": UniformDist, "beta": BetaDist,
-                     "normal": NormalDist}[part]
+            model = BY_KIND[part]
             continue
         field = model.model_fields.get(part)
         if field is None:
@@ -534,7 +591,7 @@ def _describe(e: dict) -> str:
         return f"{where}: missing (required)"
     if kind in ("union_tag_invalid", "union_tag_not_found"):
         return (f"{where}: distribution kind {e.get('ctx', {}).get('tag', value)!r} unknown; "
-                f"expected one of {', '.join(simulated.Distribution.KINDS)}")
+                f"expected one of {', '.join(KINDS)}")
     if kind == "literal_error":
         return f"{where}: got {value!r}; expected {e['ctx']['expected']}"
     if kind in _TYPE_WORDS:

@@ -22,7 +22,6 @@ import json
 import os
 import re
 import shutil
-import sqlite3
 import sys
 from pathlib import Path
 
@@ -32,6 +31,7 @@ from commplan_study.errors import BadInput
 from commplan_study.learning.demonstrations import DEFAULT_DEMOS
 from commplan_study.pipeline import results as R
 from commplan_study.pipeline.stages import Pipeline, replace_dir
+from commplan_study.runner.manifest import read_completed, read_meta
 
 # the embedded model's demonstrations (the paper's data size, their own population seed): the
 # pipeline records them again and learns the model its study's robot uses
@@ -68,10 +68,7 @@ def _model(out: Path, demos: dict):
 
 
 def completed_logs(study: Path) -> list[Path]:
-    with sqlite3.connect(f"file:{study / 'study.sqlite'}?mode=ro", uri=True) as conn:
-        rows = conn.execute("SELECT log_path FROM trials WHERE status = 'completed' "
-                            "ORDER BY participant, position").fetchall()
-    return [study / r[0] for r in rows]
+    return [study / t["log_path"] for t in read_completed(study)]
 
 
 def study_protocol(protocol: Protocol) -> bytes:
@@ -94,7 +91,7 @@ def _set_aside_if_superseded(study: Path, protocol: Protocol) -> None:
     deleted either: it is moved to STUDY.previous-N and the study starts afresh."""
     from commplan_study.learning.model_file import model_sha256
 
-    meta = R.study_meta(study)
+    meta = read_meta(study)
     if not meta:
         return
     if (meta.get("model_sha256") == model_sha256(protocol.model_path())
@@ -124,7 +121,7 @@ def _study(out: Path, raw: bytes, workers, dask, progress: bool):
 def _analysis(out: Path):
     from analysis import figures, tables
     from analysis.report import analyze
-    from analysis.trials import load
+    from commplan_study.runner.tables import load
     from commplan_study.files import write_all
 
     result = analyze(load(out / "study"))
@@ -165,8 +162,8 @@ def replicate(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, *,
         protocol = load_protocol(protocol)
     demos = dict(demonstrations or DEMONSTRATIONS)
     if demos["seed"] == protocol.study.seed:
-        raise BadInput(f"is the study's participant seed: the demonstrators would be its "
-                       f"participants", field="demonstrator_seed", value=demos["seed"])
+        raise BadInput("is the study's participant seed: the demonstrators would be its "
+                       "participants", field="demonstrator_seed", value=demos["seed"])
     out = Path(out)
     try:
         out.mkdir(parents=True, exist_ok=True)

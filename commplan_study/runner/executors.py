@@ -25,10 +25,7 @@ from commplan_study.humans.recorded import RecordedHuman, load_recording, record
 from commplan_study.humans.simulated import SimulatedHuman
 from commplan_study.log import TrialLogWriter
 from commplan_study.trial.loop import run_trial, trial_metadata
-
-HUMAN_KINDS = ("simulated", "recorded")
-# the log's `human_source` of each --human kind; a browser's person is run by `web.session`
-HUMAN_SOURCE = {"simulated": "simulated", "recorded": "recorded", "browser": "live"}
+from commplan_study.vocabulary import HUMAN_KINDS
 
 
 @dataclass(frozen=True)
@@ -69,7 +66,7 @@ def execute_trial(job: TrialJob, live=None) -> dict:
     t = job.trial
     task = models.default_task(proto.task_params())
     comm_model = models.default_comm(proto.comm_params())
-    settings = proto.planner_settings()
+    settings = proto.robot_settings()
     if live is None:
         policy = make_policy(t.condition, task, comm_model, settings, model_path=proto.model_path())
         human = make_human(job.human_kind, job.human_path, task=task, comm_model=comm_model,
@@ -80,13 +77,15 @@ def execute_trial(job: TrialJob, live=None) -> dict:
     meta = trial_metadata(condition=t.condition, seed=t.seed, task=task, comm_model=comm_model,
                           human=human, study=proto.study.name, participant=t.participant,
                           repetition=t.repetition, position=t.position, training=t.training,
-                          protocol_sha256=proto.sha256, planner_settings=settings)
+                          protocol_sha256=proto.sha256, planner_settings=settings.record())
     writer = TrialLogWriter(job.tmp_path, meta)
     t1 = time.perf_counter()
     summary = run_trial(task, comm_model, policy, human, t.seed, writer=writer,
                         max_steps=proto.study.max_steps,
                         pace_s=None if live is None else task.params.timestep_s,
-                        on_step=None if live is None else live.on_step)
+                        on_step=None if live is None else live.on_step,
+                        on_log_open=None if live is None else live.on_log_open,
+                        timing=None if live is None else live.timing)
     out = {"summary": summary, "setup_s": t1 - t0, "trial_s": time.perf_counter() - t1,
            "human_source": human.source}
     if isinstance(human, RecordedHuman) and human.ran_out_at is not None:

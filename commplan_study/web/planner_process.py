@@ -5,20 +5,27 @@ dropped: the arm does what the default (greedy, silent) policy does for that ste
 planner record says `deadline_missed`. The process does not plan a request it can no longer
 answer in time, so one slow decision does not make the following ones late. The process builds and warms up one policy per condition
 of the session before the first trial.
+
+The process ignores SIGINT from its start: a Ctrl-C in the terminal reaches the whole process
+group, and the session (which then closes the process) alone says what was kept and how to go
+on; the planner's own KeyboardInterrupt would only print a traceback.
 """
 
 from __future__ import annotations
 
 import collections
 import multiprocessing
+import signal
+import threading
 import time
 
-from planner.kitchen.policies import Decision, Observation, PlannedPolicy
+from planner.kitchen.policies import Decision, Observation
 
-GRACE_S = 0.01  # a decision may take the budget plus this (the issue's bar: p99 <= 0.31 s)
+GRACE_S = 0.01  # a decision may take the budget plus this (a live step's p99 is to stay <= 0.31 s)
 
 
 def _serve(conn, protocol_raw: bytes, protocol_file: str, conditions: list[str]) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # (inherited already; see the module doc)
     from commplan_study import models
     from commplan_study.conditions import make_policy
     from commplan_study.design.protocol import parse_protocol
@@ -26,10 +33,12 @@ def _serve(conn, protocol_raw: bytes, protocol_file: str, conditions: list[str])
     proto = parse_protocol(protocol_raw, protocol_file)
     task = models.default_task(proto.task_params())
     comm_model = models.default_comm(proto.comm_params())
-    policies = {c: make_policy(c, task, comm_model, proto.planner_settings(),
+    policies = {c: make_policy(c, task, comm_model, proto.robot_settings(),
                                model_path=proto.model_path()) for c in conditions}
-    policy_budget_s = proto.settings.planner.budget.time_s * PlannedPolicy.SEARCH_SHARE
-    conn.send(("ready", None))
+    try:
+        conn.send(("ready", None))
+    except OSError:   # the session died while this one warmed up
+        return
     policy = None
     queue: collections.deque = collections.deque()
     while True:
@@ -51,12 +60,15 @@ def _serve(conn, protocol_raw: bytes, protocol_file: str, conditions: list[str])
             # and planning it would only make the next request late as well
             step, observation, deadline = msg[1], msg[2], msg[3]
             overtaken = any(m[0] == "act" for m in queue)
-            if overtaken or deadline - time.monotonic() < policy_budget_s:
+            if overtaken or deadline - time.monotonic() < policy.search_budget_s:
                 policy.skip(observation)
                 continue
             t0 = time.perf_counter()
             decision = policy.act(observation)
-            conn.send(("decision", step, decision, time.perf_counter() - t0))
+            try:
+                conn.send(("decision", step, decision, time.perf_counter() - t0))
+            except OSError:   # BrokenPipeError: the session died (killed); nothing to say
+                return
         elif kind == "update":
             policy.update(msg[1])
         elif kind == "stop":
@@ -71,10 +83,18 @@ class PlannerProcess:
         self.conn, child = ctx.Pipe()
         self.proc = ctx.Process(target=_serve, name="commplan-planner", daemon=True,
                                 args=(child, protocol.raw, str(protocol.path), list(conditions)))
-        self.proc.start()
+        # started with SIGINT ignored, which the new interpreter keeps: no Ctrl-C can reach it
+        # while it imports, before _serve runs
+        main = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+        try:
+            self.proc.start()
+        finally:
+            if main:
+                signal.signal(signal.SIGINT, previous)
         child.close()
         self.ready = False
-        self.deadline_s = protocol.settings.planner.budget.time_s + GRACE_S
+        self.deadline_s = protocol.robot_settings().despot.T_max + GRACE_S
 
     def wait_ready(self, timeout: float) -> bool:
         if not self.ready and self.conn.poll(timeout):
