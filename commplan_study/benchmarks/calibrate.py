@@ -40,7 +40,7 @@ from commplan_study.benchmarks.sweep import _trial as sweep_trial
 from commplan_study.design.protocol import Protocol, with_overrides
 from commplan_study.errors import BadInput
 from commplan_study.runner.study import trial_progress
-from commplan_study.seeds import DEMONSTRATOR_SEED
+from commplan_study.vocabulary import DEMONSTRATOR_SEED
 
 
 def _se(x) -> float:
