@@ -441,8 +441,14 @@ def test_token_required_and_one_participant(tmp_path):
                                            "name": "Ada"}}))
         err_msg = recv_until(first, lambda m: m["type"] in ("form_ok", "form_error"))
         assert err_msg["type"] == "form_error" and "unknown field(s) name" in err_msg["error"]
-        first.close()
+        # a reload: the new page's socket comes before the old one's close; it is hers, not
+        # "in use" (which would strand her reloaded page)
         second.close()
+        reloaded = participant_socket(p_url)
+        time.sleep(0.3)
+        first.close()
+        assert json.loads(reloaded.recv(timeout=10))["type"] == "config"
+        reloaded.close()
     finally:
         s.kill()
     stored = read_answers(study / "study.sqlite")

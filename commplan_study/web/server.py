@@ -10,7 +10,8 @@ participant of a study, kept in the study directory (`session_tokens`: `.session
 mode 0600), so the same session started again after a crash has the same addresses and the
 pages that were open reconnect by themselves; they are printed only as the two addresses on the
 terminal, never into a log. Only one participant socket is served at a time: a second one is
-told the session is in use and closed. Losing the participant's socket pauses the trial
+told the session is in use and closed (unless the first is gone within `RELOAD_GRACE_S`: a
+reloaded page's new socket may arrive before its old one's close). Losing the participant's socket pauses the trial
 (`Channel.connected`); a new one resumes it after `RESUME_DELAY_S`, and her page is told so.
 
 The server runs its event loop in a thread of its own; the session driver (main thread) sends
@@ -37,6 +38,7 @@ from commplan_study.files import write_atomic
 from commplan_study.humans.live import Channel
 
 RESUME_DELAY_S = 2.0   # after a reconnect: time to find the keys again
+RELOAD_GRACE_S = 1.0   # a reloaded page's new socket can come before its old one is closed
 TOKEN_DIR = ".session-tokens"   # in the study directory: one file of tokens per participant
 TOKEN_BYTES = 18                # 24 URL-safe characters
 STATIC_FILES = ("participant.js", "kitchen.js", "experimenter.js", "style.css")
@@ -212,6 +214,9 @@ class LiveServer:
 
     async def _participant_socket(self, ws) -> None:
         await ws.accept()
+        t_end = time.monotonic() + RELOAD_GRACE_S
+        while self._participant is not None and time.monotonic() < t_end:
+            await asyncio.sleep(0.05)   # a reload: the old page's socket is on its way out
         if self._participant is not None:
             await ws.send_text(json.dumps({"type": "in_use"}))
             await ws.close(code=4409)
