@@ -43,7 +43,8 @@ def live_text(**study) -> str:
                 else str(v).lower() if isinstance(v, bool) else str(v))
         text, n = re.subn(rf"(?m)^{key} = [^#\n]*", f"{key} = {toml}  ", text, count=1)
         assert n == 1, key
-    text, n = re.subn(r"(?m)^trials = \d+", "time_s = 0.3", text)
+    text, n = re.subn(r"(?m)^trials = \d+", "time_s = 0.3", text, count=1)  # [planner.budget]
+    # (before [calibration], whose trials = is calibrate's effort)
     assert n == 1
     text = text.replace("hand_crafted_ask_below = 0.35", "hand_crafted_ask_below = 1.0")
     # ask once a trial (the protocol switch; the paper's rules alone ask whenever ambiguous)
