@@ -897,14 +897,16 @@ def test_answers_are_checked_against_the_protocol(tmp_path):
     assert scores["fluency"].iloc[0] == pytest.approx((4 + 4 + 4 + 7) / 4)
 
 
-def test_a_late_decision_is_dropped_and_counted(task):
+def test_a_late_decision_is_dropped_and_counted():
     """The planner process with the placeholder greedy robot (it decides at once): within the
     deadline its decisions are used; with a deadline no reply can meet, every step falls back to
     the default action and is counted."""
+    from commplan_study import models
     from commplan_study.web.planner_process import PlannerProcess
     from planner.kitchen.policies import Observation
 
     proto = parse_protocol(live_text(conditions=["greedy"]).encode())
+    task = models.default_task(proto.task_params())   # the protocol's arm, as the process's
     p = PlannerProcess(proto, ["greedy"])
     try:
         assert p.wait_ready(120)
