@@ -62,7 +62,11 @@ def write_live(tmp_path: Path, **study) -> Path:
 def participant_socket(url: str):
     from websockets.sync.client import connect
 
-    return connect(url.replace("http://", "ws://").replace("/?", "/ws?"), open_timeout=10)
+    # read when the test likes: an unbounded queue, so that a test busy elsewhere still answers
+    # the server's pings (a full queue stops the client reading, and the server then closes
+    # the socket as dead, as it should a page that is gone)
+    return connect(url.replace("http://", "ws://").replace("/?", "/ws?"), open_timeout=10,
+                   max_queue=None)
 
 
 def recv_until(ws, predicate, timeout=60.0) -> dict:
