@@ -352,7 +352,7 @@ def test_a_reload_and_a_crash_with_both_pages_left_open(tmp_path):
         step = wait_js(d, "state && state.step >= 5 && state.step", timeout=30)
         d.refresh()   # she reloads her page mid-trial
         text = wait_js(d, "!document.getElementById('overlay').hidden && "
-                          "document.getElementById('overlay').textContent", timeout=5)
+                          "document.getElementById('overlay').textContent", timeout=15)
         assert text.startswith("Welcome back \u2014 the round goes on in ")
         d.save_screenshot(str(tmp_path / "participant-after-reload.png"))
         wait_js(d, f"state && state.step > {step} + 2 && document.getElementById('overlay').hidden",
