@@ -137,7 +137,10 @@ def wait_js(d, script, timeout=60, what=""):
         if v:
             return v
         time.sleep(0.1)
-    raise AssertionError(f"{what or script}: not so after {timeout} s")
+    seen = d.execute_script("return [...document.querySelectorAll('main > section:not([hidden]), "
+                            "#overlay:not([hidden])')].map((e) => e.id + ': ' + "
+                            "e.innerText.slice(0, 120))")
+    raise AssertionError(f"{what or script}: not so after {timeout} s; the page shows {seen}")
 
 
 def rect(d, element_id) -> dict:
@@ -358,7 +361,9 @@ def test_a_reload_and_a_crash_with_both_pages_left_open(tmp_path):
         play(d, until=lambda: d.find_element(By.ID, "wait").is_displayed())
         wait_js(e, start, timeout=20, what="Start for trial 2")
         e.find_element(By.ID, "start").click()
-        wait_js(d, "state && state.step >= 4", timeout=30)
+        # trial 2's own steps (until its countdown, `state` is still trial 1's last)
+        wait_js(d, "phase.phase === 'trial' && phase.round === 2 && state && state.step >= 4",
+                timeout=30)
         time.sleep(0.6)   # a flush of the partial log
         s.kill()          # the crash
         wait_js(d, "document.getElementById('overlay').textContent.includes('Connection lost')",

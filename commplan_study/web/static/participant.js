@@ -13,8 +13,11 @@ let ws = null, config = null, phase = null, state = null, inUse = false, finishe
 let bannerTimer = null, saidTimer = null, held = new Set();
 let pendingPress = null;          // {dir, t}: a move key press waiting to show on screen
 let lost = false;                 // the connection went; the next one is a "welcome back"
-let resumeAfter = null;           // back in a running round: the step it goes on after
+let resumeAt = null;              // back in a running round: when it goes on (performance.now)
 window.commplanLatency = [];      // key press -> hand drawn on screen, ms (read by tests too)
+// the page hears of the pause a moment after the server set it going: a step that arrives up to
+// this long before the page's own count ends is the one that follows the pause
+const RESUME_SLACK_MS = 150;
 
 function show(id) { for (const s of SECTIONS) $(s).hidden = s !== id; }
 function send(msg) { if (ws && ws.readyState === 1) ws.send(JSON.stringify(msg)); }
@@ -47,9 +50,10 @@ function handle(msg) {
   if (msg.type === "form_error") formError(msg.error);
 }
 
-// back in a running round (a reload, a lost connection): it stands still for a moment
+// back in a running round (a reload, a lost connection): it stands still for a moment, from
+// the step after the one in progress; the message stays until a step comes after that moment
 function resuming(msg) {
-  resumeAfter = msg.step === null ? -1 : msg.step;
+  resumeAt = performance.now() + 1000 * msg.in_s;
   lost = false;
   let left = Math.ceil(msg.in_s);
   const text = () => `Welcome back &mdash; the round goes on in ${left} s&hellip;`;
@@ -294,8 +298,8 @@ function onState(s) {
   const prev = state;
   state = s;
   if (!config) return;
-  if (resumeAfter !== null) {          // back in the round: it goes on with the next step
-    if (s.step > resumeAfter) { resumeAfter = null; overlay(null); }
+  if (resumeAt !== null) {   // back in the round: the first step after the pause clears it
+    if (performance.now() >= resumeAt - RESUME_SLACK_MS) { resumeAt = null; overlay(null); }
   } else if (phase && phase.phase === "trial" && ["countdown", "lost"].includes(overlayKind)) overlay(null);
   const k = s.kitchen;
   drawKitchen($("kitchen"), config, s);
