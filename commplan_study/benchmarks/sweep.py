@@ -272,13 +272,21 @@ def render_headroom(h: dict) -> list[str]:
     lines = [f"Headroom on {h['n']} paired people: her own pace (the robot parked at home) "
              f"{h['pace_steps']:.1f} steps ({h['pace_steps'] * 0.3:.1f} s at 0.3 s a step); each "
              f"condition's steps above it (mean [95 % t CI]) and conflicts per trial.", "",
-             "| condition | steps | above her pace | collisions | safety stops | occlusion stops "
+             *headroom_rows(h["conditions"])]
+    return lines
+
+
+def headroom_rows(conditions: dict) -> list[str]:
+    """The headroom table's header and one row per condition (a sweep point's and the results
+    page's): steps, steps above her pace with the 95 % CI (n/a where none), conflicts a trial."""
+    lines = ["| condition | steps | above her pace | collisions | safety stops | occlusion stops "
              "| commitment penalties |", "|---|---|---|---|---|---|---|"]
-    for c, r in h["conditions"].items():
+    for c, r in conditions.items():
         a = r["above_pace"]
-        lines.append(f"| {c} | {r['steps']:.1f} | {a['mean']:+.1f} [{a['ci95'][0]:+.1f}, "
-                     f"{a['ci95'][1]:+.1f}] | {r['collisions']:.2f} | {r['safety_stops']:.1f} | "
-                     f"{r['occlusion_stops']:.1f} | {r['commitment_penalties']:.2f} |")
+        above = "n/a" if a is None else f"{a['mean']:+.1f} [{a['ci95'][0]:+.1f}, {a['ci95'][1]:+.1f}]"
+        lines.append(f"| {c} | {r['steps']:.1f} | {above} | {r['collisions']:.2f} | "
+                     f"{r['safety_stops']:.1f} | {r['occlusion_stops']:.1f} | "
+                     f"{r['commitment_penalties']:.2f} |")
     return lines
 
 

@@ -25,7 +25,8 @@ class Distribution(BaseModel):
         return (self.low, self.high)
 
     def draw(self, rng: np.random.Generator) -> float:
-        raise NotImplementedError
+        """One value from `rng`; each kind below defines it (this base is never drawn from)."""
+        raise NotImplementedError(f"{type(self).__name__} does not define draw")
 
 
 class FixedDist(Distribution):

@@ -13,6 +13,7 @@ import json
 from pathlib import Path
 
 from commplan_study import __version__
+from commplan_study.benchmarks.sweep import headroom_rows
 from commplan_study.design.protocol import Protocol
 from commplan_study.files import marked_block, publish_block, write_all
 from commplan_study.runner.manifest import read_meta
@@ -256,15 +257,7 @@ def render(doc: dict, figure_href: str) -> str:
         lines += [f"Headroom: her own pace (the robot parked at home, each trial's person and "
                   f"seed) {hr['pace_steps']:.1f} steps; each condition's steps above it (mean "
                   f"[95 % t CI] over trials) and conflicts per trial:", "",
-                  "| condition | steps | above her pace | collisions | safety stops | "
-                  "occlusion stops | commitment penalties |", "|---|---|---|---|---|---|---|"]
-        for c, r in hr["conditions"].items():
-            a = r["above_pace"]
-            above = "n/a" if a is None else (f"{a['mean']:+.1f} [{a['ci95'][0]:+.1f}, "
-                                             f"{a['ci95'][1]:+.1f}]")
-            lines.append(f"| {c} | {r['steps']:.1f} | {above} | {r['collisions']:.2f} | "
-                         f"{r['safety_stops']:.1f} | {r['occlusion_stops']:.1f} | "
-                         f"{r['commitment_penalties']:.2f} |")
+                  *headroom_rows(hr["conditions"])]
         lines.append("")
     for m in MEASURES:
         res = doc["measures"][m]
