@@ -43,13 +43,13 @@ def test_a_message_slows_her_by_listen_slowdown_while_it_is_spoken():
         paces.append(h.pace())
         h._speaking_left -= 1
         h._t += 1
-    n = comm.speech_steps(comm.INFORM_L3, CM.params.timestep_s)
+    n = comm.speech_steps(comm.INFORM_L3, CM.timestep_s)
     assert paces[:n] == [pytest.approx(0.7)] * n and paces[n:] == [1.0] * (30 - n)
 
 
 def test_an_interrupting_message_slows_her_further_and_annoyance_builds():
     h = _human(listen_slowdown=0.2, interrupt_slowdown=0.5, annoyance=0.25)
-    h_rc = CM.params.h_rc_s / CM.params.timestep_s        # 10 steps
+    h_rc = CM.params.h_rc_s / CM.timestep_s        # 10 steps
     h._hear(comm.ASK)
     assert h.pace() == pytest.approx(0.8) and h.compliance(0.9) == pytest.approx(0.9)
     h._t += 3                                             # within h_RC of the first

@@ -32,6 +32,22 @@ def _draw(p, u):
     return int(min(np.searchsorted(c, u * c[-1], side="right"), len(p) - 1))
 
 
+def min_steps_to_go(task) -> np.ndarray:
+    """A lower bound on the steps until all meals are done from each state: the shortest path
+    when both agents are controlled jointly and every pour finishes at once. No policy of the
+    robot against any human does better, so -sum of the step rewards over it bounds V above (an
+    independent check of the bound tables, by breadth-first relaxation over the task MMDP)."""
+    n = task.n_states
+    dist = np.where(task.done, 0, n).astype(np.int64)
+    succ = task.next_state.reshape(n, -1)
+    while True:
+        new = np.minimum(dist, 1 + dist[succ].min(axis=1))
+        new[task.done] = 0
+        if np.array_equal(new, dist):
+            return new
+        dist = new
+
+
 def test_compiled_step_agrees_with_the_trial_loops_models(task, comm_model, human_model, pomdp):
     """A second reader of the same specification: the task table, the comm model and the human
     model applied one particle at a time in Python give what the compiled batch step gives."""
@@ -78,7 +94,7 @@ def test_a_believed_listening_slowdown_prices_each_message_by_its_speech(task, c
         for got, want in zip(b[:2], a[:2]):
             np.testing.assert_array_equal(got, want)
         msg = action - N_TASK_ACTIONS
-        extra = 0.0 if msg < 0 else -0.25 * comm.speech_steps(msg, comm_model.params.timestep_s)
+        extra = 0.0 if msg < 0 else -0.25 * comm.speech_steps(msg, comm_model.timestep_s)
         np.testing.assert_allclose(b[2] - a[2], extra, atol=1e-12)
     # an inform of 6 words, 2.4 s, 8 steps: 2 steps of her work
     assert comm.speech_steps(comm.INFORM_L3, 0.3) * 0.25 == 2.0
@@ -123,7 +139,7 @@ def test_bounds_bracket_and_terminal_values(task, comm_model, pomdp):
     done = task.done[states[:, 0]]
     assert np.all(upper[done] == 0) and np.all(lower[done] == 0)
     # from the start the task takes at least the jointly controlled shortest path
-    assert b.upper[task.start].max() <= -task.min_steps_to_go[task.start]
+    assert b.upper[task.start].max() <= -min_steps_to_go(task)[task.start]
     # and from no state is the model stuck: the whole task takes a few hundred steps, so a value
     # of -1000 is a state in which the model's human and robot block each other for good (it
     # happened twice: the arm parked at its last cup on her wrap station, and the finished

@@ -38,7 +38,7 @@ def test_hri2020_is_the_papers_design():
     assert s.study.conditions == PAPER_CONDITIONS and s.study.training_condition == "Silent"
     assert s.task.timestep_s == 0.3
     c = p.comm_params()
-    assert (c.h_rc_s, c.rho_a, c.rho_b, c.timestep_s) == (3.0, 1.0, 15.0, 0.3)
+    assert (c.h_rc_s, c.rho_a, c.rho_b) == (3.0, 1.0, 15.0)
     assert (s.human_model.p_r, s.human_model.p_t, s.human_model.p_a) == (0.9, 0.9, 0.01)
     assert 0 <= s.human_model.p_c1 <= 1 and 0 <= s.human_model.p_c2 <= 1
     assert p.task_params().timestep_s == 0.3

@@ -75,8 +75,8 @@ def _models(protocol: tuple | None):
     if protocol is None:
         return models.default_task(), models.default_comm(), DEFAULT_POPULATION
     proto = parse_protocol(*protocol)
-    return (models.default_task(proto.task_params()), models.default_comm(proto.comm_params()),
-            proto.population())
+    return (models.default_task(proto.task_params()),
+            models.default_comm(proto.comm_params(), proto.settings.task.timestep_s), proto.population())
 
 
 def _quality_trial(name: str, k: int, seed: int, settings: dict, protocol: tuple | None = None):

@@ -71,7 +71,7 @@ def _trial(raw: bytes, path: str, overrides: dict, condition: str, k: int) -> di
     if proto is None:
         proto = _CACHE[key] = with_overrides(parse_protocol(raw, path), overrides)
     task = models.default_task(proto.task_params())
-    cm = models.default_comm(proto.comm_params())
+    cm = models.default_comm(proto.comm_params(), proto.settings.task.timestep_s)
     pilot = proto.settings.pilot.seed
     if proto.true_mirror:   # she is the robot's complete model (humans.model_sampled)
         settings = proto.planner_settings()

@@ -72,7 +72,7 @@ def one_trial(condition: str | None, seed: int, out: Path, *, participant: int =
     check_seed(seed)
     proto = load_protocol(protocol)
     task = models.default_task(proto.task_params())
-    comm_model = models.default_comm(proto.comm_params())
+    comm_model = models.default_comm(proto.comm_params(), proto.settings.task.timestep_s)
     model = model if model is not None else proto.model_path()
     check_not_demonstrators(model, study_seed, [participant], "--study-seed/--participant")
     settings = proto.robot_settings()

@@ -348,8 +348,7 @@ class Protocol:
         c = self.settings.communication
         return CommParams(rho_a=c.rho_a, rho_b=c.rho_b, h_rc_s=c.h_rc_s,
                           commitment_bonus=c.commitment_bonus,
-                          commitment_penalty=c.commitment_penalty,
-                          timestep_s=self.settings.task.timestep_s)
+                          commitment_penalty=c.commitment_penalty)
 
     def robot_settings(self) -> RobotSettings:
         """The robot's settings (`planner.kitchen.settings.RobotSettings`, what

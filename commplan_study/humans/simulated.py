@@ -175,7 +175,7 @@ class SimulatedHuman:
                 if any(abs(x - wx) + abs(y - wy) <= r for wx, wy in path)}
             for name, path in task.robot_paths.items()}
         self._grid = (nx, ny)
-        dt = comm_model.params.timestep_s
+        dt = comm_model.timestep_s
         self._speech = [comm.speech_steps(m, dt) for m in range(len(comm.ROBOT_MESSAGES))]
         self._h_rc_steps = comm_model.params.h_rc_s / dt
         self._answer_delay = int(round(params.answer_delay_s / dt))

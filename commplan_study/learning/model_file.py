@@ -75,7 +75,8 @@ def default_human_model(params: HumanModelParams | None = None, path: str | None
     compliance and response parameters `params` (None: HumanModelParams()), over the states of
     the task with `task_params` (None: the default task; the model's features are the task
     state's)."""
-    return load_default_model(models.default_task(task_params), models.default_comm(), params,
+    task = models.default_task(task_params)
+    return load_default_model(task, models.default_comm(timestep_s=task.params.timestep_s), params,
                               DEFAULT_MODEL_PATH if path is None else Path(path))
 
 

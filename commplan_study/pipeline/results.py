@@ -94,7 +94,7 @@ def headroom(protocol: Protocol, logs: list[Path]) -> dict:
     from commplan_study.log import read_trial
 
     task = models.default_task(protocol.task_params())
-    cm = models.default_comm(protocol.comm_params())
+    cm = models.default_comm(protocol.comm_params(), protocol.settings.task.timestep_s)
     population = protocol.population()
     rows: dict[str, list] = {}
     paces = []

@@ -65,7 +65,7 @@ def execute_trial(job: TrialJob, live=None) -> dict:
         proto = _PROTOCOL_CACHE[key] = parse_protocol(job.protocol_raw, job.protocol_file)
     t = job.trial
     task = models.default_task(proto.task_params())
-    comm_model = models.default_comm(proto.comm_params())
+    comm_model = models.default_comm(proto.comm_params(), proto.settings.task.timestep_s)
     settings = proto.robot_settings()
     if live is None:
         policy = make_policy(t.condition, task, comm_model, settings, model_path=proto.model_path())

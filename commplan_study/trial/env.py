@@ -67,8 +67,13 @@ class KitchenEnv:
         self.timestep_s = task.params.timestep_s
         self._working_cells = {task.landmark_cell[k] for k in LANDMARKS[:L5 + 1]}
 
+    @property
+    def unwrapped(self) -> "KitchenEnv":
+        return self
+
     def reset(self, seed: int) -> tuple[Observation, dict]:
-        task_rng, human_rng, _ = trial_streams(seed)
+        """Start trial `seed`; the info holds the policy's stream of it (`policy_rng`)."""
+        task_rng, human_rng, policy_rng = trial_streams(seed)
         self._task_rng = task_rng
         self._arm_streams: list[np.random.Generator] = []
         self._n_finished = 0
@@ -76,7 +81,7 @@ class KitchenEnv:
         self.state, self.comm_state = self.task.start, self.comm_model.initial
         self.human.reset(human_rng)
         return Observation(step=0, state=self.state, comm_state=self.comm_state,
-                           true_subgoal=self.human.true_subgoal()), {}
+                           true_subgoal=self.human.true_subgoal()), {"policy_rng": policy_rng}
 
     def _arm_uniform(self, s: int, a_r: int) -> float:
         """The uniform that decides whether the arm's pour or refill finishes on this step."""

@@ -7,7 +7,7 @@ import time
 from commplan_study import __version__
 from commplan_study.humans.base import HumanSource
 from commplan_study.log import TrialLogWriter, summarize_steps, timing_summary
-from commplan_study.trial.env import DEFAULT_MAX_STEPS, KitchenEnv, trial_streams
+from commplan_study.trial.env import DEFAULT_MAX_STEPS, KitchenEnv
 from commplan_study.trial.wrappers import RealTimePacing, TrialLogging
 from planner.kitchen import comm
 from planner.kitchen.policies import Decision, Policy
@@ -32,10 +32,10 @@ def run_trial(task: KitchenTask, comm_model: comm.CommModel, policy: Policy, hum
         env = RealTimePacing(env, pace_s)
     records: list[dict] = []
     try:
-        observation, _ = env.reset(seed)
+        observation, info = env.reset(seed)
         if on_log_open is not None and writer is not None:
             on_log_open(logging.log_event)
-        policy.reset(observation, trial_streams(seed)[2])
+        policy.reset(observation, info["policy_rng"])
         ended = False
         while not ended:
             t0 = time.perf_counter()
@@ -61,7 +61,7 @@ def run_trial(task: KitchenTask, comm_model: comm.CommModel, policy: Policy, hum
         summary["timing"] = {**timing_summary(records, logging.events),
                              **(timing() if timing is not None else {})}
     if writer is not None:
-        env.finish(summary)
+        logging.finish(summary)
     return summary
 
 
@@ -86,5 +86,7 @@ def trial_metadata(*, condition: str, seed: int, task: KitchenTask, comm_model: 
         "package_version": __version__,
         "timestep_s": task.params.timestep_s,
         "task": task.info(),
-        "comm": {k: getattr(comm_model.params, k) for k in comm_model.params.__dataclass_fields__},
+        # Eq. 1's parameters, and the step t_RC is counted in (the log schema's comm record)
+        "comm": {**{k: getattr(comm_model.params, k) for k in comm_model.params.__dataclass_fields__},
+                 "timestep_s": comm_model.timestep_s},
     }

@@ -20,7 +20,9 @@ from planner.kitchen import comm
 
 
 class Wrapper:
-    """Forwards everything to the wrapped environment."""
+    """Forwards reset, step and close to the wrapped environment, and nothing else: what a wrapper
+    adds is reached on that wrapper (as in Gymnasium 1.x, no attribute passes through silently);
+    `unwrapped` is the environment itself."""
 
     def __init__(self, env):
         self.env = env
@@ -34,8 +36,9 @@ class Wrapper:
     def close(self) -> None:
         self.env.close()
 
-    def __getattr__(self, name):
-        return getattr(self.env, name)
+    @property
+    def unwrapped(self):
+        return self.env.unwrapped
 
 
 class TrialLogging(Wrapper):
@@ -55,7 +58,7 @@ class TrialLogging(Wrapper):
     def log_event(self, kind: str, at: float | None = None, **fields) -> None:
         """Write an event of the step in progress; `at`: its time.monotonic() (default now)."""
         at = time.monotonic() if at is None else at
-        event = {"kind": kind, "step": self.n_steps, "t_s": self.n_steps * self.env.timestep_s,
+        event = {"kind": kind, "step": self.n_steps, "t_s": self.n_steps * self.env.unwrapped.timestep_s,
                  "wall_s": round(at - self._t0, 6), **fields}
         self.events.append(event)
         self.writer.write_event(event)
@@ -68,7 +71,7 @@ class TrialLogging(Wrapper):
             now = time.monotonic()
             record["wall"] = {"t_s": round(now - self._t0, 6), "period_s": round(now - self._last, 6)}
             self._last = now
-        t_s = record["step"] * self.env.timestep_s
+        t_s = record["step"] * self.env.unwrapped.timestep_s
         if msg != comm.NO_MESSAGE:
             self.writer.write_utterance(t_s, "robot", comm.MESSAGE_TEXT[msg])
         if utter != comm.NO_UTTERANCE:
@@ -78,7 +81,7 @@ class TrialLogging(Wrapper):
         return out
 
     def finish(self, summary: dict) -> None:
-        self.writer.finish(summary, self.n_steps * self.env.timestep_s)
+        self.writer.finish(summary, self.n_steps * self.env.unwrapped.timestep_s)
 
     def close(self) -> None:
         self.writer.abort()  # a no-op once finished

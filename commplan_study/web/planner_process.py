@@ -32,7 +32,7 @@ def _serve(conn, protocol_raw: bytes, protocol_file: str, conditions: list[str])
 
     proto = parse_protocol(protocol_raw, protocol_file)
     task = models.default_task(proto.task_params())
-    comm_model = models.default_comm(proto.comm_params())
+    comm_model = models.default_comm(proto.comm_params(), proto.settings.task.timestep_s)
     policies = {c: make_policy(c, task, comm_model, proto.robot_settings(),
                                model_path=proto.model_path()) for c in conditions}
     try:

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.kitchen.task import L3, L4, L6, LANDMARKS
+from planner.kitchen.task import L3, L4, L6, LANDMARKS, TaskParams
 
 NO_MESSAGE = -1
 ROBOT_MESSAGES = (
@@ -65,6 +65,7 @@ MESSAGE_TYPE = ("command", "command", "inform", "inform", "inform", "ask")
 MESSAGE_KINDS = tuple(dict.fromkeys(MESSAGE_TYPE))  # ("command", "inform", "ask")
 
 SUBGOALS = LANDMARKS[:5]  # X_H (L1..L5), and the human's utterances "I am going to L_k"
+N_SUBGOALS = len(SUBGOALS)
 NO_UTTERANCE = -1
 # an utterance as a slot of the response model and of the observation: L1..L5, then silence
 N_UTTERANCE_SLOTS = len(SUBGOALS) + 1
@@ -92,11 +93,10 @@ class CommParams:
     h_rc_s: float = 3.0
     commitment_bonus: float = 0.5
     commitment_penalty: float = -5.0
-    timestep_s: float = 0.3
 
     def __post_init__(self):
-        if not (self.rho_a > 0 and self.rho_b >= 1 and self.h_rc_s > 0 and self.timestep_s > 0):
-            raise ValueError("need rho_a > 0, rho_b >= 1, h_rc_s > 0, timestep_s > 0")
+        if not (self.rho_a > 0 and self.rho_b >= 1 and self.h_rc_s > 0):
+            raise ValueError("need rho_a > 0, rho_b >= 1, h_rc_s > 0")
 
 
 def message_cost(t_rc_s, params: CommParams):
@@ -110,13 +110,17 @@ def message_cost(t_rc_s, params: CommParams):
 class CommModel:
     """s_RC dynamics T_pc and the communication reward R_pc, batched over integer arrays."""
 
-    def __init__(self, params: CommParams | None = None):
+    def __init__(self, params: CommParams | None = None, timestep_s: float = TaskParams.timestep_s):
+        """`timestep_s`: the task's step (TaskParams.timestep_s), in which t_RC is counted."""
+        if not timestep_s > 0:
+            raise ValueError(f"need timestep_s > 0, got {timestep_s}")
         self.params = p = params or CommParams()
-        self.t_cap = int(math.ceil(p.h_rc_s / p.timestep_s - 1e-9))
+        self.timestep_s = float(timestep_s)
+        self.t_cap = int(math.ceil(p.h_rc_s / self.timestep_s - 1e-9))
         self.n_states = (len(ROBOT_MESSAGES) + 1) * (self.t_cap + 1) * N_INTENTS * N_PENDING
         self.initial = int(self.encode(NO_MESSAGE, self.t_cap, 0, 0))
         # cost by t (steps since the latest message) for a message sent now
-        self.cost_by_t = message_cost(np.arange(self.t_cap + 1) * p.timestep_s, p)
+        self.cost_by_t = message_cost(np.arange(self.t_cap + 1) * self.timestep_s, p)
         self.cost_by_t[self.t_cap] = -p.rho_a
         self._tabulate()
 
@@ -136,7 +140,7 @@ class CommModel:
     def t_rc_s(self, s_rc):
         """Seconds since the latest message, or inf when there was none."""
         last, t, _, _ = self.decode(s_rc)
-        return np.where(last < 0, np.inf, t * self.params.timestep_s)
+        return np.where(last < 0, np.inf, t * self.timestep_s)
 
     def in_interruption_interval(self, s_rc):
         last, t, _, _ = self.decode(s_rc)
@@ -218,7 +222,7 @@ class CommModel:
         last, t, intent, pending = (int(v) for v in self.decode(s_rc))
         return {
             "last_message": None if last < 0 else ROBOT_MESSAGES[last],
-            "t_rc_s": None if last < 0 else round(t * self.params.timestep_s, 6),
+            "t_rc_s": None if last < 0 else round(t * self.timestep_s, 6),
             "in_interruption_interval": bool(last >= 0 and t < self.t_cap),
             "committed_intent": None if intent == 0 else INTENTS[intent],
             "pending_command": None if pending == 0 else PENDING[pending],

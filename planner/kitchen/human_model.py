@@ -26,11 +26,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.kitchen import comm
+from planner.kitchen.comm import N_SUBGOALS
 from planner.amm import AMM, normalize, t_px
 from planner.kitchen.task import (HUMAN_ACTIONS, HUMAN_DOWN, HUMAN_LEFT, HUMAN_MOVES, HUMAN_RIGHT, HUMAN_UP,
                          HUMAN_WAIT, L1, L2, L3, L4, L5, KitchenTask)
 
-N_SUBGOALS = len(comm.SUBGOALS)
 N_ACTIONS = len(HUMAN_ACTIONS)
 SIZES = {"n_subgoals": N_SUBGOALS, "n_actions": N_ACTIONS}  # the kitchen AMM's X_H and A_H
 # the task's landmark cycle (Sec. 3): pantry -> a station -> its wrapping station -> pantry

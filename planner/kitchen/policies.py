@@ -21,7 +21,8 @@ import numpy as np
 from planner.kitchen import comm
 from planner.solver.settings import DespotSettings
 from planner.kitchen.pomdp import message_legality
-from planner.kitchen.task import (GO_CUP, GO_REFILL, HAVE_INGREDIENTS, L1, L2, L5, NEED_INGREDIENTS,
+from planner.kitchen.task import (GO_CUP, GO_REFILL, HAVE_INGREDIENTS, L1, L2, L3, L4, L5,
+                          NEED_INGREDIENTS,
                           KitchenTask)
 
 
@@ -219,8 +220,9 @@ class HandCrafted(PlannedPolicy):
     INFORM_FOR_TARGET = {GO_CUP + 2: comm.INFORM_L3, GO_CUP + 3: comm.INFORM_L4,
                          GO_REFILL: comm.INFORM_L6}  # go-cup-L3, go-cup-L4, go-refill-L6
     TARGET_OF_INFORM = {m: a for a, m in INFORM_FOR_TARGET.items()}
-    # the side of the kitchen of each cup (the robot's targets L1..L4): L1 and L3 are on the left
-    SIDE_OF_CUP = {0: "left", 2: "left", 1: "right", 3: "right"}
+    # the side of the kitchen of each cup (a cup's target index is its landmark's): L1 and L3 are
+    # on the left
+    SIDE_OF_CUP = {L1: "left", L3: "left", L2: "right", L4: "right"}
 
     def __init__(self, *args, ambiguity: float = 0.35, ask_once: bool = False,
                  inform_once: bool = False, **kwargs):

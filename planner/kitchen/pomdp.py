@@ -29,12 +29,12 @@ import numpy as np
 from numba import njit
 
 from planner.kitchen import comm
+from planner.kitchen.comm import N_SUBGOALS
 from planner.kitchen.bounds import BoundTables
 from planner.solver.despot import Kernels, batch_step
 from planner.kitchen.task import HUMAN_ACTIONS, L3, L4, L6, POUR, ROBOT_ACTIONS, KitchenTask
 
 N_TASK_ACTIONS = len(ROBOT_ACTIONS)
-N_SUBGOALS = len(comm.SUBGOALS)
 N_HUMAN_ACTIONS = len(HUMAN_ACTIONS)
 N_UTTER = comm.N_UTTERANCE_SLOTS
 
@@ -116,7 +116,7 @@ class KitchenPOMDP:
         # listen_slowdown x speech steps on each message; messages' costs are <= 0 either way,
         # so the bound tables (BoundTables) still hold
         slowdown = hm.params.listen_slowdown
-        listening = np.array([0.0] + [-slowdown * comm.speech_steps(m, cm.params.timestep_s)
+        listening = np.array([0.0] + [-slowdown * comm.speech_steps(m, cm.timestep_s)
                                       for m in range(len(comm.ROBOT_MESSAGES))])
         cost = np.ascontiguousarray(cm.cost_table + listening[None, :])
         return (np.asarray(self.messages, dtype=np.int64), task.next_state, task.p_finish,

@@ -45,9 +45,13 @@ HUMAN_WAIT, HUMAN_UP, HUMAN_DOWN, HUMAN_LEFT, HUMAN_RIGHT = range(len(HUMAN_ACTI
 HUMAN_MOVES = np.array([(0, 0), (0, 1), (0, -1), (-1, 0), (1, 0)], dtype=np.int64)
 ROBOT_ACTIONS = ("wait", "go-cup-L1", "go-cup-L2", "go-cup-L3", "go-cup-L4", "go-refill-L6", "pour")
 WAIT, GO_CUP, GO_REFILL, POUR = 0, 1, 5, 6  # GO_CUP + k for the cup at landmark k in L1..L4
-# the landmark of each robot target (KitchenTask.robot_targets: the four cups, then the refill)
-ROBOT_TARGET_LANDMARK = (L1, L2, L3, L4, L6)
 N_MEALS = 4
+N_CUPS = 4  # one cup of juice per sandwich, at L1-L4
+ALL_CUPS = (1 << N_CUPS) - 1  # the cups_mask once every cup is full
+# The robot's targets, in the order of its positions: the four cups, then the refill station.
+ROBOT_TARGETS = ("L1", "L2", "L3", "L4", "L6")
+REFILL_TARGET = ROBOT_TARGETS.index("L6")
+ROBOT_TARGET_LANDMARK = tuple(LANDMARKS.index(name) for name in ROBOT_TARGETS)
 # human stage within one sandwich
 NEED_INGREDIENTS, HAVE_INGREDIENTS, COOKED_AT_L1, COOKED_AT_L2 = 0, 1, 2, 3
 STAGE_NAMES = ("need-ingredients", "have-ingredients", "cooked-at-L1", "cooked-at-L2")
@@ -109,14 +113,14 @@ class KitchenTask:
         # the arm's slower motion: each waypoint repeated, one step per repetition
         self.robot_paths = {name: tuple(xy for xy in path for _ in range(p.steps_per_waypoint))
                             for name, path in dict(p.robot_paths).items()}
-        if set(self.landmarks) != set(LANDMARKS) or set(self.robot_paths) != {"L1", "L2", "L3", "L4", "L6"}:
+        if set(self.landmarks) != set(LANDMARKS) or set(self.robot_paths) != set(ROBOT_TARGETS):
             raise ValueError("need landmarks L1-L6 and robot paths to L1-L4 and L6")
         self.landmark_cell = {k: self._cell(*v) for k, v in self.landmarks.items()}
         for name, (x, y) in self.landmarks.items():
             if not (0 <= x < self.nx and 0 <= y < self.ny):
                 raise ValueError(f"landmark {name} at {(x, y)} is outside the grid {p.grid}")
         # robot positions: 0 = home, then each target's waypoints in order
-        self.robot_targets = ("L1", "L2", "L3", "L4", "L6")
+        self.robot_targets = ROBOT_TARGETS
         pos_xy = [p.robot_home]
         pos_target, pos_index = [-1], [-1]
         self.target_first_pos = []
@@ -180,7 +184,7 @@ class KitchenTask:
         self.robot_pos = rpos[prod_ids].astype(np.int64)
         self.cups_mask = mask[prod_ids].astype(np.int64)
         self.pitcher = level[prod_ids].astype(np.int64)
-        self.done = (self.human_progress == 4 * N_MEALS) & (self.cups_mask == 15)
+        self.done = (self.human_progress == 4 * N_MEALS) & (self.cups_mask == ALL_CUPS)
         self.stage_of = np.where(self.human_progress >= 4 * N_MEALS, -1, self.human_progress % 4)
         self.reward = np.where(
             self.done[:, None, None], 0.0, p.step_reward + p.collision_penalty * self.collision
@@ -201,8 +205,8 @@ class KitchenTask:
         """Next robot position if it moves: one waypoint toward the target of a_r, through home.
         Where `work_done` (every cup full), `wait` retracts it one waypoint toward home: parked at
         its last cup it would block that landmark for good (a wrap at L4 could never happen)."""
-        target = np.where((a_r >= GO_CUP) & (a_r < GO_CUP + 4), a_r - GO_CUP,
-                          np.where(a_r == GO_REFILL, 4, -1))
+        target = np.where((a_r >= GO_CUP) & (a_r < GO_CUP + N_CUPS), a_r - GO_CUP,
+                          np.where(a_r == GO_REFILL, REFILL_TARGET, -1))
         cur_t = self.robot_pos_target[rpos]
         cur_i = self.robot_pos_index[rpos]
         at_home = cur_t < 0
@@ -234,15 +238,15 @@ class KitchenTask:
             return np.abs(ax - bxy[:, 0]) + np.abs(ay - bxy[:, 1])
 
         at_cup = np.full(n, -1)
-        for k in range(4):
+        for k in range(N_CUPS):
             last = self.target_first_pos[k] + self.path_len[k] - 1
             at_cup = np.where(rpos == last, k, at_cup)
-        at_refill = rpos == self.target_first_pos[4] + self.path_len[4] - 1
+        at_refill = rpos == self.target_first_pos[REFILL_TARGET] + self.path_len[REFILL_TARGET] - 1
         cup_empty = np.where(at_cup >= 0, (mask >> np.maximum(at_cup, 0)) & 1, 1) == 0
         can_pour = (at_cup >= 0) & cup_empty & (level > 0)
-        can_refill = at_refill & (level == 0) & (mask != 15)
+        can_refill = at_refill & (level == 0) & (mask != ALL_CUPS)
         for a_r in range(nar):
-            moved = self._robot_step(rpos, np.full(n, a_r), work_done=mask == 15)
+            moved = self._robot_step(rpos, np.full(n, a_r), work_done=mask == ALL_CUPS)
             ee_next = self.robot_pos_xy[moved]
             safety = (dist(hx, hy, ee) <= p.safety_radius) | (dist(hx, hy, ee_next) <= p.safety_radius)
             stop[:, a_r] = safety
@@ -276,12 +280,12 @@ class KitchenTask:
                     wrapped = ((stage == COOKED_AT_L1) & (cell == lm["L3"])) | (
                         (stage == COOKED_AT_L2) & (cell == lm["L4"]))
                     prog2 = np.where(unfinished & wrapped, (done_n + 1) * 4, prog2)
-                done = (prog == 4 * N_MEALS) & (mask == 15)
+                done = (prog == 4 * N_MEALS) & (mask == ALL_CUPS)
                 for o, (m2, l2) in enumerate(((mask, level), (mask_f, level_f))):
                     idx = np.ravel_multi_index((cell2, prog2, rpos2, m2, l2), sizes)
                     own = np.ravel_multi_index((cell, prog, rpos, mask, level), sizes)
                     nxt[:, a_h, a_r, o] = np.where(done, own, idx)  # completion is absorbing
-            coll[:, :, a_r] &= ~((prog == 4 * N_MEALS) & (mask == 15))[:, None]
+            coll[:, :, a_r] &= ~((prog == 4 * N_MEALS) & (mask == ALL_CUPS))[:, None]
         return nxt, finishes, coll, stop
 
     def _legal_robot(self):
@@ -289,12 +293,12 @@ class KitchenTask:
         legal = np.zeros((self.n_states, len(ROBOT_ACTIONS)), dtype=bool)
         legal[:, WAIT] = True
         has_juice = self.pitcher > 0
-        for k in range(4):
+        for k in range(N_CUPS):
             legal[:, GO_CUP + k] = (((self.cups_mask >> k) & 1) == 0) & has_juice
-        legal[:, GO_REFILL] = (self.pitcher < self.params.pitcher_capacity) & (self.cups_mask != 15)
+        legal[:, GO_REFILL] = (self.pitcher < self.params.pitcher_capacity) & (self.cups_mask != ALL_CUPS)
         at = self.robot_at_landmark(np.arange(self.n_states))
-        cup = np.clip(at, 0, 3)
-        at_empty_cup = (at >= 0) & (at <= 3) & (((self.cups_mask >> cup) & 1) == 0) & has_juice
+        cup = np.clip(at, 0, N_CUPS - 1)
+        at_empty_cup = (at >= 0) & (at < N_CUPS) & (((self.cups_mask >> cup) & 1) == 0) & has_juice
         legal[:, POUR] = at_empty_cup | ((at == L6) & (self.pitcher == 0))
         return legal
 
@@ -317,7 +321,7 @@ class KitchenTask:
         # there unless it can pour, which overrides below)
         best_d = np.full(n, np.inf)
         best_blocked_d = np.full(n, np.inf)
-        for k in range(4):
+        for k in range(N_CUPS):
             cx, cy = self.landmarks[LANDMARKS[L1 + k]]
             blocked = np.abs(hx - cx) + np.abs(hy - cy) <= self.params.safety_radius + 1
             d = np.abs(rxy[:, 0] - cx) + np.abs(rxy[:, 1] - cy)
@@ -342,24 +346,9 @@ class KitchenTask:
         rp = self.robot_pos
         t = self.robot_pos_target[rp]
         at_end = (t >= 0) & (self.robot_pos_index[rp] == self.path_len[np.maximum(t, 0)] - 1)
-        go = np.where(t == 4, GO_REFILL, GO_CUP + np.maximum(t, 0))
+        go = np.where(t == REFILL_TARGET, GO_REFILL, GO_CUP + np.maximum(t, 0))
         act = np.where((t >= 0) & ~at_end, go, WAIT)
         return np.where(self.legal_robot[:, POUR], POUR, act).astype(np.int64)
-
-    @functools.cached_property
-    def min_steps_to_go(self) -> np.ndarray:
-        """A lower bound on the steps until all meals are done from each state: the shortest path
-        when both agents are controlled jointly and every pour finishes at once. No policy of the
-        robot against any human does better, so -sum of the step rewards over it bounds V above."""
-        n = self.n_states
-        dist = np.where(self.done, 0, n).astype(np.int64)
-        succ = self.next_state.reshape(n, -1)
-        while True:
-            new = np.minimum(dist, 1 + dist[succ].min(axis=1))
-            new[self.done] = 0
-            if np.array_equal(new, dist):
-                return new
-            dist = new
 
     # --- queries used by the trial loop, the human model and the logs -------------------------
 
@@ -444,7 +433,7 @@ class KitchenTask:
                 "path_length": 0 if t < 0 else int(self.path_len[t]),
                 "end_effector": [int(rxy[0]), int(rxy[1])],
             },
-            "cups_filled": [bool((int(self.cups_mask[s]) >> k) & 1) for k in range(4)],
+            "cups_filled": [bool((int(self.cups_mask[s]) >> k) & 1) for k in range(N_CUPS)],
             "pitcher": int(self.pitcher[s]),
             "done": bool(self.done[s]),
         }
