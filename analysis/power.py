@@ -17,9 +17,11 @@ from __future__ import annotations
 import functools
 
 import numpy as np
+import pandas as pd
 from scipy import stats as _sps
 
-from analysis.stats import EXACT_LIMIT
+from analysis.errors import BadInput
+from analysis.stats import EXACT_LIMIT, participant_means
 
 ALPHA = 0.05
 
@@ -159,26 +161,103 @@ def power_table(values: np.ndarray, conditions: list[str], ns: list[int], resamp
     return out
 
 
-def power_figure(table: list[dict], title: str):
-    """Power against N, one line per test, with +-1.96 Monte-Carlo SE bars."""
+def _directional_se(p: float, resamples: int) -> float:
+    return float(np.sqrt(p * (1 - p) / resamples))
+
+
+def power_figure(table: list[dict], title: str, resamples: int):
+    """Power against N with +-1.96 Monte-Carlo SE bars, as the table reads it: for each pairwise
+    test the probability that it is significant (Holm) *and* its first condition came out higher
+    (solid: H1 and H2 are one-sided, so only this is their power), and, dashed in the same colour,
+    significant the other way; the Friedman test, which has no direction, in grey."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(6.0, 3.8), layout="constrained")
+    fig = Figure(figsize=(7.2, 4.2), layout="constrained")
     ax = fig.add_subplot()
-    ns = [row["n"] for row in table]
-    for j, test in enumerate(t["test"] for t in table[0]["tests"]):
-        pw = np.array([row["tests"][j]["power"] for row in table])
-        se = np.array([row["tests"][j]["se"] for row in table])
-        ax.errorbar(ns, pw, yerr=1.96 * se, marker="o", capsize=3, label=test)
-    ax.axhline(0.8, color="0.5", linestyle="--", linewidth=0.8)
+    ns = np.array([row["n"] for row in table])
+    tests = [t["test"] for t in table[0]["tests"]]
+    for j, test in enumerate(tests):
+        col = [row["tests"][j] for row in table]
+        if "first_higher" not in col[0]:
+            pw = np.array([t["power"] for t in col])
+            ax.errorbar(ns, pw, yerr=1.96 * np.array([t["se"] for t in col]), color="0.55",
+                        marker="s", capsize=3, label=f"{test} (any direction)")
+            continue
+        a, b = test.split(" vs ")
+        up = np.array([t["first_higher"] for t in col])
+        down = np.array([t["second_higher"] for t in col])
+        line = ax.errorbar(ns, up, yerr=[1.96 * _directional_se(v, resamples) for v in up],
+                           marker="o", capsize=3, label=f"{a} higher than {b}")
+        ax.errorbar(ns + 0.15, down, yerr=[1.96 * _directional_se(v, resamples) for v in down],
+                    marker="v", capsize=3, linestyle="--", color=line[0].get_color(),
+                    alpha=0.8, label=f"{b} higher than {a}")
+    ax.axhline(0.8, color="0.5", linestyle=":", linewidth=0.8)
+    ax.text(ns[0], 0.81, "0.8", fontsize=7, color="0.4", va="bottom")
     ax.set_xlabel("participants N")
-    ax.set_ylabel(f"P(p < {ALPHA})")
+    ax.set_ylabel(f"P(p < {ALPHA}, Holm, in that direction)")
     ax.set_ylim(-0.02, 1.02)
     ax.set_xticks(ns)
     ax.set_title(title, fontsize=9)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5), frameon=False)
     return fig
+
+
+def power_png(doc: dict) -> bytes:
+    """`power_figure` of a power document (what `power --json` prints) as PNG bytes."""
+    import io
+
+    fig = power_figure(doc["power"], f"{doc['measure']}: resampling {doc['pool']} simulated "
+                                     f"participants ({doc['resamples']} studies per N)",
+                       doc["resamples"])
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=150, metadata={"Software": None})
+    return buf.getvalue()
+
+
+def pool_power(trials: pd.DataFrame, measure: str, conditions: list[str], ns: list[int],
+               resamples: int, seed: int, *, name: str) -> dict:
+    """The power of the paper's tests on `measure` at each N, resampling the participants of the
+    trial table `trials` (a simulated study's pool; per-participant means over repetitions, as
+    the paper's tests): the power document's numbers (pool, excluded, resamples, seed, alpha,
+    adjustment, power). BadInput (naming the pool by `name`) if fewer than 2 participants have
+    every condition."""
+    long, excluded = participant_means(trials, measure, conditions)
+    wide = long.pivot(index="participant", columns="condition", values=measure)[conditions]
+    values = wide.to_numpy(dtype=float)
+    if len(values) < 2:
+        raise BadInput(f"{name}: {len(values)} participant(s) with every condition; the pool "
+                       f"needs at least 2")
+    table = power_table(values, conditions, ns, resamples, np.random.default_rng(seed))
+    return {"pool": len(values), "excluded": excluded, "resamples": resamples, "seed": seed,
+            "alpha": ALPHA, "adjustment": "Holm over the pairwise Wilcoxon tests", "power": table}
+
+
+#: below this pool every resampled study repeats too few people to describe a population
+SENSIBLE_POOL = 60
+
+
+def summary_lines(doc: dict) -> list[str]:
+    """The power document as lines for a terminal."""
+    table = doc["power"]
+    tests = [t["test"] for t in table[0]["tests"]]
+    lines = [f"power of the tests on {doc['measure']}, P(p < {doc['alpha']}) ± Monte-Carlo SE; "
+             f"pool of {doc['pool']} participants, {doc['resamples']} resampled studies per N "
+             f"(Wilcoxon: Holm-adjusted)",
+             f"{'N':>4}" + "".join(f"{t:>28}" for t in tests)]
+    for row in table:
+        lines.append(f"{row['n']:>4}" + "".join(
+            f"{t['power']:>20.3f} ± {t['se']:.3f}" for t in row["tests"]))
+    lines.append("of which the first condition higher / the second higher:")
+    for row in table:
+        lines.append(f"{row['n']:>4}" + " " * 28 + "".join(
+            f"{t['first_higher']:>20.3f} / {t['second_higher']:.3f}" for t in row["tests"][1:]))
+    if doc["pool"] < SENSIBLE_POOL:
+        lines.append(f"note: a pool of {doc['pool']}; every resampled study repeats these "
+                     f"{doc['pool']} people, so the table describes them more than a population "
+                     f"({SENSIBLE_POOL} or more is sensible: `run hri2020-pool`, or the protocol "
+                     f"with --participants {SENSIBLE_POOL})")
+    return lines
 
 
 #: the README lines between which `power --update-readme` writes its table

@@ -114,27 +114,46 @@ def marked_block(begin: str, end: str, block: str) -> str:
     return begin + "\n" + block.rstrip("\n") + "\n" + end
 
 
-def publish_block(readme: Path, begin: str, end: str, block: str, docs: dict[str, bytes], *,
-                  field: str) -> list[Path]:
-    """Write `docs` (name -> bytes) into `docs/` beside `readme` and replace the README's block
-    between the lines `begin` and `end` by `block` (replace_block); the README is read first, so
-    a bad README (BadInput naming `field`) leaves everything as it was. Returns what was written."""
+def block_home(readme: str | os.PathLike, begin: str, end: str, *, field: str) -> tuple[Path, str]:
+    """Where the generated block between the lines `begin` and `end` lives, and that file's text:
+    `readme` itself or one of the Markdown pages in `docs/` beside it (a block moves into docs/
+    with the prose that reads it, and its command follows it there); exactly one of them holds
+    it. BadInput (naming `field`) otherwise: checked before long work starts and again when its
+    result is written."""
     readme = Path(readme)
-    new = replace_block(read_with_block(readme, begin, end, field=field), begin, end, block,
-                        field=field, value=readme)
+    if not readme.is_file():
+        raise BadInput("no such file", field=field, value=readme)
+    homes = []
+    for path in [readme, *sorted((readme.parent / "docs").glob("*.md"))]:
+        try:
+            text = path.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise BadInput(f"cannot read ({exc.strerror})", field=field, value=path) from None
+        if begin in text or end in text:
+            homes.append((path, text))
+    if len(homes) != 1:
+        where = ", ".join(str(h) for h, _ in homes) if homes else "none of them"
+        raise BadInput(f"expected one generated block, the lines {begin!r} and {end!r}, in it or "
+                       f"in one of the docs/*.md beside it (found in {where})", field=field,
+                       value=readme)
+    path, text = homes[0]
+    replace_block(text, begin, end, "", field=field, value=path)
+    return path, text
+
+
+def publish_block(readme: str | os.PathLike, begin: str, end: str, render, figure: str,
+                  docs: dict[str, bytes], *, field: str) -> list[Path]:
+    """The one way a generated page goes into the documentation (`replicate`, `sweep` and
+    `power --update-readme`): write `docs` (name -> bytes) into `docs/` beside `readme` and
+    replace the block between the lines `begin` and `end`, wherever it lives (`block_home`), by
+    `render(href)`, `href` being the figure `docs/FIGURE` as seen from that file. Everything is
+    read and checked first, so a bad README (BadInput naming `field`) leaves everything as it
+    was. Returns what was written."""
+    readme = Path(readme)
+    home, text = block_home(readme, begin, end, field=field)
     folder = readme.parent / "docs"
+    href = Path(os.path.relpath(folder / figure, home.parent)).as_posix()
+    new = replace_block(text, begin, end, render(href), field=field, value=home)
     write_all(folder, docs)
-    write_all(readme.parent, {readme.name: new.encode("utf-8")})
-    return [folder / name for name in docs] + [readme]
-
-
-def read_with_block(readme: Path, begin: str, end: str, *, field: str) -> str:
-    """The text of `readme`, which must hold one block between the lines `begin` and `end`;
-    BadInput (naming `field`) if it cannot be read or does not: checked before long work starts
-    and again when its result is written."""
-    try:
-        text = Path(readme).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise BadInput(f"cannot read ({exc.strerror})", field=field, value=readme) from None
-    replace_block(text, begin, end, "", field=field, value=readme)
-    return text
+    write_all(home.parent, {home.name: new.encode("utf-8")})
+    return [folder / name for name in docs] + [home]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import json
 import shlex
 from pathlib import Path
@@ -77,12 +76,11 @@ def _found(doc: dict) -> list[str]:
 def run_replicate(args) -> int:
     from commplan_study.design.protocol import load_protocol
     from commplan_study.pipeline.replicate import replicate
-    from commplan_study.pipeline.results import publish
+    from commplan_study.cli.output import publish, readme_to_update
+    from commplan_study.pipeline import results
 
     protocol = load_protocol(args.protocol)  # before anything is created
-    readme = Path(args.update_readme) if args.update_readme else None
-    if readme is not None and not readme.is_file():
-        raise BadInput("no such file", field="update_readme", value=readme)
+    readme = readme_to_update(args, results.BEGIN, results.END)
     r = replicate(protocol, args.out, workers=args.workers, dask=args.dask, progress=True)
     lines = _found(r["results"])
     ho = r["results"]["model"].get("heldout")
@@ -96,9 +94,7 @@ def run_replicate(args) -> int:
     lines.append("stages: " + ", ".join(f"{n} {s:.1f} s" for n, s in r["stage_wall_s"].items())
                  + (f" (skipped: {', '.join(r['skipped'])})" if r["skipped"] else ""))
     if readme is not None:
-        written = publish(Path(args.out), readme)
-        r["published"] = [str(p) for p in written]
-        lines.append("published: " + ", ".join(r["published"]))
+        lines.append(publish(readme, r, results.BEGIN, results.END, *results.page(Path(args.out))))
     emit(args, r, lines)
     return 0
 
@@ -124,73 +120,37 @@ def _ns(text: str) -> list[int]:
 
 
 def run_power(args) -> int:
-    import numpy as np
-
-    from analysis.power import README_MARKERS, power_figure, power_table, render
-    from analysis.stats import participant_means
+    from analysis.power import README_MARKERS, pool_power, power_png, render, summary_lines
+    from commplan_study.cli.output import publish, readme_to_update
+    from commplan_study.files import write_all
     from commplan_study.runner.tables import load
-    from commplan_study.files import publish_block, read_with_block, write_all
 
     ns = _ns(args.n)
-    readme = Path(args.update_readme) if args.update_readme else None
-    if readme is not None:
-        if not readme.is_file():
-            raise BadInput("no such file", field="update_readme", value=readme)
-        read_with_block(readme, *README_MARKERS, field="update_readme")
+    readme = readme_to_update(args, *README_MARKERS)
     trials = load(args.study)
     if args.measure not in trials.measures:
         raise BadInput(f"expected one of {', '.join(trials.measures)}", field="measure",
                        value=args.measure)
-    conditions = trials.conditions
-    long, excluded = participant_means(trials.table, args.measure, conditions)
-    wide = long.pivot(index="participant", columns="condition", values=args.measure)[conditions]
-    values = wide.to_numpy(dtype=float)
-    if len(values) < 2:
-        raise BadInput(f"{args.study}: {len(values)} participant(s) with every condition; the "
-                       f"pool needs at least 2")
-    rng = np.random.default_rng(args.seed)
-    table = power_table(values, conditions, ns, args.resamples, rng)
+    found = pool_power(trials.table, args.measure, trials.conditions, ns, args.resamples,
+                       args.seed, name=str(args.study))
     study_name = Path(args.study).resolve().name
     doc = {"study": str(args.study), "study_name": study_name, "measure": args.measure,
-           "pool": len(values), "excluded": excluded, "resamples": args.resamples,
-           "seed": args.seed, "alpha": 0.05, "adjustment": "Holm over the pairwise Wilcoxon tests",
+           **{k: v for k, v in found.items() if k != "power"},
            "command": shlex.join(["commplan-study", "power", study_name, "--n",
                                   ",".join(map(str, ns)), "--resamples", str(args.resamples),
                                   "--seed", str(args.seed), "--measure", args.measure]),
-           "power": table}
+           "power": found["power"]}
     out = Path(args.out) if args.out else Path(args.study) / "results"
-    fig = power_figure(table, f"{args.measure}: resampling {len(values)} simulated participants "
-                              f"({args.resamples} studies per N)")
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=150, metadata={"Software": None})
-    write_all(out, {"power.json": (json.dumps(doc, indent=2) + "\n").encode(),
-                    "power.png": buf.getvalue()})
+    png = power_png(doc)
+    write_all(out, {"power.json": (json.dumps(doc, indent=2) + "\n").encode(), "power.png": png})
+    lines = summary_lines(doc) + [f"wrote {out / 'power.json'} and {out / 'power.png'}"]
     if readme is not None:
         # the copy names the study by its folder, not where this machine keeps it
         shared = {**doc, "study": study_name}
-        doc["published"] = [str(p) for p in publish_block(
-            readme, *README_MARKERS, render(shared, "docs/power.png"),
-            {"power.md": render(shared, "power.png").encode(),
-             "power.json": (json.dumps(shared, indent=2) + "\n").encode(),
-             "power.png": buf.getvalue()}, field="update_readme")]
-    tests = [t["test"] for t in table[0]["tests"]]
-    lines = [f"power of the tests on {args.measure}, P(p < 0.05) ± Monte-Carlo SE; pool of "
-             f"{len(values)} participants, {args.resamples} resampled studies per N (Wilcoxon: "
-             f"Holm-adjusted)",
-             f"{'N':>4}" + "".join(f"{t:>28}" for t in tests)]
-    for row in table:
-        lines.append(f"{row['n']:>4}" + "".join(
-            f"{t['power']:>20.3f} ± {t['se']:.3f}" for t in row["tests"]))
-    lines.append("of which the first condition higher / the second higher:")
-    for row in table:
-        lines.append(f"{row['n']:>4}" + " " * 28 + "".join(
-            f"{t['first_higher']:>20.3f} / {t['second_higher']:.3f}" for t in row["tests"][1:]))
-    if len(values) < 60:
-        lines.append(f"note: a pool of {len(values)}; every resampled study repeats these "
-                     f"{len(values)} people, so the table describes them more than a population "
-                     f"(60 or more is sensible: `run hri2020-pool`, or the protocol with --participants 60)")
-    lines.append(f"wrote {out / 'power.json'} and {out / 'power.png'}")
-    if readme is not None:
-        lines.append(f"updated {readme} and {readme.parent / 'docs'}/power.{{md,json,png}}")
+        lines.append(publish(readme, doc, *README_MARKERS, lambda href: render(shared, href),
+                             "power.png",
+                             {"power.md": render(shared, "power.png").encode(),
+                              "power.json": (json.dumps(shared, indent=2) + "\n").encode(),
+                              "power.png": png}))
     emit(args, doc, lines)
     return 0

@@ -78,17 +78,14 @@ def condition_list(text: str) -> list[str]:
 def run_sweep_command(args) -> int:
     from commplan_study.benchmarks import sweep
     from commplan_study.design.protocol import load_protocol
-    from commplan_study.errors import BadInput
-    from commplan_study.files import check_output_file, publish_block, read_with_block, write_text
+    from commplan_study.cli.output import publish, readme_to_update
+    from commplan_study.files import check_output_file, write_text
 
     proto = load_protocol(args.protocol)
     out = Path(args.figure)
     check_output_file(out, ".png", field="figure")
-    readme = Path(args.update_readme) if args.update_readme else None
-    if readme is not None:  # checked before hours of trials, not after
-        if not readme.is_file():
-            raise BadInput("no such file", field="update_readme", value=readme)
-        read_with_block(readme, *sweep.readme_markers(out.stem), field="update_readme")
+    name = out.stem
+    readme = readme_to_update(args, *sweep.readme_markers(name))  # before hours of trials
     result = sweep.run_sweep(proto, args.sets, trials=args.trials, workers=args.workers,
                              conditions=args.conditions or sweep.CONDITIONS)
     result["command"] = shlex.join(
@@ -99,15 +96,16 @@ def run_sweep_command(args) -> int:
     sweep.figure(result, out)
     result["figure"] = str(out)
     write_text(out.with_suffix(".json"), json.dumps(result, indent=2) + "\n")
+    published = None
     if readme is not None:
-        name = out.stem
-        result["published"] = [str(p) for p in publish_block(
-            readme, *sweep.readme_markers(name), sweep.render(result, f"docs/{name}.png"),
+        published = publish(
+            readme, result, *sweep.readme_markers(name), lambda href: sweep.render(result, href),
+            f"{name}.png",
             {f"{name}.md": sweep.render(result, f"{name}.png").encode(),
              # the copy names its figure beside it, not where this machine wrote the run's
              f"{name}.json": (json.dumps({**result, "figure": f"{name}.png"}, indent=2)
                               + "\n").encode(),
-             f"{name}.png": out.read_bytes()}, field="update_readme")]
+             f"{name}.png": out.read_bytes()})
     conds = result["conditions"]
     lines = [f"{result['protocol']}: pilot population seed {result['pilot_seed']}, "
              f"{result['trials']} paired trials per point; shared reward, paired difference "
@@ -119,8 +117,8 @@ def run_sweep_command(args) -> int:
         lines.append("      " + "   ".join(
             f"{c} {sweep.format_condition(p['conditions'][c])}" for c in conds))
     lines.append(f"figure: {out} (result: {out.with_suffix('.json')})")
-    if readme is not None:
-        lines.append(f"README block 'sweep {out.stem}' and docs/{out.stem}.* written")
+    if published is not None:
+        lines.append(published)
     emit(args, result, lines)
     return 0
 

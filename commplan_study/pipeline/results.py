@@ -318,15 +318,21 @@ def render(doc: dict, figure_href: str) -> str:
     return "\n".join(lines)
 
 
-def publish(out: Path, readme: Path) -> list[Path]:
-    """Copy a replication's results beside `readme` (docs/results.json, .md, figure) and replace
-    the README's results block with the rendered page."""
+def page(out: Path):
+    """A replication's published page: (render(figure href), the figure's name, the files for
+    docs/: results.json, results.md and the figure)."""
     src = json.loads((out / RESULTS_JSON).read_text())
     figure = Path(FIGURE).name
-    return publish_block(readme, BEGIN, END, render(src, "docs/" + figure),
-                         {"results.json": (json.dumps(src, indent=2) + "\n").encode(),
-                          "results.md": render(src, figure).encode(),
-                          figure: (out / FIGURE).read_bytes()}, field="update_readme")
+    return (lambda href: render(src, href), figure,
+            {"results.json": (json.dumps(src, indent=2) + "\n").encode(),
+             "results.md": render(src, figure).encode(),
+             figure: (out / FIGURE).read_bytes()})
+
+
+def publish(out: Path, readme: Path) -> list[Path]:
+    """Copy a replication's results beside `readme` (docs/results.json, .md, figure) and replace
+    the results block (in the README or the docs/ page that holds it) with the rendered page."""
+    return publish_block(readme, BEGIN, END, *page(out), field="update_readme")
 
 
 def readme_block(doc: dict) -> str:
