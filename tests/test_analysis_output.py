@@ -350,7 +350,34 @@ def test_figure_rings_means_that_include_a_censored_trial(tmp_path):
                               ["task_time_s"], order_check=False)
     fig = figures.paired_figure(analysis, "task_time_s")
     (legend,) = fig.legends
-    assert [t.get_text() for t in legend.get_texts()] == ["includes a trial stopped at max_steps"]
-    (rings,) = fig.axes[0].collections
+    assert [t.get_text() for t in legend.get_texts()] == ["includes a trial stopped at max_steps",
+                                                          "mean ± SE (Table 1)"]
+    (rings,) = [c for c in fig.axes[0].collections if c.get_label().startswith("includes")]
     # P03's CommPlan mean (both its trials censored at 99 s) is the ringed point
     assert rings.get_offsets().tolist() == [[2 + np.linspace(-0.08, 0.08, 4)[2], 99.0]]
+
+
+def test_figure_shows_table1s_mean_and_se_and_which_way_is_better(tmp_path):
+    """Table 1 is mean ± SE of per-participant means: each condition's figure has that marker
+    (a diamond with its bar, computed here from the per-participant means), says what the box
+    is, and says which way is better."""
+    from analysis import figures, report
+    from analysis.trials import from_csv
+
+    csv = paper_like_csv(tmp_path / "study.csv", n=8)
+    t = from_csv(csv)
+    analysis = report.analyze(t, ["shared_reward", "task_time_s"], order_check=False)
+    for measure, better in (("shared_reward", "higher is better"),
+                            ("task_time_s", "lower is better")):
+        ax = figures.paired_figure(analysis, measure).axes[0]
+        assert better in ax.get_ylabel() and "median and quartiles" in ax.get_title()
+        means = analysis.measures[measure].means.groupby("condition")[measure]
+        [marker] = [c for c in ax.containers if c.get_label() == "mean ± SE (Table 1)"]
+        y = marker.lines[0].get_ydata()
+        expected = [means.get_group(c).mean() for c in analysis.conditions]
+        se = [means.get_group(c).std(ddof=1) / np.sqrt(8) for c in analysis.conditions]
+        np.testing.assert_allclose(y, expected)
+        top = marker.lines[2][0].get_segments()  # the error bars: [(x, m - se), (x, m + se)]
+        np.testing.assert_allclose([s[1][1] - s[0][1] for s in top], 2 * np.array(se))
+        [legend] = ax.figure.legends
+        assert "mean ± SE (Table 1)" in [x.get_text() for x in legend.get_texts()]

@@ -10,7 +10,7 @@ the committed document and compares.
 from __future__ import annotations
 
 import json
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 from commplan_study import __version__
 from commplan_study.benchmarks.sweep import headroom_rows
@@ -22,6 +22,10 @@ from planner.kitchen.comm import MESSAGE_KINDS, MESSAGE_TYPE, ROBOT_MESSAGES
 RESULTS_JSON = "results/results.json"
 RESULTS_MD = "results/results.md"
 FIGURE = "results/shared_reward.png"
+#: the page's figures beside the shared reward's (in results/ with it): the analysis's task-time
+#: figure, and the robot's messages per trial by kind beside the paper's (`messages_figure`)
+MORE_FIGURES = {"task_time_s.png": "Task time per participant and condition",
+                "messages.png": "Robot messages per trial by kind, beside the paper's"}
 ALPHA = 0.05
 MEASURES = ("shared_reward", "task_time_s")
 LABELS = {"shared_reward": "shared reward", "task_time_s": "task time (s)",
@@ -176,6 +180,7 @@ def results_document(out: Path, protocol: Protocol, model_info: dict, study_info
         "model": {**model_info, "used_by_study": _study_used_learned_model(out)},
         "study": {k: study_info[k] for k in ("planned", "completed")},
         "paper": {"table1": PAPER_TABLE1, "tests": PAPER_TESTS},
+        "figures": [Path(FIGURE).name, *MORE_FIGURES],
     }
 
 
@@ -183,10 +188,9 @@ def write_results(out: Path, protocol: Protocol, model_info: dict, study_info: d
                   logs: list[Path]):
     doc = results_document(out, protocol, model_info, study_info, logs)
     text = render(doc, Path(FIGURE).name)
-    figure = (out / "analysis" / "shared_reward.png").read_bytes()
     write_all(out / "results", {"results.json": (json.dumps(doc, indent=2) + "\n").encode(),
-                                "results.md": text.encode(), Path(FIGURE).name: figure})
-    return [out / RESULTS_JSON, out / RESULTS_MD, out / FIGURE], {
+                                "results.md": text.encode(), **figures(out, doc)})
+    return [out / RESULTS_JSON, out / RESULTS_MD, *(out / "results" / n for n in doc["figures"])], {
         h: v["verdict"] for h, v in doc["hypotheses"].items()}
 
 
@@ -314,8 +318,58 @@ def render(doc: dict, figure_href: str) -> str:
                          "study's manifest)." if doc["model"].get("used_by_study") else
                          "The study's robot planned with the model its protocol names, not this "
                          "one.")]
-    lines += ["", f"![Shared reward per participant and condition]({figure_href})", ""]
+    lines += ["", f"![Shared reward per participant and condition]({figure_href})"]
+    # a page written before the task-time and messages figures links the one it has
+    for name in doc.get("figures", [])[1:]:
+        lines += ["", f"![{MORE_FIGURES[name]}]({PurePosixPath(figure_href).with_name(name)})"]
+    lines.append("")
     return "\n".join(lines)
+
+
+def messages_figure(doc: dict):
+    """Robot messages per trial, per condition: stacked by kind (command, inform, ask; the
+    counts over the study's non-training trials), with Table 1's mean ± SE over participants
+    (black) and the paper's (grey) beside each bar."""
+    from matplotlib.figure import Figure
+
+    conditions = list(doc["table1"])
+    fig = Figure(figsize=(1.8 + 1.3 * len(conditions), 3.8), layout="constrained")
+    ax = fig.add_subplot()
+    x = list(range(len(conditions)))
+    bottom = [0.0] * len(conditions)
+    for kind, colour in zip(MESSAGE_KINDS, ("tab:blue", "tab:orange", "tab:green")):
+        per_trial = [doc["messages"][c][kind] / doc["messages"][c]["trials"]
+                     if c in doc["messages"] and doc["messages"][c]["trials"] else 0.0
+                     for c in conditions]
+        ax.bar(x, per_trial, 0.5, bottom=bottom, color=colour, alpha=0.8, label=kind)
+        bottom = [b + v for b, v in zip(bottom, per_trial)]
+    ours = [doc["table1"][c]["n_robot_comm"] for c in conditions]
+    ax.errorbar([i + 0.33 for i in x], [m for m, _ in ours], yerr=[e for _, e in ours], fmt="D",
+                color="black", markersize=5, capsize=3, label="mean ± SE (Table 1)")
+    paper = [doc["paper"]["table1"].get(c, {}).get("n_robot_comm") for c in conditions]
+    px = [i + 0.45 for i, v in zip(x, paper) if v is not None]
+    ax.errorbar(px, [v[0] for v in paper if v is not None], yerr=[v[1] for v in paper if v is not None],
+                fmt="s", color="0.55", markersize=5, capsize=3, label="paper (mean ± SE)")
+    ax.set_xticks(x, conditions)
+    ax.set_xlim(-0.6, len(conditions) - 0.2)
+    ax.set_ylabel("robot messages per trial")
+    ax.set_title(f"Robot messages per trial, N = {doc['n_participants']}", fontsize=9)
+    ax.grid(axis="y", alpha=0.3)
+    fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", fontsize=7,
+               frameon=False, ncols=3)
+    return fig
+
+
+def figures(out: Path, doc: dict) -> dict[str, bytes]:
+    """The page's figures by name: the analysis's shared reward and task time, and the
+    messages drawn from the document."""
+    import io
+
+    buf = io.BytesIO()
+    messages_figure(doc).savefig(buf, format="png", dpi=150, metadata={"Software": None})
+    return {Path(FIGURE).name: (out / "analysis" / "shared_reward.png").read_bytes(),
+            "task_time_s.png": (out / "analysis" / "task_time_s.png").read_bytes(),
+            "messages.png": buf.getvalue()}
 
 
 def page(out: Path):
@@ -326,7 +380,8 @@ def page(out: Path):
     return (lambda href: render(src, href), figure,
             {"results.json": (json.dumps(src, indent=2) + "\n").encode(),
              "results.md": render(src, figure).encode(),
-             figure: (out / FIGURE).read_bytes()})
+             **{name: (out / "results" / name).read_bytes()
+                for name in src.get("figures", [figure])}})
 
 
 def publish(out: Path, readme: Path) -> list[Path]:
