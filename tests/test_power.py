@@ -152,3 +152,23 @@ def test_power_update_readme_writes_its_block_and_docs(tmp_path):
                          text=True, timeout=120)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "--update-readme" in bad.stderr
     assert not (bare.parent / "docs").exists() and bare.read_text() == "# no block\n"
+
+
+def test_the_figure_plots_the_directional_power_the_table_gives():
+    """H1 and H2 are one-sided: the figure's line for 'CommPlan higher than Silent' is the
+    table's first_higher, the other way is second_higher, and neither is P(p < .05) in any
+    direction (which reached 0.20 at N = 20 while H1's power was <= 0.001)."""
+    from analysis.power import power_figure
+
+    def row(n, first, second):
+        return {"n": n, "tests": [
+            {"test": "Friedman", "power": 0.5, "se": 0.01},
+            {"test": "CommPlan vs Silent", "power": first + second, "se": 0.01,
+             "first_higher": first, "second_higher": second}]}
+
+    fig = power_figure([row(6, 0.0, 0.05), row(20, 0.001, 0.2)], "t", resamples=2000)
+    drawn = {c.get_label(): list(c.lines[0].get_ydata()) for c in fig.axes[0].containers}
+    assert drawn["CommPlan higher than Silent"] == [0.0, 0.001]
+    assert drawn["Silent higher than CommPlan"] == [0.05, 0.2]
+    assert drawn["Friedman (any direction)"] == [0.5, 0.5]
+    assert "direction" in fig.axes[0].get_ylabel()

@@ -177,3 +177,34 @@ def test_the_committed_readme_block_is_the_committed_results_rendered():
     assert R.readme_results(readme) == R.readme_block(doc)
     assert (REPO / "docs" / "results.md").read_text() == R.render(doc, Path(R.FIGURE).name)
     assert (REPO / "docs" / Path(R.FIGURE).name).is_file()
+
+
+def test_the_page_links_the_figures_its_document_lists():
+    """A page written with the task-time and messages figures links all three, from where the
+    page lies; the committed document (written before them) renders with its one figure."""
+    doc = json.loads((REPO / "docs" / "results.json").read_text())
+    assert "figures" not in doc
+    old = R.render(doc, "docs/shared_reward.png")
+    assert old.count("![") == 1
+    new = R.render({**doc, "figures": ["shared_reward.png", *R.MORE_FIGURES]},
+                   "docs/shared_reward.png")
+    assert new.startswith(old.rstrip("\n"))
+    assert "(docs/task_time_s.png)" in new and "(docs/messages.png)" in new
+    assert new.count("![") == 3
+
+
+def test_the_messages_figure_stacks_each_kind_per_trial():
+    doc = {"table1": {"Silent": {"n_robot_comm": [0.0, 0.0]},
+                      "CommPlan": {"n_robot_comm": [5.0, 0.5]}},
+           "messages": {"CommPlan": {"trials": 2, "command": 4, "inform": 6, "ask": 0}},
+           "paper": {"table1": R.PAPER_TABLE1}, "n_participants": 2}
+    ax = R.messages_figure(doc).axes[0]
+    bars = {c.get_label(): [(b.get_y(), b.get_height()) for b in c.patches]
+            for c in ax.containers if hasattr(c, "patches")}
+    assert bars["command"] == [(0.0, 0.0), (0.0, 2.0)]
+    assert bars["inform"] == [(0.0, 0.0), (2.0, 3.0)] and bars["ask"] == [(0.0, 0.0), (5.0, 0.0)]
+    marks = {c.get_label(): list(c.lines[0].get_ydata()) for c in ax.containers
+             if not hasattr(c, "patches")}
+    assert marks["mean ± SE (Table 1)"] == [0.0, 5.0]
+    assert marks["paper (mean ± SE)"] == [R.PAPER_TABLE1["Silent"]["n_robot_comm"][0],
+                                          R.PAPER_TABLE1["CommPlan"]["n_robot_comm"][0]]
