@@ -28,7 +28,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import struct
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -326,6 +325,15 @@ def _decode_metadata(path: Path, raw: dict) -> dict:
     return meta
 
 
+def _check_step(payload, index: int) -> None:
+    """A decoded step record has the fields the reader and the summary use (else ValueError: a
+    record damaged inside an intact chunk is damage, not a KeyError later)."""
+    if not (isinstance(payload, dict) and set(STEP_SCHEMA["required"]) <= payload.keys()
+            and isinstance(payload.get("reward"), dict) and "total" in payload["reward"]
+            and isinstance(payload.get("robot"), dict) and "message" in payload["robot"]):
+        raise ValueError(f"step record {index} lacks fields of {STEP_SCHEMA['title']}")
+
+
 def read_trial(path: str | os.PathLike, *, verify: bool = True) -> TrialLog:
     """Read a trial log. A truncated file is read up to its last complete message and flagged
     incomplete; `verify` refuses (BadInput) a complete file whose summary disagrees with its steps."""
@@ -339,8 +347,13 @@ def read_trial(path: str | os.PathLike, *, verify: bool = True) -> TrialLog:
     records, utterances, events, summary = [], [], [], None
     footer = False
     problems = []
-    with open(path, "rb") as f:
-        reader = StreamReader(f, record_size_limit=1 << 28)
+    try:
+        f = open(path, "rb")
+    except OSError as exc:
+        raise BadInput(f"{path}: cannot read the trial log ({exc.strerror})") from None
+    with f:
+        # CRCs checked: a damaged chunk is refused at the chunk, not decoded into garbage records
+        reader = StreamReader(f, record_size_limit=1 << 28, validate_crcs=True)
         try:
             for rec in reader.records:
                 if isinstance(rec, Schema):
@@ -353,6 +366,7 @@ def read_trial(path: str | os.PathLike, *, verify: bool = True) -> TrialLog:
                     topic = channels[rec.channel_id].topic if rec.channel_id in channels else None
                     payload = json.loads(rec.data)
                     if topic == STEP_TOPIC:
+                        _check_step(payload, len(records))
                         records.append(payload)
                     elif topic == COMM_TOPIC:
                         utterances.append(payload)
@@ -362,13 +376,13 @@ def read_trial(path: str | os.PathLike, *, verify: bool = True) -> TrialLog:
                         summary = payload
                 elif isinstance(rec, Footer):
                     footer = True
-        except (EOFError, struct.error, ValueError, KeyError, OSError) as exc:
-            problems.append(f"truncated or damaged after {len(records)} steps ({type(exc).__name__})")
-        except Exception as exc:  # the mcap reader raises its own types on a cut record
-            if type(exc).__module__.startswith(("mcap", "zstandard")):
-                problems.append(f"truncated or damaged after {len(records)} steps ({type(exc).__name__})")
-            else:
-                raise
+        except Exception as exc:  # noqa: BLE001
+            # whatever the bytes make the decoder raise (a cut record: EOFError, struct.error; a
+            # garbage length: OverflowError, MemoryError; a bad chunk: mcap's and zstandard's
+            # own errors; a record that is not a step), the file is damaged from there on: every
+            # complete message before it is kept and the log is flagged incomplete
+            problems.append(f"truncated or damaged after {len(records)} steps "
+                            f"({type(exc).__name__})")
     if raw_meta is None:
         raise BadInput(f"{path}: no 'trial' metadata record: not a commplan-study trial log")
     meta = _decode_metadata(path, raw_meta)

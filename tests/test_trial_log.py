@@ -296,3 +296,39 @@ def test_a_paced_trial_logs_its_wall_clock_and_pauses_and_an_unpaced_one_does_no
     from commplan_study.log import timing_text   # as `trial` and `inspect` print it
 
     assert "; 1 pause(s), 0.4 s; 1 reload(s); 0 missed deadline(s)" in timing_text(t)
+
+
+def _first_chunk(data: bytes) -> int:
+    """The offset of the first Chunk record (opcode 0x06) of an MCAP file: records are an opcode
+    byte and a uint64 length after the 8 magic bytes."""
+    at = 8
+    while data[at] != 0x06:
+        at += 9 + int.from_bytes(data[at + 1:at + 9], "little")
+    return at
+
+
+def test_garbage_bytes_anywhere_in_a_log_are_damage_not_a_traceback(task, comm_model, tmp_path):
+    """Issue 29 item 1: 7 garbage bytes in a trial's MCAP gave `OverflowError` (a chunk's length
+    field) or `KeyError` (a record inside a chunk); at every position the file now reads as a
+    damaged (incomplete) log or a BadInput, and `inspect` says so, exit 1."""
+    path = tmp_path / "t.mcap"
+    logged_trial(task, comm_model, path, seed=5)
+    data = path.read_bytes()
+    rng = np.random.default_rng(29)
+    damaged = tmp_path / "damaged.mcap"
+    for offset in range(8, len(data) - 7, 67):
+        for garbage in (b"\xff" * 7, bytes(rng.integers(0, 256, 7, dtype=np.uint8))):
+            damaged.write_bytes(data[:offset] + garbage + data[offset + 7:])
+            for read in (read_trial, read_summary):
+                try:
+                    read(damaged)
+                except BadInput:
+                    pass
+    # the first chunk's length field set to 2^56 - 1: the issue's case
+    at = _first_chunk(data)
+    damaged.write_bytes(data[:at + 1] + b"\xff" * 7 + data[at + 8:])
+    log = read_trial(damaged)
+    assert not log.complete and any("damaged" in p for p in log.problems)
+    result = run_cli("inspect", str(damaged))
+    assert result.returncode == 1 and "Traceback" not in result.stderr
+    assert "INCOMPLETE" in result.stdout and str(damaged) in result.stdout
