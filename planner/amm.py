@@ -142,6 +142,25 @@ def posterior_mean(counts: Counts, prior: DirichletPrior) -> AMM:
     return AMM(b / b.sum(), pi / pi.sum(-1, keepdims=True), T / T.sum(-1, keepdims=True))
 
 
+def untrained_rows(amm: AMM, prior: DirichletPrior, atol: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of a posterior-mean model (`posterior_mean` under `prior`) that no data reached:
+    (pi_H rows (F, X), T_X rows (F, X, A)) equal to the prior mean. A row with any count differs
+    from it by at least about 1 / (n + prior mass), far above `atol`."""
+    F, X, A = amm.pi_H.shape
+    mean = posterior_mean(Counts.zeros(1, X, A), prior)
+    pi = np.all(np.abs(amm.pi_H - mean.pi_H) <= atol, axis=-1)
+    T = np.all(np.abs(amm.T_X - mean.T_X) <= atol, axis=-1)
+    return pi, T
+
+
+def fill_rows(amm: AMM, base: AMM, pi_rows: np.ndarray, T_rows: np.ndarray) -> AMM:
+    """`amm` with the pi_H rows `pi_rows` (F, X) and the T_X rows `T_rows` (F, X, A) taken from
+    `base` (same shapes); b_X and every other row unchanged."""
+    pi = np.where(pi_rows[..., None], base.pi_H, amm.pi_H)
+    T = np.where(T_rows[..., None], base.T_X, amm.T_X)
+    return AMM(amm.b_x.copy(), pi, T)
+
+
 @dataclass(frozen=True, eq=False)
 class _Batch:
     """Sequences padded to one length, so forward-backward runs over all of them at once."""

@@ -74,8 +74,7 @@ def _trial(raw: bytes, path: str, overrides: dict, condition: str, k: int) -> di
     cm = models.default_comm(proto.comm_params())
     pilot = proto.settings.pilot.seed
     if proto.true_mirror:   # she is the robot's complete model (humans.model_sampled)
-        settings = proto.planner_settings()
-        model = default_human_model(tuple(sorted(settings["human_model"].items())),
+        model = default_human_model(proto.robot_settings().human_model,
                                     None if proto.model_path() is None else str(proto.model_path()),
                                     None if task.params == TaskParams() else task.params)
         human = ModelSampledHuman(task, model, cm)

@@ -45,7 +45,7 @@ from commplan_study.humans import simulated  # the population of simulated parti
 from commplan_study.humans.distributions import BY_KIND, KINDS, AnyDistribution, FixedDist
 from commplan_study.vocabulary import CONDITIONS, DEMONSTRATOR_SEED
 from planner.kitchen.comm import CommParams
-from planner.kitchen.human_model import HumanModelParams
+from planner.kitchen.human_model import DEFAULT_UNTRAINED_PRIOR, UNTRAINED_PRIORS, HumanModelParams
 from planner.kitchen.settings import RobotSettings
 from planner.kitchen.task import TaskParams
 from planner.solver.settings import DespotSettings
@@ -129,6 +129,9 @@ class HumanModelSection(_Section):
     # the pace she is believed to lose while a message is spoken, priced as a cost of the message
     # (planner.kitchen.human_model.HumanModelParams); 0: the paper's model, which has no such loss
     listen_slowdown: float = Field(default=0.0, ge=0, le=1)
+    # how the interim model's rows that no demonstration reached are read (planner.kitchen.
+    # human_model, UNTRAINED_PRIORS): "uniform" as learned, "landmark" the landmark-guided model
+    untrained_prior: Literal[UNTRAINED_PRIORS] = DEFAULT_UNTRAINED_PRIOR
     # the interim model file (from `learn`), relative to the protocol's folder; none: the embedded one
     model: str | None = None
 

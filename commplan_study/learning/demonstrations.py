@@ -122,7 +122,7 @@ def sequence_of_records(path: Path, records: list[dict], features: KitchenFeatur
     """The demonstration in a trial's steps: (feature, action, label) while she has meals to make.
     None if she had finished before the first step."""
     task = features.task
-    cells, stages, actions, labels = [], [], [], []
+    cells, stages, arms, actions, labels = [], [], [], [], []
     for k, rec in enumerate(records):
         field = "state.human_stage"
         try:
@@ -133,6 +133,9 @@ def sequence_of_records(path: Path, records: list[dict], features: KitchenFeatur
             x, y = rec["state"]["human_cell"]
             if not (0 <= x < task.nx and 0 <= y < task.ny):
                 raise ValueError
+            field = "state.robot.end_effector"
+            ex, ey = rec["state"]["robot"]["end_effector"]
+            arms.append((int(ex), int(ey)))
             field = "human.action"
             actions.append(_ACTION_INDEX[rec["human"]["action"]])
             field = "human.subgoal"
@@ -145,8 +148,8 @@ def sequence_of_records(path: Path, records: list[dict], features: KitchenFeatur
         stages.append(stage)
     if not actions:
         return None
-    return A.Sequence(features.index(np.array(cells), np.array(stages)), np.array(actions, np.int64),
-                      np.array(labels, np.int64))
+    return A.Sequence(features.index(np.array(cells), np.array(stages), np.array(arms, np.int64)),
+                      np.array(actions, np.int64), np.array(labels, np.int64))
 
 
 def load_demonstrations(directory: Path, features: KitchenFeatures) -> list[Demonstration]:

@@ -1,8 +1,11 @@
 """Model files: the interim AMM as an .npz that records what data and settings made it.
 
-The package ships one, `planner/kitchen/data/default_interim_model.npz`, made by
-`learning.fitting.build_default_model` from demonstrations it regenerates from a fixed seed; with
-hand-set compliance and response it is the robot's default human model (`default_human_model`).
+Writing one is here (`save_model`, from `learn`); reading one and building the robot's complete
+human model from it is the planner's (`planner.kitchen.model_file`), so that the planner alone can
+build the CommPlan robot. The package ships one, `planner/kitchen/data/default_interim_model.npz`,
+made by `learning.fitting.build_default_model` from demonstrations it regenerates from a fixed
+seed; with hand-set compliance and response it is the robot's default human model
+(`default_human_model`). Here a file that is not a model file is a BadInput.
 """
 
 from __future__ import annotations
@@ -18,11 +21,9 @@ from commplan_study import models
 from commplan_study.errors import BadInput
 from commplan_study.files import sha256_file, write_atomic
 from planner import amm as A
-from planner import kitchen
-from planner.kitchen.human_model import CompleteHumanModel, HumanModelParams, KitchenFeatures
-
-MODEL_FORMAT = "commplan-study/interim-amm/1"
-DEFAULT_MODEL_PATH = Path(kitchen.__file__).parent / "data" / "default_interim_model.npz"
+from planner.kitchen.human_model import CompleteHumanModel, HumanModelParams
+from planner.kitchen.model_file import (DEFAULT_MODEL_PATH, MODEL_FORMAT, ModelFileError,
+                                        load_human_model, read_model)
 
 
 def save_model(path: Path, amm: A.AMM, provenance: dict) -> None:
@@ -42,30 +43,21 @@ def save_model(path: Path, amm: A.AMM, provenance: dict) -> None:
 
 
 def load_model(path: Path) -> tuple[A.AMM, dict]:
-    """(interim AMM, its provenance) from a file that `learn` wrote."""
+    """(interim AMM, its provenance) from a file that `learn` wrote (planner.kitchen.model_file)."""
     try:
-        with np.load(path, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"]))
-            arrays = {k: z[k] for k in ("b_x", "pi_H", "T_X")}
-    except FileNotFoundError:
-        raise BadInput(f"{path}: no such model file") from None
-    except (OSError, ValueError, KeyError) as exc:
-        raise BadInput(f"{path}: not a model file of `learn` ({type(exc).__name__})") from None
-    if meta.get("format") != MODEL_FORMAT:
-        raise BadInput(f"{path}: field format is {meta.get('format')!r}, expected {MODEL_FORMAT!r}")
-    try:
-        return A.AMM(**arrays), meta
-    except ValueError as exc:
-        raise BadInput(f"{path}: {exc}") from None
+        return read_model(path)
+    except ModelFileError as exc:
+        raise BadInput(str(exc)) from None
 
 
 def load_default_model(task, comm_model, params: HumanModelParams | None = None,
                        path: Path = DEFAULT_MODEL_PATH) -> CompleteHumanModel:
-    """The complete human model of the embedded default interim model, with `params`
-    (default HumanModelParams(): the paper's p_r, p_t, p_a)."""
-    amm, meta = load_model(path)
-    features = KitchenFeatures(task, meta["settings"]["feature_map"])
-    return CompleteHumanModel(amm, features, comm_model, params or HumanModelParams())
+    """The complete human model of the interim model at `path` (default: the embedded one), with
+    `params` (default HumanModelParams(): the paper's p_r, p_t, p_a)."""
+    try:
+        return load_human_model(task, comm_model, params, path)
+    except ModelFileError as exc:
+        raise BadInput(str(exc)) from None
 
 
 @functools.lru_cache(maxsize=8)

@@ -7,12 +7,32 @@ subgoals X_H are `comm.SUBGOALS` (L1..L5), the actions A_H the task's `HUMAN_ACT
 itself and its learning are domain-free, in `planner.amm`.
 
 Interim features s_F = g(s) (Sec. 6.2, no communication), `KitchenFeatures`:
-  "position"        the human's cell (the paper's s_H);
-  "position-stage"  (cell, stage of the current sandwich);
-plus, in both, a feature per cell for "all four sandwiches made": the AMM describes her while she
+  "position"            the human's cell (the paper's s_H);
+  "position-stage"      (cell, stage of the current sandwich);
+  "position-stage-arm"  (cell, stage, arm near): arm near = the end effector within
+                        safety_radius + 1 cells (Manhattan) of her cell, the task's safety zone
+                        and the step into it (the greedy robot's "at or next to" rule);
+plus, in each, a feature per cell for "all four sandwiches made": the AMM describes her while she
 works; once she has finished she steps back to the pantry, out of the robot's way, and waits there.
 Those features are specified (walk to L5, keep x) rather than learned. Demonstration sequences
 stop where she finishes.
+
+The paper's s_F = g(s, a_R, s_RC, a_RC) allows any function of the task state, whose s_R is the
+arm's position, and its example uses (s_H, a_RC). An arm feature costs the planner nothing at a
+decision: s_F is a table over task states (`of_task_state`), looked up as before, and the bounds
+are solved over every s_p whatever s_F is; it doubles the interim model's rows, so with the
+paper's 12 demonstrations more of them are untrained.
+
+Rows no demonstration reached (posterior_mean's prior mean, `planner.amm.untrained_rows`) are read
+with an untrained prior (`HumanModelParams.untrained_prior`, `with_untrained_prior`):
+  "uniform"   as learned: every action 1/5, and T_X the sticky prior mean, which keeps x with
+              only (alpha + stickiness) / (5 alpha + stickiness) = 0.43 at the shipped prior;
+  "landmark"  the landmark-guided model (`landmark_guided_model(by_stage=True)`): toward the
+              subgoal's landmark, x kept while her stage can finish it, else the stage's next
+              activity (the task's order, which the robot knows). It is what a Dirichlet prior
+              centred on that model gives a row without data; the trained rows are kept as
+              learned (a file holds the posterior mean, not the counts that a centred prior
+              would re-weigh).
 
 Complete model (`CompleteHumanModel`): the interim model in every communication context
 c = (pending command, announced human subgoal) of s_RC, with compliance q_c (Sec. 6.2) acting on
@@ -26,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.kitchen import comm
-from planner.amm import AMM, normalize, t_px
+from planner.amm import AMM, DirichletPrior, fill_rows, normalize, t_px, untrained_rows
 from planner.kitchen.task import (HUMAN_ACTIONS, HUMAN_DOWN, HUMAN_LEFT, HUMAN_MOVES, HUMAN_RIGHT, HUMAN_UP,
                          HUMAN_WAIT, L1, L2, L3, L4, L5, KitchenTask)
 
@@ -36,13 +56,23 @@ SIZES = {"n_subgoals": N_SUBGOALS, "n_actions": N_ACTIONS}  # the kitchen AMM's 
 # the task's landmark cycle (Sec. 3): pantry -> a station -> its wrapping station -> pantry
 TASK_SUCCESSORS = {L5: (L1, L2), L1: (L3,), L2: (L4,), L3: (L5,), L4: (L5,)}
 WRAP_OF_STATION = {L1: L3, L2: L4}
+# the subgoals that finish each stage's next activity (task.STAGE_NAMES order)
+STAGE_SUBGOALS = ((L5,), (L1, L2), (L3,), (L4,))
 
 
 # --- kitchen features ----------------------------------------------------------------------------
 
-FEATURE_MAPS = ("position", "position-stage")
+FEATURE_MAPS = ("position", "position-stage", "position-stage-arm")
 DEFAULT_FEATURE_MAP = "position-stage"  # predicts held-out demonstrations better (commplan_study.learning)
 N_STAGES = 4  # need-ingredients, have-ingredients, cooked-at-L1, cooked-at-L2 (planner.kitchen.task)
+N_ARM = 2  # "position-stage-arm": the arm far, the arm near
+UNTRAINED_PRIORS = ("uniform", "landmark")
+DEFAULT_UNTRAINED_PRIOR = "uniform"  # what the shipped model and the study's robot have used
+# the landmark-guided model of the untrained rows (assumptions, not fitted): moves toward the
+# landmark e^2 = 7.4 times likelier per cell of distance gained; a switch of x along the task's
+# cycle with 0.05 a step, about the demonstrations' mean (12 activities in about 260 steps)
+LANDMARK_SHARPNESS = 2.0
+LANDMARK_SWITCH = 0.05
 
 
 class KitchenFeatures:
@@ -53,19 +83,32 @@ class KitchenFeatures:
             raise ValueError(f"feature map must be one of {', '.join(FEATURE_MAPS)}, got {kind!r}")
         self.task, self.kind = task, kind
         self.n_cells = task.n_cells
-        self.n_working = self.n_cells * (N_STAGES if kind == "position-stage" else 1)
+        per_cell = {"position": 1, "position-stage": N_STAGES, "position-stage-arm": N_STAGES * N_ARM}
+        self.n_working = self.n_cells * per_cell[kind]
         self.finished = self.n_working  # features >= this: "all sandwiches made", one per cell
         self.n_features = self.n_working + self.n_cells
-        f = np.arange(self.n_working)
-        self.cell_of_feature = f // N_STAGES if kind == "position-stage" else f
-        self.of_task_state = self.index(task.human_cell, task.stage(np.arange(task.n_states)))
+        self.cell_of_feature = np.arange(self.n_working) // per_cell[kind]
+        states = np.arange(task.n_states)
+        self.of_task_state = self.index(task.human_cell, task.stage(states), task.robot_xy(states))
         self.of_task_state.setflags(write=False)
         self.pantry_cell = task.landmark_cell["L5"]
 
-    def index(self, cell, stage) -> np.ndarray:
-        """Feature of (human cell, stage); stage -1 = all sandwiches made."""
+    def arm_near(self, cell, end_effector) -> np.ndarray:
+        """The end effector (x, y) (..., 2) within safety_radius + 1 cells of her cell."""
+        cell, ee = np.asarray(cell), np.asarray(end_effector)
+        d = np.abs(cell % self.task.nx - ee[..., 0]) + np.abs(cell // self.task.nx - ee[..., 1])
+        return d <= self.task.params.safety_radius + 1
+
+    def index(self, cell, stage, end_effector=None) -> np.ndarray:
+        """Feature of (human cell, stage, the arm's end effector cell (x, y), read only by the
+        "position-stage-arm" map); stage -1 = all sandwiches made."""
         cell, stage = np.asarray(cell), np.asarray(stage)
-        f = cell * N_STAGES + stage if self.kind == "position-stage" else cell
+        if self.kind == "position":
+            f = cell
+        elif self.kind == "position-stage":
+            f = cell * N_STAGES + stage
+        else:
+            f = (cell * N_STAGES + stage) * N_ARM + self.arm_near(cell, end_effector)
         return np.where(stage < 0, self.finished + cell, f).astype(np.int64)
 
     def at_pantry(self) -> np.ndarray:
@@ -89,10 +132,29 @@ class KitchenFeatures:
             T[self.finished + cell] = np.eye(N_SUBGOALS)[:, None, :]
         return AMM(amm.b_x.copy(), pi, T)
 
-    def landmark_guided_model(self, sharpness: float = 2.0, switch: float = 0.05) -> AMM:
-        """A hand-made AMM that gives the subgoals their meaning, as EM's start on unlabelled data:
-        pi_H moves the hand toward landmark x (softmax of -sharpness * distance after the move,
-        waiting at it), and T_X keeps x, or with probability `switch` moves along the task's cycle."""
+    def with_untrained_prior(self, amm: AMM, prior: DirichletPrior, kind: str) -> AMM:
+        """`amm` (learned as the posterior mean under `prior`) with the working rows that no data
+        reached read under the untrained prior `kind` (UNTRAINED_PRIORS, module doc): "uniform"
+        returns `amm` itself."""
+        if kind not in UNTRAINED_PRIORS:
+            raise ValueError(f"untrained prior must be one of {', '.join(UNTRAINED_PRIORS)}, got {kind!r}")
+        if kind == "uniform":
+            return amm
+        pi_rows, T_rows = untrained_rows(amm, prior)
+        pi_rows[self.finished:], T_rows[self.finished:] = False, False  # specified, not learned
+        return fill_rows(amm, self.landmark_guided_model(by_stage=True), pi_rows, T_rows)
+
+    def landmark_guided_model(self, sharpness: float = LANDMARK_SHARPNESS,
+                              switch: float = LANDMARK_SWITCH, by_stage: bool = False) -> AMM:
+        """A hand-made AMM that gives the subgoals their meaning: EM's start on unlabelled data,
+        and (`by_stage`) the untrained prior "landmark". pi_H moves the hand toward landmark x
+        (softmax of -sharpness * distance after the move, waiting at it). T_X keeps x, or with
+        probability `switch` moves along the task's cycle; `by_stage`, where the features know the
+        stage (not the "position" map), the task's own order instead: a subgoal that is the
+        stage's next activity (STAGE_SUBGOALS) is kept, or with `switch` changed for the stage's
+        other one (L1 for L2), and any other subgoal is left for the stage's next activity. Without
+        it, a person in a row without data kept a subgoal her stage cannot complete (L3 before
+        she had cooked) and waited there, 820 steps a trial alone."""
         task = self.task
         X, A = N_SUBGOALS, N_ACTIONS
         cells = np.arange(self.n_working)
@@ -108,6 +170,19 @@ class KitchenFeatures:
             T1[x, x] = 1.0 - switch
             T1[x, list(nexts)] = switch / len(nexts)
         T = np.broadcast_to(T1[None, :, None, :], (self.n_features, X, A, X)).copy()
+        if by_stage and self.kind != "position":
+            per_stage = self.n_working // self.n_cells // N_STAGES  # 1, or N_ARM
+            stage_of_feature = cells // per_stage % N_STAGES
+            for stage, nexts in enumerate(STAGE_SUBGOALS):
+                Ts = np.zeros((X, X))
+                for x in range(X):
+                    if x in nexts:
+                        others = [y for y in nexts if y != x]
+                        Ts[x, x] = 1.0 - switch if others else 1.0
+                        Ts[x, others] = switch / len(others) if others else 0.0
+                    else:
+                        Ts[x, list(nexts)] = 1.0 / len(nexts)
+                T[cells[stage_of_feature == stage]] = Ts[:, None, :]
         pi[self.finished:] = 1.0 / A  # no data reaches them: specify_finished sets them after learning
         return AMM(np.full(X, 1.0 / X), pi, T)
 
@@ -131,12 +206,17 @@ class HumanModelParams:
     # of her work a message is expected to take; it overstates the loss when the arm, not she, is
     # what the task waits for
     listen_slowdown: float = 0.0
+    # how the interim model's rows without data are read (UNTRAINED_PRIORS, module doc)
+    untrained_prior: str = DEFAULT_UNTRAINED_PRIOR
 
     def __post_init__(self):
         for name in ("p_c1", "p_c2", "p_r", "p_t", "p_a", "listen_slowdown"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
                 raise ValueError(f"{name} must be a probability in [0, 1], got {v!r}")
+        if self.untrained_prior not in UNTRAINED_PRIORS:
+            raise ValueError(f"untrained_prior must be one of {', '.join(UNTRAINED_PRIORS)}, "
+                             f"got {self.untrained_prior!r}")
 
 
 # s_RC's committed intent (comm.INTENTS: none, L3, L4, L6) as the human subgoal it announces;

@@ -1,0 +1,66 @@
+"""The interim model's file, read, and the robot's default complete human model built from it.
+
+A model file is an .npz of the interim AMM (`b_x`, `pi_H`, `T_X`) and `meta`, a JSON record of
+what data and settings made it (its `format` is MODEL_FORMAT). The package ships one,
+`data/default_interim_model.npz` beside this module: the robot's default human model, with the
+compliance and response of `HumanModelParams` (`load_human_model`). It lives here, not in the
+study package that learns and writes such files (`commplan_study.learning`), so that the planner
+alone can build the CommPlan robot.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from planner.amm import AMM, DirichletPrior
+from planner.kitchen import comm
+from planner.kitchen.human_model import CompleteHumanModel, HumanModelParams, KitchenFeatures
+from planner.kitchen.task import KitchenTask
+
+MODEL_FORMAT = "commplan-study/interim-amm/1"
+DEFAULT_MODEL_PATH = Path(__file__).parent / "data" / "default_interim_model.npz"
+
+
+class ModelFileError(ValueError):
+    """A file that is not a model file of this format; the message names the file."""
+
+
+def read_model(path: Path) -> tuple[AMM, dict]:
+    """(interim AMM, its provenance `meta`) from a model file; ModelFileError if it is not one."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            arrays = {k: z[k] for k in ("b_x", "pi_H", "T_X")}
+    except FileNotFoundError:
+        raise ModelFileError(f"{path}: no such model file") from None
+    except (OSError, ValueError, KeyError) as exc:
+        raise ModelFileError(f"{path}: not a model file of `learn` ({type(exc).__name__})") from None
+    if meta.get("format") != MODEL_FORMAT:
+        raise ModelFileError(f"{path}: field format is {meta.get('format')!r}, expected {MODEL_FORMAT!r}")
+    try:
+        return AMM(**arrays), meta
+    except ValueError as exc:
+        raise ModelFileError(f"{path}: {exc}") from None
+
+
+def learning_prior(meta: dict) -> DirichletPrior:
+    """The Dirichlet prior the file's model was learned with (its `settings`)."""
+    s = meta["settings"]
+    return DirichletPrior(alpha=float(s["prior_alpha"]), stickiness=float(s["prior_stickiness"]))
+
+
+def load_human_model(task: KitchenTask, comm_model: comm.CommModel,
+                     params: HumanModelParams | None = None,
+                     path: Path | None = None) -> CompleteHumanModel:
+    """The complete human model of the interim model at `path` (None: the embedded default) over
+    `task`'s states, with compliance and response `params` (None: HumanModelParams(), the paper's
+    p_r, p_t, p_a); the rows of the interim model that no demonstration reached are read with
+    `params.untrained_prior` (KitchenFeatures.with_untrained_prior)."""
+    params = params or HumanModelParams()
+    amm, meta = read_model(DEFAULT_MODEL_PATH if path is None else Path(path))
+    features = KitchenFeatures(task, meta["settings"]["feature_map"])
+    amm = features.with_untrained_prior(amm, learning_prior(meta), params.untrained_prior)
+    return CompleteHumanModel(amm, features, comm_model, params)
