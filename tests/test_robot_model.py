@@ -160,3 +160,42 @@ def test_the_default_model_loads_as_it_did(shipped):
     ref = H.CompleteHumanModel(amm, features, models.default_comm(), H.HumanModelParams())
     assert np.array_equal(m.pi_H, ref.pi_H) and np.array_equal(m.T_X, ref.T_X)
     assert L1 != L2  # names imported for the stage tests
+
+
+def test_learn_scores_the_compared_models_with_each_untrained_prior(tmp_path, capsys):
+    """`learn --compare embedded`: the shipped model's held-out figures on the same held-out
+    trials, each prior, against the same figures computed here from the sequences."""
+    import json
+
+    from commplan_study.cli import main
+    from commplan_study.learning.demonstrations import load_demonstrations, split_heldout
+
+    demos = tmp_path / "demos"
+    assert main(["demos", "--out", str(demos), "--participants", "2", "--trials", "2"]) == 0
+    capsys.readouterr()
+    assert main(["learn", str(demos), "--out", str(tmp_path / "m.npz"), "--features",
+                 "position-stage-arm", "--compare", "embedded", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    (c,) = report["compared"]
+    assert c["model"] == "embedded" and c["feature_map"] == "position-stage"
+    amm, meta = read_model(DEFAULT_MODEL_PATH)
+    features = H.KitchenFeatures(models.default_task(), "position-stage")
+    _, test = split_heldout(load_demonstrations(demos, features), 1)
+    seqs = [d.sequence for d in test]
+    for kind in H.UNTRAINED_PRIORS:
+        m = features.with_untrained_prior(amm, learning_prior(meta), kind)
+        total, n = A.action_log_likelihood(m, seqs)
+        assert c["untrained_prior"][kind]["log_likelihood_per_step"] == pytest.approx(total / n, abs=1e-12)
+    assert (c["untrained_prior"]["uniform"]["log_likelihood_per_step"]
+            != c["untrained_prior"]["landmark"]["log_likelihood_per_step"])
+    ho = report["heldout"]["log_likelihood_per_step"]
+    assert ho["model_landmark"] is not None and ho["model"] > ho["uniform"]
+
+
+def test_learn_refuses_a_compared_model_that_is_not_there(tmp_path, capsys):
+    from commplan_study.cli import main
+
+    assert main(["learn", str(tmp_path), "--out", str(tmp_path / "m.npz"), "--compare",
+                 str(tmp_path / "nope.npz")]) == 2
+    err = capsys.readouterr().err
+    assert "--compare" in err and "no such model file" in err and len(err.strip().splitlines()) == 1

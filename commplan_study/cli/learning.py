@@ -11,7 +11,8 @@ from commplan_study.cli.output import emit
 from commplan_study.errors import BadInput
 from commplan_study.learning.demonstrations import (DEFAULT_DEMOS, DEMO_CONDITION,
                                                    record_demonstrations)
-from commplan_study.learning.fitting import DEFAULT_HELDOUT, DEFAULT_PRIOR, learn, provenance
+from commplan_study.learning.fitting import (DEFAULT_HELDOUT, DEFAULT_PRIOR, FIGURE_COLUMNS, learn,
+                                             provenance)
 from commplan_study.learning.model_file import save_model
 from planner.amm import DirichletPrior
 from planner.kitchen.human_model import DEFAULT_FEATURE_MAP, FEATURE_MAPS
@@ -47,6 +48,9 @@ def add_parser(sub) -> None:
                         "labelled steps clamped; auto: labelled if every step is (default)")
     p.add_argument("--heldout", type=int_at_least(0), default=DEFAULT_HELDOUT,
                    help=f"last N trials of each participant held out for the figures (default {DEFAULT_HELDOUT})")
+    p.add_argument("--compare", action="append", default=[], metavar="MODEL",
+                   help="a model file (or 'embedded', the shipped default) scored on the same "
+                        "held-out trials, with each untrained prior; repeatable")
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(func=run_learn)
 
@@ -75,8 +79,12 @@ def run_learn(args) -> int:
         prior = DirichletPrior(alpha=args.prior, stickiness=args.stickiness)
     except ValueError as exc:
         raise BadInput(str(exc), field="prior") from None
+    compare = [None if c == "embedded" else Path(c) for c in args.compare]
+    for c in compare:   # checked before the fit, not after
+        if c is not None and not c.is_file():
+            raise BadInput("no such model file", field="compare", value=c)
     amm, report = learn(directory, feature_map=args.features, prior=prior, method=args.method,
-                        heldout=args.heldout)
+                        heldout=args.heldout, compare=compare)
     save_model(out, amm, provenance(report))
     payload = {**report, "model": str(out)}
     tr, st = report["training"], report["settings"]
@@ -90,12 +98,24 @@ def run_learn(args) -> int:
         lines.append("no held-out trials (--heldout 0): no figures")
     else:
         lines.append(f"held out: {len(report['data']['test'])} sequences, {ho['steps']} steps")
-        lines.append(f"{'':<30}{'model':>9}{'uniform':>9}{'prior':>9}{'marginal':>9}")
-        for key, label in (("log_likelihood_per_step", "action log-likelihood / step"),
-                           ("next_subgoal_accuracy", "next-subgoal accuracy")):
-            row = ho[key]
-            lines.append(f"{label:<30}" + "".join(
-                f"{'n/a' if row[k] is None else format(row[k], '.3f'):>9}"
-                for k in ("model", "uniform", "prior", "marginal")))
+        heads = {"model": "model", "model_landmark": "landmark", "uniform": "uniform",
+                 "prior": "prior", "marginal": "marginal"}
+        lines.append(f"{'':<30}" + "".join(f"{heads[k]:>9}" for k in FIGURE_COLUMNS)
+                     + "   (landmark: the model, its untrained rows read with the landmark prior)")
+        for key, label in FIGURE_ROWS:
+            lines.append(f"{label:<30}" + "".join(_cell(ho[key][k]) for k in FIGURE_COLUMNS))
+        for c in report.get("compared", []):
+            lines.append(f"compared: {c['model']} ({c['feature_map']} features), same held-out trials")
+            lines.append(f"{'':<30}" + "".join(f"{k:>9}" for k in c["untrained_prior"]))
+            for key, label in FIGURE_ROWS:
+                lines.append(f"{label:<30}" + "".join(_cell(v[key]) for v in c["untrained_prior"].values()))
     emit(args, payload, lines)
+
+
+FIGURE_ROWS = (("log_likelihood_per_step", "action log-likelihood / step"),
+               ("next_subgoal_accuracy", "next-subgoal accuracy"))
+
+
+def _cell(v) -> str:
+    return f"{'n/a' if v is None else format(v, '.3f'):>9}"
     return 0

@@ -16,12 +16,14 @@ import numpy as np
 
 from commplan_study import __version__, models
 from commplan_study.errors import BadInput
-from commplan_study.learning.demonstrations import (DEFAULT_DEMOS, demonstrators,
+from commplan_study.learning.demonstrations import (DEFAULT_DEMOS, Demonstration, demonstrators,
                                                    load_demonstrations, record_demonstrations,
-                                                   split_heldout)
-from commplan_study.learning.model_file import DEFAULT_MODEL_PATH, save_model
+                                                   sequence_of_records, split_heldout)
+from commplan_study.learning.model_file import DEFAULT_MODEL_PATH, load_model, save_model
 from planner import amm as A
-from planner.kitchen.human_model import DEFAULT_FEATURE_MAP, N_ACTIONS, N_SUBGOALS, SIZES, KitchenFeatures
+from planner.kitchen.human_model import (DEFAULT_FEATURE_MAP, N_ACTIONS, N_SUBGOALS, SIZES,
+                                         UNTRAINED_PRIORS, KitchenFeatures)
+from planner.kitchen.model_file import learning_prior
 
 DEFAULT_PRIOR = A.DirichletPrior(alpha=0.5, stickiness=1.0)
 DEFAULT_HELDOUT = 1
@@ -59,6 +61,16 @@ def fit(seqs: list[A.Sequence], features: KitchenFeatures, prior: A.DirichletPri
     return features.specify_finished(amm), info
 
 
+def _figures(amm: A.AMM, test: list[A.Sequence]) -> tuple[float, float]:
+    """(action log-likelihood per step, next-subgoal accuracy) of a model on held-out sequences."""
+    total, n = A.action_log_likelihood(amm, test)
+    return total / n, A.argmax_accuracy(*A.next_subgoal_predictions(amm, test))
+
+
+def _number(v):  # no labelled held-out step: no accuracy (null in JSON, not NaN)
+    return None if v is None or not math.isfinite(v) else float(v)
+
+
 def evaluate(amm: A.AMM, features: KitchenFeatures, prior: A.DirichletPrior,
              train: list[A.Sequence], test: list[A.Sequence]) -> dict:
     """Held-out figures of the model beside baselines.
@@ -66,18 +78,20 @@ def evaluate(amm: A.AMM, features: KitchenFeatures, prior: A.DirichletPrior,
     log_likelihood_per_step: mean over held-out steps of log P(a_t | f_0..t, a_0..t-1), x_H
     filtered (labels unused). next_subgoal_accuracy: at every step t whose successor is labelled,
     the filtering belief at t pushed through T_X (P(x_{t+1} | f_0..t, a_0..t), the robot's belief
-    when it decides at t+1) predicts x_{t+1} by its argmax (ties split evenly). Baselines:
-    uniform (every action 1/5, a uniformly random subgoal), prior (the Dirichlet prior mean, no
-    data; under a symmetric prior its action predictions are uniform too) and marginal (the
-    training frequencies of actions and the most frequent training subgoal, context ignored).
+    when it decides at t+1) predicts x_{t+1} by its argmax (ties split evenly). "model" is the
+    model as learned (its untrained rows uniform), "model_landmark" the same with the untrained
+    prior "landmark" (planner.kitchen.human_model). Baselines: uniform (every action 1/5, a
+    uniformly random subgoal), prior (the Dirichlet prior mean, no data; under a symmetric prior
+    its action predictions are uniform too) and marginal (the training frequencies of actions and
+    the most frequent training subgoal, context ignored).
     """
     prior_model = features.specify_finished(
         A.posterior_mean(A.Counts.zeros(features.n_features, N_SUBGOALS, N_ACTIONS), prior))
     ll, acc = {}, {}
-    for name, m in (("model", amm), ("prior", prior_model)):
-        total, n = A.action_log_likelihood(m, test)
-        ll[name] = total / n
-        acc[name] = A.argmax_accuracy(*A.next_subgoal_predictions(m, test))
+    for name, m in (("model", amm),
+                    ("model_landmark", features.with_untrained_prior(amm, prior, "landmark")),
+                    ("prior", prior_model)):
+        ll[name], acc[name] = _figures(m, test)
     ll["uniform"] = math.log(1.0 / N_ACTIONS)
     _, truth = A.next_subgoal_predictions(amm, test)
     acc["uniform"] = 1.0 / N_SUBGOALS if len(truth) else None
@@ -90,20 +104,43 @@ def evaluate(amm: A.AMM, features: KitchenFeatures, prior: A.DirichletPrior,
     x_train = x_train[x_train >= 0]
     acc["marginal"] = (float(np.mean(truth == np.bincount(x_train, minlength=N_SUBGOALS).argmax()))
                        if len(x_train) and len(truth) else float("nan"))
-    order = ("model", "uniform", "prior", "marginal")
-
-    def number(v):  # no labelled held-out step: no accuracy (null in JSON, not NaN)
-        return None if v is None or not math.isfinite(v) else float(v)
-
-    return {"log_likelihood_per_step": {k: number(ll[k]) for k in order},
-            "next_subgoal_accuracy": {k: number(acc[k]) for k in order},
+    return {"log_likelihood_per_step": {k: _number(ll[k]) for k in FIGURE_COLUMNS},
+            "next_subgoal_accuracy": {k: _number(acc[k]) for k in FIGURE_COLUMNS},
             "steps": int(sum(len(q) for q in test)), "predicted_subgoals": int(len(truth))}
+
+
+FIGURE_COLUMNS = ("model", "model_landmark", "uniform", "prior", "marginal")
+
+
+def score_model(path: Path | None, test: list[Demonstration]) -> dict:
+    """The held-out figures of the model file at `path` (None: the embedded default) on `test`,
+    read with each untrained prior: {"model": path or "embedded", "untrained_prior": {prior:
+    {"log_likelihood_per_step", "next_subgoal_accuracy"}}}. Its features are its own map's."""
+    amm, meta = load_model(DEFAULT_MODEL_PATH if path is None else path)
+    features = KitchenFeatures(models.default_task(), meta["settings"]["feature_map"])
+    prior = learning_prior(meta)
+    seqs = [_resequence(d, features) for d in test]
+    out = {}
+    for kind in UNTRAINED_PRIORS:
+        ll, acc = _figures(features.with_untrained_prior(amm, prior, kind), seqs)
+        out[kind] = {"log_likelihood_per_step": _number(ll), "next_subgoal_accuracy": _number(acc)}
+    return {"model": "embedded" if path is None else str(path),
+            "feature_map": features.kind, "untrained_prior": out}
+
+
+def _resequence(demo: Demonstration, features: KitchenFeatures) -> A.Sequence:
+    """The demonstration's steps under another feature map (its log read again)."""
+    from commplan_study.log import read_trial
+
+    return sequence_of_records(demo.path, read_trial(demo.path).records, features)
 
 
 def learn(directory: Path, *, feature_map: str = DEFAULT_FEATURE_MAP,
           prior: A.DirichletPrior = DEFAULT_PRIOR, method: str = "auto",
-          heldout: int = DEFAULT_HELDOUT) -> tuple[A.AMM, dict]:
-    """Learn the interim model from the logs under `directory`; returns (model, report)."""
+          heldout: int = DEFAULT_HELDOUT, compare: list[Path | None] = ()) -> tuple[A.AMM, dict]:
+    """Learn the interim model from the logs under `directory`; returns (model, report).
+    `compare`: model files (None: the embedded default) scored on the same held-out trials
+    (report["compared"])."""
     features = KitchenFeatures(models.default_task(), feature_map)  # builds the MMDP once
     t0 = time.perf_counter()
     demos = load_demonstrations(directory, features)
@@ -135,6 +172,11 @@ def learn(directory: Path, *, feature_map: str = DEFAULT_FEATURE_MAP,
         "demonstrators": demonstrators(demos),
         "timing_s": {"load": t_load, "fit": info["fit_time_s"], "total": time.perf_counter() - t0},
     }
+    if compare:
+        if not test:
+            raise BadInput("no held-out trials to score the compared models on", field="heldout",
+                           value=heldout)
+        report["compared"] = [score_model(path, test) for path in compare]
     return amm, report
 
 
