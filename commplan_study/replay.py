@@ -13,6 +13,8 @@ Entities (ENTITIES lists the per-step ones; the tests check one row per step for
     /kitchen/human/hand, /kitchen/human/subgoal                       the hand; arrow to true x_H
     /kitchen/robot/arm, /kitchen/robot/end_effector, /kitchen/robot/target
     /kitchen/cups, /kitchen/pitcher                                   cups filled/empty, juice level
+    /kitchen/robot/says                                               the robot's current message
+                                                                      (her words: the hand's label)
     /dialogue/robot, /dialogue/human                                  TextLog, rows only when spoken
     /events                                                           collisions, safety stops, end;
                                                                       a live trial's pauses and reloads
@@ -58,14 +60,14 @@ import numpy as np
 from commplan_study.errors import BadInput
 from commplan_study.files import check_output_file
 from commplan_study.log import TrialLog, read_trial, summaries_agree, summarize_steps
+from planner.kitchen.comm import MESSAGE_TEXT, MESSAGE_TYPE, SUBGOALS  # SUBGOALS: x_H, the belief's keys
 
 APPLICATION_ID = "commplan-study"
-SUBGOALS = ("L1", "L2", "L3", "L4", "L5")  # x_H: the belief's keys in the log (planner.kitchen.comm.SUBGOALS)
 
 # what every trial logs once per step (the dialogue, events and belief only when they exist)
 ENTITIES = (
     "/kitchen/human/hand", "/kitchen/robot/arm", "/kitchen/robot/end_effector",
-    "/kitchen/robot/target", "/kitchen/cups", "/kitchen/pitcher",
+    "/kitchen/robot/target", "/kitchen/cups", "/kitchen/pitcher", "/kitchen/robot/says",
     "/reward/step/task", "/reward/step/comm", "/reward/step/total", "/reward/cumulative",
     "/safety/collisions", "/safety/safety_stops", "/planner/time_ms", "/planner/effort",
     "/state/human_stage", "/state/human_activity", "/state/robot_activity", "/state/robot_target",
@@ -97,7 +99,15 @@ SERIES_STYLE = {  # entity: (colour, legend name)
 }
 TRUE_XH_EVERY = 10  # steps between the Pr(true x_H) markers (3 s): one per step would hide the lines
 INCOMPLETE_MARK = "\u26a0"  # leads the name of an incomplete trial, so a cut-off name still shows it
-STATES_ROW_SHARES = [4, 3]  # kitchen : state lanes, so all seven lanes show at 1600 x 900
+# the views above : the state lanes, which span the window's width so that a short activity
+# keeps its name ("working", not "workin"), and all seven lanes show at 1600 x 900
+STATES_ROW_SHARES = [4, 3]
+# how long a message stays on screen, as the participant's page shows it (web/static/
+# participant.js: the robot's banner 6 s, an ask 10 s, or until the next message; her own words
+# 4 s): the kitchen shows what she saw at that step, the dialogue list the whole trial
+ROBOT_MESSAGE_SHOWN_S, ASK_SHOWN_S, HUMAN_WORDS_SHOWN_S = 6.0, 10.0, 4.0
+# the robot's current message, centred above the robot base
+SAYS_AT_Y = -3.75
 # in a landmark cell: its name at the top, the cup in the lower right corner, the pitcher (L6) on
 # the right edge, the hand and the end effector in the middle (Rerun draws a box's label under the
 # box, over the cell below, so the names are labels of points)
@@ -238,7 +248,7 @@ def send_trial(log: TrialLog, rec, name: str | None = None) -> None:
                                           rr.TimeColumn("time", duration=t_ns[rows])]
         rr.send_columns(path, indexes=idx, columns=cols, recording=rec)
 
-    _send_kitchen(recs, geo, columns, rec)
+    _send_kitchen(log, geo, columns, rec)
     _send_series(recs, columns)
     _send_states(recs, columns)
     _send_belief(recs, columns, rec)
@@ -304,9 +314,10 @@ def _send_static(geo: KitchenGeometry, rec, title: str) -> None:
         rec.log(path, rr.SeriesLines(colors=color, names=name), static=True)
 
 
-def _send_kitchen(recs, geo: KitchenGeometry, columns, rec) -> None:
+def _send_kitchen(log: TrialLog, geo: KitchenGeometry, columns, rec) -> None:
     import rerun as rr
 
+    recs = log.records
     # what does not change over a trial (colour, size, label, draw order) is logged once, static;
     # only what moves goes into the per-step columns (a third of the bytes and of the time)
     for path, arch in (
@@ -321,12 +332,27 @@ def _send_kitchen(recs, geo: KitchenGeometry, columns, rec) -> None:
         ("/kitchen/cups", rr.Points2D.from_fields(radii=0.14, draw_order=2.0)),
         ("/kitchen/pitcher", rr.Boxes2D.from_fields(colors=JUICE, draw_order=2.0)),
         ("/kitchen/human/subgoal", rr.Arrows2D.from_fields(colors=(*HAND_COLOR, 110), radii=0.03)),
+        ("/kitchen/robot/says", rr.Points2D.from_fields(colors=LIGHT, radii=0.001, show_labels=True)),
     ):
         rec.log(path, arch, static=True)
     n = len(recs)
     states = [r["state"] for r in recs]
     hand = display_xy([s["human_cell"] for s in states])
-    columns("/kitchen/human/hand", rr.Points2D.columns(positions=hand))
+    # the message of the moment, where it is seen: the robot's above its base, her words as her
+    # hand's label, for as long as her page shows them (the dialogue list has the whole trial)
+    said = utterances(log, int(recs[-1]["step"]))
+    dt = log.timestep_s
+    robot_says = shown(said.get("robot", []), n, dt,
+                       lambda t: ASK_SHOWN_S if t in ASKS else ROBOT_MESSAGE_SHOWN_S)
+    human_says = shown(said.get("human", []), n, dt, lambda t: HUMAN_WORDS_SHOWN_S)
+    columns("/kitchen/human/hand", rr.Points2D.columns(
+        positions=hand, labels=["hand" if t is None else f"hand: \u201c{t}\u201d" for t in human_says]))
+    talking = [t for t in robot_says if t is not None]
+    centre = (geo.grid[0] - 1) / 2
+    columns("/kitchen/robot/says", rr.Points2D.columns(
+        positions=np.tile([centre, SAYS_AT_Y], (len(talking), 1)),
+        labels=[f"robot: \u201c{t}\u201d" for t in talking]).partition(
+        [int(t is not None) for t in robot_says]))
     columns("/kitchen/robot/end_effector",
             rr.Points2D.columns(positions=display_xy([s["robot"]["end_effector"] for s in states])))
     # the arm: base, then the waypoints of its current target up to its progress (the joint-space
@@ -452,20 +478,41 @@ def true_xh_marked(truth: list, steps: list) -> np.ndarray:
     return out
 
 
+def utterances(log: TrialLog, last: int) -> dict[str, list[tuple[int, str]]]:
+    """Each speaker's utterances (from /commplan/comm: the text the person saw or said) as
+    (step, text), up to the step `last`."""
+    out: dict[str, list[tuple[int, str]]] = {}
+    for u in log.utterances:
+        ts = u["timestamp"]["sec"] + u["timestamp"]["nsec"] * 1e-9
+        k = int(round(ts / log.timestep_s))
+        if k <= last:  # a killed writer may have logged an utterance of a step it never finished
+            out.setdefault(u.get("name") or "unknown", []).append((k, u["message"]))
+    return out
+
+
+ASKS = {t for t, kind in zip(MESSAGE_TEXT, MESSAGE_TYPE) if kind == "ask"}
+
+
+def shown(rows: list[tuple[int, str]], n: int, dt: float, hold_s) -> list[str | None]:
+    """What is on screen at each of `n` steps, given utterances `rows` (step, text): each from
+    its step for `hold_s(text)` seconds or until the next one, whichever comes first."""
+    out: list[str | None] = [None] * n
+    for j, (k, text) in enumerate(rows):
+        until = k + max(1, int(round(hold_s(text) / dt)))
+        if j + 1 < len(rows):
+            until = min(until, rows[j + 1][0])
+        for i in range(max(k, 0), min(until, n)):
+            out[i] = text
+    return out
+
+
 def _send_dialogue(log: TrialLog, steps, t_ns, rec) -> None:
     """Utterances from /commplan/comm (the text the person saw or said), and the events a reader
     looks for (collisions, safety stops, how the trial ended) in one text log."""
     import rerun as rr
 
     dt = log.timestep_s
-    last = int(steps[-1])
-    by_speaker: dict[str, list[tuple[int, str]]] = {}
-    for u in log.utterances:
-        ts = u["timestamp"]["sec"] + u["timestamp"]["nsec"] * 1e-9
-        k = int(round(ts / dt))
-        if k <= last:  # a killed writer may have logged an utterance of a step it never finished
-            by_speaker.setdefault(u.get("name") or "unknown", []).append((k, u["message"]))
-    for speaker, rows in by_speaker.items():
+    for speaker, rows in utterances(log, int(steps[-1])).items():
         ks = np.array([k for k, _ in rows], dtype=np.int64)
         rr.send_columns(f"/dialogue/{speaker}",
                         indexes=[rr.TimeColumn("step", sequence=ks), rr.TimeColumn("time", duration=_duration(ks * dt))],
@@ -518,43 +565,65 @@ def dialogue_time(t_s: float) -> str:
     return f"{t_s:5.1f} s"
 
 
-def make_blueprint():
-    """Kitchen on the left with the state lanes under it; dialogue and belief in the middle;
-    reward, safety and planner plots on the right. The left panel is open: its Sources list is
-    where a trial is picked. Every plot's time axis runs from the trial's start (0) to its end."""
+def safety_axis_top(logs) -> float:
+    """The top of the collisions-and-safety-stops axis: the largest count the trials reach (at
+    least 1), so the axis runs 0..n as counts do (the viewer's own range for a flat 0 is -1..1)."""
+    top = max((sum(bool(r[k]) for r in log.records) for log in logs
+               for k in ("collision", "safety_stop")), default=0)
+    return float(max(top, 1))
+
+
+def make_blueprint(logs=()):
+    """Kitchen, dialogue and belief, the reward, safety and planner plots side by side, and under
+    them the state lanes across the whole width (a lane as wide as the window keeps its names).
+    The left panel is open: its Sources list is where a trial is picked. Every plot's time axis
+    runs from the trial's start (0) to its end; a plot's legend, which the viewer draws inside
+    the plot over the lines, is replaced by the colours in its title. `logs`: the trials the
+    blueprint is for, whose largest count tops the collisions axis."""
     import rerun.blueprint as rrb
 
     whole_trial = rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.absolute(0),
                                                         end=rrb.TimeRangeBoundary.infinite()))
+    no_legend = rrb.PlotLegend(visible=False)
 
     def plot(origin, name, **kw):
-        return rrb.TimeSeriesView(origin=origin, name=name, axis_x=whole_trial, **kw)
+        return rrb.TimeSeriesView(origin=origin, name=name, axis_x=whole_trial, plot_legend=no_legend,
+                                  **kw)
 
     kitchen = rrb.Spatial2DView(origin="/kitchen", name="Kitchen",
-                                visual_bounds=rrb.VisualBounds2D(x_range=[-0.9, 4.9], y_range=[-3.7, 1.1]))
+                                visual_bounds=rrb.VisualBounds2D(x_range=[-0.9, 4.9], y_range=[-4.2, 1.1]))
     states = rrb.StateTimelineView(origin="/state", name="States", time_view=whole_trial)
     # the text alone, which starts with its time: the viewer sizes a column to its header, so a
     # `time` column shows "+4…"; the entity path and level columns took a third of the width (the
     # level shows as the row's colour, and every text says who spoke)
     dialogue = rrb.TextLogView(
-        origin="/", contents=["/dialogue/**", "/events"], name="Dialogue and events",
+        origin="/", contents=["/dialogue/**", "/events"], name="Dialogue and events (whole trial)",
         columns=rrb.TextLogColumns(
             timeline_columns=[rrb.encodings.TimelineColumn(visible=False, timeline=t) for t in ("step", "time")],
             text_log_columns=[rrb.encodings.TextLogColumn(kind=k, visible=k == "Body")
                               for k in ("Body", "EntityPath", "LogLevel")]))
-    belief = plot("/belief", "Belief over x_H", contents=[f"/belief/{g}" for g in SUBGOALS] + ["/belief/true_x_H"],
+    belief = plot("/belief", "Belief over x_H: Pr(x_H = L1..L5) in the landmarks' colours, "
+                             "\u25c6 on the true x_H",
+                  contents=[f"/belief/{g}" for g in SUBGOALS] + ["/belief/true_x_H"],
                   axis_y=rrb.ScalarAxis(range=(0.0, 1.0)))
     return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Vertical(kitchen, states, row_shares=STATES_ROW_SHARES),
-            rrb.Vertical(dialogue, belief, row_shares=[1, 1]),
-            rrb.Vertical(
-                plot("/reward/cumulative", "Shared reward (cumulative)"),
-                plot("/reward/step", "Reward per step"),
-                plot("/safety", "Collisions and safety stops"),
-                rrb.Tabs(plot("/planner/time_ms", "Planning time (ms)"), plot("/planner/effort", "Search effort")),
+        rrb.Vertical(
+            rrb.Horizontal(
+                kitchen,
+                rrb.Vertical(dialogue, belief, row_shares=[1, 1]),
+                rrb.Vertical(
+                    plot("/reward/cumulative", "Shared reward (cumulative)"),
+                    plot("/reward/step", "Reward per step: total (white), task (grey), "
+                                         "communication (teal)"),
+                    plot("/safety", "Collisions (red), safety stops (orange): counts",
+                         axis_y=rrb.ScalarAxis(range=(0.0, safety_axis_top(logs)))),
+                    rrb.Tabs(plot("/planner/time_ms", "Planning time (ms)"),
+                             plot("/planner/effort", "Search effort")),
+                ),
+                column_shares=[4, 4, 3],
             ),
-            column_shares=[4, 4, 3],
+            states,
+            row_shares=STATES_ROW_SHARES,
         ),
         rrb.TimePanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
@@ -612,7 +681,7 @@ def save_rrd(logs: list[TrialLog], out: str | os.PathLike) -> list[Path]:
     if taken:
         raise BadInput(f"{taken[0].name} exists already" + (f" (and {len(taken) - 1} more)" if len(taken) > 1 else ""),
                        field="save", value=out)
-    blueprint = make_blueprint()
+    blueprint = make_blueprint(logs)
     staging = out.parent if len(logs) == 1 or not out.is_dir() else out
     with tempfile.TemporaryDirectory(dir=staging, prefix=f".{out.name}.") as tmp:
         staged = []
@@ -633,7 +702,7 @@ def save_rrd(logs: list[TrialLog], out: str | os.PathLike) -> list[Path]:
 
 def stream(logs: list[TrialLog], url: str, where: str) -> None:
     """Send every trial as its own recording over gRPC to the viewer or proxy at `url`."""
-    blueprint = make_blueprint()
+    blueprint = make_blueprint(logs)
     for log, name in zip(logs, unique_names(logs)):
         rec = _new_recording(name)
         rec.connect_grpc(url, default_blueprint=blueprint)

@@ -267,7 +267,7 @@ def test_labels_only_where_they_do_not_cover_each_other(logs, tmp_path, capsys):
     labelled = {e for e, t in rec.items() if e != "__static__" and any(n.endswith(":labels") for n in t.schema.names)}
     labelled |= {e for e in rec["__static__"] if any(n.endswith(":labels") for n in static_components(rec, e))}
     assert labelled == {"/kitchen/landmark_names", "/kitchen/robot/base", "/kitchen/pitcher",
-                        "/kitchen/human/hand", "/kitchen/trial"}
+                        "/kitchen/human/hand", "/kitchen/trial", "/kitchen/robot/says"}
     # in a landmark cell the name is at the top, the cup at the bottom right: no cup (radius 0.14)
     # within a line of label text (about 0.2 of a cell in the default view) of a name
     names_at = col(rec["__static__"]["/kitchen/landmark_names"][0], "Points2D:positions")[0]
@@ -394,7 +394,9 @@ def test_blueprint_lays_out_kitchen_dialogue_belief_and_plots():
     assert "StateTimelineView" in kinds and kinds.count("TimeSeriesView") >= 5
     origins = {v[1] for v in views}
     assert {"/kitchen", "/belief", "/safety", "/reward/cumulative", "/planner/time_ms"} <= origins
-    shares = bp.root_container.column_shares
+    top, lanes = bp.root_container.contents  # the views, and the state lanes under them
+    assert type(lanes).__name__ == "StateTimelineView"
+    shares = top.column_shares
     assert shares[0] >= max(shares[1:])  # the kitchen column is the widest
 
 
@@ -436,7 +438,8 @@ def test_dialogue_shows_the_text_with_its_time_and_nothing_else():
 def test_the_trial_picker_is_open_and_the_state_lanes_fit():
     """Layout figures measured on a 1600 x 900 screenshot (Rerun 0.41, default font): a state
     lane takes 40 points, a view's title bar 30, the top bar and the collapsed time panel 32 each.
-    Today's six lanes plus x_H and the robot's guess must fit the States view without scrolling."""
+    Today's six lanes plus x_H and the robot's guess must fit the States view without scrolling,
+    and the lanes span the window's width (beside the kitchen they cut "working" to "workin")."""
     bp = replay.make_blueprint()
     assert bp.blueprint_panel.state == "expanded"  # its Sources list is where a trial is picked
     assert bp.time_panel.state == "collapsed"
@@ -446,6 +449,66 @@ def test_the_trial_picker_is_open_and_the_state_lanes_fit():
     kitchen_share, states_share = replay.STATES_ROW_SHARES
     states_height = (900 - 2 * 32) * states_share / (kitchen_share + states_share)
     assert states_height >= 30 + 40 * lanes + 20, states_height
+    assert type(bp.root_container).__name__ == "Vertical"
+    assert type(bp.root_container.contents[1]).__name__ == "StateTimelineView"
+
+
+def test_the_subgoals_are_the_planners():
+    assert replay.SUBGOALS is comm.SUBGOALS
+
+
+def test_the_plots_have_no_legend_over_their_lines_and_counts_start_at_0(logs):
+    """The viewer draws a legend inside the plot, over the lines (the reward legend covered
+    them): legends are off and each title names its colours. The collisions axis runs 0..n
+    for counts (it ran -1..1 when nothing happened)."""
+    views = [v for v in blueprint_views(replay.make_blueprint([read_trial(logs["talking"])]))
+             if type(v).__name__ == "TimeSeriesView"]
+    for v in views:
+        assert v.properties["PlotLegend"].visible.as_arrow_array().to_pylist() == [False], v.name
+    (safety,) = [v for v in views if str(v.origin) == "/safety"]
+    log = read_trial(logs["talking"])
+    stops = sum(bool(r["safety_stop"]) for r in log.records)
+    top = max(stops, sum(bool(r["collision"]) for r in log.records), 1)
+    assert safety.properties["ScalarAxis"].range.as_arrow_array().to_pylist() == [[0.0, top]]
+    assert "red" in safety.name and "orange" in safety.name
+    assert replay.safety_axis_top([]) == 1.0
+
+
+def test_the_kitchen_shows_the_message_of_the_moment(logs, tmp_path, capsys):
+    """Each robot message is written above the robot base from its step for as long as her page
+    shows its banner (6 s; an ask 10 s) or until the next one; nothing between. Her words label
+    her hand for 4 s."""
+    out = tmp_path / "talk.rrd"
+    assert replay_save(capsys, logs["talking"], "--save", out)[0] == 0
+    rec = only(read_rrd(out))
+    log = read_trial(logs["talking"])
+    n, dt = len(log.records), log.timestep_s
+    says = rec["/kitchen/robot/says"]
+    assert says.column("step").to_pylist() == list(range(n))
+    labels = [(lbl or [None])[0] for lbl in col(says, "Points2D:labels")]
+    sent = [(r["step"], comm.MESSAGE_TEXT[comm.ROBOT_MESSAGES.index(r["robot"]["message"])])
+            for r in log.records if r["robot"]["message"]]
+    expected = [None] * n
+    for j, (k, text) in enumerate(sent):
+        hold = round((10.0 if text == "Where are you going?" else 6.0) / dt)
+        end = min(k + hold, sent[j + 1][0] if j + 1 < len(sent) else n, n)
+        expected[k:end] = [f"robot: \u201c{text}\u201d"] * (end - k)
+    assert labels == expected and len(set(labels)) > 1
+    # between two messages far enough apart the kitchen says nothing
+    assert replay.shown([(0, "a"), (30, "b")], 60, 0.3, lambda t: 6.0) == (
+        ["a"] * 20 + [None] * 10 + ["b"] * 20 + [None] * 10)
+    hand = [lbl[0] for lbl in col(rec["/kitchen/human/hand"], "Points2D:labels")]
+    said = {r["step"] for r in log.records if r["human"]["utterance"]}
+    assert all(hand[k].startswith("hand: \u201cI am going to") for k in said)
+    assert hand.count("hand") > n / 2
+
+
+def test_the_kitchens_message_times_are_the_participant_pages():
+    """The kitchen shows a message as long as her page did (web/static/participant.js)."""
+    js = (Path(replay.__file__).parent / "web" / "static" / "participant.js").read_text()
+    assert (f"asking ? {replay.ASK_SHOWN_S * 1000:.0f} : {replay.ROBOT_MESSAGE_SHOWN_S * 1000:.0f}"
+            in js)
+    assert f'$("said").hidden = true; }}, {replay.HUMAN_WORDS_SHOWN_S * 1000:.0f})' in js
 
 
 # --- Must show: a log whose writer was killed --------------------------------------------------
