@@ -43,6 +43,11 @@ def make_policy(condition: str, task: KitchenTask, comm_model: comm.CommModel,
                                           None if model_path is None else str(model_path),
                                           None if task.params == TaskParams() else task.params)
     messages = tuple(range(len(comm.ROBOT_MESSAGES))) if condition == "CommPlan" else ()
+    if messages and cfg.cost is not None:
+        # CommPlan plans with its own price of a message ([planner.cost]); the trial still
+        # reports Eq. 1 with `comm_model`'s. Silent and Hand-crafted plan with A_RC empty and
+        # keep the study's tables (their bounds too), so a planner cost cannot move them
+        comm_model = comm.CommModel(comm_model.params, cfg.cost)
     pomdp = KitchenPOMDP(task, comm_model, human_model, discount=cfg.discount, messages=messages)
     # a message must beat the default (silent) action by `message_margin`, a task action by
     # `prefer_default`: a message's cost is certain, its gain a K-scenario estimate

@@ -29,8 +29,6 @@ import math
 import re
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
 
 import numpy as np
 from scipy import optimize
@@ -39,6 +37,7 @@ from commplan_study import __version__
 from commplan_study.benchmarks.sweep import _trial as sweep_trial
 from commplan_study.design.protocol import Protocol, with_overrides
 from commplan_study.errors import BadInput
+from commplan_study.runner.executors import executor, stop_workers
 from commplan_study.runner.study import trial_progress
 from commplan_study.vocabulary import DEMONSTRATOR_SEED
 
@@ -74,7 +73,7 @@ def _silent_trial(raw: bytes, path: str, overrides: dict, k: int) -> dict:
 
 def calibrate(protocol: Protocol, *, workers: int = 1, pilot_seed: int | None = None,
               participants: int | None = None, trials: int | None = None,
-              log=_log, progress: bool = True) -> dict:
+              log=_log, progress: bool = True, dask: str | None = None) -> dict:
     """The fit (module doc): `fitted`, `objective`, `evaluations` (every candidate's figures),
     the targets and the pilot people. `participants`, `trials` override the protocol's."""
     cal = protocol.settings.calibration
@@ -97,7 +96,8 @@ def calibrate(protocol: Protocol, *, workers: int = 1, pilot_seed: int | None = 
     t_start = time.perf_counter()
 
     # at most maxiter + 1 candidates (scipy's bounded Brent), n trials each: the bar's total
-    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool, \
+    # in process, a process pool or a Dask cluster (runner.executors)
+    with executor(workers, dask) as (pool, _), \
             trial_progress(progress, (cal.maxiter + 1) * n, 0) as bar:
         def objective(m: float) -> float:
             m = float(m)
@@ -134,8 +134,12 @@ def calibrate(protocol: Protocol, *, workers: int = 1, pilot_seed: int | None = 
             cache[m] = j
             return j
 
-        res = optimize.minimize_scalar(objective, bounds=tuple(cal.bounds), method="bounded",
-                                       options={"xatol": cal.xatol, "maxiter": cal.maxiter})
+        try:
+            res = optimize.minimize_scalar(objective, bounds=tuple(cal.bounds), method="bounded",
+                                           options={"xatol": cal.xatol, "maxiter": cal.maxiter})
+        except KeyboardInterrupt:
+            stop_workers(pool)
+            raise
         best = min(evaluations, key=lambda e: e["objective"])
     return {"protocol": protocol.study.name, "parameter": cal.parameter,
             "fitted": best["mean"], "distribution": best["distribution"],

@@ -18,8 +18,8 @@ from __future__ import annotations
 import itertools
 import json
 import math
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from multiprocessing import get_context
+from collections import OrderedDict
+from concurrent.futures import as_completed
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +33,7 @@ from commplan_study.errors import BadInput
 from commplan_study.humans.model_sampled import ModelSampledHuman
 from commplan_study.humans.simulated import SimulatedHuman
 from commplan_study.learning.model_file import default_human_model
+from commplan_study.runner.executors import executor, stop_workers
 from commplan_study.runner.study import trial_progress
 from planner.kitchen import comm
 from planner.kitchen.task import TaskParams
@@ -60,16 +61,27 @@ def mean_ci(x, level: float = 0.95) -> dict:
     return {"n": int(n), "mean": m, "se": se, "ci95": [m - h, m + h]}
 
 
-_CACHE: dict = {}
+# a worker's protocols and robots of the latest points: a robot is built once per point, not per
+# trial, and a long run (tune's candidates) does not keep every one it met
+_CACHE: OrderedDict = OrderedDict()
+_CACHE_SIZE = 24
+
+
+def _cached(key, make):
+    if key in _CACHE:
+        _CACHE.move_to_end(key)
+        return _CACHE[key]
+    value = _CACHE[key] = make()
+    while len(_CACHE) > _CACHE_SIZE:
+        _CACHE.popitem(last=False)
+    return value
 
 
 def _trial(raw: bytes, path: str, overrides: dict, condition: str, k: int) -> dict:
     """One paired trial (worker side): pilot person k at one grid point. Condition `pace`: her
     own pace, the robot parked at home (benchmarks.planner.her_own_pace)."""
     key = (raw, json.dumps(overrides, sort_keys=True))
-    proto = _CACHE.get(key)
-    if proto is None:
-        proto = _CACHE[key] = with_overrides(parse_protocol(raw, path), overrides)
+    proto = _cached(key, lambda: with_overrides(parse_protocol(raw, path), overrides))
     task = models.default_task(proto.task_params())
     cm = models.default_comm(proto.comm_params())
     pilot = proto.settings.pilot.seed
@@ -84,11 +96,9 @@ def _trial(raw: bytes, path: str, overrides: dict, condition: str, k: int) -> di
     if condition == PACE:
         return {"steps": her_own_pace(task, cm, human, seeds.benchmark_seed(pilot, k),
                                       proto.study.max_steps)}
-    pkey = (key, condition)
-    policy = _CACHE.get(pkey)
-    if policy is None:
-        policy = _CACHE[pkey] = make_policy(condition, task, cm, proto.robot_settings(),
-                                            model_path=proto.model_path())
+    policy = _cached((key, condition), lambda: make_policy(condition, task, cm,
+                                                           proto.robot_settings(),
+                                                           model_path=proto.model_path()))
     summary, wall, by_type, conflicts = counted_trial(
         task, cm, policy, human, seeds.benchmark_seed(pilot, k), proto.study.max_steps)
     return {"summary": summary, "wall_s": wall, "by_type": by_type, "conflicts": conflicts}
@@ -144,7 +154,7 @@ def _point_figures(rows: dict) -> dict:
 
 def run_sweep(protocol: Protocol, sets: list[tuple[str, list]], *, trials: int | None = None,
               workers: int = 1, conditions=CONDITIONS, progress: bool = True,
-              pace: bool = True, need_contrast: bool = True) -> dict:
+              pace: bool = True, need_contrast: bool = True, dask: str | None = None) -> dict:
     """The `sweep --json` document (module doc). `conditions`: CommPlan and at least one of the
     others (a sweep of the search effort needs only CommPlan and Silent), or, for `headroom`,
     any of them. `pace`: also her own pace, for every point's headroom."""
@@ -171,15 +181,16 @@ def run_sweep(protocol: Protocol, sets: list[tuple[str, list]], *, trials: int |
             if bar is not None:
                 bar.advance(bar.task_ids[0])
 
-        if workers == 1:
-            for i, c, k in jobs:
-                record(i, c, k, _trial(*args, points[i], c, k))
-        else:
-            # spawn, not fork: each worker builds the task tables once, on its first trial
-            with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as ex:
+        # in process, a process pool or a Dask cluster (runner.executors); each worker builds
+        # the task tables once, on its first trial
+        with executor(workers, dask) as (ex, _):
+            try:
                 futs = {ex.submit(_trial, *args, points[i], c, k): (i, c, k) for i, c, k in jobs}
                 for f in as_completed(futs):
                     record(*futs[f], f.result())
+            except KeyboardInterrupt:
+                stop_workers(ex)
+                raise
     return {"protocol": protocol.study.name, "pilot_seed": protocol.settings.pilot.seed,
             "trials": n, "settings": [k for k, _ in sets], "conditions": conditions,
             "points": [{"set": p, **_point_figures(r)} for p, r in zip(points, rows)]}

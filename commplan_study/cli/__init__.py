@@ -27,7 +27,8 @@ _COMMAND_MODULES = [
     "commplan_study.cli.learning",  # demos, learn
     "commplan_study.cli.replay",    # replay
     "commplan_study.cli.bench",     # bench planner|study
-    "commplan_study.cli.sweep",     # sweep
+    "commplan_study.cli.sweep",     # sweep, headroom, calibrate
+    "commplan_study.cli.tune",      # tune
     "commplan_study.cli.analyze",   # analyze
     "commplan_study.cli.prereg",    # prereg
     "commplan_study.cli.export",    # export --psych-ds

@@ -23,6 +23,8 @@ def add_parser(sub) -> None:
     p.add_argument("--trials", type=positive_int, default=None,
                    help="paired trials per point, one per pilot person (default: pilot.participants)")
     p.add_argument("--workers", type=positive_int, default=1, help="processes (default 1)")
+    p.add_argument("--dask", metavar="ADDRESS", default=None,
+                   help="run the trials on this Dask scheduler")
     p.add_argument("--conditions", type=condition_list, default=None, metavar="C,C",
                    help="CommPlan and one or both of Silent, Hand-crafted (default all three)")
     p.add_argument("--figure", default="sweep.png",
@@ -42,6 +44,8 @@ def add_parser(sub) -> None:
     p.add_argument("--trials", type=positive_int, default=None,
                    help="pilot people (default: pilot.participants)")
     p.add_argument("--workers", type=positive_int, default=1, help="processes (default 1)")
+    p.add_argument("--dask", metavar="ADDRESS", default=None,
+                   help="run the trials on this Dask scheduler")
     p.add_argument("--conditions", type=condition_list, default=None, metavar="C,C",
                    help="any of Silent, Hand-crafted, CommPlan (default all three)")
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
@@ -60,6 +64,8 @@ def add_parser(sub) -> None:
     p.add_argument("--trials", type=positive_int, default=None,
                    help="DESPOT trials per decision (default: calibration.trials)")
     p.add_argument("--workers", type=positive_int, default=1, help="processes (default 1)")
+    p.add_argument("--dask", metavar="ADDRESS", default=None,
+                   help="run the trials on this Dask scheduler")
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(func=run_calibrate_command)
 
@@ -90,7 +96,7 @@ def run_sweep_command(args) -> int:
             raise BadInput("no such file", field="update_readme", value=readme)
         read_with_block(readme, *sweep.readme_markers(out.stem), field="update_readme")
     result = sweep.run_sweep(proto, args.sets, trials=args.trials, workers=args.workers,
-                             conditions=args.conditions or sweep.CONDITIONS)
+                             conditions=args.conditions or sweep.CONDITIONS, dask=args.dask)
     result["command"] = shlex.join(
         ["commplan-study", "sweep", args.protocol,
          *(a for k, v in args.sets for a in ("--set", f"{k}={','.join(map(str, v))}")),
@@ -131,7 +137,8 @@ def run_headroom_command(args) -> int:
 
     proto = load_protocol(args.protocol)
     result = sweep.run_sweep(proto, args.sets, trials=args.trials, workers=args.workers,
-                             conditions=args.conditions or sweep.CONDITIONS, need_contrast=False)
+                             conditions=args.conditions or sweep.CONDITIONS, need_contrast=False,
+                             dask=args.dask)
     lines = [f"{result['protocol']}: pilot population seed {result['pilot_seed']}"]
     for p in result["points"]:
         where = ", ".join(f"{k}={v}" for k, v in p["set"].items())
@@ -151,7 +158,8 @@ def run_calibrate_command(args) -> int:
     proto = load_protocol(args.protocol)
     out = Path(args.out) if args.out else proto.path
     result = calibrate.calibrate(proto, workers=args.workers, pilot_seed=args.pilot_seed,
-                                 participants=args.participants, trials=args.trials)
+                                 participants=args.participants, trials=args.trials,
+                                 dask=args.dask)
     text = calibrate.calibrated_text(proto, result)
     parse_protocol(text.encode(), out)   # the written protocol is a valid one
     write_text(out, text)

@@ -3,7 +3,8 @@
 A protocol says everything a study needs to be rerun: the design (participants, conditions,
 repetitions, training trial, counterbalancing, seed), the parameters of the task and of the
 communication cost (Sec. 3, Eq. 1), the robot's model of the human (compliance, responsivity:
-Sec. 6.2-6.3), the planner's settings (DESPOT K, D, lambda and its budget, Sec. 7) and the
+Sec. 6.2-6.3), the planner's settings (DESPOT K, D, lambda and its budget, Sec. 7; CommPlan's own
+price of a message, `[planner.cost]`, apart from the reported reward) and the
 simulated population the participants are drawn from (the robot's model of the human and the
 simulated person are two separate things, never one); for sessions with people, the activity
 durations of the browser kitchen (`[live]`) and the forms (`[questionnaire]`, defaults in
@@ -44,7 +45,7 @@ from commplan_study.errors import BadInput, read_input
 from commplan_study.humans import simulated  # the population of simulated participants
 from commplan_study.humans.distributions import BY_KIND, KINDS, AnyDistribution, FixedDist
 from commplan_study.vocabulary import CONDITIONS, DEMONSTRATOR_SEED
-from planner.kitchen.comm import CommParams
+from planner.kitchen.comm import MESSAGE_KINDS, CommCost, CommParams
 from planner.kitchen.human_model import HumanModelParams
 from planner.kitchen.settings import RobotSettings
 from planner.kitchen.task import TaskParams
@@ -155,8 +156,31 @@ class BudgetSection(_Section):
         return self
 
 
+class MessagePriceSection(_Section):
+    """Eq. (1)'s rho_a and rho_b of one message kind in CommPlan's planner (absent: [communication]'s)."""
+
+    rho_a: float | None = Field(default=None, gt=0)
+    rho_b: float | None = Field(default=None, ge=1)
+
+
+class PlannerCostSection(_Section):
+    """`[planner.cost]`: what CommPlan's planner believes communication costs (Eq. 1's rho_a and
+    rho_b per message kind, h_RC, the commitment bonus and penalty), read by the planner alone:
+    the shared reward a trial reports stays Eq. 1 with `[communication]`'s values. Every field
+    left out is `[communication]`'s. The price of the speech time a message takes is the robot's
+    model of her, `[human_model] listen_slowdown`, and is not repeated here."""
+
+    h_rc_s: float | None = Field(default=None, gt=0)
+    commitment_bonus: float | None = None
+    commitment_penalty: float | None = None
+    command: MessagePriceSection = Field(default_factory=MessagePriceSection)
+    inform: MessagePriceSection = Field(default_factory=MessagePriceSection)
+    ask: MessagePriceSection = Field(default_factory=MessagePriceSection)
+
+
 class PlannerSection(_Section):
-    """DESPOT (Sec. 7) and the Hand-crafted rules' threshold (Sec. 8)."""
+    """DESPOT (Sec. 7), the Hand-crafted rules' threshold (Sec. 8) and CommPlan's price of a
+    message (`cost`; none: the reported reward's)."""
 
     scenarios: int = Field(ge=1)            # K
     depth: int = Field(ge=1)                # D
@@ -170,6 +194,7 @@ class PlannerSection(_Section):
     # Hand-crafted's limits beyond the paper's four rules
     hand_crafted_ask_once: bool = False     # ask at most once a trial
     hand_crafted_inform_once: bool = False  # announce each activity once a trial
+    cost: PlannerCostSection | None = None
 
 
 # --- the simulated population: one distribution per simulated.ParticipantParams field ------------
@@ -271,6 +296,38 @@ class CalibrationSection(_Section):
         return self
 
 
+class TuningSection(_Section):
+    """Where a protocol's `[planner.cost]` comes from (written by `tune`): the search's command,
+    objective, space, seeds, trials, and its gain over Silent on the search's people and on
+    fresh validation people, beside the paper cost's (paired means and 95 % CIs)."""
+
+    command: str
+    objective: str
+    space: list[str]
+    sets: list[str] = []
+    search_seed: int
+    search_people: int
+    rungs: list[int]
+    sampler_seed: int
+    trials: int
+    completed: int
+    pruned: int
+    best_trial: int
+    search_gain: float
+    search_gain_ci95: list[float]
+    search_paper_gain: float
+    search_paper_gain_ci95: list[float]
+    validation_seed: int
+    validation_people: int
+    validation_gain: float
+    validation_gain_ci95: list[float]
+    validation_paper_gain: float
+    validation_paper_gain_ci95: list[float]
+    validation_tuned_vs_paper: float
+    validation_tuned_vs_paper_ci95: list[float]
+    package_version: str = ""
+
+
 class ProtocolSettings(_Section):
     study: StudySection
     task: TaskSection
@@ -283,6 +340,7 @@ class ProtocolSettings(_Section):
     questionnaire: QuestionnaireSection = Field(default_factory=QuestionnaireSection)
     reporting: ReportingSection = Field(default_factory=ReportingSection)
     calibration: CalibrationSection | None = None
+    tuning: TuningSection | None = None
 
     @model_validator(mode="after")
     def _own_seeds(self):
@@ -291,6 +349,12 @@ class ProtocolSettings(_Section):
         if DEMONSTRATOR_SEED in (self.pilot.seed, self.study.seed):
             raise ValueError(f"seed {DEMONSTRATOR_SEED} is the demonstrators' (vocabulary.DEMONSTRATOR_SEED); "
                              "use another for study.seed and pilot.seed")
+        cost = self.planner.cost
+        if cost is not None and cost.h_rc_s is not None \
+                and cost.h_rc_s > self.communication.h_rc_s:
+            raise ValueError(f"planner.cost.h_rc_s ({cost.h_rc_s} s) is longer than "
+                             f"communication.h_rc_s ({self.communication.h_rc_s} s); s_RC "
+                             f"remembers the time since a message only that long")
         # a live step is paced at task.timestep_s and its decision must come within it
         t_max, step = self.planner.budget.time_s, self.task.timestep_s
         if t_max is not None and t_max > step:
@@ -364,16 +428,35 @@ class Protocol:
             discount=p.discount, prefer_default=p.prefer_default,
             message_margin=p.message_margin, ambiguity=p.hand_crafted_ask_below,
             ask_once=p.hand_crafted_ask_once, inform_once=p.hand_crafted_inform_once,
-            human_model=HumanModelParams(**self.settings.human_model.model_dump(exclude={"model"})))
+            human_model=HumanModelParams(**self.settings.human_model.model_dump(exclude={"model"})),
+            cost=self.planner_cost())
+
+    def planner_cost(self) -> CommCost | None:
+        """CommPlan's price of communication, `[planner.cost]` with `[communication]`'s values
+        where it is silent; None without the table (the planner prices messages as the reward)."""
+        pc, c = self.settings.planner.cost, self.settings.communication
+        if pc is None:
+            return None
+
+        def given(value, default):
+            return default if value is None else value
+
+        return CommCost(
+            rho_a=tuple(given(getattr(pc, k).rho_a, c.rho_a) for k in MESSAGE_KINDS),
+            rho_b=tuple(given(getattr(pc, k).rho_b, c.rho_b) for k in MESSAGE_KINDS),
+            h_rc_s=given(pc.h_rc_s, c.h_rc_s),
+            commitment_bonus=given(pc.commitment_bonus, c.commitment_bonus),
+            commitment_penalty=given(pc.commitment_penalty, c.commitment_penalty))
 
     def planner_settings(self) -> dict:
         """The robot's settings as each log's metadata records them (`RobotSettings.record`)."""
         return self.robot_settings().record()
 
 
-# the sections whose fields `sweep --set` may vary: the simulated person, and the planner's
-# settings and the robot's model of her (tuned on the pilot population)
-OVERRIDABLE = ("population", "planner", "human_model")
+# the sections whose fields `sweep --set` may vary: the simulated person, the planner's settings
+# and the robot's model of her (tuned on the pilot population), and the pilot's own seed (`tune`
+# validates on a fresh one; the study's seed is refused by ProtocolSettings)
+OVERRIDABLE = ("population", "planner", "human_model", "pilot")
 
 
 def with_overrides(proto: Protocol, overrides: dict) -> Protocol:

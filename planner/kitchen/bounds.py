@@ -26,6 +26,11 @@ BOUND_SOLVER = {"horizon": 1500.0, "upper_iterations": 100, "lower_residual": 1e
 _BOUND_FORMAT = "steer-upper+default-lower/2"  # bumped when the tables' meaning changes
 
 
+# the tables last read from the disk cache, by path (one entry: a process's planners mostly share
+# one model; seconds of decompression each otherwise)
+_LAST_LOADED: dict = {}
+
+
 class BoundTables:
     """DESPOT's bounds for the kitchen POMDP, valid for every s_p = (s, s_RC, x_H).
 
@@ -79,10 +84,13 @@ class BoundTables:
             solver: dict) -> str:
         h = hashlib.sha256(_BOUND_FORMAT.encode())
         n = task.n_states
+        # not the messages' cost: neither table reads it (W has no comm part, L is silent), and
+        # the bonus still to be had is computed at load (`commitment_bonus_left`); so a planner
+        # priced apart (`tune`'s candidates) reuses the tables of its commitment reward
         for arr in (task.next_state, task.p_finish, task.reward, task.greedy_action,
                     task.legal_robot, task.continue_action, task.cups_mask, task.pitcher,
                     task.stage_of, task.done, comm_model.next_table, comm_model.bonus_table,
-                    comm_model.cost_table, np.asarray(human_model.pi_H),
+                    np.asarray(human_model.pi_H),
                     np.asarray(human_model.T_X),
                     np.asarray(human_model.features(np.arange(n),
                                                     np.full(n, comm_model.initial))),
@@ -101,11 +109,17 @@ class BoundTables:
         _, _, intent, pending = comm_model.decode(np.arange(comm_model.n_states))
         extras = (commitment_bonus_left(task, comm_model), intent.astype(np.int64),
                   (intent * comm.N_PENDING + pending).astype(np.int64))
+        if path in _LAST_LOADED:   # planners priced apart share tables: read once a process
+            out = cls(*_LAST_LOADED[path], *extras)
+            out.from_cache = True
+            return out
         if path.exists():
             try:
                 with np.load(path) as z:
                     out = cls(z["upper"], z["lower"], *extras)
                 out.from_cache = True
+                _LAST_LOADED.clear()
+                _LAST_LOADED[path] = (out.upper, out.lower)
                 return out
             except (OSError, KeyError, ValueError):
                 pass  # a damaged cache entry is rebuilt
@@ -129,7 +143,7 @@ def commitment_bonus_left(task: KitchenTask, comm_model: comm.CommModel) -> np.n
     """(n_states, N_INTENTS): the most communication reward still to earn from task state s with
     committed intent i (see `BoundTables`). A refill happens only with the pitcher empty and a cup
     open, so at most ceil((open cups - pitcher) / capacity) refills remain."""
-    bonus = max(comm_model.params.commitment_bonus, 0.0)
+    bonus = max(comm_model.cost_params.commitment_bonus, 0.0)
     cheapest = -float(comm_model.cost_table[:, 1:].max())  # the least any message costs
     unfilled = 4 - np.array([bin(m).count("1") for m in range(16)])[task.cups_mask]
     cap = task.params.pitcher_capacity
@@ -201,7 +215,7 @@ def _solve_bounds(task: KitchenTask, comm_model: comm.CommModel, human_model, ga
                            "direct solve)")
     # the correction of `_policy_residual`: the silent robot earns at most the bonus of the
     # intent already in s_RC
-    bonus_total = max(cm.params.commitment_bonus, 0.0)
+    bonus_total = max(cm.cost_params.commitment_bonus, 0.0)
     v_pi = v_pi.reshape(n, N_IP, X)
     lower = np.where(task.done[:, None, None], 0.0, v_pi - rho * (bonus_total - v_pi) / (1 - rho))
     stats.update(lower_s=time.perf_counter() - t0, lower_largest_component=largest,

@@ -101,23 +101,80 @@ class CommParams:
 
 def message_cost(t_rc_s, params: CommParams):
     """R_c of Eq. (1) for a message sent t_rc_s seconds after the previous one (negative)."""
+    return _eq1(t_rc_s, params.rho_a, params.rho_b, params.h_rc_s)
+
+
+def _eq1(t_rc_s, rho_a: float, rho_b: float, h_rc_s: float):
     t = np.asarray(t_rc_s, dtype=float)
-    inside = t < params.h_rc_s
-    r = -params.rho_a * np.exp((1.0 - t / params.h_rc_s) * math.log(params.rho_b))
-    return np.where(inside, r, -params.rho_a)
+    r = -rho_a * np.exp((1.0 - t / h_rc_s) * math.log(rho_b))
+    return np.where(t < h_rc_s, r, -rho_a)
+
+
+@dataclass(frozen=True)
+class CommCost:
+    """The price of communication: Eq. (1)'s rho_a and rho_b per message kind (MESSAGE_KINDS:
+    command, inform, ask), the interruption interval h_RC and the commitment bonus and penalty.
+
+    `CommCost.of(params)` is the study's reward (one rho_a, rho_b for every kind, as the paper).
+    A protocol's `[planner.cost]` gives CommPlan's planner another one: what the robot believes a
+    message costs, apart from what the study reports (`CommModel(params, cost)`)."""
+
+    rho_a: tuple[float, ...] = (1.0, 1.0, 1.0)   # per MESSAGE_KINDS
+    rho_b: tuple[float, ...] = (15.0, 15.0, 15.0)
+    h_rc_s: float = 3.0
+    commitment_bonus: float = 0.5
+    commitment_penalty: float = -5.0
+
+    def __post_init__(self):
+        for name in ("rho_a", "rho_b"):   # a record's lists, or a mapping by kind
+            v = getattr(self, name)
+            v = tuple(float(v[k]) for k in MESSAGE_KINDS) if isinstance(v, dict) else tuple(
+                float(x) for x in v)
+            if len(v) != len(MESSAGE_KINDS):
+                raise ValueError(f"{name}: expected one value per kind {MESSAGE_KINDS}, got {v}")
+            object.__setattr__(self, name, v)
+        if not (min(self.rho_a) > 0 and min(self.rho_b) >= 1 and self.h_rc_s > 0):
+            raise ValueError("need rho_a > 0, rho_b >= 1, h_rc_s > 0")
+
+    @classmethod
+    def of(cls, params: CommParams) -> "CommCost":
+        n = len(MESSAGE_KINDS)
+        return cls(rho_a=(params.rho_a,) * n, rho_b=(params.rho_b,) * n, h_rc_s=params.h_rc_s,
+                   commitment_bonus=params.commitment_bonus,
+                   commitment_penalty=params.commitment_penalty)
+
+    def record(self) -> dict:
+        """As a trial log's `planner_settings` names it: rho_a and rho_b by kind."""
+        return {"rho_a": dict(zip(MESSAGE_KINDS, self.rho_a)),
+                "rho_b": dict(zip(MESSAGE_KINDS, self.rho_b)), "h_rc_s": self.h_rc_s,
+                "commitment_bonus": self.commitment_bonus,
+                "commitment_penalty": self.commitment_penalty}
 
 
 class CommModel:
-    """s_RC dynamics T_pc and the communication reward R_pc, batched over integer arrays."""
+    """s_RC dynamics T_pc and the communication reward R_pc, batched over integer arrays.
 
-    def __init__(self, params: CommParams | None = None):
+    `params` fix s_RC (its memory of t_RC is `params.h_rc_s`) and, unless `cost` is given, the
+    reward. `cost` (a planner's `[planner.cost]`) changes only the reward tables: s_RC and T_pc
+    are the same as without it, so a planner priced apart reads the trial's s_RC as it is, and
+    its h_RC may not exceed params.h_rc_s (s_RC does not remember t_RC beyond it)."""
+
+    def __init__(self, params: CommParams | None = None, cost: CommCost | None = None):
         self.params = p = params or CommParams()
+        self.cost_params = c = cost or CommCost.of(p)
+        if c.h_rc_s > p.h_rc_s + 1e-9:
+            raise ValueError(f"cost h_rc_s {c.h_rc_s} exceeds s_RC's memory of t_RC, "
+                             f"h_rc_s {p.h_rc_s}")
         self.t_cap = int(math.ceil(p.h_rc_s / p.timestep_s - 1e-9))
         self.n_states = (len(ROBOT_MESSAGES) + 1) * (self.t_cap + 1) * N_INTENTS * N_PENDING
         self.initial = int(self.encode(NO_MESSAGE, self.t_cap, 0, 0))
-        # cost by t (steps since the latest message) for a message sent now
-        self.cost_by_t = message_cost(np.arange(self.t_cap + 1) * p.timestep_s, p)
-        self.cost_by_t[self.t_cap] = -p.rho_a
+        # cost (t steps since the latest message, message) for a message sent now; t = t_cap is
+        # "outside the interval, or no message yet"
+        t_s = np.arange(self.t_cap + 1) * p.timestep_s
+        kind = [MESSAGE_KINDS.index(k) for k in MESSAGE_TYPE]
+        self.cost_by_t = np.stack([_eq1(t_s, c.rho_a[j], c.rho_b[j], c.h_rc_s) for j in kind],
+                                  axis=1)
+        self.cost_by_t[self.t_cap] = [-c.rho_a[j] for j in kind]
         self._tabulate()
 
     def encode(self, last, t, intent, pending):
@@ -145,7 +202,8 @@ class CommModel:
     def _cost(self, s_rc, message):  # behind cost_table
         last, t, _, _ = self.decode(s_rc)
         message = np.asarray(message)
-        c = np.where(last < 0, -self.params.rho_a, self.cost_by_t[t])
+        m = np.maximum(message, 0)
+        c = np.where(last < 0, self.cost_by_t[self.t_cap, m], self.cost_by_t[t, m])
         return np.where(message >= 0, c, 0.0)
 
     def _apply_message(self, s_rc, message):  # the definition behind heard_table
@@ -173,8 +231,8 @@ class CommModel:
         intent_lm = np.array(INTENT_LANDMARK)[intent2]
         finished = (activity_finished >= 0) & (intent2 > 0)
         kept = finished & (activity_finished == intent_lm)
-        reward = np.where(kept, self.params.commitment_bonus,
-                          np.where(finished, self.params.commitment_penalty, 0.0))
+        reward = np.where(kept, self.cost_params.commitment_bonus,
+                          np.where(finished, self.cost_params.commitment_penalty, 0.0))
         intent2 = np.where(finished, 0, intent2)
         return self.encode(last2, t2, intent2, pending2), reward
 

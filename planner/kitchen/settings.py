@@ -1,7 +1,7 @@
 """The settings of a condition's robot: DESPOT's (`planner.solver.settings.DespotSettings`), the
 discount, the root's margins, the Hand-crafted rules' switches and the robot's model of the human.
 
-One dataclass, read from a protocol's `[planner]` and `[human_model]` sections
+One dataclass, read from a protocol's `[planner]` (with `[planner.cost]`) and `[human_model]` sections
 (`design.protocol.Protocol.planner_settings`), given to `conditions.make_policy`, and written to
 each trial log's metadata as `record()` (the log's `planner_settings`, whose key names are those
 of the first logs: `scenarios` for K, `depth` for D, `ambiguity` for the Hand-crafted threshold).
@@ -13,6 +13,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from collections.abc import Mapping
 
+from planner.kitchen.comm import CommCost
 from planner.kitchen.human_model import HumanModelParams
 from planner.solver.settings import DespotSettings
 
@@ -31,6 +32,9 @@ class RobotSettings:
     # the robot's model of the human's compliance and response (None: HumanModelParams(), and
     # the record does not name them, as a trial run without a protocol never did)
     human_model: HumanModelParams | None = None
+    # CommPlan's price of communication (a protocol's [planner.cost]); None: the study's reward
+    # (the trial's comm model) prices it, as the paper's robot, and the record does not name it
+    cost: CommCost | None = None
 
     @property
     def search_budget(self) -> dict:
@@ -55,13 +59,15 @@ class RobotSettings:
         }
         if self.human_model is not None:
             out["human_model"] = dataclasses.asdict(self.human_model)
+        if self.cost is not None:
+            out["cost"] = self.cost.record()
         return out
 
     @classmethod
     def from_record(cls, record: Mapping) -> "RobotSettings":
         """The settings of a (possibly partial) `record()`: what is not given is the default."""
         r = dict(record)
-        unknown = set(r) - set(cls().record()) - {"human_model"}
+        unknown = set(r) - set(cls().record()) - {"human_model", "cost"}
         if unknown:
             raise ValueError(f"unknown planner setting(s) {', '.join(sorted(unknown))}")
         budget = r.pop("budget", None)
@@ -75,8 +81,10 @@ class RobotSettings:
                 raise ValueError(f"budget must be {{'trials': N}} or {{'time_s': S}}, got {budget}")
             despot.update(trials=budget.get("trials"), T_max=budget.get("time_s"))
         hm = r.pop("human_model", None)
+        cost = r.pop("cost", None)
         return cls(
             despot=DespotSettings(**despot),
             human_model=None if hm is None else HumanModelParams(**hm),
+            cost=None if cost is None else CommCost(**cost),
             **r,
         )
