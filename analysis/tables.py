@@ -25,6 +25,8 @@ def markdown(analysis: Analysis) -> str:
     for condition, row in zip(analysis.conditions, rows):
         lines.append(f"| {condition} | " + " | ".join(row) + " |")
     out = "\n".join(lines) + f"\n\nTable 1: {text.caption(analysis)}\n"
+    # what qualifies the table (an incomplete study, damaged logs, pooled sources) goes with it
+    out = "".join(f"**Warning**: {w}.\n\n" for w in analysis.warnings) + out
     note = text.censored_note(analysis)
     out += f"\n{note}\n" if note else ""
     scales = text.questionnaire_scales(analysis)

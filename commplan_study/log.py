@@ -151,6 +151,7 @@ class TrialLogWriter:
             ids[topic] = self._writer.register_channel(topic, "json", sid)
         self._channels = ids
         self._seq = 0
+        self.steps = 0   # written so far (a progress line reads it from another thread)
         self.flush_every_s = flush_every_s
         self._last_flush = time.monotonic()
         self.closed = False
@@ -165,6 +166,7 @@ class TrialLogWriter:
 
     def write_step(self, record: dict, *, flush: bool = False) -> None:
         self._add(STEP_TOPIC, record["t_s"], record)
+        self.steps += 1
         now = time.monotonic()
         if flush or now - self._last_flush >= self.flush_every_s:
             self._writer.flush()

@@ -28,3 +28,8 @@ LABELS = 0x1ABE1  # the subgoal labels of a demonstration (learning.demonstratio
 # (study.seed) or its pilot (pilot.seed) from it, so the robot is never tested on, nor tuned on,
 # the people it learned from (`run` refuses a study that would be).
 DEMONSTRATOR_SEED = 1616
+
+# The built-in protocol `demo` runs, and the folder of a pipeline's stage records
+# (`OUT/stages/`): a study inside a `replicate` or `demo` output resumes by that command.
+DEMO_PROTOCOL = "demo"
+STAGES_DIR = "stages"

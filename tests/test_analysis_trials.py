@@ -6,6 +6,7 @@ serves steps and summaries, so these tests pin what analysis needs from that int
 
 from __future__ import annotations
 
+import hashlib
 import json
 import sqlite3
 import sys
@@ -33,15 +34,28 @@ def summary(reward: float, time_s: float, comm: int = 0, completed: bool = True)
             "task_time_s": time_s, "n_robot_comm": comm, "collisions": 0}
 
 
+def fake_log_bytes(row: dict) -> bytes:
+    """The bytes of a completed row's placeholder log (unique per log, so its sha256 is too)."""
+    return f"fake log {row['log_path']}".encode()
+
+
 def write_study(root: Path, rows: list[dict]) -> Path:
-    """A study directory whose manifest has exactly ``rows`` (dicts of the manifest columns)."""
+    """A study directory whose manifest has exactly ``rows`` (dicts of the manifest columns).
+    A completed row with a sha256 gets its placeholder log on disk and that file's sha256, as
+    the runner records it (so `analyze`'s check of the logs finds them as recorded)."""
     root.mkdir(parents=True, exist_ok=True)
+    rows = [{"seed": 0, "sha256": None, "summary_json": None, **r} for r in rows]
+    for r in rows:
+        if r["status"] == "completed" and r["sha256"] is not None:
+            path = root / r["log_path"]
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(fake_log_bytes(r))
+            r["sha256"] = hashlib.sha256(fake_log_bytes(r)).hexdigest()
     with sqlite3.connect(root / "study.sqlite") as conn:
         conn.execute(SCHEMA)
         conn.executemany(
             "INSERT INTO trials VALUES (:participant, :position, :condition, :repetition, "
-            ":training, :seed, :log_path, :status, :sha256, :summary_json)",
-            [{"seed": 0, "sha256": None, "summary_json": None, **r} for r in rows])
+            ":training, :seed, :log_path, :status, :sha256, :summary_json)", rows)
     return root
 
 
@@ -175,7 +189,7 @@ def touch_logs(study: Path, rows: list[dict]) -> None:
     for r in rows:
         path = study / r["log_path"]
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_bytes(b"")
+        path.write_bytes(fake_log_bytes(r))
 
 
 def logged_study(root: Path, fake_log, n_participants: int = 2) -> Path:

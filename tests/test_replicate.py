@@ -94,11 +94,11 @@ def test_a_finished_run_skips_every_stage_and_a_damaged_output_reruns_its_stage(
     proto, out, _ = first
     again = replicate(proto, out, workers=1, demonstrations=DEMOS, progress=False)
     assert again["ran"] == [] and again["skipped"] == STAGE_NAMES
-    (out / "analysis" / "table1.md").write_text("edited by hand\n")
+    (R.analysis_dir(out) / "table1.md").write_text("edited by hand\n")
     again = replicate(proto, out, workers=1, demonstrations=DEMOS, progress=False)
     # analysis reruns and writes the same bytes, so the results stage downstream stays done
     assert again["ran"] == ["analysis"]
-    assert (out / "analysis" / "table1.md").read_text() != "edited by hand\n"
+    assert (R.analysis_dir(out) / "table1.md").read_text() != "edited by hand\n"
 
 
 def test_changed_inputs_rerun_the_stages_that_depend_on_them(first, tmp_path):
@@ -177,3 +177,28 @@ def test_the_committed_readme_block_is_the_committed_results_rendered():
     assert R.readme_results(readme) == R.readme_block(doc)
     assert (REPO / "docs" / "results.md").read_text() == R.render(doc, Path(R.FIGURE).name)
     assert (REPO / "docs" / Path(R.FIGURE).name).is_file()
+
+
+def _measure(means: dict, f_p: float, p_holm: float, n: int) -> dict:
+    pairs = [("CommPlan", "Silent"), ("CommPlan", "Hand-crafted"), ("Hand-crafted", "Silent")]
+    return {"summary": {c: {"mean": m} for c, m in means.items()},
+            "friedman": {"p": f_p},
+            "pairwise": [{"a": a, "b": b, "n": n, "p_holm": p_holm} for a, b in pairs]}
+
+
+def test_a_verdict_says_the_direction_and_when_no_test_can_reach_alpha():
+    """Issue 29 item 4: 'H1 (CommPlan > Silent): not supported (Friedman p = 0.042, but Wilcoxon
+    p (Holm) = 0.188 >= 0.05)' hid that CommPlan was 29 *below* Silent, and that at N = 6 no
+    Holm-adjusted test can reach .05 (2/2^6 x 3 = 0.094)."""
+    means = {"Silent": -300.0, "Hand-crafted": -310.0, "CommPlan": -329.0}
+    h1 = R.hypothesis(_measure(means, 0.042, 0.188, 6), "CommPlan", "Silent")
+    assert h1["verdict"] == "not supported"
+    assert h1["why"].startswith("CommPlan was 29.0 below Silent; Friedman p = 0.042")
+    assert "at N = 6 no Holm-adjusted test can reach 0.05" in h1["why"]
+    assert "= 0.094" in h1["why"]
+    # at N = 15 a Holm-adjusted test can (2/2^15 x 3 < .05): nothing said of it
+    up = {"Silent": -300.0, "Hand-crafted": -290.0, "CommPlan": -280.5}
+    h2 = R.hypothesis(_measure(up, 0.001, 0.003, 15), "CommPlan", "Silent")
+    assert h2["verdict"] == "supported" and h2["why"].startswith("CommPlan was 19.5 above Silent")
+    assert "no Holm-adjusted" not in h2["why"]
+    assert R.smallest_holm_p(_measure(up, 0.001, 0.003, 15)) == pytest.approx(3 * 2 / 2 ** 15)

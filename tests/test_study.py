@@ -405,3 +405,75 @@ def test_progress_in_a_log_file_is_a_line_with_an_eta(tmp_path):
     assert done.returncode == 0, done.stderr
     lines = [x for x in done.stderr.splitlines() if x.startswith("running: ")]
     assert lines and lines[-1].startswith("running: 2/2 trials,"), done.stderr
+
+
+def test_progress_off_a_terminal_speaks_at_the_start_and_while_a_trial_runs(capsys):
+    """Issue 29 item 5: off a terminal the first line came when the first trial ended (4.1 min
+    into the demo), with an ETA inflated by the first trial's one-off work. Now: a line at the
+    start, a line every `every_s` whether or not a trial ended, and an ETA from the in-trial
+    seconds (the setup's median, so one first-run setup does not count for every trial)."""
+    from commplan_study.runner.study import _LineProgress
+
+    with _LineProgress(total=10, done=2, every_s=0.2, workers=2) as bar:
+        time.sleep(0.7)   # no trial ends
+        bar.record({"trial_s": 60.0, "setup_s": 600.0})   # a first trial: ten minutes of setup
+        bar.advance(0)
+        bar.record({"trial_s": 60.0, "setup_s": 1.0})
+        bar.record({"trial_s": 60.0, "setup_s": 1.0})
+        assert bar.eta_s() == pytest.approx((60.0 + 1.0) * 7 / 2)
+    lines = capsys.readouterr().err.splitlines()
+    assert lines[0].startswith("running: 2/10 trials, 8 to run")
+    beats = [x for x in lines[1:] if x.startswith("running: 2/10 trials,")]
+    assert len(beats) >= 2 and all(x.endswith("ETA after the first trial ends") for x in beats)
+
+
+def test_run_and_trial_say_what_they_prepare_before_the_first_step(tmp_path):
+    proto, out = write_protocol(tmp_path, participants=1, repetitions=1), tmp_path / "S"
+    done = cli_run(proto, "--out", out, "--workers", "1")
+    assert done.returncode == 0, done.stderr
+    err = done.stderr.splitlines()
+    assert any(x.startswith("running: 0/2 trials, 2 to run") for x in err), err
+    assert any("preparing the greedy robot in this worker (the task model, compiling planner "
+               "kernels" in x for x in err), err
+    one = subprocess.run([sys.executable, "-m", "commplan_study.cli", "trial", "--condition",
+                          "greedy", "--out", str(tmp_path / "t.mcap")], capture_output=True,
+                         text=True, timeout=300)
+    assert one.returncode == 0, one.stderr
+    assert one.stderr.startswith("trial: greedy, seed 0, participant 1 of hri2020: preparing the "
+                                 "robot"), one.stderr
+    assert "trial: running, logging to" in one.stderr
+
+
+def test_a_recorded_human_of_another_protocol_is_warned_about_or_refused_up_front(tmp_path):
+    """Issue 29 item 9: a recording made under another protocol played into the arm (67 and 108
+    collisions, every trial at the step limit), warned only by 'recording ran out'. Now: the
+    same task under another protocol is a WARNING before the first trial; another task is
+    refused before anything runs."""
+    import io
+
+    from commplan_study.cli.trial import one_trial
+    from commplan_study.log import TrialLogWriter
+
+    rec = tmp_path / "hri2020.mcap"
+    one_trial("greedy", 1, rec, max_steps=40)     # recorded under hri2020, not this study's
+    proto, out = write_protocol(tmp_path, participants=1, repetitions=1), tmp_path / "S"
+    err = io.StringIO()
+    r = run_session(proto, out, "P01", ("recorded", str(rec)), wait=False, stderr=err)
+    text = err.getvalue()
+    assert r["completed"] == 2
+    first = text.splitlines()[0]
+    assert first.startswith(f"WARNING: {rec}: recorded under another protocol (sha256 "), text
+    # a recording whose task differs (another grid): refused, nothing run
+    log = read_trial(rec)
+    other = tmp_path / "other-task.mcap"
+    meta = {k: v for k, v in log.metadata.items() if k not in ("schema_version", "started_at")}
+    meta["task"] = {**meta["task"], "grid": [7, 3]}
+    w = TrialLogWriter(other, meta)
+    for step in log.records:
+        w.write_step(step)
+    w.finish(log.summary, 12.0)
+    with pytest.raises(BadInput, match=r"other-task\.mcap: recorded in another protocol .* whose "
+                                       r"task differs from this study's in grid"):
+        run_session(proto, tmp_path / "S2", "P01", ("recorded", str(other)), wait=False,
+                    stderr=io.StringIO())
+    assert not any((tmp_path / "S2" / "logs").rglob("*.mcap"))

@@ -55,10 +55,10 @@ def add_parser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from analysis import figures, mixed_tables, tables, text
+    from analysis import mixed_tables, tables, text
     from analysis.report import analyze, measures_to_test
     from analysis.trials import FLUENCY_FIELDS
-    from commplan_study.runner.tables import load, questionnaire
+    from commplan_study.runner.tables import load, questionnaire, result_files
     from commplan_study.files import write_all
 
     source = Path(args.source)
@@ -72,6 +72,9 @@ def run(args: argparse.Namespace) -> int:
     fluency = args.fluency or any(m in FLUENCY_FIELDS for m in (args.measure or []))
     print(f"reading {source}" + (" (with fluency from the steps)" if fluency else ""),
           file=sys.stderr)
+    checks = _check_study(source) if source.is_dir() else []
+    for warning in checks:   # said before the analysis, which may refuse what is left
+        print(f"warning: {warning}", file=sys.stderr)
     trials = load(source, fluency=fluency, keep_censored=args.keep_censored)
     measures = measures_to_test(trials, args.measure, args.fluency)
     result = analyze(trials, measures, order_check=args.order_check, seed=args.seed,
@@ -81,17 +84,11 @@ def run(args: argparse.Namespace) -> int:
     print(text.accounting(result), file=sys.stderr)
     for warning in result.warnings:
         print(f"warning: {warning}", file=sys.stderr)
+    result.warnings[:0] = checks   # the study's own state first: it qualifies everything after
 
     out = Path(args.out) if args.out else tables.results_dir(source)
     # everything rendered first, written after: an error leaves no half-written result set
-    files = {**tables.files(result), **figures.render(result)}
-    if source.is_dir():
-        from commplan_study.runner.deviations import report as deviations
-
-        from commplan_study.runner.appendix import report as appendix
-
-        files["deviations.md"] = deviations(source, result, args.prereg).encode("utf-8")
-        files["appendix.md"] = appendix(source, result).encode("utf-8")
+    files = result_files(result, source if source.is_dir() else None, args.prereg)
     try:
         write_all(out, files)
     except OSError as exc:
@@ -109,3 +106,23 @@ def run(args: argparse.Namespace) -> int:
                                      for w in text.wrap(line, width)))
     print(f"wrote {', '.join(files)} to {out}", file=sys.stderr)
     return 0
+
+
+def _check_study(study: Path) -> list[str]:
+    """`verify` and `status` of a study before it is analysed, as warnings: each bad log named
+    (its trial is still analysed from the summary the manifest recorded at completion, which
+    the log then matched, but the log no longer backs it), and an incomplete study with the
+    command that resumes it."""
+    from commplan_study.runner.integrity import not_done_text, status, verify
+
+    v = verify(study)
+    warnings = [f"log {p.line()}; its trial is analysed from the manifest's summary, which no "
+                "log backs now (`commplan-study verify`)" for p in v["bad"]]
+    if v["unverified"]:
+        warnings.append(f"{len(v['unverified'])} completed log(s) have no sha256 recorded at "
+                        "completion (an older study): read instead of checked")
+    st = status(study)
+    if st["not_done"]:
+        warnings.append(f"incomplete: {not_done_text(st)}; these are interim results, not the "
+                        f"study's; resume with: {' ; '.join(st['resume'])}")
+    return warnings

@@ -10,8 +10,7 @@ from pathlib import Path
 from commplan_study.cli.args import int_at_least, positive_int
 from commplan_study.cli.output import emit
 from commplan_study.errors import BadInput
-
-DEMO_PROTOCOL = "demo"
+from commplan_study.vocabulary import DEMO_PROTOCOL
 
 
 def add_parser(sub) -> None:
@@ -83,7 +82,8 @@ def run_replicate(args) -> int:
     readme = Path(args.update_readme) if args.update_readme else None
     if readme is not None and not readme.is_file():
         raise BadInput("no such file", field="update_readme", value=readme)
-    r = replicate(protocol, args.out, workers=args.workers, dask=args.dask, progress=True)
+    r = replicate(protocol, args.out, workers=args.workers, dask=args.dask, progress=True,
+                  command=f"commplan-study {args.command}")
     lines = _found(r["results"])
     ho = r["results"]["model"].get("heldout")
     if ho:

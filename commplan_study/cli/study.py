@@ -1,4 +1,4 @@
-"""The study commands: schedule, run, session."""
+"""The study commands: schedule, run, session, and verify and status of a study directory."""
 
 from __future__ import annotations
 
@@ -52,6 +52,26 @@ def add_parser(sub) -> None:
                    help=f"--human browser: the port (default {DEFAULT_PORT}; 0 picks a free one)")
     p.add_argument("--no-wait", action="store_true",
                    help="start each trial at once instead of waiting for Enter")
+
+    p = sub.add_parser("verify", help="check every completed trial's log: present, complete, "
+                                      "with the sha256 recorded at completion (exit 1 naming "
+                                      "each bad log)",
+                       description="Reads the manifest only (a running study can be verified). "
+                                   "Exit status 0: every completed trial's log is as recorded; "
+                                   "1: some are missing, truncated or altered (each named); 2: "
+                                   "not a study directory.")
+    p.add_argument("study", metavar="STUDY", help="a study directory (study.sqlite + logs)")
+    p.add_argument("--json", action="store_true", help="one JSON document on stdout")
+    p.set_defaults(func=run_verify)
+
+    p = sub.add_parser("status", help="a study's trials done, running or interrupted, to do, "
+                                      "and the command that resumes it",
+                       description="Reads the manifest only. Exit status 0 whether or not the "
+                                   "study is complete (`--json`'s not_done says); 2: not a "
+                                   "study directory.")
+    p.add_argument("study", metavar="STUDY", help="a study directory (study.sqlite + logs)")
+    p.add_argument("--json", action="store_true", help="one JSON document on stdout")
+    p.set_defaults(func=run_status)
 
 
 def _load(args):
@@ -129,3 +149,36 @@ def run_session_command(args) -> int:
     keys = ("participant", "planned", "completed", "ran_now", "skipped", "failed", "study")
     emit(args, {k: r[k] for k in keys}, [f"{k:>11}: {r[k]}" for k in keys])
     return 1 if r["failed"] else 0
+
+
+def run_verify(args) -> int:
+    from commplan_study.runner.integrity import verify
+
+    r = verify(args.study)
+    lines = [p.line() for p in r["bad"]]
+    if r["unverified"]:
+        lines.append(f"note: {len(r['unverified'])} completed log(s) have no sha256 recorded at "
+                     "completion (a study made before it was recorded): checked by reading them "
+                     "instead")
+    lines.append(f"{r['study']}: {r['ok']} of {r['completed']} completed trial log(s) as "
+                 f"recorded" + (f"; {len(r['bad'])} bad" if r["bad"] else ""))
+    emit(args, {**r, "bad": [p.to_json() for p in r["bad"]]}, lines)
+    return 1 if r["bad"] else 0
+
+
+def run_status(args) -> int:
+    from commplan_study.runner.integrity import not_done_text, status
+
+    st = status(args.study)
+    lines = [f"{st['study']}: " + ("complete, " if not st["not_done"] else "")
+             + f"{st['done']} of {st['planned']} trials done"
+             + (f"; {not_done_text(st)}" if st["not_done"] else "")]
+    if st["interrupted"]:
+        lines.append("interrupted: left running by a run that stopped (nothing runs now)")
+    for p, c in st["participants"].items():
+        if c["done"] != sum(c.values()):
+            lines.append(f"  {p}: " + ", ".join(f"{v} {k.replace('_', ' ')}"
+                                                for k, v in c.items() if v))
+    lines += [f"resume: {cmd}" for cmd in st["resume"]]
+    emit(args, st, lines)
+    return 0

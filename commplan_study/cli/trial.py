@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
+import sys
+import threading
 import time
 from pathlib import Path
 
@@ -52,12 +55,35 @@ def run_model_info(args) -> int:
     return 0
 
 
+def _say(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+@contextlib.contextmanager
+def _step_progress(writer, limit: int, every_s: float = 30.0):
+    """A line every `every_s` seconds while the trial runs: the steps written and the time."""
+    stop, t0 = threading.Event(), time.monotonic()
+
+    def beat():
+        while not stop.wait(every_s):
+            _say(f"trial: {writer.steps} steps (limit {limit}), "
+                 f"{time.monotonic() - t0:.0f} s elapsed")
+
+    thread = threading.Thread(target=beat, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+
+
 def one_trial(condition: str | None, seed: int, out: Path, *, participant: int = 1,
               study_seed: int = 0, max_steps: int | None = None, realtime: bool = False,
               overwrite: bool = False, model: Path | None = None,
-              protocol: str = "hri2020") -> dict:
+              protocol: str = "hri2020", progress: bool = False) -> dict:
     """Run one logged trial of `condition` against simulated participant k of the protocol's
-    population (with its task, communication and planner settings); returns the summary."""
+    population (with its task, communication and planner settings); returns the summary.
+    `progress`: lines on stderr as it goes (preparing the robot, then every 30 s)."""
     from commplan_study import models
     from commplan_study.conditions import make_policy
     from commplan_study.design.protocol import load_protocol
@@ -71,6 +97,10 @@ def one_trial(condition: str | None, seed: int, out: Path, *, participant: int =
     condition = condition or "CommPlan"
     check_seed(seed)
     proto = load_protocol(protocol)
+    if progress:
+        _say(f"trial: {condition}, seed {seed}, participant {participant} of {proto.study.name}: "
+             f"preparing the robot (the task model, compiling planner kernels; building bound "
+             f"tables on a first run)")
     task = models.default_task(proto.task_params())
     comm_model = models.default_comm(proto.comm_params())
     model = model if model is not None else proto.model_path()
@@ -84,9 +114,12 @@ def one_trial(condition: str | None, seed: int, out: Path, *, participant: int =
                           human=human, participant=f"P{participant:02d}",
                           protocol_sha256=proto.sha256, planner_settings=settings.record())
     writer = TrialLogWriter(out, meta)
-    return run_trial(task, comm_model, policy, human, seed, writer=writer,
-                     max_steps=max_steps or DEFAULT_MAX_STEPS,
-                     pace_s=task.params.timestep_s if realtime else None)
+    limit = max_steps or DEFAULT_MAX_STEPS
+    if progress:
+        _say(f"trial: running, logging to {out}")
+    with _step_progress(writer, limit) if progress else contextlib.nullcontext():
+        return run_trial(task, comm_model, policy, human, seed, writer=writer, max_steps=limit,
+                         pace_s=task.params.timestep_s if realtime else None)
 
 
 def run_trial_command(args) -> int:
@@ -96,7 +129,7 @@ def run_trial_command(args) -> int:
                         study_seed=args.study_seed, max_steps=args.max_steps,
                         realtime=args.realtime, overwrite=args.overwrite,
                         model=Path(args.model) if args.model else None,
-                        protocol=args.protocol)
+                        protocol=args.protocol, progress=True)
     wall = time.perf_counter() - t0
     payload = {**summary, "log": str(out)}
     from commplan_study.log import timing_text

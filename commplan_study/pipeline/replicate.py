@@ -12,7 +12,8 @@ Stages, each recorded when done and skipped when its inputs are unchanged (`pipe
 5. replay: a Rerun recording of every trial of one participant;
 6. results: the results page (`pipeline.results`).
 
-OUT/demonstrations, OUT/model, OUT/study, OUT/analysis, OUT/replay, OUT/results, OUT/stages.
+OUT/demonstrations, OUT/model, OUT/study (its analysis in OUT/study/results, where `analyze
+OUT/study` writes), OUT/replay, OUT/results, OUT/stages.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from commplan_study.errors import BadInput
 from commplan_study.learning.demonstrations import DEFAULT_DEMOS
 from commplan_study.pipeline import results as R
 from commplan_study.pipeline.stages import Pipeline, replace_dir
+from commplan_study.vocabulary import STAGES_DIR
 from commplan_study.runner.manifest import read_completed, read_meta
 
 # the embedded model's demonstrations (the paper's data size, their own population seed): the
@@ -119,24 +121,24 @@ def _study(out: Path, raw: bytes, workers, dask, progress: bool):
 
 
 def _analysis(out: Path):
-    from analysis import figures, tables
+    """The study's analysis, the full set `analyze` writes, into the one results folder
+    `analyze OUT/study` writes too (OUT/study/results), with Table 1's columns for the page."""
     from analysis.report import analyze
-    from commplan_study.runner.tables import load
+    from commplan_study.runner.tables import load, result_files
     from commplan_study.files import write_all
 
     result = analyze(load(out / "study"))
+    files = result_files(result, out / "study")
     doc = result.to_json()
     doc["source"] = "study"  # the directory is the pipeline's: do not record this machine's path
-    files = {"table1.md": tables.markdown(result).encode(),
-             "table1.csv": tables.csv(result).encode(),
-             "stats.json": (json.dumps(doc, indent=2, allow_nan=False) + "\n").encode()}
+    files["stats.json"] = (json.dumps(doc, indent=2, allow_nan=False) + "\n").encode()
     # Table 1's columns (robot communications too, which are not tested) for the results page
     table1 = {c: {m: [float(res.summary.set_index("condition").at[c, k]) for k in ("mean", "se")]
                   for m, res in result.table1.items()} for c in result.conditions}
     files["table1.json"] = (json.dumps(table1, indent=2) + "\n").encode()
-    files.update(figures.render(result))
-    write_all(out / "analysis", files)
-    return [out / "analysis" / name for name in files], {}
+    folder = R.analysis_dir(out)
+    write_all(folder, files)
+    return [folder / name for name in files], {}
 
 
 def _replay(out: Path):
@@ -154,10 +156,32 @@ def _replay(out: Path):
     return paths, {"participant": REPLAY_PARTICIPANT, "trials": len(logs)}
 
 
+# what a pipeline puts in OUT (its stages' folders; a staged folder's temporary is hidden)
+PIPELINE_ENTRIES = {"demonstrations", "model", "study", "replay", "results", STAGES_DIR}
+
+
+def _refuse_unrelated(out: Path) -> None:
+    """OUT is new, empty, or a pipeline's own (it has stages/, or only what a pipeline killed
+    before its first stage record leaves): anything else is someone's folder, refused as `run`
+    refuses a non-study directory."""
+    if out.exists() and not out.is_dir():
+        raise BadInput("exists and is not a directory", field="out", value=out)
+    if not out.is_dir() or (out / STAGES_DIR).is_dir():
+        return
+    other = sorted(p.name for p in out.iterdir()
+                   if p.name not in PIPELINE_ENTRIES and not p.name.startswith("."))
+    if other:
+        raise BadInput(f"exists and is not a replicate/demo output (no {STAGES_DIR}/; contains "
+                       f"{', '.join(other[:3])}{' ...' if len(other) > 3 else ''}); give a new "
+                       "or empty directory", field="out", value=out)
+
+
 def replicate(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, *,
               workers: int | None = None, dask: str | None = None,
-              demonstrations: dict | None = None, progress: bool = True) -> dict:
-    """Run (or resume) every stage under `out`; returns the results document and where things are."""
+              demonstrations: dict | None = None, progress: bool = True,
+              command: str = "commplan-study replicate") -> dict:
+    """Run (or resume) every stage under `out`; returns the results document and where things
+    are. `command`: what made it, as the results page says (`demo` runs this too)."""
     if not isinstance(protocol, Protocol):
         protocol = load_protocol(protocol)
     demos = dict(demonstrations or DEMONSTRATIONS)
@@ -165,6 +189,7 @@ def replicate(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, *,
         raise BadInput("is the study's participant seed: the demonstrators would be its "
                        "participants", field="demonstrator_seed", value=demos["seed"])
     out = Path(out)
+    _refuse_unrelated(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -179,13 +204,14 @@ def replicate(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, *,
                 lambda: _study(out, studied, workers, dask, progress))
     a = p.stage("analysis", {"upstream": s.outputs}, lambda: _analysis(out))
     rp = p.stage("replay", {"upstream": s.outputs}, lambda: _replay(out))
-    inputs = {"analysis": a.outputs, "model": m.outputs, "protocol_sha256": protocol.sha256}
+    inputs = {"analysis": a.outputs, "model": m.outputs, "protocol_sha256": protocol.sha256,
+              "command": command}
     p.stage("results", inputs, lambda: R.write_results(out, protocol, m.info, s.info,
-                                             completed_logs(out / "study")))
+                                                       completed_logs(out / "study"), command))
     doc = json.loads((out / R.RESULTS_JSON).read_text())
     return {"out": str(out), "ran": p.ran, "skipped": p.skipped,
             "stage_wall_s": {n: r.wall_s for n, r in p.records.items()},
             "files": {"results": str(out / R.RESULTS_MD), "figure": str(out / R.FIGURE),
-                      "analysis": str(out / "analysis"), "replay": str(out / next(iter(rp.outputs))),
+                      "analysis": str(R.analysis_dir(out)), "replay": str(out / next(iter(rp.outputs))),
                       "model": str(out / next(iter(m.outputs))), "study": str(out / "study")},
             "results": doc}

@@ -120,24 +120,49 @@ def headroom(protocol: Protocol, logs: list[Path]) -> dict:
     return out
 
 
+def analysis_dir(out: Path) -> Path:
+    """OUT/study/results: where `analyze OUT/study` writes, so a pipeline has one results folder."""
+    from analysis.tables import results_dir
+
+    return results_dir(out / "study")
+
+
+def smallest_holm_p(measure: dict) -> float:
+    """The smallest Holm-adjusted p a pairwise test of `measure` can reach at its N: the exact
+    signed-rank test's smallest two-sided p, 2 / 2^n (every difference of one sign), times the
+    number of pairs (Holm multiplies the smallest p by it)."""
+    rows = measure["pairwise"]
+    n = max(r["n"] for r in rows)
+    return min(1.0, len(rows) * 2.0 ** (1 - n))
+
+
 def hypothesis(measure: dict, better: str, than: str) -> dict:
     """H: `better`'s shared reward is higher than `than`'s, tested as the paper did: Friedman,
-    then the pairwise Wilcoxon test, Holm-adjusted."""
+    then the pairwise Wilcoxon test, Holm-adjusted. `why` says the direction of the difference
+    first, and when no Holm-adjusted test can reach ALPHA at this N, says so."""
     diff = measure["summary"][better]["mean"] - measure["summary"][than]["mean"]
     row = next(r for r in measure["pairwise"] if {r["a"], r["b"]} == {better, than})
     f_p, p_holm = measure["friedman"]["p"], row["p_holm"]
+    side = "above" if diff > 0 else "below" if diff < 0 else "equal to"
+    direction = f"{better} was {abs(diff):.1f} {side} {than}"
     if f_p is None or f_p >= ALPHA:
         verdict = "not supported"
-        why = f"Friedman p = {_p(f_p)} >= {ALPHA}"
+        why = f"{direction}; Friedman p = {_p(f_p)} >= {ALPHA}"
     elif p_holm < ALPHA and diff > 0:
         verdict = "supported"
-        why = f"Friedman p = {_p(f_p)}, Wilcoxon p (Holm) = {_p(p_holm)}"
+        why = f"{direction}; Friedman p = {_p(f_p)}, Wilcoxon p (Holm) = {_p(p_holm)}"
     elif p_holm < ALPHA:
         verdict = "contradicted"
-        why = f"{better} is significantly lower (Wilcoxon p (Holm) = {_p(p_holm)})"
+        why = f"{direction}, significantly (Wilcoxon p (Holm) = {_p(p_holm)})"
     else:
         verdict = "not supported"
-        why = f"Friedman p = {_p(f_p)}, but Wilcoxon p (Holm) = {_p(p_holm)} >= {ALPHA}"
+        why = f"{direction}; Friedman p = {_p(f_p)}, but Wilcoxon p (Holm) = {_p(p_holm)} >= {ALPHA}"
+    floor = smallest_holm_p(measure)
+    if floor >= ALPHA:
+        n = max(r["n"] for r in measure["pairwise"])
+        why += (f"; at N = {n} no Holm-adjusted test can reach {ALPHA} (the smallest exact "
+                f"Wilcoxon p is 2/2^{n} = {2.0 ** (1 - n):.3f}, x {len(measure['pairwise'])} "
+                f"pairs = {floor:.3f})")
     return {"better": better, "than": than, "difference": diff, "verdict": verdict, "why": why}
 
 
@@ -150,20 +175,24 @@ def _study_used_learned_model(out: Path) -> bool:
 
 
 def results_document(out: Path, protocol: Protocol, model_info: dict, study_info: dict,
-                     logs: list[Path]) -> dict:
-    stats = json.loads((out / "analysis" / "stats.json").read_text())
+                     logs: list[Path], command: str = "commplan-study replicate") -> dict:
+    stats = json.loads((analysis_dir(out) / "stats.json").read_text())
     comm = message_counts(out / "study", logs)
     s = protocol.study
     return {
         "package_version": __version__,
-        "protocol": {"name": s.name, "sha256": protocol.sha256, "participants": s.participants,
+        # the sha256 every log and the manifest carry: the study's own copy of the protocol
+        # (resolved, with the learned model's path), not the built-in file it was made from
+        "command": command,
+        "protocol": {"name": s.name, "sha256": read_meta(out / "study")["protocol_sha256"],
+                     "source_sha256": protocol.sha256, "participants": s.participants,
                      "repetitions": s.repetitions, "training": s.training, "seed": s.seed,
                      "counterbalancing": s.counterbalancing,
                      "planner": protocol.planner_settings()},
         "n_participants": stats["n_participants"],
         "excluded": stats["excluded"],
         "measures": {m: stats["measures"][m] for m in MEASURES},
-        "table1": json.loads((out / "analysis" / "table1.json").read_text()),
+        "table1": json.loads((analysis_dir(out) / "table1.json").read_text()),
         "messages": comm,
         "reward_parts": reward_parts(logs),
         "headroom": headroom(protocol, logs),
@@ -180,10 +209,10 @@ def results_document(out: Path, protocol: Protocol, model_info: dict, study_info
 
 
 def write_results(out: Path, protocol: Protocol, model_info: dict, study_info: dict,
-                  logs: list[Path]):
-    doc = results_document(out, protocol, model_info, study_info, logs)
+                  logs: list[Path], command: str = "commplan-study replicate"):
+    doc = results_document(out, protocol, model_info, study_info, logs, command)
     text = render(doc, Path(FIGURE).name)
-    figure = (out / "analysis" / "shared_reward.png").read_bytes()
+    figure = (analysis_dir(out) / "shared_reward.png").read_bytes()
     write_all(out / "results", {"results.json": (json.dumps(doc, indent=2) + "\n").encode(),
                                 "results.md": text.encode(), Path(FIGURE).name: figure})
     return [out / RESULTS_JSON, out / RESULTS_MD, out / FIGURE], {
@@ -203,6 +232,11 @@ def _ms(pair) -> str:
     return f"{pair[0]:.1f} ± {pair[1]:.1f}"
 
 
+def _study_copy(pr: dict) -> str:
+    """', the study's copy' where the document says whose sha256 it is (older ones do not)."""
+    return ", the study's copy" if "source_sha256" in pr else ""
+
+
 def render(doc: dict, figure_href: str) -> str:
     """The results page (Markdown) of a results document; the figure linked as `figure_href`."""
     pr = doc["protocol"]
@@ -210,8 +244,10 @@ def render(doc: dict, figure_href: str) -> str:
     plan = pr["planner"]
     budget = ", ".join(f"{k} = {v}" for k, v in plan["budget"].items())
     lines = [
-        f"Simulated replication of the paper's study by `commplan-study replicate`: protocol "
-        f"`{pr['name']}` (sha256 `{pr['sha256'][:12]}`), {doc['n_participants']} simulated "
+        f"Simulated replication of the paper's study by "
+        f"`{doc.get('command', 'commplan-study replicate')}`: protocol "
+        f"`{pr['name']}` (sha256 `{pr['sha256'][:12]}`{_study_copy(pr)}), "
+        f"{doc['n_participants']} simulated "
         f"participants ({pr['counterbalancing']} order, "
         f"{'a training trial, ' if pr['training'] else ''}{pr['repetitions']} repetition(s) of "
         f"each condition), DESPOT K = {plan['scenarios']}, D = {plan['depth']}, budget {budget}, "

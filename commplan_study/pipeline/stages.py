@@ -18,8 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from commplan_study.files import sha256_file, write_text
-
-STAGES_DIR = "stages"
+from commplan_study.vocabulary import STAGES_DIR
 
 
 def inputs_sha256(inputs: dict) -> str:

@@ -24,13 +24,13 @@ from commplan_study.runner.manifest import MANIFEST, MANIFEST_SCHEMA_VERSION, Ma
 
 PROTOCOL_COPY = "protocol.toml"
 PARTIAL_DIR = ".partial"
-_LOCK = ".lock"
+LOCK = ".lock"   # held by the one driver of a study (runner.integrity reads it too)
 
 
 def _creation_leftover(root: Path, name: str) -> bool:
     """What a `run` killed while creating the directory can leave behind: the protocol copy (or
     its temporary), the manifest's temporary and its SQLite journal, the lock, an empty logs/."""
-    return (name in {PROTOCOL_COPY, f"{MANIFEST}.tmp", f"{MANIFEST}.tmp-journal", _LOCK}
+    return (name in {PROTOCOL_COPY, f"{MANIFEST}.tmp", f"{MANIFEST}.tmp-journal", LOCK}
             or (name.startswith(f".{PROTOCOL_COPY}.") and name.endswith(".tmp"))
             or (name == "logs" and (root / name).is_dir() and not any((root / name).iterdir())))
 
@@ -182,7 +182,7 @@ def _create(root: Path, protocol: Protocol, participants: int) -> None:
 
 
 def _lock(root: Path) -> int:
-    fd = os.open(root / _LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    fd = os.open(root / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
     try:
         # a POSIX record lock: per process (pool workers do not inherit it), dropped on death
         fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

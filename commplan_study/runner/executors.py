@@ -12,6 +12,7 @@ import concurrent.futures as cf
 import contextlib
 import hashlib
 import signal
+import sys
 import time
 from dataclasses import dataclass
 
@@ -41,6 +42,7 @@ class TrialJob:
 
 
 _PROTOCOL_CACHE: dict[str, Protocol] = {}
+_PREPARED: set[str] = set()   # the conditions whose robot this process has made (and compiled)
 
 
 def make_human(kind: str, path: str | None, *, task, comm_model, population, study_seed: int,
@@ -59,11 +61,16 @@ def execute_trial(job: TrialJob, live=None) -> dict:
     (a `web.session.LiveTrials`, in the driver's process) supplies the human and the robot of a
     session with a person and paces the trial in real time."""
     t0 = time.perf_counter()
+    t = job.trial
+    if live is None and t.condition not in _PREPARED:   # what makes a first trial slow, said first
+        _PREPARED.add(t.condition)
+        print(f"{t.participant} {t.log_name}: preparing the {t.condition} robot in this worker "
+              "(the task model, compiling planner kernels; building bound tables on a first run)",
+              file=sys.stderr, flush=True)
     key = hashlib.sha256(job.protocol_raw).hexdigest()
     proto = _PROTOCOL_CACHE.get(key)
     if proto is None:
         proto = _PROTOCOL_CACHE[key] = parse_protocol(job.protocol_raw, job.protocol_file)
-    t = job.trial
     task = models.default_task(proto.task_params())
     comm_model = models.default_comm(proto.comm_params())
     settings = proto.robot_settings()

@@ -311,4 +311,9 @@ def read_meta(study: Path) -> dict[str, str]:
     if not manifest.is_file():
         return {}
     with sqlite3.connect(f"file:{manifest}?mode=ro", uri=True) as conn:
-        return dict(conn.execute("SELECT key, value FROM study").fetchall())
+        try:
+            return dict(conn.execute("SELECT key, value FROM study").fetchall())
+        except sqlite3.OperationalError as exc:
+            if "no such table" in str(exc):
+                return {}
+            raise BadInput(f"{manifest}: cannot read table 'study' ({exc})") from None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 
@@ -44,6 +45,9 @@ def run_session(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, 
         session = participant_session(study, k)
         todo = pending(study, session)
         n = len(session)
+        if human[0] == "recorded":   # before the first trial: her recordings fit this study
+            for warning in _recording_warnings(study.protocol, todo, human[1]):
+                print(f"WARNING: {warning}", file=stderr)
 
         def before(t: PlannedTrial) -> bool:
             what = f"{t.condition}" + (" (training)" if t.training else f", repetition {t.repetition}")
@@ -77,4 +81,23 @@ def run_session(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, 
             "ran_now": stats["ran_now"], "skipped": n - len(todo),
             "failed": mine.count("failed"), "study": str(study.root)}
 
+
+def _recording_warnings(protocol: Protocol, todo: list[PlannedTrial], path: str) -> list[str]:
+    """`humans.recorded.check_recording` of every trial's recording: BadInput (before anything
+    runs) where her task differs from the study's, else the warnings of other protocols."""
+    from commplan_study import models
+    from commplan_study.humans.recorded import check_recording, recording_for
+
+    task = models.default_task(protocol.task_params())
+    comm_params = {k: getattr(protocol.comm_params(), k)
+                   for k in protocol.comm_params().__dataclass_fields__}
+    # as the log's metadata records them (JSON: tuples become lists)
+    task_info, comm_params = json.loads(json.dumps(task.info())), json.loads(json.dumps(comm_params))
+    out = []
+    for t in todo:
+        warning = check_recording(recording_for(path, t.log_name), protocol.sha256, task_info,
+                                  comm_params)
+        if warning:
+            out.append(warning)
+    return out
 

@@ -38,45 +38,115 @@ from commplan_study.runner.executors import TrialJob, execute_trial, executor, s
 from commplan_study.vocabulary import HUMAN_SOURCE
 
 
+def first_run_work() -> list[str]:
+    """What a first run on this machine does before its first step, as far as the cache tells:
+    build the planner's bound tables (none cached yet: minutes). [] when some are cached. (Each
+    worker process compiles the planner's kernels too: `executors.execute_trial` says so.)"""
+    from planner.kitchen.bounds import bounds_cache
+
+    return [] if any(bounds_cache().glob("bounds-*.npz")) else ["building bound tables"]
+
+
 class _LineProgress(contextlib.AbstractContextManager):
-    """Progress for a log file or a pipe (rich draws its bar only on a terminal): a line every
-    `every_s` seconds and at the end, with the trials done and an ETA from this run's pace."""
+    """Progress for a log file or a pipe (rich draws its bar only on a terminal): a line at the
+    start, then every `every_s` seconds whether or not a trial ended (a thread), and at the end.
+    The ETA is the trials left x this run's mean in-trial seconds plus its median setup seconds,
+    over the trials in flight at once: one-off work (compiling, the bound tables of a first run)
+    is in no trial's in-trial time and one trial's setup at most, so it does not inflate it."""
 
     task_ids = [0]
 
-    def __init__(self, total: int, done: int, every_s: float = 30.0):
+    def __init__(self, total: int, done: int, every_s: float = 30.0, workers: int = 1,
+                 what: str = "trials"):
         self.total, self.done, self.start_done = total, done, done
         self.t0 = self.last = time.monotonic()
-        self.every_s = every_s
+        self.every_s, self.workers, self.what = every_s, max(1, workers), what
+        self.trial_s: list[float] = []
+        self.setup_s: list[float] = []
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = None
+
+    def __enter__(self):
+        left = self.total - self.done
+        first = first_run_work()
+        said = f"running: {self.done}/{self.total} {self.what}, {left} to run"
+        if first:
+            said += f"; {' and '.join(first)} (first run: minutes before the first step; cached after)"
+        self._say(said)
+        self._thread = threading.Thread(target=self._beat, daemon=True)
+        self._thread.start()
+        return self
+
+    def _say(self, text: str) -> None:
+        print(text, file=sys.stderr, flush=True)
+
+    def _beat(self) -> None:
+        while not self._stop.wait(self.every_s):
+            with self._lock:
+                if time.monotonic() - self.last >= self.every_s * 0.99:
+                    self._line(time.monotonic())
+
+    def eta_s(self) -> float | None:
+        ran, left = self.done - self.start_done, self.total - self.done
+        if not self.trial_s:   # a caller that records no timings: this run's pace
+            return (time.monotonic() - self.t0) / ran * left if ran else None
+        setup = float(sorted(self.setup_s)[len(self.setup_s) // 2]) if self.setup_s else 0.0
+        per = sum(self.trial_s) / len(self.trial_s) + setup
+        return per * left / self.workers
+
+    def _line(self, now: float) -> None:
+        self.last = now
+        left = self.total - self.done
+        eta = self.eta_s()
+        if not left:
+            tail = ""
+        elif eta is None:
+            tail = f", ETA after the first {self.what[:-1]} ends"
+        else:
+            tail = f", ETA {eta / 60:.1f} min"
+        self._say(f"running: {self.done}/{self.total} {self.what}, {(now - self.t0) / 60:.1f} min "
+                  f"elapsed{tail}")
+
+    def record(self, result: dict | None) -> None:
+        """The timings of a trial that ended (`run_trials` calls it before `advance`)."""
+        if result and result.get("trial_s") is not None:
+            with self._lock:
+                self.trial_s.append(float(result["trial_s"]))
+                self.setup_s.append(float(result.get("setup_s") or 0.0))
 
     def advance(self, _task) -> None:
-        self.done += 1
-        now = time.monotonic()
-        if now - self.last >= self.every_s or self.done == self.total:
-            self.last = now
-            ran, left = self.done - self.start_done, self.total - self.done
-            eta = f", ETA {(now - self.t0) / ran * left / 60:.1f} min" if ran and left else ""
-            print(f"running: {self.done}/{self.total} trials, {(now - self.t0) / 60:.1f} min "
-                  f"elapsed{eta}", file=sys.stderr, flush=True)
+        with self._lock:
+            self.done += 1
+            now = time.monotonic()
+            if now - self.last >= self.every_s or self.done == self.total:
+                self._line(now)
 
     def __exit__(self, *exc):
+        self._stop.set()
         return None
 
 
-def trial_progress(enabled: bool, total: int, done: int):
-    """The progress of a run of trials on stderr: rich's bar on a terminal, else a line every 30 s
-    (`with trial_progress(...) as bar`, then `bar.advance(bar.task_ids[0])`; None if disabled)."""
+def trial_progress(enabled: bool, total: int, done: int, workers: int = 1):
+    """The progress of a run of trials on stderr: rich's bar on a terminal, else lines (at the
+    start, every 30 s and at the end: `_LineProgress`); `with trial_progress(...) as bar`, then
+    `bar.advance(bar.task_ids[0])`; None if disabled."""
     if not enabled:
         return contextlib.nullcontext(None)
     if not sys.stderr.isatty():
-        return _LineProgress(total, done)
+        return _LineProgress(total, done, workers=workers)
     from rich.console import Console
     from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
                                TimeElapsedColumn, TimeRemainingColumn)
 
+    first = first_run_work()
+    console = Console(stderr=True)
+    if first:
+        console.print(f"{' and '.join(first)} (first run: minutes before the first step; "
+                      "cached after)")
     bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                    TextColumn("trials"), TimeElapsedColumn(), TextColumn("ETA"),
-                   TimeRemainingColumn(), console=Console(stderr=True), transient=False)
+                   TimeRemainingColumn(), console=console, transient=False)
     bar.add_task("running", total=total, completed=done)
     return bar
 
@@ -178,6 +248,8 @@ def run_trials(study: Study, trials: list[PlannedTrial], executor, capacity: int
                         result = None
                 stats["driver_s"] += time.perf_counter() - d0
                 if progress is not None:
+                    if hasattr(progress, "record"):
+                        progress.record(result)
                     progress.advance(progress.task_ids[0])
                 if after is not None:
                     after(t, result)
@@ -264,7 +336,8 @@ def run_study(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, *,
         stats = {"ran_now": 0, "failed": 0, "trial_s": 0.0, "setup_s": 0.0, "driver_s": 0.0}
         if todo:
             with executor(workers, dask) as (ex, capacity), \
-                    trial_progress(progress, len(study.trials), skipped) as bar:
+                    trial_progress(progress, len(study.trials), skipped,
+                                   max(1, capacity // 2) if dask else capacity) as bar:
                 stats = run_trials(study, todo, ex, capacity, progress=bar)
         counts = study.counts()
     return {"planned": len(study.trials), "completed": counts["completed"],

@@ -45,6 +45,9 @@ def from_study(path: str | os.PathLike, fluency: bool = False,
     read (``commplan_study.log.read_trial``), the stored summary is checked against the steps, and
     the fluency measures are cached by log sha256 in ``STUDY/results/.fluency-cache.json`` so that
     a second analysis reads no steps.
+
+    A row left ``running`` by a driver that died (none holds the study now) is excluded as
+    ``status interrupted``, not ``running``.
     """
     path = Path(path)
     manifest = path / MANIFEST
@@ -58,6 +61,10 @@ def from_study(path: str | os.PathLike, fluency: bool = False,
         raise BadInput(f"{manifest}: table 'trials' lacks column(s) {', '.join(missing)}")
 
     rows["training"] = rows["training"].fillna(0).astype(int).astype(bool)
+    from commplan_study.runner.integrity import driver_running
+
+    if (rows["status"] == "running").any() and driver_running(path) is False:
+        rows.loc[rows["status"] == "running", "status"] = "interrupted"
     records = []
     for row in rows.itertuples(index=False):
         rec = {"participant": str(row.participant), "condition": str(row.condition),
@@ -162,3 +169,21 @@ def questionnaire(study: str | Path, conditions: list[str]) -> QuestionnaireResu
     scales = {s: [i.id for i in its] for s, its in section.scales().items()}
     return analyze_scores(scores, items, scales, conditions, points=section.points,
                           source=f"{study} (questionnaires)")
+
+
+def result_files(result, study: Path | None = None, prereg: str | os.PathLike | None = None
+                 ) -> dict[str, bytes]:
+    """Every file of an analysis, rendered (nothing written): the tables (Markdown, LaTeX, CSV,
+    APA sentences, stats.json) and figures, and for a study directory its deviations.md (against
+    `prereg`, if given) and appendix.md. `analyze` and the pipeline's analysis stage write this
+    same set into the one results folder, STUDY/results/."""
+    from analysis import figures, tables
+    from commplan_study.runner.appendix import report as appendix
+    from commplan_study.runner.deviations import report as deviations
+
+    files = {**tables.files(result), **figures.render(result)}
+    if study is not None:
+        files["deviations.md"] = deviations(study, result, prereg).encode("utf-8")
+        files["appendix.md"] = appendix(study, result).encode("utf-8")
+    return files
+

@@ -95,8 +95,7 @@ class BoundTables:
     def load_or_build(cls, task, comm_model, human_model, discount, cache_dir=None,
                       solver: dict | None = None) -> "BoundTables":
         solver = {**BOUND_SOLVER, **(solver or {})}
-        cache = Path(cache_dir or os.environ.get("COMMPLAN_CACHE")
-                     or Path.home() / ".cache" / "commplan-study")
+        cache = bounds_cache(cache_dir)
         path = cache / f"bounds-{cls.key(task, comm_model, human_model, discount, solver)}.npz"
         _, _, intent, pending = comm_model.decode(np.arange(comm_model.n_states))
         extras = (commitment_bonus_left(task, comm_model), intent.astype(np.int64),
@@ -123,6 +122,13 @@ class BoundTables:
         except OSError:
             pass  # no writable cache: keep the tables in memory only
         return out
+
+
+def bounds_cache(cache_dir=None) -> Path:
+    """Where the bound tables are cached: `cache_dir`, else $COMMPLAN_CACHE, else
+    ~/.cache/commplan-study (a study's progress says when none is there yet: a first run)."""
+    return Path(cache_dir or os.environ.get("COMMPLAN_CACHE")
+                or Path.home() / ".cache" / "commplan-study")
 
 
 def commitment_bonus_left(task: KitchenTask, comm_model: comm.CommModel) -> np.ndarray:
