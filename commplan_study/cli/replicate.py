@@ -9,8 +9,7 @@ from pathlib import Path
 from commplan_study.cli.args import int_at_least, positive_int
 from commplan_study.cli.output import emit
 from commplan_study.errors import BadInput
-
-DEMO_PROTOCOL = "demo"
+from commplan_study.vocabulary import DEMO_PROTOCOL
 
 
 def add_parser(sub) -> None:
@@ -81,7 +80,8 @@ def run_replicate(args) -> int:
 
     protocol = load_protocol(args.protocol)  # before anything is created
     readme = readme_to_update(args, results.BEGIN, results.END)
-    r = replicate(protocol, args.out, workers=args.workers, dask=args.dask, progress=True)
+    r = replicate(protocol, args.out, workers=args.workers, dask=args.dask, progress=True,
+                  command=f"commplan-study {args.command}")
     lines = _found(r["results"])
     ho = r["results"]["model"].get("heldout")
     if ho:
