@@ -602,8 +602,7 @@ def make_blueprint(logs=()):
             timeline_columns=[rrb.encodings.TimelineColumn(visible=False, timeline=t) for t in ("step", "time")],
             text_log_columns=[rrb.encodings.TextLogColumn(kind=k, visible=k == "Body")
                               for k in ("Body", "EntityPath", "LogLevel")]))
-    belief = plot("/belief", "Belief over x_H: Pr(x_H = L1..L5) in the landmarks' colours, "
-                             "\u25c6 on the true x_H",
+    belief = plot("/belief", "Belief over x_H (landmark colours; \u25c6 true x_H)",
                   contents=[f"/belief/{g}" for g in SUBGOALS] + ["/belief/true_x_H"],
                   axis_y=rrb.ScalarAxis(range=(0.0, 1.0)))
     return rrb.Blueprint(
@@ -613,14 +612,15 @@ def make_blueprint(logs=()):
                 rrb.Vertical(dialogue, belief, row_shares=[1, 1]),
                 rrb.Vertical(
                     plot("/reward/cumulative", "Shared reward (cumulative)"),
-                    plot("/reward/step", "Reward per step: total (white), task (grey), "
-                                         "communication (teal)"),
+                    plot("/reward/step", "Reward per step: total white, task grey, comm. teal"),
                     plot("/safety", "Collisions (red), safety stops (orange): counts",
                          axis_y=rrb.ScalarAxis(range=(0.0, safety_axis_top(logs)))),
                     rrb.Tabs(plot("/planner/time_ms", "Planning time (ms)"),
                              plot("/planner/effort", "Search effort")),
                 ),
-                column_shares=[4, 4, 3],
+                # equal: the kitchen's height, not its width, bounds it now; the plots' titles,
+                # which name their colours, need the width
+                column_shares=[1, 1, 1],
             ),
             states,
             row_shares=STATES_ROW_SHARES,
