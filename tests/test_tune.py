@@ -104,7 +104,7 @@ def test_tune_killed_and_resumed_loses_and_repeats_no_trial(tmp_path, space):
     lines = []
     for line in proc.stderr:
         lines.append(line)
-        if line.startswith("tune: trial 1/3"):
+        if line.startswith("tune: trial 1/3 ["):   # the paper's cost done
             time.sleep(1.0)   # the second candidate's first trial is under way
             proc.send_signal(signal.SIGKILL)
             break

@@ -301,6 +301,9 @@ def tune(protocol: Protocol, space: dict, *, out: Path, trials: int, people: int
                         gain = float(np.mean([rows[k]["reward"] - silent[k]["reward"]
                                               for k in rows]))
                         trial.report(gain, step)
+                        if step < n:
+                            log(f"tune: trial {len(finished()) + 1}/{trials}: CommPlan - Silent "
+                                f"{gain:+.1f} on its first {step} people")
                         if trial.should_prune():
                             raise optuna.TrialPruned()
                     return gain
@@ -593,6 +596,27 @@ def report(result: dict, check: dict, protocol_file: str, figure_dir: str) -> st
         f"**Validation** (seed {check['seed']}):", "", *_table(vf), "",
         f"![optimisation history]({figure_dir}cost_shaping-history.png)", "",
         f"![objective against each parameter]({figure_dir}cost_shaping-parameters.png)", "",
+        "## Using it", "",
+        "A protocol's `[planner.cost]` (every field optional; left out: `[communication]`'s):", "",
+        "```toml", "[planner.cost]", "h_rc_s = 1.5                # at most [communication]'s: "
+        "s_RC remembers t_RC that long", "commitment_bonus = 0.5", "commitment_penalty = -5.0",
+        "", "[planner.cost.inform]        # also [planner.cost.command], [planner.cost.ask]",
+        "rho_a = 0.4", "rho_b = 15.0", "```", "",
+        "Only CommPlan's planner reads it (Silent and Hand-crafted plan with no messages and keep "
+        "the study's tables); a log's `planner_settings` records it as `cost`. The speech time a "
+        "message takes is priced by the robot's model of her, `[human_model] listen_slowdown`, "
+        "and is searched as that field. Without the table the robot is the paper's, byte for "
+        "byte.", "",
+        "A space file names each searched field with a range (`low`, `high`, optionally "
+        "`log = true`), e.g. `docs/cost_shaping-space.toml`. `tune` keeps everything in `--out`: "
+        "`tune.sqlite3` (Optuna's storage), `silent-SEED.json` (the Silent trials, run once), "
+        "`search.json` (the settings; a resumed search must have the same ones, `--trials` may "
+        "grow), `history.png`, `parameters.png`, `search-result.json`, and the validation's "
+        "`validation-SEED*.json`. Rerun the same command after a kill: finished trials are kept, "
+        "a trial the kill interrupted is marked failed and its candidate run again (trial i is "
+        "drawn by TPE seeded with sampler seed + i, so the resumed search proposes what an "
+        "unbroken one would). `--dask ADDRESS` runs the trials on a Dask scheduler, as "
+        "`sweep`, `headroom` and `calibrate` now also do.", "",
         "## Not done here", "",
         "The replication with the tuned cost (issue 32's last Must-show item) takes hours of "
         f"trials; it is run by `commplan-study replicate --protocol {Path(protocol_file).stem} --out DIR` "
