@@ -173,9 +173,20 @@ def test_learn_scores_the_compared_models_with_each_untrained_prior(tmp_path, ca
     demos = tmp_path / "demos"
     assert main(["demos", "--out", str(demos), "--participants", "2", "--trials", "2"]) == 0
     capsys.readouterr()
+    from commplan_study.cli.learning import page_markers
+
+    page = tmp_path / "page.md"
+    begin, end = page_markers("m")
+    page.write_text(f"# top\n{begin}\nold\n{end}\nbottom\n")
     assert main(["learn", str(demos), "--out", str(tmp_path / "m.npz"), "--features",
-                 "position-stage-arm", "--compare", "embedded", "--json"]) == 0
+                 "position-stage-arm", "--compare", "embedded", "--update-page", str(page),
+                 "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
+    text = page.read_text()
+    assert text.startswith("# top\n" + begin) and text.endswith(end + "\nbottom\n") and "old" not in text
+    ll = report["compared"][0]["untrained_prior"]["landmark"]["log_likelihood_per_step"]
+    assert f"| embedded | position-stage | landmark | {ll:.3f} |" in text
+    assert "--features position-stage-arm" in text and "| learned here | position-stage-arm | uniform |" in text
     (c,) = report["compared"]
     assert c["model"] == "embedded" and c["feature_map"] == "position-stage"
     amm, meta = read_model(DEFAULT_MODEL_PATH)
@@ -199,3 +210,26 @@ def test_learn_refuses_a_compared_model_that_is_not_there(tmp_path, capsys):
                  str(tmp_path / "nope.npz")]) == 2
     err = capsys.readouterr().err
     assert "--compare" in err and "no such model file" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_sweep_writes_its_table_into_a_docs_page(tmp_path, capsys):
+    import json
+
+    from commplan_study.benchmarks.sweep import readme_markers
+    from commplan_study.cli import main
+
+    docs = tmp_path / "docs"
+    docs.mkdir()
+    begin, end = readme_markers("prior")
+    page = docs / "page.md"
+    page.write_text(f"# top\n{begin}\nold\n{end}\nbottom\n")
+    assert main(["sweep", "quick", "--set", "planner.budget.trials=1,2", "--trials", "2", "--conditions",
+                 "Silent,CommPlan", "--figure", str(docs / "prior.png"), "--update-page",
+                 str(page), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    text = page.read_text()
+    assert text.startswith("# top\n" + begin) and text.endswith(end + "\nbottom\n")
+    assert "old" not in text and "| budget.trials = 2 |" in text
+    assert "](prior.png)" in text   # the figure beside the page, named relative to it
+    assert json.loads((docs / "prior.json").read_text())["points"] == out["points"]
+    assert [p["set"]["planner.budget.trials"] for p in out["points"]] == [1, 2]

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
 from pathlib import Path
 
@@ -30,6 +31,9 @@ def add_parser(sub) -> None:
     p.add_argument("--update-readme", metavar="README", nargs="?", const="README.md", default=None,
                    help="also write the table and figure into docs/ and into README's block "
                         "'sweep NAME' (NAME: the figure's file name without .png)")
+    p.add_argument("--update-page", metavar="PAGE", default=None,
+                   help="also write the table into the block 'sweep NAME' of the Markdown page "
+                        "PAGE (a docs page; the figure and its .json stay where --figure says)")
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(func=run_sweep_command)
 
@@ -79,7 +83,8 @@ def run_sweep_command(args) -> int:
     from commplan_study.benchmarks import sweep
     from commplan_study.design.protocol import load_protocol
     from commplan_study.errors import BadInput
-    from commplan_study.files import check_output_file, publish_block, read_with_block, write_text
+    from commplan_study.files import (check_output_file, publish_block, read_with_block,
+                                      replace_block, write_text)
 
     proto = load_protocol(args.protocol)
     out = Path(args.figure)
@@ -89,6 +94,9 @@ def run_sweep_command(args) -> int:
         if not readme.is_file():
             raise BadInput("no such file", field="update_readme", value=readme)
         read_with_block(readme, *sweep.readme_markers(out.stem), field="update_readme")
+    page = Path(args.update_page) if args.update_page else None
+    if page is not None:
+        read_with_block(page, *sweep.readme_markers(out.stem), field="update_page")
     result = sweep.run_sweep(proto, args.sets, trials=args.trials, workers=args.workers,
                              conditions=args.conditions or sweep.CONDITIONS)
     result["command"] = shlex.join(
@@ -108,6 +116,13 @@ def run_sweep_command(args) -> int:
              f"{name}.json": (json.dumps({**result, "figure": f"{name}.png"}, indent=2)
                               + "\n").encode(),
              f"{name}.png": out.read_bytes()}, field="update_readme")]
+    if page is not None:
+        href = Path(os.path.relpath(out, page.parent)).as_posix()
+        write_text(page, replace_block(read_with_block(page, *sweep.readme_markers(out.stem),
+                                                       field="update_page"),
+                                       *sweep.readme_markers(out.stem), sweep.render(result, href),
+                                       field="update_page", value=page))
+        result["published"] = [*result.get("published", []), str(page)]
     conds = result["conditions"]
     lines = [f"{result['protocol']}: pilot population seed {result['pilot_seed']}, "
              f"{result['trials']} paired trials per point; shared reward, paired difference "
