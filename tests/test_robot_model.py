@@ -175,12 +175,14 @@ def test_learn_scores_the_compared_models_with_each_untrained_prior(tmp_path, ca
     capsys.readouterr()
     from commplan_study.cli.learning import page_markers
 
-    page = tmp_path / "page.md"
+    (tmp_path / "docs").mkdir()
+    page = tmp_path / "docs" / "page.md"   # the block in a docs page beside the README
     begin, end = page_markers("m")
     page.write_text(f"# top\n{begin}\nold\n{end}\nbottom\n")
+    (tmp_path / "README.md").write_text("# readme\n")
     assert main(["learn", str(demos), "--out", str(tmp_path / "m.npz"), "--features",
-                 "position-stage-arm", "--compare", "embedded", "--update-page", str(page),
-                 "--json"]) == 0
+                 "position-stage-arm", "--compare", "embedded", "--update-readme",
+                 str(tmp_path / "README.md"), "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     text = page.read_text()
     assert text.startswith("# top\n" + begin) and text.endswith(end + "\nbottom\n") and "old" not in text

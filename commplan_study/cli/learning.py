@@ -8,9 +8,9 @@ import time
 from pathlib import Path
 
 from commplan_study.cli.args import fraction, int_at_least, nonneg, positive
-from commplan_study.cli.output import emit
+from commplan_study.cli.output import emit, readme_to_update
 from commplan_study.errors import BadInput
-from commplan_study.files import read_with_block, replace_block, write_text
+from commplan_study.files import block_home, replace_block, write_text
 from commplan_study.learning.demonstrations import (DEFAULT_DEMOS, DEMO_CONDITION,
                                                    record_demonstrations)
 from commplan_study.learning.fitting import (DEFAULT_HELDOUT, DEFAULT_PRIOR, FIGURE_COLUMNS, learn,
@@ -53,9 +53,10 @@ def add_parser(sub) -> None:
     p.add_argument("--compare", action="append", default=[], metavar="MODEL",
                    help="a model file (or 'embedded', the shipped default) scored on the same "
                         "held-out trials, with each untrained prior; repeatable")
-    p.add_argument("--update-page", metavar="PAGE", default=None,
-                   help="also write the held-out figures into the block 'learn NAME' of the "
-                        "Markdown page PAGE (NAME: the --out file's name without .npz)")
+    p.add_argument("--update-readme", metavar="README", nargs="?", const="README.md", default=None,
+                   help="also write the held-out figures into the block 'learn NAME' (NAME: the "
+                        "--out file's name without .npz) of README or of the docs/ page beside "
+                        "it that holds it")
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(func=run_learn)
 
@@ -88,23 +89,20 @@ def run_learn(args) -> int:
     for c in compare:   # checked before the fit, not after
         if c is not None and not c.is_file():
             raise BadInput("no such model file", field="compare", value=c)
-    page = Path(args.update_page) if args.update_page else None
-    if page is not None:   # checked before the fit, not after
-        read_with_block(page, *page_markers(out.stem), field="update_page")
+    readme = readme_to_update(args, *page_markers(out.stem))  # checked before the fit, not after
     amm, report = learn(directory, feature_map=args.features, prior=prior, method=args.method,
                         heldout=args.heldout, compare=compare)
-    if page is not None and report["heldout"] is None:
+    if readme is not None and report["heldout"] is None:
         raise BadInput("no held-out trials (--heldout 0): no figures for the page",
-                       field="update_page", value=page)
+                       field="update_readme", value=readme)
     save_model(out, amm, provenance(report))
-    if page is not None:
+    if readme is not None:
         command = shlex.join(["commplan-study", "learn", args.directory, "--out", args.out,
                               "--features", args.features, "--heldout", str(args.heldout),
                               *(a for c in args.compare for a in ("--compare", c))])
-        write_text(page, replace_block(read_with_block(page, *page_markers(out.stem),
-                                                       field="update_page"),
-                                       *page_markers(out.stem), page_block(report, command),
-                                       field="update_page", value=page))
+        home, text = block_home(readme, *page_markers(out.stem), field="update_readme")
+        write_text(home, replace_block(text, *page_markers(out.stem), page_block(report, command),
+                                       field="update_readme", value=home))
     payload = {**report, "model": str(out)}
     tr, st = report["training"], report["settings"]
     lines = [f"interim model ({st['feature_map']} features, {tr['method']}, prior alpha "
@@ -141,8 +139,8 @@ def _cell(v) -> str:
 
 
 def page_markers(name: str) -> tuple[str, str]:
-    """The page lines between which `learn --out NAME.npz --update-page PAGE` writes its figures."""
-    return (f"<!-- learn {name}: begin (written by `commplan-study learn --update-page`) -->",
+    """The lines between which `learn --out NAME.npz --update-readme` writes its figures."""
+    return (f"<!-- learn {name}: begin (written by `commplan-study learn --update-readme`) -->",
             f"<!-- learn {name}: end -->")
 
 
