@@ -22,7 +22,7 @@ def add_parser(sub) -> None:
     _common(p)
     p.add_argument("--update-readme", metavar="README", nargs="?", const="README.md", default=None,
                    help="copy the results into docs/ beside README (default ./README.md) and "
-                        "replace its results block")
+                        "replace the results block (in README or the docs/ page holding it)")
     p.set_defaults(func=run_replicate)
 
     p = sub.add_parser("demo", help="a small version of `replicate`: 6 simulated participants "
@@ -43,8 +43,8 @@ def add_parser(sub) -> None:
     p.add_argument("--out", metavar="DIR", default=None,
                    help="where to write power.json and power.png (default STUDY/results/)")
     p.add_argument("--update-readme", metavar="README", nargs="?", const="README.md", default=None,
-                   help="also write the table and figure into docs/ and into README's block "
-                        "'power'")
+                   help="also write the table and figure into docs/ and into the block 'power' "
+                        "(in README or the docs/ page holding it)")
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(func=run_power)
 

@@ -28,8 +28,9 @@ def add_parser(sub) -> None:
     p.add_argument("--figure", default="sweep.png",
                    help="the PNG to write, and beside it the result as .json (default sweep.png)")
     p.add_argument("--update-readme", metavar="README", nargs="?", const="README.md", default=None,
-                   help="also write the table and figure into docs/ and into README's block "
-                        "'sweep NAME' (NAME: the figure's file name without .png)")
+                   help="also write the table and figure into docs/ and into the block "
+                        "'sweep NAME' (NAME: the figure's file name without .png), in README or "
+                        "the docs/ page holding it")
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(func=run_sweep_command)
 
