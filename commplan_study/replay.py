@@ -581,13 +581,13 @@ def _rerun_cli() -> str:
     return os.environ.get("RERUN_CLI_PATH", str(exe))
 
 
-def check_save_path(out: Path, n_logs: int) -> None:
-    """`out` can take the recordings of `n_logs` logs: an .rrd file for one, a directory for
-    several (BadInput naming the field `save` if not)."""
+def check_save_path(out: Path, n_logs: int, overwrite: bool = False) -> None:
+    """`out` can take the recordings of `n_logs` logs: an .rrd file for one (not an existing one
+    unless `overwrite`), a directory for several (BadInput naming the field `save` if not)."""
     if n_logs == 1:
         if out.suffix != ".rrd":
             raise BadInput("expected a file name ending in .rrd", field="save", value=out)
-        check_output_file(out, ".rrd", field="save")
+        check_output_file(out, ".rrd", field="save", overwrite=overwrite)
         return
     if out.suffix == ".rrd":
         raise BadInput(f"{n_logs} logs are saved one .rrd per trial, so --save takes a directory "
@@ -601,11 +601,19 @@ def check_save_path(out: Path, n_logs: int) -> None:
         raise BadInput(f"directory {parent} is not writable", field="save", value=out)
 
 
-def save_rrd(logs: list[TrialLog], out: str | os.PathLike) -> list[Path]:
+def save_rrd(logs: list[TrialLog], out: str | os.PathLike, overwrite: bool = False) -> list[Path]:
     """One log: the .rrd `out`. Several: `out`/<recording id>.rrd, one per trial, each with the
     default blueprint. Written atomically: every file appears complete, or none does."""
     out = Path(out)
-    check_save_path(out, len(logs))
+    check_save_path(out, len(logs), overwrite)
+    try:
+        return _save_rrd(logs, out)
+    except OSError as exc:   # a directory that says writable and is not (/proc), a full disk
+        raise BadInput(f"cannot write there ({exc.strerror or exc})", field="save",
+                       value=out) from None
+
+
+def _save_rrd(logs: list[TrialLog], out: Path) -> list[Path]:
     names = unique_names(logs)
     targets = [out] if len(logs) == 1 else [out / f"{recording_id(n)}.rrd" for n in names]
     taken = [t for t in targets if t.exists()] if len(logs) > 1 else []

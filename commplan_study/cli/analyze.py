@@ -104,7 +104,9 @@ def run(args: argparse.Namespace) -> int:
             lines += mixed_tables.report_lines(res)[1:]
             sys.stdout.write("".join(w + "\n" for line in lines
                                      for w in text.wrap(line, width)))
-    print(f"wrote {', '.join(files)} to {out}", file=sys.stderr)
+    # wrapped as the report is: at COLUMNS=80 the list of files was one 250-character line
+    said = f"wrote {len(files)} files to {out}: {', '.join(files)}"
+    print("\n".join(text.wrap(said, shutil.get_terminal_size().columns)), file=sys.stderr)
     return 0
 
 

@@ -10,6 +10,7 @@ import json
 import sys
 
 from commplan_study.cli.args import nonneg_int, positive_int
+from commplan_study.design import BUILTIN
 from commplan_study.errors import BadInput, require_extra
 
 
@@ -18,8 +19,14 @@ def _log(msg: str) -> None:
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("bench", help="benchmarks of the planner or the study runner")
-    p.add_argument("what", choices=["planner", "study", "solver"], help="which benchmark to run")
+    bench = sub.add_parser("bench", help="benchmarks of the planner, the study runner or the solver",
+                           description="`bench planner`, `bench study` or `bench solver`; each "
+                                       "has its own --help with its own flags.")
+    which = bench.add_subparsers(dest="what", required=True, metavar="planner|study|solver",
+                                 parser_class=type(bench), help="which benchmark to run")
+
+    p = which.add_parser("planner", help="decision latency and each policy's shared reward, "
+                                         "against simulated people")
     p.add_argument("--trials", type=positive_int, default=6,
                    help="paired trials per policy for the quality figures (default 6)")
     p.add_argument("--time-budget", type=float, default=0.3,
@@ -37,17 +44,33 @@ def add_parser(sub) -> None:
                    help="paired trials of the pomdp_py side-by-side (needs the `bench` extra; "
                         "default 3 when it is installed, else skipped; 0 skips it)")
     p.add_argument("--protocol", default=None,
-                   help="protocol: `bench study` runs it (default quick); `bench planner` takes "
-                        "its task, communication and population (default hri2020)")
-    p.add_argument("--runs-tag", type=nonneg_int, default=120,
-                   help="`bench solver`: runs of Tag (default 120)")
+                   help=f"whose task, communication and population: a file or a built-in name "
+                        f"({', '.join(BUILTIN)}; default hri2020)")
+    _seed_json(p)
+
+    p = which.add_parser("study", help="the study runner's throughput and overhead, with 1 and 2 "
+                                       "workers")
+    p.add_argument("--protocol", default=None, help=f"the protocol it runs: a file or a built-in name "
+                                    f"({', '.join(BUILTIN)}; default quick)")
+    _seed_json(p, seed=False)
+
+    p = which.add_parser("solver", help="our DESPOT beside the C++ reference on Tag and "
+                                        "RockSample(7,8)")
+    p.add_argument("--time-budget", type=float, default=0.3,
+                   help="seconds per move (default 0.3)")
+    p.add_argument("--runs-tag", type=nonneg_int, default=120, help="runs of Tag (default 120)")
     p.add_argument("--runs-rocksample", type=nonneg_int, default=50,
-                   help="`bench solver`: runs of RockSample(7,8) (default 50)")
+                   help="runs of RockSample(7,8) (default 50)")
     p.add_argument("--reference", default=None,
-                   help="`bench solver`: the run script of a local build of the C++ reference "
-                        "DESPOT (AdaCompNUS/despot; default: $COMMPLAN_DESPOT_REF)")
-    p.add_argument("--seed", type=nonneg_int, default=0,
-                   help="seed of the benchmark's participants and trials (default 0)")
+                   help="the run script of a local build of the C++ reference DESPOT "
+                        "(AdaCompNUS/despot; default: $COMMPLAN_DESPOT_REF)")
+    _seed_json(p)
+
+
+def _seed_json(p, seed: bool = True) -> None:
+    if seed:
+        p.add_argument("--seed", type=nonneg_int, default=0,
+                       help="seed of the benchmark's participants and trials (default 0)")
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(func=run)
 

@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from commplan_study.design import BUILTIN
 from commplan_study.errors import BadInput, read_input
 
 
@@ -20,7 +21,7 @@ def add_parser(subparsers) -> None:
                     "headings. Its last line is a block that `analyze STUDY --prereg FILE` "
                     "reads to report the deviations from it.")
     p.add_argument("protocol", metavar="PROTOCOL",
-                   help="a protocol TOML file or a built-in name (hri2020, quick, demo, ...)")
+                   help=f"a protocol TOML file or a built-in name ({', '.join(BUILTIN)})")
     p.add_argument("--power", metavar="POWER.json",
                    help="the JSON of `commplan-study power STUDY --json` (the sample size "
                         "rationale)")

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import argparse
 import ipaddress
+import os
 import sys
 import time
 from pathlib import Path
 
 from commplan_study.cli.args import port
 from commplan_study.cli.output import emit
+from commplan_study.errors import BadInput
 
 
 def host(text: str) -> str:
@@ -45,6 +47,8 @@ def add_parser(sub) -> None:
     p.add_argument("--web-port", type=port, default=9090, help="web viewer port of --serve (default 9090)")
     p.add_argument("--no-browser", dest="open_browser", action="store_false",
                    help="with --serve: do not open a browser")
+    p.add_argument("--overwrite", action="store_true",
+                   help="with --save: replace an existing .rrd file")
     p.add_argument("--json", action="store_true",
                    help="print what was written or served as one JSON document on stdout")
     p.set_defaults(func=run)
@@ -55,11 +59,23 @@ def _emit(args, payload: dict, lines: list[str]) -> None:
     sys.stdout.flush()  # --serve keeps running: a pipe must see the URLs now
 
 
+def _need_display() -> None:
+    """The native viewer needs a display: without one (a server, ssh, CI) say what works instead,
+    rather than the viewer's own windowing (winit) errors. A viewer of one's own
+    (RERUN_CLI_PATH) may need none: it is started as asked."""
+    if (sys.platform.startswith("linux") and not os.environ.get("RERUN_CLI_PATH")
+            and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))):
+        raise BadInput("no display for the Rerun viewer (neither DISPLAY nor WAYLAND_DISPLAY is "
+                       "set): use --save F.rrd, or --serve to open it in a browser")
+
+
 def run(args) -> int:
     from commplan_study import replay
 
-    if args.save:
-        replay.check_save_path(Path(args.save), len(args.logs))  # before the (possibly long) reading
+    if args.save:   # before the (possibly long) reading
+        replay.check_save_path(Path(args.save), len(args.logs), args.overwrite)
+    if not (args.save or args.serve or args.connect):
+        _need_display()
     if args.serve or not (args.save or args.connect):
         replay.warn_if_exposed(args.host)
     t0 = time.perf_counter()
@@ -67,7 +83,7 @@ def run(args) -> int:
     names = replay.unique_names(logs)
     recordings = replay.describe(logs, names)
     if args.save:
-        files = replay.save_rrd(logs, args.save)
+        files = replay.save_rrd(logs, args.save, args.overwrite)
         n = sum(len(log.records) for log in logs)
         _emit(args, {"saved": [str(f) for f in files], "recordings": recordings},
               [f"wrote {f}" for f in files]

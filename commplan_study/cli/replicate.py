@@ -9,6 +9,7 @@ from pathlib import Path
 
 from commplan_study.cli.args import int_at_least, positive_int
 from commplan_study.cli.output import emit
+from commplan_study.design import BUILTIN
 from commplan_study.errors import BadInput
 from commplan_study.vocabulary import DEMO_PROTOCOL
 
@@ -17,7 +18,8 @@ def add_parser(sub) -> None:
     p = sub.add_parser("replicate", help="the paper's study end to end: demonstrations, model, "
                                          "study, analysis, replay, results page (resumable)")
     p.add_argument("--protocol", default="hri2020",
-                   help="protocol TOML file or built-in name (default hri2020)")
+                   help=f"protocol TOML file or built-in name ({', '.join(BUILTIN)}; "
+                        "default hri2020)")
     p.add_argument("--out", default="replication", help="output directory (default ./replication)")
     _common(p)
     p.add_argument("--update-readme", metavar="README", nargs="?", const="README.md", default=None,

@@ -74,14 +74,20 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run_status)
 
 
-def _load(args):
-    """The protocol, with a warning on stderr when its participants leave the design unbalanced."""
+def _load(args, study: str | None = None):
+    """The protocol, with a warning on stderr when its participants leave the design unbalanced:
+    when the design is made (`schedule`, a new `study`, or --participants), not again on every
+    command that resumes a study already planned."""
+    from pathlib import Path
+
     from commplan_study.design.protocol import load_protocol
     from commplan_study.design.schedule import balance_warning
+    from commplan_study.runner.manifest import MANIFEST
 
     protocol = load_protocol(args.protocol)  # before anything is created: bad input leaves no STUDY
+    planned = study is not None and (Path(study) / MANIFEST).is_file()
     warning = balance_warning(protocol.study, args.participants or protocol.study.participants)
-    if warning:
+    if warning and (not planned or args.participants):
         print(f"warning: {warning}", file=sys.stderr)
     return protocol
 
@@ -107,7 +113,7 @@ def run_run(args) -> int:
 
     if args.dask:   # the missing extra is the one thing to say, before any other line
         require_extra("distributed", "dask", "a Dask scheduler")
-    protocol = _load(args)
+    protocol = _load(args, args.out)
     r = run_study(protocol, args.out, workers=args.workers, dask=args.dask,
                   participants=args.participants, progress=True)
     if r["ran_now"] == 0 and r["failed"] == 0 and r["completed"] == r["planned"]:

@@ -10,12 +10,13 @@ from pathlib import Path
 
 from commplan_study.cli.args import nonneg_int, positive_int, setting_values
 from commplan_study.cli.output import emit
+from commplan_study.design import BUILTIN
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("sweep", help="paired trials of Silent, Hand-crafted and CommPlan at each "
                                      "setting of a grid, on the protocol's pilot population")
-    p.add_argument("protocol", help="a protocol file or a built-in protocol (hri2020, quick)")
+    p.add_argument("protocol", help=f"a protocol file or a built-in name ({', '.join(BUILTIN)})")
     p.add_argument("--set", dest="sets", action="append", type=setting_values, required=True,
                    metavar="SECTION.FIELD=a,b,c",
                    help="values of a population parameter (a fixed value each), population.preset "
@@ -35,7 +36,7 @@ def add_parser(sub) -> None:
 
     p = sub.add_parser("headroom", help="her own pace, each condition's steps above it and its "
                                         "conflicts, on the protocol's pilot population")
-    p.add_argument("protocol", help="a protocol file or a built-in protocol (hri2020, quick)")
+    p.add_argument("protocol", help=f"a protocol file or a built-in name ({', '.join(BUILTIN)})")
     p.add_argument("--set", dest="sets", action="append", type=setting_values, default=[],
                    metavar="SECTION.FIELD=a,b",
                    help="as sweep's --set (e.g. planner.budget.trials=40); a table per point")
@@ -49,7 +50,8 @@ def add_parser(sub) -> None:
 
     p = sub.add_parser("calibrate", help="fit the protocol's conflict parameter on the paper's "
                                          "Silent row, on the pilot population")
-    p.add_argument("protocol", help="a protocol file or a built-in protocol with a [calibration] table")
+    p.add_argument("protocol", help=f"a protocol file or a built-in name ({', '.join(BUILTIN)}) with a "
+                        "[calibration] table")
     p.add_argument("--out", default=None,
                    help="the calibrated protocol to write (default: the protocol file itself)")
     p.add_argument("--pilot-seed", type=nonneg_int, default=None,

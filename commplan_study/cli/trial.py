@@ -10,6 +10,7 @@ from pathlib import Path
 
 from commplan_study.cli.args import nonneg_int, positive_int
 from commplan_study.cli.output import emit
+from commplan_study.design import BUILTIN
 
 # the library is imported by each command when it runs, so that a command pays only for its own
 
@@ -26,7 +27,8 @@ def add_parser(sub) -> None:
     p.add_argument("--out", required=True, help="the MCAP log to write (a new file)")
     p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     p.add_argument("--protocol", default="hri2020",
-                   help="whose population, task, communication and planner settings (default hri2020)")
+                   help=f"whose population, task, communication and planner settings: a file or "
+                        f"a built-in name ({', '.join(BUILTIN)}; default hri2020)")
     p.add_argument("--participant", type=positive_int, default=1,
                    help="index k of the simulated participant in the protocol's population (default 1)")
     p.add_argument("--study-seed", type=nonneg_int, default=0,
@@ -43,7 +45,10 @@ def add_parser(sub) -> None:
     p = sub.add_parser("inspect", help="read a trial log: metadata, summary, completeness "
                                        "(exit status 0 complete, 1 incomplete, 2 not a trial log)")
     p.add_argument("log", help="an MCAP trial log")
-    p.add_argument("--json", action="store_true", help="one JSON document on stdout")
+    p.add_argument("--dialogue", action="store_true",
+                   help="also print every utterance: step, time, speaker and message")
+    p.add_argument("--json", action="store_true", help="one JSON document on stdout (full "
+                                                       "precision; with --dialogue, `dialogue`)")
     p.set_defaults(func=run_inspect)
 
 
@@ -103,7 +108,7 @@ def one_trial(condition: str | None, seed: int, out: Path, *, participant: int =
              f"tables on a first run)")
     task = models.default_task(proto.task_params())
     comm_model = models.default_comm(proto.comm_params())
-    model = model if model is not None else proto.model_path()
+    model = model if model is not None else proto.require_model()
     check_not_demonstrators(model, study_seed, [participant], "--study-seed/--participant")
     settings = proto.robot_settings()
     policy = make_policy(condition, task, comm_model, settings, model_path=model)
@@ -151,12 +156,34 @@ def run_inspect(args) -> int:
     lines = [f"{log.path}: {state}, {len(log.records)} steps, {len(log.utterances)} utterances"]
     lines += [f"  problem: {p}" for p in log.problems]
     if log.summary:
-        lines += [f"{k:>16}: {timing_text(v) if k == 'timing' else v}"
+        lines += [f"{k:>16}: {timing_text(v) if k == 'timing' else _shown(v)}"
                   for k, v in log.summary.items()]
     if log.events:   # a live trial's pauses and reloads
         lines.append(f"{'events':>16}: " + ", ".join(
             f"{e['kind']} at step {e['step']}" for e in log.events))
     for k in ("study", "participant", "condition", "repetition", "seed", "human_source"):
         lines.append(f"{k:>16}: {log.metadata.get(k)}")
+    if args.dialogue:
+        dialogue = dialogue_rows(log)
+        payload["dialogue"] = dialogue
+        lines.append(f"{'dialogue':>16}: {len(dialogue)} utterance(s)")
+        lines += [f"  step {d['step']:>4}  {d['t_s']:7.1f} s  {d['speaker']:<6} {d['message']}"
+                  for d in dialogue]
     emit(args, payload, lines)
     return 0 if log.complete else 1   # scripts can tell a complete log from a partial one
+
+
+def _shown(value):
+    """A summary value as the text lines show it: a float to 2 decimals (--json has it whole)."""
+    return f"{value:.2f}" if isinstance(value, float) else value
+
+
+def dialogue_rows(log) -> list[dict]:
+    """Every utterance of a log (`/commplan/comm`, foxglove.Log): its step (from its time and the
+    timestep), time, speaker and message, in order."""
+    out = []
+    for u in log.utterances:
+        t_s = u["timestamp"]["sec"] + u["timestamp"]["nsec"] / 1e9
+        out.append({"step": int(round(t_s / log.timestep_s)), "t_s": round(t_s, 3),
+                    "speaker": u.get("name", ""), "message": u.get("message", "")})
+    return out

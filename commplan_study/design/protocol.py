@@ -340,6 +340,16 @@ class Protocol:
         # normalised: "../model/x.npz" from a study folder not created yet still names the file
         return None if m is None else Path(os.path.normpath(self.path.parent / m))
 
+    def require_model(self) -> Path | None:
+        """`model_path`, which must exist now (a trial is about to use it): BadInput naming the
+        protocol, the field and the path resolved, if not."""
+        path = self.model_path()
+        if path is not None and not path.is_file():
+            raise BadInput(f"{self.path}: field human_model.model: no such model file "
+                           f"{path.resolve()} (given {self.settings.human_model.model!r}, "
+                           "relative to the protocol's folder)")
+        return path
+
     def task_params(self) -> TaskParams:
         t = self.settings.task
         return TaskParams(timestep_s=t.timestep_s, steps_per_waypoint=t.steps_per_waypoint)

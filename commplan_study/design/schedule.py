@@ -116,9 +116,17 @@ def balance_warning(study, n: int) -> str | None:
     if n % rows == 0:
         return None
     more, fewer = n % rows, rows - n % rows
-    return (f"{n} participants do not fill whole Williams blocks of {rows} orders: {more} "
-            f"order(s) have {n // rows + 1} participants and {fewer} have {n // rows}; a multiple "
-            f"of {rows} balances order and carry-over")
+
+    def people(k: int) -> str:
+        return f"{k} participant" + ("" if k == 1 else "s")
+
+    def orders(k: int) -> str:
+        return f"{k} order" + ("" if k == 1 else "s")
+
+    return (f"{people(n)} do not fill whole Williams blocks of {rows} orders: {orders(more)} "
+            f"{'has' if more == 1 else 'have'} {people(n // rows + 1)} and {orders(fewer)} "
+            f"{'has' if fewer == 1 else 'have'} {people(n // rows)}; a multiple of {rows} "
+            "balances order and carry-over")
 
 
 def make_schedule(study, n_participants: int | None = None) -> list[list[PlannedTrial]]:

@@ -198,7 +198,7 @@ def open_study(protocol: Protocol, out: str | os.PathLike, *, participants: int 
     previous driver's death. A different protocol is refused; `participants` above the study's
     count extends it (earlier participants' rows unchanged)."""
     root = Path(out)
-    model = protocol.model_path()
+    model = protocol.require_model()
     # before anything is created: the model must exist, and must not have learned from these people
     check_not_demonstrators(model, protocol.study.seed,
                             range(1, (participants or protocol.study.participants) + 1),

@@ -1,0 +1,142 @@
+"""Issue 29's smaller items (a newcomer's path): help texts, `bench` per benchmark, `replay`'s
+output and display, `inspect`'s rounding and dialogue, a missing model file, the Williams
+warning, `demo --out` on someone's folder, the 'wrote ...' line at 80 columns."""
+
+from __future__ import annotations
+
+import argparse
+import re
+
+import pytest
+
+from commplan_study.cli import build_parser, main
+from commplan_study.design import BUILTIN
+from commplan_study.design.schedule import balance_warning
+from test_protocol import tiny_text
+from test_trial_log import AskingGreedy, logged_trial
+
+
+def _subparsers(parser):
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield name, sub
+                for inner, deeper in _subparsers(sub):
+                    yield f"{name} {inner}", deeper
+
+
+def test_every_protocol_argument_names_every_built_in_protocol():
+    """'built-in name: hri2020, quick' named 2 of the 5."""
+    seen = []
+    for name, sub in _subparsers(build_parser()):
+        for a in sub._actions:
+            if a.dest == "protocol" and a.help and name not in ("demo",):
+                seen.append(name)
+                assert all(b in a.help for b in BUILTIN), (name, a.help)
+    assert {"trial", "run", "schedule", "sweep", "prereg", "replicate", "bench planner"} <= set(seen)
+
+
+def test_bench_help_is_per_benchmark():
+    """`bench --help` listed the flags of three benchmarks as one."""
+    subs = dict(_subparsers(build_parser()))
+    flags = {name: {o for a in subs[f"bench {name}"]._actions for o in a.option_strings}
+             for name in ("planner", "study", "solver")}
+    assert "--runs-tag" in flags["solver"] and "--runs-tag" not in flags["planner"]
+    assert "--pomdp-py-trials" in flags["planner"] and "--pomdp-py-trials" not in flags["solver"]
+    assert flags["study"] == {"-h", "--help", "--protocol", "--json"}
+    with pytest.raises(SystemExit) as e:
+        build_parser().parse_args(["bench", "solver", "--trials", "3"])
+    assert e.value.code == 2
+
+
+@pytest.fixture(scope="module")
+def talking_log(tmp_path_factory, task, comm_model):
+    path = tmp_path_factory.mktemp("nc") / "talk.mcap"
+    logged_trial(task, comm_model, path, seed=3, policy=AskingGreedy(task))
+    return path
+
+
+def test_replay_save_refuses_to_overwrite_and_an_unwritable_place_is_one_line(
+        talking_log, tmp_path, capsys, monkeypatch):
+    existing = tmp_path / "x.rrd"
+    existing.write_bytes(b"kept")
+    assert main(["replay", str(talking_log), "--save", str(existing)]) == 2
+    assert "already exists; not overwritten" in capsys.readouterr().err
+    assert existing.read_bytes() == b"kept"
+    assert main(["replay", str(talking_log), "--save", "/proc/x.rrd"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--save /proc/x.rrd: cannot write there" in err[0]
+    # no display (a server, ssh): one line saying what works, not the viewer's winit errors
+    for name in ("DISPLAY", "WAYLAND_DISPLAY", "RERUN_CLI_PATH"):
+        monkeypatch.delenv(name, raising=False)
+    assert main(["replay", str(talking_log)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no display for the Rerun viewer" in err[0] and "--save" in err[0]
+
+
+def test_inspect_rounds_its_lines_and_shows_the_dialogue(talking_log, capsys):
+    from commplan_study.log import read_trial
+
+    log = read_trial(talking_log)
+    assert main(["inspect", str(talking_log), "--dialogue"]) == 0
+    out = capsys.readouterr().out
+    reward = re.search(r"shared_reward: (\S+)", out).group(1)
+    assert reward == f"{log.summary['shared_reward']:.2f}"   # not -275.87298334620743
+    said = [line for line in out.splitlines() if line.startswith("  step ")]
+    assert len(said) == len(log.utterances) > 0
+    first = log.utterances[0]
+    assert said[0].endswith(first["message"]) and first["name"] in said[0]
+    import json
+
+    assert main(["inspect", str(talking_log), "--dialogue", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert [d["message"] for d in doc["dialogue"]] == [u["message"] for u in log.utterances]
+    assert doc["summary"]["shared_reward"] == log.summary["shared_reward"]   # full precision
+
+
+def test_a_missing_model_file_names_the_protocol_the_field_and_the_resolved_path(tmp_path, capsys):
+    text = tiny_text(participants=2, repetitions=1)
+    text = text.replace("[human_model]\n", '[human_model]\nmodel = "../models/none.npz"\n', 1)
+    proto = tmp_path / "p" / "p.toml"
+    proto.parent.mkdir()
+    proto.write_text(text)
+    assert main(["run", str(proto), "--out", str(tmp_path / "S")]) == 2
+    err = capsys.readouterr().err
+    assert f"{proto}: field human_model.model: no such model file {tmp_path / 'models' / 'none.npz'}" in err
+    assert not (tmp_path / "S").exists()
+
+
+def test_the_williams_warning_counts_right_and_is_said_when_the_design_is_made(tmp_path, capsys):
+    said = balance_warning(type("S", (), {"counterbalancing": "williams",
+                                          "conditions": ["a", "b", "c"]})(), 7)
+    assert "1 order has 2 participants and 5 orders have 1 participant;" in said
+    proto = tmp_path / "p.toml"
+    proto.write_text(tiny_text(participants=3, repetitions=1))
+    out = tmp_path / "S"
+    assert main(["run", str(proto), "--out", str(out), "--workers", "1"]) == 0
+    assert "warning: 3 participants do not fill" in capsys.readouterr().err
+    assert main(["run", str(proto), "--out", str(out), "--workers", "1"]) == 0   # resumed
+    assert "do not fill" not in capsys.readouterr().err
+
+
+def test_demo_refuses_an_unrelated_non_empty_directory(tmp_path, capsys):
+    """`run` refused it; `demo --out` wrote its stages into it."""
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "thesis.tex").write_text("mine")
+    assert main(["demo", "--out", str(mine)]) == 2
+    err = capsys.readouterr().err
+    assert "is not a replicate/demo output" in err and "thesis.tex" in err
+    assert sorted(p.name for p in mine.iterdir()) == ["thesis.tex"]
+
+
+def test_the_wrote_line_is_wrapped_to_columns(tmp_path, capsys, monkeypatch):
+    from test_analysis_cli import paper_like_csv
+
+    csv = paper_like_csv(tmp_path / "t.csv")
+    monkeypatch.setenv("COLUMNS", "80")
+    assert main(["analyze", str(csv), "--no-order-check"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    wrote = [i for i, line in enumerate(err) if line.startswith("wrote ")]
+    assert wrote and all(len(line) <= 80 for line in err[wrote[0]:]), err
+    assert "table1.tex" in " ".join(err[wrote[0]:])
