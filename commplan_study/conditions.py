@@ -25,6 +25,13 @@ from planner.solver.despot import Despot
 
 
 
+def check_condition(condition: str) -> None:
+    """BadInput unless `condition` is one a trial can run (before any slow work)."""
+    if condition not in CONDITIONS:
+        raise BadInput(f"unknown condition {condition!r}; expected one of {', '.join(CONDITIONS)}",
+                       field="condition")
+
+
 def make_policy(condition: str, task: KitchenTask, comm_model: comm.CommModel,
                 settings: RobotSettings | Mapping | None = None, human_model=None,
                 model_path=None) -> Policy:
@@ -34,9 +41,7 @@ def make_policy(condition: str, task: KitchenTask, comm_model: comm.CommModel,
     compliance and response of `settings.human_model`)."""
     if condition == "greedy":
         return GreedyNoComm(task)
-    if condition not in CONDITIONS:
-        raise BadInput(f"unknown condition {condition!r}; expected one of {', '.join(CONDITIONS)}",
-                       field="condition")
+    check_condition(condition)
     cfg = settings if isinstance(settings, RobotSettings) else RobotSettings.from_record(settings or {})
     if human_model is None:
         human_model = default_human_model(cfg.human_model,

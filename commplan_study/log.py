@@ -53,25 +53,36 @@ STEP_SCHEMA = {
     "required": ["step", "t_s", "state", "next_state", "human", "robot", "comm_state", "belief",
                  "reward", "collision", "safety_stop", "terminated", "planner"],
     "properties": {
-        "step": {"type": "integer"},
-        "t_s": _NUM,
+        "step": {"type": "integer", "description": "0, 1, ...: the timestep"},
+        "t_s": {**_NUM, "description": "ideal task time, step x timestep (s)"},
         "state": {"type": "object", "description": "task state when the step began (planner.task)"},
-        "next_state": {"type": "integer"},
+        "next_state": {"type": "integer", "description": "the MMDP state index after the step"},
         "human": {"type": "object", "properties": {
-            "action": {"type": "string"}, "utterance": _STR_OR_NULL, "subgoal": _STR_OR_NULL,
+            "action": {"type": "string", "description": "a_H"},
+            "utterance": {**_STR_OR_NULL, "description": "a_HC: what she said, if anything"},
+            "subgoal": {**_STR_OR_NULL, "description": "the true x_H when known (simulated)"},
             "activity": {"enum": ["moving", "working", "idle"]}}},
         "robot": {"type": "object", "properties": {
-            "action": {"type": "string"}, "message": _STR_OR_NULL,
+            "action": {"type": "string", "description": "a_R"},
+            "message": {**_STR_OR_NULL, "description": "a_RC: what the robot said, if anything"},
             "activity": {"enum": ["moving", "pouring", "refilling", "idle"]}}},
-        "comm_state": {"type": "object"},
-        "belief": {"type": ["object", "null"], "additionalProperties": _NUM},
-        "reward": {"type": "object", "properties": {"task": _NUM, "comm": _NUM, "total": _NUM,
-                                                    "commitment": _NUM}},
+        "comm_state": {"type": "object", "description": "s_RC after the step"},
+        "belief": {"type": ["object", "null"], "additionalProperties": _NUM,
+                   "description": "the robot's belief over x_H (null: a robot without one)"},
+        "reward": {"type": "object", "properties": {
+            "task": {**_NUM, "description": "-1 a step, -10 a collision"},
+            "comm": {**_NUM, "description": "Eq. 1's cost, with the commitment part"},
+            "total": {**_NUM, "description": "task + comm: the shared reward of the step"},
+            "commitment": {**_NUM, "description": "the commitment bonus or penalty in comm"}}},
         "collision": {"type": "boolean"},
-        "safety_stop": {"type": "boolean"},
+        "safety_stop": {"type": "boolean", "description": "the arm held for her safety"},
+        "occlusion_stop": {"type": "boolean", "description": "the arm held because the sensing "
+                           "lost her hand (absent in older logs)"},
         "terminated": {"type": "boolean", "description": "all four meals done"},
         "truncated": {"type": "boolean", "description": "the step limit ended the trial"},
-        "planner": {"type": "object", "properties": {"time_s": _NUM, "effort": _NUM}},
+        "planner": {"type": "object", "properties": {
+            "time_s": {**_NUM, "description": "seconds the decision took"},
+            "effort": {**_NUM, "description": "DESPOT trials of the decision"}}},
         "wall": {"type": "object", "description": "measured wall clock (paced trials only)",
                  "properties": {"t_s": _NUM, "period_s": _NUM}},
     },
@@ -428,3 +439,52 @@ def read_summary(path: str | os.PathLike) -> tuple[dict, dict | None]:
     except Exception:
         log = read_trial(path, verify=False)  # no usable summary section: fall back to a scan
         return log.metadata, log.summary if log.complete else None
+
+
+# --- the schema reference (docs/log-schema.md is this, rendered; a test keeps them equal) -----
+
+SCHEMAS = ((STEP_TOPIC, STEP_SCHEMA), (COMM_TOPIC, FOXGLOVE_LOG_SCHEMA),
+           (EVENT_TOPIC, EVENT_SCHEMA), (SUMMARY_TOPIC, SUMMARY_SCHEMA))
+
+
+def _type_of(spec: dict) -> str:
+    if "enum" in spec:
+        return "one of " + ", ".join(f"`{v}`" for v in spec["enum"])
+    t = spec.get("type", "any")
+    return " or ".join(t) if isinstance(t, list) else t
+
+
+def _field_rows(props: dict, required: set, prefix: str = "") -> list[str]:
+    rows = []
+    for name, spec in props.items():
+        path = f"{prefix}{name}"
+        what = spec.get("description", "")
+        extra = spec.get("additionalProperties")
+        if isinstance(extra, dict):
+            what = (what + "; " if what else "") + f"each value: {_type_of(extra)}"
+        rows.append(f"| `{path}` | {_type_of(spec)} | {'yes' if name in required else ''} "
+                    f"| {what} |")
+        rows += _field_rows(spec.get("properties", {}), set(spec.get("required", [])),
+                            f"{path}.")
+    return rows
+
+
+def schema_reference() -> str:
+    """The log schema's reference (Markdown): every topic's message schema as the writer
+    registers it (the same dicts), each field with its JSON type, whether it is required and
+    what it is; nested objects' fields with dotted names, as the step table's columns."""
+    lines = [f"# Trial log schema v{SCHEMA_VERSION} (MCAP): field reference", "",
+             "Generated from the schemas `commplan_study.log` writes into every log (a test "
+             "checks this file against them, so it cannot drift). JSON types: `number` is a "
+             "float, `integer` an int, `null` absent. The prose of the layout is "
+             "ARCHITECTURE.md's \"Log schema v1\"; `commplan-study export STUDY --format csv` "
+             "writes the steps with these dotted names as columns.", "",
+             "Metadata record `trial` (each value JSON-encoded): schema_version, study, "
+             "participant, condition, repetition, position, training, seed, human_source, "
+             "human, protocol_sha256, planner_settings, package_version, timestep_s, task, "
+             "comm, started_at.", ""]
+    for topic, schema in SCHEMAS:
+        lines += [f"## `{topic}` (schema `{schema['title']}`)", "",
+                  "| field | type | required | description |", "|---|---|---|---|",
+                  *_field_rows(schema["properties"], set(schema.get("required", []))), ""]
+    return "\n".join(lines)

@@ -151,3 +151,39 @@ def test_analyze_of_a_pipeline_output_names_the_study_inside(tmp_path):
     assert result.returncode == 2 and "Traceback" not in result.stderr
     assert len(result.stderr.strip().splitlines()) == 2   # 'reading ...', then the one error
     assert f"the study is {out / 'study'}" in result.stderr
+
+
+def test_export_writes_the_tidy_trial_and_step_tables(study, tmp_path):
+    import pandas as pd
+
+    from commplan_study.log import read_trial, schema_reference
+
+    out = tmp_path / "csv"
+    done = cli("export", study, "--format", "csv", "--out", out)
+    assert done.returncode == 0, done.stderr
+    trials, steps = pd.read_csv(out / "trials.csv"), pd.read_csv(out / "steps.csv")
+    manifest = rows(study)
+    assert len(trials) == len(manifest)
+    assert list(trials["shared_reward"]) == [json.loads(r["summary_json"])["shared_reward"]
+                                             for r in manifest]
+    logs = [read_trial(study / r["log_path"]) for r in manifest]
+    assert len(steps) == sum(len(x.records) for x in logs)
+    first = steps[(steps["participant"] == manifest[0]["participant"])
+                  & (steps["position"] == manifest[0]["position"])]
+    assert first["reward.total"].sum() == pytest.approx(logs[0].summary["shared_reward"])
+    reference = schema_reference()
+    for col in ("reward.total", "human.action", "robot.message", "collision"):
+        assert col in steps.columns and f"| `{col}` |" in reference
+    pytest.importorskip("pyarrow")
+    pq = tmp_path / "pq"
+    assert cli("export", study, "--format", "parquet", "--out", pq).returncode == 0
+    back = pd.read_parquet(pq / "steps.parquet")
+    assert back.shape == steps.shape and list(back["reward.total"]) == list(steps["reward.total"])
+
+
+def test_export_refuses_a_study_whose_logs_are_not_as_recorded(study, tmp_path):
+    copy, bad = damaged_copy(study, tmp_path)
+    done = cli("export", copy, "--format", "csv", "--out", tmp_path / "x")
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert "(and 2 more); `commplan-study verify` names each" in done.stderr
+    assert not (tmp_path / "x").exists()

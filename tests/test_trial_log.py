@@ -332,3 +332,18 @@ def test_garbage_bytes_anywhere_in_a_log_are_damage_not_a_traceback(task, comm_m
     result = run_cli("inspect", str(damaged))
     assert result.returncode == 1 and "Traceback" not in result.stderr
     assert "INCOMPLETE" in result.stdout and str(damaged) in result.stdout
+
+
+def test_the_log_schema_reference_in_docs_is_the_writers_schemas_rendered():
+    """docs/log-schema.md is `log.schema_reference()`: generated from the very schema dicts the
+    writer registers, so it cannot drift (regenerate: python -c "from commplan_study.log import
+    schema_reference; open('docs/log-schema.md', 'w').write(schema_reference())")."""
+    from pathlib import Path
+
+    from commplan_study.log import STEP_SCHEMA, schema_reference
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "log-schema.md").read_text()
+    assert doc == schema_reference()
+    for field in STEP_SCHEMA["required"]:
+        assert f"| `{field}` |" in doc
+    assert "| `reward.total` | number |" in doc and "| `wall.period_s` | number |" in doc

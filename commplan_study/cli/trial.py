@@ -90,7 +90,7 @@ def one_trial(condition: str | None, seed: int, out: Path, *, participant: int =
     population (with its task, communication and planner settings); returns the summary.
     `progress`: lines on stderr as it goes (preparing the robot, then every 30 s)."""
     from commplan_study import models
-    from commplan_study.conditions import make_policy
+    from commplan_study.conditions import check_condition, make_policy
     from commplan_study.design.protocol import load_protocol
     from commplan_study.files import check_output_file
     from commplan_study.humans.simulated import SimulatedHuman
@@ -101,8 +101,10 @@ def one_trial(condition: str | None, seed: int, out: Path, *, participant: int =
 
     condition = condition or "CommPlan"
     check_seed(seed)
+    check_condition(condition)
     proto = load_protocol(protocol)
-    if progress:
+    check_output_file(out, ".mcap", field="out", overwrite=overwrite)
+    if progress:   # after the quick checks: a bad argument is the one line said
         _say(f"trial: {condition}, seed {seed}, participant {participant} of {proto.study.name}: "
              f"preparing the robot (the task model, compiling planner kernels; building bound "
              f"tables on a first run)")
@@ -112,7 +114,6 @@ def one_trial(condition: str | None, seed: int, out: Path, *, participant: int =
     check_not_demonstrators(model, study_seed, [participant], "--study-seed/--participant")
     settings = proto.robot_settings()
     policy = make_policy(condition, task, comm_model, settings, model_path=model)
-    check_output_file(out, ".mcap", field="out", overwrite=overwrite)
     human = SimulatedHuman(task, proto.population().participant(study_seed, participant),
                            comm_model)
     meta = trial_metadata(condition=condition, seed=seed, task=task, comm_model=comm_model,

@@ -71,8 +71,6 @@ def verify(study: str | os.PathLike) -> dict:
     """Every completed trial's log checked against the manifest: `bad` (missing, truncated,
     altered: LogProblem each), `unverified` (completed rows with no sha256 recorded, an older
     study: their logs are read instead and must be complete with the stored summary)."""
-    from commplan_study.log import read_trial, summaries_agree
-
     study = Path(study)
     rows = _rows(study)
     bad, unverified, ok = [], [], 0
@@ -91,6 +89,8 @@ def verify(study: str | os.PathLike) -> dict:
         # no sha256 recorded: the best check left is that the log reads complete and agrees with
         # the manifest's summary
         unverified.append(str(path))
+        from commplan_study.log import read_trial, summaries_agree   # only for these: slow
+
         try:
             log = read_trial(path)
         except BadInput as exc:
