@@ -202,3 +202,31 @@ def test_a_verdict_says_the_direction_and_when_no_test_can_reach_alpha():
     assert h2["verdict"] == "supported" and h2["why"].startswith("CommPlan was 19.5 above Silent")
     assert "no Holm-adjusted" not in h2["why"]
     assert R.smallest_holm_p(_measure(up, 0.001, 0.003, 15)) == pytest.approx(3 * 2 / 2 ** 15)
+
+
+def test_one_results_folder_and_the_page_names_the_studys_protocol_copy_and_its_command(first):
+    """Issue 29 items 7 and 8: the pipeline wrote a cut-down OUT/analysis (no .tex, apa.txt,
+    statistics.*, descriptives.csv) beside the full STUDY/results that `analyze OUT/study`
+    writes; the page gave the built-in protocol file's sha256 (not the study copy's that every
+    log and the manifest carry) and said `replicate` whatever made it."""
+    from commplan_study.log import read_trial
+    from commplan_study.runner.manifest import read_meta
+
+    proto, out, _ = first
+    assert not (out / "analysis").exists()
+    results = R.analysis_dir(out)
+    assert results == out / "study" / "results"
+    for name in ("table1.md", "table1.tex", "statistics.md", "statistics.tex", "statistics.csv",
+                 "descriptives.csv", "apa.txt", "stats.json", "deviations.md", "appendix.md"):
+        assert (results / name).is_file(), name
+    doc = numbers(out)
+    study_sha = read_meta(out / "study")["protocol_sha256"]
+    log = read_trial(next((out / "study" / "logs").rglob("*.mcap")))
+    assert doc["protocol"]["sha256"] == study_sha == log.metadata["protocol_sha256"]
+    assert doc["protocol"]["source_sha256"] != study_sha   # the copy names the learned model
+    page = (out / R.RESULTS_MD).read_text()
+    assert page.startswith("Simulated replication of the paper's study by `commplan-study "
+                           f"replicate`: protocol `{doc['protocol']['name']}` (sha256 "
+                           f"`{study_sha[:12]}`, the study's copy)")
+    assert R.render({**doc, "command": "commplan-study demo"}, "x.png").startswith(
+        "Simulated replication of the paper's study by `commplan-study demo`")
