@@ -64,15 +64,17 @@ def test_every_generated_block_is_where_its_command_writes_it():
     holds it, and each block of the committed pages names the command that writes it."""
     from analysis.power import README_MARKERS
     from commplan_study.benchmarks.sweep import readme_markers
+    from commplan_study.cli.learning import page_markers
     from commplan_study.pipeline import results
 
+    markers = {"sweep": readme_markers, "learn": page_markers}
     found = list(_blocks())
     names = {name for _, name, _, _ in found}
     assert {"results", "power", "sweep intent_share", "sweep mirror", "sweep departures",
             "sweep listening", "sweep effort"} <= names
     for page, name, begin, end in found:
         expected = (results.BEGIN, results.END) if name == "results" else \
-            README_MARKERS if name == "power" else readme_markers(name.split()[1])
+            README_MARKERS if name == "power" else markers[name.split()[0]](name.split()[1])
         assert (begin, end) == expected
         assert block_home(REPO / "README.md", begin, end, field="update_readme")[0] == page
 

@@ -88,9 +88,11 @@ def _recording_warnings(protocol: Protocol, todo: list[PlannedTrial], path: str)
     from commplan_study import models
     from commplan_study.humans.recorded import check_recording, recording_for
 
+    from commplan_study.trial.loop import comm_record
+
     task = models.default_task(protocol.task_params())
-    comm_params = {k: getattr(protocol.comm_params(), k)
-                   for k in protocol.comm_params().__dataclass_fields__}
+    comm_params = comm_record(models.default_comm(protocol.comm_params(),
+                                                  protocol.settings.task.timestep_s))
     # as the log's metadata records them (JSON: tuples become lists)
     task_info, comm_params = json.loads(json.dumps(task.info())), json.loads(json.dumps(comm_params))
     out = []

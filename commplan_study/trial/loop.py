@@ -65,6 +65,12 @@ def run_trial(task: KitchenTask, comm_model: comm.CommModel, policy: Policy, hum
     return summary
 
 
+def comm_record(comm_model: comm.CommModel) -> dict:
+    """The log's `comm` record: Eq. 1's parameters, and the step t_RC is counted in."""
+    return {**{k: getattr(comm_model.params, k) for k in comm_model.params.__dataclass_fields__},
+            "timestep_s": comm_model.timestep_s}
+
+
 def trial_metadata(*, condition: str, seed: int, task: KitchenTask, comm_model: comm.CommModel,
                    human: HumanSource, study: str = "", participant: str = "", repetition: int = 1,
                    position: int = 1, training: bool = False, protocol_sha256: str | None = None,
@@ -86,7 +92,5 @@ def trial_metadata(*, condition: str, seed: int, task: KitchenTask, comm_model: 
         "package_version": __version__,
         "timestep_s": task.params.timestep_s,
         "task": task.info(),
-        # Eq. 1's parameters, and the step t_RC is counted in (the log schema's comm record)
-        "comm": {**{k: getattr(comm_model.params, k) for k in comm_model.params.__dataclass_fields__},
-                 "timestep_s": comm_model.timestep_s},
+        "comm": comm_record(comm_model),
     }
