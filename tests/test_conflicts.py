@@ -8,7 +8,8 @@ import pytest
 from commplan_study.humans.simulated import ParticipantParams, SimulatedHuman
 from commplan_study.trial.env import KitchenEnv
 from planner.kitchen import comm
-from planner.kitchen.task import GO_CUP, HUMAN_WAIT, KitchenTask, TaskParams
+from planner.kitchen.task import (GO_CUP, HUMAN_MOVES, HUMAN_WAIT, N_MEALS, REFILL_TARGET, KitchenTask,
+                                 TaskParams)
 
 
 def _state(task, **want):
@@ -165,3 +166,27 @@ def test_headroom_counts_her_pace_and_the_conflicts(tmp_path, capsys):
     assert h["n"] == 2 and 100 < h["pace_steps"] < silent["steps"] + 5
     assert silent["above_pace"]["mean"] == pytest.approx(silent["steps"] - h["pace_steps"])
     assert set(silent) >= {"collisions", "safety_stops", "occlusion_stops", "commitment_penalties"}
+
+
+@pytest.mark.xfail(strict=True, reason="known flaw, found by the replication (P04 Silent r1, 980 "
+                   "steps): a finished person resting at L5 within reach of the arm at the refill "
+                   "never leaves, so an occlusion stop holds the arm for good; fixed together "
+                   "with the kitchen's recalibration")
+def test_a_finished_person_near_the_refill_does_not_hold_the_arm_for_good(task, comm_model):
+    """All four sandwiches done, she rests at L5 (2, 0), two cells from the end effector at the
+    refill station L6 (2, 2), which still has to refill; her hand is lost on every step near it.
+    The arm holds "until the human leaves" (Appendix D): she must step back within a few steps,
+    as she does when the arm holds for her on her way."""
+    refill = task.target_first_pos[REFILL_TARGET] + task.path_len[REFILL_TARGET] - 1
+    s = _state(task, human_cell=task.landmark_cell["L5"], human_progress=4 * N_MEALS,
+               robot_pos=refill, cups_mask=3, pitcher=0)   # two cups poured, the pitcher empty
+    h = SimulatedHuman(task, ParticipantParams(occlusion=1.0, motion_noise=0.0), comm_model)
+    h.reset(np.random.default_rng(0))
+    here = np.array(task.human_xy(s)).reshape(2)
+    gap = int(np.abs(here - task.robot_xy(s)).sum())
+    steps_away = 0
+    for _ in range(20):
+        a_h, _ = h.act(s, comm_model.initial, comm.NO_MESSAGE)
+        assert h.hand_lost()
+        steps_away += int(np.abs(here + HUMAN_MOVES[a_h] - task.robot_xy(s)).sum()) > gap
+    assert steps_away > 0
