@@ -124,7 +124,7 @@ def run_tune_command(args) -> int:
     sf = result["figures"]
     lines = [f"{result['protocol']}: {result['trials']} trials ({result['completed']} on all "
              f"{result['people']} people, {result['pruned']} pruned, {result['interrupted']} "
-             f"interrupted and rerun), pilot seed {result['pilot_seed']}, "
+             f"interrupted by a kill), pilot seed {result['pilot_seed']}, "
              f"{result['wall_s'] / 60:.1f} min",
              "  best: " + ", ".join(f"{k}={v:.4g}" for k, v in result["best"]["params"].items())
              + f" (trial {result['best']['number']})",
