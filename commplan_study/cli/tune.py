@@ -9,6 +9,7 @@ from pathlib import Path
 
 from commplan_study.cli.args import nonneg_int, positive_int, setting_values
 from commplan_study.cli.output import emit
+from commplan_study.design import BUILTIN
 
 
 def add_parser(sub) -> None:
@@ -20,7 +21,7 @@ def add_parser(sub) -> None:
                     "people (common random numbers); the reported reward stays Eq. 1 with "
                     "[communication]'s values. Rerun the same command to resume a killed search. "
                     "docs/cost_shaping.md says more.")
-    p.add_argument("protocol", help="a protocol file or a built-in protocol (hri2020, quick)")
+    p.add_argument("protocol", help=f"a protocol file or a built-in name ({', '.join(BUILTIN)})")
     p.add_argument("--space", required=True, metavar="FILE",
                    help="TOML: one [parameters.\"FIELD\"] table (low, high, log) per searched field "
                         "of [planner.cost] (or human_model.listen_slowdown)")
