@@ -51,8 +51,11 @@ def signed_rank_effects(d: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.
     ranks = _sps.rankdata(absolute, axis=1) - (n - m)[:, None]
     v_plus = np.where(sample > 0, ranks, 0.0).sum(axis=1)
     v_minus = np.where(sample < 0, ranks, 0.0).sum(axis=1)
-    t = (_sps.rankdata(absolute, method="max", axis=1)
-         - _sps.rankdata(absolute, method="min", axis=1) + 1)
+    t = (
+        _sps.rankdata(absolute, method="max", axis=1)
+        - _sps.rankdata(absolute, method="min", axis=1)
+        + 1
+    )
     tie_sum = np.where(nonzero, t**2 - 1, 0.0).sum(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         sigma = np.sqrt(m * (m + 1) * (2 * m + 1) / 24 - tie_sum / 48)

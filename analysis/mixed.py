@@ -54,10 +54,10 @@ class RemlFit:
 
     names: list[str]
     params: np.ndarray
-    cov: np.ndarray             # covariance of the fixed effects (lme4's vcov)
-    var_group: float            # random-intercept variance (lme4's VarCorr, the group's)
-    scale: float                # residual variance (lme4's sigma^2)
-    llf: float                  # REML log-likelihood (lme4's logLik(REML = TRUE))
+    cov: np.ndarray  # covariance of the fixed effects (lme4's vcov)
+    var_group: float  # random-intercept variance (lme4's VarCorr, the group's)
+    scale: float  # residual variance (lme4's sigma^2)
+    llf: float  # REML log-likelihood (lme4's logLik(REML = TRUE))
     converged: bool
     optimiser: str
     n_obs: int
@@ -95,15 +95,21 @@ def fit_reml(endog, exog, groups, names: list[str]) -> RemlFit:
     if fit is None:
         raise np.linalg.LinAlgError("the mixed model could not be fitted")
     var_group = max(float(np.asarray(fit.cov_re).ravel()[0]), 0.0)  # already times scale
-    return RemlFit(names=list(names), params=np.asarray(fit.fe_params, dtype=float),
-                   cov=gls_cov(exog, np.asarray(groups), var_group, float(fit.scale)),
-                   var_group=var_group, scale=float(fit.scale),
-                   llf=float(fit.llf), converged=bool(fit.converged), optimiser=used,
-                   n_obs=len(endog), n_groups=int(pd.unique(np.asarray(groups)).size))
+    return RemlFit(
+        names=list(names),
+        params=np.asarray(fit.fe_params, dtype=float),
+        cov=gls_cov(exog, np.asarray(groups), var_group, float(fit.scale)),
+        var_group=var_group,
+        scale=float(fit.scale),
+        llf=float(fit.llf),
+        converged=bool(fit.converged),
+        optimiser=used,
+        n_obs=len(endog),
+        n_groups=int(pd.unique(np.asarray(groups)).size),
+    )
 
 
-def gls_cov(exog: np.ndarray, groups: np.ndarray, var_group: float, scale: float
-            ) -> np.ndarray:
+def gls_cov(exog: np.ndarray, groups: np.ndarray, var_group: float, scale: float) -> np.ndarray:
     """``(X' V^-1 X)^-1`` at the estimated variances, lme4's ``vcov``: per group
     ``V_i^-1 = (I - g / (1 + n_i g) J) / scale`` with ``g = var_group / scale``. (statsmodels'
     ``cov_params`` inverts the Hessian over the variances too, which differs from lme4 in the
@@ -122,19 +128,25 @@ def wald(estimate: float, se: float) -> dict:
     z = estimate / se if se > 0 else float("nan")
     q = _sps.norm.ppf(0.5 + LEVEL / 2)
     p = float(2 * _sps.norm.sf(abs(z))) if np.isfinite(z) else float("nan")
-    return {"estimate": float(estimate), "se": float(se), "z": float(z), "p": p,
-            "ci_low": float(estimate - q * se), "ci_high": float(estimate + q * se)}
+    return {
+        "estimate": float(estimate),
+        "se": float(se),
+        "z": float(z),
+        "p": p,
+        "ci_low": float(estimate - q * se),
+        "ci_high": float(estimate + q * se),
+    }
 
 
 @dataclass
 class LmmResult:
     measure: str
     formula: str
-    dropped: list[str]          # terms the data could not estimate, with why
+    dropped: list[str]  # terms the data could not estimate, with why
     fit: RemlFit
-    fixed: pd.DataFrame         # term, estimate, se, z, p, ci_low, ci_high
-    contrasts: pd.DataFrame     # hypothesis, a, b, estimate, se, z, p, p_holm, ci_low, ci_high
-    means: pd.DataFrame         # condition, estimate (the model-based mean), se, ci_low, ci_high
+    fixed: pd.DataFrame  # term, estimate, se, z, p, ci_low, ci_high
+    contrasts: pd.DataFrame  # hypothesis, a, b, estimate, se, z, p, p_holm, ci_low, ci_high
+    means: pd.DataFrame  # condition, estimate (the model-based mean), se, ci_low, ci_high
     at: dict = field(default_factory=dict)  # where the means are taken (position, repetitions)
 
     @property
@@ -146,24 +158,38 @@ class LmmResult:
         """One line: the optimiser, whether it converged, a boundary fit, the variances."""
         f = self.fit
         state = "converged" if f.converged else "did NOT converge (estimates unreliable)"
-        line = (f"REML fit by {f.optimiser} {state}; participant variance {f.var_group:.4g}, "
-                f"residual variance {f.scale:.4g}, ICC {self.icc:.3f}, REML log-likelihood "
-                f"{f.llf:.2f}; {f.n_obs} trials, {f.n_groups} participants; Wald z tests")
+        line = (
+            f"REML fit by {f.optimiser} {state}; participant variance {f.var_group:.4g}, "
+            f"residual variance {f.scale:.4g}, ICC {self.icc:.3f}, REML log-likelihood "
+            f"{f.llf:.2f}; {f.n_obs} trials, {f.n_groups} participants; Wald z tests"
+        )
         if f.boundary:
-            line += ("; the participant variance is at the boundary (0): the fixed effects "
-                     "are those of OLS")
+            line += (
+                "; the participant variance is at the boundary (0): the fixed effects "
+                "are those of OLS"
+            )
         return line
 
     def to_json(self) -> dict:
         f = self.fit
-        return {"formula": self.formula, "dropped": self.dropped, "n_trials": f.n_obs,
-                "n_participants": f.n_groups, "fixed": self.fixed.to_dict("records"),
-                "contrasts": self.contrasts.to_dict("records"),
-                "means": self.means.to_dict("records"), "means_at": self.at,
-                "variance": {"participant": f.var_group, "residual": f.scale, "icc": self.icc},
-                "reml_loglik": f.llf, "converged": f.converged, "boundary": f.boundary,
-                "optimiser": f.optimiser, "test": "Wald z", "level": LEVEL,
-                "convergence": self.convergence()}
+        return {
+            "formula": self.formula,
+            "dropped": self.dropped,
+            "n_trials": f.n_obs,
+            "n_participants": f.n_groups,
+            "fixed": self.fixed.to_dict("records"),
+            "contrasts": self.contrasts.to_dict("records"),
+            "means": self.means.to_dict("records"),
+            "means_at": self.at,
+            "variance": {"participant": f.var_group, "residual": f.scale, "icc": self.icc},
+            "reml_loglik": f.llf,
+            "converged": f.converged,
+            "boundary": f.boundary,
+            "optimiser": f.optimiser,
+            "test": "Wald z",
+            "level": LEVEL,
+            "convergence": self.convergence(),
+        }
 
 
 def hypotheses(conditions: list[str]) -> dict[str, tuple[str, str]]:
@@ -175,17 +201,23 @@ def hypotheses(conditions: list[str]) -> dict[str, tuple[str, str]]:
     return {f"{last} - {c}": (last, c) for c in conditions[:-1]}
 
 
-def design(table: pd.DataFrame, measure: str, conditions: list[str]
-           ) -> tuple[pd.DataFrame, np.ndarray, list[str], list[str], dict]:
+def design(
+    table: pd.DataFrame, measure: str, conditions: list[str]
+) -> tuple[pd.DataFrame, np.ndarray, list[str], list[str], dict]:
     """The analysed rows, the fixed-effects matrix, its column names, the dropped terms and the
     averaging of the means (``at``)."""
-    cols = ["participant", "condition"] + [c for c in ("repetition", "position")
-                                           if c in table.columns]
-    d = table.loc[table["condition"].isin(conditions), cols + [measure]].dropna(
-        subset=["participant", "condition", measure]).reset_index(drop=True)
+    cols = ["participant", "condition"] + [
+        c for c in ("repetition", "position") if c in table.columns
+    ]
+    d = (
+        table.loc[table["condition"].isin(conditions), cols + [measure]]
+        .dropna(subset=["participant", "condition", measure])
+        .reset_index(drop=True)
+    )
     names = ["(Intercept)"] + [f"condition[{c}]" for c in conditions[1:]]
-    blocks = [np.ones((len(d), 1))] + [(d["condition"] == c).to_numpy(float)[:, None]
-                                       for c in conditions[1:]]
+    blocks = [np.ones((len(d), 1))] + [
+        (d["condition"] == c).to_numpy(float)[:, None] for c in conditions[1:]
+    ]
     dropped, at = [], {}
     reps = sorted(pd.unique(d["repetition"].dropna())) if "repetition" in d else []
     if len(reps) > 1 and d["repetition"].notna().all():
@@ -194,8 +226,9 @@ def design(table: pd.DataFrame, measure: str, conditions: list[str]
             blocks.append((d["repetition"] == r).to_numpy(float)[:, None])
         at["repetition"] = "each repetition weighted equally"
     else:
-        dropped.append("repetition (one repetition)" if "repetition" in d
-                       else "repetition (no column)")
+        dropped.append(
+            "repetition (one repetition)" if "repetition" in d else "repetition (no column)"
+        )
     if "position" in d and d["position"].notna().all() and d["position"].nunique() > 1:
         x = np.column_stack(blocks + [d["position"].to_numpy(float)[:, None]])
         if np.linalg.matrix_rank(x) == x.shape[1]:
@@ -221,7 +254,7 @@ def lmm(table: pd.DataFrame, measure: str, conditions: list[str]) -> LmmResult:
     base = np.zeros(len(names))
     base[0] = 1.0
     reps = [i for i, n in enumerate(names) if n.startswith("repetition[")]
-    base[reps] = 1.0 / (len(reps) + 1)   # the reference repetition weighs as much as each other
+    base[reps] = 1.0 / (len(reps) + 1)  # the reference repetition weighs as much as each other
     if "position" in names:
         base[names.index("position")] = at["position"]
     rows = []
@@ -241,11 +274,23 @@ def lmm(table: pd.DataFrame, measure: str, conditions: list[str]) -> LmmResult:
         rows.append({"hypothesis": name, "a": a, "b": b, **_linear(weights, fit)})
     contrasts = pd.DataFrame(rows)
     contrasts["p_holm"] = stats.holm(contrasts["p"].to_numpy(float))
-    formula = (f"{measure} ~ condition" + "".join(f" + {t}" for t in ("repetition", "position")
-                                                   if any(n.startswith(t) for n in names))
-               + " + (1 | participant)")
-    return LmmResult(measure=measure, formula=formula, dropped=dropped, fit=fit, fixed=fixed,
-                     contrasts=contrasts, means=means, at=at)
+    formula = (
+        f"{measure} ~ condition"
+        + "".join(
+            f" + {t}" for t in ("repetition", "position") if any(n.startswith(t) for n in names)
+        )
+        + " + (1 | participant)"
+    )
+    return LmmResult(
+        measure=measure,
+        formula=formula,
+        dropped=dropped,
+        fit=fit,
+        fixed=fixed,
+        contrasts=contrasts,
+        means=means,
+        at=at,
+    )
 
 
 def _linear(weights: np.ndarray, fit: RemlFit) -> dict:
@@ -255,5 +300,14 @@ def _linear(weights: np.ndarray, fit: RemlFit) -> dict:
     return wald(estimate, se)
 
 
-__all__ = ["fit_reml", "lmm", "hypotheses", "design", "wald", "RemlFit", "LmmResult",
-           "HYPOTHESES", "LEVEL"]
+__all__ = [
+    "fit_reml",
+    "lmm",
+    "hypotheses",
+    "design",
+    "wald",
+    "RemlFit",
+    "LmmResult",
+    "HYPOTHESES",
+    "LEVEL",
+]

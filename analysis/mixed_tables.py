@@ -26,8 +26,10 @@ def fitted(analysis: Analysis) -> dict[str, mixed.LmmResult]:
 def _rows(res: mixed.LmmResult) -> list[tuple[str, str, dict]]:
     """(section, name, estimate) in the order of the tables: fixed effects, contrasts, means."""
     out = [("fixed", r["term"], r) for r in res.fixed.to_dict("records")]
-    out += [("contrast", f"{r['hypothesis']}: {r['a']} - {r['b']}", r)
-            for r in res.contrasts.to_dict("records")]
+    out += [
+        ("contrast", f"{r['hypothesis']}: {r['a']} - {r['b']}", r)
+        for r in res.contrasts.to_dict("records")
+    ]
     out += [("mean", r["condition"], r) for r in res.means.to_dict("records")]
     return out
 
@@ -37,19 +39,26 @@ def sentence(res: mixed.LmmResult) -> str:
     parts = []
     for r in res.contrasts.to_dict("records"):
         name = f" ({r['hypothesis']})" if r["hypothesis"] in mixed.HYPOTHESES else ""
-        parts.append(f"{r['a']} - {r['b']}{name} b = {number(r['estimate'])}, SE = "
-                     f"{number(r['se'])}, {CI} {text.interval(r['ci_low'], r['ci_high'])}, "
-                     f"z = {number(r['z'])}, p {text.p_apa(r['p'])} (Holm p "
-                     f"{text.p_apa(r['p_holm'])})")
-    means = ", ".join(f"{r['condition']} {number(r['estimate'])} "
-                      f"{text.interval(r['ci_low'], r['ci_high'])}"
-                      for r in res.means.to_dict("records"))
+        parts.append(
+            f"{r['a']} - {r['b']}{name} b = {number(r['estimate'])}, SE = "
+            f"{number(r['se'])}, {CI} {text.interval(r['ci_low'], r['ci_high'])}, "
+            f"z = {number(r['z'])}, p {text.p_apa(r['p'])} (Holm p "
+            f"{text.p_apa(r['p_holm'])})"
+        )
+    means = ", ".join(
+        f"{r['condition']} {number(r['estimate'])} {text.interval(r['ci_low'], r['ci_high'])}"
+        for r in res.means.to_dict("records")
+    )
     terms = res.formula.split("~")[1].split("+ (1")[0].strip().replace(" + ", ", ")
-    return (f"{label(res.measure)}: linear mixed model (REML; fixed {terms}; random intercept "
-            f"per participant; {f.n_obs} trials of {f.n_groups} participants): "
-            + "; ".join(parts) + f". Model-based means [{CI}]: {means}. Participant variance "
-            f"{number(f.var_group)}, residual variance {number(f.scale)}"
-            + ("" if f.converged else "; the fit did not converge") + ".")
+    return (
+        f"{label(res.measure)}: linear mixed model (REML; fixed {terms}; random intercept "
+        f"per participant; {f.n_obs} trials of {f.n_groups} participants): "
+        + "; ".join(parts)
+        + f". Model-based means [{CI}]: {means}. Participant variance "
+        f"{number(f.var_group)}, residual variance {number(f.scale)}"
+        + ("" if f.converged else "; the fit did not converge")
+        + "."
+    )
 
 
 def sentences(analysis: Analysis) -> list[str]:
@@ -67,18 +76,31 @@ def markdown(analysis: Analysis) -> str:
         for kind, name, r in _rows(res):
             if kind != section:
                 section = kind
-                heading = {"fixed": "fixed effects", "contrast": "contrasts (Wald)",
-                           "mean": "model-based means"}[kind]
+                heading = {
+                    "fixed": "fixed effects",
+                    "contrast": "contrasts (Wald)",
+                    "mean": "model-based means",
+                }[kind]
                 out.append(f"| *{heading}* | | | | | |")
             z, p = (number(r["z"]), text.p_full(r["p"])) if kind != "mean" else ("", "")
             if kind == "contrast":
                 p += f" (Holm {text.p_full(r['p_holm'])})"
-            out.append(f"| {name} | {number(r['estimate'])} | {number(r['se'])} | {z} | {p} | "
-                       f"{text.interval(r['ci_low'], r['ci_high'])} |")
-        at = "; ".join(f"{k}: {number(v) if isinstance(v, float) else v}"
-                       for k, v in res.at.items())
-        out += ["", f"Means at {at}." if at else "", "", res.convergence() + ".", "",
-                sentence(res), ""]
+            out.append(
+                f"| {name} | {number(r['estimate'])} | {number(r['se'])} | {z} | {p} | "
+                f"{text.interval(r['ci_low'], r['ci_high'])} |"
+            )
+        at = "; ".join(
+            f"{k}: {number(v) if isinstance(v, float) else v}" for k, v in res.at.items()
+        )
+        out += [
+            "",
+            f"Means at {at}." if at else "",
+            "",
+            res.convergence() + ".",
+            "",
+            sentence(res),
+            "",
+        ]
     return "\n".join(out)
 
 
@@ -87,18 +109,32 @@ def latex(analysis: Analysis) -> str:
     for measure, res in fitted(analysis).items():
         if body:
             rules.append(len(body))
-        body.append(r"\multicolumn{6}{l}{\emph{" + escape(label(measure)) + r"}: \texttt{"
-                    + escape(res.formula) + "}}")
+        body.append(
+            r"\multicolumn{6}{l}{\emph{"
+            + escape(label(measure))
+            + r"}: \texttt{"
+            + escape(res.formula)
+            + "}}"
+        )
         for kind, name, r in _rows(res):
             z, p = (f"${number(r['z'])}$", f"${p_cell(r['p'])}$") if kind != "mean" else ("", "")
-            body.append(f"{escape(name)} & ${number(r['estimate'])}$ & ${number(r['se'])}$ & "
-                        f"{z} & {p} & ${text.interval(r['ci_low'], r['ci_high'])}$")
-    lines = ["% needs \\usepackage{booktabs}", r"\begin{table}[t]", r"\centering",
-             r"\footnotesize",
-             r"\caption{Linear mixed models (REML; participant random intercept): fixed "
-             r"effects, Wald contrasts and model-based means, " + escape(CI) + ".}",
-             r"\label{tab:lmm}", r"\begin{tabular}{lrrrrl}", r"\toprule",
-             r"Term & Estimate & SE & $z$ & $p$ & " + escape(CI) + r" \\", r"\midrule"]
+            body.append(
+                f"{escape(name)} & ${number(r['estimate'])}$ & ${number(r['se'])}$ & "
+                f"{z} & {p} & ${text.interval(r['ci_low'], r['ci_high'])}$"
+            )
+    lines = [
+        "% needs \\usepackage{booktabs}",
+        r"\begin{table}[t]",
+        r"\centering",
+        r"\footnotesize",
+        r"\caption{Linear mixed models (REML; participant random intercept): fixed "
+        r"effects, Wald contrasts and model-based means, " + escape(CI) + ".}",
+        r"\label{tab:lmm}",
+        r"\begin{tabular}{lrrrrl}",
+        r"\toprule",
+        r"Term & Estimate & SE & $z$ & $p$ & " + escape(CI) + r" \\",
+        r"\midrule",
+    ]
     for i, row in enumerate(body):
         if i in rules:
             lines.append(r"\midrule")
@@ -111,13 +147,21 @@ def csv(analysis: Analysis) -> str:
     rows = []
     for measure, res in fitted(analysis).items():
         for kind, name, r in _rows(res):
-            rows.append({"measure": measure, "kind": kind, "name": name,
-                         "estimate": r["estimate"], "se": r["se"],
-                         "z": r["z"] if kind != "mean" else None,
-                         "p": r["p"] if kind != "mean" else None,
-                         "p_holm": r.get("p_holm") if kind == "contrast" else None,
-                         "ci_low": r["ci_low"], "ci_high": r["ci_high"],
-                         "converged": res.fit.converged})
+            rows.append(
+                {
+                    "measure": measure,
+                    "kind": kind,
+                    "name": name,
+                    "estimate": r["estimate"],
+                    "se": r["se"],
+                    "z": r["z"] if kind != "mean" else None,
+                    "p": r["p"] if kind != "mean" else None,
+                    "p_holm": r.get("p_holm") if kind == "contrast" else None,
+                    "ci_low": r["ci_low"],
+                    "ci_high": r["ci_high"],
+                    "converged": res.fit.converged,
+                }
+            )
     buf = io.StringIO()
     pd.DataFrame(rows).to_csv(buf, index=False, lineterminator="\n")
     return buf.getvalue()
@@ -128,15 +172,21 @@ def files(analysis: Analysis) -> dict[str, str]:
     if not fitted(analysis):
         return {}
     doc = {m: res.to_json() for m, res in fitted(analysis).items()}
-    return {"lmm.md": markdown(analysis), "lmm.tex": latex(analysis), "lmm.csv": csv(analysis),
-            "lmm.json": json.dumps(_plain(doc), indent=2, allow_nan=False) + "\n"}
+    return {
+        "lmm.md": markdown(analysis),
+        "lmm.tex": latex(analysis),
+        "lmm.csv": csv(analysis),
+        "lmm.json": json.dumps(_plain(doc), indent=2, allow_nan=False) + "\n",
+    }
 
 
 def report_lines(res: mixed.LmmResult) -> list[str]:
     """What the terminal report adds to a measure: the contrasts and the convergence line."""
     out = [f"Mixed model ({res.formula}):"]
     for r in res.contrasts.to_dict("records"):
-        out.append(f"  {r['hypothesis']}: {r['a']} - {r['b']} = {number(r['estimate'])}, "
-                   f"SE = {number(r['se'])}, z = {number(r['z'])}, p = {text.p_full(r['p'])}, "
-                   f"{CI} {text.interval(r['ci_low'], r['ci_high'])}")
+        out.append(
+            f"  {r['hypothesis']}: {r['a']} - {r['b']} = {number(r['estimate'])}, "
+            f"SE = {number(r['se'])}, z = {number(r['z'])}, p = {text.p_full(r['p'])}, "
+            f"{CI} {text.interval(r['ci_low'], r['ci_high'])}"
+        )
     return out + ["  " + res.convergence() + "."]

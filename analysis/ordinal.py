@@ -44,10 +44,10 @@ NEWTON_STEPS = 20
 @dataclass
 class PolrFit:
     names: list[str]
-    params: np.ndarray        # the effects (eta's coefficients)
-    se: np.ndarray            # model-based (polr's Hessian)
-    cov: np.ndarray           # of the effects: cluster-robust when clusters were given
-    thresholds: np.ndarray    # polr's zeta
+    params: np.ndarray  # the effects (eta's coefficients)
+    se: np.ndarray  # model-based (polr's Hessian)
+    cov: np.ndarray  # of the effects: cluster-robust when clusters were given
+    thresholds: np.ndarray  # polr's zeta
     llf: float
     converged: bool
     n_obs: int
@@ -72,8 +72,10 @@ def fit_polr(answers, exog, names: list[str], clusters=None) -> PolrFit:
     model = OrderedModel(pd.Series(codes), x, distr=LINK)
     kwargs = {}
     if clusters is not None:
-        kwargs = {"cov_type": "cluster", "cov_kwds": {"groups": pd.factorize(
-            np.asarray(clusters))[0]}}
+        kwargs = {
+            "cov_type": "cluster",
+            "cov_kwds": {"groups": pd.factorize(np.asarray(clusters))[0]},
+        }
     with warnings.catch_warnings():
         # convergence is reported in `converged`; statsmodels also warns on it
         warnings.simplefilter("ignore")
@@ -81,48 +83,88 @@ def fit_polr(answers, exog, names: list[str], clusters=None) -> PolrFit:
         start = model.fit(method="bfgs", maxiter=MAXITER, disp=False).params
         plain = model.fit(method="newton", start_params=start, maxiter=NEWTON_STEPS, disp=False)
         # the same optimum, its covariance clustered (no further step)
-        fit = plain if clusters is None else model.fit(
-            method="newton", start_params=plain.params, maxiter=0, disp=False, **kwargs)
+        fit = (
+            plain
+            if clusters is None
+            else model.fit(
+                method="newton", start_params=plain.params, maxiter=0, disp=False, **kwargs
+            )
+        )
     k = x.shape[1]
     cov = np.asarray(fit.cov_params())[:k, :k]
     if not np.all(np.isfinite(cov)) or np.any(np.diag(cov) <= 0):
         raise ValueError("the information matrix is singular (separation or too few answers)")
     thresholds = model.transform_threshold_params(np.asarray(fit.params))[1:-1]
     converged = bool(plain.mle_retvals.get("converged", False))
-    return PolrFit(names=list(names), params=np.asarray(fit.params)[:k],
-                   se=np.asarray(plain.bse)[:k], cov=cov, thresholds=np.asarray(thresholds),
-                   llf=float(fit.llf), converged=converged, n_obs=len(y),
-                   n_clusters=int(pd.unique(np.asarray(clusters)).size) if clusters is not None
-                   else len(y), categories=categories)
+    return PolrFit(
+        names=list(names),
+        params=np.asarray(fit.params)[:k],
+        se=np.asarray(plain.bse)[:k],
+        cov=cov,
+        thresholds=np.asarray(thresholds),
+        llf=float(fit.llf),
+        converged=converged,
+        n_obs=len(y),
+        n_clusters=int(pd.unique(np.asarray(clusters)).size) if clusters is not None else len(y),
+        categories=categories,
+    )
 
 
 @dataclass
 class OrdinalResult:
-    rows: pd.DataFrame        # one per (target, estimate): see ROW_COLUMNS
-    failed: list[dict] = field(default_factory=list)   # target, kind, reason
+    rows: pd.DataFrame  # one per (target, estimate): see ROW_COLUMNS
+    failed: list[dict] = field(default_factory=list)  # target, kind, reason
 
     def to_json(self) -> dict:
-        return {"model": "cumulative logit (MASS::polr), participant-clustered SE",
-                "estimates": self.rows.to_dict("records"), "not_fitted": self.failed}
+        return {
+            "model": "cumulative logit (MASS::polr), participant-clustered SE",
+            "estimates": self.rows.to_dict("records"),
+            "not_fitted": self.failed,
+        }
 
 
-ROW_COLUMNS = ["target", "kind", "contrast", "a", "b", "n_answers", "n_participants",
-               "log_or", "se", "z", "p", "p_holm", "odds_ratio", "ci_low", "ci_high",
-               "converged", "note"]
+ROW_COLUMNS = [
+    "target",
+    "kind",
+    "contrast",
+    "a",
+    "b",
+    "n_answers",
+    "n_participants",
+    "log_or",
+    "se",
+    "z",
+    "p",
+    "p_holm",
+    "odds_ratio",
+    "ci_low",
+    "ci_high",
+    "converged",
+    "note",
+]
 
 
 def _row(base: dict, contrast: str, a: str, b: str, log_or: float, se: float) -> dict:
     """A log odds ratio's Wald test; the interval on the odds-ratio scale. A fit whose
     ``note`` says why its covariance cannot be trusted gets the estimate and no test."""
     w = mixed.wald(log_or, se if not base["note"] else float("nan"))
-    return {**base, "contrast": contrast, "a": a, "b": b, "log_or": w["estimate"],
-            "se": w["se"], "z": w["z"], "p": w["p"], "p_holm": float("nan"),
-            "odds_ratio": float(np.exp(log_or)), "ci_low": float(np.exp(w["ci_low"])),
-            "ci_high": float(np.exp(w["ci_high"]))}
+    return {
+        **base,
+        "contrast": contrast,
+        "a": a,
+        "b": b,
+        "log_or": w["estimate"],
+        "se": w["se"],
+        "z": w["z"],
+        "p": w["p"],
+        "p_holm": float("nan"),
+        "odds_ratio": float(np.exp(log_or)),
+        "ci_low": float(np.exp(w["ci_low"])),
+        "ci_high": float(np.exp(w["ci_high"])),
+    }
 
 
-def _model_rows(target: str, kind: str, long: pd.DataFrame, conditions: list[str]
-                ) -> list[dict]:
+def _model_rows(target: str, kind: str, long: pd.DataFrame, conditions: list[str]) -> list[dict]:
     """Fit one item's (or a stacked scale's) answers; the rows of its estimates: the
     hypotheses' contrasts (Holm over them), then each condition against the first."""
     long = long.dropna(subset=["value"])
@@ -131,7 +173,7 @@ def _model_rows(target: str, kind: str, long: pd.DataFrame, conditions: list[str
         raise ValueError(f"no answers for {', '.join(missing)}")
     names = [f"condition[{c}]" for c in conditions[1:]]
     cols = [(long["condition"] == c).to_numpy(float) for c in conditions[1:]]
-    for item in list(pd.unique(long["item"]))[1:]:   # a scale: each item its own location
+    for item in list(pd.unique(long["item"]))[1:]:  # a scale: each item its own location
         names.append(f"item[{item}]")
         cols.append((long["item"] == item).to_numpy(float))
     fit = fit_polr(long["value"], np.column_stack(cols), names, clusters=long["participant"])
@@ -140,31 +182,47 @@ def _model_rows(target: str, kind: str, long: pd.DataFrame, conditions: list[str
     if fit.n_clusters <= n_params:
         # the participant sandwich sums n_clusters outer products: its rank is at most that,
         # too few for the covariance of n_params parameters (a pilot's answers)
-        note = (f"no test: {fit.n_clusters} participants for {n_params} parameters, too few "
-                "for a participant-clustered covariance")
+        note = (
+            f"no test: {fit.n_clusters} participants for {n_params} parameters, too few "
+            "for a participant-clustered covariance"
+        )
     elif not fit.converged:
         note = "no test: the fit did not converge (separation: an odds ratio running off)"
-    base = {"target": target, "kind": kind, "n_answers": fit.n_obs,
-            "n_participants": fit.n_clusters, "converged": fit.converged, "note": note}
+    base = {
+        "target": target,
+        "kind": kind,
+        "n_answers": fit.n_obs,
+        "n_participants": fit.n_clusters,
+        "converged": fit.converged,
+        "note": note,
+    }
     out = []
     for name, (a, b) in mixed.hypotheses(conditions).items():
         w = np.zeros(len(names))
         for level, sign in ((a, 1.0), (b, -1.0)):
             if level != conditions[0]:
                 w[names.index(f"condition[{level}]")] += sign
-        out.append(_row(base, name, a, b, float(w @ fit.params),
-                        float(np.sqrt(w @ fit.cov @ w))))
+        out.append(_row(base, name, a, b, float(w @ fit.params), float(np.sqrt(w @ fit.cov @ w))))
     for r, p in zip(out, stats.holm([r["p"] for r in out])):
         r["p_holm"] = float(p)
     for c in conditions[1:]:
         i = names.index(f"condition[{c}]")
-        out.append(_row(base, f"{c} - {conditions[0]}", c, conditions[0],
-                        float(fit.params[i]), float(np.sqrt(fit.cov[i, i]))))
+        out.append(
+            _row(
+                base,
+                f"{c} - {conditions[0]}",
+                c,
+                conditions[0],
+                float(fit.params[i]),
+                float(np.sqrt(fit.cov[i, i])),
+            )
+        )
     return out
 
 
-def analyze(items: pd.DataFrame, scales: dict[str, list[str]], conditions: list[str]
-            ) -> OrdinalResult:
+def analyze(
+    items: pd.DataFrame, scales: dict[str, list[str]], conditions: list[str]
+) -> OrdinalResult:
     """Every item of every scale, then every scale (its items stacked). ``items``: participant,
     condition, one column per item (reverse-scored)."""
     known = items[items["condition"].isin(conditions)]
@@ -172,8 +230,12 @@ def analyze(items: pd.DataFrame, scales: dict[str, list[str]], conditions: list[
     targets = [(item, "item", [item]) for ids in scales.values() for item in ids]
     targets += [(scale, "scale", ids) for scale, ids in scales.items()]
     for target, kind, ids in targets:
-        long = known.melt(id_vars=["participant", "condition"], value_vars=ids,
-                          var_name="item", value_name="value")
+        long = known.melt(
+            id_vars=["participant", "condition"],
+            value_vars=ids,
+            var_name="item",
+            value_name="value",
+        )
         try:
             rows += _model_rows(target, kind, long, conditions)
         except (ValueError, ZeroDivisionError, np.linalg.LinAlgError) as exc:

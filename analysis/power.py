@@ -52,8 +52,11 @@ def friedman_p(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     rank_sums = ranks.sum(-2)
     denominator = n * k * (k + 1) - tie_sum / (k - 1)
     with np.errstate(divide="ignore", invalid="ignore"):
-        chi2 = np.where(denominator > 0,
-                        12 * np.sum((rank_sums - n * (k + 1) / 2) ** 2, -1) / denominator, np.nan)
+        chi2 = np.where(
+            denominator > 0,
+            12 * np.sum((rank_sums - n * (k + 1) / 2) ** 2, -1) / denominator,
+            np.nan,
+        )
     return chi2, _sps.chi2.sf(chi2, k - 1)
 
 
@@ -64,7 +67,7 @@ def _signrank_cdf(n: int) -> np.ndarray:
     counts[0] = 1.0
     for i in range(1, n + 1):
         counts[i:] = counts[i:] + counts[:-i].copy()
-    return np.cumsum(counts) / 2.0 ** n
+    return np.cumsum(counts) / 2.0**n
 
 
 def wilcoxon_p(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -106,7 +109,7 @@ def holm_rows(p: np.ndarray) -> np.ndarray:
     order = np.argsort(np.where(finite, p, np.inf), axis=-1, kind="stable")
     ps = np.take_along_axis(np.where(finite, p, np.inf), order, -1)
     step = np.arange(p.shape[-1])
-    with np.errstate(invalid="ignore"):   # 0 * inf past the row's last test: NaN there anyway
+    with np.errstate(invalid="ignore"):  # 0 * inf past the row's last test: NaN there anyway
         adj = np.minimum(np.maximum.accumulate((m - step) * ps, axis=-1), 1.0)
     out = np.empty_like(adj)
     np.put_along_axis(out, order, adj, -1)
@@ -125,8 +128,15 @@ def resampled_tests(values: np.ndarray, idx: np.ndarray, conditions: list[str]) 
         v, p = wilcoxon_p(d)
         nz = (d != 0).sum(-1)
         # V (the sum of the positive differences' ranks) above its null mean: a came out higher
-        rows.append({"a": conditions[a], "b": conditions[b], "V": v, "p": p,
-                     "a_higher": v > nz * (nz + 1) / 4})
+        rows.append(
+            {
+                "a": conditions[a],
+                "b": conditions[b],
+                "V": v,
+                "p": p,
+                "a_higher": v > nz * (nz + 1) / 4,
+            }
+        )
         ps.append(p)
     adj = holm_rows(np.stack(ps, -1))
     for j, row in enumerate(rows):
@@ -140,8 +150,14 @@ def _power(p: np.ndarray, alpha: float) -> dict:
     return {"power": power, "se": float(np.sqrt(power * (1 - power) / hit.size))}
 
 
-def power_table(values: np.ndarray, conditions: list[str], ns: list[int], resamples: int,
-                rng: np.random.Generator, alpha: float = ALPHA) -> list[dict]:
+def power_table(
+    values: np.ndarray,
+    conditions: list[str],
+    ns: list[int],
+    resamples: int,
+    rng: np.random.Generator,
+    alpha: float = ALPHA,
+) -> list[dict]:
     """For each N: the power of the Friedman test and of each pairwise Wilcoxon (Holm-adjusted,
     as the paper's post-hoc tests, split by which condition came out higher), with Monte-Carlo
     SEs, over `resamples` studies of N people
@@ -153,10 +169,15 @@ def power_table(values: np.ndarray, conditions: list[str], ns: list[int], resamp
         tests = [{"test": "Friedman", **_power(t["friedman"]["p"], alpha)}]
         for r in t["pairwise"]:
             sig = np.nan_to_num(r["p_holm"], nan=1.0) < alpha
-            tests.append({"test": f"{r['a']} vs {r['b']}", **_power(r["p_holm"], alpha),
-                          # which way the significant results went: H1 and H2 are one-sided
-                          "first_higher": float((sig & r["a_higher"]).mean()),
-                          "second_higher": float((sig & ~r["a_higher"]).mean())})
+            tests.append(
+                {
+                    "test": f"{r['a']} vs {r['b']}",
+                    **_power(r["p_holm"], alpha),
+                    # which way the significant results went: H1 and H2 are one-sided
+                    "first_higher": float((sig & r["a_higher"]).mean()),
+                    "second_higher": float((sig & ~r["a_higher"]).mean()),
+                }
+            )
         out.append({"n": n, "tests": tests})
     return out
 
@@ -180,17 +201,38 @@ def power_figure(table: list[dict], title: str, resamples: int):
         col = [row["tests"][j] for row in table]
         if "first_higher" not in col[0]:
             pw = np.array([t["power"] for t in col])
-            ax.errorbar(ns, pw, yerr=1.96 * np.array([t["se"] for t in col]), color="0.55",
-                        marker="s", capsize=3, label=f"{test} (any direction)")
+            ax.errorbar(
+                ns,
+                pw,
+                yerr=1.96 * np.array([t["se"] for t in col]),
+                color="0.55",
+                marker="s",
+                capsize=3,
+                label=f"{test} (any direction)",
+            )
             continue
         a, b = test.split(" vs ")
         up = np.array([t["first_higher"] for t in col])
         down = np.array([t["second_higher"] for t in col])
-        line = ax.errorbar(ns, up, yerr=[1.96 * _directional_se(v, resamples) for v in up],
-                           marker="o", capsize=3, label=f"{a} higher than {b}")
-        ax.errorbar(ns + 0.15, down, yerr=[1.96 * _directional_se(v, resamples) for v in down],
-                    marker="v", capsize=3, linestyle="--", color=line[0].get_color(),
-                    alpha=0.8, label=f"{b} higher than {a}")
+        line = ax.errorbar(
+            ns,
+            up,
+            yerr=[1.96 * _directional_se(v, resamples) for v in up],
+            marker="o",
+            capsize=3,
+            label=f"{a} higher than {b}",
+        )
+        ax.errorbar(
+            ns + 0.15,
+            down,
+            yerr=[1.96 * _directional_se(v, resamples) for v in down],
+            marker="v",
+            capsize=3,
+            linestyle="--",
+            color=line[0].get_color(),
+            alpha=0.8,
+            label=f"{b} higher than {a}",
+        )
     ax.axhline(0.8, color="0.5", linestyle=":", linewidth=0.8)
     ax.text(ns[0], 0.81, "0.8", fontsize=7, color="0.4", va="bottom")
     ax.set_xlabel("participants N")
@@ -207,16 +249,27 @@ def power_png(doc: dict) -> bytes:
     """`power_figure` of a power document (what `power --json` prints) as PNG bytes."""
     import io
 
-    fig = power_figure(doc["power"], f"{doc['measure']}: resampling {doc['pool']} simulated "
-                                     f"participants ({doc['resamples']} studies per N)",
-                       doc["resamples"])
+    fig = power_figure(
+        doc["power"],
+        f"{doc['measure']}: resampling {doc['pool']} simulated "
+        f"participants ({doc['resamples']} studies per N)",
+        doc["resamples"],
+    )
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=150, metadata={"Software": None})
     return buf.getvalue()
 
 
-def pool_power(trials: pd.DataFrame, measure: str, conditions: list[str], ns: list[int],
-               resamples: int, seed: int, *, name: str) -> dict:
+def pool_power(
+    trials: pd.DataFrame,
+    measure: str,
+    conditions: list[str],
+    ns: list[int],
+    resamples: int,
+    seed: int,
+    *,
+    name: str,
+) -> dict:
     """The power of the paper's tests on `measure` at each N, resampling the participants of the
     trial table `trials` (a simulated study's pool; per-participant means over repetitions, as
     the paper's tests): the power document's numbers (pool, excluded, resamples, seed, alpha,
@@ -226,11 +279,19 @@ def pool_power(trials: pd.DataFrame, measure: str, conditions: list[str], ns: li
     wide = long.pivot(index="participant", columns="condition", values=measure)[conditions]
     values = wide.to_numpy(dtype=float)
     if len(values) < 2:
-        raise BadInput(f"{name}: {len(values)} participant(s) with every condition; the pool "
-                       f"needs at least 2")
+        raise BadInput(
+            f"{name}: {len(values)} participant(s) with every condition; the pool needs at least 2"
+        )
     table = power_table(values, conditions, ns, resamples, np.random.default_rng(seed))
-    return {"pool": len(values), "excluded": excluded, "resamples": resamples, "seed": seed,
-            "alpha": ALPHA, "adjustment": "Holm over the pairwise Wilcoxon tests", "power": table}
+    return {
+        "pool": len(values),
+        "excluded": excluded,
+        "resamples": resamples,
+        "seed": seed,
+        "alpha": ALPHA,
+        "adjustment": "Holm over the pairwise Wilcoxon tests",
+        "power": table,
+    }
 
 
 #: below this pool every resampled study repeats too few people to describe a population
@@ -241,42 +302,56 @@ def summary_lines(doc: dict) -> list[str]:
     """The power document as lines for a terminal."""
     table = doc["power"]
     tests = [t["test"] for t in table[0]["tests"]]
-    lines = [f"power of the tests on {doc['measure']}, P(p < {doc['alpha']}) ± Monte-Carlo SE; "
-             f"pool of {doc['pool']} participants, {doc['resamples']} resampled studies per N "
-             f"(Wilcoxon: Holm-adjusted)",
-             f"{'N':>4}" + "".join(f"{t:>28}" for t in tests)]
+    lines = [
+        f"power of the tests on {doc['measure']}, P(p < {doc['alpha']}) ± Monte-Carlo SE; "
+        f"pool of {doc['pool']} participants, {doc['resamples']} resampled studies per N "
+        f"(Wilcoxon: Holm-adjusted)",
+        f"{'N':>4}" + "".join(f"{t:>28}" for t in tests),
+    ]
     for row in table:
-        lines.append(f"{row['n']:>4}" + "".join(
-            f"{t['power']:>20.3f} ± {t['se']:.3f}" for t in row["tests"]))
+        lines.append(
+            f"{row['n']:>4}" + "".join(f"{t['power']:>20.3f} ± {t['se']:.3f}" for t in row["tests"])
+        )
     lines.append("of which the first condition higher / the second higher:")
     for row in table:
-        lines.append(f"{row['n']:>4}" + " " * 28 + "".join(
-            f"{t['first_higher']:>20.3f} / {t['second_higher']:.3f}" for t in row["tests"][1:]))
+        lines.append(
+            f"{row['n']:>4}"
+            + " " * 28
+            + "".join(
+                f"{t['first_higher']:>20.3f} / {t['second_higher']:.3f}" for t in row["tests"][1:]
+            )
+        )
     if doc["pool"] < SENSIBLE_POOL:
-        lines.append(f"note: a pool of {doc['pool']}; every resampled study repeats these "
-                     f"{doc['pool']} people, so the table describes them more than a population "
-                     f"({SENSIBLE_POOL} or more is sensible: `run hri2020-pool`, or the protocol "
-                     f"with --participants {SENSIBLE_POOL})")
+        lines.append(
+            f"note: a pool of {doc['pool']}; every resampled study repeats these "
+            f"{doc['pool']} people, so the table describes them more than a population "
+            f"({SENSIBLE_POOL} or more is sensible: `run hri2020-pool`, or the protocol "
+            f"with --participants {SENSIBLE_POOL})"
+        )
     return lines
 
 
 #: the README lines between which `power --update-readme` writes its table
-README_MARKERS = ("<!-- power: begin (written by `commplan-study power --update-readme`) -->",
-                  "<!-- power: end -->")
+README_MARKERS = (
+    "<!-- power: begin (written by `commplan-study power --update-readme`) -->",
+    "<!-- power: end -->",
+)
 
 
 def render(doc: dict, figure: str) -> str:
     """The power table of `doc` (what `power --json` prints) as Markdown, with its figure."""
     table = doc["power"]
     tests = [t["test"] for t in table[0]["tests"]]
-    lines = [f"Power of the paper's tests on {doc['measure']}, by resampling the {doc['pool']} "
-             f"participants of the simulated study `{doc['study_name']}` into studies of N "
-             f"people ({doc['resamples']} per N, seed {doc['seed']}): P(p < {doc['alpha']}) ± "
-             f"Monte-Carlo SE, the pairwise Wilcoxon tests Holm-adjusted, and for each pairwise "
-             f"test (first condition higher / second higher). Written by `{doc['command']}`.",
-             "",
-             "| N | " + " | ".join(tests) + " |",
-             "|---|" + "---|" * len(tests)]
+    lines = [
+        f"Power of the paper's tests on {doc['measure']}, by resampling the {doc['pool']} "
+        f"participants of the simulated study `{doc['study_name']}` into studies of N "
+        f"people ({doc['resamples']} per N, seed {doc['seed']}): P(p < {doc['alpha']}) ± "
+        f"Monte-Carlo SE, the pairwise Wilcoxon tests Holm-adjusted, and for each pairwise "
+        f"test (first condition higher / second higher). Written by `{doc['command']}`.",
+        "",
+        "| N | " + " | ".join(tests) + " |",
+        "|---|" + "---|" * len(tests),
+    ]
     for row in table:
         cells = []
         for t in row["tests"]:

@@ -20,20 +20,24 @@ from analysis.trials import Trials
 
 @dataclass
 class QuestionnaireResult:
-    scales: dict[str, list[str]]      # scale -> its item ids
-    alpha: dict[str, float]           # Cronbach's alpha per scale
-    n_responses: int                  # questionnaires given (participant x condition)
-    scores: pd.DataFrame              # participant, condition, one column per scale
-    analysis: object | None = None    # analysis.report.Analysis of the scales, if testable
-    not_tested: str = ""              # why not, otherwise
+    scales: dict[str, list[str]]  # scale -> its item ids
+    alpha: dict[str, float]  # Cronbach's alpha per scale
+    n_responses: int  # questionnaires given (participant x condition)
+    scores: pd.DataFrame  # participant, condition, one column per scale
+    analysis: object | None = None  # analysis.report.Analysis of the scales, if testable
+    not_tested: str = ""  # why not, otherwise
     points: int = 7
     excluded: list[dict] = field(default_factory=list)
     ordinal: ordinal.OrdinalResult | None = None  # cumulative logit of every item and scale
 
     def to_json(self) -> dict:
-        doc = {"points": self.points, "n_responses": self.n_responses,
-               "scales": {s: {"items": ids, "alpha": self.alpha[s]} for s, ids in self.scales.items()},
-               "scores": self.scores.to_dict("records"), "not_tested": self.not_tested}
+        doc = {
+            "points": self.points,
+            "n_responses": self.n_responses,
+            "scales": {s: {"items": ids, "alpha": self.alpha[s]} for s, ids in self.scales.items()},
+            "scores": self.scores.to_dict("records"),
+            "not_tested": self.not_tested,
+        }
         if self.analysis is not None:
             tested = self.analysis.to_json()
             for s in self.scales:
@@ -45,21 +49,31 @@ class QuestionnaireResult:
         return doc
 
 
-def analyze_scores(scores: pd.DataFrame, items: pd.DataFrame, scales: dict[str, list[str]],
-                   conditions: list[str], *, points: int = 7,
-                   source: str = "questionnaires") -> QuestionnaireResult:
+def analyze_scores(
+    scores: pd.DataFrame,
+    items: pd.DataFrame,
+    scales: dict[str, list[str]],
+    conditions: list[str],
+    *,
+    points: int = 7,
+    source: str = "questionnaires",
+) -> QuestionnaireResult:
     """The questionnaire result of per-participant scale `scores` (participant, condition, one
     column per scale) and the reverse-scored `items` they are the means of (one column per item;
     `scales` maps a scale to its item columns)."""
     from analysis.report import analyze
 
     alpha = {s: stats.cronbach_alpha(items[ids].to_numpy()) for s, ids in scales.items()}
-    result = QuestionnaireResult(scales=scales, alpha=alpha, n_responses=len(items),
-                                 scores=scores, points=points)
+    result = QuestionnaireResult(
+        scales=scales, alpha=alpha, n_responses=len(items), scores=scores, points=points
+    )
     known = scores[scores["condition"].isin(conditions)]
     try:
-        result.analysis = analyze(Trials(table=known.reset_index(drop=True), source=source),
-                                  list(scales), order_check=False)
+        result.analysis = analyze(
+            Trials(table=known.reset_index(drop=True), source=source),
+            list(scales),
+            order_check=False,
+        )
     except BadInput as exc:  # e.g. one participant so far: the scores, no test yet
         result.not_tested = str(exc)
     if known["participant"].nunique() >= 2:  # clusters: at least two participants

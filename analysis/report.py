@@ -47,8 +47,11 @@ class MeasureResult:
 
 
 #: the columns an effect size's interval adds to ``friedman`` and ``pairwise``
-CI_COLUMNS = {"kendall_w": ("kendall_w_ci_low", "kendall_w_ci_high"),
-              "r": ("r_ci_low", "r_ci_high"), "rbc": ("rbc_ci_low", "rbc_ci_high")}
+CI_COLUMNS = {
+    "kendall_w": ("kendall_w_ci_low", "kendall_w_ci_high"),
+    "r": ("r_ci_low", "r_ci_high"),
+    "rbc": ("rbc_ci_low", "rbc_ci_high"),
+}
 
 
 @dataclass
@@ -72,8 +75,9 @@ class Analysis:
     @property
     def n_everybody(self) -> int:
         """Participants in the source, analysed or excluded."""
-        return self.n_participants + len({e["participant"] for e in self.excluded
-                                          if "measure" not in e})
+        return self.n_participants + len(
+            {e["participant"] for e in self.excluded if "measure" not in e}
+        )
 
     def to_json(self) -> dict:
         """The Analysis JSON (``stats.json``, ``analyze --json``): per measure the summary with
@@ -81,24 +85,49 @@ class Analysis:
         the order effect; the exclusions, ``excluded_trials`` and ``censored``."""
         measures = {}
         for name, res in self.measures.items():
-            summary = {row["condition"]: {k: row[k] for k in ("n", "mean", "se", "sd", "median",
-                                                              "q1", "q3")}
-                       for row in res.summary.to_dict("records")}
+            summary = {
+                row["condition"]: {
+                    k: row[k] for k in ("n", "mean", "se", "sd", "median", "q1", "q3")
+                }
+                for row in res.summary.to_dict("records")
+            }
             if not res.tested:
-                measures[name] = {"summary": summary, "friedman": None, "pairwise": [],
-                                  "excluded": res.excluded, "not_tested": res.not_tested}
+                measures[name] = {
+                    "summary": summary,
+                    "friedman": None,
+                    "pairwise": [],
+                    "excluded": res.excluded,
+                    "not_tested": res.not_tested,
+                }
                 continue
             f = res.friedman.to_dict("records")[0]
             pairwise = []
             for row in res.pairwise.to_dict("records"):
-                entry = {k: row[k] for k in ("a", "b", "n", "n_nonzero", "V", "p", "p_holm",
-                                             "method", "z", "r", "rbc", "warnings")}
+                entry = {
+                    k: row[k]
+                    for k in (
+                        "a",
+                        "b",
+                        "n",
+                        "n_nonzero",
+                        "V",
+                        "p",
+                        "p_holm",
+                        "method",
+                        "z",
+                        "r",
+                        "rbc",
+                        "warnings",
+                    )
+                }
                 entry.update({f"{k}_ci": _ci(row, k) for k in ("r", "rbc")})
                 pairwise.append(entry)
             entry = {
                 "summary": summary,
-                "friedman": {**{k: f[k] for k in ("n", "chi2", "df", "p", "kendall_w")},
-                             "kendall_w_ci": _ci(f, "kendall_w")},
+                "friedman": {
+                    **{k: f[k] for k in ("n", "chi2", "df", "p", "kendall_w")},
+                    "kendall_w_ci": _ci(f, "kendall_w"),
+                },
                 "pairwise": pairwise,
                 "excluded": res.excluded,
             }
@@ -107,14 +136,19 @@ class Analysis:
             if res.lmm is not None:
                 entry["lmm"] = res.lmm.to_json()
             measures[name] = entry
-        doc = {"source": self.source, "conditions": self.conditions,
-               "n_participants": self.n_participants, "excluded": self.excluded,
-               "n_trials": self.n_trials, "n_trials_analysed": self.n_trials_analysed,
-               "excluded_trials": self.excluded_trials.to_dict("records"),
-               "censored": {"kept": self.keep_censored,
-                            "trials": self.censored.to_dict("records")},
-               "bootstrap": {"method": bootstrap.METHOD, "seed": self.seed},
-               "measures": measures, "warnings": list(self.warnings)}
+        doc = {
+            "source": self.source,
+            "conditions": self.conditions,
+            "n_participants": self.n_participants,
+            "excluded": self.excluded,
+            "n_trials": self.n_trials,
+            "n_trials_analysed": self.n_trials_analysed,
+            "excluded_trials": self.excluded_trials.to_dict("records"),
+            "censored": {"kept": self.keep_censored, "trials": self.censored.to_dict("records")},
+            "bootstrap": {"method": bootstrap.METHOD, "seed": self.seed},
+            "measures": measures,
+            "warnings": list(self.warnings),
+        }
         if self.questionnaire is not None:
             doc["questionnaire"] = self.questionnaire.to_json()
         return _plain(doc)
@@ -160,8 +194,13 @@ def measures_to_test(trials: Trials, requested: list[str] | None, fluency: bool)
 MODELS = ("lmm",)
 
 
-def analyze(trials: Trials, measures: list[str] | None = None,
-            order_check: bool = True, seed: int = 0, model: str | None = None) -> Analysis:
+def analyze(
+    trials: Trials,
+    measures: list[str] | None = None,
+    order_check: bool = True,
+    seed: int = 0,
+    model: str | None = None,
+) -> Analysis:
     """Per-participant means, Friedman, pairwise Wilcoxon (Holm), bootstrap intervals of the
     effect sizes (``seed`` seeds them) and the order check; with ``model="lmm"`` also the
     trial-level linear mixed model of each tested measure (:func:`analysis.mixed.lmm`).
@@ -187,14 +226,18 @@ def analyze(trials: Trials, measures: list[str] | None = None,
         raise BadInput(f"model: expected one of {', '.join(MODELS)}, not {model!r}")
     conditions = trials.conditions
     if len(conditions) < 2:
-        raise BadInput(f"{source}: field 'condition': need at least 2 conditions, found "
-                       f"{len(conditions)} ({', '.join(conditions) or 'none'})")
+        raise BadInput(
+            f"{source}: field 'condition': need at least 2 conditions, found "
+            f"{len(conditions)} ({', '.join(conditions) or 'none'})"
+        )
 
     excluded, table, excluded_trials = _complete_participants(table, trials.excluded, conditions)
     n_participants = table["participant"].nunique()
     if n_participants < 1:
-        raise BadInput(f"{source}: field 'participant': need a participant with every "
-                       f"condition ({', '.join(conditions)}), found none")
+        raise BadInput(
+            f"{source}: field 'participant': need a participant with every "
+            f"condition ({', '.join(conditions)}), found none"
+        )
 
     results = {}
     # one stream per tested measure, in order: a measure's intervals do not depend on the others
@@ -202,15 +245,18 @@ def analyze(trials: Trials, measures: list[str] | None = None,
     for m, stream in zip(measures, streams):
         res = _describe(table, m, conditions)
         if res.n < MIN_TESTED:
-            res.not_tested = (f"not tested: {res.n} participant{'' if res.n == 1 else 's'} "
-                              f"{'has' if res.n == 1 else 'have'} values in every condition, "
-                              f"and the Friedman and Wilcoxon tests need at least {MIN_TESTED}")
+            res.not_tested = (
+                f"not tested: {res.n} participant{'' if res.n == 1 else 's'} "
+                f"{'has' if res.n == 1 else 'have'} values in every condition, "
+                f"and the Friedman and Wilcoxon tests need at least {MIN_TESTED}"
+            )
             results[m] = res
             excluded.extend({**e, "measure": m} for e in res.excluded)
             continue
         res.friedman = stats.friedman(res.means, dv=m, within="condition", subject="participant")
-        res.pairwise = stats.pairwise_wilcoxon(res.means, dv=m, within="condition",
-                                               subject="participant", order=conditions)
+        res.pairwise = stats.pairwise_wilcoxon(
+            res.means, dv=m, within="condition", subject="participant", order=conditions
+        )
         _effect_intervals(res, m, conditions, np.random.default_rng(stream))
         if order_check and "position" in table and table["position"].notna().any():
             res.order_effect = stats.order_effect(table, m)
@@ -218,23 +264,35 @@ def analyze(trials: Trials, measures: list[str] | None = None,
             try:
                 res.lmm = mixed.lmm(table, m, conditions)
             except np.linalg.LinAlgError as exc:
-                raise BadInput(f"{source}: field '{m}': the mixed model cannot be fitted "
-                               f"({exc})") from None
+                raise BadInput(
+                    f"{source}: field '{m}': the mixed model cannot be fitted ({exc})"
+                ) from None
         results[m] = res
         excluded.extend({**e, "measure": m} for e in res.excluded)
 
     table1_names = [m for m in TABLE1_MEASURES if m in available] or measures
-    table1 = {m: results[m] if m in results else _describe(table, m, conditions)
-              for m in table1_names}
+    table1 = {
+        m: results[m] if m in results else _describe(table, m, conditions) for m in table1_names
+    }
     for m, res in table1.items():  # a Table 1 column that lost a participant says whom
         if m not in results:
             excluded.extend({**e, "measure": m} for e in res.excluded)
-    return Analysis(source=source, conditions=conditions, n_participants=n_participants,
-                    excluded=excluded, excluded_trials=excluded_trials, measures=results,
-                    table1=table1, n_trials=trials.n_trials, n_trials_analysed=len(table),
-                    censored=trials.censored, keep_censored=trials.keep_censored,
-                    completion_known=trials.completion_known, seed=seed,
-                    warnings=source_warnings(table))
+    return Analysis(
+        source=source,
+        conditions=conditions,
+        n_participants=n_participants,
+        excluded=excluded,
+        excluded_trials=excluded_trials,
+        measures=results,
+        table1=table1,
+        n_trials=trials.n_trials,
+        n_trials_analysed=len(table),
+        censored=trials.censored,
+        keep_censored=trials.keep_censored,
+        completion_known=trials.completion_known,
+        seed=seed,
+        warnings=source_warnings(table),
+    )
 
 
 def source_warnings(table: pd.DataFrame) -> list[str]:
@@ -245,15 +303,20 @@ def source_warnings(table: pd.DataFrame) -> list[str]:
     sources = table["human_source"].fillna("unknown").astype(str)
     if sources.nunique() < 2:
         return []
-    who = {src: sorted(pd.unique(table.loc[sources == src, "participant"]))
-           for src in sorted(sources.unique())}
+    who = {
+        src: sorted(pd.unique(table.loc[sources == src, "participant"]))
+        for src in sorted(sources.unique())
+    }
     named = "; ".join(f"{src}: {', '.join(ps)}" for src, ps in who.items())
-    return [f"the analysed trials pool human sources ({named}); simulated and live people are "
-            "different populations, so analyse them apart unless pooling is meant"]
+    return [
+        f"the analysed trials pool human sources ({named}); simulated and live people are "
+        "different populations, so analyse them apart unless pooling is meant"
+    ]
 
 
-def _effect_intervals(res: MeasureResult, measure: str, conditions: list[str],
-                      rng: np.random.Generator) -> None:
+def _effect_intervals(
+    res: MeasureResult, measure: str, conditions: list[str], rng: np.random.Generator
+) -> None:
     """Add the bootstrap intervals of W, r and rbc (columns :data:`CI_COLUMNS`)."""
     wide = res.means.pivot(index="participant", columns="condition", values=measure)
     wide = wide.reindex(columns=conditions)
@@ -277,15 +340,18 @@ def _describe(table: pd.DataFrame, measure: str, conditions: list[str]) -> Measu
 PARTICIPANT_EXCLUDED = "participant excluded"
 
 
-def _complete_participants(table: pd.DataFrame, excluded_trials: pd.DataFrame,
-                           conditions: list[str]
-                           ) -> tuple[list[dict], pd.DataFrame, pd.DataFrame]:
+def _complete_participants(
+    table: pd.DataFrame, excluded_trials: pd.DataFrame, conditions: list[str]
+) -> tuple[list[dict], pd.DataFrame, pd.DataFrame]:
     """Drop participants without a usable trial of every condition, saying why; their usable
     trials join the excluded trials, so that every trial is analysed or listed with a reason."""
     excluded = []
     have = table.groupby("participant", sort=False)["condition"].agg(set)
-    participants = list(pd.unique(pd.concat([table["participant"],
-                                             excluded_trials.get("participant", pd.Series())])))
+    participants = list(
+        pd.unique(
+            pd.concat([table["participant"], excluded_trials.get("participant", pd.Series())])
+        )
+    )
     for participant in participants:
         missing = [c for c in conditions if c not in have.get(participant, set())]
         if not missing:
@@ -293,15 +359,20 @@ def _complete_participants(table: pd.DataFrame, excluded_trials: pd.DataFrame,
         reason = f"no usable trial of condition {', '.join(missing)}"
         if len(excluded_trials):
             # why the trials of the missing conditions were not usable; training never counts
-            mine = excluded_trials[(excluded_trials["participant"] == participant)
-                                   & excluded_trials["condition"].isin(missing)
-                                   & (excluded_trials["reason"] != "training")]
+            mine = excluded_trials[
+                (excluded_trials["participant"] == participant)
+                & excluded_trials["condition"].isin(missing)
+                & (excluded_trials["reason"] != "training")
+            ]
             if len(mine):
                 reason += f" ({', '.join(sorted(set(mine['reason'])))})"
         excluded.append({"participant": participant, "reason": reason})
     dropped = table["participant"].isin({e["participant"] for e in excluded})
     others = table.loc[dropped, [c for c in excluded_trials.columns if c in table.columns]]
     others = others.assign(reason=PARTICIPANT_EXCLUDED)
-    all_excluded = pd.concat([excluded_trials, others], ignore_index=True) if len(others) \
+    all_excluded = (
+        pd.concat([excluded_trials, others], ignore_index=True)
+        if len(others)
         else excluded_trials.reset_index(drop=True)
+    )
     return excluded, table[~dropped].reset_index(drop=True), all_excluded

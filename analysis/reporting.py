@@ -27,12 +27,19 @@ def ordered_median(answers: pd.DataFrame, field: str, choices: list[str]) -> dic
     the median is the choice at the lower middle (``np.median`` of the indices, rounded
     down, so that it is a choice someone gave), with the n it is of."""
     ordered = [c for c in choices if c not in NOT_SAID]
-    idx = answers[field].map({c: i for i, c in enumerate(ordered)}).dropna().to_numpy(int) \
-        if field in answers else np.array([], dtype=int)
+    idx = (
+        answers[field].map({c: i for i, c in enumerate(ordered)}).dropna().to_numpy(int)
+        if field in answers
+        else np.array([], dtype=int)
+    )
     if not idx.size:
         return {"n": 0, "median": None, "low": None, "high": None}
-    return {"n": int(idx.size), "median": ordered[int(np.floor(np.median(idx)))],
-            "low": ordered[int(idx.min())], "high": ordered[int(idx.max())]}
+    return {
+        "n": int(idx.size),
+        "median": ordered[int(np.floor(np.median(idx)))],
+        "low": ordered[int(idx.min())],
+        "high": ordered[int(idx.max())],
+    }
 
 
 __all__ = ["choice_counts", "ordered_median", "NOT_SAID"]

@@ -43,8 +43,9 @@ EXACT_LIMIT = 50
 # --------------------------------------------------------------------------- Wilcoxon
 
 
-def wilcoxon(x, y, alternative: str = "two-sided", exact: bool | None = None,
-             correct: bool = True) -> pd.DataFrame:
+def wilcoxon(
+    x, y, alternative: str = "two-sided", exact: bool | None = None, correct: bool = True
+) -> pd.DataFrame:
     """Paired Wilcoxon signed-rank test of ``x - y``, as R's ``wilcox.test(x, y, paired = TRUE)``.
 
     Returns one row: ``n`` (pairs), ``n_nonzero``, ``V`` (sum of positive ranks of x - y), ``p``,
@@ -83,8 +84,18 @@ def wilcoxon(x, y, alternative: str = "two-sided", exact: bool | None = None,
     nan = float("nan")
     if n == 0:
         # R: no non-zero difference leaves nothing to rank; the test is undefined
-        return _wilcoxon_row(n_pairs, 0, 0.0, nan, "undefined", nan, nan, nan, alternative,
-                             _r_warnings(exact is not False, False, zeros))
+        return _wilcoxon_row(
+            n_pairs,
+            0,
+            0.0,
+            nan,
+            "undefined",
+            nan,
+            nan,
+            nan,
+            alternative,
+            _r_warnings(exact is not False, False, zeros),
+        )
 
     ranks = _sps.rankdata(np.abs(d), method="average")
     v_plus = float(ranks[d > 0].sum())
@@ -119,21 +130,53 @@ def wilcoxon(x, y, alternative: str = "two-sided", exact: bool | None = None,
             p = float(_sps.norm.cdf(z))
     r = abs(z) / np.sqrt(n_pairs) if np.isfinite(z) else nan
     rbc = (v_plus - v_minus) / (v_plus + v_minus)
-    return _wilcoxon_row(n_pairs, n, v_plus, float(p), method, z, float(r), float(rbc),
-                         alternative, _r_warnings(exact, ties, zeros))
+    return _wilcoxon_row(
+        n_pairs,
+        n,
+        v_plus,
+        float(p),
+        method,
+        z,
+        float(r),
+        float(rbc),
+        alternative,
+        _r_warnings(exact, ties, zeros),
+    )
 
 
 def _r_warnings(exact: bool, ties: bool, zeros: bool) -> list[str]:
     """R's ``wilcox.test`` warnings: ``if(exact && TIES)``, ``if(exact && ZEROES)``."""
-    return ([w for w, why in (("cannot compute exact p-value with ties", ties),
-                              ("cannot compute exact p-value with zeroes", zeros)) if why]
-            if exact else [])
+    return (
+        [
+            w
+            for w, why in (
+                ("cannot compute exact p-value with ties", ties),
+                ("cannot compute exact p-value with zeroes", zeros),
+            )
+            if why
+        ]
+        if exact
+        else []
+    )
 
 
 def _wilcoxon_row(n, n_nonzero, v, p, method, z, r, rbc, alternative, warnings) -> pd.DataFrame:
-    return pd.DataFrame([{"n": n, "n_nonzero": n_nonzero, "V": v, "p": p, "method": method,
-                          "z": z, "r": r, "rbc": rbc, "alternative": alternative,
-                          "warnings": warnings}])
+    return pd.DataFrame(
+        [
+            {
+                "n": n,
+                "n_nonzero": n_nonzero,
+                "V": v,
+                "p": p,
+                "method": method,
+                "z": z,
+                "r": r,
+                "rbc": rbc,
+                "alternative": alternative,
+                "warnings": warnings,
+            }
+        ]
+    )
 
 
 # --------------------------------------------------------------------------- Friedman
@@ -156,14 +199,16 @@ def friedman(data: pd.DataFrame, dv: str, within: str, subject: str) -> pd.DataF
     >>> round(float(res.at[0, "chi2"]), 5), int(res.at[0, "df"]), round(float(res.at[0, "p"]), 4)
     (0.33333, 1, 0.5637)
     """
-    wide = data.pivot_table(index=subject, columns=within, values=dv, aggfunc="first",
-                            observed=True, sort=False).dropna()
+    wide = data.pivot_table(
+        index=subject, columns=within, values=dv, aggfunc="first", observed=True, sort=False
+    ).dropna()
     values = wide.to_numpy(dtype=float)
     n, k = values.shape
     nan = float("nan")
     if n == 0 or k < 2:
-        return pd.DataFrame([{"n": n, "k": k, "chi2": nan, "df": max(k - 1, 0), "p": nan,
-                              "kendall_w": nan}])
+        return pd.DataFrame(
+            [{"n": n, "k": k, "chi2": nan, "df": max(k - 1, 0), "p": nan, "kendall_w": nan}]
+        )
     ranks, ties = within_ranks(values)
     chi2 = float(friedman_statistic(ranks.sum(axis=0), n, k, ties.sum()))
     df = k - 1
@@ -177,8 +222,11 @@ def within_ranks(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     and each row's tie term sum(t^3 - t) over its groups of t tied values."""
     ranks = _sps.rankdata(values, axis=1)
     # a value tied with t - 1 others contributes t^2 - 1; a group of t contributes t^3 - t
-    t = _sps.rankdata(values, method="max", axis=1) - _sps.rankdata(values, method="min",
-                                                                     axis=1) + 1
+    t = (
+        _sps.rankdata(values, method="max", axis=1)
+        - _sps.rankdata(values, method="min", axis=1)
+        + 1
+    )
     return ranks, (t**2 - 1).sum(axis=1)
 
 
@@ -222,8 +270,9 @@ def holm(p) -> np.ndarray:
     return out
 
 
-def pairwise_wilcoxon(data: pd.DataFrame, dv: str, within: str, subject: str,
-                      order: list[str] | None = None) -> pd.DataFrame:
+def pairwise_wilcoxon(
+    data: pd.DataFrame, dv: str, within: str, subject: str, order: list[str] | None = None
+) -> pd.DataFrame:
     """All pairwise paired Wilcoxon tests between levels of ``within``, Holm-adjusted.
 
     For levels in ``order`` (default: order of appearance) the pairs are (later, earlier), so with
@@ -236,8 +285,9 @@ def pairwise_wilcoxon(data: pd.DataFrame, dv: str, within: str, subject: str,
     [{'a': 'B', 'b': 'A', 'V': 6.0, 'p': 0.25, 'p_holm': 0.25}]
     """
     levels = list(order) if order is not None else list(pd.unique(data[within]))
-    wide = data.pivot_table(index=subject, columns=within, values=dv, aggfunc="first",
-                            observed=True, sort=False)
+    wide = data.pivot_table(
+        index=subject, columns=within, values=dv, aggfunc="first", observed=True, sort=False
+    )
     rows = []
     for j in range(len(levels) - 1, 0, -1):
         for i in range(j):
@@ -245,8 +295,23 @@ def pairwise_wilcoxon(data: pd.DataFrame, dv: str, within: str, subject: str,
             pair = wide[[a, b]].dropna()
             res = wilcoxon(pair[a].to_numpy(), pair[b].to_numpy()).iloc[0].to_dict()
             rows.append({"a": a, "b": b, **res})
-    out = pd.DataFrame(rows, columns=["a", "b", "n", "n_nonzero", "V", "p", "method", "z", "r",
-                                      "rbc", "alternative", "warnings"])
+    out = pd.DataFrame(
+        rows,
+        columns=[
+            "a",
+            "b",
+            "n",
+            "n_nonzero",
+            "V",
+            "p",
+            "method",
+            "z",
+            "r",
+            "rbc",
+            "alternative",
+            "warnings",
+        ],
+    )
     out["p_holm"] = holm(out["p"].to_numpy(dtype=float)) if len(out) else []
     return out
 
@@ -254,8 +319,9 @@ def pairwise_wilcoxon(data: pd.DataFrame, dv: str, within: str, subject: str,
 # --------------------------------------------------------------------------- descriptives
 
 
-def describe(data: pd.DataFrame, dv: str, within: str, order: list[str] | None = None
-             ) -> pd.DataFrame:
+def describe(
+    data: pd.DataFrame, dv: str, within: str, order: list[str] | None = None
+) -> pd.DataFrame:
     """Per-condition n, mean, SE (sd / sqrt(n)), sd (n - 1), median and quartiles ``q1``, ``q3``
     of ``dv`` (the IQR is q1 to q3; R's default ``quantile(type = 7)``, numpy's ``linear``).
 
@@ -270,18 +336,24 @@ def describe(data: pd.DataFrame, dv: str, within: str, order: list[str] | None =
         v = data.loc[data[within] == level, dv].dropna().to_numpy(dtype=float)
         n = int(v.size)
         sd = float(np.std(v, ddof=1)) if n > 1 else float("nan")
-        rows.append({"condition": level, "n": n,
-                     "mean": float(np.mean(v)) if n else float("nan"),
-                     "se": sd / np.sqrt(n) if n > 1 else float("nan"), "sd": sd,
-                     "median": float(np.median(v)) if n else float("nan"),
-                     "q1": float(np.percentile(v, 25)) if n else float("nan"),
-                     "q3": float(np.percentile(v, 75)) if n else float("nan")})
-    return pd.DataFrame(rows, columns=["condition", "n", "mean", "se", "sd", "median", "q1",
-                                       "q3"])
+        rows.append(
+            {
+                "condition": level,
+                "n": n,
+                "mean": float(np.mean(v)) if n else float("nan"),
+                "se": sd / np.sqrt(n) if n > 1 else float("nan"),
+                "sd": sd,
+                "median": float(np.median(v)) if n else float("nan"),
+                "q1": float(np.percentile(v, 25)) if n else float("nan"),
+                "q3": float(np.percentile(v, 75)) if n else float("nan"),
+            }
+        )
+    return pd.DataFrame(rows, columns=["condition", "n", "mean", "se", "sd", "median", "q1", "q3"])
 
 
-def participant_means(trials: pd.DataFrame, dv: str, conditions: list[str]
-                      ) -> tuple[pd.DataFrame, list[dict]]:
+def participant_means(
+    trials: pd.DataFrame, dv: str, conditions: list[str]
+) -> tuple[pd.DataFrame, list[dict]]:
     """Mean of ``dv`` over repetitions per participant and condition, complete participants only.
 
     Returns long data (participant, condition, dv) and the excluded participants, each with the
@@ -293,19 +365,29 @@ def participant_means(trials: pd.DataFrame, dv: str, conditions: list[str]
     >>> means.to_dict("records"), excluded
     ([{'participant': 'P1', 'condition': 'A', 'v': 2.0}, {'participant': 'P1', 'condition': 'B', 'v': 5.0}], [{'participant': 'P2', 'reason': 'no value of v for condition B'}])
     """
-    wide = (trials.dropna(subset=[dv])
-            .groupby(["participant", "condition"], sort=False, observed=True)[dv].mean()
-            .unstack("condition"))
+    wide = (
+        trials.dropna(subset=[dv])
+        .groupby(["participant", "condition"], sort=False, observed=True)[dv]
+        .mean()
+        .unstack("condition")
+    )
     wide = wide.reindex(index=list(pd.unique(trials["participant"])), columns=conditions)
     excluded = []
     for participant, row in wide.iterrows():
         missing = [c for c in conditions if pd.isna(row[c])]
         if missing:
-            excluded.append({"participant": participant,
-                             "reason": f"no value of {dv} for condition {', '.join(missing)}"})
+            excluded.append(
+                {
+                    "participant": participant,
+                    "reason": f"no value of {dv} for condition {', '.join(missing)}",
+                }
+            )
     complete = wide.dropna()
-    long = (complete.rename_axis(columns="condition").reset_index()
-            .melt(id_vars="participant", var_name="condition", value_name=dv))
+    long = (
+        complete.rename_axis(columns="condition")
+        .reset_index()
+        .melt(id_vars="participant", var_name="condition", value_name=dv)
+    )
     long["_order"] = long["condition"].map({c: i for i, c in enumerate(conditions)})
     long = long.sort_values(["participant", "_order"], kind="stable").drop(columns="_order")
     return long.reset_index(drop=True), excluded
@@ -356,8 +438,15 @@ def order_effect(trials: pd.DataFrame, dv: str) -> pd.DataFrame:
     d = trials[["participant", "condition", "position", dv]].dropna()
     d = d.rename(columns={dv: "y"}).astype({"position": float, "y": float})
     nan = float("nan")
-    row = {"n_trials": len(d), "n_participants": d["participant"].nunique(),
-           "position_coef": nan, "se": nan, "z": nan, "p": nan, "converged": False}
+    row = {
+        "n_trials": len(d),
+        "n_participants": d["participant"].nunique(),
+        "position_coef": nan,
+        "se": nan,
+        "z": nan,
+        "p": nan,
+        "converged": False,
+    }
     if len(d) < 4 or d["participant"].nunique() < 2 or d["position"].nunique() < 2:
         return pd.DataFrame([row])
     with warnings.catch_warnings():
@@ -367,11 +456,25 @@ def order_effect(trials: pd.DataFrame, dv: str) -> pd.DataFrame:
             fit = smf.mixedlm("y ~ C(condition) + position", d, groups=d["participant"]).fit()
         except (np.linalg.LinAlgError, ValueError):
             return pd.DataFrame([row])
-    row.update(position_coef=float(fit.params["position"]), se=float(fit.bse["position"]),
-               z=float(fit.tvalues["position"]), p=float(fit.pvalues["position"]),
-               converged=bool(fit.converged))
+    row.update(
+        position_coef=float(fit.params["position"]),
+        se=float(fit.bse["position"]),
+        z=float(fit.tvalues["position"]),
+        p=float(fit.pvalues["position"]),
+        converged=bool(fit.converged),
+    )
     return pd.DataFrame([row])
 
 
-__all__ = ["wilcoxon", "friedman", "within_ranks", "friedman_statistic", "chi2_p", "holm",
-           "pairwise_wilcoxon", "describe", "participant_means", "order_effect"]
+__all__ = [
+    "wilcoxon",
+    "friedman",
+    "within_ranks",
+    "friedman_statistic",
+    "chi2_p",
+    "holm",
+    "pairwise_wilcoxon",
+    "describe",
+    "participant_means",
+    "order_effect",
+]

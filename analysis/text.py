@@ -21,16 +21,26 @@ from analysis.report import Analysis, MeasureResult
 from analysis.trials import FLUENCY_FIELDS
 
 #: the paper's column headings (Table 1); other measures are shown by their column name
-LABELS = {"shared_reward": "Shared Reward", "task_time_s": "Task Time (s)",
-          "n_robot_comm": "Number of Robot Comm.", "collisions": "Collisions",
-          "human_idle": "Human Idle", "robot_idle": "Robot Idle",
-          "concurrent_activity": "Concurrent Activity", "functional_delay": "Functional Delay"}
+LABELS = {
+    "shared_reward": "Shared Reward",
+    "task_time_s": "Task Time (s)",
+    "n_robot_comm": "Number of Robot Comm.",
+    "collisions": "Collisions",
+    "human_idle": "Human Idle",
+    "robot_idle": "Robot Idle",
+    "concurrent_activity": "Concurrent Activity",
+    "functional_delay": "Functional Delay",
+}
 #: prose is wrapped at most this wide, however wide the terminal: lines stay readable
 PROSE_WIDTH = 80
 GAP = "  "
 CI = f"{bootstrap.LEVEL:.0%} CI"
-METHODS = {"exact": "exact", "normal-cc": "normal approximation with continuity correction",
-           "normal": "normal approximation", "undefined": "undefined: all differences zero"}
+METHODS = {
+    "exact": "exact",
+    "normal-cc": "normal approximation with continuity correction",
+    "normal": "normal approximation",
+    "undefined": "undefined: all differences zero",
+}
 
 
 def label(measure: str) -> str:
@@ -95,8 +105,7 @@ def interval(low, high) -> str:
 
 def friedman_apa(f: dict) -> str:
     """``χ²(2) = 3.73, p = .155, W = 0.12``."""
-    return (f"χ²({f['df']}) = {number(f['chi2'])}, p {p_apa(f['p'])}, "
-            f"W = {number(f['kendall_w'])}")
+    return f"χ²({f['df']}) = {number(f['chi2'])}, p {p_apa(f['p'])}, W = {number(f['kendall_w'])}"
 
 
 def sentences(analysis: Analysis) -> list[str]:
@@ -107,9 +116,11 @@ def sentences(analysis: Analysis) -> list[str]:
             out.append(f"{label(measure)}: {res.not_tested}.")
             continue
         f = res.friedman.to_dict("records")[0]
-        out.append(f"{label(measure)}: Friedman test, {friedman_apa(f)}, {CI} "
-                   f"{interval(f['kendall_w_ci_low'], f['kendall_w_ci_high'])}, "
-                   f"N = {f['n']}.")
+        out.append(
+            f"{label(measure)}: Friedman test, {friedman_apa(f)}, {CI} "
+            f"{interval(f['kendall_w_ci_low'], f['kendall_w_ci_high'])}, "
+            f"N = {f['n']}."
+        )
         for row in res.pairwise.to_dict("records"):
             out.append(
                 f"{label(measure)}, {row['a']} vs {row['b']}: Wilcoxon signed-rank test, "
@@ -118,29 +129,35 @@ def sentences(analysis: Analysis) -> list[str]:
                 f"p {p_apa(row['p_holm'])}, r = {number(row['r'])}, {CI} "
                 f"{interval(row['r_ci_low'], row['r_ci_high'])}, rank-biserial "
                 f"r = {number(row['rbc'])}, {CI} "
-                f"{interval(row['rbc_ci_low'], row['rbc_ci_high'])}, n = {row['n']}.")
+                f"{interval(row['rbc_ci_low'], row['rbc_ci_high'])}, n = {row['n']}."
+            )
     return out
 
 
 def legend(analysis: Analysis) -> str:
-    return ("p: two-sided. p (Holm): adjusted over the pairs of a measure. z: the signed-rank "
-            "statistic's normal approximation (tie- and continuity-corrected), shown beside "
-            "exact p-values too. r = |z| / sqrt(n) (Rosenthal); rbc: matched-pairs "
-            "rank-biserial correlation (Kerby 2014); W: Kendall's coefficient of concordance. "
-            f"CIs: {ci_method(analysis)}.")
+    return (
+        "p: two-sided. p (Holm): adjusted over the pairs of a measure. z: the signed-rank "
+        "statistic's normal approximation (tie- and continuity-corrected), shown beside "
+        "exact p-values too. r = |z| / sqrt(n) (Rosenthal); rbc: matched-pairs "
+        "rank-biserial correlation (Kerby 2014); W: Kendall's coefficient of concordance. "
+        f"CIs: {ci_method(analysis)}."
+    )
 
 
 def ci_method(analysis: Analysis) -> str:
-    return (f"{bootstrap.LEVEL:.0%} intervals, {bootstrap.METHOD} (numpy Generator, seed "
-            f"{analysis.seed})")
+    return (
+        f"{bootstrap.LEVEL:.0%} intervals, {bootstrap.METHOD} (numpy Generator, seed "
+        f"{analysis.seed})"
+    )
 
 
 # --------------------------------------------------------------------------- Table 1 notes
 
 
 def _n_notes(analysis: Analysis) -> list[tuple[str, int]]:
-    return [(label(m), res.n) for m, res in analysis.table1.items()
-            if res.n != analysis.n_participants]
+    return [
+        (label(m), res.n) for m, res in analysis.table1.items() if res.n != analysis.n_participants
+    ]
 
 
 def caption(analysis: Analysis, latex: bool = False) -> str:
@@ -151,13 +168,17 @@ def caption(analysis: Analysis, latex: bool = False) -> str:
     parts = [f"N = {analysis.n_participants}"]
     parts += [f"{text(name)}: {math_(f'n = {n}')}" for name, n in _n_notes(analysis)]
     parts[0] = math_(parts[0])
-    return (f"Summary statistics (mean {pm} SE over per-participant means, "
-            + "; ".join(parts) + ").")
+    return (
+        f"Summary statistics (mean {pm} SE over per-participant means, " + "; ".join(parts) + ")."
+    )
 
 
 def trial_id(row: dict) -> str:
-    where = f"#{int(row['position'])}" if finite(row.get("position")) else (
-        f"r{int(row['repetition'])}" if finite(row.get("repetition")) else "")
+    where = (
+        f"#{int(row['position'])}"
+        if finite(row.get("position"))
+        else (f"r{int(row['repetition'])}" if finite(row.get("repetition")) else "")
+    )
     return " ".join(s for s in (str(row["participant"]), where, str(row["condition"])) if s)
 
 
@@ -169,14 +190,18 @@ def censored_note(analysis: Analysis, hint: bool = False) -> str | None:
         return "No trial reached max_steps." if analysis.completion_known else None
     steps = {int(r["steps"]) for r in rows if finite(r.get("steps"))}
     at = f" at {steps.pop()} steps" if len(steps) == 1 else ""
-    what = ("kept as censored results (their task time is the limit, a lower bound; their "
-            "reward covers the steps run)" if analysis.keep_censored
-            else "excluded" + (" (analyze --keep-censored keeps them as censored results)"
-                               if hint else ""))
+    what = (
+        "kept as censored results (their task time is the limit, a lower bound; their "
+        "reward covers the steps run)"
+        if analysis.keep_censored
+        else "excluded"
+        + (" (analyze --keep-censored keeps them as censored results)" if hint else "")
+    )
     n = len(rows)
-    return (f"{n} trial{'s' if n != 1 else ''} reached max_steps{at} "
-            f"and {'are' if n != 1 else 'is'} {what}: "
-            + ", ".join(trial_id(r) for r in rows) + ".")
+    return (
+        f"{n} trial{'s' if n != 1 else ''} reached max_steps{at} "
+        f"and {'are' if n != 1 else 'is'} {what}: " + ", ".join(trial_id(r) for r in rows) + "."
+    )
 
 
 # --------------------------------------------------------------------------- exclusions
@@ -186,10 +211,12 @@ def accounting(analysis: Analysis) -> str:
     """The one-line count of what was analysed and excluded (stderr and stdout say the same)."""
     people = len([e for e in analysis.excluded if "measure" not in e])
     trials = len(analysis.excluded_trials)
-    return (f"analysed {analysis.n_trials_analysed} of {analysis.n_trials} trials "
-            f"({analysis.n_participants} of {analysis.n_everybody} participants); excluded: "
-            f"{people} participant{'' if people == 1 else 's'}, "
-            f"{trials} trial{'' if trials == 1 else 's'}")
+    return (
+        f"analysed {analysis.n_trials_analysed} of {analysis.n_trials} trials "
+        f"({analysis.n_participants} of {analysis.n_everybody} participants); excluded: "
+        f"{people} participant{'' if people == 1 else 's'}, "
+        f"{trials} trial{'' if trials == 1 else 's'}"
+    )
 
 
 def exclusion_lines(analysis: Analysis) -> list[str]:
@@ -208,8 +235,7 @@ def exclusion_lines(analysis: Analysis) -> list[str]:
     by_measure = [e for e in analysis.excluded if "measure" in e]
     if by_measure:
         lines.append("Excluded from one measure only:")
-        lines += [f"  {label(e['measure'])}: {e['participant']}: {e['reason']}"
-                  for e in by_measure]
+        lines += [f"  {label(e['measure'])}: {e['participant']}: {e['reason']}" for e in by_measure]
     return lines
 
 
@@ -221,9 +247,13 @@ def render(headers: list[str], rows: list[list[str]], right: set[int], width: in
     one block per row ("header: value" lines), so that no value is ever cut."""
     widths = [max(len(str(c)) for c in col) for col in zip(headers, *rows)]
     if sum(widths) + len(GAP) * (len(widths) - 1) <= width:
+
         def line(cells):
-            return GAP.join(str(c).rjust(w) if i in right else str(c).ljust(w)
-                            for i, (c, w) in enumerate(zip(cells, widths))).rstrip()
+            return GAP.join(
+                str(c).rjust(w) if i in right else str(c).ljust(w)
+                for i, (c, w) in enumerate(zip(cells, widths))
+            ).rstrip()
+
         return [line(headers)] + [line(r) for r in rows]
     out = []
     for r in rows:
@@ -238,9 +268,13 @@ def wrap(text: str, width: int, indent: str = "") -> list[str]:
     """Prose wrapped at ``width`` (at most PROSE_WIDTH), continuation lines indented; never
     inside "N = 8", "χ²(2) = 9.09" or a trial "P05 #1 Silent" (no-break spaces while wrapping)."""
     text = re.sub(r" (#\d+) ", "\u00a0\\1\u00a0", text.replace(" = ", "\u00a0=\u00a0"))
-    lines = textwrap.wrap(text,
-                          width=min(width, PROSE_WIDTH), subsequent_indent=indent + "  ",
-                          initial_indent=indent, break_on_hyphens=False)
+    lines = textwrap.wrap(
+        text,
+        width=min(width, PROSE_WIDTH),
+        subsequent_indent=indent + "  ",
+        initial_indent=indent,
+        break_on_hyphens=False,
+    )
     return [line.replace("\u00a0", " ") for line in lines] or [""]
 
 
@@ -251,17 +285,29 @@ def table1_cells(analysis: Analysis) -> tuple[list[str], list[list[str]]]:
     for res in analysis.table1.values():
         d = decimals(res.summary)
         s = res.summary.set_index("condition")
-        columns.append([f"{number(s.at[c, 'mean'], d)} ± {number(s.at[c, 'se'], d)}"
-                        for c in analysis.conditions])
+        columns.append(
+            [
+                f"{number(s.at[c, 'mean'], d)} ± {number(s.at[c, 'se'], d)}"
+                for c in analysis.conditions
+            ]
+        )
     return headers, [list(cells) for cells in zip(*columns)]
 
 
 def descriptive_rows(res: MeasureResult) -> list[list[str]]:
     d = decimals(res.summary)
-    return [[row["condition"], str(row["n"]), number(row["mean"], d), number(row["se"], d),
-             number(row["sd"], d), number(row["median"], d),
-             f"[{number(row['q1'], d)}, {number(row['q3'], d)}]"]
-            for row in res.summary.to_dict("records")]
+    return [
+        [
+            row["condition"],
+            str(row["n"]),
+            number(row["mean"], d),
+            number(row["se"], d),
+            number(row["sd"], d),
+            number(row["median"], d),
+            f"[{number(row['q1'], d)}, {number(row['q3'], d)}]",
+        ]
+        for row in res.summary.to_dict("records")
+    ]
 
 
 DESCRIPTIVE_HEADERS = ["condition", "n", "mean", "SE", "SD", "median", "IQR"]
@@ -269,11 +315,29 @@ DESCRIPTIVE_HEADERS = ["condition", "n", "mean", "SE", "SD", "median", "IQR"]
 
 def test_rows(res: MeasureResult) -> list[list[str]]:
     f = res.friedman.to_dict("records")[0]
-    rows = [["Friedman", str(f["n"]), f"χ²({f['df']}) = {number(f['chi2'])}", "",
-             p_full(f["p"]), "", "chi-squared"]]
+    rows = [
+        [
+            "Friedman",
+            str(f["n"]),
+            f"χ²({f['df']}) = {number(f['chi2'])}",
+            "",
+            p_full(f["p"]),
+            "",
+            "chi-squared",
+        ]
+    ]
     for row in res.pairwise.to_dict("records"):
-        rows.append([f"{row['a']} vs {row['b']}", str(row["n"]), f"V = {statistic_v(row['V'])}",
-                     number(row["z"]), p_full(row["p"]), p_full(row["p_holm"]), row["method"]])
+        rows.append(
+            [
+                f"{row['a']} vs {row['b']}",
+                str(row["n"]),
+                f"V = {statistic_v(row['V'])}",
+                number(row["z"]),
+                p_full(row["p"]),
+                p_full(row["p_holm"]),
+                row["method"],
+            ]
+        )
     return rows
 
 
@@ -282,12 +346,25 @@ TEST_HEADERS = ["test", "n", "statistic", "z", "p", "p (Holm)", "method"]
 
 def effect_rows(res: MeasureResult) -> list[list[str]]:
     f = res.friedman.to_dict("records")[0]
-    rows = [["Friedman", f"W = {number(f['kendall_w'])}",
-             interval(f["kendall_w_ci_low"], f["kendall_w_ci_high"]), "", ""]]
+    rows = [
+        [
+            "Friedman",
+            f"W = {number(f['kendall_w'])}",
+            interval(f["kendall_w_ci_low"], f["kendall_w_ci_high"]),
+            "",
+            "",
+        ]
+    ]
     for row in res.pairwise.to_dict("records"):
-        rows.append([f"{row['a']} vs {row['b']}", f"r = {number(row['r'])}",
-                     interval(row["r_ci_low"], row["r_ci_high"]), number(row["rbc"]),
-                     interval(row["rbc_ci_low"], row["rbc_ci_high"])])
+        rows.append(
+            [
+                f"{row['a']} vs {row['b']}",
+                f"r = {number(row['r'])}",
+                interval(row["r_ci_low"], row["r_ci_high"]),
+                number(row["rbc"]),
+                interval(row["rbc_ci_low"], row["rbc_ci_high"]),
+            ]
+        )
     return rows
 
 
@@ -296,8 +373,11 @@ EFFECT_HEADERS = ["test", "effect", CI, "rbc", CI]
 
 def r_warnings(res: MeasureResult) -> list[str]:
     """R's warnings, as R words them, with the pair they concern."""
-    return [f"R would warn ({row['a']} vs {row['b']}): {w}"
-            for row in res.pairwise.to_dict("records") for w in row["warnings"]]
+    return [
+        f"R would warn ({row['a']} vs {row['b']}): {w}"
+        for row in res.pairwise.to_dict("records")
+        for w in row["warnings"]
+    ]
 
 
 def order_line(res: MeasureResult) -> str | None:
@@ -305,9 +385,11 @@ def order_line(res: MeasureResult) -> str | None:
         return None
     o = res.order_effect.to_dict("records")[0]
     fit = "" if o["converged"] else " (the fit did not converge)"
-    return (f"Order effect (MixedLM: measure ~ condition + position, random intercept per "
-            f"participant; {o['n_trials']} trials): {number(o['position_coef'], 3)} per "
-            f"position, SE = {number(o['se'], 3)}, p = {p_full(o['p'])}{fit}.")
+    return (
+        f"Order effect (MixedLM: measure ~ condition + position, random intercept per "
+        f"participant; {o['n_trials']} trials): {number(o['position_coef'], 3)} per "
+        f"position, SE = {number(o['se'], 3)}, p = {p_full(o['p'])}{fit}."
+    )
 
 
 def _measure_blocks(analysis: Analysis, width: int) -> list[str]:
@@ -344,8 +426,10 @@ def scale_caption(analysis: Analysis, latex: bool = False) -> str:
     q, scales = analysis.questionnaire, questionnaire_scales(analysis)
     n = scales.n_participants
     pm, alpha, n_text = (r"$\pm$", r"$\alpha$", f"$N = {n}$") if latex else ("±", "α", f"N = {n}")
-    return (f"Questionnaire scales (1-{q.points}; mean {pm} SE over participants, {n_text}; "
-            f"Cronbach's {alpha} over the {q.n_responses} questionnaires given).")
+    return (
+        f"Questionnaire scales (1-{q.points}; mean {pm} SE over participants, {n_text}; "
+        f"Cronbach's {alpha} over the {q.n_responses} questionnaires given)."
+    )
 
 
 def report(analysis: Analysis, width: int) -> str:
@@ -354,8 +438,12 @@ def report(analysis: Analysis, width: int) -> str:
     lines = [w for text in analysis.warnings for w in wrap(f"Warning: {text}.", width)]
     lines += wrap(f"Table 1: {caption(analysis)}", width)
     headers, rows = table1_cells(analysis)
-    lines += render([""] + headers, [[c] + r for c, r in zip(analysis.conditions, rows)],
-                    set(range(1, len(headers) + 1)), width)
+    lines += render(
+        [""] + headers,
+        [[c] + r for c, r in zip(analysis.conditions, rows)],
+        set(range(1, len(headers) + 1)),
+        width,
+    )
     note = censored_note(analysis, hint=True)
     if note:
         lines += wrap(note, width)
@@ -364,21 +452,34 @@ def report(analysis: Analysis, width: int) -> str:
     if scales is not None:
         headers, rows = scale_cells(analysis)
         lines += ["", *wrap(f"Table 1b: {scale_caption(analysis)}", width)]
-        lines += render([""] + headers, [[c] + r for c, r in zip(scales.conditions, rows)],
-                        set(range(1, len(headers) + 1)), width)
+        lines += render(
+            [""] + headers,
+            [[c] + r for c, r in zip(scales.conditions, rows)],
+            set(range(1, len(headers) + 1)),
+            width,
+        )
         lines += _measure_blocks(scales, width)
     if any(res.tested for res in analysis.measures.values()):
         lines += ["", *wrap(legend(analysis), width)]
     lines += [""]
     for line in exclusion_lines(analysis):
-        indent = line[:len(line) - len(line.lstrip())]
+        indent = line[: len(line) - len(line.lstrip())]
         lines += wrap(line.strip(), width, indent)
     return "\n".join(lines) + "\n"
 
 
-_LATEX_SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#",
-                  "_": r"\_", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}",
-                  "^": r"\textasciicircum{}"}
+_LATEX_SPECIAL = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+}
 
 
 def escape(text: str) -> str:

@@ -45,11 +45,26 @@ from analysis.errors import BadInput
 PAPER_CONDITIONS = ("Silent", "Hand-crafted", "CommPlan")
 FLUENCY_FIELDS = ("human_idle", "robot_idle", "concurrent_activity", "functional_delay")
 #: CSV columns that describe a trial rather than measure it
-ID_COLUMNS = ("participant", "condition", "repetition", "position", "training", "completed",
-              "censored")
+ID_COLUMNS = (
+    "participant",
+    "condition",
+    "repetition",
+    "position",
+    "training",
+    "completed",
+    "censored",
+)
 #: extra manifest-like columns a CSV exported from a study may carry; not measures
-_BOOKKEEPING = ("seed", "log_path", "status", "sha256", "study", "steps", "excluded",
-                "human_source")
+_BOOKKEEPING = (
+    "seed",
+    "log_path",
+    "status",
+    "sha256",
+    "study",
+    "steps",
+    "excluded",
+    "human_source",
+)
 
 
 @dataclass
@@ -57,12 +72,18 @@ class Trials:
     """Trials that enter the analysis (``table``) and those that do not (``excluded``)."""
 
     table: pd.DataFrame
-    excluded: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(
-        columns=["participant", "condition", "repetition", "position", "reason"]))
+    excluded: pd.DataFrame = field(
+        default_factory=lambda: pd.DataFrame(
+            columns=["participant", "condition", "repetition", "position", "reason"]
+        )
+    )
     source: str = ""
     #: trials that reached max_steps (kept in ``table`` or in ``excluded``, as asked)
-    censored: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(
-        columns=["participant", "condition", "repetition", "position", "steps"]))
+    censored: pd.DataFrame = field(
+        default_factory=lambda: pd.DataFrame(
+            columns=["participant", "condition", "repetition", "position", "steps"]
+        )
+    )
     keep_censored: bool = False
     #: whether the source says which trials finished the task (a study does; a CSV may not)
     completion_known: bool = False
@@ -79,8 +100,11 @@ class Trials:
     def measures(self) -> list[str]:
         """Numeric measure columns."""
         skip = set(ID_COLUMNS) | set(_BOOKKEEPING)
-        return [c for c in self.table.columns
-                if c not in skip and pd.api.types.is_numeric_dtype(self.table[c])]
+        return [
+            c
+            for c in self.table.columns
+            if c not in skip and pd.api.types.is_numeric_dtype(self.table[c])
+        ]
 
     @property
     def n_trials(self) -> int:
@@ -105,8 +129,10 @@ def from_csv(path: str | os.PathLike, keep_censored: bool = False) -> Trials:
         raise BadInput(f"{path}: not a readable CSV file ({str(exc).splitlines()[0]})") from None
     for column in ("participant", "condition"):
         if column not in df.columns:
-            raise BadInput(f"{path}: missing column '{column}' (a tidy CSV needs participant, "
-                           f"condition and numeric measure columns; found {', '.join(map(str, df.columns))})")
+            raise BadInput(
+                f"{path}: missing column '{column}' (a tidy CSV needs participant, "
+                f"condition and numeric measure columns; found {', '.join(map(str, df.columns))})"
+            )
     df["participant"] = df["participant"].astype(str)
     df["condition"] = df["condition"].astype(str)
     if "repetition" not in df.columns:
@@ -120,8 +146,10 @@ def from_csv(path: str | os.PathLike, keep_censored: bool = False) -> Trials:
     skip = set(ID_COLUMNS) | set(_BOOKKEEPING)
     measures = [c for c in df.columns if c not in skip]
     if not measures:
-        raise BadInput(f"{path}: no measure column (expected numeric columns besides "
-                       "participant and condition)")
+        raise BadInput(
+            f"{path}: no measure column (expected numeric columns besides "
+            "participant and condition)"
+        )
     for column in measures:
         df[column] = _numeric(df[column], path, column)
     return split(df, str(path), keep_censored)
@@ -134,8 +162,7 @@ def _numeric(series: pd.Series, path: Path, column: str) -> pd.Series:
     bad = series[converted.isna() & series.notna()]
     if len(bad):
         row = int(bad.index[0]) + 2  # 1-based, after the header line
-        raise BadInput(f"{path}: column '{column}' must be numeric, line {row} has "
-                       f"{bad.iloc[0]!r}")
+        raise BadInput(f"{path}: column '{column}' must be numeric, line {row} has {bad.iloc[0]!r}")
     return converted.astype(float)
 
 
@@ -149,8 +176,10 @@ def _boolean(series: pd.Series, path: Path, column: str) -> pd.Series:
     text = series.fillna("").astype(str).str.strip().str.lower()
     bad = text[~text.isin(_TRUE | _FALSE)]
     if len(bad):
-        raise BadInput(f"{path}: column '{column}' must be true/false or 1/0, line "
-                       f"{int(bad.index[0]) + 2} has {series.loc[bad.index[0]]!r}")
+        raise BadInput(
+            f"{path}: column '{column}' must be true/false or 1/0, line "
+            f"{int(bad.index[0]) + 2} has {series.loc[bad.index[0]]!r}"
+        )
     return text.isin(_TRUE)
 
 
@@ -178,9 +207,14 @@ def split(df: pd.DataFrame, source: str, keep_censored: bool = False) -> Trials:
     table = df.loc[keep].copy()
     table["censored"] = censored[keep]
     listed = df.loc[censored, ids + [c for c in ("steps",) if c in df.columns]]
-    return Trials(table=table.reset_index(drop=True), excluded=excluded.reset_index(drop=True),
-                  source=source, censored=listed.reset_index(drop=True),
-                  keep_censored=keep_censored, completion_known="completed" in df.columns)
+    return Trials(
+        table=table.reset_index(drop=True),
+        excluded=excluded.reset_index(drop=True),
+        source=source,
+        censored=listed.reset_index(drop=True),
+        keep_censored=keep_censored,
+        completion_known="completed" in df.columns,
+    )
 
 
 # --------------------------------------------------------------------------- fluency
@@ -203,10 +237,13 @@ def fluency(steps: pd.DataFrame) -> dict[str, float]:
     active = np.flatnonzero(~both_idle)
     between = np.zeros(n, dtype=bool)
     if active.size:
-        between[active[0]:active[-1] + 1] = True
-    return {"human_idle": float(human_idle.mean()), "robot_idle": float(robot_idle.mean()),
-            "concurrent_activity": float((~human_idle & ~robot_idle).mean()),
-            "functional_delay": float((both_idle & between).mean())}
+        between[active[0] : active[-1] + 1] = True
+    return {
+        "human_idle": float(human_idle.mean()),
+        "robot_idle": float(robot_idle.mean()),
+        "concurrent_activity": float((~human_idle & ~robot_idle).mean()),
+        "functional_delay": float((both_idle & between).mean()),
+    }
 
 
 def check_summary(summary: dict, steps: pd.DataFrame, log: Path) -> None:

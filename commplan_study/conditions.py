@@ -24,17 +24,23 @@ from planner.kitchen.task import ROBOT_ACTIONS, KitchenTask, TaskParams
 from planner.solver.despot import Despot
 
 
-
 def check_condition(condition: str) -> None:
     """BadInput unless `condition` is one a trial can run (before any slow work)."""
     if condition not in CONDITIONS:
-        raise BadInput(f"unknown condition {condition!r}; expected one of {', '.join(CONDITIONS)}",
-                       field="condition")
+        raise BadInput(
+            f"unknown condition {condition!r}; expected one of {', '.join(CONDITIONS)}",
+            field="condition",
+        )
 
 
-def make_policy(condition: str, task: KitchenTask, comm_model: comm.CommModel,
-                settings: RobotSettings | Mapping | None = None, human_model=None,
-                model_path=None) -> Policy:
+def make_policy(
+    condition: str,
+    task: KitchenTask,
+    comm_model: comm.CommModel,
+    settings: RobotSettings | Mapping | None = None,
+    human_model=None,
+    model_path=None,
+) -> Policy:
     """The robot of `condition`. `settings`: the robot's settings (a mapping is read as a partial
     `RobotSettings.record()`; None: the defaults); `human_model` is the robot's model of the
     human (default: the interim model at `model_path`, or the embedded default, with the
@@ -42,11 +48,17 @@ def make_policy(condition: str, task: KitchenTask, comm_model: comm.CommModel,
     if condition == "greedy":
         return GreedyNoComm(task)
     check_condition(condition)
-    cfg = settings if isinstance(settings, RobotSettings) else RobotSettings.from_record(settings or {})
+    cfg = (
+        settings
+        if isinstance(settings, RobotSettings)
+        else RobotSettings.from_record(settings or {})
+    )
     if human_model is None:
-        human_model = default_human_model(cfg.human_model,
-                                          None if model_path is None else str(model_path),
-                                          None if task.params == TaskParams() else task.params)
+        human_model = default_human_model(
+            cfg.human_model,
+            None if model_path is None else str(model_path),
+            None if task.params == TaskParams() else task.params,
+        )
     messages = tuple(range(len(comm.ROBOT_MESSAGES))) if condition == "CommPlan" else ()
     if messages and cfg.cost is not None:
         # CommPlan plans with its own price of a message ([planner.cost]); the trial still
@@ -57,9 +69,16 @@ def make_policy(condition: str, task: KitchenTask, comm_model: comm.CommModel,
     # a message must beat the default (silent) action by `message_margin`, a task action by
     # `prefer_default`: a message's cost is certain, its gain a K-scenario estimate
     margin = [cfg.prefer_default] * len(ROBOT_ACTIONS) + [cfg.message_margin] * len(messages)
-    solver = Despot(pomdp, cfg.despot, rollout_depth=0, prefer_default=cfg.prefer_default,
-                    action_margin=margin)
+    solver = Despot(
+        pomdp, cfg.despot, rollout_depth=0, prefer_default=cfg.prefer_default, action_margin=margin
+    )
     if condition == "Hand-crafted":
-        return HandCrafted(condition, pomdp, solver, ambiguity=cfg.ambiguity,
-                           ask_once=cfg.ask_once, inform_once=cfg.inform_once)
+        return HandCrafted(
+            condition,
+            pomdp,
+            solver,
+            ambiguity=cfg.ambiguity,
+            ask_once=cfg.ask_once,
+            inform_once=cfg.inform_once,
+        )
     return PlannedPolicy(condition, pomdp, solver, oracle=condition == "Oracle")

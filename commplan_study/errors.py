@@ -29,5 +29,6 @@ def require_extra(module: str, extra: str, what: str):
     try:
         return importlib.import_module(module)
     except ImportError:
-        raise BadInput(f"{what} needs the optional '{extra}' extra: "
-                       f"pip install 'commplan-study[{extra}]'") from None
+        raise BadInput(
+            f"{what} needs the optional '{extra}' extra: pip install 'commplan-study[{extra}]'"
+        ) from None

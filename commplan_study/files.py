@@ -21,11 +21,15 @@ def check_output_file(out: Path, suffix: str, *, field: str, overwrite: bool = T
     out = Path(out)
     parent = out.parent if str(out.parent) else Path(".")
     if out.is_dir():
-        raise BadInput(f"is a directory, expected a file name ending in {suffix}", field=field,
-                       value=out)
+        raise BadInput(
+            f"is a directory, expected a file name ending in {suffix}", field=field, value=out
+        )
     if out.exists() and not overwrite:
-        raise BadInput("already exists; not overwritten (the overwrite option replaces it)",
-                       field=field, value=out)
+        raise BadInput(
+            "already exists; not overwritten (the overwrite option replaces it)",
+            field=field,
+            value=out,
+        )
     if not parent.is_dir():
         raise BadInput(f"directory {parent} does not exist", field=field, value=out)
     if not os.access(parent, os.W_OK):
@@ -69,8 +73,9 @@ def _temp(path: Path, data: bytes, mode: int) -> Path:
     return Path(tmp)
 
 
-def write_all(directory: str | os.PathLike, files: dict[str, bytes], *,
-              mode: int | None = None) -> None:
+def write_all(
+    directory: str | os.PathLike, files: dict[str, bytes], *, mode: int | None = None
+) -> None:
     """Write every file to a temp file first and rename only when all are written, so that an
     error (disk full, permission) leaves the previous result set, not a mix of half-files. The
     files get `mode` (default: what open() would give them under the umask)."""
@@ -105,9 +110,12 @@ def replace_block(text: str, begin: str, end: str, block: str, *, field: str, va
     (naming `field` = `value`) unless each marker occurs exactly once, `begin` first."""
     i, j = text.find(begin), text.find(end)
     if text.count(begin) != 1 or text.count(end) != 1 or j < i:
-        raise BadInput(f"expected one generated block, the lines {begin!r} and {end!r}",
-                       field=field, value=value)
-    return text[:i] + marked_block(begin, end, block) + text[j + len(end):]
+        raise BadInput(
+            f"expected one generated block, the lines {begin!r} and {end!r}",
+            field=field,
+            value=value,
+        )
+    return text[:i] + marked_block(begin, end, block) + text[j + len(end) :]
 
 
 def marked_block(begin: str, end: str, block: str) -> str:
@@ -133,16 +141,27 @@ def block_home(readme: str | os.PathLike, begin: str, end: str, *, field: str) -
             homes.append((path, text))
     if len(homes) != 1:
         where = ", ".join(str(h) for h, _ in homes) if homes else "none of them"
-        raise BadInput(f"expected one generated block, the lines {begin!r} and {end!r}, in it or "
-                       f"in one of the docs/*.md beside it (found in {where})", field=field,
-                       value=readme)
+        raise BadInput(
+            f"expected one generated block, the lines {begin!r} and {end!r}, in it or "
+            f"in one of the docs/*.md beside it (found in {where})",
+            field=field,
+            value=readme,
+        )
     path, text = homes[0]
     replace_block(text, begin, end, "", field=field, value=path)
     return path, text
 
 
-def publish_block(readme: str | os.PathLike, begin: str, end: str, render, figure: str,
-                  docs: dict[str, bytes], *, field: str) -> list[Path]:
+def publish_block(
+    readme: str | os.PathLike,
+    begin: str,
+    end: str,
+    render,
+    figure: str,
+    docs: dict[str, bytes],
+    *,
+    field: str,
+) -> list[Path]:
     """The one way a generated page goes into the documentation (`replicate`, `sweep` and
     `power --update-readme`): write `docs` (name -> bytes) into `docs/` beside `readme` and
     replace the block between the lines `begin` and `end`, wherever it lives (`block_home`), by

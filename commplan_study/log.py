@@ -50,41 +50,81 @@ _STR_OR_NULL = {"type": ["string", "null"]}
 STEP_SCHEMA = {
     "title": "commplan.Step",
     "type": "object",
-    "required": ["step", "t_s", "state", "next_state", "human", "robot", "comm_state", "belief",
-                 "reward", "collision", "safety_stop", "terminated", "planner"],
+    "required": [
+        "step",
+        "t_s",
+        "state",
+        "next_state",
+        "human",
+        "robot",
+        "comm_state",
+        "belief",
+        "reward",
+        "collision",
+        "safety_stop",
+        "terminated",
+        "planner",
+    ],
     "properties": {
         "step": {"type": "integer", "description": "0, 1, ...: the timestep"},
         "t_s": {**_NUM, "description": "ideal task time, step x timestep (s)"},
         "state": {"type": "object", "description": "task state when the step began (planner.task)"},
         "next_state": {"type": "integer", "description": "the MMDP state index after the step"},
-        "human": {"type": "object", "properties": {
-            "action": {"type": "string", "description": "a_H"},
-            "utterance": {**_STR_OR_NULL, "description": "a_HC: what she said, if anything"},
-            "subgoal": {**_STR_OR_NULL, "description": "the true x_H when known (simulated)"},
-            "activity": {"enum": ["moving", "working", "idle"]}}},
-        "robot": {"type": "object", "properties": {
-            "action": {"type": "string", "description": "a_R"},
-            "message": {**_STR_OR_NULL, "description": "a_RC: what the robot said, if anything"},
-            "activity": {"enum": ["moving", "pouring", "refilling", "idle"]}}},
+        "human": {
+            "type": "object",
+            "properties": {
+                "action": {"type": "string", "description": "a_H"},
+                "utterance": {**_STR_OR_NULL, "description": "a_HC: what she said, if anything"},
+                "subgoal": {**_STR_OR_NULL, "description": "the true x_H when known (simulated)"},
+                "activity": {"enum": ["moving", "working", "idle"]},
+            },
+        },
+        "robot": {
+            "type": "object",
+            "properties": {
+                "action": {"type": "string", "description": "a_R"},
+                "message": {
+                    **_STR_OR_NULL,
+                    "description": "a_RC: what the robot said, if anything",
+                },
+                "activity": {"enum": ["moving", "pouring", "refilling", "idle"]},
+            },
+        },
         "comm_state": {"type": "object", "description": "s_RC after the step"},
-        "belief": {"type": ["object", "null"], "additionalProperties": _NUM,
-                   "description": "the robot's belief over x_H (null: a robot without one)"},
-        "reward": {"type": "object", "properties": {
-            "task": {**_NUM, "description": "-1 a step, -10 a collision"},
-            "comm": {**_NUM, "description": "Eq. 1's cost, with the commitment part"},
-            "total": {**_NUM, "description": "task + comm: the shared reward of the step"},
-            "commitment": {**_NUM, "description": "the commitment bonus or penalty in comm"}}},
+        "belief": {
+            "type": ["object", "null"],
+            "additionalProperties": _NUM,
+            "description": "the robot's belief over x_H (null: a robot without one)",
+        },
+        "reward": {
+            "type": "object",
+            "properties": {
+                "task": {**_NUM, "description": "-1 a step, -10 a collision"},
+                "comm": {**_NUM, "description": "Eq. 1's cost, with the commitment part"},
+                "total": {**_NUM, "description": "task + comm: the shared reward of the step"},
+                "commitment": {**_NUM, "description": "the commitment bonus or penalty in comm"},
+            },
+        },
         "collision": {"type": "boolean"},
         "safety_stop": {"type": "boolean", "description": "the arm held for her safety"},
-        "occlusion_stop": {"type": "boolean", "description": "the arm held because the sensing "
-                           "lost her hand (absent in older logs)"},
+        "occlusion_stop": {
+            "type": "boolean",
+            "description": "the arm held because the sensing lost her hand (absent in older logs)",
+        },
         "terminated": {"type": "boolean", "description": "all four meals done"},
         "truncated": {"type": "boolean", "description": "the step limit ended the trial"},
-        "planner": {"type": "object", "properties": {
-            "time_s": {**_NUM, "description": "seconds the decision took"},
-            "effort": {**_NUM, "description": "DESPOT trials of the decision"}}},
-        "wall": {"type": "object", "description": "measured wall clock (paced trials only)",
-                 "properties": {"t_s": _NUM, "period_s": _NUM}},
+        "planner": {
+            "type": "object",
+            "properties": {
+                "time_s": {**_NUM, "description": "seconds the decision took"},
+                "effort": {**_NUM, "description": "DESPOT trials of the decision"},
+            },
+        },
+        "wall": {
+            "type": "object",
+            "description": "measured wall clock (paced trials only)",
+            "properties": {"t_s": _NUM, "period_s": _NUM},
+        },
     },
 }
 # the kinds of `/commplan/event`: the trial stood still (pause: `reason` experimenter | page,
@@ -99,26 +139,40 @@ EVENT_SCHEMA = {
         "step": {"type": "integer", "description": "the step in progress"},
         "t_s": {**_NUM, "description": "its ideal task time (step x timestep)"},
         "wall_s": {**_NUM, "description": "measured: seconds since the trial began"},
-        "reason": {"type": "string"}, "paused_s": _NUM,
+        "reason": {"type": "string"},
+        "paused_s": _NUM,
     },
 }
 SUMMARY_SCHEMA = {
     "title": "commplan.TrialSummary",
     "type": "object",
     "required": list(SUMMARY_FIELDS),
-    "properties": {"completed": {"type": "boolean"}, "steps": {"type": "integer"},
-                   "shared_reward": _NUM, "task_time_s": _NUM, "n_robot_comm": {"type": "integer"},
-                   "collisions": {"type": "integer"},
-                   "timing": {"type": "object", "description": "measured (paced trials only): "
-                              "timing_summary, and key-to-screen latency of a live page"}},
+    "properties": {
+        "completed": {"type": "boolean"},
+        "steps": {"type": "integer"},
+        "shared_reward": _NUM,
+        "task_time_s": _NUM,
+        "n_robot_comm": {"type": "integer"},
+        "collisions": {"type": "integer"},
+        "timing": {
+            "type": "object",
+            "description": "measured (paced trials only): "
+            "timing_summary, and key-to-screen latency of a live page",
+        },
+    },
 }
 # Foxglove's well-known schema, so Foxglove Studio's log panel shows the dialogue
 FOXGLOVE_LOG_SCHEMA = {
     "title": "foxglove.Log",
     "type": "object",
     "properties": {
-        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer", "minimum": 0},
-                                                        "nsec": {"type": "integer", "minimum": 0}}},
+        "timestamp": {
+            "type": "object",
+            "properties": {
+                "sec": {"type": "integer", "minimum": 0},
+                "nsec": {"type": "integer", "minimum": 0},
+            },
+        },
         "level": {"type": "integer", "description": "1 DEBUG, 2 INFO, 3 WARNING, 4 ERROR, 5 FATAL"},
         "message": {"type": "string"},
         "name": {"type": "string"},
@@ -151,18 +205,26 @@ class TrialLogWriter:
         # as Foxglove shows when the trial ran; the step records themselves carry only task time.
         start = datetime.now(timezone.utc)
         self._start_ns = time.time_ns()
-        meta = {"schema_version": SCHEMA_VERSION, **metadata,
-                "started_at": start.isoformat(timespec="milliseconds")}
-        self._writer.add_metadata("trial", {k: json.dumps(v, sort_keys=True) for k, v in meta.items()})
+        meta = {
+            "schema_version": SCHEMA_VERSION,
+            **metadata,
+            "started_at": start.isoformat(timespec="milliseconds"),
+        }
+        self._writer.add_metadata(
+            "trial", {k: json.dumps(v, sort_keys=True) for k, v in meta.items()}
+        )
         enc = "jsonschema"
         ids = {}
-        for topic, schema in ((STEP_TOPIC, STEP_SCHEMA), (COMM_TOPIC, FOXGLOVE_LOG_SCHEMA),
-                              (SUMMARY_TOPIC, SUMMARY_SCHEMA)):
+        for topic, schema in (
+            (STEP_TOPIC, STEP_SCHEMA),
+            (COMM_TOPIC, FOXGLOVE_LOG_SCHEMA),
+            (SUMMARY_TOPIC, SUMMARY_SCHEMA),
+        ):
             sid = self._writer.register_schema(schema["title"], enc, json.dumps(schema).encode())
             ids[topic] = self._writer.register_channel(topic, "json", sid)
         self._channels = ids
         self._seq = 0
-        self.steps = 0   # written so far (a progress line reads it from another thread)
+        self.steps = 0  # written so far (a progress line reads it from another thread)
         self.flush_every_s = flush_every_s
         self._last_flush = time.monotonic()
         self.closed = False
@@ -170,9 +232,13 @@ class TrialLogWriter:
 
     def _add(self, topic: str, t_s: float, payload: dict) -> None:
         t_ns = self._start_ns + _ns(t_s)
-        self._writer.add_message(self._channels[topic], log_time=t_ns, publish_time=t_ns,
-                                 data=json.dumps(payload, separators=(",", ":")).encode(),
-                                 sequence=self._seq)
+        self._writer.add_message(
+            self._channels[topic],
+            log_time=t_ns,
+            publish_time=t_ns,
+            data=json.dumps(payload, separators=(",", ":")).encode(),
+            sequence=self._seq,
+        )
         self._seq += 1
 
     def write_step(self, record: dict, *, flush: bool = False) -> None:
@@ -187,8 +253,9 @@ class TrialLogWriter:
         """One `/commplan/event` record, flushed at once (a pause may be followed by a kill). Its
         channel is registered with the first event, so a log without events has none."""
         if EVENT_TOPIC not in self._channels:
-            sid = self._writer.register_schema(EVENT_SCHEMA["title"], "jsonschema",
-                                               json.dumps(EVENT_SCHEMA).encode())
+            sid = self._writer.register_schema(
+                EVENT_SCHEMA["title"], "jsonschema", json.dumps(EVENT_SCHEMA).encode()
+            )
             self._channels[EVENT_TOPIC] = self._writer.register_channel(EVENT_TOPIC, "json", sid)
         self._add(EVENT_TOPIC, event["t_s"], event)
         self._writer.flush()
@@ -196,8 +263,18 @@ class TrialLogWriter:
 
     def write_utterance(self, t_s: float, speaker: str, text: str) -> None:
         sec, nsec = divmod(_ns(t_s), 1_000_000_000)
-        self._add(COMM_TOPIC, t_s, {"timestamp": {"sec": sec, "nsec": nsec}, "level": 2,
-                                    "message": text, "name": speaker, "file": "", "line": 0})
+        self._add(
+            COMM_TOPIC,
+            t_s,
+            {
+                "timestamp": {"sec": sec, "nsec": nsec},
+                "level": 2,
+                "message": text,
+                "name": speaker,
+                "file": "",
+                "line": 0,
+            },
+        )
 
     def finish(self, summary: dict, t_s: float) -> None:
         self._add(SUMMARY_TOPIC, t_s, summary)
@@ -233,8 +310,12 @@ def quantiles(values, scale: float = 1.0, ndigits: int = 4) -> dict:
     v = np.asarray(values, dtype=float) * scale
     if not v.size:
         return {"n": 0, "p50": None, "p99": None, "max": None}
-    return {"n": int(v.size), "p50": round(float(np.percentile(v, 50)), ndigits),
-            "p99": round(float(np.percentile(v, 99)), ndigits), "max": round(float(v.max()), ndigits)}
+    return {
+        "n": int(v.size),
+        "p50": round(float(np.percentile(v, 50)), ndigits),
+        "p99": round(float(np.percentile(v, 99)), ndigits),
+        "max": round(float(v.max()), ndigits),
+    }
 
 
 def timing_summary(records: list[dict], events: list[dict]) -> dict:
@@ -243,8 +324,11 @@ def timing_summary(records: list[dict], events: list[dict]) -> dict:
     each one's step, reason and seconds), her page's reconnections (`page_reloads`), missed
     planner deadlines and the planner's decision times (a live robot's `decision_s`)."""
     paused_steps = {e["step"] for e in events if e["kind"] == "pause"}
-    periods = [r["wall"]["period_s"] for r in records
-               if "wall" in r and r["step"] > 0 and r["step"] not in paused_steps]
+    periods = [
+        r["wall"]["period_s"]
+        for r in records
+        if "wall" in r and r["step"] > 0 and r["step"] not in paused_steps
+    ]
     pauses, open_ = [], {}
     for e in events:
         if e["kind"] == "pause":
@@ -252,27 +336,34 @@ def timing_summary(records: list[dict], events: list[dict]) -> dict:
         elif e["kind"] == "resume" and open_:
             pauses.append({**open_, "paused_s": e.get("paused_s")})
             open_ = {}
-    if open_:   # the log ends inside a pause
+    if open_:  # the log ends inside a pause
         pauses.append({**open_, "paused_s": None})
     decisions = [r["planner"]["decision_s"] for r in records if "decision_s" in r["planner"]]
-    return {"step_period_s": quantiles(periods),
-            "pauses": {"n": len(pauses),
-                       "total_s": round(math.fsum(p["paused_s"] or 0.0 for p in pauses), 4),
-                       "each": pauses},
-            "page_reloads": sum(e["kind"] == "page_back" for e in events),
-            "deadline_missed": sum(bool(r["planner"].get("deadline_missed")) for r in records),
-            "decision_s": quantiles(decisions)}
+    return {
+        "step_period_s": quantiles(periods),
+        "pauses": {
+            "n": len(pauses),
+            "total_s": round(math.fsum(p["paused_s"] or 0.0 for p in pauses), 4),
+            "each": pauses,
+        },
+        "page_reloads": sum(e["kind"] == "page_back" for e in events),
+        "deadline_missed": sum(bool(r["planner"].get("deadline_missed")) for r in records),
+        "decision_s": quantiles(decisions),
+    }
 
 
 def timing_text(timing: dict) -> str:
     """A summary's `timing` on one line, as the commands print it."""
+
     def s(v):
         return "n/a" if v is None else f"{v:.3f} s"
 
     period, pauses = timing["step_period_s"], timing["pauses"]
-    text = (f"step period p50 {s(period['p50'])}, p99 {s(period['p99'])}, max {s(period['max'])}; "
-            f"{pauses['n']} pause(s), {pauses['total_s']:.1f} s; {timing['page_reloads']} "
-            f"reload(s); {timing['deadline_missed']} missed deadline(s)")
+    text = (
+        f"step period p50 {s(period['p50'])}, p99 {s(period['p99'])}, max {s(period['max'])}; "
+        f"{pauses['n']} pause(s), {pauses['total_s']:.1f} s; {timing['page_reloads']} "
+        f"reload(s); {timing['deadline_missed']} missed deadline(s)"
+    )
     key = timing.get("key_to_screen_ms")
     if key and key.get("n"):
         text += f"; key to screen p50 {key['p50']:.0f} ms, p99 {key['p99']:.0f} ms"
@@ -299,9 +390,9 @@ class TrialLog:
     records: list[dict]
     utterances: list[dict]
     summary: dict | None
-    complete: bool                  # the writer finished: summary and footer present
+    complete: bool  # the writer finished: summary and footer present
     problems: list[str] = field(default_factory=list)
-    events: list[dict] = field(default_factory=list)   # /commplan/event (paced trials)
+    events: list[dict] = field(default_factory=list)  # /commplan/event (paced trials)
 
     @property
     def steps(self) -> pd.DataFrame:
@@ -330,20 +421,28 @@ def _decode_metadata(path: Path, raw: dict) -> dict:
     try:
         meta = {k: json.loads(v) for k, v in raw.items()}
     except json.JSONDecodeError:
-        raise BadInput(f"{path}: metadata 'trial' is not JSON-encoded as schema v1 expects") from None
+        raise BadInput(
+            f"{path}: metadata 'trial' is not JSON-encoded as schema v1 expects"
+        ) from None
     version = meta.get("schema_version")
     if version != SCHEMA_VERSION:
-        raise BadInput(f"{path}: field schema_version is {version!r}, this reader reads "
-                       f"{SCHEMA_VERSION!r}")
+        raise BadInput(
+            f"{path}: field schema_version is {version!r}, this reader reads {SCHEMA_VERSION!r}"
+        )
     return meta
 
 
 def _check_step(payload, index: int) -> None:
     """A decoded step record has the fields the reader and the summary use (else ValueError: a
     record damaged inside an intact chunk is damage, not a KeyError later)."""
-    if not (isinstance(payload, dict) and set(STEP_SCHEMA["required"]) <= payload.keys()
-            and isinstance(payload.get("reward"), dict) and "total" in payload["reward"]
-            and isinstance(payload.get("robot"), dict) and "message" in payload["robot"]):
+    if not (
+        isinstance(payload, dict)
+        and set(STEP_SCHEMA["required"]) <= payload.keys()
+        and isinstance(payload.get("reward"), dict)
+        and "total" in payload["reward"]
+        and isinstance(payload.get("robot"), dict)
+        and "message" in payload["robot"]
+    ):
         raise ValueError(f"step record {index} lacks fields of {STEP_SCHEMA['title']}")
 
 
@@ -394,8 +493,9 @@ def read_trial(path: str | os.PathLike, *, verify: bool = True) -> TrialLog:
             # garbage length: OverflowError, MemoryError; a bad chunk: mcap's and zstandard's
             # own errors; a record that is not a step), the file is damaged from there on: every
             # complete message before it is kept and the log is flagged incomplete
-            problems.append(f"truncated or damaged after {len(records)} steps "
-                            f"({type(exc).__name__})")
+            problems.append(
+                f"truncated or damaged after {len(records)} steps ({type(exc).__name__})"
+            )
     if raw_meta is None:
         raise BadInput(f"{path}: no 'trial' metadata record: not a commplan-study trial log")
     meta = _decode_metadata(path, raw_meta)
@@ -429,7 +529,9 @@ def read_summary(path: str | os.PathLike) -> tuple[dict, dict | None]:
                 if m.name == "trial":
                     meta = m.metadata
             if meta is None:
-                raise BadInput(f"{path}: no 'trial' metadata record: not a commplan-study trial log")
+                raise BadInput(
+                    f"{path}: no 'trial' metadata record: not a commplan-study trial log"
+                )
             summary = None
             for _, _, msg in reader.iter_messages(topics=[SUMMARY_TOPIC]):
                 summary = json.loads(msg.data)
@@ -443,8 +545,12 @@ def read_summary(path: str | os.PathLike) -> tuple[dict, dict | None]:
 
 # --- the schema reference (docs/log-schema.md is this, rendered; a test keeps them equal) -----
 
-SCHEMAS = ((STEP_TOPIC, STEP_SCHEMA), (COMM_TOPIC, FOXGLOVE_LOG_SCHEMA),
-           (EVENT_TOPIC, EVENT_SCHEMA), (SUMMARY_TOPIC, SUMMARY_SCHEMA))
+SCHEMAS = (
+    (STEP_TOPIC, STEP_SCHEMA),
+    (COMM_TOPIC, FOXGLOVE_LOG_SCHEMA),
+    (EVENT_TOPIC, EVENT_SCHEMA),
+    (SUMMARY_TOPIC, SUMMARY_SCHEMA),
+)
 
 
 def _type_of(spec: dict) -> str:
@@ -462,10 +568,10 @@ def _field_rows(props: dict, required: set, prefix: str = "") -> list[str]:
         extra = spec.get("additionalProperties")
         if isinstance(extra, dict):
             what = (what + "; " if what else "") + f"each value: {_type_of(extra)}"
-        rows.append(f"| `{path}` | {_type_of(spec)} | {'yes' if name in required else ''} "
-                    f"| {what} |")
-        rows += _field_rows(spec.get("properties", {}), set(spec.get("required", [])),
-                            f"{path}.")
+        rows.append(
+            f"| `{path}` | {_type_of(spec)} | {'yes' if name in required else ''} | {what} |"
+        )
+        rows += _field_rows(spec.get("properties", {}), set(spec.get("required", [])), f"{path}.")
     return rows
 
 
@@ -473,18 +579,28 @@ def schema_reference() -> str:
     """The log schema's reference (Markdown): every topic's message schema as the writer
     registers it (the same dicts), each field with its JSON type, whether it is required and
     what it is; nested objects' fields with dotted names, as the step table's columns."""
-    lines = [f"# Trial log schema v{SCHEMA_VERSION} (MCAP): field reference", "",
-             "Generated from the schemas `commplan_study.log` writes into every log (a test "
-             "checks this file against them, so it cannot drift). JSON types: `number` is a "
-             "float, `integer` an int, `null` absent. The prose of the layout is "
-             "ARCHITECTURE.md's \"Log schema v1\"; `commplan-study export STUDY --format csv` "
-             "writes the steps with these dotted names as columns.", "",
-             "Metadata record `trial` (each value JSON-encoded): schema_version, study, "
-             "participant, condition, repetition, position, training, seed, human_source, "
-             "human, protocol_sha256, planner_settings, package_version, timestep_s, task, "
-             "comm, started_at.", ""]
+    lines = [
+        f"# Trial log schema v{SCHEMA_VERSION} (MCAP): field reference",
+        "",
+        "Generated from the schemas `commplan_study.log` writes into every log (a test "
+        "checks this file against them, so it cannot drift). JSON types: `number` is a "
+        "float, `integer` an int, `null` absent. The prose of the layout is "
+        'ARCHITECTURE.md\'s "Log schema v1"; `commplan-study export STUDY --format csv` '
+        "writes the steps with these dotted names as columns.",
+        "",
+        "Metadata record `trial` (each value JSON-encoded): schema_version, study, "
+        "participant, condition, repetition, position, training, seed, human_source, "
+        "human, protocol_sha256, planner_settings, package_version, timestep_s, task, "
+        "comm, started_at.",
+        "",
+    ]
     for topic, schema in SCHEMAS:
-        lines += [f"## `{topic}` (schema `{schema['title']}`)", "",
-                  "| field | type | required | description |", "|---|---|---|---|",
-                  *_field_rows(schema["properties"], set(schema.get("required", []))), ""]
+        lines += [
+            f"## `{topic}` (schema `{schema['title']}`)",
+            "",
+            "| field | type | required | description |",
+            "|---|---|---|---|",
+            *_field_rows(schema["properties"], set(schema.get("required", []))),
+            "",
+        ]
     return "\n".join(lines)

@@ -14,8 +14,9 @@ def default_task(params: TaskParams | None = None) -> KitchenTask:
 
 
 @functools.lru_cache(maxsize=4)
-def default_comm(params: comm.CommParams | None = None,
-                 timestep_s: float = TaskParams.timestep_s) -> comm.CommModel:
+def default_comm(
+    params: comm.CommParams | None = None, timestep_s: float = TaskParams.timestep_s
+) -> comm.CommModel:
     """The communication model, its t_RC counted in the task's steps of `timestep_s`."""
     return comm.CommModel(params or comm.CommParams(), timestep_s=timestep_s)
 

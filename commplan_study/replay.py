@@ -60,26 +60,57 @@ import numpy as np
 from commplan_study.errors import BadInput
 from commplan_study.files import check_output_file
 from commplan_study.log import TrialLog, read_trial, summaries_agree, summarize_steps
-from planner.kitchen.comm import MESSAGE_TEXT, MESSAGE_TYPE, SUBGOALS  # SUBGOALS: x_H, the belief's keys
+from planner.kitchen.comm import (
+    MESSAGE_TEXT,
+    MESSAGE_TYPE,
+    SUBGOALS,
+)  # SUBGOALS: x_H, the belief's keys
 
 APPLICATION_ID = "commplan-study"
 
 # what every trial logs once per step (the dialogue, events and belief only when they exist)
 ENTITIES = (
-    "/kitchen/human/hand", "/kitchen/robot/arm", "/kitchen/robot/end_effector",
-    "/kitchen/robot/target", "/kitchen/cups", "/kitchen/pitcher", "/kitchen/robot/says",
-    "/reward/step/task", "/reward/step/comm", "/reward/step/total", "/reward/cumulative",
-    "/safety/collisions", "/safety/safety_stops", "/planner/time_ms", "/planner/effort",
-    "/state/human_stage", "/state/human_activity", "/state/robot_activity", "/state/robot_target",
+    "/kitchen/human/hand",
+    "/kitchen/robot/arm",
+    "/kitchen/robot/end_effector",
+    "/kitchen/robot/target",
+    "/kitchen/cups",
+    "/kitchen/pitcher",
+    "/kitchen/robot/says",
+    "/reward/step/task",
+    "/reward/step/comm",
+    "/reward/step/total",
+    "/reward/cumulative",
+    "/safety/collisions",
+    "/safety/safety_stops",
+    "/planner/time_ms",
+    "/planner/effort",
+    "/state/human_stage",
+    "/state/human_activity",
+    "/state/robot_activity",
+    "/state/robot_target",
     "/state/committed_intent",
 )
 BELIEF_ENTITIES = tuple(f"/belief/{g}" for g in SUBGOALS) + ("/state/x_H_most_likely",)
 TRUTH_ENTITIES = ("/kitchen/human/subgoal", "/state/x_H", "/belief/true_x_H")
 
 # one colour per landmark, shared by the kitchen and the belief series so L3 is the same green everywhere
-LANDMARK_COLORS = {"L1": (228, 26, 28), "L2": (55, 126, 184), "L3": (77, 175, 74),
-                   "L4": (152, 78, 163), "L5": (255, 127, 0), "L6": (166, 86, 40)}
-LANDMARK_ROLES = {"L1": "cook", "L2": "cook", "L3": "wrap", "L4": "wrap", "L5": "pantry", "L6": "refill"}
+LANDMARK_COLORS = {
+    "L1": (228, 26, 28),
+    "L2": (55, 126, 184),
+    "L3": (77, 175, 74),
+    "L4": (152, 78, 163),
+    "L5": (255, 127, 0),
+    "L6": (166, 86, 40),
+}
+LANDMARK_ROLES = {
+    "L1": "cook",
+    "L2": "cook",
+    "L3": "wrap",
+    "L4": "wrap",
+    "L5": "pantry",
+    "L6": "refill",
+}
 # hand and robot in colours no landmark has (a red robot on the red L1 cell could not be seen)
 HAND_COLOR, ROBOT_COLOR = (0, 215, 215), (240, 240, 240)
 JUICE, EMPTY_CUP = (255, 165, 0), (120, 120, 120)
@@ -97,8 +128,12 @@ SERIES_STYLE = {  # entity: (colour, legend name)
     "/planner/time_ms": ((130, 150, 255), "planning time (ms)"),
     "/planner/effort": ((210, 160, 120), "search effort"),
 }
-TRUE_XH_EVERY = 10  # steps between the Pr(true x_H) markers (3 s): one per step would hide the lines
-INCOMPLETE_MARK = "\u26a0"  # leads the name of an incomplete trial, so a cut-off name still shows it
+TRUE_XH_EVERY = (
+    10  # steps between the Pr(true x_H) markers (3 s): one per step would hide the lines
+)
+INCOMPLETE_MARK = (
+    "\u26a0"  # leads the name of an incomplete trial, so a cut-off name still shows it
+)
 # the views above : the state lanes, which span the window's width so that a short activity
 # keeps its name ("working", not "workin"), and all seven lanes show at 1600 x 900
 STATES_ROW_SHARES = [4, 3]
@@ -132,14 +167,23 @@ class KitchenGeometry:
 
     @classmethod
     def from_metadata(cls, metadata: dict) -> "KitchenGeometry":
-        from planner.kitchen.task import TaskParams  # a dataclass of defaults: building the MMDP is not needed
+        from planner.kitchen.task import (
+            TaskParams,
+        )  # a dataclass of defaults: building the MMDP is not needed
 
         p, task = TaskParams(), metadata.get("task") or {}
         landmarks = {k: tuple(v) for k, v in dict(task.get("landmarks", p.landmarks)).items()}
-        paths = {k: tuple(tuple(c) for c in v) for k, v in dict(task.get("robot_paths", p.robot_paths)).items()}
-        return cls(grid=tuple(task.get("grid", p.grid)), landmarks=landmarks,
-                   robot_home=tuple(task.get("robot_home", p.robot_home)), robot_paths=paths,
-                   pitcher_capacity=int(task.get("pitcher_capacity", p.pitcher_capacity)))
+        paths = {
+            k: tuple(tuple(c) for c in v)
+            for k, v in dict(task.get("robot_paths", p.robot_paths)).items()
+        }
+        return cls(
+            grid=tuple(task.get("grid", p.grid)),
+            landmarks=landmarks,
+            robot_home=tuple(task.get("robot_home", p.robot_home)),
+            robot_paths=paths,
+            pitcher_capacity=int(task.get("pitcher_capacity", p.pitcher_capacity)),
+        )
 
 
 def display_xy(cells) -> np.ndarray:
@@ -164,7 +208,9 @@ def load_logs(paths) -> list[TrialLog]:
                 _warn(f"{log.path}: summary disagrees with its steps in field(s) {', '.join(bad)}")
         if not log.complete:
             why = "; ".join(log.problems) or "no summary"
-            _warn(f"{log.path}: incomplete log ({why}): replaying its {len(log.records)} complete steps")
+            _warn(
+                f"{log.path}: incomplete log ({why}): replaying its {len(log.records)} complete steps"
+            )
         logs.append(log)
     return logs
 
@@ -177,7 +223,9 @@ def recording_name(log: TrialLog) -> str:
     """'P03 02-CommPlan-r1': the participant and the trial as the study directory names it;
     '\u26a0 P03 02-CommPlan-r1 (incomplete)' for a log whose writer did not finish."""
     m = log.metadata
-    label = "training" if m.get("training") else f"{m.get('condition', '?')}-r{m.get('repetition', 1)}"
+    label = (
+        "training" if m.get("training") else f"{m.get('condition', '?')}-r{m.get('repetition', 1)}"
+    )
     name = f"{int(m.get('position', 1)):02d}-{label}"
     if m.get("participant"):
         name = f"{m['participant']} {name}"
@@ -187,9 +235,15 @@ def recording_name(log: TrialLog) -> str:
 # the viewer's recording list shows about 12 characters of a name (Rerun 0.41 cannot widen the
 # panel from a blueprint): the list shows the conditions abbreviated, the title under the kitchen
 # the full name
-PICKER_ABBREVIATIONS = {"-Hand-crafted-": "-HC-", "-CommPlan-": "-CP-", "-Silent-": "-S-",
-                        "-Oracle-": "-O-", "-greedy-": "-G-", "-training": "-train",
-                        " (incomplete)": ""}
+PICKER_ABBREVIATIONS = {
+    "-Hand-crafted-": "-HC-",
+    "-CommPlan-": "-CP-",
+    "-Silent-": "-S-",
+    "-Oracle-": "-O-",
+    "-greedy-": "-G-",
+    "-training": "-train",
+    " (incomplete)": "",
+}
 
 
 def picker_label(name: str) -> str:
@@ -207,7 +261,9 @@ def recording_id(name: str) -> str:
     incomplete = INCOMPLETE_MARK in name
     label = picker_label(name).replace(INCOMPLETE_MARK, "")
     kept = "".join(c if c.isalnum() or c in "-_." else "-" for c in label)
-    return "-".join([part for part in kept.split("-") if part] + (["incomplete"] if incomplete else []))
+    return "-".join(
+        [part for part in kept.split("-") if part] + (["incomplete"] if incomplete else [])
+    )
 
 
 def unique_names(logs: list[TrialLog]) -> list[str]:
@@ -218,8 +274,16 @@ def unique_names(logs: list[TrialLog]) -> list[str]:
 
 
 def describe(logs: list[TrialLog], names: list[str]) -> list[dict]:
-    return [{"name": n, "recording_id": recording_id(n), "log": str(log.path), "steps": len(log.records),
-             "complete": log.complete} for log, n in zip(logs, names)]
+    return [
+        {
+            "name": n,
+            "recording_id": recording_id(n),
+            "log": str(log.path),
+            "steps": len(log.records),
+            "complete": log.complete,
+        }
+        for log, n in zip(logs, names)
+    ]
 
 
 # --- the recording -----------------------------------------------------------------------------
@@ -244,8 +308,14 @@ def send_trial(log: TrialLog, rec, name: str | None = None) -> None:
 
     def columns(path, cols, rows=None):
         """send_columns on all steps, or on the subset `rows` (a boolean mask)."""
-        idx = index if rows is None else [rr.TimeColumn("step", sequence=steps[rows]),
-                                          rr.TimeColumn("time", duration=t_ns[rows])]
+        idx = (
+            index
+            if rows is None
+            else [
+                rr.TimeColumn("step", sequence=steps[rows]),
+                rr.TimeColumn("time", duration=t_ns[rows]),
+            ]
+        )
         rr.send_columns(path, indexes=idx, columns=cols, recording=rec)
 
     _send_kitchen(log, geo, columns, rec)
@@ -257,7 +327,11 @@ def send_trial(log: TrialLog, rec, name: str | None = None) -> None:
 
 def _duration(seconds: np.ndarray) -> np.ndarray:
     """Seconds as timedelta64[ns], rounded: Rerun truncates float seconds (33.3 s -> 33.299999999)."""
-    return np.round(np.asarray(seconds, dtype=np.float64) * 1e9).astype(np.int64).astype("timedelta64[ns]")
+    return (
+        np.round(np.asarray(seconds, dtype=np.float64) * 1e9)
+        .astype(np.int64)
+        .astype("timedelta64[ns]")
+    )
 
 
 def _send_properties(log: TrialLog, rec) -> None:
@@ -266,8 +340,18 @@ def _send_properties(log: TrialLog, rec) -> None:
     import rerun as rr
 
     m = log.metadata
-    keep = ("study", "participant", "condition", "repetition", "position", "training", "seed",
-            "human_source", "package_version", "schema_version")
+    keep = (
+        "study",
+        "participant",
+        "condition",
+        "repetition",
+        "position",
+        "training",
+        "seed",
+        "human_source",
+        "package_version",
+        "schema_version",
+    )
     values = {k: m[k] for k in keep if isinstance(m.get(k), (str, int, float, bool))}
     values["log"] = str(log.path)
     values["log_complete"] = log.complete
@@ -292,24 +376,62 @@ def _send_static(geo: KitchenGeometry, rec, title: str) -> None:
     nx, ny = geo.grid
     xs, ys = np.arange(nx + 1) - 0.5, -(np.arange(ny + 1) - 0.5)
     strips = [[(x, ys[0]), (x, ys[-1])] for x in xs] + [[(xs[0], y), (xs[-1], y)] for y in ys]
-    rec.log("/kitchen/grid", rr.LineStrips2D(strips, colors=(90, 90, 90), radii=0.01, draw_order=0),
-            static=True)
+    rec.log(
+        "/kitchen/grid",
+        rr.LineStrips2D(strips, colors=(90, 90, 90), radii=0.01, draw_order=0),
+        static=True,
+    )
     # under the human's side of the grid, centred
-    rec.log("/kitchen/trial", rr.Points2D(positions=[((xs[0] + xs[-1]) / 2, ys[0] + 0.3)], radii=0.001,
-                                          labels=title,
-                                          colors=LIGHT, show_labels=True), static=True)
+    rec.log(
+        "/kitchen/trial",
+        rr.Points2D(
+            positions=[((xs[0] + xs[-1]) / 2, ys[0] + 0.3)],
+            radii=0.001,
+            labels=title,
+            colors=LIGHT,
+            show_labels=True,
+        ),
+        static=True,
+    )
     names = sorted(geo.landmarks)
     centers = display_xy([geo.landmarks[k] for k in names])
     colors = [LANDMARK_COLORS.get(k, (128, 128, 128)) for k in names]
     # one half-size per box: Rerun 0.41 draws as many boxes as it has half-sizes, not centres
-    rec.log("/kitchen/landmarks", rr.Boxes2D(centers=centers, half_sizes=np.full((len(names), 2), 0.45),
-                                             colors=colors, radii=0.02, draw_order=1), static=True)
-    rec.log("/kitchen/landmark_names",
-            rr.Points2D(positions=centers + NAME_OFFSET, radii=0.001, colors=colors, show_labels=True,
-                        labels=[f"{k} {LANDMARK_ROLES.get(k, '')}".strip() for k in names]), static=True)
-    rec.log("/kitchen/robot/base", rr.Boxes2D(centers=display_xy(geo.robot_home), half_sizes=(0.45, 0.3),
-                                              colors=ROBOT_COLOR, labels="robot base", show_labels=True,
-                                              radii=0.02, draw_order=1), static=True)
+    rec.log(
+        "/kitchen/landmarks",
+        rr.Boxes2D(
+            centers=centers,
+            half_sizes=np.full((len(names), 2), 0.45),
+            colors=colors,
+            radii=0.02,
+            draw_order=1,
+        ),
+        static=True,
+    )
+    rec.log(
+        "/kitchen/landmark_names",
+        rr.Points2D(
+            positions=centers + NAME_OFFSET,
+            radii=0.001,
+            colors=colors,
+            show_labels=True,
+            labels=[f"{k} {LANDMARK_ROLES.get(k, '')}".strip() for k in names],
+        ),
+        static=True,
+    )
+    rec.log(
+        "/kitchen/robot/base",
+        rr.Boxes2D(
+            centers=display_xy(geo.robot_home),
+            half_sizes=(0.45, 0.3),
+            colors=ROBOT_COLOR,
+            labels="robot base",
+            show_labels=True,
+            radii=0.02,
+            draw_order=1,
+        ),
+        static=True,
+    )
     for path, (color, name) in SERIES_STYLE.items():
         rec.log(path, rr.SeriesLines(colors=color, names=name), static=True)
 
@@ -323,16 +445,29 @@ def _send_kitchen(log: TrialLog, geo: KitchenGeometry, columns, rec) -> None:
     for path, arch in (
         # labels only where nothing else is drawn: the end effector hangs off the labelled robot
         # base, the target box and the x_H arrow speak for themselves (and have state lanes)
-        ("/kitchen/human/hand", rr.Points2D.from_fields(colors=HAND_COLOR, radii=0.2, labels="hand",
-                                                        draw_order=5.0)),
-        ("/kitchen/robot/end_effector", rr.Points2D.from_fields(colors=ROBOT_COLOR, radii=0.16,
-                                                                draw_order=6.0)),
-        ("/kitchen/robot/arm", rr.LineStrips2D.from_fields(colors=ROBOT_COLOR, radii=0.06, draw_order=4.0)),
-        ("/kitchen/robot/target", rr.Boxes2D.from_fields(colors=ROBOT_COLOR, radii=0.05, draw_order=3.0)),
+        (
+            "/kitchen/human/hand",
+            rr.Points2D.from_fields(colors=HAND_COLOR, radii=0.2, labels="hand", draw_order=5.0),
+        ),
+        (
+            "/kitchen/robot/end_effector",
+            rr.Points2D.from_fields(colors=ROBOT_COLOR, radii=0.16, draw_order=6.0),
+        ),
+        (
+            "/kitchen/robot/arm",
+            rr.LineStrips2D.from_fields(colors=ROBOT_COLOR, radii=0.06, draw_order=4.0),
+        ),
+        (
+            "/kitchen/robot/target",
+            rr.Boxes2D.from_fields(colors=ROBOT_COLOR, radii=0.05, draw_order=3.0),
+        ),
         ("/kitchen/cups", rr.Points2D.from_fields(radii=0.14, draw_order=2.0)),
         ("/kitchen/pitcher", rr.Boxes2D.from_fields(colors=JUICE, draw_order=2.0)),
         ("/kitchen/human/subgoal", rr.Arrows2D.from_fields(colors=(*HAND_COLOR, 110), radii=0.03)),
-        ("/kitchen/robot/says", rr.Points2D.from_fields(colors=LIGHT, radii=0.001, show_labels=True)),
+        (
+            "/kitchen/robot/says",
+            rr.Points2D.from_fields(colors=LIGHT, radii=0.001, show_labels=True),
+        ),
     ):
         rec.log(path, arch, static=True)
     n = len(recs)
@@ -342,19 +477,30 @@ def _send_kitchen(log: TrialLog, geo: KitchenGeometry, columns, rec) -> None:
     # hand's label, for as long as her page shows them (the dialogue list has the whole trial)
     said = utterances(log, int(recs[-1]["step"]))
     dt = log.timestep_s
-    robot_says = shown(said.get("robot", []), n, dt,
-                       lambda t: ASK_SHOWN_S if t in ASKS else ROBOT_MESSAGE_SHOWN_S)
+    robot_says = shown(
+        said.get("robot", []), n, dt, lambda t: ASK_SHOWN_S if t in ASKS else ROBOT_MESSAGE_SHOWN_S
+    )
     human_says = shown(said.get("human", []), n, dt, lambda t: HUMAN_WORDS_SHOWN_S)
-    columns("/kitchen/human/hand", rr.Points2D.columns(
-        positions=hand, labels=["hand" if t is None else f"hand: \u201c{t}\u201d" for t in human_says]))
+    columns(
+        "/kitchen/human/hand",
+        rr.Points2D.columns(
+            positions=hand,
+            labels=["hand" if t is None else f"hand: \u201c{t}\u201d" for t in human_says],
+        ),
+    )
     talking = [t for t in robot_says if t is not None]
     centre = (geo.grid[0] - 1) / 2
-    columns("/kitchen/robot/says", rr.Points2D.columns(
-        positions=np.tile([centre, SAYS_AT_Y], (len(talking), 1)),
-        labels=[f"robot: \u201c{t}\u201d" for t in talking]).partition(
-        [int(t is not None) for t in robot_says]))
-    columns("/kitchen/robot/end_effector",
-            rr.Points2D.columns(positions=display_xy([s["robot"]["end_effector"] for s in states])))
+    columns(
+        "/kitchen/robot/says",
+        rr.Points2D.columns(
+            positions=np.tile([centre, SAYS_AT_Y], (len(talking), 1)),
+            labels=[f"robot: \u201c{t}\u201d" for t in talking],
+        ).partition([int(t is not None) for t in robot_says]),
+    )
+    columns(
+        "/kitchen/robot/end_effector",
+        rr.Points2D.columns(positions=display_xy([s["robot"]["end_effector"] for s in states])),
+    )
     # the arm: base, then the waypoints of its current target up to its progress (the joint-space
     # path of planner.kitchen.task, which the end effector alone does not show). Strips are padded to one
     # length by repeating their last point, so they go to Rerun as one (n, k, 2) array: per-strip
@@ -376,29 +522,44 @@ def _send_kitchen(log: TrialLog, geo: KitchenGeometry, columns, rec) -> None:
     # half-sizes go with the centres: a static half-size alone is drawn as a box at (0, 0)
     targets = [s["robot"]["target"] for s in states]
     aimed = [t for t in targets if t is not None]
-    columns("/kitchen/robot/target", rr.Boxes2D.columns(
-        centers=display_xy([geo.landmarks[t] for t in aimed]),
-        half_sizes=np.full((len(aimed), 2), 0.49)).partition([int(t is not None) for t in targets]))
+    columns(
+        "/kitchen/robot/target",
+        rr.Boxes2D.columns(
+            centers=display_xy([geo.landmarks[t] for t in aimed]),
+            half_sizes=np.full((len(aimed), 2), 0.49),
+        ).partition([int(t is not None) for t in targets]),
+    )
     cups = display_xy([geo.landmarks[f"L{i + 1}"] for i in range(4)]) + CUP_OFFSET
     filled = np.array([s["cups_filled"] for s in states], dtype=bool).reshape(n, 4)
     colors = np.where(filled[..., None], np.array(JUICE, np.uint8), np.array(EMPTY_CUP, np.uint8))
-    columns("/kitchen/cups", rr.Points2D.columns(
-        positions=np.tile(cups, (n, 1)), colors=colors.reshape(-1, 3)).partition([4] * n))
+    columns(
+        "/kitchen/cups",
+        rr.Points2D.columns(
+            positions=np.tile(cups, (n, 1)), colors=colors.reshape(-1, 3)
+        ).partition([4] * n),
+    )
     # the pitcher as a bar beside L6 whose height is the juice level (0..capacity)
     level = np.array([s["pitcher"] for s in states], dtype=np.float32)
     half_h = 0.4 * level / max(geo.pitcher_capacity, 1)
     bottom = display_xy(geo.landmarks["L6"])[0] + PITCHER_OFFSET + np.array([0.0, 0.4])
-    columns("/kitchen/pitcher", rr.Boxes2D.columns(
-        centers=np.column_stack([np.full(n, bottom[0]), bottom[1] - half_h]),
-        half_sizes=np.column_stack([np.full(n, 0.06), np.maximum(half_h, 0.01)]),
-        labels=[f"pitcher {int(v)}/{geo.pitcher_capacity}" for v in level]))
+    columns(
+        "/kitchen/pitcher",
+        rr.Boxes2D.columns(
+            centers=np.column_stack([np.full(n, bottom[0]), bottom[1] - half_h]),
+            half_sizes=np.column_stack([np.full(n, 0.06), np.maximum(half_h, 0.01)]),
+            labels=[f"pitcher {int(v)}/{geo.pitcher_capacity}" for v in level],
+        ),
+    )
     # the human's true subgoal x_H, as an arrow from the hand, where the log knows it
     truth = [r["human"]["subgoal"] for r in recs]
     known = np.array([g in geo.landmarks for g in truth])
     if known.any():
         goal = display_xy([geo.landmarks[g] for g, ok in zip(truth, known) if ok])
-        columns("/kitchen/human/subgoal", rr.Arrows2D.columns(origins=hand[known], vectors=goal - hand[known]),
-                rows=known)
+        columns(
+            "/kitchen/human/subgoal",
+            rr.Arrows2D.columns(origins=hand[known], vectors=goal - hand[known]),
+            rows=known,
+        )
 
 
 def _send_series(recs, columns) -> None:
@@ -409,12 +570,16 @@ def _send_series(recs, columns) -> None:
 
     r_task, r_comm = series(lambda r: r["reward"]["task"]), series(lambda r: r["reward"]["comm"])
     r_total = series(lambda r: r["reward"]["total"])
-    for path, values in (("/reward/step/task", r_task), ("/reward/step/comm", r_comm),
-                         ("/reward/step/total", r_total), ("/reward/cumulative", np.cumsum(r_total)),
-                         ("/safety/collisions", np.cumsum(series(lambda r: bool(r["collision"])))),
-                         ("/safety/safety_stops", np.cumsum(series(lambda r: bool(r["safety_stop"])))),
-                         ("/planner/time_ms", 1e3 * series(lambda r: r["planner"].get("time_s", 0.0))),
-                         ("/planner/effort", series(lambda r: r["planner"].get("effort", 0)))):
+    for path, values in (
+        ("/reward/step/task", r_task),
+        ("/reward/step/comm", r_comm),
+        ("/reward/step/total", r_total),
+        ("/reward/cumulative", np.cumsum(r_total)),
+        ("/safety/collisions", np.cumsum(series(lambda r: bool(r["collision"])))),
+        ("/safety/safety_stops", np.cumsum(series(lambda r: bool(r["safety_stop"])))),
+        ("/planner/time_ms", 1e3 * series(lambda r: r["planner"].get("time_s", 0.0))),
+        ("/planner/effort", series(lambda r: r["planner"].get("effort", 0))),
+    ):
         columns(path, rr.Scalars.columns(scalars=values))
 
 
@@ -434,8 +599,11 @@ def _send_states(recs, columns) -> None:
     truth = [r["human"]["subgoal"] for r in recs]
     known = np.array([g is not None for g in truth])
     if known.any():
-        columns("/state/x_H", rr.StateChange.columns(state=[g for g in truth if g is not None]),
-                rows=known)
+        columns(
+            "/state/x_H",
+            rr.StateChange.columns(state=[g for g in truth if g is not None]),
+            rows=known,
+        )
 
 
 def _send_belief(recs, columns, rec) -> None:
@@ -447,18 +615,32 @@ def _send_belief(recs, columns, rec) -> None:
     if not has.any():
         return
     for g in SUBGOALS:
-        rec.log(f"/belief/{g}", rr.SeriesLines(colors=LANDMARK_COLORS[g], names=f"Pr(x_H = {g})",
-                                               widths=2.0), static=True)
-    rec.log("/belief/true_x_H", rr.SeriesPoints(names="Pr(true x_H)", colors=LIGHT,
-                                                markers="diamond", marker_sizes=3.0), static=True)
-    b = np.array([[float(r["belief"].get(g, math.nan)) for g in SUBGOALS] for r in recs if r["belief"]
-                  is not None])
+        rec.log(
+            f"/belief/{g}",
+            rr.SeriesLines(colors=LANDMARK_COLORS[g], names=f"Pr(x_H = {g})", widths=2.0),
+            static=True,
+        )
+    rec.log(
+        "/belief/true_x_H",
+        rr.SeriesPoints(names="Pr(true x_H)", colors=LIGHT, markers="diamond", marker_sizes=3.0),
+        static=True,
+    )
+    b = np.array(
+        [
+            [float(r["belief"].get(g, math.nan)) for g in SUBGOALS]
+            for r in recs
+            if r["belief"] is not None
+        ]
+    )
     for j, g in enumerate(SUBGOALS):
         columns(f"/belief/{g}", rr.Scalars.columns(scalars=b[:, j]), rows=has)
     # the robot's best guess as a state lane under the true x_H lane: where they differ, it is wrong.
     # (No bar chart of the current belief: the SDK cannot send tensors, hence BarChart, in bulk.)
-    columns("/state/x_H_most_likely", rr.StateChange.columns(state=[SUBGOALS[j] for j in b.argmax(1)]),
-            rows=has)
+    columns(
+        "/state/x_H_most_likely",
+        rr.StateChange.columns(state=[SUBGOALS[j] for j in b.argmax(1)]),
+        rows=has,
+    )
     # a marker every TRUE_XH_EVERY steps and wherever x_H changes: on every step they would merge
     # into a bar over the lines
     truth = [r["human"]["subgoal"] for r, h in zip(recs, has) if h]
@@ -514,25 +696,43 @@ def _send_dialogue(log: TrialLog, steps, t_ns, rec) -> None:
     dt = log.timestep_s
     for speaker, rows in utterances(log, int(steps[-1])).items():
         ks = np.array([k for k, _ in rows], dtype=np.int64)
-        rr.send_columns(f"/dialogue/{speaker}",
-                        indexes=[rr.TimeColumn("step", sequence=ks), rr.TimeColumn("time", duration=_duration(ks * dt))],
-                        columns=rr.TextLog.columns(text=[f"{dialogue_time(k * dt)}  {speaker}: {m}" for k, m in rows],
-                                                   level=["INFO"] * len(rows)),
-                        recording=rec)
+        rr.send_columns(
+            f"/dialogue/{speaker}",
+            indexes=[
+                rr.TimeColumn("step", sequence=ks),
+                rr.TimeColumn("time", duration=_duration(ks * dt)),
+            ],
+            columns=rr.TextLog.columns(
+                text=[f"{dialogue_time(k * dt)}  {speaker}: {m}" for k, m in rows],
+                level=["INFO"] * len(rows),
+            ),
+            recording=rec,
+        )
     events = []
     for i, r in enumerate(log.records):
         if r["collision"]:
-            events.append((i, f"collision: hand at {r['state']['human_cell']}, robot at "
-                              f"{r['state']['robot']['end_effector']}", "ERROR"))
+            events.append(
+                (
+                    i,
+                    f"collision: hand at {r['state']['human_cell']}, robot at "
+                    f"{r['state']['robot']['end_effector']}",
+                    "ERROR",
+                )
+            )
         if r["safety_stop"]:
             events.append((i, "safety stop: the hand is near the arm", "WARN"))
     end = len(log.records) - 1
-    for e in log.events:   # a live trial's: it stood still here (its steps' times do not show it)
+    for e in log.events:  # a live trial's: it stood still here (its steps' times do not show it)
         events.append((min(int(e["step"]), end), _event_text(e), "WARN"))
     events.sort(key=lambda e: e[0])
     if not log.complete:
-        events.append((end, "log ends here: the writer did not finish (" + "; ".join(log.problems) + ")",
-                       "WARN"))
+        events.append(
+            (
+                end,
+                "log ends here: the writer did not finish (" + "; ".join(log.problems) + ")",
+                "WARN",
+            )
+        )
     elif log.records[-1]["terminated"]:
         events.append((end, "task complete: all four meals done", "INFO"))
     else:
@@ -540,11 +740,18 @@ def _send_dialogue(log: TrialLog, steps, t_ns, rec) -> None:
     if events:
         rows = np.array([e[0] for e in events])
         t_s = [log.records[i]["t_s"] for i, _, _ in events]
-        rr.send_columns("/events", indexes=[rr.TimeColumn("step", sequence=steps[rows]),
-                                            rr.TimeColumn("time", duration=t_ns[rows])],
-                        columns=rr.TextLog.columns(text=[f"{dialogue_time(t)}  {e[1]}" for t, e in zip(t_s, events)],
-                                                   level=[e[2] for e in events]),
-                        recording=rec)
+        rr.send_columns(
+            "/events",
+            indexes=[
+                rr.TimeColumn("step", sequence=steps[rows]),
+                rr.TimeColumn("time", duration=t_ns[rows]),
+            ],
+            columns=rr.TextLog.columns(
+                text=[f"{dialogue_time(t)}  {e[1]}" for t, e in zip(t_s, events)],
+                level=[e[2] for e in events],
+            ),
+            recording=rec,
+        )
 
 
 def _event_text(e: dict) -> str:
@@ -557,7 +764,8 @@ def _event_text(e: dict) -> str:
         paused = e.get("paused_s")
         return f"resumed after {paused:.1f} s {at}" if paused is not None else f"resumed {at}"
     return {"page_lost": "her page lost its connection", "page_back": "her page is back"}.get(
-        e["kind"], e["kind"]) + f" {at}"
+        e["kind"], e["kind"]
+    ) + f" {at}"
 
 
 def dialogue_time(t_s: float) -> str:
@@ -568,8 +776,14 @@ def dialogue_time(t_s: float) -> str:
 def safety_axis_top(logs) -> float:
     """The top of the collisions-and-safety-stops axis: the largest count the trials reach (at
     least 1), so the axis runs 0..n as counts do (the viewer's own range for a flat 0 is -1..1)."""
-    top = max((sum(bool(r[k]) for r in log.records) for log in logs
-               for k in ("collision", "safety_stop")), default=0)
+    top = max(
+        (
+            sum(bool(r[k]) for r in log.records)
+            for log in logs
+            for k in ("collision", "safety_stop")
+        ),
+        default=0,
+    )
     return float(max(top, 1))
 
 
@@ -582,29 +796,47 @@ def make_blueprint(logs=()):
     blueprint is for, whose largest count tops the collisions axis."""
     import rerun.blueprint as rrb
 
-    whole_trial = rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.absolute(0),
-                                                        end=rrb.TimeRangeBoundary.infinite()))
+    whole_trial = rrb.TimeAxis(
+        view_range=rrb.TimeRange(
+            start=rrb.TimeRangeBoundary.absolute(0), end=rrb.TimeRangeBoundary.infinite()
+        )
+    )
     no_legend = rrb.PlotLegend(visible=False)
 
     def plot(origin, name, **kw):
-        return rrb.TimeSeriesView(origin=origin, name=name, axis_x=whole_trial, plot_legend=no_legend,
-                                  **kw)
+        return rrb.TimeSeriesView(
+            origin=origin, name=name, axis_x=whole_trial, plot_legend=no_legend, **kw
+        )
 
-    kitchen = rrb.Spatial2DView(origin="/kitchen", name="Kitchen",
-                                visual_bounds=rrb.VisualBounds2D(x_range=[-0.9, 4.9], y_range=[-4.2, 1.1]))
+    kitchen = rrb.Spatial2DView(
+        origin="/kitchen",
+        name="Kitchen",
+        visual_bounds=rrb.VisualBounds2D(x_range=[-0.9, 4.9], y_range=[-4.2, 1.1]),
+    )
     states = rrb.StateTimelineView(origin="/state", name="States", time_view=whole_trial)
     # the text alone, which starts with its time: the viewer sizes a column to its header, so a
     # `time` column shows "+4…"; the entity path and level columns took a third of the width (the
     # level shows as the row's colour, and every text says who spoke)
     dialogue = rrb.TextLogView(
-        origin="/", contents=["/dialogue/**", "/events"], name="Dialogue and events (whole trial)",
+        origin="/",
+        contents=["/dialogue/**", "/events"],
+        name="Dialogue and events (whole trial)",
         columns=rrb.TextLogColumns(
-            timeline_columns=[rrb.encodings.TimelineColumn(visible=False, timeline=t) for t in ("step", "time")],
-            text_log_columns=[rrb.encodings.TextLogColumn(kind=k, visible=k == "Body")
-                              for k in ("Body", "EntityPath", "LogLevel")]))
-    belief = plot("/belief", "Belief over x_H (landmark colours; \u25c6 true x_H)",
-                  contents=[f"/belief/{g}" for g in SUBGOALS] + ["/belief/true_x_H"],
-                  axis_y=rrb.ScalarAxis(range=(0.0, 1.0)))
+            timeline_columns=[
+                rrb.encodings.TimelineColumn(visible=False, timeline=t) for t in ("step", "time")
+            ],
+            text_log_columns=[
+                rrb.encodings.TextLogColumn(kind=k, visible=k == "Body")
+                for k in ("Body", "EntityPath", "LogLevel")
+            ],
+        ),
+    )
+    belief = plot(
+        "/belief",
+        "Belief over x_H (landmark colours; \u25c6 true x_H)",
+        contents=[f"/belief/{g}" for g in SUBGOALS] + ["/belief/true_x_H"],
+        axis_y=rrb.ScalarAxis(range=(0.0, 1.0)),
+    )
     return rrb.Blueprint(
         rrb.Vertical(
             rrb.Horizontal(
@@ -613,10 +845,15 @@ def make_blueprint(logs=()):
                 rrb.Vertical(
                     plot("/reward/cumulative", "Shared reward (cumulative)"),
                     plot("/reward/step", "Reward per step: total white, task grey, comm. teal"),
-                    plot("/safety", "Collisions (red), safety stops (orange): counts",
-                         axis_y=rrb.ScalarAxis(range=(0.0, safety_axis_top(logs)))),
-                    rrb.Tabs(plot("/planner/time_ms", "Planning time (ms)"),
-                             plot("/planner/effort", "Search effort")),
+                    plot(
+                        "/safety",
+                        "Collisions (red), safety stops (orange): counts",
+                        axis_y=rrb.ScalarAxis(range=(0.0, safety_axis_top(logs))),
+                    ),
+                    rrb.Tabs(
+                        plot("/planner/time_ms", "Planning time (ms)"),
+                        plot("/planner/effort", "Search effort"),
+                    ),
                 ),
                 # equal: the kitchen's height, not its width, bounds it now; the plots' titles,
                 # which name their colours, need the width
@@ -636,7 +873,9 @@ def _new_recording(name: str):
     import rerun as rr
 
     # send_properties=False: the SDK's own properties (start time) are not the trial's; ours are
-    return rr.RecordingStream(APPLICATION_ID, recording_id=recording_id(name), send_properties=False)
+    return rr.RecordingStream(
+        APPLICATION_ID, recording_id=recording_id(name), send_properties=False
+    )
 
 
 # --- sinks ---------------------------------------------------------------------------------------
@@ -646,7 +885,9 @@ def _rerun_cli() -> str:
     """The rerun binary shipped in the rerun-sdk wheel (what `python -m rerun` runs)."""
     import rerun_cli
 
-    exe = Path(rerun_cli.__file__).parent / ("rerun.exe" if sys.platform.startswith("win") else "rerun")
+    exe = Path(rerun_cli.__file__).parent / (
+        "rerun.exe" if sys.platform.startswith("win") else "rerun"
+    )
     return os.environ.get("RERUN_CLI_PATH", str(exe))
 
 
@@ -659,8 +900,12 @@ def check_save_path(out: Path, n_logs: int, overwrite: bool = False) -> None:
         check_output_file(out, ".rrd", field="save", overwrite=overwrite)
         return
     if out.suffix == ".rrd":
-        raise BadInput(f"{n_logs} logs are saved one .rrd per trial, so --save takes a directory "
-                       "(the Rerun viewer opens one recording of each .rrd file)", field="save", value=out)
+        raise BadInput(
+            f"{n_logs} logs are saved one .rrd per trial, so --save takes a directory "
+            "(the Rerun viewer opens one recording of each .rrd file)",
+            field="save",
+            value=out,
+        )
     if out.exists() and not out.is_dir():
         raise BadInput("exists and is not a directory", field="save", value=out)
     parent = out if out.is_dir() else out.parent
@@ -677,9 +922,10 @@ def save_rrd(logs: list[TrialLog], out: str | os.PathLike, overwrite: bool = Fal
     check_save_path(out, len(logs), overwrite)
     try:
         return _save_rrd(logs, out)
-    except OSError as exc:   # a directory that says writable and is not (/proc), a full disk
-        raise BadInput(f"cannot write there ({exc.strerror or exc})", field="save",
-                       value=out) from None
+    except OSError as exc:  # a directory that says writable and is not (/proc), a full disk
+        raise BadInput(
+            f"cannot write there ({exc.strerror or exc})", field="save", value=out
+        ) from None
 
 
 def _save_rrd(logs: list[TrialLog], out: Path) -> list[Path]:
@@ -687,8 +933,12 @@ def _save_rrd(logs: list[TrialLog], out: Path) -> list[Path]:
     targets = [out] if len(logs) == 1 else [out / f"{recording_id(n)}.rrd" for n in names]
     taken = [t for t in targets if t.exists()] if len(logs) > 1 else []
     if taken:
-        raise BadInput(f"{taken[0].name} exists already" + (f" (and {len(taken) - 1} more)" if len(taken) > 1 else ""),
-                       field="save", value=out)
+        raise BadInput(
+            f"{taken[0].name} exists already"
+            + (f" (and {len(taken) - 1} more)" if len(taken) > 1 else ""),
+            field="save",
+            value=out,
+        )
     blueprint = make_blueprint(logs)
     staging = out.parent if len(logs) == 1 or not out.is_dir() else out
     with tempfile.TemporaryDirectory(dir=staging, prefix=f".{out.name}.") as tmp:
@@ -718,7 +968,9 @@ def stream(logs: list[TrialLog], url: str, where: str) -> None:
         try:
             rec.flush()
         except RuntimeError as exc:  # the SDK's only signal that nobody is listening at `url`
-            raise BadInput(f"{where}: no Rerun viewer or server answered at {url} ({exc})") from None
+            raise BadInput(
+                f"{where}: no Rerun viewer or server answered at {url} ({exc})"
+            ) from None
         rec.disconnect()
 
 
@@ -748,8 +1000,10 @@ def web_url(host: str, web_port: int, grpc_port: int) -> str:
 
 def warn_if_exposed(host: str) -> None:
     if not ipaddress.ip_address(host).is_loopback:
-        _warn(f"--host {host}: listening beyond this machine, without a password: anyone who can "
-              "reach it can watch these trials and add to them")
+        _warn(
+            f"--host {host}: listening beyond this machine, without a password: anyone who can "
+            "reach it can watch these trials and add to them"
+        )
 
 
 def _accepting(host: str, port: int) -> bool:
@@ -764,19 +1018,28 @@ def _start_rerun(args: list[str], host: str, ports: list[int], *, detach: bool):
     """Run `rerun --bind host ARGS` and wait until it accepts connections on every port."""
     for port in ports:
         if _accepting(host, port):
-            raise BadInput(f"port {port} on {host}: in use already (choose another with --port / --web-port)")
+            raise BadInput(
+                f"port {port} on {host}: in use already (choose another with --port / --web-port)"
+            )
     log = tempfile.TemporaryFile()
-    proc = subprocess.Popen([_rerun_cli(), "--bind", host, *args], stdin=subprocess.DEVNULL,
-                            stdout=log, stderr=log, start_new_session=detach,
-                            env={**os.environ, "RERUN_APP_ONLY": "true"})
+    proc = subprocess.Popen(
+        [_rerun_cli(), "--bind", host, *args],
+        stdin=subprocess.DEVNULL,
+        stdout=log,
+        stderr=log,
+        start_new_session=detach,
+        env={**os.environ, "RERUN_APP_ONLY": "true"},
+    )
     deadline = time.monotonic() + 60
     while not all(_accepting(host, p) for p in ports):
         if proc.poll() is not None or time.monotonic() > deadline:
             _stop(proc)
             log.seek(0)
             last = (log.read().decode(errors="replace").strip().splitlines() or ["no output"])[-1]
-            raise BadInput(f"the Rerun viewer/server did not start on {host}, port(s) "
-                           f"{', '.join(map(str, ports))}: {last[-300:]}")
+            raise BadInput(
+                f"the Rerun viewer/server did not start on {host}, port(s) "
+                f"{', '.join(map(str, ports))}: {last[-300:]}"
+            )
         time.sleep(0.1)
     return proc
 
@@ -805,13 +1068,18 @@ def _interrupted(signum, frame):
     raise KeyboardInterrupt
 
 
-def serve(logs: list[TrialLog], *, host: str, grpc_port: int, web_port: int, open_browser: bool,
-          ready) -> None:
+def serve(
+    logs: list[TrialLog], *, host: str, grpc_port: int, web_port: int, open_browser: bool, ready
+) -> None:
     """Host a gRPC proxy holding the trials and a web viewer connected to it; run until Ctrl-C.
     `ready(web_viewer_url, grpc_url)` is called once both are up and hold every trial."""
     signal.signal(signal.SIGTERM, _interrupted)  # `kill` stops the server as Ctrl-C does
-    proc = _start_rerun(["--serve-web", "--port", str(grpc_port), "--web-viewer-port", str(web_port)],
-                        host, [grpc_port, web_port], detach=False)
+    proc = _start_rerun(
+        ["--serve-web", "--port", str(grpc_port), "--web-viewer-port", str(web_port)],
+        host,
+        [grpc_port, web_port],
+        detach=False,
+    )
     try:
         stream(logs, grpc_url(host, grpc_port, local=True), f"--serve on port {grpc_port}")
         viewer, grpc = web_url(host, web_port, grpc_port), grpc_url(host, grpc_port)

@@ -64,8 +64,10 @@ class AMM:
     def __post_init__(self):
         F, X, A = self.pi_H.shape
         if self.b_x.shape != (X,) or self.T_X.shape != (F, X, A, X):
-            raise ValueError(f"AMM shapes disagree: b_x {self.b_x.shape}, pi_H {self.pi_H.shape}, "
-                             f"T_X {self.T_X.shape}")
+            raise ValueError(
+                f"AMM shapes disagree: b_x {self.b_x.shape}, pi_H {self.pi_H.shape}, "
+                f"T_X {self.T_X.shape}"
+            )
         for name in ("b_x", "pi_H", "T_X"):
             _check_distribution(name, getattr(self, name))
 
@@ -97,7 +99,9 @@ class Sequence:
     def __post_init__(self):
         n = len(self.features)
         if n == 0 or len(self.actions) != n or len(self.labels) != n:
-            raise ValueError("a sequence needs >= 1 step and equal lengths of features, actions, labels")
+            raise ValueError(
+                "a sequence needs >= 1 step and equal lengths of features, actions, labels"
+            )
 
     def __len__(self) -> int:
         return len(self.features)
@@ -142,7 +146,9 @@ def posterior_mean(counts: Counts, prior: DirichletPrior) -> AMM:
     return AMM(b / b.sum(), pi / pi.sum(-1, keepdims=True), T / T.sum(-1, keepdims=True))
 
 
-def untrained_rows(amm: AMM, prior: DirichletPrior, atol: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
+def untrained_rows(
+    amm: AMM, prior: DirichletPrior, atol: float = 1e-12
+) -> tuple[np.ndarray, np.ndarray]:
     """The rows of a posterior-mean model (`posterior_mean` under `prior`) that no data reached:
     (pi_H rows (F, X), T_X rows (F, X, A)) equal to the prior mean. A row with any count differs
     from it by at least about 1 / (n + prior mass), far above `atol`."""
@@ -165,11 +171,11 @@ def fill_rows(amm: AMM, base: AMM, pi_rows: np.ndarray, T_rows: np.ndarray) -> A
 class _Batch:
     """Sequences padded to one length, so forward-backward runs over all of them at once."""
 
-    f: np.ndarray       # (N, T) feature, 0 where padded
-    a: np.ndarray       # (N, T) action
-    x: np.ndarray       # (N, T) label, -1 unknown or padded
-    valid: np.ndarray   # (N, T) step exists
-    pair: np.ndarray    # (N, T) a transition t -> t+1 exists
+    f: np.ndarray  # (N, T) feature, 0 where padded
+    a: np.ndarray  # (N, T) action
+    x: np.ndarray  # (N, T) label, -1 unknown or padded
+    valid: np.ndarray  # (N, T) step exists
+    pair: np.ndarray  # (N, T) a transition t -> t+1 exists
 
     @classmethod
     def of(cls, seqs: list[Sequence], n_features: int, n_subgoals: int, n_actions: int) -> "_Batch":
@@ -193,8 +199,9 @@ class _Batch:
         return cls(f, a, x, valid, pair)
 
 
-def labelled_counts(seqs: list[Sequence], n_features: int, n_subgoals: int,
-                    n_actions: int) -> Counts:
+def labelled_counts(
+    seqs: list[Sequence], n_features: int, n_subgoals: int, n_actions: int
+) -> Counts:
     """Counts from the labelled part: steps with x_t known (b_X, pi_H), pairs with x_t and x_{t+1}."""
     X, A = n_subgoals, n_actions
     bt = _Batch.of(seqs, n_features, X, A)
@@ -207,12 +214,22 @@ def labelled_counts(seqs: list[Sequence], n_features: int, n_subgoals: int,
     both = bt.pair[:, :-1] & known[:, :-1] & (bt.x[:, 1:] >= 0)
     f, x, a, x2 = bt.f[:, :-1][both], bt.x[:, :-1][both], bt.a[:, :-1][both], bt.x[:, 1:][both]
     idx = ((f * X + x) * A + a) * X + x2
-    c.T = np.bincount(idx, minlength=n_features * X * A * X).reshape(n_features, X, A, X).astype(float)
+    c.T = (
+        np.bincount(idx, minlength=n_features * X * A * X)
+        .reshape(n_features, X, A, X)
+        .astype(float)
+    )
     return c
 
 
-def fit_labelled(seqs: list[Sequence], n_features: int, prior: DirichletPrior = DirichletPrior(),
-                 *, n_subgoals: int, n_actions: int) -> AMM:
+def fit_labelled(
+    seqs: list[Sequence],
+    n_features: int,
+    prior: DirichletPrior = DirichletPrior(),
+    *,
+    n_subgoals: int,
+    n_actions: int,
+) -> AMM:
     """Conjugate Bayesian AMM learning from fully labelled sequences: the posterior mean."""
     if any(np.any(q.labels < 0) for q in seqs):
         raise ValueError("fit_labelled needs every step labelled; use fit_em for partial labels")
@@ -270,7 +287,7 @@ def _e_step(amm: AMM, bt: _Batch) -> tuple[Counts, float]:
     out = Counts.zeros(F, X, A)
     out.b = gamma[:, 0].sum(0)
     v = bt.valid
-    idx = ((bt.f[v][:, None] * X + np.arange(X)) * A + bt.a[v][:, None])
+    idx = (bt.f[v][:, None] * X + np.arange(X)) * A + bt.a[v][:, None]
     out.pi = np.bincount(idx.ravel(), gamma[v].ravel(), minlength=F * X * A).reshape(F, X, A)
     p = bt.pair[:, :-1]
     base = (bt.f[:, :-1][p][:, None] * X + np.arange(X)) * A + bt.a[:, :-1][p][:, None]
@@ -284,11 +301,14 @@ def _log_prior(amm: AMM, prior: DirichletPrior) -> float:
     """log Dirichlet(alpha + 1) density, up to a constant: the prior that MAP-EM maximises with."""
     X = amm.n_subgoals
     sticky = prior.stickiness * np.eye(X)[None, :, None, :]
+
     def log(p):  # a hand-made start may hold zeros; every later iterate is positive
         return np.log(np.maximum(p, 1e-300))
 
-    return float(prior.alpha * (log(amm.b_x).sum() + log(amm.pi_H).sum())
-                 + ((prior.alpha + sticky) * log(amm.T_X)).sum())
+    return float(
+        prior.alpha * (log(amm.b_x).sum() + log(amm.pi_H).sum())
+        + ((prior.alpha + sticky) * log(amm.T_X)).sum()
+    )
 
 
 @dataclass(frozen=True)
@@ -299,9 +319,17 @@ class EMResult:
     objective: list[float] = field(default_factory=list)  # log p(data) + log prior, per iteration
 
 
-def fit_em(seqs: list[Sequence], n_features: int, prior: DirichletPrior = DirichletPrior(), *,
-           init: AMM | None = None, max_iter: int = 200, tol: float = 1e-7,
-           n_subgoals: int, n_actions: int) -> EMResult:
+def fit_em(
+    seqs: list[Sequence],
+    n_features: int,
+    prior: DirichletPrior = DirichletPrior(),
+    *,
+    init: AMM | None = None,
+    max_iter: int = 200,
+    tol: float = 1e-7,
+    n_subgoals: int,
+    n_actions: int,
+) -> EMResult:
     """Bayesian AMM learning from partly labelled or unlabelled sequences (MAP-EM).
 
     Starts from `init`, else from the posterior mean of the labelled part; fully unlabelled data

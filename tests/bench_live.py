@@ -29,9 +29,14 @@ from commplan_study.design.protocol import load_protocol  # noqa: E402
 
 
 def protocol_text(max_steps: int) -> str:
-    text = load_protocol("hri2020-live").raw.decode()   # resolved: every setting written out
-    for key, value in (("conditions", '["CommPlan"]'), ("training", "false"),
-                       ("repetitions", "1"), ("participants", "1"), ("max_steps", str(max_steps))):
+    text = load_protocol("hri2020-live").raw.decode()  # resolved: every setting written out
+    for key, value in (
+        ("conditions", '["CommPlan"]'),
+        ("training", "false"),
+        ("repetitions", "1"),
+        ("participants", "1"),
+        ("max_steps", str(max_steps)),
+    ):
         text, n = re.subn(rf"(?m)^{key} = [^#\n]*", f"{key} = {value}  ", text, count=1)
         assert n == 1, key
     return text
@@ -60,8 +65,10 @@ def run(max_steps: int = 400, screenshots: Path | None = None) -> dict:
             for name, value in (("age_group", "Prefer not to say"), ("robot_experience", "Never")):
                 d.find_element(By.CSS_SELECTOR, f'input[name="{name}"][value="{value}"]').click()
             d.find_element(By.CSS_SELECTOR, "#demographics-form button").click()
-            ex.wait_until(lambda x: x.status.get("planner_ready") and x.status.get("phase") == "trial",
-                          timeout=300)
+            ex.wait_until(
+                lambda x: x.status.get("planner_ready") and x.status.get("phase") == "trial",
+                timeout=300,
+            )
             watcher = None
             if screenshots is not None:
                 screenshots.mkdir(parents=True, exist_ok=True)
@@ -87,7 +94,9 @@ def run(max_steps: int = 400, screenshots: Path | None = None) -> dict:
             play(d, until=done, on_ask=lambda text: "5")
             load1 = os.getloadavg()
             key_ms = d.execute_script("return window.commplanLatency")
-            for j, item in enumerate(d.find_elements(By.CSS_SELECTOR, '#questionnaire-form tr')[1:]):
+            for j, item in enumerate(
+                d.find_elements(By.CSS_SELECTOR, "#questionnaire-form tr")[1:]
+            ):
                 item.find_elements(By.CSS_SELECTOR, "input")[(j * 3) % 7].click()
             if screenshots is not None:
                 d.execute_script("window.scrollTo(0, 0)")
@@ -104,19 +113,35 @@ def run(max_steps: int = 400, screenshots: Path | None = None) -> dict:
             s.kill()
     trial = json.loads(out)["trials"][0]
     pct = lambda v, q: float(np.percentile(v, q)) if len(v) else None  # noqa: E731
-    keys = ("steps", "completed", "n_robot_comm", "deadline_missed", "decision_p50_s",
-            "decision_p99_s", "decision_max_s", "step_period_p50_s", "step_period_p99_s")
-    return {**{k: trial[k] for k in keys}, "key_to_screen_n": len(key_ms),
-            "key_to_screen_p50_ms": pct(key_ms, 50), "key_to_screen_p99_ms": pct(key_ms, 99),
-            "loadavg_before": load0, "loadavg_after": load1, "cores": os.cpu_count()}
+    keys = (
+        "steps",
+        "completed",
+        "n_robot_comm",
+        "deadline_missed",
+        "decision_p50_s",
+        "decision_p99_s",
+        "decision_max_s",
+        "step_period_p50_s",
+        "step_period_p99_s",
+    )
+    return {
+        **{k: trial[k] for k in keys},
+        "key_to_screen_n": len(key_ms),
+        "key_to_screen_p50_ms": pct(key_ms, 50),
+        "key_to_screen_p99_ms": pct(key_ms, 99),
+        "loadavg_before": load0,
+        "loadavg_after": load1,
+        "cores": os.cpu_count(),
+    }
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--max-steps", type=int, default=400)
     ap.add_argument("--json", action="store_true")
-    ap.add_argument("--screenshots", type=Path, default=None,
-                    help="also save screenshots of the pages here")
+    ap.add_argument(
+        "--screenshots", type=Path, default=None, help="also save screenshots of the pages here"
+    )
     args = ap.parse_args()
     r = run(args.max_steps, args.screenshots)
     if args.json:

@@ -17,9 +17,17 @@ CHROMIUM = "/usr/bin/chromium"
 CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
 # a laptop's screen, as the lab's (and the issue's: 1280 x 800, about 657 px of page in view)
 WINDOW = (1280, 800)
-FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         f"--window-size={WINDOW[0]},{WINDOW[1]}")
+FLAGS = (
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    f"--window-size={WINDOW[0]},{WINDOW[1]}",
+)
 
 
 def have_browser() -> bool:
@@ -66,13 +74,33 @@ class SessionProcess:
     def __init__(self, protocol, study, participant="P01", extra=(), env=None, port="0"):
         self.err_path = Path(study).with_name(Path(study).name + f".{time.monotonic_ns()}.err")
         self.err = open(self.err_path, "w")
-        cmd = [sys.executable, "-m", "commplan_study.cli", "session", str(protocol), "--study",
-               str(study), "--participant", participant, "--human", "browser", "--port", str(port),
-               "--json", *extra]
+        cmd = [
+            sys.executable,
+            "-m",
+            "commplan_study.cli",
+            "session",
+            str(protocol),
+            "--study",
+            str(study),
+            "--participant",
+            participant,
+            "--human",
+            "browser",
+            "--port",
+            str(port),
+            "--json",
+            *extra,
+        ]
         # a process group of its own, as a terminal gives a command: Ctrl-C (`interrupt`) reaches
         # the session and its planner process, and not the tests
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self.err, text=True,
-                                     env={**os.environ, **(env or {})}, start_new_session=True)
+        self.proc = subprocess.Popen(
+            cmd,
+            stdout=subprocess.PIPE,
+            stderr=self.err,
+            text=True,
+            env={**os.environ, **(env or {})},
+            start_new_session=True,
+        )
 
     def interrupt(self) -> None:
         """Ctrl-C in the session's terminal: SIGINT to its whole process group."""
@@ -156,8 +184,9 @@ class Experimenter:
             self.poll(0.2)
             if predicate(self):
                 return
-        raise AssertionError(f"experimenter: condition not met; status {self.status}, "
-                             f"phase {self.phase}")
+        raise AssertionError(
+            f"experimenter: condition not met; status {self.status}, phase {self.phase}"
+        )
 
     def close(self) -> None:
         self.ws.close()
@@ -176,10 +205,19 @@ def play(d, until, on_ask=None, hold_s=0.35) -> None:
     from selenium.webdriver.common.keys import Keys
 
     # her next station by stage; once done, the pantry: out of the arm's way, as the page asks
-    goal = {"need-ingredients": (2, 0), "have-ingredients": (0, 1), "cooked-at-L1": (0, 2),
-            "cooked-at-L2": (4, 2), "all-done": (2, 0)}
-    arrows = {(1, 0): Keys.ARROW_RIGHT, (-1, 0): Keys.ARROW_LEFT, (0, 1): Keys.ARROW_UP,
-              (0, -1): Keys.ARROW_DOWN}
+    goal = {
+        "need-ingredients": (2, 0),
+        "have-ingredients": (0, 1),
+        "cooked-at-L1": (0, 2),
+        "cooked-at-L2": (4, 2),
+        "all-done": (2, 0),
+    }
+    arrows = {
+        (1, 0): Keys.ARROW_RIGHT,
+        (-1, 0): Keys.ARROW_LEFT,
+        (0, 1): Keys.ARROW_UP,
+        (0, -1): Keys.ARROW_DOWN,
+    }
 
     def key(k, hold):
         ActionChains(d).key_down(k).perform()
@@ -193,18 +231,24 @@ def play(d, until, on_ask=None, hold_s=0.35) -> None:
         banner = d.find_element(By.ID, "banner")
         if st is None:
             time.sleep(0.05)
-        elif (on_ask is not None and not answered and banner.is_displayed()
-              and banner.get_attribute("data-message") == "ask-where"):
+        elif (
+            on_ask is not None
+            and not answered
+            and banner.is_displayed()
+            and banner.get_attribute("data-message") == "ask-where"
+        ):
             key(on_ask(banner.text), 0.1)
             answered = True
         elif st["work"] or st["due"]:
             key(Keys.SPACE, hold_s)
-        elif st["kitchen"]["human_stage"] in goal and \
-                tuple(st["kitchen"]["human_cell"]) != goal[st["kitchen"]["human_stage"]]:
+        elif (
+            st["kitchen"]["human_stage"] in goal
+            and tuple(st["kitchen"]["human_cell"]) != goal[st["kitchen"]["human_stage"]]
+        ):
             (x, y), (gx, gy) = st["kitchen"]["human_cell"], goal[st["kitchen"]["human_stage"]]
             blocked = blocked + 1 if (x, y) == last_cell else 0
             last_cell = (x, y)
-            if blocked >= patience:   # let the arm pass: a step back to her side, then on
+            if blocked >= patience:  # let the arm pass: a step back to her side, then on
                 dx, dy = (0, -1) if y > 0 else (1 if x < 2 else -1, 0)
                 blocked = 0
             # along the row nearest her (y = 0), away from the arm: down first, up last

@@ -29,11 +29,17 @@ def paper_like_csv(path: Path, n: int = 15, seed: int = 0, order=None) -> Path:
     for p in range(1, n + 1):
         for position, c in enumerate(order or rng.permutation(CONDITIONS * 2), start=1):
             e = CONDITIONS.index(c)
-            rows.append({"participant": f"P{p:02d}", "condition": c, "position": position,
-                         "shared_reward": float(-300 + 30 * e + rng.integers(-40, 40)),
-                         "task_time_s": round(96 - 3 * e + rng.normal(0, 4), 1),
-                         "n_robot_comm": [0, 4, 5][e] + int(rng.integers(0, 2)) * (e > 0),
-                         "collisions": int(rng.integers(0, 2))})
+            rows.append(
+                {
+                    "participant": f"P{p:02d}",
+                    "condition": c,
+                    "position": position,
+                    "shared_reward": float(-300 + 30 * e + rng.integers(-40, 40)),
+                    "task_time_s": round(96 - 3 * e + rng.normal(0, 4), 1),
+                    "n_robot_comm": [0, 4, 5][e] + int(rng.integers(0, 2)) * (e > 0),
+                    "collisions": int(rng.integers(0, 2)),
+                }
+            )
     pd.DataFrame(rows).to_csv(path, index=False)
     return path
 
@@ -58,10 +64,24 @@ def test_json_has_every_field_of_the_contract(tmp_path, capsys):
         assert set(m["friedman"]) == {"n", "chi2", "df", "p", "kendall_w", "kendall_w_ci"}
         assert m["friedman"]["df"] == 2 and isinstance(m["friedman"]["n"], int)
         assert [(p["a"], p["b"]) for p in m["pairwise"]] == [
-            ("CommPlan", "Silent"), ("CommPlan", "Hand-crafted"), ("Hand-crafted", "Silent")]
+            ("CommPlan", "Silent"),
+            ("CommPlan", "Hand-crafted"),
+            ("Hand-crafted", "Silent"),
+        ]
         for p in m["pairwise"]:
-            assert set(p) >= {"a", "b", "n", "n_nonzero", "V", "p", "p_holm", "method", "z", "r",
-                              "rbc"}
+            assert set(p) >= {
+                "a",
+                "b",
+                "n",
+                "n_nonzero",
+                "V",
+                "p",
+                "p_holm",
+                "method",
+                "z",
+                "r",
+                "rbc",
+            }
             assert p["p_holm"] >= p["p"] and p["method"] in ("exact", "normal-cc")
         assert "order_effect" in m  # position is in the CSV
     assert json.loads((tmp_path / "out" / "stats.json").read_text()) == doc
@@ -109,8 +129,16 @@ def test_files_table1_layout_and_figures(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "Shared Reward" in printed and "Friedman" in printed and "±" in printed
     names = {p.name for p in out.iterdir()}
-    assert {"table1.md", "table1.tex", "table1.csv", "stats.json", "shared_reward.png",
-            "shared_reward.pdf", "task_time_s.png", "task_time_s.pdf"} <= names
+    assert {
+        "table1.md",
+        "table1.tex",
+        "table1.csv",
+        "stats.json",
+        "shared_reward.png",
+        "shared_reward.pdf",
+        "task_time_s.png",
+        "task_time_s.pdf",
+    } <= names
     assert not [n for n in names if n.endswith(".tmp")]
     assert (out / "shared_reward.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (out / "shared_reward.pdf").read_bytes()[:5] == b"%PDF-"
@@ -129,7 +157,8 @@ def test_files_table1_layout_and_figures(tmp_path, capsys):
     table = pd.read_csv(out / "table1.csv")
     assert table["condition"].tolist() == CONDITIONS
     assert table["shared_reward_mean"].tolist() == pytest.approx(
-        [doc["measures"]["shared_reward"]["summary"][c]["mean"] for c in CONDITIONS])
+        [doc["measures"]["shared_reward"]["summary"][c]["mean"] for c in CONDITIONS]
+    )
 
 
 def test_latex_is_structurally_a_table_1(tmp_path, capsys):
@@ -147,8 +176,9 @@ def test_latex_is_structurally_a_table_1(tmp_path, capsys):
         assert line.count("&") == len(spec) - 1
     assert [r.split("&")[0].strip() for r in rows[1:]] == CONDITIONS
     assert "±" not in tex and all(r"\pm" in c for r in rows[1:] for c in r.split("&")[1:])
-    assert all(c.strip().rstrip("\\").strip().startswith("$") for r in rows[1:]
-               for c in r.split("&")[1:])
+    assert all(
+        c.strip().rstrip("\\").strip().startswith("$") for r in rows[1:] for c in r.split("&")[1:]
+    )
     assert tex.count("{") == tex.count("}")
 
 
@@ -157,11 +187,18 @@ def test_latex_compiles(tmp_path, capsys):
     csv = paper_like_csv(tmp_path / "study.csv")
     main(["analyze", str(csv), "--out", str(tmp_path)])
     capsys.readouterr()
-    (tmp_path / "doc.tex").write_text("\\documentclass{article}\\usepackage{booktabs}\n"
-                                      "\\begin{document}\n\\input{table1.tex}\n"
-                                      "\\input{statistics.tex}\n\\end{document}\n")
-    subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "doc.tex"],
-                   cwd=tmp_path, check=True, capture_output=True, timeout=120)
+    (tmp_path / "doc.tex").write_text(
+        "\\documentclass{article}\\usepackage{booktabs}\n"
+        "\\begin{document}\n\\input{table1.tex}\n"
+        "\\input{statistics.tex}\n\\end{document}\n"
+    )
+    subprocess.run(
+        ["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "doc.tex"],
+        cwd=tmp_path,
+        check=True,
+        capture_output=True,
+        timeout=120,
+    )
 
 
 # --------------------------------------------------------------------------- bad input
@@ -197,15 +234,23 @@ def study_without_completed(tmp_path):
     study = tmp_path / "S"
     study.mkdir()
     with sqlite3.connect(study / "study.sqlite") as conn:
-        conn.execute("CREATE TABLE trials (participant TEXT, position INTEGER, condition TEXT, "
-                     "repetition INTEGER, training INTEGER, seed INTEGER, log_path TEXT, "
-                     "status TEXT, sha256 TEXT, summary_json TEXT)")
-        conn.executemany("INSERT INTO trials VALUES (?, ?, ?, ?, ?, 0, ?, ?, NULL, NULL)",
-                         [("P01", i, c, 1, 0, f"logs/{i}.mcap", s)
-                          for i, (c, s) in enumerate([("Silent", "planned"),
-                                                      ("CommPlan", "failed")], start=1)])
-    return study, r"S/study\.sqlite: field 'status': no completed non-training trial " \
-                  r"\(1 failed, 1 planned\)"
+        conn.execute(
+            "CREATE TABLE trials (participant TEXT, position INTEGER, condition TEXT, "
+            "repetition INTEGER, training INTEGER, seed INTEGER, log_path TEXT, "
+            "status TEXT, sha256 TEXT, summary_json TEXT)"
+        )
+        conn.executemany(
+            "INSERT INTO trials VALUES (?, ?, ?, ?, ?, 0, ?, ?, NULL, NULL)",
+            [
+                ("P01", i, c, 1, 0, f"logs/{i}.mcap", s)
+                for i, (c, s) in enumerate([("Silent", "planned"), ("CommPlan", "failed")], start=1)
+            ],
+        )
+    return (
+        study,
+        r"S/study\.sqlite: field 'status': no completed non-training trial "
+        r"\(1 failed, 1 planned\)",
+    )
 
 
 def unknown_measure(tmp_path):
@@ -213,8 +258,17 @@ def unknown_measure(tmp_path):
     return p, r"m\.csv: no measure 'fluency' \(available: shared_reward"
 
 
-@pytest.mark.parametrize("case", [no_complete_participant, no_participant_column, no_condition_column,
-                                  non_numeric, study_without_completed, unknown_measure])
+@pytest.mark.parametrize(
+    "case",
+    [
+        no_complete_participant,
+        no_participant_column,
+        no_condition_column,
+        non_numeric,
+        study_without_completed,
+        unknown_measure,
+    ],
+)
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, case):
     path, pattern = case(tmp_path)
     extra = ["--measure", "fluency"] if case is unknown_measure else []
@@ -233,18 +287,21 @@ def test_a_pilot_of_one_gets_descriptives_and_no_tests(tmp_path, capsys):
     each measure says so, in the JSON, the report and the files; nothing is refused."""
     csv = paper_like_csv(tmp_path / "pilot.csv", n=1)
     out = tmp_path / "out"
-    doc = run_json(capsys, csv, "--out", out, "--measure", "shared_reward", "task_time_s",
-                   "collisions")
+    doc = run_json(
+        capsys, csv, "--out", out, "--measure", "shared_reward", "task_time_s", "collisions"
+    )
     assert doc["n_participants"] == 1
     for name, m in doc["measures"].items():
         assert m["friedman"] is None and m["pairwise"] == [], name
         assert "need at least 2" in m["not_tested"]
         assert set(m["summary"]) == set(CONDITIONS)
-        assert all(s["n"] == 1 and s["mean"] is not None and s["se"] is None
-                   for s in m["summary"].values())
+        assert all(
+            s["n"] == 1 and s["mean"] is not None and s["se"] is None for s in m["summary"].values()
+        )
     rows = pd.read_csv(csv)
     assert doc["measures"]["shared_reward"]["summary"]["Silent"]["mean"] == pytest.approx(
-        rows.loc[rows["condition"] == "Silent", "shared_reward"].mean())
+        rows.loc[rows["condition"] == "Silent", "shared_reward"].mean()
+    )
     assert main(["analyze", str(csv), "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert printed.count("Not tested: 1 participant has values in every condition") == 2
@@ -263,17 +320,21 @@ def test_pooled_human_sources_are_warned_about(tmp_path, capsys):
     study = write_study(tmp_path / "S", study_rows(3))
     with sqlite3.connect(study / "study.sqlite") as c:
         c.execute("ALTER TABLE trials ADD COLUMN human_source TEXT")
-        c.execute("UPDATE trials SET human_source = CASE participant WHEN 'P03' THEN 'live' "
-                  "ELSE 'simulated' END")
+        c.execute(
+            "UPDATE trials SET human_source = CASE participant WHEN 'P03' THEN 'live' "
+            "ELSE 'simulated' END"
+        )
     doc = run_json(capsys, study)
     assert len(doc["warnings"]) == 1
     assert "live: P03; simulated: P01, P02" in doc["warnings"][0]
     assert main(["analyze", str(study)]) == 0
     captured = capsys.readouterr()
-    assert "warning: the analysed trials pool human sources (live: P03; simulated: P01, P02)" \
+    assert (
+        "warning: the analysed trials pool human sources (live: P03; simulated: P01, P02)"
         in captured.err
+    )
     assert captured.out.startswith("Warning: the analysed trials pool human sources")
-    with sqlite3.connect(study / "study.sqlite") as c:   # one source: nothing to say
+    with sqlite3.connect(study / "study.sqlite") as c:  # one source: nothing to say
         c.execute("UPDATE trials SET human_source = 'live'")
     assert run_json(capsys, study)["warnings"] == []
 
@@ -302,18 +363,29 @@ def test_failed_write_keeps_previous_results_whole(tmp_path, capsys, monkeypatch
 def test_subprocess_cli(tmp_path):
     csv = paper_like_csv(tmp_path / "study.csv", n=5)
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    ok = subprocess.run([sys.executable, "-m", "commplan_study.cli", "analyze", str(csv),
-                         "--json"], capture_output=True, text=True, env=env, timeout=120)
+    ok = subprocess.run(
+        [sys.executable, "-m", "commplan_study.cli", "analyze", str(csv), "--json"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
     assert ok.returncode == 0, ok.stderr
     assert json.loads(ok.stdout)["n_participants"] == 5
     bad = tmp_path / "bad.csv"
     bad.write_text("participant,score\nA,1\n")
-    fail = subprocess.run([sys.executable, "-m", "commplan_study.cli", "analyze", str(bad)],
-                          capture_output=True, text=True, env=env, timeout=120)
+    fail = subprocess.run(
+        [sys.executable, "-m", "commplan_study.cli", "analyze", str(bad)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
     assert fail.returncode == 2 and fail.stdout == ""
     assert fail.stderr.strip().splitlines()[-1] == (
         f"commplan-study analyze: error: {bad}: missing column 'condition' (a tidy CSV needs "
-        "participant, condition and numeric measure columns; found participant, score)")
+        "participant, condition and numeric measure columns; found participant, score)"
+    )
 
 
 def test_study_directory_end_to_end_with_fluency_and_exclusion(tmp_path, capsys, fake_log):
@@ -330,10 +402,14 @@ def test_study_directory_end_to_end_with_fluency_and_exclusion(tmp_path, capsys,
     doc = run_json(capsys, study)
     assert fake_log.calls["read_trial"] == 0
     assert doc["n_participants"] == 3
-    assert doc["excluded"] == [{"participant": "P03",
-                                "reason": "no usable trial of condition CommPlan (status failed)"}]
-    assert {e["reason"] for e in doc["excluded_trials"]} == {"training", "status failed",
-                                                             "participant excluded"}
+    assert doc["excluded"] == [
+        {"participant": "P03", "reason": "no usable trial of condition CommPlan (status failed)"}
+    ]
+    assert {e["reason"] for e in doc["excluded_trials"]} == {
+        "training",
+        "status failed",
+        "participant excluded",
+    }
     assert (study / "results" / "table1.tex").is_file()  # default: STUDY/results
 
     # fluency measures: stored summaries must agree with the steps, so use the fake's summary
@@ -349,7 +425,11 @@ def test_study_directory_end_to_end_with_fluency_and_exclusion(tmp_path, capsys,
 @pytest.mark.skipif(shutil.which("commplan-study") is None, reason="package not installed")
 def test_installed_console_script(tmp_path):
     shutil.copy(DATA / "rounding_times.csv", tmp_path)
-    done = subprocess.run(["commplan-study", "analyze", str(tmp_path / "rounding_times.csv"),
-                           "--json"], capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        ["commplan-study", "analyze", str(tmp_path / "rounding_times.csv"), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 0, done.stderr
     assert round(json.loads(done.stdout)["measures"]["time_s"]["friedman"]["chi2"], 3) == 11.143

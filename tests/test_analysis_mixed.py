@@ -71,9 +71,14 @@ def test_boundary_fit_equals_lme4():
     assert round(fit.llf, 4) == ref["loglike"][0]
 
 
-WILLIAMS = [("Silent", "Hand-crafted", "CommPlan"), ("Hand-crafted", "CommPlan", "Silent"),
-            ("CommPlan", "Silent", "Hand-crafted"), ("Silent", "CommPlan", "Hand-crafted"),
-            ("Hand-crafted", "Silent", "CommPlan"), ("CommPlan", "Hand-crafted", "Silent")]
+WILLIAMS = [
+    ("Silent", "Hand-crafted", "CommPlan"),
+    ("Hand-crafted", "CommPlan", "Silent"),
+    ("CommPlan", "Silent", "Hand-crafted"),
+    ("Silent", "CommPlan", "Hand-crafted"),
+    ("Hand-crafted", "Silent", "CommPlan"),
+    ("CommPlan", "Hand-crafted", "Silent"),
+]
 
 
 def synthetic_study(n=12, seed=3) -> pd.DataFrame:
@@ -88,8 +93,15 @@ def synthetic_study(n=12, seed=3) -> pd.DataFrame:
         for c in WILLIAMS[i % 6]:
             for rep in (1, 2):
                 y = effect[c] + 6 * (rep - 1) + 2.5 * position + u + rng.normal(0, 20)
-                rows.append({"participant": f"P{i + 1:02d}", "condition": c,
-                             "repetition": rep, "position": position, "shared_reward": y})
+                rows.append(
+                    {
+                        "participant": f"P{i + 1:02d}",
+                        "condition": c,
+                        "repetition": rep,
+                        "position": position,
+                        "shared_reward": y,
+                    }
+                )
                 position += 1
     return pd.DataFrame(rows)
 
@@ -110,10 +122,10 @@ def closed_form_check(t: pd.DataFrame, measure: str) -> mixed.LmmResult:
     resid = y - xw @ coef
     n_obs, m = len(y), len(y) // g.shape[1]
     sigma2 = resid @ resid / (n_obs - xw.shape[1])
-    np.testing.assert_allclose(res.fit.params[1:], coef[:x.shape[1] - 1], rtol=1e-6)
+    np.testing.assert_allclose(res.fit.params[1:], coef[: x.shape[1] - 1], rtol=1e-6)
     np.testing.assert_allclose(res.fit.scale, sigma2, rtol=1e-6)
     # the slopes' covariance: sigma2 (X_w' X_w)^-1 of the dummy regression
-    cov = sigma2 * np.linalg.inv(xw.T @ xw)[:x.shape[1] - 1, :x.shape[1] - 1]
+    cov = sigma2 * np.linalg.inv(xw.T @ xw)[: x.shape[1] - 1, : x.shape[1] - 1]
     np.testing.assert_allclose(res.fit.cov[1:, 1:], cov, rtol=1e-5, atol=1e-9 * sigma2)
     # ANOVA estimator of the participant variance: between mean square of the participant
     # means about the grand mean (covariates equal across participants), less sigma2, over m
@@ -123,8 +135,9 @@ def closed_form_check(t: pd.DataFrame, measure: str) -> mixed.LmmResult:
     # H1 and H2 contrasts, from the dummy regression
     h1 = res.contrasts.set_index("hypothesis").loc["H1"]
     assert h1["a"] == "CommPlan" and h1["b"] == "Silent"
-    np.testing.assert_allclose(h1["estimate"], coef[names.index("condition[CommPlan]") - 1],
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        h1["estimate"], coef[names.index("condition[CommPlan]") - 1], rtol=1e-6
+    )
     h2 = res.contrasts.set_index("hypothesis").loc["H2"]
     i, j = names.index("condition[CommPlan]") - 1, names.index("condition[Hand-crafted]") - 1
     w = np.zeros(cov.shape[0])
@@ -150,7 +163,7 @@ def test_closed_form_on_a_study(measure):
     t = pd.read_csv(Path(__file__).parent / "data" / "analysis" / "quick6_trials.csv")
     assert len(t) == 36
     res = closed_form_check(t, measure)
-    if measure == "shared_reward":   # the figures of the study's lmm.md, from the closed form
+    if measure == "shared_reward":  # the figures of the study's lmm.md, from the closed form
         h1 = res.contrasts.set_index("hypothesis").loc["H1"]
         assert round(h1["estimate"], 2) == 28.06 and round(h1["se"], 2) == 19.84
 
@@ -174,8 +187,21 @@ def test_analyze_model_lmm_writes_its_tables(tmp_path, capsys):
     t = synthetic_study()
     t.to_csv(tmp_path / "study.csv", index=False)
     out = tmp_path / "out"
-    assert main(["analyze", str(tmp_path / "study.csv"), "--model", "lmm", "--out", str(out),
-                 "--json", "--no-order-check"]) == 0
+    assert (
+        main(
+            [
+                "analyze",
+                str(tmp_path / "study.csv"),
+                "--model",
+                "lmm",
+                "--out",
+                str(out),
+                "--json",
+                "--no-order-check",
+            ]
+        )
+        == 0
+    )
     doc = json.loads(capsys.readouterr().out)
     entry = doc["measures"]["shared_reward"]["lmm"]
     direct = mixed.lmm(t, "shared_reward", ["Silent", "Hand-crafted", "CommPlan"])

@@ -44,12 +44,13 @@ def test_our_optimum_is_at_least_polrs():
 
     y, x = ucla()
     fit = ordinal.fit_polr(y, x, list(x.columns))
-    model = OrderedModel(pd.Series(pd.Categorical(y, ordered=True)), x.to_numpy(float),
-                         distr="logit")
+    model = OrderedModel(
+        pd.Series(pd.Categorical(y, ordered=True)), x.to_numpy(float), distr="logit"
+    )
     z1, z2 = POLR["zeta"]
     at_polr = model.loglike(np.r_[POLR["coefficients"], z1, np.log(z2 - z1)])
     assert fit.llf >= at_polr
-    assert fit.llf - at_polr < 1e-5   # the same optimum, to polr's tolerance
+    assert fit.llf - at_polr < 1e-5  # the same optimum, to polr's tolerance
 
 
 def test_cluster_robust_se_is_the_sandwich_over_participants():
@@ -59,13 +60,18 @@ def test_cluster_robust_se_is_the_sandwich_over_participants():
     from statsmodels.miscmodels.ordinal_model import OrderedModel
 
     y, x = ucla()
-    clusters = np.arange(len(y)) // 4   # 100 "participants" of 4 answers
+    clusters = np.arange(len(y)) // 4  # 100 "participants" of 4 answers
     fit = ordinal.fit_polr(y, x, list(x.columns), clusters=clusters)
-    model = OrderedModel(pd.Series(pd.Categorical(y, ordered=True)), x.to_numpy(float),
-                         distr="logit")
-    full = model.fit(method="newton", disp=False,
-                     start_params=np.r_[fit.params, fit.thresholds[0],
-                                        np.log(fit.thresholds[1] - fit.thresholds[0])])
+    model = OrderedModel(
+        pd.Series(pd.Categorical(y, ordered=True)), x.to_numpy(float), distr="logit"
+    )
+    full = model.fit(
+        method="newton",
+        disp=False,
+        start_params=np.r_[
+            fit.params, fit.thresholds[0], np.log(fit.thresholds[1] - fit.thresholds[0])
+        ],
+    )
     bread = np.linalg.inv(-model.hessian(full.params))
     scores = model.score_obs(full.params)
     sums = pd.DataFrame(scores).groupby(clusters).sum().to_numpy()
@@ -87,11 +93,18 @@ def simulated_items(n=12, seed=5):
         person = rng.normal(0, 0.8)
         for c in CONDITIONS:
             level = 3.5 + 0.9 * CONDITIONS.index(c) + person
-            rows.append({"participant": f"P{p + 1:02d}", "condition": c,
-                         **{f"a{i}": int(np.clip(round(level + rng.normal(0, 0.8)), 1, 7))
-                            for i in range(3)},
-                         "b0": int(np.clip(round(4 + rng.normal(0, 1)), 1, 7)),
-                         "b1": 4})
+            rows.append(
+                {
+                    "participant": f"P{p + 1:02d}",
+                    "condition": c,
+                    **{
+                        f"a{i}": int(np.clip(round(level + rng.normal(0, 0.8)), 1, 7))
+                        for i in range(3)
+                    },
+                    "b0": int(np.clip(round(4 + rng.normal(0, 1)), 1, 7)),
+                    "b1": 4,
+                }
+            )
     return pd.DataFrame(rows)
 
 
@@ -101,9 +114,14 @@ def test_every_item_and_scale_with_hypotheses():
     rows = res.rows
     assert set(rows["target"]) == {"a0", "a1", "a2", "b0", "A", "B"}
     # b1: every answer 4, nothing to model; said so
-    assert res.failed == [{"target": "b1", "kind": "item",
-                           "reason": "every answer is 4: one category, nothing to model"}]
-    assert (rows["note"] == "").all()   # 12 participants: every model tested
+    assert res.failed == [
+        {
+            "target": "b1",
+            "kind": "item",
+            "reason": "every answer is 4: one category, nothing to model",
+        }
+    ]
+    assert (rows["note"] == "").all()  # 12 participants: every model tested
     a = rows[(rows["target"] == "A")].set_index("contrast")
     assert list(a.index) == ["H1", "H2", "Hand-crafted - Silent", "CommPlan - Silent"]
     assert a.at["H1", "n_answers"] == 12 * 3 * 3 and a.at["H1", "n_participants"] == 12
@@ -111,14 +129,21 @@ def test_every_item_and_scale_with_hypotheses():
     assert a.at["H1", "log_or"] == pytest.approx(a.at["CommPlan - Silent", "log_or"])
     assert a.at["H1", "odds_ratio"] == pytest.approx(np.exp(a.at["H1", "log_or"]))
     assert a.at["H1", "ci_low"] < a.at["H1", "odds_ratio"] < a.at["H1", "ci_high"]
-    p1, p2 = a.at["H1", "p"], a.at["H2", "p"]   # Holm over the two hypotheses
-    assert a.at["H1", "p_holm"] == pytest.approx(min(1, 2 * p1) if p1 <= p2
-                                                 else max(min(1, 2 * p2), p1))
+    p1, p2 = a.at["H1", "p"], a.at["H2", "p"]  # Holm over the two hypotheses
+    assert a.at["H1", "p_holm"] == pytest.approx(
+        min(1, 2 * p1) if p1 <= p2 else max(min(1, 2 * p2), p1)
+    )
     # the scale's condition effect from stacked items equals refitting by hand
-    long = items.melt(id_vars=["participant", "condition"], value_vars=["a0", "a1", "a2"],
-                      var_name="item", value_name="value")
-    x = np.column_stack([(long["condition"] == c).to_numpy(float) for c in CONDITIONS[1:]]
-                        + [(long["item"] == i).to_numpy(float) for i in ("a1", "a2")])
+    long = items.melt(
+        id_vars=["participant", "condition"],
+        value_vars=["a0", "a1", "a2"],
+        var_name="item",
+        value_name="value",
+    )
+    x = np.column_stack(
+        [(long["condition"] == c).to_numpy(float) for c in CONDITIONS[1:]]
+        + [(long["item"] == i).to_numpy(float) for i in ("a1", "a2")]
+    )
     fit = ordinal.fit_polr(long["value"], x, ["h", "c", "i1", "i2"], long["participant"])
     assert a.at["CommPlan - Silent", "log_or"] == pytest.approx(fit.params[1], rel=1e-9)
     assert a.at["CommPlan - Silent", "se"] == pytest.approx(np.sqrt(fit.cov[1, 1]), rel=1e-9)
@@ -160,4 +185,6 @@ def test_analyze_writes_the_ordinal_models_beside_the_scale_means(tmp_path, caps
     assert fluency["p"] is None and fluency["note"].startswith("no test: 6 participants for")
     table = pd.read_csv(study / "results" / "questionnaire_ordinal.csv")
     assert len(table) == len(est)
-    assert "| fluency | scale | H1 |" in (study / "results" / "questionnaire_ordinal.md").read_text()
+    assert (
+        "| fluency | scale | H1 |" in (study / "results" / "questionnaire_ordinal.md").read_text()
+    )

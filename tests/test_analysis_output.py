@@ -30,8 +30,13 @@ ENV.pop("COLUMNS", None)
 
 def analyze_piped(*argv) -> subprocess.CompletedProcess:
     """`analyze` in a subprocess with stdout a pipe and no COLUMNS."""
-    return subprocess.run([sys.executable, "-m", "commplan_study.cli", "analyze", *map(str, argv)],
-                          capture_output=True, text=True, env=ENV, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "commplan_study.cli", "analyze", *map(str, argv)],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        timeout=300,
+    )
 
 
 def analyze_text(capsys, monkeypatch, *argv, columns: int = 80) -> str:
@@ -45,9 +50,12 @@ def analyze_on_terminal(*argv, columns: int = 80) -> str:
     """stdout of `analyze` on a pseudo-terminal `columns` wide (what `stty cols 80` gives)."""
     leader, follower = pty.openpty()
     fcntl.ioctl(follower, termios.TIOCSWINSZ, struct.pack("HHHH", 50, columns, 0, 0))
-    proc = subprocess.Popen([sys.executable, "-m", "commplan_study.cli", "analyze",
-                             *map(str, argv)], stdout=follower, stderr=subprocess.DEVNULL,
-                            env=ENV)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "commplan_study.cli", "analyze", *map(str, argv)],
+        stdout=follower,
+        stderr=subprocess.DEVNULL,
+        env=ENV,
+    )
     os.close(follower)
     chunks = []
     while True:
@@ -102,9 +110,13 @@ def test_output_follows_columns(tmp_path, capsys, monkeypatch, columns, width):
 
 
 def test_long_condition_names_still_show_every_value(tmp_path, capsys, monkeypatch):
-    rows = [{"participant": f"S{i}", "condition": c, "score": float(i * (j + 1))}
-            for i in range(1, 7) for j, c in enumerate(["a rather long condition name number one",
-                                                        "another long condition name, second"])]
+    rows = [
+        {"participant": f"S{i}", "condition": c, "score": float(i * (j + 1))}
+        for i in range(1, 7)
+        for j, c in enumerate(
+            ["a rather long condition name number one", "another long condition name, second"]
+        )
+    ]
     csv = tmp_path / "long.csv"
     pd.DataFrame(rows).to_csv(csv, index=False)
     doc = run_json(capsys, csv)
@@ -114,8 +126,14 @@ def test_long_condition_names_still_show_every_value(tmp_path, capsys, monkeypat
 def test_fluency_flag_adds_the_fluency_measures(tmp_path, capsys, fake_log):
     study = logged_study(tmp_path / "S", fake_log, 4)
     doc = run_json(capsys, study, "--fluency")
-    assert set(doc["measures"]) == {"shared_reward", "task_time_s", "human_idle", "robot_idle",
-                                    "concurrent_activity", "functional_delay"}
+    assert set(doc["measures"]) == {
+        "shared_reward",
+        "task_time_s",
+        "human_idle",
+        "robot_idle",
+        "concurrent_activity",
+        "functional_delay",
+    }
     assert main(["analyze", str(study), "--fluency"]) == 0
     printed = capsys.readouterr().out
     for label in ("Human Idle", "Robot Idle", "Concurrent Activity", "Functional Delay"):
@@ -154,8 +172,11 @@ def test_exclusions_are_counted_and_listed_consistently(tmp_path, capsys):
     study, rows = mixed_study(tmp_path)
     assert main(["analyze", str(study)]) == 0
     captured = capsys.readouterr()
-    m = re.search(r"analysed (\d+) of (\d+) trials \((\d+) of (\d+) participants\); "
-                  r"excluded: (\d+) participants?, (\d+) trials?", captured.err)
+    m = re.search(
+        r"analysed (\d+) of (\d+) trials \((\d+) of (\d+) participants\); "
+        r"excluded: (\d+) participants?, (\d+) trials?",
+        captured.err,
+    )
     assert m, captured.err
     analysed, total, kept, everybody, n_people, n_trials = map(int, m.groups())
     assert (total, everybody, kept, n_people) == (len(rows), 4, 3, 1)
@@ -188,7 +209,7 @@ def test_max_steps_trials_are_reported_beside_table1(tmp_path, capsys):
     assert main(["analyze", str(study)]) == 0
     out = capsys.readouterr().out
     table1_end = out.index("CommPlan", out.index("Table 1"))
-    note = out[table1_end:out.index("\n\n", table1_end)]
+    note = out[table1_end : out.index("\n\n", table1_end)]
     assert "2 trials reached max_steps" in note and "excluded" in note
     md = (study / "results" / "table1.md").read_text()
     assert "2 trials reached max_steps" in md
@@ -234,8 +255,21 @@ def test_statistics_tables_in_markdown_latex_csv_and_apa(tmp_path, capsys):
     stats = pd.read_csv(out / "statistics.csv")
     # one row per test: a Friedman and three Wilcoxon tests per measure
     assert len(stats) == 2 * 4
-    assert {"measure", "test", "n", "statistic", "df", "z", "p", "p_holm", "method", "effect",
-            "effect_size", "ci_low", "ci_high"} <= set(stats.columns)
+    assert {
+        "measure",
+        "test",
+        "n",
+        "statistic",
+        "df",
+        "z",
+        "p",
+        "p_holm",
+        "method",
+        "effect",
+        "effect_size",
+        "ci_low",
+        "ci_high",
+    } <= set(stats.columns)
     f = stats[(stats["measure"] == "shared_reward") & (stats["test"] == "Friedman")].iloc[0]
     assert f["p"] == doc["measures"]["shared_reward"]["friedman"]["p"]
 
@@ -264,8 +298,9 @@ def test_descriptives_have_median_and_iqr(tmp_path, capsys, monkeypatch):
     means = df.groupby(["participant", "condition"])["task_time_s"].mean().unstack()
     s = doc["measures"]["task_time_s"]["summary"]["Hand-crafted"]
     # R's quantile(type = 7), numpy's default
-    assert (s["q1"], s["q3"]) == pytest.approx(tuple(np.percentile(means["Hand-crafted"],
-                                                                   [25, 75])))
+    assert (s["q1"], s["q3"]) == pytest.approx(
+        tuple(np.percentile(means["Hand-crafted"], [25, 75]))
+    )
     printed = analyze_text(capsys, monkeypatch, csv)
     assert "median" in printed and "IQR" in printed
     assert f"{s['q1']:.1f}" in printed and f"{s['q3']:.1f}" in printed
@@ -330,7 +365,7 @@ def test_no_max_steps_trial_is_said_for_a_study(tmp_path, capsys):
     study, _ = mixed_study(tmp_path)
     assert main(["analyze", str(study)]) == 0
     out = capsys.readouterr().out
-    assert "No trial reached max_steps." in out[:out.index("\n\n")]  # beside Table 1
+    assert "No trial reached max_steps." in out[: out.index("\n\n")]  # beside Table 1
 
 
 def test_negative_seed_is_one_line_exit_2(tmp_path, capsys):
@@ -346,12 +381,17 @@ def test_figure_rings_means_that_include_a_censored_trial(tmp_path):
     from analysis import figures, report
     from commplan_study.runner import tables as study_tables
 
-    analysis = report.analyze(study_tables.load(censored_study(tmp_path), keep_censored=True),
-                              ["task_time_s"], order_check=False)
+    analysis = report.analyze(
+        study_tables.load(censored_study(tmp_path), keep_censored=True),
+        ["task_time_s"],
+        order_check=False,
+    )
     fig = figures.paired_figure(analysis, "task_time_s")
     (legend,) = fig.legends
-    assert [t.get_text() for t in legend.get_texts()] == ["includes a trial stopped at max_steps",
-                                                          "mean ± SE (Table 1)"]
+    assert [t.get_text() for t in legend.get_texts()] == [
+        "includes a trial stopped at max_steps",
+        "mean ± SE (Table 1)",
+    ]
     (rings,) = [c for c in fig.axes[0].collections if c.get_label().startswith("includes")]
     # P03's CommPlan mean (both its trials censored at 99 s) is the ringed point
     assert rings.get_offsets().tolist() == [[2 + np.linspace(-0.08, 0.08, 4)[2], 99.0]]
@@ -367,8 +407,10 @@ def test_figure_shows_table1s_mean_and_se_and_which_way_is_better(tmp_path):
     csv = paper_like_csv(tmp_path / "study.csv", n=8)
     t = from_csv(csv)
     analysis = report.analyze(t, ["shared_reward", "task_time_s"], order_check=False)
-    for measure, better in (("shared_reward", "higher is better"),
-                            ("task_time_s", "lower is better")):
+    for measure, better in (
+        ("shared_reward", "higher is better"),
+        ("task_time_s", "lower is better"),
+    ):
         ax = figures.paired_figure(analysis, measure).axes[0]
         assert better in ax.get_ylabel() and "median and quartiles" in ax.get_title()
         means = analysis.measures[measure].means.groupby("condition")[measure]

@@ -77,13 +77,17 @@ def test_analyze_prints_the_scales_alpha_and_tests(tmp_path, capsys):
     assert 0.6 < fluency["alpha"] <= 1
     assert fluency["friedman"]["df"] == 2 and fluency["friedman"]["p"] < 0.01
     assert [(r["a"], r["b"]) for r in fluency["pairwise"]] == [
-        ("CommPlan", "Silent"), ("CommPlan", "Hand-crafted"), ("Hand-crafted", "Silent")]
+        ("CommPlan", "Silent"),
+        ("CommPlan", "Hand-crafted"),
+        ("Hand-crafted", "Silent"),
+    ]
     assert fluency["summary"]["CommPlan"]["mean"] > fluency["summary"]["Silent"]["mean"]
     # a participant's score: the mean of her items, "felt awkward" reversed
     a = given[("P03", "CommPlan")]
     row = next(r for r in q["scores"] if r["participant"] == "P03" and r["condition"] == "CommPlan")
-    assert row["fluency"] == pytest.approx((a["fluency_1"] + a["fluency_2"] + a["fluency_3"]
-                                            + 8 - a["fluency_4"]) / 4)
+    assert row["fluency"] == pytest.approx(
+        (a["fluency_1"] + a["fluency_2"] + a["fluency_3"] + 8 - a["fluency_4"]) / 4
+    )
     assert "Table 1b" in (study / "results" / "table1.md").read_text()
     assert r"\label{tab:questionnaire}" in (study / "results" / "table1.tex").read_text()
     header = (study / "results" / "table1.csv").read_text().splitlines()[0]
@@ -99,9 +103,11 @@ def test_one_participant_so_far_gives_scores_not_tests(tmp_path, capsys):
     assert main(["analyze", str(study), "--json"]) == 0
     q = json.loads(capsys.readouterr().out)["questionnaire"]
     assert len(q["scores"]) == 3 and q["n_participants"] == 1
-    for scale in ("fluency", "contribution", "trust", "teammate"):   # each scale described
+    for scale in ("fluency", "contribution", "trust", "teammate"):  # each scale described
         s = q["scales"][scale]
-        assert s["friedman"] is None and s["pairwise"] == [] and "need at least 2" in s["not_tested"]
+        assert (
+            s["friedman"] is None and s["pairwise"] == [] and "need at least 2" in s["not_tested"]
+        )
         assert set(s["summary"]) == set(CONDITIONS) and s["summary"]["Silent"]["n"] == 1
     trust = [given[("P01", "CommPlan")][f"trust_{i}"] for i in (1, 2)]
     assert q["scales"]["trust"]["summary"]["CommPlan"]["mean"] == pytest.approx(np.mean(trust))

@@ -60,10 +60,10 @@ def test_depression_two_sided_matches_r():  # [R-wilcox]
 
 
 def test_depression_one_sided_and_uncorrected_normal_match_r():  # [R-wilcox]
-    assert round(one(wilcoxon(DEPRESSION_X, DEPRESSION_Y, alternative="greater"))["p"], 5) \
-        == 0.01953
-    res = one(wilcoxon(DEPRESSION_Y, DEPRESSION_X, alternative="less", exact=False,
-                       correct=False))
+    assert (
+        round(one(wilcoxon(DEPRESSION_X, DEPRESSION_Y, alternative="greater"))["p"], 5) == 0.01953
+    )
+    res = one(wilcoxon(DEPRESSION_Y, DEPRESSION_X, alternative="less", exact=False, correct=False))
     assert res["V"] == 5 and res["method"] == "normal"
     assert round(res["p"], 5) == 0.01908
 
@@ -126,16 +126,23 @@ def brute_force_p(d: np.ndarray) -> float:
     n = len(d)
     ranks = scipy.stats.rankdata(np.abs(d))
     v = ranks[d > 0].sum()
-    vs = np.array([sum(r for r, s in zip(ranks, signs) if s)
-                   for signs in itertools.product((0, 1), repeat=n)])
+    vs = np.array(
+        [sum(r for r, s in zip(ranks, signs) if s) for signs in itertools.product((0, 1), repeat=n)]
+    )
     mean = n * (n + 1) / 4
     tail = np.mean(vs >= v) if v > mean else np.mean(vs <= v)
     return min(1.0, 2 * tail)
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.lists(st.integers(-10_000, 10_000).filter(lambda v: v != 0), min_size=1, max_size=10,
-                unique_by=abs))
+@given(
+    st.lists(
+        st.integers(-10_000, 10_000).filter(lambda v: v != 0),
+        min_size=1,
+        max_size=10,
+        unique_by=abs,
+    )
+)
 def test_exact_p_equals_enumeration(values):
     d = np.array(values, dtype=float)
     res = one(wilcoxon(d, np.zeros_like(d)))
@@ -156,8 +163,13 @@ def test_rounding_times_friedman_with_ties_matches_r():  # [R-friedman]
 
 
 def test_friedman_two_conditions_matches_r():  # [R-friedman], k = 2
-    wb = pd.DataFrame({"t": list("LLMMHH"), "w": list("ABABAB"),
-                       "x": [44.55556, 28.22222, 24.0, 28.77778, 24.55556, 18.77778]})
+    wb = pd.DataFrame(
+        {
+            "t": list("LLMMHH"),
+            "w": list("ABABAB"),
+            "x": [44.55556, 28.22222, 24.0, 28.77778, 24.55556, 18.77778],
+        }
+    )
     res = one(friedman(wb, dv="x", within="w", subject="t"))
     assert res["df"] == 1 and round(res["chi2"], 5) == 0.33333 and round(res["p"], 4) == 0.5637
 
@@ -183,12 +195,31 @@ def test_paper_friedman_chi2_gives_reported_p():  # [paper]
 def test_paper_like_ranks_reproduce_chi2_9_09():  # [paper]
     # 15 participants' rank patterns over (Silent, Hand-crafted, CommPlan), three with a tie:
     # R's tie-corrected statistic is 518/57 = 9.0877, printed 9.09, p = 0.0106 as in Sec. 8
-    patterns = [(3, 1.5, 1.5), (2, 1, 3), (2, 1, 3), (2, 1, 3), (2, 1, 3), (2, 3, 1), (2, 1, 3),
-                (1, 3, 2), (3, 1, 2), (1, 3, 2), (2, 1, 3), (1.5, 1.5, 3), (1.5, 1.5, 3),
-                (2, 1, 3), (2, 1, 3)]
+    patterns = [
+        (3, 1.5, 1.5),
+        (2, 1, 3),
+        (2, 1, 3),
+        (2, 1, 3),
+        (2, 1, 3),
+        (2, 3, 1),
+        (2, 1, 3),
+        (1, 3, 2),
+        (3, 1, 2),
+        (1, 3, 2),
+        (2, 1, 3),
+        (1.5, 1.5, 3),
+        (1.5, 1.5, 3),
+        (2, 1, 3),
+        (2, 1, 3),
+    ]
     conditions = ["Silent", "Hand-crafted", "CommPlan"]
-    long = pd.DataFrame([{"participant": f"P{i:02d}", "condition": c, "shared_reward": -300 + 20 * r}
-                         for i, pattern in enumerate(patterns) for c, r in zip(conditions, pattern)])
+    long = pd.DataFrame(
+        [
+            {"participant": f"P{i:02d}", "condition": c, "shared_reward": -300 + 20 * r}
+            for i, pattern in enumerate(patterns)
+            for c, r in zip(conditions, pattern)
+        ]
+    )
     res = one(friedman(long, "shared_reward", "condition", "participant"))
     assert res["chi2"] == pytest.approx(518 / 57)
     assert f"{res['chi2']:.2f}" == "9.09" and round(res["p"], 4) == 0.0106
@@ -208,22 +239,38 @@ def test_holm_matches_r_p_adjust():
 
 def test_pairwise_orders_pairs_and_uses_a_minus_b():
     conditions = ["Silent", "Hand-crafted", "CommPlan"]
-    long = pd.DataFrame([{"s": i, "c": c, "v": v} for i in range(6)
-                         for c, v in zip(conditions, (i, 10 + i * 1.5, 20 + i * 2.25))])
+    long = pd.DataFrame(
+        [
+            {"s": i, "c": c, "v": v}
+            for i in range(6)
+            for c, v in zip(conditions, (i, 10 + i * 1.5, 20 + i * 2.25))
+        ]
+    )
     res = pairwise_wilcoxon(long, "v", "c", "s", order=conditions)
-    assert list(zip(res["a"], res["b"])) == [("CommPlan", "Silent"), ("CommPlan", "Hand-crafted"),
-                                             ("Hand-crafted", "Silent")]
+    assert list(zip(res["a"], res["b"])) == [
+        ("CommPlan", "Silent"),
+        ("CommPlan", "Hand-crafted"),
+        ("Hand-crafted", "Silent"),
+    ]
     assert (res["V"] == 21).all() and (res["rbc"] == 1).all()  # a > b for everybody
     assert res["p_holm"].tolist() == pytest.approx(holm(res["p"]).tolist())
 
 
 def test_participant_means_average_repetitions_and_exclude_with_reason():
-    trials = pd.DataFrame({"participant": ["P1", "P1", "P1", "P1", "P2", "P2", "P3", "P3"],
-                           "condition": ["A", "A", "B", "B", "A", "B", "A", "B"],
-                           "v": [1, 3, 10, 20, 5, np.nan, 2, 4.0]})
+    trials = pd.DataFrame(
+        {
+            "participant": ["P1", "P1", "P1", "P1", "P2", "P2", "P3", "P3"],
+            "condition": ["A", "A", "B", "B", "A", "B", "A", "B"],
+            "v": [1, 3, 10, 20, 5, np.nan, 2, 4.0],
+        }
+    )
     long, excluded = stats.participant_means(trials, "v", ["A", "B"])
     assert long.set_index(["participant", "condition"])["v"].to_dict() == {
-        ("P1", "A"): 2.0, ("P1", "B"): 15.0, ("P3", "A"): 2.0, ("P3", "B"): 4.0}
+        ("P1", "A"): 2.0,
+        ("P1", "B"): 15.0,
+        ("P3", "A"): 2.0,
+        ("P3", "B"): 4.0,
+    }
     assert excluded == [{"participant": "P2", "reason": "no value of v for condition B"}]
 
 
@@ -233,8 +280,14 @@ def test_order_effect_recovers_a_position_trend():
     for p in range(12):
         offset = rng.normal(0, 5)
         for position, c in enumerate(rng.permutation(["A", "B", "C"] * 2), start=1):
-            rows.append({"participant": f"P{p}", "condition": c, "position": position,
-                         "y": offset + 2.0 * position + rng.normal(0, 0.5)})
+            rows.append(
+                {
+                    "participant": f"P{p}",
+                    "condition": c,
+                    "position": position,
+                    "y": offset + 2.0 * position + rng.normal(0, 0.5),
+                }
+            )
     res = one(stats.order_effect(pd.DataFrame(rows), "y"))
     assert res["position_coef"] == pytest.approx(2.0, abs=0.2) and res["p"] < 1e-6
 
@@ -252,10 +305,13 @@ def test_r_warnings_where_r_gives_them():
     # [Accord] R prints both "cannot compute exact p-value with ties" and "... with zeroes"
     a = np.array(ACCORD_A, dtype=float)
     assert one(wilcoxon(a, np.full_like(a, 100.0), alternative="less"))["warnings"] == [
-        "cannot compute exact p-value with ties", "cannot compute exact p-value with zeroes"]
+        "cannot compute exact p-value with ties",
+        "cannot compute exact p-value with zeroes",
+    ]
     # [R-wilcox] wilcox.test(4:2, 3:1, paired = TRUE): ties, normal approximation
     assert one(wilcoxon([4, 3, 2], [3, 2, 1]))["warnings"] == [
-        "cannot compute exact p-value with ties"]
+        "cannot compute exact p-value with ties"
+    ]
     # exact, no warning; and none with exact = FALSE (R warns only when it wanted exact)
     assert one(wilcoxon(DEPRESSION_X, DEPRESSION_Y))["warnings"] == []
     assert one(wilcoxon([4, 3, 2], [3, 2, 1], exact=False))["warnings"] == []
@@ -265,8 +321,14 @@ def test_r_warnings_where_r_gives_them():
 
 
 @settings(max_examples=30, deadline=None)
-@given(st.lists(st.tuples(st.integers(-3, 3), st.integers(-3, 3), st.integers(-3, 3)),
-                min_size=2, max_size=9), st.integers(0, 2**32 - 1))
+@given(
+    st.lists(
+        st.tuples(st.integers(-3, 3), st.integers(-3, 3), st.integers(-3, 3)),
+        min_size=2,
+        max_size=9,
+    ),
+    st.integers(0, 2**32 - 1),
+)
 def test_bootstrap_effects_equal_the_tests_on_each_resample(rows, seed):
     """The vectorised effect sizes of a resample equal friedman() / wilcoxon() on that resample
     (small integers: many ties and zero differences)."""
@@ -279,8 +341,9 @@ def test_bootstrap_effects_equal_the_tests_on_each_resample(rows, seed):
     r, rbc = bootstrap.signed_rank_effects(values[:, 2] - values[:, 0], idx)
     for b, rows_b in enumerate(idx):
         sample = values[rows_b]
-        long = pd.DataFrame([{"s": i, "c": c, "v": sample[i, c]} for i in range(n)
-                             for c in range(3)])
+        long = pd.DataFrame(
+            [{"s": i, "c": c, "v": sample[i, c]} for i in range(n) for c in range(3)]
+        )
         ref = one(friedman(long, "v", "c", "s"))["kendall_w"]
         assert w[b] == pytest.approx(ref, nan_ok=True)
         res = one(wilcoxon(sample[:, 2], sample[:, 0]))

@@ -39,8 +39,12 @@ def import_graph(modules: dict[str, Path] | None = None) -> dict[str, set[str]]:
             if isinstance(node, ast.Import):
                 targets = [a.name for a in node.names]
             elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-                targets = [f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in modules
-                           else node.module for a in node.names]
+                targets = [
+                    f"{node.module}.{a.name}"
+                    if f"{node.module}.{a.name}" in modules
+                    else node.module
+                    for a in node.names
+                ]
             for t in targets:
                 while t and t not in modules:  # `import a.b.c` of a name inside a.b
                     t = t.rpartition(".")[0]
@@ -80,8 +84,9 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return out
 
 
-def collapse(graph: dict[str, set[str]], depth: int,
-             packages: set[str] | None = None) -> dict[str, set[str]]:
+def collapse(
+    graph: dict[str, set[str]], depth: int, packages: set[str] | None = None
+) -> dict[str, set[str]]:
     """The graph with every package of `depth` dotted parts taken as one node (its modules and
     subpackages inside it): a cycle here that is none among modules runs through packages."""
     packages = _packages() if packages is None else packages
@@ -121,9 +126,15 @@ def test_the_package_graph_has_no_cycle():
 
 def test_a_package_cycle_fails_the_check(tmp_path):
     """p.a.x imports p.b.y and p.b.z imports p.a.w: no module cycle, a cycle of p.a and p.b."""
-    files = {"p/__init__.py": "", "p/a/__init__.py": "", "p/b/__init__.py": "",
-             "p/a/x.py": "import p.b.y\n", "p/a/w.py": "", "p/b/y.py": "",
-             "p/b/z.py": "from p.a import w\n"}
+    files = {
+        "p/__init__.py": "",
+        "p/a/__init__.py": "",
+        "p/b/__init__.py": "",
+        "p/a/x.py": "import p.b.y\n",
+        "p/a/w.py": "",
+        "p/b/y.py": "",
+        "p/b/z.py": "from p.a import w\n",
+    }
     modules = {}
     for rel, text in files.items():
         path = tmp_path / rel
@@ -157,12 +168,17 @@ def test_nothing_outside_cli_imports_cli():
     assert offenders == {}
 
 
-@pytest.mark.parametrize("layer, above", [("planner", ("commplan_study", "analysis")),
-                                          ("analysis", ("commplan_study", "planner"))])
+@pytest.mark.parametrize(
+    "layer, above",
+    [("planner", ("commplan_study", "analysis")), ("analysis", ("commplan_study", "planner"))],
+)
 def test_the_planner_and_the_analysis_import_nothing_of_the_study(layer, above):
     graph = import_graph()
-    bad = {m: sorted(t for t in graph[m] if t.split(".")[0] in above)
-           for m in graph if m.split(".")[0] == layer}
+    bad = {
+        m: sorted(t for t in graph[m] if t.split(".")[0] in above)
+        for m in graph
+        if m.split(".")[0] == layer
+    }
     assert {m: t for m, t in bad.items() if t} == {}
 
 
@@ -174,18 +190,27 @@ def test_only_the_manifest_speaks_sql():
     users = set()
     for name, path in _modules().items():
         for node in ast.walk(ast.parse(path.read_text())):
-            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
-                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            names = (
+                [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else [node.module or ""]
+                if isinstance(node, ast.ImportFrom)
+                else []
+            )
             if any(n.split(".")[0] == "sqlite3" for n in names):
                 users.add(name)
     assert users == {"commplan_study.runner.manifest"}
 
 
 def test_no_file_names_the_old_design_notes():
-    hits = [str(p.relative_to(ROOT)) for p in ROOT.rglob("*")
-            if p.is_file() and p.suffix in (".py", ".md", ".toml", ".txt", ".cfg")
-            and not any(part.startswith(".") for part in p.relative_to(ROOT).parts)
-            and "DESIGN" + ".md" in p.read_text(encoding="utf-8", errors="replace")]
+    hits = [
+        str(p.relative_to(ROOT))
+        for p in ROOT.rglob("*")
+        if p.is_file()
+        and p.suffix in (".py", ".md", ".toml", ".txt", ".cfg")
+        and not any(part.startswith(".") for part in p.relative_to(ROOT).parts)
+        and "DESIGN" + ".md" in p.read_text(encoding="utf-8", errors="replace")
+    ]
     assert hits == []
     assert (ROOT / "ARCHITECTURE.md").is_file()
 
@@ -212,11 +237,18 @@ def test_each_room_imports_only_rooms_above_it_in_the_map():
 
     rank = _rank_of(rooms)
     graph = import_graph()
-    unmapped = sorted(m for m in graph if rank(m) is None and m.count(".") > 0
-                      and not m.endswith("__main__") and graph[m])  # an empty __init__ is no room
+    unmapped = sorted(
+        m
+        for m in graph
+        if rank(m) is None and m.count(".") > 0 and not m.endswith("__main__") and graph[m]
+    )  # an empty __init__ is no room
     assert unmapped == [], "modules in no room of ARCHITECTURE.md"
-    upward = sorted((m, t) for m, ts in graph.items() for t in ts
-                    if rank(m) is not None and rank(t) is not None and rank(t) > rank(m))
+    upward = sorted(
+        (m, t)
+        for m, ts in graph.items()
+        for t in ts
+        if rank(m) is not None and rank(t) is not None and rank(t) > rank(m)
+    )
     assert upward == []
 
 
@@ -225,8 +257,9 @@ def _rank_of(rooms: list[list[str]]):
         best = None
         for i, prefixes in enumerate(rooms):
             for p in prefixes:
-                if (module == p or module.startswith(p + ".")) and (best is None
-                                                                    or len(p) > len(best[1])):
+                if (module == p or module.startswith(p + ".")) and (
+                    best is None or len(p) > len(best[1])
+                ):
                     best = (i, p)
         return None if best is None else best[0]
 
@@ -239,8 +272,12 @@ def counts() -> dict[str, int]:
     lower in the map (up), and module and package cycles."""
     graph, packages, rooms = import_graph(), _packages(), _rooms_of_the_map()
     rank = _rank_of(rooms)
-    arrows = {(rank(m), rank(t)) for m, ts in graph.items() for t in ts
-              if rank(m) is not None and rank(t) is not None and rank(m) != rank(t)}
+    arrows = {
+        (rank(m), rank(t))
+        for m, ts in graph.items()
+        for t in ts
+        if rank(m) is not None and rank(t) is not None and rank(m) != rank(t)
+    }
     floor: dict[int, int] = {}
 
     def level(r: int, seen=()) -> int:
@@ -251,11 +288,16 @@ def counts() -> dict[str, int]:
 
     for r in range(len(rooms)):
         level(r)
-    return {"modules": len(graph), "packages": len(packages), "rooms": len(rooms),
-            "floors": 1 + max(floor.values(), default=-1), "arrows": len(arrows),
-            "arrows up": sum(1 for a, b in arrows if b > a),
-            "module cycles": len(cycles(graph)),
-            "package cycles": len(package_cycles(graph, packages))}
+    return {
+        "modules": len(graph),
+        "packages": len(packages),
+        "rooms": len(rooms),
+        "floors": 1 + max(floor.values(), default=-1),
+        "arrows": len(arrows),
+        "arrows up": sum(1 for a, b in arrows if b > a),
+        "module cycles": len(cycles(graph)),
+        "package cycles": len(package_cycles(graph, packages)),
+    }
 
 
 if __name__ == "__main__":

@@ -11,10 +11,30 @@ import pytest
 
 def test_bench_planner_json_contract(tmp_path):
     result = subprocess.run(
-        [sys.executable, "-m", "commplan_study.cli", "bench", "planner", "--trials", "2",
-         "--effort", "1", "--scenarios", "5", "--latency-steps", "6", "--workers", "1",
-         "--pomdp-py-trials", "0", "--json"],
-        capture_output=True, text=True, timeout=900)
+        [
+            sys.executable,
+            "-m",
+            "commplan_study.cli",
+            "bench",
+            "planner",
+            "--trials",
+            "2",
+            "--effort",
+            "1",
+            "--scenarios",
+            "5",
+            "--latency-steps",
+            "6",
+            "--workers",
+            "1",
+            "--pomdp-py-trials",
+            "0",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert result.returncode == 0, result.stderr[-2000:]
     out = json.loads(result.stdout)
     assert set(out["latency_s"]) >= {"p50", "p99", "max"} and out["latency_s"]["n"] == 6
@@ -33,8 +53,11 @@ def test_bench_planner_json_contract(tmp_path):
 
 
 def test_bench_rejects_a_bad_budget():
-    result = subprocess.run([sys.executable, "-m", "commplan_study.cli", "bench", "planner",
-                             "--time-budget", "-1"], capture_output=True, text=True)
+    result = subprocess.run(
+        [sys.executable, "-m", "commplan_study.cli", "bench", "planner", "--time-budget", "-1"],
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
 
 
@@ -81,12 +104,13 @@ def test_the_reference_runs_beside_ours_however_much_it_prints(tmp_path):
         "  echo 'INFO: [RunStep] Time spent in N6despot6DESPOTE::Search(): 0.26'\n"
         "done\n"
         "echo 'Average total discounted reward (stderr) = -6.5 (0.5)'\n"
-        f"touch '{marker}'\n")
+        f"touch '{marker}'\n"
+    )
     fake.chmod(0o755)
     seen = []
 
     def log(msg):
-        if "ours run" in msg:          # ours has finished a run: the reference must be done
+        if "ours run" in msg:  # ours has finished a run: the reference must be done
             for _ in range(200):
                 if marker.exists():
                     break

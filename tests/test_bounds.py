@@ -96,16 +96,26 @@ def search_return(policy, state, u, decisions: int) -> float:
         s, rc = int(cur[0, 0]), int(cur[0, 1])
         if t < decisions:
             d = policy.act(Observation(t, s, rc))
-            action = (d.robot_action if d.message == comm.NO_MESSAGE
-                      else N_TASK_ACTIONS + pomdp.messages.index(d.message))
+            action = (
+                d.robot_action
+                if d.message == comm.NO_MESSAGE
+                else N_TASK_ACTIONS + pomdp.messages.index(d.message)
+            )
         else:
             action = int(pomdp.default_action(cur)[0])
-        cur, obs, rew, term = pomdp.step(cur, action, u[t:t + 1])
+        cur, obs, rew, term = pomdp.step(cur, action, u[t : t + 1])
         total += float(rew[0])
         if t < decisions:
             a_h, utter = (int(obs[0]) // N_UTTER) % 5, int(obs[0]) % N_UTTER
-            policy.update(Observation(t + 1, int(cur[0, 0]), int(cur[0, 1]), human_action=a_h,
-                                      utterance=-1 if utter == N_UTTER - 1 else utter))
+            policy.update(
+                Observation(
+                    t + 1,
+                    int(cur[0, 0]),
+                    int(cur[0, 1]),
+                    human_action=a_h,
+                    utterance=-1 if utter == N_UTTER - 1 else utter,
+                )
+            )
         if term[0]:
             break
     return total
@@ -125,17 +135,27 @@ def check_bounds(policy, seed, n_task_states, n_default, n_search_states, n_sear
     se_def = ret.std(1, ddof=1) / np.sqrt(n_default)
     # a capped episode's return is above the uncapped value, which only the upper links mind
     fair = capped == 0
-    fail = {"states": len(states), "searched": len(searched), "capped": int(np.sum(~fair)),
-            "lower > default": int(np.sum(lower > v_def + Z * se_def)),
-            "default > upper": int(np.sum((v_def - Z * se_def > upper) & fair)),
-            "lower < default": int(np.sum((lower < v_def - Z * se_def) & fair)),
-            "default > search": 0, "search > upper": 0, "upper < lower": int(np.sum(upper < lower)),
-            "max lower - default": float(np.max(lower - v_def)),
-            "max default - upper": float(np.max(v_def - upper))}
+    fail = {
+        "states": len(states),
+        "searched": len(searched),
+        "capped": int(np.sum(~fair)),
+        "lower > default": int(np.sum(lower > v_def + Z * se_def)),
+        "default > upper": int(np.sum((v_def - Z * se_def > upper) & fair)),
+        "lower < default": int(np.sum((lower < v_def - Z * se_def) & fair)),
+        "default > search": 0,
+        "search > upper": 0,
+        "upper < lower": int(np.sum(upper < lower)),
+        "max lower - default": float(np.max(lower - v_def)),
+        "max default - upper": float(np.max(v_def - upper)),
+    }
     for j, i in enumerate(searched):
-        srch = np.array([search_return(policy, states[i], kept_u[j * n_search + e], decisions)
-                         for e in range(n_search)])
-        diff = srch - ret[i, :n_search]        # paired: same world uniforms
+        srch = np.array(
+            [
+                search_return(policy, states[i], kept_u[j * n_search + e], decisions)
+                for e in range(n_search)
+            ]
+        )
+        diff = srch - ret[i, :n_search]  # paired: same world uniforms
         se_diff = diff.std(ddof=1) / np.sqrt(n_search)
         # the search's mean over all episodes: paired part plus the default's full-sample mean
         v_srch, se_srch = v_def[i] + diff.mean(), np.hypot(se_def[i], se_diff)
@@ -145,14 +165,20 @@ def check_bounds(policy, seed, n_task_states, n_default, n_search_states, n_sear
 
 
 def _assert_valid(fail):
-    links = ("lower > default", "default > upper", "default > search", "search > upper",
-             "upper < lower")
+    links = (
+        "lower > default",
+        "default > upper",
+        "default > search",
+        "search > upper",
+        "upper < lower",
+    )
     assert all(fail[k] == 0 for k in links), fail
 
 
 def test_bounds_hold_over_pending_commands_intents_and_every_subgoal(planner):
-    fail = check_bounds(planner, seed=16, n_task_states=4, n_default=200, n_search_states=6,
-                        n_search=4, decisions=2)
+    fail = check_bounds(
+        planner, seed=16, n_task_states=4, n_default=200, n_search_states=6, n_search=4, decisions=2
+    )
     _assert_valid(fail)
     # and the lower bound is the default policy's value, not just below it
     assert fail["lower < default"] == 0, fail
@@ -160,6 +186,13 @@ def test_bounds_hold_over_pending_commands_intents_and_every_subgoal(planner):
 
 @pytest.mark.slow
 def test_bounds_hold_on_many_states(planner):
-    fail = check_bounds(planner, seed=1616, n_task_states=20, n_default=600, n_search_states=30,
-                        n_search=8, decisions=4)
+    fail = check_bounds(
+        planner,
+        seed=1616,
+        n_task_states=20,
+        n_default=600,
+        n_search_states=30,
+        n_search=8,
+        decisions=4,
+    )
     _assert_valid(fail)

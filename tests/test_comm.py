@@ -6,7 +6,15 @@ import numpy as np
 import pytest
 
 from planner.kitchen import comm
-from planner.kitchen.comm import ASK, COMMAND_L2, INFORM_L3, INFORM_L6, CommModel, CommParams, message_cost
+from planner.kitchen.comm import (
+    ASK,
+    COMMAND_L2,
+    INFORM_L3,
+    INFORM_L6,
+    CommModel,
+    CommParams,
+    message_cost,
+)
 
 
 def test_equation_1_at_zero_half_and_after_the_interruption_interval():

@@ -20,23 +20,33 @@ CLI = [sys.executable, "-m", "commplan_study.cli"]
 
 
 def cli(*args, **kw) -> subprocess.CompletedProcess:
-    return subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True,
-                          timeout=kw.pop("timeout", 300), **kw)
+    return subprocess.run(
+        [*CLI, *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=kw.pop("timeout", 300),
+        **kw,
+    )
 
 
 # --- Ctrl-C on `run` with two workers ---------------------------------------------------------
+
 
 def test_ctrl_c_with_two_workers_keeps_every_finished_trial(tmp_path):
     proto, out = write_protocol(tmp_path, participants=4, repetitions=2), tmp_path / "S"
     # its own session = its own process group, so the signal reaches driver and workers alike,
     # as Ctrl-C in a terminal does
-    p = subprocess.Popen([*CLI, "run", str(proto), "--out", str(out), "--workers", "2"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         start_new_session=True,
-                         # Ctrl-C as in a terminal: a test run started in the background
-                         # (`pytest &`, `.ci/run &`) ignores SIGINT, and its children inherit
-                         # that; the run then rightly finished all its trials and exited 0
-                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    p = subprocess.Popen(
+        [*CLI, "run", str(proto), "--out", str(out), "--workers", "2"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        # Ctrl-C as in a terminal: a test run started in the background
+        # (`pytest &`, `.ci/run &`) ignores SIGINT, and its children inherit
+        # that; the run then rightly finished all its trials and exited 0
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.monotonic() + 240
     while time.monotonic() < deadline:
         time.sleep(0.2)
@@ -56,7 +66,7 @@ def test_ctrl_c_with_two_workers_keeps_every_finished_trial(tmp_path):
     said = [line for line in err.splitlines() if "interrupted" in line]
     assert len(said) == 1 and "run the same command again to resume" in said[0], err
     print(f"stopped {waited:.2f} s after Ctrl-C")
-    assert waited < 10, f"took {waited:.1f} s to stop"   # the bar is 2 s; CI is loaded
+    assert waited < 10, f"took {waited:.1f} s to stop"  # the bar is 2 s; CI is loaded
     # nothing is left running, every completed trial has its log, and the leftovers are aside
     kept = check_completed_logs(out)
     assert kept and all(r["status"] in ("completed", "planned") for r in rows(out))
@@ -72,10 +82,11 @@ def test_ctrl_c_with_two_workers_keeps_every_finished_trial(tmp_path):
 
 # --- a closed pipe ----------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("argv", [["schedule", "hri2020", "--participants", "300", "--json"]])
 def test_a_closed_pipe_is_not_a_traceback(argv):
     p = subprocess.Popen([*CLI, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    p.stdout.readline()   # `| head -1`: read a line, then go away
+    p.stdout.readline()  # `| head -1`: read a line, then go away
     p.stdout.close()
     err = p.stderr.read().decode()
     p.wait(timeout=60)
@@ -85,23 +96,47 @@ def test_a_closed_pipe_is_not_a_traceback(argv):
 
 # --- trial: an existing --out, the standalone log's metadata; inspect's exit status ------------
 
+
 @pytest.fixture(scope="module")
 def standalone(tmp_path_factory):
     d = tmp_path_factory.mktemp("standalone")
-    r = cli("trial", "--condition", "greedy", "--seed", "3", "--max-steps", "12",
-            "--out", d / "t.mcap", "--json")
+    r = cli(
+        "trial",
+        "--condition",
+        "greedy",
+        "--seed",
+        "3",
+        "--max-steps",
+        "12",
+        "--out",
+        d / "t.mcap",
+        "--json",
+    )
     assert r.returncode == 0, r.stderr
     return d / "t.mcap"
 
 
 def test_trial_does_not_overwrite_an_existing_log(standalone):
     before = standalone.read_bytes()
-    r = cli("trial", "--condition", "greedy", "--seed", "4", "--max-steps", "5", "--out", standalone)
+    r = cli(
+        "trial", "--condition", "greedy", "--seed", "4", "--max-steps", "5", "--out", standalone
+    )
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
     assert "--out" in r.stderr and "already exists" in r.stderr
     assert standalone.read_bytes() == before
-    r = cli("trial", "--condition", "greedy", "--seed", "4", "--max-steps", "5", "--out", standalone,
-            "--overwrite", "--json")
+    r = cli(
+        "trial",
+        "--condition",
+        "greedy",
+        "--seed",
+        "4",
+        "--max-steps",
+        "5",
+        "--out",
+        standalone,
+        "--overwrite",
+        "--json",
+    )
     assert r.returncode == 0 and read_trial(standalone).metadata["seed"] == 4
 
 
@@ -110,8 +145,12 @@ def test_standalone_log_records_its_settings_and_start(tmp_path):
 
     out = tmp_path / "t.mcap"
     t0 = time.time_ns()
-    assert cli("trial", "--condition", "Silent", "--seed", "1", "--max-steps", "3", "--out", out
-               ).returncode == 0
+    assert (
+        cli(
+            "trial", "--condition", "Silent", "--seed", "1", "--max-steps", "3", "--out", out
+        ).returncode
+        == 0
+    )
     meta = read_trial(out).metadata
     assert meta["planner_settings"]["scenarios"] > 0 and "budget" in meta["planner_settings"]
     from commplan_study.design.protocol import load_protocol
@@ -121,7 +160,7 @@ def test_standalone_log_records_its_settings_and_start(tmp_path):
     assert meta["started_at"].endswith("+00:00")
     with open(out, "rb") as f:
         times = [m.log_time for _, _, m in make_reader(f).iter_messages()]
-    assert times and all(t >= t0 for t in times)    # wall clock, not 1970
+    assert times and all(t >= t0 for t in times)  # wall clock, not 1970
 
 
 def test_inspect_exit_status_says_whether_the_log_is_complete(standalone, tmp_path):
@@ -135,19 +174,30 @@ def test_inspect_exit_status_says_whether_the_log_is_complete(standalone, tmp_pa
 
 # --- a recorded human whose recording runs out ------------------------------------------------
 
+
 def test_a_recording_that_runs_out_is_warned_about(tmp_path):
     csv = tmp_path / "short.csv"
     csv.write_text("human_x,human_y,action\n2,0,wait\n2,0,wait\n")
     proto = write_protocol(tmp_path, participants=1, repetitions=1, training=False, max_steps=20)
-    r = cli("session", proto, "--study", tmp_path / "S", "--participant", "P01",
-            "--human", f"recorded:{csv}", "--no-wait")
+    r = cli(
+        "session",
+        proto,
+        "--study",
+        tmp_path / "S",
+        "--participant",
+        "P01",
+        "--human",
+        f"recorded:{csv}",
+        "--no-wait",
+    )
     assert r.returncode == 0, r.stderr
     warned = [line for line in r.stderr.splitlines() if line.startswith("warning:")]
     assert warned and "ran out" in warned[0] and "2 steps" in warned[0], r.stderr
-    assert "NOT completed" not in r.stderr   # "completed" means one thing: the trial's log
+    assert "NOT completed" not in r.stderr  # "completed" means one thing: the trial's log
 
 
 # --- the parser: every option explained, the protocol's types, the design's balance -----------
+
 
 def test_every_option_has_help_and_the_program_says_what_it_is():
     import argparse
@@ -160,8 +210,11 @@ def test_every_option_has_help_and_the_program_says_what_it_is():
     for action in parser._actions:
         if isinstance(action, argparse._SubParsersAction):
             for name, sub in action.choices.items():
-                missing += [f"{name} {a.option_strings or a.dest}" for a in sub._actions
-                            if not a.help and not isinstance(a, argparse._HelpAction)]
+                missing += [
+                    f"{name} {a.option_strings or a.dest}"
+                    for a in sub._actions
+                    if not a.help and not isinstance(a, argparse._HelpAction)
+                ]
     assert not missing, missing
 
 
@@ -175,10 +228,14 @@ def test_a_string_where_a_protocol_wants_an_integer_is_refused(tmp_path):
 
 
 def test_integer_arguments_say_the_same_thing():
-    said = {cli("schedule", "quick", "--participants", bad).stderr.split("error: ")[-1].strip()
-            for bad in ("x", "0")}
-    said |= {cli("trial", "--out", "x.mcap", "--seed", bad).stderr.split("error: ")[-1].strip()
-             for bad in ("x", "-1")}
+    said = {
+        cli("schedule", "quick", "--participants", bad).stderr.split("error: ")[-1].strip()
+        for bad in ("x", "0")
+    }
+    said |= {
+        cli("trial", "--out", "x.mcap", "--seed", bad).stderr.split("error: ")[-1].strip()
+        for bad in ("x", "-1")
+    }
     assert all("expected an integer >= " in s for s in said), said
 
 

@@ -8,8 +8,15 @@ import pytest
 from commplan_study.humans.simulated import ParticipantParams, SimulatedHuman
 from commplan_study.trial.env import KitchenEnv
 from planner.kitchen import comm
-from planner.kitchen.task import (GO_CUP, HUMAN_MOVES, HUMAN_WAIT, N_MEALS, REFILL_TARGET, KitchenTask,
-                                 TaskParams)
+from planner.kitchen.task import (
+    GO_CUP,
+    HUMAN_MOVES,
+    HUMAN_WAIT,
+    N_MEALS,
+    REFILL_TARGET,
+    KitchenTask,
+    TaskParams,
+)
 
 
 def _state(task, **want):
@@ -24,40 +31,44 @@ def _moving_near(task):
     walks at (1, 1), on her way from the pantry to L1 (2 cells from the end effector)."""
     cell = 1 * task.nx + 1
     a = _state(task, human_cell=cell, human_progress=1, robot_pos=0, cups_mask=0)
-    b = _state(task, human_cell=cell, human_progress=1, robot_pos=task.target_first_pos[0],
-               cups_mask=0)
+    b = _state(
+        task, human_cell=cell, human_progress=1, robot_pos=task.target_first_pos[0], cups_mask=0
+    )
     return a, b
 
 
 def _moves(task, cm, params, told: bool, n=400):
     a, b = _moving_near(task)
     rc = cm.initial
-    if told:   # an open inform: "I am going to location 3"
+    if told:  # an open inform: "I am going to location 3"
         rc = int(cm.apply_message(np.array([rc]), np.array([comm.INFORM_L3]))[0])
     moved = 0
     for i in range(n):
         h = SimulatedHuman(task, params, cm)
         h.reset(np.random.default_rng(i))
         h.subgoal = "L1"
-        h.act(a, rc, comm.NO_MESSAGE)          # she sees the arm at home
+        h.act(a, rc, comm.NO_MESSAGE)  # she sees the arm at home
         a_h, _ = h.act(b, rc, comm.NO_MESSAGE)  # it has moved: near her
         moved += a_h != HUMAN_WAIT
     return moved / n
 
 
-def test_hesitation_slows_her_near_a_moving_arm_and_a_message_helps_by_intent_share(task,
-                                                                                    comm_model):
+def test_hesitation_slows_her_near_a_moving_arm_and_a_message_helps_by_intent_share(
+    task, comm_model
+):
     base = dict(speed=1.0, motion_noise=0.0)
     free = _moves(task, comm_model, ParticipantParams(**base), told=False)
     hes = _moves(task, comm_model, ParticipantParams(**base, hesitation=0.6), told=False)
-    told0 = _moves(task, comm_model, ParticipantParams(**base, hesitation=0.6, intent_share=0.0),
-                   told=True)
-    told1 = _moves(task, comm_model, ParticipantParams(**base, hesitation=0.6, intent_share=1.0),
-                   told=True)
+    told0 = _moves(
+        task, comm_model, ParticipantParams(**base, hesitation=0.6, intent_share=0.0), told=True
+    )
+    told1 = _moves(
+        task, comm_model, ParticipantParams(**base, hesitation=0.6, intent_share=1.0), told=True
+    )
     assert free == 1.0
     assert hes == pytest.approx(0.4, abs=0.07)
-    assert told0 == pytest.approx(0.4, abs=0.07)   # a message that does not help
-    assert told1 == 1.0                            # a message that removes all hesitation
+    assert told0 == pytest.approx(0.4, abs=0.07)  # a message that does not help
+    assert told1 == 1.0  # a message that removes all hesitation
 
 
 class _Lost:
@@ -87,7 +98,7 @@ def test_an_occlusion_stop_holds_the_arm(task, comm_model):
     for _ in range(5):
         obs, _, _, _, info = env.step(GO_CUP + 0, comm.NO_MESSAGE)
         assert info["record"]["occlusion_stop"] and not info["record"]["safety_stop"]
-    assert task.robot_pos[obs.state] == 0   # never left home
+    assert task.robot_pos[obs.state] == 0  # never left home
 
 
 def test_misjudged_steps_collide(task, comm_model):
@@ -102,8 +113,9 @@ def test_misjudged_steps_collide(task, comm_model):
     for m in (0.0, 1.0):
         n = 0
         for i in range(100):
-            h = SimulatedHuman(task, ParticipantParams(speed=1.0, motion_noise=0.0, misjudge=m),
-                               comm_model)
+            h = SimulatedHuman(
+                task, ParticipantParams(speed=1.0, motion_noise=0.0, misjudge=m), comm_model
+            )
             h.reset(np.random.default_rng(i))
             h.subgoal = "L1"
             h.act(s, comm_model.initial, comm.NO_MESSAGE)
@@ -117,7 +129,7 @@ def test_the_arm_speed_is_steps_per_waypoint():
     slow = KitchenTask.build(TaskParams(steps_per_waypoint=3))
     assert list(slow.path_len) == [6, 6, 6, 6, 3]
     s = slow.start
-    for _ in range(5):   # five steps of go-cup-L1 from home: not there yet
+    for _ in range(5):  # five steps of go-cup-L1 from home: not there yet
         s = int(slow.next_state[s, HUMAN_WAIT, GO_CUP, 0])
     assert slow.robot_at_landmark(s) == -1
     s = int(slow.next_state[s, HUMAN_WAIT, GO_CUP, 0])
@@ -138,7 +150,7 @@ def test_the_true_mirror_draws_what_the_robots_model_says(task, comm_model):
     h = ModelSampledHuman(task, model, comm_model)
     h.reset(np.random.default_rng(0))
     for _ in range(n):
-        h.x = 4   # heading for the pantry
+        h.x = 4  # heading for the pantry
         a, u = h.act(s, comm_model.initial, comm.NO_MESSAGE)
         counts[a] += 1
     assert np.allclose(counts / n, model.pi_H[f, 4], atol=0.03)
@@ -168,18 +180,27 @@ def test_headroom_counts_her_pace_and_the_conflicts(tmp_path, capsys):
     assert set(silent) >= {"collisions", "safety_stops", "occlusion_stops", "commitment_penalties"}
 
 
-@pytest.mark.xfail(strict=True, reason="known flaw, found by the replication (P04 Silent r1, 980 "
-                   "steps): a finished person resting at L5 within reach of the arm at the refill "
-                   "never leaves, so an occlusion stop holds the arm for good; fixed together "
-                   "with the kitchen's recalibration")
+@pytest.mark.xfail(
+    strict=True,
+    reason="known flaw, found by the replication (P04 Silent r1, 980 "
+    "steps): a finished person resting at L5 within reach of the arm at the refill "
+    "never leaves, so an occlusion stop holds the arm for good; fixed together "
+    "with the kitchen's recalibration",
+)
 def test_a_finished_person_near_the_refill_does_not_hold_the_arm_for_good(task, comm_model):
     """All four sandwiches done, she rests at L5 (2, 0), two cells from the end effector at the
     refill station L6 (2, 2), which still has to refill; her hand is lost on every step near it.
     The arm holds "until the human leaves" (Appendix D): she must step back within a few steps,
     as she does when the arm holds for her on her way."""
     refill = task.target_first_pos[REFILL_TARGET] + task.path_len[REFILL_TARGET] - 1
-    s = _state(task, human_cell=task.landmark_cell["L5"], human_progress=4 * N_MEALS,
-               robot_pos=refill, cups_mask=3, pitcher=0)   # two cups poured, the pitcher empty
+    s = _state(
+        task,
+        human_cell=task.landmark_cell["L5"],
+        human_progress=4 * N_MEALS,
+        robot_pos=refill,
+        cups_mask=3,
+        pitcher=0,
+    )  # two cups poured, the pitcher empty
     h = SimulatedHuman(task, ParticipantParams(occlusion=1.0, motion_noise=0.0), comm_model)
     h.reset(np.random.default_rng(0))
     here = np.array(task.human_xy(s)).reshape(2)

@@ -24,10 +24,15 @@ from planner.kitchen.settings import RobotSettings
 # a planner that believes messages nearly free: far from the reward's rho_a 1, rho_b 15, h_RC 3 s
 # (its commitment reward is the study's, so its bound tables are the paper robot's: a new
 # commitment reward re-solves them, minutes; the tables' own test shows it is priced apart)
-CHEAP = {"planner.cost.command.rho_a": 0.05, "planner.cost.inform.rho_a": 0.05,
-         "planner.cost.ask.rho_a": 0.05, "planner.cost.command.rho_b": 1.0,
-         "planner.cost.inform.rho_b": 1.0, "planner.cost.ask.rho_b": 1.0,
-         "planner.cost.h_rc_s": 0.6}
+CHEAP = {
+    "planner.cost.command.rho_a": 0.05,
+    "planner.cost.inform.rho_a": 0.05,
+    "planner.cost.ask.rho_a": 0.05,
+    "planner.cost.command.rho_b": 1.0,
+    "planner.cost.inform.rho_b": 1.0,
+    "planner.cost.ask.rho_b": 1.0,
+    "planner.cost.h_rc_s": 0.6,
+}
 
 
 def _paper_eq1(t_rc_s, c) -> float:
@@ -43,15 +48,22 @@ def _trial(proto, condition, k=1):
     policy = make_policy(condition, task, cm, proto.robot_settings())
     human = SimulatedHuman(task, proto.population().participant(proto.settings.pilot.seed, k), cm)
     steps = _Steps()
-    summary = run_trial(task, cm, policy, human, seeds.benchmark_seed(proto.settings.pilot.seed, k),
-                        writer=steps, max_steps=proto.study.max_steps)
+    summary = run_trial(
+        task,
+        cm,
+        policy,
+        human,
+        seeds.benchmark_seed(proto.settings.pilot.seed, k),
+        writer=steps,
+        max_steps=proto.study.max_steps,
+    )
     return summary, steps.records, policy
 
 
 def test_no_planner_cost_is_the_paper_robot():
     proto = load_protocol("hri2020")
     assert proto.settings.planner.cost is None and proto.robot_settings().cost is None
-    assert "cost" not in proto.planner_settings()   # the logs' planner_settings as before
+    assert "cost" not in proto.planner_settings()  # the logs' planner_settings as before
     p = proto.comm_params()
     a, b = CommModel(p), CommModel(p, CommCost.of(p))
     for name in ("cost_table", "bonus_table", "next_table", "heard_table"):
@@ -70,24 +82,29 @@ def test_an_empty_planner_cost_is_the_communication_section():
 
 def test_a_planner_cost_prices_each_kind_and_keeps_s_rc():
     p = CommParams()
-    cost = CommCost(rho_a=(2.0, 0.5, 1.0), rho_b=(3.0, 15.0, 1.0), h_rc_s=1.5,
-                    commitment_bonus=1.0, commitment_penalty=-2.0)
+    cost = CommCost(
+        rho_a=(2.0, 0.5, 1.0),
+        rho_b=(3.0, 15.0, 1.0),
+        h_rc_s=1.5,
+        commitment_bonus=1.0,
+        commitment_penalty=-2.0,
+    )
     cm, priced = CommModel(p), CommModel(p, cost)
-    for name in ("next_table", "heard_table"):      # s_RC and T_pc are the trial's
+    for name in ("next_table", "heard_table"):  # s_RC and T_pc are the trial's
         assert np.array_equal(getattr(cm, name), getattr(priced, name))
     s = cm.initial
     for m in range(len(comm.ROBOT_MESSAGES)):
         j = comm.MESSAGE_KINDS.index(comm.MESSAGE_TYPE[m])
-        assert priced.cost(s, m) == -cost.rho_a[j]    # no message yet: outside h_RC
-    s, _ = cm.step(cm.initial, comm.ASK, -1, False)   # t_RC = 0.3 s at the next decision
+        assert priced.cost(s, m) == -cost.rho_a[j]  # no message yet: outside h_RC
+    s, _ = cm.step(cm.initial, comm.ASK, -1, False)  # t_RC = 0.3 s at the next decision
     assert priced.cost(s, comm.COMMAND_L1) == pytest.approx(-2.0 * 3.0 ** (1 - 0.3 / 1.5))
     assert priced.cost(s, comm.INFORM_L3) == pytest.approx(-0.5 * 15.0 ** (1 - 0.3 / 1.5))
     assert priced.cost(s, comm.ASK) == pytest.approx(-1.0)
-    for _ in range(4):                                  # t_RC = 1.5 s: past the planner's h_RC
+    for _ in range(4):  # t_RC = 1.5 s: past the planner's h_RC
         s, _ = cm.step(s, -1, -1, False)
     assert priced.cost(s, comm.COMMAND_L1) == -2.0 and cm.cost(s, comm.COMMAND_L1) < -1.0
     informed, _ = cm.step(cm.initial, comm.INFORM_L3, -1, False)
-    assert priced.step(informed, -1, 2, False)[1] == 1.0      # the planner's bonus
+    assert priced.step(informed, -1, 2, False)[1] == 1.0  # the planner's bonus
     assert cm.step(informed, -1, 2, False)[1] == p.commitment_bonus
     with pytest.raises(ValueError, match="exceeds"):
         CommModel(p, CommCost(h_rc_s=4.0))
@@ -95,11 +112,16 @@ def test_a_planner_cost_prices_each_kind_and_keeps_s_rc():
 
 def test_planner_cost_h_rc_longer_than_s_rc_remembers_is_one_line():
     raw = load_protocol("quick").raw + b"\n[planner.cost]\nh_rc_s = 4.5\n"
-    with pytest.raises(BadInput, match=r"q.toml: .*planner.cost.h_rc_s \(4.5 s\) is longer than "
-                                       r"communication.h_rc_s \(3.0 s\)"):
+    with pytest.raises(
+        BadInput,
+        match=r"q.toml: .*planner.cost.h_rc_s \(4.5 s\) is longer than "
+        r"communication.h_rc_s \(3.0 s\)",
+    ):
         parse_protocol(raw, "q.toml")
     with pytest.raises(BadInput, match="unknown field 'tell'"):
-        parse_protocol(load_protocol("quick").raw + b"\n[planner.cost.tell]\nrho_a = 1.0\n", "q.toml")
+        parse_protocol(
+            load_protocol("quick").raw + b"\n[planner.cost.tell]\nrho_a = 1.0\n", "q.toml"
+        )
 
 
 def test_a_planner_cost_changes_decisions_but_never_the_reward():
@@ -109,11 +131,13 @@ def test_a_planner_cost_changes_decisions_but_never_the_reward():
     paper_s, paper_steps, paper_policy = _trial(quick, "CommPlan")
     cheap_s, cheap_steps, cheap_policy = _trial(priced, "CommPlan")
     said = [[r["robot"]["message"] for r in steps] for steps in (paper_steps, cheap_steps)]
-    assert said[0] != said[1]                              # the decisions changed
+    assert said[0] != said[1]  # the decisions changed
     n_said = [sum(m is not None for m in s) for s in said]
-    assert n_said[1] > n_said[0], n_said                   # nearly free messages: more of them
+    assert n_said[1] > n_said[0], n_said  # nearly free messages: more of them
     # the planner's tables are its own, the trial's are the study's
-    assert not np.array_equal(cheap_policy.pomdp.comm.cost_table, paper_policy.pomdp.comm.cost_table)
+    assert not np.array_equal(
+        cheap_policy.pomdp.comm.cost_table, paper_policy.pomdp.comm.cost_table
+    )
     c = quick.settings.communication
     assert priced.settings.communication == c
     checked = repriced = 0
@@ -131,10 +155,14 @@ def test_a_planner_cost_changes_decisions_but_never_the_reward():
                 checked += 1
                 m = comm.ROBOT_MESSAGES.index(r["robot"]["message"])
                 j = comm.MESSAGE_KINDS.index(comm.MESSAGE_TYPE[m])
-                mine = _paper_eq1(r["comm_state"]["t_rc_s"], CommParams(
-                    rho_a=CHEAP[f"planner.cost.{comm.MESSAGE_KINDS[j]}.rho_a"],
-                    rho_b=CHEAP[f"planner.cost.{comm.MESSAGE_KINDS[j]}.rho_b"],
-                    h_rc_s=CHEAP["planner.cost.h_rc_s"]))
+                mine = _paper_eq1(
+                    r["comm_state"]["t_rc_s"],
+                    CommParams(
+                        rho_a=CHEAP[f"planner.cost.{comm.MESSAGE_KINDS[j]}.rho_a"],
+                        rho_b=CHEAP[f"planner.cost.{comm.MESSAGE_KINDS[j]}.rho_b"],
+                        h_rc_s=CHEAP["planner.cost.h_rc_s"],
+                    ),
+                )
                 repriced += not math.isclose(mine, expected)
             total += reward["total"]
             assert reward["total"] == pytest.approx(reward["task"] + reward["comm"])

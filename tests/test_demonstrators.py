@@ -11,8 +11,11 @@ from commplan_study import vocabulary
 from commplan_study.cli import main
 from commplan_study.design.protocol import load_protocol, parse_protocol
 from commplan_study.errors import BadInput
-from commplan_study.learning.model_file import (check_not_demonstrators, model_demonstrators,
-                                                model_sha256)
+from commplan_study.learning.model_file import (
+    check_not_demonstrators,
+    model_demonstrators,
+    model_sha256,
+)
 from commplan_study.runner.directory import open_study
 from test_protocol import tiny_text
 
@@ -21,15 +24,31 @@ from test_protocol import tiny_text
 def own_model(tmp_path_factory):
     """A model learned from people 1-2 of population seed 5."""
     root = tmp_path_factory.mktemp("own")
-    assert main(["demos", "--out", str(root / "demos"), "--participants", "2", "--trials", "2",
-                 "--seed", "5"]) == 0
+    assert (
+        main(
+            [
+                "demos",
+                "--out",
+                str(root / "demos"),
+                "--participants",
+                "2",
+                "--trials",
+                "2",
+                "--seed",
+                "5",
+            ]
+        )
+        == 0
+    )
     assert main(["learn", str(root / "demos"), "--out", str(root / "model.npz")]) == 0
     return root / "model.npz"
 
 
 def test_the_embedded_model_names_its_demonstrators():
-    assert model_demonstrators() == {"population_seed": vocabulary.DEMONSTRATOR_SEED,
-                                     "participants": [1, 2, 3]}
+    assert model_demonstrators() == {
+        "population_seed": vocabulary.DEMONSTRATOR_SEED,
+        "participants": [1, 2, 3],
+    }
 
 
 def test_a_learned_model_records_its_demonstrators(own_model):
@@ -59,13 +78,27 @@ def _protocol_with(tmp_path, model, seed: int):
 def test_run_refuses_a_study_of_the_models_demonstrators(own_model, tmp_path, capsys):
     path = _protocol_with(tmp_path, own_model, seed=5)
     assert main(["run", str(path), "--out", str(tmp_path / "study"), "--workers", "1"]) == 2
-    lines = [x for x in capsys.readouterr().err.strip().splitlines() if not x.startswith("warning:")]
+    lines = [
+        x for x in capsys.readouterr().err.strip().splitlines() if not x.startswith("warning:")
+    ]
     assert len(lines) == 1  # the refusal, on one line (a design warning may precede it)
     err = lines[0]
     assert re.search(r"study\.seed.*P01, P02.*demonstrators", err), err
     assert not (tmp_path / "study").exists()  # nothing half-written
-    assert main(["session", str(path), "--study", str(tmp_path / "study"), "--participant", "1",
-                 "--no-wait"]) == 2
+    assert (
+        main(
+            [
+                "session",
+                str(path),
+                "--study",
+                str(tmp_path / "study"),
+                "--participant",
+                "1",
+                "--no-wait",
+            ]
+        )
+        == 2
+    )
     assert "demonstrators" in capsys.readouterr().err
 
 
@@ -88,8 +121,44 @@ def test_a_protocol_may_not_draw_from_the_demonstrator_seed():
 
 def test_trial_refuses_the_demonstrators_and_takes_a_model(own_model, tmp_path, capsys):
     out = tmp_path / "t.mcap"
-    assert main(["trial", "--condition", "greedy", "--out", str(out), "--model", str(own_model),
-                 "--study-seed", "5", "--participant", "2", "--max-steps", "5"]) == 2
+    assert (
+        main(
+            [
+                "trial",
+                "--condition",
+                "greedy",
+                "--out",
+                str(out),
+                "--model",
+                str(own_model),
+                "--study-seed",
+                "5",
+                "--participant",
+                "2",
+                "--max-steps",
+                "5",
+            ]
+        )
+        == 2
+    )
     assert "demonstrators" in capsys.readouterr().err and not out.exists()
-    assert main(["trial", "--condition", "greedy", "--out", str(out), "--model", str(own_model),
-                 "--study-seed", "6", "--participant", "2", "--max-steps", "5"]) == 0
+    assert (
+        main(
+            [
+                "trial",
+                "--condition",
+                "greedy",
+                "--out",
+                str(out),
+                "--model",
+                str(own_model),
+                "--study-seed",
+                "6",
+                "--participant",
+                "2",
+                "--max-steps",
+                "5",
+            ]
+        )
+        == 0
+    )

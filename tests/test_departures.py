@@ -12,8 +12,12 @@ from hypothesis import strategies as st
 from commplan_study import models
 from commplan_study.design.protocol import load_protocol, with_overrides
 from commplan_study.errors import BadInput
-from commplan_study.humans.simulated import (DEPARTURES, MODEL_RESPONSE, ParticipantParams,
-                                             SimulatedHuman)
+from commplan_study.humans.simulated import (
+    DEPARTURES,
+    MODEL_RESPONSE,
+    ParticipantParams,
+    SimulatedHuman,
+)
 from planner.kitchen import comm
 from planner.kitchen.task import HUMAN_MOVES, HUMAN_WAIT
 
@@ -29,8 +33,10 @@ def _human(**kw) -> SimulatedHuman:
 def test_speech_takes_its_word_count_at_two_and_a_half_words_a_second():
     # "Please make the next sandwich at location 1." is 8 words: 3.2 s, 11 steps of 0.3 s
     assert comm.speech_steps(comm.COMMAND_L1, 0.3) == 11
-    assert comm.speech_steps(comm.ASK, 0.3) == 6        # "Where are you going?": 4 words, 1.6 s
-    assert comm.speech_steps(comm.INFORM_L3, 0.3) == 8   # "I am going to location 3.": 6 words, 2.4 s
+    assert comm.speech_steps(comm.ASK, 0.3) == 6  # "Where are you going?": 4 words, 1.6 s
+    assert (
+        comm.speech_steps(comm.INFORM_L3, 0.3) == 8
+    )  # "I am going to location 3.": 6 words, 2.4 s
 
 
 def test_a_message_slows_her_by_listen_slowdown_while_it_is_spoken():
@@ -49,28 +55,33 @@ def test_a_message_slows_her_by_listen_slowdown_while_it_is_spoken():
 
 def test_an_interrupting_message_slows_her_further_and_annoyance_builds():
     h = _human(listen_slowdown=0.2, interrupt_slowdown=0.5, annoyance=0.25)
-    h_rc = CM.params.h_rc_s / CM.timestep_s        # 10 steps
+    h_rc = CM.params.h_rc_s / CM.timestep_s  # 10 steps
     h._hear(comm.ASK)
     assert h.pace() == pytest.approx(0.8) and h.compliance(0.9) == pytest.approx(0.9)
-    h._t += 3                                             # within h_RC of the first
+    h._t += 3  # within h_RC of the first
     h._hear(comm.INFORM_L4)
     assert h.pace() == pytest.approx(0.8 * 0.5)
     assert h.compliance(0.9) == pytest.approx(0.9 * 0.75)
     h._t += 2
     h._hear(comm.ASK)
-    assert h.compliance(0.8) == pytest.approx(0.8 * 0.75 ** 2)
-    h._t += int(h_rc) + 1                                  # past h_RC: listening only, no annoyance
+    assert h.compliance(0.8) == pytest.approx(0.8 * 0.75**2)
+    h._t += int(h_rc) + 1  # past h_RC: listening only, no annoyance
     h._hear(comm.ASK)
-    assert h.pace() == pytest.approx(0.8) and h.compliance(1.0) == pytest.approx(0.75 ** 2)
+    assert h.pace() == pytest.approx(0.8) and h.compliance(1.0) == pytest.approx(0.75**2)
 
 
 def test_listening_slows_her_walk_by_the_expected_fraction():
     """Over many steps of speech she moves with probability speed * (1 - listen_slowdown)."""
     # a state where she needs ingredients, away from the pantry, the arm at home: she walks
     pantry = TASK.landmark_cell["L5"]
-    s = next(int(s) for s in range(len(TASK.human_cell))
-             if TASK.human_cell[s] != pantry and TASK.stage(s) == 0 and TASK.robot_pos[s] == 0
-             and np.abs(np.array(TASK.human_xy(s)).reshape(2) - TASK.landmarks["L5"]).sum() > 3)
+    s = next(
+        int(s)
+        for s in range(len(TASK.human_cell))
+        if TASK.human_cell[s] != pantry
+        and TASK.stage(s) == 0
+        and TASK.robot_pos[s] == 0
+        and np.abs(np.array(TASK.human_xy(s)).reshape(2) - TASK.landmarks["L5"]).sum() > 3
+    )
     moved = {}
     for slow in (0.0, 0.5):
         h = _human(speed=1.0, motion_noise=0.0, listen_slowdown=slow)
@@ -104,9 +115,14 @@ def test_a_wrong_answer_is_as_frequent_as_one_minus_p_t():
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.integers(0, TASK.nx - 1), st.integers(0, TASK.ny - 1),
-       st.integers(0, TASK.nx - 1), st.integers(0, TASK.ny - 1), st.sampled_from([1, 2]),
-       st.integers(0, 2 ** 31))
+@given(
+    st.integers(0, TASK.nx - 1),
+    st.integers(0, TASK.ny - 1),
+    st.integers(0, TASK.nx - 1),
+    st.integers(0, TASK.ny - 1),
+    st.sampled_from([1, 2]),
+    st.integers(0, 2**31),
+)
 def test_she_never_steps_within_her_margin_of_the_arm(hx, hy, rx, ry, margin, seed):
     h = SimulatedHuman(TASK, ParticipantParams(arm_margin=margin), CM)
     h.reset(np.random.default_rng(seed))
@@ -116,9 +132,9 @@ def test_she_never_steps_within_her_margin_of_the_arm(hx, hy, rx, ry, margin, se
     nxt = here + HUMAN_MOVES[a]
     gap = np.abs(here - robot).sum()
     if a != HUMAN_WAIT and gap > margin:
-        assert np.abs(nxt - robot).sum() > margin      # approaching, she stops at her margin
+        assert np.abs(nxt - robot).sum() > margin  # approaching, she stops at her margin
     if gap <= margin and a != HUMAN_WAIT:
-        assert np.abs(nxt - robot).sum() > gap         # inside it, she only steps away
+        assert np.abs(nxt - robot).sum() > gap  # inside it, she only steps away
 
 
 def test_model_response_copies_the_robots_compliance_and_response():

@@ -22,8 +22,14 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 # import name -> distribution, for names that are not installed here (and so cannot be looked up)
-ALIASES = {"rerun": "rerun-sdk", "rerun_cli": "rerun-sdk", "pomdp_py": "pomdp-py",
-           "yaml": "pyyaml", "PIL": "pillow", "sklearn": "scikit-learn"}
+ALIASES = {
+    "rerun": "rerun-sdk",
+    "rerun_cli": "rerun-sdk",
+    "pomdp_py": "pomdp-py",
+    "yaml": "pyyaml",
+    "PIL": "pillow",
+    "sklearn": "scikit-learn",
+}
 
 
 def _norm(name: str) -> str:
@@ -36,6 +42,7 @@ def _requirement_name(req: str) -> str:
 
 def _declared(project: dict) -> tuple[set[str], dict[str, set[str]]]:
     """(runtime distributions, {extra: distributions}); `dask[distributed]` also declares distributed."""
+
     def names(reqs):
         out = set()
         for r in reqs:
@@ -44,6 +51,7 @@ def _declared(project: dict) -> tuple[set[str], dict[str, set[str]]]:
             if extras and _requirement_name(r) == "dask" and "distributed" in extras.group(1):
                 out.add("distributed")
         return out
+
     runtime = names(project.get("dependencies", []))
     extras = {k: names(v) for k, v in project.get("optional-dependencies", {}).items()}
     return runtime, extras
@@ -73,11 +81,15 @@ def undeclared_imports(pyproject_text: str, root: Path = ROOT) -> list[str]:
             for line, name in _imports(path):
                 if name in own or name in sys.stdlib_module_names or name == "__future__":
                     continue
-                dists = {_norm(d) for d in installed.get(name, [])} or {_norm(ALIASES.get(name, name))}
+                dists = {_norm(d) for d in installed.get(name, [])} or {
+                    _norm(ALIASES.get(name, name))
+                }
                 if not dists & declared:
-                    problems.append(f"{path.relative_to(root)}:{line}: import {name} "
-                                    f"(distribution {', '.join(sorted(dists))}) is not declared "
-                                    f"in pyproject.toml")
+                    problems.append(
+                        f"{path.relative_to(root)}:{line}: import {name} "
+                        f"(distribution {', '.join(sorted(dists))}) is not declared "
+                        f"in pyproject.toml"
+                    )
     return problems
 
 
@@ -117,16 +129,28 @@ sys.exit(main())
 """
 
 
-@pytest.mark.parametrize("module,argv,extra", [
-    ("distributed", ["run", "quick", "--out", "{tmp}/S", "--dask", "tcp://127.0.0.1:1"], "dask"),
-    ("pomdp_py", ["bench", "planner", "--pomdp-py-trials", "1", "--trials", "1"], "bench"),
-])
+@pytest.mark.parametrize(
+    "module,argv,extra",
+    [
+        (
+            "distributed",
+            ["run", "quick", "--out", "{tmp}/S", "--dask", "tcp://127.0.0.1:1"],
+            "dask",
+        ),
+        ("pomdp_py", ["bench", "planner", "--pomdp-py-trials", "1", "--trials", "1"], "bench"),
+    ],
+)
 def test_missing_extra_names_it(tmp_path, module, argv, extra):
     argv = [a.format(tmp=tmp_path) for a in argv]
-    r = subprocess.run([sys.executable, "-c", _HIDE_AND_RUN.format(module=module, argv=argv)],
-                       capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    r = subprocess.run(
+        [sys.executable, "-c", _HIDE_AND_RUN.format(module=module, argv=argv)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and f"commplan-study[{extra}]" in lines[0], r.stderr
     assert "Traceback" not in r.stderr
-    assert not (tmp_path / "S").exists()   # nothing half-written
+    assert not (tmp_path / "S").exists()  # nothing half-written

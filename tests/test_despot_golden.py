@@ -29,8 +29,9 @@ from planner.solver.despot import Despot
 
 # the recorded cases name K and D as the Python search did
 _PAPER = {"n_scenarios": "K", "depth": "D"}
-CASES = json.loads((Path(__file__).parent / "data" / "despot_python_decisions.json")
-                   .read_text())["cases"]
+CASES = json.loads((Path(__file__).parent / "data" / "despot_python_decisions.json").read_text())[
+    "cases"
+]
 
 
 @pytest.fixture(scope="module")
@@ -46,11 +47,15 @@ def models():
     def get(name):
         if name not in built:
             built[name] = {
-                "tiger": Tiger, "tiger-rollout": lambda: Tiger(analytic_lower_bound=False),
+                "tiger": Tiger,
+                "tiger-rollout": lambda: Tiger(analytic_lower_bound=False),
                 # recorded with the majority-action rollout, the only one that search had
-                "tag": lambda: Tag(default_policy="majority"), "rocksample": RockSample,
-                "kitchen-commplan": lambda: make_policy("CommPlan", m.default_task(),
-                                                        m.default_comm()).pomdp}[name]()
+                "tag": lambda: Tag(default_policy="majority"),
+                "rocksample": RockSample,
+                "kitchen-commplan": lambda: (
+                    make_policy("CommPlan", m.default_task(), m.default_comm()).pomdp
+                ),
+            }[name]()
         return built[name]
 
     return get
@@ -58,17 +63,24 @@ def models():
 
 def _check(case, model):
     solver = Despot(model, **{_PAPER.get(k, k): v for k, v in case["solver"].items()})
-    action, st = solver.plan(np.array(case["particles"]), np.random.default_rng(case["seed"]),
-                             trials=case["trials"])
+    action, st = solver.plan(
+        np.array(case["particles"]), np.random.default_rng(case["seed"]), trials=case["trials"]
+    )
     assert (action, st.trials, st.nodes_expanded, st.depth_reached) == (
-        case["action"], case["trials"], case["nodes_expanded"], case["depth_reached"])
+        case["action"],
+        case["trials"],
+        case["nodes_expanded"],
+        case["depth_reached"],
+    )
     assert (st.root_lower, st.root_upper) == (case["root_lower"], case["root_upper"])
 
 
 def _fast(case):
     # the big searches (Tag at 40 trials, the kitchen at K 500) run in the slow suite
-    return not ((case["problem"] == "tag" and case["trials"] > 5)
-                or (case["problem"] == "kitchen-commplan" and case["solver"]["n_scenarios"] > 100))
+    return not (
+        (case["problem"] == "tag" and case["trials"] > 5)
+        or (case["problem"] == "kitchen-commplan" and case["solver"]["n_scenarios"] > 100)
+    )
 
 
 @pytest.mark.parametrize("i", [i for i, c in enumerate(CASES) if _fast(c)])

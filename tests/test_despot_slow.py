@@ -18,7 +18,7 @@ REFERENCE = {"tag": (-6.66, 0.57, 120), "rocksample": (19.68, 0.99, 50)}
 
 @pytest.mark.slow
 def test_tiger_discounted_return_close_to_exact_optimum():
-    grid, V, _ = optimal_values(horizon=90)     # episodes last 90 steps (reference sim_len)
+    grid, V, _ = optimal_values(horizon=90)  # episodes last 90 steps (reference sim_len)
     optimum = float(np.interp(0.5, grid, V))
     out = run_benchmark("tiger", runs=200, time_s=None, seed=0, trials=50)
     # No policy can beat the optimum in expectation; DESPOT should be within noise of it.

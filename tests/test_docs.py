@@ -25,9 +25,12 @@ def _relative_links(page: Path) -> list[str]:
 
 
 def test_every_relative_link_in_the_readme_and_docs_points_to_a_file():
-    missing = [f"{page.relative_to(REPO)}: {target}" for page in PAGES
-               for target in _relative_links(page)
-               if not (page.parent / target.split("#")[0]).exists()]
+    missing = [
+        f"{page.relative_to(REPO)}: {target}"
+        for page in PAGES
+        for target in _relative_links(page)
+        if not (page.parent / target.split("#")[0]).exists()
+    ]
     assert not missing, missing
     assert len([t for p in PAGES for t in _relative_links(p)]) > 20  # the check saw the links
 
@@ -48,8 +51,11 @@ def test_the_readme_leads_and_is_short():
     quick = text.split("## Quick start")[1].split("\n## ")[0]
     assert "python -m pytest" in quick and re.search(r"\d+ minutes", quick)
     # one line per command in the commands table, each short
-    table = [ln for ln in text.split("## Commands")[1].split("\n## ")[0].splitlines()
-             if ln.startswith("| `")]
+    table = [
+        ln
+        for ln in text.split("## Commands")[1].split("\n## ")[0].splitlines()
+        if ln.startswith("| `")
+    ]
     assert len(table) >= 15 and max(len(ln) for ln in table) < 200
 
 
@@ -70,17 +76,30 @@ def test_every_generated_block_is_where_its_command_writes_it():
     markers = {"sweep": readme_markers, "learn": page_markers}
     found = list(_blocks())
     names = {name for _, name, _, _ in found}
-    assert {"results", "power", "sweep intent_share", "sweep mirror", "sweep departures",
-            "sweep listening", "sweep effort"} <= names
+    assert {
+        "results",
+        "power",
+        "sweep intent_share",
+        "sweep mirror",
+        "sweep departures",
+        "sweep listening",
+        "sweep effort",
+    } <= names
     for page, name, begin, end in found:
-        expected = (results.BEGIN, results.END) if name == "results" else \
-            README_MARKERS if name == "power" else markers[name.split()[0]](name.split()[1])
+        expected = (
+            (results.BEGIN, results.END)
+            if name == "results"
+            else README_MARKERS
+            if name == "power"
+            else markers[name.split()[0]](name.split()[1])
+        )
         assert (begin, end) == expected
         assert block_home(REPO / "README.md", begin, end, field="update_readme")[0] == page
 
 
-@pytest.mark.parametrize("name", ["intent_share", "mirror", "departures", "listening",
-                                  "effort", "power"])
+@pytest.mark.parametrize(
+    "name", ["intent_share", "mirror", "departures", "listening", "effort", "power"]
+)
 def test_a_block_in_docs_is_its_published_page_byte_for_byte(name):
     """The sweep and power blocks moved into docs/ are the pages their commands published
     (docs/NAME.md, which links its figure from docs/ as the block there does)."""
@@ -101,8 +120,15 @@ def test_publish_finds_the_block_in_docs_and_links_its_figure_from_there(tmp_pat
     (tmp_path / "docs").mkdir()
     notes = tmp_path / "docs" / "notes.md"
     notes.write_text(f"# notes\n\n{begin}\nold\n{end}\n\nprose\n")
-    written = publish_block(readme, begin, end, lambda href: f"new ![f]({href})", "f.png",
-                            {"f.png": b"png", "x.md": b"page"}, field="update_readme")
+    written = publish_block(
+        readme,
+        begin,
+        end,
+        lambda href: f"new ![f]({href})",
+        "f.png",
+        {"f.png": b"png", "x.md": b"page"},
+        field="update_readme",
+    )
     assert written == [tmp_path / "docs" / "f.png", tmp_path / "docs" / "x.md", notes]
     assert notes.read_text() == f"# notes\n\n{begin}\nnew ![f](f.png)\n{end}\n\nprose\n"
     assert readme.read_text() == "# top\n\nno block here\n"

@@ -21,11 +21,13 @@ from pathlib import Path
 GOLDEN = Path(__file__).parent / "data" / "golden" / "trials.jsonl.gz"
 SETTINGS = {"scenarios": 8, "depth": 8, "budget": {"trials": 4}}
 MAX_STEPS = 80
-CASES = [(condition, participant, seed)
-         for condition in ("Silent", "Hand-crafted", "CommPlan", "Oracle", "greedy")
-         for participant, seed in ((1, 11), (2, 12))]
+CASES = [
+    (condition, participant, seed)
+    for condition in ("Silent", "Hand-crafted", "CommPlan", "Oracle", "greedy")
+    for participant, seed in ((1, 11), (2, 12))
+]
 RECORDED = ("Silent", "CommPlan", 1)  # robot, the condition whose human is replayed, participant
-WALL_CLOCK = ("time_s", "search_s")   # planner statistics measured on the clock
+WALL_CLOCK = ("time_s", "search_s")  # planner statistics measured on the clock
 
 
 def _run(task, comm_model, condition, human, seed, path, participant):
@@ -34,19 +36,33 @@ def _run(task, comm_model, condition, human, seed, path, participant):
     from commplan_study.trial.loop import run_trial, trial_metadata
 
     policy = make_policy(condition, task, comm_model, SETTINGS)
-    meta = trial_metadata(condition=condition, seed=seed, task=task, comm_model=comm_model,
-                          human=human, participant=f"P{participant:02d}",
-                          planner_settings=SETTINGS)
-    run_trial(task, comm_model, policy, human, seed, writer=TrialLogWriter(path, meta),
-              max_steps=MAX_STEPS)
+    meta = trial_metadata(
+        condition=condition,
+        seed=seed,
+        task=task,
+        comm_model=comm_model,
+        human=human,
+        participant=f"P{participant:02d}",
+        planner_settings=SETTINGS,
+    )
+    run_trial(
+        task,
+        comm_model,
+        policy,
+        human,
+        seed,
+        writer=TrialLogWriter(path, meta),
+        max_steps=MAX_STEPS,
+    )
     return read_trial(path)
 
 
 def _lines(name: str, log) -> list[str]:
     """The log as JSON lines: its metadata, each step (wall-clock times dropped), each utterance
     and the summary."""
-    meta = {k: v for k, v in log.metadata.items()
-            if k not in ("package_version", "human", "started_at")}   # started_at: wall clock
+    meta = {
+        k: v for k, v in log.metadata.items() if k not in ("package_version", "human", "started_at")
+    }  # started_at: wall clock
     if log.metadata.get("human_source") == "recorded":  # the recording's path is a temporary one
         meta["human"] = {k: v for k, v in log.metadata["human"].items() if k != "recording"}
     else:
@@ -70,7 +86,9 @@ def golden_lines(tmp: Path) -> list[str]:
     for condition, participant, seed in CASES:
         human = SimulatedHuman(task, DEFAULT_POPULATION.participant(0, participant), comm_model)
         path = tmp / f"{condition}-P{participant:02d}.mcap"
-        lines += _lines(path.stem, _run(task, comm_model, condition, human, seed, path, participant))
+        lines += _lines(
+            path.stem, _run(task, comm_model, condition, human, seed, path, participant)
+        )
     robot, replayed, participant = RECORDED
     source = tmp / f"{replayed}-P{participant:02d}.mcap"
     human = RecordedHuman(task, load_recording(source))
@@ -98,7 +116,8 @@ def test_golden_trials_are_reproduced_record_for_record(tmp_path):
     # `truncated` is logged: true at the step limit of a trial that did not complete, else false
     steps = [json.loads(line)["value"] for line in fresh if '"kind":"step"' in line]
     assert [r["truncated"] for r in steps] == [
-        r["step"] == MAX_STEPS - 1 and not r["terminated"] for r in steps]
+        r["step"] == MAX_STEPS - 1 and not r["terminated"] for r in steps
+    ]
     assert sum(r["truncated"] for r in steps) == len(CASES) + 1
     # the recording really did cover every condition, with messages and a belief
     kinds = [json.loads(line) for line in golden]

@@ -33,14 +33,18 @@ def synthetic():
 
 
 def _tv(model, truth, w_pi, w_T):
-    return (amm_synthetic.total_variation(model.pi_H, truth.pi_H, w_pi),
-            amm_synthetic.total_variation(model.T_X, truth.T_X, w_T))
+    return (
+        amm_synthetic.total_variation(model.pi_H, truth.pi_H, w_pi),
+        amm_synthetic.total_variation(model.T_X, truth.T_X, w_T),
+    )
 
 
 def _drop_labels(seqs, fraction, seed):
     rng = np.random.default_rng(seed)
-    return [A.Sequence(q.features, q.actions, np.where(rng.random(len(q)) < fraction, -1, q.labels))
-            for q in seqs]
+    return [
+        A.Sequence(q.features, q.actions, np.where(rng.random(len(q)) < fraction, -1, q.labels))
+        for q in seqs
+    ]
 
 
 def test_parameter_recovery_tv_falls_with_data(synthetic):
@@ -66,14 +70,21 @@ def test_em_with_40_percent_of_labels_removed_is_close_to_the_labelled_fit(synth
     assert res.converged
     labelled_part_only = A.posterior_mean(A.labelled_counts(part, 8, **H.SIZES), PRIOR)
     gap = _tv(res.model, full, w_pi, w_T)
-    print("EM vs labelled fit: TV(pi_H) {:.4f}, TV(T_X) {:.4f}; to truth: EM {}, labelled {}, "
-          "labelled steps only {}".format(*gap, np.round(_tv(res.model, truth, w_pi, w_T), 4),
-                                      np.round(_tv(full, truth, w_pi, w_T), 4),
-                                      np.round(_tv(labelled_part_only, truth, w_pi, w_T), 4)))
+    print(
+        "EM vs labelled fit: TV(pi_H) {:.4f}, TV(T_X) {:.4f}; to truth: EM {}, labelled {}, "
+        "labelled steps only {}".format(
+            *gap,
+            np.round(_tv(res.model, truth, w_pi, w_T), 4),
+            np.round(_tv(full, truth, w_pi, w_T), 4),
+            np.round(_tv(labelled_part_only, truth, w_pi, w_T), 4),
+        )
+    )
     assert gap[0] < 0.03 and gap[1] < 0.06
     # EM uses the unlabelled steps: closer to the truth than the labelled steps alone
-    assert np.all(np.array(_tv(res.model, truth, w_pi, w_T))
-                  < np.array(_tv(labelled_part_only, truth, w_pi, w_T)))
+    assert np.all(
+        np.array(_tv(res.model, truth, w_pi, w_T))
+        < np.array(_tv(labelled_part_only, truth, w_pi, w_T))
+    )
 
 
 def test_em_objective_never_decreases(synthetic):
@@ -113,9 +124,13 @@ def test_prior_hyperparameters_are_checked():
 def _tiny():
     """A 3-feature, 3-subgoal, 2-action AMM and sequences of unequal length, for brute force."""
     rng = np.random.default_rng(21)
-    amm = amm_synthetic.random_amm(rng, 3, n_subgoals=3, n_actions=2, concentration=1.0, stickiness=1.0)
-    seqs = [A.Sequence(np.array([0, 2, 1, 1]), np.array([1, 0, 0, 1]), np.array([-1, 2, -1, -1])),
-            A.Sequence(np.array([1, 0, 2]), np.array([0, 0, 1]), np.array([-1, -1, -1]))]
+    amm = amm_synthetic.random_amm(
+        rng, 3, n_subgoals=3, n_actions=2, concentration=1.0, stickiness=1.0
+    )
+    seqs = [
+        A.Sequence(np.array([0, 2, 1, 1]), np.array([1, 0, 0, 1]), np.array([-1, 2, -1, -1])),
+        A.Sequence(np.array([1, 0, 2]), np.array([0, 0, 1]), np.array([-1, -1, -1])),
+    ]
     return amm, seqs
 
 
@@ -162,7 +177,7 @@ def test_next_subgoal_prediction_is_the_filter_pushed_through_T_X():
     pred, truth = A.next_subgoal_predictions(amm, [q])
     np.testing.assert_array_equal(truth, [2, 1])  # labels at t+1 = 1, 2 (t+1 = 3 is unknown)
     for row, t in zip(pred, (0, 1)):
-        prefix = A.Sequence(q.features[:t + 1], q.actions[:t + 1], np.full(t + 1, -1))
+        prefix = A.Sequence(q.features[: t + 1], q.actions[: t + 1], np.full(t + 1, -1))
         joint = np.zeros(3)
         for xs, p in _paths(amm, prefix, clamp=False):
             joint += p * amm.T_X[q.features[t], xs[-1], q.actions[t]]
@@ -181,14 +196,19 @@ def kitchen():
     for kind in H.FEATURE_MAPS:
         feats = H.KitchenFeatures(task, kind)
         # a random interim model, so that nothing here depends on a learned one
-        amm = feats.specify_finished(amm_synthetic.random_amm(np.random.default_rng(4), feats.n_features, **H.SIZES))
+        amm = feats.specify_finished(
+            amm_synthetic.random_amm(np.random.default_rng(4), feats.n_features, **H.SIZES)
+        )
         out[kind] = (feats, amm, H.CompleteHumanModel(amm, feats, cm, H.HumanModelParams()))
     return task, cm, out
 
 
 def _by_context(model, feats):
     F0 = feats.n_features
-    return (model.pi_H.reshape(F0, H.N_CONTEXTS, 5, 5), model.T_X.reshape(F0, H.N_CONTEXTS, 5, 5, 5))
+    return (
+        model.pi_H.reshape(F0, H.N_CONTEXTS, 5, 5),
+        model.T_X.reshape(F0, H.N_CONTEXTS, 5, 5, 5),
+    )
 
 
 @pytest.mark.parametrize("kind", H.FEATURE_MAPS)
@@ -231,7 +251,7 @@ def test_a_command_away_from_the_pantry_changes_nothing(kitchen, kind):
     # at the pantry it does act: choosing a station from L5 she takes the commanded one
     at = feats.at_pantry()
     Tpx = m.T_px.reshape(feats.n_features, H.N_CONTEXTS, 5, 5)[at]
-    choice = Tpx[:, :, H.L5, :2]                       # (pantry features, context, L1/L2)
+    choice = Tpx[:, :, H.L5, :2]  # (pantry features, context, L1/L2)
     share_l1 = choice[..., 0] / choice.sum(-1)
     p = m.params
     own = share_l1[:, 0]
@@ -246,10 +266,14 @@ def test_inform_makes_her_avoid_the_robots_subgoal(kitchen):
     feats, amm, m = models["position-stage"]
     p = m.params
     F0 = feats.n_features
-    Tpx = m.T_px.reshape(F0, H.N_CONTEXTS, 5, 5)[:feats.n_working]
+    Tpx = m.T_px.reshape(F0, H.N_CONTEXTS, 5, 5)[: feats.n_working]
     # inform L3 (slot 1): from L1 she heads for L3 with (1 - p_c2) of the interim probability
-    np.testing.assert_allclose(Tpx[:, 1, H.L1, H.L3], (1 - p.p_c2) * Tpx[:, 0, H.L1, H.L3], atol=1e-12)
-    np.testing.assert_allclose(Tpx[:, 2, H.L2, H.L4], (1 - p.p_c2) * Tpx[:, 0, H.L2, H.L4], atol=1e-12)
+    np.testing.assert_allclose(
+        Tpx[:, 1, H.L1, H.L3], (1 - p.p_c2) * Tpx[:, 0, H.L1, H.L3], atol=1e-12
+    )
+    np.testing.assert_allclose(
+        Tpx[:, 2, H.L2, H.L4], (1 - p.p_c2) * Tpx[:, 0, H.L2, H.L4], atol=1e-12
+    )
     # ... and choosing a station she drops L1 (whose wrapping station is L3) with p_c2
     share_l1 = Tpx[:, :, H.L5, 0] / Tpx[:, :, H.L5, :2].sum(-1)
     np.testing.assert_allclose(share_l1[:, 1], (1 - p.p_c2) * share_l1[:, 0], atol=1e-12)
@@ -304,8 +328,13 @@ def test_belief_update_is_exact_bayes_over_a_batch(kitchen):
     f = m.features(s, s_rc)
     for k in range(0, K, 50):
         uk = 5 if u[k] < 0 else u[k]
-        want = np.array([sum(b[k, x] * m.pi_H[f[k], x, a_h[k]] * m.T_X[f[k], x, a_h[k], y]
-                             for x in range(5)) * m.response(msg[k:k + 1])[0, y, uk] for y in range(5)])
+        want = np.array(
+            [
+                sum(b[k, x] * m.pi_H[f[k], x, a_h[k]] * m.T_X[f[k], x, a_h[k], y] for x in range(5))
+                * m.response(msg[k : k + 1])[0, y, uk]
+                for y in range(5)
+            ]
+        )
         np.testing.assert_allclose(out[k], want / want.sum(), atol=1e-12)
 
 
@@ -318,8 +347,14 @@ def test_belief_update_falls_back_on_impossible_observations(kitchen):
     b = np.array([[0, 0, 0, 0, 1.0], [0, 0, 0, 0, 1.0], [0, 0, 0, 0, 0.0]])
     # asked, she stays silent though she always answers; unasked she speaks though she never
     # volunteers; and a belief that is all zero
-    out = m.belief_update(b, s, s_rc, np.zeros(3, int), np.array([-1, 0, -1]),
-                          np.array([comm.ASK, comm.NO_MESSAGE, comm.NO_MESSAGE]))
+    out = m.belief_update(
+        b,
+        s,
+        s_rc,
+        np.zeros(3, int),
+        np.array([-1, 0, -1]),
+        np.array([comm.ASK, comm.NO_MESSAGE, comm.NO_MESSAGE]),
+    )
     assert np.all(np.isfinite(out))
     np.testing.assert_allclose(out.sum(-1), 1.0)
     f = m.features(s[:1], s_rc[:1])[0]

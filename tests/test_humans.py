@@ -28,8 +28,14 @@ SEED = 11
 
 def _trial(task, comm_model, human, path, seed=SEED):
     policy = make_policy("greedy", task, comm_model)
-    meta = trial_metadata(condition="greedy", seed=seed, task=task, comm_model=comm_model,
-                          human=human, participant="P01")
+    meta = trial_metadata(
+        condition="greedy",
+        seed=seed,
+        task=task,
+        comm_model=comm_model,
+        human=human,
+        participant="P01",
+    )
     summary = run_trial(task, comm_model, policy, human, seed, writer=TrialLogWriter(path, meta))
     return summary, read_trial(path)
 
@@ -53,11 +59,19 @@ def test_replay_of_a_simulated_log_reproduces_the_human_step_for_step(simulated_
     human = RecordedHuman(task, load_recording(path))
     replay_summary, rep = _trial(task, cm, human, tmp_path / "rep.mcap")
     assert cells(rep) == cells(sim)
-    assert [r["human"]["action"] for r in rep.records] == [r["human"]["action"] for r in sim.records]
-    assert [r["human"]["subgoal"] for r in rep.records] == [r["human"]["subgoal"] for r in sim.records]
-    assert [r["human"]["utterance"] for r in rep.records] == [r["human"]["utterance"] for r in sim.records]
+    assert [r["human"]["action"] for r in rep.records] == [
+        r["human"]["action"] for r in sim.records
+    ]
+    assert [r["human"]["subgoal"] for r in rep.records] == [
+        r["human"]["subgoal"] for r in sim.records
+    ]
+    assert [r["human"]["utterance"] for r in rep.records] == [
+        r["human"]["utterance"] for r in sim.records
+    ]
     assert replay_summary == summary
-    assert rep.metadata["human_source"] == "recorded" and rep.metadata["human"]["recording"] == str(path)
+    assert rep.metadata["human_source"] == "recorded" and rep.metadata["human"]["recording"] == str(
+        path
+    )
 
 
 def test_interface_matches_simulated_human(simulated_log):
@@ -84,7 +98,9 @@ def test_open_loop_whatever_the_robot_says(simulated_log):
 def test_out_of_step_she_heads_for_the_recorded_cell_and_then_waits(tmp_path):
     task = models.default_task()
     f = tmp_path / "h.csv"
-    f.write_text("human_x,human_y,action,subgoal,utterance\n2,0,wait,L5,\n2,0,right,L2,L2\n3,0,wait,,\n")
+    f.write_text(
+        "human_x,human_y,action,subgoal,utterance\n2,0,wait,L5,\n2,0,right,L2,L2\n3,0,wait,,\n"
+    )
     rec = load_recording(f)
     assert list(rec.subgoals) == [4, 1, None] and list(rec.utterances) == [-1, 1, -1]
     h = RecordedHuman(task, rec)
@@ -99,13 +115,19 @@ def test_out_of_step_she_heads_for_the_recorded_cell_and_then_waits(tmp_path):
     assert h.act(s, 0, -1) == (HUMAN_ACTIONS.index("wait"), -1)  # the recording ran out
 
 
-@pytest.mark.parametrize("content,message", [
-    ("x,y\n1,2\n", "missing column(s) human_x, human_y, action"),
-    ("human_x,human_y,action\n1,a,wait\n", "line 2: human_x/human_y must be integers"),
-    ("human_x,human_y,action\n1,1,jump\n", "line 2: unknown action 'jump'; expected one of wait"),
-    ("human_x,human_y,action,subgoal\n1,1,wait,L9\n", "unknown subgoal 'L9'"),
-    ("", "no rows"),
-])
+@pytest.mark.parametrize(
+    "content,message",
+    [
+        ("x,y\n1,2\n", "missing column(s) human_x, human_y, action"),
+        ("human_x,human_y,action\n1,a,wait\n", "line 2: human_x/human_y must be integers"),
+        (
+            "human_x,human_y,action\n1,1,jump\n",
+            "line 2: unknown action 'jump'; expected one of wait",
+        ),
+        ("human_x,human_y,action,subgoal\n1,1,wait,L9\n", "unknown subgoal 'L9'"),
+        ("", "no rows"),
+    ],
+)
 def test_bad_csv_is_one_line(tmp_path, content, message):
     f = tmp_path / "bad.csv"
     f.write_text(content)
@@ -121,8 +143,15 @@ def test_csv_equals_the_log_it_was_exported_from(simulated_log, tmp_path):
         w = csv.writer(out)
         w.writerow(["step", "human_x", "human_y", "action", "subgoal", "utterance"])
         for r in log.records:
-            w.writerow([r["step"], *r["state"]["human_cell"], r["human"]["action"],
-                        r["human"]["subgoal"] or "", r["human"]["utterance"] or ""])
+            w.writerow(
+                [
+                    r["step"],
+                    *r["state"]["human_cell"],
+                    r["human"]["action"],
+                    r["human"]["subgoal"] or "",
+                    r["human"]["utterance"] or "",
+                ]
+            )
     a, b = load_recording(path), load_recording(f)
     assert np.array_equal(a.cells, b.cells) and np.array_equal(a.actions, b.actions)
     assert a.subgoals == b.subgoals and np.array_equal(a.utterances, b.utterances)
@@ -136,8 +165,16 @@ def test_human_specs(tmp_path):
     with pytest.raises(BadInput, match="no such file or directory"):
         human_spec(f"recorded:{tmp_path / 'nope.mcap'}")
     with pytest.raises(BadInput, match="no recording 02-x.mcap in that directory"):
-        make_human("recorded", str(tmp_path), task=models.default_task(), comm_model=None,
-                   population=None, study_seed=0, k=1, log_name="02-x.mcap")
+        make_human(
+            "recorded",
+            str(tmp_path),
+            task=models.default_task(),
+            comm_model=None,
+            population=None,
+            study_seed=0,
+            k=1,
+            log_name="02-x.mcap",
+        )
 
 
 def test_session_with_recorded_humans_of_another_study(tmp_path):

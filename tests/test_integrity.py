@@ -20,8 +20,9 @@ from test_protocol import tiny_text
 
 def two_condition_protocol(tmp: Path) -> Path:
     """quick's design cut to greedy and Hand-crafted, a 1-trial planner: seconds a trial."""
-    text = tiny_text(participants=2, repetitions=1, training=False,
-                     conditions=["greedy", "Hand-crafted"])
+    text = tiny_text(
+        participants=2, repetitions=1, training=False, conditions=["greedy", "Hand-crafted"]
+    )
     for key, value in (("scenarios", 2), ("depth", 3), ("trials", 1)):
         text, n = re.subn(rf"(?m)^{key} = \d+", f"{key} = {value}", text, count=1)
         assert n == 1
@@ -39,8 +40,12 @@ def study(tmp_path_factory):
 
 
 def cli(*args) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "commplan_study.cli", *map(str, args)],
-                          capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "commplan_study.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 def rows(out: Path) -> list[dict]:
@@ -80,7 +85,7 @@ def test_verify_names_a_truncated_a_deleted_and_an_altered_log(study, tmp_path):
     assert problems[bad["altered"].name].startswith("altered")
     assert doc["ok"] == 1 and doc["completed"] == 4
     lines = cli("verify", copy).stdout.splitlines()
-    for path in bad.values():   # each bad log named on its own line
+    for path in bad.values():  # each bad log named on its own line
         assert any(line.startswith(f"{path}: ") for line in lines), lines
 
 
@@ -101,11 +106,15 @@ def test_status_of_an_interrupted_study_says_what_is_left_and_how_to_resume(stud
 
     copy = tmp_path / "K"
     shutil.copytree(study, copy)
-    with sqlite3.connect(copy / "study.sqlite") as c:   # a run killed in P02's first trial
-        c.execute("UPDATE trials SET status='running', sha256=NULL, summary_json=NULL "
-                  "WHERE participant='P02' AND position=1")
-        c.execute("UPDATE trials SET status='planned', sha256=NULL, summary_json=NULL "
-                  "WHERE participant='P02' AND position=2")
+    with sqlite3.connect(copy / "study.sqlite") as c:  # a run killed in P02's first trial
+        c.execute(
+            "UPDATE trials SET status='running', sha256=NULL, summary_json=NULL "
+            "WHERE participant='P02' AND position=1"
+        )
+        c.execute(
+            "UPDATE trials SET status='planned', sha256=NULL, summary_json=NULL "
+            "WHERE participant='P02' AND position=2"
+        )
     st = integrity.status(copy)
     assert (st["done"], st["interrupted"], st["to_do"], st["running"]) == (2, 1, 1, 0)
     assert st["driver_running"] is False
@@ -123,9 +132,11 @@ def test_status_of_an_interrupted_study_says_what_is_left_and_how_to_resume(stud
 def test_analyze_warns_naming_each_bad_log_and_an_incomplete_study(study, tmp_path):
     copy, bad = damaged_copy(study, tmp_path)
     with sqlite3.connect(copy / "study.sqlite") as c:
-        c.execute("UPDATE trials SET status='running', sha256=NULL, summary_json=NULL "
-                  "WHERE participant='P02' AND position=1")
-    bad.pop("truncated")   # P01's first trial: left as it was, P02's first trial interrupted
+        c.execute(
+            "UPDATE trials SET status='running', sha256=NULL, summary_json=NULL "
+            "WHERE participant='P02' AND position=1"
+        )
+    bad.pop("truncated")  # P01's first trial: left as it was, P02's first trial interrupted
     result = cli("analyze", copy, "--json", "--no-order-check")
     assert result.returncode == 0, result.stderr
     doc = json.loads(result.stdout)
@@ -133,12 +144,19 @@ def test_analyze_warns_naming_each_bad_log_and_an_incomplete_study(study, tmp_pa
         assert any(w.startswith(f"log {path}: ") for w in doc["warnings"]), doc["warnings"]
         assert f"warning: log {path}: " in result.stderr
     incomplete = [w for w in doc["warnings"] if w.startswith("incomplete: ")]
-    assert incomplete == [f"incomplete: 1 of 4 trials not done (1 interrupted); these are "
-                          f"interim results, not the study's; resume with: commplan-study run "
-                          f"{copy}/protocol.toml --out {copy}"]
+    assert incomplete == [
+        f"incomplete: 1 of 4 trials not done (1 interrupted); these are "
+        f"interim results, not the study's; resume with: commplan-study run "
+        f"{copy}/protocol.toml --out {copy}"
+    ]
     # the unfinished trial is 'interrupted', not 'running' (nothing runs)
-    assert {"participant": "P02", "condition": rows(copy)[2]["condition"], "repetition": 1,
-            "position": 1, "reason": "status interrupted"} in doc["excluded_trials"]
+    assert {
+        "participant": "P02",
+        "condition": rows(copy)[2]["condition"],
+        "repetition": 1,
+        "position": 1,
+        "reason": "status interrupted",
+    } in doc["excluded_trials"]
     table1 = (copy / "results" / "table1.md").read_text()
     assert table1.startswith("**Warning**: log ") and "**Warning**: incomplete: 1 of 4" in table1
 
@@ -149,7 +167,7 @@ def test_analyze_of_a_pipeline_output_names_the_study_inside(tmp_path):
     (out / "study" / "study.sqlite").write_bytes(b"")
     result = cli("analyze", out)
     assert result.returncode == 2 and "Traceback" not in result.stderr
-    assert len(result.stderr.strip().splitlines()) == 2   # 'reading ...', then the one error
+    assert len(result.stderr.strip().splitlines()) == 2  # 'reading ...', then the one error
     assert f"the study is {out / 'study'}" in result.stderr
 
 
@@ -164,12 +182,15 @@ def test_export_writes_the_tidy_trial_and_step_tables(study, tmp_path):
     trials, steps = pd.read_csv(out / "trials.csv"), pd.read_csv(out / "steps.csv")
     manifest = rows(study)
     assert len(trials) == len(manifest)
-    assert list(trials["shared_reward"]) == [json.loads(r["summary_json"])["shared_reward"]
-                                             for r in manifest]
+    assert list(trials["shared_reward"]) == [
+        json.loads(r["summary_json"])["shared_reward"] for r in manifest
+    ]
     logs = [read_trial(study / r["log_path"]) for r in manifest]
     assert len(steps) == sum(len(x.records) for x in logs)
-    first = steps[(steps["participant"] == manifest[0]["participant"])
-                  & (steps["position"] == manifest[0]["position"])]
+    first = steps[
+        (steps["participant"] == manifest[0]["participant"])
+        & (steps["position"] == manifest[0]["position"])
+    ]
     assert first["reward.total"].sum() == pytest.approx(logs[0].summary["shared_reward"])
     reference = schema_reference()
     for col in ("reward.total", "human.action", "robot.message", "collision"):

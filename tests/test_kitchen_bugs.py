@@ -29,8 +29,14 @@ def test_hand_crafted_never_says_an_illegal_message(task, comm_model):
     juice" is illegal (pomdp.message_legality) and its commitment could only be broken (-5). The
     rule announced it whenever the planner headed for L6."""
     pol = make_policy("Hand-crafted", task, comm_model, settings=FAST)
-    s = _state(task, cups_mask=0b0111, pitcher=1, robot_pos=0,
-               human_cell=task.landmark_cell["L3"], human_progress=COOKED_AT_L1)
+    s = _state(
+        task,
+        cups_mask=0b0111,
+        pitcher=1,
+        robot_pos=0,
+        human_cell=task.landmark_cell["L3"],
+        human_progress=COOKED_AT_L1,
+    )
     assert not message_legality(task)[s, comm.INFORM_L6]
     obs = Observation(step=0, state=s, comm_state=comm_model.initial)
     pol.reset(obs, np.random.default_rng(0))
@@ -62,8 +68,14 @@ def test_a_wait_on_a_landmark_she_is_not_working_at_finishes_nothing(task, comm_
     p = ParticipantParams(motion_noise=1.0, speed=1.0)
     h = SimulatedHuman(task, p, comm_model)
     h.reset(np.random.default_rng(3))
-    s = _state(task, human_cell=task.landmark_cell["L3"], human_progress=COOKED_AT_L1,
-               robot_pos=0, cups_mask=0, pitcher=task.params.pitcher_capacity)
+    s = _state(
+        task,
+        human_cell=task.landmark_cell["L3"],
+        human_progress=COOKED_AT_L1,
+        robot_pos=0,
+        cups_mask=0,
+        pitcher=task.params.pitcher_capacity,
+    )
     waits = 0
     for _ in range(200):
         h.subgoal, h.dwell_left = "L1", 10.0
@@ -89,8 +101,15 @@ def test_trial_uses_the_protocols_population(tmp_path):
     from commplan_study.log import read_trial
 
     out = tmp_path / "t.mcap"
-    one_trial("greedy", 1, out, participant=2, study_seed=9, max_steps=20,
-              protocol=str(_pool_protocol(tmp_path)))
+    one_trial(
+        "greedy",
+        1,
+        out,
+        participant=2,
+        study_seed=9,
+        max_steps=20,
+        protocol=str(_pool_protocol(tmp_path)),
+    )
     assert read_trial(out).metadata["human"]["speed"] == 0.55
 
 
@@ -101,11 +120,21 @@ def test_bench_pace_uses_the_protocols_population(tmp_path, monkeypatch):
 
     seen = []
     real = bench.her_own_pace
-    monkeypatch.setattr(bench, "her_own_pace",
-                        lambda task, cm, params, *a, **k: seen.append(params.speed) or 250)
+    monkeypatch.setattr(
+        bench, "her_own_pace", lambda task, cm, params, *a, **k: seen.append(params.speed) or 250
+    )
     monkeypatch.setattr(bench, "_pomdp_py_side_by_side", lambda *a, **k: None)
-    out = bench.bench_planner(trials=2, time_budget=0.3, effort=1, seed=0, latency_steps=3,
-                              scenarios=5, workers=1, skip_latency=True, pomdp_py_trials=0,
-                              protocol=load_protocol(_pool_protocol(tmp_path)))
+    out = bench.bench_planner(
+        trials=2,
+        time_budget=0.3,
+        effort=1,
+        seed=0,
+        latency_steps=3,
+        scenarios=5,
+        workers=1,
+        skip_latency=True,
+        pomdp_py_trials=0,
+        protocol=load_protocol(_pool_protocol(tmp_path)),
+    )
     assert seen == [0.55, 0.55] and real is not None
     assert out["her_own_pace"]["mean_steps"] == 250

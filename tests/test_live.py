@@ -34,18 +34,30 @@ pytestmark = pytest.mark.filterwarnings("ignore:connect\\(\\) must be used as a 
 def live_text(**study) -> str:
     """quick.toml as a live protocol: the wall-clock budget, [study] keys overridden, short
     activities, and a Hand-crafted robot that asks as soon as its rules let it."""
-    text = load_protocol("quick").raw.decode()   # resolved: every setting written out
-    values = {"conditions": ["Hand-crafted"], "training": False, "repetitions": 1,
-              "participants": 1, "max_steps": 50} | study
+    text = load_protocol("quick").raw.decode()  # resolved: every setting written out
+    values = {
+        "conditions": ["Hand-crafted"],
+        "training": False,
+        "repetitions": 1,
+        "participants": 1,
+        "max_steps": 50,
+    } | study
     for key, v in values.items():
-        toml = ("[" + ", ".join(f'"{x}"' for x in v) + "]" if isinstance(v, list)
-                else f'"{v}"' if isinstance(v, str)
-                else str(v).lower() if isinstance(v, bool) else str(v))
+        toml = (
+            "[" + ", ".join(f'"{x}"' for x in v) + "]"
+            if isinstance(v, list)
+            else f'"{v}"'
+            if isinstance(v, str)
+            else str(v).lower()
+            if isinstance(v, bool)
+            else str(v)
+        )
         text, n = re.subn(rf"(?m)^{key} = [^#\n]*", f"{key} = {toml}  ", text, count=1)
         assert n == 1, key
     # the planner's budget only (the resolved text also has [calibration]'s own `trials`)
-    text, n = re.subn(r"(?m)^\[planner\.budget\]\ntrials = \d+", "[planner.budget]\ntime_s = 0.3",
-                      text)
+    text, n = re.subn(
+        r"(?m)^\[planner\.budget\]\ntrials = \d+", "[planner.budget]\ntime_s = 0.3", text
+    )
     assert n == 1
     text = text.replace("hand_crafted_ask_below = 0.35", "hand_crafted_ask_below = 1.0")
     # ask once a trial (the protocol switch; the paper's rules alone ask whenever ambiguous)
@@ -66,8 +78,9 @@ def participant_socket(url: str):
     # an unbounded queue: a test that reads her socket only now and then must not stop the
     # client's reader, which also answers the server's keepalive pings (a full queue of 16
     # board updates stalled it, and the server closed her socket after 40 s: 1011)
-    return connect(url.replace("http://", "ws://").replace("/?", "/ws?"), open_timeout=10,
-                   max_queue=None)
+    return connect(
+        url.replace("http://", "ws://").replace("/?", "/ws?"), open_timeout=10, max_queue=None
+    )
 
 
 def recv_until(ws, predicate, timeout=60.0) -> dict:
@@ -80,12 +93,16 @@ def recv_until(ws, predicate, timeout=60.0) -> dict:
 
 
 def answer_forms(ws, *forms) -> None:
-    answers = {"consent": {"agree": True},
-               "demographics": {"age_group": "25-34", "robot_experience": "Never"}}
+    answers = {
+        "consent": {"agree": True},
+        "demographics": {"age_group": "25-34", "robot_experience": "Never"},
+    }
     for form in forms:
         recv_until(ws, lambda m, form=form: m.get("phase") == form)
         ws.send(json.dumps({"type": "form", "form": form, "answers": answers[form]}))
-        assert recv_until(ws, lambda m: m["type"] in ("form_ok", "form_error")) == {"type": "form_ok"}
+        assert recv_until(ws, lambda m: m["type"] in ("form_ok", "form_error")) == {
+            "type": "form_ok"
+        }
 
 
 def start_first_trial(s: SessionProcess):
@@ -106,11 +123,14 @@ def manifest_rows(study: Path) -> list[dict]:
 
 
 def env():
-    return {"COMMPLAN_CACHE": os.environ.get("COMMPLAN_CACHE", ""),
-            "NUMBA_CACHE_DIR": os.environ.get("NUMBA_CACHE_DIR", "")}
+    return {
+        "COMMPLAN_CACHE": os.environ.get("COMMPLAN_CACHE", ""),
+        "NUMBA_CACHE_DIR": os.environ.get("NUMBA_CACHE_DIR", ""),
+    }
 
 
 # --- the whole thing in a real browser --------------------------------------------------------
+
 
 def _need_browser():
     if not have_browser():
@@ -138,22 +158,28 @@ def wait_js(d, script, timeout=60, what=""):
         if v:
             return v
         time.sleep(0.1)
-    seen = d.execute_script("return [...document.querySelectorAll('main > section:not([hidden]), "
-                            "#overlay:not([hidden])')].map((e) => e.id + ': ' + "
-                            "e.innerText.slice(0, 120))")
+    seen = d.execute_script(
+        "return [...document.querySelectorAll('main > section:not([hidden]), "
+        "#overlay:not([hidden])')].map((e) => e.id + ': ' + "
+        "e.innerText.slice(0, 120))"
+    )
     raise AssertionError(f"{what or script}: not so after {timeout} s; the page shows {seen}")
 
 
 def rect(d, element_id) -> dict:
-    return d.execute_script(f"const r = document.getElementById('{element_id}')"
-                            ".getBoundingClientRect(); return {top: r.top, bottom: r.bottom, "
-                            "vh: window.innerHeight};")
+    return d.execute_script(
+        f"const r = document.getElementById('{element_id}')"
+        ".getBoundingClientRect(); return {top: r.top, bottom: r.bottom, "
+        "vh: window.innerHeight};"
+    )
 
 
 def in_view(d, element) -> bool:
-    return d.execute_script("const r = arguments[0].getBoundingClientRect(); "
-                            "return r.top >= 0 && r.bottom <= window.innerHeight && r.height > 0;",
-                            element)
+    return d.execute_script(
+        "const r = arguments[0].getBoundingClientRect(); "
+        "return r.top >= 0 && r.bottom <= window.innerHeight && r.height > 0;",
+        element,
+    )
 
 
 def test_a_whole_session_in_chromium_both_pages_open_without_reload(tmp_path):
@@ -185,38 +211,56 @@ def test_a_whole_session_in_chromium_both_pages_open_without_reload(tmp_path):
         assert "Please answer" in error.text and in_view(d, error)
         missing = d.find_elements(By.CSS_SELECTOR, "#demographics-form fieldset.missing")
         assert [m.find_element(By.TAG_NAME, "legend").text for m in missing] == [
-            "Your age *", "How much have you worked with robots before? *"]
-        for name, value in (("age_group", "25-34"), ("robot_experience", "A few times"),
-                            ("gender", "Prefer to self-describe")):
+            "Your age *",
+            "How much have you worked with robots before? *",
+        ]
+        for name, value in (
+            ("age_group", "25-34"),
+            ("robot_experience", "A few times"),
+            ("gender", "Prefer to self-describe"),
+        ):
             d.find_element(By.CSS_SELECTOR, f'input[name="{name}"][value="{value}"]').click()
         words = d.find_element(By.CSS_SELECTOR, 'input[name="gender_text"]')
-        assert words.is_displayed()   # "Prefer to self-describe" opens a box for her words
+        assert words.is_displayed()  # "Prefer to self-describe" opens a box for her words
         words.send_keys("agender")
         d.find_element(By.CSS_SELECTOR, "#demographics-form button").click()
         shown(d, "wait")
 
         # the experimenter's page, as it was opened: Start once the robot is ready
-        wait_js(e, "!document.getElementById('start').disabled", timeout=300,
-                what="Start enabled for trial 1")
+        wait_js(
+            e,
+            "!document.getElementById('start').disabled",
+            timeout=300,
+            what="Start enabled for trial 1",
+        )
         abort, pause = e.find_element(By.ID, "abort"), e.find_element(By.ID, "pause")
         assert not abort.is_enabled() and not pause.is_enabled()
         # a disabled Abort is grey like any disabled button, not red
-        assert abort.value_of_css_property("background-color") == \
-            pause.value_of_css_property("background-color")
+        assert abort.value_of_css_property("background-color") == pause.value_of_css_property(
+            "background-color"
+        )
         r = rect(e, "kitchen")
-        assert r["bottom"] <= r["vh"], r   # her live view is above the fold
+        assert r["bottom"] <= r["vh"], r  # her live view is above the fold
         asked, geometry = [], {}
         for trial in (1, 2):
-            if trial == 2:   # the Start of the next trial, on the same page, without a reload
-                wait_js(e, "!document.getElementById('start').disabled", timeout=20,
-                        what="Start enabled for trial 2 without a reload")
+            if trial == 2:  # the Start of the next trial, on the same page, without a reload
+                wait_js(
+                    e,
+                    "!document.getElementById('start').disabled",
+                    timeout=20,
+                    what="Start enabled for trial 2 without a reload",
+                )
             e.find_element(By.ID, "start").click()
             shown(d, "trial")
             wait_js(d, "state && state.step >= 1", timeout=20)
             geometry.setdefault("quiet", rect(d, "kitchen"))
             # the running trial is `running` in the schedule, not `planned`
-            wait_js(e, "[...document.querySelectorAll('#schedule tr.current td')]"
-                       ".some((c) => c.textContent === 'running')", timeout=10)
+            wait_js(
+                e,
+                "[...document.querySelectorAll('#schedule tr.current td')]"
+                ".some((c) => c.textContent === 'running')",
+                timeout=10,
+            )
 
             def on_ask(banner_text):
                 asked.append(banner_text)
@@ -225,12 +269,21 @@ def test_a_whole_session_in_chromium_both_pages_open_without_reload(tmp_path):
                 return "3"  # "I am going to L3"
 
             after = "wait" if trial == 1 else "questionnaire"
-            play(d, until=lambda after=after: d.find_element(By.ID, after).is_displayed(),
-                 on_ask=on_ask)
+            play(
+                d,
+                until=lambda after=after: d.find_element(By.ID, after).is_displayed(),
+                on_ask=on_ask,
+            )
             if trial == 1:
-                assert d.find_element(By.ID, "wait-title").text == "Round finished \u2014 well done!"
-                wait_js(e, "document.querySelectorAll('#results tr').length === 2", timeout=10,
-                        what="trial 1 among the finished trials")
+                assert (
+                    d.find_element(By.ID, "wait-title").text == "Round finished \u2014 well done!"
+                )
+                wait_js(
+                    e,
+                    "document.querySelectorAll('#results tr').length === 2",
+                    timeout=10,
+                    what="trial 1 among the finished trials",
+                )
                 e.save_screenshot(str(tmp_path / "experimenter-after-trial-1.png"))
         assert asked and "Where are you going?" in asked[0]
         # a banner does not move the kitchen, and the whole board is in view
@@ -251,20 +304,26 @@ def test_a_whole_session_in_chromium_both_pages_open_without_reload(tmp_path):
         assert [m.get_attribute("data-item") for m in marked] == [skipped]
         assert in_view(d, marked[0])
         d.save_screenshot(str(tmp_path / "questionnaire-missing.png"))
-        d.find_element(By.CSS_SELECTOR,
-                       f'input[name="{skipped}"][value="{chosen[skipped]}"]').click()
+        d.find_element(
+            By.CSS_SELECTOR, f'input[name="{skipped}"][value="{chosen[skipped]}"]'
+        ).click()
         assert not d.find_elements(By.CSS_SELECTOR, "#questionnaire-form tr.missing")
         d.find_element(By.CSS_SELECTOR, "#questionnaire-form button").click()
         shown(d, "open-ended")
-        d.find_element(By.CSS_SELECTOR, 'textarea[name="communication"]').send_keys("It asked once.")
+        d.find_element(By.CSS_SELECTOR, 'textarea[name="communication"]').send_keys(
+            "It asked once."
+        )
         d.find_element(By.CSS_SELECTOR, "#open-ended-form button").click()
         shown(d, "done")
         latency = d.execute_script("return window.commplanLatency")
         code, out = s.finish()
         assert code == 0, s.stderr()
         # the experimenter's page says the session is over, not that her page is connected
-        wait_js(e, "document.getElementById('now').textContent.startsWith('Session complete')",
-                timeout=10)
+        wait_js(
+            e,
+            "document.getElementById('now').textContent.startsWith('Session complete')",
+            timeout=10,
+        )
         people = e.find_element(By.ID, "people").text
         assert "connected" not in people and "thank-you page" in people
         assert len(e.find_elements(By.CSS_SELECTOR, "#results tr")) == 3  # a header, 2 trials
@@ -295,13 +354,16 @@ def test_a_whole_session_in_chromium_both_pages_open_without_reload(tmp_path):
         timing = log.summary["timing"]
         assert 0.25 < timing["step_period_s"]["p50"] < 0.35
         assert timing["pauses"]["n"] == 0 and log.events == []
-        assert timing["deadline_missed"] == sum(r["planner"]["deadline_missed"]
-                                                for r in log.records)
+        assert timing["deadline_missed"] == sum(
+            r["planner"]["deadline_missed"] for r in log.records
+        )
         assert timing["key_to_screen_ms"]["n"] > 0 and timing["key_to_screen_ms"]["p50"] < 2000
     # the ask at the step it was said (ask_once: once a trial), her answer at a later step
     for log in logs:
         ask = [r["step"] for r in log.records if r["robot"]["message"] == "ask-where"]
-        said = [(r["step"], r["human"]["utterance"]) for r in log.records if r["human"]["utterance"]]
+        said = [
+            (r["step"], r["human"]["utterance"]) for r in log.records if r["human"]["utterance"]
+        ]
         assert len(ask) <= 1 and all(u == "L3" and k > ask[0] for k, u in said[:1])
     # the page's measurements reach the summaries (but those still in flight as a trial ends)
     in_summaries = sum(g.summary["timing"]["key_to_screen_ms"]["n"] for g in logs)
@@ -310,14 +372,21 @@ def test_a_whole_session_in_chromium_both_pages_open_without_reload(tmp_path):
     assert doc["trials"][0]["deadline_missed"] == logs[0].summary["timing"]["deadline_missed"]
     from commplan_study import cli  # replayable like any other log
 
-    assert cli.main(["replay", str(study / rows[0]["log_path"]), "--save",
-                     str(tmp_path / "t.rrd")]) == 0
+    assert (
+        cli.main(["replay", str(study / rows[0]["log_path"]), "--save", str(tmp_path / "t.rrd")])
+        == 0
+    )
 
-    stored = {(a["form"], a["condition"]): a["answers"] for a in read_answers(study / "study.sqlite")}
+    stored = {
+        (a["form"], a["condition"]): a["answers"] for a in read_answers(study / "study.sqlite")
+    }
     assert stored[("consent", "")] == {"agree": True}
-    assert stored[("demographics", "")] == {"age_group": "25-34", "robot_experience": "A few times",
-                                            "gender": "Prefer to self-describe",
-                                            "gender_text": "agender"}
+    assert stored[("demographics", "")] == {
+        "age_group": "25-34",
+        "robot_experience": "A few times",
+        "gender": "Prefer to self-describe",
+        "gender_text": "agender",
+    }
     assert stored[("questionnaire", "Hand-crafted")] == chosen
     assert stored[("open-ended", "")] == {"communication": "It asked once."}
 
@@ -332,8 +401,9 @@ def test_a_reload_and_a_crash_with_both_pages_left_open(tmp_path):
     from selenium.webdriver.common.by import By
 
     study = tmp_path / "S"
-    proto = write_live(tmp_path, conditions=["greedy"], training=True, training_condition="greedy",
-                       max_steps=40)
+    proto = write_live(
+        tmp_path, conditions=["greedy"], training=True, training_condition="greedy", max_steps=40
+    )
     port = free_port()
     s = SessionProcess(proto, study, env=env(), port=port)
     d = e = None
@@ -353,41 +423,70 @@ def test_a_reload_and_a_crash_with_both_pages_left_open(tmp_path):
         wait_js(e, start, timeout=240, what="Start enabled")
         e.find_element(By.ID, "start").click()
         step = wait_js(d, "state && state.step >= 5 && state.step", timeout=30)
-        d.refresh()   # she reloads her page mid-trial
-        text = wait_js(d, "!document.getElementById('overlay').hidden && "
-                          "document.getElementById('overlay').textContent", timeout=15)
+        d.refresh()  # she reloads her page mid-trial
+        text = wait_js(
+            d,
+            "!document.getElementById('overlay').hidden && "
+            "document.getElementById('overlay').textContent",
+            timeout=15,
+        )
         assert text.startswith("Welcome back \u2014 the round goes on in ")
         d.save_screenshot(str(tmp_path / "participant-after-reload.png"))
-        wait_js(d, f"state && state.step > {step} + 2 && document.getElementById('overlay').hidden",
-                timeout=10, what="the round goes on after the reload")
+        wait_js(
+            d,
+            f"state && state.step > {step} + 2 && document.getElementById('overlay').hidden",
+            timeout=10,
+            what="the round goes on after the reload",
+        )
         play(d, until=lambda: d.find_element(By.ID, "wait").is_displayed())
         wait_js(e, start, timeout=20, what="Start for trial 2")
         e.find_element(By.ID, "start").click()
         # trial 2's own steps (until its countdown, `state` is still trial 1's last)
-        wait_js(d, "phase.phase === 'trial' && phase.round === 2 && state && state.step >= 4",
-                timeout=30)
-        time.sleep(0.6)   # a flush of the partial log
-        s.kill()          # the crash
-        wait_js(d, "document.getElementById('overlay').textContent.includes('Connection lost')",
-                timeout=10)
+        wait_js(
+            d,
+            "phase.phase === 'trial' && phase.round === 2 && state && state.step >= 4",
+            timeout=30,
+        )
+        time.sleep(0.6)  # a flush of the partial log
+        s.kill()  # the crash
+        wait_js(
+            d,
+            "document.getElementById('overlay').textContent.includes('Connection lost')",
+            timeout=10,
+        )
 
-        s = SessionProcess(proto, study, env=env(), port=port)   # the same command again
+        s = SessionProcess(proto, study, env=env(), port=port)  # the same command again
         assert s.urls() == (p_url, e_url)
-        wait_js(d, "document.getElementById('wait-title').textContent === 'Welcome back' && "
-                   "!document.getElementById('wait').hidden", timeout=30,
-                what="her page, reconnected by itself, says welcome back")
+        wait_js(
+            d,
+            "document.getElementById('wait-title').textContent === 'Welcome back' && "
+            "!document.getElementById('wait').hidden",
+            timeout=30,
+            what="her page, reconnected by itself, says welcome back",
+        )
         assert d.find_element(By.ID, "wait-text").text.startswith(
-            "Round 2 was interrupted. It starts again from its beginning")
+            "Round 2 was interrupted. It starts again from its beginning"
+        )
         d.save_screenshot(str(tmp_path / "participant-after-restart.png"))
-        notice = wait_js(e, "document.querySelector('#notices .notice') && "
-                            "document.querySelector('#notices .notice').textContent", timeout=30)
-        assert notice.startswith("Trial 2 (greedy, repetition 1) was interrupted when the "
-                                 "session stopped; its partial log (")
+        notice = wait_js(
+            e,
+            "document.querySelector('#notices .notice') && "
+            "document.querySelector('#notices .notice').textContent",
+            timeout=30,
+        )
+        assert notice.startswith(
+            "Trial 2 (greedy, repetition 1) was interrupted when the "
+            "session stopped; its partial log ("
+        )
         assert "is kept as logs/P01/.partial/02-greedy-r1.1.mcap" in notice
         # read in one go: each status re-draws the table (its old rows go stale)
-        rows = e.execute_script("return [...document.querySelectorAll('#results tr')]"
-                                ".map((r) => r.innerText.replace(/\\s+/g, ' ').trim())")[1:]
-        assert len(rows) == 1 and rows[0].startswith("1 training no (step limit) 40 ")  # from the first run
+        rows = e.execute_script(
+            "return [...document.querySelectorAll('#results tr')]"
+            ".map((r) => r.innerText.replace(/\\s+/g, ' ').trim())"
+        )[1:]
+        assert len(rows) == 1 and rows[0].startswith(
+            "1 training no (step limit) 40 "
+        )  # from the first run
         e.save_screenshot(str(tmp_path / "experimenter-after-restart.png"))
         wait_js(e, start, timeout=240, what="Start after the restart")
         e.find_element(By.ID, "start").click()
@@ -414,6 +513,7 @@ def test_a_reload_and_a_crash_with_both_pages_left_open(tmp_path):
 
 # --- the server's safety ----------------------------------------------------------------------
 
+
 def test_token_required_and_one_participant(tmp_path):
     from websockets.exceptions import InvalidStatus
 
@@ -424,8 +524,13 @@ def test_token_required_and_one_participant(tmp_path):
         assert p_url.startswith("http://127.0.0.1:")  # this machine only, by default
         base = p_url.split("?")[0].rstrip("/")
         token = p_url.split("token=")[1]
-        for url in (base + "/", base + "/?token=wrong", base + "/experimenter?token=" + token,
-                    base + "/static/participant.js", base + "/static/nope.js?token=x"):
+        for url in (
+            base + "/",
+            base + "/?token=wrong",
+            base + "/experimenter?token=" + token,
+            base + "/static/participant.js",
+            base + "/static/nope.js?token=x",
+        ):
             with pytest.raises(urllib.error.HTTPError) as err:
                 urllib.request.urlopen(url, timeout=10)
             assert err.value.code == 403, url
@@ -447,9 +552,15 @@ def test_token_required_and_one_participant(tmp_path):
         first.send(json.dumps({"type": "form", "form": "consent", "answers": {"agree": True}}))
         recv_until(first, lambda m: m.get("phase") == "demographics")  # the first one still works
         # the form refuses what the protocol does not ask for (no name is ever stored)
-        first.send(json.dumps({"type": "form", "form": "demographics",
-                               "answers": {"age_group": "25-34", "robot_experience": "Never",
-                                           "name": "Ada"}}))
+        first.send(
+            json.dumps(
+                {
+                    "type": "form",
+                    "form": "demographics",
+                    "answers": {"age_group": "25-34", "robot_experience": "Never", "name": "Ada"},
+                }
+            )
+        )
         err_msg = recv_until(first, lambda m: m["type"] in ("form_ok", "form_error"))
         assert err_msg["type"] == "form_error" and "unknown field(s) name" in err_msg["error"]
         # a reload: the new page's socket comes before the old one's close; it is hers, not
@@ -471,8 +582,12 @@ def test_hri2020_live_is_hri2020_with_the_wall_clock_budget():
 
     live, sim = load_protocol("hri2020-live").settings, load_protocol("hri2020").settings
     assert live.planner.budget.time_s == 0.3 and sim.planner.budget.trials is not None
-    same = lambda s: s.model_dump(exclude={"study": {"name", "description"},  # noqa: E731
-                                           "planner": {"budget"}, "live": True})
+
+    def same(s):
+        return s.model_dump(
+            exclude={"study": {"name", "description"}, "planner": {"budget"}, "live": True}
+        )
+
     assert same(live) == same(sim)
     check_live_protocol(load_protocol("hri2020-live"))
 
@@ -482,13 +597,27 @@ def test_browser_session_refuses_an_effort_budget(tmp_path, capsys):
 
     f = tmp_path / "p.toml"
     f.write_text(live_text().replace("time_s = 0.3", "trials = 3"))
-    assert cli.main(["session", str(f), "--study", str(tmp_path / "S"), "--participant", "P01",
-                     "--human", "browser"]) == 2
+    assert (
+        cli.main(
+            [
+                "session",
+                str(f),
+                "--study",
+                str(tmp_path / "S"),
+                "--participant",
+                "P01",
+                "--human",
+                "browser",
+            ]
+        )
+        == 2
+    )
     assert "field planner.budget" in capsys.readouterr().err
     assert not (tmp_path / "S").exists()
 
 
 # --- killed, restarted; paused on disconnect ---------------------------------------------------
+
 
 def test_killed_server_resumes_at_the_right_trial_at_the_same_addresses(tmp_path):
     """Three trials; the server is killed (SIGKILL) while the second runs. The same command
@@ -498,9 +627,15 @@ def test_killed_server_resumes_at_the_right_trial_at_the_same_addresses(tmp_path
     log went, and it reruns from its start; the first trial is still among the finished ones."""
     study = tmp_path / "S"
     # the placeholder greedy robot: no planner to warm up, the session's flow is what is tested
-    proto = write_live(tmp_path, conditions=["greedy"], training=True, training_condition="greedy",
-                       repetitions=2, max_steps=12)
-    port = free_port()   # a restart listens where the pages left open look for it
+    proto = write_live(
+        tmp_path,
+        conditions=["greedy"],
+        training=True,
+        training_condition="greedy",
+        repetitions=2,
+        max_steps=12,
+    )
+    port = free_port()  # a restart listens where the pages left open look for it
     s = SessionProcess(proto, study, env=env(), port=port)
     try:
         p_url, ws, ex = start_first_trial(s)
@@ -524,14 +659,18 @@ def test_killed_server_resumes_at_the_right_trial_at_the_same_addresses(tmp_path
 
     s = SessionProcess(proto, study, env=env(), port=port)
     try:
-        assert s.urls() == (p_url, e_url)   # the pages left open find the session again
+        assert s.urls() == (p_url, e_url)  # the pages left open find the session again
         ws = participant_socket(p_url)
         # no consent or demographics again: straight to the interrupted trial, said so
         msg = recv_until(ws, lambda m: m["type"] == "phase" and m["phase"] != "starting")
         assert msg["phase"] == "wait" and msg["round"] == 2 and msg["interrupted"] is True
         said = s.wait_for(r"trial 2/3 \(greedy, repetition 1\) was interrupted[^\n]*").group(0)
-        assert ("its partial log (" in said and "steps) is kept as logs/P01/.partial/"
-                "02-greedy-r1.1.mcap; it starts again from its beginning" in said)
+        assert (
+            "its partial log (" in said
+            and "steps) is kept as logs/P01/.partial/"
+            "02-greedy-r1.1.mcap; it starts again from its beginning"
+            in said
+        )
         ex = Experimenter(e_url)
         ex.wait_until(lambda x: x.status.get("planner_ready"), timeout=240)
         assert [n for n in ex.status["notices"] if "Trial 2 (greedy, repetition 1) was interrupted"]
@@ -613,8 +752,14 @@ def test_disconnect_pauses_the_trial_and_reconnect_continues(tmp_path):
 
     log = read_trial(partial[0], verify=False)
     kinds = [(e["kind"], e.get("reason")) for e in log.events]
-    assert kinds == [("page_lost", None), ("pause", "page"), ("page_back", None),
-                     ("resume", None), ("pause", "experimenter"), ("resume", None)], kinds
+    assert kinds == [
+        ("page_lost", None),
+        ("pause", "page"),
+        ("page_back", None),
+        ("resume", None),
+        ("pause", "experimenter"),
+        ("resume", None),
+    ], kinds
     lost, page_pause, back, page_resume, ex_pause, ex_resume = log.events
     assert page_pause["step"] == held and lost["wall_s"] <= page_pause["wall_s"] + 0.35
     # away 2.3 s and more, then the 2 s the page gets to find its keys
@@ -622,7 +767,7 @@ def test_disconnect_pauses_the_trial_and_reconnect_continues(tmp_path):
     # it takes hold at the next step (within 0.3 s of the command) and lasts until Resume
     assert 0.6 <= ex_resume["paused_s"] < 2.0 and ex_pause["step"] > held
     walls = [r["wall"] for r in log.records]
-    assert walls[held]["period_s"] >= page_resume["paused_s"]   # the step it stood still in
+    assert walls[held]["period_s"] >= page_resume["paused_s"]  # the step it stood still in
     assert all(e["t_s"] == pytest.approx(e["step"] * 0.3) for e in log.events)
 
 
@@ -632,19 +777,29 @@ def test_the_experimenter_is_told_of_each_trial_on_one_connection(tmp_path):
     until a reload), a running trial is `running` in the schedule, and the end of the session is
     said (`done`)."""
     study = tmp_path / "S"
-    s = SessionProcess(write_live(tmp_path, conditions=["greedy"], repetitions=2, max_steps=10),
-                       study, env=env())
+    s = SessionProcess(
+        write_live(tmp_path, conditions=["greedy"], repetitions=2, max_steps=10), study, env=env()
+    )
     try:
         p_url, ws, ex = start_first_trial(s)
         for trial in (1, 2):
             if trial == 2:
-                ex.wait_until(lambda x: x.status.get("trial") == 2 and x.status["phase"] == "trial"
-                              and not x.status["started"] and not x.status["running"], timeout=30)
+                ex.wait_until(
+                    lambda x: (
+                        x.status.get("trial") == 2
+                        and x.status["phase"] == "trial"
+                        and not x.status["started"]
+                        and not x.status["running"]
+                    ),
+                    timeout=30,
+                )
                 ex.command("start")
-            ex.wait_until(lambda x, t=trial: x.status["schedule"][t - 1]["status"] == "running",
-                          timeout=30)
-            ex.wait_until(lambda x, t=trial: x.status["schedule"][t - 1]["status"] == "completed",
-                          timeout=60)
+            ex.wait_until(
+                lambda x, t=trial: x.status["schedule"][t - 1]["status"] == "running", timeout=30
+            )
+            ex.wait_until(
+                lambda x, t=trial: x.status["schedule"][t - 1]["status"] == "completed", timeout=60
+            )
         assert [r["position"] for r in ex.status["results"]] == [1, 2]
         recv_until(ws, lambda m: m.get("phase") == "questionnaire")
         answers = {item.id: 4 for item in QuestionnaireSection().items}
@@ -661,16 +816,19 @@ def test_waiting_for_start_sleeps_and_a_loopback_address_is_not_called_reachable
     """While the experimenter has not pressed Start (the planner ready), the session's main
     process sleeps: it used 40-67 % of a core polling. And 127.0.0.2 is this machine too."""
     study = tmp_path / "S"
-    s = SessionProcess(write_live(tmp_path, conditions=["greedy"]), study, env=env(),
-                       extra=("--host", "127.0.0.2"))
+    s = SessionProcess(
+        write_live(tmp_path, conditions=["greedy"]), study, env=env(), extra=("--host", "127.0.0.2")
+    )
     try:
         p_url, e_url = s.urls()
         assert p_url.startswith("http://127.0.0.2:")
         ws = participant_socket(p_url)
         answer_forms(ws, "consent", "demographics")
         ex = Experimenter(e_url)
-        ex.wait_until(lambda x: x.status.get("planner_ready") and x.status.get("phase") == "trial",
-                      timeout=240)
+        ex.wait_until(
+            lambda x: x.status.get("planner_ready") and x.status.get("phase") == "trial",
+            timeout=240,
+        )
         s.wait_for(r"press Start")
         time.sleep(1.0)
         c0, t0 = s.cpu_s(), time.monotonic()
@@ -703,44 +861,61 @@ def test_ctrl_c_says_what_was_kept_and_how_to_go_on(tmp_path):
     assert code == 130, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
     last = err.strip().splitlines()[-1]
-    assert last.startswith("commplan-study session: stopped; trial 1 (greedy, repetition 1) "
-                           "was running: its partial log is kept as logs/P01/.partial/"
-                           "01-greedy-r1.1.mcap, and it starts again from its beginning; every "
-                           "finished trial and stored form is kept; the same command continues "
-                           f"the session: commplan-study session {proto} --study {study} "
-                           "--participant P01 --human browser --port 0"), last
-    assert read_trial(study / "logs" / "P01" / ".partial" / "01-greedy-r1.1.mcap",
-                      verify=False).records
+    assert last.startswith(
+        "commplan-study session: stopped; trial 1 (greedy, repetition 1) "
+        "was running: its partial log is kept as logs/P01/.partial/"
+        "01-greedy-r1.1.mcap, and it starts again from its beginning; every "
+        "finished trial and stored form is kept; the same command continues "
+        f"the session: commplan-study session {proto} --study {study} "
+        "--participant P01 --human browser --port 0"
+    ), last
+    assert read_trial(
+        study / "logs" / "P01" / ".partial" / "01-greedy-r1.1.mcap", verify=False
+    ).records
     assert [r["status"] for r in manifest_rows(study)] == ["planned"]
 
 
-@pytest.mark.parametrize("args, flag, expected", [
-    (["--host", "999.1.2.3"], "--host 999.1.2.3", "not an address or host name"),
-    (["--host", "192.0.2.1"], "--host 192.0.2.1", "not an address of this machine"),
-    (["--participant", "P09"], "--participant P09", "a new study of quick plans P01..P01"),
-    (["--port", "{busy}"], "--port {busy}", "cannot listen on it at 127.0.0.1"),
-])
+@pytest.mark.parametrize(
+    "args, flag, expected",
+    [
+        (["--host", "999.1.2.3"], "--host 999.1.2.3", "not an address or host name"),
+        (["--host", "192.0.2.1"], "--host 192.0.2.1", "not an address of this machine"),
+        (["--participant", "P09"], "--participant P09", "a new study of quick plans P01..P01"),
+        (["--port", "{busy}"], "--port {busy}", "cannot listen on it at 127.0.0.1"),
+    ],
+)
 def test_a_failed_start_names_its_flag_and_makes_no_study(tmp_path, capsys, args, flag, expected):
     import socket
 
     from commplan_study import cli
 
-    with socket.socket() as busy:   # a port something else listens on
+    with socket.socket() as busy:  # a port something else listens on
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         port = str(busy.getsockname()[1])
         args = [a.replace("{busy}", port) for a in args]
-        argv = ["session", str(write_live(tmp_path)), "--study", str(tmp_path / "S"),
-                "--participant", "P01", "--human", "browser", "--port", "0"]
+        argv = [
+            "session",
+            str(write_live(tmp_path)),
+            "--study",
+            str(tmp_path / "S"),
+            "--participant",
+            "P01",
+            "--human",
+            "browser",
+            "--port",
+            "0",
+        ]
         for k in range(0, len(args), 2):
             if args[k] in argv:
                 argv[argv.index(args[k]) + 1] = args[k + 1]
             else:
-                argv += args[k:k + 2]
+                argv += args[k : k + 2]
         assert cli.main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(
-        f"commplan-study session: error: {flag.replace('{busy}', port)}: {expected}"), err
+        f"commplan-study session: error: {flag.replace('{busy}', port)}: {expected}"
+    ), err
     assert not (tmp_path / "S").exists()
 
 
@@ -762,7 +937,7 @@ def test_the_session_keeps_its_tokens_private_in_the_study(tmp_path):
     assert len(set(first)) == 2 and all(len(t) == 24 for t in first)
     path = tmp_path / ".session-tokens" / "P01.json"
     assert path.stat().st_mode & 0o777 == 0o600
-    path.chmod(0o644)   # loosened by someone: tightened again when read
+    path.chmod(0o644)  # loosened by someone: tightened again when read
     session_tokens(tmp_path, "P01")
     assert path.stat().st_mode & 0o777 == 0o600
     path.write_text("{}")
@@ -778,14 +953,22 @@ def test_the_robot_names_the_boards_labels_and_which_sandwich_is_next(task):
     assert page_text("command-sandwich-L2") == "Please make the next sandwich at location 2 (L2)."
     assert page_text("ask-where") == "Where are you going?"
     kitchen = {"human_stage": "need-ingredients", "sandwiches_done": 1}
-    assert command_note("command-sandwich-L1", kitchen) == \
-        "That is sandwich 2 of 4: the next one you cook."
-    assert command_note("command-sandwich-L1", {**kitchen, "human_stage": "have-ingredients"}) == \
-        "That is sandwich 2 of 4: the one whose ingredients you are carrying."
-    assert command_note("command-sandwich-L2", {**kitchen, "human_stage": "cooked-at-L1"}) == \
-        "That is sandwich 3 of 4: the next one you cook."
-    assert command_note("command-sandwich-L2", {"human_stage": "cooked-at-L2",
-                                                "sandwiches_done": 3}) is None
+    assert (
+        command_note("command-sandwich-L1", kitchen)
+        == "That is sandwich 2 of 4: the next one you cook."
+    )
+    assert (
+        command_note("command-sandwich-L1", {**kitchen, "human_stage": "have-ingredients"})
+        == "That is sandwich 2 of 4: the one whose ingredients you are carrying."
+    )
+    assert (
+        command_note("command-sandwich-L2", {**kitchen, "human_stage": "cooked-at-L1"})
+        == "That is sandwich 3 of 4: the next one you cook."
+    )
+    assert (
+        command_note("command-sandwich-L2", {"human_stage": "cooked-at-L2", "sandwiches_done": 3})
+        is None
+    )
     assert command_note("inform-L3", kitchen) is None
     from commplan_study.web.server import is_loopback
 
@@ -794,6 +977,7 @@ def test_the_robot_names_the_boards_labels_and_which_sandwich_is_next(task):
 
 
 # --- the parts on their own -------------------------------------------------------------------
+
 
 class _Live:
     collect_steps, cook_steps, wrap_steps = 3, 2, 2
@@ -815,7 +999,7 @@ def test_an_activity_takes_held_steps_and_holds_her_hand(task):
     assert h.act(s, 0, comm.NO_MESSAGE) == (wait, comm.NO_UTTERANCE)
     assert h.work == {"landmark": "L5", "activity": "collect", "held": 1, "needed": 3}
     ch.key("work", False)
-    ch.key("left", True)   # she tries to leave before the ingredients are collected
+    ch.key("left", True)  # she tries to leave before the ingredients are collected
     assert h.act(s, 0, comm.NO_MESSAGE)[0] == wait and h.work["held"] == 1
     ch.key("left", False)
     ch.key("work", True)
@@ -824,7 +1008,9 @@ def test_an_activity_takes_held_steps_and_holds_her_hand(task):
     assert h.work is None  # three steps of work: done
     ch.key("work", False)
     ch.key("left", True)
-    s_have = int(task.sample_next(np.array([s]), np.array([wait]), np.array([0]), np.array([1.0]))[0])
+    s_have = int(
+        task.sample_next(np.array([s]), np.array([wait]), np.array([0]), np.array([1.0]))[0]
+    )
     assert h.act(s_have, 0, comm.NO_MESSAGE)[0] == left  # now she moves
     # a tap counts even when released before the step ends; the utterance is the latest key
     ch.key("left", False)
@@ -845,17 +1031,28 @@ def test_the_experimenters_abort_ends_the_step(task):
 
 
 def test_session_phases_follow_the_paper():
-    proto = parse_protocol(live_text(conditions=["Silent", "CommPlan"], repetitions=2,
-                                     training=True).encode())
+    proto = parse_protocol(
+        live_text(conditions=["Silent", "CommPlan"], repetitions=2, training=True).encode()
+    )
     from commplan_study.design.schedule import make_schedule
 
     session = make_schedule(proto.study, 1)[0]
-    kinds = [(p.kind, p.trial.condition if p.trial else p.condition) for p in session_phases(session)]
+    kinds = [
+        (p.kind, p.trial.condition if p.trial else p.condition) for p in session_phases(session)
+    ]
     first, second = session[1].condition, session[3].condition
-    assert kinds == [("consent", ""), ("demographics", ""), ("trial", "Silent"),
-                     ("trial", first), ("trial", first), ("questionnaire", first),
-                     ("trial", second), ("trial", second), ("questionnaire", second),
-                     ("open-ended", "")]
+    assert kinds == [
+        ("consent", ""),
+        ("demographics", ""),
+        ("trial", "Silent"),
+        ("trial", first),
+        ("trial", first),
+        ("questionnaire", first),
+        ("trial", second),
+        ("trial", second),
+        ("questionnaire", second),
+        ("open-ended", ""),
+    ]
     check_live_protocol(proto)
     with pytest.raises(BadInput, match="Oracle"):
         check_live_protocol(parse_protocol(live_text(conditions=["Oracle"]).encode()))
@@ -865,10 +1062,12 @@ def test_answers_are_checked_against_the_protocol(tmp_path):
     q = QuestionnaireSection()
     good = {i.id: 4 for i in q.items}
     assert validate(q, "questionnaire", good) == good
-    for bad, match in (({**good, "fluency_1": 8}, "integer 1..7"),
-                       ({**good, "fluency_1": True}, "integer 1..7"),
-                       ({k: v for k, v in good.items() if k != "trust_2"}, "'trust_2' is required"),
-                       ({**good, "email": "a@b"}, "unknown field")):
+    for bad, match in (
+        ({**good, "fluency_1": 8}, "integer 1..7"),
+        ({**good, "fluency_1": True}, "integer 1..7"),
+        ({k: v for k, v in good.items() if k != "trust_2"}, "'trust_2' is required"),
+        ({**good, "email": "a@b"}, "unknown field"),
+    ):
         with pytest.raises(BadInput, match=match):
             validate(q, "questionnaire", bad)
     with pytest.raises(BadInput, match="expected one of"):
@@ -879,7 +1078,9 @@ def test_answers_are_checked_against_the_protocol(tmp_path):
     base = {"age_group": "25-34", "robot_experience": "Never"}
     described = {**base, "gender": "Prefer to self-describe", "gender_text": "agender"}
     assert validate(q, "demographics", described) == described
-    with pytest.raises(BadInput, match="'gender_text' goes with 'gender' = 'Prefer to self-describe'"):
+    with pytest.raises(
+        BadInput, match="'gender_text' goes with 'gender' = 'Prefer to self-describe'"
+    ):
         validate(q, "demographics", {**base, "gender": "Woman", "gender_text": "agender"})
     with pytest.raises(BadInput, match="at most 200 characters"):
         validate(q, "demographics", {**described, "gender_text": "x" * 201})
@@ -892,8 +1093,9 @@ def test_answers_are_checked_against_the_protocol(tmp_path):
     assert not store.store("P01", "questionnaire", "CommPlan", {**good, "trust_1": 1})
     store.close()
     rows = read_answers(tmp_path / "study.sqlite")
-    assert rows == [{"participant": "P01", "form": "questionnaire", "condition": "CommPlan",
-                     "answers": good}]
+    assert rows == [
+        {"participant": "P01", "form": "questionnaire", "condition": "CommPlan", "answers": good}
+    ]
     scores, items = scale_scores(q, rows)
     # reverse items scored 8 - 4 = 4: every scale 4
     assert scores.drop(columns=["participant", "condition"]).to_numpy().tolist() == [[4.0] * 4]
@@ -911,7 +1113,7 @@ def test_a_late_decision_is_dropped_and_counted():
     from planner.kitchen.policies import Observation
 
     proto = parse_protocol(live_text(conditions=["greedy"]).encode())
-    task = models.default_task(proto.task_params())   # the protocol's arm, as the process's
+    task = models.default_task(proto.task_params())  # the protocol's arm, as the process's
     p = PlannerProcess(proto, ["greedy"])
     try:
         assert p.wait_ready(120)
@@ -946,8 +1148,10 @@ def test_a_planner_whose_session_was_killed_ends_quietly(task):
     class PipeOfADeadSession:
         def __init__(self):
             obs = Observation(step=0, state=task.start, comm_state=0)
-            self.inbox = [("reset", "greedy", obs, np.random.default_rng(0)),
-                          ("act", 0, obs, time.monotonic() + 60)]
+            self.inbox = [
+                ("reset", "greedy", obs, np.random.default_rng(0)),
+                ("act", 0, obs, time.monotonic() + 60),
+            ]
             self.sent = []
 
         def recv(self):
@@ -967,9 +1171,9 @@ def test_a_planner_whose_session_was_killed_ends_quietly(task):
     pipe = PipeOfADeadSession()
     previous = signal.getsignal(signal.SIGINT)
     try:
-        _serve(pipe, proto.raw, "live.toml", ["greedy"])   # returns: no exception escapes
+        _serve(pipe, proto.raw, "live.toml", ["greedy"])  # returns: no exception escapes
     finally:
-        signal.signal(signal.SIGINT, previous)   # _serve ignores Ctrl-C, as its process should
+        signal.signal(signal.SIGINT, previous)  # _serve ignores Ctrl-C, as its process should
     assert pipe.sent == [("ready", None)] and pipe.inbox == []
 
 

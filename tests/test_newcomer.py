@@ -33,14 +33,18 @@ def test_every_protocol_argument_names_every_built_in_protocol():
             if a.dest == "protocol" and a.help and name not in ("demo",):
                 seen.append(name)
                 assert all(b in a.help for b in BUILTIN), (name, a.help)
-    assert {"trial", "run", "schedule", "sweep", "prereg", "replicate", "bench planner"} <= set(seen)
+    assert {"trial", "run", "schedule", "sweep", "prereg", "replicate", "bench planner"} <= set(
+        seen
+    )
 
 
 def test_bench_help_is_per_benchmark():
     """`bench --help` listed the flags of three benchmarks as one."""
     subs = dict(_subparsers(build_parser()))
-    flags = {name: {o for a in subs[f"bench {name}"]._actions for o in a.option_strings}
-             for name in ("planner", "study", "solver")}
+    flags = {
+        name: {o for a in subs[f"bench {name}"]._actions for o in a.option_strings}
+        for name in ("planner", "study", "solver")
+    }
     assert "--runs-tag" in flags["solver"] and "--runs-tag" not in flags["planner"]
     assert "--pomdp-py-trials" in flags["planner"] and "--pomdp-py-trials" not in flags["solver"]
     assert flags["study"] == {"-h", "--help", "--protocol", "--json"}
@@ -57,7 +61,8 @@ def talking_log(tmp_path_factory, task, comm_model):
 
 
 def test_replay_save_refuses_to_overwrite_and_an_unwritable_place_is_one_line(
-        talking_log, tmp_path, capsys, monkeypatch):
+    talking_log, tmp_path, capsys, monkeypatch
+):
     existing = tmp_path / "x.rrd"
     existing.write_bytes(b"kept")
     assert main(["replay", str(talking_log), "--save", str(existing)]) == 2
@@ -81,7 +86,7 @@ def test_inspect_rounds_its_lines_and_shows_the_dialogue(talking_log, capsys):
     assert main(["inspect", str(talking_log), "--dialogue"]) == 0
     out = capsys.readouterr().out
     reward = re.search(r"shared_reward: (\S+)", out).group(1)
-    assert reward == f"{log.summary['shared_reward']:.2f}"   # not -275.87298334620743
+    assert reward == f"{log.summary['shared_reward']:.2f}"  # not -275.87298334620743
     said = [line for line in out.splitlines() if line.startswith("  step ")]
     assert len(said) == len(log.utterances) > 0
     first = log.utterances[0]
@@ -91,7 +96,7 @@ def test_inspect_rounds_its_lines_and_shows_the_dialogue(talking_log, capsys):
     assert main(["inspect", str(talking_log), "--dialogue", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert [d["message"] for d in doc["dialogue"]] == [u["message"] for u in log.utterances]
-    assert doc["summary"]["shared_reward"] == log.summary["shared_reward"]   # full precision
+    assert doc["summary"]["shared_reward"] == log.summary["shared_reward"]  # full precision
 
 
 def test_a_missing_model_file_names_the_protocol_the_field_and_the_resolved_path(tmp_path, capsys):
@@ -102,20 +107,24 @@ def test_a_missing_model_file_names_the_protocol_the_field_and_the_resolved_path
     proto.write_text(text)
     assert main(["run", str(proto), "--out", str(tmp_path / "S")]) == 2
     err = capsys.readouterr().err
-    assert f"{proto}: field human_model.model: no such model file {tmp_path / 'models' / 'none.npz'}" in err
+    assert (
+        f"{proto}: field human_model.model: no such model file {tmp_path / 'models' / 'none.npz'}"
+        in err
+    )
     assert not (tmp_path / "S").exists()
 
 
 def test_the_williams_warning_counts_right_and_is_said_when_the_design_is_made(tmp_path, capsys):
-    said = balance_warning(type("S", (), {"counterbalancing": "williams",
-                                          "conditions": ["a", "b", "c"]})(), 7)
+    said = balance_warning(
+        type("S", (), {"counterbalancing": "williams", "conditions": ["a", "b", "c"]})(), 7
+    )
     assert "1 order has 2 participants and 5 orders have 1 participant;" in said
     proto = tmp_path / "p.toml"
     proto.write_text(tiny_text(participants=3, repetitions=1))
     out = tmp_path / "S"
     assert main(["run", str(proto), "--out", str(out), "--workers", "1"]) == 0
     assert "warning: 3 participants do not fill" in capsys.readouterr().err
-    assert main(["run", str(proto), "--out", str(out), "--workers", "1"]) == 0   # resumed
+    assert main(["run", str(proto), "--out", str(out), "--workers", "1"]) == 0  # resumed
     assert "do not fill" not in capsys.readouterr().err
 
 
@@ -138,5 +147,5 @@ def test_the_wrote_line_is_wrapped_to_columns(tmp_path, capsys, monkeypatch):
     assert main(["analyze", str(csv), "--no-order-check"]) == 0
     err = capsys.readouterr().err.splitlines()
     wrote = [i for i, line in enumerate(err) if line.startswith("wrote ")]
-    assert wrote and all(len(line) <= 80 for line in err[wrote[0]:]), err
-    assert "table1.tex" in " ".join(err[wrote[0]:])
+    assert wrote and all(len(line) <= 80 for line in err[wrote[0] :]), err
+    assert "table1.tex" in " ".join(err[wrote[0] :])

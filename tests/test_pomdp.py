@@ -67,8 +67,11 @@ def test_compiled_step_agrees_with_the_trial_loops_models(task, comm_model, huma
             f = int(human_model.features(np.array([s[k]]), np.array([heard]))[0])
             a_h = _draw(human_model.pi_H[f, x[k]], u[k, 0])
             x2 = _draw(human_model.T_X[f, x[k], a_h], u[k, 1])
-            s2 = int(task.sample_next(np.array([s[k]]), np.array([a_h]), np.array([a_r]),
-                                      np.array([u[k, 2]]))[0])
+            s2 = int(
+                task.sample_next(
+                    np.array([s[k]]), np.array([a_h]), np.array([a_r]), np.array([u[k, 2]])
+                )[0]
+            )
             fin = int(task.activity_finished(np.array([s[k]]), np.array([s2]))[0])
             rc2, bonus = comm_model.step(s_rc[k], msg, fin, bool(task.cooked(s[k], s2)))
             r = task.reward[s[k], a_h, a_r] + comm_model.cost(s_rc[k], msg) + bonus
@@ -78,16 +81,23 @@ def test_compiled_step_agrees_with_the_trial_loops_models(task, comm_model, huma
             assert obs[k] == (s2 * 5 + a_h) * 6 + utter and term[k] == task.done[s2]
 
 
-def test_a_believed_listening_slowdown_prices_each_message_by_its_speech(task, comm_model,
-                                                                         human_model, pomdp):
+def test_a_believed_listening_slowdown_prices_each_message_by_its_speech(
+    task, comm_model, human_model, pomdp
+):
     """human_model.listen_slowdown b adds -b x speech steps to a message's reward in the model,
     and changes nothing else: same successors and observations, same reward for task actions."""
     slow = default_human_model(HumanModelParams(listen_slowdown=0.25))
     priced = KitchenPOMDP(task, comm_model, slow, discount=1.0)
     rng = np.random.default_rng(5)
     n = 200
-    states = np.stack([rng.choice(np.flatnonzero(~task.done), n),
-                       rng.integers(0, comm_model.n_states, n), rng.integers(0, 5, n)], axis=1)
+    states = np.stack(
+        [
+            rng.choice(np.flatnonzero(~task.done), n),
+            rng.integers(0, comm_model.n_states, n),
+            rng.integers(0, 5, n),
+        ],
+        axis=1,
+    )
     for action in range(pomdp.n_actions):
         u = rng.random((n, 4))
         a, b = pomdp.step(states, action, u), priced.step(states, action, u)
@@ -100,8 +110,9 @@ def test_a_believed_listening_slowdown_prices_each_message_by_its_speech(task, c
     assert comm.speech_steps(comm.INFORM_L3, 0.3) * 0.25 == 2.0
 
 
-def test_equations_3_and_4_are_distributions_and_the_sampler_follows_them(task, human_model, pomdp,
-                                                                           comm_model):
+def test_equations_3_and_4_are_distributions_and_the_sampler_follows_them(
+    task, human_model, pomdp, comm_model
+):
     rng = np.random.default_rng(2)
     for s in rng.choice(np.flatnonzero(~task.done), 5):
         x, a_r = int(rng.integers(0, 5)), int(rng.integers(0, 7))
@@ -120,7 +131,9 @@ def test_equations_3_and_4_are_distributions_and_the_sampler_follows_them(task, 
         states = np.tile([s, comm_model.initial, x], (n, 1))
         nxt, _, _, _ = pomdp.step(states, a_r, rng.random((n, 4)))
         for s2, p in t_ps.items():
-            assert np.mean(nxt[:, 0] == s2) == pytest.approx(p, abs=4 * np.sqrt(p * (1 - p) / n) + 1e-3)
+            assert np.mean(nxt[:, 0] == s2) == pytest.approx(
+                p, abs=4 * np.sqrt(p * (1 - p) / n) + 1e-3
+            )
         freq = np.bincount(nxt[:, 2], minlength=5) / n
         assert np.allclose(freq, t_px, atol=0.02)
 
@@ -129,8 +142,9 @@ def test_bounds_bracket_and_terminal_values(task, comm_model, pomdp):
     """Without any clamp, upper >= lower at every (s, intent, pending, x_H) of the tables."""
     b = pomdp._bounds
     ip = np.arange(b.lower.shape[1])
-    rc = comm_model.encode(comm.NO_MESSAGE, comm_model.t_cap, ip // comm.N_PENDING,
-                           ip % comm.N_PENDING)
+    rc = comm_model.encode(
+        comm.NO_MESSAGE, comm_model.t_cap, ip // comm.N_PENDING, ip % comm.N_PENDING
+    )
     s, r, x = np.meshgrid(np.arange(task.n_states), rc, np.arange(5), indexing="ij")
     states = np.stack([s.ravel(), r.ravel(), x.ravel()], axis=1)
     upper, lower = pomdp.upper_bound(states), pomdp.lower_bound(states)
@@ -153,8 +167,8 @@ def test_commitment_bonus_left_counts_open_activities(task, comm_model):
     left = commitment_bonus_left(task, comm_model)
     bonus = comm_model.params.commitment_bonus
     start = task.start
-    assert left[start, 0] == 0.0                      # no intent: every bonus needs an inform
-    assert np.all(left[start, 1:] == bonus)           # L3, L4 open; a refill is still needed
+    assert left[start, 0] == 0.0  # no intent: every bonus needs an inform
+    assert np.all(left[start, 1:] == bonus)  # L3, L4 open; a refill is still needed
     full = np.flatnonzero(task.cups_mask == 15)
     assert np.all(left[full] == 0.0)
     # the cup at L3 filled: an L3 intent has nothing left to earn
@@ -162,7 +176,7 @@ def test_commitment_bonus_left_counts_open_activities(task, comm_model):
     assert np.all(left[l3_filled, 1] == 0.0)
     richer = comm.CommModel(comm.CommParams(commitment_bonus=3.0, rho_a=1.0))
     left3 = commitment_bonus_left(task, richer)
-    assert left3[start, 0] == pytest.approx(3 * (3.0 - 1.0))   # L3, L4 and one refill
+    assert left3[start, 0] == pytest.approx(3 * (3.0 - 1.0))  # L3, L4 and one refill
 
 
 class Recorder:
@@ -189,6 +203,7 @@ def test_effort_budget_is_deterministic(task, comm_model):
         human = SimulatedHuman(task, DEFAULT_POPULATION.participant(0, 2), comm_model)
         run_trial(task, comm_model, rec, human, 11, max_steps=40)
         return rec.decisions
+
     assert actions() == actions()
 
 
@@ -215,16 +230,24 @@ def _said(hc, obs: Observation, a_r: int, *, carried_out: bool = True) -> int:
     """The rule's message for `obs`, then the step's outcome told to the policy: the decision was
     carried out, or (a live step that missed its deadline) the arm did a_r and said nothing."""
     msg = hc._rule(obs, a_r)
-    hc.update(Observation(obs.step + 1, obs.state, obs.comm_state, robot_action=a_r,
-                          message=msg if carried_out else comm.NO_MESSAGE))
+    hc.update(
+        Observation(
+            obs.step + 1,
+            obs.state,
+            obs.comm_state,
+            robot_action=a_r,
+            message=msg if carried_out else comm.NO_MESSAGE,
+        )
+    )
     return msg
 
 
 @pytest.mark.parametrize("once", [False, True])
 def test_hand_crafted_rules(task, comm_model, once):
     """The paper's four rules (once=False), and with the two extra limits switched on."""
-    hc = make_policy("Hand-crafted", task, comm_model,
-                     settings={**FAST, "ask_once": once, "inform_once": once})
+    hc = make_policy(
+        "Hand-crafted", task, comm_model, settings={**FAST, "ask_once": once, "inform_once": once}
+    )
     obs = Observation(5, task.start, comm_model.initial)
     hc.reset(obs, np.random.default_rng(0))
     hc.belief = np.full(5, 0.2)  # ambiguous: max Pr(x_H) < 0.35
@@ -236,26 +259,46 @@ def test_hand_crafted_rules(task, comm_model, once):
     for progress in (1, 4):
         later = int(np.flatnonzero((task.human_progress == progress) & (task.robot_pos == 0))[0])
         assert _said(hc, Observation(90, later, comm_model.initial), 0) == (
-            comm.NO_MESSAGE if once else comm.ASK)
+            comm.NO_MESSAGE if once else comm.ASK
+        )
     hc.reset(obs, np.random.default_rng(0))
     hc.belief = np.full(5, 0.2)
     assert _said(hc, Observation(90, later, comm_model.initial), 0) == comm.ASK
     hc.belief = np.eye(5)[0]  # she is going to L1, away from the pantry
-    away = int(np.flatnonzero((task.human_cell == task.landmark_cell["L2"]) & (task.robot_pos == 0)
-                              & (task.human_progress == 1))[0])
+    away = int(
+        np.flatnonzero(
+            (task.human_cell == task.landmark_cell["L2"])
+            & (task.robot_pos == 0)
+            & (task.human_progress == 1)
+        )[0]
+    )
     obs = Observation(5, away, comm_model.initial)
     assert _said(hc, obs, 3) == comm.INFORM_L3  # selected its next activity: the cup at L3
     assert _said(hc, obs, 3) == comm.NO_MESSAGE  # still the same activity: nothing new to say
-    assert _said(hc, obs, 5) == comm.INFORM_L6   # going to refill
-    refilled = int(np.flatnonzero((task.human_cell == task.landmark_cell["L2"]) & (task.robot_pos == 0)
-                                  & (task.human_progress == 1) & (task.pitcher != task.pitcher[away]))[0])
-    _said(hc, Observation(40, refilled, comm_model.initial), 3)  # back to the cup at L3 (once: silent)
+    assert _said(hc, obs, 5) == comm.INFORM_L6  # going to refill
+    refilled = int(
+        np.flatnonzero(
+            (task.human_cell == task.landmark_cell["L2"])
+            & (task.robot_pos == 0)
+            & (task.human_progress == 1)
+            & (task.pitcher != task.pitcher[away])
+        )[0]
+    )
+    _said(
+        hc, Observation(40, refilled, comm_model.initial), 3
+    )  # back to the cup at L3 (once: silent)
     # a second refill selected later: announced again by the paper's rule, not with inform_once
     assert _said(hc, Observation(40, refilled, comm_model.initial), 5) == (
-        comm.NO_MESSAGE if once else comm.INFORM_L6)
+        comm.NO_MESSAGE if once else comm.INFORM_L6
+    )
     # at the pantry, heading for L1 while the robot goes to the L1/L3 side: command L2
-    at_pantry = int(np.flatnonzero((task.human_cell == task.landmark_cell["L5"]) & (task.robot_pos == 0)
-                                   & (task.human_progress == 1))[0])
+    at_pantry = int(
+        np.flatnonzero(
+            (task.human_cell == task.landmark_cell["L5"])
+            & (task.robot_pos == 0)
+            & (task.human_progress == 1)
+        )[0]
+    )
     hc.reset(obs, np.random.default_rng(0))
     hc.belief = np.eye(5)[0]
     assert hc._rule(Observation(5, at_pantry, comm_model.initial), 3) == comm.COMMAND_L2
@@ -265,17 +308,23 @@ def test_hand_crafted_remembers_what_was_said_not_what_it_decided(task, comm_mod
     """A live step whose decision missed its deadline says nothing (web.planner_process): the
     once-a-trial ask and a new activity's inform are then still owed. CI's browser test once
     waited 50 steps for an ask the planner had 'made' in a dropped decision."""
-    hc = make_policy("Hand-crafted", task, comm_model,
-                     settings={**FAST, "ask_once": True, "inform_once": True})
+    hc = make_policy(
+        "Hand-crafted", task, comm_model, settings={**FAST, "ask_once": True, "inform_once": True}
+    )
     obs = Observation(5, task.start, comm_model.initial)
     hc.reset(obs, np.random.default_rng(0))
     hc.belief = np.full(5, 0.2)
-    assert _said(hc, obs, 0, carried_out=False) == comm.ASK   # decided, dropped
-    assert _said(hc, obs, 0) == comm.ASK                      # still owed; now said
-    assert _said(hc, obs, 0) == comm.NO_MESSAGE               # asked once
+    assert _said(hc, obs, 0, carried_out=False) == comm.ASK  # decided, dropped
+    assert _said(hc, obs, 0) == comm.ASK  # still owed; now said
+    assert _said(hc, obs, 0) == comm.NO_MESSAGE  # asked once
     hc.belief = np.eye(5)[0]
-    away = int(np.flatnonzero((task.human_cell == task.landmark_cell["L2"]) & (task.robot_pos == 0)
-                              & (task.human_progress == 1))[0])
+    away = int(
+        np.flatnonzero(
+            (task.human_cell == task.landmark_cell["L2"])
+            & (task.robot_pos == 0)
+            & (task.human_progress == 1)
+        )[0]
+    )
     obs = Observation(5, away, comm_model.initial)
     assert _said(hc, obs, 3, carried_out=False) == comm.INFORM_L3
     assert _said(hc, obs, 3) == comm.INFORM_L3
@@ -306,15 +355,21 @@ def test_messages_are_legal_only_about_what_is_still_to_do(task, comm_model, hum
     filled = [(task.cups_mask >> k) & 1 == 1 for k in range(4)]
     at = task.robot_at_landmark(np.arange(task.n_states))
     mid = task.legal_robot[:, POUR]  # the arm is at a target whose pour or refill is still to do
-    assert not legal[filled[2], comm.INFORM_L3].any() and legal[~filled[2] & ~mid, comm.INFORM_L3].all()
-    assert not legal[filled[3], comm.INFORM_L4].any() and legal[~filled[3] & ~mid, comm.INFORM_L4].all()
+    assert (
+        not legal[filled[2], comm.INFORM_L3].any()
+        and legal[~filled[2] & ~mid, comm.INFORM_L3].all()
+    )
+    assert (
+        not legal[filled[3], comm.INFORM_L4].any()
+        and legal[~filled[3] & ~mid, comm.INFORM_L4].all()
+    )
     # mid-pour at L2 it may say only what it is doing: "I am going to L3" would break itself
     pouring_l2 = mid & (at == 1) & ~filled[2] & ~filled[3]
     assert pouring_l2.any() and not legal[pouring_l2][:, [comm.INFORM_L3, comm.INFORM_L4]].any()
     pouring_l3 = mid & (at == 2)
     assert legal[pouring_l3, comm.INFORM_L3].all() and not legal[pouring_l3, comm.INFORM_L4].any()
     all_full = task.cups_mask == 15
-    assert not legal[all_full, comm.INFORM_L6].any()   # no refill once every cup is full
+    assert not legal[all_full, comm.INFORM_L6].any()  # no refill once every cup is full
     assert legal[task.start, comm.INFORM_L6] == (4 > task.pitcher[task.start])
     she_done = task.human_progress == task.human_progress.max()
     for m in (comm.COMMAND_L1, comm.COMMAND_L2, comm.ASK):
@@ -339,28 +394,38 @@ def test_simulated_person_keeps_her_pace_and_choices_across_conditions(task, com
     a.reset(np.random.default_rng(11))
     b.reset(np.random.default_rng(11))
     b._talk_rng.random(57)  # b has been asked and has answered many times: another stream
-    b.rng.random(101)       # and has walked differently
-    assert [a._draw_dwell(g) for g in ("L5", "L1", "L3", "L5", "L2")] == \
-           [b._draw_dwell(g) for g in ("L5", "L2", "L4", "L5", "L1")]
+    b.rng.random(101)  # and has walked differently
+    assert [a._draw_dwell(g) for g in ("L5", "L1", "L3", "L5", "L2")] == [
+        b._draw_dwell(g) for g in ("L5", "L2", "L4", "L5", "L1")
+    ]
     s = int(task.start)
     assert a._choose_station(s, 0, 0) == b._choose_station(s, 0, 0)
 
 
-def test_commplan_speaks_inside_the_interruption_interval_only_as_far_as_the_gain_pays(task,
-                                                                                       comm_model):
+def test_commplan_speaks_inside_the_interruption_interval_only_as_far_as_the_gain_pays(
+    task, comm_model
+):
     """The paper's video situation: the arm is at the L2 cup, she is at the pantry with her
     ingredients and may choose L2. "Make the next sandwich at L1" then pays outside the
     interruption interval (cost 1). Just after another message (t_RC = 0.3 s, cost 11.4) it no
     longer does; somewhere inside the interval, where the cost meets the gain, it pays for some
     seeds only; and the later in the interval (the cheaper), the more often it pays."""
     at_l2 = np.flatnonzero(
-        (task.human_cell == task.landmark_cell["L5"]) & (task.human_progress == 1)
-        & (task.robot_at_landmark(np.arange(task.n_states)) == 1) & (task.cups_mask == 0b0101)
-        & (task.pitcher == 2) & task.legal_robot[:, 6])
+        (task.human_cell == task.landmark_cell["L5"])
+        & (task.human_progress == 1)
+        & (task.robot_at_landmark(np.arange(task.n_states)) == 1)
+        & (task.cups_mask == 0b0101)
+        & (task.pitcher == 2)
+        & task.legal_robot[:, 6]
+    )
     assert at_l2.size == 1
     s = int(at_l2[0])
-    pol = make_policy("CommPlan", task, comm_model,
-                      settings={"budget": {"trials": 60}, "scenarios": 100, "depth": 20})
+    pol = make_policy(
+        "CommPlan",
+        task,
+        comm_model,
+        settings={"budget": {"trials": 60}, "scenarios": 100, "depth": 20},
+    )
     commands = {}
     for t in range(1, comm_model.t_cap + 1):
         s_rc = int(comm_model.encode(comm.ASK if t < comm_model.t_cap else -1, t, 0, 0))
@@ -368,13 +433,13 @@ def test_commplan_speaks_inside_the_interruption_interval_only_as_far_as_the_gai
         for seed in range(8):
             obs = Observation(3, s, s_rc)
             pol.reset(obs, np.random.default_rng(seed))
-            pol.belief = np.eye(5)[4] * 0.96 + 0.01   # she is still at the pantry
+            pol.belief = np.eye(5)[4] * 0.96 + 0.01  # she is still at the pantry
             said.append(pol.act(obs).message)
         commands[t] = sum(m == comm.COMMAND_L1 for m in said)
         assert set(said) <= {comm.NO_MESSAGE, comm.COMMAND_L1}
     print("command L1 in 8 seeds, by steps since the last message:", commands)
-    assert commands[comm_model.t_cap] >= 5          # outside the interval: it pays
-    assert commands[1] == 0                          # at cost 11.4: it does not
+    assert commands[comm_model.t_cap] >= 5  # outside the interval: it pays
+    assert commands[1] == 0  # at cost 11.4: it does not
     assert any(0 < c < commands[comm_model.t_cap] for c in commands.values())  # where cost ~ gain
     counts = [commands[t] for t in range(1, comm_model.t_cap + 1)]
     assert all(b >= a - 1 for a, b in zip(counts, counts[1:]))  # cheaper: as often, up to 1 seed
@@ -433,6 +498,8 @@ def test_the_bound_cache_key_holds_the_solver_settings(task, comm_model, human_m
 
     key = BoundTables.key(task, comm_model, human_model, 1.0, BOUND_SOLVER)
     for name, value in BOUND_SOLVER.items():
-        assert BoundTables.key(task, comm_model, human_model, 1.0,
-                               {**BOUND_SOLVER, name: value * 2}) != key
+        assert (
+            BoundTables.key(task, comm_model, human_model, 1.0, {**BOUND_SOLVER, name: value * 2})
+            != key
+        )
     assert BoundTables.key(task, comm_model, human_model, 0.95, BOUND_SOLVER) != key

@@ -8,9 +8,16 @@ import pytest
 pomdp_py = pytest.importorskip("pomdp_py")
 
 from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman  # noqa: E402
-from commplan_study.benchmarks.pomdp_py import (GreedyRollout, KitchenAction,  # noqa: E402
-                                            KitchenBlackbox, KitchenObservation, KitchenState,
-                                            POMCPPolicy, compare, observation_code)
+from commplan_study.benchmarks.pomdp_py import (  # noqa: E402
+    GreedyRollout,
+    KitchenAction,
+    KitchenBlackbox,
+    KitchenObservation,
+    KitchenState,
+    POMCPPolicy,
+    compare,
+    observation_code,
+)
 from commplan_study.conditions import make_policy  # noqa: E402
 from commplan_study.trial.loop import run_trial  # noqa: E402
 
@@ -34,7 +41,7 @@ def test_blackbox_is_the_pomdps_step_on_one_particle(task, comm_model, pomdp):
     box = KitchenBlackbox(pomdp, np.random.default_rng(11))
     u = np.random.default_rng(11).random((8192, pomdp.n_random))  # the blackbox's first block
     for k, (row, a) in enumerate(zip(states, actions)):
-        ns, obs, r, _ = pomdp.step(row[None, :], int(a), u[k:k + 1])
+        ns, obs, r, _ = pomdp.step(row[None, :], int(a), u[k : k + 1])
         s2, o2, r2, n_steps = box.sample(KitchenState(*row), KitchenAction(int(a)))
         assert s2 == KitchenState(*ns[0]) and o2 == KitchenObservation(obs[0])
         assert r2 == pytest.approx(r[0]) and n_steps == 1
@@ -46,7 +53,7 @@ def test_blackbox_absorbs_a_finished_task_at_no_cost(task, comm_model, pomdp):
     box = KitchenBlackbox(pomdp, np.random.default_rng(0))
     for a in range(pomdp.n_actions):
         s2, _, r, n_steps = box.sample(done, KitchenAction(a))
-        assert s2 == done and r == 0.0 and n_steps == 1   # n_steps 0 would hang POUCT's rollout
+        assert s2 == done and r == 0.0 and n_steps == 1  # n_steps 0 would hang POUCT's rollout
     assert box.n_steps == 0
 
 
@@ -63,8 +70,9 @@ def test_observation_code_is_what_step_emits(task, comm_model, pomdp):
             assert code // 30 == s2
             assert observation_code(s2, a_h, -1 if utter == 5 else utter) == code
             legal = model.get_all_actions(history=((KitchenAction(a), KitchenObservation(code)),))
-            assert [x.id for x in legal] == list(np.flatnonzero(
-                pomdp.legal_actions(np.array([[s2, 0, 0]]))[0]))
+            assert [x.id for x in legal] == list(
+                np.flatnonzero(pomdp.legal_actions(np.array([[s2, 0, 0]]))[0])
+            )
 
 
 def test_states_actions_observations_are_hashable_values():
@@ -73,6 +81,7 @@ def test_states_actions_observations_are_hashable_values():
     assert KitchenAction(4) != KitchenAction(5)
     assert hash(KitchenObservation(7)) == hash(KitchenObservation(7))
     import copy
+
     s = KitchenState(1, 2, 3)
     assert copy.deepcopy(s) is s and copy.copy(s) == s
 
@@ -116,14 +125,23 @@ def test_pomcp_policy_runs_a_short_trial_with_legal_actions(task, comm_model, po
 
 def test_compare_returns_finite_paired_figures(task, comm_model):
     r = compare(task, comm_model, time_budget=0.05, trials=1, seed=0, log=None, max_steps=15)
-    for key in ("mean_shared_reward", "se", "sims_per_s", "ours_mean_shared_reward", "ours_se",
-                "ours_sims_per_s", "reward_ratio", "speed_ratio", "pomcp_episodes_per_s"):
+    for key in (
+        "mean_shared_reward",
+        "se",
+        "sims_per_s",
+        "ours_mean_shared_reward",
+        "ours_se",
+        "ours_sims_per_s",
+        "reward_ratio",
+        "speed_ratio",
+        "pomcp_episodes_per_s",
+    ):
         assert math.isfinite(r[key]), key
     assert r["n"] == 1 and len(r["rewards"]) == len(r["ours_rewards"]) == 1
     assert r["steps"] == r["ours_steps"] == [15] and r["max_steps"] == 15
     assert r["sims_per_s"] > 0 and r["ours_sims_per_s"] > 0
     assert r["pomcp_illegal_actions"] == 0
-    ratio = r["ours_mean_shared_reward"] / r["mean_shared_reward"]   # both negative: cost ratio
+    ratio = r["ours_mean_shared_reward"] / r["mean_shared_reward"]  # both negative: cost ratio
     assert r["reward_ratio"] == pytest.approx(ratio)
 
 

@@ -18,10 +18,13 @@ CONDITIONS = ["Silent", "Hand-crafted", "CommPlan"]
 
 def _one_by_one(x: np.ndarray):
     n = len(x)
-    long = pd.DataFrame([{"s": i, "c": CONDITIONS[j], "v": x[i, j]}
-                         for i in range(n) for j in range(3)])
-    return (stats.friedman(long, "v", "c", "s").iloc[0],
-            stats.pairwise_wilcoxon(long, "v", "c", "s", order=CONDITIONS))
+    long = pd.DataFrame(
+        [{"s": i, "c": CONDITIONS[j], "v": x[i, j]} for i in range(n) for j in range(3)]
+    )
+    return (
+        stats.friedman(long, "v", "c", "s").iloc[0],
+        stats.pairwise_wilcoxon(long, "v", "c", "s", order=CONDITIONS),
+    )
 
 
 @pytest.mark.parametrize("coarse", [True, False])  # ties and zeros (normal branch), or exact
@@ -32,18 +35,25 @@ def test_vectorised_tests_equal_the_stats_module_on_every_resample(coarse):
         pool = np.round(pool * 2) / 2
     methods = set()
     for n in (6, 9, 15):
-        idx = rng.integers(0, 30, size=(40, n)) if coarse else \
-            np.stack([rng.permutation(30)[:n] for _ in range(40)])  # distinct people: no ties
+        idx = (
+            rng.integers(0, 30, size=(40, n))
+            if coarse
+            else np.stack([rng.permutation(30)[:n] for _ in range(40)])
+        )  # distinct people: no ties
         t = power.resampled_tests(pool, idx, CONDITIONS)
         for r in range(len(idx)):
             f, pw = _one_by_one(pool[idx[r]])
-            np.testing.assert_allclose([t["friedman"]["chi2"][r], t["friedman"]["p"][r]],
-                                       [f.chi2, f.p], rtol=1e-10)
+            np.testing.assert_allclose(
+                [t["friedman"]["chi2"][r], t["friedman"]["p"][r]], [f.chi2, f.p], rtol=1e-10
+            )
             for j, row in enumerate(pw.itertuples()):
                 got = t["pairwise"][j]
                 assert (got["a"], got["b"]) == (row.a, row.b)
-                np.testing.assert_allclose([got["V"][r], got["p"][r], got["p_holm"][r]],
-                                           [row.V, row.p, row.p_holm], rtol=1e-10)
+                np.testing.assert_allclose(
+                    [got["V"][r], got["p"][r], got["p_holm"][r]],
+                    [row.V, row.p, row.p_holm],
+                    rtol=1e-10,
+                )
                 methods.add(row.method)
     assert methods == ({"normal-cc"} if coarse else {"exact"}) or "exact" in methods
 
@@ -67,7 +77,9 @@ def test_power_is_seeded_near_one_for_a_large_effect_and_small_for_none():
     none = power.power_table(null, CONDITIONS, [20], 2000, np.random.default_rng(2))
     for t in none[0]["tests"]:
         # resampling a finite pool adds its own sample's differences; still far from power
-        assert t["power"] < 0.35 and t["se"] == pytest.approx(np.sqrt(t["power"] * (1 - t["power"]) / 2000))
+        assert t["power"] < 0.35 and t["se"] == pytest.approx(
+            np.sqrt(t["power"] * (1 - t["power"]) / 2000)
+        )
 
 
 def test_the_direction_of_a_significant_pairwise_test_is_counted():
@@ -85,8 +97,15 @@ def test_the_direction_of_a_significant_pairwise_test_is_counted():
 
 def _pool_csv(tmp_path, n=60):
     rng = np.random.default_rng(5)
-    rows = [{"participant": f"P{i:02d}", "condition": c, "shared_reward": -280 + 10 * j + rng.normal(0, 15)}
-            for i in range(n) for j, c in enumerate(CONDITIONS)]
+    rows = [
+        {
+            "participant": f"P{i:02d}",
+            "condition": c,
+            "shared_reward": -280 + 10 * j + rng.normal(0, 15),
+        }
+        for i in range(n)
+        for j, c in enumerate(CONDITIONS)
+    ]
     path = tmp_path / "pool.csv"
     pd.DataFrame(rows).to_csv(path, index=False)
     return path
@@ -94,14 +113,31 @@ def _pool_csv(tmp_path, n=60):
 
 def test_power_command_prints_a_table_and_writes_json_and_a_plot(tmp_path):
     csv = _pool_csv(tmp_path)
-    cmd = [sys.executable, "-m", "commplan_study.cli", "power", str(csv), "--n", "6,12",
-           "--resamples", "300", "--seed", "4", "--out", str(tmp_path / "o")]
+    cmd = [
+        sys.executable,
+        "-m",
+        "commplan_study.cli",
+        "power",
+        str(csv),
+        "--n",
+        "6,12",
+        "--resamples",
+        "300",
+        "--seed",
+        "4",
+        "--out",
+        str(tmp_path / "o"),
+    ]
     done = subprocess.run(cmd + ["--json"], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     doc = json.loads(done.stdout)
     assert doc["pool"] == 60 and [r["n"] for r in doc["power"]] == [6, 12]
     assert [t["test"] for t in doc["power"][0]["tests"]] == [
-        "Friedman", "CommPlan vs Silent", "CommPlan vs Hand-crafted", "Hand-crafted vs Silent"]
+        "Friedman",
+        "CommPlan vs Silent",
+        "CommPlan vs Hand-crafted",
+        "Hand-crafted vs Silent",
+    ]
     assert (tmp_path / "o" / "power.png").read_bytes()[:4] == b"\x89PNG"
     again = subprocess.run(cmd + ["--json"], capture_output=True, text=True, timeout=120)
     assert json.loads(again.stdout)["power"] == doc["power"]
@@ -111,8 +147,12 @@ def test_power_command_prints_a_table_and_writes_json_and_a_plot(tmp_path):
 
 def test_power_bad_n_is_one_line(tmp_path):
     csv = _pool_csv(tmp_path, n=5)
-    done = subprocess.run([sys.executable, "-m", "commplan_study.cli", "power", str(csv), "--n", "6,x"],
-                          capture_output=True, text=True, timeout=60)
+    done = subprocess.run(
+        [sys.executable, "-m", "commplan_study.cli", "power", str(csv), "--n", "6,x"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert done.returncode == 2 and done.stderr.count("\n") == 1 and "--n" in done.stderr
 
 
@@ -125,11 +165,27 @@ def test_power_update_readme_writes_its_block_and_docs(tmp_path):
     csv = _pool_csv(tmp_path)
     readme = tmp_path / "site" / "README.md"
     readme.parent.mkdir()
-    readme.write_text("# t\n\nbefore\n" + README_MARKERS[0] + "\nold\n" + README_MARKERS[1]
-                      + "\nafter\n")
-    cmd = [sys.executable, "-m", "commplan_study.cli", "power", str(csv), "--n", "6,12",
-           "--resamples", "200", "--seed", "4", "--out", str(tmp_path / "o"),
-           "--update-readme", str(readme), "--json"]
+    readme.write_text(
+        "# t\n\nbefore\n" + README_MARKERS[0] + "\nold\n" + README_MARKERS[1] + "\nafter\n"
+    )
+    cmd = [
+        sys.executable,
+        "-m",
+        "commplan_study.cli",
+        "power",
+        str(csv),
+        "--n",
+        "6,12",
+        "--resamples",
+        "200",
+        "--seed",
+        "4",
+        "--out",
+        str(tmp_path / "o"),
+        "--update-readme",
+        str(readme),
+        "--json",
+    ]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     doc = json.loads(done.stdout)
@@ -141,15 +197,18 @@ def test_power_update_readme_writes_its_block_and_docs(tmp_path):
     assert "(docs/power.png)" in block and "commplan-study power pool.csv --n 6,12" in block
     docs = readme.parent / "docs"
     shared = json.loads((docs / "power.json").read_text())
-    assert shared["power"] == doc["power"] and str(tmp_path) not in (docs / "power.json").read_text()
+    assert (
+        shared["power"] == doc["power"] and str(tmp_path) not in (docs / "power.json").read_text()
+    )
     assert (docs / "power.png").read_bytes()[:4] == b"\x89PNG"
     assert "(power.png)" in (docs / "power.md").read_text()
 
     bare = tmp_path / "bare" / "README.md"
     bare.parent.mkdir()
     bare.write_text("# no block\n")
-    bad = subprocess.run(cmd[:-3] + ["--update-readme", str(bare)], capture_output=True,
-                         text=True, timeout=120)
+    bad = subprocess.run(
+        cmd[:-3] + ["--update-readme", str(bare)], capture_output=True, text=True, timeout=120
+    )
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "--update-readme" in bad.stderr
     assert not (bare.parent / "docs").exists() and bare.read_text() == "# no block\n"
 
@@ -161,10 +220,19 @@ def test_the_figure_plots_the_directional_power_the_table_gives():
     from analysis.power import power_figure
 
     def row(n, first, second):
-        return {"n": n, "tests": [
-            {"test": "Friedman", "power": 0.5, "se": 0.01},
-            {"test": "CommPlan vs Silent", "power": first + second, "se": 0.01,
-             "first_higher": first, "second_higher": second}]}
+        return {
+            "n": n,
+            "tests": [
+                {"test": "Friedman", "power": 0.5, "se": 0.01},
+                {
+                    "test": "CommPlan vs Silent",
+                    "power": first + second,
+                    "se": 0.01,
+                    "first_higher": first,
+                    "second_higher": second,
+                },
+            ],
+        }
 
     fig = power_figure([row(6, 0.0, 0.05), row(20, 0.001, 0.2)], "t", resamples=2000)
     drawn = {c.get_label(): list(c.lines[0].get_ydata()) for c in fig.axes[0].containers}

@@ -15,25 +15,46 @@ from test_analysis_trials import study_rows, write_study
 
 REPO = Path(__file__).resolve().parents[1]
 #: the OSF Preregistration template's sections and the questions we answer under them
-OSF_HEADINGS = ["## Study Information", "### Hypotheses", "## Design Plan", "### Study type",
-                "### Blinding", "### Study design", "### Randomization", "## Sampling Plan",
-                "### Existing data", "### Data collection procedures", "### Sample size",
-                "### Sample size rationale", "### Stopping rule", "## Variables",
-                "### Manipulated variables", "### Measured variables", "### Indices",
-                "## Analysis Plan", "### Statistical models", "### Inference criteria",
-                "### Data exclusion", "### Missing data", "### Exploratory analysis", "## Other"]
+OSF_HEADINGS = [
+    "## Study Information",
+    "### Hypotheses",
+    "## Design Plan",
+    "### Study type",
+    "### Blinding",
+    "### Study design",
+    "### Randomization",
+    "## Sampling Plan",
+    "### Existing data",
+    "### Data collection procedures",
+    "### Sample size",
+    "### Sample size rationale",
+    "### Stopping rule",
+    "## Variables",
+    "### Manipulated variables",
+    "### Measured variables",
+    "### Indices",
+    "## Analysis Plan",
+    "### Statistical models",
+    "### Inference criteria",
+    "### Data exclusion",
+    "### Missing data",
+    "### Exploratory analysis",
+    "## Other",
+]
 
 
 def test_prereg_of_hri2020_with_power(tmp_path, capsys):
     out = tmp_path / "prereg.md"
-    assert main(["prereg", "hri2020", "--power", str(REPO / "docs" / "power.json"),
-                 "--out", str(out)]) == 0
+    assert (
+        main(["prereg", "hri2020", "--power", str(REPO / "docs" / "power.json"), "--out", str(out)])
+        == 0
+    )
     text = out.read_text()
     positions = [text.index(h + "\n") for h in OSF_HEADINGS]
-    assert positions == sorted(positions)       # every heading, in the template's order
+    assert positions == sorted(positions)  # every heading, in the template's order
     proto = load_protocol("hri2020")
     assert f"sha256 `{proto.sha256[:12]}`" in text
-    assert "N = 15 participants (105 trials)" in text   # 15 x (3 x 2 + training)
+    assert "N = 15 participants (105 trials)" in text  # 15 x (3 x 2 + training)
     assert "**H1**" in text and "(Silent)" in text and "**H2**" in text
     power = json.loads((REPO / "docs" / "power.json").read_text())
     at15 = next(r for r in power["power"] if r["n"] == 15)["tests"]
@@ -45,8 +66,9 @@ def test_prereg_of_hri2020_with_power(tmp_path, capsys):
     assert block["protocol_sha256"] == proto.sha256 and block["participants"] == 15
 
 
-@pytest.mark.parametrize("content, expected", [
-    ("not json", "not JSON"), ('{"power": 3}', "field 'power'")])
+@pytest.mark.parametrize(
+    "content, expected", [("not json", "not JSON"), ('{"power": 3}', "field 'power'")]
+)
 def test_prereg_bad_power_file(tmp_path, capsys, content, expected):
     bad = tmp_path / "p.json"
     bad.write_text(content)
@@ -63,8 +85,10 @@ def _study_with_history(tmp_path) -> Path:
         conn.execute("ALTER TABLE trials ADD COLUMN attempts INTEGER NOT NULL DEFAULT 1")
         conn.execute("ALTER TABLE trials ADD COLUMN error TEXT")
         conn.execute("UPDATE trials SET attempts = 2 WHERE participant = 'P02' AND position = 3")
-        conn.execute("UPDATE trials SET status = 'failed', summary_json = NULL, "
-                     "error = 'worker died' WHERE participant = 'P03' AND position = 4")
+        conn.execute(
+            "UPDATE trials SET status = 'failed', summary_json = NULL, "
+            "error = 'worker died' WHERE participant = 'P03' AND position = 4"
+        )
     text = load_protocol("quick").raw.decode().replace("max_steps = 600", "max_steps = 700")
     assert "max_steps = 700" in text
     (study / "protocol.toml").write_text(text)
@@ -100,8 +124,10 @@ def test_deviations_without_prereg_and_bad_prereg(tmp_path, capsys):
     wrong.write_text("# not a prereg\n")
     assert main(["analyze", str(study), "--prereg", str(wrong)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == [f"commplan-study analyze: error: {wrong}: no 'commplan-prereg' block: "
-                   "expected a file written by `commplan-study prereg`"]
+    assert err == [
+        f"commplan-study analyze: error: {wrong}: no 'commplan-prereg' block: "
+        "expected a file written by `commplan-study prereg`"
+    ]
 
 
 def test_prereg_with_a_csv_is_one_line(tmp_path, capsys):

@@ -24,8 +24,15 @@ def tiny_text(**study) -> str:
     text = protocol.load_protocol("quick").raw.decode()
     values = {"conditions": [cond], "training_condition": cond} | study
     for key, v in values.items():
-        toml = ("[" + ", ".join(f'"{x}"' for x in v) + "]" if isinstance(v, list)
-                else f'"{v}"' if isinstance(v, str) else str(v).lower() if isinstance(v, bool) else str(v))
+        toml = (
+            "[" + ", ".join(f'"{x}"' for x in v) + "]"
+            if isinstance(v, list)
+            else f'"{v}"'
+            if isinstance(v, str)
+            else str(v).lower()
+            if isinstance(v, bool)
+            else str(v)
+        )
         text, n = re.subn(rf"(?m)^{key} = [^#\n]*", f"{key} = {toml}  ", text, count=1)
         assert n == 1, key
     return text
@@ -48,8 +55,9 @@ def test_hri2020_is_the_papers_design():
     assert len(ps["budget"]) == 1 and set(ps["budget"]) <= {"trials", "time_s"}
     assert ps["human_model"] == s.human_model.model_dump(exclude={"model"})
     pop = p.population()
-    assert isinstance(pop, Population) and all(isinstance(getattr(pop, f), Distribution)
-                                               for f in protocol._POPULATION_FIELDS)
+    assert isinstance(pop, Population) and all(
+        isinstance(getattr(pop, f), Distribution) for f in protocol._POPULATION_FIELDS
+    )
     pop.participant(s.study.seed, 1)  # every drawn parameter within its range
     assert re.fullmatch(r"[0-9a-f]{64}", p.sha256)
 
@@ -91,8 +99,9 @@ def test_sha256_is_of_the_file_bytes(tmp_path):
 def test_population_maps_each_kind(tmp_path):
     uniform = '[population.speed]\nkind = "uniform"\nlow = 0.8\nhigh = 0.95'
     assert uniform in tiny_text()
-    text = tiny_text().replace(uniform, '[population.speed]\nkind = "normal"\nmean = 0.9\n'
-                                        'sd = 0.05\nlow = 0.7\nhigh = 1.0')
+    text = tiny_text().replace(
+        uniform, '[population.speed]\nkind = "normal"\nmean = 0.9\nsd = 0.05\nlow = 0.7\nhigh = 1.0'
+    )
     p = protocol.parse_protocol(text.encode())
     pop = p.population()
     assert pop.speed == distributions.normal(0.9, 0.05, low=0.7, high=1.0)
@@ -101,24 +110,47 @@ def test_population_maps_each_kind(tmp_path):
 
 
 BAD = [
-    ("typo", lambda t: t.replace("rho_b = 15.0", "rho_bb = 15.0"),
-     "field communication: unknown field 'rho_bb'; expected one of h_rc_s, rho_a, rho_b"),
-    ("unknown condition", lambda t: tiny_text(conditions=["Sielnt"]),
-     "field study.conditions: unknown condition 'Sielnt'; expected one of"),
-    ("repetitions 0", lambda t: tiny_text(repetitions=0),
-     "field study.repetitions: must be >= 1, got 0"),
-    ("missing population parameter",
-     lambda t: re.sub(r"\[population\.p_a\][^\[]*", "", t),
-     "field population.p_a: missing (required)"),
-    ("wrong type", lambda t: tiny_text(participants="three"),
-     "field study.participants: expected an integer, got 'three'"),
-    ("bad distribution kind", lambda t: t.replace('kind = "fixed"', 'kind = "constant"'),
-     "field population.dwell_sd: distribution kind 'constant' unknown; expected one of fixed, "
-     "uniform, beta, normal"),
-    ("probability out of range", lambda t: t.replace("high = 0.04", "high = 1.5"),
-     "field population.motion_noise: a probability"),
-    ("two budgets", lambda t: re.sub(r"(?m)^trials = (\d+)", r"trials = \1\ntime_s = 0.3", t),
-     "field planner.budget: give exactly one of 'trials' (effort) or 'time_s' (wall clock)"),
+    (
+        "typo",
+        lambda t: t.replace("rho_b = 15.0", "rho_bb = 15.0"),
+        "field communication: unknown field 'rho_bb'; expected one of h_rc_s, rho_a, rho_b",
+    ),
+    (
+        "unknown condition",
+        lambda t: tiny_text(conditions=["Sielnt"]),
+        "field study.conditions: unknown condition 'Sielnt'; expected one of",
+    ),
+    (
+        "repetitions 0",
+        lambda t: tiny_text(repetitions=0),
+        "field study.repetitions: must be >= 1, got 0",
+    ),
+    (
+        "missing population parameter",
+        lambda t: re.sub(r"\[population\.p_a\][^\[]*", "", t),
+        "field population.p_a: missing (required)",
+    ),
+    (
+        "wrong type",
+        lambda t: tiny_text(participants="three"),
+        "field study.participants: expected an integer, got 'three'",
+    ),
+    (
+        "bad distribution kind",
+        lambda t: t.replace('kind = "fixed"', 'kind = "constant"'),
+        "field population.dwell_sd: distribution kind 'constant' unknown; expected one of fixed, "
+        "uniform, beta, normal",
+    ),
+    (
+        "probability out of range",
+        lambda t: t.replace("high = 0.04", "high = 1.5"),
+        "field population.motion_noise: a probability",
+    ),
+    (
+        "two budgets",
+        lambda t: re.sub(r"(?m)^trials = (\d+)", r"trials = \1\ntime_s = 0.3", t),
+        "field planner.budget: give exactly one of 'trials' (effort) or 'time_s' (wall clock)",
+    ),
     ("not toml", lambda t: t + "\n[study\n", "not valid TOML"),
 ]
 
@@ -146,8 +178,9 @@ def test_missing_protocol_file(tmp_path, capsys):
 
 def test_wrong_type_names_value(tmp_path):
     with pytest.raises(BadInput, match=r"field task\.timestep_s: expected a number, got '0.3'"):
-        protocol.parse_protocol(tiny_text().replace("timestep_s = 0.3", 'timestep_s = "0.3"').encode(),
-                                "x.toml")
+        protocol.parse_protocol(
+            tiny_text().replace("timestep_s = 0.3", 'timestep_s = "0.3"').encode(), "x.toml"
+        )
 
 
 def test_a_protocol_loads_in_a_process_without_numba():
@@ -178,7 +211,7 @@ def test_a_protocol_loads_in_a_process_without_numba():
     """)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "blocked"   # the finder does refuse numba
+    assert out.stdout.strip() == "blocked"  # the finder does refuse numba
 
 
 def test_a_protocol_extends_another_and_is_stored_resolved(tmp_path):
@@ -188,14 +221,23 @@ def test_a_protocol_extends_another_and_is_stored_resolved(tmp_path):
     base = protocol.load_protocol("hri2020")
     (tmp_path / "x.toml").write_text(
         'extends = "hri2020"\n[study]\nname = "x"\nparticipants = 4\n'
-        '[planner.budget]\ntime_s = 0.2\n'
-        '[population.p_c1]\nkind = "fixed"\nvalue = 0.5\n')
+        "[planner.budget]\ntime_s = 0.2\n"
+        '[population.p_c1]\nkind = "fixed"\nvalue = 0.5\n'
+    )
     p = protocol.load_protocol(tmp_path / "x.toml")
     diff = {k: (a, b) for k, a, b in protocol.setting_differences(base, p)}
-    assert {"study.name", "study.participants", "planner.budget.trials", "planner.budget.time_s",
-            "population.p_c1.kind", "population.p_c1.value"} <= set(diff)
-    assert all(k.split(".")[0] == "study" or k.startswith(("planner.budget.", "population.p_c1."))
-               for k in diff)
+    assert {
+        "study.name",
+        "study.participants",
+        "planner.budget.trials",
+        "planner.budget.time_s",
+        "population.p_c1.kind",
+        "population.p_c1.value",
+    } <= set(diff)
+    assert all(
+        k.split(".")[0] == "study" or k.startswith(("planner.budget.", "population.p_c1."))
+        for k in diff
+    )
     assert p.settings.population.p_c1.kind == "fixed" and p.settings.planner.budget.trials is None
     assert b"extends" not in p.raw
     alone = protocol.parse_protocol(p.raw, tmp_path / "elsewhere" / "protocol.toml")
@@ -216,4 +258,4 @@ def test_the_builtin_variants_state_only_what_differs_from_hri2020(name):
     text = protocol.builtin_path(name).read_text()
     assert 'extends = "hri2020"' in text
     settings = [ln for ln in text.splitlines() if "=" in ln.split("#")[0]]
-    assert len(settings) <= 12    # hri2020.toml states about 95
+    assert len(settings) <= 12  # hri2020.toml states about 95

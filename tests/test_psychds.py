@@ -27,7 +27,7 @@ def check_psych_ds(root) -> dict:
     assert doc["name"] and doc["description"]
     described = {v["name"]: v for v in doc["variableMeasured"]}
     assert all(v["@type"] == "PropertyValue" and v["description"] for v in described.values())
-    assert len(described) == len(doc["variableMeasured"])   # no column twice
+    assert len(described) == len(doc["variableMeasured"])  # no column twice
     columns = set()
     csvs = sorted((root / "data").iterdir())
     assert csvs
@@ -43,16 +43,22 @@ def test_export_of_a_study_with_people(tmp_path, capsys):
     shutil.copy(builtin_path("quick"), study / "protocol.toml")
     simulated_answers(study, 4)
     store = AnswerStore(study / "study.sqlite")
-    store.store("P01", "demographics", "", {"age_group": "25-34", "gender": "Woman",
-                                            "robot_experience": "Never"})
+    store.store(
+        "P01",
+        "demographics",
+        "",
+        {"age_group": "25-34", "gender": "Woman", "robot_experience": "Never"},
+    )
     store.close()
     out = tmp_path / "ds"
     assert main(["export", str(study), "--psych-ds", str(out)]) == 0
     doc = check_psych_ds(out)
     names = sorted(p.name for p in (out / "data").iterdir())
-    assert names == ["study-quick_table-demographics_data.csv",
-                     "study-quick_table-questionnaire_data.csv",
-                     "study-quick_table-trials_data.csv"]
+    assert names == [
+        "study-quick_table-demographics_data.csv",
+        "study-quick_table-questionnaire_data.csv",
+        "study-quick_table-trials_data.csv",
+    ]
     trials = pd.read_csv(out / "data" / "study-quick_table-trials_data.csv")
     assert len(trials) == 4 * 7 and trials["shared_reward"].notna().all()
     q = pd.read_csv(out / "data" / "study-quick_table-questionnaire_data.csv")

@@ -26,9 +26,17 @@ def _can_mount_readonly(tmp: Path) -> bool:
         return False
     probe = tmp / "probe"
     probe.mkdir()
-    r = subprocess.run(["unshare", "-m", "sh", "-c",
-                        f"mount --bind {probe} {probe} && mount -o remount,bind,ro {probe} "
-                        f"&& ! touch {probe}/x 2>/dev/null"], capture_output=True)
+    r = subprocess.run(
+        [
+            "unshare",
+            "-m",
+            "sh",
+            "-c",
+            f"mount --bind {probe} {probe} && mount -o remount,bind,ro {probe} "
+            f"&& ! touch {probe}/x 2>/dev/null",
+        ],
+        capture_output=True,
+    )
     return r.returncode == 0
 
 
@@ -44,11 +52,14 @@ def test_trial_runs_from_a_read_only_install(tmp_path):
     # numba must find a cache of its own (the user's), so NUMBA_CACHE_DIR is unset and HOME is new
     env.update(HOME=str(home), PYTHONPATH=str(site), PYTHONDONTWRITEBYTECODE="")
     out = tmp_path / "t.mcap"
-    script = (f"mount --bind {site} {site} && mount -o remount,bind,ro {site} && "
-              f"cd {tmp_path} && {sys.executable} -m commplan_study.cli trial --condition Silent "
-              f"--seed 1 --max-steps 8 --out {out} --json")
-    r = subprocess.run(["unshare", "-m", "sh", "-c", script], env=env, capture_output=True,
-                       text=True, timeout=900)
+    script = (
+        f"mount --bind {site} {site} && mount -o remount,bind,ro {site} && "
+        f"cd {tmp_path} && {sys.executable} -m commplan_study.cli trial --condition Silent "
+        f"--seed 1 --max-steps 8 --out {out} --json"
+    )
+    r = subprocess.run(
+        ["unshare", "-m", "sh", "-c", script], env=env, capture_output=True, text=True, timeout=900
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     assert json.loads(r.stdout)["steps"] == 8
     assert not list(site.rglob("__pycache__")) and not list(site.rglob("*.nbi"))

@@ -73,20 +73,40 @@ class TalkingPolicy:
         action = WAIT if k < self.idle else self.inner.act(observation).robot_action
         message = (k // 12) % len(comm.ROBOT_MESSAGES) if k % 12 == 0 else comm.NO_MESSAGE
         b = np.full(len(comm.SUBGOALS), 1.0)
-        b[k % len(comm.SUBGOALS)] += 1.0 + (k % 7)   # varies with k, so a misplaced row shows
+        b[k % len(comm.SUBGOALS)] += 1.0 + (k % 7)  # varies with k, so a misplaced row shows
         return Decision(action, message, b / b.sum(), {"effort": 10 * k + 1})
 
 
-def write_log(path, policy_factory, *, seed=3, participant="P03", condition="CommPlan", position=6,
-              repetition=1, max_steps=1500, metadata_extra=None, flush_every_s=0.5):
+def write_log(
+    path,
+    policy_factory,
+    *,
+    seed=3,
+    participant="P03",
+    condition="CommPlan",
+    position=6,
+    repetition=1,
+    max_steps=1500,
+    metadata_extra=None,
+    flush_every_s=0.5,
+):
     task, comm_model = models.default_task(), models.default_comm()
     human = SimulatedHuman(task, DEFAULT_POPULATION.participant(0, 3), comm_model)
-    meta = trial_metadata(condition=condition, seed=seed, task=task, comm_model=comm_model,
-                          human=human, participant=participant, position=position,
-                          repetition=repetition)
+    meta = trial_metadata(
+        condition=condition,
+        seed=seed,
+        task=task,
+        comm_model=comm_model,
+        human=human,
+        participant=participant,
+        position=position,
+        repetition=repetition,
+    )
     meta.update(metadata_extra or {})
     writer = TrialLogWriter(path, meta, flush_every_s=flush_every_s)
-    run_trial(task, comm_model, policy_factory(task), human, seed, writer=writer, max_steps=max_steps)
+    run_trial(
+        task, comm_model, policy_factory(task), human, seed, writer=writer, max_steps=max_steps
+    )
     return Path(path)
 
 
@@ -94,12 +114,21 @@ def write_log(path, policy_factory, *, seed=3, participant="P03", condition="Com
 def logs(tmp_path_factory):
     d = tmp_path_factory.mktemp("replay-logs")
     greedy = d / "greedy.mcap"
-    one_trial("greedy", 3, greedy)                      # what `commplan-study trial` writes
-    talking = write_log(d / "talking.mcap", lambda task: TalkingPolicy(task, idle=270), max_steps=300)
+    one_trial("greedy", 3, greedy)  # what `commplan-study trial` writes
+    talking = write_log(
+        d / "talking.mcap", lambda task: TalkingPolicy(task, idle=270), max_steps=300
+    )
     # flushed every step, as a live (paced) trial is: a fast `trial` is one zstd chunk, of which a
     # cut keeps nothing
-    live = write_log(d / "live.mcap", GreedyNoComm, participant="P02", condition="Silent", position=3,
-                     repetition=2, flush_every_s=0.0)
+    live = write_log(
+        d / "live.mcap",
+        GreedyNoComm,
+        participant="P02",
+        condition="Silent",
+        position=3,
+        repetition=2,
+        flush_every_s=0.0,
+    )
     return {"greedy": greedy, "talking": talking, "live": live, "dir": d}
 
 
@@ -121,8 +150,10 @@ def read_rrd(path) -> dict[str, dict]:
                 static.setdefault(chunk.entity_path, []).append(pa.Table.from_batches([batch]))
             else:
                 temporal[chunk.entity_path].append(pa.Table.from_batches([batch]))
-        tables = {e: pa.concat_tables(ts, promote_options="permissive").sort_by("step")
-                  for e, ts in temporal.items()}
+        tables = {
+            e: pa.concat_tables(ts, promote_options="permissive").sort_by("step")
+            for e, ts in temporal.items()
+        }
         tables["__static__"] = static
         out[name] = tables
     return out
@@ -173,30 +204,39 @@ def test_every_entity_has_one_row_per_step_and_the_logged_values(logs, tmp_path,
         assert entity in rec, entity
         steps = rec[entity].column("step").to_pylist()
         assert steps == list(range(n)), entity
-        t = rec[entity].column("time").cast(pa.int64()).to_pylist()   # duration in ns
+        t = rec[entity].column("time").cast(pa.int64()).to_pylist()  # duration in ns
         assert t == [round(r["t_s"] * 1e9) for r in log.records], entity
     assert display([r["state"]["human_cell"] for r in log.records]) == [
-        p[0] for p in col(rec["/kitchen/human/hand"], "Points2D:positions")]
+        p[0] for p in col(rec["/kitchen/human/hand"], "Points2D:positions")
+    ]
     assert display([r["state"]["robot"]["end_effector"] for r in log.records]) == [
-        p[0] for p in col(rec["/kitchen/robot/end_effector"], "Points2D:positions")]
+        p[0] for p in col(rec["/kitchen/robot/end_effector"], "Points2D:positions")
+    ]
     # the target: one box while the robot has one, an empty row while it has none
     # (and as many half-sizes as centres: a half-size alone is drawn, as a box at (0, 0))
     targets = [len(b or []) for b in col(rec["/kitchen/robot/target"], "Boxes2D:centers")]
     assert targets == [int(r["state"]["robot"]["target"] is not None) for r in log.records]
-    assert [len(b or []) for b in col(rec["/kitchen/robot/target"], "Boxes2D:half_sizes")] == targets
+    assert [
+        len(b or []) for b in col(rec["/kitchen/robot/target"], "Boxes2D:half_sizes")
+    ] == targets
     assert "Boxes2D:half_sizes" not in static_components(rec, "/kitchen/robot/target")
     # cups: four per step, juice-coloured exactly where the log says filled
     colors = col(rec["/kitchen/cups"], "Points2D:colors")
     juice = (replay.JUICE[0] << 24) | (replay.JUICE[1] << 16) | (replay.JUICE[2] << 8) | 0xFF
-    assert [[c == juice for c in row] for row in colors] == [r["state"]["cups_filled"] for r in log.records]
+    assert [[c == juice for c in row] for row in colors] == [
+        r["state"]["cups_filled"] for r in log.records
+    ]
     assert [lbl[0] for lbl in col(rec["/kitchen/pitcher"], "Boxes2D:labels")] == [
-        f"pitcher {r['state']['pitcher']}/2" for r in log.records]
+        f"pitcher {r['state']['pitcher']}/2" for r in log.records
+    ]
     cumulative = [v[0] for v in col(rec["/reward/cumulative"], "Scalars:scalars")]
     assert cumulative[-1] == pytest.approx(log.summary["shared_reward"])
     assert [v[0] for v in col(rec["/reward/step/total"], "Scalars:scalars")] == [
-        r["reward"]["total"] for r in log.records]
+        r["reward"]["total"] for r in log.records
+    ]
     assert [s[0] for s in col(rec["/state/x_H"], "StateChange:state")] == [
-        r["human"]["subgoal"] for r in log.records]
+        r["human"]["subgoal"] for r in log.records
+    ]
     # the kitchen itself: grid and the six labelled landmarks, at the task's cells
     # Rerun 0.41 draws one box per half-size: six centres need six half-sizes, or it draws L1 alone
     static = rec["__static__"]
@@ -206,7 +246,9 @@ def test_every_entity_has_one_row_per_step_and_the_logged_values(logs, tmp_path,
     labels = col(static["/kitchen/landmark_names"][0], "Points2D:labels")[0]
     assert [lbl.split()[0] for lbl in labels] == ["L1", "L2", "L3", "L4", "L5", "L6"]
     names_at = col(static["/kitchen/landmark_names"][0], "Points2D:positions")[0]
-    assert all(x == cx and cy - 0.5 < y < cy for (x, y), (cx, cy) in zip(names_at, cells))  # in the cell
+    assert all(
+        x == cx and cy - 0.5 < y < cy for (x, y), (cx, cy) in zip(names_at, cells)
+    )  # in the cell
     assert "/kitchen/grid" in static
     title = col(static["/kitchen/trial"][0], "Points2D:labels")[0][0]
     assert title == f"P01 01-greedy-r1: task completed, {n} steps"
@@ -223,16 +265,23 @@ def unpack_rgba(packed: int) -> tuple[int, int, int]:
 
 def contrast(a, b) -> float:
     """WCAG 2 contrast ratio of two sRGB colours (relative luminance, Rec. 709 weights)."""
+
     def luminance(c):
-        lin = [(v / 255) / 12.92 if v / 255 <= 0.04045 else ((v / 255 + 0.055) / 1.055) ** 2.4 for v in c]
+        lin = [
+            (v / 255) / 12.92 if v / 255 <= 0.04045 else ((v / 255 + 0.055) / 1.055) ** 2.4
+            for v in c
+        ]
         return 0.2126 * lin[0] + 0.7152 * lin[1] + 0.0722 * lin[2]
+
     hi, lo = sorted((luminance(a), luminance(b)), reverse=True)
     return (hi + 0.05) / (lo + 0.05)
 
 
 def test_contrast_reference_values():
     assert contrast((0, 0, 0), (255, 255, 255)) == pytest.approx(21.0)
-    assert contrast((118, 118, 118), (255, 255, 255)) == pytest.approx(4.54, abs=0.01)  # WCAG's grey
+    assert contrast((118, 118, 118), (255, 255, 255)) == pytest.approx(
+        4.54, abs=0.01
+    )  # WCAG's grey
 
 
 def test_every_series_reads_on_the_dark_background(logs, tmp_path, capsys):
@@ -247,7 +296,9 @@ def test_every_series_reads_on_the_dark_background(logs, tmp_path, capsys):
             for name in t.schema.names:
                 if name.endswith(":colors") and not entity.startswith("/kitchen/grid"):
                     colours[entity] = [unpack_rgba(c) for row in col(t, name) for c in row]
-    assert {"/reward/step/total", "/reward/cumulative", "/belief/true_x_H", "/belief/L1"} <= set(colours)
+    assert {"/reward/step/total", "/reward/cumulative", "/belief/true_x_H", "/belief/L1"} <= set(
+        colours
+    )
     for entity, cs in colours.items():
         for c in cs:
             assert contrast(c, replay.VIEWER_BACKGROUND) >= 3.0, (entity, c)
@@ -264,10 +315,24 @@ def test_labels_only_where_they_do_not_cover_each_other(logs, tmp_path, capsys):
     out = tmp_path / "talk.rrd"
     assert replay_save(capsys, logs["talking"], "--save", out)[0] == 0
     rec = only(read_rrd(out))
-    labelled = {e for e, t in rec.items() if e != "__static__" and any(n.endswith(":labels") for n in t.schema.names)}
-    labelled |= {e for e in rec["__static__"] if any(n.endswith(":labels") for n in static_components(rec, e))}
-    assert labelled == {"/kitchen/landmark_names", "/kitchen/robot/base", "/kitchen/pitcher",
-                        "/kitchen/human/hand", "/kitchen/trial", "/kitchen/robot/says"}
+    labelled = {
+        e
+        for e, t in rec.items()
+        if e != "__static__" and any(n.endswith(":labels") for n in t.schema.names)
+    }
+    labelled |= {
+        e
+        for e in rec["__static__"]
+        if any(n.endswith(":labels") for n in static_components(rec, e))
+    }
+    assert labelled == {
+        "/kitchen/landmark_names",
+        "/kitchen/robot/base",
+        "/kitchen/pitcher",
+        "/kitchen/human/hand",
+        "/kitchen/trial",
+        "/kitchen/robot/says",
+    }
     # in a landmark cell the name is at the top, the cup at the bottom right: no cup (radius 0.14)
     # within a line of label text (about 0.2 of a cell in the default view) of a name
     names_at = col(rec["__static__"]["/kitchen/landmark_names"][0], "Points2D:positions")[0]
@@ -275,8 +340,10 @@ def test_labels_only_where_they_do_not_cover_each_other(logs, tmp_path, capsys):
     assert min(math.dist(a, b) for a in names_at for b in cups_at) > 0.14 + 0.2
     # ... and the hand or the end effector in the middle of the cell leaves half a line above it
     static = rec["__static__"]
-    radius = max(col(static[e][0], "Points2D:radii")[0][0] for e in ("/kitchen/human/hand",
-                                                                     "/kitchen/robot/end_effector"))
+    radius = max(
+        col(static[e][0], "Points2D:radii")[0][0]
+        for e in ("/kitchen/human/hand", "/kitchen/robot/end_effector")
+    )
     cells = display([c for _, c in sorted(models.default_task().params.landmarks)])
     assert all(cy - y - radius >= 0.1 for (_, y), (_, cy) in zip(names_at, cells))
 
@@ -290,20 +357,24 @@ def test_belief_messages_and_planner_stats_of_a_talking_policy(logs, tmp_path, c
     assert replay_save(capsys, logs["talking"], "--save", out)[0] == 0
     log = read_trial(logs["talking"])
     n = len(log.records)
-    assert n == 300 and not log.records[-1]["terminated"]   # truncated at the step limit
+    assert n == 300 and not log.records[-1]["terminated"]  # truncated at the step limit
     rec = only(read_rrd(out))
     for g in comm.SUBGOALS:
         table = rec[f"/belief/{g}"]
         assert table.column("step").to_pylist() == list(range(n))
         assert [v[0] for v in col(table, "Scalars:scalars")] == pytest.approx(
-            [r["belief"][g] for r in log.records])
+            [r["belief"][g] for r in log.records]
+        )
     guess = [s[0] for s in col(rec["/state/x_H_most_likely"], "StateChange:state")]
     assert guess == [max(r["belief"], key=r["belief"].get) for r in log.records]
     # markers every 10 steps and where x_H changes: on every step they merge into one bar
     truth = rec["/belief/true_x_H"]
     subgoal = [r["human"]["subgoal"] for r in log.records]
-    want = [(r["step"], r["belief"][g]) for i, (r, g) in enumerate(zip(log.records, subgoal))
-            if g and (r["step"] % 10 == 0 or i == 0 or subgoal[i - 1] != g)]
+    want = [
+        (r["step"], r["belief"][g])
+        for i, (r, g) in enumerate(zip(log.records, subgoal))
+        if g and (r["step"] % 10 == 0 or i == 0 or subgoal[i - 1] != g)
+    ]
     assert len(want) < n / 5 and any(k % 10 for k, _ in want)
     # (pytest >= 9.2's approx compares flat sequences only: steps exactly, values approximately)
     assert truth.column("step").to_pylist() == [k for k, _ in want]
@@ -314,19 +385,27 @@ def test_belief_messages_and_planner_stats_of_a_talking_policy(logs, tmp_path, c
     assert robot.column("step").to_pylist() == [k for k, _ in sent]
     t_s = {r["step"]: r["t_s"] for r in log.records}
     assert [t[0] for t in col(robot, "TextLog:text")] == [
-        f"{t_s[k]:5.1f} s  robot: " + comm.MESSAGE_TEXT[comm.ROBOT_MESSAGES.index(m)] for k, m in sent]
+        f"{t_s[k]:5.1f} s  robot: " + comm.MESSAGE_TEXT[comm.ROBOT_MESSAGES.index(m)]
+        for k, m in sent
+    ]
     assert len({m for _, m in sent}) == len(comm.ROBOT_MESSAGES)
     said = [(r["step"], r["human"]["utterance"]) for r in log.records if r["human"]["utterance"]]
-    if said:   # the simulated human answers "ask" with p_r = 0.9: seed 3 does answer
+    if said:  # the simulated human answers "ask" with p_r = 0.9: seed 3 does answer
         human = rec["/dialogue/human"]
         assert human.column("step").to_pylist() == [k for k, _ in said]
-    assert [v[0] for v in col(rec["/planner/effort"], "Scalars:scalars")] == [10 * k + 1 for k in range(n)]
+    assert [v[0] for v in col(rec["/planner/effort"], "Scalars:scalars")] == [
+        10 * k + 1 for k in range(n)
+    ]
     assert [v[0] for v in col(rec["/reward/step/comm"], "Scalars:scalars")] == [
-        r["reward"]["comm"] for r in log.records]
+        r["reward"]["comm"] for r in log.records
+    ]
     assert any(v < 0 for v in (r["reward"]["comm"] for r in log.records))  # messages cost
     # no plotted series is another one again (/comm/cost was /reward/step/comm, in its colour)
-    series = {e: tuple(v[0] for v in col(t, "Scalars:scalars")) for e, t in rec.items()
-              if e.startswith(("/reward", "/comm"))}
+    series = {
+        e: tuple(v[0] for v in col(t, "Scalars:scalars"))
+        for e, t in rec.items()
+        if e.startswith(("/reward", "/comm"))
+    }
     assert len(set(series.values())) == len(series), sorted(series)
     events = [t[0] for t in col(rec["/events"], "TextLog:text")]
     assert events[-1].endswith("  step limit reached: task not completed")
@@ -336,26 +415,35 @@ def test_several_logs_become_one_rrd_each_named_by_trial(logs, tmp_path, capsys)
     """Rerun 0.41 opens ONE recording of a multi-recording .rrd (a different one each time), so
     several logs are saved one file per trial: `rerun DIR/*.rrd` lists them all, by recording id."""
     out = tmp_path / "P03"
-    status, said, err = replay_save(capsys, logs["talking"], logs["greedy"], "--save", out, "--json")
+    status, said, err = replay_save(
+        capsys, logs["talking"], logs["greedy"], "--save", out, "--json"
+    )
     assert status == 0, err
     doc = json.loads(said)
     files = sorted(out.iterdir())
     assert [f.name for f in files] == ["P01-01-G-r1.rrd", "P03-06-CP-r1.rrd"]
     assert sorted(doc["saved"]) == [str(f) for f in files]
-    assert [(r["name"], r["recording_id"], r["complete"], r["steps"]) for r in doc["recordings"]] == [
+    assert [
+        (r["name"], r["recording_id"], r["complete"], r["steps"]) for r in doc["recordings"]
+    ] == [
         ("P03 06-CommPlan-r1", "P03-06-CP-r1", True, 300),
-        ("P01 01-greedy-r1", "P01-01-G-r1", True, len(read_trial(logs["greedy"]).records))]
+        ("P01 01-greedy-r1", "P01-01-G-r1", True, len(read_trial(logs["greedy"]).records)),
+    ]
     for f in files:
         reader = rr.chunk.RrdReader(f)
-        assert [s.recording_id for s in reader.recordings()] == [f.stem]   # one recording each
-        assert len(reader.blueprints()) == 1                                # and the layout
-        done = subprocess.run([replay._rerun_cli(), "rrd", "verify", str(f)], capture_output=True, text=True)
+        assert [s.recording_id for s in reader.recordings()] == [f.stem]  # one recording each
+        assert len(reader.blueprints()) == 1  # and the layout
+        done = subprocess.run(
+            [replay._rerun_cli(), "rrd", "verify", str(f)], capture_output=True, text=True
+        )
         assert done.returncode == 0, done.stderr
     assert len(only(read_rrd(out / "P03-06-CP-r1.rrd"))["/belief/L1"]) == 300
 
 
 def test_several_logs_to_one_rrd_file_is_refused(logs, tmp_path, capsys):
-    status, said, err = replay_save(capsys, logs["talking"], logs["greedy"], "--save", tmp_path / "P03.rrd")
+    status, said, err = replay_save(
+        capsys, logs["talking"], logs["greedy"], "--save", tmp_path / "P03.rrd"
+    )
     assert status == 2 and said == "" and err.count("\n") == 1
     assert "--save takes a directory" in err and not list(tmp_path.iterdir())
 
@@ -375,7 +463,7 @@ def test_same_trial_twice_gets_distinct_names(logs, tmp_path, capsys):
     out = tmp_path / "twice"
     assert replay_save(capsys, logs["greedy"], copy, "--save", out)[0] == 0
     names = {next(iter(read_rrd(f))) for f in out.iterdir()}
-    assert names == {"P01 01-G-r1 [greedy.mcap]", "P01 01-G-r1 [again.mcap]"}   # the list's labels
+    assert names == {"P01 01-G-r1 [greedy.mcap]", "P01 01-G-r1 [again.mcap]"}  # the list's labels
 
 
 def test_blueprint_lays_out_kitchen_dialogue_belief_and_plots():
@@ -416,8 +504,11 @@ def blueprint_views(bp) -> list:
 
 def test_plot_time_axes_run_from_the_trial_start():
     """Without a view range the plots open on -20 s .. +30 s around the cursor at 0."""
-    views = [v for v in blueprint_views(replay.make_blueprint())
-             if type(v).__name__ in ("TimeSeriesView", "StateTimelineView")]
+    views = [
+        v
+        for v in blueprint_views(replay.make_blueprint())
+        if type(v).__name__ in ("TimeSeriesView", "StateTimelineView")
+    ]
     assert len(views) == 7
     for v in views:
         axis = v.properties["TimeAxis"].view_range.as_arrow_array().to_pylist()[0]
@@ -427,10 +518,12 @@ def test_plot_time_axes_run_from_the_trial_start():
 def test_dialogue_shows_the_text_with_its_time_and_nothing_else():
     """The viewer sizes a column to its header ('time' shows '+4…'), so the text carries its time
     and is the only column."""
-    (view,) = [v for v in blueprint_views(replay.make_blueprint()) if type(v).__name__ == "TextLogView"]
+    (view,) = [
+        v for v in blueprint_views(replay.make_blueprint()) if type(v).__name__ == "TextLogView"
+    ]
     cols = view.properties["TextLogColumns"]
     shown = [c["kind"] for c in cols.text_log_columns.as_arrow_array().to_pylist() if c["visible"]]
-    assert shown == [3]   # TextLogColumnKind.Body
+    assert shown == [3]  # TextLogColumnKind.Body
     assert not any(c["visible"] for c in cols.timeline_columns.as_arrow_array().to_pylist())
     assert replay.dialogue_time(7.8) == "  7.8 s" and replay.dialogue_time(112.5) == "112.5 s"
 
@@ -443,8 +536,13 @@ def test_the_trial_picker_is_open_and_the_state_lanes_fit():
     bp = replay.make_blueprint()
     assert bp.blueprint_panel.state == "expanded"  # its Sources list is where a trial is picked
     assert bp.time_panel.state == "collapsed"
-    lanes = len([e for e in replay.ENTITIES + replay.BELIEF_ENTITIES + replay.TRUTH_ENTITIES
-                 if e.startswith("/state/")])
+    lanes = len(
+        [
+            e
+            for e in replay.ENTITIES + replay.BELIEF_ENTITIES + replay.TRUTH_ENTITIES
+            if e.startswith("/state/")
+        ]
+    )
     assert lanes == 7
     kitchen_share, states_share = replay.STATES_ROW_SHARES
     states_height = (900 - 2 * 32) * states_share / (kitchen_share + states_share)
@@ -461,8 +559,11 @@ def test_the_plots_have_no_legend_over_their_lines_and_counts_start_at_0(logs):
     """The viewer draws a legend inside the plot, over the lines (the reward legend covered
     them): legends are off and each title names its colours. The collisions axis runs 0..n
     for counts (it ran -1..1 when nothing happened)."""
-    views = [v for v in blueprint_views(replay.make_blueprint([read_trial(logs["talking"])]))
-             if type(v).__name__ == "TimeSeriesView"]
+    views = [
+        v
+        for v in blueprint_views(replay.make_blueprint([read_trial(logs["talking"])]))
+        if type(v).__name__ == "TimeSeriesView"
+    ]
     for v in views:
         assert v.properties["PlotLegend"].visible.as_arrow_array().to_pylist() == [False], v.name
     (safety,) = [v for v in views if str(v.origin) == "/safety"]
@@ -486,8 +587,11 @@ def test_the_kitchen_shows_the_message_of_the_moment(logs, tmp_path, capsys):
     says = rec["/kitchen/robot/says"]
     assert says.column("step").to_pylist() == list(range(n))
     labels = [(lbl or [None])[0] for lbl in col(says, "Points2D:labels")]
-    sent = [(r["step"], comm.MESSAGE_TEXT[comm.ROBOT_MESSAGES.index(r["robot"]["message"])])
-            for r in log.records if r["robot"]["message"]]
+    sent = [
+        (r["step"], comm.MESSAGE_TEXT[comm.ROBOT_MESSAGES.index(r["robot"]["message"])])
+        for r in log.records
+        if r["robot"]["message"]
+    ]
     expected = [None] * n
     for j, (k, text) in enumerate(sent):
         hold = round((10.0 if text == "Where are you going?" else 6.0) / dt)
@@ -496,7 +600,8 @@ def test_the_kitchen_shows_the_message_of_the_moment(logs, tmp_path, capsys):
     assert labels == expected and len(set(labels)) > 1
     # between two messages far enough apart the kitchen says nothing
     assert replay.shown([(0, "a"), (30, "b")], 60, 0.3, lambda t: 6.0) == (
-        ["a"] * 20 + [None] * 10 + ["b"] * 20 + [None] * 10)
+        ["a"] * 20 + [None] * 10 + ["b"] * 20 + [None] * 10
+    )
     hand = [lbl[0] for lbl in col(rec["/kitchen/human/hand"], "Points2D:labels")]
     said = {r["step"] for r in log.records if r["human"]["utterance"]}
     assert all(hand[k].startswith("hand: \u201cI am going to") for k in said)
@@ -506,8 +611,10 @@ def test_the_kitchen_shows_the_message_of_the_moment(logs, tmp_path, capsys):
 def test_the_kitchens_message_times_are_the_participant_pages():
     """The kitchen shows a message as long as her page did (web/static/participant.js)."""
     js = (Path(replay.__file__).parent / "web" / "static" / "participant.js").read_text()
-    assert (f"asking ? {replay.ASK_SHOWN_S * 1000:.0f} : {replay.ROBOT_MESSAGE_SHOWN_S * 1000:.0f}"
-            in js)
+    assert (
+        f"asking ? {replay.ASK_SHOWN_S * 1000:.0f} : {replay.ROBOT_MESSAGE_SHOWN_S * 1000:.0f}"
+        in js
+    )
     assert f'$("said").hidden = true; }}, {replay.HUMAN_WORDS_SHOWN_S * 1000:.0f})' in js
 
 
@@ -527,10 +634,15 @@ def test_truncated_log_replays_its_complete_steps_and_says_incomplete(logs, tmp_
     name, rec = next(iter(read_rrd(out).items()))
     # the mark leads: the viewer's recording list cuts a name after about ten characters
     assert name == "\u26a0 P02 03-S-r2"
-    assert [s.recording_id for s in rr.chunk.RrdReader(out).recordings()] == ["P02-03-S-r2-incomplete"]
+    assert [s.recording_id for s in rr.chunk.RrdReader(out).recordings()] == [
+        "P02-03-S-r2-incomplete"
+    ]
     title = col(rec["__static__"]["/kitchen/trial"][0], "Points2D:labels")[0][0]
     # the title under the kitchen has the full name
-    assert title == f"\u26a0 P02 03-Silent-r2 (incomplete): the log ends after {len(partial.records)} steps"
+    assert (
+        title
+        == f"\u26a0 P02 03-Silent-r2 (incomplete): the log ends after {len(partial.records)} steps"
+    )
     for entity in replay.ENTITIES:
         assert rec[entity].column("step").to_pylist() == list(range(len(partial.records))), entity
     events = [t[0] for t in col(rec["/events"], "TextLog:text")]
@@ -543,25 +655,42 @@ def test_a_live_trials_pauses_show_among_its_events(tmp_path, capsys):
     from test_trial_log import PausingHuman
 
     task, comm_model = models.default_task(), models.default_comm()
-    human = PausingHuman(task, DEFAULT_POPULATION.participant(0, 1), comm_model, pause_at=5,
-                         pause_s=0.3)
-    meta = trial_metadata(condition="greedy", seed=2, task=task, comm_model=comm_model,
-                          human=human, participant="P01")
+    human = PausingHuman(
+        task, DEFAULT_POPULATION.participant(0, 1), comm_model, pause_at=5, pause_s=0.3
+    )
+    meta = trial_metadata(
+        condition="greedy", seed=2, task=task, comm_model=comm_model, human=human, participant="P01"
+    )
     path = tmp_path / "paused.mcap"
 
     def hook(log_event):
         human.log_event = log_event
 
-    run_trial(task, comm_model, GreedyNoComm(task), human, 2, writer=TrialLogWriter(path, meta),
-              max_steps=12, pace_s=0.02, on_log_open=hook)
+    run_trial(
+        task,
+        comm_model,
+        GreedyNoComm(task),
+        human,
+        2,
+        writer=TrialLogWriter(path, meta),
+        max_steps=12,
+        pace_s=0.02,
+        on_log_open=hook,
+    )
     out = tmp_path / "paused.rrd"
     assert replay_save(capsys, path, "--save", out)[0] == 0
     rec = only(read_rrd(out))
-    rows = list(zip(rec["/events"].column("step").to_pylist(),
-                    [t[0] for t in col(rec["/events"], "TextLog:text")]))
+    rows = list(
+        zip(
+            rec["/events"].column("step").to_pylist(),
+            [t[0] for t in col(rec["/events"], "TextLog:text")],
+        )
+    )
     said = [text.strip().split("  ", 1)[1] for step, text in rows if step == 5]
     assert said[0].startswith("paused: her page was away (wall clock ")
-    assert said[1].startswith("her page lost its connection") and said[2].startswith("her page is back")
+    assert said[1].startswith("her page lost its connection") and said[2].startswith(
+        "her page is back"
+    )
     assert said[3].startswith("resumed after 0.3 s (wall clock ")
 
 
@@ -569,16 +698,33 @@ def test_sigkilled_realtime_trial_replays_up_to_its_last_step(tmp_path, capsys):
     log = tmp_path / "killed.mcap"
     # quick's planner keeps up with 0.3 s a step on a busy machine (hri2020's, 300 trials a
     # decision on its slower arm's larger model, need not)
-    proc = subprocess.Popen([sys.executable, "-m", "commplan_study.cli", "trial", "--realtime",
-                             "--protocol", "quick", "--seed", "3", "--out", str(log)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "commplan_study.cli",
+            "trial",
+            "--realtime",
+            "--protocol",
+            "quick",
+            "--seed",
+            "3",
+            "--out",
+            str(log),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     try:
         # start-up (imports, the MMDP, the simulated human's first decision: seconds on a busy
         # machine) is not the trial: the 1.5 s count from the first step on disk. Until then the
         # file holds only header and metadata (the writer puts channels in the first chunk).
         deadline = time.monotonic() + 90
-        while time.monotonic() < deadline and proc.poll() is None and not (
-                log.exists() and log.stat().st_size > 1500):
+        while (
+            time.monotonic() < deadline
+            and proc.poll() is None
+            and not (log.exists() and log.stat().st_size > 1500)
+        ):
             time.sleep(0.05)
         assert log.exists() and log.stat().st_size > 1500, proc.stderr.read().decode()
         time.sleep(1.5)
@@ -587,13 +733,17 @@ def test_sigkilled_realtime_trial_replays_up_to_its_last_step(tmp_path, capsys):
         proc.wait()
         proc.stderr.close()
     partial = read_trial(log, verify=False)
-    assert not partial.complete and len(partial.records) >= 1   # <= 5: 0.3 s per step, if planning keeps up
+    assert (
+        not partial.complete and len(partial.records) >= 1
+    )  # <= 5: 0.3 s per step, if planning keeps up
     out = tmp_path / "killed.rrd"
     status, _, err = replay_save(capsys, log, "--save", out)
     assert status == 0
     assert "incomplete log" in err
     rec = only(read_rrd(out))
-    assert rec["/kitchen/human/hand"].column("step").to_pylist() == list(range(len(partial.records)))
+    assert rec["/kitchen/human/hand"].column("step").to_pylist() == list(
+        range(len(partial.records))
+    )
 
 
 # --- Must show: bad input is one line, exit 2, nothing written -----------------------------------
@@ -604,18 +754,24 @@ def bad_logs(logs):
     d = logs["dir"]
     text = d / "notes.mcap"
     text.write_text("not a log\n")
-    v2 = write_log(d / "v2.mcap", lambda task: TalkingPolicy(task), max_steps=5,
-                   metadata_extra={"schema_version": "2"})
-    return {"not-mcap": (text, "not an MCAP file"),
-            "schema": (v2, "schema_version is '2'"),
-            "missing": (d / "nope.mcap", "no such file")}
+    v2 = write_log(
+        d / "v2.mcap",
+        lambda task: TalkingPolicy(task),
+        max_steps=5,
+        metadata_extra={"schema_version": "2"},
+    )
+    return {
+        "not-mcap": (text, "not an MCAP file"),
+        "schema": (v2, "schema_version is '2'"),
+        "missing": (d / "nope.mcap", "no such file"),
+    }
 
 
 @pytest.mark.parametrize("case", ["not-mcap", "schema", "missing"])
 def test_bad_log_is_one_line_exit_2_and_nothing_written(bad_logs, logs, tmp_path, capsys, case):
     path, expect = bad_logs[case]
     out = tmp_path / "x"
-    status, _, err = replay_save(capsys, logs["greedy"], path, "--save", out)   # a good log first
+    status, _, err = replay_save(capsys, logs["greedy"], path, "--save", out)  # a good log first
     assert status == 2
     assert err.count("\n") == 1 and str(path) in err and expect in err
     assert err.startswith("commplan-study replay: error: ")
@@ -625,8 +781,11 @@ def test_bad_log_is_one_line_exit_2_and_nothing_written(bad_logs, logs, tmp_path
 @pytest.mark.parametrize("case", ["not-mcap", "schema", "missing"])
 def test_bad_log_in_a_subprocess(bad_logs, tmp_path, case):
     path, expect = bad_logs[case]
-    done = subprocess.run(["commplan-study", "replay", str(path), "--save", str(tmp_path / "x.rrd")],
-                          capture_output=True, text=True)
+    done = subprocess.run(
+        ["commplan-study", "replay", str(path), "--save", str(tmp_path / "x.rrd")],
+        capture_output=True,
+        text=True,
+    )
     assert done.returncode == 2
     assert done.stderr.count("\n") == 1 and expect in done.stderr and "Traceback" not in done.stderr
     assert done.stdout == ""
@@ -685,7 +844,7 @@ def listening_sockets(root: int) -> set[tuple[str, int]]:
             if state != "0A" or inode not in inodes:
                 continue
             raw = bytes.fromhex(hex_ip)
-            words = b"".join(raw[k:k + 4][::-1] for k in range(0, len(raw), 4))
+            words = b"".join(raw[k : k + 4][::-1] for k in range(0, len(raw), 4))
             found.add((str(ipaddress.ip_address(words)), int(hex_port, 16)))
     return found
 
@@ -696,12 +855,25 @@ def start_serve(log, *extra):
     grpc_port, web_port = free_port(), free_port()
     # Ctrl-C as in a terminal: a test run started in the background (`pytest &`) ignores SIGINT,
     # and its children would inherit that
-    proc = subprocess.Popen(["commplan-study", "replay", str(log), "--serve", "--port", str(grpc_port),
-                             "--web-port", str(web_port), "--no-browser", *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    proc = subprocess.Popen(
+        [
+            "commplan-study",
+            "replay",
+            str(log),
+            "--serve",
+            "--port",
+            str(grpc_port),
+            "--web-port",
+            str(web_port),
+            "--no-browser",
+            *extra,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     said, deadline = b"", time.monotonic() + 90
-    while b"Ctrl-C stops" not in said:   # unbuffered reads: a readline could sit on a buffered line
+    while b"Ctrl-C stops" not in said:  # unbuffered reads: a readline could sit on a buffered line
         left = deadline - time.monotonic()
         if left <= 0 or not select.select([proc.stdout], [], [], left)[0]:
             proc.kill()
@@ -718,7 +890,7 @@ def stop_serve(proc, sig=signal.SIGINT) -> tuple[int, str]:
     tree = process_tree(proc.pid) - {proc.pid}
     assert tree, "replay --serve runs its server as a child process"
     proc.send_signal(sig)
-    _, err = proc.communicate(timeout=30)   # it stops in about a second
+    _, err = proc.communicate(timeout=30)  # it stops in about a second
     assert not tree & process_tree(1), "replay --serve left its server running"
     return proc.returncode, err.decode()
 
@@ -731,7 +903,10 @@ def test_serve_listens_on_loopback_only_by_default(logs):
         status, err = stop_serve(proc)
     assert {grpc_port, web_port} <= {port for _, port in sockets}, sockets
     assert all(ipaddress.ip_address(ip).is_loopback for ip, _ in sockets), sockets
-    assert f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy" in said
+    assert (
+        f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy"
+        in said
+    )
     assert f"rerun+http://127.0.0.1:{grpc_port}/proxy" in said
     assert status == 0 and "warning" not in err, err
 
@@ -752,8 +927,11 @@ def test_serve_on_all_interfaces_when_told_and_warns(logs):
 
 
 def test_host_must_be_an_ip_address(logs):
-    done = subprocess.run(["commplan-study", "replay", str(logs["greedy"]), "--serve", "--host", "lab-pc"],
-                          capture_output=True, text=True)
+    done = subprocess.run(
+        ["commplan-study", "replay", str(logs["greedy"]), "--serve", "--host", "lab-pc"],
+        capture_output=True,
+        text=True,
+    )
     assert done.returncode == 2 and "--host: expected an IP address" in done.stderr
     assert "Traceback" not in done.stderr
 
@@ -766,30 +944,46 @@ def test_default_spawns_a_viewer_on_loopback_and_streams_every_trial(logs, tmp_p
     received, pidfile = tmp_path / "received.rrd", tmp_path / "viewer.pid"
     fake = tmp_path / "bin" / "rerun"
     fake.parent.mkdir()
-    fake.write_text(f"#!/bin/sh\necho $$ > {pidfile}\n"
-                    f"exec {replay._rerun_cli()} \"$@\" --serve-grpc --save {received}\n")
+    fake.write_text(
+        f"#!/bin/sh\necho $$ > {pidfile}\n"
+        f'exec {replay._rerun_cli()} "$@" --serve-grpc --save {received}\n'
+    )
     fake.chmod(0o755)
     port = free_port()
     env = {**os.environ, "RERUN_CLI_PATH": str(fake)}
     try:
         # output to a file, not a pipe: the spawned viewer inherits it and outlives the command
         with open(tmp_path / "replay.out", "w+") as out:
-            done = subprocess.run(["commplan-study", "replay", str(logs["greedy"]), str(logs["talking"]),
-                                   "--port", str(port), "--json"], stdout=out, stderr=out, env=env, timeout=120)
+            done = subprocess.run(
+                [
+                    "commplan-study",
+                    "replay",
+                    str(logs["greedy"]),
+                    str(logs["talking"]),
+                    "--port",
+                    str(port),
+                    "--json",
+                ],
+                stdout=out,
+                stderr=out,
+                env=env,
+                timeout=120,
+            )
             out.seek(0)
             said = out.read()
             assert done.returncode == 0, said
         assert json.loads(said)["viewer"] == f"rerun+http://127.0.0.1:{port}/proxy"
         sockets = listening_sockets(int(pidfile.read_text()))
-        assert port in {p for _, p in sockets} and all(ipaddress.ip_address(ip).is_loopback
-                                                       for ip, _ in sockets), sockets
+        assert port in {p for _, p in sockets} and all(
+            ipaddress.ip_address(ip).is_loopback for ip, _ in sockets
+        ), sockets
         time.sleep(1.0)
     finally:
         if pidfile.exists():
             os.kill(int(pidfile.read_text()), signal.SIGINT)
             time.sleep(1.0)
     recs = read_rrd(received)
-    assert set(recs) == {"P03 06-CP-r1", "P01 01-G-r1"}   # the recording list's labels
+    assert set(recs) == {"P03 06-CP-r1", "P01 01-G-r1"}  # the recording list's labels
     assert len(recs["P03 06-CP-r1"]["/belief/L2"]) == 300
 
 
@@ -807,28 +1001,53 @@ def test_serve_hosts_grpc_and_a_web_viewer_until_interrupted(logs):
 
 
 @pytest.mark.slow  # a viewer under Xvfb with a software renderer: half a minute
-@pytest.mark.skipif(not shutil.which("xvfb-run"), reason="needs xvfb-run (apt-get install xvfb mesa-vulkan-drivers)")
+@pytest.mark.skipif(
+    not shutil.which("xvfb-run"), reason="needs xvfb-run (apt-get install xvfb mesa-vulkan-drivers)"
+)
 def test_a_screenshot_of_the_viewer_shows_all_six_landmarks(logs, tmp_path, capsys):
     """The viewer itself, rendering the saved file: each landmark's colour covers the outline of a
     box (a few hundred pixels at 1600 x 900), not just its name (Rerun drew L1's box alone)."""
     out, png = tmp_path / "T.rrd", tmp_path / "shot.png"
     assert replay_save(capsys, logs["talking"], "--save", out)[0] == 0
-    done = subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 3400x2000x24", replay._rerun_cli(), "--bind",
-                           "127.0.0.1", "--port", str(free_port()), "--renderer", "vulkan", "--window-size",
-                           "1600x900", "--screenshot-to", str(png), str(out)], capture_output=True, timeout=240)
+    done = subprocess.run(
+        [
+            "xvfb-run",
+            "-a",
+            "-s",
+            "-screen 0 3400x2000x24",
+            replay._rerun_cli(),
+            "--bind",
+            "127.0.0.1",
+            "--port",
+            str(free_port()),
+            "--renderer",
+            "vulkan",
+            "--window-size",
+            "1600x900",
+            "--screenshot-to",
+            str(png),
+            str(out),
+        ],
+        capture_output=True,
+        timeout=240,
+    )
     assert done.returncode == 0 and png.is_file(), done.stderr[-2000:]
     image = plt.imread(png)[..., :3] * 255
     h, w = image.shape[:2]
-    kitchen = image[int(0.05 * h):int(0.52 * h), int(0.11 * w):int(0.45 * w)]   # where the layout puts it
-    per_point = (w / 1600) ** 2   # the screenshot is in pixels, the window size in points
+    kitchen = image[
+        int(0.05 * h) : int(0.52 * h), int(0.11 * w) : int(0.45 * w)
+    ]  # where the layout puts it
+    per_point = (w / 1600) ** 2  # the screenshot is in pixels, the window size in points
     for name, colour in replay.LANDMARK_COLORS.items():
         n = (np.linalg.norm(kitchen - np.array(colour), axis=-1) < 30).sum() / per_point
         assert n > 200, (name, n)
 
 
 def test_the_cli_does_not_import_rerun_until_replay_runs():
-    code = ("import sys, commplan_study.cli as c; c.build_parser(); "
-            "import json; print(json.dumps('rerun' in sys.modules))")
+    code = (
+        "import sys, commplan_study.cli as c; c.build_parser(); "
+        "import json; print(json.dumps('rerun' in sys.modules))"
+    )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout) is False
@@ -838,7 +1057,7 @@ def test_the_cli_does_not_import_rerun_until_replay_runs():
 def test_a_300_step_trial_converts_in_well_under_a_second(logs, tmp_path):
     log = read_trial(logs["talking"])
     assert len(log.records) == 300
-    replay.save_rrd([log], tmp_path / "warm.rrd")   # first use pays rerun's one-off set-up
+    replay.save_rrd([log], tmp_path / "warm.rrd")  # first use pays rerun's one-off set-up
     t0 = time.perf_counter()
     replay.save_rrd([log], tmp_path / "timed.rrd")
     elapsed = time.perf_counter() - t0
@@ -859,7 +1078,9 @@ def test_the_recording_list_tells_every_trial_of_a_participant_apart_in_12_chara
         labels = [picker_label(n) for n in names]
         assert all(len(x) <= 12 for x in labels), labels
         assert len(set(labels)) == len(labels) == 1 + 3 * study.repetitions
-    assert picker_label(f"{INCOMPLETE_MARK} P03 02-CommPlan-r1 (incomplete)") == \
-        f"{INCOMPLETE_MARK} P03 02-CP-r1"
+    assert (
+        picker_label(f"{INCOMPLETE_MARK} P03 02-CommPlan-r1 (incomplete)")
+        == f"{INCOMPLETE_MARK} P03 02-CP-r1"
+    )
     # an .rrd not loaded yet is listed by its recording id (about ten characters show)
     assert recording_id("P03 02-CommPlan-r1")[:10] == "P03-02-CP-"

@@ -26,8 +26,12 @@ DEMOS = {"participants": 2, "trials": 2, "seed": DEMONSTRATOR_SEED, "label_fract
 
 def cut_down(tmp: Path) -> Path:
     """quick.toml with 2 participants, one repetition, no training, a 1-trial planner."""
-    text = tiny_text(participants=2, repetitions=1, training=False,
-                     conditions=["greedy", "Hand-crafted", "CommPlan"])
+    text = tiny_text(
+        participants=2,
+        repetitions=1,
+        training=False,
+        conditions=["greedy", "Hand-crafted", "CommPlan"],
+    )
     for key, value in (("scenarios", 2), ("depth", 3), ("trials", 1)):
         text, n = re.subn(rf"(?m)^{key} = \d+", f"{key} = {value}", text, count=1)
         assert n == 1
@@ -55,7 +59,7 @@ def test_every_stage_ran_and_wrote_its_outputs(first):
     doc = numbers(out)
     assert set(doc["table1"]) == {"greedy", "Hand-crafted", "CommPlan"}
     assert doc["n_participants"] == 2 and doc["study"] == {"planned": 6, "completed": 6}
-    replays = sorted((out / "replay" / "P01").glob("*.rrd"))   # one file per trial of P01
+    replays = sorted((out / "replay" / "P01").glob("*.rrd"))  # one file per trial of P01
     assert len(replays) == 3 and all(f.stat().st_size > 0 for f in replays)
     assert (out / R.FIGURE).read_bytes()[:4] == b"\x89PNG"
     # the study's robot used the model the pipeline learned, and its manifest says which
@@ -133,27 +137,38 @@ def test_killed_twice_at_random_moments_then_resumed_gives_the_same_numbers(firs
     proto, out, _ = first
     rng = np.random.default_rng(18)
     target = tmp_path / "K"
-    code = (f"from commplan_study.pipeline.replicate import replicate; "
-            f"replicate({str(proto)!r}, {str(target)!r}, workers=2, demonstrations={DEMOS!r}, "
-            f"progress=False)")
+    code = (
+        f"from commplan_study.pipeline.replicate import replicate; "
+        f"replicate({str(proto)!r}, {str(target)!r}, workers=2, demonstrations={DEMOS!r}, "
+        f"progress=False)"
+    )
     env = os.environ | {"PYTHONPATH": str(REPO / "tests")}
     kills = 0
     for i in range(2):
         base = _stage_count(target)
-        proc = subprocess.Popen([sys.executable, "-c", code], start_new_session=True, env=env,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        proc = subprocess.Popen(
+            [sys.executable, "-c", code],
+            start_new_session=True,
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         if i == 0:  # somewhere in start-up or the demonstrations
             time.sleep(rng.uniform(0.5, 3.0))
         else:  # after some stage has finished, at a random moment of the next
             deadline = time.monotonic() + 300
-            while proc.poll() is None and _stage_count(target) <= base and time.monotonic() < deadline:
+            while (
+                proc.poll() is None and _stage_count(target) <= base and time.monotonic() < deadline
+            ):
                 time.sleep(0.02)
             time.sleep(rng.uniform(0.0, 2.0))
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             kills += 1
         proc.wait()
-    assert kills == 2 and _stage_count(target) < len(STAGE_NAMES), "the kills must land before the end"
+    assert kills == 2 and _stage_count(target) < len(STAGE_NAMES), (
+        "the kills must land before the end"
+    )
     r = replicate(proto, target, workers=1, demonstrations=DEMOS, progress=False)
     assert r["ran"], "the resumed run had work left"
     assert numbers(target) == numbers(out)
@@ -183,39 +198,55 @@ def test_the_page_links_the_figures_its_document_lists():
     """A page written with the task-time and messages figures links all three, from where the
     page lies; a document written before them (no `figures`) renders with its one figure."""
     doc = json.loads((REPO / "docs" / "results.json").read_text())
-    assert doc["figures"] == ["shared_reward.png", *R.MORE_FIGURES]   # the committed page's
+    assert doc["figures"] == ["shared_reward.png", *R.MORE_FIGURES]  # the committed page's
     doc = {k: v for k, v in doc.items() if k != "figures"}
     old = R.render(doc, "docs/shared_reward.png")
     assert old.count("![") == 1
-    new = R.render({**doc, "figures": ["shared_reward.png", *R.MORE_FIGURES]},
-                   "docs/shared_reward.png")
+    new = R.render(
+        {**doc, "figures": ["shared_reward.png", *R.MORE_FIGURES]}, "docs/shared_reward.png"
+    )
     assert new.startswith(old.rstrip("\n"))
     assert "(docs/task_time_s.png)" in new and "(docs/messages.png)" in new
     assert new.count("![") == 3
 
 
 def test_the_messages_figure_stacks_each_kind_per_trial():
-    doc = {"table1": {"Silent": {"n_robot_comm": [0.0, 0.0]},
-                      "CommPlan": {"n_robot_comm": [5.0, 0.5]}},
-           "messages": {"CommPlan": {"trials": 2, "command": 4, "inform": 6, "ask": 0}},
-           "paper": {"table1": R.PAPER_TABLE1}, "n_participants": 2}
+    doc = {
+        "table1": {
+            "Silent": {"n_robot_comm": [0.0, 0.0]},
+            "CommPlan": {"n_robot_comm": [5.0, 0.5]},
+        },
+        "messages": {"CommPlan": {"trials": 2, "command": 4, "inform": 6, "ask": 0}},
+        "paper": {"table1": R.PAPER_TABLE1},
+        "n_participants": 2,
+    }
     ax = R.messages_figure(doc).axes[0]
-    bars = {c.get_label(): [(b.get_y(), b.get_height()) for b in c.patches]
-            for c in ax.containers if hasattr(c, "patches")}
+    bars = {
+        c.get_label(): [(b.get_y(), b.get_height()) for b in c.patches]
+        for c in ax.containers
+        if hasattr(c, "patches")
+    }
     assert bars["command"] == [(0.0, 0.0), (0.0, 2.0)]
     assert bars["inform"] == [(0.0, 0.0), (2.0, 3.0)] and bars["ask"] == [(0.0, 0.0), (5.0, 0.0)]
-    marks = {c.get_label(): list(c.lines[0].get_ydata()) for c in ax.containers
-             if not hasattr(c, "patches")}
+    marks = {
+        c.get_label(): list(c.lines[0].get_ydata())
+        for c in ax.containers
+        if not hasattr(c, "patches")
+    }
     assert marks["mean ± SE (Table 1)"] == [0.0, 5.0]
-    assert marks["paper (mean ± SE)"] == [R.PAPER_TABLE1["Silent"]["n_robot_comm"][0],
-                                          R.PAPER_TABLE1["CommPlan"]["n_robot_comm"][0]]
+    assert marks["paper (mean ± SE)"] == [
+        R.PAPER_TABLE1["Silent"]["n_robot_comm"][0],
+        R.PAPER_TABLE1["CommPlan"]["n_robot_comm"][0],
+    ]
 
 
 def _measure(means: dict, f_p: float, p_holm: float, n: int) -> dict:
     pairs = [("CommPlan", "Silent"), ("CommPlan", "Hand-crafted"), ("Hand-crafted", "Silent")]
-    return {"summary": {c: {"mean": m} for c, m in means.items()},
-            "friedman": {"p": f_p},
-            "pairwise": [{"a": a, "b": b, "n": n, "p_holm": p_holm} for a, b in pairs]}
+    return {
+        "summary": {c: {"mean": m} for c, m in means.items()},
+        "friedman": {"p": f_p},
+        "pairwise": [{"a": a, "b": b, "n": n, "p_holm": p_holm} for a, b in pairs],
+    }
 
 
 def test_a_verdict_says_the_direction_and_when_no_test_can_reach_alpha():
@@ -233,7 +264,7 @@ def test_a_verdict_says_the_direction_and_when_no_test_can_reach_alpha():
     h2 = R.hypothesis(_measure(up, 0.001, 0.003, 15), "CommPlan", "Silent")
     assert h2["verdict"] == "supported" and h2["why"].startswith("CommPlan was 19.5 above Silent")
     assert "no Holm-adjusted" not in h2["why"]
-    assert R.smallest_holm_p(_measure(up, 0.001, 0.003, 15)) == pytest.approx(3 * 2 / 2 ** 15)
+    assert R.smallest_holm_p(_measure(up, 0.001, 0.003, 15)) == pytest.approx(3 * 2 / 2**15)
 
 
 def test_one_results_folder_and_the_page_names_the_studys_protocol_copy_and_its_command(first):
@@ -248,17 +279,30 @@ def test_one_results_folder_and_the_page_names_the_studys_protocol_copy_and_its_
     assert not (out / "analysis").exists()
     results = R.analysis_dir(out)
     assert results == out / "study" / "results"
-    for name in ("table1.md", "table1.tex", "statistics.md", "statistics.tex", "statistics.csv",
-                 "descriptives.csv", "apa.txt", "stats.json", "deviations.md", "appendix.md"):
+    for name in (
+        "table1.md",
+        "table1.tex",
+        "statistics.md",
+        "statistics.tex",
+        "statistics.csv",
+        "descriptives.csv",
+        "apa.txt",
+        "stats.json",
+        "deviations.md",
+        "appendix.md",
+    ):
         assert (results / name).is_file(), name
     doc = numbers(out)
     study_sha = read_meta(out / "study")["protocol_sha256"]
     log = read_trial(next((out / "study" / "logs").rglob("*.mcap")))
     assert doc["protocol"]["sha256"] == study_sha == log.metadata["protocol_sha256"]
-    assert doc["protocol"]["source_sha256"] != study_sha   # the copy names the learned model
+    assert doc["protocol"]["source_sha256"] != study_sha  # the copy names the learned model
     page = (out / R.RESULTS_MD).read_text()
-    assert page.startswith("Simulated replication of the paper's study by `commplan-study "
-                           f"replicate`: protocol `{doc['protocol']['name']}` (sha256 "
-                           f"`{study_sha[:12]}`, the study's copy)")
+    assert page.startswith(
+        "Simulated replication of the paper's study by `commplan-study "
+        f"replicate`: protocol `{doc['protocol']['name']}` (sha256 "
+        f"`{study_sha[:12]}`, the study's copy)"
+    )
     assert R.render({**doc, "command": "commplan-study demo"}, "x.png").startswith(
-        "Simulated replication of the paper's study by `commplan-study demo`")
+        "Simulated replication of the paper's study by `commplan-study demo`"
+    )

@@ -20,15 +20,19 @@ from planner.kitchen.task import HUMAN_WAIT, L1, L2, L3, L5, NEED_INGREDIENTS
 @pytest.fixture(scope="module")
 def shipped():
     amm, meta = read_model(DEFAULT_MODEL_PATH)
-    return amm, learning_prior(meta), H.KitchenFeatures(models.default_task(), meta["settings"]["feature_map"])
+    return (
+        amm,
+        learning_prior(meta),
+        H.KitchenFeatures(models.default_task(), meta["settings"]["feature_map"]),
+    )
 
 
 def test_the_untrained_rows_are_the_rows_no_count_reached():
     """Against counts made by hand: rows with a count are trained, every other row is not."""
     c = A.Counts.zeros(3, 2, 2)
-    c.pi[0, 1, 0] = 1.0          # one step at feature 0, subgoal 1
-    c.T[0, 1, 0, 1] = 1.0        # ... and its transition
-    c.T[2, 0, 1, 0] = 0.25       # a fractional (EM) count is a count too
+    c.pi[0, 1, 0] = 1.0  # one step at feature 0, subgoal 1
+    c.T[0, 1, 0, 1] = 1.0  # ... and its transition
+    c.T[2, 0, 1, 0] = 0.25  # a fractional (EM) count is a count too
     prior = A.DirichletPrior(alpha=0.5, stickiness=1.0)
     pi, T = A.untrained_rows(A.posterior_mean(c, prior), prior)
     assert pi.tolist() == [[True, False], [True, True], [True, True]]
@@ -40,8 +44,10 @@ def test_the_untrained_rows_are_the_rows_no_count_reached():
 def test_the_shipped_model_has_242_untrained_working_rows(shipped):
     amm, prior, features = shipped
     pi, T = A.untrained_rows(amm, prior)
-    assert int(pi[:features.n_working].sum()) == 242 and pi[:features.n_working].size == 300
-    assert np.all(T[:features.n_working][pi[:features.n_working]])  # an unseen (f, x): every a unseen
+    assert int(pi[: features.n_working].sum()) == 242 and pi[: features.n_working].size == 300
+    assert np.all(
+        T[: features.n_working][pi[: features.n_working]]
+    )  # an unseen (f, x): every a unseen
 
 
 def test_the_uniform_prior_is_the_model_as_learned(shipped):
@@ -55,7 +61,7 @@ def test_the_landmark_prior_changes_only_the_untrained_rows(shipped):
     amm, prior, features = shipped
     out = features.with_untrained_prior(amm, prior, "landmark")
     pi, T = A.untrained_rows(amm, prior)
-    pi[features.finished:], T[features.finished:] = False, False
+    pi[features.finished :], T[features.finished :] = False, False
     assert np.array_equal(out.pi_H[~pi], amm.pi_H[~pi]) and np.array_equal(out.T_X[~T], amm.T_X[~T])
     assert np.array_equal(out.b_x, amm.b_x)
     assert not np.allclose(out.pi_H[pi], amm.pi_H[pi])
@@ -90,7 +96,7 @@ def test_the_arm_feature_reads_the_end_effector():
     near = f.of_task_state[states] % H.N_ARM == 1
     working = task.stage(states) >= 0
     ee = task.robot_xy(states)
-    d = (np.abs(task.human_cell % task.nx - ee[:, 0]) + np.abs(task.human_cell // task.nx - ee[:, 1]))
+    d = np.abs(task.human_cell % task.nx - ee[:, 0]) + np.abs(task.human_cell // task.nx - ee[:, 1])
     assert np.array_equal(near[working], (d <= task.params.safety_radius + 1)[working])
     assert near[working].any() and (~near[working]).any()
     # the same cell and stage with the arm far and near are two features of one cell
@@ -117,10 +123,16 @@ def test_the_true_mirror_of_a_sweep_is_the_protocols_model():
     from commplan_study.design.protocol import load_protocol
 
     p = load_protocol("hri2020")
-    steps = {prior: sweep._trial(p.raw, str(p.path), {"population.preset": "mirror",
-                                                      "human_model.untrained_prior": prior},
-                                 sweep.PACE, 3)["steps"]
-             for prior in ("uniform", "landmark")}
+    steps = {
+        prior: sweep._trial(
+            p.raw,
+            str(p.path),
+            {"population.preset": "mirror", "human_model.untrained_prior": prior},
+            sweep.PACE,
+            3,
+        )["steps"]
+        for prior in ("uniform", "landmark")
+    }
     assert steps["uniform"] != steps["landmark"]
     assert all(0 < s < p.study.max_steps for s in steps.values())
 
@@ -147,8 +159,9 @@ print("decided", robot.act(first).robot_action)
 
 
 def test_the_planner_alone_builds_the_commplan_robot():
-    out = subprocess.run([sys.executable, "-c", PLANNER_ALONE], capture_output=True, text=True,
-                         timeout=600)
+    out = subprocess.run(
+        [sys.executable, "-c", PLANNER_ALONE], capture_output=True, text=True, timeout=600
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.startswith("decided")
 
@@ -176,19 +189,41 @@ def test_learn_scores_the_compared_models_with_each_untrained_prior(tmp_path, ca
     from commplan_study.cli.learning import page_markers
 
     (tmp_path / "docs").mkdir()
-    page = tmp_path / "docs" / "page.md"   # the block in a docs page beside the README
+    page = tmp_path / "docs" / "page.md"  # the block in a docs page beside the README
     begin, end = page_markers("m")
     page.write_text(f"# top\n{begin}\nold\n{end}\nbottom\n")
     (tmp_path / "README.md").write_text("# readme\n")
-    assert main(["learn", str(demos), "--out", str(tmp_path / "m.npz"), "--features",
-                 "position-stage-arm", "--compare", "embedded", "--update-readme",
-                 str(tmp_path / "README.md"), "--json"]) == 0
+    assert (
+        main(
+            [
+                "learn",
+                str(demos),
+                "--out",
+                str(tmp_path / "m.npz"),
+                "--features",
+                "position-stage-arm",
+                "--compare",
+                "embedded",
+                "--update-readme",
+                str(tmp_path / "README.md"),
+                "--json",
+            ]
+        )
+        == 0
+    )
     report = json.loads(capsys.readouterr().out)
     text = page.read_text()
-    assert text.startswith("# top\n" + begin) and text.endswith(end + "\nbottom\n") and "old" not in text
+    assert (
+        text.startswith("# top\n" + begin)
+        and text.endswith(end + "\nbottom\n")
+        and "old" not in text
+    )
     ll = report["compared"][0]["untrained_prior"]["landmark"]["log_likelihood_per_step"]
     assert f"| embedded | position-stage | landmark | {ll:.3f} |" in text
-    assert "--features position-stage-arm" in text and "| learned here | position-stage-arm | uniform |" in text
+    assert (
+        "--features position-stage-arm" in text
+        and "| learned here | position-stage-arm | uniform |" in text
+    )
     (c,) = report["compared"]
     assert c["model"] == "embedded" and c["feature_map"] == "position-stage"
     amm, meta = read_model(DEFAULT_MODEL_PATH)
@@ -198,9 +233,13 @@ def test_learn_scores_the_compared_models_with_each_untrained_prior(tmp_path, ca
     for kind in H.UNTRAINED_PRIORS:
         m = features.with_untrained_prior(amm, learning_prior(meta), kind)
         total, n = A.action_log_likelihood(m, seqs)
-        assert c["untrained_prior"][kind]["log_likelihood_per_step"] == pytest.approx(total / n, abs=1e-12)
-    assert (c["untrained_prior"]["uniform"]["log_likelihood_per_step"]
-            != c["untrained_prior"]["landmark"]["log_likelihood_per_step"])
+        assert c["untrained_prior"][kind]["log_likelihood_per_step"] == pytest.approx(
+            total / n, abs=1e-12
+        )
+    assert (
+        c["untrained_prior"]["uniform"]["log_likelihood_per_step"]
+        != c["untrained_prior"]["landmark"]["log_likelihood_per_step"]
+    )
     ho = report["heldout"]["log_likelihood_per_step"]
     assert ho["model_landmark"] is not None and ho["model"] > ho["uniform"]
 
@@ -208,8 +247,19 @@ def test_learn_scores_the_compared_models_with_each_untrained_prior(tmp_path, ca
 def test_learn_refuses_a_compared_model_that_is_not_there(tmp_path, capsys):
     from commplan_study.cli import main
 
-    assert main(["learn", str(tmp_path), "--out", str(tmp_path / "m.npz"), "--compare",
-                 str(tmp_path / "nope.npz")]) == 2
+    assert (
+        main(
+            [
+                "learn",
+                str(tmp_path),
+                "--out",
+                str(tmp_path / "m.npz"),
+                "--compare",
+                str(tmp_path / "nope.npz"),
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "--compare" in err and "no such model file" in err and len(err.strip().splitlines()) == 1
 
@@ -227,13 +277,30 @@ def test_a_sweep_writes_its_table_into_a_docs_page(tmp_path, capsys):
     page.write_text(f"# top\n{begin}\nold\n{end}\nbottom\n")
     readme = tmp_path / "README.md"
     readme.write_text("# readme: the block lives in a docs page\n")
-    assert main(["sweep", "quick", "--set", "planner.budget.trials=1,2", "--trials", "2", "--conditions",
-                 "Silent,CommPlan", "--figure", str(tmp_path / "prior.png"), "--update-readme",
-                 str(readme), "--json"]) == 0
+    assert (
+        main(
+            [
+                "sweep",
+                "quick",
+                "--set",
+                "planner.budget.trials=1,2",
+                "--trials",
+                "2",
+                "--conditions",
+                "Silent,CommPlan",
+                "--figure",
+                str(tmp_path / "prior.png"),
+                "--update-readme",
+                str(readme),
+                "--json",
+            ]
+        )
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
     text = page.read_text()
     assert text.startswith("# top\n" + begin) and text.endswith(end + "\nbottom\n")
     assert "old" not in text and "| budget.trials = 2 |" in text
-    assert "](prior.png)" in text   # the figure beside the page, named relative to it
+    assert "](prior.png)" in text  # the figure beside the page, named relative to it
     assert json.loads((docs / "prior.json").read_text())["points"] == out["points"]
     assert [p["set"]["planner.budget.trials"] for p in out["points"]] == [1, 2]

@@ -11,13 +11,25 @@ from types import SimpleNamespace
 import pytest
 
 from commplan_study import cli
-from commplan_study.design.schedule import (condition_order, make_schedule, participant_trials,
-                                     trial_seed, williams_rows)
+from commplan_study.design.schedule import (
+    condition_order,
+    make_schedule,
+    participant_trials,
+    trial_seed,
+    williams_rows,
+)
 
 
 def study(**kw):
-    base = dict(participants=6, seed=7, conditions=["A", "B", "C"], repetitions=2, training=True,
-                training_condition="A", counterbalancing="williams")
+    base = dict(
+        participants=6,
+        seed=7,
+        conditions=["A", "B", "C"],
+        repetitions=2,
+        training=True,
+        training_condition="A",
+        counterbalancing="williams",
+    )
     return SimpleNamespace(**(base | kw))
 
 
@@ -52,7 +64,9 @@ def three_conditions():
     return ["Silent", "Hand-crafted", "CommPlan"]
 
 
-def test_schedule_json_for_six_participants_is_a_williams_design(tmp_path, capsys, three_conditions):
+def test_schedule_json_for_six_participants_is_a_williams_design(
+    tmp_path, capsys, three_conditions
+):
     doc = _cli_schedule(tmp_path, capsys, 6, three_conditions)
     parts = doc["participants"]
     assert [p["participant"] for p in parts] == [f"P0{k}" for k in range(1, 7)]

@@ -23,9 +23,18 @@ from commplan_study.runner.session import run_session
 from commplan_study.runner.study import run_study
 from test_protocol import tiny_text
 
-MANIFEST_COLUMNS = {"participant": "TEXT", "position": "INTEGER", "condition": "TEXT",
-                    "repetition": "INTEGER", "training": "INTEGER", "seed": "INTEGER",
-                    "log_path": "TEXT", "status": "TEXT", "sha256": "TEXT", "summary_json": "TEXT"}
+MANIFEST_COLUMNS = {
+    "participant": "TEXT",
+    "position": "INTEGER",
+    "condition": "TEXT",
+    "repetition": "INTEGER",
+    "training": "INTEGER",
+    "seed": "INTEGER",
+    "log_path": "TEXT",
+    "status": "TEXT",
+    "sha256": "TEXT",
+    "summary_json": "TEXT",
+}
 
 
 def write_protocol(tmp_path: Path, name="p.toml", **study) -> Path:
@@ -58,19 +67,32 @@ def check_completed_logs(out: Path) -> dict:
 
 
 def cli_run(*args) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "commplan_study.cli", "run", *map(str, args)],
-                          capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "commplan_study.cli", "run", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
 
 
 # --- directory, manifest, resume ---------------------------------------------------------------
+
 
 def test_run_then_run_again_does_no_work_and_says_so(tmp_path):
     proto, out = write_protocol(tmp_path), tmp_path / "S"
     first = cli_run(proto, "--out", out, "--workers", "1", "--json")
     assert first.returncode == 0, first.stderr
     doc = json.loads(first.stdout)
-    assert doc | {"study": None} == {"planned": 6, "completed": 6, "ran_now": 6, "skipped": 0,
-                                     "failed": 0, "study": None, "recovered": 0, "damaged": 0}
+    assert doc | {"study": None} == {
+        "planned": 6,
+        "completed": 6,
+        "ran_now": 6,
+        "skipped": 0,
+        "failed": 0,
+        "study": None,
+        "recovered": 0,
+        "damaged": 0,
+    }
     assert "trials" in first.stderr  # the progress bar went to stderr
     before = check_completed_logs(out)
     second = cli_run(proto, "--out", out, "--json")
@@ -93,12 +115,20 @@ def test_study_directory_layout_and_manifest_schema(tmp_path):
     assert meta["protocol_sha256"] == load_protocol(proto).sha256 and meta["participants"] == "2"
     rs = rows(out)
     assert [r["log_path"] for r in rs if r["participant"] == "P01"] == [
-        "logs/P01/01-training.mcap", "logs/P01/02-greedy-r1.mcap", "logs/P01/03-greedy-r2.mcap"]
+        "logs/P01/01-training.mcap",
+        "logs/P01/02-greedy-r1.mcap",
+        "logs/P01/03-greedy-r2.mcap",
+    ]
     assert {r["status"] for r in rs} == {"completed"} and {r["completions"] for r in rs} == {1}
     assert [r["training"] for r in rs[:3]] == [1, 0, 0]
     meta0 = read_trial(out / rs[1]["log_path"]).metadata
-    assert (meta0["study"], meta0["position"], meta0["repetition"], meta0["training"],
-            meta0["human_source"]) == ("quick", 2, 1, False, "simulated")
+    assert (
+        meta0["study"],
+        meta0["position"],
+        meta0["repetition"],
+        meta0["training"],
+        meta0["human_source"],
+    ) == ("quick", 2, 1, False, "simulated")
     assert meta0["protocol_sha256"] == load_protocol(proto).sha256
     assert meta0["planner_settings"] == load_protocol(proto).planner_settings()
     assert not list(out.glob("logs/*/.*.tmp"))
@@ -154,8 +184,10 @@ def test_in_flight_trial_is_rerun_and_its_partial_log_kept(tmp_path):
     good = check_completed_logs(out)
     summaries = [x["summary_json"] for x in rows(out)]
     with sqlite3.connect(out / "study.sqlite") as c:
-        c.execute("UPDATE trials SET status='running', sha256=NULL, summary_json=NULL "
-                  "WHERE participant='P02' AND position IN (2, 3)")
+        c.execute(
+            "UPDATE trials SET status='running', sha256=NULL, summary_json=NULL "
+            "WHERE participant='P02' AND position IN (2, 3)"
+        )
     d = out / "logs" / "P02"
     (d / ".02-greedy-r1.mcap.a1.tmp").write_bytes(b"\x89MCAP0\r\npartial")
     # P02/03 stays renamed into place, as if killed just before the completion commit
@@ -166,8 +198,9 @@ def test_in_flight_trial_is_rerun_and_its_partial_log_kept(tmp_path):
     assert kept == ["02-greedy-r1.1.mcap", "02-greedy-r1.2.mcap", "03-greedy-r2.1.mcap"]
     assert (d / ".partial" / "02-greedy-r1.1.mcap").read_bytes().endswith(b"partial")
     now = check_completed_logs(out)
-    assert {k: v for k, v in now.items() if k[0] == "P01"} == {k: v for k, v in good.items()
-                                                                 if k[0] == "P01"}
+    assert {k: v for k, v in now.items() if k[0] == "P01"} == {
+        k: v for k, v in good.items() if k[0] == "P01"
+    }
     assert [x["summary_json"] for x in rows(out)] == summaries  # rerun from scratch, same seed
     assert {(x["participant"], x["position"]): x["attempts"] for x in rows(out)}[("P02", 2)] == 2
 
@@ -182,7 +215,7 @@ def test_a_run_killed_while_creating_the_directory_is_resumed(tmp_path):
     (out / "study.sqlite.tmp").write_bytes(b"SQLite format 3\x00 half-written")
     (out / "study.sqlite.tmp-journal").write_bytes(b"\xd9\xd5\x05\xf9\x20\xa1\x63\xd7 stale")
     r = run_study(proto, out, workers=1, progress=False)
-    assert (r["planned"], r["completed"]) == (2, 2)   # the training trial and one repetition
+    assert (r["planned"], r["completed"]) == (2, 2)  # the training trial and one repetition
     assert not (out / "study.sqlite.tmp-journal").exists() and len(check_completed_logs(out)) == 2
     other = tmp_path / "T"
     (other / "logs" / "P01").mkdir(parents=True)
@@ -241,7 +274,9 @@ def test_one_worker_and_two_workers_give_identical_summaries(tmp_path):
     assert a["completed"] == b["completed"] == 6
 
     def summaries(out):
-        return {(r["participant"], r["position"]): (r["seed"], r["summary_json"]) for r in rows(out)}
+        return {
+            (r["participant"], r["position"]): (r["seed"], r["summary_json"]) for r in rows(out)
+        }
 
     assert summaries(tmp_path / "A") == summaries(tmp_path / "B")
 
@@ -250,20 +285,23 @@ def test_dask_executor_gives_the_same_summaries(tmp_path):
     distributed = pytest.importorskip("distributed")
     proto = write_protocol(tmp_path, participants=2, repetitions=1)
     run_study(proto, tmp_path / "A", workers=1, progress=False)
-    with distributed.LocalCluster(processes=False, n_workers=1, threads_per_worker=2,
-                                  dashboard_address=None) as cluster:
+    with distributed.LocalCluster(
+        processes=False, n_workers=1, threads_per_worker=2, dashboard_address=None
+    ) as cluster:
         r = run_study(proto, tmp_path / "D", dask=cluster.scheduler_address, progress=False)
     assert r["completed"] == 4 and r["workers"] == "dask"
-    assert [x["summary_json"] for x in rows(tmp_path / "A")] == \
-        [x["summary_json"] for x in rows(tmp_path / "D")]
+    assert [x["summary_json"] for x in rows(tmp_path / "A")] == [
+        x["summary_json"] for x in rows(tmp_path / "D")
+    ]
     check_completed_logs(tmp_path / "D")
 
 
 def test_unreachable_dask_is_one_line(tmp_path, capsys):
     pytest.importorskip("distributed")
     out = tmp_path / "S"
-    status = cli.main(["run", str(write_protocol(tmp_path)), "--out", str(out),
-                       "--dask", "tcp://127.0.0.1:9"])
+    status = cli.main(
+        ["run", str(write_protocol(tmp_path)), "--out", str(out), "--dask", "tcp://127.0.0.1:9"]
+    )
     err = capsys.readouterr().err
     assert status == 2 and "--dask tcp://127.0.0.1:9: cannot reach the scheduler" in err
     assert err.count("\n") == 1
@@ -274,14 +312,22 @@ def test_a_second_driver_is_refused(tmp_path):
 
     proto, out = load_protocol(write_protocol(tmp_path)), tmp_path / "S"
     with open_study(proto, out):
-        probe = subprocess.run([sys.executable, "-c",
-                                "import sys; from commplan_study import cli; "
-                                f"sys.exit(cli.main(['run', {str(proto.path)!r}, '--out', {str(out)!r}]))"],
-                               capture_output=True, text=True, timeout=120)
+        probe = subprocess.run(
+            [
+                sys.executable,
+                "-c",
+                "import sys; from commplan_study import cli; "
+                f"sys.exit(cli.main(['run', {str(proto.path)!r}, '--out', {str(out)!r}]))",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert probe.returncode == 2 and "another run or session" in probe.stderr
 
 
 # --- sessions -----------------------------------------------------------------------------------
+
 
 def test_session_runs_one_participant_in_order_on_enter(tmp_path):
     import io
@@ -315,6 +361,7 @@ def test_session_cli_errors(tmp_path, capsys):
 
 # --- throughput ---------------------------------------------------------------------------------
 
+
 @pytest.mark.slow  # a timed figure or a live server: a benchmark, not CI
 def test_runner_overhead_is_under_five_percent(tmp_path):
     from commplan_study import models
@@ -324,15 +371,16 @@ def test_runner_overhead_is_under_five_percent(tmp_path):
     r = run_study(proto, tmp_path / "S", workers=1, progress=False)
     work = r["trial_s"] + r["setup_s"]
     assert r["ran_now"] == 18
-    assert r["driver_s"] < 0.05 * work, r           # the driver's bookkeeping per trial
-    assert r["wall_s"] < 1.05 * work + 0.25, r      # everything, plus a fixed start-up
+    assert r["driver_s"] < 0.05 * work, r  # the driver's bookkeeping per trial
+    assert r["wall_s"] < 1.05 * work + 0.25, r  # everything, plus a fixed start-up
 
 
 def test_bench_study_reports_figures(tmp_path, capsys):
     from commplan_study.benchmarks.study import bench_study
 
-    doc = bench_study(write_protocol(tmp_path, participants=2, repetitions=1), workers_list=(1,),
-                      json=True)
+    doc = bench_study(
+        write_protocol(tmp_path, participants=2, repetitions=1), workers_list=(1,), json=True
+    )
     assert capsys.readouterr().err == ""
     (run,) = doc["runs"]
     assert run["workers"] == 1 and run["trials"] == 4 and run["trials_per_min"] > 0
@@ -340,6 +388,7 @@ def test_bench_study_reports_figures(tmp_path, capsys):
 
 
 # --- SIGKILL at random moments, then resume -----------------------------------------------------
+
 
 def _completed(out: Path) -> int:
     try:
@@ -359,11 +408,15 @@ def kill_and_resume(tmp_path: Path, kills: int, seed: int, participants: int = 8
     for i in range(kills):
         workers = "2" if i == kills - 1 and kills > 2 else "1"  # one kill of a process pool too
         base = _completed(out)
-        proc = subprocess.Popen(cmd + ["--workers", workers], start_new_session=True,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        proc = subprocess.Popen(
+            cmd + ["--workers", workers],
+            start_new_session=True,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         if i == 0:  # anywhere in start-up: creating the directory, building models
             time.sleep(rng.uniform(0.0, 1.5))
-        else:       # in the middle of trials: after a new completion, at a random moment
+        else:  # in the middle of trials: after a new completion, at a random moment
             deadline = time.monotonic() + 120
             while proc.poll() is None and _completed(out) <= base and time.monotonic() < deadline:
                 time.sleep(0.01)
@@ -415,8 +468,8 @@ def test_progress_off_a_terminal_speaks_at_the_start_and_while_a_trial_runs(caps
     from commplan_study.runner.study import _LineProgress
 
     with _LineProgress(total=10, done=2, every_s=0.2, workers=2) as bar:
-        time.sleep(0.7)   # no trial ends
-        bar.record({"trial_s": 60.0, "setup_s": 600.0})   # a first trial: ten minutes of setup
+        time.sleep(0.7)  # no trial ends
+        bar.record({"trial_s": 60.0, "setup_s": 600.0})  # a first trial: ten minutes of setup
         bar.advance(0)
         bar.record({"trial_s": 60.0, "setup_s": 1.0})
         bar.record({"trial_s": 60.0, "setup_s": 1.0})
@@ -433,14 +486,29 @@ def test_run_and_trial_say_what_they_prepare_before_the_first_step(tmp_path):
     assert done.returncode == 0, done.stderr
     err = done.stderr.splitlines()
     assert any(x.startswith("running: 0/2 trials, 2 to run") for x in err), err
-    assert any("preparing the greedy robot in this worker (the task model, compiling planner "
-               "kernels" in x for x in err), err
-    one = subprocess.run([sys.executable, "-m", "commplan_study.cli", "trial", "--condition",
-                          "greedy", "--out", str(tmp_path / "t.mcap")], capture_output=True,
-                         text=True, timeout=300)
+    assert any(
+        "preparing the greedy robot in this worker (the task model, compiling planner kernels" in x
+        for x in err
+    ), err
+    one = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "commplan_study.cli",
+            "trial",
+            "--condition",
+            "greedy",
+            "--out",
+            str(tmp_path / "t.mcap"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert one.returncode == 0, one.stderr
-    assert one.stderr.startswith("trial: greedy, seed 0, participant 1 of hri2020: preparing the "
-                                 "robot"), one.stderr
+    assert one.stderr.startswith(
+        "trial: greedy, seed 0, participant 1 of hri2020: preparing the robot"
+    ), one.stderr
     assert "trial: running, logging to" in one.stderr
 
 
@@ -455,7 +523,7 @@ def test_a_recorded_human_of_another_protocol_is_warned_about_or_refused_up_fron
     from commplan_study.log import TrialLogWriter
 
     rec = tmp_path / "hri2020.mcap"
-    one_trial("greedy", 1, rec, max_steps=40)     # recorded under hri2020, not this study's
+    one_trial("greedy", 1, rec, max_steps=40)  # recorded under hri2020, not this study's
     proto, out = write_protocol(tmp_path, participants=1, repetitions=1), tmp_path / "S"
     err = io.StringIO()
     r = run_session(proto, out, "P01", ("recorded", str(rec)), wait=False, stderr=err)
@@ -472,8 +540,17 @@ def test_a_recorded_human_of_another_protocol_is_warned_about_or_refused_up_fron
     for step in log.records:
         w.write_step(step)
     w.finish(log.summary, 12.0)
-    with pytest.raises(BadInput, match=r"other-task\.mcap: recorded in another protocol .* whose "
-                                       r"task differs from this study's in grid"):
-        run_session(proto, tmp_path / "S2", "P01", ("recorded", str(other)), wait=False,
-                    stderr=io.StringIO())
+    with pytest.raises(
+        BadInput,
+        match=r"other-task\.mcap: recorded in another protocol .* whose "
+        r"task differs from this study's in grid",
+    ):
+        run_session(
+            proto,
+            tmp_path / "S2",
+            "P01",
+            ("recorded", str(other)),
+            wait=False,
+            stderr=io.StringIO(),
+        )
     assert not any((tmp_path / "S2" / "logs").rglob("*.mcap"))

@@ -26,20 +26,26 @@ def test_mean_ci_is_the_t_interval():
     assert c["se"] == pytest.approx(x.std(ddof=1) / np.sqrt(31))
 
 
-@pytest.mark.parametrize("argv, needle", [
-    (["--set", "population.listen_slowdown=0,2"], "population.listen_slowdown"),
-    (["--set", "population.nope=1"], "unknown population parameter"),
-    (["--set", "study.seed=1,2"], "SECTION one of population, planner"),
-    (["--set", "population.annoyance"], "expected SECTION.FIELD=a,b,c"),
-    (["--set", "population.annoyance=0", "--set", "population.annoyance=1"], "set twice"),
-    (["--set", "planner.budget.trials=0,4"], "planner.budget.trials"),
-    (["--set", "planner.budget.time_s=0.3"], "exactly one of 'trials'"),
-    (["--set", "population.speed.low=0.3"], "expected SECTION.FIELD"),
-    (["--set", "planner.depth=4", "--conditions", "Silent,Hand-crafted"], "CommPlan and at least"),
-    (["--set", "planner.depth=4", "--conditions", "CommPlan,Oracle"], "--conditions"),
-    (["--set", "planner.depth=4", "--update-readme", "nowhere.md"], "--update-readme"),
-    (["--set", "planner.depth=4", "--trials", "1"], "--trials 1: expected at least 2"),
-])
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--set", "population.listen_slowdown=0,2"], "population.listen_slowdown"),
+        (["--set", "population.nope=1"], "unknown population parameter"),
+        (["--set", "study.seed=1,2"], "SECTION one of population, planner"),
+        (["--set", "population.annoyance"], "expected SECTION.FIELD=a,b,c"),
+        (["--set", "population.annoyance=0", "--set", "population.annoyance=1"], "set twice"),
+        (["--set", "planner.budget.trials=0,4"], "planner.budget.trials"),
+        (["--set", "planner.budget.time_s=0.3"], "exactly one of 'trials'"),
+        (["--set", "population.speed.low=0.3"], "expected SECTION.FIELD"),
+        (
+            ["--set", "planner.depth=4", "--conditions", "Silent,Hand-crafted"],
+            "CommPlan and at least",
+        ),
+        (["--set", "planner.depth=4", "--conditions", "CommPlan,Oracle"], "--conditions"),
+        (["--set", "planner.depth=4", "--update-readme", "nowhere.md"], "--update-readme"),
+        (["--set", "planner.depth=4", "--trials", "1"], "--trials 1: expected at least 2"),
+    ],
+)
 def test_bad_settings_get_one_line_and_status_2(argv, needle, capsys, tmp_path):
     fig = tmp_path / "f.png"
     assert main_exit(["sweep", "quick", *argv, "--figure", str(fig)]) == 2
@@ -51,8 +57,21 @@ def test_bad_settings_get_one_line_and_status_2(argv, needle, capsys, tmp_path):
 def test_a_readme_without_the_block_is_refused_before_any_trial(tmp_path, capsys):
     readme = tmp_path / "README.md"
     readme.write_text("# no block here\n")
-    assert main_exit(["sweep", "quick", "--set", "planner.depth=4", "--figure",
-                      str(tmp_path / "effort.png"), "--update-readme", str(readme)]) == 2
+    assert (
+        main_exit(
+            [
+                "sweep",
+                "quick",
+                "--set",
+                "planner.depth=4",
+                "--figure",
+                str(tmp_path / "effort.png"),
+                "--update-readme",
+                str(readme),
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "sweep effort: begin" in err and "trials," not in err  # no trial ran
     assert readme.read_text() == "# no block here\n" and not (tmp_path / "docs").exists()
@@ -75,11 +94,27 @@ def main_exit(argv) -> int:
 @pytest.mark.slow
 def test_sweep_runs_paired_trials_and_draws_the_figure(tmp_path, capsys):
     fig = tmp_path / "s.png"
-    assert main(["sweep", "quick", "--set", "population.preset=mirror,none", "--trials", "2",
-                 "--figure", str(fig), "--json"]) == 0
+    assert (
+        main(
+            [
+                "sweep",
+                "quick",
+                "--set",
+                "population.preset=mirror,none",
+                "--trials",
+                "2",
+                "--figure",
+                str(fig),
+                "--json",
+            ]
+        )
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
-    assert [p["set"] for p in out["points"]] == [{"population.preset": "mirror"},
-                                                 {"population.preset": "none"}]
+    assert [p["set"] for p in out["points"]] == [
+        {"population.preset": "mirror"},
+        {"population.preset": "none"},
+    ]
     for p in out["points"]:
         d = p["contrasts"]["CommPlan - Silent"]
         c = p["conditions"]
@@ -95,9 +130,26 @@ def test_a_sweep_of_two_conditions_writes_its_table_into_the_readme(tmp_path, ca
     readme = tmp_path / "README.md"
     readme.write_text(f"# top\n{begin}\nold\n{end}\nbottom\n")
     fig = tmp_path / "effort.png"
-    assert main(["sweep", "quick", "--set", "planner.budget.trials=1,2", "--trials", "2",
-                 "--conditions", "Silent,CommPlan", "--figure", str(fig), "--update-readme",
-                 str(readme), "--json"]) == 0
+    assert (
+        main(
+            [
+                "sweep",
+                "quick",
+                "--set",
+                "planner.budget.trials=1,2",
+                "--trials",
+                "2",
+                "--conditions",
+                "Silent,CommPlan",
+                "--figure",
+                str(fig),
+                "--update-readme",
+                str(readme),
+                "--json",
+            ]
+        )
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
     assert out["conditions"] == ["Silent", "CommPlan"]
     assert all(list(p["contrasts"]) == ["CommPlan - Silent"] for p in out["points"])

@@ -5,9 +5,20 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.kitchen.task import (COOKED_AT_L1, COOKED_AT_L2, GO_CUP, GO_REFILL, HAVE_INGREDIENTS,
-                          HUMAN_ACTIONS, NEED_INGREDIENTS, POUR, ROBOT_ACTIONS, WAIT, KitchenTask,
-                          TaskParams)
+from planner.kitchen.task import (
+    COOKED_AT_L1,
+    COOKED_AT_L2,
+    GO_CUP,
+    GO_REFILL,
+    HAVE_INGREDIENTS,
+    HUMAN_ACTIONS,
+    NEED_INGREDIENTS,
+    POUR,
+    ROBOT_ACTIONS,
+    WAIT,
+    KitchenTask,
+    TaskParams,
+)
 
 
 def states_where(task, **factors):
@@ -99,7 +110,9 @@ def test_collision_penalty_and_the_hand_stays(task):
     hits = np.argwhere(task.collision)
     assert len(hits) > 0
     s, a_h, a_r = hits[:, 0], hits[:, 1], hits[:, 2]
-    assert np.all(task.reward[s, a_h, a_r] == task.params.step_reward + task.params.collision_penalty)
+    assert np.all(
+        task.reward[s, a_h, a_r] == task.params.step_reward + task.params.collision_penalty
+    )
     assert np.all(task.human_cell[task.next_state[s, a_h, a_r, 0]] == task.human_cell[s])
 
 
@@ -109,7 +122,9 @@ def test_reward_is_minus_one_per_step_until_done_and_done_is_absorbing(task):
     assert np.all(task.reward[done] == 0)
     assert np.all(task.next_state[done] == done[:, None, None, None])
     live = ~task.done
-    assert np.all((task.reward[live] == -1) | (task.reward[live] == -1 + task.params.collision_penalty))
+    assert np.all(
+        (task.reward[live] == -1) | (task.reward[live] == -1 + task.params.collision_penalty)
+    )
 
 
 def test_pitcher_needs_a_refill_to_fill_four_cups(task):
@@ -152,8 +167,18 @@ def test_random_joint_play_keeps_invariants(seed):
 
 def test_bad_task_params_are_refused():
     with pytest.raises(ValueError):
-        KitchenTask(TaskParams(landmarks=(("L1", (9, 9)), ("L2", (4, 1)), ("L3", (0, 2)),
-                                          ("L4", (4, 2)), ("L5", (2, 0)), ("L6", (2, 2)))))
+        KitchenTask(
+            TaskParams(
+                landmarks=(
+                    ("L1", (9, 9)),
+                    ("L2", (4, 1)),
+                    ("L3", (0, 2)),
+                    ("L4", (4, 2)),
+                    ("L5", (2, 0)),
+                    ("L6", (2, 2)),
+                )
+            )
+        )
 
 
 def test_the_arm_goes_home_once_every_cup_is_full(task):
@@ -176,4 +201,6 @@ def test_greedy_action_is_legal_in_every_state(task):
     once sent the arm to the refill with every cup full and the pitcher empty."""
     states = np.arange(task.n_states)
     illegal = ~task.legal_robot[states, task.greedy_action]
-    assert int(illegal.sum()) == 0, f"{int(illegal.sum())} states, e.g. {task.describe(int(np.flatnonzero(illegal)[0]))}"
+    assert int(illegal.sum()) == 0, (
+        f"{int(illegal.sum())} states, e.g. {task.describe(int(np.flatnonzero(illegal)[0]))}"
+    )

@@ -38,14 +38,22 @@ class AskingGreedy(GreedyNoComm):
 def logged_trial(task, comm_model, path, seed, policy=None, participant=1, flush_every_s=0.5):
     human = SimulatedHuman(task, DEFAULT_POPULATION.participant(0, participant), comm_model)
     policy = policy or make_policy("greedy", task, comm_model)
-    meta = trial_metadata(condition=policy.name, seed=seed, task=task, comm_model=comm_model,
-                          human=human, participant=f"P{participant:02d}")
+    meta = trial_metadata(
+        condition=policy.name,
+        seed=seed,
+        task=task,
+        comm_model=comm_model,
+        human=human,
+        participant=f"P{participant:02d}",
+    )
     writer = TrialLogWriter(path, meta, flush_every_s=flush_every_s)
     return run_trial(task, comm_model, policy, human, seed, writer=writer)
 
 
 def strip_timing(records):
-    return [{**r, "planner": {k: v for k, v in r["planner"].items() if k != "time_s"}} for r in records]
+    return [
+        {**r, "planner": {k: v for k, v in r["planner"].items() if k != "time_s"}} for r in records
+    ]
 
 
 def test_same_seed_same_steps_one_message_per_step(task, comm_model, tmp_path):
@@ -55,7 +63,9 @@ def test_same_seed_same_steps_one_message_per_step(task, comm_model, tmp_path):
     logged_trial(task, comm_model, c, seed=4)
     la, lb, lc = read_trial(a), read_trial(b), read_trial(c)
     assert la.complete and la.summary == sa and sa == sb
-    assert len(la.records) == sa["steps"] and [r["step"] for r in la.records] == list(range(sa["steps"]))
+    assert len(la.records) == sa["steps"] and [r["step"] for r in la.records] == list(
+        range(sa["steps"])
+    )
     assert strip_timing(la.records) == strip_timing(lb.records)
     assert strip_timing(la.records) != strip_timing(lc.records)
     assert sa["completed"] and 150 < sa["steps"] < 500
@@ -82,9 +92,13 @@ def test_plain_mcap_reader_and_foxglove_log_schema(task, comm_model, tmp_path):
     assert json.loads(meta["trial"]["schema_version"]) == "1"
     log = read_trial(path)
     texts = [u["message"] for u in log.utterances]
-    assert "Where are you going?" in texts and any(t.startswith("I am going to location") for t in texts)
+    assert "Where are you going?" in texts and any(
+        t.startswith("I am going to location") for t in texts
+    )
     df = log.steps
-    assert {"reward.total", "human.action", "robot.message", "belief.L1", "planner.effort"} <= set(df.columns)
+    assert {"reward.total", "human.action", "robot.message", "belief.L1", "planner.effort"} <= set(
+        df.columns
+    )
 
 
 def test_summary_is_recomputed_and_a_disagreeing_file_is_refused(task, comm_model, tmp_path):
@@ -119,9 +133,23 @@ def test_truncated_file_reads_up_to_last_complete_step(task, comm_model, tmp_pat
 
 def test_sigkill_mid_trial_leaves_a_readable_incomplete_log(tmp_path):
     path = tmp_path / "killed.mcap"
-    proc = subprocess.Popen([sys.executable, "-m", "commplan_study.cli", "trial", "--seed", "1",
-                             "--condition", "greedy", "--realtime", "--out", str(path)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "commplan_study.cli",
+            "trial",
+            "--seed",
+            "1",
+            "--condition",
+            "greedy",
+            "--realtime",
+            "--out",
+            str(path),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     deadline = time.monotonic() + 30
     # wait until the trial has really started writing steps (model build takes a moment)
     while time.monotonic() < deadline and (not path.exists() or path.stat().st_size < 3000):
@@ -136,18 +164,22 @@ def test_sigkill_mid_trial_leaves_a_readable_incomplete_log(tmp_path):
 
 
 def run_cli(*args):
-    return subprocess.run([sys.executable, "-m", "commplan_study.cli", *args],
-                          capture_output=True, text=True)
+    return subprocess.run(
+        [sys.executable, "-m", "commplan_study.cli", *args], capture_output=True, text=True
+    )
 
 
-@pytest.mark.parametrize("args, needle", [
-    (["trial", "--condition", "nonsense", "--out", "{tmp}/x.mcap"], "unknown condition"),
-    (["trial", "--seed", "-3", "--out", "{tmp}/x.mcap"], "expected an integer >= 0"),
-    (["trial", "--condition", "greedy", "--out", "/proc/no/such/dir/x.mcap"], "does not exist"),
-    (["trial", "--condition", "greedy", "--out", "{tmp}"], "is a directory"),
-    (["inspect", "{tmp}/missing.mcap"], "no such file"),
-    (["inspect", "{tmp}/notmcap.mcap"], "not an MCAP file"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["trial", "--condition", "nonsense", "--out", "{tmp}/x.mcap"], "unknown condition"),
+        (["trial", "--seed", "-3", "--out", "{tmp}/x.mcap"], "expected an integer >= 0"),
+        (["trial", "--condition", "greedy", "--out", "/proc/no/such/dir/x.mcap"], "does not exist"),
+        (["trial", "--condition", "greedy", "--out", "{tmp}"], "is a directory"),
+        (["inspect", "{tmp}/missing.mcap"], "no such file"),
+        (["inspect", "{tmp}/notmcap.mcap"], "not an MCAP file"),
+    ],
+)
 def test_bad_input_is_one_line_exit_2(tmp_path, args, needle):
     (tmp_path / "notmcap.mcap").write_text("hello")
     result = run_cli(*[a.replace("{tmp}", str(tmp_path)) for a in args])
@@ -163,20 +195,30 @@ def test_inspect_reports_a_truncated_log(task, comm_model, tmp_path):
     data = path.read_bytes()
     (tmp_path / "cut.mcap").write_bytes(data[: int(len(data) * 0.7)])
     result = run_cli("inspect", str(tmp_path / "cut.mcap"), "--json")
-    assert result.returncode == 1   # incomplete: neither complete (0) nor bad input (2)
+    assert result.returncode == 1  # incomplete: neither complete (0) nor bad input (2)
     payload = json.loads(result.stdout)
     assert payload["complete"] is False and payload["summary"] is None
 
 
 def test_trial_and_model_info_json(tmp_path):
-    result = run_cli("trial", "--condition", "greedy", "--seed", "3", "--out", str(tmp_path / "t.mcap"),
-                     "--json")
+    result = run_cli(
+        "trial", "--condition", "greedy", "--seed", "3", "--out", str(tmp_path / "t.mcap"), "--json"
+    )
     assert result.returncode == 0, result.stderr
     payload = json.loads(result.stdout)
-    assert set(payload) >= {"completed", "steps", "shared_reward", "task_time_s", "n_robot_comm",
-                            "collisions", "log"}
+    assert set(payload) >= {
+        "completed",
+        "steps",
+        "shared_reward",
+        "task_time_s",
+        "n_robot_comm",
+        "collisions",
+        "log",
+    }
     info = json.loads(run_cli("model-info", "--json").stdout)
-    assert info["robot_actions"] == 7 and info["robot_messages"] == 6 and info["pomdp_actions"] == 13
+    assert (
+        info["robot_actions"] == 7 and info["robot_messages"] == 6 and info["pomdp_actions"] == 13
+    )
     assert info["pomdp_states"] == info["mmdp_states"] * info["comm_states"] * 5
 
 
@@ -246,25 +288,45 @@ class PausingHuman(SimulatedHuman):
 
 
 def test_a_paced_trial_logs_its_wall_clock_and_pauses_and_an_unpaced_one_does_not(
-        task, comm_model, tmp_path):
+    task, comm_model, tmp_path
+):
     """Beside each step's ideal time, a paced trial logs the measured one (`wall`), its pauses as
     events, and `timing` in its summary; the rest of the log is what an unpaced trial of the same
     seed logs, and an unpaced log has no wall clock, no event channel and no timing at all."""
     pace_s, pause_at, pause_s, seed = 0.03, 10, 0.4, 3
 
     def run(path, paced):
-        human = PausingHuman(task, DEFAULT_POPULATION.participant(0, 1), comm_model,
-                             pause_at=pause_at if paced else -1, pause_s=pause_s)
-        meta = trial_metadata(condition="greedy", seed=seed, task=task, comm_model=comm_model,
-                              human=human, participant="P01")
+        human = PausingHuman(
+            task,
+            DEFAULT_POPULATION.participant(0, 1),
+            comm_model,
+            pause_at=pause_at if paced else -1,
+            pause_s=pause_s,
+        )
+        meta = trial_metadata(
+            condition="greedy",
+            seed=seed,
+            task=task,
+            comm_model=comm_model,
+            human=human,
+            participant="P01",
+        )
 
         def hook(log_event):
             human.log_event = log_event
 
-        return run_trial(task, comm_model, make_policy("greedy", task, comm_model), human, seed,
-                         writer=TrialLogWriter(path, meta), max_steps=40,
-                         pace_s=pace_s if paced else None, on_log_open=hook if paced else None,
-                         timing=(lambda: {"key_to_screen_ms": {"n": 0}}) if paced else None)
+        return run_trial(
+            task,
+            comm_model,
+            make_policy("greedy", task, comm_model),
+            human,
+            seed,
+            writer=TrialLogWriter(path, meta),
+            max_steps=40,
+            pace_s=pace_s if paced else None,
+            on_log_open=hook if paced else None,
+            timing=(lambda: {"key_to_screen_ms": {"n": 0}}) if paced else None,
+        )
 
     paced, plain = run(tmp_path / "paced.mcap", True), run(tmp_path / "plain.mcap", False)
     lp, lu = read_trial(tmp_path / "paced.mcap"), read_trial(tmp_path / "plain.mcap")
@@ -275,11 +337,13 @@ def test_a_paced_trial_logs_its_wall_clock_and_pauses_and_an_unpaced_one_does_no
     assert {k: v for k, v in paced.items() if k != "timing"} == plain and "timing" not in plain
     assert all("wall" not in r for r in lu.records) and lu.events == []
     with open(tmp_path / "plain.mcap", "rb") as f:
-        assert "/commplan/event" not in {c.topic for c in make_reader(f).get_summary().channels.values()}
+        assert "/commplan/event" not in {
+            c.topic for c in make_reader(f).get_summary().channels.values()
+        }
 
     walls = [r["wall"] for r in lp.records]
     assert all(b["t_s"] > a["t_s"] for a, b in zip(walls, walls[1:]))
-    assert walls[pause_at]["period_s"] >= pause_s   # the pause is in the step's measured time
+    assert walls[pause_at]["period_s"] >= pause_s  # the pause is in the step's measured time
     steady = [w["period_s"] for k, w in enumerate(walls) if k not in (0, pause_at)]
     assert np.median(steady) == pytest.approx(pace_s, abs=0.01)
     assert [e["kind"] for e in lp.events] == ["pause", "page_lost", "page_back", "resume"]
@@ -290,10 +354,10 @@ def test_a_paced_trial_logs_its_wall_clock_and_pauses_and_an_unpaced_one_does_no
     assert t == paced["timing"]
     assert t["pauses"]["n"] == 1 and t["pauses"]["total_s"] == pytest.approx(pause_s)
     assert t["pauses"]["each"][0]["step"] == pause_at and t["page_reloads"] == 1
-    assert t["step_period_s"]["n"] == len(lp.records) - 2   # neither step 0 nor the paused one
+    assert t["step_period_s"]["n"] == len(lp.records) - 2  # neither step 0 nor the paused one
     assert t["step_period_s"]["p50"] == pytest.approx(pace_s, abs=0.01)
     assert t["step_period_s"]["max"] < pause_s and t["key_to_screen_ms"] == {"n": 0}
-    from commplan_study.log import timing_text   # as `trial` and `inspect` print it
+    from commplan_study.log import timing_text  # as `trial` and `inspect` print it
 
     assert "; 1 pause(s), 0.4 s; 1 reload(s); 0 missed deadline(s)" in timing_text(t)
 
@@ -303,7 +367,7 @@ def _first_chunk(data: bytes) -> int:
     byte and a uint64 length after the 8 magic bytes."""
     at = 8
     while data[at] != 0x06:
-        at += 9 + int.from_bytes(data[at + 1:at + 9], "little")
+        at += 9 + int.from_bytes(data[at + 1 : at + 9], "little")
     return at
 
 
@@ -318,7 +382,7 @@ def test_garbage_bytes_anywhere_in_a_log_are_damage_not_a_traceback(task, comm_m
     damaged = tmp_path / "damaged.mcap"
     for offset in range(8, len(data) - 7, 67):
         for garbage in (b"\xff" * 7, bytes(rng.integers(0, 256, 7, dtype=np.uint8))):
-            damaged.write_bytes(data[:offset] + garbage + data[offset + 7:])
+            damaged.write_bytes(data[:offset] + garbage + data[offset + 7 :])
             for read in (read_trial, read_summary):
                 try:
                     read(damaged)
@@ -326,7 +390,7 @@ def test_garbage_bytes_anywhere_in_a_log_are_damage_not_a_traceback(task, comm_m
                     pass
     # the first chunk's length field set to 2^56 - 1: the issue's case
     at = _first_chunk(data)
-    damaged.write_bytes(data[:at + 1] + b"\xff" * 7 + data[at + 8:])
+    damaged.write_bytes(data[: at + 1] + b"\xff" * 7 + data[at + 8 :])
     log = read_trial(damaged)
     assert not log.complete and any("damaged" in p for p in log.problems)
     result = run_cli("inspect", str(damaged))

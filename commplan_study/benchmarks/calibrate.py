@@ -60,8 +60,11 @@ def _pilot_protocol(protocol: Protocol, pilot_seed: int) -> Protocol:
     """The protocol whose pilot seed is `pilot_seed` (refused if it is the study's or the
     demonstrators')."""
     if pilot_seed == protocol.study.seed:
-        raise BadInput(f"{pilot_seed} is the study's seed (study.seed): calibration runs on "
-                       f"pilot people, never on the study's participants", field="pilot_seed")
+        raise BadInput(
+            f"{pilot_seed} is the study's seed (study.seed): calibration runs on "
+            f"pilot people, never on the study's participants",
+            field="pilot_seed",
+        )
     if pilot_seed == DEMONSTRATOR_SEED:
         raise BadInput(f"{pilot_seed} is the model's demonstrators' seed", field="pilot_seed")
     return protocol
@@ -71,9 +74,17 @@ def _silent_trial(raw: bytes, path: str, overrides: dict, k: int) -> dict:
     return sweep_trial(raw, path, overrides, "Silent", k)
 
 
-def calibrate(protocol: Protocol, *, workers: int = 1, pilot_seed: int | None = None,
-              participants: int | None = None, trials: int | None = None,
-              log=_log, progress: bool = True, dask: str | None = None) -> dict:
+def calibrate(
+    protocol: Protocol,
+    *,
+    workers: int = 1,
+    pilot_seed: int | None = None,
+    participants: int | None = None,
+    trials: int | None = None,
+    log=_log,
+    progress: bool = True,
+    dask: str | None = None,
+) -> dict:
     """The fit (module doc): `fitted`, `objective`, `evaluations` (every candidate's figures),
     the targets and the pilot people. `participants`, `trials` override the protocol's."""
     cal = protocol.settings.calibration
@@ -89,7 +100,11 @@ def calibrate(protocol: Protocol, *, workers: int = 1, pilot_seed: int | None = 
     raw = protocol.raw + f"\n# calibrate: pilot seed {seed}\n".encode()
     base = {"planner.budget.trials": effort}
     if seed != protocol.settings.pilot.seed:
-        raw = re.sub(rb"(?m)^(\[pilot\][^\[]*?\nseed = )\d+", lambda mt: mt.group(1) + str(seed).encode(), raw)
+        raw = re.sub(
+            rb"(?m)^(\[pilot\][^\[]*?\nseed = )\d+",
+            lambda mt: mt.group(1) + str(seed).encode(),
+            raw,
+        )
     with_overrides(protocol, {**base, key: candidate(cal.bounds[1])})  # validated before running
     evaluations: list[dict] = []
     cache: dict[float, float] = {}
@@ -97,16 +112,21 @@ def calibrate(protocol: Protocol, *, workers: int = 1, pilot_seed: int | None = 
 
     # at most maxiter + 1 candidates (scipy's bounded Brent), n trials each: the bar's total
     # in process, a process pool or a Dask cluster (runner.executors)
-    with executor(workers, dask) as (pool, _), \
-            trial_progress(progress, (cal.maxiter + 1) * n, 0) as bar:
+    with (
+        executor(workers, dask) as (pool, _),
+        trial_progress(progress, (cal.maxiter + 1) * n, 0) as bar,
+    ):
+
         def objective(m: float) -> float:
             m = float(m)
             if m in cache:
                 return cache[m]
             t0 = time.perf_counter()
             over = {**base, key: candidate(m)}
-            futs = [pool.submit(_silent_trial, raw, str(protocol.path), over, k)
-                    for k in range(1, n + 1)]
+            futs = [
+                pool.submit(_silent_trial, raw, str(protocol.path), over, k)
+                for k in range(1, n + 1)
+            ]
             rows = []
             for f in futs:
                 rows.append(f.result())
@@ -116,43 +136,75 @@ def calibrate(protocol: Protocol, *, workers: int = 1, pilot_seed: int | None = 
             reward = np.array([r["summary"]["shared_reward"] for r in rows])
             z_t = (time_s.mean() - cal.task_time_s) / cal.task_time_se
             z_r = (reward.mean() - cal.shared_reward) / cal.shared_reward_se
-            j = float(z_t ** 2 + z_r ** 2)
-            evaluations.append({
-                "mean": m, "distribution": candidate(m), "objective": j,
-                "task_time_s": float(time_s.mean()), "task_time_se": _se(time_s),
-                "shared_reward": float(reward.mean()), "shared_reward_se": _se(reward),
-                "z_task_time": float(z_t), "z_shared_reward": float(z_r),
-                "completed": int(sum(r["summary"]["completed"] for r in rows)),
-                "collisions": float(np.mean([r["conflicts"]["collisions"] for r in rows])),
-                "occlusion_stops": float(np.mean([r["conflicts"]["occlusion_stops"] for r in rows])),
-                "wall_s": time.perf_counter() - t0})
-            log(f"calibrate: evaluation {len(evaluations)} (<= {cal.maxiter + 1}): {cal.parameter} "
+            j = float(z_t**2 + z_r**2)
+            evaluations.append(
+                {
+                    "mean": m,
+                    "distribution": candidate(m),
+                    "objective": j,
+                    "task_time_s": float(time_s.mean()),
+                    "task_time_se": _se(time_s),
+                    "shared_reward": float(reward.mean()),
+                    "shared_reward_se": _se(reward),
+                    "z_task_time": float(z_t),
+                    "z_shared_reward": float(z_r),
+                    "completed": int(sum(r["summary"]["completed"] for r in rows)),
+                    "collisions": float(np.mean([r["conflicts"]["collisions"] for r in rows])),
+                    "occlusion_stops": float(
+                        np.mean([r["conflicts"]["occlusion_stops"] for r in rows])
+                    ),
+                    "wall_s": time.perf_counter() - t0,
+                }
+            )
+            log(
+                f"calibrate: evaluation {len(evaluations)} (<= {cal.maxiter + 1}): {cal.parameter} "
                 f"{m:.4f} -> Silent {time_s.mean():.1f} s ± {_se(time_s):.1f}, reward "
                 f"{reward.mean():.1f} ± {_se(reward):.1f}; objective {j:.3f} "
                 f"({time.perf_counter() - t0:.0f} s; {(time.perf_counter() - t_start) / 60:.1f} "
-                f"min in all)")
+                f"min in all)"
+            )
             cache[m] = j
             return j
 
         try:
-            res = optimize.minimize_scalar(objective, bounds=tuple(cal.bounds), method="bounded",
-                                           options={"xatol": cal.xatol, "maxiter": cal.maxiter})
+            res = optimize.minimize_scalar(
+                objective,
+                bounds=tuple(cal.bounds),
+                method="bounded",
+                options={"xatol": cal.xatol, "maxiter": cal.maxiter},
+            )
         except KeyboardInterrupt:
             stop_workers(pool)
             raise
         best = min(evaluations, key=lambda e: e["objective"])
-    return {"protocol": protocol.study.name, "parameter": cal.parameter,
-            "fitted": best["mean"], "distribution": best["distribution"],
-            "objective": best["objective"], "pilot_seed": seed, "participants": n,
-            "trials": effort, "optimizer": {"method": "scipy.optimize.minimize_scalar(bounded)",
-                                            "bounds": list(cal.bounds), "xatol": cal.xatol,
-                                            "maxiter": cal.maxiter, "converged": bool(res.success),
-                                            "nfev": int(res.nfev)},
-            "targets": {"task_time_s": cal.task_time_s, "task_time_se": cal.task_time_se,
-                        "shared_reward": cal.shared_reward,
-                        "shared_reward_se": cal.shared_reward_se},
-            "best": best, "evaluations": evaluations,
-            "wall_s": time.perf_counter() - t_start, "package_version": __version__}
+    return {
+        "protocol": protocol.study.name,
+        "parameter": cal.parameter,
+        "fitted": best["mean"],
+        "distribution": best["distribution"],
+        "objective": best["objective"],
+        "pilot_seed": seed,
+        "participants": n,
+        "trials": effort,
+        "optimizer": {
+            "method": "scipy.optimize.minimize_scalar(bounded)",
+            "bounds": list(cal.bounds),
+            "xatol": cal.xatol,
+            "maxiter": cal.maxiter,
+            "converged": bool(res.success),
+            "nfev": int(res.nfev),
+        },
+        "targets": {
+            "task_time_s": cal.task_time_s,
+            "task_time_se": cal.task_time_se,
+            "shared_reward": cal.shared_reward,
+            "shared_reward_se": cal.shared_reward_se,
+        },
+        "best": best,
+        "evaluations": evaluations,
+        "wall_s": time.perf_counter() - t_start,
+        "package_version": __version__,
+    }
 
 
 def calibrated_text(protocol: Protocol, result: dict) -> str:
@@ -186,24 +238,26 @@ def calibrated_text(protocol: Protocol, result: dict) -> str:
     out[1:1] = values[i:] if i < len(values) else []
     text = text[:start] + "\n".join(out) + "\n" + text[end:]
     b = result["best"]
-    table = ("[calibration.result]           # written by `commplan-study calibrate`\n"
-             f"fitted = {result['fitted']:.6f}        # population.{name}\n"
-             f"objective = {result['objective']:.4f}\n"
-             f"pilot_seed = {result['pilot_seed']}\n"
-             f"participants = {result['participants']}\n"
-             f"trials = {result['trials']}\n"
-             f"evaluations = {len(result['evaluations'])}\n"
-             f"silent_task_time_s = {b['task_time_s']:.2f}\n"
-             f"silent_task_time_se = {b['task_time_se']:.2f}\n"
-             f"silent_shared_reward = {b['shared_reward']:.2f}\n"
-             f"silent_shared_reward_se = {b['shared_reward_se']:.2f}\n"
-             f"z_task_time = {b['z_task_time']:.3f}\n"
-             f"z_shared_reward = {b['z_shared_reward']:.3f}\n"
-             f'package_version = "{result["package_version"]}"\n')
+    table = (
+        "[calibration.result]           # written by `commplan-study calibrate`\n"
+        f"fitted = {result['fitted']:.6f}        # population.{name}\n"
+        f"objective = {result['objective']:.4f}\n"
+        f"pilot_seed = {result['pilot_seed']}\n"
+        f"participants = {result['participants']}\n"
+        f"trials = {result['trials']}\n"
+        f"evaluations = {len(result['evaluations'])}\n"
+        f"silent_task_time_s = {b['task_time_s']:.2f}\n"
+        f"silent_task_time_se = {b['task_time_se']:.2f}\n"
+        f"silent_shared_reward = {b['shared_reward']:.2f}\n"
+        f"silent_shared_reward_se = {b['shared_reward_se']:.2f}\n"
+        f"z_task_time = {b['z_task_time']:.3f}\n"
+        f"z_shared_reward = {b['z_shared_reward']:.3f}\n"
+        f'package_version = "{result["package_version"]}"\n'
+    )
     if "[calibration.result]" in text:
         s0 = text.index("[calibration.result]")
         e0 = text.find("\n[", s0 + 1)
-        text = text[:s0] + table + ("" if e0 < 0 else text[e0 + 1:])
+        text = text[:s0] + table + ("" if e0 < 0 else text[e0 + 1 :])
     else:
         text = text.rstrip("\n") + "\n\n" + table
     return text

@@ -40,8 +40,13 @@ def _log(msg: str) -> None:
 
 def _percentiles(xs) -> dict:
     a = np.asarray(xs, dtype=float)
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
-            "max": float(a.max()), "mean": float(a.mean()), "n": int(a.size)}
+    return {
+        "p50": float(np.percentile(a, 50)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(a.max()),
+        "mean": float(a.mean()),
+        "n": int(a.size),
+    }
 
 
 class _Timed:
@@ -75,8 +80,11 @@ def _models(protocol: tuple | None):
     if protocol is None:
         return models.default_task(), models.default_comm(), DEFAULT_POPULATION
     proto = parse_protocol(*protocol)
-    return (models.default_task(proto.task_params()),
-            models.default_comm(proto.comm_params(), proto.settings.task.timestep_s), proto.population())
+    return (
+        models.default_task(proto.task_params()),
+        models.default_comm(proto.comm_params(), proto.settings.task.timestep_s),
+        proto.population(),
+    )
 
 
 def _quality_trial(name: str, k: int, seed: int, settings: dict, protocol: tuple | None = None):
@@ -84,7 +92,8 @@ def _quality_trial(name: str, k: int, seed: int, settings: dict, protocol: tuple
     population."""
     task, cm, population = _models(protocol)
     pol = _policy_cache.get(name) or _policy_cache.setdefault(
-        name, make_policy(name, task, cm, settings=settings))
+        name, make_policy(name, task, cm, settings=settings)
+    )
     h = SimulatedHuman(task, population.participant(seed, k), cm)
     return counted_trial(task, cm, pol, h, seeds.benchmark_seed(seed, k))
 
@@ -96,8 +105,10 @@ def counted_trial(task, cm, policy, human, trial_seed: int, max_steps: int = DEF
     s = run_trial(task, cm, policy, human, trial_seed, writer=steps, max_steps=max_steps)
     wall = time.perf_counter() - t0
     said = [r["robot"]["message"] for r in steps.records if r["robot"]["message"] is not None]
-    by_type = {kind: sum(comm.MESSAGE_TYPE[comm.ROBOT_MESSAGES.index(m)] == kind for m in said)
-               for kind in comm.MESSAGE_KINDS}
+    by_type = {
+        kind: sum(comm.MESSAGE_TYPE[comm.ROBOT_MESSAGES.index(m)] == kind for m in said)
+        for kind in comm.MESSAGE_KINDS
+    }
     return s, wall, by_type, conflict_counts(steps.records)
 
 
@@ -108,10 +119,12 @@ def conflict_counts(records) -> dict:
     """A trial's conflicts, counted over its step records: collisions, safety-stop steps,
     occlusion-stop steps (the arm held because the sensing lost her hand) and broken commitments
     (an informed intent the robot did not keep: Eq. 1's commitment penalty)."""
-    return {"collisions": sum(bool(r["collision"]) for r in records),
-            "safety_stops": sum(bool(r["safety_stop"]) for r in records),
-            "occlusion_stops": sum(bool(r.get("occlusion_stop", False)) for r in records),
-            "commitment_penalties": sum(r["reward"].get("commitment", 0.0) < 0 for r in records)}
+    return {
+        "collisions": sum(bool(r["collision"]) for r in records),
+        "safety_stops": sum(bool(r["safety_stop"]) for r in records),
+        "occlusion_stops": sum(bool(r.get("occlusion_stop", False)) for r in records),
+        "commitment_penalties": sum(r["reward"].get("commitment", 0.0) < 0 for r in records),
+    }
 
 
 _policy_cache: dict = {}
@@ -160,22 +173,35 @@ def her_own_pace(task, cm, params, trial_seed: int, max_steps: int = DEFAULT_MAX
     steps = _Steps()
     run_trial(task, cm, _Parked(), h, trial_seed, writer=steps, max_steps=max_steps)
     done = task.human_progress.max()
-    return next((r["step"] + 1 for r in steps.records
-                 if task.human_progress[r["next_state"]] == done), len(steps.records))
+    return next(
+        (r["step"] + 1 for r in steps.records if task.human_progress[r["next_state"]] == done),
+        len(steps.records),
+    )
 
 
-def bench_planner(*, trials: int, time_budget: float, effort: int | None, seed: int,
-                  latency_steps: int | None, scenarios: int | None = None,
-                  workers: int = 2, skip_latency: bool = False, pomdp_py_trials: int = 3,
-                  protocol=None) -> dict:
+def bench_planner(
+    *,
+    trials: int,
+    time_budget: float,
+    effort: int | None,
+    seed: int,
+    latency_steps: int | None,
+    scenarios: int | None = None,
+    workers: int = 2,
+    skip_latency: bool = False,
+    pomdp_py_trials: int = 3,
+    protocol=None,
+) -> dict:
     """The figures (module doc). `protocol`: whose task, communication and population the trials
     use (a design.protocol.Protocol; None: the package's defaults)."""
     if time_budget <= 0:
         raise BadInput(f"expected seconds > 0, got {time_budget}", field="time_budget")
     spec = None if protocol is None else (protocol.raw, str(protocol.path))
     task, cm, population = _models(spec)
-    out: dict = {"time_budget_s": time_budget,
-                 "protocol": None if protocol is None else protocol.study.name}
+    out: dict = {
+        "time_budget_s": time_budget,
+        "protocol": None if protocol is None else protocol.study.name,
+    }
 
     # latency: one full CommPlan trial with the wall-clock budget
     live_settings = {"budget": {"time_s": time_budget}}
@@ -187,11 +213,15 @@ def bench_planner(*, trials: int, time_budget: float, effort: int | None, seed: 
         human = SimulatedHuman(task, population.participant(seed, 1), cm)
         _log(f"latency: one CommPlan trial at {time_budget} s per decision ...")
         t0 = time.perf_counter()
-        summary = run_trial(task, cm, timed, human, seed,
-                            max_steps=latency_steps or DEFAULT_MAX_STEPS)
+        summary = run_trial(
+            task, cm, timed, human, seed, max_steps=latency_steps or DEFAULT_MAX_STEPS
+        )
         out["latency_s"] = _percentiles(timed.decision_s)
-        out["latency_trial"] = {**summary, "wall_s": time.perf_counter() - t0,
-                                "effort_per_decision": _percentiles(timed.effort)}
+        out["latency_trial"] = {
+            **summary,
+            "wall_s": time.perf_counter() - t0,
+            "effort_per_decision": _percentiles(timed.effort),
+        }
 
     # model speed: simulated POMDP steps per second on batches of particles
     pomdp = live.pomdp
@@ -215,13 +245,17 @@ def bench_planner(*, trials: int, time_budget: float, effort: int | None, seed: 
     jobs = [(name, k) for k in range(1, trials + 1) for name in CONDITIONS]
     results = {}
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-        futures = {pool.submit(_quality_trial, name, k, seed, settings, spec): (name, k)
-                   for name, k in jobs}
+        futures = {
+            pool.submit(_quality_trial, name, k, seed, settings, spec): (name, k)
+            for name, k in jobs
+        }
         for fut in as_completed(futures):
             name, k = futures[fut]
             s, wall, _, _ = results[name, k] = fut.result()
-            _log(f"quality: {name:<12} trial {k}/{trials}: reward {s['shared_reward']:.1f}, "
-                 f"{s['steps']} steps, {s['n_robot_comm']} messages ({wall:.1f} s)")
+            _log(
+                f"quality: {name:<12} trial {k}/{trials}: reward {s['shared_reward']:.1f}, "
+                f"{s['steps']} steps, {s['n_robot_comm']} messages ({wall:.1f} s)"
+            )
     policies = {}
     for name in CONDITIONS:
         runs = [results[name, k] for k in range(1, trials + 1)]
@@ -229,32 +263,48 @@ def bench_planner(*, trials: int, time_budget: float, effort: int | None, seed: 
         comms = [s["n_robot_comm"] for s, _, _, _ in runs]
         wall = [w for _, w, _, _ in runs]
         r = np.asarray(rewards)
-        policies[name] = {"n": trials, "mean_shared_reward": float(r.mean()),
-                          "se": float(r.std(ddof=1) / np.sqrt(trials)) if trials > 1 else 0.0,
-                          "mean_robot_comm": float(np.mean(comms)), "rewards": rewards,
-                          "mean_robot_comm_by_type": {
-                              kind: float(np.mean([b[kind] for _, _, b, _ in runs]))
-                              for kind in comm.MESSAGE_KINDS},
-                          "mean_trial_wall_s": float(np.mean(wall))}
+        policies[name] = {
+            "n": trials,
+            "mean_shared_reward": float(r.mean()),
+            "se": float(r.std(ddof=1) / np.sqrt(trials)) if trials > 1 else 0.0,
+            "mean_robot_comm": float(np.mean(comms)),
+            "rewards": rewards,
+            "mean_robot_comm_by_type": {
+                kind: float(np.mean([b[kind] for _, _, b, _ in runs]))
+                for kind in comm.MESSAGE_KINDS
+            },
+            "mean_trial_wall_s": float(np.mean(wall)),
+        }
     out["policies"] = policies
     gaps = {}
     for a, b in (("CommPlan", "Silent"), ("CommPlan", "Hand-crafted"), ("Oracle", "CommPlan")):
         d = np.asarray(policies[a]["rewards"]) - np.asarray(policies[b]["rewards"])
-        gaps[f"{a} - {b}"] = {"mean": float(d.mean()),
-                              "se": float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0}
+        gaps[f"{a} - {b}"] = {
+            "mean": float(d.mean()),
+            "se": float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0,
+        }
     out["paired_differences"] = gaps
     # the room that communication has: how far Silent's team time is above her own pace
-    pace = np.array([her_own_pace(task, cm, population.participant(seed, k),
-                                  seeds.benchmark_seed(seed, k)) for k in range(1, trials + 1)],
-                    dtype=float)
+    pace = np.array(
+        [
+            her_own_pace(task, cm, population.participant(seed, k), seeds.benchmark_seed(seed, k))
+            for k in range(1, trials + 1)
+        ],
+        dtype=float,
+    )
     silent_steps = np.array([results["Silent", k][0]["steps"] for k in range(1, trials + 1)], float)
     d = silent_steps - pace
-    out["her_own_pace"] = {"mean_steps": float(pace.mean()),
-                           "silent_minus_pace_steps": float(d.mean()),
-                           "se": float(d.std(ddof=1) / np.sqrt(trials)) if trials > 1 else 0.0,
-                           "silent_within_2_steps": int((d <= 2).sum())}
-    out["pomdp_py"] = (_pomdp_py_side_by_side(task, cm, time_budget, pomdp_py_trials, seed)
-                       if pomdp_py_trials else None)
+    out["her_own_pace"] = {
+        "mean_steps": float(pace.mean()),
+        "silent_minus_pace_steps": float(d.mean()),
+        "se": float(d.std(ddof=1) / np.sqrt(trials)) if trials > 1 else 0.0,
+        "silent_within_2_steps": int((d <= 2).sum()),
+    }
+    out["pomdp_py"] = (
+        _pomdp_py_side_by_side(task, cm, time_budget, pomdp_py_trials, seed)
+        if pomdp_py_trials
+        else None
+    )
     return out
 
 
@@ -262,7 +312,4 @@ def _pomdp_py_side_by_side(task, cm, time_budget, trials, seed) -> dict | None:
     """pomdp_py's POMCP on the same derived POMDP and budget (the `bench` extra)."""
     from commplan_study.benchmarks import pomdp_py  # the optional extra: imported when asked for
 
-    return pomdp_py.compare(task, cm, time_budget=time_budget, trials=trials, seed=seed,
-                                   log=_log)
-
-
+    return pomdp_py.compare(task, cm, time_budget=time_budget, trials=trials, seed=seed, log=_log)

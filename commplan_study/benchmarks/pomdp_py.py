@@ -60,10 +60,11 @@ from planner.kitchen.pomdp import encode_observation, observed_task_state
 from planner.solver.settings import DespotSettings
 
 DEFAULT_MAX_STEPS = 400
-TERMINAL_OBSERVATION = -1   # what a finished task "observes" when POMCP keeps simulating past it
+TERMINAL_OBSERVATION = -1  # what a finished task "observes" when POMCP keeps simulating past it
 
 
 # --- the problem, in pomdp_py's terms -------------------------------------------------------------
+
 
 class KitchenState(pomdp_py.State):
     """s_p = (s, s_RC, x_H). Immutable and hashable: POMCP keys particles and compares histories."""
@@ -78,8 +79,12 @@ class KitchenState(pomdp_py.State):
         return self._hash
 
     def __eq__(self, other):
-        return (isinstance(other, KitchenState) and self.s == other.s
-                and self.s_rc == other.s_rc and self.x == other.x)
+        return (
+            isinstance(other, KitchenState)
+            and self.s == other.s
+            and self.s_rc == other.s_rc
+            and self.x == other.x
+        )
 
     def __repr__(self):
         return f"KitchenState({self.s}, {self.s_rc}, {self.x})"
@@ -158,7 +163,7 @@ class _Uniforms:
         if self._i >= len(self._buf):
             self._buf = self.rng.random((self.block, self.width))
             self._i = 0
-        row = self._buf[self._i:self._i + 1]
+        row = self._buf[self._i : self._i + 1]
         self._i += 1
         return row
 
@@ -199,8 +204,9 @@ class GreedyRollout(pomdp_py.RolloutPolicy):
         self.pomdp = pomdp
         self.actions = [KitchenAction(a, pomdp.action_name(a)) for a in range(pomdp.n_actions)]
         n_s = pomdp.task.n_states
-        legal = pomdp.legal_actions(np.stack([np.arange(n_s), np.zeros(n_s, np.int64),
-                                              np.zeros(n_s, np.int64)], axis=1))
+        legal = pomdp.legal_actions(
+            np.stack([np.arange(n_s), np.zeros(n_s, np.int64), np.zeros(n_s, np.int64)], axis=1)
+        )
         # the legal set of every task state, built once (a lookup per node expansion after that)
         self._legal = {}
         self._legal_mask = legal
@@ -237,15 +243,17 @@ class GreedyRollout(pomdp_py.RolloutPolicy):
 
 # --- the robot behind the trial loop's Policy interface -------------------------------------------
 
+
 @dataclass(frozen=True)
 class _POMCPStats:
     """The fields `PlannedPolicy._decide` reads from a PlanStats."""
+
     trials: int
     nodes_expanded: int
     wall_s: float
     root_lower: float
     root_upper: float
-    simulations: int          # model steps the search simulated
+    simulations: int  # model steps the search simulated
 
 
 class POMCPPolicy(PlannedPolicy):
@@ -260,11 +268,24 @@ class POMCPPolicy(PlannedPolicy):
     default-policy returns (the POMCP paper's c = R_hi - R_lo), see `calibrate_exploration`.
     """
 
-    def __init__(self, pomdp, *, time_s: float, max_depth: int = 30, discount: float = 1.0,
-                 exploration_const: float | None = None, n_particles: int = 500,
-                 reuse_tree: bool = False, name: str = "POMCP"):
-        super().__init__(name, pomdp, solver=None,
-                         settings=DespotSettings(K=n_particles, trials=None, T_max=float(time_s)))
+    def __init__(
+        self,
+        pomdp,
+        *,
+        time_s: float,
+        max_depth: int = 30,
+        discount: float = 1.0,
+        exploration_const: float | None = None,
+        n_particles: int = 500,
+        reuse_tree: bool = False,
+        name: str = "POMCP",
+    ):
+        super().__init__(
+            name,
+            pomdp,
+            solver=None,
+            settings=DespotSettings(K=n_particles, trials=None, T_max=float(time_s)),
+        )
         # the search budget is whatever PlannedPolicy makes of {"time_s": ...} for our DESPOT (it
         # may keep a reserve for the belief update), so both searches get the same time
         self.time_s = float(self.budget["time_s"])
@@ -274,8 +295,9 @@ class POMCPPolicy(PlannedPolicy):
         self.policy_model = GreedyRollout(pomdp)
         if self.exploration_const is None:
             # fixed seed: the same constant for every trial and run
-            self.exploration_const = calibrate_exploration(pomdp, self.max_depth,
-                                                           np.random.default_rng(0))
+            self.exploration_const = calibrate_exploration(
+                pomdp, self.max_depth, np.random.default_rng(0)
+            )
         self.search_s = self.episodes = self.model_steps = 0.0
         self.n_decisions = 0
         self.illegal = 0
@@ -289,9 +311,14 @@ class POMCPPolicy(PlannedPolicy):
         random.seed(py_seed)
         self.blackbox = KitchenBlackbox(self.pomdp, model_rng)
         self.planner = pomdp_py.POMCP(
-            max_depth=self.max_depth, discount_factor=self.discount, planning_time=self.time_s,
-            exploration_const=self.exploration_const, rollout_policy=self.policy_model,
-            num_visits_init=0, value_init=0)
+            max_depth=self.max_depth,
+            discount_factor=self.discount,
+            planning_time=self.time_s,
+            exploration_const=self.exploration_const,
+            rollout_policy=self.policy_model,
+            num_visits_init=0,
+            value_init=0,
+        )
         self.agent = None
         self._action = None
 
@@ -319,8 +346,9 @@ class POMCPPolicy(PlannedPolicy):
             # cannot happen with the policy model above; counted, and replaced, so a bug shows up
             # in the figures instead of as an exception deep inside a trial
             self.illegal += 1
-            action = self.policy_model.actions[int(self.pomdp.default_action(
-                np.array([[s, s_rc, 0]]))[0])]
+            action = self.policy_model.actions[
+                int(self.pomdp.default_action(np.array([[s, s_rc, 0]]))[0])
+            ]
         self._action = action
         self.search_s += float(self.planner.last_planning_time)
         self.episodes += int(self.planner.last_num_sims)
@@ -328,17 +356,24 @@ class POMCPPolicy(PlannedPolicy):
         self.n_decisions += 1
         root = self.agent.tree
         value = float(root[action].value) if root is not None and root[action] is not None else 0.0
-        stats = _POMCPStats(trials=int(self.planner.last_num_sims), nodes_expanded=0,
-                            wall_s=wall, root_lower=value, root_upper=value, simulations=steps)
+        stats = _POMCPStats(
+            trials=int(self.planner.last_num_sims),
+            nodes_expanded=0,
+            wall_s=wall,
+            root_lower=value,
+            root_upper=value,
+            simulations=steps,
+        )
         a_r, msg = self.pomdp.split_action(action.id, np.array([s]))
         return int(a_r[0]), int(msg), stats
 
     def update(self, observation):
-        super().update(observation)   # the exact belief over x_H
+        super().update(observation)  # the exact belief over x_H
         if not self.reuse_tree or self._action is None or observation.human_action is None:
             return
-        o = KitchenObservation(observation_code(observation.state, observation.human_action,
-                                                observation.utterance))
+        o = KitchenObservation(
+            observation_code(observation.state, observation.human_action, observation.utterance)
+        )
         self.agent.update_history(self._action, o)
         try:
             # pomdp_py prints a line per reinvigoration; the belief is replaced anyway
@@ -353,8 +388,12 @@ class POMCPPolicy(PlannedPolicy):
 
     def speed(self) -> dict:
         t = max(self.search_s, 1e-12)
-        return {"steps_per_s": self.model_steps / t, "episodes_per_s": self.episodes / t,
-                "decisions": self.n_decisions, "illegal_actions": self.illegal}
+        return {
+            "steps_per_s": self.model_steps / t,
+            "episodes_per_s": self.episodes / t,
+            "decisions": self.n_decisions,
+            "illegal_actions": self.illegal,
+        }
 
 
 def calibrate_exploration(pomdp, depth: int, rng: np.random.Generator, n: int = 512) -> float:
@@ -365,10 +404,12 @@ def calibrate_exploration(pomdp, depth: int, rng: np.random.Generator, n: int = 
     make UCB explore uniformly at every node. pomdp_py's default sqrt(2) is for returns in [0, 1];
     with returns of about -31 it makes UCB greedy after one visit."""
     task, cm = pomdp.task, pomdp.comm
-    states = pomdp.particles(task.start, cm.initial, np.asarray(pomdp.human_model.b_x0, float), n, rng)
+    states = pomdp.particles(
+        task.start, cm.initial, np.asarray(pomdp.human_model.b_x0, float), n, rng
+    )
     total = np.zeros(n)
     alive = np.ones(n, dtype=bool)
-    for _ in range(depth + 1):    # POUCT simulates depths 0..max_depth
+    for _ in range(depth + 1):  # POUCT simulates depths 0..max_depth
         acts = pomdp.default_action(states)
         nxt = states.copy()
         for a in np.unique(acts):
@@ -384,6 +425,7 @@ def calibrate_exploration(pomdp, depth: int, rng: np.random.Generator, n: int = 
 
 # --- our DESPOT, counted --------------------------------------------------------------------------
 
+
 class _SearchTimer:
     """Policy wrapper summing our search time (DESPOT's PlanStats.wall_s) per decision."""
 
@@ -391,7 +433,7 @@ class _SearchTimer:
         self.policy, self.name = policy, policy.name
         self.search_s = 0.0
         self.trials = 0
-        self.simulations = 0        # scenario steps the compiled search simulated
+        self.simulations = 0  # scenario steps the compiled search simulated
         self.decisions = 0
 
     def reset(self, obs, rng):
@@ -411,13 +453,23 @@ class _SearchTimer:
 
 # --- the side-by-side -----------------------------------------------------------------------------
 
+
 def _mean_se(xs) -> tuple[float, float]:
     a = np.asarray(xs, dtype=float)
     return float(a.mean()), float(a.std(ddof=1) / math.sqrt(len(a))) if len(a) > 1 else 0.0
 
 
-def compare(task, cm, *, time_budget: float, trials: int, seed: int, log=None,
-            max_steps: int = DEFAULT_MAX_STEPS, pomcp_options: dict | None = None) -> dict:
+def compare(
+    task,
+    cm,
+    *,
+    time_budget: float,
+    trials: int,
+    seed: int,
+    log=None,
+    max_steps: int = DEFAULT_MAX_STEPS,
+    pomcp_options: dict | None = None,
+) -> dict:
     """Paired trials of our CommPlan (DESPOT) and pomdp_py's POMCP on the same derived POMDP.
 
     Participant k = 1..trials is `DEFAULT_POPULATION.participant(seed, k)` with trial seed
@@ -438,11 +490,13 @@ def compare(task, cm, *, time_budget: float, trials: int, seed: int, log=None,
     ours = make_policy("CommPlan", task, cm, settings={"budget": {"time_s": float(time_budget)}})
     ours_timed = _SearchTimer(ours)
     opts = {"max_depth": ours.solver.D, **(pomcp_options or {})}
-    pomcp = POMCPPolicy(ours.pomdp, time_s=time_budget, **opts)   # the same KitchenPOMDP object
+    pomcp = POMCPPolicy(ours.pomdp, time_s=time_budget, **opts)  # the same KitchenPOMDP object
 
     rows = {"ours": [], "pomcp": []}
-    say(f"pomdp_py: POMCP vs our DESPOT, {trials} paired trials, {time_budget} s per decision, "
-        f"at most {max_steps} steps per trial")
+    say(
+        f"pomdp_py: POMCP vs our DESPOT, {trials} paired trials, {time_budget} s per decision, "
+        f"at most {max_steps} steps per trial"
+    )
     for k in range(1, trials + 1):
         params = DEFAULT_POPULATION.participant(seed, k)
         trial_seed = seeds.benchmark_seed(seed, k)
@@ -451,10 +505,12 @@ def compare(task, cm, *, time_budget: float, trials: int, seed: int, log=None,
             t0 = time.perf_counter()
             s = run_trial(task, cm, pol, human, trial_seed, max_steps=max_steps)
             rows[key].append({**s, "wall_s": time.perf_counter() - t0})
-            say(f"pomdp_py: {'CommPlan' if key == 'ours' else 'POMCP':<8} trial {k}/{trials}: "
+            say(
+                f"pomdp_py: {'CommPlan' if key == 'ours' else 'POMCP':<8} trial {k}/{trials}: "
                 f"reward {s['shared_reward']:.1f}, {s['steps']} steps"
                 f"{'' if s['completed'] else ' (truncated)'}, {s['n_robot_comm']} messages "
-                f"({rows[key][-1]['wall_s']:.1f} s)")
+                f"({rows[key][-1]['wall_s']:.1f} s)"
+            )
 
     r_p = [r["shared_reward"] for r in rows["pomcp"]]
     r_o = [r["shared_reward"] for r in rows["ours"]]
@@ -469,30 +525,40 @@ def compare(task, cm, *, time_budget: float, trials: int, seed: int, log=None,
         "max_steps": int(max_steps),
         "simulation_unit": "one generative step of one state",
         # POMCP
-        "mean_shared_reward": m_p, "se": se_p, "rewards": r_p,
+        "mean_shared_reward": m_p,
+        "se": se_p,
+        "rewards": r_p,
         "completed": sum(r["completed"] for r in rows["pomcp"]),
         "steps": [r["steps"] for r in rows["pomcp"]],
         "messages": [r["n_robot_comm"] for r in rows["pomcp"]],
         "sims_per_s": sp["steps_per_s"],
         "pomcp_episodes_per_s": sp["episodes_per_s"],
         "pomcp_illegal_actions": sp["illegal_actions"],
-        "pomcp_settings": {"max_depth": pomcp.max_depth, "discount": pomcp.discount,
-                           "exploration_const": pomcp.exploration_const,
-                           "n_particles": pomcp.K, "reuse_tree": pomcp.reuse_tree},
+        "pomcp_settings": {
+            "max_depth": pomcp.max_depth,
+            "discount": pomcp.discount,
+            "exploration_const": pomcp.exploration_const,
+            "n_particles": pomcp.K,
+            "reuse_tree": pomcp.reuse_tree,
+        },
         # ours
-        "ours_mean_shared_reward": m_o, "ours_se": se_o, "ours_rewards": r_o,
+        "ours_mean_shared_reward": m_o,
+        "ours_se": se_o,
+        "ours_rewards": r_o,
         "ours_completed": sum(r["completed"] for r in rows["ours"]),
         "ours_steps": [r["steps"] for r in rows["ours"]],
         "ours_messages": [r["n_robot_comm"] for r in rows["ours"]],
         "ours_sims_per_s": ours_sims,
         "ours_trials_per_s": ours_timed.trials / max(ours_timed.search_s, 1e-12),
         # paired
-        "reward_difference": {"mean": d_mean, "se": d_se},   # ours - POMCP, per trial
+        "reward_difference": {"mean": d_mean, "se": d_se},  # ours - POMCP, per trial
         "reward_ratio": (-m_o) / (-m_p) if m_p != 0 else float("nan"),
         "speed_ratio": ours_sims / sp["steps_per_s"] if sp["steps_per_s"] > 0 else float("inf"),
     }
-    say(f"pomdp_py: POMCP {m_p:.1f} ± {se_p:.1f}, ours {m_o:.1f} ± {se_o:.1f} "
+    say(
+        f"pomdp_py: POMCP {m_p:.1f} ± {se_p:.1f}, ours {m_o:.1f} ± {se_o:.1f} "
         f"(trials capped at {max_steps} steps); simulations/s POMCP {out['sims_per_s']:,.0f} "
         f"({out['pomcp_episodes_per_s']:,.0f} episodes/s), ours {ours_sims:,.0f}; "
-        f"cost ratio ours/POMCP {out['reward_ratio']:.2f}, speed ratio {out['speed_ratio']:.1f}x")
+        f"cost ratio ours/POMCP {out['reward_ratio']:.2f}, speed ratio {out['speed_ratio']:.1f}x"
+    )
     return out

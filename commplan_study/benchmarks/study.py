@@ -24,16 +24,24 @@ def bench_study(protocol_path: str | os.PathLike, workers_list=(1, 2), json: boo
             r = run_study(protocol, Path(tmp) / "study", workers=w, progress=False)
         work = r["trial_s"] + r["setup_s"]
         out["trials"] = r["planned"]
-        out["runs"].append({
-            "workers": w, "trials": r["ran_now"], "wall_s": round(r["wall_s"], 3),
-            "in_trial_s": round(work, 3),
-            "trials_per_min": round(60.0 * r["ran_now"] / r["wall_s"], 2),
-            "overhead": round(r["wall_s"] * w / work - 1.0, 4) if work else None,
-            "driver_overhead": round(r["driver_s"] / work, 4) if work else None})
+        out["runs"].append(
+            {
+                "workers": w,
+                "trials": r["ran_now"],
+                "wall_s": round(r["wall_s"], 3),
+                "in_trial_s": round(work, 3),
+                "trials_per_min": round(60.0 * r["ran_now"] / r["wall_s"], 2),
+                "overhead": round(r["wall_s"] * w / work - 1.0, 4) if work else None,
+                "driver_overhead": round(r["driver_s"] / work, 4) if work else None,
+            }
+        )
     if not json:
         lines = ["workers  trials  wall_s  in_trial_s  trials/min  overhead  driver"]
-        lines += [f"{r['workers']:>7}  {r['trials']:>6}  {r['wall_s']:>6.1f}  {r['in_trial_s']:>10.1f}"
-                  f"  {r['trials_per_min']:>10.1f}  {100 * (r['overhead'] or 0):>7.1f}%"
-                  f"  {100 * (r['driver_overhead'] or 0):>5.2f}%" for r in out["runs"]]
+        lines += [
+            f"{r['workers']:>7}  {r['trials']:>6}  {r['wall_s']:>6.1f}  {r['in_trial_s']:>10.1f}"
+            f"  {r['trials_per_min']:>10.1f}  {100 * (r['overhead'] or 0):>7.1f}%"
+            f"  {100 * (r['driver_overhead'] or 0):>5.2f}%"
+            for r in out["runs"]
+        ]
         print("\n".join(lines), file=sys.stderr)
     return out

@@ -85,21 +85,30 @@ def _trial(raw: bytes, path: str, overrides: dict, condition: str, k: int) -> di
     task = models.default_task(proto.task_params())
     cm = models.default_comm(proto.comm_params(), proto.settings.task.timestep_s)
     pilot = proto.settings.pilot.seed
-    if proto.true_mirror:   # she is the robot's complete model (humans.model_sampled)
-        model = default_human_model(proto.robot_settings().human_model,
-                                    None if proto.model_path() is None else str(proto.model_path()),
-                                    None if task.params == TaskParams() else task.params)
+    if proto.true_mirror:  # she is the robot's complete model (humans.model_sampled)
+        model = default_human_model(
+            proto.robot_settings().human_model,
+            None if proto.model_path() is None else str(proto.model_path()),
+            None if task.params == TaskParams() else task.params,
+        )
         human = ModelSampledHuman(task, model, cm)
     else:
         human = SimulatedHuman(task, proto.population().participant(pilot, k), cm)
     if condition == PACE:
-        return {"steps": her_own_pace(task, cm, human, seeds.benchmark_seed(pilot, k),
-                                      proto.study.max_steps)}
-    policy = _cached((key, condition), lambda: make_policy(condition, task, cm,
-                                                           proto.robot_settings(),
-                                                           model_path=proto.model_path()))
+        return {
+            "steps": her_own_pace(
+                task, cm, human, seeds.benchmark_seed(pilot, k), proto.study.max_steps
+            )
+        }
+    policy = _cached(
+        (key, condition),
+        lambda: make_policy(
+            condition, task, cm, proto.robot_settings(), model_path=proto.model_path()
+        ),
+    )
     summary, wall, by_type, conflicts = counted_trial(
-        task, cm, policy, human, seeds.benchmark_seed(pilot, k), proto.study.max_steps)
+        task, cm, policy, human, seeds.benchmark_seed(pilot, k), proto.study.max_steps
+    )
     return {"summary": summary, "wall_s": wall, "by_type": by_type, "conflicts": conflicts}
 
 
@@ -111,15 +120,21 @@ def headroom(rows: dict, pace: dict) -> dict:
     steps above it (mean, 95 % CI over the paired people) and its conflicts per trial."""
     people = sorted(set(pace).intersection(*(set(r) for r in rows.values())))
     floor = np.array([pace[k]["steps"] for k in people], float)
-    out = {"n": len(people), "pace_steps": float(floor.mean()) if people else float("nan"),
-           "conditions": {}}
+    out = {
+        "n": len(people),
+        "pace_steps": float(floor.mean()) if people else float("nan"),
+        "conditions": {},
+    }
     for c, r in rows.items():
         steps = np.array([r[k]["summary"]["steps"] for k in people], float)
         out["conditions"][c] = {
             "steps": float(steps.mean()),
             "above_pace": mean_ci(steps - floor),
-            **{name: float(np.mean([r[k]["conflicts"][name] for k in people]))
-               for name in CONFLICTS}}
+            **{
+                name: float(np.mean([r[k]["conflicts"][name] for k in people]))
+                for name in CONFLICTS
+            },
+        }
     return out
 
 
@@ -142,8 +157,10 @@ def _point_figures(rows: dict) -> dict:
             "completed": int(sum(x["summary"]["completed"] for x in r)),
             "task_time_s": float(np.mean([x["summary"]["task_time_s"] for x in r])),
             "messages_per_trial": float(np.mean([x["summary"]["n_robot_comm"] for x in r])),
-            "messages_by_type": {t: float(np.mean([x["by_type"][t] for x in r]))
-                                 for t in comm.MESSAGE_KINDS}}
+            "messages_by_type": {
+                t: float(np.mean([x["by_type"][t] for x in r])) for t in comm.MESSAGE_KINDS
+            },
+        }
     for a, b in contrasts(rows):
         out["contrasts"][f"{a} - {b}"] = mean_ci(reward[a] - reward[b])
     if pace is not None:
@@ -151,23 +168,33 @@ def _point_figures(rows: dict) -> dict:
     return out
 
 
-def run_sweep(protocol: Protocol, sets: list[tuple[str, list]], *, trials: int | None = None,
-              workers: int = 1, conditions=CONDITIONS, progress: bool = True,
-              pace: bool = True, need_contrast: bool = True, dask: str | None = None) -> dict:
+def run_sweep(
+    protocol: Protocol,
+    sets: list[tuple[str, list]],
+    *,
+    trials: int | None = None,
+    workers: int = 1,
+    conditions=CONDITIONS,
+    progress: bool = True,
+    pace: bool = True,
+    need_contrast: bool = True,
+    dask: str | None = None,
+) -> dict:
     """The `sweep --json` document (module doc). `conditions`: CommPlan and at least one of the
     others (a sweep of the search effort needs only CommPlan and Silent), or, for `headroom`,
     any of them. `pace`: also her own pace, for every point's headroom."""
     conditions = [c for c in CONDITIONS if c in conditions]
     if need_contrast and ("CommPlan" not in conditions or len(conditions) < 2):
-        raise BadInput("expected CommPlan and at least one of Silent, Hand-crafted",
-                       field="conditions")
+        raise BadInput(
+            "expected CommPlan and at least one of Silent, Hand-crafted", field="conditions"
+        )
     if not conditions:
         raise BadInput(f"expected some of {', '.join(CONDITIONS)}", field="conditions")
     points = grid(sets)
     for p in points:  # every point validated before any trial runs
         with_overrides(protocol, p)
     n = trials or protocol.settings.pilot.participants
-    if n < 2:   # a paired difference's SE and confidence interval need two people
+    if n < 2:  # a paired difference's SE and confidence interval need two people
         raise BadInput("expected at least 2 paired trials per point", field="trials", value=n)
     run = conditions + [PACE] * pace
     jobs = [(i, c, k) for i, _ in enumerate(points) for k in range(1, n + 1) for c in run]
@@ -175,6 +202,7 @@ def run_sweep(protocol: Protocol, sets: list[tuple[str, list]], *, trials: int |
     args = (protocol.raw, str(protocol.path))
 
     with trial_progress(progress, len(jobs), 0) as bar:
+
         def record(i, c, k, res):
             rows[i][c][k] = res
             if bar is not None:
@@ -190,9 +218,14 @@ def run_sweep(protocol: Protocol, sets: list[tuple[str, list]], *, trials: int |
             except KeyboardInterrupt:
                 stop_workers(ex)
                 raise
-    return {"protocol": protocol.study.name, "pilot_seed": protocol.settings.pilot.seed,
-            "trials": n, "settings": [k for k, _ in sets], "conditions": conditions,
-            "points": [{"set": p, **_point_figures(r)} for p, r in zip(points, rows)]}
+    return {
+        "protocol": protocol.study.name,
+        "pilot_seed": protocol.settings.pilot.seed,
+        "trials": n,
+        "settings": [k for k, _ in sets],
+        "conditions": conditions,
+        "points": [{"set": p, **_point_figures(r)} for p, r in zip(points, rows)],
+    }
 
 
 def figure(result: dict, out: Path) -> None:
@@ -207,8 +240,9 @@ def figure(result: dict, out: Path) -> None:
     for p in result["points"]:
         groups.setdefault(tuple(p["set"][k] for k in rest), []).append(p)
     pairs = contrasts(result["conditions"])
-    fig, axes = plt.subplots(1, len(pairs), figsize=(5.5 * len(pairs), 4), sharey=True,
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        1, len(pairs), figsize=(5.5 * len(pairs), 4), sharey=True, squeeze=False
+    )
     for ax, (a, b) in zip(axes[0], pairs):
         name = f"{a} - {b}"
         for j, (others, pts) in enumerate(sorted(groups.items(), key=lambda g: str(g[0]))):
@@ -217,15 +251,20 @@ def figure(result: dict, out: Path) -> None:
             pos = np.array(xs, float) if numeric else np.arange(len(xs))
             log = numeric and pos.min() > 0 and pos.max() >= 10 * pos.min()  # e.g. search effort
             shift = (j - (len(groups) - 1) / 2) * 0.01  # side by side, not on top of each other
-            pos = pos * np.exp(shift * np.log(pos.max() / pos.min())) if log \
+            pos = (
+                pos * np.exp(shift * np.log(pos.max() / pos.min()))
+                if log
                 else pos + shift * (np.ptp(pos) or 1)
+            )
             if log:
                 ax.set_xscale("log")
                 ax.set_xticks(xs, [str(x) for x in xs])
                 ax.minorticks_off()
             c = [p["contrasts"][name] for p in pts]
             m = np.array([x["mean"] for x in c])
-            err = np.array([[x["mean"] - x["ci95"][0] for x in c], [x["ci95"][1] - x["mean"] for x in c]])
+            err = np.array(
+                [[x["mean"] - x["ci95"][0] for x in c], [x["ci95"][1] - x["mean"] for x in c]]
+            )
             label = ", ".join(f"{k.split('.')[-1]}={v}" for k, v in zip(rest, others)) or None
             ax.errorbar(pos, m, yerr=err, marker="o", capsize=3, label=label)
             if not numeric:
@@ -236,9 +275,11 @@ def figure(result: dict, out: Path) -> None:
         if label:
             ax.legend(fontsize=8)
     axes[0][0].set_ylabel("paired difference in shared reward")
-    fig.suptitle(f"{result['protocol']}: pilot population (seed {result['pilot_seed']}), "
-                 f"{result['trials']} paired trials per point\nabove 0, CommPlan does better",
-                 fontsize=10)
+    fig.suptitle(
+        f"{result['protocol']}: pilot population (seed {result['pilot_seed']}), "
+        f"{result['trials']} paired trials per point\nabove 0, CommPlan does better",
+        fontsize=10,
+    )
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     plt.close(fig)
@@ -257,50 +298,77 @@ def render(result: dict, figure_href: str) -> str:
     """A sweep's result as Markdown: one row per point, the figure below (`sweep --update-readme`)."""
     cs = result["conditions"]
     pairs = [f"{a} - {b}" for a, b in contrasts(cs)]
-    lines = [f"Generated by `{result['command']}`: protocol {result['protocol']}, pilot population "
-             f"(seed {result['pilot_seed']}, not the study's participants), {result['trials']} "
-             f"paired trials per point (one person, one seed, every condition). Shared reward mean "
-             f"± SE and robot messages per trial (command/inform/ask); paired differences with "
-             f"95 % t confidence intervals (above 0: CommPlan does better).", "",
-             "| " + " | ".join(["setting", *cs, *pairs]) + " |",
-             "|" + "---|" * (1 + len(cs) + len(pairs))]
+    lines = [
+        f"Generated by `{result['command']}`: protocol {result['protocol']}, pilot population "
+        f"(seed {result['pilot_seed']}, not the study's participants), {result['trials']} "
+        f"paired trials per point (one person, one seed, every condition). Shared reward mean "
+        f"± SE and robot messages per trial (command/inform/ask); paired differences with "
+        f"95 % t confidence intervals (above 0: CommPlan does better).",
+        "",
+        "| " + " | ".join(["setting", *cs, *pairs]) + " |",
+        "|" + "---|" * (1 + len(cs) + len(pairs)),
+    ]
     for p in result["points"]:
         where = ", ".join(f"{k.split('.', 1)[1]} = {v}" for k, v in p["set"].items())
-        lines.append("| " + " | ".join([where, *(format_condition(p["conditions"][c]) for c in cs),
-                                        *(format_ci(p["contrasts"][n]) for n in pairs)]) + " |")
+        lines.append(
+            "| "
+            + " | ".join(
+                [
+                    where,
+                    *(format_condition(p["conditions"][c]) for c in cs),
+                    *(format_ci(p["contrasts"][n]) for n in pairs),
+                ]
+            )
+            + " |"
+        )
     for p in result["points"]:
         if "headroom" in p:
             where = ", ".join(f"{k.split('.', 1)[1]} = {v}" for k, v in p["set"].items())
-            lines += ["", f"**{where or 'the protocol as written'}**: "
-                      + render_headroom(p["headroom"])[0], *render_headroom(p["headroom"])[1:]]
+            lines += [
+                "",
+                f"**{where or 'the protocol as written'}**: " + render_headroom(p["headroom"])[0],
+                *render_headroom(p["headroom"])[1:],
+            ]
     lines += ["", f"![{', '.join(result['settings'])}: paired differences]({figure_href})", ""]
     return "\n".join(lines)
 
 
 def render_headroom(h: dict) -> list[str]:
     """The headroom table (sweep.headroom) as Markdown lines."""
-    lines = [f"Headroom on {h['n']} paired people: her own pace (the robot parked at home) "
-             f"{h['pace_steps']:.1f} steps ({h['pace_steps'] * 0.3:.1f} s at 0.3 s a step); each "
-             f"condition's steps above it (mean [95 % t CI]) and conflicts per trial.", "",
-             *headroom_rows(h["conditions"])]
+    lines = [
+        f"Headroom on {h['n']} paired people: her own pace (the robot parked at home) "
+        f"{h['pace_steps']:.1f} steps ({h['pace_steps'] * 0.3:.1f} s at 0.3 s a step); each "
+        f"condition's steps above it (mean [95 % t CI]) and conflicts per trial.",
+        "",
+        *headroom_rows(h["conditions"]),
+    ]
     return lines
 
 
 def headroom_rows(conditions: dict) -> list[str]:
     """The headroom table's header and one row per condition (a sweep point's and the results
     page's): steps, steps above her pace with the 95 % CI (n/a where none), conflicts a trial."""
-    lines = ["| condition | steps | above her pace | collisions | safety stops | occlusion stops "
-             "| commitment penalties |", "|---|---|---|---|---|---|---|"]
+    lines = [
+        "| condition | steps | above her pace | collisions | safety stops | occlusion stops "
+        "| commitment penalties |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for c, r in conditions.items():
         a = r["above_pace"]
-        above = "n/a" if a is None else f"{a['mean']:+.1f} [{a['ci95'][0]:+.1f}, {a['ci95'][1]:+.1f}]"
-        lines.append(f"| {c} | {r['steps']:.1f} | {above} | {r['collisions']:.2f} | "
-                     f"{r['safety_stops']:.1f} | {r['occlusion_stops']:.1f} | "
-                     f"{r['commitment_penalties']:.2f} |")
+        above = (
+            "n/a" if a is None else f"{a['mean']:+.1f} [{a['ci95'][0]:+.1f}, {a['ci95'][1]:+.1f}]"
+        )
+        lines.append(
+            f"| {c} | {r['steps']:.1f} | {above} | {r['collisions']:.2f} | "
+            f"{r['safety_stops']:.1f} | {r['occlusion_stops']:.1f} | "
+            f"{r['commitment_penalties']:.2f} |"
+        )
     return lines
 
 
 def readme_markers(name: str) -> tuple[str, str]:
     """The README lines between which `sweep --figure NAME.png --update-readme` writes its table."""
-    return (f"<!-- sweep {name}: begin (written by `commplan-study sweep --update-readme`) -->",
-            f"<!-- sweep {name}: end -->")
+    return (
+        f"<!-- sweep {name}: begin (written by `commplan-study sweep --update-readme`) -->",
+        f"<!-- sweep {name}: end -->",
+    )

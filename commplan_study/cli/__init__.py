@@ -22,23 +22,25 @@ from commplan_study.errors import BadInput
 
 # the modules that register the commands; imported lazily so a command does not pay for the others
 _COMMAND_MODULES = [
-    "commplan_study.cli.trial",     # model-info, trial, inspect
-    "commplan_study.cli.study",     # schedule, run, session
+    "commplan_study.cli.trial",  # model-info, trial, inspect
+    "commplan_study.cli.study",  # schedule, run, session
     "commplan_study.cli.learning",  # demos, learn
-    "commplan_study.cli.replay",    # replay
-    "commplan_study.cli.bench",     # bench planner|study
-    "commplan_study.cli.sweep",     # sweep, headroom, calibrate
-    "commplan_study.cli.tune",      # tune
-    "commplan_study.cli.analyze",   # analyze
-    "commplan_study.cli.prereg",    # prereg
-    "commplan_study.cli.export",    # export --psych-ds
-    "commplan_study.cli.replicate", # replicate, demo, power
+    "commplan_study.cli.replay",  # replay
+    "commplan_study.cli.bench",  # bench planner|study
+    "commplan_study.cli.sweep",  # sweep, headroom, calibrate
+    "commplan_study.cli.tune",  # tune
+    "commplan_study.cli.analyze",  # analyze
+    "commplan_study.cli.prereg",  # prereg
+    "commplan_study.cli.export",  # export --psych-ds
+    "commplan_study.cli.replicate",  # replicate, demo, power
 ]
 
 
-DESCRIPTION = ("CommPlan (Unhelkar, Li, Shah, HRI 2020) and its within-subject study: run trials "
-               "and studies against simulated, recorded or live humans, log them to MCAP, replay "
-               "them in Rerun, and analyse them as the paper's Table 1.")
+DESCRIPTION = (
+    "CommPlan (Unhelkar, Li, Shah, HRI 2020) and its within-subject study: run trials "
+    "and studies against simulated, recorded or live humans, log them to MCAP, replay "
+    "them in Rerun, and analyse them as the paper's Table 1."
+)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -65,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         status = args.func(args)
-        sys.stdout.flush()   # inside the try: a closed pipe must fail here, not at exit
+        sys.stdout.flush()  # inside the try: a closed pipe must fail here, not at exit
     except BrokenPipeError:
         # the reader went away (`... | head -1`): stop quietly, as a program killed by SIGPIPE
         # would; stdout is pointed at /dev/null so the interpreter's final flush cannot fail too
@@ -75,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
         where = exc.describe(flag(args, exc.field)) if exc.field else str(exc)
         print(f"commplan-study {args.command}: error: {where}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt as exc:   # a runner says what it kept and how to resume
+    except KeyboardInterrupt as exc:  # a runner says what it kept and how to resume
         print(f"commplan-study {args.command}: {str(exc) or 'interrupted'}", file=sys.stderr)
         return 130
     return int(status or 0)

@@ -14,43 +14,72 @@ from commplan_study.errors import BadInput
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
-        "analyze", help="statistics, tables and figures of a study or a tidy CSV",
+        "analyze",
+        help="statistics, tables and figures of a study or a tidy CSV",
         description="Friedman and pairwise Wilcoxon signed-rank tests (R's conventions, Holm) "
-                    "with effect sizes and bootstrap intervals, the paper's Table 1 (mean ± SE "
-                    "per condition) and paired figures. Writes table1.md/.tex/.csv, "
-                    "statistics.md/.tex/.csv, descriptives.csv, apa.txt, stats.json and "
-                    "MEASURE.png/.pdf under STUDY/results/ (a CSV: results-NAME/ beside it) or "
-                    "--out.")
-    p.add_argument("source", metavar="STUDY|CSV",
-                   help="a study directory (study.sqlite + logs) or a tidy CSV (participant, "
-                        "condition, optional repetition, numeric measures)")
+        "with effect sizes and bootstrap intervals, the paper's Table 1 (mean ± SE "
+        "per condition) and paired figures. Writes table1.md/.tex/.csv, "
+        "statistics.md/.tex/.csv, descriptives.csv, apa.txt, stats.json and "
+        "MEASURE.png/.pdf under STUDY/results/ (a CSV: results-NAME/ beside it) or "
+        "--out.",
+    )
+    p.add_argument(
+        "source",
+        metavar="STUDY|CSV",
+        help="a study directory (study.sqlite + logs) or a tidy CSV (participant, "
+        "condition, optional repetition, numeric measures)",
+    )
     p.add_argument("--out", metavar="DIR", help="output directory")
-    p.add_argument("--json", action="store_true",
-                   help="print the Analysis JSON alone on stdout")
-    p.add_argument("--measure", metavar="NAME", nargs="+", action="extend",
-                   help="measures to test (default: shared_reward task_time_s)")
-    p.add_argument("--fluency", action="store_true",
-                   help="also test Hoffman's fluency measures (human_idle, robot_idle, "
-                        "concurrent_activity, functional_delay), read from every log's steps "
-                        "(cached); implied for the ones named by --measure")
-    p.add_argument("--keep-censored", action="store_true",
-                   help="keep trials that reached max_steps as censored results (task time at "
-                        "the limit) instead of excluding them; they are counted either way")
-    p.add_argument("--seed", type=nonneg_int, default=0,
-                   help="seed of the bootstrap intervals of the effect sizes (default: 0)")
-    p.add_argument("--no-order-check", dest="order_check", action="store_false",
-                   help="skip the MixedLM order-effect check")
-    p.add_argument("--model", choices=["lmm"],
-                   help="also fit a model on the trial level: lmm = the linear mixed model "
-                        "(REML; condition, repetition and position fixed, a random intercept "
-                        "per participant) of each tested measure, with Wald tests of H1 "
-                        "(CommPlan - Silent) and H2 (CommPlan - Hand-crafted) and model-based "
-                        "means; writes lmm.md/.tex/.csv/.json")
-    p.add_argument("--prereg", metavar="PREREG.md",
-                   help="the study's preregistration (`commplan-study prereg`): deviations.md "
-                        "then also lists the settings that differ from it and the planned N "
-                        "(a study directory always gets deviations.md: exclusions, reruns, "
-                        "aborted trials)")
+    p.add_argument("--json", action="store_true", help="print the Analysis JSON alone on stdout")
+    p.add_argument(
+        "--measure",
+        metavar="NAME",
+        nargs="+",
+        action="extend",
+        help="measures to test (default: shared_reward task_time_s)",
+    )
+    p.add_argument(
+        "--fluency",
+        action="store_true",
+        help="also test Hoffman's fluency measures (human_idle, robot_idle, "
+        "concurrent_activity, functional_delay), read from every log's steps "
+        "(cached); implied for the ones named by --measure",
+    )
+    p.add_argument(
+        "--keep-censored",
+        action="store_true",
+        help="keep trials that reached max_steps as censored results (task time at "
+        "the limit) instead of excluding them; they are counted either way",
+    )
+    p.add_argument(
+        "--seed",
+        type=nonneg_int,
+        default=0,
+        help="seed of the bootstrap intervals of the effect sizes (default: 0)",
+    )
+    p.add_argument(
+        "--no-order-check",
+        dest="order_check",
+        action="store_false",
+        help="skip the MixedLM order-effect check",
+    )
+    p.add_argument(
+        "--model",
+        choices=["lmm"],
+        help="also fit a model on the trial level: lmm = the linear mixed model "
+        "(REML; condition, repetition and position fixed, a random intercept "
+        "per participant) of each tested measure, with Wald tests of H1 "
+        "(CommPlan - Silent) and H2 (CommPlan - Hand-crafted) and model-based "
+        "means; writes lmm.md/.tex/.csv/.json",
+    )
+    p.add_argument(
+        "--prereg",
+        metavar="PREREG.md",
+        help="the study's preregistration (`commplan-study prereg`): deviations.md "
+        "then also lists the settings that differ from it and the planned N "
+        "(a study directory always gets deviations.md: exclusions, reruns, "
+        "aborted trials)",
+    )
     p.set_defaults(func=run)
 
 
@@ -62,29 +91,33 @@ def run(args: argparse.Namespace) -> int:
     from commplan_study.files import write_all
 
     source = Path(args.source)
-    if args.prereg:   # checked before any work: a wrong file fails at once
+    if args.prereg:  # checked before any work: a wrong file fails at once
         from commplan_study.runner.deviations import load_prereg
 
         if not source.is_dir():
-            raise BadInput(f"{source}: --prereg needs a study directory (the deviations are of "
-                           "its manifest and protocol), not a CSV")
+            raise BadInput(
+                f"{source}: --prereg needs a study directory (the deviations are of "
+                "its manifest and protocol), not a CSV"
+            )
         load_prereg(args.prereg)
     fluency = args.fluency or any(m in FLUENCY_FIELDS for m in (args.measure or []))
-    print(f"reading {source}" + (" (with fluency from the steps)" if fluency else ""),
-          file=sys.stderr)
+    print(
+        f"reading {source}" + (" (with fluency from the steps)" if fluency else ""), file=sys.stderr
+    )
     checks = _check_study(source) if source.is_dir() else []
-    for warning in checks:   # said before the analysis, which may refuse what is left
+    for warning in checks:  # said before the analysis, which may refuse what is left
         print(f"warning: {warning}", file=sys.stderr)
     trials = load(source, fluency=fluency, keep_censored=args.keep_censored)
     measures = measures_to_test(trials, args.measure, args.fluency)
-    result = analyze(trials, measures, order_check=args.order_check, seed=args.seed,
-                     model=args.model)
-    if source.is_dir():   # a study's questionnaires, if its participants answered any
+    result = analyze(
+        trials, measures, order_check=args.order_check, seed=args.seed, model=args.model
+    )
+    if source.is_dir():  # a study's questionnaires, if its participants answered any
         result.questionnaire = questionnaire(source, result.conditions)
     print(text.accounting(result), file=sys.stderr)
     for warning in result.warnings:
         print(f"warning: {warning}", file=sys.stderr)
-    result.warnings[:0] = checks   # the study's own state first: it qualifies everything after
+    result.warnings[:0] = checks  # the study's own state first: it qualifies everything after
 
     out = Path(args.out) if args.out else tables.results_dir(source)
     # everything rendered first, written after: an error leaves no half-written result set
@@ -99,11 +132,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         width = shutil.get_terminal_size().columns
         sys.stdout.write(text.report(result, width))
-        for res in mixed_tables.fitted(result).values():   # --model lmm
+        for res in mixed_tables.fitted(result).values():  # --model lmm
             lines = [f"{text.label(res.measure)}. " + mixed_tables.report_lines(res)[0]]
             lines += mixed_tables.report_lines(res)[1:]
-            sys.stdout.write("".join(w + "\n" for line in lines
-                                     for w in text.wrap(line, width)))
+            sys.stdout.write("".join(w + "\n" for line in lines for w in text.wrap(line, width)))
     # wrapped as the report is: at COLUMNS=80 the list of files was one 250-character line
     said = f"wrote {len(files)} files to {out}: {', '.join(files)}"
     print("\n".join(text.wrap(said, shutil.get_terminal_size().columns)), file=sys.stderr)
@@ -118,13 +150,20 @@ def _check_study(study: Path) -> list[str]:
     from commplan_study.runner.integrity import not_done_text, status, verify
 
     v = verify(study)
-    warnings = [f"log {p.line()}; its trial is analysed from the manifest's summary, which no "
-                "log backs now (`commplan-study verify`)" for p in v["bad"]]
+    warnings = [
+        f"log {p.line()}; its trial is analysed from the manifest's summary, which no "
+        "log backs now (`commplan-study verify`)"
+        for p in v["bad"]
+    ]
     if v["unverified"]:
-        warnings.append(f"{len(v['unverified'])} completed log(s) have no sha256 recorded at "
-                        "completion (an older study): read instead of checked")
+        warnings.append(
+            f"{len(v['unverified'])} completed log(s) have no sha256 recorded at "
+            "completion (an older study): read instead of checked"
+        )
     st = status(study)
     if st["not_done"]:
-        warnings.append(f"incomplete: {not_done_text(st)}; these are interim results, not the "
-                        f"study's; resume with: {' ; '.join(st['resume'])}")
+        warnings.append(
+            f"incomplete: {not_done_text(st)}; these are interim results, not the "
+            f"study's; resume with: {' ; '.join(st['resume'])}"
+        )
     return warnings

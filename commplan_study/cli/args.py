@@ -15,10 +15,13 @@ def int_at_least(low: int):
         try:
             v = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {text!r}") from None
+            raise argparse.ArgumentTypeError(
+                f"expected an integer >= {low}, got {text!r}"
+            ) from None
         if v < low:
             raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {v}")
         return v
+
     return parse
 
 
@@ -29,14 +32,18 @@ positive_int = int_at_least(1)
 
 def number(expected: str, ok):
     """A finite float that satisfies `ok`; the error says what was `expected`."""
+
     def parse(text: str) -> float:
         try:
             v = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number {expected}, got {text!r}") from None
+            raise argparse.ArgumentTypeError(
+                f"expected a number {expected}, got {text!r}"
+            ) from None
         if not (math.isfinite(v) and ok(v)):
             raise argparse.ArgumentTypeError(f"expected a number {expected}, got {text}")
         return v
+
     return parse
 
 
@@ -62,7 +69,9 @@ def listen_port(text: str) -> int:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
     if not 0 <= v < 65536:
-        raise argparse.ArgumentTypeError(f"expected a port number 0-65535 (0: any free one), got {v}")
+        raise argparse.ArgumentTypeError(
+            f"expected a port number 0-65535 (0: any free one), got {v}"
+        )
     return v
 
 
@@ -76,7 +85,7 @@ def human_spec(spec: str) -> tuple[str, str | None]:
     if spec in ("simulated", "browser"):
         return spec, None
     if spec.startswith("recorded:") and len(spec) > len("recorded:"):
-        path = spec[len("recorded:"):]
+        path = spec[len("recorded:") :]
         if not Path(path).exists():
             raise BadInput(f"no such file or directory {path}", field="human", value=spec)
         return "recorded", str(Path(path).resolve())

@@ -11,52 +11,111 @@ from commplan_study.cli.args import fraction, int_at_least, nonneg, positive
 from commplan_study.cli.output import emit, readme_to_update
 from commplan_study.errors import BadInput
 from commplan_study.files import block_home, replace_block, write_text
-from commplan_study.learning.demonstrations import (DEFAULT_DEMOS, DEMO_CONDITION,
-                                                   record_demonstrations)
-from commplan_study.learning.fitting import (DEFAULT_HELDOUT, DEFAULT_PRIOR, FIGURE_COLUMNS, learn,
-                                             provenance)
+from commplan_study.learning.demonstrations import (
+    DEFAULT_DEMOS,
+    DEMO_CONDITION,
+    record_demonstrations,
+)
+from commplan_study.learning.fitting import (
+    DEFAULT_HELDOUT,
+    DEFAULT_PRIOR,
+    FIGURE_COLUMNS,
+    learn,
+    provenance,
+)
 from commplan_study.learning.model_file import save_model
 from planner.amm import DirichletPrior
 from planner.kitchen.human_model import DEFAULT_FEATURE_MAP, FEATURE_MAPS
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("demos", help="record no-communication demonstrations of simulated participants")
-    p.add_argument("--participants", type=int_at_least(1), default=DEFAULT_DEMOS["participants"],
-                   help=f"simulated demonstrators (default {DEFAULT_DEMOS['participants']})")
-    p.add_argument("--trials", type=int_at_least(1), default=DEFAULT_DEMOS["trials"],
-                   help=f"trials per demonstrator (default {DEFAULT_DEMOS['trials']})")
-    p.add_argument("--seed", type=int_at_least(0), default=DEFAULT_DEMOS["seed"],
-                   help=f"draws the demonstrators and every trial (default {DEFAULT_DEMOS['seed']})")
-    p.add_argument("--label-fraction", type=fraction, default=1.0,
-                   help="fraction of steps that keep their subgoal label; the rest are null (default 1)")
+    p = sub.add_parser(
+        "demos", help="record no-communication demonstrations of simulated participants"
+    )
+    p.add_argument(
+        "--participants",
+        type=int_at_least(1),
+        default=DEFAULT_DEMOS["participants"],
+        help=f"simulated demonstrators (default {DEFAULT_DEMOS['participants']})",
+    )
+    p.add_argument(
+        "--trials",
+        type=int_at_least(1),
+        default=DEFAULT_DEMOS["trials"],
+        help=f"trials per demonstrator (default {DEFAULT_DEMOS['trials']})",
+    )
+    p.add_argument(
+        "--seed",
+        type=int_at_least(0),
+        default=DEFAULT_DEMOS["seed"],
+        help=f"draws the demonstrators and every trial (default {DEFAULT_DEMOS['seed']})",
+    )
+    p.add_argument(
+        "--label-fraction",
+        type=fraction,
+        default=1.0,
+        help="fraction of steps that keep their subgoal label; the rest are null (default 1)",
+    )
     p.add_argument("--max-steps", type=int_at_least(1), default=None, help="step limit per trial")
     p.add_argument("--out", required=True, help="directory to write DIR/P01/trial-01.mcap ... into")
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(func=run_demos)
 
     p = sub.add_parser("learn", help="learn the interim human model (AMM) from demonstration logs")
-    p.add_argument("directory", help="directory of no-communication trial logs (searched recursively)")
+    p.add_argument(
+        "directory", help="directory of no-communication trial logs (searched recursively)"
+    )
     p.add_argument("--out", required=True, help="the model file to write (.npz)")
-    p.add_argument("--prior", type=positive, default=DEFAULT_PRIOR.alpha,
-                   help=f"Dirichlet concentration alpha on every row, > 0 (default {DEFAULT_PRIOR.alpha})")
-    p.add_argument("--stickiness", type=nonneg, default=DEFAULT_PRIOR.stickiness,
-                   help="extra prior mass on keeping the subgoal in T_X, >= 0 "
-                        f"(default {DEFAULT_PRIOR.stickiness})")
-    p.add_argument("--features", choices=FEATURE_MAPS, default=DEFAULT_FEATURE_MAP,
-                   help=f"interim feature map s_F (default {DEFAULT_FEATURE_MAP})")
-    p.add_argument("--method", choices=("auto", "labelled", "em"), default="auto",
-                   help="labelled: conjugate posterior (every step labelled); em: MAP-EM with "
-                        "labelled steps clamped; auto: labelled if every step is (default)")
-    p.add_argument("--heldout", type=int_at_least(0), default=DEFAULT_HELDOUT,
-                   help=f"last N trials of each participant held out for the figures (default {DEFAULT_HELDOUT})")
-    p.add_argument("--compare", action="append", default=[], metavar="MODEL",
-                   help="a model file (or 'embedded', the shipped default) scored on the same "
-                        "held-out trials, with each untrained prior; repeatable")
-    p.add_argument("--update-readme", metavar="README", nargs="?", const="README.md", default=None,
-                   help="also write the held-out figures into the block 'learn NAME' (NAME: the "
-                        "--out file's name without .npz) of README or of the docs/ page beside "
-                        "it that holds it")
+    p.add_argument(
+        "--prior",
+        type=positive,
+        default=DEFAULT_PRIOR.alpha,
+        help=f"Dirichlet concentration alpha on every row, > 0 (default {DEFAULT_PRIOR.alpha})",
+    )
+    p.add_argument(
+        "--stickiness",
+        type=nonneg,
+        default=DEFAULT_PRIOR.stickiness,
+        help="extra prior mass on keeping the subgoal in T_X, >= 0 "
+        f"(default {DEFAULT_PRIOR.stickiness})",
+    )
+    p.add_argument(
+        "--features",
+        choices=FEATURE_MAPS,
+        default=DEFAULT_FEATURE_MAP,
+        help=f"interim feature map s_F (default {DEFAULT_FEATURE_MAP})",
+    )
+    p.add_argument(
+        "--method",
+        choices=("auto", "labelled", "em"),
+        default="auto",
+        help="labelled: conjugate posterior (every step labelled); em: MAP-EM with "
+        "labelled steps clamped; auto: labelled if every step is (default)",
+    )
+    p.add_argument(
+        "--heldout",
+        type=int_at_least(0),
+        default=DEFAULT_HELDOUT,
+        help=f"last N trials of each participant held out for the figures (default {DEFAULT_HELDOUT})",
+    )
+    p.add_argument(
+        "--compare",
+        action="append",
+        default=[],
+        metavar="MODEL",
+        help="a model file (or 'embedded', the shipped default) scored on the same "
+        "held-out trials, with each untrained prior; repeatable",
+    )
+    p.add_argument(
+        "--update-readme",
+        metavar="README",
+        nargs="?",
+        const="README.md",
+        default=None,
+        help="also write the held-out figures into the block 'learn NAME' (NAME: the "
+        "--out file's name without .npz) of README or of the docs/ page beside "
+        "it that holds it",
+    )
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(func=run_learn)
 
@@ -67,15 +126,33 @@ def run_demos(args) -> int:
         raise BadInput("exists and is not a directory", field="out", value=out)
     t0 = time.perf_counter()
     paths = record_demonstrations(
-        out, participants=args.participants, trials=args.trials, seed=args.seed,
-        label_fraction=args.label_fraction, max_steps=args.max_steps,
-        progress=lambda p: print(f"wrote {p}", file=sys.stderr))
-    payload = {"out": str(out), "logs": [str(p) for p in paths], "participants": args.participants,
-               "trials": args.trials, "seed": args.seed, "label_fraction": args.label_fraction,
-               "condition": DEMO_CONDITION, "wall_s": time.perf_counter() - t0}
-    emit(args, payload, [f"{len(paths)} demonstration logs in {out}/ "
-                          f"({args.participants} participants x {args.trials} trials, "
-                          f"labels on {args.label_fraction:.0%} of steps)"])
+        out,
+        participants=args.participants,
+        trials=args.trials,
+        seed=args.seed,
+        label_fraction=args.label_fraction,
+        max_steps=args.max_steps,
+        progress=lambda p: print(f"wrote {p}", file=sys.stderr),
+    )
+    payload = {
+        "out": str(out),
+        "logs": [str(p) for p in paths],
+        "participants": args.participants,
+        "trials": args.trials,
+        "seed": args.seed,
+        "label_fraction": args.label_fraction,
+        "condition": DEMO_CONDITION,
+        "wall_s": time.perf_counter() - t0,
+    }
+    emit(
+        args,
+        payload,
+        [
+            f"{len(paths)} demonstration logs in {out}/ "
+            f"({args.participants} participants x {args.trials} trials, "
+            f"labels on {args.label_fraction:.0%} of steps)"
+        ],
+    )
     return 0
 
 
@@ -86,51 +163,95 @@ def run_learn(args) -> int:
     except ValueError as exc:
         raise BadInput(str(exc), field="prior") from None
     compare = [None if c == "embedded" else Path(c) for c in args.compare]
-    for c in compare:   # checked before the fit, not after
+    for c in compare:  # checked before the fit, not after
         if c is not None and not c.is_file():
             raise BadInput("no such model file", field="compare", value=c)
     readme = readme_to_update(args, *page_markers(out.stem))  # checked before the fit, not after
-    amm, report = learn(directory, feature_map=args.features, prior=prior, method=args.method,
-                        heldout=args.heldout, compare=compare)
+    amm, report = learn(
+        directory,
+        feature_map=args.features,
+        prior=prior,
+        method=args.method,
+        heldout=args.heldout,
+        compare=compare,
+    )
     if readme is not None and report["heldout"] is None:
-        raise BadInput("no held-out trials (--heldout 0): no figures for the page",
-                       field="update_readme", value=readme)
+        raise BadInput(
+            "no held-out trials (--heldout 0): no figures for the page",
+            field="update_readme",
+            value=readme,
+        )
     save_model(out, amm, provenance(report))
     if readme is not None:
-        command = shlex.join(["commplan-study", "learn", args.directory, "--out", args.out,
-                              "--features", args.features, "--heldout", str(args.heldout),
-                              *(a for c in args.compare for a in ("--compare", c))])
+        command = shlex.join(
+            [
+                "commplan-study",
+                "learn",
+                args.directory,
+                "--out",
+                args.out,
+                "--features",
+                args.features,
+                "--heldout",
+                str(args.heldout),
+                *(a for c in args.compare for a in ("--compare", c)),
+            ]
+        )
         home, text = block_home(readme, *page_markers(out.stem), field="update_readme")
-        write_text(home, replace_block(text, *page_markers(out.stem), page_block(report, command),
-                                       field="update_readme", value=home))
+        write_text(
+            home,
+            replace_block(
+                text,
+                *page_markers(out.stem),
+                page_block(report, command),
+                field="update_readme",
+                value=home,
+            ),
+        )
     payload = {**report, "model": str(out)}
     tr, st = report["training"], report["settings"]
-    lines = [f"interim model ({st['feature_map']} features, {tr['method']}, prior alpha "
-             f"{st['prior_alpha']:g}, stickiness {st['prior_stickiness']:g}) written to {out}",
-             f"trained on {tr['sequences']} sequences, {tr['steps']} steps, "
-             f"{tr['labelled_fraction']:.0%} labelled, in {report['timing_s']['fit']:.2f} s"
-             + (f" ({tr['em_iterations']} EM iterations)" if "em_iterations" in tr else "")]
+    lines = [
+        f"interim model ({st['feature_map']} features, {tr['method']}, prior alpha "
+        f"{st['prior_alpha']:g}, stickiness {st['prior_stickiness']:g}) written to {out}",
+        f"trained on {tr['sequences']} sequences, {tr['steps']} steps, "
+        f"{tr['labelled_fraction']:.0%} labelled, in {report['timing_s']['fit']:.2f} s"
+        + (f" ({tr['em_iterations']} EM iterations)" if "em_iterations" in tr else ""),
+    ]
     ho = report["heldout"]
     if ho is None:
         lines.append("no held-out trials (--heldout 0): no figures")
     else:
         lines.append(f"held out: {len(report['data']['test'])} sequences, {ho['steps']} steps")
-        heads = {"model": "model", "model_landmark": "landmark", "uniform": "uniform",
-                 "prior": "prior", "marginal": "marginal"}
-        lines.append(f"{'':<30}" + "".join(f"{heads[k]:>9}" for k in FIGURE_COLUMNS)
-                     + "   (landmark: the model, its untrained rows read with the landmark prior)")
+        heads = {
+            "model": "model",
+            "model_landmark": "landmark",
+            "uniform": "uniform",
+            "prior": "prior",
+            "marginal": "marginal",
+        }
+        lines.append(
+            f"{'':<30}"
+            + "".join(f"{heads[k]:>9}" for k in FIGURE_COLUMNS)
+            + "   (landmark: the model, its untrained rows read with the landmark prior)"
+        )
         for key, label in FIGURE_ROWS:
             lines.append(f"{label:<30}" + "".join(_cell(ho[key][k]) for k in FIGURE_COLUMNS))
         for c in report.get("compared", []):
-            lines.append(f"compared: {c['model']} ({c['feature_map']} features), same held-out trials")
+            lines.append(
+                f"compared: {c['model']} ({c['feature_map']} features), same held-out trials"
+            )
             lines.append(f"{'':<30}" + "".join(f"{k:>9}" for k in c["untrained_prior"]))
             for key, label in FIGURE_ROWS:
-                lines.append(f"{label:<30}" + "".join(_cell(v[key]) for v in c["untrained_prior"].values()))
+                lines.append(
+                    f"{label:<30}" + "".join(_cell(v[key]) for v in c["untrained_prior"].values())
+                )
     emit(args, payload, lines)
 
 
-FIGURE_ROWS = (("log_likelihood_per_step", "action log-likelihood / step"),
-               ("next_subgoal_accuracy", "next-subgoal accuracy"))
+FIGURE_ROWS = (
+    ("log_likelihood_per_step", "action log-likelihood / step"),
+    ("next_subgoal_accuracy", "next-subgoal accuracy"),
+)
 
 
 def _cell(v) -> str:
@@ -140,8 +261,10 @@ def _cell(v) -> str:
 
 def page_markers(name: str) -> tuple[str, str]:
     """The lines between which `learn --out NAME.npz --update-readme` writes its figures."""
-    return (f"<!-- learn {name}: begin (written by `commplan-study learn --update-readme`) -->",
-            f"<!-- learn {name}: end -->")
+    return (
+        f"<!-- learn {name}: begin (written by `commplan-study learn --update-readme`) -->",
+        f"<!-- learn {name}: end -->",
+    )
 
 
 def page_block(report: dict, command: str) -> str:
@@ -149,27 +272,49 @@ def page_block(report: dict, command: str) -> str:
     untrained prior, every compared model, and the baselines."""
     ho, st = report["heldout"], report["settings"]
     demo = report["demonstrators"]
-    who = (f"simulated demonstrators {demo['participants']} of population seed "
-           f"{demo['population_seed']}" if demo else "the logs' demonstrators")
-    lines = [f"Generated by `{command}`: {len(report['data']['test'])} held-out trials "
-             f"({ho['steps']} steps; the last {st['heldout']} of each of {who}), the model "
-             f"learned from the other {report['training']['sequences']}. Action log-likelihood "
-             f"per step (higher is better) and next-subgoal accuracy.", "",
-             "| model | features | untrained prior | action log-likelihood / step | next-subgoal accuracy |",
-             "|---|---|---|---|---|"]
+    who = (
+        f"simulated demonstrators {demo['participants']} of population seed "
+        f"{demo['population_seed']}"
+        if demo
+        else "the logs' demonstrators"
+    )
+    lines = [
+        f"Generated by `{command}`: {len(report['data']['test'])} held-out trials "
+        f"({ho['steps']} steps; the last {st['heldout']} of each of {who}), the model "
+        f"learned from the other {report['training']['sequences']}. Action log-likelihood "
+        f"per step (higher is better) and next-subgoal accuracy.",
+        "",
+        "| model | features | untrained prior | action log-likelihood / step | next-subgoal accuracy |",
+        "|---|---|---|---|---|",
+    ]
 
     def row(model, features, prior, ll, acc):
         cells = ["n/a" if v is None else f"{v:.3f}" for v in (ll, acc)]
         lines.append(f"| {model} | {features} | {prior} | {cells[0]} | {cells[1]} |")
 
     for key, prior in (("model", "uniform"), ("model_landmark", "landmark")):
-        row("learned here", st["feature_map"], prior, ho["log_likelihood_per_step"][key],
-            ho["next_subgoal_accuracy"][key])
+        row(
+            "learned here",
+            st["feature_map"],
+            prior,
+            ho["log_likelihood_per_step"][key],
+            ho["next_subgoal_accuracy"][key],
+        )
     for c in report.get("compared", []):
         for prior, v in c["untrained_prior"].items():
-            row(c["model"], c["feature_map"], prior, v["log_likelihood_per_step"],
-                v["next_subgoal_accuracy"])
+            row(
+                c["model"],
+                c["feature_map"],
+                prior,
+                v["log_likelihood_per_step"],
+                v["next_subgoal_accuracy"],
+            )
     for key in ("uniform", "marginal"):
-        row(f"baseline: {key}", "", "", ho["log_likelihood_per_step"][key],
-            ho["next_subgoal_accuracy"][key])
+        row(
+            f"baseline: {key}",
+            "",
+            "",
+            ho["log_likelihood_per_step"][key],
+            ho["next_subgoal_accuracy"][key],
+        )
     return "\n".join(lines) + "\n"

@@ -28,8 +28,9 @@ def readme_to_update(args, begin: str, end: str):
     return Path(args.update_readme)
 
 
-def publish(readme, doc: dict, begin: str, end: str, render, figure: str,
-            docs: dict[str, bytes]) -> str:
+def publish(
+    readme, doc: dict, begin: str, end: str, render, figure: str, docs: dict[str, bytes]
+) -> str:
     """`--update-readme`'s last step, the same for every command that has it: the page into its
     block and its files into docs/ (`files.publish_block`), what was written recorded in the
     command's JSON document (`published`), and the line that says so."""

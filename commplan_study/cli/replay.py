@@ -18,39 +18,70 @@ def host(text: str) -> str:
     try:
         return str(ipaddress.ip_address(text))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an IP address (e.g. 127.0.0.1, 0.0.0.0, ::1), "
-                                         f"got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"expected an IP address (e.g. 127.0.0.1, 0.0.0.0, ::1), got {text!r}"
+        ) from None
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("replay", help="replay logged trials in the Rerun viewer (or save .rrd files)",
-                       description="Replay trial logs (MCAP) in Rerun: one recording per log, "
-                                   "with the kitchen, the dialogue, the belief over x_H, reward, "
-                                   "safety and planner statistics on `step` and `time` timelines.")
+    p = sub.add_parser(
+        "replay",
+        help="replay logged trials in the Rerun viewer (or save .rrd files)",
+        description="Replay trial logs (MCAP) in Rerun: one recording per log, "
+        "with the kitchen, the dialogue, the belief over x_H, reward, "
+        "safety and planner statistics on `step` and `time` timelines.",
+    )
     p.add_argument("logs", nargs="+", metavar="LOG.mcap", help="trial log(s), one recording each")
     where = p.add_mutually_exclusive_group()
-    where.add_argument("--save", metavar="OUT",
-                       help="write the recording to OUT.rrd instead of opening a viewer; with several "
-                            "logs OUT is a directory that gets one .rrd per trial (open them all with "
-                            "rerun OUT/*.rrd)")
-    where.add_argument("--serve", action="store_true",
-                       help="serve to a web browser (gRPC proxy + web viewer) until Ctrl-C")
-    where.add_argument("--connect", metavar="URL",
-                       help="stream to a viewer or proxy already running, e.g. "
-                            "rerun+http://127.0.0.1:9876/proxy")
-    p.add_argument("--host", type=host, default="127.0.0.1", metavar="ADDR",
-                   help="address the spawned viewer and --serve listen on (default 127.0.0.1: this "
-                        "machine only; 0.0.0.0 or :: exposes the trials, unprotected, to every "
-                        "network this machine is on)")
-    p.add_argument("--port", type=port, default=9876,
-                   help="viewer / gRPC port for the spawned viewer and --serve (default 9876)")
-    p.add_argument("--web-port", type=port, default=9090, help="web viewer port of --serve (default 9090)")
-    p.add_argument("--no-browser", dest="open_browser", action="store_false",
-                   help="with --serve: do not open a browser")
-    p.add_argument("--overwrite", action="store_true",
-                   help="with --save: replace an existing .rrd file")
-    p.add_argument("--json", action="store_true",
-                   help="print what was written or served as one JSON document on stdout")
+    where.add_argument(
+        "--save",
+        metavar="OUT",
+        help="write the recording to OUT.rrd instead of opening a viewer; with several "
+        "logs OUT is a directory that gets one .rrd per trial (open them all with "
+        "rerun OUT/*.rrd)",
+    )
+    where.add_argument(
+        "--serve",
+        action="store_true",
+        help="serve to a web browser (gRPC proxy + web viewer) until Ctrl-C",
+    )
+    where.add_argument(
+        "--connect",
+        metavar="URL",
+        help="stream to a viewer or proxy already running, e.g. rerun+http://127.0.0.1:9876/proxy",
+    )
+    p.add_argument(
+        "--host",
+        type=host,
+        default="127.0.0.1",
+        metavar="ADDR",
+        help="address the spawned viewer and --serve listen on (default 127.0.0.1: this "
+        "machine only; 0.0.0.0 or :: exposes the trials, unprotected, to every "
+        "network this machine is on)",
+    )
+    p.add_argument(
+        "--port",
+        type=port,
+        default=9876,
+        help="viewer / gRPC port for the spawned viewer and --serve (default 9876)",
+    )
+    p.add_argument(
+        "--web-port", type=port, default=9090, help="web viewer port of --serve (default 9090)"
+    )
+    p.add_argument(
+        "--no-browser",
+        dest="open_browser",
+        action="store_false",
+        help="with --serve: do not open a browser",
+    )
+    p.add_argument(
+        "--overwrite", action="store_true", help="with --save: replace an existing .rrd file"
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print what was written or served as one JSON document on stdout",
+    )
     p.set_defaults(func=run)
 
 
@@ -63,16 +94,21 @@ def _need_display() -> None:
     """The native viewer needs a display: without one (a server, ssh, CI) say what works instead,
     rather than the viewer's own windowing (winit) errors. A viewer of one's own
     (RERUN_CLI_PATH) may need none: it is started as asked."""
-    if (sys.platform.startswith("linux") and not os.environ.get("RERUN_CLI_PATH")
-            and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))):
-        raise BadInput("no display for the Rerun viewer (neither DISPLAY nor WAYLAND_DISPLAY is "
-                       "set): use --save F.rrd, or --serve to open it in a browser")
+    if (
+        sys.platform.startswith("linux")
+        and not os.environ.get("RERUN_CLI_PATH")
+        and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    ):
+        raise BadInput(
+            "no display for the Rerun viewer (neither DISPLAY nor WAYLAND_DISPLAY is "
+            "set): use --save F.rrd, or --serve to open it in a browser"
+        )
 
 
 def run(args) -> int:
     from commplan_study import replay
 
-    if args.save:   # before the (possibly long) reading
+    if args.save:  # before the (possibly long) reading
         replay.check_save_path(Path(args.save), len(args.logs), args.overwrite)
     if not (args.save or args.serve or args.connect):
         _need_display()
@@ -85,25 +121,50 @@ def run(args) -> int:
     if args.save:
         files = replay.save_rrd(logs, args.save, args.overwrite)
         n = sum(len(log.records) for log in logs)
-        _emit(args, {"saved": [str(f) for f in files], "recordings": recordings},
-              [f"wrote {f}" for f in files]
-              + [f"{len(logs)} recording(s), {n} steps in {time.perf_counter() - t0:.2f} s; open with: "
-                 f"rerun {files[0] if len(files) == 1 else Path(args.save) / '*.rrd'}"])
+        _emit(
+            args,
+            {"saved": [str(f) for f in files], "recordings": recordings},
+            [f"wrote {f}" for f in files]
+            + [
+                f"{len(logs)} recording(s), {n} steps in {time.perf_counter() - t0:.2f} s; open with: "
+                f"rerun {files[0] if len(files) == 1 else Path(args.save) / '*.rrd'}"
+            ],
+        )
     elif args.serve:
-        def ready(viewer: str, grpc: str) -> None:
-            _emit(args, {"served": {"host": args.host, "web_viewer": viewer, "grpc": grpc},
-                         "recordings": recordings},
-                  [f"serving {len(logs)} recording(s) on {args.host}: web viewer {viewer}",
-                   f"gRPC {grpc} (a native viewer: rerun {grpc}); Ctrl-C stops"])
 
-        replay.serve(logs, host=args.host, grpc_port=args.port, web_port=args.web_port,
-                     open_browser=args.open_browser, ready=ready)
+        def ready(viewer: str, grpc: str) -> None:
+            _emit(
+                args,
+                {
+                    "served": {"host": args.host, "web_viewer": viewer, "grpc": grpc},
+                    "recordings": recordings,
+                },
+                [
+                    f"serving {len(logs)} recording(s) on {args.host}: web viewer {viewer}",
+                    f"gRPC {grpc} (a native viewer: rerun {grpc}); Ctrl-C stops",
+                ],
+            )
+
+        replay.serve(
+            logs,
+            host=args.host,
+            grpc_port=args.port,
+            web_port=args.web_port,
+            open_browser=args.open_browser,
+            ready=ready,
+        )
     elif args.connect:
         replay.stream(logs, args.connect, f"--connect {args.connect}")
-        _emit(args, {"connected": args.connect, "recordings": recordings},
-              [f"sent {len(logs)} recording(s) to {args.connect}"])
+        _emit(
+            args,
+            {"connected": args.connect, "recordings": recordings},
+            [f"sent {len(logs)} recording(s) to {args.connect}"],
+        )
     else:
         url = replay.spawn_viewer(logs, args.host, args.port)
-        _emit(args, {"viewer": url, "recordings": recordings},
-              [f"sent {len(logs)} recording(s) to the viewer at {url}"])
+        _emit(
+            args,
+            {"viewer": url, "recordings": recordings},
+            [f"sent {len(logs)} recording(s) to the viewer at {url}"],
+        )
     return 0

@@ -14,61 +14,114 @@ from commplan_study.vocabulary import DEMO_PROTOCOL
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("replicate", help="the paper's study end to end: demonstrations, model, "
-                                         "study, analysis, replay, results page (resumable)")
-    p.add_argument("--protocol", default="hri2020",
-                   help=f"protocol TOML file or built-in name ({', '.join(BUILTIN)}; "
-                        "default hri2020)")
+    p = sub.add_parser(
+        "replicate",
+        help="the paper's study end to end: demonstrations, model, "
+        "study, analysis, replay, results page (resumable)",
+    )
+    p.add_argument(
+        "--protocol",
+        default="hri2020",
+        help=f"protocol TOML file or built-in name ({', '.join(BUILTIN)}; default hri2020)",
+    )
     p.add_argument("--out", default="replication", help="output directory (default ./replication)")
     _common(p)
-    p.add_argument("--update-readme", metavar="README", nargs="?", const="README.md", default=None,
-                   help="copy the results into docs/ beside README (default ./README.md) and "
-                        "replace the results block (in README or the docs/ page holding it)")
+    p.add_argument(
+        "--update-readme",
+        metavar="README",
+        nargs="?",
+        const="README.md",
+        default=None,
+        help="copy the results into docs/ beside README (default ./README.md) and "
+        "replace the results block (in README or the docs/ page holding it)",
+    )
     p.set_defaults(func=run_replicate)
 
-    p = sub.add_parser("demo", help="a small version of `replicate`: 6 simulated participants "
-                                    "(a Williams block), the three conditions, analysis, a replay")
+    p = sub.add_parser(
+        "demo",
+        help="a small version of `replicate`: 6 simulated participants "
+        "(a Williams block), the three conditions, analysis, a replay",
+    )
     p.add_argument("--out", default="demo-out", help="output directory (default ./demo-out)")
     _common(p)
     p.set_defaults(func=run_demo, protocol=DEMO_PROTOCOL, update_readme=None)
 
-    p = sub.add_parser("power", help="power of the paper's tests at each N, by resampling the "
-                                     "participants of a simulated study")
-    p.add_argument("study", help="a study directory (its pool of participants; 60 or more is sensible)")
-    p.add_argument("--n", default="6,9,12,15,20", help="participant numbers, comma-separated "
-                                                       "(default 6,9,12,15,20)")
-    p.add_argument("--resamples", type=int_at_least(10), default=2000,
-                   help="resampled studies per N (default 2000)")
-    p.add_argument("--seed", type=int_at_least(0), default=0, help="seeds the resampling (default 0)")
-    p.add_argument("--measure", default="shared_reward", help="the measure tested (default shared_reward)")
-    p.add_argument("--out", metavar="DIR", default=None,
-                   help="where to write power.json and power.png (default STUDY/results/)")
-    p.add_argument("--update-readme", metavar="README", nargs="?", const="README.md", default=None,
-                   help="also write the table and figure into docs/ and into the block 'power' "
-                        "(in README or the docs/ page holding it)")
+    p = sub.add_parser(
+        "power",
+        help="power of the paper's tests at each N, by resampling the "
+        "participants of a simulated study",
+    )
+    p.add_argument(
+        "study", help="a study directory (its pool of participants; 60 or more is sensible)"
+    )
+    p.add_argument(
+        "--n",
+        default="6,9,12,15,20",
+        help="participant numbers, comma-separated (default 6,9,12,15,20)",
+    )
+    p.add_argument(
+        "--resamples",
+        type=int_at_least(10),
+        default=2000,
+        help="resampled studies per N (default 2000)",
+    )
+    p.add_argument(
+        "--seed", type=int_at_least(0), default=0, help="seeds the resampling (default 0)"
+    )
+    p.add_argument(
+        "--measure", default="shared_reward", help="the measure tested (default shared_reward)"
+    )
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        default=None,
+        help="where to write power.json and power.png (default STUDY/results/)",
+    )
+    p.add_argument(
+        "--update-readme",
+        metavar="README",
+        nargs="?",
+        const="README.md",
+        default=None,
+        help="also write the table and figure into docs/ and into the block 'power' "
+        "(in README or the docs/ page holding it)",
+    )
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(func=run_power)
 
 
 def _common(p) -> None:
-    p.add_argument("--workers", type=positive_int, default=None,
-                   help="trials in parallel (default: the number of cores)")
-    p.add_argument("--dask", metavar="ADDRESS", default=None, help="run the trials on this Dask scheduler")
+    p.add_argument(
+        "--workers",
+        type=positive_int,
+        default=None,
+        help="trials in parallel (default: the number of cores)",
+    )
+    p.add_argument(
+        "--dask", metavar="ADDRESS", default=None, help="run the trials on this Dask scheduler"
+    )
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
 
 
 def _found(doc: dict) -> list[str]:
     t1 = doc["table1"]
-    lines = [f"{c:>13}: shared reward {v['shared_reward'][0]:.1f} ± {v['shared_reward'][1]:.1f}, "
-             f"task time {v['task_time_s'][0]:.1f} ± {v['task_time_s'][1]:.1f} s, "
-             f"{v['n_robot_comm'][0]:.1f} robot messages / trial" for c, v in t1.items()]
+    lines = [
+        f"{c:>13}: shared reward {v['shared_reward'][0]:.1f} ± {v['shared_reward'][1]:.1f}, "
+        f"task time {v['task_time_s'][0]:.1f} ± {v['task_time_s'][1]:.1f} s, "
+        f"{v['n_robot_comm'][0]:.1f} robot messages / trial"
+        for c, v in t1.items()
+    ]
     f = doc["measures"]["shared_reward"]["friedman"]
-    lines.append(f"Friedman on shared reward: chi-squared({f['df']}) = "
-                 f"{f['chi2'] if f['chi2'] is None else round(f['chi2'], 2)}, p = "
-                 f"{f['p'] if f['p'] is None else round(f['p'], 4)} (N = {doc['n_participants']})")
+    lines.append(
+        f"Friedman on shared reward: chi-squared({f['df']}) = "
+        f"{f['chi2'] if f['chi2'] is None else round(f['chi2'], 2)}, p = "
+        f"{f['p'] if f['p'] is None else round(f['p'], 4)} (N = {doc['n_participants']})"
+    )
     for r in doc["measures"]["shared_reward"]["pairwise"]:
-        lines.append(f"  Wilcoxon {r['a']} vs {r['b']}: V = {r['V']:g}, p = {r['p']:.4f}, "
-                     f"Holm {r['p_holm']:.4f}")
+        lines.append(
+            f"  Wilcoxon {r['a']} vs {r['b']}: V = {r['V']:g}, p = {r['p']:.4f}, "
+            f"Holm {r['p_holm']:.4f}"
+        )
     for h, v in doc["hypotheses"].items():
         lines.append(f"{h} ({v['better']} > {v['than']}): {v['verdict']} ({v['why']})")
     return lines
@@ -82,19 +135,33 @@ def run_replicate(args) -> int:
 
     protocol = load_protocol(args.protocol)  # before anything is created
     readme = readme_to_update(args, results.BEGIN, results.END)
-    r = replicate(protocol, args.out, workers=args.workers, dask=args.dask, progress=True,
-                  command=f"commplan-study {args.command}")
+    r = replicate(
+        protocol,
+        args.out,
+        workers=args.workers,
+        dask=args.dask,
+        progress=True,
+        command=f"commplan-study {args.command}",
+    )
     lines = _found(r["results"])
     ho = r["results"]["model"].get("heldout")
     if ho:
-        lines.append(f"interim model, held out: action log-likelihood / step "
-                     f"{ho['log_likelihood_per_step']['model']:.3f} (uniform "
-                     f"{ho['log_likelihood_per_step']['uniform']:.3f}), next-subgoal accuracy "
-                     + ("n/a" if ho['next_subgoal_accuracy']['model'] is None
-                        else f"{ho['next_subgoal_accuracy']['model']:.3f}"))
+        lines.append(
+            f"interim model, held out: action log-likelihood / step "
+            f"{ho['log_likelihood_per_step']['model']:.3f} (uniform "
+            f"{ho['log_likelihood_per_step']['uniform']:.3f}), next-subgoal accuracy "
+            + (
+                "n/a"
+                if ho["next_subgoal_accuracy"]["model"] is None
+                else f"{ho['next_subgoal_accuracy']['model']:.3f}"
+            )
+        )
     lines += [f"{k:>9}: {v}" for k, v in r["files"].items()]
-    lines.append("stages: " + ", ".join(f"{n} {s:.1f} s" for n, s in r["stage_wall_s"].items())
-                 + (f" (skipped: {', '.join(r['skipped'])})" if r["skipped"] else ""))
+    lines.append(
+        "stages: "
+        + ", ".join(f"{n} {s:.1f} s" for n, s in r["stage_wall_s"].items())
+        + (f" (skipped: {', '.join(r['skipped'])})" if r["skipped"] else "")
+    )
     if readme is not None:
         lines.append(publish(readme, r, results.BEGIN, results.END, *results.page(Path(args.out))))
     emit(args, r, lines)
@@ -104,9 +171,11 @@ def run_replicate(args) -> int:
 def run_demo(args) -> int:
     status = run_replicate(args)
     if status == 0 and not args.json:
-        print(f"\nopen a replay with `rerun {Path(args.out) / 'replay' / 'P01'}/<trial>.rrd` (one "
-              f"file per trial of P01); the page "
-              f"is {Path(args.out) / 'results' / 'results.md'}")
+        print(
+            f"\nopen a replay with `rerun {Path(args.out) / 'replay' / 'P01'}/<trial>.rrd` (one "
+            f"file per trial of P01); the page "
+            f"is {Path(args.out) / 'results' / 'results.md'}"
+        )
     return status
 
 
@@ -114,8 +183,9 @@ def _ns(text: str) -> list[int]:
     try:
         ns = [int(x) for x in text.split(",")]
     except ValueError:
-        raise BadInput("expected comma-separated integers >= 2, e.g. 6,9,12", field="n",
-                       value=text) from None
+        raise BadInput(
+            "expected comma-separated integers >= 2, e.g. 6,9,12", field="n", value=text
+        ) from None
     if not ns or min(ns) < 2:
         raise BadInput("expected comma-separated integers >= 2, e.g. 6,9,12", field="n", value=text)
     return ns
@@ -131,17 +201,41 @@ def run_power(args) -> int:
     readme = readme_to_update(args, *README_MARKERS)
     trials = load(args.study)
     if args.measure not in trials.measures:
-        raise BadInput(f"expected one of {', '.join(trials.measures)}", field="measure",
-                       value=args.measure)
-    found = pool_power(trials.table, args.measure, trials.conditions, ns, args.resamples,
-                       args.seed, name=str(args.study))
+        raise BadInput(
+            f"expected one of {', '.join(trials.measures)}", field="measure", value=args.measure
+        )
+    found = pool_power(
+        trials.table,
+        args.measure,
+        trials.conditions,
+        ns,
+        args.resamples,
+        args.seed,
+        name=str(args.study),
+    )
     study_name = Path(args.study).resolve().name
-    doc = {"study": str(args.study), "study_name": study_name, "measure": args.measure,
-           **{k: v for k, v in found.items() if k != "power"},
-           "command": shlex.join(["commplan-study", "power", study_name, "--n",
-                                  ",".join(map(str, ns)), "--resamples", str(args.resamples),
-                                  "--seed", str(args.seed), "--measure", args.measure]),
-           "power": found["power"]}
+    doc = {
+        "study": str(args.study),
+        "study_name": study_name,
+        "measure": args.measure,
+        **{k: v for k, v in found.items() if k != "power"},
+        "command": shlex.join(
+            [
+                "commplan-study",
+                "power",
+                study_name,
+                "--n",
+                ",".join(map(str, ns)),
+                "--resamples",
+                str(args.resamples),
+                "--seed",
+                str(args.seed),
+                "--measure",
+                args.measure,
+            ]
+        ),
+        "power": found["power"],
+    }
     out = Path(args.out) if args.out else Path(args.study) / "results"
     png = power_png(doc)
     write_all(out, {"power.json": (json.dumps(doc, indent=2) + "\n").encode(), "power.png": png})
@@ -149,10 +243,19 @@ def run_power(args) -> int:
     if readme is not None:
         # the copy names the study by its folder, not where this machine keeps it
         shared = {**doc, "study": study_name}
-        lines.append(publish(readme, doc, *README_MARKERS, lambda href: render(shared, href),
-                             "power.png",
-                             {"power.md": render(shared, "power.png").encode(),
-                              "power.json": (json.dumps(shared, indent=2) + "\n").encode(),
-                              "power.png": png}))
+        lines.append(
+            publish(
+                readme,
+                doc,
+                *README_MARKERS,
+                lambda href: render(shared, href),
+                "power.png",
+                {
+                    "power.md": render(shared, "power.png").encode(),
+                    "power.json": (json.dumps(shared, indent=2) + "\n").encode(),
+                    "power.png": png,
+                },
+            )
+        )
     emit(args, doc, lines)
     return 0

@@ -16,7 +16,9 @@ from commplan_study.web import DEFAULT_HOST, DEFAULT_PORT
 def _command(sub, name: str, help_: str, func, participants_help: str, **defaults):
     """A study command: the protocol, --participants and --json, and its own arguments after."""
     p = sub.add_parser(name, help=help_)
-    p.add_argument("protocol", help=f"protocol TOML file (or a built-in name: {', '.join(BUILTIN)})")
+    p.add_argument(
+        "protocol", help=f"protocol TOML file (or a built-in name: {', '.join(BUILTIN)})"
+    )
     p.add_argument("--participants", type=positive_int, default=None, help=participants_help)
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(func=func, **defaults)
@@ -24,51 +26,93 @@ def _command(sub, name: str, help_: str, func, participants_help: str, **default
 
 
 def add_parser(sub) -> None:
-    _command(sub, "schedule", "every participant's planned trials, in counterbalanced order",
-             run_schedule, "number of participants (default: the protocol's)")
+    _command(
+        sub,
+        "schedule",
+        "every participant's planned trials, in counterbalanced order",
+        run_schedule,
+        "number of participants (default: the protocol's)",
+    )
 
-    p = _command(sub, "run", "run or resume every trial of a study, with progress", run_run,
-                 "number of participants (default: the protocol's; more extends a study)")
+    p = _command(
+        sub,
+        "run",
+        "run or resume every trial of a study, with progress",
+        run_run,
+        "number of participants (default: the protocol's; more extends a study)",
+    )
     p.add_argument("--out", required=True, help="the study directory (created, or resumed)")
-    p.add_argument("--workers", type=positive_int, default=None,
-                   help="trials in parallel on a process pool (default: the number of cores; "
-                        "1 runs in this process)")
-    p.add_argument("--dask", metavar="ADDRESS", default=None,
-                   help="run the trials on this Dask scheduler (needs the study directory at the "
-                        "same path on every worker)")
+    p.add_argument(
+        "--workers",
+        type=positive_int,
+        default=None,
+        help="trials in parallel on a process pool (default: the number of cores; "
+        "1 runs in this process)",
+    )
+    p.add_argument(
+        "--dask",
+        metavar="ADDRESS",
+        default=None,
+        help="run the trials on this Dask scheduler (needs the study directory at the "
+        "same path on every worker)",
+    )
 
-    p = _command(sub, "session", "one participant's session, trial by trial", run_session_command,
-                 "extend the study to this many participants first", flags={"out": "--study"})
+    p = _command(
+        sub,
+        "session",
+        "one participant's session, trial by trial",
+        run_session_command,
+        "extend the study to this many participants first",
+        flags={"out": "--study"},
+    )
     p.add_argument("--study", required=True, help="the study directory (created if new)")
     p.add_argument("--participant", required=True, help="participant id, e.g. P03")
-    p.add_argument("--human", default="simulated",
-                   help="simulated (default), recorded:PATH (a trial log, a CSV, or a directory "
-                        "of logs named like the session's), or browser (a person at a web page: "
-                        "prints the participant's and the experimenter's addresses)")
-    p.add_argument("--host", default=DEFAULT_HOST,
-                   help="--human browser: the address to listen on (default 127.0.0.1, this "
-                        "machine only)")
-    p.add_argument("--port", type=listen_port, default=DEFAULT_PORT,
-                   help=f"--human browser: the port (default {DEFAULT_PORT}; 0 picks a free one)")
-    p.add_argument("--no-wait", action="store_true",
-                   help="start each trial at once instead of waiting for Enter")
+    p.add_argument(
+        "--human",
+        default="simulated",
+        help="simulated (default), recorded:PATH (a trial log, a CSV, or a directory "
+        "of logs named like the session's), or browser (a person at a web page: "
+        "prints the participant's and the experimenter's addresses)",
+    )
+    p.add_argument(
+        "--host",
+        default=DEFAULT_HOST,
+        help="--human browser: the address to listen on (default 127.0.0.1, this machine only)",
+    )
+    p.add_argument(
+        "--port",
+        type=listen_port,
+        default=DEFAULT_PORT,
+        help=f"--human browser: the port (default {DEFAULT_PORT}; 0 picks a free one)",
+    )
+    p.add_argument(
+        "--no-wait",
+        action="store_true",
+        help="start each trial at once instead of waiting for Enter",
+    )
 
-    p = sub.add_parser("verify", help="check every completed trial's log: present, complete, "
-                                      "with the sha256 recorded at completion (exit 1 naming "
-                                      "each bad log)",
-                       description="Reads the manifest only (a running study can be verified). "
-                                   "Exit status 0: every completed trial's log is as recorded; "
-                                   "1: some are missing, truncated or altered (each named); 2: "
-                                   "not a study directory.")
+    p = sub.add_parser(
+        "verify",
+        help="check every completed trial's log: present, complete, "
+        "with the sha256 recorded at completion (exit 1 naming "
+        "each bad log)",
+        description="Reads the manifest only (a running study can be verified). "
+        "Exit status 0: every completed trial's log is as recorded; "
+        "1: some are missing, truncated or altered (each named); 2: "
+        "not a study directory.",
+    )
     p.add_argument("study", metavar="STUDY", help="a study directory (study.sqlite + logs)")
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(func=run_verify)
 
-    p = sub.add_parser("status", help="a study's trials done, running or interrupted, to do, "
-                                      "and the command that resumes it",
-                       description="Reads the manifest only. Exit status 0 whether or not the "
-                                   "study is complete (`--json`'s not_done says); 2: not a "
-                                   "study directory.")
+    p = sub.add_parser(
+        "status",
+        help="a study's trials done, running or interrupted, to do, "
+        "and the command that resumes it",
+        description="Reads the manifest only. Exit status 0 whether or not the "
+        "study is complete (`--json`'s not_done says); 2: not a "
+        "study directory.",
+    )
     p.add_argument("study", metavar="STUDY", help="a study directory (study.sqlite + logs)")
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(func=run_status)
@@ -97,11 +141,16 @@ def run_schedule(args) -> int:
 
     protocol = _load(args)
     sessions = make_schedule(protocol.study, args.participants)
-    lines = [f"{protocol.study.name}: {len(sessions)} participants, "
-             f"{protocol.study.counterbalancing} counterbalancing, study seed {protocol.study.seed}"]
+    lines = [
+        f"{protocol.study.name}: {len(sessions)} participants, "
+        f"{protocol.study.counterbalancing} counterbalancing, study seed {protocol.study.seed}"
+    ]
     for s in sessions:
-        order = "  ".join(f"{t.position}:{'training' if t.training else t.condition + '-r' + str(t.repetition)}"
-                          f"(seed {t.seed})" for t in s)
+        order = "  ".join(
+            f"{t.position}:{'training' if t.training else t.condition + '-r' + str(t.repetition)}"
+            f"(seed {t.seed})"
+            for t in s
+        )
         lines.append(f"{s[0].participant}  {order}")
     emit(args, schedule_contract(sessions), lines)
     return 0
@@ -111,21 +160,34 @@ def run_run(args) -> int:
     from commplan_study.errors import require_extra
     from commplan_study.runner.study import run_study
 
-    if args.dask:   # the missing extra is the one thing to say, before any other line
+    if args.dask:  # the missing extra is the one thing to say, before any other line
         require_extra("distributed", "dask", "a Dask scheduler")
     protocol = _load(args, args.out)
-    r = run_study(protocol, args.out, workers=args.workers, dask=args.dask,
-                  participants=args.participants, progress=True)
+    r = run_study(
+        protocol,
+        args.out,
+        workers=args.workers,
+        dask=args.dask,
+        participants=args.participants,
+        progress=True,
+    )
     if r["ran_now"] == 0 and r["failed"] == 0 and r["completed"] == r["planned"]:
-        print(f"nothing to do: all {r['planned']} planned trials of {r['study']} are completed",
-              file=sys.stderr)
+        print(
+            f"nothing to do: all {r['planned']} planned trials of {r['study']} are completed",
+            file=sys.stderr,
+        )
     keys = ("planned", "completed", "ran_now", "skipped", "failed", "study")
     lines = [f"{k:>10}: {r[k]}" for k in keys]
     if r["recovered"] or r["damaged"]:
-        lines.append(f"{'recovered':>10}: {r['recovered']} interrupted trial(s) rerun, "
-                     f"{r['damaged']} damaged log(s) rerun (old files in logs/*/.partial/)")
-    emit(args, {k: r[k] for k in keys} | {"recovered": r["recovered"], "damaged": r["damaged"]},
-          lines)
+        lines.append(
+            f"{'recovered':>10}: {r['recovered']} interrupted trial(s) rerun, "
+            f"{r['damaged']} damaged log(s) rerun (old files in logs/*/.partial/)"
+        )
+    emit(
+        args,
+        {k: r[k] for k in keys} | {"recovered": r["recovered"], "damaged": r["damaged"]},
+        lines,
+    )
     return 1 if r["failed"] else 0
 
 
@@ -138,20 +200,45 @@ def run_session_command(args) -> int:
     if human[0] == "browser":
         from commplan_study.web.session import serve_session
 
-        again = ["commplan-study", "session", args.protocol, "--study", args.study,
-                 "--participant", args.participant, "--human", "browser"]
+        again = [
+            "commplan-study",
+            "session",
+            args.protocol,
+            "--study",
+            args.study,
+            "--participant",
+            args.participant,
+            "--human",
+            "browser",
+        ]
         if args.host != DEFAULT_HOST:
             again += ["--host", args.host]
         if args.port != DEFAULT_PORT:
             again += ["--port", str(args.port)]
-        r = serve_session(protocol, args.study, args.participant, host=args.host, port=args.port,
-                          participants=args.participants, command=shlex.join(again))
+        r = serve_session(
+            protocol,
+            args.study,
+            args.participant,
+            host=args.host,
+            port=args.port,
+            participants=args.participants,
+            command=shlex.join(again),
+        )
         keys = ("participant", "planned", "completed", "ran_now", "skipped", "failed", "study")
-        emit(args, {k: r[k] for k in keys} | {"trials": r["trials"]},
-             [f"{k:>11}: {r[k]}" for k in keys])
+        emit(
+            args,
+            {k: r[k] for k in keys} | {"trials": r["trials"]},
+            [f"{k:>11}: {r[k]}" for k in keys],
+        )
         return 1 if r["failed"] else 0
-    r = run_session(protocol, args.study, args.participant, human, wait=not args.no_wait,
-                    participants=args.participants)
+    r = run_session(
+        protocol,
+        args.study,
+        args.participant,
+        human,
+        wait=not args.no_wait,
+        participants=args.participants,
+    )
     keys = ("participant", "planned", "completed", "ran_now", "skipped", "failed", "study")
     emit(args, {k: r[k] for k in keys}, [f"{k:>11}: {r[k]}" for k in keys])
     return 1 if r["failed"] else 0
@@ -163,11 +250,15 @@ def run_verify(args) -> int:
     r = verify(args.study)
     lines = [p.line() for p in r["bad"]]
     if r["unverified"]:
-        lines.append(f"note: {len(r['unverified'])} completed log(s) have no sha256 recorded at "
-                     "completion (a study made before it was recorded): checked by reading them "
-                     "instead")
-    lines.append(f"{r['study']}: {r['ok']} of {r['completed']} completed trial log(s) as "
-                 f"recorded" + (f"; {len(r['bad'])} bad" if r["bad"] else ""))
+        lines.append(
+            f"note: {len(r['unverified'])} completed log(s) have no sha256 recorded at "
+            "completion (a study made before it was recorded): checked by reading them "
+            "instead"
+        )
+    lines.append(
+        f"{r['study']}: {r['ok']} of {r['completed']} completed trial log(s) as "
+        f"recorded" + (f"; {len(r['bad'])} bad" if r["bad"] else "")
+    )
     emit(args, {**r, "bad": [p.to_json() for p in r["bad"]]}, lines)
     return 1 if r["bad"] else 0
 
@@ -176,15 +267,19 @@ def run_status(args) -> int:
     from commplan_study.runner.integrity import not_done_text, status
 
     st = status(args.study)
-    lines = [f"{st['study']}: " + ("complete, " if not st["not_done"] else "")
-             + f"{st['done']} of {st['planned']} trials done"
-             + (f"; {not_done_text(st)}" if st["not_done"] else "")]
+    lines = [
+        f"{st['study']}: "
+        + ("complete, " if not st["not_done"] else "")
+        + f"{st['done']} of {st['planned']} trials done"
+        + (f"; {not_done_text(st)}" if st["not_done"] else "")
+    ]
     if st["interrupted"]:
         lines.append("interrupted: left running by a run that stopped (nothing runs now)")
     for p, c in st["participants"].items():
         if c["done"] != sum(c.values()):
-            lines.append(f"  {p}: " + ", ".join(f"{v} {k.replace('_', ' ')}"
-                                                for k, v in c.items() if v))
+            lines.append(
+                f"  {p}: " + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in c.items() if v)
+            )
     lines += [f"resume: {cmd}" for cmd in st["resume"]]
     emit(args, st, lines)
     return 0

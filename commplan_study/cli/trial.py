@@ -21,34 +21,64 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run_model_info)
 
     p = sub.add_parser("trial", help="one trial against a simulated participant, logged to MCAP")
-    p.add_argument("--condition", default=None,
-                   help="Silent, Hand-crafted, CommPlan (default), Oracle, or greedy")
+    p.add_argument(
+        "--condition",
+        default=None,
+        help="Silent, Hand-crafted, CommPlan (default), Oracle, or greedy",
+    )
     p.add_argument("--seed", type=nonneg_int, default=0, help="trial seed (default 0)")
     p.add_argument("--out", required=True, help="the MCAP log to write (a new file)")
     p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
-    p.add_argument("--protocol", default="hri2020",
-                   help=f"whose population, task, communication and planner settings: a file or "
-                        f"a built-in name ({', '.join(BUILTIN)}; default hri2020)")
-    p.add_argument("--participant", type=positive_int, default=1,
-                   help="index k of the simulated participant in the protocol's population (default 1)")
-    p.add_argument("--study-seed", type=nonneg_int, default=0,
-                   help="seed of the population draw (default 0)")
-    p.add_argument("--model", default=None,
-                   help="the interim model file (from `learn`) the robot uses (default: the embedded one)")
-    p.add_argument("--max-steps", type=positive_int, default=None,
-                   help="step limit (default: the trial's, 1500)")
-    p.add_argument("--realtime", action="store_true",
-                   help="pace the trial at the task timestep (0.3 s per step), as a live session")
+    p.add_argument(
+        "--protocol",
+        default="hri2020",
+        help=f"whose population, task, communication and planner settings: a file or "
+        f"a built-in name ({', '.join(BUILTIN)}; default hri2020)",
+    )
+    p.add_argument(
+        "--participant",
+        type=positive_int,
+        default=1,
+        help="index k of the simulated participant in the protocol's population (default 1)",
+    )
+    p.add_argument(
+        "--study-seed", type=nonneg_int, default=0, help="seed of the population draw (default 0)"
+    )
+    p.add_argument(
+        "--model",
+        default=None,
+        help="the interim model file (from `learn`) the robot uses (default: the embedded one)",
+    )
+    p.add_argument(
+        "--max-steps",
+        type=positive_int,
+        default=None,
+        help="step limit (default: the trial's, 1500)",
+    )
+    p.add_argument(
+        "--realtime",
+        action="store_true",
+        help="pace the trial at the task timestep (0.3 s per step), as a live session",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON document")
     p.set_defaults(func=run_trial_command)
 
-    p = sub.add_parser("inspect", help="read a trial log: metadata, summary, completeness "
-                                       "(exit status 0 complete, 1 incomplete, 2 not a trial log)")
+    p = sub.add_parser(
+        "inspect",
+        help="read a trial log: metadata, summary, completeness "
+        "(exit status 0 complete, 1 incomplete, 2 not a trial log)",
+    )
     p.add_argument("log", help="an MCAP trial log")
-    p.add_argument("--dialogue", action="store_true",
-                   help="also print every utterance: step, time, speaker and message")
-    p.add_argument("--json", action="store_true", help="one JSON document on stdout (full "
-                                                       "precision; with --dialogue, `dialogue`)")
+    p.add_argument(
+        "--dialogue",
+        action="store_true",
+        help="also print every utterance: step, time, speaker and message",
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="one JSON document on stdout (full precision; with --dialogue, `dialogue`)",
+    )
     p.set_defaults(func=run_inspect)
 
 
@@ -71,8 +101,10 @@ def _step_progress(writer, limit: int, every_s: float = 30.0):
 
     def beat():
         while not stop.wait(every_s):
-            _say(f"trial: {writer.steps} steps (limit {limit}), "
-                 f"{time.monotonic() - t0:.0f} s elapsed")
+            _say(
+                f"trial: {writer.steps} steps (limit {limit}), "
+                f"{time.monotonic() - t0:.0f} s elapsed"
+            )
 
     thread = threading.Thread(target=beat, daemon=True)
     thread.start()
@@ -82,10 +114,20 @@ def _step_progress(writer, limit: int, every_s: float = 30.0):
         stop.set()
 
 
-def one_trial(condition: str | None, seed: int, out: Path, *, participant: int = 1,
-              study_seed: int = 0, max_steps: int | None = None, realtime: bool = False,
-              overwrite: bool = False, model: Path | None = None,
-              protocol: str = "hri2020", progress: bool = False) -> dict:
+def one_trial(
+    condition: str | None,
+    seed: int,
+    out: Path,
+    *,
+    participant: int = 1,
+    study_seed: int = 0,
+    max_steps: int | None = None,
+    realtime: bool = False,
+    overwrite: bool = False,
+    model: Path | None = None,
+    protocol: str = "hri2020",
+    progress: bool = False,
+) -> dict:
     """Run one logged trial of `condition` against simulated participant k of the protocol's
     population (with its task, communication and planner settings); returns the summary.
     `progress`: lines on stderr as it goes (preparing the robot, then every 30 s)."""
@@ -104,44 +146,71 @@ def one_trial(condition: str | None, seed: int, out: Path, *, participant: int =
     check_condition(condition)
     proto = load_protocol(protocol)
     check_output_file(out, ".mcap", field="out", overwrite=overwrite)
-    if progress:   # after the quick checks: a bad argument is the one line said
-        _say(f"trial: {condition}, seed {seed}, participant {participant} of {proto.study.name}: "
-             f"preparing the robot (the task model, compiling planner kernels; building bound "
-             f"tables on a first run)")
+    if progress:  # after the quick checks: a bad argument is the one line said
+        _say(
+            f"trial: {condition}, seed {seed}, participant {participant} of {proto.study.name}: "
+            f"preparing the robot (the task model, compiling planner kernels; building bound "
+            f"tables on a first run)"
+        )
     task = models.default_task(proto.task_params())
     comm_model = models.default_comm(proto.comm_params(), proto.settings.task.timestep_s)
     model = model if model is not None else proto.require_model()
     check_not_demonstrators(model, study_seed, [participant], "--study-seed/--participant")
     settings = proto.robot_settings()
     policy = make_policy(condition, task, comm_model, settings, model_path=model)
-    human = SimulatedHuman(task, proto.population().participant(study_seed, participant),
-                           comm_model)
-    meta = trial_metadata(condition=condition, seed=seed, task=task, comm_model=comm_model,
-                          human=human, participant=f"P{participant:02d}",
-                          protocol_sha256=proto.sha256, planner_settings=settings.record())
+    human = SimulatedHuman(
+        task, proto.population().participant(study_seed, participant), comm_model
+    )
+    meta = trial_metadata(
+        condition=condition,
+        seed=seed,
+        task=task,
+        comm_model=comm_model,
+        human=human,
+        participant=f"P{participant:02d}",
+        protocol_sha256=proto.sha256,
+        planner_settings=settings.record(),
+    )
     writer = TrialLogWriter(out, meta)
     limit = max_steps or DEFAULT_MAX_STEPS
     if progress:
         _say(f"trial: running, logging to {out}")
     with _step_progress(writer, limit) if progress else contextlib.nullcontext():
-        return run_trial(task, comm_model, policy, human, seed, writer=writer, max_steps=limit,
-                         pace_s=task.params.timestep_s if realtime else None)
+        return run_trial(
+            task,
+            comm_model,
+            policy,
+            human,
+            seed,
+            writer=writer,
+            max_steps=limit,
+            pace_s=task.params.timestep_s if realtime else None,
+        )
 
 
 def run_trial_command(args) -> int:
     out = Path(args.out)
     t0 = time.perf_counter()
-    summary = one_trial(args.condition, args.seed, out, participant=args.participant,
-                        study_seed=args.study_seed, max_steps=args.max_steps,
-                        realtime=args.realtime, overwrite=args.overwrite,
-                        model=Path(args.model) if args.model else None,
-                        protocol=args.protocol, progress=True)
+    summary = one_trial(
+        args.condition,
+        args.seed,
+        out,
+        participant=args.participant,
+        study_seed=args.study_seed,
+        max_steps=args.max_steps,
+        realtime=args.realtime,
+        overwrite=args.overwrite,
+        model=Path(args.model) if args.model else None,
+        protocol=args.protocol,
+        progress=True,
+    )
     wall = time.perf_counter() - t0
     payload = {**summary, "log": str(out)}
     from commplan_study.log import timing_text
 
     lines = [f"trial written to {out} ({wall:.2f} s wall)"] + [
-        f"{k:>14}: {timing_text(v) if k == 'timing' else v}" for k, v in summary.items()]
+        f"{k:>14}: {timing_text(v) if k == 'timing' else v}" for k, v in summary.items()
+    ]
     emit(args, payload, lines)
     return 0
 
@@ -150,28 +219,39 @@ def run_inspect(args) -> int:
     from commplan_study.log import read_trial, timing_text
 
     log = read_trial(args.log)
-    payload = {"log": str(log.path), "complete": log.complete, "steps_read": len(log.records),
-               "utterances": len(log.utterances), "summary": log.summary,
-               "problems": log.problems, "metadata": log.metadata}
+    payload = {
+        "log": str(log.path),
+        "complete": log.complete,
+        "steps_read": len(log.records),
+        "utterances": len(log.utterances),
+        "summary": log.summary,
+        "problems": log.problems,
+        "metadata": log.metadata,
+    }
     state = "complete" if log.complete else "INCOMPLETE"
     lines = [f"{log.path}: {state}, {len(log.records)} steps, {len(log.utterances)} utterances"]
     lines += [f"  problem: {p}" for p in log.problems]
     if log.summary:
-        lines += [f"{k:>16}: {timing_text(v) if k == 'timing' else _shown(v)}"
-                  for k, v in log.summary.items()]
-    if log.events:   # a live trial's pauses and reloads
-        lines.append(f"{'events':>16}: " + ", ".join(
-            f"{e['kind']} at step {e['step']}" for e in log.events))
+        lines += [
+            f"{k:>16}: {timing_text(v) if k == 'timing' else _shown(v)}"
+            for k, v in log.summary.items()
+        ]
+    if log.events:  # a live trial's pauses and reloads
+        lines.append(
+            f"{'events':>16}: " + ", ".join(f"{e['kind']} at step {e['step']}" for e in log.events)
+        )
     for k in ("study", "participant", "condition", "repetition", "seed", "human_source"):
         lines.append(f"{k:>16}: {log.metadata.get(k)}")
     if args.dialogue:
         dialogue = dialogue_rows(log)
         payload["dialogue"] = dialogue
         lines.append(f"{'dialogue':>16}: {len(dialogue)} utterance(s)")
-        lines += [f"  step {d['step']:>4}  {d['t_s']:7.1f} s  {d['speaker']:<6} {d['message']}"
-                  for d in dialogue]
+        lines += [
+            f"  step {d['step']:>4}  {d['t_s']:7.1f} s  {d['speaker']:<6} {d['message']}"
+            for d in dialogue
+        ]
     emit(args, payload, lines)
-    return 0 if log.complete else 1   # scripts can tell a complete log from a partial one
+    return 0 if log.complete else 1  # scripts can tell a complete log from a partial one
 
 
 def _shown(value):
@@ -185,6 +265,12 @@ def dialogue_rows(log) -> list[dict]:
     out = []
     for u in log.utterances:
         t_s = u["timestamp"]["sec"] + u["timestamp"]["nsec"] / 1e9
-        out.append({"step": int(round(t_s / log.timestep_s)), "t_s": round(t_s, 3),
-                    "speaker": u.get("name", ""), "message": u.get("message", "")})
+        out.append(
+            {
+                "step": int(round(t_s / log.timestep_s)),
+                "t_s": round(t_s, 3),
+                "speaker": u.get("name", ""),
+                "message": u.get("message", ""),
+            }
+        )
     return out

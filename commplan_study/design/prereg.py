@@ -18,8 +18,10 @@ import re
 from commplan_study.errors import BadInput
 
 #: the baselines as the paper's Sec. 8 words its hypotheses
-BASELINES = {"Silent": "a robot that does not communicate",
-             "Hand-crafted": "a robot that uses a developer-specified communication policy"}
+BASELINES = {
+    "Silent": "a robot that does not communicate",
+    "Hand-crafted": "a robot that uses a developer-specified communication policy",
+}
 #: the opening of the machine-readable block (what `read_block` looks for)
 BLOCK = "commplan-prereg"
 _BLOCK_RE = re.compile(r"<!-- " + BLOCK + r" (\{.*?\}) -->", re.S)
@@ -29,8 +31,9 @@ def read_block(text: str, source: str) -> dict:
     """The machine-readable block of a preregistration written by :func:`render`."""
     m = _BLOCK_RE.search(text)
     if not m:
-        raise BadInput(f"{source}: no '{BLOCK}' block: expected a file written by "
-                       "`commplan-study prereg`")
+        raise BadInput(
+            f"{source}: no '{BLOCK}' block: expected a file written by `commplan-study prereg`"
+        )
     try:
         return json.loads(m.group(1))
     except json.JSONDecodeError as exc:
@@ -39,23 +42,32 @@ def read_block(text: str, source: str) -> dict:
 
 def _power_lines(power: dict | None, n: int) -> list[str]:
     if power is None:
-        return ["No power analysis was given (`prereg PROTOCOL --power POWER.json`, the "
-                "output of `commplan-study power STUDY --json`)."]
+        return [
+            "No power analysis was given (`prereg PROTOCOL --power POWER.json`, the "
+            "output of `commplan-study power STUDY --json`)."
+        ]
     rows = {int(r["n"]): r["tests"] for r in power.get("power", [])}
-    lines = [f"Power by resampling a simulated pool (`{power.get('command', 'power')}`): "
-             f"{power.get('resamples')} resamples of the {power.get('pool')} participants of "
-             f"study `{power.get('study_name', power.get('study'))}`, measure "
-             f"`{power.get('measure')}`, alpha = {power.get('alpha')}, "
-             f"{power.get('adjustment', '')}.", ""]
-    lines += ["| N | " + " | ".join(t["test"] for t in next(iter(rows.values()), [])) + " |",
-              "|---|" + "---|" * len(next(iter(rows.values()), []))]
+    lines = [
+        f"Power by resampling a simulated pool (`{power.get('command', 'power')}`): "
+        f"{power.get('resamples')} resamples of the {power.get('pool')} participants of "
+        f"study `{power.get('study_name', power.get('study'))}`, measure "
+        f"`{power.get('measure')}`, alpha = {power.get('alpha')}, "
+        f"{power.get('adjustment', '')}.",
+        "",
+    ]
+    lines += [
+        "| N | " + " | ".join(t["test"] for t in next(iter(rows.values()), [])) + " |",
+        "|---|" + "---|" * len(next(iter(rows.values()), [])),
+    ]
     for size, tests in sorted(rows.items()):
         mark = " (planned)" if size == n else ""
-        lines.append(f"| {size}{mark} | " + " | ".join(f"{t['power']:.3f}" for t in tests)
-                     + " |")
+        lines.append(f"| {size}{mark} | " + " | ".join(f"{t['power']:.3f}" for t in tests) + " |")
     if n not in rows:
-        lines += ["", f"The planned N = {n} is not among the N of the power result "
-                  f"({', '.join(map(str, sorted(rows)))})."]
+        lines += [
+            "",
+            f"The planned N = {n} is not among the N of the power result "
+            f"({', '.join(map(str, sorted(rows)))}).",
+        ]
     return lines
 
 
@@ -72,95 +84,167 @@ def render(protocol, power: dict | None = None) -> str:
     k = len(st.conditions)
     per = k * st.repetitions + (1 if st.training else 0)
     alpha = power.get("alpha", ALPHA) if power else ALPHA
-    hyp = [f"- **{h}**: a robot that reasons about its multiple communications ({a}) results "
-           f"in a shared team reward higher than {BASELINES.get(b, b)} ({b})."
-           for h, (a, b) in HYPOTHESES.items()]
+    hyp = [
+        f"- **{h}**: a robot that reasons about its multiple communications ({a}) results "
+        f"in a shared team reward higher than {BASELINES.get(b, b)} ({b})."
+        for h, (a, b) in HYPOTHESES.items()
+    ]
     q = s.questionnaire
     scales = q.scales()
     out = [
-        f"# Preregistration: {st.name}", "",
+        f"# Preregistration: {st.name}",
+        "",
         f"Written by `commplan-study prereg` from protocol `{protocol.path.name}` (sha256 "
         f"`{protocol.sha256[:12]}`) before the study is run. Headings: the OSF Preregistration "
-        "template.", "",
-        "## Study Information", "",
-        "### Title", "", f"{st.name}: {st.description or 'a replication of CommPlan'}", "",
-        "### Authors", "", "(to fill in)", "",
-        "### Description", "",
+        "template.",
+        "",
+        "## Study Information",
+        "",
+        "### Title",
+        "",
+        f"{st.name}: {st.description or 'a replication of CommPlan'}",
+        "",
+        "### Authors",
+        "",
+        "(to fill in)",
+        "",
+        "### Description",
+        "",
         "A within-subject replication of CommPlan (Unhelkar, Li, Shah, HRI 2020): a robot that "
         "decides if, when and what to communicate by planning in a POMDP, compared with a "
         "silent robot and a hand-crafted communication policy in a collaborative kitchen task.",
         "",
-        "### Hypotheses", "", *hyp, "",
-        "## Design Plan", "",
-        "### Study type", "", "Experiment: participants are assigned to every condition "
-        "(within-subject).", "",
-        "### Blinding", "", "Participants are not told which robot policy a trial uses; the "
-        "conditions are named neutrally to them.", "",
-        "### Study design", "",
+        "### Hypotheses",
+        "",
+        *hyp,
+        "",
+        "## Design Plan",
+        "",
+        "### Study type",
+        "",
+        "Experiment: participants are assigned to every condition (within-subject).",
+        "",
+        "### Blinding",
+        "",
+        "Participants are not told which robot policy a trial uses; the "
+        "conditions are named neutrally to them.",
+        "",
+        "### Study design",
+        "",
         f"Within-subject, {k} conditions ({', '.join(st.conditions)}), "
         f"{st.repetitions} consecutive repetition(s) of each"
         + (f", after one training trial ({st.training_condition})" if st.training else "")
         + f": {per} trials a participant, at most {st.max_steps} steps "
-        f"({st.max_steps * s.task.timestep_s:g} s) a trial.", "",
-        "### Randomization", "",
+        f"({st.max_steps * s.task.timestep_s:g} s) a trial.",
+        "",
+        "### Randomization",
+        "",
         f"Condition order counterbalanced by a {st.counterbalancing} design"
-        + (" (Williams Latin square: each condition precedes each other equally often)"
-           if st.counterbalancing == "williams" else "")
-        + f"; trial seeds derived from study seed {st.seed}.", "",
-        "## Sampling Plan", "",
-        "### Existing data", "", "Registration prior to creation of data.", "",
-        "### Data collection procedures", "",
+        + (
+            " (Williams Latin square: each condition precedes each other equally often)"
+            if st.counterbalancing == "williams"
+            else ""
+        )
+        + f"; trial seeds derived from study seed {st.seed}.",
+        "",
+        "## Sampling Plan",
+        "",
+        "### Existing data",
+        "",
+        "Registration prior to creation of data.",
+        "",
+        "### Data collection procedures",
+        "",
         "Simulated participants run the trials of the schedule; with people, each "
         "participant's session follows the protocol: consent, demographics, "
-        + ("training, " if st.training else "") + "the trials in her counterbalanced order, a "
-        "questionnaire after each condition, an open-ended survey.", "",
-        "### Sample size", "", f"N = {n} participants ({n * per} trials).", "",
-        "### Sample size rationale", "", *_power_lines(power, n), "",
-        "### Stopping rule", "", f"Data collection stops when {n} participants have completed "
-        "their sessions.", "",
-        "## Variables", "",
-        "### Manipulated variables", "",
-        f"The robot's communication policy: {', '.join(st.conditions)}.", "",
-        "### Measured variables", "",
+        + ("training, " if st.training else "")
+        + "the trials in her counterbalanced order, a "
+        "questionnaire after each condition, an open-ended survey.",
+        "",
+        "### Sample size",
+        "",
+        f"N = {n} participants ({n * per} trials).",
+        "",
+        "### Sample size rationale",
+        "",
+        *_power_lines(power, n),
+        "",
+        "### Stopping rule",
+        "",
+        f"Data collection stops when {n} participants have completed their sessions.",
+        "",
+        "## Variables",
+        "",
+        "### Manipulated variables",
+        "",
+        f"The robot's communication policy: {', '.join(st.conditions)}.",
+        "",
+        "### Measured variables",
+        "",
         *[f"- {label(m)} (`{m}`), per trial" for m in TABLE1_MEASURES],
-        *[f"- questionnaire scale {sc}: {len(its)} items on 1-{q.points}" for sc, its
-          in scales.items()], "",
-        "### Indices", "",
+        *[
+            f"- questionnaire scale {sc}: {len(its)} items on 1-{q.points}"
+            for sc, its in scales.items()
+        ],
+        "",
+        "### Indices",
+        "",
         "Per participant and condition, the mean over repetitions (the rank tests); a scale's "
-        "score is the mean of its items, reverse items reversed.", "",
-        "## Analysis Plan", "",
-        "### Statistical models", "",
+        "score is the mean of its items, reverse items reversed.",
+        "",
+        "## Analysis Plan",
+        "",
+        "### Statistical models",
+        "",
         f"Primary, for {' and '.join(label(m) for m in DEFAULT_MEASURES)}: Friedman test over "
         "the conditions, then pairwise Wilcoxon signed-rank tests (R's conventions: exact p "
         "without ties or zeros below 50 pairs), Holm-adjusted over the pairs; effect sizes "
         "Kendall's W, r and the rank-biserial correlation with 95% percentile bootstrap "
-        "intervals over participants.", "",
+        "intervals over participants.",
+        "",
         "Secondary: the linear mixed model on every trial (REML; condition, repetition and "
         "position fixed, a random intercept per participant) with Wald tests of the H1 and H2 "
         "contrasts; the questionnaire's items and scales as cumulative logit models with "
-        "participant-clustered standard errors.", "",
-        "### Inference criteria", "",
+        "participant-clustered standard errors.",
+        "",
+        "### Inference criteria",
+        "",
         f"alpha = {alpha}, two-sided; H1 and H2 are supported when the Holm-adjusted Wilcoxon "
         "test of CommPlan against that condition has p < alpha with CommPlan's shared reward "
-        "higher.", "",
-        "### Data exclusion", "",
+        "higher.",
+        "",
+        "### Data exclusion",
+        "",
         "- training trials are not analysed;",
         "- a trial that did not run to its end (status other than completed) is excluded;",
         f"- a trial that reached max_steps ({st.max_steps}) without finishing the task is "
         "excluded (censored), and counted;",
         "- a participant without a usable trial of every condition is excluded from the tests.",
         "",
-        "### Missing data", "", "A trial that fails is rerun with the same seed; a "
+        "### Missing data",
+        "",
+        "A trial that fails is rerun with the same seed; a "
         "questionnaire item left unanswered leaves that scale's score missing for the "
-        "condition.", "",
-        "### Exploratory analysis", "", "Hoffman's fluency measures (`analyze --fluency`); "
-        "the order check (position in the session).", "",
-        "## Other", "", f"Planner: DESPOT K = {s.planner.scenarios}, D = {s.planner.depth}, "
+        "condition.",
+        "",
+        "### Exploratory analysis",
+        "",
+        "Hoffman's fluency measures (`analyze --fluency`); "
+        "the order check (position in the session).",
+        "",
+        "## Other",
+        "",
+        f"Planner: DESPOT K = {s.planner.scenarios}, D = {s.planner.depth}, "
         f"budget {_budget(s.planner.budget)}. The full protocol is attached; any setting that "
-        "differs at analysis is listed by the deviations report.", "",
+        "differs at analysis is listed by the deviations report.",
+        "",
     ]
-    block = {"protocol": protocol.path.name, "protocol_sha256": protocol.sha256,
-             "participants": n, "protocol_toml": protocol.raw.decode("utf-8")}
+    block = {
+        "protocol": protocol.path.name,
+        "protocol_sha256": protocol.sha256,
+        "participants": n,
+        "protocol_toml": protocol.raw.decode("utf-8"),
+    }
     out.append(f"<!-- {BLOCK} {json.dumps(block, sort_keys=True)} -->")
     return "\n".join(out) + "\n"
 

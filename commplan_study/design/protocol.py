@@ -36,8 +36,15 @@ from functools import cached_property
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import (BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator,
-                      model_validator)
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    create_model,
+    field_validator,
+    model_validator,
+)
 
 from commplan_study.design import BUILTIN  # noqa: F401 - also read as protocol.BUILTIN
 from commplan_study.design.questionnaire import QuestionnaireSection
@@ -185,22 +192,23 @@ class PlannerSection(_Section):
     """DESPOT (Sec. 7), the Hand-crafted rules' threshold (Sec. 8) and CommPlan's price of a
     message (`cost`; none: the reported reward's)."""
 
-    scenarios: int = Field(ge=1)            # K
-    depth: int = Field(ge=1)                # D
-    regularization: float = Field(ge=0)     # lambda
+    scenarios: int = Field(ge=1)  # K
+    depth: int = Field(ge=1)  # D
+    regularization: float = Field(ge=0)  # lambda
     budget: BudgetSection
-    discount: float = Field(default=1.0, gt=0, le=1)   # gamma, the task MMDP's (Sec. 7)
+    discount: float = Field(default=1.0, gt=0, le=1)  # gamma, the task MMDP's (Sec. 7)
     target_gap: float = Field(default=0.95, gt=0, le=1)  # DESPOT's xi
     hand_crafted_ask_below: _Probability = 0.35  # ask when max Pr(x_H) is below this
     prefer_default: float = Field(default=0.5, ge=0)  # keep the default action within this margin
     message_margin: float = Field(default=0.5, ge=0)  # CommPlan: a message must beat it by this
     # Hand-crafted's limits beyond the paper's four rules
-    hand_crafted_ask_once: bool = False     # ask at most once a trial
+    hand_crafted_ask_once: bool = False  # ask at most once a trial
     hand_crafted_inform_once: bool = False  # announce each activity once a trial
     cost: PlannerCostSection | None = None
 
 
 # --- the simulated population: one distribution per simulated.ParticipantParams field ------------
+
 
 def _check_distribution(cls, d, info):
     lo, hi = d.support()
@@ -212,8 +220,9 @@ def _check_distribution(cls, d, info):
         if lo < 0:
             raise ValueError(f"must be >= 0, the distribution reaches {lo}")
     elif lo < 0 or hi > 1:
-        raise ValueError(f"a probability: values must lie in [0, 1], the distribution covers "
-                         f"[{lo}, {hi}]")
+        raise ValueError(
+            f"a probability: values must lie in [0, 1], the distribution covers [{lo}, {hi}]"
+        )
     return d
 
 
@@ -227,13 +236,13 @@ _OPTIONAL_FIELDS = ("hesitation", "misjudge", "occlusion", "intent_share")
 PopulationSection = create_model(
     "PopulationSection",
     __base__=_Section,
-    __validators__={"_distribution": field_validator(*_POPULATION_FIELDS)(classmethod(_check_distribution))},
+    __validators__={
+        "_distribution": field_validator(*_POPULATION_FIELDS)(classmethod(_check_distribution))
+    },
     preset=(Literal["none", "model-response", "mirror"], "none"),
-    **{name: (AnyDistribution, ...) for name in _POPULATION_FIELDS
-       if name not in _OPTIONAL_FIELDS},
+    **{name: (AnyDistribution, ...) for name in _POPULATION_FIELDS if name not in _OPTIONAL_FIELDS},
     # the conflict parameters (issue 28): absent, 0 (the participant before them)
-    **{name: (AnyDistribution, FixedDist(kind="fixed", value=0.0))
-       for name in _OPTIONAL_FIELDS},
+    **{name: (AnyDistribution, FixedDist(kind="fixed", value=0.0)) for name in _OPTIONAL_FIELDS},
 )
 
 
@@ -242,9 +251,9 @@ class LiveSection(_Section):
     holding the work key each activity takes (the defaults are the middles of the simulated
     population's dwell times), and whether the robot's messages are spoken by default."""
 
-    collect_steps: int = Field(default=16, ge=1)   # at the pantry L5
-    cook_steps: int = Field(default=25, ge=1)      # at L1 or L2
-    wrap_steps: int = Field(default=20, ge=1)      # at L3 or L4
+    collect_steps: int = Field(default=16, ge=1)  # at the pantry L5
+    cook_steps: int = Field(default=25, ge=1)  # at L1 or L2
+    wrap_steps: int = Field(default=20, ge=1)  # at L3 or L4
     speech: bool = True
 
 
@@ -252,8 +261,8 @@ class ReportingSection(_Section):
     """What a paper's participants section reports and no trial records: how people were
     recruited and what they were paid (the reporting appendix of `analyze` prints them)."""
 
-    recruitment: str = ""     # e.g. "university mailing lists and flyers"
-    compensation: str = ""    # e.g. "a $15 gift card for a 60-minute session"
+    recruitment: str = ""  # e.g. "university mailing lists and flyers"
+    compensation: str = ""  # e.g. "a $15 gift card for a 60-minute session"
 
 
 class CalibrationResult(_Section):
@@ -350,23 +359,29 @@ class ProtocolSettings(_Section):
         if self.pilot.seed == self.study.seed:
             raise ValueError("pilot.seed equals study.seed; the pilot must be other people")
         if DEMONSTRATOR_SEED in (self.pilot.seed, self.study.seed):
-            raise ValueError(f"seed {DEMONSTRATOR_SEED} is the demonstrators' (vocabulary.DEMONSTRATOR_SEED); "
-                             "use another for study.seed and pilot.seed")
+            raise ValueError(
+                f"seed {DEMONSTRATOR_SEED} is the demonstrators' (vocabulary.DEMONSTRATOR_SEED); "
+                "use another for study.seed and pilot.seed"
+            )
         cost = self.planner.cost
-        if cost is not None and cost.h_rc_s is not None \
-                and cost.h_rc_s > self.communication.h_rc_s:
-            raise ValueError(f"planner.cost.h_rc_s ({cost.h_rc_s} s) is longer than "
-                             f"communication.h_rc_s ({self.communication.h_rc_s} s); s_RC "
-                             f"remembers the time since a message only that long")
+        if cost is not None and cost.h_rc_s is not None and cost.h_rc_s > self.communication.h_rc_s:
+            raise ValueError(
+                f"planner.cost.h_rc_s ({cost.h_rc_s} s) is longer than "
+                f"communication.h_rc_s ({self.communication.h_rc_s} s); s_RC "
+                f"remembers the time since a message only that long"
+            )
         # a live step is paced at task.timestep_s and its decision must come within it
         t_max, step = self.planner.budget.time_s, self.task.timestep_s
         if t_max is not None and t_max > step:
-            raise ValueError(f"planner.budget.time_s ({t_max} s) is longer than a step "
-                             f"(task.timestep_s = {step} s); a decision must fit in its step")
+            raise ValueError(
+                f"planner.budget.time_s ({t_max} s) is longer than a step "
+                f"(task.timestep_s = {step} s); a decision must fit in its step"
+            )
         return self
 
 
 # --- loading ----------------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class Protocol:
@@ -389,8 +404,9 @@ class Protocol:
         return self.settings.questionnaire
 
     def population(self) -> simulated.Population:
-        pop = simulated.Population(**{name: getattr(self.settings.population, name)
-                                          for name in _POPULATION_FIELDS})
+        pop = simulated.Population(
+            **{name: getattr(self.settings.population, name) for name in _POPULATION_FIELDS}
+        )
         if self.settings.population.preset in ("model-response", "mirror"):
             return pop.model_response(self.settings.human_model.model_dump())
         return pop
@@ -412,9 +428,11 @@ class Protocol:
         protocol, the field and the path resolved, if not."""
         path = self.model_path()
         if path is not None and not path.is_file():
-            raise BadInput(f"{self.path}: field human_model.model: no such model file "
-                           f"{path.resolve()} (given {self.settings.human_model.model!r}, "
-                           "relative to the protocol's folder)")
+            raise BadInput(
+                f"{self.path}: field human_model.model: no such model file "
+                f"{path.resolve()} (given {self.settings.human_model.model!r}, "
+                "relative to the protocol's folder)"
+            )
         return path
 
     def task_params(self) -> TaskParams:
@@ -423,9 +441,13 @@ class Protocol:
 
     def comm_params(self) -> CommParams:
         c = self.settings.communication
-        return CommParams(rho_a=c.rho_a, rho_b=c.rho_b, h_rc_s=c.h_rc_s,
-                          commitment_bonus=c.commitment_bonus,
-                          commitment_penalty=c.commitment_penalty)
+        return CommParams(
+            rho_a=c.rho_a,
+            rho_b=c.rho_b,
+            h_rc_s=c.h_rc_s,
+            commitment_bonus=c.commitment_bonus,
+            commitment_penalty=c.commitment_penalty,
+        )
 
     def robot_settings(self) -> RobotSettings:
         """The robot's settings (`planner.kitchen.settings.RobotSettings`, what
@@ -435,13 +457,23 @@ class Protocol:
         listen_slowdown)."""
         p = self.settings.planner
         return RobotSettings(
-            despot=DespotSettings(K=p.scenarios, D=p.depth, lam=p.regularization, xi=p.target_gap,
-                                  trials=p.budget.trials, T_max=p.budget.time_s),
-            discount=p.discount, prefer_default=p.prefer_default,
-            message_margin=p.message_margin, ambiguity=p.hand_crafted_ask_below,
-            ask_once=p.hand_crafted_ask_once, inform_once=p.hand_crafted_inform_once,
+            despot=DespotSettings(
+                K=p.scenarios,
+                D=p.depth,
+                lam=p.regularization,
+                xi=p.target_gap,
+                trials=p.budget.trials,
+                T_max=p.budget.time_s,
+            ),
+            discount=p.discount,
+            prefer_default=p.prefer_default,
+            message_margin=p.message_margin,
+            ambiguity=p.hand_crafted_ask_below,
+            ask_once=p.hand_crafted_ask_once,
+            inform_once=p.hand_crafted_inform_once,
             human_model=HumanModelParams(**self.settings.human_model.model_dump(exclude={"model"})),
-            cost=self.planner_cost())
+            cost=self.planner_cost(),
+        )
 
     def planner_cost(self) -> CommCost | None:
         """CommPlan's price of communication, `[planner.cost]` with `[communication]`'s values
@@ -458,7 +490,8 @@ class Protocol:
             rho_b=tuple(given(getattr(pc, k).rho_b, c.rho_b) for k in MESSAGE_KINDS),
             h_rc_s=given(pc.h_rc_s, c.h_rc_s),
             commitment_bonus=given(pc.commitment_bonus, c.commitment_bonus),
-            commitment_penalty=given(pc.commitment_penalty, c.commitment_penalty))
+            commitment_penalty=given(pc.commitment_penalty, c.commitment_penalty),
+        )
 
     def planner_settings(self) -> dict:
         """The robot's settings as each log's metadata records them (`RobotSettings.record`)."""
@@ -480,16 +513,26 @@ def with_overrides(proto: Protocol, overrides: dict) -> Protocol:
     for key, value in overrides.items():
         section, *path = key.split(".")
         name = path[-1] if path else ""
-        if section not in OVERRIDABLE or not all(path) or not path \
-                or (section == "population" and len(path) > 1):
-            raise BadInput(f"{key!r}: expected SECTION.FIELD (planner's tables too: "
-                           f"planner.budget.trials) with SECTION one of "
-                           f"{', '.join(OVERRIDABLE)}", field="set")
+        if (
+            section not in OVERRIDABLE
+            or not all(path)
+            or not path
+            or (section == "population" and len(path) > 1)
+        ):
+            raise BadInput(
+                f"{key!r}: expected SECTION.FIELD (planner's tables too: "
+                f"planner.budget.trials) with SECTION one of "
+                f"{', '.join(OVERRIDABLE)}",
+                field="set",
+            )
         if section == "population" and name != "preset":
             if name not in _POPULATION_FIELDS:
-                raise BadInput(f"{key!r}: unknown population parameter; expected one of preset, "
-                               f"{', '.join(_POPULATION_FIELDS)}", field="set")
-            if isinstance(value, dict):   # a whole distribution (calibrate's candidates)
+                raise BadInput(
+                    f"{key!r}: unknown population parameter; expected one of preset, "
+                    f"{', '.join(_POPULATION_FIELDS)}",
+                    field="set",
+                )
+            if isinstance(value, dict):  # a whole distribution (calibrate's candidates)
                 value = dict(value)
             elif isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise BadInput(f"{key}={value!r}: expected a number", field="set")
@@ -524,6 +567,7 @@ def resolve(path: str | os.PathLike) -> Path:
 
 def setting_differences(a: Protocol, b: Protocol) -> list[tuple[str, object, object]]:
     """(dotted field, value in a, value in b) for every setting in which two protocols differ."""
+
     def flat(d, prefix=""):
         out = {}
         for k, v in d.items():
@@ -534,7 +578,9 @@ def setting_differences(a: Protocol, b: Protocol) -> list[tuple[str, object, obj
         return out
 
     fa, fb = flat(a.settings.model_dump()), flat(b.settings.model_dump())
-    return [(k, fa.get(k), fb.get(k)) for k in sorted(fa.keys() | fb.keys()) if fa.get(k) != fb.get(k)]
+    return [
+        (k, fa.get(k), fb.get(k)) for k in sorted(fa.keys() | fb.keys()) if fa.get(k) != fb.get(k)
+    ]
 
 
 def load_protocol(path: str | os.PathLike) -> Protocol:
@@ -577,8 +623,9 @@ def _resolved(data: dict, path: Path, seen: tuple = ()) -> dict:
     them."""
     base_name = data.pop("extends")
     if not isinstance(base_name, str):
-        raise BadInput(f"{path}: field extends: expected a protocol name or file, got "
-                       f"{_show(base_name)}")
+        raise BadInput(
+            f"{path}: field extends: expected a protocol name or file, got {_show(base_name)}"
+        )
     base_path = Path(base_name) if str(base_name) in BUILTIN else path.parent / base_name
     base_path = resolve(base_path if base_path.exists() else base_name)
     if base_path.resolve() in seen:
@@ -598,7 +645,7 @@ def _toml_value(v) -> str:
         return json.dumps(v, ensure_ascii=False)
     if isinstance(v, list):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):   # an inline table (an item of a list of tables)
+    if isinstance(v, dict):  # an inline table (an item of a list of tables)
         return "{" + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + "}"
     raise TypeError(f"no TOML for {v!r}")
 
@@ -623,8 +670,10 @@ def parse_protocol(raw: bytes, path: str | os.PathLike = "<protocol>") -> Protoc
     if "extends" in data:
         base = data["extends"]
         data = _resolved(data, path)
-        raw = (f"# {path.name}: protocol {base} with this file's settings over it, resolved\n"
-               + _toml_text(data)).encode("utf-8")
+        raw = (
+            f"# {path.name}: protocol {base} with this file's settings over it, resolved\n"
+            + _toml_text(data)
+        ).encode("utf-8")
     try:
         settings = ProtocolSettings.model_validate(data)
     except ValidationError as exc:
@@ -635,9 +684,16 @@ def parse_protocol(raw: bytes, path: str | os.PathLike = "<protocol>") -> Protoc
 # --- one line per problem ---------------------------------------------------------------------
 
 _TAGS = set(KINDS)
-_TYPE_WORDS = {"int_type": "an integer", "float_type": "a number", "bool_type": "true or false",
-               "string_type": "a string", "list_type": "a list", "model_type": "a table",
-               "dict_type": "a table", "int_from_float": "an integer"}
+_TYPE_WORDS = {
+    "int_type": "an integer",
+    "float_type": "a number",
+    "bool_type": "true or false",
+    "string_type": "a string",
+    "list_type": "a list",
+    "model_type": "a table",
+    "dict_type": "a table",
+    "int_from_float": "an integer",
+}
 
 
 def _section_at(loc: tuple) -> type[BaseModel] | None:
@@ -673,20 +729,27 @@ def _fields_of(model: type[BaseModel] | None) -> str:
 def _describe(e: dict) -> str:
     loc = tuple(e["loc"])
     # drop the union tag pydantic puts in the location of a distribution's fields
-    shown = [str(x) for i, x in enumerate(loc)
-             if not (x in _TAGS and i >= 1 and loc[i - 1] in _POPULATION_FIELDS)]
+    shown = [
+        str(x)
+        for i, x in enumerate(loc)
+        if not (x in _TAGS and i >= 1 and loc[i - 1] in _POPULATION_FIELDS)
+    ]
     kind, value = e["type"], e.get("input")
     if kind == "extra_forbidden":
         owner = _section_at(loc[:-1])
         where = ".".join(shown[:-1])
-        return (f"{'field ' + where + ': ' if where else ''}unknown field {shown[-1]!r}; "
-                f"expected one of {_fields_of(owner)}")
+        return (
+            f"{'field ' + where + ': ' if where else ''}unknown field {shown[-1]!r}; "
+            f"expected one of {_fields_of(owner)}"
+        )
     where = f"field {'.'.join(shown)}" if shown else "top level"
     if kind == "missing":
         return f"{where}: missing (required)"
     if kind in ("union_tag_invalid", "union_tag_not_found"):
-        return (f"{where}: distribution kind {e.get('ctx', {}).get('tag', value)!r} unknown; "
-                f"expected one of {', '.join(KINDS)}")
+        return (
+            f"{where}: distribution kind {e.get('ctx', {}).get('tag', value)!r} unknown; "
+            f"expected one of {', '.join(KINDS)}"
+        )
     if kind == "literal_error":
         return f"{where}: got {value!r}; expected {e['ctx']['expected']}"
     if kind in _TYPE_WORDS:
@@ -694,8 +757,12 @@ def _describe(e: dict) -> str:
     if kind == "value_error":
         return f"{where}: {e['msg'].removeprefix('Value error, ')}"
     if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
-        op = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<",
-              "less_than_equal": "<="}[kind]
+        op = {
+            "greater_than": ">",
+            "greater_than_equal": ">=",
+            "less_than": "<",
+            "less_than_equal": "<=",
+        }[kind]
         bound = next(iter(e["ctx"].values()))
         return f"{where}: must be {op} {bound}, got {_show(value)}"
     if kind == "too_short":

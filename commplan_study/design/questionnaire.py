@@ -24,6 +24,7 @@ FORMS = ("consent", "demographics", "questionnaire", "open-ended")
 MAX_TEXT = 4000  # characters of one free-text answer
 MAX_DESCRIBE = 200  # characters of a self-description beside a choice (the page's box too)
 
+
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
@@ -56,12 +57,15 @@ class FormField(_Model):
     @model_validator(mode="after")
     def _choices(self):
         if (self.kind == "choice") != bool(self.choices):
-            raise ValueError(f"field {self.id!r}: 'choices' belong to (and are needed by) "
-                             "kind = \"choice\" only")
+            raise ValueError(
+                f"field {self.id!r}: 'choices' belong to (and are needed by) kind = \"choice\" only"
+            )
         stray = [c for c in self.describe if c not in self.choices]
         if stray:
-            raise ValueError(f"field {self.id!r}: 'describe' names choice(s) it does not have: "
-                             f"{', '.join(stray)}")
+            raise ValueError(
+                f"field {self.id!r}: 'describe' names choice(s) it does not have: "
+                f"{', '.join(stray)}"
+            )
         return self
 
 
@@ -69,47 +73,86 @@ def _fluency_items() -> list[Item]:
     # Hoffman (2019), "Evaluating fluency in human-robot collaboration", subjective measures:
     # human-robot fluency, robot contribution, trust, positive teammate traits; in our words
     text = {
-        "fluency": ["The robot and I worked together fluently.",
-                    "The robot contributed to the fluency of our work.",
-                    "We coordinated our actions well.",
-                    "Working with the robot felt awkward.",   # reverse
-                    ],
-        "contribution": ["The robot did its share of the work.",
-                         "I had to carry the weight to make the team better.",  # reverse
-                         "The robot contributed equally to the team's performance."],
-        "trust": ["I trusted the robot to do the right thing at the right time.",
-                  "The robot was trustworthy."],
-        "teammate": ["The robot was intelligent.",
-                     "The robot was committed to the task.",
-                     "The robot understood what I was trying to do."],
+        "fluency": [
+            "The robot and I worked together fluently.",
+            "The robot contributed to the fluency of our work.",
+            "We coordinated our actions well.",
+            "Working with the robot felt awkward.",  # reverse
+        ],
+        "contribution": [
+            "The robot did its share of the work.",
+            "I had to carry the weight to make the team better.",  # reverse
+            "The robot contributed equally to the team's performance.",
+        ],
+        "trust": [
+            "I trusted the robot to do the right thing at the right time.",
+            "The robot was trustworthy.",
+        ],
+        "teammate": [
+            "The robot was intelligent.",
+            "The robot was committed to the task.",
+            "The robot understood what I was trying to do.",
+        ],
     }
     reverse = {("fluency", 3), ("contribution", 1)}
-    return [Item(id=f"{scale}_{i + 1}", scale=scale, text=t, reverse=(scale, i) in reverse)
-            for scale, items in text.items() for i, t in enumerate(items)]
+    return [
+        Item(id=f"{scale}_{i + 1}", scale=scale, text=t, reverse=(scale, i) in reverse)
+        for scale, items in text.items()
+        for i, t in enumerate(items)
+    ]
 
 
 def _demographics() -> list[FormField]:
     return [
-        FormField(id="age_group", text="Your age", kind="choice",
-                  choices=["18-24", "25-34", "35-44", "45-54", "55-64", "65 or older",
-                           "Prefer not to say"], required=True),
-        FormField(id="gender", text="Your gender", kind="choice",
-                  choices=["Woman", "Man", "Non-binary", "Prefer to self-describe",
-                           "Prefer not to say"], describe=["Prefer to self-describe"]),
-        FormField(id="robot_experience", text="How much have you worked with robots before?",
-                  kind="choice", choices=["Never", "A few times", "Regularly"], required=True),
-        FormField(id="game_experience", text="How often do you play video games?",
-                  kind="choice", choices=["Never", "Less than once a month", "Monthly",
-                                          "Weekly", "Daily"]),
+        FormField(
+            id="age_group",
+            text="Your age",
+            kind="choice",
+            choices=[
+                "18-24",
+                "25-34",
+                "35-44",
+                "45-54",
+                "55-64",
+                "65 or older",
+                "Prefer not to say",
+            ],
+            required=True,
+        ),
+        FormField(
+            id="gender",
+            text="Your gender",
+            kind="choice",
+            choices=["Woman", "Man", "Non-binary", "Prefer to self-describe", "Prefer not to say"],
+            describe=["Prefer to self-describe"],
+        ),
+        FormField(
+            id="robot_experience",
+            text="How much have you worked with robots before?",
+            kind="choice",
+            choices=["Never", "A few times", "Regularly"],
+            required=True,
+        ),
+        FormField(
+            id="game_experience",
+            text="How often do you play video games?",
+            kind="choice",
+            choices=["Never", "Less than once a month", "Monthly", "Weekly", "Daily"],
+        ),
     ]
 
 
 def _open_ended() -> list[FormField]:
     return [
-        FormField(id="communication", text="What did you think of how the robot communicated "
-                  "with you? What would you have liked it to say or ask?"),
-        FormField(id="differences", text="Did the robot behave differently between the parts "
-                  "of the session? How?"),
+        FormField(
+            id="communication",
+            text="What did you think of how the robot communicated "
+            "with you? What would you have liked it to say or ask?",
+        ),
+        FormField(
+            id="differences",
+            text="Did the robot behave differently between the parts of the session? How?",
+        ),
         FormField(id="other", text="Anything else you would like to tell us?"),
     ]
 
@@ -119,10 +162,14 @@ class QuestionnaireSection(_Model):
     questionnaire given once after each condition (Likert items, 1..points) and the open-ended
     survey at the end."""
 
-    consent: str = Field(default=(
-        "I have read the briefing above. I take part voluntarily and may stop at any time "
-        "without giving a reason. I agree that my key presses, my answers and the robot's "
-        "actions are recorded for research, without my name."), min_length=1)
+    consent: str = Field(
+        default=(
+            "I have read the briefing above. I take part voluntarily and may stop at any time "
+            "without giving a reason. I agree that my key presses, my answers and the robot's "
+            "actions are recorded for research, without my name."
+        ),
+        min_length=1,
+    )
     points: int = Field(default=7, ge=2, le=11)
     low_label: str = "Strongly disagree"
     high_label: str = "Strongly agree"
@@ -132,8 +179,11 @@ class QuestionnaireSection(_Model):
 
     @model_validator(mode="after")
     def _unique(self):
-        for name, fields in (("items", self.items), ("demographics", self.demographics),
-                             ("open_ended", self.open_ended)):
+        for name, fields in (
+            ("items", self.items),
+            ("demographics", self.demographics),
+            ("open_ended", self.open_ended),
+        ):
             ids = [f.id for f in fields]
             dup = sorted({i for i in ids if ids.count(i) > 1})
             if dup:
@@ -154,6 +204,7 @@ class QuestionnaireSection(_Model):
 
 # --- checking an answer -------------------------------------------------------------------------
 
+
 def validate(section: QuestionnaireSection, form: str, answers) -> dict:
     """The answers of `form` as stored; BadInput naming the field for anything else."""
     if form not in FORMS:
@@ -167,15 +218,20 @@ def validate(section: QuestionnaireSection, form: str, answers) -> dict:
     if form == "questionnaire":
         fields = {i.id: i for i in section.items}
     else:
-        fields = {f.id: f for f in (section.demographics if form == "demographics"
-                                    else section.open_ended)}
+        fields = {
+            f.id: f
+            for f in (section.demographics if form == "demographics" else section.open_ended)
+        }
     # a choice's own words ("Prefer to self-describe": `gender_text`), only beside that choice
-    described = {f"{f.id}_text": f for f in fields.values()
-                 if isinstance(f, FormField) and f.describe}
+    described = {
+        f"{f.id}_text": f for f in fields.values() if isinstance(f, FormField) and f.describe
+    }
     unknown = sorted(set(answers) - set(fields) - set(described))
     if unknown:
-        raise BadInput(f"form {form}: unknown field(s) {', '.join(unknown)}; the protocol asks "
-                       f"for {', '.join(fields) or 'nothing'}")
+        raise BadInput(
+            f"form {form}: unknown field(s) {', '.join(unknown)}; the protocol asks "
+            f"for {', '.join(fields) or 'nothing'}"
+        )
     out = {}
     for fid, spec in fields.items():
         value = answers.get(fid)
@@ -189,11 +245,14 @@ def validate(section: QuestionnaireSection, form: str, answers) -> dict:
         if text is None or text == "":
             continue
         if out.get(spec.id) not in spec.describe:
-            raise BadInput(f"form {form}: field {tid!r} goes with {spec.id!r} = "
-                           f"{' or '.join(repr(c) for c in spec.describe)} only")
+            raise BadInput(
+                f"form {form}: field {tid!r} goes with {spec.id!r} = "
+                f"{' or '.join(repr(c) for c in spec.describe)} only"
+            )
         if not isinstance(text, str) or len(text) > MAX_DESCRIBE:
-            raise BadInput(f"form {form}: field {tid!r}: expected text of at most "
-                           f"{MAX_DESCRIBE} characters")
+            raise BadInput(
+                f"form {form}: field {tid!r}: expected text of at most {MAX_DESCRIBE} characters"
+            )
         out[tid] = text
     return out
 
@@ -201,7 +260,11 @@ def validate(section: QuestionnaireSection, form: str, answers) -> dict:
 def _check(section, form, fid, spec, value):
     where = f"form {form}: field {fid!r}"
     if isinstance(spec, Item):
-        if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= section.points:
+        if (
+            not isinstance(value, int)
+            or isinstance(value, bool)
+            or not 1 <= value <= section.points
+        ):
             raise BadInput(f"{where}: expected an integer 1..{section.points}, got {value!r}")
         return value
     if spec.kind == "choice":
@@ -211,7 +274,9 @@ def _check(section, form, fid, spec, value):
     if spec.kind == "number":
         if not isinstance(value, (int, float)) or isinstance(value, bool):
             raise BadInput(f"{where}: expected a number, got {value!r}")
-        if (spec.low is not None and value < spec.low) or (spec.high is not None and value > spec.high):
+        if (spec.low is not None and value < spec.low) or (
+            spec.high is not None and value > spec.high
+        ):
             raise BadInput(f"{where}: expected a number in [{spec.low}, {spec.high}], got {value}")
         return value
     if not isinstance(value, str) or len(value) > MAX_TEXT:
@@ -232,11 +297,13 @@ def scale_scores(section: QuestionnaireSection, rows: list[dict]):
         rec = {"participant": r["participant"], "condition": r["condition"]}
         for item in section.items:
             v = r["answers"].get(item.id)
-            rec[item.id] = (float("nan") if v is None else
-                            float(section.points + 1 - v if item.reverse else v))
+            rec[item.id] = (
+                float("nan") if v is None else float(section.points + 1 - v if item.reverse else v)
+            )
         records.append(rec)
     items = pd.DataFrame.from_records(
-        records, columns=["participant", "condition"] + [i.id for i in section.items])
+        records, columns=["participant", "condition"] + [i.id for i in section.items]
+    )
     scores = items[["participant", "condition"]].copy()
     for scale, its in section.scales().items():
         scores[scale] = items[[i.id for i in its]].mean(axis=1, skipna=False)

@@ -26,14 +26,13 @@ from commplan_study import vocabulary
 from commplan_study.seeds import trial_seed
 
 
-
 @dataclass(frozen=True)
 class PlannedTrial:
     participant: str
-    participant_index: int       # k, 1-based: the population draw and the counterbalancing row
-    position: int                # 1-based position in the session
+    participant_index: int  # k, 1-based: the population draw and the counterbalancing row
+    position: int  # 1-based position in the session
     condition: str
-    repetition: int              # 1-based within the condition; the training trial is 1
+    repetition: int  # 1-based within the condition; the training trial is 1
     training: bool
     seed: int
 
@@ -50,8 +49,13 @@ class PlannedTrial:
 
     def contract(self) -> dict:
         """The trial as `schedule --json` prints it."""
-        return {"position": self.position, "condition": self.condition,
-                "repetition": self.repetition, "training": self.training, "seed": self.seed}
+        return {
+            "position": self.position,
+            "condition": self.condition,
+            "repetition": self.repetition,
+            "training": self.training,
+            "seed": self.seed,
+        }
 
 
 def participant_id(k: int) -> str:
@@ -83,7 +87,9 @@ def williams_rows(n: int) -> list[tuple[int, ...]]:
     return rows
 
 
-def condition_order(conditions: list[str], counterbalancing: str, study_seed: int, k: int) -> list[str]:
+def condition_order(
+    conditions: list[str], counterbalancing: str, study_seed: int, k: int
+) -> list[str]:
     if counterbalancing == "fixed":
         return list(conditions)
     if counterbalancing == "williams":
@@ -103,8 +109,10 @@ def participant_trials(study, k: int) -> list[PlannedTrial]:
         plan.append((study.training_condition, 1, True))
     for condition in condition_order(study.conditions, study.counterbalancing, study.seed, k):
         plan += [(condition, r, False) for r in range(1, study.repetitions + 1)]
-    return [PlannedTrial(pid, k, pos, cond, rep, training, trial_seed(study.seed, k, pos))
-            for pos, (cond, rep, training) in enumerate(plan, start=1)]
+    return [
+        PlannedTrial(pid, k, pos, cond, rep, training, trial_seed(study.seed, k, pos))
+        for pos, (cond, rep, training) in enumerate(plan, start=1)
+    ]
 
 
 def balance_warning(study, n: int) -> str | None:
@@ -123,10 +131,12 @@ def balance_warning(study, n: int) -> str | None:
     def orders(k: int) -> str:
         return f"{k} order" + ("" if k == 1 else "s")
 
-    return (f"{people(n)} do not fill whole Williams blocks of {rows} orders: {orders(more)} "
-            f"{'has' if more == 1 else 'have'} {people(n // rows + 1)} and {orders(fewer)} "
-            f"{'has' if fewer == 1 else 'have'} {people(n // rows)}; a multiple of {rows} "
-            "balances order and carry-over")
+    return (
+        f"{people(n)} do not fill whole Williams blocks of {rows} orders: {orders(more)} "
+        f"{'has' if more == 1 else 'have'} {people(n // rows + 1)} and {orders(fewer)} "
+        f"{'has' if fewer == 1 else 'have'} {people(n // rows)}; a multiple of {rows} "
+        "balances order and carry-over"
+    )
 
 
 def make_schedule(study, n_participants: int | None = None) -> list[list[PlannedTrial]]:
@@ -137,5 +147,9 @@ def make_schedule(study, n_participants: int | None = None) -> list[list[Planned
 
 def schedule_contract(sessions: list[list[PlannedTrial]]) -> dict:
     """`schedule --json` (ARCHITECTURE.md)."""
-    return {"participants": [{"participant": s[0].participant if s else "",
-                              "trials": [t.contract() for t in s]} for s in sessions]}
+    return {
+        "participants": [
+            {"participant": s[0].participant if s else "", "trials": [t.contract() for t in s]}
+            for s in sessions
+        ]
+    }

@@ -25,7 +25,7 @@ import numpy as np
 
 
 class HumanSource(Protocol):
-    source: str              # written to the log as `human_source`: simulated | recorded | live
+    source: str  # written to the log as `human_source`: simulated | recorded | live
     can_be_influenced: bool  # can the robot's messages change what she does?
 
     def reset(self, rng: np.random.Generator) -> None:

@@ -72,8 +72,9 @@ class NormalDist(Distribution):
 
 
 # a protocol's table of one parameter: its `kind` says which
-AnyDistribution = Annotated[FixedDist | UniformDist | BetaDist | NormalDist,
-                            Field(discriminator="kind")]
+AnyDistribution = Annotated[
+    FixedDist | UniformDist | BetaDist | NormalDist, Field(discriminator="kind")
+]
 BY_KIND = {"fixed": FixedDist, "uniform": UniformDist, "beta": BetaDist, "normal": NormalDist}
 
 

@@ -25,8 +25,14 @@ import time
 import numpy as np
 
 from planner.kitchen import comm
-from planner.kitchen.task import (COOKED_AT_L1, COOKED_AT_L2, HAVE_INGREDIENTS, HUMAN_ACTIONS,
-                          NEED_INGREDIENTS, KitchenTask)
+from planner.kitchen.task import (
+    COOKED_AT_L1,
+    COOKED_AT_L2,
+    HAVE_INGREDIENTS,
+    HUMAN_ACTIONS,
+    NEED_INGREDIENTS,
+    KitchenTask,
+)
 
 MOVES = ("up", "down", "left", "right")
 
@@ -43,18 +49,18 @@ class Channel:
     def __init__(self):
         self._lock = threading.Lock()
         self.changed = threading.Condition(self._lock)
-        self.move_held: str | None = None   # the move key held down now
+        self.move_held: str | None = None  # the move key held down now
         self.move_tapped: str | None = None  # the latest move key pressed during this step
         self.work_held = False
         self.work_tapped = False
-        self.utterance = comm.NO_UTTERANCE   # the latest "I am going to L_k" of this step
-        self.connected = False               # a participant page is connected
+        self.utterance = comm.NO_UTTERANCE  # the latest "I am going to L_k" of this step
+        self.connected = False  # a participant page is connected
         self.paused_by_experimenter = False
-        self.resume_at = 0.0                 # monotonic time a reconnect resumes at
+        self.resume_at = 0.0  # monotonic time a reconnect resumes at
         self.abort = False
-        self.start = False                   # the experimenter started the next trial
+        self.start = False  # the experimenter started the next trial
         self.stopping = False
-        self.form_version = 0                # bumped when a form is stored
+        self.form_version = 0  # bumped when a form is stored
         self._events: list[tuple[str, float]] = []  # (page_lost | page_back, monotonic time)
 
     # --- server side ---------------------------------------------------------------------------
@@ -76,8 +82,9 @@ class Channel:
     def notify(self, **fields) -> None:
         with self.changed:
             if "connected" in fields and fields["connected"] != self.connected:
-                self._events.append(("page_back" if fields["connected"] else "page_lost",
-                                     time.monotonic()))
+                self._events.append(
+                    ("page_back" if fields["connected"] else "page_lost", time.monotonic())
+                )
             for name, value in fields.items():
                 setattr(self, name, value)
             if fields.get("connected") is False:  # a page that is gone holds no key
@@ -148,9 +155,13 @@ class Channel:
 _ACTION = {name: i for i, name in enumerate(HUMAN_ACTIONS)}
 WAIT = _ACTION["wait"]
 # landmark -> (the stage at which her activity there is due, the activity)
-ACTIVITIES = {"L5": (NEED_INGREDIENTS, "collect"), "L1": (HAVE_INGREDIENTS, "cook"),
-              "L2": (HAVE_INGREDIENTS, "cook"), "L3": (COOKED_AT_L1, "wrap"),
-              "L4": (COOKED_AT_L2, "wrap")}
+ACTIVITIES = {
+    "L5": (NEED_INGREDIENTS, "collect"),
+    "L1": (HAVE_INGREDIENTS, "cook"),
+    "L2": (HAVE_INGREDIENTS, "cook"),
+    "L3": (COOKED_AT_L1, "wrap"),
+    "L4": (COOKED_AT_L2, "wrap"),
+}
 
 
 class LiveHuman:
@@ -159,11 +170,14 @@ class LiveHuman:
 
     def __init__(self, task: KitchenTask, channel: Channel, live):
         self.task, self.channel = task, channel
-        self.steps = {"collect": live.collect_steps, "cook": live.cook_steps,
-                      "wrap": live.wrap_steps}
+        self.steps = {
+            "collect": live.collect_steps,
+            "cook": live.cook_steps,
+            "wrap": live.wrap_steps,
+        }
         self._cell_landmark = {int(c): name for name, c in task.landmark_cell.items()}
         self.work: dict | None = None
-        self.log_event = None   # (kind, at=monotonic, **fields): the trial log's, once it is open
+        self.log_event = None  # (kind, at=monotonic, **fields): the trial log's, once it is open
 
     def reset(self, rng: np.random.Generator) -> None:
         self.work = None  # a person draws nothing: her keys are the randomness
@@ -213,8 +227,12 @@ class LiveHuman:
         if self.work is None:
             due = self.due(s)
             if due is not None and (work or move is None):
-                self.work = {"landmark": due[0], "activity": due[1], "held": 0,
-                             "needed": self.steps[due[1]]}
+                self.work = {
+                    "landmark": due[0],
+                    "activity": due[1],
+                    "held": 0,
+                    "needed": self.steps[due[1]],
+                }
         if self.work is not None:  # working: the hand stays (the task's `wait`)
             self.work["held"] += bool(work)
             if self.work["held"] >= self.work["needed"]:
@@ -226,5 +244,8 @@ class LiveHuman:
         return None  # what a person intends is not observed
 
     def describe(self) -> dict:
-        return {"source": self.source, "activity_steps": dict(self.steps),
-                "utterances": list(comm.SUBGOALS)}
+        return {
+            "source": self.source,
+            "activity_steps": dict(self.steps),
+            "utterances": list(comm.SUBGOALS),
+        }

@@ -39,10 +39,10 @@ class Recording:
     """Per-step human track: cell (x, y), action index, subgoal index or None, utterance index."""
 
     source: str
-    cells: np.ndarray            # (n, 2) int: the cell at the start of each step
-    actions: np.ndarray          # (n,) int
-    subgoals: tuple              # (n,) int | None
-    utterances: np.ndarray       # (n,) int, comm.NO_UTTERANCE when silent
+    cells: np.ndarray  # (n, 2) int: the cell at the start of each step
+    actions: np.ndarray  # (n,) int
+    subgoals: tuple  # (n,) int | None
+    utterances: np.ndarray  # (n,) int, comm.NO_UTTERANCE when silent
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -54,8 +54,9 @@ def _index(table: dict, value, where: str, what: str, optional: bool):
     try:
         return table[value]
     except KeyError:
-        raise BadInput(f"{where}: unknown {what} {value!r}; expected one of "
-                       f"{', '.join(table)}") from None
+        raise BadInput(
+            f"{where}: unknown {what} {value!r}; expected one of {', '.join(table)}"
+        ) from None
 
 
 def load_recording(path: str | os.PathLike) -> Recording:
@@ -75,11 +76,18 @@ def _from_log(path: Path) -> Recording:
         where = f"{path}: step {rec.get('step')}"
         cells.append(rec["state"]["human_cell"])
         actions.append(_index(_ACTION_INDEX, rec["human"]["action"], where, "human.action", False))
-        subgoals.append(_index(_SUBGOAL_INDEX, rec["human"].get("subgoal"), where, "human.subgoal", True))
+        subgoals.append(
+            _index(_SUBGOAL_INDEX, rec["human"].get("subgoal"), where, "human.subgoal", True)
+        )
         u = _index(_SUBGOAL_INDEX, rec["human"].get("utterance"), where, "human.utterance", True)
         utters.append(comm.NO_UTTERANCE if u is None else u)
-    return Recording(str(path), np.array(cells, dtype=np.int64), np.array(actions, dtype=np.int64),
-                     tuple(subgoals), np.array(utters, dtype=np.int64))
+    return Recording(
+        str(path),
+        np.array(cells, dtype=np.int64),
+        np.array(actions, dtype=np.int64),
+        tuple(subgoals),
+        np.array(utters, dtype=np.int64),
+    )
 
 
 def _from_csv(path: Path) -> Recording:
@@ -91,27 +99,38 @@ def _from_csv(path: Path) -> Recording:
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         raise BadInput(f"{path}: not a readable CSV file ({exc})") from None
     if not rows:
-        raise BadInput(f"{path}: no rows (expected a header human_x,human_y,action[,subgoal]"
-                       "[,utterance] and one row per step)")
+        raise BadInput(
+            f"{path}: no rows (expected a header human_x,human_y,action[,subgoal]"
+            "[,utterance] and one row per step)"
+        )
     missing = [c for c in ("human_x", "human_y", "action") if c not in rows[0]]
     if missing:
-        raise BadInput(f"{path}: missing column(s) {', '.join(missing)} (have "
-                       f"{', '.join(rows[0])})")
+        raise BadInput(
+            f"{path}: missing column(s) {', '.join(missing)} (have {', '.join(rows[0])})"
+        )
     cells, actions, subgoals, utters = [], [], [], []
     for line, row in enumerate(rows, start=2):
         where = f"{path}: line {line}"
         try:
             cells.append((int(row["human_x"]), int(row["human_y"])))
         except (TypeError, ValueError):
-            raise BadInput(f"{where}: human_x/human_y must be integers, got "
-                           f"{row['human_x']!r}, {row['human_y']!r}") from None
+            raise BadInput(
+                f"{where}: human_x/human_y must be integers, got "
+                f"{row['human_x']!r}, {row['human_y']!r}"
+            ) from None
         actions.append(_index(_ACTION_INDEX, (row["action"] or "").strip(), where, "action", False))
-        subgoals.append(_index(_SUBGOAL_INDEX, (row.get("subgoal") or "").strip(), where,
-                               "subgoal", True))
+        subgoals.append(
+            _index(_SUBGOAL_INDEX, (row.get("subgoal") or "").strip(), where, "subgoal", True)
+        )
         u = _index(_SUBGOAL_INDEX, (row.get("utterance") or "").strip(), where, "utterance", True)
         utters.append(comm.NO_UTTERANCE if u is None else u)
-    return Recording(str(path), np.array(cells, dtype=np.int64), np.array(actions, dtype=np.int64),
-                     tuple(subgoals), np.array(utters, dtype=np.int64))
+    return Recording(
+        str(path),
+        np.array(cells, dtype=np.int64),
+        np.array(actions, dtype=np.int64),
+        tuple(subgoals),
+        np.array(utters, dtype=np.int64),
+    )
 
 
 class RecordedHuman:
@@ -124,7 +143,7 @@ class RecordedHuman:
         self.task = task
         self.recording = recording
         self._k = 0
-        self.ran_out_at: int | None = None   # the step at which the recording ran out, if it did
+        self.ran_out_at: int | None = None  # the step at which the recording ran out, if it did
 
     def reset(self, rng: np.random.Generator) -> None:
         self._k = 0  # replay draws nothing: the recording is the randomness
@@ -159,8 +178,11 @@ class RecordedHuman:
         return sub[min(self._k, len(sub) - 1)]
 
     def describe(self) -> dict:
-        return {"source": self.source, "recording": self.recording.source,
-                "steps": len(self.recording)}
+        return {
+            "source": self.source,
+            "recording": self.recording.source,
+            "steps": len(self.recording),
+        }
 
 
 def recording_for(path: str, log_name: str) -> Path:
@@ -169,13 +191,17 @@ def recording_for(path: str, log_name: str) -> Path:
     if p.is_dir():
         p = p / log_name
         if not p.is_file():
-            raise BadInput(f"no recording {log_name} in that directory", field="human",
-                           value=f"recorded:{path}")
+            raise BadInput(
+                f"no recording {log_name} in that directory",
+                field="human",
+                value=f"recorded:{path}",
+            )
     return p
 
 
-def check_recording(path: Path, protocol_sha256: str, task_info: dict, comm_params: dict
-                    ) -> str | None:
+def check_recording(
+    path: Path, protocol_sha256: str, task_info: dict, comm_params: dict
+) -> str | None:
     """Whether the trial log at `path` was recorded under the protocol a study replays her in.
     A different task (grid, states, timestep) or communication model: BadInput, since her cells
     and timing mean nothing there (replayed, she collides and never finishes). Only another
@@ -193,11 +219,14 @@ def check_recording(path: Path, protocol_sha256: str, task_info: dict, comm_para
         got = meta.get(field)
         if got is not None and got != want:
             diff = sorted(k for k in set(got) | set(want) if got.get(k) != want.get(k))
-            raise BadInput(f"{path}: recorded in another protocol (sha256 "
-                           f"{str(theirs)[:12]}) whose {field} differs from this study's in "
-                           f"{', '.join(diff)}; a recorded human replays only in the task she "
-                           "was recorded in")
-    return (f"{path}: recorded under another protocol (sha256 {str(theirs)[:12]}, this study's "
-            f"{protocol_sha256[:12]}); same task and messages, but her trial had another robot "
-            "and settings: she is replayed open-loop as recorded")
-
+            raise BadInput(
+                f"{path}: recorded in another protocol (sha256 "
+                f"{str(theirs)[:12]}) whose {field} differs from this study's in "
+                f"{', '.join(diff)}; a recorded human replays only in the task she "
+                "was recorded in"
+            )
+    return (
+        f"{path}: recorded under another protocol (sha256 {str(theirs)[:12]}, this study's "
+        f"{protocol_sha256[:12]}); same task and messages, but her trial had another robot "
+        "and settings: she is replayed open-loop as recorded"
+    )

@@ -53,42 +53,62 @@ import numpy as np
 from commplan_study import vocabulary
 from commplan_study.humans.distributions import Distribution, beta, fixed, uniform
 from planner.kitchen import comm
-from planner.kitchen.task import (COOKED_AT_L1, COOKED_AT_L2, HAVE_INGREDIENTS, HUMAN_DOWN, HUMAN_LEFT,
-                          HUMAN_MOVES, HUMAN_RIGHT, HUMAN_UP, HUMAN_WAIT, N_MEALS, POUR,
-                          NEED_INGREDIENTS, KitchenTask)
+from planner.kitchen.task import (
+    COOKED_AT_L1,
+    COOKED_AT_L2,
+    HAVE_INGREDIENTS,
+    HUMAN_DOWN,
+    HUMAN_LEFT,
+    HUMAN_MOVES,
+    HUMAN_RIGHT,
+    HUMAN_UP,
+    HUMAN_WAIT,
+    N_MEALS,
+    POUR,
+    NEED_INGREDIENTS,
+    KitchenTask,
+)
 
 SUBGOAL_INDEX = {name: i for i, name in enumerate(comm.SUBGOALS)}  # L1..L5 -> 0..4
+
+
 @dataclass(frozen=True)
 class ParticipantParams:
     """One simulated person. Dwell means are in timesteps; probabilities per step or per event."""
 
-    speed: float = 0.9            # P(move on a step while walking)
-    pref_l1: float = 0.5          # P(choose L1 over L2) at the pantry
+    speed: float = 0.9  # P(move on a step while walking)
+    pref_l1: float = 0.5  # P(choose L1 over L2) at the pantry
     dwell_pantry: float = 14.0
     dwell_cook: float = 20.0
     dwell_wrap: float = 16.0
     dwell_sd: float = 3.0
-    motion_noise: float = 0.02    # P(a random step instead of the intended one)
-    p_c1: float = 0.9             # compliance to command (at the pantry)
-    p_c2: float = 0.8             # compliance to inform (avoid the robot's subgoal)
-    p_r: float = 0.9              # responsivity
-    p_t: float = 0.9              # truthfulness of the sensed answer
-    p_a: float = 0.01             # anticipatory sharing of intent, per step
+    motion_noise: float = 0.02  # P(a random step instead of the intended one)
+    p_c1: float = 0.9  # compliance to command (at the pantry)
+    p_c2: float = 0.8  # compliance to inform (avoid the robot's subgoal)
+    p_r: float = 0.9  # responsivity
+    p_t: float = 0.9  # truthfulness of the sensed answer
+    p_a: float = 0.01  # anticipatory sharing of intent, per step
     listen_slowdown: float = 0.0  # fraction of her pace lost while a message is spoken
     interrupt_slowdown: float = 0.0  # further fraction lost while an interrupting one is spoken
-    annoyance: float = 0.0        # compliance lost (multiplicatively) per interrupting message
-    answer_delay_s: float = 0.0   # seconds from "Where are you going?" to her answer
-    arm_margin: float = 0.0       # cells she keeps from the end effector (rounded)
+    annoyance: float = 0.0  # compliance lost (multiplicatively) per interrupting message
+    answer_delay_s: float = 0.0  # seconds from "Where are you going?" to her answer
+    arm_margin: float = 0.0  # cells she keeps from the end effector (rounded)
     # conflicts with the arm (issue 28), none in the robot's model; 0: the old participant
-    hesitation: float = 0.0       # fraction of her pace lost while the arm moves or pours near her
-    misjudge: float = 0.0         # P(a step near the arm ignores it: into its cell, a collision)
-    occlusion: float = 0.0        # P(per step near the arm) the sensing loses her hand
-    intent_share: float = 0.0     # share of her hesitation that knowing the arm's destination
-                                  # from a message removes (the rest: not knowing is not the cause)
+    hesitation: float = 0.0  # fraction of her pace lost while the arm moves or pours near her
+    misjudge: float = 0.0  # P(a step near the arm ignores it: into its cell, a collision)
+    occlusion: float = 0.0  # P(per step near the arm) the sensing loses her hand
+    intent_share: float = 0.0  # share of her hesitation that knowing the arm's destination
+    # from a message removes (the rest: not knowing is not the cause)
 
     # the parameters that are not probabilities: steps, seconds, cells (>= 0)
-    NON_NEGATIVE = ("dwell_pantry", "dwell_cook", "dwell_wrap", "dwell_sd", "answer_delay_s",
-                    "arm_margin")
+    NON_NEGATIVE = (
+        "dwell_pantry",
+        "dwell_cook",
+        "dwell_wrap",
+        "dwell_sd",
+        "answer_delay_s",
+        "arm_margin",
+    )
 
     def __post_init__(self):
         for f in fields(self):
@@ -105,8 +125,17 @@ class ParticipantParams:
 # the parameters the robot's model also has (planner.kitchen.human_model.HumanModelParams), and those it
 # has not: how she departs from it
 MODEL_RESPONSE = ("p_c1", "p_c2", "p_r", "p_t", "p_a")
-DEPARTURES = ("listen_slowdown", "interrupt_slowdown", "annoyance", "answer_delay_s", "arm_margin",
-              "hesitation", "misjudge", "occlusion", "intent_share")
+DEPARTURES = (
+    "listen_slowdown",
+    "interrupt_slowdown",
+    "annoyance",
+    "answer_delay_s",
+    "arm_margin",
+    "hesitation",
+    "misjudge",
+    "occlusion",
+    "intent_share",
+)
 # within this many cells (Manhattan) of the end effector the arm is near her: she hesitates while
 # it moves, may misjudge a step, and the sensing may lose her hand (the task's safety radius + 1)
 NEAR_CELLS = 2
@@ -144,8 +173,11 @@ class Population:
         values (`human_model`: p_c1, p_c2, p_r, p_t, p_a) and every departure from the model is
         off; she is still this simulated participant (the `mirror` preset is the robot's model
         itself: humans.model_sampled)."""
-        return dataclasses.replace(self, **{k: fixed(float(human_model[k])) for k in MODEL_RESPONSE},
-                                   **{k: fixed(0.0) for k in DEPARTURES})
+        return dataclasses.replace(
+            self,
+            **{k: fixed(float(human_model[k])) for k in MODEL_RESPONSE},
+            **{k: fixed(0.0) for k in DEPARTURES},
+        )
 
     def participant(self, study_seed: int, k: int) -> ParticipantParams:
         """Participant k's parameters: a function of (study_seed, k) alone."""
@@ -171,9 +203,13 @@ class SimulatedHuman:
         r = task.params.safety_radius
         self._keep_clear = {
             tuple(task.landmarks[name]): {
-                (x, y) for x in range(nx) for y in range(ny)
-                if any(abs(x - wx) + abs(y - wy) <= r for wx, wy in path)}
-            for name, path in task.robot_paths.items()}
+                (x, y)
+                for x in range(nx)
+                for y in range(ny)
+                if any(abs(x - wx) + abs(y - wy) <= r for wx, wy in path)
+            }
+            for name, path in task.robot_paths.items()
+        }
         self._grid = (nx, ny)
         dt = comm_model.timestep_s
         self._speech = [comm.speech_steps(m, dt) for m in range(len(comm.ROBOT_MESSAGES))]
@@ -196,25 +232,26 @@ class SimulatedHuman:
         self._dwell_z = dwell_rng.standard_normal((3, self._N_VISITS))
         self._choice_u = choice_rng.random((N_MEALS + 1, self._N_CHOICES))
         self._visits = [0] * 3
-        self.subgoal = "L5"       # the landmark she is heading to or working at (true x_H)
-        self.dwell_left = None    # steps still to stay at the current landmark (None: not arrived)
-        self.station = None       # L1/L2 chosen at the pantry for the current sandwich
-        self._held_back = 0       # steps she has given way to the robot's announced subgoal
-        self._t = 0               # steps of this trial so far
-        self._last_message_t = None   # the step the robot's previous message began
-        self._speaking_left = 0   # steps of the current message still being spoken
+        self.subgoal = "L5"  # the landmark she is heading to or working at (true x_H)
+        self.dwell_left = None  # steps still to stay at the current landmark (None: not arrived)
+        self.station = None  # L1/L2 chosen at the pantry for the current sandwich
+        self._held_back = 0  # steps she has given way to the robot's announced subgoal
+        self._t = 0  # steps of this trial so far
+        self._last_message_t = None  # the step the robot's previous message began
+        self._speaking_left = 0  # steps of the current message still being spoken
         self._interrupted = False  # the current message began within h_RC of the previous one
-        self._interruptions = 0   # interrupting messages so far (her annoyance)
-        self._answer = None       # (step due, utterance): her answer to an ask, not yet given
-        self._last_rpos = None    # the arm's configuration she saw last step (is it moving?)
-        self._hand_lost = False   # the robot's sensing has lost her hand: the arm holds
-        self._misjudged = False   # this step she misjudges the arm
+        self._interruptions = 0  # interrupting messages so far (her annoyance)
+        self._answer = None  # (step due, utterance): her answer to an ask, not yet given
+        self._last_rpos = None  # the arm's configuration she saw last step (is it moving?)
+        self._hand_lost = False  # the robot's sensing has lost her hand: the arm holds
+        self._misjudged = False  # this step she misjudges the arm
 
     def _hear(self, message: int) -> None:
         """The robot starts saying `message` at this step."""
         t = self._t
-        self._interrupted = (self._last_message_t is not None
-                             and t - self._last_message_t < self._h_rc_steps)
+        self._interrupted = (
+            self._last_message_t is not None and t - self._last_message_t < self._h_rc_steps
+        )
         self._interruptions += self._interrupted
         self._last_message_t = t
         self._speaking_left = self._speech[message]
@@ -235,8 +272,13 @@ class SimulatedHuman:
     # --- decisions ------------------------------------------------------------------------
 
     def _draw_dwell(self, subgoal: str) -> int:
-        mean = {"L5": self.p.dwell_pantry, "L1": self.p.dwell_cook, "L2": self.p.dwell_cook,
-                "L3": self.p.dwell_wrap, "L4": self.p.dwell_wrap}[subgoal]
+        mean = {
+            "L5": self.p.dwell_pantry,
+            "L1": self.p.dwell_cook,
+            "L2": self.p.dwell_cook,
+            "L3": self.p.dwell_wrap,
+            "L4": self.p.dwell_wrap,
+        }[subgoal]
         kind = self._ACTIVITY[subgoal]  # by activity, so that a changed station keeps her pace
         z = self._dwell_z[kind, self._visits[kind] % self._N_VISITS]
         self._visits[kind] += 1
@@ -289,8 +331,11 @@ class SimulatedHuman:
         # the arm is working at her landmark: she waits clear of it and of its way out until it
         # leaves (stepping in would only stop it there)
         clear = self._keep_clear.get(tuple(goal)) if np.array_equal(goal, robot_xy) else None
-        moves = [a for a in (HUMAN_UP, HUMAN_DOWN, HUMAN_LEFT, HUMAN_RIGHT)
-                 if self._on_grid(here + HUMAN_MOVES[a])]
+        moves = [
+            a
+            for a in (HUMAN_UP, HUMAN_DOWN, HUMAN_LEFT, HUMAN_RIGHT)
+            if self._on_grid(here + HUMAN_MOVES[a])
+        ]
         away = [a for a in moves if np.abs(here + HUMAN_MOVES[a] - robot_xy).sum() > gap]
         if clear is not None and tuple(here) in clear:
             # out of the keep-clear cells (the robot's cell is one of them), else farther away
@@ -338,14 +383,17 @@ class SimulatedHuman:
         self._last_rpos = rpos
         # pouring: at a cup (or the refill) whose work is not done, and not held for her (the
         # safety radius, an occlusion stop): it moves its wrist next to her
-        pouring = (bool(task.legal_robot[s, POUR]) and gap > task.params.safety_radius
-                   and not self._hand_lost)
+        pouring = (
+            bool(task.legal_robot[s, POUR])
+            and gap > task.params.safety_radius
+            and not self._hand_lost
+        )
         u_misjudge, u_lost = self._conflict_rng.random(2)  # every step: common random numbers
         if near and (moving or pouring):
             told = intent != 0
             pace *= 1.0 - self.p.hesitation * (1.0 - self.p.intent_share * told)
         if self._hand_lost and not near:
-            self._hand_lost = False       # she has left: the arm may move again
+            self._hand_lost = False  # she has left: the arm may move again
         elif near and u_lost < self.p.occlusion:
             self._hand_lost = True
         self._misjudged = near and u_misjudge < self.p.misjudge
@@ -366,16 +414,22 @@ class SimulatedHuman:
             if done_here and not self.dwell_left:
                 nxt = self._next_subgoal(s, stage, pending, intent)
                 if not (at_goal and nxt is not None and self._avoids(s, nxt, intent)):
-                    self.subgoal, self.dwell_left = nxt, None  # else she waits while the robot works there
+                    self.subgoal, self.dwell_left = (
+                        nxt,
+                        None,
+                    )  # else she waits while the robot works there
             if self.subgoal is not None and not at_goal and rng.random() < self.p.speed * pace:
                 a_h = self._step_toward(here, self._lm_xy[self.subgoal], robot_xy)
             if rng.random() < self.p.motion_noise:
                 a_h = int(rng.integers(0, len(HUMAN_MOVES)))
             if a_h == HUMAN_WAIT and self._hand_lost and not at_goal:
                 # the arm holds for her and she is only waiting: she steps back so that it can go
-                away = [a for a in (HUMAN_UP, HUMAN_DOWN, HUMAN_LEFT, HUMAN_RIGHT)
-                        if self._on_grid(here + HUMAN_MOVES[a])
-                        and np.abs(here + HUMAN_MOVES[a] - robot_xy).sum() > gap]
+                away = [
+                    a
+                    for a in (HUMAN_UP, HUMAN_DOWN, HUMAN_LEFT, HUMAN_RIGHT)
+                    if self._on_grid(here + HUMAN_MOVES[a])
+                    and np.abs(here + HUMAN_MOVES[a] - robot_xy).sum() > gap
+                ]
                 if away:
                     a_h = int(self._conflict_rng.choice(away))
             if a_h == HUMAN_WAIT:
@@ -397,18 +451,23 @@ class SimulatedHuman:
             a = self._step_toward(here, self._lm_xy[self.subgoal], robot_xy)
             if a != HUMAN_WAIT:
                 return a
-        moves = [a for a in (HUMAN_UP, HUMAN_DOWN, HUMAN_LEFT, HUMAN_RIGHT)
-                 if self._on_grid(here + HUMAN_MOVES[a])
-                 and not np.array_equal(here + HUMAN_MOVES[a], robot_xy)]
+        moves = [
+            a
+            for a in (HUMAN_UP, HUMAN_DOWN, HUMAN_LEFT, HUMAN_RIGHT)
+            if self._on_grid(here + HUMAN_MOVES[a])
+            and not np.array_equal(here + HUMAN_MOVES[a], robot_xy)
+        ]
         return int(self.rng.choice(moves)) if moves else HUMAN_WAIT
 
     @staticmethod
     def _stage_needs(subgoal: str, stage: int) -> bool:
         """Is `subgoal` the landmark (or one of the stations) that the current stage needs?"""
-        return ((subgoal == "L5" and stage in (NEED_INGREDIENTS, -1))
-                or (subgoal in ("L1", "L2") and stage == HAVE_INGREDIENTS)
-                or (subgoal == "L3" and stage == COOKED_AT_L1)
-                or (subgoal == "L4" and stage == COOKED_AT_L2))
+        return (
+            (subgoal == "L5" and stage in (NEED_INGREDIENTS, -1))
+            or (subgoal in ("L1", "L2") and stage == HAVE_INGREDIENTS)
+            or (subgoal == "L3" and stage == COOKED_AT_L1)
+            or (subgoal == "L4" and stage == COOKED_AT_L2)
+        )
 
     # how long she holds back for a robot that announced her next landmark but is not done there:
     # people give way, they do not wait forever (15 steps = 4.5 s, past the interruption interval)

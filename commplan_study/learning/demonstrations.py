@@ -30,8 +30,12 @@ from planner.kitchen.task import HUMAN_ACTIONS, STAGE_NAMES
 # demonstrators are drawn from their own population seed (vocabulary.DEMONSTRATOR_SEED), which no
 # protocol uses, so the model is tested against people it has not seen; the model file records
 # them and `run` refuses a study that would include them.
-DEFAULT_DEMOS = {"participants": 3, "trials": 5, "seed": vocabulary.DEMONSTRATOR_SEED,
-                 "label_fraction": 1.0}
+DEFAULT_DEMOS = {
+    "participants": 3,
+    "trials": 5,
+    "seed": vocabulary.DEMONSTRATOR_SEED,
+    "label_fraction": 1.0,
+}
 # the demonstrations' robot: the planner's default policy (GreedyNoComm), which never talks; the
 # shipped model was learned from its trials
 DEMO_CONDITION = "greedy"
@@ -58,16 +62,25 @@ class LabelBlankingWriter(TrialLogWriter):
         super().write_step(record, flush=flush)
 
 
-def record_demonstrations(out: Path, *, participants: int, trials: int, seed: int,
-                          label_fraction: float = 1.0, max_steps: int | None = None,
-                          progress=None) -> list[Path]:
+def record_demonstrations(
+    out: Path,
+    *,
+    participants: int,
+    trials: int,
+    seed: int,
+    label_fraction: float = 1.0,
+    max_steps: int | None = None,
+    progress=None,
+) -> list[Path]:
     """Record `trials` no-communication trials of each of `participants` simulated people."""
     if not 0.0 <= label_fraction <= 1.0:
         raise BadInput(f"expected a number in [0, 1], got {label_fraction}", field="label_fraction")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise BadInput(f"cannot create the directory ({exc.strerror})", field="out", value=out) from None
+        raise BadInput(
+            f"cannot create the directory ({exc.strerror})", field="out", value=out
+        ) from None
     task, comm_model = models.default_task(), models.default_comm()
     paths = []
     for k in range(1, participants + 1):
@@ -78,20 +91,37 @@ def record_demonstrations(out: Path, *, participants: int, trials: int, seed: in
             path = out / pid / f"trial-{j:02d}.mcap"
             ts = demonstration_seed(seed, k, j)
             human = SimulatedHuman(task, params, comm_model)
-            meta = trial_metadata(condition=DEMO_CONDITION, seed=ts, task=task, comm_model=comm_model,
-                                  human=human, study="demonstrations", participant=pid,
-                                  repetition=j, position=j)
-            meta["demonstration"] = {"seed": seed, "participant_index": k,
-                                     "label_fraction": label_fraction}
+            meta = trial_metadata(
+                condition=DEMO_CONDITION,
+                seed=ts,
+                task=task,
+                comm_model=comm_model,
+                human=human,
+                study="demonstrations",
+                participant=pid,
+                repetition=j,
+                position=j,
+            )
+            meta["demonstration"] = {
+                "seed": seed,
+                "participant_index": k,
+                "label_fraction": label_fraction,
+            }
             label_rng = np.random.default_rng([ts, vocabulary.LABELS])
             writer = LabelBlankingWriter(path, meta, label_fraction=label_fraction, rng=label_rng)
-            run_trial(task, comm_model, GreedyNoComm(task), human, ts,
-                      writer=writer, max_steps=max_steps or DEFAULT_MAX_STEPS)
+            run_trial(
+                task,
+                comm_model,
+                GreedyNoComm(task),
+                human,
+                ts,
+                writer=writer,
+                max_steps=max_steps or DEFAULT_MAX_STEPS,
+            )
             paths.append(path)
             if progress is not None:
                 progress(path)
     return paths
-
 
 
 # --- logs -> sequences ------------------------------------------------------------------------------
@@ -118,7 +148,9 @@ def find_logs(directory: Path) -> list[Path]:
     return logs
 
 
-def sequence_of_records(path: Path, records: list[dict], features: KitchenFeatures) -> A.Sequence | None:
+def sequence_of_records(
+    path: Path, records: list[dict], features: KitchenFeatures
+) -> A.Sequence | None:
     """The demonstration in a trial's steps: (feature, action, label) while she has meals to make.
     None if she had finished before the first step."""
     task = features.task
@@ -142,14 +174,19 @@ def sequence_of_records(path: Path, records: list[dict], features: KitchenFeatur
             g = rec["human"]["subgoal"]
             labels.append(-1 if g is None else _SUBGOAL_INDEX[g])
         except (KeyError, TypeError, ValueError):
-            raise BadInput(f"{path}: step {k}: field {field}: missing or not a value of log schema v1 "
-                           f"for this kitchen") from None
+            raise BadInput(
+                f"{path}: step {k}: field {field}: missing or not a value of log schema v1 "
+                f"for this kitchen"
+            ) from None
         cells.append(y * task.nx + x)
         stages.append(stage)
     if not actions:
         return None
-    return A.Sequence(features.index(np.array(cells), np.array(stages), np.array(arms, np.int64)),
-                      np.array(actions, np.int64), np.array(labels, np.int64))
+    return A.Sequence(
+        features.index(np.array(cells), np.array(stages), np.array(arms, np.int64)),
+        np.array(actions, np.int64),
+        np.array(labels, np.int64),
+    )
 
 
 def load_demonstrations(directory: Path, features: KitchenFeatures) -> list[Demonstration]:
@@ -157,22 +194,36 @@ def load_demonstrations(directory: Path, features: KitchenFeatures) -> list[Demo
     for path in find_logs(directory):
         log = read_trial(path)
         if not log.complete:
-            raise BadInput(f"{path}: damaged or incomplete trial log ({'; '.join(log.problems)}); "
-                           f"expected a complete log")
+            raise BadInput(
+                f"{path}: damaged or incomplete trial log ({'; '.join(log.problems)}); "
+                f"expected a complete log"
+            )
         if (log.summary or {}).get("n_robot_comm"):
-            raise BadInput(f"{path}: field robot.message: the robot communicated; the interim model "
-                           f"learns from no-communication trials only")
+            raise BadInput(
+                f"{path}: field robot.message: the robot communicated; the interim model "
+                f"learns from no-communication trials only"
+            )
         seq = sequence_of_records(path, log.records, features)
         if seq is None:
             continue
         participant = str(log.metadata.get("participant") or path.parent.name)
         order = log.metadata.get("position")
         demo = log.metadata.get("demonstration") or {}
-        who = ((int(demo["seed"]), int(demo["participant_index"]))
-               if isinstance(demo.get("seed"), int) and isinstance(demo.get("participant_index"), int)
-               else None)
-        demos.append(Demonstration(path, participant, int(order) if isinstance(order, int) else 0,
-                                   sha256_file(path), seq, who))
+        who = (
+            (int(demo["seed"]), int(demo["participant_index"]))
+            if isinstance(demo.get("seed"), int) and isinstance(demo.get("participant_index"), int)
+            else None
+        )
+        demos.append(
+            Demonstration(
+                path,
+                participant,
+                int(order) if isinstance(order, int) else 0,
+                sha256_file(path),
+                seq,
+                who,
+            )
+        )
     if not demos:
         raise BadInput(f"{directory}: field human.action: no steps of a human with meals to make")
     return demos
@@ -200,5 +251,3 @@ def split_heldout(demos: list[Demonstration], n_heldout: int) -> tuple[list, lis
         train += ds[:cut]
         test += ds[cut:]
     return train, test
-
-

@@ -16,13 +16,25 @@ import numpy as np
 
 from commplan_study import __version__, models
 from commplan_study.errors import BadInput
-from commplan_study.learning.demonstrations import (DEFAULT_DEMOS, Demonstration, demonstrators,
-                                                   load_demonstrations, record_demonstrations,
-                                                   sequence_of_records, split_heldout)
+from commplan_study.learning.demonstrations import (
+    DEFAULT_DEMOS,
+    Demonstration,
+    demonstrators,
+    load_demonstrations,
+    record_demonstrations,
+    sequence_of_records,
+    split_heldout,
+)
 from commplan_study.learning.model_file import DEFAULT_MODEL_PATH, load_model, save_model
 from planner import amm as A
-from planner.kitchen.human_model import (DEFAULT_FEATURE_MAP, N_ACTIONS, N_SUBGOALS, SIZES,
-                                         UNTRAINED_PRIORS, KitchenFeatures)
+from planner.kitchen.human_model import (
+    DEFAULT_FEATURE_MAP,
+    N_ACTIONS,
+    N_SUBGOALS,
+    SIZES,
+    UNTRAINED_PRIORS,
+    KitchenFeatures,
+)
 from planner.kitchen.model_file import learning_prior
 
 DEFAULT_PRIOR = A.DirichletPrior(alpha=0.5, stickiness=1.0)
@@ -39,8 +51,9 @@ def _data_sha256(seqs: list[A.Sequence]) -> str:
     return h.hexdigest()
 
 
-def fit(seqs: list[A.Sequence], features: KitchenFeatures, prior: A.DirichletPrior,
-        method: str = "auto") -> tuple[A.AMM, dict]:
+def fit(
+    seqs: list[A.Sequence], features: KitchenFeatures, prior: A.DirichletPrior, method: str = "auto"
+) -> tuple[A.AMM, dict]:
     """The interim model from sequences: conjugate posterior mean, or MAP-EM (module doc of
     planner.amm). Returns (model with the finished feature specified, facts about the fit)."""
     all_labelled = all(np.all(q.labels >= 0) for q in seqs)
@@ -55,8 +68,11 @@ def fit(seqs: list[A.Sequence], features: KitchenFeatures, prior: A.DirichletPri
         init = None if any_label else features.landmark_guided_model()
         res = A.fit_em(seqs, features.n_features, prior, init=init, **SIZES)
         amm = res.model
-        info.update(em_iterations=res.iterations, em_converged=res.converged,
-                    em_init="labelled steps" if any_label else "landmark-guided")
+        info.update(
+            em_iterations=res.iterations,
+            em_converged=res.converged,
+            em_init="labelled steps" if any_label else "landmark-guided",
+        )
     info["fit_time_s"] = time.perf_counter() - t0
     return features.specify_finished(amm), info
 
@@ -71,8 +87,13 @@ def _number(v):  # no labelled held-out step: no accuracy (null in JSON, not NaN
     return None if v is None or not math.isfinite(v) else float(v)
 
 
-def evaluate(amm: A.AMM, features: KitchenFeatures, prior: A.DirichletPrior,
-             train: list[A.Sequence], test: list[A.Sequence]) -> dict:
+def evaluate(
+    amm: A.AMM,
+    features: KitchenFeatures,
+    prior: A.DirichletPrior,
+    train: list[A.Sequence],
+    test: list[A.Sequence],
+) -> dict:
     """Held-out figures of the model beside baselines.
 
     log_likelihood_per_step: mean over held-out steps of log P(a_t | f_0..t, a_0..t-1), x_H
@@ -86,27 +107,36 @@ def evaluate(amm: A.AMM, features: KitchenFeatures, prior: A.DirichletPrior,
     the most frequent training subgoal, context ignored).
     """
     prior_model = features.specify_finished(
-        A.posterior_mean(A.Counts.zeros(features.n_features, N_SUBGOALS, N_ACTIONS), prior))
+        A.posterior_mean(A.Counts.zeros(features.n_features, N_SUBGOALS, N_ACTIONS), prior)
+    )
     ll, acc = {}, {}
-    for name, m in (("model", amm),
-                    ("model_landmark", features.with_untrained_prior(amm, prior, "landmark")),
-                    ("prior", prior_model)):
+    for name, m in (
+        ("model", amm),
+        ("model_landmark", features.with_untrained_prior(amm, prior, "landmark")),
+        ("prior", prior_model),
+    ):
         ll[name], acc[name] = _figures(m, test)
     ll["uniform"] = math.log(1.0 / N_ACTIONS)
     _, truth = A.next_subgoal_predictions(amm, test)
     acc["uniform"] = 1.0 / N_SUBGOALS if len(truth) else None
     a_train = np.concatenate([q.actions for q in train])
-    p_a = (np.bincount(a_train, minlength=N_ACTIONS) + prior.alpha)
+    p_a = np.bincount(a_train, minlength=N_ACTIONS) + prior.alpha
     p_a = p_a / p_a.sum()
     a_test = np.concatenate([q.actions for q in test])
     ll["marginal"] = float(np.log(p_a[a_test]).mean())
     x_train = np.concatenate([q.labels for q in train])
     x_train = x_train[x_train >= 0]
-    acc["marginal"] = (float(np.mean(truth == np.bincount(x_train, minlength=N_SUBGOALS).argmax()))
-                       if len(x_train) and len(truth) else float("nan"))
-    return {"log_likelihood_per_step": {k: _number(ll[k]) for k in FIGURE_COLUMNS},
-            "next_subgoal_accuracy": {k: _number(acc[k]) for k in FIGURE_COLUMNS},
-            "steps": int(sum(len(q) for q in test)), "predicted_subgoals": int(len(truth))}
+    acc["marginal"] = (
+        float(np.mean(truth == np.bincount(x_train, minlength=N_SUBGOALS).argmax()))
+        if len(x_train) and len(truth)
+        else float("nan")
+    )
+    return {
+        "log_likelihood_per_step": {k: _number(ll[k]) for k in FIGURE_COLUMNS},
+        "next_subgoal_accuracy": {k: _number(acc[k]) for k in FIGURE_COLUMNS},
+        "steps": int(sum(len(q) for q in test)),
+        "predicted_subgoals": int(len(truth)),
+    }
 
 
 FIGURE_COLUMNS = ("model", "model_landmark", "uniform", "prior", "marginal")
@@ -124,8 +154,11 @@ def score_model(path: Path | None, test: list[Demonstration]) -> dict:
     for kind in UNTRAINED_PRIORS:
         ll, acc = _figures(features.with_untrained_prior(amm, prior, kind), seqs)
         out[kind] = {"log_likelihood_per_step": _number(ll), "next_subgoal_accuracy": _number(acc)}
-    return {"model": "embedded" if path is None else str(path),
-            "feature_map": features.kind, "untrained_prior": out}
+    return {
+        "model": "embedded" if path is None else str(path),
+        "feature_map": features.kind,
+        "untrained_prior": out,
+    }
 
 
 def _resequence(demo: Demonstration, features: KitchenFeatures) -> A.Sequence:
@@ -135,9 +168,15 @@ def _resequence(demo: Demonstration, features: KitchenFeatures) -> A.Sequence:
     return sequence_of_records(demo.path, read_trial(demo.path).records, features)
 
 
-def learn(directory: Path, *, feature_map: str = DEFAULT_FEATURE_MAP,
-          prior: A.DirichletPrior = DEFAULT_PRIOR, method: str = "auto",
-          heldout: int = DEFAULT_HELDOUT, compare: list[Path | None] = ()) -> tuple[A.AMM, dict]:
+def learn(
+    directory: Path,
+    *,
+    feature_map: str = DEFAULT_FEATURE_MAP,
+    prior: A.DirichletPrior = DEFAULT_PRIOR,
+    method: str = "auto",
+    heldout: int = DEFAULT_HELDOUT,
+    compare: list[Path | None] = (),
+) -> tuple[A.AMM, dict]:
     """Learn the interim model from the logs under `directory`; returns (model, report).
     `compare`: model files (None: the embedded default) scored on the same held-out trials
     (report["compared"])."""
@@ -146,36 +185,59 @@ def learn(directory: Path, *, feature_map: str = DEFAULT_FEATURE_MAP,
     demos = load_demonstrations(directory, features)
     train, test = split_heldout(demos, heldout)
     if not train:
-        raise BadInput(f"leaves no training trials ({len(demos)} logs in {directory})",
-                       field="heldout", value=heldout)
+        raise BadInput(
+            f"leaves no training trials ({len(demos)} logs in {directory})",
+            field="heldout",
+            value=heldout,
+        )
     if method == "labelled":
         for d in train:
             missing = np.flatnonzero(d.sequence.labels < 0)
             if missing.size:
-                raise BadInput(f"{d.path}: step {int(missing[0])}: field human.subgoal: is null; the "
-                               f"labelled fit needs every step labelled (use --method em or auto)")
+                raise BadInput(
+                    f"{d.path}: step {int(missing[0])}: field human.subgoal: is null; the "
+                    f"labelled fit needs every step labelled (use --method em or auto)"
+                )
     t_load = time.perf_counter() - t0
     seqs = [d.sequence for d in train]
     amm, info = fit(seqs, features, prior, method)
     labels = np.concatenate([q.labels for q in seqs])
     report = {
-        "heldout": (evaluate(amm, features, prior, seqs, [d.sequence for d in test]) if test else None),
-        "training": {"sequences": len(train), "steps": int(labels.size),
-                     "labelled_fraction": float(np.mean(labels >= 0)), **info},
-        "settings": {"feature_map": feature_map, "prior_alpha": prior.alpha,
-                     "prior_stickiness": prior.stickiness, "method": method, "heldout": heldout,
-                     "n_features": features.n_features},
-        "data": {"directory": str(directory),
-                 "train": [{"path": str(d.path.relative_to(directory)), "sha256": d.sha256} for d in train],
-                 "test": [{"path": str(d.path.relative_to(directory)), "sha256": d.sha256} for d in test],
-                 "train_data_sha256": _data_sha256(seqs)},
+        "heldout": (
+            evaluate(amm, features, prior, seqs, [d.sequence for d in test]) if test else None
+        ),
+        "training": {
+            "sequences": len(train),
+            "steps": int(labels.size),
+            "labelled_fraction": float(np.mean(labels >= 0)),
+            **info,
+        },
+        "settings": {
+            "feature_map": feature_map,
+            "prior_alpha": prior.alpha,
+            "prior_stickiness": prior.stickiness,
+            "method": method,
+            "heldout": heldout,
+            "n_features": features.n_features,
+        },
+        "data": {
+            "directory": str(directory),
+            "train": [
+                {"path": str(d.path.relative_to(directory)), "sha256": d.sha256} for d in train
+            ],
+            "test": [
+                {"path": str(d.path.relative_to(directory)), "sha256": d.sha256} for d in test
+            ],
+            "train_data_sha256": _data_sha256(seqs),
+        },
         "demonstrators": demonstrators(demos),
         "timing_s": {"load": t_load, "fit": info["fit_time_s"], "total": time.perf_counter() - t0},
     }
     if compare:
         if not test:
-            raise BadInput("no held-out trials to score the compared models on", field="heldout",
-                           value=heldout)
+            raise BadInput(
+                "no held-out trials to score the compared models on", field="heldout", value=heldout
+            )
         report["compared"] = [score_model(path, test) for path in compare]
     return amm, report
 
@@ -200,5 +262,3 @@ def provenance(report: dict, demos: dict | None = None) -> dict:
     if demos is not None:
         prov["demonstrations"] = demos
     return prov
-
-

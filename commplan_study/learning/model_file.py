@@ -22,8 +22,13 @@ from commplan_study.errors import BadInput
 from commplan_study.files import sha256_file, write_atomic
 from planner import amm as A
 from planner.kitchen.human_model import CompleteHumanModel, HumanModelParams
-from planner.kitchen.model_file import (DEFAULT_MODEL_PATH, MODEL_FORMAT, ModelFileError,
-                                        load_human_model, read_model)
+from planner.kitchen.model_file import (
+    DEFAULT_MODEL_PATH,
+    MODEL_FORMAT,
+    ModelFileError,
+    load_human_model,
+    read_model,
+)
 
 
 def save_model(path: Path, amm: A.AMM, provenance: dict) -> None:
@@ -35,11 +40,19 @@ def save_model(path: Path, amm: A.AMM, provenance: dict) -> None:
         raise BadInput(f"directory {parent} does not exist", field="out", value=path)
     meta = {"format": MODEL_FORMAT, **provenance}
     buf = io.BytesIO()
-    np.savez(buf, b_x=amm.b_x, pi_H=amm.pi_H, T_X=amm.T_X, meta=np.array(json.dumps(meta, sort_keys=True)))
+    np.savez(
+        buf,
+        b_x=amm.b_x,
+        pi_H=amm.pi_H,
+        T_X=amm.T_X,
+        meta=np.array(json.dumps(meta, sort_keys=True)),
+    )
     try:
         write_atomic(path, buf.getvalue())
     except OSError as exc:
-        raise BadInput(f"cannot write the model ({exc.strerror})", field="out", value=path) from None
+        raise BadInput(
+            f"cannot write the model ({exc.strerror})", field="out", value=path
+        ) from None
 
 
 def load_model(path: Path) -> tuple[A.AMM, dict]:
@@ -50,8 +63,9 @@ def load_model(path: Path) -> tuple[A.AMM, dict]:
         raise BadInput(str(exc)) from None
 
 
-def load_default_model(task, comm_model, params: HumanModelParams | None = None,
-                       path: Path = DEFAULT_MODEL_PATH) -> CompleteHumanModel:
+def load_default_model(
+    task, comm_model, params: HumanModelParams | None = None, path: Path = DEFAULT_MODEL_PATH
+) -> CompleteHumanModel:
     """The complete human model of the interim model at `path` (default: the embedded one), with
     `params` (default HumanModelParams(): the paper's p_r, p_t, p_a)."""
     try:
@@ -61,15 +75,20 @@ def load_default_model(task, comm_model, params: HumanModelParams | None = None,
 
 
 @functools.lru_cache(maxsize=8)
-def default_human_model(params: HumanModelParams | None = None, path: str | None = None,
-                        task_params=None) -> CompleteHumanModel:
+def default_human_model(
+    params: HumanModelParams | None = None, path: str | None = None, task_params=None
+) -> CompleteHumanModel:
     """The robot's complete human model: the interim model at `path` (None: the embedded one) with
     compliance and response parameters `params` (None: HumanModelParams()), over the states of
     the task with `task_params` (None: the default task; the model's features are the task
     state's)."""
     task = models.default_task(task_params)
-    return load_default_model(task, models.default_comm(timestep_s=task.params.timestep_s), params,
-                              DEFAULT_MODEL_PATH if path is None else Path(path))
+    return load_default_model(
+        task,
+        models.default_comm(timestep_s=task.params.timestep_s),
+        params,
+        DEFAULT_MODEL_PATH if path is None else Path(path),
+    )
 
 
 def model_sha256(path: Path | None = None) -> str:
@@ -93,6 +112,8 @@ def check_not_demonstrators(path: Path | None, study_seed: int, participants, wh
     shared = sorted(set(int(k) for k in participants) & set(int(k) for k in demo["participants"]))
     if shared:
         name = "the embedded model" if path is None else str(path)
-        raise BadInput(f"{what}: field study.seed: participants {', '.join(f'P{k:02d}' for k in shared)} "
-                       f"of population seed {study_seed} are the demonstrators {name} learned from; "
-                       f"expected a study seed other than {study_seed}")
+        raise BadInput(
+            f"{what}: field study.seed: participants {', '.join(f'P{k:02d}' for k in shared)} "
+            f"of population seed {study_seed} are the demonstrators {name} learned from; "
+            f"expected a study seed other than {study_seed}"
+        )

@@ -65,8 +65,10 @@ def _model(out: Path, demos: dict):
     path = out / "model" / "interim_model.npz"
     path.parent.mkdir(parents=True, exist_ok=True)
     save_model(path, amm, provenance(report, demos=demos))
-    return [path], {"heldout": report["heldout"], "training": {
-        k: v for k, v in report["training"].items() if k != "fit_time_s"}}
+    return [path], {
+        "heldout": report["heldout"],
+        "training": {k: v for k, v in report["training"].items() if k != "fit_time_s"},
+    }
 
 
 def completed_logs(study: Path) -> list[Path]:
@@ -79,12 +81,17 @@ def study_protocol(protocol: Protocol) -> bytes:
     model's path relative to itself, and its manifest the model's sha256."""
     if protocol.settings.human_model.model is not None:
         return protocol.raw
-    text, n = re.subn(r"(?m)^\[human_model\][^\n]*\n",
-                      lambda m: f'{m.group(0)}model = "{LEARNED_MODEL}"   # learned by replicate\n',
-                      protocol.raw.decode("utf-8"), count=1)
+    text, n = re.subn(
+        r"(?m)^\[human_model\][^\n]*\n",
+        lambda m: f'{m.group(0)}model = "{LEARNED_MODEL}"   # learned by replicate\n',
+        protocol.raw.decode("utf-8"),
+        count=1,
+    )
     if n != 1:
-        raise BadInput(f"{protocol.path}: has no [human_model] section line to add the learned "
-                       "model to", field="human_model")
+        raise BadInput(
+            f"{protocol.path}: has no [human_model] section line to add the learned model to",
+            field="human_model",
+        )
     return text.encode("utf-8")
 
 
@@ -96,14 +103,18 @@ def _set_aside_if_superseded(study: Path, protocol: Protocol) -> None:
     meta = read_meta(study)
     if not meta:
         return
-    if (meta.get("model_sha256") == model_sha256(protocol.model_path())
-            and meta.get("protocol_sha256") == protocol.sha256):
+    if (
+        meta.get("model_sha256") == model_sha256(protocol.model_path())
+        and meta.get("protocol_sha256") == protocol.sha256
+    ):
         return
     n = 1 + sum(1 for _ in study.parent.glob(f"{study.name}.previous-*"))
     aside = study.with_name(f"{study.name}.previous-{n}")
     os.replace(study, aside)
-    print(f"replicate: the study's model or protocol changed; the previous study is kept as "
-          f"{aside}", file=sys.stderr)
+    print(
+        f"replicate: the study's model or protocol changed; the previous study is kept as {aside}",
+        file=sys.stderr,
+    )
 
 
 def _study(out: Path, raw: bytes, workers, dask, progress: bool):
@@ -114,10 +125,15 @@ def _study(out: Path, raw: bytes, workers, dask, progress: bool):
     _set_aside_if_superseded(out / "study", protocol)
     r = run_study(protocol, out / "study", workers=workers, dask=dask, progress=progress)
     if r["failed"] or r["completed"] != r["planned"]:
-        raise BadInput(f"{r['failed']} trial(s) failed, {r['completed']} of {r['planned']} "
-                       f"completed; run replicate again to retry them", field="out", value=out)
+        raise BadInput(
+            f"{r['failed']} trial(s) failed, {r['completed']} of {r['planned']} "
+            f"completed; run replicate again to retry them",
+            field="out",
+            value=out,
+        )
     return completed_logs(out / "study"), {
-        k: r[k] for k in ("planned", "completed", "ran_now", "skipped", "recovered", "workers")}
+        k: r[k] for k in ("planned", "completed", "ran_now", "skipped", "recovered", "workers")
+    }
 
 
 def _analysis(out: Path):
@@ -133,8 +149,13 @@ def _analysis(out: Path):
     doc["source"] = "study"  # the directory is the pipeline's: do not record this machine's path
     files["stats.json"] = (json.dumps(doc, indent=2, allow_nan=False) + "\n").encode()
     # Table 1's columns (robot communications too, which are not tested) for the results page
-    table1 = {c: {m: [float(res.summary.set_index("condition").at[c, k]) for k in ("mean", "se")]
-                  for m, res in result.table1.items()} for c in result.conditions}
+    table1 = {
+        c: {
+            m: [float(res.summary.set_index("condition").at[c, k]) for k in ("mean", "se")]
+            for m, res in result.table1.items()
+        }
+        for c in result.conditions
+    }
     files["table1.json"] = (json.dumps(table1, indent=2) + "\n").encode()
     folder = R.analysis_dir(out)
     write_all(folder, files)
@@ -150,7 +171,7 @@ def _replay(out: Path):
     if len(logs) == 1:
         target = target.with_suffix(".rrd")
     if target.is_dir():
-        shutil.rmtree(target)   # this stage is rerunning: its old outputs are replaced
+        shutil.rmtree(target)  # this stage is rerunning: its old outputs are replaced
     target.parent.mkdir(parents=True, exist_ok=True)
     paths = save_rrd(load_logs(logs), target)
     return paths, {"participant": REPLAY_PARTICIPANT, "trials": len(logs)}
@@ -168,50 +189,87 @@ def _refuse_unrelated(out: Path) -> None:
         raise BadInput("exists and is not a directory", field="out", value=out)
     if not out.is_dir() or (out / STAGES_DIR).is_dir():
         return
-    other = sorted(p.name for p in out.iterdir()
-                   if p.name not in PIPELINE_ENTRIES and not p.name.startswith("."))
+    other = sorted(
+        p.name
+        for p in out.iterdir()
+        if p.name not in PIPELINE_ENTRIES and not p.name.startswith(".")
+    )
     if other:
-        raise BadInput(f"exists and is not a replicate/demo output (no {STAGES_DIR}/; contains "
-                       f"{', '.join(other[:3])}{' ...' if len(other) > 3 else ''}); give a new "
-                       "or empty directory", field="out", value=out)
+        raise BadInput(
+            f"exists and is not a replicate/demo output (no {STAGES_DIR}/; contains "
+            f"{', '.join(other[:3])}{' ...' if len(other) > 3 else ''}); give a new "
+            "or empty directory",
+            field="out",
+            value=out,
+        )
 
 
-def replicate(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, *,
-              workers: int | None = None, dask: str | None = None,
-              demonstrations: dict | None = None, progress: bool = True,
-              command: str = "commplan-study replicate") -> dict:
+def replicate(
+    protocol: Protocol | str | os.PathLike,
+    out: str | os.PathLike,
+    *,
+    workers: int | None = None,
+    dask: str | None = None,
+    demonstrations: dict | None = None,
+    progress: bool = True,
+    command: str = "commplan-study replicate",
+) -> dict:
     """Run (or resume) every stage under `out`; returns the results document and where things
     are. `command`: what made it, as the results page says (`demo` runs this too)."""
     if not isinstance(protocol, Protocol):
         protocol = load_protocol(protocol)
     demos = dict(demonstrations or DEMONSTRATIONS)
     if demos["seed"] == protocol.study.seed:
-        raise BadInput("is the study's participant seed: the demonstrators would be its "
-                       "participants", field="demonstrator_seed", value=demos["seed"])
+        raise BadInput(
+            "is the study's participant seed: the demonstrators would be its participants",
+            field="demonstrator_seed",
+            value=demos["seed"],
+        )
     out = Path(out)
     _refuse_unrelated(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise BadInput(f"cannot create the directory ({exc.strerror})", field="out",
-                       value=out) from None
+        raise BadInput(
+            f"cannot create the directory ({exc.strerror})", field="out", value=out
+        ) from None
     p = Pipeline(out, STAGE_NAMES, progress=progress)
     d = p.stage("demonstrations", {"demonstrations": demos}, lambda: _demonstrations(out, demos))
     m = p.stage("model", {"upstream": d.outputs}, lambda: _model(out, demos))
     studied = study_protocol(protocol)
-    s = p.stage("study", {"protocol_sha256": hashlib.sha256(studied).hexdigest(),
-                          "model": m.outputs},
-                lambda: _study(out, studied, workers, dask, progress))
+    s = p.stage(
+        "study",
+        {"protocol_sha256": hashlib.sha256(studied).hexdigest(), "model": m.outputs},
+        lambda: _study(out, studied, workers, dask, progress),
+    )
     a = p.stage("analysis", {"upstream": s.outputs}, lambda: _analysis(out))
     rp = p.stage("replay", {"upstream": s.outputs}, lambda: _replay(out))
-    inputs = {"analysis": a.outputs, "model": m.outputs, "protocol_sha256": protocol.sha256,
-              "command": command}
-    p.stage("results", inputs, lambda: R.write_results(out, protocol, m.info, s.info,
-                                                       completed_logs(out / "study"), command))
+    inputs = {
+        "analysis": a.outputs,
+        "model": m.outputs,
+        "protocol_sha256": protocol.sha256,
+        "command": command,
+    }
+    p.stage(
+        "results",
+        inputs,
+        lambda: R.write_results(
+            out, protocol, m.info, s.info, completed_logs(out / "study"), command
+        ),
+    )
     doc = json.loads((out / R.RESULTS_JSON).read_text())
-    return {"out": str(out), "ran": p.ran, "skipped": p.skipped,
-            "stage_wall_s": {n: r.wall_s for n, r in p.records.items()},
-            "files": {"results": str(out / R.RESULTS_MD), "figure": str(out / R.FIGURE),
-                      "analysis": str(R.analysis_dir(out)), "replay": str(out / next(iter(rp.outputs))),
-                      "model": str(out / next(iter(m.outputs))), "study": str(out / "study")},
-            "results": doc}
+    return {
+        "out": str(out),
+        "ran": p.ran,
+        "skipped": p.skipped,
+        "stage_wall_s": {n: r.wall_s for n, r in p.records.items()},
+        "files": {
+            "results": str(out / R.RESULTS_MD),
+            "figure": str(out / R.FIGURE),
+            "analysis": str(R.analysis_dir(out)),
+            "replay": str(out / next(iter(rp.outputs))),
+            "model": str(out / next(iter(m.outputs))),
+            "study": str(out / "study"),
+        },
+        "results": doc,
+    }

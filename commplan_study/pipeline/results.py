@@ -24,28 +24,47 @@ RESULTS_MD = "results/results.md"
 FIGURE = "results/shared_reward.png"
 #: the page's figures beside the shared reward's (in results/ with it): the analysis's task-time
 #: figure, and the robot's messages per trial by kind beside the paper's (`messages_figure`)
-MORE_FIGURES = {"task_time_s.png": "Task time per participant and condition",
-                "messages.png": "Robot messages per trial by kind, beside the paper's"}
+MORE_FIGURES = {
+    "task_time_s.png": "Task time per participant and condition",
+    "messages.png": "Robot messages per trial by kind, beside the paper's",
+}
 ALPHA = 0.05
 MEASURES = ("shared_reward", "task_time_s")
-LABELS = {"shared_reward": "shared reward", "task_time_s": "task time (s)",
-          "n_robot_comm": "robot communications / trial"}
+LABELS = {
+    "shared_reward": "shared reward",
+    "task_time_s": "task time (s)",
+    "n_robot_comm": "robot communications / trial",
+}
 
 # Unhelkar, Li & Shah (HRI 2020), Table 1 (mean ± SE, N = 15) and Sec. 8's tests
 PAPER_TABLE1 = {
-    "Silent": {"shared_reward": (-292.2, 24.4), "task_time_s": (95.4, 4.0), "n_robot_comm": (0.0, 0.0)},
-    "Hand-crafted": {"shared_reward": (-312.2, 19.5), "task_time_s": (98.7, 3.8),
-                     "n_robot_comm": (4.4, 0.1)},
-    "CommPlan": {"shared_reward": (-236.4, 11.2), "task_time_s": (88.4, 2.8),
-                 "n_robot_comm": (5.4, 0.3)},
+    "Silent": {
+        "shared_reward": (-292.2, 24.4),
+        "task_time_s": (95.4, 4.0),
+        "n_robot_comm": (0.0, 0.0),
+    },
+    "Hand-crafted": {
+        "shared_reward": (-312.2, 19.5),
+        "task_time_s": (98.7, 3.8),
+        "n_robot_comm": (4.4, 0.1),
+    },
+    "CommPlan": {
+        "shared_reward": (-236.4, 11.2),
+        "task_time_s": (88.4, 2.8),
+        "n_robot_comm": (5.4, 0.3),
+    },
 }
-PAPER_TESTS = {"shared_reward": "Friedman chi-squared = 9.09, p = 0.01; Wilcoxon CommPlan vs "
-                                "Silent p < 0.05, CommPlan vs Hand-crafted p < 0.01",
-               "task_time_s": "Friedman p = 0.11"}
+PAPER_TESTS = {
+    "shared_reward": "Friedman chi-squared = 9.09, p = 0.01; Wilcoxon CommPlan vs "
+    "Silent p < 0.05, CommPlan vs Hand-crafted p < 0.01",
+    "task_time_s": "Friedman p = 0.11",
+}
 HYPOTHESES = {"H1": ("CommPlan", "Silent"), "H2": ("CommPlan", "Hand-crafted")}
 
-BEGIN, END = "<!-- results: begin (written by `commplan-study replicate --update-readme`) -->", \
-    "<!-- results: end -->"
+BEGIN, END = (
+    "<!-- results: begin (written by `commplan-study replicate --update-readme`) -->",
+    "<!-- results: end -->",
+)
 
 
 def message_counts(study: Path, logs: list[Path]) -> dict:
@@ -83,8 +102,10 @@ def reward_parts(logs: list[Path]) -> dict:
         c[1] += sum(r["reward"]["task"] for r in log.records)
         c[2] += sum(r["reward"]["comm"] for r in log.records)
         c[3] += len(log.records)
-    return {c: {"trials": n, "task": t / n, "comm": m / n, "steps": k / n}
-            for c, (n, t, m, k) in sums.items()}
+    return {
+        c: {"trials": n, "task": t / n, "comm": m / n, "steps": k / n}
+        for c, (n, t, m, k) in sums.items()
+    }
 
 
 def headroom(protocol: Protocol, logs: list[Path]) -> dict:
@@ -108,19 +129,29 @@ def headroom(protocol: Protocol, logs: list[Path]) -> dict:
         if meta.get("training"):
             continue
         k = int(str(meta["participant"]).lstrip("P"))
-        pace = her_own_pace(task, cm, population.participant(protocol.study.seed, k),
-                            int(meta["seed"]), protocol.study.max_steps)
+        pace = her_own_pace(
+            task,
+            cm,
+            population.participant(protocol.study.seed, k),
+            int(meta["seed"]),
+            protocol.study.max_steps,
+        )
         paces.append(pace)
         rows.setdefault(meta["condition"], []).append(
-            (len(log.records), pace, conflict_counts(log.records)))
-    out = {"n_trials": len(paces), "pace_steps": float(sum(paces) / len(paces)) if paces else None,
-           "conditions": {}}
+            (len(log.records), pace, conflict_counts(log.records))
+        )
+    out = {
+        "n_trials": len(paces),
+        "pace_steps": float(sum(paces) / len(paces)) if paces else None,
+        "conditions": {},
+    }
     for c, r in rows.items():
         out["conditions"][c] = {
             "steps": sum(x[0] for x in r) / len(r),
             "pace_steps": sum(x[1] for x in r) / len(r),
             "above_pace": mean_ci([x[0] - x[1] for x in r]) if len(r) > 1 else None,
-            **{name: sum(x[2][name] for x in r) / len(r) for name in r[0][2]}}
+            **{name: sum(x[2][name] for x in r) / len(r) for name in r[0][2]},
+        }
     return out
 
 
@@ -160,13 +191,17 @@ def hypothesis(measure: dict, better: str, than: str) -> dict:
         why = f"{direction}, significantly (Wilcoxon p (Holm) = {_p(p_holm)})"
     else:
         verdict = "not supported"
-        why = f"{direction}; Friedman p = {_p(f_p)}, but Wilcoxon p (Holm) = {_p(p_holm)} >= {ALPHA}"
+        why = (
+            f"{direction}; Friedman p = {_p(f_p)}, but Wilcoxon p (Holm) = {_p(p_holm)} >= {ALPHA}"
+        )
     floor = smallest_holm_p(measure)
     if floor >= ALPHA:
         n = max(r["n"] for r in measure["pairwise"])
-        why += (f"; at N = {n} no Holm-adjusted test can reach {ALPHA} (the smallest exact "
-                f"Wilcoxon p is 2/2^{n} = {2.0 ** (1 - n):.3f}, x {len(measure['pairwise'])} "
-                f"pairs = {floor:.3f})")
+        why += (
+            f"; at N = {n} no Holm-adjusted test can reach {ALPHA} (the smallest exact "
+            f"Wilcoxon p is 2/2^{n} = {2.0 ** (1 - n):.3f}, x {len(measure['pairwise'])} "
+            f"pairs = {floor:.3f})"
+        )
     return {"better": better, "than": than, "difference": diff, "verdict": verdict, "why": why}
 
 
@@ -175,11 +210,19 @@ def _study_used_learned_model(out: Path) -> bool:
     from commplan_study.files import sha256_file
 
     learned = out / "model" / "interim_model.npz"
-    return learned.is_file() and read_meta(out / "study").get("model_sha256") == sha256_file(learned)
+    return learned.is_file() and read_meta(out / "study").get("model_sha256") == sha256_file(
+        learned
+    )
 
 
-def results_document(out: Path, protocol: Protocol, model_info: dict, study_info: dict,
-                     logs: list[Path], command: str = "commplan-study replicate") -> dict:
+def results_document(
+    out: Path,
+    protocol: Protocol,
+    model_info: dict,
+    study_info: dict,
+    logs: list[Path],
+    command: str = "commplan-study replicate",
+) -> dict:
     stats = json.loads((analysis_dir(out) / "stats.json").read_text())
     comm = message_counts(out / "study", logs)
     s = protocol.study
@@ -188,11 +231,17 @@ def results_document(out: Path, protocol: Protocol, model_info: dict, study_info
         # the sha256 every log and the manifest carry: the study's own copy of the protocol
         # (resolved, with the learned model's path), not the built-in file it was made from
         "command": command,
-        "protocol": {"name": s.name, "sha256": read_meta(out / "study")["protocol_sha256"],
-                     "source_sha256": protocol.sha256, "participants": s.participants,
-                     "repetitions": s.repetitions, "training": s.training, "seed": s.seed,
-                     "counterbalancing": s.counterbalancing,
-                     "planner": protocol.planner_settings()},
+        "protocol": {
+            "name": s.name,
+            "sha256": read_meta(out / "study")["protocol_sha256"],
+            "source_sha256": protocol.sha256,
+            "participants": s.participants,
+            "repetitions": s.repetitions,
+            "training": s.training,
+            "seed": s.seed,
+            "counterbalancing": s.counterbalancing,
+            "planner": protocol.planner_settings(),
+        },
         "n_participants": stats["n_participants"],
         "excluded": stats["excluded"],
         "measures": {m: stats["measures"][m] for m in MEASURES},
@@ -200,12 +249,16 @@ def results_document(out: Path, protocol: Protocol, model_info: dict, study_info
         "messages": comm,
         "reward_parts": reward_parts(logs),
         "headroom": headroom(protocol, logs),
-        "calibration": (None if protocol.settings.calibration is None
-                        or protocol.settings.calibration.result is None
-                        else protocol.settings.calibration.result.model_dump()),
-        "hypotheses": {h: hypothesis(stats["measures"]["shared_reward"], a, b)
-                       for h, (a, b) in HYPOTHESES.items()
-                       if {a, b} <= set(stats["conditions"])},
+        "calibration": (
+            None
+            if protocol.settings.calibration is None or protocol.settings.calibration.result is None
+            else protocol.settings.calibration.result.model_dump()
+        ),
+        "hypotheses": {
+            h: hypothesis(stats["measures"]["shared_reward"], a, b)
+            for h, (a, b) in HYPOTHESES.items()
+            if {a, b} <= set(stats["conditions"])
+        },
         "model": {**model_info, "used_by_study": _study_used_learned_model(out)},
         "study": {k: study_info[k] for k in ("planned", "completed")},
         "paper": {"table1": PAPER_TABLE1, "tests": PAPER_TESTS},
@@ -213,14 +266,27 @@ def results_document(out: Path, protocol: Protocol, model_info: dict, study_info
     }
 
 
-def write_results(out: Path, protocol: Protocol, model_info: dict, study_info: dict,
-                  logs: list[Path], command: str = "commplan-study replicate"):
+def write_results(
+    out: Path,
+    protocol: Protocol,
+    model_info: dict,
+    study_info: dict,
+    logs: list[Path],
+    command: str = "commplan-study replicate",
+):
     doc = results_document(out, protocol, model_info, study_info, logs, command)
     text = render(doc, Path(FIGURE).name)
-    write_all(out / "results", {"results.json": (json.dumps(doc, indent=2) + "\n").encode(),
-                                "results.md": text.encode(), **figures(out, doc)})
+    write_all(
+        out / "results",
+        {
+            "results.json": (json.dumps(doc, indent=2) + "\n").encode(),
+            "results.md": text.encode(),
+            **figures(out, doc),
+        },
+    )
     return [out / RESULTS_JSON, out / RESULTS_MD, *(out / "results" / n for n in doc["figures"])], {
-        h: v["verdict"] for h, v in doc["hypotheses"].items()}
+        h: v["verdict"] for h, v in doc["hypotheses"].items()
+    }
 
 
 # --- the page -----------------------------------------------------------------------------------
@@ -267,18 +333,25 @@ def render(doc: dict, figure_href: str) -> str:
         for m in ("shared_reward", "task_time_s", "n_robot_comm"):
             cells += [_ms(ours[m]), _ms(paper[m]) if m in paper else "n/a"]
         lines.append(f"| {c} | " + " | ".join(cells) + " |")
-    lines += ["", f"Table 1: mean ± SE over per-participant means, N = {doc['n_participants']} "
-                  f"(paper: N = 15 people).", ""]
+    lines += [
+        "",
+        f"Table 1: mean ± SE over per-participant means, N = {doc['n_participants']} "
+        f"(paper: N = 15 people).",
+        "",
+    ]
     cal = doc.get("calibration")
     if cal:
-        lines += [f"Calibrated on the paper's Silent row only (`commplan-study calibrate`: the "
-                  f"conflict parameter's mean {cal['fitted']:.4f}, on {cal['participants']} pilot "
-                  f"people of seed {cal['pilot_seed']}; pilot Silent {cal['silent_task_time_s']:.1f}"
-                  f" s, reward {cal['silent_shared_reward']:.1f}). Hand-crafted's and CommPlan's "
-                  f"rows are predictions; 95 % t intervals over participants beside the paper's "
-                  f"means:", "",
-                  "| condition | shared reward (95 % CI) | paper | task time, s (95 % CI) | paper |",
-                  "|---|---|---|---|---|"]
+        lines += [
+            f"Calibrated on the paper's Silent row only (`commplan-study calibrate`: the "
+            f"conflict parameter's mean {cal['fitted']:.4f}, on {cal['participants']} pilot "
+            f"people of seed {cal['pilot_seed']}; pilot Silent {cal['silent_task_time_s']:.1f}"
+            f" s, reward {cal['silent_shared_reward']:.1f}). Hand-crafted's and CommPlan's "
+            f"rows are predictions; 95 % t intervals over participants beside the paper's "
+            f"means:",
+            "",
+            "| condition | shared reward (95 % CI) | paper | task time, s (95 % CI) | paper |",
+            "|---|---|---|---|---|",
+        ]
         from scipy import stats as _st
 
         t = float(_st.t.ppf(0.975, max(doc["n_participants"] - 1, 1)))
@@ -287,73 +360,96 @@ def render(doc: dict, figure_href: str) -> str:
             cells = []
             for m in ("shared_reward", "task_time_s"):
                 mu, se = ours[m]
-                cells += [f"{mu:.1f} [{mu - t * se:.1f}, {mu + t * se:.1f}]",
-                          f"{paper[m][0]:.1f}" if m in paper else "n/a"]
+                cells += [
+                    f"{mu:.1f} [{mu - t * se:.1f}, {mu + t * se:.1f}]",
+                    f"{paper[m][0]:.1f}" if m in paper else "n/a",
+                ]
             role = "calibrated" if c == "Silent" else "predicted"
             lines.append(f"| {c} ({role}) | " + " | ".join(cells) + " |")
         lines.append("")
     hr = doc.get("headroom")
     if hr and hr.get("pace_steps") is not None:
-        lines += [f"Headroom: her own pace (the robot parked at home, each trial's person and "
-                  f"seed) {hr['pace_steps']:.1f} steps; each condition's steps above it (mean "
-                  f"[95 % t CI] over trials) and conflicts per trial:", "",
-                  *headroom_rows(hr["conditions"])]
+        lines += [
+            f"Headroom: her own pace (the robot parked at home, each trial's person and "
+            f"seed) {hr['pace_steps']:.1f} steps; each condition's steps above it (mean "
+            f"[95 % t CI] over trials) and conflicts per trial:",
+            "",
+            *headroom_rows(hr["conditions"]),
+        ]
         lines.append("")
     for m in MEASURES:
         res = doc["measures"][m]
         f = res["friedman"]
         chi2 = "n/a" if f["chi2"] is None else f"{f['chi2']:.2f}"
-        lines.append(f"**{LABELS[m]}**: Friedman chi-squared({f['df']}) = {chi2}, "
-                     f"p = {_p(f['p'])}, Kendall's W = "
-                     f"{'n/a' if f['kendall_w'] is None else format(f['kendall_w'], '.3f')} "
-                     f"(paper: {doc['paper']['tests'][m]}).")
+        lines.append(
+            f"**{LABELS[m]}**: Friedman chi-squared({f['df']}) = {chi2}, "
+            f"p = {_p(f['p'])}, Kendall's W = "
+            f"{'n/a' if f['kendall_w'] is None else format(f['kendall_w'], '.3f')} "
+            f"(paper: {doc['paper']['tests'][m]})."
+        )
         lines.append("")
         lines.append("| pair | V | p | p (Holm) | method |")
         lines.append("|---|---|---|---|---|")
         for r in res["pairwise"]:
-            lines.append(f"| {r['a']} vs {r['b']} | {r['V']:g} | {_p(r['p'])} | "
-                         f"{_p(r['p_holm'])} | {r['method']} |")
+            lines.append(
+                f"| {r['a']} vs {r['b']} | {r['V']:g} | {_p(r['p'])} | "
+                f"{_p(r['p_holm'])} | {r['method']} |"
+            )
         lines.append("")
     lines.append("Robot communications per trial (paper: Hand-crafted 4.4, CommPlan 5.4):")
     lines.append("")
     for c, counts in doc["messages"].items():
         total = sum(counts[k] for k in MESSAGE_KINDS)
         kinds = ", ".join(f"{k} {counts[k]}" for k in MESSAGE_KINDS)
-        lines.append(f"- {c}: {doc['table1'][c]['n_robot_comm'][0]:.1f} per trial "
-                     f"({total} messages in {counts['trials']} trials: {kinds})")
+        lines.append(
+            f"- {c}: {doc['table1'][c]['n_robot_comm'][0]:.1f} per trial "
+            f"({total} messages in {counts['trials']} trials: {kinds})"
+        )
     lines.append("")
     parts = doc.get("reward_parts")
     if parts:
-        lines.append("Where the shared reward goes, per trial (task: -1 a step and collisions; "
-                     "communication: Eq. 1's costs, commitment bonus and penalty):")
+        lines.append(
+            "Where the shared reward goes, per trial (task: -1 a step and collisions; "
+            "communication: Eq. 1's costs, commitment bonus and penalty):"
+        )
         lines.append("")
         for c, v in parts.items():
-            lines.append(f"- {c}: task {v['task']:.1f} ({v['steps']:.1f} steps), communication "
-                         f"{v['comm']:.1f}")
+            lines.append(
+                f"- {c}: task {v['task']:.1f} ({v['steps']:.1f} steps), communication "
+                f"{v['comm']:.1f}"
+            )
         base = parts.get("Silent")
         for c in ("CommPlan", "Hand-crafted"):
             if base and c in parts:
                 v = parts[c]
-                lines.append(f"- {c} - Silent: task {v['task'] - base['task']:+.1f} "
-                             f"({v['steps'] - base['steps']:+.1f} steps), communication "
-                             f"{v['comm'] - base['comm']:+.1f}")
+                lines.append(
+                    f"- {c} - Silent: task {v['task'] - base['task']:+.1f} "
+                    f"({v['steps'] - base['steps']:+.1f} steps), communication "
+                    f"{v['comm'] - base['comm']:+.1f}"
+                )
         lines.append("")
     for h, v in doc["hypotheses"].items():
-        lines.append(f"- **{h}** ({v['better']}'s shared reward higher than {v['than']}'s): "
-                     f"**{v['verdict']}** by these numbers; difference of means "
-                     f"{v['difference']:+.1f}; {v['why']}.")
+        lines.append(
+            f"- **{h}** ({v['better']}'s shared reward higher than {v['than']}'s): "
+            f"**{v['verdict']}** by these numbers; difference of means "
+            f"{v['difference']:+.1f}; {v['why']}."
+        )
     ho = (doc.get("model") or {}).get("heldout")
     if ho:
         ll, acc = ho["log_likelihood_per_step"], ho["next_subgoal_accuracy"]
-        lines += ["", f"Interim model learned from {doc['model']['training']['sequences']} "
-                      f"demonstrations of separate simulated people; held out: action "
-                      f"log-likelihood per step {ll['model']:.3f} (uniform {ll['uniform']:.3f}), "
-                      f"next-subgoal accuracy "
-                      f"{'n/a' if acc['model'] is None else format(acc['model'], '.3f')}. "
-                      + ("The study's robot planned with this model (its sha256 is in the "
-                         "study's manifest)." if doc["model"].get("used_by_study") else
-                         "The study's robot planned with the model its protocol names, not this "
-                         "one.")]
+        lines += [
+            "",
+            f"Interim model learned from {doc['model']['training']['sequences']} "
+            f"demonstrations of separate simulated people; held out: action "
+            f"log-likelihood per step {ll['model']:.3f} (uniform {ll['uniform']:.3f}), "
+            f"next-subgoal accuracy "
+            f"{'n/a' if acc['model'] is None else format(acc['model'], '.3f')}. "
+            + (
+                "The study's robot planned with this model (its sha256 is in the study's manifest)."
+                if doc["model"].get("used_by_study")
+                else "The study's robot planned with the model its protocol names, not this one."
+            ),
+        ]
     lines += ["", f"![Shared reward per participant and condition]({figure_href})"]
     # a page written before the task-time and messages figures links the one it has
     for name in doc.get("figures", [])[1:]:
@@ -374,25 +470,49 @@ def messages_figure(doc: dict):
     x = list(range(len(conditions)))
     bottom = [0.0] * len(conditions)
     for kind, colour in zip(MESSAGE_KINDS, ("tab:blue", "tab:orange", "tab:green")):
-        per_trial = [doc["messages"][c][kind] / doc["messages"][c]["trials"]
-                     if c in doc["messages"] and doc["messages"][c]["trials"] else 0.0
-                     for c in conditions]
+        per_trial = [
+            doc["messages"][c][kind] / doc["messages"][c]["trials"]
+            if c in doc["messages"] and doc["messages"][c]["trials"]
+            else 0.0
+            for c in conditions
+        ]
         ax.bar(x, per_trial, 0.5, bottom=bottom, color=colour, alpha=0.8, label=kind)
         bottom = [b + v for b, v in zip(bottom, per_trial)]
     ours = [doc["table1"][c]["n_robot_comm"] for c in conditions]
-    ax.errorbar([i + 0.33 for i in x], [m for m, _ in ours], yerr=[e for _, e in ours], fmt="D",
-                color="black", markersize=5, capsize=3, label="mean ± SE (Table 1)")
+    ax.errorbar(
+        [i + 0.33 for i in x],
+        [m for m, _ in ours],
+        yerr=[e for _, e in ours],
+        fmt="D",
+        color="black",
+        markersize=5,
+        capsize=3,
+        label="mean ± SE (Table 1)",
+    )
     paper = [doc["paper"]["table1"].get(c, {}).get("n_robot_comm") for c in conditions]
     px = [i + 0.45 for i, v in zip(x, paper) if v is not None]
-    ax.errorbar(px, [v[0] for v in paper if v is not None], yerr=[v[1] for v in paper if v is not None],
-                fmt="s", color="0.55", markersize=5, capsize=3, label="paper (mean ± SE)")
+    ax.errorbar(
+        px,
+        [v[0] for v in paper if v is not None],
+        yerr=[v[1] for v in paper if v is not None],
+        fmt="s",
+        color="0.55",
+        markersize=5,
+        capsize=3,
+        label="paper (mean ± SE)",
+    )
     ax.set_xticks(x, conditions)
     ax.set_xlim(-0.6, len(conditions) - 0.2)
     ax.set_ylabel("robot messages per trial")
     ax.set_title(f"Robot messages per trial, N = {doc['n_participants']}", fontsize=9)
     ax.grid(axis="y", alpha=0.3)
-    fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", fontsize=7,
-               frameon=False, ncols=3)
+    fig.legend(
+        *ax.get_legend_handles_labels(),
+        loc="outside lower center",
+        fontsize=7,
+        frameon=False,
+        ncols=3,
+    )
     return fig
 
 
@@ -403,9 +523,11 @@ def figures(out: Path, doc: dict) -> dict[str, bytes]:
 
     buf = io.BytesIO()
     messages_figure(doc).savefig(buf, format="png", dpi=150, metadata={"Software": None})
-    return {Path(FIGURE).name: (analysis_dir(out) / "shared_reward.png").read_bytes(),
-            "task_time_s.png": (analysis_dir(out) / "task_time_s.png").read_bytes(),
-            "messages.png": buf.getvalue()}
+    return {
+        Path(FIGURE).name: (analysis_dir(out) / "shared_reward.png").read_bytes(),
+        "task_time_s.png": (analysis_dir(out) / "task_time_s.png").read_bytes(),
+        "messages.png": buf.getvalue(),
+    }
 
 
 def page(out: Path):
@@ -413,11 +535,17 @@ def page(out: Path):
     docs/: results.json, results.md and the figure)."""
     src = json.loads((out / RESULTS_JSON).read_text())
     figure = Path(FIGURE).name
-    return (lambda href: render(src, href), figure,
-            {"results.json": (json.dumps(src, indent=2) + "\n").encode(),
-             "results.md": render(src, figure).encode(),
-             **{name: (out / "results" / name).read_bytes()
-                for name in src.get("figures", [figure])}})
+    return (
+        lambda href: render(src, href),
+        figure,
+        {
+            "results.json": (json.dumps(src, indent=2) + "\n").encode(),
+            "results.md": render(src, figure).encode(),
+            **{
+                name: (out / "results" / name).read_bytes() for name in src.get("figures", [figure])
+            },
+        },
+    )
 
 
 def publish(out: Path, readme: Path) -> list[Path]:

@@ -39,9 +39,20 @@ class StageRecord:
     wall_s: float = 0.0
 
     def to_json(self) -> str:
-        return json.dumps({"stage": self.name, "inputs_sha256": self.inputs_sha256,
-                           "outputs": self.outputs, "info": self.info, "wall_s": self.wall_s},
-                          indent=2, sort_keys=True) + "\n"
+        return (
+            json.dumps(
+                {
+                    "stage": self.name,
+                    "inputs_sha256": self.inputs_sha256,
+                    "outputs": self.outputs,
+                    "info": self.info,
+                    "wall_s": self.wall_s,
+                },
+                indent=2,
+                sort_keys=True,
+            )
+            + "\n"
+        )
 
 
 class Pipeline:
@@ -81,16 +92,19 @@ class Pipeline:
         elapsed = time.perf_counter() - self.t0
         done = self._done(name, sha)
         if done is not None:
-            self.say(f"[{i}/{len(self.names)}] {name}: done already (inputs {sha[:12]}), "
-                     f"skipped  [{elapsed:.0f} s elapsed]")
+            self.say(
+                f"[{i}/{len(self.names)}] {name}: done already (inputs {sha[:12]}), "
+                f"skipped  [{elapsed:.0f} s elapsed]"
+            )
             self.skipped.append(name)
             self.records[name] = done
             return done
         self.say(f"[{i}/{len(self.names)}] {name} ...  [{elapsed:.0f} s elapsed]")
         t = time.perf_counter()
         paths, info = run()
-        record = StageRecord(name, sha, output_hashes(self.out, paths), info,
-                             time.perf_counter() - t)
+        record = StageRecord(
+            name, sha, output_hashes(self.out, paths), info, time.perf_counter() - t
+        )
         path = self._record_path(name)
         path.parent.mkdir(parents=True, exist_ok=True)
         write_text(path, record.to_json())

@@ -47,12 +47,19 @@ def report(study: str | Path, analysis) -> str:
     path = study / PROTOCOL_COPY
     protocol = load_protocol(path) if path.is_file() else None
     section = protocol.settings.questionnaire if protocol else QuestionnaireSection()
-    demo = pd.DataFrame([{"participant": r["participant"], **r["answers"]}
-                         for r in read_answers(study / MANIFEST) if r["form"] == "demographics"])
+    demo = pd.DataFrame(
+        [
+            {"participant": r["participant"], **r["answers"]}
+            for r in read_answers(study / MANIFEST)
+            if r["form"] == "demographics"
+        ]
+    )
     out = ["# Reporting appendix", "", f"Study `{study.name}`.", "", "## Participants", ""]
     planned = protocol.settings.study.participants if protocol else "unknown"
-    out.append(f"- N: planned {planned}, enrolled {trials['participant'].nunique()}, "
-               f"analysed {analysis.n_participants}.")
+    out.append(
+        f"- N: planned {planned}, enrolled {trials['participant'].nunique()}, "
+        f"analysed {analysis.n_participants}."
+    )
     if len(demo):
         choices = {f.id: f.choices for f in section.demographics if f.kind == "choice"}
         parts = [f"{len(demo)} participants answered the demographic form"]
@@ -62,8 +69,10 @@ def report(study: str | Path, analysis) -> str:
         if AGE in choices:
             age = ordered_median(demo, AGE, choices[AGE])
             if age["n"]:
-                parts.append(f"median age group {age['median']} (range {age['low']} to "
-                             f"{age['high']}, n = {age['n']})")
+                parts.append(
+                    f"median age group {age['median']} (range {age['low']} to "
+                    f"{age['high']}, n = {age['n']})"
+                )
         if ROBOTS in choices:
             counts = choice_counts(demo, ROBOTS, choices[ROBOTS])
             prior = sum(n for c, n in counts.items() if c not in (NO_EXPERIENCE, "no answer"))
@@ -75,17 +84,31 @@ def report(study: str | Path, analysis) -> str:
     else:
         out.append("- no demographic form stored (simulated participants, or none answered)")
     rep = protocol.settings.reporting if protocol else None
-    out += ["", "## Recruitment and compensation", "",
-            f"- recruitment: {rep.recruitment if rep and rep.recruitment else '(not stated: protocol [reporting] recruitment)'}",
-            f"- compensation: {rep.compensation if rep and rep.compensation else '(not stated: protocol [reporting] compensation)'}",
-            "", "## Exclusions", "", *exclusions(analysis),
-            "", "## Trials rerun or not completed", "", *history(study, trials),
-            "", "## Session durations", ""]
+    out += [
+        "",
+        "## Recruitment and compensation",
+        "",
+        f"- recruitment: {rep.recruitment if rep and rep.recruitment else '(not stated: protocol [reporting] recruitment)'}",
+        f"- compensation: {rep.compensation if rep and rep.compensation else '(not stated: protocol [reporting] compensation)'}",
+        "",
+        "## Exclusions",
+        "",
+        *exclusions(analysis),
+        "",
+        "## Trials rerun or not completed",
+        "",
+        *history(study, trials),
+        "",
+        "## Session durations",
+        "",
+    ]
     minutes = _durations_min(trials)
     if minutes:
         m = np.asarray(minutes)
-        out.append(f"- first trial's start to last trial's end, {len(m)} participants: median "
-                   f"{np.median(m):.1f} min (range {m.min():.1f} to {m.max():.1f})")
+        out.append(
+            f"- first trial's start to last trial's end, {len(m)} participants: median "
+            f"{np.median(m):.1f} min (range {m.min():.1f} to {m.max():.1f})"
+        )
         if "trial_s" in trials and trials["trial_s"].notna().any():
             per = trials.groupby("participant")["trial_s"].sum() / 60
             out.append(f"- in-trial time: median {per.median():.1f} min a participant")

@@ -33,8 +33,9 @@ def load_prereg(prereg: str | Path) -> dict:
     text = read_input(prereg, "a preregistration written by `commplan-study prereg`")
     block = read_block(text.decode("utf-8", "replace"), str(prereg))
     if not {"participants", "protocol_sha256", "protocol_toml"} <= set(block):
-        raise BadInput(f"{prereg}: the '{BLOCK}' block lacks participants, protocol_sha256 or "
-                       "protocol_toml")
+        raise BadInput(
+            f"{prereg}: the '{BLOCK}' block lacks participants, protocol_sha256 or protocol_toml"
+        )
     return block
 
 
@@ -46,12 +47,17 @@ def history(study: Path, trials=None) -> list[str]:
     lines = []
     if "attempts" in trials:
         for r in trials[trials["attempts"] > 1].to_dict("records"):
-            lines.append(f"- rerun: trial {_trial(r)} started {int(r['attempts'])} times, "
-                         f"now {r['status']}" + _error(r))
+            lines.append(
+                f"- rerun: trial {_trial(r)} started {int(r['attempts'])} times, "
+                f"now {r['status']}" + _error(r)
+            )
     for r in trials[trials["status"] != "completed"].to_dict("records"):
         lines.append(f"- not completed: trial {_trial(r)} is {r['status']}" + _error(r))
-    partial = sorted(p.relative_to(study).as_posix()
-                     for p in (study / "logs").glob("*/.partial/*") if p.is_file())
+    partial = sorted(
+        p.relative_to(study).as_posix()
+        for p in (study / "logs").glob("*/.partial/*")
+        if p.is_file()
+    )
     lines += [f"- log of an attempt that did not finish, kept: `{p}`" for p in partial]
     return lines or ["- none"]
 
@@ -83,8 +89,10 @@ def report(study: str | Path, analysis, prereg: str | Path | None = None) -> str
         prereg = Path(prereg)
         block = load_prereg(prereg)
         planned = block["participants"]
-    out.append(f"- planned N: {planned if planned is not None else 'no preregistration given'}"
-               f"; enrolled: {enrolled}; analysed: {analysis.n_participants}.")
+    out.append(
+        f"- planned N: {planned if planned is not None else 'no preregistration given'}"
+        f"; enrolled: {enrolled}; analysed: {analysis.n_participants}."
+    )
     out.append("")
 
     out += ["## Exclusions", ""] + exclusions(analysis) + [""]
@@ -93,21 +101,26 @@ def report(study: str | Path, analysis, prereg: str | Path | None = None) -> str
 
     out += ["## Settings", ""]
     if block is None:
-        out.append("- no preregistration given (`analyze STUDY --prereg FILE`): settings not "
-                   "compared")
+        out.append(
+            "- no preregistration given (`analyze STUDY --prereg FILE`): settings not compared"
+        )
     else:
         ran = load_protocol(study / PROTOCOL_COPY)
         if ran.sha256 == block["protocol_sha256"]:
-            out.append(f"- the study ran the preregistered protocol (sha256 "
-                       f"`{ran.sha256[:12]}`)")
+            out.append(f"- the study ran the preregistered protocol (sha256 `{ran.sha256[:12]}`)")
         else:
-            planned_protocol = parse_protocol(block["protocol_toml"].encode("utf-8"),
-                                              f"{prereg} (its protocol)")
+            planned_protocol = parse_protocol(
+                block["protocol_toml"].encode("utf-8"), f"{prereg} (its protocol)"
+            )
             changed = setting_differences(planned_protocol, ran)
-            out.append(f"- protocol sha256 `{ran.sha256[:12]}`, preregistered "
-                       f"`{block['protocol_sha256'][:12]}`: "
-                       + (f"{len(changed)} setting(s) changed" if changed else
-                          "the same settings (the file differs in comments or layout)"))
-            out += [f"  - `{k}`: preregistered {then!r}, ran {now!r}"
-                    for k, then, now in changed]
+            out.append(
+                f"- protocol sha256 `{ran.sha256[:12]}`, preregistered "
+                f"`{block['protocol_sha256'][:12]}`: "
+                + (
+                    f"{len(changed)} setting(s) changed"
+                    if changed
+                    else "the same settings (the file differs in comments or layout)"
+                )
+            )
+            out += [f"  - `{k}`: preregistered {then!r}, ran {now!r}" for k, then, now in changed]
     return "\n".join(out) + "\n"

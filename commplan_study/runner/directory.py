@@ -1,10 +1,10 @@
 """A study directory, opened: validated against its protocol, locked, planned and recovered.
 
-    STUDY/
-      protocol.toml       the exact protocol bytes (its sha256 is in the manifest)
-      study.sqlite        the manifest (runner.manifest)
-      logs/P01/01-training.mcap, logs/P01/02-CommPlan-r1.mcap, ...
-      logs/P01/.partial/  logs of trials that did not finish (killed, failed), kept, never counted
+STUDY/
+  protocol.toml       the exact protocol bytes (its sha256 is in the manifest)
+  study.sqlite        the manifest (runner.manifest)
+  logs/P01/01-training.mcap, logs/P01/02-CommPlan-r1.mcap, ...
+  logs/P01/.partial/  logs of trials that did not finish (killed, failed), kept, never counted
 """
 
 from __future__ import annotations
@@ -24,15 +24,17 @@ from commplan_study.runner.manifest import MANIFEST, MANIFEST_SCHEMA_VERSION, Ma
 
 PROTOCOL_COPY = "protocol.toml"
 PARTIAL_DIR = ".partial"
-LOCK = ".lock"   # held by the one driver of a study (runner.integrity reads it too)
+LOCK = ".lock"  # held by the one driver of a study (runner.integrity reads it too)
 
 
 def _creation_leftover(root: Path, name: str) -> bool:
     """What a `run` killed while creating the directory can leave behind: the protocol copy (or
     its temporary), the manifest's temporary and its SQLite journal, the lock, an empty logs/."""
-    return (name in {PROTOCOL_COPY, f"{MANIFEST}.tmp", f"{MANIFEST}.tmp-journal", LOCK}
-            or (name.startswith(f".{PROTOCOL_COPY}.") and name.endswith(".tmp"))
-            or (name == "logs" and (root / name).is_dir() and not any((root / name).iterdir())))
+    return (
+        name in {PROTOCOL_COPY, f"{MANIFEST}.tmp", f"{MANIFEST}.tmp-journal", LOCK}
+        or (name.startswith(f".{PROTOCOL_COPY}.") and name.endswith(".tmp"))
+        or (name == "logs" and (root / name).is_dir() and not any((root / name).iterdir()))
+    )
 
 
 class Study:
@@ -41,14 +43,20 @@ class Study:
     Use `open_study(...)` as a context manager; one driver per study at a time (a POSIX lock on
     STUDY/.lock, released by the kernel if the driver dies)."""
 
-    def __init__(self, root: Path, protocol: Protocol, manifest: Manifest, lock_fd: int,
-                 schedule: list[list[PlannedTrial]]):
+    def __init__(
+        self,
+        root: Path,
+        protocol: Protocol,
+        manifest: Manifest,
+        lock_fd: int,
+        schedule: list[list[PlannedTrial]],
+    ):
         self.root, self.protocol, self.manifest = root, protocol, manifest
         self._lock_fd = lock_fd
         self.schedule = schedule
         self.trials = [t for session in schedule for t in session]
-        self.recovered = 0   # in-flight trials of a run that died, reset to planned
-        self.damaged = 0     # completed trials whose log was missing or altered, reset
+        self.recovered = 0  # in-flight trials of a run that died, reset to planned
+        self.damaged = 0  # completed trials whose log was missing or altered, reset
         # the in-flight trials of a run that died, each with where its partial log went (None:
         # it had written none), so that a session can say which trial was interrupted
         self.interrupted: list[tuple[PlannedTrial, Path | None]] = []
@@ -75,8 +83,14 @@ class Study:
         d = self.root / "logs" / t.participant / PARTIAL_DIR
         d.mkdir(parents=True, exist_ok=True)
         stem = t.log_name.removesuffix(".mcap")
-        n = 1 + max((int(p.name[len(stem) + 1:].split(".")[0]) for p in d.glob(f"{stem}.*.mcap")
-                     if p.name[len(stem) + 1:].split(".")[0].isdigit()), default=0)
+        n = 1 + max(
+            (
+                int(p.name[len(stem) + 1 :].split(".")[0])
+                for p in d.glob(f"{stem}.*.mcap")
+                if p.name[len(stem) + 1 :].split(".")[0].isdigit()
+            ),
+            default=0,
+        )
         dest = d / f"{stem}.{n}.mcap"
         os.replace(path, dest)
         return dest
@@ -101,18 +115,23 @@ class Study:
         for t in self.trials:
             row = rows[(t.participant, t.position)]
             final = self.log_path(t)
-            kept = [self.keep_aside(t, p)   # in attempt order: the last is the latest
-                    for p in sorted(leftovers.get(f"{t.participant}/{t.log_name}", []),
-                                    key=_attempt)]
+            kept = [
+                self.keep_aside(t, p)  # in attempt order: the last is the latest
+                for p in sorted(leftovers.get(f"{t.participant}/{t.log_name}", []), key=_attempt)
+            ]
             if row["status"] == "completed":
                 if not final.is_file() or sha256_file(final) != row["sha256"]:
                     if final.exists():
                         kept = self.keep_aside(t, final)
-                        why = f"log altered after completion (kept as {kept.relative_to(self.root)})"
+                        why = (
+                            f"log altered after completion (kept as {kept.relative_to(self.root)})"
+                        )
                     else:
                         why = "log missing after completion"
-                    print(f"warning: {t.participant} {t.log_name}: {why}; it will be rerun",
-                          file=sys.stderr)
+                    print(
+                        f"warning: {t.participant} {t.log_name}: {why}; it will be rerun",
+                        file=sys.stderr,
+                    )
                     damaged.append(((t.participant, t.position), why))
                 continue
             if final.exists():  # renamed into place but completion never recorded
@@ -143,13 +162,18 @@ def _same_settings_or_refuse(root: Path, protocol: Protocol) -> Protocol:
         raise BadInput(f"{copy}: the study's copy of its protocol cannot be read ({exc})") from None
     changed = setting_differences(theirs, protocol)
     if not changed:
-        print(f"note: {protocol.path} differs from {copy} only in comments or layout; "
-              f"the study goes on with its own copy", file=sys.stderr)
+        print(
+            f"note: {protocol.path} differs from {copy} only in comments or layout; "
+            f"the study goes on with its own copy",
+            file=sys.stderr,
+        )
         return theirs
     shown = "; ".join(f"{k} = {a!r} there, {b!r} here" for k, a, b in changed[:3])
     more = f" (and {len(changed) - 3} more)" if len(changed) > 3 else ""
-    raise BadInput(f"{protocol.path}: differs from the protocol {root} was run with ({copy}): "
-                   f"{shown}{more}; use that protocol or a new study directory")
+    raise BadInput(
+        f"{protocol.path}: differs from the protocol {root} was run with ({copy}): "
+        f"{shown}{more}; use that protocol or a new study directory"
+    )
 
 
 def _is_study(root: Path) -> bool:
@@ -162,23 +186,35 @@ def _create(root: Path, protocol: Protocol, participants: int) -> None:
     if root.is_dir():
         other = sorted(p.name for p in root.iterdir() if not _creation_leftover(root, p.name))
         if other:
-            raise BadInput(f"exists and is not a study directory (no {MANIFEST}; "
-                           f"contains {', '.join(other[:3])}{' ...' if len(other) > 3 else ''})",
-                           field="out", value=root)
+            raise BadInput(
+                f"exists and is not a study directory (no {MANIFEST}; "
+                f"contains {', '.join(other[:3])}{' ...' if len(other) > 3 else ''})",
+                field="out",
+                value=root,
+            )
     try:
         root.mkdir(parents=True, exist_ok=True)
         (root / "logs").mkdir(exist_ok=True)
         write_atomic(root / PROTOCOL_COPY, protocol.raw)
-        Manifest.create(root / MANIFEST, {
-            "schema_version": MANIFEST_SCHEMA_VERSION, "protocol_sha256": protocol.sha256,
-            "protocol_name": protocol.study.name, "protocol_file": str(protocol.path),
-            "study_seed": protocol.study.seed, "participants": participants,
-            "model_file": str(protocol.model_path() or "embedded"),
-            "model_sha256": model_sha256(protocol.model_path()),
-            "package_version": __version__, "created_utc": now_utc()})
+        Manifest.create(
+            root / MANIFEST,
+            {
+                "schema_version": MANIFEST_SCHEMA_VERSION,
+                "protocol_sha256": protocol.sha256,
+                "protocol_name": protocol.study.name,
+                "protocol_file": str(protocol.path),
+                "study_seed": protocol.study.seed,
+                "participants": participants,
+                "model_file": str(protocol.model_path() or "embedded"),
+                "model_sha256": model_sha256(protocol.model_path()),
+                "package_version": __version__,
+                "created_utc": now_utc(),
+            },
+        )
     except OSError as exc:
-        raise BadInput(f"cannot create the study directory ({exc.strerror})", field="out",
-                       value=root) from None
+        raise BadInput(
+            f"cannot create the study directory ({exc.strerror})", field="out", value=root
+        ) from None
 
 
 def _lock(root: Path) -> int:
@@ -192,17 +228,25 @@ def _lock(root: Path) -> int:
     return fd
 
 
-def open_study(protocol: Protocol, out: str | os.PathLike, *, participants: int | None = None,
-               create: bool = True) -> Study:
+def open_study(
+    protocol: Protocol,
+    out: str | os.PathLike,
+    *,
+    participants: int | None = None,
+    create: bool = True,
+) -> Study:
     """Open (or create) STUDY for `protocol`, lock it, plan every trial and recover from a
     previous driver's death. A different protocol is refused; `participants` above the study's
     count extends it (earlier participants' rows unchanged)."""
     root = Path(out)
     model = protocol.require_model()
     # before anything is created: the model must exist, and must not have learned from these people
-    check_not_demonstrators(model, protocol.study.seed,
-                            range(1, (participants or protocol.study.participants) + 1),
-                            str(protocol.path))
+    check_not_demonstrators(
+        model,
+        protocol.study.seed,
+        range(1, (participants or protocol.study.participants) + 1),
+        str(protocol.path),
+    )
     if not _is_study(root):
         if not create:
             raise BadInput(f"{root}: not a study directory (no {MANIFEST})")
@@ -215,15 +259,20 @@ def open_study(protocol: Protocol, out: str | os.PathLike, *, participants: int 
             protocol = _same_settings_or_refuse(root, protocol)
         n_stored = int(manifest.meta["participants"])
         if participants is not None and participants < n_stored:
-            raise BadInput(f"{root} already has {n_stored} participants planned; a study can "
-                           "grow, not shrink", field="participants", value=participants)
+            raise BadInput(
+                f"{root} already has {n_stored} participants planned; a study can grow, not shrink",
+                field="participants",
+                value=participants,
+            )
         n = participants or n_stored
         check_not_demonstrators(model, protocol.study.seed, range(1, n + 1), str(protocol.path))
         stored_model = manifest.meta.get("model_sha256")
         if stored_model is not None and stored_model != model_sha256(model):
-            raise BadInput(f"{protocol.path}: field human_model.model: the model file differs from "
-                           f"the one {root} was run with (sha256 {stored_model[:12]}...); use that "
-                           "model or a new study directory")
+            raise BadInput(
+                f"{protocol.path}: field human_model.model: the model file differs from "
+                f"the one {root} was run with (sha256 {stored_model[:12]}...); use that "
+                "model or a new study directory"
+            )
         schedule = make_schedule(protocol.study, n)
         manifest.plan([t for s in schedule for t in s])
         if n != n_stored:
@@ -234,5 +283,3 @@ def open_study(protocol: Protocol, out: str | os.PathLike, *, participants: int 
     except BaseException:
         os.close(fd)
         raise
-
-

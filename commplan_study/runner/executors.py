@@ -42,11 +42,20 @@ class TrialJob:
 
 
 _PROTOCOL_CACHE: dict[str, Protocol] = {}
-_PREPARED: set[str] = set()   # the conditions whose robot this process has made (and compiled)
+_PREPARED: set[str] = set()  # the conditions whose robot this process has made (and compiled)
 
 
-def make_human(kind: str, path: str | None, *, task, comm_model, population, study_seed: int,
-               k: int, log_name: str) -> HumanSource:
+def make_human(
+    kind: str,
+    path: str | None,
+    *,
+    task,
+    comm_model,
+    population,
+    study_seed: int,
+    k: int,
+    log_name: str,
+) -> HumanSource:
     """The human of participant k's trial `log_name`: simulated (drawn from `population`) or the
     recording at `path` (a file, or the same-named log in a directory)."""
     if kind == "simulated":
@@ -62,11 +71,14 @@ def execute_trial(job: TrialJob, live=None) -> dict:
     session with a person and paces the trial in real time."""
     t0 = time.perf_counter()
     t = job.trial
-    if live is None and t.condition not in _PREPARED:   # what makes a first trial slow, said first
+    if live is None and t.condition not in _PREPARED:  # what makes a first trial slow, said first
         _PREPARED.add(t.condition)
-        print(f"{t.participant} {t.log_name}: preparing the {t.condition} robot in this worker "
-              "(the task model, compiling planner kernels; building bound tables on a first run)",
-              file=sys.stderr, flush=True)
+        print(
+            f"{t.participant} {t.log_name}: preparing the {t.condition} robot in this worker "
+            "(the task model, compiling planner kernels; building bound tables on a first run)",
+            file=sys.stderr,
+            flush=True,
+        )
     key = hashlib.sha256(job.protocol_raw).hexdigest()
     proto = _PROTOCOL_CACHE.get(key)
     if proto is None:
@@ -76,28 +88,58 @@ def execute_trial(job: TrialJob, live=None) -> dict:
     settings = proto.robot_settings()
     if live is None:
         policy = make_policy(t.condition, task, comm_model, settings, model_path=proto.model_path())
-        human = make_human(job.human_kind, job.human_path, task=task, comm_model=comm_model,
-                           population=proto.population(), study_seed=proto.study.seed,
-                           k=t.participant_index, log_name=t.log_name)
+        human = make_human(
+            job.human_kind,
+            job.human_path,
+            task=task,
+            comm_model=comm_model,
+            population=proto.population(),
+            study_seed=proto.study.seed,
+            k=t.participant_index,
+            log_name=t.log_name,
+        )
     else:
         policy, human = live.policy(t, task), live.human(t, task)
-    meta = trial_metadata(condition=t.condition, seed=t.seed, task=task, comm_model=comm_model,
-                          human=human, study=proto.study.name, participant=t.participant,
-                          repetition=t.repetition, position=t.position, training=t.training,
-                          protocol_sha256=proto.sha256, planner_settings=settings.record())
+    meta = trial_metadata(
+        condition=t.condition,
+        seed=t.seed,
+        task=task,
+        comm_model=comm_model,
+        human=human,
+        study=proto.study.name,
+        participant=t.participant,
+        repetition=t.repetition,
+        position=t.position,
+        training=t.training,
+        protocol_sha256=proto.sha256,
+        planner_settings=settings.record(),
+    )
     writer = TrialLogWriter(job.tmp_path, meta)
     t1 = time.perf_counter()
-    summary = run_trial(task, comm_model, policy, human, t.seed, writer=writer,
-                        max_steps=proto.study.max_steps,
-                        pace_s=None if live is None else task.params.timestep_s,
-                        on_step=None if live is None else live.on_step,
-                        on_log_open=None if live is None else live.on_log_open,
-                        timing=None if live is None else live.timing)
-    out = {"summary": summary, "setup_s": t1 - t0, "trial_s": time.perf_counter() - t1,
-           "human_source": human.source}
+    summary = run_trial(
+        task,
+        comm_model,
+        policy,
+        human,
+        t.seed,
+        writer=writer,
+        max_steps=proto.study.max_steps,
+        pace_s=None if live is None else task.params.timestep_s,
+        on_step=None if live is None else live.on_step,
+        on_log_open=None if live is None else live.on_log_open,
+        timing=None if live is None else live.timing,
+    )
+    out = {
+        "summary": summary,
+        "setup_s": t1 - t0,
+        "trial_s": time.perf_counter() - t1,
+        "human_source": human.source,
+    }
     if isinstance(human, RecordedHuman) and human.ran_out_at is not None:
-        out["warning"] = (f"the recording ({len(human.recording)} steps) ran out at step "
-                          f"{human.ran_out_at} of {summary['steps']}; the human waited from then on")
+        out["warning"] = (
+            f"the recording ({len(human.recording)} steps) ran out at step "
+            f"{human.ran_out_at} of {summary['steps']}; the human waited from then on"
+        )
     return out
 
 
@@ -123,10 +165,17 @@ def executor(workers: int, dask: str | None):
         try:
             client = Client(dask, timeout=5, set_as_default=False)
         except (OSError, TimeoutError, ValueError) as exc:
-            raise BadInput(f"cannot reach the scheduler ({exc})", field="dask", value=dask) from None
+            raise BadInput(
+                f"cannot reach the scheduler ({exc})", field="dask", value=dask
+            ) from None
         try:
-            n = max(1, sum(w.get("nthreads", 1) for w in
-                           client.scheduler_info().get("workers", {}).values()))
+            n = max(
+                1,
+                sum(
+                    w.get("nthreads", 1)
+                    for w in client.scheduler_info().get("workers", {}).values()
+                ),
+            )
             with client.get_executor(pure=False) as ex:
                 yield ex, 2 * n
         finally:
@@ -140,8 +189,9 @@ def executor(workers: int, dask: str | None):
         # which may cross a fork; each worker builds the task tables once, on its first trial.
         # Workers ignore SIGINT: Ctrl-C in a terminal reaches the whole process group, and the
         # driver alone decides what an interrupted trial becomes (`stop_workers`).
-        with cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                    initializer=_ignore_sigint) as ex:
+        with cf.ProcessPoolExecutor(
+            workers, mp_context=multiprocessing.get_context("spawn"), initializer=_ignore_sigint
+        ) as ex:
             yield ex, 2 * workers
 
 
@@ -161,5 +211,3 @@ def stop_workers(ex: cf.Executor) -> None:
         for proc in list(getattr(ex, "_processes", {}).values()):
             proc.join(timeout=1.0)
     ex.shutdown(wait=False, cancel_futures=True)
-
-

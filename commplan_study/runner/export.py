@@ -52,14 +52,16 @@ def export_tables(study: str | Path, fmt: str) -> dict[str, bytes]:
     study = Path(study)
     if fmt not in FORMATS:
         raise BadInput(f"expected one of {', '.join(FORMATS)}", field="format", value=fmt)
-    if fmt == "parquet":   # before any log is read
+    if fmt == "parquet":  # before any log is read
         require_extra("pyarrow", "parquet", "--format parquet")
     checked = verify(study)
     if checked["bad"]:
         first = checked["bad"][0]
-        raise BadInput(f"{first.line()}" + (f" (and {len(checked['bad']) - 1} more)"
-                                             if len(checked["bad"]) > 1 else "")
-                       + "; `commplan-study verify` names each; refusing to export them")
+        raise BadInput(
+            f"{first.line()}"
+            + (f" (and {len(checked['bad']) - 1} more)" if len(checked["bad"]) > 1 else "")
+            + "; `commplan-study verify` names each; refusing to export them"
+        )
     trials = trial_table(study)
     frames = {"trials": trials, "steps": step_table(study, trials)}
     files = {}

@@ -31,8 +31,12 @@ class LogProblem:
         return f"{self.log}: {self.problem}"
 
     def to_json(self) -> dict:
-        return {"participant": self.participant, "position": self.position,
-                "log": str(self.log), "problem": self.problem}
+        return {
+            "participant": self.participant,
+            "position": self.position,
+            "log": str(self.log),
+            "problem": self.problem,
+        }
 
 
 def _rows(study: Path):
@@ -41,7 +45,7 @@ def _rows(study: Path):
         hint = _inner_study_hint(study)
         raise BadInput(f"{study}: not a study directory (no {MANIFEST}){hint}")
     rows = read_trials(manifest)
-    if "sha256" not in rows.columns:   # a manifest made before sha256 was recorded
+    if "sha256" not in rows.columns:  # a manifest made before sha256 was recorded
         rows["sha256"] = None
     return rows
 
@@ -49,8 +53,11 @@ def _rows(study: Path):
 def _inner_study_hint(path: Path) -> str:
     """'; the study is PATH/study' when `path` is a `replicate`/`demo` output folder."""
     inner = path / "study"
-    return f"; the study is {inner} (this is a replicate/demo output)" if (
-        inner / MANIFEST).is_file() else ""
+    return (
+        f"; the study is {inner} (this is a replicate/demo output)"
+        if (inner / MANIFEST).is_file()
+        else ""
+    )
 
 
 def _describe_damage(path: Path) -> str:
@@ -62,8 +69,10 @@ def _describe_damage(path: Path) -> str:
     except BadInput as exc:
         return f"unreadable ({str(exc).removeprefix(f'{path}: ')})"
     if not log.complete:
-        return (f"truncated or damaged: sha256 differs from the one recorded at completion; "
-                f"{len(log.records)} steps readable, {'; '.join(log.problems)}")
+        return (
+            f"truncated or damaged: sha256 differs from the one recorded at completion; "
+            f"{len(log.records)} steps readable, {'; '.join(log.problems)}"
+        )
     return "altered: sha256 differs from the one recorded at completion (it still reads complete)"
 
 
@@ -89,7 +98,7 @@ def verify(study: str | os.PathLike) -> dict:
         # no sha256 recorded: the best check left is that the log reads complete and agrees with
         # the manifest's summary
         unverified.append(str(path))
-        from commplan_study.log import read_trial, summaries_agree   # only for these: slow
+        from commplan_study.log import read_trial, summaries_agree  # only for these: slow
 
         try:
             log = read_trial(path)
@@ -100,12 +109,23 @@ def verify(study: str | os.PathLike) -> dict:
         if not log.complete:
             bad.append(LogProblem(*key, path, f"truncated: {'; '.join(log.problems)}"))
         elif summaries_agree(stored, log.summary):
-            bad.append(LogProblem(*key, path, "altered: its summary differs from the manifest's "
-                                              f"in {', '.join(summaries_agree(stored, log.summary))}"))
+            bad.append(
+                LogProblem(
+                    *key,
+                    path,
+                    "altered: its summary differs from the manifest's "
+                    f"in {', '.join(summaries_agree(stored, log.summary))}",
+                )
+            )
         else:
             ok += 1
-    return {"study": str(study), "completed": ok + len(bad), "ok": ok, "bad": bad,
-            "unverified": unverified}
+    return {
+        "study": str(study),
+        "completed": ok + len(bad),
+        "ok": ok,
+        "bad": bad,
+        "unverified": unverified,
+    }
 
 
 def driver_running(study: Path) -> bool | None:
@@ -139,17 +159,32 @@ def resume_commands(study: Path, rows, meta: dict) -> list[str]:
         out = str(study.parent) if str(study.parent) not in ("", ".") else "."
         if meta.get("protocol_name") == DEMO_PROTOCOL:
             return [shlex.join(["commplan-study", "demo", "--out", out])]
-        return [shlex.join(["commplan-study", "replicate", "--protocol", "PROTOCOL", "--out", out])
-                + "   (PROTOCOL: the one the replication was made with, "
-                  f"{meta.get('protocol_name', '?')})"]
+        return [
+            shlex.join(["commplan-study", "replicate", "--protocol", "PROTOCOL", "--out", out])
+            + "   (PROTOCOL: the one the replication was made with, "
+            f"{meta.get('protocol_name', '?')})"
+        ]
     copy = study / PROTOCOL_COPY
     todo = rows[rows["status"] != "completed"]
     sources = set(rows["human_source"].dropna().astype(str)) if "human_source" in rows else set()
     if sources & {"live", "recorded"}:
         human = "browser" if "live" in sources else "recorded:PATH"
-        return [shlex.join(["commplan-study", "session", str(copy), "--study", str(study),
-                            "--participant", p, "--human", human])
-                for p in sorted(set(todo["participant"].astype(str)))]
+        return [
+            shlex.join(
+                [
+                    "commplan-study",
+                    "session",
+                    str(copy),
+                    "--study",
+                    str(study),
+                    "--participant",
+                    p,
+                    "--human",
+                    human,
+                ]
+            )
+            for p in sorted(set(todo["participant"].astype(str)))
+        ]
     argv = ["commplan-study", "run", str(copy), "--out", str(study)]
     try:
         planned = load_protocol(copy).study.participants
@@ -169,22 +204,41 @@ def status(study: str | os.PathLike) -> dict:
     rows = _rows(study)
     meta = read_meta(study)
     live = driver_running(study)
-    state = rows["status"].astype(str).map(
-        {"completed": "done", "planned": "to_do", "failed": "failed",
-         "running": "running" if live else "interrupted"})
-    counts = {k: int((state == k).sum()) for k in ("done", "running", "interrupted", "failed",
-                                                   "to_do")}
+    state = (
+        rows["status"]
+        .astype(str)
+        .map(
+            {
+                "completed": "done",
+                "planned": "to_do",
+                "failed": "failed",
+                "running": "running" if live else "interrupted",
+            }
+        )
+    )
+    counts = {
+        k: int((state == k).sum()) for k in ("done", "running", "interrupted", "failed", "to_do")
+    }
     participants = {}
     for p, s in zip(rows["participant"].astype(str), state):
         participants.setdefault(p, dict.fromkeys(counts, 0))[s] += 1
     not_done = len(rows) - counts["done"]
-    return {"study": str(study), "planned": len(rows), **counts, "not_done": not_done,
-            "driver_running": live, "participants": participants,
-            "resume": resume_commands(study, rows, meta) if not_done else []}
+    return {
+        "study": str(study),
+        "planned": len(rows),
+        **counts,
+        "not_done": not_done,
+        "driver_running": live,
+        "participants": participants,
+        "resume": resume_commands(study, rows, meta) if not_done else [],
+    }
 
 
 def not_done_text(st: dict) -> str:
     """'4 of 12 trials not done (2 interrupted, 2 to do)'."""
-    parts = [f"{st[k]} {k.replace('_', ' ')}" for k in ("running", "interrupted", "failed", "to_do")
-             if st[k]]
+    parts = [
+        f"{st[k]} {k.replace('_', ' ')}"
+        for k in ("running", "interrupted", "failed", "to_do")
+        if st[k]
+    ]
     return f"{st['not_done']} of {st['planned']} trials not done ({', '.join(parts)})"

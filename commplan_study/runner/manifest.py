@@ -62,9 +62,9 @@ _PEOPLE_DDL = (
 )
 _PLAN_FIELDS = ("condition", "repetition", "training", "seed", "log_path", "participant_index")
 
+
 def now_utc() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
-
 
 
 class Manifest:
@@ -99,7 +99,9 @@ class Manifest:
         with conn:
             conn.execute(_STUDY_DDL)
             conn.execute(_TRIALS_DDL)
-            conn.executemany("INSERT INTO study VALUES (?, ?)", [(k, str(v)) for k, v in meta.items()])
+            conn.executemany(
+                "INSERT INTO study VALUES (?, ?)", [(k, str(v)) for k, v in meta.items()]
+            )
         conn.close()
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
@@ -122,8 +124,10 @@ class Manifest:
         self.meta[key] = str(value)
 
     def rows(self) -> dict[tuple[str, int], sqlite3.Row]:
-        return {(r["participant"], r["position"]): r
-                for r in self.conn.execute("SELECT * FROM trials ORDER BY participant_index, position")}
+        return {
+            (r["participant"], r["position"]): r
+            for r in self.conn.execute("SELECT * FROM trials ORDER BY participant_index, position")
+        }
 
     def plan(self, trials: list[PlannedTrial]) -> None:
         """Insert the rows of trials not yet planned; refuse if a planned row differs (the
@@ -132,52 +136,79 @@ class Manifest:
         new = []
         for t in trials:
             row = existing.get((t.participant, t.position))
-            want = {"condition": t.condition, "repetition": t.repetition,
-                    "training": int(t.training), "seed": t.seed, "log_path": t.log_path,
-                    "participant_index": t.participant_index}
+            want = {
+                "condition": t.condition,
+                "repetition": t.repetition,
+                "training": int(t.training),
+                "seed": t.seed,
+                "log_path": t.log_path,
+                "participant_index": t.participant_index,
+            }
             if row is None:
                 new.append(want | {"participant": t.participant, "position": t.position})
                 continue
             diff = [k for k in _PLAN_FIELDS if row[k] != want[k]]
             if diff:
-                raise BadInput(f"{self.path}: {t.participant} position {t.position} was planned "
-                               f"with a different {', '.join(diff)} than this protocol's schedule "
-                               "gives now; refusing to change a running study")
+                raise BadInput(
+                    f"{self.path}: {t.participant} position {t.position} was planned "
+                    f"with a different {', '.join(diff)} than this protocol's schedule "
+                    "gives now; refusing to change a running study"
+                )
         if new:
             cols = ("participant", "position") + _PLAN_FIELDS
             with self.transaction() as c:
-                c.executemany(f"INSERT INTO trials ({', '.join(cols)}) VALUES "
-                              f"({', '.join('?' * len(cols))})", [tuple(r[k] for k in cols) for r in new])
+                c.executemany(
+                    f"INSERT INTO trials ({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))})",
+                    [tuple(r[k] for k in cols) for r in new],
+                )
 
     def start(self, t: PlannedTrial, human_source: str) -> int:
         with self.transaction() as c:
-            c.execute("UPDATE trials SET status='running', attempts=attempts+1, started_utc=?, "
-                      "human_source=?, error=NULL WHERE participant=? AND position=?",
-                      (now_utc(), human_source, t.participant, t.position))
-            return c.execute("SELECT attempts FROM trials WHERE participant=? AND position=?",
-                             (t.participant, t.position)).fetchone()[0]
+            c.execute(
+                "UPDATE trials SET status='running', attempts=attempts+1, started_utc=?, "
+                "human_source=?, error=NULL WHERE participant=? AND position=?",
+                (now_utc(), human_source, t.participant, t.position),
+            )
+            return c.execute(
+                "SELECT attempts FROM trials WHERE participant=? AND position=?",
+                (t.participant, t.position),
+            ).fetchone()[0]
 
-    def complete(self, t: PlannedTrial, sha256: str, summary: dict, trial_s: float,
-                 human_source: str) -> None:
+    def complete(
+        self, t: PlannedTrial, sha256: str, summary: dict, trial_s: float, human_source: str
+    ) -> None:
         with self.transaction() as c:
-            c.execute("UPDATE trials SET status='completed', sha256=?, summary_json=?, "
-                      "trial_s=?, human_source=?, finished_utc=?, completions=completions+1, "
-                      "error=NULL WHERE participant=? AND position=?",
-                      (sha256, json.dumps(summary, sort_keys=True), trial_s, human_source, now_utc(),
-                       t.participant, t.position))
+            c.execute(
+                "UPDATE trials SET status='completed', sha256=?, summary_json=?, "
+                "trial_s=?, human_source=?, finished_utc=?, completions=completions+1, "
+                "error=NULL WHERE participant=? AND position=?",
+                (
+                    sha256,
+                    json.dumps(summary, sort_keys=True),
+                    trial_s,
+                    human_source,
+                    now_utc(),
+                    t.participant,
+                    t.position,
+                ),
+            )
 
     def fail(self, t: PlannedTrial, error: str) -> None:
         with self.transaction() as c:
-            c.execute("UPDATE trials SET status='failed', error=?, finished_utc=? "
-                      "WHERE participant=? AND position=?",
-                      (error, now_utc(), t.participant, t.position))
+            c.execute(
+                "UPDATE trials SET status='failed', error=?, finished_utc=? "
+                "WHERE participant=? AND position=?",
+                (error, now_utc(), t.participant, t.position),
+            )
 
     def reset(self, keys: list[tuple[str, int]], note: str | None = None) -> None:
         if keys:
             with self.transaction() as c:
-                c.executemany("UPDATE trials SET status='planned', sha256=NULL, summary_json=NULL, "
-                              "error=? WHERE participant=? AND position=?",
-                              [(note, p, pos) for p, pos in keys])
+                c.executemany(
+                    "UPDATE trials SET status='planned', sha256=NULL, summary_json=NULL, "
+                    "error=? WHERE participant=? AND position=?",
+                    [(note, p, pos) for p, pos in keys],
+                )
 
     def answered(self, participant: str) -> set[tuple[str, str]]:
         """(form, condition) pairs stored for `participant` (the tables of `ensure_tables`)."""
@@ -188,6 +219,7 @@ class Manifest:
 
 
 # --- answers and annotations: the tables of a session with people -----------------------------
+
 
 def ensure_tables(conn: sqlite3.Connection) -> None:
     """Add the tables to a manifest (one made before sessions with people had them)."""
@@ -205,8 +237,12 @@ def _connect(manifest: Path) -> sqlite3.Connection:
 
 
 def _answered(conn: sqlite3.Connection, participant: str) -> set[tuple[str, str]]:
-    return {(f, c) for f, c in conn.execute(
-        "SELECT form, condition FROM answers WHERE participant=?", (participant,))}
+    return {
+        (f, c)
+        for f, c in conn.execute(
+            "SELECT form, condition FROM answers WHERE participant=?", (participant,)
+        )
+    }
 
 
 class AnswerStore:
@@ -223,7 +259,8 @@ class AnswerStore:
         try:
             cur = self.conn.execute(
                 "INSERT OR IGNORE INTO answers VALUES (?, ?, ?, ?, ?)",
-                (participant, form, condition, json.dumps(answers, sort_keys=True), now_utc()))
+                (participant, form, condition, json.dumps(answers, sort_keys=True), now_utc()),
+            )
         except BaseException:
             self.conn.execute("ROLLBACK")
             raise
@@ -236,8 +273,10 @@ class AnswerStore:
 
     def annotate(self, participant: str, position: int | None, step: int | None, text: str) -> None:
         with self.conn:
-            self.conn.execute("INSERT INTO annotations VALUES (?, ?, ?, ?, ?)",
-                              (participant, position, step, now_utc(), text[:MAX_TEXT]))
+            self.conn.execute(
+                "INSERT INTO annotations VALUES (?, ?, ?, ?, ?)",
+                (participant, position, step, now_utc(), text[:MAX_TEXT]),
+            )
 
     def close(self) -> None:
         self.conn.close()
@@ -248,8 +287,10 @@ def read_answers(manifest: str | Path) -> list[dict]:
     manifest = Path(manifest)
     try:
         with sqlite3.connect(f"file:{manifest}?mode=ro", uri=True) as conn:
-            rows = conn.execute("SELECT participant, form, condition, answers_json FROM answers "
-                                "ORDER BY participant, form, condition").fetchall()
+            rows = conn.execute(
+                "SELECT participant, form, condition, answers_json FROM answers "
+                "ORDER BY participant, form, condition"
+            ).fetchall()
     except sqlite3.OperationalError as exc:
         if "no such table" in str(exc):
             return []
@@ -259,10 +300,12 @@ def read_answers(manifest: str | Path) -> list[dict]:
         try:
             answers = json.loads(text)
         except json.JSONDecodeError:
-            raise BadInput(f"{manifest}: field 'answers_json' of {participant} {form} "
-                           f"{condition} is not JSON") from None
-        out.append({"participant": participant, "form": form, "condition": condition,
-                    "answers": answers})
+            raise BadInput(
+                f"{manifest}: field 'answers_json' of {participant} {form} {condition} is not JSON"
+            ) from None
+        out.append(
+            {"participant": participant, "form": form, "condition": condition, "answers": answers}
+        )
     return out
 
 
@@ -286,16 +329,26 @@ def completed_trials(conn: sqlite3.Connection, participant: str | None = None) -
     where, args = ("AND participant=? ", (participant,)) if participant is not None else ("", ())
     out = []
     for row in conn.execute(
-            "SELECT participant, position, condition, repetition, training, log_path, "
-            f"summary_json FROM trials WHERE status='completed' {where}"
-            "ORDER BY participant, position", args):
+        "SELECT participant, position, condition, repetition, training, log_path, "
+        f"summary_json FROM trials WHERE status='completed' {where}"
+        "ORDER BY participant, position",
+        args,
+    ):
         try:
             summary = json.loads(row[6]) if row[6] else {}
         except json.JSONDecodeError:
             summary = {}
-        out.append({"participant": row[0], "position": row[1], "condition": row[2],
-                    "repetition": row[3], "training": bool(row[4]), "log_path": row[5],
-                    "summary": summary})
+        out.append(
+            {
+                "participant": row[0],
+                "position": row[1],
+                "condition": row[2],
+                "repetition": row[3],
+                "training": bool(row[4]),
+                "log_path": row[5],
+                "summary": summary,
+            }
+        )
     return out
 
 

@@ -43,8 +43,14 @@ TRIAL_VARIABLES = {
     "n_robot_comm": "number of robot communications in the trial",
     "collisions": "number of human-robot collisions in the trial",
 }
-SUMMARY_COLUMNS = ("completed", "steps", "shared_reward", "task_time_s", "n_robot_comm",
-                   "collisions")
+SUMMARY_COLUMNS = (
+    "completed",
+    "steps",
+    "shared_reward",
+    "task_time_s",
+    "n_robot_comm",
+    "collisions",
+)
 
 
 def _name(study_name: str, table: str) -> str:
@@ -64,33 +70,58 @@ def tables(study: Path) -> dict[str, tuple[pd.DataFrame, dict[str, str]]]:
         frame[col] = [s.get(col) for s in summaries]
     frame["completed"] = frame["completed"].map({True: 1, False: 0})
     frame = frame.sort_values(["participant", "position"], kind="stable")
-    out = {"trials": (frame.reset_index(drop=True),
-                      {c: TRIAL_VARIABLES[c] for c in frame.columns})}
+    out = {"trials": (frame.reset_index(drop=True), {c: TRIAL_VARIABLES[c] for c in frame.columns})}
 
     path = study / PROTOCOL_COPY
-    section = (load_protocol(path).settings.questionnaire if path.is_file()
-               else QuestionnaireSection())
+    section = (
+        load_protocol(path).settings.questionnaire if path.is_file() else QuestionnaireSection()
+    )
     answers = read_answers(study / MANIFEST)
     rows = [r for r in answers if r["form"] == "questionnaire"]
     if rows:
         items = {i.id: i for i in section.items}
-        q = pd.DataFrame([{"participant": r["participant"], "condition": r["condition"],
-                           **{i: r["answers"].get(i) for i in items}} for r in rows])
-        out["questionnaire"] = (q, {
-            "participant": TRIAL_VARIABLES["participant"],
-            "condition": "the condition the questionnaire is about",
-            **{i: f"{it.text} (1-{section.points}, scale {it.scale}"
-                  + (", reverse-scored" if it.reverse else "") + "; the answer as given)"
-               for i, it in items.items()}})
+        q = pd.DataFrame(
+            [
+                {
+                    "participant": r["participant"],
+                    "condition": r["condition"],
+                    **{i: r["answers"].get(i) for i in items},
+                }
+                for r in rows
+            ]
+        )
+        out["questionnaire"] = (
+            q,
+            {
+                "participant": TRIAL_VARIABLES["participant"],
+                "condition": "the condition the questionnaire is about",
+                **{
+                    i: f"{it.text} (1-{section.points}, scale {it.scale}"
+                    + (", reverse-scored" if it.reverse else "")
+                    + "; the answer as given)"
+                    for i, it in items.items()
+                },
+            },
+        )
     rows = [r for r in answers if r["form"] == "demographics"]
     if rows:
         fields = {f.id: f for f in section.demographics}
-        d = pd.DataFrame([{"participant": r["participant"],
-                           **{f: r["answers"].get(f) for f in fields}} for r in rows])
-        out["demographics"] = (d, {
-            "participant": TRIAL_VARIABLES["participant"],
-            **{f: fd.text + (f" ({' / '.join(fd.choices)})" if fd.choices else "")
-               for f, fd in fields.items()}})
+        d = pd.DataFrame(
+            [
+                {"participant": r["participant"], **{f: r["answers"].get(f) for f in fields}}
+                for r in rows
+            ]
+        )
+        out["demographics"] = (
+            d,
+            {
+                "participant": TRIAL_VARIABLES["participant"],
+                **{
+                    f: fd.text + (f" ({' / '.join(fd.choices)})" if fd.choices else "")
+                    for f, fd in fields.items()
+                },
+            },
+        )
     return out
 
 
@@ -110,11 +141,17 @@ def export(study: str | Path, out: str | Path) -> dict[str, bytes]:
         files[f"data/{_name(name, table)}"] = buf.getvalue().encode("utf-8")
         for col in frame.columns:
             variables.setdefault(col, described[col])
-    doc = {"@context": "https://schema.org/", "@type": "Dataset", "name": name,
-           "description": (description or f"study {name}") + " (a CommPlan within-subject "
-           "study: Unhelkar, Li, Shah, HRI 2020; exported by commplan-study)",
-           "schemaVersion": PSYCH_DS,
-           "variableMeasured": [{"@type": "PropertyValue", "name": col, "description": text}
-                                for col, text in variables.items()]}
+    doc = {
+        "@context": "https://schema.org/",
+        "@type": "Dataset",
+        "name": name,
+        "description": (description or f"study {name}") + " (a CommPlan within-subject "
+        "study: Unhelkar, Li, Shah, HRI 2020; exported by commplan-study)",
+        "schemaVersion": PSYCH_DS,
+        "variableMeasured": [
+            {"@type": "PropertyValue", "name": col, "description": text}
+            for col, text in variables.items()
+        ],
+    }
     files["dataset_description.json"] = (json.dumps(doc, indent=2) + "\n").encode("utf-8")
     return files

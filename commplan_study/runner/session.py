@@ -18,21 +18,35 @@ def parse_participant(participant: str) -> int:
     """k of a participant id like P03 (or 3); BadInput (field `participant`) otherwise."""
     k = participant_index(participant)
     if k is None:
-        raise BadInput("expected an id like P03 (or 3)", field="participant", value=repr(participant))
+        raise BadInput(
+            "expected an id like P03 (or 3)", field="participant", value=repr(participant)
+        )
     return k
 
 
 def participant_session(study, k: int) -> list[PlannedTrial]:
     """Participant k's planned trials, in order; BadInput if the study does not plan k."""
     if k > len(study.schedule):
-        raise BadInput(f"{study.root} plans P01..P{len(study.schedule):02d}; extend the study "
-                       f"to {k} participants first", field="participant", value=participant_id(k))
+        raise BadInput(
+            f"{study.root} plans P01..P{len(study.schedule):02d}; extend the study "
+            f"to {k} participants first",
+            field="participant",
+            value=participant_id(k),
+        )
     return study.schedule[k - 1]
 
 
-def run_session(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, participant: str,
-                human: tuple[str, str | None] = ("simulated", None), *, wait: bool = True,
-                participants: int | None = None, stdin=None, stderr=None) -> dict:
+def run_session(
+    protocol: Protocol | str | os.PathLike,
+    out: str | os.PathLike,
+    participant: str,
+    human: tuple[str, str | None] = ("simulated", None),
+    *,
+    wait: bool = True,
+    participants: int | None = None,
+    stdin=None,
+    stderr=None,
+) -> dict:
     """One participant's session, in order, the way an experimenter runs a person: each trial
     starts on Enter (unless `wait` is False). Completed trials are skipped; stopping (EOF,
     Ctrl-C) loses nothing, the same command continues where it stopped."""
@@ -45,19 +59,24 @@ def run_session(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, 
         session = participant_session(study, k)
         todo = pending(study, session)
         n = len(session)
-        if human[0] == "recorded":   # before the first trial: her recordings fit this study
+        if human[0] == "recorded":  # before the first trial: her recordings fit this study
             for warning in _recording_warnings(study.protocol, todo, human[1]):
                 print(f"WARNING: {warning}", file=stderr)
 
         def before(t: PlannedTrial) -> bool:
-            what = f"{t.condition}" + (" (training)" if t.training else f", repetition {t.repetition}")
+            what = f"{t.condition}" + (
+                " (training)" if t.training else f", repetition {t.repetition}"
+            )
             print(f"{pid} trial {t.position}/{n}: {what}", file=stderr)
             if not wait:
                 return True
             print("  press Enter to start (Ctrl-D to stop here) ", end="", file=stderr, flush=True)
             if not stdin.readline():
-                print(f"\n{pid}: session stopped before trial {t.position}; the same command "
-                      "continues it", file=stderr)
+                print(
+                    f"\n{pid}: session stopped before trial {t.position}; the same command "
+                    "continues it",
+                    file=stderr,
+                )
                 return False
             return True
 
@@ -65,21 +84,31 @@ def run_session(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, 
             if result is not None:
                 s = result["summary"]
                 task = "task done" if s["completed"] else "task NOT done (step limit)"
-                print(f"  trial logged: {task}, shared reward "
-                      f"{s['shared_reward']:.1f}, {s['task_time_s']:.1f} s, {s['n_robot_comm']} "
-                      f"robot messages -> {t.log_path}", file=stderr)
+                print(
+                    f"  trial logged: {task}, shared reward "
+                    f"{s['shared_reward']:.1f}, {s['task_time_s']:.1f} s, {s['n_robot_comm']} "
+                    f"robot messages -> {t.log_path}",
+                    file=stderr,
+                )
 
         if not todo:
             print(f"{pid}: every trial of the session is completed already", file=stderr)
             stats = {"ran_now": 0}
         else:
-            stats = run_trials(study, todo, InlineExecutor(), 1, human=human,
-                               before=before, after=after)
+            stats = run_trials(
+                study, todo, InlineExecutor(), 1, human=human, before=before, after=after
+            )
         status = study.status()
         mine = [status[(t.participant, t.position)] for t in session]
-    return {"participant": pid, "planned": n, "completed": mine.count("completed"),
-            "ran_now": stats["ran_now"], "skipped": n - len(todo),
-            "failed": mine.count("failed"), "study": str(study.root)}
+    return {
+        "participant": pid,
+        "planned": n,
+        "completed": mine.count("completed"),
+        "ran_now": stats["ran_now"],
+        "skipped": n - len(todo),
+        "failed": mine.count("failed"),
+        "study": str(study.root),
+    }
 
 
 def _recording_warnings(protocol: Protocol, todo: list[PlannedTrial], path: str) -> list[str]:
@@ -91,15 +120,19 @@ def _recording_warnings(protocol: Protocol, todo: list[PlannedTrial], path: str)
     from commplan_study.trial.loop import comm_record
 
     task = models.default_task(protocol.task_params())
-    comm_params = comm_record(models.default_comm(protocol.comm_params(),
-                                                  protocol.settings.task.timestep_s))
+    comm_params = comm_record(
+        models.default_comm(protocol.comm_params(), protocol.settings.task.timestep_s)
+    )
     # as the log's metadata records them (JSON: tuples become lists)
-    task_info, comm_params = json.loads(json.dumps(task.info())), json.loads(json.dumps(comm_params))
+    task_info, comm_params = (
+        json.loads(json.dumps(task.info())),
+        json.loads(json.dumps(comm_params)),
+    )
     out = []
     for t in todo:
-        warning = check_recording(recording_for(path, t.log_name), protocol.sha256, task_info,
-                                  comm_params)
+        warning = check_recording(
+            recording_for(path, t.log_name), protocol.sha256, task_info, comm_params
+        )
         if warning:
             out.append(warning)
     return out
-

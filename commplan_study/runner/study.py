@@ -56,8 +56,9 @@ class _LineProgress(contextlib.AbstractContextManager):
 
     task_ids = [0]
 
-    def __init__(self, total: int, done: int, every_s: float = 30.0, workers: int = 1,
-                 what: str = "trials"):
+    def __init__(
+        self, total: int, done: int, every_s: float = 30.0, workers: int = 1, what: str = "trials"
+    ):
         self.total, self.done, self.start_done = total, done, done
         self.t0 = self.last = time.monotonic()
         self.every_s, self.workers, self.what = every_s, max(1, workers), what
@@ -72,7 +73,9 @@ class _LineProgress(contextlib.AbstractContextManager):
         first = first_run_work()
         said = f"running: {self.done}/{self.total} {self.what}, {left} to run"
         if first:
-            said += f"; {' and '.join(first)} (first run: minutes before the first step; cached after)"
+            said += (
+                f"; {' and '.join(first)} (first run: minutes before the first step; cached after)"
+            )
         self._say(said)
         self._thread = threading.Thread(target=self._beat, daemon=True)
         self._thread.start()
@@ -89,7 +92,7 @@ class _LineProgress(contextlib.AbstractContextManager):
 
     def eta_s(self) -> float | None:
         ran, left = self.done - self.start_done, self.total - self.done
-        if not self.trial_s:   # a caller that records no timings: this run's pace
+        if not self.trial_s:  # a caller that records no timings: this run's pace
             return (time.monotonic() - self.t0) / ran * left if ran else None
         setup = float(sorted(self.setup_s)[len(self.setup_s) // 2]) if self.setup_s else 0.0
         per = sum(self.trial_s) / len(self.trial_s) + setup
@@ -105,8 +108,10 @@ class _LineProgress(contextlib.AbstractContextManager):
             tail = f", ETA after the first {self.what[:-1]} ends"
         else:
             tail = f", ETA {eta / 60:.1f} min"
-        self._say(f"running: {self.done}/{self.total} {self.what}, {(now - self.t0) / 60:.1f} min "
-                  f"elapsed{tail}")
+        self._say(
+            f"running: {self.done}/{self.total} {self.what}, {(now - self.t0) / 60:.1f} min "
+            f"elapsed{tail}"
+        )
 
     def record(self, result: dict | None) -> None:
         """The timings of a trial that ended (`run_trials` calls it before `advance`)."""
@@ -136,17 +141,32 @@ def trial_progress(enabled: bool, total: int, done: int, workers: int = 1):
     if not sys.stderr.isatty():
         return _LineProgress(total, done, workers=workers)
     from rich.console import Console
-    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                               TimeElapsedColumn, TimeRemainingColumn)
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     first = first_run_work()
     console = Console(stderr=True)
     if first:
-        console.print(f"{' and '.join(first)} (first run: minutes before the first step; "
-                      "cached after)")
-    bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                   TextColumn("trials"), TimeElapsedColumn(), TextColumn("ETA"),
-                   TimeRemainingColumn(), console=console, transient=False)
+        console.print(
+            f"{' and '.join(first)} (first run: minutes before the first step; cached after)"
+        )
+    bar = Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("trials"),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+        console=console,
+        transient=False,
+    )
     bar.add_task("running", total=total, completed=done)
     return bar
 
@@ -176,9 +196,18 @@ def _ctrl_c_deferred(*, drop: bool = False):
         raise KeyboardInterrupt
 
 
-def run_trials(study: Study, trials: list[PlannedTrial], executor, capacity: int, *,
-                human: tuple[str, str | None] = ("simulated", None), before=None, after=None,
-                progress=None, execute=execute_trial) -> dict:
+def run_trials(
+    study: Study,
+    trials: list[PlannedTrial],
+    executor,
+    capacity: int,
+    *,
+    human: tuple[str, str | None] = ("simulated", None),
+    before=None,
+    after=None,
+    progress=None,
+    execute=execute_trial,
+) -> dict:
     """Run `trials` (none completed) on `executor`, keeping `capacity` in flight; the driver
     alone writes the manifest and moves files. `before(t)` may return False to stop;
     `execute(job)` runs a trial (a live session's runs it with its person, `web.session`)."""
@@ -187,7 +216,7 @@ def run_trials(study: Study, trials: list[PlannedTrial], executor, capacity: int
     stats = {"ran_now": 0, "failed": 0, "trial_s": 0.0, "setup_s": 0.0, "driver_s": 0.0}
     todo = iter(trials)
     inflight: dict[cf.Future, tuple[PlannedTrial, Path]] = {}
-    starting: list[tuple[PlannedTrial, Path]] = []   # started in the manifest, not yet in flight
+    starting: list[tuple[PlannedTrial, Path]] = []  # started in the manifest, not yet in flight
     stopped = broken = False
 
     def submit_next() -> None:
@@ -203,8 +232,9 @@ def run_trials(study: Study, trials: list[PlannedTrial], executor, capacity: int
             attempt = m.start(t, source)
             tmp = study.tmp_path(t, attempt)
             tmp.parent.mkdir(parents=True, exist_ok=True)
-            job = TrialJob(study.protocol.raw, str(study.protocol.path), t, str(tmp.resolve()),
-                           *human)
+            job = TrialJob(
+                study.protocol.raw, str(study.protocol.path), t, str(tmp.resolve()), *human
+            )
             starting[:] = [(t, tmp)]
         stats["driver_s"] += time.perf_counter() - d0
         fut = executor.submit(execute, job)  # in-process, the trial runs here and Ctrl-C stops it
@@ -215,10 +245,10 @@ def run_trials(study: Study, trials: list[PlannedTrial], executor, capacity: int
     def complete(t: PlannedTrial, tmp: Path, result: dict) -> None:
         sha = sha256_file(tmp)  # the writer fsynced the file; the rename needs no
         final = study.log_path(t)  # directory fsync: if a power loss undid it, the row
-        os.replace(tmp, final)     # is not completed either, and the trial reruns
+        os.replace(tmp, final)  # is not completed either, and the trial reruns
         m.complete(t, sha, result["summary"], result["trial_s"], result["human_source"])
         stats["ran_now"] += 1
-        stats["trial_s"] += result["trial_s"] or 0.0   # None: adopted after an interrupt
+        stats["trial_s"] += result["trial_s"] or 0.0  # None: adopted after an interrupt
         stats["setup_s"] += result["setup_s"]
         if result.get("warning"):
             print(f"warning: {t.participant} {t.log_name}: {result['warning']}", file=sys.stderr)
@@ -243,8 +273,10 @@ def run_trials(study: Study, trials: list[PlannedTrial], executor, capacity: int
                         if tmp.exists():
                             study.keep_aside(t, tmp)
                         stats["failed"] += 1
-                        print(f"{t.participant} {t.log_name}: failed: {_one_line(exc)}",
-                              file=sys.stderr)
+                        print(
+                            f"{t.participant} {t.log_name}: failed: {_one_line(exc)}",
+                            file=sys.stderr,
+                        )
                         result = None
                 stats["driver_s"] += time.perf_counter() - d0
                 if progress is not None:
@@ -255,9 +287,10 @@ def run_trials(study: Study, trials: list[PlannedTrial], executor, capacity: int
                     after(t, result)
                 submit_next()
     except KeyboardInterrupt:
-        with _ctrl_c_deferred(drop=True):   # a second Ctrl-C does not cut the cleanup short
-            said = _interrupted(study, [*inflight.items(), *((None, ts) for ts in starting)],
-                                executor, complete)
+        with _ctrl_c_deferred(drop=True):  # a second Ctrl-C does not cut the cleanup short
+            said = _interrupted(
+                study, [*inflight.items(), *((None, ts) for ts in starting)], executor, complete
+            )
         raise KeyboardInterrupt(said) from None
     return stats
 
@@ -272,8 +305,7 @@ def _interrupted(study: Study, inflight: list, executor, complete) -> str:
     kept, aside = 0, []
     for fut, (t, tmp) in inflight:
         result = None
-        if (fut is not None and fut.done() and not fut.cancelled()
-                and fut.exception() is None):
+        if fut is not None and fut.done() and not fut.cancelled() and fut.exception() is None:
             result = fut.result()
         elif tmp.exists():
             result = _finished_log(tmp, t)
@@ -300,11 +332,20 @@ def _finished_log(path: Path, t: PlannedTrial) -> dict | None:
     except BadInput:
         return None
     meta = log.metadata
-    if not (log.complete and log.summary and meta.get("participant") == t.participant
-            and meta.get("position") == t.position and meta.get("seed") == t.seed):
+    if not (
+        log.complete
+        and log.summary
+        and meta.get("participant") == t.participant
+        and meta.get("position") == t.position
+        and meta.get("seed") == t.seed
+    ):
         return None
-    return {"summary": log.summary, "trial_s": None, "setup_s": 0.0,
-            "human_source": meta.get("human_source")}
+    return {
+        "summary": log.summary,
+        "trial_s": None,
+        "setup_s": 0.0,
+        "human_source": meta.get("human_source"),
+    }
 
 
 def pending(study: Study, trials: list[PlannedTrial]) -> list[PlannedTrial]:
@@ -319,9 +360,15 @@ def _default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def run_study(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, *,
-              workers: int | None = None, dask: str | None = None,
-              participants: int | None = None, progress: bool = True) -> dict:
+def run_study(
+    protocol: Protocol | str | os.PathLike,
+    out: str | os.PathLike,
+    *,
+    workers: int | None = None,
+    dask: str | None = None,
+    participants: int | None = None,
+    progress: bool = True,
+) -> dict:
     """Run or resume every planned trial of STUDY; returns the `run --json` document."""
     t_start = time.perf_counter()
     if not isinstance(protocol, Protocol):
@@ -335,15 +382,27 @@ def run_study(protocol: Protocol | str | os.PathLike, out: str | os.PathLike, *,
         skipped = len(study.trials) - len(todo)
         stats = {"ran_now": 0, "failed": 0, "trial_s": 0.0, "setup_s": 0.0, "driver_s": 0.0}
         if todo:
-            with executor(workers, dask) as (ex, capacity), \
-                    trial_progress(progress, len(study.trials), skipped,
-                                   max(1, capacity // 2) if dask else capacity) as bar:
+            with (
+                executor(workers, dask) as (ex, capacity),
+                trial_progress(
+                    progress,
+                    len(study.trials),
+                    skipped,
+                    max(1, capacity // 2) if dask else capacity,
+                ) as bar,
+            ):
                 stats = run_trials(study, todo, ex, capacity, progress=bar)
         counts = study.counts()
-    return {"planned": len(study.trials), "completed": counts["completed"],
-            "ran_now": stats["ran_now"], "skipped": skipped, "failed": counts["failed"],
-            "recovered": study.recovered, "damaged": study.damaged, "study": str(study.root),
-            "workers": "dask" if dask else workers, "wall_s": time.perf_counter() - t_start,
-            **{k: stats[k] for k in ("trial_s", "setup_s", "driver_s")}}
-
-
+    return {
+        "planned": len(study.trials),
+        "completed": counts["completed"],
+        "ran_now": stats["ran_now"],
+        "skipped": skipped,
+        "failed": counts["failed"],
+        "recovered": study.recovered,
+        "damaged": study.damaged,
+        "study": str(study.root),
+        "workers": "dask" if dask else workers,
+        "wall_s": time.perf_counter() - t_start,
+        **{k: stats[k] for k in ("trial_s", "setup_s", "driver_s")},
+    }

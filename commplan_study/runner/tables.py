@@ -35,8 +35,9 @@ def load(path: str | os.PathLike, fluency: bool = False, keep_censored: bool = F
     raise BadInput(f"{path}: no such study directory or CSV file")
 
 
-def from_study(path: str | os.PathLike, fluency: bool = False,
-               keep_censored: bool = False) -> Trials:
+def from_study(
+    path: str | os.PathLike, fluency: bool = False, keep_censored: bool = False
+) -> Trials:
     """A study directory: the manifest ``study.sqlite`` (table ``trials``) and its logs.
 
     Summaries come from the manifest (``summary_json``), so reading the summaries of 10,000 trials
@@ -54,8 +55,16 @@ def from_study(path: str | os.PathLike, fluency: bool = False,
     if not manifest.is_file():
         raise BadInput(f"{path}: not a study directory (no {MANIFEST}) and not a CSV file")
     rows = read_trials(manifest)
-    required = {"participant", "position", "condition", "repetition", "training", "log_path",
-                "status", "summary_json"}
+    required = {
+        "participant",
+        "position",
+        "condition",
+        "repetition",
+        "training",
+        "log_path",
+        "status",
+        "summary_json",
+    }
     missing = sorted(required - set(rows.columns))
     if missing:
         raise BadInput(f"{manifest}: table 'trials' lacks column(s) {', '.join(missing)}")
@@ -67,11 +76,17 @@ def from_study(path: str | os.PathLike, fluency: bool = False,
         rows.loc[rows["status"] == "running", "status"] = "interrupted"
     records = []
     for row in rows.itertuples(index=False):
-        rec = {"participant": str(row.participant), "condition": str(row.condition),
-               "repetition": row.repetition, "position": row.position,
-               "training": bool(row.training), "status": row.status,
-               "log_path": row.log_path, "sha256": getattr(row, "sha256", None),
-               "human_source": getattr(row, "human_source", None)}
+        rec = {
+            "participant": str(row.participant),
+            "condition": str(row.condition),
+            "repetition": row.repetition,
+            "position": row.position,
+            "training": bool(row.training),
+            "status": row.status,
+            "log_path": row.log_path,
+            "sha256": getattr(row, "sha256", None),
+            "human_source": getattr(row, "human_source", None),
+        }
         summary = None
         if row.status == "completed":
             summary = _stored_summary(row, manifest, path)
@@ -91,8 +106,7 @@ def from_study(path: str | os.PathLike, fluency: bool = False,
     if trials.table.empty:
         counts = df["status"].value_counts().to_dict()
         described = ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))
-        raise BadInput(f"{manifest}: field 'status': no completed non-training trial "
-                       f"({described})")
+        raise BadInput(f"{manifest}: field 'status': no completed non-training trial ({described})")
     if fluency:
         _add_fluency(trials.table, path)
     return trials
@@ -103,11 +117,15 @@ def _stored_summary(row, manifest: Path, study: Path) -> dict:
         try:
             summary = json.loads(row.summary_json)
         except json.JSONDecodeError:
-            raise BadInput(f"{manifest}: field 'summary_json' of {row.participant} position "
-                           f"{row.position} is not JSON") from None
+            raise BadInput(
+                f"{manifest}: field 'summary_json' of {row.participant} position "
+                f"{row.position} is not JSON"
+            ) from None
         if not isinstance(summary, dict):
-            raise BadInput(f"{manifest}: field 'summary_json' of {row.participant} position "
-                           f"{row.position} is not an object")
+            raise BadInput(
+                f"{manifest}: field 'summary_json' of {row.participant} position "
+                f"{row.position} is not an object"
+            )
         return summary
     log = study / str(row.log_path)
     _, summary = _log_reader().read_summary(_listed_log(log))
@@ -167,12 +185,14 @@ def questionnaire(study: str | Path, conditions: list[str]) -> QuestionnaireResu
     section = load_protocol(path).questionnaire if path.is_file() else QuestionnaireSection()
     scores, items = scale_scores(section, rows)
     scales = {s: [i.id for i in its] for s, its in section.scales().items()}
-    return analyze_scores(scores, items, scales, conditions, points=section.points,
-                          source=f"{study} (questionnaires)")
+    return analyze_scores(
+        scores, items, scales, conditions, points=section.points, source=f"{study} (questionnaires)"
+    )
 
 
-def result_files(result, study: Path | None = None, prereg: str | os.PathLike | None = None
-                 ) -> dict[str, bytes]:
+def result_files(
+    result, study: Path | None = None, prereg: str | os.PathLike | None = None
+) -> dict[str, bytes]:
     """Every file of an analysis, rendered (nothing written): the tables (Markdown, LaTeX, CSV,
     APA sentences, stats.json) and figures, and for a study directory its deviations.md (against
     `prereg`, if given) and appendix.md. `analyze` and the pipeline's analysis stage write this
@@ -186,4 +206,3 @@ def result_files(result, study: Path | None = None, prereg: str | os.PathLike | 
         files["deviations.md"] = deviations(study, result, prereg).encode("utf-8")
         files["appendix.md"] = appendix(study, result).encode("utf-8")
     return files
-

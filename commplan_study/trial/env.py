@@ -33,8 +33,17 @@ from commplan_study.errors import BadInput
 from commplan_study.humans.base import HumanSource
 from planner.kitchen import comm
 from planner.kitchen.policies import Observation
-from planner.kitchen.task import (HUMAN_ACTIONS, HUMAN_WAIT, L5, L6, LANDMARKS, POUR, ROBOT_ACTIONS,
-                                  WAIT, KitchenTask)
+from planner.kitchen.task import (
+    HUMAN_ACTIONS,
+    HUMAN_WAIT,
+    L5,
+    L6,
+    LANDMARKS,
+    POUR,
+    ROBOT_ACTIONS,
+    WAIT,
+    KitchenTask,
+)
 
 DEFAULT_MAX_STEPS = 1500  # 450 s: three times the paper's slowest mean task time
 
@@ -48,7 +57,9 @@ def check_seed(seed: int) -> None:
         raise BadInput(f"expected an integer >= 0, got {seed}", field="seed")
 
 
-def trial_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
+def trial_streams(
+    seed: int,
+) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
     """The task's, the human's and the policy's generators of trial `seed`."""
     check_seed(seed)
     task_rng, human_rng, policy_rng = np.random.default_rng(seed).spawn(3)
@@ -58,14 +69,20 @@ def trial_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator, 
 class KitchenEnv:
     """The kitchen task with its communication and a human in it (module doc)."""
 
-    def __init__(self, task: KitchenTask, comm_model: comm.CommModel, human: HumanSource, *,
-                 max_steps: int = DEFAULT_MAX_STEPS):
+    def __init__(
+        self,
+        task: KitchenTask,
+        comm_model: comm.CommModel,
+        human: HumanSource,
+        *,
+        max_steps: int = DEFAULT_MAX_STEPS,
+    ):
         if max_steps < 1:
             raise BadInput(f"expected an integer >= 1, got {max_steps}", field="max_steps")
         self.task, self.comm_model, self.human = task, comm_model, human
         self.max_steps = int(max_steps)
         self.timestep_s = task.params.timestep_s
-        self._working_cells = {task.landmark_cell[k] for k in LANDMARKS[:L5 + 1]}
+        self._working_cells = {task.landmark_cell[k] for k in LANDMARKS[: L5 + 1]}
 
     @property
     def unwrapped(self) -> "KitchenEnv":
@@ -80,8 +97,12 @@ class KitchenEnv:
         self.k = 0
         self.state, self.comm_state = self.task.start, self.comm_model.initial
         self.human.reset(human_rng)
-        return Observation(step=0, state=self.state, comm_state=self.comm_state,
-                           true_subgoal=self.human.true_subgoal()), {"policy_rng": policy_rng}
+        return Observation(
+            step=0,
+            state=self.state,
+            comm_state=self.comm_state,
+            true_subgoal=self.human.true_subgoal(),
+        ), {"policy_rng": policy_rng}
 
     def _arm_uniform(self, s: int, a_r: int) -> float:
         """The uniform that decides whether the arm's pour or refill finishes on this step."""
@@ -104,8 +125,9 @@ class KitchenEnv:
         lost = bool(getattr(self.human, "hand_lost", _never)())
         a_move = POUR if lost else a_r
         u = 1.0 if lost else self._arm_uniform(s, a_r)
-        s2 = int(task.sample_next(np.array([s]), np.array([a_h]), np.array([a_move]),
-                                  np.array([u]))[0])
+        s2 = int(
+            task.sample_next(np.array([s]), np.array([a_h]), np.array([a_move]), np.array([u]))[0]
+        )
         finished = int(task.activity_finished(s, s2))
         self._n_finished += finished >= 0
         cost = float(cm.cost(s_rc, msg))
@@ -122,18 +144,27 @@ class KitchenEnv:
             "t_s": round(k * self.timestep_s, 9),
             "state": task.describe(s),
             "next_state": s2,
-            "human": {"action": HUMAN_ACTIONS[a_h],
-                      "utterance": None if utter == comm.NO_UTTERANCE else comm.SUBGOALS[utter],
-                      "subgoal": None if subgoal is None else comm.SUBGOALS[subgoal],
-                      "activity": self._human_activity(s, s2, a_h)},
-            "robot": {"action": ROBOT_ACTIONS[a_r],
-                      "message": None if msg == comm.NO_MESSAGE else comm.ROBOT_MESSAGES[msg],
-                      "activity": self._robot_activity(s, s2, WAIT if lost else a_r)},
+            "human": {
+                "action": HUMAN_ACTIONS[a_h],
+                "utterance": None if utter == comm.NO_UTTERANCE else comm.SUBGOALS[utter],
+                "subgoal": None if subgoal is None else comm.SUBGOALS[subgoal],
+                "activity": self._human_activity(s, s2, a_h),
+            },
+            "robot": {
+                "action": ROBOT_ACTIONS[a_r],
+                "message": None if msg == comm.NO_MESSAGE else comm.ROBOT_MESSAGES[msg],
+                "activity": self._robot_activity(s, s2, WAIT if lost else a_r),
+            },
             "comm_state": cm.describe(s_rc),
-            "belief": None if belief is None else {
-                g: float(p) for g, p in zip(comm.SUBGOALS, belief)},
-            "reward": {"task": r_task, "comm": r_comm, "total": r_task + r_comm,
-                       "commitment": float(bonus)},
+            "belief": None
+            if belief is None
+            else {g: float(p) for g, p in zip(comm.SUBGOALS, belief)},
+            "reward": {
+                "task": r_task,
+                "comm": r_comm,
+                "total": r_task + r_comm,
+                "commitment": float(bonus),
+            },
             "collision": bool(task.collision[s, a_h, a_move]),
             "safety_stop": bool(task.safety_stop[s, a_r]) and not lost,
             "occlusion_stop": lost,
@@ -142,9 +173,16 @@ class KitchenEnv:
             "planner": robot.get("planner", {}),
         }
         self.k, self.state, self.comm_state = k + 1, s2, s_rc2
-        observation = Observation(step=k + 1, state=s2, comm_state=s_rc2, human_action=a_h,
-                                  utterance=utter, robot_action=a_r, message=msg,
-                                  true_subgoal=self.human.true_subgoal())
+        observation = Observation(
+            step=k + 1,
+            state=s2,
+            comm_state=s_rc2,
+            human_action=a_h,
+            utterance=utter,
+            robot_action=a_r,
+            message=msg,
+            true_subgoal=self.human.true_subgoal(),
+        )
         info = {"record": record, "message": msg, "utterance": utter}
         return observation, r_task + r_comm, terminated, truncated, info
 
@@ -155,7 +193,11 @@ class KitchenEnv:
         task = self.task
         if task.human_cell[s2] != task.human_cell[s]:
             return "moving"
-        return "working" if a_h == HUMAN_WAIT and int(task.human_cell[s]) in self._working_cells else "idle"
+        return (
+            "working"
+            if a_h == HUMAN_WAIT and int(task.human_cell[s]) in self._working_cells
+            else "idle"
+        )
 
     def _robot_activity(self, s: int, s2: int, a_r: int) -> str:
         task = self.task

@@ -14,10 +14,21 @@ from planner.kitchen.policies import Decision, Policy
 from planner.kitchen.task import KitchenTask
 
 
-def run_trial(task: KitchenTask, comm_model: comm.CommModel, policy: Policy, human: HumanSource,
-              seed: int, *, writer: TrialLogWriter | None = None,
-              max_steps: int = DEFAULT_MAX_STEPS, pace_s: float | None = None,
-              progress=None, on_step=None, on_log_open=None, timing=None) -> dict:
+def run_trial(
+    task: KitchenTask,
+    comm_model: comm.CommModel,
+    policy: Policy,
+    human: HumanSource,
+    seed: int,
+    *,
+    writer: TrialLogWriter | None = None,
+    max_steps: int = DEFAULT_MAX_STEPS,
+    pace_s: float | None = None,
+    progress=None,
+    on_step=None,
+    on_log_open=None,
+    timing=None,
+) -> dict:
     """Run one trial and return its summary. `writer` logs it as it runs; `pace_s` paces steps in
     wall time (live sessions), and then the log and the summary also get the measured wall clock
     (`log.timing_summary`); `progress(n)` is called after each of the n steps, `on_step(record)`
@@ -26,8 +37,9 @@ def run_trial(task: KitchenTask, comm_model: comm.CommModel, policy: Policy, hum
     pauses and reloads), `timing()` what the summary's `timing` adds (her page's latency)."""
     env = logging = KitchenEnv(task, comm_model, human, max_steps=max_steps)
     if writer is not None:
-        env = logging = TrialLogging(env, writer, flush_every_step=pace_s is not None,
-                                     wall_clock=pace_s is not None)
+        env = logging = TrialLogging(
+            env, writer, flush_every_step=pace_s is not None, wall_clock=pace_s is not None
+        )
     if pace_s is not None:
         env = RealTimePacing(env, pace_s)
     records: list[dict] = []
@@ -40,12 +52,16 @@ def run_trial(task: KitchenTask, comm_model: comm.CommModel, policy: Policy, hum
         while not ended:
             t0 = time.perf_counter()
             decision: Decision = policy.act(observation)
-            planner = {"time_s": time.perf_counter() - t0,
-                       "effort": int(decision.stats.get("effort", 0)),
-                       **{k: v for k, v in decision.stats.items() if k != "effort"}}
+            planner = {
+                "time_s": time.perf_counter() - t0,
+                "effort": int(decision.stats.get("effort", 0)),
+                **{k: v for k, v in decision.stats.items() if k != "effort"},
+            }
             observation, _, terminated, truncated, info = env.step(
-                decision.robot_action, decision.message,
-                {"belief": decision.belief, "planner": planner})
+                decision.robot_action,
+                decision.message,
+                {"belief": decision.belief, "planner": planner},
+            )
             records.append(info["record"])
             if progress is not None:
                 progress(len(records))
@@ -58,8 +74,10 @@ def run_trial(task: KitchenTask, comm_model: comm.CommModel, policy: Policy, hum
         raise
     summary = summarize_steps(records, task.params.timestep_s)
     if writer is not None and pace_s is not None:
-        summary["timing"] = {**timing_summary(records, logging.events),
-                             **(timing() if timing is not None else {})}
+        summary["timing"] = {
+            **timing_summary(records, logging.events),
+            **(timing() if timing is not None else {}),
+        }
     if writer is not None:
         logging.finish(summary)
     return summary
@@ -67,14 +85,27 @@ def run_trial(task: KitchenTask, comm_model: comm.CommModel, policy: Policy, hum
 
 def comm_record(comm_model: comm.CommModel) -> dict:
     """The log's `comm` record: Eq. 1's parameters, and the step t_RC is counted in."""
-    return {**{k: getattr(comm_model.params, k) for k in comm_model.params.__dataclass_fields__},
-            "timestep_s": comm_model.timestep_s}
+    return {
+        **{k: getattr(comm_model.params, k) for k in comm_model.params.__dataclass_fields__},
+        "timestep_s": comm_model.timestep_s,
+    }
 
 
-def trial_metadata(*, condition: str, seed: int, task: KitchenTask, comm_model: comm.CommModel,
-                   human: HumanSource, study: str = "", participant: str = "", repetition: int = 1,
-                   position: int = 1, training: bool = False, protocol_sha256: str | None = None,
-                   planner_settings: dict | None = None) -> dict:
+def trial_metadata(
+    *,
+    condition: str,
+    seed: int,
+    task: KitchenTask,
+    comm_model: comm.CommModel,
+    human: HumanSource,
+    study: str = "",
+    participant: str = "",
+    repetition: int = 1,
+    position: int = 1,
+    training: bool = False,
+    protocol_sha256: str | None = None,
+    planner_settings: dict | None = None,
+) -> dict:
     """The `trial` metadata record of log schema v1. `protocol_sha256` is None for a trial run
     with the package's defaults rather than a protocol; `planner_settings` are those its planner ran with (None: no planner)."""
     return {

@@ -42,8 +42,14 @@ class Wrapper:
 
 
 class TrialLogging(Wrapper):
-    def __init__(self, env, writer: TrialLogWriter, *, flush_every_step: bool = False,
-                 wall_clock: bool = False):
+    def __init__(
+        self,
+        env,
+        writer: TrialLogWriter,
+        *,
+        flush_every_step: bool = False,
+        wall_clock: bool = False,
+    ):
         super().__init__(env)
         self.writer, self.flush_every_step, self.wall_clock = writer, flush_every_step, wall_clock
         self.n_steps = 0
@@ -58,8 +64,13 @@ class TrialLogging(Wrapper):
     def log_event(self, kind: str, at: float | None = None, **fields) -> None:
         """Write an event of the step in progress; `at`: its time.monotonic() (default now)."""
         at = time.monotonic() if at is None else at
-        event = {"kind": kind, "step": self.n_steps, "t_s": self.n_steps * self.env.unwrapped.timestep_s,
-                 "wall_s": round(at - self._t0, 6), **fields}
+        event = {
+            "kind": kind,
+            "step": self.n_steps,
+            "t_s": self.n_steps * self.env.unwrapped.timestep_s,
+            "wall_s": round(at - self._t0, 6),
+            **fields,
+        }
         self.events.append(event)
         self.writer.write_event(event)
 
@@ -69,7 +80,10 @@ class TrialLogging(Wrapper):
         record, msg, utter = info["record"], info["message"], info["utterance"]
         if self.wall_clock:
             now = time.monotonic()
-            record["wall"] = {"t_s": round(now - self._t0, 6), "period_s": round(now - self._last, 6)}
+            record["wall"] = {
+                "t_s": round(now - self._t0, 6),
+                "period_s": round(now - self._last, 6),
+            }
             self._last = now
         t_s = record["step"] * self.env.unwrapped.timestep_s
         if msg != comm.NO_MESSAGE:

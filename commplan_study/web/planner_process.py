@@ -25,7 +25,7 @@ GRACE_S = 0.01  # a decision may take the budget plus this (a live step's p99 is
 
 
 def _serve(conn, protocol_raw: bytes, protocol_file: str, conditions: list[str]) -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)   # (inherited already; see the module doc)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # (inherited already; see the module doc)
     from commplan_study import models
     from commplan_study.conditions import make_policy
     from commplan_study.design.protocol import parse_protocol
@@ -33,11 +33,13 @@ def _serve(conn, protocol_raw: bytes, protocol_file: str, conditions: list[str])
     proto = parse_protocol(protocol_raw, protocol_file)
     task = models.default_task(proto.task_params())
     comm_model = models.default_comm(proto.comm_params(), proto.settings.task.timestep_s)
-    policies = {c: make_policy(c, task, comm_model, proto.robot_settings(),
-                               model_path=proto.model_path()) for c in conditions}
+    policies = {
+        c: make_policy(c, task, comm_model, proto.robot_settings(), model_path=proto.model_path())
+        for c in conditions
+    }
     try:
         conn.send(("ready", None))
-    except OSError:   # the session died while this one warmed up
+    except OSError:  # the session died while this one warmed up
         return
     policy = None
     queue: collections.deque = collections.deque()
@@ -45,7 +47,7 @@ def _serve(conn, protocol_raw: bytes, protocol_file: str, conditions: list[str])
         try:
             if not queue:
                 queue.append(conn.recv())
-            while conn.poll(0):   # everything the loop has sent so far, in order
+            while conn.poll(0):  # everything the loop has sent so far, in order
                 queue.append(conn.recv())
         except (EOFError, OSError):
             return  # the session is gone
@@ -67,7 +69,7 @@ def _serve(conn, protocol_raw: bytes, protocol_file: str, conditions: list[str])
             decision = policy.act(observation)
             try:
                 conn.send(("decision", step, decision, time.perf_counter() - t0))
-            except OSError:   # BrokenPipeError: the session died (killed); nothing to say
+            except OSError:  # BrokenPipeError: the session died (killed); nothing to say
                 return
         elif kind == "update":
             policy.update(msg[1])
@@ -81,8 +83,12 @@ class PlannerProcess:
     def __init__(self, protocol, conditions: list[str]):
         ctx = multiprocessing.get_context("spawn")
         self.conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_serve, name="commplan-planner", daemon=True,
-                                args=(child, protocol.raw, str(protocol.path), list(conditions)))
+        self.proc = ctx.Process(
+            target=_serve,
+            name="commplan-planner",
+            daemon=True,
+            args=(child, protocol.raw, str(protocol.path), list(conditions)),
+        )
         # started with SIGINT ignored, which the new interpreter keeps: no Ctrl-C can reach it
         # while it imports, before _serve runs
         main = threading.current_thread() is threading.main_thread()
@@ -105,7 +111,9 @@ class PlannerProcess:
         try:
             msg = self.conn.recv()
         except (EOFError, OSError):
-            raise RuntimeError(f"the planner process died (exit code {self.proc.exitcode})") from None
+            raise RuntimeError(
+                f"the planner process died (exit code {self.proc.exitcode})"
+            ) from None
         if msg[0] == "ready":
             self.ready = True
         return msg
@@ -131,7 +139,7 @@ class RemotePolicy:
     def __init__(self, process: PlannerProcess, condition: str, fallback):
         self.process, self.name, self.fallback = process, condition, fallback
         self.missed = 0
-        self.decision_s: list[float] = []   # in the planner process, per decision that arrived
+        self.decision_s: list[float] = []  # in the planner process, per decision that arrived
 
     def reset(self, observation: Observation, rng) -> None:
         self.process.conn.send(("reset", self.name, observation, rng))
@@ -139,7 +147,7 @@ class RemotePolicy:
     def act(self, observation: Observation) -> Decision:
         p = self.process
         t0 = time.perf_counter()
-        deadline = time.monotonic() + p.deadline_s   # one clock for both processes
+        deadline = time.monotonic() + p.deadline_s  # one clock for both processes
         p.conn.send(("act", observation.step, observation, deadline))
         while True:
             left = deadline - time.monotonic()
@@ -149,12 +157,18 @@ class RemotePolicy:
             if msg[0] == "decision" and msg[1] == observation.step:
                 self.decision_s.append(msg[3])
                 d = msg[2]
-                return Decision(d.robot_action, d.message, d.belief,
-                                {**d.stats, "decision_s": msg[3], "deadline_missed": False})
+                return Decision(
+                    d.robot_action,
+                    d.message,
+                    d.belief,
+                    {**d.stats, "decision_s": msg[3], "deadline_missed": False},
+                )
             # a late decision of an earlier step: dropped
         self.missed += 1
-        return Decision(int(self.fallback(observation.state)),
-                        stats={"deadline_missed": True, "waited_s": time.perf_counter() - t0})
+        return Decision(
+            int(self.fallback(observation.state)),
+            stats={"deadline_missed": True, "waited_s": time.perf_counter() - t0},
+        )
 
     def update(self, observation: Observation) -> None:
         self.process.conn.send(("update", observation))

@@ -37,13 +37,16 @@ from commplan_study.errors import BadInput
 from commplan_study.files import write_atomic
 from commplan_study.humans.live import Channel
 
-RESUME_DELAY_S = 2.0   # after a reconnect: time to find the keys again
-RELOAD_GRACE_S = 1.0   # a reloaded page's new socket can come before its old one is closed
-TOKEN_DIR = ".session-tokens"   # in the study directory: one file of tokens per participant
-TOKEN_BYTES = 18                # 24 URL-safe characters
+RESUME_DELAY_S = 2.0  # after a reconnect: time to find the keys again
+RELOAD_GRACE_S = 1.0  # a reloaded page's new socket can come before its old one is closed
+TOKEN_DIR = ".session-tokens"  # in the study directory: one file of tokens per participant
+TOKEN_BYTES = 18  # 24 URL-safe characters
 STATIC_FILES = ("participant.js", "kitchen.js", "experimenter.js", "style.css")
-_TYPES = {".js": "text/javascript; charset=utf-8", ".css": "text/css; charset=utf-8",
-          ".html": "text/html; charset=utf-8"}
+_TYPES = {
+    ".js": "text/javascript; charset=utf-8",
+    ".css": "text/css; charset=utf-8",
+    ".html": "text/html; charset=utf-8",
+}
 
 
 def _static(name: str) -> bytes:
@@ -62,17 +65,23 @@ def session_tokens(study_root: str | os.PathLike, participant: str) -> tuple[str
             tokens = (doc["participant"], doc["experimenter"])
         except (OSError, ValueError, KeyError, TypeError):
             tokens = ()
-        if len(tokens) != 2 or not all(isinstance(t, str) and len(t) >= 16 for t in tokens) \
-                or tokens[0] == tokens[1]:
-            raise BadInput(f"{path}: expected the session's two tokens (participant, "
-                           "experimenter); delete the file to give the session new addresses")
+        if (
+            len(tokens) != 2
+            or not all(isinstance(t, str) and len(t) >= 16 for t in tokens)
+            or tokens[0] == tokens[1]
+        ):
+            raise BadInput(
+                f"{path}: expected the session's two tokens (participant, "
+                "experimenter); delete the file to give the session new addresses"
+            )
         if path.stat().st_mode & 0o077:
-            os.chmod(path, 0o600)   # whoever loosened it: the tokens are the session's keys
+            os.chmod(path, 0o600)  # whoever loosened it: the tokens are the session's keys
         return tokens
     folder.mkdir(mode=0o700, exist_ok=True)
     tokens = (secrets.token_urlsafe(TOKEN_BYTES), secrets.token_urlsafe(TOKEN_BYTES))
-    write_atomic(path, json.dumps({"participant": tokens[0], "experimenter": tokens[1]}).encode(),
-                 mode=0o600)
+    write_atomic(
+        path, json.dumps({"participant": tokens[0], "experimenter": tokens[1]}).encode(), mode=0o600
+    )
     return tokens
 
 
@@ -86,20 +95,25 @@ def is_loopback(host: str) -> bool:
         infos = socket.getaddrinfo(host, None)
     except socket.gaierror:
         return False
-    return bool(infos) and all(ipaddress.ip_address(i[4][0].split("%")[0]).is_loopback
-                               for i in infos)
+    return bool(infos) and all(
+        ipaddress.ip_address(i[4][0].split("%")[0]).is_loopback for i in infos
+    )
 
 
 def listen_socket(host: str, port: int) -> socket.socket:
     """A socket bound to (host, port), before anything else of the session is made; BadInput
     naming `host` (not an address of this machine) or `port` (in use, or not allowed)."""
     try:
-        infos = socket.getaddrinfo(host.strip("[]"), port, type=socket.SOCK_STREAM,
-                                   flags=socket.AI_PASSIVE)
+        infos = socket.getaddrinfo(
+            host.strip("[]"), port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE
+        )
     except (socket.gaierror, UnicodeError) as exc:
-        raise BadInput(f"not an address or host name this machine can listen on "
-                       f"({getattr(exc, 'strerror', None) or exc})", field="host",
-                       value=host) from None
+        raise BadInput(
+            f"not an address or host name this machine can listen on "
+            f"({getattr(exc, 'strerror', None) or exc})",
+            field="host",
+            value=host,
+        ) from None
     family, _, _, _, address = infos[0]
     sock = socket.socket(family, socket.SOCK_STREAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -108,10 +122,15 @@ def listen_socket(host: str, port: int) -> socket.socket:
     except OSError as exc:
         sock.close()
         if exc.errno in (errno.EADDRINUSE, errno.EACCES):
-            raise BadInput(f"cannot listen on it at {host} ({exc.strerror}); another port, or "
-                           "0 for any free one", field="port", value=port) from None
-        raise BadInput(f"not an address of this machine ({exc.strerror or exc})", field="host",
-                       value=host) from None
+            raise BadInput(
+                f"cannot listen on it at {host} ({exc.strerror}); another port, or "
+                "0 for any free one",
+                field="port",
+                value=port,
+            ) from None
+        raise BadInput(
+            f"not an address of this machine ({exc.strerror or exc})", field="host", value=host
+        ) from None
     return sock
 
 
@@ -121,9 +140,9 @@ class LiveServer:
     def __init__(self, channel: Channel, tokens: tuple[str, str], *, on_form, on_command, status):
         self.channel = channel
         self.participant_token, self.experimenter_token = tokens
-        self.on_form = on_form          # (form, condition, answers) -> error text or None
-        self.on_command = on_command    # (command dict) from the experimenter
-        self.status = status            # () -> dict for the experimenter's page
+        self.on_form = on_form  # (form, condition, answers) -> error text or None
+        self.on_command = on_command  # (command dict) from the experimenter
+        self.status = status  # () -> dict for the experimenter's page
         self.config: dict = {}
         self.phase: dict = {"type": "phase", "phase": "starting"}
         self.state: dict | None = None
@@ -164,28 +183,35 @@ class LiveServer:
         def page(name: str, token_attr: str):
             async def endpoint(request):
                 html = _static(name).decode().replace("__TOKEN__", getattr(self, token_attr))
-                return Response(html, media_type=_TYPES[".html"],
-                                headers={"Cache-Control": "no-store"})
+                return Response(
+                    html, media_type=_TYPES[".html"], headers={"Cache-Control": "no-store"}
+                )
+
             return endpoint
 
         async def static(request):
             name = request.path_params["name"]
             if name not in STATIC_FILES:
                 return Response("not found", status_code=404)
-            return Response(_static(name), media_type=_TYPES["." + name.rsplit(".", 1)[1]],
-                            headers={"Cache-Control": "no-store"})
+            return Response(
+                _static(name),
+                media_type=_TYPES["." + name.rsplit(".", 1)[1]],
+                headers={"Cache-Control": "no-store"},
+            )
 
         async def favicon(request):
             return Response(status_code=204)
 
-        app = Starlette(routes=[
-            Route("/favicon.ico", favicon),
-            Route("/", page("participant.html", "participant_token")),
-            Route("/experimenter", page("experimenter.html", "experimenter_token")),
-            Route("/static/{name}", static),
-            WebSocketRoute("/ws", self._participant_socket),
-            WebSocketRoute("/ws/experimenter", self._experimenter_socket),
-        ])
+        app = Starlette(
+            routes=[
+                Route("/favicon.ico", favicon),
+                Route("/", page("participant.html", "participant_token")),
+                Route("/experimenter", page("experimenter.html", "experimenter_token")),
+                Route("/static/{name}", static),
+                WebSocketRoute("/ws", self._participant_socket),
+                WebSocketRoute("/ws/experimenter", self._experimenter_socket),
+            ]
+        )
         return _TokenGate(app, self)
 
     async def _sender(self, ws, q: asyncio.Queue) -> None:
@@ -216,7 +242,7 @@ class LiveServer:
         await ws.accept()
         t_end = time.monotonic() + RELOAD_GRACE_S
         while self._participant is not None and time.monotonic() < t_end:
-            await asyncio.sleep(0.05)   # a reload: the old page's socket is on its way out
+            await asyncio.sleep(0.05)  # a reload: the old page's socket is on its way out
         if self._participant is not None:
             await ws.send_text(json.dumps({"type": "in_use"}))
             await ws.close(code=4409)
@@ -226,9 +252,14 @@ class LiveServer:
         q_init = [{"type": "config", **self.config}, self.phase]
         if self.state is not None:
             q_init.append(self.state)
-        if self.phase.get("phase") == "trial":   # back in a running trial: say when it goes on
-            q_init.append({"type": "resuming", "in_s": RESUME_DELAY_S,
-                           "step": None if self.state is None else self.state.get("step")})
+        if self.phase.get("phase") == "trial":  # back in a running trial: say when it goes on
+            q_init.append(
+                {
+                    "type": "resuming",
+                    "in_s": RESUME_DELAY_S,
+                    "step": None if self.state is None else self.state.get("step"),
+                }
+            )
             if self.channel.paused_by_experimenter:
                 q_init.append({"type": "paused", "by": "experimenter"})
         for msg in q_init:
@@ -252,13 +283,15 @@ class LiveServer:
             error = self.on_form(msg.get("form"), msg.get("condition") or "", msg.get("answers"))
             q.put_nowait({"type": "form_error", "error": error} if error else {"type": "form_ok"})
         elif kind == "latency" and isinstance(msg.get("ms"), list):
-            self.latency.extend(float(v) for v in msg["ms"][:10000]
-                                if isinstance(v, (int, float)))
+            self.latency.extend(float(v) for v in msg["ms"][:10000] if isinstance(v, (int, float)))
 
     async def _experimenter_socket(self, ws) -> None:
         await ws.accept()
-        for msg in ({"type": "config", **self.config}, self.phase,
-                    {"type": "status", **self.status()}):
+        for msg in (
+            {"type": "config", **self.config},
+            self.phase,
+            {"type": "status", **self.status()},
+        ):
             await ws.send_text(json.dumps(msg, separators=(",", ":")))
         if self.state is not None:
             await ws.send_text(json.dumps(self.state, separators=(",", ":")))
@@ -276,8 +309,9 @@ class LiveServer:
         import uvicorn
 
         bound = sock.getsockname()[:2]
-        config = uvicorn.Config(self.app, log_level="warning", lifespan="off",
-                                ws_ping_interval=5, ws_ping_timeout=5)
+        config = uvicorn.Config(
+            self.app, log_level="warning", lifespan="off", ws_ping_interval=5, ws_ping_timeout=5
+        )
         self._server = uvicorn.Server(config)
         started = threading.Event()
 
@@ -314,7 +348,7 @@ class _TokenGate:
         if scope["type"] not in ("http", "websocket"):
             return await self.app(scope, receive, send)
         path = scope["path"]
-        if path == "/favicon.ico":   # asked for by the browser itself, without the query
+        if path == "/favicon.ico":  # asked for by the browser itself, without the query
             return await self.app(scope, receive, send)
         token = parse_qs(scope.get("query_string", b"").decode("latin-1")).get("token", [""])[0]
         p, e = self.server.participant_token, self.server.experimenter_token
@@ -330,7 +364,14 @@ class _TokenGate:
             await send({"type": "websocket.close", "code": 1008})
             return
         body = b"403: this address needs the session's token (see the experimenter's terminal)\n"
-        await send({"type": "http.response.start", "status": 403,
-                    "headers": [(b"content-type", b"text/plain; charset=utf-8"),
-                                (b"content-length", str(len(body)).encode())]})
+        await send(
+            {
+                "type": "http.response.start",
+                "status": 403,
+                "headers": [
+                    (b"content-type", b"text/plain; charset=utf-8"),
+                    (b"content-length", str(len(body)).encode()),
+                ],
+            }
+        )
         await send({"type": "http.response.body", "body": body})

@@ -43,8 +43,8 @@ from planner.kitchen import comm
 from planner.kitchen.task import N_MEALS as N_SANDWICHES  # her four sandwiches (Sec. 3)
 
 COUNTDOWN_S = 3
-WAIT_SLICE_S = 1.0   # the wait for Start sleeps on the channel; it wakes this often to check
-                     # that the planner process is alive (a poll of 0.2 s cost 40-67 % of a core)
+WAIT_SLICE_S = 1.0  # the wait for Start sleeps on the channel; it wakes this often to check
+# that the planner process is alive (a poll of 0.2 s cost 40-67 % of a core)
 
 
 def page_text(message: str) -> str:
@@ -65,16 +65,19 @@ def command_note(message: str, kitchen: dict) -> str | None:
     n = kitchen["sandwiches_done"] + (1 if stage in ("need-ingredients", "have-ingredients") else 2)
     if n > N_SANDWICHES:
         return None
-    which = ("the one whose ingredients you are carrying" if stage == "have-ingredients"
-             else "the next one you cook")
+    which = (
+        "the one whose ingredients you are carrying"
+        if stage == "have-ingredients"
+        else "the next one you cook"
+    )
     return f"That is sandwich {n} of {N_SANDWICHES}: {which}."
 
 
 @dataclass(frozen=True)
 class Phase:
-    kind: str                      # consent | demographics | trial | questionnaire | open-ended
+    kind: str  # consent | demographics | trial | questionnaire | open-ended
     trial: PlannedTrial | None = None
-    condition: str = ""            # the condition a questionnaire is about
+    condition: str = ""  # the condition a questionnaire is about
 
 
 def session_phases(session: list[PlannedTrial]) -> list[Phase]:
@@ -92,12 +95,16 @@ def session_phases(session: list[PlannedTrial]) -> list[Phase]:
 def check_live_protocol(protocol: Protocol) -> None:
     budget = protocol.settings.planner.budget
     if budget.time_s is None:
-        raise BadInput(f"{protocol.path}: field planner.budget: a session with a person plans "
-                       "in wall-clock time; set time_s = 0.3 instead of trials (or use the "
-                       "built-in hri2020-live)")
+        raise BadInput(
+            f"{protocol.path}: field planner.budget: a session with a person plans "
+            "in wall-clock time; set time_s = 0.3 instead of trials (or use the "
+            "built-in hri2020-live)"
+        )
     if "Oracle" in protocol.study.conditions + [protocol.study.training_condition]:
-        raise BadInput(f"{protocol.path}: field study.conditions: the Oracle is told the "
-                       "human's subgoal, which a person does not report; not in a live session")
+        raise BadInput(
+            f"{protocol.path}: field study.conditions: the Oracle is told the "
+            "human's subgoal, which a person does not report; not in a live session"
+        )
 
 
 class LiveTrials:
@@ -116,9 +123,10 @@ class LiveTrials:
     def policy(self, t: PlannedTrial, task):
         self.task = task
         self.step = 0
-        self.robot = self.s.planner.policy(t.condition,
-                                           fallback=lambda s: int(task.greedy_action[s]))
-        self.s.trial_started(t)   # the manifest says `running` now: so does the schedule
+        self.robot = self.s.planner.policy(
+            t.condition, fallback=lambda s: int(task.greedy_action[s])
+        )
+        self.s.trial_started(t)  # the manifest says `running` now: so does the schedule
         return self.robot
 
     def human(self, t: PlannedTrial, task):
@@ -139,22 +147,25 @@ class LiveTrials:
         msg = rec["robot"]["message"]
         due = h.due(s2)
         kitchen = task.describe(s2)
-        self.s.server.publish_state({
-            "step": self.step, "max_steps": self.s.protocol.study.max_steps,
-            "kitchen": kitchen,
-            "message": msg,
-            "message_text": None if msg is None else page_text(msg),
-            "message_note": None if msg is None else command_note(msg, kitchen),
-            "utterance": rec["human"]["utterance"],
-            "safety_stop": rec["safety_stop"],
-            "collision": rec["collision"],
-            "work": None if h.work is None else dict(h.work),
-            "due": None if due is None else {"landmark": due[0], "activity": due[1]},
-            "missed": self.robot.missed,
-        })
+        self.s.server.publish_state(
+            {
+                "step": self.step,
+                "max_steps": self.s.protocol.study.max_steps,
+                "kitchen": kitchen,
+                "message": msg,
+                "message_text": None if msg is None else page_text(msg),
+                "message_note": None if msg is None else command_note(msg, kitchen),
+                "utterance": rec["human"]["utterance"],
+                "safety_stop": rec["safety_stop"],
+                "collision": rec["collision"],
+                "work": None if h.work is None else dict(h.work),
+                "due": None if due is None else {"landmark": due[0], "activity": due[1]},
+                "missed": self.robot.missed,
+            }
+        )
         ch = self.s.channel
         resuming = ch.connected and time.monotonic() < ch.resume_at
-        if resuming != self._resuming:   # the experimenter's "page back, goes on in a moment"
+        if resuming != self._resuming:  # the experimenter's "page back, goes on in a moment"
             self._resuming = resuming
             self.s.server.publish_status()
 
@@ -168,7 +179,7 @@ def latest_partial(study, t: PlannedTrial) -> Path | None:
     stem = t.log_name.removesuffix(".mcap")
     found = []
     for p in (study.root / "logs" / t.participant / PARTIAL_DIR).glob(f"{stem}.*.mcap"):
-        n = p.name[len(stem) + 1:].split(".")[0]
+        n = p.name[len(stem) + 1 :].split(".")[0]
         if n.isdigit():
             found.append((int(n), p))
     return max(found)[1] if found else None
@@ -190,17 +201,24 @@ def finished_trials(conn, participant: str) -> list[dict]:
     for t in completed_trials(conn, participant):
         s = t["summary"]
         tm = s.get("timing") or {}
-        out.append({"position": t["position"], "condition": t["condition"],
-                    "repetition": t["repetition"], "training": t["training"],
-                    "completed": s.get("completed"),
-                    "steps": s.get("steps"), "n_robot_comm": s.get("n_robot_comm"),
-                    "shared_reward": s.get("shared_reward"),
-                    "deadline_missed": tm.get("deadline_missed"),
-                    "decision_p99_s": (tm.get("decision_s") or {}).get("p99"),
-                    "step_period_p50_s": (tm.get("step_period_s") or {}).get("p50"),
-                    "step_period_p99_s": (tm.get("step_period_s") or {}).get("p99"),
-                    "pauses": (tm.get("pauses") or {}).get("n"),
-                    "key_to_screen_p50_ms": (tm.get("key_to_screen_ms") or {}).get("p50")})
+        out.append(
+            {
+                "position": t["position"],
+                "condition": t["condition"],
+                "repetition": t["repetition"],
+                "training": t["training"],
+                "completed": s.get("completed"),
+                "steps": s.get("steps"),
+                "n_robot_comm": s.get("n_robot_comm"),
+                "shared_reward": s.get("shared_reward"),
+                "deadline_missed": tm.get("deadline_missed"),
+                "decision_p99_s": (tm.get("decision_s") or {}).get("p99"),
+                "step_period_p50_s": (tm.get("step_period_s") or {}).get("p50"),
+                "step_period_p99_s": (tm.get("step_period_s") or {}).get("p99"),
+                "pauses": (tm.get("pauses") or {}).get("n"),
+                "key_to_screen_p50_ms": (tm.get("key_to_screen_ms") or {}).get("p50"),
+            }
+        )
     return out
 
 
@@ -214,35 +232,45 @@ class BrowserSession:
         self.session = participant_session(study, k)
         self.phases = session_phases(self.session)
         self.stderr = stderr
-        self.command = command   # how it was started: the same command continues it
+        self.command = command  # how it was started: the same command continues it
         self.channel = Channel()
-        self.server = LiveServer(self.channel, session_tokens(study.root, self.pid),
-                                 on_form=self._on_form, on_command=self._on_command,
-                                 status=self._status)
+        self.server = LiveServer(
+            self.channel,
+            session_tokens(study.root, self.pid),
+            on_form=self._on_form,
+            on_command=self._on_command,
+            status=self._status,
+        )
         self.live = LiveTrials(self)
         self.planner: PlannerProcess | None = None
         self.phase: Phase | None = None
         self.rows: list[dict] = []
         self.finished: list[dict] = []
         self.answered: set = set()
-        self.results: list[dict] = []        # the trials this run did (`session --json`)
+        self.results: list[dict] = []  # the trials this run did (`session --json`)
         self.running: PlannedTrial | None = None
         self.done = False
         # the trials a previous run was killed in: (trial, its partial log), and what was said
-        self.interrupted = {t.position: p for t, p in study.interrupted if t.participant == self.pid}
-        self.notices: dict[int, str] = {}    # by trial: what the experimenter is told of it
+        self.interrupted = {
+            t.position: p for t, p in study.interrupted if t.participant == self.pid
+        }
+        self.notices: dict[int, str] = {}  # by trial: what the experimenter is told of it
         self._store: AnswerStore | None = None  # the server thread's connection
         ensure_tables(study.manifest.conn)
         q = protocol.questionnaire
         tp = protocol.task_params()
         self.server.config = {
-            "grid": list(tp.grid), "landmarks": {n: list(xy) for n, xy in tp.landmarks},
-            "robot_home": list(tp.robot_home), "pitcher_capacity": tp.pitcher_capacity,
-            "participant": self.pid, "questionnaire": q.as_page(),
+            "grid": list(tp.grid),
+            "landmarks": {n: list(xy) for n, xy in tp.landmarks},
+            "robot_home": list(tp.robot_home),
+            "pitcher_capacity": tp.pitcher_capacity,
+            "participant": self.pid,
+            "questionnaire": q.as_page(),
             "live": protocol.settings.live.model_dump(),
             "timestep_s": protocol.settings.task.timestep_s,
             "messages": {m: page_text(m) for m in comm.ROBOT_MESSAGES},
-            "rounds": len(self.session)}
+            "rounds": len(self.session),
+        }
 
     def say(self, text: str) -> None:
         print(f"{self.pid}: {text}", file=self.stderr, flush=True)
@@ -250,10 +278,17 @@ class BrowserSession:
     # --- the manifest decides what comes next ---------------------------------------------------
     def _refresh(self) -> None:
         status = self.study.status()
-        self.rows = [{"position": t.position, "condition": t.condition,
-                      "repetition": t.repetition, "training": t.training,
-                      "status": status[(t.participant, t.position)], "log": t.log_path}
-                     for t in self.session]
+        self.rows = [
+            {
+                "position": t.position,
+                "condition": t.condition,
+                "repetition": t.repetition,
+                "training": t.training,
+                "status": status[(t.participant, t.position)],
+                "log": t.log_path,
+            }
+            for t in self.session
+        ]
         self.answered = self.study.manifest.answered(self.pid)
         self.finished = finished_trials(self.study.manifest.conn, self.pid)
 
@@ -300,8 +335,9 @@ class BrowserSession:
             self.channel.notify(start=True)
         elif cmd == "pause":
             self.channel.notify(paused_by_experimenter=True)
-            self.server.post({"type": "paused", "by": "experimenter"}, participant=True,
-                              experimenter=False)
+            self.server.post(
+                {"type": "paused", "by": "experimenter"}, participant=True, experimenter=False
+            )
         elif cmd == "resume":
             self.channel.notify(paused_by_experimenter=False)
             self.server.post({"type": "resumed"}, participant=True, experimenter=False)
@@ -310,29 +346,38 @@ class BrowserSession:
         elif cmd == "annotate" and isinstance(msg.get("text"), str) and msg["text"].strip():
             if self._store is None:
                 self._store = AnswerStore(self.study.root / MANIFEST)
-            self._store.annotate(self.pid, None if trial is None else trial.position,
-                                 self.live.step if trial is not None else None, msg["text"].strip())
+            self._store.annotate(
+                self.pid,
+                None if trial is None else trial.position,
+                self.live.step if trial is not None else None,
+                msg["text"].strip(),
+            )
 
     def _status(self) -> dict:
         ph = self.phase
         ch = self.channel
-        return {"participant": self.pid, "schedule": self.rows,
-                "forms": sorted(f"{f}{' ' + c if c else ''}" for f, c in self.answered),
-                "phase": None if ph is None else ph.kind,
-                "done": self.done,
-                "trial": None if ph is None or ph.trial is None else ph.trial.position,
-                "questionnaire_condition": ph.condition if ph is not None else "",
-                "connected": ch.connected,
-                "resuming": (self.running is not None and ch.connected
-                             and time.monotonic() < ch.resume_at),
-                "paused": ch.paused_by_experimenter,
-                "started": ch.start,
-                "running": self.running is not None,
-                "planner_ready": bool(self.planner and self.planner.ready),
-                "step": self.live.step, "max_steps": self.protocol.study.max_steps,
-                "missed": self.live.robot.missed if self.live.robot else 0,
-                "notices": [self.notices[k] for k in sorted(self.notices)],
-                "results": self.finished}
+        return {
+            "participant": self.pid,
+            "schedule": self.rows,
+            "forms": sorted(f"{f}{' ' + c if c else ''}" for f, c in self.answered),
+            "phase": None if ph is None else ph.kind,
+            "done": self.done,
+            "trial": None if ph is None or ph.trial is None else ph.trial.position,
+            "questionnaire_condition": ph.condition if ph is not None else "",
+            "connected": ch.connected,
+            "resuming": (
+                self.running is not None and ch.connected and time.monotonic() < ch.resume_at
+            ),
+            "paused": ch.paused_by_experimenter,
+            "started": ch.start,
+            "running": self.running is not None,
+            "planner_ready": bool(self.planner and self.planner.ready),
+            "step": self.live.step,
+            "max_steps": self.protocol.study.max_steps,
+            "missed": self.live.robot.missed if self.live.robot else 0,
+            "notices": [self.notices[k] for k in sorted(self.notices)],
+            "results": self.finished,
+        }
 
     # --- the driver (main thread) ---------------------------------------------------------------
     def run(self, sock) -> dict:
@@ -342,13 +387,20 @@ class BrowserSession:
             host, port = self.server.start(sock)
             shown = f"[{host}]" if ":" in host else host
             base = f"http://{shown}:{port}"
-            print(f"participant page:  {base}/?token={self.server.participant_token}",
-                  file=self.stderr)
-            print(f"experimenter page: {base}/experimenter?token={self.server.experimenter_token}",
-                  file=self.stderr, flush=True)
+            print(
+                f"participant page:  {base}/?token={self.server.participant_token}",
+                file=self.stderr,
+            )
+            print(
+                f"experimenter page: {base}/experimenter?token={self.server.experimenter_token}",
+                file=self.stderr,
+                flush=True,
+            )
             if not is_loopback(host):
-                self.say(f"warning: listening on {host}: other machines that reach it can open "
-                         "the pages (each needs its address with the token)")
+                self.say(
+                    f"warning: listening on {host}: other machines that reach it can open "
+                    "the pages (each needs its address with the token)"
+                )
             self._tell_interrupted()
             while True:
                 self.phase = ph = self.next_phase()
@@ -380,15 +432,22 @@ class BrowserSession:
                 continue
             partial = self.interrupted[t.position]
             steps = _steps_in(partial)
-            where = ("it had written no log" if partial is None else
-                     f"its partial log ({'?' if steps is None else steps} steps) is kept as "
-                     f"{partial.relative_to(self.study.root)}")
-            text = (f"trial {t.position}/{len(self.session)} ({_what(t)}) was interrupted when "
-                    f"the session stopped; {where}; it starts again from its beginning")
+            where = (
+                "it had written no log"
+                if partial is None
+                else f"its partial log ({'?' if steps is None else steps} steps) is kept as "
+                f"{partial.relative_to(self.study.root)}"
+            )
+            text = (
+                f"trial {t.position}/{len(self.session)} ({_what(t)}) was interrupted when "
+                f"the session stopped; {where}; it starts again from its beginning"
+            )
             self.say(text)
-            self.notices[t.position] = (f"Trial {t.position} ({_what(t)}) was interrupted when "
-                                        f"the session stopped; {where}. It starts again from "
-                                        "its beginning.")
+            self.notices[t.position] = (
+                f"Trial {t.position} ({_what(t)}) was interrupted when "
+                f"the session stopped; {where}. It starts again from "
+                "its beginning."
+            )
 
     def _stopped(self, why: str) -> str:
         """What Ctrl-C leaves, and how to go on (the CLI prints it on one line)."""
@@ -396,40 +455,55 @@ class BrowserSession:
         t = self.running
         if t is not None:
             partial = latest_partial(self.study, t)
-            kept = (f"its partial log is kept as {partial.relative_to(self.study.root)}"
-                    if partial is not None else "it had written no log")
-            parts.append(f"trial {t.position} ({_what(t)}) was running: {kept}, and it starts "
-                         "again from its beginning")
+            kept = (
+                f"its partial log is kept as {partial.relative_to(self.study.root)}"
+                if partial is not None
+                else "it had written no log"
+            )
+            parts.append(
+                f"trial {t.position} ({_what(t)}) was running: {kept}, and it starts "
+                "again from its beginning"
+            )
         parts.append("every finished trial and stored form is kept")
-        parts.append("the same command continues the session"
-                     + (f": {self.command}" if self.command else ""))
+        parts.append(
+            "the same command continues the session" + (f": {self.command}" if self.command else "")
+        )
         return "; ".join(parts)
 
     def _form(self, ph: Phase) -> None:
         version = self.channel.form_version
         self.server.publish_phase({"phase": ph.kind})
-        self.say(f"waiting for the {ph.kind} form" + (f" on {ph.condition}" if ph.condition else ""))
+        self.say(
+            f"waiting for the {ph.kind} form" + (f" on {ph.condition}" if ph.condition else "")
+        )
         self.channel.wait_for(lambda: self.channel.form_version != version, timeout=0.5)
 
     def _trial(self, t: PlannedTrial) -> None:
         # `start` was reset when the last trial ended (`after`): resetting it here too would
         # lose a Start pressed as soon as the status after `next_phase` enabled the button
         self.channel.notify(abort=False)
-        self.server.publish_phase({"phase": "wait", **self._round(t),
-                                   "interrupted": t.position in self.interrupted})
-        self.server.publish_status()   # Start is enabled by this status (started: false)
-        self.say(f"trial {t.position}/{len(self.session)} ({_what(t)}): press Start on the "
-                 "experimenter's page")
-        while not self.planner.ready:   # wait_ready sleeps in the pipe's poll
+        self.server.publish_phase(
+            {"phase": "wait", **self._round(t), "interrupted": t.position in self.interrupted}
+        )
+        self.server.publish_status()  # Start is enabled by this status (started: false)
+        self.say(
+            f"trial {t.position}/{len(self.session)} ({_what(t)}): press Start on the "
+            "experimenter's page"
+        )
+        while not self.planner.ready:  # wait_ready sleeps in the pipe's poll
             if self.planner.wait_ready(WAIT_SLICE_S):
                 self.say("robot planner ready")
                 self.server.publish_status()
             elif not self.planner.proc.is_alive():
-                raise RuntimeError("the planner process died while starting "
-                                   f"(exit code {self.planner.proc.exitcode})")
+                raise RuntimeError(
+                    "the planner process died while starting "
+                    f"(exit code {self.planner.proc.exitcode})"
+                )
         while not self.channel.wait(lambda: self.channel.start, WAIT_SLICE_S):
             if not self.planner.proc.is_alive():
-                raise RuntimeError(f"the planner process died (exit code {self.planner.proc.exitcode})")
+                raise RuntimeError(
+                    f"the planner process died (exit code {self.planner.proc.exitcode})"
+                )
         for left in range(COUNTDOWN_S, 0, -1):
             self.server.publish_phase({"phase": "countdown", "seconds": left, **self._round(t)})
             time.sleep(1.0)
@@ -438,49 +512,75 @@ class BrowserSession:
 
         def after(t, result):
             self.running = None
-            self.channel.notify(start=False)   # the next trial waits for its own Start
+            self.channel.notify(start=False)  # the next trial waits for its own Start
             self._refresh()
             if result is None:
-                self.say(f"trial {t.position} stopped after {self.live.step} steps; its partial "
-                         "log is kept aside, and it waits to be started again")
+                self.say(
+                    f"trial {t.position} stopped after {self.live.step} steps; its partial "
+                    "log is kept aside, and it waits to be started again"
+                )
                 self.server.post({"type": "aborted"}, participant=True, experimenter=False)
                 self.server.publish_status()
                 return
             s = result["summary"]
             tm = s.get("timing", {})
-            if t.position in self.interrupted:   # its rerun is done: the notice says so
+            if t.position in self.interrupted:  # its rerun is done: the notice says so
                 del self.interrupted[t.position]
                 self.notices[t.position] = self.notices[t.position].replace(
-                    "It starts again from its beginning.", "Its rerun is completed.")
+                    "It starts again from its beginning.", "Its rerun is completed."
+                )
             period, pauses = tm.get("step_period_s", {}), tm.get("pauses", {})
             decision = tm.get("decision_s", {})
-            self.results.append({"position": t.position, "condition": t.condition,
-                                 "repetition": t.repetition, **s,
-                                 "deadline_missed": tm.get("deadline_missed"),
-                                 "decision_p50_s": decision.get("p50"),
-                                 "decision_p99_s": decision.get("p99"),
-                                 "decision_max_s": decision.get("max"),
-                                 "step_period_p50_s": period.get("p50"),
-                                 "step_period_p99_s": period.get("p99"),
-                                 "key_to_screen_ms": list(self.server.latency)})
-            self.say(f"trial {t.position} done: {'completed' if s['completed'] else 'NOT completed'}, "
-                     f"{s['steps']} steps, {s['n_robot_comm']} robot messages, "
-                     f"{tm.get('deadline_missed', 0)} missed planner deadlines, step period p50 "
-                     f"{_fmt(period.get('p50'))} p99 {_fmt(period.get('p99'))}, "
-                     f"{pauses.get('n', 0)} pause(s) ({_fmt(pauses.get('total_s'), digits=1)}) "
-                     f"-> {t.log_path}")
+            self.results.append(
+                {
+                    "position": t.position,
+                    "condition": t.condition,
+                    "repetition": t.repetition,
+                    **s,
+                    "deadline_missed": tm.get("deadline_missed"),
+                    "decision_p50_s": decision.get("p50"),
+                    "decision_p99_s": decision.get("p99"),
+                    "decision_max_s": decision.get("max"),
+                    "step_period_p50_s": period.get("p50"),
+                    "step_period_p99_s": period.get("p99"),
+                    "key_to_screen_ms": list(self.server.latency),
+                }
+            )
+            self.say(
+                f"trial {t.position} done: {'completed' if s['completed'] else 'NOT completed'}, "
+                f"{s['steps']} steps, {s['n_robot_comm']} robot messages, "
+                f"{tm.get('deadline_missed', 0)} missed planner deadlines, step period p50 "
+                f"{_fmt(period.get('p50'))} p99 {_fmt(period.get('p99'))}, "
+                f"{pauses.get('n', 0)} pause(s) ({_fmt(pauses.get('total_s'), digits=1)}) "
+                f"-> {t.log_path}"
+            )
             self.server.publish_status()
 
         self.server.latency = []
-        run_trials(self.study, [t], InlineExecutor(), 1, human=("browser", None), after=after,
-                   execute=functools.partial(execute_trial, live=self.live))
+        run_trials(
+            self.study,
+            [t],
+            InlineExecutor(),
+            1,
+            human=("browser", None),
+            after=after,
+            execute=functools.partial(execute_trial, live=self.live),
+        )
         if not self.planner.proc.is_alive():
             raise RuntimeError(f"the planner process died (exit code {self.planner.proc.exitcode})")
 
 
-def serve_session(protocol: Protocol | str, out, participant: str, *, host: str = DEFAULT_HOST,
-                  port: int = DEFAULT_PORT, participants: int | None = None, stderr=None,
-                  command: str = "") -> dict:
+def serve_session(
+    protocol: Protocol | str,
+    out,
+    participant: str,
+    *,
+    host: str = DEFAULT_HOST,
+    port: int = DEFAULT_PORT,
+    participants: int | None = None,
+    stderr=None,
+    command: str = "",
+) -> dict:
     """Serve participant `participant`'s session to a browser until it is complete (or the
     process is stopped: the same call continues it). Returns the `session --json` document.
     Everything that can be refused is checked before the study directory is made."""
@@ -489,12 +589,15 @@ def serve_session(protocol: Protocol | str, out, participant: str, *, host: str 
         protocol = load_protocol(protocol)
     check_live_protocol(protocol)
     k = parse_participant(participant)
-    if not (Path(out) / MANIFEST).is_file():   # a new study: would it plan this participant?
+    if not (Path(out) / MANIFEST).is_file():  # a new study: would it plan this participant?
         n = participants or protocol.study.participants
         if k > n:
-            raise BadInput(f"a new study of {protocol.study.name} plans P01..P{n:02d} "
-                           f"(--participants extends it)", field="participant",
-                           value=participant_id(k))
+            raise BadInput(
+                f"a new study of {protocol.study.name} plans P01..P{n:02d} "
+                f"(--participants extends it)",
+                field="participant",
+                value=participant_id(k),
+            )
     sock = listen_socket(host, port)
     try:
         with open_study(protocol, out, participants=participants) as study:
@@ -505,6 +608,13 @@ def serve_session(protocol: Protocol | str, out, participant: str, *, host: str 
             mine = [status[(t.participant, t.position)] for t in s.session]
     finally:
         sock.close()
-    return {"participant": s.pid, "planned": len(s.session), "completed": mine.count("completed"),
-            "ran_now": len(results), "skipped": skipped, "failed": mine.count("failed"),
-            "study": str(study.root), "trials": results}
+    return {
+        "participant": s.pid,
+        "planned": len(s.session),
+        "completed": mine.count("completed"),
+        "ran_now": len(results),
+        "skipped": skipped,
+        "failed": mine.count("failed"),
+        "study": str(study.root),
+        "trials": results,
+    }

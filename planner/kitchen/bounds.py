@@ -77,38 +77,53 @@ class BoundTables:
         self.data = (upper, lower, bonus_left, intent_of_rc, ip_of_rc)
         self.build_s = 0.0
         self.from_cache = False
-        self.stats: dict = {}   # of the solve (`_solve_bounds`), when built here
+        self.stats: dict = {}  # of the solve (`_solve_bounds`), when built here
 
     @staticmethod
-    def key(task: KitchenTask, comm_model: comm.CommModel, human_model, discount: float,
-            solver: dict) -> str:
+    def key(
+        task: KitchenTask, comm_model: comm.CommModel, human_model, discount: float, solver: dict
+    ) -> str:
         h = hashlib.sha256(_BOUND_FORMAT.encode())
         n = task.n_states
         # not the messages' cost: neither table reads it (W has no comm part, L is silent), and
         # the bonus still to be had is computed at load (`commitment_bonus_left`); so a planner
         # priced apart (`tune`'s candidates) reuses the tables of its commitment reward
-        for arr in (task.next_state, task.p_finish, task.reward, task.greedy_action,
-                    task.legal_robot, task.continue_action, task.cups_mask, task.pitcher,
-                    task.stage_of, task.done, comm_model.next_table, comm_model.bonus_table,
-                    np.asarray(human_model.pi_H),
-                    np.asarray(human_model.T_X),
-                    np.asarray(human_model.features(np.arange(n),
-                                                    np.full(n, comm_model.initial))),
-                    np.asarray(human_model.context(np.arange(comm_model.n_states)))):
+        for arr in (
+            task.next_state,
+            task.p_finish,
+            task.reward,
+            task.greedy_action,
+            task.legal_robot,
+            task.continue_action,
+            task.cups_mask,
+            task.pitcher,
+            task.stage_of,
+            task.done,
+            comm_model.next_table,
+            comm_model.bonus_table,
+            np.asarray(human_model.pi_H),
+            np.asarray(human_model.T_X),
+            np.asarray(human_model.features(np.arange(n), np.full(n, comm_model.initial))),
+            np.asarray(human_model.context(np.arange(comm_model.n_states))),
+        ):
             h.update(np.ascontiguousarray(arr).tobytes())
         h.update(repr((float(discount), sorted(solver.items()))).encode())
         return h.hexdigest()[:20]
 
     @classmethod
-    def load_or_build(cls, task, comm_model, human_model, discount, cache_dir=None,
-                      solver: dict | None = None) -> "BoundTables":
+    def load_or_build(
+        cls, task, comm_model, human_model, discount, cache_dir=None, solver: dict | None = None
+    ) -> "BoundTables":
         solver = {**BOUND_SOLVER, **(solver or {})}
         cache = bounds_cache(cache_dir)
         path = cache / f"bounds-{cls.key(task, comm_model, human_model, discount, solver)}.npz"
         _, _, intent, pending = comm_model.decode(np.arange(comm_model.n_states))
-        extras = (commitment_bonus_left(task, comm_model), intent.astype(np.int64),
-                  (intent * comm.N_PENDING + pending).astype(np.int64))
-        if path in _LAST_LOADED:   # planners priced apart share tables: read once a process
+        extras = (
+            commitment_bonus_left(task, comm_model),
+            intent.astype(np.int64),
+            (intent * comm.N_PENDING + pending).astype(np.int64),
+        )
+        if path in _LAST_LOADED:  # planners priced apart share tables: read once a process
             out = cls(*_LAST_LOADED[path], *extras)
             out.from_cache = True
             return out
@@ -123,8 +138,9 @@ class BoundTables:
             except (OSError, KeyError, ValueError):
                 pass  # a damaged cache entry is rebuilt
         t0 = time.perf_counter()
-        upper, lower, stats = _solve_bounds(task, comm_model, human_model, float(discount),
-                                            **solver)
+        upper, lower, stats = _solve_bounds(
+            task, comm_model, human_model, float(discount), **solver
+        )
         out = cls(upper, lower, *extras)
         out.build_s = time.perf_counter() - t0
         out.stats = stats
@@ -141,8 +157,9 @@ class BoundTables:
 def bounds_cache(cache_dir=None) -> Path:
     """Where the bound tables are cached: `cache_dir`, else $COMMPLAN_CACHE, else
     ~/.cache/commplan-study (a study's progress says when none is there yet: a first run)."""
-    return Path(cache_dir or os.environ.get("COMMPLAN_CACHE")
-                or Path.home() / ".cache" / "commplan-study")
+    return Path(
+        cache_dir or os.environ.get("COMMPLAN_CACHE") or Path.home() / ".cache" / "commplan-study"
+    )
 
 
 def commitment_bonus_left(task: KitchenTask, comm_model: comm.CommModel) -> np.ndarray:
@@ -156,15 +173,25 @@ def commitment_bonus_left(task: KitchenTask, comm_model: comm.CommModel) -> np.n
     refills = -(-np.maximum(unfilled - task.pitcher, 0) // cap)
     cup_open = [((task.cups_mask >> k) & 1) == 0 for k in range(4)]
     # per comm.INTENTS (none, L3, L4, L6): is the intent's activity still to do
-    intent_open = np.stack([np.zeros(task.n_states, bool), cup_open[2], cup_open[3], refills > 0],
-                           axis=1)
+    intent_open = np.stack(
+        [np.zeros(task.n_states, bool), cup_open[2], cup_open[3], refills > 0], axis=1
+    )
     n_open = cup_open[2].astype(int) + cup_open[3] + refills
-    return (bonus * intent_open + max(0.0, bonus - cheapest) * (n_open[:, None] - intent_open)
-            ).astype(np.float64)
+    return (
+        bonus * intent_open + max(0.0, bonus - cheapest) * (n_open[:, None] - intent_open)
+    ).astype(np.float64)
 
 
-def _solve_bounds(task: KitchenTask, comm_model: comm.CommModel, human_model, gamma: float, *,
-                  horizon: float, upper_iterations: int, lower_residual: float):
+def _solve_bounds(
+    task: KitchenTask,
+    comm_model: comm.CommModel,
+    human_model,
+    gamma: float,
+    *,
+    horizon: float,
+    upper_iterations: int,
+    lower_residual: float,
+):
     """(W (n, X), L (n, N_IP, X), statistics) of `BoundTables`.
 
     Both tables are solved over the strongly connected components of their chain's graph, in
@@ -178,8 +205,10 @@ def _solve_bounds(task: KitchenTask, comm_model: comm.CommModel, human_model, ga
     n, cm = task.n_states, comm_model
     if task.reward[~task.done].max() > -1.0:
         # both corrections count steps by their cost (at least 1 each until done)
-        raise RuntimeError("a task step before done costs less than 1: the bound tables' "
-                           "convergence corrections do not hold")
+        raise RuntimeError(
+            "a task step before done costs less than 1: the bound tables' "
+            "convergence corrections do not hold"
+        )
     pi_H = np.ascontiguousarray(human_model.pi_H, dtype=np.float64)
     T_X = np.ascontiguousarray(human_model.T_X, dtype=np.float64)
     X, n_task = pi_H.shape[1], task.p_finish.shape[1]
@@ -188,44 +217,63 @@ def _solve_bounds(task: KitchenTask, comm_model: comm.CommModel, human_model, ga
     # L: the default policy over (s, intent, pending, x_H)
     intent, pending = np.divmod(np.arange(N_IP), comm.N_PENDING)
     rc = cm.encode(comm.NO_MESSAGE, cm.t_cap, intent, pending)
-    f_ip = np.stack([human_model.features(np.arange(n), np.full(n, r)) for r in rc], axis=1
-                    ).astype(np.int64)
-    _, _, i2, p2 = cm.decode(cm.next_table[rc, 0])       # (N_IP, finished + 1, cooked), silent
+    f_ip = np.stack([human_model.features(np.arange(n), np.full(n, r)) for r in rc], axis=1).astype(
+        np.int64
+    )
+    _, _, i2, p2 = cm.decode(cm.next_table[rc, 0])  # (N_IP, finished + 1, cooked), silent
     ip_next = (i2 * comm.N_PENDING + p2).reshape(N_IP, -1).astype(np.int64)
     ip_reward = cm.bonus_table[rc, 0].reshape(N_IP, -1).astype(np.float64)
     a = task.greedy_action.astype(np.int64)
     finished, cooked = task.step_events
-    at = (np.arange(n)[:, None, None], np.arange(finished.shape[1])[None, :, None],
-          a[:, None, None], np.arange(2)[None, None, :])
+    at = (
+        np.arange(n)[:, None, None],
+        np.arange(finished.shape[1])[None, :, None],
+        a[:, None, None],
+        np.arange(2)[None, None, :],
+    )
     event = ((finished[at].astype(np.int64) + 1) * 2 + cooked[at]).astype(np.int64)
-    lower_chain = (task.next_state, task.p_finish, task.reward, pi_H, T_X, event, ip_next,
-                   ip_reward)
-    lower_choices = _choice_lists(f_ip.reshape(-1, 1), np.repeat(a, N_IP)[:, None],
-                                  np.repeat(~task.done, N_IP)[:, None])
+    lower_chain = (
+        task.next_state,
+        task.p_finish,
+        task.reward,
+        pi_H,
+        T_X,
+        event,
+        ip_next,
+        ip_reward,
+    )
+    lower_choices = _choice_lists(
+        f_ip.reshape(-1, 1), np.repeat(a, N_IP)[:, None], np.repeat(~task.done, N_IP)[:, None]
+    )
     t0 = time.perf_counter()
     ptr = lower_choices[0]
     everyone = np.arange(n * N_IP * X)
     policy = np.where(ptr[:-1] < ptr[1:], ptr[:-1], -1).repeat(X)
     v_pi = np.zeros(len(everyone))
-    stuck, largest = _evaluate_policy(everyone, everyone, policy, *lower_choices[1:], lower_chain,
-                                      gamma, 0.0, v_pi)
+    stuck, largest = _evaluate_policy(
+        everyone, everyone, policy, *lower_choices[1:], lower_chain, gamma, 0.0, v_pi
+    )
     if stuck:
-        raise RuntimeError(f"the default policy never leaves {stuck} (s, intent, pending, x_H) "
-                           "states: its value there is unbounded below")
+        raise RuntimeError(
+            f"the default policy never leaves {stuck} (s, intent, pending, x_H) "
+            "states: its value there is unbounded below"
+        )
     rho = _policy_residual(v_pi, *lower_choices, lower_chain, gamma)
     # rho is computed in floating point: a backup sums fewer than 100 terms, so its rounding is
     # below 100 * 2^-53 (1.1e-14) of the terms' magnitudes; 1e-12 of them is a wide margin
     rho += 1e-12 * (2 * np.abs(v_pi).max() + np.abs(task.reward).max() + np.abs(ip_reward).max())
     if rho >= lower_residual:
-        raise RuntimeError(f"default policy evaluation did not converge (residual {rho} of the "
-                           "direct solve)")
+        raise RuntimeError(
+            f"default policy evaluation did not converge (residual {rho} of the direct solve)"
+        )
     # the correction of `_policy_residual`: the silent robot earns at most the bonus of the
     # intent already in s_RC
     bonus_total = max(cm.cost_params.commitment_bonus, 0.0)
     v_pi = v_pi.reshape(n, N_IP, X)
     lower = np.where(task.done[:, None, None], 0.0, v_pi - rho * (bonus_total - v_pi) / (1 - rho))
-    stats.update(lower_s=time.perf_counter() - t0, lower_largest_component=largest,
-                 lower_residual=rho)
+    stats.update(
+        lower_s=time.perf_counter() - t0, lower_largest_component=largest, lower_residual=rho
+    )
 
     # W: the contexts a message could put her in, as feature offsets (f = A[s] + B[s_RC],
     # checked by KitchenPOMDP), and which of them change nothing at a feature and subgoal
@@ -234,37 +282,70 @@ def _solve_bounds(task: KitchenTask, comm_model: comm.CommModel, human_model, ga
     t0 = time.perf_counter()
     fs = np.asarray(human_model.features(np.arange(n), np.full(n, cm.initial)), dtype=np.int64)
     base = int(human_model.features(np.array([task.start]), np.array([cm.initial]))[0])
-    offsets = np.unique(np.asarray(human_model.features(np.full(cm.n_states, task.start),
-                                                  np.arange(cm.n_states)), np.int64) - base)
+    offsets = np.unique(
+        np.asarray(
+            human_model.features(np.full(cm.n_states, task.start), np.arange(cm.n_states)), np.int64
+        )
+        - base
+    )
     same = np.zeros((pi_H.shape[0], pi_H.shape[1]), dtype=bool)
     for f0 in np.unique(fs):
         for j, c in enumerate(offsets):
             for c0 in offsets[:j]:
-                same[f0 + c] |= (np.all(pi_H[f0 + c] == pi_H[f0 + c0], axis=-1)
-                                 & np.all(T_X[f0 + c] == T_X[f0 + c0], axis=(-2, -1)))
-    may_do = ((task.legal_robot | (np.arange(n_task)[None, :] == task.continue_action[:, None]))
-              & ~task.done[:, None])
+                same[f0 + c] |= np.all(pi_H[f0 + c] == pi_H[f0 + c0], axis=-1) & np.all(
+                    T_X[f0 + c] == T_X[f0 + c0], axis=(-2, -1)
+                )
+    may_do = (
+        task.legal_robot | (np.arange(n_task)[None, :] == task.continue_action[:, None])
+    ) & ~task.done[:, None]
     shape = (n, len(offsets), n_task)
     upper_choices = _choice_lists(
         np.broadcast_to(fs[:, None, None] + offsets[None, :, None], shape).reshape(n, -1),
         np.broadcast_to(np.arange(n_task), shape).reshape(n, -1),
-        np.broadcast_to(may_do[:, None, :], shape).reshape(n, -1))
-    no_event = np.zeros((n, len(HUMAN_ACTIONS), 2), np.int64)   # W has no comm part
-    upper_chain = (task.next_state, task.p_finish, task.reward, pi_H, T_X, no_event,
-                   np.zeros((1, 1), np.int64), np.zeros((1, 1)))
+        np.broadcast_to(may_do[:, None, :], shape).reshape(n, -1),
+    )
+    no_event = np.zeros((n, len(HUMAN_ACTIONS), 2), np.int64)  # W has no comm part
+    upper_chain = (
+        task.next_state,
+        task.p_finish,
+        task.reward,
+        pi_H,
+        T_X,
+        no_event,
+        np.zeros((1, 1), np.int64),
+        np.zeros((1, 1)),
+    )
     everyone = np.arange(n * X)
     ptr = upper_choices[0]
-    order, start = _components(*_successor_graph(everyone, everyone, ptr[:-1].repeat(X),
-                                                 ptr[1:].repeat(X), *upper_choices[1:], same,
-                                                 upper_chain))
+    order, start = _components(
+        *_successor_graph(
+            everyone,
+            everyone,
+            ptr[:-1].repeat(X),
+            ptr[1:].repeat(X),
+            *upper_choices[1:],
+            same,
+            upper_chain,
+        )
+    )
     # the start: with neither intent nor command nothing changes ip and nothing is paid for it,
     # so v_pi there is the value of a policy of W's MDP (that context and the greedy action)
     upper, iterations, stuck, largest = _policy_iteration_by_component(
-        order, start, *upper_choices, same, upper_chain, gamma, 1.0 / horizon, upper_iterations,
-        np.ascontiguousarray(v_pi[:, 0, :]).ravel())
+        order,
+        start,
+        *upper_choices,
+        same,
+        upper_chain,
+        gamma,
+        1.0 / horizon,
+        upper_iterations,
+        np.ascontiguousarray(v_pi[:, 0, :]).ravel(),
+    )
     if stuck:
-        raise RuntimeError(f"policy iteration met a policy that never leaves {stuck} (s, x_H) "
-                           "states, although it started from a policy's value")
+        raise RuntimeError(
+            f"policy iteration met a policy that never leaves {stuck} (s, x_H) "
+            "states, although it started from a policy's value"
+        )
     eps = _optimality_residual(upper, *upper_choices, same, upper_chain, gamma, 1.0 / horizon)
     # as rho above: a choice's backup divides its numerator (r plus the other successors' p V',
     # whose p sum to at most the denominator d) by d, so its rounding is below 1.1e-14 of
@@ -273,9 +354,13 @@ def _solve_bounds(task: KitchenTask, comm_model: comm.CommModel, human_model, ga
     if upper.max() > 0.0:
         raise RuntimeError("the upper table has a positive value: its correction does not hold")
     upper = upper / (1.0 + eps)
-    stats.update(upper_s=time.perf_counter() - t0, upper_components=len(start) - 1,
-                 upper_iterations=iterations, upper_largest_component=largest,
-                 upper_residual=eps)
+    stats.update(
+        upper_s=time.perf_counter() - t0,
+        upper_components=len(start) - 1,
+        upper_iterations=iterations,
+        upper_largest_component=largest,
+        upper_residual=eps,
+    )
     return upper.reshape(n, X), lower, stats
 
 
@@ -284,8 +369,11 @@ def _choice_lists(f, a_r, allowed):
     CSR lists (ptr (G + 1), f, a_r): row g of the (G, K) arrays, kept where `allowed`, in order."""
     allowed = np.asarray(allowed, dtype=bool)
     ptr = np.concatenate([[0], np.cumsum(allowed.sum(axis=1))]).astype(np.int64)
-    return (ptr, np.ascontiguousarray(np.asarray(f)[allowed], dtype=np.int64),
-            np.ascontiguousarray(np.asarray(a_r)[allowed], dtype=np.int64))
+    return (
+        ptr,
+        np.ascontiguousarray(np.asarray(f)[allowed], dtype=np.int64),
+        np.ascontiguousarray(np.asarray(a_r)[allowed], dtype=np.int64),
+    )
 
 
 # a strongly connected component of a policy's chain is solved as a dense system (hri2020: at
@@ -363,8 +451,9 @@ def _backup(V, i, f, a_r, chain, gamma, min_denom, cols, probs):
 
 
 @njit(cache=True, inline="always")
-def _best_backup(V, i, ptr, choice_f, choice_a, skip, chain, gamma, min_denom, cols, probs,
-                 current):
+def _best_backup(
+    V, i, ptr, choice_f, choice_a, skip, chain, gamma, min_denom, cols, probs, current
+):
     """(the best backup of row i over its group's choices (`_choice_lists`), that choice, the
     backup of choice `current`), skipping a feature that changes nothing at its subgoal
     (`skip[f, x_H]`); -1e300 (choice -1) where there is none."""
@@ -393,15 +482,16 @@ def _successor_graph(rows, local, first, stop, choice_f, choice_a, skip, chain):
     mark = np.full(rows.shape[0], -1, np.int64)
     indptr = np.zeros(rows.shape[0] + 1, np.int64)
     indices = np.empty(0, np.int32)
-    for fill in range(2):          # count, then write
+    for fill in range(2):  # count, then write
         at = 0
         for t in range(rows.shape[0]):
             i = rows[t]
             for k in range(first[t], stop[t]):
                 if skip[choice_f[k], i % X]:
                     continue
-                m = _transition_row(chain, i, choice_f[k], choice_a[k], probs, True, cols,
-                                    probs)[0]   # recording reads no V
+                m = _transition_row(chain, i, choice_f[k], choice_a[k], probs, True, cols, probs)[
+                    0
+                ]  # recording reads no V
                 for e in range(m):
                     u = local[cols[e]]
                     if u >= 0 and mark[u] != t:
@@ -426,8 +516,8 @@ def _components(indptr, indices):
     index = np.full(n, -1, np.int64)
     low = np.empty(n, np.int64)
     on_stack = np.zeros(n, np.bool_)
-    stack = np.empty(n, np.int64)      # Tarjan's stack of visited nodes
-    call = np.empty(n, np.int64)       # the depth-first path, with each node's next edge
+    stack = np.empty(n, np.int64)  # Tarjan's stack of visited nodes
+    call = np.empty(n, np.int64)  # the depth-first path, with each node's next edge
     next_edge = np.empty(n, np.int64)
     order = np.empty(n, np.int64)
     start = np.empty(n + 1, np.int64)
@@ -473,12 +563,13 @@ def _components(indptr, indices):
                     if w == v:
                         break
     start[n_comp] = placed
-    return order, start[:n_comp + 1].copy()
+    return order, start[: n_comp + 1].copy()
 
 
 @njit(cache=True)
-def _policy_iteration_by_component(order, start, ptr, choice_f, choice_a, skip, chain, gamma,
-                                   min_denom, max_iterations, V0):
+def _policy_iteration_by_component(
+    order, start, ptr, choice_f, choice_a, skip, chain, gamma, min_denom, max_iterations, V0
+):
     """W: policy iteration for the backup of `_best_backup`, component by component in
     `_components`' order (a single state's best backup is exact). Within a component, the policy
     is greedy for the values so far (`V0` at first, which must be a policy's value: then every
@@ -492,12 +583,17 @@ def _policy_iteration_by_component(order, start, ptr, choice_f, choice_a, skip, 
     local = np.full(V.shape[0], -1, np.int64)
     most = stuck = largest = 0
     for k in range(start.shape[0] - 1):
-        rows = order[start[k]:start[k + 1]]
+        rows = order[start[k] : start[k + 1]]
         if rows.shape[0] == 1:
             i = rows[0]
             done = ptr[i // X] == ptr[i // X + 1]
-            V[i] = 0.0 if done else _best_backup(V, i, ptr, choice_f, choice_a, skip, chain,
-                                                 gamma, min_denom, cols, probs, -1)[0]
+            V[i] = (
+                0.0
+                if done
+                else _best_backup(
+                    V, i, ptr, choice_f, choice_a, skip, chain, gamma, min_denom, cols, probs, -1
+                )[0]
+            )
             continue
         local[rows] = np.arange(rows.shape[0])
         policy = np.full(rows.shape[0], -1, np.int64)
@@ -507,8 +603,20 @@ def _policy_iteration_by_component(order, start, ptr, choice_f, choice_a, skip, 
                 i = rows[t]
                 if ptr[i // X] == ptr[i // X + 1]:
                     continue  # done
-                best, c, now = _best_backup(V, i, ptr, choice_f, choice_a, skip, chain, gamma,
-                                            min_denom, cols, probs, policy[t])
+                best, c, now = _best_backup(
+                    V,
+                    i,
+                    ptr,
+                    choice_f,
+                    choice_a,
+                    skip,
+                    chain,
+                    gamma,
+                    min_denom,
+                    cols,
+                    probs,
+                    policy[t],
+                )
                 if policy[t] >= 0 and best <= now + 1e-12 * (1.0 + abs(now)):
                     continue
                 policy[t] = c
@@ -516,8 +624,9 @@ def _policy_iteration_by_component(order, start, ptr, choice_f, choice_a, skip, 
             if changed == 0:
                 break
             most = max(most, it + 1)
-            never_left, block = _evaluate_policy(rows, local, policy, choice_f, choice_a, chain,
-                                                 gamma, min_denom, V)
+            never_left, block = _evaluate_policy(
+                rows, local, policy, choice_f, choice_a, chain, gamma, min_denom, V
+            )
             stuck += never_left
             largest = max(largest, block)
         local[rows] = -1
@@ -537,11 +646,14 @@ def _evaluate_policy(rows, local, choice, choice_f, choice_a, chain, gamma, min_
     cols, probs = _row_buffers(chain)
     stop = np.where(choice >= 0, choice + 1, 0)
     never_skip = np.zeros((chain[3].shape[0], chain[3].shape[1]), np.bool_)
-    order, start = _components(*_successor_graph(rows, local, np.maximum(choice, 0), stop,
-                                                 choice_f, choice_a, never_skip, chain))
+    order, start = _components(
+        *_successor_graph(
+            rows, local, np.maximum(choice, 0), stop, choice_f, choice_a, never_skip, chain
+        )
+    )
     comp = np.full(rows.shape[0], -1, np.int64)
     pos = np.zeros(rows.shape[0], np.int64)
-    room = np.empty(1)     # the dense systems' matrix, grown as needed
+    room = np.empty(1)  # the dense systems' matrix, grown as needed
     stuck = largest = 0
     for k in range(start.shape[0] - 1):
         lo, hi = start[k], start[k + 1]
@@ -551,22 +663,25 @@ def _evaluate_policy(rows, local, choice, choice_f, choice_a, chain, gamma, min_
             V[rows[order[lo]]] = 0.0  # done
             continue
         if m > _MAX_DENSE_BLOCK:
-            raise RuntimeError("a strongly connected component of a policy's chain is too large "
-                               "for its dense solve")
+            raise RuntimeError(
+                "a strongly connected component of a policy's chain is too large "
+                "for its dense solve"
+            )
         for u in range(lo, hi):
             comp[order[u]] = k
             pos[order[u]] = u - lo
         if room.shape[0] < m * m:
             room = np.empty(m * m)
-        A = room[:m * m].reshape(m, m)
+        A = room[: m * m].reshape(m, m)
         A[:] = 0.0
         b = np.zeros(m)
         leaks = False
         for u in range(m):
             t = order[lo + u]
-            i = rows[t]          # a state with successors is not done: it has its choice
-            n_succ, b[u], _, _ = _transition_row(chain, i, choice_f[choice[t]],
-                                                 choice_a[choice[t]], V, True, cols, probs)
+            i = rows[t]  # a state with successors is not done: it has its choice
+            n_succ, b[u], _, _ = _transition_row(
+                chain, i, choice_f[choice[t]], choice_a[choice[t]], V, True, cols, probs
+            )
             p_self = 0.0
             for e in range(n_succ):
                 j = cols[e]
@@ -653,7 +768,8 @@ def _optimality_residual(V, ptr, choice_f, choice_a, skip, chain, gamma, min_den
     for i in range(V.shape[0]):
         if ptr[i // X] == ptr[i // X + 1]:
             continue  # done
-        best = _best_backup(V, i, ptr, choice_f, choice_a, skip, chain, gamma, min_denom, cols,
-                            probs, -1)[0]
+        best = _best_backup(
+            V, i, ptr, choice_f, choice_a, skip, chain, gamma, min_denom, cols, probs, -1
+        )[0]
         eps = max(eps, best - V[i])
     return eps

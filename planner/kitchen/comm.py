@@ -59,6 +59,8 @@ def speech_steps(message: int, timestep_s: float) -> int:
     fact of the robot's own speech, which the simulated person hears and its model can price."""
     words = len(MESSAGE_TEXT[message].split())
     return max(1, math.ceil(words / SPEAKING_RATE_WPS / timestep_s - 1e-9))
+
+
 COMMANDS = (COMMAND_L1, COMMAND_L2)
 INFORMS = (INFORM_L3, INFORM_L4, INFORM_L6)
 MESSAGE_TYPE = ("command", "command", "inform", "inform", "inform", "ask")
@@ -70,7 +72,7 @@ NO_UTTERANCE = -1
 # an utterance as a slot of the response model and of the observation: L1..L5, then silence
 N_UTTERANCE_SLOTS = len(SUBGOALS) + 1
 INTENTS = ("none", "L3", "L4", "L6")  # s_RI
-INTENT_LANDMARK = (-1, L3, L4, L6)   # the landmark of each intent (LANDMARKS index)
+INTENT_LANDMARK = (-1, L3, L4, L6)  # the landmark of each intent (LANDMARKS index)
 N_INTENTS = len(INTENTS)
 PENDING = ("none", "L1", "L2")  # station of a command not yet acted on
 N_PENDING = len(PENDING)
@@ -119,17 +121,20 @@ class CommCost:
     A protocol's `[planner.cost]` gives CommPlan's planner another one: what the robot believes a
     message costs, apart from what the study reports (`CommModel(params, cost)`)."""
 
-    rho_a: tuple[float, ...] = (1.0, 1.0, 1.0)   # per MESSAGE_KINDS
+    rho_a: tuple[float, ...] = (1.0, 1.0, 1.0)  # per MESSAGE_KINDS
     rho_b: tuple[float, ...] = (15.0, 15.0, 15.0)
     h_rc_s: float = 3.0
     commitment_bonus: float = 0.5
     commitment_penalty: float = -5.0
 
     def __post_init__(self):
-        for name in ("rho_a", "rho_b"):   # a record's lists, or a mapping by kind
+        for name in ("rho_a", "rho_b"):  # a record's lists, or a mapping by kind
             v = getattr(self, name)
-            v = tuple(float(v[k]) for k in MESSAGE_KINDS) if isinstance(v, dict) else tuple(
-                float(x) for x in v)
+            v = (
+                tuple(float(v[k]) for k in MESSAGE_KINDS)
+                if isinstance(v, dict)
+                else tuple(float(x) for x in v)
+            )
             if len(v) != len(MESSAGE_KINDS):
                 raise ValueError(f"{name}: expected one value per kind {MESSAGE_KINDS}, got {v}")
             object.__setattr__(self, name, v)
@@ -139,16 +144,23 @@ class CommCost:
     @classmethod
     def of(cls, params: CommParams) -> "CommCost":
         n = len(MESSAGE_KINDS)
-        return cls(rho_a=(params.rho_a,) * n, rho_b=(params.rho_b,) * n, h_rc_s=params.h_rc_s,
-                   commitment_bonus=params.commitment_bonus,
-                   commitment_penalty=params.commitment_penalty)
+        return cls(
+            rho_a=(params.rho_a,) * n,
+            rho_b=(params.rho_b,) * n,
+            h_rc_s=params.h_rc_s,
+            commitment_bonus=params.commitment_bonus,
+            commitment_penalty=params.commitment_penalty,
+        )
 
     def record(self) -> dict:
         """As a trial log's `planner_settings` names it: rho_a and rho_b by kind."""
-        return {"rho_a": dict(zip(MESSAGE_KINDS, self.rho_a)),
-                "rho_b": dict(zip(MESSAGE_KINDS, self.rho_b)), "h_rc_s": self.h_rc_s,
-                "commitment_bonus": self.commitment_bonus,
-                "commitment_penalty": self.commitment_penalty}
+        return {
+            "rho_a": dict(zip(MESSAGE_KINDS, self.rho_a)),
+            "rho_b": dict(zip(MESSAGE_KINDS, self.rho_b)),
+            "h_rc_s": self.h_rc_s,
+            "commitment_bonus": self.commitment_bonus,
+            "commitment_penalty": self.commitment_penalty,
+        }
 
 
 class CommModel:
@@ -159,8 +171,13 @@ class CommModel:
     are the same as without it, so a planner priced apart reads the trial's s_RC as it is, and
     its h_RC may not exceed params.h_rc_s (s_RC does not remember t_RC beyond it)."""
 
-    def __init__(self, params: CommParams | None = None, cost: CommCost | None = None, *,
-                 timestep_s: float = TaskParams.timestep_s):
+    def __init__(
+        self,
+        params: CommParams | None = None,
+        cost: CommCost | None = None,
+        *,
+        timestep_s: float = TaskParams.timestep_s,
+    ):
         """`timestep_s`: the task's step (TaskParams.timestep_s), in which t_RC is counted."""
         if not timestep_s > 0:
             raise ValueError(f"need timestep_s > 0, got {timestep_s}")
@@ -168,8 +185,9 @@ class CommModel:
         self.timestep_s = float(timestep_s)
         self.cost_params = c = cost or CommCost.of(p)
         if c.h_rc_s > p.h_rc_s + 1e-9:
-            raise ValueError(f"cost h_rc_s {c.h_rc_s} exceeds s_RC's memory of t_RC, "
-                             f"h_rc_s {p.h_rc_s}")
+            raise ValueError(
+                f"cost h_rc_s {c.h_rc_s} exceeds s_RC's memory of t_RC, h_rc_s {p.h_rc_s}"
+            )
         self.t_cap = int(math.ceil(p.h_rc_s / self.timestep_s - 1e-9))
         self.n_states = (len(ROBOT_MESSAGES) + 1) * (self.t_cap + 1) * N_INTENTS * N_PENDING
         self.initial = int(self.encode(NO_MESSAGE, self.t_cap, 0, 0))
@@ -177,8 +195,9 @@ class CommModel:
         # "outside the interval, or no message yet"
         t_s = np.arange(self.t_cap + 1) * self.timestep_s
         kind = [MESSAGE_KINDS.index(k) for k in MESSAGE_TYPE]
-        self.cost_by_t = np.stack([_eq1(t_s, c.rho_a[j], c.rho_b[j], c.h_rc_s) for j in kind],
-                                  axis=1)
+        self.cost_by_t = np.stack(
+            [_eq1(t_s, c.rho_a[j], c.rho_b[j], c.h_rc_s) for j in kind], axis=1
+        )
         self.cost_by_t[self.t_cap] = [-c.rho_a[j] for j in kind]
         self._tabulate()
 
@@ -215,8 +234,9 @@ class CommModel:
         last, t, intent, pending = self.decode(s_rc)
         message = np.asarray(message)
         pending = np.select([message == COMMAND_L1, message == COMMAND_L2], [1, 2], pending)
-        intent = np.select([message == INFORM_L3, message == INFORM_L4, message == INFORM_L6],
-                           [1, 2, 3], intent)
+        intent = np.select(
+            [message == INFORM_L3, message == INFORM_L4, message == INFORM_L6], [1, 2, 3], intent
+        )
         return self.encode(np.where(message >= 0, message, last), t, intent, pending)
 
     def _step(self, s_rc, message, activity_finished, human_cooked):  # behind next/bonus_table
@@ -230,14 +250,18 @@ class CommModel:
         t2 = np.where(sent, min(1, self.t_cap), np.minimum(t + 1, self.t_cap))
         pending2 = np.where(np.asarray(human_cooked), 0, pending)
         pending2 = np.select([message == COMMAND_L1, message == COMMAND_L2], [1, 2], pending2)
-        intent_of_msg = np.select([message == INFORM_L3, message == INFORM_L4, message == INFORM_L6],
-                                  [1, 2, 3], 0)
+        intent_of_msg = np.select(
+            [message == INFORM_L3, message == INFORM_L4, message == INFORM_L6], [1, 2, 3], 0
+        )
         intent2 = np.where(intent_of_msg > 0, intent_of_msg, intent)
         intent_lm = np.array(INTENT_LANDMARK)[intent2]
         finished = (activity_finished >= 0) & (intent2 > 0)
         kept = finished & (activity_finished == intent_lm)
-        reward = np.where(kept, self.cost_params.commitment_bonus,
-                          np.where(finished, self.cost_params.commitment_penalty, 0.0))
+        reward = np.where(
+            kept,
+            self.cost_params.commitment_bonus,
+            np.where(finished, self.cost_params.commitment_penalty, 0.0),
+        )
         intent2 = np.where(finished, 0, intent2)
         return self.encode(last2, t2, intent2, pending2), reward
 
@@ -245,8 +269,9 @@ class CommModel:
         """T_pc, R_pc and the heard context as tables over every (s_RC, message, finished, cooked),
         from the definitions above: the planner's hot path then only indexes."""
         n, m = self.n_states, len(ROBOT_MESSAGES) + 1
-        rc, msg, fin, ck = np.meshgrid(np.arange(n), np.arange(m) - 1, np.arange(7) - 1,
-                                       np.arange(2), indexing="ij")
+        rc, msg, fin, ck = np.meshgrid(
+            np.arange(n), np.arange(m) - 1, np.arange(7) - 1, np.arange(2), indexing="ij"
+        )
         nxt, bonus = self._step(rc, msg, fin, ck.astype(bool))
         self.next_table = nxt.astype(np.int64)
         self.bonus_table = bonus.astype(np.float64)
@@ -273,8 +298,12 @@ class CommModel:
         during this step (consumes a pending command sent before this step).
         Returns (s_rc', commitment reward).
         """
-        idx = (s_rc, np.asarray(message) + 1, np.asarray(activity_finished) + 1,
-               np.asarray(human_cooked).astype(np.int64))
+        idx = (
+            s_rc,
+            np.asarray(message) + 1,
+            np.asarray(activity_finished) + 1,
+            np.asarray(human_cooked).astype(np.int64),
+        )
         return self.next_table[idx], self.bonus_table[idx]
 
     def describe(self, s_rc) -> dict:

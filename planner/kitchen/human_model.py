@@ -48,8 +48,21 @@ import numpy as np
 from planner.kitchen import comm
 from planner.kitchen.comm import N_SUBGOALS
 from planner.amm import AMM, DirichletPrior, fill_rows, normalize, t_px, untrained_rows
-from planner.kitchen.task import (HUMAN_ACTIONS, HUMAN_DOWN, HUMAN_LEFT, HUMAN_MOVES, HUMAN_RIGHT, HUMAN_UP,
-                         HUMAN_WAIT, L1, L2, L3, L4, L5, KitchenTask)
+from planner.kitchen.task import (
+    HUMAN_ACTIONS,
+    HUMAN_DOWN,
+    HUMAN_LEFT,
+    HUMAN_MOVES,
+    HUMAN_RIGHT,
+    HUMAN_UP,
+    HUMAN_WAIT,
+    L1,
+    L2,
+    L3,
+    L4,
+    L5,
+    KitchenTask,
+)
 
 N_ACTIONS = len(HUMAN_ACTIONS)
 SIZES = {"n_subgoals": N_SUBGOALS, "n_actions": N_ACTIONS}  # the kitchen AMM's X_H and A_H
@@ -63,8 +76,12 @@ STAGE_SUBGOALS = ((L5,), (L1, L2), (L3,), (L4,))
 # --- kitchen features ----------------------------------------------------------------------------
 
 FEATURE_MAPS = ("position", "position-stage", "position-stage-arm")
-DEFAULT_FEATURE_MAP = "position-stage"  # predicts held-out demonstrations better (commplan_study.learning)
-N_STAGES = 4  # need-ingredients, have-ingredients, cooked-at-L1, cooked-at-L2 (planner.kitchen.task)
+DEFAULT_FEATURE_MAP = (
+    "position-stage"  # predicts held-out demonstrations better (commplan_study.learning)
+)
+N_STAGES = (
+    4  # need-ingredients, have-ingredients, cooked-at-L1, cooked-at-L2 (planner.kitchen.task)
+)
 N_ARM = 2  # "position-stage-arm": the arm far, the arm near
 UNTRAINED_PRIORS = ("uniform", "landmark")
 DEFAULT_UNTRAINED_PRIOR = "uniform"  # what the shipped model and the study's robot have used
@@ -83,7 +100,11 @@ class KitchenFeatures:
             raise ValueError(f"feature map must be one of {', '.join(FEATURE_MAPS)}, got {kind!r}")
         self.task, self.kind = task, kind
         self.n_cells = task.n_cells
-        per_cell = {"position": 1, "position-stage": N_STAGES, "position-stage-arm": N_STAGES * N_ARM}
+        per_cell = {
+            "position": 1,
+            "position-stage": N_STAGES,
+            "position-stage-arm": N_STAGES * N_ARM,
+        }
         self.n_working = self.n_cells * per_cell[kind]
         self.finished = self.n_working  # features >= this: "all sandwiches made", one per cell
         self.n_features = self.n_working + self.n_cells
@@ -114,7 +135,7 @@ class KitchenFeatures:
     def at_pantry(self) -> np.ndarray:
         """(n_features,) bool: the feature puts the human at the pantry L5."""
         out = np.zeros(self.n_features, bool)
-        out[:self.n_working] = self.cell_of_feature == self.pantry_cell
+        out[: self.n_working] = self.cell_of_feature == self.pantry_cell
         return out
 
     def specify_finished(self, amm: AMM) -> AMM:
@@ -126,8 +147,16 @@ class KitchenFeatures:
         px, py = self.pantry_cell % self.task.nx, self.pantry_cell // self.task.nx
         for cell in range(self.n_cells):
             x, y = cell % self.task.nx, cell // self.task.nx
-            moves = [a for a, go in ((HUMAN_RIGHT, x < px), (HUMAN_LEFT, x > px),
-                                            (HUMAN_UP, y < py), (HUMAN_DOWN, y > py)) if go]
+            moves = [
+                a
+                for a, go in (
+                    (HUMAN_RIGHT, x < px),
+                    (HUMAN_LEFT, x > px),
+                    (HUMAN_UP, y < py),
+                    (HUMAN_DOWN, y > py),
+                )
+                if go
+            ]
             pi[self.finished + cell] = np.eye(N_ACTIONS)[moves or [HUMAN_WAIT]].mean(axis=0)
             T[self.finished + cell] = np.eye(N_SUBGOALS)[:, None, :]
         return AMM(amm.b_x.copy(), pi, T)
@@ -137,15 +166,21 @@ class KitchenFeatures:
         reached read under the untrained prior `kind` (UNTRAINED_PRIORS, module doc): "uniform"
         returns `amm` itself."""
         if kind not in UNTRAINED_PRIORS:
-            raise ValueError(f"untrained prior must be one of {', '.join(UNTRAINED_PRIORS)}, got {kind!r}")
+            raise ValueError(
+                f"untrained prior must be one of {', '.join(UNTRAINED_PRIORS)}, got {kind!r}"
+            )
         if kind == "uniform":
             return amm
         pi_rows, T_rows = untrained_rows(amm, prior)
-        pi_rows[self.finished:], T_rows[self.finished:] = False, False  # specified, not learned
+        pi_rows[self.finished :], T_rows[self.finished :] = False, False  # specified, not learned
         return fill_rows(amm, self.landmark_guided_model(by_stage=True), pi_rows, T_rows)
 
-    def landmark_guided_model(self, sharpness: float = LANDMARK_SHARPNESS,
-                              switch: float = LANDMARK_SWITCH, by_stage: bool = False) -> AMM:
+    def landmark_guided_model(
+        self,
+        sharpness: float = LANDMARK_SHARPNESS,
+        switch: float = LANDMARK_SWITCH,
+        by_stage: bool = False,
+    ) -> AMM:
         """A hand-made AMM that gives the subgoals their meaning: EM's start on unlabelled data,
         and (`by_stage`) the untrained prior "landmark". pi_H moves the hand toward landmark x
         (softmax of -sharpness * distance after the move, waiting at it). T_X keeps x, or with
@@ -162,7 +197,9 @@ class KitchenFeatures:
         nx_ = np.clip(hx[:, None] + HUMAN_MOVES[:, 0], 0, task.nx - 1)  # (F, A)
         ny_ = np.clip(hy[:, None] + HUMAN_MOVES[:, 1], 0, task.ny - 1)
         goals = np.array([task.landmarks[g] for g in comm.SUBGOALS])  # (X, 2)
-        d = np.abs(nx_[:, None] - goals[None, :, 0, None]) + np.abs(ny_[:, None] - goals[None, :, 1, None])
+        d = np.abs(nx_[:, None] - goals[None, :, 0, None]) + np.abs(
+            ny_[:, None] - goals[None, :, 1, None]
+        )
         pi = np.empty((self.n_features, X, A))
         pi[cells] = normalize(np.exp(-sharpness * d))[0]
         T1 = np.zeros((X, X))
@@ -183,7 +220,9 @@ class KitchenFeatures:
                     else:
                         Ts[x, list(nexts)] = 1.0 / len(nexts)
                 T[cells[stage_of_feature == stage]] = Ts[:, None, :]
-        pi[self.finished:] = 1.0 / A  # no data reaches them: specify_finished sets them after learning
+        pi[self.finished :] = (
+            1.0 / A
+        )  # no data reaches them: specify_finished sets them after learning
         return AMM(np.full(X, 1.0 / X), pi, T)
 
 
@@ -196,11 +235,11 @@ class HumanModelParams:
     paper's values; it gives no figures for p_c1, p_c2 and these defaults are ours. A protocol
     sets them all."""
 
-    p_c1: float = 0.9   # command obeyed (only at the pantry)
-    p_c2: float = 0.8   # after inform: avoid the robot's announced subgoal
-    p_r: float = 0.9    # responsivity: answers an ask
-    p_t: float = 0.9    # the sensed answer is truthful
-    p_a: float = 0.01   # volunteers her subgoal unasked, per step
+    p_c1: float = 0.9  # command obeyed (only at the pantry)
+    p_c2: float = 0.8  # after inform: avoid the robot's announced subgoal
+    p_r: float = 0.9  # responsivity: answers an ask
+    p_t: float = 0.9  # the sensed answer is truthful
+    p_a: float = 0.01  # volunteers her subgoal unasked, per step
     # the pace she is believed to lose while a message is spoken (not in the paper's model: 0).
     # KitchenPOMDP prices it as a cost of listen_slowdown x the message's speech steps, the steps
     # of her work a message is expected to take; it overstates the loss when the arm, not she, is
@@ -215,8 +254,10 @@ class HumanModelParams:
             if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
                 raise ValueError(f"{name} must be a probability in [0, 1], got {v!r}")
         if self.untrained_prior not in UNTRAINED_PRIORS:
-            raise ValueError(f"untrained_prior must be one of {', '.join(UNTRAINED_PRIORS)}, "
-                             f"got {self.untrained_prior!r}")
+            raise ValueError(
+                f"untrained_prior must be one of {', '.join(UNTRAINED_PRIORS)}, "
+                f"got {self.untrained_prior!r}"
+            )
 
 
 # s_RC's committed intent (comm.INTENTS: none, L3, L4, L6) as the human subgoal it announces;
@@ -226,8 +267,9 @@ _ANNOUNCED_SLOT = np.array([{"L3": 1, "L4": 2}.get(name, 0) for name in comm.INT
 N_CONTEXTS = comm.N_PENDING * len(_ANNOUNCED_VALUES)  # (pending command, announced subgoal)
 
 
-def comply(M: np.ndarray, pending: int, announced: int, at_pantry: np.ndarray,
-           params: HumanModelParams) -> np.ndarray:
+def comply(
+    M: np.ndarray, pending: int, announced: int, at_pantry: np.ndarray, params: HumanModelParams
+) -> np.ndarray:
     """q_c: the subgoal dynamics M[f, x, x'] = P(x' | x, f) under a communication context.
 
     - Command (pending station L1/L2, comm.PENDING index 1/2): where she chooses a station, i.e.
@@ -240,9 +282,9 @@ def comply(M: np.ndarray, pending: int, announced: int, at_pantry: np.ndarray,
     pace. Inform L6 (the refill) is not about her subgoals and changes nothing.
     """
     M = M.copy()
-    choice = M[:, L5, [L1, L2]]                       # (F, 2) moves from the pantry to a station
+    choice = M[:, L5, [L1, L2]]  # (F, 2) moves from the pantry to a station
     mass = choice.sum(-1, keepdims=True)
-    own = normalize(choice)[0]                       # her preference
+    own = normalize(choice)[0]  # her preference
     if announced >= 0:
         avoid = [k for k, wrap in WRAP_OF_STATION.items() if wrap == announced][0]
         moved = params.p_c2 * own[:, avoid]
@@ -272,19 +314,34 @@ class CompleteHumanModel:
     replaces the subgoal marginal P(x' | x, f) and keeps P(a | x, f, x'), so an obeyed command
     also moves her hand toward the commanded station (Sec. 6.2: the indirect influence)."""
 
-    def __init__(self, interim: AMM, features: KitchenFeatures, comm_model: comm.CommModel,
-                 params: HumanModelParams = HumanModelParams()):
+    def __init__(
+        self,
+        interim: AMM,
+        features: KitchenFeatures,
+        comm_model: comm.CommModel,
+        params: HumanModelParams = HumanModelParams(),
+    ):
         if interim.n_features != features.n_features:
-            raise ValueError(f"interim model has {interim.n_features} features, the "
-                             f"{features.kind!r} map has {features.n_features}")
-        self.interim, self.feature_map, self.comm_model, self.params = interim, features, comm_model, params
+            raise ValueError(
+                f"interim model has {interim.n_features} features, the "
+                f"{features.kind!r} map has {features.n_features}"
+            )
+        self.interim, self.feature_map, self.comm_model, self.params = (
+            interim,
+            features,
+            comm_model,
+            params,
+        )
         F0, X, A = interim.pi_H.shape
         self.n_features = F0 * N_CONTEXTS
         self.b_x0 = interim.b_x.copy()
-        J = interim.pi_H[..., None] * interim.T_X                      # (F0, X, A, X')
-        marg = J.sum(2)                                                 # (F0, X, X')
-        act_given = np.where(marg[:, :, None, :] > 0, J / np.where(marg > 0, marg, 1)[:, :, None, :],
-                             interim.pi_H[..., None])                  # P(a | x, f, x')
+        J = interim.pi_H[..., None] * interim.T_X  # (F0, X, A, X')
+        marg = J.sum(2)  # (F0, X, X')
+        act_given = np.where(
+            marg[:, :, None, :] > 0,
+            J / np.where(marg > 0, marg, 1)[:, :, None, :],
+            interim.pi_H[..., None],
+        )  # P(a | x, f, x')
         pi = np.empty((F0, N_CONTEXTS, X, A))
         T = np.empty((F0, N_CONTEXTS, X, A, X))
         at_pantry = features.at_pantry()
@@ -303,8 +360,9 @@ class CompleteHumanModel:
         self.T_X = T.reshape(self.n_features, X, A, X)
         self.T_px = t_px(self.pi_H, self.T_X)
         _, _, intent, pending = comm_model.decode(np.arange(comm_model.n_states))
-        self._context_of_comm_state = (pending * len(_ANNOUNCED_VALUES)
-                                       + _ANNOUNCED_SLOT[intent]).astype(np.int64)
+        self._context_of_comm_state = (
+            pending * len(_ANNOUNCED_VALUES) + _ANNOUNCED_SLOT[intent]
+        ).astype(np.int64)
         self._feature_of_state = features.of_task_state * N_CONTEXTS
         self._response = self._response_table(params)
         for arr in (self.pi_H, self.T_X, self.T_px, self._response, self.b_x0):
@@ -347,16 +405,19 @@ class CompleteHumanModel:
         a_h = np.asarray(a_h)
         u = comm.utterance_slot(utterance)
         f = self.features(s, s_rc_after)
-        w = b * self.pi_H[f, :, a_h]                                   # (K, X)
-        Tk = self.T_X[f, :, a_h]                                       # (K, X, X')
+        w = b * self.pi_H[f, :, a_h]  # (K, X)
+        Tk = self.T_X[f, :, a_h]  # (K, X, X')
         with_action = np.einsum("kx,kxy->ky", w, Tk)
-        lik_u = self.response(message)[np.arange(len(f)), :, u]        # (K, X')
+        lik_u = self.response(message)[np.arange(len(f)), :, u]  # (K, X')
         post = with_action * lik_u
         ok = post.sum(-1) > 0
         if not ok.all():
             no_u = with_action
             no_a = np.einsum("kx,kxy->ky", b, self.T_px[f])
-            fallback = np.where((no_u.sum(-1) > 0)[:, None], no_u,
-                                np.where((no_a.sum(-1) > 0)[:, None], no_a, self.b_x0))
+            fallback = np.where(
+                (no_u.sum(-1) > 0)[:, None],
+                no_u,
+                np.where((no_a.sum(-1) > 0)[:, None], no_a, self.b_x0),
+            )
             post = np.where(ok[:, None], post, fallback)
         return normalize(post)[0]

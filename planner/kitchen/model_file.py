@@ -37,9 +37,13 @@ def read_model(path: Path) -> tuple[AMM, dict]:
     except FileNotFoundError:
         raise ModelFileError(f"{path}: no such model file") from None
     except (OSError, ValueError, KeyError) as exc:
-        raise ModelFileError(f"{path}: not a model file of `learn` ({type(exc).__name__})") from None
+        raise ModelFileError(
+            f"{path}: not a model file of `learn` ({type(exc).__name__})"
+        ) from None
     if meta.get("format") != MODEL_FORMAT:
-        raise ModelFileError(f"{path}: field format is {meta.get('format')!r}, expected {MODEL_FORMAT!r}")
+        raise ModelFileError(
+            f"{path}: field format is {meta.get('format')!r}, expected {MODEL_FORMAT!r}"
+        )
     try:
         return AMM(**arrays), meta
     except ValueError as exc:
@@ -52,9 +56,12 @@ def learning_prior(meta: dict) -> DirichletPrior:
     return DirichletPrior(alpha=float(s["prior_alpha"]), stickiness=float(s["prior_stickiness"]))
 
 
-def load_human_model(task: KitchenTask, comm_model: comm.CommModel,
-                     params: HumanModelParams | None = None,
-                     path: Path | None = None) -> CompleteHumanModel:
+def load_human_model(
+    task: KitchenTask,
+    comm_model: comm.CommModel,
+    params: HumanModelParams | None = None,
+    path: Path | None = None,
+) -> CompleteHumanModel:
     """The complete human model of the interim model at `path` (None: the embedded default) over
     `task`'s states, with compliance and response `params` (None: HumanModelParams(), the paper's
     p_r, p_t, p_a); the rows of the interim model that no demonstration reached are read with

@@ -21,9 +21,18 @@ import numpy as np
 from planner.kitchen import comm
 from planner.solver.settings import DespotSettings
 from planner.kitchen.pomdp import message_legality
-from planner.kitchen.task import (GO_CUP, GO_REFILL, HAVE_INGREDIENTS, L1, L2, L3, L4, L5,
-                          NEED_INGREDIENTS,
-                          KitchenTask)
+from planner.kitchen.task import (
+    GO_CUP,
+    GO_REFILL,
+    HAVE_INGREDIENTS,
+    L1,
+    L2,
+    L3,
+    L4,
+    L5,
+    NEED_INGREDIENTS,
+    KitchenTask,
+)
 
 
 @dataclass(frozen=True)
@@ -42,7 +51,7 @@ class Observation:
 class Decision:
     robot_action: int
     message: int = comm.NO_MESSAGE
-    belief: np.ndarray | None = None   # Pr(x_H) over SUBGOALS after this step's update, if kept
+    belief: np.ndarray | None = None  # Pr(x_H) over SUBGOALS after this step's update, if kept
     stats: dict = field(default_factory=dict)  # planner statistics: time_s, effort, ...
 
 
@@ -51,7 +60,7 @@ class KitchenBelief(NamedTuple):
 
     state: int
     comm_state: int
-    subgoal: np.ndarray   # Pr(x_H) over SUBGOALS
+    subgoal: np.ndarray  # Pr(x_H) over SUBGOALS
 
 
 class SubgoalUpdater:
@@ -63,17 +72,26 @@ class SubgoalUpdater:
         self.human_model, self.comm_model = human_model, comm_model
 
     def initial(self, observation: Observation) -> KitchenBelief:
-        return KitchenBelief(observation.state, observation.comm_state,
-                             np.asarray(self.human_model.b_x0, dtype=float).copy())
+        return KitchenBelief(
+            observation.state,
+            observation.comm_state,
+            np.asarray(self.human_model.b_x0, dtype=float).copy(),
+        )
 
-    def update(self, belief: KitchenBelief, action: tuple[int, int],
-               observation: Observation) -> KitchenBelief:
+    def update(
+        self, belief: KitchenBelief, action: tuple[int, int], observation: Observation
+    ) -> KitchenBelief:
         _, message = action
         s = np.array([belief.state])
         heard = self.comm_model.apply_message(np.array([belief.comm_state]), np.array([message]))
         subgoal = self.human_model.belief_update(
-            belief.subgoal[None, :], s, heard, np.array([observation.human_action]),
-            np.array([observation.utterance]), np.array([message]))[0]
+            belief.subgoal[None, :],
+            s,
+            heard,
+            np.array([observation.human_action]),
+            np.array([observation.utterance]),
+            np.array([message]),
+        )[0]
         return KitchenBelief(observation.state, observation.comm_state, subgoal)
 
 
@@ -84,7 +102,7 @@ class Policy(Protocol):
 
     def act(self, observation: Observation) -> Decision: ...
 
-    def skip(self, observation: Observation) -> None: ...   # a step decided without it
+    def skip(self, observation: Observation) -> None: ...  # a step decided without it
 
     def update(self, observation: Observation) -> None: ...
 
@@ -98,7 +116,7 @@ class GreedyNoComm:
     """
 
     name = "greedy"
-    search_budget_s = 0.0   # it decides at once: no search to leave time for
+    search_budget_s = 0.0  # it decides at once: no search to leave time for
 
     def __init__(self, task: KitchenTask):
         self.task = task
@@ -126,8 +144,15 @@ class PlannedPolicy:
     sessions).
     """
 
-    def __init__(self, name: str, pomdp, solver, *, settings: DespotSettings | None = None,
-                 oracle: bool = False):
+    def __init__(
+        self,
+        name: str,
+        pomdp,
+        solver,
+        *,
+        settings: DespotSettings | None = None,
+        oracle: bool = False,
+    ):
         settings = settings or solver.settings
         self.name, self.pomdp, self.solver = name, pomdp, solver
         self.human_model = pomdp.human_model
@@ -153,9 +178,11 @@ class PlannedPolicy:
         """Compile the solver's and the model's kernels now, not in the first decision of a trial."""
         task = self.pomdp.task
         rng = np.random.default_rng(0)
-        particles = self.pomdp.particles(task.start, self.pomdp.comm.initial, self.human_model.b_x0, 4, rng)
+        particles = self.pomdp.particles(
+            task.start, self.pomdp.comm.initial, self.human_model.b_x0, 4, rng
+        )
         self.solver.plan(particles, rng, trials=1)
-        if "time_s" in self.budget:   # a wall-clock planner: no page's first touch in a step
+        if "time_s" in self.budget:  # a wall-clock planner: no page's first touch in a step
             self.solver.prefault(self.K, particles.reshape(len(particles), -1).shape[1])
 
     def reset(self, observation: Observation, rng: np.random.Generator) -> None:
@@ -178,10 +205,19 @@ class PlannedPolicy:
 
     def _decide(self, observation, a_r, msg, stats) -> Decision:
         self.skip(observation)
-        return Decision(a_r, msg, belief=self.belief.copy(), stats={
-            "effort": stats.trials, "nodes": stats.nodes_expanded, "search_s": stats.wall_s,
-            "simulations": stats.simulations,
-            "root_lower": stats.root_lower, "root_upper": stats.root_upper})
+        return Decision(
+            a_r,
+            msg,
+            belief=self.belief.copy(),
+            stats={
+                "effort": stats.trials,
+                "nodes": stats.nodes_expanded,
+                "search_s": stats.wall_s,
+                "simulations": stats.simulations,
+                "root_lower": stats.root_lower,
+                "root_upper": stats.root_upper,
+            },
+        )
 
     def skip(self, observation: Observation) -> None:
         """A step this policy does not decide (a live step whose request came too late to plan,
@@ -195,8 +231,9 @@ class PlannedPolicy:
         # missed its deadline (web.planner_process)
         s, s_rc = self._last
         done = (observation.robot_action, observation.message)
-        self.belief = self.updater.update(KitchenBelief(s, s_rc, self.belief), done,
-                                          observation).subgoal
+        self.belief = self.updater.update(
+            KitchenBelief(s, s_rc, self.belief), done, observation
+        ).subgoal
 
 
 class HandCrafted(PlannedPolicy):
@@ -217,15 +254,24 @@ class HandCrafted(PlannedPolicy):
     cups are blocked, which is not a second refill to announce).
     """
 
-    INFORM_FOR_TARGET = {GO_CUP + 2: comm.INFORM_L3, GO_CUP + 3: comm.INFORM_L4,
-                         GO_REFILL: comm.INFORM_L6}  # go-cup-L3, go-cup-L4, go-refill-L6
+    INFORM_FOR_TARGET = {
+        GO_CUP + 2: comm.INFORM_L3,
+        GO_CUP + 3: comm.INFORM_L4,
+        GO_REFILL: comm.INFORM_L6,
+    }  # go-cup-L3, go-cup-L4, go-refill-L6
     TARGET_OF_INFORM = {m: a for a, m in INFORM_FOR_TARGET.items()}
     # the side of the kitchen of each cup (a cup's target index is its landmark's): L1 and L3 are
     # on the left
     SIDE_OF_CUP = {L1: "left", L3: "left", L2: "right", L4: "right"}
 
-    def __init__(self, *args, ambiguity: float = 0.35, ask_once: bool = False,
-                 inform_once: bool = False, **kwargs):
+    def __init__(
+        self,
+        *args,
+        ambiguity: float = 0.35,
+        ask_once: bool = False,
+        inform_once: bool = False,
+        **kwargs,
+    ):
         super().__init__(*args, **kwargs)
         self.ambiguity = float(ambiguity)
         self.ask_once, self.inform_once = bool(ask_once), bool(inform_once)
@@ -237,9 +283,9 @@ class HandCrafted(PlannedPolicy):
     def reset(self, observation, rng):
         super().reset(observation, rng)
         self._announced = set()  # the robot targets announced so far
-        self._asked = False      # the robot has asked this trial
+        self._asked = False  # the robot has asked this trial
         self._last_going = None  # the messaged target the robot was last heading for
-        self._watching = False   # this step's rule looked for a new activity (not silenced first)
+        self._watching = False  # this step's rule looked for a new activity (not silenced first)
         self._decided = comm.NO_MESSAGE  # the message this step's rule chose
 
     def act(self, observation: Observation) -> Decision:
@@ -260,8 +306,9 @@ class HandCrafted(PlannedPolicy):
         going = a_r if a_r in self.INFORM_FOR_TARGET else None
         at_pantry = task.human_cell[s] == task.landmark_cell["L5"]
         if at_pantry and int(task.stage(s)) in (NEED_INGREDIENTS, HAVE_INGREDIENTS):
-            robot_side = self.SIDE_OF_CUP.get(a_r - GO_CUP if GO_CUP <= a_r < GO_CUP + 4
-                                              else int(target))
+            robot_side = self.SIDE_OF_CUP.get(
+                a_r - GO_CUP if GO_CUP <= a_r < GO_CUP + 4 else int(target)
+            )
             # her likely station: the belief over L1/L2, or, while she is still at the pantry
             # (x_H = L5), where the model says she goes from there
             f = self.human_model.features(np.array([s]), np.array([s_rc]))[0]
@@ -271,17 +318,27 @@ class HandCrafted(PlannedPolicy):
             likely = "left" if p_l1 > p_l2 else "right" if p_l2 > p_l1 else None
             _, _, _, pending = cm.decode(s_rc)
             command = comm.COMMAND_L2 if robot_side == "left" else comm.COMMAND_L1
-            if robot_side is not None and robot_side == likely and int(pending) == 0 \
-                    and self.legal[s, command]:
+            if (
+                robot_side is not None
+                and robot_side == likely
+                and int(pending) == 0
+                and self.legal[s, command]
+            ):
                 return command
         # the robot has selected a new activity: a target other than the one it pursued last step
         self._watching = True
-        if going is not None and going != self._last_going and not (
-                self.inform_once and going in self._announced) \
-                and self.legal[s, self.INFORM_FOR_TARGET[going]]:
+        if (
+            going is not None
+            and going != self._last_going
+            and not (self.inform_once and going in self._announced)
+            and self.legal[s, self.INFORM_FOR_TARGET[going]]
+        ):
             return self.INFORM_FOR_TARGET[going]
-        if self.belief.max() < self.ambiguity and not (self.ask_once and self._asked) \
-                and self.legal[s, comm.ASK]:
+        if (
+            self.belief.max() < self.ambiguity
+            and not (self.ask_once and self._asked)
+            and self.legal[s, comm.ASK]
+        ):
             return comm.ASK
         return comm.NO_MESSAGE
 

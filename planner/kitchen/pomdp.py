@@ -85,18 +85,27 @@ class KitchenPOMDP:
 
     n_random = 4
 
-    def __init__(self, task: KitchenTask, comm_model: comm.CommModel, human_model, *,
-                 discount: float = 1.0, messages: tuple[int, ...] = tuple(range(6)),
-                 cache_dir: str | os.PathLike | None = None):
+    def __init__(
+        self,
+        task: KitchenTask,
+        comm_model: comm.CommModel,
+        human_model,
+        *,
+        discount: float = 1.0,
+        messages: tuple[int, ...] = tuple(range(6)),
+        cache_dir: str | os.PathLike | None = None,
+    ):
         self.task, self.comm, self.human_model = task, comm_model, human_model
         self.discount = float(discount)
         self.messages = tuple(int(m) for m in messages)
         self.n_actions = N_TASK_ACTIONS + len(self.messages)
-        self._bounds = BoundTables.load_or_build(task, comm_model, human_model, self.discount,
-                                                 cache_dir)
+        self._bounds = BoundTables.load_or_build(
+            task, comm_model, human_model, self.discount, cache_dir
+        )
         self.message_legal = message_legality(task)[:, list(self.messages)]
-        self.kernels = Kernels(self._kernel_tables(), _step, _greedy, _upper_bound, _lower_bound,
-                               _legal)
+        self.kernels = Kernels(
+            self._kernel_tables(), _step, _greedy, _upper_bound, _lower_bound, _legal
+        )
 
     def _kernel_tables(self):
         """The arrays the compiled kernels read. The human's feature is separable, f = A[s] + B[s_RC]
@@ -116,18 +125,37 @@ class KitchenPOMDP:
         # listen_slowdown x speech steps on each message; messages' costs are <= 0 either way,
         # so the bound tables (BoundTables) still hold
         slowdown = hm.params.listen_slowdown
-        listening = np.array([0.0] + [-slowdown * comm.speech_steps(m, cm.timestep_s)
-                                      for m in range(len(comm.ROBOT_MESSAGES))])
+        listening = np.array(
+            [0.0]
+            + [
+                -slowdown * comm.speech_steps(m, cm.timestep_s)
+                for m in range(len(comm.ROBOT_MESSAGES))
+            ]
+        )
         cost = np.ascontiguousarray(cm.cost_table + listening[None, :])
-        return (np.asarray(self.messages, dtype=np.int64), task.next_state, task.p_finish,
-                task.reward, task.continue_action, finished, cooked, task.done, cm.heard_table,
-                cm.next_table, cm.bonus_table, cost, fs, fr,
-                np.ascontiguousarray(hm.pi_H, dtype=np.float64),
-                np.ascontiguousarray(hm.T_X, dtype=np.float64),
-                np.ascontiguousarray(response, dtype=np.float64),
-                np.ascontiguousarray(task.greedy_action, dtype=np.int64),
-                *self._bounds.data,
-                np.ascontiguousarray(task.legal_robot), np.ascontiguousarray(self.message_legal))
+        return (
+            np.asarray(self.messages, dtype=np.int64),
+            task.next_state,
+            task.p_finish,
+            task.reward,
+            task.continue_action,
+            finished,
+            cooked,
+            task.done,
+            cm.heard_table,
+            cm.next_table,
+            cm.bonus_table,
+            cost,
+            fs,
+            fr,
+            np.ascontiguousarray(hm.pi_H, dtype=np.float64),
+            np.ascontiguousarray(hm.T_X, dtype=np.float64),
+            np.ascontiguousarray(response, dtype=np.float64),
+            np.ascontiguousarray(task.greedy_action, dtype=np.int64),
+            *self._bounds.data,
+            np.ascontiguousarray(task.legal_robot),
+            np.ascontiguousarray(self.message_legal),
+        )
 
     # --- actions -----------------------------------------------------------------------------
 
@@ -164,18 +192,21 @@ class KitchenPOMDP:
 
     def upper_bound(self, states: np.ndarray) -> np.ndarray:
         """An upper bound on the value of s_p under any policy (`BoundTables`), per row."""
-        return _bounds_of_rows(self._bounds.data, np.ascontiguousarray(states, dtype=np.int64),
-                               True)
+        return _bounds_of_rows(
+            self._bounds.data, np.ascontiguousarray(states, dtype=np.int64), True
+        )
 
     def lower_bound(self, states: np.ndarray) -> np.ndarray:
         """The default policy's value of s_p (`BoundTables`), per row."""
-        return _bounds_of_rows(self._bounds.data, np.ascontiguousarray(states, dtype=np.int64),
-                               False)
+        return _bounds_of_rows(
+            self._bounds.data, np.ascontiguousarray(states, dtype=np.int64), False
+        )
 
     # --- particles ---------------------------------------------------------------------------
 
-    def particles(self, s: int, s_rc: int, belief: np.ndarray, n: int,
-                  rng: np.random.Generator) -> np.ndarray:
+    def particles(
+        self, s: int, s_rc: int, belief: np.ndarray, n: int, rng: np.random.Generator
+    ) -> np.ndarray:
         """n particles of s_p from the exact belief over x_H (s and s_RC are observed)."""
         x = rng.choice(N_SUBGOALS, size=n, p=belief / belief.sum())
         return np.stack([np.full(n, s), np.full(n, s_rc), x], axis=1).astype(np.int64)
@@ -208,8 +239,25 @@ LEGAL_TASK, LEGAL_MESSAGE = 23, 24
 
 @njit(cache=True)
 def _step(data, S, i, action, U, k, d, out, j):
-    (messages, next_state, p_finish, reward, continue_action, finished, cooked, done, heard,
-     next_rc, bonus, cost, fs, fr, pi_H, T_X, response) = data[:STEP_TABLES]
+    (
+        messages,
+        next_state,
+        p_finish,
+        reward,
+        continue_action,
+        finished,
+        cooked,
+        done,
+        heard,
+        next_rc,
+        bonus,
+        cost,
+        fs,
+        fr,
+        pi_H,
+        T_X,
+        response,
+    ) = data[:STEP_TABLES]
     n_task = p_finish.shape[1]
     msg = -1 if action < n_task else messages[action - n_task]
     s, rc, x = S[i, 0], S[i, 1], S[i, 2]

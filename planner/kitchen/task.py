@@ -64,13 +64,20 @@ class TaskParams:
 
     grid: tuple[int, int] = (5, 3)
     landmarks: tuple[tuple[str, tuple[int, int]], ...] = (
-        ("L1", (0, 1)), ("L2", (4, 1)), ("L3", (0, 2)), ("L4", (4, 2)), ("L5", (2, 0)), ("L6", (2, 2)),
+        ("L1", (0, 1)),
+        ("L2", (4, 1)),
+        ("L3", (0, 2)),
+        ("L4", (4, 2)),
+        ("L5", (2, 0)),
+        ("L6", (2, 2)),
     )
     # end-effector cell at home and at each waypoint from home to a target (last = the target)
     robot_home: tuple[int, int] = (2, 3)
     robot_paths: tuple[tuple[str, tuple[tuple[int, int], ...]], ...] = (
-        ("L1", ((1, 2), (0, 1))), ("L2", ((3, 2), (4, 1))),
-        ("L3", ((1, 3), (0, 2))), ("L4", ((3, 3), (4, 2))),
+        ("L1", ((1, 2), (0, 1))),
+        ("L2", ((3, 2), (4, 1))),
+        ("L3", ((1, 3), (0, 2))),
+        ("L4", ((3, 3), (4, 2))),
         ("L6", ((2, 2),)),
     )
     # A UR10 pouring a cup takes seconds, not a step: 24 steps = 7.2 s. With a pour of 8 steps the
@@ -109,10 +116,14 @@ class KitchenTask:
         self.n_cells = self.nx * self.ny
         self.landmarks = dict(p.landmarks)
         if not (isinstance(p.steps_per_waypoint, int) and p.steps_per_waypoint >= 1):
-            raise ValueError(f"steps_per_waypoint must be an integer >= 1, got {p.steps_per_waypoint}")
+            raise ValueError(
+                f"steps_per_waypoint must be an integer >= 1, got {p.steps_per_waypoint}"
+            )
         # the arm's slower motion: each waypoint repeated, one step per repetition
-        self.robot_paths = {name: tuple(xy for xy in path for _ in range(p.steps_per_waypoint))
-                            for name, path in dict(p.robot_paths).items()}
+        self.robot_paths = {
+            name: tuple(xy for xy in path for _ in range(p.steps_per_waypoint))
+            for name, path in dict(p.robot_paths).items()
+        }
         if set(self.landmarks) != set(LANDMARKS) or set(self.robot_paths) != set(ROBOT_TARGETS):
             raise ValueError("need landmarks L1-L6 and robot paths to L1-L4 and L6")
         self.landmark_cell = {k: self._cell(*v) for k, v in self.landmarks.items()}
@@ -133,11 +144,16 @@ class KitchenTask:
         self.robot_pos_xy = np.array(pos_xy, dtype=np.int64)
         self.robot_pos_target = np.array(pos_target, dtype=np.int64)  # -1 at home
         self.robot_pos_index = np.array(pos_index, dtype=np.int64)
-        self.path_len = np.array([len(self.robot_paths[n]) for n in self.robot_targets], dtype=np.int64)
+        self.path_len = np.array(
+            [len(self.robot_paths[n]) for n in self.robot_targets], dtype=np.int64
+        )
         self.n_robot_pos = len(pos_xy)
         self.robot_pos_names = ["home"] + [
-            f"{n}" if i == len(self.robot_paths[n]) - 1 else f"to-{n}-{i + 1}/{len(self.robot_paths[n])}"
-            for n in self.robot_targets for i in range(len(self.robot_paths[n]))
+            f"{n}"
+            if i == len(self.robot_paths[n]) - 1
+            else f"to-{n}-{i + 1}/{len(self.robot_paths[n])}"
+            for n in self.robot_targets
+            for i in range(len(self.robot_paths[n]))
         ]
         self._build()
 
@@ -191,22 +207,40 @@ class KitchenTask:
         )
         self.legal_robot = self._legal_robot()
         self.start = int(remap[start])
-        for arr in (self.next_state, self.p_finish, self.collision, self.safety_stop, self.reward,
-                    self.legal_robot, self.human_cell, self.human_progress, self.robot_pos,
-                    self.cups_mask, self.pitcher, self.done, self.stage_of):
+        for arr in (
+            self.next_state,
+            self.p_finish,
+            self.collision,
+            self.safety_stop,
+            self.reward,
+            self.legal_robot,
+            self.human_cell,
+            self.human_progress,
+            self.robot_pos,
+            self.cups_mask,
+            self.pitcher,
+            self.done,
+            self.stage_of,
+        ):
             arr.setflags(write=False)
 
     def _start_product(self) -> int:
         sizes = self._factor_sizes()
-        return int(np.ravel_multi_index(
-            (self.landmark_cell["L5"], 0, 0, 0, self.params.pitcher_capacity), sizes))
+        return int(
+            np.ravel_multi_index(
+                (self.landmark_cell["L5"], 0, 0, 0, self.params.pitcher_capacity), sizes
+            )
+        )
 
     def _robot_step(self, rpos, a_r, work_done=None):
         """Next robot position if it moves: one waypoint toward the target of a_r, through home.
         Where `work_done` (every cup full), `wait` retracts it one waypoint toward home: parked at
         its last cup it would block that landmark for good (a wrap at L4 could never happen)."""
-        target = np.where((a_r >= GO_CUP) & (a_r < GO_CUP + N_CUPS), a_r - GO_CUP,
-                          np.where(a_r == GO_REFILL, REFILL_TARGET, -1))
+        target = np.where(
+            (a_r >= GO_CUP) & (a_r < GO_CUP + N_CUPS),
+            a_r - GO_CUP,
+            np.where(a_r == GO_REFILL, REFILL_TARGET, -1),
+        )
         cur_t = self.robot_pos_target[rpos]
         cur_i = self.robot_pos_index[rpos]
         at_home = cur_t < 0
@@ -248,16 +282,22 @@ class KitchenTask:
         for a_r in range(nar):
             moved = self._robot_step(rpos, np.full(n, a_r), work_done=mask == ALL_CUPS)
             ee_next = self.robot_pos_xy[moved]
-            safety = (dist(hx, hy, ee) <= p.safety_radius) | (dist(hx, hy, ee_next) <= p.safety_radius)
+            safety = (dist(hx, hy, ee) <= p.safety_radius) | (
+                dist(hx, hy, ee_next) <= p.safety_radius
+            )
             stop[:, a_r] = safety
             rpos2 = np.where(safety, rpos, moved)
             ee2 = self.robot_pos_xy[rpos2]
             pouring = (a_r == POUR) & ~safety & (can_pour | can_refill)
-            finishes[:, a_r] = np.where(pouring, np.where(can_pour, 1.0 / p.pour_mean_steps,
-                                                          1.0 / p.refill_mean_steps), 0.0)
+            finishes[:, a_r] = np.where(
+                pouring, np.where(can_pour, 1.0 / p.pour_mean_steps, 1.0 / p.refill_mean_steps), 0.0
+            )
             mask_f = np.where(pouring & can_pour, mask | (1 << np.maximum(at_cup, 0)), mask)
-            level_f = np.where(pouring & can_pour, level - 1,
-                               np.where(pouring & can_refill, p.pitcher_capacity, level))
+            level_f = np.where(
+                pouring & can_pour,
+                level - 1,
+                np.where(pouring & can_refill, p.pitcher_capacity, level),
+            )
             for a_h in range(nah):
                 dx, dy = HUMAN_MOVES[a_h]
                 tx = np.clip(hx + dx, 0, self.nx - 1)
@@ -271,14 +311,24 @@ class KitchenTask:
                     stage, done_n = prog % 4, prog // 4
                     lm = self.landmark_cell
                     unfinished = prog < 4 * N_MEALS
-                    prog2 = np.where(unfinished & (stage == NEED_INGREDIENTS) & (cell == lm["L5"]),
-                                     prog + 1, prog2)
-                    prog2 = np.where(unfinished & (stage == HAVE_INGREDIENTS) & (cell == lm["L1"]),
-                                     done_n * 4 + COOKED_AT_L1, prog2)
-                    prog2 = np.where(unfinished & (stage == HAVE_INGREDIENTS) & (cell == lm["L2"]),
-                                     done_n * 4 + COOKED_AT_L2, prog2)
+                    prog2 = np.where(
+                        unfinished & (stage == NEED_INGREDIENTS) & (cell == lm["L5"]),
+                        prog + 1,
+                        prog2,
+                    )
+                    prog2 = np.where(
+                        unfinished & (stage == HAVE_INGREDIENTS) & (cell == lm["L1"]),
+                        done_n * 4 + COOKED_AT_L1,
+                        prog2,
+                    )
+                    prog2 = np.where(
+                        unfinished & (stage == HAVE_INGREDIENTS) & (cell == lm["L2"]),
+                        done_n * 4 + COOKED_AT_L2,
+                        prog2,
+                    )
                     wrapped = ((stage == COOKED_AT_L1) & (cell == lm["L3"])) | (
-                        (stage == COOKED_AT_L2) & (cell == lm["L4"]))
+                        (stage == COOKED_AT_L2) & (cell == lm["L4"])
+                    )
                     prog2 = np.where(unfinished & wrapped, (done_n + 1) * 4, prog2)
                 done = (prog == 4 * N_MEALS) & (mask == ALL_CUPS)
                 for o, (m2, l2) in enumerate(((mask, level), (mask_f, level_f))):
@@ -295,7 +345,9 @@ class KitchenTask:
         has_juice = self.pitcher > 0
         for k in range(N_CUPS):
             legal[:, GO_CUP + k] = (((self.cups_mask >> k) & 1) == 0) & has_juice
-        legal[:, GO_REFILL] = (self.pitcher < self.params.pitcher_capacity) & (self.cups_mask != ALL_CUPS)
+        legal[:, GO_REFILL] = (self.pitcher < self.params.pitcher_capacity) & (
+            self.cups_mask != ALL_CUPS
+        )
         at = self.robot_at_landmark(np.arange(self.n_states))
         cup = np.clip(at, 0, N_CUPS - 1)
         at_empty_cup = (at >= 0) & (at < N_CUPS) & (((self.cups_mask >> cup) & 1) == 0) & has_juice
@@ -328,8 +380,9 @@ class KitchenTask:
             better = self.legal_robot[:, GO_CUP + k] & ~blocked & (d < best_d)
             act = np.where(better, GO_CUP + k, act)
             best_d = np.where(better, d, best_d)
-            leave = (self.legal_robot[:, GO_CUP + k] & parked & np.isinf(best_d)
-                     & (d < best_blocked_d))
+            leave = (
+                self.legal_robot[:, GO_CUP + k] & parked & np.isinf(best_d) & (d < best_blocked_d)
+            )
             act = np.where(leave, GO_CUP + k, act)
             best_blocked_d = np.where(leave, d, best_blocked_d)
         # refill only where a refill is legal: with every cup full there is nothing to refill for
@@ -352,7 +405,9 @@ class KitchenTask:
 
     # --- queries used by the trial loop, the human model and the logs -------------------------
 
-    def sample_next(self, s: np.ndarray, a_h: np.ndarray, a_r: np.ndarray, u: np.ndarray) -> np.ndarray:
+    def sample_next(
+        self, s: np.ndarray, a_h: np.ndarray, a_r: np.ndarray, u: np.ndarray
+    ) -> np.ndarray:
         """Batched transition with one uniform per state: s' ~ T(.|s, a_H, a_R)."""
         o = (u < self.p_finish[s, a_r]).astype(np.int64)
         return self.next_state[s, a_h, a_r, o]
@@ -386,14 +441,16 @@ class KitchenTask:
         """LANDMARKS index where the robot finished a pour (the cups at L1-L4) or a refill (L6)
         in the step s -> s2, else -1 (a step finishes at most one)."""
         new = self.cups_mask[s2] & ~self.cups_mask[s]
-        cup = np.select([new == 1 << L1, new == 1 << L2, new == 1 << L3, new == 1 << L4],
-                        [L1, L2, L3, L4], -1)
+        cup = np.select(
+            [new == 1 << L1, new == 1 << L2, new == 1 << L3, new == 1 << L4], [L1, L2, L3, L4], -1
+        )
         return np.where(self.pitcher[s2] > self.pitcher[s], L6, cup)
 
     def cooked(self, s, s2) -> np.ndarray:
         """The human cooked a sandwich in the step s -> s2 (which consumes a pending command)."""
-        return (self.stage(s) == HAVE_INGREDIENTS) & np.isin(self.stage(s2),
-                                                             (COOKED_AT_L1, COOKED_AT_L2))
+        return (self.stage(s) == HAVE_INGREDIENTS) & np.isin(
+            self.stage(s2), (COOKED_AT_L1, COOKED_AT_L2)
+        )
 
     @functools.cached_property
     def step_events(self) -> tuple[np.ndarray, np.ndarray]:

@@ -8,9 +8,15 @@ import numpy as np
 COMPASS = np.array([[0, 1], [1, 0], [0, -1], [-1, 0]], dtype=np.int64)
 
 
-def value_iteration(next_ids: np.ndarray, probs: np.ndarray, rewards: np.ndarray,
-                    ends: np.ndarray, discount: float, tol: float = 1e-3,
-                    max_iter: int = 10_000) -> tuple[np.ndarray, np.ndarray]:
+def value_iteration(
+    next_ids: np.ndarray,
+    probs: np.ndarray,
+    rewards: np.ndarray,
+    ends: np.ndarray,
+    discount: float,
+    tol: float = 1e-3,
+    max_iter: int = 10_000,
+) -> tuple[np.ndarray, np.ndarray]:
     """Optimal values and greedy actions of a fully observable MDP given as tables.
 
     ``next_ids``/``probs`` are (S, A, M): up to M successor ids with their probabilities (pad

@@ -84,7 +84,7 @@ class ParticleUpdater:
     def initial(particles: np.ndarray) -> ParticleBelief:
         p = np.asarray(particles, dtype=np.int64)
         n = len(p)
-        while 2 * n < 5000:          # "maintain more particles to avoid degeneracy"
+        while 2 * n < 5000:  # "maintain more particles to avoid degeneracy"
             n *= 2
         states = np.tile(p, n // len(p))
         return ParticleBelief(states, np.full(len(states), 1.0 / len(states)), len(states))
@@ -97,7 +97,7 @@ class ParticleUpdater:
         if not keep.any():
             raise ValueError(f"particle set depleted by observation {obs}")
         out = ParticleBelief(nxt[keep], w[keep] / w[keep].sum(), belief.n_particles)
-        if 1.0 / np.sum(out.weights ** 2) < out.n_particles / 2.0:
+        if 1.0 / np.sum(out.weights**2) < out.n_particles / 2.0:
             n = out.n_particles
             out = ParticleBelief(out._systematic(n, self._rng), np.full(n, 1.0 / n), n)
         return out

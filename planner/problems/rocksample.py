@@ -29,8 +29,10 @@ LAYOUTS = {
     (5, 5): ([(2, 4), (0, 4), (3, 3), (2, 2), (4, 1)], (0, 2)),
     (5, 7): ([(1, 0), (2, 1), (1, 2), (2, 2), (4, 2), (0, 3), (3, 4)], (0, 2)),
     (7, 8): ([(2, 0), (0, 1), (3, 1), (6, 3), (2, 4), (3, 4), (5, 5), (1, 6)], (0, 3)),
-    (11, 11): ([(0, 3), (0, 7), (1, 8), (2, 4), (3, 3), (3, 8), (4, 3), (5, 8), (6, 1),
-                (9, 3), (9, 9)], (0, 5)),
+    (11, 11): (
+        [(0, 3), (0, 7), (1, 8), (2, 4), (3, 3), (3, 8), (4, 3), (5, 8), (6, 1), (9, 3), (9, 9)],
+        (0, 5),
+    ),
 }
 
 
@@ -68,32 +70,55 @@ def _east_bound(data, S, i):
 class RockSample:
     n_random = 1
 
-    def __init__(self, size: int = 7, n_rocks: int = 8, discount: float = 0.95,
-                 half_efficiency_distance: float = 20.0):
+    def __init__(
+        self,
+        size: int = 7,
+        n_rocks: int = 8,
+        discount: float = 0.95,
+        half_efficiency_distance: float = 20.0,
+    ):
         rocks, start = LAYOUTS[(size, n_rocks)]
         self.size, self.k = size, n_rocks
         self.n_actions = 5 + n_rocks
         self.discount = discount
         self.rock_pos = np.array(rocks, dtype=np.int64)
         self.start_pos = start
-        self.n_states = size * size * (1 << n_rocks)   # the exit state is not enumerated
-        self.rock_at = np.full(size * size, -1, dtype=np.int64)   # rock id per cell
+        self.n_states = size * size * (1 << n_rocks)  # the exit state is not enumerated
+        self.rock_at = np.full(size * size, -1, dtype=np.int64)  # rock id per cell
         for i, (x, y) in enumerate(rocks):
             self.rock_at[y * size + x] = i
         cell = np.arange(size * size)
         cx, cy = cell % size, cell // size
-        d = np.hypot(cx[:, None] - self.rock_pos[None, :, 0], cy[:, None] - self.rock_pos[None, :, 1])
-        self.efficiency = (1 + 2.0 ** (-d / half_efficiency_distance)) * 0.5   # (cells, k)
+        d = np.hypot(
+            cx[:, None] - self.rock_pos[None, :, 0], cy[:, None] - self.rock_pos[None, :, 1]
+        )
+        self.efficiency = (1 + 2.0 ** (-d / half_efficiency_distance)) * 0.5  # (cells, k)
         self._next, self._reward, self._exit = self._tables()
-        V, _ = value_iteration(self._next[:, :SAMPLE + 1, None],
-                               np.ones((self.n_states, SAMPLE + 1, 1)),
-                               self._reward[:, :SAMPLE + 1], self._exit[:, :SAMPLE + 1],
-                               discount)
+        V, _ = value_iteration(
+            self._next[:, : SAMPLE + 1, None],
+            np.ones((self.n_states, SAMPLE + 1, 1)),
+            self._reward[:, : SAMPLE + 1],
+            self._exit[:, : SAMPLE + 1],
+            discount,
+        )
         self._mdp_v = V
         x_all = (np.arange(self.n_states) >> n_rocks) % size
         self._east_v = 10.0 * discount_powers(discount, size - 1)[size - x_all - 1]
-        self.kernels = Kernels((self._next, self._reward, self._exit, self.efficiency, self.k,
-                                self._mdp_v, self._east_v), _step, _east, _mdp_bound, _east_bound)
+        self.kernels = Kernels(
+            (
+                self._next,
+                self._reward,
+                self._exit,
+                self.efficiency,
+                self.k,
+                self._mdp_v,
+                self._east_v,
+            ),
+            _step,
+            _east,
+            _mdp_bound,
+            _east_bound,
+        )
 
     def _tables(self):
         """Deterministic successor, reward and exit flag for every (state, action)."""
@@ -144,8 +169,8 @@ class RockSample:
         for a in range(self.n_actions):
             keep = ~self._exit[:, a]
             mats.append(sp.csr_matrix((keep.astype(float), (s, self._next[:, a])), shape=(S, S)))
-        eff_all = self.efficiency[s >> k]          # (S, k)
-        bits = (s[:, None] >> np.arange(k)) & 1    # (S, k)
+        eff_all = self.efficiency[s >> k]  # (S, k)
+        bits = (s[:, None] >> np.arange(k)) & 1  # (S, k)
 
         def likelihood(a, z):
             if a <= SAMPLE:
@@ -156,7 +181,7 @@ class RockSample:
 
         start = (self.start_pos[1] * self.size + self.start_pos[0]) << k
         prior = np.zeros(S)
-        prior[start:start + (1 << k)] = 1.0
+        prior[start : start + (1 << k)] = 1.0
         return ExactUpdater(lambda a: mats[a], likelihood), prior
 
     def start_state(self, rng: np.random.Generator) -> int:

@@ -83,10 +83,10 @@ class Tag:
         for s in range(self.n_states):
             dist = self._opp_distribution(s // N, s % N, index)
             ids = sorted(dist)
-            self.opp_next[s, :len(ids)] = ids
-            self.opp_next[s, len(ids):] = ids[-1]
-            self.opp_prob[s, :len(ids)] = [dist[i] for i in ids]
-            self.opp_cum[s, :len(ids)] = np.cumsum([dist[i] for i in ids])
+            self.opp_next[s, : len(ids)] = ids
+            self.opp_next[s, len(ids) :] = ids[-1]
+            self.opp_prob[s, : len(ids)] = [dist[i] for i in ids]
+            self.opp_cum[s, : len(ids)] = np.cumsum([dist[i] for i in ids])
         self.rob = np.arange(self.n_states) // N
         self.opp = np.arange(self.n_states) % N
         self.obs_of = np.where(self.rob == self.opp, N, self.rob)
@@ -100,25 +100,36 @@ class Tag:
         # ("first outcome with cumulative >= u") is a lookup on floor(5u): one gather per step.
         S = self.n_states
         s = np.arange(S)
-        q = (np.arange(5) + 0.5) / 5                      # a u inside each fifth
-        pick = (self.opp_cum[:, None, :] < q[None, :, None]).sum(axis=2)     # (S, 5)
-        self._next_table = np.empty((S, 5, 5), dtype=np.int64)               # [s, a, fifth]
+        q = (np.arange(5) + 0.5) / 5  # a u inside each fifth
+        pick = (self.opp_cum[:, None, :] < q[None, :, None]).sum(axis=2)  # (S, 5)
+        self._next_table = np.empty((S, 5, 5), dtype=np.int64)  # [s, a, fifth]
         for a in range(5):
             nr = self.next_rob[self.rob, a]
-            self._next_table[:, a, :] = (nr[:, None] * N
-                                         + np.take_along_axis(self.opp_next, pick, axis=1))
+            self._next_table[:, a, :] = nr[:, None] * N + np.take_along_axis(
+                self.opp_next, pick, axis=1
+            )
         same = self.rob == self.opp
-        self._next_table[same, TAG, :] = s[same, None]    # no transition upon termination
+        self._next_table[same, TAG, :] = s[same, None]  # no transition upon termination
         self._reward = np.full((S, 5), -1.0)
         self._reward[:, TAG] = np.where(same, self.tag_reward, -self.tag_reward)
         self._term = np.zeros((S, 5), dtype=bool)
         self._term[:, TAG] = same
         mode = default_policy == "mode"
-        self.kernels = Kernels((self._next_table, self.obs_of, self._reward, self._term,
-                                self._mdp_policy.astype(np.int64), self._ub),
-                               _step, _mdp_action, _shortest_path_bound,
-                               state_index=_state_id if mode else None,
-                               n_states=self.n_states if mode else 0)
+        self.kernels = Kernels(
+            (
+                self._next_table,
+                self.obs_of,
+                self._reward,
+                self._term,
+                self._mdp_policy.astype(np.int64),
+                self._ub,
+            ),
+            _step,
+            _mdp_action,
+            _shortest_path_bound,
+            state_index=_state_id if mode else None,
+            n_states=self.n_states if mode else 0,
+        )
 
     # -- construction helpers -------------------------------------------------------------
     def _opp_distribution(self, rob, opp, index):
@@ -192,7 +203,7 @@ class Tag:
             rows = np.repeat(s, 5)
             vals = p.ravel().copy()
             if a == TAG:
-                vals[np.repeat(self.rob == self.opp, 5)] = 0.0   # the episode ended
+                vals[np.repeat(self.rob == self.opp, 5)] = 0.0  # the episode ended
             mats.append(sp.csr_matrix((vals, (rows, ids.ravel())), shape=(S, S)))
         obs_of = self.obs_of
         updater = ExactUpdater(lambda a: mats[a], lambda a, z: (obs_of == z).astype(float))

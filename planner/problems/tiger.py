@@ -32,30 +32,36 @@ def _step(data, S, i, a, U, k, d, out, j):
 
 @njit(cache=True)
 def _listen(data, S, i):
-    return 0                # listen: needs no hidden information
+    return 0  # listen: needs no hidden information
 
 
 @njit(cache=True)
 def _upper_bound(data, S, i):
-    return 10.0 / (1 - data[1])     # knowing the tiger, open the other door every step
+    return 10.0 / (1 - data[1])  # knowing the tiger, open the other door every step
 
 
 @njit(cache=True)
 def _lower_bound(data, S, i):
-    return -1.0 / (1 - data[1])     # listening forever: a policy, hence a lower bound
+    return -1.0 / (1 - data[1])  # listening forever: a policy, hence a lower bound
 
 
 class Tiger:
     n_actions = 3
     n_random = 2  # [0]: observation noise, [1]: where the tiger goes after an opening
 
-    def __init__(self, discount: float = 0.95, accuracy: float = 0.85,
-                 analytic_lower_bound: bool = True):
+    def __init__(
+        self, discount: float = 0.95, accuracy: float = 0.85, analytic_lower_bound: bool = True
+    ):
         self.discount = discount
         self.accuracy = accuracy
         # without the closed form the solver's default-policy rollout is exercised instead
-        self.kernels = Kernels((float(accuracy), float(discount)), _step, _listen, _upper_bound,
-                               _lower_bound if analytic_lower_bound else None)
+        self.kernels = Kernels(
+            (float(accuracy), float(discount)),
+            _step,
+            _listen,
+            _upper_bound,
+            _lower_bound if analytic_lower_bound else None,
+        )
 
     def step(self, states, action, u):
         return batch_step(self.kernels, states, action, u)
@@ -79,8 +85,13 @@ class Tiger:
         return int(rng.random() < 0.5)
 
 
-def optimal_values(discount: float = 0.95, accuracy: float = 0.85, horizon: int | None = None,
-                   n_grid: int = 4001, tol: float = 1e-10):
+def optimal_values(
+    discount: float = 0.95,
+    accuracy: float = 0.85,
+    horizon: int | None = None,
+    n_grid: int = 4001,
+    tol: float = 1e-10,
+):
     """Exact optimal value V(b) and Q(b, a) of Tiger on a belief grid b = P(tiger right).
 
     Bellman backups over the 1-D belief simplex with linear interpolation between grid
@@ -93,15 +104,20 @@ def optimal_values(discount: float = 0.95, accuracy: float = 0.85, horizon: int 
     p_r = b * accuracy + (1 - b) * (1 - accuracy)
     b_r = b * accuracy / np.maximum(p_r, 1e-300)
     b_l = b * (1 - accuracy) / np.maximum(1 - p_r, 1e-300)
-    r_open_left = (1 - b) * -100 + b * 10      # tiger left with prob 1-b
+    r_open_left = (1 - b) * -100 + b * 10  # tiger left with prob 1-b
     r_open_right = b * -100 + (1 - b) * 10
     V = np.zeros(n_grid)
     steps = 0
     while True:
         v_half = np.interp(0.5, b, V)
-        Q = np.stack([-1 + discount * (p_r * np.interp(b_r, b, V) + (1 - p_r) * np.interp(b_l, b, V)),
-                      r_open_left + discount * v_half,
-                      r_open_right + discount * v_half], axis=1)
+        Q = np.stack(
+            [
+                -1 + discount * (p_r * np.interp(b_r, b, V) + (1 - p_r) * np.interp(b_l, b, V)),
+                r_open_left + discount * v_half,
+                r_open_right + discount * v_half,
+            ],
+            axis=1,
+        )
         V_new = Q.max(axis=1)
         steps += 1
         done = (steps >= horizon) if horizon is not None else np.abs(V_new - V).max() < tol

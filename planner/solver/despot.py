@@ -47,11 +47,37 @@ from numba import njit
 
 from planner.solver import despot_search
 from planner.solver.settings import DespotSettings
-from planner.solver.despot_search import DV, EXPANDED, LO, MAXDEPTH, NP, NQ, NV, QA, RUN_BUDGET, \
-    RUN_FULL, SIMS, TRIALS, UP, VA, VNQ, VQ
+from planner.solver.despot_search import (
+    DV,
+    EXPANDED,
+    LO,
+    MAXDEPTH,
+    NP,
+    NQ,
+    NV,
+    QA,
+    RUN_BUDGET,
+    RUN_FULL,
+    SIMS,
+    TRIALS,
+    UP,
+    VA,
+    VNQ,
+    VQ,
+)
 
-__all__ = ["GenerativePOMDP", "WithLowerBound", "WithLegalActions", "StepResult", "Kernels",
-           "Despot", "DespotSettings", "PlanStats", "batch_step", "bind"]
+__all__ = [
+    "GenerativePOMDP",
+    "WithLowerBound",
+    "WithLegalActions",
+    "StepResult",
+    "Kernels",
+    "Despot",
+    "DespotSettings",
+    "PlanStats",
+    "batch_step",
+    "bind",
+]
 
 
 class Kernels(NamedTuple):
@@ -90,10 +116,10 @@ class Kernels(NamedTuple):
 class StepResult(NamedTuple):
     """One generative step for a batch of K states."""
 
-    states: np.ndarray        # (K, ...) next states
+    states: np.ndarray  # (K, ...) next states
     observations: np.ndarray  # (K,) int observation codes
-    rewards: np.ndarray       # (K,) float
-    terminated: np.ndarray    # (K,) bool: the episode ended in the next state
+    rewards: np.ndarray  # (K,) float
+    terminated: np.ndarray  # (K,) bool: the episode ended in the next state
 
 
 class GenerativePOMDP(Protocol):
@@ -131,7 +157,7 @@ class PlanStats:
     root_lower: float
     root_upper: float
     depth_reached: int
-    simulations: int = 0        # scenario steps simulated (expansions and rollouts)
+    simulations: int = 0  # scenario steps simulated (expansions and rollouts)
 
 
 @njit(cache=True)
@@ -157,10 +183,12 @@ def _kernel_import(f, alias: str) -> tuple[str, str]:
     py = getattr(f, "py_func", None)
     mod, name = getattr(py, "__module__", None), getattr(py, "__name__", None)
     if mod is None or getattr(sys.modules.get(mod), name, None) is not f:
-        raise ValueError(f"kernel {f!r} must be an @njit function at module level (importable "
-                         "by its name)")
-    return (f"from {mod} import {name} as _{alias}\n"
-            f"{alias} = njit(inline=\"always\")(_{alias}.py_func)"), sys.modules[mod].__file__
+        raise ValueError(
+            f"kernel {f!r} must be an @njit function at module level (importable by its name)"
+        )
+    return (
+        f'from {mod} import {name} as _{alias}\n{alias} = njit(inline="always")(_{alias}.py_func)'
+    ), sys.modules[mod].__file__
 
 
 def discount_powers(discount: float, depth: int) -> np.ndarray:
@@ -172,7 +200,7 @@ def discount_powers(discount: float, depth: int) -> np.ndarray:
     machines and with the C library's ``pow`` elsewhere, which differ in the last bit for some
     exponents. Exact rational powers rounded once are the same on every machine."""
     g = Fraction(float(discount))
-    return np.array([float(g ** k) for k in range(int(depth) + 1)], dtype=np.float64)
+    return np.array([float(g**k) for k in range(int(depth) + 1)], dtype=np.float64)
 
 
 _bound: dict = {}
@@ -186,10 +214,15 @@ def bind(kernels: Kernels):
     either compiles a new one (numba alone would not see a kernel's change)."""
     if (kernels.state_index is None) != (kernels.n_states < 1):
         raise ValueError("a state_index kernel needs n_states >= 1, and n_states a state_index")
-    fns = (kernels.step, kernels.default_action, kernels.upper_bound,
-           kernels.lower_bound or no_lower_bound, kernels.legal or always_legal,
-           kernels.state_index or no_state_index)
-    items = []                          # the data's layout: a view per array
+    fns = (
+        kernels.step,
+        kernels.default_action,
+        kernels.upper_bound,
+        kernels.lower_bound or no_lower_bound,
+        kernels.legal or always_legal,
+        kernels.state_index or no_state_index,
+    )
+    items = []  # the data's layout: a view per array
     for i, x in enumerate(kernels.data):
         if isinstance(x, np.ndarray):
             items.append(f"unowned_view(data[{i}])")
@@ -198,17 +231,22 @@ def bind(kernels: Kernels):
     key = fns + tuple(items)
     if key in _bound:
         return _bound[key]
-    bound = [_kernel_import(f, alias) for f, alias in
-             zip(fns, ("step", "default_action", "upper_bound", "lower_bound", "legal",
-                       "state_index"))]
+    bound = [
+        _kernel_import(f, alias)
+        for f, alias in zip(
+            fns, ("step", "default_action", "upper_bound", "lower_bound", "legal", "state_index")
+        )
+    ]
     template = Path(despot_search.__file__).read_text()
     lines = template.splitlines()
     marker = next(ln for ln in lines if ln.endswith("# BIND: the problem's kernels"))
     data_marker = next(ln for ln in lines if "# BIND-DATA" in ln)
     mode_marker = next(ln for ln in lines if "# BIND-MODE" in ln)
-    source = template.replace(marker, "\n".join(line for line, _ in bound)).replace(
-        data_marker, "    return (" + "".join(f"{it}, " for it in items) + ")").replace(
-        mode_marker, f"MODE_POLICY = {kernels.state_index is not None}")
+    source = (
+        template.replace(marker, "\n".join(line for line, _ in bound))
+        .replace(data_marker, "    return (" + "".join(f"{it}, " for it in items) + ")")
+        .replace(mode_marker, f"MODE_POLICY = {kernels.state_index is not None}")
+    )
     h = hashlib.sha256(source.encode())
     for src in sorted({file for _, file in bound}):
         h.update(Path(src).read_bytes())
@@ -219,7 +257,7 @@ def bind(kernels: Kernels):
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
         tmp.write_text(source)
-        os.replace(tmp, path)       # concurrent writers write the same text
+        os.replace(tmp, path)  # concurrent writers write the same text
     name = f"_despot_search_{digest}"
     spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
@@ -239,8 +277,15 @@ def batch_step(kernels: Kernels, states: np.ndarray, action: int, u: np.ndarray)
     return StepResult(out.reshape(s.shape), obs, rew, term)
 
 
-def root_action(default_action: int, default_value: float, actions, lowers, offered,
-                prefer_default: float = 0.0, action_margin=None) -> int:
+def root_action(
+    default_action: int,
+    default_value: float,
+    actions,
+    lowers,
+    offered,
+    prefer_default: float = 0.0,
+    action_margin=None,
+) -> int:
     """The root's decision from its action nodes' lower bounds (the reference's
     ``OptimalAction``), with optional margins in favour of the default policy's action.
     ``offered`` is the actions legal at the root (the actions of its children once expanded)."""
@@ -258,8 +303,11 @@ def root_action(default_action: int, default_value: float, actions, lowers, offe
     # default beats acting on scenario noise. Each other action is ranked by its value less
     # its margin; the default action by its value.
     if (prefer_default > 0 or action_margin is not None) and len(actions):
-        margin = (np.asarray(action_margin, float) if action_margin is not None
-                  else np.full(int(max(actions)) + 1, prefer_default))
+        margin = (
+            np.asarray(action_margin, float)
+            if action_margin is not None
+            else np.full(int(max(actions)) + 1, prefer_default)
+        )
         best_a, best_v = -1, -np.inf
         for a, lo in zip(actions, lowers):
             v = lo if a == default_action else lo - margin[a]
@@ -296,9 +344,16 @@ class Despot:
     thread (the tree is not: every plan starts from a new root).
     """
 
-    def __init__(self, model: GenerativePOMDP, settings: DespotSettings | None = None, *,
-                 rollout_depth: int = 90, prefer_default: float = 0.0, action_margin=None,
-                 **fields):
+    def __init__(
+        self,
+        model: GenerativePOMDP,
+        settings: DespotSettings | None = None,
+        *,
+        rollout_depth: int = 90,
+        prefer_default: float = 0.0,
+        action_margin=None,
+        **fields,
+    ):
         settings = dataclasses.replace(settings or DespotSettings(), **fields)
         if rollout_depth < 0:
             raise ValueError("rollout_depth must be >= 0")
@@ -323,9 +378,15 @@ class Despot:
         self._tree = None
 
     # ------------------------------------------------------------------ public
-    def plan(self, particles: np.ndarray, rng: np.random.Generator, *,
-             time_s: float | None = None, trials: int | None = None,
-             clock=time.perf_counter) -> tuple[int, PlanStats]:
+    def plan(
+        self,
+        particles: np.ndarray,
+        rng: np.random.Generator,
+        *,
+        time_s: float | None = None,
+        trials: int | None = None,
+        clock=time.perf_counter,
+    ) -> tuple[int, PlanStats]:
         """Search from K start states; return (action, stats). Exactly one budget: ``time_s``
         seconds of ``clock`` (wall clock by default, for live use; ``time.process_time`` is the
         reference's CPU-time budget) or ``trials`` (effort; same particles + same rng state give
@@ -346,15 +407,25 @@ class Despot:
         vi, vf, qi, qf, pool_sid, pool_state, counters = tree
         pool_sid[:K] = np.arange(K)
         pool_state[:K] = rows
-        params = (u, self._gpow, K, D, self.lam, self.xi, self.rollout_depth, A, self._has_lb,
-                  self._has_legal)
+        params = (
+            u,
+            self._gpow,
+            K,
+            D,
+            self.lam,
+            self.xi,
+            self.rollout_depth,
+            A,
+            self._has_lb,
+            self._has_legal,
+        )
         self._run(True, self._data, tree, scratch, params, 0, 0)
 
         # A wall-clock budget is also enforced inside a trial (no new expansion past the
         # deadline, estimated from the expansions so far), so one deep trial cannot overrun the
         # move; an effort budget never looks at the clock, which keeps it reproducible.
         no_cap = np.iinfo(np.int64).max
-        rate = None   # simulated steps per second in the latest chunk of trials
+        rate = None  # simulated steps per second in the latest chunk of trials
         while True:
             n = int(counters[TRIALS])
             cap = no_cap
@@ -379,10 +450,10 @@ class Despot:
             t_chunk = clock()
             why = self._run(False, self._data, tree, scratch, params, target, cap)
             dt = clock() - t_chunk
-            if dt > 5e-5:   # a chunk of one trial is enough: steps cost about the same
+            if dt > 5e-5:  # a chunk of one trial is enough: steps cost about the same
                 rate = (int(counters[SIMS]) - sims0) / dt
             if why == RUN_FULL and trials is None:
-                break   # growing copies the arrays: more than a step's deadline can afford
+                break  # growing copies the arrays: more than a step's deadline can afford
             if why == RUN_FULL:
                 tree = self._grow()
                 vi, vf, qi, qf, pool_sid, pool_state, counters = tree
@@ -393,15 +464,31 @@ class Despot:
         q0, nq = int(vi[0, VQ]), int(vi[0, VNQ])
         qs = range(q0, q0 + nq) if q0 >= 0 else range(0)
         actions = [int(qi[q, QA]) for q in qs]
-        offered = (set(actions) if q0 >= 0 else set(np.flatnonzero(
-            self._root_offered(self._data, tree, A, self._has_legal)).tolist()))
-        action = root_action(int(vi[0, VA]), float(vf[0, DV]), actions,
-                             [float(qf[q, LO]) for q in qs], offered, self.prefer_default,
-                             self.action_margin)
-        stats = PlanStats(trials=int(counters[TRIALS]), nodes_expanded=int(counters[EXPANDED]),
-                          wall_s=time.perf_counter() - t0, root_lower=float(vf[0, LO]),
-                          root_upper=float(vf[0, UP]), depth_reached=int(counters[MAXDEPTH]),
-                          simulations=int(counters[SIMS]))
+        offered = (
+            set(actions)
+            if q0 >= 0
+            else set(
+                np.flatnonzero(self._root_offered(self._data, tree, A, self._has_legal)).tolist()
+            )
+        )
+        action = root_action(
+            int(vi[0, VA]),
+            float(vf[0, DV]),
+            actions,
+            [float(qf[q, LO]) for q in qs],
+            offered,
+            self.prefer_default,
+            self.action_margin,
+        )
+        stats = PlanStats(
+            trials=int(counters[TRIALS]),
+            nodes_expanded=int(counters[EXPANDED]),
+            wall_s=time.perf_counter() - t0,
+            root_lower=float(vf[0, LO]),
+            root_upper=float(vf[0, UP]),
+            depth_reached=int(counters[MAXDEPTH]),
+            simulations=int(counters[SIMS]),
+        )
         return action, stats
 
     # ------------------------------------------------------------------ storage
@@ -421,24 +508,39 @@ class Despot:
         n_nodes, n_pool = self.NODE_TRIALS * worst + K, self.POOL_TRIALS * worst + K
         trees = _node_arrays()
         tree = trees.get(W)
-        if tree is not None:   # the arrays of `despot_search`'s tree
+        if tree is not None:  # the arrays of `despot_search`'s tree
             vi, _vf, qi, _qf, _pool_sid, pool_state, _counters = tree
-        if tree is None or vi.shape[0] < n_nodes or qi.shape[0] < n_nodes \
-                or pool_state.shape[0] < n_pool:
-            if tree is not None:   # never smaller than what another solver of the thread grew
+        if (
+            tree is None
+            or vi.shape[0] < n_nodes
+            or qi.shape[0] < n_nodes
+            or pool_state.shape[0] < n_pool
+        ):
+            if tree is not None:  # never smaller than what another solver of the thread grew
                 n_nodes = max(n_nodes, vi.shape[0], qi.shape[0])
                 n_pool = max(n_pool, pool_state.shape[0])
-            tree = trees[W] = (np.empty((n_nodes, 6), np.int64), np.empty((n_nodes, 4)),
-                               np.empty((n_nodes, 3), np.int64), np.empty((n_nodes, 4)),
-                               np.empty(n_pool, np.int64), np.empty((n_pool, W), np.int64),
-                               np.zeros(7, np.int64))
+            tree = trees[W] = (
+                np.empty((n_nodes, 6), np.int64),
+                np.empty((n_nodes, 4)),
+                np.empty((n_nodes, 3), np.int64),
+                np.empty((n_nodes, 4)),
+                np.empty(n_pool, np.int64),
+                np.empty((n_pool, W), np.int64),
+                np.zeros(7, np.int64),
+            )
         scratch = self._tree[1] if self._tree is not None else None
         if scratch is None or scratch[0].shape[0] < K or scratch[0].shape[1] != W:
-            scratch = (np.empty((K, W), np.int64), np.empty(K, np.int64), np.empty(K),
-                       np.empty(K, np.bool_), np.empty(K, np.int64),
-                       np.empty(self.D + 2, np.int64), np.empty(self.D + 2, np.int64),
-                       # the mode-state policy's count per state (kept zero between uses)
-                       np.zeros(max(1, self.model.kernels.n_states), np.int64))
+            scratch = (
+                np.empty((K, W), np.int64),
+                np.empty(K, np.int64),
+                np.empty(K),
+                np.empty(K, np.bool_),
+                np.empty(K, np.int64),
+                np.empty(self.D + 2, np.int64),
+                np.empty(self.D + 2, np.int64),
+                # the mode-state policy's count per state (kept zero between uses)
+                np.zeros(max(1, self.model.kernels.n_states), np.int64),
+            )
         self._tree = tree, scratch
         return self._tree
 
@@ -472,9 +574,15 @@ class Despot:
 
         nv, nq, npool = int(counters[NV]), int(counters[NQ]), int(counters[NP])
         n_q = self.D * int(self.model.n_actions)
-        tree = (bigger(vi, nv, worst), bigger(vf, nv, worst), bigger(qi, nq, n_q),
-                bigger(qf, nq, n_q), bigger(pool_sid, npool, worst),
-                bigger(pool_state, npool, worst), counters)
+        tree = (
+            bigger(vi, nv, worst),
+            bigger(vf, nv, worst),
+            bigger(qi, nq, n_q),
+            bigger(qf, nq, n_q),
+            bigger(pool_sid, npool, worst),
+            bigger(pool_state, npool, worst),
+            counters,
+        )
         self._tree = tree, scratch
         _node_arrays()[pool_state.shape[1]] = tree
         return tree

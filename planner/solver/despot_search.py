@@ -17,18 +17,27 @@ from numba import njit
 from numba.extending import intrinsic
 from numba.np.arrayobj import populate_array
 
-step = default_action = upper_bound = lower_bound = legal = state_index = None  # BIND: the problem's kernels
+step = default_action = upper_bound = lower_bound = legal = state_index = (
+    None  # BIND: the problem's kernels
+)
 MODE_POLICY = False  # BIND-MODE: True when the problem gives `state_index` (see `_group_actions`)
 
 
 @intrinsic
 def unowned_view(typingctx, arr):
     """The same array without its meminfo: numba neither counts references to it nor frees it."""
+
     def codegen(context, builder, sig, args):
         src = context.make_array(sig.args[0])(context, builder, value=args[0])
         out = context.make_array(sig.return_type)(context, builder)
-        populate_array(out, data=src.data, shape=src.shape, strides=src.strides,
-                       itemsize=src.itemsize, meminfo=None)
+        populate_array(
+            out,
+            data=src.data,
+            shape=src.shape,
+            strides=src.strides,
+            itemsize=src.itemsize,
+            meminfo=None,
+        )
         return out._getvalue()
 
     return arr(arr), codegen
@@ -37,6 +46,7 @@ def unowned_view(typingctx, arr):
 @njit(inline="always")
 def unowned(data):
     return data  # BIND-DATA: the data's arrays as views without reference counting
+
 
 # ------------------------------------------------------------------------------------------
 # Array-backed tree. Belief nodes: vi[node] = (depth, n scenarios, first pool row, default
@@ -48,8 +58,8 @@ def unowned(data):
 VD, VN, VS, VA, VQ, VNQ = range(6)
 QA, QV, QNV = range(3)
 LO, UP, UUB, DV = range(4)
-RW = 3                       # qf column of the step reward
-NV, NQ, NP, TRIALS, EXPANDED, MAXDEPTH, SIMS = range(7)   # counters (SIMS: kernel steps)
+RW = 3  # qf column of the step reward
+NV, NQ, NP, TRIALS, EXPANDED, MAXDEPTH, SIMS = range(7)  # counters (SIMS: kernel steps)
 RUN_BUDGET, RUN_CLOSED, RUN_FULL, RUN_CAP = range(4)  # why a chunk of trials returned
 
 
@@ -92,11 +102,11 @@ def _pairwise_sum(a, lo, n):
     s_lo = np.empty(64, np.int64)
     s_n = np.empty(64, np.int64)
     s_left = np.empty(64)
-    s_stage = np.empty(64, np.int64)        # 0 fresh, 1 left half pending, 2 right half pending
+    s_stage = np.empty(64, np.int64)  # 0 fresh, 1 left half pending, 2 right half pending
     s_lo[0], s_n[0], s_stage[0] = lo, n, 0
     sp = 1
     val = 0.0
-    have = False                            # `val` holds a finished half's sum
+    have = False  # `val` holds a finished half's sum
     while True:
         top = sp - 1
         if have:
@@ -127,8 +137,9 @@ def _pairwise_sum(a, lo, n):
 
 
 @njit(inline="always")
-def _group_actions(data, S, lo, n, group, n_groups, n_actions, mode_count, choice, counts,
-                   rows_head, rows_link):
+def _group_actions(
+    data, S, lo, n, group, n_groups, n_actions, mode_count, choice, counts, rows_head, rows_link
+):
     """The default policy's action of each group of scenarios (rows lo + i of S, i < n, in
     group[i]) into choice[g]. The policy acts on what the scenarios of a group share (their
     history), as the reference's default policies do:
@@ -193,7 +204,7 @@ def _rollout(data, states, sids, u, d0, end, gamma, n_actions, mode_count):
     n_groups = 1
     obs = np.empty(n, np.int64)
     choice = np.empty(n, np.int64)
-    counts = np.empty((n, n_actions), np.int64)   # `_group_actions`' scratch
+    counts = np.empty((n, n_actions), np.int64)  # `_group_actions`' scratch
     rows_head = np.empty(n, np.int64)
     rows_link = np.empty(n, np.int64)
     # splitting: the new groups made from old group g form a chain head[g] -> link[...]
@@ -205,8 +216,20 @@ def _rollout(data, states, sids, u, d0, end, gamma, n_actions, mode_count):
     disc = 1.0
     for t in range(d0, end):
         sims += n
-        _group_actions(data, cur, 0, n, group, n_groups, n_actions, mode_count, choice, counts,
-                       rows_head, rows_link)
+        _group_actions(
+            data,
+            cur,
+            0,
+            n,
+            group,
+            n_groups,
+            n_actions,
+            mode_count,
+            choice,
+            counts,
+            rows_head,
+            rows_link,
+        )
         # step, keeping the scenarios that did not terminate packed at the front of `nxt`
         step_sum = 0.0
         m = 0
@@ -242,8 +265,23 @@ def _rollout(data, states, sids, u, d0, end, gamma, n_actions, mode_count):
 
 
 @njit(cache=True)
-def _init_node(has_lb, data, v, vi, vf,
-               pool_sid, pool_state, u, gpow, K, D, lam, rollout_depth, n_actions, mode_count):
+def _init_node(
+    has_lb,
+    data,
+    v,
+    vi,
+    vf,
+    pool_sid,
+    pool_state,
+    u,
+    gpow,
+    K,
+    D,
+    lam,
+    rollout_depth,
+    n_actions,
+    mode_count,
+):
     """Bounds and default action of a new belief node; returns the steps its rollout took."""
     d, n, st = vi[v, VD], vi[v, VN], vi[v, VS]
     ub_sum = 0.0
@@ -251,9 +289,20 @@ def _init_node(has_lb, data, v, vi, vf,
         ub_sum += upper_bound(data, pool_state, i)
     scale = gpow[d] / K
     first = np.empty(1, np.int64)
-    _group_actions(data, pool_state, st, n, np.zeros(n, np.int64), 1, n_actions, mode_count,
-                   first, np.empty((1, n_actions), np.int64), np.empty(1, np.int64),
-                   np.empty(n, np.int64))
+    _group_actions(
+        data,
+        pool_state,
+        st,
+        n,
+        np.zeros(n, np.int64),
+        1,
+        n_actions,
+        mode_count,
+        first,
+        np.empty((1, n_actions), np.int64),
+        np.empty(1, np.int64),
+        np.empty(n, np.int64),
+    )
     lb_sum = 0.0
     sims = 0
     if has_lb:
@@ -262,8 +311,17 @@ def _init_node(has_lb, data, v, vi, vf,
     else:
         end = min(D, d + rollout_depth)
         if end > d:
-            lb_sum, sims = _rollout(data, pool_state[st:st + n], pool_sid[st:st + n], u, d, end,
-                                    gpow[1], n_actions, mode_count)
+            lb_sum, sims = _rollout(
+                data,
+                pool_state[st : st + n],
+                pool_sid[st : st + n],
+                u,
+                d,
+                end,
+                gpow[1],
+                n_actions,
+                mode_count,
+            )
     lb = lb_sum * scale
     ub = ub_sum * scale
     vf[v, DV] = lb
@@ -313,15 +371,38 @@ def _first_not_below(sorted_obs, n, o):
 
 
 @njit(cache=True)
-def _expand(has_lb, has_legal, data, v, vi, vf,
-            qi, qf, pool_sid, pool_state, counters, u, gpow, K, D, lam, rollout_depth,
-            n_actions, ns, obs, rew, term, d_obs, mode_count):
+def _expand(
+    has_lb,
+    has_legal,
+    data,
+    v,
+    vi,
+    vf,
+    qi,
+    qf,
+    pool_sid,
+    pool_state,
+    counters,
+    u,
+    gpow,
+    K,
+    D,
+    lam,
+    rollout_depth,
+    n_actions,
+    ns,
+    obs,
+    rew,
+    term,
+    d_obs,
+    mode_count,
+):
     """Create an action node per legal action and a belief node per observation under it."""
     counters[EXPANDED] += 1
     d, n, st = vi[v, VD], vi[v, VN], vi[v, VS]
     W = pool_state.shape[1]
     # scratch: the distinct observations (d_obs, K entries), their counts and where each
-    d_cnt = np.empty(n, np.int64)   # child's next scenario goes
+    d_cnt = np.empty(n, np.int64)  # child's next scenario goes
     d_fill = np.empty(n, np.int64)
     ok = _offered(has_legal, data, pool_state, st, n, n_actions)
     disc_d = gpow[d]
@@ -383,8 +464,23 @@ def _expand(has_lb, has_legal, data, v, vi, vf,
     counters[NQ] = q0 + nq
     vi[v, VNQ] = nq
     for c in range(v_first, counters[NV]):
-        counters[SIMS] += _init_node(has_lb, data, c, vi, vf, pool_sid, pool_state, u, gpow, K, D,
-                                     lam, rollout_depth, n_actions, mode_count)
+        counters[SIMS] += _init_node(
+            has_lb,
+            data,
+            c,
+            vi,
+            vf,
+            pool_sid,
+            pool_state,
+            u,
+            gpow,
+            K,
+            D,
+            lam,
+            rollout_depth,
+            n_actions,
+            mode_count,
+        )
     for q in range(q0, q0 + nq):
         lo_sum = 0.0
         up_sum = 0.0
@@ -454,7 +550,7 @@ def _exploit_blockers(vpath, qpath, n_path, vi, vf, qi, qf, lam):
     than its size penalty, collapse it to the default policy's value."""
     i = n_path - 1
     while i >= 0:
-        j = -1                              # the reference's FindBlocker
+        j = -1  # the reference's FindBlocker
         count = 1
         for jj in range(i, -1, -1):
             v = vpath[jj]
@@ -478,20 +574,50 @@ def _exploit_blockers(vpath, qpath, n_path, vi, vf, qi, qf, lam):
 
 
 @njit(cache=True)
-def _search(has_lb, has_legal, data, vi, vf, qi,
-            qf, pool_sid, pool_state, counters, u, gpow, K, D, lam, xi, rollout_depth,
-            n_actions, max_trials, max_sims, ns, obs, rew, term, d_obs, vpath, qpath, mode_count):
+def _search(
+    has_lb,
+    has_legal,
+    data,
+    vi,
+    vf,
+    qi,
+    qf,
+    pool_sid,
+    pool_state,
+    counters,
+    u,
+    gpow,
+    K,
+    D,
+    lam,
+    xi,
+    rollout_depth,
+    n_actions,
+    max_trials,
+    max_sims,
+    ns,
+    obs,
+    rew,
+    term,
+    d_obs,
+    vpath,
+    qpath,
+    mode_count,
+):
     """Run trials from the root (node 0) until ``max_trials`` have run, the root gap closes, the
     node arrays might not hold one more trial, or ``max_sims`` simulated steps are reached (a
     wall-clock budget: no new expansion past it; simulated steps are the search's cost, far more
     uniform than expansions, whose scenario counts vary). Returns why it stopped (RUN_*)."""
     root = 0
-    worst = D * n_actions * K             # most belief nodes (and pool rows) one trial can add
+    worst = D * n_actions * K  # most belief nodes (and pool rows) one trial can add
     while counters[TRIALS] < max_trials:
         if vf[root, UP] - vf[root, LO] <= 1e-6:
             return RUN_CLOSED
-        if (counters[NV] + worst > vi.shape[0] or counters[NP] + worst > pool_sid.shape[0]
-                or counters[NQ] + D * n_actions > qi.shape[0]):
+        if (
+            counters[NV] + worst > vi.shape[0]
+            or counters[NP] + worst > pool_sid.shape[0]
+            or counters[NQ] + D * n_actions > qi.shape[0]
+        ):
             return RUN_FULL
         # one trial
         cur = root
@@ -507,13 +633,37 @@ def _search(has_lb, has_legal, data, vi, vf, qi,
                 if cur != root and counters[SIMS] >= max_sims:
                     capped = True
                     break
-                _expand(has_lb, has_legal, data, cur, vi, vf, qi, qf, pool_sid, pool_state, counters, u, gpow, K, D,
-                        lam, rollout_depth, n_actions, ns, obs, rew, term, d_obs, mode_count)
+                _expand(
+                    has_lb,
+                    has_legal,
+                    data,
+                    cur,
+                    vi,
+                    vf,
+                    qi,
+                    qf,
+                    pool_sid,
+                    pool_state,
+                    counters,
+                    u,
+                    gpow,
+                    K,
+                    D,
+                    lam,
+                    rollout_depth,
+                    n_actions,
+                    ns,
+                    obs,
+                    rew,
+                    term,
+                    d_obs,
+                    mode_count,
+                )
             nq = vi[cur, VNQ]
-            if nq == 0:                     # no legal action anywhere: nothing to search
+            if nq == 0:  # no legal action anywhere: nothing to search
                 break
             q0 = vi[cur, VQ]
-            qstar = q0                      # first max, as the reference
+            qstar = q0  # first max, as the reference
             for q in range(q0 + 1, q0 + nq):
                 if qf[q, UP] > qf[qstar, UP]:
                     qstar = q
@@ -525,14 +675,16 @@ def _search(has_lb, has_legal, data, vi, vf, qi,
                 if weu >= weu_star:
                     weu_star = weu
                     nxt = c
-            if nxt < 0:                     # every scenario terminated under qstar
+            if nxt < 0:  # every scenario terminated under qstar
                 break
             cur = nxt
             qpath[n_path - 1] = qstar
             vpath[n_path] = cur
             n_path += 1
-            if not (vi[cur, VD] < D and
-                    (vf[cur, UP] - vf[cur, LO]) - xi * (vi[cur, VN] / K) * root_gap > 0):
+            if not (
+                vi[cur, VD] < D
+                and (vf[cur, UP] - vf[cur, LO]) - xi * (vi[cur, VN] / K) * root_gap > 0
+            ):
                 break
         if vi[cur, VD] > counters[MAXDEPTH]:
             counters[MAXDEPTH] = vi[cur, VD]
@@ -545,21 +697,50 @@ def _search(has_lb, has_legal, data, vi, vf, qi,
 
 
 @njit(cache=True)
-def _init_root(has_lb, data, vi, vf, pool_sid,
-               pool_state, counters, u, gpow, K, D, lam, rollout_depth, n_actions, mode_count):
+def _init_root(
+    has_lb,
+    data,
+    vi,
+    vf,
+    pool_sid,
+    pool_state,
+    counters,
+    u,
+    gpow,
+    K,
+    D,
+    lam,
+    rollout_depth,
+    n_actions,
+    mode_count,
+):
     vi[0, VD] = 0
     vi[0, VN] = K
     vi[0, VS] = 0
     counters[:] = 0
     counters[NV] = 1
     counters[NP] = K
-    counters[SIMS] += _init_node(has_lb, data, 0, vi, vf, pool_sid, pool_state, u, gpow, K, D,
-                                 lam, rollout_depth, n_actions, mode_count)
+    counters[SIMS] += _init_node(
+        has_lb,
+        data,
+        0,
+        vi,
+        vf,
+        pool_sid,
+        pool_state,
+        u,
+        gpow,
+        K,
+        D,
+        lam,
+        rollout_depth,
+        n_actions,
+        mode_count,
+    )
 
 
 @njit(cache=True)
-def run(init, data, tree, scratch, params,
-        max_trials, max_sims):
+def run(init, data, tree, scratch, params, max_trials, max_sims):
     """The compiled search's one entry: with ``init`` bound the root (pool rows [0, K) hold the
     scenarios), else run trials (see ``_search``)."""
     data = unowned(data)
@@ -567,14 +748,54 @@ def run(init, data, tree, scratch, params,
     ns, obs, rew, term, d_obs, vpath, qpath, mode_count = scratch
     u, gpow, K, D, lam, xi, rollout_depth, n_actions, has_lb, has_legal = params
     if init:
-        _init_root(has_lb, data, vi, vf,
-                   pool_sid, pool_state, counters, u, gpow, K, D, lam, rollout_depth, n_actions,
-                   mode_count)
+        _init_root(
+            has_lb,
+            data,
+            vi,
+            vf,
+            pool_sid,
+            pool_state,
+            counters,
+            u,
+            gpow,
+            K,
+            D,
+            lam,
+            rollout_depth,
+            n_actions,
+            mode_count,
+        )
         return RUN_BUDGET
-    return _search(has_lb, has_legal, data, vi, vf,
-                   qi, qf, pool_sid, pool_state, counters, u, gpow, K, D, lam, xi,
-                   rollout_depth, n_actions, max_trials, max_sims, ns, obs, rew, term,
-                   d_obs, vpath, qpath, mode_count)
+    return _search(
+        has_lb,
+        has_legal,
+        data,
+        vi,
+        vf,
+        qi,
+        qf,
+        pool_sid,
+        pool_state,
+        counters,
+        u,
+        gpow,
+        K,
+        D,
+        lam,
+        xi,
+        rollout_depth,
+        n_actions,
+        max_trials,
+        max_sims,
+        ns,
+        obs,
+        rew,
+        term,
+        d_obs,
+        vpath,
+        qpath,
+        mode_count,
+    )
 
 
 @njit(cache=True)
@@ -597,5 +818,3 @@ def batch_step(data, states, action, u):
         o, r, te = step(data, states, k, action, u, k, 0, out, k)
         obs[k], rew[k], term[k] = o, r, te
     return out, obs, rew, term
-
-
