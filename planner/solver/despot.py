@@ -239,7 +239,7 @@ def bind(kernels: Kernels):
     ]
     template = Path(despot_search.__file__).read_text()
     lines = template.splitlines()
-    marker = next(ln for ln in lines if ln.endswith("# BIND: the problem's kernels"))
+    marker = next(ln for ln in lines if "# BIND: the problem's kernels" in ln)
     data_marker = next(ln for ln in lines if "# BIND-DATA" in ln)
     mode_marker = next(ln for ln in lines if "# BIND-MODE" in ln)
     source = (

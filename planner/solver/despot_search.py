@@ -17,9 +17,8 @@ from numba import njit
 from numba.extending import intrinsic
 from numba.np.arrayobj import populate_array
 
-step = default_action = upper_bound = lower_bound = legal = state_index = (
-    None  # BIND: the problem's kernels
-)
+# the one line bind() replaces (kept on one line: the formatter must not split it)
+step = default_action = upper_bound = lower_bound = legal = state_index = None  # BIND: the problem's kernels  # fmt: skip
 MODE_POLICY = False  # BIND-MODE: True when the problem gives `state_index` (see `_group_actions`)
 
 
