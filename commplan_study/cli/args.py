@@ -7,6 +7,7 @@ import argparse
 import math
 from pathlib import Path
 
+from commplan_study.design import BUILTIN
 from commplan_study.errors import BadInput
 
 
@@ -114,3 +115,10 @@ def setting_values(text: str) -> tuple[str, list]:
     if not sep or not key.strip() or "." not in key or not all(items):
         raise argparse.ArgumentTypeError(f"expected SECTION.FIELD=a,b,c, got {text!r}")
     return key.strip(), [_scalar(v) for v in items]
+
+
+def protocol_help(default: str | None = None) -> str:
+    """The help of a protocol argument: a file, or any of the built-in protocols by name."""
+    return f"a protocol TOML file or a built-in name ({', '.join(BUILTIN)}" + (
+        f"; default {default})" if default else ")"
+    )

@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from commplan_study.design import BUILTIN
+from commplan_study.cli.args import protocol_help
 from commplan_study.errors import BadInput, read_input
 
 
@@ -25,7 +25,7 @@ def add_parser(subparsers) -> None:
     p.add_argument(
         "protocol",
         metavar="PROTOCOL",
-        help=f"a protocol TOML file or a built-in name ({', '.join(BUILTIN)})",
+        help=protocol_help(),
     )
     p.add_argument(
         "--power",

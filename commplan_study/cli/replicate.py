@@ -6,9 +6,8 @@ import json
 import shlex
 from pathlib import Path
 
-from commplan_study.cli.args import int_at_least, positive_int
+from commplan_study.cli.args import int_at_least, positive_int, protocol_help
 from commplan_study.cli.output import emit
-from commplan_study.design import BUILTIN
 from commplan_study.errors import BadInput
 from commplan_study.vocabulary import DEMO_PROTOCOL
 
@@ -22,7 +21,7 @@ def add_parser(sub) -> None:
     p.add_argument(
         "--protocol",
         default="hri2020",
-        help=f"protocol TOML file or built-in name ({', '.join(BUILTIN)}; default hri2020)",
+        help=protocol_help("hri2020"),
     )
     p.add_argument("--out", default="replication", help="output directory (default ./replication)")
     _common(p)

@@ -5,9 +5,8 @@ from __future__ import annotations
 import shlex
 import sys
 
-from commplan_study.cli.args import human_spec, listen_port, positive_int
+from commplan_study.cli.args import human_spec, listen_port, positive_int, protocol_help
 from commplan_study.cli.output import emit
-from commplan_study.design import BUILTIN
 from commplan_study.web import DEFAULT_HOST, DEFAULT_PORT
 
 # the library is imported by each command when it runs, so that a command pays only for its own
@@ -16,9 +15,7 @@ from commplan_study.web import DEFAULT_HOST, DEFAULT_PORT
 def _command(sub, name: str, help_: str, func, participants_help: str, **defaults):
     """A study command: the protocol, --participants and --json, and its own arguments after."""
     p = sub.add_parser(name, help=help_)
-    p.add_argument(
-        "protocol", help=f"protocol TOML file (or a built-in name: {', '.join(BUILTIN)})"
-    )
+    p.add_argument("protocol", help=protocol_help())
     p.add_argument("--participants", type=positive_int, default=None, help=participants_help)
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(func=func, **defaults)

@@ -8,7 +8,7 @@ import json
 import shlex
 from pathlib import Path
 
-from commplan_study.cli.args import nonneg_int, positive_int, setting_values
+from commplan_study.cli.args import nonneg_int, positive_int, protocol_help, setting_values
 from commplan_study.cli.output import emit
 from commplan_study.design import BUILTIN
 
@@ -19,7 +19,7 @@ def add_parser(sub) -> None:
         help="paired trials of Silent, Hand-crafted and CommPlan at each "
         "setting of a grid, on the protocol's pilot population",
     )
-    p.add_argument("protocol", help=f"a protocol file or a built-in name ({', '.join(BUILTIN)})")
+    p.add_argument("protocol", help=protocol_help())
     p.add_argument(
         "--set",
         dest="sets",
@@ -70,7 +70,7 @@ def add_parser(sub) -> None:
         help="her own pace, each condition's steps above it and its "
         "conflicts, on the protocol's pilot population",
     )
-    p.add_argument("protocol", help=f"a protocol file or a built-in name ({', '.join(BUILTIN)})")
+    p.add_argument("protocol", help=protocol_help())
     p.add_argument(
         "--set",
         dest="sets",

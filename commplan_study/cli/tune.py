@@ -7,9 +7,8 @@ import shlex
 import shutil
 from pathlib import Path
 
-from commplan_study.cli.args import nonneg_int, positive_int, setting_values
+from commplan_study.cli.args import nonneg_int, positive_int, protocol_help, setting_values
 from commplan_study.cli.output import emit
-from commplan_study.design import BUILTIN
 
 
 def add_parser(sub) -> None:
@@ -23,7 +22,7 @@ def add_parser(sub) -> None:
         "[communication]'s values. Rerun the same command to resume a killed search. "
         "docs/cost_shaping.md says more.",
     )
-    p.add_argument("protocol", help=f"a protocol file or a built-in name ({', '.join(BUILTIN)})")
+    p.add_argument("protocol", help=protocol_help())
     p.add_argument(
         "--space",
         required=True,
