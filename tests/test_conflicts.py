@@ -180,13 +180,6 @@ def test_headroom_counts_her_pace_and_the_conflicts(tmp_path, capsys):
     assert set(silent) >= {"collisions", "safety_stops", "occlusion_stops", "commitment_penalties"}
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known flaw, found by the replication (P04 Silent r1, 980 "
-    "steps): a finished person resting at L5 within reach of the arm at the refill "
-    "never leaves, so an occlusion stop holds the arm for good; fixed together "
-    "with the kitchen's recalibration",
-)
 def test_a_finished_person_near_the_refill_does_not_hold_the_arm_for_good(task, comm_model):
     """All four sandwiches done, she rests at L5 (2, 0), two cells from the end effector at the
     refill station L6 (2, 2), which still has to refill; her hand is lost on every step near it.

@@ -187,17 +187,6 @@ def test_learning_from_15_sequences_takes_seconds(demo_dirs):
     assert wall < 10.0
 
 
-# Known, not hidden: the shipped model was learned from demonstrations recorded before issue 28
-# fixed the simulated person (a wait on a landmark she is not working at no longer finishes its
-# activity), so today's demonstrations differ and the rebuild no longer equals it. Rebuilding the
-# shipped model changes the robot's POMDP, hence the kitchen DESPOT golden cases and the
-# calibration, which must then be redone together; until then this is an expected failure, and
-# strict, so that it reports the day it passes again.
-@pytest.mark.xfail(
-    strict=True,
-    reason="the shipped model predates issue 28's dwell fix of the "
-    "simulated person; rebuild it, re-record the kitchen DESPOT cases, recalibrate",
-)
 def test_embedded_default_model_is_rebuilt_identically(tmp_path):
     out = tmp_path / "default.npz"
     Ft.build_default_model(tmp_path / "demos", out)

@@ -422,8 +422,9 @@ class SimulatedHuman:
                 a_h = self._step_toward(here, self._lm_xy[self.subgoal], robot_xy)
             if rng.random() < self.p.motion_noise:
                 a_h = int(rng.integers(0, len(HUMAN_MOVES)))
-            if a_h == HUMAN_WAIT and self._hand_lost and not at_goal:
-                # the arm holds for her and she is only waiting: she steps back so that it can go
+            if a_h == HUMAN_WAIT and self._hand_lost and (not at_goal or stage < 0):
+                # the arm holds for her and she is only waiting (on her way, or resting at the
+                # pantry with every sandwich made): she steps back so that it can go
                 away = [
                     a
                     for a in (HUMAN_UP, HUMAN_DOWN, HUMAN_LEFT, HUMAN_RIGHT)
