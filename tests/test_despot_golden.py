@@ -102,6 +102,8 @@ def _matches(case, model) -> bool:
     return True
 
 
+# slow: it compiles a second copy of the whole search (about 45 s of the fast suite's time)
+@pytest.mark.slow
 def test_a_changed_tie_rule_fails_the_comparison(tmp_path, monkeypatch, models):
     """The comparison is not blind to the search's semantics: the same cases searched with one
     tie rule changed (the descent's action choice, "first max" as the reference, made "last

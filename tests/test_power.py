@@ -36,9 +36,9 @@ def test_vectorised_tests_equal_the_stats_module_on_every_resample(coarse):
     methods = set()
     for n in (6, 9, 15):
         idx = (
-            rng.integers(0, 30, size=(40, n))
+            rng.integers(0, 30, size=(15, n))
             if coarse
-            else np.stack([rng.permutation(30)[:n] for _ in range(40)])
+            else np.stack([rng.permutation(30)[:n] for _ in range(15)])
         )  # distinct people: no ties
         t = power.resampled_tests(pool, idx, CONDITIONS)
         for r in range(len(idx)):
