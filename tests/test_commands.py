@@ -32,7 +32,16 @@ def cli(*args, **kw) -> subprocess.CompletedProcess:
 # --- Ctrl-C on `run` with two workers ---------------------------------------------------------
 
 
-def test_ctrl_c_with_two_workers_keeps_every_finished_trial(tmp_path):
+@pytest.mark.parametrize(
+    "stop",
+    [
+        "ctrl-c",
+        # `kill PID`: SIGTERM to the driver alone. Before it was handled the driver died at once and
+        # its pool's workers ran on, orphaned; the same path as Ctrl-C underneath, so slow
+        pytest.param("kill", marks=pytest.mark.slow),
+    ],
+)
+def test_ctrl_c_with_two_workers_keeps_every_finished_trial(tmp_path, stop):
     proto, out = write_protocol(tmp_path, participants=4, repetitions=2), tmp_path / "S"
     # its own session = its own process group, so the signal reaches driver and workers alike,
     # as Ctrl-C in a terminal does
@@ -58,10 +67,22 @@ def test_ctrl_c_with_two_workers_keeps_every_finished_trial(tmp_path):
         p.kill()
         pytest.fail("the run never had a completed and a running trial at once")
     t0 = time.monotonic()
-    os.killpg(p.pid, signal.SIGINT)
+    if stop == "ctrl-c":
+        os.killpg(p.pid, signal.SIGINT)
+    else:
+        os.kill(p.pid, signal.SIGTERM)
     _, err = p.communicate(timeout=60)
     waited = time.monotonic() - t0
-    assert p.returncode == 130, err
+    assert p.returncode == (130 if stop == "ctrl-c" else 128 + signal.SIGTERM), err
+    # no worker outlives the driver (its session is the driver's pid: start_new_session)
+    for _ in range(50):
+        left = subprocess.run(
+            ["ps", "-o", "pid=,stat=,args=", "-s", str(p.pid)], capture_output=True, text=True
+        ).stdout.strip()
+        if not left:
+            break
+        time.sleep(0.2)
+    assert not left, f"processes left running after the driver: {left}"
     assert "Traceback" not in err and "Error" not in err, err
     said = [line for line in err.splitlines() if "interrupted" in line]
     assert len(said) == 1 and "run the same command again to resume" in said[0], err

@@ -16,6 +16,7 @@ import importlib
 import os
 import signal
 import sys
+import threading
 
 from commplan_study import __version__
 from commplan_study.errors import BadInput
@@ -65,6 +66,21 @@ def flag(args: argparse.Namespace, field: str) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    # `kill PID` (a batch scheduler, systemd, a lab's script) stops a command as Ctrl-C does: the
+    # runner terminates its workers, keeps every finished trial and says how to resume (exit
+    # 143). Left to its default, SIGTERM killed the driver alone and its pool's workers ran on.
+    terminated = []
+
+    def on_sigterm(signum, frame):
+        terminated.append(signum)
+        raise KeyboardInterrupt
+
+    own_handler = (
+        threading.current_thread() is threading.main_thread()
+        and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    )
+    if own_handler:
+        signal.signal(signal.SIGTERM, on_sigterm)
     try:
         status = args.func(args)
         sys.stdout.flush()  # inside the try: a closed pipe must fail here, not at exit
@@ -79,5 +95,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt as exc:  # a runner says what it kept and how to resume
         print(f"commplan-study {args.command}: {str(exc) or 'interrupted'}", file=sys.stderr)
-        return 130
+        return 128 + signal.SIGTERM if terminated else 130
+    finally:
+        if own_handler:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
     return int(status or 0)
