@@ -5,7 +5,9 @@
 `settings` are the robot's settings a protocol can set (`planner.kitchen.settings.RobotSettings`:
 DESPOT's K, D, lambda, xi and budget, Sec. 7); the effort budget keeps trials reproducible.
 Silent and Hand-crafted plan with A_RC empty, CommPlan plans actions and messages jointly, the
-Oracle is told x_H (a reference, not a condition), and `greedy` is the planner's default policy
+Oracle is told x_H (a reference, not a condition), Oracle-params is CommPlan told her true
+compliance, response and preference (simulated people only: `human_model` must be given, built
+from her parameters by `learning.personalise`), and `greedy` is the planner's default policy
 on its own (it records the demonstrations).
 """
 
@@ -14,7 +16,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 from commplan_study.errors import BadInput
-from commplan_study.vocabulary import CONDITIONS
+from commplan_study.vocabulary import CONDITIONS, NEEDS_TRUE_PARAMS
 from commplan_study.learning.model_file import default_human_model
 from planner.kitchen import comm
 from planner.kitchen.policies import GreedyNoComm, HandCrafted, PlannedPolicy, Policy
@@ -53,13 +55,20 @@ def make_policy(
         if isinstance(settings, RobotSettings)
         else RobotSettings.from_record(settings or {})
     )
+    if human_model is None and condition in NEEDS_TRUE_PARAMS:
+        raise BadInput(
+            f"{condition} needs a simulated person's own parameters (her robot's model); "
+            "expected a simulated human",
+            field="condition",
+        )
     if human_model is None:
         human_model = default_human_model(
             cfg.human_model,
             None if model_path is None else str(model_path),
             None if task.params == TaskParams() else task.params,
         )
-    messages = tuple(range(len(comm.ROBOT_MESSAGES))) if condition == "CommPlan" else ()
+    talks = condition in ("CommPlan", "Oracle-params")
+    messages = tuple(range(len(comm.ROBOT_MESSAGES))) if talks else ()
     if messages and cfg.cost is not None:
         # CommPlan plans with its own price of a message ([planner.cost]); the trial still
         # reports Eq. 1 with `comm_model`'s. Silent and Hand-crafted plan with A_RC empty and
@@ -82,3 +91,20 @@ def make_policy(
             inform_once=cfg.inform_once,
         )
     return PlannedPolicy(condition, pomdp, solver, oracle=condition == "Oracle")
+
+
+def make_probe_policy(
+    condition: str,
+    task: KitchenTask,
+    comm_model: comm.CommModel,
+    settings: RobotSettings | Mapping | None,
+    script,
+    human_model=None,
+    model_path=None,
+) -> Policy:
+    """The training trial's robot as a probe: `condition`'s robot (the protocol's
+    training_condition) with the scripted messages of `script` (learning.personalise)."""
+    from commplan_study.learning.personalise import ProbePolicy
+
+    inner = make_policy(condition, task, comm_model, settings, human_model, model_path)
+    return ProbePolicy(inner, task, script)

@@ -7,9 +7,18 @@ by the same people never draw the same numbers (`seeds.trial_seed`).
 
 from __future__ import annotations
 
-# The robots a trial can run: the paper's conditions (Sec. 8), the Oracle (told x_H, a reference)
-# and `greedy` (the planner's default policy on its own; it records the demonstrations).
-CONDITIONS = ("Silent", "Hand-crafted", "CommPlan", "Oracle", "greedy")
+# The robots a trial can run: the paper's conditions (Sec. 8), the Oracle (told x_H, a reference),
+# Oracle-params (CommPlan told her true compliance, response and preference: simulated people
+# only, issue 31's upper reference) and `greedy` (the planner's default policy on its own; it
+# records the demonstrations).
+CONDITIONS = ("Silent", "Hand-crafted", "CommPlan", "Oracle", "Oracle-params", "greedy")
+# the conditions that need a simulated person's own parameters (refused for recorded and live)
+NEEDS_TRUE_PARAMS = ("Oracle-params",)
+
+# `[robot] personalise`: how each person's robot model is made. "none": the protocol's one model
+# for everyone (the paper's); "probe": estimated from her training trial, scripted as a probe
+# (learning.personalise). Issue 31's online variants ("online", "probe+online") join this tuple.
+PERSONALISE = ("none", "probe")
 
 # Where a trial's human comes from, as each log's `human_source` says; `session --human` names
 # the live one `browser` (the person is at a browser page).
@@ -23,6 +32,7 @@ BENCHMARKS = 0xBE7C  # `bench planner`'s and `sweep`'s paired trials
 ORDER = 0x0DE4  # the condition order of `counterbalancing = "random"` (schedule)
 PARTICIPANT = 0x5EED  # a simulated participant's parameters, drawn from her population
 LABELS = 0x1ABE1  # the subgoal labels of a demonstration (learning.demonstrations)
+PROBE = 0x9B0E  # `personalise`'s probe trials (benchmarks.personalise)
 
 # The population seed of the embedded model's demonstrators. No protocol draws its participants
 # (study.seed) or its pilot (pilot.seed) from it, so the robot is never tested on, nor tuned on,

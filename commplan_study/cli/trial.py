@@ -24,7 +24,8 @@ def add_parser(sub) -> None:
     p.add_argument(
         "--condition",
         default=None,
-        help="Silent, Hand-crafted, CommPlan (default), Oracle, or greedy",
+        help="Silent, Hand-crafted, CommPlan (default), Oracle, Oracle-params (told the "
+        "simulated person's own parameters), or greedy",
     )
     p.add_argument("--seed", type=nonneg_int, default=0, help="trial seed (default 0)")
     p.add_argument("--out", required=True, help="the MCAP log to write (a new file)")
@@ -136,6 +137,8 @@ def one_trial(
     from commplan_study.design.protocol import load_protocol
     from commplan_study.files import check_output_file
     from commplan_study.humans.simulated import SimulatedHuman
+    from commplan_study.learning.personalise import human_model_of_record, oracle_record
+    from commplan_study.vocabulary import NEEDS_TRUE_PARAMS
     from commplan_study.learning.model_file import check_not_demonstrators
     from commplan_study.log import TrialLogWriter
     from commplan_study.trial.env import DEFAULT_MAX_STEPS, check_seed
@@ -157,10 +160,15 @@ def one_trial(
     model = model if model is not None else proto.require_model()
     check_not_demonstrators(model, study_seed, [participant], "--study-seed/--participant")
     settings = proto.robot_settings()
-    policy = make_policy(condition, task, comm_model, settings, model_path=model)
-    human = SimulatedHuman(
-        task, proto.population().participant(study_seed, participant), comm_model
+    person = proto.population().participant(study_seed, participant)
+    personal = human_model = None
+    if condition in NEEDS_TRUE_PARAMS:  # Oracle-params: told this simulated person's own
+        personal = oracle_record(person, settings.human_model)
+        human_model = human_model_of_record(task, comm_model, personal, model)
+    policy = make_policy(
+        condition, task, comm_model, settings, human_model=human_model, model_path=model
     )
+    human = SimulatedHuman(task, person, comm_model)
     meta = trial_metadata(
         condition=condition,
         seed=seed,
@@ -170,6 +178,7 @@ def one_trial(
         participant=f"P{participant:02d}",
         protocol_sha256=proto.sha256,
         planner_settings=settings.record(),
+        personal=personal,
     )
     writer = TrialLogWriter(out, meta)
     limit = max_steps or DEFAULT_MAX_STEPS

@@ -51,7 +51,7 @@ from commplan_study.design.questionnaire import QuestionnaireSection
 from commplan_study.errors import BadInput, read_input
 from commplan_study.humans import simulated  # the population of simulated participants
 from commplan_study.humans.distributions import BY_KIND, KINDS, AnyDistribution, FixedDist
-from commplan_study.vocabulary import CONDITIONS, DEMONSTRATOR_SEED
+from commplan_study.vocabulary import CONDITIONS, DEMONSTRATOR_SEED, PERSONALISE
 from planner.kitchen.comm import MESSAGE_KINDS, CommCost, CommParams
 from planner.kitchen.human_model import DEFAULT_UNTRAINED_PRIOR, UNTRAINED_PRIORS, HumanModelParams
 from planner.kitchen.settings import RobotSettings
@@ -340,6 +340,59 @@ class TuningSection(_Section):
     package_version: str = ""
 
 
+class BetaPriorSection(_Section):
+    """A Beta(a, b) prior of the probe's estimate."""
+
+    a: float = Field(gt=0)
+    b: float = Field(gt=0)
+
+
+def _default_priors():  # learning.personalise.Priors' values, stated here for the protocol
+    return {
+        "p_c1": BetaPriorSection(a=1.0, b=1.0),
+        "p_c2": BetaPriorSection(a=1.0, b=1.0),
+        "p_r": BetaPriorSection(a=4.5, b=0.5),
+        "p_t": BetaPriorSection(a=4.5, b=0.5),
+        "pref_l1": BetaPriorSection(a=1.0, b=1.0),
+    }
+
+
+class ProbePriorSection(_Section):
+    """`[robot.probe.prior]`: the stated priors of the probe's estimate (learning.personalise:
+    compliance and preference uniform, p_r and p_t centred on the paper's 0.9; assumptions)."""
+
+    p_c1: BetaPriorSection = Field(default_factory=lambda: _default_priors()["p_c1"])
+    p_c2: BetaPriorSection = Field(default_factory=lambda: _default_priors()["p_c2"])
+    p_r: BetaPriorSection = Field(default_factory=lambda: _default_priors()["p_r"])
+    p_t: BetaPriorSection = Field(default_factory=lambda: _default_priors()["p_t"])
+    pref_l1: BetaPriorSection = Field(default_factory=lambda: _default_priors()["pref_l1"])
+
+
+_Meal = Annotated[int, Field(ge=1, le=4)]
+
+
+class ProbeSection(_Section):
+    """`[robot.probe]`: the training trial's script (learning.personalise.ProbeScript): the meals
+    (1..4) at whose pantry visit the robot commands a station or informs its cup, and those in
+    which it asks her where she is going once she has left the pantry."""
+
+    commands: list[_Meal] = [2, 4]
+    informs: list[_Meal] = [3]
+    asks: list[_Meal] = [1, 3]
+    ask_cells: int = Field(default=2, ge=1, le=4)
+    answer_window_s: float = Field(default=2.0, gt=0)
+    prior: ProbePriorSection = Field(default_factory=ProbePriorSection)
+
+
+class RobotSection(_Section):
+    """`[robot]`: how each person's robot is made. `personalise = "none"`: one model for everyone
+    (the paper's robot); "probe": her training trial is a probe (`[robot.probe]`) and every
+    condition's robot for her plans with her posterior (learning.personalise)."""
+
+    personalise: Literal[PERSONALISE] = "none"
+    probe: ProbeSection = Field(default_factory=ProbeSection)
+
+
 class ProtocolSettings(_Section):
     study: StudySection
     task: TaskSection
@@ -353,6 +406,16 @@ class ProtocolSettings(_Section):
     reporting: ReportingSection = Field(default_factory=ReportingSection)
     calibration: CalibrationSection | None = None
     tuning: TuningSection | None = None
+    robot: RobotSection = Field(default_factory=RobotSection)
+
+    @model_validator(mode="after")
+    def _probe_needs_training(self):
+        if self.robot.personalise == "probe" and not self.study.training:
+            raise ValueError(
+                'robot.personalise = "probe" needs study.training = true (the training '
+                "trial is the probe)"
+            )
+        return self
 
     @model_validator(mode="after")
     def _own_seeds(self):
@@ -491,6 +554,28 @@ class Protocol:
             h_rc_s=given(pc.h_rc_s, c.h_rc_s),
             commitment_bonus=given(pc.commitment_bonus, c.commitment_bonus),
             commitment_penalty=given(pc.commitment_penalty, c.commitment_penalty),
+        )
+
+    def probe_script(self):
+        """The training trial's probe script (`[robot.probe]`, learning.personalise.ProbeScript)."""
+        from commplan_study.learning.personalise import ProbeScript
+
+        pr = self.settings.robot.probe
+        return ProbeScript(
+            commands=tuple(pr.commands),
+            informs=tuple(pr.informs),
+            asks=tuple(pr.asks),
+            ask_cells=pr.ask_cells,
+            answer_window_s=pr.answer_window_s,
+        )
+
+    def probe_priors(self):
+        """The probe estimate's priors (`[robot.probe.prior]`, learning.personalise.Priors)."""
+        from commplan_study.learning.personalise import Priors
+
+        pr = self.settings.robot.probe.prior
+        return Priors.from_record(
+            {k: [getattr(pr, k).a, getattr(pr, k).b] for k in type(pr).model_fields}
         )
 
     def planner_settings(self) -> dict:

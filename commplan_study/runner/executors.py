@@ -11,22 +11,24 @@ from __future__ import annotations
 import concurrent.futures as cf
 import contextlib
 import hashlib
+import json
 import signal
 import sys
 import time
 from dataclasses import dataclass
 
 from commplan_study import models
-from commplan_study.conditions import make_policy
+from commplan_study.conditions import make_policy, make_probe_policy
 from commplan_study.design.protocol import Protocol, parse_protocol
 from commplan_study.design.schedule import PlannedTrial
 from commplan_study.errors import BadInput, require_extra
 from commplan_study.humans.base import HumanSource
 from commplan_study.humans.recorded import RecordedHuman, load_recording, recording_for
 from commplan_study.humans.simulated import SimulatedHuman
+from commplan_study.learning.personalise import human_model_of_record, oracle_record
 from commplan_study.log import TrialLogWriter
 from commplan_study.trial.loop import run_trial, trial_metadata
-from commplan_study.vocabulary import HUMAN_KINDS
+from commplan_study.vocabulary import HUMAN_KINDS, NEEDS_TRUE_PARAMS
 
 
 @dataclass(frozen=True)
@@ -39,6 +41,9 @@ class TrialJob:
     tmp_path: str
     human_kind: str = "simulated"
     human_path: str | None = None
+    # her robot model's record (learning.personalise.personal_record) as JSON, in a study whose
+    # robots are personalised (`[robot] personalise`), for every trial after her probe
+    personal: str | None = None
 
 
 _PROTOCOL_CACHE: dict[str, Protocol] = {}
@@ -86,8 +91,14 @@ def execute_trial(job: TrialJob, live=None) -> dict:
     task = models.default_task(proto.task_params())
     comm_model = models.default_comm(proto.comm_params(), proto.settings.task.timestep_s)
     settings = proto.robot_settings()
+    personal = None if job.personal is None else json.loads(job.personal)
+    if t.condition in NEEDS_TRUE_PARAMS and (live is not None or job.human_kind != "simulated"):
+        raise BadInput(
+            f"{t.condition} is told a simulated person's own parameters; a "
+            f"{'live' if live is not None else job.human_kind} human has none",
+            field="condition",
+        )
     if live is None:
-        policy = make_policy(t.condition, task, comm_model, settings, model_path=proto.model_path())
         human = make_human(
             job.human_kind,
             job.human_path,
@@ -98,6 +109,7 @@ def execute_trial(job: TrialJob, live=None) -> dict:
             k=t.participant_index,
             log_name=t.log_name,
         )
+        policy, personal = _robot(proto, t, task, comm_model, settings, human, personal)
     else:
         policy, human = live.policy(t, task), live.human(t, task)
     meta = trial_metadata(
@@ -113,6 +125,7 @@ def execute_trial(job: TrialJob, live=None) -> dict:
         training=t.training,
         protocol_sha256=proto.sha256,
         planner_settings=settings.record(),
+        personal=personal,
     )
     writer = TrialLogWriter(job.tmp_path, meta)
     t1 = time.perf_counter()
@@ -141,6 +154,28 @@ def execute_trial(job: TrialJob, live=None) -> dict:
             f"{human.ran_out_at} of {summary['steps']}; the human waited from then on"
         )
     return out
+
+
+def _robot(proto: Protocol, t: PlannedTrial, task, comm_model, settings, human, personal):
+    """(policy, the personal record its model is made from, or None) of a trial: a
+    personalised protocol's training trial is the probe (`[robot.probe]`); after it every
+    condition plans with her model (`personal`); Oracle-params with her own parameters."""
+    model_path = proto.model_path()
+    if t.condition in NEEDS_TRUE_PARAMS:
+        personal = oracle_record(human.p, settings.human_model)
+    if t.training and proto.settings.robot.personalise == "probe":
+        script = proto.probe_script()
+        policy = make_probe_policy(
+            t.condition, task, comm_model, settings, script, model_path=model_path
+        )
+        return policy, None
+    model = None
+    if personal is not None:
+        model = human_model_of_record(task, comm_model, personal, model_path)
+    policy = make_policy(
+        t.condition, task, comm_model, settings, human_model=model, model_path=model_path
+    )
+    return policy, personal
 
 
 class InlineExecutor(cf.Executor):

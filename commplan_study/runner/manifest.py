@@ -60,6 +60,17 @@ _PEOPLE_DDL = (
         utc         TEXT    NOT NULL,
         text        TEXT    NOT NULL)""",
 )
+# a personalised study's robot models (design.protocol `[robot] personalise`): one row per
+# participant, written once her probe (the training trial) has completed, read by every trial
+# of hers after it
+_PERSONAL_DDL = """CREATE TABLE IF NOT EXISTS personal (
+    participant      TEXT PRIMARY KEY,
+    method           TEXT NOT NULL,                 -- probe
+    record_json      TEXT NOT NULL,                 -- learning.personalise.personal_record
+    sha256           TEXT NOT NULL,                 -- the record's (of its canonical JSON)
+    probe_log        TEXT NOT NULL,                 -- the probe's log, relative to the study
+    probe_sha256     TEXT NOT NULL,                 -- the log's, as recorded at completion
+    made_utc         TEXT NOT NULL)"""
 _PLAN_FIELDS = ("condition", "repetition", "training", "seed", "log_path", "participant_index")
 
 
@@ -213,6 +224,37 @@ class Manifest:
     def answered(self, participant: str) -> set[tuple[str, str]]:
         """(form, condition) pairs stored for `participant` (the tables of `ensure_tables`)."""
         return _answered(self.conn, participant)
+
+    def personal(self, participant: str) -> dict | None:
+        """Her robot model's record (table `personal`), or None if none is stored yet."""
+        if not self.conn.execute(
+            "SELECT 1 FROM sqlite_master WHERE type='table' AND name='personal'"
+        ).fetchone():
+            return None
+        row = self.conn.execute(
+            "SELECT record_json FROM personal WHERE participant=?", (participant,)
+        ).fetchone()
+        return None if row is None else json.loads(row[0])
+
+    def store_personal(
+        self, participant: str, record: dict, probe_log: str, probe_sha256: str
+    ) -> None:
+        """Her robot model's record, once (a stored one is never replaced: every trial of hers
+        plans with the same model)."""
+        with self.transaction() as c:
+            c.execute(_PERSONAL_DDL)
+            c.execute(
+                "INSERT OR IGNORE INTO personal VALUES (?, ?, ?, ?, ?, ?, ?)",
+                (
+                    participant,
+                    record["method"],
+                    json.dumps(record, sort_keys=True),
+                    record["sha256"],
+                    probe_log,
+                    probe_sha256,
+                    now_utc(),
+                ),
+            )
 
     def close(self) -> None:
         self.conn.close()

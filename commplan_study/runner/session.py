@@ -12,6 +12,7 @@ from commplan_study.errors import BadInput
 from commplan_study.runner.directory import open_study
 from commplan_study.runner.executors import InlineExecutor
 from commplan_study.runner.study import pending, run_trials
+from commplan_study.vocabulary import NEEDS_TRUE_PARAMS
 
 
 def parse_participant(participant: str) -> int:
@@ -36,6 +37,17 @@ def participant_session(study, k: int) -> list[PlannedTrial]:
     return study.schedule[k - 1]
 
 
+def check_human_for_conditions(protocol: Protocol, kind: str) -> None:
+    """BadInput (one line naming the protocol and the field) if a condition needs a simulated
+    person's own parameters (Oracle-params) and the human is not simulated."""
+    told = [c for c in NEEDS_TRUE_PARAMS if c in protocol.study.conditions]
+    if told and kind != "simulated":
+        raise BadInput(
+            f"{protocol.path}: field study.conditions: {told[0]} is told a simulated person's "
+            f"own parameters; a {kind} human has none (simulated humans only)"
+        )
+
+
 def run_session(
     protocol: Protocol | str | os.PathLike,
     out: str | os.PathLike,
@@ -55,6 +67,7 @@ def run_session(
         protocol = load_protocol(protocol)
     k = parse_participant(participant)
     pid = participant_id(k)
+    check_human_for_conditions(protocol, human[0])  # before the study directory is made
     with open_study(protocol, out, participants=participants) as study:
         session = participant_session(study, k)
         todo = pending(study, session)

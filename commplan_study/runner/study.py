@@ -35,6 +35,7 @@ from commplan_study.errors import require_extra
 from commplan_study.files import sha256_file
 from commplan_study.runner.directory import Study, open_study
 from commplan_study.runner.executors import TrialJob, execute_trial, executor, stop_workers
+from commplan_study.runner.personal import job_record, personalised
 from commplan_study.vocabulary import HUMAN_SOURCE
 
 
@@ -213,6 +214,9 @@ def run_trials(
     `execute(job)` runs a trial (a live session's runs it with its person, `web.session`)."""
     m = study.manifest
     source = HUMAN_SOURCE[human[0]]
+    if personalised(study):
+        # her robot is made from her probe: every probe first (none of hers waits for another)
+        trials = sorted(trials, key=lambda t: not t.training)
     stats = {"ran_now": 0, "failed": 0, "trial_s": 0.0, "setup_s": 0.0, "driver_s": 0.0}
     todo = iter(trials)
     inflight: dict[cf.Future, tuple[PlannedTrial, Path]] = {}
@@ -233,7 +237,12 @@ def run_trials(
             tmp = study.tmp_path(t, attempt)
             tmp.parent.mkdir(parents=True, exist_ok=True)
             job = TrialJob(
-                study.protocol.raw, str(study.protocol.path), t, str(tmp.resolve()), *human
+                study.protocol.raw,
+                str(study.protocol.path),
+                t,
+                str(tmp.resolve()),
+                *human,
+                personal=job_record(study, t),
             )
             starting[:] = [(t, tmp)]
         stats["driver_s"] += time.perf_counter() - d0
@@ -353,6 +362,26 @@ def pending(study: Study, trials: list[PlannedTrial]) -> list[PlannedTrial]:
     return [t for t in trials if status[(t.participant, t.position)] != "completed"]
 
 
+def _phases(study: Study, todo: list[PlannedTrial]):
+    """The runs of trials a study's driver makes, each a function that lists its trials when
+    its turn comes: one, or in a personalised study two, the probes (training trials) first,
+    then every other trial of the participants whose probe has completed (her robot is made
+    from it; a participant whose probe failed waits for the next run)."""
+    if not personalised(study):
+        return [lambda: todo]
+
+    def after_probes():
+        status = study.status()
+        done = {
+            t.participant
+            for t in study.trials
+            if t.training and status[(t.participant, t.position)] == "completed"
+        }
+        return [t for t in todo if not t.training and t.participant in done]
+
+    return [lambda: [t for t in todo if t.training], after_probes]
+
+
 def _default_workers() -> int:
     try:
         return max(1, len(os.sched_getaffinity(0)))
@@ -391,7 +420,9 @@ def run_study(
                     max(1, capacity // 2) if dask else capacity,
                 ) as bar,
             ):
-                stats = run_trials(study, todo, ex, capacity, progress=bar)
+                for phase in _phases(study, todo):
+                    ran = run_trials(study, phase(), ex, capacity, progress=bar)
+                    stats = {k: stats[k] + ran[k] for k in stats}
         counts = study.counts()
     return {
         "planned": len(study.trials),

@@ -105,9 +105,13 @@ def trial_metadata(
     training: bool = False,
     protocol_sha256: str | None = None,
     planner_settings: dict | None = None,
+    personal: dict | None = None,
 ) -> dict:
     """The `trial` metadata record of log schema v1. `protocol_sha256` is None for a trial run
-    with the package's defaults rather than a protocol; `planner_settings` are those its planner ran with (None: no planner)."""
+    with the package's defaults rather than a protocol; `planner_settings` are those its planner ran with (None: no planner);
+    `personal`: the record of her robot's personal model (learning.personalise, with its
+    sha256), only in a personalised trial (an older log has no such key)."""
+    extra = {} if personal is None else {"personal": personal}
     return {
         "study": study,
         "participant": participant,
@@ -124,4 +128,5 @@ def trial_metadata(
         "timestep_s": task.params.timestep_s,
         "task": task.info(),
         "comm": comm_record(comm_model),
+        **extra,
     }
