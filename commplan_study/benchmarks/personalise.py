@@ -366,6 +366,10 @@ def figures(result: dict, recovery_png: Path, compare_png: Path | None) -> None:
     import matplotlib.pyplot as plt
 
     people = result["people"][: result["recovery"]["people"]]
+    if not people:
+        recovery_png = None
+    if recovery_png is None:
+        return _compare_figure(result, compare_png)
     fig, axes = plt.subplots(1, len(RECOVERED), figsize=(4.2 * len(RECOVERED), 4.2))
     for ax, name in zip(axes, RECOVERED):
         t = np.array([p["true"][name] for p in people])
@@ -396,6 +400,15 @@ def figures(result: dict, recovery_png: Path, compare_png: Path | None) -> None:
     fig.tight_layout()
     fig.savefig(recovery_png, dpi=110)
     plt.close(fig)
+    _compare_figure(result, compare_png)
+
+
+def _compare_figure(result: dict, compare_png: Path | None) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
     if compare_png is None or not result["comparison"].get("contrasts"):
         return
     cs = result["comparison"]["contrasts"]

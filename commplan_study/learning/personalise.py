@@ -443,7 +443,8 @@ def reweight_pantry(amm: AMM, features: KitchenFeatures, pref_l1: float) -> AMM:
 def rounded(values: dict, step: float = MODEL_STEP) -> dict:
     """`values` on the grid of `step`, kept inside [step/2, 1 - step/2] (no certainty)."""
     return {
-        k: float(np.clip(round(v / step) * step, step / 2, 1 - step / 2)) for k, v in values.items()
+        k: round(float(np.clip(round(v / step) * step, step / 2, 1 - step / 2)), 10)
+        for k, v in values.items()
     }
 
 
