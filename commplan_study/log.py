@@ -591,7 +591,9 @@ def schema_reference() -> str:
         "Metadata record `trial` (each value JSON-encoded): schema_version, study, "
         "participant, condition, repetition, position, training, seed, human_source, "
         "human, protocol_sha256, planner_settings, package_version, timestep_s, task, "
-        "comm, started_at.",
+        "comm, started_at; a trial whose robot plans with a personal model (a "
+        "personalised study's after her probe, Oracle-params) adds personal: that model's "
+        "record (method, human_model, pref_l1, the probe's estimate) and its sha256.",
         "",
     ]
     for topic, schema in SCHEMAS:

@@ -71,6 +71,7 @@ def test_every_generated_block_is_where_its_command_writes_it():
     from analysis.power import README_MARKERS
     from commplan_study.benchmarks.sweep import readme_markers
     from commplan_study.cli.learning import page_markers
+    from commplan_study.benchmarks import personalise
     from commplan_study.pipeline import results
 
     markers = {"sweep": readme_markers, "learn": page_markers}
@@ -84,6 +85,7 @@ def test_every_generated_block_is_where_its_command_writes_it():
         "sweep departures",
         "sweep listening",
         "sweep effort",
+        "personalise",
     } <= names
     for page, name, begin, end in found:
         expected = (
@@ -91,6 +93,8 @@ def test_every_generated_block_is_where_its_command_writes_it():
             if name == "results"
             else README_MARKERS
             if name == "power"
+            else personalise.README_MARKERS
+            if name == "personalise"
             else markers[name.split()[0]](name.split()[1])
         )
         assert (begin, end) == expected
