@@ -239,12 +239,22 @@ def run_personalise(
                     else:
                         rows[r][k] = res
             with trial_progress(progress and bool(jobs), len(jobs), 0) as bar:
-                futs = {ex.submit(_robot_trial, *args, r, k, pm): (r, k, pm) for r, k, pm in jobs}
+
+                def keep(f, r, k, pm):
+                    # each trial kept as it ends (in process: at once), so that a run
+                    # stopped part way keeps what it finished
+                    if f.exception() is None:
+                        rows[r][k] = done.put(r, k, pm, f.result())
+                        if bar is not None:
+                            bar.advance(bar.task_ids[0])
+
+                futs = []
+                for r, k, pm in jobs:
+                    f = ex.submit(_robot_trial, *args, r, k, pm)
+                    f.add_done_callback(lambda f, r=r, k=k, pm=pm: keep(f, r, k, pm))
+                    futs.append(f)
                 for f in as_completed(futs):
-                    r, k, pm = futs[f]
-                    rows[r][k] = done.put(r, k, pm, f.result())
-                    if bar is not None:
-                        bar.advance(bar.task_ids[0])
+                    f.result()  # a trial's error, raised here
         except KeyboardInterrupt:
             stop_workers(ex)
             raise
