@@ -96,6 +96,24 @@ STEP_SCHEMA = {
             "additionalProperties": _NUM,
             "description": "the robot's belief over x_H (null: a robot without one)",
         },
+        "theta_belief": {
+            "type": "object",
+            "description": "a typed robot's posterior over her person type theta, after this "
+            "step's update (planner.kitchen.typed_model; absent for an untyped robot and in "
+            "older logs)",
+            "properties": {
+                "types": {
+                    "type": "object",
+                    "description": "the types column-wise: each parameter (p_c1, pref_l1) a "
+                    "list of its value in each type (null: the model's own)",
+                },
+                "p": {
+                    "type": "array",
+                    "items": _NUM,
+                    "description": "P(theta) of each type, in the order of `types`",
+                },
+            },
+        },
         "reward": {
             "type": "object",
             "properties": {

@@ -114,7 +114,8 @@ class KitchenEnv:
 
     def step(self, robot_action: int, message: int, robot: dict | None = None):
         """One step. `robot` is what the robot adds to the step's record: its `belief` (a
-        distribution over SUBGOALS, or None) and its `planner` statistics."""
+        distribution over SUBGOALS, or None), its `planner` statistics and, a typed robot's,
+        `theta_belief` (`planner.kitchen.typed_model.TypedHumanModel.theta_record`)."""
         task, cm, k = self.task, self.comm_model, self.k
         s, s_rc = self.state, self.comm_state
         a_r, msg = int(robot_action), int(message)
@@ -172,6 +173,10 @@ class KitchenEnv:
             "truncated": truncated,
             "planner": robot.get("planner", {}),
         }
+        if robot.get("theta_belief") is not None:
+            # a typed robot's posterior over her type (log schema: optional, so an untyped
+            # robot's records are what they were)
+            record["theta_belief"] = robot["theta_belief"]
         self.k, self.state, self.comm_state = k + 1, s2, s_rc2
         observation = Observation(
             step=k + 1,

@@ -60,7 +60,16 @@ def run_trial(
             observation, _, terminated, truncated, info = env.step(
                 decision.robot_action,
                 decision.message,
-                {"belief": decision.belief, "planner": planner},
+                {
+                    "belief": decision.belief,
+                    "planner": planner,
+                    # a typed robot's posterior over the person type (only then in the record)
+                    **(
+                        {}
+                        if decision.theta_belief is None
+                        else {"theta_belief": decision.theta_belief}
+                    ),
+                },
             )
             records.append(info["record"])
             if progress is not None:

@@ -162,6 +162,7 @@ class RemotePolicy:
                     d.message,
                     d.belief,
                     {**d.stats, "decision_s": msg[3], "deadline_missed": False},
+                    theta_belief=d.theta_belief,
                 )
             # a late decision of an earlier step: dropped
         self.missed += 1

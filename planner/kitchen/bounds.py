@@ -115,14 +115,12 @@ class BoundTables:
         cls, task, comm_model, human_model, discount, cache_dir=None, solver: dict | None = None
     ) -> "BoundTables":
         solver = {**BOUND_SOLVER, **(solver or {})}
+        parts = getattr(human_model, "type_models", None)
+        if parts is not None:  # a typed model (planner.kitchen.typed_model): its types' tables
+            return cls._stacked(task, comm_model, parts, discount, cache_dir, solver)
         cache = bounds_cache(cache_dir)
         path = cache / f"bounds-{cls.key(task, comm_model, human_model, discount, solver)}.npz"
-        _, _, intent, pending = comm_model.decode(np.arange(comm_model.n_states))
-        extras = (
-            commitment_bonus_left(task, comm_model),
-            intent.astype(np.int64),
-            (intent * comm.N_PENDING + pending).astype(np.int64),
-        )
+        extras = _extras(task, comm_model)
         if path in _LAST_LOADED:  # planners priced apart share tables: read once a process
             out = cls(*_LAST_LOADED[path], *extras)
             out.from_cache = True
@@ -152,6 +150,47 @@ class BoundTables:
         except OSError:
             pass  # no writable cache: keep the tables in memory only
         return out
+
+    @classmethod
+    def _stacked(cls, task, comm_model, type_models, discount, cache_dir, solver) -> "BoundTables":
+        """The tables of a typed model over (s, s_RC, (theta, x_H)), latent index theta * X + x:
+        each type's own tables side by side. theta never changes, so a state's value under any
+        policy is its value in its type's POMDP, and each type's upper (lower) table bounds it
+        from above (below); each is solved, checked and cached as a single model's."""
+        keys = tuple(
+            cls.key(task, comm_model, m, discount, solver) for m in type_models
+        )  # the memo's key: the types' tables, in order
+        if keys in _LAST_STACKED:
+            out = cls(*_LAST_STACKED[keys], *_extras(task, comm_model))
+            out.from_cache = True
+            return out
+        parts = [
+            cls.load_or_build(task, comm_model, m, discount, cache_dir, solver) for m in type_models
+        ]
+        upper = np.ascontiguousarray(np.concatenate([p.upper for p in parts], axis=1))
+        lower = np.ascontiguousarray(np.concatenate([p.lower for p in parts], axis=2))
+        _LAST_STACKED.clear()  # one typed model a process, as _LAST_LOADED keeps one table
+        _LAST_STACKED[keys] = (upper, lower)
+        out = cls(upper, lower, *parts[0].data[2:])
+        out.build_s = sum(p.build_s for p in parts)
+        out.from_cache = all(p.from_cache for p in parts)
+        out.stats = {"types": [p.stats for p in parts]}
+        return out
+
+
+def _extras(task, comm_model) -> tuple:
+    """The tables besides W and L that the bound kernels read: the bonus still to earn, and each
+    s_RC's committed intent and (intent, pending command) index."""
+    _, _, intent, pending = comm_model.decode(np.arange(comm_model.n_states))
+    return (
+        commitment_bonus_left(task, comm_model),
+        intent.astype(np.int64),
+        (intent * comm.N_PENDING + pending).astype(np.int64),
+    )
+
+
+# the stacked tables of the typed model last built, by its types' keys (seconds to stack)
+_LAST_STACKED: dict = {}
 
 
 def bounds_cache(cache_dir=None) -> Path:

@@ -368,6 +368,20 @@ class CompleteHumanModel:
         for arr in (self.pi_H, self.T_X, self.T_px, self._response, self.b_x0):
             arr.setflags(write=False)
 
+    # the latent values of the belief are the subgoals themselves (a typed model,
+    # `planner.kitchen.typed_model`, has (theta, x_H) pairs and the same three members)
+    n_latent = N_SUBGOALS
+    subgoal_of = np.arange(N_SUBGOALS)
+    subgoal_of.setflags(write=False)
+
+    def subgoal_marginal(self, belief) -> np.ndarray:
+        """P(x_H) of a belief: the belief itself."""
+        return np.asarray(belief, dtype=float)
+
+    def theta_record(self, belief) -> None:
+        """The log's `theta_belief`: none, this model has no person type."""
+        return None
+
     @staticmethod
     def _response_table(p: HumanModelParams) -> np.ndarray:
         """R[message + 1, x', u]: P(utterance slot u | x', a_RC) (comm.utterance_slot: the last

@@ -67,7 +67,17 @@ def load_human_model(
     p_r, p_t, p_a); the rows of the interim model that no demonstration reached are read with
     `params.untrained_prior` (KitchenFeatures.with_untrained_prior)."""
     params = params or HumanModelParams()
+    amm, features = read_interim(task, params, path)
+    return CompleteHumanModel(amm, features, comm_model, params)
+
+
+def read_interim(
+    task: KitchenTask, params: HumanModelParams, path: Path | None = None
+) -> tuple[AMM, KitchenFeatures]:
+    """(the interim AMM of the model file at `path` (None: the embedded default), its rows
+    without data read with `params.untrained_prior`; its feature map over `task`'s states)."""
     amm, meta = read_model(DEFAULT_MODEL_PATH if path is None else Path(path))
     features = KitchenFeatures(task, meta["settings"]["feature_map"])
-    amm = features.with_untrained_prior(amm, learning_prior(meta), params.untrained_prior)
-    return CompleteHumanModel(amm, features, comm_model, params)
+    return features.with_untrained_prior(
+        amm, learning_prior(meta), params.untrained_prior
+    ), features

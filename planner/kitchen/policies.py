@@ -53,6 +53,8 @@ class Decision:
     message: int = comm.NO_MESSAGE
     belief: np.ndarray | None = None  # Pr(x_H) over SUBGOALS after this step's update, if kept
     stats: dict = field(default_factory=dict)  # planner statistics: time_s, effort, ...
+    # a typed model's posterior over the person type (`TypedHumanModel.theta_record`), else None
+    theta_belief: dict | None = None
 
 
 class KitchenBelief(NamedTuple):
@@ -60,7 +62,7 @@ class KitchenBelief(NamedTuple):
 
     state: int
     comm_state: int
-    subgoal: np.ndarray  # Pr(x_H) over SUBGOALS
+    subgoal: np.ndarray  # Pr over the model's latent values: x_H (SUBGOALS), or (theta, x_H)
 
 
 class SubgoalUpdater:
@@ -193,11 +195,25 @@ class PlannedPolicy:
     def _plan(self, observation: Observation):
         s, s_rc = observation.state, observation.comm_state
         if self.oracle and observation.true_subgoal is not None:
-            self.belief = np.eye(len(self.belief))[observation.true_subgoal]
+            self.belief = self._told(observation.true_subgoal)
         particles = self.pomdp.particles(s, s_rc, self.belief, self.K, self.rng)
         action, stats = self.solver.plan(particles, self.rng, **self.budget)
         a_r, msg = self.pomdp.split_action(action, np.array([s]))
         return int(a_r[0]), int(msg), stats
+
+    def _told(self, x: int) -> np.ndarray:
+        """The belief once x_H = x is known: the latent values with subgoal x, weighted by the
+        belief (a typed model keeps its posterior over theta); the untyped one-hot as before."""
+        if self.human_model.n_latent == len(comm.SUBGOALS):
+            return np.eye(len(self.belief))[x]
+        on = self.human_model.subgoal_of == x
+        b = np.where(on, self.belief, 0.0)
+        return b / b.sum() if b.sum() > 0 else on / on.sum()
+
+    @property
+    def subgoal_belief(self) -> np.ndarray:
+        """Pr(x_H): the belief's marginal over the subgoals (the belief itself, untyped)."""
+        return self.human_model.subgoal_marginal(self.belief)
 
     def act(self, observation: Observation) -> Decision:
         a_r, msg, stats = self._plan(observation)
@@ -208,7 +224,8 @@ class PlannedPolicy:
         return Decision(
             a_r,
             msg,
-            belief=self.belief.copy(),
+            belief=self.subgoal_belief.copy(),
+            theta_belief=self.human_model.theta_record(self.belief),
             stats={
                 "effort": stats.trials,
                 "nodes": stats.nodes_expanded,
@@ -311,10 +328,13 @@ class HandCrafted(PlannedPolicy):
             )
             # her likely station: the belief over L1/L2, or, while she is still at the pantry
             # (x_H = L5), where the model says she goes from there
-            f = self.human_model.features(np.array([s]), np.array([s_rc]))[0]
-            T_px = self.human_model.T_px
-            p_l1 = self.belief[L1] + self.belief[L5] * T_px[f, L5, L1]
-            p_l2 = self.belief[L2] + self.belief[L5] * T_px[f, L5, L2]
+            # (a typed model: summed over the latent values of each subgoal)
+            hm = self.human_model
+            f = hm.features(np.array([s]), np.array([s_rc]))[0]
+            sub, marg = hm.subgoal_of, self.subgoal_belief
+            at_l5 = np.where(sub == L5, self.belief, 0.0)
+            p_l1 = marg[L1] + at_l5 @ hm.T_px[f][:, sub == L1].sum(1)
+            p_l2 = marg[L2] + at_l5 @ hm.T_px[f][:, sub == L2].sum(1)
             likely = "left" if p_l1 > p_l2 else "right" if p_l2 > p_l1 else None
             _, _, _, pending = cm.decode(s_rc)
             command = comm.COMMAND_L2 if robot_side == "left" else comm.COMMAND_L1
@@ -335,7 +355,7 @@ class HandCrafted(PlannedPolicy):
         ):
             return self.INFORM_FOR_TARGET[going]
         if (
-            self.belief.max() < self.ambiguity
+            self.subgoal_belief.max() < self.ambiguity
             and not (self.ask_once and self._asked)
             and self.legal[s, comm.ASK]
         ):

@@ -29,7 +29,6 @@ import numpy as np
 from numba import njit
 
 from planner.kitchen import comm
-from planner.kitchen.comm import N_SUBGOALS
 from planner.kitchen.bounds import BoundTables
 from planner.solver.despot import Kernels, batch_step
 from planner.kitchen.task import HUMAN_ACTIONS, L3, L4, L6, POUR, ROBOT_ACTIONS, KitchenTask
@@ -207,8 +206,9 @@ class KitchenPOMDP:
     def particles(
         self, s: int, s_rc: int, belief: np.ndarray, n: int, rng: np.random.Generator
     ) -> np.ndarray:
-        """n particles of s_p from the exact belief over x_H (s and s_RC are observed)."""
-        x = rng.choice(N_SUBGOALS, size=n, p=belief / belief.sum())
+        """n particles of s_p from the exact belief over the latent values (s and s_RC are
+        observed): x_H, or (theta, x_H) as one index for a typed model (`typed_model`)."""
+        x = rng.choice(len(belief), size=n, p=belief / belief.sum())
         return np.stack([np.full(n, s), np.full(n, s_rc), x], axis=1).astype(np.int64)
 
 
