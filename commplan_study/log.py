@@ -98,9 +98,9 @@ STEP_SCHEMA = {
         },
         "theta_belief": {
             "type": "object",
-            "description": "a typed robot's posterior over her person type theta, after this "
-            "step's update (planner.kitchen.typed_model; absent for an untyped robot and in "
-            "older logs)",
+            "description": "a typed robot's posterior over her person type theta, of the "
+            "belief the step's decision was made with, as `belief` (planner.kitchen.typed_model; "
+            "absent for an untyped robot and in older logs)",
             "properties": {
                 "types": {
                     "type": "object",

@@ -19,6 +19,8 @@ Entities (ENTITIES lists the per-step ones; the tests check one row per step for
     /events                                                           collisions, safety stops, end;
                                                                       a live trial's pauses and reloads
     /belief/L1../belief/L5, /belief/true_x_H, /state/x_H_most_likely  Pr(x_H), only if a belief is kept
+    /theta/{p_c1,pref_l1}/{mean,lo,hi,true}                           a typed robot's posterior over her
+                                                                      type: mean, 90 % interval, truth
     /reward/step/{task,comm,total}, /reward/cumulative               reward parts (comm: R_c of Eq. (1)
                                                                       plus the commitment reward)
     /safety/collisions, /safety/safety_stops                          cumulative counts
@@ -60,6 +62,7 @@ import numpy as np
 from commplan_study.errors import BadInput
 from commplan_study.files import check_output_file
 from commplan_study.log import TrialLog, read_trial, summaries_agree, summarize_steps
+from planner.kitchen.typed_model import THETA_LEVEL, histogram_summary, parameter_marginals
 from planner.kitchen.comm import (
     MESSAGE_TEXT,
     MESSAGE_TYPE,
@@ -128,6 +131,8 @@ SERIES_STYLE = {  # entity: (colour, legend name)
     "/planner/time_ms": ((130, 150, 255), "planning time (ms)"),
     "/planner/effort": ((210, 160, 120), "search effort"),
 }
+# a typed robot's type parameters, each in its own colour (amber, violet: no landmark's)
+THETA_COLORS = {"p_c1": (255, 179, 0), "pref_l1": (171, 130, 255)}
 TRUE_XH_EVERY = (
     10  # steps between the Pr(true x_H) markers (3 s): one per step would hide the lines
 )
@@ -322,6 +327,7 @@ def send_trial(log: TrialLog, rec, name: str | None = None) -> None:
     _send_series(recs, columns)
     _send_states(recs, columns)
     _send_belief(recs, columns, rec)
+    _send_theta(log, recs, columns, rec)
     _send_dialogue(log, steps, t_ns, rec)
 
 
@@ -652,6 +658,69 @@ def _send_belief(recs, columns, rec) -> None:
         columns("/belief/true_x_H", rr.Scalars.columns(scalars=p_true), rows=rows)
 
 
+def _send_theta(log, recs, columns, rec) -> None:
+    """A typed robot's posterior over her person type (the steps' `theta_belief`): per type
+    parameter, its posterior mean and central 90 % interval (`typed_model.histogram_summary`),
+    and, where the log's `human` metadata says it (a simulated person), her true value as a
+    dashed line: how the robot learns who she is during the trial."""
+    import rerun as rr
+
+    has = np.array([r.get("theta_belief") is not None for r in recs])
+    if not has.any():
+        return
+    summaries = [
+        {
+            name: histogram_summary(grid, probs, THETA_LEVEL)
+            for name, (grid, probs) in parameter_marginals(
+                r["theta_belief"]["types"], r["theta_belief"]["p"]
+            ).items()
+        }
+        for r in recs
+        if r.get("theta_belief") is not None
+    ]
+    truth = log.metadata.get("human") or {}
+    for name, colour in THETA_COLORS.items():
+        if name not in summaries[0]:
+            continue
+        label = f"{name}: posterior mean"
+        rec.log(
+            f"/theta/{name}/mean",
+            rr.SeriesLines(colors=colour, names=label, widths=2.0),
+            static=True,
+        )
+        for bound in ("lo", "hi"):
+            rec.log(
+                f"/theta/{name}/{bound}",
+                rr.SeriesLines(colors=colour, names=f"{name}: 90 % {bound}", widths=0.7),
+                static=True,
+            )
+            columns(
+                f"/theta/{name}/{bound}",
+                rr.Scalars.columns(scalars=[sm[name][bound] for sm in summaries]),
+                rows=has,
+            )
+        columns(
+            f"/theta/{name}/mean",
+            rr.Scalars.columns(scalars=[sm[name]["mean"] for sm in summaries]),
+            rows=has,
+        )
+        if isinstance(truth.get(name), (int, float)):
+            rec.log(
+                f"/theta/{name}/true",
+                rr.SeriesPoints(
+                    names=f"{name}: true", colors=colour, markers="diamond", marker_sizes=2.0
+                ),
+                static=True,
+            )
+            marked = np.zeros(len(recs), dtype=bool)
+            marked[has] = [r["step"] % TRUE_XH_EVERY == 0 for r, h in zip(recs, has) if h]
+            columns(
+                f"/theta/{name}/true",
+                rr.Scalars.columns(scalars=[float(truth[name])] * int(marked.sum())),
+                rows=marked,
+            )
+
+
 def true_xh_marked(truth: list, steps: list) -> np.ndarray:
     """Which steps get a Pr(true x_H) marker: x_H known, and a multiple of TRUE_XH_EVERY or a change."""
     out = np.zeros(len(truth), dtype=bool)
@@ -837,11 +906,18 @@ def make_blueprint(logs=()):
         contents=[f"/belief/{g}" for g in SUBGOALS] + ["/belief/true_x_H"],
         axis_y=rrb.ScalarAxis(range=(0.0, 1.0)),
     )
+    # a typed robot's posterior over her type, in a tab beside it (empty for an untyped robot)
+    theta = plot(
+        "/theta",
+        "Person type \u03b8: posterior mean, 90 % interval; \u25c6 true "
+        "(p_c1 amber, pref_l1 violet)",
+        axis_y=rrb.ScalarAxis(range=(0.0, 1.0)),
+    )
     return rrb.Blueprint(
         rrb.Vertical(
             rrb.Horizontal(
                 kitchen,
-                rrb.Vertical(dialogue, belief, row_shares=[1, 1]),
+                rrb.Vertical(dialogue, rrb.Tabs(belief, theta), row_shares=[1, 1]),
                 rrb.Vertical(
                     plot("/reward/cumulative", "Shared reward (cumulative)"),
                     plot("/reward/step", "Reward per step: total white, task grey, comm. teal"),

@@ -1,6 +1,7 @@
 """The search's bounds over the whole state s_p = (s, s_RC, x_H), checked by Monte Carlo.
 
-For sampled states with pending commands, announced intents and every x_H:
+For sampled states with pending commands, announced intents and every x_H (the typed model of
+`planner.kitchen.typed_model`: every (theta, x_H), or a seeded sample of them):
 
     lower <= V(default policy) <= V(deep search) <= upper
 
@@ -30,16 +31,18 @@ def planner(task, comm_model):
     return make_policy("CommPlan", task, comm_model, {"budget": {"trials": 40}})
 
 
-def sample_states(pomdp, rng, n_task_states: int) -> np.ndarray:
+def sample_states(pomdp, rng, n_task_states: int, latents_per_state=None) -> np.ndarray:
     """(N, 3) states s_p: task states met along default-policy runs from the start, each with
-    every x_H and comm states holding a pending command, an announced intent, or both (where the
-    robot could have said them: `message_legality`)."""
+    every latent value (x_H; a typed model's (theta, x_H)), or `latents_per_state` of them drawn
+    for each (s, s_RC), and comm states holding a pending command, an announced intent, or both
+    (where the robot could have said them: `message_legality`)."""
     task, cm = pomdp.task, pomdp.comm
     legal = pomdp.message_legal  # CommPlan: all six messages, in comm order
+    n_latent = len(pomdp.human_model.b_x0)
     picked = []
     while len(picked) < n_task_states:
         s = np.array([task.start])
-        x = np.array([rng.choice(5, p=pomdp.human_model.b_x0)])
+        x = np.array([rng.choice(n_latent, p=pomdp.human_model.b_x0)])
         for _ in range(int(rng.integers(0, 250))):
             st = np.stack([s, np.array([cm.initial]), x], axis=1)
             nxt, _, _, term = pomdp.step(st, int(task.greedy_action[s[0]]), rng.random((1, 4)))
@@ -54,7 +57,13 @@ def sample_states(pomdp, rng, n_task_states: int) -> np.ndarray:
         informs = [m for m in comm.INFORMS if legal[s, m]]
         rcs += [cm.encode(m, cm.t_cap, m - comm.INFORM_L3 + 1, 0) for m in informs]
         rcs += [cm.encode(m, 2, m - comm.INFORM_L3 + 1, 1 + (m % 2)) for m in informs[:1]]
-        out += [(s, int(rc), x) for rc in rcs for x in range(5)]
+        for rc in rcs:
+            xs = (
+                range(n_latent)
+                if latents_per_state is None
+                else rng.choice(n_latent, size=latents_per_state, replace=False)
+            )
+            out += [(s, int(rc), int(x)) for x in xs]
     return np.array(out, dtype=np.int64)
 
 
@@ -90,7 +99,7 @@ def search_return(policy, state, u, decisions: int) -> float:
     pomdp = policy.pomdp
     s, rc, x = (int(v) for v in state)
     policy.reset(Observation(0, s, rc), np.random.default_rng([int(v) for v in state]))
-    policy.belief = np.eye(5)[x]
+    policy.belief = np.eye(len(pomdp.human_model.b_x0))[x]  # the true latent value, known
     cur, total = np.array([state], dtype=np.int64), 0.0
     for t in range(len(u)):
         s, rc = int(cur[0, 0]), int(cur[0, 1])
@@ -121,12 +130,21 @@ def search_return(policy, state, u, decisions: int) -> float:
     return total
 
 
-def check_bounds(policy, seed, n_task_states, n_default, n_search_states, n_search, decisions):
+def check_bounds(
+    policy,
+    seed,
+    n_task_states,
+    n_default,
+    n_search_states,
+    n_search,
+    decisions,
+    latents_per_state=None,
+):
     """Every link of the chain, per sampled state; returns a dict of failure counts (and the
     figures), so that a caller can report how often each link failed."""
     pomdp = policy.pomdp
     rng = np.random.default_rng(seed)
-    states = sample_states(pomdp, rng, n_task_states)
+    states = sample_states(pomdp, rng, n_task_states, latents_per_state)
     searched = rng.choice(len(states), size=min(n_search_states, len(states)), replace=False)
     keep = [(int(i), e) for i in searched for e in range(n_search)]
     ret, kept_u, capped = default_returns(pomdp, states, n_default, rng, keep)
@@ -192,6 +210,51 @@ def test_bounds_hold_on_many_states(planner):
         n_task_states=20,
         n_default=600,
         n_search_states=30,
+        n_search=8,
+        decisions=4,
+    )
+    _assert_valid(fail)
+
+
+# --- the typed model (planner.kitchen.typed_model): the same chain over (theta, x_H) ------------
+
+
+@pytest.fixture(scope="module")
+def typed_planner(task, comm_model):
+    """CommPlan with the online-personalised model (3 x 3 person types, 45 latent values)."""
+    from planner.kitchen.human_model import HumanModelParams
+    from planner.kitchen.typed_model import load_online_model
+
+    hm = load_online_model(task, comm_model, HumanModelParams())
+    return make_policy("CommPlan", task, comm_model, {"budget": {"trials": 40}}, human_model=hm)
+
+
+def test_typed_bounds_hold_over_types_subgoals_commands_and_intents(typed_planner):
+    """lower <= default <= search <= upper over (s, s_RC, (theta, x_H)): 12 of the 45 latent
+    values per (s, s_RC), drawn (seeded), so every type appears across the states."""
+    assert len(typed_planner.pomdp.human_model.b_x0) == 45
+    fail = check_bounds(
+        typed_planner,
+        seed=31,
+        n_task_states=4,
+        n_default=200,
+        n_search_states=6,
+        n_search=4,
+        decisions=2,
+        latents_per_state=12,
+    )
+    _assert_valid(fail)
+    assert fail["lower < default"] == 0, fail
+
+
+@pytest.mark.slow
+def test_typed_bounds_hold_on_many_states(typed_planner):
+    fail = check_bounds(
+        typed_planner,
+        seed=3131,
+        n_task_states=12,
+        n_default=600,
+        n_search_states=24,
         n_search=8,
         decisions=4,
     )

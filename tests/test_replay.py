@@ -509,7 +509,7 @@ def test_plot_time_axes_run_from_the_trial_start():
         for v in blueprint_views(replay.make_blueprint())
         if type(v).__name__ in ("TimeSeriesView", "StateTimelineView")
     ]
-    assert len(views) == 7
+    assert len(views) == 8  # with the person type's, in a tab beside the belief
     for v in views:
         axis = v.properties["TimeAxis"].view_range.as_arrow_array().to_pylist()[0]
         assert axis["start"] == 0 and axis["end"] is None, (v.name, axis)  # absolute 0, open end
@@ -1084,3 +1084,57 @@ def test_the_recording_list_tells_every_trial_of_a_participant_apart_in_12_chara
     )
     # an .rrd not loaded yet is listed by its recording id (about ten characters show)
     assert recording_id("P03 02-CommPlan-r1")[:10] == "P03-02-CP-"
+
+
+class TypedTalkingPolicy(TalkingPolicy):
+    """TalkingPolicy plus what a typed robot adds (planner.kitchen.typed_model): a posterior over
+    the 3 x 3 person types every step, varying with the step."""
+
+    name = "typed-talking-test"
+
+    def act(self, observation):
+        from planner.kitchen.typed_model import type_grid
+
+        d = super().act(observation)
+        types = type_grid()
+        p = np.arange(1.0, 10.0) + (observation.step % 9) * np.eye(9)[observation.step % 9]
+        theta = {
+            "types": {n: [getattr(t, n) for t in types] for n in ("p_c1", "pref_l1")},
+            "p": (p / p.sum()).tolist(),
+        }
+        return Decision(d.robot_action, d.message, d.belief, d.stats, theta_belief=theta)
+
+
+def test_a_typed_robots_person_type_posterior_is_drawn_with_her_true_values(tmp_path, capsys):
+    from planner.kitchen.typed_model import histogram_summary, parameter_marginals
+
+    path = write_log(tmp_path / "typed.mcap", TypedTalkingPolicy, max_steps=60)
+    out = tmp_path / "typed.rrd"
+    assert replay_save(capsys, path, "--save", out)[0] == 0
+    log = read_trial(path)
+    rec = only(read_rrd(out))
+    truth = log.metadata["human"]
+    for name in ("p_c1", "pref_l1"):
+        want = [
+            histogram_summary(
+                *parameter_marginals(r["theta_belief"]["types"], r["theta_belief"]["p"])[name]
+            )
+            for r in log.records
+        ]
+        for part in ("mean", "lo", "hi"):
+            table = rec[f"/theta/{name}/{part}"]
+            assert table.column("step").to_pylist() == list(range(len(log.records)))
+            assert [v[0] for v in col(table, "Scalars:scalars")] == pytest.approx(
+                [w[part] for w in want]
+            )
+        marks = rec[f"/theta/{name}/true"]
+        assert marks.column("step").to_pylist() == list(range(0, len(log.records), 10))
+        assert [v[0] for v in col(marks, "Scalars:scalars")] == pytest.approx(
+            [truth[name]] * len(marks)
+        )
+
+
+def test_an_untyped_robots_log_has_no_person_type(logs, tmp_path, capsys):
+    out = tmp_path / "talk.rrd"
+    assert replay_save(capsys, logs["talking"], "--save", out)[0] == 0
+    assert not any(e.startswith("/theta") for e in only(read_rrd(out)))

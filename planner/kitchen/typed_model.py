@@ -64,6 +64,8 @@ from planner.kitchen.task import L1, L2, L5
 # wide).
 P_C1_GRID = (1 / 6, 1 / 2, 5 / 6)
 PREF_L1_GRID = (1 / 6, 1 / 2, 5 / 6)
+# the credible level of the intervals reported and drawn (issue 31: "the 90 % intervals")
+THETA_LEVEL = 0.9
 # the parameters a type sets, in a type's record order
 TYPE_PARAMETERS = ("p_c1", "pref_l1")
 
@@ -203,18 +205,10 @@ class TypedHumanModel:
         return b.reshape(*b.shape[:-1], self.n_types, N_SUBGOALS).sum(-2)
 
     def parameter_posterior(self, belief) -> dict:
-        """Each type parameter's marginal posterior: {name: (grid values, probabilities)}, the
-        values sorted (a parameter every type leaves None is left out)."""
-        p = self.theta_posterior(belief)
-        out = {}
-        for name in TYPE_PARAMETERS:
-            vals = [getattr(t, name) for t in self.types]
-            if any(v is None for v in vals):
-                continue
-            grid = np.array(sorted(set(vals)), dtype=float)
-            probs = np.array([sum(pk for pk, v in zip(p, vals) if v == g) for g in grid])
-            out[name] = (grid, probs)
-        return out
+        """Each type parameter's marginal posterior: {name: (grid values, probabilities)}
+        (`parameter_marginals`)."""
+        rec = self.theta_record(belief)
+        return parameter_marginals(rec["types"], rec["p"])
 
     def theta_record(self, belief) -> dict:
         """The log's `theta_belief` of a belief: the types column-wise and P(theta)."""
@@ -223,6 +217,45 @@ class TypedHumanModel:
             "types": {name: [getattr(t, name) for t in self.types] for name in TYPE_PARAMETERS},
             "p": [float(v) for v in p],
         }
+
+
+def parameter_marginals(types: dict, p) -> dict:
+    """{name: (sorted grid values, P(value))} of a posterior `p` over types given column-wise
+    (`theta_record`'s `types`); a parameter some type leaves None (the model's own) is left out."""
+    p = np.asarray(p, dtype=float)
+    out = {}
+    for name, vals in types.items():
+        if any(v is None for v in vals):
+            continue
+        vals = np.asarray(vals, dtype=float)
+        grid = np.unique(vals)
+        out[name] = (grid, np.array([p[vals == g].sum() for g in grid]))
+    return out
+
+
+def histogram_summary(grid, probs, level: float = THETA_LEVEL) -> dict:
+    """The posterior over a parameter's grid read as a histogram over [0, 1] (each value the
+    midpoint of its bin, `bin_edges`: uniform within a bin): its mean, and its central `level`
+    interval (the (1 - level)/2 and (1 + level)/2 quantiles of that piecewise-uniform density).
+    A grid of bins' midpoints has the mean sum p_k g_k."""
+    grid, probs = np.asarray(grid, dtype=float), np.asarray(probs, dtype=float)
+    probs = probs / probs.sum()
+    edges = bin_edges(grid)
+    cum = np.concatenate([[0.0], np.cumsum(probs)])
+
+    def quantile(q):
+        j = int(np.clip(np.searchsorted(cum, q, side="right") - 1, 0, len(probs) - 1))
+        while probs[j] == 0 and j < len(probs) - 1:  # an empty bin holds no quantile
+            j += 1
+        frac = 0.0 if probs[j] == 0 else (q - cum[j]) / probs[j]
+        return float(edges[j] + np.clip(frac, 0.0, 1.0) * (edges[j + 1] - edges[j]))
+
+    centres = (edges[1:] + edges[:-1]) / 2
+    return {
+        "mean": float(probs @ centres),
+        "lo": quantile((1 - level) / 2),
+        "hi": quantile((1 + level) / 2),
+    }
 
 
 def online_model(

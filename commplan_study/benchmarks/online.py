@@ -1,0 +1,357 @@
+"""The online personalisation's figures (issue 31, item 2): `python -m commplan_study.benchmarks.online`.
+
+  latency   one full CommPlan trial with the wall-clock budget (default 0.3 s, the paper's step) at
+            the protocol's K and D, with the untyped model and with the typed one
+            (`planner.kitchen.typed_model`), against the same pilot person with the same seed:
+            per-decision time of search plus belief update (p50, p99, max), as `bench planner`
+            times it;
+  recovery  n pilot people with known parameters (ParticipantParams p_c1, pref_l1: the
+            simulator's ground truth, read here only to score the estimate, never by the robot),
+            one CommPlan-online trial each with an effort budget: the posterior over theta at the
+            end of the trial, its mean against the true value and whether the central 90 %
+            interval covers it; a PNG under docs/.
+
+Both use the protocol's pilot population (its `[pilot]` seed): the settings a study tunes are
+tried on those people, never on its participants.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from commplan_study import models, seeds
+from commplan_study.benchmarks.planner import _percentiles, _Steps, _Timed
+from commplan_study.conditions import make_policy
+from commplan_study.design.protocol import load_protocol, resolve
+from commplan_study.humans.simulated import SimulatedHuman
+from commplan_study.trial.loop import run_trial
+from planner.kitchen import comm
+from planner.kitchen.typed_model import (
+    THETA_LEVEL,
+    TYPE_PARAMETERS,
+    histogram_summary,
+    load_online_model,
+)
+
+
+def _log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _setup(protocol: str):
+    """(protocol, task, comm model, population, the robot's settings) of a protocol name or path."""
+    proto = load_protocol(resolve(protocol))
+    task = models.default_task(proto.task_params())
+    cm = models.default_comm(proto.comm_params(), proto.settings.task.timestep_s)
+    return proto, task, cm, proto.population(), proto.robot_settings()
+
+
+def _with_budget(cfg, **budget):
+    """The robot's settings with the decision's budget replaced (`trials` or `T_max`)."""
+    despot = dataclasses.replace(cfg.despot, **{"trials": None, "T_max": None, **budget})
+    return dataclasses.replace(cfg, despot=despot)
+
+
+class _Shadowed:
+    """The typed robot acts in the trial; the untyped one decides at the same steps too (its
+    decision timed and dropped) and updates its belief on the same observations, so both are
+    timed under the same load, step by step (the machine is shared: two trials one after the
+    other would compare two loads). Which of the two decides first alternates by step."""
+
+    def __init__(self, acting, shadow):
+        self.acting, self.shadow, self.name = acting, shadow, acting.name
+
+    def reset(self, obs, rng):
+        self.acting.reset(obs, rng)
+        # its own stream, spawned from the trial's policy stream (spawning draws nothing from
+        # it): the acting robot's draws are the same as without a shadow
+        self.shadow.reset(obs, rng.spawn(1)[0])
+
+    def act(self, obs):
+        if obs.step % 2:
+            self.shadow.act(obs)
+            return self.acting.act(obs)
+        d = self.acting.act(obs)
+        self.shadow.act(obs)
+        return d
+
+    def skip(self, obs):
+        self.acting.policy.skip(obs)
+
+    def update(self, obs):
+        first, second = (self.shadow, self.acting) if obs.step % 2 else (self.acting, self.shadow)
+        first.update(obs)
+        second.update(obs)
+
+
+def latency(
+    protocol: str = "hri2020", time_budget: float = 0.3, participant: int = 1, max_steps=None
+) -> dict:
+    """Decision latency over one full trial of the typed CommPlan robot, with the untyped one
+    timed at the same steps (`_Shadowed`) (module doc)."""
+    proto, task, cm, population, cfg = _setup(protocol)
+    cfg = _with_budget(cfg, T_max=time_budget)
+    pilot = proto.settings.pilot.seed
+    params = population.participant(pilot, participant)
+    trial_seed = seeds.benchmark_seed(pilot, participant)
+    out = {
+        "protocol": proto.study.name,
+        "K": cfg.despot.K,
+        "D": cfg.despot.D,
+        "time_budget_s": time_budget,
+        "participant": participant,
+        "pilot_seed": pilot,
+    }
+    typed = _Timed(
+        make_policy(
+            "CommPlan", task, cm, cfg, human_model=load_online_model(task, cm, cfg.human_model)
+        )
+    )
+    untyped = _Timed(make_policy("CommPlan", task, cm, cfg))
+    _log(f"latency: one typed CommPlan trial at {time_budget} s per decision, untyped shadowing")
+    t0 = time.perf_counter()
+    summary = run_trial(
+        task,
+        cm,
+        _Shadowed(typed, untyped),
+        SimulatedHuman(task, params, cm),
+        trial_seed,
+        **({} if max_steps is None else {"max_steps": max_steps}),
+    )
+    out["trial"] = {**summary, "wall_s": time.perf_counter() - t0}
+    for name, timed in (("untyped", untyped), ("typed", typed)):
+        out[name] = {
+            "latency_s": _percentiles(timed.decision_s),
+            "effort_per_decision": _percentiles(timed.effort),
+            "over_budget": int(np.sum(np.asarray(timed.decision_s) > time_budget)),
+            "latent_values": int(len(timed.policy.human_model.b_x0)),
+        }
+        _log(f"  {name}: {out[name]['latency_s']}")
+    return out
+
+
+def recovery(
+    protocol: str = "hri2020",
+    n: int = 60,
+    trials: int = 30,
+    condition: str = "CommPlan",
+    level: float = THETA_LEVEL,
+    rows_path: Path | None = None,
+) -> dict:
+    """The end-of-trial posterior over theta of n pilot people against their true parameters
+    (module doc). `trials`: DESPOT trials per decision (the protocol's effort budget is 300; fewer
+    here to keep 60 trials inside the CPU we have, which changes what the robot says, not how
+    the belief is updated)."""
+    proto, task, cm, population, cfg = _setup(protocol)
+    cfg = _with_budget(cfg, trials=trials)
+    pilot = proto.settings.pilot.seed
+    hm = load_online_model(task, cm, cfg.human_model)
+    policy = make_policy(condition, task, cm, cfg, human_model=hm)
+    people = []
+    head = {
+        "protocol": proto.study.name,
+        "pilot_seed": pilot,
+        "condition": condition,
+        "trials_per_decision": trials,
+        "level": level,
+        "types": [t.record() for t in hm.types],
+        "prior": [float(p) for p in hm.prior],
+    }
+    if rows_path is not None:
+        # the head, then one JSON line per person as she finishes: a cut run keeps them
+        rows_path.write_text(json.dumps({"head": head}) + "\n")
+    for k in range(1, n + 1):
+        params = population.participant(pilot, k)
+        steps = _Steps()
+        t0 = time.perf_counter()
+        summary = run_trial(
+            task,
+            cm,
+            policy,
+            SimulatedHuman(task, params, cm),
+            seeds.benchmark_seed(pilot, k),
+            writer=steps,
+        )
+        said = [r["robot"]["message"] for r in steps.records if r["robot"]["message"]]
+        row = {
+            "participant": k,
+            "steps": summary["steps"],
+            "completed": summary["completed"],
+            "commands": sum(m in {comm.ROBOT_MESSAGES[c] for c in comm.COMMANDS} for m in said),
+            "messages": len(said),
+            "theta_p": [float(p) for p in hm.theta_posterior(policy.belief)],
+        }
+        for name, (grid, probs) in hm.parameter_posterior(policy.belief).items():
+            summ = histogram_summary(grid, probs, level)
+            true = float(getattr(params, name))
+            row[name] = {
+                "true": true,
+                **summ,
+                "covered": bool(summ["lo"] <= true <= summ["hi"]),
+                "p": [float(v) for v in probs],
+            }
+        people.append(row)
+        if rows_path is not None:
+            with open(rows_path, "a") as f:
+                f.write(json.dumps(row) + "\n")
+        _log(
+            f"recovery {k}/{n}: "
+            + ", ".join(
+                f"{p} true {row[p]['true']:.2f} mean {row[p]['mean']:.2f} "
+                f"[{row[p]['lo']:.2f}, {row[p]['hi']:.2f}]"
+                for p in TYPE_PARAMETERS
+            )
+            + f"; {row['commands']} commands ({time.perf_counter() - t0:.0f} s)"
+        )
+    return summarise_recovery(head, people)
+
+
+def summarise_recovery(head: dict, people: list) -> dict:
+    """The recovery's figures of the people's rows (`recovery`; or the rows of a cut run)."""
+    level = head["level"]
+    types, prior_p = head["types"], np.asarray(head["prior"])
+    out = {**head, "n": len(people), "people": people, "parameters": {}}
+    prior = {
+        name: (
+            np.unique([t[name] for t in types]),
+            np.array(
+                [
+                    prior_p[[t[name] == g for t in types]].sum()
+                    for g in np.unique([t[name] for t in types])
+                ]
+            ),
+        )
+        for name in TYPE_PARAMETERS
+    }
+    for name in TYPE_PARAMETERS:
+        true = np.array([p[name]["true"] for p in people])
+        mean = np.array([p[name]["mean"] for p in people])
+        width = np.array([p[name]["hi"] - p[name]["lo"] for p in people])
+        prior_summ = histogram_summary(*prior[name], level)
+        out["parameters"][name] = {
+            "coverage": float(np.mean([p[name]["covered"] for p in people])),
+            "mean_abs_error": float(np.abs(mean - true).mean()),
+            # the same error of the prior's mean: what the trial's observations improved on
+            "prior_mean_abs_error": float(np.abs(prior_summ["mean"] - true).mean()),
+            "corr_mean_true": float(np.corrcoef(mean, true)[0, 1]) if mean.std() > 0 else None,
+            "mean_interval_width": float(width.mean()),
+            "prior_interval_width": prior_summ["hi"] - prior_summ["lo"],
+            "prior_coverage": float(
+                np.mean((prior_summ["lo"] <= true) & (true <= prior_summ["hi"]))
+            ),
+        }
+    return out
+
+
+def plot_recovery(result: dict, path: Path) -> Path:
+    """Posterior mean and 90 % interval against the true value, one panel per parameter."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(TYPE_PARAMETERS), figsize=(10, 4.6))
+    for ax, name in zip(axes, TYPE_PARAMETERS):
+        rows = [p[name] for p in result["people"]]
+        true = np.array([r["true"] for r in rows])
+        mean = np.array([r["mean"] for r in rows])
+        lo, hi = np.array([r["lo"] for r in rows]), np.array([r["hi"] for r in rows])
+        cov = np.array([r["covered"] for r in rows])
+        for sel, colour in ((cov, "tab:blue"), (~cov, "tab:red")):
+            ax.errorbar(
+                true[sel],
+                mean[sel],
+                yerr=[mean[sel] - lo[sel], hi[sel] - mean[sel]],
+                fmt="o",
+                ms=3,
+                lw=0.7,
+                color=colour,
+                alpha=0.8,
+            )
+        ax.plot([0, 1], [0, 1], "k--", lw=0.8)
+        grid = sorted({t[name] for t in result["types"]})
+        for g in grid:
+            ax.axhline(g, color="grey", lw=0.4, ls=":")
+        s = result["parameters"][name]
+        ax.set(
+            xlim=(0, 1),
+            ylim=(0, 1),
+            xlabel=f"true {name}",
+            ylabel=f"posterior mean {name} (end of trial)",
+            title=f"{name}: {int(result['level'] * 100)} % interval coverage "
+            f"{s['coverage']:.2f}\nMAE {s['mean_abs_error']:.3f} (prior {s['prior_mean_abs_error']:.3f}),"
+            f" width {s['mean_interval_width']:.2f} (prior {s['prior_interval_width']:.2f})",
+        )
+        ax.title.set_fontsize(9)
+    fig.suptitle(
+        f"Online theta posterior, {result['n']} pilot people ({result['protocol']}, seed "
+        f"{result['pilot_seed']}), {result['condition']}, {result['trials_per_decision']} "
+        "DESPOT trials/decision; red: interval misses",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m commplan_study.benchmarks.online")
+    sub = ap.add_subparsers(dest="which", required=True)
+    la = sub.add_parser("latency", help="decision latency, untyped vs typed CommPlan")
+    la.add_argument("--protocol", default="hri2020")
+    la.add_argument("--time-budget", type=float, default=0.3)
+    la.add_argument("--participant", type=int, default=1)
+    re = sub.add_parser("recovery", help="the end-of-trial theta posterior on pilot people")
+    re.add_argument("--protocol", default="hri2020")
+    re.add_argument("--n", type=int, default=60)
+    re.add_argument("--trials", type=int, default=30)
+    re.add_argument("--condition", default="CommPlan")
+    re.add_argument("--figure", type=Path, default=Path("docs/online-recovery.png"))
+    re.add_argument(
+        "--rows", type=Path, help="write the head and each person's row here (JSON lines)"
+    )
+    re.add_argument(
+        "--summarise",
+        action="store_true",
+        help="no trials: the figures and the figure of the people in the --rows file",
+    )
+    for p in (la, re):
+        p.add_argument("--json", type=Path, help="write the figures here as JSON")
+    a = ap.parse_args(argv)
+    if a.which == "latency":
+        result = latency(a.protocol, a.time_budget, a.participant)
+        for name in ("untyped", "typed"):
+            lat = result[name]["latency_s"]
+            print(
+                f"{name:>8} ({result[name]['latent_values']} latent values): p50 "
+                f"{lat['p50'] * 1e3:.1f} ms, p99 {lat['p99'] * 1e3:.1f} ms, max "
+                f"{lat['max'] * 1e3:.1f} ms over {lat['n']} decisions; "
+                f"{result[name]['over_budget']} over {a.time_budget} s; effort p50 "
+                f"{result[name]['effort_per_decision']['p50']:.0f}"
+            )
+    else:
+        if a.summarise:
+            first, *rows = [json.loads(line) for line in a.rows.read_text().splitlines() if line]
+            result = summarise_recovery(first["head"], rows)
+        else:
+            result = recovery(a.protocol, a.n, a.trials, a.condition, rows_path=a.rows)
+        result["figure"] = str(plot_recovery(result, a.figure))
+        for name, s in result["parameters"].items():
+            print(f"{name}: {json.dumps(s)}")
+        print(f"figure: {result['figure']}")
+    if a.json:
+        a.json.write_text(json.dumps(result, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
