@@ -45,10 +45,12 @@ def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def _setup(protocol: str):
-    """(protocol, task, comm model, population, the robot's settings) of a protocol name or path."""
+def _setup(protocol: str, task: str = "protocol"):
+    """(protocol, task, comm model, population, the robot's settings) of a protocol name or path;
+    `task` "default": the package's default task (TaskParams()) instead of the protocol's, whose
+    bound tables a machine may already hold (each type's tables are a solve of their own)."""
     proto = load_protocol(resolve(protocol))
-    task = models.default_task(proto.task_params())
+    task = models.default_task(None if task == "default" else proto.task_params())
     cm = models.default_comm(proto.comm_params(), proto.settings.task.timestep_s)
     return proto, task, cm, proto.population(), proto.robot_settings()
 
@@ -92,11 +94,16 @@ class _Shadowed:
 
 
 def latency(
-    protocol: str = "hri2020", time_budget: float = 0.3, participant: int = 1, max_steps=None
+    protocol: str = "hri2020",
+    time_budget: float = 0.3,
+    participant: int = 1,
+    max_steps=None,
+    task: str = "protocol",
 ) -> dict:
     """Decision latency over one full trial of the typed CommPlan robot, with the untyped one
     timed at the same steps (`_Shadowed`) (module doc)."""
-    proto, task, cm, population, cfg = _setup(protocol)
+    task_kind = task
+    proto, task, cm, population, cfg = _setup(protocol, task_kind)
     cfg = _with_budget(cfg, T_max=time_budget)
     pilot = proto.settings.pilot.seed
     params = population.participant(pilot, participant)
@@ -108,6 +115,7 @@ def latency(
         "time_budget_s": time_budget,
         "participant": participant,
         "pilot_seed": pilot,
+        "task": task_kind,
     }
     typed = _Timed(
         make_policy(
@@ -144,13 +152,18 @@ def recovery(
     condition: str = "CommPlan",
     level: float = THETA_LEVEL,
     rows_path: Path | None = None,
+    task: str = "protocol",
+    scenarios: int | None = None,
 ) -> dict:
     """The end-of-trial posterior over theta of n pilot people against their true parameters
     (module doc). `trials`: DESPOT trials per decision (the protocol's effort budget is 300; fewer
     here to keep 60 trials inside the CPU we have, which changes what the robot says, not how
     the belief is updated)."""
-    proto, task, cm, population, cfg = _setup(protocol)
+    task_kind = task
+    proto, task, cm, population, cfg = _setup(protocol, task_kind)
     cfg = _with_budget(cfg, trials=trials)
+    if scenarios is not None:  # fewer scenarios K: cheaper decisions, the same exact belief
+        cfg = dataclasses.replace(cfg, despot=dataclasses.replace(cfg.despot, K=scenarios))
     pilot = proto.settings.pilot.seed
     hm = load_online_model(task, cm, cfg.human_model)
     policy = make_policy(condition, task, cm, cfg, human_model=hm)
@@ -160,6 +173,9 @@ def recovery(
         "pilot_seed": pilot,
         "condition": condition,
         "trials_per_decision": trials,
+        "K": cfg.despot.K,
+        "D": cfg.despot.D,
+        "task": task_kind,
         "level": level,
         "types": [t.record() for t in hm.types],
         "prior": [float(p) for p in hm.prior],
@@ -292,8 +308,9 @@ def plot_recovery(result: dict, path: Path) -> Path:
         ax.title.set_fontsize(9)
     fig.suptitle(
         f"Online theta posterior, {result['n']} pilot people ({result['protocol']}, seed "
-        f"{result['pilot_seed']}), {result['condition']}, {result['trials_per_decision']} "
-        "DESPOT trials/decision; red: interval misses",
+        f"{result['pilot_seed']}; task {result.get('task', 'protocol')}), {result['condition']}, "
+        f"K {result.get('K')}, {result['trials_per_decision']} DESPOT trials/decision; "
+        "red: interval misses",
         fontsize=9,
     )
     fig.tight_layout()
@@ -324,11 +341,18 @@ def main(argv=None) -> int:
         action="store_true",
         help="no trials: the figures and the figure of the people in the --rows file",
     )
+    re.add_argument("--scenarios", type=int, help="K (default: the protocol's)")
     for p in (la, re):
         p.add_argument("--json", type=Path, help="write the figures here as JSON")
+        p.add_argument(
+            "--task",
+            choices=("protocol", "default"),
+            default="protocol",
+            help="the protocol's task, or the package's default one (TaskParams())",
+        )
     a = ap.parse_args(argv)
     if a.which == "latency":
-        result = latency(a.protocol, a.time_budget, a.participant)
+        result = latency(a.protocol, a.time_budget, a.participant, task=a.task)
         for name in ("untyped", "typed"):
             lat = result[name]["latency_s"]
             print(
@@ -343,7 +367,15 @@ def main(argv=None) -> int:
             first, *rows = [json.loads(line) for line in a.rows.read_text().splitlines() if line]
             result = summarise_recovery(first["head"], rows)
         else:
-            result = recovery(a.protocol, a.n, a.trials, a.condition, rows_path=a.rows)
+            result = recovery(
+                a.protocol,
+                a.n,
+                a.trials,
+                a.condition,
+                rows_path=a.rows,
+                task=a.task,
+                scenarios=a.scenarios,
+            )
         result["figure"] = str(plot_recovery(result, a.figure))
         for name, s in result["parameters"].items():
             print(f"{name}: {json.dumps(s)}")
