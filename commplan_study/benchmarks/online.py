@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -61,6 +62,27 @@ def _with_budget(cfg, **budget):
     return dataclasses.replace(cfg, despot=despot)
 
 
+class _CpuTimed(_Timed):
+    """`_Timed`, and also this thread's CPU seconds of each decision (act + the belief update
+    that follows): on a shared machine the wall clock measures the load as much as the robot,
+    the CPU time what the decision costs."""
+
+    def __init__(self, policy):
+        super().__init__(policy)
+        self.cpu_s, self._cpu_pending = [], 0.0
+
+    def act(self, obs):
+        t0 = time.thread_time()
+        d = super().act(obs)
+        self._cpu_pending = time.thread_time() - t0
+        return d
+
+    def update(self, obs):
+        t0 = time.thread_time()
+        super().update(obs)
+        self.cpu_s.append(self._cpu_pending + time.thread_time() - t0)
+
+
 class _Shadowed:
     """The typed robot acts in the trial; the untyped one decides at the same steps too (its
     decision timed and dropped) and updates its belief on the same observations, so both are
@@ -99,16 +121,23 @@ def latency(
     participant: int = 1,
     max_steps=None,
     task: str = "protocol",
+    effort: int | None = None,
 ) -> dict:
     """Decision latency over one full trial of the typed CommPlan robot, with the untyped one
     timed at the same steps (`_Shadowed`) (module doc)."""
     task_kind = task
     proto, task, cm, population, cfg = _setup(protocol, task_kind)
-    cfg = _with_budget(cfg, T_max=time_budget)
+    # the wall-clock budget of a live step, or (`effort`) the effort budget of a simulated study,
+    # whose CPU time per decision is what a decision costs on an unloaded machine
+    cfg = _with_budget(cfg, **({"T_max": time_budget} if effort is None else {"trials": effort}))
     pilot = proto.settings.pilot.seed
     params = population.participant(pilot, participant)
     trial_seed = seeds.benchmark_seed(pilot, participant)
     out = {
+        "budget": cfg.despot.budget,
+        "max_steps": max_steps,
+        "load_average": list(os.getloadavg()),
+        "cpus": os.cpu_count(),
         "protocol": proto.study.name,
         "K": cfg.despot.K,
         "D": cfg.despot.D,
@@ -117,13 +146,13 @@ def latency(
         "pilot_seed": pilot,
         "task": task_kind,
     }
-    typed = _Timed(
+    typed = _CpuTimed(
         make_policy(
             "CommPlan", task, cm, cfg, human_model=load_online_model(task, cm, cfg.human_model)
         )
     )
-    untyped = _Timed(make_policy("CommPlan", task, cm, cfg))
-    _log(f"latency: one typed CommPlan trial at {time_budget} s per decision, untyped shadowing")
+    untyped = _CpuTimed(make_policy("CommPlan", task, cm, cfg))
+    _log(f"latency: one typed CommPlan trial, budget {cfg.despot.budget}, untyped shadowing")
     t0 = time.perf_counter()
     summary = run_trial(
         task,
@@ -137,9 +166,13 @@ def latency(
     for name, timed in (("untyped", untyped), ("typed", typed)):
         out[name] = {
             "latency_s": _percentiles(timed.decision_s),
+            "cpu_s": _percentiles(timed.cpu_s),
             "effort_per_decision": _percentiles(timed.effort),
             "over_budget": int(np.sum(np.asarray(timed.decision_s) > time_budget)),
+            "cpu_over_budget": int(np.sum(np.asarray(timed.cpu_s) > time_budget)),
             "latent_values": int(len(timed.policy.human_model.b_x0)),
+            "decisions_s": [round(float(v), 6) for v in timed.decision_s],
+            "decisions_cpu_s": [round(float(v), 6) for v in timed.cpu_s],
         }
         _log(f"  {name}: {out[name]['latency_s']}")
     return out
@@ -327,6 +360,8 @@ def main(argv=None) -> int:
     la.add_argument("--protocol", default="hri2020")
     la.add_argument("--time-budget", type=float, default=0.3)
     la.add_argument("--participant", type=int, default=1)
+    la.add_argument("--effort", type=int, help="an effort budget (trials) instead of the clock")
+    la.add_argument("--max-steps", type=int, help="stop the trial after this many steps")
     re = sub.add_parser("recovery", help="the end-of-trial theta posterior on pilot people")
     re.add_argument("--protocol", default="hri2020")
     re.add_argument("--n", type=int, default=60)
@@ -352,16 +387,21 @@ def main(argv=None) -> int:
         )
     a = ap.parse_args(argv)
     if a.which == "latency":
-        result = latency(a.protocol, a.time_budget, a.participant, task=a.task)
+        result = latency(
+            a.protocol, a.time_budget, a.participant, a.max_steps, task=a.task, effort=a.effort
+        )
         for name in ("untyped", "typed"):
             lat = result[name]["latency_s"]
+            cpu = result[name]["cpu_s"]
             print(
-                f"{name:>8} ({result[name]['latent_values']} latent values): p50 "
+                f"{name:>8} ({result[name]['latent_values']} latent values): wall p50 "
                 f"{lat['p50'] * 1e3:.1f} ms, p99 {lat['p99'] * 1e3:.1f} ms, max "
-                f"{lat['max'] * 1e3:.1f} ms over {lat['n']} decisions; "
-                f"{result[name]['over_budget']} over {a.time_budget} s; effort p50 "
+                f"{lat['max'] * 1e3:.1f} ms; CPU p50 {cpu['p50'] * 1e3:.1f} ms, p99 "
+                f"{cpu['p99'] * 1e3:.1f} ms, max {cpu['max'] * 1e3:.1f} ms over {lat['n']} "
+                f"decisions; {result[name]['over_budget']} over {a.time_budget} s; effort p50 "
                 f"{result[name]['effort_per_decision']['p50']:.0f}"
             )
+        print(f"load average {result['load_average']} on {result['cpus']} CPUs")
     else:
         if a.summarise:
             first, *rows = [json.loads(line) for line in a.rows.read_text().splitlines() if line]
