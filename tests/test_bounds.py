@@ -229,6 +229,8 @@ def typed_planner(task, comm_model):
     return make_policy("CommPlan", task, comm_model, {"budget": {"trials": 40}}, human_model=hm)
 
 
+# slow: its fixture solves nine bound tables, one a person type (177 s of a 1071 s suite run)
+@pytest.mark.slow
 def test_typed_bounds_hold_over_types_subgoals_commands_and_intents(typed_planner):
     """lower <= default <= search <= upper over (s, s_RC, (theta, x_H)): 12 of the 45 latent
     values per (s, s_RC), drawn (seeded), so every type appears across the states."""

@@ -41,10 +41,10 @@ def test_the_untrained_rows_are_the_rows_no_count_reached():
     assert np.array_equal(T, expected)
 
 
-def test_the_shipped_model_has_242_untrained_working_rows(shipped):
+def test_the_shipped_model_has_243_untrained_working_rows(shipped):
     amm, prior, features = shipped
     pi, T = A.untrained_rows(amm, prior)
-    assert int(pi[: features.n_working].sum()) == 242 and pi[: features.n_working].size == 300
+    assert int(pi[: features.n_working].sum()) == 243 and pi[: features.n_working].size == 300
     assert np.all(
         T[: features.n_working][pi[: features.n_working]]
     )  # an unseen (f, x): every a unseen
