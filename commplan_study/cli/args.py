@@ -122,3 +122,16 @@ def protocol_help(default: str | None = None) -> str:
     return f"a protocol TOML file or a built-in name ({', '.join(BUILTIN)}" + (
         f"; default {default})" if default else ")"
     )
+
+
+def add_update_readme(parser: argparse.ArgumentParser, help_text: str) -> None:
+    """`--update-readme [README]`: the one flag by which a command publishes its block (default
+    ./README.md; the block may live in a docs/ page beside it, `files.block_home`)."""
+    parser.add_argument(
+        "--update-readme",
+        metavar="README",
+        nargs="?",
+        const="README.md",
+        default=None,
+        help=help_text,
+    )

@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from commplan_study.cli.args import fraction, int_at_least, nonneg, positive
+from commplan_study.cli.args import add_update_readme, fraction, int_at_least, nonneg, positive
 from commplan_study.cli.output import emit, readme_to_update
 from commplan_study.errors import BadInput
 from commplan_study.files import block_home, replace_block, write_text
@@ -106,13 +106,9 @@ def add_parser(sub) -> None:
         help="a model file (or 'embedded', the shipped default) scored on the same "
         "held-out trials, with each untrained prior; repeatable",
     )
-    p.add_argument(
-        "--update-readme",
-        metavar="README",
-        nargs="?",
-        const="README.md",
-        default=None,
-        help="also write the held-out figures into the block 'learn NAME' (NAME: the "
+    add_update_readme(
+        p,
+        "also write the held-out figures into the block 'learn NAME' (NAME: the "
         "--out file's name without .npz) of README or of the docs/ page beside "
         "it that holds it",
     )

@@ -8,7 +8,13 @@ import json
 import shlex
 from pathlib import Path
 
-from commplan_study.cli.args import nonneg_int, positive_int, protocol_help, setting_values
+from commplan_study.cli.args import (
+    add_update_readme,
+    nonneg_int,
+    positive_int,
+    protocol_help,
+    setting_values,
+)
 from commplan_study.cli.output import emit
 
 
@@ -52,13 +58,9 @@ def add_parser(sub) -> None:
         help="the folder of the probe logs, the figures and the result JSON "
         "(default ./personalise)",
     )
-    p.add_argument(
-        "--update-readme",
-        metavar="README",
-        nargs="?",
-        const="README.md",
-        default=None,
-        help="also write the tables and figures into docs/ and into the block 'personalise' "
+    add_update_readme(
+        p,
+        "also write the tables and figures into docs/ and into the block 'personalise' "
         "(in README or the docs/ page holding it)",
     )
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")

@@ -6,7 +6,7 @@ import json
 import shlex
 from pathlib import Path
 
-from commplan_study.cli.args import int_at_least, positive_int, protocol_help
+from commplan_study.cli.args import add_update_readme, int_at_least, positive_int, protocol_help
 from commplan_study.cli.output import emit
 from commplan_study.errors import BadInput
 from commplan_study.vocabulary import DEMO_PROTOCOL
@@ -25,13 +25,9 @@ def add_parser(sub) -> None:
     )
     p.add_argument("--out", default="replication", help="output directory (default ./replication)")
     _common(p)
-    p.add_argument(
-        "--update-readme",
-        metavar="README",
-        nargs="?",
-        const="README.md",
-        default=None,
-        help="copy the results into docs/ beside README (default ./README.md) and "
+    add_update_readme(
+        p,
+        "copy the results into docs/ beside README (default ./README.md) and "
         "replace the results block (in README or the docs/ page holding it)",
     )
     p.set_defaults(func=run_replicate)
@@ -76,13 +72,9 @@ def add_parser(sub) -> None:
         default=None,
         help="where to write power.json and power.png (default STUDY/results/)",
     )
-    p.add_argument(
-        "--update-readme",
-        metavar="README",
-        nargs="?",
-        const="README.md",
-        default=None,
-        help="also write the table and figure into docs/ and into the block 'power' "
+    add_update_readme(
+        p,
+        "also write the table and figure into docs/ and into the block 'power' "
         "(in README or the docs/ page holding it)",
     )
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")

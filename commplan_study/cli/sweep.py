@@ -8,7 +8,13 @@ import json
 import shlex
 from pathlib import Path
 
-from commplan_study.cli.args import nonneg_int, positive_int, protocol_help, setting_values
+from commplan_study.cli.args import (
+    add_update_readme,
+    nonneg_int,
+    positive_int,
+    protocol_help,
+    setting_values,
+)
 from commplan_study.cli.output import emit
 from commplan_study.design import BUILTIN
 
@@ -52,13 +58,9 @@ def add_parser(sub) -> None:
         default="sweep.png",
         help="the PNG to write, and beside it the result as .json (default sweep.png)",
     )
-    p.add_argument(
-        "--update-readme",
-        metavar="README",
-        nargs="?",
-        const="README.md",
-        default=None,
-        help="also write the table and figure into docs/ and into the block "
+    add_update_readme(
+        p,
+        "also write the table and figure into docs/ and into the block "
         "'sweep NAME' (NAME: the figure's file name without .png), in README or "
         "the docs/ page holding it",
     )
