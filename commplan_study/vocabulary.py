@@ -17,8 +17,22 @@ NEEDS_TRUE_PARAMS = ("Oracle-params",)
 
 # `[robot] personalise`: how each person's robot model is made. "none": the protocol's one model
 # for everyone (the paper's); "probe": estimated from her training trial, scripted as a probe
-# (learning.personalise). Issue 31's online variants ("online", "probe+online") join this tuple.
-PERSONALISE = ("none", "probe")
+# (learning.personalise); "online": a person type folded into the latent state, so the belief
+# learns who she is during each trial (planner.kitchen.typed_model); "probe+online": the online
+# model whose prior over the types is her probe's posterior.
+PERSONALISE = ("none", "probe", "online", "probe+online")
+# the values whose training trial is the probe
+PROBED = ("probe", "probe+online")
+# the robots `personalise` compares (benchmarks.personalise): CommPlan with each personalised
+# model beside the paper's robot, Silent and the one told her true parameters
+PERSONALISE_ROBOTS = (
+    "Silent",
+    "CommPlan",
+    "CommPlan-probe",
+    "CommPlan-online",
+    "CommPlan-probe+online",
+    "Oracle-params",
+)
 
 # Where a trial's human comes from, as each log's `human_source` says; `session --human` names
 # the live one `browser` (the person is at a browser page).

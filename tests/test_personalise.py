@@ -393,3 +393,103 @@ def test_personalised_study_logs_carry_her_record(tmp_path):
                 assert "personal" not in meta
             else:
                 assert meta["personal"]["sha256"] == rec["sha256"]
+
+
+# --- "online" and "probe+online" (issue 31, items 2 and 4) ----------------------------------------
+
+
+def test_type_posterior_is_the_exact_integral_over_each_types_bins():
+    # one followed command to L1 and one free choice of L2, uniform priors: the likelihood
+    # (c1 + (1 - c1) q) (1 - q) integrated in closed form over each (p_c1, pref_l1) bin
+    from planner.kitchen.typed_model import bin_edges, type_grid
+
+    chosen = [
+        {"command": "L1", "avoid": None, "station": "L1"},
+        {"command": None, "avoid": None, "station": "L2"},
+    ]
+    types = type_grid()
+    got = L.type_posterior(chosen, L.Priors(), types)
+    ce, qe = bin_edges([1 / 6, 1 / 2, 5 / 6]), bin_edges([1 / 6, 1 / 2, 5 / 6])
+
+    def mass(t):
+        i, j = [1 / 6, 1 / 2, 5 / 6].index(t.p_c1), [1 / 6, 1 / 2, 5 / 6].index(t.pref_l1)
+        a1, b1, a2, b2 = ce[i], ce[i + 1], qe[j], qe[j + 1]
+        # the likelihood integrated over c in closed form: c1 (1 - q) + c0 q, with c0, c1 the
+        # integrals of 1 and c over the bin; times (1 - q) a quadratic in q: Simpson is exact
+        c0, c1 = b1 - a1, (b1**2 - a1**2) / 2
+        qs = np.array([a2, (a2 + b2) / 2, b2])
+        w = (b2 - a2) / 6 * np.array([1, 4, 1])
+        f = (c1 * (1 - qs) + c0 * qs) * (1 - qs)
+        return float(w @ f)
+
+    exact = np.array([mass(t) for t in types])
+    # the grid's midpoint rule is within (cell 0.01)^2 of the exact integral
+    np.testing.assert_allclose(got, exact / exact.sum(), atol=2e-4)
+    assert got.argmax() == types.index(
+        next(t for t in types if t.p_c1 == 5 / 6 and t.pref_l1 == 1 / 6)
+    )
+    # no choices: the prior's mass per bin, 1/9 each under uniform priors
+    np.testing.assert_allclose(L.type_posterior([], L.Priors(), types), np.full(9, 1 / 9))
+
+
+def test_online_record_makes_the_typed_model_with_her_prior():
+    from planner.kitchen.typed_model import TypedHumanModel, type_grid
+
+    task = models.default_task()
+    cm = models.default_comm()
+    chosen = [{"command": "L2", "avoid": None, "station": "L2"}]
+    base = HumanModelParams()
+    rec = L.online_record(chosen, L.Priors(), base, estimate={"x": 1})
+    assert rec["method"] == "probe+online" and rec["sha256"] == L.record_sha256(rec)
+    assert rec["human_model"] == dataclasses.asdict(base) and rec["estimate"] == {"x": 1}
+    m = L.human_model_of_record(task, cm, json.loads(json.dumps(rec)))
+    assert isinstance(m, TypedHumanModel) and m.types == type_grid()
+    np.testing.assert_allclose(m.prior, L.type_posterior(chosen, L.Priors(), type_grid()))
+    np.testing.assert_allclose(m.theta_posterior(m.b_x0), m.prior)
+    # "online" without a record: the same types, the uniform prior
+    u = L.robot_human_model("online", task, cm, base)
+    assert isinstance(u, TypedHumanModel) and np.allclose(u.prior, 1 / 9)
+    assert L.robot_human_model("none", task, cm, base) is None
+    # a record wins over the kind: Oracle-params in an online study plans with her truth
+    oracle = L.personal_record(
+        "oracle", {"p_c1": 0.3, "p_c2": 0.6, "p_r": 0.9, "p_t": 0.8, "pref_l1": 0.7}, base
+    )
+    assert not isinstance(L.robot_human_model("online", task, cm, base, oracle), TypedHumanModel)
+
+
+def test_online_values_validated(tmp_path):
+    f = tmp_path / "p.toml"
+    f.write_text('extends = "quick"\n[robot]\npersonalise = "online"\n')
+    assert P.load_protocol(f).settings.robot.personalise == "online"
+    f.write_text('extends = "quick"\n[study]\ntraining = false\n[robot]\npersonalise = "online"\n')
+    assert P.load_protocol(f).settings.robot.personalise == "online"  # no probe: no training
+    f.write_text(
+        'extends = "quick"\n[study]\ntraining = false\n[robot]\npersonalise = "probe+online"\n'
+    )
+    with pytest.raises(BadInput, match='"probe\\+online" needs study.training = true'):
+        P.load_protocol(f)
+
+
+def test_probe_online_record_stored_in_the_manifest(tmp_path):
+    from planner.kitchen.typed_model import type_grid
+
+    from commplan_study.runner.directory import open_study
+    from commplan_study.runner.executors import InlineExecutor
+    from commplan_study.runner.personal import job_record
+    from commplan_study.runner.study import run_trials
+
+    f = tmp_path / "qp.toml"
+    f.write_text(PERSONAL_QUICK.replace('personalise = "probe"', 'personalise = "probe+online"'))
+    proto = P.load_protocol(f)
+    with open_study(proto, tmp_path / "S") as study:
+        training = [t for t in study.trials if t.training]
+        later = [t for t in study.trials if not t.training]
+        run_trials(study, training, InlineExecutor(), 1)
+        rec = json.loads(job_record(study, later[0]))
+        assert rec["method"] == "probe+online" and study.manifest.personal("P01") == rec
+        log = read_trial(study.log_path(training[0]))
+        est = L.estimate(log.records, models.default_task(proto.task_params()))
+        assert rec["estimate"] == json.loads(json.dumps(est.record()))
+        assert np.allclose(
+            rec["prior"], L.type_posterior(list(est.chosen), L.Priors(), type_grid())
+        )

@@ -45,17 +45,34 @@ from commplan_study.log import TrialLogWriter, read_trial
 from commplan_study.runner.executors import executor, stop_workers
 from commplan_study.runner.study import trial_progress
 from commplan_study.trial.loop import run_trial, trial_metadata
+from commplan_study.vocabulary import PERSONALISE_ROBOTS as ROBOTS
 from commplan_study.vocabulary import PROBE
 from planner.kitchen import comm
+from planner.kitchen.typed_model import (
+    TYPE_PARAMETERS,
+    TypedHumanModel,
+    histogram_summary,
+    parameter_marginals,
+)
 
-ROBOTS = ("Silent", "CommPlan", "CommPlan-probe", "Oracle-params")
+# CommPlan with a personalised model: each the condition CommPlan, with the model of its kind
+PERSONAL_COMMPLAN = {
+    "CommPlan-probe": "probe",
+    "CommPlan-online": "online",
+    "CommPlan-probe+online": "probe+online",
+}
 CONTRASTS = (
     ("CommPlan", "Silent"),
     ("CommPlan-probe", "Silent"),
+    ("CommPlan-online", "Silent"),
+    ("CommPlan-probe+online", "Silent"),
     ("Oracle-params", "Silent"),
     ("CommPlan-probe", "CommPlan"),
+    ("CommPlan-online", "CommPlan"),
+    ("CommPlan-probe+online", "CommPlan"),
     ("Oracle-params", "CommPlan"),
     ("Oracle-params", "CommPlan-probe"),
+    ("Oracle-params", "CommPlan-online"),
 )
 RECOVERED = ("p_c1", "p_c2", "pref_l1")
 
@@ -116,33 +133,58 @@ def _probe_trial(raw: bytes, path: str, overrides: dict, k: int, log_path: str) 
     )
     est = P.estimate(read_trial(log_path).records, task, proto.probe_priors(), proto.probe_script())
     true = {n: float(getattr(person, n)) for n in (*P.ESTIMATED, "p_a")}
-    return {"k": k, "log": log_path, "summary": summary, "estimate": est.record(), "true": true}
+    return {
+        "k": k,
+        "log": log_path,
+        "summary": summary,
+        "estimate": est.record(),
+        "chosen": list(est.chosen),
+        "true": true,
+    }
 
 
 def _robot_trial(raw: bytes, path: str, overrides: dict, robot: str, k: int, personal) -> dict:
     """One paired trial of `robot` with pilot person k (worker side); `personal`: the model
-    record (learning.personalise.personal_record) of CommPlan-probe and Oracle-params."""
+    record (learning.personalise.personal_record, online_record) of CommPlan-probe,
+    CommPlan-probe+online and Oracle-params. A typed model's robot also reports its posterior
+    over her type at the trial's end, against her true p_c1 and preference."""
     proto = _protocol(raw, path, overrides)
     task = models.default_task(proto.task_params())
     cm = models.default_comm(proto.comm_params(), proto.settings.task.timestep_s)
     pilot = proto.settings.pilot.seed
-    human = SimulatedHuman(task, proto.population().participant(pilot, k), cm)
-    model = None
-    if personal is not None:
-        model = P.human_model_of_record(task, cm, personal, proto.model_path())
-    condition = {"CommPlan-probe": "CommPlan"}.get(robot, robot)
+    person = proto.population().participant(pilot, k)
+    human = SimulatedHuman(task, person, cm)
+    settings = proto.robot_settings()
+    kind = PERSONAL_COMMPLAN.get(robot, "none")
+    model = P.robot_human_model(kind, task, cm, settings.human_model, personal, proto.model_path())
     policy = make_policy(
-        condition,
+        "CommPlan" if robot in PERSONAL_COMMPLAN else robot,
         task,
         cm,
-        proto.robot_settings(),
+        settings,
         human_model=model,
         model_path=proto.model_path(),
     )
     summary, wall, by_type, conflicts = counted_trial(
         task, cm, policy, human, seeds.benchmark_seed(pilot, k), proto.study.max_steps
     )
-    return {"summary": summary, "wall_s": wall, "by_type": by_type, "conflicts": conflicts}
+    out = {"summary": summary, "wall_s": wall, "by_type": by_type, "conflicts": conflicts}
+    if isinstance(model, TypedHumanModel):
+        prior = parameter_marginals(model.theta_record(model.b_x0)["types"], model.prior)
+        out["theta"] = {
+            "k": k,
+            "prior": [float(v) for v in model.prior],
+            "p": [float(v) for v in model.theta_posterior(policy.belief)],
+            **{
+                name: {
+                    "true": float(getattr(person, name)),
+                    **histogram_summary(grid, probs),
+                    "prior_mean": histogram_summary(*prior[name])["mean"],
+                }
+                for name, (grid, probs) in model.parameter_posterior(policy.belief).items()
+            },
+        }
+    return out
 
 
 def coverage(hits: int, n: int, level: float = P.LEVEL) -> dict:
@@ -172,14 +214,38 @@ def recovery(probes: list[dict]) -> dict:
     return out
 
 
+def online_recovery(thetas: list[dict]) -> dict:
+    """The typed model's posterior over her type at the end of a trial (`_robot_trial`'s
+    `theta`), per type parameter, against her truth: the coverage of its 90 % interval (the grid
+    read as a histogram, planner.kitchen.typed_model.histogram_summary) and the mean absolute
+    error of its mean and of the prior's."""
+    out = {}
+    for name in TYPE_PARAMETERS:
+        t = np.array([x[name]["true"] for x in thetas])
+        m = np.array([x[name]["mean"] for x in thetas])
+        hits = int(sum(x[name]["lo"] <= x[name]["true"] <= x[name]["hi"] for x in thetas))
+        prior = np.array([x[name]["prior_mean"] for x in thetas])
+        out[name] = {
+            **coverage(hits, len(t)),
+            "mae_posterior": float(np.abs(m - t).mean()),
+            "mae_prior": float(np.abs(prior - t).mean()),
+            "corr": float(np.corrcoef(m, t)[0, 1]) if len(t) > 2 and m.std() > 0 else math.nan,
+            "mean_width": float(np.mean([x[name]["hi"] - x[name]["lo"] for x in thetas])),
+        }
+    return {"people": len(thetas), "parameters": out, "rows": thetas}
+
+
 def personal_models(probe: dict, base, step: float = P.MODEL_STEP) -> dict:
-    """Her two personal model records: from her probe's posterior means ("probe") and from her
-    true parameters ("oracle"), rounded (learning.personalise.rounded), as in a study."""
+    """Her personal model records: from her probe's posterior means ("probe", rounded as in a
+    study: learning.personalise.rounded), from her probe's posterior over the online model's
+    types ("probe+online") and from her true parameters ("oracle", rounded)."""
     est = probe["estimate"]
     means = P.rounded({k: v["mean"] for k, v in est["posterior"].items()}, step)
     true = P.rounded(probe["true"], step)
+    priors = P.Priors.from_record(est["priors"])
     return {
         "CommPlan-probe": P.personal_record("probe", means, base, estimate=est),
+        "CommPlan-probe+online": P.online_record(probe["chosen"], priors, base, estimate=est),
         "Oracle-params": P.personal_record("oracle", true, base),
     }
 
@@ -228,16 +294,22 @@ def run_personalise(
                     probes[futs[f]] = f.result()
                     if bar is not None:
                         bar.advance(bar.task_ids[0])
+            # the paired trials person by person (a part run keeps whole people), then the
+            # online robot on the rest of the recovery's people (its end-of-trial posterior)
+            paired = [(k, r) for k in range(1, people + 1) if robots for r in robots]
+            online = [
+                (k, "CommPlan-online")
+                for k in range(people + 1, recovery_people + 1)
+                if "CommPlan-online" in robots
+            ]
             jobs = []
-            for k in range(1, people + 1) if robots else ():
-                personal = personal_models(probes[k], base)
-                for r in robots:
-                    pm = personal.get(r)
-                    res = done.get(r, k, pm)
-                    if res is None:
-                        jobs.append((r, k, pm))
-                    else:
-                        rows[r][k] = res
+            for k, r in paired + online:
+                pm = personal_models(probes[k], base).get(r)
+                res = done.get(r, k, pm)
+                if res is None:
+                    jobs.append((r, k, pm))
+                else:
+                    rows[r][k] = res
             with trial_progress(progress and bool(jobs), len(jobs), 0) as bar:
 
                 def keep(f, r, k, pm):
@@ -260,7 +332,10 @@ def run_personalise(
             raise
     ordered = [probes[k] for k in sorted(probes)]
     rec = recovery(ordered[:recovery_people]) if recovery_people else {}
-    compare = _compare(rows, people) if robots else {}
+    compare = _compare({r: {k: v for k, v in rows[r].items() if k <= people} for r in rows})
+    typed = {
+        r: [rows[r][k]["theta"] for k in sorted(rows[r]) if "theta" in rows[r][k]] for r in rows
+    }
     budget = proto.settings.planner
     return {
         "protocol": protocol.study.name,
@@ -290,6 +365,7 @@ def run_personalise(
             for p in ordered
         ],
         "comparison": {"people": people if robots else 0, **compare},
+        "online_recovery": {r: online_recovery(t) for r, t in typed.items() if t},
     }
 
 
@@ -341,11 +417,14 @@ def _logged_probe(proto: Protocol, k: int, path: Path) -> dict | None:
         "log": str(path),
         "summary": log.summary,
         "estimate": est.record(),
+        "chosen": list(est.chosen),
         "true": true,
     }
 
 
-def _compare(rows: dict, people: int) -> dict:
+def _compare(rows: dict) -> dict:
+    if not rows:
+        return {}
     ks = sorted(set.intersection(*(set(r) for r in rows.values())))
     reward = {r: np.array([rows[r][k]["summary"]["shared_reward"] for k in ks]) for r in rows}
     out = {"robots": {}, "contrasts": {}}
@@ -380,37 +459,66 @@ def figures(result: dict, recovery_png: Path, compare_png: Path | None) -> None:
         recovery_png = None
     if recovery_png is None:
         return _compare_figure(result, compare_png)
-    fig, axes = plt.subplots(1, len(RECOVERED), figsize=(4.2 * len(RECOVERED), 4.2))
-    for ax, name in zip(axes, RECOVERED):
-        t = np.array([p["true"][name] for p in people])
+    online = result.get("online_recovery", {}).get("CommPlan-online")
+    n_rows = 2 if online else 1
+    fig, axes = plt.subplots(
+        n_rows, len(RECOVERED), figsize=(4.2 * len(RECOVERED), 4.2 * n_rows), squeeze=False
+    )
+    for ax, name in zip(axes[0], RECOVERED):
         post = [p["posterior"][name] for p in people]
-        m = np.array([x["mean"] for x in post])
-        err = np.array([m - [x["low"] for x in post], [x["high"] for x in post] - m])
-        hit = np.array([x["low"] <= v <= x["high"] for x, v in zip(post, t)])
-        for sel, colour, label in (
-            (hit, "tab:blue", "holds the truth"),
-            (~hit, "tab:red", "misses"),
-        ):
-            ax.errorbar(
-                t[sel], m[sel], yerr=err[:, sel], fmt="o", ms=3, lw=0.7, color=colour, label=label
+        _recovery_panel(
+            ax,
+            name,
+            np.array([p["true"][name] for p in people]),
+            np.array([x["mean"] for x in post]),
+            np.array([x["low"] for x in post]),
+            np.array([x["high"] for x in post]),
+            result["recovery"]["parameters"][name],
+        )
+    axes[0, 0].set_ylabel("probe posterior mean (90 % interval)")
+    axes[0, 0].legend(fontsize=8, loc="upper left")
+    if online:
+        for ax, name in zip(axes[1], RECOVERED):
+            if name not in online["parameters"]:
+                ax.axis("off")
+                ax.text(0.5, 0.5, f"the online model's types\ndo not vary {name}", ha="center")
+                continue
+            rows = online["rows"]
+            _recovery_panel(
+                ax,
+                name,
+                np.array([x[name]["true"] for x in rows]),
+                np.array([x[name]["mean"] for x in rows]),
+                np.array([x[name]["lo"] for x in rows]),
+                np.array([x[name]["hi"] for x in rows]),
+                online["parameters"][name],
             )
-        ax.plot([0, 1], [0, 1], color="grey", lw=0.8)
-        c = result["recovery"]["parameters"][name]
-        ax.set_title(f"{name}: 90 % coverage {c['coverage']:.2f} (n {c['n']})", fontsize=10)
-        ax.set_xlabel(f"true {name}")
-        ax.set_xlim(0, 1)
-        ax.set_ylim(0, 1)
-    axes[0].set_ylabel("probe posterior mean (90 % interval)")
-    axes[0].legend(fontsize=8, loc="upper left")
+        axes[1, 0].set_ylabel("CommPlan-online: posterior at the trial's end")
     fig.suptitle(
         f"{result['protocol']}: the probe's estimate on {len(people)} pilot people "
-        f"(seed {result['pilot_seed']})",
+        f"(seed {result['pilot_seed']})"
+        + (f"; the online posterior on {online['people']}" if online else ""),
         fontsize=10,
     )
     fig.tight_layout()
     fig.savefig(recovery_png, dpi=110)
     plt.close(fig)
     _compare_figure(result, compare_png)
+
+
+def _recovery_panel(ax, name, t, m, lo, hi, c) -> None:
+    """Estimate (mean, interval) against the truth, those that hold it apart."""
+    err = np.array([m - lo, hi - m])
+    hit = (lo <= t) & (t <= hi)
+    for sel, colour, label in ((hit, "tab:blue", "holds the truth"), (~hit, "tab:red", "misses")):
+        ax.errorbar(
+            t[sel], m[sel], yerr=err[:, sel], fmt="o", ms=3, lw=0.7, color=colour, label=label
+        )
+    ax.plot([0, 1], [0, 1], color="grey", lw=0.8)
+    ax.set_title(f"{name}: 90 % coverage {c['coverage']:.2f} (n {c['n']})", fontsize=10)
+    ax.set_xlabel(f"true {name}")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
 
 
 def _compare_figure(result: dict, compare_png: Path | None) -> None:
@@ -481,6 +589,22 @@ def render(result: dict, recovery_href: str, compare_href: str | None = None) ->
             f"{c['mc95'][0]:.2f}-{c['mc95'][1]:.2f} | {c['mean_width']:.2f} | "
             f"{c['mae_posterior']:.3f} | {c['mae_prior']:.3f} | {c['corr']:.2f} |"
         )
+    for robot, o in result.get("online_recovery", {}).items():
+        lines += [
+            "",
+            f"**Online recovery**, {robot}: its posterior over her type at the end of one trial "
+            f"on {o['people']} people (the 3 x 3 grid read as a histogram; the prior's mean "
+            "for the MAE prior).",
+            "",
+            "| parameter | coverage | MC 95 % range | mean width | MAE posterior | MAE prior | corr |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for name, c in o["parameters"].items():
+            lines.append(
+                f"| {name} | {c['coverage']:.2f} ({c['hits']}/{c['n']}) | "
+                f"{c['mc95'][0]:.2f}-{c['mc95'][1]:.2f} | {c['mean_width']:.2f} | "
+                f"{c['mae_posterior']:.3f} | {c['mae_prior']:.3f} | {c['corr']:.2f} |"
+            )
     lines += ["", f"![probe recovery]({recovery_href})", ""]
     cmp = result["comparison"]
     if cmp.get("robots"):

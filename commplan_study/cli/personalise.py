@@ -1,9 +1,10 @@
 """`personalise PROTOCOL`: the probe's recovery of who she is, and the paired comparison of the
-paper's robot, the probe-personalised one, the one told her true parameters and Silent, on the
-pilot population (commplan_study.benchmarks.personalise)."""
+paper's robot, the probe-personalised one, the online one (and both), the one told her true
+parameters and Silent, on the pilot population (commplan_study.benchmarks.personalise)."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import shlex
 from pathlib import Path
@@ -16,14 +17,25 @@ from commplan_study.cli.args import (
     setting_values,
 )
 from commplan_study.cli.output import emit
+from commplan_study.vocabulary import PERSONALISE_ROBOTS as ROBOTS
+
+
+def robot_list(text: str) -> list[str]:
+    names = [r.strip() for r in text.split(",") if r.strip()]
+    bad = [r for r in names if r not in ROBOTS]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(
+            f"{bad[0] if bad else text!r}: expected robots among {', '.join(ROBOTS)}"
+        )
+    return names
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser(
         "personalise",
         help="the training-trial probe's estimate of each pilot person (recovery against her "
-        "true parameters) and paired trials of Silent, CommPlan, CommPlan-probe and "
-        "Oracle-params",
+        "true parameters) and paired trials of Silent, CommPlan, CommPlan-probe, "
+        "CommPlan-online, CommPlan-probe+online and Oracle-params",
     )
     p.add_argument(
         "protocol", help=protocol_help("hri2020-personal"), nargs="?", default="hri2020-personal"
@@ -50,6 +62,13 @@ def add_parser(sub) -> None:
         metavar="SECTION.FIELD=v",
         help="one value of a setting, as sweep's --set (e.g. planner.budget.trials=40, "
         "population.p_c1=0.5); repeat for several",
+    )
+    p.add_argument(
+        "--robots",
+        type=robot_list,
+        default=None,
+        metavar="R1,R2,...",
+        help="the robots of the paired comparison (default all: " + ", ".join(ROBOTS) + ")",
     )
     p.add_argument("--workers", type=positive_int, default=1, help="processes (default 1)")
     p.add_argument(
@@ -93,6 +112,7 @@ def run_personalise_command(args) -> int:
         recovery_people=args.recovery,
         people=args.people,
         overrides=overrides,
+        robots=args.robots or ROBOTS,
         workers=args.workers,
         logs=out / "logs",
     )
@@ -107,6 +127,7 @@ def run_personalise_command(args) -> int:
             "--people",
             str(args.people),
             *(a for k, v in args.sets for a in ("--set", f"{k}={v[0]}")),
+            *(("--robots", ",".join(args.robots)) if args.robots else ()),
         ]
     )
     rec_png, cmp_png = out / "personalise-recovery.png", out / "personalise.png"

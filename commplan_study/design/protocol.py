@@ -51,7 +51,7 @@ from commplan_study.design.questionnaire import QuestionnaireSection
 from commplan_study.errors import BadInput, read_input
 from commplan_study.humans import simulated  # the population of simulated participants
 from commplan_study.humans.distributions import BY_KIND, KINDS, AnyDistribution, FixedDist
-from commplan_study.vocabulary import CONDITIONS, DEMONSTRATOR_SEED, PERSONALISE
+from commplan_study.vocabulary import CONDITIONS, DEMONSTRATOR_SEED, PERSONALISE, PROBED
 from planner.kitchen.comm import MESSAGE_KINDS, CommCost, CommParams
 from planner.kitchen.human_model import DEFAULT_UNTRAINED_PRIOR, UNTRAINED_PRIORS, HumanModelParams
 from planner.kitchen.settings import RobotSettings
@@ -387,7 +387,10 @@ class ProbeSection(_Section):
 class RobotSection(_Section):
     """`[robot]`: how each person's robot is made. `personalise = "none"`: one model for everyone
     (the paper's robot); "probe": her training trial is a probe (`[robot.probe]`) and every
-    condition's robot for her plans with her posterior (learning.personalise)."""
+    condition's robot for her plans with her posterior (learning.personalise); "online": every
+    condition's robot plans with the typed model (planner.kitchen.typed_model), whose belief
+    learns her type during each trial; "probe+online": the typed model with her probe's
+    posterior over the types as its prior."""
 
     personalise: Literal[PERSONALISE] = "none"
     probe: ProbeSection = Field(default_factory=ProbeSection)
@@ -410,10 +413,10 @@ class ProtocolSettings(_Section):
 
     @model_validator(mode="after")
     def _probe_needs_training(self):
-        if self.robot.personalise == "probe" and not self.study.training:
+        if self.robot.personalise in PROBED and not self.study.training:
             raise ValueError(
-                'robot.personalise = "probe" needs study.training = true (the training '
-                "trial is the probe)"
+                f'robot.personalise = "{self.robot.personalise}" needs study.training = true '
+                "(the training trial is the probe)"
             )
         return self
 

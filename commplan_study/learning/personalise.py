@@ -53,6 +53,13 @@ from planner.kitchen.human_model import CompleteHumanModel, HumanModelParams, Ki
 from planner.kitchen.model_file import DEFAULT_MODEL_PATH, learning_prior, read_model
 from planner.kitchen.policies import Decision, Observation
 from planner.kitchen.task import GO_CUP, HAVE_INGREDIENTS, L1, L2, L5, STAGE_NAMES, KitchenTask
+from planner.kitchen.typed_model import (
+    PersonType,
+    TypedHumanModel,
+    bin_edges,
+    load_online_model,
+    type_grid,
+)
 
 # the parameters the probe estimates; "pref_l1" is the simulated population's name for q
 ESTIMATED = ("p_c1", "p_c2", "p_r", "p_t", "pref_l1")
@@ -303,11 +310,12 @@ def _grid_summary(p: np.ndarray, w: np.ndarray, level: float = LEVEL) -> dict:
     }
 
 
-def choice_posterior(chosen: list[dict], priors: Priors, grid: int = GRID) -> dict:
+def _choice_weights(chosen: list[dict], priors: Priors, grid: int = GRID):
     """The exact joint posterior of (pref_l1, p_c1, p_c2) on a grid, from her station choices
     (`choices`), under the robot's model of compliance (human_model.comply): her own choice is L1
     with q; an announced station is dropped with p_c2; a pending command is then followed with
-    p_c1, else her (informed) own choice stands. Returns each parameter's marginal summary."""
+    p_c1, else her (informed) own choice stands. (the cells' midpoints, the unnormalised
+    weights indexed [pref_l1, p_c1, p_c2])."""
     p = (np.arange(grid) + 0.5) / grid
     q, c1, c2 = np.meshgrid(p, p, p, indexing="ij")
     logpost = (
@@ -328,12 +336,40 @@ def choice_posterior(chosen: list[dict], priors: Priors, grid: int = GRID) -> di
             p1 = (1 - c1) * own1
         like = p1 if ch["station"] == "L1" else 1 - p1
         logpost = logpost + np.log(np.maximum(like, 1e-300))
-    w = np.exp(logpost - logpost.max())
+    return p, np.exp(logpost - logpost.max())
+
+
+def choice_posterior(chosen: list[dict], priors: Priors, grid: int = GRID) -> dict:
+    """Each parameter's marginal summary of the joint posterior of her choices
+    (`_choice_weights`)."""
+    p, w = _choice_weights(chosen, priors, grid)
     return {
         "pref_l1": _grid_summary(p, w.sum(axis=(1, 2))),
         "p_c1": _grid_summary(p, w.sum(axis=(0, 2))),
         "p_c2": _grid_summary(p, w.sum(axis=(0, 1))),
     }
+
+
+def type_posterior(chosen: list[dict], priors: Priors, types, grid: int = GRID) -> np.ndarray:
+    """P(theta | her choices) over the online model's person types (planner.kitchen.typed_model:
+    each type the midpoint of a bin of p_c1 and of pref_l1, `bin_edges`): the joint posterior of
+    (pref_l1, p_c1) (`_choice_weights`, p_c2 integrated out) summed over each type's bins. It is
+    the prior of a "probe+online" robot: what the probe learnt, carried into the task."""
+    _, w = _choice_weights(chosen, priors, grid)
+    joint = w.sum(axis=2)  # [pref_l1, p_c1]
+    c1_vals, q_vals = sorted({t.p_c1 for t in types}), sorted({t.pref_l1 for t in types})
+    # the share of each grid cell in each bin (a cell a bin edge cuts is split by length: the
+    # density is taken as constant within a cell, as the grid's midpoint rule does)
+    cells = np.linspace(0.0, 1.0, grid + 1)
+
+    def overlap(edges):
+        lo = np.maximum(cells[:-1, None], edges[None, :-1])
+        hi = np.minimum(cells[1:, None], edges[None, 1:])
+        return np.clip(hi - lo, 0.0, None) * grid  # (cells, bins)
+
+    by_bin = overlap(bin_edges(q_vals)).T @ joint @ overlap(bin_edges(c1_vals))  # [q bin, c1 bin]
+    mass = np.array([by_bin[q_vals.index(t.pref_l1), c1_vals.index(t.p_c1)] for t in types])
+    return mass / mass.sum()
 
 
 @dataclass(frozen=True)
@@ -344,6 +380,7 @@ class Estimate:
     counts: dict  # what the log held: choices by kind, asks, answers, true answers
     priors: Priors
     script: ProbeScript
+    chosen: tuple = ()  # her station choices (`choices`), which the type posterior reads
 
     def means(self) -> dict:
         return {k: self.posterior[k]["mean"] for k in ESTIMATED}
@@ -394,7 +431,7 @@ def estimate(
         "true_answers": int(true),
         "judged_answers": len(judged),
     }
-    return Estimate({k: posterior[k] for k in ESTIMATED}, counts, priors, script)
+    return Estimate({k: posterior[k] for k in ESTIMATED}, counts, priors, script, tuple(chosen))
 
 
 # --- her robot's model -------------------------------------------------------------------------------
@@ -509,8 +546,41 @@ def record_sha256(body: dict) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def human_model_of_record(task, comm_model, record: dict, model_path=None) -> CompleteHumanModel:
-    """The complete human model a `personal_record` describes."""
-    return personal_human_model(
-        task, comm_model, HumanModelParams(**record["human_model"]), record["pref_l1"], model_path
-    )
+def online_record(chosen, priors: Priors, base: HumanModelParams, **extra) -> dict:
+    """Her "probe+online" robot's model: the online model (every parameter but the types' the
+    protocol's `base`: each distinct value would need nine bound tables of its own) with the
+    posterior over the types of her probe's station choices (`chosen`, `type_posterior`) as its
+    prior; `extra`: the probe's estimate and log."""
+    types = type_grid()
+    prior = type_posterior(list(chosen), priors, types)
+    body = {
+        "method": "probe+online",
+        "human_model": dataclasses.asdict(base),
+        "types": [t.record() for t in types],
+        "prior": [round(float(v), 12) for v in prior],
+        **extra,
+    }
+    return {**body, "sha256": record_sha256(body)}
+
+
+def human_model_of_record(
+    task, comm_model, record: dict, model_path=None
+) -> CompleteHumanModel | TypedHumanModel:
+    """The human model a personal record describes (`personal_record`, `online_record`)."""
+    params = HumanModelParams(**record["human_model"])
+    if record["method"] == "probe+online":
+        types = tuple(PersonType(**t) for t in record["types"])
+        prior = np.asarray(record["prior"], dtype=float)
+        return load_online_model(task, comm_model, params, model_path, types, prior / prior.sum())
+    return personal_human_model(task, comm_model, params, record["pref_l1"], model_path)
+
+
+def robot_human_model(personalise: str, task, comm_model, params, record=None, model_path=None):
+    """The human model every condition's robot of hers plans with (`make_policy(human_model=)`):
+    her record's (probe, oracle, probe+online), the online model with its uniform prior for
+    `personalise = "online"`, else None (the protocol's one model, the paper's robot)."""
+    if record is not None:
+        return human_model_of_record(task, comm_model, record, model_path)
+    if personalise == "online":
+        return load_online_model(task, comm_model, params, model_path)
+    return None

@@ -25,10 +25,10 @@ from commplan_study.errors import BadInput, require_extra
 from commplan_study.humans.base import HumanSource
 from commplan_study.humans.recorded import RecordedHuman, load_recording, recording_for
 from commplan_study.humans.simulated import SimulatedHuman
-from commplan_study.learning.personalise import human_model_of_record, oracle_record
+from commplan_study.learning.personalise import oracle_record, robot_human_model
 from commplan_study.log import TrialLogWriter
 from commplan_study.trial.loop import run_trial, trial_metadata
-from commplan_study.vocabulary import HUMAN_KINDS, NEEDS_TRUE_PARAMS
+from commplan_study.vocabulary import HUMAN_KINDS, NEEDS_TRUE_PARAMS, PROBED
 
 
 @dataclass(frozen=True)
@@ -159,19 +159,21 @@ def execute_trial(job: TrialJob, live=None) -> dict:
 def _robot(proto: Protocol, t: PlannedTrial, task, comm_model, settings, human, personal):
     """(policy, the personal record its model is made from, or None) of a trial: a
     personalised protocol's training trial is the probe (`[robot.probe]`); after it every
-    condition plans with her model (`personal`); Oracle-params with her own parameters."""
+    condition plans with her model (`personal`), or with the online model
+    (`personalise = "online"`); Oracle-params with her own parameters."""
     model_path = proto.model_path()
+    personalise = proto.settings.robot.personalise
     if t.condition in NEEDS_TRUE_PARAMS:
         personal = oracle_record(human.p, settings.human_model)
-    if t.training and proto.settings.robot.personalise == "probe":
+    if t.training and personalise in PROBED:
         script = proto.probe_script()
         policy = make_probe_policy(
             t.condition, task, comm_model, settings, script, model_path=model_path
         )
         return policy, None
-    model = None
-    if personal is not None:
-        model = human_model_of_record(task, comm_model, personal, model_path)
+    model = robot_human_model(
+        personalise, task, comm_model, settings.human_model, personal, model_path
+    )
     policy = make_policy(
         t.condition, task, comm_model, settings, human_model=model, model_path=model_path
     )

@@ -1,6 +1,7 @@
-"""A personalised study's robot models (`[robot] personalise = "probe"`): her record, made once
-from her completed probe (the training trial's log) and kept in the manifest's `personal`
-table, so every later trial of hers plans with the same model (learning.personalise)."""
+"""A personalised study's robot models (`[robot] personalise = "probe"` or "probe+online"): her
+record, made once from her completed probe (the training trial's log) and kept in the manifest's
+`personal` table, so every later trial of hers plans with the same model (learning.personalise).
+("online" needs no record: everyone's robot starts from the same prior over the types.)"""
 
 from __future__ import annotations
 
@@ -8,12 +9,13 @@ import json
 
 from commplan_study import models
 from commplan_study.errors import BadInput
-from commplan_study.learning.personalise import estimate, probe_record
+from commplan_study.learning.personalise import estimate, online_record, probe_record
 from commplan_study.log import read_trial
+from commplan_study.vocabulary import PROBED
 
 
 def personalised(study) -> bool:
-    return study.protocol.settings.robot.personalise == "probe"
+    return study.protocol.settings.robot.personalise in PROBED
 
 
 def record_for(study, participant: str) -> dict | None:
@@ -35,12 +37,12 @@ def record_for(study, participant: str) -> dict | None:
     log = read_trial(study.root / row["log_path"])
     task = models.default_task(proto.task_params())
     est = estimate(log.records, task, proto.probe_priors(), proto.probe_script())
-    record = probe_record(
-        est,
-        proto.robot_settings().human_model,
-        probe_log=row["log_path"],
-        probe_log_sha256=row["sha256"],
-    )
+    extra = {"probe_log": row["log_path"], "probe_log_sha256": row["sha256"]}
+    base = proto.robot_settings().human_model
+    if proto.settings.robot.personalise == "probe+online":
+        record = online_record(est.chosen, est.priors, base, estimate=est.record(), **extra)
+    else:
+        record = probe_record(est, base, **extra)
     m.store_personal(participant, record, row["log_path"], row["sha256"])
     return m.personal(participant)
 
