@@ -7,7 +7,9 @@ from __future__ import annotations
 import json
 import os
 import re
+import signal
 import sqlite3
+import subprocess
 import time
 import urllib.error
 import urllib.request
@@ -849,12 +851,21 @@ def test_ctrl_c_says_what_was_kept_and_how_to_go_on(tmp_path):
     the command that continues, exit status 130; the partial log is where it says."""
     study = tmp_path / "S"
     proto = write_live(tmp_path, conditions=["greedy"], max_steps=60)
-    s = SessionProcess(proto, study, env=env())
+    # PYTHONFAULTHANDLER: a session that does not stop is sent SIGABRT, and its every thread's
+    # stack is in the failure (one CI run timed out here once, with nothing to say where)
+    s = SessionProcess(proto, study, env={**env(), "PYTHONFAULTHANDLER": "1"})
     try:
         p_url, ws, ex = start_first_trial(s)
         recv_until(ws, lambda m: m["type"] == "state" and m["step"] >= 4)
         s.interrupt()
-        code, _ = s.finish(timeout=30)
+        try:
+            # it stops in about a second; at most 15 s are its bounded joins (web server,
+            # planner process), the rest is a loaded machine's margin
+            code, _ = s.finish(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.kill(s.proc.pid, signal.SIGABRT)
+            s.proc.wait(10)
+            pytest.fail(f"no exit within 60 s of Ctrl-C; its stderr:\n{s.stderr()[-8000:]}")
     finally:
         s.kill()
     err = s.stderr()
@@ -1056,6 +1067,19 @@ def test_session_phases_follow_the_paper():
     check_live_protocol(proto)
     with pytest.raises(BadInput, match="Oracle"):
         check_live_protocol(parse_protocol(live_text(conditions=["Oracle"]).encode()))
+
+
+def test_a_live_session_learns_online_and_refuses_a_probe():
+    # "online" needs no training-trial probe: the robots are made before she arrives
+    def with_personalise(value):
+        return parse_protocol(
+            (live_text(training=True) + f'\n[robot]\npersonalise = "{value}"\n').encode()
+        )
+
+    check_live_protocol(with_personalise("online"))
+    for value in ("probe", "probe+online"):
+        with pytest.raises(BadInput, match='robot.personalise.*expected "none" or "online"'):
+            check_live_protocol(with_personalise(value))
 
 
 def test_answers_are_checked_against_the_protocol(tmp_path):

@@ -286,14 +286,21 @@ def run_personalise(
         try:
             todo = [k for k in range(1, n_probe + 1) if k not in probes]
             with trial_progress(progress and bool(todo), len(todo), 0) as bar:
-                futs = {
-                    ex.submit(_probe_trial, *args, k, str(logs / f"probe-P{k:02d}.mcap")): k
-                    for k in todo
-                }
+
+                def probed(f, k):
+                    # kept as it ends (in process: at submit), so the bar moves with one worker
+                    if f.exception() is None:
+                        probes[k] = f.result()
+                        if bar is not None:
+                            bar.advance(bar.task_ids[0])
+
+                futs = []
+                for k in todo:
+                    f = ex.submit(_probe_trial, *args, k, str(logs / f"probe-P{k:02d}.mcap"))
+                    f.add_done_callback(lambda f, k=k: probed(f, k))
+                    futs.append(f)
                 for f in as_completed(futs):
-                    probes[futs[f]] = f.result()
-                    if bar is not None:
-                        bar.advance(bar.task_ids[0])
+                    f.result()  # a probe's error, raised here
             # the paired trials person by person (a part run keeps whole people), then the
             # online robot on the rest of the recovery's people (its end-of-trial posterior)
             paired = [(k, r) for k in range(1, people + 1) if robots for r in robots]

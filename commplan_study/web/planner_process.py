@@ -29,12 +29,28 @@ def _serve(conn, protocol_raw: bytes, protocol_file: str, conditions: list[str])
     from commplan_study import models
     from commplan_study.conditions import make_policy
     from commplan_study.design.protocol import parse_protocol
+    from commplan_study.learning.personalise import robot_human_model
 
     proto = parse_protocol(protocol_raw, protocol_file)
     task = models.default_task(proto.task_params())
     comm_model = models.default_comm(proto.comm_params(), proto.settings.task.timestep_s)
+    settings = proto.robot_settings()
     policies = {
-        c: make_policy(c, task, comm_model, proto.robot_settings(), model_path=proto.model_path())
+        c: make_policy(
+            c,
+            task,
+            comm_model,
+            settings,
+            # "online": the typed model, the same prior for everyone (a probe is refused live)
+            human_model=robot_human_model(
+                proto.settings.robot.personalise,
+                task,
+                comm_model,
+                settings.human_model,
+                model_path=proto.model_path(),
+            ),
+            model_path=proto.model_path(),
+        )
         for c in conditions
     }
     try:

@@ -37,7 +37,7 @@ from commplan_study.runner.manifest import MANIFEST, AnswerStore, completed_tria
 from commplan_study.runner.session import parse_participant, participant_session
 from commplan_study.runner.study import pending, run_trials
 from commplan_study.web import DEFAULT_HOST, DEFAULT_PORT
-from commplan_study.vocabulary import NEEDS_TRUE_PARAMS
+from commplan_study.vocabulary import NEEDS_TRUE_PARAMS, PROBED
 from commplan_study.web.planner_process import PlannerProcess
 from commplan_study.web.server import LiveServer, is_loopback, listen_socket, session_tokens
 from planner.kitchen import comm
@@ -112,11 +112,11 @@ def check_live_protocol(protocol: Protocol) -> None:
             f"{protocol.path}: field study.conditions: {told[0]} is told a simulated "
             "person's own parameters, which a person does not have; not in a live session"
         )
-    if protocol.settings.robot.personalise != "none":
+    if protocol.settings.robot.personalise in PROBED:
         raise BadInput(
             f"{protocol.path}: field robot.personalise: a live session's robots are made "
-            'before her training trial; expected "none" (the probe runs in simulated and '
-            "recorded sessions)"
+            'before her training trial; expected "none" or "online" (the probe runs in '
+            "simulated and recorded sessions)"
         )
 
 
