@@ -936,6 +936,24 @@ def test_host_must_be_an_ip_address(logs):
     assert "Traceback" not in done.stderr
 
 
+def stop_detached(pid: int, grace_s: float = 15.0) -> None:
+    """Ctrl-C to a process that is not our child (the viewer the command left running), waited
+    for until it has gone (it saves what it received first), else SIGKILL: a viewer outliving
+    the tests once kept running after a CI run."""
+    try:
+        os.kill(pid, signal.SIGINT)
+    except ProcessLookupError:
+        return
+    deadline = time.monotonic() + grace_s
+    while time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.1)
+    os.kill(pid, signal.SIGKILL)
+
+
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")  # `rerun --save` writes none
 def test_default_spawns_a_viewer_on_loopback_and_streams_every_trial(logs, tmp_path):
     """`replay LOG` starts the wheel's `rerun` (RERUN_CLI_PATH overrides it) as a native viewer.
@@ -980,8 +998,7 @@ def test_default_spawns_a_viewer_on_loopback_and_streams_every_trial(logs, tmp_p
         time.sleep(1.0)
     finally:
         if pidfile.exists():
-            os.kill(int(pidfile.read_text()), signal.SIGINT)
-            time.sleep(1.0)
+            stop_detached(int(pidfile.read_text()))
     recs = read_rrd(received)
     assert set(recs) == {"P03 06-CP-r1", "P01 01-G-r1"}  # the recording list's labels
     assert len(recs["P03 06-CP-r1"]["/belief/L2"]) == 300
