@@ -72,7 +72,7 @@ def test_every_generated_block_is_where_its_command_writes_it():
     from commplan_study.benchmarks.sweep import readme_markers
     from commplan_study.cli.learning import page_markers
     from commplan_study.benchmarks import personalise
-    from commplan_study.pipeline import results
+    from commplan_study.pipeline import beside, results
 
     markers = {"sweep": readme_markers, "learn": page_markers}
     found = list(_blocks())
@@ -86,6 +86,7 @@ def test_every_generated_block_is_where_its_command_writes_it():
         "sweep listening",
         "sweep effort",
         "personalise",
+        "beside",
     } <= names
     for page, name, begin, end in found:
         expected = (
@@ -95,6 +96,8 @@ def test_every_generated_block_is_where_its_command_writes_it():
             if name == "power"
             else personalise.README_MARKERS
             if name == "personalise"
+            else (beside.BEGIN, beside.END)
+            if name == "beside"
             else markers[name.split()[0]](name.split()[1])
         )
         assert (begin, end) == expected
