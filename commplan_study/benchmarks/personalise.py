@@ -14,9 +14,14 @@ from that log alone (`learning.personalise.estimate`).
 - Comparison: the first `people` of them each do one trial of every robot with one seed
   (`seeds.benchmark_seed(pilot seed, k)`): paired trials with common random numbers. Silent and
   CommPlan plan with the protocol's model (the paper's robot), CommPlan-probe with her probe
-  posterior, Oracle-params with her true p_c1, p_c2, p_r, p_t, p_a and preference. Per robot its
-  mean shared reward and messages per trial by kind, and the paired differences against Silent
-  and against CommPlan, with 95 % t confidence intervals.
+  posterior, CommPlan-online with the typed model (planner.kitchen.typed_model: a person type in
+  the belief, uniform prior), CommPlan-probe+online with the typed model whose prior is her
+  probe's posterior over the types, Oracle-params with her true p_c1, p_c2, p_r, p_t, p_a and
+  preference. Per robot its mean shared reward and messages per trial by kind, and the paired
+  differences against Silent and against CommPlan, with 95 % t confidence intervals.
+- Online recovery: a typed robot's posterior over her type at the end of its trial against her
+  true p_c1 and preference; CommPlan-online also runs on the rest of the recovery's people, so
+  its recovery has as many people as the probe's.
 
 A personal model's parameters are rounded to `personalise.MODEL_STEP` (learning.personalise
 `rounded`), as a study's are, so that people with the same rounded model share bound tables.
