@@ -493,3 +493,32 @@ def test_probe_online_record_stored_in_the_manifest(tmp_path):
         assert np.allclose(
             rec["prior"], L.type_posterior(list(est.chosen), L.Priors(), type_grid())
         )
+
+
+def test_comparison_pairs_each_difference_over_the_people_both_robots_ran():
+    from commplan_study.benchmarks import personalise as BP
+
+    def trial(reward):
+        return {
+            "summary": {
+                "shared_reward": reward,
+                "completed": True,
+                "task_time_s": 1.0,
+                "n_robot_comm": 0,
+            },
+            "by_type": {"command": 0, "inform": 0, "ask": 0},
+            "wall_s": 1.0,
+        }
+
+    rows = {
+        "Silent": {k: trial(-300.0 - k) for k in (1, 2, 3, 4)},
+        "CommPlan": {k: trial(-290.0 - 2 * k) for k in (1, 2, 3, 4)},
+        "Oracle-params": {k: trial(-280.0) for k in (1, 2)},  # its own tables: two people
+    }
+    c = BP._compare(rows)
+    assert c["robots"]["Silent"]["n"] == 4 and c["robots"]["Oracle-params"]["n"] == 2
+    cs = c["contrasts"]["CommPlan - Silent"]
+    assert cs["n"] == 4 and cs["mean"] == pytest.approx(np.mean([10 - k for k in (1, 2, 3, 4)]))
+    co = c["contrasts"]["Oracle-params - Silent"]
+    assert co["n"] == 2 and co["mean"] == pytest.approx(np.mean([21, 22]))
+    assert BP.OWN_TABLES == ("CommPlan-probe", "Oracle-params")

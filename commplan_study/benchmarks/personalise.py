@@ -60,6 +60,9 @@ from planner.kitchen.typed_model import (
     parameter_marginals,
 )
 
+# the robots whose model is hers alone, so its DESPOT bound tables are solved for her (about a
+# minute each on this 2-core machine); the others share the protocol's or the nine types' tables
+OWN_TABLES = ("CommPlan-probe", "Oracle-params")
 # CommPlan with a personalised model: each the condition CommPlan, with the model of its kind
 PERSONAL_COMMPLAN = {
     "CommPlan-probe": "probe",
@@ -262,6 +265,7 @@ def run_personalise(
     people: int = 30,
     overrides: dict | None = None,
     robots=ROBOTS,
+    own_tables_people: int | None = None,
     workers: int = 1,
     logs: Path,
     progress: bool = True,
@@ -308,7 +312,15 @@ def run_personalise(
                     f.result()  # a probe's error, raised here
             # the paired trials person by person (a part run keeps whole people), then the
             # online robot on the rest of the recovery's people (its end-of-trial posterior)
-            paired = [(k, r) for k in range(1, people + 1) if robots for r in robots]
+            # the robots that share their bound tables first, person by person (a part run
+            # keeps whole people of them); then those whose model needs tables of its own (a
+            # minute or more each), on the first `own_tables_people`; then the online robot on
+            # the rest of the recovery's people (its end-of-trial posterior)
+            shared = [r for r in robots if r not in OWN_TABLES]
+            own = [r for r in robots if r in OWN_TABLES]
+            n_own = people if own_tables_people is None else min(own_tables_people, people)
+            paired = [(k, r) for k in range(1, people + 1) for r in shared]
+            paired += [(k, r) for k in range(1, n_own + 1) for r in own]
             online = [
                 (k, "CommPlan-online")
                 for k in range(people + 1, recovery_people + 1)
@@ -376,7 +388,11 @@ def run_personalise(
             }
             for p in ordered
         ],
-        "comparison": {"people": people if robots else 0, **compare},
+        "comparison": {
+            "people": people if robots else 0,
+            "own_tables_people": n_own if robots else 0,
+            **compare,
+        },
         "online_recovery": {r: online_recovery(t) for r, t in typed.items() if t},
     }
 
@@ -435,15 +451,18 @@ def _logged_probe(proto: Protocol, k: int, path: Path) -> dict | None:
 
 
 def _compare(rows: dict) -> dict:
+    """Each robot over the people it ran; each paired difference over the people both ran."""
     if not rows:
         return {}
-    ks = sorted(set.intersection(*(set(r) for r in rows.values())))
-    reward = {r: np.array([rows[r][k]["summary"]["shared_reward"] for k in ks]) for r in rows}
     out = {"robots": {}, "contrasts": {}}
     for r in rows:
-        xs = [rows[r][k] for k in ks]
+        xs = [rows[r][k] for k in sorted(rows[r])]
         out["robots"][r] = {
-            **{k: v for k, v in mean_ci(reward[r]).items() if k != "ci95"},
+            **{
+                k: v
+                for k, v in mean_ci([x["summary"]["shared_reward"] for x in xs]).items()
+                if k != "ci95"
+            },
             "completed": int(sum(x["summary"]["completed"] for x in xs)),
             "task_time_s": float(np.mean([x["summary"]["task_time_s"] for x in xs])),
             "messages_per_trial": float(np.mean([x["summary"]["n_robot_comm"] for x in xs])),
@@ -454,7 +473,13 @@ def _compare(rows: dict) -> dict:
         }
     for a, b in CONTRASTS:
         if a in rows and b in rows:
-            out["contrasts"][f"{a} - {b}"] = mean_ci(reward[a] - reward[b])
+            ks = sorted(set(rows[a]) & set(rows[b]))
+            out["contrasts"][f"{a} - {b}"] = mean_ci(
+                [
+                    rows[a][k]["summary"]["shared_reward"] - rows[b][k]["summary"]["shared_reward"]
+                    for k in ks
+                ]
+            )
     return out
 
 
@@ -620,9 +645,16 @@ def render(result: dict, recovery_href: str, compare_href: str | None = None) ->
     lines += ["", f"![probe recovery]({recovery_href})", ""]
     cmp = result["comparison"]
     if cmp.get("robots"):
+        own = cmp.get("own_tables_people", cmp["people"])
+        part = (
+            ""
+            if own == cmp["people"]
+            else f"; {', '.join(OWN_TABLES)} (a model of her own, so bound tables of her own) "
+            f"on the first {own}, and each difference over the people both robots ran (its n)"
+        )
         lines += [
             f"**Paired comparison** on {cmp['people']} people (one seed each, every robot: "
-            "common random numbers). Shared reward mean ± SE; messages per trial "
+            f"common random numbers{part}). Shared reward mean ± SE; messages per trial "
             "(command/inform/ask).",
             "",
             "| robot | shared reward | task time (s) | completed | messages (command/inform/ask) |",
@@ -636,9 +668,9 @@ def render(result: dict, recovery_href: str, compare_href: str | None = None) ->
             )
         lines += [
             "",
-            "| paired difference | mean [95 % t CI] |",
-            "|---|---|",
-            *(f"| {n} | {_ci(c)} |" for n, c in cmp["contrasts"].items()),
+            "| paired difference | mean [95 % t CI] | n |",
+            "|---|---|---|",
+            *(f"| {n} | {_ci(c)} | {c['n']} |" for n, c in cmp["contrasts"].items()),
             "",
         ]
         if compare_href:

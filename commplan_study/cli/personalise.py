@@ -70,6 +70,15 @@ def add_parser(sub) -> None:
         metavar="R1,R2,...",
         help="the robots of the paired comparison (default all: " + ", ".join(ROBOTS) + ")",
     )
+    p.add_argument(
+        "--own-tables-people",
+        type=nonneg_int,
+        default=None,
+        metavar="N",
+        help="run CommPlan-probe and Oracle-params, whose model is hers alone and needs DESPOT "
+        "bound tables of its own (a minute or more each), on the first N paired people only "
+        "(default: all)",
+    )
     p.add_argument("--workers", type=positive_int, default=1, help="processes (default 1)")
     p.add_argument(
         "--out",
@@ -113,6 +122,7 @@ def run_personalise_command(args) -> int:
         people=args.people,
         overrides=overrides,
         robots=args.robots or ROBOTS,
+        own_tables_people=args.own_tables_people,
         workers=args.workers,
         logs=out / "logs",
     )
@@ -128,6 +138,11 @@ def run_personalise_command(args) -> int:
             str(args.people),
             *(a for k, v in args.sets for a in ("--set", f"{k}={v[0]}")),
             *(("--robots", ",".join(args.robots)) if args.robots else ()),
+            *(
+                ("--own-tables-people", str(args.own_tables_people))
+                if args.own_tables_people is not None
+                else ()
+            ),
         ]
     )
     rec_png, cmp_png = out / "personalise-recovery.png", out / "personalise.png"
