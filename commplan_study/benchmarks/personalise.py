@@ -554,7 +554,7 @@ def _recovery_panel(ax, name, t, m, lo, hi, c) -> None:
     ax.plot([0, 1], [0, 1], color="grey", lw=0.8)
     ax.set_title(f"{name}: 90 % coverage {c['coverage']:.2f} (n {c['n']})", fontsize=10)
     ax.set_xlabel(f"true {name}")
-    ax.set_xlim(0, 1)
+    ax.set_xlim(-0.03, 1.03)  # a true 0 or 1 is drawn whole
     ax.set_ylim(0, 1)
 
 
@@ -568,20 +568,22 @@ def _compare_figure(result: dict, compare_png: Path | None) -> None:
         return
     cs = result["comparison"]["contrasts"]
     names = list(cs)
-    fig, ax = plt.subplots(figsize=(7, 0.5 * len(names) + 1.5))
+    fig, ax = plt.subplots(figsize=(9, 0.45 * len(names) + 1.8))
     y = np.arange(len(names))[::-1]
     m = np.array([cs[n]["mean"] for n in names])
     lo = np.array([cs[n]["ci95"][0] for n in names])
     hi = np.array([cs[n]["ci95"][1] for n in names])
     ax.errorbar(m, y, xerr=[m - lo, hi - m], fmt="o", capsize=3)
     ax.axvline(0, color="grey", lw=0.8)
-    ax.set_yticks(y, names)
+    ax.set_yticks(y, [f"{n} (n {cs[n]['n']})" for n in names])
     ax.set_xlabel(
-        "paired difference in shared reward (95 % t CI); right of 0: the first does better"
+        "paired difference in shared reward (95 % t CI); right of 0: the first does better",
+        fontsize=9,
     )
     ax.set_title(
-        f"{result['comparison']['people']} pilot people, one seed each, K {result['planner']['K']}"
-        f" D {result['planner']['D']}, {result['planner']['trials']} DESPOT trials a decision",
+        f"{result['protocol']}: {result['comparison']['people']} pilot people, one seed each,\n"
+        f"K {result['planner']['K']}, D {result['planner']['D']}, "
+        f"{result['planner']['trials']} DESPOT trials a decision",
         fontsize=9,
     )
     fig.tight_layout()
