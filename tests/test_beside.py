@@ -53,7 +53,7 @@ def test_beside_pairs_the_same_people_and_checks_the_untouched_robot(studies):
     assert cp["participants"] == 3
     text = B.render(doc)
     assert "| greedy |" in text and "| CommPlan |" in text and "tuned - paper" in text
-    np.testing.assert_allclose(cp["shared_reward_a"][0], pa.mean())
+    np.testing.assert_allclose(cp["shared_reward_a"], [pa.mean(), pa.std(ddof=1) / np.sqrt(3)])
 
 
 def test_beside_refuses_studies_of_other_people(studies, tmp_path):

@@ -6,14 +6,16 @@ trial the same seed, so every trial of a robot that does not read `[planner.cost
 Hand-crafted) must come out the same in both: the check that the planner's price of a message
 changed nothing but CommPlan (`identical`). For every condition, the two studies' shared reward
 per participant (the mean of her repetitions, as Table 1's tests use it) is paired across the
-studies: mean difference B - A with its 95 % t interval and a Wilcoxon signed-rank p, and the
-messages per trial by kind in each.
+studies: mean difference B - A with its 95 % t interval and a Wilcoxon signed-rank p, each
+study's mean ± SE over the participants' means (as Table 1), and the messages per trial by kind
+in each.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 from pathlib import Path
 
@@ -71,8 +73,9 @@ def beside(a: Path, b: Path, label_a: str, label_b: str) -> dict:
         )
         rows[c] = {
             "participants": int(per_a.size),
+            # mean ± SE over the participants' means, as Table 1 (pipeline.results) gives them
             **{
-                f"{m}_{side}": [float(s[m].mean()), float(s[m].std(ddof=1) / np.sqrt(s[m].size))]
+                f"{m}_{side}": _mean_se(s.groupby(level="participant")[m].mean())
                 for m in MEASURES
                 for side, s in (("a", sa), ("b", sb))
             },
@@ -84,6 +87,11 @@ def beside(a: Path, b: Path, label_a: str, label_b: str) -> dict:
         }
     out["conditions"] = rows
     return out
+
+
+def _mean_se(x) -> list[float]:
+    x = np.asarray(x, dtype=float)
+    return [float(x.mean()), float(x.std(ddof=1) / np.sqrt(x.size))]
 
 
 def _kinds(m: dict | None) -> str:
@@ -140,9 +148,8 @@ def main(argv=None) -> int:
             block_home(args.update_readme, BEGIN, END, field="update_readme")
         doc = beside(args.a, args.b, args.label_a, args.label_b)
         # as run, less --update-readme (where the page was written is the page itself)
-        doc["command"] = (
-            f"python -m commplan_study.pipeline.beside {args.a} {args.b} "
-            f"--label-a {args.label_a} --label-b {args.label_b}"
+        doc["command"] = "python -m commplan_study.pipeline.beside " + shlex.join(
+            [str(args.a), str(args.b), "--label-a", args.label_a, "--label-b", args.label_b]
         )
         text = render(doc)
         if args.update_readme is not None:
