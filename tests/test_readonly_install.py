@@ -48,8 +48,13 @@ def test_trial_runs_from_a_read_only_install(tmp_path):
         shutil.copytree(ROOT / p, site / p, ignore=shutil.ignore_patterns("__pycache__"))
     home = tmp_path / "home"
     home.mkdir()
-    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "PYTHONPATH")}
-    # numba must find a cache of its own (the user's), so NUMBA_CACHE_DIR is unset and HOME is new
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("NUMBA_CACHE_DIR", "PYTHONPATH", "COMMPLAN_CACHE")
+    }
+    # numba must find a cache of its own (the user's): NUMBA_CACHE_DIR and COMMPLAN_CACHE unset,
+    # HOME new
     env.update(HOME=str(home), PYTHONPATH=str(site), PYTHONDONTWRITEBYTECODE="")
     out = tmp_path / "t.mcap"
     script = (
