@@ -100,15 +100,21 @@ def _protocol(raw: bytes, path: str, overrides: dict) -> Protocol:
     return _PROTOCOLS[key]
 
 
-def _probe_trial(raw: bytes, path: str, overrides: dict, k: int, log_path: str) -> dict:
-    """Pilot person k's probe (worker side), logged to `log_path`; her estimate read back from
-    the log alone, and (for the report only) her true parameters."""
+def _pilot_person(raw: bytes, path: str, overrides: dict, k: int):
+    """(protocol, task, comm model, pilot seed, pilot person k's parameters, her simulated
+    human) of a worker's trial."""
     proto = _protocol(raw, path, overrides)
     task = models.default_task(proto.task_params())
     cm = models.default_comm(proto.comm_params(), proto.settings.task.timestep_s)
     pilot = proto.settings.pilot.seed
     person = proto.population().participant(pilot, k)
-    human = SimulatedHuman(task, person, cm)
+    return proto, task, cm, pilot, person, SimulatedHuman(task, person, cm)
+
+
+def _probe_trial(raw: bytes, path: str, overrides: dict, k: int, log_path: str) -> dict:
+    """Pilot person k's probe (worker side), logged to `log_path`; her estimate read back from
+    the log alone, and (for the report only) her true parameters."""
+    proto, task, cm, pilot, person, human = _pilot_person(raw, path, overrides, k)
     policy = make_probe_policy(
         proto.study.training_condition,
         task,
@@ -156,12 +162,7 @@ def _robot_trial(raw: bytes, path: str, overrides: dict, robot: str, k: int, per
     record (learning.personalise.personal_record, online_record) of CommPlan-probe,
     CommPlan-probe+online and Oracle-params. A typed model's robot also reports its posterior
     over her type at the trial's end, against her true p_c1 and preference."""
-    proto = _protocol(raw, path, overrides)
-    task = models.default_task(proto.task_params())
-    cm = models.default_comm(proto.comm_params(), proto.settings.task.timestep_s)
-    pilot = proto.settings.pilot.seed
-    person = proto.population().participant(pilot, k)
-    human = SimulatedHuman(task, person, cm)
+    proto, task, cm, pilot, person, human = _pilot_person(raw, path, overrides, k)
     settings = proto.robot_settings()
     kind = PERSONAL_COMMPLAN.get(robot, "none")
     model = P.robot_human_model(kind, task, cm, settings.human_model, personal, proto.model_path())

@@ -135,3 +135,17 @@ def add_update_readme(parser: argparse.ArgumentParser, help_text: str) -> None:
         default=None,
         help=help_text,
     )
+
+
+def add_sets(parser: argparse.ArgumentParser, metavar: str, help_text: str) -> None:
+    """`--set SECTION.FIELD=v` (repeatable, `setting_values`): the settings sweep, headroom, tune
+    and personalise give their trials (design.protocol.with_overrides)."""
+    parser.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        type=setting_values,
+        default=[],
+        metavar=metavar,
+        help=help_text,
+    )

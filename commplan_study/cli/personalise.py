@@ -14,7 +14,7 @@ from commplan_study.cli.args import (
     nonneg_int,
     positive_int,
     protocol_help,
-    setting_values,
+    add_sets,
 )
 from commplan_study.cli.output import emit
 from commplan_study.vocabulary import PERSONALISE_ROBOTS as ROBOTS
@@ -53,14 +53,10 @@ def add_parser(sub) -> None:
         help="pilot people of the paired comparison, the first of the recovery's (default 30; "
         "0: recovery only)",
     )
-    p.add_argument(
-        "--set",
-        dest="sets",
-        action="append",
-        type=setting_values,
-        default=[],
-        metavar="SECTION.FIELD=v",
-        help="one value of a setting, as sweep's --set (e.g. planner.budget.trials=40, "
+    add_sets(
+        p,
+        "SECTION.FIELD=v",
+        "one value of a setting, as sweep's --set (e.g. planner.budget.trials=40, "
         "population.p_c1=0.5); repeat for several",
     )
     p.add_argument(

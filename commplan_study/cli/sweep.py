@@ -13,6 +13,7 @@ from commplan_study.cli.args import (
     nonneg_int,
     positive_int,
     protocol_help,
+    add_sets,
     setting_values,
 )
 from commplan_study.cli.output import emit
@@ -73,14 +74,10 @@ def add_parser(sub) -> None:
         "conflicts, on the protocol's pilot population",
     )
     p.add_argument("protocol", help=protocol_help())
-    p.add_argument(
-        "--set",
-        dest="sets",
-        action="append",
-        type=setting_values,
-        default=[],
-        metavar="SECTION.FIELD=a,b",
-        help="as sweep's --set (e.g. planner.budget.trials=40); a table per point",
+    add_sets(
+        p,
+        "SECTION.FIELD=a,b",
+        "as sweep's --set (e.g. planner.budget.trials=40); a table per point",
     )
     p.add_argument(
         "--trials",

@@ -7,7 +7,7 @@ import shlex
 import shutil
 from pathlib import Path
 
-from commplan_study.cli.args import nonneg_int, positive_int, protocol_help, setting_values
+from commplan_study.cli.args import add_sets, nonneg_int, positive_int, protocol_help
 from commplan_study.cli.output import emit
 
 
@@ -43,14 +43,10 @@ def add_parser(sub) -> None:
         help="the search's directory: Optuna's SQLite storage, cached Silent trials, "
         "figures, results",
     )
-    p.add_argument(
-        "--set",
-        dest="sets",
-        action="append",
-        type=setting_values,
-        default=[],
-        metavar="SECTION.FIELD=v",
-        help="a setting of every trial, e.g. planner.budget.trials=40 (one value each)",
+    add_sets(
+        p,
+        "SECTION.FIELD=v",
+        "a setting of every trial, e.g. planner.budget.trials=40 (one value each)",
     )
     p.add_argument(
         "--people",
