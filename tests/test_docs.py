@@ -71,7 +71,7 @@ def test_every_generated_block_is_where_its_command_writes_it():
     from analysis.power import README_MARKERS
     from commplan_study.benchmarks.sweep import readme_markers
     from commplan_study.cli.learning import page_markers
-    from commplan_study.benchmarks import personalise
+    from commplan_study.benchmarks import heterogeneity, personalise
     from commplan_study.pipeline import beside, results
 
     markers = {"sweep": readme_markers, "learn": page_markers}
@@ -87,6 +87,7 @@ def test_every_generated_block_is_where_its_command_writes_it():
         "sweep effort",
         "personalise",
         "beside",
+        "heterogeneity",
     } <= names
     for page, name, begin, end in found:
         expected = (
@@ -98,6 +99,8 @@ def test_every_generated_block_is_where_its_command_writes_it():
             if name == "personalise"
             else (beside.BEGIN, beside.END)
             if name == "beside"
+            else (heterogeneity.BEGIN, heterogeneity.END)
+            if name == "heterogeneity"
             else markers[name.split()[0]](name.split()[1])
         )
         assert (begin, end) == expected
