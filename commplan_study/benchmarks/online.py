@@ -9,7 +9,15 @@
             simulator's ground truth, read here only to score the estimate, never by the robot),
             one CommPlan-online trial each with an effort budget: the posterior over theta at the
             end of the trial, its mean against the true value and whether the central 90 %
-            interval covers it; a PNG under docs/.
+            interval covers it; a PNG under docs/. With `--types-from-prior`, person k's p_c1
+            and pref_l1 are instead the model's own type (k - 1) mod 9, so that the people are
+            the model's uniform prior over its types, each type equally often: a calibration
+            check against the simulator. Were the robot's reading of her (its compliance and
+            preference model) the simulator's, the posterior averaged over the people would be
+            that prior, 1/3 on each grid value of each parameter, whatever little one trial
+            tells (E[P(v | D)] = P(v) when theta is drawn from P); the summary gives each value's
+            mean posterior minus the share of people whose true value it is, with its 95 % t
+            interval (--n a multiple of the 9 types, so that each is as often).
 
 Both use the protocol's pilot population (its `[pilot]` seed): the settings a study tunes are
 tried on those people, never on its participants.
@@ -29,8 +37,10 @@ import numpy as np
 
 from commplan_study import models, seeds
 from commplan_study.benchmarks.planner import _percentiles, _Steps, _Timed
+from commplan_study.benchmarks.sweep import mean_ci
 from commplan_study.conditions import make_policy
 from commplan_study.design.protocol import load_protocol, resolve
+from commplan_study.errors import BadInput
 from commplan_study.humans.simulated import SimulatedHuman
 from commplan_study.trial.loop import run_trial
 from planner.kitchen import comm
@@ -187,9 +197,10 @@ def recovery(
     rows_path: Path | None = None,
     task: str = "protocol",
     scenarios: int | None = None,
+    types_from_prior: bool = False,
 ) -> dict:
     """The end-of-trial posterior over theta of n pilot people against their true parameters
-    (module doc). `trials`: DESPOT trials per decision (the protocol's effort budget is 300; fewer
+    (module doc; `types_from_prior`: her type the model's own, balanced over its types). `trials`: DESPOT trials per decision (the protocol's effort budget is 300; fewer
     here to keep 60 trials inside the CPU we have, which changes what the robot says, not how
     the belief is updated)."""
     task_kind = task
@@ -199,6 +210,8 @@ def recovery(
         cfg = dataclasses.replace(cfg, despot=dataclasses.replace(cfg.despot, K=scenarios))
     pilot = proto.settings.pilot.seed
     hm = load_online_model(task, cm, cfg.human_model)
+    if types_from_prior and not np.allclose(hm.prior, 1 / hm.n_types):
+        raise BadInput("needs the typed model's uniform prior over its types", field="types")
     policy = make_policy(condition, task, cm, cfg, human_model=hm)
     people = []
     head = {
@@ -212,12 +225,18 @@ def recovery(
         "level": level,
         "types": [t.record() for t in hm.types],
         "prior": [float(p) for p in hm.prior],
+        "types_from_prior": types_from_prior,
     }
     if rows_path is not None:
         # the head, then one JSON line per person as she finishes: a cut run keeps them
         rows_path.write_text(json.dumps({"head": head}) + "\n")
     for k in range(1, n + 1):
         params = population.participant(pilot, k)
+        if types_from_prior:
+            own = hm.types[(k - 1) % hm.n_types]
+            params = dataclasses.replace(
+                params, **{name: getattr(own, name) for name in TYPE_PARAMETERS}
+            )
         steps = _Steps()
         t0 = time.perf_counter()
         summary = run_trial(
@@ -289,13 +308,40 @@ def summarise_recovery(head: dict, people: list) -> dict:
             "mean_abs_error": float(np.abs(mean - true).mean()),
             # the same error of the prior's mean: what the trial's observations improved on
             "prior_mean_abs_error": float(np.abs(prior_summ["mean"] - true).mean()),
-            "corr_mean_true": float(np.corrcoef(mean, true)[0, 1]) if mean.std() > 0 else None,
+            "corr_mean_true": (
+                float(np.corrcoef(mean, true)[0, 1]) if mean.std() > 0 and true.std() > 0 else None
+            ),
             "mean_interval_width": float(width.mean()),
             "prior_interval_width": prior_summ["hi"] - prior_summ["lo"],
             "prior_coverage": float(
                 np.mean((prior_summ["lo"] <= true) & (true <= prior_summ["hi"]))
             ),
         }
+        if head.get("types_from_prior"):
+            out["parameters"][name]["calibration"] = calibration(people, name, prior[name][0])
+    return out
+
+
+def calibration(people: list, name: str, grid) -> list[dict]:
+    """For each grid value v of a parameter: the people's mean posterior P(v | D), the share of
+    people whose true value is v, and their difference with its 95 % t interval. With the types
+    balanced by design (`recovery(types_from_prior=True)`, n a multiple of the types) the share is
+    the prior's, fixed, and the mean posterior's expectation is that share when the model is hers
+    (the module doc); its interval is the spread of P(v | D) over the people, so an interval away
+    from 0 is a model that reads her wrongly."""
+    post = np.array([p[name]["p"] for p in people])
+    true = np.array([p[name]["true"] for p in people])
+    out = []
+    for j, v in enumerate(grid):
+        share = float(np.isclose(true, v).mean())
+        out.append(
+            {
+                "value": float(v),
+                "mean_posterior": float(post[:, j].mean()),
+                "share_true": share,
+                "difference": mean_ci(post[:, j] - share),
+            }
+        )
     return out
 
 
@@ -377,6 +423,11 @@ def main(argv=None) -> int:
         help="no trials: the figures and the figure of the people in the --rows file",
     )
     re.add_argument("--scenarios", type=int, help="K (default: the protocol's)")
+    re.add_argument(
+        "--types-from-prior",
+        action="store_true",
+        help="her p_c1 and pref_l1 the model's own type (k - 1) mod 9: the calibration check",
+    )
     for p in (la, re):
         p.add_argument("--json", type=Path, help="write the figures here as JSON")
         p.add_argument(
@@ -386,6 +437,8 @@ def main(argv=None) -> int:
             help="the protocol's task, or the package's default one (TaskParams())",
         )
     a = ap.parse_args(argv)
+    if a.which == "recovery" and a.types_from_prior and a.n % 9:
+        ap.error(f"--types-from-prior: --n must be a multiple of the 9 types, got {a.n}")
     if a.which == "latency":
         result = latency(
             a.protocol, a.time_budget, a.participant, a.max_steps, task=a.task, effort=a.effort
@@ -415,10 +468,18 @@ def main(argv=None) -> int:
                 rows_path=a.rows,
                 task=a.task,
                 scenarios=a.scenarios,
+                types_from_prior=a.types_from_prior,
             )
         result["figure"] = str(plot_recovery(result, a.figure))
         for name, s in result["parameters"].items():
-            print(f"{name}: {json.dumps(s)}")
+            print(f"{name}: {json.dumps({k: v for k, v in s.items() if k != 'calibration'})}")
+            for c in s.get("calibration", ()):
+                d = c["difference"]
+                print(
+                    f"  {name} = {c['value']:.3f}: mean posterior {c['mean_posterior']:.3f}, "
+                    f"true share {c['share_true']:.3f}, difference {d['mean']:+.3f} "
+                    f"[{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]"
+                )
         print(f"figure: {result['figure']}")
     if a.json:
         a.json.write_text(json.dumps(result, indent=1))
