@@ -309,7 +309,9 @@ def summarise_recovery(head: dict, people: list) -> dict:
             # the same error of the prior's mean: what the trial's observations improved on
             "prior_mean_abs_error": float(np.abs(prior_summ["mean"] - true).mean()),
             "corr_mean_true": (
-                float(np.corrcoef(mean, true)[0, 1]) if mean.std() > 0 and true.std() > 0 else None
+                float(np.corrcoef(mean, true)[0, 1])
+                if np.ptp(mean) > 0 and np.ptp(true) > 0
+                else None
             ),
             "mean_interval_width": float(width.mean()),
             "prior_interval_width": prior_summ["hi"] - prior_summ["lo"],

@@ -217,7 +217,11 @@ def recovery(probes: list[dict]) -> dict:
             **coverage(hits, len(t)),
             "mae_posterior": float(np.abs(m - t).mean()),
             "mae_prior": float(np.abs(prior[0] / sum(prior) - t).mean()),
-            "corr": float(np.corrcoef(m, t)[0, 1]) if len(t) > 2 and m.std() > 0 else math.nan,
+            "corr": (
+                float(np.corrcoef(m, t)[0, 1])
+                if len(t) > 2 and np.ptp(m) > 0 and np.ptp(t) > 0
+                else math.nan
+            ),
             "mean_width": float(np.mean([x["high"] - x["low"] for x in post])),
         }
     return out
@@ -238,7 +242,11 @@ def online_recovery(thetas: list[dict]) -> dict:
             **coverage(hits, len(t)),
             "mae_posterior": float(np.abs(m - t).mean()),
             "mae_prior": float(np.abs(prior - t).mean()),
-            "corr": float(np.corrcoef(m, t)[0, 1]) if len(t) > 2 and m.std() > 0 else math.nan,
+            "corr": (
+                float(np.corrcoef(m, t)[0, 1])
+                if len(t) > 2 and np.ptp(m) > 0 and np.ptp(t) > 0
+                else math.nan
+            ),
             "mean_width": float(np.mean([x[name]["hi"] - x[name]["lo"] for x in thetas])),
         }
     return {"people": len(thetas), "parameters": out, "rows": thetas}
