@@ -863,9 +863,18 @@ def test_ctrl_c_says_what_was_kept_and_how_to_go_on(tmp_path):
             # planner process), the rest is a loaded machine's margin
             code, _ = s.finish(timeout=60)
         except subprocess.TimeoutExpired:
+            # where its SIGINT went: pending, blocked, ignored or caught (bit 2 of each mask)
+            masks = [
+                line
+                for line in Path(f"/proc/{s.proc.pid}/status").read_text().splitlines()
+                if line.startswith(("SigPnd", "ShdPnd", "SigBlk", "SigIgn", "SigCgt"))
+            ]
             os.kill(s.proc.pid, signal.SIGABRT)
             s.proc.wait(10)
-            pytest.fail(f"no exit within 60 s of Ctrl-C; its stderr:\n{s.stderr()[-8000:]}")
+            pytest.fail(
+                f"no exit within 60 s of Ctrl-C; its signal masks {masks}; its stderr:\n"
+                f"{s.stderr()[-8000:]}"
+            )
     finally:
         s.kill()
     err = s.stderr()
