@@ -92,7 +92,10 @@ class SessionProcess:
             *extra,
         ]
         # a process group of its own, as a terminal gives a command: Ctrl-C (`interrupt`) reaches
-        # the session and its planner process, and not the tests
+        # the session and its planner process, and not the tests. And SIGINT's default action,
+        # as a terminal gives it: a suite started in the background (`pytest &`, `.ci/run &`)
+        # ignores SIGINT, its children inherit that, and Python then installs no KeyboardInterrupt
+        # (the Ctrl-C test's "flake": the session ran on with SigIgn's SIGINT bit set)
         self.proc = subprocess.Popen(
             cmd,
             stdout=subprocess.PIPE,
@@ -100,6 +103,7 @@ class SessionProcess:
             text=True,
             env={**os.environ, **(env or {})},
             start_new_session=True,
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
         )
 
     def interrupt(self) -> None:
