@@ -152,6 +152,16 @@ def block_home(readme: str | os.PathLike, begin: str, end: str, *, field: str) -
     return path, text
 
 
+def write_block(page: str | os.PathLike, begin: str, end: str, text: str, *, field: str) -> Path:
+    """Replace the generated block between the lines `begin` and `end`, wherever it lives beside
+    `page` (`block_home`), by `text`: a table with no figure of its own (`pipeline.beside`,
+    `benchmarks.heterogeneity --update-readme`). Returns the file written."""
+    home, old = block_home(page, begin, end, field=field)
+    new = replace_block(old, begin, end, text, field=field, value=home)
+    write_all(home.parent, {home.name: new.encode("utf-8")})
+    return home
+
+
 def publish_block(
     readme: str | os.PathLike,
     begin: str,

@@ -158,7 +158,7 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--json", action="store_true", help="one JSON document on stdout")
     args = ap.parse_args(argv)
-    from commplan_study.files import block_home, replace_block, write_all
+    from commplan_study.files import block_home, write_block
 
     try:
         if args.update_readme is not None:
@@ -172,9 +172,7 @@ def main(argv=None) -> int:
         command = "python -m commplan_study.benchmarks.heterogeneity " + shlex.join(args.results)
         text = render(points, command)
         if args.update_readme is not None:
-            home, page = block_home(args.update_readme, BEGIN, END, field="update_readme")
-            new = replace_block(page, BEGIN, END, text, field="update_readme", value=home)
-            write_all(home.parent, {home.name: new.encode("utf-8")})
+            write_block(args.update_readme, BEGIN, END, text, field="update_readme")
     except BadInput as exc:
         print(f"python -m commplan_study.benchmarks.heterogeneity: {exc}", file=sys.stderr)
         return 2
