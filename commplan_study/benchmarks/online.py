@@ -440,7 +440,12 @@ def main(argv=None) -> int:
         )
     a = ap.parse_args(argv)
     if a.which == "recovery" and a.types_from_prior and a.n % 9:
-        ap.error(f"--types-from-prior: --n must be a multiple of the 9 types, got {a.n}")
+        print(
+            f"{ap.prog}: --n: expected a multiple of the 9 types with --types-from-prior, "
+            f"got {a.n}",
+            file=sys.stderr,
+        )
+        return 2
     if a.which == "latency":
         result = latency(
             a.protocol, a.time_budget, a.participant, a.max_steps, task=a.task, effort=a.effort
