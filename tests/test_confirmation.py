@@ -292,3 +292,25 @@ def test_a_built_in_protocols_sealed_seed_is_refused_to_every_protocol(tmp_path,
         "hri2020's sealed",
     )
     assert sorted(p.name for p in tmp_path.iterdir()) == ["base.toml", "own.toml", "tiny.toml"]
+
+
+def test_a_setting_a_later_version_adds_at_its_default_leaves_the_settings_digest(tmp_path):
+    """A map stays a map of the protocol when a later version adds a setting whose default
+    keeps every trial as it was (the settings as that version reads them, one field wider);
+    the same setting at another value changes the digest, as does a changed value."""
+    from types import SimpleNamespace
+
+    from pydantic import create_model
+
+    base = load_protocol("hri2020")
+    wider = create_model("Wider", __base__=type(base.settings), later_setting=(int, 0))
+
+    def digest(value):
+        settings = wider.model_construct(**dict(base.settings), later_setting=value)
+        return RB.settings_sha256(SimpleNamespace(settings=settings))
+
+    assert digest(0) == RB.settings_sha256(base)
+    assert digest(1) != RB.settings_sha256(base)
+    other = tmp_path / "other.toml"
+    other.write_text('extends = "hri2020"\n\n[planner]\nmessage_margin = 0.75\n')
+    assert RB.settings_sha256(load_protocol(other)) != RB.settings_sha256(base)

@@ -75,8 +75,10 @@ def assumptions(protocol: Protocol) -> list[dict]:
 def settings_sha256(protocol: Protocol) -> str:
     """The sha256 of the protocol's settings but its `[confirmation]` (which names people the
     map never draws): a map made before a protocol named its confirmation seed is still a map
-    of that protocol (`prereg --predict` accepts it), comments and all else being the same."""
-    doc = protocol.settings.model_dump(mode="json", exclude={"confirmation"})
+    of that protocol (`prereg --predict` accepts it), comments and all else being the same.
+    Settings at their defaults are left out, so a setting a later version adds (at a default
+    that keeps every trial as it was) leaves a finished map a map of the protocol."""
+    doc = protocol.settings.model_dump(mode="json", exclude={"confirmation"}, exclude_defaults=True)
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 
