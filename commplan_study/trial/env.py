@@ -14,7 +14,9 @@ the task moves on. One step (Sec. 3-6):
 `observation` is what the robot senses (`planner.kitchen.policies.Observation`); `reward` is the shared
 reward of the step (task + communication); `terminated`: all four meals are done; `truncated`: the
 step limit was reached first (then the trial is not completed). `info["record"]` is the step as
-the log records it (schema v1, ARCHITECTURE.md).
+the log records it (schema v1, ARCHITECTURE.md). The agents' view (`robot_action_names` ...
+`observe`, at the end of the class) names the actions and observed fields from the models, for
+`trial.parallel`'s PettingZoo environment; it draws nothing.
 
 Randomness: one generator from the trial seed, split into independent streams for the task, the
 human and the policy (`trial_streams`), so a policy that draws more or fewer numbers cannot change
@@ -27,12 +29,15 @@ condition and swamped the paired differences.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from commplan_study.errors import BadInput
 from commplan_study.humans.base import HumanSource
 from planner.kitchen import comm
 from planner.kitchen.policies import Observation
+from planner.kitchen.pomdp import message_legality
 from planner.kitchen.task import (
     HUMAN_ACTIONS,
     HUMAN_WAIT,
@@ -247,6 +252,96 @@ class KitchenEnv:
 
     def close(self) -> None:
         pass
+
+    # --- the agents' view, what `trial.parallel` builds its spaces from: names and sizes read
+    # from the models, so a second domain's environment provides its own; nothing here draws
+
+    @property
+    def robot_action_names(self) -> tuple[str, ...]:
+        """A_R u A_RC, indexed as the POMDP's actions (`planner.kitchen.pomdp`): the task actions,
+        then the messages."""
+        return ROBOT_ACTIONS + comm.ROBOT_MESSAGES
+
+    @property
+    def human_action_names(self) -> tuple[str, ...]:
+        return HUMAN_ACTIONS
+
+    @property
+    def utterance_names(self) -> tuple[str, ...]:
+        """What she may say, "I am going to L_k": one per subgoal."""
+        return comm.SUBGOALS
+
+    def robot_action(self, index: int) -> tuple[int, int]:
+        """(a_R, a_RC) of POMDP action `index` in the current state: while it speaks the arm
+        carries on with what it was doing (`task.continue_action`), as in the POMDP."""
+        n_task = len(ROBOT_ACTIONS)
+        if index < n_task:
+            return int(index), comm.NO_MESSAGE
+        return int(self.task.continue_action[self.state]), int(index) - n_task
+
+    def human_action(self, action: int, utterance: int | None) -> tuple[int, int]:
+        """(a_H, utterance) as `HumanSource.act` returns them; `utterance` an index of
+        `utterance_names`, or None when she says nothing."""
+        return int(action), comm.NO_UTTERANCE if utterance is None else int(utterance)
+
+    @functools.cached_property
+    def _message_legal(self) -> np.ndarray:
+        return message_legality(self.task)
+
+    def robot_action_mask(self) -> np.ndarray:
+        """Which of `robot_action_names` the robot may choose now: the task's legal robot
+        actions (`task.legal_robot`) and the messages `message_legality` allows (the rule
+        CommPlan's and Hand-crafted's messages obey)."""
+        s = self.state
+        return np.concatenate([self.task.legal_robot[s], self._message_legal[s]])
+
+    def observation_sizes(self) -> dict[str, int]:
+        """Each field of `observe`'s dict and how many values it takes (for her action and
+        utterance, the robot's action and message, the last value is "none": the first step,
+        or silence)."""
+        task = self.task
+        return {
+            "step": self.max_steps + 1,
+            "state": task.n_states,
+            "human_cell": task.n_cells,
+            "human_progress": N_PROGRESS,
+            "robot_position": task.n_robot_pos,
+            "cups_filled": 1 << N_CUPS,
+            "pitcher": task.params.pitcher_capacity + 1,
+            "comm_state": self.comm_model.n_states,
+            "human_action": len(HUMAN_ACTIONS) + 1,
+            "utterance": comm.N_UTTERANCE_SLOTS,
+            "robot_action": len(ROBOT_ACTIONS) + 1,
+            "message": len(comm.ROBOT_MESSAGES) + 1,
+        }
+
+    def observe(self, observation: Observation) -> dict[str, int]:
+        """`observation` as the integers of `observation_sizes`: what the robot senses (Sec. 3),
+        the task state (its index and its factors: her cell and progress, the arm's position,
+        the filled cups as a bit mask, the pitcher), s_RC, her motion and utterance and the
+        robot's own action and message of the step before. Never her subgoal x_H."""
+        task, s = self.task, int(observation.state)
+        none_h, none_r = len(HUMAN_ACTIONS), len(ROBOT_ACTIONS)
+        return {
+            "step": int(observation.step),
+            "state": s,
+            "human_cell": int(task.human_cell[s]),
+            "human_progress": int(task.human_progress[s]),
+            "robot_position": int(task.robot_pos[s]),
+            "cups_filled": int(task.cups_mask[s]),
+            "pitcher": int(task.pitcher[s]),
+            "comm_state": int(observation.comm_state),
+            "human_action": none_h
+            if observation.human_action is None
+            else int(observation.human_action),
+            "utterance": int(comm.utterance_slot(observation.utterance)),
+            "robot_action": none_r
+            if observation.robot_action is None
+            else int(observation.robot_action),
+            "message": len(comm.ROBOT_MESSAGES)
+            if observation.message == comm.NO_MESSAGE
+            else int(observation.message),
+        }
 
     def _human_activity(self, s: int, s2: int, a_h: int) -> str:
         task = self.task
