@@ -1,9 +1,14 @@
 """The online study under load, measured (issue 43, item 5): N participants at once on one
 `serve` (websocket clients on loopback, as their pages are), each a CommPlan trial at the paper's
-0.3 s wall-clock budget; per N the step period p50/p99, the planner's decision p99 and the
-missed deadlines, read from the trials' logs, and the capacity the server sets by default.
+0.3 s wall-clock budget; per N the step period p50/p99, the planner's decision p99, the
+decision's round trip p50/p99 (sent by the session to received by it: the search and the way
+there and back) and the missed deadlines, read from the trials' logs, and the capacity the
+server sets by default. `--planners local,dask` runs each N twice: the planners in local
+processes, then on the workers of a Dask LocalCluster on loopback (one worker process per
+participant, one thread each; `serve --dask`).
 
-    python tests/bench_online.py [--protocol quick|hri2020-live] [--n 1,2,3] [--steps 100] [--json]
+    python tests/bench_online.py [--protocol quick|hri2020-live] [--n 1,2,3] [--steps 100]
+                                 [--planners local,dask] [--json]
 
 Bounded: N clients, one trial each of `--steps` steps, on 127.0.0.1 only; it stops by itself.
 """
@@ -48,13 +53,15 @@ def protocol_text(name: str, n: int, steps: int) -> str:
     return text
 
 
-def one_load(n: int, steps: int, tmp: Path, protocol: str) -> dict:
-    from commplan_study.log import read_trial
+def one_load(n: int, steps: int, tmp: Path, protocol: str, dask: str | None = None) -> dict:
+    from commplan_study.log import quantiles, read_trial
 
-    proto = tmp / f"load{n}.toml"
+    where = "dask" if dask else "local"
+    proto = tmp / f"load{n}{where}.toml"
     proto.write_text(protocol_text(protocol, n, steps))
-    study = tmp / f"S{n}"
-    s = ServeProcess(proto, study, port=free_port(), capacity=n, env=env())
+    study = tmp / f"S{n}{where}"
+    extra = ("--dask", dask) if dask else ()
+    s = ServeProcess(proto, study, port=free_port(), capacity=n, env=env(), extra=extra)
     try:
         join, ex_url = s.urls()
         base = join.split("/join?")[0]
@@ -82,10 +89,22 @@ def one_load(n: int, steps: int, tmp: Path, protocol: str) -> dict:
             t.join()
     finally:
         s.kill()
-    timing = [read_trial(p).summary["timing"] for p in sorted(study.glob("logs/P*/0*.mcap"))]
+    trials = [read_trial(p) for p in sorted(study.glob("logs/P*/0*.mcap"))]
+    timing = [t.summary["timing"] for t in trials]
     period = [t["step_period_s"] for t in timing]
+    trip = quantiles(
+        [
+            r["planner"]["round_trip_s"]
+            for t in trials
+            for r in t.records
+            if "round_trip_s" in r["planner"]
+        ]
+    )
     return {
         "n": n,
+        "planners": where,
+        "round_trip_p50_s": trip["p50"],
+        "round_trip_p99_s": trip["p99"],
         "trials": len(timing),
         "steps": sum(p["n"] for p in period) + len(timing),
         "step_p50_s": max(p["p50"] for p in period),
@@ -100,16 +119,36 @@ def main(argv=None) -> int:
     ap.add_argument("--n", default="1,2,3")
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--protocol", default="quick", help="quick (as the tests) or hri2020-live")
+    ap.add_argument("--planners", default="local", help="local, dask or local,dask")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     from commplan_study.web.online import default_capacity
 
     rows = []
+    ns = [int(v) for v in args.n.split(",")]
+    kinds = args.planners.split(",")
     with tempfile.TemporaryDirectory(prefix="commplan-load-") as tmp:
-        for n in (int(v) for v in args.n.split(",")):
-            t0 = time.monotonic()
-            rows.append(one_load(n, args.steps, Path(tmp), args.protocol))
-            print(f"N={n}: {time.monotonic() - t0:.0f} s", file=sys.stderr, flush=True)
+        cluster = None
+        if "dask" in kinds:
+            import distributed
+
+            cluster = distributed.LocalCluster(
+                n_workers=max(ns),
+                threads_per_worker=1,
+                processes=True,
+                host="127.0.0.1",
+                dashboard_address=None,
+            )
+        try:
+            for n in ns:
+                for kind in kinds:
+                    t0 = time.monotonic()
+                    dask = cluster.scheduler_address if kind == "dask" else None
+                    rows.append(one_load(n, args.steps, Path(tmp), args.protocol, dask))
+                    print(f"N={n} {kind}: {time.monotonic() - t0:.0f} s", file=sys.stderr)
+        finally:
+            if cluster is not None:
+                cluster.close()
     doc = {
         "protocol": args.protocol,
         "cores": os.cpu_count(),
@@ -124,13 +163,16 @@ def main(argv=None) -> int:
         f"{doc['default_capacity']}"
     )
     print(
-        "| N | trials | steps | step p50 (s) | step p99 (s) | decision p99 (s) | missed deadlines |"
+        "| N | planners | trials | steps | step p50 (s) | step p99 (s) | decision p99 (s) | "
+        "round trip p50 (s) | round trip p99 (s) | missed deadlines |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(
-            f"| {r['n']} | {r['trials']} | {r['steps']} | {r['step_p50_s']:.3f} | "
-            f"{r['step_p99_s']:.3f} | {r['decision_p99_s']:.3f} | {r['deadline_missed']} |"
+            f"| {r['n']} | {r['planners']} | {r['trials']} | {r['steps']} | "
+            f"{r['step_p50_s']:.3f} | {r['step_p99_s']:.3f} | {r['decision_p99_s']:.3f} | "
+            f"{r['round_trip_p50_s']:.4f} | {r['round_trip_p99_s']:.4f} | "
+            f"{r['deadline_missed']} |"
         )
     return 0
 

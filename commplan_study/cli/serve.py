@@ -54,6 +54,13 @@ def add_parser(sub) -> None:
         "pages are served under (a proxy that strips it needs none: the pages' addresses are "
         "relative)",
     )
+    p.add_argument(
+        "--dask",
+        metavar="ADDRESS",
+        default=None,
+        help="run each session's planner on a worker of this Dask scheduler, not in a local "
+        "process (default --capacity then: its workers; start them with --nthreads 1)",
+    )
     p.set_defaults(func=run_serve)
 
 
@@ -69,6 +76,8 @@ def run_serve(args) -> int:
         again += ["--port", str(args.port)]
     if args.root_path:
         again += ["--root-path", args.root_path]
+    if args.dask:
+        again += ["--dask", args.dask]
     try:
         serve_online(
             args.protocol,
@@ -79,6 +88,7 @@ def run_serve(args) -> int:
             participants=args.participants,
             command=shlex.join(again),
             root_path=args.root_path,
+            dask=args.dask,
         )
     except KeyboardInterrupt:
         raise KeyboardInterrupt(

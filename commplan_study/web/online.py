@@ -75,8 +75,10 @@ class OnlineStudy:
         stderr,
         command: str = "",
         root_path: str = "",
+        planners=None,
     ):
         self.protocol, self.study, self.capacity = protocol, study, capacity
+        self.planners = planners  # None: a planner process each; else `DaskPlanners`
         # behind a reverse proxy on a sub-path that it passes on (/study/join): the pages use
         # relative addresses, so only a request's path loses it
         self.root_path = root_path.rstrip("/")
@@ -124,7 +126,14 @@ class OnlineStudy:
             view = self._view()
             try:
                 k = self.order.index(pid) + 1
-                s = BrowserSession(self.protocol, view, k, self.stderr, command=self.command)
+                s = BrowserSession(
+                    self.protocol,
+                    view,
+                    k,
+                    self.stderr,
+                    command=self.command,
+                    planners=self.planners,
+                )
                 box["session"] = s
                 s.server.loop = self.loop
                 ready.set()
@@ -356,6 +365,11 @@ class OnlineStudy:
         )
         if not is_loopback(host):
             self.say(f"listening on {host}: other machines that reach it can open the pages")
+        if self.planners is not None:
+            self.say(
+                f"the planners run on the Dask scheduler at {self.planners.address} "
+                f"({len(self.planners.workers)} worker(s))"
+            )
         self.say(f"at most {self.capacity} sessions at once")
         self.resume_assigned()
         try:
@@ -404,8 +418,11 @@ def serve_online(
     stderr=None,
     command: str = "",
     root_path: str = "",
+    dask: str | None = None,
 ) -> None:
-    """Serve study `out` online until stopped (Ctrl-C, or killed: the same call continues)."""
+    """Serve study `out` online until stopped (Ctrl-C, or killed: the same call continues).
+    `dask`: the address of a Dask scheduler whose workers run the sessions' planners (default
+    capacity then: its workers, one planner each)."""
     stderr = stderr or sys.stderr
     if not isinstance(protocol, Protocol):
         protocol = load_protocol(protocol)
@@ -415,15 +432,23 @@ def serve_online(
     if root_path and (not root_path.startswith("/") or "?" in root_path or "#" in root_path):
         raise BadInput("expected a path such as /study", field="root-path", value=root_path)
     sock = listen_socket(host, port)
+    planners = None
     try:
+        if dask:
+            from commplan_study.web.dask_planner import DaskPlanners
+
+            planners = DaskPlanners(dask)
         with open_study(protocol, out, participants=participants) as study:
             OnlineStudy(
                 protocol,
                 study,
-                capacity or default_capacity(),
+                capacity or (len(planners.workers) if planners else default_capacity()),
                 stderr,
                 command=command,
                 root_path=root_path,
+                planners=planners,
             ).serve(sock)
     finally:
         sock.close()
+        if planners is not None:
+            planners.close()

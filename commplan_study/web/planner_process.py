@@ -25,7 +25,8 @@ GRACE_S = 0.01  # a decision may take the budget plus this (a live step's p99 is
 
 
 def _serve(conn, protocol_raw: bytes, protocol_file: str, conditions: list[str]) -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # (inherited already; see the module doc)
+    if threading.current_thread() is threading.main_thread():  # a Dask worker's: a thread
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # (inherited already; see the module doc)
     from commplan_study import models
     from commplan_study.conditions import make_policy
     from commplan_study.design.protocol import parse_protocol
@@ -137,6 +138,13 @@ class PlannerProcess:
     def policy(self, condition: str, fallback) -> "RemotePolicy":
         return RemotePolicy(self, condition, fallback)
 
+    def alive(self) -> bool:
+        return self.proc.is_alive()
+
+    def death(self) -> str:
+        """What the session says when `alive()` is false."""
+        return f"the planner process died (exit code {self.proc.exitcode})"
+
     def close(self) -> None:
         try:
             self.conn.send(("stop",))
@@ -156,6 +164,7 @@ class RemotePolicy:
         self.process, self.name, self.fallback = process, condition, fallback
         self.missed = 0
         self.decision_s: list[float] = []  # in the planner process, per decision that arrived
+        self.round_trip_s: list[float] = []  # the same decisions, sent to received, here
 
     def reset(self, observation: Observation, rng) -> None:
         self.process.conn.send(("reset", self.name, observation, rng))
@@ -173,11 +182,20 @@ class RemotePolicy:
             if msg[0] == "decision" and msg[1] == observation.step:
                 self.decision_s.append(msg[3])
                 d = msg[2]
+                # the request's way there and back beside the search (decision_s): what the
+                # planner's place (a local process, a Dask worker) adds to a step
+                round_trip = round(time.perf_counter() - t0, 6)
+                self.round_trip_s.append(round_trip)
                 return Decision(
                     d.robot_action,
                     d.message,
                     d.belief,
-                    {**d.stats, "decision_s": msg[3], "deadline_missed": False},
+                    {
+                        **d.stats,
+                        "decision_s": msg[3],
+                        "round_trip_s": round_trip,
+                        "deadline_missed": False,
+                    },
                     theta_belief=d.theta_belief,
                 )
             # a late decision of an earlier step: dropped

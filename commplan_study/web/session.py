@@ -25,7 +25,7 @@ import sys
 import time
 from pathlib import Path
 
-from commplan_study import models
+from commplan_study.assembly import assemble
 from commplan_study.errors import BadInput
 from commplan_study.design.protocol import Protocol, load_protocol
 from commplan_study.design.questionnaire import validate
@@ -303,8 +303,11 @@ def _fmt(v, unit: str = "s", digits: int = 3) -> str:
 
 
 class BrowserSession:
-    def __init__(self, protocol: Protocol, study, k: int, stderr, command: str = ""):
+    def __init__(self, protocol: Protocol, study, k: int, stderr, command: str = "", planners=None):
         self.protocol, self.study, self.k, self.pid = protocol, study, k, participant_id(k)
+        # (protocol, conditions) -> the session's planner: a local process, or on a Dask worker
+        # (`web.dask_planner.DaskPlanners`, `serve --dask`)
+        self.planners = planners or PlannerProcess
         self.session = participant_session(study, k)
         self.phases = session_phases(self.session)
         self.stderr = stderr
@@ -318,7 +321,7 @@ class BrowserSession:
             status=self._status,
         )
         self.live = LiveTrials(self)
-        self.planner: PlannerProcess | None = None
+        self.planner = None  # PlannerProcess or dask_planner.DaskPlanner
         self.phase: Phase | None = None
         self.rows: list[dict] = []
         self.finished: list[dict] = []
@@ -474,13 +477,12 @@ class BrowserSession:
         the planner process warms up: built after the countdown, they froze her first trial's
         board for 2.8 s before its first step. Returns the seconds it took."""
         t0 = time.perf_counter()
-        models.default_task(self.protocol.task_params())
-        models.default_comm(self.protocol.comm_params(), self.protocol.settings.task.timestep_s)
+        assemble(self.protocol)
         return time.perf_counter() - t0
 
     def run(self, sock) -> dict:
         conditions = sorted({t.condition for t in self.session})
-        self.planner = PlannerProcess(self.protocol, conditions)
+        self.planner = self.planners(self.protocol, conditions)
         try:
             host, port = self.server.start(sock)
             shown = f"[{host}]" if ":" in host else host
@@ -515,7 +517,9 @@ class BrowserSession:
         planner process and its own manifest connection (the study view it was made with)."""
         self.server.loop = loop
         conditions = sorted({t.condition for t in self.session})
-        self.planner = PlannerProcess(self.protocol, conditions)
+        self.planner = self.planners(self.protocol, conditions)
+        if hasattr(self.planner, "worker"):
+            self.say(f"her robot's planner runs on Dask worker {self.planner.worker}")
         try:
             self.drive()
         finally:
@@ -621,16 +625,11 @@ class BrowserSession:
             if self.planner.wait_ready(WAIT_SLICE_S):
                 self.say("robot planner ready")
                 self.server.publish_status()
-            elif not self.planner.proc.is_alive():
-                raise RuntimeError(
-                    "the planner process died while starting "
-                    f"(exit code {self.planner.proc.exitcode})"
-                )
+            elif not self.planner.alive():
+                raise RuntimeError(f"{self.planner.death()} while starting")
         while not self.channel.wait(lambda: self.channel.start, WAIT_SLICE_S):
-            if not self.planner.proc.is_alive():
-                raise RuntimeError(
-                    f"the planner process died (exit code {self.planner.proc.exitcode})"
-                )
+            if not self.planner.alive():
+                raise RuntimeError(self.planner.death())
         for left in range(COUNTDOWN_S, 0, -1):
             self.server.publish_phase({"phase": "countdown", "seconds": left, **self._round(t)})
             time.sleep(1.0)
@@ -704,8 +703,8 @@ class BrowserSession:
             after=after,
             execute=functools.partial(execute_trial, live=self.live),
         )
-        if not self.planner.proc.is_alive():
-            raise RuntimeError(f"the planner process died (exit code {self.planner.proc.exitcode})")
+        if not self.planner.alive():
+            raise RuntimeError(self.planner.death())
 
 
 def serve_session(
