@@ -1,0 +1,110 @@
+"""One Movers trial: a robot policy and a person, step by step, to the end of the task.
+
+    env = MoversEnv(task, comm_model, human, max_steps=600)
+    observation, info = env.reset(seed)
+    observation, reward, terminated, truncated, info = env.step(robot_action, message)
+
+A step (CommPlan Sec. 3-6): she acts, `human.act(s, s_RC, a_RC) -> (a_H, a_HC)`; the task
+moves on, s' ~ T(.|s, a_H, a_R) (the carry lottery drawn from the task's stream); the message
+costs Eq. 1 and a lift settles an inform's commitment, s_RC' = T_pc. Randomness: one generator
+from the trial seed, split into the task's, the person's and the policy's streams, so that a
+robot that draws more or fewer numbers changes nothing that she or the task do.
+`info["record"]` is the step as a log would record it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from planner.movers import comm
+from planner.movers.policies import Observation
+from planner.movers.task import ACTIONS, MoversTask
+
+DEFAULT_MAX_STEPS = 600  # 180 s: about fourteen times the 43 steps of the best team
+
+
+class MoversEnv:
+    def __init__(self, task: MoversTask, comm_model: comm.CommModel, human, *, max_steps: int):
+        self.task, self.comm, self.human = task, comm_model, human
+        self.max_steps = int(max_steps)
+        self.legal_message = comm.message_legality(task)
+
+    def reset(self, seed: int):
+        if not (isinstance(seed, (int, np.integer)) and seed >= 0):
+            raise ValueError(f"seed: expected an integer >= 0, got {seed!r}")
+        self._task_rng, human_rng, policy_rng = np.random.default_rng(seed).spawn(3)
+        self.human.reset(human_rng)
+        self.s, self.s_rc, self.t = self.task.start, self.comm.initial, 0
+        return Observation(0, self.s, self.s_rc), {"policy_rng": policy_rng}
+
+    def step(self, robot_action: int, message: int = comm.NO_MESSAGE):
+        task, cm = self.task, self.comm
+        s, s_rc = self.s, self.s_rc
+        if not task.legal_robot[s, robot_action]:
+            raise ValueError(f"step {self.t}: {ACTIONS[robot_action]} is not legal here")
+        if message != comm.NO_MESSAGE and not self.legal_message[s, message]:
+            raise ValueError(f"step {self.t}: {comm.ROBOT_MESSAGES[message]} is not legal here")
+        a_h, utterance = self.human.act(s, s_rc, message)
+        subgoal = self.human.true_subgoal()
+        u = self._task_rng.random()
+        o = int(u < task.p_lottery[s, a_h, robot_action])
+        s2 = int(task.next_state[s, a_h, robot_action, o])
+        picked = int(task.picked_up[s, a_h, robot_action, o])
+        r_task = float(task.reward[s, a_h, robot_action])
+        r_cost = float(cm.cost(s_rc, message))
+        s_rc2, bonus = cm.step(s_rc, message, picked)
+        self.s, self.s_rc, self.t = s2, int(s_rc2), self.t + 1
+        terminated = bool(task.done[s2])
+        truncated = not terminated and self.t >= self.max_steps
+        reward = r_task + r_cost + float(bonus)
+        record = {
+            "step": self.t - 1,
+            "state": task.describe(s),
+            "human": {
+                "action": ACTIONS[a_h],
+                "utterance": None
+                if utterance == comm.NO_UTTERANCE
+                else comm.utterance_text(utterance),
+                "subgoal": None if subgoal is None else comm.SUBGOALS[subgoal],
+            },
+            "robot": {
+                "action": ACTIONS[robot_action],
+                "message": None if message == comm.NO_MESSAGE else comm.ROBOT_MESSAGES[message],
+            },
+            "comm_state": cm.describe(s_rc),
+            "reward": {"task": r_task, "comm": r_cost + float(bonus), "total": reward},
+            "terminated": terminated,
+            "truncated": truncated,
+        }
+        observation = Observation(
+            self.t, s2, self.s_rc, a_h, utterance, robot_action, message, subgoal
+        )
+        return observation, reward, terminated, truncated, {"record": record}
+
+
+def run_trial(task, comm_model, policy, human, seed: int, *, max_steps: int = DEFAULT_MAX_STEPS):
+    """Run one trial; returns its summary and its step records."""
+    env = MoversEnv(task, comm_model, human, max_steps=max_steps)
+    observation, info = env.reset(seed)
+    policy.reset(observation, info["policy_rng"])
+    records, total, n_comm, decision_s = [], 0.0, 0, []
+    while True:
+        decision = policy.act(observation)
+        if decision.stats:
+            decision_s.append(decision.stats["search_s"])
+        observation, reward, terminated, truncated, info = env.step(
+            decision.robot_action, decision.message
+        )
+        policy.update(observation)
+        records.append(info["record"])
+        total += reward
+        n_comm += decision.message != comm.NO_MESSAGE
+        if terminated or truncated:
+            break
+    return {
+        "completed": terminated,
+        "steps": len(records),
+        "shared_reward": total,
+        "n_robot_comm": int(n_comm),
+        "decision_s": decision_s,
+    }, records

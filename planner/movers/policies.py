@@ -1,0 +1,229 @@
+"""The Movers robots behind the kitchen's policy interface (reset / act / skip / update).
+
+    policy.reset(observation, rng)
+    decision = policy.act(observation)       # (a_R, a_RC)
+    policy.update(observation)               # the next observation, with her a_H and utterance
+
+- `DefaultRobot`: the task's default robot (`MoversTask.default_action`), the robot of the
+  demonstrations; it never talks and keeps no belief.
+- `PlannedPolicy`: DESPOT on the derived POMDP with the exact belief over x_H: Silent plans with
+  A_RC empty, CommPlan with all seven messages.
+- `HandCrafted`: Silent's action and Movers' own rules (the paper's Sec. 8 rules, read for this
+  task):
+  - stay silent inside the interruption interval;
+  - inform "I'm going for box k" when the robot has chosen a box: its action starts a walk
+    toward box k (the box its move brings it nearest to, among those it gets closer to) that it
+    has not announced since its last change of box;
+  - ask "Which box are you going for?" when her intent is ambiguous (max Pr(x_H) below
+    `ambiguity`, 0.5 here: four subgoals, the kitchen's 0.35 was of five) and she carries
+    nothing, at most once per box delivered.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.movers import comm
+from planner.movers.pomdp import MoversPOMDP
+from planner.movers.task import AT_PLACE, DOWN, LEFT, N_BOXES, RIGHT, UP, MoversTask
+from planner.solver.despot import Despot
+from planner.solver.settings import DespotSettings
+
+
+@dataclass(frozen=True)
+class Observation:
+    step: int
+    state: int
+    comm_state: int
+    human_action: int | None = None
+    utterance: int = comm.NO_UTTERANCE
+    robot_action: int | None = None
+    message: int = comm.NO_MESSAGE
+    true_subgoal: int | None = None  # for the log only; no condition reads it
+
+
+@dataclass(frozen=True)
+class Decision:
+    robot_action: int
+    message: int = comm.NO_MESSAGE
+    belief: np.ndarray | None = None
+    stats: dict = field(default_factory=dict)
+
+
+class DefaultRobot:
+    name = "default"
+    search_budget_s = 0.0
+
+    def __init__(self, task: MoversTask):
+        self.task = task
+
+    def reset(self, observation: Observation, rng: np.random.Generator) -> None:
+        pass
+
+    def act(self, observation: Observation) -> Decision:
+        return Decision(int(self.task.default_action[observation.state]))
+
+    def skip(self, observation: Observation) -> None:
+        pass
+
+    def update(self, observation: Observation) -> None:
+        pass
+
+
+class PlannedPolicy:
+    """Silent or CommPlan (module doc). `settings`: K, D and the budget of a decision."""
+
+    def __init__(self, name: str, pomdp, solver, *, settings: DespotSettings | None = None):
+        self.name, self.pomdp, self.solver = name, pomdp, solver
+        settings = settings or solver.settings
+        self.human_model = pomdp.human_model
+        self.budget, self.K = settings.budget, int(settings.K)  # a solver.settings.Budget
+        rng = np.random.default_rng(0)  # compile the kernels now, not in a trial's first step
+        task = pomdp.task
+        self.solver.plan(
+            pomdp.particles(task.start, pomdp.comm.initial, self.human_model.b_x0, 4, rng),
+            rng,
+            trials=1,
+        )
+
+    @property
+    def search_budget_s(self) -> float | None:
+        return self.budget.search_s
+
+    def reset(self, observation: Observation, rng: np.random.Generator) -> None:
+        self.rng = rng
+        self.belief = np.asarray(self.human_model.b_x0, dtype=float).copy()
+        self._last = None
+
+    def _plan(self, observation: Observation):
+        s, s_rc = observation.state, observation.comm_state
+        particles = self.pomdp.particles(s, s_rc, self.belief, self.K, self.rng)
+        action, stats = self.solver.plan(particles, self.rng, **self.budget.search)
+        a_r, msg = self.pomdp.split_action(action, s)
+        return a_r, msg, stats
+
+    def act(self, observation: Observation) -> Decision:
+        a_r, msg, stats = self._plan(observation)
+        return self._decide(observation, a_r, msg, stats)
+
+    def _decide(self, observation, a_r, msg, stats) -> Decision:
+        self.skip(observation)
+        return Decision(
+            a_r,
+            msg,
+            belief=self.belief.copy(),
+            stats={
+                "effort": stats.trials,
+                "search_s": stats.wall_s,
+                "root_lower": stats.root_lower,
+                "root_upper": stats.root_upper,
+            },
+        )
+
+    def skip(self, observation: Observation) -> None:
+        self._last = (observation.state, observation.comm_state)
+
+    def update(self, observation: Observation) -> None:
+        """The exact belief update with what the robot did and said on the step."""
+        if self._last is None or observation.human_action is None:
+            return
+        s, s_rc = self._last
+        message = observation.message
+        heard = self.pomdp.comm.apply_message(np.array([s_rc]), np.array([message]))
+        self.belief = self.human_model.belief_update(
+            self.belief[None, :],
+            np.array([s]),
+            heard,
+            np.array([observation.human_action]),
+            np.array([observation.utterance]),
+            np.array([message]),
+        )[0]
+
+
+class HandCrafted(PlannedPolicy):
+    """Silent's action plus Movers' rules (module doc)."""
+
+    def __init__(self, *args, ambiguity: float = 0.5, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.ambiguity = float(ambiguity)
+        self.legal = comm.message_legality(self.pomdp.task)
+
+    def reset(self, observation, rng):
+        super().reset(observation, rng)
+        self._announced = None  # the box last announced
+        self._asked_at = None  # boxes left when it last asked
+
+    def heading(self, s: int, a_r: int) -> int:
+        """The box the robot's move brings it nearest to, among the boxes at their place it gets
+        closer to; -1 for no such move (a stay, a hold, carrying)."""
+        task = self.pomdp.task
+        if task.carrying[s] or a_r not in (UP, DOWN, LEFT, RIGHT):
+            return -1
+        r = int(task.robot_cell[s])
+        to = int(task.walk_to(r, a_r))
+        best, box = np.inf, -1
+        for k in range(N_BOXES):
+            if task.box_status[s, k] != AT_PLACE:
+                continue
+            d0, d1 = (
+                task.walk_distance[r, task.box_cell[k]],
+                task.walk_distance[to, task.box_cell[k]],
+            )
+            if d1 < d0 and d1 < best:
+                best, box = d1, k
+        return box
+
+    def act(self, observation: Observation) -> Decision:
+        a_r, _, stats = self._plan(observation)
+        return self._decide(observation, a_r, self._rule(observation, a_r), stats)
+
+    def _rule(self, observation: Observation, a_r: int) -> int:
+        task, cm = self.pomdp.task, self.pomdp.comm
+        s, s_rc = observation.state, observation.comm_state
+        if cm.in_interruption_interval(s_rc):
+            return comm.NO_MESSAGE
+        box = self.heading(s, a_r)
+        if box >= 0 and box != self._announced and self.legal[s, comm.INFORMS[box]]:
+            return comm.INFORMS[box]
+        left = int(task.at_place_mask[s])
+        if (
+            self.belief.max() < self.ambiguity
+            and self._asked_at != left
+            and self.legal[s, comm.ASK]
+        ):
+            return comm.ASK
+        return comm.NO_MESSAGE
+
+    def update(self, observation: Observation) -> None:
+        super().update(observation)
+        said = observation.message
+        if said in comm.INFORMS:
+            self._announced = comm.box_of(said)
+        if said == comm.ASK and self._last is not None:
+            self._asked_at = int(self.pomdp.task.at_place_mask[self._last[0]])
+
+
+CONDITIONS = ("Silent", "Hand-crafted", "CommPlan")
+
+
+def make_policy(
+    condition: str,
+    task: MoversTask,
+    comm_model: comm.CommModel,
+    human_model,
+    settings: DespotSettings | None = None,
+):
+    """The Movers robot of `condition` ("default", or one of CONDITIONS) with the robot's model
+    of her `human_model` and the solver's `settings` (K, D, budget)."""
+    if condition == "default":
+        return DefaultRobot(task)
+    if condition not in CONDITIONS:
+        raise ValueError(f"unknown Movers condition {condition!r}; expected one of {CONDITIONS}")
+    settings = settings or DespotSettings()
+    messages = tuple(range(comm.N_MESSAGES)) if condition == "CommPlan" else ()
+    pomdp = MoversPOMDP(task, comm_model, human_model, messages=messages)
+    solver = Despot(pomdp, settings)
+    cls = HandCrafted if condition == "Hand-crafted" else PlannedPolicy
+    return cls(condition, pomdp, solver, settings=settings)
