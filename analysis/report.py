@@ -252,7 +252,9 @@ def analyze(
         )
 
     every_trial = table  # the mixed models' trials: every analysable one, missing at random
-    excluded, table, excluded_trials = _complete_participants(table, trials.excluded, conditions)
+    excluded, table, excluded_trials = _complete_participants(
+        table, trials.excluded, conditions, trials.excluded_participants
+    )
     n_participants = table["participant"].nunique()
     if n_participants < 1:
         raise BadInput(
@@ -372,11 +374,17 @@ PARTICIPANT_EXCLUDED = "participant excluded"
 
 
 def _complete_participants(
-    table: pd.DataFrame, excluded_trials: pd.DataFrame, conditions: list[str]
+    table: pd.DataFrame,
+    excluded_trials: pd.DataFrame,
+    conditions: list[str],
+    by_rule: list[dict] = (),
 ) -> tuple[list[dict], pd.DataFrame, pd.DataFrame]:
     """Drop participants without a usable trial of every condition, saying why; their usable
-    trials join the excluded trials, so that every trial is analysed or listed with a reason."""
-    excluded = []
+    trials join the excluded trials, so that every trial is analysed or listed with a reason.
+    `by_rule`: participants the source's own rules left out already (`Trials`), listed first
+    with their reason."""
+    excluded = [dict(e) for e in by_rule]
+    ruled = {e["participant"] for e in by_rule}
     have = table.groupby("participant", sort=False)["condition"].agg(set)
     participants = list(
         pd.unique(
@@ -385,7 +393,7 @@ def _complete_participants(
     )
     for participant in participants:
         missing = [c for c in conditions if c not in have.get(participant, set())]
-        if not missing:
+        if not missing or participant in ruled:
             continue
         reason = f"no usable trial of condition {', '.join(missing)}"
         if len(excluded_trials):

@@ -89,6 +89,9 @@ class Trials:
     keep_censored: bool = False
     #: whether the source says which trials finished the task (a study does; a CSV may not)
     completion_known: bool = False
+    #: participants a study's own rules leave out ({participant, reason}), their trials among
+    #: ``excluded`` (a study's `[exclusions]`: commplan_study.runner.tables.rule_exclusions)
+    excluded_participants: list[dict] = field(default_factory=list)
 
     @property
     def conditions(self) -> list[str]:

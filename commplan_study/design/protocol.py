@@ -47,7 +47,7 @@ from pydantic import (
 )
 
 from commplan_study.design import BUILTIN  # noqa: F401 - also read as protocol.BUILTIN
-from commplan_study.design.questionnaire import QuestionnaireSection
+from commplan_study.design.questionnaire import ExclusionsSection, QuestionnaireSection
 from commplan_study.errors import BadInput, read_input
 from commplan_study.humans import simulated  # the population of simulated participants
 from commplan_study.humans.distributions import BY_KIND, KINDS, AnyDistribution, FixedDist
@@ -477,12 +477,25 @@ class ProtocolSettings(_Section):
     population: PopulationSection  # type: ignore[valid-type]
     live: LiveSection = Field(default_factory=LiveSection)
     questionnaire: QuestionnaireSection = Field(default_factory=QuestionnaireSection)
+    # whom the analysis leaves out (failed attention checks, incomplete, returned)
+    exclusions: ExclusionsSection = Field(default_factory=ExclusionsSection)
     reporting: ReportingSection = Field(default_factory=ReportingSection)
     analysis: AnalysisSection = Field(default_factory=AnalysisSection)
     calibration: CalibrationSection | None = None
     tuning: TuningSection | None = None
     robot: RobotSection = Field(default_factory=RobotSection)
     confirmation: ConfirmationSection | None = None
+
+    @model_validator(mode="after")
+    def _attention_rule_can_apply(self):
+        k = self.exclusions.attention_failed
+        n = len(self.questionnaire.attention_checks()) * len(self.study.conditions)
+        if k is not None and k > n:
+            raise ValueError(
+                f"exclusions.attention_failed = {k}, but a participant answers {n} attention "
+                "check(s) (questionnaire items with expect, once per condition)"
+            )
+        return self
 
     @model_validator(mode="after")
     def _sealed(self):

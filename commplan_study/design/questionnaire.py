@@ -7,6 +7,12 @@ subjective fluency measures of Hoffman (IEEE THMS 2019), re-worded here, each it
 it belongs to. Only the fields a protocol defines are stored: an answer with any other field is
 refused, so nothing identifying (a name, an e-mail) is kept unless the protocol asks for it.
 
+An item with `expect` (the answer it asks for, "please choose 5 here") is an attention check: it
+is asked among the items of every questionnaire, belongs to no scale, and is never sent to her
+page with its expected answer. The protocol's `[exclusions]` (`ExclusionsSection`) say whom the
+analysis leaves out: who failed that many attention checks, whose session is incomplete, who
+returned (quit the study); `runner.tables.rule_exclusions` applies them.
+
 Answers live in the study manifest (`runner.manifest`: table `answers`, one row per participant,
 form and condition, written in one transaction: a form is stored whole or not at all, and never
 only in the browser); the experimenter's notes on a trial go to its table `annotations`.
@@ -33,12 +39,28 @@ _ID = Field(pattern=r"^[a-z][a-z0-9_]*$")
 
 
 class Item(_Model):
-    """One Likert item; `reverse` items are scored points + 1 - answer."""
+    """One Likert item; `reverse` items are scored points + 1 - answer. An item with `expect`
+    is an attention check (the answer it asks for), in no scale."""
 
     id: str = _ID
-    scale: str = _ID
+    scale: str = Field(default="", pattern=r"^([a-z][a-z0-9_]*)?$")
     text: str = Field(min_length=1)
     reverse: bool = False
+    expect: int | None = None
+
+    @model_validator(mode="after")
+    def _scale_or_check(self):
+        if self.expect is None and not self.scale:
+            raise ValueError(
+                f"item {self.id!r}: expected a scale (or, for an attention check, expect = "
+                "the answer it asks for)"
+            )
+        if self.expect is not None and (self.scale or self.reverse):
+            raise ValueError(
+                f"item {self.id!r}: an attention check (expect) belongs to no scale and is "
+                "not reversed"
+            )
+        return self
 
 
 class FormField(_Model):
@@ -188,18 +210,35 @@ class QuestionnaireSection(_Model):
             dup = sorted({i for i in ids if ids.count(i) > 1})
             if dup:
                 raise ValueError(f"{name}: id(s) {', '.join(dup)} used twice")
+        for item in self.attention_checks():
+            if not 1 <= item.expect <= self.points:
+                raise ValueError(
+                    f"item {item.id!r}: expect = {item.expect}, expected an answer "
+                    f"1..{self.points} (points)"
+                )
+        if not self.scored_items():
+            raise ValueError("items: every item is an attention check; no scale is measured")
         return self
+
+    def scored_items(self) -> list[Item]:
+        """The items of the scales (every item but the attention checks), in protocol order."""
+        return [i for i in self.items if i.expect is None]
+
+    def attention_checks(self) -> list[Item]:
+        return [i for i in self.items if i.expect is not None]
 
     def scales(self) -> dict[str, list[Item]]:
         """Scale name -> its items, in protocol order."""
         out: dict[str, list[Item]] = {}
-        for item in self.items:
+        for item in self.scored_items():
             out.setdefault(item.scale, []).append(item)
         return out
 
     def as_page(self) -> dict:
-        """What the participant's page needs to show the forms (and the lengths it allows)."""
-        return {**self.model_dump(), "max_text": MAX_TEXT, "max_describe": MAX_DESCRIBE}
+        """What the participant's page needs to show the forms (and the lengths it allows);
+        never an attention check's expected answer."""
+        page = self.model_dump(exclude={"items": {"__all__": {"expect"}}})
+        return {**page, "max_text": MAX_TEXT, "max_describe": MAX_DESCRIBE}
 
 
 # --- checking an answer -------------------------------------------------------------------------
@@ -291,20 +330,51 @@ def scale_scores(section: QuestionnaireSection, rows: list[dict]):
     import pandas as pd
 
     records = []
+    scored = section.scored_items()
     for r in rows:
         if r["form"] != "questionnaire":
             continue
         rec = {"participant": r["participant"], "condition": r["condition"]}
-        for item in section.items:
+        for item in scored:
             v = r["answers"].get(item.id)
             rec[item.id] = (
                 float("nan") if v is None else float(section.points + 1 - v if item.reverse else v)
             )
         records.append(rec)
     items = pd.DataFrame.from_records(
-        records, columns=["participant", "condition"] + [i.id for i in section.items]
+        records, columns=["participant", "condition"] + [i.id for i in scored]
     )
     scores = items[["participant", "condition"]].copy()
     for scale, its in section.scales().items():
         scores[scale] = items[[i.id for i in its]].mean(axis=1, skipna=False)
     return scores, items
+
+
+def attention_failures(section: QuestionnaireSection, rows: list[dict]) -> dict[str, tuple]:
+    """Per participant with a stored questionnaire: (attention checks failed, checks answered),
+    over every questionnaire she stored (each asks every check once)."""
+    checks = section.attention_checks()
+    out: dict[str, tuple[int, int]] = {}
+    for r in rows:
+        if r["form"] != "questionnaire" or not checks:
+            continue
+        failed, asked = out.get(r["participant"], (0, 0))
+        for item in checks:
+            asked += 1
+            failed += r["answers"].get(item.id) != item.expect
+        out[r["participant"]] = (failed, asked)
+    return out
+
+
+class ExclusionsSection(_Model):
+    """`[exclusions]`: the rules that leave a participant out of every test `analyze` makes, each
+    exclusion reported with who and why (`deviations.md`). A rule left at its default excludes
+    nobody but those who returned."""
+
+    # she failed this many of her attention checks or more (items with `expect`); none: no rule
+    attention_failed: int | None = Field(default=None, ge=1)
+    # her session is not complete: a planned trial not completed, or a form owed
+    incomplete: bool = False
+    # she returned: quit the study on her page, or through the panel's return (`serve`); her
+    # finished trials are kept in the study, and left out of the analysis
+    returned: bool = True

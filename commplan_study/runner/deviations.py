@@ -14,7 +14,7 @@ from pathlib import Path
 from commplan_study.design.prereg import BLOCK, read_block
 from commplan_study.errors import BadInput, read_input
 from commplan_study.runner.directory import PROTOCOL_COPY
-from commplan_study.runner.manifest import MANIFEST, read_aborts, read_trials
+from commplan_study.runner.manifest import MANIFEST, read_aborts, read_returned, read_trials
 
 
 def _error(row) -> str:
@@ -83,6 +83,39 @@ def exclusions(analysis) -> list[str]:
     return out or ["- none (training trials are not analysed, as planned)"]
 
 
+def rules(study: Path) -> list[str]:
+    """Markdown list item: the exclusion rules the study's protocol states (`[exclusions]`)."""
+    from commplan_study.design.protocol import load_protocol
+
+    path = study / PROTOCOL_COPY
+    if not path.is_file():
+        return []
+    r = load_protocol(path).settings.exclusions
+    stated = [f"{r.attention_failed} or more failed attention checks"] if r.attention_failed else []
+    stated += ["an incomplete session"] if r.incomplete else []
+    stated += ["a participant who returned"] if r.returned else []
+    return [
+        "- the protocol's rules (`[exclusions]`) leave out of every test: "
+        + ("; ".join(stated) if stated else "nobody")
+    ]
+
+
+def returns(study: Path, trials) -> list[str]:
+    """Markdown list items: who returned (quit the study), when, with how many trials done, and
+    the slot her order of conditions went to."""
+    out = []
+    for p, r in read_returned(study / MANIFEST).items():
+        mine = trials[trials["participant"] == p]
+        done = int((mine["status"] == "completed").sum())
+        how = "quit the study on her page" if r["how"] == "page" else "returned on the panel"
+        then = f"; her order of conditions went to {r['replaced_by']}" if r["replaced_by"] else ""
+        out.append(
+            f"- {p} {how} ({r['returned_utc']}) with {done} of {len(mine)} trials completed, "
+            f"kept in the study{then}"
+        )
+    return out
+
+
 def report(study: str | Path, analysis, prereg: str | Path | None = None) -> str:
     """Markdown. ``analysis``: the `analysis.report.Analysis` of the study's trials."""
     from commplan_study.design.protocol import load_protocol, parse_protocol, setting_differences
@@ -105,7 +138,10 @@ def report(study: str | Path, analysis, prereg: str | Path | None = None) -> str
     )
     out.append("")
 
-    out += ["## Exclusions", ""] + exclusions(analysis) + [""]
+    out += ["## Exclusions", ""] + rules(study) + exclusions(analysis) + [""]
+    gone = returns(study, trials)
+    if gone:
+        out += ["## Returned participants", ""] + gone + [""]
 
     out += ["## Reruns and aborted trials", ""] + history(study, trials) + [""]
 

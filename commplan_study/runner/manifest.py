@@ -66,6 +66,15 @@ _PEOPLE_DDL = (
         participant  TEXT PRIMARY KEY,
         assigned_utc TEXT NOT NULL,
         panel_json   TEXT NOT NULL DEFAULT '{}')""",
+    # an online study's participants who returned (quit on her page, or the panel's return):
+    # her slot is hers still (her finished trials are kept, the analysis leaves her out by
+    # `[exclusions] returned`); `replaced_by`: the slot added beyond the plan with her order of
+    # conditions, which the next arrival is given first (`Manifest.record_return`)
+    """CREATE TABLE IF NOT EXISTS returns (
+        participant  TEXT PRIMARY KEY,
+        how          TEXT NOT NULL,               -- page | panel
+        returned_utc TEXT NOT NULL,
+        replaced_by  TEXT)""",
     # the experimenter's aborts, one row each: the trial's row keeps only its latest attempt
     """CREATE TABLE IF NOT EXISTS aborts (
         participant TEXT    NOT NULL,
@@ -257,6 +266,19 @@ class Manifest:
                 )
             return free
 
+    def record_return(self, participant: str, how: str, replaced_by: str | None) -> bool:
+        """She returned (`how`: page | panel); False if she had already. One transaction."""
+        with self.transaction() as c:
+            cur = c.execute(
+                "INSERT OR IGNORE INTO returns VALUES (?, ?, ?, ?)",
+                (participant, how, now_utc(), replaced_by),
+            )
+            return cur.rowcount == 1
+
+    def returned(self) -> dict[str, dict]:
+        """Table `returns`: participant -> how, returned_utc, replaced_by."""
+        return _returned(self.conn)
+
     def panel_participant(self, key: str, value: str) -> str | None:
         """The participant whose panel record has `key` = `value` (a Prolific participant who
         comes back gets her own slot again), or None."""
@@ -348,6 +370,22 @@ def _answered(conn: sqlite3.Connection, participant: str) -> set[tuple[str, str]
             "SELECT form, condition FROM answers WHERE participant=?", (participant,)
         )
     }
+
+
+def _returned(conn: sqlite3.Connection) -> dict[str, dict]:
+    try:
+        rows = conn.execute(
+            "SELECT participant, how, returned_utc, replaced_by FROM returns ORDER BY rowid"
+        ).fetchall()
+    except sqlite3.OperationalError:  # a manifest made before the table
+        return {}
+    return {r[0]: {"how": r[1], "returned_utc": r[2], "replaced_by": r[3]} for r in rows}
+
+
+def read_returned(manifest: Path) -> dict[str, dict]:
+    """Table `returns`, read-only ({} for a study that has none)."""
+    with sqlite3.connect(f"file:{manifest}?mode=ro", uri=True) as conn:
+        return _returned(conn)
 
 
 def read_aborts(manifest: Path) -> list[dict]:

@@ -132,7 +132,12 @@ def tables(study: Path) -> dict[str, tuple[pd.DataFrame, dict[str, str]]]:
                 "participant": TRIAL_VARIABLES["participant"],
                 "condition": "the condition the questionnaire is about",
                 **{
-                    i: f"{it.text} (1-{section.points}, scale {it.scale}"
+                    i: f"{it.text} (1-{section.points}, "
+                    + (
+                        f"scale {it.scale}"
+                        if it.expect is None
+                        else f"an attention check expecting {it.expect}"
+                    )
                     + (", reverse-scored" if it.reverse else "")
                     + "; the answer as given)"
                     for i, it in items.items()

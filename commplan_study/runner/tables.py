@@ -15,12 +15,22 @@ import pandas as pd
 from analysis.questionnaire import QuestionnaireResult, analyze_scores
 from analysis.trials import FLUENCY_FIELDS, Trials, check_summary, fluency, from_csv, split
 from commplan_study.design.protocol import load_protocol
-from commplan_study.design.questionnaire import QuestionnaireSection, scale_scores
+from commplan_study.design.questionnaire import (
+    QuestionnaireSection,
+    attention_failures,
+    scale_scores,
+)
 from commplan_study.errors import BadInput
 from commplan_study.files import write_text
 from commplan_study.log import SUMMARY_MEASURES
 from commplan_study.runner.directory import PROTOCOL_COPY
-from commplan_study.runner.manifest import MANIFEST, read_answers, read_trials
+from commplan_study.runner.manifest import (
+    MANIFEST,
+    read_answers,
+    read_returned,
+    read_trials,
+    stored_forms,
+)
 
 FLUENCY_CACHE = ".fluency-cache.json"
 
@@ -107,9 +117,78 @@ def from_study(
         counts = df["status"].value_counts().to_dict()
         described = ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))
         raise BadInput(f"{manifest}: field 'status': no completed non-training trial ({described})")
+    _leave_out(trials, rule_exclusions(path, rows))
+    if trials.table.empty:
+        who = "; ".join(f"{e['participant']}: {e['reason']}" for e in trials.excluded_participants)
+        raise BadInput(
+            f"{path / PROTOCOL_COPY}: field exclusions: every participant with a completed "
+            f"trial is excluded ({who})"
+        )
     if fluency:
         _add_fluency(trials.table, path)
     return trials
+
+
+def rule_exclusions(study: str | Path, rows=None) -> list[dict]:
+    """The participants the protocol's `[exclusions]` rules leave out of every test, in order:
+    {participant, reason} (each rule she meets, with its figures, and the rule's name).
+    `rows`: table `trials` as read (read here when None)."""
+    study = Path(study)
+    path = study / PROTOCOL_COPY
+    if not path.is_file():
+        return []
+    protocol = load_protocol(path)
+    rules = protocol.settings.exclusions
+    manifest = study / MANIFEST
+    if rows is None:
+        rows = read_trials(manifest)
+    reasons: dict[str, list[str]] = {}
+    if rules.returned:
+        for p, r in read_returned(manifest).items():
+            how = "quit the study on her page" if r["how"] == "page" else "returned on the panel"
+            reasons.setdefault(p, []).append(
+                f"returned ({how}, {r['returned_utc']}; exclusions.returned)"
+            )
+    if rules.attention_failed is not None:
+        answers = read_answers(manifest)
+        for p, (failed, asked) in attention_failures(protocol.questionnaire, answers).items():
+            if failed >= rules.attention_failed:
+                reasons.setdefault(p, []).append(
+                    f"failed {failed} of {asked} attention checks "
+                    f"(exclusions.attention_failed = {rules.attention_failed})"
+                )
+    if rules.incomplete:
+        from commplan_study.runner.phases import forms_owed
+
+        stored = stored_forms(manifest)
+        owed = forms_owed(rows, stored)
+        for p, mine in rows.groupby(rows["participant"].astype(str), sort=True):
+            started = (mine["status"] != "planned").any() or p in stored
+            if not started:
+                continue  # not enrolled (yet): nobody to exclude
+            left = int((mine["status"] != "completed").sum())
+            forms = len(owed.get(p, []))
+            if left or forms:
+                what = [f"{left} of {len(mine)} trials not completed"] if left else []
+                what += [f"{forms} form(s) not stored"] if forms else []
+                reasons.setdefault(p, []).append(
+                    f"incomplete session ({', '.join(what)}; exclusions.incomplete)"
+                )
+    return [{"participant": p, "reason": "; ".join(r)} for p, r in sorted(reasons.items())]
+
+
+def _leave_out(trials: Trials, excluded: list[dict]) -> None:
+    """Move the trials of `excluded` participants from the analysed table to the excluded
+    ones (reason: the rule's), and name them in `trials.excluded_participants`."""
+    if not excluded:
+        return
+    why = {e["participant"]: e["reason"] for e in excluded}
+    out = trials.table["participant"].isin(list(why))
+    moved = trials.table.loc[out, [c for c in trials.excluded.columns if c != "reason"]]
+    moved = moved.assign(reason=[f"participant excluded: {why[p]}" for p in moved["participant"]])
+    trials.excluded = pd.concat([trials.excluded, moved], ignore_index=True)
+    trials.table = trials.table[~out].reset_index(drop=True)
+    trials.excluded_participants = list(excluded)
 
 
 def _stored_summary(row, manifest: Path, study: Path) -> dict:
@@ -179,15 +258,20 @@ def questionnaire(study: str | Path, conditions: list[str]) -> QuestionnaireResu
     answers scored with the items and scales of its own protocol (`STUDY/protocol.toml`)."""
     study = Path(study)
     rows = [r for r in read_answers(study / MANIFEST) if r["form"] == "questionnaire"]
+    # the protocol's exclusions hold for every test: the scales' too
+    left_out = rule_exclusions(study)
+    rows = [r for r in rows if r["participant"] not in {e["participant"] for e in left_out}]
     if not rows:
         return None
     path = study / PROTOCOL_COPY
     section = load_protocol(path).questionnaire if path.is_file() else QuestionnaireSection()
     scores, items = scale_scores(section, rows)
     scales = {s: [i.id for i in its] for s, its in section.scales().items()}
-    return analyze_scores(
+    result = analyze_scores(
         scores, items, scales, conditions, points=section.points, source=f"{study} (questionnaires)"
     )
+    result.excluded = left_out + result.excluded
+    return result
 
 
 def result_files(
