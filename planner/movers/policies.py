@@ -50,6 +50,7 @@ class Decision:
     message: int = comm.NO_MESSAGE
     belief: np.ndarray | None = None
     stats: dict = field(default_factory=dict)
+    theta_belief: dict | None = None  # no person type here (the kitchen's typed model has one)
 
 
 class DefaultRobot:
@@ -214,9 +215,16 @@ def make_policy(
     comm_model: comm.CommModel,
     human_model,
     settings: DespotSettings | None = None,
+    *,
+    ambiguity: float = 0.5,
+    prefer_default: float = 0.0,
+    message_margin: float = 0.0,
 ):
     """The Movers robot of `condition` ("default", or one of CONDITIONS) with the robot's model
-    of her `human_model` and the solver's `settings` (K, D, budget)."""
+    of her `human_model`, the solver's `settings` (K, D, budget), Hand-crafted's ask threshold
+    `ambiguity`, and the root's margins: a task action must beat the default robot's by
+    `prefer_default`, a message by `message_margin` (a message's cost is certain, its gain a
+    K-scenario estimate; 0, 0: the reference's rule)."""
     if condition == "default":
         return DefaultRobot(task)
     if condition not in CONDITIONS:
@@ -224,6 +232,9 @@ def make_policy(
     settings = settings or DespotSettings()
     messages = tuple(range(comm.N_MESSAGES)) if condition == "CommPlan" else ()
     pomdp = MoversPOMDP(task, comm_model, human_model, messages=messages)
-    solver = Despot(pomdp, settings)
-    cls = HandCrafted if condition == "Hand-crafted" else PlannedPolicy
-    return cls(condition, pomdp, solver, settings=settings)
+    margin = [prefer_default] * pomdp.n_actions
+    margin[len(margin) - len(messages) :] = [message_margin] * len(messages)
+    solver = Despot(pomdp, settings, prefer_default=prefer_default, action_margin=margin)
+    if condition == "Hand-crafted":
+        return HandCrafted(condition, pomdp, solver, settings=settings, ambiguity=ambiguity)
+    return PlannedPolicy(condition, pomdp, solver, settings=settings)

@@ -37,7 +37,12 @@ class MoversEnv:
         self.s, self.s_rc, self.t = self.task.start, self.comm.initial, 0
         return Observation(0, self.s, self.s_rc), {"policy_rng": policy_rng}
 
-    def step(self, robot_action: int, message: int = comm.NO_MESSAGE):
+    def close(self) -> None:
+        pass
+
+    def step(self, robot_action: int, message: int = comm.NO_MESSAGE, robot: dict | None = None):
+        """One step; `robot`: what the robot's decision adds to the record (its belief, its
+        planner's figures), as the generic trial loop (`trial.loop.run_trial`) passes it."""
         task, cm = self.task, self.comm
         s, s_rc = self.s, self.s_rc
         if not task.legal_robot[s, robot_action]:
@@ -71,8 +76,12 @@ class MoversEnv:
                 "action": ACTIONS[robot_action],
                 "message": None if message == comm.NO_MESSAGE else comm.ROBOT_MESSAGES[message],
             },
+            "next_state": task.describe(s2),
+            "belief": _listed((robot or {}).get("belief")),
+            "planner": (robot or {}).get("planner"),
             "comm_state": cm.describe(s_rc),
             "reward": {"task": r_task, "comm": r_cost + float(bonus), "total": reward},
+            "collision": False,  # movers share cells: Movers has no collisions
             "terminated": terminated,
             "truncated": truncated,
         }
@@ -80,6 +89,10 @@ class MoversEnv:
             self.t, s2, self.s_rc, a_h, utterance, robot_action, message, subgoal
         )
         return observation, reward, terminated, truncated, {"record": record}
+
+
+def _listed(belief):
+    return None if belief is None else [float(p) for p in belief]
 
 
 def run_trial(task, comm_model, policy, human, seed: int, *, max_steps: int = DEFAULT_MAX_STEPS):
@@ -93,7 +106,7 @@ def run_trial(task, comm_model, policy, human, seed: int, *, max_steps: int = DE
         if decision.stats:
             decision_s.append(decision.stats["search_s"])
         observation, reward, terminated, truncated, info = env.step(
-            decision.robot_action, decision.message
+            decision.robot_action, decision.message, {"belief": decision.belief}
         )
         policy.update(observation)
         records.append(info["record"])

@@ -1,0 +1,69 @@
+"""Movers behind the lead's `domains.base.Domain`, read from protocols/movers.toml.
+
+The registry (`commplan_study.domains.DOMAINS`) does not name Movers yet (one line, the lead's
+file): these tests add it for themselves."""
+
+from pathlib import Path
+
+import pytest
+
+from commplan_study import domains
+from commplan_study.design.protocol import load_protocol
+from commplan_study.domains.movers.simulated import DEFAULT_POPULATION
+from commplan_study.errors import BadInput
+from commplan_study.trial.loop import run_trial
+from planner.solver.settings import Budget, DespotSettings
+
+PROTOCOL = Path(__file__).resolve().parents[1] / "protocols" / "movers.toml"
+
+
+@pytest.fixture
+def protocol(monkeypatch):
+    monkeypatch.setitem(domains.DOMAINS, "movers", "commplan_study.domains.movers")
+    return load_protocol(PROTOCOL)
+
+
+def test_the_protocol_reads_as_a_movers_study(protocol):
+    domain = protocol.domain
+    assert domain.name == "movers" and set(protocol.settings.study.conditions) <= set(
+        domain.conditions
+    )
+    task = domain.task(protocol)
+    assert task.n_states == 10028 and task.params.timestep_s == 0.3
+    cm = domain.comm(protocol)
+    assert cm.params.rho_b == 15.0 and cm.t_cap == 10
+    settings = domain.robot_settings(protocol)
+    assert settings.despot.K == 500 and settings.despot.budget.trials == 300
+    assert settings.record()["human_model"]["p_c1"] == 0.9
+    # the tables the protocol writes out are the population's own: the same people
+    assert domain.population(protocol).participant(4420, 2) == DEFAULT_POPULATION.participant(
+        4420, 2
+    )
+
+
+def test_a_trial_through_the_generic_loop(protocol):
+    domain = protocol.domain
+    task, cm = domain.task(protocol), domain.comm(protocol)
+    settings = domain.robot_settings(protocol)
+    small = type(settings)(
+        despot=DespotSettings(K=60, D=40, budget=Budget(trials=20)),
+        ambiguity=settings.ambiguity,
+        human_model=settings.human_model,
+    )
+    person = domain.population(protocol).participant(protocol.settings.pilot.seed, 0)
+    for condition in domain.conditions:
+        policy = domain.robot(condition, task, cm, small)
+        human = domain.simulated_human(task, cm, person)
+        summary = run_trial(task, cm, policy, human, 3, max_steps=300, make_env=domain.env)
+        assert summary["completed"], condition
+        assert summary["collisions"] == 0
+        assert summary["steps"] >= task.steps_to_go[task.start]
+
+
+def test_what_movers_does_not_read_is_refused(protocol):
+    domain = protocol.domain
+    task = domain.task(protocol)
+    with pytest.raises(BadInput, match="no reader of recorded people"):
+        domain.recorded_human(task, "x.mcap")
+    with pytest.raises(BadInput, match="no arm"):
+        domain.env(task, domain.comm(protocol), None, max_steps=5, hold_retreat_steps=3)
