@@ -67,3 +67,23 @@ def test_what_movers_does_not_read_is_refused(protocol):
         domain.recorded_human(task, "x.mcap")
     with pytest.raises(BadInput, match="no arm"):
         domain.env(task, domain.comm(protocol), None, max_steps=5, hold_retreat_steps=3)
+
+
+def test_movers_imports_nothing_of_the_kitchen():
+    import ast
+
+    root = Path(__file__).resolve().parents[1]
+    files = [*(root / "planner" / "movers").glob("*.py")]
+    files += [*(root / "commplan_study" / "domains" / "movers").glob("*.py")]
+    kitchen = ("planner.kitchen", "commplan_study.humans.simulated", "commplan_study.conditions")
+    kitchen += ("commplan_study.models", "commplan_study.domains.kitchen", "commplan_study.trial")
+    assert len(files) >= 12
+    for path in files:
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = []
+            if isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            for name in names:
+                assert not name.startswith(kitchen), (path.name, name)
