@@ -21,6 +21,8 @@ pending the silent model's value is an estimate, not a bound.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numba import njit
 
@@ -85,6 +87,51 @@ def _default_value(next_state, p_lottery, reward, done, action, f0, pi_H, T_X, s
     return V
 
 
+@functools.lru_cache(maxsize=8)
+def separable_features(task: MoversTask, comm_model: comm.CommModel, human_model):
+    """f = fs[s] + fr[s_RC heard], checked rather than assumed (cached per model objects)."""
+    hm = human_model
+    n, n_rc = task.n_states, comm_model.n_states
+    fs = np.asarray(hm.features(np.arange(n), np.full(n, comm_model.initial)), np.int64)
+    base = int(hm.features(np.array([task.start]), np.array([comm_model.initial]))[0])
+    fr = np.asarray(hm.features(np.full(n_rc, task.start), np.arange(n_rc)), np.int64) - base
+    rng = np.random.default_rng(0)
+    s, r = rng.integers(0, n, 2000), rng.integers(0, n_rc, 2000)
+    if not np.array_equal(hm.features(s, r), fs[s] + fr[r]):
+        raise ValueError("the human model's features are not separable in (s, s_RC)")
+    for arr in (fs, fr):
+        arr.setflags(write=False)
+    return fs, fr
+
+
+@functools.lru_cache(maxsize=8)
+def bound_tables(task: MoversTask, comm_model: comm.CommModel, human_model):
+    """(upper (n,), lower (n, X), open penalty (n_RC,)) of the module doc, computed once per
+    model objects: a study makes a robot per trial, and the lower bound's value iteration takes
+    a second."""
+    p = comm_model.params
+    at_place = (task.box_status == 0).sum(1)
+    upper = (-task.steps_to_go + p.commitment_bonus * at_place).astype(np.float64)
+    fs, _ = separable_features(task, comm_model, human_model)
+    lower = _default_value(
+        task.next_state,
+        task.p_lottery,
+        np.ascontiguousarray(task.reward),
+        task.done,
+        np.ascontiguousarray(task.default_action),
+        fs,
+        np.ascontiguousarray(human_model.pi_H),
+        np.ascontiguousarray(human_model.T_X),
+        LOWER_SWEEPS,
+        LOWER_FLOOR,
+    )
+    _, _, intent, _ = comm_model.decode(np.arange(comm_model.n_states))
+    open_penalty = np.where(intent > 0, p.commitment_penalty, 0.0).astype(np.float64)
+    for arr in (upper, lower, open_penalty):
+        arr.setflags(write=False)
+    return upper, lower, open_penalty
+
+
 class MoversPOMDP:
     """Implements `planner.solver.despot.GenerativePOMDP` for Movers. `messages`: the subset of
     A_RC the robot may use (empty for Silent and Hand-crafted, all seven for CommPlan)."""
@@ -113,39 +160,10 @@ class MoversPOMDP:
         )
 
     def _separable_features(self):
-        """f = fs[s] + fr[s_RC heard], checked rather than assumed."""
-        task, cm, hm = self.task, self.comm, self.human_model
-        n, n_rc = task.n_states, cm.n_states
-        fs = np.asarray(hm.features(np.arange(n), np.full(n, cm.initial)), np.int64)
-        base = int(hm.features(np.array([task.start]), np.array([cm.initial]))[0])
-        fr = np.asarray(hm.features(np.full(n_rc, task.start), np.arange(n_rc)), np.int64) - base
-        rng = np.random.default_rng(0)
-        s, r = rng.integers(0, n, 2000), rng.integers(0, n_rc, 2000)
-        if not np.array_equal(hm.features(s, r), fs[s] + fr[r]):
-            raise ValueError("the human model's features are not separable in (s, s_RC)")
-        return fs, fr
+        return separable_features(self.task, self.comm, self.human_model)
 
     def _bounds(self):
-        task, cm, hm = self.task, self.comm, self.human_model
-        p = cm.params
-        at_place = (task.box_status == 0).sum(1)
-        upper = -task.steps_to_go + p.commitment_bonus * at_place
-        fs, _ = self._separable_features()
-        lower = _default_value(
-            task.next_state,
-            task.p_lottery,
-            np.ascontiguousarray(task.reward),
-            task.done,
-            np.ascontiguousarray(task.default_action),
-            fs,
-            np.ascontiguousarray(hm.pi_H),
-            np.ascontiguousarray(hm.T_X),
-            LOWER_SWEEPS,
-            LOWER_FLOOR,
-        )
-        _, _, intent, _ = cm.decode(np.arange(cm.n_states))
-        open_penalty = np.where(intent > 0, p.commitment_penalty, 0.0)
-        return upper.astype(np.float64), lower, open_penalty.astype(np.float64)
+        return bound_tables(self.task, self.comm, self.human_model)
 
     def _kernel_tables(self):
         task, cm, hm = self.task, self.comm, self.human_model

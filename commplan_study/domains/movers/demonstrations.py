@@ -77,6 +77,7 @@ def interim_model(
     return fit_interim(seqs, features)
 
 
+@functools.lru_cache(maxsize=8)
 def learned_model(
     task: MoversTask,
     comm_model: comm.CommModel,
@@ -85,7 +86,8 @@ def learned_model(
     n: int = N_DEMONSTRATIONS,
     seed: int = DEMONSTRATOR_SEED,
 ) -> CompleteHumanModel:
-    """The robot's complete model of her: the interim AMM, compliance and response."""
+    """The robot's complete model of her: the interim AMM, compliance and response (cached:
+    one object per settings, so that the POMDP's bound tables are computed once)."""
     return CompleteHumanModel(
         interim_model(task, comm_model, n, seed),
         MoversFeatures(task),
