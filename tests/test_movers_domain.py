@@ -61,7 +61,16 @@ def test_a_trial_through_the_generic_loop(protocol):
 
 
 def test_what_movers_does_not_read_is_refused(protocol):
+    from commplan_study.design.protocol import with_overrides
+
     domain = protocol.domain
+    for field, value in (("planner.hand_crafted_ask_once", True), ("human_model.p_c1", 0.5)):
+        changed = with_overrides(protocol, {field: value})
+        if field.startswith("planner"):
+            with pytest.raises(BadInput, match="no such setting"):
+                domain.robot_settings(changed)
+        else:
+            assert domain.robot_settings(changed).human_model.p_c1 == 0.5
     task = domain.task(protocol)
     with pytest.raises(BadInput, match="no reader of recorded people"):
         domain.recorded_human(task, "x.mcap")

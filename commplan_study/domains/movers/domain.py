@@ -46,6 +46,21 @@ class Movers(Domain):
                 "not read",
                 field="human_model.model",
             )
+        # the kitchen's own settings, which Movers has not: refused rather than ignored
+        unsupported = {
+            "planner.cost": (p.cost, None),
+            "planner.hand_crafted_ask_once": (p.hand_crafted_ask_once, False),
+            "planner.hand_crafted_inform_once": (p.hand_crafted_inform_once, False),
+            "robot.personalise": (protocol.settings.robot.personalise, "none"),
+            "human_model.untrained_prior": (hm.untrained_prior, "uniform"),
+        }
+        for name, (value, default) in unsupported.items():
+            if value != default:
+                raise BadInput(
+                    f"Movers has no such setting (the kitchen's); expected {default!r}, got "
+                    f"{value!r}",
+                    field=name,
+                )
         return MoversRobotSettings(
             despot=DespotSettings(
                 K=p.scenarios,
