@@ -28,6 +28,11 @@ class MoversEnv:
         self.task, self.comm, self.human = task, comm_model, human
         self.max_steps = int(max_steps)
         self.legal_message = comm.message_legality(task)
+        self.timestep_s = task.params.timestep_s
+
+    @property
+    def unwrapped(self):
+        return self
 
     def reset(self, seed: int):
         if not (isinstance(seed, (int, np.integer)) and seed >= 0):
@@ -64,6 +69,7 @@ class MoversEnv:
         reward = r_task + r_cost + float(bonus)
         record = {
             "step": self.t - 1,
+            "t_s": round((self.t - 1) * self.timestep_s, 9),
             "state": task.describe(s),
             "human": {
                 "action": ACTIONS[a_h],
@@ -88,7 +94,16 @@ class MoversEnv:
         observation = Observation(
             self.t, s2, self.s_rc, a_h, utterance, robot_action, message, subgoal
         )
-        return observation, reward, terminated, truncated, {"record": record}
+        info = {
+            "record": record,
+            "message": message,
+            "utterance": utterance,
+            # the words, for a log's dialogue: a domain's own (the kitchen's wrappers index
+            # the kitchen's message texts with the integers above)
+            "message_text": None if message == comm.NO_MESSAGE else comm.MESSAGE_TEXT[message],
+            "utterance_text": record["human"]["utterance"],
+        }
+        return observation, reward, terminated, truncated, info
 
 
 def _listed(belief):
