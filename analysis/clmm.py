@@ -31,7 +31,7 @@ import numpy as np
 import pandas as pd
 from scipy.special import expit
 
-from analysis import glmm
+from analysis import glmm, mixed
 
 #: an effect beyond this many log odds (an odds ratio over 3 million) is separation (every answer
 #: of a condition above another's), not an estimate: the likelihood rises without bound
@@ -170,6 +170,7 @@ class ClmmResult:
     models: list[dict] = field(default_factory=list)  # target, kind, thresholds, variance, ...
     failed: list[dict] = field(default_factory=list)  # target, kind, reason
     nagq: int = NAGQ
+    tested: list[str] = field(default_factory=list)  # the hypotheses' names among the rows
 
     def to_json(self) -> dict:
         return {
@@ -182,14 +183,16 @@ class ClmmResult:
         }
 
 
-def _rows(fit: ClmmFit, names, base: dict, conditions: list[str], cov) -> list[dict]:
+def _rows(fit: ClmmFit, names, base: dict, conditions: list[str], cov, hypotheses) -> list[dict]:
     """The hypotheses' contrasts (Holm over them), then each condition against the first."""
     from analysis.ordinal import contrast_rows
 
-    return contrast_rows(base, names, conditions, fit.params, cov)
+    return contrast_rows(base, names, conditions, fit.params, cov, hypotheses)
 
 
-def _model(target: str, kind: str, long: pd.DataFrame, conditions: list[str], nagq: int):
+def _model(
+    target: str, kind: str, long: pd.DataFrame, conditions: list[str], nagq: int, hypotheses
+):
     long = long.dropna(subset=["value"])
     missing = [c for c in conditions if not (long["condition"] == c).any()]
     if missing:
@@ -225,7 +228,7 @@ def _model(target: str, kind: str, long: pd.DataFrame, conditions: list[str], na
     }
     cov = fit.effects_cov
     with np.errstate(over="ignore"):  # a separated fit's odds ratio is inf: its note says why
-        out = _rows(fit, names, base, conditions, cov)
+        out = _rows(fit, names, base, conditions, cov, hypotheses)
     model = {
         "target": target,
         "kind": kind,
@@ -253,10 +256,15 @@ def _model(target: str, kind: str, long: pd.DataFrame, conditions: list[str], na
 
 
 def analyze(
-    items: pd.DataFrame, scales: dict[str, list[str]], conditions: list[str], nagq: int = NAGQ
+    items: pd.DataFrame,
+    scales: dict[str, list[str]],
+    conditions: list[str],
+    nagq: int = NAGQ,
+    hypotheses: dict[str, tuple[str, str]] | None = None,
 ) -> ClmmResult:
     """Every item of every scale, then every scale (its items stacked). ``items``: participant,
-    condition, one column per item (reverse-scored)."""
+    condition, one column per item (reverse-scored); ``hypotheses``: a protocol's contrasts
+    (None: `mixed.contrasts_to_test`'s)."""
     from analysis.ordinal import ROW_COLUMNS
 
     known = items[items["condition"].isin(conditions)]
@@ -271,14 +279,18 @@ def analyze(
             value_name="value",
         )
         try:
-            more, model = _model(target, kind, long, conditions, nagq)
+            more, model = _model(target, kind, long, conditions, nagq, hypotheses)
         except (ValueError, np.linalg.LinAlgError) as exc:
             failed.append({"target": target, "kind": kind, "reason": str(exc)})
             continue
         rows += more
         models.append(model)
     return ClmmResult(
-        rows=pd.DataFrame(rows, columns=ROW_COLUMNS), models=models, failed=failed, nagq=nagq
+        rows=pd.DataFrame(rows, columns=ROW_COLUMNS),
+        models=models,
+        failed=failed,
+        nagq=nagq,
+        tested=list(mixed.contrasts_to_test(conditions, hypotheses)),
     )
 
 

@@ -370,13 +370,18 @@ OVERDISPERSED = 1.5
 
 
 def counts(
-    table: pd.DataFrame, measure: str, conditions: list[str], nagq: int = NAGQ
+    table: pd.DataFrame,
+    measure: str,
+    conditions: list[str],
+    nagq: int = NAGQ,
+    hypotheses: dict[str, tuple[str, str]] | None = None,
 ) -> CountResult:
     """The Poisson GLMM of ``measure`` (a count per trial) on every trial of ``table`` that has
     it; when its Pearson dispersion exceeds :data:`OVERDISPERSED`, also the Poisson-lognormal
     model (an observation-level random effect, ``per_trial``). Raises ``ValueError`` when it
     cannot be fitted (fewer than two conditions with a count above 0, a count that is not a
-    non-negative integer)."""
+    non-negative integer). Its contrasts: ``hypotheses`` (a protocol's) among the conditions
+    kept, the others named in ``dropped`` (None: `mixed.contrasts_to_test`'s)."""
     d = table.loc[table["condition"].isin(conditions)].dropna(subset=[measure])
     values = d[measure].to_numpy(float)
     if np.any(values < 0) or np.any(values != np.round(values)):
@@ -389,15 +394,18 @@ def counts(
             f"{measure}: {len(kept)} condition(s) with a count above 0; a model needs two"
         )
     d, x, names, more, at = mixed.design(d, measure, kept)
-    res = _count_result(d, x, names, dropped + more, at, measure, kept, nagq, per_trial=False)
+    more += mixed.untested(kept, hypotheses)
+    res = _count_result(d, x, names, dropped + more, at, measure, kept, nagq, False, hypotheses)
     if res.dispersion > OVERDISPERSED:
         res.per_trial = _count_result(
-            d, x, names, dropped + more, at, measure, kept, 1, per_trial=True
+            d, x, names, dropped + more, at, measure, kept, 1, True, hypotheses
         )
     return res
 
 
-def _count_result(d, x, names, dropped, at, measure, kept, nagq, per_trial) -> CountResult:
+def _count_result(
+    d, x, names, dropped, at, measure, kept, nagq, per_trial, hypotheses
+) -> CountResult:
     y = d[measure].to_numpy(float)
     groups = d["participant"].astype(str)
     fit = fit_poisson(y, x, groups, names, nagq, per_trial)
@@ -405,7 +413,7 @@ def _count_result(d, x, names, dropped, at, measure, kept, nagq, per_trial) -> C
         [{"term": n, **_wald_row(b, s)} for n, b, s in zip(names, fit.params, fit.se)]
     )
     rows = []
-    for name, (a, b) in mixed.hypotheses(kept).items():
+    for name, (a, b) in mixed.contrasts_to_test(kept, hypotheses).items():
         w = np.zeros(len(names))
         for level, sign in ((a, 1.0), (b, -1.0)):
             if level != kept[0]:
@@ -418,7 +426,8 @@ def _count_result(d, x, names, dropped, at, measure, kept, nagq, per_trial) -> C
                 **_wald_row(w @ fit.params, np.sqrt(w @ fit.cov @ w)),
             }
         )
-    contrasts = pd.DataFrame(rows)
+    # columns named even without a row (no hypothesis testable among the conditions kept)
+    contrasts = pd.DataFrame(rows, columns=["hypothesis", "a", "b", *_wald_row(0.0, 1.0)])
     contrasts["p_holm"] = stats.holm(contrasts["p"].to_numpy(float))
     # the rate of a typical participant (v = 0) per condition, covariates as the LMM's means
     base = np.zeros(len(names))

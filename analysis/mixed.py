@@ -14,8 +14,9 @@ not only the rank tests' complete-case participants: a participant who lacks a c
 informs the others' contrasts through her intercept.
 
 Reported: the fixed effects (estimate, SE, df, t, p, 95% interval), t tests of the hypotheses'
-contrasts (H1: CommPlan - Silent, H2: CommPlan - Hand-crafted; for other conditions the last one
-against each earlier one), the model-based mean of each condition (emmeans' way: repetitions
+contrasts (a protocol's, given as ``hypotheses``; without them, a table read alone, the paper's H1:
+CommPlan - Silent, H2: CommPlan - Hand-crafted, and for other conditions the last one against each
+earlier one, named so), the model-based mean of each condition (emmeans' way: repetitions
 weighted equally, position at its mean over the analysed trials), the variance components, the
 REML log-likelihood and whether the optimiser converged. The t tests' denominator degrees of
 freedom are Satterthwaite's (lmerTest's default, :func:`satterthwaite`) or Kenward-Roger's
@@ -41,7 +42,8 @@ from analysis.trials import PAPER_CONDITIONS
 #: level of the Wald intervals: that of every interval of the analysis
 LEVEL = bootstrap.LEVEL
 #: the paper's hypotheses (Sec. 8): CommPlan's shared reward higher than Silent's (H1) and than
-#: Hand-crafted's (H2)
+#: Hand-crafted's (H2); a protocol's `[hypotheses]` (commplan_study.design.hypotheses) is built on
+#: them and, when a study is analysed, passed in as ``hypotheses``
 HYPOTHESES = {"H1": ("CommPlan", "Silent"), "H2": ("CommPlan", "Hand-crafted")}
 #: a random-intercept variance below this share of the residual variance is at the boundary (0):
 #: the fit is then the OLS fit and the participants' variance is not identified
@@ -407,13 +409,28 @@ class LmmResult:
         return doc
 
 
-def hypotheses(conditions: list[str]) -> dict[str, tuple[str, str]]:
-    """The contrasts to test: the paper's H1 and H2 for its conditions, otherwise the last
-    condition against each earlier one (named ``last - other``)."""
+def contrasts_to_test(
+    conditions: list[str], declared: dict[str, tuple[str, str]] | None = None
+) -> dict[str, tuple[str, str]]:
+    """The contrasts to test. ``declared`` (a protocol's hypotheses, {name: (A, B)}): each one
+    whose two conditions are among ``conditions`` (:func:`untested` names the others), whatever
+    the number of conditions. Without it (a table read alone): the paper's H1 and H2 for its
+    conditions, otherwise the last condition against each earlier one (named ``last - other``)."""
+    if declared is not None:
+        return {n: (a, b) for n, (a, b) in declared.items() if {a, b} <= set(conditions)}
     if set(conditions) == set(PAPER_CONDITIONS):
         return dict(HYPOTHESES)
     last = conditions[-1]
     return {f"{last} - {c}": (last, c) for c in conditions[:-1]}
+
+
+def untested(conditions: list[str], declared: dict[str, tuple[str, str]] | None) -> list[str]:
+    """The declared hypotheses a model of ``conditions`` cannot test, each with why."""
+    return [
+        f"{n} ({', '.join(c for c in (a, b) if c not in conditions)} not in the model)"
+        for n, (a, b) in (declared or {}).items()
+        if not {a, b} <= set(conditions)
+    ]
 
 
 def design(
@@ -463,16 +480,19 @@ def lmm(
     conditions: list[str],
     ddf: str = DDF[0],
     margin: float | None = None,
+    hypotheses: dict[str, tuple[str, str]] | None = None,
 ) -> LmmResult:
     """The mixed model of ``measure`` on the trials of ``table`` (columns participant,
     condition, and repetition and position when there): every trial with a value, t tests with
-    ``ddf`` degrees of freedom; with ``margin`` (the protocol's equivalence margin of the
+    ``ddf`` degrees of freedom of the contrasts of ``hypotheses`` (a protocol's; see
+    :func:`contrasts_to_test` for None); with ``margin`` (the protocol's equivalence margin of the
     measure, in its units) also the TOST of each contrast (:mod:`analysis.equivalence`)."""
     from analysis import equivalence
 
     if ddf not in DDF:
         raise ValueError(f"ddf: expected one of {', '.join(DDF)}, not {ddf!r}")
     d, x, names, dropped, at = design(table, measure, conditions)
+    dropped += untested(conditions, hypotheses)
     fit = fit_reml(d[measure].to_numpy(float), x, d["participant"].astype(str).to_numpy(), names)
     tests = Tests(fit, ddf)
     eye = np.eye(len(names))
@@ -495,7 +515,7 @@ def lmm(
     means = pd.DataFrame(rows)
 
     rows, tost = [], []
-    for name, (a, b) in hypotheses(conditions).items():
+    for name, (a, b) in contrasts_to_test(conditions, hypotheses).items():
         weights = np.zeros(len(names))
         for level, sign in ((a, 1.0), (b, -1.0)):
             if level != conditions[0]:
@@ -511,7 +531,8 @@ def lmm(
                     **equivalence.tost(r["estimate"], r["se"], r["df"], margin),
                 }
             )
-    contrasts = pd.DataFrame(rows)
+    # columns named even without a row (a protocol whose hypotheses no model here can test)
+    contrasts = pd.DataFrame(rows, columns=["hypothesis", "a", "b", *t_test(0.0, 1.0, 1.0)])
     contrasts["p_holm"] = stats.holm(contrasts["p"].to_numpy(float))
     formula = (
         f"{measure} ~ condition"
@@ -597,7 +618,8 @@ __all__ = [
     "t_test",
     "DDF",
     "lmm",
-    "hypotheses",
+    "contrasts_to_test",
+    "untested",
     "design",
     "wald",
     "RemlFit",

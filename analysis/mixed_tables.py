@@ -39,7 +39,8 @@ def sentence(res: mixed.LmmResult) -> str:
     f = res.fit
     parts = []
     for r in res.contrasts.to_dict("records"):
-        name = f" ({r['hypothesis']})" if r["hypothesis"] in mixed.HYPOTHESES else ""
+        # a named hypothesis (H1) says its name; a contrast named by its pair only once
+        name = f" ({r['hypothesis']})" if r["hypothesis"] != f"{r['a']} - {r['b']}" else ""
         parts.append(
             f"{r['a']} - {r['b']}{name} b = {number(r['estimate'])}, SE = "
             f"{number(r['se'])}, {CI} {text.interval(r['ci_low'], r['ci_high'])}, "

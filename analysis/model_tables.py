@@ -208,7 +208,7 @@ def clmm_lines(result) -> list[str]:
     models = {m["target"]: m for m in result.models if m["kind"] == "scale"}
     for target, m in models.items():
         rows = result.rows[
-            (result.rows["target"] == target) & result.rows["contrast"].isin(["H1", "H2"])
+            (result.rows["target"] == target) & result.rows["contrast"].isin(result.tested)
         ]
         parts = [
             f"{r['contrast']} log OR {number(r['log_or'])} (SE {number(r['se'])}), "

@@ -164,7 +164,9 @@ def _row(base: dict, contrast: str, a: str, b: str, log_or: float, se: float) ->
     }
 
 
-def _model_rows(target: str, kind: str, long: pd.DataFrame, conditions: list[str]) -> list[dict]:
+def _model_rows(
+    target: str, kind: str, long: pd.DataFrame, conditions: list[str], hypotheses=None
+) -> list[dict]:
     """Fit one item's (or a stacked scale's) answers; the rows of its estimates: the
     hypotheses' contrasts (Holm over them), then each condition against the first."""
     long = long.dropna(subset=["value"])
@@ -196,14 +198,17 @@ def _model_rows(target: str, kind: str, long: pd.DataFrame, conditions: list[str
         "converged": fit.converged,
         "note": note,
     }
-    return contrast_rows(base, names, conditions, fit.params, fit.cov)
+    return contrast_rows(base, names, conditions, fit.params, fit.cov, hypotheses)
 
 
-def contrast_rows(base: dict, names, conditions: list[str], params, cov) -> list[dict]:
+def contrast_rows(
+    base: dict, names, conditions: list[str], params, cov, hypotheses=None
+) -> list[dict]:
     """The hypotheses' contrasts of a cumulative logit's condition effects (Holm over them), then
-    each condition against the first: the rows of polr's and of clmm's fits alike."""
+    each condition against the first: the rows of polr's and of clmm's fits alike.
+    ``hypotheses``: a protocol's ({name: (A, B)}; None: `mixed.contrasts_to_test`'s)."""
     out = []
-    for name, (a, b) in mixed.hypotheses(conditions).items():
+    for name, (a, b) in mixed.contrasts_to_test(conditions, hypotheses).items():
         w = np.zeros(len(names))
         for level, sign in ((a, 1.0), (b, -1.0)):
             if level != conditions[0]:
@@ -227,10 +232,10 @@ def contrast_rows(base: dict, names, conditions: list[str], params, cov) -> list
 
 
 def analyze(
-    items: pd.DataFrame, scales: dict[str, list[str]], conditions: list[str]
+    items: pd.DataFrame, scales: dict[str, list[str]], conditions: list[str], hypotheses=None
 ) -> OrdinalResult:
     """Every item of every scale, then every scale (its items stacked). ``items``: participant,
-    condition, one column per item (reverse-scored)."""
+    condition, one column per item (reverse-scored); ``hypotheses``: a protocol's contrasts."""
     known = items[items["condition"].isin(conditions)]
     rows, failed = [], []
     targets = [(item, "item", [item]) for ids in scales.values() for item in ids]
@@ -243,7 +248,7 @@ def analyze(
             value_name="value",
         )
         try:
-            rows += _model_rows(target, kind, long, conditions)
+            rows += _model_rows(target, kind, long, conditions, hypotheses)
         except (ValueError, ZeroDivisionError, np.linalg.LinAlgError) as exc:
             # e.g. a pilot's few answers: the model is not estimable; say so, no traceback
             failed.append({"target": target, "kind": kind, "reason": str(exc)})

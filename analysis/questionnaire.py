@@ -62,10 +62,12 @@ def analyze_scores(
     *,
     points: int = 7,
     source: str = "questionnaires",
+    hypotheses: dict[str, tuple[str, str]] | None = None,
 ) -> QuestionnaireResult:
     """The questionnaire result of per-participant scale `scores` (participant, condition, one
     column per scale) and the reverse-scored `items` they are the means of (one column per item;
-    `scales` maps a scale to its item columns)."""
+    `scales` maps a scale to its item columns); `hypotheses`: the protocol's contrasts, which the
+    ordinal models test (None: `mixed.contrasts_to_test`'s)."""
     from analysis.report import analyze
 
     alpha = {s: stats.cronbach_alpha(items[ids].to_numpy()) for s, ids in scales.items()}
@@ -87,13 +89,18 @@ def analyze_scores(
     except BadInput as exc:  # e.g. one participant so far: the scores, no test yet
         result.not_tested = str(exc)
     if known["participant"].nunique() >= 2:  # clusters: at least two participants
-        result.ordinal = ordinal.analyze(items, scales, conditions)
+        result.ordinal = ordinal.analyze(items, scales, conditions, hypotheses)
     return result
 
 
-def add_clmm(result: QuestionnaireResult, conditions: list[str], nagq: int = clmm.NAGQ) -> None:
+def add_clmm(
+    result: QuestionnaireResult,
+    conditions: list[str],
+    nagq: int = clmm.NAGQ,
+    hypotheses: dict[str, tuple[str, str]] | None = None,
+) -> None:
     """The cumulative link mixed model of every item and scale of ``result`` (``analyze --model
-    clmm``), where at least two participants answered."""
+    clmm``), where at least two participants answered; its contrasts ``hypotheses``'."""
     known = result.items[result.items["condition"].isin(conditions)]
     if known["participant"].nunique() >= 2:
-        result.clmm = clmm.analyze(result.items, result.scales, conditions, nagq)
+        result.clmm = clmm.analyze(result.items, result.scales, conditions, nagq, hypotheses)

@@ -211,6 +211,7 @@ def analyze(
     model: str | list[str] | None = None,
     ddf: str = mixed.DDF[0],
     margins: dict[str, float] | None = None,
+    hypotheses: dict[str, tuple[str, str]] | None = None,
 ) -> Analysis:
     """Per-participant means, Friedman, pairwise Wilcoxon (Holm), bootstrap intervals of the
     effect sizes (``seed`` seeds them) and the order check, on the participants with every
@@ -219,6 +220,8 @@ def analyze(
     (:func:`analysis.mixed.lmm`: t tests with ``ddf`` degrees of freedom; a TOST of each
     contrast where ``margins`` gives the measure's equivalence margin), with ``"glmm"`` the
     Poisson GLMM of each count (:func:`analysis.glmm.counts`), on every analysable trial too.
+    The models' contrasts are ``hypotheses`` (a protocol's, {name: (A, B)}; None, a table read
+    alone: :func:`analysis.mixed.contrasts_to_test`'s).
 
     With fewer than ``MIN_TESTED`` participants with every condition (a pilot of one), the
     measures get their descriptives and no tests, each saying why (``not_tested``). Trials of
@@ -285,7 +288,14 @@ def analyze(
             res.order_effect = mixed.order_effect(every_trial, m, ddf)
         if "lmm" in models:
             try:
-                res.lmm = mixed.lmm(every_trial, m, conditions, ddf=ddf, margin=margins.get(m))
+                res.lmm = mixed.lmm(
+                    every_trial,
+                    m,
+                    conditions,
+                    ddf=ddf,
+                    margin=margins.get(m),
+                    hypotheses=hypotheses,
+                )
             except np.linalg.LinAlgError as exc:
                 raise BadInput(
                     f"{source}: field '{m}': the mixed model cannot be fitted ({exc})"
@@ -297,7 +307,7 @@ def analyze(
     if "glmm" in models:
         for m in [c for c in glmm.COUNT_MEASURES if c in every_trial.columns]:
             try:
-                counts[m] = glmm.counts(every_trial, m, conditions)
+                counts[m] = glmm.counts(every_trial, m, conditions, hypotheses=hypotheses)
             except (ValueError, np.linalg.LinAlgError) as exc:
                 counts_failed.append({"measure": m, "reason": str(exc)})
 

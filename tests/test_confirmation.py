@@ -99,7 +99,8 @@ def test_a_prediction_record_and_its_hashes(sealed, capsys, tmp_path, ledger):
     assert (rec["source_sha256"], rec["source_files"]) == P.source_sha256()
     assert rec["confirmation_seed"] == SEALED and rec["participants"] == 2
     pilot = json.loads((tmp / "pilot.json").read_text())["points"][0]["rewards"]
-    for h, (a, b) in P.HYPOTHESES.items():
+    assert list(rec["hypotheses"]) == ["H1", "H2", "Hand-crafted - Silent"]
+    for h, (a, b) in P.predicted_contrasts(proto).items():
         e = rec["hypotheses"][h]
         d = [x - y for x, y in zip(pilot[a], pilot[b])]
         assert e["pilot_mean"] == pytest.approx(sum(d) / len(d))
@@ -192,7 +193,7 @@ def test_confirm_runs_once_resumes_and_refuses_reuse(sealed, capsys, tmp_path, l
     assert set(conf["hypotheses"]) == {"H1", "H2", "Hand-crafted - Silent"}
     t1 = doc["table1"]
     for h, row in conf["hypotheses"].items():
-        a, b = P.HYPOTHESES[h]
+        a, b = P.predicted_contrasts(load_protocol(path))[h]
         assert row["observed"] == pytest.approx(
             t1[a]["shared_reward"][0] - t1[b]["shared_reward"][0]
         )

@@ -70,8 +70,9 @@ def add_parser(subparsers) -> None:
         action="extend",
         help="also fit mixed models on every analysable trial (a random intercept per "
         "participant): lmm = the linear mixed model (REML; condition, repetition and "
-        "position fixed) of each tested measure, t tests of H1 (CommPlan - Silent) and "
-        "H2 (CommPlan - Hand-crafted) with --ddf degrees of freedom, TOST at the "
+        "position fixed) of each tested measure, t tests of the protocol's hypotheses "
+        "([hypotheses]; by default H1 CommPlan - Silent and H2 CommPlan - Hand-crafted) "
+        "with --ddf degrees of freedom, TOST at the "
         "protocol's [analysis] equivalence_margin, model-based means (lmm.md/.tex/"
         ".csv/.json); glmm = a Poisson mixed model of each count (messages, "
         "collisions; counts_glmm.md/.csv); clmm = a cumulative link mixed model of "
@@ -98,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
     from analysis import mixed_tables, model_tables, tables, text
     from analysis.report import analyze, measures_to_test
     from analysis.trials import FLUENCY_FIELDS
-    from commplan_study.runner.tables import load, questionnaire, result_files
+    from commplan_study.runner.tables import load, questionnaire, result_files, study_hypotheses
     from commplan_study.files import write_all
 
     source = Path(args.source)
@@ -122,6 +123,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"warning: {warning}", file=sys.stderr)
     trials = load(source, fluency=fluency, keep_censored=args.keep_censored)
     measures = measures_to_test(trials, args.measure, args.fluency)
+    hypotheses = study_hypotheses(source)  # the protocol's, which its prereg states too
     result = analyze(
         trials,
         measures,
@@ -130,13 +132,14 @@ def run(args: argparse.Namespace) -> int:
         model=args.model,
         ddf=args.ddf,
         margins=_margins(source),
+        hypotheses=hypotheses,
     )
     if source.is_dir():  # a study's questionnaires, if its participants answered any
         result.questionnaire = questionnaire(source, result.conditions)
         if result.questionnaire is not None and "clmm" in (args.model or []):
             from analysis.questionnaire import add_clmm
 
-            add_clmm(result.questionnaire, result.conditions)
+            add_clmm(result.questionnaire, result.conditions, hypotheses=hypotheses)
     print(text.accounting(result), file=sys.stderr)
     for warning in result.warnings:
         print(f"warning: {warning}", file=sys.stderr)

@@ -1,6 +1,7 @@
 """A preregistration of a study defined by a protocol file, under the headings of the OSF
 Preregistration template (Study Information, Design Plan, Sampling Plan, Variables, Analysis
-Plan, Other), written before anyone is run: the hypotheses of the paper, its conditions and
+Plan, Other), written before anyone is run: the protocol's hypotheses (`design.hypotheses`: by
+default the paper's; the very contrasts `analyze` tests), its conditions and
 counterbalancing, the planned N and, from a `power` result, the power of each test at that N,
 the measures, the tests, alpha, the exclusion rules the analysis applies.
 
@@ -32,11 +33,62 @@ def _own_description(protocol) -> str:
     return str(data.get("study", {}).get("description", ""))
 
 
-#: the baselines as the paper's Sec. 8 words its hypotheses
-BASELINES = {
+#: the robots as the paper's Sec. 8 words its hypotheses
+ROBOTS = {
+    "CommPlan": "a robot that reasons about its multiple communications",
     "Silent": "a robot that does not communicate",
     "Hand-crafted": "a robot that uses a developer-specified communication policy",
 }
+#: a measure as the paper's hypotheses word it ("results in a shared team reward higher than")
+MEASURE_WORDS = {"shared_reward": "a shared team reward"}
+
+
+def _robot(condition: str) -> str:
+    return ROBOTS.get(condition, f"the {condition} robot")
+
+
+def _names(names: list[str]) -> str:
+    """ "H1", "H1 and H2", "H1, H2 and H3"."""
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+
+
+def _hypothesis_lines(hypotheses: dict, label) -> list[str]:
+    """Each hypothesis in the paper's words (Sec. 8)."""
+    if not hypotheses:
+        return ["None: the protocol states no hypothesis whose conditions it runs."]
+    out = []
+    for h, hyp in hypotheses.items():
+        a, b = hyp.conditions
+        said = " and ".join(
+            f"{MEASURE_WORDS.get(m, 'a ' + label(m).lower())} {d}" for m, d in hyp.measures.items()
+        )
+        out.append(f"- **{h}**: {_robot(a)} ({a}) results in {said} than {_robot(b)} ({b}).")
+    return out
+
+
+def _criteria(hypotheses: dict, alpha, label) -> str:
+    """When each hypothesis is supported: the paper's test, in the direction it states."""
+    if not hypotheses:
+        return f"alpha = {alpha}, two-sided."
+    firsts = {h.conditions[0] for h in hypotheses.values()}
+    measures = {tuple(h.measures.items()) for h in hypotheses.values()}
+    if len(firsts) == 1 and len(measures) == 1:  # the paper's: one robot against each other
+        (a,), (stated,) = firsts, measures
+        said = " and ".join(f"{label(m).lower()} {d}" for m, d in stated)
+        return (
+            f"alpha = {alpha}, two-sided; {_names(list(hypotheses))} "
+            f"{'is' if len(hypotheses) == 1 else 'are'} supported when the Holm-adjusted "
+            f"Wilcoxon test of {a} against that condition has p < alpha with {a}'s {said}."
+        )
+    each = "; ".join(
+        f"{h} when that of {hyp.conditions[0]} against {hyp.conditions[1]} has p < alpha with "
+        f"{hyp.conditions[0]}'s "
+        + " and ".join(f"{label(m).lower()} {d}" for m, d in hyp.measures.items())
+        for h, hyp in hypotheses.items()
+    )
+    return f"alpha = {alpha}, two-sided; supported, by the Holm-adjusted Wilcoxon test: {each}."
+
+
 #: the opening of the machine-readable block (what `read_block` looks for)
 BLOCK = "commplan-prereg"
 _BLOCK_RE = re.compile(r"<!-- " + BLOCK + r" (\{.*?\}) -->", re.S)
@@ -86,42 +138,53 @@ def _power_lines(power: dict | None, n: int) -> list[str]:
     return lines
 
 
-def _equivalence_lines(analysis, label) -> list[str]:
-    """The equivalence margins of the protocol's `[analysis]`, with their rationale."""
+def _equivalence_lines(analysis, label, hypotheses: dict) -> list[str]:
+    """The equivalence margins of the protocol's `[analysis]`, with their rationale, and the
+    hypotheses whose contrast is read as an equivalence (`equivalence = true`)."""
     from analysis.power import ALPHA
 
+    read = [h for h, hyp in hypotheses.items() if hyp.equivalence]
+    whose = (
+        f"{read[0]}'s contrast"
+        if len(read) == 1
+        else f"the contrasts of {_names(read)}"
+        if read
+        else "no contrast"
+    )
     margins = analysis.equivalence_margin
     if not margins:
-        return ["No equivalence margin is stated: H2's contrast gets no equivalence test.", ""]
+        return [f"No equivalence margin is stated: {whose} gets no equivalence test.", ""]
     stated = ", ".join(f"±{v:g} for {label(m)} (`{m}`)" for m, v in margins.items())
     why = analysis.margin_rationale
+    reading = (
+        f'; {whose} {"is" if len(read) == 1 else "are each"} "equivalent within ±Δ" only when '
+        f"both one-sided tests reject (its {1 - 2 * ALPHA:.0%} interval inside ±Δ)"
+        if read
+        else ""
+    )
     return [
         f"Equivalence: two one-sided tests (TOST, alpha = {ALPHA} each) of every mixed-model "
-        f'contrast against the margin {stated}; H2\'s contrast is "equivalent within ±Δ" '
-        f"only when both one-sided tests reject (its {1 - 2 * ALPHA:.0%} interval inside "
-        "±Δ)." + (f" Why this margin: {why}." if why else ""),
+        f"contrast against the margin {stated}{reading}."
+        + (f" Why this margin: {why}." if why else ""),
         "",
     ]
 
 
 def render(protocol, power: dict | None = None) -> str:
     """The preregistration of ``protocol`` (a `design.protocol.Protocol`) as Markdown."""
-    from analysis.mixed import HYPOTHESES
     from analysis.power import ALPHA
     from analysis.report import DEFAULT_MEASURES, TABLE1_MEASURES
     from analysis.text import label
+    from commplan_study.design.hypotheses import of_settings
 
     s = protocol.settings
+    hypotheses = of_settings(s)
     st = s.study
     n = st.participants
     k = len(st.conditions)
     per = k * st.repetitions + (1 if st.training else 0)
     alpha = power.get("alpha", ALPHA) if power else ALPHA
-    hyp = [
-        f"- **{h}**: a robot that reasons about its multiple communications ({a}) results "
-        f"in a shared team reward higher than {BASELINES.get(b, b)} ({b})."
-        for h, (a, b) in HYPOTHESES.items()
-    ]
+    hyp = _hypothesis_lines(hypotheses, label)
     q = s.questionnaire
     scales = q.scales()
     out = [
@@ -245,17 +308,16 @@ def render(protocol, power: dict | None = None) -> str:
         "",
         "Secondary: the linear mixed model on every analysable trial (REML; condition, "
         "repetition and position fixed, a random intercept per participant) with t tests of "
-        "the H1 and H2 contrasts on Satterthwaite's degrees of freedom; the counts (messages, "
+        + (f"the {_names(list(hypotheses))} contrasts" if hypotheses else "no contrast")
+        + " on Satterthwaite's degrees of freedom; the counts (messages, "
         "collisions) as Poisson mixed models; the questionnaire's items and scales as "
         "cumulative link mixed models (a random intercept per participant) and as cumulative "
         "logit models with participant-clustered standard errors.",
         "",
-        *_equivalence_lines(s.analysis, label),
+        *_equivalence_lines(s.analysis, label, hypotheses),
         "### Inference criteria",
         "",
-        f"alpha = {alpha}, two-sided; H1 and H2 are supported when the Holm-adjusted Wilcoxon "
-        "test of CommPlan against that condition has p < alpha with CommPlan's shared reward "
-        "higher.",
+        _criteria(hypotheses, alpha, label),
         "",
         "### Data exclusion",
         "",

@@ -47,6 +47,7 @@ from pydantic import (
 )
 
 from commplan_study.design import BUILTIN  # noqa: F401 - also read as protocol.BUILTIN
+from commplan_study.design.hypotheses import Hypothesis, check_names, check_run
 from commplan_study.design.questionnaire import ExclusionsSection, QuestionnaireSection
 from commplan_study.errors import BadInput, read_input
 from commplan_study.humans import simulated  # the population of simulated participants
@@ -485,6 +486,16 @@ class ProtocolSettings(_Section):
     tuning: TuningSection | None = None
     robot: RobotSection = Field(default_factory=RobotSection)
     confirmation: ConfirmationSection | None = None
+    # the hypotheses prereg states and the analysis tests (design.hypotheses); none: the paper's
+    hypotheses: dict[str, Hypothesis] | None = None
+
+    @model_validator(mode="after")
+    def _hypotheses_run(self):
+        if self.hypotheses is not None:
+            check_names(self.hypotheses)
+            check_run(self.hypotheses, self.study.conditions)
+        return self
+
 
     @model_validator(mode="after")
     def _attention_rule_can_apply(self):

@@ -42,11 +42,14 @@ from commplan_study.design.sealed import check_unsealed  # noqa: F401 - also rea
 from commplan_study.errors import BadInput, read_input
 from commplan_study.files import write_text
 
-# each hypothesis of the confirmation and its measure (pipeline.results, which shows them)
-from commplan_study.pipeline.results import CONFIRMED as HYPOTHESES
-from commplan_study.pipeline.results import CONFIRMED_MEASURE as MEASURE
 from commplan_study.pipeline.results import PAPER_TABLE1
 
+#: the measure of the pilot's paired differences (a `sweep`'s), so of every prediction: the
+#: protocol's hypotheses judged on it are predicted
+MEASURE = "shared_reward"
+#: predicted beside the protocol's hypotheses when it runs both conditions: what the rules'
+#: messages buy over silence, on which the robustness of a CommPlan - Hand-crafted rests
+BESIDE = {"Hand-crafted - Silent": ("Hand-crafted", "Silent")}
 RECORD = "prediction.json"
 KIND = "commplan-prediction"
 SOURCE_PACKAGES = ("planner", "analysis", "commplan_study")
@@ -223,12 +226,16 @@ def make_record(protocol, pilot: dict, pilot_source: str, pilot_sha: str, robust
     n_confirm = c.participants or protocol.study.participants
     point = _pilot_point(protocol, pilot, pilot_source)
     hyps = {}
-    for h, (a, b) in HYPOTHESES.items():
+    for h, (a, b) in predicted_contrasts(protocol).items():
         p = predicted(_pilot_differences(point, a, b), n_confirm)
-        paper = PAPER_TABLE1[a][MEASURE][0] - PAPER_TABLE1[b][MEASURE][0]
+        paper = (  # none: a condition the paper did not run
+            PAPER_TABLE1[a][MEASURE][0] - PAPER_TABLE1[b][MEASURE][0]
+            if {a, b} <= set(PAPER_TABLE1)
+            else None
+        )
         entry = {"contrast": f"{a} - {b}", "measure": MEASURE, **p, "paper": paper}
-        if robustness is not None:
-            o = output_name(f"{a} - {b}", MEASURE)
+        o = output_name(f"{a} - {b}", MEASURE)
+        if robustness is not None and o in robustness["sign_shares"]:
             share = robustness["sign_shares"][o]
             entry["map"] = {
                 "above_0": share["above_0"],
@@ -256,6 +263,21 @@ def make_record(protocol, pilot: dict, pilot_source: str, pilot_sha: str, robust
         "(95 % t prediction interval of the confirmation's mean from the pilot people)",
         "hypotheses": hyps,
     }  # fmt: skip
+
+
+def predicted_contrasts(protocol) -> dict[str, tuple[str, str]]:
+    """What a prediction record predicts: the protocol's hypotheses judged on the pilot's
+    measure (`design.hypotheses`; the paper's H1 and H2 by default), then `BESIDE` where the
+    protocol runs its conditions and states no hypothesis of that contrast."""
+    from commplan_study.design.hypotheses import of_settings
+
+    stated = {
+        h: hyp.conditions
+        for h, hyp in of_settings(protocol.settings).items()
+        if MEASURE in hyp.measures
+    }
+    run = set(protocol.study.conditions)
+    return stated | {h: c for h, c in BESIDE.items() if set(c) <= run and c not in stated.values()}
 
 
 def write_record(record: dict, out: Path) -> Path:
@@ -326,7 +348,7 @@ def render_section(record: dict) -> str:
         lines.append(
             f"| {h} | {e['contrast']} | {e['sign']} | [{lo:+.1f}, {hi:+.1f}] | "
             f"{e['pilot_mean']:+.1f} | {keep} | {', '.join(m['rests_on']) if m else '—'} | "
-            f"{e['paper']:+.1f} |"
+            f"{'—' if e['paper'] is None else format(e['paper'], '+.1f')} |"
         )
     return "\n".join(lines) + "\n"
 

@@ -1,4 +1,5 @@
-"""The results page of a replication: our Table 1 and tests beside the paper's, H1 and H2.
+"""The results page of a replication: our Table 1 and tests beside the paper's, and the verdict
+on each of the protocol's hypotheses (`design.hypotheses`: by default the paper's H1 and H2).
 
 `results_document` gathers every number from the pipeline's outputs (the analysis's stats.json,
 the trial logs, the model's held-out figures) into OUT/results/results.json; `render` turns that
@@ -59,12 +60,6 @@ PAPER_TESTS = {
     "Silent p < 0.05, CommPlan vs Hand-crafted p < 0.01",
     "task_time_s": "Friedman p = 0.11",
 }
-HYPOTHESES = {"H1": ("CommPlan", "Silent"), "H2": ("CommPlan", "Hand-crafted")}
-# what a confirmatory run predicted and observed (pipeline.prediction): H1, H2, and what the
-# rules' messages buy over silence (H2's robustness rests on it), on shared reward (the measure
-# H1 and H2 are tested on)
-CONFIRMED = {**HYPOTHESES, "Hand-crafted - Silent": ("Hand-crafted", "Silent")}
-CONFIRMED_MEASURE = "shared_reward"
 
 BEGIN, END = (
     "<!-- results: begin (written by `commplan-study replicate --update-readme`) -->",
@@ -190,11 +185,13 @@ def smallest_holm_p(measure: dict) -> float:
     return min(1.0, len(rows) * 2.0 ** (1 - n))
 
 
-def hypothesis(measure: dict, better: str, than: str) -> dict:
-    """H: `better`'s shared reward is higher than `than`'s, tested as the paper did: Friedman,
-    then the pairwise Wilcoxon test, Holm-adjusted. `why` says the direction of the difference
-    first, and when no Holm-adjusted test can reach ALPHA at this N, says so."""
+def hypothesis(measure: dict, better: str, than: str, expected: str = "higher") -> dict:
+    """H: `better`'s measure is higher (or, `expected` "lower", lower) than `than`'s, tested as
+    the paper did: Friedman, then the pairwise Wilcoxon test, Holm-adjusted. `why` says the
+    direction of the difference first, and when no Holm-adjusted test can reach ALPHA at this N,
+    says so."""
     diff = measure["summary"][better]["mean"] - measure["summary"][than]["mean"]
+    sign = 1 if expected == "higher" else -1  # the stated direction: a difference that way
     row = next(r for r in measure["pairwise"] if {r["a"], r["b"]} == {better, than})
     f_p, p_holm = measure["friedman"]["p"], row["p_holm"]
     side = "above" if diff > 0 else "below" if diff < 0 else "equal to"
@@ -202,7 +199,7 @@ def hypothesis(measure: dict, better: str, than: str) -> dict:
     if f_p is None or f_p >= ALPHA:
         verdict = "not supported"
         why = f"{direction}; Friedman p {_p_is(f_p)} >= {ALPHA}"
-    elif p_holm < ALPHA and diff > 0:
+    elif p_holm < ALPHA and sign * diff > 0:
         verdict = "supported"
         why = f"{direction}; Friedman p {_p_is(f_p)}, Wilcoxon p (Holm) {_p_is(p_holm)}"
     elif p_holm < ALPHA:
@@ -273,11 +270,7 @@ def results_document(
             if protocol.settings.calibration is None or protocol.settings.calibration.result is None
             else protocol.settings.calibration.result.model_dump()
         ),
-        "hypotheses": {
-            h: hypothesis(stats["measures"]["shared_reward"], a, b)
-            for h, (a, b) in HYPOTHESES.items()
-            if {a, b} <= set(stats["conditions"])
-        },
+        "hypotheses": hypotheses_judged(protocol, stats),
         "model": {**model_info, "used_by_study": _study_used_learned_model(out)},
         "study": {k: study_info[k] for k in ("planned", "completed")},
         "paper": {"table1": PAPER_TABLE1, "tests": PAPER_TESTS},
@@ -286,19 +279,36 @@ def results_document(
     }
 
 
+def hypotheses_judged(protocol: Protocol, stats: dict) -> dict:
+    """The verdict on each of the protocol's hypotheses whose conditions were analysed, on the
+    first measure it is judged on (an entry names its measure and direction only when they are
+    not the paper's, shared reward higher, so the paper's hypotheses' entries are as before)."""
+    from commplan_study.design.hypotheses import of_settings
+
+    out = {}
+    for h, hyp in of_settings(protocol.settings).items():
+        (a, b), (m, direction) = hyp.conditions, next(iter(hyp.measures.items()))
+        if not {a, b} <= set(stats["conditions"]) or m not in stats["measures"]:
+            continue
+        out[h] = hypothesis(stats["measures"][m], a, b, direction)
+        if (m, direction) != ("shared_reward", "higher"):
+            out[h] |= {"measure": m, "direction": direction}
+    return out
+
+
 def confirmation(record: dict, table1: dict) -> dict:
     """A confirmatory run's predictions (its prediction record) beside what it observed: per
     hypothesis the difference of the conditions' means over participants (the mean paired
     difference, every participant having run every condition) in shared reward, the paper's,
     and whether it held: inside the predicted interval (the record's rule), whatever the
     outcome."""
+    from commplan_study.design.hypotheses import split_contrast
+
     rows = {}
     for h, e in record["hypotheses"].items():
-        a, b = CONFIRMED[h]
+        (a, b), m = split_contrast(e["contrast"]), e["measure"]  # the record says what it predicted
         o = (  # none: every trial of a condition excluded (the analysis says why)
-            table1[a][CONFIRMED_MEASURE][0] - table1[b][CONFIRMED_MEASURE][0]
-            if a in table1 and b in table1
-            else None
+            table1[a][m][0] - table1[b][m][0] if a in table1 and b in table1 else None
         )
         lo, hi = e["interval"]
         rows[h] = {
@@ -331,7 +341,8 @@ def confirmation_rows(conf: dict) -> list[str]:
         held = "n/a" if r["held"] is None else ("yes" if r["held"] else "no")
         lines.append(
             f"| {h} | {r['contrast']} | {r['predicted_sign']} [{lo:+.1f}, {hi:+.1f}] | {obs} | "
-            f"{r['paper']:+.1f} | {held} | {', '.join(r['rests_on']) or '—'} |"
+            f"{'—' if r['paper'] is None else format(r['paper'], '+.1f')} | {held} | "
+            f"{', '.join(r['rests_on']) or '—'} |"
         )
     return lines
 
@@ -361,6 +372,14 @@ def write_results(
 
 
 # --- the page -----------------------------------------------------------------------------------
+
+
+def _measure_words(v: dict) -> str:
+    """ "shared reward higher": an entry without a measure is the paper's (`hypotheses_judged`)."""
+    from analysis.text import label
+
+    m = v.get("measure", "shared_reward")
+    return f"{label(m).lower()} {v.get('direction', 'higher')}"
 
 
 def _p_is(p) -> str:
@@ -520,7 +539,7 @@ def render(doc: dict, figure_href: str) -> str:
         ]
     for h, v in doc["hypotheses"].items():
         lines.append(
-            f"- **{h}** ({v['better']}'s shared reward higher than {v['than']}'s): "
+            f"- **{h}** ({v['better']}'s {_measure_words(v)} than {v['than']}'s): "
             f"**{v['verdict']}** by these numbers; difference of means "
             f"{v['difference']:+.1f}; {v['why']}."
         )

@@ -268,10 +268,28 @@ def questionnaire(study: str | Path, conditions: list[str]) -> QuestionnaireResu
     scores, items = scale_scores(section, rows)
     scales = {s: [i.id for i in its] for s, its in section.scales().items()}
     result = analyze_scores(
-        scores, items, scales, conditions, points=section.points, source=f"{study} (questionnaires)"
+        scores,
+        items,
+        scales,
+        conditions,
+        points=section.points,
+        source=f"{study} (questionnaires)",
+        hypotheses=study_hypotheses(study),
     )
     result.excluded = left_out + result.excluded
     return result
+
+
+def study_hypotheses(source: str | Path) -> dict[str, tuple[str, str]] | None:
+    """The contrasts of a study's hypotheses (its protocol's, `design.hypotheses`), which every
+    model of its analysis tests; None for a CSV or a directory without its protocol (the
+    analysis then tests `analysis.mixed.contrasts_to_test`'s)."""
+    from commplan_study.design import hypotheses
+
+    path = Path(source) / PROTOCOL_COPY
+    if not path.is_file():
+        return None
+    return hypotheses.contrasts(hypotheses.of_settings(load_protocol(path).settings))
 
 
 def result_files(
