@@ -33,7 +33,7 @@ def test_the_protocol_reads_as_a_movers_study(protocol):
     cm = domain.comm(protocol)
     assert cm.params.rho_b == 15.0 and cm.t_cap == 10
     settings = domain.robot_settings(protocol)
-    assert settings.despot.K == 500 and settings.despot.budget.trials == 300
+    assert settings.despot.K == 500 and settings.despot.budget.trials == 150
     assert settings.record()["human_model"]["p_c1"] == 0.9
     # the tables the protocol writes out are the population's own: the same people
     assert domain.population(protocol).participant(4420, 2) == DEFAULT_POPULATION.participant(
