@@ -220,7 +220,7 @@ def test_a_lower_direction_is_supported_by_a_difference_below():
         (
             '[hypotheses.H3]\ncontrast = "CommPlan - Oracle-params"\n'
             'measures = { shared_reward = "higher" }\n',
-            "field hypotheses.H3.contrast: 'CommPlan - Oracle-params' names Oracle-params, which "
+            "field hypotheses: H3.contrast 'CommPlan - Oracle-params' names Oracle-params, which "
             "the study does not run; expected conditions of study.conditions (Silent, "
             "Hand-crafted, CommPlan, Oracle)",
         ),

@@ -14,7 +14,7 @@ TOST reads as equivalence, `prereg --predict` predicts and the results page judg
 Without the table a protocol states the paper's (Sec. 8, `PAPER`: H1 CommPlan - Silent, H2
 CommPlan - Hand-crafted, each on the shared reward, higher) over the conditions it runs: hri2020
 and its relatives get H1 and H2, a protocol without Hand-crafted only H1. A stated table is taken
-whole, and a hypothesis naming a condition the study does not run is refused (`check_run`). With
+whole, and a hypothesis naming a condition the study does not run is refused (`check`). With
 a fourth condition the contrasts are still these, never an unstated "last - other".
 
 Every hypothesis's contrast is tested on each measure the analysis tests (the mixed model of
@@ -28,7 +28,6 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from commplan_study.errors import BadInput
 
 DIRECTIONS = ("higher", "lower")
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
@@ -96,23 +95,18 @@ PAPER = {
 }
 
 
-def check_names(stated: dict) -> None:
-    for name in stated:
+def check(stated: dict[str, Hypothesis], conditions: list[str] | None) -> None:
+    """A stated table's names are plain and its hypotheses name only conditions the study runs
+    (`conditions`; None: the study's own table is invalid, reported on its own): ValueError,
+    which the protocol reports in one line as field hypotheses."""
+    for name, h in stated.items():
         if not _NAME_RE.match(name):
-            raise BadInput(
-                f"field hypotheses: {name!r} is not a plain name (letters, digits, '-', '_', '.')"
-            )
-
-
-def check_run(stated: dict[str, Hypothesis] | None, conditions: list[str]) -> None:
-    """A stated hypothesis names only conditions the study runs (one line, naming the field)."""
-    for name, h in (stated or {}).items():
-        for c in h.conditions:
+            raise ValueError(f"{name!r} is not a plain name (letters, digits, '-', '_', '.')")
+        for c in h.conditions if conditions is not None else ():
             if c not in conditions:
-                raise BadInput(
-                    f"field hypotheses.{name}.contrast: {h.contrast!r} names {c}, which the "
-                    f"study does not run; expected conditions of study.conditions "
-                    f"({', '.join(conditions)})"
+                raise ValueError(
+                    f"{name}.contrast {h.contrast!r} names {c}, which the study does not run; "
+                    f"expected conditions of study.conditions ({', '.join(conditions)})"
                 )
 
 

@@ -47,7 +47,7 @@ from pydantic import (
 )
 
 from commplan_study.design import BUILTIN  # noqa: F401 - also read as protocol.BUILTIN
-from commplan_study.design.hypotheses import Hypothesis, check_names, check_run
+from commplan_study.design import hypotheses as _hypotheses
 from commplan_study.design.questionnaire import ExclusionsSection, QuestionnaireSection
 from commplan_study.errors import BadInput, read_input
 from commplan_study.humans import simulated  # the population of simulated participants
@@ -487,14 +487,15 @@ class ProtocolSettings(_Section):
     robot: RobotSection = Field(default_factory=RobotSection)
     confirmation: ConfirmationSection | None = None
     # the hypotheses prereg states and the analysis tests (design.hypotheses); none: the paper's
-    hypotheses: dict[str, Hypothesis] | None = None
+    hypotheses: dict[str, _hypotheses.Hypothesis] | None = None
 
-    @model_validator(mode="after")
-    def _hypotheses_run(self):
-        if self.hypotheses is not None:
-            check_names(self.hypotheses)
-            check_run(self.hypotheses, self.study.conditions)
-        return self
+    @field_validator("hypotheses")
+    @classmethod
+    def _hypotheses_run(cls, v, info):
+        if v is not None:  # [study] comes first: its conditions, when it is valid
+            study = info.data.get("study")
+            _hypotheses.check(v, None if study is None else study.conditions)
+        return v
 
 
     @model_validator(mode="after")
