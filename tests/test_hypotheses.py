@@ -5,6 +5,7 @@ silently switched to "last - other" contrasts while prereg still stated H1 and H
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -284,3 +285,62 @@ def test_a_csv_or_a_directory_without_its_protocol_has_no_declared_hypotheses(tm
     assert set(
         glmm.counts(t, "collisions", ["Silent", "Hand-crafted", "CommPlan"]).contrasts["hypothesis"]
     ) == {"H1", "H2"}
+
+
+def _four_condition_study(root: Path, protocol: Path, n: int = 8) -> Path:
+    """A study directory of four conditions (its manifest, placeholder logs and protocol copy),
+    as `analyze STUDY` reads one."""
+    from test_analysis_trials import summary, write_study
+
+    rng = np.random.default_rng(4)
+    effect = {"Silent": -290.0, "Hand-crafted": -300.0, "CommPlan": -240.0, "Oracle": -220.0}
+    talk = {"Silent": 0, "Hand-crafted": 4, "CommPlan": 5, "Oracle": 5}
+    rows = []
+    for p in range(1, n + 1):
+        pid = f"P{p:02d}"
+        order = [FOUR[(p + i) % 4] for i in range(4)]
+        plan = [("Silent", 0, True)] + [(c, r, False) for c in order for r in (1, 2)]
+        for position, (c, rep, training) in enumerate(plan, start=1):
+            reward = effect[c] + float(rng.normal(0, 20))
+            rows.append(
+                {
+                    "participant": pid,
+                    "position": position,
+                    "condition": c,
+                    "repetition": rep,
+                    "training": int(training),
+                    "log_path": f"logs/{pid}/{position:02d}-{c}-r{rep}.mcap",
+                    "status": "completed",
+                    "sha256": f"{pid}-{position}",
+                    "summary_json": json.dumps(
+                        summary(reward, round(-reward * 0.3, 1), comm=int(rng.poisson(talk[c])))
+                    ),
+                }
+            )
+    study = write_study(root, rows)
+    (study / PROTOCOL_COPY).write_bytes(protocol.read_bytes())
+    return study
+
+
+@pytest.mark.parametrize("stated", [False, True])
+def test_analyze_study_and_prereg_of_four_conditions_state_the_same_contrasts(
+    tmp_path, capsys, stated
+):
+    """End to end: `prereg PROTOCOL` and `analyze STUDY --model lmm glmm` of its four-condition
+    study name the same hypotheses; on the old code the models tested "Oracle - Silent",
+    "Oracle - Hand-crafted" and "Oracle - CommPlan"."""
+    path = _protocol(tmp_path, STATED if stated else "")
+    study = _four_condition_study(tmp_path / "study", path)
+    assert main(["prereg", str(path), "--out", str(tmp_path / "prereg.md")]) == 0
+    stated_in_prereg = _stated_in_prereg((tmp_path / "prereg.md").read_text())
+    out = tmp_path / "out"
+    argv = ["analyze", str(study), "--model", "lmm", "glmm", "--out", str(out), "--json"]
+    assert main(argv) == 0
+    doc = json.loads(capsys.readouterr().out)
+    for m in ("shared_reward", "task_time_s"):
+        lmm = doc["measures"][m]["lmm"]
+        assert {c["hypothesis"]: (c["a"], c["b"]) for c in lmm["contrasts"]} == stated_in_prereg
+        assert [e["hypothesis"] for e in lmm["equivalence"]] == list(stated_in_prereg)
+    assert set(stated_in_prereg) == ({"H1", "H3"} if stated else {"H1", "H2"})
+    messages = doc["counts"]["n_robot_comm"]  # Silent never talks: H1 is not in that model
+    assert {c["hypothesis"] for c in messages["contrasts"]} == set(stated_in_prereg) - {"H1"}
