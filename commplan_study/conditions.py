@@ -16,7 +16,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 from commplan_study.errors import BadInput
-from commplan_study.vocabulary import CONDITIONS, NEEDS_TRUE_PARAMS
+from commplan_study.vocabulary import CONDITION_REGISTRY, CONDITIONS, NEEDS_TRUE_PARAMS
 from commplan_study.learning.model_file import default_human_model
 from planner.kitchen import comm
 from planner.kitchen.policies import GreedyNoComm, HandCrafted, PlannedPolicy, Policy
@@ -47,9 +47,10 @@ def make_policy(
     `RobotSettings.record()`; None: the defaults); `human_model` is the robot's model of the
     human (default: the interim model at `model_path`, or the embedded default, with the
     compliance and response of `settings.human_model`)."""
-    if condition == "greedy":
-        return GreedyNoComm(task)
     check_condition(condition)
+    kind = CONDITION_REGISTRY[condition]
+    if kind.robot == "greedy":
+        return GreedyNoComm(task)
     cfg = (
         settings
         if isinstance(settings, RobotSettings)
@@ -67,8 +68,7 @@ def make_policy(
             None if model_path is None else str(model_path),
             None if task.params == TaskParams() else task.params,
         )
-    talks = condition in ("CommPlan", "Oracle-params")
-    messages = tuple(range(len(comm.ROBOT_MESSAGES))) if talks else ()
+    messages = tuple(range(len(comm.ROBOT_MESSAGES))) if kind.talks else ()
     if messages and cfg.cost is not None:
         # CommPlan plans with its own price of a message ([planner.cost]); the trial still
         # reports Eq. 1 with `comm_model`'s. Silent and Hand-crafted plan with A_RC empty and
@@ -81,7 +81,7 @@ def make_policy(
     solver = Despot(
         pomdp, cfg.despot, rollout_depth=0, prefer_default=cfg.prefer_default, action_margin=margin
     )
-    if condition == "Hand-crafted":
+    if kind.robot == "hand-crafted":
         return HandCrafted(
             condition,
             pomdp,
@@ -90,7 +90,7 @@ def make_policy(
             ask_once=cfg.ask_once,
             inform_once=cfg.inform_once,
         )
-    return PlannedPolicy(condition, pomdp, solver, oracle=condition == "Oracle")
+    return PlannedPolicy(condition, pomdp, solver, oracle=kind.robot == "oracle")
 
 
 def make_probe_policy(

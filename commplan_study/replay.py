@@ -59,6 +59,7 @@ from pathlib import Path
 import numpy as np
 
 from commplan_study.errors import BadInput
+from commplan_study.vocabulary import CONDITION_REGISTRY
 from commplan_study.files import check_output_file
 from commplan_study.log import TrialLog, read_trial, summaries_agree, summarize_steps
 from commplan_study.log_scene import (  # the kitchen's look, shared with the log's Foxglove scene
@@ -188,11 +189,11 @@ def recording_name(log: TrialLog) -> str:
 # panel from a blueprint): the list shows the conditions abbreviated, the title under the kitchen
 # the full name
 PICKER_ABBREVIATIONS = {
-    "-Hand-crafted-": "-HC-",
-    "-CommPlan-": "-CP-",
-    "-Silent-": "-S-",
-    "-Oracle-": "-O-",
-    "-greedy-": "-G-",
+    # longest first: Oracle-params before Oracle
+    **{
+        f"-{c.name}-": f"-{c.abbreviation}-"
+        for c in sorted(CONDITION_REGISTRY.values(), key=lambda c: -len(c.name))
+    },
     "-training": "-train",
     " (incomplete)": "",
 }

@@ -7,13 +7,45 @@ by the same people never draw the same numbers (`seeds.trial_seed`).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Condition:
+    """A robot a trial can run, in one place: its name (the logs', the manifest's, the
+    protocol's), the abbreviation a narrow list shows, whether it talks (plans with the
+    messages A_RC, or is silent), which robot a domain builds for it (`robot`: "planned" in
+    the derived POMDP, "hand-crafted" by the domain's rules, "oracle" told x_H, "greedy" the
+    default policy alone), whether it is one of the paper's conditions, and whether it needs
+    a simulated person's own parameters (refused for recorded and live people)."""
+
+    name: str
+    abbreviation: str
+    talks: bool
+    robot: str
+    paper: bool = False
+    needs_true_params: bool = False
+
+
 # The robots a trial can run: the paper's conditions (Sec. 8), the Oracle (told x_H, a reference),
 # Oracle-params (CommPlan told her true compliance, response and preference: simulated people
 # only, issue 31's upper reference) and `greedy` (the planner's default policy on its own; it
-# records the demonstrations).
-CONDITIONS = ("Silent", "Hand-crafted", "CommPlan", "Oracle", "Oracle-params", "greedy")
+# records the demonstrations). Hand-crafted plans its task actions silently and talks by its
+# rules, so it is not a talking planner here.
+CONDITION_REGISTRY = {
+    c.name: c
+    for c in (
+        Condition("Silent", "S", talks=False, robot="planned", paper=True),
+        Condition("Hand-crafted", "HC", talks=False, robot="hand-crafted", paper=True),
+        Condition("CommPlan", "CP", talks=True, robot="planned", paper=True),
+        Condition("Oracle", "O", talks=False, robot="oracle"),
+        Condition("Oracle-params", "OP", talks=True, robot="planned", needs_true_params=True),
+        Condition("greedy", "G", talks=False, robot="greedy"),
+    )
+}
+CONDITIONS = tuple(CONDITION_REGISTRY)
 # the conditions that need a simulated person's own parameters (refused for recorded and live)
-NEEDS_TRUE_PARAMS = ("Oracle-params",)
+NEEDS_TRUE_PARAMS = tuple(c.name for c in CONDITION_REGISTRY.values() if c.needs_true_params)
 
 # `[robot] personalise`: how each person's robot model is made. "none": the protocol's one model
 # for everyone (the paper's); "probe": estimated from her training trial, scripted as a probe

@@ -13,7 +13,8 @@ from commplan_study import models
 from commplan_study.errors import BadInput
 from commplan_study.cli.args import human_spec
 from commplan_study.humans.recorded import RecordedHuman, load_recording
-from commplan_study.runner.executors import make_human
+from commplan_study.assembly import assemble
+from commplan_study.design.protocol import load_protocol
 from commplan_study.log import TrialLogWriter, read_trial
 from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
 from commplan_study.runner.session import run_session
@@ -165,15 +166,8 @@ def test_human_specs(tmp_path):
     with pytest.raises(BadInput, match="no such file or directory"):
         human_spec(f"recorded:{tmp_path / 'nope.mcap'}")
     with pytest.raises(BadInput, match="no recording 02-x.mcap in that directory"):
-        make_human(
-            "recorded",
-            str(tmp_path),
-            task=models.default_task(),
-            comm_model=None,
-            population=None,
-            study_seed=0,
-            k=1,
-            log_name="02-x.mcap",
+        assemble(load_protocol("hri2020")).human(
+            "recorded", str(tmp_path), study_seed=0, k=1, log_name="02-x.mcap"
         )
 
 

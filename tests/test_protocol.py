@@ -56,7 +56,7 @@ def test_hri2020_is_the_papers_design():
     assert ps["human_model"] == s.human_model.model_dump(exclude={"model"})
     pop = p.population()
     assert isinstance(pop, Population) and all(
-        isinstance(getattr(pop, f), Distribution) for f in protocol._POPULATION_FIELDS
+        isinstance(getattr(pop, f), Distribution) for f in protocol.population_parameters("kitchen")
     )
     pop.participant(s.study.seed, 1)  # every drawn parameter within its range
     assert re.fullmatch(r"[0-9a-f]{64}", p.sha256)

@@ -147,11 +147,13 @@ from planner.kitchen.policies import Observation, PlannedPolicy
 from planner.kitchen.pomdp import KitchenPOMDP
 from planner.kitchen.task import KitchenTask
 from planner.solver.despot import Despot
-from planner.solver.settings import DespotSettings
+from planner.solver.settings import Budget, DespotSettings
 task, cm = KitchenTask.build(), comm.CommModel(comm.CommParams())
 pomdp = KitchenPOMDP(task, cm, load_human_model(task, cm),
                      messages=tuple(range(len(comm.ROBOT_MESSAGES))))
-robot = PlannedPolicy("CommPlan", pomdp, Despot(pomdp, DespotSettings(K=8, D=8, trials=4)))
+robot = PlannedPolicy(
+    "CommPlan", pomdp, Despot(pomdp, DespotSettings(K=8, D=8, budget=Budget(trials=4)))
+)
 first = Observation(step=0, state=task.start, comm_state=cm.initial)
 robot.reset(first, np.random.default_rng(0))
 print("decided", robot.act(first).robot_action)

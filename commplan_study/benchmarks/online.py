@@ -45,6 +45,7 @@ from commplan_study.errors import BadInput
 from commplan_study.humans.simulated import SimulatedHuman
 from commplan_study.trial.loop import run_trial
 from planner.kitchen import comm
+from planner.solver.settings import Budget
 from planner.kitchen.typed_model import (
     THETA_LEVEL,
     TYPE_PARAMETERS,
@@ -68,8 +69,8 @@ def _setup(protocol: str, task: str = "protocol"):
 
 
 def _with_budget(cfg, **budget):
-    """The robot's settings with the decision's budget replaced (`trials` or `T_max`)."""
-    despot = dataclasses.replace(cfg.despot, **{"trials": None, "T_max": None, **budget})
+    """The robot's settings with the decision's budget replaced (`trials` or `time_s`)."""
+    despot = dataclasses.replace(cfg.despot, budget=Budget(**budget))
     return dataclasses.replace(cfg, despot=despot)
 
 
@@ -140,12 +141,12 @@ def latency(
     proto, task, cm, population, cfg = _setup(protocol, task_kind)
     # the wall-clock budget of a live step, or (`effort`) the effort budget of a simulated study,
     # whose CPU time per decision is what a decision costs on an unloaded machine
-    cfg = _with_budget(cfg, **({"T_max": time_budget} if effort is None else {"trials": effort}))
+    cfg = _with_budget(cfg, **({"time_s": time_budget} if effort is None else {"trials": effort}))
     pilot = proto.settings.pilot.seed
     params = population.participant(pilot, participant)
     trial_seed = seeds.benchmark_seed(pilot, participant)
     out = {
-        "budget": cfg.despot.budget,
+        "budget": cfg.despot.budget.record(),
         "max_steps": max_steps,
         "load_average": list(os.getloadavg()),
         "cpus": os.cpu_count(),
@@ -163,7 +164,7 @@ def latency(
         )
     )
     untyped = _CpuTimed(make_policy("CommPlan", task, cm, cfg))
-    _log(f"latency: one typed CommPlan trial, budget {cfg.despot.budget}, untyped shadowing")
+    _log(f"latency: one typed CommPlan trial, budget {cfg.despot.budget.record()}, untyped shadowing")
     t0 = time.perf_counter()
     summary = run_trial(
         task,

@@ -37,14 +37,14 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from commplan_study import models, seeds
+from commplan_study import seeds
+from commplan_study.assembly import assemble
 from commplan_study.benchmarks.planner import counted_trial
 from commplan_study.benchmarks.sweep import mean_ci
-from commplan_study.conditions import make_policy, make_probe_policy
+from commplan_study.conditions import make_probe_policy
 from commplan_study.design.protocol import Protocol, parse_protocol, with_overrides
 from commplan_study.errors import BadInput
 from commplan_study.files import write_text
-from commplan_study.humans.simulated import SimulatedHuman
 from commplan_study.learning import personalise as P
 from commplan_study.log import TrialLogWriter, read_trial
 from commplan_study.runner.executors import executor, stop_workers
@@ -104,11 +104,10 @@ def _pilot_person(raw: bytes, path: str, overrides: dict, k: int):
     """(protocol, task, comm model, pilot seed, pilot person k's parameters, her simulated
     human) of a worker's trial."""
     proto = _protocol(raw, path, overrides)
-    task = models.default_task(proto.task_params())
-    cm = models.default_comm(proto.comm_params(), proto.settings.task.timestep_s)
+    a = assemble(proto)
     pilot = proto.settings.pilot.seed
-    person = proto.population().participant(pilot, k)
-    return proto, task, cm, pilot, person, SimulatedHuman(task, person, cm)
+    person = a.person(pilot, k)
+    return proto, a.task, a.comm, pilot, person, a.simulated_human(person)
 
 
 def _probe_trial(raw: bytes, path: str, overrides: dict, k: int, log_path: str) -> dict:
@@ -166,13 +165,8 @@ def _robot_trial(raw: bytes, path: str, overrides: dict, robot: str, k: int, per
     settings = proto.robot_settings()
     kind = PERSONAL_COMMPLAN.get(robot, "none")
     model = P.robot_human_model(kind, task, cm, settings.human_model, personal, proto.model_path())
-    policy = make_policy(
-        "CommPlan" if robot in PERSONAL_COMMPLAN else robot,
-        task,
-        cm,
-        settings,
-        human_model=model,
-        model_path=proto.model_path(),
+    policy = assemble(proto).robot(
+        "CommPlan" if robot in PERSONAL_COMMPLAN else robot, human_model=model
     )
     summary, wall, by_type, conflicts = counted_trial(
         task, cm, policy, human, seeds.benchmark_seed(pilot, k), proto.study.max_steps
@@ -445,8 +439,8 @@ def _logged_probe(proto: Protocol, k: int, path: Path) -> dict | None:
         and meta.get("protocol_sha256") == proto.sha256
     ):
         return None
-    task = models.default_task(proto.task_params())
-    person = proto.population().participant(pilot, k)
+    a = assemble(proto)
+    task, person = a.task, a.person(pilot, k)
     est = P.estimate(log.records, task, proto.probe_priors(), proto.probe_script())
     true = {n: float(getattr(person, n)) for n in (*P.ESTIMATED, "p_a")}
     return {

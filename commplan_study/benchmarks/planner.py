@@ -20,6 +20,7 @@ from multiprocessing import get_context
 
 import numpy as np
 
+from commplan_study.assembly import assemble
 from commplan_study import models, seeds
 from commplan_study.conditions import make_policy
 from commplan_study.design.protocol import parse_protocol
@@ -79,12 +80,8 @@ def _models(protocol: tuple | None):
     defaults for None."""
     if protocol is None:
         return models.default_task(), models.default_comm(), DEFAULT_POPULATION
-    proto = parse_protocol(*protocol)
-    return (
-        models.default_task(proto.task_params()),
-        models.default_comm(proto.comm_params(), proto.settings.task.timestep_s),
-        proto.population(),
-    )
+    a = assemble(parse_protocol(*protocol))
+    return a.task, a.comm, a.protocol.population()
 
 
 def _quality_trial(name: str, k: int, seed: int, settings: dict, protocol: tuple | None = None):

@@ -57,7 +57,7 @@ from commplan_study.trial.loop import run_trial
 from planner.kitchen import comm
 from planner.kitchen.policies import PlannedPolicy
 from planner.kitchen.pomdp import encode_observation, observed_task_state
-from planner.solver.settings import DespotSettings
+from planner.solver.settings import Budget, DespotSettings
 
 DEFAULT_MAX_STEPS = 400
 TERMINAL_OBSERVATION = -1  # what a finished task "observes" when POMCP keeps simulating past it
@@ -284,11 +284,11 @@ class POMCPPolicy(PlannedPolicy):
             name,
             pomdp,
             solver=None,
-            settings=DespotSettings(K=n_particles, trials=None, T_max=float(time_s)),
+            settings=DespotSettings(K=n_particles, budget=Budget(time_s=float(time_s))),
         )
-        # the search budget is whatever PlannedPolicy makes of {"time_s": ...} for our DESPOT (it
-        # may keep a reserve for the belief update), so both searches get the same time
-        self.time_s = float(self.budget["time_s"])
+        # the search's share of the decision's time, as our DESPOT's (`Budget.search_s`: the
+        # rest is the belief update's), so both searches get the same time
+        self.time_s = float(self.budget.search_s)
         self.max_depth, self.discount = int(max_depth), float(discount)
         self.exploration_const = exploration_const
         self.reuse_tree = bool(reuse_tree)

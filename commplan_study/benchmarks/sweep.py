@@ -25,14 +25,13 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from commplan_study import models, seeds
+from commplan_study import seeds
+from commplan_study.assembly import assemble
 from commplan_study.benchmarks.planner import CONFLICTS, counted_trial, her_own_pace
-from commplan_study.conditions import make_policy
 from commplan_study.design.protocol import Protocol, parse_protocol, with_overrides
 from commplan_study.design.sealed import check_unsealed
 from commplan_study.errors import BadInput
 from commplan_study.humans.model_sampled import ModelSampledHuman
-from commplan_study.humans.simulated import SimulatedHuman
 from commplan_study.learning.model_file import default_human_model
 from commplan_study.runner.executors import executor, stop_workers
 from commplan_study.runner.study import trial_progress
@@ -85,30 +84,25 @@ def _trial(raw: bytes, path: str, overrides: dict, condition: str, k: int) -> di
     own pace, the robot parked at home (benchmarks.planner.her_own_pace)."""
     key = (raw, json.dumps(overrides, sort_keys=True))
     proto = _cached(key, lambda: with_overrides(parse_protocol(raw, path), overrides))
-    task = models.default_task(proto.task_params())
-    cm = models.default_comm(proto.comm_params(), proto.settings.task.timestep_s)
+    a = assemble(proto)
+    task, cm = a.task, a.comm
     pilot = proto.settings.pilot.seed
     if proto.true_mirror:  # she is the robot's complete model (humans.model_sampled)
         model = default_human_model(
-            proto.robot_settings().human_model,
+            a.settings.human_model,
             None if proto.model_path() is None else str(proto.model_path()),
             None if task.params == TaskParams() else task.params,
         )
         human = ModelSampledHuman(task, model, cm)
     else:
-        human = SimulatedHuman(task, proto.population().participant(pilot, k), cm)
+        human = a.simulated_human(a.person(pilot, k))
     if condition == PACE:
         return {
             "steps": her_own_pace(
                 task, cm, human, seeds.benchmark_seed(pilot, k), proto.study.max_steps
             )
         }
-    policy = _cached(
-        (key, condition),
-        lambda: make_policy(
-            condition, task, cm, proto.robot_settings(), model_path=proto.model_path()
-        ),
-    )
+    policy = _cached((key, condition), lambda: a.robot(condition))
     summary, wall, by_type, conflicts = counted_trial(
         task, cm, policy, human, seeds.benchmark_seed(pilot, k), proto.study.max_steps
     )

@@ -140,18 +140,16 @@ def one_trial(
     population, drawn with `study_seed` (default: the protocol's, so she is the study's
     participant k), with its task, communication and planner settings; returns the summary.
     `progress`: lines on stderr as it goes (preparing the robot, then the steps)."""
-    from commplan_study import models
-    from commplan_study.conditions import check_condition, make_policy
+    from commplan_study.assembly import assemble
+    from commplan_study.conditions import check_condition
     from commplan_study.design.protocol import load_protocol
     from commplan_study.files import check_output_file
-    from commplan_study.humans.simulated import SimulatedHuman
     from commplan_study.learning.personalise import human_model_of_record, oracle_record
     from commplan_study.vocabulary import NEEDS_TRUE_PARAMS
     from commplan_study.design.sealed import check_unsealed
     from commplan_study.learning.model_file import check_not_demonstrators
     from commplan_study.log import TrialLogWriter
     from commplan_study.trial.env import DEFAULT_MAX_STEPS, check_seed
-    from commplan_study.trial.loop import run_trial, trial_metadata
 
     condition = condition or "CommPlan"
     check_seed(seed)
@@ -166,30 +164,23 @@ def one_trial(
     if progress:  # after the quick checks: a bad argument is the one line said
         _say(f"trial: {condition}, seed {seed}, {who(participant, proto, study_seed)}")
         _say("trial: preparing the robot (compiling it; a first run also builds its tables)")
-    task = models.default_task(proto.task_params())
-    comm_model = models.default_comm(proto.comm_params(), proto.settings.task.timestep_s)
-    settings = proto.robot_settings()
-    person = proto.population().participant(study_seed, participant)
+    a = assemble(proto)
+    person = a.person(study_seed, participant)
     personal = human_model = None
     if condition in NEEDS_TRUE_PARAMS:  # Oracle-params: told this simulated person's own
-        personal = oracle_record(person, settings.human_model)
-        human_model = human_model_of_record(task, comm_model, personal, model)
-    policy = make_policy(
-        condition, task, comm_model, settings, human_model=human_model, model_path=model
-    )
-    human = SimulatedHuman(task, person, comm_model)
-    meta = trial_metadata(
+        personal = oracle_record(person, a.settings.human_model)
+        human_model = human_model_of_record(a.task, a.comm, personal, model)
+    policy = a.robot(condition, human_model=human_model, model_path=model)
+    human = a.simulated_human(person)
+    meta = a.metadata(
         condition=condition,
         seed=seed,
-        task=task,
-        comm_model=comm_model,
         human=human,
+        study="",
         # her label is the study's only when she is the study's participant
         participant=f"P{participant:02d}"
         if study_seed == proto.study.seed
         else f"seed{study_seed}-P{participant:02d}",
-        protocol_sha256=proto.sha256,
-        planner_settings=settings.record(),
         personal=personal,
     )
     writer = TrialLogWriter(out, meta)
@@ -198,15 +189,13 @@ def one_trial(
     if progress:
         _say(f"trial: running, logging to {out}")
     try:
-        return run_trial(
-            task,
-            comm_model,
+        return a.run(
             policy,
             human,
             seed,
             writer=writer,
             max_steps=limit,
-            pace_s=task.params.timestep_s if realtime else None,
+            pace_s=a.task.params.timestep_s if realtime else None,
             progress=steps,
         )
     finally:

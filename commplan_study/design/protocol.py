@@ -23,7 +23,7 @@ maps it), so an installed package runs each of `BUILTIN` by name.
 
 from __future__ import annotations
 
-import dataclasses
+import functools
 import hashlib
 import importlib.resources
 import json
@@ -38,7 +38,6 @@ from typing import Annotated, Literal
 
 from pydantic import (
     BaseModel,
-    ConfigDict,
     Field,
     ValidationError,
     create_model,
@@ -47,25 +46,24 @@ from pydantic import (
 )
 
 from commplan_study.design import BUILTIN  # noqa: F401 - also read as protocol.BUILTIN
+from commplan_study import domains
 from commplan_study.design import hypotheses as _hypotheses
 from commplan_study.design.questionnaire import ExclusionsSection, QuestionnaireSection
+from commplan_study.domains.section import Section, TaskSectionBase
 from commplan_study.errors import BadInput, read_input
-from commplan_study.humans import simulated  # the population of simulated participants
-from commplan_study.humans.distributions import BY_KIND, KINDS, AnyDistribution, FixedDist
+from commplan_study.humans.distributions import BY_KIND, KINDS
 from commplan_study.vocabulary import CONDITIONS, DEMONSTRATOR_SEED, PERSONALISE, PROBED
 from planner.kitchen.comm import MESSAGE_KINDS, CommCost, CommParams
 from planner.kitchen.human_model import DEFAULT_UNTRAINED_PRIOR, UNTRAINED_PRIORS, HumanModelParams
 from planner.kitchen.settings import RobotSettings
 from planner.kitchen.task import TaskParams
-from planner.solver.settings import DespotSettings
+from planner.solver.settings import Budget, DespotSettings
 
 # the study name is written into every log's metadata and the manifest: a plain name
 _NAME_RE = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
 
 
-class _Section(BaseModel):
-    # strict: a TOML string "3" where a number belongs is a typo, not something to coerce
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+_Section = Section  # every table of the protocol (domains.section)
 
 
 def _check_condition(name: str) -> str:
@@ -102,14 +100,6 @@ class StudySection(_Section):
     @classmethod
     def _known(cls, v: str) -> str:
         return _check_condition(v)
-
-
-class TaskSection(_Section):
-    """Task MMDP parameters a protocol may set (planner.kitchen.task.TaskParams)."""
-
-    timestep_s: float = Field(gt=0)
-    # the arm's speed: steps per waypoint of its path (planner.kitchen.task.TaskParams); 1: the old arm
-    steps_per_waypoint: int = Field(default=1, ge=1, le=10)
 
 
 class CommunicationSection(_Section):
@@ -208,55 +198,6 @@ class PlannerSection(_Section):
     cost: PlannerCostSection | None = None
 
 
-# --- the simulated population: one distribution per simulated.ParticipantParams field ------------
-
-
-def _check_distribution(cls, d, info):
-    lo, hi = d.support()
-    if not (math.isfinite(lo) and math.isfinite(hi)):
-        raise ValueError("bounds must be finite")
-    if lo > hi:
-        raise ValueError(f"need low <= high, got low={lo} high={hi}")
-    # the values it draws, and the range a sensitivity analysis sweeps it over, alike
-    for what, (a, b) in (("the distribution", (lo, hi)), ("range", d.range or (lo, hi))):
-        if info.field_name in simulated.ParticipantParams.NON_NEGATIVE:  # steps, seconds, cells
-            if a < 0:
-                raise ValueError(f"must be >= 0, {what} reaches {a}")
-        elif a < 0 or b > 1:
-            raise ValueError(f"a probability: values must lie in [0, 1], {what} covers [{a}, {b}]")
-    return d
-
-
-_POPULATION_FIELDS = [f.name for f in dataclasses.fields(simulated.Population)]
-_OPTIONAL_FIELDS = (
-    "hesitation",
-    "misjudge",
-    "occlusion",
-    "intent_share",
-    "resumption_lag_s",
-    "breakpoint_lag_share",
-    "breakpoint_window_s",
-    "trust_loss",
-)
-# generated from simulated.Population so that a new participant parameter is asked for in
-# every protocol at once, with no second list to keep in step. `preset = "model-response"` gives
-# her the robot's model's compliance and response and no departures
-# (simulated.Population.model_response); `preset = "mirror"` replaces her by the robot's complete
-# model (humans.model_sampled; `sweep` and `headroom`), whatever the distributions say.
-PopulationSection = create_model(
-    "PopulationSection",
-    __base__=_Section,
-    __validators__={
-        "_distribution": field_validator(*_POPULATION_FIELDS)(classmethod(_check_distribution))
-    },
-    preset=(Literal["none", "model-response", "mirror"], "none"),
-    **{name: (AnyDistribution, ...) for name in _POPULATION_FIELDS if name not in _OPTIONAL_FIELDS},
-    # the conflict parameters and the later costs of a message: absent, 0 (the participant
-    # before them)
-    **{name: (AnyDistribution, FixedDist(kind="fixed", value=0.0)) for name in _OPTIONAL_FIELDS},
-)
-
-
 class LiveSection(_Section):
     """A session with a person in a browser (`session --human browser`): how many steps of
     holding the work key each activity takes (the defaults are the middles of the simulated
@@ -276,8 +217,12 @@ class LiveSection(_Section):
     # a recruiting panel's completion link (Prolific's https://app.prolific.com/submissions/
     # complete?cc=CODE): her page sends her there once her session is done; "": the thanks only
     completion_url: str = ""
+    # ... and its link for one who quits the study (her page's "Quit the study": Prolific's
+    # no-consent or return code, complete?cc=CODE); "": her page thanks her and says she may
+    # close it
+    return_url: str = ""
 
-    @field_validator("completion_url")
+    @field_validator("completion_url", "return_url")
     @classmethod
     def _web_address(cls, v: str) -> str:
         if v and not v.startswith(("https://", "http://")):
@@ -469,13 +414,16 @@ class ConfirmationSection(_Section):
 
 
 class ProtocolSettings(_Section):
+    """A protocol's tables. `[task]` and `[population]` are its domain's (`settings_model`):
+    these two annotations are the part every domain shares."""
+
     study: StudySection
-    task: TaskSection
+    task: TaskSectionBase
     communication: CommunicationSection
     human_model: HumanModelSection
     planner: PlannerSection
     pilot: PilotSection
-    population: PopulationSection  # type: ignore[valid-type]
+    population: Section
     live: LiveSection = Field(default_factory=LiveSection)
     questionnaire: QuestionnaireSection = Field(default_factory=QuestionnaireSection)
     # whom the analysis leaves out (failed attention checks, incomplete, returned)
@@ -496,7 +444,6 @@ class ProtocolSettings(_Section):
             study = info.data.get("study")
             _hypotheses.check(v, None if study is None else study.conditions)
         return v
-
 
     @model_validator(mode="after")
     def _attention_rule_can_apply(self):
@@ -586,13 +533,15 @@ class Protocol:
     def questionnaire(self) -> QuestionnaireSection:
         return self.settings.questionnaire
 
-    def population(self) -> simulated.Population:
-        pop = simulated.Population(
-            **{name: getattr(self.settings.population, name) for name in _POPULATION_FIELDS}
-        )
-        if self.settings.population.preset in ("model-response", "mirror"):
-            return pop.model_response(self.settings.human_model.model_dump())
-        return pop
+    @property
+    def domain(self):
+        """The protocol's domain (`domains.base.Domain`, `[task] domain`)."""
+        return domains.get(self.settings.task.domain)
+
+    def population(self):
+        """The simulated population of `[population]` (its domain's: the kitchen's is
+        `humans.simulated.Population`): `participant(seed, k)` is person k."""
+        return self.domain.population(self)
 
     @property
     def true_mirror(self) -> bool:
@@ -645,8 +594,7 @@ class Protocol:
                 D=p.depth,
                 lam=p.regularization,
                 xi=p.target_gap,
-                trials=p.budget.trials,
-                T_max=p.budget.time_s,
+                budget=Budget(trials=p.budget.trials, time_s=p.budget.time_s),
             ),
             discount=p.discount,
             prefer_default=p.prefer_default,
@@ -731,10 +679,11 @@ def with_overrides(proto: Protocol, overrides: dict) -> Protocol:
                 field="set",
             )
         if section == "population" and name != "preset":
-            if name not in _POPULATION_FIELDS:
+            known = population_parameters(proto.settings.task.domain)
+            if name not in known:
                 raise BadInput(
                     f"{key!r}: unknown population parameter; expected one of preset, "
-                    f"{', '.join(_POPULATION_FIELDS)}",
+                    f"{', '.join(known)}",
                     field="set",
                 )
             if isinstance(value, dict):  # a whole distribution (calibrate's candidates)
@@ -750,11 +699,43 @@ def with_overrides(proto: Protocol, overrides: dict) -> Protocol:
                 raise BadInput(f"{key!r}: {part} is not a table of [{section}]", field="set")
         table[name] = value
     try:
-        settings = ProtocolSettings.model_validate(data)
+        settings = _validated(data)
     except ValidationError as exc:
-        raise BadInput("; ".join(_describe(e) for e in exc.errors()), field="set") from None
+        model = settings_model(_domain_of(data))
+        raise BadInput("; ".join(_describe(e, model) for e in exc.errors()), field="set") from None
     note = "\n# overrides: " + ", ".join(f"{k}={v}" for k, v in overrides.items()) + "\n"
     return Protocol(path=proto.path, raw=proto.raw + note.encode(), settings=settings)
+
+
+@functools.cache
+def settings_model(domain: str) -> type[ProtocolSettings]:
+    """The settings of a protocol of `domain`: its own `[task]` and `[population]` tables
+    (`domains.schema`) in the tables every protocol has."""
+    schema = domains.schema(domain)
+    return create_model(
+        f"ProtocolSettings[{domain}]",
+        __base__=ProtocolSettings,
+        task=(schema.TaskSection, ...),
+        population=(schema.PopulationSection, ...),
+    )
+
+
+def population_parameters(domain: str) -> list[str]:
+    """The parameters of `domain`'s simulated person, as `[population]` names them."""
+    fields = settings_model(domain).model_fields["population"].annotation.model_fields
+    return [name for name in fields if name != "preset"]
+
+
+def _domain_of(data: dict) -> str:
+    task = data.get("task")
+    name = task.get("domain", domains.DEFAULT) if isinstance(task, dict) else domains.DEFAULT
+    return domains.check(name)
+
+
+def _validated(data: dict) -> ProtocolSettings:
+    """The settings of a protocol's TOML `data` (pydantic's ValidationError if invalid; a
+    BadInput naming task.domain if it names no registered domain)."""
+    return settings_model(_domain_of(data)).model_validate(data)
 
 
 def builtin_path(name: str) -> Path:
@@ -885,9 +866,12 @@ def parse_protocol(raw: bytes, path: str | os.PathLike = "<protocol>") -> Protoc
             + _toml_text(data)
         ).encode("utf-8")
     try:
-        settings = ProtocolSettings.model_validate(data)
+        settings = _validated(data)
+    except BadInput as exc:
+        raise BadInput(f"{path}: {exc}") from None
     except ValidationError as exc:
-        raise BadInput(f"{path}: " + "; ".join(_describe(e) for e in exc.errors())) from None
+        model = settings_model(_domain_of(data))
+        raise BadInput(f"{path}: " + "; ".join(_describe(e, model) for e in exc.errors())) from None
     return Protocol(path=path, raw=raw, settings=settings)
 
 
@@ -906,9 +890,10 @@ _TYPE_WORDS = {
 }
 
 
-def _section_at(loc: tuple) -> type[BaseModel] | None:
-    """The model class that owns the field at `loc` (for listing the allowed field names)."""
-    model: type[BaseModel] | None = ProtocolSettings
+def _section_at(loc: tuple, settings: type[BaseModel]) -> type[BaseModel] | None:
+    """The model class that owns the field at `loc` of `settings` (for listing the allowed
+    field names)."""
+    model: type[BaseModel] | None = settings
     for part in loc:
         if model is None or not isinstance(part, str):
             return None
@@ -936,17 +921,16 @@ def _fields_of(model: type[BaseModel] | None) -> str:
     return ", ".join(model.model_fields) if model else "?"
 
 
-def _describe(e: dict) -> str:
+def _describe(e: dict, settings: type[BaseModel]) -> str:
     loc = tuple(e["loc"])
     # drop the union tag pydantic puts in the location of a distribution's fields
+    # (population.NAME.KIND...)
     shown = [
-        str(x)
-        for i, x in enumerate(loc)
-        if not (x in _TAGS and i >= 1 and loc[i - 1] in _POPULATION_FIELDS)
+        str(x) for i, x in enumerate(loc) if not (x in _TAGS and i == 2 and loc[0] == "population")
     ]
     kind, value = e["type"], e.get("input")
     if kind == "extra_forbidden":
-        owner = _section_at(loc[:-1])
+        owner = _section_at(loc[:-1], settings)
         where = ".".join(shown[:-1])
         return (
             f"{'field ' + where + ': ' if where else ''}unknown field {shown[-1]!r}; "

@@ -114,12 +114,12 @@ def headroom(protocol: Protocol, logs: list[Path]) -> dict:
     trials, its 95 % t CI over the participants' means: two trials of one person are not
     independent) and the conflicts per trial (collisions, safety stops, occlusion stops,
     commitment penalties)."""
-    from commplan_study import models
+    from commplan_study.assembly import assemble
     from commplan_study.benchmarks.planner import conflict_counts, her_own_pace
     from commplan_study.log import read_trial
 
-    task = models.default_task(protocol.task_params())
-    cm = models.default_comm(protocol.comm_params(), protocol.settings.task.timestep_s)
+    a = assemble(protocol)
+    task, cm = a.task, a.comm
     population = protocol.population()
     rows: dict[str, list] = {}
     paces = []

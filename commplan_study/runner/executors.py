@@ -10,25 +10,17 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import contextlib
-import hashlib
 import json
 import signal
 import sys
 import time
 from dataclasses import dataclass
 
-from commplan_study import models
-from commplan_study.conditions import make_policy, make_probe_policy
-from commplan_study.design.protocol import Protocol, parse_protocol
+from commplan_study.assembly import assemble_bytes
 from commplan_study.design.schedule import PlannedTrial
 from commplan_study.errors import BadInput, require_extra
-from commplan_study.humans.base import HumanSource
-from commplan_study.humans.recorded import RecordedHuman, load_recording, recording_for
-from commplan_study.humans.simulated import SimulatedHuman
-from commplan_study.learning.personalise import oracle_record, robot_human_model
 from commplan_study.log import TrialLogWriter
-from commplan_study.trial.loop import run_trial, trial_metadata
-from commplan_study.vocabulary import HUMAN_KINDS, NEEDS_TRUE_PARAMS, PROBED
+from commplan_study.vocabulary import NEEDS_TRUE_PARAMS
 
 
 @dataclass(frozen=True)
@@ -46,28 +38,7 @@ class TrialJob:
     personal: str | None = None
 
 
-_PROTOCOL_CACHE: dict[str, Protocol] = {}
 _PREPARED: set[str] = set()  # the conditions whose robot this process has made (and compiled)
-
-
-def make_human(
-    kind: str,
-    path: str | None,
-    *,
-    task,
-    comm_model,
-    population,
-    study_seed: int,
-    k: int,
-    log_name: str,
-) -> HumanSource:
-    """The human of participant k's trial `log_name`: simulated (drawn from `population`) or the
-    recording at `path` (a file, or the same-named log in a directory)."""
-    if kind == "simulated":
-        return SimulatedHuman(task, population.participant(study_seed, k), comm_model)
-    if kind == "recorded":
-        return RecordedHuman(task, load_recording(recording_for(path, log_name)))
-    raise BadInput(f"expected one of {', '.join(HUMAN_KINDS)}", field="human", value=repr(kind))
 
 
 def execute_trial(job: TrialJob, live=None) -> dict:
@@ -84,13 +55,7 @@ def execute_trial(job: TrialJob, live=None) -> dict:
             file=sys.stderr,
             flush=True,
         )
-    key = hashlib.sha256(job.protocol_raw).hexdigest()
-    proto = _PROTOCOL_CACHE.get(key)
-    if proto is None:
-        proto = _PROTOCOL_CACHE[key] = parse_protocol(job.protocol_raw, job.protocol_file)
-    task = models.default_task(proto.task_params())
-    comm_model = models.default_comm(proto.comm_params(), proto.settings.task.timestep_s)
-    settings = proto.robot_settings()
+    a = assemble_bytes(job.protocol_raw, job.protocol_file)
     personal = None if job.personal is None else json.loads(job.personal)
     if t.condition in NEEDS_TRUE_PARAMS and (live is not None or job.human_kind != "simulated"):
         raise BadInput(
@@ -99,50 +64,39 @@ def execute_trial(job: TrialJob, live=None) -> dict:
             field="condition",
         )
     if live is None:
-        human = make_human(
+        human = a.human(
             job.human_kind,
             job.human_path,
-            task=task,
-            comm_model=comm_model,
-            population=proto.population(),
-            study_seed=proto.study.seed,
+            study_seed=a.protocol.study.seed,
             k=t.participant_index,
             log_name=t.log_name,
         )
-        policy, personal = _robot(proto, t, task, comm_model, settings, human, personal)
+        policy, personal = a.study_robot(t, human, personal)
     else:
-        policy, human = live.policy(t, task), live.human(t, task)
-    meta = trial_metadata(
+        policy, human = live.policy(t, a.task), live.human(t, a.task)
+    meta = a.metadata(
         condition=t.condition,
         seed=t.seed,
-        task=task,
-        comm_model=comm_model,
         human=human,
-        study=proto.study.name,
         participant=t.participant,
         repetition=t.repetition,
         position=t.position,
         training=t.training,
-        protocol_sha256=proto.sha256,
-        planner_settings=settings.record(),
         personal=personal,
     )
     writer = TrialLogWriter(job.tmp_path, meta)
     t1 = time.perf_counter()
-    summary = run_trial(
-        task,
-        comm_model,
+    summary = a.run(
         policy,
         human,
         t.seed,
         writer=writer,
-        max_steps=proto.study.max_steps,
-        pace_s=None if live is None else task.params.timestep_s,
+        pace_s=None if live is None else a.task.params.timestep_s,
         on_step=None if live is None else live.on_step,
         on_log_open=None if live is None else live.on_log_open,
         timing=None if live is None else live.timing,
         # the protocol's hold limit holds for every participant of it, a person or simulated
-        hold_retreat_steps=proto.settings.live.hold_retreat_steps,
+        hold_retreat_steps=a.protocol.settings.live.hold_retreat_steps,
     )
     out = {
         "summary": summary,
@@ -150,36 +104,12 @@ def execute_trial(job: TrialJob, live=None) -> dict:
         "trial_s": time.perf_counter() - t1,
         "human_source": human.source,
     }
-    if isinstance(human, RecordedHuman) and human.ran_out_at is not None:
+    if getattr(human, "ran_out_at", None) is not None:  # a recording, replayed to its end
         out["warning"] = (
             f"the recording ({len(human.recording)} steps) ran out at step "
             f"{human.ran_out_at} of {summary['steps']}; the human waited from then on"
         )
     return out
-
-
-def _robot(proto: Protocol, t: PlannedTrial, task, comm_model, settings, human, personal):
-    """(policy, the personal record its model is made from, or None) of a trial: a
-    personalised protocol's training trial is the probe (`[robot.probe]`); after it every
-    condition plans with her model (`personal`), or with the online model
-    (`personalise = "online"`); Oracle-params with her own parameters."""
-    model_path = proto.model_path()
-    personalise = proto.settings.robot.personalise
-    if t.condition in NEEDS_TRUE_PARAMS:
-        personal = oracle_record(human.p, settings.human_model)
-    if t.training and personalise in PROBED:
-        script = proto.probe_script()
-        policy = make_probe_policy(
-            t.condition, task, comm_model, settings, script, model_path=model_path
-        )
-        return policy, None
-    model = robot_human_model(
-        personalise, task, comm_model, settings.human_model, personal, model_path
-    )
-    policy = make_policy(
-        t.condition, task, comm_model, settings, human_model=model, model_path=model_path
-    )
-    return policy, personal
 
 
 class InlineExecutor(cf.Executor):

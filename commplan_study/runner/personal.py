@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import json
 
-from commplan_study import models
+from commplan_study.assembly import assemble
 from commplan_study.errors import BadInput
 from commplan_study.learning.personalise import estimate, online_record, probe_record
 from commplan_study.log import read_trial
@@ -35,7 +35,7 @@ def record_for(study, participant: str) -> dict | None:
     row = probe[0]
     proto = study.protocol
     log = read_trial(study.root / row["log_path"])
-    task = models.default_task(proto.task_params())
+    task = assemble(proto).task
     est = estimate(log.records, task, proto.probe_priors(), proto.probe_script())
     extra = {"probe_log": row["log_path"], "probe_log_sha256": row["sha256"]}
     base = proto.robot_settings().human_model

@@ -128,15 +128,12 @@ def run_session(
 def _recording_warnings(protocol: Protocol, todo: list[PlannedTrial], path: str) -> list[str]:
     """`humans.recorded.check_recording` of every trial's recording: BadInput (before anything
     runs) where her task differs from the study's, else the warnings of other protocols."""
-    from commplan_study import models
+    from commplan_study.assembly import assemble
     from commplan_study.humans.recorded import check_recording, recording_for
-
     from commplan_study.trial.loop import comm_record
 
-    task = models.default_task(protocol.task_params())
-    comm_params = comm_record(
-        models.default_comm(protocol.comm_params(), protocol.settings.task.timestep_s)
-    )
+    a = assemble(protocol)
+    task, comm_params = a.task, comm_record(a.comm)
     # as the log's metadata records them (JSON: tuples become lists)
     task_info, comm_params = (
         json.loads(json.dumps(task.info())),

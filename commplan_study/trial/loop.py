@@ -29,6 +29,7 @@ def run_trial(
     on_log_open=None,
     timing=None,
     hold_retreat_steps: int | None = None,
+    make_env=None,
 ) -> dict:
     """Run one trial and return its summary. `writer` logs it as it runs; `pace_s` paces steps in
     wall time (live sessions), and then the log and the summary also get the measured wall clock
@@ -36,8 +37,10 @@ def run_trial(
     with each step's record once it is logged (a live participant's page). A live session's
     hooks: `on_log_open(log_event)` gets the function that writes an event into the log (her
     pauses and reloads), `timing()` what the summary's `timing` adds (her page's latency).
-    `hold_retreat_steps`: the arm's hold limit (`trial.env`; None: the paper's arm)."""
-    env = logging = KitchenEnv(
+    `hold_retreat_steps`: the arm's hold limit (`trial.env`; None: the paper's arm).
+    `make_env(task, comm_model, human, max_steps=, hold_retreat_steps=)`: the domain's trial
+    environment (`domains.base.Domain.env`; None: the kitchen's `KitchenEnv`)."""
+    env = logging = (make_env or KitchenEnv)(
         task, comm_model, human, max_steps=max_steps, hold_retreat_steps=hold_retreat_steps
     )
     if writer is not None:

@@ -221,7 +221,7 @@ class DaskPlanner:
         self.conn = _ActorConn(self)
         self.ready = False
         self.error: str | None = None
-        self.deadline_s = protocol.robot_settings().despot.T_max + GRACE_S
+        self.deadline_s = protocol.robot_settings().despot.budget.time_s + GRACE_S
 
     def check(self, fut, timeout: float | None = 30.0):
         """An actor call's result; the worker's loss (or the actor's error) as RuntimeError."""

@@ -142,7 +142,7 @@ class PlannedPolicy:
     Silent plans with A_RC empty and never talks; CommPlan plans actions and messages jointly;
     an Oracle is told x_H each step (a reference for what partial observability costs, not a
     condition). `settings` (default: the solver's) give K and the budget: trials (search
-    effort: the same seed gives the same decision on any machine) or T_max (wall clock, live
+    effort: the same seed gives the same decision on any machine) or time_s (wall clock, live
     sessions).
     """
 
@@ -159,22 +159,16 @@ class PlannedPolicy:
         self.name, self.pomdp, self.solver = name, pomdp, solver
         self.human_model = pomdp.human_model
         self.updater = SubgoalUpdater(pomdp.human_model, pomdp.comm)
+        # a wall-clock budget covers the search (`Budget.search_s`), the particle draw and
+        # the belief update that follows the decision
         self.budget, self.K, self.oracle = settings.budget, int(settings.K), oracle
-        if "time_s" in self.budget:
-            # the step's wall-clock budget covers the search, the particle draw and the belief
-            # update that follows the decision
-            self.budget["time_s"] = max(0.005, self.budget["time_s"] * self.SEARCH_SHARE)
         if solver is not None:
             self._warm_up()
-
-    # the compiled search's tree is arrays kept between decisions (nothing to free); what the
-    # search leaves of the step is for drawing K particles and the exact belief update
-    SEARCH_SHARE = 0.9
 
     @property
     def search_budget_s(self) -> float | None:
         """The seconds a decision's search may take (None: an effort budget)."""
-        return self.budget.get("time_s")
+        return self.budget.search_s
 
     def _warm_up(self) -> None:
         """Compile the solver's and the model's kernels now, not in the first decision of a trial."""
@@ -184,7 +178,7 @@ class PlannedPolicy:
             task.start, self.pomdp.comm.initial, self.human_model.b_x0, 4, rng
         )
         self.solver.plan(particles, rng, trials=1)
-        if "time_s" in self.budget:  # a wall-clock planner: no page's first touch in a step
+        if self.budget.time_s is not None:  # a wall-clock planner: no page's first touch in a step
             self.solver.prefault(self.K, particles.reshape(len(particles), -1).shape[1])
 
     def reset(self, observation: Observation, rng: np.random.Generator) -> None:
@@ -197,7 +191,7 @@ class PlannedPolicy:
         if self.oracle and observation.true_subgoal is not None:
             self.belief = self._told(observation.true_subgoal)
         particles = self.pomdp.particles(s, s_rc, self.belief, self.K, self.rng)
-        action, stats = self.solver.plan(particles, self.rng, **self.budget)
+        action, stats = self.solver.plan(particles, self.rng, **self.budget.search)
         a_r, msg = self.pomdp.split_action(action, np.array([s]))
         return int(a_r[0]), int(msg), stats
 

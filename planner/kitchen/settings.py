@@ -15,7 +15,7 @@ from collections.abc import Mapping
 
 from planner.kitchen.comm import CommCost
 from planner.kitchen.human_model import HumanModelParams
-from planner.solver.settings import DespotSettings
+from planner.solver.settings import Budget, DespotSettings
 
 
 @dataclass(frozen=True)
@@ -36,11 +36,6 @@ class RobotSettings:
     # (the trial's comm model) prices it, as the paper's robot, and the record does not name it
     cost: CommCost | None = None
 
-    @property
-    def search_budget(self) -> dict:
-        """`Despot.plan`'s budget keyword of one decision, before a policy's share of it."""
-        return self.despot.budget
-
     def record(self) -> dict:
         """The log's `planner_settings`."""
         d = self.despot
@@ -50,7 +45,7 @@ class RobotSettings:
             "lam": d.lam,
             "xi": d.xi,
             "discount": self.discount,
-            "budget": d.budget,
+            "budget": d.budget.record(),
             "ambiguity": self.ambiguity,
             "prefer_default": self.prefer_default,
             "message_margin": self.message_margin,
@@ -79,7 +74,7 @@ class RobotSettings:
         if budget is not None:
             if set(budget) not in ({"trials"}, {"time_s"}):
                 raise ValueError(f"budget must be {{'trials': N}} or {{'time_s': S}}, got {budget}")
-            despot.update(trials=budget.get("trials"), T_max=budget.get("time_s"))
+            despot["budget"] = Budget(**budget)
         hm = r.pop("human_model", None)
         cost = r.pop("cost", None)
         return cls(

@@ -22,11 +22,11 @@ def _install(spec: str) -> None:
     import pathlib
     import time
 
-    from commplan_study.runner import executors
+    from commplan_study.trial import loop  # a study's trial runs it (through assembly.run)
 
     where, free = spec.rsplit(":", 1)
     gate, free = pathlib.Path(where), int(free)
-    real = executors.run_trial
+    real = loop.run_trial
 
     def ticket() -> int:
         k = 1
@@ -51,7 +51,7 @@ def _install(spec: str) -> None:
             kwargs["progress"] = hold
         return real(*args, **kwargs)
 
-    executors.run_trial = run_trial
+    loop.run_trial = run_trial
 
 
 if os.environ.get("COMMPLAN_TEST_GATE"):

@@ -1,0 +1,76 @@
+"""`Domain`: what a task brings to CommPlan, and nothing more.
+
+The paper presents CommPlan as a framework (Sec. 4-7): given a task MMDP, a communication model
+(the messages, their effect on the communication state s_RC, and Eq. 1's cost with rho_a, rho_b
+and h_RC) and demonstrations of people doing the task, it derives the POMDP a robot plans in and
+decides if, when and what to say. A domain supplies exactly those pieces, plus what a study of
+it needs around them: a simulated person and her population (the ground truth of a simulated
+study, never the robot's model), a reader of recorded people, the Hand-crafted rules of its
+task, and the trial environment. Everything else (the protocol, the schedule, the runner, the
+logs, the analysis, `commplan_study.assembly`) is generic and reaches the task only through
+this interface.
+
+A domain registers in `commplan_study.domains` (one line) and lives in its own folder:
+`schema.py` (its protocol tables, no solver) and `domain.py` (`DOMAIN = MyDomain()`).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+
+class Domain(ABC):
+    name: str  # the protocol's `[task] domain`
+    # the robots its `robot` builds (a protocol's conditions are checked against them)
+    conditions: tuple[str, ...]
+
+    # --- the task and communication models (Sec. 3, 5) ----------------------------------------
+    @abstractmethod
+    def task(self, protocol):
+        """The task MMDP of the protocol's `[task]` table (built once a process)."""
+
+    @abstractmethod
+    def comm(self, protocol):
+        """The communication model of `[communication]`: the messages, s_RC, Eq. 1's cost."""
+
+    # --- the robot (Sec. 6-8) ---------------------------------------------------------------
+    @abstractmethod
+    def robot_settings(self, protocol):
+        """The settings of a condition's robot, from `[planner]` and `[human_model]`; its
+        `record()` is the log's `planner_settings`."""
+
+    @abstractmethod
+    def robot(self, condition, task, comm_model, settings, *, human_model=None, model_path=None):
+        """The robot of `condition` (a `Policy`: reset / act / skip / update): Silent and
+        CommPlan plan in the derived POMDP, Hand-crafted follows the domain's own rules.
+        `human_model`: the robot's model of her (default: the one learned from the
+        domain's demonstrations, or the file at `model_path`)."""
+
+    def study_robot(self, protocol, trial, task, comm_model, settings, human, personal):
+        """(policy, personal record or None) of one trial of a study: by default the
+        condition's robot with the protocol's model. A domain that personalises its robot to
+        each person (the kitchen: a probe trial, an online person type) overrides it."""
+        policy = self.robot(
+            trial.condition, task, comm_model, settings, model_path=protocol.model_path()
+        )
+        return policy, None
+
+    # --- the people (the ground truth of a simulated study) -----------------------------------
+    @abstractmethod
+    def population(self, protocol):
+        """The simulated population of `[population]`: `participant(seed, k)` is person k."""
+
+    @abstractmethod
+    def simulated_human(self, task, comm_model, person):
+        """A `humans.base.HumanSource` for a simulated `person` of `population`."""
+
+    @abstractmethod
+    def recorded_human(self, task, path):
+        """A `HumanSource` replaying the human of a recording at `path` (a log or a CSV)."""
+
+    # --- the trial --------------------------------------------------------------------------
+    @abstractmethod
+    def env(self, task, comm_model, human, *, max_steps, hold_retreat_steps=None):
+        """The trial environment: `reset(seed) -> (observation, info)` with
+        `info["policy_rng"]`, `step(robot_action, message, robot) -> (observation, reward,
+        terminated, truncated, info)` with `info["record"]`, the log's step record."""

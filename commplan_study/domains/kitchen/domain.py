@@ -1,0 +1,86 @@
+"""The kitchen behind `domains.base.Domain`: its models are `planner.kitchen`'s, its person
+`humans.simulated`'s, its robots `conditions.make_policy`'s (Hand-crafted's rules are the
+kitchen's, `planner.kitchen.policies.HandCrafted`), and its robot can be personalised to each
+person (`learning.personalise`: a probe training trial, an online person type)."""
+
+from __future__ import annotations
+
+from commplan_study import models
+from commplan_study.domains.base import Domain
+from commplan_study.domains.kitchen.schema import POPULATION_FIELDS
+from commplan_study.vocabulary import CONDITIONS, NEEDS_TRUE_PARAMS, PROBED
+
+
+class Kitchen(Domain):
+    name = "kitchen"
+    conditions = CONDITIONS
+
+    def task(self, protocol):
+        return models.default_task(protocol.task_params())
+
+    def comm(self, protocol):
+        return models.default_comm(protocol.comm_params(), protocol.settings.task.timestep_s)
+
+    def robot_settings(self, protocol):
+        return protocol.robot_settings()
+
+    def robot(self, condition, task, comm_model, settings, *, human_model=None, model_path=None):
+        from commplan_study.conditions import make_policy
+
+        return make_policy(
+            condition, task, comm_model, settings, human_model=human_model, model_path=model_path
+        )
+
+    def study_robot(self, protocol, trial, task, comm_model, settings, human, personal):
+        """A personalised protocol's training trial is the probe (`[robot.probe]`); after it
+        every condition plans with her model (`personal`), or with the online model
+        (`personalise = "online"`); Oracle-params with her own parameters."""
+        from commplan_study.conditions import make_probe_policy
+        from commplan_study.learning.personalise import oracle_record, robot_human_model
+
+        model_path = protocol.model_path()
+        personalise = protocol.settings.robot.personalise
+        if trial.condition in NEEDS_TRUE_PARAMS:
+            personal = oracle_record(human.p, settings.human_model)
+        if trial.training and personalise in PROBED:
+            script = protocol.probe_script()
+            policy = make_probe_policy(
+                trial.condition, task, comm_model, settings, script, model_path=model_path
+            )
+            return policy, None
+        model = robot_human_model(
+            personalise, task, comm_model, settings.human_model, personal, model_path
+        )
+        policy = self.robot(
+            trial.condition, task, comm_model, settings, human_model=model, model_path=model_path
+        )
+        return policy, personal
+
+    def population(self, protocol):
+        from commplan_study.humans import simulated
+
+        section = protocol.settings.population
+        pop = simulated.Population(**{name: getattr(section, name) for name in POPULATION_FIELDS})
+        if section.preset in ("model-response", "mirror"):
+            return pop.model_response(protocol.settings.human_model.model_dump())
+        return pop
+
+    def simulated_human(self, task, comm_model, person):
+        from commplan_study.humans.simulated import SimulatedHuman
+
+        return SimulatedHuman(task, person, comm_model)
+
+    def recorded_human(self, task, path):
+        from commplan_study.humans.recorded import RecordedHuman, load_recording
+
+        return RecordedHuman(task, load_recording(path))
+
+    def env(self, task, comm_model, human, *, max_steps, hold_retreat_steps=None):
+        from commplan_study.trial.env import KitchenEnv
+
+        return KitchenEnv(
+            task, comm_model, human, max_steps=max_steps, hold_retreat_steps=hold_retreat_steps
+        )
+
+
+DOMAIN = Kitchen()
