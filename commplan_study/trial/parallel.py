@@ -7,6 +7,14 @@ or LLM robot policy (or her policy) can be plugged in from outside:
         actions = {"robot": my_robot(observations["robot"], infos["robot"]["action_mask"])}
         observations, rewards, terminations, truncations, infos = env.step(actions)
 
+A simulated person of a protocol's population inside (the pilot's people: the study's and a
+confirmation's stay unseen):
+
+    person = protocol.population().participant(protocol.settings.pilot.seed, k)
+    env = ParallelTrialEnv(KitchenEnv(task, comm_model, SimulatedHuman(task, person, comm_model)))
+
+or her driven from outside: `KitchenEnv(task, comm_model, ExternalHuman())`.
+
 It wraps any environment with `trial.env.KitchenEnv`'s interface (`reset(seed)`, `step(robot_action,
 message, robot)`, its `human`, `max_steps` and its agents' view: `robot_action_names`,
 `human_action_names`, `utterance_names`, `robot_action`, `human_action`, `robot_action_mask`,
