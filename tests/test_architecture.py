@@ -266,6 +266,100 @@ def _rank_of(rooms: list[list[str]]):
     return rank
 
 
+# --- domains (issue 44) -----------------------------------------------------------------------
+
+# what is the kitchen's: its planner package and domain folder, and the study modules that are
+# still its own (its person, recorded and live readers, environment, default models, robots,
+# drawing and learning of its human model)
+KITCHEN = (
+    "planner.kitchen",
+    "commplan_study.domains.kitchen",
+    "commplan_study.humans.simulated",
+    "commplan_study.humans.recorded",
+    "commplan_study.humans.live",
+    "commplan_study.humans.model_sampled",
+    "commplan_study.trial.env",
+    "commplan_study.models",
+    "commplan_study.conditions",
+    "commplan_study.log_scene",
+    "commplan_study.learning",
+)
+# every other registered domain: its packages
+OTHER_DOMAINS = {"movers": ("planner.movers", "commplan_study.domains.movers")}
+# the generic modules that still import something of the kitchen: the move of issue 44 is not
+# finished. This list may only shrink (a module that stops naming the kitchen leaves it); a
+# generic module new to it fails the test.
+STILL_NAMING_THE_KITCHEN = {
+    "commplan_study.assembly",  # humans.recorded.recording_for
+    "commplan_study.benchmarks.online",
+    "commplan_study.benchmarks.personalise",
+    "commplan_study.benchmarks.planner",
+    "commplan_study.benchmarks.pomdp_py",
+    "commplan_study.benchmarks.robustness",
+    "commplan_study.benchmarks.sweep",
+    "commplan_study.benchmarks.tune",
+    "commplan_study.cli.departures",
+    "commplan_study.cli.learning",
+    "commplan_study.cli.trial",
+    "commplan_study.design.protocol",
+    "commplan_study.log",
+    "commplan_study.pipeline.prediction",
+    "commplan_study.pipeline.replicate",
+    "commplan_study.pipeline.results",
+    "commplan_study.replay",
+    "commplan_study.runner.directory",
+    "commplan_study.runner.personal",
+    "commplan_study.runner.session",
+    "commplan_study.runner.study",
+    "commplan_study.trial.loop",
+    "commplan_study.trial.wrappers",
+    "commplan_study.web.online",
+    "commplan_study.web.planner_process",
+    "commplan_study.web.server",
+    "commplan_study.web.session",
+}
+
+
+def _within(module: str, prefixes) -> bool:
+    return any(module == p or module.startswith(p + ".") for p in prefixes)
+
+
+def test_another_domain_imports_the_generic_modules_and_nothing_of_the_kitchen():
+    graph = import_graph()
+    for name, prefixes in OTHER_DOMAINS.items():
+        modules = [m for m in graph if _within(m, prefixes)]
+        assert modules, f"the {name} domain has no modules"
+        wrong = {m: sorted(t for t in graph[m] if _within(t, KITCHEN)) for m in modules}
+        assert {m: t for m, t in wrong.items() if t} == {}, f"{name} imports the kitchen"
+
+
+def test_no_generic_module_newly_imports_a_domain():
+    """No module outside the domains imports another domain's packages, and the generic
+    modules that import the kitchen are those of the list, which only shrinks."""
+    graph = import_graph()
+    domains = [p for ps in OTHER_DOMAINS.values() for p in ps]
+    generic = [
+        m
+        for m in graph
+        if not _within(m, KITCHEN) and not _within(m, domains) and m != "commplan_study.domains"
+    ]
+    assert {m for m in generic if any(_within(t, domains) for t in graph[m])} == set()
+    naming = {m for m in generic if any(_within(t, KITCHEN) for t in graph[m])}
+    assert naming <= STILL_NAMING_THE_KITCHEN, f"new: {sorted(naming - STILL_NAMING_THE_KITCHEN)}"
+    gone = STILL_NAMING_THE_KITCHEN - naming
+    assert not gone, f"no longer naming the kitchen, take them off the list: {sorted(gone)}"
+
+
+def test_the_budget_travels_in_the_protocols_words():
+    """`[planner.budget]`'s `trials` and `time_s` are the words from the TOML to the search
+    (`planner.solver.settings.Budget`): no module says T_max, and what a budget is (exactly one
+    of them) is said once, in Budget."""
+    sources = {m: p.read_text(encoding="utf-8") for m, p in _modules().items()}
+    assert [m for m, text in sources.items() if "T_max" in text] == []
+    rule = "exactly one of 'trials'"
+    assert [m for m, text in sources.items() if rule in text] == ["planner.solver.settings"]
+
+
 def counts() -> dict[str, int]:
     """The house in numbers: modules, packages, the map's rooms, the floors they stand on (a room
     is one floor above the highest room it imports), arrows between rooms, arrows to a room

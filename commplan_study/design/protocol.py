@@ -152,9 +152,11 @@ class BudgetSection(_Section):
 
     @model_validator(mode="after")
     def _exactly_one(self):
-        if (self.trials is None) == (self.time_s is None):
-            raise ValueError("give exactly one of 'trials' (effort) or 'time_s' (wall clock)")
+        self.budget()  # planner.solver.settings.Budget says what a budget is, once
         return self
+
+    def budget(self) -> Budget:
+        return Budget(trials=self.trials, time_s=self.time_s)
 
 
 class MessagePriceSection(_Section):
@@ -594,7 +596,7 @@ class Protocol:
                 D=p.depth,
                 lam=p.regularization,
                 xi=p.target_gap,
-                budget=Budget(trials=p.budget.trials, time_s=p.budget.time_s),
+                budget=p.budget.budget(),
             ),
             discount=p.discount,
             prefer_default=p.prefer_default,

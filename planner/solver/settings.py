@@ -23,7 +23,7 @@ class Budget:
 
     def __post_init__(self):
         if (self.trials is None) == (self.time_s is None):
-            raise ValueError("give exactly one budget: trials (effort) or time_s (seconds)")
+            raise ValueError("give exactly one of 'trials' (effort) or 'time_s' (wall clock)")
 
     @property
     def search_s(self) -> float | None:
