@@ -23,6 +23,7 @@ DEFAULT = "kitchen"
 # name -> package; a new domain adds one line here, its folder and a protocol
 DOMAINS = {
     "kitchen": "commplan_study.domains.kitchen",
+    "movers": "commplan_study.domains.movers",
 }
 
 
