@@ -10,4 +10,5 @@ BUILTIN = (
     "demo",
     "hri2020-tuned",
     "hri2020-personal",
+    "movers",  # the second domain (issue 44): the Unhelkar lab's Movers team task
 )
