@@ -1,7 +1,4 @@
-"""Movers behind the lead's `domains.base.Domain`, read from protocols/movers.toml.
-
-The registry (`commplan_study.domains.DOMAINS`) does not name Movers yet (one line, the lead's
-file): these tests add it for themselves."""
+"""Movers behind `domains.base.Domain`, read from protocols/movers.toml."""
 
 from pathlib import Path
 
@@ -18,8 +15,8 @@ PROTOCOL = Path(__file__).resolve().parents[1] / "protocols" / "movers.toml"
 
 
 @pytest.fixture
-def protocol(monkeypatch):
-    monkeypatch.setitem(domains.DOMAINS, "movers", "commplan_study.domains.movers")
+def protocol():
+    assert domains.DOMAINS["movers"] == "commplan_study.domains.movers"
     return load_protocol(PROTOCOL)
 
 
