@@ -83,6 +83,9 @@ def test_a_dask_planner_decides_in_time_and_a_late_decision_is_a_missed_one(clus
     finally:
         p.close()
         planners.close()
+    t_end = time.monotonic() + 10  # released by the scheduler a moment after
+    while cluster.workers[0].state.actors and time.monotonic() < t_end:
+        time.sleep(0.05)
     assert not cluster.workers[0].state.actors  # the worker holds no planner after close
 
 

@@ -19,6 +19,7 @@ from commplan_study.runner.directory import LOCK, PROTOCOL_COPY
 from commplan_study.runner.manifest import (
     MANIFEST,
     read_assigned,
+    read_returned,
     read_meta,
     read_trials,
     stored_forms,
@@ -139,11 +140,18 @@ def verify(study: str | os.PathLike) -> dict:
 def forms_missing(study: Path, rows) -> dict[str, list[str]]:
     """The forms not stored of each participant of a live study whose every trial is done (what
     a crash after her last trial leaves): `analyze` would leave her out of the scales."""
-    owed = forms_owed(rows, stored_forms(study / MANIFEST))
+    owed = _owed(study, rows)
     done = rows.groupby(rows["participant"].astype(str))["status"].agg(
         lambda s: bool((s == "completed").all())
     )
     return {p: f for p, f in owed.items() if done.get(p, False)}
+
+
+def _owed(study: Path, rows) -> dict[str, list[str]]:
+    """`phases.forms_owed`, but of those who returned: they owe nothing."""
+    returned = read_returned(study / MANIFEST)
+    owed = forms_owed(rows, stored_forms(study / MANIFEST))
+    return {p: f for p, f in owed.items() if p not in returned}
 
 
 def driver_running(study: Path) -> bool | None:
@@ -226,8 +234,9 @@ def resume_commands(study: Path, rows, meta: dict, owed: dict | None = None) -> 
 
 def status(study: str | os.PathLike) -> dict:
     """The state of every planned trial: `done`, `running` (a driver holds the study now) or
-    `interrupted` (a row left running by a driver that died), `failed`, `to_do` (planned), each
-    participant's counts, and `resume` (the commands that finish the study; [] when complete)."""
+    `interrupted` (a row left running by a driver that died), `failed`, `to_do` (planned),
+    `withdrawn` (not done by a participant who returned), each participant's counts, and
+    `resume` (the commands that finish the study; [] when complete)."""
     study = Path(study)
     rows = _rows(study)
     meta = read_meta(study)
@@ -244,18 +253,24 @@ def status(study: str | os.PathLike) -> dict:
             }
         )
     )
+    # a participant who returned (quit an online study): what she did not finish is withdrawn,
+    # not to do: nothing resumes it (her slot's order of conditions went to another)
+    returned = set(read_returned(study / MANIFEST))
+    gone = rows["participant"].astype(str).isin(returned) & (state != "done")
+    state = state.where(~gone.to_numpy(), "withdrawn")
     counts = {
-        k: int((state == k).sum()) for k in ("done", "running", "interrupted", "failed", "to_do")
+        k: int((state == k).sum())
+        for k in ("done", "running", "interrupted", "failed", "to_do", "withdrawn")
     }
     participants = {}
     for p, s in zip(rows["participant"].astype(str), state):
         participants.setdefault(p, dict.fromkeys(counts, 0))[s] += 1
     # a live study's forms: a participant whose trials are done is not, until her forms are
-    owed = forms_owed(rows, stored_forms(study / MANIFEST))
+    owed = _owed(study, rows)
     for p, forms in owed.items():
         participants.setdefault(p, dict.fromkeys(counts, 0))["forms_to_do"] = len(forms)
     n_forms = sum(len(f) for f in owed.values())
-    not_done = len(rows) - counts["done"] + n_forms
+    not_done = len(rows) - counts["done"] - counts["withdrawn"] + n_forms
     return {
         "study": str(study),
         "planned": len(rows),

@@ -190,12 +190,8 @@ class Manifest:
                     "gives now; refusing to change a running study"
                 )
         if new:
-            cols = ("participant", "position") + _PLAN_FIELDS
             with self.transaction() as c:
-                c.executemany(
-                    f"INSERT INTO trials ({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))})",
-                    [tuple(r[k] for k in cols) for r in new],
-                )
+                _insert_plan(c, new)
 
     def start(self, t: PlannedTrial, human_source: str) -> int:
         with self.transaction() as c:
@@ -266,14 +262,43 @@ class Manifest:
                 )
             return free
 
-    def record_return(self, participant: str, how: str, replaced_by: str | None) -> bool:
-        """She returned (`how`: page | panel); False if she had already. One transaction."""
+    def record_return(
+        self, participant: str, how: str, replacement: list[PlannedTrial] = ()
+    ) -> bool:
+        """She returned (`how`: page | panel), and the participant `replacement` plans (her
+        order of conditions, beyond the plan: the trials of every participant up to it) is
+        planned with it, in one transaction. False, and nothing written, if she had returned
+        already."""
         with self.transaction() as c:
+            ensure_tables(c)
+            replaced_by = replacement[-1].participant if replacement else None
             cur = c.execute(
                 "INSERT OR IGNORE INTO returns VALUES (?, ?, ?, ?)",
                 (participant, how, now_utc(), replaced_by),
             )
-            return cur.rowcount == 1
+            if cur.rowcount != 1:
+                return False
+            if replacement:
+                _insert_plan(
+                    c,
+                    [
+                        {
+                            "participant": t.participant,
+                            "position": t.position,
+                            "condition": t.condition,
+                            "repetition": t.repetition,
+                            "training": int(t.training),
+                            "seed": t.seed,
+                            "log_path": t.log_path,
+                            "participant_index": t.participant_index,
+                        }
+                        for t in replacement
+                    ],
+                )
+                n = replacement[-1].participant_index
+                c.execute("INSERT OR REPLACE INTO study VALUES ('participants', ?)", (str(n),))
+                self.meta["participants"] = str(n)
+            return True
 
     def returned(self) -> dict[str, dict]:
         """Table `returns`: participant -> how, returned_utc, replaced_by."""
@@ -346,6 +371,14 @@ class Manifest:
 
 
 # --- answers and annotations: the tables of a session with people -----------------------------
+
+
+def _insert_plan(c: sqlite3.Connection, rows: list[dict]) -> None:
+    cols = ("participant", "position") + _PLAN_FIELDS
+    c.executemany(
+        f"INSERT INTO trials ({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))})",
+        [tuple(r[k] for k in cols) for r in rows],
+    )
 
 
 def ensure_tables(conn: sqlite3.Connection) -> None:

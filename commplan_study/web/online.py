@@ -18,6 +18,16 @@ finished so far, and that tries again by itself every 30 s. The manifest is the 
 truth: killed (SIGKILL) and started again with the same command, the server restarts the
 session of every participant it had given a slot and who is not done (her trial that was running
 reruns from its start, as in a lab session), at the same addresses.
+
+She may quit (her page's "Quit the study"; or she returned on the panel, and the experimenter
+says so on the study's page: `POST /return?token=X&participant=P03`): her return is recorded in
+the manifest (table `returns`) in one transaction with the slot her place in the
+counterbalancing goes to, and her session ends, freeing its place at once. The rule: her slot
+(P03) stays hers, with her finished trials and forms kept (the analysis leaves her out:
+`[exclusions] returned`); the study is extended to the first participant beyond the plan whose
+conditions come in her order (Williams: her row), and the next arrival is given that slot before
+any other. Her page is sent the protocol's `[live] return_url` (Prolific's return or no-consent
+code); her panel id coming back is told she has left the study.
 """
 
 from __future__ import annotations
@@ -35,6 +45,7 @@ from urllib.parse import parse_qs, urlencode
 
 from commplan_study import models
 from commplan_study.design.protocol import Protocol, load_protocol
+from commplan_study.design.schedule import make_schedule
 from commplan_study.errors import BadInput
 from commplan_study.runner.directory import open_study
 from commplan_study.runner.manifest import MANIFEST, Manifest, ensure_tables, read_trials
@@ -133,6 +144,7 @@ class OnlineStudy:
                     self.stderr,
                     command=self.command,
                     planners=self.planners,
+                    on_return=self.record_return,
                 )
                 box["session"] = s
                 s.server.loop = self.loop
@@ -157,6 +169,36 @@ class OnlineStudy:
             self.by_token[token] = pid
         return s
 
+    def record_return(self, pid: str, how: str) -> str | None:
+        """(The event loop's thread.) Her return, and the slot her order of conditions goes to,
+        planned beyond the study's participants, in one manifest transaction (module doc);
+        returns that slot."""
+        n = len(self.study.schedule)
+        hers = [t.condition for t in self.study.schedule[self.order.index(pid)]]
+        # a Williams square repeats every (2) x conditions rows; another order: the next slot
+        ahead = make_schedule(self.protocol.study, n + 2 * len(self.protocol.study.conditions))[n:]
+        k = next((i for i, s in enumerate(ahead) if [t.condition for t in s] == hers), 0)
+        added = ahead[: k + 1]
+        if not self._manifest().record_return(pid, how, [t for s in added for t in s]):
+            return self._manifest().returned()[pid]["replaced_by"]
+        with self._lock:
+            self.study.schedule.extend(added)
+            self.study.trials.extend(t for s in added for t in s)
+            self.order.extend(s[0].participant for s in added)
+        slot = added[-1][0].participant
+        self.say(
+            f"{pid} quit the study ({how}); her slot is kept with her finished trials, her "
+            f"order of conditions goes to {slot}, the next to arrive"
+        )
+        return slot
+
+    def _returned(self) -> dict[str, dict]:
+        return self._manifest().returned()
+
+    def _first_slots(self) -> list[str]:
+        """The slots a returned participant's order went to: given before any other."""
+        return [r["replaced_by"] for r in self._returned().values() if r["replaced_by"]]
+
     def resume_assigned(self) -> None:
         """After a restart: the sessions of everyone given a slot and not done, up to capacity."""
         done = self._done()
@@ -174,7 +216,8 @@ class OnlineStudy:
         rows = rows.assign(human_source="live")  # every participant here is a person
         complete = rows.groupby("participant")["status"].agg(lambda s: (s == "completed").all())
         owed = forms_owed(rows, stored_forms(self.study.root / MANIFEST))
-        return {p for p, c in complete.items() if c and p not in owed}
+        done = {p for p, c in complete.items() if c and p not in owed}
+        return done | set(self.study.manifest.returned())  # who quit is not resumed
 
     def estimate_min(self) -> float | None:
         """The median minutes of the sessions finished so far (first trial to last), or None."""
@@ -203,6 +246,7 @@ class OnlineStudy:
                     "step": st["step"],
                     "connected": st["connected"],
                     "hold_warned": st["hold"]["warned"],
+                    "returned": st["returned"],
                     "experimenter_page": f"experimenter?token={s.server.experimenter_token}",
                 }
             )
@@ -223,6 +267,8 @@ class OnlineStudy:
         if scope["type"] == "http" and token == self.join_token and path == "/join":
             return await self._join(scope, send, query)
         if token == self.experimenter_token and scope["type"] == "http":
+            if path == "/return" and scope.get("method") == "POST":
+                return await self._panel_return(send, query)
             if path == "/experimenter":
                 return await _respond(send, 200, self._experimenter_page())
             if path == "/sessions":
@@ -236,6 +282,10 @@ class OnlineStudy:
         pid = self.by_token.get(token)
         if pid is not None:
             s = self.sessions.get(pid)
+            if s is None and pid in self._returned():  # she quit before a restart
+                if scope["type"] == "websocket":
+                    return await send({"type": "websocket.close", "code": 1008})
+                return await _respond(send, 410, self._left_page())
             if s is None:  # given a slot before a restart, her session not running yet
                 if not self.reserve(pid):
                     if scope["type"] == "websocket":
@@ -260,6 +310,8 @@ class OnlineStudy:
         panel = {k: query[k][0][:100] for k in PANEL_FIELDS if query.get(k, [""])[0]}
         if "PROLIFIC_PID" in panel:
             mine = self._manifest().panel_participant("PROLIFIC_PID", panel["PROLIFIC_PID"])
+            if mine is not None and mine in self._returned():
+                return await _respond(send, 410, self._left_page())
             if mine is not None:
                 s = self.sessions.get(mine)
                 if s is None and not self.reserve(mine):
@@ -273,7 +325,7 @@ class OnlineStudy:
         if not self.reserve(place):
             self.say(f"a participant arrived with {len(self.running)} sessions running: full")
             return await _respond(send, 503, self._full_page(), retry=True)
-        pid = self._manifest().assign_next(self.order, panel)
+        pid = self._manifest().assign_next(self._first_slots() + self.order, panel)
         with self._lock:
             self.running.discard(place)
             if pid is not None:
@@ -284,6 +336,36 @@ class OnlineStudy:
         self.say(f"a participant arrived: slot {pid} ({len(self.running)} running)")
         s = await asyncio.get_running_loop().run_in_executor(None, self.start_session, pid)
         await _redirect(send, s)
+
+    async def _panel_return(self, send, query) -> None:
+        """The experimenter says participant P returned on the panel: as her own Quit."""
+        pid = query.get("participant", [""])[0]
+        if pid not in self.manifest_assigned():
+            return await _respond(send, 404, f"no participant {pid!r} was given a slot\n".encode())
+        s = self.sessions.get(pid)
+        if s is None or not s.quit("panel"):
+            self.record_return(pid, "panel")  # her session not running: recorded all the same
+        await send(
+            {
+                "type": "http.response.start",
+                "status": 303,
+                "headers": [
+                    (b"location", f"experimenter?token={self.experimenter_token}".encode())
+                ],
+            }
+        )
+        await send({"type": "http.response.body", "body": b""})
+
+    def manifest_assigned(self) -> list[str]:
+        return self._manifest().assigned()
+
+    def _left_page(self) -> bytes:
+        url = self.protocol.settings.live.return_url
+        back = (
+            f'<p><a href="{html.escape(url)}">Back to the study\'s website</a></p>' if url else ""
+        )
+        body = "<p>You have left this study. Thank you for your time.</p>" + back
+        return _page("You have left the study", body)
 
     def _full_page(self) -> bytes:
         est = self.estimate_min()
@@ -316,7 +398,23 @@ class OnlineStudy:
                     "ALERT: the arm holds for her" if r["hold_warned"] else "",
                 )
             )
-            + f'<td><a href="{html.escape(r["experimenter_page"])}">open</a></td></tr>'
+            + f'<td><a href="{html.escape(r["experimenter_page"])}">open</a></td><td>'
+            + (
+                f"returned ({r['returned']})"
+                if r["returned"]
+                else (
+                    '<form method="post" action="return?'
+                    + html.escape(
+                        urlencode(
+                            {"token": self.experimenter_token, "participant": r["participant"]}
+                        )
+                    )
+                    + '"><button>she returned on the panel</button></form>'
+                )
+                if r["running"]
+                else ""
+            )
+            + "</td></tr>"
             for r in rows
         )
         join = "join?" + urlencode({"token": self.join_token})
@@ -324,7 +422,8 @@ class OnlineStudy:
             f"<p>{len(self.running)} of {self.capacity} sessions running "
             f"(capacity). The participants' link: <code>{html.escape(join)}</code> on this "
             "server.</p><table><tr><th>participant</th><th>now</th><th>trial</th><th>step</th>"
-            f"<th>page connected</th><th></th><th>her session</th></tr>{cells}</table>"
+            f"<th>page connected</th><th></th><th>her session</th><th>return</th></tr>"
+            f"{cells}</table>"
         )
         return _page(f"Study {self.protocol.study.name}: sessions", body, refresh="2")
 

@@ -137,8 +137,11 @@ def listen_socket(host: str, port: int) -> socket.socket:
 class LiveServer:
     """State shared by the pages: the latest phase, state and status, and their sockets."""
 
-    def __init__(self, channel: Channel, tokens: tuple[str, str], *, on_form, on_command, status):
+    def __init__(
+        self, channel: Channel, tokens: tuple[str, str], *, on_form, on_command, status, on_quit
+    ):
         self.channel = channel
+        self.on_quit = on_quit  # () -> None: she pressed "Quit the study" and confirmed
         self.participant_token, self.experimenter_token = tokens
         self.on_form = on_form  # (form, condition, answers) -> error text or None
         # (command dict) from the experimenter -> a reply to the page that sent it, or None
@@ -287,6 +290,8 @@ class LiveServer:
             # one small sqlite transaction: done in the loop, the one thread that uses the store
             error = self.on_form(msg.get("form"), msg.get("condition") or "", msg.get("answers"))
             q.put_nowait({"type": "form_error", "error": error} if error else {"type": "form_ok"})
+        elif kind == "quit":
+            self.on_quit()  # one small sqlite transaction too (her return), in the loop
         elif kind == "latency" and isinstance(msg.get("ms"), list):
             self.latency.extend(float(v) for v in msg["ms"][:10000] if isinstance(v, (int, float)))
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 import functools
 import re
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -34,7 +35,13 @@ from commplan_study.humans.live import Channel, LiveHuman
 from commplan_study.log import quantiles, read_trial
 from commplan_study.runner.directory import PARTIAL_DIR, open_study
 from commplan_study.runner.executors import InlineExecutor, execute_trial
-from commplan_study.runner.manifest import MANIFEST, AnswerStore, completed_trials, ensure_tables
+from commplan_study.runner.manifest import (
+    MANIFEST,
+    AnswerStore,
+    Manifest,
+    completed_trials,
+    ensure_tables,
+)
 from commplan_study.runner.phases import Phase, session_phases
 from commplan_study.runner.session import parse_participant, participant_session
 from commplan_study.runner.study import pending, run_trials
@@ -303,11 +310,26 @@ def _fmt(v, unit: str = "s", digits: int = 3) -> str:
 
 
 class BrowserSession:
-    def __init__(self, protocol: Protocol, study, k: int, stderr, command: str = "", planners=None):
+    def __init__(
+        self,
+        protocol: Protocol,
+        study,
+        k: int,
+        stderr,
+        command: str = "",
+        planners=None,
+        on_return=None,
+    ):
         self.protocol, self.study, self.k, self.pid = protocol, study, k, participant_id(k)
         # (protocol, conditions) -> the session's planner: a local process, or on a Dask worker
         # (`web.dask_planner.DaskPlanners`, `serve --dask`)
         self.planners = planners or PlannerProcess
+        # (participant, how) -> the slot her order of conditions went to, or None: records her
+        # return in the manifest (an online study's also plans that slot: `web.online`)
+        self.on_return = on_return or self._record_return
+        self.quitting: str | None = None  # she quit the study: page | panel
+        self.replaced_by: str | None = None
+        self._quit_lock = threading.Lock()
         self.session = participant_session(study, k)
         self.phases = session_phases(self.session)
         self.stderr = stderr
@@ -319,6 +341,7 @@ class BrowserSession:
             on_form=self._on_form,
             on_command=self._on_command,
             status=self._status,
+            on_quit=lambda: self.quit("page"),
         )
         self.live = LiveTrials(self)
         self.planner = None  # PlannerProcess or dask_planner.DaskPlanner
@@ -346,7 +369,7 @@ class BrowserSession:
             "pitcher_capacity": tp.pitcher_capacity,
             "participant": self.pid,
             "questionnaire": q.as_page(),
-            "live": protocol.settings.live.model_dump(exclude={"completion_url"}),
+            "live": protocol.settings.live.model_dump(exclude={"completion_url", "return_url"}),
             "timestep_s": protocol.settings.task.timestep_s,
             "messages": {m: page_text(m) for m in comm.ROBOT_MESSAGES},
             "rounds": len(self.session),
@@ -392,6 +415,36 @@ class BrowserSession:
         """(Main thread, once the manifest has recorded the start.)"""
         self.running = t
         self._refresh()
+        self.server.publish_status()
+
+    # --- her return ---------------------------------------------------------------------------
+    def quit(self, how: str) -> bool:
+        """She leaves the study (`how`: page, her page's "Quit the study"; panel, she returned on
+        the recruiting panel and the experimenter says so): recorded at once in the manifest
+        (`on_return`), a running trial stopped (its partial log kept aside, its row failed "she
+        quit the study"), her page sent the protocol's `[live] return_url`; her finished trials
+        and forms are kept, and the session ends, freeing its place. False if she had quit
+        already or is done."""
+        with self._quit_lock:
+            if self.done or self.quitting:
+                return False
+            self.quitting = how
+        self.replaced_by = self.on_return(self.pid, how)
+        self.channel.notify(abort=True)  # a running trial stops; a wait wakes
+        self._publish_returned()
+        return True
+
+    def _record_return(self, pid: str, how: str) -> None:
+        m = Manifest(self.study.root / MANIFEST)  # this thread's own connection
+        try:
+            m.record_return(pid, how)
+        finally:
+            m.close()
+
+    def _publish_returned(self) -> None:
+        self.server.publish_phase(
+            {"phase": "returned", "return_url": self.protocol.settings.live.return_url or None}
+        )
         self.server.publish_status()
 
     # --- server callbacks (event-loop thread) ---------------------------------------------------
@@ -446,6 +499,7 @@ class BrowserSession:
             "forms": sorted(f"{f}{' ' + c if c else ''}" for f, c in self.answered),
             "phase": None if ph is None else ph.kind,
             "done": self.done,
+            "returned": self.quitting,
             "trial": None if ph is None or ph.trial is None else ph.trial.position,
             "questionnaire_condition": ph.condition if ph is not None else "",
             "connected": ch.connected,
@@ -532,7 +586,7 @@ class BrowserSession:
         """The session from the manifest's first step not done to its end."""
         self._tell_interrupted()
         self.say(f"trial machinery ready in this process ({self.prefault():.1f} s)")
-        while True:
+        while not self.quitting:
             self.phase = ph = self.next_phase()
             self.server.publish_status()
             if ph is None:
@@ -541,6 +595,17 @@ class BrowserSession:
                 self._trial(ph.trial)
             else:
                 self._form(ph)
+        if self.quitting:
+            self._publish_returned()  # the last phase her page is sent
+            then = (
+                f"; her order of conditions goes to {self.replaced_by}" if self.replaced_by else ""
+            )
+            self.say(
+                f"she quit the study ({'her page' if self.quitting == 'page' else 'the panel'}): "
+                f"her finished trials and forms are kept, the analysis leaves her out{then}"
+            )
+            time.sleep(1.0)
+            return
         self.done = True
         self.server.publish_status()
         # a panel's completion link (Prolific's), given only now: never in the page's config
@@ -601,12 +666,16 @@ class BrowserSession:
         self.say(
             f"waiting for the {ph.kind} form" + (f" on {ph.condition}" if ph.condition else "")
         )
-        self.channel.wait_for(lambda: self.channel.form_version != version, timeout=0.5)
+        self.channel.wait_for(
+            lambda: self.channel.form_version != version or self.quitting, timeout=0.5
+        )
 
     def _trial(self, t: PlannedTrial) -> None:
         # `start` was reset when the last trial ended (`after`): resetting it here too would
         # lose a Start pressed as soon as the status after `next_phase` enabled the button
         self.channel.notify(abort=False)
+        if self.quitting:
+            return
         self.server.publish_phase(
             {
                 "phase": "wait",
@@ -621,18 +690,22 @@ class BrowserSession:
             f"trial {t.position}/{len(self.session)} ({_what(t)}): press Start on the "
             "experimenter's page"
         )
-        while not self.planner.ready:  # wait_ready sleeps in the pipe's poll
+        while not self.planner.ready and not self.quitting:  # sleeps in the pipe's poll
             if self.planner.wait_ready(WAIT_SLICE_S):
                 self.say("robot planner ready")
                 self.server.publish_status()
             elif not self.planner.alive():
                 raise RuntimeError(f"{self.planner.death()} while starting")
-        while not self.channel.wait(lambda: self.channel.start, WAIT_SLICE_S):
+        while not self.channel.wait(lambda: self.channel.start or self.quitting, WAIT_SLICE_S):
             if not self.planner.alive():
                 raise RuntimeError(self.planner.death())
         for left in range(COUNTDOWN_S, 0, -1):
+            if self.quitting:
+                return
             self.server.publish_phase({"phase": "countdown", "seconds": left, **self._round(t)})
             time.sleep(1.0)
+        if self.quitting:
+            return
         self.server.publish_phase({"phase": "trial", **self._round(t)})
         self.live.countdown_end = time.monotonic()
         self.server.state = None
@@ -641,6 +714,10 @@ class BrowserSession:
             self.running = None
             self.channel.notify(start=False)  # the next trial waits for its own Start
             self._refresh()
+            if result is None and self.quitting:  # she quit: no abort of the experimenter's
+                self.study.manifest.fail(t, "she quit the study")
+                self.say(f"trial {t.position} stopped after {self.live.step} steps: she quit")
+                return
             if result is None:
                 if self.channel.abort:  # the experimenter's: recorded as an abort (deviations)
                     partial = latest_partial(self.study, t)

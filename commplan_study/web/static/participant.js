@@ -4,7 +4,7 @@
 const token = new URLSearchParams(location.search).get("token") || "";
 const $ = (id) => document.getElementById(id);
 const SECTIONS = ["connecting", "in-use", "gone", "consent", "demographics", "wait", "trial",
-                  "questionnaire", "open-ended", "done"];
+                  "questionnaire", "open-ended", "done", "returned"];
 const KEYS = {ArrowUp: "up", ArrowDown: "down", ArrowLeft: "left", ArrowRight: "right",
               w: "up", s: "down", a: "left", d: "right", W: "up", S: "down", A: "left", D: "right",
               " ": "work"};
@@ -19,7 +19,11 @@ window.commplanLatency = [];      // key press -> hand drawn on screen, ms (read
 // this long before the page's own count ends is the one that follows the pause
 const RESUME_SLACK_MS = 150;
 
-function show(id) { for (const s of SECTIONS) $(s).hidden = s !== id; }
+function show(id) {
+  for (const s of SECTIONS) $(s).hidden = s !== id;
+  // she may leave the study at any time of her session (not before it is known, nor after)
+  $("quit").hidden = ["connecting", "in-use", "gone", "done", "returned"].includes(id);
+}
 function send(msg) { if (ws && ws.readyState === 1) ws.send(JSON.stringify(msg)); }
 
 // the socket beside the page, wherever it is served (a reverse proxy's sub-path too), wss under
@@ -39,6 +43,7 @@ function connect() {
     // a server that is up but refuses this address (403) will not take it back: say so, once
     fetch(location.href, {cache: "no-store"}).then((r) => {
       if (r.status === 403) { show("gone"); finished = true; }
+      else if (r.status === 410) location.reload();   // she left the study: the server says so
       else setTimeout(connect, 1000);
     }, () => setTimeout(connect, 1000));
   };
@@ -80,6 +85,12 @@ function setupOnce() {
   $("voice").checked = voice === null ? config.live.speech : voice === "on";
   $("voice").onchange = () => localStorage.setItem("commplan-voice", $("voice").checked ? "on" : "off");
   $("consent-text").textContent = config.questionnaire.consent;
+  $("quit").onclick = () => {
+    $("quit").blur();   // a Space held for work must never press it
+    if (confirm("Leave the study now? You cannot come back to it. What you did so far is kept.")) {
+      send({type: "quit"});
+    }
+  };
   $("agree").onchange = () => { $("consent-submit").disabled = !$("agree").checked; };
   $("consent-form").onsubmit = (e) => { e.preventDefault(); send({type: "form", form: "consent", answers: {agree: true}}); };
   buildFields("demographics-form", config.questionnaire.demographics, "demographics", "Continue");
@@ -243,6 +254,16 @@ function setPhase(msg) {
   $("welcome").hidden = true;
   $("round").textContent = msg.rounds ? `Round ${msg.round} of ${msg.rounds}` : "";
   if (msg.phase === "starting") { show("connecting"); return; }
+  if (msg.phase === "returned") {   // she quit: the panel's return link, if the study has one
+    finished = true;
+    show("returned");
+    if (msg.return_url) {
+      $("return-link").href = msg.return_url;
+      $("return").hidden = false;
+      setTimeout(() => { location.href = msg.return_url; }, 5000);
+    }
+    return;
+  }
   if (msg.phase === "done") {
     finished = true;
     show("done");
