@@ -50,9 +50,14 @@ def add_parser(sub) -> None:
         help="a small version of `replicate`: 6 simulated participants "
         "(a Williams block), the three conditions, analysis, a replay",
     )
+    p.add_argument(
+        "--protocol",
+        default=DEMO_PROTOCOL,
+        help=protocol_help(DEMO_PROTOCOL),
+    )
     p.add_argument("--out", default="demo-out", help="output directory (default ./demo-out)")
     _common(p)
-    p.set_defaults(func=run_demo, protocol=DEMO_PROTOCOL, update_readme=None, confirm=False)
+    p.set_defaults(func=run_demo, update_readme=None, confirm=False)
 
     p = sub.add_parser(
         "power",

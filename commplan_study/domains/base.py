@@ -17,6 +17,9 @@ A domain registers in `commplan_study.domains` (one line) and lives in its own f
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from pathlib import Path
+
+from commplan_study.errors import BadInput
 
 
 class Domain(ABC):
@@ -67,6 +70,34 @@ class Domain(ABC):
     @abstractmethod
     def recorded_human(self, task, path):
         """A `HumanSource` replaying the human of a recording at `path` (a log or a CSV)."""
+
+    # --- the pipeline (`replicate`, `demo`): demonstrations -> the robot's model -> replay ------
+    model_file = "interim_model.npz"  # the learned model's file name
+
+    @property
+    def demonstrations(self) -> dict:
+        """The demonstrations the domain's embedded model was learned from
+        (`record_demonstrations`'s keywords: people, trials each, their population `seed`)."""
+        raise self._no("record demonstrations")
+
+    def record_demonstrations(self, out: Path, **demos) -> list[Path]:
+        """Log no-communication trials of demonstrators (their own population seed) into
+        `out`: what the robot's model of her is learned from (Sec. 6.2). Returns the logs."""
+        raise self._no("record demonstrations")
+
+    def learn_model(self, demonstrations: Path, path: Path, demos: dict) -> dict:
+        """Learn the robot's model of her from the logs in `demonstrations` into the file
+        `path` (what `[human_model] model` names); returns what the results page reports
+        (held-out fit, training)."""
+        raise self._no("learn its model from demonstrations")
+
+    def replay(self, logs: list[Path], target: Path) -> list[Path]:
+        """Rerun recordings of trial logs at `target` (a file for one log, else a folder of one
+        recording per trial); returns the files written."""
+        raise self._no("replay its trials")
+
+    def _no(self, what: str) -> BadInput:
+        return BadInput(f"the {self.name} domain does not {what}", field="task.domain")
 
     # --- the trial --------------------------------------------------------------------------
     @abstractmethod

@@ -30,46 +30,36 @@ from commplan_study.design.protocol import Protocol, load_protocol
 from commplan_study.design.protocol import parse_protocol
 from commplan_study.design.sealed import check_unsealed
 from commplan_study.errors import BadInput
-from commplan_study.learning.demonstrations import DEFAULT_DEMOS
 from commplan_study.pipeline import results as R
 from commplan_study.pipeline.stages import Pipeline, replace_dir
 from commplan_study.vocabulary import STAGES_DIR
 from commplan_study.runner.manifest import read_completed, read_meta
 
-# the embedded model's demonstrations (the paper's data size, their own population seed): the
-# pipeline records them again and learns the model its study's robot uses
-DEMONSTRATIONS = DEFAULT_DEMOS
-# where the study's protocol copy finds the learned model (OUT/study/protocol.toml -> OUT/model/)
-LEARNED_MODEL = "../model/interim_model.npz"
+# the pipeline records the demonstrations of its domain's embedded model again
+# (`Domain.demonstrations`) and learns the model its study's robot uses; the study's protocol
+# copy finds it at OUT/study/protocol.toml -> OUT/model/ (`learned_model`)
 REPLAY_PARTICIPANT = "P01"
 STAGE_NAMES = ["demonstrations", "model", "study", "analysis", "replay", "results"]
 
 
-def _demonstrations(out: Path, demos: dict):
-    from commplan_study.learning.demonstrations import record_demonstrations
+def learned_model(domain) -> str:
+    """The learned model's path as the study's protocol copy names it."""
+    return f"../model/{domain.model_file}"
 
+
+def _demonstrations(out: Path, domain, demos: dict):
     final = out / "demonstrations"
     for stale in out.glob(".demonstrations.*"):  # the remains of a killed attempt
         shutil.rmtree(stale)
     staged = out / f".demonstrations.{os.getpid()}"
-    paths = record_demonstrations(staged, **demos)
+    paths = domain.record_demonstrations(staged, **demos)
     replace_dir(staged, final)
     return [final / p.relative_to(staged) for p in paths], {"logs": len(paths), **demos}
 
 
-def _model(out: Path, demos: dict):
-    from commplan_study.learning.fitting import learn, provenance
-    from commplan_study.learning.model_file import save_model
-
-    amm, report = learn(out / "demonstrations")
-    report["data"] = {**report["data"], "directory": "demonstrations"}
-    path = out / "model" / "interim_model.npz"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    save_model(path, amm, provenance(report, demos=demos))
-    return [path], {
-        "heldout": report["heldout"],
-        "training": {k: v for k, v in report["training"].items() if k != "fit_time_s"},
-    }
+def _model(out: Path, domain, demos: dict):
+    path = out / "model" / domain.model_file
+    return [path], domain.learn_model(out / "demonstrations", path, demos)
 
 
 def completed_logs(study: Path) -> list[Path]:
@@ -84,7 +74,7 @@ def study_protocol(protocol: Protocol) -> bytes:
         return protocol.raw
     text, n = re.subn(
         r"(?m)^\[human_model\][^\n]*\n",
-        lambda m: f'{m.group(0)}model = "{LEARNED_MODEL}"   # learned by replicate\n',
+        lambda m: f'{m.group(0)}model = "{learned_model(protocol.domain)}"   # learned by replicate\n',
         protocol.raw.decode("utf-8"),
         count=1,
     )
@@ -165,9 +155,7 @@ def _analysis(out: Path):
     return [folder / name for name in files], {}
 
 
-def _replay(out: Path):
-    from commplan_study.replay import load_logs, save_rrd
-
+def _replay(out: Path, domain):
     logs = [p for p in completed_logs(out / "study") if p.parent.name == REPLAY_PARTICIPANT]
     # one .rrd per trial (the viewer opens one recording of each file), in the participant's folder
     target = out / "replay" / REPLAY_PARTICIPANT
@@ -176,7 +164,7 @@ def _replay(out: Path):
     if target.is_dir():
         shutil.rmtree(target)  # this stage is rerunning: its old outputs are replaced
     target.parent.mkdir(parents=True, exist_ok=True)
-    paths = save_rrd(load_logs(logs), target)
+    paths = domain.replay(logs, target)
     return paths, {"participant": REPLAY_PARTICIPANT, "trials": len(logs)}
 
 
@@ -282,7 +270,8 @@ def replicate(
     record = None
     if confirm:
         record, protocol = confirmatory_protocol(protocol, Path(out))
-    demos = dict(demonstrations or DEMONSTRATIONS)
+    domain = protocol.domain
+    demos = dict(demonstrations or domain.demonstrations)
     check_unsealed(protocol, demos["seed"], "demonstrator_seed")
     if demos["seed"] == protocol.study.seed:
         raise BadInput(
@@ -299,8 +288,8 @@ def replicate(
             f"cannot create the directory ({exc.strerror})", field="out", value=out
         ) from None
     p = Pipeline(out, STAGE_NAMES, progress=progress)
-    d = p.stage("demonstrations", {"demonstrations": demos}, lambda: _demonstrations(out, demos))
-    m = p.stage("model", {"upstream": d.outputs}, lambda: _model(out, demos))
+    d = p.stage("demonstrations", {"demonstrations": demos}, lambda: _demonstrations(out, domain, demos))
+    m = p.stage("model", {"upstream": d.outputs}, lambda: _model(out, domain, demos))
     # a confirmation's robot plans with the model its record hashed, not the one learned here
     studied = protocol.raw if confirm else study_protocol(protocol)
     s = p.stage(
@@ -309,7 +298,7 @@ def replicate(
         lambda: _study(out, studied, workers, dask, progress, confirmed=confirm),
     )
     a = p.stage("analysis", {"upstream": s.outputs}, lambda: _analysis(out))
-    rp = p.stage("replay", {"upstream": s.outputs}, lambda: _replay(out))
+    rp = p.stage("replay", {"upstream": s.outputs}, lambda: _replay(out, domain))
     inputs = {
         "analysis": a.outputs,
         "model": m.outputs,

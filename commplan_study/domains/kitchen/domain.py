@@ -5,6 +5,8 @@ person (`learning.personalise`: a probe training trial, an online person type)."
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from commplan_study import models
 from commplan_study.domains.base import Domain
 from commplan_study.domains.kitchen.schema import POPULATION_FIELDS
@@ -81,6 +83,37 @@ class Kitchen(Domain):
         return KitchenEnv(
             task, comm_model, human, max_steps=max_steps, hold_retreat_steps=hold_retreat_steps
         )
+
+
+    # the embedded model's demonstrations (the paper's data size, their own population seed)
+    @property
+    def demonstrations(self) -> dict:
+        from commplan_study.learning.demonstrations import DEFAULT_DEMOS
+
+        return dict(DEFAULT_DEMOS)
+
+    def record_demonstrations(self, out: Path, **demos) -> list[Path]:
+        from commplan_study.learning.demonstrations import record_demonstrations
+
+        return record_demonstrations(out, **demos)
+
+    def learn_model(self, demonstrations: Path, path: Path, demos: dict) -> dict:
+        from commplan_study.learning.fitting import learn, provenance
+        from commplan_study.learning.model_file import save_model
+
+        amm, report = learn(demonstrations)
+        report["data"] = {**report["data"], "directory": demonstrations.name}
+        path.parent.mkdir(parents=True, exist_ok=True)
+        save_model(path, amm, provenance(report, demos=demos))
+        return {
+            "heldout": report["heldout"],
+            "training": {k: v for k, v in report["training"].items() if k != "fit_time_s"},
+        }
+
+    def replay(self, logs: list[Path], target: Path) -> list[Path]:
+        from commplan_study.replay import load_logs, save_rrd
+
+        return save_rrd(load_logs(logs), target)
 
 
 DOMAIN = Kitchen()
