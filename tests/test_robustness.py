@@ -172,9 +172,19 @@ def test_killed_then_resumed_reuses_every_stored_trial_and_gives_the_same_map(
 
 
 def test_a_map_resumed_under_another_plan_refuses(mapped, tmp_path):
+    """Another simulator (here a --set setting) is refused; another size of the sample (more
+    people) is the same map grown: its stored trials are reused."""
+    import shutil
+
     proto, tmp, _, _ = mapped
-    with pytest.raises(RB.BadInput, match="another plan .*people"):
-        RB.run_map(proto, tmp / "m", trajectories=2, people=3, progress=False, say=list)
+    shutil.copytree(tmp / "m", tmp_path / "m")  # the module's map stays as it was
+    with pytest.raises(RB.BadInput, match="another plan .*set"):
+        RB.run_map(
+            proto, tmp_path / "m", trajectories=2, people=2, sets={"planner.depth": 3},
+            progress=False, say=list,
+        )  # fmt: skip
+    grown = RB.run_map(proto, tmp_path / "m", trajectories=2, people=3, progress=False, say=list)
+    assert grown["trials"]["reused"] == 54 and grown["trials"]["ran_now"] == 81 - 54
 
 
 def test_the_command_refuses_in_one_line(tmp_path, capsys):

@@ -264,20 +264,25 @@ def _duration(s: float) -> str:
     return f"{s / 3600:.1f} h"
 
 
+# what a stored trial ran: its simulator (the protocol's settings, the --set settings, the
+# package's source) and its people. A trial's file is named by its point's values and its
+# person, so the sizes of the sample (trajectories, levels, people, Sobol, sample seed) may
+# change between runs of one map (an estimate at one size, the map at another): the trials they
+# share are the same trials.
+PLAN_IDENTITY = ("protocol", "settings_sha256", "set", "source_sha256", "pilot_seed")
+
+
 def _check_plan(out: Path, plan: dict) -> None:
-    """A map resumes only under the plan it began with (protocol, settings, source, sizes)."""
+    """A map resumes only under the simulator it began with (`PLAN_IDENTITY`); its sizes may
+    change. The protocol's bytes may change by its [confirmation] table alone
+    (settings_sha256 is the rest of its settings, what the trials ran)."""
     path = out / PLAN
-    old = _load(path)
-    # the protocol's bytes may change by its [confirmation] table alone (settings_sha256 is the
-    # rest of its settings, what the trials ran)
-    old = old or plan
-    diff = sorted(
-        k for k in plan.keys() | old.keys() if k != "protocol_sha256" and plan.get(k) != old.get(k)
-    )
+    old = _load(path) or plan
+    diff = sorted(k for k in PLAN_IDENTITY if plan.get(k) != old.get(k))
     if diff:
         raise BadInput(
             f"holds a map made under another plan ({', '.join(diff)} differ); give a new "
-            "directory, or the same options and source",
+            "directory, or the same settings and source",
             field="out",
             value=out,
         )
