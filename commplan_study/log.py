@@ -47,6 +47,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from commplan_study import domains
 from commplan_study.errors import BadInput, read_input
 from commplan_study.log_scene import (
     FOXGLOVE_KITCHEN_TOPIC,
@@ -56,7 +57,6 @@ from commplan_study.log_scene import (
     FOXGLOVE_TF_TOPIC,
     METRICS_FIELDS,
     METRICS_TOPIC,
-    FoxgloveScene,
 )
 
 SCHEMA_VERSION = "1"
@@ -302,9 +302,10 @@ class TrialLogWriter:
             sid = self._writer.register_schema(schema["title"], enc, json.dumps(schema).encode())
             ids[topic] = self._writer.register_channel(topic, "json", sid)
         # the Foxglove channels: one schema per name (the two SceneUpdate topics share one)
-        self._scene = FoxgloveScene(metadata)
+        # the domain's scene (`domains.base.Domain.log_scene`: the kitchen's `FoxgloveScene`)
+        self._scene = domains.get(domains.of_metadata(metadata)).log_scene(metadata)
         sids = {}
-        for topic, (name, data) in self._scene.schemas().items():
+        for topic, (name, data) in (self._scene.schemas() if self._scene else {}).items():
             if name not in sids:
                 sids[name] = self._writer.register_schema(name, "protobuf", data)
             ids[topic] = self._writer.register_channel(topic, "protobuf", sids[name])
@@ -314,7 +315,8 @@ class TrialLogWriter:
         self.flush_every_s = flush_every_s
         self._last_flush = time.monotonic()
         self.closed = False
-        self._add_raw(FOXGLOVE_KITCHEN_TOPIC, self._start_ns, self._scene.kitchen(self._start_ns))
+        for topic, data in self._scene.start(self._start_ns) if self._scene else ():
+            self._add_raw(topic, self._start_ns, data)
         self._writer.flush()
 
     def _add_raw(self, topic: str, t_ns: int, data: bytes) -> None:
@@ -330,7 +332,7 @@ class TrialLogWriter:
     def write_step(self, record: dict, *, flush: bool = False) -> None:
         self._add(STEP_TOPIC, record["t_s"], record)
         t_ns = self._start_ns + _ns(record["t_s"])
-        for topic, data in self._scene.step(record, t_ns):
+        for topic, data in self._scene.step(record, t_ns) if self._scene else ():
             self._add_raw(topic, t_ns, data)
         self.steps += 1
         now = time.monotonic()
@@ -365,7 +367,7 @@ class TrialLogWriter:
                 "line": 0,
             },
         )
-        for topic, data in self._scene.utterance(t_ns, speaker, text):
+        for topic, data in self._scene.utterance(t_ns, speaker, text) if self._scene else ():
             self._add_raw(topic, t_ns, data)
 
     def finish(self, summary: dict, t_s: float) -> None:

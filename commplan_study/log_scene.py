@@ -254,6 +254,10 @@ class FoxgloveScene:
         out[METRICS_TOPIC] = (METRICS_SCHEMA_NAME, metrics_schema()[0])
         return out
 
+    def start(self, t_ns: int) -> list[tuple[str, bytes]]:
+        """What the log writes once, when it opens: the kitchen."""
+        return [(FOXGLOVE_KITCHEN_TOPIC, self.kitchen(t_ns))]
+
     def kitchen(self, t_ns: int) -> bytes:
         """The static kitchen (`/foxglove/kitchen`, once): the grid, each station as a tile in
         its colour with its name, the robot's base."""

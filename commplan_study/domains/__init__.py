@@ -44,3 +44,9 @@ def schema(name: str) -> ModuleType:
 def get(name: str):
     """The domain (`domains.base.Domain`) registered as `name`."""
     return importlib.import_module(f"{DOMAINS[check(name)]}.domain").DOMAIN
+
+
+def of_metadata(metadata: dict) -> str:
+    """The domain of a trial log's `trial` metadata: its task record's `domain` (a kitchen log,
+    whose task record never named one, is the kitchen's)."""
+    return check((metadata.get("task") or {}).get("domain", DEFAULT), field="task.domain")

@@ -99,6 +99,15 @@ class Domain(ABC):
     def _no(self, what: str) -> BadInput:
         return BadInput(f"the {self.name} domain does not {what}", field="task.domain")
 
+    # --- the trial log's scene (Foxglove's 3D panel, Rerun's MCAP import) ----------------------
+    def log_scene(self, metadata: dict):
+        """The scene a trial log draws beside its JSON channels (`log.TrialLogWriter`), made
+        from the log's `trial` metadata: an object with `schemas()` (topic -> (schema name,
+        protobuf FileDescriptorSet)), `start(t_ns)`, `step(record, t_ns)` and
+        `utterance(t_ns, speaker, text)`, each returning [(topic, bytes)]. None: a log of the
+        JSON channels alone."""
+        return None
+
     # --- the trial --------------------------------------------------------------------------
     @abstractmethod
     def env(self, task, comm_model, human, *, max_steps, hold_retreat_steps=None):

@@ -247,7 +247,14 @@ class KitchenEnv:
             message=msg,
             true_subgoal=self.human.true_subgoal(),
         )
-        info = {"record": record, "message": msg, "utterance": utter}
+        info = {
+            "record": record,
+            "message": msg,
+            "utterance": utter,
+            # the words, for the log's dialogue (`trial.wrappers.TrialLogging`)
+            "message_text": None if msg == comm.NO_MESSAGE else comm.MESSAGE_TEXT[msg],
+            "utterance_text": None if utter == comm.NO_UTTERANCE else comm.utterance_text(utter),
+        }
         return observation, r_task + r_comm, terminated, truncated, info
 
     def close(self) -> None:

@@ -1,7 +1,9 @@
-"""Wrappers of `KitchenEnv`, in the manner of Gymnasium's: each adds one thing to `step`.
+"""Wrappers of a domain's trial environment (`domains.base.Domain.env`: the kitchen's
+`KitchenEnv`, Movers' `MoversEnv`), in the manner of Gymnasium's: each adds one thing to `step`.
 
-- `TrialLogging`: writes every step record (and the dialogue) to the trial's MCAP log as the
-  trial runs; `finish(summary)` closes the log, `close()` without it leaves a log that reads as
+- `TrialLogging`: writes every step record (and the dialogue: the words the environment's step
+  gives as `info["message_text"]` and `info["utterance_text"]`, None when nothing was said) to
+  the trial's MCAP log as the trial runs; `finish(summary)` closes the log, `close()` without it leaves a log that reads as
   incomplete (the trial was interrupted). With `wall_clock` (a paced trial) it also stamps each
   step with the measured wall clock (`record["wall"]`) and writes the events a live source
   reports (`log_event`: pauses, her page lost and back) with the same clock; unpaced trials get
@@ -16,7 +18,6 @@ from __future__ import annotations
 import time
 
 from commplan_study.log import TrialLogWriter
-from planner.kitchen import comm
 
 
 class Wrapper:
@@ -77,7 +78,7 @@ class TrialLogging(Wrapper):
     def step(self, robot_action: int, message: int, robot: dict | None = None):
         out = self.env.step(robot_action, message, robot)
         info = out[4]
-        record, msg, utter = info["record"], info["message"], info["utterance"]
+        record = info["record"]
         if self.wall_clock:
             now = time.monotonic()
             record["wall"] = {
@@ -86,10 +87,10 @@ class TrialLogging(Wrapper):
             }
             self._last = now
         t_s = record["step"] * self.env.unwrapped.timestep_s
-        if msg != comm.NO_MESSAGE:
-            self.writer.write_utterance(t_s, "robot", comm.MESSAGE_TEXT[msg])
-        if utter != comm.NO_UTTERANCE:
-            self.writer.write_utterance(t_s, "human", comm.utterance_text(utter))
+        if info["message_text"] is not None:
+            self.writer.write_utterance(t_s, "robot", info["message_text"])
+        if info["utterance_text"] is not None:
+            self.writer.write_utterance(t_s, "human", info["utterance_text"])
         self.writer.write_step(record, flush=self.flush_every_step)
         self.n_steps += 1
         return out

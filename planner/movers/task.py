@@ -479,10 +479,20 @@ class MoversTask:
         }
 
     def info(self) -> dict:
+        """The log metadata's `task` record: the domain's name (which picks the log's scene and
+        readers) and the map, so that a log is drawn and replayed without rebuilding the MMDP."""
+        p = self.params
         return {
+            "domain": "movers",
             "mmdp_states": self.n_states,
             "human_actions": N_ACTIONS,
             "robot_actions": N_ACTIONS,
-            "grid": list(self.params.grid),
-            "timestep_s": self.params.timestep_s,
+            "grid": list(p.grid),
+            "human_start": list(p.human_start),
+            "robot_start": list(p.robot_start),
+            "boxes": [list(b) for b in p.boxes],
+            "truck": list(p.truck),
+            "walls": [list(w) for w in p.walls],
+            "lottery": p.lottery,
+            "timestep_s": p.timestep_s,
         }

@@ -77,13 +77,17 @@ class Kitchen(Domain):
 
         return RecordedHuman(task, load_recording(path))
 
+    def log_scene(self, metadata: dict):
+        from commplan_study.log_scene import FoxgloveScene
+
+        return FoxgloveScene(metadata)
+
     def env(self, task, comm_model, human, *, max_steps, hold_retreat_steps=None):
         from commplan_study.trial.env import KitchenEnv
 
         return KitchenEnv(
             task, comm_model, human, max_steps=max_steps, hold_retreat_steps=hold_retreat_steps
         )
-
 
     # the embedded model's demonstrations (the paper's data size, their own population seed)
     @property

@@ -117,6 +117,11 @@ class Movers(Domain):
             f"{path}: Movers has no reader of recorded people yet (not built)", field="human"
         )
 
+    def log_scene(self, metadata: dict):
+        from commplan_study.domains.movers.log_scene import MoversScene
+
+        return MoversScene(metadata)
+
     def env(self, task, comm_model, human, *, max_steps, hold_retreat_steps=None):
         from commplan_study.domains.movers.trial import MoversEnv
 

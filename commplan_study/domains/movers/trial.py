@@ -18,7 +18,7 @@ import numpy as np
 
 from planner.movers import comm
 from planner.movers.policies import Observation
-from planner.movers.task import ACTIONS, MoversTask
+from planner.movers.task import ACTIONS, SUBGOALS, MoversTask
 
 DEFAULT_MAX_STEPS = 600  # 180 s: about fourteen times the 43 steps of the best team
 
@@ -82,12 +82,13 @@ class MoversEnv:
                 "action": ACTIONS[robot_action],
                 "message": None if message == comm.NO_MESSAGE else comm.ROBOT_MESSAGES[message],
             },
-            "next_state": task.describe(s2),
-            "belief": _listed((robot or {}).get("belief")),
-            "planner": (robot or {}).get("planner"),
+            "next_state": s2,  # the MMDP state index, as the log schema's step record says
+            "belief": _named((robot or {}).get("belief")),
+            "planner": (robot or {}).get("planner") or {},
             "comm_state": cm.describe(s_rc),
             "reward": {"task": r_task, "comm": r_cost + float(bonus), "total": reward},
             "collision": False,  # movers share cells: Movers has no collisions
+            "safety_stop": False,  # nor an arm that holds for her safety
             "terminated": terminated,
             "truncated": truncated,
         }
@@ -106,8 +107,9 @@ class MoversEnv:
         return observation, reward, terminated, truncated, info
 
 
-def _listed(belief):
-    return None if belief is None else [float(p) for p in belief]
+def _named(belief):
+    """The belief over x_H as the log schema's record: {subgoal: probability}."""
+    return None if belief is None else {g: float(p) for g, p in zip(SUBGOALS, belief)}
 
 
 def run_trial(task, comm_model, policy, human, seed: int, *, max_steps: int = DEFAULT_MAX_STEPS):
