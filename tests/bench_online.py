@@ -92,19 +92,17 @@ def one_load(n: int, steps: int, tmp: Path, protocol: str, dask: str | None = No
     trials = [read_trial(p) for p in sorted(study.glob("logs/P*/0*.mcap"))]
     timing = [t.summary["timing"] for t in trials]
     period = [t["step_period_s"] for t in timing]
-    trip = quantiles(
-        [
-            r["planner"]["round_trip_s"]
-            for t in trials
-            for r in t.records
-            if "round_trip_s" in r["planner"]
-        ]
-    )
+    arrived = [r["planner"] for t in trials for r in t.records if "round_trip_s" in r["planner"]]
+    trip = quantiles([p["round_trip_s"] for p in arrived])
+    # what the planner's place adds: the round trip less the search, per decision
+    added = quantiles([p["round_trip_s"] - p["decision_s"] for p in arrived], ndigits=5)
     return {
         "n": n,
         "planners": where,
         "round_trip_p50_s": trip["p50"],
         "round_trip_p99_s": trip["p99"],
+        "added_p50_ms": round(1000 * added["p50"], 2),
+        "added_p99_ms": round(1000 * added["p99"], 2),
         "trials": len(timing),
         "steps": sum(p["n"] for p in period) + len(timing),
         "step_p50_s": max(p["p50"] for p in period),
@@ -164,14 +162,15 @@ def main(argv=None) -> int:
     )
     print(
         "| N | planners | trials | steps | step p50 (s) | step p99 (s) | decision p99 (s) | "
-        "round trip p50 (s) | round trip p99 (s) | missed deadlines |"
+        "round trip p50 (s) | round trip p99 (s) | added p50 / p99 (ms) | missed deadlines |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(
             f"| {r['n']} | {r['planners']} | {r['trials']} | {r['steps']} | "
             f"{r['step_p50_s']:.3f} | {r['step_p99_s']:.3f} | {r['decision_p99_s']:.3f} | "
             f"{r['round_trip_p50_s']:.4f} | {r['round_trip_p99_s']:.4f} | "
+            f"{r['added_p50_ms']:.2f} / {r['added_p99_ms']:.2f} | "
             f"{r['deadline_missed']} |"
         )
     return 0
