@@ -127,3 +127,16 @@ def test_serve_with_dask_runs_her_trial_on_the_worker(tmp_path, cluster):
     assert all(p["round_trip_s"] >= p["decision_s"] for p in timely)
     assert len(timely) >= 25, [p["deadline_missed"] for p in planner]
     assert trial.summary["timing"]["deadline_missed"] == 30 - len(timely)
+
+
+def test_a_scheduler_that_does_not_answer_is_one_line_and_no_study(tmp_path, capsys):
+    from commplan_study.cli import main
+
+    port = free_port()  # nothing listens there
+    study = tmp_path / "S"
+    code = main(["serve", "hri2020-live", "--study", str(study), "--port", "0",
+                 "--dask", f"tcp://127.0.0.1:{port}"])  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and not study.exists()
+    assert err.startswith(f"commplan-study serve: error: --dask tcp://127.0.0.1:{port}: cannot ")
+    assert "\n" not in err
