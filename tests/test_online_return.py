@@ -158,3 +158,39 @@ def test_she_quits_on_her_page_and_her_place_and_order_go_to_the_next_arrival(tm
         assert status == 410
     finally:
         s.kill()
+
+
+def test_a_lab_session_she_quits_is_recorded_and_ends(tmp_path):
+    """`session --human browser`: her Quit (what her page sends once she confirms) during the
+    demographic form: recorded (no slot to give on: a lab session plans none), her page told she
+    has left (no return link: the protocol has none), the experimenter's status says so, and
+    the session ends by itself (exit 0), her trials withdrawn."""
+    import json
+
+    from browser import SessionProcess
+    from commplan_study.runner.integrity import status
+    from test_live import answer_forms, participant_socket, recv_until, write_live
+
+    proto = write_live(tmp_path, conditions=["greedy"], participants=2)
+    study = tmp_path / "S"
+    s = SessionProcess(proto, study, env=env())
+    try:
+        p_url, e_url = s.urls()
+        ws = participant_socket(p_url)
+        answer_forms(ws, "consent")
+        recv_until(ws, lambda m: m.get("phase") == "demographics")
+        ex = Experimenter(e_url)
+        ws.send(json.dumps({"type": "quit"}))
+        left = recv_until(ws, lambda m: m.get("phase") == "returned", timeout=30)
+        assert left["return_url"] is None
+        ex.wait_until(lambda x: x.status.get("returned") == "page", timeout=30)
+        code, out = s.finish(timeout=60)
+        assert code == 0, s.stderr()
+        assert "P01: she quit the study (her page): her finished trials and forms are kept" in (
+            s.stderr()
+        )
+    finally:
+        s.kill()
+    assert returns(study) == {"P01": ("page", None)}
+    st = status(study)
+    assert st["participants"]["P01"]["withdrawn"] == 1 and st["participants"]["P01"]["to_do"] == 0

@@ -15,7 +15,7 @@ function connect() {
   ws = new WebSocket(socketUrl("ws/experimenter"));
   ws.onopen = () => { $("conn").textContent = "connected to the session"; };
   ws.onclose = () => {
-    if (status && status.done) {   // the session is over: the server has stopped for good
+    if (status && (status.done || status.returned)) {   // over: the server has stopped for good
       $("conn").textContent = "session ended (server stopped)";
       for (const c of ["start", "pause", "resume", "abort"]) $(c).disabled = true;
       return;
@@ -75,6 +75,10 @@ function render() {
       + (phase && phase.phase === "trial" ? `running, step ${s.step} of at most ${s.max_steps}, ${s.missed} missed planner deadline(s)`
          : phase && phase.phase === "countdown" ? "starting" : s.planner_ready ? "ready: press Start" : "robot planner warming up\u2026");
   } else now = `Waiting for the participant's ${s.phase} form` + (s.questionnaire_condition ? ` (on ${s.questionnaire_condition})` : "");
+  if (s.returned) {   // she quit the study: nothing more to start
+    now = `The participant quit the study (${s.returned === "page" ? "on her page" : "returned on the panel"}): `
+      + "her finished trials and forms are kept; the analysis leaves her out.";
+  }
   $("now").textContent = now;
   // the arm has held for her long enough that her page tells her to step back
   const hold = s.hold || {};
@@ -94,7 +98,8 @@ function render() {
        : "Participant's page NOT connected (a running trial is paused).")
       + (s.paused ? " Paused by you." : "");
   const running = s.phase === "trial" && phase && phase.phase === "trial";
-  $("start").disabled = !(s.phase === "trial" && s.planner_ready && !s.started && !s.running);
+  $("start").disabled = !(s.phase === "trial" && s.planner_ready && !s.started && !s.running)
+    || Boolean(s.returned);
   $("pause").disabled = !running || s.paused;
   $("resume").disabled = !s.paused;
   $("abort").disabled = !running;
