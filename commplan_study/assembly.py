@@ -3,7 +3,7 @@
 Every caller that runs a trial (a study's worker, a session with a person, the live planner
 process, `trial`, the benchmarks) gets its task, communication model, robot settings, robots,
 people, log metadata and the run itself from the `Assembly` of its protocol, which asks the
-protocol's domain (`domains.base.Domain`) for each. A new feature of a trial is added here once.
+protocol's domain (`domain.Domain`) for each. A new feature of a trial is added here once.
 
     a = assemble(protocol)
     human = a.simulated_human(a.person(seed, k))
@@ -25,7 +25,7 @@ from commplan_study.design.protocol import Protocol, parse_protocol
 @dataclass(frozen=True, eq=False)
 class Assembly:
     protocol: Protocol
-    domain: object  # domains.base.Domain
+    domain: object  # domain.Domain
     task: object
     comm: object
     settings: object  # the robot's settings (the kitchen's planner.kitchen.settings.RobotSettings)
@@ -49,6 +49,10 @@ class Assembly:
         return self.domain.study_robot(
             self.protocol, trial, self.task, self.comm, self.settings, human, personal
         )
+
+    def live_robot(self, condition: str):
+        """The robot of `condition` in a session with a person (`web.planner_process`)."""
+        return self.domain.live_robot(self.protocol, condition, self.task, self.comm, self.settings)
 
     # --- people --------------------------------------------------------------------------
     def person(self, seed: int, k: int):

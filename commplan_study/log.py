@@ -47,7 +47,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from commplan_study import domains
+from commplan_study import registry
 from commplan_study.errors import BadInput, read_input
 from commplan_study.log_scene import (
     FOXGLOVE_KITCHEN_TOPIC,
@@ -302,8 +302,8 @@ class TrialLogWriter:
             sid = self._writer.register_schema(schema["title"], enc, json.dumps(schema).encode())
             ids[topic] = self._writer.register_channel(topic, "json", sid)
         # the Foxglove channels: one schema per name (the two SceneUpdate topics share one)
-        # the domain's scene (`domains.base.Domain.log_scene`: the kitchen's `FoxgloveScene`)
-        self._scene = domains.get(domains.of_metadata(metadata)).log_scene(metadata)
+        # the domain's scene (`domain.Domain.log_scene`: the kitchen's `FoxgloveScene`)
+        self._scene = registry.get(registry.of_metadata(metadata)).log_scene(metadata)
         sids = {}
         for topic, (name, data) in (self._scene.schemas() if self._scene else {}).items():
             if name not in sids:

@@ -949,21 +949,39 @@ def check_save_path(out: Path, n_logs: int, overwrite: bool = False) -> None:
         raise BadInput(f"directory {parent} is not writable", field="save", value=out)
 
 
+def scene_of(logs: list[TrialLog]):
+    """(send(log, rec, name), make_blueprint(logs)) of the logs' domain: the kitchen's
+    `send_trial` and `make_blueprint` here, another domain's `Domain.rerun_scene()`. Logs of two
+    domains are refused (one blueprint shows them side by side)."""
+    from commplan_study import registry
+
+    names = sorted({registry.of_metadata(log.metadata) for log in logs}) or [registry.DEFAULT]
+    if len(names) > 1:
+        raise BadInput(f"the logs are of {' and '.join(names)}: replay the trials of one task")
+    if names[0] == registry.DEFAULT:
+        return send_trial, make_blueprint
+    scene = registry.get(names[0]).rerun_scene()
+    if scene is None:
+        raise BadInput(f"the {names[0]} domain has no replay scene", field="task.domain")
+    return scene
+
+
 def save_rrd(logs: list[TrialLog], out: str | os.PathLike, overwrite: bool = False) -> list[Path]:
     """An .rrd file `out` (one log), or a directory `out`: `out`/<recording id>.rrd, one per
-    trial, each with the default blueprint. Written atomically: every file appears complete, or
-    none does."""
+    trial, each with the default blueprint, in the scene of the logs' domain (`scene_of`).
+    Written atomically: every file appears complete, or none does."""
     out = Path(out)
     check_save_path(out, len(logs), overwrite)
+    send, blueprint = scene_of(logs)
     try:
-        return _save_rrd(logs, out)
+        return _save_rrd(logs, out, send, blueprint)
     except OSError as exc:  # a directory that says writable and is not (/proc), a full disk
         raise BadInput(
             f"cannot write there ({exc.strerror or exc})", field="save", value=out
         ) from None
 
 
-def _save_rrd(logs: list[TrialLog], out: Path) -> list[Path]:
+def _save_rrd(logs: list[TrialLog], out: Path, send, make_blueprint) -> list[Path]:
     names = unique_names(logs)
     one_file = saves_one_file(out)
     targets = [out] if one_file else [out / f"{recording_id(n)}.rrd" for n in names]
@@ -983,7 +1001,7 @@ def _save_rrd(logs: list[TrialLog], out: Path) -> list[Path]:
             part = Path(tmp) / f"{i:04d}.rrd"
             rec = _new_recording(name)
             rec.save(part, default_blueprint=blueprint)
-            send_trial(log, rec, name)
+            send(log, rec, name)
             rec.flush()
             rec.disconnect()  # closes the file sink: writes the footer
             staged.append(part)
@@ -996,11 +1014,12 @@ def _save_rrd(logs: list[TrialLog], out: Path) -> list[Path]:
 
 def stream(logs: list[TrialLog], url: str, where: str) -> None:
     """Send every trial as its own recording over gRPC to the viewer or proxy at `url`."""
-    blueprint = make_blueprint(logs)
+    send, make = scene_of(logs)
+    blueprint = make(logs)
     for log, name in zip(logs, unique_names(logs)):
         rec = _new_recording(name)
         rec.connect_grpc(url, default_blueprint=blueprint)
-        send_trial(log, rec, name)
+        send(log, rec, name)
         try:
             rec.flush()
         except RuntimeError as exc:  # the SDK's only signal that nobody is listening at `url`

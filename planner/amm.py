@@ -25,9 +25,17 @@ kitchen's features and the complete model with communication are `planner.kitche
 
 from __future__ import annotations
 
+import io
+import json
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
+
+# a model file: an .npz of the interim AMM (b_x, pi_H, T_X) and `meta`, the JSON record of what
+# data and settings made it (its `format` this, and the rest the domain's: the kitchen's feature
+# map, Movers' `domain`); any domain writes and reads it here
+MODEL_FORMAT = "commplan-study/interim-amm/1"
 
 
 def normalize(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -381,3 +389,46 @@ def argmax_accuracy(pred: np.ndarray, truth: np.ndarray) -> float:
         return float("nan")
     top = pred >= pred.max(-1, keepdims=True) - 1e-12
     return float((top[np.arange(len(truth)), truth] / top.sum(-1)).mean())
+
+
+# --- the model file -------------------------------------------------------------------------
+
+
+class ModelFileError(ValueError):
+    """A file that is not a model file of this format; the message names the file."""
+
+
+def model_file_bytes(amm: AMM, provenance: dict) -> bytes:
+    """The model file of `amm` with `provenance` (its meta, which gets the `format`)."""
+    meta = {"format": MODEL_FORMAT, **provenance}
+    buf = io.BytesIO()
+    np.savez(
+        buf,
+        b_x=amm.b_x,
+        pi_H=amm.pi_H,
+        T_X=amm.T_X,
+        meta=np.array(json.dumps(meta, sort_keys=True)),
+    )
+    return buf.getvalue()
+
+
+def read_model(path: Path) -> tuple[AMM, dict]:
+    """(interim AMM, its provenance `meta`) from a model file; ModelFileError if it is not one."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            arrays = {k: z[k] for k in ("b_x", "pi_H", "T_X")}
+    except FileNotFoundError:
+        raise ModelFileError(f"{path}: no such model file") from None
+    except (OSError, ValueError, KeyError) as exc:
+        raise ModelFileError(
+            f"{path}: not a model file of `learn` ({type(exc).__name__})"
+        ) from None
+    if meta.get("format") != MODEL_FORMAT:
+        raise ModelFileError(
+            f"{path}: field format is {meta.get('format')!r}, expected {MODEL_FORMAT!r}"
+        )
+    try:
+        return AMM(**arrays), meta
+    except ValueError as exc:
+        raise ModelFileError(f"{path}: {exc}") from None

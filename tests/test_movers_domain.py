@@ -1,10 +1,10 @@
-"""Movers behind `domains.base.Domain`, read from protocols/movers.toml."""
+"""Movers behind `domain.Domain`, read from protocols/movers.toml."""
 
 from pathlib import Path
 
 import pytest
 
-from commplan_study import domains
+from commplan_study import registry
 from commplan_study.design.protocol import load_protocol
 from commplan_study.domains.movers.simulated import DEFAULT_POPULATION
 from commplan_study.errors import BadInput
@@ -16,7 +16,7 @@ PROTOCOL = Path(__file__).resolve().parents[1] / "protocols" / "movers.toml"
 
 @pytest.fixture
 def protocol():
-    assert domains.DOMAINS["movers"] == "commplan_study.domains.movers"
+    assert registry.DOMAINS["movers"] == "commplan_study.domains.movers"
     return load_protocol(PROTOCOL)
 
 
@@ -69,8 +69,6 @@ def test_what_movers_does_not_read_is_refused(protocol):
         else:
             assert domain.robot_settings(changed).human_model.p_c1 == 0.5
     task = domain.task(protocol)
-    with pytest.raises(BadInput, match="no reader of recorded people"):
-        domain.recorded_human(task, "x.mcap")
     with pytest.raises(BadInput, match="no arm"):
         domain.env(task, domain.comm(protocol), None, max_steps=5, hold_retreat_steps=3)
 
@@ -82,7 +80,12 @@ def test_movers_imports_nothing_of_the_kitchen():
     files = [*(root / "planner" / "movers").glob("*.py")]
     files += [*(root / "commplan_study" / "domains" / "movers").glob("*.py")]
     kitchen = ("planner.kitchen", "commplan_study.humans.simulated", "commplan_study.conditions")
-    kitchen += ("commplan_study.models", "commplan_study.domains.kitchen", "commplan_study.trial")
+    # the kitchen's trial environment (trial.env); the trial loop and its logging are generic
+    kitchen += (
+        "commplan_study.models",
+        "commplan_study.domains.kitchen",
+        "commplan_study.trial.env",
+    )
     assert len(files) >= 12
     for path in files:
         for node in ast.walk(ast.parse(path.read_text())):

@@ -11,4 +11,5 @@ BUILTIN = (
     "hri2020-tuned",
     "hri2020-personal",
     "movers",  # the second domain (issue 44): the Unhelkar lab's Movers team task
+    "movers-demo",  # its demo: one Williams block
 )

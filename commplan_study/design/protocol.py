@@ -46,10 +46,10 @@ from pydantic import (
 )
 
 from commplan_study.design import BUILTIN  # noqa: F401 - also read as protocol.BUILTIN
-from commplan_study import domains
+from commplan_study import registry
 from commplan_study.design import hypotheses as _hypotheses
 from commplan_study.design.questionnaire import ExclusionsSection, QuestionnaireSection
-from commplan_study.domains.section import Section, TaskSectionBase
+from commplan_study.design.section import Section, TaskSectionBase
 from commplan_study.errors import BadInput, read_input
 from commplan_study.humans.distributions import BY_KIND, KINDS
 from commplan_study.vocabulary import CONDITIONS, DEMONSTRATOR_SEED, PERSONALISE, PROBED
@@ -537,8 +537,8 @@ class Protocol:
 
     @property
     def domain(self):
-        """The protocol's domain (`domains.base.Domain`, `[task] domain`)."""
-        return domains.get(self.settings.task.domain)
+        """The protocol's domain (`domain.Domain`, `[task] domain`)."""
+        return registry.get(self.settings.task.domain)
 
     def population(self):
         """The simulated population of `[population]` (its domain's: the kitchen's is
@@ -712,8 +712,8 @@ def with_overrides(proto: Protocol, overrides: dict) -> Protocol:
 @functools.cache
 def settings_model(domain: str) -> type[ProtocolSettings]:
     """The settings of a protocol of `domain`: its own `[task]` and `[population]` tables
-    (`domains.schema`) in the tables every protocol has."""
-    schema = domains.schema(domain)
+    (`registry.schema`) in the tables every protocol has."""
+    schema = registry.schema(domain)
     return create_model(
         f"ProtocolSettings[{domain}]",
         __base__=ProtocolSettings,
@@ -730,8 +730,8 @@ def population_parameters(domain: str) -> list[str]:
 
 def _domain_of(data: dict) -> str:
     task = data.get("task")
-    name = task.get("domain", domains.DEFAULT) if isinstance(task, dict) else domains.DEFAULT
-    return domains.check(name)
+    name = task.get("domain", registry.DEFAULT) if isinstance(task, dict) else registry.DEFAULT
+    return registry.check(name)
 
 
 def _validated(data: dict) -> ProtocolSettings:

@@ -11,11 +11,8 @@ seed; with hand-set compliance and response it is the robot's default human mode
 from __future__ import annotations
 
 import functools
-import io
-import json
 from pathlib import Path
 
-import numpy as np
 
 from commplan_study import models
 from commplan_study.errors import BadInput
@@ -24,7 +21,6 @@ from planner import amm as A
 from planner.kitchen.human_model import CompleteHumanModel, HumanModelParams
 from planner.kitchen.model_file import (
     DEFAULT_MODEL_PATH,
-    MODEL_FORMAT,
     ModelFileError,
     load_human_model,
     read_model,
@@ -38,17 +34,8 @@ def save_model(path: Path, amm: A.AMM, provenance: dict) -> None:
         raise BadInput("is a directory, expected a model file path (.npz)", field="out", value=path)
     if not parent.is_dir():
         raise BadInput(f"directory {parent} does not exist", field="out", value=path)
-    meta = {"format": MODEL_FORMAT, **provenance}
-    buf = io.BytesIO()
-    np.savez(
-        buf,
-        b_x=amm.b_x,
-        pi_H=amm.pi_H,
-        T_X=amm.T_X,
-        meta=np.array(json.dumps(meta, sort_keys=True)),
-    )
     try:
-        write_atomic(path, buf.getvalue())
+        write_atomic(path, A.model_file_bytes(amm, provenance))
     except OSError as exc:
         raise BadInput(
             f"cannot write the model ({exc.strerror})", field="out", value=path

@@ -155,7 +155,9 @@ def _analysis(out: Path):
     return [folder / name for name in files], {}
 
 
-def _replay(out: Path, domain):
+def _replay(out: Path):
+    from commplan_study.replay import load_logs, save_rrd
+
     logs = [p for p in completed_logs(out / "study") if p.parent.name == REPLAY_PARTICIPANT]
     # one .rrd per trial (the viewer opens one recording of each file), in the participant's folder
     target = out / "replay" / REPLAY_PARTICIPANT
@@ -164,7 +166,7 @@ def _replay(out: Path, domain):
     if target.is_dir():
         shutil.rmtree(target)  # this stage is rerunning: its old outputs are replaced
     target.parent.mkdir(parents=True, exist_ok=True)
-    paths = domain.replay(logs, target)
+    paths = save_rrd(load_logs(logs), target)  # each trial drawn in its domain's scene
     return paths, {"participant": REPLAY_PARTICIPANT, "trials": len(logs)}
 
 
@@ -298,7 +300,7 @@ def replicate(
         lambda: _study(out, studied, workers, dask, progress, confirmed=confirm),
     )
     a = p.stage("analysis", {"upstream": s.outputs}, lambda: _analysis(out))
-    rp = p.stage("replay", {"upstream": s.outputs}, lambda: _replay(out, domain))
+    rp = p.stage("replay", {"upstream": s.outputs}, lambda: _replay(out))
     inputs = {
         "analysis": a.outputs,
         "model": m.outputs,

@@ -67,11 +67,13 @@ BEGIN, END = (
 )
 
 
-def message_counts(study: Path, logs: list[Path]) -> dict:
-    """Robot messages by kind (command, inform, ask), per condition, over the non-training trials."""
+def message_counts(study: Path, logs: list[Path], kind_of: dict | None = None) -> dict:
+    """Robot messages by kind (command, inform, ask), per condition, over the non-training
+    trials; `kind_of`: the domain's message name -> kind (`Domain.message_kinds`; default the
+    kitchen's)."""
     from commplan_study.log import read_trial
 
-    kind_of = dict(zip(ROBOT_MESSAGES, MESSAGE_TYPE))
+    kind_of = kind_of or dict(zip(ROBOT_MESSAGES, MESSAGE_TYPE))
     out: dict[str, dict] = {}
     for path in logs:
         log = read_trial(path)
@@ -108,17 +110,19 @@ def reward_parts(logs: list[Path]) -> dict:
     }
 
 
-def headroom(protocol: Protocol, logs: list[Path]) -> dict:
+def headroom(protocol: Protocol, logs: list[Path]) -> dict | None:
     """Her own pace (the robot parked at home: benchmarks.planner.her_own_pace, with each trial's
     participant and seed) and, per condition, the steps above it (mean over the non-training
     trials, its 95 % t CI over the participants' means: two trials of one person are not
     independent) and the conflicts per trial (collisions, safety stops, occlusion stops,
-    commitment penalties)."""
+    commitment penalties). None for a domain whose person has no pace of her own
+    (`Domain.her_own_pace`)."""
     from commplan_study.assembly import assemble
-    from commplan_study.benchmarks.planner import conflict_counts, her_own_pace
+    from commplan_study.benchmarks.planner import conflict_counts
     from commplan_study.log import read_trial
 
     a = assemble(protocol)
+    her_own_pace = a.domain.her_own_pace
     task, cm = a.task, a.comm
     population = protocol.population()
     rows: dict[str, list] = {}
@@ -136,6 +140,8 @@ def headroom(protocol: Protocol, logs: list[Path]) -> dict:
             int(meta["seed"]),
             protocol.study.max_steps,
         )
+        if pace is None:
+            return None
         paces.append(pace)
         rows.setdefault(meta["condition"], []).append(
             (len(log.records), pace, conflict_counts(log.records), k)
@@ -240,7 +246,7 @@ def results_document(
 ) -> dict:
     stats = json.loads((analysis_dir(out) / "stats.json").read_text())
     table1 = json.loads((analysis_dir(out) / "table1.json").read_text())
-    comm = message_counts(out / "study", logs)
+    comm = message_counts(out / "study", logs, protocol.domain.message_kinds())
     s = protocol.study
     return {
         "package_version": __version__,
@@ -273,7 +279,10 @@ def results_document(
         "hypotheses": hypotheses_judged(protocol, stats),
         "model": {**model_info, "used_by_study": _study_used_learned_model(out)},
         "study": {k: study_info[k] for k in ("planned", "completed")},
-        "paper": {"table1": PAPER_TABLE1, "tests": PAPER_TESTS},
+        # the paper's figures, beside a study of its own task only (`Domain.paper_task`)
+        "paper": {"table1": PAPER_TABLE1, "tests": PAPER_TESTS}
+        if protocol.domain.paper_task
+        else {"table1": {}, "tests": {m: "n/a, another task" for m in PAPER_TESTS}},
         "figures": [Path(FIGURE).name, *MORE_FIGURES],
         "confirmation": None if prediction is None else confirmation(prediction, table1),
     }
@@ -431,8 +440,12 @@ def render(doc: dict, figure_href: str) -> str:
         lines.append(f"| {c} | " + " | ".join(cells) + " |")
     lines += [
         "",
-        f"Table 1: mean ± SE over per-participant means, N = {doc['n_participants']} "
-        f"(paper: N = 15 people).",
+        f"Table 1: mean ± SE over per-participant means, N = {doc['n_participants']}"
+        + (
+            " (paper: N = 15 people)."
+            if doc["paper"]["table1"]
+            else " (another task than the paper's: no published figures beside them)."
+        ),
         "",
     ]
     cal = doc.get("calibration")
@@ -492,7 +505,10 @@ def render(doc: dict, figure_href: str) -> str:
                 f"{_p(r['p_holm'])} | {r['method']} |"
             )
         lines.append("")
-    lines.append("Robot communications per trial (paper: Hand-crafted 4.4, CommPlan 5.4):")
+    lines.append(
+        "Robot communications per trial"
+        + (" (paper: Hand-crafted 4.4, CommPlan 5.4):" if doc["paper"]["table1"] else ":")
+    )
     lines.append("")
     for c, counts in doc["messages"].items():
         total = sum(counts[k] for k in MESSAGE_KINDS)

@@ -39,7 +39,7 @@ def run_trial(
     pauses and reloads), `timing()` what the summary's `timing` adds (her page's latency).
     `hold_retreat_steps`: the arm's hold limit (`trial.env`; None: the paper's arm).
     `make_env(task, comm_model, human, max_steps=, hold_retreat_steps=)`: the domain's trial
-    environment (`domains.base.Domain.env`; None: the kitchen's `KitchenEnv`)."""
+    environment (`domain.Domain.env`; None: the kitchen's `KitchenEnv`)."""
     env = logging = (make_env or KitchenEnv)(
         task, comm_model, human, max_steps=max_steps, hold_retreat_steps=hold_retreat_steps
     )

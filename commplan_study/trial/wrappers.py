@@ -1,4 +1,4 @@
-"""Wrappers of a domain's trial environment (`domains.base.Domain.env`: the kitchen's
+"""Wrappers of a domain's trial environment (`domain.Domain.env`: the kitchen's
 `KitchenEnv`, Movers' `MoversEnv`), in the manner of Gymnasium's: each adds one thing to `step`.
 
 - `TrialLogging`: writes every step record (and the dialogue: the words the environment's step

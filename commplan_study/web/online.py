@@ -43,7 +43,7 @@ import time
 from datetime import datetime
 from urllib.parse import parse_qs, urlencode
 
-from commplan_study import models
+from commplan_study.assembly import assemble
 from commplan_study.design.protocol import Protocol, load_protocol
 from commplan_study.design.schedule import make_schedule
 from commplan_study.errors import BadInput
@@ -432,7 +432,7 @@ class OnlineStudy:
         import uvicorn
 
         # the task model once, before any session's thread wants it (each built its own: 14 s)
-        models.default_task(self.protocol.task_params())
+        assemble(self.protocol)
 
         config = uvicorn.Config(
             self, log_level="warning", lifespan="off", ws_ping_interval=5, ws_ping_timeout=5

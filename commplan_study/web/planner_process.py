@@ -27,33 +27,10 @@ GRACE_S = 0.01  # a decision may take the budget plus this (a live step's p99 is
 def _serve(conn, protocol_raw: bytes, protocol_file: str, conditions: list[str]) -> None:
     if threading.current_thread() is threading.main_thread():  # a Dask worker's: a thread
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # (inherited already; see the module doc)
-    from commplan_study import models
-    from commplan_study.conditions import make_policy
-    from commplan_study.design.protocol import parse_protocol
-    from commplan_study.learning.personalise import robot_human_model
+    from commplan_study.assembly import assemble_bytes
 
-    proto = parse_protocol(protocol_raw, protocol_file)
-    task = models.default_task(proto.task_params())
-    comm_model = models.default_comm(proto.comm_params(), proto.settings.task.timestep_s)
-    settings = proto.robot_settings()
-    policies = {
-        c: make_policy(
-            c,
-            task,
-            comm_model,
-            settings,
-            # "online": the typed model, the same prior for everyone (a probe is refused live)
-            human_model=robot_human_model(
-                proto.settings.robot.personalise,
-                task,
-                comm_model,
-                settings.human_model,
-                model_path=proto.model_path(),
-            ),
-            model_path=proto.model_path(),
-        )
-        for c in conditions
-    }
+    a = assemble_bytes(protocol_raw, protocol_file)
+    policies = {c: a.live_robot(c) for c in conditions}
     try:
         conn.send(("ready", None))
     except OSError:  # the session died while this one warmed up

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner import communication
 from planner.kitchen.task import L3, L4, L6, LANDMARKS, TaskParams
 
 NO_MESSAGE = -1
@@ -49,16 +50,11 @@ MESSAGE_TEXT = (
     "Where are you going?",
 )
 COMMAND_L1, COMMAND_L2, INFORM_L3, INFORM_L4, INFORM_L6, ASK = range(6)
-# words per second of the robot's speech: conversational English runs at about 150 words a minute
-# (Yuan, Liberman & Cieri 2006, "Towards an integrated understanding of speaking rate in conversation")
-SPEAKING_RATE_WPS = 2.5
 
 
 def speech_steps(message: int, timestep_s: float) -> int:
-    """Timesteps that saying `message` takes (its word count at SPEAKING_RATE_WPS), at least 1: a
-    fact of the robot's own speech, which the simulated person hears and its model can price."""
-    words = len(MESSAGE_TEXT[message].split())
-    return max(1, math.ceil(words / SPEAKING_RATE_WPS / timestep_s - 1e-9))
+    """Timesteps that saying `message` takes (`planner.communication.speech_steps`)."""
+    return communication.speech_steps(MESSAGE_TEXT[message], timestep_s)
 
 
 COMMANDS = (COMMAND_L1, COMMAND_L2)
@@ -103,13 +99,7 @@ class CommParams:
 
 def message_cost(t_rc_s, params: CommParams):
     """R_c of Eq. (1) for a message sent t_rc_s seconds after the previous one (negative)."""
-    return _eq1(t_rc_s, params.rho_a, params.rho_b, params.h_rc_s)
-
-
-def _eq1(t_rc_s, rho_a: float, rho_b: float, h_rc_s: float):
-    t = np.asarray(t_rc_s, dtype=float)
-    r = -rho_a * np.exp((1.0 - t / h_rc_s) * math.log(rho_b))
-    return np.where(t < h_rc_s, r, -rho_a)
+    return communication.eq1(t_rc_s, params.rho_a, params.rho_b, params.h_rc_s)
 
 
 @dataclass(frozen=True)
@@ -196,7 +186,7 @@ class CommModel:
         t_s = np.arange(self.t_cap + 1) * self.timestep_s
         kind = [MESSAGE_KINDS.index(k) for k in MESSAGE_TYPE]
         self.cost_by_t = np.stack(
-            [_eq1(t_s, c.rho_a[j], c.rho_b[j], c.h_rc_s) for j in kind], axis=1
+            [communication.eq1(t_s, c.rho_a[j], c.rho_b[j], c.h_rc_s) for j in kind], axis=1
         )
         self.cost_by_t[self.t_cap] = [-c.rho_a[j] for j in kind]
         self._tabulate()

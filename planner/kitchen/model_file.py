@@ -10,44 +10,15 @@ alone can build the CommPlan robot.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
-import numpy as np
-
-from planner.amm import AMM, DirichletPrior
+# the file's format is any domain's (planner.amm); re-exported for the kitchen's readers
+from planner.amm import MODEL_FORMAT, AMM, DirichletPrior, ModelFileError, read_model  # noqa: F401
 from planner.kitchen import comm
 from planner.kitchen.human_model import CompleteHumanModel, HumanModelParams, KitchenFeatures
 from planner.kitchen.task import KitchenTask
 
-MODEL_FORMAT = "commplan-study/interim-amm/1"
 DEFAULT_MODEL_PATH = Path(__file__).parent / "data" / "default_interim_model.npz"
-
-
-class ModelFileError(ValueError):
-    """A file that is not a model file of this format; the message names the file."""
-
-
-def read_model(path: Path) -> tuple[AMM, dict]:
-    """(interim AMM, its provenance `meta`) from a model file; ModelFileError if it is not one."""
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"]))
-            arrays = {k: z[k] for k in ("b_x", "pi_H", "T_X")}
-    except FileNotFoundError:
-        raise ModelFileError(f"{path}: no such model file") from None
-    except (OSError, ValueError, KeyError) as exc:
-        raise ModelFileError(
-            f"{path}: not a model file of `learn` ({type(exc).__name__})"
-        ) from None
-    if meta.get("format") != MODEL_FORMAT:
-        raise ModelFileError(
-            f"{path}: field format is {meta.get('format')!r}, expected {MODEL_FORMAT!r}"
-        )
-    try:
-        return AMM(**arrays), meta
-    except ValueError as exc:
-        raise ModelFileError(f"{path}: {exc}") from None
 
 
 def learning_prior(meta: dict) -> DirichletPrior:

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner import communication
 from planner.movers.task import AT_PLACE, N_BOXES, SUBGOALS, TRUCK, MoversParams, MoversTask
 
 NO_MESSAGE = -1
@@ -57,9 +58,6 @@ MESSAGE_KINDS = ("command", "inform", "ask")
 NO_UTTERANCE = -1
 N_UTTERANCE_SLOTS = len(SUBGOALS) + 1  # her subgoals, then silence
 N_INTENTS = N_PENDING = 1 + N_BOXES  # none, box 1..3
-# words per second of the robot's speech: about 150 words a minute in conversation (Yuan,
-# Liberman & Cieri 2006, "Towards an integrated understanding of speaking rate in conversation")
-SPEAKING_RATE_WPS = 2.5
 
 
 def box_of(message: int) -> int:
@@ -78,9 +76,8 @@ def utterance_slot(utterance):
 
 
 def speech_steps(message: int, timestep_s: float) -> int:
-    """Timesteps that saying `message` takes (its words at SPEAKING_RATE_WPS), at least 1."""
-    words = len(MESSAGE_TEXT[message].split())
-    return max(1, math.ceil(words / SPEAKING_RATE_WPS / timestep_s - 1e-9))
+    """Timesteps that saying `message` takes (`planner.communication.speech_steps`)."""
+    return communication.speech_steps(MESSAGE_TEXT[message], timestep_s)
 
 
 @dataclass(frozen=True)
@@ -99,13 +96,6 @@ class CommParams:
             raise ValueError("need rho_a > 0, rho_b >= 1, h_rc_s > 0")
         if self.commitment_bonus < 0 or self.commitment_penalty > 0:
             raise ValueError("need commitment_bonus >= 0 and commitment_penalty <= 0")
-
-
-def eq1(t_rc_s, rho_a: float, rho_b: float, h_rc_s: float):
-    """R_c of Eq. (1) for a message sent t_rc_s seconds after the previous one (negative)."""
-    t = np.asarray(t_rc_s, dtype=float)
-    r = -rho_a * np.exp((1.0 - t / h_rc_s) * math.log(rho_b))
-    return np.where(t < h_rc_s, r, -rho_a)
 
 
 def message_legality(task: MoversTask) -> np.ndarray:
@@ -132,7 +122,9 @@ class CommModel:
         self.n_states = (N_MESSAGES + 1) * (self.t_cap + 1) * N_INTENTS * N_PENDING
         self.initial = int(self.encode(NO_MESSAGE, self.t_cap, 0, 0))
         t_s = np.arange(self.t_cap + 1) * self.timestep_s
-        self.cost_by_t = np.repeat(eq1(t_s, p.rho_a, p.rho_b, p.h_rc_s)[:, None], N_MESSAGES, 1)
+        self.cost_by_t = np.repeat(
+            communication.eq1(t_s, p.rho_a, p.rho_b, p.h_rc_s)[:, None], N_MESSAGES, 1
+        )
         self.cost_by_t[self.t_cap] = -p.rho_a  # outside the interval, or no message yet
         self._tabulate()
 

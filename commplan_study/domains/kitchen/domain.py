@@ -1,4 +1,4 @@
-"""The kitchen behind `domains.base.Domain`: its models are `planner.kitchen`'s, its person
+"""The kitchen behind `domain.Domain`: its models are `planner.kitchen`'s, its person
 `humans.simulated`'s, its robots `conditions.make_policy`'s (Hand-crafted's rules are the
 kitchen's, `planner.kitchen.policies.HandCrafted`), and its robot can be personalised to each
 person (`learning.personalise`: a probe training trial, an online person type)."""
@@ -8,7 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from commplan_study import models
-from commplan_study.domains.base import Domain
+from commplan_study.domain import Domain
 from commplan_study.domains.kitchen.schema import POPULATION_FIELDS
 from commplan_study.vocabulary import CONDITIONS, NEEDS_TRUE_PARAMS, PROBED
 
@@ -16,6 +16,7 @@ from commplan_study.vocabulary import CONDITIONS, NEEDS_TRUE_PARAMS, PROBED
 class Kitchen(Domain):
     name = "kitchen"
     conditions = CONDITIONS
+    paper_task = True  # the paper's kitchen: its Table 1 stands beside a study's
 
     def task(self, protocol):
         return models.default_task(protocol.task_params())
@@ -58,6 +59,27 @@ class Kitchen(Domain):
         )
         return policy, personal
 
+    def live_robot(self, protocol, condition, task, comm_model, settings):
+        """`personalise = "online"`: the typed model, the same prior for everyone (a probe is
+        refused live)."""
+        from commplan_study.learning.personalise import robot_human_model
+
+        model = robot_human_model(
+            protocol.settings.robot.personalise,
+            task,
+            comm_model,
+            settings.human_model,
+            model_path=protocol.model_path(),
+        )
+        return self.robot(
+            condition,
+            task,
+            comm_model,
+            settings,
+            human_model=model,
+            model_path=protocol.model_path(),
+        )
+
     def population(self, protocol):
         from commplan_study.humans import simulated
 
@@ -76,6 +98,16 @@ class Kitchen(Domain):
         from commplan_study.humans.recorded import RecordedHuman, load_recording
 
         return RecordedHuman(task, load_recording(path))
+
+    def message_kinds(self) -> dict[str, str]:
+        from planner.kitchen.comm import MESSAGE_TYPE, ROBOT_MESSAGES
+
+        return dict(zip(ROBOT_MESSAGES, MESSAGE_TYPE))
+
+    def her_own_pace(self, task, comm_model, person, seed: int, max_steps: int) -> int | None:
+        from commplan_study.benchmarks.planner import her_own_pace
+
+        return her_own_pace(task, comm_model, person, seed, max_steps)
 
     def log_scene(self, metadata: dict):
         from commplan_study.log_scene import FoxgloveScene
@@ -113,11 +145,6 @@ class Kitchen(Domain):
             "heldout": report["heldout"],
             "training": {k: v for k, v in report["training"].items() if k != "fit_time_s"},
         }
-
-    def replay(self, logs: list[Path], target: Path) -> list[Path]:
-        from commplan_study.replay import load_logs, save_rrd
-
-        return save_rrd(load_logs(logs), target)
 
 
 DOMAIN = Kitchen()

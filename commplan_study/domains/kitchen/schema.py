@@ -9,7 +9,7 @@ from typing import Literal
 
 from pydantic import Field, create_model, field_validator
 
-from commplan_study.domains.section import Section, TaskSectionBase
+from commplan_study.design.section import Section, TaskSectionBase
 from commplan_study.humans import simulated  # the population of simulated participants
 from commplan_study.humans.distributions import AnyDistribution, FixedDist
 

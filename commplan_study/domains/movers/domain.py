@@ -1,11 +1,11 @@
-"""Movers behind `domains.base.Domain`: its models are `planner.movers`'s, its person
+"""Movers behind `domain.Domain`: its models are `planner.movers`'s, its person
 `simulated.SimulatedMover`, its robot's model learned from `demonstrations`, its trial
 `trial.MoversEnv`. Registered as `[task] domain = "movers"` by one line of
-`commplan_study.domains.DOMAINS`."""
+`commplan_study.registry.DOMAINS`."""
 
 from __future__ import annotations
 
-from commplan_study.domains.base import Domain
+from commplan_study.domain import Domain
 from commplan_study.domains.movers.schema import POPULATION_FIELDS
 from commplan_study.errors import BadInput
 from planner.movers.policies import CONDITIONS
@@ -40,12 +40,6 @@ class Movers(Domain):
         from planner.solver.settings import Budget, DespotSettings
 
         p, hm = protocol.settings.planner, protocol.settings.human_model
-        if hm.model is not None:
-            raise BadInput(
-                "Movers learns the robot's model from its own demonstrations; a model file is "
-                "not read",
-                field="human_model.model",
-            )
         # the kitchen's own settings, which Movers has not: refused rather than ignored
         unsupported = {
             "planner.cost": (p.cost, None),
@@ -86,10 +80,17 @@ class Movers(Domain):
         from commplan_study.domains.movers.demonstrations import learned_model
         from planner.movers.policies import make_policy
 
-        if model_path is not None:
-            raise BadInput("Movers reads no model file", field="human_model.model")
         if human_model is None and condition != "default":
-            human_model = learned_model(task, comm_model, settings.human_model)
+            # the model file `[human_model] model` names (a pipeline's learned one), else the
+            # model of the embedded demonstrations
+            path = None if model_path is None else str(model_path)
+            human_model = learned_model(
+                task,
+                comm_model,
+                settings.human_model,
+                path=path,
+                sha256=None if path is None else _sha256(path),
+            )
         return make_policy(
             condition,
             task,
@@ -100,6 +101,31 @@ class Movers(Domain):
             prefer_default=settings.prefer_default,
             message_margin=settings.message_margin,
         )
+
+    # --- the pipeline: demonstrations -> the model file -> the study -> its replay ----------
+    @property
+    def demonstrations(self) -> dict:
+        from commplan_study.domains.movers.demonstrations import (
+            DEMONSTRATOR_SEED,
+            N_DEMONSTRATIONS,
+        )
+
+        return {"people": N_DEMONSTRATIONS, "seed": DEMONSTRATOR_SEED}
+
+    def record_demonstrations(self, out, **demos):
+        from commplan_study.domains.movers.demonstrations import record_demonstrations
+
+        return record_demonstrations(out, **demos)
+
+    def learn_model(self, demonstrations, path, demos):
+        from commplan_study.domains.movers.demonstrations import learn_model_file
+
+        return learn_model_file(demonstrations, path, demos)
+
+    def rerun_scene(self):
+        from commplan_study.domains.movers.replay import make_blueprint, send_trial
+
+        return send_trial, make_blueprint
 
     def population(self, protocol):
         from commplan_study.domains.movers.simulated import MoverPopulation
@@ -113,9 +139,14 @@ class Movers(Domain):
         return SimulatedMover(task, person, comm_model)
 
     def recorded_human(self, task, path):
-        raise BadInput(
-            f"{path}: Movers has no reader of recorded people yet (not built)", field="human"
-        )
+        from commplan_study.domains.movers.recorded import RecordedMover, load_recording
+
+        return RecordedMover(task, load_recording(path))
+
+    def message_kinds(self) -> dict[str, str]:
+        from planner.movers.comm import MESSAGE_TYPE, ROBOT_MESSAGES
+
+        return dict(zip(ROBOT_MESSAGES, MESSAGE_TYPE))
 
     def log_scene(self, metadata: dict):
         from commplan_study.domains.movers.log_scene import MoversScene
@@ -131,3 +162,15 @@ class Movers(Domain):
 
 
 DOMAIN = Movers()
+
+
+def _sha256(path: str) -> str:
+    from commplan_study.errors import BadInput
+    from commplan_study.files import sha256_file
+
+    try:
+        return sha256_file(path)
+    except OSError as exc:
+        raise BadInput(
+            f"{path}: cannot read the model file ({exc.strerror})", field="human_model.model"
+        ) from None

@@ -2,7 +2,7 @@
 
 `MoversGeometry` is the map as a log's metadata records it (`MoversTask.info`: the grid, the
 walls, the boxes' places, the truck, both starts), so a log is drawn without building the MMDP.
-`MoversScene` is the domain's `log_scene` (`domains.base.Domain.log_scene`): what the trial log's
+`MoversScene` is the domain's `log_scene` (`domain.Domain.log_scene`): what the trial log's
 writer puts beside its JSON channels, in Foxglove's well-known schemas (protobuf, encoded by the
 official foxglove-sdk) and one of its own (`commplan.MoversMetrics`):
 

@@ -10,7 +10,7 @@ import math
 from pydantic import Field, create_model, field_validator
 
 from commplan_study.domains.movers import simulated
-from commplan_study.domains.section import Section, TaskSectionBase
+from commplan_study.design.section import Section, TaskSectionBase
 from commplan_study.humans.distributions import AnyDistribution
 
 

@@ -36,13 +36,12 @@ parameter changes no other draw of anyone (the kitchen's rule, `humans.simulated
 
 from __future__ import annotations
 
-import hashlib
 import math
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
-from commplan_study import vocabulary
+from commplan_study import seeds, vocabulary
 from commplan_study.humans.distributions import Distribution, FixedDist, UniformDist
 from planner.movers import comm
 from planner.movers.task import (
@@ -158,7 +157,7 @@ class MoverPopulation:
             **{
                 f.name: getattr(self, f.name).draw(
                     np.random.default_rng(
-                        [int(seed), int(k), vocabulary.PARTICIPANT, name_key(f.name)]
+                        [int(seed), int(k), vocabulary.PARTICIPANT, seeds.name_key(f.name)]
                     )
                 )
                 for f in fields(self)
@@ -176,11 +175,6 @@ class MoverPopulation:
             }
             for f in fields(self)
         ]
-
-
-def name_key(name: str) -> int:
-    """A parameter's name as a 32-bit integer of a seed sequence (stable across processes)."""
-    return int.from_bytes(hashlib.sha256(name.encode()).digest()[:4], "big")
 
 
 DEFAULT_POPULATION = MoverPopulation()

@@ -1,7 +1,7 @@
 """The base of every protocol table, and the part of `[task]` every domain shares.
 
-Here, with the domains, so that a domain's own tables (`domains/NAME/schema.py`) build on them
-and the protocol (`design.protocol`) imports the domains, never the other way.
+Apart from `design.protocol` so that a domain's own tables (`domains/NAME/schema.py`) build on
+them without importing the protocol that reads them.
 """
 
 from __future__ import annotations

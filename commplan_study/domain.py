@@ -10,8 +10,9 @@ task, and the trial environment. Everything else (the protocol, the schedule, th
 logs, the analysis, `commplan_study.assembly`) is generic and reaches the task only through
 this interface.
 
-A domain registers in `commplan_study.domains` (one line) and lives in its own folder:
-`schema.py` (its protocol tables, no solver) and `domain.py` (`DOMAIN = MyDomain()`).
+A domain registers in `commplan_study.registry` (one line) and lives in its own folder
+`commplan_study/domains/NAME/`: `schema.py` (its protocol tables, no solver) and `domain.py`
+(`DOMAIN = MyDomain()`).
 """
 
 from __future__ import annotations
@@ -26,6 +27,9 @@ class Domain(ABC):
     name: str  # the protocol's `[task] domain`
     # the robots its `robot` builds (a protocol's conditions are checked against them)
     conditions: tuple[str, ...]
+
+    # the paper's own task: its published Table 1 and tests stand beside a study's results
+    paper_task = False
 
     # --- the task and communication models (Sec. 3, 5) ----------------------------------------
     @abstractmethod
@@ -57,6 +61,11 @@ class Domain(ABC):
             trial.condition, task, comm_model, settings, model_path=protocol.model_path()
         )
         return policy, None
+
+    def live_robot(self, protocol, condition, task, comm_model, settings):
+        """The robot of `condition` in a session with a person (the live planner process): by
+        default the condition's robot with the protocol's model."""
+        return self.robot(condition, task, comm_model, settings, model_path=protocol.model_path())
 
     # --- the people (the ground truth of a simulated study) -----------------------------------
     @abstractmethod
@@ -91,10 +100,22 @@ class Domain(ABC):
         (held-out fit, training)."""
         raise self._no("learn its model from demonstrations")
 
-    def replay(self, logs: list[Path], target: Path) -> list[Path]:
-        """Rerun recordings of trial logs at `target` (a file for one log, else a folder of one
-        recording per trial); returns the files written."""
-        raise self._no("replay its trials")
+    def rerun_scene(self):
+        """(send(log, rec, name), make_blueprint(logs)) of the domain's Rerun replay: what a
+        trial log becomes in a recording stream, and the viewer's layout (`replay.scene_of`);
+        None: the domain's trials cannot be replayed."""
+        return None
+
+    def message_kinds(self) -> dict[str, str]:
+        """Each robot message's name (as a step record's `robot.message` says it) -> its kind
+        (command, inform, ask): what the results page counts."""
+        raise self._no("name its messages' kinds")
+
+    def her_own_pace(self, task, comm_model, person, seed: int, max_steps: int) -> int | None:
+        """The steps simulated `person` takes alone, the robot out of her way, in the trial of
+        `seed` (the results page's headroom); None: the task has no such pace (a Movers box
+        needs both movers)."""
+        return None
 
     def _no(self, what: str) -> BadInput:
         return BadInput(f"the {self.name} domain does not {what}", field="task.domain")
