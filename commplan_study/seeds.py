@@ -8,6 +8,8 @@ streams of the three never meet.
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 
 from commplan_study.vocabulary import BENCHMARKS
@@ -16,6 +18,13 @@ from commplan_study.vocabulary import BENCHMARKS
 def trial_seed(*key: int) -> int:
     """A 32-bit seed drawn from numpy's SeedSequence of `key`."""
     return int(np.random.SeedSequence([int(k) for k in key]).generate_state(1)[0])
+
+
+def name_key(name: str) -> int:
+    """A name (a person's parameter) as a 32-bit integer of a seed sequence, stable across
+    processes and Python versions, unlike hash(): each parameter of a simulated person is drawn
+    from a stream of its own, seeded by (population seed, k, PARTICIPANT, its name's key)."""
+    return int.from_bytes(hashlib.sha256(name.encode()).digest()[:4], "big")
 
 
 def benchmark_seed(seed: int, k: int) -> int:

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from planner.communication import eq1
 from planner.movers import comm
 from planner.movers.comm import ASK, COMMANDS, INFORMS, NO_MESSAGE, CommModel, CommParams
 from planner.movers.task import CARRIED, HOLD, ON_TRUCK, STAY, MoversTask
@@ -17,10 +18,10 @@ def cm():
 
 def test_eq1_against_the_formula(cm):
     # by hand: at t_RC = 0 the cost is -rho_a * rho_b, at 1.5 s -rho_a * sqrt(rho_b), from h_RC -rho_a
-    assert comm.eq1(0.0, 1.0, 15.0, 3.0) == pytest.approx(-15.0)
-    assert comm.eq1(1.5, 1.0, 15.0, 3.0) == pytest.approx(-math.sqrt(15.0))
-    assert comm.eq1(3.0, 1.0, 15.0, 3.0) == pytest.approx(-1.0)
-    assert comm.eq1(10.0, 2.0, 15.0, 3.0) == pytest.approx(-2.0)
+    assert eq1(0.0, 1.0, 15.0, 3.0) == pytest.approx(-15.0)
+    assert eq1(1.5, 1.0, 15.0, 3.0) == pytest.approx(-math.sqrt(15.0))
+    assert eq1(3.0, 1.0, 15.0, 3.0) == pytest.approx(-1.0)
+    assert eq1(10.0, 2.0, 15.0, 3.0) == pytest.approx(-2.0)
     # the first message of a trial, and one a step after another
     assert cm.cost(cm.initial, ASK) == pytest.approx(-1.0)
     s1, _ = cm.step(cm.initial, ASK, -1)

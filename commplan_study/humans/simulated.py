@@ -57,13 +57,12 @@ changes earlier ones, and changing one parameter's distribution changes no other
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import math
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
-from commplan_study import vocabulary
+from commplan_study import seeds, vocabulary
 from commplan_study.humans.distributions import Distribution, beta, fixed, uniform
 from planner.kitchen import comm
 from planner.kitchen.task import (
@@ -227,7 +226,7 @@ class Population:
             **{
                 f.name: getattr(self, f.name).draw(
                     np.random.default_rng(
-                        [int(study_seed), int(k), vocabulary.PARTICIPANT, _name_key(f.name)]
+                        [int(study_seed), int(k), vocabulary.PARTICIPANT, seeds.name_key(f.name)]
                     )
                 )
                 for f in fields(self)
@@ -243,12 +242,6 @@ class Population:
         needed here."""
         rng = np.random.default_rng([int(seed), int(k), vocabulary.PARTICIPANT])
         return ParticipantParams(**{f.name: getattr(self, f.name).draw(rng) for f in fields(self)})
-
-
-def _name_key(name: str) -> int:
-    """A parameter's name as a 32-bit integer of a seed sequence (stable across processes and
-    Python versions, unlike hash())."""
-    return int.from_bytes(hashlib.sha256(name.encode()).digest()[:4], "big")
 
 
 def departures_table(population: Population) -> list[dict]:
