@@ -134,3 +134,29 @@ def test_a_kitchen_model_file_is_refused_in_one_line(tmp_path):
     task, cm = a.task(protocol), a.comm(protocol)
     with pytest.raises(BadInput, match="not a Movers model"):
         a.robot("CommPlan", task, cm, a.robot_settings(protocol), model_path=protocol.model_path())
+
+
+def test_a_sweep_runs_on_movers_pilot_people():
+    """`sweep movers`: paired trials of the three robots on Movers pilot people, their paired
+    differences, messages by Movers' kinds, and no headroom (a Movers box needs both movers)."""
+    from commplan_study.benchmarks.sweep import run_sweep
+    from commplan_study.design.protocol import with_overrides
+
+    protocol = with_overrides(
+        load_protocol(ROOT / "protocols" / "movers.toml"),
+        {"planner.scenarios": 60, "planner.depth": 40},
+    )
+    result = run_sweep(
+        protocol, [("planner.budget.trials", [20])], trials=3, workers=1, progress=False
+    )
+    (point,) = result["points"]
+    assert "headroom" not in point and result["pilot_seed"] == 4417
+    r = {c: np.array(v) for c, v in point["rewards"].items()}
+    assert point["contrasts"]["CommPlan - Silent"]["mean"] == pytest.approx(
+        (r["CommPlan"] - r["Silent"]).mean()
+    )
+    kinds = point["conditions"]["Hand-crafted"]["messages_by_type"]
+    assert set(kinds) == {"command", "inform", "ask"}
+    assert sum(kinds.values()) == pytest.approx(
+        point["conditions"]["Hand-crafted"]["messages_per_trial"]
+    )

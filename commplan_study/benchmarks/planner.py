@@ -95,16 +95,30 @@ def _quality_trial(name: str, k: int, seed: int, settings: dict, protocol: tuple
     return counted_trial(task, cm, pol, h, seeds.benchmark_seed(seed, k))
 
 
-def counted_trial(task, cm, policy, human, trial_seed: int, max_steps: int = DEFAULT_MAX_STEPS):
-    """One unlogged trial: (summary, wall seconds, robot messages by type, conflicts)."""
+def counted_trial(
+    task,
+    cm,
+    policy,
+    human,
+    trial_seed: int,
+    max_steps: int = DEFAULT_MAX_STEPS,
+    *,
+    make_env=None,
+    kind_of: dict | None = None,
+):
+    """One unlogged trial: (summary, wall seconds, robot messages by type, conflicts).
+    `make_env`, `kind_of`: the domain's trial environment and its messages' kinds
+    (`Domain.env`, `Domain.message_kinds`; default the kitchen's)."""
     steps = _Steps()
     t0 = time.perf_counter()
-    s = run_trial(task, cm, policy, human, trial_seed, writer=steps, max_steps=max_steps)
+    s = run_trial(
+        task, cm, policy, human, trial_seed, writer=steps, max_steps=max_steps, make_env=make_env
+    )
     wall = time.perf_counter() - t0
     said = [r["robot"]["message"] for r in steps.records if r["robot"]["message"] is not None]
+    kind_of = kind_of or dict(zip(comm.ROBOT_MESSAGES, comm.MESSAGE_TYPE))
     by_type = {
-        kind: sum(comm.MESSAGE_TYPE[comm.ROBOT_MESSAGES.index(m)] == kind for m in said)
-        for kind in comm.MESSAGE_KINDS
+        kind: sum(kind_of[m] == kind for m in said) for kind in dict.fromkeys(kind_of.values())
     }
     return s, wall, by_type, conflict_counts(steps.records)
 

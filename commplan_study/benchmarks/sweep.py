@@ -27,7 +27,7 @@ from scipy import stats
 
 from commplan_study import seeds
 from commplan_study.assembly import assemble
-from commplan_study.benchmarks.planner import CONFLICTS, counted_trial, her_own_pace
+from commplan_study.benchmarks.planner import CONFLICTS, counted_trial
 from commplan_study.design.protocol import Protocol, parse_protocol, with_overrides
 from commplan_study.design.sealed import check_unsealed
 from commplan_study.errors import BadInput
@@ -35,7 +35,6 @@ from commplan_study.humans.model_sampled import ModelSampledHuman
 from commplan_study.learning.model_file import default_human_model
 from commplan_study.runner.executors import executor, stop_workers
 from commplan_study.runner.study import trial_progress
-from planner.kitchen import comm
 from planner.kitchen.task import TaskParams
 
 CONDITIONS = ("Silent", "Hand-crafted", "CommPlan")
@@ -87,7 +86,8 @@ def _trial(raw: bytes, path: str, overrides: dict, condition: str, k: int) -> di
     a = assemble(proto)
     task, cm = a.task, a.comm
     pilot = proto.settings.pilot.seed
-    if proto.true_mirror:  # she is the robot's complete model (humans.model_sampled)
+    # she is the robot's complete model (humans.model_sampled): the kitchen's population preset
+    if getattr(proto.settings.population, "preset", None) == "mirror":
         model = default_human_model(
             a.settings.human_model,
             None if proto.model_path() is None else str(proto.model_path()),
@@ -96,15 +96,22 @@ def _trial(raw: bytes, path: str, overrides: dict, condition: str, k: int) -> di
         human = ModelSampledHuman(task, model, cm)
     else:
         human = a.simulated_human(a.person(pilot, k))
-    if condition == PACE:
+    if condition == PACE:  # None: the domain's person has no pace of her own
         return {
-            "steps": her_own_pace(
+            "steps": a.domain.her_own_pace(
                 task, cm, human, seeds.benchmark_seed(pilot, k), proto.study.max_steps
             )
         }
     policy = _cached((key, condition), lambda: a.robot(condition))
     summary, wall, by_type, conflicts = counted_trial(
-        task, cm, policy, human, seeds.benchmark_seed(pilot, k), proto.study.max_steps
+        task,
+        cm,
+        policy,
+        human,
+        seeds.benchmark_seed(pilot, k),
+        proto.study.max_steps,
+        make_env=a.domain.env,
+        kind_of=a.domain.message_kinds(),
     )
     return {"summary": summary, "wall_s": wall, "by_type": by_type, "conflicts": conflicts}
 
@@ -162,12 +169,12 @@ def _point_figures(rows: dict) -> dict:
             "task_time_s": float(np.mean([x["summary"]["task_time_s"] for x in r])),
             "messages_per_trial": float(np.mean([x["summary"]["n_robot_comm"] for x in r])),
             "messages_by_type": {
-                t: float(np.mean([x["by_type"][t] for x in r])) for t in comm.MESSAGE_KINDS
+                t: float(np.mean([x["by_type"][t] for x in r])) for t in r[0]["by_type"]
             },
         }
     for a, b in contrasts(rows):
         out["contrasts"][f"{a} - {b}"] = mean_ci(reward[a] - reward[b])
-    if pace is not None:
+    if pace is not None and all(v["steps"] is not None for v in pace.values()):
         out["headroom"] = headroom(rows, pace)
     return out
 
