@@ -220,14 +220,7 @@ class PlannedPolicy:
             msg,
             belief=self.subgoal_belief.copy(),
             theta_belief=self.human_model.theta_record(self.belief),
-            stats={
-                "effort": stats.trials,
-                "nodes": stats.nodes_expanded,
-                "search_s": stats.wall_s,
-                "simulations": stats.simulations,
-                "root_lower": stats.root_lower,
-                "root_upper": stats.root_upper,
-            },
+            stats=stats.record(),
         )
 
     def skip(self, observation: Observation) -> None:

@@ -115,12 +115,7 @@ class PlannedPolicy:
             a_r,
             msg,
             belief=self.belief.copy(),
-            stats={
-                "effort": stats.trials,
-                "search_s": stats.wall_s,
-                "root_lower": stats.root_lower,
-                "root_upper": stats.root_upper,
-            },
+            stats=stats.record(),
         )
 
     def skip(self, observation: Observation) -> None:

@@ -159,6 +159,17 @@ class PlanStats:
     depth_reached: int
     simulations: int = 0  # scenario steps simulated (expansions and rollouts)
 
+    def record(self) -> dict:
+        """What a decision's record (a trial log's `planner`) says of its search."""
+        return {
+            "effort": self.trials,
+            "nodes": self.nodes_expanded,
+            "search_s": self.wall_s,
+            "simulations": self.simulations,
+            "root_lower": self.root_lower,
+            "root_upper": self.root_upper,
+        }
+
 
 @njit(cache=True)
 def no_lower_bound(data, S, i):
