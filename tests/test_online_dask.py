@@ -140,3 +140,42 @@ def test_a_scheduler_that_does_not_answer_is_one_line_and_no_study(tmp_path, cap
     assert code == 2 and not study.exists()
     assert err.startswith(f"commplan-study serve: error: --dask tcp://127.0.0.1:{port}: cannot ")
     assert "\n" not in err
+
+
+def test_a_lost_worker_is_said_in_one_line_naming_it():
+    """The worker process holding her planner is killed: the next decision raises the loss
+    (the trial fails, kept as failed; the session stops saying so, and the same command places
+    her planner on a worker that is there), and the planner says it is not alive."""
+    import os
+    import signal
+
+    from commplan_study import models
+    from commplan_study.web.dask_planner import DaskPlanners
+    from planner.kitchen.policies import Observation
+
+    proto = parse_protocol(live_text(conditions=["greedy"]).encode())
+    task = models.default_task(proto.task_params())
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as c:
+        planners = DaskPlanners(c.scheduler_address)
+        p = planners(proto, ["greedy"])
+        try:
+            t_end = time.monotonic() + 120
+            while not p.wait_ready(1.0):
+                assert time.monotonic() < t_end, p.death()
+            robot = p.policy("greedy", lambda s: 0)
+            obs = Observation(step=0, state=task.start, comm_state=0)
+            robot.reset(obs, np.random.default_rng(0))
+            assert robot.act(obs).stats["deadline_missed"] is False
+            os.kill(planners.client.run(os.getpid)[p.worker], signal.SIGKILL)
+            t_end = time.monotonic() + 30
+            while p.alive() and time.monotonic() < t_end:
+                time.sleep(0.1)
+            assert not p.alive()
+            with pytest.raises(RuntimeError, match=rf"^the planner on Dask worker {p.worker} "):
+                robot.act(Observation(step=1, state=task.start, comm_state=0))
+            assert p.death().startswith(f"the planner on Dask worker {p.worker} stopped (")
+        finally:
+            p.close()
+            planners.close()

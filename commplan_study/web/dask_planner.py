@@ -154,13 +154,13 @@ class _ActorConn:
         self.posts: collections.deque = collections.deque()  # kept until done: their errors
 
     def send(self, msg) -> None:
-        actor = self.planner.actor
+        call = self.planner.call
         self.seq += 1
         if msg[0] == "act":
             _, step, observation, deadline = msg
-            self.acts.append(actor.act(self.seq, step, observation, deadline - time.monotonic()))
+            self.acts.append(call("act", self.seq, step, observation, deadline - time.monotonic()))
         else:
-            self.posts.append(actor.post(self.seq, msg, separate_thread=False))
+            self.posts.append(call("post", self.seq, msg, separate_thread=False))
             while self.posts and self.posts[0].done():
                 self.planner.check(self.posts.popleft())
 
@@ -223,6 +223,14 @@ class DaskPlanner:
         self.error: str | None = None
         self.deadline_s = protocol.robot_settings().despot.budget.time_s + GRACE_S
 
+    def call(self, name: str, *args, **kwargs):
+        """Actor call `name`, started; its worker's loss as RuntimeError (`death`)."""
+        try:
+            return getattr(self.actor, name)(*args, **kwargs)
+        except RuntimeError as exc:  # Dask's "Worker holding Actor was lost"
+            self.error = str(exc)
+            raise RuntimeError(self.death()) from None
+
     def check(self, fut, timeout: float | None = 30.0):
         """An actor call's result; the worker's loss (or the actor's error) as RuntimeError."""
         try:
@@ -231,14 +239,12 @@ class DaskPlanner:
             raise
         except Exception as exc:  # noqa: BLE001 - whatever Dask raised for a lost worker
             self.error = f"{type(exc).__name__}: {exc}"
-            raise RuntimeError(
-                f"the planner on Dask worker {self.worker} is lost ({exc})"
-            ) from None
+            raise RuntimeError(self.death()) from None
 
     def wait_ready(self, timeout: float) -> bool:
         if not self.ready:
             try:
-                st = self.check(self.actor.wait_ready(timeout), timeout=timeout + 30)
+                st = self.check(self.call("wait_ready", timeout), timeout=timeout + 30)
             except (RuntimeError, TimeoutError):
                 return False
             self.ready, self.error = st["ready"], st["error"] or self.error
@@ -248,7 +254,7 @@ class DaskPlanner:
         if self.error is not None or self._future.status not in ("finished", "pending"):
             return False
         try:
-            st = self.check(self.actor.state(separate_thread=False), timeout=30)
+            st = self.check(self.call("state", separate_thread=False), timeout=30)
         except (RuntimeError, TimeoutError):
             return False
         self.error = st["error"]
@@ -265,7 +271,7 @@ class DaskPlanner:
 
     def close(self) -> None:
         try:
-            self.actor.stop(separate_thread=False).result(timeout=5)
+            self.call("stop", separate_thread=False).result(timeout=5)
         except Exception:  # noqa: BLE001 - a lost worker has nothing left to stop
             pass
         self._future.release()
