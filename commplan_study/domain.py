@@ -134,4 +134,6 @@ class Domain(ABC):
     def env(self, task, comm_model, human, *, max_steps, hold_retreat_steps=None):
         """The trial environment: `reset(seed) -> (observation, info)` with
         `info["policy_rng"]`, `step(robot_action, message, robot) -> (observation, reward,
-        terminated, truncated, info)` with `info["record"]`, the log's step record."""
+        terminated, truncated, info)` with `info["record"]`, the log's step record, and
+        `info["message_text"]`, `info["utterance_text"]`, the words said (None: silence), which
+        the log's dialogue writes (`trial.wrappers.TrialLogging`)."""
