@@ -105,9 +105,7 @@ def test_analyze_leaves_out_whom_the_rules_exclude_and_says_who_and_why(tmp_path
         if r["participant"] == "P04" and r["position"] == 7:
             r.update(status="planned", sha256=None, summary_json=None)
     study = write_study(tmp_path / "S", rows)
-    (study / "protocol.toml").write_text(
-        protocol_text("attention_failed = 2\nincomplete = true")
-    )
+    (study / "protocol.toml").write_text(protocol_text("attention_failed = 2\nincomplete = true"))
     store = AnswerStore(study / "study.sqlite")
     for pid, checks in {
         "P01": (5, 5, 5),
