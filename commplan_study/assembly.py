@@ -70,7 +70,7 @@ class Assembly:
         population with `study_seed`) or the recording at `path` (a file, or the same-named
         log in a directory)."""
         from commplan_study.errors import BadInput
-        from commplan_study.humans.recorded import recording_for
+        from commplan_study.files import recording_for
         from commplan_study.vocabulary import HUMAN_KINDS
 
         if kind == "simulated":

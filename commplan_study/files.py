@@ -186,3 +186,17 @@ def publish_block(
     write_all(folder, docs)
     write_all(home.parent, {home.name: new.encode("utf-8")})
     return [folder / name for name in docs] + [home]
+
+
+def recording_for(path: str, log_name: str) -> Path:
+    """The recording a trial replays: the file itself, or the same-named log in a directory."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / log_name
+        if not p.is_file():
+            raise BadInput(
+                f"no recording {log_name} in that directory",
+                field="human",
+                value=f"recorded:{path}",
+            )
+    return p

@@ -290,7 +290,6 @@ OTHER_DOMAINS = {"movers": ("planner.movers", "commplan_study.domains.movers")}
 # finished. This list may only shrink (a module that stops naming the kitchen leaves it); a
 # generic module new to it fails the test.
 STILL_NAMING_THE_KITCHEN = {
-    "commplan_study.assembly",  # humans.recorded.recording_for
     "commplan_study.benchmarks.online",
     "commplan_study.benchmarks.personalise",
     "commplan_study.benchmarks.planner",

@@ -185,20 +185,6 @@ class RecordedHuman:
         }
 
 
-def recording_for(path: str, log_name: str) -> Path:
-    """The recording a trial replays: the file itself, or the same-named log in a directory."""
-    p = Path(path)
-    if p.is_dir():
-        p = p / log_name
-        if not p.is_file():
-            raise BadInput(
-                f"no recording {log_name} in that directory",
-                field="human",
-                value=f"recorded:{path}",
-            )
-    return p
-
-
 def check_recording(
     path: Path, protocol_sha256: str, task_info: dict, comm_params: dict
 ) -> str | None:
