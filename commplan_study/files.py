@@ -1,4 +1,4 @@
-"""Files that are never half-written, and their hashes.
+"""Files that are never half-written, and their hashes; and which file a recorded trial replays.
 
 A write goes to a temporary file in the target directory, is fsynced and then renamed over the
 target, so a reader (or a user after a crash) sees the old file or the new one, never half of one.
