@@ -19,13 +19,10 @@ log_time: the trial's clock base (`started_at`) plus the step's task time.
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 from foxglove.messages import (
-    Color,
     CubePrimitive,
     CylinderPrimitive,
     Duration,
@@ -35,11 +32,8 @@ from foxglove.messages import (
     LinePrimitiveLineType,
     Log,
     LogLevel,
-    PackedElementField,
-    PackedElementFieldNumericType,
     Point3,
     PointCloud,
-    Pose,
     Quaternion,
     SceneEntity,
     SceneEntityDeletion,
@@ -47,10 +41,16 @@ from foxglove.messages import (
     SceneUpdate,
     SpherePrimitive,
     TextPrimitive,
-    Timestamp,
     Vector3,
 )
 
+from commplan_study import scene
+from commplan_study.scene import ASK_SHOWN_S, HUMAN_WORDS_SHOWN_S, ROBOT_MESSAGE_SHOWN_S  # noqa: F401
+from commplan_study.scene import POINT as _POINT
+from commplan_study.scene import POINT_FIELDS as _POINT_FIELDS
+from commplan_study.scene import pose as _pose
+from commplan_study.scene import rgba as _rgba
+from commplan_study.scene import timestamp as _timestamp
 from planner.kitchen.comm import MESSAGE_TEXT, MESSAGE_TYPE
 
 # the channels beside the JSON ones (log.py registers them; ARCHITECTURE.md's log schema)
@@ -85,18 +85,13 @@ JUICE, EMPTY_CUP = (255, 165, 0), (120, 120, 120)
 # the right edge
 CUP_OFFSET = (0.3, -0.3)
 PITCHER_OFFSET = (0.38, 0.0)
-# how long a message stays on screen, as the participant's page shows it (web/static/
-# participant.js: the robot's banner 6 s, an ask 10 s, or until the next message; her own words
-# 4 s)
-ROBOT_MESSAGE_SHOWN_S, ASK_SHOWN_S, HUMAN_WORDS_SHOWN_S = 6.0, 10.0, 4.0
+# how long her page shows a message (`scene.shown_s`: the robot's 6 s, an ask 10 s, hers 4 s)
 ASKS = {t for t, kind in zip(MESSAGE_TEXT, MESSAGE_TYPE) if kind == "ask"}
 
 
 def shown_s(speaker: str, text: str) -> float:
     """How long her page shows an utterance."""
-    if speaker == "human":
-        return HUMAN_WORDS_SHOWN_S
-    return ASK_SHOWN_S if text in ASKS else ROBOT_MESSAGE_SHOWN_S
+    return scene.shown_s(speaker, text, ASKS)
 
 
 @dataclass(frozen=True)
@@ -159,58 +154,18 @@ METRICS_FIELDS = (
 METRICS_SCHEMA_NAME = "commplan.Metrics"
 
 
-@lru_cache(maxsize=1)
 def metrics_schema() -> tuple[bytes, type]:
     """(the FileDescriptorSet of `commplan.Metrics`, its message class)."""
-    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
-
-    fds = descriptor_pb2.FileDescriptorSet()
-    f = fds.file.add(name="commplan/metrics.proto", package="commplan", syntax="proto2")
-    msg = f.message_type.add(name="Metrics")
-    for number, (name, _) in enumerate(METRICS_FIELDS, start=1):
-        msg.field.add(
-            name=name,
-            number=number,
-            type=descriptor_pb2.FieldDescriptorProto.TYPE_DOUBLE,
-            label=descriptor_pb2.FieldDescriptorProto.LABEL_OPTIONAL,
-        )
-    pool = descriptor_pool.DescriptorPool()
-    pool.Add(f)
-    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(METRICS_SCHEMA_NAME))
-    return fds.SerializeToString(), cls
+    return scene.numbers_schema(
+        METRICS_SCHEMA_NAME, "commplan/metrics.proto", tuple(n for n, _ in METRICS_FIELDS)
+    )
 
 
 # --- the scene --------------------------------------------------------------------------------
 
 
-def _rgba(rgb, a: float = 1.0):
-    return Color(r=rgb[0] / 255, g=rgb[1] / 255, b=rgb[2] / 255, a=a)
-
-
-def _pose(x: float, y: float, z: float):
-    return Pose(position=Vector3(x=x, y=y, z=z), orientation=Quaternion(x=0, y=0, z=0, w=1))
-
-
-def _timestamp(t_ns: int):
-    return Timestamp(sec=t_ns // 1_000_000_000, nsec=t_ns % 1_000_000_000)
-
-
 FRAME = "kitchen"
 HAND_Z, ARM_Z = 0.25, 0.6  # heights (m) of her hand and of the arm above the table
-# the cloud's layout: x, y, z float32, then red, green, blue, alpha uint8
-_POINT = struct.Struct("<fffBBBB")
-_POINT_FIELDS = [
-    PackedElementField(name=n, offset=o, type=t)
-    for n, o, t in (
-        ("x", 0, PackedElementFieldNumericType.Float32),
-        ("y", 4, PackedElementFieldNumericType.Float32),
-        ("z", 8, PackedElementFieldNumericType.Float32),
-        ("red", 12, PackedElementFieldNumericType.Uint8),
-        ("green", 13, PackedElementFieldNumericType.Uint8),
-        ("blue", 14, PackedElementFieldNumericType.Uint8),
-        ("alpha", 15, PackedElementFieldNumericType.Uint8),
-    )
-]
 _IDENTITY = Quaternion(x=0, y=0, z=0, w=1)
 _ORIGIN = _pose(0, 0, 0)
 _HAND_SIZE, _EE_SIZE = Vector3(x=0.4, y=0.4, z=0.4), Vector3(x=0.3, y=0.3, z=0.3)
@@ -241,16 +196,15 @@ class FoxgloveScene:
     @staticmethod
     def schemas() -> dict[str, tuple[str, bytes]]:
         """topic -> (schema name, protobuf FileDescriptorSet), as the writer registers them."""
-        out = {}
-        for topic, cls in (
-            (FOXGLOVE_KITCHEN_TOPIC, SceneUpdate),
-            (FOXGLOVE_SCENE_TOPIC, SceneUpdate),
-            (FOXGLOVE_TF_TOPIC, FrameTransforms),
-            (FOXGLOVE_POINTS_TOPIC, PointCloud),
-            (FOXGLOVE_LOG_TOPIC, Log),
-        ):
-            s = cls.get_schema()
-            out[topic] = (s.name, bytes(s.data))
+        out = scene.foxglove_schemas(
+            {
+                FOXGLOVE_KITCHEN_TOPIC: SceneUpdate,
+                FOXGLOVE_SCENE_TOPIC: SceneUpdate,
+                FOXGLOVE_TF_TOPIC: FrameTransforms,
+                FOXGLOVE_POINTS_TOPIC: PointCloud,
+                FOXGLOVE_LOG_TOPIC: Log,
+            }
+        )
         out[METRICS_TOPIC] = (METRICS_SCHEMA_NAME, metrics_schema()[0])
         return out
 

@@ -24,12 +24,9 @@ Coordinates: frame `movers`, one metre a cell, x the task's x and y = (rows - 1 
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import dataclass
-from functools import lru_cache
 
 from foxglove.messages import (
-    Color,
     CubePrimitive,
     Duration,
     FrameTransform,
@@ -38,20 +35,22 @@ from foxglove.messages import (
     LinePrimitiveLineType,
     Log,
     LogLevel,
-    PackedElementField,
-    PackedElementFieldNumericType,
     Point3,
     PointCloud,
-    Pose,
     Quaternion,
     SceneEntity,
     SceneUpdate,
     SpherePrimitive,
     TextPrimitive,
-    Timestamp,
     Vector3,
 )
 
+from commplan_study import scene
+from commplan_study.scene import POINT as _POINT
+from commplan_study.scene import POINT_FIELDS as _POINT_FIELDS
+from commplan_study.scene import pose as _pose
+from commplan_study.scene import rgba as _rgba
+from commplan_study.scene import timestamp as _timestamp
 from planner.movers.comm import MESSAGE_TEXT, MESSAGE_TYPE
 from planner.movers.task import BOX_NAMES, SUBGOALS, MoversParams
 
@@ -65,8 +64,7 @@ BOX_COLORS = {"box-1": (228, 26, 28), "box-2": (55, 126, 184), "box-3": (77, 175
 SUBGOAL_COLORS = {**BOX_COLORS, "truck": (255, 127, 0)}
 TRUCK_COLOR, WALL_COLOR, GRID_COLOR = (255, 127, 0), (70, 70, 70), (90, 90, 90)
 HUMAN_COLOR, ROBOT_COLOR = (0, 215, 215), (240, 240, 240)  # colours no box has
-# how long words stay on screen (as the kitchen's page: the robot's 6 s, an ask 10 s, hers 4 s)
-ROBOT_MESSAGE_SHOWN_S, ASK_SHOWN_S, HUMAN_WORDS_SHOWN_S = 6.0, 10.0, 4.0
+# how long words stay on screen (`scene.shown_s`: the robot's 6 s, an ask 10 s, hers 4 s)
 ASKS = {t for t, kind in zip(MESSAGE_TEXT, MESSAGE_TYPE) if kind == "ask"}
 AGENT_Z, BOX_SIZE = 0.3, 0.55
 # the two movers share cells: each drawn a little off the cell's centre, her left, the robot right
@@ -74,9 +72,7 @@ HUMAN_OFFSET, ROBOT_OFFSET = -0.18, 0.18
 
 
 def shown_s(speaker: str, text: str) -> float:
-    if speaker == "human":
-        return HUMAN_WORDS_SHOWN_S
-    return ASK_SHOWN_S if text in ASKS else ROBOT_MESSAGE_SHOWN_S
+    return scene.shown_s(speaker, text, ASKS)
 
 
 @dataclass(frozen=True)
@@ -116,18 +112,6 @@ class MoversGeometry:
         return None
 
 
-def _rgba(rgb, a: float = 1.0) -> Color:
-    return Color(r=rgb[0] / 255, g=rgb[1] / 255, b=rgb[2] / 255, a=a)
-
-
-def _pose(x: float, y: float, z: float) -> Pose:
-    return Pose(position=Vector3(x=x, y=y, z=z), orientation=Quaternion(x=0, y=0, z=0, w=1))
-
-
-def _timestamp(t_ns: int) -> Timestamp:
-    return Timestamp(sec=t_ns // 1_000_000_000, nsec=t_ns % 1_000_000_000)
-
-
 def _text(x, y, z, text, rgb=(245, 245, 245), size=14) -> TextPrimitive:
     return TextPrimitive(
         pose=_pose(x, y, z),
@@ -153,41 +137,11 @@ METRICS_FIELDS = (
 METRICS_SCHEMA_NAME = "commplan.MoversMetrics"
 
 
-@lru_cache(maxsize=1)
 def metrics_schema() -> tuple[bytes, type]:
     """(the FileDescriptorSet of `commplan.MoversMetrics`, its message class)."""
-    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
-
-    fds = descriptor_pb2.FileDescriptorSet()
-    f = fds.file.add(name="commplan/movers_metrics.proto", package="commplan", syntax="proto2")
-    msg = f.message_type.add(name="MoversMetrics")
-    for number, name in enumerate(METRICS_FIELDS, start=1):
-        msg.field.add(
-            name=name,
-            number=number,
-            type=descriptor_pb2.FieldDescriptorProto.TYPE_DOUBLE,
-            label=descriptor_pb2.FieldDescriptorProto.LABEL_OPTIONAL,
-        )
-    pool = descriptor_pool.DescriptorPool()
-    pool.Add(f)
-    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(METRICS_SCHEMA_NAME))
-    return fds.SerializeToString(), cls
-
-
-# the cloud's layout: x, y, z float32, then red, green, blue, alpha uint8
-_POINT = struct.Struct("<fffBBBB")
-_POINT_FIELDS = [
-    PackedElementField(name=n, offset=o, type=t)
-    for n, o, t in (
-        ("x", 0, PackedElementFieldNumericType.Float32),
-        ("y", 4, PackedElementFieldNumericType.Float32),
-        ("z", 8, PackedElementFieldNumericType.Float32),
-        ("red", 12, PackedElementFieldNumericType.Uint8),
-        ("green", 13, PackedElementFieldNumericType.Uint8),
-        ("blue", 14, PackedElementFieldNumericType.Uint8),
-        ("alpha", 15, PackedElementFieldNumericType.Uint8),
+    return scene.numbers_schema(
+        METRICS_SCHEMA_NAME, "commplan/movers_metrics.proto", METRICS_FIELDS
     )
-]
 
 
 class MoversScene:
@@ -206,16 +160,15 @@ class MoversScene:
     @staticmethod
     def schemas() -> dict[str, tuple[str, bytes]]:
         """topic -> (schema name, protobuf FileDescriptorSet), as the writer registers them."""
-        out = {}
-        for topic, cls in (
-            (STATIC_TOPIC, SceneUpdate),
-            (SCENE_TOPIC, SceneUpdate),
-            (TF_TOPIC, FrameTransforms),
-            (POINTS_TOPIC, PointCloud),
-            (LOG_TOPIC, Log),
-        ):
-            s = cls.get_schema()
-            out[topic] = (s.name, bytes(s.data))
+        out = scene.foxglove_schemas(
+            {
+                STATIC_TOPIC: SceneUpdate,
+                SCENE_TOPIC: SceneUpdate,
+                TF_TOPIC: FrameTransforms,
+                POINTS_TOPIC: PointCloud,
+                LOG_TOPIC: Log,
+            }
+        )
         out[METRICS_TOPIC] = (METRICS_SCHEMA_NAME, metrics_schema()[0])
         return out
 
