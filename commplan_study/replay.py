@@ -256,7 +256,7 @@ def send_trial(log: TrialLog, rec, name: str | None = None) -> None:
     if n == 0:
         return
     steps = np.fromiter((r["step"] for r in recs), dtype=np.int64, count=n)
-    t_ns = _duration(np.fromiter((r["t_s"] for r in recs), dtype=np.float64, count=n))
+    t_ns = duration(np.fromiter((r["t_s"] for r in recs), dtype=np.float64, count=n))
     index = [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("time", duration=t_ns)]
 
     def columns(path, cols, rows=None):
@@ -279,7 +279,7 @@ def send_trial(log: TrialLog, rec, name: str | None = None) -> None:
     _send_dialogue(log, steps, t_ns, rec)
 
 
-def _duration(seconds: np.ndarray) -> np.ndarray:
+def duration(seconds: np.ndarray) -> np.ndarray:
     """Seconds as timedelta64[ns], rounded: Rerun truncates float seconds (33.3 s -> 33.299999999)."""
     return (
         np.round(np.asarray(seconds, dtype=np.float64) * 1e9)
@@ -713,7 +713,7 @@ def _send_dialogue(log: TrialLog, steps, t_ns, rec) -> None:
             f"/dialogue/{speaker}",
             indexes=[
                 rr.TimeColumn("step", sequence=ks),
-                rr.TimeColumn("time", duration=_duration(ks * dt)),
+                rr.TimeColumn("time", duration=duration(ks * dt)),
             ],
             columns=rr.TextLog.columns(
                 text=[f"{dialogue_time(k * dt)}  {speaker}: {m}" for k, m in rows],
@@ -800,37 +800,39 @@ def safety_axis_top(logs) -> float:
     return float(max(top, 1))
 
 
-def make_blueprint(logs=()):
-    """Kitchen, dialogue and belief, the reward, safety and planner plots side by side, and under
-    them the state lanes across the whole width (a lane as wide as the window keeps its names).
-    The left panel is open: its Sources list is where a trial is picked. Every plot's time axis
-    runs from the trial's start (0) to its end; a plot's legend, which the viewer draws inside
-    the plot over the lines, is replaced by the colours in its title. `logs`: the trials the
-    blueprint is for, whose largest count tops the collisions axis."""
+def whole_trial_axis():
+    """A time axis from the trial's start (0) to its end, for every plot and lane of a replay."""
     import rerun.blueprint as rrb
 
-    whole_trial = rrb.TimeAxis(
+    return rrb.TimeAxis(
         view_range=rrb.TimeRange(
             start=rrb.TimeRangeBoundary.absolute(0), end=rrb.TimeRangeBoundary.infinite()
         )
     )
-    no_legend = rrb.PlotLegend(visible=False)
 
-    def plot(origin, name, **kw):
-        return rrb.TimeSeriesView(
-            origin=origin, name=name, axis_x=whole_trial, plot_legend=no_legend, **kw
-        )
 
-    kitchen = rrb.Spatial2DView(
-        origin="/kitchen",
-        name="Kitchen",
-        visual_bounds=rrb.VisualBounds2D(x_range=[-0.9, 4.9], y_range=[-4.2, 1.1]),
+def plot_view(origin: str, name: str, **kw):
+    """A time-series view over the whole trial, without a legend (the viewer draws it inside
+    the plot, over the lines): its title names its colours."""
+    import rerun.blueprint as rrb
+
+    return rrb.TimeSeriesView(
+        origin=origin,
+        name=name,
+        axis_x=whole_trial_axis(),
+        plot_legend=rrb.PlotLegend(visible=False),
+        **kw,
     )
-    states = rrb.StateTimelineView(origin="/state", name="States", time_view=whole_trial)
-    # the text alone, which starts with its time: the viewer sizes a column to its header, so a
-    # `time` column shows "+4…"; the entity path and level columns took a third of the width (the
-    # level shows as the row's colour, and every text says who spoke)
-    dialogue = rrb.TextLogView(
+
+
+def dialogue_view():
+    """The dialogue and the events (`/dialogue/**`, `/events`), the text alone, which starts with
+    its time: the viewer sizes a column to its header, so a `time` column shows "+4…"; the
+    entity path and level columns took a third of the width (the level shows as the row's
+    colour, and every text says who spoke)."""
+    import rerun.blueprint as rrb
+
+    return rrb.TextLogView(
         origin="/",
         contents=["/dialogue/**", "/events"],
         name="Dialogue and events (whole trial)",
@@ -844,6 +846,26 @@ def make_blueprint(logs=()):
             ],
         ),
     )
+
+
+def make_blueprint(logs=()):
+    """Kitchen, dialogue and belief, the reward, safety and planner plots side by side, and under
+    them the state lanes across the whole width (a lane as wide as the window keeps its names).
+    The left panel is open: its Sources list is where a trial is picked. Every plot's time axis
+    runs from the trial's start (0) to its end; a plot's legend, which the viewer draws inside
+    the plot over the lines, is replaced by the colours in its title. `logs`: the trials the
+    blueprint is for, whose largest count tops the collisions axis."""
+    import rerun.blueprint as rrb
+
+    whole_trial, plot = whole_trial_axis(), plot_view
+
+    kitchen = rrb.Spatial2DView(
+        origin="/kitchen",
+        name="Kitchen",
+        visual_bounds=rrb.VisualBounds2D(x_range=[-0.9, 4.9], y_range=[-4.2, 1.1]),
+    )
+    states = rrb.StateTimelineView(origin="/state", name="States", time_view=whole_trial)
+    dialogue = dialogue_view()
     belief = plot(
         "/belief",
         "Belief over x_H (landmark colours; \u25c6 true x_H)",

@@ -38,7 +38,17 @@ from commplan_study.domains.movers.log_scene import (
     shown_s,
 )
 from commplan_study.log import TrialLog
-from commplan_study.replay import dialogue_time, picker_label, recording_name, shown, utterances
+from commplan_study.replay import (
+    dialogue_time,
+    dialogue_view,
+    duration,
+    picker_label,
+    plot_view,
+    recording_name,
+    shown,
+    utterances,
+    whole_trial_axis,
+)
 from planner.movers.task import BOX_NAMES, SUBGOALS
 
 LIGHT = (245, 245, 245)
@@ -50,14 +60,6 @@ SERIES_STYLE = {
     "/planner/time_ms": (LIGHT, "planning time (ms)"),
 }
 BOX_HALF, LOADED_HALF = 0.28, 0.12
-
-
-def _duration(seconds) -> np.ndarray:
-    return (
-        np.round(np.asarray(seconds, dtype=np.float64) * 1e9)
-        .astype(np.int64)
-        .astype("timedelta64[ns]")
-    )
 
 
 def box_centres(geo: MoversGeometry, state: dict) -> np.ndarray:
@@ -100,7 +102,7 @@ def send_trial(log: TrialLog, rec, name: str | None = None) -> None:
     if n == 0:
         return
     steps = np.array([r["step"] for r in recs], dtype=np.int64)
-    t_ns = _duration([r["t_s"] for r in recs])
+    t_ns = duration([r["t_s"] for r in recs])
 
     def columns(path, cols, rows=None):
         rows = np.ones(n, bool) if rows is None else rows
@@ -303,7 +305,7 @@ def _send_dialogue(log: TrialLog, steps, t_ns, said, rec) -> None:
             f"/dialogue/{speaker}",
             indexes=[
                 rr.TimeColumn("step", sequence=ks),
-                rr.TimeColumn("time", duration=_duration(ks * dt)),
+                rr.TimeColumn("time", duration=duration(ks * dt)),
             ],
             columns=rr.TextLog.columns(
                 text=[f"{dialogue_time(k * dt)}  {speaker}: {m}" for k, m in rows],
@@ -335,41 +337,14 @@ def make_blueprint(logs=()):
     """The grid beside the dialogue and the belief, the reward plots, the state lanes below."""
     import rerun.blueprint as rrb
 
-    whole_trial = rrb.TimeAxis(
-        view_range=rrb.TimeRange(
-            start=rrb.TimeRangeBoundary.absolute(0), end=rrb.TimeRangeBoundary.infinite()
-        )
-    )
-
-    def plot(origin, name, **kw):  # no legend: the viewer draws it over the lines; titles say
-        return rrb.TimeSeriesView(
-            origin=origin,
-            name=name,
-            axis_x=whole_trial,
-            plot_legend=rrb.PlotLegend(visible=False),
-            **kw,
-        )
+    whole_trial, plot = whole_trial_axis(), plot_view
 
     grid = rrb.Spatial2DView(
         origin="/movers",
         name="Movers",
         visual_bounds=rrb.VisualBounds2D(x_range=[-0.8, 6.8], y_range=[-0.8, 7.4]),
     )
-    # the text alone (it starts with its time and says who spoke), as the kitchen's layout
-    dialogue = rrb.TextLogView(
-        origin="/",
-        contents=["/dialogue/**", "/events"],
-        name="Dialogue and events (whole trial)",
-        columns=rrb.TextLogColumns(
-            timeline_columns=[
-                rrb.encodings.TimelineColumn(visible=False, timeline=t) for t in ("step", "time")
-            ],
-            text_log_columns=[
-                rrb.encodings.TextLogColumn(kind=k, visible=k == "Body")
-                for k in ("Body", "EntityPath", "LogLevel")
-            ],
-        ),
-    )
+    dialogue = dialogue_view()
     belief = plot(
         "/belief",
         "Belief over x_H: box-1 red, box-2 blue, box-3 green, truck orange",
