@@ -18,7 +18,7 @@ import numpy as np
 
 from planner.movers import comm
 from planner.movers.policies import Observation
-from planner.movers.task import ACTIONS, SUBGOALS, MoversTask
+from planner.movers.task import ACTIONS, BOX_STATUS, N_BOXES, SUBGOALS, MoversTask
 
 DEFAULT_MAX_STEPS = 600  # 180 s: about fourteen times the 43 steps of the best team
 
@@ -105,6 +105,80 @@ class MoversEnv:
             "utterance_text": record["human"]["utterance"],
         }
         return observation, reward, terminated, truncated, info
+
+
+    # --- the agents' view (`trial.parallel.ParallelTrialEnv`: a Movers trial as a PettingZoo
+    # ParallelEnv); names and sizes from the models, nothing here draws
+
+    @property
+    def robot_action_names(self) -> tuple[str, ...]:
+        """A_R u A_RC as the POMDP indexes them (`planner.movers.pomdp`): the robot's moves,
+        then the messages."""
+        return ACTIONS + comm.ROBOT_MESSAGES
+
+    @property
+    def human_action_names(self) -> tuple[str, ...]:
+        return ACTIONS
+
+    @property
+    def utterance_names(self) -> tuple[str, ...]:
+        """What she may answer "which box?" with: her subgoal."""
+        return SUBGOALS
+
+    def robot_action(self, index: int) -> tuple[int, int]:
+        """(a_R, a_RC) of POMDP action `index` in the current state: while it speaks the robot
+        mover does its default move (`task.default_action`), as in the POMDP."""
+        n_task = len(ACTIONS)
+        if index < n_task:
+            return int(index), comm.NO_MESSAGE
+        return int(self.task.default_action[self.s]), int(index) - n_task
+
+    def human_action(self, action: int, utterance: int | None) -> tuple[int, int]:
+        return int(action), comm.NO_UTTERANCE if utterance is None else int(utterance)
+
+    def robot_action_mask(self) -> np.ndarray:
+        """The robot's legal moves and the messages `message_legality` allows now."""
+        return np.concatenate([self.task.legal_robot[self.s], self.legal_message[self.s]])
+
+    def observation_sizes(self) -> dict[str, int]:
+        """Each field of `observe` and how many values it takes (an action's, an utterance's
+        and a message's last value is "none")."""
+        task = self.task
+        return {
+            "step": self.max_steps + 1,
+            "state": task.n_states,
+            "human_cell": task.n_cells,
+            "robot_cell": task.n_cells,
+            **{f"box_{k + 1}": len(BOX_STATUS) for k in range(N_BOXES)},
+            "comm_state": self.comm.n_states,
+            "human_action": len(ACTIONS) + 1,
+            "utterance": comm.N_UTTERANCE_SLOTS,
+            "robot_action": len(ACTIONS) + 1,
+            "message": comm.N_MESSAGES + 1,
+        }
+
+    def observe(self, observation: Observation) -> dict[str, int]:
+        """What the robot senses: the task state (both cells, each box's status), s_RC, her
+        move and answer, its own move and message of the step before. Never her box x_H."""
+        task, s = self.task, int(observation.state)
+        return {
+            "step": int(observation.step),
+            "state": s,
+            "human_cell": int(task.human_cell[s]),
+            "robot_cell": int(task.robot_cell[s]),
+            **{f"box_{k + 1}": int(task.box_status[s, k]) for k in range(N_BOXES)},
+            "comm_state": int(observation.comm_state),
+            "human_action": len(ACTIONS)
+            if observation.human_action is None
+            else int(observation.human_action),
+            "utterance": int(comm.utterance_slot(observation.utterance)),
+            "robot_action": len(ACTIONS)
+            if observation.robot_action is None
+            else int(observation.robot_action),
+            "message": comm.N_MESSAGES
+            if observation.message == comm.NO_MESSAGE
+            else int(observation.message),
+        }
 
 
 def _named(belief):
