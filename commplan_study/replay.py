@@ -701,13 +701,13 @@ def shown(rows: list[tuple[int, str]], n: int, dt: float, hold_s) -> list[str | 
     return out
 
 
-def _send_dialogue(log: TrialLog, steps, t_ns, rec) -> None:
-    """Utterances from /commplan/comm (the text the person saw or said), and the events a reader
-    looks for (collisions, safety stops, how the trial ended) in one text log."""
+def send_utterances(log: TrialLog, said: dict, rec) -> None:
+    """Each speaker's utterances (`utterances`: the text the person saw or said) as the text log
+    `/dialogue/SPEAKER`, a row at each one's step and time."""
     import rerun as rr
 
     dt = log.timestep_s
-    for speaker, rows in utterances(log, int(steps[-1])).items():
+    for speaker, rows in said.items():
         ks = np.array([k for k, _ in rows], dtype=np.int64)
         rr.send_columns(
             f"/dialogue/{speaker}",
@@ -721,6 +721,14 @@ def _send_dialogue(log: TrialLog, steps, t_ns, rec) -> None:
             ),
             recording=rec,
         )
+
+
+def _send_dialogue(log: TrialLog, steps, t_ns, rec) -> None:
+    """Utterances from /commplan/comm (the text the person saw or said), and the events a reader
+    looks for (collisions, safety stops, how the trial ended) in one text log."""
+    import rerun as rr
+
+    send_utterances(log, utterances(log, int(steps[-1])), rec)
     events = []
     for i, r in enumerate(log.records):
         if r["collision"]:

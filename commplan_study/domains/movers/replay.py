@@ -45,6 +45,7 @@ from commplan_study.replay import (
     picker_label,
     plot_view,
     recording_name,
+    send_utterances,
     shown,
     utterances,
     whole_trial_axis,
@@ -296,23 +297,10 @@ def _send_belief(recs, columns, rec) -> None:
 
 
 def _send_dialogue(log: TrialLog, steps, t_ns, said, rec) -> None:
+    """The dialogue (`replay.send_utterances`) and how the trial ended (`/events`)."""
     import rerun as rr
 
-    dt = log.timestep_s
-    for speaker, rows in said.items():
-        ks = np.array([k for k, _ in rows], dtype=np.int64)
-        rr.send_columns(
-            f"/dialogue/{speaker}",
-            indexes=[
-                rr.TimeColumn("step", sequence=ks),
-                rr.TimeColumn("time", duration=duration(ks * dt)),
-            ],
-            columns=rr.TextLog.columns(
-                text=[f"{dialogue_time(k * dt)}  {speaker}: {m}" for k, m in rows],
-                level=["INFO"] * len(rows),
-            ),
-            recording=rec,
-        )
+    send_utterances(log, said, rec)
     end = len(log.records) - 1
     if not log.complete:
         text, level = "log ends here: the writer did not finish", "WARN"
