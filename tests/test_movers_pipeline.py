@@ -160,3 +160,31 @@ def test_a_sweep_runs_on_movers_pilot_people():
     assert sum(kinds.values()) == pytest.approx(
         point["conditions"]["Hand-crafted"]["messages_per_trial"]
     )
+
+
+def test_the_robot_plans_with_the_model_file_its_protocol_names(run, tmp_path):
+    """`[human_model] model`: the study's CommPlan plans with the learned file's AMM, and a file
+    rewritten in place (another AMM) is read again, not the cached one."""
+    import shutil
+
+    from commplan_study.domains.movers.demonstrations import learn_model_file
+
+    out, _ = run
+    protocol = load_protocol(out / "study" / "protocol.toml")
+    d = protocol.domain
+    task, cm, settings = d.task(protocol), d.comm(protocol), d.robot_settings(protocol)
+    path = protocol.model_path()
+    assert path.samefile(out / "model" / "interim_model.npz")
+    robot = d.robot("CommPlan", task, cm, settings, model_path=path)
+    assert np.array_equal(robot.pomdp.human_model.interim.pi_H, read_model_file(task, path).pi_H)
+    copy = tmp_path / "model.npz"
+    shutil.copy(path, copy)
+    first = d.robot("CommPlan", task, cm, settings, model_path=copy).pomdp.human_model
+    # one model object per file and contents (its bound tables are computed once)
+    assert d.robot("CommPlan", task, cm, settings, model_path=copy).pomdp.human_model is first
+    (tmp_path / "three").mkdir()
+    for p in sorted((out / "demonstrations").glob("P*"))[:3]:
+        (tmp_path / "three" / p.name).symlink_to(p)
+    learn_model_file(tmp_path / "three", copy, {"people": 3, "seed": DEMONSTRATOR_SEED})
+    other = d.robot("CommPlan", task, cm, settings, model_path=copy).pomdp.human_model
+    assert other is not first and not np.array_equal(other.interim.pi_H, first.interim.pi_H)
