@@ -17,6 +17,8 @@ A domain registers in `commplan_study.registry` (one line) and lives in its own 
 
 from __future__ import annotations
 
+import hashlib
+import json
 from abc import ABC, abstractmethod
 from pathlib import Path
 
@@ -116,6 +118,37 @@ class Domain(ABC):
         `seed` (the results page's headroom); None: the task has no such pace (a Movers box
         needs both movers)."""
         return None
+
+    def model_sha256(self, path: Path | None) -> str:
+        """The robot's model of her, hashed (a study's manifest and a prediction record keep
+        it): the file at `path` (`[human_model] model`), or for None the domain's embedded
+        model, named by the demonstrations it is learned from (the source tree's hash covers
+        the code that learns it)."""
+        from commplan_study.files import sha256_file
+
+        if path is not None:
+            return sha256_file(Path(path))
+        recipe = {"domain": self.name, "embedded model learned from": self.demonstrations}
+        return hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()
+
+    def check_not_demonstrators(self, path, study_seed: int, participants, what: str) -> None:
+        """BadInput if people k of population `study_seed` include the demonstrators the model
+        at `path` (None: the embedded one) learned from: the robot would be tested on the
+        people it learned from. By default the embedded model's demonstrators are people
+        1..`people` of the demonstrations' seed; a model file names none."""
+        if path is not None:
+            return
+        demos = self.demonstrations
+        if int(demos.get("seed", -1)) != int(study_seed):
+            return
+        shared = sorted(set(int(k) for k in participants) & set(range(1, demos["people"] + 1)))
+        if shared:
+            raise BadInput(
+                f"{what}: field study.seed: participants "
+                f"{', '.join(f'P{k:02d}' for k in shared)} of population seed {study_seed} are "
+                f"the demonstrators the {self.name} domain's embedded model learned from; "
+                f"expected a study seed other than {study_seed}"
+            )
 
     def _no(self, what: str) -> BadInput:
         return BadInput(f"the {self.name} domain does not {what}", field="task.domain")

@@ -147,7 +147,6 @@ def one_trial(
     from commplan_study.learning.personalise import human_model_of_record, oracle_record
     from commplan_study.vocabulary import NEEDS_TRUE_PARAMS
     from commplan_study.design.sealed import check_unsealed
-    from commplan_study.learning.model_file import check_not_demonstrators
     from commplan_study.log import TrialLogWriter
     from commplan_study.trial.env import DEFAULT_MAX_STEPS, check_seed
 
@@ -160,7 +159,9 @@ def one_trial(
         study_seed = proto.study.seed
     check_unsealed(proto, study_seed, "study_seed")
     model = model if model is not None else proto.require_model()
-    check_not_demonstrators(model, study_seed, [participant], "--study-seed/--participant")
+    proto.domain.check_not_demonstrators(
+        model, study_seed, [participant], "--study-seed/--participant"
+    )
     if progress:  # after the quick checks: a bad argument is the one line said
         _say(f"trial: {condition}, seed {seed}, {who(participant, proto, study_seed)}")
         _say("trial: preparing the robot (compiling it; a first run also builds its tables)")

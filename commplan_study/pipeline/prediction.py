@@ -8,8 +8,8 @@ difference) and the robustness map (`robustness`: the share of the assumption sp
 difference keeps its sign, and the assumptions it rests on), with three hashes:
 
 - `protocol_sha256`: of the resolved protocol's bytes (`Protocol.sha256`);
-- `model_sha256`: of the robot's human model file (the embedded one unless the protocol names
-  one; `learning.model_file.model_sha256`);
+- `model_sha256`: of the robot's human model (the file the protocol names, else the domain's
+  embedded model: `Domain.model_sha256`);
 - `source_sha256`: of the package's source tree (`source_sha256`): the sha256 of the lines
   "<sha256 of the file>  <path>\\n", sorted by path, of every .py and .toml file and every file
   of the packages' data folders (web/static, planner/kitchen/data, the protocols) of the
@@ -95,9 +95,7 @@ def source_sha256(roots: dict[str, Path] | None = None) -> tuple[str, int]:
 
 
 def model_sha256(protocol) -> str:
-    from commplan_study.learning.model_file import model_sha256 as sha
-
-    return sha(protocol.model_path())
+    return protocol.domain.model_sha256(protocol.model_path())
 
 
 def identity(protocol) -> dict:

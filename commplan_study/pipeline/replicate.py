@@ -89,13 +89,11 @@ def study_protocol(protocol: Protocol) -> bytes:
 def _set_aside_if_superseded(study: Path, protocol: Protocol) -> None:
     """A study run with another model or protocol (its inputs changed) is not resumed, and not
     deleted either: it is moved to STUDY.previous-N and the study starts afresh."""
-    from commplan_study.learning.model_file import model_sha256
-
     meta = read_meta(study)
     if not meta:
         return
     if (
-        meta.get("model_sha256") == model_sha256(protocol.model_path())
+        meta.get("model_sha256") == protocol.domain.model_sha256(protocol.model_path())
         and meta.get("protocol_sha256") == protocol.sha256
     ):
         return

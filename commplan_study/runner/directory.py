@@ -19,7 +19,6 @@ from commplan_study.design.protocol import Protocol, parse_protocol, setting_dif
 from commplan_study.design.schedule import PlannedTrial, make_schedule
 from commplan_study.errors import BadInput
 from commplan_study.files import sha256_file, write_atomic
-from commplan_study.learning.model_file import check_not_demonstrators, model_sha256
 from commplan_study.runner.manifest import MANIFEST, MANIFEST_SCHEMA_VERSION, Manifest, now_utc
 
 PROTOCOL_COPY = "protocol.toml"
@@ -206,7 +205,7 @@ def _create(root: Path, protocol: Protocol, participants: int) -> None:
                 "study_seed": protocol.study.seed,
                 "participants": participants,
                 "model_file": str(protocol.model_path() or "embedded"),
-                "model_sha256": model_sha256(protocol.model_path()),
+                "model_sha256": protocol.domain.model_sha256(protocol.model_path()),
                 "package_version": __version__,
                 "created_utc": now_utc(),
             },
@@ -241,7 +240,7 @@ def open_study(
     root = Path(out)
     model = protocol.require_model()
     # before anything is created: the model must exist, and must not have learned from these people
-    check_not_demonstrators(
+    protocol.domain.check_not_demonstrators(
         model,
         protocol.study.seed,
         range(1, (participants or protocol.study.participants) + 1),
@@ -265,9 +264,11 @@ def open_study(
                 value=participants,
             )
         n = participants or n_stored
-        check_not_demonstrators(model, protocol.study.seed, range(1, n + 1), str(protocol.path))
+        protocol.domain.check_not_demonstrators(
+            model, protocol.study.seed, range(1, n + 1), str(protocol.path)
+        )
         stored_model = manifest.meta.get("model_sha256")
-        if stored_model is not None and stored_model != model_sha256(model):
+        if stored_model is not None and stored_model != protocol.domain.model_sha256(model):
             raise BadInput(
                 f"{protocol.path}: field human_model.model: the model file differs from "
                 f"the one {root} was run with (sha256 {stored_model[:12]}...); use that "

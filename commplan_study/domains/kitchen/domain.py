@@ -80,6 +80,16 @@ class Kitchen(Domain):
             model_path=protocol.model_path(),
         )
 
+    def model_sha256(self, path) -> str:
+        from commplan_study.learning.model_file import model_sha256
+
+        return model_sha256(path)  # None: the embedded planner/kitchen/data model file
+
+    def check_not_demonstrators(self, path, study_seed: int, participants, what: str) -> None:
+        from commplan_study.learning.model_file import check_not_demonstrators
+
+        check_not_demonstrators(path, study_seed, participants, what)
+
     def population(self, protocol):
         from commplan_study.humans import simulated
 
