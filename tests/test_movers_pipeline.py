@@ -96,6 +96,7 @@ def test_table1_is_the_logs_per_participant_means(run):
     assert table1["Silent"]["n_robot_comm"][0] == 0
     page = (out / "results" / "results.md").read_text()
     assert "another task than the paper's" in page and "-292.2" not in page  # no kitchen figures
+    assert not page.startswith("Simulated replication of the paper's study")  # its first line
 
 
 def test_the_replay_is_the_grid_of_each_trial(run):

@@ -288,7 +288,7 @@ def _summary_value(key: str, value) -> str:
     if key == "timing":
         return timing_text(value)
     if key == "completed":  # the task's end, not the log's
-        return f"{value} ({'all four meals done' if value else 'the step limit came first'})"
+        return f"{value} ({'the task done' if value else 'the step limit came first'})"
     return _shown(value)
 
 

@@ -418,9 +418,14 @@ def render(doc: dict, figure_href: str) -> str:
     conds = list(doc["table1"])
     plan = pr["planner"]
     budget = ", ".join(f"{k} = {v}" for k, v in plan["budget"].items())
+    # the paper's figures stand beside a study of its own task only (`Domain.paper_task`)
+    what = (
+        "Simulated replication of the paper's study"
+        if doc["paper"]["table1"]
+        else "A simulated study of another task than the paper's, with the paper's design,"
+    )
     lines = [
-        f"Simulated replication of the paper's study by "
-        f"`{doc.get('command', 'commplan-study replicate')}`: protocol "
+        f"{what} by `{doc.get('command', 'commplan-study replicate')}`: protocol "
         f"`{pr['name']}` (sha256 `{pr['sha256'][:12]}`{_study_copy(pr)}), "
         f"{doc['n_participants']} simulated "
         f"participants ({pr['counterbalancing']} order, "
