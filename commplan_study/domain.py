@@ -74,6 +74,28 @@ class Domain(ABC):
     def population(self, protocol):
         """The simulated population of `[population]`: `participant(seed, k)` is person k."""
 
+    def departures(self, protocol) -> list[dict]:
+        """Every ranged assumption of the simulated person (what `departures` prints and the
+        robustness map sweeps): name, value (the distribution), range, source ("unsourced"
+        where it names none) and the conditions it can touch. By default every parameter of
+        `[population]` that has a range, the conditions it touches unstated."""
+        section = protocol.settings.population
+        rows = []
+        for name in type(section).model_fields:
+            d = getattr(section, name)
+            if getattr(d, "range", None) is None:
+                continue
+            rows.append(
+                {
+                    "name": name,
+                    "value": d.describe(),
+                    "range": list(d.range),
+                    "source": d.source or "unsourced",
+                    "touches": "unstated",
+                }
+            )
+        return rows
+
     @abstractmethod
     def simulated_human(self, task, comm_model, person):
         """A `humans.base.HumanSource` for a simulated `person` of `population`."""

@@ -33,3 +33,21 @@ def test_the_embedded_models_demonstrators_are_refused_as_a_studys_people():
         d.check_not_demonstrators(None, seed, [people], "movers.toml")
     d.check_not_demonstrators(None, seed, [people + 1], "movers.toml")  # not one of them
     d.check_not_demonstrators(None, seed + 1, [1], "movers.toml")  # other people
+
+
+def test_each_domain_lists_its_ranged_assumptions():
+    """`departures` and the robustness map read the domain's list: the kitchen's departures
+    from the robot's model as before, Movers' ranged parameters by the generic default."""
+    from commplan_study.benchmarks.robustness import assumptions
+
+    kitchen, movers = load_protocol("hri2020"), load_protocol("movers")
+    from commplan_study.humans.simulated import departures_table
+
+    assert kitchen.domain.departures(kitchen) == departures_table(kitchen.population())
+    rows = movers.domain.departures(movers)
+    section = movers.settings.population
+    assert [r["name"] for r in rows] == [
+        n for n in type(section).model_fields if getattr(getattr(section, n), "range", None)
+    ]
+    assert rows and all(r["range"][0] <= r["range"][1] and r["source"] for r in rows)
+    assert {a["name"] for a in assumptions(movers)} <= {r["name"] for r in rows}

@@ -3,7 +3,7 @@
     result = run_map(load_protocol("quick"), out, trajectories=4, levels=4, people=3)
 
 The assumption space is every ranged departure of the protocol's population (each
-`[population.X] range = [lo, hi]`, `simulated.departures_table`): each sample point fixes every
+`[population.X] range = [lo, hi]`, `Domain.departures`): each sample point fixes every
 one of them to a value in its range (`protocol.with_overrides`; the other parameters keep the
 protocol's distributions). At each point the pilot people k = 1..N (the protocol's `[pilot]` seed,
 never the study's nor a confirmation's) each do one trial of Silent, Hand-crafted and CommPlan
@@ -46,7 +46,6 @@ from commplan_study.design.protocol import Protocol, with_overrides
 from commplan_study.design.sealed import check_unsealed
 from commplan_study.errors import BadInput
 from commplan_study.files import write_atomic, write_text
-from commplan_study.humans.simulated import departures_table
 from commplan_study.runner.executors import executor, stop_workers
 from commplan_study.runner.study import trial_progress
 
@@ -64,7 +63,7 @@ def output_name(contrast: str, measure: str) -> str:
 
 def assumptions(protocol: Protocol) -> list[dict]:
     """The assumption space: every departure of the population with a range of some width."""
-    rows = departures_table(protocol.population())
+    rows = protocol.domain.departures(protocol)
     return [
         {"name": r["name"], "bounds": r["range"], "source": r["source"], "touches": r["touches"]}
         for r in rows

@@ -39,10 +39,8 @@ def markdown(rows: list[dict]) -> list[str]:
 
 def run(args) -> int:
     from commplan_study.design.protocol import load_protocol
-    from commplan_study.humans.simulated import departures_table
-
     proto = load_protocol(args.protocol)
-    rows = departures_table(proto.population())
+    rows = proto.domain.departures(proto)
     if args.markdown:
         lines = markdown(rows)
     else:

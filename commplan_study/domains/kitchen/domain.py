@@ -99,6 +99,13 @@ class Kitchen(Domain):
             return pop.model_response(protocol.settings.human_model.model_dump())
         return pop
 
+    def departures(self, protocol) -> list[dict]:
+        """The person's departures from the robot's model (`humans.simulated.DEPARTURES`),
+        each with the conditions it touches."""
+        from commplan_study.humans.simulated import departures_table
+
+        return departures_table(self.population(protocol))
+
     def simulated_human(self, task, comm_model, person):
         from commplan_study.humans.simulated import SimulatedHuman
 
