@@ -51,3 +51,5 @@ def test_each_domain_lists_its_ranged_assumptions():
     ]
     assert rows and all(r["range"][0] <= r["range"][1] and r["source"] for r in rows)
     assert {a["name"] for a in assumptions(movers)} <= {r["name"] for r in rows}
+    touches = {r["name"]: r["touches"] for r in rows}
+    assert touches["p_c1"] == touches["resumption_lag_s"] == "talking" and touches["speed"] == "all"

@@ -112,6 +112,13 @@ class Movers(Domain):
 
         return {"people": N_DEMONSTRATIONS, "seed": DEMONSTRATOR_SEED}
 
+    def departures(self, protocol) -> list[dict]:
+        """Her ranged parameters (the generic list), each with the conditions it touches
+        (`simulated.TOUCHES`)."""
+        from commplan_study.domains.movers.simulated import TOUCHES
+
+        return [{**r, "touches": TOUCHES[r["name"]]} for r in super().departures(protocol)]
+
     def record_demonstrations(self, out, **demos):
         from commplan_study.domains.movers.demonstrations import record_demonstrations
 

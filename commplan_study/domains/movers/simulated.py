@@ -179,6 +179,24 @@ class MoverPopulation:
 
 DEFAULT_POPULATION = MoverPopulation()
 
+# which conditions each of her parameters can touch: "talking", only a robot that speaks
+# (Hand-crafted and CommPlan: what she does with a message, and what hearing one costs her);
+# "all", every robot (her pace, her choices, and what she says unasked, which every robot's
+# belief reads)
+TOUCHES = {
+    "speed": "all",
+    "nearest_first": "all",
+    "motion_noise": "all",
+    "patience_s": "all",
+    "p_c1": "talking",
+    "p_c2": "talking",
+    "p_r": "talking",
+    "p_t": "talking",
+    "p_a": "all",
+    "listen_slowdown": "talking",
+    "resumption_lag_s": "talking",
+}
+
 
 class SimulatedMover:
     """One simulated mover, as a `HumanSource`."""
