@@ -9,6 +9,10 @@ import math
 
 import numpy as np
 
+# no message this step (a_RC empty), no utterance of hers: every domain's index of "none"
+NO_MESSAGE = -1
+NO_UTTERANCE = -1
+
 # words per second of the robot's speech: conversational English runs at about 150 words a minute
 # (Yuan, Liberman & Cieri 2006, "Towards an integrated understanding of speaking rate in conversation")
 SPEAKING_RATE_WPS = 2.5

@@ -306,7 +306,6 @@ STILL_NAMING_THE_KITCHEN = {
     "commplan_study.runner.session",
     "commplan_study.runner.study",
     "commplan_study.trial.loop",
-    "commplan_study.web.planner_process",
     "commplan_study.web.server",
     "commplan_study.web.session",
 }

@@ -10,7 +10,7 @@ from commplan_study.log import TrialLogWriter, summarize_steps, timing_summary
 from commplan_study.trial.env import DEFAULT_MAX_STEPS, KitchenEnv
 from commplan_study.trial.wrappers import RealTimePacing, TrialLogging
 from planner.kitchen import comm
-from planner.kitchen.policies import Decision, Policy
+from planner.robot import Decision, Policy
 from planner.kitchen.task import KitchenTask
 
 

@@ -19,7 +19,7 @@ import signal
 import threading
 import time
 
-from planner.kitchen.policies import Decision, Observation
+from planner.robot import Decision, Observation
 
 GRACE_S = 0.01  # a decision may take the budget plus this (a live step's p99 is to stay <= 0.31 s)
 
@@ -134,7 +134,7 @@ class PlannerProcess:
 
 
 class RemotePolicy:
-    """A `planner.kitchen.policies.Policy` whose decisions come from the planner process. `fallback(s)`
+    """A `planner.robot.Policy` whose decisions come from the planner process. `fallback(s)`
     is the robot action of a step whose decision missed the deadline."""
 
     def __init__(self, process: PlannerProcess, condition: str, fallback):

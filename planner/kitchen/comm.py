@@ -32,7 +32,7 @@ import numpy as np
 from planner import communication
 from planner.kitchen.task import L3, L4, L6, LANDMARKS, TaskParams
 
-NO_MESSAGE = -1
+NO_MESSAGE = communication.NO_MESSAGE
 ROBOT_MESSAGES = (
     "command-sandwich-L1",
     "command-sandwich-L2",
@@ -64,7 +64,7 @@ MESSAGE_KINDS = tuple(dict.fromkeys(MESSAGE_TYPE))  # ("command", "inform", "ask
 
 SUBGOALS = LANDMARKS[:5]  # X_H (L1..L5), and the human's utterances "I am going to L_k"
 N_SUBGOALS = len(SUBGOALS)
-NO_UTTERANCE = -1
+NO_UTTERANCE = communication.NO_UTTERANCE
 # an utterance as a slot of the response model and of the observation: L1..L5, then silence
 N_UTTERANCE_SLOTS = len(SUBGOALS) + 1
 INTENTS = ("none", "L3", "L4", "L6")  # s_RI

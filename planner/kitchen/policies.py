@@ -13,12 +13,12 @@ loop for reference policies that are told x_H (the Oracle); the study conditions
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import NamedTuple, Protocol
+from typing import NamedTuple
 
 import numpy as np
 
 from planner.kitchen import comm
+from planner.robot import Decision, Observation, Policy  # noqa: F401 - read as policies.X too
 from planner.solver.settings import DespotSettings
 from planner.kitchen.pomdp import message_legality
 from planner.kitchen.task import (
@@ -33,28 +33,6 @@ from planner.kitchen.task import (
     NEED_INGREDIENTS,
     KitchenTask,
 )
-
-
-@dataclass(frozen=True)
-class Observation:
-    step: int
-    state: int
-    comm_state: int
-    human_action: int | None = None
-    utterance: int = comm.NO_UTTERANCE
-    robot_action: int | None = None
-    message: int = comm.NO_MESSAGE
-    true_subgoal: int | None = None
-
-
-@dataclass(frozen=True)
-class Decision:
-    robot_action: int
-    message: int = comm.NO_MESSAGE
-    belief: np.ndarray | None = None  # Pr(x_H) over SUBGOALS after this step's update, if kept
-    stats: dict = field(default_factory=dict)  # planner statistics: time_s, effort, ...
-    # a typed model's posterior over the person type (`TypedHumanModel.theta_record`), else None
-    theta_belief: dict | None = None
 
 
 class KitchenBelief(NamedTuple):
@@ -95,18 +73,6 @@ class SubgoalUpdater:
             np.array([message]),
         )[0]
         return KitchenBelief(observation.state, observation.comm_state, subgoal)
-
-
-class Policy(Protocol):
-    name: str
-
-    def reset(self, observation: Observation, rng: np.random.Generator) -> None: ...
-
-    def act(self, observation: Observation) -> Decision: ...
-
-    def skip(self, observation: Observation) -> None: ...  # a step decided without it
-
-    def update(self, observation: Observation) -> None: ...
 
 
 class GreedyNoComm:

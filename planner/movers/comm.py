@@ -38,7 +38,7 @@ import numpy as np
 from planner import communication
 from planner.movers.task import AT_PLACE, N_BOXES, SUBGOALS, TRUCK, MoversParams, MoversTask
 
-NO_MESSAGE = -1
+NO_MESSAGE = communication.NO_MESSAGE
 ROBOT_MESSAGES = (
     *(f"command-box-{k + 1}" for k in range(N_BOXES)),
     *(f"inform-box-{k + 1}" for k in range(N_BOXES)),
@@ -55,7 +55,7 @@ ASK = 2 * N_BOXES
 N_MESSAGES = len(ROBOT_MESSAGES)
 MESSAGE_TYPE = ("command",) * N_BOXES + ("inform",) * N_BOXES + ("ask",)
 MESSAGE_KINDS = ("command", "inform", "ask")
-NO_UTTERANCE = -1
+NO_UTTERANCE = communication.NO_UTTERANCE
 N_UTTERANCE_SLOTS = len(SUBGOALS) + 1  # her subgoals, then silence
 N_INTENTS = N_PENDING = 1 + N_BOXES  # none, box 1..3
 

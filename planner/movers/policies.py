@@ -21,36 +21,15 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from planner.movers import comm
+from planner.robot import Decision, Observation  # noqa: F401 - read as policies.X too
 from planner.movers.pomdp import MoversPOMDP
 from planner.movers.task import AT_PLACE, DOWN, LEFT, N_BOXES, RIGHT, UP, MoversTask
 from planner.solver.despot import Despot
 from planner.solver.settings import DespotSettings
-
-
-@dataclass(frozen=True)
-class Observation:
-    step: int
-    state: int
-    comm_state: int
-    human_action: int | None = None
-    utterance: int = comm.NO_UTTERANCE
-    robot_action: int | None = None
-    message: int = comm.NO_MESSAGE
-    true_subgoal: int | None = None  # for the log only; no condition reads it
-
-
-@dataclass(frozen=True)
-class Decision:
-    robot_action: int
-    message: int = comm.NO_MESSAGE
-    belief: np.ndarray | None = None
-    stats: dict = field(default_factory=dict)
-    theta_belief: dict | None = None  # no person type here (the kitchen's typed model has one)
 
 
 class DefaultRobot:

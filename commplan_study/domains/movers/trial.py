@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from planner.movers import comm
-from planner.movers.policies import Observation
+from planner.robot import Observation
 from planner.movers.task import ACTIONS, BOX_STATUS, N_BOXES, SUBGOALS, MoversTask
 
 DEFAULT_MAX_STEPS = 600  # 180 s: about fourteen times the 43 steps of the best team
