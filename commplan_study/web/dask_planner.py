@@ -224,7 +224,11 @@ class DaskPlanner:
         self.deadline_s = protocol.robot_settings().despot.budget.time_s + GRACE_S
 
     def call(self, name: str, *args, **kwargs):
-        """Actor call `name`, started; its worker's loss as RuntimeError (`death`)."""
+        """Actor call `name`, started; its worker's loss as RuntimeError (`death`), at once
+        when the loss is already known (a call to a lost actor may hang until the step's
+        deadline, and the session would take the default action for a planner that is gone)."""
+        if self.error is not None:
+            raise RuntimeError(self.death())
         try:
             return getattr(self.actor, name)(*args, **kwargs)
         except RuntimeError as exc:  # Dask's "Worker holding Actor was lost"
@@ -251,11 +255,14 @@ class DaskPlanner:
         return self.ready
 
     def alive(self) -> bool:
-        if self.error is not None or self._future.status not in ("finished", "pending"):
+        if self.error is None and self._future.status not in ("finished", "pending"):
+            self.error = f"its actor is {self._future.status}"
+        if self.error is not None:
             return False
         try:
             st = self.check(self.call("state", separate_thread=False), timeout=30)
         except (RuntimeError, TimeoutError):
+            self.error = self.error or "its worker does not answer"
             return False
         self.error = st["error"]
         return st["alive"]
