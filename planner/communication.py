@@ -9,6 +9,10 @@ import math
 
 import numpy as np
 
+# the kinds of a robot's message (Sec. 5): it commands her, informs her of its own intent, or
+# asks hers; every domain's messages are of these kinds
+MESSAGE_KINDS = ("command", "inform", "ask")
+
 # no message this step (a_RC empty), no utterance of hers: every domain's index of "none"
 NO_MESSAGE = -1
 NO_UTTERANCE = -1

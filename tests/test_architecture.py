@@ -300,13 +300,11 @@ STILL_NAMING_THE_KITCHEN = {
     "commplan_study.cli.trial",
     "commplan_study.design.protocol",
     "commplan_study.log",
-    "commplan_study.pipeline.results",
     "commplan_study.replay",
     "commplan_study.runner.personal",
     "commplan_study.runner.session",
     "commplan_study.runner.study",
     "commplan_study.trial.loop",
-    "commplan_study.web.server",
     "commplan_study.web.session",
 }
 

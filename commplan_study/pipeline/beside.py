@@ -42,10 +42,13 @@ def _trials(study: Path):
 
 
 def _messages(study: Path) -> dict:
+    from commplan_study.design.protocol import load_protocol
     from commplan_study.pipeline.results import message_counts
+    from commplan_study.runner.directory import PROTOCOL_COPY
 
     logs = sorted((study / "logs").glob("P*/*.mcap"))
-    return message_counts(study, logs)
+    protocol = load_protocol(study / PROTOCOL_COPY)  # the study's own: its domain's messages
+    return message_counts(study, logs, protocol.domain.message_kinds())
 
 
 def beside(a: Path, b: Path, label_a: str, label_b: str) -> dict:

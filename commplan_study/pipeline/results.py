@@ -18,7 +18,7 @@ from commplan_study.benchmarks.sweep import headroom_rows
 from commplan_study.design.protocol import Protocol
 from commplan_study.files import marked_block, publish_block, write_all
 from commplan_study.runner.manifest import read_meta
-from planner.kitchen.comm import MESSAGE_KINDS, MESSAGE_TYPE, ROBOT_MESSAGES
+from planner.communication import MESSAGE_KINDS
 
 RESULTS_JSON = "results/results.json"
 RESULTS_MD = "results/results.md"
@@ -67,13 +67,11 @@ BEGIN, END = (
 )
 
 
-def message_counts(study: Path, logs: list[Path], kind_of: dict | None = None) -> dict:
+def message_counts(study: Path, logs: list[Path], kind_of: dict) -> dict:
     """Robot messages by kind (command, inform, ask), per condition, over the non-training
-    trials; `kind_of`: the domain's message name -> kind (`Domain.message_kinds`; default the
-    kitchen's)."""
+    trials; `kind_of`: the domain's message name -> kind (`Domain.message_kinds`)."""
     from commplan_study.log import read_trial
 
-    kind_of = kind_of or dict(zip(ROBOT_MESSAGES, MESSAGE_TYPE))
     out: dict[str, dict] = {}
     for path in logs:
         log = read_trial(path)

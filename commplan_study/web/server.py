@@ -35,7 +35,7 @@ from urllib.parse import parse_qs
 
 from commplan_study.errors import BadInput
 from commplan_study.files import write_atomic
-from commplan_study.humans.live import Channel
+from commplan_study.humans.channel import Channel
 
 RESUME_DELAY_S = 2.0  # after a reconnect: time to find the keys again
 RELOAD_GRACE_S = 1.0  # a reloaded page's new socket can come before its old one is closed

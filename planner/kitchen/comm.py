@@ -60,7 +60,8 @@ def speech_steps(message: int, timestep_s: float) -> int:
 COMMANDS = (COMMAND_L1, COMMAND_L2)
 INFORMS = (INFORM_L3, INFORM_L4, INFORM_L6)
 MESSAGE_TYPE = ("command", "command", "inform", "inform", "inform", "ask")
-MESSAGE_KINDS = tuple(dict.fromkeys(MESSAGE_TYPE))  # ("command", "inform", "ask")
+MESSAGE_KINDS = communication.MESSAGE_KINDS
+assert set(MESSAGE_TYPE) == set(MESSAGE_KINDS)
 
 SUBGOALS = LANDMARKS[:5]  # X_H (L1..L5), and the human's utterances "I am going to L_k"
 N_SUBGOALS = len(SUBGOALS)

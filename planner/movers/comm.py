@@ -54,7 +54,7 @@ INFORMS = tuple(range(N_BOXES, 2 * N_BOXES))
 ASK = 2 * N_BOXES
 N_MESSAGES = len(ROBOT_MESSAGES)
 MESSAGE_TYPE = ("command",) * N_BOXES + ("inform",) * N_BOXES + ("ask",)
-MESSAGE_KINDS = ("command", "inform", "ask")
+MESSAGE_KINDS = communication.MESSAGE_KINDS
 NO_UTTERANCE = communication.NO_UTTERANCE
 N_UTTERANCE_SLOTS = len(SUBGOALS) + 1  # her subgoals, then silence
 N_INTENTS = N_PENDING = 1 + N_BOXES  # none, box 1..3
