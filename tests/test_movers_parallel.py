@@ -5,16 +5,14 @@ rewards step for step on the same seed."""
 
 from __future__ import annotations
 
-import warnings
 
-from pettingzoo.test import parallel_api_test
+from parallel_checks import observation, strict_api_test
 
 from commplan_study.assembly import assemble
 from commplan_study.design.protocol import load_protocol
 from commplan_study.domains.movers.trial import MoversEnv
 from commplan_study.trial.parallel import ExternalHuman, ParallelTrialEnv
 from planner.movers import comm
-from planner.movers.policies import Observation
 
 SEED = 6
 
@@ -23,39 +21,15 @@ def _assembly():
     return assemble(load_protocol("movers"))
 
 
-def _strict(env, num_cycles=400):
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        parallel_api_test(env, num_cycles=num_cycles)
-
-
 def test_a_movers_trial_passes_the_api_test_with_her_inside_and_from_outside():
     a = _assembly()
     person = a.simulated_human(a.person(a.protocol.settings.pilot.seed, 1))
     inside = ParallelTrialEnv(MoversEnv(a.task, a.comm, person, max_steps=80))
     assert not inside.human_external
-    _strict(inside)
+    strict_api_test(inside)
     outside = ParallelTrialEnv(MoversEnv(a.task, a.comm, ExternalHuman(), max_steps=80))
     assert outside.human_external
-    _strict(outside)
-
-
-def _observation(env: ParallelTrialEnv, seen: dict) -> Observation:
-    """The robot's `Observation` rebuilt from the ParallelEnv's dict alone."""
-    sizes = env._base.observation_sizes()
-
-    def value(key, none):
-        return none if seen[key] == sizes[key] - 1 else int(seen[key])
-
-    return Observation(
-        step=int(seen["step"]),
-        state=int(seen["state"]),
-        comm_state=int(seen["comm_state"]),
-        human_action=value("human_action", None),
-        utterance=value("utterance", comm.NO_UTTERANCE),
-        robot_action=value("robot_action", None),
-        message=value("message", comm.NO_MESSAGE),
-    )
+    strict_api_test(outside)
 
 
 def test_a_robot_through_the_parallel_env_gets_the_trial_loops_rewards():
@@ -72,11 +46,11 @@ def test_a_robot_through_the_parallel_env_gets_the_trial_loops_rewards():
     )
     policy = a.robot("CommPlan")
     seen, infos = env.reset(seed=SEED)
-    policy.reset(_observation(env, seen["robot"]), infos["robot"]["policy_rng"])
+    policy.reset(observation(env, seen["robot"]), infos["robot"]["policy_rng"])
     n_task = env._base.robot_action_names.index(comm.ROBOT_MESSAGES[0])
     rewards = []
     while env.agents:
-        decision = policy.act(_observation(env, seen["robot"]))
+        decision = policy.act(observation(env, seen["robot"]))
         index = (
             decision.robot_action
             if decision.message == comm.NO_MESSAGE
@@ -86,7 +60,7 @@ def test_a_robot_through_the_parallel_env_gets_the_trial_loops_rewards():
         seen, reward, _, _, infos = env.step({"robot": index})
         assert reward["human"] == reward["robot"]
         rewards.append(reward["robot"])
-        policy.update(_observation(env, seen["robot"]))
+        policy.update(observation(env, seen["robot"]))
     assert rewards == [r["reward"]["total"] for r in records]
     assert len(rewards) == summary["steps"] and summary["completed"]
     assert summary["n_robot_comm"] > 0  # the message half of the index was exercised

@@ -7,12 +7,12 @@ domain's environment gets the same wrapper)."""
 from __future__ import annotations
 
 import ast
-import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
-from pettingzoo.test import parallel_api_test
+
+from parallel_checks import observation, strict_api_test
 
 from commplan_study.conditions import make_policy
 from commplan_study.errors import BadInput
@@ -31,49 +31,23 @@ def _person(task, comm_model, participant=3):
     return SimulatedHuman(task, DEFAULT_POPULATION.participant(0, participant), comm_model)
 
 
-def _strict_api_test(env, num_cycles=1000):
-    """parallel_api_test, with its warnings (a live agent given no reward, ...) as failures."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        parallel_api_test(env, num_cycles=num_cycles)
-
-
 def test_parallel_api_test_with_a_simulated_person_inside(task, comm_model):
     # a short step limit, so each of its resets runs trials to their truncation
     env = ParallelTrialEnv(KitchenEnv(task, comm_model, _person(task, comm_model), max_steps=60))
     assert not env.human_external
-    _strict_api_test(env)
+    strict_api_test(env)
     assert env.agents == []  # the last trial ran to its end
 
 
 def test_parallel_api_test_with_the_human_driven_from_outside(task, comm_model):
     env = ParallelTrialEnv(KitchenEnv(task, comm_model, ExternalHuman(), max_steps=60))
     assert env.human_external
-    _strict_api_test(env)
+    strict_api_test(env)
 
 
 def test_parallel_api_test_at_the_full_step_limit(task, comm_model):
-    _strict_api_test(
+    strict_api_test(
         ParallelTrialEnv(KitchenEnv(task, comm_model, _person(task, comm_model))), num_cycles=300
-    )
-
-
-def _observation(env: ParallelTrialEnv, seen: dict) -> Observation:
-    """The planner's `Observation` rebuilt from the ParallelEnv's dict alone (so the dict holds
-    all that the paper's robots read); each field's last value is none."""
-    sizes = env._base.observation_sizes()
-
-    def value(key, none):
-        return none if seen[key] == sizes[key] - 1 else int(seen[key])
-
-    return Observation(
-        step=int(seen["step"]),
-        state=int(seen["state"]),
-        comm_state=int(seen["comm_state"]),
-        human_action=value("human_action", None),
-        utterance=value("utterance", comm.NO_UTTERANCE),
-        robot_action=value("robot_action", None),
-        message=value("message", comm.NO_MESSAGE),
     )
 
 
@@ -83,11 +57,11 @@ def _through_parallel(task, comm_model, condition, seed, max_steps):
     )
     policy = make_policy(condition, task, comm_model, SETTINGS)
     observations, infos = env.reset(seed=seed)
-    policy.reset(_observation(env, observations["robot"]), infos["robot"]["policy_rng"])
+    policy.reset(observation(env, observations["robot"]), infos["robot"]["policy_rng"])
     n_task = env._base.robot_action_names.index(comm.ROBOT_MESSAGES[0])
     rewards, ended = [], None
     while env.agents:
-        decision = policy.act(_observation(env, observations["robot"]))
+        decision = policy.act(observation(env, observations["robot"]))
         index = (
             decision.robot_action
             if decision.message == comm.NO_MESSAGE
@@ -98,7 +72,7 @@ def _through_parallel(task, comm_model, condition, seed, max_steps):
         assert reward["human"] == reward["robot"]  # the team's reward, to both
         rewards.append(reward["robot"])
         ended = (terminations["robot"], truncations["robot"])
-        policy.update(_observation(env, observations["robot"]))
+        policy.update(observation(env, observations["robot"]))
     return rewards, ended
 
 
@@ -325,7 +299,7 @@ class _Walker:
 @pytest.mark.parametrize("human", [_Walker, ExternalHuman])
 def test_a_second_domains_env_gets_the_same_wrapper(human):
     env = ParallelTrialEnv(_Hallway(human()))
-    _strict_api_test(env)
+    strict_api_test(env)
     assert env.action_space("robot").n == 3
     assert set(env.observation_space("human").spaces) == {"step", "cell", "open", "heard", "said"}
 
