@@ -779,3 +779,34 @@ def schema_reference() -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def check_recording(
+    path: Path, protocol_sha256: str, task_info: dict, comm_params: dict
+) -> str | None:
+    """Whether the trial log at `path` was recorded under the protocol a study replays her in.
+    A different task (grid, states, timestep) or communication model: BadInput, since her cells
+    and timing mean nothing there (replayed, she collides and never finishes). Only another
+    protocol's sha256: the warning to say up front (None when it is the same protocol, or a CSV,
+    which records none)."""
+    if path.suffix.lower() == ".csv":
+        return None
+    meta, _ = read_summary(path)
+    theirs = meta.get("protocol_sha256")
+    if theirs == protocol_sha256:
+        return None
+    for name, want in (("task", task_info), ("comm", comm_params)):
+        got = meta.get(name)
+        if got is not None and got != want:
+            diff = sorted(k for k in set(got) | set(want) if got.get(k) != want.get(k))
+            raise BadInput(
+                f"{path}: recorded in another protocol (sha256 "
+                f"{str(theirs)[:12]}) whose {name} differs from this study's in "
+                f"{', '.join(diff)}; a recorded human replays only in the task she "
+                "was recorded in"
+            )
+    return (
+        f"{path}: recorded under another protocol (sha256 {str(theirs)[:12]}, this study's "
+        f"{protocol_sha256[:12]}); same task and messages, but her trial had another robot "
+        "and settings: she is replayed open-loop as recorded"
+    )

@@ -302,7 +302,6 @@ STILL_NAMING_THE_KITCHEN = {
     "commplan_study.log",
     "commplan_study.replay",
     "commplan_study.runner.personal",
-    "commplan_study.runner.session",
     "commplan_study.runner.study",
     "commplan_study.trial.loop",
     "commplan_study.web.session",

@@ -126,11 +126,11 @@ def run_session(
 
 
 def _recording_warnings(protocol: Protocol, todo: list[PlannedTrial], path: str) -> list[str]:
-    """`humans.recorded.check_recording` of every trial's recording: BadInput (before anything
+    """`log.check_recording` of every trial's recording: BadInput (before anything
     runs) where her task differs from the study's, else the warnings of other protocols."""
     from commplan_study.assembly import assemble
     from commplan_study.files import recording_for
-    from commplan_study.humans.recorded import check_recording
+    from commplan_study.log import check_recording
     from commplan_study.trial.loop import comm_record
 
     a = assemble(protocol)
