@@ -295,7 +295,6 @@ STILL_NAMING_THE_KITCHEN = {
     "commplan_study.benchmarks.planner",
     "commplan_study.benchmarks.pomdp_py",
     "commplan_study.benchmarks.sweep",
-    "commplan_study.benchmarks.tune",
     "commplan_study.cli.learning",
     "commplan_study.cli.trial",
     "commplan_study.design.protocol",

@@ -57,11 +57,11 @@ from commplan_study.errors import BadInput, read_input
 from commplan_study.files import write_text
 from commplan_study.runner.executors import executor, stop_workers
 from commplan_study.vocabulary import DEMONSTRATOR_SEED
-from planner.kitchen import comm
+from planner.communication import MESSAGE_KINDS
 
 # the fields a space may search: the planner's price of communication, nothing the study reports
 COST_FIELDS = (
-    *(f"planner.cost.{kind}.{rho}" for kind in comm.MESSAGE_KINDS for rho in ("rho_a", "rho_b")),
+    *(f"planner.cost.{kind}.{rho}" for kind in MESSAGE_KINDS for rho in ("rho_a", "rho_b")),
     "planner.cost.h_rc_s",
     "planner.cost.commitment_bonus",
     "planner.cost.commitment_penalty",
@@ -209,7 +209,7 @@ def condition_figures(rows: dict, people) -> dict:
         "n": m["n"],
         "completed": int(sum(rows[k]["completed"] for k in people)),
         "messages_by_type": {
-            t: float(np.mean([rows[k]["by_type"][t] for k in people])) for t in comm.MESSAGE_KINDS
+            t: float(np.mean([rows[k]["by_type"][t] for k in people])) for t in MESSAGE_KINDS
         },
     }
 
@@ -664,7 +664,7 @@ def tuned_protocol_text(
     flat = {k: v for k, v in cost.items() if "." not in k}
     kinds = {
         kind: {k.split(".")[1]: v for k, v in cost.items() if k.startswith(kind + ".")}
-        for kind in comm.MESSAGE_KINDS
+        for kind in MESSAGE_KINDS
     }
     sf, vf = result["figures"]["contrasts"], check["figures"]["contrasts"]
     lines = [
