@@ -45,7 +45,6 @@ import io
 import math
 import random
 import time
-from dataclasses import dataclass
 
 import numpy as np
 import pomdp_py
@@ -57,6 +56,7 @@ from commplan_study.trial.loop import run_trial
 from planner.kitchen import comm
 from planner.kitchen.policies import PlannedPolicy
 from planner.kitchen.pomdp import encode_observation, observed_task_state
+from planner.solver.despot import PlanStats
 from planner.solver.settings import Budget, DespotSettings
 
 DEFAULT_MAX_STEPS = 400
@@ -244,18 +244,6 @@ class GreedyRollout(pomdp_py.RolloutPolicy):
 # --- the robot behind the trial loop's Policy interface -------------------------------------------
 
 
-@dataclass(frozen=True)
-class _POMCPStats:
-    """The fields `PlannedPolicy._decide` reads from a PlanStats."""
-
-    trials: int
-    nodes_expanded: int
-    wall_s: float
-    root_lower: float
-    root_upper: float
-    simulations: int  # model steps the search simulated
-
-
 class POMCPPolicy(PlannedPolicy):
     """pomdp_py's POMCP on `pomdp`, with the exact belief over x_H of `PlannedPolicy`.
 
@@ -356,12 +344,15 @@ class POMCPPolicy(PlannedPolicy):
         self.n_decisions += 1
         root = self.agent.tree
         value = float(root[action].value) if root is not None and root[action] is not None else 0.0
-        stats = _POMCPStats(
+        # a search's record as our DESPOT's (`PlanStats.record`): POMCP's simulations are its
+        # trials, it keeps no node count nor depth in this form
+        stats = PlanStats(
             trials=int(self.planner.last_num_sims),
             nodes_expanded=0,
             wall_s=wall,
             root_lower=value,
             root_upper=value,
+            depth_reached=0,
             simulations=steps,
         )
         a_r, msg = self.pomdp.split_action(action.id, np.array([s]))
