@@ -164,7 +164,9 @@ def latency(
         )
     )
     untyped = _CpuTimed(make_policy("CommPlan", task, cm, cfg))
-    _log(f"latency: one typed CommPlan trial, budget {cfg.despot.budget.record()}, untyped shadowing")
+    _log(
+        f"latency: one typed CommPlan trial, budget {cfg.despot.budget.record()}, untyped shadowing"
+    )
     t0 = time.perf_counter()
     summary = run_trial(
         task,

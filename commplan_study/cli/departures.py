@@ -39,6 +39,7 @@ def markdown(rows: list[dict]) -> list[str]:
 
 def run(args) -> int:
     from commplan_study.design.protocol import load_protocol
+
     proto = load_protocol(args.protocol)
     rows = proto.domain.departures(proto)
     if args.markdown:

@@ -74,7 +74,9 @@ def study_protocol(protocol: Protocol) -> bytes:
         return protocol.raw
     text, n = re.subn(
         r"(?m)^\[human_model\][^\n]*\n",
-        lambda m: f'{m.group(0)}model = "{learned_model(protocol.domain)}"   # learned by replicate\n',
+        lambda m: (
+            f'{m.group(0)}model = "{learned_model(protocol.domain)}"   # learned by replicate\n'
+        ),
         protocol.raw.decode("utf-8"),
         count=1,
     )
@@ -288,7 +290,9 @@ def replicate(
             f"cannot create the directory ({exc.strerror})", field="out", value=out
         ) from None
     p = Pipeline(out, STAGE_NAMES, progress=progress)
-    d = p.stage("demonstrations", {"demonstrations": demos}, lambda: _demonstrations(out, domain, demos))
+    d = p.stage(
+        "demonstrations", {"demonstrations": demos}, lambda: _demonstrations(out, domain, demos)
+    )
     m = p.stage("model", {"upstream": d.outputs}, lambda: _model(out, domain, demos))
     # a confirmation's robot plans with the model its record hashed, not the one learned here
     studied = protocol.raw if confirm else study_protocol(protocol)

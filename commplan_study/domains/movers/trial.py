@@ -106,7 +106,6 @@ class MoversEnv:
         }
         return observation, reward, terminated, truncated, info
 
-
     # --- the agents' view (`trial.parallel.ParallelTrialEnv`: a Movers trial as a PettingZoo
     # ParallelEnv); names and sizes from the models, nothing here draws
 
