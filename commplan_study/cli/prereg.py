@@ -143,7 +143,10 @@ def _predict(args, protocol, text: str) -> int:
     print(f"wrote {path} and {out / 'preregistration.md'}", file=sys.stderr)
     for h, e in record["hypotheses"].items():
         lo, hi = e["interval"]
-        print(f"{h} ({e['contrast']}): predicted {e['sign']} [{lo:+.1f}, {hi:+.1f}]")
+        name = (
+            h if h == e["contrast"] else f"{h} ({e['contrast']})"
+        )  # a contrast named as itself once
+        print(f"{name}: predicted {e['sign']} [{lo:+.1f}, {hi:+.1f}]")
     print(
         f"protocol {record['protocol_sha256']}\nmodel    {record['model_sha256']}\n"
         f"source   {record['source_sha256']} ({record['source_files']} files)"
