@@ -143,9 +143,8 @@ def _predict(args, protocol, text: str) -> int:
     print(f"wrote {path} and {out / 'preregistration.md'}", file=sys.stderr)
     for h, e in record["hypotheses"].items():
         lo, hi = e["interval"]
-        name = (
-            h if h == e["contrast"] else f"{h} ({e['contrast']})"
-        )  # a contrast named as itself once
+        # a hypothesis named as its contrast is said once
+        name = h if h == e["contrast"] else f"{h} ({e['contrast']})"
         print(f"{name}: predicted {e['sign']} [{lo:+.1f}, {hi:+.1f}]")
     print(
         f"protocol {record['protocol_sha256']}\nmodel    {record['model_sha256']}\n"
