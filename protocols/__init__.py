@@ -1,3 +1,3 @@
-"""The built-in study protocols (`hri2020`, `hri2020-live`, `hri2020-pool`, `quick`, `demo`, `hri2020-tuned`, `hri2020-personal`): TOML files, shipped with the package as
+"""The built-in study protocols (every `NAME.toml` here is the built-in `NAME`: `design.BUILTIN`): TOML files, shipped with the package as
 `commplan_study.protocols` (pyproject.toml maps this folder there) and read by name with
 `commplan_study.design.protocol.load_protocol`."""

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from commplan_study.registry import DOMAINS
+
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("planner", "commplan_study", "analysis")
 
@@ -229,6 +231,11 @@ def _rooms_of_the_map() -> list[list[str]]:
         base = names[0].rpartition("/")[0]
         paths = [n if "/" in n else f"{base}/{n}" for n in names]
         rooms.append([p.removesuffix(".py").rstrip("/").replace("/", ".") for p in paths])
+    # a registered domain needs no row of its own: its two folders (planner/NAME and
+    # commplan_study/domains/NAME) are a room below every other, where the map has none for them
+    named = {p for room in rooms for p in room}
+    for prefixes in OTHER_DOMAINS.values():
+        rooms.append([p for p in prefixes if p not in named])
     return rooms
 
 
@@ -284,8 +291,10 @@ KITCHEN = (
     "commplan_study.log_scene",
     "commplan_study.learning",
 )
-# every other registered domain: its packages
-OTHER_DOMAINS = {"movers": ("planner.movers", "commplan_study.domains.movers")}
+# every other registered domain (`commplan_study.registry.DOMAINS`): its two folders
+OTHER_DOMAINS = {
+    name: (f"planner.{name}", package) for name, package in DOMAINS.items() if name != "kitchen"
+}
 # the generic modules that still import something of the kitchen: the move of issue 44 is not
 # finished. This list may only shrink (a module that stops naming the kitchen leaves it); a
 # generic module new to it fails the test.

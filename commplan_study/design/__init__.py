@@ -1,15 +1,14 @@
 """The study design: the protocol file (`protocol`) and the counterbalanced schedule (`schedule`)."""
 
-# the protocols shipped with the package (`protocols/`), by name; here, not in `protocol`, so that
-# the commands' help can name them without importing the planner
-BUILTIN = (
-    "hri2020",
-    "hri2020-live",
-    "hri2020-pool",
-    "quick",
-    "demo",
-    "hri2020-tuned",
-    "hri2020-personal",
-    "movers",  # the second domain (issue 44): the Unhelkar lab's Movers team task
-    "movers-demo",  # its demo: one Williams block
+import importlib.resources
+
+# the protocols shipped with the package (`protocols/`), by name: every TOML file of that folder,
+# so that a domain's protocol needs no line here; read here, not in `protocol`, so that the
+# commands' help can name them without importing the planner
+BUILTIN = tuple(
+    sorted(
+        f.name.removesuffix(".toml")
+        for f in importlib.resources.files("commplan_study.protocols").iterdir()
+        if f.name.endswith(".toml")
+    )
 )
