@@ -175,6 +175,32 @@ class Domain(ABC):
     def _no(self, what: str) -> BadInput:
         return BadInput(f"the {self.name} domain does not {what}", field="task.domain")
 
+    # --- a session with a person at a browser page (`web.session`) -----------------------------
+    # the script that draws her page's scene, (package, file) of package data (the domain's
+    # folder): its `SCENE`, which the participant's and the experimenter's pages draw and write
+    # with (`web/static/participant.js` says what it holds); None: the domain has no live session
+    live_scene: tuple[str, str] | None = None
+    live_answers = 0  # her answers (keys 1..n): the utterances a_HC, in their order
+
+    def live_config(self, protocol) -> dict:
+        """What her page is told once (the config message, before the generic fields): the
+        scene's fixed layout, and `messages` (message name -> the words her page shows)."""
+        raise self._no("run a live session")
+
+    def live_state(self, task, s: int, message: str | None) -> dict:
+        """Her page's view of state `s` and the robot's `message` of the step (None: silence):
+        the scene's fields, `message`, `message_text` and `message_note`."""
+        raise self._no("run a live session")
+
+    def live_human(self, task, channel, live):
+        """The person at the page (a `humans.channel.LiveSource`): her keys through `channel`,
+        the protocol's `[live]` settings `live`."""
+        raise self._no("run a live session")
+
+    def live_fallback(self, task, s: int) -> int:
+        """The robot's move in state `s` when its planner misses the step's deadline."""
+        raise self._no("run a live session")
+
     # --- the trial log's scene (Foxglove's 3D panel, Rerun's MCAP import) ----------------------
     def log_scene(self, metadata: dict):
         """The scene a trial log draws beside its JSON channels (`log.TrialLogWriter`), made

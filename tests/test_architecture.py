@@ -312,7 +312,6 @@ STILL_NAMING_THE_KITCHEN = {
     "commplan_study.runner.personal",
     "commplan_study.runner.study",
     "commplan_study.trial.loop",
-    "commplan_study.web.session",
 }
 
 

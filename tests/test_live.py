@@ -977,7 +977,7 @@ def test_the_session_keeps_its_tokens_private_in_the_study(tmp_path):
 
 
 def test_the_robot_names_the_boards_labels_and_which_sandwich_is_next(task):
-    from commplan_study.web.session import command_note, page_text
+    from commplan_study.humans.live import command_note, page_text
 
     assert page_text("inform-L3") == "I am going to location 3 (L3)."
     assert page_text("inform-L6") == "I am going back to refill juice (location 6, L6)."

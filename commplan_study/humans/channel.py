@@ -11,6 +11,8 @@ from __future__ import annotations
 import threading
 import time
 
+import numpy as np
+
 from planner.communication import NO_UTTERANCE
 
 MOVES = ("up", "down", "left", "right")
@@ -76,12 +78,14 @@ class Channel:
             self.changed.notify_all()
 
     # --- trial-loop side -----------------------------------------------------------------------
-    def take_keys(self) -> tuple[str | None, bool, int]:
+    def take_keys(self, *, held_work: bool = True) -> tuple[str | None, bool, int]:
         """(move, work, utterance) of the step that ends now: a held key counts, else the
-        latest tap; taps and the utterance are then cleared."""
+        latest tap; taps and the utterance are then cleared. `held_work=False`: the work key
+        counts only if pressed during the step (a toggle, as Movers' hold, that a held key
+        must not repeat)."""
         with self._lock:
             move = self.move_held or self.move_tapped
-            work = self.work_held or self.work_tapped
+            work = (self.work_held and held_work) or self.work_tapped
             utter = self.utterance
             self.move_tapped, self.work_tapped, self.utterance = None, False, NO_UTTERANCE
             return move, work, utter
@@ -129,3 +133,53 @@ class Channel:
         """experimenter (she pressed Pause), or page (her page is gone, or back less than the
         resume delay ago)."""
         return "experimenter" if self.paused_by_experimenter else "page"
+
+
+class LiveSource:
+    """What every domain's person at a browser page shares (a `humans.base.HumanSource`'s
+    bookkeeping): her keys come through `channel`; while the session is paused (her page gone
+    or reloading, or the experimenter's pause) `wait_while_paused` blocks, and what happened
+    meanwhile goes into the trial's log as events when it happens (`log_event`, set by the
+    trial once its log is open)."""
+
+    source = "live"
+    can_be_influenced = True
+
+    def __init__(self, channel: Channel):
+        self.channel = channel
+        self.log_event = None  # (kind, at=monotonic, **fields): the trial log's, once it is open
+
+    def reset(self, rng: np.random.Generator) -> None:
+        self.channel.clear_keys()  # a person draws nothing: her keys are the randomness
+        self.channel.take_events()  # her page's comings and goings before the trial: not its own
+
+    def event(self, kind: str, at: float | None = None, **fields) -> None:
+        """Write an event of the step in progress into the trial's log (once it is open)."""
+        if self.log_event is not None:
+            self.log_event(kind, at=at, **fields)
+
+    def _report(self) -> None:
+        for kind, at in self.channel.take_events():
+            self.event(kind, at=at)
+
+    def wait_while_paused(self) -> None:
+        """Block while the session is paused, logging the pause and what happens in it; raises
+        TrialAborted if the experimenter aborts the trial."""
+        ch = self.channel
+        now = time.monotonic
+        self._report()
+        if not ch.abort and ch.paused(now()):
+            t0 = now()
+            self.event("pause", at=t0, reason=ch.pause_reason())
+            while True:
+                ch.wait_for(lambda: ch.abort or not ch.paused(now()) or ch.has_events())
+                self._report()
+                if ch.abort or not ch.paused(now()):
+                    break
+            if not ch.abort:
+                self.event("resume", paused_s=round(now() - t0, 3))
+        if ch.abort:
+            raise TrialAborted("aborted by the experimenter")
+
+    def true_subgoal(self) -> int | None:
+        return None  # what a person intends is not observed

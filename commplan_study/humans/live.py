@@ -15,20 +15,23 @@ through the `humans.channel.Channel` the web server writes.
 
 from __future__ import annotations
 
-import time
+import re
 
 import numpy as np
 
-from commplan_study.humans.channel import Channel, TrialAborted
+from commplan_study.humans.channel import Channel, LiveSource, TrialAborted
 from planner.kitchen import comm
 from planner.kitchen.task import (
     COOKED_AT_L1,
     COOKED_AT_L2,
     HAVE_INGREDIENTS,
     HUMAN_ACTIONS,
+    N_MEALS as N_SANDWICHES,  # her four sandwiches (Sec. 3)
     NEED_INGREDIENTS,
     KitchenTask,
 )
+
+__all__ = ["Channel", "LiveHuman", "TrialAborted", "page_state", "page_text", "command_note"]
 
 _ACTION = {name: i for i, name in enumerate(HUMAN_ACTIONS)}
 WAIT = _ACTION["wait"]
@@ -42,12 +45,10 @@ ACTIVITIES = {
 }
 
 
-class LiveHuman:
-    source = "live"
-    can_be_influenced = True
-
+class LiveHuman(LiveSource):
     def __init__(self, task: KitchenTask, channel: Channel, live):
-        self.task, self.channel = task, channel
+        super().__init__(channel)
+        self.task = task
         self.steps = {
             "collect": live.collect_steps,
             "cook": live.cook_steps,
@@ -55,39 +56,10 @@ class LiveHuman:
         }
         self._cell_landmark = {int(c): name for name, c in task.landmark_cell.items()}
         self.work: dict | None = None
-        self.log_event = None  # (kind, at=monotonic, **fields): the trial log's, once it is open
 
     def reset(self, rng: np.random.Generator) -> None:
-        self.work = None  # a person draws nothing: her keys are the randomness
-        self.channel.clear_keys()
-        self.channel.take_events()  # her page's comings and goings before the trial: not its own
-
-    def event(self, kind: str, at: float | None = None, **fields) -> None:
-        """Write an event of the step in progress into the trial's log (once it is open)."""
-        if self.log_event is not None:
-            self.log_event(kind, at=at, **fields)
-
-    def _report(self) -> None:
-        for kind, at in self.channel.take_events():
-            self.event(kind, at=at)
-
-    def _wait_while_paused(self) -> None:
-        """Block while the session is paused, logging the pause and what happens in it."""
-        ch = self.channel
-        now = time.monotonic
-        self._report()
-        if ch.abort or not ch.paused(now()):
-            return
-        t0 = now()
-        self.event("pause", at=t0, reason=ch.pause_reason())
-        while True:
-            ch.wait_for(lambda: ch.abort or not ch.paused(now()) or ch.has_events())
-            self._report()
-            if ch.abort:
-                return
-            if not ch.paused(now()):
-                break
-        self.event("resume", paused_s=round(now() - t0, 3))
+        self.work = None
+        super().reset(rng)
 
     def due(self, s: int) -> tuple[str, str] | None:
         """(landmark, activity) if her hand is where her next activity is done."""
@@ -98,11 +70,8 @@ class LiveHuman:
         return (name, activity) if int(self.task.stage(s)) == stage else None
 
     def act(self, s: int, s_rc: int, message: int) -> tuple[int, int]:
-        ch = self.channel
-        self._wait_while_paused()
-        if ch.abort:
-            raise TrialAborted("aborted by the experimenter")
-        move, work, utter = ch.take_keys()
+        self.wait_while_paused()
+        move, work, utter = self.channel.take_keys()
         if self.work is None:
             due = self.due(s)
             if due is not None and (work or move is None):
@@ -119,12 +88,49 @@ class LiveHuman:
             return WAIT, utter
         return (WAIT if move is None else _ACTION[move]), utter
 
-    def true_subgoal(self) -> int | None:
-        return None  # what a person intends is not observed
-
     def describe(self) -> dict:
         return {
             "source": self.source,
             "activity_steps": dict(self.steps),
             "utterances": list(comm.SUBGOALS),
         }
+
+
+# --- her page (`web.session`: the kitchen's `Domain.live_*`) -----------------------------------
+
+
+def page_text(message: str) -> str:
+    """The robot's sentence as her page shows it: the paper's words (Appendix D, spoken as they
+    are and priced as they are), with the board's label beside each location's number, since the
+    board says "L3" where the robot says "location 3"."""
+    text = comm.MESSAGE_TEXT[comm.ROBOT_MESSAGES.index(message)]
+    text = re.sub(r"\(location (\d)\)", r"(location \1, L\1)", text)
+    return re.sub(r"location (\d)(?!, L)", r"location \1 (L\1)", text)
+
+
+def command_note(message: str, kitchen: dict) -> str | None:
+    """Which sandwich a command's "the next sandwich" is, for her page: the one whose
+    ingredients she carries, else the next she fetches (None: not a command, or none left)."""
+    if comm.MESSAGE_TYPE[comm.ROBOT_MESSAGES.index(message)] != "command":
+        return None
+    stage = kitchen["human_stage"]
+    n = kitchen["sandwiches_done"] + (1 if stage in ("need-ingredients", "have-ingredients") else 2)
+    if n > N_SANDWICHES:
+        return None
+    which = (
+        "the one whose ingredients you are carrying"
+        if stage == "have-ingredients"
+        else "the next one you cook"
+    )
+    return f"That is sandwich {n} of {N_SANDWICHES}: {which}."
+
+
+def page_state(task: KitchenTask, s: int, message: str | None) -> dict:
+    """Her page's view of state `s` and the robot's message of the step."""
+    kitchen = task.describe(s)
+    return {
+        "kitchen": kitchen,
+        "message": message,
+        "message_text": None if message is None else page_text(message),
+        "message_note": None if message is None else command_note(message, kitchen),
+    }

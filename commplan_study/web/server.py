@@ -148,6 +148,9 @@ class LiveServer:
         self.on_command = on_command
         self.status = status  # () -> dict for the experimenter's page
         self.config: dict = {}
+        # the domain's scene script, (package, file) (`Domain.live_scene`): served by its name
+        self.scene = ("commplan_study.web", "static/kitchen.js")
+        self.answers = 5  # her answers: keys 1..answers (`Domain.live_answers`)
         self.phase: dict = {"type": "phase", "phase": "starting"}
         self.state: dict | None = None
         self.latency: list[float] = []  # key press -> screen, ms, reported by the page
@@ -186,7 +189,12 @@ class LiveServer:
 
         def page(name: str, token_attr: str):
             async def endpoint(request):
-                html = _static(name).decode().replace("__TOKEN__", getattr(self, token_attr))
+                html = (
+                    _static(name)
+                    .decode()
+                    .replace("__SCENE__", self.scene[1].rsplit("/", 1)[-1])
+                    .replace("__TOKEN__", getattr(self, token_attr))
+                )
                 return Response(
                     html, media_type=_TYPES[".html"], headers={"Cache-Control": "no-store"}
                 )
@@ -195,10 +203,15 @@ class LiveServer:
 
         async def static(request):
             name = request.path_params["name"]
-            if name not in STATIC_FILES:
+            package, scene = self.scene
+            if name == scene.rsplit("/", 1)[-1]:  # a domain's own, from its folder
+                body = resources.files(package).joinpath(scene).read_bytes()
+            elif name in STATIC_FILES:
+                body = _static(name)
+            else:
                 return Response("not found", status_code=404)
             return Response(
-                _static(name),
+                body,
                 media_type=_TYPES["." + name.rsplit(".", 1)[1]],
                 headers={"Cache-Control": "no-store"},
             )
@@ -284,7 +297,7 @@ class LiveServer:
         kind = msg.get("type")
         if kind == "key" and isinstance(msg.get("key"), str):
             self.channel.key(msg["key"], bool(msg.get("down")))
-        elif kind == "say" and msg.get("landmark") in (1, 2, 3, 4, 5):
+        elif kind == "say" and msg.get("landmark") in range(1, self.answers + 1):
             self.channel.say(int(msg["landmark"]) - 1)
         elif kind == "form":
             # one small sqlite transaction: done in the loop, the one thread that uses the store

@@ -20,7 +20,6 @@ key-to-screen latency).
 from __future__ import annotations
 
 import functools
-import re
 import sys
 import threading
 import time
@@ -31,7 +30,7 @@ from commplan_study.errors import BadInput
 from commplan_study.design.protocol import Protocol, load_protocol
 from commplan_study.design.questionnaire import validate
 from commplan_study.design.schedule import PlannedTrial, participant_id
-from commplan_study.humans.live import Channel, LiveHuman
+from commplan_study.humans.channel import Channel, LiveSource
 from commplan_study.log import quantiles, read_trial
 from commplan_study.runner.directory import PARTIAL_DIR, open_study
 from commplan_study.runner.executors import InlineExecutor, execute_trial
@@ -49,41 +48,18 @@ from commplan_study.web import DEFAULT_HOST, DEFAULT_PORT
 from commplan_study.vocabulary import NEEDS_TRUE_PARAMS, PROBED
 from commplan_study.web.planner_process import PlannerProcess
 from commplan_study.web.server import LiveServer, is_loopback, listen_socket, session_tokens
-from planner.kitchen import comm
-from planner.kitchen.task import N_MEALS as N_SANDWICHES  # her four sandwiches (Sec. 3)
 
 COUNTDOWN_S = 3
 WAIT_SLICE_S = 1.0  # the wait for Start sleeps on the channel; it wakes this often to check
 # that the planner process is alive (a poll of 0.2 s cost 40-67 % of a core)
 
 
-def page_text(message: str) -> str:
-    """The robot's sentence as her page shows it: the paper's words (Appendix D, spoken as they
-    are and priced as they are), with the board's label beside each location's number, since the
-    board says "L3" where the robot says "location 3"."""
-    text = comm.MESSAGE_TEXT[comm.ROBOT_MESSAGES.index(message)]
-    text = re.sub(r"\(location (\d)\)", r"(location \1, L\1)", text)
-    return re.sub(r"location (\d)(?!, L)", r"location \1 (L\1)", text)
-
-
-def command_note(message: str, kitchen: dict) -> str | None:
-    """Which sandwich a command's "the next sandwich" is, for her page: the one whose
-    ingredients she carries, else the next she fetches (None: not a command, or none left)."""
-    if comm.MESSAGE_TYPE[comm.ROBOT_MESSAGES.index(message)] != "command":
-        return None
-    stage = kitchen["human_stage"]
-    n = kitchen["sandwiches_done"] + (1 if stage in ("need-ingredients", "have-ingredients") else 2)
-    if n > N_SANDWICHES:
-        return None
-    which = (
-        "the one whose ingredients you are carrying"
-        if stage == "have-ingredients"
-        else "the next one you cook"
-    )
-    return f"That is sandwich {n} of {N_SANDWICHES}: {which}."
-
-
 def check_live_protocol(protocol: Protocol) -> None:
+    if protocol.domain.live_scene is None:
+        raise BadInput(
+            f"{protocol.path}: field task.domain: the {protocol.domain.name} domain has no "
+            "live page; expected a domain with one"
+        )
     budget = protocol.settings.planner.budget
     if budget.time_s is None:
         raise BadInput(
@@ -117,7 +93,7 @@ class LiveTrials:
 
     def __init__(self, session: "BrowserSession"):
         self.s = session
-        self.human_source: LiveHuman | None = None
+        self.human_source: LiveSource | None = None
         self.robot = None
         self.task = None
         self.step = 0
@@ -130,14 +106,16 @@ class LiveTrials:
         self.task = task
         self.step = 0
         self.hold = HoldCount()
+        domain = self.s.protocol.domain
         self.robot = self.s.planner.policy(
-            t.condition, fallback=lambda s: int(task.greedy_action[s])
+            t.condition, fallback=lambda s: domain.live_fallback(task, s)
         )
         self.s.trial_started(t)  # the manifest says `running` now: so does the schedule
         return self.robot
 
     def human(self, t: PlannedTrial, task):
-        self.human_source = LiveHuman(task, self.s.channel, self.s.protocol.settings.live)
+        protocol = self.s.protocol
+        self.human_source = protocol.domain.live_human(task, self.s.channel, protocol.settings.live)
         return self.human_source
 
     def on_log_open(self, log_event) -> None:
@@ -163,7 +141,6 @@ class LiveTrials:
         s2 = rec["next_state"]
         msg = rec["robot"]["message"]
         due = h.due(s2)
-        kitchen = task.describe(s2)
         live = self.s.protocol.settings.live
         was_warned = self.hold.warned
         hold = self.hold.step(rec, working=h.work is not None, warn_at=live.hold_warn_steps)
@@ -175,10 +152,7 @@ class LiveTrials:
             {
                 "step": self.step,
                 "max_steps": self.s.protocol.study.max_steps,
-                "kitchen": kitchen,
-                "message": msg,
-                "message_text": None if msg is None else page_text(msg),
-                "message_note": None if msg is None else command_note(msg, kitchen),
+                **self.s.protocol.domain.live_state(task, s2, msg),
                 "utterance": rec["human"]["utterance"],
                 "safety_stop": rec["safety_stop"],
                 "collision": rec["collision"],
@@ -361,17 +335,18 @@ class BrowserSession:
         self._store: AnswerStore | None = None  # the server thread's connection
         ensure_tables(study.manifest.conn)
         q = protocol.questionnaire
-        tp = protocol.task_params()
+        # the domain's page: its scene script, her answers, its layout and its messages' words
+        self.server.scene = protocol.domain.live_scene
+        self.server.answers = protocol.domain.live_answers
+        page = dict(protocol.domain.live_config(protocol))
+        messages = page.pop("messages")
         self.server.config = {
-            "grid": list(tp.grid),
-            "landmarks": {n: list(xy) for n, xy in tp.landmarks},
-            "robot_home": list(tp.robot_home),
-            "pitcher_capacity": tp.pitcher_capacity,
+            **page,
             "participant": self.pid,
             "questionnaire": q.as_page(),
             "live": protocol.settings.live.model_dump(exclude={"completion_url", "return_url"}),
             "timestep_s": protocol.settings.task.timestep_s,
-            "messages": {m: page_text(m) for m in comm.ROBOT_MESSAGES},
+            "messages": messages,
             "rounds": len(self.session),
         }
 

@@ -131,6 +131,36 @@ class Kitchen(Domain):
 
         return FoxgloveScene(metadata)
 
+    # --- a session with a person (`humans.live`: her keys, her page's words) -----------------
+    live_scene = ("commplan_study.web", "static/kitchen.js")
+    live_answers = 5  # "I am going to L1" .. "L5"
+
+    def live_config(self, protocol) -> dict:
+        from commplan_study.humans.live import page_text
+        from planner.kitchen import comm
+
+        tp = protocol.task_params()
+        return {
+            "grid": list(tp.grid),
+            "landmarks": {n: list(xy) for n, xy in tp.landmarks},
+            "robot_home": list(tp.robot_home),
+            "pitcher_capacity": tp.pitcher_capacity,
+            "messages": {m: page_text(m) for m in comm.ROBOT_MESSAGES},
+        }
+
+    def live_state(self, task, s, message):
+        from commplan_study.humans.live import page_state
+
+        return page_state(task, s, message)
+
+    def live_human(self, task, channel, live):
+        from commplan_study.humans.live import LiveHuman
+
+        return LiveHuman(task, channel, live)
+
+    def live_fallback(self, task, s):
+        return int(task.greedy_action[s])
+
     def env(self, task, comm_model, human, *, max_steps, hold_retreat_steps=None):
         from commplan_study.trial.env import KitchenEnv
 

@@ -30,7 +30,7 @@ function connect() {
     else if (m.type === "phase") {
       phase = m;
       if (config && !["trial", "countdown"].includes(m.phase)) {   // no trial: no stale board
-        drawKitchen($("kitchen"), config, null);
+        SCENE.draw($("kitchen"), config, null);
         $("robot-said").textContent = "";
       }
       render();
@@ -38,9 +38,9 @@ function connect() {
     else if (m.type === "status") { status = m; render(); }
     else if (m.type === "noted") noted(m);
     else if (m.type === "state" && config) {
-      drawKitchen($("kitchen"), config, m);
+      SCENE.draw($("kitchen"), config, m);
       if (m.message_text) $("robot-said").textContent = `step ${m.step}: robot said \u201c${m.message_text}\u201d`;
-      if (m.utterance) $("robot-said").textContent = `step ${m.step}: participant said \u201cI am going to ${m.utterance}\u201d`;
+      if (m.utterance) $("robot-said").textContent = `step ${m.step}: participant said \u201c${SCENE.utterance(m.utterance)}\u201d`;
       if (status) {
         status.step = m.step; status.missed = m.missed;
         if (m.hold) status.hold = {...status.hold, steps: m.hold.steps, warned: m.hold.warn, retreating: m.hold.retreating};

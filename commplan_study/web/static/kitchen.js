@@ -113,3 +113,46 @@ function drawKitchen(canvas, config, state) {
     ctx.stroke();
   }
 }
+
+// --- what her page writes beside the board (participant.js reads SCENE) ----------------------
+const KITCHEN_ACTIVITY = {collect: "Collecting ingredients", cook: "Cooking", wrap: "Wrapping"};
+
+function kitchenNextStep(k, s) {
+  if (s.work) return `${KITCHEN_ACTIVITY[s.work.activity]} at ${s.work.landmark} \u2014 keep holding Space.`;
+  if (s.due) return `Hold Space here to ${s.due.activity === "collect" ? "collect the ingredients" : s.due.activity}.`;
+  switch (k.human_stage) {
+    case "need-ingredients": return "Go to the pantry (L5) for ingredients.";
+    case "have-ingredients": return "Go to L1 or L2 to cook.";
+    case "cooked-at-L1": return "Go to L3 to wrap the sandwich.";
+    case "cooked-at-L2": return "Go to L4 to wrap the sandwich.";
+    default: return "All four sandwiches are done! Move your hand to the pantry (L5), out of the robot's way, while it finishes the juice.";
+  }
+}
+
+// the direction her hand went from cell a to cell b (y = 0 is nearest her: up is y + 1)
+function kitchenMoved(a, b) {
+  if (b[0] > a[0]) return "right";
+  if (b[0] < a[0]) return "left";
+  if (b[1] > a[1]) return "up";
+  if (b[1] < a[1]) return "down";
+  return null;
+}
+
+const SCENE = {
+  draw: drawKitchen,
+  aside(s) {
+    const k = s.kitchen;
+    const wrapping = s.work && s.work.activity === "wrap";
+    const done = k.sandwiches_done - (wrapping ? 1 : 0);
+    document.getElementById("sandwiches").innerHTML = [0, 1, 2, 3].map((i) => `<span class="${i < done ? "made" : ""}">${i < done ? "\u2714" : i + 1}</span>`).join("");
+    document.getElementById("next").textContent = kitchenNextStep(k, s);
+    document.getElementById("work").hidden = !s.work;
+    if (s.work) document.getElementById("work-bar").style.width = `${Math.round(100 * s.work.held / s.work.needed)}%`;
+  },
+  moved: (prev, s) => kitchenMoved(prev.kitchen.human_cell, s.kitchen.human_cell),
+  ask: "ask-where",
+  askHint: " Press 1\u20135 to answer (\u201cI am going to L1\u201d \u2026 \u201cL5\u201d).",
+  answers: 5,
+  said: (n) => `I am going to L${n}.`,
+  utterance: (u) => `I am going to ${u}`,   // a step record's utterance: "L3"
+};

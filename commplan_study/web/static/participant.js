@@ -7,8 +7,9 @@ const SECTIONS = ["connecting", "in-use", "gone", "consent", "demographics", "wa
                   "questionnaire", "open-ended", "done", "returned"];
 const KEYS = {ArrowUp: "up", ArrowDown: "down", ArrowLeft: "left", ArrowRight: "right",
               w: "up", s: "down", a: "left", d: "right", W: "up", S: "down", A: "left", D: "right",
-              " ": "work"};
-const ACTIVITY = {collect: "Collecting ingredients", cook: "Cooking", wrap: "Wrapping"};
+              " ": "work", ...(SCENE.keys || {})};
+// the domain's scene script (web/static/NAME.js, loaded before this one) says what her page
+// draws and writes: SCENE.draw, aside, moved, ask, askHint, answers, said, setup
 let ws = null, config = null, phase = null, state = null, inUse = false, finished = false;
 let bannerTimer = null, saidTimer = null, held = new Set();
 let pendingPress = null;          // {dir, t}: a move key press waiting to show on screen
@@ -302,7 +303,7 @@ function setPhase(msg) {
     show("trial");
     state = null;  // the last round's kitchen is not this one's
     $("banner").hidden = true;
-    drawKitchen($("kitchen"), config, null);
+    SCENE.draw($("kitchen"), config, null);
     overlay(`${msg.training ? "Practice round" : "Round " + msg.round} starts in ${msg.seconds}&hellip;`, 0, "countdown");
     return;
   }
@@ -323,18 +324,6 @@ function overlay(html, ms, kind) {
   if (html && ms) overlayTimer = setTimeout(() => { overlay(null); }, ms);
 }
 
-function nextStep(k, s) {
-  if (s.work) return `${ACTIVITY[s.work.activity]} at ${s.work.landmark} \u2014 keep holding Space.`;
-  if (s.due) return `Hold Space here to ${s.due.activity === "collect" ? "collect the ingredients" : s.due.activity}.`;
-  switch (k.human_stage) {
-    case "need-ingredients": return "Go to the pantry (L5) for ingredients.";
-    case "have-ingredients": return "Go to L1 or L2 to cook.";
-    case "cooked-at-L1": return "Go to L3 to wrap the sandwich.";
-    case "cooked-at-L2": return "Go to L4 to wrap the sandwich.";
-    default: return "All four sandwiches are done! Move your hand to the pantry (L5), out of the robot's way, while it finishes the juice.";
-  }
-}
-
 function onState(s) {
   const prev = state;
   state = s;
@@ -342,18 +331,12 @@ function onState(s) {
   if (resumeAt !== null) {   // back in the round: the first step after the pause clears it
     if (performance.now() >= resumeAt - RESUME_SLACK_MS) { resumeAt = null; overlay(null); }
   } else if (phase && phase.phase === "trial" && ["countdown", "lost"].includes(overlayKind)) overlay(null);
-  const k = s.kitchen;
-  drawKitchen($("kitchen"), config, s);
-  const wrapping = s.work && s.work.activity === "wrap";
-  const done = k.sandwiches_done - (wrapping ? 1 : 0);
-  $("sandwiches").innerHTML = [0, 1, 2, 3].map((i) => `<span class="${i < done ? "made" : ""}">${i < done ? "\u2714" : i + 1}</span>`).join("");
-  $("next").textContent = nextStep(k, s);
-  $("work").hidden = !s.work;
-  if (s.work) $("work-bar").style.width = `${Math.round(100 * s.work.held / s.work.needed)}%`;
+  SCENE.draw($("kitchen"), config, s);
+  SCENE.aside(s);
   safetyNote(s);
   if (s.message_text) robotSays(s.message, s.message_text, s.message_note);
   // key press -> screen: the hand moved in the pressed direction, now on screen
-  if (pendingPress && prev && moved(prev.kitchen.human_cell, k.human_cell) === pendingPress.dir) {
+  if (pendingPress && prev && SCENE.moved(prev, s) === pendingPress.dir) {
     const t = pendingPress.t;
     pendingPress = null;
     requestAnimationFrame(() => {   // sent at once: the trial's summary counts every one
@@ -380,23 +363,15 @@ function safetyNote(s) {
   } else p.textContent = "The robot arm has stopped because your hand is close to it.";
 }
 
-function moved(a, b) {
-  if (b[0] > a[0]) return "right";
-  if (b[0] < a[0]) return "left";
-  if (b[1] > a[1]) return "up";
-  if (b[1] < a[1]) return "down";
-  return null;
-}
-
 function robotSays(id, text, note) {
-  const asking = id === "ask-where";
+  const asking = id === SCENE.ask;
   const b = $("banner");
   b.innerHTML = "";
   const who = document.createElement("b");
   who.textContent = asking ? "Robot asks: " : "Robot: ";
   b.appendChild(who);
   b.appendChild(document.createTextNode(text));
-  const hintText = asking ? " Press 1\u20135 to answer (\u201cI am going to L1\u201d \u2026 \u201cL5\u201d)." : note;
+  const hintText = asking ? SCENE.askHint : note;
   if (hintText) {
     const hint = document.createElement("span");
     hint.className = "hint";
@@ -419,13 +394,13 @@ function inTrial() { return phase && phase.phase === "trial"; }
 
 document.addEventListener("keydown", (e) => {
   if (!inTrial()) return;
-  if (e.key >= "1" && e.key <= "5") {
+  if (e.key >= "1" && e.key <= String(SCENE.answers)) {
     send({type: "say", landmark: Number(e.key)});
-    $("said").textContent = `You said: \u201cI am going to L${e.key}.\u201d`;
+    $("said").textContent = `You said: \u201c${SCENE.said(Number(e.key))}\u201d`;
     $("said").hidden = false;
     clearTimeout(saidTimer);
     saidTimer = setTimeout(() => { $("said").hidden = true; }, 4000);
-    if ($("banner").dataset.message === "ask-where") $("banner").hidden = true;
+    if ($("banner").dataset.message === SCENE.ask) $("banner").hidden = true;
     e.preventDefault();
     return;
   }
@@ -448,5 +423,6 @@ window.addEventListener("blur", () => {  // a key released outside the page woul
   held.clear();
 });
 
+if (SCENE.setup) SCENE.setup();   // the domain's own words on the page
 show("connecting");
 connect();
