@@ -160,6 +160,28 @@ class Movers(Domain):
 
         return MoversScene(metadata)
 
+    # --- a session with a person (`live`: her keys, her page's grid) -------------------------
+    live_scene = ("commplan_study.domains.movers", "movers.js")  # beside this module
+    live_answers = 4  # "I'm going for box 1..3", "I'm taking it to the truck" (SUBGOALS)
+
+    def live_config(self, protocol) -> dict:
+        from commplan_study.domains.movers.live import page_config
+
+        return page_config(self.task(protocol))
+
+    def live_state(self, task, s, message):
+        from commplan_study.domains.movers.live import page_state
+
+        return page_state(task, s, message)
+
+    def live_human(self, task, channel, live):
+        from commplan_study.domains.movers.live import LiveMover
+
+        return LiveMover(task, channel)
+
+    def live_fallback(self, task, s):
+        return int(task.default_action[s])  # the POMDP's move of a robot that speaks
+
     def env(self, task, comm_model, human, *, max_steps, hold_retreat_steps=None):
         from commplan_study.domains.movers.trial import MoversEnv
 
