@@ -308,3 +308,14 @@ def test_the_scene_ships_in_the_domains_folder_as_package_data(protocol):
     text = resources.files(package).joinpath(name).read_text()
     assert "const SCENE" in text and "drawMovers" in text
     assert "http://" not in text and "https://" not in text
+
+
+def test_a_movers_study_with_an_effort_budget_is_pointed_to_movers_live():
+    from commplan_study.errors import BadInput
+
+    with pytest.raises(
+        BadInput,
+        match=r"time_s = 0.3 instead of trials \(or use the built-in "
+        r"movers-live\)",
+    ):
+        check_live_protocol(load_protocol("movers"))

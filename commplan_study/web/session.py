@@ -27,6 +27,7 @@ from pathlib import Path
 
 from commplan_study.assembly import assemble
 from commplan_study.errors import BadInput
+from commplan_study.design import BUILTIN
 from commplan_study.design.protocol import Protocol, load_protocol
 from commplan_study.design.questionnaire import validate
 from commplan_study.design.schedule import PlannedTrial, participant_id
@@ -62,10 +63,14 @@ def check_live_protocol(protocol: Protocol) -> None:
         )
     budget = protocol.settings.planner.budget
     if budget.time_s is None:
+        # the built-in live protocol of the domain: hri2020's for the kitchen, NAME-live's else
+        live = "hri2020-live" if protocol.domain.paper_task else f"{protocol.domain.name}-live"
+        if live not in BUILTIN:
+            live = None
         raise BadInput(
             f"{protocol.path}: field planner.budget: a session with a person plans "
-            "in wall-clock time; set time_s = 0.3 instead of trials (or use the "
-            "built-in hri2020-live)"
+            "in wall-clock time; set time_s = 0.3 instead of trials"
+            + ("" if live is None else f" (or use the built-in {live})")
         )
     if "Oracle" in protocol.study.conditions + [protocol.study.training_condition]:
         raise BadInput(
