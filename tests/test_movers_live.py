@@ -248,6 +248,7 @@ def test_a_movers_trial_in_chromium_played_with_the_keys(tmp_path):
 
         _play(d, config, ended, shots)
         assert png.is_file()
+        e.save_screenshot(str(tmp_path / "movers-experimenter.png"))  # its board, at the end
         # the trial is done and logged: the next phase is the questionnaire
         wait_js(d, "phase && phase.phase === 'questionnaire'", timeout=30)
     finally:
