@@ -392,3 +392,20 @@ def counts() -> dict[str, int]:
 if __name__ == "__main__":
     for key, value in counts().items():
         print(f"{key}: {value}")
+
+
+def test_every_package_is_shipped():
+    """pyproject.toml's `packages` are every package of the tree: a wheel ships only those (a
+    regular install had no `pipeline` and no domains while an editable one hid it)."""
+    import tomllib
+
+    listed = set(
+        tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    )
+    found = {
+        ".".join(p.parent.relative_to(ROOT).parts)
+        for pkg in PACKAGES
+        for p in (ROOT / pkg).rglob("__init__.py")
+        if "__pycache__" not in p.parts
+    }
+    assert found | {"commplan_study.protocols"} == listed

@@ -11,11 +11,11 @@ difference keeps its sign, and the assumptions it rests on), with three hashes:
 - `model_sha256`: of the robot's human model (the file the protocol names, else the domain's
   embedded model: `Domain.model_sha256`);
 - `source_sha256`: of the package's source tree (`source_sha256`): the sha256 of the lines
-  "<sha256 of the file>  <path>\\n", sorted by path, of every .py and .toml file and every file
-  of the packages' data folders (web/static, planner/kitchen/data, the protocols) of the
-  packages `planner`, `analysis` and `commplan_study`, paths relative to the folder holding
-  them ("commplan_study/cli/args.py"; the protocols as "commplan_study/protocols/NAME.toml"),
-  caches (__pycache__) and dot-files left out. Where the tree is installed does not change it.
+  "<sha256 of the file>  <path>\\n", sorted by path, of every file of the packages `planner`,
+  `analysis` and `commplan_study` (code, data folders, a domain's page script, the protocols),
+  paths relative to the folder holding them ("commplan_study/cli/args.py"; the protocols as
+  "commplan_study/protocols/NAME.toml"), caches (__pycache__, .pyc) and dot-files left out.
+  Where the tree is installed does not change it.
 
 `replicate --confirm` (pipeline.replicate) runs the study once on the confirmation seed: it
 claims the seed in the ledger (`claim`) with the record's hashes and its output folder; a rerun
@@ -70,8 +70,7 @@ def _source_files(roots: dict[str, Path] | None = None) -> list[tuple[str, Path]
             rel = f.relative_to(root)
             if not f.is_file() or any(p.startswith(".") or p == "__pycache__" for p in rel.parts):
                 continue
-            data_folder = any(p in ("static", "data") for p in rel.parts[:-1])
-            if f.suffix in (".py", ".toml") or data_folder:
+            if f.suffix not in (".pyc", ".pyo"):  # every file it ships: code, data, pages
                 files.append((f"{pkg}/{rel.as_posix()}", f))
     from commplan_study.design.protocol import builtin_path  # the protocols ship apart
 
