@@ -152,6 +152,21 @@ def shown(d, section, timeout=60):
     raise AssertionError(f"section {section} not shown")
 
 
+def consents(d, answers=(("age_group", "25-34"), ("robot_experience", "Never"))):
+    """She agrees on the consent page and answers the demographics' required questions, as a
+    person does; returns once her waiting page is shown."""
+    from selenium.webdriver.common.by import By
+
+    shown(d, "consent")
+    d.find_element(By.ID, "agree").click()
+    d.find_element(By.ID, "consent-submit").click()
+    shown(d, "demographics")
+    for name, value in answers:
+        d.find_element(By.CSS_SELECTOR, f'input[name="{name}"][value="{value}"]').click()
+    d.find_element(By.CSS_SELECTOR, "#demographics-form button").click()
+    shown(d, "wait")
+
+
 def wait_js(d, script, timeout=60, what=""):
     """Poll `return <script>` in the page until it is truthy; returns the value."""
     t_end = time.monotonic() + timeout
@@ -416,13 +431,7 @@ def test_a_reload_and_a_crash_with_both_pages_left_open(tmp_path):
         d, e = chromium(), chromium()
         d.get(p_url)
         e.get(e_url)
-        shown(d, "consent")
-        d.find_element(By.ID, "agree").click()
-        d.find_element(By.ID, "consent-submit").click()
-        shown(d, "demographics")
-        for name, value in (("age_group", "25-34"), ("robot_experience", "Never")):
-            d.find_element(By.CSS_SELECTOR, f'input[name="{name}"][value="{value}"]').click()
-        d.find_element(By.CSS_SELECTOR, "#demographics-form button").click()
+        consents(d)
         start = "!document.getElementById('start').disabled"
         wait_js(e, start, timeout=240, what="Start enabled")
         e.find_element(By.ID, "start").click()
@@ -1385,14 +1394,7 @@ def test_a_waiting_participant_in_chromium_is_told_to_step_back(tmp_path):
         d, e = chromium(), chromium()
         d.get(p_url)
         e.get(e_url)
-        shown(d, "consent")
-        d.find_element(By.ID, "agree").click()
-        d.find_element(By.ID, "consent-submit").click()
-        shown(d, "demographics")
-        for name, value in (("age_group", "25-34"), ("robot_experience", "Never")):
-            d.find_element(By.CSS_SELECTOR, f'input[name="{name}"][value="{value}"]').click()
-        d.find_element(By.CSS_SELECTOR, "#demographics-form button").click()
-        shown(d, "wait")
+        consents(d)
         wait_js(e, "!document.getElementById('start').disabled", timeout=300, what="Start")
         e.find_element(By.ID, "start").click()
         shown(d, "trial")

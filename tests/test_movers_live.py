@@ -18,7 +18,7 @@ from commplan_study.log import read_trial
 from commplan_study.web.session import check_live_protocol
 from planner.movers.task import ACTIONS, SUBGOALS
 from tests.browser import SessionProcess, chromium
-from tests.test_live import _need_browser, env, manifest_rows, shown, wait_js
+from tests.test_live import _need_browser, consents, env, manifest_rows, shown, wait_js
 
 pytestmark = pytest.mark.filterwarnings("ignore:connect\\(\\) must be used as a context manager")
 
@@ -211,13 +211,7 @@ def test_a_movers_trial_in_chromium_played_with_the_keys(tmp_path):
         assert d.title == "Moving boxes with a robot"
         intro = d.find_element(By.ID, "intro").text
         assert "three heavy boxes" in intro and "sandwich" not in intro
-        d.find_element(By.ID, "agree").click()
-        d.find_element(By.ID, "consent-submit").click()
-        shown(d, "demographics")
-        for name, value in (("age_group", "25-34"), ("robot_experience", "Never")):
-            d.find_element(By.CSS_SELECTOR, f'input[name="{name}"][value="{value}"]').click()
-        d.find_element(By.CSS_SELECTOR, "#demographics-form button").click()
-        shown(d, "wait")
+        consents(d)
         assert "Space or H hold" in d.find_element(By.ID, "wait-keys").text
         wait_js(e, "!document.getElementById('start').disabled", timeout=300, what="Start")
         e.find_element(By.ID, "start").click()

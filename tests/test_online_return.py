@@ -17,7 +17,7 @@ import pytest
 
 
 from browser import Experimenter, ServeProcess, chromium, free_port
-from test_live import _need_browser, env, live_text, shown, wait_js
+from test_live import _need_browser, consents, env, live_text, shown, wait_js
 from test_online import arrive, sessions
 
 pytestmark = pytest.mark.filterwarnings("ignore:connect\\(\\) must be used as a context manager")
@@ -70,14 +70,7 @@ def test_she_quits_on_her_page_and_her_place_and_order_go_to_the_next_arrival(tm
         join, ex_url = s.urls()
         d = chromium()
         d.get(f"{join}&{IDS}")  # she follows the panel's link
-        shown(d, "consent")
-        d.find_element(By.ID, "agree").click()
-        d.find_element(By.ID, "consent-submit").click()
-        shown(d, "demographics")
-        for name, value in (("age_group", "25-34"), ("robot_experience", "Never")):
-            d.find_element(By.CSS_SELECTOR, f'input[name="{name}"][value="{value}"]').click()
-        d.find_element(By.CSS_SELECTOR, "#demographics-form button").click()
-        shown(d, "wait")
+        consents(d)
         assert d.find_element(By.ID, "quit").is_displayed()  # in her page's header throughout
         (row,) = sessions(ex_url)["sessions"]
         base = join.split("/join?")[0]
