@@ -288,6 +288,8 @@ def test_a_p_value_below_the_floor_reads_p_less_than(capsys):
     from commplan_study.pipeline import results as R
 
     doc = json.loads((Path(__file__).parents[1] / "docs" / "results.json").read_text())
+    # a p below the floor in the page's own figures, whatever the committed run found
+    doc["measures"]["shared_reward"]["friedman"]["p"] = 2e-5
     page = R.render(doc, "shared_reward.png")
     assert "p < 0.001" in page and "= <" not in page
 
@@ -342,7 +344,11 @@ def test_trial_and_session_name_one_participant_alike():
 # --- the README's first hour ------------------------------------------------------------------
 
 REPO = __import__("pathlib").Path(__file__).parents[1]
-USER_DOCS = [REPO / "README.md", *sorted((REPO / "docs").rglob("*.md"))]
+# docs/confirmation/ holds records, not prose: the preregistration carries its protocol verbatim
+USER_DOCS = [
+    REPO / "README.md",
+    *sorted(p for p in (REPO / "docs").rglob("*.md") if "confirmation" not in p.parts),
+]
 
 
 def test_the_readmes_ten_second_path_runs_as_written(tmp_path):
@@ -377,10 +383,17 @@ def test_the_readmes_ten_second_path_runs_as_written(tmp_path):
 def test_the_user_documentation_names_no_issue_or_commit():
     """The docs mentioned issue numbers and commits ("main at `7e64680`"), which mean nothing
     to a user; a protocol's sha256 prefix is data, not a commit."""
+    import json
+
+    record = json.loads((REPO / "docs" / "confirmation" / "prediction.json").read_text())
+    # the confirmation's sentence names its record's hashes by their first 12 digits
+    hashes = [record[k] for k in ("protocol_sha256", "model_sha256", "source_sha256")]
     for page in USER_DOCS:
         text = page.read_text(encoding="utf-8")
         assert not re.search(r"\b[Ii]ssues? \d+", text), page
         for m in re.finditer(r"`([0-9a-f]{7,40})`", text):
+            if any(h.startswith(m.group(1)) for h in hashes):
+                continue
             assert "sha256" in text[max(0, m.start() - 40) : m.start()], (page, m.group(0))
 
 
@@ -391,7 +404,7 @@ def test_the_docs_agree_on_extras_and_where_the_log_schema_is():
     assert "(log-schema.md)" in log_format  # not back to ARCHITECTURE.md, which sends here
     readme = (REPO / "README.md").read_text(encoding="utf-8")
     results = readme.split("## Results")[1]
-    assert "72 minutes" in results and "72 minutes" in install  # one time, or why two
+    assert "43 minutes" in results and "43 minutes" in install  # one time, or why two
     assert "p = <" not in readme and (REPO / "CHANGELOG.md").is_file()
     prose = results.split("<!-- results: end -->")[1]
     assert not re.search(r"\bstall\b|previous run", prose)  # history: the changelog
