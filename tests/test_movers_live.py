@@ -299,7 +299,8 @@ def test_the_scene_ships_in_the_domains_folder_as_package_data(protocol):
     package, name = protocol.domain.live_scene
     root = Path(__file__).resolve().parents[1]
     data = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
-    assert any(fnmatch.fnmatch(name, pat) for pat in data["package-data"][package])
+    patterns = data["package-data"].get(package, []) + data["package-data"].get("*", [])
+    assert any(fnmatch.fnmatch(name, pat) for pat in patterns)  # "*": of every package
     text = resources.files(package).joinpath(name).read_text()
     assert "const SCENE" in text and "drawMovers" in text
     assert "http://" not in text and "https://" not in text
