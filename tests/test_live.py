@@ -167,6 +167,15 @@ def consents(d, answers=(("age_group", "25-34"), ("robot_experience", "Never")))
     shown(d, "wait")
 
 
+def close(session, *browsers) -> None:
+    """The end of a browser test, pass or fail: each browser that opened quits, then the
+    session's process is killed."""
+    for b in browsers:
+        if b is not None:
+            b.quit()
+    session.kill()
+
+
 def wait_js(d, script, timeout=60, what=""):
     """Poll `return <script>` in the page until it is truthy; returns the value."""
     t_end = time.monotonic() + timeout
@@ -345,10 +354,7 @@ def test_a_whole_session_in_chromium_both_pages_open_without_reload(tmp_path):
         assert "connected" not in people and "thank-you page" in people
         assert len(e.find_elements(By.CSS_SELECTOR, "#results tr")) == 3  # a header, 2 trials
     finally:
-        for driver in (d, e):
-            if driver is not None:
-                driver.quit()
-        s.kill()
+        close(s, d, e)
 
     doc = json.loads(out)
     assert doc["completed"] == doc["planned"] == 2 and doc["failed"] == 0
@@ -506,10 +512,7 @@ def test_a_reload_and_a_crash_with_both_pages_left_open(tmp_path):
         shown(d, "trial", timeout=20)
         wait_js(d, "state && state.step >= 2", timeout=30)
     finally:
-        for driver in (d, e):
-            if driver is not None:
-                driver.quit()
-        s.kill()
+        close(s, d, e)
     rows = manifest_rows(study)
     assert rows[0]["status"] == "completed" and rows[0]["attempts"] == 1
     assert rows[1]["attempts"] == 2
@@ -1422,7 +1425,4 @@ def test_a_waiting_participant_in_chromium_is_told_to_step_back(tmp_path):
         if keep:
             d.save_screenshot(str(Path(keep) / "hold-retreat-participant.png"))
     finally:
-        for b in (d, e):
-            if b is not None:
-                b.quit()
-        s.kill()
+        close(s, d, e)

@@ -18,7 +18,7 @@ from commplan_study.log import read_trial
 from commplan_study.web.session import check_live_protocol
 from planner.movers.task import ACTIONS, SUBGOALS
 from tests.browser import SessionProcess, chromium
-from tests.test_live import _need_browser, consents, env, manifest_rows, shown, wait_js
+from tests.test_live import _need_browser, close, consents, env, manifest_rows, shown, wait_js
 
 pytestmark = pytest.mark.filterwarnings("ignore:connect\\(\\) must be used as a context manager")
 
@@ -246,10 +246,7 @@ def test_a_movers_trial_in_chromium_played_with_the_keys(tmp_path):
         # the trial is done and logged: the next phase is the questionnaire
         wait_js(d, "phase && phase.phase === 'questionnaire'", timeout=30)
     finally:
-        for b in (d, e):
-            if b is not None:
-                b.quit()
-        s.kill()
+        close(s, d, e)
     rows = manifest_rows(study)
     assert [r["status"] for r in rows] == ["completed"]
     log = read_trial(study / rows[0]["log_path"])
