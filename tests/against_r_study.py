@@ -14,6 +14,7 @@ into docs/analysis.md's block `against-r-study`. Needs Rscript with lmerTest and
 from __future__ import annotations
 
 import argparse
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -133,7 +134,17 @@ def main() -> None:
     ap.add_argument("study", type=Path)
     ap.add_argument("--write", action="store_true", help="also write docs/analysis.md's block")
     args = ap.parse_args()
-    df, n = compare(args.study)
+    from commplan_study.errors import BadInput  # analysis's BadInput is the same class
+
+    if shutil.which("Rscript") is None:
+        raise SystemExit(
+            "against_r_study: Rscript not found (install r-base-core, r-cran-lmertest)"
+        )
+    try:
+        df, n = compare(args.study)
+    except BadInput as exc:  # one line, exit 2: never a traceback
+        print(f"against_r_study: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
     text = markdown(df)
     print(f"{n}; largest relative difference {df['_diff'].max():.1e}")
     print(text)
