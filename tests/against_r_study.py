@@ -137,9 +137,11 @@ def main() -> None:
     from commplan_study.errors import BadInput  # analysis's BadInput is the same class
 
     if shutil.which("Rscript") is None:
-        raise SystemExit(
-            "against_r_study: Rscript not found (install r-base-core, r-cran-lmertest)"
+        print(
+            "against_r_study: Rscript not found (install r-base-core, r-cran-lmertest)",
+            file=sys.stderr,
         )
+        raise SystemExit(2)
     try:
         df, n = compare(args.study)
     except BadInput as exc:  # one line, exit 2: never a traceback
