@@ -202,6 +202,14 @@ def test_confirm_runs_once_resumes_and_refuses_reuse(sealed, capsys, tmp_path, l
     page = (out / "results" / "results.md").read_text()
     assert "**Confirmation**" in page and "| H1 | CommPlan - Silent |" in page
     assert json.loads(next(ledger.iterdir()).read_text())["out"] == str(out.resolve())
+    # its deviations against its preregistration: none, the differences by design named as such
+    res = tmp_path / "analysed"
+    argv_a = ["analyze", str(out / "study"), "--prereg", str(out / "preregistration.md")]
+    assert main([*argv_a, "--out", str(res)]) == 0
+    settings = (res / "deviations.md").read_text().split("## Settings")[1]
+    assert ": 0 setting(s) changed; the study is the confirmation" in settings
+    assert "differs from it in 3 setting(s) by design" in settings, settings
+    assert settings.count("(planned for a confirmation)") == 3
 
     # a rerun of the same confirmation resumes: every stage skipped
     again = replicate(path, out, workers=1, demonstrations=DEMOS, progress=False, confirm=True)

@@ -136,3 +136,37 @@ def test_prereg_with_a_csv_is_one_line(tmp_path, capsys):
     assert main(["analyze", str(csv), "--prereg", str(tmp_path / "p.md")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--prereg needs a study directory" in err[0]
+
+
+def test_deviations_of_a_confirmation_tell_its_planned_differences_apart(tmp_path, capsys):
+    """A confirmation differs from its preregistered protocol in its seed, name, N and
+    `confirmation.of` by design (replicate --confirm): listed as planned, not as changed; a
+    real change (max_steps) is still one."""
+    study = _study_with_history(tmp_path)
+    planned = load_protocol("quick")  # inherits hri2020's [confirmation] seed
+    seed = planned.settings.confirmation.seed
+    prereg = tmp_path / "prereg.md"
+    assert main(["prereg", "quick", "--out", str(prereg)]) == 0
+    text = (study / "protocol.toml").read_text()  # quick's, with max_steps 700
+    text = text.replace('name = "quick"', 'name = "quick-confirmation"')
+    text = text.replace("seed = 3003", f"seed = {seed}")
+    sealed = f"[confirmation]\nseed = {seed}\n"
+    assert sealed in text
+    text = text.replace(sealed, sealed + f'of = "{planned.sha256}"\n')
+    (study / "protocol.toml").write_text(text)
+    assert main(["analyze", str(study), "--prereg", str(prereg)]) == 0
+    capsys.readouterr()
+    report = (study / "results" / "deviations.md").read_text()
+    settings = report[report.index("## Settings") :]
+    assert "1 setting(s) changed" in settings, settings
+    assert "- `study.max_steps`: preregistered 600, ran 700" in settings
+    for key, then, now in [
+        ("study.seed", 3003, seed),
+        ("study.name", "'quick'", "'quick-confirmation'"),
+        ("confirmation.of", "''", f"'{planned.sha256}'"),
+    ]:
+        line = f"`{key}`: preregistered {then}, ran {now} (planned for a confirmation)"
+        assert line in settings, settings
+    # everything in the section is one of the two: no planned difference listed as changed
+    items = [line for line in settings.splitlines() if line.startswith("  - ")]
+    assert len(items) == 4 and items[0].startswith("  - `study.max_steps`")  # changed first

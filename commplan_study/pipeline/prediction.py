@@ -131,6 +131,24 @@ def own_confirmation(protocol):
     return c
 
 
+def confirmatory_settings(protocol) -> dict[str, object]:
+    """The settings (dotted field: value) in which the confirmatory study of `protocol` differs
+    from it by design, and in nothing else (`replicate --confirm` writes its protocol from
+    these; `analyze --prereg` lists them as planned, not as deviations): its people the sealed
+    `[confirmation]` seed's, as many as `[confirmation] participants` (else the study's), named
+    NAME-confirmation, `confirmation.of` the sha256 of `protocol`. None without a
+    `[confirmation]`."""
+    c = protocol.settings.confirmation
+    if c is None:
+        return {}
+    return {
+        "study.name": f"{protocol.study.name}-confirmation",
+        "study.seed": c.seed,
+        "study.participants": c.participants or protocol.study.participants,
+        "confirmation.of": protocol.sha256,
+    }
+
+
 # --- the prediction ----------------------------------------------------------------------------
 
 
@@ -220,7 +238,7 @@ def make_record(protocol, pilot: dict, pilot_source: str, pilot_sha: str, robust
             f", this one {protocol.sha256[:12]}); run `robustness` on this protocol",
             field="map",
         )
-    n_confirm = c.participants or protocol.study.participants
+    n_confirm = confirmatory_settings(protocol)["study.participants"]
     point = _pilot_point(protocol, pilot, pilot_source)
     hyps = {}
     for h, (a, b) in predicted_contrasts(protocol).items():

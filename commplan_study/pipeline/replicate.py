@@ -200,9 +200,9 @@ def _refuse_unrelated(out: Path) -> None:
 
 
 def confirmatory_protocol(protocol: Protocol, out: Path) -> tuple[dict, Protocol]:
-    """(the prediction record, the protocol of the confirmatory study): `protocol` with its
-    study seed the sealed `[confirmation] seed` (and its participants), named NAME-confirmation,
-    `confirmation.of` its sha256. Refused unless out/prediction.json is a record of this exact
+    """(the prediction record, the protocol of the confirmatory study): `protocol` with the
+    settings `prediction.confirmatory_settings` names (its sealed seed and N, its name,
+    `confirmation.of`). Refused unless out/prediction.json is a record of this exact
     protocol, model and source; the seed is claimed for this run (pipeline.prediction.claim):
     a rerun of the same run resumes, any other confirmatory run on the seed is refused."""
     import tomllib
@@ -230,8 +230,10 @@ def confirmatory_protocol(protocol: Protocol, out: Path) -> tuple[dict, Protocol
             "predictions (`prereg --predict`) before a confirmatory run",
             field="confirm",
         )
-    if record["confirmation_seed"] != c.seed:
-        raise BadInput(f"{path}: field confirmation_seed: not the protocol's {c.seed}")
+    planned = P.confirmatory_settings(protocol)
+    for field, key in (("confirmation_seed", "study.seed"), ("participants", "study.participants")):
+        if record[field] != planned[key]:
+            raise BadInput(f"{path}: field {field}: not the protocol's {planned[key]}")
     how = P.claim(record, out)
     print(
         f"replicate --confirm: {'resuming the' if how == 'resume' else 'the one'} confirmatory "
@@ -239,12 +241,9 @@ def confirmatory_protocol(protocol: Protocol, out: Path) -> tuple[dict, Protocol
         file=sys.stderr,
     )
     data = tomllib.loads(protocol.raw.decode("utf-8"))
-    data["study"].update(
-        name=f"{protocol.study.name}-confirmation",
-        seed=c.seed,
-        participants=record["participants"],
-    )
-    data["confirmation"] = {**data["confirmation"], "of": protocol.sha256}
+    for key, value in planned.items():
+        table, field = key.split(".")
+        data[table][field] = value
     raw = (
         f"# the confirmatory study of {protocol.study.name} (sha256 {protocol.sha256}), "
         "written by replicate --confirm\n" + _toml_text(data)

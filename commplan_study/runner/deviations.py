@@ -127,11 +127,19 @@ def report(study: str | Path, analysis, prereg: str | Path | None = None) -> str
     out += ["## Sample", ""]
     enrolled = trials["participant"].nunique()
     planned = None
-    block = None
+    block = by_design = None
     if prereg is not None:
         prereg = Path(prereg)
         block = load_prereg(prereg)
         planned = block["participants"]
+        ran = load_protocol(study / PROTOCOL_COPY)
+        if ran.sha256 != block["protocol_sha256"]:
+            planned_protocol = parse_protocol(
+                block["protocol_toml"].encode("utf-8"), f"{prereg} (its protocol)"
+            )
+            by_design = _confirmation_of(planned_protocol, ran)
+            # a confirmation's N is its [confirmation] participants, planned with it
+            planned = by_design.get("study.participants", planned)
     out.append(
         f"- planned N: {planned if planned is not None else 'no preregistration given'}"
         f"; enrolled: {enrolled}; analysed: {analysis.n_participants}."
@@ -150,23 +158,41 @@ def report(study: str | Path, analysis, prereg: str | Path | None = None) -> str
         out.append(
             "- no preregistration given (`analyze STUDY --prereg FILE`): settings not compared"
         )
+    elif by_design is None:
+        out.append(f"- the study ran the preregistered protocol (sha256 `{ran.sha256[:12]}`)")
     else:
-        ran = load_protocol(study / PROTOCOL_COPY)
-        if ran.sha256 == block["protocol_sha256"]:
-            out.append(f"- the study ran the preregistered protocol (sha256 `{ran.sha256[:12]}`)")
-        else:
-            planned_protocol = parse_protocol(
-                block["protocol_toml"].encode("utf-8"), f"{prereg} (its protocol)"
+        differ = setting_differences(planned_protocol, ran)
+        planned_ones = [d for d in differ if d[0] in by_design and by_design[d[0]] == d[2]]
+        changed = [d for d in differ if d not in planned_ones]
+        out.append(
+            f"- protocol sha256 `{ran.sha256[:12]}`, preregistered "
+            f"`{block['protocol_sha256'][:12]}`: "
+            + (
+                f"{len(changed)} setting(s) changed"
+                if changed or planned_ones
+                else "the same settings (the file differs in comments or layout)"
             )
-            changed = setting_differences(planned_protocol, ran)
-            out.append(
-                f"- protocol sha256 `{ran.sha256[:12]}`, preregistered "
-                f"`{block['protocol_sha256'][:12]}`: "
-                + (
-                    f"{len(changed)} setting(s) changed"
-                    if changed
-                    else "the same settings (the file differs in comments or layout)"
-                )
+            + (
+                f"; the study is the confirmation of the preregistered protocol "
+                f"(`replicate --confirm`), which differs from it in {len(planned_ones)} "
+                "setting(s) by design"
+                if planned_ones
+                else ""
             )
-            out += [f"  - `{k}`: preregistered {then!r}, ran {now!r}" for k, then, now in changed]
+        )
+        out += [f"  - `{k}`: preregistered {then!r}, ran {now!r}" for k, then, now in changed]
+        out += [
+            f"  - `{k}`: preregistered {then!r}, ran {now!r} (planned for a confirmation)"
+            for k, then, now in planned_ones
+        ]
     return "\n".join(out) + "\n"
+
+
+def _confirmation_of(planned, ran) -> dict[str, object]:
+    """The settings a confirmation of `planned` has by design (`confirmatory_settings`) when
+    `ran` is one (its `confirmation.of` is the preregistered protocol's sha256); else none."""
+    from commplan_study.pipeline.prediction import confirmatory_settings
+
+    by_design = confirmatory_settings(planned)
+    c = ran.settings.confirmation
+    return by_design if c is not None and c.of and c.of == planned.sha256 else {}
