@@ -181,6 +181,9 @@ class Domain(ABC):
     # with (`web/static/participant.js` says what it holds); None: the domain has no live session
     live_scene: tuple[str, str] | None = None
     live_answers = 0  # her answers (keys 1..n): the utterances a_HC, in their order
+    # the built-in protocol (`protocols/NAME.toml`) that runs the domain with a person: its
+    # study planned in wall-clock time; a protocol with an effort budget is pointed to it
+    live_protocol: str | None = None
 
     def live_config(self, protocol) -> dict:
         """What her page is told once (the config message, before the generic fields): the

@@ -615,6 +615,28 @@ def test_hri2020_live_is_hri2020_with_the_wall_clock_budget():
     check_live_protocol(load_protocol("hri2020-live"))
 
 
+def test_each_live_domain_names_its_own_built_in_live_protocol():
+    """`Domain.live_protocol`: a built-in protocol of that domain, planned in wall-clock time,
+    that a live session accepts; a protocol with an effort budget is pointed to it."""
+    from commplan_study import registry
+    from commplan_study.design import BUILTIN
+    from commplan_study.errors import BadInput
+
+    live = {}
+    for name in registry.DOMAINS:
+        domain = registry.get(name)
+        if domain.live_scene is None:
+            continue
+        live[name] = domain.live_protocol
+        assert domain.live_protocol in BUILTIN
+        proto = load_protocol(domain.live_protocol)
+        assert proto.domain is domain and proto.settings.planner.budget.time_s is not None
+        check_live_protocol(proto)
+    assert live == {"kitchen": "hri2020-live", "movers": "movers-live"}
+    with pytest.raises(BadInput, match=r"\(or use the built-in hri2020-live\)"):
+        check_live_protocol(load_protocol("hri2020"))
+
+
 def test_browser_session_refuses_an_effort_budget(tmp_path, capsys):
     from commplan_study import cli
 

@@ -27,7 +27,6 @@ from pathlib import Path
 
 from commplan_study.assembly import assemble
 from commplan_study.errors import BadInput
-from commplan_study.design import BUILTIN
 from commplan_study.design.protocol import Protocol, load_protocol
 from commplan_study.design.questionnaire import validate
 from commplan_study.design.schedule import PlannedTrial, participant_id
@@ -63,10 +62,7 @@ def check_live_protocol(protocol: Protocol) -> None:
         )
     budget = protocol.settings.planner.budget
     if budget.time_s is None:
-        # the built-in live protocol of the domain: hri2020's for the kitchen, NAME-live's else
-        live = "hri2020-live" if protocol.domain.paper_task else f"{protocol.domain.name}-live"
-        if live not in BUILTIN:
-            live = None
+        live = protocol.domain.live_protocol  # the domain's built-in live protocol, if any
         raise BadInput(
             f"{protocol.path}: field planner.budget: a session with a person plans "
             "in wall-clock time; set time_s = 0.3 instead of trials"
@@ -343,15 +339,12 @@ class BrowserSession:
         # the domain's page: its scene script, her answers, its layout and its messages' words
         self.server.scene = protocol.domain.live_scene
         self.server.answers = protocol.domain.live_answers
-        page = dict(protocol.domain.live_config(protocol))
-        messages = page.pop("messages")
         self.server.config = {
-            **page,
+            **protocol.domain.live_config(protocol),  # its layout and `messages`
             "participant": self.pid,
             "questionnaire": q.as_page(),
             "live": protocol.settings.live.model_dump(exclude={"completion_url", "return_url"}),
             "timestep_s": protocol.settings.task.timestep_s,
-            "messages": messages,
             "rounds": len(self.session),
         }
 

@@ -134,6 +134,7 @@ class Kitchen(Domain):
     # --- a session with a person (`humans.live`: her keys, her page's words) -----------------
     live_scene = ("commplan_study.web", "static/kitchen.js")
     live_answers = 5  # "I am going to L1" .. "L5"
+    live_protocol = "hri2020-live"  # hri2020 with the wall-clock budget
 
     def live_config(self, protocol) -> dict:
         from commplan_study.humans.live import page_text

@@ -163,6 +163,7 @@ class Movers(Domain):
     # --- a session with a person (`live`: her keys, her page's grid) -------------------------
     live_scene = ("commplan_study.domains.movers", "movers.js")  # beside this module
     live_answers = 4  # "I'm going for box 1..3", "I'm taking it to the truck" (SUBGOALS)
+    live_protocol = "movers-live"
 
     def live_config(self, protocol) -> dict:
         from commplan_study.domains.movers.live import page_config
