@@ -114,8 +114,9 @@ def test_the_pomdp_step_is_the_models(task, cm, hm):
 
 def test_bounds_hold_their_order(task, cm, hm):
     pomdp = MoversPOMDP(task, cm, hm)
-    assert pomdp.upper_table[task.start] == pytest.approx(-43 + 3 * cm.params.commitment_bonus)
-    assert (pomdp.lower_table <= pomdp.upper_table[:, None] + 1e-9).all()
-    assert (pomdp.lower_table[task.done] == 0).all()
+    upper, lower = pomdp.bounds.upper, pomdp.bounds.lower[:, 0, :]  # (n, X): no context class
+    assert upper[task.start] == pytest.approx(-43 + 3 * cm.params.commitment_bonus)
+    assert (lower <= upper + 1e-9).all()
+    assert (lower[task.done] == 0).all()
     # the default robot with her silent model finishes from the start: well above the floor
-    assert -150 < pomdp.lower_table[task.start].max() < -43
+    assert -150 < lower[task.start].max() < -43

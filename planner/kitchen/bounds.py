@@ -1,6 +1,6 @@
 """DESPOT's bounds for the kitchen POMDP (`BoundTables`), valid for the whole state
 s_p = (s, s_RC, x_H): the tables and their solver. The compiled kernels that read them in a
-search are `planner.kitchen.pomdp.upper_bound_row` and `lower_bound_row`.
+search are `planner.pomdp.upper_bound_row` and `lower_bound_row` (as `KitchenPOMDP.bound_layout`).
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ and the exact belief update of `CompleteHumanModel` (Bayes over the latent value
 subgoal, its marginal over theta the posterior over her type (`theta_posterior`), updated by
 every a_H and utterance she makes, in the communication context the robot's messages made.
 The arrays have the shapes of `CompleteHumanModel`'s with X = |theta| x 5, so the POMDP's
-compiled kernels (`planner.kitchen.pomdp`) run them unchanged; the latent index is
+compiled kernels (`planner.pomdp`) run them unchanged; the latent index is
 theta * 5 + x_H (`subgoal_of`, `type_of`).
 
 A type (`PersonType`) sets the model's compliance with commands p_c1 (Sec. 6.2) and her side
