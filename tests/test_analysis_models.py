@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import sqlite3
 
 import numpy as np
 import pandas as pd
@@ -213,6 +214,44 @@ def test_analyze_with_every_model(tmp_path, capsys):
     )
     doc = json.loads(capsys.readouterr().out)
     assert doc["measures"]["shared_reward"]["lmm"]["ddf"] == "Kenward-Roger"
+
+
+def test_clmm_of_a_study_without_answers_says_so_in_one_line(tmp_path, capsys):
+    """Simulated people answer no questionnaire: `--model clmm` says it has nothing to fit (no
+    answers invented, no table written) and the rest of the analysis runs; a CSV the same."""
+    study = write_study(tmp_path / "S", study_rows(4))
+    out = tmp_path / "out"
+    assert main(["analyze", str(study), "--model", "clmm", "--out", str(out)]) == 0
+    err = capsys.readouterr().err.splitlines()
+    said = [line for line in err if "clmm:" in line]
+    assert said == [
+        f"warning: clmm: no questionnaire answers in {study} (simulated people answer "
+        "none); the ordinal models need a study with people"
+    ]
+    assert not (out / "questionnaire_clmm.md").exists() and (out / "table1.md").exists()
+    assert json.loads((out / "stats.json").read_text()).get("questionnaire") is None
+    # the answers of one who returned, whom the protocol's [exclusions] leave out: the same
+    shutil.copy(builtin_path("quick"), study / "protocol.toml")  # exclusions.returned = true
+    simulated_answers(study, 1)
+    with sqlite3.connect(study / "study.sqlite") as conn:
+        conn.execute(
+            "INSERT INTO returns (participant, how, returned_utc) "
+            "VALUES ('P01', 'page', '2026-01-01T00:00:00Z')"
+        )
+    assert main(["analyze", str(study), "--model", "clmm", "--out", str(out)]) == 0
+    said = [line for line in capsys.readouterr().err.splitlines() if "clmm:" in line]
+    assert said == [
+        f"warning: clmm: every questionnaire answer in {study} is of a participant the "
+        "protocol's [exclusions] leave out; no ordinal model fitted"
+    ]
+    csv = tmp_path / "t.csv"
+    csv.write_text("participant,condition,shared_reward\nP1,Silent,1\nP1,CommPlan,2\n")
+    assert main(["analyze", str(csv), "--model", "clmm"]) == 0
+    said = [line for line in capsys.readouterr().err.splitlines() if "clmm:" in line]
+    assert said == [
+        f"warning: clmm: a CSV holds no questionnaire answers ({csv}); the ordinal models "
+        "need a study with people"
+    ]
 
 
 # ---------------------------------------------------------------- the margin, stated before

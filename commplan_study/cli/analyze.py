@@ -140,6 +140,9 @@ def run(args: argparse.Namespace) -> int:
             from analysis.questionnaire import add_clmm
 
             add_clmm(result.questionnaire, result.conditions, hypotheses=hypotheses)
+    if result.questionnaire is None and "clmm" in (args.model or []):
+        # asked for, nothing to fit: said once, here (not a caveat of Table 1's numbers)
+        print(f"warning: {_no_answers(source)}", file=sys.stderr)
     print(text.accounting(result), file=sys.stderr)
     for warning in result.warnings:
         print(f"warning: {warning}", file=sys.stderr)
@@ -168,6 +171,21 @@ def run(args: argparse.Namespace) -> int:
     said = f"wrote {len(files)} files to {out}: {', '.join(files)}"
     print("\n".join(text.wrap(said, shutil.get_terminal_size().columns)), file=sys.stderr)
     return 0
+
+
+def _no_answers(source: Path) -> str:
+    """Why `--model clmm` fits nothing: no questionnaire answers (none are ever invented)."""
+    need = "the ordinal models need a study with people"
+    if not source.is_dir():
+        return f"clmm: a CSV holds no questionnaire answers ({source}); {need}"
+    from commplan_study.runner.manifest import MANIFEST, read_answers
+
+    if any(r["form"] == "questionnaire" for r in read_answers(source / MANIFEST)):
+        return (
+            f"clmm: every questionnaire answer in {source} is of a participant the protocol's "
+            "[exclusions] leave out; no ordinal model fitted"
+        )
+    return f"clmm: no questionnaire answers in {source} (simulated people answer none); {need}"
 
 
 def _margins(source: Path) -> dict[str, float]:
