@@ -214,6 +214,9 @@ class Domain(ABC):
         return None
 
     # --- the trial --------------------------------------------------------------------------
+    # a trial's step limit where no protocol gives one (`trial.loop.run_trial`'s default)
+    max_steps: int
+
     @abstractmethod
     def env(self, task, comm_model, human, *, max_steps, hold_retreat_steps=None):
         """The trial environment: `reset(seed) -> (observation, info)` with

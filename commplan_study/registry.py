@@ -48,6 +48,12 @@ def get(name: str):
     return importlib.import_module(f"{DOMAINS[check(name)]}.domain").DOMAIN
 
 
+def of_task(task) -> str:
+    """The domain of a task MMDP: the `domain` of its log record (`task.info()`; the kitchen's
+    task, whose record never named one, is the kitchen's)."""
+    return of_metadata({"task": task.info()})
+
+
 def of_metadata(metadata: dict) -> str:
     """The domain of a trial log's `trial` metadata: its task record's `domain` (a kitchen log,
     whose task record never named one, is the kitchen's)."""

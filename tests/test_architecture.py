@@ -311,7 +311,6 @@ STILL_NAMING_THE_KITCHEN = {
     "commplan_study.replay",
     "commplan_study.runner.personal",
     "commplan_study.runner.study",
-    "commplan_study.trial.loop",
 }
 
 

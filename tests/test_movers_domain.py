@@ -57,6 +57,33 @@ def test_a_trial_through_the_generic_loop(protocol):
         assert summary["steps"] >= task.steps_to_go[task.start]
 
 
+def test_the_generic_loop_takes_the_tasks_own_environment_and_step_limit(protocol):
+    """`run_trial` without `make_env` or `max_steps`: the task's domain's (`Domain.env`,
+    `Domain.max_steps`), not the kitchen's environment and its 1500 steps."""
+    domain = protocol.domain
+    task, cm = domain.task(protocol), domain.comm(protocol)
+    person = domain.population(protocol).participant(protocol.settings.pilot.seed, 0)
+
+    class Standing:  # a robot that stays put: she cannot lift a box alone, so no end
+        name = "standing"
+
+        def reset(self, observation, rng):
+            pass
+
+        def act(self, observation):
+            from planner.movers.task import ACTIONS
+            from planner.robot import Decision
+
+            return Decision(robot_action=ACTIONS.index("stay"))
+
+        def update(self, observation):
+            pass
+
+    human = domain.simulated_human(task, cm, person)
+    summary = run_trial(task, cm, Standing(), human, 3)
+    assert domain.max_steps == 600 and summary["steps"] == 600 and not summary["completed"]
+
+
 def test_what_movers_does_not_read_is_refused(protocol):
     from commplan_study.design.protocol import with_overrides
 

@@ -1,28 +1,27 @@
-"""`run_trial`: a robot policy in the kitchen, for one trial, and the log's `trial` metadata."""
+"""`run_trial`: a robot policy in its domain's trial environment, for one trial, and the log's
+`trial` metadata. Generic: the environment and the step limit are the task's domain's
+(`domain.Domain.env`, `max_steps`)."""
 
 from __future__ import annotations
 
 import time
 
-from commplan_study import __version__
+from commplan_study import __version__, registry
 from commplan_study.humans.base import HumanSource
 from commplan_study.log import TrialLogWriter, summarize_steps, timing_summary
-from commplan_study.trial.env import DEFAULT_MAX_STEPS, KitchenEnv
 from commplan_study.trial.wrappers import RealTimePacing, TrialLogging
-from planner.kitchen import comm
 from planner.robot import Decision, Policy
-from planner.kitchen.task import KitchenTask
 
 
 def run_trial(
-    task: KitchenTask,
-    comm_model: comm.CommModel,
+    task,
+    comm_model,
     policy: Policy,
     human: HumanSource,
     seed: int,
     *,
     writer: TrialLogWriter | None = None,
-    max_steps: int = DEFAULT_MAX_STEPS,
+    max_steps: int | None = None,
     pace_s: float | None = None,
     progress=None,
     on_step=None,
@@ -37,10 +36,15 @@ def run_trial(
     with each step's record once it is logged (a live participant's page). A live session's
     hooks: `on_log_open(log_event)` gets the function that writes an event into the log (her
     pauses and reloads), `timing()` what the summary's `timing` adds (her page's latency).
-    `hold_retreat_steps`: the arm's hold limit (`trial.env`; None: the paper's arm).
-    `make_env(task, comm_model, human, max_steps=, hold_retreat_steps=)`: the domain's trial
-    environment (`domain.Domain.env`; None: the kitchen's `KitchenEnv`)."""
-    env = logging = (make_env or KitchenEnv)(
+    `hold_retreat_steps`: the arm's hold limit (the kitchen's `trial.env`; None: the paper's
+    arm). `max_steps`: the step limit (None: the task's domain's, `Domain.max_steps`).
+    `make_env(task, comm_model, human, max_steps=, hold_retreat_steps=)`: the trial
+    environment (None: the task's domain's, `Domain.env`)."""
+    if make_env is None or max_steps is None:
+        domain = registry.get(registry.of_task(task))
+        make_env = make_env or domain.env
+        max_steps = domain.max_steps if max_steps is None else max_steps
+    env = logging = make_env(
         task, comm_model, human, max_steps=max_steps, hold_retreat_steps=hold_retreat_steps
     )
     if writer is not None:
@@ -99,7 +103,7 @@ def run_trial(
     return summary
 
 
-def comm_record(comm_model: comm.CommModel) -> dict:
+def comm_record(comm_model) -> dict:
     """The log's `comm` record: Eq. 1's parameters, and the step t_RC is counted in."""
     return {
         **{k: getattr(comm_model.params, k) for k in comm_model.params.__dataclass_fields__},
@@ -111,8 +115,8 @@ def trial_metadata(
     *,
     condition: str,
     seed: int,
-    task: KitchenTask,
-    comm_model: comm.CommModel,
+    task,
+    comm_model,
     human: HumanSource,
     study: str = "",
     participant: str = "",

@@ -162,6 +162,12 @@ class Kitchen(Domain):
     def live_fallback(self, task, s):
         return int(task.greedy_action[s])
 
+    @property
+    def max_steps(self) -> int:
+        from commplan_study.trial.env import DEFAULT_MAX_STEPS
+
+        return DEFAULT_MAX_STEPS
+
     def env(self, task, comm_model, human, *, max_steps, hold_retreat_steps=None):
         from commplan_study.trial.env import KitchenEnv
 

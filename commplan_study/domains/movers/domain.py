@@ -183,6 +183,12 @@ class Movers(Domain):
     def live_fallback(self, task, s):
         return int(task.default_action[s])  # the POMDP's move of a robot that speaks
 
+    @property
+    def max_steps(self) -> int:
+        from commplan_study.domains.movers.trial import DEFAULT_MAX_STEPS
+
+        return DEFAULT_MAX_STEPS
+
     def env(self, task, comm_model, human, *, max_steps, hold_retreat_steps=None):
         from commplan_study.domains.movers.trial import MoversEnv
 
