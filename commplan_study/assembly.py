@@ -43,11 +43,19 @@ class Assembly:
             model_path=self.protocol.model_path() if model_path is None else model_path,
         )
 
-    def study_robot(self, trial, human, personal=None):
+    def study_robot(self, trial, human, personal=None, *, model_path=None):
         """(policy, personal record or None) of a planned trial of the study: its
-        condition's robot, personalised as the protocol and the domain say."""
+        condition's robot, personalised as the protocol and the domain say, with the
+        protocol's model file (or `model_path`)."""
         return self.domain.study_robot(
-            self.protocol, trial, self.task, self.comm, self.settings, human, personal
+            self.protocol,
+            trial,
+            self.task,
+            self.comm,
+            self.settings,
+            human,
+            personal,
+            model_path=model_path,
         )
 
     def live_robot(self, condition: str):

@@ -42,6 +42,12 @@ class Domain(ABC):
     def comm(self, protocol):
         """The communication model of `[communication]`: the messages, s_RC, Eq. 1's cost."""
 
+    def model_info(self, task, comm_model) -> dict:
+        """Sizes of the task MMDP and of the derived POMDP s_p = (s, s_RC, x_H), A_p = A_R u
+        A_RC (`model-info`): mmdp_states, comm_states, subgoals, pomdp_states, human_actions,
+        robot_actions, robot_messages, pomdp_actions, timestep_s."""
+        raise self._no("report its model's sizes")
+
     # --- the robot (Sec. 6-8) ---------------------------------------------------------------
     @abstractmethod
     def robot_settings(self, protocol):
@@ -55,13 +61,16 @@ class Domain(ABC):
         `human_model`: the robot's model of her (default: the one learned from the
         domain's demonstrations, or the file at `model_path`)."""
 
-    def study_robot(self, protocol, trial, task, comm_model, settings, human, personal):
+    def study_robot(
+        self, protocol, trial, task, comm_model, settings, human, personal, *, model_path=None
+    ):
         """(policy, personal record or None) of one trial of a study: by default the
-        condition's robot with the protocol's model. A domain that personalises its robot to
-        each person (the kitchen: a probe trial, an online person type) overrides it."""
-        policy = self.robot(
-            trial.condition, task, comm_model, settings, model_path=protocol.model_path()
-        )
+        condition's robot with the protocol's model (or the file at `model_path`). A domain
+        that personalises its robot to each person (the kitchen: a probe trial, an online
+        person type) overrides it."""
+        if model_path is None:
+            model_path = protocol.model_path()
+        policy = self.robot(trial.condition, task, comm_model, settings, model_path=model_path)
         return policy, None
 
     def live_robot(self, protocol, condition, task, comm_model, settings):

@@ -12,7 +12,14 @@ import hashlib
 
 import numpy as np
 
+from commplan_study.errors import BadInput
 from commplan_study.vocabulary import BENCHMARKS
+
+
+def check_seed(seed: int) -> None:
+    """BadInput unless `seed` can seed a trial: an integer >= 0."""
+    if not (isinstance(seed, (int, np.integer)) and seed >= 0):
+        raise BadInput(f"expected an integer >= 0, got {seed}", field="seed")
 
 
 def trial_seed(*key: int) -> int:

@@ -222,6 +222,22 @@ def test_trial_and_model_info_json(tmp_path):
         info["robot_actions"] == 7 and info["robot_messages"] == 6 and info["pomdp_actions"] == 13
     )
     assert info["pomdp_states"] == info["mmdp_states"] * info["comm_states"] * 5
+    # the protocol's task: hri2020's arm takes 3 steps a waypoint (not the default task's 1)
+    assert info["mmdp_states"] == 148927
+
+
+def test_model_info_and_trial_of_another_domain(tmp_path):
+    """`model-info --protocol movers`: the Movers domain's sizes (`Domain.model_info`); `trial`
+    checks a condition against the protocol's domain and stops at its protocol's max_steps."""
+    info = json.loads(run_cli("model-info", "--protocol", "movers", "--json").stdout)
+    assert info["mmdp_states"] == 10028 and info["subgoals"] == 4
+    assert info["robot_actions"] == 6 and info["robot_messages"] == 7
+    assert info["pomdp_actions"] == 13
+    assert info["pomdp_states"] == info["mmdp_states"] * info["comm_states"] * 4
+    out = tmp_path / "t.mcap"
+    result = run_cli("trial", "--protocol", "movers", "--condition", "Oracle", "--out", str(out))
+    assert result.returncode == 2 and "unknown condition 'Oracle' of the movers" in result.stderr
+    assert not out.exists()
 
 
 def test_population_draws_depend_on_seed_and_index_only():

@@ -15,6 +15,12 @@ from commplan_study.design import BUILTIN
 
 def add_parser(sub) -> None:
     p = sub.add_parser("model-info", help="sizes of the task MMDP and the robot's decision model")
+    p.add_argument(
+        "--protocol",
+        default="hri2020",
+        help=f"whose task and communication model: a file or a built-in name "
+        f"({', '.join(BUILTIN)}; default hri2020)",
+    )
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(func=run_model_info)
 
@@ -57,7 +63,7 @@ def add_parser(sub) -> None:
         "--max-steps",
         type=positive_int,
         default=None,
-        help="step limit (default: the trial's, 1500)",
+        help="step limit (default: the protocol's [study] max_steps; hri2020: 1500)",
     )
     p.add_argument(
         "--realtime",
@@ -87,9 +93,11 @@ def add_parser(sub) -> None:
 
 
 def run_model_info(args) -> int:
-    from commplan_study import models
+    from commplan_study.design.protocol import load_protocol
 
-    info = models.model_info()
+    proto = load_protocol(args.protocol)
+    domain = proto.domain
+    info = domain.model_info(domain.task(proto), domain.comm(proto))
     emit(args, info, [f"{k:>16}: {v}" for k, v in info.items()])
     return 0
 
@@ -141,19 +149,23 @@ def one_trial(
     participant k), with its task, communication and planner settings; returns the summary.
     `progress`: lines on stderr as it goes (preparing the robot, then the steps)."""
     from commplan_study.assembly import assemble
-    from commplan_study.conditions import check_condition
     from commplan_study.design.protocol import load_protocol
-    from commplan_study.files import check_output_file
-    from commplan_study.learning.personalise import human_model_of_record, oracle_record
-    from commplan_study.vocabulary import NEEDS_TRUE_PARAMS
+    from commplan_study.design.schedule import PlannedTrial
     from commplan_study.design.sealed import check_unsealed
+    from commplan_study.errors import BadInput
+    from commplan_study.files import check_output_file
     from commplan_study.log import TrialLogWriter
-    from commplan_study.trial.env import DEFAULT_MAX_STEPS, check_seed
+    from commplan_study.seeds import check_seed
 
     condition = condition or "CommPlan"
     check_seed(seed)
-    check_condition(condition)
     proto = load_protocol(protocol)
+    if condition not in proto.domain.conditions:
+        raise BadInput(
+            f"unknown condition {condition!r} of the {proto.domain.name} domain; expected one "
+            f"of {', '.join(proto.domain.conditions)}",
+            field="condition",
+        )
     check_output_file(out, ".mcap", field="out", overwrite=overwrite)
     if study_seed is None:
         study_seed = proto.study.seed
@@ -166,13 +178,18 @@ def one_trial(
         _say(f"trial: {condition}, seed {seed}, {who(participant, proto, study_seed)}")
         _say("trial: preparing the robot (compiling it; a first run also builds its tables)")
     a = assemble(proto)
-    person = a.person(study_seed, participant)
-    personal = human_model = None
-    if condition in NEEDS_TRUE_PARAMS:  # Oracle-params: told this simulated person's own
-        personal = oracle_record(person, a.settings.human_model)
-        human_model = human_model_of_record(a.task, a.comm, personal, model)
-    policy = a.robot(condition, human_model=human_model, model_path=model)
-    human = a.simulated_human(person)
+    human = a.simulated_human(a.person(study_seed, participant))
+    # the robot a study's trial of this condition has (Oracle-params: told her own parameters)
+    trial = PlannedTrial(
+        participant=f"P{participant:02d}",
+        participant_index=participant,
+        position=1,
+        condition=condition,
+        repetition=1,
+        training=False,
+        seed=seed,
+    )
+    policy, personal = a.study_robot(trial, human, model_path=model)
     meta = a.metadata(
         condition=condition,
         seed=seed,
@@ -185,7 +202,7 @@ def one_trial(
         personal=personal,
     )
     writer = TrialLogWriter(out, meta)
-    limit = max_steps or DEFAULT_MAX_STEPS
+    limit = max_steps or proto.study.max_steps
     steps = _StepProgress(limit) if progress else None
     if progress:
         _say(f"trial: running, logging to {out}")

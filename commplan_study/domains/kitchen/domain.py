@@ -24,6 +24,22 @@ class Kitchen(Domain):
     def comm(self, protocol):
         return models.default_comm(protocol.comm_params(), protocol.settings.task.timestep_s)
 
+    def model_info(self, task, comm_model) -> dict:
+        from planner.kitchen import comm
+        from planner.kitchen.task import HUMAN_ACTIONS, ROBOT_ACTIONS
+
+        return {
+            "mmdp_states": task.n_states,
+            "comm_states": comm_model.n_states,
+            "subgoals": len(comm.SUBGOALS),
+            "pomdp_states": task.n_states * comm_model.n_states * len(comm.SUBGOALS),
+            "human_actions": len(HUMAN_ACTIONS),
+            "robot_actions": len(ROBOT_ACTIONS),
+            "robot_messages": len(comm.ROBOT_MESSAGES),
+            "pomdp_actions": len(ROBOT_ACTIONS) + len(comm.ROBOT_MESSAGES),
+            "timestep_s": task.params.timestep_s,
+        }
+
     def robot_settings(self, protocol):
         return protocol.robot_settings()
 
@@ -34,14 +50,17 @@ class Kitchen(Domain):
             condition, task, comm_model, settings, human_model=human_model, model_path=model_path
         )
 
-    def study_robot(self, protocol, trial, task, comm_model, settings, human, personal):
+    def study_robot(
+        self, protocol, trial, task, comm_model, settings, human, personal, *, model_path=None
+    ):
         """A personalised protocol's training trial is the probe (`[robot.probe]`); after it
         every condition plans with her model (`personal`), or with the online model
         (`personalise = "online"`); Oracle-params with her own parameters."""
         from commplan_study.conditions import make_probe_policy
         from commplan_study.learning.personalise import oracle_record, robot_human_model
 
-        model_path = protocol.model_path()
+        if model_path is None:
+            model_path = protocol.model_path()
         personalise = protocol.settings.robot.personalise
         if trial.condition in NEEDS_TRUE_PARAMS:
             personal = oracle_record(human.p, settings.human_model)

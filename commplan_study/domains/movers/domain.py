@@ -34,6 +34,22 @@ class Movers(Domain):
         )
         return CommModel(params, timestep_s=protocol.settings.task.timestep_s)
 
+    def model_info(self, task, comm_model) -> dict:
+        from planner.movers.comm import ROBOT_MESSAGES
+        from planner.movers.task import N_ACTIONS, N_SUBGOALS
+
+        return {
+            "mmdp_states": task.n_states,
+            "comm_states": comm_model.n_states,
+            "subgoals": N_SUBGOALS,
+            "pomdp_states": task.n_states * comm_model.n_states * N_SUBGOALS,
+            "human_actions": N_ACTIONS,
+            "robot_actions": N_ACTIONS,  # the robot is the second mover: the same moves
+            "robot_messages": len(ROBOT_MESSAGES),
+            "pomdp_actions": N_ACTIONS + len(ROBOT_MESSAGES),
+            "timestep_s": task.params.timestep_s,
+        }
+
     def robot_settings(self, protocol):
         from planner.movers.human_model import HumanModelParams
         from planner.movers.settings import MoversRobotSettings
