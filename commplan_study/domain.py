@@ -73,6 +73,13 @@ class Domain(ABC):
         policy = self.robot(trial.condition, task, comm_model, settings, model_path=model_path)
         return policy, None
 
+    def probe_record(self, protocol, task, records: list[dict], **extra) -> dict:
+        """Her robot model's record, made from her probe (the training trial of a protocol
+        with `[robot] personalise` probe or probe+online; `records`: its log's steps):
+        what `study_robot` gets as `personal` in her later trials; `extra`: what the record
+        also keeps (the probe log and its sha256)."""
+        raise self._no("personalise its robot from a probe")
+
     def live_robot(self, protocol, condition, task, comm_model, settings):
         """The robot of `condition` in a session with a person (the live planner process): by
         default the condition's robot with the protocol's model."""

@@ -308,7 +308,6 @@ STILL_NAMING_THE_KITCHEN = {
     "commplan_study.design.protocol",
     "commplan_study.log",
     "commplan_study.replay",
-    "commplan_study.runner.personal",
     "commplan_study.runner.study",
 }
 

@@ -1,7 +1,8 @@
 """A personalised study's robot models (`[robot] personalise = "probe"` or "probe+online"): her
 record, made once from her completed probe (the training trial's log) and kept in the manifest's
-`personal` table, so every later trial of hers plans with the same model (learning.personalise).
-("online" needs no record: everyone's robot starts from the same prior over the types.)"""
+`personal` table, so every later trial of hers plans with the same model (the domain makes it:
+`Domain.probe_record`; the kitchen's is learning.personalise's). ("online" needs no record:
+everyone's robot starts from the same prior over the types.)"""
 
 from __future__ import annotations
 
@@ -9,7 +10,6 @@ import json
 
 from commplan_study.assembly import assemble
 from commplan_study.errors import BadInput
-from commplan_study.learning.personalise import estimate, online_record, probe_record
 from commplan_study.log import read_trial
 from commplan_study.vocabulary import PROBED
 
@@ -35,14 +35,13 @@ def record_for(study, participant: str) -> dict | None:
     row = probe[0]
     proto = study.protocol
     log = read_trial(study.root / row["log_path"])
-    task = assemble(proto).task
-    est = estimate(log.records, task, proto.probe_priors(), proto.probe_script())
-    extra = {"probe_log": row["log_path"], "probe_log_sha256": row["sha256"]}
-    base = proto.robot_settings().human_model
-    if proto.settings.robot.personalise == "probe+online":
-        record = online_record(est.chosen, est.priors, base, estimate=est.record(), **extra)
-    else:
-        record = probe_record(est, base, **extra)
+    record = proto.domain.probe_record(
+        proto,
+        assemble(proto).task,
+        log.records,
+        probe_log=row["log_path"],
+        probe_log_sha256=row["sha256"],
+    )
     m.store_personal(participant, record, row["log_path"], row["sha256"])
     return m.personal(participant)
 

@@ -78,6 +78,18 @@ class Kitchen(Domain):
         )
         return policy, personal
 
+    def probe_record(self, protocol, task, records, **extra) -> dict:
+        """Her p_c1, p_c2, p_r, p_t and side preference estimated from the probe
+        (`learning.personalise.estimate`); probe+online: the online model's prior over the
+        person types is the estimate's posterior."""
+        from commplan_study.learning.personalise import estimate, online_record, probe_record
+
+        est = estimate(records, task, protocol.probe_priors(), protocol.probe_script())
+        base = self.robot_settings(protocol).human_model
+        if protocol.settings.robot.personalise == "probe+online":
+            return online_record(est.chosen, est.priors, base, estimate=est.record(), **extra)
+        return probe_record(est, base, **extra)
+
     def live_robot(self, protocol, condition, task, comm_model, settings):
         """`personalise = "online"`: the typed model, the same prior for everyone (a probe is
         refused live)."""
