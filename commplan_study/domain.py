@@ -229,6 +229,11 @@ class Domain(ABC):
         JSON channels alone."""
         return None
 
+    def log_scene_reference(self) -> list[str] | None:
+        """The Markdown lines docs/log-schema.md gives the scene's channels (each topic, its
+        schema, when it is written and what it holds; `log.schema_reference`); None: none."""
+        return None
+
     # --- the trial --------------------------------------------------------------------------
     # a trial's step limit where no protocol gives one (`trial.loop.run_trial`'s default)
     max_steps: int

@@ -12,11 +12,12 @@ killed writer loses at most that much. Layout:
   its steps: pauses and resumes, her page lost and back; written as it happens, and only by a
   trial that has such events (a simulated trial's log has no such channel);
 - `/commplan/summary` (schema `commplan.TrialSummary`): once at the end;
-- beside them, protobuf channels that Foxglove and Rerun's MCAP import read without this package
-  (`FOXGLOVE_SCHEMAS`, made by `log_scene.FoxgloveScene` with the official foxglove-sdk): the
-  kitchen once and the scene each step (`foxglove.SceneUpdate`), her hand's and the end effector's
-  frames (`foxglove.FrameTransforms`), the scene as a coloured `foxglove.PointCloud`, the dialogue
-  (`foxglove.Log`) and the step's numbers (`commplan.Metrics`: reward, safety counts, belief).
+- beside them, protobuf channels that Foxglove and Rerun's MCAP import read without this package:
+  the domain's scene (`Domain.log_scene`; the kitchen's `log_scene.FoxgloveScene`, with the
+  official foxglove-sdk: the kitchen once and the scene each step as `foxglove.SceneUpdate`, her
+  hand's and the end effector's frames, the scene as a coloured `foxglove.PointCloud`, the
+  dialogue and the step's numbers, `commplan.Metrics`), each channel in docs/log-schema.md
+  (`Domain.log_scene_reference`).
 
 Times: every message's log_time (and publish_time) is the trial's clock base plus its task time;
 the base is `started_at` (the wall clock when the writer opened, whole milliseconds), so
@@ -49,15 +50,6 @@ import pandas as pd
 
 from commplan_study import registry
 from commplan_study.errors import BadInput, read_input
-from commplan_study.log_scene import (
-    FOXGLOVE_KITCHEN_TOPIC,
-    FOXGLOVE_LOG_TOPIC,
-    FOXGLOVE_POINTS_TOPIC,
-    FOXGLOVE_SCENE_TOPIC,
-    FOXGLOVE_TF_TOPIC,
-    METRICS_FIELDS,
-    METRICS_TOPIC,
-)
 
 SCHEMA_VERSION = "1"
 STEP_TOPIC, COMM_TOPIC, SUMMARY_TOPIC = "/commplan/step", "/commplan/comm", "/commplan/summary"
@@ -663,54 +655,6 @@ SCHEMAS = (
     (EVENT_TOPIC, EVENT_SCHEMA),
     (SUMMARY_TOPIC, SUMMARY_SCHEMA),
 )
-# the protobuf channels (log_scene.FoxgloveScene), for Foxglove and Rerun's MCAP import: topic,
-# schema, when, what
-FOXGLOVE_SCHEMAS = (
-    (
-        FOXGLOVE_KITCHEN_TOPIC,
-        "foxglove.SceneUpdate",
-        "once, at the start",
-        "the kitchen: the grid, each station (L1..L6) a tile in its colour with its name and "
-        "role, the robot's base",
-    ),
-    (
-        FOXGLOVE_SCENE_TOPIC,
-        "foxglove.SceneUpdate",
-        "each step",
-        "entities `person` (her hand), `robot/arm` (base, waypoints, end effector), "
-        "`robot/target` (deleted while it has none), `cups` (orange filled, grey empty), "
-        "`pitcher` (its height the juice left); `says/robot`, `says/human`: the words, in every "
-        "step's update for as long as her page shows them (a viewer that seeks shows a topic's "
-        "last message)",
-    ),
-    (
-        FOXGLOVE_TF_TOPIC,
-        "foxglove.FrameTransforms",
-        "each step",
-        "two `foxglove.FrameTransform`s: frames `kitchen` -> `person` (her hand) and "
-        "`kitchen` -> `end_effector`",
-    ),
-    (
-        FOXGLOVE_POINTS_TOPIC,
-        "foxglove.PointCloud",
-        "each step",
-        "the scene as coloured points (stations, robot base, hand, end effector, cups): what "
-        "Rerun's MCAP import draws (it converts no SceneUpdate)",
-    ),
-    (
-        FOXGLOVE_LOG_TOPIC,
-        "foxglove.Log",
-        "each utterance",
-        "the dialogue (`name` robot or human), as `/commplan/comm`",
-    ),
-    (
-        METRICS_TOPIC,
-        "commplan.Metrics",
-        "each step",
-        "the step's numbers, each a double, to plot: "
-        + ", ".join(f"`{name}` ({what})" for name, what in METRICS_FIELDS),
-    ),
-)
 
 
 def _type_of(spec: dict) -> str:
@@ -765,19 +709,8 @@ def schema_reference() -> str:
             *_field_rows(schema["properties"], set(schema.get("required", []))),
             "",
         ]
-    lines += [
-        "## The protobuf channels (for Foxglove and Rerun)",
-        "",
-        "Foxglove's well-known schemas, as the official `foxglove-sdk` encodes them, and "
-        "`commplan.Metrics`; every message's `timestamp` is its log_time, `started_at` + t_s. "
-        "This package's reader passes over them. Coordinates: frame `kitchen`, one metre a "
-        "grid cell, x and y the task's cell (x, y), z up.",
-        "",
-        "| topic | schema | when | what |",
-        "|---|---|---|---|",
-        *(f"| `{t}` | `{s}` | {when} | {what} |" for t, s, when, what in FOXGLOVE_SCHEMAS),
-        "",
-    ]
+    for name in registry.DOMAINS:  # each domain's scene channels (`Domain.log_scene_reference`)
+        lines += registry.get(name).log_scene_reference() or []
     return "\n".join(lines)
 
 

@@ -6,7 +6,7 @@ both.
 
 `FoxgloveScene` turns the step records into Foxglove's well-known schemas (protobuf, encoded by the
 official `foxglove-sdk`) and one schema of our own (`commplan.Metrics`), written by the trial log's
-writer beside its JSON channels into the same MCAP file (`log.FOXGLOVE_TOPICS`): Foxglove's 3D,
+writer beside its JSON channels into the same MCAP file (`FOXGLOVE_SCHEMAS`): Foxglove's 3D,
 Log and Plot panels show the trial, and Rerun's MCAP import turns the transforms, the point cloud
 and the log into its own archetypes, without this package. Coordinates: frame `kitchen`, one
 metre a grid cell, x and y the task's cell (x, y) (y grows from her side of the table to the
@@ -490,3 +490,70 @@ class FoxgloveScene:
         )
         self._said[speaker] = (t_ns + int(round(shown * 1e9)), words)
         return [(FOXGLOVE_LOG_TOPIC, line)]
+
+
+# the protobuf channels (FoxgloveScene), for Foxglove and Rerun's MCAP import: topic,
+# schema, when, what
+FOXGLOVE_SCHEMAS = (
+    (
+        FOXGLOVE_KITCHEN_TOPIC,
+        "foxglove.SceneUpdate",
+        "once, at the start",
+        "the kitchen: the grid, each station (L1..L6) a tile in its colour with its name and "
+        "role, the robot's base",
+    ),
+    (
+        FOXGLOVE_SCENE_TOPIC,
+        "foxglove.SceneUpdate",
+        "each step",
+        "entities `person` (her hand), `robot/arm` (base, waypoints, end effector), "
+        "`robot/target` (deleted while it has none), `cups` (orange filled, grey empty), "
+        "`pitcher` (its height the juice left); `says/robot`, `says/human`: the words, in every "
+        "step's update for as long as her page shows them (a viewer that seeks shows a topic's "
+        "last message)",
+    ),
+    (
+        FOXGLOVE_TF_TOPIC,
+        "foxglove.FrameTransforms",
+        "each step",
+        "two `foxglove.FrameTransform`s: frames `kitchen` -> `person` (her hand) and "
+        "`kitchen` -> `end_effector`",
+    ),
+    (
+        FOXGLOVE_POINTS_TOPIC,
+        "foxglove.PointCloud",
+        "each step",
+        "the scene as coloured points (stations, robot base, hand, end effector, cups): what "
+        "Rerun's MCAP import draws (it converts no SceneUpdate)",
+    ),
+    (
+        FOXGLOVE_LOG_TOPIC,
+        "foxglove.Log",
+        "each utterance",
+        "the dialogue (`name` robot or human), as `/commplan/comm`",
+    ),
+    (
+        METRICS_TOPIC,
+        "commplan.Metrics",
+        "each step",
+        "the step's numbers, each a double, to plot: "
+        + ", ".join(f"`{name}` ({what})" for name, what in METRICS_FIELDS),
+    ),
+)
+
+
+def reference() -> list[str]:
+    """docs/log-schema.md's section of these channels (`log.schema_reference`), as lines."""
+    return [
+        "## The protobuf channels (for Foxglove and Rerun)",
+        "",
+        "Foxglove's well-known schemas, as the official `foxglove-sdk` encodes them, and "
+        "`commplan.Metrics`; every message's `timestamp` is its log_time, `started_at` + t_s. "
+        "This package's reader passes over them. Coordinates: frame `kitchen`, one metre a "
+        "grid cell, x and y the task's cell (x, y), z up.",
+        "",
+        "| topic | schema | when | what |",
+        "|---|---|---|---|",
+        *(f"| `{t}` | `{s}` | {when} | {what} |" for t, s, when, what in FOXGLOVE_SCHEMAS),
+        "",
+    ]

@@ -162,6 +162,11 @@ class Kitchen(Domain):
 
         return FoxgloveScene(metadata)
 
+    def log_scene_reference(self) -> list[str]:
+        from commplan_study.log_scene import reference
+
+        return reference()
+
     # --- a session with a person (`humans.live`: her keys, her page's words) -----------------
     live_scene = ("commplan_study.web", "static/kitchen.js")
     live_answers = 5  # "I am going to L1" .. "L5"
