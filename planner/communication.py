@@ -17,6 +17,14 @@ MESSAGE_KINDS = ("command", "inform", "ask")
 NO_MESSAGE = -1
 NO_UTTERANCE = -1
 
+
+def utterance_slot(utterance, n_subgoals: int):
+    """The slot of an utterance (a subgoal's index, or NO_UTTERANCE) among n_subgoals + 1: the
+    subgoals, then silence (the response model's last column)."""
+    u = np.asarray(utterance)
+    return np.where(u == NO_UTTERANCE, n_subgoals, u)
+
+
 # words per second of the robot's speech: conversational English runs at about 150 words a minute
 # (Yuan, Liberman & Cieri 2006, "Towards an integrated understanding of speaking rate in conversation")
 SPEAKING_RATE_WPS = 2.5

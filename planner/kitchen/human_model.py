@@ -47,7 +47,8 @@ import numpy as np
 
 from planner.kitchen import comm
 from planner.kitchen.comm import N_SUBGOALS
-from planner.amm import AMM, DirichletPrior, fill_rows, normalize, t_px, untrained_rows
+from planner.amm import AMM, DirichletPrior, fill_rows, normalize, untrained_rows
+from planner.human_model import ContextHumanModel
 from planner.kitchen.task import (
     HUMAN_ACTIONS,
     HUMAN_DOWN,
@@ -305,14 +306,15 @@ def comply(
     return M
 
 
-class CompleteHumanModel:
-    """The human model the POMDP uses: pi_H and T_X for every (s_F, a_RC, s_RC) context, and the
-    response model. Feature f = interim feature * N_CONTEXTS + communication context; all queries
-    are array lookups over batches.
+class CompleteHumanModel(ContextHumanModel):
+    """The human model the kitchen's POMDP uses (`planner.human_model.ContextHumanModel`): the
+    interim model in every context c = (pending command, announced subgoal slot) of s_RC, with the
+    kitchen's compliance (`comply`)."""
 
-    A communication context acts on the joint P(a, x' | x, f) = pi_H T_X of the interim model: q_c
-    replaces the subgoal marginal P(x' | x, f) and keeps P(a | x, f, x'), so an obeyed command
-    also moves her hand toward the commanded station (Sec. 6.2: the indirect influence)."""
+    n_latent = N_SUBGOALS
+    n_messages = len(comm.ROBOT_MESSAGES)
+    ask = comm.ASK
+    n_contexts = N_CONTEXTS
 
     def __init__(
         self,
@@ -321,117 +323,21 @@ class CompleteHumanModel:
         comm_model: comm.CommModel,
         params: HumanModelParams = HumanModelParams(),
     ):
-        if interim.n_features != features.n_features:
-            raise ValueError(
-                f"interim model has {interim.n_features} features, the "
-                f"{features.kind!r} map has {features.n_features}"
-            )
-        self.interim, self.feature_map, self.comm_model, self.params = (
-            interim,
-            features,
-            comm_model,
-            params,
-        )
-        F0, X, A = interim.pi_H.shape
-        self.n_features = F0 * N_CONTEXTS
-        self.b_x0 = interim.b_x.copy()
-        J = interim.pi_H[..., None] * interim.T_X  # (F0, X, A, X')
-        marg = J.sum(2)  # (F0, X, X')
-        act_given = np.where(
-            marg[:, :, None, :] > 0,
-            J / np.where(marg > 0, marg, 1)[:, :, None, :],
-            interim.pi_H[..., None],
-        )  # P(a | x, f, x')
-        pi = np.empty((F0, N_CONTEXTS, X, A))
-        T = np.empty((F0, N_CONTEXTS, X, A, X))
-        at_pantry = features.at_pantry()
-        for pending in range(comm.N_PENDING):
-            for j, announced in enumerate(_ANNOUNCED_VALUES):
-                c = pending * len(_ANNOUNCED_VALUES) + j
-                if pending == 0 and announced < 0:  # silent: the interim model itself
-                    pi[:, c], T[:, c] = interim.pi_H, interim.T_X
-                    continue
-                Mc = comply(marg, pending, announced, at_pantry, params)
-                Jc = Mc[:, :, None, :] * act_given
-                same = np.all(Mc == marg, axis=-1)[..., None]  # (F0, X, 1): q_c left it alone
-                pi[:, c] = np.where(same, interim.pi_H, Jc.sum(-1))
-                T[:, c] = np.where(same[..., None], interim.T_X, normalize(Jc)[0])
-        self.pi_H = pi.reshape(self.n_features, X, A)
-        self.T_X = T.reshape(self.n_features, X, A, X)
-        self.T_px = t_px(self.pi_H, self.T_X)
+        self._at_pantry = features.at_pantry()
+        super().__init__(interim, features, comm_model, params)
+
+    def _compliance(self, marg, c):
+        pending, j = divmod(c, len(_ANNOUNCED_VALUES))
+        announced = _ANNOUNCED_VALUES[j]
+        if pending == 0 and announced < 0:  # silent: the interim model itself
+            return None
+        return comply(marg, pending, announced, self._at_pantry, self.params)
+
+    def _contexts_of(self, comm_model):
         _, _, intent, pending = comm_model.decode(np.arange(comm_model.n_states))
-        self._context_of_comm_state = (
-            pending * len(_ANNOUNCED_VALUES) + _ANNOUNCED_SLOT[intent]
-        ).astype(np.int64)
-        self._feature_of_state = features.of_task_state * N_CONTEXTS
-        self._response = self._response_table(params)
-        for arr in (self.pi_H, self.T_X, self.T_px, self._response, self.b_x0):
-            arr.setflags(write=False)
+        return pending * len(_ANNOUNCED_VALUES) + _ANNOUNCED_SLOT[intent]
 
     # the latent values of the belief are the subgoals themselves (a typed model,
     # `planner.kitchen.typed_model`, has (theta, x_H) pairs and the same three members)
-    n_latent = N_SUBGOALS
     subgoal_of = np.arange(N_SUBGOALS)
     subgoal_of.setflags(write=False)
-
-    def subgoal_marginal(self, belief) -> np.ndarray:
-        """P(x_H) of a belief: the belief itself."""
-        return np.asarray(belief, dtype=float)
-
-    def theta_record(self, belief) -> None:
-        """The log's `theta_belief`: none, this model has no person type."""
-        return None
-
-    @staticmethod
-    def _response_table(p: HumanModelParams) -> np.ndarray:
-        """R[message + 1, x', u]: P(utterance slot u | x', a_RC) (comm.utterance_slot: the last
-        slot is silence) (Sec. 6.3)."""
-        X = N_SUBGOALS
-        eye = np.eye(X)
-        unasked = np.concatenate([p.p_a * eye, np.full((X, 1), 1 - p.p_a)], axis=1)
-        wrong = (1 - eye) * (1 - p.p_t) / (X - 1)
-        asked = np.concatenate([p.p_r * (p.p_t * eye + wrong), np.full((X, 1), 1 - p.p_r)], axis=1)
-        R = np.repeat(unasked[None], len(comm.ROBOT_MESSAGES) + 1, axis=0)
-        R[comm.ASK + 1] = asked
-        return R
-
-    def features(self, s, s_rc_after_message) -> np.ndarray:
-        """s_F for task states s (K,) and comm states after this step's message is applied (K,)."""
-        return self._feature_of_state[s] + self._context_of_comm_state[s_rc_after_message]
-
-    def context(self, s_rc) -> np.ndarray:
-        """The communication context (pending command * 3 + announced subgoal slot) of s_RC."""
-        return self._context_of_comm_state[s_rc]
-
-    def response(self, message) -> np.ndarray:
-        """P(utterance u | x', a_RC) (K, 5, 6) for messages (K,) (-1 = silence)."""
-        return self._response[np.asarray(message) + 1]
-
-    def belief_update(self, b, s, s_rc_after, a_h, utterance, message) -> np.ndarray:
-        """Exact Bayes over the subgoals for one step: the belief over x_t (K, 5), the task state s
-        and comm state s_rc_after (after the message) at t, the observed a_H and utterance (0..4,
-        or 5 / -1 for none) -> the belief over x_{t+1} (K, 5).
-
-        b'(x') ∝ P(u | x', a_RC) sum_x b(x) pi_H(a_H | f, x) T_X(x' | x, f, a_H). Where the model
-        gives the observation probability 0 it falls back: first it drops the utterance, then the
-        action too (b' = T_px-predicted belief), then the prior b_x0; it never returns NaN."""
-        b = np.asarray(b, dtype=float)
-        a_h = np.asarray(a_h)
-        u = comm.utterance_slot(utterance)
-        f = self.features(s, s_rc_after)
-        w = b * self.pi_H[f, :, a_h]  # (K, X)
-        Tk = self.T_X[f, :, a_h]  # (K, X, X')
-        with_action = np.einsum("kx,kxy->ky", w, Tk)
-        lik_u = self.response(message)[np.arange(len(f)), :, u]  # (K, X')
-        post = with_action * lik_u
-        ok = post.sum(-1) > 0
-        if not ok.all():
-            no_u = with_action
-            no_a = np.einsum("kx,kxy->ky", b, self.T_px[f])
-            fallback = np.where(
-                (no_u.sum(-1) > 0)[:, None],
-                no_u,
-                np.where((no_a.sum(-1) > 0)[:, None], no_a, self.b_x0),
-            )
-            post = np.where(ok[:, None], post, fallback)
-        return normalize(post)[0]

@@ -71,8 +71,7 @@ def utterance_text(k: int) -> str:
 
 def utterance_slot(utterance):
     """The slot of an utterance (a SUBGOALS index, or NO_UTTERANCE) in N_UTTERANCE_SLOTS."""
-    u = np.asarray(utterance)
-    return np.where(u == NO_UTTERANCE, len(SUBGOALS), u)
+    return communication.utterance_slot(utterance, len(SUBGOALS))
 
 
 def speech_steps(message: int, timestep_s: float) -> int:

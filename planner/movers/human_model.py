@@ -36,8 +36,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.amm import AMM, DirichletPrior, Sequence, fill_rows, fit_labelled, normalize, t_px
+from planner.amm import AMM, DirichletPrior, Sequence, fill_rows, fit_labelled, normalize
 from planner.amm import untrained_rows
+from planner.human_model import ContextHumanModel
 from planner.movers import comm
 from planner.movers.task import (
     AT_PLACE,
@@ -219,11 +220,15 @@ def comply(M, pending: int, intent: int, now: int, features: MoversFeatures, par
     return M
 
 
-class CompleteHumanModel:
-    """pi_H and T_X for every (s_F, communication context), and the response model, as array
-    lookups: feature = interim feature * N_CONTEXTS + context."""
+class CompleteHumanModel(ContextHumanModel):
+    """The robot's model of a mover (`planner.human_model.ContextHumanModel`): the interim model
+    in every context c = (pending command, committed intent, what was said this step) of s_RC,
+    with Movers' compliance (`comply`)."""
 
     n_latent = N_SUBGOALS
+    n_messages = comm.N_MESSAGES
+    ask = comm.ASK
+    n_contexts = N_CONTEXTS
 
     def __init__(
         self,
@@ -232,101 +237,22 @@ class CompleteHumanModel:
         comm_model: comm.CommModel,
         params: HumanModelParams = HumanModelParams(),
     ):
-        if interim.n_features != features.n_features:
-            raise ValueError(
-                f"interim model has {interim.n_features} features, the map has "
-                f"{features.n_features}"
-            )
-        self.interim, self.feature_map, self.comm_model, self.params = (
-            interim,
-            features,
-            comm_model,
-            params,
-        )
-        F0, X, A = interim.pi_H.shape
-        self.n_features = F0 * N_CONTEXTS
-        self.b_x0 = interim.b_x.copy()
-        J = interim.pi_H[..., None] * interim.T_X  # (F0, X, A, X')
-        marg = J.sum(2)
-        act_given = np.where(
-            marg[:, :, None, :] > 0,
-            J / np.where(marg > 0, marg, 1)[:, :, None, :],
-            interim.pi_H[..., None],
-        )
-        pi = np.empty((F0, N_CONTEXTS, X, A))
-        T = np.empty((F0, N_CONTEXTS, X, A, X))
-        for c in range(N_CONTEXTS):
-            pending, intent, now = self.context_parts(c)
-            Mc = comply(marg, pending, intent, now, features, params)
-            same = np.all(Mc == marg, axis=-1)[..., None]
-            if same.all():
-                pi[:, c], T[:, c] = interim.pi_H, interim.T_X
-                continue
-            Jc = Mc[:, :, None, :] * act_given
-            pi[:, c] = np.where(same, interim.pi_H, Jc.sum(-1))
-            T[:, c] = np.where(same[..., None], interim.T_X, normalize(Jc)[0])
-        self.pi_H = pi.reshape(self.n_features, X, A)
-        self.T_X = T.reshape(self.n_features, X, A, X)
-        self.T_px = t_px(self.pi_H, self.T_X)
-        last, t, intent, pending = comm_model.decode(np.arange(comm_model.n_states))
-        now = np.where(
-            t == 0,
-            np.where(np.isin(last, comm.COMMANDS), 1, np.where(np.isin(last, comm.INFORMS), 2, 0)),
-            0,
-        )
-        self._context_of_comm_state = ((pending * comm.N_INTENTS + intent) * N_NOW + now).astype(
-            np.int64
-        )
-        self._feature_of_state = features.of_task_state * N_CONTEXTS
-        self._response = self._response_table(params)
-        for arr in (self.pi_H, self.T_X, self.T_px, self._response, self.b_x0):
-            arr.setflags(write=False)
+        super().__init__(interim, features, comm_model, params)
 
     @staticmethod
     def context_parts(c: int) -> tuple[int, int, int]:
         """(pending, intent, now) of context c."""
         return c // (comm.N_INTENTS * N_NOW), c // N_NOW % comm.N_INTENTS, c % N_NOW
 
-    @staticmethod
-    def _response_table(p: HumanModelParams) -> np.ndarray:
-        """R[message + 1, x', u]: P(utterance slot u | x', a_RC) (the last slot is silence)."""
-        X = N_SUBGOALS
-        eye = np.eye(X)
-        unasked = np.concatenate([p.p_a * eye, np.full((X, 1), 1 - p.p_a)], axis=1)
-        wrong = (1 - eye) * (1 - p.p_t) / (X - 1)
-        asked = np.concatenate([p.p_r * (p.p_t * eye + wrong), np.full((X, 1), 1 - p.p_r)], axis=1)
-        R = np.repeat(unasked[None], comm.N_MESSAGES + 1, axis=0)
-        R[comm.ASK + 1] = asked
-        return R
+    def _compliance(self, marg, c):
+        pending, intent, now = self.context_parts(c)
+        return comply(marg, pending, intent, now, self.feature_map, self.params)
 
-    def features(self, s, s_rc_heard) -> np.ndarray:
-        """s_F of task states s and comm states as she hears them (`apply_message`)."""
-        return self._feature_of_state[s] + self._context_of_comm_state[s_rc_heard]
-
-    def response(self, message) -> np.ndarray:
-        return self._response[np.asarray(message) + 1]
-
-    def subgoal_marginal(self, belief) -> np.ndarray:
-        return np.asarray(belief, dtype=float)
-
-    def belief_update(self, b, s, s_rc_heard, a_h, utterance, message) -> np.ndarray:
-        """Exact Bayes over x_H for one step (K, X) -> (K, X): b'(x') ∝ P(u | x', a_RC)
-        sum_x b(x) pi_H(a_H | f, x) T_X(x' | x, f, a_H); where the observation has probability 0
-        under the model it drops the utterance, then the action, then returns b_x0."""
-        b = np.asarray(b, dtype=float)
-        a_h = np.asarray(a_h)
-        u = comm.utterance_slot(utterance)
-        f = self.features(s, s_rc_heard)
-        w = b * self.pi_H[f, :, a_h]
-        with_action = np.einsum("kx,kxy->ky", w, self.T_X[f, :, a_h])
-        post = with_action * self.response(message)[np.arange(len(f)), :, u]
-        ok = post.sum(-1) > 0
-        if not ok.all():
-            no_a = np.einsum("kx,kxy->ky", b, self.T_px[f])
-            fallback = np.where(
-                (with_action.sum(-1) > 0)[:, None],
-                with_action,
-                np.where((no_a.sum(-1) > 0)[:, None], no_a, self.b_x0),
-            )
-            post = np.where(ok[:, None], post, fallback)
-        return normalize(post)[0]
+    def _contexts_of(self, comm_model):
+        last, t, intent, pending = comm_model.decode(np.arange(comm_model.n_states))
+        now = np.where(
+            t == 0,
+            np.where(np.isin(last, comm.COMMANDS), 1, np.where(np.isin(last, comm.INFORMS), 2, 0)),
+            0,
+        )
+        return (pending * comm.N_INTENTS + intent) * N_NOW + now
