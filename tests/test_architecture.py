@@ -306,7 +306,6 @@ STILL_NAMING_THE_KITCHEN = {
     "commplan_study.benchmarks.sweep",
     "commplan_study.cli.learning",
     "commplan_study.design.protocol",
-    "commplan_study.replay",
     "commplan_study.runner.study",
 }
 

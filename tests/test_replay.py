@@ -29,6 +29,7 @@ import pyarrow as pa
 import pytest
 
 from commplan_study import cli, models, replay
+from commplan_study.domains.kitchen import replay as kitchen_replay
 from commplan_study.cli.trial import one_trial
 from commplan_study.log import TrialLogWriter, read_trial
 from commplan_study.log_scene import ASK_SHOWN_S, HUMAN_WORDS_SHOWN_S, ROBOT_MESSAGE_SHOWN_S
@@ -201,7 +202,7 @@ def test_every_entity_has_one_row_per_step_and_the_logged_values(logs, tmp_path,
     log = read_trial(logs["greedy"])
     n = len(log.records)
     rec = only(read_rrd(out))
-    for entity in replay.ENTITIES + ("/kitchen/human/subgoal", "/state/x_H"):
+    for entity in kitchen_replay.ENTITIES + ("/kitchen/human/subgoal", "/state/x_H"):
         assert entity in rec, entity
         steps = rec[entity].column("step").to_pylist()
         assert steps == list(range(n)), entity
@@ -223,7 +224,12 @@ def test_every_entity_has_one_row_per_step_and_the_logged_values(logs, tmp_path,
     assert "Boxes2D:half_sizes" not in static_components(rec, "/kitchen/robot/target")
     # cups: four per step, juice-coloured exactly where the log says filled
     colors = col(rec["/kitchen/cups"], "Points2D:colors")
-    juice = (replay.JUICE[0] << 24) | (replay.JUICE[1] << 16) | (replay.JUICE[2] << 8) | 0xFF
+    juice = (
+        (kitchen_replay.JUICE[0] << 24)
+        | (kitchen_replay.JUICE[1] << 16)
+        | (kitchen_replay.JUICE[2] << 8)
+        | 0xFF
+    )
     assert [[c == juice for c in row] for row in colors] == [
         r["state"]["cups_filled"] for r in log.records
     ]
@@ -468,7 +474,7 @@ def test_same_trial_twice_gets_distinct_names(logs, tmp_path, capsys):
 
 
 def test_blueprint_lays_out_kitchen_dialogue_belief_and_plots():
-    bp = replay.make_blueprint()
+    bp = kitchen_replay.make_blueprint()
     views = []
 
     def walk(part):
@@ -507,7 +513,7 @@ def test_plot_time_axes_run_from_the_trial_start():
     """Without a view range the plots open on -20 s .. +30 s around the cursor at 0."""
     views = [
         v
-        for v in blueprint_views(replay.make_blueprint())
+        for v in blueprint_views(kitchen_replay.make_blueprint())
         if type(v).__name__ in ("TimeSeriesView", "StateTimelineView")
     ]
     assert len(views) == 8  # with the person type's, in a tab beside the belief
@@ -520,7 +526,9 @@ def test_dialogue_shows_the_text_with_its_time_and_nothing_else():
     """The viewer sizes a column to its header ('time' shows '+4…'), so the text carries its time
     and is the only column."""
     (view,) = [
-        v for v in blueprint_views(replay.make_blueprint()) if type(v).__name__ == "TextLogView"
+        v
+        for v in blueprint_views(kitchen_replay.make_blueprint())
+        if type(v).__name__ == "TextLogView"
     ]
     cols = view.properties["TextLogColumns"]
     shown = [c["kind"] for c in cols.text_log_columns.as_arrow_array().to_pylist() if c["visible"]]
@@ -534,18 +542,20 @@ def test_the_trial_picker_is_open_and_the_state_lanes_fit():
     lane takes 40 points, a view's title bar 30, the top bar and the collapsed time panel 32 each.
     Today's six lanes plus x_H and the robot's guess must fit the States view without scrolling,
     and the lanes span the window's width (beside the kitchen they cut "working" to "workin")."""
-    bp = replay.make_blueprint()
+    bp = kitchen_replay.make_blueprint()
     assert bp.blueprint_panel.state == "expanded"  # its Sources list is where a trial is picked
     assert bp.time_panel.state == "collapsed"
     lanes = len(
         [
             e
-            for e in replay.ENTITIES + replay.BELIEF_ENTITIES + replay.TRUTH_ENTITIES
+            for e in kitchen_replay.ENTITIES
+            + kitchen_replay.BELIEF_ENTITIES
+            + kitchen_replay.TRUTH_ENTITIES
             if e.startswith("/state/")
         ]
     )
     assert lanes == 7
-    kitchen_share, states_share = replay.STATES_ROW_SHARES
+    kitchen_share, states_share = kitchen_replay.STATES_ROW_SHARES
     states_height = (900 - 2 * 32) * states_share / (kitchen_share + states_share)
     assert states_height >= 30 + 40 * lanes + 20, states_height
     assert type(bp.root_container).__name__ == "Vertical"
@@ -553,7 +563,7 @@ def test_the_trial_picker_is_open_and_the_state_lanes_fit():
 
 
 def test_the_subgoals_are_the_planners():
-    assert replay.SUBGOALS is comm.SUBGOALS
+    assert kitchen_replay.SUBGOALS is comm.SUBGOALS
 
 
 def test_the_plots_have_no_legend_over_their_lines_and_counts_start_at_0(logs):
@@ -562,7 +572,7 @@ def test_the_plots_have_no_legend_over_their_lines_and_counts_start_at_0(logs):
     for counts (it ran -1..1 when nothing happened)."""
     views = [
         v
-        for v in blueprint_views(replay.make_blueprint([read_trial(logs["talking"])]))
+        for v in blueprint_views(kitchen_replay.make_blueprint([read_trial(logs["talking"])]))
         if type(v).__name__ == "TimeSeriesView"
     ]
     for v in views:
@@ -573,7 +583,7 @@ def test_the_plots_have_no_legend_over_their_lines_and_counts_start_at_0(logs):
     top = max(stops, sum(bool(r["collision"]) for r in log.records), 1)
     assert safety.properties["ScalarAxis"].range.as_arrow_array().to_pylist() == [[0.0, top]]
     assert "red" in safety.name and "orange" in safety.name
-    assert replay.safety_axis_top([]) == 1.0
+    assert kitchen_replay.safety_axis_top([]) == 1.0
 
 
 def test_the_kitchen_shows_the_message_of_the_moment(logs, tmp_path, capsys):
@@ -641,7 +651,7 @@ def test_truncated_log_replays_its_complete_steps_and_says_incomplete(logs, tmp_
         title
         == f"\u26a0 P02 03-Silent-r2 (incomplete): the log ends after {len(partial.records)} steps"
     )
-    for entity in replay.ENTITIES:
+    for entity in kitchen_replay.ENTITIES:
         assert rec[entity].column("step").to_pylist() == list(range(len(partial.records))), entity
     events = [t[0] for t in col(rec["/events"], "TextLog:text")]
     assert events[-1].split("  ", 1)[1].startswith("log ends here: the writer did not finish")
@@ -1053,7 +1063,7 @@ def test_a_screenshot_of_the_viewer_shows_all_six_landmarks(logs, tmp_path, caps
         int(0.05 * h) : int(0.52 * h), int(0.11 * w) : int(0.45 * w)
     ]  # where the layout puts it
     per_point = (w / 1600) ** 2  # the screenshot is in pixels, the window size in points
-    for name, colour in replay.LANDMARK_COLORS.items():
+    for name, colour in kitchen_replay.LANDMARK_COLORS.items():
         n = (np.linalg.norm(kitchen - np.array(colour), axis=-1) < 30).sum() / per_point
         assert n > 200, (name, n)
 

@@ -157,6 +157,11 @@ class Kitchen(Domain):
 
         return her_own_pace(task, comm_model, person, seed, max_steps)
 
+    def rerun_scene(self):
+        from commplan_study.domains.kitchen.replay import make_blueprint, send_trial
+
+        return send_trial, make_blueprint
+
     def log_scene(self, metadata: dict):
         from commplan_study.log_scene import FoxgloveScene
 
