@@ -17,6 +17,7 @@ from scipy import stats as sps
 from analysis import clmm, equivalence, glmm, mixed, ordinal
 from commplan_study.cli import main
 from commplan_study.design.protocol import builtin_path
+from commplan_study.runner.tables import load
 from test_analysis_questionnaire import simulated_answers
 from test_analysis_trials import study_rows, write_study
 
@@ -214,6 +215,44 @@ def test_analyze_with_every_model(tmp_path, capsys):
     )
     doc = json.loads(capsys.readouterr().out)
     assert doc["measures"]["shared_reward"]["lmm"]["ddf"] == "Kenward-Roger"
+
+
+def test_glmm_of_a_study_models_its_stop_steps_and_says_when_an_older_one_has_none(
+    tmp_path, capsys
+):
+    """The manifest's `stop_steps` (the runner's count from each log) is a count the GLMM models;
+    a study made before the column (or with a trial that lacks it) says in one line that its
+    stop steps are not modelled, and the other counts still are."""
+    study = write_study(tmp_path / "S", study_rows(8))
+    out = tmp_path / "out"
+    assert main(["analyze", str(study), "--model", "glmm", "--out", str(out)]) == 0
+    said = [line for line in capsys.readouterr().err.splitlines() if "stop steps" in line]
+    assert said == [
+        f"warning: glmm: stop steps are not modelled: {study} has no count of them for every "
+        "analysed trial (trials completed before the runner recorded stop_steps)"
+    ]
+    counts = json.loads((out / "stats.json").read_text())["counts"]
+    assert "stop_steps" not in counts and "n_robot_comm" in counts
+    rng = np.random.default_rng(3)
+    with sqlite3.connect(study / "study.sqlite") as conn:
+        conn.execute("ALTER TABLE trials ADD COLUMN stop_steps INTEGER")
+        keys = conn.execute("SELECT participant, position FROM trials").fetchall()
+        written = {(p, pos): int(rng.poisson(3.0)) for p, pos in keys}
+        for (p, pos), n in written.items():
+            conn.execute(
+                "UPDATE trials SET stop_steps = ? WHERE participant = ? AND position = ?",
+                (n, p, pos),
+            )
+    assert main(["analyze", str(study), "--model", "glmm", "--out", str(out)]) == 0
+    assert "stop steps" not in capsys.readouterr().err
+    stops = json.loads((out / "stats.json").read_text())["counts"]["stop_steps"]
+    table = load(study).table
+    assert list(table["stop_steps"]) == [
+        written[(p, pos)] for p, pos in zip(table["participant"], table["position"])
+    ]
+    direct = glmm.counts(table, "stop_steps", CONDITIONS)  # the same model, on the same counts
+    assert stops["n_trials"] == len(table) == 48
+    assert stops["fixed"] == direct.to_json()["fixed"]
 
 
 def test_clmm_of_a_study_without_answers_says_so_in_one_line(tmp_path, capsys):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import re
 import shutil
+import sqlite3
 
 import pandas as pd
 
@@ -61,6 +62,15 @@ def test_export_of_a_study_with_people(tmp_path, capsys):
     ]
     trials = pd.read_csv(out / "data" / "study-quick_table-trials_data.csv")
     assert len(trials) == 4 * 7 and trials["shared_reward"].notna().all()
+    assert "stop_steps" not in trials  # a manifest made before the column: none written
+    with sqlite3.connect(study / "study.sqlite") as c:  # one made since: its runner's counts
+        c.execute("ALTER TABLE trials ADD COLUMN stop_steps INTEGER")
+        c.execute("UPDATE trials SET stop_steps = position")
+    assert main(["export", str(study), "--psych-ds", str(tmp_path / "ds2")]) == 0
+    doc2 = check_psych_ds(tmp_path / "ds2")
+    trials = pd.read_csv(tmp_path / "ds2" / "data" / "study-quick_table-trials_data.csv")
+    assert list(trials["stop_steps"]) == list(trials["position"])
+    assert "safety" in {v["name"]: v["description"] for v in doc2["variableMeasured"]}["stop_steps"]
     q = pd.read_csv(out / "data" / "study-quick_table-questionnaire_data.csv")
     assert len(q) == 4 * 3 and "fluency_4" in q.columns
     text = {v["name"]: v["description"] for v in doc["variableMeasured"]}

@@ -34,6 +34,7 @@ MANIFEST_COLUMNS = {
     "status": "TEXT",
     "sha256": "TEXT",
     "summary_json": "TEXT",
+    "stop_steps": "INTEGER",
 }
 
 
@@ -152,6 +153,38 @@ def test_analysis_reads_the_manifest(tmp_path):
     run_study(write_protocol(tmp_path), out, workers=1, progress=False)
     trials = from_study(out)
     assert len(trials.table) == 4 and set(trials.excluded["reason"]) == {"training"}
+    # the arm's safety-stop steps of each trial, as its log's steps record them
+    counted = {
+        (r["participant"], r["position"]): sum(
+            r2["safety_stop"] for r2 in read_trial(out / r["log_path"]).records
+        )
+        for r in rows(out)
+    }
+    assert {(r["participant"], r["position"]): r["stop_steps"] for r in rows(out)} == counted
+    table = trials.table
+    assert [counted[(p, pos)] for p, pos in zip(table["participant"], table["position"])] == list(
+        table["stop_steps"]
+    )
+
+
+def test_a_study_made_before_the_stop_steps_column_is_resumed_and_still_analysed(tmp_path):
+    """A manifest without `stop_steps` (an older version's) gets the column when a run resumes
+    it: the trials completed before have none (NULL), those run now their count; its analysis
+    then leaves the count out rather than model a part of the trials."""
+    from commplan_study.runner.tables import from_study
+
+    proto, out = write_protocol(tmp_path), tmp_path / "S"
+    run_study(proto, out, workers=1, progress=False)
+    with sqlite3.connect(out / "study.sqlite") as c:
+        c.execute("ALTER TABLE trials DROP COLUMN stop_steps")
+    assert "stop_steps" not in rows(out)[0] and "stop_steps" not in from_study(out).table
+    before = check_completed_logs(out)
+    r = run_study(proto, out, workers=1, participants=3, progress=False)
+    assert (r["ran_now"], r["skipped"]) == (3, 6)
+    assert check_completed_logs(out).items() >= before.items()  # no log rewritten
+    got = {x["participant"]: x["stop_steps"] for x in rows(out) if x["position"] == 3}
+    assert got["P01"] is None and got["P02"] is None and isinstance(got["P03"], int)
+    assert "stop_steps" not in from_study(out).table
 
 
 def test_different_protocol_is_refused(tmp_path, capsys):

@@ -99,7 +99,13 @@ def run(args: argparse.Namespace) -> int:
     from analysis import mixed_tables, model_tables, tables, text
     from analysis.report import analyze, measures_to_test
     from analysis.trials import FLUENCY_FIELDS
-    from commplan_study.runner.tables import load, questionnaire, result_files, study_hypotheses
+    from commplan_study.runner.tables import (
+        STOP_STEPS,
+        load,
+        questionnaire,
+        result_files,
+        study_hypotheses,
+    )
     from commplan_study.files import write_all
 
     source = Path(args.source)
@@ -122,6 +128,12 @@ def run(args: argparse.Namespace) -> int:
     for warning in checks:  # said before the analysis, which may refuse what is left
         print(f"warning: {warning}", file=sys.stderr)
     trials = load(source, fluency=fluency, keep_censored=args.keep_censored)
+    if source.is_dir() and "glmm" in (args.model or []) and STOP_STEPS not in trials.table:
+        print(
+            f"warning: glmm: stop steps are not modelled: {source} has no count of them for "
+            "every analysed trial (trials completed before the runner recorded stop_steps)",
+            file=sys.stderr,
+        )
     measures = measures_to_test(trials, args.measure, args.fluency)
     hypotheses = study_hypotheses(source)  # the protocol's, which its prereg states too
     result = analyze(

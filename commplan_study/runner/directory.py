@@ -274,6 +274,7 @@ def open_study(
                 f"the one {root} was run with (sha256 {stored_model[:12]}...); use that "
                 "model or a new study directory"
             )
+        manifest.upgrade()  # an older study's manifest, held by this driver alone (the lock)
         schedule = make_schedule(protocol.study, n)
         manifest.plan([t for s in schedule for t in s])
         if n != n_stored:

@@ -41,8 +41,12 @@ CREATE TABLE trials (
     started_utc       TEXT,
     finished_utc      TEXT,
     error             TEXT,                        -- why the latest attempt failed
+    stop_steps        INTEGER,                     -- its log's safety-stop steps, once completed
     PRIMARY KEY (participant, position)
 )"""
+# columns added to `trials` after its first version: a study made before one gets it when a run
+# or session opens it (`Manifest.upgrade`); its trials completed before then have it NULL
+_ADDED_COLUMNS = {"stop_steps": "INTEGER"}
 _STUDY_DDL = "CREATE TABLE study (key TEXT PRIMARY KEY, value TEXT NOT NULL)"
 # the tables of a session with people (design.questionnaire's forms, the experimenter's notes)
 _PEOPLE_DDL = (
@@ -143,6 +147,14 @@ class Manifest:
         os.replace(tmp, path)
         fsync_dir(path.parent)
 
+    def upgrade(self) -> None:
+        """Add the `trials` columns a manifest made by an older version lacks (_ADDED_COLUMNS)."""
+        have = {row[1] for row in self.conn.execute("PRAGMA table_info(trials)")}
+        for name, kind in _ADDED_COLUMNS.items():
+            if name not in have:
+                with self.transaction() as c:
+                    c.execute(f"ALTER TABLE trials ADD COLUMN {name} {kind}")
+
     @contextlib.contextmanager
     def transaction(self):
         self.conn.execute("BEGIN IMMEDIATE")
@@ -206,18 +218,26 @@ class Manifest:
             ).fetchone()[0]
 
     def complete(
-        self, t: PlannedTrial, sha256: str, summary: dict, trial_s: float, human_source: str
+        self,
+        t: PlannedTrial,
+        sha256: str,
+        summary: dict,
+        trial_s: float,
+        human_source: str,
+        stop_steps: int | None,
     ) -> None:
+        """`stop_steps`: the arm's safety-stop steps its log records (None: its log unread)."""
         with self.transaction() as c:
             c.execute(
                 "UPDATE trials SET status='completed', sha256=?, summary_json=?, "
-                "trial_s=?, human_source=?, finished_utc=?, completions=completions+1, "
-                "error=NULL WHERE participant=? AND position=?",
+                "trial_s=?, human_source=?, stop_steps=?, finished_utc=?, "
+                "completions=completions+1, error=NULL WHERE participant=? AND position=?",
                 (
                     sha256,
                     json.dumps(summary, sort_keys=True),
                     trial_s,
                     human_source,
+                    stop_steps,
                     now_utc(),
                     t.participant,
                     t.position,
@@ -237,7 +257,7 @@ class Manifest:
             with self.transaction() as c:
                 c.executemany(
                     "UPDATE trials SET status='planned', sha256=NULL, summary_json=NULL, "
-                    "error=? WHERE participant=? AND position=?",
+                    "stop_steps=NULL, error=? WHERE participant=? AND position=?",
                     [(note, p, pos) for p, pos in keys],
                 )
 

@@ -42,6 +42,7 @@ TRIAL_VARIABLES = {
     "task_time_s": "task completion time in seconds",
     "n_robot_comm": "number of robot communications in the trial",
     "collisions": "number of human-robot collisions in the trial",
+    "stop_steps": "timesteps the arm stood still for her safety (safety stops, from its log)",
     "attempts": "times the trial was started (more than 1: rerun after an abort or a crash)",
     "started_utc": "when its completed (or latest) attempt started, UTC",
     "finished_utc": "when it ended, UTC",

@@ -4,8 +4,9 @@ The study directory is `runner.directory`'s, the manifest `runner.manifest`'s.
 
 No data loss (PsychoPy's lesson). Only the driver writes the manifest; workers only
 write their trial's log, under a temporary name unique to the attempt. When a trial has finished
-(the log writer fsyncs it), the driver hashes the file, renames it into place and then records
-completion, sha256 and summary in one transaction. So at every instant
+(the log writer fsyncs it), the driver hashes the file (and counts its stop steps), renames it
+into place and then records completion, sha256, summary and stop steps in one transaction. So
+at every instant
 
 - a row `completed` has its log in place with that sha256: it is never rerun or overwritten;
 - anything else on disk for a trial is the remains of an attempt that did not complete: on the
@@ -254,9 +255,10 @@ def run_trials(
 
     def complete(t: PlannedTrial, tmp: Path, result: dict) -> None:
         sha = sha256_file(tmp)  # the writer fsynced the file; the rename needs no
+        stops = stop_steps(tmp)
         final = study.log_path(t)  # directory fsync: if a power loss undid it, the row
         os.replace(tmp, final)  # is not completed either, and the trial reruns
-        m.complete(t, sha, result["summary"], result["trial_s"], result["human_source"])
+        m.complete(t, sha, result["summary"], result["trial_s"], result["human_source"], stops)
         stats["ran_now"] += 1
         stats["trial_s"] += result["trial_s"] or 0.0  # None: adopted after an interrupt
         stats["setup_s"] += result["setup_s"]
@@ -330,6 +332,19 @@ def _interrupted(study: Study, inflight: list, executor, complete) -> str:
     if aside:
         parts.append(f"{len(aside)} unfinished set aside in {study.root}/logs/*/.partial/")
     return ", ".join(parts) + "; run the same command again to resume"
+
+
+def stop_steps(path: Path) -> int | None:
+    """The arm's safety-stop steps of a finished trial, for the trial table (`analyze`'s count
+    model of `stop_steps`): the steps its log records with `safety_stop` (the environment's
+    flag, log schema v1; the summary in the log has no such count, and stays the log's). None
+    when the log cannot be read back: the trial still completes, without the count."""
+    from commplan_study.log import read_trial
+
+    try:
+        return sum(bool(r["safety_stop"]) for r in read_trial(path).records)
+    except (BadInput, KeyError, OSError):
+        return None
 
 
 def _finished_log(path: Path, t: PlannedTrial) -> dict | None:

@@ -33,6 +33,8 @@ from commplan_study.runner.manifest import (
 )
 
 FLUENCY_CACHE = ".fluency-cache.json"
+#: the manifest's count of the arm's safety-stop steps of a trial (analysis.glmm's count)
+STOP_STEPS = "stop_steps"
 
 
 def load(path: str | os.PathLike, fluency: bool = False, keep_censored: bool = False) -> Trials:
@@ -105,6 +107,8 @@ def from_study(
         for name in SUMMARY_MEASURES:
             value = summary.get(name) if summary else None
             rec[name] = float(value) if value is not None else np.nan
+        stops = getattr(row, STOP_STEPS, None)  # the runner's count (runner.study.stop_steps)
+        rec[STOP_STEPS] = float(stops) if summary and pd.notna(stops) else np.nan
         records.append(rec)
     df = pd.DataFrame.from_records(records)
     if df.empty:
@@ -124,6 +128,8 @@ def from_study(
             f"{path / PROTOCOL_COPY}: field exclusions: every participant with a completed "
             f"trial is excluded ({who})"
         )
+    if trials.table[STOP_STEPS].isna().any():  # an older study: not a count of every trial
+        trials.table = trials.table.drop(columns=STOP_STEPS)
     if fluency:
         _add_fluency(trials.table, path)
     return trials
