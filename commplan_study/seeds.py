@@ -22,6 +22,17 @@ def check_seed(seed: int) -> None:
         raise BadInput(f"expected an integer >= 0, got {seed}", field="seed")
 
 
+def trial_streams(
+    seed: int,
+) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
+    """The task's, the human's and the policy's generators of trial `seed` (every domain's
+    environment draws from these three, so a policy that draws more or fewer numbers cannot
+    change what the task or the person does)."""
+    check_seed(seed)
+    task_rng, human_rng, policy_rng = np.random.default_rng(seed).spawn(3)
+    return task_rng, human_rng, policy_rng
+
+
 def trial_seed(*key: int) -> int:
     """A 32-bit seed drawn from numpy's SeedSequence of `key`."""
     return int(np.random.SeedSequence([int(k) for k in key]).generate_state(1)[0])

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from commplan_study.domains.movers.demonstrations import learned_model
+from commplan_study.errors import BadInput
 from commplan_study.domains.movers.simulated import DEFAULT_POPULATION, SimulatedMover
 from commplan_study.domains.movers.trial import MoversEnv, run_trial
 from planner.movers import comm
@@ -61,6 +62,6 @@ def test_the_environment_refuses_an_illegal_step(world):
     env.reset(0)
     with pytest.raises(ValueError, match="hold is not legal"):
         env.step(HOLD)
-    with pytest.raises(ValueError, match="seed"):
+    with pytest.raises(BadInput, match="integer >= 0"):
         env.reset(-1)
     assert np.isfinite(env.step(0)[1])

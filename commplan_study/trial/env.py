@@ -35,6 +35,7 @@ import numpy as np
 
 from commplan_study.errors import BadInput
 from commplan_study.humans.base import HumanSource
+from commplan_study.seeds import trial_streams
 from planner.kitchen import comm
 from planner.kitchen.policies import Observation
 from planner.kitchen.pomdp import message_legality
@@ -57,20 +58,6 @@ DEFAULT_MAX_STEPS = 1500  # 450 s: three times the paper's slowest mean task tim
 
 def _never() -> bool:
     return False
-
-
-def check_seed(seed: int) -> None:
-    if not (isinstance(seed, (int, np.integer)) and seed >= 0):
-        raise BadInput(f"expected an integer >= 0, got {seed}", field="seed")
-
-
-def trial_streams(
-    seed: int,
-) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
-    """The task's, the human's and the policy's generators of trial `seed`."""
-    check_seed(seed)
-    task_rng, human_rng, policy_rng = np.random.default_rng(seed).spawn(3)
-    return task_rng, human_rng, policy_rng
 
 
 def retreated(task: KitchenTask, s: int, s2: int) -> int | None:

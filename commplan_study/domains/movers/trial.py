@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from commplan_study.seeds import trial_streams
 from planner.movers import comm
 from planner.robot import Observation
 from planner.movers.task import ACTIONS, BOX_STATUS, N_BOXES, SUBGOALS, MoversTask
@@ -35,9 +36,7 @@ class MoversEnv:
         return self
 
     def reset(self, seed: int):
-        if not (isinstance(seed, (int, np.integer)) and seed >= 0):
-            raise ValueError(f"seed: expected an integer >= 0, got {seed!r}")
-        self._task_rng, human_rng, policy_rng = np.random.default_rng(seed).spawn(3)
+        self._task_rng, human_rng, policy_rng = trial_streams(seed)
         self.human.reset(human_rng)
         self.s, self.s_rc, self.t = self.task.start, self.comm.initial, 0
         return Observation(0, self.s, self.s_rc), {"policy_rng": policy_rng}
