@@ -3,7 +3,8 @@
 A domain is a package `commplan_study.domains.NAME` with two modules:
 
 - `schema`: its protocol tables, importing no solver (reading a protocol must stay cheap):
-  `TaskSection` (extends `design.section.TaskSectionBase`) and `PopulationSection` (its
+  `TaskSection` (extends `design.section.TaskSectionBase`), `HumanModelSection` (the robot's
+  model of her: `design.section.HumanModelSectionBase`, or more) and `PopulationSection` (its
   simulated person's parameter distributions);
 - `domain`: `DOMAIN`, a `commplan_study.domain.Domain`: the task MMDP, the communication
   model, the simulated and recorded human, the robot of each condition, the trial environment.
@@ -39,7 +40,7 @@ def check(name: object, *, field: str = "task.domain") -> str:
 
 
 def schema(name: str) -> ModuleType:
-    """The domain's protocol tables (`TaskSection`, `PopulationSection`)."""
+    """The domain's protocol tables (`TaskSection`, `HumanModelSection`, `PopulationSection`)."""
     return importlib.import_module(f"{DOMAINS[check(name)]}.schema")
 
 

@@ -20,6 +20,7 @@ from commplan_study.trial.loop import run_trial
 from planner.kitchen import comm
 from planner.kitchen.comm import CommCost, CommModel, CommParams
 from planner.kitchen.settings import RobotSettings
+from commplan_study.domains.kitchen.settings import comm_params, robot_settings, task_params
 
 # a planner that believes messages nearly free: far from the reward's rho_a 1, rho_b 15, h_RC 3 s
 # (its commitment reward is the study's, so its bound tables are the paper robot's: a new
@@ -43,9 +44,9 @@ def _paper_eq1(t_rc_s, c) -> float:
 
 
 def _trial(proto, condition, k=1):
-    task = models.default_task(proto.task_params())
-    cm = models.default_comm(proto.comm_params())
-    policy = make_policy(condition, task, cm, proto.robot_settings())
+    task = models.default_task(task_params(proto))
+    cm = models.default_comm(comm_params(proto))
+    policy = make_policy(condition, task, cm, robot_settings(proto))
     human = SimulatedHuman(task, proto.population().participant(proto.settings.pilot.seed, k), cm)
     steps = _Steps()
     summary = run_trial(
@@ -62,9 +63,9 @@ def _trial(proto, condition, k=1):
 
 def test_no_planner_cost_is_the_paper_robot():
     proto = load_protocol("hri2020")
-    assert proto.settings.planner.cost is None and proto.robot_settings().cost is None
+    assert proto.settings.planner.cost is None and robot_settings(proto).cost is None
     assert "cost" not in proto.planner_settings()  # the logs' planner_settings as before
-    p = proto.comm_params()
+    p = comm_params(proto)
     a, b = CommModel(p), CommModel(p, CommCost.of(p))
     for name in ("cost_table", "bonus_table", "next_table", "heard_table"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
@@ -73,11 +74,11 @@ def test_no_planner_cost_is_the_paper_robot():
 def test_an_empty_planner_cost_is_the_communication_section():
     raw = load_protocol("quick").raw + b"\n[planner.cost]\n"
     proto = parse_protocol(raw, "q.toml")
-    assert proto.robot_settings().cost == CommCost.of(proto.comm_params())
+    assert robot_settings(proto).cost == CommCost.of(comm_params(proto))
     # the record round-trips, rho by kind
     rec = proto.planner_settings()
     assert rec["cost"]["rho_a"] == {"command": 1.0, "inform": 1.0, "ask": 1.0}
-    assert RobotSettings.from_record(rec) == proto.robot_settings()
+    assert RobotSettings.from_record(rec) == robot_settings(proto)
 
 
 def test_a_planner_cost_prices_each_kind_and_keeps_s_rc():

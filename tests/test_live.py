@@ -28,6 +28,7 @@ from commplan_study.runner.manifest import AnswerStore, read_answers
 from commplan_study.web.session import check_live_protocol, session_phases
 from planner.kitchen import comm
 from planner.kitchen.task import HUMAN_ACTIONS
+from commplan_study.domains.kitchen.settings import task_params
 
 # the sync websockets client warns unless used as a context manager; these tests close it themselves
 pytestmark = pytest.mark.filterwarnings("ignore:connect\\(\\) must be used as a context manager")
@@ -1191,7 +1192,7 @@ def test_a_late_decision_is_dropped_and_counted():
     from planner.kitchen.policies import Observation
 
     proto = parse_protocol(live_text(conditions=["greedy"]).encode())
-    task = models.default_task(proto.task_params())  # the protocol's arm, as the process's
+    task = models.default_task(task_params(proto))  # the protocol's arm, as the process's
     p = PlannerProcess(proto, ["greedy"])
     try:
         assert p.wait_ready(120)

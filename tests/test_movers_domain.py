@@ -95,6 +95,11 @@ def test_what_movers_does_not_read_is_refused(protocol):
                 domain.robot_settings(changed)
         else:
             assert domain.robot_settings(changed).human_model.p_c1 == 0.5
+    # the kitchen's untrained prior is no field of Movers' [human_model] (its own schema's table)
+    with pytest.raises(BadInput, match="human_model: unknown field 'untrained_prior'"):
+        with_overrides(protocol, {"human_model.untrained_prior": "landmark"})
+    kitchen = load_protocol("hri2020")
+    assert with_overrides(kitchen, {"human_model.untrained_prior": "landmark"})
     task = domain.task(protocol)
     with pytest.raises(BadInput, match="no arm"):
         domain.env(task, domain.comm(protocol), None, max_steps=5, hold_retreat_steps=3)

@@ -11,6 +11,7 @@ import pytest
 
 from browser import Experimenter, ServeProcess, free_port
 from commplan_study.design.protocol import parse_protocol
+from commplan_study.domains.kitchen.settings import task_params
 from test_live import answer_forms, env, live_text, participant_socket, recv_until
 from test_online import arrive, sessions
 
@@ -55,7 +56,7 @@ def test_a_dask_planner_decides_in_time_and_a_late_decision_is_a_missed_one(clus
     from planner.kitchen.policies import Observation
 
     proto = parse_protocol(live_text(conditions=["greedy"]).encode())
-    task = models.default_task(proto.task_params())
+    task = models.default_task(task_params(proto))
     planners = DaskPlanners(cluster.scheduler_address)
     p = planners(proto, ["greedy"])
     try:
@@ -154,7 +155,7 @@ def test_a_lost_worker_is_said_in_one_line_naming_it():
     from planner.kitchen.policies import Observation
 
     proto = parse_protocol(live_text(conditions=["greedy"]).encode())
-    task = models.default_task(proto.task_params())
+    task = models.default_task(task_params(proto))
     with distributed.LocalCluster(
         n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
     ) as c:

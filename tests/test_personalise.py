@@ -20,6 +20,7 @@ from commplan_study.learning import personalise as L
 from commplan_study.log import TrialLogWriter, read_trial
 from commplan_study.trial.loop import run_trial, trial_metadata
 from planner.kitchen.human_model import HumanModelParams, KitchenFeatures
+from commplan_study.domains.kitchen.settings import comm_params, robot_settings, task_params
 
 PERSONAL_QUICK = """extends = "quick"
 
@@ -147,11 +148,11 @@ def test_inform_choice_likelihood_is_the_models():
 
 def _probe_log(tmp_path, k=1, person=None, name="probe.mcap"):
     proto = P.load_protocol("quick")
-    task = models.default_task(proto.task_params())
-    cm = models.default_comm(proto.comm_params(), proto.settings.task.timestep_s)
+    task = models.default_task(task_params(proto))
+    cm = models.default_comm(comm_params(proto), proto.settings.task.timestep_s)
     person = person or proto.population().participant(7117, k)
     human = SimulatedHuman(task, person, cm)
-    policy = make_probe_policy("Silent", task, cm, proto.robot_settings(), L.ProbeScript())
+    policy = make_probe_policy("Silent", task, cm, robot_settings(proto), L.ProbeScript())
     meta = trial_metadata(
         condition="Silent", seed=k, task=task, comm_model=cm, human=human, training=True
     )
@@ -247,7 +248,7 @@ def test_oracle_params_needs_her_parameters():
     task = models.default_task()
     cm = models.default_comm()
     with pytest.raises(BadInput, match="Oracle-params needs a simulated person"):
-        make_policy("Oracle-params", task, cm, P.load_protocol("quick").robot_settings())
+        make_policy("Oracle-params", task, cm, robot_settings(P.load_protocol("quick")))
 
 
 def _with_conditions(tmp_path, conditions, extra=""):
@@ -338,7 +339,7 @@ def test_hri2020_keeps_the_papers_robot_and_the_personal_protocol_probes():
     assert P.load_protocol("hri2020").settings.robot.personalise == "none"
     p = P.load_protocol("hri2020-personal")
     assert p.settings.robot.personalise == "probe"
-    assert p.probe_script() == L.ProbeScript() and p.probe_priors() == L.Priors()
+    assert L.protocol_probe(p) == L.ProbeScript() and L.protocol_priors(p) == L.Priors()
     # everything but the study's name, description and [robot] is hri2020's
     diff = {k for k, _, _ in P.setting_differences(P.load_protocol("hri2020"), p)}
     assert {d.split(".")[0] for d in diff} == {"study", "robot"}
@@ -371,7 +372,7 @@ def test_probe_record_stored_in_the_manifest(tmp_path):
         assert job_record(study, training[0]) is None  # the probe itself is the training robot
         # read from the log alone: the same record again
         log = read_trial(study.log_path(training[0]))
-        est = L.estimate(log.records, models.default_task(proto.task_params()))
+        est = L.estimate(log.records, models.default_task(task_params(proto)))
         assert rec["estimate"] == json.loads(json.dumps(est.record()))
 
 
@@ -488,7 +489,7 @@ def test_probe_online_record_stored_in_the_manifest(tmp_path):
         rec = json.loads(job_record(study, later[0]))
         assert rec["method"] == "probe+online" and study.manifest.personal("P01") == rec
         log = read_trial(study.log_path(training[0]))
-        est = L.estimate(log.records, models.default_task(proto.task_params()))
+        est = L.estimate(log.records, models.default_task(task_params(proto)))
         assert rec["estimate"] == json.loads(json.dumps(est.record()))
         assert np.allclose(
             rec["prior"], L.type_posterior(list(est.chosen), L.Priors(), type_grid())

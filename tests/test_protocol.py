@@ -12,6 +12,7 @@ from commplan_study.design import protocol
 from commplan_study.errors import BadInput
 from commplan_study.humans import distributions
 from commplan_study.humans.simulated import Distribution, Population
+from commplan_study.domains.kitchen.settings import comm_params, task_params
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER_CONDITIONS = ["Silent", "Hand-crafted", "CommPlan"]
@@ -44,11 +45,11 @@ def test_hri2020_is_the_papers_design():
     assert s.study.participants == 15 and s.study.repetitions == 2 and s.study.training
     assert s.study.conditions == PAPER_CONDITIONS and s.study.training_condition == "Silent"
     assert s.task.timestep_s == 0.3
-    c = p.comm_params()
+    c = comm_params(p)
     assert (c.h_rc_s, c.rho_a, c.rho_b) == (3.0, 1.0, 15.0)
     assert (s.human_model.p_r, s.human_model.p_t, s.human_model.p_a) == (0.9, 0.9, 0.01)
     assert 0 <= s.human_model.p_c1 <= 1 and 0 <= s.human_model.p_c2 <= 1
-    assert p.task_params().timestep_s == 0.3
+    assert task_params(p).timestep_s == 0.3
     ps = p.planner_settings()
     assert ps["ambiguity"] == 0.35
     assert {"scenarios", "depth", "lam", "xi", "discount"} <= set(ps)
@@ -201,8 +202,9 @@ def test_a_protocol_loads_in_a_process_without_numba():
 
         sys.meta_path.insert(0, NoNumba())
         from commplan_study.design.protocol import load_protocol
+        from commplan_study.domains.kitchen.settings import robot_settings
         p = load_protocol("hri2020")
-        assert p.robot_settings().despot.K == p.settings.planner.scenarios
+        assert robot_settings(p).despot.K == p.settings.planner.scenarios
         assert "numba" not in sys.modules
         try:
             import planner.solver.despot  # noqa: F401

@@ -108,9 +108,9 @@ def test_a_protocol_names_its_untrained_prior():
     from commplan_study.errors import BadInput
 
     p = load_protocol("hri2020")
-    assert p.robot_settings().human_model.untrained_prior == "uniform"
+    assert p.domain.robot_settings(p).human_model.untrained_prior == "uniform"
     q = with_overrides(p, {"human_model.untrained_prior": "landmark"})
-    assert q.robot_settings().human_model.untrained_prior == "landmark"
+    assert q.domain.robot_settings(q).human_model.untrained_prior == "landmark"
     assert q.planner_settings()["human_model"]["untrained_prior"] == "landmark"
     with pytest.raises(BadInput, match="human_model.untrained_prior"):
         with_overrides(p, {"human_model.untrained_prior": "flat"})

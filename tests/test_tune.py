@@ -19,6 +19,7 @@ from commplan_study.benchmarks import tune
 from commplan_study.cli import main
 from commplan_study.design.protocol import load_protocol, parse_protocol
 from commplan_study.errors import BadInput
+from commplan_study.domains.kitchen.settings import robot_settings
 
 SPACE = """
 [parameters."planner.cost.inform.rho_a"]
@@ -265,7 +266,7 @@ def test_tune_validates_and_writes_a_protocol_that_extends_its_base(tmp_path, sp
     tuned = parse_protocol(proto.read_bytes(), proto)
     result = json.loads((out / "search-result.json").read_text())
     best = result["best"]["params"]
-    cost = tuned.robot_settings().cost
+    cost = robot_settings(tuned).cost
     assert cost.rho_a[1] == pytest.approx(best["planner.cost.inform.rho_a"], rel=1e-3)
     assert cost.rho_b[0] == pytest.approx(best["planner.cost.command.rho_b"], rel=1e-3)
     assert tuned.settings.communication == load_protocol("quick").settings.communication

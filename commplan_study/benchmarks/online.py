@@ -63,9 +63,9 @@ def _setup(protocol: str, task: str = "protocol"):
     `task` "default": the package's default task (TaskParams()) instead of the protocol's, whose
     bound tables a machine may already hold (each type's tables are a solve of their own)."""
     proto = load_protocol(resolve(protocol))
-    task = models.default_task(None if task == "default" else proto.task_params())
-    cm = models.default_comm(proto.comm_params(), proto.settings.task.timestep_s)
-    return proto, task, cm, proto.population(), proto.robot_settings()
+    domain = proto.domain
+    task = models.default_task() if task == "default" else domain.task(proto)
+    return proto, task, domain.comm(proto), proto.population(), domain.robot_settings(proto)
 
 
 def _with_budget(cfg, **budget):

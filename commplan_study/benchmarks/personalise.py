@@ -118,8 +118,8 @@ def _probe_trial(raw: bytes, path: str, overrides: dict, k: int, log_path: str) 
         proto.study.training_condition,
         task,
         cm,
-        proto.robot_settings(),
-        proto.probe_script(),
+        proto.domain.robot_settings(proto),
+        P.protocol_probe(proto),
         model_path=proto.model_path(),
     )
     meta = trial_metadata(
@@ -132,7 +132,7 @@ def _probe_trial(raw: bytes, path: str, overrides: dict, k: int, log_path: str) 
         participant=f"P{k:02d}",
         training=True,
         protocol_sha256=proto.sha256,
-        planner_settings=proto.robot_settings().record(),
+        planner_settings=proto.domain.robot_settings(proto).record(),
     )
     writer = TrialLogWriter(log_path, meta)
     summary = run_trial(
@@ -144,7 +144,9 @@ def _probe_trial(raw: bytes, path: str, overrides: dict, k: int, log_path: str) 
         writer=writer,
         max_steps=proto.study.max_steps,
     )
-    est = P.estimate(read_trial(log_path).records, task, proto.probe_priors(), proto.probe_script())
+    est = P.estimate(
+        read_trial(log_path).records, task, P.protocol_priors(proto), P.protocol_probe(proto)
+    )
     true = {n: float(getattr(person, n)) for n in (*P.ESTIMATED, "p_a")}
     return {
         "k": k,
@@ -162,7 +164,7 @@ def _robot_trial(raw: bytes, path: str, overrides: dict, robot: str, k: int, per
     CommPlan-probe+online and Oracle-params. A typed model's robot also reports its posterior
     over her type at the trial's end, against her true p_c1 and preference."""
     proto, task, cm, pilot, person, human = _pilot_person(raw, path, overrides, k)
-    settings = proto.robot_settings()
+    settings = proto.domain.robot_settings(proto)
     kind = PERSONAL_COMMPLAN.get(robot, "none")
     model = P.robot_human_model(kind, task, cm, settings.human_model, personal, proto.model_path())
     policy = assemble(proto).robot(
@@ -288,7 +290,7 @@ def run_personalise(
     pilot = proto.settings.pilot.seed
     probes: dict[int, dict] = {}
     rows: dict[str, dict[int, dict]] = {r: {} for r in robots}
-    base = proto.robot_settings().human_model
+    base = proto.domain.robot_settings(proto).human_model
     done = _Done(logs.parent / "trials", proto.sha256)
     for k in range(1, n_probe + 1):  # a probe logged by an earlier run is read, not rerun
         found = _logged_probe(proto, k, logs / f"probe-P{k:02d}.mcap")
@@ -375,8 +377,8 @@ def run_personalise(
             "time_s": budget.budget.time_s,
         },
         "probe": {
-            "script": proto.probe_script().record(),
-            "priors": proto.probe_priors().record(),
+            "script": P.protocol_probe(proto).record(),
+            "priors": P.protocol_priors(proto).record(),
             "condition": proto.study.training_condition,
         },
         "model_step": P.MODEL_STEP,
@@ -441,7 +443,7 @@ def _logged_probe(proto: Protocol, k: int, path: Path) -> dict | None:
         return None
     a = assemble(proto)
     task, person = a.task, a.person(pilot, k)
-    est = P.estimate(log.records, task, proto.probe_priors(), proto.probe_script())
+    est = P.estimate(log.records, task, P.protocol_priors(proto), P.protocol_probe(proto))
     true = {n: float(getattr(person, n)) for n in (*P.ESTIMATED, "p_a")}
     return {
         "k": k,

@@ -12,8 +12,9 @@ durations of the browser kitchen (`[live]`) and the forms (`[questionnaire]`, de
 
     proto = load_protocol("protocols/hri2020.toml")
     proto.settings.study.conditions      # ['Silent', 'Hand-crafted', 'CommPlan']
-    proto.population()                   # humans.simulated.Population
-    proto.comm_params(), proto.task_params(), proto.robot_settings(), proto.sha256
+    proto.domain                         # its [task] domain's Domain (the kitchen by default)
+    proto.population()                   # the domain's population (humans.simulated.Population)
+    proto.domain.robot_settings(proto), proto.sha256
 
 Every problem in a file is reported on one line that names the file, the field and what was
 expected (`BadInput`), never as a pydantic dump. The built-in protocols are the repository's
@@ -49,15 +50,12 @@ from commplan_study.design import BUILTIN  # noqa: F401 - also read as protocol.
 from commplan_study import registry
 from commplan_study.design import hypotheses as _hypotheses
 from commplan_study.design.questionnaire import ExclusionsSection, QuestionnaireSection
-from commplan_study.design.section import Section, TaskSectionBase
+from commplan_study.design.section import HumanModelSectionBase, Section, TaskSectionBase
+from commplan_study.design.section import Probability as _Probability
 from commplan_study.errors import BadInput, read_input
 from commplan_study.humans.distributions import BY_KIND, KINDS
 from commplan_study.vocabulary import CONDITIONS, DEMONSTRATOR_SEED, PERSONALISE, PROBED
-from planner.kitchen.comm import MESSAGE_KINDS, CommCost, CommParams
-from planner.kitchen.human_model import DEFAULT_UNTRAINED_PRIOR, UNTRAINED_PRIORS, HumanModelParams
-from planner.kitchen.settings import RobotSettings
-from planner.kitchen.task import TaskParams
-from planner.solver.settings import Budget, DespotSettings
+from planner.solver.settings import Budget
 
 # the study name is written into every log's metadata and the manifest: a plain name
 _NAME_RE = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
@@ -110,29 +108,6 @@ class CommunicationSection(_Section):
     rho_b: float = Field(ge=1)
     commitment_bonus: float = 0.5
     commitment_penalty: float = -5.0
-
-
-_Probability = Annotated[float, Field(ge=0.0, le=1.0)]
-
-
-class HumanModelSection(_Section):
-    """What the robot believes about the human (planner side, Sec. 6.2-6.3): compliance to
-    command p_c1 and to inform p_c2, responsivity p_r, truthfulness p_t, anticipatory sharing p_a.
-    Not the simulated participants: those are `population`."""
-
-    p_c1: _Probability
-    p_c2: _Probability
-    p_r: _Probability
-    p_t: _Probability
-    p_a: _Probability
-    # the pace she is believed to lose while a message is spoken, priced as a cost of the message
-    # (planner.kitchen.human_model.HumanModelParams); 0: the paper's model, which has no such loss
-    listen_slowdown: float = Field(default=0.0, ge=0, le=1)
-    # how the interim model's rows that no demonstration reached are read (planner.kitchen.
-    # human_model, UNTRAINED_PRIORS): "uniform" as learned, "landmark" the landmark-guided model
-    untrained_prior: Literal[UNTRAINED_PRIORS] = DEFAULT_UNTRAINED_PRIOR
-    # the interim model file (from `learn`), relative to the protocol's folder; none: the embedded one
-    model: str | None = None
 
 
 class PilotSection(_Section):
@@ -422,7 +397,7 @@ class ProtocolSettings(_Section):
     study: StudySection
     task: TaskSectionBase
     communication: CommunicationSection
-    human_model: HumanModelSection
+    human_model: HumanModelSectionBase
     planner: PlannerSection
     pilot: PilotSection
     population: Section
@@ -569,88 +544,10 @@ class Protocol:
             )
         return path
 
-    def task_params(self) -> TaskParams:
-        t = self.settings.task
-        return TaskParams(timestep_s=t.timestep_s, steps_per_waypoint=t.steps_per_waypoint)
-
-    def comm_params(self) -> CommParams:
-        c = self.settings.communication
-        return CommParams(
-            rho_a=c.rho_a,
-            rho_b=c.rho_b,
-            h_rc_s=c.h_rc_s,
-            commitment_bonus=c.commitment_bonus,
-            commitment_penalty=c.commitment_penalty,
-        )
-
-    def robot_settings(self) -> RobotSettings:
-        """The robot's settings (`planner.kitchen.settings.RobotSettings`, what
-        conditions.make_policy takes): DESPOT's K, D, lambda, xi and budget (exactly one of
-        `trials`, `time_s`), the discount, the root's margins, the Hand-crafted rules' threshold
-        and switches, and the robot's human model parameters (p_c1, p_c2, p_r, p_t, p_a,
-        listen_slowdown)."""
-        p = self.settings.planner
-        return RobotSettings(
-            despot=DespotSettings(
-                K=p.scenarios,
-                D=p.depth,
-                lam=p.regularization,
-                xi=p.target_gap,
-                budget=p.budget.budget(),
-            ),
-            discount=p.discount,
-            prefer_default=p.prefer_default,
-            message_margin=p.message_margin,
-            ambiguity=p.hand_crafted_ask_below,
-            ask_once=p.hand_crafted_ask_once,
-            inform_once=p.hand_crafted_inform_once,
-            human_model=HumanModelParams(**self.settings.human_model.model_dump(exclude={"model"})),
-            cost=self.planner_cost(),
-        )
-
-    def planner_cost(self) -> CommCost | None:
-        """CommPlan's price of communication, `[planner.cost]` with `[communication]`'s values
-        where it is silent; None without the table (the planner prices messages as the reward)."""
-        pc, c = self.settings.planner.cost, self.settings.communication
-        if pc is None:
-            return None
-
-        def given(value, default):
-            return default if value is None else value
-
-        return CommCost(
-            rho_a=tuple(given(getattr(pc, k).rho_a, c.rho_a) for k in MESSAGE_KINDS),
-            rho_b=tuple(given(getattr(pc, k).rho_b, c.rho_b) for k in MESSAGE_KINDS),
-            h_rc_s=given(pc.h_rc_s, c.h_rc_s),
-            commitment_bonus=given(pc.commitment_bonus, c.commitment_bonus),
-            commitment_penalty=given(pc.commitment_penalty, c.commitment_penalty),
-        )
-
-    def probe_script(self):
-        """The training trial's probe script (`[robot.probe]`, learning.personalise.ProbeScript)."""
-        from commplan_study.learning.personalise import ProbeScript
-
-        pr = self.settings.robot.probe
-        return ProbeScript(
-            commands=tuple(pr.commands),
-            informs=tuple(pr.informs),
-            asks=tuple(pr.asks),
-            ask_cells=pr.ask_cells,
-            answer_window_s=pr.answer_window_s,
-        )
-
-    def probe_priors(self):
-        """The probe estimate's priors (`[robot.probe.prior]`, learning.personalise.Priors)."""
-        from commplan_study.learning.personalise import Priors
-
-        pr = self.settings.robot.probe.prior
-        return Priors.from_record(
-            {k: [getattr(pr, k).a, getattr(pr, k).b] for k in type(pr).model_fields}
-        )
-
     def planner_settings(self) -> dict:
-        """The robot's settings as each log's metadata records them (`RobotSettings.record`)."""
-        return self.robot_settings().record()
+        """The robot's settings as each log's metadata records them (its domain's
+        `robot_settings(protocol).record()`)."""
+        return self.domain.robot_settings(self).record()
 
 
 # the sections whose fields `sweep --set` may vary: the simulated person, the planner's settings
@@ -711,13 +608,14 @@ def with_overrides(proto: Protocol, overrides: dict) -> Protocol:
 
 @functools.cache
 def settings_model(domain: str) -> type[ProtocolSettings]:
-    """The settings of a protocol of `domain`: its own `[task]` and `[population]` tables
-    (`registry.schema`) in the tables every protocol has."""
+    """The settings of a protocol of `domain`: its own `[task]`, `[human_model]` and
+    `[population]` tables (`registry.schema`) in the tables every protocol has."""
     schema = registry.schema(domain)
     return create_model(
         f"ProtocolSettings[{domain}]",
         __base__=ProtocolSettings,
         task=(schema.TaskSection, ...),
+        human_model=(schema.HumanModelSection, ...),
         population=(schema.PopulationSection, ...),
     )
 

@@ -396,6 +396,26 @@ class Estimate:
         }
 
 
+def protocol_probe(protocol) -> ProbeScript:
+    """The training trial's probe script of a protocol (`[robot.probe]`)."""
+    pr = protocol.settings.robot.probe
+    return ProbeScript(
+        commands=tuple(pr.commands),
+        informs=tuple(pr.informs),
+        asks=tuple(pr.asks),
+        ask_cells=pr.ask_cells,
+        answer_window_s=pr.answer_window_s,
+    )
+
+
+def protocol_priors(protocol) -> Priors:
+    """The probe estimate's priors of a protocol (`[robot.probe.prior]`)."""
+    pr = protocol.settings.robot.probe.prior
+    return Priors.from_record(
+        {k: [getattr(pr, k).a, getattr(pr, k).b] for k in type(pr).model_fields}
+    )
+
+
 def estimate(
     records: list[dict],
     task: KitchenTask,

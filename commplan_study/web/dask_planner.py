@@ -221,7 +221,7 @@ class DaskPlanner:
         self.conn = _ActorConn(self)
         self.ready = False
         self.error: str | None = None
-        self.deadline_s = protocol.robot_settings().despot.budget.time_s + GRACE_S
+        self.deadline_s = protocol.settings.planner.budget.time_s + GRACE_S  # a live budget
 
     def call(self, name: str, *args, **kwargs):
         """Actor call `name`, started; its worker's loss as RuntimeError (`death`), at once

@@ -94,7 +94,7 @@ class PlannerProcess:
                 signal.signal(signal.SIGINT, previous)
         child.close()
         self.ready = False
-        self.deadline_s = protocol.robot_settings().despot.budget.time_s + GRACE_S
+        self.deadline_s = protocol.settings.planner.budget.time_s + GRACE_S  # a live budget
 
     def wait_ready(self, timeout: float) -> bool:
         if not self.ready and self.conn.poll(timeout):

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from commplan_study import models
 from commplan_study.domain import Domain
+from commplan_study.domains.kitchen import settings
 from commplan_study.domains.kitchen.schema import POPULATION_FIELDS
 from commplan_study.vocabulary import CONDITIONS, NEEDS_TRUE_PARAMS, PROBED
 
@@ -19,10 +20,12 @@ class Kitchen(Domain):
     paper_task = True  # the paper's kitchen: its Table 1 stands beside a study's
 
     def task(self, protocol):
-        return models.default_task(protocol.task_params())
+        return models.default_task(settings.task_params(protocol))
 
     def comm(self, protocol):
-        return models.default_comm(protocol.comm_params(), protocol.settings.task.timestep_s)
+        return models.default_comm(
+            settings.comm_params(protocol), protocol.settings.task.timestep_s
+        )
 
     def model_info(self, task, comm_model) -> dict:
         from planner.kitchen import comm
@@ -41,7 +44,7 @@ class Kitchen(Domain):
         }
 
     def robot_settings(self, protocol):
-        return protocol.robot_settings()
+        return settings.robot_settings(protocol)
 
     def robot(self, condition, task, comm_model, settings, *, human_model=None, model_path=None):
         from commplan_study.conditions import make_policy
@@ -57,7 +60,11 @@ class Kitchen(Domain):
         every condition plans with her model (`personal`), or with the online model
         (`personalise = "online"`); Oracle-params with her own parameters."""
         from commplan_study.conditions import make_probe_policy
-        from commplan_study.learning.personalise import oracle_record, robot_human_model
+        from commplan_study.learning.personalise import (
+            oracle_record,
+            protocol_probe,
+            robot_human_model,
+        )
 
         if model_path is None:
             model_path = protocol.model_path()
@@ -65,7 +72,7 @@ class Kitchen(Domain):
         if trial.condition in NEEDS_TRUE_PARAMS:
             personal = oracle_record(human.p, settings.human_model)
         if trial.training and personalise in PROBED:
-            script = protocol.probe_script()
+            script = protocol_probe(protocol)
             policy = make_probe_policy(
                 trial.condition, task, comm_model, settings, script, model_path=model_path
             )
@@ -82,9 +89,15 @@ class Kitchen(Domain):
         """Her p_c1, p_c2, p_r, p_t and side preference estimated from the probe
         (`learning.personalise.estimate`); probe+online: the online model's prior over the
         person types is the estimate's posterior."""
-        from commplan_study.learning.personalise import estimate, online_record, probe_record
+        from commplan_study.learning.personalise import (
+            estimate,
+            online_record,
+            probe_record,
+            protocol_priors,
+            protocol_probe,
+        )
 
-        est = estimate(records, task, protocol.probe_priors(), protocol.probe_script())
+        est = estimate(records, task, protocol_priors(protocol), protocol_probe(protocol))
         base = self.robot_settings(protocol).human_model
         if protocol.settings.robot.personalise == "probe+online":
             return online_record(est.chosen, est.priors, base, estimate=est.record(), **extra)
@@ -181,7 +194,7 @@ class Kitchen(Domain):
         from commplan_study.humans.live import page_text
         from planner.kitchen import comm
 
-        tp = protocol.task_params()
+        tp = settings.task_params(protocol)
         return {
             "grid": list(tp.grid),
             "landmarks": {n: list(xy) for n, xy in tp.landmarks},

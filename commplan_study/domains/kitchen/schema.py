@@ -1,5 +1,6 @@
-"""The kitchen's protocol tables: `[task]` (its arm's speed) and `[population]` (one
-distribution per parameter of the simulated person, `humans.simulated.Population`)."""
+"""The kitchen's protocol tables: `[task]` (its arm's speed), `[human_model]` (with its untrained
+prior) and `[population]` (one distribution per parameter of the simulated person,
+`humans.simulated.Population`)."""
 
 from __future__ import annotations
 
@@ -9,9 +10,10 @@ from typing import Literal
 
 from pydantic import Field, create_model, field_validator
 
-from commplan_study.design.section import Section, TaskSectionBase
+from commplan_study.design.section import HumanModelSectionBase, Section, TaskSectionBase
 from commplan_study.humans import simulated  # the population of simulated participants
 from commplan_study.humans.distributions import AnyDistribution, FixedDist
+from planner.kitchen.human_model import DEFAULT_UNTRAINED_PRIOR, UNTRAINED_PRIORS
 
 
 class TaskSection(TaskSectionBase):
@@ -19,6 +21,14 @@ class TaskSection(TaskSectionBase):
 
     # the arm's speed: steps per waypoint of its path (planner.kitchen.task.TaskParams); 1: the old arm
     steps_per_waypoint: int = Field(default=1, ge=1, le=10)
+
+
+class HumanModelSection(HumanModelSectionBase):
+    """The robot's model of her (planner.kitchen.human_model.HumanModelParams)."""
+
+    # how the interim model's rows that no demonstration reached are read (planner.kitchen.
+    # human_model, UNTRAINED_PRIORS): "uniform" as learned, "landmark" the landmark-guided model
+    untrained_prior: Literal[UNTRAINED_PRIORS] = DEFAULT_UNTRAINED_PRIOR
 
 
 # --- the simulated population: one distribution per simulated.ParticipantParams field ------------

@@ -62,8 +62,7 @@ class Movers(Domain):
             "planner.hand_crafted_ask_once": (p.hand_crafted_ask_once, False),
             "planner.hand_crafted_inform_once": (p.hand_crafted_inform_once, False),
             "robot.personalise": (protocol.settings.robot.personalise, "none"),
-            "human_model.untrained_prior": (hm.untrained_prior, "uniform"),
-        }
+        }  # (`[human_model] untrained_prior`, the kitchen's, is not in Movers' table at all)
         for name, (value, default) in unsupported.items():
             if value != default:
                 raise BadInput(

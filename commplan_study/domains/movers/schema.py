@@ -10,7 +10,7 @@ import math
 from pydantic import Field, create_model, field_validator
 
 from commplan_study.domains.movers import simulated
-from commplan_study.design.section import Section, TaskSectionBase
+from commplan_study.design.section import HumanModelSectionBase, Section, TaskSectionBase
 from commplan_study.humans.distributions import AnyDistribution
 
 
@@ -19,6 +19,9 @@ class TaskSection(TaskSectionBase):
 
     # P(the robot's way) where the two movers' moves disagree while carrying (the lab's 0.5)
     lottery: float = Field(default=0.5, gt=0, lt=1)
+
+
+HumanModelSection = HumanModelSectionBase  # the robot's model of her: the shared parameters
 
 
 POPULATION_FIELDS = [f.name for f in dataclasses.fields(simulated.MoverPopulation)]
