@@ -19,7 +19,8 @@ from commplan_study.errors import BadInput
 from commplan_study.vocabulary import CONDITION_REGISTRY, CONDITIONS, NEEDS_TRUE_PARAMS
 from commplan_study.learning.model_file import default_human_model
 from planner.kitchen import comm
-from planner.kitchen.policies import GreedyNoComm, HandCrafted, PlannedPolicy, Policy
+from planner.kitchen.policies import GreedyNoComm, HandCrafted, Policy
+from planner.planned import PlannedPolicy
 from planner.kitchen.pomdp import KitchenPOMDP
 from planner.kitchen.settings import RobotSettings
 from planner.kitchen.task import ROBOT_ACTIONS, KitchenTask, TaskParams

@@ -114,6 +114,12 @@ class ContextHumanModel:
         """P(utterance u | x', a_RC) (K, X, X + 1) for messages (K,) (-1 = silence)."""
         return self._response[np.asarray(message) + 1]
 
+    @property
+    def subgoal_of(self) -> np.ndarray:
+        """The subgoal of each latent value of a belief: here the latent values are the subgoals
+        (a typed model, `planner.kitchen.typed_model`, has (theta, x_H) pairs)."""
+        return np.arange(self.n_latent)
+
     def subgoal_marginal(self, belief) -> np.ndarray:
         """P(x_H) of a belief: the belief itself."""
         return np.asarray(belief, dtype=float)

@@ -143,7 +143,8 @@ sys.modules["commplan_study"] = None   # any import of the study fails
 import numpy as np
 from planner.kitchen import comm
 from planner.kitchen.model_file import load_human_model
-from planner.kitchen.policies import Observation, PlannedPolicy
+from planner.kitchen.policies import Observation
+from planner.planned import PlannedPolicy
 from planner.kitchen.pomdp import KitchenPOMDP
 from planner.kitchen.task import KitchenTask
 from planner.solver.despot import Despot

@@ -336,8 +336,3 @@ class CompleteHumanModel(ContextHumanModel):
     def _contexts_of(self, comm_model):
         _, _, intent, pending = comm_model.decode(np.arange(comm_model.n_states))
         return pending * len(_ANNOUNCED_VALUES) + _ANNOUNCED_SLOT[intent]
-
-    # the latent values of the belief are the subgoals themselves (a typed model,
-    # `planner.kitchen.typed_model`, has (theta, x_H) pairs and the same three members)
-    subgoal_of = np.arange(N_SUBGOALS)
-    subgoal_of.setflags(write=False)

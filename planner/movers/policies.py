@@ -1,4 +1,4 @@
-"""The Movers robots behind the kitchen's policy interface (reset / act / skip / update).
+"""The Movers robots behind `planner.robot.Policy` (reset / act / skip / update).
 
     policy.reset(observation, rng)
     decision = policy.act(observation)       # (a_R, a_RC)
@@ -6,8 +6,8 @@
 
 - `DefaultRobot`: the task's default robot (`MoversTask.default_action`), the robot of the
   demonstrations; it never talks and keeps no belief.
-- `PlannedPolicy`: DESPOT on the derived POMDP with the exact belief over x_H: Silent plans with
-  A_RC empty, CommPlan with all seven messages.
+- `planner.planned.PlannedPolicy`: DESPOT on the derived POMDP with the exact belief over x_H:
+  Silent plans with A_RC empty, CommPlan with all seven messages.
 - `HandCrafted`: Silent's action and Movers' own rules (the paper's Sec. 8 rules, read for this
   task):
   - stay silent inside the interruption interval;
@@ -25,6 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from planner.movers import comm
+from planner.planned import PlannedPolicy
 from planner.robot import Decision, Observation  # noqa: F401 - read as policies.X too
 from planner.movers.pomdp import MoversPOMDP
 from planner.movers.task import AT_PLACE, DOWN, LEFT, N_BOXES, RIGHT, UP, MoversTask
@@ -50,71 +51,6 @@ class DefaultRobot:
 
     def update(self, observation: Observation) -> None:
         pass
-
-
-class PlannedPolicy:
-    """Silent or CommPlan (module doc). `settings`: K, D and the budget of a decision."""
-
-    def __init__(self, name: str, pomdp, solver, *, settings: DespotSettings | None = None):
-        self.name, self.pomdp, self.solver = name, pomdp, solver
-        settings = settings or solver.settings
-        self.human_model = pomdp.human_model
-        self.budget, self.K = settings.budget, int(settings.K)  # a solver.settings.Budget
-        rng = np.random.default_rng(0)  # compile the kernels now, not in a trial's first step
-        task = pomdp.task
-        self.solver.plan(
-            pomdp.particles(task.start, pomdp.comm.initial, self.human_model.b_x0, 4, rng),
-            rng,
-            trials=1,
-        )
-
-    @property
-    def search_budget_s(self) -> float | None:
-        return self.budget.search_s
-
-    def reset(self, observation: Observation, rng: np.random.Generator) -> None:
-        self.rng = rng
-        self.belief = np.asarray(self.human_model.b_x0, dtype=float).copy()
-        self._last = None
-
-    def _plan(self, observation: Observation):
-        s, s_rc = observation.state, observation.comm_state
-        particles = self.pomdp.particles(s, s_rc, self.belief, self.K, self.rng)
-        action, stats = self.solver.plan(particles, self.rng, **self.budget.search)
-        a_r, msg = self.pomdp.split_action(action, s)
-        return a_r, msg, stats
-
-    def act(self, observation: Observation) -> Decision:
-        a_r, msg, stats = self._plan(observation)
-        return self._decide(observation, a_r, msg, stats)
-
-    def _decide(self, observation, a_r, msg, stats) -> Decision:
-        self.skip(observation)
-        return Decision(
-            a_r,
-            msg,
-            belief=self.belief.copy(),
-            stats=stats.record(),
-        )
-
-    def skip(self, observation: Observation) -> None:
-        self._last = (observation.state, observation.comm_state)
-
-    def update(self, observation: Observation) -> None:
-        """The exact belief update with what the robot did and said on the step."""
-        if self._last is None or observation.human_action is None:
-            return
-        s, s_rc = self._last
-        message = observation.message
-        heard = self.pomdp.comm.apply_message(np.array([s_rc]), np.array([message]))
-        self.belief = self.human_model.belief_update(
-            self.belief[None, :],
-            np.array([s]),
-            heard,
-            np.array([observation.human_action]),
-            np.array([observation.utterance]),
-            np.array([message]),
-        )[0]
 
 
 class HandCrafted(PlannedPolicy):

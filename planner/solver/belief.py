@@ -4,7 +4,7 @@
 
 gives the belief after taking `action` and seeing `observation`. The solver (`planner.solver.despot`)
 never updates a belief; the callers do, with one of these: the kitchen's exact belief over x_H
-(`planner.kitchen.policies.SubgoalUpdater`), and the benchmark problems' exact and particle beliefs
+(`planner.planned.SubgoalUpdater`), and the benchmark problems' exact and particle beliefs
 (`planner.problems.belief`).
 """
 
