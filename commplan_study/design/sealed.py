@@ -1,6 +1,8 @@
 """The sealed populations (pipeline.prediction): a protocol's `[confirmation]` seed, and every
 built-in protocol's, whose people `replicate --confirm` alone draws. `check_unsealed` is the one
-check every command that chooses a population seed makes before it draws anyone."""
+check every command that chooses a population seed makes before it draws anyone;
+`confirmatory_settings` what a confirmation changes of its protocol by design (here, below both
+the pipeline that writes it and the runner's deviations report that reads it)."""
 
 from __future__ import annotations
 
@@ -38,3 +40,21 @@ def check_unsealed(protocol, seed: int, field: str) -> None:
             "`replicate --confirm`, once, after `prereg --predict`",
             field=field,
         )
+
+
+def confirmatory_settings(protocol) -> dict[str, object]:
+    """The settings (dotted field: value) in which the confirmatory study of `protocol` differs
+    from it by design, and in nothing else (`replicate --confirm` writes its protocol from
+    these; `analyze --prereg` lists them as planned, not as deviations): its people the sealed
+    `[confirmation]` seed's, as many as `[confirmation] participants` (else the study's), named
+    NAME-confirmation, `confirmation.of` the sha256 of `protocol`. None without a
+    `[confirmation]`."""
+    c = protocol.settings.confirmation
+    if c is None:
+        return {}
+    return {
+        "study.name": f"{protocol.study.name}-confirmation",
+        "study.seed": c.seed,
+        "study.participants": c.participants or protocol.study.participants,
+        "confirmation.of": protocol.sha256,
+    }

@@ -38,7 +38,8 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from commplan_study.design.sealed import check_unsealed  # noqa: F401 - also read from here
+# check_unsealed is also read from here
+from commplan_study.design.sealed import check_unsealed, confirmatory_settings  # noqa: F401
 from commplan_study.errors import BadInput, read_input
 from commplan_study.files import write_text
 
@@ -129,24 +130,6 @@ def own_confirmation(protocol):
             "protocol's own [confirmation] seed (its base's people are its base's to confirm)"
         )
     return c
-
-
-def confirmatory_settings(protocol) -> dict[str, object]:
-    """The settings (dotted field: value) in which the confirmatory study of `protocol` differs
-    from it by design, and in nothing else (`replicate --confirm` writes its protocol from
-    these; `analyze --prereg` lists them as planned, not as deviations): its people the sealed
-    `[confirmation]` seed's, as many as `[confirmation] participants` (else the study's), named
-    NAME-confirmation, `confirmation.of` the sha256 of `protocol`. None without a
-    `[confirmation]`."""
-    c = protocol.settings.confirmation
-    if c is None:
-        return {}
-    return {
-        "study.name": f"{protocol.study.name}-confirmation",
-        "study.seed": c.seed,
-        "study.participants": c.participants or protocol.study.participants,
-        "confirmation.of": protocol.sha256,
-    }
 
 
 # --- the prediction ----------------------------------------------------------------------------

@@ -28,7 +28,7 @@ from pathlib import Path
 
 from commplan_study.design.protocol import Protocol, load_protocol
 from commplan_study.design.protocol import parse_protocol
-from commplan_study.design.sealed import check_unsealed
+from commplan_study.design.sealed import check_unsealed, confirmatory_settings
 from commplan_study.errors import BadInput
 from commplan_study.pipeline import results as R
 from commplan_study.pipeline.stages import Pipeline, replace_dir
@@ -201,7 +201,7 @@ def _refuse_unrelated(out: Path) -> None:
 
 def confirmatory_protocol(protocol: Protocol, out: Path) -> tuple[dict, Protocol]:
     """(the prediction record, the protocol of the confirmatory study): `protocol` with the
-    settings `prediction.confirmatory_settings` names (its sealed seed and N, its name,
+    settings `design.sealed.confirmatory_settings` names (its sealed seed and N, its name,
     `confirmation.of`). Refused unless out/prediction.json is a record of this exact
     protocol, model and source; the seed is claimed for this run (pipeline.prediction.claim):
     a rerun of the same run resumes, any other confirmatory run on the seed is refused."""
@@ -230,7 +230,7 @@ def confirmatory_protocol(protocol: Protocol, out: Path) -> tuple[dict, Protocol
             "predictions (`prereg --predict`) before a confirmatory run",
             field="confirm",
         )
-    planned = P.confirmatory_settings(protocol)
+    planned = confirmatory_settings(protocol)
     for field, key in (("confirmation_seed", "study.seed"), ("participants", "study.participants")):
         if record[field] != planned[key]:
             raise BadInput(f"{path}: field {field}: not the protocol's {planned[key]}")

@@ -191,7 +191,7 @@ def report(study: str | Path, analysis, prereg: str | Path | None = None) -> str
 def _confirmation_of(planned, ran) -> dict[str, object]:
     """The settings a confirmation of `planned` has by design (`confirmatory_settings`) when
     `ran` is one (its `confirmation.of` is the preregistered protocol's sha256); else none."""
-    from commplan_study.pipeline.prediction import confirmatory_settings
+    from commplan_study.design.sealed import confirmatory_settings
 
     by_design = confirmatory_settings(planned)
     c = ran.settings.confirmation
