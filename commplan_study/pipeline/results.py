@@ -410,6 +410,13 @@ def _study_copy(pr: dict) -> str:
     return ", the study's copy" if "source_sha256" in pr else ""
 
 
+def _despot(plan: dict, name: str, short: str):
+    """A DESPOT setting of the protocol record's `planner` (its domain's robot settings as the
+    logs record them): the kitchen's record names K and D `scenarios` and `depth`, Movers' (its
+    DespotSettings' own names) `K` and `D`."""
+    return plan[name] if name in plan else plan[short]
+
+
 def render(doc: dict, figure_href: str) -> str:
     """The results page (Markdown) of a results document; the figure linked as `figure_href`."""
     pr = doc["protocol"]
@@ -428,7 +435,8 @@ def render(doc: dict, figure_href: str) -> str:
         f"{doc['n_participants']} simulated "
         f"participants ({pr['counterbalancing']} order, "
         f"{'a training trial, ' if pr['training'] else ''}{pr['repetitions']} repetition(s) of "
-        f"each condition), DESPOT K = {plan['scenarios']}, D = {plan['depth']}, budget {budget}, "
+        f"each condition), DESPOT K = {_despot(plan, 'scenarios', 'K')}, "
+        f"D = {_despot(plan, 'depth', 'D')}, budget {budget}, "
         f"package {doc['package_version']}. Every number below is computed by the pipeline.",
         "",
         "| condition | shared reward | (paper) | task time (s) | (paper) | robot comm. / trial "
