@@ -116,6 +116,12 @@ class Domain(ABC):
     def simulated_human(self, task, comm_model, person):
         """A `humans.base.HumanSource` for a simulated `person` of `population`."""
 
+    def mirror_human(self, protocol, task, comm_model, settings):
+        """The person of a protocol whose population is the robot's own complete model of her
+        (the true mirror: `sweep` and `headroom` test CommPlan in its own model's world), a
+        `HumanSource`; None (the default): its population is people of `population`."""
+        return None
+
     @abstractmethod
     def recorded_human(self, task, path):
         """A `HumanSource` replaying the human of a recording at `path` (a log or a CSV)."""

@@ -303,7 +303,6 @@ STILL_NAMING_THE_KITCHEN = {
     "commplan_study.benchmarks.personalise",
     "commplan_study.benchmarks.planner",
     "commplan_study.benchmarks.pomdp_py",
-    "commplan_study.benchmarks.sweep",
     "commplan_study.cli.learning",
     "commplan_study.runner.study",
 }

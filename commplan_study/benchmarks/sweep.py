@@ -31,11 +31,8 @@ from commplan_study.benchmarks.planner import CONFLICTS, counted_trial
 from commplan_study.design.protocol import Protocol, parse_protocol, with_overrides
 from commplan_study.design.sealed import check_unsealed
 from commplan_study.errors import BadInput
-from commplan_study.humans.model_sampled import ModelSampledHuman
-from commplan_study.learning.model_file import default_human_model
 from commplan_study.runner.executors import executor, stop_workers
 from commplan_study.runner.study import trial_progress
-from planner.kitchen.task import TaskParams
 
 CONDITIONS = ("Silent", "Hand-crafted", "CommPlan")
 # the paired differences of shared reward a sweep reports: H1, H2, and what the rules' messages
@@ -86,15 +83,9 @@ def _trial(raw: bytes, path: str, overrides: dict, condition: str, k: int) -> di
     a = assemble(proto)
     task, cm = a.task, a.comm
     pilot = proto.settings.pilot.seed
-    # she is the robot's complete model (humans.model_sampled): the kitchen's population preset
-    if getattr(proto.settings.population, "preset", None) == "mirror":
-        model = default_human_model(
-            a.settings.human_model,
-            None if proto.model_path() is None else str(proto.model_path()),
-            None if task.params == TaskParams() else task.params,
-        )
-        human = ModelSampledHuman(task, model, cm)
-    else:
+    # the true mirror (the robot's complete model of her, `Domain.mirror_human`), else person k
+    human = a.domain.mirror_human(proto, task, cm, a.settings)
+    if human is None:
         human = a.simulated_human(a.person(pilot, k))
     if condition == PACE:  # None: the domain's person has no pace of her own
         return {

@@ -155,6 +155,23 @@ class Kitchen(Domain):
 
         return SimulatedHuman(task, person, comm_model)
 
+    def mirror_human(self, protocol, task, comm_model, settings):
+        """`population.preset = "mirror"`: she is the robot's complete model
+        (`humans.model_sampled`), with the protocol's model file and task."""
+        if not protocol.true_mirror:
+            return None
+        from commplan_study.humans.model_sampled import ModelSampledHuman
+        from commplan_study.learning.model_file import default_human_model
+        from planner.kitchen.task import TaskParams
+
+        path = protocol.model_path()
+        model = default_human_model(
+            settings.human_model,
+            None if path is None else str(path),
+            None if task.params == TaskParams() else task.params,
+        )
+        return ModelSampledHuman(task, model, comm_model)
+
     def recorded_human(self, task, path):
         from commplan_study.humans.recorded import RecordedHuman, load_recording
 
