@@ -1,5 +1,5 @@
 """An option renamed for what it counts, its old spelling kept for one release: shared by the
-commands (`cli/`) and the benchmarks that parse their own arguments (`benchmarks.online`), so
+commands (`cli/`) and the benchmarks that parse their own arguments (`domains.kitchen.online`), so
 both say the same thing the same way. Imports nothing of the package."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The online posterior's calibration check (benchmarks.online recovery --types-from-prior):
+"""The online posterior's calibration check (domains.kitchen.online recovery --types-from-prior):
 P(v | D) - [true = v] has mean 0 when the people are the model's prior and the model is theirs."""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from commplan_study.benchmarks import online as O
+from commplan_study.domains.kitchen import online as O
 
 GRID = np.array([1 / 6, 1 / 2, 5 / 6])
 

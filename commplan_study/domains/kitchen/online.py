@@ -1,4 +1,5 @@
-"""The online personalisation's figures (issue 31, item 2): `python -m commplan_study.benchmarks.online`.
+"""The kitchen's online personalisation's figures (issue 31, item 2; its typed model,
+`planner.kitchen.typed_model`): `python -m commplan_study.domains.kitchen.online`.
 
   latency   one full CommPlan trial with the wall-clock budget (default 0.3 s, the paper's step) at
             the protocol's K and D, with the untyped model and with the typed one
@@ -406,7 +407,7 @@ def plot_recovery(result: dict, path: Path) -> Path:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m commplan_study.benchmarks.online")
+    ap = argparse.ArgumentParser(prog="python -m commplan_study.domains.kitchen.online")
     sub = ap.add_subparsers(dest="which", required=True)
     la = sub.add_parser("latency", help="decision latency, untyped vs typed CommPlan")
     la.add_argument("--protocol", default="hri2020")
