@@ -153,13 +153,17 @@ class CommCost:
         }
 
 
-class CommModel:
+class CommModel(communication.CommStates):
     """s_RC dynamics T_pc and the communication reward R_pc, batched over integer arrays.
 
     `params` fix s_RC (its memory of t_RC is `params.h_rc_s`) and, unless `cost` is given, the
     reward. `cost` (a planner's `[planner.cost]`) changes only the reward tables: s_RC and T_pc
     are the same as without it, so a planner priced apart reads the trial's s_RC as it is, and
     its h_RC may not exceed params.h_rc_s (s_RC does not remember t_RC beyond it)."""
+
+    n_messages = len(ROBOT_MESSAGES)
+    n_intents = N_INTENTS
+    n_pending = N_PENDING
 
     def __init__(
         self,
@@ -178,9 +182,7 @@ class CommModel:
             raise ValueError(
                 f"cost h_rc_s {c.h_rc_s} exceeds s_RC's memory of t_RC, h_rc_s {p.h_rc_s}"
             )
-        self.t_cap = int(math.ceil(p.h_rc_s / self.timestep_s - 1e-9))
-        self.n_states = (len(ROBOT_MESSAGES) + 1) * (self.t_cap + 1) * N_INTENTS * N_PENDING
-        self.initial = int(self.encode(NO_MESSAGE, self.t_cap, 0, 0))
+        self._states(math.ceil(p.h_rc_s / self.timestep_s - 1e-9))
         # cost (t steps since the latest message, message) for a message sent now; t = t_cap is
         # "outside the interval, or no message yet"
         t_s = np.arange(self.t_cap + 1) * self.timestep_s
@@ -190,35 +192,6 @@ class CommModel:
         )
         self.cost_by_t[self.t_cap] = [-c.rho_a[j] for j in kind]
         self._tabulate()
-
-    def encode(self, last, t, intent, pending):
-        s = (np.asarray(last) + 1) * (self.t_cap + 1) + np.asarray(t)
-        return (s * N_INTENTS + np.asarray(intent)) * N_PENDING + np.asarray(pending)
-
-    def decode(self, s_rc):
-        """(last message, steps since it, intent, pending command) of s_rc."""
-        s_rc = np.asarray(s_rc)
-        pending = s_rc % N_PENDING
-        rest = s_rc // N_PENDING
-        intent = rest % N_INTENTS
-        rest = rest // N_INTENTS
-        return rest // (self.t_cap + 1) - 1, rest % (self.t_cap + 1), intent, pending
-
-    def t_rc_s(self, s_rc):
-        """Seconds since the latest message, or inf when there was none."""
-        last, t, _, _ = self.decode(s_rc)
-        return np.where(last < 0, np.inf, t * self.timestep_s)
-
-    def in_interruption_interval(self, s_rc):
-        last, t, _, _ = self.decode(s_rc)
-        return (last >= 0) & (t < self.t_cap)
-
-    def _cost(self, s_rc, message):  # behind cost_table
-        last, t, _, _ = self.decode(s_rc)
-        message = np.asarray(message)
-        m = np.maximum(message, 0)
-        c = np.where(last < 0, self.cost_by_t[self.t_cap, m], self.cost_by_t[t, m])
-        return np.where(message >= 0, c, 0.0)
 
     def _apply_message(self, s_rc, message):  # the definition behind heard_table
         last, t, intent, pending = self.decode(s_rc)
@@ -267,18 +240,9 @@ class CommModel:
         self.bonus_table = bonus.astype(np.float64)
         rc2, msg2 = np.meshgrid(np.arange(n), np.arange(m) - 1, indexing="ij")
         self.heard_table = self._apply_message(rc2, msg2).astype(np.int64)
-        self.cost_table = self._cost(rc2, msg2).astype(np.float64)
+        self.cost_table = self._cost_table()
         for arr in (self.next_table, self.bonus_table, self.heard_table, self.cost_table):
             arr.setflags(write=False)
-
-    def cost(self, s_rc, message):
-        """R_pc: Eq. (1) for the message sent in comm state s_rc (0 for silence)."""
-        return self.cost_table[s_rc, np.asarray(message) + 1]
-
-    def apply_message(self, s_rc, message):
-        """s_RC with this step's message heard (pending command, committed intent) but before time
-        moves on: the communication context in which the human acts on this step (s_F)."""
-        return self.heard_table[s_rc, np.asarray(message) + 1]
 
     def step(self, s_rc, message, activity_finished, human_cooked):
         """T_pc and the commitment reward, for one step.
@@ -297,11 +261,4 @@ class CommModel:
         return self.next_table[idx], self.bonus_table[idx]
 
     def describe(self, s_rc) -> dict:
-        last, t, intent, pending = (int(v) for v in self.decode(s_rc))
-        return {
-            "last_message": None if last < 0 else ROBOT_MESSAGES[last],
-            "t_rc_s": None if last < 0 else round(t * self.timestep_s, 6),
-            "in_interruption_interval": bool(last >= 0 and t < self.t_cap),
-            "committed_intent": None if intent == 0 else INTENTS[intent],
-            "pending_command": None if pending == 0 else PENDING[pending],
-        }
+        return self._description(s_rc, ROBOT_MESSAGES, INTENTS.__getitem__, PENDING.__getitem__)

@@ -109,40 +109,25 @@ def message_legality(task: MoversTask) -> np.ndarray:
     return legal
 
 
-class CommModel:
+class CommModel(communication.CommStates):
     """T_pc and R_pc as tables over (s_RC, message, box lifted this step); the heard context."""
+
+    n_messages = N_MESSAGES
+    n_intents = N_INTENTS
+    n_pending = N_PENDING
 
     def __init__(self, params: CommParams | None = None, *, timestep_s: float | None = None):
         self.params = p = params or CommParams()
         self.timestep_s = float(MoversParams.timestep_s if timestep_s is None else timestep_s)
         if not self.timestep_s > 0:
             raise ValueError(f"need timestep_s > 0, got {timestep_s}")
-        self.t_cap = max(1, int(math.ceil(p.h_rc_s / self.timestep_s - 1e-9)))
-        self.n_states = (N_MESSAGES + 1) * (self.t_cap + 1) * N_INTENTS * N_PENDING
-        self.initial = int(self.encode(NO_MESSAGE, self.t_cap, 0, 0))
+        self._states(max(1, math.ceil(p.h_rc_s / self.timestep_s - 1e-9)))
         t_s = np.arange(self.t_cap + 1) * self.timestep_s
         self.cost_by_t = np.repeat(
             communication.eq1(t_s, p.rho_a, p.rho_b, p.h_rc_s)[:, None], N_MESSAGES, 1
         )
         self.cost_by_t[self.t_cap] = -p.rho_a  # outside the interval, or no message yet
         self._tabulate()
-
-    def encode(self, last, t, intent, pending):
-        s = (np.asarray(last) + 1) * (self.t_cap + 1) + np.asarray(t)
-        return (s * N_INTENTS + np.asarray(intent)) * N_PENDING + np.asarray(pending)
-
-    def decode(self, s_rc):
-        """(last message, steps since it, intent, pending command) of s_rc."""
-        s_rc = np.asarray(s_rc)
-        pending = s_rc % N_PENDING
-        rest = s_rc // N_PENDING
-        intent = rest % N_INTENTS
-        rest = rest // N_INTENTS
-        return rest // (self.t_cap + 1) - 1, rest % (self.t_cap + 1), intent, pending
-
-    def in_interruption_interval(self, s_rc):
-        last, t, _, _ = self.decode(s_rc)
-        return (last >= 0) & (t < self.t_cap)
 
     def _heard(self, s_rc, message):
         """s_RC as she acts on this step: the message's command or inform taken in, t = 0."""
@@ -184,23 +169,9 @@ class CommModel:
         self.bonus_table = bonus.astype(np.float64)
         rc2, msg2 = np.meshgrid(np.arange(n), np.arange(m) - 1, indexing="ij")
         self.heard_table = self._heard(rc2, msg2).astype(np.int64)
-        last, t, _, _ = self.decode(rc2)
-        cost = np.where(
-            last < 0,
-            self.cost_by_t[self.t_cap, np.maximum(msg2, 0)],
-            self.cost_by_t[t, np.maximum(msg2, 0)],
-        )
-        self.cost_table = np.where(msg2 >= 0, cost, 0.0)
+        self.cost_table = self._cost_table()
         for arr in (self.next_table, self.bonus_table, self.heard_table, self.cost_table):
             arr.setflags(write=False)
-
-    def cost(self, s_rc, message):
-        """R_pc: Eq. (1) for the message said in comm state s_rc (0 for silence)."""
-        return self.cost_table[s_rc, np.asarray(message) + 1]
-
-    def apply_message(self, s_rc, message):
-        """The communication context in which she acts on this step (module doc)."""
-        return self.heard_table[s_rc, np.asarray(message) + 1]
 
     def step(self, s_rc, message, picked):
         """(s_RC', commitment reward) of one step; `picked`: the box lifted in it, else -1."""
@@ -208,11 +179,7 @@ class CommModel:
         return self.next_table[idx], self.bonus_table[idx]
 
     def describe(self, s_rc) -> dict:
-        last, t, intent, pending = (int(v) for v in self.decode(s_rc))
-        return {
-            "last_message": None if last < 0 else ROBOT_MESSAGES[last],
-            "t_rc_s": None if last < 0 else round(t * self.timestep_s, 6),
-            "in_interruption_interval": bool(last >= 0 and t < self.t_cap),
-            "committed_intent": None if intent == 0 else SUBGOALS[intent - 1],
-            "pending_command": None if pending == 0 else SUBGOALS[pending - 1],
-        }
+        def box(k):
+            return SUBGOALS[k - 1]
+
+        return self._description(s_rc, ROBOT_MESSAGES, box, box)
