@@ -709,7 +709,7 @@ def schema_reference() -> str:
             *_field_rows(schema["properties"], set(schema.get("required", []))),
             "",
         ]
-    for name in registry.DOMAINS:  # each domain's scene channels (`Domain.log_scene_reference`)
+    for name in registry.domains():  # each domain's scene channels (`Domain.log_scene_reference`)
         lines += registry.get(name).log_scene_reference() or []
     return "\n".join(lines)
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from commplan_study.registry import DOMAINS
+from commplan_study.registry import BUILTIN_DOMAINS
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("planner", "commplan_study", "analysis")
@@ -291,9 +291,11 @@ KITCHEN = (
     "commplan_study.log_scene",
     "commplan_study.learning",
 )
-# every other registered domain (`commplan_study.registry.DOMAINS`): its two folders
+# every other domain of this tree (`commplan_study.registry.BUILTIN_DOMAINS`): its two folders
 OTHER_DOMAINS = {
-    name: (f"planner.{name}", package) for name, package in DOMAINS.items() if name != "kitchen"
+    name: (f"planner.{name}", package)
+    for name, package in BUILTIN_DOMAINS.items()
+    if name != "kitchen"
 }
 # the generic modules that still import something of the kitchen: the move of issue 44 is not
 # finished. This list may only shrink (a module that stops naming the kitchen leaves it); a

@@ -624,7 +624,7 @@ def test_each_live_domain_names_its_own_built_in_live_protocol():
     from commplan_study.errors import BadInput
 
     live = {}
-    for name in registry.DOMAINS:
+    for name in registry.domains():
         domain = registry.get(name)
         if domain.live_scene is None:
             continue

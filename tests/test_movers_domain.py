@@ -16,7 +16,7 @@ PROTOCOL = Path(__file__).resolve().parents[1] / "protocols" / "movers.toml"
 
 @pytest.fixture
 def protocol():
-    assert registry.DOMAINS["movers"] == "commplan_study.domains.movers"
+    assert registry.domains()["movers"] == "commplan_study.domains.movers"
     return load_protocol(PROTOCOL)
 
 

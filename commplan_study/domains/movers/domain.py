@@ -1,7 +1,7 @@
 """Movers behind `domain.Domain`: its models are `planner.movers`'s, its person
 `simulated.SimulatedMover`, its robot's model learned from `demonstrations`, its trial
 `trial.MoversEnv`. Registered as `[task] domain = "movers"` by one line of
-`commplan_study.registry.DOMAINS`."""
+`commplan_study.registry.BUILTIN_DOMAINS`."""
 
 from __future__ import annotations
 
