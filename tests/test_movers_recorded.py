@@ -76,7 +76,17 @@ def test_a_kitchen_log_or_a_damaged_one_is_refused_in_one_line(tmp_path, a):
 
     path = tmp_path / "kitchen.mcap"
     logged_trial(models.default_task(), models.default_comm(), path, seed=1)
-    with pytest.raises(BadInput, match="not a Movers trial log"):
+    with pytest.raises(BadInput, match="field task.domain is .kitchen.: not a movers trial log"):
         a.recorded_human(path)
     with pytest.raises(BadInput):
         a.recorded_human(tmp_path / "missing.mcap")
+
+
+def test_the_kitchen_reader_refuses_a_movers_log_in_one_line(original):
+    """Each domain's reader reads its own logs (`humans.recording.from_log` checks the log's
+    task.domain): the kitchen's reader of a Movers log names the field."""
+    from commplan_study.humans.recorded import load_recording as kitchen_recording
+
+    d, _ = original
+    with pytest.raises(BadInput, match="field task.domain is 'movers': not a kitchen trial log"):
+        kitchen_recording(d / "original.mcap")

@@ -20,43 +20,17 @@ from __future__ import annotations
 
 import csv
 import os
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from commplan_study.errors import BadInput
-from commplan_study.log import read_trial
+from commplan_study.humans.recording import Recording, from_log, index_of
 from planner.kitchen import comm
 from planner.kitchen.task import HUMAN_ACTIONS, HUMAN_MOVES, HUMAN_WAIT, KitchenTask
 
 _ACTION_INDEX = {name: i for i, name in enumerate(HUMAN_ACTIONS)}
 _SUBGOAL_INDEX = {name: i for i, name in enumerate(comm.SUBGOALS)}
-
-
-@dataclass(frozen=True)
-class Recording:
-    """Per-step human track: cell (x, y), action index, subgoal index or None, utterance index."""
-
-    source: str
-    cells: np.ndarray  # (n, 2) int: the cell at the start of each step
-    actions: np.ndarray  # (n,) int
-    subgoals: tuple  # (n,) int | None
-    utterances: np.ndarray  # (n,) int, comm.NO_UTTERANCE when silent
-
-    def __len__(self) -> int:
-        return len(self.actions)
-
-
-def _index(table: dict, value, where: str, what: str, optional: bool):
-    if value is None or (optional and value == ""):
-        return None
-    try:
-        return table[value]
-    except KeyError:
-        raise BadInput(
-            f"{where}: unknown {what} {value!r}; expected one of {', '.join(table)}"
-        ) from None
 
 
 def load_recording(path: str | os.PathLike) -> Recording:
@@ -68,25 +42,8 @@ def load_recording(path: str | os.PathLike) -> Recording:
 
 
 def _from_log(path: Path) -> Recording:
-    log = read_trial(path)
-    if not log.records:
-        raise BadInput(f"{path}: the trial log has no steps to replay")
-    cells, actions, subgoals, utters = [], [], [], []
-    for rec in log.records:
-        where = f"{path}: step {rec.get('step')}"
-        cells.append(rec["state"]["human_cell"])
-        actions.append(_index(_ACTION_INDEX, rec["human"]["action"], where, "human.action", False))
-        subgoals.append(
-            _index(_SUBGOAL_INDEX, rec["human"].get("subgoal"), where, "human.subgoal", True)
-        )
-        u = _index(_SUBGOAL_INDEX, rec["human"].get("utterance"), where, "human.utterance", True)
-        utters.append(comm.NO_UTTERANCE if u is None else u)
-    return Recording(
-        str(path),
-        np.array(cells, dtype=np.int64),
-        np.array(actions, dtype=np.int64),
-        tuple(subgoals),
-        np.array(utters, dtype=np.int64),
+    return from_log(
+        path, "kitchen", actions=_ACTION_INDEX, subgoals=_SUBGOAL_INDEX, utterances=_SUBGOAL_INDEX
     )
 
 
@@ -118,11 +75,11 @@ def _from_csv(path: Path) -> Recording:
                 f"{where}: human_x/human_y must be integers, got "
                 f"{row['human_x']!r}, {row['human_y']!r}"
             ) from None
-        actions.append(_index(_ACTION_INDEX, (row["action"] or "").strip(), where, "action", False))
+        actions.append(index_of(_ACTION_INDEX, (row["action"] or "").strip(), where, "action"))
         subgoals.append(
-            _index(_SUBGOAL_INDEX, (row.get("subgoal") or "").strip(), where, "subgoal", True)
+            index_of(_SUBGOAL_INDEX, (row.get("subgoal") or "").strip(), where, "subgoal", True)
         )
-        u = _index(_SUBGOAL_INDEX, (row.get("utterance") or "").strip(), where, "utterance", True)
+        u = index_of(_SUBGOAL_INDEX, (row.get("utterance") or "").strip(), where, "utterance", True)
         utters.append(comm.NO_UTTERANCE if u is None else u)
     return Recording(
         str(path),

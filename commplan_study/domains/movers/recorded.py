@@ -16,13 +16,10 @@ from __future__ import annotations
 
 import os
 from collections import deque
-from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from commplan_study.errors import BadInput
-from commplan_study.log import read_trial
+from commplan_study.humans.recording import Recording, from_log
 from planner.movers import comm
 from planner.movers.task import ACTIONS, DOWN, LEFT, RIGHT, STAY, SUBGOALS, UP, MoversTask
 
@@ -31,57 +28,9 @@ _SUBGOAL = {name: i for i, name in enumerate(SUBGOALS)}
 _UTTERANCE = {comm.utterance_text(k): k for k in range(len(SUBGOALS))}
 
 
-@dataclass(frozen=True)
-class Recording:
-    """Her per-step track: her cell (x, y) when each step began, her action, subgoal (or None)
-    and utterance (a SUBGOALS index, or comm.NO_UTTERANCE)."""
-
-    source: str
-    cells: np.ndarray  # (n, 2) int
-    actions: np.ndarray  # (n,) int
-    subgoals: tuple
-    utterances: np.ndarray  # (n,) int
-
-    def __len__(self) -> int:
-        return len(self.actions)
-
-
-def _index(table: dict, value, where: str, what: str):
-    try:
-        return table[value]
-    except KeyError:
-        raise BadInput(
-            f"{where}: field {what}: unknown {value!r}; expected one of {', '.join(table)}"
-        ) from None
-
-
 def load_recording(path: str | os.PathLike) -> Recording:
     """Her track in a Movers trial log; BadInput naming the file and the field otherwise."""
-    path = Path(path)
-    log = read_trial(path)
-    domain = (log.metadata.get("task") or {}).get("domain", "kitchen")
-    if domain != "movers":
-        raise BadInput(f"{path}: field task.domain is {domain!r}: not a Movers trial log")
-    if not log.records:
-        raise BadInput(f"{path}: the trial log has no steps to replay")
-    cells, actions, subgoals, utterances = [], [], [], []
-    for r in log.records:
-        where = f"{path}: step {r.get('step')}"
-        cells.append(r["state"]["human_cell"])
-        actions.append(_index(_ACTION, r["human"]["action"], where, "human.action"))
-        g = r["human"].get("subgoal")
-        subgoals.append(None if g is None else _index(_SUBGOAL, g, where, "human.subgoal"))
-        u = r["human"].get("utterance")
-        utterances.append(
-            comm.NO_UTTERANCE if u is None else _index(_UTTERANCE, u, where, "human.utterance")
-        )
-    return Recording(
-        source=str(path),
-        cells=np.array(cells, dtype=np.int64).reshape(-1, 2),
-        actions=np.array(actions, dtype=np.int64),
-        subgoals=tuple(subgoals),
-        utterances=np.array(utterances, dtype=np.int64),
-    )
+    return from_log(path, "movers", actions=_ACTION, subgoals=_SUBGOAL, utterances=_UTTERANCE)
 
 
 class RecordedMover:
