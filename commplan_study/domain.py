@@ -48,6 +48,11 @@ class Domain(ABC):
         robot_actions, robot_messages, pomdp_actions, timestep_s."""
         raise self._no("report its model's sizes")
 
+    def first_run_work(self) -> list[str]:
+        """What a first run on this machine does before its first step that a later one does
+        not (a study's progress says so: minutes of it look like a hang): [] by default."""
+        return []
+
     # --- the robot (Sec. 6-8) ---------------------------------------------------------------
     @abstractmethod
     def robot_settings(self, protocol):

@@ -305,7 +305,6 @@ STILL_NAMING_THE_KITCHEN = {
     "commplan_study.benchmarks.planner",
     "commplan_study.benchmarks.pomdp_py",
     "commplan_study.cli.learning",
-    "commplan_study.runner.study",
 }
 
 

@@ -601,3 +601,23 @@ def test_a_recorded_human_of_another_protocol_is_warned_about_or_refused_up_fron
             stderr=io.StringIO(),
         )
     assert not any((tmp_path / "S2" / "logs").rglob("*.mcap"))
+
+
+def test_a_first_run_says_what_it_builds_before_the_first_step(tmp_path, monkeypatch, capsys):
+    """The progress's first line says what a first run on this machine does before its first
+    step, which is the domain's (`Domain.first_run_work`): the kitchen's bound tables until one
+    is cached; nothing for Movers, whose bounds take a second."""
+    from commplan_study import registry
+    from commplan_study.runner.study import trial_progress
+
+    monkeypatch.setenv("COMMPLAN_CACHE", str(tmp_path))
+    kitchen, movers = registry.get("kitchen"), registry.get("movers")
+    assert kitchen.first_run_work() == ["building bound tables"]
+    assert movers.first_run_work() == []
+    monkeypatch.setattr("sys.stderr.isatty", lambda: False, raising=False)
+    with trial_progress(True, 3, 0, first_run=kitchen.first_run_work()):
+        pass
+    first = capsys.readouterr().err.splitlines()[0]
+    assert first.startswith("running: 0/3 trials, 3 to run; building bound tables (first run")
+    (tmp_path / "bounds-0123.npz").write_bytes(b"")
+    assert kitchen.first_run_work() == []

@@ -116,7 +116,12 @@ def calibrate(
     # in process, a process pool or a Dask cluster (runner.executors)
     with (
         executor(workers, dask) as (pool, _),
-        trial_progress(progress, (cal.maxiter + 1) * n, 0) as bar,
+        trial_progress(
+            progress,
+            (cal.maxiter + 1) * n,
+            0,
+            first_run=protocol.domain.first_run_work(),
+        ) as bar,
     ):
 
         def objective(m: float) -> float:

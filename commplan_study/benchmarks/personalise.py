@@ -299,7 +299,9 @@ def run_personalise(
     with executor(workers, None) as (ex, _):
         try:
             todo = [k for k in range(1, n_probe + 1) if k not in probes]
-            with trial_progress(progress and bool(todo), len(todo), 0) as bar:
+            with trial_progress(
+                progress and bool(todo), len(todo), 0, first_run=proto.domain.first_run_work()
+            ) as bar:
 
                 def probed(f, k):
                     # kept as it ends (in process: at submit), so the bar moves with one worker

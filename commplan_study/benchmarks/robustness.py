@@ -194,7 +194,12 @@ class _Runner:
             f"{_duration(len(pending) * per_trial / workers)} on {workers} worker(s)"
         )
         pending = [j for j in pending if (j[0], j[2], j[3]) not in results]
-        with trial_progress(self.progress, len(jobs), len(jobs) - len(pending)) as bar:
+        with trial_progress(
+            self.progress,
+            len(jobs),
+            len(jobs) - len(pending),
+            first_run=self.protocol.domain.first_run_work(),
+        ) as bar:
             with executor(self.workers, self.dask) as (ex, capacity):
                 # a bounded window of trials in flight, each stored as it finishes: an in-process
                 # run (one worker) runs a trial at submit, and a kill keeps all before it

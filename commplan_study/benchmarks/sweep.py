@@ -203,7 +203,7 @@ def run_sweep(
     rows = [{c: {} for c in run} for _ in points]
     args = (protocol.raw, str(protocol.path))
 
-    with trial_progress(progress, len(jobs), 0) as bar:
+    with trial_progress(progress, len(jobs), 0, first_run=protocol.domain.first_run_work()) as bar:
 
         def record(i, c, k, res):
             rows[i][c][k] = res

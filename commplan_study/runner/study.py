@@ -41,15 +41,6 @@ from commplan_study.runner.personal import job_record, personalised
 from commplan_study.vocabulary import HUMAN_SOURCE
 
 
-def first_run_work() -> list[str]:
-    """What a first run on this machine does before its first step, as far as the cache tells:
-    build the planner's bound tables (none cached yet: minutes). [] when some are cached. (Each
-    worker process compiles the planner's kernels too: `executors.execute_trial` says so.)"""
-    from planner.kitchen.bounds import bounds_cache
-
-    return [] if any(bounds_cache().glob("bounds-*.npz")) else ["building bound tables"]
-
-
 class _LineProgress(contextlib.AbstractContextManager):
     """Progress for a log file or a pipe (rich draws its bar only on a terminal): a line at the
     start, then every `every_s` seconds whether or not a trial ended (a thread), and at the end.
@@ -60,9 +51,16 @@ class _LineProgress(contextlib.AbstractContextManager):
     task_ids = [0]
 
     def __init__(
-        self, total: int, done: int, every_s: float = 30.0, workers: int = 1, what: str = "trials"
+        self,
+        total: int,
+        done: int,
+        every_s: float = 30.0,
+        workers: int = 1,
+        what: str = "trials",
+        first_run: tuple[str, ...] = (),
     ):
         self.total, self.done, self.start_done = total, done, done
+        self.first_run = tuple(first_run)
         self.t0 = self.last = time.monotonic()
         self.every_s, self.workers, self.what = every_s, max(1, workers), what
         self.trial_s: list[float] = []
@@ -73,7 +71,7 @@ class _LineProgress(contextlib.AbstractContextManager):
 
     def __enter__(self):
         left = self.total - self.done
-        first = first_run_work()
+        first = self.first_run
         said = f"running: {self.done}/{self.total} {self.what}, {left} to run"
         if first:
             said += (
@@ -135,14 +133,17 @@ class _LineProgress(contextlib.AbstractContextManager):
         return None
 
 
-def trial_progress(enabled: bool, total: int, done: int, workers: int = 1):
+def trial_progress(
+    enabled: bool, total: int, done: int, workers: int = 1, first_run: tuple[str, ...] = ()
+):
     """The progress of a run of trials on stderr: rich's bar on a terminal, else lines (at the
     start, every 30 s and at the end: `_LineProgress`); `with trial_progress(...) as bar`, then
-    `bar.advance(bar.task_ids[0])`; None if disabled."""
+    `bar.advance(bar.task_ids[0])`; None if disabled. `first_run`: what a first run on this
+    machine does before its first step (`Domain.first_run_work`), said first."""
     if not enabled:
         return contextlib.nullcontext(None)
     if not sys.stderr.isatty():
-        return _LineProgress(total, done, workers=workers)
+        return _LineProgress(total, done, workers=workers, first_run=first_run)
     from rich.console import Console
     from rich.progress import (
         BarColumn,
@@ -153,7 +154,7 @@ def trial_progress(enabled: bool, total: int, done: int, workers: int = 1):
         TimeRemainingColumn,
     )
 
-    first = first_run_work()
+    first = tuple(first_run)
     console = Console(stderr=True)
     if first:
         console.print(
@@ -455,6 +456,7 @@ def run_study(
                     len(study.trials),
                     skipped,
                     max(1, capacity // 2) if dask else capacity,
+                    first_run=protocol.domain.first_run_work(),
                 ) as bar,
             ):
                 for phase in _phases(study, todo):

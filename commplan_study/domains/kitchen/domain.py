@@ -233,6 +233,12 @@ class Kitchen(Domain):
     def live_fallback(self, task, s):
         return int(task.greedy_action[s])
 
+    def first_run_work(self) -> list[str]:
+        """The planner's bound tables, when none is cached yet (`BoundTables`: minutes)."""
+        from planner.kitchen.bounds import bounds_cache
+
+        return [] if any(bounds_cache().glob("bounds-*.npz")) else ["building bound tables"]
+
     @property
     def max_steps(self) -> int:
         from commplan_study.trial.env import DEFAULT_MAX_STEPS
