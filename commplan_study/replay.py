@@ -208,6 +208,24 @@ def send_utterances(log: TrialLog, said: dict, rec) -> None:
         )
 
 
+def trial_title(log: TrialLog, name: str, completed: str, not_completed: str) -> str:
+    """What a scene says under its map: the full trial name and how the log ends, in the
+    domain's words (the viewer's recording list has room for a dozen characters)."""
+    if not log.complete:
+        return f"{name}: the log ends after {len(log.records)} steps"
+    s = log.summary or {}
+    end = completed if s.get("completed") else not_completed
+    return f"{name}: {end}, {s.get('steps', len(log.records))} steps"
+
+
+def grid_strips(nx: int, ny: int, y_sign: float = 1.0):
+    """(the line strips, xs, ys) of an nx x ny grid of unit cells centred on integer points, y
+    scaled by y_sign (the kitchen draws y downward): xs and ys are the lines' coordinates."""
+    xs, ys = np.arange(nx + 1) - 0.5, y_sign * (np.arange(ny + 1) - 0.5)
+    strips = [[(x, ys[0]), (x, ys[-1])] for x in xs] + [[(xs[0], y), (xs[-1], y)] for y in ys]
+    return strips, xs, ys
+
+
 def dialogue_time(t_s: float) -> str:
     """The task time that leads a dialogue or event text: '  7.8 s', '112.5 s'."""
     return f"{t_s:5.1f} s"

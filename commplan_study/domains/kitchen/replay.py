@@ -50,6 +50,8 @@ from commplan_study.log_scene import (  # the kitchen's look, shared with the lo
 from commplan_study.replay import (
     LIGHT,
     dialogue_time,
+    grid_strips,
+    trial_title,
     dialogue_view,
     duration,
     picker_label,
@@ -140,7 +142,11 @@ def send_trial(log: TrialLog, rec, name: str | None = None) -> None:
     name = name or recording_name(log)
     rec.send_recording_name(picker_label(name))
     _send_properties(log, rec)
-    _send_static(geo, rec, _title(log, name))
+    _send_static(
+        geo,
+        rec,
+        trial_title(log, name, "task completed", "step limit reached, task not completed"),
+    )
     if n == 0:
         return
     steps = np.fromiter((r["step"] for r in recs), dtype=np.int64, count=n)
@@ -193,22 +199,11 @@ def _send_properties(log: TrialLog, rec) -> None:
     rec.send_property("trial", rr.AnyValues(**values))
 
 
-def _title(log: TrialLog, name: str) -> str:
-    """What the kitchen view says under the grid: the full trial name, and how the log ends (the
-    viewer's recording list has room for a dozen characters)."""
-    if not log.complete:
-        return f"{name}: the log ends after {len(log.records)} steps"
-    s = log.summary or {}
-    end = "task completed" if s.get("completed") else "step limit reached, task not completed"
-    return f"{name}: {end}, {s.get('steps', len(log.records))} steps"
-
-
 def _send_static(geo: KitchenGeometry, rec, title: str) -> None:
     import rerun as rr
 
     nx, ny = geo.grid
-    xs, ys = np.arange(nx + 1) - 0.5, -(np.arange(ny + 1) - 0.5)
-    strips = [[(x, ys[0]), (x, ys[-1])] for x in xs] + [[(xs[0], y), (xs[-1], y)] for y in ys]
+    strips, xs, ys = grid_strips(nx, ny, y_sign=-1.0)
     rec.log(
         "/kitchen/grid",
         rr.LineStrips2D(strips, colors=(90, 90, 90), radii=0.01, draw_order=0),

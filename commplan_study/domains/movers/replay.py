@@ -40,6 +40,8 @@ from commplan_study.domains.movers.log_scene import (
 from commplan_study.log import TrialLog
 from commplan_study.replay import (
     dialogue_time,
+    grid_strips,
+    trial_title,
     dialogue_view,
     duration,
     picker_label,
@@ -98,7 +100,7 @@ def send_trial(log: TrialLog, rec, name: str | None = None) -> None:
             **{f"summary_{k}": v for k, v in (log.summary or {}).items()},
         ),
     )
-    _send_map(geo, rec, _title(log, name))
+    _send_map(geo, rec, trial_title(log, name, "all boxes on the truck", "step limit reached"))
     n = len(recs)
     if n == 0:
         return
@@ -186,20 +188,11 @@ def send_trial(log: TrialLog, rec, name: str | None = None) -> None:
     _send_dialogue(log, steps, t_ns, said, rec)
 
 
-def _title(log: TrialLog, name: str) -> str:
-    if not log.complete:
-        return f"{name}: the log ends after {len(log.records)} steps"
-    s = log.summary or {}
-    end = "all boxes on the truck" if s.get("completed") else "step limit reached"
-    return f"{name}: {end}, {s.get('steps', len(log.records))} steps"
-
-
 def _send_map(geo: MoversGeometry, rec, title: str) -> None:
     import rerun as rr
 
     nx, ny = geo.grid
-    xs, ys = np.arange(nx + 1) - 0.5, np.arange(ny + 1) - 0.5
-    strips = [[(x, ys[0]), (x, ys[-1])] for x in xs] + [[(xs[0], y), (xs[-1], y)] for y in ys]
+    strips, xs, ys = grid_strips(nx, ny)
     rec.log(
         "/movers/grid",
         rr.LineStrips2D(strips, colors=GRID_COLOR, radii=0.01, draw_order=0),
