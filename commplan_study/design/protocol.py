@@ -55,7 +55,7 @@ from commplan_study.design.section import Probability as _Probability
 from commplan_study.errors import BadInput, read_input
 from commplan_study.humans.distributions import BY_KIND, KINDS
 from commplan_study.vocabulary import CONDITIONS, DEMONSTRATOR_SEED, PERSONALISE, PROBED
-from planner.solver.settings import Budget
+from planner.solver.settings import Budget, DespotSettings
 
 # the study name is written into every log's metadata and the manifest: a plain name
 _NAME_RE = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
@@ -173,6 +173,16 @@ class PlannerSection(_Section):
     hand_crafted_ask_once: bool = False  # ask at most once a trial
     hand_crafted_inform_once: bool = False  # announce each activity once a trial
     cost: PlannerCostSection | None = None
+
+    def despot(self) -> DespotSettings:
+        """DESPOT's settings of this table (K, D, lambda, xi and the budget), every domain's."""
+        return DespotSettings(
+            K=self.scenarios,
+            D=self.depth,
+            lam=self.regularization,
+            xi=self.target_gap,
+            budget=self.budget.budget(),
+        )
 
 
 class LiveSection(_Section):

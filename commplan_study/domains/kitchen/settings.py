@@ -8,7 +8,6 @@ from planner.kitchen.comm import MESSAGE_KINDS, CommCost, CommParams
 from planner.kitchen.human_model import HumanModelParams
 from planner.kitchen.settings import RobotSettings
 from planner.kitchen.task import TaskParams
-from planner.solver.settings import DespotSettings
 
 
 def task_params(protocol) -> TaskParams:
@@ -35,13 +34,7 @@ def robot_settings(protocol) -> RobotSettings:
     listen_slowdown, untrained_prior)."""
     p = protocol.settings.planner
     return RobotSettings(
-        despot=DespotSettings(
-            K=p.scenarios,
-            D=p.depth,
-            lam=p.regularization,
-            xi=p.target_gap,
-            budget=p.budget.budget(),
-        ),
+        despot=p.despot(),
         discount=p.discount,
         prefer_default=p.prefer_default,
         message_margin=p.message_margin,

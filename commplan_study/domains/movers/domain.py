@@ -53,7 +53,6 @@ class Movers(Domain):
     def robot_settings(self, protocol):
         from planner.movers.human_model import HumanModelParams
         from planner.movers.settings import MoversRobotSettings
-        from planner.solver.settings import Budget, DespotSettings
 
         p, hm = protocol.settings.planner, protocol.settings.human_model
         # the kitchen's own settings, which Movers has not: refused rather than ignored
@@ -71,13 +70,7 @@ class Movers(Domain):
                     field=name,
                 )
         return MoversRobotSettings(
-            despot=DespotSettings(
-                K=p.scenarios,
-                D=p.depth,
-                lam=p.regularization,
-                xi=p.target_gap,
-                budget=Budget(trials=p.budget.trials, time_s=p.budget.time_s),
-            ),
+            despot=p.despot(),
             ambiguity=p.hand_crafted_ask_below,
             prefer_default=p.prefer_default,
             message_margin=p.message_margin,
