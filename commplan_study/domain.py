@@ -199,6 +199,14 @@ class Domain(ABC):
                 f"expected a study seed other than {study_seed}"
             )
 
+    # --- the benchmarks of its robots -------------------------------------------------------
+    def bench_planner(self, protocol, **options) -> dict:
+        """`bench planner`'s figures on the protocol's task and people (its `--json` document:
+        the decision latency, paired trials of each robot, her own pace); `options`: the
+        command's (trials, time_budget, effort, seed, latency_steps, scenarios, workers,
+        skip_latency, pomdp_py_trials)."""
+        raise self._no("run bench planner")
+
     def _no(self, what: str) -> BadInput:
         return BadInput(f"the {self.name} domain does not {what}", field="task.domain")
 

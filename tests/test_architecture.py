@@ -302,8 +302,6 @@ OTHER_DOMAINS = {
 # generic module new to it fails the test.
 STILL_NAMING_THE_KITCHEN = {
     "commplan_study.benchmarks.personalise",
-    "commplan_study.benchmarks.planner",
-    "commplan_study.benchmarks.pomdp_py",
     "commplan_study.cli.learning",
 }
 

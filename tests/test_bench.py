@@ -61,6 +61,20 @@ def test_bench_rejects_a_bad_budget():
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
 
 
+def test_bench_planner_is_the_protocols_domains():
+    """`bench planner` asks the protocol's domain (`Domain.bench_planner`): Movers has none, and
+    says so in one line naming task.domain, before any trial."""
+    result = subprocess.run(
+        [sys.executable, "-m", "commplan_study.cli", "bench", "planner", "--protocol", "movers"],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.strip().splitlines() == [
+        "commplan-study bench: error: --task.domain: the movers domain does not run bench planner"
+    ]
+
+
 def test_the_reference_is_found_only_where_it_is_given(tmp_path, monkeypatch):
     """No default path outside the project: `--reference` or $COMMPLAN_DESPOT_REF, else none."""
     from planner.problems.bench import REFERENCE_ENV, find_reference

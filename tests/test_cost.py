@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from commplan_study import models, seeds
-from commplan_study.benchmarks.planner import _Steps
+from commplan_study.benchmarks.counted import _Steps
 from commplan_study.conditions import make_policy
 from commplan_study.design.protocol import load_protocol, parse_protocol, with_overrides
 from commplan_study.errors import BadInput

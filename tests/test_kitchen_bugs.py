@@ -46,7 +46,7 @@ def test_hand_crafted_never_says_an_illegal_message(task, comm_model):
 
 def test_hand_crafted_messages_legal_over_trials(task, comm_model):
     """Every message Hand-crafted says in a few short trials is legal where it is said."""
-    from commplan_study.benchmarks.planner import _Steps
+    from commplan_study.benchmarks.counted import _Steps
     from commplan_study.trial.loop import run_trial
 
     legal = message_legality(task)
@@ -115,7 +115,7 @@ def test_trial_uses_the_protocols_population(tmp_path):
 
 def test_bench_pace_uses_the_protocols_population(tmp_path, monkeypatch):
     """`bench planner`'s her own pace and paired trials are the protocol's people."""
-    from commplan_study.benchmarks import planner as bench
+    from commplan_study.domains.kitchen import bench
     from commplan_study.design.protocol import load_protocol
 
     seen = []

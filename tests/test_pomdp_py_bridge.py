@@ -8,7 +8,7 @@ import pytest
 pomdp_py = pytest.importorskip("pomdp_py")
 
 from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman  # noqa: E402
-from commplan_study.benchmarks.pomdp_py import (  # noqa: E402
+from commplan_study.domains.kitchen.pomdp_py import (  # noqa: E402
     GreedyRollout,
     KitchenAction,
     KitchenBlackbox,

@@ -14,7 +14,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from commplan_study.benchmarks.planner import _Steps
+from commplan_study.benchmarks.counted import _Steps
 from commplan_study.conditions import make_policy
 from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
 from commplan_study.log import TrialLogWriter, read_trial

@@ -39,7 +39,7 @@ from scipy import stats
 
 from commplan_study import seeds
 from commplan_study.assembly import assemble
-from commplan_study.benchmarks.planner import counted_trial
+from commplan_study.benchmarks.counted import counted_trial
 from commplan_study.benchmarks.sweep import mean_ci
 from commplan_study.conditions import make_probe_policy
 from commplan_study.design.protocol import Protocol, parse_protocol, with_overrides

@@ -27,7 +27,7 @@ from scipy import stats
 
 from commplan_study import seeds
 from commplan_study.assembly import assemble
-from commplan_study.benchmarks.planner import CONFLICTS, counted_trial
+from commplan_study.benchmarks.counted import CONFLICTS, counted_trial
 from commplan_study.design.protocol import Protocol, parse_protocol, with_overrides
 from commplan_study.design.sealed import check_unsealed
 from commplan_study.errors import BadInput
@@ -77,7 +77,7 @@ def _cached(key, make):
 
 def _trial(raw: bytes, path: str, overrides: dict, condition: str, k: int) -> dict:
     """One paired trial (worker side): pilot person k at one grid point. Condition `pace`: her
-    own pace, the robot parked at home (benchmarks.planner.her_own_pace)."""
+    own pace, the robot parked at home (`Domain.her_own_pace`)."""
     key = (raw, json.dumps(overrides, sort_keys=True))
     proto = _cached(key, lambda: with_overrides(parse_protocol(raw, path), overrides))
     a = assemble(proto)

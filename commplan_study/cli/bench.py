@@ -235,8 +235,7 @@ def _print_solver(r: dict) -> None:
 
 
 def run(args) -> int:
-    from commplan_study.benchmarks.planner import bench_planner  # imported when the command runs
-    from commplan_study.benchmarks.study import bench_study
+    from commplan_study.benchmarks.study import bench_study  # imported when the command runs
     from commplan_study.design.protocol import load_protocol
 
     if args.what == "solver":
@@ -260,7 +259,9 @@ def run(args) -> int:
         pomdp_py_trials = 3 if importlib.util.find_spec("pomdp_py") else 0
         if not pomdp_py_trials:
             _log("pomdp_py side-by-side skipped (pip install 'commplan-study[bench]' to run it)")
-    result = bench_planner(
+    protocol = load_protocol(args.protocol or "hri2020")
+    result = protocol.domain.bench_planner(  # the protocol's domain's robots (Domain.bench_planner)
+        protocol,
         trials=args.people,
         time_budget=args.time_budget,
         effort=args.despot_trials,
@@ -270,7 +271,6 @@ def run(args) -> int:
         workers=args.workers,
         skip_latency=args.skip_latency,
         pomdp_py_trials=pomdp_py_trials,
-        protocol=load_protocol(args.protocol or "hri2020"),
     )
     if args.json:
         json.dump(result, sys.stdout, indent=2)

@@ -109,14 +109,14 @@ def reward_parts(logs: list[Path]) -> dict:
 
 
 def headroom(protocol: Protocol, logs: list[Path]) -> dict | None:
-    """Her own pace (the robot parked at home: benchmarks.planner.her_own_pace, with each trial's
+    """Her own pace (the robot parked at home: the domain's `her_own_pace`, with each trial's
     participant and seed) and, per condition, the steps above it (mean over the non-training
     trials, its 95 % t CI over the participants' means: two trials of one person are not
     independent) and the conflicts per trial (collisions, safety stops, occlusion stops,
     commitment penalties). None for a domain whose person has no pace of her own
     (`Domain.her_own_pace`)."""
     from commplan_study.assembly import assemble
-    from commplan_study.benchmarks.planner import conflict_counts
+    from commplan_study.benchmarks.counted import conflict_counts
     from commplan_study.log import read_trial
 
     a = assemble(protocol)

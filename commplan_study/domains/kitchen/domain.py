@@ -183,9 +183,16 @@ class Kitchen(Domain):
         return dict(zip(ROBOT_MESSAGES, MESSAGE_TYPE))
 
     def her_own_pace(self, task, comm_model, person, seed: int, max_steps: int) -> int | None:
-        from commplan_study.benchmarks.planner import her_own_pace
+        from commplan_study.domains.kitchen.bench import her_own_pace
 
         return her_own_pace(task, comm_model, person, seed, max_steps)
+
+    def bench_planner(self, protocol, **options) -> dict:
+        """Silent, Hand-crafted, CommPlan and the Oracle paired, CommPlan's latency, and
+        pomdp_py's POMCP beside it (`domains.kitchen.bench`)."""
+        from commplan_study.domains.kitchen.bench import bench_planner
+
+        return bench_planner(protocol=protocol, **options)
 
     def rerun_scene(self):
         from commplan_study.domains.kitchen.replay import make_blueprint, send_trial

@@ -38,7 +38,7 @@ import numpy as np
 
 from commplan_study import models, seeds
 from commplan_study.arguments import add_count
-from commplan_study.benchmarks.planner import _percentiles, _Steps, _Timed
+from commplan_study.benchmarks.counted import _percentiles, _Steps, _Timed
 from commplan_study.benchmarks.sweep import mean_ci
 from commplan_study.conditions import make_policy
 from commplan_study.design.protocol import load_protocol, resolve

@@ -1,4 +1,5 @@
-"""`bench planner`: the planner's figures.
+"""`bench planner`: the planner's figures, on the kitchen (`Kitchen.bench_planner`); and her own
+pace (`Kitchen.her_own_pace`).
 
   latency   one full CommPlan trial with the wall-clock budget (default 0.3 s, the paper's step):
             per-decision time of search plus belief update (p50, p99, max), search effort;
@@ -20,8 +21,9 @@ from multiprocessing import get_context
 
 import numpy as np
 
-from commplan_study.assembly import assemble
 from commplan_study import models, seeds
+from commplan_study.assembly import assemble
+from commplan_study.benchmarks.counted import _percentiles, _Steps, _Timed, counted_trial
 from commplan_study.conditions import make_policy
 from commplan_study.design.protocol import parse_protocol
 from commplan_study.errors import BadInput
@@ -37,42 +39,6 @@ CONDITIONS = ("Silent", "Hand-crafted", "CommPlan", "Oracle")
 
 def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
-
-
-def _percentiles(xs) -> dict:
-    a = np.asarray(xs, dtype=float)
-    return {
-        "p50": float(np.percentile(a, 50)),
-        "p99": float(np.percentile(a, 99)),
-        "max": float(a.max()),
-        "mean": float(a.mean()),
-        "n": int(a.size),
-    }
-
-
-class _Timed:
-    """Wraps a policy to time each decision as the robot pays for it: act + the belief update
-    that follows it (the update for step t happens before the decision of step t + 1)."""
-
-    def __init__(self, policy):
-        self.policy, self.name = policy, policy.name
-        self.decision_s, self.effort = [], []
-        self._pending = 0.0
-
-    def reset(self, obs, rng):
-        self.policy.reset(obs, rng)
-
-    def act(self, obs):
-        t0 = time.perf_counter()
-        d = self.policy.act(obs)
-        self._pending = time.perf_counter() - t0
-        self.effort.append(d.stats.get("effort", 0))
-        return d
-
-    def update(self, obs):
-        t0 = time.perf_counter()
-        self.policy.update(obs)
-        self.decision_s.append(self._pending + time.perf_counter() - t0)
 
 
 def _models(protocol: tuple | None):
@@ -95,49 +61,6 @@ def _quality_trial(name: str, k: int, seed: int, settings: dict, protocol: tuple
     return counted_trial(task, cm, pol, h, seeds.benchmark_seed(seed, k))
 
 
-def counted_trial(
-    task,
-    cm,
-    policy,
-    human,
-    trial_seed: int,
-    max_steps: int = DEFAULT_MAX_STEPS,
-    *,
-    make_env=None,
-    kind_of: dict | None = None,
-):
-    """One unlogged trial: (summary, wall seconds, robot messages by type, conflicts).
-    `make_env`, `kind_of`: the domain's trial environment and its messages' kinds
-    (`Domain.env`, `Domain.message_kinds`; default the kitchen's)."""
-    steps = _Steps()
-    t0 = time.perf_counter()
-    s = run_trial(
-        task, cm, policy, human, trial_seed, writer=steps, max_steps=max_steps, make_env=make_env
-    )
-    wall = time.perf_counter() - t0
-    said = [r["robot"]["message"] for r in steps.records if r["robot"]["message"] is not None]
-    kind_of = kind_of or dict(zip(comm.ROBOT_MESSAGES, comm.MESSAGE_TYPE))
-    by_type = {
-        kind: sum(kind_of[m] == kind for m in said) for kind in dict.fromkeys(kind_of.values())
-    }
-    return s, wall, by_type, conflict_counts(steps.records)
-
-
-CONFLICTS = ("collisions", "safety_stops", "occlusion_stops", "commitment_penalties")
-
-
-def conflict_counts(records) -> dict:
-    """A trial's conflicts, counted over its step records: collisions, safety-stop steps,
-    occlusion-stop steps (the arm held because the sensing lost her hand) and broken commitments
-    (an informed intent the robot did not keep: Eq. 1's commitment penalty)."""
-    return {
-        "collisions": sum(bool(r["collision"]) for r in records),
-        "safety_stops": sum(bool(r["safety_stop"]) for r in records),
-        "occlusion_stops": sum(bool(r.get("occlusion_stop", False)) for r in records),
-        "commitment_penalties": sum(r["reward"].get("commitment", 0.0) < 0 for r in records),
-    }
-
-
 _policy_cache: dict = {}
 
 
@@ -154,25 +77,6 @@ class _Parked:
 
     def act(self, obs):
         return Decision(0)
-
-
-class _Steps:
-    """The trial loop's log writer, kept in memory: the step records, nothing written."""
-
-    def __init__(self):
-        self.records = []
-
-    def write_step(self, rec, flush=False):
-        self.records.append(rec)
-
-    def write_utterance(self, *args):
-        pass
-
-    def finish(self, *args):
-        pass
-
-    def abort(self):
-        pass
 
 
 def her_own_pace(task, cm, params, trial_seed: int, max_steps: int = DEFAULT_MAX_STEPS) -> int:
@@ -321,6 +225,6 @@ def bench_planner(
 
 def _pomdp_py_side_by_side(task, cm, time_budget, trials, seed) -> dict | None:
     """pomdp_py's POMCP on the same derived POMDP and budget (the `bench` extra)."""
-    from commplan_study.benchmarks import pomdp_py  # the optional extra: imported when asked for
+    from commplan_study.domains.kitchen import pomdp_py  # the optional extra: imported when asked
 
     return pomdp_py.compare(task, cm, time_budget=time_budget, trials=trials, seed=seed, log=_log)

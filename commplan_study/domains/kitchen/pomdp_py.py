@@ -1,4 +1,5 @@
-"""pomdp_py's POMCP on CommPlan's derived POMDP, side by side with our DESPOT.
+"""pomdp_py's POMCP on the kitchen's derived POMDP, side by side with our DESPOT (`bench planner`'s
+last figures, `domains.kitchen.bench`).
 
 The POMDP is the *same object*: `make_policy("CommPlan", ...).pomdp`, a `KitchenPOMDP`.
 It is wrapped for pomdp_py (1.3.5) as
