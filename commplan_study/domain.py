@@ -207,6 +207,13 @@ class Domain(ABC):
         skip_latency, pomdp_py_trials)."""
         raise self._no("run bench planner")
 
+    def personalise_benchmark(self):
+        """What `personalise` runs (the probe's recovery of who she is against the pilot
+        people's true parameters, and the personalised robots paired with the paper's): a
+        module with `run_personalise(protocol, ...)` (the `--json` document), `figures`,
+        `render` (the Markdown of `--update-readme`) and `README_MARKERS`."""
+        raise self._no("personalise its robot from a probe")
+
     def _no(self, what: str) -> BadInput:
         return BadInput(f"the {self.name} domain does not {what}", field="task.domain")
 

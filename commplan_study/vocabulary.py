@@ -55,8 +55,8 @@ NEEDS_TRUE_PARAMS = tuple(c.name for c in CONDITION_REGISTRY.values() if c.needs
 PERSONALISE = ("none", "probe", "online", "probe+online")
 # the values whose training trial is the probe
 PROBED = ("probe", "probe+online")
-# the robots `personalise` compares (benchmarks.personalise): CommPlan with each personalised
-# model beside the paper's robot, Silent and the one told her true parameters
+# the robots `personalise` compares (domains/kitchen/personalise.py): CommPlan with each
+# personalised model beside the paper's robot, Silent and the one told her true parameters
 PERSONALISE_ROBOTS = (
     "Silent",
     "CommPlan",
@@ -78,7 +78,7 @@ BENCHMARKS = 0xBE7C  # `bench planner`'s and `sweep`'s paired trials
 ORDER = 0x0DE4  # the condition order of `counterbalancing = "random"` (schedule)
 PARTICIPANT = 0x5EED  # a simulated participant's parameters, drawn from her population
 LABELS = 0x1ABE1  # the subgoal labels of a demonstration (learning.demonstrations)
-PROBE = 0x9B0E  # `personalise`'s probe trials (benchmarks.personalise)
+PROBE = 0x9B0E  # `personalise`'s probe trials (domains/kitchen/personalise.py)
 
 # The population seed of the embedded model's demonstrators. No protocol draws its participants
 # (study.seed) or its pilot (pilot.seed) from it, so the robot is never tested on, nor tuned on,

@@ -301,7 +301,6 @@ OTHER_DOMAINS = {
 # finished. This list may only shrink (a module that stops naming the kitchen leaves it); a
 # generic module new to it fails the test.
 STILL_NAMING_THE_KITCHEN = {
-    "commplan_study.benchmarks.personalise",
     "commplan_study.cli.learning",
 }
 

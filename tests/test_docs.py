@@ -71,7 +71,8 @@ def test_every_generated_block_is_where_its_command_writes_it():
     from analysis.power import README_MARKERS
     from commplan_study.benchmarks.sweep import readme_markers
     from commplan_study.cli.learning import page_markers
-    from commplan_study.benchmarks import heterogeneity, personalise
+    from commplan_study.benchmarks import heterogeneity
+    from commplan_study.domains.kitchen import personalise
     from commplan_study.pipeline import beside, results
 
     markers = {"sweep": readme_markers, "learn": page_markers}

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from commplan_study.benchmarks import heterogeneity as H
-from commplan_study.benchmarks import personalise as BP
+from commplan_study.domains.kitchen import personalise as BP
 
 
 def _result(p_c1, pref, gain):

@@ -335,6 +335,21 @@ def test_bad_personalise_is_one_line_exit_2(tmp_path, capsys):
     assert len(err.splitlines()) == 1 and "robot.personalise" in err and str(f) in err
 
 
+def test_personalise_is_the_protocols_domains(tmp_path, capsys):
+    """`personalise` asks the protocol's domain (`Domain.personalise_benchmark`): Movers has no
+    probe, and says so in one line naming task.domain, with nothing written."""
+    from commplan_study.cli import main
+
+    out = tmp_path / "out"
+    assert main(["personalise", "movers", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        "commplan-study personalise: error: --task.domain: the movers domain does not "
+        "personalise its robot from a probe"
+    ]
+    assert not out.exists()
+
+
 def test_hri2020_keeps_the_papers_robot_and_the_personal_protocol_probes():
     assert P.load_protocol("hri2020").settings.robot.personalise == "none"
     p = P.load_protocol("hri2020-personal")
@@ -497,7 +512,7 @@ def test_probe_online_record_stored_in_the_manifest(tmp_path):
 
 
 def test_comparison_pairs_each_difference_over_the_people_both_robots_ran():
-    from commplan_study.benchmarks import personalise as BP
+    from commplan_study.domains.kitchen import personalise as BP
 
     def trial(reward):
         return {

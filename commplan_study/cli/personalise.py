@@ -1,6 +1,7 @@
 """`personalise PROTOCOL`: the probe's recovery of who she is, and the paired comparison of the
 paper's robot, the probe-personalised one, the online one (and both), the one told her true
-parameters and Silent, on the pilot population (commplan_study.benchmarks.personalise)."""
+parameters and Silent, on the pilot population: the protocol's domain's (`Domain.personalise_benchmark`; the kitchen's
+commplan_study.domains.kitchen.personalise)."""
 
 from __future__ import annotations
 
@@ -97,7 +98,6 @@ def add_parser(sub) -> None:
 def run_personalise_command(args) -> int:
     import time
 
-    from commplan_study.benchmarks import personalise as bench
     from commplan_study.cli.output import publish, readme_to_update
     from commplan_study.design.protocol import load_protocol, with_overrides
     from commplan_study.errors import BadInput
@@ -110,6 +110,7 @@ def run_personalise_command(args) -> int:
             raise BadInput(f"{key}: expected one value, got {len(values)}", field="set")
         overrides[key] = values[0]
     with_overrides(proto, overrides)  # validated before any trial
+    bench = proto.domain.personalise_benchmark()  # a domain without a probe refuses here
     readme = readme_to_update(args, *bench.README_MARKERS)  # before an hour of trials
     out = Path(args.out)
     if out.exists() and not out.is_dir():

@@ -194,6 +194,13 @@ class Kitchen(Domain):
 
         return bench_planner(protocol=protocol, **options)
 
+    def personalise_benchmark(self):
+        """The probe's recovery and the personalised robots paired
+        (`domains.kitchen.personalise`)."""
+        from commplan_study.domains.kitchen import personalise
+
+        return personalise
+
     def rerun_scene(self):
         from commplan_study.domains.kitchen.replay import make_blueprint, send_trial
 

@@ -1,4 +1,5 @@
-"""`personalise`: does the probe find who she is, and does a robot that plans with it do better?
+"""`personalise` on the kitchen (`Kitchen.personalise_benchmark`): does the probe find who she is,
+and does a robot that plans with it do better?
 
     result = run_personalise(load_protocol("hri2020-personal"), recovery=60, people=30)
 
