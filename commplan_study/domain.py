@@ -151,6 +151,25 @@ class Domain(ABC):
         (held-out fit, training)."""
         raise self._no("learn its model from demonstrations")
 
+    def learning_options(self) -> dict:
+        """What the `demos` and `learn` commands take for this domain, each option by the
+        command's name for it: "demos", the options `record_demonstrations` takes (of people,
+        trials, seed, label_fraction, max_steps) -> default; "condition", the demonstrations'
+        robot; "learn", those `learn_demonstrations` takes (of prior, stickiness, features,
+        method, heldout) -> default; "choices", option -> the values it may take; "columns",
+        the held-out figures' columns in the order `learn` prints them. An option absent is one
+        the domain does not take (given, the command refuses it in one line)."""
+        raise self._no("record demonstrations")
+
+    def learn_demonstrations(self, directory: Path, *, compare=(), **options):
+        """(save, report) of the `learn` command: the robot's model of her learned from the logs
+        under `directory` with `options` (`learning_options()["learn"]`), `save(path)` writing
+        its model file, and the report `learn` prints and publishes (settings, training, data,
+        demonstrators, timing_s, heldout: each figure -> column -> value or None, and
+        compared: each of the model files `compare` (None: the embedded one) scored on the same
+        held-out trials)."""
+        raise self._no("learn its model at the command line (`replicate` learns it)")
+
     def rerun_scene(self):
         """(send(log, rec, name), make_blueprint(logs)) of the domain's Rerun replay: what a
         trial log becomes in a recording stream, and the viewer's layout (`replay.scene_of`);

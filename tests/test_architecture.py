@@ -297,12 +297,10 @@ OTHER_DOMAINS = {
     for name, package in BUILTIN_DOMAINS.items()
     if name != "kitchen"
 }
-# the generic modules that still import something of the kitchen: the move of issue 44 is not
-# finished. This list may only shrink (a module that stops naming the kitchen leaves it); a
+# the generic modules that still import something of the kitchen: none since the move of issue
+# 44 finished. This list may only shrink (a module that stops naming the kitchen leaves it); a
 # generic module new to it fails the test.
-STILL_NAMING_THE_KITCHEN = {
-    "commplan_study.cli.learning",
-}
+STILL_NAMING_THE_KITCHEN: set[str] = set()  # empty: none is left
 
 
 def _within(module: str, prefixes) -> bool:

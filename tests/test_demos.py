@@ -328,3 +328,48 @@ def test_bad_input_through_the_console_script(tmp_path):
     assert proc.returncode == 2
     assert proc.stdout == "" and proc.stderr.count("\n") == 1
     assert proc.stderr.startswith("commplan-study learn: error: ") and str(tmp_path) in proc.stderr
+
+
+# --- the protocol's domain (issue 44): the commands name none ---------------------------------
+
+
+def test_demos_records_the_protocols_domain(tmp_path, capsys):
+    """`demos --protocol movers` records Movers demonstrators with Movers' own options: the
+    demonstrations `replicate` learns its model from (the first of them, here)."""
+    status, out, err = _run(
+        capsys, ["demos", "--protocol", "movers", "--people", "2", "--out", str(tmp_path), "--json"]
+    )
+    assert status == 0, err
+    doc = json.loads(out)
+    assert doc["participants"] == 2 and doc["seed"] == 4404 and doc["condition"] == "default"
+    assert doc["trials"] is None and doc["label_fraction"] is None  # options Movers does not take
+    logs = [read_trial(Path(p)) for p in doc["logs"]]
+    assert [p.relative_to(tmp_path).as_posix() for p in map(Path, doc["logs"])] == [
+        "P01/trial-01.mcap",
+        "P02/trial-01.mcap",
+    ]
+    for log in logs:
+        assert log.metadata["task"]["domain"] == "movers" and log.completed
+        assert all(r["robot"]["message"] is None for r in log.records)
+
+
+def test_the_domain_refuses_an_option_it_does_not_take(tmp_path, capsys):
+    _one_line_error(
+        capsys,
+        ["demos", "--protocol", "movers", "--trials", "2", "--out", str(tmp_path)],
+        "--trials",
+        "the movers domain's demos does not take it",
+    )
+    _one_line_error(
+        capsys,
+        ["learn", str(tmp_path), "--protocol", "movers", "--out", str(tmp_path / "m.npz")],
+        "--protocol",
+        "the movers domain does not learn its model",
+    )
+    _one_line_error(
+        capsys,
+        ["learn", str(tmp_path), "--out", str(tmp_path / "m.npz"), "--features", "nope"],
+        "--features",
+        "expected one of position, position-stage",
+    )
+    assert list(tmp_path.iterdir()) == []

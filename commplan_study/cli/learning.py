@@ -14,28 +14,32 @@ from commplan_study.cli.args import (
     int_at_least,
     nonneg,
     positive,
+    protocol_help,
 )
 from commplan_study.cli.output import emit, readme_to_update
 from commplan_study.errors import BadInput
 from commplan_study.files import block_home, replace_block, write_text
-from commplan_study.learning.demonstrations import (
-    DEFAULT_DEMOS,
-    DEMO_CONDITION,
-    record_demonstrations,
-)
-from commplan_study.learning.fitting import (
-    DEFAULT_HELDOUT,
-    DEFAULT_PRIOR,
-    FIGURE_COLUMNS,
-    learn,
-    provenance,
-)
-from commplan_study.learning.model_file import save_model
-from planner.amm import DirichletPrior
-from planner.kitchen.human_model import DEFAULT_FEATURE_MAP, FEATURE_MAPS
+
+# the protocol the commands read their domain from, unless told (its domain's options are what
+# `--help` shows as the defaults)
+DEFAULT_PROTOCOL = "hri2020"
+# each command's options that its domain gives (`Domain.learning_options`): parsed as None,
+# they take the domain's default; one the domain does not take is refused when given
+DOMAIN_OPTIONS = {
+    "demos": ("people", "trials", "seed", "label_fraction", "max_steps"),
+    "learn": ("prior", "stickiness", "features", "method", "heldout"),
+}
 
 
 def add_parser(sub) -> None:
+    from commplan_study.design.protocol import load_protocol
+
+    default = load_protocol(DEFAULT_PROTOCOL).domain.learning_options()
+    demos, fit, choices = default["demos"], default["learn"], default["choices"]
+
+    def given(value) -> str:  # the default protocol's default, as `--help` says it
+        return f"default: the protocol's domain's; {DEFAULT_PROTOCOL}: {value}"
+
     p = sub.add_parser(
         "demos", help="record no-communication demonstrations of simulated participants"
     )
@@ -44,31 +48,44 @@ def add_parser(sub) -> None:
         "--people",
         old="--participants",
         type=int_at_least(1),
-        default=DEFAULT_DEMOS["participants"],
-        help=f"simulated demonstrators (default {DEFAULT_DEMOS['participants']})",
+        default=None,
+        help=f"simulated demonstrators ({given(demos['people'])})",
     )
     p.add_argument(
         "--trials",
         type=int_at_least(1),
-        default=DEFAULT_DEMOS["trials"],
-        help=f"trials per demonstrator (default {DEFAULT_DEMOS['trials']})",
+        default=None,
+        help=f"trials per demonstrator ({given(demos['trials'])})",
     )
     p.add_argument(
         "--seed",
         type=int_at_least(0),
-        default=DEFAULT_DEMOS["seed"],
-        help=f"draws the demonstrators and every trial (default {DEFAULT_DEMOS['seed']})",
+        default=None,
+        help=f"draws the demonstrators and every trial ({given(demos['seed'])})",
     )
     p.add_argument(
         "--label-fraction",
         type=fraction,
-        default=1.0,
-        help="fraction of steps that keep their subgoal label; the rest are null (default 1)",
+        default=None,
+        help="fraction of steps that keep their subgoal label; the rest are null "
+        f"({given(format(demos['label_fraction'], 'g'))})",
     )
     p.add_argument("--max-steps", type=int_at_least(1), default=None, help="step limit per trial")
     p.add_argument("--out", required=True, help="directory to write DIR/P01/trial-01.mcap ... into")
+    p.add_argument(
+        "--protocol",
+        default=DEFAULT_PROTOCOL,
+        help=f"whose demonstrators: {protocol_help(DEFAULT_PROTOCOL)}",
+    )
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
-    p.set_defaults(func=run_demos, flags={"participants": "--people"})
+    p.set_defaults(
+        func=run_demos,
+        flags={
+            "participants": "--people",
+            "demonstrations.people": "--people",
+            "task.domain": "--protocol",  # the domain refusing: the protocol chose it
+        },
+    )
 
     p = sub.add_parser("learn", help="learn the interim human model (AMM) from demonstration logs")
     p.add_argument(
@@ -78,34 +95,33 @@ def add_parser(sub) -> None:
     p.add_argument(
         "--prior",
         type=positive,
-        default=DEFAULT_PRIOR.alpha,
-        help=f"Dirichlet concentration alpha on every row, > 0 (default {DEFAULT_PRIOR.alpha})",
+        default=None,
+        help=f"Dirichlet concentration alpha on every row, > 0 ({given(fit['prior'])})",
     )
     p.add_argument(
         "--stickiness",
         type=nonneg,
-        default=DEFAULT_PRIOR.stickiness,
-        help="extra prior mass on keeping the subgoal in T_X, >= 0 "
-        f"(default {DEFAULT_PRIOR.stickiness})",
+        default=None,
+        help=f"extra prior mass on keeping the subgoal in T_X, >= 0 ({given(fit['stickiness'])})",
     )
     p.add_argument(
         "--features",
-        choices=FEATURE_MAPS,
-        default=DEFAULT_FEATURE_MAP,
-        help=f"interim feature map s_F (default {DEFAULT_FEATURE_MAP})",
+        default=None,
+        help=f"interim feature map s_F: the domain's, {DEFAULT_PROTOCOL}'s "
+        f"{', '.join(choices['features'])} ({given(fit['features'])})",
     )
     p.add_argument(
         "--method",
-        choices=("auto", "labelled", "em"),
-        default="auto",
+        default=None,
         help="labelled: conjugate posterior (every step labelled); em: MAP-EM with "
-        "labelled steps clamped; auto: labelled if every step is (default)",
+        f"labelled steps clamped; auto: labelled if every step is ({given(fit['method'])})",
     )
     p.add_argument(
         "--heldout",
         type=int_at_least(0),
-        default=DEFAULT_HELDOUT,
-        help=f"last N trials of each participant held out for the figures (default {DEFAULT_HELDOUT})",
+        default=None,
+        help="last N trials of each participant held out for the figures "
+        f"({given(fit['heldout'])})",
     )
     p.add_argument(
         "--compare",
@@ -121,75 +137,88 @@ def add_parser(sub) -> None:
         "--out file's name without .npz) of README or of the docs/ page beside "
         "it that holds it",
     )
+    p.add_argument(
+        "--protocol",
+        default=DEFAULT_PROTOCOL,
+        help=f"whose model: {protocol_help(DEFAULT_PROTOCOL)}",
+    )
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
-    p.set_defaults(func=run_learn)
+    p.set_defaults(func=run_learn, flags={"task.domain": "--protocol"})
+
+
+def domain_options(args, command: str):
+    """(domain, its options of `command`): each of DOMAIN_OPTIONS given or the domain's default,
+    the ones it does not take left out; BadInput (one line) for an option it does not take or a
+    value not among its choices."""
+    from commplan_study.design.protocol import load_protocol
+
+    domain = load_protocol(args.protocol).domain
+    spec = domain.learning_options()
+    takes, out = spec[command], {}
+    for name in DOMAIN_OPTIONS[command]:
+        value = getattr(args, name)
+        if name not in takes:
+            if value is not None:
+                raise BadInput(f"the {domain.name} domain's {command} does not take it", field=name)
+            continue
+        value = takes[name] if value is None else value
+        allowed = spec["choices"].get(name)
+        if allowed is not None and value not in allowed:
+            raise BadInput(
+                f"expected one of {', '.join(allowed)} (the {domain.name} domain's), got {value!r}",
+                field=name,
+            )
+        out[name] = value
+    return domain, spec, out
 
 
 def run_demos(args) -> int:
     from commplan_study.design.sealed import check_unsealed
 
-    check_unsealed(None, args.seed, "seed")
+    domain, spec, demos = domain_options(args, "demos")
+    check_unsealed(None, demos["seed"], "seed")
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise BadInput("exists and is not a directory", field="out", value=out)
     t0 = time.perf_counter()
-    paths = record_demonstrations(
-        out,
-        participants=args.people,
-        trials=args.trials,
-        seed=args.seed,
-        label_fraction=args.label_fraction,
-        max_steps=args.max_steps,
-        progress=lambda p: print(f"wrote {p}", file=sys.stderr),
+    paths = domain.record_demonstrations(
+        out, **demos, progress=lambda p: print(f"wrote {p}", file=sys.stderr)
     )
     payload = {
         "out": str(out),
         "logs": [str(p) for p in paths],
-        "participants": args.people,
-        "trials": args.trials,
-        "seed": args.seed,
-        "label_fraction": args.label_fraction,
-        "condition": DEMO_CONDITION,
+        "participants": demos["people"],
+        "trials": demos.get("trials"),
+        "seed": demos["seed"],
+        "label_fraction": demos.get("label_fraction"),
+        "condition": spec["condition"],
         "wall_s": time.perf_counter() - t0,
     }
-    emit(
-        args,
-        payload,
-        [
-            f"{len(paths)} demonstration logs in {out}/ "
-            f"({args.people} people x {args.trials} trials, "
-            f"labels on {args.label_fraction:.0%} of steps)"
-        ],
-    )
+    what = [f"{demos['people']} people"]
+    if "trials" in demos:
+        what.append(f" x {demos['trials']} trials")
+    if "label_fraction" in demos:
+        what.append(f", labels on {demos['label_fraction']:.0%} of steps")
+    emit(args, payload, [f"{len(paths)} demonstration logs in {out}/ ({''.join(what)})"])
     return 0
 
 
 def run_learn(args) -> int:
+    domain, spec, options = domain_options(args, "learn")
     directory, out = Path(args.directory), Path(args.out)
-    try:
-        prior = DirichletPrior(alpha=args.prior, stickiness=args.stickiness)
-    except ValueError as exc:
-        raise BadInput(str(exc), field="prior") from None
     compare = [None if c == "embedded" else Path(c) for c in args.compare]
     for c in compare:  # checked before the fit, not after
         if c is not None and not c.is_file():
             raise BadInput("no such model file", field="compare", value=c)
     readme = readme_to_update(args, *page_markers(out.stem))  # checked before the fit, not after
-    amm, report = learn(
-        directory,
-        feature_map=args.features,
-        prior=prior,
-        method=args.method,
-        heldout=args.heldout,
-        compare=compare,
-    )
+    save, report = domain.learn_demonstrations(directory, compare=compare, **options)
     if readme is not None and report["heldout"] is None:
         raise BadInput(
             "no held-out trials (--heldout 0): no figures for the page",
             field="update_readme",
             value=readme,
         )
-    save_model(out, amm, provenance(report))
+    save(out)
     if readme is not None:
         command = shlex.join(
             [
@@ -199,9 +228,9 @@ def run_learn(args) -> int:
                 "--out",
                 args.out,
                 "--features",
-                args.features,
+                options["features"],
                 "--heldout",
-                str(args.heldout),
+                str(options["heldout"]),
                 *(a for c in args.compare for a in ("--compare", c)),
             ]
         )
@@ -239,11 +268,15 @@ def run_learn(args) -> int:
         }
         lines.append(
             f"{'':<30}"
-            + "".join(f"{heads[k]:>9}" for k in FIGURE_COLUMNS)
-            + "   (landmark: the model, its untrained rows read with the landmark prior)"
+            + "".join(f"{heads.get(k, k):>9}" for k in spec["columns"])
+            + (
+                "   (landmark: the model, its untrained rows read with the landmark prior)"
+                if "model_landmark" in spec["columns"]
+                else ""
+            )
         )
         for key, label in FIGURE_ROWS:
-            lines.append(f"{label:<30}" + "".join(_cell(ho[key][k]) for k in FIGURE_COLUMNS))
+            lines.append(f"{label:<30}" + "".join(_cell(ho[key].get(k)) for k in spec["columns"]))
         for c in report.get("compared", []):
             lines.append(
                 f"compared: {c['model']} ({c['feature_map']} features), same held-out trials"
@@ -254,6 +287,7 @@ def run_learn(args) -> int:
                     f"{label:<30}" + "".join(_cell(v[key]) for v in c["untrained_prior"].values())
                 )
     emit(args, payload, lines)
+    return 0
 
 
 FIGURE_ROWS = (
@@ -264,7 +298,6 @@ FIGURE_ROWS = (
 
 def _cell(v) -> str:
     return f"{'n/a' if v is None else format(v, '.3f'):>9}"
-    return 0
 
 
 def page_markers(name: str) -> tuple[str, str]:

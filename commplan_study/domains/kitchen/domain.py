@@ -11,6 +11,7 @@ from commplan_study import models
 from commplan_study.domain import Domain
 from commplan_study.domains.kitchen import settings
 from commplan_study.domains.kitchen.schema import POPULATION_FIELDS
+from commplan_study.errors import BadInput
 from commplan_study.vocabulary import CONDITIONS, NEEDS_TRUE_PARAMS, PROBED
 
 
@@ -276,7 +277,58 @@ class Kitchen(Domain):
     def record_demonstrations(self, out: Path, **demos) -> list[Path]:
         from commplan_study.learning.demonstrations import record_demonstrations
 
+        if "people" in demos:  # the interface's word; the library's: participants
+            demos["participants"] = demos.pop("people")
         return record_demonstrations(out, **demos)
+
+    def learning_options(self) -> dict:
+        from commplan_study.learning.demonstrations import DEFAULT_DEMOS, DEMO_CONDITION
+        from commplan_study.learning.fitting import (
+            DEFAULT_HELDOUT,
+            DEFAULT_PRIOR,
+            FIGURE_COLUMNS,
+        )
+        from planner.kitchen.human_model import DEFAULT_FEATURE_MAP, FEATURE_MAPS
+
+        return {
+            "demos": {
+                "people": DEFAULT_DEMOS["participants"],
+                "trials": DEFAULT_DEMOS["trials"],
+                "seed": DEFAULT_DEMOS["seed"],
+                "label_fraction": DEFAULT_DEMOS["label_fraction"],
+                "max_steps": None,
+            },
+            "condition": DEMO_CONDITION,
+            "learn": {
+                "prior": DEFAULT_PRIOR.alpha,
+                "stickiness": DEFAULT_PRIOR.stickiness,
+                "features": DEFAULT_FEATURE_MAP,
+                "method": "auto",
+                "heldout": DEFAULT_HELDOUT,
+            },
+            # labelled: the conjugate posterior; em: MAP-EM; auto: labelled if every step is
+            "choices": {"features": tuple(FEATURE_MAPS), "method": ("auto", "labelled", "em")},
+            "columns": FIGURE_COLUMNS,
+        }
+
+    def learn_demonstrations(self, directory: Path, *, compare=(), **options):
+        from commplan_study.learning.fitting import learn, provenance
+        from commplan_study.learning.model_file import save_model
+        from planner.amm import DirichletPrior
+
+        try:
+            prior = DirichletPrior(alpha=options["prior"], stickiness=options["stickiness"])
+        except ValueError as exc:
+            raise BadInput(str(exc), field="prior") from None
+        amm, report = learn(
+            directory,
+            feature_map=options["features"],
+            prior=prior,
+            method=options["method"],
+            heldout=options["heldout"],
+            compare=list(compare),
+        )
+        return (lambda path: save_model(path, amm, provenance(report))), report
 
     def learn_model(self, demonstrations: Path, path: Path, demos: dict) -> dict:
         from commplan_study.learning.fitting import learn, provenance

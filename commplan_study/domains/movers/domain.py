@@ -132,6 +132,19 @@ class Movers(Domain):
 
         return record_demonstrations(out, **demos)
 
+    def learning_options(self) -> dict:
+        """`demos` records her demonstrations (people, their seed; one trial each, every step
+        labelled); `learn` is not one of its commands (`replicate` learns its model)."""
+        from commplan_study.domains.movers.demonstrations import DEMO_CONDITION
+
+        return {
+            "demos": dict(self.demonstrations),
+            "condition": DEMO_CONDITION,
+            "learn": {},
+            "choices": {},
+            "columns": (),
+        }
+
     def learn_model(self, demonstrations, path, demos):
         from commplan_study.domains.movers.demonstrations import learn_model_file
 
