@@ -49,7 +49,7 @@ NEEDS_TRUE_PARAMS = tuple(c.name for c in CONDITION_REGISTRY.values() if c.needs
 
 # `[robot] personalise`: how each person's robot model is made. "none": the protocol's one model
 # for everyone (the paper's); "probe": estimated from her training trial, scripted as a probe
-# (learning.personalise); "online": a person type folded into the latent state, so the belief
+# (domains.kitchen.learning.personalise); "online": a person type folded into the latent state, so the belief
 # learns who she is during each trial (planner.kitchen.typed_model); "probe+online": the online
 # model whose prior over the types is her probe's posterior.
 PERSONALISE = ("none", "probe", "online", "probe+online")
@@ -77,7 +77,7 @@ DEMONSTRATIONS = 0xDE05  # the trials of `demos`
 BENCHMARKS = 0xBE7C  # `bench planner`'s and `sweep`'s paired trials
 ORDER = 0x0DE4  # the condition order of `counterbalancing = "random"` (schedule)
 PARTICIPANT = 0x5EED  # a simulated participant's parameters, drawn from her population
-LABELS = 0x1ABE1  # the subgoal labels of a demonstration (learning.demonstrations)
+LABELS = 0x1ABE1  # the subgoal labels of a demonstration (domains.kitchen.learning.demonstrations)
 PROBE = 0x9B0E  # `personalise`'s probe trials (domains/kitchen/personalise.py)
 
 # The population seed of the embedded model's demonstrators. No protocol draws its participants

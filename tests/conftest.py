@@ -1,6 +1,6 @@
 import pytest
 
-from commplan_study import models
+from commplan_study.domains.kitchen import models
 
 
 @pytest.fixture(scope="session")

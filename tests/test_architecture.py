@@ -275,22 +275,10 @@ def _rank_of(rooms: list[list[str]]):
 
 # --- domains (issue 44) -----------------------------------------------------------------------
 
-# what is the kitchen's: its planner package and domain folder, and the study modules that are
-# still its own (its person, recorded and live readers, environment, default models, robots,
-# drawing and learning of its human model)
-KITCHEN = (
-    "planner.kitchen",
-    "commplan_study.domains.kitchen",
-    "commplan_study.humans.simulated",
-    "commplan_study.humans.recorded",
-    "commplan_study.humans.live",
-    "commplan_study.humans.model_sampled",
-    "commplan_study.trial.env",
-    "commplan_study.models",
-    "commplan_study.conditions",
-    "commplan_study.log_scene",
-    "commplan_study.learning",
-)
+# what is the kitchen's: its two folders, as every domain's (its person, recorded and live
+# readers, environment, default models, robots, drawing and learning of its human model moved
+# into commplan_study/domains/kitchen/ with issue 44)
+KITCHEN = ("planner.kitchen", "commplan_study.domains.kitchen")
 # every other domain of this tree (`commplan_study.registry.BUILTIN_DOMAINS`): its two folders
 OTHER_DOMAINS = {
     name: (f"planner.{name}", package)

@@ -15,8 +15,8 @@ middle link is a paired comparison. Each link is allowed `Z` standard errors.
 import numpy as np
 import pytest
 
-from commplan_study.conditions import make_policy
-from commplan_study.trial.env import DEFAULT_MAX_STEPS
+from commplan_study.domains.kitchen.conditions import make_policy
+from commplan_study.domains.kitchen.trial import DEFAULT_MAX_STEPS
 from planner.kitchen import comm
 from planner.kitchen.policies import Observation
 from planner.kitchen.pomdp import N_TASK_ACTIONS, N_UTTER

@@ -5,8 +5,8 @@ and occlusion stops that hold the arm until she leaves."""
 import numpy as np
 import pytest
 
-from commplan_study.humans.simulated import ParticipantParams, SimulatedHuman
-from commplan_study.trial.env import KitchenEnv
+from commplan_study.domains.kitchen.simulated import ParticipantParams, SimulatedHuman
+from commplan_study.domains.kitchen.trial import KitchenEnv
 from planner.kitchen import comm
 from planner.kitchen.task import (
     GO_CUP,
@@ -158,8 +158,8 @@ def test_the_arm_speed_is_steps_per_waypoint():
 def test_the_true_mirror_draws_what_the_robots_model_says(task, comm_model):
     """`mirror`: her action, next subgoal and utterance are draws from the robot's complete model
     (the POMDP's own order), so her action frequencies in one state match pi_H."""
-    from commplan_study.humans.model_sampled import ModelSampledHuman
-    from commplan_study.learning.model_file import default_human_model
+    from commplan_study.domains.kitchen.model_sampled import ModelSampledHuman
+    from commplan_study.domains.kitchen.learning.model_file import default_human_model
 
     model = default_human_model()
     s = task.start

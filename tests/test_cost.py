@@ -10,12 +10,13 @@ import math
 import numpy as np
 import pytest
 
-from commplan_study import models, seeds
+from commplan_study import seeds
+from commplan_study.domains.kitchen import models
 from commplan_study.benchmarks.counted import _Steps
-from commplan_study.conditions import make_policy
+from commplan_study.domains.kitchen.conditions import make_policy
 from commplan_study.design.protocol import load_protocol, parse_protocol, with_overrides
 from commplan_study.errors import BadInput
-from commplan_study.humans.simulated import SimulatedHuman
+from commplan_study.domains.kitchen.simulated import SimulatedHuman
 from commplan_study.trial.loop import run_trial
 from planner.kitchen import comm
 from planner.kitchen.comm import CommCost, CommModel, CommParams

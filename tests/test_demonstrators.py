@@ -11,7 +11,7 @@ from commplan_study import vocabulary
 from commplan_study.cli import main
 from commplan_study.design.protocol import load_protocol, parse_protocol
 from commplan_study.errors import BadInput
-from commplan_study.learning.model_file import (
+from commplan_study.domains.kitchen.learning.model_file import (
     check_not_demonstrators,
     model_demonstrators,
     model_sha256,

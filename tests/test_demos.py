@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from commplan_study.errors import BadInput
-from commplan_study.learning import demonstrations as Dm
-from commplan_study.learning import fitting as Ft
-from commplan_study.learning import model_file as Mf
-from commplan_study import models
+from commplan_study.domains.kitchen.learning import demonstrations as Dm
+from commplan_study.domains.kitchen.learning import fitting as Ft
+from commplan_study.domains.kitchen.learning import model_file as Mf
+from commplan_study.domains.kitchen import models
 from commplan_study.cli import main
 from commplan_study.log import read_trial
 import amm_synthetic

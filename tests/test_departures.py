@@ -9,10 +9,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from commplan_study import models
+from commplan_study.domains.kitchen import models
 from commplan_study.design.protocol import load_protocol, with_overrides
 from commplan_study.errors import BadInput
-from commplan_study.humans.simulated import (
+from commplan_study.domains.kitchen.simulated import (
     DEPARTURES,
     MODEL_RESPONSE,
     ParticipantParams,
@@ -156,7 +156,7 @@ def test_each_parameter_is_drawn_from_its_own_stream():
 
 
 def test_every_departure_of_the_protocol_names_its_range_and_source():
-    from commplan_study.humans.simulated import departures_table
+    from commplan_study.domains.kitchen.simulated import departures_table
 
     rows = departures_table(load_protocol("hri2020").population())
     assert [r["name"] for r in rows] == list(DEPARTURES)

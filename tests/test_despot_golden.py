@@ -36,8 +36,8 @@ CASES = json.loads((Path(__file__).parent / "data" / "despot_python_decisions.js
 
 @pytest.fixture(scope="module")
 def models():
-    from commplan_study import models as m
-    from commplan_study.conditions import make_policy
+    from commplan_study.domains.kitchen import models as m
+    from commplan_study.domains.kitchen.conditions import make_policy
     from planner.problems.rocksample import RockSample
     from planner.problems.tag import Tag
     from planner.problems.tiger import Tiger

@@ -8,7 +8,7 @@ import pytest
 
 from commplan_study.design.protocol import load_protocol
 from commplan_study.errors import BadInput
-from commplan_study.learning.model_file import model_sha256 as kitchen_model_sha256
+from commplan_study.domains.kitchen.learning.model_file import model_sha256 as kitchen_model_sha256
 from commplan_study.pipeline.prediction import model_sha256
 
 
@@ -41,7 +41,7 @@ def test_each_domain_lists_its_ranged_assumptions():
     from commplan_study.benchmarks.robustness import assumptions
 
     kitchen, movers = load_protocol("hri2020"), load_protocol("movers")
-    from commplan_study.humans.simulated import departures_table
+    from commplan_study.domains.kitchen.simulated import departures_table
 
     assert kitchen.domain.departures(kitchen) == departures_table(kitchen.population())
     rows = movers.domain.departures(movers)

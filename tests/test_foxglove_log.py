@@ -19,7 +19,7 @@ from mcap.writer import CompressionType, Writer
 from test_trial_log import AskingGreedy, logged_trial
 
 from commplan_study.log import TrialLogWriter, read_trial
-from commplan_study.log_scene import (
+from commplan_study.domains.kitchen.log_scene import (
     ASK_SHOWN_S,
     CUP_OFFSET,
     HUMAN_WORDS_SHOWN_S,

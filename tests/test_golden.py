@@ -31,7 +31,7 @@ WALL_CLOCK = ("time_s", "search_s")  # planner statistics measured on the clock
 
 
 def _run(task, comm_model, condition, human, seed, path, participant):
-    from commplan_study.conditions import make_policy
+    from commplan_study.domains.kitchen.conditions import make_policy
     from commplan_study.log import TrialLogWriter, read_trial
     from commplan_study.trial.loop import run_trial, trial_metadata
 
@@ -77,9 +77,9 @@ def _lines(name: str, log) -> list[str]:
 
 
 def golden_lines(tmp: Path) -> list[str]:
-    from commplan_study import models
-    from commplan_study.humans.recorded import RecordedHuman, load_recording
-    from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
+    from commplan_study.domains.kitchen import models
+    from commplan_study.domains.kitchen.recorded import RecordedHuman, load_recording
+    from commplan_study.domains.kitchen.simulated import DEFAULT_POPULATION, SimulatedHuman
 
     task, comm_model = models.default_task(), models.default_comm()
     lines = []

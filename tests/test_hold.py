@@ -8,11 +8,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from commplan_study import models
+from commplan_study.domains.kitchen import models
 from commplan_study.design.protocol import load_protocol, parse_protocol
 from commplan_study.errors import BadInput
 from commplan_study.log import TrialLogWriter, read_trial
-from commplan_study.trial.env import KitchenEnv
+from commplan_study.domains.kitchen.trial import KitchenEnv
 from commplan_study.trial.loop import run_trial, trial_metadata
 from commplan_study.web.session import HoldCount
 from planner.kitchen import comm
@@ -135,7 +135,7 @@ def test_the_hold_limit_sends_the_arm_home_and_she_takes_her_station():
 def test_a_retreat_never_moves_into_her_hand(task=TASK):
     """Every state with the arm on a path: the retreated state, where there is one, has the arm
     one position nearer home, and the rest of the state as it was."""
-    from commplan_study.trial.env import retreated
+    from commplan_study.domains.kitchen.trial import retreated
 
     rng = np.random.default_rng(43)
     for s in rng.choice(TASK.n_states, 3000, replace=False):

@@ -9,17 +9,17 @@ import sqlite3
 import numpy as np
 import pytest
 
-from commplan_study import models
+from commplan_study.domains.kitchen import models
 from commplan_study.errors import BadInput
 from commplan_study.cli.args import human_spec
-from commplan_study.humans.recorded import RecordedHuman, load_recording
+from commplan_study.domains.kitchen.recorded import RecordedHuman, load_recording
 from commplan_study.assembly import assemble
 from commplan_study.design.protocol import load_protocol
 from commplan_study.log import TrialLogWriter, read_trial
-from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
+from commplan_study.domains.kitchen.simulated import DEFAULT_POPULATION, SimulatedHuman
 from commplan_study.runner.session import run_session
 from commplan_study.runner.study import run_study
-from commplan_study.conditions import make_policy
+from commplan_study.domains.kitchen.conditions import make_policy
 from commplan_study.trial.loop import run_trial, trial_metadata
 from planner.kitchen.task import HUMAN_ACTIONS
 from test_protocol import tiny_text

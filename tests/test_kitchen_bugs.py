@@ -4,8 +4,12 @@ on a landmark she is not working at); `trial` and `bench` use the protocol's pop
 
 import numpy as np
 
-from commplan_study.conditions import make_policy
-from commplan_study.humans.simulated import DEFAULT_POPULATION, ParticipantParams, SimulatedHuman
+from commplan_study.domains.kitchen.conditions import make_policy
+from commplan_study.domains.kitchen.simulated import (
+    DEFAULT_POPULATION,
+    ParticipantParams,
+    SimulatedHuman,
+)
 from planner.kitchen import comm
 from planner.kitchen.policies import Observation
 from planner.kitchen.pomdp import message_legality

@@ -23,7 +23,7 @@ from commplan_study.errors import BadInput
 from commplan_study.log import read_trial
 from commplan_study.design.protocol import load_protocol, parse_protocol
 from commplan_study.design.questionnaire import QuestionnaireSection, scale_scores, validate
-from commplan_study.humans.live import Channel, LiveHuman, TrialAborted
+from commplan_study.domains.kitchen.live import Channel, LiveHuman, TrialAborted
 from commplan_study.runner.manifest import AnswerStore, read_answers
 from commplan_study.web.session import check_live_protocol, session_phases
 from planner.kitchen import comm
@@ -1012,7 +1012,7 @@ def test_the_session_keeps_its_tokens_private_in_the_study(tmp_path):
 
 
 def test_the_robot_names_the_boards_labels_and_which_sandwich_is_next(task):
-    from commplan_study.humans.live import command_note, page_text
+    from commplan_study.domains.kitchen.live import command_note, page_text
 
     assert page_text("inform-L3") == "I am going to location 3 (L3)."
     assert page_text("inform-L6") == "I am going back to refill juice (location 6, L6)."
@@ -1187,7 +1187,7 @@ def test_a_late_decision_is_dropped_and_counted():
     """The planner process with the placeholder greedy robot (it decides at once): within the
     deadline its decisions are used; with a deadline no reply can meet, every step falls back to
     the default action and is counted."""
-    from commplan_study import models
+    from commplan_study.domains.kitchen import models
     from commplan_study.web.planner_process import PlannerProcess
     from planner.kitchen.policies import Observation
 

@@ -111,12 +111,16 @@ def test_movers_imports_nothing_of_the_kitchen():
     root = Path(__file__).resolve().parents[1]
     files = [*(root / "planner" / "movers").glob("*.py")]
     files += [*(root / "commplan_study" / "domains" / "movers").glob("*.py")]
-    kitchen = ("planner.kitchen", "commplan_study.humans.simulated", "commplan_study.conditions")
-    # the kitchen's trial environment (trial.env); the trial loop and its logging are generic
+    kitchen = (
+        "planner.kitchen",
+        "commplan_study.domains.kitchen.simulated",
+        "commplan_study.domains.kitchen.conditions",
+    )
+    # the kitchen's trial environment (domains.kitchen.trial); the trial loop and its logging are generic
     kitchen += (
-        "commplan_study.models",
+        "commplan_study.domains.kitchen.models",
         "commplan_study.domains.kitchen",
-        "commplan_study.trial.env",
+        "commplan_study.domains.kitchen.trial",
     )
     assert len(files) >= 12
     for path in files:

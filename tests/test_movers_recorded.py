@@ -72,7 +72,7 @@ def test_another_robot_does_not_move_her_off_her_recording(a, original):
 def test_a_kitchen_log_or_a_damaged_one_is_refused_in_one_line(tmp_path, a):
     from test_trial_log import logged_trial
 
-    from commplan_study import models
+    from commplan_study.domains.kitchen import models
 
     path = tmp_path / "kitchen.mcap"
     logged_trial(models.default_task(), models.default_comm(), path, seed=1)
@@ -85,7 +85,7 @@ def test_a_kitchen_log_or_a_damaged_one_is_refused_in_one_line(tmp_path, a):
 def test_the_kitchen_reader_refuses_a_movers_log_in_one_line(original):
     """Each domain's reader reads its own logs (`humans.recording.from_log` checks the log's
     task.domain): the kitchen's reader of a Movers log names the field."""
-    from commplan_study.humans.recorded import load_recording as kitchen_recording
+    from commplan_study.domains.kitchen.recorded import load_recording as kitchen_recording
 
     d, _ = original
     with pytest.raises(BadInput, match="field task.domain is 'movers': not a kitchen trial log"):

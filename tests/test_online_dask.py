@@ -51,7 +51,7 @@ def test_a_dask_planner_decides_in_time_and_a_late_decision_is_a_missed_one(clus
     """The greedy robot (it decides at once) on the cluster's worker: its decisions come back
     within the deadline, with their round trip; with a deadline no reply can meet, every step
     falls back to the default action and is counted, and the next request in time is planned."""
-    from commplan_study import models
+    from commplan_study.domains.kitchen import models
     from commplan_study.web.dask_planner import DaskPlanners
     from planner.kitchen.policies import Observation
 
@@ -150,7 +150,7 @@ def test_a_lost_worker_is_said_in_one_line_naming_it():
     import os
     import signal
 
-    from commplan_study import models
+    from commplan_study.domains.kitchen import models
     from commplan_study.web.dask_planner import DaskPlanners
     from planner.kitchen.policies import Observation
 

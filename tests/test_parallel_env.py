@@ -14,10 +14,10 @@ import pytest
 
 from parallel_checks import observation, strict_api_test
 
-from commplan_study.conditions import make_policy
+from commplan_study.domains.kitchen.conditions import make_policy
 from commplan_study.errors import BadInput
-from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
-from commplan_study.trial.env import KitchenEnv
+from commplan_study.domains.kitchen.simulated import DEFAULT_POPULATION, SimulatedHuman
+from commplan_study.domains.kitchen.trial import KitchenEnv
 from commplan_study.trial.loop import run_trial
 from commplan_study.trial.parallel import ExternalHuman, ParallelTrialEnv
 from planner.kitchen import comm

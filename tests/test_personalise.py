@@ -1,4 +1,4 @@
-"""The probe and its estimate (learning.personalise), Oracle-params, `[robot] personalise`, and a
+"""The probe and its estimate (domains.kitchen.learning.personalise), Oracle-params, `[robot] personalise`, and a
 personalised study's records (issue 31, items 1, 3, 4)."""
 
 from __future__ import annotations
@@ -11,12 +11,13 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from commplan_study import models, seeds
-from commplan_study.conditions import make_policy, make_probe_policy
+from commplan_study import seeds
+from commplan_study.domains.kitchen import models
+from commplan_study.domains.kitchen.conditions import make_policy, make_probe_policy
 from commplan_study.design import protocol as P
 from commplan_study.errors import BadInput
-from commplan_study.humans.simulated import SimulatedHuman
-from commplan_study.learning import personalise as L
+from commplan_study.domains.kitchen.simulated import SimulatedHuman
+from commplan_study.domains.kitchen.learning import personalise as L
 from commplan_study.log import TrialLogWriter, read_trial
 from commplan_study.trial.loop import run_trial, trial_metadata
 from planner.kitchen.human_model import HumanModelParams, KitchenFeatures

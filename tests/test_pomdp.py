@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from commplan_study.learning.model_file import default_human_model
-from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
-from commplan_study.conditions import make_policy
+from commplan_study.domains.kitchen.learning.model_file import default_human_model
+from commplan_study.domains.kitchen.simulated import DEFAULT_POPULATION, SimulatedHuman
+from commplan_study.domains.kitchen.conditions import make_policy
 from commplan_study.trial.loop import run_trial
 from planner.kitchen import comm
 from planner.kitchen.human_model import HumanModelParams

@@ -7,7 +7,7 @@ import pytest
 
 pomdp_py = pytest.importorskip("pomdp_py")
 
-from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman  # noqa: E402
+from commplan_study.domains.kitchen.simulated import DEFAULT_POPULATION, SimulatedHuman  # noqa: E402
 from commplan_study.domains.kitchen.pomdp_py import (  # noqa: E402
     GreedyRollout,
     KitchenAction,
@@ -18,7 +18,7 @@ from commplan_study.domains.kitchen.pomdp_py import (  # noqa: E402
     compare,
     observation_code,
 )
-from commplan_study.conditions import make_policy  # noqa: E402
+from commplan_study.domains.kitchen.conditions import make_policy  # noqa: E402
 from commplan_study.trial.loop import run_trial  # noqa: E402
 
 

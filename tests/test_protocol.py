@@ -11,7 +11,7 @@ from commplan_study import cli
 from commplan_study.design import protocol
 from commplan_study.errors import BadInput
 from commplan_study.humans import distributions
-from commplan_study.humans.simulated import Distribution, Population
+from commplan_study.domains.kitchen.simulated import Distribution, Population
 from commplan_study.domains.kitchen.settings import comm_params, task_params
 
 REPO = Path(__file__).resolve().parents[1]

@@ -28,12 +28,17 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-from commplan_study import cli, models, replay
+from commplan_study import cli, replay
+from commplan_study.domains.kitchen import models
 from commplan_study.domains.kitchen import replay as kitchen_replay
 from commplan_study.cli.trial import one_trial
 from commplan_study.log import TrialLogWriter, read_trial
-from commplan_study.log_scene import ASK_SHOWN_S, HUMAN_WORDS_SHOWN_S, ROBOT_MESSAGE_SHOWN_S
-from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
+from commplan_study.domains.kitchen.log_scene import (
+    ASK_SHOWN_S,
+    HUMAN_WORDS_SHOWN_S,
+    ROBOT_MESSAGE_SHOWN_S,
+)
+from commplan_study.domains.kitchen.simulated import DEFAULT_POPULATION, SimulatedHuman
 from commplan_study.trial.loop import run_trial, trial_metadata
 from planner.kitchen import comm
 from planner.kitchen.policies import Decision, GreedyNoComm

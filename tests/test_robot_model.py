@@ -9,8 +9,8 @@ import sys
 import numpy as np
 import pytest
 
-from commplan_study import models
-from commplan_study.learning.model_file import default_human_model
+from commplan_study.domains.kitchen import models
+from commplan_study.domains.kitchen.learning.model_file import default_human_model
 from planner import amm as A
 from planner.kitchen import human_model as H
 from planner.kitchen.model_file import DEFAULT_MODEL_PATH, learning_prior, read_model
@@ -184,7 +184,10 @@ def test_learn_scores_the_compared_models_with_each_untrained_prior(tmp_path, ca
     import json
 
     from commplan_study.cli import main
-    from commplan_study.learning.demonstrations import load_demonstrations, split_heldout
+    from commplan_study.domains.kitchen.learning.demonstrations import (
+        load_demonstrations,
+        split_heldout,
+    )
 
     demos = tmp_path / "demos"
     assert main(["demos", "--out", str(demos), "--people", "2", "--trials", "2"]) == 0

@@ -12,7 +12,7 @@ import pytest
 from commplan_study.benchmarks import robustness as RB
 from commplan_study.cli import main
 from commplan_study.design.protocol import load_protocol
-from commplan_study.humans import simulated
+from commplan_study.domains.kitchen import simulated
 from test_protocol import tiny_text
 
 KEPT = ("resumption_lag_s", "hesitation", "intent_share")  # the tiny map's three assumptions

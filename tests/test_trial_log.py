@@ -13,8 +13,8 @@ from mcap.reader import make_reader
 
 from commplan_study.errors import BadInput
 from commplan_study.log import TrialLogWriter, read_summary, read_trial, summarize_steps
-from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
-from commplan_study.conditions import make_policy
+from commplan_study.domains.kitchen.simulated import DEFAULT_POPULATION, SimulatedHuman
+from commplan_study.domains.kitchen.conditions import make_policy
 from commplan_study.trial.loop import run_trial, trial_metadata
 from planner.kitchen import comm
 from planner.kitchen.policies import Decision, GreedyNoComm

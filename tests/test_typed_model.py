@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from commplan_study.benchmarks.counted import _Steps
-from commplan_study.conditions import make_policy
-from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
+from commplan_study.domains.kitchen.conditions import make_policy
+from commplan_study.domains.kitchen.simulated import DEFAULT_POPULATION, SimulatedHuman
 from commplan_study.log import TrialLogWriter, read_trial
 from commplan_study.trial.loop import run_trial, trial_metadata
 from planner.kitchen import comm

@@ -8,7 +8,7 @@ from __future__ import annotations
 import pytest
 
 from commplan_study.design.protocol import BUILTIN, load_protocol
-from commplan_study.humans import simulated
+from commplan_study.domains.kitchen import simulated
 
 STUDY_SEED = load_protocol("hri2020").study.seed
 # the protocols that are the study, or the same people under another robot (paired by person)

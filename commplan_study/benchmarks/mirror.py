@@ -4,7 +4,7 @@
     python -m commplan_study.benchmarks.mirror hri2020 --from docs/mirror.json
 
 People sampled from the robot's complete model (`population.preset = "mirror"`,
-humans.model_sampled) meet Silent and CommPlan on the pilot seed, paired (one seed a person), at
+domains.kitchen.model_sampled) meet Silent and CommPlan on the pilot seed, paired (one seed a person), at
 each search budget. CommPlan's actions are a superset of Silent's and it plans for exactly these
 people, so it must not lose in expectation. The criterion, stated before the run: at every
 budget CommPlan - Silent's paired 95 % t interval does not lie below 0 (its upper end >= 0), and

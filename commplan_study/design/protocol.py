@@ -13,7 +13,7 @@ durations of the browser kitchen (`[live]`) and the forms (`[questionnaire]`, de
     proto = load_protocol("protocols/hri2020.toml")
     proto.settings.study.conditions      # ['Silent', 'Hand-crafted', 'CommPlan']
     proto.domain                         # its [task] domain's Domain (the kitchen by default)
-    proto.population()                   # the domain's population (humans.simulated.Population)
+    proto.population()                   # the domain's population (domains.kitchen.simulated.Population)
     proto.domain.robot_settings(proto), proto.sha256
 
 Every problem in a file is reported on one line that names the file, the field and what was
@@ -197,7 +197,7 @@ class LiveSection(_Section):
     # The arm held for her (the safety stop) this many steps in a row, and she is not working:
     # her page tells her to step back and the experimenter's page alerts (10 = 3 s)
     hold_warn_steps: int = Field(default=10, ge=1)
-    # ... this many: the arm retreats home (trial.env; a departure from the paper's "static until
+    # ... this many: the arm retreats home (domains.kitchen.trial; a departure from the paper's "static until
     # the human leaves", for a person who waits for the arm). None: the paper's arm. It applies
     # to every trial of the protocol, a person's or a simulated one's
     hold_retreat_steps: int | None = Field(default=None, ge=1)
@@ -339,7 +339,7 @@ class BetaPriorSection(_Section):
     b: float = Field(gt=0)
 
 
-def _default_priors():  # learning.personalise.Priors' values, stated here for the protocol
+def _default_priors():  # domains.kitchen.learning.personalise.Priors' values, stated here for the protocol
     return {
         "p_c1": BetaPriorSection(a=1.0, b=1.0),
         "p_c2": BetaPriorSection(a=1.0, b=1.0),
@@ -350,7 +350,7 @@ def _default_priors():  # learning.personalise.Priors' values, stated here for t
 
 
 class ProbePriorSection(_Section):
-    """`[robot.probe.prior]`: the stated priors of the probe's estimate (learning.personalise:
+    """`[robot.probe.prior]`: the stated priors of the probe's estimate (domains.kitchen.learning.personalise:
     compliance and preference uniform, p_r and p_t centred on the paper's 0.9; assumptions)."""
 
     p_c1: BetaPriorSection = Field(default_factory=lambda: _default_priors()["p_c1"])
@@ -364,7 +364,7 @@ _Meal = Annotated[int, Field(ge=1, le=4)]
 
 
 class ProbeSection(_Section):
-    """`[robot.probe]`: the training trial's script (learning.personalise.ProbeScript): the meals
+    """`[robot.probe]`: the training trial's script (domains.kitchen.learning.personalise.ProbeScript): the meals
     (1..4) at whose pantry visit the robot commands a station or informs its cup, and those in
     which it asks her where she is going once she has left the pantry."""
 
@@ -379,7 +379,7 @@ class ProbeSection(_Section):
 class RobotSection(_Section):
     """`[robot]`: how each person's robot is made. `personalise = "none"`: one model for everyone
     (the paper's robot); "probe": her training trial is a probe (`[robot.probe]`) and every
-    condition's robot for her plans with her posterior (learning.personalise); "online": every
+    condition's robot for her plans with her posterior (domains.kitchen.learning.personalise); "online": every
     condition's robot plans with the typed model (planner.kitchen.typed_model), whose belief
     learns her type during each trial; "probe+online": the typed model with her probe's
     posterior over the types as its prior."""
@@ -527,7 +527,7 @@ class Protocol:
 
     def population(self):
         """The simulated population of `[population]` (its domain's: the kitchen's is
-        `humans.simulated.Population`): `participant(seed, k)` is person k."""
+        `domains.kitchen.simulated.Population`): `participant(seed, k)` is person k."""
         return self.domain.population(self)
 
     @property

@@ -1,3 +1,4 @@
-"""The human of a trial: the interface (`base.HumanSource`), the simulated participant and the
-distributions of her population, a recorded human replayed open-loop, and a person at a browser
-(`live`)."""
+"""The human of a trial, what every domain's shares: the interface (`base.HumanSource`), the
+distributions of a population, a recorded track (`recording`), and what a person at a browser
+page and the trial loop share (`channel`). Each domain's people are its own
+(`commplan_study.domains.NAME`)."""

@@ -1,14 +1,14 @@
 """`HumanSource`: what the trial asks of the human it runs with, whoever she is.
 
-Each step of a trial (`commplan_study.trial.env.KitchenEnv`) goes: the robot decides (a_R, a_RC);
+Each step of a trial (`commplan_study.domains.kitchen.trial.KitchenEnv`) goes: the robot decides (a_R, a_RC);
 the environment asks the human for her action and utterance with `act`, given the task state and
 the comm state as they were when the step began and the robot message said on this step; then the
 task moves on. A source is
 
-- simulated (`humans.simulated`): the ground-truth person of a simulated study, drawn from a
+- simulated (`domains.kitchen.simulated`): the ground-truth person of a simulated study, drawn from a
   population; she reacts to the robot's messages;
-- recorded (`humans.recorded`): the human of an earlier trial, replayed open-loop;
-- live (`humans.live`: a person at a browser page, her key presses arriving from the web
+- recorded (`domains.kitchen.recorded`): the human of an earlier trial, replayed open-loop;
+- live (`domains.kitchen.live`: a person at a browser page, her key presses arriving from the web
   server, one step per 0.3 s): `act` returns the move key she held or last pressed during the
   step (wait if none; wait, too, while she holds Space through an activity) and her latest
   "I am going to L_k", if she said one; `true_subgoal` is None, as nobody knows it.

@@ -1,6 +1,6 @@
 """What every domain's recorded human replays (`Recording`): her per-step track read from a trial
 log of this package, her cell, action, subgoal and utterance at each step, with the domain's
-names of them. A domain's reader (the kitchen's `humans.recorded`, Movers'
+names of them. A domain's reader (the kitchen's `domains.kitchen.recorded`, Movers'
 `domains.movers.recorded`) replays it against its own task.
 """
 

@@ -33,7 +33,7 @@ class TrialJob:
     tmp_path: str
     human_kind: str = "simulated"
     human_path: str | None = None
-    # her robot model's record (learning.personalise.personal_record) as JSON, in a study whose
+    # her robot model's record (domains.kitchen.learning.personalise.personal_record) as JSON, in a study whose
     # robots are personalised (`[robot] personalise`), for every trial after her probe
     personal: str | None = None
 

@@ -94,7 +94,7 @@ _PEOPLE_DDL = (
 _PERSONAL_DDL = """CREATE TABLE IF NOT EXISTS personal (
     participant      TEXT PRIMARY KEY,
     method           TEXT NOT NULL,                 -- probe
-    record_json      TEXT NOT NULL,                 -- learning.personalise.personal_record
+    record_json      TEXT NOT NULL,                 -- domains.kitchen.learning.personalise.personal_record
     sha256           TEXT NOT NULL,                 -- the record's (of its canonical JSON)
     probe_log        TEXT NOT NULL,                 -- the probe's log, relative to the study
     probe_sha256     TEXT NOT NULL,                 -- the log's, as recorded at completion

@@ -1,7 +1,7 @@
 """A personalised study's robot models (`[robot] personalise = "probe"` or "probe+online"): her
 record, made once from her completed probe (the training trial's log) and kept in the manifest's
 `personal` table, so every later trial of hers plans with the same model (the domain makes it:
-`Domain.probe_record`; the kitchen's is learning.personalise's). ("online" needs no record:
+`Domain.probe_record`; the kitchen's is domains.kitchen.learning.personalise's). ("online" needs no record:
 everyone's robot starts from the same prior over the types.)"""
 
 from __future__ import annotations

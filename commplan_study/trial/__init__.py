@@ -1,2 +1,4 @@
-"""One trial: the kitchen as a steppable environment (`env`), its logging and real-time wrappers
-(`wrappers`), and the loop that runs a robot policy in it (`loop`)."""
+"""One trial of any domain: its logging and real-time wrappers (`wrappers`), the loop that runs a
+robot policy in the domain's environment (`loop`), and that environment as a PettingZoo
+`ParallelEnv` (`parallel`). The environments are the domains' (the kitchen's
+`domains.kitchen.trial.KitchenEnv`)."""

@@ -36,7 +36,7 @@ def run_trial(
     with each step's record once it is logged (a live participant's page). A live session's
     hooks: `on_log_open(log_event)` gets the function that writes an event into the log (her
     pauses and reloads), `timing()` what the summary's `timing` adds (her page's latency).
-    `hold_retreat_steps`: the arm's hold limit (the kitchen's `trial.env`; None: the paper's
+    `hold_retreat_steps`: the arm's hold limit (the kitchen's `domains.kitchen.trial`; None: the paper's
     arm). `max_steps`: the step limit (None: the task's domain's, `Domain.max_steps`).
     `make_env(task, comm_model, human, max_steps=, hold_retreat_steps=)`: the trial
     environment (None: the task's domain's, `Domain.env`)."""
@@ -129,7 +129,7 @@ def trial_metadata(
 ) -> dict:
     """The `trial` metadata record of log schema v1. `protocol_sha256` is None for a trial run
     with the package's defaults rather than a protocol; `planner_settings` are those its planner ran with (None: no planner);
-    `personal`: the record of her robot's personal model (learning.personalise, with its
+    `personal`: the record of her robot's personal model (domains.kitchen.learning.personalise, with its
     sha256), only in a personalised trial (an older log has no such key)."""
     extra = {} if personal is None else {"personal": personal}
     return {

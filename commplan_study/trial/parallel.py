@@ -15,7 +15,7 @@ confirmation's stay unseen):
 
 or her driven from outside: `KitchenEnv(task, comm_model, ExternalHuman())`.
 
-It wraps any environment with `trial.env.KitchenEnv`'s interface (`reset(seed)`, `step(robot_action,
+It wraps any environment with `domains.kitchen.trial.KitchenEnv`'s interface (`reset(seed)`, `step(robot_action,
 message, robot)`, its `human`, `max_steps` and its agents' view: `robot_action_names`,
 `human_action_names`, `utterance_names`, `robot_action`, `human_action`, `robot_action_mask`,
 `observation_sizes`, `observe`), and names nothing of the kitchen, so a second domain's

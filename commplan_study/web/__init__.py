@@ -5,8 +5,8 @@
 - `planner_process`: the robot's planner in its own process, under the step's deadline;
 - `session`: the session as the paper ran it, driven from the study manifest.
 
-The human source that turns her keys into a_H and a_HC each step is `humans.live.LiveHuman`;
-`humans.live.Channel` is what her page and the trial loop share (keys, pause, abort, start).
+The human source that turns her keys into a_H and a_HC each step is `domains.kitchen.live.LiveHuman`;
+`humans.channel.Channel` is what her page and the trial loop share (keys, pause, abort, start).
 """
 
 # where a session listens unless told otherwise: this machine only (`--host`, `--port`)

@@ -181,7 +181,7 @@ class HoldCount:
     """The arm's holds for her in a live trial: the safety stop's steps in a row (`steps`),
     whether her page is telling her to step back (`warned`: from `[live] hold_warn_steps` held
     steps on, while she is not working at a station, until the hold ends), and the hold limit's
-    retreats (`trial.env`, the records' `retreat`). Counted from the step records as the trial
+    retreats (`domains.kitchen.trial`, the records' `retreat`). Counted from the step records as the trial
     logs them, so the summary's `holds` agrees with the log."""
 
     def __init__(self):

@@ -21,14 +21,19 @@ from multiprocessing import get_context
 
 import numpy as np
 
-from commplan_study import models, seeds
+from commplan_study import seeds
+from commplan_study.domains.kitchen import models
 from commplan_study.assembly import assemble
 from commplan_study.benchmarks.counted import _percentiles, _Steps, _Timed, counted_trial
-from commplan_study.conditions import make_policy
+from commplan_study.domains.kitchen.conditions import make_policy
 from commplan_study.design.protocol import parse_protocol
 from commplan_study.errors import BadInput
-from commplan_study.humans.simulated import DEFAULT_POPULATION, ParticipantParams, SimulatedHuman
-from commplan_study.trial.env import DEFAULT_MAX_STEPS
+from commplan_study.domains.kitchen.simulated import (
+    DEFAULT_POPULATION,
+    ParticipantParams,
+    SimulatedHuman,
+)
+from commplan_study.domains.kitchen.trial import DEFAULT_MAX_STEPS
 from commplan_study.trial.loop import run_trial
 from planner.kitchen import comm
 from planner.kitchen.policies import Decision

@@ -1,13 +1,13 @@
 """The kitchen behind `domain.Domain`: its models are `planner.kitchen`'s, its person
-`humans.simulated`'s, its robots `conditions.make_policy`'s (Hand-crafted's rules are the
+`domains.kitchen.simulated`'s, its robots `conditions.make_policy`'s (Hand-crafted's rules are the
 kitchen's, `planner.kitchen.policies.HandCrafted`), and its robot can be personalised to each
-person (`learning.personalise`: a probe training trial, an online person type)."""
+person (`domains.kitchen.learning.personalise`: a probe training trial, an online person type)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from commplan_study import models
+from commplan_study.domains.kitchen import models
 from commplan_study.domain import Domain
 from commplan_study.domains.kitchen import settings
 from commplan_study.domains.kitchen.schema import POPULATION_FIELDS
@@ -48,7 +48,7 @@ class Kitchen(Domain):
         return settings.robot_settings(protocol)
 
     def robot(self, condition, task, comm_model, settings, *, human_model=None, model_path=None):
-        from commplan_study.conditions import make_policy
+        from commplan_study.domains.kitchen.conditions import make_policy
 
         return make_policy(
             condition, task, comm_model, settings, human_model=human_model, model_path=model_path
@@ -60,8 +60,8 @@ class Kitchen(Domain):
         """A personalised protocol's training trial is the probe (`[robot.probe]`); after it
         every condition plans with her model (`personal`), or with the online model
         (`personalise = "online"`); Oracle-params with her own parameters."""
-        from commplan_study.conditions import make_probe_policy
-        from commplan_study.learning.personalise import (
+        from commplan_study.domains.kitchen.conditions import make_probe_policy
+        from commplan_study.domains.kitchen.learning.personalise import (
             oracle_record,
             protocol_probe,
             robot_human_model,
@@ -88,9 +88,9 @@ class Kitchen(Domain):
 
     def probe_record(self, protocol, task, records, **extra) -> dict:
         """Her p_c1, p_c2, p_r, p_t and side preference estimated from the probe
-        (`learning.personalise.estimate`); probe+online: the online model's prior over the
+        (`domains.kitchen.learning.personalise.estimate`); probe+online: the online model's prior over the
         person types is the estimate's posterior."""
-        from commplan_study.learning.personalise import (
+        from commplan_study.domains.kitchen.learning.personalise import (
             estimate,
             online_record,
             probe_record,
@@ -107,7 +107,7 @@ class Kitchen(Domain):
     def live_robot(self, protocol, condition, task, comm_model, settings):
         """`personalise = "online"`: the typed model, the same prior for everyone (a probe is
         refused live)."""
-        from commplan_study.learning.personalise import robot_human_model
+        from commplan_study.domains.kitchen.learning.personalise import robot_human_model
 
         model = robot_human_model(
             protocol.settings.robot.personalise,
@@ -126,17 +126,17 @@ class Kitchen(Domain):
         )
 
     def model_sha256(self, path) -> str:
-        from commplan_study.learning.model_file import model_sha256
+        from commplan_study.domains.kitchen.learning.model_file import model_sha256
 
         return model_sha256(path)  # None: the embedded planner/kitchen/data model file
 
     def check_not_demonstrators(self, path, study_seed: int, participants, what: str) -> None:
-        from commplan_study.learning.model_file import check_not_demonstrators
+        from commplan_study.domains.kitchen.learning.model_file import check_not_demonstrators
 
         check_not_demonstrators(path, study_seed, participants, what)
 
     def population(self, protocol):
-        from commplan_study.humans import simulated
+        from commplan_study.domains.kitchen import simulated
 
         section = protocol.settings.population
         pop = simulated.Population(**{name: getattr(section, name) for name in POPULATION_FIELDS})
@@ -145,24 +145,24 @@ class Kitchen(Domain):
         return pop
 
     def departures(self, protocol) -> list[dict]:
-        """The person's departures from the robot's model (`humans.simulated.DEPARTURES`),
+        """The person's departures from the robot's model (`domains.kitchen.simulated.DEPARTURES`),
         each with the conditions it touches."""
-        from commplan_study.humans.simulated import departures_table
+        from commplan_study.domains.kitchen.simulated import departures_table
 
         return departures_table(self.population(protocol))
 
     def simulated_human(self, task, comm_model, person):
-        from commplan_study.humans.simulated import SimulatedHuman
+        from commplan_study.domains.kitchen.simulated import SimulatedHuman
 
         return SimulatedHuman(task, person, comm_model)
 
     def mirror_human(self, protocol, task, comm_model, settings):
         """`population.preset = "mirror"`: she is the robot's complete model
-        (`humans.model_sampled`), with the protocol's model file and task."""
+        (`domains.kitchen.model_sampled`), with the protocol's model file and task."""
         if not protocol.true_mirror:
             return None
-        from commplan_study.humans.model_sampled import ModelSampledHuman
-        from commplan_study.learning.model_file import default_human_model
+        from commplan_study.domains.kitchen.model_sampled import ModelSampledHuman
+        from commplan_study.domains.kitchen.learning.model_file import default_human_model
         from planner.kitchen.task import TaskParams
 
         path = protocol.model_path()
@@ -174,7 +174,7 @@ class Kitchen(Domain):
         return ModelSampledHuman(task, model, comm_model)
 
     def recorded_human(self, task, path):
-        from commplan_study.humans.recorded import RecordedHuman, load_recording
+        from commplan_study.domains.kitchen.recorded import RecordedHuman, load_recording
 
         return RecordedHuman(task, load_recording(path))
 
@@ -208,22 +208,22 @@ class Kitchen(Domain):
         return send_trial, make_blueprint
 
     def log_scene(self, metadata: dict):
-        from commplan_study.log_scene import FoxgloveScene
+        from commplan_study.domains.kitchen.log_scene import FoxgloveScene
 
         return FoxgloveScene(metadata)
 
     def log_scene_reference(self) -> list[str]:
-        from commplan_study.log_scene import reference
+        from commplan_study.domains.kitchen.log_scene import reference
 
         return reference()
 
-    # --- a session with a person (`humans.live`: her keys, her page's words) -----------------
+    # --- a session with a person (`domains.kitchen.live`: her keys, her page's words) -----------------
     live_scene = ("commplan_study.web", "static/kitchen.js")
     live_answers = 5  # "I am going to L1" .. "L5"
     live_protocol = "hri2020-live"  # hri2020 with the wall-clock budget
 
     def live_config(self, protocol) -> dict:
-        from commplan_study.humans.live import page_text
+        from commplan_study.domains.kitchen.live import page_text
         from planner.kitchen import comm
 
         tp = settings.task_params(protocol)
@@ -236,12 +236,12 @@ class Kitchen(Domain):
         }
 
     def live_state(self, task, s, message):
-        from commplan_study.humans.live import page_state
+        from commplan_study.domains.kitchen.live import page_state
 
         return page_state(task, s, message)
 
     def live_human(self, task, channel, live):
-        from commplan_study.humans.live import LiveHuman
+        from commplan_study.domains.kitchen.live import LiveHuman
 
         return LiveHuman(task, channel, live)
 
@@ -256,12 +256,12 @@ class Kitchen(Domain):
 
     @property
     def max_steps(self) -> int:
-        from commplan_study.trial.env import DEFAULT_MAX_STEPS
+        from commplan_study.domains.kitchen.trial import DEFAULT_MAX_STEPS
 
         return DEFAULT_MAX_STEPS
 
     def env(self, task, comm_model, human, *, max_steps, hold_retreat_steps=None):
-        from commplan_study.trial.env import KitchenEnv
+        from commplan_study.domains.kitchen.trial import KitchenEnv
 
         return KitchenEnv(
             task, comm_model, human, max_steps=max_steps, hold_retreat_steps=hold_retreat_steps
@@ -270,20 +270,23 @@ class Kitchen(Domain):
     # the embedded model's demonstrations (the paper's data size, their own population seed)
     @property
     def demonstrations(self) -> dict:
-        from commplan_study.learning.demonstrations import DEFAULT_DEMOS
+        from commplan_study.domains.kitchen.learning.demonstrations import DEFAULT_DEMOS
 
         return dict(DEFAULT_DEMOS)
 
     def record_demonstrations(self, out: Path, **demos) -> list[Path]:
-        from commplan_study.learning.demonstrations import record_demonstrations
+        from commplan_study.domains.kitchen.learning.demonstrations import record_demonstrations
 
         if "people" in demos:  # the interface's word; the library's: participants
             demos["participants"] = demos.pop("people")
         return record_demonstrations(out, **demos)
 
     def learning_options(self) -> dict:
-        from commplan_study.learning.demonstrations import DEFAULT_DEMOS, DEMO_CONDITION
-        from commplan_study.learning.fitting import (
+        from commplan_study.domains.kitchen.learning.demonstrations import (
+            DEFAULT_DEMOS,
+            DEMO_CONDITION,
+        )
+        from commplan_study.domains.kitchen.learning.fitting import (
             DEFAULT_HELDOUT,
             DEFAULT_PRIOR,
             FIGURE_COLUMNS,
@@ -312,8 +315,8 @@ class Kitchen(Domain):
         }
 
     def learn_demonstrations(self, directory: Path, *, compare=(), **options):
-        from commplan_study.learning.fitting import learn, provenance
-        from commplan_study.learning.model_file import save_model
+        from commplan_study.domains.kitchen.learning.fitting import learn, provenance
+        from commplan_study.domains.kitchen.learning.model_file import save_model
         from planner.amm import DirichletPrior
 
         try:
@@ -331,8 +334,8 @@ class Kitchen(Domain):
         return (lambda path: save_model(path, amm, provenance(report))), report
 
     def learn_model(self, demonstrations: Path, path: Path, demos: dict) -> dict:
-        from commplan_study.learning.fitting import learn, provenance
-        from commplan_study.learning.model_file import save_model
+        from commplan_study.domains.kitchen.learning.fitting import learn, provenance
+        from commplan_study.domains.kitchen.learning.model_file import save_model
 
         amm, report = learn(demonstrations)
         report["data"] = {**report["data"], "directory": demonstrations.name}

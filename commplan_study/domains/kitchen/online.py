@@ -36,14 +36,15 @@ from pathlib import Path
 
 import numpy as np
 
-from commplan_study import models, seeds
+from commplan_study import seeds
+from commplan_study.domains.kitchen import models
 from commplan_study.arguments import add_count
 from commplan_study.benchmarks.counted import _percentiles, _Steps, _Timed
 from commplan_study.benchmarks.sweep import mean_ci
-from commplan_study.conditions import make_policy
+from commplan_study.domains.kitchen.conditions import make_policy
 from commplan_study.design.protocol import load_protocol, resolve
 from commplan_study.errors import BadInput
-from commplan_study.humans.simulated import SimulatedHuman
+from commplan_study.domains.kitchen.simulated import SimulatedHuman
 from commplan_study.trial.loop import run_trial
 from planner.kitchen import comm
 from planner.solver.settings import Budget

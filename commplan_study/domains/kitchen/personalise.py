@@ -5,9 +5,9 @@ and does a robot that plans with it do better?
 
 Pilot people k = 1..max(recovery, people) of the protocol's `[pilot]` seed (never the study's
 participants: ARCHITECTURE "Who the simulated people are") each do the probe: the training
-condition's robot with `[robot.probe]`'s script (learning.personalise.ProbePolicy), logged to an
+condition's robot with `[robot.probe]`'s script (domains.kitchen.learning.personalise.ProbePolicy), logged to an
 MCAP file, on their own seed (`seeds.trial_seed(pilot seed, k, PROBE)`). Her estimate is read
-from that log alone (`learning.personalise.estimate`).
+from that log alone (`domains.kitchen.learning.personalise.estimate`).
 
 - Recovery: on the `recovery` people, the posterior mean and 90 % interval of p_c1, p_c2 and her
   preference against her true values (which only this report reads), and the share of intervals
@@ -24,7 +24,7 @@ from that log alone (`learning.personalise.estimate`).
   true p_c1 and preference; CommPlan-online also runs on the rest of the recovery's people, so
   its recovery has as many people as the probe's.
 
-A personal model's parameters are rounded to `personalise.MODEL_STEP` (learning.personalise
+A personal model's parameters are rounded to `personalise.MODEL_STEP` (domains.kitchen.learning.personalise
 `rounded`), as a study's are, so that people with the same rounded model share bound tables.
 """
 
@@ -42,11 +42,11 @@ from commplan_study import seeds
 from commplan_study.assembly import assemble
 from commplan_study.benchmarks.counted import counted_trial
 from commplan_study.benchmarks.sweep import mean_ci
-from commplan_study.conditions import make_probe_policy
+from commplan_study.domains.kitchen.conditions import make_probe_policy
 from commplan_study.design.protocol import Protocol, parse_protocol, with_overrides
 from commplan_study.errors import BadInput
 from commplan_study.files import write_text
-from commplan_study.learning import personalise as P
+from commplan_study.domains.kitchen.learning import personalise as P
 from commplan_study.log import TrialLogWriter, read_trial
 from commplan_study.runner.executors import executor, stop_workers
 from commplan_study.runner.study import trial_progress
@@ -161,7 +161,7 @@ def _probe_trial(raw: bytes, path: str, overrides: dict, k: int, log_path: str) 
 
 def _robot_trial(raw: bytes, path: str, overrides: dict, robot: str, k: int, personal) -> dict:
     """One paired trial of `robot` with pilot person k (worker side); `personal`: the model
-    record (learning.personalise.personal_record, online_record) of CommPlan-probe,
+    record (domains.kitchen.learning.personalise.personal_record, online_record) of CommPlan-probe,
     CommPlan-probe+online and Oracle-params. A typed model's robot also reports its posterior
     over her type at the trial's end, against her true p_c1 and preference."""
     proto, task, cm, pilot, person, human = _pilot_person(raw, path, overrides, k)
@@ -251,7 +251,7 @@ def online_recovery(thetas: list[dict]) -> dict:
 
 def personal_models(probe: dict, base, step: float = P.MODEL_STEP) -> dict:
     """Her personal model records: from her probe's posterior means ("probe", rounded as in a
-    study: learning.personalise.rounded), from her probe's posterior over the online model's
+    study: domains.kitchen.learning.personalise.rounded), from her probe's posterior over the online model's
     types ("probe+online") and from her true parameters ("oracle", rounded)."""
     est = probe["estimate"]
     means = P.rounded({k: v["mean"] for k, v in est["posterior"].items()}, step)

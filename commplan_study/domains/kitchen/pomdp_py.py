@@ -51,8 +51,8 @@ import numpy as np
 import pomdp_py
 
 from commplan_study import seeds
-from commplan_study.conditions import make_policy
-from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
+from commplan_study.domains.kitchen.conditions import make_policy
+from commplan_study.domains.kitchen.simulated import DEFAULT_POPULATION, SimulatedHuman
 from commplan_study.trial.loop import run_trial
 from planner.kitchen import comm
 from planner.kitchen.policies import PlannedPolicy

@@ -34,7 +34,7 @@ import math
 import numpy as np
 
 from commplan_study.log import TrialLog
-from commplan_study.log_scene import (  # the kitchen's look, shared with the log's Foxglove scene
+from commplan_study.domains.kitchen.log_scene import (  # the kitchen's look, shared with the log's Foxglove scene
     CUP_OFFSET,
     EMPTY_CUP,
     HAND_COLOR,

@@ -1,6 +1,6 @@
 """The kitchen's protocol tables: `[task]` (its arm's speed), `[human_model]` (with its untrained
 prior) and `[population]` (one distribution per parameter of the simulated person,
-`humans.simulated.Population`)."""
+`domains.kitchen.simulated.Population`)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from typing import Literal
 from pydantic import Field, create_model, field_validator
 
 from commplan_study.design.section import HumanModelSectionBase, Section, TaskSectionBase
-from commplan_study.humans import simulated  # the population of simulated participants
+from commplan_study.domains.kitchen import simulated  # the population of simulated participants
 from commplan_study.humans.distributions import AnyDistribution, FixedDist
 from planner.kitchen.human_model import DEFAULT_UNTRAINED_PRIOR, UNTRAINED_PRIORS
 
@@ -65,7 +65,7 @@ _OPTIONAL_FIELDS = (
 # every protocol at once, with no second list to keep in step. `preset = "model-response"` gives
 # her the robot's model's compliance and response and no departures
 # (simulated.Population.model_response); `preset = "mirror"` replaces her by the robot's complete
-# model (humans.model_sampled; `sweep` and `headroom`), whatever the distributions say.
+# model (domains.kitchen.model_sampled; `sweep` and `headroom`), whatever the distributions say.
 PopulationSection = create_model(
     "PopulationSection",
     __base__=Section,

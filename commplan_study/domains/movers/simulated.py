@@ -31,7 +31,7 @@ Where she departs from the robot's model (0 = as the model): while a message is 
 Every parameter's distribution has a `range` and a `source` (or "unsourced: ..." with what
 gives its direction); a fixed value is its range's centre. Person k's parameter X is drawn from a
 stream of its own, seeded by (population seed, k, X's name), so another distribution for one
-parameter changes no other draw of anyone (the kitchen's rule, `humans.simulated`).
+parameter changes no other draw of anyone (the kitchen's rule, `domains.kitchen.simulated`).
 """
 
 from __future__ import annotations

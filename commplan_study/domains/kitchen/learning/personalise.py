@@ -512,7 +512,7 @@ def probe_record(est: Estimate, base: HumanModelParams, **extra) -> dict:
 
 def oracle_record(person, base: HumanModelParams) -> dict:
     """The model of Oracle-params: a simulated person's own p_c1, p_c2, p_r, p_t, p_a and
-    preference (`person`: her humans.simulated.ParticipantParams), rounded (`rounded`)."""
+    preference (`person`: her domains.kitchen.simulated.ParticipantParams), rounded (`rounded`)."""
     true = {n: float(getattr(person, n)) for n in (*ESTIMATED, "p_a")}
     return personal_record("oracle", rounded(true), base)
 

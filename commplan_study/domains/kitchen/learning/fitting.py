@@ -14,9 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from commplan_study import __version__, models
+from commplan_study import __version__
+from commplan_study.domains.kitchen import models
 from commplan_study.errors import BadInput
-from commplan_study.learning.demonstrations import (
+from commplan_study.domains.kitchen.learning.demonstrations import (
     DEFAULT_DEMOS,
     Demonstration,
     demonstrators,
@@ -25,7 +26,11 @@ from commplan_study.learning.demonstrations import (
     sequence_of_records,
     split_heldout,
 )
-from commplan_study.learning.model_file import DEFAULT_MODEL_PATH, load_model, save_model
+from commplan_study.domains.kitchen.learning.model_file import (
+    DEFAULT_MODEL_PATH,
+    load_model,
+    save_model,
+)
 from planner import amm as A
 from planner.kitchen.human_model import (
     DEFAULT_FEATURE_MAP,

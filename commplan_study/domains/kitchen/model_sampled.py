@@ -5,10 +5,10 @@ interim AMM, compliance and response) says a person does, in the order the POMDP
 (planner.kitchen.pomdp): features of (s, s_RC after the message), a_H ~ pi_H[f, x_H],
 x_H' ~ T_X[f, x_H, a_H], her utterance ~ response(message)[x_H']. So a planner meets exactly the
 person it plans for: the sanity end of the scale of model mismatch (`population.preset =
-"mirror"`). The preset `model-response` keeps the simulated participant (humans.simulated) and
+"mirror"`). The preset `model-response` keeps the simulated participant (domains.kitchen.simulated) and
 copies only the model's five compliance and response numbers into her.
 
-The model is handed in by the caller (the robot's, built by learning.model_file), so this module
+The model is handed in by the caller (the robot's, built by domains.kitchen.learning.model_file), so this module
 imports nothing of the study's rooms below it; it is a HumanSource (humans.base).
 """
 

@@ -13,12 +13,13 @@ from pathlib import Path
 
 import numpy as np
 
-from commplan_study import models, seeds, vocabulary
+from commplan_study import seeds, vocabulary
+from commplan_study.domains.kitchen import models
 from commplan_study.errors import BadInput
 from commplan_study.files import sha256_file
-from commplan_study.humans.simulated import DEFAULT_POPULATION, SimulatedHuman
+from commplan_study.domains.kitchen.simulated import DEFAULT_POPULATION, SimulatedHuman
 from commplan_study.log import TrialLogWriter, read_trial
-from commplan_study.trial.env import DEFAULT_MAX_STEPS
+from commplan_study.domains.kitchen.trial import DEFAULT_MAX_STEPS
 from commplan_study.trial.loop import run_trial, trial_metadata
 from planner import amm as A
 from planner.kitchen import comm

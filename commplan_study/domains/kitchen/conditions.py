@@ -7,7 +7,7 @@ DESPOT's K, D, lambda, xi and budget, Sec. 7); the effort budget keeps trials re
 Silent and Hand-crafted plan with A_RC empty, CommPlan plans actions and messages jointly, the
 Oracle is told x_H (a reference, not a condition), Oracle-params is CommPlan told her true
 compliance, response and preference (simulated people only: `human_model` must be given, built
-from her parameters by `learning.personalise`), and `greedy` is the planner's default policy
+from her parameters by `domains.kitchen.learning.personalise`), and `greedy` is the planner's default policy
 on its own (it records the demonstrations).
 """
 
@@ -17,7 +17,7 @@ from collections.abc import Mapping
 
 from commplan_study.errors import BadInput
 from commplan_study.vocabulary import CONDITION_REGISTRY, CONDITIONS, NEEDS_TRUE_PARAMS
-from commplan_study.learning.model_file import default_human_model
+from commplan_study.domains.kitchen.learning.model_file import default_human_model
 from planner.kitchen import comm
 from planner.kitchen.policies import GreedyNoComm, HandCrafted, Policy
 from planner.planned import PlannedPolicy
@@ -104,8 +104,8 @@ def make_probe_policy(
     model_path=None,
 ) -> Policy:
     """The training trial's robot as a probe: `condition`'s robot (the protocol's
-    training_condition) with the scripted messages of `script` (learning.personalise)."""
-    from commplan_study.learning.personalise import ProbePolicy
+    training_condition) with the scripted messages of `script` (domains.kitchen.learning.personalise)."""
+    from commplan_study.domains.kitchen.learning.personalise import ProbePolicy
 
     inner = make_policy(condition, task, comm_model, settings, human_model, model_path)
     return ProbePolicy(inner, task, script)

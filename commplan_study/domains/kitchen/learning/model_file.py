@@ -3,7 +3,7 @@
 Writing one is here (`save_model`, from `learn`); reading one and building the robot's complete
 human model from it is the planner's (`planner.kitchen.model_file`), so that the planner alone can
 build the CommPlan robot. The package ships one, `planner/kitchen/data/default_interim_model.npz`,
-made by `learning.fitting.build_default_model` from demonstrations it regenerates from a fixed
+made by `domains.kitchen.learning.fitting.build_default_model` from demonstrations it regenerates from a fixed
 seed; with hand-set compliance and response it is the robot's default human model
 (`default_human_model`). Here a file that is not a model file is a BadInput.
 """
@@ -14,7 +14,7 @@ import functools
 from pathlib import Path
 
 
-from commplan_study import models
+from commplan_study.domains.kitchen import models
 from commplan_study.errors import BadInput
 from commplan_study.files import sha256_file, write_atomic
 from planner import amm as A

@@ -46,7 +46,7 @@ Each magnitude's value, range and source are in the protocol (`[population]`, ea
 
 The preset `model-response` (design.protocol) sets all of these to 0 and her compliance and response
 to the robot's model's values; the preset `mirror` replaces her with the robot's complete model
-itself (humans.model_sampled): the sanity end of the scale.
+itself (domains.kitchen.model_sampled): the sanity end of the scale.
 
 A population is a set of distributions, one per parameter; participant k's parameter X is drawn
 from its own generator, seeded by (population seed, k, X's name) alone: adding participants never
@@ -211,7 +211,7 @@ class Population:
         """The `model-response` preset: her compliance and response are the robot's model's
         values (`human_model`: p_c1, p_c2, p_r, p_t, p_a) and every departure from the model is
         off; she is still this simulated participant (the `mirror` preset is the robot's model
-        itself: humans.model_sampled)."""
+        itself: domains.kitchen.model_sampled)."""
         return dataclasses.replace(
             self,
             **{k: fixed(float(human_model[k])) for k in MODEL_RESPONSE},
@@ -234,7 +234,7 @@ class Population:
         )
 
     def demonstrator(self, seed: int, k: int) -> ParticipantParams:
-        """Demonstrator k of `seed` (learning.demonstrations): her parameters drawn as they were
+        """Demonstrator k of `seed` (domains.kitchen.learning.demonstrations): her parameters drawn as they were
         when the embedded model's demonstrations were recorded, one stream in field order, so that
         the shipped model and the kitchen DESPOT cases recorded with it (by a search no longer in
         the tree) are rebuilt exactly. A demonstrator is never a study's or a pilot's person, and
