@@ -77,9 +77,8 @@ STAGE_SUBGOALS = ((L5,), (L1, L2), (L3,), (L4,))
 # --- kitchen features ----------------------------------------------------------------------------
 
 FEATURE_MAPS = ("position", "position-stage", "position-stage-arm")
-DEFAULT_FEATURE_MAP = (
-    "position-stage"  # predicts held-out demonstrations better (commplan_study.learning)
-)
+# predicts held-out demonstrations better (commplan_study.domains.kitchen.learning)
+DEFAULT_FEATURE_MAP = "position-stage"
 N_STAGES = (
     4  # need-ingredients, have-ingredients, cooked-at-L1, cooked-at-L2 (planner.kitchen.task)
 )

@@ -4,8 +4,8 @@ A model file is an .npz of the interim AMM (`b_x`, `pi_H`, `T_X`) and `meta`, a 
 what data and settings made it (its `format` is MODEL_FORMAT). The package ships one,
 `data/default_interim_model.npz` beside this module: the robot's default human model, with the
 compliance and response of `HumanModelParams` (`load_human_model`). It lives here, not in the
-study package that learns and writes such files (`commplan_study.learning`), so that the planner
-alone can build the CommPlan robot.
+study package that learns and writes such files (`commplan_study.domains.kitchen.learning`), so
+that the planner alone can build the CommPlan robot.
 """
 
 from __future__ import annotations
