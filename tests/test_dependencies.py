@@ -105,7 +105,7 @@ def test_the_check_fails_without_numba():
     assert without != text, "numba is not declared in pyproject.toml"
     problems = undeclared_imports(without)
     assert problems and all("import numba" in p for p in problems)
-    assert any(p.startswith(str(Path("planner", "kitchen", "pomdp.py")) + ":") for p in problems)
+    assert any(p.startswith(str(Path("planner", "pomdp.py")) + ":") for p in problems)
 
 
 def test_numba_lower_bound_is_what_is_installed():
