@@ -304,6 +304,7 @@ class TrialLogWriter:
         self._channels = ids
         self._seq = 0
         self.steps = 0  # written so far (a progress line reads it from another thread)
+        self.safety_stops = 0  # steps the arm stopped for her: a trial table's stop_steps
         self.flush_every_s = flush_every_s
         self._last_flush = time.monotonic()
         self.closed = False
@@ -327,6 +328,7 @@ class TrialLogWriter:
         for topic, data in self._scene.step(record, t_ns) if self._scene else ():
             self._add_raw(topic, t_ns, data)
         self.steps += 1
+        self.safety_stops += bool(record.get("safety_stop"))
         now = time.monotonic()
         if flush or now - self._last_flush >= self.flush_every_s:
             self._writer.flush()

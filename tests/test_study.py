@@ -408,10 +408,8 @@ def test_session_cli_errors(tmp_path, capsys):
 
 @pytest.mark.slow  # a timed figure or a live server: a benchmark, not CI
 def test_runner_overhead_is_under_five_percent(tmp_path):
-    from commplan_study.domains.kitchen import models
-
     proto = load_protocol(write_protocol(tmp_path, participants=6, repetitions=2))
-    models.default_task(proto.task_params())  # build the task tables before timing
+    proto.domain.task(proto)  # build the task tables before timing
     r = run_study(proto, tmp_path / "S", workers=1, progress=False)
     work = r["trial_s"] + r["setup_s"]
     assert r["ran_now"] == 18

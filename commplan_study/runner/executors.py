@@ -103,6 +103,7 @@ def execute_trial(job: TrialJob, live=None) -> dict:
         "setup_s": t1 - t0,
         "trial_s": time.perf_counter() - t1,
         "human_source": human.source,
+        "stop_steps": writer.safety_stops,  # counted as the steps were written
     }
     if getattr(human, "ran_out_at", None) is not None:  # a recording, replayed to its end
         out["warning"] = (

@@ -256,7 +256,7 @@ def run_trials(
 
     def complete(t: PlannedTrial, tmp: Path, result: dict) -> None:
         sha = sha256_file(tmp)  # the writer fsynced the file; the rename needs no
-        stops = stop_steps(tmp)
+        stops = result.get("stop_steps")
         final = study.log_path(t)  # directory fsync: if a power loss undid it, the row
         os.replace(tmp, final)  # is not completed either, and the trial reruns
         m.complete(t, sha, result["summary"], result["trial_s"], result["human_source"], stops)
@@ -335,17 +335,13 @@ def _interrupted(study: Study, inflight: list, executor, complete) -> str:
     return ", ".join(parts) + "; run the same command again to resume"
 
 
-def stop_steps(path: Path) -> int | None:
-    """The arm's safety-stop steps of a finished trial, for the trial table (`analyze`'s count
-    model of `stop_steps`): the steps its log records with `safety_stop` (the environment's
-    flag, log schema v1; the summary in the log has no such count, and stays the log's). None
-    when the log cannot be read back: the trial still completes, without the count."""
-    from commplan_study.log import read_trial
-
-    try:
-        return sum(bool(r["safety_stop"]) for r in read_trial(path).records)
-    except (BadInput, KeyError, OSError):
-        return None
+def stop_steps(records) -> int:
+    """The arm's safety-stop steps of a trial's step records, for the trial table (`analyze`'s
+    count model of `stop_steps`): the steps with `safety_stop` (the environment's flag, log
+    schema v1; the summary in the log has no such count, and stays the log's). A trial run now
+    has it counted by its log writer as it ran (`TrialLogWriter.safety_stops`); a trial adopted
+    after an interrupt from its log (`_finished_log`) by this."""
+    return sum(bool(r.get("safety_stop")) for r in records)
 
 
 def _finished_log(path: Path, t: PlannedTrial) -> dict | None:
@@ -371,6 +367,7 @@ def _finished_log(path: Path, t: PlannedTrial) -> dict | None:
         "trial_s": None,
         "setup_s": 0.0,
         "human_source": meta.get("human_source"),
+        "stop_steps": stop_steps(log.records),
     }
 
 
