@@ -11,13 +11,15 @@ over a batch. This is the robot's *belief* about people; it never reads a simula
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
+
 import numpy as np
 
 from planner.amm import AMM, normalize, t_px
 from planner.communication import utterance_slot
 
 
-class ContextHumanModel:
+class ContextHumanModel(ABC):
     """pi_H and T_X for every (s_F, communication context), the response model, and the belief
     update. A domain's subclass sets
 
@@ -80,11 +82,13 @@ class ContextHumanModel:
 
     # --- what a domain provides ----------------------------------------------------------------
 
+    @abstractmethod
     def _compliance(self, marg: np.ndarray, c: int) -> np.ndarray | None:
-        raise NotImplementedError
+        """A domain's (abstract: its subclass gives it)."""
 
+    @abstractmethod
     def _contexts_of(self, comm_model) -> np.ndarray:
-        raise NotImplementedError
+        """A domain's (abstract: its subclass gives it)."""
 
     # --- the model -----------------------------------------------------------------------------
 

@@ -34,6 +34,8 @@ procrastinates (with 0.95, the kitchen's Silent did not pour at all).
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
+
 import functools
 from typing import NamedTuple
 
@@ -115,7 +117,7 @@ def separable_features(task, comm_model, human_model):
     return fs, fr
 
 
-class DerivedPOMDP:
+class DerivedPOMDP(ABC):
     """Implements `planner.solver.despot.GenerativePOMDP` for any domain. A domain's subclass
     provides `task_tables()`, `comm_tables()` and `bound_layout()` (module doc).
 
@@ -153,14 +155,17 @@ class DerivedPOMDP:
 
     # --- what a domain provides ----------------------------------------------------------------
 
+    @abstractmethod
     def task_tables(self) -> TaskTables:
-        raise NotImplementedError
+        """A domain's (abstract: its subclass gives it)."""
 
+    @abstractmethod
     def comm_tables(self) -> CommTables:
-        raise NotImplementedError
+        """A domain's (abstract: its subclass gives it)."""
 
+    @abstractmethod
     def bound_layout(self) -> BoundLayout:
-        raise NotImplementedError
+        """A domain's (abstract: its subclass gives it)."""
 
     # --- the kernels' data ---------------------------------------------------------------------
 
